@@ -1,0 +1,19 @@
+"""checkerpose: validation of camera pose estimation from planar checker targets.
+
+The core — :class:`Camera`, :class:`Pose`, :class:`Target`, rotations and
+plugin loading — imports no stage. The stages (``checkerpose.render``,
+``checkerpose.detect``, ``checkerpose.estimate``) import only the core;
+``checkerpose.eval`` orchestrates them and nothing imports it.
+
+Conventions: camera frame x right, y down, z forward; pixel centres at
+integers; ``X_c = R · X_t + t`` in millimetres; quaternions ``(w, x, y, z)``.
+See :mod:`checkerpose.camera`, :mod:`checkerpose.pose`,
+:mod:`checkerpose.target` and :mod:`checkerpose.rotations`.
+"""
+
+from checkerpose.camera import Camera
+from checkerpose.pose import Pose
+from checkerpose.target import Target
+
+__all__ = ["Camera", "Pose", "Target"]
+__version__ = "0.1.0"

@@ -1,0 +1,58 @@
+"""Name → function lookup, and loading a user's own ``module:function``.
+
+Each stage keeps its own table (estimators in ``checkerpose.estimate``,
+detectors in ``checkerpose.detect``); this module only knows how to find a
+name in a table or import ``package.module:function``.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable, Mapping
+
+__all__ = ["load_callable", "resolve"]
+
+
+def load_callable(spec: str) -> Callable:
+    """Import ``"package.module:function"`` and return the callable.
+
+    Raises
+    ------
+    ValueError
+        If ``spec`` is not of that form, the module cannot be imported, or the
+        attribute is missing or not callable.
+    """
+    module_name, sep, attribute = spec.partition(":")
+    if not sep or not module_name or not attribute:
+        raise ValueError(f"expected 'module:function', found {spec!r}")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as error:
+        raise ValueError(f"cannot import module {module_name!r} named in {spec!r}: {error}") from error
+    target = module
+    for part in attribute.split("."):
+        if not hasattr(target, part):
+            raise ValueError(f"module {module_name!r} has no attribute {attribute!r} (from {spec!r})")
+        target = getattr(target, part)
+    if not callable(target):
+        raise ValueError(f"expected {spec!r} to name a callable, found {type(target).__name__}")
+    return target
+
+
+def resolve(name: str | Callable, registry: Mapping[str, Callable], kind: str) -> Callable:
+    """A registered name, a ``module:function`` spec, or a callable → the callable.
+
+    Parameters
+    ----------
+    name : str or callable
+    registry : mapping of str to callable
+    kind : str
+        What is looked up, for the error message ("estimator", "detector").
+    """
+    if callable(name):
+        return name
+    if name in registry:
+        return registry[name]
+    if ":" in name:
+        return load_callable(name)
+    raise ValueError(f"unknown {kind} {name!r}: expected one of {sorted(registry)} or 'module:function'")

@@ -1,0 +1,105 @@
+"""Rigid pose of the target in the camera frame (Horn 1999, eq. 1).
+
+A :class:`Pose` maps target coordinates to camera coordinates,
+``X_c = R · X_t + t`` (R a proper rotation, t in millimetres) — OpenCV's
+rvec/tvec and BOP's ``cam_R_m2c`` / ``cam_t_m2c``. In ``x_from_y`` terms a
+Pose is ``camera_from_target``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from checkerpose import rotations
+
+__all__ = ["Pose"]
+
+
+@dataclass(frozen=True, eq=False)
+class Pose:
+    """``X_c = R · X_t + t``.
+
+    Parameters
+    ----------
+    R : array_like, shape (3, 3)
+        Proper rotation, camera_from_target.
+    t : array_like, shape (3,)
+        Position of the target origin in the camera frame, millimetres.
+    """
+
+    R: NDArray[np.float64]
+    t: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        R = rotations.check_matrix(self.R).copy()
+        t = np.asarray(self.t, dtype=np.float64).reshape(-1).copy()
+        if t.shape != (3,) or not np.all(np.isfinite(t)):
+            raise ValueError(f"expected a finite translation of 3 elements, found {self.t!r}")
+        R.setflags(write=False)
+        t.setflags(write=False)
+        object.__setattr__(self, "R", R)
+        object.__setattr__(self, "t", t)
+
+    @classmethod
+    def identity(cls) -> "Pose":
+        return cls(np.eye(3), np.zeros(3))
+
+    @classmethod
+    def from_quaternion(cls, quaternion: ArrayLike, t: ArrayLike) -> "Pose":
+        """From a unit quaternion ``(w, x, y, z)`` and a translation (mm)."""
+        return cls(rotations.matrix_from_quaternion(quaternion), t)
+
+    @classmethod
+    def from_rvec(cls, rvec: ArrayLike, tvec: ArrayLike) -> "Pose":
+        """From OpenCV's rotation vector (radians) and translation vector (mm)."""
+        return cls(rotations.matrix_from_rotation_vector(rvec), np.asarray(tvec, dtype=np.float64).reshape(-1))
+
+    @property
+    def quaternion(self) -> NDArray[np.float64]:
+        """Unit quaternion ``(w, x, y, z)`` of R, with ``w ≥ 0``."""
+        return rotations.quaternion_from_matrix(self.R)
+
+    @property
+    def rvec(self) -> NDArray[np.float64]:
+        """OpenCV rotation vector (radians), shape (3,)."""
+        return rotations.rotation_vector_from_matrix(self.R)
+
+    @property
+    def tvec(self) -> NDArray[np.float64]:
+        """Translation, shape (3,), millimetres (same as ``t``)."""
+        return np.array(self.t)
+
+    def apply(self, points_target: ArrayLike) -> NDArray[np.float64]:
+        """Target-frame points (..., 3) or planar (..., 2) → camera-frame points (..., 3)."""
+        points = np.asarray(points_target, dtype=np.float64)
+        if points.shape[-1] == 2:
+            points = np.concatenate([points, np.zeros(points.shape[:-1] + (1,))], axis=-1)
+        if points.shape[-1] != 3:
+            raise ValueError(f"expected target points of shape (..., 2) or (..., 3), found shape {points.shape}")
+        return points @ self.R.T + self.t
+
+    def compose(self, other: "Pose") -> "Pose":
+        """``self ∘ other``: apply ``other`` first. If self is a_from_b and other b_from_c, the result is a_from_c."""
+        return Pose(self.R @ other.R, self.R @ other.t + self.t)
+
+    def __matmul__(self, other: "Pose") -> "Pose":
+        return self.compose(other)
+
+    def inverse(self) -> "Pose":
+        """The inverse map, target_from_camera."""
+        return Pose(self.R.T, -self.R.T @ self.t)
+
+    def to_dict(self) -> dict:
+        """R (row-major), t (mm), quaternion and rvec as plain lists."""
+        return {
+            "R": self.R.tolist(),
+            "t": self.t.tolist(),
+            "quaternion": self.quaternion.tolist(),
+            "rvec": self.rvec.tolist(),
+        }
+
+    def __repr__(self) -> str:
+        return f"Pose(rvec={np.array2string(self.rvec, precision=6)}, t={np.array2string(self.t, precision=4)})"

@@ -1,0 +1,435 @@
+"""Compiled kernels shared by the single and the batched estimators.
+
+One implementation of the paper's projective method (Appendix A, eqs. 10–15)
+and of the perspective refinement (eq. 16) serves both ``projective`` /
+``perspective`` and ``projective_batch`` / ``perspective_batch``: the batch
+functions run the same kernel over trials in a compiled loop.
+
+All kernels take planar target points ``obj`` (N, 2) in mm. The projective
+kernel works in normalised image coordinates ``((u − cx)/fx, (v − cy)/fy)``,
+i.e. "measurements referred to the principal point" with f = 1 (scaling image
+coordinates by one factor changes T by ``diag(s, s, 1)`` and leaves the
+least-squares problem of eq. (17) equivalent, so this is the paper's method).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+# Status codes returned by the kernels (see REASONS).
+OK = 0
+SINGULAR_SYSTEM = 1
+DEGENERATE_HOMOGRAPHY = 2
+BEHIND_CAMERA = 3
+NOT_CONVERGED = 4
+NON_FINITE = 5
+
+REASONS = {
+    OK: "",
+    SINGULAR_SYSTEM: "the linear system for T is singular (points degenerate)",
+    DEGENERATE_HOMOGRAPHY: "the homography T has no physical reading (vanishing-point axes or magnification degenerate)",
+    BEHIND_CAMERA: "the solution puts target points behind the camera",
+    NOT_CONVERGED: "the iteration did not converge within the iteration limit",
+    NON_FINITE: "the computation produced a non-finite value",
+}
+
+_STEP_TOLERANCE = 1e-13  # relative step size taken as convergence (≈ machine precision after squaring)
+
+
+@njit(cache=True)
+def _cross(a, b):
+    out = np.empty(3)
+    out[0] = a[1] * b[2] - a[2] * b[1]
+    out[1] = a[2] * b[0] - a[0] * b[2]
+    out[2] = a[0] * b[1] - a[1] * b[0]
+    return out
+
+
+@njit(cache=True)
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+@njit(cache=True)
+def projective_kernel(obj, xn, R_out, t_out):
+    """The paper's projective method in normalised image coordinates.
+
+    Parameters
+    ----------
+    obj : (N, 2) target points, mm.
+    xn : (N, 2) normalised image points, (u − cx)/fx, (v − cy)/fy.
+    R_out : (3, 3) written with the rotation (eq. 12).
+    t_out : (3,) written with the translation, mm.
+
+    Returns
+    -------
+    status : int
+    """
+    n = obj.shape[0]
+    # Appendix A, eq. (17) with t33 = 1: two rows per correspondence,
+    # unknowns (t11, t12, t13, t21, t22, t23, t31, t32).
+    A = np.zeros((2 * n, 8))
+    b = np.empty(2 * n)
+    for i in range(n):
+        x, y = obj[i, 0], obj[i, 1]
+        u, v = xn[i, 0], xn[i, 1]
+        A[i, 0] = x
+        A[i, 1] = y
+        A[i, 2] = 1.0
+        A[i, 6] = -x * u
+        A[i, 7] = -y * u
+        b[i] = u
+        A[n + i, 3] = x
+        A[n + i, 4] = y
+        A[n + i, 5] = 1.0
+        A[n + i, 6] = -x * v
+        A[n + i, 7] = -y * v
+        b[n + i] = v
+    # Column equilibration (mm against normalised units): a change of the
+    # unknowns' scale, the same least-squares problem, better conditioned.
+    scale = np.empty(8)
+    for j in range(8):
+        s = 0.0
+        for i in range(2 * n):
+            s += A[i, j] * A[i, j]
+        if s == 0.0:
+            return SINGULAR_SYSTEM
+        scale[j] = 1.0 / np.sqrt(s)
+        for i in range(2 * n):
+            A[i, j] *= scale[j]
+    if n == 4:
+        # eq. (20): eight equations in eight unknowns
+        if abs(np.linalg.det(A)) < 1e-14:
+            return SINGULAR_SYSTEM
+        sol = np.linalg.solve(A, b)
+    else:
+        # N > 4: least squares (Appendix A, "pseudo-inverse of the 2n × 8 matrix")
+        sol, _, rank, _ = np.linalg.lstsq(A, b)
+        if rank < 8:
+            return SINGULAR_SYSTEM
+    for j in range(8):
+        sol[j] *= scale[j]
+        if not np.isfinite(sol[j]):
+            return NON_FINITE
+    t11, t12, t13, t21, t22, t23, t31, t32 = sol[0], sol[1], sol[2], sol[3], sol[4], sol[5], sol[6], sol[7]
+    t33 = 1.0
+
+    # eq. (11): directions of the target's x and y axes, f = 1
+    ax = np.array([t11, t21, t31])
+    ay = np.array([t12, t22, t32])
+    # eqs. (14)-(15): x' = x + αy, y' = y + αx with α²(x·y) + α(x·x + y·y) + x·y = 0.
+    # The root of smallest magnitude in the cancellation-free form
+    # α = −2c / (b + sqrt(b² − 4c²)), which avoids the ill-conditioning the
+    # paper notes (x·y small).
+    c = _dot(ax, ay)
+    bq = _dot(ax, ax) + _dot(ay, ay)
+    disc = bq * bq - 4.0 * c * c
+    if bq <= 0.0 or disc < 0.0:
+        return DEGENERATE_HOMOGRAPHY
+    alpha = -2.0 * c / (bq + np.sqrt(disc))
+    x_axis = ax + alpha * ay
+    y_axis = ay + alpha * ax
+    nx = np.sqrt(_dot(x_axis, x_axis))
+    ny = np.sqrt(_dot(y_axis, y_axis))
+    if nx == 0.0 or ny == 0.0:
+        return DEGENERATE_HOMOGRAPHY
+    x_axis /= nx
+    y_axis /= ny
+    z_axis = _cross(x_axis, y_axis)  # eq. (12): ẑ = x̂ × ŷ
+    for r in range(3):
+        R_out[r, 0] = x_axis[r]
+        R_out[r, 1] = y_axis[r]
+        R_out[r, 2] = z_axis[r]
+
+    # eq. (13): t ∥ (t13, t23, f·t33); the origin images at (t13/t33, t23/t33).
+    # Magnification M of a line in the target plane parallel to the image
+    # plane: its camera-frame direction is e_z × ẑ = (−z2, z1, 0).
+    d_camera = np.array([-z_axis[1], z_axis[0], 0.0])
+    nd = np.sqrt(_dot(d_camera, d_camera))
+    if nd < 1e-12:
+        # fronto-parallel: every in-plane direction is parallel to the image plane
+        d_camera = x_axis.copy()
+        nd = 1.0
+    d_camera /= nd  # unit length (1 mm); the printed (−z2, z1) has length sqrt(z1² + z2²)
+    # Correction (a): (−z2, z1, 0) is a direction in CAMERA coordinates, but T
+    # maps TARGET-plane coordinates, so express it in the target frame first:
+    # d_t = Rᵀ d_c (its third component is ~0, since d_c ⊥ ẑ). Using
+    # (−z2, z1) as target coordinates is right only without a rotation about
+    # the target normal.
+    da = R_out[0, 0] * d_camera[0] + R_out[1, 0] * d_camera[1] + R_out[2, 0] * d_camera[2]
+    db = R_out[0, 1] * d_camera[0] + R_out[1, 1] * d_camera[1] + R_out[2, 1] * d_camera[2]
+    h0 = t11 * da + t12 * db + t13
+    h1 = t21 * da + t22 * db + t23
+    h2 = t31 * da + t32 * db + t33
+    if h2 == 0.0:
+        return DEGENERATE_HOMOGRAPHY
+    du = h0 / h2 - t13 / t33
+    dv = h1 / h2 - t23 / t33
+    image_length = np.sqrt(du * du + dv * dv)
+    target_length = np.sqrt(da * da + db * db)
+    if image_length == 0.0 or target_length == 0.0:
+        return DEGENERATE_HOMOGRAPHY
+    magnification = image_length / target_length  # = f / z_o, with f = 1
+    # Correction (b): z_o = f / M, and (t13, t23, f·t33) has z-component f·t33,
+    # so the scale is (f/M)/(f·t33) = 1/(M·t33) — not the printed M/(f·t33).
+    s = 1.0 / (magnification * t33)
+    t_out[0] = t13 * s
+    t_out[1] = t23 * s
+    t_out[2] = t33 * s
+    for r in range(3):
+        if not np.isfinite(t_out[r]):
+            return NON_FINITE
+    return OK
+
+
+@njit(cache=True)
+def reprojection_cost(obj, img, fx, fy, cx, cy, R, t):
+    """Sum of squared pixel errors and the smallest depth of the points."""
+    cost = 0.0
+    min_depth = np.inf
+    for i in range(obj.shape[0]):
+        x, y = obj[i, 0], obj[i, 1]
+        X = R[0, 0] * x + R[0, 1] * y + t[0]
+        Y = R[1, 0] * x + R[1, 1] * y + t[1]
+        Z = R[2, 0] * x + R[2, 1] * y + t[2]
+        if Z < min_depth:
+            min_depth = Z
+        du = fx * X / Z + cx - img[i, 0]
+        dv = fy * Y / Z + cy - img[i, 1]
+        cost += du * du + dv * dv
+    return cost, min_depth
+
+
+@njit(cache=True)
+def normal_equations(obj, img, fx, fy, cx, cy, R, t, JtJ, Jtr):
+    """Accumulate JᵀJ (6×6) and Jᵀr (6) of the pixel residuals w.r.t. (q, t).
+
+    q is the vector part of a unit quaternion applied on the left of R
+    (q0 = sqrt(1 − |q|²)); at q = 0, ∂(R(q) p)/∂q = −2 [p]×.
+    """
+    JtJ[:, :] = 0.0
+    Jtr[:] = 0.0
+    ju = np.empty(6)
+    jv = np.empty(6)
+    for i in range(obj.shape[0]):
+        x, y = obj[i, 0], obj[i, 1]
+        px = R[0, 0] * x + R[0, 1] * y
+        py = R[1, 0] * x + R[1, 1] * y
+        pz = R[2, 0] * x + R[2, 1] * y
+        X = px + t[0]
+        Y = py + t[1]
+        Z = pz + t[2]
+        iz = 1.0 / Z
+        ru = fx * X * iz + cx - img[i, 0]
+        rv = fy * Y * iz + cy - img[i, 1]
+        # ∂u/∂X_c = (fx/Z, 0, −fx X/Z²), ∂v/∂X_c = (0, fy/Z, −fy Y/Z²)
+        a0 = fx * iz
+        a2 = -fx * X * iz * iz
+        b1 = fy * iz
+        b2 = -fy * Y * iz * iz
+        # rows of −2[p]×: (0, 2pz, −2py), (−2pz, 0, 2px), (2py, −2px, 0)
+        ju[0] = a2 * 2.0 * py
+        ju[1] = a0 * 2.0 * pz - a2 * 2.0 * px
+        ju[2] = -a0 * 2.0 * py
+        ju[3] = a0
+        ju[4] = 0.0
+        ju[5] = a2
+        jv[0] = -b1 * 2.0 * pz + b2 * 2.0 * py
+        jv[1] = -b2 * 2.0 * px
+        jv[2] = b1 * 2.0 * px
+        jv[3] = 0.0
+        jv[4] = b1
+        jv[5] = b2
+        for r in range(6):
+            Jtr[r] += ju[r] * ru + jv[r] * rv
+            for c in range(r, 6):
+                JtJ[r, c] += ju[r] * ju[c] + jv[r] * jv[c]
+    for r in range(6):
+        for c in range(r):
+            JtJ[r, c] = JtJ[c, r]
+
+
+@njit(cache=True)
+def _cholesky_solve(A, b, out):
+    """Solve A x = b for symmetric positive definite A (6×6); False if not SPD."""
+    n = A.shape[0]
+    L = np.zeros((n, n))
+    for j in range(n):
+        s = A[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        if s <= 0.0 or not np.isfinite(s):
+            return False
+        L[j, j] = np.sqrt(s)
+        for i in range(j + 1, n):
+            s = A[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / L[j, j]
+    y = np.empty(n)
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            s -= L[i, k] * y[k]
+        y[i] = s / L[i, i]
+    for i in range(n - 1, -1, -1):
+        s = y[i]
+        for k in range(i + 1, n):
+            s -= L[k, i] * out[k]
+        out[i] = s / L[i, i]
+    return True
+
+
+@njit(cache=True)
+def _left_rotate(q, R, R_new):
+    """R_new = R(q0, q) · R with q0 = sqrt(1 − |q|²) (Horn 1987, eq. 4)."""
+    qq = q[0] * q[0] + q[1] * q[1] + q[2] * q[2]
+    w = np.sqrt(1.0 - qq)
+    x, y, z = q[0], q[1], q[2]
+    Q = np.empty((3, 3))
+    Q[0, 0] = w * w + x * x - y * y - z * z
+    Q[0, 1] = 2.0 * (x * y - w * z)
+    Q[0, 2] = 2.0 * (x * z + w * y)
+    Q[1, 0] = 2.0 * (y * x + w * z)
+    Q[1, 1] = w * w - x * x + y * y - z * z
+    Q[1, 2] = 2.0 * (y * z - w * x)
+    Q[2, 0] = 2.0 * (z * x - w * y)
+    Q[2, 1] = 2.0 * (z * y + w * x)
+    Q[2, 2] = w * w - x * x - y * y + z * z
+    for r in range(3):
+        for c in range(3):
+            R_new[r, c] = Q[r, 0] * R[0, c] + Q[r, 1] * R[1, c] + Q[r, 2] * R[2, c]
+
+
+@njit(cache=True)
+def perspective_kernel(obj, img, fx, fy, cx, cy, R, t, max_iterations, JtJ_out):
+    """Minimise the sum of squared image errors (eq. 16) from (R, t), in place.
+
+    Levenberg–Marquardt over (q, t): q the vector part of a unit quaternion
+    about the current estimate, re-linearised every step (q = 0 at each
+    linearisation), t in mm. Starts as pure Gauss–Newton (λ = 0) and damps
+    only when a step fails to lower the cost.
+
+    Returns
+    -------
+    status : int
+    cost : float
+        Final sum of squared pixel errors.
+    iterations : int
+        Accepted steps.
+
+    ``JtJ_out`` (6×6) receives JᵀJ at the solution, for the covariance.
+    """
+    cost, min_depth = reprojection_cost(obj, img, fx, fy, cx, cy, R, t)
+    if min_depth <= 0.0:
+        return BEHIND_CAMERA, cost, 0
+    if not np.isfinite(cost):
+        return NON_FINITE, cost, 0
+    JtJ = np.empty((6, 6))
+    Jtr = np.empty(6)
+    A = np.empty((6, 6))
+    rhs = np.empty(6)
+    step = np.empty(6)
+    R_new = np.empty((3, 3))
+    t_new = np.empty(3)
+    lam = 0.0
+    iterations = 0
+    status = NOT_CONVERGED
+    while iterations < max_iterations:
+        normal_equations(obj, img, fx, fy, cx, cy, R, t, JtJ, Jtr)
+        accepted = False
+        converged = False
+        while True:
+            for r in range(6):
+                rhs[r] = -Jtr[r]
+                for c in range(6):
+                    A[r, c] = JtJ[r, c]
+                A[r, r] += lam * JtJ[r, r]
+            solved = _cholesky_solve(A, rhs, step)
+            t_norm = np.sqrt(t[0] * t[0] + t[1] * t[1] + t[2] * t[2])
+            step_size = 0.0
+            if solved:
+                q_size = np.sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2])
+                t_size = np.sqrt(step[3] * step[3] + step[4] * step[4] + step[5] * step[5]) / t_norm
+                step_size = max(q_size, t_size)
+            if solved and step_size < 0.5:
+                _left_rotate(step[:3], R, R_new)
+                for r in range(3):
+                    t_new[r] = t[r] + step[3 + r]
+                new_cost, new_depth = reprojection_cost(obj, img, fx, fy, cx, cy, R_new, t_new)
+                if new_depth > 0.0 and new_cost <= cost:
+                    R[:, :] = R_new
+                    t[:] = t_new
+                    cost = new_cost
+                    accepted = True
+                    converged = step_size < _STEP_TOLERANCE
+                    break
+                if step_size < _STEP_TOLERANCE:
+                    converged = True  # no smaller step can lower the cost: at the floor
+                    break
+            lam = 1e-6 if lam == 0.0 else lam * 10.0
+            if lam > 1e12:
+                converged = True  # no descent direction left: a stationary point
+                break
+        if accepted:
+            iterations += 1
+            lam = 0.0 if lam <= 1e-6 else lam / 10.0
+        if converged:
+            status = OK
+            break
+    normal_equations(obj, img, fx, fy, cx, cy, R, t, JtJ_out, Jtr)
+    if not np.isfinite(cost):
+        return NON_FINITE, cost, iterations
+    return status, cost, iterations
+
+
+@njit(cache=True)
+def _normalise_points(img, fx, fy, cx, cy):
+    xn = np.empty_like(img)
+    for i in range(img.shape[0]):
+        xn[i, 0] = (img[i, 0] - cx) / fx
+        xn[i, 1] = (img[i, 1] - cy) / fy
+    return xn
+
+
+@njit(cache=True, parallel=True)
+def projective_batch_kernel(obj, img, fx, fy, cx, cy, R_out, t_out, status_out, cost_out):
+    """``projective_kernel`` over trials: img (B, N, 2)."""
+    for b in prange(img.shape[0]):
+        xn = _normalise_points(img[b], fx, fy, cx, cy)
+        R = np.empty((3, 3))
+        t = np.empty(3)
+        status = projective_kernel(obj, xn, R, t)
+        cost = np.inf
+        if status == OK:
+            cost, min_depth = reprojection_cost(obj, img[b], fx, fy, cx, cy, R, t)
+            if min_depth <= 0.0:
+                status = BEHIND_CAMERA
+        R_out[b] = R
+        t_out[b] = t
+        status_out[b] = status
+        cost_out[b] = cost
+
+
+@njit(cache=True, parallel=True)
+def perspective_batch_kernel(obj, img, fx, fy, cx, cy, max_iterations, R_out, t_out, status_out, cost_out, iterations_out):
+    """Projective start, then ``perspective_kernel``, over trials: img (B, N, 2)."""
+    for b in prange(img.shape[0]):
+        image_points = img[b]
+        xn = _normalise_points(image_points, fx, fy, cx, cy)
+        R = np.empty((3, 3))
+        t = np.empty(3)
+        JtJ = np.empty((6, 6))
+        status = projective_kernel(obj, xn, R, t)
+        cost = np.inf
+        iterations = 0
+        if status == OK:
+            status, cost, iterations = perspective_kernel(
+                obj, image_points, fx, fy, cx, cy, R, t, max_iterations, JtJ
+            )
+        R_out[b] = R
+        t_out[b] = t
+        status_out[b] = status
+        cost_out[b] = cost
+        iterations_out[b] = iterations

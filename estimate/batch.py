@@ -1,0 +1,126 @@
+"""Vectorised estimators over B trials of the same target: the Monte Carlo workhorse.
+
+The trials run through the same compiled kernels as :func:`projective` and
+:func:`perspective` (``checkerpose.estimate._kernels``), in a parallel
+compiled loop; no Python runs per trial.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from checkerpose import Camera
+from checkerpose.estimate import _kernels
+from checkerpose.estimate._estimate import MAX_RMS_PX
+from checkerpose.estimate._inputs import correspondences
+
+__all__ = ["BatchEstimate", "perspective_batch", "projective_batch"]
+
+
+@dataclass(frozen=True)
+class BatchEstimate:
+    """Estimates of B trials.
+
+    Attributes
+    ----------
+    R : ndarray, shape (B, 3, 3)
+    t : ndarray, shape (B, 3), mm
+    ok : ndarray of bool, shape (B,)
+    rms : ndarray, shape (B,)
+        Reprojection RMS, pixels (inf where the kernel failed).
+    iterations : ndarray of int, shape (B,)
+    status : ndarray of int, shape (B,)
+        Kernel status codes; :meth:`reason` turns one into words.
+    """
+
+    R: NDArray[np.float64]
+    t: NDArray[np.float64]
+    ok: NDArray[np.bool_]
+    rms: NDArray[np.float64]
+    iterations: NDArray[np.int64]
+    status: NDArray[np.int64]
+    max_rms_px: float = MAX_RMS_PX
+
+    def __len__(self) -> int:
+        return len(self.ok)
+
+    def reason(self, index: int) -> str:
+        """Why trial ``index`` failed ("" if it did not)."""
+        if self.ok[index]:
+            return ""
+        if self.status[index] != _kernels.OK:
+            return _kernels.REASONS[int(self.status[index])]
+        return f"reprojection RMS {self.rms[index]:.4g} px exceeds the plausibility limit {self.max_rms_px:g} px"
+
+
+def _finish(R, t, status, cost, iterations, n_points, max_rms_px) -> BatchEstimate:
+    rms = np.sqrt(cost / n_points)
+    ok = (status == _kernels.OK) & np.isfinite(rms) & (rms <= max_rms_px)
+    ok &= np.all(np.isfinite(R), axis=(1, 2)) & np.all(np.isfinite(t), axis=1)
+    return BatchEstimate(R, t, ok, rms, iterations, status, max_rms_px)
+
+
+def projective_batch(
+    object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *, max_rms_px: float = MAX_RMS_PX
+) -> BatchEstimate:
+    """:func:`~checkerpose.estimate.projective` over trials.
+
+    Parameters
+    ----------
+    object_points : array_like, shape (N, 2) or (N, 3)
+        The same planar target points for every trial, mm; N ≥ 4.
+    image_points : array_like, shape (B, N, 2)
+        Pixels.
+    camera : Camera
+
+    Returns
+    -------
+    BatchEstimate
+    """
+    obj, img, camera = correspondences(object_points, image_points, camera, min_points=4, batch=True)
+    B = len(img)
+    R = np.empty((B, 3, 3))
+    t = np.empty((B, 3))
+    status = np.empty(B, dtype=np.int64)
+    cost = np.empty(B)
+    _kernels.projective_batch_kernel(obj, img, camera.fx, camera.fy, camera.cx, camera.cy, R, t, status, cost)
+    return _finish(R, t, status, cost, np.zeros(B, dtype=np.int64), len(obj), max_rms_px)
+
+
+def perspective_batch(
+    object_points: ArrayLike,
+    image_points: ArrayLike,
+    camera: Camera,
+    *,
+    max_iterations: int = 50,
+    max_rms_px: float = MAX_RMS_PX,
+) -> BatchEstimate:
+    """:func:`~checkerpose.estimate.perspective` (projective start) over trials.
+
+    Parameters
+    ----------
+    object_points : array_like, shape (N, 2) or (N, 3)
+        The same planar target points for every trial, mm; N ≥ 4.
+    image_points : array_like, shape (B, N, 2)
+        Pixels.
+    camera : Camera
+    max_iterations : int
+
+    Returns
+    -------
+    BatchEstimate
+    """
+    obj, img, camera = correspondences(object_points, image_points, camera, min_points=4, batch=True)
+    B = len(img)
+    R = np.empty((B, 3, 3))
+    t = np.empty((B, 3))
+    status = np.empty(B, dtype=np.int64)
+    cost = np.empty(B)
+    iterations = np.empty(B, dtype=np.int64)
+    _kernels.perspective_batch_kernel(
+        obj, img, camera.fx, camera.fy, camera.cx, camera.cy, int(max_iterations), R, t, status, cost, iterations
+    )
+    return _finish(R, t, status, cost, iterations, len(obj), max_rms_px)

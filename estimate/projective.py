@@ -1,0 +1,62 @@
+"""The paper's projective method: "Estimating Object Attitude and Position using Projective Geometry".
+
+1. Appendix A: the homography T from eq. (17) with t33 = 1 — the 8 × 8
+   solve of eq. (20) for N = 4, least squares for N > 4 — in image
+   coordinates referred to the principal point.
+2. "Recovery of Orientation": the target axes from the vanishing points
+   (eqs. 10–12), made orthogonal by the α adjustment (eqs. 14–15).
+3. "Recovery of Translation": the direction of eq. (13), scaled by the
+   magnification of a target line parallel to the image plane.
+
+Two places in the printed text need care; both are corrected (and commented)
+in :func:`checkerpose.estimate._kernels.projective_kernel`:
+
+(a) the line (−z2, z1, 0) is a direction in camera coordinates, while T maps
+    target-plane coordinates, so it is taken to the target frame (Rᵀ·d)
+    before T maps it;
+(b) the printed scale M/(f·t33) contradicts the paper's own t_z = f/M; the
+    scale that gives t_z = f/M is 1/(M·t33).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from checkerpose import Camera
+from checkerpose.estimate import _kernels
+from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, failure, finish
+from checkerpose.estimate._inputs import correspondences
+
+__all__ = ["projective"]
+
+
+def projective(
+    object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *, max_rms_px: float = MAX_RMS_PX
+) -> Estimate:
+    """Pose from the homography, exactly as Horn (1999) describes it.
+
+    Parameters
+    ----------
+    object_points : array_like, shape (N, 2) or (N, 3)
+        Planar target points (z = 0), mm; N ≥ 4.
+    image_points : array_like, shape (N, 2)
+        Pixels (OpenCV convention).
+    camera : Camera
+        For fx ≠ fy, image coordinates are made square at focal length fx.
+    max_rms_px : float
+        Plausibility limit on the reprojection RMS.
+
+    Returns
+    -------
+    Estimate
+        One pose; ``iterations`` is 0.
+    """
+    obj, img, camera = correspondences(object_points, image_points, camera, min_points=4)
+    xn = camera.normalize(img)
+    R = np.empty((3, 3))
+    t = np.empty(3)
+    status = _kernels.projective_kernel(obj, np.ascontiguousarray(xn), R, t)
+    if status != _kernels.OK:
+        return failure("projective", _kernels.REASONS[status])
+    return finish("projective", [(R, t)], obj, img, camera, max_rms_px=max_rms_px)

@@ -1,0 +1,162 @@
+"""The ``checkerpose`` command: one entry point, one subcommand per job."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import sys
+import tempfile
+from pathlib import Path
+
+import click
+import numpy as np
+
+from checkerpose import __version__
+from checkerpose.estimate import ESTIMATORS
+from checkerpose.eval.montecarlo import (
+    DEFAULT_METHODS, PRESETS, SWEEPS, MonteCarloResult, load_preset, run_monte_carlo, run_sweep, scenario_from_config,
+)
+
+__all__ = ["main"]
+
+
+def versions() -> dict:
+    """Versions of checkerpose, Python and the numerical libraries, for provenance."""
+    import cv2
+    import numba
+    import scipy
+
+    return {
+        "checkerpose": __version__,
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "numba": numba.__version__,
+        "opencv": cv2.__version__,
+        "machine": f"{platform.machine()} {platform.system()}, {os.cpu_count()} cores",
+    }
+
+
+def write_json_atomic(path: Path, document: dict, force: bool) -> None:
+    """Write JSON to a temporary name in the same folder, then rename; refuse to overwrite without force."""
+    if path.exists() and not force:
+        raise click.ClickException(f"{path} exists; pass --force to overwrite it")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(handle, "w") as stream:
+            json.dump(document, stream, indent=2, allow_nan=False)
+            stream.write("\n")
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+
+
+def format_table(result: MonteCarloResult) -> str:
+    """The Monte Carlo table as plain text."""
+    header = (
+        f"{'estimator':<15} {'points':>6} {'fail':>5} {'mean°':>8} {'median°':>8} {'p95°':>8} "
+        f"{'trans mm':>9} {'CRLB°':>8} {'effic.':>7} {'paper°':>7}"
+    )
+    lines = [header, "-" * len(header)]
+    for r in result.results:
+        paper = f"{r.paper_mean_attitude_error_deg:7.2f}" if r.paper_mean_attitude_error_deg is not None else " " * 7
+        lines.append(
+            f"{r.estimator:<15} {r.n_points:>6} {r.failures:>5} {r.mean_attitude_error_deg:8.4f} "
+            f"{r.median_attitude_error_deg:8.4f} {r.p95_attitude_error_deg:8.4f} {r.mean_translation_error_mm:9.3f} "
+            f"{r.crlb_mean_attitude_error_deg:8.4f} {r.efficiency:7.3f} {paper}"
+        )
+    for n, bound in sorted(result.crlb.items(), reverse=True):
+        lines.append(
+            f"CRLB, {n} points, σ = {bound.sigma_px:g} px: mean δθ {bound.mean_attitude_error_deg:.4f}°, "
+            f"σ(ω) = {np.array2string(bound.rotation_std_deg, precision=4)}°, "
+            f"σ(t) = {np.array2string(bound.translation_std_mm, precision=3)} mm"
+        )
+    failed = [r for r in result.results if r.first_failure_reason]
+    for r in failed:
+        lines.append(f"{r.estimator}: {r.failures} failed, e.g. {r.first_failure_reason}")
+    return "\n".join(lines)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="checkerpose")
+def main() -> None:
+    """checkerpose: pose estimation from planar targets, scored against the truth and the Cramér–Rao bound."""
+
+
+@main.command()
+@click.option("--preset", type=click.Choice(PRESETS), default="horn1999", show_default=True,
+              help="Shipped configuration (the paper's Monte Carlo setting).")
+@click.option("--config", "config_path", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              help="A TOML configuration instead of the preset (same keys as the preset file).")
+@click.option("--trials", type=click.IntRange(min=1), default=10_000, show_default=True,
+              help="Noisy images per configuration (per sweep value with --sweep).")
+@click.option("--sigma", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Image noise per coordinate, pixels (default: the preset's).")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Root seed of the noise.")
+@click.option("--estimator", "estimators", multiple=True,
+              help="Estimator to run, NAME or NAME@SUBSET (subset all|four|three), or module:function; repeatable. "
+                   "Default: the paper's methods and the OpenCV baselines.")
+@click.option("--sweep", type=click.Choice(sorted(SWEEPS)), default=None,
+              help="Vary one parameter over its default values and write curves with the CRLB.")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Write the figures (or the sweep curves) as JSON (schema in README).")
+@click.option("--force", is_flag=True, help="Overwrite an existing --json file.")
+@click.option("--progress/--no-progress", default=None, help="Progress bar (default: when stderr is a terminal).")
+def montecarlo(preset, config_path, trials, sigma, seed, estimators, sweep, json_path, force, progress) -> None:
+    """Monte Carlo over image noise: every estimator beside the Cramér–Rao bound and the paper's figures."""
+    import tomllib
+
+    if json_path is not None and json_path.exists() and not force:
+        raise click.ClickException(f"{json_path} exists; pass --force to overwrite it")
+    try:
+        if config_path is not None:
+            scenario = scenario_from_config(tomllib.loads(config_path.read_text()))
+        else:
+            scenario = load_preset(preset)
+        if sigma is not None:
+            scenario = scenario.replace(sigma_px=sigma)
+        methods = _parse_methods(estimators) if estimators else DEFAULT_METHODS
+        show = sys.stderr.isatty() if progress is None else progress
+        if sweep is not None:
+            document = run_sweep(scenario, sweep, trials=trials, seed=seed, methods=methods, progress=show)
+            click.echo(_format_sweep(document))
+        else:
+            result = run_monte_carlo(scenario, trials=trials, seed=seed, methods=methods, progress=show)
+            click.echo(f"{scenario.name}: {trials} trials, σ = {scenario.sigma_px:g} px, seed {seed}")
+            click.echo(format_table(result))
+            document = result.to_dict()
+    except (ValueError, tomllib.TOMLDecodeError) as error:
+        raise click.ClickException(str(error)) from error
+    if json_path is not None:
+        document["versions"] = versions()
+        write_json_atomic(json_path, document, force)
+        click.echo(f"wrote {json_path}")
+
+
+def _parse_methods(specs: tuple[str, ...]) -> list[tuple[str, str]]:
+    defaults = dict(DEFAULT_METHODS)
+    methods = []
+    for spec in specs:
+        name, _, subset = spec.partition("@")
+        if name not in ESTIMATORS and ":" not in name:
+            raise ValueError(f"unknown estimator {name!r}: expected one of {sorted(ESTIMATORS)} or 'module:function'")
+        methods.append((name, subset or defaults.get(name, "all")))
+    return methods
+
+
+def _format_sweep(document: dict) -> str:
+    names = [f"{r['estimator']}/{r['n_points']}" for r in document["curve"][0]["results"]]
+    header = f"{document['parameter']:>9} {'CRLB°':>8} " + " ".join(f"{n:>16}" for n in names)
+    lines = [f"mean attitude error (deg) against {document['parameter']}, {document['trials']} trials each", header]
+    for point in document["curve"]:
+        crlb = point["crlb"][str(point["n_points"])]["mean_attitude_error_deg"]
+        cells = " ".join(f"{r['mean_attitude_error_deg']:16.4f}" for r in point["results"])
+        lines.append(f"{point['value']:>9g} {crlb:8.4f} {cells}")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

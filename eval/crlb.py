@@ -1,0 +1,112 @@
+"""The Cramér–Rao lower bound on the pose from image points with Gaussian noise.
+
+With independent Gaussian noise of σ pixels on each image coordinate, the
+Fisher information of the pose parameters (ω, t) is JᵀJ/σ², J the analytic
+Jacobian of the projections at the true pose
+(:func:`checkerpose.projection.pose_jacobian`); no unbiased estimator has a
+smaller covariance than C = σ²(JᵀJ)⁻¹. The expected mean attitude error of
+an efficient estimator is E‖ω‖ for ω ~ N(0, C_ωω), found by sampling.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from checkerpose import Camera, Pose
+from checkerpose.projection import pose_jacobian
+
+__all__ = ["CramerRaoBound", "cramer_rao_bound"]
+
+#: Samples (fixed seed) for the expected mean errors: ~0.1 % relative precision.
+SAMPLES = 400_000
+
+
+@dataclass(frozen=True)
+class CramerRaoBound:
+    """The bound for one configuration.
+
+    Attributes
+    ----------
+    covariance : ndarray, shape (6, 6)
+        σ²(JᵀJ)⁻¹ over (ω rad, t mm).
+    rotation_std_deg : ndarray, shape (3,)
+        Standard deviations of the rotation about the camera x, y, z axes, degrees.
+    translation_std_mm : ndarray, shape (3,)
+    mean_attitude_error_deg : float
+        E[δθ] of an efficient estimator, degrees.
+    mean_translation_error_mm : float
+        E‖δt‖ of an efficient estimator, mm.
+    sigma_px : float
+    """
+
+    covariance: NDArray[np.float64]
+    rotation_std_deg: NDArray[np.float64]
+    translation_std_mm: NDArray[np.float64]
+    mean_attitude_error_deg: float
+    mean_translation_error_mm: float
+    sigma_px: float
+
+    def efficiency(self, mean_attitude_error_deg: float) -> float:
+        """Mean attitude error relative to the bound (1 is efficient)."""
+        return float(mean_attitude_error_deg / self.mean_attitude_error_deg)
+
+    def to_dict(self) -> dict:
+        return {
+            "sigma_px": self.sigma_px,
+            "mean_attitude_error_deg": self.mean_attitude_error_deg,
+            "mean_translation_error_mm": self.mean_translation_error_mm,
+            "rotation_std_deg": self.rotation_std_deg.tolist(),
+            "translation_std_mm": self.translation_std_mm.tolist(),
+        }
+
+
+def _mean_norm(covariance: NDArray[np.float64], seed: int) -> float:
+    """E‖x‖ for x ~ N(0, covariance), by sampling with a fixed seed."""
+    eigenvalues, eigenvectors = np.linalg.eigh(covariance)
+    standard = np.random.default_rng(seed).standard_normal((SAMPLES, len(covariance)))
+    samples = (standard * np.sqrt(np.clip(eigenvalues, 0.0, None))) @ eigenvectors.T
+    return float(np.mean(np.linalg.norm(samples, axis=1)))
+
+
+def cramer_rao_bound(
+    object_points: ArrayLike, pose: Pose, camera: Camera, sigma_px: float, seed: int = 0
+) -> CramerRaoBound:
+    """The CRLB of a configuration.
+
+    Parameters
+    ----------
+    object_points : array_like, shape (N, 2) or (N, 3)
+        Target points, mm; N ≥ 3.
+    pose : Pose
+        The true pose.
+    camera : Camera
+    sigma_px : float
+        Standard deviation of the image noise per coordinate, pixels (> 0).
+    seed : int
+        Seed of the sampling of the expected mean errors.
+
+    Raises
+    ------
+    ValueError
+        If σ is not positive, or the configuration does not determine the pose
+        (singular Fisher information).
+    """
+    if not np.isfinite(sigma_px) or sigma_px <= 0:
+        raise ValueError(f"expected sigma_px > 0, found {sigma_px!r}")
+    J = pose_jacobian(object_points, pose, camera)
+    information = J.T @ J
+    condition = np.linalg.cond(information)
+    if not condition < 1e14:
+        raise ValueError(f"expected a configuration that determines the pose, found Fisher information of condition {condition:.3g}")
+    covariance = sigma_px**2 * np.linalg.inv(information)
+    return CramerRaoBound(
+        covariance=covariance,
+        rotation_std_deg=np.degrees(np.sqrt(np.diag(covariance)[:3])),
+        translation_std_mm=np.sqrt(np.diag(covariance)[3:]),
+        mean_attitude_error_deg=float(np.degrees(_mean_norm(covariance[:3, :3], seed))),
+        mean_translation_error_mm=_mean_norm(covariance[3:, 3:], seed + 1),
+        sigma_px=float(sigma_px),
+    )

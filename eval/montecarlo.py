@@ -1,0 +1,418 @@
+"""Monte Carlo over image noise: every estimator beside the Cramér–Rao bound.
+
+Target + Pose + Camera → exact projections + Gaussian noise (σ px per
+coordinate) → every estimator → attitude and translation errors → mean,
+median and 95th percentile, and the efficiency against the bound.
+
+All estimators see the same noisy images (common random numbers), drawn from
+``numpy.random.SeedSequence(seed)``. Point subsets: ``all`` (every point),
+``four`` (the four extreme points, for church4) and ``three`` (three of them,
+for Church's 3-point method and AP3P).
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+import tomllib
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+from tqdm import tqdm
+
+from checkerpose import Camera, Pose
+from checkerpose.estimate import ESTIMATORS, MIN_POINTS, get_estimator, perspective_batch, projective_batch
+from checkerpose.eval.crlb import CramerRaoBound, cramer_rao_bound
+from checkerpose.eval.metrics import attitude_error_deg, translation_error_mm, translation_error_percent
+from checkerpose.projection import project
+from checkerpose.rotations import matrix_from_rotation_vector
+
+__all__ = [
+    "Scenario", "MethodResult", "MonteCarloResult", "DEFAULT_METHODS", "load_preset", "scenario_from_config",
+    "run_monte_carlo", "run_sweep", "SWEEPS", "PRESETS",
+]
+
+PRESETS = ("horn1999",)
+
+#: (estimator, point subset) pairs of the default table, in display order.
+DEFAULT_METHODS: tuple[tuple[str, str], ...] = (
+    ("projective", "all"),
+    ("projective_svd", "all"),
+    ("perspective", "all"),
+    ("church", "three"),
+    ("church4", "four"),
+    ("cv_iterative", "all"),
+    ("cv_ippe", "all"),
+    ("cv_sqpnp", "all"),
+    ("cv_epnp", "all"),
+    ("cv_ap3p", "four"),
+)
+
+#: Vectorised equivalents used for speed (same kernels, same results).
+_BATCH = {"projective": projective_batch, "perspective": perspective_batch}
+
+#: Values of each sweep: σ (px), tilt (deg), distance (mm), points per side of a grid.
+SWEEPS: dict[str, tuple[float, ...]] = {
+    "sigma": (0.05, 0.1, 0.2, 0.5, 1.0, 2.0),
+    "tilt": (0.0, 15.0, 30.0, 45.0, 60.0, 75.0),
+    "distance": (400.0, 800.0, 1600.0, 3200.0, 6400.0),
+    "points": (2, 3, 4, 5, 7),
+}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One Monte Carlo configuration.
+
+    Attributes
+    ----------
+    name : str
+    camera : Camera
+    object_points : ndarray, shape (N, 2), mm
+    tilt_deg, distance_mm, roll_deg : float
+        The pose: roll about the target normal, then tilt about the target x
+        axis; the target centre on the optical axis at ``distance_mm``.
+    sigma_px : float
+        Image noise per coordinate.
+    paper : dict of str to float
+        The paper's mean attitude errors (deg), by estimator.
+    """
+
+    name: str
+    camera: Camera
+    object_points: NDArray[np.float64]
+    tilt_deg: float
+    distance_mm: float
+    roll_deg: float
+    sigma_px: float
+    paper: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def pose(self) -> Pose:
+        tilt = matrix_from_rotation_vector([np.radians(self.tilt_deg), 0.0, 0.0])
+        roll = matrix_from_rotation_vector([0.0, 0.0, np.radians(self.roll_deg)])
+        return Pose(tilt @ roll, [0.0, 0.0, self.distance_mm])
+
+    def subset(self, name: str) -> NDArray[np.intp]:
+        """Indices of a point subset: ``all``, ``four`` (extreme points) or ``three``."""
+        points = self.object_points
+        if name == "all":
+            return np.arange(len(points))
+        s, d = points[:, 0] + points[:, 1], points[:, 0] - points[:, 1]
+        extreme = [int(np.argmin(s)), int(np.argmax(d)), int(np.argmax(s)), int(np.argmin(d))]
+        if len(set(extreme)) < 4:
+            raise ValueError(f"expected four distinct extreme points for the subset {name!r}, found {extreme}")
+        if name == "four":
+            return np.array(extreme)
+        if name == "three":
+            return np.array(extreme[:3])
+        raise ValueError(f"expected a subset 'all', 'four' or 'three', found {name!r}")
+
+    def replace(self, **changes) -> "Scenario":
+        values = {f: getattr(self, f) for f in self.__dataclass_fields__}
+        values.update(changes)
+        return Scenario(**values)
+
+    def to_dict(self) -> dict:
+        return {
+            "name": self.name,
+            "camera": self.camera.to_dict(),
+            "object_points": self.object_points.tolist(),
+            "tilt_deg": self.tilt_deg,
+            "distance_mm": self.distance_mm,
+            "roll_deg": self.roll_deg,
+            "sigma_px": self.sigma_px,
+            "pose": self.pose.to_dict(),
+        }
+
+
+_CONFIG_KEYS = {
+    "": {"name", "description", "camera", "target", "pose", "noise", "paper"},
+    "camera": {"focal_mm", "pixel_um", "width", "height", "principal_point"},
+    "target": {"points"},
+    "pose": {"tilt_deg", "distance_mm", "roll_deg"},
+    "noise": {"sigma_px"},
+}
+
+
+def _check_keys(table: dict, section: str) -> None:
+    unknown = set(table) - _CONFIG_KEYS[section]
+    if unknown:
+        where = f"[{section}]" if section else "the top level"
+        raise ValueError(f"unknown key(s) {sorted(unknown)} in {where}; expected some of {sorted(_CONFIG_KEYS[section])}")
+
+
+def _number(table: dict, section: str, key: str, low: float, high: float, default: float | None = None) -> float:
+    if key not in table:
+        if default is None:
+            raise ValueError(f"missing key [{section}].{key}")
+        return default
+    value = table[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not low <= value <= high:
+        raise ValueError(f"expected [{section}].{key} in [{low:g}, {high:g}], found {value!r}")
+    return float(value)
+
+
+def scenario_from_config(config: dict) -> Scenario:
+    """Build a Scenario from a parsed TOML config; errors name the offending key."""
+    _check_keys(config, "")
+    for section in ("camera", "target", "pose", "noise"):
+        if section not in config:
+            raise ValueError(f"missing section [{section}]")
+        _check_keys(config[section], section)
+    cam = config["camera"]
+    camera = Camera.from_physical(
+        _number(cam, "camera", "focal_mm", 1e-3, 1e4),
+        _number(cam, "camera", "pixel_um", 1e-3, 1e3),
+        int(_number(cam, "camera", "width", 1, 1e6)),
+        int(_number(cam, "camera", "height", 1, 1e6)),
+        tuple(cam["principal_point"]) if "principal_point" in cam else None,
+    )
+    points = np.asarray(config["target"]["points"], dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 2 or len(points) < 4:
+        raise ValueError(f"expected [target].points to be a list of at least 4 [x, y] pairs, found shape {points.shape}")
+    pose = config["pose"]
+    return Scenario(
+        name=str(config.get("name", "custom")),
+        camera=camera,
+        object_points=points,
+        tilt_deg=_number(pose, "pose", "tilt_deg", 0.0, 89.0),
+        distance_mm=_number(pose, "pose", "distance_mm", 1e-3, 1e9),
+        roll_deg=_number(pose, "pose", "roll_deg", -360.0, 360.0, default=0.0),
+        sigma_px=_number(config["noise"], "noise", "sigma_px", 1e-9, 1e3),
+        paper={str(k): float(v) for k, v in config.get("paper", {}).items()},
+    )
+
+
+def load_preset(name: str) -> Scenario:
+    """A shipped preset by name (see :data:`PRESETS`)."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}: expected one of {list(PRESETS)}")
+    text = importlib.resources.files("checkerpose.eval").joinpath(f"presets/{name}.toml").read_text()
+    return scenario_from_config(tomllib.loads(text))
+
+
+@dataclass(frozen=True)
+class MethodResult:
+    """Errors of one estimator on one point subset over all trials."""
+
+    estimator: str
+    subset: str
+    n_points: int
+    trials: int
+    failures: int
+    mean_attitude_error_deg: float
+    median_attitude_error_deg: float
+    p95_attitude_error_deg: float
+    mean_translation_error_mm: float
+    mean_translation_error_percent: float
+    crlb_mean_attitude_error_deg: float
+    efficiency: float
+    paper_mean_attitude_error_deg: float | None
+    first_failure_reason: str = ""
+
+    def to_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+@dataclass(frozen=True)
+class MonteCarloResult:
+    scenario: Scenario
+    trials: int
+    seed: int
+    crlb: dict[int, CramerRaoBound]
+    results: list[MethodResult]
+
+    def to_dict(self) -> dict:
+        return {
+            "schema": "checkerpose.montecarlo/1",
+            "scenario": self.scenario.to_dict(),
+            "trials": self.trials,
+            "seed": self.seed,
+            "crlb": {str(n): bound.to_dict() for n, bound in self.crlb.items()},
+            "results": [r.to_dict() for r in self.results],
+        }
+
+
+def _noisy_images(scenario: Scenario, trials: int, seed: int) -> tuple[NDArray, NDArray]:
+    exact = project(scenario.object_points, scenario.pose, scenario.camera)
+    rng = np.random.default_rng(np.random.SeedSequence(seed))
+    noise = rng.standard_normal((trials, len(exact), 2)) * scenario.sigma_px
+    return exact, exact[None] + noise
+
+
+def _loop(
+    estimator: Callable, obj: NDArray, images: NDArray, camera: Camera, truth: Pose, pick_nearest: bool,
+    progress: tqdm | None,
+) -> tuple[NDArray, NDArray, NDArray, list[str]]:
+    """Run a per-trial estimator; return R (B,3,3), t (B,3), ok (B,), reasons."""
+    B = len(images)
+    R = np.full((B, 3, 3), np.nan)
+    t = np.full((B, 3), np.nan)
+    ok = np.zeros(B, dtype=bool)
+    reasons: list[str] = []
+    for b in range(B):
+        estimate = estimator(obj, images[b], camera)
+        if estimate:
+            poses = estimate.poses
+            if pick_nearest:  # several exact solutions: score the one nearest the truth
+                errors = [attitude_error_deg(truth.R, p.R) for p in poses]
+                chosen = poses[int(np.argmin(errors))]
+            else:
+                chosen = poses[0]
+            R[b], t[b], ok[b] = chosen.R, chosen.t, True
+        else:
+            reasons.append(estimate.reason)
+        if progress is not None:
+            progress.update(1)
+    return R, t, ok, reasons
+
+
+def run_monte_carlo(
+    scenario: Scenario,
+    trials: int = 10_000,
+    seed: int = 0,
+    methods: Iterable[tuple[str, str]] = DEFAULT_METHODS,
+    progress: bool = False,
+) -> MonteCarloResult:
+    """Run every (estimator, subset) on the same noisy images.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    trials : int
+    seed : int
+    methods : iterable of (estimator name or ``module:function``, subset)
+    progress : bool
+        Show a progress bar over the per-trial estimators.
+
+    Returns
+    -------
+    MonteCarloResult
+    """
+    if int(trials) != trials or trials < 1:
+        raise ValueError(f"expected trials to be a positive integer, found {trials!r}")
+    methods = [(name, subset) for name, subset in methods]
+    truth = scenario.pose
+    camera = scenario.camera
+    _, images = _noisy_images(scenario, int(trials), seed)
+    bounds: dict[int, CramerRaoBound] = {}
+    plan = []
+    for name, subset in methods:
+        index = scenario.subset(subset)
+        needed = MIN_POINTS.get(name, 3)
+        if len(index) < needed or (name == "church" and len(index) != 3) or (name == "church4" and len(index) != 4):
+            raise ValueError(f"estimator {name!r} cannot run on subset {subset!r} of {len(index)} points")
+        plan.append((name, subset, index))
+        if len(index) not in bounds:
+            bounds[len(index)] = cramer_rao_bound(scenario.object_points[index], truth, camera, scenario.sigma_px)
+    loop_trials = sum(trials for name, subset, _ in plan if not (name in _BATCH and subset == "all"))
+    bar = tqdm(total=loop_trials, desc="monte carlo", unit="solve", disable=not progress, leave=False)
+    results = []
+    try:
+        for name, subset, index in plan:
+            obj = scenario.object_points[index]
+            imgs = np.ascontiguousarray(images[:, index])
+            reasons: list[str] = []
+            if name in _BATCH and subset == "all":
+                batch = _BATCH[name](obj, imgs, camera)
+                R, t, ok = batch.R, batch.t, batch.ok
+                reasons = [batch.reason(i) for i in np.flatnonzero(~ok)[:1]]
+            else:
+                R, t, ok, reasons = _loop(
+                    get_estimator(name), obj, imgs, camera, truth, pick_nearest=(name == "church"), progress=bar
+                )
+            bound = bounds[len(index)]
+            rot = attitude_error_deg(truth.R, R[ok]) if ok.any() else np.array([np.nan])
+            trans = translation_error_mm(truth.t, t[ok]) if ok.any() else np.array([np.nan])
+            trans_pct = translation_error_percent(truth.t, t[ok]) if ok.any() else np.array([np.nan])
+            mean_rot = float(np.mean(rot))
+            results.append(
+                MethodResult(
+                    estimator=name if isinstance(name, str) else getattr(name, "__name__", str(name)),
+                    subset=subset,
+                    n_points=len(index),
+                    trials=int(trials),
+                    failures=int(np.sum(~ok)),
+                    mean_attitude_error_deg=mean_rot,
+                    median_attitude_error_deg=float(np.median(rot)),
+                    p95_attitude_error_deg=float(np.percentile(rot, 95)),
+                    mean_translation_error_mm=float(np.mean(trans)),
+                    mean_translation_error_percent=float(np.mean(trans_pct)),
+                    crlb_mean_attitude_error_deg=bound.mean_attitude_error_deg,
+                    efficiency=bound.efficiency(mean_rot),
+                    paper_mean_attitude_error_deg=scenario.paper.get(name),
+                    first_failure_reason=reasons[0] if reasons else "",
+                )
+            )
+    finally:
+        bar.close()
+    return MonteCarloResult(scenario, int(trials), seed, bounds, results)
+
+
+def _grid_points(extent_points: NDArray, per_side: int) -> NDArray:
+    """A per_side × per_side grid spanning the bounding box of ``extent_points``."""
+    low, high = extent_points.min(axis=0), extent_points.max(axis=0)
+    xs = np.linspace(low[0], high[0], per_side)
+    ys = np.linspace(low[1], high[1], per_side)
+    xx, yy = np.meshgrid(xs, ys)
+    return np.column_stack([xx.ravel(), yy.ravel()])
+
+
+def run_sweep(
+    scenario: Scenario,
+    parameter: str,
+    values: Sequence[float] | None = None,
+    trials: int = 2_000,
+    seed: int = 0,
+    methods: Iterable[tuple[str, str]] = DEFAULT_METHODS,
+    progress: bool = False,
+) -> dict:
+    """Mean errors and the bound as a function of one parameter.
+
+    Parameters
+    ----------
+    parameter : {"sigma", "tilt", "distance", "points"}
+        ``points`` replaces the target by an n × n grid over the same square.
+    values : sequence, optional
+        Defaults to :data:`SWEEPS` [parameter].
+
+    Returns
+    -------
+    dict
+        Schema ``checkerpose.montecarlo.sweep/1`` (see README).
+    """
+    if parameter not in SWEEPS:
+        raise ValueError(f"unknown sweep {parameter!r}: expected one of {sorted(SWEEPS)}")
+    values = SWEEPS[parameter] if values is None else tuple(values)
+    methods = list(methods)
+    curve = []
+    for value in tqdm(values, desc=f"sweep {parameter}", disable=not progress, leave=False):
+        if parameter == "sigma":
+            varied = scenario.replace(sigma_px=float(value))
+        elif parameter == "tilt":
+            varied = scenario.replace(tilt_deg=float(value))
+        elif parameter == "distance":
+            varied = scenario.replace(distance_mm=float(value))
+        else:
+            varied = scenario.replace(object_points=_grid_points(scenario.object_points, int(value)))
+        usable = [(n, s) for n, s in methods if not (n == "church4" and len(varied.subset("all")) < 4)]
+        result = run_monte_carlo(varied, trials=trials, seed=seed, methods=usable)
+        curve.append(
+            {
+                "value": value,
+                "n_points": len(varied.object_points),
+                "crlb": {str(n): b.to_dict() for n, b in result.crlb.items()},
+                "results": [r.to_dict() for r in result.results],
+            }
+        )
+    return {
+        "schema": "checkerpose.montecarlo.sweep/1",
+        "parameter": parameter,
+        "values": list(values),
+        "scenario": scenario.to_dict(),
+        "trials": trials,
+        "seed": seed,
+        "curve": curve,
+    }

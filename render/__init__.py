@@ -1,0 +1,1 @@
+"""checkerpose.render: scene spec → image + ground truth (Mitsuba 3). Not yet implemented (issue 3)."""
