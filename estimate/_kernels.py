@@ -34,7 +34,8 @@ REASONS = {
     NON_FINITE: "the computation produced a non-finite value",
 }
 
-_STEP_TOLERANCE = 1e-13  # relative step size taken as convergence (≈ machine precision after squaring)
+_STEP_TOLERANCE = 1e-12  # relative step size taken as convergence: what remains is ~1e-13
+_TRUSTED_STEP = 1e-7  # below this an undamped Gauss–Newton step is taken without a cost test
 
 
 @njit(cache=True)
@@ -336,6 +337,7 @@ def perspective_kernel(obj, img, fx, fy, cx, cy, R, t, max_iterations, JtJ_out):
     lam = 0.0
     iterations = 0
     status = NOT_CONVERGED
+    previous_step = np.inf
     while iterations < max_iterations:
         normal_equations(obj, img, fx, fy, cx, cy, R, t, JtJ, Jtr)
         accepted = False
@@ -348,25 +350,30 @@ def perspective_kernel(obj, img, fx, fy, cx, cy, R, t, max_iterations, JtJ_out):
                 A[r, r] += lam * JtJ[r, r]
             solved = _cholesky_solve(A, rhs, step)
             t_norm = np.sqrt(t[0] * t[0] + t[1] * t[1] + t[2] * t[2])
-            step_size = 0.0
+            step_size = np.inf
             if solved:
                 q_size = np.sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2])
                 t_size = np.sqrt(step[3] * step[3] + step[4] * step[4] + step[5] * step[5]) / t_norm
                 step_size = max(q_size, t_size)
-            if solved and step_size < 0.5:
+            if step_size < 0.5:
                 _left_rotate(step[:3], R, R_new)
                 for r in range(3):
                     t_new[r] = t[r] + step[3 + r]
                 new_cost, new_depth = reprojection_cost(obj, img, fx, fy, cx, cy, R_new, t_new)
-                if new_depth > 0.0 and new_cost <= cost:
+                # Inside the quadratic region (a tiny undamped step) the cost
+                # difference is below rounding and says nothing: trust Gauss–Newton.
+                trusted = lam == 0.0 and step_size < _TRUSTED_STEP
+                if new_depth > 0.0 and (new_cost <= cost or trusted):
                     R[:, :] = R_new
                     t[:] = t_new
                     cost = new_cost
                     accepted = True
-                    converged = step_size < _STEP_TOLERANCE
-                    break
-                if step_size < _STEP_TOLERANCE:
-                    converged = True  # no smaller step can lower the cost: at the floor
+                    # converged: at machine precision, or at the rounding floor
+                    # where the steps stop shrinking
+                    converged = step_size < _STEP_TOLERANCE or (
+                        trusted and step_size < 1e-10 and step_size > 0.25 * previous_step
+                    )
+                    previous_step = step_size
                     break
             lam = 1e-6 if lam == 0.0 else lam * 10.0
             if lam > 1e12:
