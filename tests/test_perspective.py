@@ -24,7 +24,7 @@ def test_agrees_with_opencv_refine_lm_from_the_same_start():
     for _ in range(100):
         config = random_configuration(rng, n_points=int(rng.integers(4, 40)))
         noisy = config.image_points + rng.normal(scale=0.5, size=config.image_points.shape)
-        start = projective(config.object_points, noisy, config.camera).pose
+        start = projective(config.object_points, noisy, config.camera, max_rms_px=np.inf).pose
         ours = perspective(config.object_points, noisy, config.camera, starts=start)
         rvec, tvec = start.rvec.reshape(3, 1).copy(), start.t.reshape(3, 1).copy()
         criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 200, 1e-15)
