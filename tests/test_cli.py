@@ -1,0 +1,77 @@
+"""The checkerpose command."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from click.testing import CliRunner
+
+from checkerpose.eval.cli import main
+
+
+@pytest.mark.parametrize("args", [["--help"], ["montecarlo", "--help"]])
+def test_help_on_every_command(args):
+    result = CliRunner().invoke(main, args)
+    assert result.exit_code == 0 and "Usage:" in result.output
+
+
+def test_montecarlo_prints_the_table_with_the_papers_figures(tmp_path):
+    out = tmp_path / "mc.json"
+    result = CliRunner().invoke(main, ["montecarlo", "--trials", "200", "--seed", "1", "--json", str(out)])
+    assert result.exit_code == 0, result.output
+    for word in ("projective", "perspective", "church", "cv_ippe", "CRLB", "4.30", "0.18", "0.23"):
+        assert word in result.output
+    document = json.loads(out.read_text())
+    assert document["schema"] == "checkerpose.montecarlo/1"
+    assert document["trials"] == 200 and document["seed"] == 1
+    assert {"4", "3"} <= document["crlb"].keys()
+    row = next(r for r in document["results"] if r["estimator"] == "perspective")
+    for key in ("n_points", "failures", "mean_attitude_error_deg", "median_attitude_error_deg",
+                "p95_attitude_error_deg", "mean_translation_error_mm", "efficiency", "crlb_mean_attitude_error_deg"):
+        assert key in row
+    assert "numpy" in document["versions"]
+
+
+def test_existing_json_is_not_overwritten_without_force(tmp_path):
+    out = tmp_path / "mc.json"
+    out.write_text("precious")
+    result = CliRunner().invoke(main, ["montecarlo", "--trials", "10", "--json", str(out)])
+    assert result.exit_code != 0 and "--force" in result.output
+    assert out.read_text() == "precious"
+    result = CliRunner().invoke(main, ["montecarlo", "--trials", "10", "--json", str(out), "--force",
+                                       "--estimator", "perspective"])
+    assert result.exit_code == 0 and json.loads(out.read_text())["trials"] == 10
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_sweep_writes_curves(tmp_path):
+    out = tmp_path / "sweep.json"
+    result = CliRunner().invoke(main, ["montecarlo", "--trials", "50", "--sweep", "distance",
+                                       "--estimator", "perspective", "--estimator", "projective", "--json", str(out)])
+    assert result.exit_code == 0, result.output
+    document = json.loads(out.read_text())
+    assert document["parameter"] == "distance" and len(document["curve"]) == 5
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--estimator", "nope"], "unknown estimator 'nope'"),
+        (["--estimator", "church@all"], "cannot run on subset 'all'"),
+        (["--sigma", "-1"], "Invalid value for '--sigma'"),
+        (["--trials", "0"], "Invalid value for '--trials'"),
+    ],
+)
+def test_user_mistakes_are_clear_errors_not_tracebacks(args, message):
+    result = CliRunner().invoke(main, ["montecarlo", *args])
+    assert result.exit_code == 2 if "Invalid" in message else result.exit_code == 1
+    assert message in result.output
+    assert "Traceback" not in result.output
+
+
+def test_bad_config_file_names_the_key(tmp_path):
+    config = tmp_path / "bad.toml"
+    config.write_text('[camera]\nfocal_mm = 18.0\npixel_um = 8.4\nwidth = 10\nheight = 10\nlens = 1\n')
+    result = CliRunner().invoke(main, ["montecarlo", "--config", str(config)])
+    assert result.exit_code == 1 and "['lens'] in [camera]" in result.output

@@ -1,0 +1,63 @@
+"""The house rules: imports run one way, and a non-editable install imports every subpackage."""
+
+from __future__ import annotations
+
+import ast
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+FOLDERS = {"checkerpose": "core", "render": "render", "detect": "detect", "estimate": "estimate", "eval": "eval"}
+ALLOWED = {  # stage → stages it may import
+    "core": set(), "render": {"core"}, "detect": {"core"}, "estimate": {"core"},
+    "eval": {"core", "render", "detect", "estimate"},
+}
+
+
+def _stage_of(module: str) -> str | None:
+    parts = module.split(".")
+    if parts[0] != "checkerpose":
+        return None
+    return parts[1] if len(parts) > 1 and parts[1] in ALLOWED and parts[1] != "core" else "core"
+
+
+@pytest.mark.parametrize("folder", sorted(FOLDERS))
+def test_imports_run_one_way(folder):
+    stage = FOLDERS[folder]
+    for path in (ROOT / folder).rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                names = [node.module]
+            for name in names:
+                imported = _stage_of(name)
+                if imported is None or imported == stage:
+                    continue
+                # "checkerpose.rotations" etc. are the core; a stage name after checkerpose. is that stage
+                assert imported in ALLOWED[stage], f"{path.relative_to(ROOT)} imports {name} ({stage} → {imported})"
+
+
+def test_non_editable_install_imports_every_subpackage(tmp_path):
+    target = tmp_path / "site"
+    subprocess.run(
+        [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
+         "--target", str(target), str(ROOT)],
+        check=True, capture_output=True,
+    )
+    code = (
+        "import checkerpose, checkerpose.render, checkerpose.detect, checkerpose.estimate, checkerpose.eval, "
+        "checkerpose.eval.cli, checkerpose.estimate.perspective; import sys; "
+        "paths = [m.__file__ for n, m in sys.modules.items() if n.startswith('checkerpose')]; "
+        f"assert all(p.startswith({str(target)!r}) for p in paths), paths; "
+        "from checkerpose.eval.montecarlo import load_preset; print(load_preset('horn1999').name)"
+    )
+    env = {**os.environ, "PYTHONPATH": str(target)}
+    result = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "horn1999"

@@ -1,0 +1,101 @@
+"""The paper's Monte Carlo: the horn1999 preset against the Cramér–Rao bound."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from checkerpose.eval.crlb import cramer_rao_bound
+from checkerpose.eval.montecarlo import load_preset, run_monte_carlo, run_sweep, scenario_from_config
+
+
+@pytest.fixture(scope="module")
+def horn():
+    return load_preset("horn1999")
+
+
+def test_preset_is_the_papers_setting(horn):
+    assert horn.camera.fx == pytest.approx(18.0 / 8.4e-3)
+    assert np.ptp(horn.object_points, axis=0).tolist() == [168.0, 168.0]
+    normal = horn.pose.R[:, 2]
+    assert np.degrees(np.arccos(normal @ [0, 0, 1])) == pytest.approx(60.0)
+    assert np.linalg.norm(horn.pose.t) == pytest.approx(1600.0)
+    assert horn.sigma_px == 0.2
+
+
+def test_crlb_of_the_preset_is_the_known_figure(horn):
+    # DESIGN.md: the bound for this setting with σ = 0.2 px is 0.0966° expected mean attitude error
+    bound = cramer_rao_bound(horn.object_points, horn.pose, horn.camera, horn.sigma_px)
+    assert bound.mean_attitude_error_deg == pytest.approx(0.0966, abs=0.0005)
+    # the bound scales linearly with σ
+    double = cramer_rao_bound(horn.object_points, horn.pose, horn.camera, 2 * horn.sigma_px)
+    assert double.mean_attitude_error_deg == pytest.approx(2 * bound.mean_attitude_error_deg, rel=1e-12)
+
+
+def test_crlb_mean_matches_an_independent_maxwell_oracle():
+    """For an isotropic covariance s²I the mean of ‖ω‖ is the Maxwell mean 2s·sqrt(2/π)."""
+    from checkerpose.eval.crlb import _mean_norm
+
+    s = 0.01
+    assert _mean_norm(np.eye(3) * s * s, seed=0) == pytest.approx(2 * s * np.sqrt(2 / np.pi), rel=3e-3)
+
+
+def test_horn1999_headline_at_10000_trials(horn):
+    result = run_monte_carlo(horn, trials=10_000, seed=1, methods=[("projective", "all"), ("perspective", "all")])
+    projective, perspective = result.results
+    assert projective.failures == 0 and perspective.failures == 0
+    assert perspective.efficiency <= 1.05
+    assert projective.mean_attitude_error_deg >= 5 * perspective.mean_attitude_error_deg
+    assert perspective.paper_mean_attitude_error_deg == 0.18
+
+
+def test_church_on_three_points_is_near_its_own_bound(horn):
+    result = run_monte_carlo(horn, trials=2000, seed=2, methods=[("church", "three"), ("church4", "four")])
+    church, church4 = result.results
+    assert church.n_points == 3 and church4.n_points == 4
+    assert church.efficiency <= 1.1  # against the 3-point bound
+    assert church.crlb_mean_attitude_error_deg > result.crlb[4].mean_attitude_error_deg
+
+
+def test_same_seed_same_figures_and_different_seed_different(horn):
+    a = run_monte_carlo(horn, trials=300, seed=5, methods=[("perspective", "all"), ("cv_ippe", "all")])
+    b = run_monte_carlo(horn, trials=300, seed=5, methods=[("perspective", "all"), ("cv_ippe", "all")])
+    c = run_monte_carlo(horn, trials=300, seed=6, methods=[("perspective", "all"), ("cv_ippe", "all")])
+    assert a.to_dict() == b.to_dict()
+    assert a.results[0].mean_attitude_error_deg != c.results[0].mean_attitude_error_deg
+
+
+def test_sweep_sigma_tracks_the_bound(horn):
+    sweep = run_sweep(horn, "sigma", values=[0.1, 0.4], trials=1000, seed=3, methods=[("perspective", "all")])
+    assert sweep["schema"] == "checkerpose.montecarlo.sweep/1"
+    means = [p["results"][0]["mean_attitude_error_deg"] for p in sweep["curve"]]
+    bounds = [p["crlb"]["4"]["mean_attitude_error_deg"] for p in sweep["curve"]]
+    assert bounds[1] == pytest.approx(4 * bounds[0], rel=1e-9)
+    for mean, bound in zip(means, bounds):
+        assert mean == pytest.approx(bound, rel=0.08)
+
+
+def test_sweep_points_uses_grids(horn):
+    sweep = run_sweep(horn, "points", values=[3], trials=200, seed=3, methods=[("perspective", "all"), ("church", "three")])
+    assert sweep["curve"][0]["n_points"] == 9
+    assert {r["n_points"] for r in sweep["curve"][0]["results"]} == {9, 3}
+
+
+@pytest.mark.parametrize(
+    "mutate, message",
+    [
+        (lambda c: c["pose"].update(tilt=3), r"unknown key\(s\) \['tilt'\] in \[pose\]"),
+        (lambda c: c.update(extra=1), r"unknown key\(s\) \['extra'\] in the top level"),
+        (lambda c: c["pose"].update(tilt_deg=120.0), r"\[pose\].tilt_deg in \[0, 89\], found 120.0"),
+        (lambda c: c["noise"].update(sigma_px=-1.0), r"\[noise\].sigma_px"),
+        (lambda c: c.pop("camera"), r"missing section \[camera\]"),
+    ],
+)
+def test_config_errors_name_the_key(mutate, message):
+    import importlib.resources
+    import tomllib
+
+    config = tomllib.loads(importlib.resources.files("checkerpose.eval").joinpath("presets/horn1999.toml").read_text())
+    mutate(config)
+    with pytest.raises(ValueError, match=message):
+        scenario_from_config(config)
