@@ -53,6 +53,142 @@ def _dot(a, b):
 
 
 @njit(cache=True)
+def _dlt_square_system(obj, xn, sol):
+    """Eq. (20): the eight equations of four correspondences (eq. 17, t33 = 1), solved directly.
+
+    Unknowns (t11, t12, t13, t21, t22, t23, t31, t32); columns are equilibrated
+    first (mm against normalised units), a change of scale of the unknowns.
+    """
+    A = np.zeros((8, 8))
+    b = np.empty(8)
+    for i in range(4):
+        x, y = obj[i, 0], obj[i, 1]
+        u, v = xn[i, 0], xn[i, 1]
+        A[i, 0] = x
+        A[i, 1] = y
+        A[i, 2] = 1.0
+        A[i, 6] = -x * u
+        A[i, 7] = -y * u
+        b[i] = u
+        A[4 + i, 3] = x
+        A[4 + i, 4] = y
+        A[4 + i, 5] = 1.0
+        A[4 + i, 6] = -x * v
+        A[4 + i, 7] = -y * v
+        b[4 + i] = v
+    scale = np.empty(8)
+    for j in range(8):
+        s = 0.0
+        for i in range(8):
+            s += A[i, j] * A[i, j]
+        if s == 0.0:
+            return SINGULAR_SYSTEM
+        scale[j] = 1.0 / np.sqrt(s)
+        for i in range(8):
+            A[i, j] *= scale[j]
+    if abs(np.linalg.det(A)) < 1e-14:
+        return SINGULAR_SYSTEM
+    x_scaled = np.linalg.solve(A, b)
+    for j in range(8):
+        sol[j] = x_scaled[j] * scale[j]
+    return OK
+
+
+@njit(cache=True)
+def _dlt_partitioned_least_squares(obj, xn, sol):
+    """Least squares of eq. (17) with t33 = 1 for N > 4, exploiting its block structure.
+
+    Appendix A notes the two blocks of zeros "can be exploited to partition the
+    matrix". With A1 = [x y 1] (N × 3), U = [x·u  y·u], V = [x·v  y·v] and
+    c = (t31, t32): the rows read A1·(t11, t12, t13) = u + U c and
+    A1·(t21, t22, t23) = v + V c. For a given c the best first two rows of T
+    are A1⁺(u + Uc) and A1⁺(v + Vc); with P = I − A1 A1⁺ what remains is
+    min ‖P(u + Uc)‖² + ‖P(v + Vc)‖², a 2 × 2 system in c. The same minimiser
+    as the full 2N × 8 least squares, in O(N) operations; P through an
+    orthonormal basis Q of the columns of A1 (Gram–Schmidt, twice).
+    """
+    n = obj.shape[0]
+    Q = np.empty((n, 3))
+    Rg = np.zeros((3, 3))
+    for i in range(n):
+        Q[i, 0] = 1.0
+        Q[i, 1] = obj[i, 0]
+        Q[i, 2] = obj[i, 1]
+    for j in range(3):
+        for _ in range(2):  # re-orthogonalisation keeps Q orthonormal to rounding
+            for k in range(j):
+                d = 0.0
+                for i in range(n):
+                    d += Q[i, k] * Q[i, j]
+                Rg[k, j] += d
+                for i in range(n):
+                    Q[i, j] -= d * Q[i, k]
+        norm = 0.0
+        for i in range(n):
+            norm += Q[i, j] * Q[i, j]
+        norm = np.sqrt(norm)
+        if norm == 0.0:
+            return SINGULAR_SYSTEM
+        Rg[j, j] = norm
+        for i in range(n):
+            Q[i, j] /= norm
+    # columns to project: u, v, x·u, y·u, x·v, y·v
+    Z = np.empty((n, 6))
+    for i in range(n):
+        x, y = obj[i, 0], obj[i, 1]
+        u, v = xn[i, 0], xn[i, 1]
+        Z[i, 0] = u
+        Z[i, 1] = v
+        Z[i, 2] = x * u
+        Z[i, 3] = y * u
+        Z[i, 4] = x * v
+        Z[i, 5] = y * v
+    QtZ = np.zeros((3, 6))
+    for k in range(3):
+        for c in range(6):
+            d = 0.0
+            for i in range(n):
+                d += Q[i, k] * Z[i, c]
+            QtZ[k, c] = d
+    PZ = np.empty((n, 6))
+    for i in range(n):
+        for c in range(6):
+            PZ[i, c] = Z[i, c] - Q[i, 0] * QtZ[0, c] - Q[i, 1] * QtZ[1, c] - Q[i, 2] * QtZ[2, c]
+    # (UᵀPU + VᵀPV) c = −(UᵀPu + VᵀPv)
+    m00 = m01 = m11 = r0 = r1 = 0.0
+    for i in range(n):
+        m00 += PZ[i, 2] * PZ[i, 2] + PZ[i, 4] * PZ[i, 4]
+        m01 += PZ[i, 2] * PZ[i, 3] + PZ[i, 4] * PZ[i, 5]
+        m11 += PZ[i, 3] * PZ[i, 3] + PZ[i, 5] * PZ[i, 5]
+        r0 -= PZ[i, 2] * PZ[i, 0] + PZ[i, 4] * PZ[i, 1]
+        r1 -= PZ[i, 3] * PZ[i, 0] + PZ[i, 5] * PZ[i, 1]
+    det = m00 * m11 - m01 * m01
+    if not det > 1e-14 * (m00 * m11):
+        return SINGULAR_SYSTEM
+    t31 = (m11 * r0 - m01 * r1) / det
+    t32 = (m00 * r1 - m01 * r0) / det
+    # first two rows: A1⁺(u + Uc) = Rg⁻¹ Qᵀ(u + Uc), in the column order (1, x, y)
+    for row in range(2):
+        base, cx, cy = (0, 2, 3) if row == 0 else (1, 4, 5)
+        w = np.empty(3)
+        for k in range(3):
+            w[k] = QtZ[k, base] + QtZ[k, cx] * t31 + QtZ[k, cy] * t32
+        coef = np.empty(3)
+        for k in range(2, -1, -1):
+            s = w[k]
+            for m in range(k + 1, 3):
+                s -= Rg[k, m] * coef[m]
+            coef[k] = s / Rg[k, k]
+        # coef = (t_r3, t_r1, t_r2) for columns (1, x, y)
+        sol[3 * row + 0] = coef[1]
+        sol[3 * row + 1] = coef[2]
+        sol[3 * row + 2] = coef[0]
+    sol[6] = t31
+    sol[7] = t32
+    return OK
+
+
+@njit(cache=True)
 def projective_kernel(obj, xn, R_out, t_out):
     """The paper's projective method in normalised image coordinates.
 
@@ -67,50 +203,14 @@ def projective_kernel(obj, xn, R_out, t_out):
     -------
     status : int
     """
-    n = obj.shape[0]
-    # Appendix A, eq. (17) with t33 = 1: two rows per correspondence,
-    # unknowns (t11, t12, t13, t21, t22, t23, t31, t32).
-    A = np.zeros((2 * n, 8))
-    b = np.empty(2 * n)
-    for i in range(n):
-        x, y = obj[i, 0], obj[i, 1]
-        u, v = xn[i, 0], xn[i, 1]
-        A[i, 0] = x
-        A[i, 1] = y
-        A[i, 2] = 1.0
-        A[i, 6] = -x * u
-        A[i, 7] = -y * u
-        b[i] = u
-        A[n + i, 3] = x
-        A[n + i, 4] = y
-        A[n + i, 5] = 1.0
-        A[n + i, 6] = -x * v
-        A[n + i, 7] = -y * v
-        b[n + i] = v
-    # Column equilibration (mm against normalised units): a change of the
-    # unknowns' scale, the same least-squares problem, better conditioned.
-    scale = np.empty(8)
-    for j in range(8):
-        s = 0.0
-        for i in range(2 * n):
-            s += A[i, j] * A[i, j]
-        if s == 0.0:
-            return SINGULAR_SYSTEM
-        scale[j] = 1.0 / np.sqrt(s)
-        for i in range(2 * n):
-            A[i, j] *= scale[j]
-    if n == 4:
-        # eq. (20): eight equations in eight unknowns
-        if abs(np.linalg.det(A)) < 1e-14:
-            return SINGULAR_SYSTEM
-        sol = np.linalg.solve(A, b)
+    sol = np.empty(8)
+    if obj.shape[0] == 4:
+        status = _dlt_square_system(obj, xn, sol)
     else:
-        # N > 4: least squares (Appendix A, "pseudo-inverse of the 2n × 8 matrix")
-        sol, _, rank, _ = np.linalg.lstsq(A, b)
-        if rank < 8:
-            return SINGULAR_SYSTEM
+        status = _dlt_partitioned_least_squares(obj, xn, sol)
+    if status != OK:
+        return status
     for j in range(8):
-        sol[j] *= scale[j]
         if not np.isfinite(sol[j]):
             return NON_FINITE
     t11, t12, t13, t21, t22, t23, t31, t32 = sol[0], sol[1], sol[2], sol[3], sol[4], sol[5], sol[6], sol[7]

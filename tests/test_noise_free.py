@@ -114,3 +114,24 @@ def test_absolute_orientation_is_exact_and_orthonormal_under_noise():
     assert np.max(np.abs(R_horn.T @ R_horn - np.eye(3))) < 1e-12
     assert np.linalg.det(R_horn) == pytest.approx(1.0, abs=1e-12)
     assert np.max(np.abs(R_matrix.T @ R_matrix - np.eye(3))) > 1e-4  # the paper's M_c M_o⁻¹ is not orthonormal
+
+
+def test_partitioned_dlt_is_the_full_least_squares_solution():
+    """For N > 4 the kernel solves eq. (17) by partitioning; the minimiser must be numpy's lstsq of the
+    full 2N × 8 system (t33 = 1) on noisy data."""
+    from checkerpose.estimate._kernels import _dlt_partitioned_least_squares
+
+    rng = np.random.default_rng(21)
+    for _ in range(50):
+        config = random_configuration(rng, n_points=int(rng.integers(5, 40)))
+        xn = config.camera.normalize(config.image_points + rng.normal(scale=0.5, size=config.image_points.shape))
+        obj = np.ascontiguousarray(config.object_points[:, :2])
+        x, y, u, v = obj[:, 0], obj[:, 1], xn[:, 0], xn[:, 1]
+        n = len(obj)
+        A = np.zeros((2 * n, 8))
+        A[:n, 0], A[:n, 1], A[:n, 2], A[:n, 6], A[:n, 7] = x, y, 1, -x * u, -y * u
+        A[n:, 3], A[n:, 4], A[n:, 5], A[n:, 6], A[n:, 7] = x, y, 1, -x * v, -y * v
+        reference = np.linalg.lstsq(A, np.concatenate([u, v]), rcond=None)[0]
+        ours = np.empty(8)
+        assert _dlt_partitioned_least_squares(obj, np.ascontiguousarray(xn), ours) == 0
+        np.testing.assert_allclose(ours, reference, rtol=1e-9, atol=1e-12)
