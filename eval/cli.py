@@ -58,7 +58,7 @@ def format_table(result: MonteCarloResult) -> str:
     """The Monte Carlo table as plain text."""
     header = (
         f"{'estimator':<15} {'points':>6} {'fail':>5} {'mean°':>8} {'median°':>8} {'p95°':>8} "
-        f"{'trans mm':>9} {'CRLB°':>8} {'effic.':>7} {'paper°':>7}"
+        f"{'trans mm':>9} {'CRLB mm':>8} {'CRLB°':>8} {'effic.':>7} {'paper°':>7}"
     )
     lines = [header, "-" * len(header)]
     for r in result.results:
@@ -66,6 +66,7 @@ def format_table(result: MonteCarloResult) -> str:
         lines.append(
             f"{r.estimator:<15} {r.n_points:>6} {r.failures:>5} {r.mean_attitude_error_deg:8.4f} "
             f"{r.median_attitude_error_deg:8.4f} {r.p95_attitude_error_deg:8.4f} {r.mean_translation_error_mm:9.3f} "
+            f"{r.crlb_mean_translation_error_mm:8.3f} "
             f"{r.crlb_mean_attitude_error_deg:8.4f} {r.efficiency:7.3f} {paper}"
         )
     for n, bound in sorted(result.crlb.items(), reverse=True):

@@ -208,6 +208,7 @@ class MethodResult:
     mean_translation_error_mm: float
     mean_translation_error_percent: float
     crlb_mean_attitude_error_deg: float
+    crlb_mean_translation_error_mm: float
     efficiency: float
     paper_mean_attitude_error_deg: float | None
     first_failure_reason: str = ""
@@ -341,6 +342,7 @@ def run_monte_carlo(
                     mean_translation_error_mm=float(np.mean(trans)),
                     mean_translation_error_percent=float(np.mean(trans_pct)),
                     crlb_mean_attitude_error_deg=bound.mean_attitude_error_deg,
+                    crlb_mean_translation_error_mm=bound.mean_translation_error_mm,
                     efficiency=bound.efficiency(mean_rot),
                     paper_mean_attitude_error_deg=scenario.paper.get(name),
                     first_failure_reason=reasons[0] if reasons else "",
