@@ -12,6 +12,7 @@ for Church's 3-point method and AP3P).
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.resources
 import tomllib
 from collections.abc import Callable, Iterable, Sequence
@@ -110,9 +111,8 @@ class Scenario:
         raise ValueError(f"expected a subset 'all', 'four' or 'three', found {name!r}")
 
     def replace(self, **changes) -> "Scenario":
-        values = {f: getattr(self, f) for f in self.__dataclass_fields__}
-        values.update(changes)
-        return Scenario(**values)
+        """A copy with some fields changed (``dataclasses.replace``)."""
+        return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict:
         return {
