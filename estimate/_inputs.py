@@ -12,7 +12,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from checkerpose import Camera
 
-__all__ = ["correspondences", "planar_object_points", "check_camera"]
+__all__ = ["correspondences", "object_points_array", "check_camera"]
 
 _RELATIVE_TOL = 1e-9
 
@@ -40,14 +40,14 @@ def _check_spread(points: NDArray, what: str) -> None:
         raise ValueError(f"expected {what} not all on one line, found them collinear")
 
 
-def planar_object_points(object_points: ArrayLike, min_points: int) -> NDArray[np.float64]:
-    """Validate planar target points; return them as (N, 2).
+def object_points_array(object_points: ArrayLike, min_points: int, planar: bool = True) -> NDArray[np.float64]:
+    """Validate target points; return them as (N, 2) when ``planar``, else as (N, 3).
 
     Raises
     ------
     ValueError
-        Wrong shape, non-finite values, |z| ≠ 0, fewer than ``min_points``,
-        coincident or collinear points.
+        Wrong shape, non-finite values, fewer than ``min_points``, |z| ≠ 0
+        (when ``planar``), coincident or collinear points.
     """
     obj = np.asarray(object_points, dtype=np.float64)
     if obj.ndim != 2 or obj.shape[1] not in (2, 3):
@@ -56,7 +56,7 @@ def planar_object_points(object_points: ArrayLike, min_points: int) -> NDArray[n
         raise ValueError("expected finite object points, found NaN or inf")
     if len(obj) < min_points:
         raise ValueError(f"expected at least {min_points} points, found {len(obj)}")
-    if obj.shape[1] == 3:
+    if planar and obj.shape[1] == 3:
         scale = max(float(np.max(np.abs(obj[:, :2]))), 1e-300)
         max_z = float(np.max(np.abs(obj[:, 2])))
         if max_z > _RELATIVE_TOL * scale:
@@ -64,6 +64,8 @@ def planar_object_points(object_points: ArrayLike, min_points: int) -> NDArray[n
                 f"expected planar target points (z = 0 in the target frame), found max|z| = {max_z:.6g} mm"
             )
         obj = obj[:, :2]
+    elif not planar and obj.shape[1] == 2:
+        obj = np.column_stack([obj, np.zeros(len(obj))])
     obj = np.ascontiguousarray(obj)
     _check_spread(obj, "object points")
     return obj
@@ -106,19 +108,7 @@ def correspondences(
     object_points, image_points, camera
     """
     camera = check_camera(camera)
-    if planar:
-        obj = planar_object_points(object_points, min_points)
-    else:
-        obj = np.asarray(object_points, dtype=np.float64)
-        if obj.ndim != 2 or obj.shape[1] not in (2, 3):
-            raise ValueError(f"expected object points of shape (N, 2) or (N, 3), found shape {obj.shape}")
-        if not np.all(np.isfinite(obj)):
-            raise ValueError("expected finite object points, found NaN or inf")
-        if len(obj) < min_points:
-            raise ValueError(f"expected at least {min_points} points, found {len(obj)}")
-        if obj.shape[1] == 2:
-            obj = np.column_stack([obj, np.zeros(len(obj))])
-        _check_spread(obj, "object points")
+    obj = object_points_array(object_points, min_points, planar)
     leading = (np.shape(image_points)[0],) if batch and np.ndim(image_points) == 3 else ()
     if batch and not leading:
         raise ValueError(f"expected image points of shape (B, N, 2), found shape {np.shape(image_points)}")

@@ -501,8 +501,9 @@ def _normalise_points(img, fx, fy, cx, cy):
 
 
 @njit(cache=True, parallel=True)
-def projective_batch_kernel(obj, img, fx, fy, cx, cy, R_out, t_out, status_out, cost_out):
-    """``projective_kernel`` over trials: img (B, N, 2)."""
+def projective_batch_kernel(obj, img, fx, fy, cx, cy, max_iterations, R_out, t_out, status_out, cost_out,
+                            iterations_out):
+    """``projective_kernel`` over trials: img (B, N, 2); closed form, so ``max_iterations`` is unused."""
     for b in prange(img.shape[0]):
         xn = _normalise_points(img[b], fx, fy, cx, cy)
         R = np.empty((3, 3))
@@ -517,6 +518,7 @@ def projective_batch_kernel(obj, img, fx, fy, cx, cy, R_out, t_out, status_out, 
         t_out[b] = t
         status_out[b] = status
         cost_out[b] = cost
+        iterations_out[b] = 0
 
 
 @njit(cache=True, parallel=True)

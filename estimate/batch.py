@@ -56,8 +56,17 @@ class BatchEstimate:
         return f"reprojection RMS {self.rms[index]:.4g} px exceeds the plausibility limit {self.max_rms_px:g} px"
 
 
-def _finish(R, t, status, cost, iterations, n_points, max_rms_px) -> BatchEstimate:
-    rms = np.sqrt(cost / n_points)
+def _run(kernel, object_points, image_points, camera, max_iterations: int, max_rms_px: float) -> BatchEstimate:
+    """Validate, allocate the outputs, run a batch kernel, and flag implausible trials."""
+    obj, img, camera = correspondences(object_points, image_points, camera, min_points=4, batch=True)
+    B = len(img)
+    R = np.empty((B, 3, 3))
+    t = np.empty((B, 3))
+    status = np.empty(B, dtype=np.int64)
+    cost = np.empty(B)
+    iterations = np.empty(B, dtype=np.int64)
+    kernel(obj, img, camera.fx, camera.fy, camera.cx, camera.cy, int(max_iterations), R, t, status, cost, iterations)
+    rms = np.sqrt(cost / len(obj))
     ok = (status == _kernels.OK) & np.isfinite(rms) & (rms <= max_rms_px)
     ok &= np.all(np.isfinite(R), axis=(1, 2)) & np.all(np.isfinite(t), axis=1)
     return BatchEstimate(R, t, ok, rms, iterations, status, max_rms_px)
@@ -80,14 +89,7 @@ def projective_batch(
     -------
     BatchEstimate
     """
-    obj, img, camera = correspondences(object_points, image_points, camera, min_points=4, batch=True)
-    B = len(img)
-    R = np.empty((B, 3, 3))
-    t = np.empty((B, 3))
-    status = np.empty(B, dtype=np.int64)
-    cost = np.empty(B)
-    _kernels.projective_batch_kernel(obj, img, camera.fx, camera.fy, camera.cx, camera.cy, R, t, status, cost)
-    return _finish(R, t, status, cost, np.zeros(B, dtype=np.int64), len(obj), max_rms_px)
+    return _run(_kernels.projective_batch_kernel, object_points, image_points, camera, 0, max_rms_px)
 
 
 def perspective_batch(
@@ -113,14 +115,6 @@ def perspective_batch(
     -------
     BatchEstimate
     """
-    obj, img, camera = correspondences(object_points, image_points, camera, min_points=4, batch=True)
-    B = len(img)
-    R = np.empty((B, 3, 3))
-    t = np.empty((B, 3))
-    status = np.empty(B, dtype=np.int64)
-    cost = np.empty(B)
-    iterations = np.empty(B, dtype=np.int64)
-    _kernels.perspective_batch_kernel(
-        obj, img, camera.fx, camera.fy, camera.cx, camera.cy, int(max_iterations), R, t, status, cost, iterations
-    )
-    return _finish(R, t, status, cost, iterations, len(obj), max_rms_px)
+    if int(max_iterations) != max_iterations or max_iterations < 1:
+        raise ValueError(f"expected max_iterations to be a positive integer, found {max_iterations!r}")
+    return _run(_kernels.perspective_batch_kernel, object_points, image_points, camera, max_iterations, max_rms_px)
