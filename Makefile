@@ -7,7 +7,12 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.checkerpose-installed
 
-.PHONY: demo test bench install clean check-python
+.PHONY: demo test bench install clean check-python system-deps
+
+# Dr.Jit's LLVM backend (Mitsuba's llvm_ad_* variants) needs libLLVM >= 16: drjit 1.5 aborts on
+# Debian 12's default LLVM 15. As root on Debian we install libllvm19; elsewhere we say what to do.
+# Without it checkerpose still renders with the slower scalar_rgb variant.
+LLVM19 := $(firstword $(wildcard /usr/lib/*/libLLVM-19.so* /usr/lib/llvm-19/lib/libLLVM*.so*))
 
 check-python:
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else 1)' 2>/dev/null || { \
@@ -21,7 +26,24 @@ $(BIN)/python: | check-python
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
-$(STAMP): pyproject.toml | $(BIN)/python
+system-deps:
+ifeq ($(LLVM19),)
+	@if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1 && apt-cache policy libllvm19 2>/dev/null | grep -q Candidate; then \
+	  echo "installing Debian's libllvm19 for Dr.Jit's LLVM backend"; \
+	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libllvm19 >/dev/null || \
+	  { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libllvm19 >/dev/null; } || \
+	  echo "could not install libllvm19: rendering falls back to Mitsuba's scalar_rgb variant"; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	  apt-get update -qq >/dev/null 2>&1; \
+	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libllvm19 >/dev/null 2>&1 || \
+	  echo "libllvm19 is not available from apt here: rendering falls back to scalar_rgb"; \
+	else \
+	  echo "note: no libLLVM >= 16 found. For fast rendering install LLVM 16-19 (Debian/Ubuntu: 'sudo apt-get install libllvm19')"; \
+	  echo "      or set DRJIT_LIBLLVM_PATH to a libLLVM.so >= 16; meanwhile rendering uses scalar_rgb."; \
+	fi
+endif
+
+$(STAMP): pyproject.toml | $(BIN)/python system-deps
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	@touch $(STAMP)
 

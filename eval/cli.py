@@ -2,17 +2,16 @@
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import sys
-import tempfile
 from pathlib import Path
 
 import click
 import numpy as np
 
 from checkerpose import __version__
+from checkerpose.io import write_json
 from checkerpose.estimate import ESTIMATORS
 from checkerpose.eval.montecarlo import (
     DEFAULT_METHODS, PRESETS, SWEEPS, MonteCarloResult, load_preset, run_monte_carlo, run_sweep, scenario_from_config,
@@ -36,22 +35,6 @@ def versions() -> dict:
         "opencv": cv2.__version__,
         "machine": f"{platform.machine()} {platform.system()}, {os.cpu_count()} cores",
     }
-
-
-def write_json_atomic(path: Path, document: dict, force: bool) -> None:
-    """Write JSON to a temporary name in the same folder, then rename; refuse to overwrite without force."""
-    if path.exists() and not force:
-        raise click.ClickException(f"{path} exists; pass --force to overwrite it")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(handle, "w") as stream:
-            json.dump(document, stream, indent=2, allow_nan=False)
-            stream.write("\n")
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
 
 
 def format_table(result: MonteCarloResult) -> str:
@@ -133,7 +116,7 @@ def montecarlo(preset, config_path, trials, sigma, seed, estimators, sweep, json
         raise click.ClickException(str(error)) from error
     if json_path is not None:
         document["versions"] = versions()
-        write_json_atomic(json_path, document, force)
+        write_json(json_path, document, force)
         click.echo(f"wrote {json_path}")
 
 

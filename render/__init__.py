@@ -1,1 +1,12 @@
-"""checkerpose.render: scene spec → image + ground truth (Mitsuba 3). Not yet implemented (issue 3)."""
+"""checkerpose.render: camera + target + pose → image + ground truth (Mitsuba 3, OpenEXR).
+
+:class:`CheckerScene` builds one Mitsuba scene and re-poses it through
+``mi.traverse``; :mod:`~checkerpose.render.sensor` turns radiance into a
+noisy, blurred, quantised sensor image; :mod:`~checkerpose.render.oracle` is
+the exact analytic box-filtered image that guards the ground truth;
+:mod:`~checkerpose.render.output` writes the files.
+"""
+
+from checkerpose.render.scene import VARIANTS, CheckerScene, RenderSettings, choose_variant, target_window
+
+__all__ = ["CheckerScene", "RenderSettings", "VARIANTS", "choose_variant", "target_window"]

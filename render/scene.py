@@ -1,0 +1,350 @@
+"""One Mitsuba 3 scene of the checker target, reused across poses.
+
+Mitsuba ↔ OpenCV (DESIGN.md, verified by the oracle tests):
+
+* The sensor sits at the origin with ``look_at(origin=0, target=+z, up=−y)``,
+  so Mitsuba's world frame *is* the OpenCV camera frame (Mitsuba's camera-local
+  frame is OpenCV's rotated 180° about z). A pose moves the target: its
+  rectangle's ``to_world`` is ``[R | t] · (target-local placement)``, changed
+  through ``mi.traverse``, never by reloading the scene.
+* Film pixel i spans [i, i + 1) with its centre at i + ½: OpenCV u = Mitsuba u − ½.
+* ``perspective`` has one focal length: ``x_fov = 2·atan(W / (2 fx))``; fx ≠ fy
+  is refused. ``principal_point_offset_x/y`` are fractions of the film size
+  moving the principal point left/up: cx = W·(½ − ppo_x) − ½, cy = H·(½ − ppo_y) − ½.
+* ``thinlens`` has no principal-point offset: an off-centre principal point
+  is refused for it rather than silently shifting the truth.
+* A ``rectangle`` spans [−1, 1]² with normal +z; uv (0, 0) at local (−1, −1), v
+  along +y, and a bitmap's row 0 at v = 0 — so texture row 0 lands on the
+  target's top edge (smallest y) without a flip. The normal +z points away
+  from a camera that faces the target, hence ``flip_normals`` for the
+  emitter, and a two-sided BSDF.
+* The built-in ``checkerboard`` texture has opposite parity in two code paths:
+  a ``bitmap`` with ``filter_type: nearest`` is used instead.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from checkerpose import Camera, Pose, Target
+from checkerpose.render.texture import target_texture, texels_per_square
+
+__all__ = ["RenderSettings", "CheckerScene", "choose_variant", "VARIANTS", "target_window"]
+
+VARIANTS = ("llvm_ad_mono", "scalar_rgb", "cuda_ad_mono")
+LIGHTING = ("emissive", "environment")
+SAMPLERS = ("stratified", "multijitter")
+FILTERS = ("box", "gaussian")
+
+
+@dataclass(frozen=True)
+class RenderSettings:
+    """How the target is photographed.
+
+    Attributes
+    ----------
+    spp : int
+        Samples per pixel (> 0). Stratified/multijitter samplers round it to a square.
+    sampler : {"stratified", "multijitter"}
+    rfilter : {"box", "gaussian"}
+        Box is exact pixel-area integration (what the oracle computes).
+    lighting : {"emissive", "environment"}
+        ``emissive``: the target emits its reflectance pattern as radiance —
+        exact radiometry, noise only from pixel-area sampling (for the truth
+        tests). ``environment``: a diffuse, two-sided target lit by a uniform
+        environment of radiance ``environment``, which is also the background.
+    black, white : float
+        Reflectances of the dark squares and of the white paper (printed paper: ~0.05 and ~0.85).
+    background : float
+        Radiance behind the target in emissive mode.
+    environment : float
+        Radiance of the environment in environment mode.
+    crop : bool
+        Render only the window that holds the target plus ``crop_margin_px``; the rest is background.
+    crop_margin_px : int
+    aperture_radius_mm : float
+        > 0 selects Mitsuba's ``thinlens`` (defocus blur); 0 is a pinhole.
+    focus_distance_mm : float or None
+        Thin-lens focus distance; by default the target's distance at each pose.
+    """
+
+    spp: int = 16
+    sampler: str = "stratified"
+    rfilter: str = "box"
+    lighting: str = "emissive"
+    black: float = 0.05
+    white: float = 0.85
+    background: float = 0.2
+    environment: float = 1.0
+    crop: bool = True
+    crop_margin_px: int = 8
+    aperture_radius_mm: float = 0.0
+    focus_distance_mm: float | None = None
+
+    def __post_init__(self) -> None:
+        if isinstance(self.spp, bool) or int(self.spp) != self.spp or self.spp <= 0:
+            raise ValueError(f"expected spp to be a positive integer, found {self.spp!r}")
+        for name, allowed in (("sampler", SAMPLERS), ("rfilter", FILTERS), ("lighting", LIGHTING)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"expected {name} in {list(allowed)}, found {getattr(self, name)!r}")
+        for name in ("black", "white", "background", "environment", "aperture_radius_mm"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value < 0:
+                raise ValueError(f"expected {name} to be a non-negative finite number, found {value!r}")
+        if not self.black < self.white:
+            raise ValueError(f"expected black < white, found black = {self.black}, white = {self.white}")
+        if self.focus_distance_mm is not None and not self.focus_distance_mm > 0:
+            raise ValueError(f"expected focus_distance_mm > 0, found {self.focus_distance_mm!r}")
+        if int(self.crop_margin_px) != self.crop_margin_px or self.crop_margin_px < 0:
+            raise ValueError(f"expected crop_margin_px to be a non-negative integer, found {self.crop_margin_px!r}")
+
+    @property
+    def radiances(self) -> tuple[float, float, float]:
+        """(dark, white, background) radiance as the film sees them."""
+        if self.lighting == "emissive":
+            return self.black, self.white, self.background
+        return self.black * self.environment, self.white * self.environment, self.environment
+
+    def to_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+def _llvm_problem() -> str | None:
+    """Why Dr.Jit's LLVM backend cannot be used here, or None."""
+    import drjit as dr
+
+    if not dr.has_backend(dr.JitBackend.LLVM):
+        return "Dr.Jit found no libLLVM"
+    version = dr.detail.llvm_version()
+    if version[0] < 16:
+        return f"Dr.Jit found LLVM {'.'.join(map(str, version))}, and drjit 1.5 aborts on LLVM < 16"
+    return None
+
+
+def choose_variant(requested: str | None = None) -> str:
+    """The Mitsuba variant to use: the request, or llvm_ad_mono with a fall-back to scalar_rgb.
+
+    Raises
+    ------
+    ValueError
+        An unknown variant, or an explicitly requested variant whose backend is missing.
+    """
+    if requested is not None and requested not in VARIANTS:
+        raise ValueError(f"unknown variant {requested!r}: expected one of {list(VARIANTS)}")
+    import drjit as dr
+
+    if requested == "cuda_ad_mono":
+        if not dr.has_backend(dr.JitBackend.CUDA):
+            raise ValueError("variant 'cuda_ad_mono' requested, but Dr.Jit found no CUDA device/driver")
+        return requested
+    if requested == "scalar_rgb":
+        return requested
+    problem = _llvm_problem()
+    if problem is None:
+        return "llvm_ad_mono"
+    if requested == "llvm_ad_mono":
+        raise ValueError(f"variant 'llvm_ad_mono' requested, but {problem}; install libllvm19 "
+                         "(Debian: apt-get install libllvm19) or set DRJIT_LIBLLVM_PATH")
+    print(f"checkerpose.render: using scalar_rgb (slow) because {problem}; fix: install libllvm19 "
+          "(Debian: apt-get install libllvm19, which `make` does as root) or set DRJIT_LIBLLVM_PATH",
+          file=sys.stderr)
+    return "scalar_rgb"
+
+
+def target_window(camera: Camera, target: Target, pose: Pose, margin_px: int) -> tuple[int, int, int, int]:
+    """Pixel window (x, y, width, height) holding the projected printed target plus a margin.
+
+    Raises
+    ------
+    ValueError
+        If a corner of the printed target is behind the camera, or the target is outside the view.
+    """
+    w, h = target.size_mm
+    outline = np.array([[-w / 2, -h / 2], [w / 2, -h / 2], [w / 2, h / 2], [-w / 2, h / 2]])
+    camera_points = pose.apply(outline)
+    if np.any(camera_points[:, 2] <= 0):
+        raise ValueError(
+            f"expected the target in front of the camera, found corners at depth {camera_points[:, 2].round(3).tolist()} mm"
+        )
+    pixels = camera.project(camera_points)
+    x0 = int(np.floor(pixels[:, 0].min() + 0.5)) - margin_px
+    x1 = int(np.floor(pixels[:, 0].max() + 0.5)) + margin_px
+    y0 = int(np.floor(pixels[:, 1].min() + 0.5)) - margin_px
+    y1 = int(np.floor(pixels[:, 1].max() + 0.5)) + margin_px
+    if x1 < 0 or y1 < 0 or x0 >= camera.width or y0 >= camera.height:
+        raise ValueError(
+            f"expected the target inside the {camera.width}×{camera.height} view, found it at "
+            f"u ∈ [{pixels[:, 0].min():.1f}, {pixels[:, 0].max():.1f}], v ∈ [{pixels[:, 1].min():.1f}, {pixels[:, 1].max():.1f}]"
+        )
+    x0, y0 = max(x0, 0), max(y0, 0)
+    x1, y1 = min(x1, camera.width - 1), min(y1, camera.height - 1)
+    return x0, y0, x1 - x0 + 1, y1 - y0 + 1
+
+
+@dataclass
+class CheckerScene:
+    """A Mitsuba scene of one camera and one target; poses change by ``mi.traverse``.
+
+    Parameters
+    ----------
+    camera : Camera
+        fx must equal fy (Mitsuba's perspective sensor has one focal length).
+    target : Target
+    settings : RenderSettings
+    variant : str, optional
+        ``llvm_ad_mono`` (default), ``scalar_rgb`` (automatic fall-back when
+        Dr.Jit's LLVM backend is missing) or ``cuda_ad_mono``.
+    threads : int, optional
+        Dr.Jit's thread count.
+    """
+
+    camera: Camera
+    target: Target
+    settings: RenderSettings = field(default_factory=RenderSettings)
+    variant: str | None = None
+    threads: int | None = None
+
+    def __post_init__(self) -> None:
+        camera = self.camera
+        if abs(camera.fx - camera.fy) > 1e-9 * camera.fx:
+            raise ValueError(
+                f"expected fx = fy (Mitsuba's perspective sensor has one focal length), found fx = {camera.fx}, fy = {camera.fy}"
+            )
+        thin_lens = self.settings.aperture_radius_mm > 0
+        centre = ((camera.width - 1) / 2.0, (camera.height - 1) / 2.0)
+        if thin_lens and (abs(camera.cx - centre[0]) > 1e-9 or abs(camera.cy - centre[1]) > 1e-9):
+            raise ValueError(
+                f"expected the principal point at the image centre {centre} for a thin lens (Mitsuba's thinlens "
+                f"has no principal-point offset), found ({camera.cx}, {camera.cy})"
+            )
+        self.texels_per_square = texels_per_square(self.target)
+        self.variant = choose_variant(self.variant)
+        if self.threads is not None and (int(self.threads) != self.threads or self.threads < 1):
+            raise ValueError(f"expected threads to be a positive integer, found {self.threads!r}")
+        import drjit as dr
+        import mitsuba as mi
+
+        mi.set_variant(self.variant)
+        if self.threads is not None:
+            dr.set_thread_count(int(self.threads))
+        self._mi = mi
+        self._scene = mi.load_dict(self._scene_dict())
+        self._params = mi.traverse(self._scene)
+        self._window: tuple[int, int, int, int] | None = None
+
+    # --- construction -------------------------------------------------------------------------
+    def _scene_dict(self) -> dict:
+        mi = self._mi
+        camera, settings = self.camera, self.settings
+        W, H = camera.width, camera.height
+        sensor = {
+            "type": "thinlens" if settings.aperture_radius_mm > 0 else "perspective",
+            "fov_axis": "x",
+            "fov": float(np.degrees(2.0 * np.arctan(W / (2.0 * camera.fx)))),
+            "near_clip": 1e-3,
+            "far_clip": 1e9,
+            "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, 0], target=[0, 0, 1], up=[0, -1, 0]),
+            "film": {
+                "type": "hdrfilm",
+                "width": W,
+                "height": H,
+                "rfilter": {"type": settings.rfilter},
+                "pixel_format": "luminance",
+                "component_format": "float32",
+            },
+            "sampler": {"type": settings.sampler, "sample_count": int(settings.spp)},
+        }
+        if settings.aperture_radius_mm > 0:
+            sensor["aperture_radius"] = float(settings.aperture_radius_mm)
+            sensor["focus_distance"] = float(settings.focus_distance_mm or 1000.0)
+        else:
+            # cx = W·(½ − ppo_x) − ½  ⇔  ppo_x = ½ − (cx + ½)/W (and likewise for y)
+            sensor["principal_point_offset_x"] = float(0.5 - (camera.cx + 0.5) / W)
+            sensor["principal_point_offset_y"] = float(0.5 - (camera.cy + 0.5) / H)
+        texture, _ = target_texture(self.target, self.texels_per_square)
+        dark, white, background = settings.radiances
+        pattern = np.where(texture > 0.5, white, dark).astype(np.float32)
+        bitmap = {"type": "bitmap", "bitmap": mi.Bitmap(pattern[..., None]), "filter_type": "nearest", "raw": True}
+        target = {"type": "rectangle", "to_world": mi.ScalarTransform4f()}
+        if settings.lighting == "emissive":
+            target["flip_normals"] = True
+            target["emitter"] = {"type": "area", "radiance": bitmap}
+            target["bsdf"] = {"type": "diffuse", "reflectance": 0.0}
+            integrator = {"type": "direct", "emitter_samples": 1, "bsdf_samples": 0}
+            environment = {"type": "constant", "radiance": float(background)}
+        else:
+            # reflectance pattern (not the radiance), lit by the environment
+            reflectance = dict(bitmap, bitmap=mi.Bitmap(np.where(texture > 0.5, settings.white, settings.black)
+                                                         .astype(np.float32)[..., None]))
+            target["bsdf"] = {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": reflectance}}
+            integrator = {"type": "path", "max_depth": 2}
+            environment = {"type": "constant", "radiance": float(settings.environment)}
+        return {"type": "scene", "integrator": integrator, "sensor": sensor, "target": target,
+                "environment": environment}
+
+    # --- rendering ----------------------------------------------------------------------------
+    def _placement(self, pose: Pose) -> NDArray[np.float64]:
+        """4×4 world_from_rectangle: the pose times the rectangle's scale to the printed size."""
+        w, h = self.target.size_mm
+        local = np.diag([w / 2.0, h / 2.0, 1.0, 1.0])
+        world_from_target = np.eye(4)
+        world_from_target[:3, :3] = pose.R
+        world_from_target[:3, 3] = pose.t
+        return world_from_target @ local
+
+    def window(self, pose: Pose) -> tuple[int, int, int, int]:
+        """The pixel window rendered for ``pose`` (the whole image when crop is off)."""
+        window = target_window(self.camera, self.target, pose, int(self.settings.crop_margin_px))
+        if not self.settings.crop:
+            return 0, 0, self.camera.width, self.camera.height
+        return window
+
+    def render(self, pose: Pose, seed: int = 0) -> NDArray[np.float32]:
+        """The noise-free linear radiance image at ``pose``.
+
+        Parameters
+        ----------
+        pose : Pose
+        seed : int
+            Seed of Mitsuba's sampler.
+
+        Returns
+        -------
+        image : ndarray, shape (height, width), float32
+            Pixels outside the rendered window hold the background radiance.
+
+        Raises
+        ------
+        ValueError
+            If the target is behind the camera or outside the view.
+        """
+        mi = self._mi
+        window = self.window(pose)
+        self._params["target.to_world"] = mi.ScalarTransform4f(self._placement(pose).tolist())
+        if window != self._window:
+            x, y, w, h = window
+            self._params["sensor.film.crop_offset"] = mi.ScalarPoint2u(x, y)
+            self._params["sensor.film.crop_size"] = mi.ScalarVector2u(w, h)
+            self._window = window
+        if self.settings.aperture_radius_mm > 0 and self.settings.focus_distance_mm is None:
+            self._params["sensor.focus_distance"] = float(pose.t[2])
+        self._params.update()
+        crop = np.array(mi.render(self._scene, seed=int(seed)), dtype=np.float32)
+        crop = crop[..., 0] if crop.ndim == 3 else crop
+        _, _, background = self.settings.radiances
+        image = np.full((self.camera.height, self.camera.width), background, dtype=np.float32)
+        x, y, w, h = window
+        image[y : y + h, x : x + w] = crop
+        return image
+
+    @property
+    def versions(self) -> dict:
+        import drjit as dr
+        import mitsuba as mi
+
+        return {"mitsuba": mi.__version__, "drjit": dr.__version__, "variant": self.variant}

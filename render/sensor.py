@@ -1,0 +1,92 @@
+"""The sensor model, applied to the linear radiance image.
+
+In order: optional Gaussian PSF (σ px), exposure (radiance → fraction of the
+full well), Poisson shot noise on the electrons, Gaussian read noise
+(electrons), quantisation to 8, 12 or 16 bits. Seeded: the same seed gives
+the same image. Every parameter is recorded with the image.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.ndimage import gaussian_filter
+
+__all__ = ["SensorModel", "NOISE_LEVELS"]
+
+#: Named noise levels: (full well in electrons, read noise in electrons); "none" has no noise.
+NOISE_LEVELS: dict[str, tuple[float | None, float]] = {
+    "none": (None, 0.0),
+    "low": (20_000.0, 5.0),
+    "high": (5_000.0, 20.0),
+}
+
+
+@dataclass(frozen=True)
+class SensorModel:
+    """Radiance → digital numbers.
+
+    Attributes
+    ----------
+    blur_sigma_px : float
+        σ of the Gaussian PSF, pixels (0: none).
+    exposure : float
+        Fraction of the full well reached per unit radiance.
+    full_well_e : float or None
+        Full-well capacity in electrons; None disables shot noise.
+    read_noise_e : float
+        Standard deviation of the read noise, electrons (needs ``full_well_e``).
+    bits : {8, 12, 16}
+    """
+
+    blur_sigma_px: float = 0.0
+    exposure: float = 1.0
+    full_well_e: float | None = None
+    read_noise_e: float = 0.0
+    bits: int = 16
+
+    def __post_init__(self) -> None:
+        for name in ("blur_sigma_px", "read_noise_e"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value < 0:
+                raise ValueError(f"expected {name} to be a non-negative finite number, found {value!r}")
+        if not np.isfinite(self.exposure) or self.exposure <= 0:
+            raise ValueError(f"expected exposure > 0, found {self.exposure!r}")
+        if self.full_well_e is not None and not (np.isfinite(self.full_well_e) and self.full_well_e > 0):
+            raise ValueError(f"expected full_well_e > 0 or None, found {self.full_well_e!r}")
+        if self.read_noise_e > 0 and self.full_well_e is None:
+            raise ValueError("expected full_well_e with read_noise_e > 0 (read noise is in electrons)")
+        if self.bits not in (8, 12, 16):
+            raise ValueError(f"expected bits in (8, 12, 16), found {self.bits!r}")
+
+    @classmethod
+    def from_names(cls, noise: str = "none", blur: str | float = "none", **kwargs) -> "SensorModel":
+        """From the CLI's names: noise none|low|high, blur none|σ."""
+        if noise not in NOISE_LEVELS:
+            raise ValueError(f"unknown noise level {noise!r}: expected one of {list(NOISE_LEVELS)}")
+        full_well, read = NOISE_LEVELS[noise]
+        sigma = 0.0 if blur in ("none", None) else float(blur)
+        return cls(blur_sigma_px=sigma, full_well_e=full_well, read_noise_e=read, **kwargs)
+
+    @property
+    def max_dn(self) -> int:
+        return 2**self.bits - 1
+
+    def apply(self, radiance: NDArray, seed: int | np.random.SeedSequence) -> NDArray[np.uint16]:
+        """The quantised sensor image, digital numbers in [0, 2^bits − 1], uint16."""
+        signal = np.asarray(radiance, dtype=np.float64)
+        if self.blur_sigma_px > 0:
+            signal = gaussian_filter(signal, self.blur_sigma_px, mode="nearest")
+        signal = np.clip(signal * self.exposure, 0.0, None)  # fraction of the full well
+        if self.full_well_e is not None:
+            rng = np.random.default_rng(seed)
+            electrons = rng.poisson(signal * self.full_well_e).astype(np.float64)
+            if self.read_noise_e > 0:
+                electrons += rng.normal(0.0, self.read_noise_e, size=electrons.shape)
+            signal = electrons / self.full_well_e
+        return np.clip(np.rint(signal * self.max_dn), 0, self.max_dn).astype(np.uint16)
+
+    def to_dict(self) -> dict:
+        return dict(self.__dict__)
