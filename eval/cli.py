@@ -14,8 +14,11 @@ from checkerpose import __version__
 from checkerpose.io import write_json
 from checkerpose.estimate import ESTIMATORS
 from checkerpose.eval.montecarlo import (
-    DEFAULT_METHODS, PRESETS, SWEEPS, MonteCarloResult, load_preset, run_monte_carlo, run_sweep, scenario_from_config,
+    DEFAULT_METHODS, PRESETS, SWEEPS, MonteCarloResult, load_preset, preset_config, render_target_from_config,
+    run_monte_carlo, run_sweep, scenario_from_config,
 )
+from checkerpose.render import VARIANTS, CheckerScene, RenderSettings
+from checkerpose.render.sensor import NOISE_LEVELS, SensorModel
 
 __all__ = ["main"]
 
@@ -118,6 +121,53 @@ def montecarlo(preset, config_path, trials, sigma, seed, estimators, sweep, json
         document["versions"] = versions()
         write_json(json_path, document, force)
         click.echo(f"wrote {json_path}")
+
+
+@main.command()
+@click.option("--preset", type=click.Choice(PRESETS), default="horn1999", show_default=True,
+              help="Camera, board and default pose (horn1999: f = 18 mm, 8.4 µm pixels, 1280×1024, 60° tilt, 1600 mm).")
+@click.option("--rvec", type=float, nargs=3, default=None, metavar="RX RY RZ",
+              help="Target rotation, OpenCV rotation vector in radians (default: the preset's tilt).")
+@click.option("--tvec", type=float, nargs=3, default=None, metavar="TX TY TZ",
+              help="Target position in the camera frame, mm (default: the preset's distance on the axis).")
+@click.option("--spp", type=int, default=RenderSettings.spp, show_default=True, help="Samples per pixel.")
+@click.option("--noise", type=click.Choice(list(NOISE_LEVELS)), default="none", show_default=True,
+              help="Sensor noise: none, low (20 000 e⁻ full well, 5 e⁻ read), high (5 000 e⁻, 20 e⁻).")
+@click.option("--blur", default="none", show_default=True, help="Gaussian PSF: none, or its σ in pixels.")
+@click.option("--bits", type=click.Choice(["8", "12", "16"]), default="16", show_default=True, help="Quantisation.")
+@click.option("--exposure", type=float, default=1.0, show_default=True, help="Full-well fraction per unit radiance.")
+@click.option("--lighting", type=click.Choice(["emissive", "environment"]), default="emissive", show_default=True,
+              help="emissive: exact radiometry; environment: a diffuse board under a uniform sky.")
+@click.option("--aperture", "aperture_mm", type=float, default=0.0, show_default=True,
+              help="Thin-lens aperture radius, mm (0: pinhole); focused on the target.")
+@click.option("--no-crop", is_flag=True, help="Render the whole frame, not just the window around the target.")
+@click.option("--variant", type=click.Choice(list(VARIANTS)), default=None,
+              help="Mitsuba variant (default llvm_ad_mono, scalar_rgb when Dr.Jit's LLVM backend is missing).")
+@click.option("--sensor-format", type=click.Choice(["png", "exr"]), default="png", show_default=True)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--id", "item_id", default="000000", show_default=True, help="File stem of the item.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True)
+@click.option("--force", is_flag=True, help="Overwrite an existing item of the same id.")
+def render(preset, rvec, tvec, spp, noise, blur, bits, exposure, lighting, aperture_mm, no_crop, variant,
+           sensor_format, seed, item_id, out_dir, force) -> None:
+    """Photograph the checker target at a known pose: radiance EXR, sensor image and ground-truth JSON."""
+    from checkerpose import Pose
+    from checkerpose.render.output import photograph
+
+    try:
+        config = preset_config(preset)
+        scenario = scenario_from_config(config)
+        target = render_target_from_config(config)
+        pose = scenario.pose
+        pose = Pose.from_rvec(rvec if rvec is not None else pose.rvec, tvec if tvec is not None else pose.t)
+        settings = RenderSettings(spp=spp, lighting=lighting, crop=not no_crop, aperture_radius_mm=aperture_mm)
+        sensor = SensorModel.from_names(noise, blur, bits=int(bits), exposure=exposure)
+        scene = CheckerScene(scenario.camera, target, settings, variant=variant)
+        truth = photograph(scene, pose, sensor, seed, out_dir, item_id, sensor_format=sensor_format, force=force)
+    except (ValueError, FileExistsError) as error:
+        raise click.ClickException(str(error)) from error
+    click.echo(f"wrote {out_dir / truth['image']}, {out_dir / truth['radiance']}, {out_dir / (item_id + '.json')} "
+               f"({len(truth['corners'])} corners, variant {truth['versions']['variant']})")
 
 
 def _parse_methods(specs: tuple[str, ...]) -> list[tuple[str, str]]:

@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
 
-from checkerpose import Camera, Pose
+from checkerpose import Camera, Pose, Target
 from checkerpose.estimate import ESTIMATORS, MIN_POINTS, get_estimator, perspective_batch, projective_batch
 from checkerpose.eval.crlb import CramerRaoBound, cramer_rao_bound
 from checkerpose.eval.metrics import attitude_error_deg, translation_error_mm, translation_error_percent
@@ -128,11 +128,12 @@ class Scenario:
 
 
 _CONFIG_KEYS = {
-    "": {"name", "description", "camera", "target", "pose", "noise", "paper"},
+    "": {"name", "description", "camera", "target", "pose", "noise", "paper", "render"},
     "camera": {"focal_mm", "pixel_um", "width", "height", "principal_point"},
     "target": {"points"},
     "pose": {"tilt_deg", "distance_mm", "roll_deg"},
     "noise": {"sigma_px"},
+    "render": {"squares_x", "squares_y", "square_mm", "margin_mm"},
 }
 
 
@@ -185,12 +186,28 @@ def scenario_from_config(config: dict) -> Scenario:
     )
 
 
-def load_preset(name: str) -> Scenario:
-    """A shipped preset by name (see :data:`PRESETS`)."""
+def preset_config(name: str) -> dict:
+    """The parsed TOML of a shipped preset (see :data:`PRESETS`)."""
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}: expected one of {list(PRESETS)}")
-    text = importlib.resources.files("checkerpose.eval").joinpath(f"presets/{name}.toml").read_text()
-    return scenario_from_config(tomllib.loads(text))
+    return tomllib.loads(importlib.resources.files("checkerpose.eval").joinpath(f"presets/{name}.toml").read_text())
+
+
+def load_preset(name: str) -> Scenario:
+    """The Monte Carlo scenario of a shipped preset."""
+    return scenario_from_config(preset_config(name))
+
+
+def render_target_from_config(config: dict) -> Target:
+    """The checker board of a config's ``[render]`` section."""
+    if "render" not in config:
+        raise ValueError("missing section [render] (the board to photograph)")
+    table = config["render"]
+    _check_keys(table, "render")
+    missing = {"squares_x", "squares_y", "square_mm"} - set(table)
+    if missing:
+        raise ValueError(f"missing key(s) {sorted(missing)} in [render]")
+    return Target(table["squares_x"], table["squares_y"], table["square_mm"], table.get("margin_mm", table["square_mm"]))
 
 
 @dataclass(frozen=True)

@@ -114,8 +114,8 @@ def photograph(
         raise ValueError(f"expected sensor_format 'png' or 'exr', found {sensor_format!r}")
     out_dir = Path(out_dir)
     paths = item_paths(out_dir, item_id, sensor_format)
-    refuse_existing(list(paths.values()), force)
     scene.window(pose)  # refuses a target behind the camera or outside the view before rendering
+    refuse_existing(list(paths.values()), force)
     render_stream, noise_stream = np.random.SeedSequence(seed).spawn(2)
     render_seed = int(render_stream.generate_state(1)[0])
     radiance = scene.render(pose, seed=render_seed)
