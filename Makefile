@@ -58,6 +58,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python bench/bench_estimators.py
 	$(BIN)/python bench/paper_differences.py
+	$(BIN)/python bench/bench_render.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

@@ -49,8 +49,10 @@ class RenderSettings:
     Attributes
     ----------
     spp : int
-        Samples per pixel (> 0). Stratified/multijitter samplers round it to a square.
+        Samples per pixel (> 0). The default, 121 (11²), is the smallest tested at which the render
+        agrees with the exact oracle to 0.01 px RMS in corner position (``make bench``).
     sampler : {"stratified", "multijitter"}
+        Multi-jittered (the default) converges a little faster at edges than stratified.
     rfilter : {"box", "gaussian"}
         Box is exact pixel-area integration (what the oracle computes).
     lighting : {"emissive", "environment"}
@@ -73,8 +75,8 @@ class RenderSettings:
         Thin-lens focus distance; by default the target's distance at each pose.
     """
 
-    spp: int = 16
-    sampler: str = "stratified"
+    spp: int = 121
+    sampler: str = "multijitter"
     rfilter: str = "box"
     lighting: str = "emissive"
     black: float = 0.05

@@ -10,7 +10,7 @@ from click.testing import CliRunner
 from checkerpose.eval.cli import main
 
 
-@pytest.mark.parametrize("args", [["--help"], ["montecarlo", "--help"]])
+@pytest.mark.parametrize("args", [["--help"], ["montecarlo", "--help"], ["render", "--help"]])
 def test_help_on_every_command(args):
     result = CliRunner().invoke(main, args)
     assert result.exit_code == 0 and "Usage:" in result.output
@@ -75,3 +75,27 @@ def test_bad_config_file_names_the_key(tmp_path):
     config.write_text('[camera]\nfocal_mm = 18.0\npixel_um = 8.4\nwidth = 10\nheight = 10\nlens = 1\n')
     result = CliRunner().invoke(main, ["montecarlo", "--config", str(config)])
     assert result.exit_code == 1 and "['lens'] in [camera]" in result.output
+
+
+def test_render_writes_an_item_and_refuses_to_overwrite(tmp_path):
+    args = ["render", "--out", str(tmp_path), "--spp", "4", "--noise", "low", "--blur", "1.0", "--seed", "3"]
+    result = CliRunner().invoke(main, args)
+    assert result.exit_code == 0, result.output
+    truth = json.loads((tmp_path / "000000.json").read_text())
+    assert truth["pattern"] == [7, 6] and len(truth["corners"]) == 42
+    assert truth["width"] == 1280 and truth["K"][0][0] == pytest.approx(18 / 8.4e-3)
+    assert (tmp_path / "000000.png").exists() and (tmp_path / "000000.exr").exists()
+    again = CliRunner().invoke(main, args)
+    assert again.exit_code == 1 and "--force" in again.output
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--tvec", "0", "0", "-50"], "in front of the camera"),
+    (["--spp", "0"], "spp to be a positive integer"),
+    (["--blur", "-1"], "blur_sigma_px to be a non-negative"),
+    (["--variant", "nope"], "Invalid value for '--variant'"),
+])
+def test_render_refuses_bad_input_before_rendering(tmp_path, args, message):
+    result = CliRunner().invoke(main, ["render", "--out", str(tmp_path / "out"), *args])
+    assert result.exit_code in (1, 2) and message in result.output and "Traceback" not in result.output
+    assert not (tmp_path / "out").exists() or not list((tmp_path / "out").iterdir())

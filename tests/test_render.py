@@ -101,12 +101,9 @@ def test_the_oracle_catches_a_mapping_mistake(scene, mistake):
         camera = Camera(CAMERA.fx, CAMERA.fy, CAMERA.cx + 0.5, CAMERA.cy, CAMERA.width, CAMERA.height)
     elif mistake == "half-pixel shift in v":
         camera = Camera(CAMERA.fx, CAMERA.fy, CAMERA.cx, CAMERA.cy + 0.5, CAMERA.width, CAMERA.height)
-    elif mistake == "flipped x axis":  # mirror the image left-right about the principal point
+    elif mistake == "flipped x axis":  # the scene mirrored in the camera's y–z plane
         pose = Pose(np.diag([-1.0, 1.0, 1.0]) @ pose.R @ np.diag([-1.0, 1.0, 1.0]), pose.t * [-1, 1, 1])
-        camera = Camera(CAMERA.fx, CAMERA.fy, CAMERA.width - 1 - CAMERA.cx, CAMERA.cy, CAMERA.width, CAMERA.height)
-        image = image[:, ::-1]
-        image = image[:, ::-1]  # compare the unmirrored render with the mirrored oracle
-    else:
+    else:  # mirrored in the x–z plane
         pose = Pose(np.diag([1.0, -1.0, 1.0]) @ pose.R @ np.diag([1.0, -1.0, 1.0]), pose.t * [1, -1, 1])
     z, exact_error, _ = _z_scores(image, camera, pose, scene.settings, scene)
     assert np.sqrt(np.mean(z**2)) > 3.0 or exact_error > 0.1

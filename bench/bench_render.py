@@ -1,0 +1,102 @@
+"""Benchmark: the renderer.
+
+* corner-position agreement with the exact oracle against spp: cornerSubPix
+  run from the true corners on the render and on the analytic image; the RMS
+  of the difference is what the render adds to a detector's error;
+* ms per warm 640×480 image and per 1280×1024 horn1999 image at the default spp;
+* the scene reused (re-posed through mi.traverse) against reloaded per image;
+* the crop window on against off;
+* how the time grows with pixels × spp (whole frames).
+
+Run with ``make bench`` (or ``.venv/bin/python bench/bench_render.py``).
+"""
+
+from __future__ import annotations
+
+import time
+
+import cv2
+import numpy as np
+
+from checkerpose import Camera, Pose, Target
+from checkerpose.eval.montecarlo import preset_config, render_target_from_config, scenario_from_config
+from checkerpose.projection import project
+from checkerpose.render import CheckerScene, RenderSettings
+from checkerpose.render.oracle import oracle_image
+
+VGA = Camera(800.0, 800.0, 319.5, 239.5, 640, 480)
+VGA_TARGET = Target(9, 8, 20.0, 20.0)
+VGA_POSE = Pose.from_rvec([0.5, 0.2, 0.1], [3.0, -2.0, 700.0])
+
+
+def per_image_ms(scene: CheckerScene, pose: Pose, repeats: int = 5) -> float:
+    scene.render(pose, seed=0)  # warm: kernels compiled, film allocated
+    start = time.perf_counter()
+    for k in range(repeats):
+        scene.render(pose, seed=k + 1)
+    return 1000.0 * (time.perf_counter() - start) / repeats
+
+
+def corner_agreement(spp: int, poses: list[Pose], sampler: str) -> float:
+    """RMS over corners and poses of |cornerSubPix(render) − cornerSubPix(oracle)|, px."""
+    scene = CheckerScene(VGA, VGA_TARGET, RenderSettings(spp=spp, sampler=sampler))
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-5)
+    differences = []
+    for k, pose in enumerate(poses):
+        truth = project(VGA_TARGET.corners(), pose, VGA).astype(np.float32).reshape(-1, 1, 2)
+        rendered = scene.render(pose, seed=k).astype(np.float32)
+        exact = oracle_image(VGA, VGA_TARGET, pose, 0.05, 0.85, 0.2, scene.texels_per_square).astype(np.float32)
+        a = cv2.cornerSubPix(rendered, truth.copy(), (5, 5), (-1, -1), criteria)
+        b = cv2.cornerSubPix(exact, truth.copy(), (5, 5), (-1, -1), criteria)
+        differences.append(np.linalg.norm((a - b).reshape(-1, 2), axis=1))
+    return float(np.sqrt(np.mean(np.concatenate(differences) ** 2)))
+
+
+def main() -> None:
+    import drjit as dr
+
+    print(f"Dr.Jit threads: {dr.thread_count()}, LLVM {'.'.join(map(str, dr.detail.llvm_version()))}")
+    rng = np.random.default_rng(0)
+    poses = [Pose.from_rvec(rng.normal(scale=0.3, size=3), [rng.uniform(-20, 20), rng.uniform(-20, 20), 700.0])
+             for _ in range(6)]
+    print("\ncorner position, render vs exact oracle (cornerSubPix from the truth, 6 poses, 640×480):")
+    print("| spp | stratified (px) | multijitter (px) |\n|---:|---:|---:|")
+    for spp in (4, 16, 64, 100, 121, 256):
+        print(f"| {spp} | {corner_agreement(spp, poses, 'stratified'):.4f} | "
+              f"{corner_agreement(spp, poses, 'multijitter'):.4f} |")
+
+    default = RenderSettings()
+    vga = CheckerScene(VGA, VGA_TARGET, default)
+    config = preset_config("horn1999")
+    horn = scenario_from_config(config)
+    horn_scene = CheckerScene(horn.camera, render_target_from_config(config), default)
+    print(f"\nper image at the default {default.spp} spp (warm, crop window on):")
+    print("| image | ms |\n|---|---:|")
+    print(f"| 640×480, 9×8 board at 700 mm | {per_image_ms(vga, VGA_POSE):.0f} |")
+    print(f"| 1280×1024 horn1999 (60° tilt, 1600 mm) | {per_image_ms(horn_scene, horn.pose):.0f} |")
+
+    start = time.perf_counter()
+    for k in range(3):
+        CheckerScene(VGA, VGA_TARGET, default).render(VGA_POSE, seed=k)
+    reloaded = 1000.0 * (time.perf_counter() - start) / 3
+    print(f"\nscene reused: {per_image_ms(vga, VGA_POSE):.0f} ms/image; reloaded per image: {reloaded:.0f} ms/image")
+
+    full = CheckerScene(VGA, VGA_TARGET, RenderSettings(crop=False))
+    horn_full = CheckerScene(horn.camera, render_target_from_config(config), RenderSettings(crop=False))
+    print("\ncrop window on vs off (default spp):")
+    print("| image | crop on (ms) | crop off (ms) |\n|---|---:|---:|")
+    print(f"| 640×480 | {per_image_ms(vga, VGA_POSE):.0f} | {per_image_ms(full, VGA_POSE):.0f} |")
+    print(f"| 1280×1024 horn1999 | {per_image_ms(horn_scene, horn.pose):.0f} | {per_image_ms(horn_full, horn.pose):.0f} |")
+
+    print("\nwhole frames (crop off) against pixels × spp:")
+    print("| size | spp | ms | M samples/s |\n|---|---:|---:|---:|")
+    for width, height in ((320, 240), (640, 480), (1280, 960)):
+        camera = Camera(800.0 * width / 640, 800.0 * width / 640, (width - 1) / 2, (height - 1) / 2, width, height)
+        for spp in (4, 16, 64):
+            scene = CheckerScene(camera, VGA_TARGET, RenderSettings(spp=spp, crop=False))
+            ms = per_image_ms(scene, VGA_POSE, repeats=3)
+            print(f"| {width}×{height} | {spp} | {ms:.0f} | {width * height * spp / ms / 1000:.1f} |")
+
+
+if __name__ == "__main__":
+    main()
