@@ -297,3 +297,27 @@ def test_thin_lens_blurs_edges_but_keeps_the_geometry():
     gradient_energy = lambda im: np.mean(np.diff(im, axis=1)[:-1] ** 2 + np.diff(im, axis=0)[:, :-1] ** 2)  # noqa: E731
     assert gradient_energy(blurred) < 0.5 * gradient_energy(sharp)
     assert np.mean(blurred) == pytest.approx(np.mean(sharp), rel=0.01)  # energy stays
+
+
+def test_scalar_rgb_variant_agrees_with_the_oracle_too():
+    camera = Camera(100.0, 100.0, 39.5, 29.5, 80, 60)
+    pose = Pose(matrix_from_rotation_vector([0.4, -0.2, 0.3]), [1.0, -2.0, 300.0])
+    settings = RenderSettings(spp=16)
+    scene = CheckerScene(camera, TARGET, settings, variant="scalar_rgb")
+    try:
+        image = scene.render(pose, seed=2)
+        z, exact_error, mixed = _z_scores(image, camera, pose, settings, scene)
+        assert mixed > 20 and exact_error < 1e-6 and np.sqrt(np.mean(z**2)) < 1.0
+    finally:
+        CheckerScene(CAMERA, TARGET, RenderSettings(spp=4))  # back to the default variant
+
+
+def test_missing_llvm_falls_back_to_scalar_rgb_with_one_line_naming_cause_and_fix(monkeypatch, capsys):
+    from checkerpose.render import scene as scene_module
+
+    monkeypatch.setattr(scene_module, "_llvm_problem", lambda: "Dr.Jit found LLVM 15.0.6, and drjit 1.5 aborts on LLVM < 16")
+    assert scene_module.choose_variant() == "scalar_rgb"
+    message = capsys.readouterr().err.strip().splitlines()
+    assert len(message) == 1 and "LLVM 15.0.6" in message[0] and "libllvm19" in message[0]
+    with pytest.raises(ValueError, match="llvm_ad_mono' requested, but Dr.Jit found LLVM 15"):
+        scene_module.choose_variant("llvm_ad_mono")
