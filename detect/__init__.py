@@ -1,1 +1,36 @@
-"""checkerpose.detect: image + target → ordered corners (OpenCV, scikit-image). Not yet implemented (issue 4)."""
+"""checkerpose.detect: image + target → corners in ``Target.corners()`` order.
+
+Every detector has the signature ``fn(image, target) -> Detection``;
+:data:`DETECTORS` maps names to them and :func:`get_detector` also accepts a
+user's ``module:function``.
+
+=============  ===============================================================
+``classic``    cv2.findChessboardCorners + cornerSubPix (window ¼ of the spacing)
+``sb``         cv2.findChessboardCornersSB with CALIB_CB_ACCURACY
+``skimage``    scikit-image corner_harris + corner_peaks + corner_subpix, grid-ordered
+=============  ===============================================================
+
+The board's orientation is resolved from its unique layout (one square count
+odd, one even) and verified on the image; a detection whose order cannot be
+verified is reported as not found, never silently flipped or shifted.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from checkerpose.detect._detection import Detection
+from checkerpose.detect.classic import classic
+from checkerpose.detect.harris import skimage
+from checkerpose.detect.sb import sb
+from checkerpose.plugins import resolve
+
+DETECTORS: dict[str, Callable[..., Detection]] = {"classic": classic, "sb": sb, "skimage": skimage}
+
+
+def get_detector(name: str | Callable[..., Detection]) -> Callable[..., Detection]:
+    """A registered name, ``"module:function"``, or a callable → the detector."""
+    return resolve(name, DETECTORS, "detector")
+
+
+__all__ = ["DETECTORS", "Detection", "get_detector", "classic", "sb", "skimage"]

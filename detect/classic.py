@@ -1,0 +1,48 @@
+"""``classic``: cv2.findChessboardCorners, then cornerSubPix with a window from the corner spacing."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from checkerpose import Target
+from checkerpose.detect._detection import Detection, as_grey8
+from checkerpose.detect._grid import orient
+
+__all__ = ["classic"]
+
+#: cornerSubPix half-window as a fraction of the corner spacing (DESIGN.md: about a quarter works best).
+WINDOW_FRACTION = 0.25
+
+
+def classic(image: object, target: Target) -> Detection:
+    """Detect the inner corners with OpenCV's classic detector and refine them.
+
+    Parameters
+    ----------
+    image : array_like, (H, W) grey (uint8, uint16 or float in [0, 1]) or H×W×3
+    target : Target
+
+    Returns
+    -------
+    Detection
+    """
+    grey = as_grey8(image)
+    n = len(target.corners())
+    found, corners = cv2.findChessboardCorners(
+        grey, target.pattern, flags=cv2.CALIB_CB_ADAPTIVE_THRESH + cv2.CALIB_CB_NORMALIZE_IMAGE
+    )
+    if not found:
+        return Detection.not_found(n, "cv2.findChessboardCorners found no complete board", "classic")
+    cols, rows = target.pattern
+    grid = corners.reshape(rows, cols, 2)
+    spacing = np.median(np.concatenate([
+        np.linalg.norm(np.diff(grid, axis=1), axis=-1).ravel(), np.linalg.norm(np.diff(grid, axis=0), axis=-1).ravel()
+    ]))
+    half = max(2, int(round(WINDOW_FRACTION * spacing)))
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4)
+    refined = cv2.cornerSubPix(grey, corners, (half, half), (-1, -1), criteria).reshape(-1, 2)
+    ordered, reason = orient(grey, refined, target)
+    if ordered is None:
+        return Detection.not_found(n, reason, "classic")
+    return Detection(ordered.astype(np.float64), "ok", detector="classic")
