@@ -46,6 +46,17 @@ def _solve_pnp(name: str, flag: int, object_points, image_points, camera, min_po
                   empty_reason="OpenCV returned no usable pose")
 
 
+def _spread_triple(points: NDArray) -> list[int]:
+    """Indices of three well-spread points: 0, the farthest from it, the farthest from their line."""
+    if len(points) == 3:
+        return [0, 1, 2]
+    second = int(np.argmax(np.linalg.norm(points - points[0], axis=1)))
+    direction = (points[second] - points[0]) / np.linalg.norm(points[second] - points[0])
+    offsets = points - points[0]
+    distances = np.linalg.norm(offsets - np.outer(offsets @ direction, direction), axis=1)
+    return [0, second, int(np.argmax(distances))]
+
+
 def cv_iterative(object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *,
                  max_rms_px: float = MAX_RMS_PX) -> Estimate:
     """``cv2.SOLVEPNP_ITERATIVE`` (homography start, then Levenberg–Marquardt); N ≥ 4."""
@@ -73,14 +84,17 @@ def cv_epnp(object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *
 
 def cv_ap3p(object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *,
             max_rms_px: float = MAX_RMS_PX) -> Estimate:
-    """``cv2.solveP3P`` with AP3P on the first three points, all solutions.
+    """``cv2.solveP3P`` with AP3P on three of the points, all solutions.
 
-    With N = 3 the solutions keep OpenCV's order (each fits exactly); with
-    N > 3 they are sorted by reprojection RMS over all N points.
+    With N = 3 the solutions keep OpenCV's order (each fits exactly). With
+    N > 3 the three are a well-spread triple — the first point, the one
+    farthest from it, and the one farthest from the line through both — and
+    the solutions are sorted by reprojection RMS over all N points.
     """
     obj, img, camera = correspondences(object_points, image_points, camera, min_points=3, planar=False)
+    triple = _spread_triple(obj)
     try:
-        count, rvecs, tvecs = cv2.solveP3P(np.ascontiguousarray(obj[:3]), np.ascontiguousarray(img[:3]),
+        count, rvecs, tvecs = cv2.solveP3P(np.ascontiguousarray(obj[triple]), np.ascontiguousarray(img[triple]),
                                            camera.K, None, flags=cv2.SOLVEPNP_AP3P)
     except cv2.error as error:
         return failure("cv_ap3p", f"OpenCV raised: {str(error).strip().splitlines()[-1]}")

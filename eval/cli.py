@@ -170,6 +170,85 @@ def render(preset, rvec, tvec, spp, noise, blur, bits, exposure, lighting, apert
                f"({len(truth['corners'])} corners, variant {truth['versions']['variant']})")
 
 
+@main.command()
+@click.argument("config", required=False)
+@click.option("--preset", type=click.Choice(["horn1999", "small"]), default=None,
+              help="A shipped dataset config instead of CONFIG.toml.")
+@click.option("--count", type=click.IntRange(min=1), default=None, help="Items (default: the config's).")
+@click.option("--seed", type=click.IntRange(min=0), default=None, help="Root seed (default: the config's).")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Local worker processes.")
+@click.option("--scheduler", default=None, metavar="tcp://HOST:PORT", help="A dask.distributed scheduler.")
+@click.option("--format", "layout", type=click.Choice(["native", "bop"]), default="native", show_default=True,
+              help="bop also writes the BOP layout under OUT/bop.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True)
+@click.option("--force", is_flag=True, help="Replace a dataset made from another config.")
+@click.option("--progress/--no-progress", default=None)
+def generate(config, preset, count, seed, workers, scheduler, layout, out_dir, force, progress) -> None:
+    """Render a dataset: CONFIG.toml (or --preset) → OUT with a manifest; resumable, deterministic."""
+    from checkerpose.eval.dataset import executor_for, generate as generate_dataset, load_dataset_config, \
+        parse_dataset_config
+
+    if (config is None) == (preset is None):
+        raise click.UsageError("give exactly one of CONFIG.toml or --preset")
+    try:
+        dataset = load_dataset_config(config or preset)
+        if count is not None or seed is not None:
+            raw = dict(dataset.raw)
+            raw.update({k: v for k, v in (("count", count), ("seed", seed)) if v is not None})
+            dataset = parse_dataset_config(raw)
+        executor, close = executor_for(workers, scheduler)
+        try:
+            failures = generate_dataset(dataset, out_dir, workers=workers, executor=executor, force=force,
+                                        progress=sys.stderr.isatty() if progress is None else progress,
+                                        export_bop=layout == "bop")
+        finally:
+            close()
+    except (ValueError, FileExistsError, OSError) as error:
+        raise click.ClickException(str(error)) from error
+    click.echo(f"{out_dir}: {dataset.count - len(failures)} of {dataset.count} items"
+               + (f"; {len(failures)} failed (see failures.json)" if failures else ""))
+
+
+@main.command(name="run")
+@click.argument("folder", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.option("--out", "out_path", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="RESULTS.csv, or RESULTS.parquet (needs pyarrow).")
+@click.option("--detector", "detectors", multiple=True, help="Detector name or module:function; repeatable (default: all).")
+@click.option("--estimator", "estimators", multiple=True, help="Estimator name or module:function; repeatable (default: all).")
+@click.option("--camera", "camera_file", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
+              help="For photographs: JSON with K, width, height, dist (OpenCV coefficients) and optionally target.")
+@click.option("--target", "target_spec", type=(int, int, float), default=None, metavar="SQUARES_X SQUARES_Y SQUARE_MM",
+              help="The board in photographs, if the camera file does not name it.")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True)
+@click.option("--scheduler", default=None, metavar="tcp://HOST:PORT")
+@click.option("--force", is_flag=True, help="Overwrite RESULTS.")
+@click.option("--progress/--no-progress", default=None)
+def run_command(folder, out_path, detectors, estimators, camera_file, target_spec, workers, scheduler, force,
+                progress) -> None:
+    """Score every item × detector × estimator × point subset (all, outer4, three) against the truth."""
+    from checkerpose import Target
+    from checkerpose.detect import DETECTORS
+    from checkerpose.eval.dataset import executor_for
+    from checkerpose.eval.run import find_items, run as run_items, write_results
+
+    try:
+        if out_path.exists() and not force:
+            raise FileExistsError(f"{out_path} exists; pass --force to overwrite it")
+        target = Target(target_spec[0], target_spec[1], target_spec[2], target_spec[2]) if target_spec else None
+        items = find_items(folder, camera_file, target)
+        executor, close = executor_for(workers, scheduler)
+        try:
+            rows = run_items(items, detectors or tuple(DETECTORS), estimators or tuple(ESTIMATORS), workers=workers,
+                             executor=executor, progress=sys.stderr.isatty() if progress is None else progress)
+        finally:
+            close()
+        write_results(rows, out_path, force=force)
+    except (ValueError, FileExistsError, OSError) as error:
+        raise click.ClickException(str(error)) from error
+    ok = sum(1 for r in rows if r["ok"])
+    click.echo(f"wrote {out_path}: {len(rows)} rows, {ok} ok, from {len(items)} items")
+
+
 def _parse_methods(specs: tuple[str, ...]) -> list[tuple[str, str]]:
     defaults = dict(DEFAULT_METHODS)
     methods = []

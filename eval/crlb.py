@@ -63,16 +63,16 @@ class CramerRaoBound:
         }
 
 
-def _mean_norm(covariance: NDArray[np.float64], seed: int) -> float:
+def _mean_norm(covariance: NDArray[np.float64], seed: int, samples: int = SAMPLES) -> float:
     """E‖x‖ for x ~ N(0, covariance), by sampling with a fixed seed."""
     eigenvalues, eigenvectors = np.linalg.eigh(covariance)
-    standard = np.random.default_rng(seed).standard_normal((SAMPLES, len(covariance)))
+    standard = np.random.default_rng(seed).standard_normal((samples, len(covariance)))
     samples = (standard * np.sqrt(np.clip(eigenvalues, 0.0, None))) @ eigenvectors.T
     return float(np.mean(np.linalg.norm(samples, axis=1)))
 
 
 def cramer_rao_bound(
-    object_points: ArrayLike, pose: Pose, camera: Camera, sigma_px: float, seed: int = 0
+    object_points: ArrayLike, pose: Pose, camera: Camera, sigma_px: float, seed: int = 0, samples: int = SAMPLES
 ) -> CramerRaoBound:
     """The CRLB of a configuration.
 
@@ -87,6 +87,8 @@ def cramer_rao_bound(
         Standard deviation of the image noise per coordinate, pixels (> 0).
     seed : int
         Seed of the sampling of the expected mean errors.
+    samples : int
+        Draws for the expected mean errors (relative precision ≈ 0.5/√samples).
 
     Raises
     ------
@@ -106,7 +108,7 @@ def cramer_rao_bound(
         covariance=covariance,
         rotation_std_deg=np.degrees(np.sqrt(np.diag(covariance)[:3])),
         translation_std_mm=np.sqrt(np.diag(covariance)[3:]),
-        mean_attitude_error_deg=float(np.degrees(_mean_norm(covariance[:3, :3], seed))),
-        mean_translation_error_mm=_mean_norm(covariance[3:, 3:], seed + 1),
+        mean_attitude_error_deg=float(np.degrees(_mean_norm(covariance[:3, :3], seed, samples))),
+        mean_translation_error_mm=_mean_norm(covariance[3:, 3:], seed + 1, samples),
         sigma_px=float(sigma_px),
     )
