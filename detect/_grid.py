@@ -65,8 +65,13 @@ def square_contrast(image: NDArray, grid: NDArray, target: Target) -> float:
 
 def _handedness(grid: NDArray) -> float:
     """det[x direction, y direction] of the grid in the image (> 0 for the printed side)."""
-    x_direction = np.nanmean(np.diff(grid, axis=1).reshape(-1, 2), axis=0)
-    y_direction = np.nanmean(np.diff(grid, axis=0).reshape(-1, 2), axis=0)
+    steps_x = np.diff(grid, axis=1).reshape(-1, 2)
+    steps_y = np.diff(grid, axis=0).reshape(-1, 2)
+    steps_x = steps_x[np.all(np.isfinite(steps_x), axis=1)]
+    steps_y = steps_y[np.all(np.isfinite(steps_y), axis=1)]
+    if len(steps_x) == 0 or len(steps_y) == 0:
+        return float("nan")
+    x_direction, y_direction = steps_x.mean(axis=0), steps_y.mean(axis=0)
     return float(x_direction[0] * y_direction[1] - x_direction[1] * y_direction[0])
 
 

@@ -327,7 +327,7 @@ def generate(
                 bar.update(1)
         else:
             threads = max(1, cores // workers) if executor is None else 1
-            pool = executor or ProcessPoolExecutor(max_workers=workers)
+            pool = executor or local_pool(workers)
             try:
                 futures = [pool.submit(make_item, config.raw, i, str(out_dir), threads) for i in todo]
                 for future in as_completed(futures):
@@ -371,6 +371,14 @@ def write_bop(config: DatasetConfig, out_dir: Path) -> Path:
     write_json(scene_dir / "scene_camera.json", scene_camera, force=True)
     write_json(scene_dir / "scene_gt.json", scene_gt, force=True)
     return scene_dir
+
+
+def local_pool(workers: int) -> ProcessPoolExecutor:
+    """A process pool whose workers start fresh ("spawn"): forking a process that already runs
+    Dr.Jit's, OpenCV's or numba's thread pools can deadlock the child."""
+    import multiprocessing
+
+    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
 
 
 def executor_for(workers: int, scheduler: str | None) -> tuple[Executor | None, Callable[[], None]]:

@@ -20,7 +20,7 @@ import json
 import math
 import os
 from collections.abc import Iterable
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import Executor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -33,6 +33,7 @@ from checkerpose.estimate import ESTIMATORS, MIN_POINTS, get_estimator
 from checkerpose.eval.crlb import cramer_rao_bound
 from checkerpose.eval.metrics import attitude_error_deg, translation_error_mm, translation_error_percent
 from checkerpose.io import atomic_path
+from checkerpose.eval.dataset import local_pool
 
 __all__ = ["COLUMNS", "Item", "find_items", "score_item", "run", "write_results", "SUBSETS"]
 
@@ -259,7 +260,7 @@ def run(items: list[Item], detectors: Iterable[str] = tuple(DETECTORS), estimato
                 rows.extend(score_item(item, detectors, estimators, cores))
                 bar.update(1)
         else:
-            pool = executor or ProcessPoolExecutor(max_workers=workers)
+            pool = executor or local_pool(workers)
             threads = max(1, cores // workers) if executor is None else 1
             try:
                 futures = [pool.submit(score_item, item, detectors, estimators, threads) for item in items]
