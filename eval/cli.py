@@ -234,6 +234,13 @@ def run_command(folder, out_path, detectors, estimators, camera_file, target_spe
     try:
         if out_path.exists() and not force:
             raise FileExistsError(f"{out_path} exists; pass --force to overwrite it")
+        from checkerpose.detect import get_detector
+        from checkerpose.estimate import get_estimator
+
+        for name in detectors:
+            get_detector(name)
+        for name in estimators:
+            get_estimator(name)
         target = Target(target_spec[0], target_spec[1], target_spec[2], target_spec[2]) if target_spec else None
         items = find_items(folder, camera_file, target)
         executor, close = executor_for(workers, scheduler)

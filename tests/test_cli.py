@@ -10,7 +10,7 @@ from click.testing import CliRunner
 from checkerpose.eval.cli import main
 
 
-@pytest.mark.parametrize("args", [["--help"], ["montecarlo", "--help"], ["render", "--help"]])
+@pytest.mark.parametrize("args", [["--help"], ["montecarlo", "--help"], ["render", "--help"], ["generate", "--help"], ["run", "--help"]])
 def test_help_on_every_command(args):
     result = CliRunner().invoke(main, args)
     assert result.exit_code == 0 and "Usage:" in result.output
@@ -99,3 +99,30 @@ def test_render_refuses_bad_input_before_rendering(tmp_path, args, message):
     result = CliRunner().invoke(main, ["render", "--out", str(tmp_path / "out"), *args])
     assert result.exit_code in (1, 2) and message in result.output and "Traceback" not in result.output
     assert not (tmp_path / "out").exists() or not list((tmp_path / "out").iterdir())
+
+
+def test_generate_then_run_from_the_command_line(tmp_path):
+    out = tmp_path / "data"
+    result = CliRunner().invoke(main, ["generate", "--preset", "small", "--count", "2", "--format", "bop",
+                                       "--out", str(out), "--no-progress"])
+    assert result.exit_code == 0, result.output
+    assert (out / "manifest.json").exists() and (out / "bop" / "000000" / "scene_gt.json").exists()
+    result = CliRunner().invoke(main, ["run", str(out), "--out", str(tmp_path / "r.csv"), "--detector", "classic",
+                                       "--estimator", "perspective", "--no-progress"])
+    assert result.exit_code == 0, result.output
+    lines = (tmp_path / "r.csv").read_text().splitlines()
+    assert lines[0].startswith("item,detector,estimator,subset,n_points,ok,reason,rot_err_deg")
+    assert len(lines) == 1 + 2 * 3  # two items × three subsets
+    again = CliRunner().invoke(main, ["run", str(out), "--out", str(tmp_path / "r.csv")])
+    assert again.exit_code == 1 and "--force" in again.output
+
+
+@pytest.mark.parametrize("args, message", [
+    (["generate", "--out", "X"], "exactly one of CONFIG.toml or --preset"),
+    (["generate", "nope.toml", "--out", "X"], "expected a TOML config file"),
+    (["run", ".", "--out", "r.csv", "--detector", "nope"], "unknown detector 'nope'"),
+])
+def test_generate_and_run_errors_are_clear(tmp_path, args, message, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    result = CliRunner().invoke(main, args)
+    assert result.exit_code in (1, 2) and message in result.output and "Traceback" not in result.output

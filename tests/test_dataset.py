@@ -74,11 +74,16 @@ def test_generate_killed_with_sigkill_then_resumed_equals_an_uninterrupted_run(o
         time.sleep(0.02)
     os.kill(process.pid, signal.SIGKILL)
     process.wait()
-    finished_before_kill = len(list(out.glob("[!.]*.json")))
-    assert finished_before_kill >= 1  # the manifest and at least one item
-    # no partial item under a final name: every item with an image has its truth, or is absent
+    assert (out / "manifest.json").exists() and (out / "000000.json").exists()
+    # whatever carries a final name is whole (temporary name, then rename): every image reads back
+    from checkerpose.render.output import read_exr
+
     for image in out.glob("[!.]*.png"):
-        assert (out / f"{image.stem}.json").exists() or True  # images may land before their JSON …
+        assert cv2.imread(str(image), cv2.IMREAD_UNCHANGED) is not None, image
+    for exr in out.glob("[!.]*.exr"):
+        assert read_exr(exr)[0].shape == (480, 640), exr
+    for truth in out.glob("[!.]*.json"):
+        json.loads(truth.read_text())
     resumed = subprocess.run(command, capture_output=True, text=True)
     assert resumed.returncode == 0, resumed.stderr
     assert _digests(out) == _digests(one_worker)
@@ -143,8 +148,9 @@ def test_bad_items_are_recorded_and_the_rest_is_processed(small, one_worker, tmp
     for broken in ("000001", "000002"):
         assert all(not r["ok"] and "cannot read image" in r["reason"] for r in by_item[broken])
     assert any(r["ok"] for r in by_item["000000"]) and any(r["ok"] for r in by_item["000003"])
+    (tmp_path / "empty").mkdir()
     with pytest.raises(ValueError, match="no items"):
-        find_items(tmp_path / "empty" if (tmp_path / "empty").mkdir() is None else None)
+        find_items(tmp_path / "empty")
 
 
 def test_a_board_half_out_of_view_is_a_recorded_failure(small, tmp_path):
