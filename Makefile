@@ -59,6 +59,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/bench_estimators.py
 	$(BIN)/python bench/paper_differences.py
 	$(BIN)/python bench/bench_render.py
+	$(BIN)/python bench/bench_e2e.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

@@ -199,14 +199,20 @@ _SCENES: dict[str, CheckerScene] = {}
 
 
 def configure_threads(threads: int) -> None:
-    """Thread counts of every library a worker uses."""
+    """Thread counts of every library a worker uses: Dr.Jit, OpenCV, numba and BLAS (threadpoolctl).
+
+    Idle OpenBLAS threads spin: two workers with two BLAS threads each on two
+    cores would throttle each other.
+    """
     import cv2
     import drjit as dr
     import numba
+    from threadpoolctl import threadpool_limits
 
     dr.set_thread_count(int(threads))
     cv2.setNumThreads(int(threads))
     numba.set_num_threads(min(int(threads), numba.config.NUMBA_NUM_THREADS))
+    threadpool_limits(limits=int(threads))
 
 
 def _scene_for(config: DatasetConfig) -> CheckerScene:

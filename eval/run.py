@@ -33,7 +33,7 @@ from checkerpose.estimate import ESTIMATORS, MIN_POINTS, get_estimator
 from checkerpose.eval.crlb import cramer_rao_bound
 from checkerpose.eval.metrics import attitude_error_deg, translation_error_mm, translation_error_percent
 from checkerpose.io import atomic_path
-from checkerpose.eval.dataset import local_pool
+from checkerpose.eval.dataset import configure_threads, local_pool
 
 __all__ = ["COLUMNS", "Item", "find_items", "score_item", "run", "write_results", "SUBSETS"]
 
@@ -156,7 +156,7 @@ def _read_image(path: str) -> np.ndarray:
 
 def score_item(item: Item, detectors: Iterable[str], estimators: Iterable[str], threads: int = 1) -> list[dict]:
     """Every detector × subset × estimator row of one item (a worker task)."""
-    cv2.setNumThreads(int(threads))
+    configure_threads(threads)
     detectors, estimators = list(detectors), list(estimators)
     base = {"item": item.name, **_pose_columns(item.pose)}
     try:
