@@ -51,6 +51,8 @@ install: $(STAMP)
 
 demo: $(STAMP)
 	$(BIN)/checkerpose montecarlo --preset horn1999 --trials 10000
+	$(BIN)/checkerpose generate --preset small --count 12 --workers 2 --out out/demo
+	$(BIN)/checkerpose run out/demo --workers 2 --force --out out/demo-results.csv
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -253,7 +253,31 @@ def run_command(folder, out_path, detectors, estimators, camera_file, target_spe
     except (ValueError, FileExistsError, OSError) as error:
         raise click.ClickException(str(error)) from error
     ok = sum(1 for r in rows if r["ok"])
+    click.echo(summary_table(rows))
     click.echo(f"wrote {out_path}: {len(rows)} rows, {ok} ok, from {len(items)} items")
+
+
+def summary_table(rows: list[dict]) -> str:
+    """Mean errors per detector × subset × estimator (rows with ground truth only)."""
+    groups: dict[tuple, list[dict]] = {}
+    for row in rows:
+        if row["estimator"]:
+            groups.setdefault((row["detector"], row["subset"], row["estimator"]), []).append(row)
+    lines = [f"{'detector':<9} {'subset':<7} {'estimator':<15} {'ok':>7} {'mean°':>9} {'CRLB°':>9} {'trans mm':>9} "
+             f"{'reproj px':>9}"]
+
+    def mean(values):
+        values = [v for v in values if v is not None]
+        return f"{np.mean(values):9.4f}" if values else f"{'–':>9}"
+
+    for (detector, subset, estimator), group in sorted(groups.items()):
+        good = [r for r in group if r["ok"]]
+        lines.append(
+            f"{detector:<9} {subset:<7} {estimator:<15} {len(good):>3}/{len(group):<3} "
+            f"{mean(r['rot_err_deg'] for r in good)} {mean(r['crlb_rot_deg'] for r in good)} "
+            f"{mean(r['trans_err_mm'] for r in good)} {mean(r['reproj_rms_px'] for r in good)}"
+        )
+    return "\n".join(lines)
 
 
 def _parse_methods(specs: tuple[str, ...]) -> list[tuple[str, str]]:
