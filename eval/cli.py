@@ -229,7 +229,8 @@ def run_command(folder, out_path, detectors, estimators, camera_file, target_spe
     from checkerpose import Target
     from checkerpose.detect import DETECTORS
     from checkerpose.eval.dataset import executor_for
-    from checkerpose.eval.run import find_items, run as run_items, write_results
+    from checkerpose.eval.run import CORNER_COLUMNS, corners_path, find_items, run as run_items, write_csv, \
+        write_results
 
     try:
         if out_path.exists() and not force:
@@ -244,12 +245,17 @@ def run_command(folder, out_path, detectors, estimators, camera_file, target_spe
         target = Target(target_spec[0], target_spec[1], target_spec[2], target_spec[2]) if target_spec else None
         items = find_items(folder, camera_file, target)
         executor, close = executor_for(workers, scheduler)
+        corners: list[dict] = []
         try:
             rows = run_items(items, detectors or tuple(DETECTORS), estimators or tuple(ESTIMATORS), workers=workers,
-                             executor=executor, progress=sys.stderr.isatty() if progress is None else progress)
+                             executor=executor, progress=sys.stderr.isatty() if progress is None else progress,
+                             corners=corners)
         finally:
             close()
         write_results(rows, out_path, force=force)
+        if corners:
+            write_csv(corners_path(out_path), CORNER_COLUMNS,
+                      sorted(corners, key=lambda c: (c["item"], c["detector"], c["corner"])), force=True)
     except (ValueError, FileExistsError, OSError) as error:
         raise click.ClickException(str(error)) from error
     ok = sum(1 for r in rows if r["ok"])

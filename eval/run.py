@@ -47,8 +47,11 @@ COLUMNS = (
     "rot_err_deg", "trans_err_mm", "trans_err_percent", "reproj_rms_px", "agreement_deg",
     "corner_rms_px", "corner_sigma_px", "crlb_rot_deg", "detect_status",
     "true_rvec_x", "true_rvec_y", "true_rvec_z", "true_tx_mm", "true_ty_mm", "true_tz_mm",
-    "tilt_deg", "distance_mm",
+    "tilt_deg", "distance_mm", "image",
 )
+
+#: Columns of the per-corner residual file written beside the results (``<RESULTS>_corners.csv``).
+CORNER_COLUMNS = ("item", "detector", "corner", "u_true", "v_true", "du", "dv")
 
 
 @dataclass(frozen=True)
@@ -154,16 +157,26 @@ def _read_image(path: str) -> np.ndarray:
     return image
 
 
-def score_item(item: Item, detectors: Iterable[str], estimators: Iterable[str], threads: int = 1) -> list[dict]:
-    """Every detector × subset × estimator row of one item (a worker task)."""
+def score_item(item: Item, detectors: Iterable[str], estimators: Iterable[str], threads: int = 1,
+               with_corners: bool = False) -> list[dict] | tuple[list[dict], list[dict]]:
+    """Every detector × subset × estimator row of one item (a worker task).
+
+    With ``with_corners`` also the per-corner detection residuals (:data:`CORNER_COLUMNS`).
+    """
+    rows, corner_rows = _score_item(item, list(detectors), list(estimators), threads)
+    return (rows, corner_rows) if with_corners else rows
+
+
+def _score_item(item: Item, detectors: list[str], estimators: list[str], threads: int) -> tuple[list[dict], list[dict]]:
     configure_threads(threads)
-    detectors, estimators = list(detectors), list(estimators)
-    base = {"item": item.name, **_pose_columns(item.pose)}
+    base = {"item": item.name, "image": Path(item.image_path).name, **_pose_columns(item.pose)}
+    corner_rows: list[dict] = []
     try:
         image = _read_image(item.image_path)
     except ValueError as error:
-        return [dict(base, detector=d, estimator="", subset="", n_points=0, ok=False, reason=str(error),
-                     detect_status="not_found") for d in detectors]
+        return [{c: row.get(c) for c in COLUMNS} for row in (
+            dict(base, detector=d, estimator="", subset="", n_points=0, ok=False, reason=str(error),
+                 detect_status="not_found") for d in detectors)], []
     object_points = item.target.corners()
     unit_bounds: dict[str, float] = {}  # CRLB mean attitude error at σ = 1 px, per subset
     rows = []
@@ -181,6 +194,11 @@ def score_item(item: Item, detectors: Iterable[str], estimators: Iterable[str], 
             errors = corners[detection.found] - item.corners[detection.found]
             corner_rms = float(np.sqrt(np.mean(np.sum(errors**2, axis=1))))
             sigma = corner_rms / math.sqrt(2.0)
+            for k in np.flatnonzero(detection.found):
+                corner_rows.append({"item": item.name, "detector": detector_name, "corner": int(k),
+                                    "u_true": float(item.corners[k, 0]), "v_true": float(item.corners[k, 1]),
+                                    "du": float(corners[k, 0] - item.corners[k, 0]),
+                                    "dv": float(corners[k, 1] - item.corners[k, 1])})
         detector_row = dict(base, detector=detector_name, detect_status=detection.status,
                             corner_rms_px=corner_rms, corner_sigma_px=sigma)
         if detection.status == "not_found":
@@ -231,7 +249,7 @@ def score_item(item: Item, detectors: Iterable[str], estimators: Iterable[str], 
                 pose = row.pop("_pose", None)
                 if pose is not None and reference:
                     row["agreement_deg"] = float(attitude_error_deg(reference.pose.R, pose.R))
-    return [{column: row.get(column) for column in COLUMNS} for row in rows]
+    return [{column: row.get(column) for column in COLUMNS} for row in rows], corner_rows
 
 
 def _sort_key(row: dict) -> tuple:
@@ -239,8 +257,12 @@ def _sort_key(row: dict) -> tuple:
 
 
 def run(items: list[Item], detectors: Iterable[str] = tuple(DETECTORS), estimators: Iterable[str] = tuple(ESTIMATORS),
-        *, workers: int = 1, executor: Executor | None = None, progress: bool = False) -> list[dict]:
-    """Score every item; rows sorted by item, detector, subset, estimator."""
+        *, workers: int = 1, executor: Executor | None = None, progress: bool = False,
+        corners: list[dict] | None = None) -> list[dict]:
+    """Score every item; rows sorted by item, detector, subset, estimator.
+
+    If ``corners`` is a list, it is extended with the per-corner detection residuals.
+    """
     from tqdm import tqdm
 
     detectors = [d for d in detectors]
@@ -257,15 +279,21 @@ def run(items: list[Item], detectors: Iterable[str] = tuple(DETECTORS), estimato
     try:
         if executor is None and workers == 1:
             for item in items:
-                rows.extend(score_item(item, detectors, estimators, cores))
+                item_rows, item_corners = score_item(item, detectors, estimators, cores, with_corners=True)
+                rows.extend(item_rows)
+                if corners is not None:
+                    corners.extend(item_corners)
                 bar.update(1)
         else:
             pool = executor or local_pool(workers)
             threads = max(1, cores // workers) if executor is None else 1
             try:
-                futures = [pool.submit(score_item, item, detectors, estimators, threads) for item in items]
+                futures = [pool.submit(score_item, item, detectors, estimators, threads, True) for item in items]
                 for future in futures:
-                    rows.extend(future.result())
+                    item_rows, item_corners = future.result()
+                    rows.extend(item_rows)
+                    if corners is not None:
+                        corners.extend(item_corners)
                     bar.update(1)
             finally:
                 if executor is None:
@@ -285,6 +313,40 @@ def _cell(value) -> str:
     return str(value)
 
 
+def corners_path(results_path: Path | str) -> Path:
+    """Where the per-corner residuals of ``RESULTS.csv|parquet`` go: ``RESULTS_corners.csv``."""
+    results_path = Path(results_path)
+    return results_path.with_name(f"{results_path.stem}_corners.csv")
+
+
+def write_csv(path: Path, columns: tuple[str, ...], rows: list[dict], force: bool) -> None:
+    with atomic_path(path, force) as temporary:
+        with open(temporary, "w", newline="") as stream:
+            writer = csv.writer(stream)
+            writer.writerow(columns)
+            for row in rows:
+                writer.writerow([_cell(row.get(c)) for c in columns])
+
+
+def read_csv(path: Path | str) -> list[dict]:
+    """Rows of a results CSV, with numbers and booleans parsed (empty cells: None)."""
+    def parse(value: str):
+        if value == "":
+            return None
+        if value in ("true", "false"):
+            return value == "true"
+        try:
+            number = float(value)
+        except ValueError:
+            return value
+        return int(number) if value.lstrip("-").isdigit() else number
+
+    with open(path, newline="") as stream:
+        reader = csv.DictReader(stream)
+        return [{key: (parse(v) if key not in ("item", "detector", "estimator", "subset", "reason", "image",
+                                               "detect_status") else v) for key, v in row.items()} for row in reader]
+
+
 def write_results(rows: list[dict], path: Path | str, force: bool = False) -> None:
     """CSV (always) or Parquet (``.parquet``, needs pyarrow), written atomically; empty cells are missing values."""
     path = Path(path)
@@ -301,9 +363,4 @@ def write_results(rows: list[dict], path: Path | str, force: bool = False) -> No
         return
     if path.suffix != ".csv":
         raise ValueError(f"expected RESULTS.csv or RESULTS.parquet, found {path.name!r}")
-    with atomic_path(path, force) as temporary:
-        with open(temporary, "w", newline="") as stream:
-            writer = csv.writer(stream)
-            writer.writerow(COLUMNS)
-            for row in rows:
-                writer.writerow([_cell(row.get(c)) for c in COLUMNS])
+    write_csv(path, COLUMNS, rows, force)
