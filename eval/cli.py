@@ -286,6 +286,25 @@ def summary_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+@main.command()
+@click.argument("results", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--montecarlo", "montecarlo_path", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              default=None, help="JSON from `checkerpose montecarlo --json`: the paper's table.")
+@click.option("--dataset", type=click.Path(exists=True, file_okay=False, path_type=Path), default=None,
+              help="The generated folder: thumbnails of the worst items and the dataset's provenance.")
+@click.option("--out", "out_path", type=click.Path(dir_okay=False, path_type=Path), required=True)
+@click.option("--force", is_flag=True, help="Overwrite an existing report.")
+def report(results, montecarlo_path, dataset, out_path, force) -> None:
+    """Write one self-contained HTML error report (opens offline) from RESULTS.csv|parquet."""
+    from checkerpose.eval.report import write_report
+
+    try:
+        write_report(results, out_path, montecarlo_path, dataset, force=force)
+    except (ValueError, FileExistsError, OSError) as error:
+        raise click.ClickException(str(error)) from error
+    click.echo(f"wrote {out_path.resolve()}")
+
+
 def _parse_methods(specs: tuple[str, ...]) -> list[tuple[str, str]]:
     defaults = dict(DEFAULT_METHODS)
     methods = []
