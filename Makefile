@@ -7,7 +7,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.checkerpose-installed
 
-.PHONY: demo test bench install clean check-python system-deps
+.PHONY: demo test bench install clean check-python system-deps browser
 
 # Dr.Jit's LLVM backend (Mitsuba's llvm_ad_* variants) needs libLLVM >= 16: drjit 1.5 aborts on
 # Debian 12's default LLVM 15. As root on Debian we install libllvm19; elsewhere we say what to do.
@@ -43,6 +43,18 @@ ifeq ($(LLVM19),)
 	fi
 endif
 
+# The report's test loads it in a real browser: Debian's chromium, installed here where missing.
+browser:
+	@command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1 || { \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    echo "installing Debian's chromium for the report's browser test"; \
+	    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null 2>&1 || \
+	    { apt-get update -qq >/dev/null 2>&1 && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; } || \
+	    echo "could not install chromium: the report's browser test will fail; install it (apt-get install chromium)"; \
+	  else \
+	    echo "note: the report's browser test needs Chromium; install it (Debian/Ubuntu: sudo apt-get install chromium)"; \
+	  fi; }
+
 $(STAMP): pyproject.toml | $(BIN)/python system-deps
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	@touch $(STAMP)
@@ -50,11 +62,13 @@ $(STAMP): pyproject.toml | $(BIN)/python system-deps
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/checkerpose montecarlo --preset horn1999 --trials 10000
 	$(BIN)/checkerpose generate --preset small --count 12 --workers 2 --out out/demo
 	$(BIN)/checkerpose run out/demo --workers 2 --force --out out/demo-results.csv
+	$(BIN)/checkerpose montecarlo --preset horn1999 --trials 10000 --json out/montecarlo.json --force
+	$(BIN)/checkerpose report out/demo-results.csv --montecarlo out/montecarlo.json --dataset out/demo \
+	  --force --out out/report.html
 
-test: $(STAMP)
+test: $(STAMP) browser
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)

@@ -305,6 +305,66 @@ def report(results, montecarlo_path, dataset, out_path, force) -> None:
     click.echo(f"wrote {out_path.resolve()}")
 
 
+class UsageFailure(click.ClickException):
+    """A usage error of ``regress``: exit status 2."""
+
+    exit_code = 2
+
+
+@main.command()
+@click.option("--suite", default="ci", show_default=True, help="A built-in suite (ci) or a suite FILE.toml.")
+@click.option("--baseline", "baseline_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Baseline JSON (default: the suite's committed baseline).")
+@click.option("--detector", default="classic", show_default=True, help="Detector name or module:function.")
+@click.option("--estimator", default="perspective", show_default=True, help="Estimator name or module:function.")
+@click.option("--junit", "junit_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Write JUnit XML: one testcase per scenario × metric.")
+@click.option("--update-baseline", is_flag=True, help="Rewrite the baseline with this run's figures.")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True)
+def regress(suite, baseline_path, detector, estimator, junit_path, update_baseline, workers) -> None:
+    """CI gate: render a fixed suite, run the pipeline, fail (exit 1) on any metric worse than the baseline.
+
+    A metric fails only when it is worse than baseline · (1 + rtol) + atol; an improvement is reported.
+    Exit 0: no regression; 1: a regression; 2: a usage error (unknown suite, malformed baseline or
+    suite, a plugin that cannot be imported).
+    """
+    from checkerpose.eval.regress import RegressError, compare, load_baseline, load_suite, measure, write_baseline, \
+        write_junit
+
+    try:
+        loaded = load_suite(suite)
+        baseline_file = baseline_path or loaded.default_baseline
+        baseline = None if update_baseline and not Path(baseline_file).exists() else load_baseline(baseline_file, loaded)
+        measured = measure(loaded, detector, estimator, workers=workers)
+    except RegressError as error:
+        raise UsageFailure(str(error)) from error
+    if update_baseline:
+        write_baseline(baseline_file, loaded, measured, detector, estimator)
+        click.echo(f"baseline {baseline_file} rewritten for {detector} × {estimator}:")
+        for scenario, values in measured.items():
+            for metric, value in values.items():
+                old = baseline["metrics"].get(scenario, {}).get(metric) if baseline else None
+                change = "new" if old is None else f"{old:.6g} → {value:.6g}"
+                click.echo(f"  {scenario:<16} {metric:<18} {change}")
+        return
+    checks = compare(measured, baseline, loaded)
+    click.echo(f"suite {loaded.name}: {detector} × {estimator} against {baseline_file}")
+    click.echo(f"{'scenario':<16} {'metric':<18} {'value':>10} {'baseline':>10} {'limit':>10}  status")
+    for check in checks:
+        click.echo(f"{check.scenario:<16} {check.metric:<18} {check.value:10.5g} {check.baseline:10.5g} "
+                   f"{check.limit:10.5g}  {check.status}")
+    if junit_path is not None:
+        write_junit(checks, junit_path, loaded)
+    regressed = [c for c in checks if c.status == "regressed"]
+    improved = [c for c in checks if c.status == "improved"]
+    if improved:
+        click.echo("improved: " + "; ".join(c.text for c in improved))
+    if regressed:
+        click.echo("REGRESSION: " + "; ".join(c.text for c in regressed), err=True)
+        sys.exit(1)
+    click.echo(f"no regression ({len(checks)} checks)")
+
+
 def _parse_methods(specs: tuple[str, ...]) -> list[tuple[str, str]]:
     defaults = dict(DEFAULT_METHODS)
     methods = []

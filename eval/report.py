@@ -45,10 +45,13 @@ def _svg(figure) -> str:
     import matplotlib.pyplot as plt
 
     buffer = io.StringIO()
-    figure.savefig(buffer, format="svg", bbox_inches="tight")
+    figure.savefig(buffer, format="svg", bbox_inches="tight", metadata={"Date": None})
     plt.close(figure)
     text = buffer.getvalue()
-    return text[text.index("<svg"):]
+    text = text[text.index("<svg"):]
+    if "<metadata>" in text:  # RDF boilerplate (namespace URLs, creator): not needed inline
+        text = text[:text.index("<metadata>")] + text[text.index("</metadata>") + len("</metadata>"):]
+    return text
 
 
 def _fmt(value, digits: int = 4) -> str:
@@ -102,7 +105,7 @@ def _distributions(rows: list[dict]) -> str:
                     data.append(values)
                     labels.append(estimator)
             if data:
-                ax.boxplot(data, vert=False, tick_labels=labels, showfliers=True, flierprops={"markersize": 2})
+                ax.boxplot(data, orientation="horizontal", tick_labels=labels, showfliers=True, flierprops={"markersize": 2})
                 ax.set_xscale("log")
             ax.set_title(f"{detector}, {subset}", fontsize=9)
             ax.tick_params(labelsize=7)

@@ -1,0 +1,87 @@
+"""The HTML report: self-contained, escaped, and clean in a real browser."""
+
+from __future__ import annotations
+
+import csv
+import shutil
+import subprocess
+
+import pytest
+
+from checkerpose.eval.dataset import generate, load_dataset_config
+from checkerpose.eval.montecarlo import load_preset, run_monte_carlo
+from checkerpose.eval.report import write_report
+from checkerpose.eval.run import CORNER_COLUMNS, corners_path, find_items, run, write_csv, write_results
+from checkerpose.io import write_json
+
+HOSTILE = '<script>alert("pwned")</script>'
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("report")
+    dataset = root / "data"
+    generate(load_dataset_config("small").replace_count(3), dataset)
+    corners: list[dict] = []
+    rows = run(find_items(dataset), ["classic", "sb"], ["perspective", "projective", "church", "church4"],
+               corners=corners)
+    write_results(rows, root / "results.csv")
+    write_csv(corners_path(root / "results.csv"), CORNER_COLUMNS, corners, force=True)
+    result = run_monte_carlo(load_preset("horn1999"), trials=200, seed=1)
+    write_json(root / "mc.json", result.to_dict())
+    return root, dataset
+
+
+def test_report_holds_every_section_inline(inputs):
+    root, dataset = inputs
+    out = write_report(root / "results.csv", root / "report.html", root / "mc.json", dataset)
+    html = out.read_text()
+    for section in ("summary", "distributions", "conditions", "bias", "ambiguity", "worst", "paper", "provenance"):
+        assert f'id="{section}"' in html
+    assert html.count("<svg") >= 3 and "data:image/png;base64," in html
+    assert "4.30" in html and "0.18" in html  # the paper's figures beside ours
+    assert "http://" not in html.replace("http://www.w3.org", "") and "https://" not in html  # no external resource
+    assert "config sha256" in html
+
+
+def test_hostile_strings_from_data_are_escaped(inputs, tmp_path):
+    root, dataset = inputs
+    with open(root / "results.csv", newline="") as stream:
+        rows = list(csv.DictReader(stream))
+    for row in rows:
+        row["detector"] = HOSTILE
+        row["item"] = HOSTILE + row["item"]
+    with open(tmp_path / "hostile.csv", "w", newline="") as stream:
+        writer = csv.DictWriter(stream, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    html = write_report(tmp_path / "hostile.csv", tmp_path / "r.html").read_text()
+    assert HOSTILE not in html
+    assert "&lt;script&gt;alert(" in html
+
+
+def _chromium() -> str:
+    path = shutil.which("chromium") or shutil.which("chromium-browser")
+    assert path, "Chromium is needed for this test: `make test` installs Debian's chromium as root; or apt-get install chromium"
+    return path
+
+
+def _browser(args, tmp_path):
+    flags = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+             "--disable-background-networking", "--disable-component-update", "--disable-sync",
+             "--host-resolver-rules=MAP * ~NOTFOUND", "--proxy-server=127.0.0.1:9",
+             f"--user-data-dir={tmp_path / 'profile'}", "--enable-logging=stderr", "--v=0"]
+    return subprocess.run([_chromium(), *flags, *args], capture_output=True, text=True, timeout=120)
+
+
+def test_report_opens_in_chromium_offline_without_console_errors(inputs, tmp_path):
+    root, dataset = inputs
+    report = write_report(root / "results.csv", tmp_path / "report.html", root / "mc.json", dataset)
+    dom = _browser(["--dump-dom", report.as_uri()], tmp_path)
+    assert dom.returncode == 0, dom.stderr[-2000:]
+    console = [line for line in dom.stderr.splitlines() if "CONSOLE" in line]
+    assert console == [], console
+    assert 'data-ready="1"' in dom.stdout  # the script ran to its end
+    assert dom.stdout.count("<svg") >= 3 and "<table" in dom.stdout
+    shot = _browser(["--window-size=1280,2400", f"--screenshot={tmp_path / 'report.png'}", report.as_uri()], tmp_path)
+    assert shot.returncode == 0 and (tmp_path / "report.png").stat().st_size > 50_000
