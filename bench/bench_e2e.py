@@ -19,7 +19,8 @@ import cv2
 
 from checkerpose.detect import DETECTORS
 from checkerpose.estimate import ESTIMATORS
-from checkerpose.eval.dataset import generate, load_dataset_config, local_pool
+from checkerpose.eval.dataset import generate, load_dataset_config
+from checkerpose.eval.parallel import local_pool
 from checkerpose.eval.run import find_items, run
 
 ITEMS = 24

@@ -185,8 +185,8 @@ def render(preset, rvec, tvec, spp, noise, blur, bits, exposure, lighting, apert
 @click.option("--progress/--no-progress", default=None)
 def generate(config, preset, count, seed, workers, scheduler, layout, out_dir, force, progress) -> None:
     """Render a dataset: CONFIG.toml (or --preset) → OUT with a manifest; resumable, deterministic."""
-    from checkerpose.eval.dataset import executor_for, generate as generate_dataset, load_dataset_config, \
-        parse_dataset_config
+    from checkerpose.eval.dataset import generate as generate_dataset, load_dataset_config, parse_dataset_config
+    from checkerpose.eval.parallel import executor_for
 
     if (config is None) == (preset is None):
         raise click.UsageError("give exactly one of CONFIG.toml or --preset")
@@ -196,7 +196,7 @@ def generate(config, preset, count, seed, workers, scheduler, layout, out_dir, f
             raw = dict(dataset.raw)
             raw.update({k: v for k, v in (("count", count), ("seed", seed)) if v is not None})
             dataset = parse_dataset_config(raw)
-        executor, close = executor_for(workers, scheduler)
+        executor, close = executor_for(scheduler)
         try:
             failures = generate_dataset(dataset, out_dir, workers=workers, executor=executor, force=force,
                                         progress=sys.stderr.isatty() if progress is None else progress,
@@ -228,7 +228,7 @@ def run_command(folder, out_path, detectors, estimators, camera_file, target_spe
     """Score every item × detector × estimator × point subset (all, outer4, three) against the truth."""
     from checkerpose import Target
     from checkerpose.detect import DETECTORS
-    from checkerpose.eval.dataset import executor_for
+    from checkerpose.eval.parallel import executor_for
     from checkerpose.eval.run import CORNER_COLUMNS, corners_path, find_items, run as run_items, write_csv, \
         write_results
 
@@ -244,7 +244,7 @@ def run_command(folder, out_path, detectors, estimators, camera_file, target_spe
             get_estimator(name)
         target = Target(target_spec[0], target_spec[1], target_spec[2], target_spec[2]) if target_spec else None
         items = find_items(folder, camera_file, target)
-        executor, close = executor_for(workers, scheduler)
+        executor, close = executor_for(scheduler)
         corners: list[dict] = []
         try:
             rows = run_items(items, detectors or tuple(DETECTORS), estimators or tuple(ESTIMATORS), workers=workers,

@@ -18,11 +18,9 @@ from __future__ import annotations
 import hashlib
 import importlib.resources
 import json
-import os
 import shutil
 import tomllib
-from collections.abc import Callable
-from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from concurrent.futures import Executor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,6 +28,7 @@ import numpy as np
 from tqdm import tqdm
 
 from checkerpose import Camera, Pose, Target, __version__
+from checkerpose.eval.parallel import parallel_map
 from checkerpose.io import write_json
 from checkerpose.render import CheckerScene, RenderSettings
 from checkerpose.render.output import item_paths, photograph
@@ -320,32 +319,13 @@ def generate(
     if int(workers) != workers or workers < 1:
         raise ValueError(f"expected workers to be a positive integer, found {workers!r}")
     _prepare_folder(config, out_dir, force)
-    todo = [i for i in range(config.count) if not _complete(out_dir, i, config.sensor_format)]
-    cores = os.cpu_count() or 1
+    todo = [(config.raw, i, str(out_dir)) for i in range(config.count) if not _complete(out_dir, i, config.sensor_format)]
     failures: dict[int, str] = {}
-    bar = tqdm(total=len(todo), desc=f"generate {config.name}", unit="image", disable=not progress)
-    try:
-        if executor is None and workers == 1:
-            for index in todo:
-                _, reason = make_item(config.raw, index, str(out_dir), cores)
-                if reason:
-                    failures[index] = reason
-                bar.update(1)
-        else:
-            threads = max(1, cores // workers) if executor is None else 1
-            pool = executor or local_pool(workers)
-            try:
-                futures = [pool.submit(make_item, config.raw, i, str(out_dir), threads) for i in todo]
-                for future in as_completed(futures):
-                    index, reason = future.result()
-                    if reason:
-                        failures[index] = reason
-                    bar.update(1)
-            finally:
-                if executor is None:
-                    pool.shutdown()
-    finally:
-        bar.close()
+    with tqdm(total=len(todo), desc=f"generate {config.name}", unit="image", disable=not progress) as bar:
+        for index, reason in parallel_map(make_item, todo, workers, executor):
+            if reason:
+                failures[index] = reason
+            bar.update(1)
     if failures:
         write_json(out_dir / "failures.json", {f"{i:06d}": r for i, r in sorted(failures.items())}, force=True)
     if export_bop:
@@ -377,21 +357,3 @@ def write_bop(config: DatasetConfig, out_dir: Path) -> Path:
     write_json(scene_dir / "scene_camera.json", scene_camera, force=True)
     write_json(scene_dir / "scene_gt.json", scene_gt, force=True)
     return scene_dir
-
-
-def local_pool(workers: int) -> ProcessPoolExecutor:
-    """A process pool whose workers start fresh ("spawn"): forking a process that already runs
-    Dr.Jit's, OpenCV's or numba's thread pools can deadlock the child."""
-    import multiprocessing
-
-    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
-
-
-def executor_for(workers: int, scheduler: str | None) -> tuple[Executor | None, Callable[[], None]]:
-    """A dask executor for ``scheduler`` (and its closer), or None for the local pool."""
-    if scheduler is None:
-        return None, lambda: None
-    from distributed import Client
-
-    client = Client(scheduler)
-    return client.get_executor(), client.close

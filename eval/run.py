@@ -18,7 +18,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 from collections.abc import Iterable
 from concurrent.futures import Executor
 from dataclasses import dataclass
@@ -26,14 +25,16 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from tqdm import tqdm
 
 from checkerpose import Camera, Pose, Target
 from checkerpose.detect import DETECTORS, get_detector
 from checkerpose.estimate import ESTIMATORS, MIN_POINTS, get_estimator
 from checkerpose.eval.crlb import cramer_rao_bound
 from checkerpose.eval.metrics import attitude_error_deg, translation_error_mm, translation_error_percent
+from checkerpose.eval.dataset import configure_threads
+from checkerpose.eval.parallel import parallel_map
 from checkerpose.io import atomic_path
-from checkerpose.eval.dataset import configure_threads, local_pool
 
 __all__ = ["COLUMNS", "Item", "find_items", "score_item", "run", "write_results", "SUBSETS"]
 
@@ -252,6 +253,10 @@ def _score_item(item: Item, detectors: list[str], estimators: list[str], threads
     return [{column: row.get(column) for column in COLUMNS} for row in rows], corner_rows
 
 
+def _score_task(item: Item, detectors: list[str], estimators: list[str], threads: int):
+    return score_item(item, detectors, estimators, threads, with_corners=True)
+
+
 def _sort_key(row: dict) -> tuple:
     return (row["item"], row["detector"], row["subset"] or "", row["estimator"] or "")
 
@@ -263,43 +268,20 @@ def run(items: list[Item], detectors: Iterable[str] = tuple(DETECTORS), estimato
 
     If ``corners`` is a list, it is extended with the per-corner detection residuals.
     """
-    from tqdm import tqdm
-
     detectors = [d for d in detectors]
     estimators = [e for e in estimators]
     for name in detectors:
         get_detector(name)
     for name in estimators:
         get_estimator(name)
-    if int(workers) != workers or workers < 1:
-        raise ValueError(f"expected workers to be a positive integer, found {workers!r}")
-    cores = os.cpu_count() or 1
     rows: list[dict] = []
-    bar = tqdm(total=len(items), desc="run", unit="image", disable=not progress)
-    try:
-        if executor is None and workers == 1:
-            for item in items:
-                item_rows, item_corners = score_item(item, detectors, estimators, cores, with_corners=True)
-                rows.extend(item_rows)
-                if corners is not None:
-                    corners.extend(item_corners)
-                bar.update(1)
-        else:
-            pool = executor or local_pool(workers)
-            threads = max(1, cores // workers) if executor is None else 1
-            try:
-                futures = [pool.submit(score_item, item, detectors, estimators, threads, True) for item in items]
-                for future in futures:
-                    item_rows, item_corners = future.result()
-                    rows.extend(item_rows)
-                    if corners is not None:
-                        corners.extend(item_corners)
-                    bar.update(1)
-            finally:
-                if executor is None:
-                    pool.shutdown()
-    finally:
-        bar.close()
+    tasks = [(item, detectors, estimators) for item in items]
+    with tqdm(total=len(items), desc="run", unit="image", disable=not progress) as bar:
+        for item_rows, item_corners in parallel_map(_score_task, tasks, workers, executor):
+            rows.extend(item_rows)
+            if corners is not None:
+                corners.extend(item_corners)
+            bar.update(1)
     return sorted(rows, key=_sort_key)
 
 
