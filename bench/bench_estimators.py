@@ -23,7 +23,6 @@ import cv2
 import numba
 import numpy as np
 
-from checkerpose import Pose
 from checkerpose.estimate import perspective_batch, projective_batch
 from checkerpose.eval.crlb import cramer_rao_bound
 from checkerpose.eval.metrics import attitude_error_deg
@@ -114,8 +113,8 @@ def main() -> None:
         iterative = next(r[1] for r in rows if r[0] == "loop cv2 ITERATIVE")
         ippe = next(r[1] for r in rows if r[0] == "loop cv2 IPPE")
         print(f"N = {n_points}: CRLB mean attitude error {bound.mean_attitude_error_deg:.4f} deg")
-        print(f"| method | solves/s | µs/solve | × ITERATIVE loop | × IPPE loop | mean δθ (deg) | efficiency |")
-        print(f"|---|---:|---:|---:|---:|---:|---:|")
+        print("| method | solves/s | µs/solve | × ITERATIVE loop | × IPPE loop | mean δθ (deg) | efficiency |")
+        print("|---|---:|---:|---:|---:|---:|---:|")
         truth = scenario.pose
         for label, seconds, R, ok in rows:
             mean = float(np.mean(attitude_error_deg(truth.R, R[ok])))

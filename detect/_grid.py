@@ -16,8 +16,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from checkerpose import Target
+from checkerpose.detect._detection import Detection
 
-__all__ = ["orient", "square_contrast"]
+__all__ = ["orient", "oriented_detection", "square_contrast"]
 
 #: Smallest |correlation| between sampled square brightness and the board's pattern that counts as verified.
 MIN_PATTERN_CORRELATION = 0.5
@@ -107,3 +108,19 @@ def orient(image: NDArray, corners: NDArray, target: Target) -> tuple[NDArray | 
             f"({len(accepted)} candidate orders fit)"
         )
     return accepted[0].reshape(-1, 2), ""
+
+
+def oriented_detection(image: NDArray, corners: NDArray, target: Target, detector: str) -> Detection:
+    """A detector's grid-ordered corners (NaN where missing) → a Detection in target order.
+
+    ``ok`` when every corner was found, ``partial`` when some are NaN, ``not_found`` when the
+    orientation cannot be verified.
+    """
+    n = len(target.corners())
+    ordered, reason = orient(image, corners, target)
+    if ordered is None:
+        return Detection.not_found(n, reason, detector)
+    found = np.all(np.isfinite(ordered), axis=1)
+    if found.all():
+        return Detection(ordered, "ok", detector=detector)
+    return Detection(ordered, "partial", f"{int(found.sum())} of {n} corners found", found, detector)

@@ -7,7 +7,7 @@ import numpy as np
 
 from checkerpose import Target
 from checkerpose.detect._detection import Detection, as_grey8
-from checkerpose.detect._grid import orient
+from checkerpose.detect._grid import oriented_detection
 
 __all__ = ["classic"]
 
@@ -42,7 +42,4 @@ def classic(image: object, target: Target) -> Detection:
     half = max(2, int(round(WINDOW_FRACTION * spacing)))
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4)
     refined = cv2.cornerSubPix(grey, corners, (half, half), (-1, -1), criteria).reshape(-1, 2)
-    ordered, reason = orient(grey, refined, target)
-    if ordered is None:
-        return Detection.not_found(n, reason, "classic")
-    return Detection(ordered.astype(np.float64), "ok", detector="classic")
+    return oriented_detection(grey, refined, target, "classic")

@@ -23,7 +23,7 @@ from skimage.feature import corner_harris, corner_peaks, corner_subpix, hessian_
 
 from checkerpose import Target
 from checkerpose.detect._detection import Detection, as_grey_float
-from checkerpose.detect._grid import orient
+from checkerpose.detect._grid import oriented_detection
 
 __all__ = ["skimage"]
 
@@ -132,9 +132,4 @@ def skimage(image: object, target: Target) -> Detection:
         return Detection.not_found(n, f"only {int(matched.sum())} of {n} corners fit the grid", "skimage")
     corners = np.full((n, 2), np.nan)
     corners[matched] = points[best[matched]]
-    ordered, reason = orient(grey, corners, target)
-    if ordered is None:
-        return Detection.not_found(n, reason, "skimage")
-    if matched.all():
-        return Detection(ordered, "ok", detector="skimage")
-    return Detection(ordered, "partial", f"{int(matched.sum())} of {n} corners found", detector="skimage")
+    return oriented_detection(grey, corners, target, "skimage")

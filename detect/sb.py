@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import cv2
-import numpy as np
 
 from checkerpose import Target
 from checkerpose.detect._detection import Detection, as_grey8
-from checkerpose.detect._grid import orient
+from checkerpose.detect._grid import oriented_detection
 
 __all__ = ["sb"]
 
@@ -29,7 +28,4 @@ def sb(image: object, target: Target) -> Detection:
     found, corners = cv2.findChessboardCornersSB(grey, target.pattern, flags=cv2.CALIB_CB_ACCURACY)
     if not found:
         return Detection.not_found(n, "cv2.findChessboardCornersSB found no complete board", "sb")
-    ordered, reason = orient(grey, corners.reshape(-1, 2), target)
-    if ordered is None:
-        return Detection.not_found(n, reason, "sb")
-    return Detection(ordered.astype(np.float64), "ok", detector="sb")
+    return oriented_detection(grey, corners.reshape(-1, 2), target, "sb")

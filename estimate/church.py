@@ -131,9 +131,14 @@ def leg_lengths(rays: NDArray[np.float64], object_points: NDArray[np.float64]) -
     return solutions
 
 
+NO_SOLUTION = "the cosine-law equations (21) have no positive real solution"
+
+
 def _church_candidates(
     obj3: NDArray, img3: NDArray, camera: Camera, rotation: str
 ) -> list[tuple[NDArray, NDArray]]:
+    if rotation not in ("horn", "matrix"):
+        raise ValueError(f"expected rotation 'horn' or 'matrix', found {rotation!r}")
     normalised = camera.normalize(img3)
     rays = np.column_stack([normalised, np.ones(3)])
     rays /= np.linalg.norm(rays, axis=1, keepdims=True)
@@ -175,15 +180,13 @@ def church(
         carries no preference: choose with a fourth point (:func:`church4`)
         or a prior.
     """
-    if rotation not in ("horn", "matrix"):
-        raise ValueError(f"expected rotation 'horn' or 'matrix', found {rotation!r}")
     obj, img, camera = correspondences(object_points, image_points, camera, min_points=3)
     if len(obj) != 3:
         raise ValueError(f"expected exactly 3 points for church (use church4 for 4), found {len(obj)}")
     candidates = _church_candidates(obj, img, camera, rotation)
     return finish(
         "church", candidates, obj, img, camera, sort=False, max_rms_px=max_rms_px,
-        empty_reason="the cosine-law equations (21) have no positive real solution",
+        empty_reason=NO_SOLUTION,
     )
 
 
@@ -213,10 +216,8 @@ def church4(
     obj, img, camera = correspondences(object_points, image_points, camera, min_points=4)
     if len(obj) != 4:
         raise ValueError(f"expected exactly 4 points for church4, found {len(obj)}")
-    if rotation not in ("horn", "matrix"):
-        raise ValueError(f"expected rotation 'horn' or 'matrix', found {rotation!r}")
     candidates = _church_candidates(obj[:3], img[:3], camera, rotation)
     return finish(
         "church4", candidates, obj, img, camera, max_rms_px=max_rms_px,
-        empty_reason="the cosine-law equations (21) have no positive real solution",
+        empty_reason=NO_SOLUTION,
     )

@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from tqdm import tqdm
 
 from checkerpose import Camera, Pose, Target
-from checkerpose.estimate import ESTIMATORS, MIN_POINTS, get_estimator, perspective_batch, projective_batch
+from checkerpose.estimate import MIN_POINTS, get_estimator, perspective_batch, projective_batch
 from checkerpose.eval.crlb import CramerRaoBound, cramer_rao_bound
 from checkerpose.eval.metrics import attitude_error_deg, translation_error_mm, translation_error_percent
 from checkerpose.projection import project

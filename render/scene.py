@@ -24,7 +24,6 @@ Mitsuba ↔ OpenCV (DESIGN.md, verified by the oracle tests):
 
 from __future__ import annotations
 
-import os
 import sys
 from dataclasses import dataclass, field
 
