@@ -212,7 +212,7 @@ def generate(config, preset, count, seed, workers, scheduler, layout, out_dir, f
 @main.command(name="run")
 @click.argument("folder", type=click.Path(exists=True, file_okay=False, path_type=Path))
 @click.option("--out", "out_path", type=click.Path(dir_okay=False, path_type=Path), required=True,
-              help="RESULTS.csv, or RESULTS.parquet (needs pyarrow).")
+              help="RESULTS.csv, or RESULTS.parquet (needs pyarrow); RESULTS_corners.csv is written beside it.")
 @click.option("--detector", "detectors", multiple=True, help="Detector name or module:function; repeatable (default: all).")
 @click.option("--estimator", "estimators", multiple=True, help="Estimator name or module:function; repeatable (default: all).")
 @click.option("--camera", "camera_file", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
@@ -221,20 +221,30 @@ def generate(config, preset, count, seed, workers, scheduler, layout, out_dir, f
               help="The board in photographs, if the camera file does not name it.")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True)
 @click.option("--scheduler", default=None, metavar="tcp://HOST:PORT")
-@click.option("--force", is_flag=True, help="Overwrite RESULTS.")
+@click.option("--call-timeout", "call_timeout", type=click.FloatRange(min=0, min_open=False), default=300.0,
+              show_default=True, help="Seconds a detector or estimator call may take before it is recorded as a "
+                                      "plugin error (0: no limit).")
+@click.option("--force", is_flag=True, help="Overwrite RESULTS and RESULTS_corners.csv (nothing else).")
 @click.option("--progress/--no-progress", default=None)
-def run_command(folder, out_path, detectors, estimators, camera_file, target_spec, workers, scheduler, force,
-                progress) -> None:
-    """Score every item × detector × estimator × point subset (all, outer4, three) against the truth."""
+def run_command(folder, out_path, detectors, estimators, camera_file, target_spec, workers, scheduler, call_timeout,
+                force, progress) -> None:
+    """Score every item × detector × estimator × point subset (all, outer4, three) against the truth.
+
+    A bad item (unreadable or inconsistent truth, unreadable image, image size differing from its truth)
+    and a detector or estimator that raises, returns the wrong type or overruns --call-timeout are
+    failed rows with their reason; the run goes on. Exit 0 when RESULTS is written (failures counted in
+    the summary), 1 on a usage error (nothing written), 2 on a malformed command line.
+    """
+    import warnings
+
     from checkerpose import Target
     from checkerpose.detect import DETECTORS
     from checkerpose.eval.parallel import executor_for
-    from checkerpose.eval.run import CORNER_COLUMNS, corners_path, find_items, run as run_items, write_csv, \
+    from checkerpose.eval.run import check_out_path, corners_path, find_items, is_plugin_error, run as run_items, \
         write_results
 
     try:
-        if out_path.exists() and not force:
-            raise FileExistsError(f"{out_path} exists; pass --force to overwrite it")
+        check_out_path(out_path, force)
         from checkerpose.detect import get_detector
         from checkerpose.estimate import get_estimator
 
@@ -243,24 +253,33 @@ def run_command(folder, out_path, detectors, estimators, camera_file, target_spe
         for name in estimators:
             get_estimator(name)
         target = Target(target_spec[0], target_spec[1], target_spec[2], target_spec[2]) if target_spec else None
-        items = find_items(folder, camera_file, target)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            items = find_items(folder, camera_file, target)
+        for warning in caught:
+            click.echo(f"warning: {warning.message}", err=True)
         executor, close = executor_for(scheduler)
         corners: list[dict] = []
         try:
             rows = run_items(items, detectors or tuple(DETECTORS), estimators or tuple(ESTIMATORS), workers=workers,
                              executor=executor, progress=sys.stderr.isatty() if progress is None else progress,
-                             corners=corners)
+                             corners=corners, call_timeout_s=call_timeout or None)
         finally:
             close()
-        write_results(rows, out_path, force=force)
-        if corners:
-            write_csv(corners_path(out_path), CORNER_COLUMNS,
-                      sorted(corners, key=lambda c: (c["item"], c["detector"], c["corner"])), force=True)
+        write_results(rows, out_path, force=force, corner_rows=corners)
     except (ValueError, FileExistsError, OSError) as error:
         raise click.ClickException(str(error)) from error
     ok = sum(1 for r in rows if r["ok"])
+    failed = [r for r in rows if not r["ok"]]
+    plugin = sum(1 for r in failed if is_plugin_error(r["reason"]))
     click.echo(summary_table(rows))
-    click.echo(f"wrote {out_path}: {len(rows)} rows, {ok} ok, from {len(items)} items")
+    reasons: dict[str, int] = {}
+    for row in failed:
+        reasons[row["reason"] or "(no reason)"] = reasons.get(row["reason"] or "(no reason)", 0) + 1
+    for reason, count in sorted(reasons.items(), key=lambda kv: (-kv[1], kv[0]))[:5]:
+        click.echo(f"failed ×{count}: {reason}")
+    click.echo(f"wrote {out_path} and {corners_path(out_path).name}: {len(rows)} rows, {ok} ok, {len(failed)} failed"
+               + (f" ({plugin} plugin errors)" if plugin else "") + f", from {len(items)} items")
 
 
 def summary_table(rows: list[dict]) -> str:
@@ -318,28 +337,55 @@ class UsageFailure(click.ClickException):
 @click.option("--detector", default="classic", show_default=True, help="Detector name or module:function.")
 @click.option("--estimator", default="perspective", show_default=True, help="Estimator name or module:function.")
 @click.option("--junit", "junit_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="Write JUnit XML: one testcase per scenario × metric.")
+              help="Write JUnit XML: one testcase per scenario × metric (with <error> when the gate cannot measure).")
 @click.option("--update-baseline", is_flag=True, help="Rewrite the baseline with this run's figures.")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True)
-def regress(suite, baseline_path, detector, estimator, junit_path, update_baseline, workers) -> None:
+@click.option("--call-timeout", "call_timeout", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Seconds one detector or estimator call may take before the gate stops with a plugin error "
+                   "(exit 2); default: the suite's call_timeout_s, else 60.")
+def regress(suite, baseline_path, detector, estimator, junit_path, update_baseline, workers, call_timeout) -> None:
     """CI gate: render a fixed suite, run the pipeline, fail (exit 1) on any metric worse than the baseline.
 
     A metric fails only when it is worse than baseline · (1 + rtol) + atol; an improvement is reported.
-    Exit 0: no regression; 1: a regression; 2: a usage error (unknown suite, malformed baseline or
-    suite, a plugin that cannot be imported).
+    Exit 0: no regression; 1: a regression; 2: an error — a usage error (unknown suite, malformed or
+    foreign baseline, malformed suite, a plugin that cannot be imported) or a broken plugin (it raised,
+    returned the wrong type or overran the per-call timeout), never counted as a regression.
     """
-    from checkerpose.eval.regress import RegressError, compare, load_baseline, load_suite, measure, write_baseline, \
-        write_junit
+    from checkerpose.eval.regress import PluginFault, RegressError, compare, load_baseline, load_suite, measure, \
+        read_baseline_document, write_baseline, write_junit, write_junit_error
+
+    loaded = None
+
+    def fail(error: Exception, cases=None, kind: str = "usage error", details=None):
+        if junit_path is not None and junit_path.parent.is_dir():
+            try:
+                write_junit_error(junit_path, loaded.name if loaded else "checkerpose", str(error), details, cases, kind)
+            except OSError as junit_error:
+                click.echo(f"cannot write {junit_path}: {junit_error}", err=True)
+        raise UsageFailure(str(error)) from None
 
     try:
+        if junit_path is not None and not junit_path.parent.is_dir():
+            raise RegressError(f"cannot write --junit {junit_path}: the folder {junit_path.parent} does not exist")
         loaded = load_suite(suite)
         baseline_file = baseline_path or loaded.default_baseline
-        baseline = None if update_baseline and not Path(baseline_file).exists() else load_baseline(baseline_file, loaded)
-        measured = measure(loaded, detector, estimator, workers=workers)
-    except RegressError as error:
-        raise UsageFailure(str(error)) from error
+        baseline = None
+        if not update_baseline:
+            baseline = load_baseline(baseline_file, loaded)
+        elif Path(baseline_file).exists():
+            read_baseline_document(baseline_file)  # never overwrite a file that is not a baseline
+            try:
+                baseline = load_baseline(baseline_file, loaded)
+            except RegressError as error:
+                click.echo(f"the old baseline is replaced without comparison: {error}")
+        measured = measure(loaded, detector, estimator, workers=workers, call_timeout_s=call_timeout)
+        if update_baseline:
+            write_baseline(baseline_file, loaded, measured, detector, estimator)
+    except PluginFault as error:
+        fail(error, [(s, m) for s, _ in loaded.scenarios for m in loaded.tolerances], "plugin error", error.messages)
+    except (RegressError, ValueError, FileExistsError, OSError) as error:
+        fail(error)
     if update_baseline:
-        write_baseline(baseline_file, loaded, measured, detector, estimator)
         click.echo(f"baseline {baseline_file} rewritten for {detector} × {estimator}:")
         for scenario, values in measured.items():
             for metric, value in values.items():

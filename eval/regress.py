@@ -5,13 +5,20 @@ atol``; a better value is reported as an improvement, never a failure. The
 suite's renders are cached by the hash of their config, so CI renders them
 once. A JUnit XML file holds one testcase per scenario × metric with the
 numbers in the failure text.
+
+A broken plugin is an error, never a regression: a detector or estimator that
+raises, returns the wrong type or overruns the per-call timeout stops the gate
+with :class:`PluginFault` (exit 2), and every testcase of the JUnit file then
+carries an ``<error>`` with the plugin's message.
 """
 
 from __future__ import annotations
 
 import importlib.resources
 import json
+import math
 import os
+import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,19 +29,40 @@ import numpy as np
 from checkerpose.detect import get_detector
 from checkerpose.estimate import get_estimator
 from checkerpose.eval.dataset import DatasetConfig, generate, parse_dataset_config
-from checkerpose.eval.run import find_items, run
+from checkerpose.eval.run import find_items, is_plugin_error, run, score_item
 from checkerpose.io import atomic_path, write_json
 
-__all__ = ["Suite", "load_suite", "load_baseline", "measure", "compare", "write_junit", "METRICS", "SUITES",
-           "RegressError"]
+__all__ = ["Suite", "load_suite", "load_baseline", "measure", "compare", "write_junit", "write_junit_error",
+           "write_baseline", "METRICS", "SUITES", "RegressError", "PluginFault", "DEFAULT_CALL_TIMEOUT_S"]
 
 SUITES = ("ci",)
 METRICS = ("mean_rot_err_deg", "p95_rot_err_deg", "mean_trans_err_mm", "failure_rate", "corner_rms_px")
 BASELINE_SCHEMA = "checkerpose.baseline/1"
+#: Seconds one detector or estimator call may take (a suite's ``call_timeout_s``, ``--call-timeout``).
+DEFAULT_CALL_TIMEOUT_S = 60.0
+#: A suite's name names its cache folder: letters, digits, ``.``, ``-``, ``_``; no path.
+SUITE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
+#: Characters XML 1.0 cannot hold (even escaped).
+_NOT_XML = re.compile("[^\t\n\r\u0020-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")
 
 
 class RegressError(ValueError):
     """A usage error of the gate (unknown suite, malformed file, plugin that cannot be imported): exit 2."""
+
+
+class PluginFault(RegressError):
+    """A detector or estimator that raised, returned the wrong type or hung: exit 2, never a regression.
+
+    Attributes
+    ----------
+    messages : list of str
+        The distinct plugin-error reasons, each starting with ``"plugin error: "``.
+    """
+
+    def __init__(self, messages: list[str]):
+        self.messages = messages
+        more = f" (and {len(messages) - 1} other message(s))" if len(messages) > 1 else ""
+        super().__init__(f"{messages[0]}{more}; this is an error in the plugin, not a regression")
 
 
 @dataclass(frozen=True)
@@ -44,6 +72,7 @@ class Suite:
     dataset: DatasetConfig
     scenarios: tuple[tuple[str, str], ...]  # (name, subset)
     tolerances: dict[str, tuple[float, float]]  # metric → (rtol, atol)
+    call_timeout_s: float = DEFAULT_CALL_TIMEOUT_S
 
     @property
     def default_baseline(self) -> Path:
@@ -52,8 +81,12 @@ class Suite:
         return self.path.with_name(f"{self.path.stem}_baseline.json")
 
 
+def _number(value: object) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
 def load_suite(name_or_path: str) -> Suite:
-    """A built-in suite by name (:data:`SUITES`) or a suite TOML file."""
+    """A built-in suite by name (:data:`SUITES`) or a suite TOML file; every mistake is a :class:`RegressError`."""
     if name_or_path in SUITES:
         text = importlib.resources.files("checkerpose.eval").joinpath(f"presets/suites/{name_or_path}.toml").read_text()
         path = None
@@ -61,91 +94,155 @@ def load_suite(name_or_path: str) -> Suite:
         path = Path(name_or_path)
         if not path.is_file():
             raise RegressError(f"unknown suite {name_or_path!r}: expected one of {list(SUITES)} or a suite .toml file")
-        text = path.read_text()
+        try:
+            text = path.read_text()
+        except (OSError, UnicodeDecodeError) as error:
+            raise RegressError(f"cannot read suite {name_or_path}: {error}") from error
+    where = f"malformed suite {name_or_path}"
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
-        raise RegressError(f"malformed suite {name_or_path}: {error}") from error
-    unknown = set(raw) - {"name", "description", "tolerances", "scenarios", "dataset"}
+        raise RegressError(f"{where}: {error}") from error
+    unknown = set(raw) - {"name", "description", "tolerances", "scenarios", "dataset", "call_timeout_s"}
     if unknown:
-        raise RegressError(f"malformed suite {name_or_path}: unknown key(s) {sorted(unknown)}")
+        raise RegressError(f"{where}: unknown key(s) {sorted(unknown)}")
     for key in ("dataset", "scenarios", "tolerances"):
         if key not in raw:
-            raise RegressError(f"malformed suite {name_or_path}: missing [{key}]")
+            raise RegressError(f"{where}: missing [{key}]")
+    name = raw.get("name", Path(name_or_path).stem)
+    if not isinstance(name, str) or not SUITE_NAME.fullmatch(name) or ".." in name:
+        raise RegressError(f"{where}: expected name to be 1–64 letters, digits, '.', '-' or '_' (it names the "
+                           f"render cache folder; no path), found {name!r}")
+    if not isinstance(raw.get("description", ""), str):
+        raise RegressError(f"{where}: expected description to be a string, found {raw['description']!r}")
+    timeout = raw.get("call_timeout_s", DEFAULT_CALL_TIMEOUT_S)
+    if not _number(timeout) or timeout <= 0:
+        raise RegressError(f"{where}: expected call_timeout_s to be a positive number of seconds, found {timeout!r}")
     try:
         dataset = parse_dataset_config(raw["dataset"])
-    except ValueError as error:
-        raise RegressError(f"malformed suite {name_or_path}: [dataset]: {error}") from error
+    except (ValueError, TypeError) as error:
+        raise RegressError(f"{where}: [dataset]: {error}") from error
+    if not isinstance(raw["scenarios"], list) or not raw["scenarios"]:
+        raise RegressError(f"{where}: expected [[scenarios]] to be a non-empty list of tables with a name and a "
+                           f"subset, found {raw['scenarios']!r}")
     scenarios = []
     for k, scenario in enumerate(raw["scenarios"]):
         if not isinstance(scenario, dict) or set(scenario) != {"name", "subset"} or \
+                not isinstance(scenario["name"], str) or not scenario["name"] or \
                 scenario["subset"] not in ("all", "outer4", "three"):
-            raise RegressError(f"malformed suite {name_or_path}: scenarios[{k}] needs a name and a subset "
+            raise RegressError(f"{where}: scenarios[{k}] needs a name (a non-empty string) and a subset "
                                f"(all, outer4 or three), found {scenario!r}")
-        scenarios.append((str(scenario["name"]), scenario["subset"]))
+        if scenario["name"] in dict(scenarios):
+            raise RegressError(f"{where}: scenarios[{k}]: the name {scenario['name']!r} is used twice")
+        scenarios.append((scenario["name"], scenario["subset"]))
+    if not isinstance(raw["tolerances"], dict) or not raw["tolerances"]:
+        raise RegressError(f"{where}: expected [tolerances] to be a non-empty table of metric = {{ rtol, atol }} "
+                           f"(metrics {list(METRICS)}), found {raw['tolerances']!r}")
     tolerances = {}
     for metric, value in raw["tolerances"].items():
         if metric not in METRICS or not isinstance(value, dict) or set(value) != {"rtol", "atol"} or \
-                not all(isinstance(v, (int, float)) and v >= 0 for v in value.values()):
-            raise RegressError(f"malformed suite {name_or_path}: tolerance {metric!r} = {value!r}; expected a "
+                not all(_number(v) and v >= 0 for v in value.values()):
+            raise RegressError(f"{where}: tolerance {metric!r} = {value!r}; expected a "
                                f"metric in {list(METRICS)} with non-negative rtol and atol")
         tolerances[metric] = (float(value["rtol"]), float(value["atol"]))
-    return Suite(str(raw.get("name", Path(name_or_path).stem)), path, dataset, tuple(scenarios), tolerances)
+    return Suite(name, path, dataset, tuple(scenarios), tolerances, float(timeout))
 
 
-def load_baseline(path: Path | str, suite: Suite) -> dict:
-    """The baseline's metrics by scenario; a malformed file is a :class:`RegressError`."""
+def _refuse_constant(name: str):
+    raise ValueError(f"non-standard JSON constant {name} (a baseline holds finite numbers only)")
+
+
+def read_baseline_document(path: Path | str) -> dict:
+    """A baseline file's document, checked only for being one (strict JSON, the schema, a metrics table)."""
     path = Path(path)
     try:
-        document = json.loads(path.read_text())
+        document = json.loads(path.read_text(), parse_constant=_refuse_constant)
     except FileNotFoundError as error:
         raise RegressError(f"no baseline at {path}: create it with --update-baseline") from error
-    except (OSError, json.JSONDecodeError) as error:
+    except (OSError, UnicodeDecodeError, ValueError) as error:
         raise RegressError(f"malformed baseline {path}: {error}") from error
     if not isinstance(document, dict) or document.get("schema") != BASELINE_SCHEMA or \
             not isinstance(document.get("metrics"), dict):
         raise RegressError(f"malformed baseline {path}: expected schema {BASELINE_SCHEMA!r} with 'metrics'")
+    return document
+
+
+def load_baseline(path: Path | str, suite: Suite) -> dict:
+    """The baseline's metrics by scenario; a malformed file, or one made for another suite config, is a
+    :class:`RegressError`."""
+    path = Path(path)
+    document = read_baseline_document(path)
+    if document.get("suite_sha256") != suite.dataset.digest:
+        raise RegressError(f"baseline {path} is not from this suite: its suite_sha256 is "
+                           f"{str(document.get('suite_sha256'))[:16]!r}…, suite {suite.name}'s dataset is "
+                           f"{suite.dataset.digest[:16]}…; make one for it with --update-baseline")
     for scenario, _ in suite.scenarios:
         values = document["metrics"].get(scenario)
-        if not isinstance(values, dict) or not all(isinstance(values.get(m), (int, float)) for m in suite.tolerances):
-            raise RegressError(f"malformed baseline {path}: scenario {scenario!r} lacks numbers for "
-                               f"{sorted(suite.tolerances)}")
+        if not isinstance(values, dict) or not all(_number(values.get(m)) for m in suite.tolerances):
+            raise RegressError(f"malformed baseline {path}: scenario {scenario!r} lacks finite numbers for "
+                               f"{sorted(suite.tolerances)} (found {values!r:.200})")
     return document
 
 
 def cache_folder(suite: Suite) -> Path:
     """Where the suite's renders are cached: $CHECKERPOSE_CACHE or ~/.cache/checkerpose, by config hash."""
-    root = Path(os.environ.get("CHECKERPOSE_CACHE", Path.home() / ".cache" / "checkerpose"))
-    return root / "suites" / f"{suite.name}-{suite.dataset.digest[:16]}"
+    root = Path(os.environ.get("CHECKERPOSE_CACHE", Path.home() / ".cache" / "checkerpose")) / "suites"
+    folder = root / f"{suite.name}-{suite.dataset.digest[:16]}"
+    if not SUITE_NAME.fullmatch(suite.name) or ".." in suite.name:  # no separator: stays directly under root
+        raise RegressError(f"suite name {suite.name!r} would leave the cache folder {root}")
+    return folder
 
 
-def measure(suite: Suite, detector: str, estimator: str, workers: int = 1) -> dict[str, dict[str, float]]:
-    """Render (or reuse) the suite, run ``detector`` × ``estimator``, and compute every metric per scenario."""
+def measure(suite: Suite, detector: str, estimator: str, workers: int = 1,
+            call_timeout_s: float | None = None) -> dict[str, dict[str, float]]:
+    """Render (or reuse) the suite, run ``detector`` × ``estimator``, and compute every metric per scenario.
+
+    Each detector and estimator call may take ``call_timeout_s`` seconds (default: the suite's).
+
+    Raises
+    ------
+    RegressError
+        A plugin that cannot be imported, or renders that failed.
+    PluginFault
+        A plugin that raised, returned the wrong type or did not return in time. The first item is
+        scored on its own first, so that a plugin broken everywhere is reported after one item.
+    """
     for name, getter, kind in ((detector, get_detector, "detector"), (estimator, get_estimator, "estimator")):
         try:
             getter(name)
         except ValueError as error:
             raise RegressError(f"cannot use {kind} {name!r}: {error}") from error
+    timeout = suite.call_timeout_s if call_timeout_s is None else call_timeout_s
     folder = cache_folder(suite)
     failures = generate(suite.dataset, folder, workers=workers, force=True)
     if failures:
         raise RegressError(f"the suite's renders failed: {failures}")
-    rows = run(find_items(folder), [detector], [estimator], workers=workers)
-    items = sorted({r["item"] for r in rows})
+    items = find_items(folder)
+    rows = score_item(items[0], [detector], [estimator], os.cpu_count() or 1, call_timeout_s=timeout)
+    _raise_plugin_faults(rows)
+    rows += run(items[1:], [detector], [estimator], workers=workers, call_timeout_s=timeout)
+    _raise_plugin_faults(rows)
+    names = sorted({item.name for item in items})
     metrics = {}
     for scenario, subset in suite.scenarios:
         mine = {r["item"]: r for r in rows if r["subset"] == subset and r["estimator"] == estimator}
-        ok = [mine[i] for i in items if i in mine and mine[i]["ok"]]
+        ok = [mine[i] for i in names if i in mine and mine[i]["ok"]]
         rot = np.array([r["rot_err_deg"] for r in ok])
         corner = list({r["item"]: r["corner_rms_px"] for r in rows if r.get("corner_rms_px") is not None}.values())
         metrics[scenario] = {
             "mean_rot_err_deg": float(np.mean(rot)) if len(rot) else float("inf"),
             "p95_rot_err_deg": float(np.percentile(rot, 95)) if len(rot) else float("inf"),
             "mean_trans_err_mm": float(np.mean([r["trans_err_mm"] for r in ok])) if ok else float("inf"),
-            "failure_rate": 1.0 - len(ok) / len(items),
+            "failure_rate": 1.0 - len(ok) / len(names),
             "corner_rms_px": float(np.mean(corner)) if corner else float("inf"),
         }
     return metrics
+
+
+def _raise_plugin_faults(rows: list[dict]) -> None:
+    messages = list(dict.fromkeys(r["reason"] for r in rows if is_plugin_error(r["reason"])))
+    if messages:
+        raise PluginFault(messages)
 
 
 @dataclass(frozen=True)
@@ -164,7 +261,7 @@ class Check:
 
 
 def compare(measured: dict, baseline: dict, suite: Suite) -> list[Check]:
-    """One-sided comparison of every scenario × metric."""
+    """One-sided comparison of every scenario × metric (NaN or inf measured: regressed)."""
     checks = []
     for scenario, _ in suite.scenarios:
         for metric, (rtol, atol) in suite.tolerances.items():
@@ -181,25 +278,73 @@ def compare(measured: dict, baseline: dict, suite: Suite) -> list[Check]:
     return checks
 
 
-def write_junit(checks: list[Check], path: Path | str, suite: Suite, force: bool = True) -> None:
-    """JUnit XML: one testcase per scenario × metric; the numbers in the failure text."""
-    failures = sum(1 for c in checks if c.status == "regressed")
-    testsuite = ElementTree.Element("testsuite", name=f"checkerpose regress {suite.name}", tests=str(len(checks)),
-                                    failures=str(failures), errors="0", skipped="0")
-    for check in checks:
-        case = ElementTree.SubElement(testsuite, "testcase", classname=f"{suite.name}.{check.scenario}",
-                                      name=check.metric)
-        if check.status == "regressed":
-            failure = ElementTree.SubElement(case, "failure", message=f"regressed: {check.text}", type="regression")
-            failure.text = check.text
-        else:
-            ElementTree.SubElement(case, "system-out").text = f"{check.status}: {check.text}"
+def xml_safe(text: object) -> str:
+    """``text`` with every character XML 1.0 cannot hold written as ``\\xNN``/``\\uNNNN`` (escaping of
+    ``&<>"`` is ElementTree's)."""
+    return _NOT_XML.sub(lambda m: ascii(m.group())[1:-1], str(text))
+
+
+def _testsuite(suite_name: str, tests: int, failures: int, errors: int) -> ElementTree.Element:
+    return ElementTree.Element("testsuite", name=xml_safe(f"checkerpose regress {suite_name}"), tests=str(tests),
+                               failures=str(failures), errors=str(errors), skipped="0")
+
+
+def _write_tree(testsuite: ElementTree.Element, path: Path | str, force: bool) -> None:
     tree = ElementTree.ElementTree(testsuite)
     ElementTree.indent(tree)
     with atomic_path(path, force) as temporary:
         tree.write(temporary, encoding="utf-8", xml_declaration=True)
 
 
+def write_junit(checks: list[Check], path: Path | str, suite: Suite, force: bool = True) -> None:
+    """JUnit XML: one testcase per scenario × metric; the numbers in the failure text."""
+    failures = sum(1 for c in checks if c.status == "regressed")
+    testsuite = _testsuite(suite.name, len(checks), failures, 0)
+    for check in checks:
+        case = ElementTree.SubElement(testsuite, "testcase", classname=xml_safe(f"{suite.name}.{check.scenario}"),
+                                      name=xml_safe(check.metric))
+        if check.status == "regressed":
+            failure = ElementTree.SubElement(case, "failure", message=xml_safe(f"regressed: {check.text}"),
+                                             type="regression")
+            failure.text = xml_safe(check.text)
+        else:
+            ElementTree.SubElement(case, "system-out").text = xml_safe(f"{check.status}: {check.text}")
+    _write_tree(testsuite, path, force)
+
+
+def write_junit_error(path: Path | str, suite_name: str, message: str, details: list[str] | None = None,
+                      cases: list[tuple[str, str]] | None = None, kind: str = "error", force: bool = True) -> None:
+    """JUnit XML for a gate that could not measure: every testcase carries ``<error>``.
+
+    Parameters
+    ----------
+    path : path
+    suite_name : str
+    message : str
+        The error (e.g. the plugin's message), in each ``<error message=…>``.
+    details : list of str, optional
+        Every message, one a line, as the error's text.
+    cases : list of (scenario, metric), optional
+        The testcases; by default one, ``setup``.
+    kind : str
+        The error's ``type``: "plugin error" or "usage error".
+    """
+    cases = cases or [("regress", "setup")]
+    testsuite = _testsuite(suite_name, len(cases), 0, len(cases))
+    for scenario, metric in cases:
+        case = ElementTree.SubElement(testsuite, "testcase", classname=xml_safe(f"{suite_name}.{scenario}"),
+                                      name=xml_safe(metric))
+        error = ElementTree.SubElement(case, "error", message=xml_safe(message), type=kind)
+        error.text = xml_safe("\n".join(details or [message]))
+    _write_tree(testsuite, path, force)
+
+
 def write_baseline(path: Path | str, suite: Suite, measured: dict, detector: str, estimator: str) -> None:
+    """Write the baseline (strict JSON); a non-finite metric is refused with the reason, nothing written."""
+    bad = [f"{scenario} {metric} = {value}" for scenario, values in measured.items()
+           for metric, value in values.items() if not math.isfinite(value)]
+    if bad:
+        raise RegressError(f"cannot write the baseline {path}: {'; '.join(bad)} — a baseline holds finite numbers "
+                           "only (inf: no item was scored ok, or no corner was found); fix the pipeline or the suite")
     write_json(path, {"schema": BASELINE_SCHEMA, "suite": suite.name, "suite_sha256": suite.dataset.digest,
                       "detector": str(detector), "estimator": str(estimator), "metrics": measured}, force=True)
