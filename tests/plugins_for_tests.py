@@ -1,8 +1,12 @@
-"""Plugins for the regression-gate tests, loaded as ``plugins_for_tests:NAME`` (tests/ is on sys.path)."""
+"""Plugins for the run and regression-gate tests, loaded as ``plugins_for_tests:NAME`` (tests/ is on sys.path)."""
 
 from __future__ import annotations
 
+import os
+import time
+
 from checkerpose.detect import Detection, classic
+from checkerpose.estimate import Estimate
 
 
 def biased(image, target):
@@ -11,3 +15,63 @@ def biased(image, target):
     corners = detection.corners.copy()
     corners[:, 0] += 0.3
     return Detection(corners, detection.status, detection.reason, detection.found, "biased")
+
+
+# --- broken plugins: each must be a recorded "plugin error: …" row in `run` and exit 2 in `regress` ---
+
+def raises(image, target):
+    """A detector that raises."""
+    raise RuntimeError("boom from the detector plugin")
+
+
+def wrong_type(image, target):
+    """A detector that returns corners as a bare array instead of a Detection."""
+    return classic(image, target).corners
+
+
+def wrong_shape(image, target):
+    """A detector whose Detection holds one corner too few."""
+    detection = classic(image, target)
+    return Detection(detection.corners[:-1], "partial", "", detection.found[:-1], "wrong_shape")
+
+
+def hangs(image, target):
+    """A detector that never returns (sleeps for an hour)."""
+    time.sleep(3600)
+
+
+def estimator_raises(object_points, image_points, camera):
+    """An estimator that raises."""
+    raise ZeroDivisionError("boom from the estimator plugin")
+
+
+def estimator_wrong_type(object_points, image_points, camera):
+    """An estimator that returns a dict instead of an Estimate."""
+    return {"R": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "t": [0, 0, 1]}
+
+
+def estimator_ok_without_pose(object_points, image_points, camera):
+    """An estimator that claims success and gives no pose."""
+    return Estimate(ok=True, rms=0.1, method="ok_without_pose")
+
+
+def estimator_hangs(object_points, image_points, camera):
+    """An estimator that never returns (sleeps for an hour)."""
+    time.sleep(3600)
+
+
+def estimator_fails_politely(object_points, image_points, camera):
+    """An estimator that fails the documented way: a recorded failure, not a plugin error."""
+    return Estimate(ok=False, reason="declined", method="fails_politely")
+
+
+def finds_nothing(image, target):
+    """A detector that (correctly, by the API) reports the board not found: every metric inf, no plugin error."""
+    return Detection.not_found(len(target.corners()), "finds nothing by design", "finds_nothing")
+
+
+def records_calls(image, target):
+    """The classic detector, noting each call in the file named by $CHECKERPOSE_TEST_CALLS."""
+    with open(os.environ["CHECKERPOSE_TEST_CALLS"], "a") as stream:
+        stream.write("called\n")
+    return classic(image, target)

@@ -1,0 +1,376 @@
+"""`run` survives every bad item and broken plugin, and never scores a mismatch.
+
+Every bad case is a failed row naming the file and what was expected and found; the other items are
+still scored against their truth (an independent reference: the renderer's exact projections).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import threading
+import time
+import warnings
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from checkerpose.eval.cli import main
+from checkerpose.eval.dataset import generate, load_dataset_config, parse_dataset_config
+from checkerpose.eval.run import (
+    PLUGIN_ERROR_PREFIX, SkippedFilesWarning, corners_path, find_items, matching_corners, read_csv, run,
+    score_item,
+)
+from checkerpose.eval.run import call_with_timeout, CallTimeout  # noqa: E402  (the timeout mechanism itself)
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    """Two items of the shipped `small` preset (640 × 480, 9 × 8 board: 56 inner corners)."""
+    out = tmp_path_factory.mktemp("small")
+    assert generate(load_dataset_config("small").replace_count(2), out) == {}
+    return out
+
+
+@pytest.fixture(scope="module")
+def horn(tmp_path_factory):
+    """One item of the shipped `horn1999` preset (1280 × 1024, 8 × 7 board: 42 inner corners)."""
+    out = tmp_path_factory.mktemp("horn")
+    assert generate(load_dataset_config("horn1999").replace_count(1), out) == {}
+    return out
+
+
+def _copy(folder: Path, to: Path) -> Path:
+    shutil.copytree(folder, to)
+    return to
+
+
+def _by_item(rows: list[dict]) -> dict[str, list[dict]]:
+    grouped: dict[str, list[dict]] = {}
+    for row in rows:
+        grouped.setdefault(row["item"], []).append(row)
+    return grouped
+
+
+def _assert_scored_against_truth(rows: list[dict]) -> None:
+    """The good item's rows: ok, with the attitude error of a clean render (well under half a degree)."""
+    ok = [r for r in rows if r["ok"]]
+    assert ok and all(r["rot_err_deg"] < 0.5 for r in ok)
+
+
+def _edit(key: str, change):
+    def apply(truth: dict) -> dict:
+        truth[key] = change(truth[key])
+        return truth
+    return apply
+
+
+def _delete(key: str):
+    def apply(truth: dict) -> dict:
+        del truth[key]
+        return truth
+    return apply
+
+
+TRUTH_CASES = {
+    "not JSON": (lambda text: "{not json", "not valid JSON"),
+    "a list": (lambda text: "[1, 2, 3]", "expected a JSON object (the ground truth), found a list"),
+    "missing corners": (_delete("corners"), "missing ['corners']"),
+    "missing K": (_delete("K"), "missing ['K']"),
+    "extra target key": (_edit("target", lambda t: dict(t, colour="red")), "unknown ['colour']"),
+    "wrong corner count": (_edit("corners", lambda c: c[:-1]), "expected 56 corners"),
+    "non-orthonormal R": (_edit("R", lambda R: (np.array(R) * 1.05).tolist()), "R is not a rotation"),
+    "corners not the projections": (_edit("corners", lambda c: (np.array(c) + [2.0, 0.0]).tolist()),
+                                    "found them up to 2 px away"),
+    "image path with ..": (_edit("image", lambda name: f"../{name}"), "leaves the dataset folder"),
+    "absolute image path": (None, "leaves the dataset folder"),  # filled in below with the real path
+    "symlink out of the folder": (None, "leaves the dataset folder"),
+}
+
+
+@pytest.mark.parametrize("case", list(TRUTH_CASES))
+def test_a_bad_truth_file_is_a_failed_row_naming_the_file_and_the_rest_is_scored(small, tmp_path, case):
+    folder = _copy(small, tmp_path / "data")
+    truth_path = folder / "000001.json"
+    change, message = TRUTH_CASES[case]
+    truth = json.loads(truth_path.read_text())
+    if case == "absolute image path":
+        truth["image"] = str((small / truth["image"]).resolve())  # a real image, outside the folder
+        text = json.dumps(truth)
+    elif case == "symlink out of the folder":
+        outside = tmp_path / "elsewhere.png"
+        shutil.copyfile(small / truth["image"], outside)
+        (folder / "link.png").symlink_to(outside)
+        truth["image"] = "link.png"
+        text = json.dumps(truth)
+    elif case in ("not JSON", "a list"):
+        text = change(truth_path.read_text())
+    else:
+        text = json.dumps(change(truth))
+    truth_path.write_text(text)
+    rows = run(find_items(folder), ["classic", "sb"], ["perspective"])
+    by_item = _by_item(rows)
+    broken = by_item["000001"]
+    assert len(broken) == 2  # one failed row per detector: nothing of it is scored
+    for row in broken:
+        assert row["ok"] is False and row["rot_err_deg"] is None and row["corner_rms_px"] is None
+        assert "000001.json" in row["reason"] and message in row["reason"], row["reason"]
+    _assert_scored_against_truth(by_item["000000"])
+
+
+def test_the_corner_count_comes_from_the_board_on_horn1999(horn, tmp_path):
+    folder = _copy(horn, tmp_path / "horn")
+    truth = json.loads((folder / "000000.json").read_text())
+    truth["corners"] = truth["corners"] + [[1.0, 2.0]]
+    (folder / "000000.json").write_text(json.dumps(truth))
+    (row,) = run(find_items(folder), ["classic"], ["perspective"])
+    assert not row["ok"] and "expected 42 corners (the inner corners of a 8×7 board), found 43" in row["reason"]
+
+
+def test_files_that_are_not_items_are_skipped_with_one_warning(small, tmp_path):
+    folder = _copy(small, tmp_path / "data")
+    (folder / "notes.json").write_text(json.dumps({"comment": "taken on Tuesday"}))
+    (folder / "calibration.json").write_text(json.dumps([1, 2, 3]))
+    (folder / "other_tool.json").write_text(json.dumps({"schema": "sometool/2", "K": 1, "corners": 2}))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        items = find_items(folder)
+    skipped = [w for w in caught if issubclass(w.category, SkippedFilesWarning)]
+    assert len(skipped) == 1
+    for name in ("notes.json", "calibration.json", "other_tool.json"):
+        assert name in str(skipped[0].message)
+    assert [item.name for item in items] == ["000000", "000001"] and not any(item.problem for item in items)
+
+
+def test_an_item_listed_in_the_manifest_but_missing_is_a_failed_row(small, tmp_path):
+    folder = _copy(small, tmp_path / "data")
+    (folder / "000001.json").unlink()
+    rows = run(find_items(folder), ["classic"], ["perspective"])
+    (missing,) = _by_item(rows)["000001"]
+    assert not missing["ok"] and "listed in manifest.json but missing" in missing["reason"]
+
+
+@pytest.mark.parametrize("size", [(320, 240), (4, 4)])
+def test_an_image_whose_size_differs_from_its_truth_is_a_size_mismatch_never_scored(small, horn, tmp_path, size):
+    for source, name in ((small, "small"), (horn, "horn")):
+        folder = _copy(source, tmp_path / name)
+        image = cv2.imread(str(folder / "000000.png"), cv2.IMREAD_UNCHANGED)
+        truth = json.loads((folder / "000000.json").read_text())
+        assert image.shape == (truth["height"], truth["width"])
+        cv2.imwrite(str(folder / "000000.png"), cv2.resize(image, size, interpolation=cv2.INTER_AREA))
+        rows = [r for r in run(find_items(folder), ["classic"], ["perspective"]) if r["item"] == "000000"]
+        assert len(rows) == 1 and not rows[0]["ok"] and rows[0]["rot_err_deg"] is None
+        assert rows[0]["reason"] == (f"size mismatch: 000000.png is {size[0]}×{size[1]} px, expected "
+                                     f"{truth['width']}×{truth['height']} px (from 000000.json)")
+
+
+def test_a_photograph_of_another_size_than_the_camera_file_is_a_size_mismatch(small, tmp_path):
+    truth = json.loads((small / "000000.json").read_text())
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    image = cv2.imread(str(small / "000000.png"), cv2.IMREAD_UNCHANGED)
+    cv2.imwrite(str(photos / "full.png"), image)
+    cv2.imwrite(str(photos / "half.png"), cv2.resize(image, (320, 240), interpolation=cv2.INTER_AREA))
+    camera = tmp_path / "camera.json"
+    camera.write_text(json.dumps({"K": truth["K"], "width": 640, "height": 480, "target": truth["target"]}))
+    rows = _by_item(run(find_items(photos, camera), ["classic"], ["perspective"]))
+    assert [r["reason"] for r in rows["half"]] == [
+        "size mismatch: half.png is 320×240 px, expected 640×480 px (from camera.json)"]
+    assert any(r["ok"] and r["reproj_rms_px"] < 0.5 for r in rows["full"])
+
+
+@pytest.mark.parametrize("dist, message", [
+    ([0.1, 0.01, 0.001], "expected dist to hold 4, 5, 8, 12 or 14 OpenCV distortion coefficients"),
+    (["a", 1, 2, 3], "expected dist to be a list of numbers"),
+])
+def test_a_camera_file_with_bad_distortion_is_a_usage_error_before_any_work(small, tmp_path, dist, message):
+    truth = json.loads((small / "000000.json").read_text())
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    shutil.copyfile(small / "000000.png", photos / "shot.png")
+    camera = tmp_path / "camera.json"
+    camera.write_text(json.dumps({"K": truth["K"], "width": 640, "height": 480, "dist": dist,
+                                  "target": truth["target"]}))
+    with pytest.raises(ValueError, match="camera.json") as error:
+        find_items(photos, camera)
+    assert message in str(error.value)
+    result = CliRunner().invoke(main, ["run", str(photos), "--camera", str(camera), "--out", str(tmp_path / "r.csv"),
+                                       "--detector", "classic", "--estimator", "perspective", "--no-progress"])
+    assert result.exit_code == 1 and message in result.output and "Traceback" not in result.output
+    assert not (tmp_path / "r.csv").exists()
+
+
+def test_a_dataset_with_exr_sensor_images_is_scored(tmp_path):
+    raw = json.loads(json.dumps(load_dataset_config("small").raw))
+    raw["count"] = 1
+    raw["sensor"]["format"] = "exr"
+    assert generate(parse_dataset_config(raw), tmp_path / "exr") == {}
+    assert (tmp_path / "exr" / "000000_sensor.exr").exists() and not (tmp_path / "exr" / "000000.png").exists()
+    assert cv2.imread(str(tmp_path / "exr" / "000000_sensor.exr"), cv2.IMREAD_UNCHANGED) is None  # OpenCV can't
+    corners: list[dict] = []
+    rows = run(find_items(tmp_path / "exr"), ["classic"], ["perspective"], corners=corners)
+    assert all(r["ok"] for r in rows) and len(rows) == 3
+    assert all(r["rot_err_deg"] < 0.5 and r["corner_rms_px"] < 0.3 for r in rows)
+    truth = np.array(json.loads((tmp_path / "exr" / "000000.json").read_text())["corners"])
+    residuals = np.array([[c["du"], c["dv"]] for c in corners])
+    assert len(residuals) == len(truth) and np.max(np.abs(residuals)) < 1.0  # every corner within 1 px of the truth
+
+
+# --- broken plugins -----------------------------------------------------------------------------
+
+DETECTOR_PLUGINS = {
+    "raises": "raised RuntimeError: boom from the detector plugin",
+    "wrong_type": "returned ndarray, expected a checkerpose.detect.Detection",
+    "wrong_shape": "returned corners of shape (55, 2), expected (56, 2) for a 9×8 board",
+}
+ESTIMATOR_PLUGINS = {
+    "estimator_raises": "raised ZeroDivisionError: boom from the estimator plugin",
+    "estimator_wrong_type": "returned dict, expected a checkerpose.estimate.Estimate",
+    "estimator_ok_without_pose": "returned ok=True without a pose",
+}
+
+
+@pytest.mark.parametrize("plugin", list(DETECTOR_PLUGINS))
+def test_a_broken_detector_plugin_is_a_plugin_error_row_and_the_others_are_scored(small, plugin):
+    name = f"plugins_for_tests:{plugin}"
+    rows = run(find_items(small), ["classic", name], ["perspective"])
+    mine = [r for r in rows if r["detector"] == name]
+    assert len(mine) == 2  # one per item
+    for row in mine:
+        assert not row["ok"] and row["reason"] == f"{PLUGIN_ERROR_PREFIX}{name} {DETECTOR_PLUGINS[plugin]}"
+    for rows_of_item in _by_item([r for r in rows if r["detector"] == "classic"]).values():
+        _assert_scored_against_truth(rows_of_item)
+
+
+@pytest.mark.parametrize("plugin", list(ESTIMATOR_PLUGINS))
+def test_a_broken_estimator_plugin_is_a_plugin_error_row_and_the_others_are_scored(small, plugin):
+    name = f"plugins_for_tests:{plugin}"
+    rows = run(find_items(small)[:1], ["classic"], ["perspective", name])
+    mine = [r for r in rows if r["estimator"] == name]
+    assert {r["subset"] for r in mine} == {"all", "outer4", "three"}
+    for row in mine:
+        assert not row["ok"] and row["reason"].startswith(f"{PLUGIN_ERROR_PREFIX}{name} {ESTIMATOR_PLUGINS[plugin]}")
+    _assert_scored_against_truth([r for r in rows if r["estimator"] == "perspective"])
+
+
+def test_a_polite_failure_is_not_a_plugin_error(small):
+    rows = run(find_items(small)[:1], ["classic"], ["plugins_for_tests:estimator_fails_politely"])
+    assert rows and all(not r["ok"] and r["reason"] == "declined" for r in rows)
+
+
+def test_a_hung_plugin_times_out_in_process_and_is_not_called_again_on_the_item(small):
+    start = time.monotonic()
+    rows = run(find_items(small), ["classic", "plugins_for_tests:hangs"],
+               ["perspective", "plugins_for_tests:estimator_hangs"], call_timeout_s=0.5)
+    elapsed = time.monotonic() - start
+    assert elapsed < 20  # 2 items × (one detector + one estimator call) × 0.5 s, plus the real work
+    hung_detector = [r for r in rows if r["detector"] == "plugins_for_tests:hangs"]
+    assert [r["reason"] for r in hung_detector] == [
+        f"{PLUGIN_ERROR_PREFIX}plugins_for_tests:hangs did not return within 0.5 s"] * 2
+    hung_estimator = [r for r in rows if r["estimator"] == "plugins_for_tests:estimator_hangs"]
+    assert len(hung_estimator) == 6 and not any(r["ok"] for r in hung_estimator)
+    reasons = [r["reason"] for r in hung_estimator]
+    assert reasons.count(f"{PLUGIN_ERROR_PREFIX}plugins_for_tests:estimator_hangs did not return within 0.5 s") == 2
+    assert sum(r.startswith(f"{PLUGIN_ERROR_PREFIX}plugins_for_tests:estimator_hangs not called again") for r in reasons) == 4
+    _assert_scored_against_truth([r for r in rows if r["estimator"] == "perspective"])
+
+
+def test_broken_plugins_in_the_local_process_pool_are_rows_too(small):
+    # cv_sqpnp: a fresh worker's first `perspective` call compiles numba kernels, longer than this short limit
+    args = (["classic", "plugins_for_tests:hangs", "plugins_for_tests:raises"], ["cv_sqpnp"])
+    rows = run(find_items(small), *args, workers=2, call_timeout_s=1.0)
+    reasons = {r["detector"]: r["reason"] for r in rows if r["detector"] != "classic"}
+    assert reasons["plugins_for_tests:hangs"].endswith("hangs did not return within 1 s")
+    assert reasons["plugins_for_tests:raises"].endswith("raised RuntimeError: boom from the detector plugin")
+    _assert_scored_against_truth([r for r in rows if r["detector"] == "classic"])
+    assert rows == run(find_items(small), *args, call_timeout_s=1.0)  # the same rows in-process
+
+
+def test_the_timeout_works_outside_the_main_thread_as_under_dask(small):
+    """dask runs tasks in worker threads, where SIGALRM cannot be set: the call is abandoned in a helper thread."""
+    item = find_items(small)[0]
+    result: dict = {}
+
+    def task():
+        start = time.monotonic()
+        result["rows"] = score_item(item, ["plugins_for_tests:hangs"], ["perspective"], call_timeout_s=0.3)
+        try:
+            call_with_timeout(time.sleep, (5,), 0.2)
+        except CallTimeout:
+            result["timed_out"] = True
+        result["elapsed"] = time.monotonic() - start
+
+    worker = threading.Thread(target=task)
+    worker.start()
+    worker.join(30)
+    assert result["rows"][0]["reason"] == f"{PLUGIN_ERROR_PREFIX}plugins_for_tests:hangs did not return within 0.3 s"
+    assert result["timed_out"] and result["elapsed"] < 3
+    assert call_with_timeout(divmod, (7, 2), 0.5) == (3, 1)  # a call that returns in time returns its value
+
+
+# --- the command: --out, the corner file, the summary ---------------------------------------------
+
+def _run_cli(*args):
+    return CliRunner().invoke(main, ["run", *map(str, args), "--no-progress"])
+
+
+@pytest.mark.parametrize("out, status, message", [
+    ("missing/r.csv", 1, "does not exist"),
+    ("r.txt", 1, "expected RESULTS.csv or RESULTS.parquet"),
+    ("existing.csv", 1, "pass --force"),
+    ("stale.csv", 1, "stale_corners.csv exist(s); pass --force"),
+    ("folder.csv", 2, "is a directory"),  # click's own check of --out
+])
+def test_out_is_validated_before_any_work(small, tmp_path, monkeypatch, out, status, message):
+    (tmp_path / "existing.csv").write_text("mine\n")
+    (tmp_path / "stale_corners.csv").write_text("mine\n")
+    (tmp_path / "folder.csv").mkdir()
+    calls = tmp_path / "calls.txt"
+    monkeypatch.setenv("CHECKERPOSE_TEST_CALLS", str(calls))
+    result = _run_cli(small, "--out", tmp_path / out, "--detector", "plugins_for_tests:records_calls",
+                      "--estimator", "perspective")
+    assert result.exit_code == status and message in result.output and "Traceback" not in result.output, result.output
+    assert not calls.exists()  # refused before a single detector call
+    assert (tmp_path / "existing.csv").read_text() == "mine\n" and (tmp_path / "stale_corners.csv").read_text() == "mine\n"
+    assert not (tmp_path / "missing").exists()
+
+
+def test_results_and_corners_carry_one_run_id_and_force_replaces_both(small, tmp_path):
+    out = tmp_path / "r.csv"
+    first = _run_cli(small, "--out", out, "--detector", "classic", "--estimator", "perspective")
+    assert first.exit_code == 0, first.output
+    rows, corners = read_csv(out), read_csv(corners_path(out))
+    assert len(corners) == 2 * 56 and {r["run_id"] for r in rows} == {c["run_id"] for c in corners}
+    assert len({r["run_id"] for r in rows}) == 1 and matching_corners(out, rows) == (corners, "")
+    old_corners = corners_path(out).read_bytes()
+    # a run that finds no corner must not leave the old corner file beside its results
+    again = _run_cli(small, "--out", out, "--detector", "plugins_for_tests:finds_nothing", "--estimator", "perspective",
+                     "--force")
+    assert again.exit_code == 0, again.output
+    assert read_csv(corners_path(out)) == [] and corners_path(out).read_bytes() != old_corners
+    new_rows = read_csv(out)
+    assert {r["run_id"] for r in new_rows} != {r["run_id"] for r in rows}
+    # a stale corner file put back by hand is detected, not shown
+    corners_path(out).write_bytes(old_corners)
+    shown, why = matching_corners(out, new_rows)
+    assert shown == [] and "from another run" in why
+
+
+def test_the_command_records_every_failure_counts_them_and_exits_0(small, tmp_path):
+    folder = _copy(small, tmp_path / "data")
+    (folder / "000001.json").write_text("[]")
+    (folder / "notes.json").write_text("{}")
+    out = tmp_path / "r.csv"
+    result = _run_cli(folder, "--out", out, "--detector", "classic", "--detector", "plugins_for_tests:raises",
+                      "--estimator", "perspective")
+    assert result.exit_code == 0, result.output
+    rows = read_csv(out)
+    failed = [r for r in rows if not r["ok"]]
+    plugin = [r for r in failed if r["reason"].startswith(PLUGIN_ERROR_PREFIX)]
+    assert len(plugin) == 1 and len(failed) == 1 + 2  # the plugin on item 0; item 1 for both detectors
+    assert f"{len(rows)} rows, {len(rows) - len(failed)} ok, {len(failed)} failed ({len(plugin)} plugin errors)" \
+        in result.output
+    assert "warning: skipped 1 file(s)" in result.output and "notes.json" in result.output
