@@ -10,7 +10,8 @@ from click.testing import CliRunner
 from checkerpose.eval.cli import main
 
 
-@pytest.mark.parametrize("args", [["--help"], ["montecarlo", "--help"], ["render", "--help"], ["generate", "--help"], ["run", "--help"]])
+@pytest.mark.parametrize("args", [["--help"], ["montecarlo", "--help"], ["render", "--help"], ["generate", "--help"], ["run", "--help"],
+                                  ["regress", "--help"]])
 def test_help_on_every_command(args):
     result = CliRunner().invoke(main, args)
     assert result.exit_code == 0 and "Usage:" in result.output

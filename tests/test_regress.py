@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import time
+from pathlib import Path
 from xml.etree import ElementTree
 
 import pytest
@@ -76,3 +78,139 @@ def test_usage_errors_exit_2_with_a_clear_message(tmp_path, setup, args, message
     result = _regress(*[a.format(p=tmp_path) for a in args])
     assert result.exit_code == 2, result.output
     assert message in result.output and "Traceback" not in result.output
+
+
+# --- a broken plugin is an error (exit 2), never a regression --------------------------------------
+
+def _errors(junit):
+    tree = ElementTree.parse(junit).getroot()  # expat: a strict XML parser
+    cases = list(tree.iter("testcase"))
+    return tree, cases, [case.find("error") for case in cases]
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--detector", "plugins_for_tests:raises"],
+     "plugin error: plugins_for_tests:raises raised RuntimeError: boom from the detector plugin"),
+    (["--detector", "plugins_for_tests:wrong_type"],
+     "plugin error: plugins_for_tests:wrong_type returned ndarray, expected a checkerpose.detect.Detection"),
+    (["--estimator", "plugins_for_tests:estimator_wrong_type"],
+     "plugin error: plugins_for_tests:estimator_wrong_type returned dict, expected a checkerpose.estimate.Estimate"),
+    (["--estimator", "plugins_for_tests:estimator_hangs", "--call-timeout", "0.5"],
+     "plugin error: plugins_for_tests:estimator_hangs did not return within 0.5 s"),
+])
+def test_a_broken_plugin_exits_2_with_junit_errors_carrying_its_message(tmp_path, args, message):
+    start = time.monotonic()
+    result = _regress(*args, "--junit", str(tmp_path / "j.xml"))
+    assert result.exit_code == 2, result.output
+    assert message in result.output and "not a regression" in result.output and "Traceback" not in result.output
+    assert "REGRESSION" not in result.output
+    assert time.monotonic() - start < 60  # a hung plugin is given up after one item, not after every call
+    tree, cases, errors = _errors(tmp_path / "j.xml")
+    assert len(cases) == 10 and tree.get("errors") == "10" and tree.get("failures") == "0"
+    assert all(e is not None and e.get("message").startswith(message) and e.get("type") == "plugin error"
+               for e in errors)
+    assert not any(case.find("failure") is not None for case in cases)
+
+
+def test_the_per_call_timeout_is_a_suite_key(tmp_path):
+    suite = tmp_path / "slow.toml"
+    suite.write_text("call_timeout_s = 0.5\n" + _ci_text())
+    result = _regress("--suite", str(suite), "--baseline", str(_ci_baseline()),
+                      "--detector", "plugins_for_tests:hangs")
+    assert result.exit_code == 2 and "hangs did not return within 0.5 s" in result.output, result.output
+    suite.write_text("call_timeout_s = -1\n" + _ci_text())
+    refused = _regress("--suite", str(suite), "--baseline", str(_ci_baseline()))
+    assert refused.exit_code == 2 and "call_timeout_s" in refused.output
+
+
+def test_update_baseline_with_a_broken_plugin_writes_nothing(tmp_path):
+    result = _regress("--detector", "plugins_for_tests:raises", "--baseline", str(tmp_path / "b.json"),
+                      "--update-baseline")
+    assert result.exit_code == 2 and not (tmp_path / "b.json").exists()
+
+
+def test_update_baseline_with_inf_metrics_says_why_and_writes_nothing(tmp_path):
+    baseline = tmp_path / "b.json"
+    result = _regress("--detector", "plugins_for_tests:finds_nothing", "--baseline", str(baseline),
+                      "--update-baseline")
+    assert result.exit_code == 2 and "finite numbers only" in result.output and "inf" in result.output, result.output
+    assert "Traceback" not in result.output and not baseline.exists()
+
+
+# --- baselines and suites that cannot be trusted ------------------------------------------------
+
+def _ci_baseline():
+    import importlib.resources
+
+    return Path(str(importlib.resources.files("checkerpose.eval").joinpath("presets/suites/ci_baseline.json")))
+
+
+def _ci_text():
+    import importlib.resources
+
+    return importlib.resources.files("checkerpose.eval").joinpath("presets/suites/ci.toml").read_text()
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda text: text.replace('"suite_sha256": "', '"suite_sha256": "0'), "is not from this suite"),
+    (lambda text: text.replace("0.03246379646987914", "Infinity"), "non-standard JSON constant Infinity"),
+    (lambda text: text.replace("0.03246379646987914", "NaN"), "non-standard JSON constant NaN"),
+    (lambda text: text.replace("0.03246379646987914", "true"), "lacks finite numbers"),
+    (lambda text: text.replace("0.03246379646987914", '"0.03"'), "lacks finite numbers"),
+])
+def test_a_baseline_that_cannot_be_trusted_is_refused(tmp_path, edit, message):
+    text = _ci_baseline().read_text()
+    assert "0.03246379646987914" in text
+    (tmp_path / "b.json").write_text(edit(text))
+    result = _regress("--baseline", str(tmp_path / "b.json"), "--junit", str(tmp_path / "j.xml"))
+    assert result.exit_code == 2 and message in result.output and "Traceback" not in result.output, result.output
+    _, cases, errors = _errors(tmp_path / "j.xml")  # the CI still gets a report saying why
+    assert len(cases) == 1 and message in errors[0].get("message")
+
+
+@pytest.mark.parametrize("text, message", [
+    ("scenarios = 5\n", "expected [[scenarios]] to be a non-empty list"),
+    ("tolerances = 5\n", "expected [tolerances] to be a non-empty table"),
+    ("tolerances = {}\n", "expected [tolerances] to be a non-empty table"),
+    ("scenarios = []\n", "expected [[scenarios]] to be a non-empty list"),
+    ('name = "../../escaped"\n', "expected name to be 1–64 letters"),
+    ('name = "a/b"\n', "expected name to be 1–64 letters"),
+])
+def test_a_malformed_suite_is_exit_2_with_a_message(tmp_path, cache, text, message):
+    body = _ci_text()
+    for key in ("scenarios", "tolerances", "name"):  # the edited key replaces the suite's own
+        if text.startswith(key):
+            body = body.replace('name = "ci"\n', "", 1) if key == "name" else _without(body, key)
+    suite = tmp_path / "suites" / "s.toml"
+    suite.parent.mkdir()
+    suite.write_text(text + body)
+    result = _regress("--suite", str(suite), "--baseline", str(tmp_path / "b.json"), "--update-baseline")
+    assert result.exit_code == 2 and message in result.output and "Traceback" not in result.output, result.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["suites"]
+    assert not list(cache.parent.glob("escaped*")) and not list(cache.glob("**/b-*"))  # nothing rendered outside
+
+
+def _without(text: str, key: str) -> str:
+    """The suite text without its [tolerances] table or [[scenarios]] tables."""
+    lines, keep, out = text.splitlines(), True, []
+    for line in lines:
+        if line.startswith("["):
+            keep = line.strip("[] ") != key
+        if keep:
+            out.append(line)
+    return "\n".join(out) + "\n"
+
+
+def test_junit_is_valid_xml_for_any_scenario_name_and_message(tmp_path):
+    from checkerpose.eval.regress import Check, load_suite, write_junit, write_junit_error
+
+    name = 'odd "name" <&> ]]> \x01\x1b end'
+    suite = load_suite("ci")
+    write_junit([Check(name, "mean_rot_err_deg", 2.0, 1.0, 1.1, "regressed"),
+                 Check(name, "failure_rate", 0.0, 0.0, 0.0, "pass")], tmp_path / "j.xml", suite)
+    tree = ElementTree.parse(tmp_path / "j.xml").getroot()
+    classnames = [case.get("classname") for case in tree.iter("testcase")]
+    assert classnames == ['ci.odd "name" <&> ]]> \\x01\\x1b end'] * 2  # printable text kept, control characters escaped
+    write_junit_error(tmp_path / "e.xml", "ci", "plugin error: x raised OSError: \x00bad\ud800", cases=[(name, "m")])
+    error = ElementTree.parse(tmp_path / "e.xml").getroot().find("testcase/error")
+    assert error.get("message") == "plugin error: x raised OSError: \\x00bad\\ud800"
