@@ -3,7 +3,9 @@
 * corner-position agreement with the exact oracle against spp: cornerSubPix
   run from the true corners on the render and on the analytic image; the RMS
   of the difference is what the render adds to a detector's error;
-* ms per warm 640×480 image and per 1280×1024 horn1999 image at the default spp;
+* ms per warm 640×480 image and per 1280×1024 horn1999 image at the default spp, with the
+  deterministic film (each pixel sums its own samples in float64 in sample order) against
+  Mitsuba's own film (atomic scatter-adds in thread order, ~1 ulp run to run);
 * the scene reused (re-posed through mi.traverse) against reloaded per image;
 * the crop window on against off;
 * how the time grows with pixels × spp (whole frames).
@@ -29,22 +31,35 @@ VGA_TARGET = Target(9, 8, 20.0, 20.0)
 VGA_POSE = Pose.from_rvec([0.5, 0.2, 0.1], [3.0, -2.0, 700.0])
 
 
-def per_image_ms(scene: CheckerScene, pose: Pose, repeats: int = 5) -> float:
-    scene.render(pose, seed=0)  # warm: kernels compiled, film allocated
+def mitsuba_film_render(scene: CheckerScene, pose: Pose, seed: int) -> np.ndarray:
+    """The crop window rendered by ``mi.render`` (Mitsuba's atomic film): the renderer before issue 8."""
+    scene._pose_scene(pose)
+    return scene._mitsuba_film(seed)
+
+
+def per_image_ms(scene: CheckerScene, pose: Pose, repeats: int = 5, film: str = "deterministic") -> float:
+    """Mean ms per warm image; ``film="mitsuba"`` times Mitsuba's own film instead."""
+    render = scene.render if film == "deterministic" else lambda p, seed: mitsuba_film_render(scene, p, seed)
+    render(pose, seed=0)  # warm: kernels compiled, film allocated
     start = time.perf_counter()
     for k in range(repeats):
-        scene.render(pose, seed=k + 1)
+        render(pose, seed=k + 1)
     return 1000.0 * (time.perf_counter() - start) / repeats
 
 
-def corner_agreement(spp: int, poses: list[Pose], sampler: str) -> float:
+def corner_agreement(spp: int, poses: list[Pose], sampler: str, film: str = "deterministic") -> float:
     """RMS over corners and poses of |cornerSubPix(render) − cornerSubPix(oracle)|, px."""
     scene = CheckerScene(VGA, VGA_TARGET, RenderSettings(spp=spp, sampler=sampler))
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-5)
     differences = []
     for k, pose in enumerate(poses):
         truth = project(VGA_TARGET.corners(), pose, VGA).astype(np.float32).reshape(-1, 1, 2)
-        rendered = scene.render(pose, seed=k).astype(np.float32)
+        if film == "deterministic":
+            rendered = scene.render(pose, seed=k).astype(np.float32)
+        else:
+            rendered = np.full((VGA.height, VGA.width), np.float32(0.2), dtype=np.float32)
+            x, y, w, h = scene.window(pose)
+            rendered[y:y + h, x:x + w] = mitsuba_film_render(scene, pose, k)
         exact = oracle_image(VGA, VGA_TARGET, pose, 0.05, 0.85, 0.2, scene.texels_per_square).astype(np.float32)
         a = cv2.cornerSubPix(rendered, truth.copy(), (5, 5), (-1, -1), criteria)
         b = cv2.cornerSubPix(exact, truth.copy(), (5, 5), (-1, -1), criteria)
@@ -70,10 +85,16 @@ def main() -> None:
     config = preset_config("horn1999")
     horn = scenario_from_config(config)
     horn_scene = CheckerScene(horn.camera, render_target_from_config(config), default)
-    print(f"\nper image at the default {default.spp} spp (warm, crop window on):")
-    print("| image | ms |\n|---|---:|")
-    print(f"| 640×480, 9×8 board at 700 mm | {per_image_ms(vga, VGA_POSE):.0f} |")
-    print(f"| 1280×1024 horn1999 (60° tilt, 1600 mm) | {per_image_ms(horn_scene, horn.pose):.0f} |")
+    print(f"\nmultijitter {default.spp} spp, deterministic film vs Mitsuba's atomic film: "
+          f"{corner_agreement(default.spp, poses, 'multijitter'):.4f} px vs "
+          f"{corner_agreement(default.spp, poses, 'multijitter', film='mitsuba'):.4f} px")
+    print(f"\nper image at the default {default.spp} spp (warm, crop window on; best of 3 interleaved rounds):")
+    print("| image | deterministic film (ms) | Mitsuba's film (ms) | cost |\n|---|---:|---:|---:|")
+    for name, scene, pose in (("640×480, 9×8 board at 700 mm", vga, VGA_POSE),
+                              ("1280×1024 horn1999 (60° tilt, 1600 mm)", horn_scene, horn.pose)):
+        rounds = [(per_image_ms(scene, pose), per_image_ms(scene, pose, film="mitsuba")) for _ in range(3)]
+        new, old = min(r[0] for r in rounds), min(r[1] for r in rounds)
+        print(f"| {name} | {new:.0f} | {old:.0f} | {100 * (new / old - 1):+.0f} % |")
 
     start = time.perf_counter()
     for k in range(3):

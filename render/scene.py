@@ -33,7 +33,7 @@ from numpy.typing import NDArray
 from checkerpose import Camera, Pose, Target
 from checkerpose.render.texture import target_texture, texels_per_square
 
-__all__ = ["RenderSettings", "CheckerScene", "choose_variant", "VARIANTS", "target_window"]
+__all__ = ["RenderSettings", "CheckerScene", "choose_variant", "VARIANTS", "target_window", "deterministic_film"]
 
 VARIANTS = ("llvm_ad_mono", "scalar_rgb", "cuda_ad_mono")
 LIGHTING = ("emissive", "environment")
@@ -53,7 +53,9 @@ class RenderSettings:
     sampler : {"stratified", "multijitter"}
         Multi-jittered (the default) converges a little faster at edges than stratified.
     rfilter : {"box", "gaussian"}
-        Box is exact pixel-area integration (what the oracle computes).
+        Box is exact pixel-area integration (what the oracle computes). Gaussian is Mitsuba's
+        (σ = 0.5 px), about 9× slower here (every pixel gathers its 5×5 neighbours' samples in a fixed
+        order), and refused by the scalar_rgb variant, whose film would add it in thread order.
     lighting : {"emissive", "environment"}
         ``emissive``: the target emits its reflectance pattern as radiance —
         exact radiometry, noise only from pixel-area sampling (for the truth
@@ -187,6 +189,159 @@ def target_window(camera: Camera, target: Target, pose: Pose, margin_px: int) ->
     return x0, y0, x1 - x0 + 1, y1 - y0 + 1
 
 
+#: Most samples traced in one wavefront: 2²⁵ samples keep its per-sample buffer at 128 MiB. A larger
+#: window is traced in bands of whole rows; how it is cut depends only on its size and spp.
+MAX_WAVEFRONT = 1 << 25
+
+
+def deterministic_film(scene, window: tuple[int, int, int, int], seed: int) -> NDArray[np.float32]:
+    """The developed film of a loaded JIT-variant scene, summed in a fixed order: shape (h, w), float32.
+
+    Every sample is traced as Mitsuba's ``SamplingIntegrator::render_sample`` traces it — the
+    sensor's own sampler seeded by ``seed`` (so multi-jittered stratification is kept), the same
+    sample dimensions in the same order, the same rays, the integrator's ``sample`` — but its
+    radiance goes into its own slot instead of an atomic scatter-add onto the film. Each pixel then
+    adds its samples in float64 in sample order (the box filter), or its neighbours' samples weighted
+    by the reconstruction filter in a fixed order (other filters). No result depends on the order in
+    which Dr.Jit's threads run, so the bytes are the same at any thread count.
+
+    Parameters
+    ----------
+    scene : mitsuba.Scene
+        Its film's crop window must be ``window``.
+    window : (x, y, width, height)
+        Pixels.
+    seed : int
+        0 ≤ seed < 2³².
+
+    Returns
+    -------
+    crop : ndarray, shape (height, width), float32
+    """
+    import drjit as dr
+    import mitsuba as mi
+
+    sensor = scene.sensors()[0]
+    rfilter = sensor.film().rfilter()
+    spp = int(sensor.sampler().sample_count())
+    x, y, w, h = window
+    if not rfilter.is_box_filter():
+        if w * h * spp > MAX_WAVEFRONT * 8:
+            raise ValueError(f"expected at most {MAX_WAVEFRONT * 8} samples with a filter wider than the box, "
+                             f"found {w}×{h} pixels × {spp} spp; use the box filter or fewer samples")
+        value, position = _trace_samples(scene, window, 0, h, seed)
+        return _filtered_film(value, position, window, spp, rfilter)
+    rows_per_band = max(1, MAX_WAVEFRONT // (w * spp))
+    bands = []
+    for band, top in enumerate(range(0, h, rows_per_band)):
+        rows = min(rows_per_band, h - top)
+        # band 0 keeps the caller's seed (one band: the very samples of mi.render); the others get
+        # independent streams, since Mitsuba's sampler seeds its per-pixel permutations by the pixel's
+        # index within the wavefront
+        band_seed = seed if band == 0 else int(np.random.SeedSequence([seed, band]).generate_state(1)[0])
+        value, _ = _trace_samples(scene, window, top, rows, band_seed)
+        first = dr.arange(mi.UInt32, w * rows) * dr.opaque(mi.UInt32, spp)
+        total = _sum_in_order(value, first, spp)
+        bands.append(np.array(total / spp, dtype=np.float64))
+    return np.concatenate(bands).reshape(h, w).astype(np.float32)
+
+
+def _sum_in_order(value, first, spp: int):
+    """Σ_{s < spp} value[first + s] per lane, in float64, s = 0, 1, … in turn (a symbolic loop)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    def body(sample, total):
+        return sample + 1, total + mi.Float64(dr.gather(mi.Float, value, first + sample))
+
+    _, total = dr.while_loop((mi.UInt32(0), dr.zeros(mi.Float64, dr.width(first))),
+                             lambda sample, total: sample < spp, body)
+    return total
+
+
+def _trace_samples(scene, window: tuple[int, int, int, int], top: int, rows: int, seed: int):
+    """Radiance (and film position) of every sample of rows [top, top + rows) of the window.
+
+    Returns
+    -------
+    value : mi.Float, shape (rows · width · spp,)
+        Lane ``(row · width + column) · spp + s`` is sample ``s`` of that pixel (Mitsuba's order).
+    position : mi.Point2f
+        The sample's position on the film, pixels (pixel i spans [i, i + 1)).
+    """
+    import drjit as dr
+    import mitsuba as mi
+
+    sensor = scene.sensors()[0]
+    sampler = sensor.sampler().clone()
+    spp = int(sampler.sample_count())
+    sampler.set_samples_per_wavefront(spp)
+    x, y, w, h = window
+    lanes = w * rows * spp
+    if lanes >= 2**32:
+        raise ValueError(f"expected fewer than 2^32 samples per wavefront, found {lanes}")
+    sampler.seed(dr.opaque(mi.UInt32, seed), lanes)
+    # lane → (row, column) in float64 rather than by integer vector division (which is scalarised):
+    # (lane + ½)/spp lies ≥ ½/spp from an integer and is off by ≤ 2⁻²⁰ for lane < 2³²
+    lane = mi.Float64(dr.arange(mi.UInt32, lanes)) + 0.5
+    pixel = dr.floor(lane * dr.opaque(mi.Float64, 1.0 / spp))
+    row = dr.floor((pixel + 0.5) * dr.opaque(mi.Float64, 1.0 / w))
+    column = pixel - row * dr.opaque(mi.Float64, w)
+    pixel_corner = mi.Point2f(mi.Float(column) + dr.opaque(mi.Float, x), mi.Float(row) + dr.opaque(mi.Float, y + top))
+    # SamplingIntegrator::render_sample, step by step (mono: no wavelength sample)
+    position = pixel_corner + sampler.next_2d()
+    scale = np.float32(1.0) / np.array([w, h], dtype=np.float32)
+    offset = -np.array([x, y], dtype=np.float32) * scale
+    adjusted = dr.fma(position, mi.Point2f(dr.opaque(mi.Float, scale[0]), dr.opaque(mi.Float, scale[1])),
+                      mi.Point2f(dr.opaque(mi.Float, offset[0]), dr.opaque(mi.Float, offset[1])))
+    aperture = sampler.next_2d() if sensor.needs_aperture_sample() else mi.Point2f(0.5)
+    if sensor.shutter_open_time() > 0:
+        raise ValueError("expected an instantaneous shutter (the scene sets none)")
+    ray, ray_weight = sensor.sample_ray_differential(mi.Float(sensor.shutter_open()), mi.Float(0.0), adjusted, aperture)
+    ray.scale_differential(float(1.0 / np.sqrt(np.float32(spp))))
+    spectrum, _, _ = scene.integrator().sample(scene, sampler, ray, None, True)
+    value = mi.Float((ray_weight * spectrum)[0])
+    dr.eval(value, position)
+    return value, position
+
+
+def _filtered_film(value, position, window: tuple[int, int, int, int], spp: int, rfilter):
+    """Σ w·L / Σ w per pixel over every sample within the filter's radius, in a fixed order.
+
+    Output pixel p (centre p + ½ in film coordinates) gathers sample s of each neighbour
+    q = p + (dx, dy), |dx|, |dy| ≤ ⌈radius + ½⌉, in the order s, then dy, then dx, weighting it by
+    ``rfilter.eval`` of the distance in x times that in y (Mitsuba's separable splat).
+    """
+    import drjit as dr
+    import mitsuba as mi
+
+    x, y, w, h = window
+    reach = int(np.ceil(rfilter.radius() + 0.5))
+    index = dr.arange(mi.UInt32, w * h)
+    row = mi.Int32(index // dr.opaque(mi.UInt32, w))
+    column = mi.Int32(index) - row * dr.opaque(mi.Int32, w)
+    centre = mi.Point2f(mi.Float(column) + dr.opaque(mi.Float, x + 0.5), mi.Float(row) + dr.opaque(mi.Float, y + 0.5))
+
+    def body(sample, numerator, denominator):
+        for dy in range(-reach, reach + 1):
+            for dx in range(-reach, reach + 1):
+                source_row, source_column = row + dy, column + dx
+                inside = (source_row >= 0) & (source_row < h) & (source_column >= 0) & (source_column < w)
+                lane = mi.UInt32(source_row * w + source_column) * spp + sample
+                where = dr.gather(mi.Point2f, position, lane, inside)
+                weight = rfilter.eval(where.x - centre.x, inside) * rfilter.eval(where.y - centre.y, inside)
+                weight = dr.select(inside, weight, 0.0)
+                numerator += mi.Float64(weight * dr.gather(mi.Float, value, lane, inside))
+                denominator += mi.Float64(weight)
+        return sample + 1, numerator, denominator
+
+    _, numerator, denominator = dr.while_loop(
+        (mi.UInt32(0), dr.zeros(mi.Float64, w * h), dr.zeros(mi.Float64, w * h)),
+        lambda sample, numerator, denominator: sample < spp, body)
+    film = np.array(numerator, dtype=np.float64) / np.maximum(np.array(denominator, dtype=np.float64), 1e-300)
+    return film.reshape(h, w).astype(np.float32)
+
+
 @dataclass
 class CheckerScene:
     """A Mitsuba scene of one camera and one target; poses change by ``mi.traverse``.
@@ -225,6 +380,12 @@ class CheckerScene:
             )
         self.texels_per_square = texels_per_square(self.target)
         self.variant = choose_variant(self.variant)
+        if self.variant.startswith("scalar") and self.settings.rfilter != "box":
+            raise ValueError(
+                f"expected rfilter 'box' with the {self.variant} variant, found {self.settings.rfilter!r}: its film adds "
+                "the overlapping blocks of a wider filter in thread order, so the image would change from run to run; "
+                "use the box filter, or the llvm_ad_mono variant (install libllvm19)"
+            )
         if self.threads is not None and (int(self.threads) != self.threads or self.threads < 1):
             raise ValueError(f"expected threads to be a positive integer, found {self.threads!r}")
         import drjit as dr
@@ -306,13 +467,13 @@ class CheckerScene:
         return window
 
     def render(self, pose: Pose, seed: int = 0) -> NDArray[np.float32]:
-        """The noise-free linear radiance image at ``pose``.
+        """The noise-free linear radiance image at ``pose``, the same bytes on every run.
 
         Parameters
         ----------
         pose : Pose
         seed : int
-            Seed of Mitsuba's sampler.
+            Seed of Mitsuba's sampler, 0 ≤ seed < 2³².
 
         Returns
         -------
@@ -323,7 +484,29 @@ class CheckerScene:
         ------
         ValueError
             If the target is behind the camera or outside the view.
+
+        Notes
+        -----
+        Mitsuba's film adds the samples of a pixel by atomic scatter-adds in whatever order Dr.Jit's
+        threads reach them, so float32 rounding changed ~1 ulp in a few hundred pixels from run to run.
+        Here every sample is traced exactly as ``mi.render`` traces it (the same sampler, the same
+        stratification, the same rays) into its own slot, and each pixel sums its own samples in
+        float64 in sample order (:func:`deterministic_film`). The scalar variant renders each pixel in
+        one thread already, so there ``mi.render`` is used as it is.
         """
+        window = self._pose_scene(pose)
+        if self.variant.startswith("scalar"):
+            crop = self._mitsuba_film(seed)
+        else:
+            crop = deterministic_film(self._scene, window, int(seed))
+        _, _, background = self.settings.radiances
+        image = np.full((self.camera.height, self.camera.width), background, dtype=np.float32)
+        x, y, w, h = window
+        image[y : y + h, x : x + w] = crop
+        return image
+
+    def _pose_scene(self, pose: Pose) -> tuple[int, int, int, int]:
+        """Move the target to ``pose`` (and the film's crop window, and the focus); returns the window."""
         mi = self._mi
         window = self.window(pose)
         self._params["target.to_world"] = mi.ScalarTransform4f(self._placement(pose).tolist())
@@ -335,13 +518,12 @@ class CheckerScene:
         if self.settings.aperture_radius_mm > 0 and self.settings.focus_distance_mm is None:
             self._params["sensor.focus_distance"] = float(pose.t[2])
         self._params.update()
-        crop = np.array(mi.render(self._scene, seed=int(seed)), dtype=np.float32)
-        crop = crop[..., 0] if crop.ndim == 3 else crop
-        _, _, background = self.settings.radiances
-        image = np.full((self.camera.height, self.camera.width), background, dtype=np.float32)
-        x, y, w, h = window
-        image[y : y + h, x : x + w] = crop
-        return image
+        return window
+
+    def _mitsuba_film(self, seed: int) -> NDArray[np.float32]:
+        """The crop window as ``mi.render`` develops it (atomic film accumulation), shape (h, w)."""
+        crop = np.array(self._mi.render(self._scene, seed=int(seed)), dtype=np.float32)
+        return crop[..., 0] if crop.ndim == 3 else crop
 
     @property
     def versions(self) -> dict:
