@@ -76,6 +76,22 @@ def test_render_agrees_with_the_exact_oracle_pixel_by_pixel(name):
     assert abs(np.mean(z)) < 4.0 / np.sqrt(len(z))  # and unbiased
 
 
+def test_pixels_inside_one_region_are_exactly_its_radiance_at_121_spp():
+    """Each pixel sums its samples in float64, so 121 samples of one radiance L average to L itself —
+    Mitsuba's float32 film rounds the running sum (121·L needs 31 bits) and misses it by an ulp."""
+    camera, pose = POSES["tilt 60°"]
+    settings = RenderSettings(spp=121)
+    scene = CheckerScene(camera, TARGET, settings)
+    image = scene.render(pose, seed=6)
+    mean = _oracle(camera, pose, settings, scene)
+    second = _oracle(camera, pose, settings, scene, squared=True)
+    x, y, w, h = scene.window(pose)
+    inside = np.zeros_like(mean, dtype=bool)
+    inside[y:y + h, x:x + w] = (second - mean**2)[y:y + h, x:x + w] < 1e-12  # one region, in the window
+    assert inside.sum() > 1000
+    assert np.array_equal(image[inside], mean[inside].astype(np.float32))
+
+
 def test_crop_window_changes_nothing_but_the_time(scene):
     pose = POSES["tilt 60°"][1]
     cropped = scene.render(pose, seed=4)
