@@ -279,7 +279,7 @@ def run_command(folder, out_path, detectors, estimators, camera_file, target_spe
     for reason, count in sorted(reasons.items(), key=lambda kv: (-kv[1], kv[0]))[:5]:
         click.echo(f"failed ×{count}: {reason}")
     click.echo(f"wrote {out_path} and {corners_path(out_path).name}: {len(rows)} rows, {ok} ok, {len(failed)} failed"
-               + (f" ({plugin} plugin errors)" if plugin else "") + f", from {len(items)} items")
+               + (f" ({plugin} plugin error{'s' if plugin > 1 else ''})" if plugin else "") + f", from {len(items)} items")
 
 
 def summary_table(rows: list[dict]) -> str:

@@ -114,11 +114,12 @@ def test_a_broken_plugin_exits_2_with_junit_errors_carrying_its_message(tmp_path
 
 def test_the_per_call_timeout_is_a_suite_key(tmp_path):
     suite = tmp_path / "slow.toml"
-    suite.write_text("call_timeout_s = 0.5\n" + _ci_text())
+    assert "call_timeout_s = 60.0" in _ci_text()
+    suite.write_text(_ci_text().replace("call_timeout_s = 60.0", "call_timeout_s = 0.5"))
     result = _regress("--suite", str(suite), "--baseline", str(_ci_baseline()),
                       "--detector", "plugins_for_tests:hangs")
     assert result.exit_code == 2 and "hangs did not return within 0.5 s" in result.output, result.output
-    suite.write_text("call_timeout_s = -1\n" + _ci_text())
+    suite.write_text(_ci_text().replace("call_timeout_s = 60.0", "call_timeout_s = -1"))
     refused = _regress("--suite", str(suite), "--baseline", str(_ci_baseline()))
     assert refused.exit_code == 2 and "call_timeout_s" in refused.output
 

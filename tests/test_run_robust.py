@@ -371,6 +371,6 @@ def test_the_command_records_every_failure_counts_them_and_exits_0(small, tmp_pa
     failed = [r for r in rows if not r["ok"]]
     plugin = [r for r in failed if r["reason"].startswith(PLUGIN_ERROR_PREFIX)]
     assert len(plugin) == 1 and len(failed) == 1 + 2  # the plugin on item 0; item 1 for both detectors
-    assert f"{len(rows)} rows, {len(rows) - len(failed)} ok, {len(failed)} failed ({len(plugin)} plugin errors)" \
+    assert f"{len(rows)} rows, {len(rows) - len(failed)} ok, {len(failed)} failed ({len(plugin)} plugin error)" \
         in result.output
     assert "warning: skipped 1 file(s)" in result.output and "notes.json" in result.output
