@@ -34,6 +34,7 @@ import time
 import warnings
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Executor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path, PurePath
 
@@ -775,11 +776,15 @@ def run(items: list[Item], detectors: Iterable[str] = tuple(DETECTORS), estimato
     rows: list[dict] = []
     tasks = [(item, detectors, estimators, call_timeout_s) for item in items]
     with tqdm(total=len(items), desc="run", unit="image", disable=not progress) as bar:
-        for item_rows, item_corners in parallel_map(_score_task, tasks, workers, executor):
-            rows.extend(item_rows)
-            if corners is not None:
-                corners.extend(item_corners)
-            bar.update(1)
+        try:
+            for item_rows, item_corners in parallel_map(_score_task, tasks, workers, executor):
+                rows.extend(item_rows)
+                if corners is not None:
+                    corners.extend(item_corners)
+                bar.update(1)
+        except BrokenProcessPool as error:
+            raise ValueError(f"a worker process died while scoring ({error}): a detector or estimator may have "
+                             "crashed the interpreter; rerun with --workers 1 to see which item") from error
     if corners is not None:
         corners.sort(key=lambda c: (c["item"], c["detector"], c["corner"]))
     return sorted(rows, key=_sort_key)

@@ -75,3 +75,8 @@ def records_calls(image, target):
     with open(os.environ["CHECKERPOSE_TEST_CALLS"], "a") as stream:
         stream.write("called\n")
     return classic(image, target)
+
+
+def kills_the_process(image, target):
+    """A detector that ends its process at once, as a crash in native code would."""
+    os._exit(3)

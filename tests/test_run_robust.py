@@ -374,3 +374,10 @@ def test_the_command_records_every_failure_counts_them_and_exits_0(small, tmp_pa
     assert f"{len(rows)} rows, {len(rows) - len(failed)} ok, {len(failed)} failed ({len(plugin)} plugin error)" \
         in result.output
     assert "warning: skipped 1 file(s)" in result.output and "notes.json" in result.output
+
+
+def test_a_plugin_that_kills_its_worker_process_is_a_clear_error_not_a_traceback(small, tmp_path):
+    result = _run_cli(small, "--out", tmp_path / "r.csv", "--detector", "plugins_for_tests:kills_the_process",
+                      "--estimator", "cv_sqpnp", "--workers", "2")
+    assert result.exit_code == 1 and "a worker process died" in result.output and "--workers 1" in result.output
+    assert "Traceback" not in result.output and not (tmp_path / "r.csv").exists()
