@@ -162,6 +162,7 @@ def render(preset, rvec, tvec, spp, noise, blur, bits, exposure, lighting, apert
         pose = Pose.from_rvec(rvec if rvec is not None else pose.rvec, tvec if tvec is not None else pose.t)
         settings = RenderSettings(spp=spp, lighting=lighting, crop=not no_crop, aperture_radius_mm=aperture_mm)
         sensor = SensorModel.from_names(noise, blur, bits=int(bits), exposure=exposure)
+        sensor.check_image_size(scenario.camera.width, scenario.camera.height)  # before rendering
         scene = CheckerScene(scenario.camera, target, settings, variant=variant)
         truth = photograph(scene, pose, sensor, seed, out_dir, item_id, sensor_format=sensor_format, force=force)
     except (ValueError, FileExistsError) as error:
@@ -181,10 +182,14 @@ def render(preset, rvec, tvec, spp, noise, blur, bits, exposure, lighting, apert
 @click.option("--format", "layout", type=click.Choice(["native", "bop"]), default="native", show_default=True,
               help="bop also writes the BOP layout under OUT/bop.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True)
-@click.option("--force", is_flag=True, help="Replace a dataset made from another config.")
+@click.option("--force", is_flag=True,
+              help="Replace checkerpose's dataset of another config (removes only the files its manifest lists), "
+                   "or write into a non-empty folder beside its files. Never touches a folder whose manifest.json "
+                   "is not checkerpose's, nor a file checkerpose did not write.")
 @click.option("--progress/--no-progress", default=None)
 def generate(config, preset, count, seed, workers, scheduler, layout, out_dir, force, progress) -> None:
-    """Render a dataset: CONFIG.toml (or --preset) → OUT with a manifest; resumable, deterministic."""
+    """Render a dataset: CONFIG.toml (or --preset) → OUT with a manifest; resumable (a larger --count adds
+    items), deterministic."""
     from checkerpose.eval.dataset import generate as generate_dataset, load_dataset_config, parse_dataset_config
     from checkerpose.eval.parallel import executor_for
 

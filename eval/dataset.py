@@ -6,8 +6,12 @@
 * Every file is written to a temporary name and renamed; an item's JSON is
   written last, so an item is complete exactly when its JSON exists. Re-running
   skips complete items and removes temporary files a killed run left.
-* ``manifest.json`` holds the config, its hash, the root seed and the
-  versions; a folder made from another config is refused unless ``force``.
+* ``manifest.json`` holds the config, its hash, the root seed, the versions and
+  every file checkerpose wrote. The same config with a count no smaller resumes
+  (a larger count adds items); another config is refused unless ``force``, and
+  ``force`` removes only the files the manifest lists. A ``manifest.json`` that
+  is not checkerpose's is refused even with ``force``; a file checkerpose did not
+  write is never deleted or overwritten.
 * Work goes through a ``concurrent.futures.Executor``: a local process pool,
   or ``dask.distributed.Client(address).get_executor()``. Each worker sets
   its own thread counts (Dr.Jit, OpenCV, numba) so workers × threads ≤ cores.
@@ -18,59 +22,143 @@ from __future__ import annotations
 import hashlib
 import importlib.resources
 import json
+import re
 import shutil
 import tomllib
 from concurrent.futures import Executor
 from dataclasses import dataclass
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
 import numpy as np
 from tqdm import tqdm
 
 from checkerpose import Camera, Pose, Target, __version__
 from checkerpose.eval.parallel import parallel_map
-from checkerpose.io import write_json
+from checkerpose.io import atomic_path, write_json
 from checkerpose.render import CheckerScene, RenderSettings
 from checkerpose.render.output import item_paths, photograph
-from checkerpose.render.sensor import NOISE_LEVELS, SensorModel
+from checkerpose.render.sensor import MAX_BLUR_FRACTION, NOISE_LEVELS, SensorModel  # noqa: F401 (docs)
 from checkerpose.rotations import matrix_from_rotation_vector
 
-__all__ = ["DatasetConfig", "load_dataset_config", "generate", "DATASET_PRESETS", "item_pose", "BOP_OBJECT_ID"]
+__all__ = ["DatasetConfig", "load_dataset_config", "generate", "DATASET_PRESETS", "item_pose", "BOP_OBJECT_ID",
+           "read_manifest", "write_bop", "MANIFEST_SCHEMA"]
 
 DATASET_PRESETS = ("horn1999", "small")
 BOP_OBJECT_ID = 1
 
-_KEYS = {
-    "": {"name", "description", "count", "seed", "camera", "target", "poses", "render", "sensor"},
-    "camera": {"focal_mm", "pixel_um", "width", "height", "principal_point"},
-    "target": {"squares_x", "squares_y", "square_mm", "margin_mm"},
-    "poses": {"distance_mm", "tilt_deg", "roll_deg", "azimuth_deg", "offset_fraction", "list"},
-    "render": {"spp", "lighting", "sampler", "rfilter", "black", "white", "background", "environment", "crop",
-               "aperture_radius_mm"},
-    "sensor": {"noise", "blur_sigma_px", "bits", "exposure", "format"},
+# --- the config schema: every key of every section, with the kind of value it takes --------------
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and bool(np.isfinite(value))
+
+
+def _is_integer(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_numbers(value, n: int) -> bool:
+    return isinstance(value, list) and len(value) == n and all(_is_number(v) for v in value)
+
+
+def _is_range(value) -> bool:
+    return _is_number(value) or _is_numbers(value, 2)
+
+
+def _is_pose_list(value) -> bool:  # the entries are checked one by one
+    return isinstance(value, list) and len(value) > 0
+
+
+_A_NUMBER = ("a finite number", _is_number)
+_AN_INTEGER = ("an integer", _is_integer)
+_A_STRING = ("a string", lambda v: isinstance(v, str))
+_A_RANGE = ("a finite number or [min, max] of finite numbers", _is_range)
+
+#: section → key → (what it takes, in words; the test). "" is the top level.
+_SCHEMA: dict[str, dict[str, tuple[str, object]]] = {
+    "": {"name": _A_STRING, "description": _A_STRING, "count": _AN_INTEGER, "seed": _AN_INTEGER,
+         **{table: ("a table", lambda v: isinstance(v, dict))
+            for table in ("camera", "target", "poses", "render", "sensor")}},
+    "camera": {"focal_mm": _A_NUMBER, "pixel_um": _A_NUMBER, "width": _AN_INTEGER, "height": _AN_INTEGER,
+               "principal_point": ("[cx, cy], two finite numbers (pixels)", lambda v: _is_numbers(v, 2))},
+    "target": {"squares_x": _AN_INTEGER, "squares_y": _AN_INTEGER, "square_mm": _A_NUMBER, "margin_mm": _A_NUMBER},
+    "poses": {"distance_mm": _A_RANGE, "tilt_deg": _A_RANGE, "roll_deg": _A_RANGE, "azimuth_deg": _A_RANGE,
+              "offset_fraction": _A_RANGE,
+              "list": ("a non-empty array of {rvec = [3 numbers], tvec = [3 numbers]}", _is_pose_list)},
+    "render": {"spp": _AN_INTEGER, "lighting": _A_STRING, "sampler": _A_STRING, "rfilter": _A_STRING,
+               "black": _A_NUMBER, "white": _A_NUMBER, "background": _A_NUMBER, "environment": _A_NUMBER,
+               "crop": ("true or false", lambda v: isinstance(v, bool)), "aperture_radius_mm": _A_NUMBER},
+    "sensor": {"noise": _A_STRING, "blur_sigma_px": ("a finite number (pixels) or \"none\"",
+                                                     lambda v: _is_number(v) or v == "none"),
+               "bits": _AN_INTEGER, "exposure": _A_NUMBER, "format": _A_STRING},
+}
+_KEYS = {section: set(keys) for section, keys in _SCHEMA.items()}
+
+#: Pose ranges: key → (lowest, highest, default).
+_RANGES = {
+    "distance_mm": (1e-3, 1e9, (1600.0, 1600.0)),
+    "tilt_deg": (0.0, 85.0, (60.0, 60.0)),
+    "roll_deg": (-360.0, 360.0, (-180.0, 180.0)),
+    "azimuth_deg": (-360.0, 360.0, (0.0, 0.0)),
+    "offset_fraction": (0.0, 1.0, (0.0, 0.0)),
 }
 
 
+def _toml_type(value) -> str:
+    """The TOML name of a value's type, for error messages."""
+    for kind, name in ((bool, "a boolean"), (int, "an integer"), (float, "a float"), (str, "a string"),
+                       (list, "an array"), (dict, "a table")):
+        if isinstance(value, kind):
+            return name
+    return type(value).__name__
+
+
+def _key_name(section: str, key: str) -> str:
+    return f"[{section}].{key}" if section else key
+
+
 def _check(table: dict, section: str) -> None:
+    """Refuse unknown keys and values of the wrong kind in one section, naming the key."""
     if not isinstance(table, dict):
-        raise ValueError(f"expected [{section}] to be a table, found {type(table).__name__}")
+        where = f"[{section}]" if section else "the config"
+        raise ValueError(f"expected {where} to be a table, found {table!r} ({_toml_type(table)})")
     unknown = set(table) - _KEYS[section]
     if unknown:
         where = f"[{section}]" if section else "the top level"
         raise ValueError(f"unknown key(s) {sorted(unknown)} in {where}; expected some of {sorted(_KEYS[section])}")
+    for key, value in table.items():
+        expected, test = _SCHEMA[section][key]
+        if not test(value):
+            raise ValueError(f"expected {_key_name(section, key)} to be {expected}, found {value!r} "
+                             f"({_toml_type(value)})")
 
 
-def _range(table: dict, key: str, low: float, high: float, default: tuple[float, float]) -> tuple[float, float]:
+def _check_pose_list(entries: list) -> None:
+    for k, entry in enumerate(entries):
+        if not isinstance(entry, dict) or set(entry) != {"rvec", "tvec"}:
+            raise ValueError(f"expected [poses].list[{k}] to be a table with exactly rvec and tvec, found {entry!r}")
+        for key in ("rvec", "tvec"):
+            if not _is_numbers(entry[key], 3):
+                raise ValueError(f"expected [poses].list[{k}].{key} to be 3 finite numbers, found {entry[key]!r}")
+
+
+def _range(table: dict, key: str) -> tuple[float, float]:
+    low, high, default = _RANGES[key]
     value = table.get(key, list(default))
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
+    if not _is_range(value):
+        raise ValueError(f"expected [poses].{key} to be {_A_RANGE[0]}, found {value!r} ({_toml_type(value)})")
+    if _is_number(value):
         value = [value, value]
-    if (not isinstance(value, list) or len(value) != 2
-            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
-        raise ValueError(f"expected [poses].{key} to be a number or [min, max], found {value!r}")
     lo, hi = float(value[0]), float(value[1])
     if not (low <= lo <= hi <= high):
         raise ValueError(f"expected [poses].{key} within [{low:g}, {high:g}] with min ≤ max, found {value!r}")
     return lo, hi
+
+
+def _in_section(section: str, build, *args, **kwargs):
+    """``build(*args, **kwargs)``, its ValueError prefixed with the section it came from."""
+    try:
+        return build(*args, **kwargs)
+    except ValueError as error:
+        raise ValueError(f"in [{section}]: {error}") from None
 
 
 @dataclass(frozen=True)
@@ -98,7 +186,14 @@ class DatasetConfig:
 
 
 def parse_dataset_config(raw: dict) -> DatasetConfig:
-    """Validate a config dict; errors name the key."""
+    """Validate a config dict; every error names the key, what it expected and what it found.
+
+    Raises
+    ------
+    ValueError
+        An unknown key, a value of the wrong kind (``width = "640"``, ``crop = "no"``, ``[poses] list = []``),
+        or one out of its range (including a blur σ too wide for the image, :data:`MAX_BLUR_FRACTION`).
+    """
     _check(raw, "")
     for section in ("camera", "target"):
         if section not in raw:
@@ -106,34 +201,32 @@ def parse_dataset_config(raw: dict) -> DatasetConfig:
     for section in ("camera", "target", "poses", "render", "sensor"):
         _check(raw.get(section, {}), section)
     count = raw.get("count", 1)
-    if isinstance(count, bool) or not isinstance(count, int) or not 1 <= count <= 10_000_000:
+    if not 1 <= count <= 10_000_000:
         raise ValueError(f"expected count to be an integer in [1, 10000000], found {count!r}")
     seed = raw.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+    if seed < 0:
         raise ValueError(f"expected seed to be a non-negative integer, found {seed!r}")
     cam = raw["camera"]
     for key in ("focal_mm", "pixel_um", "width", "height"):
         if key not in cam:
             raise ValueError(f"missing key [camera].{key}")
-    camera = Camera.from_physical(cam["focal_mm"], cam["pixel_um"], cam["width"], cam["height"],
-                                  tuple(cam["principal_point"]) if "principal_point" in cam else None)
+    camera = _in_section("camera", Camera.from_physical, cam["focal_mm"], cam["pixel_um"], cam["width"],
+                         cam["height"], tuple(cam["principal_point"]) if "principal_point" in cam else None)
     tgt = raw["target"]
     for key in ("squares_x", "squares_y", "square_mm"):
         if key not in tgt:
             raise ValueError(f"missing key [target].{key}")
-    target = Target(tgt["squares_x"], tgt["squares_y"], tgt["square_mm"], tgt.get("margin_mm", tgt["square_mm"]))
+    target = _in_section("target", Target, tgt["squares_x"], tgt["squares_y"], tgt["square_mm"],
+                         tgt.get("margin_mm", tgt["square_mm"]))
     poses = raw.get("poses", {})
     if "list" in poses:
-        for k, entry in enumerate(poses["list"]):
-            if set(entry) != {"rvec", "tvec"} or len(entry["rvec"]) != 3 or len(entry["tvec"]) != 3:
-                raise ValueError(f"expected [poses].list[{k}] to have rvec [3] and tvec [3], found {entry!r}")
+        if set(poses) != {"list"}:
+            raise ValueError(f"expected [poses] to hold either list or the ranges, found both: {sorted(poses)}")
+        _check_pose_list(poses["list"])
     else:
-        _range(poses, "distance_mm", 1e-3, 1e9, (1600.0, 1600.0))
-        _range(poses, "tilt_deg", 0.0, 85.0, (60.0, 60.0))
-        _range(poses, "roll_deg", -360.0, 360.0, (-180.0, 180.0))
-        _range(poses, "azimuth_deg", -360.0, 360.0, (0.0, 0.0))
-        _range(poses, "offset_fraction", 0.0, 1.0, (0.0, 0.0))
-    render = RenderSettings(**raw.get("render", {}))
+        for key in _RANGES:
+            _range(poses, key)
+    render = _in_section("render", RenderSettings, **raw.get("render", {}))
     sensor_table = dict(raw.get("sensor", {}))
     sensor_format = sensor_table.pop("format", "png")
     if sensor_format not in ("png", "exr"):
@@ -142,7 +235,8 @@ def parse_dataset_config(raw: dict) -> DatasetConfig:
     if noise not in NOISE_LEVELS:
         raise ValueError(f"expected [sensor].noise in {list(NOISE_LEVELS)}, found {noise!r}")
     blur = sensor_table.pop("blur_sigma_px", 0.0)
-    sensor = SensorModel.from_names(noise, blur if blur else "none", **sensor_table)
+    sensor = _in_section("sensor", SensorModel.from_names, noise, blur if blur else "none", **sensor_table)
+    _in_section("sensor", sensor.check_image_size, camera.width, camera.height)
     return DatasetConfig(raw, str(raw.get("name", "dataset")), count, seed, camera, target, render, sensor,
                          sensor_format)
 
@@ -176,11 +270,11 @@ def item_pose(config: DatasetConfig, index: int) -> Pose:
         return Pose.from_rvec(entry["rvec"], entry["tvec"])
     pose_stream = item_seed(config, index).spawn(1)[0]
     rng = np.random.default_rng(pose_stream)
-    distance = rng.uniform(*_range(poses, "distance_mm", 1e-3, 1e9, (1600.0, 1600.0)))
-    tilt = np.radians(rng.uniform(*_range(poses, "tilt_deg", 0.0, 85.0, (60.0, 60.0))))
-    roll = np.radians(rng.uniform(*_range(poses, "roll_deg", -360.0, 360.0, (-180.0, 180.0))))
-    azimuth = np.radians(rng.uniform(*_range(poses, "azimuth_deg", -360.0, 360.0, (0.0, 0.0))))
-    offset = _range(poses, "offset_fraction", 0.0, 1.0, (0.0, 0.0))
+    distance = rng.uniform(*_range(poses, "distance_mm"))
+    tilt = np.radians(rng.uniform(*_range(poses, "tilt_deg")))
+    roll = np.radians(rng.uniform(*_range(poses, "roll_deg")))
+    azimuth = np.radians(rng.uniform(*_range(poses, "azimuth_deg")))
+    offset = _range(poses, "offset_fraction")
     # roll about the target normal, then tilt about an in-plane axis at the azimuth
     R = matrix_from_rotation_vector([tilt * np.cos(azimuth), tilt * np.sin(azimuth), 0.0]) @ \
         matrix_from_rotation_vector([0.0, 0.0, roll])
@@ -241,47 +335,236 @@ def _complete(out_dir: Path, index: int, sensor_format: str) -> bool:
     return all(p.exists() for p in item_paths(out_dir, f"{index:06d}", sensor_format).values())
 
 
-def _remove_temporaries(out_dir: Path) -> None:
-    for leftover in out_dir.glob(".*.tmp*"):
-        leftover.unlink(missing_ok=True)
+# --- the folder: what checkerpose owns there -------------------------------------------------------
+MANIFEST_SCHEMA = "checkerpose.dataset/1"
+_MANIFEST = "manifest.json"
+_FAILURES = "failures.json"
+_BOP_SCENE = "bop/000000"
+_ITEM_ID = re.compile(r"[0-9]{6,}")
+#: The temporary name :func:`checkerpose.io.atomic_path` gives ``<stem><suffix>`` (mkstemp's 8 characters).
+_TEMPORARY = re.compile(r"\.(?P<stem>.+)\.[a-z0-9_]{8}\.tmp(?P<suffix>\.[A-Za-z0-9]+)")
 
 
-def manifest_document(config: DatasetConfig) -> dict:
+def _versions() -> dict:
     import drjit as dr
     import mitsuba as mi
 
+    return {"checkerpose": __version__, "mitsuba": mi.__version__, "drjit": dr.__version__}
+
+
+def _item_files(ids: list[str], sensor_format: str) -> list[str]:
+    """The names of the items' files, relative to the dataset folder."""
+    return [path.name for item_id in ids for path in item_paths(Path(), item_id, sensor_format).values()]
+
+
+def _bop_files(ids: list[str], sensor_format: str) -> list[str]:
+    """What :func:`write_bop` writes for items ``ids``, relative to the dataset folder."""
+    gray = [f"{_BOP_SCENE}/gray/{item_id}.png" for item_id in ids] if sensor_format == "png" else []
+    return [f"{_BOP_SCENE}/scene_camera.json", f"{_BOP_SCENE}/scene_gt.json", *gray]
+
+
+def manifest_document(config: DatasetConfig, files: list[str] = ()) -> dict:
+    """The manifest of ``config``'s dataset.
+
+    ``items`` and ``sensor_format`` name the items' files (:func:`checkerpose.render.output.item_paths`);
+    ``files`` lists every other path checkerpose has written (or is writing) in the folder, relative to
+    it: ``failures.json``, the BOP export. These, the items' files and the manifest are all that
+    ``generate --force`` ever removes.
+    """
     return {
-        "schema": "checkerpose.dataset/1",
+        "schema": MANIFEST_SCHEMA,
         "name": config.name,
         "config": config.raw,
         "config_sha256": config.digest,
         "seed": config.seed,
         "count": config.count,
         "items": [f"{i:06d}" for i in range(config.count)],
-        "versions": {"checkerpose": __version__, "mitsuba": mi.__version__, "drjit": dr.__version__},
+        "sensor_format": config.sensor_format,
+        "files": sorted(set(files)),
+        "versions": _versions(),
     }
 
 
-def _prepare_folder(config: DatasetConfig, out_dir: Path, force: bool) -> None:
-    manifest = out_dir / "manifest.json"
-    if manifest.exists():
-        existing = json.loads(manifest.read_text())
-        if existing.get("config_sha256") != config.digest:
-            if not force:
-                raise FileExistsError(
-                    f"{out_dir} holds a dataset made from another config (sha256 {existing.get('config_sha256', '?')[:12]}…, "
-                    f"this one {config.digest[:12]}…); pass --force to replace it"
-                )
-            for path in out_dir.iterdir():
-                if path.is_dir():
-                    shutil.rmtree(path)
-                else:
-                    path.unlink()
-    elif out_dir.exists() and any(out_dir.iterdir()) and not force:
-        raise FileExistsError(f"{out_dir} is not empty and has no checkerpose manifest; pass --force to use it")
+def _not_ours(out_dir: Path, why: str) -> FileExistsError:
+    return FileExistsError(
+        f"{out_dir / _MANIFEST} is not a checkerpose dataset manifest ({why}); checkerpose touches nothing in "
+        f"{out_dir}, even with --force: choose another --out folder")
+
+
+def read_manifest(out_dir: Path | str) -> dict | None:
+    """The checkerpose manifest of ``out_dir``; None when there is no ``manifest.json``.
+
+    Raises
+    ------
+    FileExistsError
+        If ``manifest.json`` is not checkerpose's (not JSON, a schema other than ``checkerpose.dataset/…``)
+        or is damaged (its list of items or files cannot be trusted to say what checkerpose wrote).
+    """
+    out_dir = Path(out_dir)
+    path = out_dir / _MANIFEST
+    if not path.exists() and not path.is_symlink():
+        return None
+    try:
+        document = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise _not_ours(out_dir, f"not JSON: {error}") from None
+    schema = document.get("schema") if isinstance(document, dict) else None
+    if not isinstance(schema, str) or not schema.startswith("checkerpose.dataset/"):
+        found = f"schema {schema!r}" if isinstance(document, dict) else f"a JSON {type(document).__name__}"
+        raise _not_ours(out_dir, f"expected schema 'checkerpose.dataset/…', found {found}")
+    items, config, sensor_format = document.get("items"), document.get("config"), _sensor_format(document)
+    files = document.get("files", [])
+    damaged = (
+        not isinstance(config, dict)
+        or not isinstance(items, list) or not all(isinstance(i, str) and _ITEM_ID.fullmatch(i) for i in items)
+        or sensor_format not in ("png", "exr")
+        or not isinstance(files, list) or not all(_is_relative(f) for f in files)
+    )
+    if damaged:
+        raise FileExistsError(
+            f"{path} is damaged (expected config, items of digits, sensor_format png|exr and relative files); "
+            f"checkerpose cannot tell its files from yours and touches nothing in {out_dir}: remove them yourself")
+    return document
+
+
+def _sensor_format(manifest: dict) -> str | None:
+    """The items' sensor format a manifest names (older manifests: in their config); None if unreadable."""
+    if "sensor_format" in manifest:
+        return manifest["sensor_format"]
+    config = manifest.get("config")
+    sensor = config.get("sensor", {}) if isinstance(config, dict) else None
+    return sensor.get("format", "png") if isinstance(sensor, dict) else None
+
+
+def _is_relative(name) -> bool:
+    if not isinstance(name, str) or not name or "\\" in name:
+        return False
+    path = PurePosixPath(name)
+    return not path.is_absolute() and ".." not in path.parts and "." not in path.parts
+
+
+def _owned(manifest: dict) -> set[str]:
+    """Every path, relative to the folder, that ``manifest`` says checkerpose wrote."""
+    items, sensor_format = manifest["items"], _sensor_format(manifest)
+    owned = {_MANIFEST, *_item_files(items, sensor_format), *manifest.get("files", [])}
+    if "files" not in manifest:  # written before manifests recorded their other files
+        owned.update([_FAILURES, *_bop_files(items, sensor_format)])
+    return owned
+
+
+def _inside(out_dir: Path, relative: str) -> bool:
+    """Whether ``out_dir/relative`` lies in ``out_dir`` once its folders' links are followed."""
+    return (out_dir / relative).parent.resolve().is_relative_to(out_dir.resolve())
+
+
+def _existing(out_dir: Path, names) -> list[str]:
+    return sorted(n for n in names if (out_dir / n).exists() or (out_dir / n).is_symlink())
+
+
+def _remove_owned(out_dir: Path, owned: set[str]) -> None:
+    """Delete the files checkerpose wrote (never a folder's other contents), then its folders if empty."""
+    for name in sorted(owned - {_MANIFEST}):
+        path = out_dir / name
+        if _inside(out_dir, name) and (path.is_symlink() or path.is_file()):
+            path.unlink()
+    for folder in (f"{_BOP_SCENE}/gray", _BOP_SCENE, "bop"):
+        if (out_dir / folder).is_dir() and not (out_dir / folder).is_symlink() and not any((out_dir / folder).iterdir()):
+            (out_dir / folder).rmdir()
+
+
+def _remove_temporaries(out_dir: Path, owned: set[str]) -> None:
+    """Delete the temporary files a killed run left — only those of files checkerpose owns."""
+    for folder in {name.rpartition("/")[0] or "." for name in owned}:
+        if not (out_dir / folder).is_dir() or not _inside(out_dir, f"{folder}/x"):
+            continue
+        for leftover in (out_dir / folder).glob(".*.tmp*"):
+            match = _TEMPORARY.fullmatch(leftover.name)
+            target = str(PurePosixPath(folder) / f"{match['stem']}{match['suffix']}") if match else None
+            if target in owned and leftover.is_file():
+                leftover.unlink(missing_ok=True)
+
+
+def _differences(old: dict, new: dict) -> list[str]:
+    """What differs between two raw configs, one line per key (sections compared key by key)."""
+    lines = []
+    for key in sorted(set(old) | set(new)):
+        a, b = old.get(key), new.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            lines += [f"[{key}].{k}: {a.get(k)!r} → {b.get(k)!r}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+        elif json.dumps(a, sort_keys=True) != json.dumps(b, sort_keys=True):
+            lines.append(f"{key}: {a!r} → {b!r}")
+    return lines
+
+
+def _why_not_resumable(manifest: dict, config: DatasetConfig) -> str | None:
+    """Why the dataset ``manifest`` describes cannot be resumed into ``config``'s; None when it can.
+
+    Resumable: the same config (the count aside) and versions, and a count no smaller.
+    """
+    old = {k: v for k, v in manifest["config"].items() if k != "count"}
+    new = {k: v for k, v in config.raw.items() if k != "count"}
+    if json.dumps(old, sort_keys=True) != json.dumps(new, sort_keys=True):
+        return "another config: " + "; ".join(_differences(old, new))
+    count = len(manifest["items"])
+    if config.count < count:
+        return f"another config: {count} items, this one asks for {config.count} (a larger count resumes)"
+    versions, current = manifest.get("versions", {}), _versions()
+    if versions != current:
+        return f"another config: rendered with {versions}, this is {current}"
+    return None
+
+
+def _prepare_folder(config: DatasetConfig, out_dir: Path, force: bool, export_bop: bool) -> set[str]:
+    """Check that ``out_dir`` can take ``config``'s dataset, clear what ``force`` allows, write the manifest.
+
+    Returns
+    -------
+    set of str
+        The paths checkerpose owns in the folder now, relative to it.
+    """
+    if out_dir.exists() and not out_dir.is_dir():
+        raise FileExistsError(f"expected --out to be a folder, found a file: {out_dir}")
+    manifest = read_manifest(out_dir)
+    replace = False
+    if manifest is None:
+        owned: set[str] = set()
+        if out_dir.exists() and any(out_dir.iterdir()) and not force:
+            raise FileExistsError(
+                f"{out_dir} is not empty and has no checkerpose manifest; pass --force to write the dataset beside "
+                f"its files (checkerpose never deletes or overwrites a file it did not write)")
+    else:
+        owned = _owned(manifest)
+        reason = _why_not_resumable(manifest, config)
+        if reason is not None and not force:
+            raise FileExistsError(f"{out_dir} holds a dataset made from {reason}; pass --force to replace it "
+                                  f"(only the files its manifest lists are removed)")
+        replace = reason is not None
+    ids = [f"{i:06d}" for i in range(config.count)]
+    planned = {_MANIFEST, _FAILURES, *_item_files(ids, config.sensor_format)}
+    if export_bop:
+        planned.update(_bop_files(ids, config.sensor_format))
+    foreign = [n for n in _existing(out_dir, planned) if n not in owned or not _inside(out_dir, n)]
+    if foreign:
+        shown = ", ".join(foreign[:5]) + (f" and {len(foreign) - 5} more" if len(foreign) > 5 else "")
+        raise FileExistsError(f"{out_dir} holds files checkerpose did not write where it would write its own: "
+                              f"{shown}; move them away (even --force never overwrites them)")
     out_dir.mkdir(parents=True, exist_ok=True)
-    _remove_temporaries(out_dir)
-    write_json(manifest, manifest_document(config), force=True)
+    _remove_temporaries(out_dir, owned)
+    if replace:
+        _remove_owned(out_dir, owned)
+    kept = [] if manifest is None or replace else sorted(_existing(out_dir, owned - {_MANIFEST} - set(
+        _item_files(manifest["items"], config.sensor_format))))
+    write_json(out_dir / _MANIFEST, manifest_document(config, kept), force=True)
+    return {_MANIFEST, *_item_files(ids, config.sensor_format), *kept}
+
+
+def _record(out_dir: Path, names: list[str], removed: list[str] = ()) -> None:
+    """Add ``names`` to the manifest's ``files`` before they are written (a killed write stays checkerpose's);
+    drop ``removed`` after they are deleted."""
+    manifest = read_manifest(out_dir)
+    files = sorted((set(manifest.get("files", [])) | set(names)) - set(removed))
+    if files != manifest.get("files"):
+        write_json(out_dir / _MANIFEST, dict(manifest, files=files), force=True)
 
 
 def generate(
@@ -296,6 +579,13 @@ def generate(
 ) -> dict[int, str]:
     """Render every missing item of ``config`` into ``out_dir``.
 
+    A folder with this config's manifest is resumed (a larger count adds items); one with another
+    config's (a smaller count, another seed or setting, other versions) is refused unless ``force``,
+    which removes only the files that manifest lists. A ``manifest.json`` that is not checkerpose's is
+    refused even with ``force``. A non-empty folder without a manifest takes the dataset beside its
+    files only with ``force``. Files checkerpose did not write are never deleted or overwritten: one at
+    a name it would write is refused.
+
     Parameters
     ----------
     config : DatasetConfig
@@ -305,7 +595,7 @@ def generate(
     executor : Executor, optional
         e.g. ``dask.distributed.Client(address).get_executor()``.
     force : bool
-        Replace a dataset made from another config.
+        Replace checkerpose's dataset of another config; write into a non-empty folder without a manifest.
     progress : bool
     export_bop : bool
         Also write the BOP layout under ``out_dir/bop``.
@@ -314,11 +604,17 @@ def generate(
     -------
     dict of int to str
         Items that could not be made, with the reason.
+
+    Raises
+    ------
+    FileExistsError
+        The folder holds another config's dataset (without ``force``), a manifest that is not
+        checkerpose's, or a file checkerpose did not write at a name it would write.
     """
     out_dir = Path(out_dir)
     if int(workers) != workers or workers < 1:
         raise ValueError(f"expected workers to be a positive integer, found {workers!r}")
-    _prepare_folder(config, out_dir, force)
+    owned = _prepare_folder(config, out_dir, force, export_bop)
     todo = [(config.raw, i, str(out_dir)) for i in range(config.count) if not _complete(out_dir, i, config.sensor_format)]
     failures: dict[int, str] = {}
     with tqdm(total=len(todo), desc=f"generate {config.name}", unit="image", disable=not progress) as bar:
@@ -327,33 +623,53 @@ def generate(
                 failures[index] = reason
             bar.update(1)
     if failures:
-        write_json(out_dir / "failures.json", {f"{i:06d}": r for i, r in sorted(failures.items())}, force=True)
+        _record(out_dir, [_FAILURES])
+        write_json(out_dir / _FAILURES, {f"{i:06d}": r for i, r in sorted(failures.items())}, force=True)
+    elif _FAILURES in owned:  # every item is made now: an earlier run's failures no longer hold
+        (out_dir / _FAILURES).unlink(missing_ok=True)
+        _record(out_dir, [], removed=[_FAILURES])
     if export_bop:
         write_bop(config, out_dir)
     return failures
 
 
-def write_bop(config: DatasetConfig, out_dir: Path) -> Path:
+def write_bop(config: DatasetConfig, out_dir: Path | str) -> Path:
     """The BOP layout of a generated dataset: ``bop/000000/{scene_camera,scene_gt}.json, gray/*.png``.
 
     cam_K row-major, depth_scale 1 (no depth maps), cam_R_m2c row-major, cam_t_m2c in mm; the
-    target is object ``BOP_OBJECT_ID``.
+    target is object ``BOP_OBJECT_ID``. The files are recorded in the manifest before they are written.
+
+    Raises
+    ------
+    ValueError
+        If ``out_dir`` has no checkerpose manifest.
+    FileExistsError
+        If a file checkerpose did not write is where the export goes.
     """
-    scene_dir = out_dir / "bop" / "000000"
+    out_dir = Path(out_dir)
+    manifest = read_manifest(out_dir)
+    if manifest is None:
+        raise ValueError(f"expected a generated dataset in {out_dir}, found no {_MANIFEST}")
+    made = [f"{i:06d}" for i in range(config.count) if (out_dir / f"{i:06d}.json").exists()]
+    names = _bop_files(made, config.sensor_format)
+    foreign = [n for n in _existing(out_dir, names) if n not in _owned(manifest) or not _inside(out_dir, n)]
+    if foreign:
+        raise FileExistsError(f"{out_dir} holds files checkerpose did not write where the BOP export goes: "
+                              f"{', '.join(foreign[:5])}; move them away")
+    _record(out_dir, names)
+    scene_dir = out_dir / _BOP_SCENE
     gray = scene_dir / "gray"
     gray.mkdir(parents=True, exist_ok=True)
     scene_camera, scene_gt = {}, {}
-    for index in range(config.count):
-        truth_path = out_dir / f"{index:06d}.json"
-        if not truth_path.exists():
-            continue
-        truth = json.loads(truth_path.read_text())
-        key = str(index)
+    for item_id in made:
+        truth = json.loads((out_dir / f"{item_id}.json").read_text())
+        key = str(int(item_id))
         scene_camera[key] = {"cam_K": np.ravel(truth["K"]).tolist(), "depth_scale": 1.0}
         scene_gt[key] = [{"obj_id": BOP_OBJECT_ID, "cam_R_m2c": np.ravel(truth["R"]).tolist(),
                           "cam_t_m2c": list(truth["t"])}]
-        if truth["image"].endswith(".png"):
-            shutil.copyfile(out_dir / truth["image"], gray / f"{index:06d}.png")
+        if config.sensor_format == "png":
+            with atomic_path(gray / f"{item_id}.png", force=True) as temporary:
+                shutil.copyfile(item_paths(out_dir, item_id)["image"], temporary)
     write_json(scene_dir / "scene_camera.json", scene_camera, force=True)
     write_json(scene_dir / "scene_gt.json", scene_gt, force=True)
     return scene_dir

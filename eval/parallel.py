@@ -7,17 +7,42 @@ its libraries' thread counts from it, so that workers × threads ≤ cores.
 from __future__ import annotations
 
 import multiprocessing
+import multiprocessing.connection
 import os
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 
-__all__ = ["local_pool", "parallel_map", "executor_for"]
+__all__ = ["local_pool", "parallel_map", "executor_for", "exit_with_parent"]
+
+
+def exit_with_parent() -> None:
+    """Make this worker process exit as soon as the process that started it dies (a pool initializer).
+
+    A spawned child holds ``multiprocessing.parent_process().sentinel``: the read end of a pipe whose
+    write end only the parent holds (a process handle on Windows), so it becomes ready when the parent
+    is gone, however it died (SIGKILL included). A daemon thread waits on it and ends the process; the
+    renderer releases the GIL, so the thread runs within milliseconds even mid-render.
+    """
+    parent = multiprocessing.parent_process()
+    if parent is None:  # not a multiprocessing child: nothing to watch
+        return
+
+    def watch() -> None:
+        multiprocessing.connection.wait([parent.sentinel])
+        os._exit(1)  # no clean-up to do: every file is written to a temporary name and renamed
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
 def local_pool(workers: int) -> ProcessPoolExecutor:
-    """A process pool whose workers start fresh ("spawn"): forking a process that already runs
-    Dr.Jit's, OpenCV's or numba's thread pools can deadlock the child."""
-    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+    """A process pool whose workers start fresh ("spawn") and exit when this process dies.
+
+    Forking a process that already runs Dr.Jit's, OpenCV's or numba's thread pools can deadlock the
+    child; without :func:`exit_with_parent`, workers of a killed parent would go on rendering.
+    """
+    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=exit_with_parent)
 
 
 def parallel_map(function: Callable, tasks: Sequence[tuple], workers: int = 1,

@@ -9,12 +9,18 @@ the same image. Every parameter is recorded with the image.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from numbers import Real
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.ndimage import gaussian_filter
 
-__all__ = ["SensorModel", "NOISE_LEVELS"]
+__all__ = ["SensorModel", "NOISE_LEVELS", "MAX_BLUR_FRACTION"]
+
+#: The largest PSF σ allowed, as a fraction of the image's shorter side. A σ of a tenth of the image
+#: is far beyond any lens (it erases every square of a board that fills the view) and keeps the
+#: Gaussian filter's cost (a kernel of 8σ + 1 taps per axis) bounded; larger σ is refused.
+MAX_BLUR_FRACTION = 0.1
 
 #: Named noise levels: (full well in electrons, read noise in electrons); "none" has no noise.
 NOISE_LEVELS: dict[str, tuple[float | None, float]] = {
@@ -48,6 +54,11 @@ class SensorModel:
     bits: int = 16
 
     def __post_init__(self) -> None:
+        for name in ("blur_sigma_px", "exposure", "full_well_e", "read_noise_e"):
+            value = getattr(self, name)
+            if (value is None and name == "full_well_e") or isinstance(value, Real) and not isinstance(value, bool):
+                continue
+            raise ValueError(f"expected {name} to be a number, found {value!r} ({type(value).__name__})")
         for name in ("blur_sigma_px", "read_noise_e"):
             value = getattr(self, name)
             if not np.isfinite(value) or value < 0:
@@ -58,7 +69,7 @@ class SensorModel:
             raise ValueError(f"expected full_well_e > 0 or None, found {self.full_well_e!r}")
         if self.read_noise_e > 0 and self.full_well_e is None:
             raise ValueError("expected full_well_e with read_noise_e > 0 (read noise is in electrons)")
-        if self.bits not in (8, 12, 16):
+        if isinstance(self.bits, bool) or self.bits not in (8, 12, 16):
             raise ValueError(f"expected bits in (8, 12, 16), found {self.bits!r}")
 
     @classmethod
@@ -67,8 +78,33 @@ class SensorModel:
         if noise not in NOISE_LEVELS:
             raise ValueError(f"unknown noise level {noise!r}: expected one of {list(NOISE_LEVELS)}")
         full_well, read = NOISE_LEVELS[noise]
-        sigma = 0.0 if blur in ("none", None) else float(blur)
+        if blur in ("none", None):
+            sigma = 0.0
+        else:
+            try:
+                sigma = float(blur)
+            except (TypeError, ValueError):
+                raise ValueError(f"expected blur to be 'none' or a σ in pixels, found {blur!r}") from None
         return cls(blur_sigma_px=sigma, full_well_e=full_well, read_noise_e=read, **kwargs)
+
+    def max_blur_sigma_px(self, width: int, height: int) -> float:
+        """The largest PSF σ accepted for a ``width`` × ``height`` image, pixels (:data:`MAX_BLUR_FRACTION`)."""
+        return MAX_BLUR_FRACTION * min(int(width), int(height))
+
+    def check_image_size(self, width: int, height: int) -> None:
+        """Refuse a PSF too wide for a ``width`` × ``height`` image, before anything is rendered.
+
+        Raises
+        ------
+        ValueError
+            If ``blur_sigma_px`` exceeds :meth:`max_blur_sigma_px`.
+        """
+        bound = self.max_blur_sigma_px(width, height)
+        if self.blur_sigma_px > bound:
+            raise ValueError(
+                f"expected blur_sigma_px (σ of the PSF, --blur) ≤ {bound:g} px ({MAX_BLUR_FRACTION:g} of the shorter "
+                f"side of the {width}×{height} image; a wider PSF leaves no board to detect), "
+                f"found {self.blur_sigma_px:g}")
 
     @property
     def max_dn(self) -> int:
@@ -77,6 +113,9 @@ class SensorModel:
     def apply(self, radiance: NDArray, seed: int | np.random.SeedSequence) -> NDArray[np.uint16]:
         """The quantised sensor image, digital numbers in [0, 2^bits − 1], uint16."""
         signal = np.asarray(radiance, dtype=np.float64)
+        if signal.ndim != 2:
+            raise ValueError(f"expected a 2-D radiance image, found shape {signal.shape}")
+        self.check_image_size(signal.shape[1], signal.shape[0])
         if self.blur_sigma_px > 0:
             signal = gaussian_filter(signal, self.blur_sigma_px, mode="nearest")
         signal = np.clip(signal * self.exposure, 0.0, None)  # fraction of the full well

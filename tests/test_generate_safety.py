@@ -1,0 +1,331 @@
+"""generate deletes nothing that is not its own, resumes a larger count, its workers die with it, and a config
+of the wrong type is a clear error."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from checkerpose.eval.cli import main
+from checkerpose.eval.dataset import generate, load_dataset_config, parse_dataset_config
+from checkerpose.render.sensor import SensorModel
+
+
+def _tree(folder: Path) -> dict[str, bytes]:
+    """Every file under ``folder`` (hidden ones included), by relative path, with its bytes."""
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def _item_names(ids, sensor="png") -> set[str]:
+    return {f"{i}.{ext}" for i in ids for ext in ("exr", sensor, "json")}
+
+
+@pytest.fixture(scope="module")
+def small():
+    return load_dataset_config("small").replace_count(2)
+
+
+def _user_files(folder: Path) -> dict[str, bytes]:
+    """A user's own files in ``folder``: some beside the dataset, one in a subfolder, one hidden, one inside bop/."""
+    files = {"notes.txt": b"my notes", "mine/data.bin": b"\x00\x01precious", ".draft.tmp": b"hidden draft",
+             ".notes.abcd1234.tmp.json": b"looks like a temporary, is not checkerpose's",
+             "000099.png": b"not an item of this dataset", "bop/mine.txt": b"my own BOP notes"}
+    for name, content in files.items():
+        (folder / name).parent.mkdir(parents=True, exist_ok=True)
+        (folder / name).write_bytes(content)
+    return files
+
+
+# --- what --force touches -----------------------------------------------------------------------------------
+def test_force_removes_only_the_files_the_manifest_lists(small, tmp_path):
+    out = tmp_path / "data"
+    generate(small, out, export_bop=True)
+    user = _user_files(out)
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert {"bop/000000/scene_gt.json", "bop/000000/gray/000001.png"} <= set(manifest["files"])
+    other = parse_dataset_config(dict(small.raw, seed=99, count=1))
+    with pytest.raises(FileExistsError, match="another config: seed: 7 → 99"):
+        generate(other, out)
+    generate(other, out, force=True)
+    # hand-derived: the user's files, byte for byte, plus the new dataset's one item and its manifest
+    after = _tree(out)
+    assert {k: after[k] for k in user} == user
+    assert set(after) == set(user) | _item_names(["000000"]) | {"manifest.json"}
+    assert json.loads((out / "manifest.json").read_text())["seed"] == 99
+    assert (out / "mine").is_dir() and (out / "bop").is_dir()  # bop/ holds the user's file: kept
+
+
+def test_a_manifest_from_before_files_were_recorded_still_owns_its_export(small, tmp_path):
+    generate(small, tmp_path, export_bop=True)
+    (tmp_path / "failures.json").write_text("{}")
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    del manifest["files"], manifest["sensor_format"]  # as checkerpose 0.1.0 wrote it
+    (tmp_path / "manifest.json").write_text(json.dumps(manifest))
+    (tmp_path / "keep.txt").write_text("mine")
+    generate(parse_dataset_config(dict(small.raw, count=1, seed=5)), tmp_path, force=True)
+    assert set(_tree(tmp_path)) == {"keep.txt", "manifest.json"} | _item_names(["000000"])
+    assert not (tmp_path / "bop").exists()
+
+
+@pytest.mark.parametrize("content", [
+    '{"name": "another tool", "items": ["000000"]}',
+    '{"schema": "othertool.dataset/1", "items": ["000000"], "config": {}}',
+    "this is not JSON {",
+    "[1, 2, 3]",
+])
+def test_a_manifest_that_is_not_checkerposes_is_refused_even_with_force(small, tmp_path, content):
+    out = tmp_path / "theirs"
+    out.mkdir()
+    (out / "manifest.json").write_text(content)
+    (out / "000000.json").write_text('{"their": "data"}')
+    before = _tree(out)
+    for force in (False, True):
+        with pytest.raises(FileExistsError, match="is not a checkerpose dataset manifest .*even with --force"):
+            generate(small, out, force=force)
+        assert _tree(out) == before
+    result = CliRunner().invoke(main, ["generate", "--preset", "small", "--count", "1", "--out", str(out), "--force"])
+    assert result.exit_code == 1 and "not a checkerpose dataset manifest" in result.output
+    assert isinstance(result.exception, SystemExit) and _tree(out) == before
+
+
+def test_a_non_empty_folder_without_manifest_takes_the_dataset_beside_its_files_only_with_force(small, tmp_path):
+    out = tmp_path / "mixed"
+    out.mkdir()
+    user = _user_files(out)
+    with pytest.raises(FileExistsError, match="not empty and has no checkerpose manifest; pass --force"):
+        generate(small, out)
+    assert _tree(out) == user
+    assert generate(small, out, force=True) == {}
+    after = _tree(out)
+    assert {k: after[k] for k in user} == user
+    assert set(after) == set(user) | _item_names(["000000", "000001"]) | {"manifest.json"}
+    # the dataset is checkerpose's now: another config with --force removes its files, never the user's
+    generate(parse_dataset_config(dict(small.raw, seed=3, count=1)), out, force=True)
+    assert set(_tree(out)) == set(user) | _item_names(["000000"]) | {"manifest.json"}
+
+
+def test_a_users_file_where_an_item_goes_is_never_overwritten(small, tmp_path):
+    out = tmp_path / "collide"
+    out.mkdir()
+    (out / "000001.png").write_bytes(b"my photo")
+    for force in (False, True):
+        with pytest.raises(FileExistsError):
+            generate(small, out, force=force)
+    assert _tree(out) == {"000001.png": b"my photo"}
+    # … nor one at the name of an item a larger count would add
+    generate(small.replace_count(1), tmp_path / "grow")
+    (tmp_path / "grow" / "000001.json").write_text('{"mine": 1}')
+    with pytest.raises(FileExistsError, match="did not write where it would write its own: 000001.json"):
+        generate(small, tmp_path / "grow", force=True)
+    assert (tmp_path / "grow" / "000001.json").read_text() == '{"mine": 1}'
+
+
+# --- resume -------------------------------------------------------------------------------------------------
+def test_a_larger_count_resumes_and_adds_items(tmp_path):
+    out, whole = tmp_path / "grown", tmp_path / "whole"
+    runner = CliRunner()
+    base = ["generate", "--preset", "small", "--no-progress", "--out"]
+    assert runner.invoke(main, base + [str(out), "--count", "2"]).exit_code == 0
+    first = {p.name: p.stat().st_mtime_ns for p in out.glob("00000[01].*")}
+    result = runner.invoke(main, base + [str(out), "--count", "3"])
+    assert result.exit_code == 0, result.output
+    assert "3 of 3 items" in result.output
+    assert {p.name: p.stat().st_mtime_ns for p in out.glob("00000[01].*")} == first  # not rendered again
+    assert runner.invoke(main, base + [str(whole), "--count", "3"]).exit_code == 0
+    grown, reference = _tree(out), _tree(whole)
+    assert {k: v for k, v in grown.items() if k != "manifest.json"} == \
+        {k: v for k, v in reference.items() if k != "manifest.json"}
+    manifest = json.loads(grown["manifest.json"])
+    expected = load_dataset_config("small").replace_count(3)
+    assert manifest["count"] == 3 and manifest["items"] == ["000000", "000001", "000002"]
+    assert manifest["config_sha256"] == expected.digest == json.loads(reference["manifest.json"])["config_sha256"]
+
+
+@pytest.mark.parametrize("change, reason", [
+    ({"count": 1}, "2 items, this one asks for 1"),
+    ({"seed": 8}, "seed: 7 → 8"),
+    ({"sensor": {"noise": "high", "blur_sigma_px": 1.0, "bits": 8}}, r"\[sensor\].noise: 'low' → 'high'"),
+    ({"render": {"spp": 4}}, r"\[render\].spp: 16 → 4"),
+])
+def test_a_smaller_count_or_other_settings_is_another_config(small, tmp_path_factory, change, reason):
+    out = tmp_path_factory.mktemp("made")
+    generate(small, out)
+    before = _tree(out)
+    other = parse_dataset_config({**json.loads(json.dumps(small.raw)), **change})
+    with pytest.raises(FileExistsError, match="another config: " + reason):
+        generate(other, out)
+    assert _tree(out) == before
+
+
+def test_force_with_a_smaller_count_leaves_an_accurate_manifest(small, tmp_path):
+    generate(small, tmp_path)
+    generate(small.replace_count(1), tmp_path, force=True)
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    assert manifest["count"] == 1 and manifest["items"] == ["000000"] and manifest["files"] == []
+    assert set(_tree(tmp_path)) == _item_names(["000000"]) | {"manifest.json"}
+
+
+# --- workers exit with the parent ---------------------------------------------------------------------------
+def _children(pid: int) -> list[int]:
+    children = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            children += [int(c) for c in (task / "children").read_text().split()]
+        except OSError:
+            pass
+    return children
+
+
+def _start_time(pid: int) -> str | None:
+    """The process's start time (field 22 of /proc/PID/stat), None when it is gone or a zombie."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return None if fields[0] in ("Z", "X") else fields[19]
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc")
+def test_workers_exit_when_the_parent_is_killed(tmp_path):
+    out = tmp_path / "orphans"
+    command = [sys.executable, "-m", "checkerpose.eval.cli", "generate", "--preset", "small", "--count", "400",
+               "--workers", "2", "--out", str(out), "--no-progress"]
+    parent = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    workers: dict[int, str] = {}
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline and not (len(list(out.glob("*.json"))) >= 3 and len(workers) >= 2):
+            workers.update({c: _start_time(c) for c in _children(parent.pid) if _start_time(c)})
+            time.sleep(0.05)
+        assert len(workers) >= 2 and parent.poll() is None, "the workers never started rendering"
+        os.kill(parent.pid, signal.SIGKILL)
+        parent.wait()
+        deadline = time.time() + 10
+        while time.time() < deadline and any(_start_time(w) == start for w, start in workers.items()):
+            time.sleep(0.05)
+        alive = [w for w, start in workers.items() if _start_time(w) == start]
+        assert not alive, f"workers {alive} outlived their parent"
+        assert len(list(out.glob("0*.json"))) < 400
+    finally:
+        for w, start in workers.items():
+            if _start_time(w) == start:
+                os.kill(w, signal.SIGKILL)
+        if parent.poll() is None:
+            parent.kill()
+
+
+# --- config errors ------------------------------------------------------------------------------------------
+BAD_VALUES = [
+    # (section, key, value, what the message must say it expected)
+    ("", "name", 5, "a string"), ("", "description", ["x"], "a string"), ("", "count", "4", "an integer"),
+    ("", "count", 2.5, "an integer"), ("", "seed", "7", "an integer"), ("", "seed", True, "an integer"),
+    ("", "camera", 5, "a table"), ("", "render", "fast", "a table"),
+    ("camera", "focal_mm", "6", "a finite number"), ("camera", "focal_mm", float("nan"), "a finite number"),
+    ("camera", "pixel_um", [7.5], "a finite number"), ("camera", "width", "640", "an integer"),
+    ("camera", "width", 640.0, "an integer"), ("camera", "height", True, "an integer"),
+    ("camera", "principal_point", [1], "two finite numbers"), ("camera", "principal_point", ["a", "b"], "two finite"),
+    ("camera", "principal_point", 320.0, "two finite numbers"),
+    ("target", "squares_x", "9", "an integer"), ("target", "squares_y", 8.0, "an integer"),
+    ("target", "square_mm", "20", "a finite number"), ("target", "margin_mm", [20], "a finite number"),
+    ("poses", "list", [], "a non-empty array"), ("poses", "list", "poses.csv", "a non-empty array"),
+    ("poses", "distance_mm", "far", "[min, max]"), ("poses", "tilt_deg", [10, 20, 30], "[min, max]"),
+    ("poses", "roll_deg", {"min": 0}, "[min, max]"), ("poses", "azimuth_deg", [0, "x"], "[min, max]"),
+    ("poses", "offset_fraction", True, "[min, max]"),
+    ("render", "spp", "16", "an integer"), ("render", "spp", 16.5, "an integer"), ("render", "lighting", 5, "a string"),
+    ("render", "sampler", True, "a string"), ("render", "rfilter", [], "a string"),
+    ("render", "black", "0.05", "a finite number"), ("render", "white", float("inf"), "a finite number"),
+    ("render", "background", "x", "a finite number"), ("render", "environment", [1.0], "a finite number"),
+    ("render", "crop", "no", "true or false"), ("render", "crop", 1, "true or false"),
+    ("render", "aperture_radius_mm", "0", "a finite number"),
+    ("sensor", "noise", 1, "a string"), ("sensor", "blur_sigma_px", "1", "a finite number"),
+    ("sensor", "bits", "8", "an integer"), ("sensor", "bits", 8.0, "an integer"),
+    ("sensor", "exposure", "x", "a finite number"), ("sensor", "exposure", [1.0], "a finite number"),
+    ("sensor", "format", 1, "a string"),
+]
+
+
+def _toml(value) -> str:
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k} = {_toml(v)}" for k, v in value.items()) + "}"
+    if isinstance(value, float) and not np.isfinite(value):
+        return "nan" if np.isnan(value) else "inf"
+    return json.dumps(value)  # JSON strings, numbers, booleans and arrays of them are TOML too
+
+
+@pytest.mark.parametrize("section, key, value, expected", BAD_VALUES, ids=[f"{s}.{k}={v!r}" for s, k, v, _ in BAD_VALUES])
+def test_a_value_of_the_wrong_type_names_the_key_what_was_expected_and_what_was_found(small, tmp_path, section, key,
+                                                                                         value, expected):
+    raw = json.loads(json.dumps(small.raw))
+    if key == "list":
+        raw["poses"] = {"list": value}
+    elif section:
+        raw[section][key] = value
+    else:
+        raw[key] = value
+    name = f"[{section}].{key}" if section else key
+    with pytest.raises(ValueError) as error:
+        parse_dataset_config(raw)
+    message = str(error.value)
+    assert f"expected {name} to be" in message and expected in message and f"found {value!r}" in message
+    # the command line: the same message, exit status 1 like every other bad input, no traceback, no folder
+    lines = [f"{k} = {_toml(v)}" for k, v in raw.items() if not isinstance(v, dict)]
+    lines += [f"[{s}]\n" + "\n".join(f"{k} = {_toml(v)}" for k, v in t.items()) for s, t in raw.items()
+              if isinstance(t, dict)]
+    (tmp_path / "bad.toml").write_text("\n".join(lines) + "\n")
+    result = CliRunner().invoke(main, ["generate", str(tmp_path / "bad.toml"), "--out", str(tmp_path / "out")])
+    assert result.exit_code == 1 and isinstance(result.exception, SystemExit), result.output
+    assert f"Error: expected {name} to be" in result.output and "Traceback" not in result.output
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("entry, found", [
+    ({"rvec": [0, 0], "tvec": [0, 0, 700]}, "[poses].list[0].rvec to be 3 finite numbers"),
+    ({"rvec": [0, 0, 0], "tvec": [0, 0, "a"]}, "[poses].list[0].tvec to be 3 finite numbers"),
+    ({"rvec": [0, 0, 0]}, "[poses].list[0] to be a table with exactly rvec and tvec"),
+    (1, "[poses].list[0] to be a table"),
+])
+def test_a_bad_pose_list_entry_names_it(small, entry, found):
+    raw = dict(json.loads(json.dumps(small.raw)), poses={"list": [entry]})
+    with pytest.raises(ValueError, match=re.escape(found)):
+        parse_dataset_config(raw)
+
+
+@pytest.mark.parametrize("sigma", [1e6, 48.5, float("inf"), -1.0])
+def test_a_blur_far_beyond_any_lens_is_refused_before_rendering(small, tmp_path, sigma):
+    raw = json.loads(json.dumps(small.raw))
+    raw["sensor"]["blur_sigma_px"] = sigma
+    # small is 640 × 480: the bound is a tenth of 480 px, 48 px
+    with pytest.raises(ValueError, match="blur_sigma_px"):
+        parse_dataset_config(raw)
+    if sigma == 1e6:
+        with pytest.raises(ValueError, match="≤ 48 px"):
+            parse_dataset_config(raw)
+
+
+def test_the_blur_bound_is_a_tenth_of_the_shorter_side_and_apply_keeps_it():
+    image = np.zeros((40, 60))
+    SensorModel(blur_sigma_px=4.0).apply(image, 0)  # 0.1 × 40 px: allowed
+    with pytest.raises(ValueError, match="≤ 4 px"):
+        SensorModel(blur_sigma_px=4.01).apply(image, 0)
+    with pytest.raises(ValueError, match="exposure to be a number, found 'x'"):
+        SensorModel(exposure="x")
+
+
+@pytest.mark.parametrize("blur, message", [("1e6", "≤ 102.4 px"), ("abc", "blur to be 'none' or a σ in pixels"),
+                                           ("nan", "non-negative finite")])
+def test_render_refuses_a_blur_out_of_bounds_before_rendering(tmp_path, blur, message):
+    started = time.perf_counter()
+    result = CliRunner().invoke(main, ["render", "--preset", "horn1999", "--blur", blur, "--spp", "1",
+                                       "--out", str(tmp_path / "r")])
+    assert result.exit_code == 1 and message in result.output and "Traceback" not in result.output
+    assert time.perf_counter() - started < 20 and not (tmp_path / "r").exists()
