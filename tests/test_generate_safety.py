@@ -151,6 +151,18 @@ def test_a_larger_count_resumes_and_adds_items(tmp_path):
     assert manifest["config_sha256"] == expected.digest == json.loads(reference["manifest.json"])["config_sha256"]
 
 
+def test_horn1999_resumes_a_larger_count_beside_the_users_files(tmp_path):
+    horn = load_dataset_config("horn1999").replace_count(1)
+    (tmp_path / "README.txt").write_text("my shoot")
+    generate(horn, tmp_path, force=True)
+    first = (tmp_path / "000000.png").stat().st_mtime_ns
+    generate(horn.replace_count(2), tmp_path)  # no --force needed to add items
+    assert (tmp_path / "000000.png").stat().st_mtime_ns == first
+    assert set(_tree(tmp_path)) == {"README.txt", "manifest.json"} | _item_names(["000000", "000001"])
+    assert json.loads((tmp_path / "manifest.json").read_text())["items"] == ["000000", "000001"]
+    assert (tmp_path / "README.txt").read_text() == "my shoot"
+
+
 @pytest.mark.parametrize("change, reason", [
     ({"count": 1}, "2 items, this one asks for 1"),
     ({"seed": 8}, "seed: 7 → 8"),
@@ -204,7 +216,7 @@ def test_workers_exit_when_the_parent_is_killed(tmp_path):
     workers: dict[int, str] = {}
     try:
         deadline = time.time() + 120
-        while time.time() < deadline and not (len(list(out.glob("*.json"))) >= 3 and len(workers) >= 2):
+        while time.time() < deadline and not (len(list(out.glob("0*.json"))) >= 2 and len(workers) >= 2):
             workers.update({c: _start_time(c) for c in _children(parent.pid) if _start_time(c)})
             time.sleep(0.05)
         assert len(workers) >= 2 and parent.poll() is None, "the workers never started rendering"
@@ -262,21 +274,28 @@ def _toml(value) -> str:
     return json.dumps(value)  # JSON strings, numbers, booleans and arrays of them are TOML too
 
 
-@pytest.mark.parametrize("section, key, value, expected", BAD_VALUES, ids=[f"{s}.{k}={v!r}" for s, k, v, _ in BAD_VALUES])
-def test_a_value_of_the_wrong_type_names_the_key_what_was_expected_and_what_was_found(small, tmp_path, section, key,
-                                                                                         value, expected):
-    raw = json.loads(json.dumps(small.raw))
+def _with(raw: dict, section: str, key: str, value) -> dict:
+    """A copy of ``raw`` with ``[section].key = value`` (the pose list replaces the ranges)."""
+    raw = json.loads(json.dumps(raw))
     if key == "list":
         raw["poses"] = {"list": value}
     elif section:
-        raw[section][key] = value
+        raw.setdefault(section, {})[key] = value
     else:
         raw[key] = value
+    return raw
+
+
+@pytest.mark.parametrize("section, key, value, expected", BAD_VALUES, ids=[f"{s}.{k}={v!r}" for s, k, v, _ in BAD_VALUES])
+def test_a_value_of_the_wrong_type_names_the_key_what_was_expected_and_what_was_found(small, tmp_path, section, key,
+                                                                                         value, expected):
+    raw = _with(small.raw, section, key, value)
     name = f"[{section}].{key}" if section else key
-    with pytest.raises(ValueError) as error:
-        parse_dataset_config(raw)
-    message = str(error.value)
-    assert f"expected {name} to be" in message and expected in message and f"found {value!r}" in message
+    for base in (raw, _with(load_dataset_config("horn1999").raw, section, key, value)):
+        with pytest.raises(ValueError) as error:
+            parse_dataset_config(base)
+        message = str(error.value)
+        assert f"expected {name} to be" in message and expected in message and f"found {value!r}" in message
     # the command line: the same message, exit status 1 like every other bad input, no traceback, no folder
     lines = [f"{k} = {_toml(v)}" for k, v in raw.items() if not isinstance(v, dict)]
     lines += [f"[{s}]\n" + "\n".join(f"{k} = {_toml(v)}" for k, v in t.items()) for s, t in raw.items()
