@@ -85,3 +85,58 @@ def test_report_opens_in_chromium_offline_without_console_errors(inputs, tmp_pat
     assert dom.stdout.count("<svg") >= 3 and "<table" in dom.stdout
     shot = _browser(["--window-size=1280,2400", f"--screenshot={tmp_path / 'report.png'}", report.as_uri()], tmp_path)
     assert shot.returncode == 0 and (tmp_path / "report.png").stat().st_size > 50_000
+
+
+def _with_images(results_csv, out_csv, images: dict[str, str]) -> None:
+    """A copy of ``results_csv`` in which the rows of each item in ``images`` name that image."""
+    with open(results_csv, newline="") as stream:
+        rows = list(csv.DictReader(stream))
+    for row in rows:
+        row["image"] = images.get(row["item"], row["image"])
+    with open(out_csv, "w", newline="") as stream:
+        writer = csv.DictWriter(stream, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def _worst_item(results_csv) -> str:
+    with open(results_csv, newline="") as stream:
+        scored = [r for r in csv.DictReader(stream) if r["estimator"] == "perspective" and r["subset"] == "all"
+                  and r["ok"] == "true" and r["rot_err_deg"]]
+    return max(scored, key=lambda r: float(r["rot_err_deg"]))["item"]
+
+
+@pytest.mark.parametrize("where", ["parent", "absolute", "symlink"])
+def test_thumbnails_are_read_only_from_inside_the_dataset(inputs, tmp_path, where):
+    """The worst item's image is a readable copy outside --dataset: never read, said in the report and on stderr;
+    the other items' thumbnails are still shown."""
+    import cv2
+    from click.testing import CliRunner
+
+    from checkerpose.eval.cli import main
+
+    root, dataset = inputs
+    victim = _worst_item(root / "results.csv")
+    outside = tmp_path / "outside.png"
+    shutil.copyfile(dataset / f"{victim}.png", outside)
+    folder = tmp_path / "data"
+    shutil.copytree(dataset, folder)
+    images = {}
+    if where == "parent":
+        images[victim] = "../outside.png"
+    elif where == "absolute":
+        images[victim] = str(outside)
+    else:
+        (folder / f"{victim}.png").unlink()
+        (folder / f"{victim}.png").symlink_to(outside)
+    assert cv2.imread(str(folder / images.get(victim, f"{victim}.png"))) is not None  # it would be readable
+    _with_images(root / "results.csv", tmp_path / "results.csv", images)
+    result = CliRunner().invoke(main, ["report", str(tmp_path / "results.csv"), "--dataset", str(folder),
+                                       "--out", str(tmp_path / "r.html")])
+    assert result.exit_code == 0, result.output
+    html = (tmp_path / "r.html").read_text()
+    assert f'alt="item {victim}"' not in html
+    assert html.count('<img alt="item ') >= 1  # the others are shown
+    assert "not read" in result.output and victim in result.output
+    notes = html[html.index('id="thumbnails-notes"'):]
+    assert f"item {victim}" in notes[:notes.index("</ul>")]

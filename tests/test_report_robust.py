@@ -1,0 +1,401 @@
+"""The report on inputs a user gets wrong, on names that look like LaTeX, on stale corner files and on
+100 000 corners: a clear error naming the file and the column or key (never a traceback), ``ok`` read as
+written, names drawn literally, nothing stale shown, and a small file that opens fast.
+
+The results here are synthetic (seeded) and written with the columns ``checkerpose run`` writes, so the
+expected figures are known by construction; no rendering is needed.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import re
+import time
+from html.parser import HTMLParser
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from checkerpose.eval import run as run_module
+from checkerpose.eval.cli import main
+from checkerpose.eval.report import build_report, load_results
+
+DETECTORS = ("classic", "sb")
+#: (subset, points, estimators) of one detection, as run scores a 9×8 board (56 inner corners)
+SUBSET_PLAN = (("all", 56, ("perspective", "projective")), ("outer4", 4, ("perspective", "projective", "church4")),
+               ("three", 3, ("church",)))
+RESULT_FIELDS = tuple(dict.fromkeys((*run_module.COLUMNS, "run_id")))
+CORNER_FIELDS = tuple(dict.fromkeys((*run_module.CORNER_COLUMNS, "run_id")))
+
+
+def synthetic_results(folder: Path, items: int = 4, corners: int = 56, seed: int = 0, run_id: str = "",
+                      corner_run_id: str | None = None, name: str = "results.csv"
+                      ) -> tuple[Path, list[dict], list[dict]]:
+    """RESULTS.csv and RESULTS_corners.csv of a made-up run: every row ok, errors near a made-up CRLB."""
+    rng = np.random.default_rng(seed)
+    rows, corner_rows = [], []
+    for i in range(items):
+        item = f"{i:06d}"
+        tilt, distance = rng.uniform(20, 45), rng.uniform(600, 800)
+        for detector in DETECTORS:
+            sigma = rng.uniform(0.02, 0.1)
+            for subset, n, estimators in SUBSET_PLAN:
+                crlb = sigma * rng.uniform(0.2, 0.6) * math.sqrt(corners / n)
+                for estimator in estimators:
+                    rows.append({"item": item, "detector": detector, "estimator": estimator, "subset": subset,
+                                 "n_points": n, "ok": "true", "rot_err_deg": crlb * rng.lognormal(0, 0.5),
+                                 "trans_err_mm": rng.lognormal(-3, 1), "crlb_rot_deg": crlb,
+                                 "corner_sigma_px": sigma, "corner_rms_px": sigma * math.sqrt(2),
+                                 "detect_status": "ok", "tilt_deg": tilt, "distance_mm": distance,
+                                 "image": f"{item}.png", "run_id": run_id})
+            u0, v0 = rng.uniform(100, 400), rng.uniform(100, 300)
+            for k in range(corners):
+                corner_rows.append({"item": item, "detector": detector, "corner": k, "u_true": u0 + 20 * (k % 8),
+                                    "v_true": v0 + 20 * (k // 8), "du": rng.normal(0.01, sigma),
+                                    "dv": rng.normal(-0.01, sigma),
+                                    "run_id": run_id if corner_run_id is None else corner_run_id})
+    results = folder / name
+    write_table(results, RESULT_FIELDS, rows)
+    write_table(run_module.corners_path(results), CORNER_FIELDS, corner_rows)
+    return results, rows, corner_rows
+
+
+def write_table(path: Path, fields: tuple[str, ...], rows: list[dict]) -> Path:
+    with open(path, "w", newline="") as stream:
+        writer = csv.DictWriter(stream, fieldnames=list(fields), extrasaction="ignore")
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in row.items()})
+    return path
+
+
+def report(*args: str | Path):
+    result = CliRunner().invoke(main, ["report", *map(str, args)])
+    assert result.exception is None or isinstance(result.exception, SystemExit), f"a traceback: {result.exception!r}"
+    return result
+
+
+def assert_refused(result, *words: str) -> None:
+    """Exit 1 (bad input, as generate and run), a message naming every word, no traceback."""
+    assert result.exit_code == 1, result.output
+    assert "Traceback" not in result.output
+    for word in words:
+        assert word in result.output, (word, result.output)
+
+
+class _Tables(HTMLParser):
+    """The text of every cell of the table with ``id``, row by row."""
+
+    def __init__(self, table_id: str):
+        super().__init__()
+        self.table_id, self.inside, self.rows, self.depth = table_id, False, [], 0
+
+    def handle_starttag(self, tag, attrs):
+        if tag == "table" and dict(attrs).get("id") == self.table_id:
+            self.inside = True
+        elif self.inside and tag == "tr":
+            self.rows.append([])
+        elif self.inside and tag in ("td", "th"):
+            self.rows[-1].append("")
+
+    def handle_endtag(self, tag):
+        if tag == "table":
+            self.inside = False
+
+    def handle_data(self, data):
+        if self.inside and self.rows and self.rows[-1]:
+            self.rows[-1][-1] += data
+
+
+def summary_table(html: str) -> dict[tuple[str, str, str], dict[str, str]]:
+    parser = _Tables("summary-table")
+    parser.feed(html)
+    header, *body = parser.rows
+    return {tuple(cells[:3]): dict(zip(header, cells)) for cells in body}
+
+
+# ----------------------------------------------------------------------------------------------- bad results
+
+@pytest.mark.parametrize("column", ["rot_err_deg", "ok", "detector", "n_points"])
+def test_a_missing_column_names_the_file_and_the_column(tmp_path, column):
+    results, rows, _ = synthetic_results(tmp_path)
+    write_table(results, tuple(f for f in RESULT_FIELDS if f != column), rows)
+    assert_refused(report(results, "--out", tmp_path / "r.html"), "results.csv", "missing column", repr(column))
+    assert not (tmp_path / "r.html").exists()
+
+
+@pytest.mark.parametrize("column, cell", [("rot_err_deg", "abc"), ("crlb_rot_deg", "0,5"), ("n_points", "many"),
+                                          ("n_points", "4.5"), ("trans_err_mm", "-1.0")])
+def test_a_cell_that_is_not_a_number_names_the_file_line_and_column(tmp_path, column, cell):
+    results, rows, _ = synthetic_results(tmp_path)
+    rows[6][column] = cell  # data line 7 of the file: line 8 counting the header
+    write_table(results, RESULT_FIELDS, rows)
+    assert_refused(report(results, "--out", tmp_path / "r.html"), "results.csv", "line 8", repr(column), repr(cell))
+
+
+@pytest.mark.parametrize("cell", ["nan", "NaN", "inf", "-inf", "Infinity"])
+def test_nan_or_infinity_in_the_results_is_refused(tmp_path, cell):
+    results, rows, _ = synthetic_results(tmp_path)
+    rows[3]["rot_err_deg"] = cell
+    write_table(results, RESULT_FIELDS, rows)
+    assert_refused(report(results, "--out", tmp_path / "r.html"), "results.csv", "line 5", "'rot_err_deg'",
+                   "finite")
+
+
+def test_nan_in_parquet_results_is_refused(tmp_path):
+    pa = pytest.importorskip("pyarrow")
+    import pyarrow.parquet as pq
+
+    _, rows, _ = synthetic_results(tmp_path)
+    typed = [dict(row, ok=True) for row in rows]
+    typed[2]["crlb_rot_deg"] = float("nan")
+    pq.write_table(pa.Table.from_pylist(typed), tmp_path / "results.parquet")
+    assert_refused(report(tmp_path / "results.parquet", "--out", tmp_path / "r.html"), "results.parquet", "row 3",
+                   "'crlb_rot_deg'")
+
+
+def test_a_corner_file_with_a_bad_cell_names_it(tmp_path):
+    results, _, corner_rows = synthetic_results(tmp_path)
+    corner_rows[10]["du"] = "inf"
+    write_table(run_module.corners_path(results), CORNER_FIELDS, corner_rows)
+    assert_refused(report(results, "--out", tmp_path / "r.html"), "results_corners.csv", "line 12", "'du'")
+
+
+@pytest.mark.parametrize("true, false", [("True", "False"), ("1", "0"), ("TRUE", "FALSE"), ("true", "false")])
+def test_ok_written_as_true_false_or_1_0_is_read_as_written(tmp_path, true, false):
+    results, rows, _ = synthetic_results(tmp_path)
+    expected = [k % 3 == 0 for k in range(len(rows))]
+    write_table(results, RESULT_FIELDS, [dict(row, ok=true if ok else false) for row, ok in zip(rows, expected)])
+    assert [row["ok"] for row in load_results(results)] == expected
+
+
+def test_false_rows_written_by_pandas_are_failures_in_the_report(tmp_path):
+    """Rows of projective and church4 fail (``False``, as pandas writes it): their failure rate is 100 %."""
+    results, rows, _ = synthetic_results(tmp_path)
+    failing = {"projective", "church4"}
+    write_table(results, RESULT_FIELDS, [dict(row, ok=row["estimator"] not in failing) for row in rows])
+    assert "False" in results.read_text() and "True" in results.read_text()
+    result = report(results, "--out", tmp_path / "r.html")
+    assert result.exit_code == 0, result.output
+    table = summary_table((tmp_path / "r.html").read_text())
+    assert len(table) == len(DETECTORS) * sum(len(e) for _, _, e in SUBSET_PLAN)
+    for (detector, estimator, subset), cells in table.items():
+        assert cells["failures"] == ("100.0%" if estimator in failing else "0.0%"), (estimator, cells)
+        assert (cells["mean δθ°"] == "–") == (estimator in failing)
+
+
+@pytest.mark.parametrize("cell", ["maybe", "", "2", "yes"])
+def test_any_other_ok_is_an_error_naming_the_file_and_line(tmp_path, cell):
+    results, rows, _ = synthetic_results(tmp_path)
+    rows[4]["ok"] = cell
+    write_table(results, RESULT_FIELDS, rows)
+    assert_refused(report(results, "--out", tmp_path / "r.html"), "results.csv", "line 6", "'ok'")
+
+
+def test_out_that_is_an_input_is_refused_even_with_force(tmp_path):
+    results, _, _ = synthetic_results(tmp_path)
+    before = results.read_bytes()
+    for target in (results, run_module.corners_path(results)):
+        assert_refused(report(results, "--out", target, "--force"), "is one of the report's inputs")
+    assert results.read_bytes() == before
+
+
+# ----------------------------------------------------------------------------------------------- names
+
+def _svg_texts(html: str) -> list[str]:
+    """The text drawn in the inline SVG figures (matplotlib writes text as <text> with svg.fonttype none)."""
+    texts = []
+    for svg in re.findall(r"<svg.*?</svg>", html, flags=re.S):
+        texts += [t.strip() for t in re.findall(r"<text[^>]*>([^<]*)</text>", svg)]
+    return texts
+
+
+@pytest.mark.parametrize("detector, estimator", [("$x^$", "perspective"), ("classic", "$\\alpha$")])
+def test_latex_like_names_are_drawn_and_tabled_literally(tmp_path, detector, estimator):
+    results, rows, corner_rows = synthetic_results(tmp_path, items=3)
+    for row in rows + corner_rows:
+        if row["detector"] == "classic":
+            row["detector"] = detector
+        if row.get("estimator") == "perspective":
+            row["estimator"] = estimator
+    write_table(results, RESULT_FIELDS, rows)
+    write_table(run_module.corners_path(results), CORNER_FIELDS, corner_rows)
+    result = report(results, "--out", tmp_path / "r.html")
+    assert result.exit_code == 0, result.output
+    html = (tmp_path / "r.html").read_text()
+    texts = _svg_texts(html)
+    assert f"{detector}, all" in texts  # the distributions' panel titles, character for character
+    assert estimator in texts  # a tick label of the distributions
+    assert any(t.startswith(f"{detector} (×") for t in texts)  # the bias panel's title
+    assert (detector, estimator, "all") in summary_table(html)
+
+
+# ----------------------------------------------------------------------------------------------- Monte Carlo
+
+def _montecarlo_document() -> dict:
+    result = {"estimator": "perspective", "subset": "all", "n_points": 4, "trials": 10, "failures": 0,
+              "mean_attitude_error_deg": 0.2, "median_attitude_error_deg": 0.18, "p95_attitude_error_deg": 0.4,
+              "mean_translation_error_mm": 1.0, "mean_translation_error_percent": 0.1,
+              "crlb_mean_attitude_error_deg": 0.19, "crlb_mean_translation_error_mm": 1.0, "efficiency": 1.05,
+              "paper_mean_attitude_error_deg": 0.18, "first_failure_reason": ""}
+    return {"schema": "checkerpose.montecarlo/1", "scenario": {"name": "horn1999", "sigma_px": 0.5},
+            "trials": 10, "seed": 1, "crlb": {}, "results": [result]}
+
+
+def _broken(change):
+    document = _montecarlo_document()
+    change(document)
+    return json.dumps(document)
+
+
+@pytest.mark.parametrize("text, words", [
+    ("[1, 2]", ["expected a JSON object", "found list"]),
+    ('{"results": []', ["cannot read"]),
+    (_broken(lambda d: d.update(results=5)), ["'results'", "found 5"]),
+    (_broken(lambda d: d.update(results=[])), ["'results'", "empty"]),
+    (_broken(lambda d: d["results"].append("perspective")), ["results[1]", "expected an object"]),
+    (_broken(lambda d: d["results"][0].pop("n_points")), ["results[0]", "'n_points'"]),
+    (_broken(lambda d: d["results"][0].update(n_points="four")), ["results[0].n_points", "'four'"]),
+    (_broken(lambda d: d["results"][0].update(efficiency="high")), ["results[0].efficiency", "'high'"]),
+    (_broken(lambda d: d.update(scenario=[])), ["'scenario'"]),
+    (_broken(lambda d: d.update(schema="something/2")), ["'schema'", "something/2"]),
+    (_broken(lambda d: d.update(schema="checkerpose.montecarlo.sweep/1")), ["sweep"]),
+    (_broken(lambda d: d["results"][0].update(mean_attitude_error_deg=1e999)), ["finite", "Infinity"]),
+])
+def test_a_montecarlo_file_of_the_wrong_shape_names_the_file_and_the_key(tmp_path, text, words):
+    results, _, _ = synthetic_results(tmp_path, items=2)
+    (tmp_path / "mc.json").write_text(text)
+    assert_refused(report(results, "--montecarlo", tmp_path / "mc.json", "--out", tmp_path / "r.html"),
+                   "mc.json", *words)
+
+
+def test_a_good_montecarlo_file_gives_the_papers_table(tmp_path):
+    results, _, _ = synthetic_results(tmp_path, items=2)
+    (tmp_path / "mc.json").write_text(json.dumps(_montecarlo_document()))
+    result = report(results, "--montecarlo", tmp_path / "mc.json", "--out", tmp_path / "r.html")
+    assert result.exit_code == 0, result.output
+    assert "Monte Carlo, horn1999: 10 trials" in (tmp_path / "r.html").read_text()
+
+
+# ----------------------------------------------------------------------------------------------- dataset
+
+def _manifest(**change) -> dict:
+    manifest = {"schema": "checkerpose.dataset/1", "name": "made-up", "config": {"camera": {"width": 640,
+                "height": 480}}, "config_sha256": "0" * 64, "seed": 1, "count": 4,
+                "items": [f"{i:06d}" for i in range(4)], "versions": {}}
+    manifest.update(change)
+    return manifest
+
+
+@pytest.mark.parametrize("manifest, words", [
+    (None, ["no manifest.json"]),
+    ("[]", ["manifest.json", "expected a JSON object"]),
+    (_manifest(schema="other-tool/3"), ["manifest.json", "'schema'", "other-tool/3"]),
+    (_manifest(config=5), ["manifest.json", "'config.camera'"]),
+    (_manifest(config={"camera": {"width": "640", "height": 480}}), ["manifest.json", "config.camera.width", "'640'"]),
+    (_manifest(items="000000"), ["manifest.json", "'items'"]),
+    (_manifest(items=["000000"]), ["manifest.json", "'items'", "000001"]),
+])
+def test_a_dataset_of_the_wrong_shape_names_the_file_and_the_key(tmp_path, manifest, words):
+    results, _, _ = synthetic_results(tmp_path)
+    dataset = tmp_path / "data"
+    dataset.mkdir()
+    if manifest is not None:
+        (dataset / "manifest.json").write_text(manifest if isinstance(manifest, str) else json.dumps(manifest))
+    assert_refused(report(results, "--dataset", dataset, "--out", tmp_path / "r.html"), "data", *words)
+
+
+def test_a_broken_truth_file_of_a_worst_item_names_the_file_and_the_key(tmp_path):
+    import cv2
+
+    results, _, _ = synthetic_results(tmp_path)
+    dataset = tmp_path / "data"
+    dataset.mkdir()
+    (dataset / "manifest.json").write_text(json.dumps(_manifest()))
+    for i in range(4):
+        cv2.imwrite(str(dataset / f"{i:06d}.png"), np.full((480, 640), 128, np.uint8))
+        (dataset / f"{i:06d}.json").write_text(json.dumps({"corners": "none"}))
+    assert_refused(report(results, "--dataset", dataset, "--out", tmp_path / "r.html"), ".json", "'corners'")
+
+
+# ----------------------------------------------------------------------------------------------- stale corners
+
+def _bias_shown(html: str) -> bool:
+    return 'id="bias-caption"' in html
+
+
+def test_corners_of_the_same_run_are_shown(tmp_path):
+    """Same run_id: shown, even though run renames the corner file first (it is older by a few ms)."""
+    results, _, _ = synthetic_results(tmp_path, run_id="a1b2c3d4e5f60718")
+    corners = run_module.corners_path(results)
+    stamp = results.stat().st_mtime
+    os.utime(corners, (stamp - 0.05, stamp - 0.05))
+    result = report(results, "--out", tmp_path / "r.html")
+    assert result.exit_code == 0 and "warning" not in result.output, result.output
+    assert _bias_shown((tmp_path / "r.html").read_text())
+
+
+@pytest.mark.parametrize("case", ["other run_id", "no run_id beside one", "other detector", "older, no run_ids"])
+def test_a_corner_file_from_another_run_is_never_shown(tmp_path, case):
+    if case == "other run_id":
+        results, _, _ = synthetic_results(tmp_path, run_id="a1b2c3d4e5f60718", corner_run_id="ffffffffffffffff")
+    elif case == "no run_id beside one":
+        results, _, _ = synthetic_results(tmp_path, run_id="a1b2c3d4e5f60718", corner_run_id="")
+    elif case == "other detector":  # files without run ids (written before they existed)
+        results, _, corner_rows = synthetic_results(tmp_path)
+        write_table(run_module.corners_path(results), CORNER_FIELDS,
+                    [dict(c, detector="skimage") for c in corner_rows])
+    else:
+        results, _, _ = synthetic_results(tmp_path)
+        stamp = results.stat().st_mtime
+        os.utime(run_module.corners_path(results), (stamp - 3600, stamp - 3600))
+    result = report(results, "--out", tmp_path / "r.html")
+    assert result.exit_code == 0, result.output
+    assert "results_corners.csv is not shown" in result.output  # a warning on stderr
+    html = (tmp_path / "r.html").read_text()
+    assert not _bias_shown(html) and 'id="corners-note"' in html
+
+
+# ----------------------------------------------------------------------------------------------- size
+
+def _chromium_load_seconds(path: Path, profile: Path) -> float:
+    import shutil
+    import subprocess
+
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    assert chromium, "Chromium is needed for this test (make test installs it)"
+    flags = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-background-networking",
+             "--disable-component-update", "--disable-sync", "--host-resolver-rules=MAP * ~NOTFOUND",
+             f"--user-data-dir={profile}"]
+    start = time.perf_counter()
+    done = subprocess.run([chromium, *flags, "--dump-dom", path.as_uri()], capture_output=True, text=True, timeout=120)
+    seconds = time.perf_counter() - start
+    assert done.returncode == 0 and 'data-ready="1"' in done.stdout, done.stderr[-2000:]
+    return seconds
+
+
+def test_a_report_of_100k_corners_is_small_and_opens_fast(tmp_path):
+    """900 items × 2 detectors × 56 corners = 100 800 corner rows (10 800 result rows)."""
+    results, _, corner_rows = synthetic_results(tmp_path, items=900, seed=5)
+    assert len(corner_rows) >= 100_000
+    start = time.perf_counter()
+    html = build_report(results)
+    build_seconds = time.perf_counter() - start
+    out = tmp_path / "big.html"
+    out.write_text(html, encoding="utf-8")
+    assert out.stat().st_size < 10_000_000, out.stat().st_size
+    assert build_seconds < 20, build_seconds  # the promise: seconds, not minutes, on 2 cores shared with other jobs
+    drawn = sum(html.count(tag) for tag in ("<path", "<use", "<image", "<circle", "<rect"))
+    assert drawn < 5_000, drawn  # no per-point SVG elements: dense sets are rasterised or subsampled
+    for detector in DETECTORS:
+        mine = [c for c in corner_rows if c["detector"] == detector]
+        assert f"{detector} (×200; 2000 of {len(mine)} corners drawn)" in _svg_texts(html)
+        assert f"{np.mean([c['du'] for c in mine]):+.4f}" in html  # the table still uses every corner
+    assert "seed 0" in html and "random subset" in html  # the caption says how the arrows were chosen
+    assert build_report(results) == html  # the same bytes again: the subsample is seeded
+    assert _chromium_load_seconds(out, tmp_path / "profile") < 10
