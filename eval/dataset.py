@@ -328,6 +328,8 @@ def make_item(raw_config: dict, index: int, out_dir: str, threads: int) -> tuple
                    sensor_format=config.sensor_format, force=True)
     except ValueError as error:  # e.g. a listed pose with the target outside the view
         return index, str(error)
+    except Exception as error:  # a renderer or library failure on this item: recorded, the rest is made
+        return index, f"{type(error).__name__} while rendering item {item_id}: {error}"
     return index, ""
 
 

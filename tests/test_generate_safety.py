@@ -348,3 +348,23 @@ def test_render_refuses_a_blur_out_of_bounds_before_rendering(tmp_path, blur, me
                                        "--out", str(tmp_path / "r")])
     assert result.exit_code == 1 and message in result.output and "Traceback" not in result.output
     assert time.perf_counter() - started < 20 and not (tmp_path / "r").exists()
+
+
+# --- one bad item never stops generate ------------------------------------------------------------------------
+def test_a_renderer_error_on_one_item_is_a_recorded_failure_and_the_rest_is_made(small, tmp_path, monkeypatch):
+    import checkerpose.eval.dataset as dataset
+
+    real = dataset.photograph
+
+    def photograph_failing_on_item_1(scene, pose, sensor, seed, out_dir, item_id, **kwargs):
+        if item_id == "000001":
+            raise RuntimeError("simulated Dr.Jit failure")
+        return real(scene, pose, sensor, seed, out_dir, item_id, **kwargs)
+
+    monkeypatch.setattr(dataset, "photograph", photograph_failing_on_item_1)
+    failures = generate(small, tmp_path)  # one worker: in this process, so the patch applies
+    assert set(failures) == {1}
+    assert "RuntimeError" in failures[1] and "000001" in failures[1] and "simulated Dr.Jit failure" in failures[1]
+    assert (tmp_path / "000000.json").is_file() and not (tmp_path / "000001.json").exists()
+    recorded = json.loads((tmp_path / "failures.json").read_text())
+    assert set(recorded) == {"000001"}
