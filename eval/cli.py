@@ -319,13 +319,26 @@ def summary_table(rows: list[dict]) -> str:
 @click.option("--out", "out_path", type=click.Path(dir_okay=False, path_type=Path), required=True)
 @click.option("--force", is_flag=True, help="Overwrite an existing report.")
 def report(results, montecarlo_path, dataset, out_path, force) -> None:
-    """Write one self-contained HTML error report (opens offline) from RESULTS.csv|parquet."""
-    from checkerpose.eval.report import write_report
+    """Write one self-contained HTML error report (opens offline) from RESULTS.csv|parquet.
+
+    Exit 1 with a message naming the file and the column or key for an input that is not what it should
+    be (as generate and run do), 2 for a usage error; what the report leaves out is a warning on stderr.
+    """
+    import warnings
+
+    from checkerpose.eval.report import ReportWarning, write_report
 
     try:
-        write_report(results, out_path, montecarlo_path, dataset, force=force)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", ReportWarning)
+            write_report(results, out_path, montecarlo_path, dataset, force=force)
     except (ValueError, FileExistsError, OSError) as error:
         raise click.ClickException(str(error)) from error
+    for warning in caught:
+        if issubclass(warning.category, ReportWarning):
+            click.echo(f"warning: {warning.message}", err=True)
+        else:
+            warnings.showwarning(warning.message, warning.category, warning.filename, warning.lineno)
     click.echo(f"wrote {out_path.resolve()}")
 
 
