@@ -11,7 +11,7 @@ import pytest
 from checkerpose.eval.dataset import generate, load_dataset_config
 from checkerpose.eval.montecarlo import load_preset, run_monte_carlo
 from checkerpose.eval.report import write_report
-from checkerpose.eval.run import CORNER_COLUMNS, corners_path, find_items, run, write_csv, write_results
+from checkerpose.eval.run import find_items, run, write_results
 from checkerpose.io import write_json
 
 HOSTILE = '<script>alert("pwned")</script>'
@@ -25,8 +25,7 @@ def inputs(tmp_path_factory):
     corners: list[dict] = []
     rows = run(find_items(dataset), ["classic", "sb"], ["perspective", "projective", "church", "church4"],
                corners=corners)
-    write_results(rows, root / "results.csv")
-    write_csv(corners_path(root / "results.csv"), CORNER_COLUMNS, corners, force=True)
+    write_results(rows, root / "results.csv", corner_rows=corners)  # both files, one run_id, as `run` writes them
     result = run_monte_carlo(load_preset("horn1999"), trials=200, seed=1)
     write_json(root / "mc.json", result.to_dict())
     return root, dataset
@@ -39,6 +38,7 @@ def test_report_holds_every_section_inline(inputs):
     for section in ("summary", "distributions", "conditions", "bias", "ambiguity", "worst", "paper", "provenance"):
         assert f'id="{section}"' in html
     assert html.count("<svg") >= 3 and "data:image/png;base64," in html
+    assert 'id="bias-caption"' in html  # the corner file written with the results is theirs: shown
     assert "4.30" in html and "0.18" in html  # the paper's figures beside ours
     assert "http://" not in html.replace("http://www.w3.org", "") and "https://" not in html  # no external resource
     assert "config sha256" in html
