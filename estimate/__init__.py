@@ -18,6 +18,11 @@ name                      method                                                
 ``cv_epnp``               cv2.SOLVEPNP_EPNP                                       ≥ 4
 ``cv_ap3p``               cv2.solveP3P, AP3P                                      ≥ 3
 ========================  =====================================================  ========
+
+Every estimator refuses — a falsy :class:`Estimate` with the reason — a target
+too close to degenerate for any pose to be trusted: three points near one
+line, or all but one of N ≥ 4 points near one line (conditioning below
+:data:`MIN_CONDITIONING`, see :func:`checkerpose.estimate._inputs.target_conditioning`).
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from collections.abc import Callable
 
 from checkerpose.plugins import resolve
 from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate
+from checkerpose.estimate._inputs import MIN_CONDITIONING
 from checkerpose.estimate.batch import BatchEstimate, perspective_batch, projective_batch
 from checkerpose.estimate.church import church, church4
 from checkerpose.estimate.opencv import cv_ap3p, cv_epnp, cv_ippe, cv_iterative, cv_sqpnp
@@ -59,7 +65,7 @@ def get_estimator(name: str | Callable[..., Estimate]) -> Callable[..., Estimate
 
 
 __all__ = [
-    "ESTIMATORS", "MIN_POINTS", "MAX_RMS_PX", "Estimate", "BatchEstimate", "get_estimator",
+    "ESTIMATORS", "MIN_POINTS", "MAX_RMS_PX", "MIN_CONDITIONING", "Estimate", "BatchEstimate", "get_estimator",
     "projective", "projective_svd", "perspective", "church", "church4",
     "cv_iterative", "cv_ippe", "cv_sqpnp", "cv_epnp", "cv_ap3p",
     "perspective_batch", "projective_batch",

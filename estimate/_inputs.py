@@ -3,18 +3,38 @@
 User mistakes — wrong shapes, too few points, NaN or inf, coincident or
 collinear points, non-planar points for a planar method, a camera that is not
 a :class:`~checkerpose.Camera` — raise ``ValueError`` before any arithmetic.
+Every check is O(N log N) or better (coincident points by a k-d tree), so
+100 000 points are validated in well under a second.
+
+A target that is not exactly degenerate but too close to it for the pose to
+be determined — three points near one line, or all but one of N ≥ 4 points
+near one line — is not a user mistake but a configuration no estimator can be
+trusted on: :func:`degeneracy_reason` says why, and every estimator returns
+a failed :class:`~checkerpose.estimate.Estimate` with that reason instead of
+a pose (see :data:`MIN_CONDITIONING`).
 """
 
 from __future__ import annotations
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import cKDTree
 
 from checkerpose import Camera
 
-__all__ = ["correspondences", "object_points_array", "check_camera"]
+__all__ = [
+    "correspondences", "object_points_array", "check_camera", "target_conditioning", "degeneracy_reason",
+    "MIN_CONDITIONING",
+]
 
 _RELATIVE_TOL = 1e-9
+
+#: Smallest accepted conditioning of the target points (:func:`target_conditioning`): the spread of the
+#: points across their best-fit line relative to the spread along it. At 1e-3 a target that fills a
+#: 1000-pixel image is less than 1 pixel thick in the image, so the rotation about that line rests on
+#: sub-pixel differences. On noise-free views OpenCV ITERATIVE, IPPE and church4 report successes with
+#: up to 178° error at conditioning ≤ 1e-5, ITERATIVE still 13° at 1e-4; a checker board is above 0.3.
+MIN_CONDITIONING = 1e-3
 
 
 def check_camera(camera: object) -> Camera:
@@ -24,20 +44,105 @@ def check_camera(camera: object) -> Camera:
 
 
 def _check_spread(points: NDArray, what: str) -> None:
-    """Refuse coincident points and points on one line."""
+    """Refuse coincident points and points on one line; O(N log N).
+
+    Coincident: two points (found by a k-d tree) within 1e-9 of the extent;
+    the first such pair is named. Collinear: the second singular value of the centred
+    points below 1e-9 of the first.
+    """
     centred = points - points.mean(axis=0)
     extent = float(np.max(np.linalg.norm(centred, axis=1)))
     if extent == 0.0:
         raise ValueError(f"expected distinct {what}, found all {len(points)} at one position")
-    differences = points[:, None, :] - points[None, :, :]
-    distances = np.linalg.norm(differences, axis=-1)
-    np.fill_diagonal(distances, np.inf)
-    i, j = np.unravel_index(np.argmin(distances), distances.shape)
-    if distances[i, j] <= _RELATIVE_TOL * extent:
-        raise ValueError(f"expected distinct {what}, found points {min(i, j)} and {max(i, j)} coincident")
-    singular = np.linalg.svd(centred[:, :2] if points.shape[1] == 2 else centred, compute_uv=False)
+    tree = cKDTree(centred, balanced_tree=False, compact_nodes=False)  # the fastest build for one query
+    pairs = tree.query_pairs(_RELATIVE_TOL * extent, output_type="ndarray")
+    if len(pairs):
+        i, j = sorted(int(k) for k in pairs[np.lexsort(pairs.T[::-1])[0]])
+        raise ValueError(f"expected distinct {what}, found points {i} and {j} coincident")
+    singular = np.linalg.svd(centred, compute_uv=False)
     if singular[1] <= _RELATIVE_TOL * singular[0]:
         raise ValueError(f"expected {what} not all on one line, found them collinear")
+
+
+def _conditioning_of_scatter(scatter: NDArray) -> NDArray:
+    """σ₂/σ₁ of point sets from their scatter matrices (..., d, d): sqrt of the eigenvalue ratio."""
+    eigenvalues = np.linalg.eigvalsh(scatter)  # ascending
+    largest = eigenvalues[..., -1]
+    second = np.clip(eigenvalues[..., -2], 0.0, None)
+    return np.sqrt(second / np.where(largest > 0, largest, np.inf))
+
+
+def target_conditioning(object_points: ArrayLike) -> tuple[float, int | None]:
+    """How far the target points are from a degenerate (collinear) configuration.
+
+    The conditioning of a point set is σ₂/σ₁, the ratio of the second to the
+    largest singular value of the centred points: the spread across the
+    best-fit line relative to the spread along it (1 for a square grid, 0
+    for points on a line). Three points need it themselves. N ≥ 4 points
+    need it with any one point left out as well: when all but one lie on a
+    line, the plane's homography (8 parameters) is not determined — the
+    line gives at most 5 constraints and the last point 2 — and the pose
+    rests on a single point off the line.
+
+    Parameters
+    ----------
+    object_points : array_like, shape (N, 2) or (N, 3), N ≥ 3
+        Target points, mm.
+
+    Returns
+    -------
+    conditioning : float
+        The smallest ratio found, in [0, 1].
+    left_out : int or None
+        The point whose removal gives it (None: the full set).
+
+    Notes
+    -----
+    O(N): the scatter without point i is S − N/(N − 1)·dᵢdᵢᵀ, dᵢ the point's
+    offset from the centroid, and its eigenvalues are taken for all i at once.
+    """
+    points = np.asarray(object_points, dtype=np.float64)
+    n = len(points)
+    offsets = points - points.mean(axis=0)
+    scatter = offsets.T @ offsets
+    full = float(_conditioning_of_scatter(scatter))
+    if n < 4:
+        return full, None
+    downdated = scatter[None] - (n / (n - 1.0)) * offsets[:, :, None] * offsets[:, None, :]
+    ratios = _conditioning_of_scatter(downdated)
+    i = int(np.argmin(ratios))
+    if ratios[i] < full:
+        return float(ratios[i]), i
+    return full, None
+
+
+def degeneracy_reason(object_points: ArrayLike, min_conditioning: float = MIN_CONDITIONING) -> str:
+    """Why the target is too close to degenerate for any estimator, or "" when it is not.
+
+    Parameters
+    ----------
+    object_points : array_like, shape (N, 2) or (N, 3), N ≥ 3
+        Target points, mm (already validated).
+    min_conditioning : float
+        See :data:`MIN_CONDITIONING` and :func:`target_conditioning`.
+
+    Returns
+    -------
+    str
+        The reason, naming the conditioning found and the threshold.
+    """
+    conditioning, left_out = target_conditioning(object_points)
+    if conditioning >= min_conditioning:
+        return ""
+    n = len(object_points)
+    if left_out is None:
+        which = f"the {n} target points lie near one line"
+    else:
+        which = f"all target points but point {left_out} lie near one line (the pose rests on that one point)"
+    return (
+        f"near-degenerate target: {which}, conditioning σ2/σ1 = {conditioning:.3g} "
+        f"(expected ≥ {min_conditioning:g}); the pose cannot be trusted"
+    )
 
 
 def object_points_array(object_points: ArrayLike, min_points: int, planar: bool = True) -> NDArray[np.float64]:

@@ -24,6 +24,7 @@ DEGENERATE_HOMOGRAPHY = 2
 BEHIND_CAMERA = 3
 NOT_CONVERGED = 4
 NON_FINITE = 5
+DEGENERATE_TARGET = 6  # set by the batch front end, never by a kernel
 
 REASONS = {
     OK: "",
@@ -32,6 +33,7 @@ REASONS = {
     BEHIND_CAMERA: "the solution puts target points behind the camera",
     NOT_CONVERGED: "the iteration did not converge within the iteration limit",
     NON_FINITE: "the computation produced a non-finite value",
+    DEGENERATE_TARGET: "near-degenerate target: the pose cannot be trusted",
 }
 
 _STEP_TOLERANCE = 1e-12  # relative step size taken as convergence: what remains is ~1e-13
@@ -542,3 +544,189 @@ def perspective_batch_kernel(obj, img, fx, fy, cx, cy, max_iterations, R_out, t_
         status_out[b] = status
         cost_out[b] = cost
         iterations_out[b] = iterations
+
+
+# --- Church's 3-point method (Appendix B): every positive solution of the cosine-law equations (21) -------
+#
+# Cancellation-free form. With s_ij = 1 − cos θ_ij = ‖b̂_i − b̂_j‖²/2 (from the chord, exact to rounding
+# even for nearly parallel rays), eq. (21) reads (r_i − r_j)² + 2 r_i r_j s_ij = d_ij². Written with
+# cos θ_ij, a far target (rays ~0.1 rad apart, legs ~10× the sides) loses (r/d)² ≈ 100× to cancellation
+# in every residual and in the quartic's coefficients, and three solutions within ~1 % of each other
+# then come out of the quartic ~1e-5 off — enough for Newton to fall into a neighbour and lose one.
+
+P3P_CANDIDATES = 20  # 4 roots of the quartic × 5 values of u each
+_P3P_NEWTON_STEPS = 40  # quadratic convergence needs ~5; at a near-double root it is linear
+_P3P_RESIDUAL_TOLERANCE = 1e-10  # largest residual of (21) relative to the largest squared side
+_P3P_DISTINCT_TOLERANCE = 1e-7  # solutions closer than this, relative to the longest side, are one
+
+
+@njit(cache=True)
+def _polynomial_roots(coefficients, roots):
+    """Complex roots of a polynomial (lowest degree first, length 5) by companion-matrix eigenvalues.
+
+    Leading coefficients below 1e-13 of the largest are dropped (those roots lie beyond ~1e13);
+    the roots of lower degree fill ``roots`` first, the rest is NaN. Returns the degree.
+    """
+    scale = 0.0
+    for c in coefficients:
+        scale = max(scale, abs(c))
+    for i in range(roots.shape[0]):
+        roots[i] = np.nan
+    if scale == 0.0:
+        return 0
+    degree = coefficients.shape[0] - 1
+    while degree > 0 and abs(coefficients[degree]) <= 1e-13 * scale:
+        degree -= 1
+    if degree == 0:
+        return 0
+    companion = np.zeros((degree, degree), dtype=np.complex128)
+    for j in range(degree):  # first row: −c_{d−1}/c_d … −c_0/c_d
+        companion[0, j] = -coefficients[degree - 1 - j] / coefficients[degree]
+    for j in range(1, degree):
+        companion[j, j - 1] = 1.0
+    eigenvalues = np.linalg.eigvals(companion)
+    for j in range(degree):
+        roots[j] = eigenvalues[j]
+    return degree
+
+
+@njit(cache=True)
+def _cosine_law_residuals(r, s12, s23, s31, d12, d23, d31, e):
+    """e_ij = (r_i − r_j)² + 2 r_i r_j s_ij − d_ij² (eq. 21), pairs (1,2), (2,3), (3,1); returns max|e|."""
+    e[0] = (r[0] - r[1]) ** 2 + 2.0 * r[0] * r[1] * s12 - d12
+    e[1] = (r[1] - r[2]) ** 2 + 2.0 * r[1] * r[2] * s23 - d23
+    e[2] = (r[2] - r[0]) ** 2 + 2.0 * r[2] * r[0] * s31 - d31
+    return max(abs(e[0]), abs(e[1]), abs(e[2]))
+
+
+@njit(cache=True)
+def _cosine_law_newton(r, s12, s23, s31, d12, d23, d31):
+    """Eq. (22), r' = r − D⁻¹e, in place (D⁻¹e by Cramer's rule on the sparse D); returns max|e|."""
+    e = np.empty(3)
+    for _ in range(_P3P_NEWTON_STEPS):
+        _cosine_law_residuals(r, s12, s23, s31, d12, d23, d31, e)
+        r1, r2, r3 = r[0], r[1], r[2]
+        # D = [[a, b, 0], [0, c, d], [g, 0, h]], ∂e_ij/∂r_i = 2(r_i − r_j) + 2 r_j s_ij
+        a, b = 2.0 * (r1 - r2) + 2.0 * r2 * s12, 2.0 * (r2 - r1) + 2.0 * r1 * s12
+        c, d = 2.0 * (r2 - r3) + 2.0 * r3 * s23, 2.0 * (r3 - r2) + 2.0 * r2 * s23
+        g, h = 2.0 * (r1 - r3) + 2.0 * r3 * s31, 2.0 * (r3 - r1) + 2.0 * r1 * s31
+        det = a * c * h + b * d * g
+        if det == 0.0 or not np.isfinite(det):
+            break
+        step1 = (e[0] * c * h - b * e[1] * h + b * d * e[2]) / det
+        step2 = (a * e[1] * h - a * d * e[2] + e[0] * d * g) / det
+        step3 = (a * c * e[2] + b * g * e[1] - c * g * e[0]) / det
+        if not (np.isfinite(step1) and np.isfinite(step2) and np.isfinite(step3)):
+            break
+        r[0] = r1 - step1
+        r[1] = r2 - step2
+        r[2] = r3 - step3
+        if max(abs(step1), abs(step2), abs(step3)) <= 1e-16 * max(abs(r[0]), abs(r[1]), abs(r[2])):
+            break
+    return _cosine_law_residuals(r, s12, s23, s31, d12, d23, d31, e)
+
+
+@njit(cache=True)
+def p3p_leg_lengths_kernel(s12, s23, s31, d12, d23, d31, out):
+    """Every positive solution (r1, r2, r3) of eqs. (21) for one triangle.
+
+    ``s`` are 1 − cos of the angles between the rays, ``d`` the squared
+    sides (pairs (1,2), (2,3), (3,1)). ``out`` (P3P_CANDIDATES, 3) receives
+    the distinct solutions, best converged first; returns their count.
+
+    With r2 = u r1, r3 = v r1, w = v − 1, x = u − 1, K = 1 + v² − 2v cos31
+    = w² + 2 s31 w + 2 s31 and r1² = d31/K:
+      (A) (u − v)² + 2uv s23 = (d23/d31) K
+      (B) x² + 2 s12 x + 2 s12 = (d12/d31) K
+    (A) − (B) is linear in u: x = (Nu − Du)/Du with Nu = w² + 2w − ρK,
+    ρ = (d23 − d12)/d31, and Du = 2 c23 w + 2(s12 − s23); substituting into
+    (B)·Du² gives the quartic in w
+      (Nu − Du)² + 2 s12 Nu Du − (d12/d31) K Du² = 0,
+    the classical quartic (Grunert 1841) shifted to w = v − 1, where far
+    targets put its roots (v ≈ 1) and where its coefficients carry no
+    cancellation. Every root's real part is a candidate (a near-double root
+    comes out as a complex pair), each with every x the equations allow —
+    the ratio above, both roots of (B), both roots of (A): where two
+    solutions share v, Du → 0 and only (B) separates them. Each candidate is
+    polished by Newton on the full system and kept if it converges to a
+    positive point with vanishing residuals.
+    """
+    c23 = 1.0 - s23
+    rho_12 = d12 / d31
+    rho_23 = d23 / d31
+    rho = (d23 - d12) / d31
+    K = np.array([2.0 * s31, 2.0 * s31, 1.0])
+    Nu = np.array([-rho * K[0], 2.0 - rho * K[1], 1.0 - rho * K[2]])
+    Du = np.array([2.0 * (s12 - s23), 2.0 * c23])
+    N_minus_D = np.array([Nu[0] - Du[0], Nu[1] - Du[1], Nu[2]])
+    quartic = np.zeros(5)
+    for i in range(3):
+        for j in range(3):
+            quartic[i + j] += N_minus_D[i] * N_minus_D[j]
+    for i in range(3):
+        for j in range(2):
+            quartic[i + j] += 2.0 * s12 * Nu[i] * Du[j]
+    for i in range(2):
+        for j in range(2):
+            for k in range(3):
+                quartic[i + j + k] -= rho_12 * Du[i] * Du[j] * K[k]
+    roots = np.empty(4, dtype=np.complex128)
+    _polynomial_roots(quartic, roots)
+
+    scale_sq = max(d12, d23, d31)
+    candidates = np.empty((P3P_CANDIDATES, 3))
+    residuals = np.full(P3P_CANDIDATES, np.inf)
+    r = np.empty(3)
+    x = np.empty(5)
+    sin_sq_12 = s12 * (2.0 - s12)
+    sin_sq_23 = s23 * (2.0 - s23)
+    for i in range(4):
+        w = roots[i].real
+        if not np.isfinite(w):
+            continue
+        v = 1.0 + w
+        k_w = w * w + 2.0 * s31 * (w + 1.0)
+        if not k_w > 0.0:
+            continue
+        r1 = np.sqrt(d31 / k_w)
+        du = Du[0] + Du[1] * w
+        nu = Nu[0] + w * (Nu[1] + w * Nu[2])
+        x[0] = (nu - du) / du if du != 0.0 else np.nan
+        root_b = np.sqrt(max(rho_12 * k_w - sin_sq_12, 0.0))
+        x[1], x[2] = -s12 + root_b, -s12 - root_b
+        root_a = np.sqrt(max(rho_23 * k_w - v * v * sin_sq_23, 0.0))
+        x[3], x[4] = w - v * s23 + root_a, w - v * s23 - root_a
+        for j in range(5):
+            slot = 5 * i + j
+            if not np.isfinite(x[j]):
+                continue
+            r[0], r[1], r[2] = r1, (1.0 + x[j]) * r1, v * r1
+            residual = _cosine_law_newton(r, s12, s23, s31, d12, d23, d31) / scale_sq
+            if r[0] > 0.0 and r[1] > 0.0 and r[2] > 0.0 and residual <= _P3P_RESIDUAL_TOLERANCE:
+                candidates[slot] = r
+                residuals[slot] = residual
+    order = np.argsort(residuals)  # best converged first: it stands for its cluster
+    tolerance = _P3P_DISTINCT_TOLERANCE * np.sqrt(scale_sq)
+    count = 0
+    for slot in order:
+        if not np.isfinite(residuals[slot]):
+            break
+        distinct = True
+        for k in range(count):
+            if max(abs(candidates[slot, 0] - out[k, 0]), abs(candidates[slot, 1] - out[k, 1]),
+                   abs(candidates[slot, 2] - out[k, 2])) <= tolerance:
+                distinct = False
+                break
+        if distinct:
+            out[count] = candidates[slot]
+            count += 1
+    return count
+
+
+@njit(cache=True, parallel=True)
+def p3p_leg_lengths_batch_kernel(one_minus_cosines, distances_sq, out, counts):
+    """``p3p_leg_lengths_kernel`` over trials: one_minus_cosines, distances_sq (B, 3); out (B, P3P_CANDIDATES, 3)."""
+    for b in prange(one_minus_cosines.shape[0]):
+        counts[b] = p3p_leg_lengths_kernel(one_minus_cosines[b, 0], one_minus_cosines[b, 1],
+                                           one_minus_cosines[b, 2], distances_sq[b, 0], distances_sq[b, 1],
+                                           distances_sq[b, 2], out[b])

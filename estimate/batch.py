@@ -15,7 +15,7 @@ from numpy.typing import ArrayLike, NDArray
 from checkerpose import Camera
 from checkerpose.estimate import _kernels
 from checkerpose.estimate._estimate import MAX_RMS_PX
-from checkerpose.estimate._inputs import correspondences
+from checkerpose.estimate._inputs import correspondences, degeneracy_reason
 
 __all__ = ["BatchEstimate", "perspective_batch", "projective_batch"]
 
@@ -34,6 +34,9 @@ class BatchEstimate:
     iterations : ndarray of int, shape (B,)
     status : ndarray of int, shape (B,)
         Kernel status codes; :meth:`reason` turns one into words.
+    max_rms_px : float
+    target_reason : str
+        Why the target itself was refused (every trial then fails), or "".
     """
 
     R: NDArray[np.float64]
@@ -43,6 +46,7 @@ class BatchEstimate:
     iterations: NDArray[np.int64]
     status: NDArray[np.int64]
     max_rms_px: float = MAX_RMS_PX
+    target_reason: str = ""
 
     def __len__(self) -> int:
         return len(self.ok)
@@ -51,6 +55,8 @@ class BatchEstimate:
         """Why trial ``index`` failed ("" if it did not)."""
         if self.ok[index]:
             return ""
+        if self.status[index] == _kernels.DEGENERATE_TARGET and self.target_reason:
+            return self.target_reason
         if self.status[index] != _kernels.OK:
             return _kernels.REASONS[int(self.status[index])]
         return f"reprojection RMS {self.rms[index]:.4g} px exceeds the plausibility limit {self.max_rms_px:g} px"
@@ -60,6 +66,10 @@ def _run(kernel, object_points, image_points, camera, max_iterations: int, max_r
     """Validate, allocate the outputs, run a batch kernel, and flag implausible trials."""
     obj, img, camera = correspondences(object_points, image_points, camera, min_points=4, batch=True)
     B = len(img)
+    if reason := degeneracy_reason(obj):
+        return BatchEstimate(np.full((B, 3, 3), np.nan), np.full((B, 3), np.nan), np.zeros(B, dtype=bool),
+                             np.full(B, np.inf), np.zeros(B, dtype=np.int64),
+                             np.full(B, _kernels.DEGENERATE_TARGET, dtype=np.int64), max_rms_px, reason)
     R = np.empty((B, 3, 3))
     t = np.empty((B, 3))
     status = np.empty(B, dtype=np.int64)

@@ -5,10 +5,29 @@
    four positive solutions. All of them come from the quartic the system
    reduces to (Grunert 1841; Haralick et al. 1994): with r2 = u·r1 and
    r3 = v·r1, eliminating r1 and u leaves a polynomial of degree four in v.
-   Each real positive root is then polished with the paper's Newton step.
 2. The camera-frame points r_i · b̂_i (b̂_i the unit rays), and the pose
    from the two point sets by Horn's (1987) absolute orientation (default)
    or the paper's ``R = M_c M_o⁻¹``.
+
+Finding every root, robustly
+----------------------------
+A root-by-root filter loses solutions: two distinct solutions can share
+(nearly) the same v — then the quartic has a near-double root, its computed
+roots come out as a complex pair or as two real roots ~1e-8 apart, and the
+u = Nu(v)/Du(v) of the elimination is ill-conditioned there (Du(v) → 0).
+So every one of the four roots of the quartic (the eigenvalues of its
+companion matrix, real part kept whatever the imaginary part) is a
+candidate v, each with every u that any of the equations allows — Nu/Du,
+both roots of the quadratic (B) and both roots of (A) — and each candidate
+(r1, u·r1, v·r1) is polished by the paper's Newton step (eq. 22) on the full
+system (21). A candidate is a solution when it converges to a positive
+point whose residuals vanish to rounding; the solutions are the distinct
+ones. A spurious candidate cannot pass (the residual is checked); a
+genuine solution is never without a candidate near it, because its own v
+is a root of the quartic and its own u a root of (B).
+
+The solver is compiled (``checkerpose.estimate._kernels.p3p_leg_lengths_kernel``)
+and runs over many triangles at once in :func:`leg_lengths_batch`.
 """
 
 from __future__ import annotations
@@ -16,56 +35,51 @@ from __future__ import annotations
 from typing import Literal
 
 import numpy as np
-from numpy.polynomial import polynomial as P
 from numpy.typing import ArrayLike, NDArray
 
 from checkerpose import Camera
-from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, finish
-from checkerpose.estimate._inputs import correspondences
+from checkerpose.estimate import _kernels
+from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, failure, finish
+from checkerpose.estimate._inputs import correspondences, degeneracy_reason
 from checkerpose.estimate.absolute_orientation import absolute_orientation, matrix_orientation
 
-__all__ = ["church", "church4", "leg_lengths"]
-
-_NEWTON_STEPS = 8
+__all__ = ["church", "church4", "leg_lengths", "leg_lengths_batch"]
 
 
-def _cosine_law_residuals(r: NDArray, cosines: NDArray, distances_sq: NDArray) -> tuple[NDArray, NDArray]:
-    """e and D of eqs. (21)–(22); pairs ordered (1,2), (2,3), (3,1)."""
-    r1, r2, r3 = r
-    c12, c23, c31 = cosines
-    e = np.array(
-        [
-            r1 * r1 + r2 * r2 - 2 * r1 * r2 * c12,
-            r2 * r2 + r3 * r3 - 2 * r2 * r3 * c23,
-            r3 * r3 + r1 * r1 - 2 * r3 * r1 * c31,
-        ]
-    ) - distances_sq
-    D = np.array(
-        [
-            [2 * r1 - 2 * r2 * c12, 2 * r2 - 2 * r1 * c12, 0.0],
-            [0.0, 2 * r2 - 2 * r3 * c23, 2 * r3 - 2 * r2 * c23],
-            [2 * r1 - 2 * r3 * c31, 0.0, 2 * r3 - 2 * r1 * c31],
-        ]
-    )
-    return e, D
+def leg_lengths_batch(rays: ArrayLike, object_points: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
+    """Every positive solution (r1, r2, r3) of eqs. (21), for B triangles at once (compiled, parallel).
 
+    Parameters
+    ----------
+    rays : array_like, shape (B, 3, 3)
+        Unit vectors from the centre of projection towards the three image points of each trial.
+    object_points : array_like, shape (B, 3, 3) or (3, 3)
+        The three target points of each trial (or one triangle for all), mm.
 
-def _newton_polish(r: NDArray, cosines: NDArray, distances_sq: NDArray) -> NDArray:
-    """Eq. (22): r' = r − D⁻¹ e, a few steps (quadratic convergence from a near root)."""
-    for _ in range(_NEWTON_STEPS):
-        e, D = _cosine_law_residuals(r, cosines, distances_sq)
-        try:
-            step = np.linalg.solve(D, e)
-        except np.linalg.LinAlgError:
-            break
-        r = r - step
-        if np.max(np.abs(step)) <= 1e-15 * np.max(np.abs(r)):
-            break
-    return r
+    Returns
+    -------
+    solutions : ndarray, shape (B, M, 3)
+        Leg lengths in mm, M ≥ 1 the most solutions of any trial; rows beyond a trial's count are NaN.
+    counts : ndarray of int, shape (B,)
+        Solutions of each trial (up to four).
+    """
+    rays = np.asarray(rays, dtype=np.float64)
+    if rays.ndim != 3 or rays.shape[1:] != (3, 3):
+        raise ValueError(f"expected rays of shape (B, 3, 3), found shape {rays.shape}")
+    points = np.broadcast_to(np.asarray(object_points, dtype=np.float64), rays.shape)
+    pairs = ((0, 1), (1, 2), (2, 0))  # the order of eqs. (21): (1,2), (2,3), (3,1)
+    # 1 − cos θ_ij = ‖b̂_i − b̂_j‖²/2 from the chord: exact to rounding even for nearly parallel rays
+    one_minus_cosines = np.stack([0.5 * np.sum((rays[:, i] - rays[:, j]) ** 2, axis=1) for i, j in pairs], axis=1)
+    distances_sq = np.stack([np.sum((points[:, i] - points[:, j]) ** 2, axis=1) for i, j in pairs], axis=1)
+    B = len(rays)
+    out = np.full((B, _kernels.P3P_CANDIDATES, 3), np.nan)
+    counts = np.zeros(B, dtype=np.intp)
+    _kernels.p3p_leg_lengths_batch_kernel(one_minus_cosines, distances_sq, out, counts)
+    return out[:, : max(int(counts.max(initial=0)), 1)], counts
 
 
 def leg_lengths(rays: NDArray[np.float64], object_points: NDArray[np.float64]) -> list[NDArray[np.float64]]:
-    """Every positive solution (r1, r2, r3) of eqs. (21).
+    """Every positive solution (r1, r2, r3) of eqs. (21) for one triangle.
 
     Parameters
     ----------
@@ -79,56 +93,13 @@ def leg_lengths(rays: NDArray[np.float64], object_points: NDArray[np.float64]) -
     solutions : list of ndarray, shape (3,)
         Leg lengths in mm, up to four.
     """
-    cos_12 = float(rays[0] @ rays[1])
-    cos_23 = float(rays[1] @ rays[2])
-    cos_31 = float(rays[2] @ rays[0])
-    d12_sq = float(np.sum((object_points[0] - object_points[1]) ** 2))
-    d23_sq = float(np.sum((object_points[1] - object_points[2]) ** 2))
-    d31_sq = float(np.sum((object_points[2] - object_points[0]) ** 2))
-    cosines = np.array([cos_12, cos_23, cos_31])
-    distances_sq = np.array([d12_sq, d23_sq, d31_sq])
-
-    # r2 = u r1, r3 = v r1. With K(v) = 1 + v² − 2v cos31 and r1² = d31²/K(v):
-    #   (A) u² + v² − 2uv cos23 = (d23²/d31²) K(v)
-    #   (B) 1 + u² − 2u cos12   = (d12²/d31²) K(v)
-    # (A) − (B) is linear in u: u = Nu(v) / Du(v); substituting into (B)·Du²
-    # gives the quartic  Nu² − 2 cos12 Nu Du + Du² (1 − (d12²/d31²) K) = 0.
-    # Polynomials in v, coefficients lowest degree first (numpy.polynomial).
-    K = np.array([1.0, -2.0 * cos_31, 1.0])
-    Nu = P.polysub(np.array([-1.0, 0.0, 1.0]), ((d23_sq - d12_sq) / d31_sq) * K)
-    Du = np.array([-2.0 * cos_12, 2.0 * cos_23])
-    quartic = P.polyadd(
-        P.polysub(P.polymul(Nu, Nu), 2.0 * cos_12 * P.polymul(Nu, Du)),
-        P.polymul(P.polymul(Du, Du), P.polysub(np.array([1.0]), (d12_sq / d31_sq) * K)),
-    )
-    roots = P.polyroots(quartic)
-    scale = np.sqrt(np.max(distances_sq))
-    solutions: list[NDArray[np.float64]] = []
-    for root in roots:
-        if abs(root.imag) > 1e-6 * (1.0 + abs(root.real)):
-            continue
-        v = root.real
-        if v <= 0:
-            continue
-        k_v = P.polyval(v, K)
-        if k_v <= 0:
-            continue
-        du = P.polyval(v, Du)
-        if abs(du) > 1e-10:
-            u_candidates = [P.polyval(v, Nu) / du]
-        else:  # Nu/Du undefined: take u from (B) directly
-            disc = cos_12**2 - 1.0 + (d12_sq / d31_sq) * k_v
-            u_candidates = [cos_12 + s * np.sqrt(max(disc, 0.0)) for s in (1.0, -1.0)]
-        for u in u_candidates:
-            if u <= 0:
-                continue
-            r1 = np.sqrt(d31_sq / k_v)
-            r = _newton_polish(np.array([r1, u * r1, v * r1]), cosines, distances_sq)
-            e, _ = _cosine_law_residuals(r, cosines, distances_sq)
-            if np.all(r > 0) and np.max(np.abs(e)) <= 1e-8 * scale * scale:
-                if not any(np.max(np.abs(r - s)) <= 1e-9 * scale for s in solutions):
-                    solutions.append(r)
-    return solutions
+    rays = np.asarray(rays, dtype=np.float64)
+    points = np.asarray(object_points, dtype=np.float64)
+    pairs = ((0, 1), (1, 2), (2, 0))
+    out = np.full((_kernels.P3P_CANDIDATES, 3), np.nan)
+    count = _kernels.p3p_leg_lengths_kernel(*(0.5 * float(np.sum((rays[i] - rays[j]) ** 2)) for i, j in pairs),
+                                            *(float(np.sum((points[i] - points[j]) ** 2)) for i, j in pairs), out)
+    return [out[k].copy() for k in range(count)]
 
 
 NO_SOLUTION = "the cosine-law equations (21) have no positive real solution"
@@ -183,6 +154,8 @@ def church(
     obj, img, camera = correspondences(object_points, image_points, camera, min_points=3)
     if len(obj) != 3:
         raise ValueError(f"expected exactly 3 points for church (use church4 for 4), found {len(obj)}")
+    if reason := degeneracy_reason(obj):
+        return failure("church", reason)
     candidates = _church_candidates(obj, img, camera, rotation)
     return finish(
         "church", candidates, obj, img, camera, sort=False, max_rms_px=max_rms_px,
@@ -216,6 +189,8 @@ def church4(
     obj, img, camera = correspondences(object_points, image_points, camera, min_points=4)
     if len(obj) != 4:
         raise ValueError(f"expected exactly 4 points for church4, found {len(obj)}")
+    if reason := degeneracy_reason(obj):
+        return failure("church4", reason)
     candidates = _church_candidates(obj[:3], img[:3], camera, rotation)
     return finish(
         "church4", candidates, obj, img, camera, max_rms_px=max_rms_px,

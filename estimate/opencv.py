@@ -14,7 +14,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from checkerpose import Camera
 from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, failure, finish
-from checkerpose.estimate._inputs import correspondences
+from checkerpose.estimate._inputs import correspondences, degeneracy_reason
 from checkerpose.rotations import matrix_from_rotation_vector
 
 __all__ = ["cv_iterative", "cv_ippe", "cv_sqpnp", "cv_epnp", "cv_ap3p"]
@@ -35,6 +35,8 @@ def _pose_pairs(rvecs, tvecs) -> list[tuple[NDArray, NDArray]]:
 def _solve_pnp(name: str, flag: int, object_points, image_points, camera, min_points: int, planar: bool,
                max_rms_px: float) -> Estimate:
     obj, img, camera = correspondences(object_points, image_points, camera, min_points=min_points, planar=planar)
+    if reason := degeneracy_reason(obj):
+        return failure(name, reason)
     obj3 = np.column_stack([obj, np.zeros(len(obj))]) if obj.shape[1] == 2 else obj
     try:
         count, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj3, img, camera.K, None, flags=flag)
@@ -92,6 +94,8 @@ def cv_ap3p(object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *
     the solutions are sorted by reprojection RMS over all N points.
     """
     obj, img, camera = correspondences(object_points, image_points, camera, min_points=3, planar=False)
+    if reason := degeneracy_reason(obj):
+        return failure("cv_ap3p", reason)
     triple = _spread_triple(obj)
     try:
         count, rvecs, tvecs = cv2.solveP3P(np.ascontiguousarray(obj[triple]), np.ascontiguousarray(img[triple]),

@@ -26,7 +26,7 @@ from numpy.typing import ArrayLike, NDArray
 from checkerpose import Camera, Pose
 from checkerpose.estimate import _kernels
 from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, failure, finish
-from checkerpose.estimate._inputs import correspondences
+from checkerpose.estimate._inputs import correspondences, degeneracy_reason
 from checkerpose.estimate.church import church
 from checkerpose.estimate.projective import projective
 from checkerpose.projection import pose_jacobian
@@ -137,6 +137,8 @@ def perspective(
     obj, img, camera = correspondences(object_points, image_points, camera, min_points=3)
     if int(max_iterations) != max_iterations or max_iterations < 1:
         raise ValueError(f"expected max_iterations to be a positive integer, found {max_iterations!r}")
+    if reason := degeneracy_reason(obj):
+        return failure("perspective", reason)
     starts_list, no_start_reason = _start_poses(obj, img, camera, starts)
     if not starts_list:
         return failure("perspective", f"no start: {no_start_reason}")

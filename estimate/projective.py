@@ -26,7 +26,7 @@ from numpy.typing import ArrayLike
 from checkerpose import Camera
 from checkerpose.estimate import _kernels
 from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, failure, finish
-from checkerpose.estimate._inputs import correspondences
+from checkerpose.estimate._inputs import correspondences, degeneracy_reason
 
 __all__ = ["projective"]
 
@@ -53,6 +53,8 @@ def projective(
         One pose; ``iterations`` is 0.
     """
     obj, img, camera = correspondences(object_points, image_points, camera, min_points=4)
+    if reason := degeneracy_reason(obj):
+        return failure("projective", reason)
     xn = camera.normalize(img)
     R = np.empty((3, 3))
     t = np.empty(3)

@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from checkerpose import Camera
 from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, failure, finish
-from checkerpose.estimate._inputs import correspondences
+from checkerpose.estimate._inputs import correspondences, degeneracy_reason
 from checkerpose.rotations import nearest_rotation
 
 __all__ = ["projective_svd", "normalised_dlt"]
@@ -57,7 +57,8 @@ def normalised_dlt(source: NDArray[np.float64], destination: NDArray[np.float64]
     A[:n, 6], A[:n, 7], A[:n, 8] = -x * u, -y * u, -u
     A[n:, 3], A[n:, 4], A[n:, 5] = x, y, 1.0
     A[n:, 6], A[n:, 7], A[n:, 8] = -x * v, -y * v, -v
-    _, _, Vt = np.linalg.svd(A)
+    # Vt is 9 × 9 either way; full_matrices only for N = 4 (8 rows), never the 2N × 2N U for large N
+    _, _, Vt = np.linalg.svd(A, full_matrices=len(A) < A.shape[1])
     H_normalised = Vt[-1].reshape(3, 3)
     H = np.linalg.solve(T_dst, H_normalised @ T_src)
     return H / np.linalg.norm(H)
@@ -82,6 +83,8 @@ def projective_svd(
     Estimate
     """
     obj, img, camera = correspondences(object_points, image_points, camera, min_points=4)
+    if reason := degeneracy_reason(obj):
+        return failure("projective_svd", reason)
     H = normalised_dlt(obj, camera.normalize(img))  # ∝ [r1 r2 t]
     h1, h2, h3 = H[:, 0], H[:, 1], H[:, 2]
     scale = 0.5 * (np.linalg.norm(h1) + np.linalg.norm(h2))

@@ -10,8 +10,11 @@ import cv2
 import numpy as np
 import pytest
 
-from checkerpose.estimate import church, perspective, projective, projective_svd
+from scipy.spatial.transform import Rotation
+
+from checkerpose.estimate import church, church4, perspective, projective, projective_svd
 from checkerpose.estimate.absolute_orientation import absolute_orientation, matrix_orientation
+from checkerpose.estimate.church import leg_lengths_batch
 from checkerpose.rotations import attitude_error
 
 from conftest import random_configuration
@@ -94,6 +97,109 @@ def test_church_solution_set_contains_truth_and_equals_solvep3p():
                     count_mismatch += 1
                     break
     assert count_mismatch == 0
+
+
+def random_triangles(rng, count, half_size=1.0, depth=(3.0, 10.0), min_area_fraction=0.01):
+    """``count`` noise-free 3-point views, vectorised: by default OpenCV's protocol (conftest.random_configuration).
+
+    Target points uniform in [−h, h]² (h = ``half_size``) whose triangle covers at least
+    ``min_area_fraction`` of the square; a uniformly random rotation (scipy) whose target normal is within
+    80° of the optical axis; the origin at x, y in [−h, h] and z in ``depth``; random intrinsics.
+
+    Returns
+    -------
+    object points (B, 3, 3), camera points (B, 3, 3), image points (B, 3, 2), K (B, 3, 3)
+    """
+    obj = rng.uniform(-half_size, half_size, (8 * count, 3, 2))
+    a, b, c = obj[:, 0], obj[:, 1], obj[:, 2]
+    area = np.abs((b - a)[:, 0] * (c - a)[:, 1] - (b - a)[:, 1] * (c - a)[:, 0]) / 2
+    obj = obj[area >= min_area_fraction * (2 * half_size) ** 2][:count]
+    R = Rotation.random(8 * count, random_state=rng).as_matrix()
+    R = R[np.abs(R[:, 2, 2]) >= np.cos(np.radians(80))][:count]
+    assert len(obj) == len(R) == count
+    t = np.column_stack([rng.uniform(-half_size, half_size, (count, 2)), rng.uniform(*depth, count)])
+    obj3 = np.concatenate([obj, np.zeros((count, 3, 1))], axis=2)
+    camera_points = np.einsum("bij,bkj->bki", R, obj3) + t[:, None, :]
+    K = np.zeros((count, 3, 3))
+    K[:, 0, 0], K[:, 1, 1] = rng.uniform(400, 2000, count), rng.uniform(400, 2000, count)
+    K[:, 0, 2], K[:, 1, 2], K[:, 2, 2] = rng.uniform(200, 440, count), rng.uniform(150, 330, count), 1.0
+    homogeneous = np.einsum("bij,bkj->bki", K, camera_points)
+    return obj3, camera_points, homogeneous[..., :2] / homogeneous[..., 2:], K
+
+
+def _rays(image_points, K):
+    normalised = np.concatenate([(image_points - K[:, None, :2, 2]) / K[:, None, [0, 1], [0, 1]],
+                                 np.ones(image_points.shape[:2] + (1,))], axis=2)
+    return normalised / np.linalg.norm(normalised, axis=2, keepdims=True)
+
+
+def _kabsch(object_points, camera_points):
+    """Rotations taking centred object points onto centred camera points, by SVD (B, 3, 3): the reference."""
+    H = np.einsum("bki,bkj->bij", object_points - object_points.mean(axis=1, keepdims=True),
+                  camera_points - camera_points.mean(axis=1, keepdims=True))
+    U, _, Vt = np.linalg.svd(H)
+    D = np.ones((len(H), 3))
+    D[:, 2] = np.sign(np.linalg.det(np.einsum("bji,bkj->bik", Vt, U)))
+    return np.einsum("bji,bj,bkj->bik", Vt, D, U)
+
+
+def _angle_deg(R_a, R_b):
+    """Rotation angle between R_a and R_b: ‖R_a − R_b‖_F = 2√2 sin(θ/2), accurate near 0 (arccos is not)."""
+    chord = np.linalg.norm(R_a - R_b, axis=(1, 2)) / (2 * np.sqrt(2))
+    return np.degrees(2 * np.arcsin(np.clip(chord, 0, 1)))
+
+
+@pytest.mark.parametrize(
+    "half_size, depth",
+    [(1.0, (3.0, 10.0)),  # OpenCV's protocol: legs 1.5–5 × the square
+     (75.0, (1600.0, 6400.0))],  # a 150 mm target at 1.6–6.4 m, the paper's range: nearly parallel rays
+)
+def test_church_finds_every_solution_on_10000_random_triangles(half_size, depth):
+    """Every triangle covering ≥ 1 % of its square: the truth is among Church's solutions to 1e-6°, and
+    every solution of OpenCV's P3P and AP3P (cv2.solveP3P) is one of ours."""
+    rng = np.random.default_rng(2026)
+    obj, camera_points, image_points, K = random_triangles(rng, 10_000, half_size, depth)
+    rays = _rays(image_points, K)
+    solutions, counts = leg_lengths_batch(rays, obj)
+    assert counts.max() <= 4
+    true_legs = np.linalg.norm(camera_points, axis=2)
+    distance = np.max(np.abs(solutions - true_legs[:, None, :]), axis=2)
+    nearest = np.argmin(np.where(np.isnan(distance), np.inf, distance), axis=1)
+    legs = solutions[np.arange(len(obj)), nearest]
+    assert np.all(np.isfinite(legs)), f"{np.sum(~np.isfinite(legs).all(axis=1))} trials without a solution"
+    attitude = _angle_deg(_kabsch(obj, rays * legs[..., None]), _kabsch(obj, camera_points))
+    assert np.sum(attitude > 1e-6) == 0, f"truth missed in {np.sum(attitude > 1e-6)} trials, worst {attitude.max():.3g}°"
+
+    missing = 0
+    for b in range(len(obj)):
+        for flag in (cv2.SOLVEPNP_P3P, cv2.SOLVEPNP_AP3P):
+            _, rvecs, tvecs = cv2.solveP3P(obj[b], image_points[b], K[b], None, flags=flag)
+            for rvec, tvec in zip(rvecs, tvecs):
+                opencv_points = obj[b] @ cv2.Rodrigues(rvec)[0].T + tvec.ravel()
+                if not np.all(np.isfinite(opencv_points)) or np.any(opencv_points[:, 2] <= 0):
+                    continue  # not a pose in front of the camera
+                opencv_legs = np.linalg.norm(opencv_points, axis=1)
+                # up to 1e-5 relative for OpenCV's own rounding (its solutions are far better on these)
+                if not np.any(np.max(np.abs(solutions[b, : counts[b]] - opencv_legs), axis=1)
+                              <= 1e-5 * opencv_legs.max()):
+                    missing += 1
+    assert missing == 0, f"{missing} OpenCV solutions not among ours"
+
+
+def test_church4_picks_the_truth_and_agrees_with_church():
+    """church4 solves the same triangle (its first three points) and its fourth point picks the truth."""
+    rng = np.random.default_rng(2027)
+    for _ in range(300):
+        config = random_configuration(rng, n_points=4)
+        three = church(config.object_points[:3], config.image_points[:3], config.camera)
+        four = church4(config.object_points, config.image_points, config.camera)
+        if not three:  # the first three points too close to a line: church4 refuses too
+            assert not four and four.reason == three.reason.replace("3 target", "4 target") or not four
+            continue
+        assert four, four.reason
+        assert len(four.poses) == len(three.poses)
+        assert attitude_error(four.pose.R, config.pose.R) < 1e-8
+        np.testing.assert_allclose(four.pose.t, config.pose.t, rtol=1e-8)
 
 
 def test_absolute_orientation_is_exact_and_orthonormal_under_noise():

@@ -1,0 +1,142 @@
+"""Estimators never report a wrong thing as right: near-degenerate targets are refused with a reason by
+every estimator, and input checks scale to 100 000 points."""
+
+from __future__ import annotations
+
+import time
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from checkerpose.estimate import (
+    ESTIMATORS, MIN_CONDITIONING, perspective, perspective_batch, projective_batch, projective_svd,
+)
+from checkerpose.estimate._inputs import target_conditioning
+from checkerpose.rotations import attitude_error
+
+from conftest import random_configuration
+
+FOUR_POINT_ESTIMATORS = sorted(name for name in ESTIMATORS if name != "church")
+
+
+def _three_on_a_line_plus_one(rng, offset):
+    """A random noise-free 4-point view whose points 0, 1, 2 lie on one line, point 1 ``offset`` × |p2 − p0|
+    off it; point 3 is anywhere."""
+    config = random_configuration(rng, n_points=4)
+    obj = config.object_points.copy()
+    a, b = obj[0, :2], obj[2, :2]
+    normal = np.array([-(b - a)[1], (b - a)[0]])
+    obj[1, :2] = a + rng.uniform(0.2, 0.8) * (b - a) + offset * normal
+    return obj, config.camera.project(config.pose.apply(obj)), config
+
+
+def _brute_force_conditioning(points):
+    """σ2/σ1 of the centred points, and of every subset with one point left out (N ≥ 4), by numpy's SVD."""
+    def ratio(p):
+        s = np.linalg.svd(p - p.mean(axis=0), compute_uv=False)
+        return s[1] / s[0]
+    subsets = [points] + ([np.delete(points, i, axis=0) for i in range(len(points))] if len(points) >= 4 else [])
+    return min(ratio(p) for p in subsets)
+
+
+def test_conditioning_is_the_smallest_leave_one_out_singular_value_ratio():
+    rng = np.random.default_rng(40)
+    for n in (3, 4, 5, 9, 30):
+        for _ in range(20):
+            points = rng.normal(size=(n, 2)) * rng.uniform(0.01, 10, size=2) + rng.normal(size=2) * 100
+            assert target_conditioning(points)[0] == pytest.approx(_brute_force_conditioning(points), rel=1e-6)
+    # exactly three on a line and one off it: the point whose removal leaves the line is named
+    conditioning, left_out = target_conditioning(np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [0.5, 1.0]]))
+    assert conditioning < 1e-12 and left_out == 3
+    # a square grid is perfectly conditioned
+    assert target_conditioning(np.array([[x, y] for x in range(5) for y in range(5)], float))[0] > 0.9
+
+
+@pytest.mark.parametrize("name", FOUR_POINT_ESTIMATORS)
+def test_three_collinear_points_plus_one_are_refused_by_every_estimator(name):
+    """Noise-free, OpenCV ITERATIVE and IPPE reported success with up to 178° error on these, church4 up to 139°."""
+    rng = np.random.default_rng(41)
+    for offset in (0.0, 1e-6, 1e-4, 0.5 * MIN_CONDITIONING):
+        for _ in range(15):
+            obj, image, config = _three_on_a_line_plus_one(rng, offset)
+            estimate = ESTIMATORS[name](obj, image, config.camera)
+            assert not estimate and estimate.pose is None and estimate.rms is None
+            assert "near-degenerate target" in estimate.reason and "but point 3" in estimate.reason
+
+
+def test_three_nearly_collinear_points_are_refused_by_church():
+    rng = np.random.default_rng(42)
+    for offset in (1e-6, 1e-4, 0.5 * MIN_CONDITIONING):
+        obj, image, config = _three_on_a_line_plus_one(rng, offset)
+        estimate = ESTIMATORS["church"](obj[:3], image[:3], config.camera)
+        assert not estimate and "near-degenerate target: the 3 target points lie near one line" in estimate.reason
+
+
+def test_just_above_the_threshold_the_paper_methods_are_exact():
+    """The threshold refuses nothing that can be solved: at 4 × MIN_CONDITIONING the pose is recovered."""
+    rng = np.random.default_rng(43)
+    for _ in range(30):
+        obj, image, config = _three_on_a_line_plus_one(rng, 4 * MIN_CONDITIONING / 0.4)
+        assert target_conditioning(obj)[0] > MIN_CONDITIONING
+        for name in ("projective", "projective_svd", "perspective", "church4", "cv_ippe", "cv_sqpnp", "cv_ap3p"):
+            estimate = ESTIMATORS[name](obj, image, config.camera)
+            assert estimate, (name, estimate.reason)
+            assert np.degrees(attitude_error(estimate.pose.R, config.pose.R)) < 1e-4, name
+
+
+def test_batch_estimators_refuse_a_near_degenerate_target_in_every_trial():
+    rng = np.random.default_rng(44)
+    obj, image, _ = _three_on_a_line_plus_one(rng, 1e-5)
+    config = random_configuration(rng, n_points=4)
+    images = np.repeat(config.camera.project(config.pose.apply(obj))[None], 5, axis=0)
+    for batch in (projective_batch, perspective_batch):
+        result = batch(obj, images, config.camera)
+        assert not result.ok.any()
+        assert all("near-degenerate target" in result.reason(i) for i in range(5))
+
+
+def _large_view(n):
+    config = random_configuration(np.random.default_rng(45), n_points=n)
+    return config.object_points, config.image_points, config
+
+
+def test_perspective_on_100000_points_is_fast_and_exact():
+    """The coincidence check was O(N²) in time and memory (N = 5000: 8 s, 1.3 GB; N = 100 000: out of memory)."""
+    obj, image, config = _large_view(100_000)
+    perspective(obj[:10], image[:10], config.camera)  # compiled kernels loaded
+    tracemalloc.start()
+    start = time.perf_counter()
+    estimate = perspective(obj, image, config.camera)
+    elapsed = time.perf_counter() - start
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert estimate, estimate.reason
+    assert attitude_error(estimate.pose.R, config.pose.R) < 1e-9
+    np.testing.assert_allclose(estimate.pose.t, config.pose.t, rtol=1e-9)
+    assert elapsed < 30.0  # ~1 s on one core
+    assert peak < 500e6, f"peak {peak / 1e6:.0f} MB"  # the inputs are 4 MB; the O(N²) check needed 160 GB
+
+
+def test_projective_svd_on_100000_points_never_forms_the_2n_by_2n_factor():
+    obj, image, config = _large_view(100_000)
+    tracemalloc.start()
+    estimate = projective_svd(obj, image, config.camera)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert estimate and attitude_error(estimate.pose.R, config.pose.R) < 1e-9
+    assert peak < 500e6, f"peak {peak / 1e6:.0f} MB"
+
+
+@pytest.mark.parametrize("which", ["object", "image"])
+def test_coincident_points_among_100000_are_still_refused(which):
+    obj, image, config = _large_view(100_000)
+    obj, image = obj.copy(), image.copy()
+    points = obj if which == "object" else image
+    points[70_001] = points[123]
+    with pytest.raises(ValueError, match=f"expected distinct {which} points, found points 123 and 70001 coincident"):
+        perspective(obj, image, config.camera)
+    # within 1e-9 of the extent is coincident, beyond it is not
+    points[70_001] = points[123] + 1e-10 * np.ptp(points, axis=0).max()
+    with pytest.raises(ValueError, match="coincident"):
+        perspective(obj, image, config.camera)
