@@ -36,7 +36,7 @@ from jinja2 import Environment, PackageLoader, select_autoescape
 
 from checkerpose import __version__
 from checkerpose.io import atomic_path
-from checkerpose.eval.run import corners_path
+from checkerpose.eval.run import corners_path, read_image
 
 __all__ = ["ReportError", "ReportWarning", "build_report", "write_report", "load_results", "load_corners",
            "load_montecarlo", "load_manifest", "RESULT_COLUMNS", "CORNER_COLUMNS_READ", "MAX_ARROWS",
@@ -626,17 +626,15 @@ def _ambiguity(rows: list[dict]) -> list[dict]:
     return table
 
 
-def _grey8(image: np.ndarray) -> np.ndarray | None:
-    """An 8-bit grey copy of a sensor image (8/16-bit, grey or colour), or None for other kinds."""
-    if image.ndim == 3 and image.shape[2] in (3, 4):
-        image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY if image.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
-    if image.ndim != 2:
-        return None
+def _grey8(image: np.ndarray) -> np.ndarray:
+    """An 8-bit copy of a grey sensor image (H, W): 8-bit as is, 16-bit by its top byte, float (EXR) stretched
+    from its minimum to its maximum."""
     if image.dtype == np.uint8:
         return image
     if image.dtype == np.uint16:
         return (image >> 8).astype(np.uint8)
-    return None
+    low, high = float(image.min()), float(image.max())
+    return np.clip((image - low) * (255.0 / max(high - low, 1e-12)), 0, 255).astype(np.uint8)
 
 
 def _thumbnails(rows: list[dict], corners: dict[str, np.ndarray] | None, dataset: Path | None
@@ -654,10 +652,10 @@ def _thumbnails(rows: list[dict], corners: dict[str, np.ndarray] | None, dataset
         if image_path is None or truth_path is None:
             notes.append(f"item {row['item']}: {why or 'ground truth ' + truth_why}")
             continue
-        image = cv2.imread(str(image_path), cv2.IMREAD_UNCHANGED)
-        grey = _grey8(image) if image is not None else None
-        if grey is None:
-            notes.append(f"item {row['item']}: {row['image']!r} is not an 8- or 16-bit image OpenCV can read")
+        try:
+            grey = _grey8(read_image(image_path))
+        except ValueError as error:
+            notes.append(f"item {row['item']}: {error}")
             continue
         truth = _truth_corners(truth_path)
         canvas = cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
