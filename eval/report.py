@@ -712,7 +712,8 @@ def build_report(results_path: Path | str, montecarlo_path: Path | str | None = 
     Parameters
     ----------
     results_path : RESULTS.csv or .parquet from ``checkerpose run``; ``RESULTS_corners.csv`` beside it is shown
-        when it is this run's (its item/detector pairs are the results' and it is not older than them)
+        only when it is this run's: every corner row's (item, detector, run_id) is a row of the results, and
+        a pair of files without run ids (written before they existed) also has the corners not older
     montecarlo_path : JSON from ``checkerpose montecarlo --json``, optional
     dataset : the generated folder, optional (thumbnails, provenance); only files inside it are read
 
