@@ -37,14 +37,22 @@ def mitsuba_film_render(scene: CheckerScene, pose: Pose, seed: int) -> np.ndarra
     return scene._mitsuba_film(seed)
 
 
-def per_image_ms(scene: CheckerScene, pose: Pose, repeats: int = 5, film: str = "deterministic") -> float:
-    """Mean ms per warm image; ``film="mitsuba"`` times Mitsuba's own film instead."""
+def per_image(scene: CheckerScene, pose: Pose, repeats: int = 5, film: str = "deterministic") -> tuple[float, float]:
+    """Mean (wall, CPU) ms per warm image; ``film="mitsuba"`` times Mitsuba's own film instead.
+
+    The CPU time (all threads of this process) is the steadier figure on a shared machine.
+    """
     render = scene.render if film == "deterministic" else lambda p, seed: mitsuba_film_render(scene, p, seed)
     render(pose, seed=0)  # warm: kernels compiled, film allocated
-    start = time.perf_counter()
+    start, start_cpu = time.perf_counter(), time.process_time()
     for k in range(repeats):
         render(pose, seed=k + 1)
-    return 1000.0 * (time.perf_counter() - start) / repeats
+    return 1000.0 * (time.perf_counter() - start) / repeats, 1000.0 * (time.process_time() - start_cpu) / repeats
+
+
+def per_image_ms(scene: CheckerScene, pose: Pose, repeats: int = 5) -> float:
+    """Mean wall-clock ms per warm image."""
+    return per_image(scene, pose, repeats)[0]
 
 
 def corner_agreement(spp: int, poses: list[Pose], sampler: str, film: str = "deterministic") -> float:
@@ -88,13 +96,15 @@ def main() -> None:
     print(f"\nmultijitter {default.spp} spp, deterministic film vs Mitsuba's atomic film: "
           f"{corner_agreement(default.spp, poses, 'multijitter'):.4f} px vs "
           f"{corner_agreement(default.spp, poses, 'multijitter', film='mitsuba'):.4f} px")
-    print(f"\nper image at the default {default.spp} spp (warm, crop window on; best of 3 interleaved rounds):")
-    print("| image | deterministic film (ms) | Mitsuba's film (ms) | cost |\n|---|---:|---:|---:|")
+    print(f"\nper image at the default {default.spp} spp (warm, crop window on; best of 3 interleaved rounds;"
+          " wall / CPU ms):")
+    print("| image | deterministic film | Mitsuba's film | cost (CPU) |\n|---|---:|---:|---:|")
     for name, scene, pose in (("640×480, 9×8 board at 700 mm", vga, VGA_POSE),
                               ("1280×1024 horn1999 (60° tilt, 1600 mm)", horn_scene, horn.pose)):
-        rounds = [(per_image_ms(scene, pose), per_image_ms(scene, pose, film="mitsuba")) for _ in range(3)]
-        new, old = min(r[0] for r in rounds), min(r[1] for r in rounds)
-        print(f"| {name} | {new:.0f} | {old:.0f} | {100 * (new / old - 1):+.0f} % |")
+        rounds = [(per_image(scene, pose), per_image(scene, pose, film="mitsuba")) for _ in range(3)]
+        new = [min(r[0][i] for r in rounds) for i in (0, 1)]
+        old = [min(r[1][i] for r in rounds) for i in (0, 1)]
+        print(f"| {name} | {new[0]:.0f} / {new[1]:.0f} | {old[0]:.0f} / {old[1]:.0f} | {100 * (new[1] / old[1] - 1):+.0f} % |")
 
     start = time.perf_counter()
     for k in range(3):
