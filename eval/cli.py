@@ -96,6 +96,8 @@ def montecarlo(preset, config_path, trials, sigma, seed, estimators, sweep, json
     """Monte Carlo over image noise: every estimator beside the Cramér–Rao bound and the paper's figures."""
     import tomllib
 
+    from checkerpose.eval.montecarlo import format_sweep, format_table
+
     if json_path is not None and json_path.exists() and not force:
         raise click.ClickException(f"{json_path} exists; pass --force to overwrite it")
     try:
@@ -109,7 +111,7 @@ def montecarlo(preset, config_path, trials, sigma, seed, estimators, sweep, json
         show = sys.stderr.isatty() if progress is None else progress
         if sweep is not None:
             document = run_sweep(scenario, sweep, trials=trials, seed=seed, methods=methods, progress=show)
-            click.echo(_format_sweep(document))
+            click.echo(format_sweep(document))
         else:
             result = run_monte_carlo(scenario, trials=trials, seed=seed, methods=methods, progress=show)
             click.echo(f"{scenario.name}: {trials} trials, σ = {scenario.sigma_px:g} px, seed {seed}")

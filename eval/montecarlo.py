@@ -8,6 +8,13 @@ All estimators see the same noisy images (common random numbers), drawn from
 ``numpy.random.SeedSequence(seed)``. Point subsets: ``all`` (every point),
 ``four`` (the four extreme points, for church4) and ``three`` (three of them,
 for Church's 3-point method and AP3P).
+
+A trial is a failure, with its reason, when the estimator fails, raises,
+returns something that is not an :class:`~checkerpose.estimate.Estimate`,
+or reports success with no pose or a pose that is not finite or not a
+rotation. Failures are counted per method with their most common reasons;
+a method that fails every trial has no figures (None, null in JSON), never
+a NaN mean.
 """
 
 from __future__ import annotations
@@ -15,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import importlib.resources
 import tomllib
+from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 
@@ -23,7 +31,7 @@ from numpy.typing import NDArray
 from tqdm import tqdm
 
 from checkerpose import Camera, Pose, Target
-from checkerpose.estimate import MIN_POINTS, get_estimator, perspective_batch, projective_batch
+from checkerpose.estimate import MIN_POINTS, Estimate, get_estimator, perspective_batch, projective_batch
 from checkerpose.eval.crlb import CramerRaoBound, cramer_rao_bound
 from checkerpose.eval.metrics import attitude_error_deg, translation_error_mm, translation_error_percent
 from checkerpose.projection import project
@@ -31,7 +39,7 @@ from checkerpose.rotations import matrix_from_rotation_vector
 
 __all__ = [
     "Scenario", "MethodResult", "MonteCarloResult", "DEFAULT_METHODS", "load_preset", "scenario_from_config",
-    "run_monte_carlo", "run_sweep", "SWEEPS", "PRESETS",
+    "run_monte_carlo", "run_sweep", "SWEEPS", "PRESETS", "format_table", "format_sweep",
 ]
 
 PRESETS = ("horn1999",)
@@ -210,28 +218,42 @@ def render_target_from_config(config: dict) -> Target:
     return Target(table["squares_x"], table["squares_y"], table["square_mm"], table.get("margin_mm", table["square_mm"]))
 
 
+#: Distinct failure reasons kept per method (the most common); the rest are counted as "other reasons".
+MAX_REASONS = 5
+
+
 @dataclass(frozen=True)
 class MethodResult:
-    """Errors of one estimator on one point subset over all trials."""
+    """Errors of one estimator on one point subset over all trials.
+
+    The error figures are over the successful trials only, and None when
+    every trial failed. ``failure_reasons`` maps the most common reasons
+    (up to :data:`MAX_REASONS`, then "other reasons") to their counts.
+    """
 
     estimator: str
     subset: str
     n_points: int
     trials: int
     failures: int
-    mean_attitude_error_deg: float
-    median_attitude_error_deg: float
-    p95_attitude_error_deg: float
-    mean_translation_error_mm: float
-    mean_translation_error_percent: float
+    mean_attitude_error_deg: float | None
+    median_attitude_error_deg: float | None
+    p95_attitude_error_deg: float | None
+    mean_translation_error_mm: float | None
+    mean_translation_error_percent: float | None
     crlb_mean_attitude_error_deg: float
     crlb_mean_translation_error_mm: float
-    efficiency: float
+    efficiency: float | None
     paper_mean_attitude_error_deg: float | None
     first_failure_reason: str = ""
+    failure_reasons: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def all_failed(self) -> bool:
+        return self.failures == self.trials
 
     def to_dict(self) -> dict:
-        return dict(self.__dict__)
+        return {key: (dict(value) if isinstance(value, dict) else value) for key, value in self.__dict__.items()}
 
 
 @dataclass(frozen=True)
@@ -260,20 +282,45 @@ def _noisy_images(scenario: Scenario, trials: int, seed: int) -> tuple[NDArray, 
     return exact, exact[None] + noise
 
 
+def _checked_poses(estimate: object) -> tuple[tuple[Pose, ...], str]:
+    """The poses of a successful Estimate, or () and why the trial failed."""
+    if not isinstance(estimate, Estimate):
+        return (), f"the estimator returned {type(estimate).__name__}, expected a checkerpose Estimate"
+    if not estimate:
+        return (), estimate.reason or "the estimator failed without a reason"
+    if not estimate.poses:
+        return (), "the estimator reported success without a pose"
+    for pose in estimate.poses:
+        if not isinstance(pose, Pose):
+            return (), f"the estimator reported a {type(pose).__name__} as a pose, expected a checkerpose Pose"
+        R, t = np.asarray(pose.R, dtype=float), np.asarray(pose.t, dtype=float)
+        if R.shape != (3, 3) or t.shape != (3,) or not (np.all(np.isfinite(R)) and np.all(np.isfinite(t))):
+            return (), "the estimator reported success with a non-finite pose (NaN or inf)"
+        if np.max(np.abs(R.T @ R - np.eye(3))) > 1e-6 or np.linalg.det(R) <= 0:
+            return (), "the estimator reported success with a rotation that is not orthonormal"
+    return tuple(estimate.poses), ""
+
+
 def _loop(
     estimator: Callable, obj: NDArray, images: NDArray, camera: Camera, truth: Pose, pick_nearest: bool,
     progress: tqdm | None,
 ) -> tuple[NDArray, NDArray, NDArray, list[str]]:
-    """Run a per-trial estimator; return R (B,3,3), t (B,3), ok (B,), reasons."""
+    """Run a per-trial estimator; return R (B,3,3), t (B,3), ok (B,), and the reason of each failed trial.
+
+    An estimator that raises, returns the wrong type or an unusable pose fails that trial, with the
+    reason; the run goes on.
+    """
     B = len(images)
     R = np.full((B, 3, 3), np.nan)
     t = np.full((B, 3), np.nan)
     ok = np.zeros(B, dtype=bool)
     reasons: list[str] = []
     for b in range(B):
-        estimate = estimator(obj, images[b], camera)
-        if estimate:
-            poses = estimate.poses
+        try:
+            poses, reason = _checked_poses(estimator(obj, images[b], camera))
+        except Exception as error:  # a plugin's bug fails its trial, never the run
+            poses, reason = (), f"the estimator raised {type(error).__name__}: {error}"
+        if poses:
             if pick_nearest:  # several exact solutions: score the one nearest the truth
                 errors = [attitude_error_deg(truth.R, p.R) for p in poses]
                 chosen = poses[int(np.argmin(errors))]
@@ -281,10 +328,20 @@ def _loop(
                 chosen = poses[0]
             R[b], t[b], ok[b] = chosen.R, chosen.t, True
         else:
-            reasons.append(estimate.reason)
+            reasons.append(reason)
         if progress is not None:
             progress.update(1)
     return R, t, ok, reasons
+
+
+def _reason_counts(reasons: list[str]) -> dict[str, int]:
+    """The most common reasons with their counts (:data:`MAX_REASONS`), the rest as "other reasons"."""
+    counts = Counter(reasons).most_common()
+    kept = dict(counts[:MAX_REASONS])
+    rest = sum(count for _, count in counts[MAX_REASONS:])
+    if rest:
+        kept["other reasons"] = rest
+    return kept
 
 
 def run_monte_carlo(
@@ -336,16 +393,25 @@ def run_monte_carlo(
             if name in _BATCH and subset == "all":
                 batch = _BATCH[name](obj, imgs, camera)
                 R, t, ok = batch.R, batch.t, batch.ok
-                reasons = [batch.reason(i) for i in np.flatnonzero(~ok)[:1]]
+                reasons = [batch.reason(i) for i in np.flatnonzero(~ok)]
             else:
                 R, t, ok, reasons = _loop(
                     get_estimator(name), obj, imgs, camera, truth, pick_nearest=(name == "church"), progress=bar
                 )
             bound = bounds[len(index)]
-            rot = attitude_error_deg(truth.R, R[ok]) if ok.any() else np.array([np.nan])
-            trans = translation_error_mm(truth.t, t[ok]) if ok.any() else np.array([np.nan])
-            trans_pct = translation_error_percent(truth.t, t[ok]) if ok.any() else np.array([np.nan])
-            mean_rot = float(np.mean(rot))
+            figures: dict[str, float | None] = dict.fromkeys(
+                ("mean_attitude_error_deg", "median_attitude_error_deg", "p95_attitude_error_deg",
+                 "mean_translation_error_mm", "mean_translation_error_percent", "efficiency"))
+            if ok.any():
+                rot = attitude_error_deg(truth.R, R[ok])
+                figures.update(
+                    mean_attitude_error_deg=float(np.mean(rot)),
+                    median_attitude_error_deg=float(np.median(rot)),
+                    p95_attitude_error_deg=float(np.percentile(rot, 95)),
+                    mean_translation_error_mm=float(np.mean(translation_error_mm(truth.t, t[ok]))),
+                    mean_translation_error_percent=float(np.mean(translation_error_percent(truth.t, t[ok]))),
+                    efficiency=bound.efficiency(float(np.mean(rot))),
+                )
             results.append(
                 MethodResult(
                     estimator=name if isinstance(name, str) else getattr(name, "__name__", str(name)),
@@ -353,16 +419,12 @@ def run_monte_carlo(
                     n_points=len(index),
                     trials=int(trials),
                     failures=int(np.sum(~ok)),
-                    mean_attitude_error_deg=mean_rot,
-                    median_attitude_error_deg=float(np.median(rot)),
-                    p95_attitude_error_deg=float(np.percentile(rot, 95)),
-                    mean_translation_error_mm=float(np.mean(trans)),
-                    mean_translation_error_percent=float(np.mean(trans_pct)),
                     crlb_mean_attitude_error_deg=bound.mean_attitude_error_deg,
                     crlb_mean_translation_error_mm=bound.mean_translation_error_mm,
-                    efficiency=bound.efficiency(mean_rot),
                     paper_mean_attitude_error_deg=scenario.paper.get(name),
                     first_failure_reason=reasons[0] if reasons else "",
+                    failure_reasons=_reason_counts(reasons),
+                    **figures,
                 )
             )
     finally:
@@ -435,3 +497,58 @@ def run_sweep(
         "seed": seed,
         "curve": curve,
     }
+
+
+def _cell(value: float | None, width: int, digits: int) -> str:
+    return f"{value:{width}.{digits}f}" if value is not None else f"{'–':>{width}}"
+
+
+def format_table(result: MonteCarloResult) -> str:
+    """The Monte Carlo table as plain text: one row per method, the bounds, then every method's failures.
+
+    A method that failed every trial has no figures: its row says so instead.
+    """
+    header = (
+        f"{'estimator':<15} {'points':>6} {'fail':>5} {'mean°':>8} {'median°':>8} {'p95°':>8} "
+        f"{'trans mm':>9} {'CRLB mm':>8} {'CRLB°':>8} {'effic.':>7} {'paper°':>7}"
+    )
+    lines = [header, "-" * len(header)]
+    for r in result.results:
+        paper = _cell(r.paper_mean_attitude_error_deg, 7, 2) if r.paper_mean_attitude_error_deg is not None else " " * 7
+        start = f"{r.estimator:<15} {r.n_points:>6} {r.failures:>5} "
+        if r.all_failed:
+            lines.append(f"{start}all {r.trials} trials failed: no figures (reasons below)")
+            continue
+        lines.append(
+            start + f"{_cell(r.mean_attitude_error_deg, 8, 4)} {_cell(r.median_attitude_error_deg, 8, 4)} "
+            f"{_cell(r.p95_attitude_error_deg, 8, 4)} {_cell(r.mean_translation_error_mm, 9, 3)} "
+            f"{r.crlb_mean_translation_error_mm:8.3f} {r.crlb_mean_attitude_error_deg:8.4f} "
+            f"{_cell(r.efficiency, 7, 3)} {paper}"
+        )
+    for n, bound in sorted(result.crlb.items(), reverse=True):
+        lines.append(
+            f"CRLB, {n} points, σ = {bound.sigma_px:g} px: mean δθ {bound.mean_attitude_error_deg:.4f}°, "
+            f"σ(ω) = {np.array2string(bound.rotation_std_deg, precision=4)}°, "
+            f"σ(t) = {np.array2string(bound.translation_std_mm, precision=3)} mm"
+        )
+    for r in result.results:
+        if r.failures:
+            lines.append(f"{r.estimator} ({r.subset}): {r.failures} of {r.trials} trials failed:")
+            lines.extend(f"    {count:>6} × {reason}" for reason, count in r.failure_reasons.items())
+    return "\n".join(lines)
+
+
+def format_sweep(document: dict) -> str:
+    """A sweep (:func:`run_sweep`) as plain text: mean attitude error per value and method, "–" where every
+    trial failed, then the failure counts."""
+    names = [f"{r['estimator']}/{r['n_points']}" for r in document["curve"][0]["results"]]
+    header = f"{document['parameter']:>9} {'CRLB°':>8} " + " ".join(f"{n:>16}" for n in names)
+    lines = [f"mean attitude error (deg) against {document['parameter']}, {document['trials']} trials each", header]
+    failures = []
+    for point in document["curve"]:
+        crlb = point["crlb"][str(point["n_points"])]["mean_attitude_error_deg"]
+        cells = " ".join(_cell(r["mean_attitude_error_deg"], 16, 4) for r in point["results"])
+        lines.append(f"{point['value']:>9g} {crlb:8.4f} {cells}")
+        failures += [f"{point['value']:g}: {r['estimator']} failed {r['failures']} of {r['trials']} trials, e.g. "
+                     f"{r['first_failure_reason']}" for r in point["results"] if r["failures"]]
+    return "\n".join(lines + failures)

@@ -80,3 +80,32 @@ def records_calls(image, target):
 def kills_the_process(image, target):
     """A detector that ends its process at once, as a crash in native code would."""
     os._exit(3)
+
+
+# --- estimator plugins for the Monte Carlo: every broken trial is a counted failure with its reason ---
+
+def estimator_returns_none(object_points, image_points, camera):
+    """An estimator that returns None."""
+    return None
+
+
+def estimator_nan_pose(object_points, image_points, camera):
+    """The perspective estimate with its translation overwritten by NaN after the Pose checked it."""
+    from checkerpose.estimate import perspective
+    import numpy as np
+
+    estimate = perspective(object_points, image_points, camera)
+    object.__setattr__(estimate.pose, "t", np.full(3, np.nan))
+    return estimate
+
+
+def estimator_nan_pose_when_u0_fraction_below_half(object_points, image_points, camera):
+    """The perspective estimate, but a NaN pose whenever the first image point's u has a fractional part
+    below 0.5 (about half the noisy trials): a plugin that breaks now and then."""
+    import numpy as np
+
+    if float(np.asarray(image_points)[0, 0]) % 1.0 < 0.5:
+        return estimator_nan_pose(object_points, image_points, camera)
+    from checkerpose.estimate import perspective
+
+    return perspective(object_points, image_points, camera)

@@ -99,3 +99,79 @@ def test_config_errors_name_the_key(mutate, message):
     mutate(config)
     with pytest.raises(ValueError, match=message):
         scenario_from_config(config)
+
+
+# --- broken estimator plugins: failed trials with reasons, never a traceback or a NaN mean ---------------
+
+@pytest.mark.parametrize(
+    "plugin, reason",
+    [
+        ("estimator_raises", "the estimator raised ZeroDivisionError: boom from the estimator plugin"),
+        ("estimator_returns_none", "the estimator returned NoneType, expected a checkerpose Estimate"),
+        ("estimator_wrong_type", "the estimator returned dict, expected a checkerpose Estimate"),
+        ("estimator_ok_without_pose", "the estimator reported success without a pose"),
+        ("estimator_nan_pose", "the estimator reported success with a non-finite pose (NaN or inf)"),
+    ],
+)
+def test_a_plugin_that_fails_every_trial_is_a_row_of_failures_without_figures(horn, plugin, reason):
+    import json
+
+    from checkerpose.eval.montecarlo import format_table
+
+    result = run_monte_carlo(horn, trials=20, seed=7, methods=[(f"plugins_for_tests:{plugin}", "all"),
+                                                               ("perspective", "all")])
+    broken, good = result.results
+    assert broken.failures == 20 and broken.all_failed
+    assert broken.failure_reasons == {reason: 20} and broken.first_failure_reason == reason
+    for figure in ("mean_attitude_error_deg", "median_attitude_error_deg", "p95_attitude_error_deg",
+                   "mean_translation_error_mm", "mean_translation_error_percent", "efficiency"):
+        assert getattr(broken, figure) is None
+    assert good.failures == 0 and good.mean_attitude_error_deg > 0  # one broken method spoils nothing else
+    json.dumps(result.to_dict(), allow_nan=False)  # null, never NaN
+    table = format_table(result)
+    assert f"plugins_for_tests:{plugin}" in table and reason in table
+    assert f"plugins_for_tests:{plugin} 4 20 all 20 trials failed: no figures" in " ".join(table.split())
+    assert "nan" not in table.lower().split()  # no NaN figure anywhere
+
+
+def test_a_plugin_that_fails_some_trials_counts_exactly_those(horn):
+    from checkerpose.eval.montecarlo import _noisy_images, format_table
+
+    trials = 200
+    result = run_monte_carlo(horn, trials=trials, seed=8,
+                             methods=[("plugins_for_tests:estimator_nan_pose_when_u0_fraction_below_half", "all")])
+    (row,) = result.results
+    _, images = _noisy_images(horn, trials, 8)  # the trials' images; the plugin breaks where u0 % 1 < 0.5
+    expected = int(np.sum(images[:, 0, 0] % 1.0 < 0.5))
+    assert 0 < expected < trials
+    assert row.failures == expected and sum(row.failure_reasons.values()) == expected
+    # the figures are those of the perspective estimates on the other trials: finite and near the bound
+    assert np.isfinite(row.mean_attitude_error_deg) and row.efficiency < 1.3
+    assert f"{expected} of {trials} trials failed" in format_table(result)
+
+
+def test_cli_montecarlo_with_a_raising_plugin_prints_the_failures_not_a_traceback(tmp_path):
+    import json
+
+    from click.testing import CliRunner
+
+    from checkerpose.eval.cli import main
+
+    out = tmp_path / "mc.json"
+    result = CliRunner().invoke(main, ["montecarlo", "--trials", "10", "--estimator", "perspective",
+                                       "--estimator", "plugins_for_tests:estimator_raises", "--json", str(out)])
+    assert result.exit_code == 0, result.output
+    assert result.exception is None and "Traceback" not in result.output
+    assert "all 10 trials failed" in result.output and "ZeroDivisionError: boom" in result.output
+    row = json.loads(out.read_text())["results"][1]
+    assert row["failures"] == 10 and row["mean_attitude_error_deg"] is None
+    assert row["failure_reasons"] == {"the estimator raised ZeroDivisionError: boom from the estimator plugin": 10}
+
+
+def test_sweep_with_a_failing_plugin_shows_no_figure_for_it(horn):
+    from checkerpose.eval.montecarlo import format_sweep
+
+    sweep = run_sweep(horn, "sigma", values=[0.2], trials=10, seed=3,
+                      methods=[("perspective", "all"), ("plugins_for_tests:estimator_returns_none", "all")])
+    text = format_sweep(sweep)
+    assert "nan" not in text.lower().split() and "–" in text.split() and "failed 10 of 10 trials" in text
