@@ -25,6 +25,7 @@ Mitsuba ↔ OpenCV (DESIGN.md, verified by the oracle tests):
 from __future__ import annotations
 
 import sys
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -398,6 +399,7 @@ class CheckerScene:
         self._scene = mi.load_dict(self._scene_dict())
         self._params = mi.traverse(self._scene)
         self._window: tuple[int, int, int, int] | None = None
+        self._lock = threading.Lock()
 
     # --- construction -------------------------------------------------------------------------
     def _scene_dict(self) -> dict:
@@ -487,6 +489,8 @@ class CheckerScene:
 
         Notes
         -----
+        Safe to call from several threads at once (e.g. a dask worker with several threads sharing a
+        cached scene): renders of one scene take turns, since a pose is set on the scene itself.
         Mitsuba's film adds the samples of a pixel by atomic scatter-adds in whatever order Dr.Jit's
         threads reach them, so float32 rounding changed ~1 ulp in a few hundred pixels from run to run.
         Here every sample is traced exactly as ``mi.render`` traces it (the same sampler, the same
@@ -494,11 +498,12 @@ class CheckerScene:
         float64 in sample order (:func:`deterministic_film`). The scalar variant renders each pixel in
         one thread already, so there ``mi.render`` is used as it is.
         """
-        window = self._pose_scene(pose)
-        if self.variant.startswith("scalar"):
-            crop = self._mitsuba_film(seed)
-        else:
-            crop = deterministic_film(self._scene, window, int(seed))
+        with self._lock:  # one pose at a time: the scene's parameters are shared by every caller's thread
+            window = self._pose_scene(pose)
+            if self.variant.startswith("scalar"):
+                crop = self._mitsuba_film(seed)
+            else:
+                crop = deterministic_film(self._scene, window, int(seed))
         _, _, background = self.settings.radiances
         image = np.full((self.camera.height, self.camera.width), background, dtype=np.float32)
         x, y, w, h = window

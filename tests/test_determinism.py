@@ -159,6 +159,36 @@ def test_a_window_traced_in_bands_is_deterministic_and_agrees_with_the_oracle(mo
     assert np.abs(images[0] - mean)[~mixed].max() < 1e-6
 
 
+def test_renders_of_one_scene_from_several_threads_are_those_rendered_one_by_one():
+    """A dask worker with several threads shares one cached scene: before, a thread could render its
+    pose with another thread's target placement — a wrong image under the right truth."""
+    import threading
+
+    scene = CheckerScene(CAMERA, TARGET, RenderSettings(spp=16))
+    poses = [Pose(matrix_from_rotation_vector([0.3 * k - 0.4, 0.2, 0.1 * k]), [3.0 * k - 5.0, 2.0, 280.0 + 10 * k])
+             for k in range(4)]
+    alone = [scene.render(pose, seed=k) for k, pose in enumerate(poses)]
+    together: dict[tuple[int, int], np.ndarray] = {}
+    errors: list[BaseException] = []
+
+    def work(k):
+        try:
+            for run in range(3):
+                together[(k, run)] = scene.render(poses[k], seed=k)
+        except BaseException as error:  # noqa: BLE001 — reported below, in the test's thread
+            errors.append(error)
+
+    threads = [threading.Thread(target=work, args=(k,)) for k in range(len(poses))]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert not errors, errors
+    assert len(together) == 3 * len(poses)
+    for (k, run), image in together.items():
+        assert np.array_equal(image, alone[k]), f"pose {k}, run {run}: {np.count_nonzero(image != alone[k])} pixels differ"
+
+
 def test_scalar_rgb_box_film_is_the_same_bytes_at_any_thread_count_and_refuses_a_gaussian():
     camera = Camera(100.0, 100.0, 39.5, 29.5, 80, 60)
     pose = Pose(matrix_from_rotation_vector([0.4, -0.2, 0.3]), [1.0, -2.0, 300.0])
