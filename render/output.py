@@ -48,10 +48,16 @@ def item_paths(out_dir: Path, item_id: str, sensor_format: str = "png") -> dict[
     return {"radiance": out_dir / f"{item_id}.exr", "image": out_dir / sensor_name, "truth": out_dir / f"{item_id}.json"}
 
 
+#: The ``schema`` of every truth JSON: what marks a file as a checkerpose item (``run`` skips JSON without it
+#: unless it is an older item, recognised by its image beside it or the manifest).
+TRUTH_SCHEMA = "checkerpose.truth/1"
+
+
 def ground_truth(camera: Camera, target: Target, pose: Pose) -> dict:
     """The geometric ground truth: intrinsics, pose, object points and their exact projections."""
     object_points = target.corners()
     return {
+        "schema": TRUTH_SCHEMA,
         "K": camera.K.tolist(),
         "width": camera.width,
         "height": camera.height,

@@ -145,6 +145,20 @@ def test_files_that_are_not_items_are_skipped_with_one_warning(small, tmp_path):
     assert [item.name for item in items] == ["000000", "000001"] and not any(item.problem for item in items)
 
 
+def test_every_generated_truth_file_carries_the_truth_schema_and_is_an_item_alone(small, tmp_path):
+    """generate writes ``schema: checkerpose.truth/1``; such a file is an item even with no manifest and its
+    image gone (a failed row naming the missing image), never skipped."""
+    truth = json.loads((small / "000000.json").read_text())
+    assert truth["schema"] == "checkerpose.truth/1"
+    folder = tmp_path / "loose"
+    folder.mkdir()
+    (folder / "000000.json").write_text(json.dumps(truth))
+    items = find_items(folder)
+    assert [item.name for item in items] == ["000000"]
+    rows = run(items, ["classic"], ["perspective"])
+    assert rows and not any(row["ok"] for row in rows) and all("000000.png" in row["reason"] for row in rows)
+
+
 def test_an_item_listed_in_the_manifest_but_missing_is_a_failed_row(small, tmp_path):
     folder = _copy(small, tmp_path / "data")
     (folder / "000001.json").unlink()
