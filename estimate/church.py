@@ -11,23 +11,33 @@
 
 Finding every root, robustly
 ----------------------------
-A root-by-root filter loses solutions: two distinct solutions can share
-(nearly) the same v — then the quartic has a near-double root, its computed
-roots come out as a complex pair or as two real roots ~1e-8 apart, and the
-u = Nu(v)/Du(v) of the elimination is ill-conditioned there (Du(v) → 0).
-So every one of the four roots of the quartic (the eigenvalues of its
-companion matrix, real part kept whatever the imaginary part) is a
-candidate v, each with every u that any of the equations allows — Nu/Du,
-both roots of the quadratic (B) and both roots of (A) — and each candidate
-(r1, u·r1, v·r1) is polished by the paper's Newton step (eq. 22) on the full
-system (21). A candidate is a solution when it converges to a positive
-point whose residuals vanish to rounding; the solutions are the distinct
-ones. A spurious candidate cannot pass (the residual is checked); a
-genuine solution is never without a candidate near it, because its own v
-is a root of the quartic and its own u a root of (B).
+Filtering the quartic's roots one by one loses solutions: two or three
+distinct solutions can share nearly the same v — then the quartic has a
+near-multiple root, its computed roots come out as a complex pair or a few
+real roots ~1e-5 off, and u = Nu(v)/Du(v) is ill-conditioned there
+(Du(v) → 0). For a far target it is worse: with rays ~0.1 rad apart,
+writing eq. (21) with cos θ loses (r/d)² ≈ 100× to cancellation in every
+residual and coefficient. So (see ``_kernels.p3p_leg_lengths_kernel``):
 
-The solver is compiled (``checkerpose.estimate._kernels.p3p_leg_lengths_kernel``)
-and runs over many triangles at once in :func:`leg_lengths_batch`.
+* eq. (21) is used in the cancellation-free form (r_i − r_j)² + 2 r_i r_j s_ij
+  = d_ij², s_ij = 1 − cos θ_ij = ‖b̂_i − b̂_j‖²/2 from the chord, and the
+  quartic is written in w = v − 1, where far targets put its roots;
+* every one of the four roots (companion-matrix eigenvalues, real part kept
+  whatever the imaginary part) is a candidate, each with every u any of the
+  equations allows — Nu/Du, both roots of (B), both roots of (A);
+* each candidate (r1, u·r1, v·r1) is polished by the paper's Newton step
+  (eq. 22) on the full system and is a solution when it converges to a
+  positive point whose residuals vanish to rounding (1e-10 of the largest
+  squared side); solutions closer than 1e-7 of the longest side are one.
+
+A spurious candidate cannot pass (its residual is checked); a genuine
+solution always has a candidate near it, because its own v is a root of the
+quartic and its own u a root of (B). On 10 000 random triangles in each of
+two protocols the truth is always found to 1e-6° and every solution of
+OpenCV's P3P and AP3P is among ours (tests/test_noise_free.py).
+
+The solver is compiled and runs over many triangles at once in
+:func:`leg_lengths_batch`.
 """
 
 from __future__ import annotations

@@ -1,7 +1,9 @@
 """Exact recovery on noise-free data: 1000 random planar configurations (OpenCV's protocol).
 
 OpenCV's own planar test accepts 70 % of trials; checkerpose requires 100 %
-within 1e-9 relative in R and t.
+within 1e-9 relative in R and t. Church's 3-point method must find every
+solution: the truth and every solution of cv2.solveP3P, on 10 000 random
+triangles in each of two protocols (vectorised through ``leg_lengths_batch``).
 """
 
 from __future__ import annotations
