@@ -33,7 +33,8 @@ _RELATIVE_TOL = 1e-9
 #: points across their best-fit line relative to the spread along it. At 1e-3 a target that fills a
 #: 1000-pixel image is less than 1 pixel thick in the image, so the rotation about that line rests on
 #: sub-pixel differences. On noise-free views OpenCV ITERATIVE, IPPE and church4 report successes with
-#: up to 178° error at conditioning ≤ 1e-5, ITERATIVE still 13° at 1e-4; a checker board is above 0.3.
+#: up to 178° error at conditioning ≤ 1e-5, ITERATIVE still 13° at 1e-4. Every subset (all corners, the
+#: outer four, three of them) of the shipped boards is above 0.55.
 MIN_CONDITIONING = 1e-3
 
 

@@ -140,3 +140,23 @@ def test_coincident_points_among_100000_are_still_refused(which):
     points[70_001] = points[123] + 1e-10 * np.ptp(points, axis=0).max()
     with pytest.raises(ValueError, match="coincident"):
         perspective(obj, image, config.camera)
+
+
+def test_every_subset_of_the_shipped_presets_is_far_above_the_threshold():
+    """The check refuses nothing the shipped presets score: horn1999 and small boards (all corners, outer
+    four, three) and the Monte Carlo preset's points."""
+    import tomllib
+    from importlib.resources import files
+
+    from checkerpose import Target
+    from checkerpose.eval.montecarlo import load_preset
+    from checkerpose.eval.run import SUBSETS, subset_indices
+
+    for preset in ("horn1999", "small"):
+        board = tomllib.loads(files("checkerpose.eval").joinpath(f"presets/datasets/{preset}.toml").read_text())["target"]
+        target = Target(board["squares_x"], board["squares_y"], board["square_mm"], board.get("margin_mm", board["square_mm"]))
+        for subset in SUBSETS:
+            assert target_conditioning(target.corners()[subset_indices(target, subset)])[0] > 100 * MIN_CONDITIONING
+    scenario = load_preset("horn1999")
+    for subset in ("all", "four", "three"):
+        assert target_conditioning(scenario.object_points[scenario.subset(subset)])[0] > 100 * MIN_CONDITIONING
