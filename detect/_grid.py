@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 
 from checkerpose import Target
 from checkerpose.detect._detection import Detection
+from checkerpose.detect._verify import MIN_VERIFIED_FRACTION, verify_corners
 
 __all__ = ["orient", "oriented_detection", "square_contrast"]
 
@@ -111,16 +112,27 @@ def orient(image: NDArray, corners: NDArray, target: Target) -> tuple[NDArray | 
 
 
 def oriented_detection(image: NDArray, corners: NDArray, target: Target, detector: str) -> Detection:
-    """A detector's grid-ordered corners (NaN where missing) → a Detection in target order.
+    """A detector's grid-ordered corners (NaN where missing) → a verified Detection in target order.
 
-    ``ok`` when every corner was found, ``partial`` when some are NaN, ``not_found`` when the
-    orientation cannot be verified.
+    The orientation is resolved (:func:`orient`), then every corner is checked against the image
+    and the grid (:func:`~checkerpose.detect._verify.verify_corners`); corners that fail are not
+    found. ``ok`` when every corner was found and verified, ``partial`` when some were not (the
+    reason says which checks failed), ``not_found`` when the orientation cannot be verified or
+    fewer than :data:`~checkerpose.detect._verify.MIN_VERIFIED_FRACTION` of the corners remain.
     """
     n = len(target.corners())
+    image = np.asarray(image, dtype=np.float64)
     ordered, reason = orient(image, corners, target)
     if ordered is None:
         return Detection.not_found(n, reason, detector)
-    found = np.all(np.isfinite(ordered), axis=1)
+    reported = np.all(np.isfinite(ordered), axis=1)
+    verified, failures = verify_corners(image, ordered, target)
+    found = reported & verified
+    missing = [f"{int(n - reported.sum())} not detected"] if not reported.all() else []
+    reason = "; ".join(missing + ([failures] if failures else []))
     if found.all():
         return Detection(ordered, "ok", detector=detector)
-    return Detection(ordered, "partial", f"{int(found.sum())} of {n} corners found", found, detector)
+    if found.sum() < MIN_VERIFIED_FRACTION * n:
+        return Detection.not_found(n, f"only {int(found.sum())} of {n} corners verified: {reason}", detector)
+    corners_found = np.where(found[:, None], ordered, np.nan)
+    return Detection(corners_found, "partial", f"{int(found.sum())} of {n} corners found: {reason}", found, detector)

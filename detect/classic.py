@@ -6,13 +6,20 @@ import cv2
 import numpy as np
 
 from checkerpose import Target
-from checkerpose.detect._detection import Detection, as_grey8
+from checkerpose.detect._detection import Detection, as_grey8, as_grey_float
 from checkerpose.detect._grid import oriented_detection
 
-__all__ = ["classic"]
+__all__ = ["classic", "corner_spacing"]
 
 #: cornerSubPix half-window as a fraction of the corner spacing (DESIGN.md: about a quarter works best).
 WINDOW_FRACTION = 0.25
+
+
+def corner_spacing(grid: np.ndarray) -> float:
+    """Median distance between neighbouring corners of a (rows, cols, 2) grid, px."""
+    return float(np.median(np.concatenate([
+        np.linalg.norm(np.diff(grid, axis=1), axis=-1).ravel(), np.linalg.norm(np.diff(grid, axis=0), axis=-1).ravel()
+    ])))
 
 
 def classic(image: object, target: Target) -> Detection:
@@ -35,11 +42,8 @@ def classic(image: object, target: Target) -> Detection:
     if not found:
         return Detection.not_found(n, "cv2.findChessboardCorners found no complete board", "classic")
     cols, rows = target.pattern
-    grid = corners.reshape(rows, cols, 2)
-    spacing = np.median(np.concatenate([
-        np.linalg.norm(np.diff(grid, axis=1), axis=-1).ravel(), np.linalg.norm(np.diff(grid, axis=0), axis=-1).ravel()
-    ]))
+    spacing = corner_spacing(corners.reshape(rows, cols, 2))
     half = max(2, int(round(WINDOW_FRACTION * spacing)))
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4)
     refined = cv2.cornerSubPix(grey, corners, (half, half), (-1, -1), criteria).reshape(-1, 2)
-    return oriented_detection(grey, refined, target, "classic")
+    return oriented_detection(as_grey_float(image), refined.astype(np.float64), target, "classic")

@@ -1,18 +1,33 @@
-"""``sb``: cv2.findChessboardCornersSB (the sector-based detector), with its accuracy flag."""
+"""``sb``: cv2.findChessboardCornersSB (the sector-based detector), refined by cornerSubPix.
+
+findChessboardCornersSB's own sub-pixel estimate (CALIB_CB_ACCURACY) is biased at the board's
+outer row and column of inner corners, next to the quiet zone: 0.3–0.8 px on clean renders of the
+shipped presets where the interior is within 0.1 px. Its kernel reaches past the outer squares
+into the margin, whose uniform white breaks the checker's point symmetry about those corners.
+cornerSubPix with a half-window of a quarter of the corner spacing stays inside the four squares
+around each corner; it starts from SB's corners and is kept only where it moved a corner by less
+than :data:`MAX_REFINEMENT_FRACTION` of the spacing (a larger move is a refinement that slid away
+under heavy blur; SB's corner stands, and verification decides).
+"""
 
 from __future__ import annotations
 
 import cv2
+import numpy as np
 
 from checkerpose import Target
-from checkerpose.detect._detection import Detection, as_grey8
+from checkerpose.detect._detection import Detection, as_grey8, as_grey_float
 from checkerpose.detect._grid import oriented_detection
+from checkerpose.detect.classic import WINDOW_FRACTION, corner_spacing
 
 __all__ = ["sb"]
 
+#: A refinement that moves a corner further than this fraction of the spacing is not used.
+MAX_REFINEMENT_FRACTION = 0.1
+
 
 def sb(image: object, target: Target) -> Detection:
-    """Detect the inner corners with ``cv2.findChessboardCornersSB(…, CALIB_CB_ACCURACY)``.
+    """Detect the inner corners with ``cv2.findChessboardCornersSB(…, CALIB_CB_ACCURACY)`` and refine them.
 
     Parameters
     ----------
@@ -28,4 +43,14 @@ def sb(image: object, target: Target) -> Detection:
     found, corners = cv2.findChessboardCornersSB(grey, target.pattern, flags=cv2.CALIB_CB_ACCURACY)
     if not found:
         return Detection.not_found(n, "cv2.findChessboardCornersSB found no complete board", "sb")
-    return oriented_detection(grey, corners.reshape(-1, 2), target, "sb")
+    cols, rows = target.pattern
+    spacing = corner_spacing(corners.reshape(rows, cols, 2))
+    half = max(2, int(round(WINDOW_FRACTION * spacing)))
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4)
+    # the full bit depth: a 12- or 16-bit image is not quantised to 8 bits for the refinement
+    fine = as_grey_float(image).astype(np.float32)
+    refined = cv2.cornerSubPix(fine, corners.copy(), (half, half), (-1, -1), criteria).reshape(-1, 2)
+    corners = corners.reshape(-1, 2)
+    moved = np.linalg.norm(refined - corners, axis=1) > MAX_REFINEMENT_FRACTION * spacing
+    refined[moved] = corners[moved]
+    return oriented_detection(as_grey_float(image), refined.astype(np.float64), target, "sb")

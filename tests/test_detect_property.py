@@ -1,0 +1,91 @@
+"""The detectors' promise on rendered images: a corner reported as found is within 1 px of the truth.
+
+Poses are the shipped presets' own (small and horn1999, drawn by ``item_pose`` with fixed seeds;
+horn1999 with seed 11, whose items 1 and 4 gave the old skimage a 34 px wrong corner and an
+IndexError), rendered once each at reduced spp and photographed through sensors from noise-free
+to heavy noise and blur up to σ = 6 px. The reference is the renderer's exact projection of the
+target corners, independent of every detector.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from checkerpose.detect import DETECTORS
+from checkerpose.eval.dataset import item_pose, load_dataset_config
+from checkerpose.projection import project
+from checkerpose.render import CheckerScene, RenderSettings
+from checkerpose.render.sensor import SensorModel
+
+#: (preset, seed, items): reduced counts of the shipped presets.
+POSES = [("small", 7, (0, 1)), ("horn1999", 11, (1, 4))]
+#: (noise, blur σ px) from none to the heaviest.
+SENSORS = [("none", 0.0), ("low", 1.0), ("high", 3.0), ("high", 6.0)]
+#: The promise: every reported corner within this distance of the truth, px.
+MAX_ERROR_PX = 1.0
+
+
+@pytest.fixture(scope="session")
+def rendered():
+    """{(preset, item): (radiance, target, truth corners)}, rendered once per session (spp 16)."""
+    images = {}
+    for preset, seed, indices in POSES:
+        config = dataclasses.replace(load_dataset_config(preset), seed=seed)
+        scene = CheckerScene(config.camera, config.target, RenderSettings(spp=16))
+        for index in indices:
+            pose = item_pose(config, index)
+            truth = project(config.target.corners(), pose, config.camera)
+            images[(preset, index)] = (scene.render(pose, seed=index), config.target, truth)
+    return images
+
+
+@pytest.fixture(scope="session")
+def detections(rendered):
+    """Every detector on every rendered pose × sensor: {(detector, preset, item, noise, blur): (Detection, truth)}."""
+    results = {}
+    for (preset, index), (radiance, target, truth) in rendered.items():
+        for noise, blur in SENSORS:
+            sensor = SensorModel.from_names(noise, blur or "none", bits=12)
+            image = sensor.apply(radiance, index) << (16 - sensor.bits)  # as the dataset's 16-bit PNG stores it
+            for name, detector in DETECTORS.items():
+                results[(name, preset, index, noise, blur)] = (detector(image, target), truth)
+    return results
+
+
+@pytest.mark.parametrize("name", sorted(DETECTORS))
+def test_every_reported_corner_is_within_a_pixel_of_the_truth(detections, name):
+    worst = {}
+    for (detector, preset, index, noise, blur), (detection, truth) in detections.items():
+        if detector != name:
+            continue
+        assert detection.status in ("ok", "partial", "not_found")
+        assert detection.found.shape == (len(truth),)
+        if detection.status == "ok":
+            assert detection.found.all()
+        if detection.status != "ok":
+            assert detection.reason
+        if detection.found.any():
+            error = np.linalg.norm(detection.corners[detection.found] - truth[detection.found], axis=1)
+            worst[(preset, index, noise, blur)] = float(error.max())
+        assert np.all(np.isnan(detection.corners[~detection.found]))
+    bad = {key: value for key, value in worst.items() if value > MAX_ERROR_PX}
+    assert not bad, f"{name}: corners reported as found more than {MAX_ERROR_PX} px from the truth: {bad}"
+
+
+def test_every_detector_finds_the_clean_boards(detections):
+    """classic and sb find every clean board whole; skimage at least half as many boards as classic.
+
+    Clean: no noise, or the presets' own low noise and 1 px blur. The skimage threshold is what its
+    Harris candidates and grid growth reach today on horn1999's steep, small-spaced views (see
+    README, "Detection"); a regression below half of classic's boards fails.
+    """
+    clean = [key for key in detections if (key[3], key[4]) in (("none", 0.0), ("low", 1.0))]
+    boards = {name: sum(detections[key][0].status in ("ok", "partial") for key in clean if key[0] == name)
+              for name in DETECTORS}
+    complete = {name: sum(detections[key][0].status == "ok" for key in clean if key[0] == name) for name in DETECTORS}
+    total = len(clean) // len(DETECTORS)
+    assert complete["classic"] == total and complete["sb"] == total, complete
+    assert boards["skimage"] >= 0.5 * boards["classic"], boards
