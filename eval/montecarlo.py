@@ -508,14 +508,15 @@ def format_table(result: MonteCarloResult) -> str:
 
     A method that failed every trial has no figures: its row says so instead.
     """
+    width = max([15] + [len(r.estimator) for r in result.results])
     header = (
-        f"{'estimator':<15} {'points':>6} {'fail':>5} {'mean°':>8} {'median°':>8} {'p95°':>8} "
+        f"{'estimator':<{width}} {'points':>6} {'fail':>5} {'mean°':>8} {'median°':>8} {'p95°':>8} "
         f"{'trans mm':>9} {'CRLB mm':>8} {'CRLB°':>8} {'effic.':>7} {'paper°':>7}"
     )
     lines = [header, "-" * len(header)]
     for r in result.results:
         paper = _cell(r.paper_mean_attitude_error_deg, 7, 2) if r.paper_mean_attitude_error_deg is not None else " " * 7
-        start = f"{r.estimator:<15} {r.n_points:>6} {r.failures:>5} "
+        start = f"{r.estimator:<{width}} {r.n_points:>6} {r.failures:>5} "
         if r.all_failed:
             lines.append(f"{start}all {r.trials} trials failed: no figures (reasons below)")
             continue

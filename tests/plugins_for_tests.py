@@ -101,7 +101,7 @@ def estimator_nan_pose(object_points, image_points, camera):
 
 def estimator_nan_pose_when_u0_fraction_below_half(object_points, image_points, camera):
     """The perspective estimate, but a NaN pose whenever the first image point's u has a fractional part
-    below 0.5 (about half the noisy trials): a plugin that breaks now and then."""
+    below 0.5 (some of the noisy trials): a plugin that breaks now and then."""
     import numpy as np
 
     if float(np.asarray(image_points)[0, 0]) % 1.0 < 0.5:
