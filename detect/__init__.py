@@ -6,13 +6,15 @@ user's ``module:function``.
 
 =============  ===============================================================
 ``classic``    cv2.findChessboardCorners + cornerSubPix (window ¼ of the spacing)
-``sb``         cv2.findChessboardCornersSB with CALIB_CB_ACCURACY
-``skimage``    scikit-image corner_harris + corner_peaks + corner_subpix, grid-ordered
+``sb``         cv2.findChessboardCornersSB (CALIB_CB_ACCURACY) + cornerSubPix
+``skimage``    scikit-image Harris saddles grown into the grid, X-junction fit
 =============  ===============================================================
 
 The board's orientation is resolved from its unique layout (one square count
 odd, one even) and verified on the image; a detection whose order cannot be
-verified is reported as not found, never silently flipped or shifted.
+verified is reported as not found, never silently flipped or shifted. Every
+corner is then verified against the image and its neighbours
+(:mod:`checkerpose.detect._verify`); one that fails is not found.
 """
 
 from __future__ import annotations

@@ -67,3 +67,48 @@ def test_user_detector_by_module_function():
         get_detector("nope")
     with pytest.raises(ValueError, match="status"):
         Detection(np.zeros((1, 2)), "maybe")
+
+
+def test_a_corner_in_the_wrong_slot_or_off_the_corner_is_not_found(scene):
+    """The shared verification on a true grid with planted mistakes: each planted corner, and only it, fails."""
+    from checkerpose.detect._detection import as_grey_float
+    from checkerpose.detect._verify import verify_corners
+
+    pose = Pose.from_rvec([0.3, -0.2, 0.4], [5.0, 0.0, 700.0])
+    image = as_grey_float(SensorModel.from_names("low", 1.0).apply(scene.render(pose, seed=3), 0))
+    truth = project(TARGET.corners(), pose, CAMERA)  # the exact corners, independent of any detector
+    verified, reason = verify_corners(image, truth, TARGET)
+    assert verified.all(), reason
+    cols, _ = TARGET.pattern
+    planted = truth.copy()
+    planted[10] = truth[11]  # taken from its neighbour: a real corner, wrong slot (opposite colours)
+    planted[30] = truth[30 + 2 * cols]  # two rows down: a real corner of the same colours, wrong slot
+    planted[45] = truth[45] + [1.5, -1.0]  # 1.8 px off the corner
+    verified, reason = verify_corners(image, planted, TARGET)
+    assert not verified[[10, 30, 45]].any(), reason
+    assert verified.sum() >= len(truth) - 3 - 4  # at most the planted ones and a few neighbours of the jump
+    assert reason
+
+
+def test_a_blurred_board_is_never_ok_with_far_corners(scene):
+    """σ = 6 px on the small preset's poses (seed 11, items 1 and 8): the old classic said ok with
+    corners 1.9–8.3 px off, the old sb ok with 1.5 px; every reported corner must be within 1 px."""
+    import dataclasses
+
+    from checkerpose.eval.dataset import item_pose, load_dataset_config
+
+    config = dataclasses.replace(load_dataset_config("small"), seed=11)
+    assert config.camera.K.tolist() == CAMERA.K.tolist() and config.target == TARGET  # the fixture's scene
+    for index in (1, 8):
+        pose = item_pose(config, index)
+        truth = project(TARGET.corners(), pose, CAMERA)
+        radiance = scene.render(pose, seed=index)
+        for seed in range(2):
+            image = SensorModel.from_names("low", 6.0).apply(radiance, seed)
+            for name, detector in DETECTORS.items():
+                detection = detector(image, TARGET)
+                if detection.found.any():
+                    error = np.linalg.norm(detection.corners[detection.found] - truth[detection.found], axis=1)
+                    assert error.max() < 1.0, (name, index, seed, detection.status, error.max())
+                if detection.status != "ok":
+                    assert detection.reason
