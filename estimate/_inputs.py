@@ -47,18 +47,26 @@ def check_camera(camera: object) -> Camera:
 def _check_spread(points: NDArray, what: str) -> None:
     """Refuse coincident points and points on one line; O(N log N).
 
-    Coincident: two points (found by a k-d tree) within 1e-9 of the extent;
-    the first such pair is named. Collinear: the second singular value of the centred
+    Coincident: two points equal (found by sorting) or within 1e-9 of the
+    extent (a k-d tree); the pair with the lowest index is named. Collinear: the second singular value of the centred
     points below 1e-9 of the first.
     """
     centred = points - points.mean(axis=0)
     extent = float(np.max(np.linalg.norm(centred, axis=1)))
     if extent == 0.0:
         raise ValueError(f"expected distinct {what}, found all {len(points)} at one position")
-    tree = cKDTree(centred, balanced_tree=False, compact_nodes=False)  # the fastest build for one query
-    pairs = tree.query_pairs(_RELATIVE_TOL * extent, output_type="ndarray")
+    # exact duplicates by sorting (a k-d tree cannot split a pile of identical points) ...
+    order = np.lexsort(centred.T[::-1])
+    duplicate = np.flatnonzero(np.all(centred[order[1:]] == centred[order[:-1]], axis=1))
+    pairs = np.sort(np.column_stack([order[duplicate], order[duplicate + 1]]), axis=1)
+    if not len(pairs):
+        # ... then distinct points closer than the tolerance, each point's nearest neighbour within it
+        tree = cKDTree(centred, balanced_tree=False, compact_nodes=False)  # the fastest build for one query
+        distances, neighbours = tree.query(centred, k=2, distance_upper_bound=_RELATIVE_TOL * extent)
+        close = np.flatnonzero(np.isfinite(distances[:, 1]))
+        pairs = np.sort(np.column_stack([close, neighbours[close, 1]]), axis=1)
     if len(pairs):
-        i, j = sorted(int(k) for k in pairs[np.lexsort(pairs.T[::-1])[0]])
+        i, j = (int(k) for k in pairs[np.lexsort(pairs.T[::-1])[0]])
         raise ValueError(f"expected distinct {what}, found points {i} and {j} coincident")
     singular = np.linalg.svd(centred, compute_uv=False)
     if singular[1] <= _RELATIVE_TOL * singular[0]:

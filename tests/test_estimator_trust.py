@@ -160,3 +160,14 @@ def test_every_subset_of_the_shipped_presets_is_far_above_the_threshold():
     scenario = load_preset("horn1999")
     for subset in ("all", "four", "three"):
         assert target_conditioning(scenario.object_points[scenario.subset(subset)])[0] > 100 * MIN_CONDITIONING
+
+
+def test_a_pile_of_identical_points_is_refused_quickly():
+    """Half of 100 000 points at one position: sorting finds them (a k-d tree cannot split such a pile)."""
+    obj, image, config = _large_view(100_000)
+    obj = obj.copy()
+    obj[50_000:] = obj[7]
+    start = time.perf_counter()
+    with pytest.raises(ValueError, match="found points 7 and 50000 coincident"):
+        perspective(obj, image, config.camera)
+    assert time.perf_counter() - start < 10.0  # ~0.1 s
