@@ -14,7 +14,7 @@ from checkerpose import __version__
 from checkerpose.io import write_json
 from checkerpose.estimate import ESTIMATORS
 from checkerpose.eval.montecarlo import (
-    DEFAULT_METHODS, PRESETS, SWEEPS, MonteCarloResult, load_preset, preset_config, render_target_from_config,
+    DEFAULT_METHODS, PRESETS, SWEEPS, load_preset, preset_config, render_target_from_config,
     run_monte_carlo, run_sweep, scenario_from_config,
 )
 from checkerpose.render import VARIANTS, CheckerScene, RenderSettings
@@ -38,33 +38,6 @@ def versions() -> dict:
         "opencv": cv2.__version__,
         "machine": f"{platform.machine()} {platform.system()}, {os.cpu_count()} cores",
     }
-
-
-def format_table(result: MonteCarloResult) -> str:
-    """The Monte Carlo table as plain text."""
-    header = (
-        f"{'estimator':<15} {'points':>6} {'fail':>5} {'mean°':>8} {'median°':>8} {'p95°':>8} "
-        f"{'trans mm':>9} {'CRLB mm':>8} {'CRLB°':>8} {'effic.':>7} {'paper°':>7}"
-    )
-    lines = [header, "-" * len(header)]
-    for r in result.results:
-        paper = f"{r.paper_mean_attitude_error_deg:7.2f}" if r.paper_mean_attitude_error_deg is not None else " " * 7
-        lines.append(
-            f"{r.estimator:<15} {r.n_points:>6} {r.failures:>5} {r.mean_attitude_error_deg:8.4f} "
-            f"{r.median_attitude_error_deg:8.4f} {r.p95_attitude_error_deg:8.4f} {r.mean_translation_error_mm:9.3f} "
-            f"{r.crlb_mean_translation_error_mm:8.3f} "
-            f"{r.crlb_mean_attitude_error_deg:8.4f} {r.efficiency:7.3f} {paper}"
-        )
-    for n, bound in sorted(result.crlb.items(), reverse=True):
-        lines.append(
-            f"CRLB, {n} points, σ = {bound.sigma_px:g} px: mean δθ {bound.mean_attitude_error_deg:.4f}°, "
-            f"σ(ω) = {np.array2string(bound.rotation_std_deg, precision=4)}°, "
-            f"σ(t) = {np.array2string(bound.translation_std_mm, precision=3)} mm"
-        )
-    failed = [r for r in result.results if r.first_failure_reason]
-    for r in failed:
-        lines.append(f"{r.estimator}: {r.failures} failed, e.g. {r.first_failure_reason}")
-    return "\n".join(lines)
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -440,17 +413,6 @@ def _parse_methods(specs: tuple[str, ...]) -> list[tuple[str, str]]:
             raise ValueError(f"unknown estimator {name!r}: expected one of {sorted(ESTIMATORS)} or 'module:function'")
         methods.append((name, subset or defaults.get(name, "all")))
     return methods
-
-
-def _format_sweep(document: dict) -> str:
-    names = [f"{r['estimator']}/{r['n_points']}" for r in document["curve"][0]["results"]]
-    header = f"{document['parameter']:>9} {'CRLB°':>8} " + " ".join(f"{n:>16}" for n in names)
-    lines = [f"mean attitude error (deg) against {document['parameter']}, {document['trials']} trials each", header]
-    for point in document["curve"]:
-        crlb = point["crlb"][str(point["n_points"])]["mean_attitude_error_deg"]
-        cells = " ".join(f"{r['mean_attitude_error_deg']:16.4f}" for r in point["results"])
-        lines.append(f"{point['value']:>9g} {crlb:8.4f} {cells}")
-    return "\n".join(lines)
 
 
 if __name__ == "__main__":  # pragma: no cover
