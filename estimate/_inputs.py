@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
+from scipy.spatial.distance import pdist
 
 from checkerpose import Camera
 
@@ -47,14 +48,48 @@ def check_camera(camera: object) -> Camera:
 def _check_spread(points: NDArray, what: str) -> None:
     """Refuse coincident points and points on one line; O(N log N).
 
-    Coincident: two points equal (found by sorting) or within 1e-9 of the
-    extent (a k-d tree); the pair with the lowest index is named. Collinear: the second singular value of the centred
-    points below 1e-9 of the first.
+    Coincident: two points within 1e-9 of the extent — among up to
+    ``_PAIRWISE_MAX_POINTS`` points from all pairwise distances, above that
+    equal ones by sorting and near ones by a k-d tree; the pair with the
+    lowest index is named. Collinear: the second singular value of the
+    centred points below 1e-9 of the first.
     """
     centred = points - points.mean(axis=0)
     extent = float(np.max(np.linalg.norm(centred, axis=1)))
     if extent == 0.0:
         raise ValueError(f"expected distinct {what}, found all {len(points)} at one position")
+    if len(points) <= _PAIRWISE_MAX_POINTS:
+        _check_distinct_pairwise(centred, extent, what)
+    else:
+        _check_distinct_sorted(centred, extent, what)
+    # the singular values themselves (not the scatter's eigenvalues, whose rounding ~1e-16·σ₁² would hide
+    # an exact line at the tolerance σ₂ ≤ 1e-9·σ₁)
+    singular = np.linalg.svd(centred, compute_uv=False)
+    if singular[1] <= _RELATIVE_TOL * singular[0]:
+        raise ValueError(f"expected {what} not all on one line, found them collinear")
+
+
+#: Up to this many points coincident pairs are found from all pairwise distances (cheaper than building a
+#: k-d tree below a few hundred points); above it by sorting and a k-d tree, O(N log N).
+_PAIRWISE_MAX_POINTS = 256
+
+
+def _raise_coincident(pairs: NDArray, what: str) -> None:
+    if len(pairs):
+        i, j = (int(k) for k in pairs[np.lexsort(pairs.T[::-1])[0]])
+        raise ValueError(f"expected distinct {what}, found points {i} and {j} coincident")
+
+
+def _check_distinct_pairwise(centred: NDArray, extent: float, what: str) -> None:
+    """Coincident points among few: every pair i < j within 1e-9 of the extent (equal ones included)."""
+    close = np.flatnonzero(pdist(centred, "sqeuclidean") <= (_RELATIVE_TOL * extent) ** 2)
+    if len(close):  # condensed index → (i, j), i < j, only on the way to the error
+        i, j = np.triu_indices(len(centred), k=1)
+        _raise_coincident(np.column_stack([i[close], j[close]]), what)
+
+
+def _check_distinct_sorted(centred: NDArray, extent: float, what: str) -> None:
+    """Coincident points among many, O(N log N)."""
     # exact duplicates by sorting (a k-d tree cannot split a pile of identical points) ...
     order = np.lexsort(centred.T[::-1])
     duplicate = np.flatnonzero(np.all(centred[order[1:]] == centred[order[:-1]], axis=1))
@@ -65,16 +100,16 @@ def _check_spread(points: NDArray, what: str) -> None:
         distances, neighbours = tree.query(centred, k=2, distance_upper_bound=_RELATIVE_TOL * extent)
         close = np.flatnonzero(np.isfinite(distances[:, 1]))
         pairs = np.sort(np.column_stack([close, neighbours[close, 1]]), axis=1)
-    if len(pairs):
-        i, j = (int(k) for k in pairs[np.lexsort(pairs.T[::-1])[0]])
-        raise ValueError(f"expected distinct {what}, found points {i} and {j} coincident")
-    singular = np.linalg.svd(centred, compute_uv=False)
-    if singular[1] <= _RELATIVE_TOL * singular[0]:
-        raise ValueError(f"expected {what} not all on one line, found them collinear")
+    _raise_coincident(pairs, what)
 
 
 def _conditioning_of_scatter(scatter: NDArray) -> NDArray:
     """σ₂/σ₁ of point sets from their scatter matrices (..., d, d): sqrt of the eigenvalue ratio."""
+    if scatter.shape[-1] == 2:  # closed form: λ = m ± √(((a − c)/2)² + b²), m = (a + c)/2 (no LAPACK call per set)
+        a, b, c = scatter[..., 0, 0], scatter[..., 0, 1], scatter[..., 1, 1]
+        mean, radius = 0.5 * (a + c), np.hypot(0.5 * (a - c), b)
+        largest, second = mean + radius, np.clip(mean - radius, 0.0, None)
+        return np.sqrt(second / np.where(largest > 0, largest, np.inf))
     eigenvalues = np.linalg.eigvalsh(scatter)  # ascending
     largest = eigenvalues[..., -1]
     second = np.clip(eigenvalues[..., -2], 0.0, None)
@@ -111,6 +146,8 @@ def target_conditioning(object_points: ArrayLike) -> tuple[float, int | None]:
     offset from the centroid, and its eigenvalues are taken for all i at once.
     """
     points = np.asarray(object_points, dtype=np.float64)
+    if points.shape[1] == 3 and not points[:, 2].any():
+        points = points[:, :2]  # on the target plane z = 0: the 2 × 2 scatter has a closed form
     n = len(points)
     offsets = points - points.mean(axis=0)
     scatter = offsets.T @ offsets
