@@ -12,24 +12,29 @@ point-symmetric about ``c`` (so it does not move ``c``). The linear ramp
 next to the outer corners — which otherwise pulls the saddle of a blurred
 image outwards (by more than a pixel at σ = 6 px on a 20 px spacing). The
 nine parameters (c, the two line angles, log σ, a, b, g) are fitted by
-Levenberg–Marquardt on a disc of pixels, all corners at once.
+Levenberg–Marquardt on a disc of pixels, each corner on its own: a compiled kernel accumulates
+every corner's normal equations (JᵀJ, Jᵀr) in one pass over its pixels, without forming the
+Jacobian, and corners leave the iteration as they converge.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
-from scipy.special import erf
 
 __all__ = ["XCornerFit", "fit_xcorners"]
 
-_SQRT2 = np.sqrt(2.0)
-_TWO_OVER_SQRT_PI = 2.0 / np.sqrt(np.pi)
+_SQRT2 = math.sqrt(2.0)
+_TWO_OVER_SQRT_PI = 2.0 / math.sqrt(math.pi)
 #: The largest window radius, px: enough for a PSF of σ ≈ 6 px, and it bounds the cost.
 MAX_RADIUS_PX = 12.0
 _N_PARAMETERS = 9
+#: A corner whose Levenberg–Marquardt step moves it by less than this (px, each axis) has converged.
+STEP_TOLERANCE_PX = 1e-3
 
 
 @dataclass(frozen=True)
@@ -42,40 +47,69 @@ class XCornerFit:
     contrast : (K,) b: > 0 when the quadrant between the first direction and the second is dark
     sigma : (K,) fitted blur σ, px
     residual_rms : (K,) RMS of the fit residual, image units
-    standard_error : (K,) √(trace of the corner's 2 × 2 covariance), px
+    iterations : (K,) Levenberg–Marquardt steps taken
     """
 
     corners: NDArray[np.float64]
     contrast: NDArray[np.float64]
     sigma: NDArray[np.float64]
     residual_rms: NDArray[np.float64]
-    standard_error: NDArray[np.float64]
+    iterations: NDArray[np.int64]
 
 
-def _model(p: NDArray, offsets: NDArray) -> tuple[NDArray, NDArray]:
-    """Model values (K, P) and Jacobian (K, P, 9) at parameters p (K, 9) on pixel offsets (P, 2)."""
-    u = offsets[None] - p[:, None, 0:2]
-    scale = _SQRT2 * np.exp(p[:, 4])[:, None]
-    angle1, angle2 = p[:, 2:3], p[:, 3:4]
-    normal1 = np.stack([-np.sin(angle1), np.cos(angle1)], -1)
-    normal2 = np.stack([-np.sin(angle2), np.cos(angle2)], -1)
-    t1, t2 = (u * normal1).sum(-1) / scale, (u * normal2).sum(-1) / scale
-    e1, e2 = erf(t1), erf(t2)
-    g1, g2 = _TWO_OVER_SQRT_PI * np.exp(-t1**2), _TWO_OVER_SQRT_PI * np.exp(-t2**2)
-    shape = e1 * e2
-    b = p[:, 6:7]
-    values = p[:, 5:6] + b * shape + p[:, 7:8] * offsets[None, :, 0] + p[:, 8:9] * offsets[None, :, 1]
-    jacobian = np.empty(values.shape + (_N_PARAMETERS,))
-    for k in range(2):
-        jacobian[..., k] = -b * (g1 * e2 * normal1[..., k] + e1 * g2 * normal2[..., k]) / scale
-    jacobian[..., 2] = -b * g1 * e2 * (u[..., 0] * np.cos(angle1) + u[..., 1] * np.sin(angle1)) / scale
-    jacobian[..., 3] = -b * e1 * g2 * (u[..., 0] * np.cos(angle2) + u[..., 1] * np.sin(angle2)) / scale
-    jacobian[..., 4] = -b * (g1 * e2 * t1 + e1 * g2 * t2)
-    jacobian[..., 5] = 1.0
-    jacobian[..., 6] = shape
-    jacobian[..., 7] = offsets[None, :, 0]
-    jacobian[..., 8] = offsets[None, :, 1]
-    return values, jacobian
+
+
+@njit(cache=True)
+def _normal_equations(p, offsets, observed, inside, count, active, normal, gradient, cost):
+    """Each active corner's JᵀJ (K, 9, 9), Jᵀr (K, 9) and Σr² (K,) at parameters p (K, 9), in place.
+
+    ``offsets`` (P, 2) are sorted by distance from the window centre; corner k uses the first
+    ``count[k]`` of them, where ``inside[k]`` (the pixel lies in the image).
+    """
+    jac = np.empty(9)
+    for k in range(p.shape[0]):
+        if not active[k]:
+            continue
+        cx, cy, angle1, angle2 = p[k, 0], p[k, 1], p[k, 2], p[k, 3]
+        scale = _SQRT2 * math.exp(p[k, 4])
+        a, b, gx, gy = p[k, 5], p[k, 6], p[k, 7], p[k, 8]
+        c1, s1, c2, s2 = math.cos(angle1), math.sin(angle1), math.cos(angle2), math.sin(angle2)
+        for i in range(9):
+            gradient[k, i] = 0.0
+            for j in range(9):
+                normal[k, i, j] = 0.0
+        total = 0.0
+        for q in range(count[k]):
+            if not inside[k, q]:
+                continue
+            x, y = offsets[q, 0], offsets[q, 1]
+            ux, uy = x - cx, y - cy
+            t1 = (-s1 * ux + c1 * uy) / scale
+            t2 = (-s2 * ux + c2 * uy) / scale
+            e1, e2 = math.erf(t1), math.erf(t2)
+            g1 = _TWO_OVER_SQRT_PI * math.exp(-t1 * t1)
+            g2 = _TWO_OVER_SQRT_PI * math.exp(-t2 * t2)
+            shape = e1 * e2
+            residual = observed[k, q] - (a + b * shape + gx * x + gy * y)
+            d1, d2 = g1 * e2, e1 * g2
+            jac[0] = -b * (d1 * -s1 + d2 * -s2) / scale
+            jac[1] = -b * (d1 * c1 + d2 * c2) / scale
+            jac[2] = -b * d1 * (ux * c1 + uy * s1) / scale
+            jac[3] = -b * d2 * (ux * c2 + uy * s2) / scale
+            jac[4] = -b * (d1 * t1 + d2 * t2)
+            jac[5] = 1.0
+            jac[6] = shape
+            jac[7] = x
+            jac[8] = y
+            for i in range(9):
+                gradient[k, i] += jac[i] * residual
+                for j in range(i + 1):
+                    normal[k, i, j] += jac[i] * jac[j]
+            total += residual * residual
+        for i in range(9):
+            for j in range(i):
+                normal[k, j, i] = normal[k, i, j]
+        cost[k] = total
 
 
 def fit_xcorners(image: NDArray, corners: NDArray, directions: NDArray, radius: NDArray,
@@ -90,6 +124,8 @@ def fit_xcorners(image: NDArray, corners: NDArray, directions: NDArray, radius: 
         target's x axis, row 1 along its y axis)
     radius : (K,) window radius, px (capped at :data:`MAX_RADIUS_PX`)
     iterations : int
+        The most Levenberg–Marquardt steps per corner; a corner stops earlier once its step moves
+        it by less than :data:`STEP_TOLERANCE_PX`.
 
     Returns
     -------
@@ -98,54 +134,62 @@ def fit_xcorners(image: NDArray, corners: NDArray, directions: NDArray, radius: 
     """
     image = np.asarray(image, dtype=np.float64)
     height, width = image.shape
-    corners = np.asarray(corners, dtype=np.float64)
+    corners = np.asarray(corners, dtype=np.float64).reshape(-1, 2)
+    n = len(corners)
+    if n == 0:
+        empty = np.empty(0)
+        return XCornerFit(np.empty((0, 2)), empty, empty, empty, np.empty(0, int))
     radius = np.minimum(np.asarray(radius, dtype=np.float64), MAX_RADIUS_PX)
     reach = int(np.ceil(np.nanmax(radius)))
     oy, ox = np.mgrid[-reach:reach + 1, -reach:reach + 1]
     offsets = np.column_stack([ox.ravel(), oy.ravel()]).astype(np.float64)
+    distance = np.hypot(offsets[:, 0], offsets[:, 1])
+    order = np.argsort(distance, kind="stable")
+    offsets, distance = offsets[order], distance[order]
+    window = np.searchsorted(distance, radius, side="right")  # pixels of each corner's disc
     centre = np.rint(corners).astype(int)
     pixels = centre[:, None, :] + offsets[None].astype(int)
     inside = (pixels[..., 0] >= 0) & (pixels[..., 0] < width) & (pixels[..., 1] >= 0) & (pixels[..., 1] < height)
-    weight = ((np.linalg.norm(offsets, axis=1)[None] <= radius[:, None]) & inside).astype(np.float64)
+    in_disc = np.arange(len(offsets))[None] < window[:, None]
+    count = (inside & in_disc).sum(axis=1)
     observed = image[np.clip(pixels[..., 1], 0, height - 1), np.clip(pixels[..., 0], 0, width - 1)]
-    count = weight.sum(axis=1)
-    p = np.zeros((len(corners), _N_PARAMETERS))
+    p = np.zeros((n, _N_PARAMETERS))
     p[:, 0:2] = corners - centre
     p[:, 2:4] = np.arctan2(directions[..., 1], directions[..., 0])
-    p[:, 5] = (observed * weight).sum(1) / np.maximum(count, 1)
-    # starting contrast: linear least squares with the starting geometry (σ = 1 px)
-    _, jacobian = _model(p, offsets)
-    shape = jacobian[..., 6]
-    centred = (shape - (shape * weight).sum(1, keepdims=True) / np.maximum(count, 1)[:, None]) * weight
-    p[:, 6] = (centred * observed).sum(1) / np.maximum((centred * shape).sum(1), 1e-12)
-    values, jacobian = _model(p, offsets)
-    cost = (((observed - values) * weight) ** 2).sum(1)
-    damping = np.full(len(corners), 1e-3)
+    normal, gradient, cost = np.zeros((n, 9, 9)), np.zeros((n, 9)), np.zeros(n)
+    usable = count > _N_PARAMETERS
+    # the linear parameters (a, b, g) by linear least squares at the starting geometry (σ = 1 px):
+    # with them zero the residual is the image itself
+    _normal_equations(p, offsets, observed, inside, window, usable, normal, gradient, cost)
+    linear = np.linalg.solve(normal[usable][:, 5:, 5:] + 1e-12 * np.eye(4), gradient[usable][:, 5:, None])[..., 0]
+    p[np.flatnonzero(usable)[:, None], np.arange(5, 9)[None]] = linear
+    _normal_equations(p, offsets, observed, inside, window, usable, normal, gradient, cost)
+    damping = np.full(n, 1e-3)
     log_sigma_bounds = (np.log(0.2), np.log(np.maximum(radius / 2.0, 0.3)))
+    active = usable.copy()
+    trial = p.copy()
+    trial_normal, trial_gradient, trial_cost = normal.copy(), gradient.copy(), cost.copy()
+    eye = np.eye(_N_PARAMETERS)
+    steps = np.zeros(n, int)
     for _ in range(iterations):
-        weighted = (jacobian * weight[..., None]).transpose(0, 2, 1)
-        normal = np.matmul(weighted, jacobian)
-        gradient = np.matmul(weighted, (observed - values)[..., None])[..., 0]
-        diagonal = np.einsum("kii->ki", normal)
-        damped = normal + damping[:, None, None] * (np.eye(_N_PARAMETERS)[None] * (diagonal[:, :, None] + 1e-12))
-        step = np.linalg.solve(damped, gradient[..., None])[..., 0]
-        trial = p + step
-        trial[:, 4] = np.clip(trial[:, 4], *log_sigma_bounds)
-        trial_values, trial_jacobian = _model(trial, offsets)
-        trial_cost = (((observed - trial_values) * weight) ** 2).sum(1)
-        better = trial_cost < cost
-        p[better], values[better], jacobian[better], cost[better] = (
-            trial[better], trial_values[better], trial_jacobian[better], trial_cost[better])
-        damping = np.where(better, damping * 0.3, damping * 10.0)
-        if np.all(np.abs(step[:, 0:2]).max(axis=1) < 1e-4):
+        rows = np.flatnonzero(active)
+        if len(rows) == 0:
             break
-    weighted = (jacobian * weight[..., None]).transpose(0, 2, 1)
-    normal = np.matmul(weighted, jacobian)
-    variance = cost / np.maximum(count - _N_PARAMETERS, 1)
-    covariance = np.linalg.pinv(normal) * variance[:, None, None]
-    standard_error = np.sqrt(np.maximum(covariance[:, 0, 0] + covariance[:, 1, 1], 0.0))
+        diagonal = np.einsum("kii->ki", normal[rows])
+        damped = normal[rows] + damping[rows, None, None] * (eye[None] * (diagonal[:, :, None] + 1e-12))
+        step = np.linalg.solve(damped, gradient[rows][..., None])[..., 0]
+        steps[rows] += 1
+        trial[rows] = p[rows] + step
+        trial[rows, 4] = np.clip(trial[rows, 4], log_sigma_bounds[0], log_sigma_bounds[1][rows])
+        _normal_equations(trial, offsets, observed, inside, window, active, trial_normal, trial_gradient, trial_cost)
+        better = np.zeros(n, bool)
+        better[rows] = trial_cost[rows] < cost[rows]
+        p[better], normal[better], gradient[better], cost[better] = (
+            trial[better], trial_normal[better], trial_gradient[better], trial_cost[better])
+        damping[rows] = np.where(better[rows], damping[rows] * 0.3, damping[rows] * 10.0)
+        active[rows[np.abs(step[:, 0:2]).max(axis=1) < STEP_TOLERANCE_PX]] = False
     fitted = centre + p[:, 0:2]
-    unusable = count <= _N_PARAMETERS
-    fitted[unusable] = np.nan
-    return XCornerFit(fitted, np.where(unusable, np.nan, p[:, 6]), np.exp(p[:, 4]),
-                      np.sqrt(variance), np.where(unusable, np.nan, standard_error))
+    fitted[~usable] = np.nan
+    residual_rms = np.sqrt(cost / np.maximum(count - _N_PARAMETERS, 1))
+    return XCornerFit(fitted, np.where(usable, p[:, 6], np.nan), np.where(usable, np.exp(p[:, 4]), np.nan),
+                      np.where(usable, residual_rms, np.nan), steps)

@@ -1,4 +1,11 @@
-"""``classic``: cv2.findChessboardCorners, then cornerSubPix with a window from the corner spacing."""
+"""``classic``: cv2.findChessboardCorners, then cornerSubPix with a window from the corner spacing.
+
+The quad search runs on the image smoothed by a Gaussian of :data:`SEARCH_SMOOTHING_PX`: on a
+noisy image its thresholds break into thousands of small contours, and on the horn1999 preset's
+1280×1024 renders with high noise it took 8–15 s to give up on one image (0.25 s smoothed), with the
+same boards found on both shipped presets' renders, clean to σ = 6 px blur (``make bench``).
+cornerSubPix refines on the unsmoothed image.
+"""
 
 from __future__ import annotations
 
@@ -11,7 +18,10 @@ from checkerpose.detect._grid import oriented_detection
 
 __all__ = ["classic", "corner_spacing"]
 
-#: cornerSubPix half-window as a fraction of the corner spacing (DESIGN.md: about a quarter works best).
+#: σ (px) of the Gaussian the quad search sees.
+SEARCH_SMOOTHING_PX = 1.5
+#: cornerSubPix half-window as a fraction of the corner spacing (a quarter stays inside the four squares
+#: around the corner).
 WINDOW_FRACTION = 0.25
 
 
@@ -36,8 +46,9 @@ def classic(image: object, target: Target) -> Detection:
     """
     grey = as_grey8(image)
     n = len(target.corners())
+    smoothed = cv2.GaussianBlur(grey, (0, 0), SEARCH_SMOOTHING_PX)
     found, corners = cv2.findChessboardCorners(
-        grey, target.pattern, flags=cv2.CALIB_CB_ADAPTIVE_THRESH + cv2.CALIB_CB_NORMALIZE_IMAGE
+        smoothed, target.pattern, flags=cv2.CALIB_CB_ADAPTIVE_THRESH + cv2.CALIB_CB_NORMALIZE_IMAGE
     )
     if not found:
         return Detection.not_found(n, "cv2.findChessboardCorners found no complete board", "classic")

@@ -112,3 +112,29 @@ def test_a_blurred_board_is_never_ok_with_far_corners(scene):
                     assert error.max() < 1.0, (name, index, seed, detection.status, error.max())
                 if detection.status != "ok":
                     assert detection.reason
+
+
+def test_a_grid_on_a_larger_checker_pattern_is_never_found():
+    """A 10 × 9-corner pattern photographed, any 8 × 7 window of its true corners reported for the 9 × 8
+    board: colours and geometry are consistent (a shift by whole rows keeps both), only the outline —
+    X-junctions where the board's white quiet zone should be — gives it away. Every window is not found."""
+    from checkerpose.detect._detection import as_grey_float
+    from checkerpose.detect._grid import oriented_detection
+
+    larger = Target(11, 10, 20.0, 20.0)
+    pose = Pose.from_rvec([0.3, -0.2, 0.4], [5.0, 0.0, 800.0])
+    image = as_grey_float(SensorModel.from_names("low", 1.0).apply(
+        CheckerScene(CAMERA, larger, RenderSettings(spp=16)).render(pose, seed=3), 0))
+    (big_cols, big_rows), (cols, rows) = larger.pattern, TARGET.pattern
+    truth = project(larger.corners(), pose, CAMERA).reshape(big_rows, big_cols, 2)  # exact, no detector
+    for dj in range(big_rows - rows + 1):
+        for di in range(big_cols - cols + 1):
+            window = truth[dj:dj + rows, di:di + cols].reshape(-1, 2)
+            detection = oriented_detection(image, window, TARGET, "planted")
+            assert detection.status == "not_found" and not detection.found.any(), (di, dj, detection.status)
+            assert detection.reason
+    # the control: the board itself, photographed alone at the same pose, is found whole
+    alone = as_grey_float(SensorModel.from_names("low", 1.0).apply(
+        CheckerScene(CAMERA, TARGET, RenderSettings(spp=16)).render(pose, seed=3), 0))
+    detection = oriented_detection(alone, project(TARGET.corners(), pose, CAMERA), TARGET, "planted")
+    assert detection.status == "ok", detection.reason
