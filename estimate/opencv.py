@@ -4,6 +4,17 @@ Every wrapper hands OpenCV's output to the same checks as checkerpose's own
 estimators: a NaN pose (IPPE on an exactly fronto-parallel plane), points
 behind the camera, or a "success" with an absurd reprojection error
 (ITERATIVE, OpenCV #25094) become a failed Estimate with its reason.
+
+Then the best pose must be a solution of the data (:func:`not_a_solution_reason`).
+OpenCV's EPnP on planar points reports poses up to 160° off, or 10 % off in
+distance, as successes with a reprojection RMS of 1–10 px, under the
+plausibility limit — on noise-free views, where the right pose fits to 1e-12 px.
+The witnesses are least-squares poses: the perspective method's kernel
+(``cv2.solvePnPRefineLM`` for 3-D points) run from the baseline's own pose and
+from SQPnP's. A pose that fits far worse than the best witness is refused when
+the gap cannot be the data's noise (:data:`NOT_NOISE_RATIO`) or is a gross
+error far from every good minimum (:data:`GROSS_ANGLE_DEG`). The pose a
+baseline returns is always OpenCV's own: the witnesses change only the verdict.
 """
 
 from __future__ import annotations
@@ -13,11 +24,36 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from checkerpose import Camera
-from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, failure, finish
+from checkerpose.estimate import _kernels
+from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, _rms, failure, finish
 from checkerpose.estimate._inputs import correspondences, degeneracy_reason
-from checkerpose.rotations import matrix_from_rotation_vector
+from checkerpose.rotations import attitude_error, matrix_from_rotation_vector
 
-__all__ = ["cv_iterative", "cv_ippe", "cv_sqpnp", "cv_epnp", "cv_ap3p"]
+__all__ = [
+    "cv_iterative", "cv_ippe", "cv_sqpnp", "cv_epnp", "cv_ap3p", "not_a_solution_reason",
+    "FIT_FLOOR_PX", "NOT_NOISE_RATIO", "GROSS_MARGIN_PX", "GROSS_FACTOR", "GROSS_ANGLE_DEG",
+    "GROSS_DISTANCE_FRACTION",
+]
+
+#: A pose whose reprojection RMS is within this of the least-squares pose's is never refused, px: below
+#: what a corner detector resolves (the best reach a few hundredths of a pixel), far above the
+#: floating-point floor of an exact fit (~1e-12 px).
+FIT_FLOOR_PX = 0.01
+#: Refused when its RMS exceeds the least-squares RMS more than this many times. The least-squares
+#: residual is the part of the noise no pose can explain; an honest method's misfit grows with the
+#: noise. On horn1999 (4 points) EPnP — whose attitude there is the Hartley-normalised DLT's, the
+#: paper's linear method — fits at most 24× worse than least squares at any σ; on noise-free views the
+#: least-squares pose fits to 1e-12 px, so any misfit over FIT_FLOOR_PX is over 1e9×.
+NOT_NOISE_RATIO = 1000.0
+#: Gross error on noisy data: refused when the best least-squares pose fits more than GROSS_FACTOR × and
+#: GROSS_MARGIN_PX better (RMS) and no least-squares minimum that fits about as well lies within
+#: GROSS_ANGLE_DEG and GROSS_DISTANCE_FRACTION × the distance of the pose. Nearer, a noisy baseline's
+#: inaccuracy is scored, not refused: on horn1999 EPnP's errors (the paper's linear method's attitude)
+#: reach 4–5° and 5 % of the distance at σ = 0.2 px, 9 % at σ = 2 px — half these limits.
+GROSS_MARGIN_PX = 0.5
+GROSS_FACTOR = 2.0
+GROSS_ANGLE_DEG = 10.0
+GROSS_DISTANCE_FRACTION = 0.2
 
 
 def _pose_pairs(rvecs, tvecs) -> list[tuple[NDArray, NDArray]]:
@@ -32,6 +68,129 @@ def _pose_pairs(rvecs, tvecs) -> list[tuple[NDArray, NDArray]]:
     return pairs
 
 
+#: Iterations of each witness's refinement (the perspective method's own limit).
+_WITNESS_ITERATIONS = 50
+
+
+def _refined(obj: NDArray, img: NDArray, camera: Camera, R: NDArray, t: NDArray
+             ) -> tuple[float, NDArray, NDArray] | None:
+    """Where a least-squares refinement from (R, t) gets, converged or not: (RMS px, R (3, 3), t (3,)), or None.
+
+    Planar points: checkerpose's perspective kernel (Gauss–Newton/LM to machine precision, a few µs);
+    3-D points: ``cv2.solvePnPRefineLM``. None when it fails or leaves a point behind the camera.
+    """
+    if obj.shape[1] == 2:
+        R, t = np.array(R, dtype=np.float64), np.array(t, dtype=np.float64)
+        status, cost, _ = _kernels.perspective_kernel(obj, img, camera.fx, camera.fy, camera.cx, camera.cy, R, t,
+                                                      _WITNESS_ITERATIONS, np.empty((6, 6)))
+        ok = status in (_kernels.OK, _kernels.NOT_CONVERGED) and np.isfinite(cost)
+        return (float(np.sqrt(cost / len(obj))), R, t) if ok else None  # the kernel keeps every point in front
+    try:
+        rvec, tvec = cv2.solvePnPRefineLM(obj, img, camera.K, None, cv2.Rodrigues(np.asarray(R, float))[0],
+                                          np.asarray(t, float).reshape(3, 1).copy())
+    except cv2.error:
+        return None
+    R, t = cv2.Rodrigues(rvec)[0], tvec.ravel()
+    if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t))):
+        return None
+    rms, depth = _rms(obj, img, camera, R, t)
+    return (rms, R, t) if depth > 0 and np.isfinite(rms) else None
+
+
+def _least_squares_witnesses(obj: NDArray, img: NDArray, camera: Camera, R: NDArray, t: NDArray,
+                             with_sqpnp: bool) -> list[tuple[float, NDArray, NDArray, str]]:
+    """Poses a least-squares refinement reaches from the pose (R, t) and from SQPnP's solutions.
+
+    Returns
+    -------
+    list of (reprojection RMS px, R (3, 3), t (3,), where it started)
+    """
+    if obj.shape[1] == 3 and not np.any(obj[:, 2]):
+        obj = np.ascontiguousarray(obj[:, :2])  # a planar target given as 3-D points
+    starts = [("the baseline's own pose", np.asarray(R, float), np.asarray(t, float))]
+    if with_sqpnp:
+        obj3 = np.column_stack([obj, np.zeros(len(obj))]) if obj.shape[1] == 2 else obj
+        try:
+            _, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj3, img, camera.K, None, flags=cv2.SOLVEPNP_SQPNP)
+            starts += [("SQPnP", cv2.Rodrigues(np.asarray(r, float))[0], np.asarray(v, float).ravel())
+                       for r, v in zip(rvecs, tvecs) if np.all(np.isfinite(r)) and np.all(np.isfinite(v))]
+        except cv2.error:
+            pass  # the baseline's own pose is still a start
+    witnesses = []
+    for source, R_start, t_start in starts:
+        if (reached := _refined(obj, img, camera, R_start, t_start)) is not None:
+            witnesses.append((*reached, source))
+    return witnesses
+
+
+def not_a_solution_reason(estimate: Estimate, object_points: NDArray, image_points: NDArray, camera: Camera,
+                          *, with_sqpnp: bool = True) -> str:
+    """Why a successful estimate's best pose is not a solution of the data, or "" when it may be.
+
+    The witnesses are the poses a least-squares refinement reaches from the estimate's pose and from
+    SQPnP's solutions (``with_sqpnp``); r is the pose's reprojection RMS,
+    r* the lowest witness RMS. Nothing within :data:`FIT_FLOOR_PX` of r* is refused. Refused:
+
+    - not noise: r > :data:`NOT_NOISE_RATIO` · r* — the data fits (nearly) exactly, the pose does not;
+    - a gross error: r > :data:`GROSS_FACTOR` · r* and r − r* > :data:`GROSS_MARGIN_PX` ("much worse"),
+      and no witness within :data:`GROSS_ANGLE_DEG` and :data:`GROSS_DISTANCE_FRACTION` of the pose rivals the best (fits not much worse
+      than r*). A pose near the least-squares pose, or near the other minimum of a planar two-fold
+      ambiguity that fits about as well, is an inaccurate answer and is scored; one far from every
+      good minimum — at a false local minimum, or on the way to none — is not an answer.
+
+    Parameters
+    ----------
+    estimate : Estimate
+        A successful one (a failed one gives "").
+    object_points : (N, 2|3) mm, image_points : (N, 2) px, camera : Camera
+        As validated by the estimator.
+    with_sqpnp : bool
+        Also start from SQPnP's solutions (False where the estimate is SQPnP's own).
+
+    Returns
+    -------
+    str
+    """
+    if not estimate or estimate.rms is None or estimate.rms <= FIT_FLOOR_PX:
+        return ""
+    pose, rms = estimate.pose, estimate.rms
+    witnesses = [(witness_rms, float(np.degrees(attitude_error(R, pose.R))),
+                  float(np.linalg.norm(t - pose.t) / np.linalg.norm(t)), source)
+                 for witness_rms, R, t, source in
+                 _least_squares_witnesses(object_points, image_points, camera, pose.R, pose.t, with_sqpnp)]
+    if not witnesses:
+        return ""
+    best_rms, angle, distance, source = min(witnesses)
+    if rms - best_rms <= FIT_FLOOR_PX:
+        return ""
+    witness = (f"least squares from {source} reaches RMS {best_rms:.2g} px at a pose {angle:.3g}° and "
+               f"{100 * distance:.2g} % of the distance away, against this pose's {rms:.3g} px")
+    if rms > NOT_NOISE_RATIO * best_rms:
+        return (f"not a solution of the data: {witness} — over {NOT_NOISE_RATIO:g}× less, so the misfit is "
+                f"the method's, not noise")
+
+    def much_worse(worse: float, better: float) -> bool:
+        return worse > GROSS_FACTOR * better and worse - better > GROSS_MARGIN_PX
+
+    # a least-squares minimum near the pose that rivals the best (the best itself, or the other minimum of
+    # an ambiguity): the pose is an inaccurate answer, not a wrong one
+    rival_nearby = any(near <= GROSS_ANGLE_DEG and off <= GROSS_DISTANCE_FRACTION and not much_worse(near_rms, best_rms)
+                       for near_rms, near, off, _ in witnesses)
+    if much_worse(rms, best_rms) and not rival_nearby:
+        return (f"not a solution of the data: {witness} — a gross error ({GROSS_FACTOR:g}× and {GROSS_MARGIN_PX:g} px "
+                f"worse, and no minimum that fits about as well within {GROSS_ANGLE_DEG:g}° and "
+                f"{100 * GROSS_DISTANCE_FRACTION:g} % of the distance)")
+    return ""
+
+
+def _verified(name: str, estimate: Estimate, obj: NDArray, img: NDArray, camera: Camera,
+              with_sqpnp: bool = True) -> Estimate:
+    """The estimate, or a failure when its best pose is not a solution of the data."""
+    if reason := not_a_solution_reason(estimate, obj, img, camera, with_sqpnp=with_sqpnp):
+        return failure(name, reason, estimate.iterations)
+    return estimate
+
+
 def _solve_pnp(name: str, flag: int, object_points, image_points, camera, min_points: int, planar: bool,
                max_rms_px: float) -> Estimate:
     obj, img, camera = correspondences(object_points, image_points, camera, min_points=min_points, planar=planar)
@@ -44,8 +203,9 @@ def _solve_pnp(name: str, flag: int, object_points, image_points, camera, min_po
         return failure(name, f"OpenCV raised: {str(error).strip().splitlines()[-1]}")
     if not count:
         return failure(name, "OpenCV found no solution")
-    return finish(name, _pose_pairs(rvecs, tvecs), obj, img, camera, max_rms_px=max_rms_px,
-                  empty_reason="OpenCV returned no usable pose")
+    estimate = finish(name, _pose_pairs(rvecs, tvecs), obj, img, camera, max_rms_px=max_rms_px,
+                      empty_reason="OpenCV returned no usable pose")
+    return _verified(name, estimate, obj, img, camera, with_sqpnp=flag != cv2.SOLVEPNP_SQPNP)
 
 
 def _spread_triple(points: NDArray) -> list[int]:
@@ -104,5 +264,6 @@ def cv_ap3p(object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *
         return failure("cv_ap3p", f"OpenCV raised: {str(error).strip().splitlines()[-1]}")
     if not count:
         return failure("cv_ap3p", "OpenCV found no solution")
-    return finish("cv_ap3p", _pose_pairs(rvecs, tvecs), obj, img, camera, sort=len(obj) > 3,
-                  max_rms_px=max_rms_px, empty_reason="OpenCV returned no usable pose")
+    estimate = finish("cv_ap3p", _pose_pairs(rvecs, tvecs), obj, img, camera, sort=len(obj) > 3,
+                      max_rms_px=max_rms_px, empty_reason="OpenCV returned no usable pose")
+    return _verified("cv_ap3p", estimate, obj, img, camera)

@@ -171,3 +171,127 @@ def test_a_pile_of_identical_points_is_refused_quickly():
     with pytest.raises(ValueError, match="found points 7 and 50000 coincident"):
         perspective(obj, image, config.camera)
     assert time.perf_counter() - start < 10.0  # ~0.1 s
+
+
+# --- OpenCV baselines: a pose that is not a solution of the data is a failure with its reason ---------------
+
+CV_ESTIMATORS = ("cv_iterative", "cv_ippe", "cv_sqpnp", "cv_epnp", "cv_ap3p")
+GUARD_REASON = "not a solution of the data"
+
+
+def _opencv_epnp_pose(config):
+    """What cv2.solvePnPGeneric(SOLVEPNP_EPNP) itself returns for the view (the test's own call)."""
+    import cv2
+
+    _, rvecs, tvecs, _ = cv2.solvePnPGeneric(config.object_points, config.image_points, config.camera.K, None,
+                                             flags=cv2.SOLVEPNP_EPNP)
+    return cv2.Rodrigues(rvecs[0])[0], tvecs[0].ravel()
+
+
+def _pose_errors(R, t, truth):
+    return np.degrees(attitude_error(R, truth.R)), np.linalg.norm(t - truth.t) / np.linalg.norm(truth.t)
+
+
+def test_cv_epnp_on_noise_free_planar_views_is_right_or_a_failure_that_says_why():
+    """OpenCV's protocol (4–30 points in [−1, 1]², random pose and intrinsics), exact projections: EPnP
+    reported 17 % of its successes off the truth (56 of 1105 by more than 90°, others by 3–60° or by up to
+    17 % in distance) with RMS 0.01–10 px, under the plausibility limit. Now every success is right to 0.01°
+    and 0.1 % of the distance — far above rounding (the honest solvers recover these views to 1e-9) and far
+    below EPnP's wrong results — and is OpenCV's own pose; every failure says why; nothing within 1e-3° and
+    1e-5 of the truth is refused (such a pose fits exact data to about 1e-3 px, under the 0.01 px floor)."""
+    rng = np.random.default_rng(2029)
+    refused = 0
+    for _ in range(600):
+        config = random_configuration(rng, n_points=int(rng.integers(4, 31)))
+        estimate = ESTIMATORS["cv_epnp"](config.object_points, config.image_points, config.camera)
+        R_opencv, t_opencv = _opencv_epnp_pose(config)
+        rotation, distance = _pose_errors(R_opencv, t_opencv, config.pose)
+        if estimate:
+            assert rotation <= 0.01 and distance <= 1e-3, (rotation, distance, estimate.rms)
+            np.testing.assert_allclose(estimate.pose.R, R_opencv, atol=1e-12)  # scored as itself
+            np.testing.assert_allclose(estimate.pose.t, t_opencv, rtol=1e-12)
+            continue
+        assert estimate.pose is None
+        assert estimate.reason.startswith(GUARD_REASON) or "plausibility limit" in estimate.reason, estimate.reason
+        if estimate.reason.startswith(GUARD_REASON):
+            refused += 1
+            assert "least squares from" in estimate.reason and "not noise" in estimate.reason
+            assert rotation > 1e-3 or distance > 1e-5, (rotation, distance, estimate.reason)
+    assert refused >= 30  # the case is exercised: ~1 in 9 views
+
+
+@pytest.mark.parametrize("name", ["cv_iterative", "cv_ippe", "cv_sqpnp", "cv_ap3p"])
+def test_the_other_opencv_baselines_are_never_refused_on_noise_free_views(name):
+    """ITERATIVE, IPPE, SQPnP and AP3P are right on every noise-free view: the guard refuses none of them."""
+    rng = np.random.default_rng(2030)
+    for _ in range(200):
+        config = random_configuration(rng, n_points=int(rng.integers(4, 31)))
+        estimate = ESTIMATORS[name](config.object_points, config.image_points, config.camera)
+        assert estimate, estimate.reason
+        rotation, distance = _pose_errors(estimate.pose.R, estimate.pose.t, config.pose)
+        assert rotation < 1e-4 and distance < 1e-6
+
+
+def test_opencv_baselines_on_noise_free_3d_points_are_not_refused():
+    """The guard's 3-D path (cv2.solvePnPRefineLM witnesses): exact non-planar views are right, not refused."""
+    from scipy.spatial.transform import Rotation
+
+    from checkerpose import Camera, Pose
+
+    rng = np.random.default_rng(2031)
+    camera = Camera(800.0, 820.0, 320.0, 240.0, 640, 480)
+    for _ in range(100):
+        pose = Pose(Rotation.random(random_state=rng).as_matrix(), [rng.uniform(-1, 1), rng.uniform(-1, 1), 8.0])
+        obj = rng.uniform(-1, 1, (int(rng.integers(6, 20)), 3))
+        image = camera.project(pose.apply(obj))
+        for name in ("cv_iterative", "cv_sqpnp", "cv_epnp"):
+            estimate = ESTIMATORS[name](obj, image, camera)
+            assert estimate, (name, estimate.reason)
+            assert _pose_errors(estimate.pose.R, estimate.pose.t, pose)[0] < 1e-4, name
+
+
+def test_the_guard_refuses_nothing_on_the_horn1999_monte_carlo():
+    """σ = 0.2 px, 2000 trials: no trial of any OpenCV baseline (nor of the paper's projective method,
+    which has no guard) fails for the guard's reason — EPnP there fits up to 24× worse than least squares
+    and is 4–5° off at worst, an inaccuracy the table scores; its only failures, if any, are the
+    plausibility limit's, as before."""
+    from checkerpose.eval.montecarlo import load_preset, run_monte_carlo
+
+    methods = [("projective", "all")] + [(name, "four" if name == "cv_ap3p" else "all") for name in CV_ESTIMATORS]
+    result = run_monte_carlo(load_preset("horn1999"), trials=2000, seed=11, methods=methods)
+    for method in result.results:
+        assert all(not reason.startswith(GUARD_REASON) for reason in method.failure_reasons), method
+        if method.estimator != "cv_epnp":
+            assert method.failures == 0, method
+        else:
+            assert all("plausibility limit" in reason for reason in method.failure_reasons), method
+
+
+def test_a_pose_near_a_rival_minimum_of_a_planar_ambiguity_is_not_refused():
+    """horn1999 at σ = 5 px: in trial 194 AP3P's pose is 4.7° from the truth with RMS 9.8 px; the near-truth
+    least-squares minimum fits 5.3 px, the mirrored one (119° away) 4.9 px. Both minima fit about as well —
+    the data cannot tell them apart — so the pose near one of them is an answer, not a gross error."""
+    from checkerpose.eval.montecarlo import load_preset, run_monte_carlo
+
+    scenario = load_preset("horn1999").replace(sigma_px=5.0)
+    result = run_monte_carlo(scenario, trials=300, seed=0, methods=[(name, "four") for name in CV_ESTIMATORS])
+    for method in result.results:
+        assert all(not reason.startswith(GUARD_REASON) for reason in method.failure_reasons), method
+
+
+def test_a_wrong_pose_under_noise_is_refused_and_keeps_its_reason():
+    """Noisy (σ = 0.2 px) random views: EPnP's false local minima — poses more than 30° off whose own
+    least-squares refinement stalls at 2–6 px while the data fits to ~0.2 px — are refused as gross errors;
+    before, 132 of 1129 of its successes were more than 30° off."""
+    rng = np.random.default_rng(2032)
+    gross = 0
+    for _ in range(400):
+        config = random_configuration(rng, n_points=int(rng.integers(4, 31)))
+        image = config.image_points + rng.normal(scale=0.2, size=config.image_points.shape)
+        estimate = ESTIMATORS["cv_epnp"](config.object_points, image, config.camera)
+        if estimate:
+            assert np.degrees(attitude_error(estimate.pose.R, config.pose.R)) < 30.0
+        elif "a gross error" in estimate.reason:
+            gross += 1
+            assert estimate.reason.startswith(GUARD_REASON)
+    assert gross >= 5
