@@ -54,14 +54,16 @@ NEIGHBOURHOOD = 2
 WINDOW_FRACTION = 0.5
 #: Fewer verified corners than this fraction of the board: the detection is not found.
 MIN_VERIFIED_FRACTION = 0.5
-#: An X-junction at a slot of the outline ring: the four quadrants around it (sampled between
-#: :data:`QUADRANT_SAMPLES` grid steps from the lines) alternate, with a contrast (half the
-#: difference of the diagonal pairs' means) of at least this fraction of the board's own …
-MIN_RING_CONTRAST_FRACTION = 0.5
+#: An X-junction at a predicted slot (the outline ring here, the growing grid in ``skimage``): the
+#: four quadrants around it (sampled :data:`QUADRANT_SAMPLES` grid steps from its lines) alternate,
+#: with a contrast (half the difference of the diagonal pairs' means, :func:`quadrant_contrast`)
+#: of at least this fraction of the board's own …
+MIN_QUADRANT_CONTRAST_FRACTION = 0.5
 #: … and opposite quadrants alike: their differences sum to at most this fraction of that
-#: contrast. An X-junction gives about 0; the L-corners on the board's edge give 2 (one dark
-#: quadrant against three white ones), the margin's blank corner gives 0 contrast.
-MAX_RING_ASYMMETRY = 0.5
+#: contrast. An X-junction gives about 0 (at most 0.14 measured on the shipped presets' renders,
+#: high noise and 6 px blur); the L-corners on the board's edge give 2 or more (one dark quadrant
+#: against three white ones; 2.0–2.9 measured), the margin's blank corner gives no contrast.
+MAX_QUADRANT_ASYMMETRY = 0.5
 #: Grid-frame offsets (steps from the corner's lines) of the quadrant samples, per axis.
 QUADRANT_SAMPLES = np.linspace(0.1, 0.4, 4)
 
@@ -268,8 +270,8 @@ def verify_corners(image: NDArray, corners: NDArray, target: Target) -> tuple[ND
         board_contrast = np.median(np.abs(quadrant_contrast(image, corners[verified], directions[verified])[0]))
         ring_contrast, ring_asymmetry = quadrant_contrast(image, predicted, grid_frame(H, ring.astype(np.float64))[0])
         with np.errstate(invalid="ignore"):
-            crossings = ((np.abs(ring_contrast) >= MIN_RING_CONTRAST_FRACTION * board_contrast)
-                         & (ring_asymmetry <= MAX_RING_ASYMMETRY * np.abs(ring_contrast)))
+            crossings = ((np.abs(ring_contrast) >= MIN_QUADRANT_CONTRAST_FRACTION * board_contrast)
+                         & (ring_asymmetry <= MAX_QUADRANT_ASYMMETRY * np.abs(ring_contrast)))
         if crossings.any():
             where = ", ".join(f"({i}, {j})" for i, j in ring[crossings][:4]) + (" …" if crossings.sum() > 4 else "")
             outline = (f"{int(verified.sum())} otherwise verified corners rejected: {int(crossings.sum())} X-junctions "

@@ -1,19 +1,26 @@
-"""``skimage``: scikit-image's Harris corners, saddle-filtered, grown into the board's grid, model-refined.
+"""``skimage``: scikit-image saddle points seed the board's grid, which grows by probing the image.
 
-1. Candidates: ``corner_harris`` + ``corner_peaks`` at the scales :data:`SCALES` (σ px; the larger
-   ones for blurred images); only saddle points (negative Hessian determinant at the same scale)
-   are kept, and of those only the ones whose patch is symmetric under a half-turn about them —
-   the X-corners inside the board, not the T- and L-corners of its outline.
-2. Grid: from a seed candidate and its two nearest non-parallel neighbours (the local grid steps),
-   the grid grows one step at a time: each empty neighbouring slot is predicted by a homography of
-   the slots already taken around it (an affine step where too few are), and takes the candidate
-   nearest the prediction within :data:`MATCH_FRACTION` of the local spacing. Seeds are tried from
-   the middle of the candidates outwards until a grid spans exactly the board's ``pattern`` (either
-   way round). A grid that spans less is not the whole board — which of its slots is which cannot
-   be known — and is not used.
-3. Each corner is refined by the blurred X-junction fit (:mod:`checkerpose.detect._xcorner`);
-   :func:`~checkerpose.detect._grid.oriented_detection` resolves the orientation and verifies
-   every corner against the image and the grid.
+1. **Candidates.** Saddle points of the image: local maxima of −det H, the Hessian of the image
+   smoothed at :data:`SADDLE_SCALE_PX` (``skimage.feature.hessian_matrix``,
+   ``skimage.feature.peak_local_max``). A checker corner is a saddle (a dark and a white pair of
+   opposite quadrants); so are the L-corners of the board's outline and some clutter, which the
+   probes below reject. Large images are first reduced by whole factors
+   (``skimage.transform.downscale_local_mean``) to about :data:`CANDIDATE_PIXELS` pixels.
+2. **Seeds.** Strongest candidates first. A seed's two lines come from the brightness on a small
+   circle around it (four sectors, opposite ones alike); its grid steps are the nearest candidates
+   along each line; it must pass the X-junction probe below.
+3. **Growth.** Slot by slot, in waves: each empty slot next to the grid is predicted — by a
+   homography of the taken slots within two steps (:func:`~checkerpose.detect._verify.local_predictions`),
+   else by one of all taken slots — and probed: the four quadrants around it must alternate with
+   the colours the slot's parity gives (:func:`~checkerpose.detect._verify.quadrant_contrast`), and
+   the blurred X-junction fit (:mod:`checkerpose.detect._xcorner`) started there must stay within
+   :data:`PROBE_MATCH_FRACTION` of the spacing. The probe, not a
+   candidate list, finds each corner, so growth does not depend on how many saddles survived the
+   noise. It stops at the board's outline (the quiet zone has no X-junctions). A grid that spans
+   exactly the board's ``pattern`` (either way round) is the board; one that spans less or more is
+   not used — which of its slots is which cannot be known — and the next seed is tried.
+4. The corners are the probes' fits; :func:`~checkerpose.detect._grid.oriented_detection` resolves
+   the orientation and verifies every corner against the image, the grid and the outline.
 """
 
 from __future__ import annotations
@@ -23,159 +30,232 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.ndimage import map_coordinates
 from scipy.spatial import cKDTree
-from skimage.feature import corner_harris, corner_peaks, hessian_matrix
+from skimage.feature import hessian_matrix, peak_local_max
+from skimage.transform import downscale_local_mean
 
 from checkerpose import Target
 from checkerpose.detect._detection import Detection, as_grey_float
 from checkerpose.detect._grid import oriented_detection
-from checkerpose.detect._verify import WINDOW_FRACTION
+from checkerpose.detect._verify import (MAX_QUADRANT_ASYMMETRY, MIN_QUADRANT_CONTRAST_FRACTION, WINDOW_FRACTION,
+                                        local_predictions, quadrant_contrast)
 from checkerpose.detect._xcorner import fit_xcorners
 
 __all__ = ["skimage"]
 
-#: Gaussian σ (px) of the Harris and Hessian filters; candidates of every scale are pooled.
-SCALES = (1.5, 3.0, 5.0)
-#: A predicted slot takes the nearest candidate within this fraction of the local corner spacing.
-MATCH_FRACTION = 0.3
-#: Seeds tried (from the candidates nearest their median outwards).
-MAX_SEEDS = 12
-#: Candidates closer than this (px) are one.
-MERGE_PX = 3.0
-#: Patch radius of the point-symmetry test, as a fraction of the median nearest-candidate distance.
-SYMMETRY_FRACTION = 0.3
-#: Smallest point symmetry of a candidate: an X-junction is symmetric under a half-turn about
-#: itself (≈ 1), the T- and L-junctions of the board's outline are not (≤ 0.5).
-MIN_POINT_SYMMETRY = 0.7
+#: σ (px, full resolution) of the Hessian whose −det peaks are the candidates.
+SADDLE_SCALE_PX = 3.0
+#: Candidates are peaks above this fraction of the strongest.
+SADDLE_THRESHOLD = 0.05
+#: Images larger than about this many pixels are reduced by a whole factor before the candidates.
+CANDIDATE_PIXELS = 400_000
+#: Seeds tried, strongest candidate first.
+MAX_SEEDS = 10
+#: Largest angle (degrees) between a seed's line and the candidate taken as its grid step.
+STEP_ANGLE_DEG = 15.0
+#: A probe's fit must stay within this fraction of the spacing of the predicted slot.
+PROBE_MATCH_FRACTION = 0.25
+#: Sectors on the circle around a seed (its lines are placed to half a sector: 7.5°).
+_RING_SECTORS = 48
 
 
-def _candidates(grey: NDArray) -> NDArray:
-    """Saddle points (M, 2) in (x, y) px, pooled over :data:`SCALES`."""
-    found = []
-    for sigma in SCALES:
-        response = corner_harris(grey, sigma=sigma)
-        peaks = corner_peaks(response, min_distance=max(3, int(round(sigma))), threshold_rel=0.01)
-        if len(peaks) == 0:
-            continue
-        Hrr, Hrc, Hcc = hessian_matrix(grey, sigma=sigma, order="rc", use_gaussian_derivatives=True)
-        det = (Hrr * Hcc - Hrc**2)[peaks[:, 0], peaks[:, 1]]
-        if det.min() < 0:
-            found.append(peaks[det < 0.02 * det.min()][:, ::-1].astype(np.float64))
-    if not found:
-        return np.empty((0, 2))
-    points = _merge(np.concatenate(found))  # the same corner seen at several scales: the finest scale's
-    if len(points) < 2:
-        return points
-    nearest = cKDTree(points).query(points, k=2)[0][:, 1]
-    radius = max(3, int(round(SYMMETRY_FRACTION * np.median(nearest))))
-    # a Harris peak of a blurred corner may sit a pixel or two off it: the best nearby centre counts
-    shifts = np.array([(dx, dy) for dx in range(-2, 3) for dy in range(-2, 3)], dtype=np.float64)
-    scores = np.stack([_point_symmetry(grey, points + shift, radius) for shift in shifts])
-    best = np.argmax(scores, axis=0)
-    symmetric = scores[best, np.arange(len(points))] >= MIN_POINT_SYMMETRY
-    return _merge((points + shifts[best])[symmetric])
+def _candidates(grey: NDArray) -> tuple[NDArray, NDArray]:
+    """Saddle points (M, 2) in (x, y) px and their strength (M,), strongest first."""
+    factor = max(1, int(np.sqrt(grey.size / CANDIDATE_PIXELS)))
+    reduced = downscale_local_mean(grey, (factor, factor)) if factor > 1 else grey
+    Hrr, Hrc, Hcc = hessian_matrix(reduced, sigma=SADDLE_SCALE_PX / factor, order="rc",
+                                   use_gaussian_derivatives=False)
+    saddle = np.maximum(-(Hrr * Hcc - Hrc**2), 0.0)
+    if not saddle.any():
+        return np.empty((0, 2)), np.empty(0)
+    peaks = peak_local_max(saddle, min_distance=2, threshold_rel=SADDLE_THRESHOLD, exclude_border=False)
+    strength = saddle[peaks[:, 0], peaks[:, 1]]
+    order = np.argsort(-strength, kind="stable")
+    # the centre of a reduced pixel: factor · index + (factor − 1) / 2 in full-resolution pixels
+    return peaks[order, ::-1] * float(factor) + (factor - 1) / 2.0, strength[order]
 
 
-def _merge(points: NDArray) -> NDArray:
-    """One point of each cluster closer than :data:`MERGE_PX` (the first listed wins)."""
-    keep = np.ones(len(points), bool)
-    for a, b in sorted(cKDTree(points).query_pairs(MERGE_PX)):
-        if keep[a]:
-            keep[b] = False
-    return points[keep]
+def _seed_lines(grey: NDArray, point: NDArray, radius: float) -> NDArray:
+    """Unit directions (2, 2) of the two lines crossing at ``point``, from a circle of brightness around it.
+
+    The circle's brightness, averaged with its half-turn (an X-junction is point-symmetric), is split
+    into the two arcs of most different mean; the lines run through the arcs' ends.
+    """
+    half = _RING_SECTORS // 2
+    angles = (np.arange(_RING_SECTORS) + 0.5) * 2.0 * np.pi / _RING_SECTORS
+    x, y = point[0] + radius * np.cos(angles), point[1] + radius * np.sin(angles)
+    profile = map_coordinates(grey, [y, x], order=1, mode="nearest")
+    profile = 0.5 * (profile[:half] + profile[half:])
+    profile -= profile.mean()
+    cumulative = np.concatenate([[0.0], np.cumsum(profile)])
+    a, b = np.triu_indices(half + 1, k=1)
+    inner = b - a
+    keep = (inner > 0) & (inner < half)
+    a, b, inner = a[keep], b[keep], inner[keep]
+    # mean of one arc minus the other's (the profile's mean is zero)
+    contrast = (cumulative[b] - cumulative[a]) * half / (inner * (half - inner))
+    best = int(np.argmax(np.abs(contrast)))
+    line_angles = np.array([a[best], b[best]]) * np.pi / half
+    return np.column_stack([np.cos(line_angles), np.sin(line_angles)])
 
 
-def _point_symmetry(grey: NDArray, points: NDArray, radius: int) -> NDArray:
-    """1 − |P − P rotated 180°|² / (2 |P − mean P|²) of the disc patch around each point (1: an X-junction)."""
-    oy, ox = np.mgrid[-radius:radius + 1, -radius:radius + 1]
-    disc = ox**2 + oy**2 <= radius**2
-    offsets = np.column_stack([ox[disc], oy[disc]]).astype(np.float64)
-    x = points[:, None, 0] + offsets[None, :, 0]
-    y = points[:, None, 1] + offsets[None, :, 1]
-    patch = map_coordinates(grey, [y.ravel(), x.ravel()], order=1, mode="nearest").reshape(x.shape)
-    mirrored = map_coordinates(grey, [(2 * points[:, None, 1] - y).ravel(), (2 * points[:, None, 0] - x).ravel()],
-                               order=1, mode="nearest").reshape(x.shape)
-    spread = ((patch - patch.mean(axis=1, keepdims=True)) ** 2).sum(axis=1)
-    return 1.0 - ((patch - mirrored) ** 2).sum(axis=1) / np.maximum(2.0 * spread, 1e-12)
+def _seed_steps(grey: NDArray, points: NDArray, tree: cKDTree, seed: int) -> NDArray | None:
+    """The seed's two grid steps (2, 2) px: the nearest candidate along each of its lines."""
+    distances, neighbours = tree.query(points[seed], k=min(13, len(points)))
+    distances, neighbours = distances[1:], neighbours[1:]
+    if len(neighbours) < 2 or not distances[0] > 0:
+        return None
+    radius = float(np.clip(0.35 * distances[0], 3.0, 10.0))
+    lines = _seed_lines(grey, points[seed], radius)
+    vectors = points[neighbours] - points[seed]
+    cosines = np.abs(vectors @ lines.T) / np.linalg.norm(vectors, axis=1)[:, None]
+    steps = []
+    for k in range(2):
+        along = np.flatnonzero(cosines[:, k] >= np.cos(np.radians(STEP_ANGLE_DEG)))
+        if len(along) == 0:
+            return None
+        steps.append(vectors[along[0]])  # neighbours come nearest first
+    return np.array(steps)
 
 
-def _predict(grid: dict, slot: tuple[int, int], steps: NDArray) -> tuple[NDArray, float] | None:
-    """Where an empty slot should be, and the local spacing, from the taken slots around it."""
-    i, j = slot
-    near = [(a, b) for a in range(i - 2, i + 3) for b in range(j - 2, j + 3) if (a, b) in grid]
-    if len(near) >= 5 and len({a for a, _ in near}) > 1 and len({b for _, b in near}) > 1:
-        source = np.array(near, dtype=np.float64)
-        H, _ = cv2.findHomography(source, np.array([grid[s] for s in near]), 0)
-        if H is not None:
-            ends = cv2.perspectiveTransform(np.array([[[i, j]], [[i + 1, j]], [[i, j + 1]]], np.float64), H)[:, 0]
-            return ends[0], float(min(np.linalg.norm(ends[1] - ends[0]), np.linalg.norm(ends[2] - ends[0])))
-    for (di, dj), step in (((1, 0), steps[0]), ((-1, 0), -steps[0]), ((0, 1), steps[1]), ((0, -1), -steps[1])):
-        if (i - di, j - dj) in grid:
-            return grid[(i - di, j - dj)] + step, float(np.linalg.norm(steps, axis=1).min())
+def _homography(slots: NDArray, points: NDArray) -> NDArray | None:
+    """A homography (3, 3) of grid slots → px from every taken slot (an affine map from three)."""
+    if len(slots) >= 4:
+        H, _ = cv2.findHomography(slots.astype(np.float64), points, 0)
+        if H is not None and np.all(np.isfinite(H)) and abs(np.linalg.det(H)) > 1e-12:
+            return H
+    if len(slots) >= 3:
+        design = np.column_stack([slots, np.ones(len(slots))])
+        affine, _, rank, _ = np.linalg.lstsq(design, points, rcond=None)
+        if rank == 3:
+            return np.vstack([affine.T, [0.0, 0.0, 1.0]])
     return None
 
 
-def _grow(points: NDArray, tree: cKDTree, seed: int, pattern: tuple[int, int]) -> dict | None:
-    """The grid grown from one seed: {(i, j): point}, or None when it outgrows the board."""
-    distances, neighbours = tree.query(points[seed], k=min(9, len(points)))
-    vectors = points[neighbours[1:]] - points[seed]
-    if len(vectors) < 2:
+def _frame(H: NDArray, slots: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+    """Predicted px (M, 2), grid directions (M, 2, 2) and spacing (M,) at slots (M, 2) under H."""
+    def apply(s: NDArray) -> NDArray:
+        return cv2.perspectiveTransform(s[None].astype(np.float64), H)[0]
+    points = apply(slots)
+    directions = np.stack([apply(slots + [0.5, 0.0]) - apply(slots - [0.5, 0.0]),
+                           apply(slots + [0.0, 0.5]) - apply(slots - [0.0, 0.5])], axis=1)
+    return points, directions, np.linalg.norm(directions, axis=2).min(axis=1)
+
+
+def _probe(grey: NDArray, points: NDArray, directions: NDArray, spacing: NDArray, polarity: NDArray,
+           board_contrast: float) -> tuple[NDArray[np.bool_], NDArray]:
+    """Which predicted slots (M, 2) hold an X-junction of the expected polarity (M,) (the sign of
+    :func:`~checkerpose.detect._verify.quadrant_contrast` there), and the fitted corners (M, 2)."""
+    height, width = grey.shape
+    found = np.all(np.isfinite(points), axis=1) & (points[:, 0] >= 0) & (points[:, 0] <= width - 1) \
+        & (points[:, 1] >= 0) & (points[:, 1] <= height - 1)
+    fitted = np.full_like(points, np.nan)
+    contrast, asymmetry = quadrant_contrast(grey, np.where(found[:, None], points, np.nan), directions)
+    with np.errstate(invalid="ignore"):
+        found &= (contrast * polarity >= MIN_QUADRANT_CONTRAST_FRACTION * board_contrast) \
+            & (asymmetry <= MAX_QUADRANT_ASYMMETRY * np.abs(contrast))
+    if found.any():
+        fit = fit_xcorners(grey, points[found], directions[found], WINDOW_FRACTION * spacing[found])
+        with np.errstate(invalid="ignore"):
+            agree = (np.linalg.norm(fit.corners - points[found], axis=1) <= PROBE_MATCH_FRACTION * spacing[found]) \
+                & (fit.contrast * polarity[found] < 0)  # b > 0 where the +i, +j quadrant is dark: c < 0
+        fitted[found] = fit.corners
+        found[np.flatnonzero(found)[~agree]] = False
+    return found, fitted
+
+
+def _fits_board(extent: tuple[int, int], pattern: tuple[int, int]) -> bool:
+    (width, height), (cols, rows) = extent, pattern
+    return (width <= cols and height <= rows) or (width <= rows and height <= cols)
+
+
+def _grow(grey: NDArray, seed_point: NDArray, steps: NDArray, pattern: tuple[int, int]) -> dict | None:
+    """The grid grown from a seed: {(i, j): px}, or None when the seed is no X-junction or the grid
+    outgrows the board."""
+    cols, rows = pattern
+    reach = max(cols, rows) + 1
+    size = 2 * reach + 1
+    grid = np.full((size * size, 2), np.nan)  # slot (i, j) at row (j + reach) · size + (i + reach)
+
+    def flat(slots: NDArray) -> NDArray:
+        return (slots[:, 1] + reach) * size + slots[:, 0] + reach
+
+    seed_directions = np.array([steps])
+    seed_contrast, seed_asymmetry = quadrant_contrast(grey, seed_point[None], seed_directions)
+    if not (np.isfinite(seed_contrast[0]) and seed_asymmetry[0] <= MAX_QUADRANT_ASYMMETRY * abs(seed_contrast[0])):
         return None
-    first = vectors[0]
-    second = next((v for v in vectors[1:] if abs(np.dot(v, first)) < 0.7 * np.linalg.norm(v) * np.linalg.norm(first)),
-                  None)
-    if second is None:
-        return None
-    steps = np.array([first, second])
-    grid = {(0, 0): points[seed]}
-    used = {seed}
-    longest = max(pattern)
+    board_contrast, sign = abs(float(seed_contrast[0])), float(np.sign(seed_contrast[0]))
+    # the first wave: the seed and its cross, from the seed's steps
+    frontier = np.array([(0, 0), (1, 0), (-1, 0), (0, 1), (0, -1)])
+    predicted = seed_point + frontier @ steps
+    directions = np.repeat(seed_directions, len(frontier), axis=0)
+    spacing = np.full(len(frontier), np.linalg.norm(steps, axis=1).min())
+    support: dict[tuple[int, int], int] = {}  # taken neighbours of a slot when it was last probed
+    around = np.array([(di, dj) for dj in (-1, 0, 1) for di in (-1, 0, 1) if di or dj])
+    first = True
     while True:
-        added = False
-        frontier = {(i + di, j + dj) for i, j in grid for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1))} - set(grid)
-        for slot in sorted(frontier):
-            prediction = _predict(grid, slot, steps)
-            if prediction is None:
-                continue
-            where, spacing = prediction
-            distance, index = tree.query(where)
-            if distance <= MATCH_FRACTION * spacing and index not in used:
-                grid[slot] = points[index]
-                used.add(index)
-                added = True
-        i_values, j_values = [s[0] for s in grid], [s[1] for s in grid]
-        if max(i_values) - min(i_values) >= longest or max(j_values) - min(j_values) >= longest:
-            return None  # wider than the board: stray saddles outside it, or a wrong step
-        if not added:
-            return grid
+        polarity = sign * np.where(frontier.sum(axis=1) % 2 == 0, 1.0, -1.0)
+        found, fitted = _probe(grey, predicted, directions, spacing, polarity, board_contrast)
+        if first and not found[0]:
+            return None  # the seed itself is no X-junction
+        first = False
+        grid[flat(frontier[found])] = fitted[found]
+        taken = np.all(np.isfinite(grid), axis=1)
+        slots = np.column_stack([np.flatnonzero(taken) % size - reach, np.flatnonzero(taken) // size - reach])
+        extent = tuple(int(v) for v in slots.max(axis=0) - slots.min(axis=0) + 1)
+        if not _fits_board(extent, pattern):
+            return None  # wider than the board: a larger checker pattern, or clutter
+        # the next wave: the empty slots next to the grid, again where more of their neighbours are taken
+        near = np.unique((slots[:, None, :] + around[None]).reshape(-1, 2), axis=0)
+        near = near[np.all(np.abs(near) < reach, axis=1)]
+        near = near[~taken[flat(near)]]
+        count = taken[flat((near[:, None, :] + around[None]).reshape(-1, 2))].reshape(len(near), -1).sum(axis=1)
+        fresh = np.array([count[k] > support.get((int(i), int(j)), 0) for k, (i, j) in enumerate(near)], bool)
+        frontier, count = near[fresh], count[fresh]
+        H = _homography(slots, grid[taken]) if len(frontier) else None
+        if H is None:
+            break
+        support.update({(int(i), int(j)): int(c) for (i, j), c in zip(frontier, count)})
+        global_points, directions, spacing = _frame(H, frontier.astype(np.float64))
+        predicted = local_predictions(grid, (size, size), taken, frontier + reach, min_points=5)
+        predicted = np.where(np.isfinite(predicted), predicted, global_points)
+    return {(int(k % size - reach), int(k // size - reach)): grid[k] for k in np.flatnonzero(taken)}
 
 
-def _assemble(points: NDArray, pattern: tuple[int, int]) -> tuple[NDArray | None, str]:
+def _assemble(grey: NDArray, points: NDArray, pattern: tuple[int, int]) -> tuple[NDArray | None, str]:
     """Candidates → (rows, cols, 2) corners in a row-major grid order (NaN in holes), or None and why."""
     cols, rows = pattern
     tree = cKDTree(points)
-    order = np.argsort(np.linalg.norm(points - np.median(points, axis=0), axis=1))
-    best = 0
-    for seed in order[:MAX_SEEDS]:
-        grid = _grow(points, tree, int(seed), pattern)
+    covered = np.zeros(len(points), bool)  # inside a grid already grown (and not the board)
+    largest, seeds = (0, 0), 0
+    for seed in range(len(points)):
+        if seeds == MAX_SEEDS:
+            break
+        if covered[seed]:
+            continue
+        steps = _seed_steps(grey, points, tree, seed)
+        if steps is None:
+            continue
+        seeds += 1
+        grid = _grow(grey, points[seed], steps, pattern)
         if grid is None:
             continue
-        best = max(best, len(grid))
-        i0, j0 = min(s[0] for s in grid), min(s[1] for s in grid)
-        width = max(s[0] for s in grid) - i0 + 1
-        height = max(s[1] for s in grid) - j0 + 1
-        if (width, height) not in ((cols, rows), (rows, cols)):
-            continue
-        array = np.full((height, width, 2), np.nan)
-        for (i, j), point in grid.items():
-            array[j - j0, i - i0] = point
-        if (width, height) != (cols, rows):
-            array = array.transpose(1, 0, 2)
-        return array, ""
-    return None, f"no grid of the board's {cols} × {rows} corners among {len(points)} saddle points (largest {best})"
+        slots = np.array(list(grid))
+        i0, j0 = slots.min(axis=0)
+        width, height = (int(v) for v in slots.max(axis=0) - slots.min(axis=0) + 1)
+        if (width, height) in ((cols, rows), (rows, cols)):
+            array = np.full((height, width, 2), np.nan)
+            for (i, j), point in grid.items():
+                array[j - j0, i - i0] = point
+            return (array if (width, height) == (cols, rows) else array.transpose(1, 0, 2)), ""
+        largest = max(largest, (width, height), key=lambda e: e[0] * e[1])
+        grown = np.array(list(grid.values()))
+        covered |= cKDTree(grown).query(points)[0] <= 0.25 * np.median(np.linalg.norm(steps, axis=1))
+    return None, (f"no grid of the board's {cols} × {rows} corners grew from {seeds} seeds among {len(points)} "
+                  f"saddle points (largest {largest[0]} × {largest[1]})")
 
 
 def skimage(image: object, target: Target) -> Detection:
-    """Detect the inner corners with scikit-image and order them into the target's grid.
+    """Detect the inner corners with scikit-image saddle points and grid growth by X-junction probes.
 
     Parameters
     ----------
@@ -185,27 +265,14 @@ def skimage(image: object, target: Target) -> Detection:
     Returns
     -------
     Detection
-        ``partial`` when slots of the board's grid hold no saddle point or fail verification.
+        ``partial`` when slots of the board's grid hold no X-junction or fail verification.
     """
     grey = as_grey_float(image)
     n = len(target.corners())
-    points = _candidates(grey)
-    if len(points) < 4:
-        return Detection.not_found(n, f"found {len(points)} saddle corners, need the {n} of the board", "skimage")
-    grid, reason = _assemble(points, target.pattern)
+    points, _ = _candidates(grey)
+    if len(points) < 3:
+        return Detection.not_found(n, f"found {len(points)} saddle points, too few to seed a grid", "skimage")
+    grid, reason = _assemble(grey, points, target.pattern)
     if grid is None:
         return Detection.not_found(n, reason, "skimage")
-    corners = grid.reshape(-1, 2)
-    taken = np.all(np.isfinite(corners), axis=1)
-    step_x = np.gradient(grid, axis=1).reshape(-1, 2)
-    step_y = np.gradient(grid, axis=0).reshape(-1, 2)
-    usable = taken & np.all(np.isfinite(step_x), axis=1) & np.all(np.isfinite(step_y), axis=1)
-    spacing = np.minimum(np.linalg.norm(step_x, axis=1), np.linalg.norm(step_y, axis=1))
-    refined = np.full_like(corners, np.nan)
-    if usable.any():
-        fit = fit_xcorners(grey, corners[usable], np.stack([step_x, step_y], axis=1)[usable],
-                           WINDOW_FRACTION * spacing[usable])
-        refined[usable] = fit.corners
-    # a slot whose neighbours are missing keeps its Harris peak; verification decides
-    refined[taken & ~usable] = corners[taken & ~usable]
-    return oriented_detection(grey, refined, target, "skimage")
+    return oriented_detection(grey, grid.reshape(-1, 2), target, "skimage")
