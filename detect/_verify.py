@@ -109,7 +109,7 @@ def local_predictions(corners: NDArray, pattern: tuple[int, int], usable: NDArra
     usable : (cols · rows,) bool, the corners that may predict
     query : (M, 2) int grid indices (i, j), inside the grid or not; a query slot never predicts itself
     min_points : int
-        Fewest neighbours (not all on one line) a prediction needs.
+        Fewest neighbours a prediction needs; two columns and two rows of them must hold two each.
 
     Returns
     -------
@@ -130,10 +130,12 @@ def local_predictions(corners: NDArray, pattern: tuple[int, int], usable: NDArra
     points = np.where(weight[..., None] > 0, corners[flat], 0.0)
     count = weight.sum(axis=1)
     source = _NEIGHBOUR_OFFSETS[None].astype(np.float64) * weight[..., None]
-    # not all on one line: the neighbours' grid offsets span two dimensions
-    mean_source = source.sum(axis=1) / np.maximum(count, 1)[:, None]
-    centred = (source - mean_source[:, None]) * weight[..., None]
-    spread = np.linalg.det(np.einsum("kni,knj->kij", centred, centred))
+    # determined: two columns and two rows of the neighbourhood hold two neighbours each (four on
+    # one line and a fifth off it leave the homography free, and its prediction arbitrary)
+    offsets = np.arange(-NEIGHBOURHOOD, NEIGHBOURHOOD + 1)
+    per_column = weight @ (_NEIGHBOUR_OFFSETS[:, 0:1] == offsets[None]).astype(np.float64)
+    per_row = weight @ (_NEIGHBOUR_OFFSETS[:, 1:2] == offsets[None]).astype(np.float64)
+    determined = ((per_column >= 2).sum(axis=1) >= 2) & ((per_row >= 2).sum(axis=1) >= 2)
     mean = points.sum(axis=1) / np.maximum(count, 1)[:, None]
     scale = np.sqrt((((points - mean[:, None]) ** 2).sum(axis=2) * weight).sum(axis=1) / np.maximum(count, 1))
     scale = np.where(scale > 0, scale, 1.0)
@@ -148,7 +150,7 @@ def local_predictions(corners: NDArray, pattern: tuple[int, int], usable: NDArra
     h = vectors[:, :, 0]  # the homography of grid offsets → normalised pixels, up to scale
     with np.errstate(divide="ignore", invalid="ignore"):
         predicted = mean + scale[:, None] * h[:, [2, 5]] / h[:, 8:9]
-    predictable = (count >= min_points) & (spread > 1e-6) & np.all(np.isfinite(predicted), axis=1)
+    predictable = (count >= min_points) & determined & np.all(np.isfinite(predicted), axis=1)
     predicted[~predictable] = np.nan
     return predicted
 
@@ -264,6 +266,9 @@ def verify_corners(image: NDArray, corners: NDArray, target: Target) -> tuple[ND
     if verified.any():
         ring = _outline_ring(pattern)
         predicted = local_predictions(corners, pattern, verified, ring, min_points=4)
+        # probed only next to a verified corner (else the prediction extrapolates two steps or more)
+        inward = np.clip(ring, 0, np.array(pattern) - 1)
+        predicted[~verified[inward[:, 1] * cols + inward[:, 0]]] = np.nan
         height, width = image.shape
         predicted[~((predicted[:, 0] >= 0) & (predicted[:, 0] <= width - 1) & (predicted[:, 1] >= 0)
                     & (predicted[:, 1] <= height - 1))] = np.nan  # outside the image: cannot be probed

@@ -138,3 +138,30 @@ def test_a_grid_on_a_larger_checker_pattern_is_never_found():
         CheckerScene(CAMERA, TARGET, RenderSettings(spp=16)).render(pose, seed=3), 0))
     detection = oriented_detection(alone, project(TARGET.corners(), pose, CAMERA), TARGET, "planted")
     assert detection.status == "ok", detection.reason
+
+
+def test_local_homography_predictions_are_exact_and_refuse_an_undetermined_neighbourhood():
+    """The grid check's predictions against an analytic homography (no image, no detector): every
+    slot left out, and every slot of the outline ring, is where H puts it; a neighbourhood of four
+    collinear corners and one more leaves the homography free and predicts nothing."""
+    from checkerpose.detect._verify import _outline_ring, grid_indices, local_predictions
+
+    H = np.array([[31.0, 4.0, 120.0], [-2.5, 24.0, 90.0], [0.012, -0.006, 1.0]])
+
+    def apply(slots):
+        homogeneous = np.column_stack([slots, np.ones(len(slots))]) @ H.T
+        return homogeneous[:, :2] / homogeneous[:, 2:]
+
+    pattern = (7, 6)
+    indices = grid_indices(pattern)
+    corners = apply(indices)
+    usable = np.ones(len(corners), bool)
+    for slots in (indices.astype(int), _outline_ring(pattern)):
+        predicted = local_predictions(corners, pattern, usable, slots, min_points=4)
+        assert np.all(np.isfinite(predicted))
+        np.testing.assert_allclose(predicted, apply(slots.astype(float)), atol=1e-6)
+    cols, _ = pattern
+    column = (indices[:, 0] == 3)
+    usable = column | (np.arange(len(corners)) == 2 * cols + 4)  # column 3 whole, and (4, 2)
+    predicted = local_predictions(corners, pattern, usable, np.array([[4, 3], [5, 2]]), min_points=4)
+    assert np.all(np.isnan(predicted))

@@ -2,7 +2,8 @@
 
 Poses are the shipped presets' own (small and horn1999, drawn by ``item_pose`` with fixed seeds;
 horn1999 with seed 11, whose items 1 and 4 gave the old skimage a 34 px wrong corner and an
-IndexError), rendered once each at reduced spp and photographed through sensors from noise-free
+IndexError, and with its own seed 1999, whose item 6 at high noise once had the outline check
+extrapolate a ring slot from an undetermined neighbourhood onto an inner corner), rendered once each at reduced spp and photographed through sensors from noise-free
 to heavy noise and blur up to σ = 6 px. The reference is the renderer's exact projection of the
 target corners, independent of every detector.
 """
@@ -21,7 +22,7 @@ from checkerpose.render import CheckerScene, RenderSettings
 from checkerpose.render.sensor import SensorModel
 
 #: (preset, seed, items): reduced counts of the shipped presets.
-POSES = [("small", 7, (0, 1)), ("horn1999", 11, (1, 4))]
+POSES = [("small", 7, (0, 1, 2, 3)), ("horn1999", 11, (0, 1, 3, 4)), ("horn1999", 1999, (6,))]
 #: (noise, blur σ px) from none to the heaviest.
 SENSORS = [("none", 0.0), ("low", 1.0), ("high", 3.0), ("high", 6.0)]
 #: The promise: every reported corner within this distance of the truth, px.
@@ -76,16 +77,24 @@ def test_every_reported_corner_is_within_a_pixel_of_the_truth(detections, name):
 
 
 def test_every_detector_finds_the_clean_boards(detections):
-    """classic and sb find every clean board whole; skimage at least half as many boards as classic.
+    """classic and sb find every clean board whole; skimage finds every clean board whole too, and
+    every board, at any noise and blur, that classic or sb finds whole.
 
-    Clean: no noise, or the presets' own low noise and 1 px blur. The skimage threshold is what its
-    Harris candidates and grid growth reach today on horn1999's steep, small-spaced views (see
-    README, "Detection"); a regression below half of classic's boards fails.
+    Clean: no noise, or the presets' own low noise and 1 px blur. The old skimage found 1–3 of 6
+    horn1999 boards (steep views: its grid grew from too few Harris saddles).
     """
     clean = [key for key in detections if (key[3], key[4]) in (("none", 0.0), ("low", 1.0))]
-    boards = {name: sum(detections[key][0].status in ("ok", "partial") for key in clean if key[0] == name)
-              for name in DETECTORS}
     complete = {name: sum(detections[key][0].status == "ok" for key in clean if key[0] == name) for name in DETECTORS}
     total = len(clean) // len(DETECTORS)
-    assert complete["classic"] == total and complete["sb"] == total, complete
-    assert boards["skimage"] >= 0.5 * boards["classic"], boards
+    assert complete == {name: total for name in DETECTORS}, complete
+    missed = [key[1:] for key in detections if key[0] == "skimage" and detections[key][0].status != "ok"
+              and any(detections[(other,) + key[1:]][0].status == "ok" for other in ("classic", "sb"))]
+    assert not missed, f"skimage did not find boards classic or sb found whole: {missed}"
+
+
+def test_the_outline_check_never_rejects_the_board_itself(detections):
+    """The quiet zone around every rendered board is white: no detection may be rejected for an
+    X-junction outside its grid (a ring slot predicted from too few neighbours once landed on an
+    inner corner: horn1999 seed 1999 item 6, high noise)."""
+    rejected = [key for key, (detection, _) in detections.items() if "outside the reported grid" in detection.reason]
+    assert not rejected, rejected
