@@ -76,6 +76,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/paper_differences.py
 	$(BIN)/python bench/bench_render.py
 	$(BIN)/python bench/bench_e2e.py
+	$(BIN)/python bench/bench_detect.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache
