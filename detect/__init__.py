@@ -5,16 +5,18 @@ Every detector has the signature ``fn(image, target) -> Detection``;
 user's ``module:function``.
 
 =============  ===============================================================
-``classic``    cv2.findChessboardCorners + cornerSubPix (window ¼ of the spacing)
-``sb``         cv2.findChessboardCornersSB (CALIB_CB_ACCURACY) + cornerSubPix
-``skimage``    scikit-image Harris saddles grown into the grid, X-junction fit
+``classic``    cv2.findChessboardCorners (on a 1.5 px-smoothed copy) + cornerSubPix
+               (window ¼ of the spacing)
+``sb``         cv2.findChessboardCornersSB + cornerSubPix
+``skimage``    scikit-image Hessian saddles seed a grid grown by X-junction probes
 =============  ===============================================================
 
 The board's orientation is resolved from its unique layout (one square count
 odd, one even) and verified on the image; a detection whose order cannot be
 verified is reported as not found, never silently flipped or shifted. Every
-corner is then verified against the image and its neighbours
-(:mod:`checkerpose.detect._verify`); one that fails is not found.
+corner is then verified against the image and its neighbours, and the grid
+against the board's outline (:mod:`checkerpose.detect._verify`); a corner that
+fails is not found.
 """
 
 from __future__ import annotations

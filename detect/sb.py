@@ -3,7 +3,10 @@
 findChessboardCornersSB's own sub-pixel estimate (CALIB_CB_ACCURACY) is biased at the board's
 outer row and column of inner corners, next to the quiet zone: 0.3–0.8 px on clean renders of the
 shipped presets where the interior is within 0.1 px. Its kernel reaches past the outer squares
-into the margin, whose uniform white breaks the checker's point symmetry about those corners.
+into the margin, whose uniform white breaks the checker's point symmetry about those corners. It
+also costs 4–5× the search itself (it works on an upsampled image: on a 1280×1024 render the
+search takes 320 ms with it, 67 ms without), so it is not asked for: the search finds the same
+boards without it on both shipped presets' renders (``make bench``).
 cornerSubPix with a half-window of a quarter of the corner spacing stays inside the four squares
 around each corner; it starts from SB's corners and is kept only where it moved a corner by less
 than :data:`MAX_REFINEMENT_FRACTION` of the spacing (a larger move is a refinement that slid away
@@ -27,7 +30,7 @@ MAX_REFINEMENT_FRACTION = 0.1
 
 
 def sb(image: object, target: Target) -> Detection:
-    """Detect the inner corners with ``cv2.findChessboardCornersSB(…, CALIB_CB_ACCURACY)`` and refine them.
+    """Detect the inner corners with ``cv2.findChessboardCornersSB`` and refine them with cornerSubPix.
 
     Parameters
     ----------
@@ -40,7 +43,7 @@ def sb(image: object, target: Target) -> Detection:
     """
     grey = as_grey8(image)
     n = len(target.corners())
-    found, corners = cv2.findChessboardCornersSB(grey, target.pattern, flags=cv2.CALIB_CB_ACCURACY)
+    found, corners = cv2.findChessboardCornersSB(grey, target.pattern, flags=0)
     if not found:
         return Detection.not_found(n, "cv2.findChessboardCornersSB found no complete board", "sb")
     cols, rows = target.pattern
