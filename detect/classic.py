@@ -1,9 +1,11 @@
 """``classic``: cv2.findChessboardCorners, then cornerSubPix with a window from the corner spacing.
 
-The quad search runs on the image smoothed by a Gaussian of :data:`SEARCH_SMOOTHING_PX`: on a
-noisy image its thresholds break into thousands of small contours, and on the horn1999 preset's
-1280×1024 renders with high noise it took 8–15 s to give up on one image (0.25 s smoothed), with the
-same boards found on both shipped presets' renders, clean to σ = 6 px blur (``make bench``).
+The quad search runs on the image smoothed by a Gaussian, of σ = 1.5 px and, if that finds no
+board, of 0.75 px (:data:`SEARCH_SMOOTHING_PX`): on a noisy image its thresholds break into
+thousands of small contours, and on the horn1999 preset's 1280×1024 renders with high noise the
+unsmoothed search took 8–15 s to give up on one image (both passes: about 2 s). On 12 such renders
+(high noise, 3 px blur) the two passes find 9 boards, the unsmoothed search 8, σ = 1.5 px alone 8
+(``make bench``); clean and low-noise renders of both shipped presets are found in the first pass.
 cornerSubPix refines on the unsmoothed image.
 """
 
@@ -18,8 +20,8 @@ from checkerpose.detect._grid import oriented_detection
 
 __all__ = ["classic", "corner_spacing"]
 
-#: σ (px) of the Gaussian the quad search sees.
-SEARCH_SMOOTHING_PX = 1.5
+#: σ (px) of the Gaussians the quad search sees, in turn until one finds the board.
+SEARCH_SMOOTHING_PX = (1.5, 0.75)
 #: cornerSubPix half-window as a fraction of the corner spacing (a quarter stays inside the four squares
 #: around the corner).
 WINDOW_FRACTION = 0.25
@@ -46,10 +48,12 @@ def classic(image: object, target: Target) -> Detection:
     """
     grey = as_grey8(image)
     n = len(target.corners())
-    smoothed = cv2.GaussianBlur(grey, (0, 0), SEARCH_SMOOTHING_PX)
-    found, corners = cv2.findChessboardCorners(
-        smoothed, target.pattern, flags=cv2.CALIB_CB_ADAPTIVE_THRESH + cv2.CALIB_CB_NORMALIZE_IMAGE
-    )
+    for sigma in SEARCH_SMOOTHING_PX:
+        found, corners = cv2.findChessboardCorners(
+            cv2.GaussianBlur(grey, (0, 0), sigma), target.pattern,
+            flags=cv2.CALIB_CB_ADAPTIVE_THRESH + cv2.CALIB_CB_NORMALIZE_IMAGE)
+        if found:
+            break
     if not found:
         return Detection.not_found(n, "cv2.findChessboardCorners found no complete board", "classic")
     cols, rows = target.pattern
