@@ -213,7 +213,7 @@ def run_command(folder, out_path, detectors, estimators, camera_file, target_spe
     A bad item (unreadable or inconsistent truth, unreadable image, image size differing from its truth)
     and a detector or estimator that raises, returns the wrong type or overruns --call-timeout are
     failed rows with their reason; the run goes on. Exit 0 when RESULTS is written (failures counted in
-    the summary), 1 on a usage error (nothing written), 2 on a malformed command line.
+    the summary), 1 on a usage error (nothing written), 2 on a malformed command line, 130 on Ctrl-C.
     """
     import warnings
 
@@ -249,6 +249,9 @@ def run_command(folder, out_path, detectors, estimators, camera_file, target_spe
         write_results(rows, out_path, force=force, corner_rows=corners)
     except (ValueError, FileExistsError, OSError) as error:
         raise click.ClickException(str(error)) from error
+    except KeyboardInterrupt:
+        click.echo("interrupted (Ctrl-C): nothing written", err=True)
+        sys.exit(130)
     ok = sum(1 for r in rows if r["ok"])
     failed = [r for r in rows if not r["ok"]]
     plugin = sum(1 for r in failed if is_plugin_error(r["reason"]))
@@ -342,24 +345,35 @@ def regress(suite, baseline_path, detector, estimator, junit_path, update_baseli
     A metric fails only when it is worse than baseline · (1 + rtol) + atol; an improvement is reported.
     Exit 0: no regression; 1: a regression; 2: an error — a usage error (unknown suite, malformed or
     foreign baseline, malformed suite, a plugin that cannot be imported) or a broken plugin (it raised,
-    returned the wrong type or overran the per-call timeout), never counted as a regression.
+    returned the wrong type or overran the per-call timeout, or ended its worker process), never counted as a
+    regression; 130: interrupted (Ctrl-C). With --junit, every exit but 0 and 1 writes a JUnit file whose
+    testcases carry <error>; a file at --junit that checkerpose did not write is never replaced (exit 2).
     """
-    from checkerpose.eval.regress import PluginFault, RegressError, compare, load_baseline, load_suite, measure, \
-        read_baseline_document, write_baseline, write_junit, write_junit_error
+    import warnings
+
+    from checkerpose.eval.regress import PluginFault, RegressError, check_junit_path, compare, load_baseline, \
+        load_suite, measure, read_baseline_document, write_baseline, write_junit, write_junit_error
 
     loaded = None
+    junit_ok = False  # --junit checked: its folder exists and nothing but checkerpose's own report is there
 
-    def fail(error: Exception, cases=None, kind: str = "usage error", details=None):
-        if junit_path is not None and junit_path.parent.is_dir():
+    def fail(error: Exception | str, cases=None, kind: str = "usage error", details=None, exit_code: int = 2):
+        if junit_path is not None and junit_ok:
             try:
                 write_junit_error(junit_path, loaded.name if loaded else "checkerpose", str(error), details, cases, kind)
             except OSError as junit_error:
                 click.echo(f"cannot write {junit_path}: {junit_error}", err=True)
-        raise UsageFailure(str(error)) from None
+        failure = UsageFailure(str(error))
+        failure.exit_code = exit_code
+        raise failure from None
+
+    def every_case():
+        return [(s, m) for s, _ in loaded.scenarios for m in loaded.tolerances] if loaded else None
 
     try:
-        if junit_path is not None and not junit_path.parent.is_dir():
-            raise RegressError(f"cannot write --junit {junit_path}: the folder {junit_path.parent} does not exist")
+        if junit_path is not None:
+            check_junit_path(junit_path)
+            junit_ok = True
         loaded = load_suite(suite)
         baseline_file = baseline_path or loaded.default_baseline
         baseline = None
@@ -371,13 +385,21 @@ def regress(suite, baseline_path, detector, estimator, junit_path, update_baseli
                 baseline = load_baseline(baseline_file, loaded)
             except RegressError as error:
                 click.echo(f"the old baseline is replaced without comparison: {error}")
-        measured = measure(loaded, detector, estimator, workers=workers, call_timeout_s=call_timeout)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            measured = measure(loaded, detector, estimator, workers=workers, call_timeout_s=call_timeout)
+        for warning in caught:
+            click.echo(f"warning: {warning.message}", err=True)
         if update_baseline:
             write_baseline(baseline_file, loaded, measured, detector, estimator)
     except PluginFault as error:
-        fail(error, [(s, m) for s, _ in loaded.scenarios for m in loaded.tolerances], "plugin error", error.messages)
+        fail(error, every_case(), "plugin error", error.messages)
     except (RegressError, ValueError, FileExistsError, OSError) as error:
         fail(error)
+    except KeyboardInterrupt:  # exit 130 (128 + SIGINT), the shell's code: neither a pass nor a regression
+        fail("interrupted (Ctrl-C): nothing was measured", every_case(), "interrupted", exit_code=130)
+    except Exception as error:  # a checkerpose bug: an error (exit 2), never a pass or a regression
+        fail(f"internal error: {type(error).__name__}: {error}", every_case(), "internal error")
     if update_baseline:
         click.echo(f"baseline {baseline_file} rewritten for {detector} × {estimator}:")
         for scenario, values in measured.items():

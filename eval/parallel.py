@@ -6,14 +6,24 @@ its libraries' thread counts from it, so that workers × threads ≤ cores.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import multiprocessing.connection
 import os
+import signal
+import sys
 import threading
+import time
+from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 
-__all__ = ["local_pool", "parallel_map", "executor_for", "exit_with_parent"]
+__all__ = ["local_pool", "parallel_map", "executor_for", "exit_with_parent", "supervised_map", "plugin_call",
+           "in_supervised_worker", "KILL_GRACE_S"]
+
+#: Seconds past its own time limit a plugin call may run before its supervised worker is killed.
+KILL_GRACE_S = 2.0
+_NAME_BYTES = 512
 
 
 def exit_with_parent() -> None:
@@ -78,3 +88,186 @@ def executor_for(scheduler: str | None) -> tuple[Executor | None, Callable[[], N
 
     client = Client(scheduler)
     return client.get_executor(), client.close
+
+
+# --- supervised workers: a user's plugin runs in a child process, which may die or hang ---------
+
+#: In a supervised worker: the shared (name, start, limit) of the plugin call in progress.
+_CALL_STATE: tuple | None = None
+
+
+def in_supervised_worker() -> bool:
+    """Whether this process is a supervised worker (see :func:`supervised_map`)."""
+    return _CALL_STATE is not None
+
+
+@contextlib.contextmanager
+def plugin_call(name: str, timeout_s: float | None) -> Iterator[None]:
+    """Note, for the supervising process, that plugin ``name`` is being called with a limit of
+    ``timeout_s`` seconds (None: no limit); a no-op outside a supervised worker."""
+    state = _CALL_STATE
+    if state is None:
+        yield
+        return
+    name_buffer, started, limit = state
+    name_buffer.value = name.encode("utf-8", "replace")[:_NAME_BYTES - 1]
+    limit.value = float(timeout_s or 0.0)
+    started.value = time.monotonic()  # CLOCK_MONOTONIC: one clock for every process of the machine
+    try:
+        yield
+    finally:
+        started.value = 0.0
+
+
+def _serve(connection, function: Callable, name_buffer, started, limit) -> None:
+    """A supervised worker's loop: run ``function(*task, threads)`` for each task received."""
+    global _CALL_STATE
+    exit_with_parent()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the supervisor's to handle
+    _CALL_STATE = (name_buffer, started, limit)
+    while True:
+        try:
+            message = connection.recv()
+        except (EOFError, OSError):
+            return
+        if message is None:
+            return
+        task, threads, environment, cwd, path = message
+        for key in set(os.environ) - set(environment):
+            del os.environ[key]
+        os.environ.update(environment)
+        sys.path[:] = path
+        try:
+            os.chdir(cwd)
+        except OSError:
+            pass
+        try:
+            outcome = ("ok", function(*task, threads))
+        except BaseException as error:  # noqa: BLE001 — reported to the supervisor
+            outcome = ("raised", f"{type(error).__name__}: {error}")
+        connection.send(outcome)
+
+
+def _exit_text(code: int | None) -> str:
+    if code is not None and code < 0:
+        try:
+            return f"killed by signal {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exit status {code}"
+
+
+class _Worker:
+    """One supervised child process (spawned) and what it is calling."""
+
+    def __init__(self, function: Callable):
+        context = multiprocessing.get_context("spawn")
+        self.name = context.RawArray("c", _NAME_BYTES)
+        self.started = context.RawValue("d", 0.0)
+        self.limit = context.RawValue("d", 0.0)
+        self.connection, child = context.Pipe()
+        self.process = context.Process(target=_serve, args=(child, function, self.name, self.started, self.limit),
+                                       name="checkerpose-plugin-worker", daemon=True)
+        self.process.start()
+        child.close()
+
+    def send(self, task: tuple, threads: int) -> None:
+        self.started.value = 0.0
+        self.connection.send((task, threads, dict(os.environ), os.getcwd(), list(sys.path)))
+
+    def calling(self) -> str | None:
+        """The plugin being called, or None between plugin calls."""
+        return self.name.value.decode("utf-8", "replace") if self.started.value > 0 else None
+
+    def outcome(self, grace_s: float) -> tuple | None:
+        """None while the task runs; else ("ok", value), or ("died", plugin or None, why)."""
+        if self.connection.poll():
+            try:
+                result = self.connection.recv()
+            except (EOFError, OSError):
+                result = None
+            if result is not None:
+                return result if result[0] == "ok" else ("died", self.calling(), f"raised {result[1]}")
+        if self.process.is_alive():
+            started, limit = self.started.value, self.limit.value
+            if started > 0 and limit > 0 and time.monotonic() - started > limit + grace_s:
+                plugin = self.calling()
+                self.kill()
+                return ("died", plugin, f"did not return within {limit:g} s (its worker process was killed "
+                                        f"{grace_s:g} s later)")
+            return None
+        self.process.join()
+        return ("died", self.calling(), f"ended its worker process ({_exit_text(self.process.exitcode)})")
+
+    def kill(self) -> None:
+        if self.process.is_alive():
+            self.process.kill()
+        self.process.join()
+        self.connection.close()
+
+
+#: Idle supervised workers kept for the next :func:`supervised_map` of the same function.
+_IDLE: dict[Callable, list[_Worker]] = {}
+
+
+def _take(function: Callable, count: int) -> list[_Worker]:
+    idle = [w for w in _IDLE.pop(function, []) if w.process.is_alive()]
+    workers = idle[:count] + [_Worker(function) for _ in range(count - len(idle[:count]))]
+    for surplus in idle[count:]:
+        surplus.kill()
+    return workers
+
+
+def supervised_map(function: Callable, tasks: Sequence[tuple], workers: int,
+                   on_death: Callable[[tuple, str | None, str], tuple], grace_s: float = KILL_GRACE_S) -> Iterator:
+    """Results of ``function(*task, threads)`` for every task, each run in a supervised child process.
+
+    A task whose process dies (``os._exit``, a segfault), raises past ``function``, or overruns the
+    limit of the plugin call it is in (see :func:`plugin_call`) by ``grace_s`` seconds (the process is
+    killed) is handed to ``on_death(task, plugin, why)`` — ``plugin`` the plugin being called, or None
+    — which returns ``("result", value)`` (yielded) or ``("task", new_task)`` (run instead, first); the
+    dead worker is replaced. Workers start fresh ("spawn", a few seconds), exit with this process, and
+    are kept for the next call. Results come in completion order.
+    """
+    if int(workers) != workers or workers < 1:
+        raise ValueError(f"expected workers to be a positive integer, found {workers!r}")
+    if not tasks:
+        return
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    pool = _take(function, min(workers, len(tasks)))
+    pending = deque(tasks)
+    busy: dict[_Worker, tuple] = {}
+    try:
+        while pending or busy:
+            for index, worker in enumerate(pool):
+                if worker not in busy and pending:
+                    task = pending.popleft()
+                    busy[worker] = task
+                    try:
+                        worker.send(task, threads)
+                    except (OSError, ValueError):  # it died between tasks: its outcome says how
+                        pass
+            multiprocessing.connection.wait([w.connection for w in busy] + [w.process.sentinel for w in busy],
+                                            timeout=0.2)
+            for worker, task in list(busy.items()):
+                outcome = worker.outcome(grace_s)
+                if outcome is None:
+                    continue
+                del busy[worker]
+                if outcome[0] == "ok":
+                    yield outcome[1]
+                    continue
+                worker.kill()
+                pool[pool.index(worker)] = _Worker(function)
+                kind, value = on_death(task, outcome[1], outcome[2])
+                if kind == "task":
+                    pending.appendleft(value)
+                else:
+                    yield value
+    except BaseException:  # Ctrl-C, or the caller stopped early: no worker is left running a task
+        for worker in busy:
+            worker.kill()
+        pool = [w for w in pool if w not in busy]
+        raise
+    finally:
+        _IDLE.setdefault(function, []).extend(w for w in pool if w.process.is_alive())

@@ -14,12 +14,15 @@ carries an ``<error>`` with the plugin's message.
 
 from __future__ import annotations
 
+import hashlib
 import importlib.resources
 import json
 import math
 import os
 import re
+import shutil
 import tomllib
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from xml.etree import ElementTree
@@ -29,11 +32,12 @@ import numpy as np
 from checkerpose.detect import get_detector
 from checkerpose.estimate import get_estimator
 from checkerpose.eval.dataset import DatasetConfig, generate, parse_dataset_config
-from checkerpose.eval.run import find_items, is_plugin_error, run, score_item
+from checkerpose.eval.run import find_items, is_plugin_error, run
 from checkerpose.io import atomic_path, write_json
 
 __all__ = ["Suite", "load_suite", "load_baseline", "measure", "compare", "write_junit", "write_junit_error",
-           "write_baseline", "METRICS", "SUITES", "RegressError", "PluginFault", "DEFAULT_CALL_TIMEOUT_S"]
+           "write_baseline", "METRICS", "SUITES", "RegressError", "PluginFault", "DEFAULT_CALL_TIMEOUT_S",
+           "check_junit_path", "CacheWarning", "JUNIT_SUITE_PREFIX"]
 
 SUITES = ("ci",)
 METRICS = ("mean_rot_err_deg", "p95_rot_err_deg", "mean_trans_err_mm", "failure_rate", "corner_rms_px")
@@ -44,6 +48,15 @@ DEFAULT_CALL_TIMEOUT_S = 60.0
 SUITE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
 #: Characters XML 1.0 cannot hold (even escaped).
 _NOT_XML = re.compile("[^\t\n\r\u0020-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")
+
+
+#: The ``name`` of the ``<testsuite>`` of every JUnit file checkerpose writes starts with this; a file
+#: at ``--junit`` that does not is not replaced.
+JUNIT_SUITE_PREFIX = "checkerpose regress "
+
+
+class CacheWarning(UserWarning):
+    """The suite's cached renders did not match the hashes recorded when they were made: re-rendered."""
 
 
 class RegressError(ValueError):
@@ -181,6 +194,10 @@ def load_baseline(path: Path | str, suite: Suite) -> dict:
         if not isinstance(values, dict) or not all(_number(values.get(m)) for m in suite.tolerances):
             raise RegressError(f"malformed baseline {path}: scenario {scenario!r} lacks finite numbers for "
                                f"{sorted(suite.tolerances)} (found {values!r:.200})")
+        negative = {m: values[m] for m in suite.tolerances if values[m] < 0}
+        if negative:  # errors, rates and RMS are never negative: such a baseline would fail every run
+            raise RegressError(f"malformed baseline {path}: scenario {scenario!r}: expected metrics ≥ 0, found "
+                               f"{negative}")
     return document
 
 
@@ -190,6 +207,44 @@ def cache_folder(suite: Suite) -> Path:
     folder = root / f"{suite.name}-{suite.dataset.digest[:16]}"
     if not SUITE_NAME.fullmatch(suite.name) or ".." in suite.name:  # no separator: stays directly under root
         raise RegressError(f"suite name {suite.name!r} would leave the cache folder {root}")
+    return folder
+
+
+def _file_hashes(folder: Path) -> dict[str, str]:
+    """SHA-256 of every file under ``folder``, by path relative to it."""
+    return {str(path.relative_to(folder)): hashlib.sha256(path.read_bytes()).hexdigest()
+            for path in sorted(folder.rglob("*")) if path.is_file()}
+
+
+def cached_renders(suite: Suite, workers: int = 1) -> Path:
+    """The suite's renders in the cache, verified: rendered if absent; re-rendered (with a
+    :class:`CacheWarning`) if any file differs from the SHA-256 recorded when they were made, or no
+    record exists. The record is ``<cache folder>.sha256.json`` beside the folder."""
+    folder = cache_folder(suite)
+    record = folder.with_name(f"{folder.name}.sha256.json")
+    if folder.exists():
+        expected, problem = None, ""
+        try:
+            expected = json.loads(record.read_text())
+        except FileNotFoundError:
+            problem = f"no record of its files' hashes ({record.name})"
+        except (OSError, ValueError) as error:
+            problem = f"its hash record {record.name} cannot be read ({error})"
+        if expected is not None:
+            found = _file_hashes(folder)
+            changed = sorted(set(expected) ^ set(found) | {k for k in expected if found.get(k) != expected[k]})
+            if changed:
+                problem = f"{len(changed)} file(s) differ from when they were rendered: {', '.join(changed[:5])}"
+        if problem:
+            warnings.warn(f"the cached renders in {folder} cannot be trusted ({problem}): rendering them again",
+                          CacheWarning, stacklevel=2)
+            shutil.rmtree(folder)  # the cache folder is checkerpose's own, named by the suite's hash
+            record.unlink(missing_ok=True)
+    if not folder.exists():
+        failures = generate(suite.dataset, folder, workers=workers, force=True)
+        if failures:
+            raise RegressError(f"the suite's renders failed: {failures}")
+        write_json(record, _file_hashes(folder), force=True)
     return folder
 
 
@@ -213,12 +268,11 @@ def measure(suite: Suite, detector: str, estimator: str, workers: int = 1,
         except ValueError as error:
             raise RegressError(f"cannot use {kind} {name!r}: {error}") from error
     timeout = suite.call_timeout_s if call_timeout_s is None else call_timeout_s
-    folder = cache_folder(suite)
-    failures = generate(suite.dataset, folder, workers=workers, force=True)
-    if failures:
-        raise RegressError(f"the suite's renders failed: {failures}")
+    folder = cached_renders(suite, workers)
     items = find_items(folder)
-    rows = score_item(items[0], [detector], [estimator], os.cpu_count() or 1, call_timeout_s=timeout)
+    # a user's plugin runs in a supervised child process (see run.run): one that ends or hangs it is a
+    # plugin error too
+    rows = run(items[:1], [detector], [estimator], call_timeout_s=timeout)
     _raise_plugin_faults(rows)
     rows += run(items[1:], [detector], [estimator], workers=workers, call_timeout_s=timeout)
     _raise_plugin_faults(rows)
@@ -285,8 +339,30 @@ def xml_safe(text: object) -> str:
 
 
 def _testsuite(suite_name: str, tests: int, failures: int, errors: int) -> ElementTree.Element:
-    return ElementTree.Element("testsuite", name=xml_safe(f"checkerpose regress {suite_name}"), tests=str(tests),
+    return ElementTree.Element("testsuite", name=xml_safe(f"{JUNIT_SUITE_PREFIX}{suite_name}"), tests=str(tests),
                                failures=str(failures), errors=str(errors), skipped="0")
+
+
+def check_junit_path(path: Path | str) -> None:
+    """Refuse (:class:`RegressError`) a ``--junit`` path whose folder is missing, or where a file stands
+    that is not a JUnit report checkerpose wrote (its ``<testsuite name>`` starts with
+    :data:`JUNIT_SUITE_PREFIX`): the user's files are never replaced."""
+    path = Path(path)
+    if not path.parent.is_dir():
+        raise RegressError(f"cannot write --junit {path}: the folder {path.parent} does not exist")
+    if path.is_dir():
+        raise RegressError(f"cannot write --junit {path}: it is a folder")
+    if not (path.exists() or path.is_symlink()):
+        return
+    try:
+        root = ElementTree.parse(path).getroot()
+        ours = root.tag == "testsuite" and str(root.get("name", "")).startswith(JUNIT_SUITE_PREFIX)
+    except (ElementTree.ParseError, OSError, UnicodeDecodeError):
+        ours = False
+    if not ours:
+        raise RegressError(f"--junit {path} exists and is not a JUnit report written by checkerpose regress "
+                           f"(expected <testsuite name=\"{JUNIT_SUITE_PREFIX}…\">): not replaced; "
+                           "remove it or choose another path")
 
 
 def _write_tree(testsuite: ElementTree.Element, path: Path | str, force: bool) -> None:

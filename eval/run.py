@@ -29,6 +29,7 @@ import json
 import math
 import os
 import signal
+import tempfile
 import threading
 import time
 import warnings
@@ -48,7 +49,7 @@ from checkerpose.estimate import ESTIMATORS, MIN_POINTS, Estimate, get_estimator
 from checkerpose.eval.crlb import cramer_rao_bound
 from checkerpose.eval.metrics import attitude_error_deg, translation_error_mm, translation_error_percent
 from checkerpose.eval.dataset import configure_threads
-from checkerpose.eval.parallel import parallel_map
+from checkerpose.eval.parallel import in_supervised_worker, parallel_map, plugin_call, supervised_map
 from checkerpose.io import atomic_path
 from checkerpose.projection import project
 
@@ -66,8 +67,11 @@ PLUGIN_ERROR_PREFIX = "plugin error: "
 
 #: Keys every ground-truth JSON must hold (render/output.py writes these and more).
 TRUTH_KEYS = ("K", "width", "height", "R", "t", "target", "corners", "image")
-#: A truth JSON's ``schema`` (when it has one) starts with this.
+#: A truth JSON's ``schema`` (when it has one) starts with this; the versions this reader knows.
 TRUTH_SCHEMA_PREFIX = "checkerpose.truth"
+TRUTH_SCHEMAS = ("checkerpose.truth/1",)
+#: The most inner corners a board may have (a 1001 × 1001 board): checked before any array is built.
+MAX_CORNERS = 1_000_000
 #: Files of a dataset folder that are not items.
 RESERVED_FILES = ("manifest.json", "failures.json")
 #: The truth corners must be the projections of the target at (R, t) through K to within this, pixels.
@@ -126,8 +130,11 @@ class PluginTimeout(PluginError):
     """A detector or estimator that did not return in time."""
 
 
-class CallTimeout(Exception):
-    """Raised in a call that overran its time limit."""
+class CallTimeout(BaseException):
+    """Raised in a call that overran its time limit.
+
+    A BaseException, like KeyboardInterrupt, so that a plugin's ``except Exception`` cannot swallow it
+    (a user plugin's worker process is killed if it swallows even this: see :func:`run`)."""
 
 
 # --- reading items ------------------------------------------------------------------------------
@@ -185,9 +192,19 @@ def _target(value: object, where: str) -> Target:
     if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value.values()):
         raise ItemError(f"{where}: expected numbers in target, found {value!r}")
     try:
-        return Target(**value)
+        target = Target(**value)
     except ValueError as error:
         raise ItemError(f"{where}: target: {error}") from None
+    _check_board_size(target, where)
+    return target
+
+
+def _check_board_size(target: Target, where: str) -> None:
+    """:class:`ItemError` for a board of more than :data:`MAX_CORNERS` inner corners (before any array)."""
+    cols, rows = target.pattern
+    if cols * rows > MAX_CORNERS:
+        raise ItemError(f"{where}: expected a board of at most {MAX_CORNERS} inner corners, found "
+                        f"{target.squares_x}×{target.squares_y} squares ({cols * rows} inner corners)")
 
 
 def _inside(folder: Path, relative: object, where: str) -> Path:
@@ -218,8 +235,9 @@ def _truth_item(folder: Path, truth_path: Path, document: object, problem: str) 
     if missing:
         raise ItemError(f"{where}: expected the ground-truth keys {list(TRUTH_KEYS)}, missing {missing}")
     schema = document.get("schema")
-    if schema is not None and not (isinstance(schema, str) and schema.startswith(TRUTH_SCHEMA_PREFIX)):
-        raise ItemError(f"{where}: expected schema {TRUTH_SCHEMA_PREFIX}/…, found {schema!r}")
+    if schema is not None and schema not in TRUTH_SCHEMAS:
+        raise ItemError(f"{where}: expected schema {' or '.join(TRUTH_SCHEMAS)} (a truth file this version of "
+                        f"checkerpose can read), found {schema!r}")
     width, height = _positive_int(document, "width", where), _positive_int(document, "height", where)
     K = _array(document, "K", (3, 3), where)
     try:
@@ -232,7 +250,8 @@ def _truth_item(folder: Path, truth_path: Path, document: object, problem: str) 
         pose = Pose(R, t)
     except ValueError as error:
         raise ItemError(f"{where}: R is not a rotation: {error}") from None
-    n_corners = len(target.corners())
+    cols, rows = target.pattern
+    n_corners = cols * rows
     corners = _array(document, "corners", (None, 2), where)
     if len(corners) != n_corners:
         raise ItemError(f"{where}: expected {n_corners} corners (the inner corners of a {target.squares_x}×"
@@ -250,10 +269,18 @@ def _truth_item(folder: Path, truth_path: Path, document: object, problem: str) 
 
 
 def _camera_from_K(K, width: int, height: int) -> Camera:
+    """The camera of a pinhole K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (fx, fy > 0, finite); a
+    ValueError says what was found otherwise (skew, a projective bottom row, …)."""
     K = np.asarray(K, dtype=np.float64)
     if K.shape != (3, 3):
         raise ValueError(f"expected K of shape (3, 3), found {K.shape}")
-    return Camera(K[0, 0], K[1, 1], K[0, 2], K[1, 2], width, height)
+    fx, fy = K[0, 0], K[1, 1]
+    form_ok = (np.all(np.isfinite(K)) and fx > 0 and fy > 0 and K[0, 1] == 0 and K[1, 0] == 0
+               and K[2, 0] == 0 and K[2, 1] == 0 and K[2, 2] == 1)
+    if not form_ok:
+        raise ValueError(f"expected K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, found "
+                         f"{[[float(f'{v:.6g}') for v in row] for row in K.tolist()]}")
+    return Camera(fx, fy, K[0, 2], K[1, 2], width, height)
 
 
 def _manifest(folder: Path) -> tuple[set[str], dict]:
@@ -370,6 +397,8 @@ def find_items(folder: Path | str, camera_file: Path | str | None = None,
         raise ValueError(f"expected a folder of items, found {str(folder)!r} (not a folder)")
     if camera_file is None:
         return _dataset_items(folder)
+    if target is not None:
+        _check_board_size(target, "--target")
     camera, distortion, target = _photo_camera(Path(camera_file), target)
     items = [Item(path.stem, str(path), camera, target, distortion, source=Path(camera_file).name)
              for path in sorted(folder.iterdir())
@@ -489,15 +518,18 @@ def _call_plugin(name: str, function: Callable, args: tuple, timeout_s: float | 
     A ``ValueError`` from a built-in method is its documented refusal of an input (degenerate
     corners, an image too small) and is passed on; from a user's plugin it is the plugin's fault.
     """
+    # a KeyboardInterrupt in a supervised worker (which ignores SIGINT) is the plugin's own doing
+    caught = (Exception, SystemExit, KeyboardInterrupt) if in_supervised_worker() else (Exception, SystemExit)
     try:
-        return call_with_timeout(function, args, timeout_s)
+        with plugin_call(name, timeout_s):
+            return call_with_timeout(function, args, timeout_s)
     except CallTimeout:
         raise PluginTimeout(f"{PLUGIN_ERROR_PREFIX}{name} did not return within {timeout_s:g} s") from None
     except ValueError as error:
         if builtin:
             raise
         raise PluginError(f"{PLUGIN_ERROR_PREFIX}{name} raised ValueError: {error}") from None
-    except (Exception, SystemExit) as error:
+    except caught as error:
         raise PluginError(f"{PLUGIN_ERROR_PREFIX}{name} raised {type(error).__name__}: {error}") from None
 
 
@@ -511,6 +543,8 @@ def _check_detection(name: str, detection: object, target: Target) -> Detection:
         if corners.shape != (n, 2) or not np.issubdtype(corners.dtype, np.number):
             problem = (f"returned corners of shape {corners.shape}, expected ({n}, 2) for a "
                        f"{target.squares_x}×{target.squares_y} board")
+        elif corners.dtype.kind not in "iuf":
+            problem = f"returned corners of dtype {corners.dtype}, expected real numbers (pixels)"
         elif found.shape != (n,) or found.dtype != np.bool_:
             problem = f"returned found of shape {found.shape} ({found.dtype}), expected ({n},) booleans"
         elif not np.all(np.isfinite(corners[found])):
@@ -526,6 +560,10 @@ def _check_estimate(name: str, estimate: object) -> Estimate:
     problem = ""
     if not isinstance(estimate, Estimate):
         problem = f"returned {type(estimate).__name__}, expected a checkerpose.estimate.Estimate"
+    elif not isinstance(estimate.ok, (bool, np.bool_)):
+        problem = f"returned ok={estimate.ok!r} ({type(estimate.ok).__name__}), expected True or False"
+    elif not isinstance(estimate.reason, str):
+        problem = f"returned reason={estimate.reason!r:.80} ({type(estimate.reason).__name__}), expected a string"
     elif estimate.ok:
         poses = estimate.poses
         rms = estimate.rms
@@ -602,7 +640,9 @@ def _finish(rows: list[dict]) -> list[dict]:
 
 
 def _score_item(item: Item, detectors: list[str], estimators: list[str], threads: int,
-                call_timeout_s: float | None) -> tuple[list[dict], list[dict]]:
+                call_timeout_s: float | None, broken: dict[str, str] | None = None) -> tuple[list[dict], list[dict]]:
+    """``broken``: plugins not to call on this item (they ended or hung their worker process), with the
+    reason of their rows."""
     configure_threads(threads)
     base = {"item": item.name, "image": Path(item.image_path).name if item.image_path else None,
             **_pose_columns(item.pose)}
@@ -619,7 +659,7 @@ def _score_item(item: Item, detectors: list[str], estimators: list[str], threads
     rows: list[dict] = []
     corner_rows: list[dict] = []
     unit_bounds: dict[str, float] = {}  # CRLB mean attitude error at σ = 1 px, per subset
-    hung: dict[str, str] = {}  # plugin → its timeout row's reason: not called again on this item
+    hung: dict[str, str] = dict(broken or {})  # plugin → the reason of its rows: not called (again) on this item
     for detector_name in detectors:
         mine: list[dict] = []
         mine_corners: list[dict] = []
@@ -635,23 +675,34 @@ def _score_item(item: Item, detectors: list[str], estimators: list[str], threads
     return _finish(rows), corner_rows
 
 
-def _not_again(hung: dict[str, str], name: str) -> str:
-    return f"{PLUGIN_ERROR_PREFIX}{name} not called again on this item: {hung[name].removeprefix(PLUGIN_ERROR_PREFIX)}"
+def _not_again(reason: str, name: str) -> str:
+    return f"{PLUGIN_ERROR_PREFIX}{name} not called again on this item: {reason.removeprefix(PLUGIN_ERROR_PREFIX)}"
+
+
+def _behind(obj: np.ndarray, pose: Pose) -> int:
+    """How many target points ``obj`` (N, 3) lie on or behind the camera's image plane (z ≤ 0) at ``pose``."""
+    return int(np.sum(pose.apply(obj)[:, 2] <= 0))
+
+
+def _reprojection_rms(obj: np.ndarray, img: np.ndarray, pose: Pose, camera: Camera) -> float:
+    """``sqrt(Σ‖π(R X_i + t) − u_i‖² / N)``, pixels (eqs. 1–2): run's own figure, whatever the estimator says."""
+    return float(np.sqrt(np.mean(np.sum((project(obj, pose, camera) - img) ** 2, axis=1))))
 
 
 def _score_detector(item: Item, image: np.ndarray, detector_name: str, estimators: list[str], base: dict,
                     call_timeout_s: float | None, unit_bounds: dict, hung: dict, rows: list, corner_rows: list) -> None:
     """Rows (and corner residuals) of one detector on one item, appended to ``rows`` and ``corner_rows``."""
     if detector_name in hung:
-        rows.append(_failed(base, detector_name, _not_again(hung, detector_name)))
+        rows.append(_failed(base, detector_name, hung[detector_name]))
         return
     try:
-        detection = _call_plugin(detector_name, get_detector(detector_name), (image, item.target), call_timeout_s,
-                                 DETECTORS.get(detector_name) is not None)
+        # each detector its own copy: one that writes into the image cannot change what the next one sees
+        detection = _call_plugin(detector_name, get_detector(detector_name), (image.copy(), item.target),
+                                 call_timeout_s, DETECTORS.get(detector_name) is not None)
         detection = _check_detection(detector_name, detection, item.target)
     except PluginError as error:
         if isinstance(error, PluginTimeout):
-            hung[detector_name] = str(error)
+            hung[detector_name] = _not_again(str(error), detector_name)
         rows.append(_failed(base, detector_name, str(error)))
         return
     except ValueError as error:  # a built-in detector refusing the image
@@ -696,13 +747,13 @@ def _score_detector(item: Item, image: np.ndarray, detector_name: str, estimator
                                                        samples=50_000).mean_attitude_error_deg
             crlb = unit_bounds[subset] * sigma
         subset_rows: list[dict] = []
-        estimates: dict[str, Estimate | None] = {}
+        estimates: dict[str, Pose] = {}  # the scored pose of each estimator that succeeded
         for name in estimators:
             if not _applicable(name, len(index)):
                 continue
             row = dict(detector_row, estimator=name, subset=subset, n_points=len(index), crlb_rot_deg=crlb)
             if name in hung:
-                subset_rows.append(dict(row, ok=False, reason=_not_again(hung, name)))
+                subset_rows.append(dict(row, ok=False, reason=hung[name]))
                 continue
             try:
                 estimate = _call_plugin(name, get_estimator(name), (obj, img, item.camera), call_timeout_s,
@@ -710,21 +761,29 @@ def _score_detector(item: Item, image: np.ndarray, detector_name: str, estimator
                 estimate = _check_estimate(name, estimate)
             except PluginError as error:
                 if isinstance(error, PluginTimeout):
-                    hung[name] = str(error)
+                    hung[name] = _not_again(str(error), name)
                 subset_rows.append(dict(row, ok=False, reason=str(error)))
                 continue
             except ValueError as error:  # a built-in estimator refusing its input, e.g. degenerate corners
                 subset_rows.append(dict(row, ok=False, reason=str(error)))
                 continue
-            estimates[name] = estimate
-            row.update(ok=bool(estimate), reason=estimate.reason or ("" if estimate else f"{name} failed (no reason)"))
-            if estimate:
-                pose = estimate.poses[0]
-                if subset == "three" and item.pose is not None:
-                    # three points: up to four exact fits, none preferred; score the one nearest the truth
-                    pose = min(estimate.poses, key=lambda p: attitude_error_deg(item.pose.R, p.R))
-                row["reproj_rms_px"] = None if estimate.rms is None else float(estimate.rms)
+            row.update(ok=bool(estimate.ok), reason=estimate.reason or ("" if estimate.ok else f"{name} failed (no reason)"))
+            if estimate.ok:
+                # three points: up to four exact fits, none preferred; any in front of the camera may be scored
+                candidates = [p for p in estimate.poses if not _behind(obj, p)] if subset == "three" \
+                    else estimate.poses[:1]
+                if not candidates or _behind(obj, candidates[0]):
+                    behind = _behind(obj, estimate.poses[0])
+                    subset_rows.append(dict(row, ok=False, reason=(
+                        f"{name}'s pose puts {behind} of {len(obj)} target points behind the camera (z ≤ 0): "
+                        "not a solution, not scored")))
+                    continue
+                pose = candidates[0]
+                if subset == "three" and item.pose is not None:  # the candidate nearest the truth
+                    pose = min(candidates, key=lambda p: attitude_error_deg(item.pose.R, p.R))
+                row["reproj_rms_px"] = _reprojection_rms(obj, img, pose, item.camera)
                 row["_pose"] = pose
+                estimates[name] = pose
                 if item.pose is not None:
                     row["rot_err_deg"] = float(attitude_error_deg(item.pose.R, pose.R))
                     row["trans_err_mm"] = float(translation_error_mm(item.pose.t, pose.t))
@@ -733,19 +792,38 @@ def _score_detector(item: Item, image: np.ndarray, detector_name: str, estimator
         reference = estimates.get("perspective")
         for row in subset_rows:
             pose = row.pop("_pose", None)
-            if pose is not None and reference:
-                row["agreement_deg"] = float(attitude_error_deg(reference.poses[0].R, pose.R))
+            if pose is not None and reference is not None:
+                row["agreement_deg"] = float(attitude_error_deg(reference.R, pose.R))
         rows.extend(subset_rows)
 
 
 def _score_task(item: Item, detectors: list[str], estimators: list[str], call_timeout_s: float | None,
-                threads: int):
+                broken: dict[str, str], threads: int):
     try:
-        return _score_item(item, detectors, estimators, threads, call_timeout_s)
+        return _score_item(item, detectors, estimators, threads, call_timeout_s, broken)
     except Exception as error:  # e.g. a thread setting failing in a worker: the item fails, the run goes on
-        base = {"item": item.name, "image": Path(item.image_path).name if item.image_path else None}
-        return _finish([_failed(base, d, f"internal error scoring {item.name}: {type(error).__name__}: {error}")
-                        for d in detectors]), []
+        return _internal_failure(item, detectors, f"{type(error).__name__}: {error}")
+
+
+def _internal_failure(item: Item, detectors: list[str], why: str) -> tuple[list[dict], list[dict]]:
+    base = {"item": item.name, "image": Path(item.image_path).name if item.image_path else None}
+    return _finish([_failed(base, d, f"internal error scoring {item.name}: {why}") for d in detectors]), []
+
+
+def _on_worker_death(task: tuple, plugin: str | None, why: str) -> tuple:
+    """A supervised worker died or hung on ``task``: score the item again without that plugin (its rows
+    carry the reason), or — if it died outside any plugin call — fail the item."""
+    item, detectors, estimators, call_timeout_s, broken = task
+    if plugin is None or plugin in broken:
+        return "result", _internal_failure(item, detectors, f"its worker process failed outside any detector or "
+                                                            f"estimator call: it {why}")
+    reason = f"{PLUGIN_ERROR_PREFIX}{plugin} {why} while scoring {item.name}"
+    return "task", (item, detectors, estimators, call_timeout_s, {**broken, plugin: reason})
+
+
+def is_builtin(name: str) -> bool:
+    """Whether ``name`` is a built-in detector or estimator (run in this process); else a user's plugin."""
+    return DETECTORS.get(name) is not None or ESTIMATORS.get(name) is not None
 
 
 def _sort_key(row: dict) -> tuple:
@@ -761,6 +839,13 @@ def run(items: list[Item], detectors: Iterable[str] = tuple(DETECTORS), estimato
     broken plugins are failed rows (see :func:`score_item`); ``call_timeout_s`` bounds each detector
     and estimator call.
 
+    When a user's plugin (not a built-in) is named and no executor is given, every item is scored in a
+    supervised child process (``workers`` of them; the first costs a few seconds to start): a plugin
+    that ends its process (``os._exit``, a segfault) or does not return within ``call_timeout_s`` plus
+    :data:`~checkerpose.eval.parallel.KILL_GRACE_S` (its process is killed, even if it catches
+    :class:`CallTimeout`) is a plugin error on that item, whose rows of the other methods are scored
+    again in a fresh process; the run goes on.
+
     Raises
     ------
     ValueError
@@ -774,10 +859,13 @@ def run(items: list[Item], detectors: Iterable[str] = tuple(DETECTORS), estimato
     for name in estimators:
         get_estimator(name)
     rows: list[dict] = []
-    tasks = [(item, detectors, estimators, call_timeout_s) for item in items]
+    tasks = [(item, detectors, estimators, call_timeout_s, {}) for item in items]
+    supervised = executor is None and not all(is_builtin(name) for name in detectors + estimators)
+    results = supervised_map(_score_task, tasks, workers, _on_worker_death) if supervised \
+        else parallel_map(_score_task, tasks, workers, executor)
     with tqdm(total=len(items), desc="run", unit="image", disable=not progress) as bar:
         try:
-            for item_rows, item_corners in parallel_map(_score_task, tasks, workers, executor):
+            for item_rows, item_corners in results:
                 rows.extend(item_rows)
                 if corners is not None:
                     corners.extend(item_corners)
@@ -832,6 +920,12 @@ def check_out_path(path: Path | str, force: bool = False) -> Path:
         raise ValueError(f"cannot write {path}: the folder {parent} does not exist")
     if not os.access(parent, os.W_OK | os.X_OK):
         raise ValueError(f"cannot write {path}: the folder {parent} is not writable")
+    try:  # access() can say yes where writing fails (/proc, a read-only mount, ACLs): try it
+        with tempfile.NamedTemporaryFile(dir=parent, prefix=f".{path.name}.", suffix=".probe"):
+            pass
+    except OSError as error:
+        raise ValueError(f"cannot write {path}: a file cannot be created in the folder {parent} "
+                         f"({error.strerror or error})") from None
     targets = (path, corners_path(path))
     for target in targets:
         if target.is_dir():

@@ -109,3 +109,74 @@ def estimator_nan_pose_when_u0_fraction_below_half(object_points, image_points, 
     from checkerpose.estimate import perspective
 
     return perspective(object_points, image_points, camera)
+
+
+# --- plugins that end, hang or fool their process (QA findings): each is a plugin error or a refused row ---
+
+def exits_0(image, target):
+    """A detector that ends its interpreter with status 0, as if all went well."""
+    os._exit(0)
+
+
+def segfaults(image, target):
+    """A detector that reads address 0: a segmentation fault in native code."""
+    import ctypes
+
+    ctypes.string_at(0)
+
+
+def hangs_swallowing_everything(image, target):
+    """A detector that never returns and swallows every exception, the timeout's included."""
+    while True:
+        try:
+            time.sleep(0.05)
+        except BaseException:  # noqa: BLE001 — the point of this plugin
+            pass
+
+
+def hangs_swallowing_exceptions(image, target):
+    """A detector that never returns and swallows every Exception (not BaseException)."""
+    while True:
+        try:
+            time.sleep(0.05)
+        except Exception:  # noqa: BLE001
+            pass
+
+
+def blanks_the_image(image, target):
+    """A detector that writes zeros into the image it is given, then finds nothing."""
+    image[...] = 0
+    return Detection.not_found(len(target.corners()), "blanked", "blanks_the_image")
+
+
+def complex_corners(image, target):
+    """The classic detection with corners as complex numbers (5 px imaginary parts)."""
+    detection = classic(image, target)
+    return Detection(detection.corners.astype(complex) + 5j, detection.status, detection.reason, detection.found,
+                     "complex_corners")
+
+
+def estimator_ok_is_a_string(object_points, image_points, camera):
+    """The perspective estimate with ok="no" (a string whose truth value is True)."""
+    from checkerpose.estimate import perspective
+
+    estimate = perspective(object_points, image_points, camera)
+    return Estimate(ok="no", poses=estimate.poses, rms=estimate.rms)
+
+
+def estimator_behind_the_camera(object_points, image_points, camera):
+    """The perspective pose with t negated (the target behind the camera), claiming rms 0."""
+    from checkerpose.estimate import perspective
+    from checkerpose.pose import Pose
+
+    pose = perspective(object_points, image_points, camera).poses[0]
+    return Estimate(ok=True, poses=(Pose(pose.R, -pose.t),), rms=0.0)
+
+
+def estimator_claims_rms_0(object_points, image_points, camera):
+    """A wrong pose (identity attitude, 1 m ahead) that claims a reprojection RMS of 0 px."""
+    import numpy as np
+
+    from checkerpose.pose import Pose
+
+    return Estimate(ok=True, poses=(Pose(np.eye(3), np.array([0.0, 0.0, 1000.0])),), rms=0.0)

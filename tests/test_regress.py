@@ -97,6 +97,18 @@ def _errors(junit):
      "plugin error: plugins_for_tests:estimator_wrong_type returned dict, expected a checkerpose.estimate.Estimate"),
     (["--estimator", "plugins_for_tests:estimator_hangs", "--call-timeout", "0.5"],
      "plugin error: plugins_for_tests:estimator_hangs did not return within 0.5 s"),
+    # a plugin that ends its interpreter: os._exit(0) used to make the gate pass, os._exit(1) a regression
+    (["--detector", "plugins_for_tests:exits_0"],
+     "plugin error: plugins_for_tests:exits_0 ended its worker process (exit status 0) while scoring 000000"),
+    (["--detector", "plugins_for_tests:kills_the_process"],
+     "plugin error: plugins_for_tests:kills_the_process ended its worker process (exit status 3)"),
+    (["--detector", "plugins_for_tests:segfaults"],
+     "plugin error: plugins_for_tests:segfaults ended its worker process (killed by signal SIGSEGV)"),
+    (["--detector", "plugins_for_tests:hangs_swallowing_everything", "--call-timeout", "0.5"],
+     "plugin error: plugins_for_tests:hangs_swallowing_everything did not return within 0.5 s (its worker process "
+     "was killed"),
+    (["--estimator", "plugins_for_tests:estimator_ok_is_a_string"],
+     "plugin error: plugins_for_tests:estimator_ok_is_a_string returned ok='no' (str), expected True or False"),
 ])
 def test_a_broken_plugin_exits_2_with_junit_errors_carrying_its_message(tmp_path, args, message):
     start = time.monotonic()
@@ -158,6 +170,7 @@ def _ci_text():
     (lambda text: text.replace("0.03246379646987914", "NaN"), "non-standard JSON constant NaN"),
     (lambda text: text.replace("0.03246379646987914", "true"), "lacks finite numbers"),
     (lambda text: text.replace("0.03246379646987914", '"0.03"'), "lacks finite numbers"),
+    (lambda text: text.replace("0.03246379646987914", "-1"), "expected metrics ≥ 0, found"),
 ])
 def test_a_baseline_that_cannot_be_trusted_is_refused(tmp_path, edit, message):
     text = _ci_baseline().read_text()
@@ -215,3 +228,56 @@ def test_junit_is_valid_xml_for_any_scenario_name_and_message(tmp_path):
     write_junit_error(tmp_path / "e.xml", "ci", "plugin error: x raised OSError: \x00bad\ud800", cases=[(name, "m")])
     error = ElementTree.parse(tmp_path / "e.xml").getroot().find("testcase/error")
     assert error.get("message") == "plugin error: x raised OSError: \\x00bad\\ud800"
+
+
+# --- the JUnit file, the render cache, Ctrl-C ------------------------------------------------------
+
+def test_junit_never_replaces_a_file_checkerpose_did_not_write(tmp_path):
+    notes = tmp_path / "notes.txt"
+    notes.write_text("my notes\n")
+    foreign = tmp_path / "other.xml"
+    foreign.write_text('<?xml version="1.0"?><testsuite name="pytest" tests="1"/>')
+    for path in (notes, foreign):
+        result = _regress("--detector", "plugins_for_tests:raises", "--junit", str(path))
+        assert result.exit_code == 2 and "is not a JUnit report written by checkerpose regress" in result.output
+    assert notes.read_text() == "my notes\n" and "pytest" in foreign.read_text()
+    own = tmp_path / "j.xml"
+    for _ in range(2):  # checkerpose's own report is replaced
+        result = _regress("--detector", "plugins_for_tests:raises", "--junit", str(own))
+        assert result.exit_code == 2 and "plugin error" in result.output, result.output
+        assert ElementTree.parse(own).getroot().get("name") == "checkerpose regress ci"
+
+
+def test_a_cached_render_that_changed_is_rendered_again(tmp_path, cache):
+    assert _regress().exit_code == 0  # the suite is in the cache, with its hash record
+    (record,) = (cache / "suites").glob("ci-*.sha256.json")
+    hashes = json.loads(record.read_text())
+    folder = record.with_name(record.name.removesuffix(".sha256.json"))
+    image = folder / "000003.png"
+    import hashlib
+
+    import cv2
+
+    assert hashes["000003.png"] == hashlib.sha256(image.read_bytes()).hexdigest()
+    cv2.imwrite(str(image), cv2.GaussianBlur(cv2.imread(str(image), cv2.IMREAD_UNCHANGED), (0, 0), 6))
+    result = _regress()
+    assert result.exit_code == 0 and "cannot be trusted" in result.output and "000003.png" in result.output
+    assert hashlib.sha256(image.read_bytes()).hexdigest() == json.loads(record.read_text())["000003.png"]
+    assert "cannot be trusted" not in _regress().output  # verified, not rendered again
+
+
+@pytest.mark.parametrize("raised, status, kind", [
+    (KeyboardInterrupt(), 130, "interrupted"),
+    (RuntimeError("a bug"), 2, "internal error"),
+])
+def test_ctrl_c_and_internal_errors_are_neither_a_pass_nor_a_regression(tmp_path, monkeypatch, raised, status, kind):
+    import checkerpose.eval.regress as regress_module
+
+    def measure(*args, **kwargs):
+        raise raised
+
+    monkeypatch.setattr(regress_module, "measure", measure)
+    result = _regress("--junit", str(tmp_path / "j.xml"))
+    assert result.exit_code == status and "Traceback" not in result.output, result.output
+    tree, cases, errors = _errors(tmp_path / "j.xml")
+    assert len(cases) == 10 and all(e is not None and e.get("type") == kind for e in errors)

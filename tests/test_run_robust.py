@@ -88,6 +88,17 @@ TRUTH_CASES = {
     "image path with ..": (_edit("image", lambda name: f"../{name}"), "leaves the dataset folder"),
     "absolute image path": (None, "leaves the dataset folder"),  # filled in below with the real path
     "symlink out of the folder": (None, "leaves the dataset folder"),
+    # a board of 10^10 corners: refused before an array is built (Target.corners() would need 75 GiB)
+    "huge board": (_edit("target", lambda t: dict(t, squares_x=100001, squares_y=100000)),
+                   "expected a board of at most 1000000 inner corners"),
+    "K with skew": (_edit("K", lambda K: [[K[0][0], 40.0, K[0][2]], K[1], K[2]]),
+                    "expected K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]"),
+    "K with a projective bottom row": (_edit("K", lambda K: [K[0], K[1], [0.001, 0.0, 1.0]]),
+                                       "expected K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]"),
+    "K[2][2] = 0": (_edit("K", lambda K: [K[0], K[1], [0.0, 0.0, 0.0]]), "expected K = [[fx, 0, cx]"),
+    "negative fx": (_edit("K", lambda K: [[-K[0][0], 0.0, K[0][2]], K[1], K[2]]), "with fx, fy > 0"),
+    "unknown schema version": (_edit("schema", lambda schema: "checkerpose.truth/99"),
+                               "expected schema checkerpose.truth/1"),
 }
 
 
@@ -390,8 +401,123 @@ def test_the_command_records_every_failure_counts_them_and_exits_0(small, tmp_pa
     assert "warning: skipped 1 file(s)" in result.output and "notes.json" in result.output
 
 
-def test_a_plugin_that_kills_its_worker_process_is_a_clear_error_not_a_traceback(small, tmp_path):
-    result = _run_cli(small, "--out", tmp_path / "r.csv", "--detector", "plugins_for_tests:kills_the_process",
+def test_a_plugin_that_kills_its_worker_process_is_a_recorded_plugin_error_and_the_run_goes_on(small, tmp_path):
+    out = tmp_path / "r.csv"
+    result = _run_cli(small, "--out", out, "--detector", "plugins_for_tests:kills_the_process", "--detector", "classic",
                       "--estimator", "cv_sqpnp", "--workers", "2")
-    assert result.exit_code == 1 and "a worker process died" in result.output and "--workers 1" in result.output
-    assert "Traceback" not in result.output and not (tmp_path / "r.csv").exists()
+    assert result.exit_code == 0 and "Traceback" not in result.output, result.output
+    rows = read_csv(out)
+    dead = [r for r in rows if r["detector"] == "plugins_for_tests:kills_the_process"]
+    assert [r["reason"] for r in dead] == [
+        f"{PLUGIN_ERROR_PREFIX}plugins_for_tests:kills_the_process ended its worker process (exit status 3) "
+        f"while scoring {item}" for item in ("000000", "000001")]
+    assert "(2 plugin errors)" in result.output
+    for rows_of_item in _by_item([r for r in rows if r["detector"] == "classic"]).values():
+        _assert_scored_against_truth(rows_of_item)  # the item is scored again without the plugin that died
+
+
+# --- plugins that end, hang or fool their process, and estimates taken on trust (QA findings) ------
+
+def test_a_plugin_ending_its_interpreter_with_status_0_or_a_segfault_is_a_plugin_error(small):
+    """In-process, os._exit(0) ended `run` with status 0 and no CSV; a user plugin now runs in a child."""
+    names = ["plugins_for_tests:exits_0", "plugins_for_tests:segfaults"]
+    rows = run(find_items(small)[:1], ["classic", *names], ["perspective"])
+    reasons = {r["detector"]: r["reason"] for r in rows if r["detector"] in names}
+    assert reasons == {
+        names[0]: f"{PLUGIN_ERROR_PREFIX}{names[0]} ended its worker process (exit status 0) while scoring 000000",
+        names[1]: f"{PLUGIN_ERROR_PREFIX}{names[1]} ended its worker process (killed by signal SIGSEGV) while "
+                  "scoring 000000"}
+    _assert_scored_against_truth([r for r in rows if r["detector"] == "classic"])
+
+
+def test_the_timeout_cannot_be_swallowed_by_except_exception(small):
+    """CallTimeout is a BaseException: `except Exception` in a plugin cannot catch it (in-process)."""
+    assert not issubclass(CallTimeout, Exception)
+    start = time.monotonic()
+    rows = score_item(find_items(small)[0], ["plugins_for_tests:hangs_swallowing_exceptions"], ["perspective"],
+                      call_timeout_s=0.3)
+    assert rows[0]["reason"] == (f"{PLUGIN_ERROR_PREFIX}plugins_for_tests:hangs_swallowing_exceptions did not "
+                                 "return within 0.3 s")
+    assert time.monotonic() - start < 5
+
+
+def test_a_plugin_swallowing_even_the_timeout_has_its_process_killed(small):
+    from checkerpose.eval.parallel import KILL_GRACE_S
+
+    name = "plugins_for_tests:hangs_swallowing_everything"
+    start = time.monotonic()
+    rows = run(find_items(small)[:1], ["classic", name], ["perspective"], call_timeout_s=0.5)
+    assert time.monotonic() - start < 0.5 + KILL_GRACE_S + 15  # the call, the grace, a fresh worker, the scoring
+    assert [r["reason"] for r in rows if r["detector"] == name] == [
+        f"{PLUGIN_ERROR_PREFIX}{name} did not return within 0.5 s (its worker process was killed "
+        f"{KILL_GRACE_S:g} s later) while scoring 000000"]
+    _assert_scored_against_truth([r for r in rows if r["detector"] == "classic"])
+
+
+def test_an_estimate_with_ok_not_a_boolean_is_a_plugin_error_and_the_other_rows_stay(small):
+    name = "plugins_for_tests:estimator_ok_is_a_string"
+    rows = run(find_items(small)[:1], ["classic"], ["perspective", name])
+    mine = [r for r in rows if r["estimator"] == name]
+    assert len(mine) == 3 and all(
+        r["reason"] == f"{PLUGIN_ERROR_PREFIX}{name} returned ok='no' (str), expected True or False" for r in mine)
+    perspective = [r for r in rows if r["estimator"] == "perspective"]
+    assert {r["subset"] for r in perspective} == {"all", "outer4", "three"}
+    _assert_scored_against_truth(perspective)
+
+
+def test_each_detector_gets_its_own_copy_of_the_image(small):
+    rows = run(find_items(small)[:1], ["plugins_for_tests:blanks_the_image", "classic"], ["perspective"])
+    _assert_scored_against_truth([r for r in rows if r["detector"] == "classic"])
+
+
+def test_complex_corners_from_a_plugin_are_a_plugin_error(small):
+    name = "plugins_for_tests:complex_corners"
+    rows = run(find_items(small)[:1], [name], ["perspective"])
+    assert [r["reason"] for r in rows] == [
+        f"{PLUGIN_ERROR_PREFIX}{name} returned corners of dtype complex128, expected real numbers (pixels)"]
+
+
+def test_a_pose_behind_the_camera_is_refused_and_the_reprojection_rms_is_runs_own(small):
+    behind, liar = "plugins_for_tests:estimator_behind_the_camera", "plugins_for_tests:estimator_claims_rms_0"
+    item = find_items(small)[0]
+    corner_rows: list[dict] = []
+    rows = run([item], ["classic"], [behind, liar], corners=corner_rows)
+    refused = [r for r in rows if r["estimator"] == behind]
+    assert len(refused) == 3 and not any(r["ok"] for r in refused)
+    assert all("target points behind the camera (z ≤ 0)" in r["reason"] and r["rot_err_deg"] is None for r in refused)
+    # the liar's pose (identity attitude, 1 m ahead) reprojected by OpenCV onto the detected corners
+    detected = np.array([[c["u_true"] + c["du"], c["v_true"] + c["dv"]] for c in corner_rows])
+    truth = json.loads((small / "000000.json").read_text())
+    from checkerpose.eval.run import subset_indices
+
+    for row in (r for r in rows if r["estimator"] == liar):
+        index = subset_indices(item.target, row["subset"])
+        projected, _ = cv2.projectPoints(item.target.corners()[index], np.zeros(3), np.array([0.0, 0.0, 1000.0]),
+                                         np.array(truth["K"]), None)
+        expected = np.sqrt(np.mean(np.sum((projected.reshape(-1, 2) - detected[index]) ** 2, axis=1)))
+        assert row["ok"] and expected > 10 and row["reproj_rms_px"] == pytest.approx(expected, rel=1e-9)
+
+
+@pytest.mark.parametrize("K, found", [
+    ([[800.0, 40.0, 319.5], [0.0, 800.0, 239.5], [0.0, 0.0, 1.0]], "40"),
+    ([[800.0, 0.0, 319.5], [0.0, 800.0, 239.5], [0.001, 0.0, 1.0]], "0.001"),
+])
+def test_a_camera_file_whose_K_is_not_a_pinhole_is_a_usage_error_naming_the_file(small, tmp_path, K, found):
+    truth = json.loads((small / "000000.json").read_text())
+    camera = tmp_path / "camera.json"
+    camera.write_text(json.dumps({"K": K, "width": 640, "height": 480, "target": truth["target"]}))
+    with pytest.raises(ValueError, match="camera.json") as error:
+        find_items(small, camera)
+    assert "expected K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, found" in str(error.value)
+    assert found in str(error.value).split("found", 1)[1]
+
+
+@pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="needs Linux /proc (a folder where no file can be made)")
+def test_out_in_a_folder_where_no_file_can_be_created_is_refused_before_any_work(small, tmp_path, monkeypatch):
+    calls = tmp_path / "calls.txt"
+    monkeypatch.setenv("CHECKERPOSE_TEST_CALLS", str(calls))
+    result = _run_cli(small, "--out", "/proc/r.csv", "--detector", "plugins_for_tests:records_calls",
+                      "--estimator", "perspective")
+    assert result.exit_code == 1 and "cannot write /proc/r.csv: a file cannot be created in the folder /proc" \
+        in result.output, result.output
+    assert not calls.exists()
