@@ -53,8 +53,8 @@ def main() -> None:
               help="A TOML configuration instead of the preset (same keys as the preset file).")
 @click.option("--trials", type=click.IntRange(min=1), default=10_000, show_default=True,
               help="Noisy images per configuration (per sweep value with --sweep).")
-@click.option("--sigma", type=click.FloatRange(min=0, min_open=True), default=None,
-              help="Image noise per coordinate, pixels (default: the preset's).")
+@click.option("--sigma", type=click.FloatRange(min=1e-9, max=1000.0), default=None,
+              help="Image noise per coordinate, pixels, in [1e-9, 1000] as in a config (default: the preset's).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Root seed of the noise.")
 @click.option("--estimator", "estimators", multiple=True,
               help="Estimator to run, NAME or NAME@SUBSET (subset all|four|three), or module:function; repeatable. "
@@ -67,15 +67,15 @@ def main() -> None:
 @click.option("--progress/--no-progress", default=None, help="Progress bar (default: when stderr is a terminal).")
 def montecarlo(preset, config_path, trials, sigma, seed, estimators, sweep, json_path, force, progress) -> None:
     """Monte Carlo over image noise: every estimator beside the Cramér–Rao bound and the paper's figures."""
-    import tomllib
+    from checkerpose.eval.montecarlo import format_sweep, format_table, load_config
 
-    from checkerpose.eval.montecarlo import format_sweep, format_table
-
+    if sigma is not None and not np.isfinite(sigma):  # FloatRange lets NaN through
+        raise click.BadParameter(f"{sigma} is not in the range 1e-09<=x<=1000.0.", param_hint="'--sigma'")
     if json_path is not None and json_path.exists() and not force:
         raise click.ClickException(f"{json_path} exists; pass --force to overwrite it")
     try:
         if config_path is not None:
-            scenario = scenario_from_config(tomllib.loads(config_path.read_text()))
+            scenario = scenario_from_config(load_config(config_path))
         else:
             scenario = load_preset(preset)
         if sigma is not None:
@@ -90,12 +90,19 @@ def montecarlo(preset, config_path, trials, sigma, seed, estimators, sweep, json
             click.echo(f"{scenario.name}: {trials} trials, σ = {scenario.sigma_px:g} px, seed {seed}")
             click.echo(format_table(result))
             document = result.to_dict()
-    except (ValueError, tomllib.TOMLDecodeError) as error:
+    except ValueError as error:
         raise click.ClickException(str(error)) from error
     if json_path is not None:
         document["versions"] = versions()
         write_json(json_path, document, force)
         click.echo(f"wrote {json_path}")
+
+
+def _check_spp(context, parameter, spp: int) -> int:
+    """``render --spp``: a positive integer ≤ 65 536 (the bound of a dataset config's [render].spp)."""
+    if not 1 <= spp <= 65_536:
+        raise click.BadParameter(f"expected spp to be a positive integer ≤ 65536, found {spp}")
+    return spp
 
 
 @main.command()
@@ -105,7 +112,8 @@ def montecarlo(preset, config_path, trials, sigma, seed, estimators, sweep, json
               help="Target rotation, OpenCV rotation vector in radians (default: the preset's tilt).")
 @click.option("--tvec", type=float, nargs=3, default=None, metavar="TX TY TZ",
               help="Target position in the camera frame, mm (default: the preset's distance on the axis).")
-@click.option("--spp", type=int, default=RenderSettings.spp, show_default=True, help="Samples per pixel.")
+@click.option("--spp", type=int, default=RenderSettings.spp, show_default=True, callback=_check_spp,
+              help="Samples per pixel (at most 65 536, and width × height × spp ≤ 2**34, as in a dataset config).")
 @click.option("--noise", type=click.Choice(list(NOISE_LEVELS)), default="none", show_default=True,
               help="Sensor noise: none, low (20 000 e⁻ full well, 5 e⁻ read), high (5 000 e⁻, 20 e⁻).")
 @click.option("--blur", default="none", show_default=True, help="Gaussian PSF: none, or its σ in pixels.")
@@ -127,11 +135,16 @@ def render(preset, rvec, tvec, spp, noise, blur, bits, exposure, lighting, apert
            sensor_format, seed, item_id, out_dir, force) -> None:
     """Photograph the checker target at a known pose: radiance EXR, sensor image and ground-truth JSON."""
     from checkerpose import Pose
+    from checkerpose.eval.dataset import MAX_SAMPLES
     from checkerpose.render.output import photograph
 
     try:
         config = preset_config(preset)
         scenario = scenario_from_config(config)
+        samples = scenario.camera.width * scenario.camera.height * spp
+        if samples > MAX_SAMPLES:
+            raise ValueError(f"expected width × height × --spp ≤ {MAX_SAMPLES} samples, found {scenario.camera.width} × "
+                             f"{scenario.camera.height} × {spp} = {samples}: use a smaller --spp")
         target = render_target_from_config(config)
         pose = scenario.pose
         pose = Pose.from_rvec(rvec if rvec is not None else pose.rvec, tvec if tvec is not None else pose.t)
@@ -165,7 +178,9 @@ def render(preset, rvec, tvec, spp, noise, blur, bits, exposure, lighting, apert
 def generate(config, preset, count, seed, workers, scheduler, layout, out_dir, force, progress) -> None:
     """Render a dataset: CONFIG.toml (or --preset) → OUT with a manifest; resumable (a larger --count adds
     items), deterministic."""
-    from checkerpose.eval.dataset import generate as generate_dataset, load_dataset_config, parse_dataset_config
+    from checkerpose.eval.dataset import (
+        generate as generate_dataset, load_dataset_config, parse_dataset_config, summarise_failures,
+    )
     from checkerpose.eval.parallel import executor_for
 
     if (config is None) == (preset is None):
@@ -185,6 +200,9 @@ def generate(config, preset, count, seed, workers, scheduler, layout, out_dir, f
             close()
     except (ValueError, FileExistsError, OSError) as error:
         raise click.ClickException(str(error)) from error
+    if dataset.count - len(failures) == 0:  # not one item: exit 1 (some items failing is exit 0, in failures.json)
+        raise click.ClickException(f"{out_dir}: no item could be made, all {dataset.count} failed (see "
+                                   f"failures.json): {summarise_failures(failures)}")
     click.echo(f"{out_dir}: {dataset.count - len(failures)} of {dataset.count} items"
                + (f"; {len(failures)} failed (see failures.json)" if failures else ""))
 

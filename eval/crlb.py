@@ -20,6 +20,9 @@ from checkerpose.projection import pose_jacobian
 
 __all__ = ["CramerRaoBound", "cramer_rao_bound"]
 
+#: The σ (pixels) a bound is computed for: the range Monte Carlo configs and ``--sigma`` accept.
+MIN_SIGMA_PX, MAX_SIGMA_PX = 1e-9, 1e3
+
 #: Samples (fixed seed) for the expected mean errors: ~0.1 % relative precision.
 SAMPLES = 400_000
 
@@ -50,7 +53,15 @@ class CramerRaoBound:
     sigma_px: float
 
     def efficiency(self, mean_attitude_error_deg: float) -> float:
-        """Mean attitude error relative to the bound (1 is efficient)."""
+        """Mean attitude error relative to the bound (1 is efficient).
+
+        Raises
+        ------
+        ValueError
+            If the bound is not a positive finite number (it is, for every σ :func:`cramer_rao_bound` accepts).
+        """
+        if not (np.isfinite(self.mean_attitude_error_deg) and self.mean_attitude_error_deg > 0):
+            raise ValueError(f"expected a positive finite bound, found {self.mean_attitude_error_deg!r}")
         return float(mean_attitude_error_deg / self.mean_attitude_error_deg)
 
     def to_dict(self) -> dict:
@@ -84,7 +95,7 @@ def cramer_rao_bound(
         The true pose.
     camera : Camera
     sigma_px : float
-        Standard deviation of the image noise per coordinate, pixels (> 0).
+        Standard deviation of the image noise per coordinate, pixels, in [:data:`MIN_SIGMA_PX`, :data:`MAX_SIGMA_PX`].
     seed : int
         Seed of the sampling of the expected mean errors.
     samples : int
@@ -93,22 +104,25 @@ def cramer_rao_bound(
     Raises
     ------
     ValueError
-        If σ is not positive, or the configuration does not determine the pose
+        If σ is outside [:data:`MIN_SIGMA_PX`, :data:`MAX_SIGMA_PX`], or the configuration does not determine the pose
         (singular Fisher information).
     """
-    if not np.isfinite(sigma_px) or sigma_px <= 0:
-        raise ValueError(f"expected sigma_px > 0, found {sigma_px!r}")
+    if not (MIN_SIGMA_PX <= sigma_px <= MAX_SIGMA_PX):  # also refuses NaN
+        raise ValueError(f"expected sigma_px in [{MIN_SIGMA_PX:g}, {MAX_SIGMA_PX:g}] px, found {sigma_px!r}")
     J = pose_jacobian(object_points, pose, camera)
     information = J.T @ J
     condition = np.linalg.cond(information)
     if not condition < 1e14:
         raise ValueError(f"expected a configuration that determines the pose, found Fisher information of condition {condition:.3g}")
-    covariance = sigma_px**2 * np.linalg.inv(information)
+    # The bound at σ = 1 px, then scaled: covariance by σ², standard deviations and mean errors by σ
+    # (E‖σx‖ = σ E‖x‖), so no σ in range underflows the sampling or overflows σ².
+    unit = np.linalg.inv(information)
+    sigma = float(sigma_px)
     return CramerRaoBound(
-        covariance=covariance,
-        rotation_std_deg=np.degrees(np.sqrt(np.diag(covariance)[:3])),
-        translation_std_mm=np.sqrt(np.diag(covariance)[3:]),
-        mean_attitude_error_deg=float(np.degrees(_mean_norm(covariance[:3, :3], seed, samples))),
-        mean_translation_error_mm=_mean_norm(covariance[3:, 3:], seed + 1, samples),
-        sigma_px=float(sigma_px),
+        covariance=sigma**2 * unit,
+        rotation_std_deg=sigma * np.degrees(np.sqrt(np.diag(unit)[:3])),
+        translation_std_mm=sigma * np.sqrt(np.diag(unit)[3:]),
+        mean_attitude_error_deg=sigma * float(np.degrees(_mean_norm(unit[:3, :3], seed, samples))),
+        mean_translation_error_mm=sigma * _mean_norm(unit[3:, 3:], seed + 1, samples),
+        sigma_px=sigma,
     )

@@ -25,6 +25,7 @@ import json
 import re
 import shutil
 import tomllib
+from collections import Counter
 from concurrent.futures import Executor
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
@@ -37,11 +38,12 @@ from checkerpose.eval.parallel import parallel_map
 from checkerpose.io import atomic_path, write_json
 from checkerpose.render import CheckerScene, RenderSettings
 from checkerpose.render.output import item_paths, photograph
+from checkerpose.render.texture import texels_per_square
 from checkerpose.render.sensor import MAX_BLUR_FRACTION, NOISE_LEVELS, SensorModel  # noqa: F401 (docs)
 from checkerpose.rotations import matrix_from_rotation_vector
 
 __all__ = ["DatasetConfig", "load_dataset_config", "generate", "DATASET_PRESETS", "item_pose", "BOP_OBJECT_ID",
-           "read_manifest", "write_bop", "MANIFEST_SCHEMA"]
+           "read_manifest", "write_bop", "MANIFEST_SCHEMA", "summarise_failures"]
 
 DATASET_PRESETS = ("horn1999", "small")
 BOP_OBJECT_ID = 1
@@ -91,6 +93,18 @@ _SCHEMA: dict[str, dict[str, tuple[str, object]]] = {
                "bits": _AN_INTEGER, "exposure": _A_NUMBER, "format": _A_STRING},
 }
 _KEYS = {section: set(keys) for section, keys in _SCHEMA.items()}
+
+#: Upper bounds on what one item may cost, checked before anything is built. A side of 16 384 px and
+#: 2**26 pixels (67 Mpx, e.g. 8192 × 8192: more than machine-vision sensors have) bound the film and the
+#: sensor image (~40 bytes a pixel at peak: ~2.7 GB); 65 536 samples per pixel is 540× the default 121;
+#: 2**34 samples in all (e.g. 1280 × 1024 at 13 000 spp) bounds the render time; 1000 squares a side and
+#: 2**26 texels (256 MiB of float32, :func:`checkerpose.render.texture.target_texture`) bound the texture.
+MAX_IMAGE_SIDE_PX = 16_384
+MAX_IMAGE_PIXELS = 2**26
+MAX_SPP = 65_536
+MAX_SAMPLES = 2**34
+MAX_SQUARES = 1000
+MAX_TEXELS = 2**26
 
 #: Pose ranges: key → (lowest, highest, default).
 _RANGES = {
@@ -153,6 +167,45 @@ def _range(table: dict, key: str) -> tuple[float, float]:
     return lo, hi
 
 
+def _check_limits(raw: dict) -> None:
+    """Refuse an image, a sample count or a board too large to make (:data:`MAX_IMAGE_SIDE_PX` …), naming the key.
+
+    Called once the kinds of the values are checked, before any array is built.
+    """
+    cam, tgt, render = raw.get("camera", {}), raw.get("target", {}), raw.get("render", {})
+    for section, table, keys, high, unit in (  # the lower bounds: Camera, RenderSettings and Target
+        ("camera", cam, ("width", "height"), MAX_IMAGE_SIDE_PX, "px"),
+        ("render", render, ("spp",), MAX_SPP, "samples per pixel"),
+        ("target", tgt, ("squares_x", "squares_y"), MAX_SQUARES, "squares"),
+    ):
+        for key in keys:
+            if key in table and table[key] > high:
+                raise ValueError(f"expected [{section}].{key} ≤ {high} {unit}, found {table[key]!r}")
+    if "width" in cam and "height" in cam:
+        pixels = cam["width"] * cam["height"]
+        if pixels > MAX_IMAGE_PIXELS:
+            raise ValueError(f"expected [camera].width × [camera].height ≤ {MAX_IMAGE_PIXELS} pixels (e.g. 8192 × 8192), "
+                             f"found {cam['width']} × {cam['height']} = {pixels}")
+        spp = render.get("spp", RenderSettings.spp)
+        if pixels * spp > MAX_SAMPLES:
+            raise ValueError(f"expected [camera].width × [camera].height × [render].spp ≤ {MAX_SAMPLES} samples "
+                             f"(e.g. 1280 × 1024 at 13 000 spp), found {cam['width']} × {cam['height']} × {spp} = "
+                             f"{pixels * spp}")
+
+
+def _check_texture(target: Target) -> None:
+    """Refuse a board whose texture (:func:`checkerpose.render.texture.target_texture`) exceeds :data:`MAX_TEXELS`."""
+    k = texels_per_square(target)
+    margin = int(round(target.margin_mm / target.square_mm * k))
+    rows, cols = target.squares_y * k + 2 * margin, target.squares_x * k + 2 * margin
+    if rows * cols > MAX_TEXELS:
+        raise ValueError(
+            f"expected the board's texture ≤ {MAX_TEXELS} texels, found {cols} × {rows} = {cols * rows} "
+            f"([target].squares_x = {target.squares_x}, squares_y = {target.squares_y} at {k} texels a square, "
+            f"margin_mm = {target.margin_mm:g}): use fewer squares or a margin_mm that is a coarser fraction "
+            f"of square_mm")
+
+
 def _in_section(section: str, build, *args, **kwargs):
     """``build(*args, **kwargs)``, its ValueError prefixed with the section it came from."""
     try:
@@ -200,6 +253,7 @@ def parse_dataset_config(raw: dict) -> DatasetConfig:
             raise ValueError(f"missing section [{section}]")
     for section in ("camera", "target", "poses", "render", "sensor"):
         _check(raw.get(section, {}), section)
+    _check_limits(raw)
     count = raw.get("count", 1)
     if not 1 <= count <= 10_000_000:
         raise ValueError(f"expected count to be an integer in [1, 10000000], found {count!r}")
@@ -218,6 +272,7 @@ def parse_dataset_config(raw: dict) -> DatasetConfig:
             raise ValueError(f"missing key [target].{key}")
     target = _in_section("target", Target, tgt["squares_x"], tgt["squares_y"], tgt["square_mm"],
                          tgt.get("margin_mm", tgt["square_mm"]))
+    _in_section("target", _check_texture, target)
     poses = raw.get("poses", {})
     if "list" in poses:
         if set(poses) != {"list"}:
@@ -250,7 +305,11 @@ def load_dataset_config(path_or_preset: str | Path) -> DatasetConfig:
         path = Path(path_or_preset)
         if not path.is_file():
             raise ValueError(f"expected a TOML config file or a preset in {list(DATASET_PRESETS)}, found {str(path)!r}")
-        text = path.read_text()
+        try:
+            text = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError as error:
+            raise ValueError(f"cannot read {path}: expected a UTF-8 TOML config, found undecodable bytes "
+                             f"({error})") from None
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
@@ -633,6 +692,14 @@ def generate(
     if export_bop:
         write_bop(config, out_dir)
     return failures
+
+
+def summarise_failures(failures: dict[int, str], shown: int = 3) -> str:
+    """The ``shown`` most common reasons items failed, with their counts, on one line (for the CLI)."""
+    counts = Counter(failures.values()).most_common()
+    text = "; ".join(f"{n}× {reason}" for reason, n in counts[:shown])
+    rest = sum(n for _, n in counts[shown:])
+    return text + (f"; {rest} more with other reasons" if rest else "")
 
 
 def write_bop(config: DatasetConfig, out_dir: Path | str) -> Path:

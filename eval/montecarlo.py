@@ -25,6 +25,7 @@ import tomllib
 from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,14 +33,14 @@ from tqdm import tqdm
 
 from checkerpose import Camera, Pose, Target
 from checkerpose.estimate import MIN_POINTS, Estimate, get_estimator, perspective_batch, projective_batch
-from checkerpose.eval.crlb import CramerRaoBound, cramer_rao_bound
+from checkerpose.eval.crlb import MAX_SIGMA_PX, MIN_SIGMA_PX, CramerRaoBound, cramer_rao_bound
 from checkerpose.eval.metrics import attitude_error_deg, translation_error_mm, translation_error_percent
 from checkerpose.projection import project
 from checkerpose.rotations import matrix_from_rotation_vector
 
 __all__ = [
     "Scenario", "MethodResult", "MonteCarloResult", "DEFAULT_METHODS", "load_preset", "scenario_from_config",
-    "run_monte_carlo", "run_sweep", "SWEEPS", "PRESETS", "format_table", "format_sweep",
+    "run_monte_carlo", "run_sweep", "SWEEPS", "PRESETS", "format_table", "format_sweep", "load_config",
 ]
 
 PRESETS = ("horn1999",)
@@ -163,6 +164,45 @@ def _number(table: dict, section: str, key: str, low: float, high: float, defaul
     return float(value)
 
 
+def _integer(table: dict, section: str, key: str, low: int, high: int) -> int:
+    value = table.get(key)
+    if key in table and (isinstance(value, bool) or not isinstance(value, int)):
+        raise ValueError(f"expected [{section}].{key} to be an integer in [{low}, {high}], found {value!r}")
+    return int(_number(table, section, key, low, high))
+
+
+def _points(target: dict) -> NDArray[np.float64]:
+    """``[target].points``: at least 4 [x, y] pairs of finite numbers (mm)."""
+    if "points" not in target:
+        raise ValueError("missing key [target].points")
+    value = target["points"]
+    pairs = isinstance(value, list) and all(
+        isinstance(p, list) and len(p) == 2
+        and all(isinstance(c, (int, float)) and not isinstance(c, bool) and np.isfinite(c) for c in p)
+        for p in value)
+    if not pairs or len(value) < 4:
+        raise ValueError(f"expected [target].points to be a list of at least 4 [x, y] pairs of finite numbers (mm), "
+                         f"found {value!r:.200}")
+    return np.asarray(value, dtype=np.float64)
+
+
+def load_config(path: Path | str) -> dict:
+    """The parsed TOML of a Monte Carlo config file; errors name the file.
+
+    Raises
+    ------
+    ValueError
+        If the file is not UTF-8 or not TOML.
+    """
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as error:
+        raise ValueError(f"cannot read {path}: expected a UTF-8 TOML config, found undecodable bytes ({error})") from None
+    except tomllib.TOMLDecodeError as error:
+        raise ValueError(f"cannot parse {path}: {error}") from None
+
+
 def scenario_from_config(config: dict) -> Scenario:
     """Build a Scenario from a parsed TOML config; errors name the offending key."""
     _check_keys(config, "")
@@ -174,13 +214,11 @@ def scenario_from_config(config: dict) -> Scenario:
     camera = Camera.from_physical(
         _number(cam, "camera", "focal_mm", 1e-3, 1e4),
         _number(cam, "camera", "pixel_um", 1e-3, 1e3),
-        int(_number(cam, "camera", "width", 1, 1e6)),
-        int(_number(cam, "camera", "height", 1, 1e6)),
+        _integer(cam, "camera", "width", 1, 1_000_000),
+        _integer(cam, "camera", "height", 1, 1_000_000),
         tuple(cam["principal_point"]) if "principal_point" in cam else None,
     )
-    points = np.asarray(config["target"]["points"], dtype=np.float64)
-    if points.ndim != 2 or points.shape[1] != 2 or len(points) < 4:
-        raise ValueError(f"expected [target].points to be a list of at least 4 [x, y] pairs, found shape {points.shape}")
+    points = _points(config["target"])
     pose = config["pose"]
     return Scenario(
         name=str(config.get("name", "custom")),
@@ -189,7 +227,7 @@ def scenario_from_config(config: dict) -> Scenario:
         tilt_deg=_number(pose, "pose", "tilt_deg", 0.0, 89.0),
         distance_mm=_number(pose, "pose", "distance_mm", 1e-3, 1e9),
         roll_deg=_number(pose, "pose", "roll_deg", -360.0, 360.0, default=0.0),
-        sigma_px=_number(config["noise"], "noise", "sigma_px", 1e-9, 1e3),
+        sigma_px=_number(config["noise"], "noise", "sigma_px", MIN_SIGMA_PX, MAX_SIGMA_PX),
         paper={str(k): float(v) for k, v in config.get("paper", {}).items()},
     )
 

@@ -368,3 +368,125 @@ def test_a_renderer_error_on_one_item_is_a_recorded_failure_and_the_rest_is_made
     assert (tmp_path / "000000.json").is_file() and not (tmp_path / "000001.json").exists()
     recorded = json.loads((tmp_path / "failures.json").read_text())
     assert set(recorded) == {"000001"}
+
+
+# --- sizes that would exhaust the machine are refused before anything is built ------------------------------
+#: (section, key, value, what the message says): past each bound by the smallest step, and far past it.
+TOO_LARGE = [
+    ("camera", "width", 16_385, "[camera].width ≤ 16384 px"),
+    ("camera", "width", 1_000_000, "[camera].width ≤ 16384 px"),
+    ("camera", "height", 16_385, "[camera].height ≤ 16384 px"),
+    ("render", "spp", 65_537, "[render].spp ≤ 65536 samples per pixel"),
+    ("render", "spp", 100_000_000, "[render].spp ≤ 65536 samples per pixel"),
+    ("target", "squares_x", 1001, "[target].squares_x ≤ 1000 squares"),
+    ("target", "squares_x", 100_001, "[target].squares_x ≤ 1000 squares"),
+    ("target", "squares_y", 100_000, "[target].squares_y ≤ 1000 squares"),
+]
+
+
+@pytest.mark.parametrize("preset", ["small", "horn1999"])
+@pytest.mark.parametrize("section, key, value, expected", TOO_LARGE, ids=[f"{k}={v}" for _, k, v, _ in TOO_LARGE])
+def test_a_size_beyond_its_bound_is_refused_naming_the_key(preset, section, key, value, expected):
+    raw = _with(load_dataset_config(preset).raw, section, key, value)
+    with pytest.raises(ValueError) as error:
+        parse_dataset_config(raw)
+    assert f"expected {expected}" in str(error.value) and f"found {value!r}" in str(error.value)
+
+
+@pytest.mark.parametrize("preset", ["small", "horn1999"])
+def test_image_samples_and_texture_totals_are_bounded(preset):
+    raw = load_dataset_config(preset).raw
+    # every side within its bound, the total past it: 16384 × 4097 > 2**26 = 16384 × 4096 pixels
+    with pytest.raises(ValueError, match=re.escape("width × [camera].height ≤ 67108864 pixels")):
+        parse_dataset_config(_with(_with(raw, "camera", "width", 16_384), "camera", "height", 4097))
+    # 1280 × 1024 (horn1999) or 640 × 480 (small) at the largest spp: past 2**34 = 17179869184 samples
+    width, height = raw["camera"]["width"], raw["camera"]["height"]
+    with pytest.raises(ValueError, match=re.escape(f"found {width} × {height} × 65536 = {width * height * 65536}")):
+        parse_dataset_config(_with(raw, "render", "spp", 65_536))
+    # 1000 × 999 squares with a quiet zone of 1 + 1/64 squares: 64 texels a square, 65 in each quiet zone,
+    # 1000·64 + 2·65 = 64130 by 999·64 + 2·65 = 64066 texels (hand-derived), past 2**26 in all
+    square = raw["target"]["square_mm"]
+    board = _with(_with(_with(raw, "target", "squares_x", 1000), "target", "squares_y", 999),
+                  "target", "margin_mm", square * (1 + 1 / 64))
+    with pytest.raises(ValueError, match=re.escape("found 64130 × 64066 = 4108552580")):
+        parse_dataset_config(board)
+
+
+@pytest.mark.parametrize("preset", ["small", "horn1999"])
+def test_sizes_at_their_bounds_are_accepted(preset):
+    raw = load_dataset_config(preset).raw
+    at_bounds = _with(_with(_with(raw, "camera", "width", 16_384), "camera", "height", 4096), "render", "spp", 256)
+    config = parse_dataset_config(at_bounds)  # 2**26 pixels × 256 spp = 2**34 samples: both totals exactly
+    assert (config.camera.width, config.camera.height, config.render.spp) == (16_384, 4096, 256)
+    board = _with(_with(raw, "target", "squares_x", 1000), "target", "squares_y", 999)
+    assert parse_dataset_config(board).target.squares_x == 1000  # margin = 1 square: 1002 × 1001 texels
+    small_image = _with(_with(_with(raw, "camera", "width", 512), "camera", "height", 512), "render", "spp", 65_536)
+    assert parse_dataset_config(small_image).render.spp == 65_536
+
+
+@pytest.mark.parametrize("preset", ["small", "horn1999"])
+def test_generate_refuses_a_huge_image_at_once_with_exit_1(preset, tmp_path):
+    raw = _with(load_dataset_config(preset).raw, "camera", "width", 1_000_000)
+    lines = [f"{k} = {_toml(v)}" for k, v in raw.items() if not isinstance(v, dict)]
+    lines += [f"[{s}]\n" + "\n".join(f"{k} = {_toml(v)}" for k, v in t.items()) for s, t in raw.items()
+              if isinstance(t, dict)]
+    (tmp_path / "huge.toml").write_text("\n".join(lines) + "\n")
+    started = time.perf_counter()
+    result = CliRunner().invoke(main, ["generate", str(tmp_path / "huge.toml"), "--out", str(tmp_path / "out")])
+    assert result.exit_code == 1 and "[camera].width" in result.output and "found 1000000" in result.output
+    assert time.perf_counter() - started < 10 and not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("spp, code, message", [
+    ("65537", 2, "Invalid value for '--spp'"), ("0", 2, "Invalid value for '--spp'"),
+    ("65536", 1, "1280 × 1024 × 65536 = 85899345920"),  # horn1999's camera: past 2**34 samples
+])
+def test_render_bounds_spp_before_rendering(tmp_path, spp, code, message):
+    started = time.perf_counter()
+    result = CliRunner().invoke(main, ["render", "--preset", "horn1999", "--spp", spp, "--out", str(tmp_path / "r")])
+    assert result.exit_code == code and message in result.output and "Traceback" not in result.output
+    assert time.perf_counter() - started < 10 and not (tmp_path / "r").exists()
+
+
+def test_a_config_that_is_not_utf8_is_an_error_naming_the_file(tmp_path):
+    (tmp_path / "latin1.toml").write_bytes('name = "caméra"\n'.encode("latin-1"))
+    with pytest.raises(ValueError, match=re.escape(f"cannot read {tmp_path / 'latin1.toml'}: expected a UTF-8")):
+        load_dataset_config(tmp_path / "latin1.toml")
+    result = CliRunner().invoke(main, ["generate", str(tmp_path / "latin1.toml"), "--out", str(tmp_path / "out")])
+    assert result.exit_code == 1 and str(tmp_path / "latin1.toml") in result.output and "UTF-8" in result.output
+
+
+# --- generate's exit status: 1 when not one item could be made, 0 when some were -----------------------------
+def _pose_list_config(small, tvecs) -> dict:
+    return dict(json.loads(json.dumps(small.raw)), count=len(tvecs),
+                poses={"list": [{"rvec": [0.0, 0.0, 0.0], "tvec": list(t)} for t in tvecs]})
+
+
+def test_generate_exits_1_when_every_item_failed_with_the_reasons(small, tmp_path):
+    behind = _pose_list_config(small, [(0.0, 0.0, -500.0), (0.0, 0.0, -700.0)])  # the target behind the camera
+    (tmp_path / "behind.toml").write_text(
+        "\n".join(f"{k} = {_toml(v)}" for k, v in behind.items() if not isinstance(v, dict)) + "\n" +
+        "\n".join(f"[{s}]\n" + "\n".join(f"{k} = {_toml(v)}" for k, v in t.items())
+                  for s, t in behind.items() if isinstance(t, dict) and s != "poses")
+        + "\n[poses]\nlist = [" + ", ".join(_toml(e) for e in behind["poses"]["list"]) + "]\n")
+    result = CliRunner().invoke(main, ["generate", str(tmp_path / "behind.toml"), "--out", str(tmp_path / "out")])
+    assert result.exit_code == 1 and "Traceback" not in result.output, result.output
+    assert "no item could be made, all 2 failed" in result.output
+    recorded = json.loads((tmp_path / "out" / "failures.json").read_text())
+    assert set(recorded) == {"000000", "000001"}
+    for reason in recorded.values():  # the summary gives each distinct reason with its count
+        assert reason in result.output
+
+
+def test_generate_exits_0_when_some_items_were_made(small, tmp_path):
+    partial = _pose_list_config(small, [(0.0, 0.0, -500.0), (0.0, 0.0, 700.0)])  # item 0 behind, item 1 in view
+    (tmp_path / "partial.toml").write_text(
+        "\n".join(f"{k} = {_toml(v)}" for k, v in partial.items() if not isinstance(v, dict)) + "\n" +
+        "\n".join(f"[{s}]\n" + "\n".join(f"{k} = {_toml(v)}" for k, v in t.items())
+                  for s, t in partial.items() if isinstance(t, dict) and s != "poses")
+        + "\n[poses]\nlist = [" + ", ".join(_toml(e) for e in partial["poses"]["list"]) + "]\n")
+    result = CliRunner().invoke(main, ["generate", str(tmp_path / "partial.toml"), "--out", str(tmp_path / "out")])
+    assert result.exit_code == 0, result.output
+    assert "1 of 2 items; 1 failed (see failures.json)" in result.output
+    assert set(json.loads((tmp_path / "out" / "failures.json").read_text())) == {"000000"}
+    assert (tmp_path / "out" / "000001.json").is_file()

@@ -175,3 +175,94 @@ def test_sweep_with_a_failing_plugin_shows_no_figure_for_it(horn):
                       methods=[("perspective", "all"), ("plugins_for_tests:estimator_returns_none", "all")])
     text = format_sweep(sweep)
     assert "nan" not in text.lower().split() and "–" in text.split() and "failed 10 of 10 trials" in text
+
+
+# --- σ is bounded everywhere, and the bound never divides by zero or overflows within it -----------------------
+@pytest.mark.parametrize("sigma", ["1e-300", "1e300", "1e-20", "0", "-0.2", "1000.5", "nan", "inf"])
+def test_the_sigma_option_is_bounded_like_the_config(sigma):
+    from click.testing import CliRunner
+
+    from checkerpose.eval.cli import main
+
+    result = CliRunner().invoke(main, ["montecarlo", "--sigma", sigma, "--trials", "10"])
+    assert result.exit_code == 2 and "Invalid value for '--sigma'" in result.output, result.output
+    assert "Traceback" not in result.output
+
+
+@pytest.mark.parametrize("sigma", [1e-300, 1e300, 0.0, float("nan"), 1e-10, 1000.001])
+def test_the_bound_refuses_a_sigma_outside_its_range(horn, sigma):
+    with pytest.raises(ValueError, match=r"expected sigma_px in \[1e-09, 1000\] px"):
+        cramer_rao_bound(horn.object_points, horn.pose, horn.camera, sigma)
+
+
+@pytest.mark.parametrize("sigma", [1e-9, 1e3])
+def test_the_bound_at_the_ends_of_the_range_is_the_analytic_one(horn, sigma):
+    from checkerpose.projection import pose_jacobian
+
+    bound = cramer_rao_bound(horn.object_points, horn.pose, horn.camera, sigma, samples=20_000)
+    J = pose_jacobian(horn.object_points, horn.pose, horn.camera)
+    covariance = sigma**2 * np.linalg.inv(J.T @ J)  # C = σ²(JᵀJ)⁻¹, in the test's own arithmetic
+    np.testing.assert_allclose(bound.covariance, covariance, rtol=1e-9)
+    np.testing.assert_allclose(bound.rotation_std_deg, np.degrees(np.sqrt(np.diag(covariance)[:3])), rtol=1e-9)
+    # E‖ω‖ of a 3-D Gaussian lies between √(2/π)·√(max eigenvalue) (one axis) and √(trace) (Jensen)
+    eigen = np.linalg.eigvalsh(covariance[:3, :3])
+    mean = np.radians(bound.mean_attitude_error_deg)
+    assert np.sqrt(2 / np.pi) * np.sqrt(eigen.max()) < mean < np.sqrt(eigen.sum())
+    assert np.isfinite(bound.efficiency(2 * bound.mean_attitude_error_deg))
+
+
+@pytest.mark.parametrize("sigma", [1e-9, 1e3])
+def test_monte_carlo_at_the_ends_of_the_sigma_range_gives_finite_figures(horn, sigma):
+    result = run_monte_carlo(horn.replace(sigma_px=sigma), trials=20, seed=3,
+                             methods=[("perspective", "all"), ("church", "three")])
+    for method in result.results:  # a finite figure, or none with every trial a failure with its reason
+        assert np.isfinite(method.crlb_mean_attitude_error_deg) and method.crlb_mean_attitude_error_deg > 0
+        if method.failures < method.trials:
+            assert np.isfinite(method.efficiency) and method.efficiency > 0
+        else:
+            assert method.efficiency is None and sum(method.failure_reasons.values()) == method.trials
+    if sigma == 1e-9:  # noise a billionth of a pixel: perspective within 1e-6° of the truth
+        assert result.results[0].mean_attitude_error_deg < 1e-6
+
+
+# --- a config of the wrong kind names the key or the file -----------------------------------------------------
+def _config(**changes):
+    import importlib.resources
+    import tomllib
+
+    config = tomllib.loads(importlib.resources.files("checkerpose.eval").joinpath("presets/horn1999.toml").read_text())
+    for dotted, value in changes.items():
+        section, key = dotted.split("__")
+        config[section][key] = value
+    return config
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"camera__width": 1280.5}, "expected [camera].width to be an integer in [1, 1000000], found 1280.5"),
+    ({"camera__height": "1024"}, "expected [camera].height to be an integer in [1, 1000000], found '1024'"),
+    ({"camera__width": True}, "expected [camera].width to be an integer"),
+    ({"target__points": "square"}, "expected [target].points to be a list of at least 4 [x, y] pairs of finite "
+                                   "numbers (mm), found 'square'"),
+    ({"target__points": [[0, 0], [1, 0], [1, "a"], [0, 1]]}, "expected [target].points to be a list"),
+    ({"target__points": [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]]}, "[x, y] pairs"),
+    ({"target__points": [[0, 0], [1, 0], [1, 1]]}, "at least 4"),
+])
+def test_a_monte_carlo_config_of_the_wrong_kind_names_the_key(change, message):
+    with pytest.raises(ValueError) as error:
+        scenario_from_config(_config(**change))
+    assert message in str(error.value)
+
+
+@pytest.mark.parametrize("content, message", [
+    ('name = "caméra"\n'.encode("latin-1"), "expected a UTF-8 TOML config, found undecodable bytes"),
+    (b"name = \n", "cannot parse"),
+])
+def test_a_monte_carlo_config_that_is_not_toml_names_the_file(tmp_path, content, message):
+    from click.testing import CliRunner
+
+    from checkerpose.eval.cli import main
+
+    (tmp_path / "bad.toml").write_bytes(content)
+    result = CliRunner().invoke(main, ["montecarlo", "--config", str(tmp_path / "bad.toml"), "--trials", "10"])
+    assert result.exit_code == 1 and str(tmp_path / "bad.toml") in result.output and message in result.output
+    assert "Traceback" not in result.output
