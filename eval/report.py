@@ -805,13 +805,16 @@ def build_report(results_path: Path | str, montecarlo_path: Path | str | None = 
 def write_report(results_path, out_path, montecarlo_path=None, dataset=None, force: bool = False) -> Path:
     """Build the report and write it atomically to ``out_path``.
 
-    Refused before any work: an existing ``out_path`` without ``force``, and (even with ``force``) an
-    ``out_path`` that is one of the inputs.
+    Refused before any work: an ``out_path`` not ending in ``.html``/``.htm``, an existing one without
+    ``force``, and (even with ``force``) one that is one of the inputs.
     """
     out_path = Path(out_path)
     inputs = [Path(results_path), corners_path(results_path)] + ([Path(montecarlo_path)] if montecarlo_path else [])
     if any(out_path.resolve() == p.resolve() for p in inputs):
         raise ReportError(f"--out {out_path} is one of the report's inputs; expected a new file such as report.html")
+    if out_path.suffix.lower() not in (".html", ".htm"):
+        raise ReportError(f"expected --out to name an HTML file (…/report.html or .htm), found {str(out_path)!r}: "
+                          f"the report is HTML, and an image or CSV is never overwritten by one")
     if out_path.exists() and not force:
         raise FileExistsError(f"{out_path} exists; pass --force to overwrite it")
     html = build_report(results_path, montecarlo_path, dataset)

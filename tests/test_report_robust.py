@@ -399,3 +399,23 @@ def test_a_report_of_100k_corners_is_small_and_opens_fast(tmp_path):
     assert "seed 0" in html and "random subset" in html  # the caption says how the arrows were chosen
     assert build_report(results) == html  # the same bytes again: the subsample is seeded
     assert _chromium_load_seconds(out, tmp_path / "profile") < 10
+
+
+@pytest.mark.parametrize("name", ["000000.png", "results.csv", "report", "report.html.bak", "notes.txt"])
+def test_out_that_is_not_html_is_refused_even_with_force_and_left_alone(tmp_path, name):
+    (tmp_path / "run").mkdir()
+    results, _, _ = synthetic_results(tmp_path / "run", items=2)
+    target = tmp_path / name  # the user's file, not an input of the report
+    target.write_bytes(b"\x89PNG the user's own file")
+    assert_refused(report(results, "--out", target, "--force"), "expected --out to name an HTML file", str(target))
+    assert target.read_bytes() == b"\x89PNG the user's own file"
+    assert not list(tmp_path.glob(f".{target.stem}*"))  # not even a temporary was written
+
+
+@pytest.mark.parametrize("name", ["r.html", "r.htm", "R.HTML"])
+def test_out_ending_in_html_or_htm_is_written(tmp_path, name):
+    results, _, _ = synthetic_results(tmp_path, items=2)
+    result = report(results, "--out", tmp_path / name)
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / name).read_text(encoding="utf-8").lstrip().lower().startswith("<!doctype html")
+
