@@ -15,7 +15,7 @@ For every detector it prints, per preset and sensor: boards found whole (``ok``)
 part, corners reported as found, their RMS and largest distance to the exact projection of the
 target corners (the renderer's truth, independent of every detector), and the wall time per image.
 It also times the shared verification alone (:func:`checkerpose.detect._verify.verify_corners`) on
-the true corners of the clean renders. Run with ``make bench`` (or ``python bench/bench_detect.py``).
+the true corners of every render (and checks that those of the clean renders all verify). Run with ``make bench`` (or ``python bench/bench_detect.py``).
 """
 
 from __future__ import annotations
@@ -99,15 +99,15 @@ def main() -> None:
         items = renders(preset, args.count, args.spp, args.cache)
         for sensor_name, (noise, blur) in SENSORS.items():
             images = [photograph(radiance, noise, blur, index) for index, (radiance, _, _) in enumerate(items)]
-            if sensor_name == "clean":
-                times = []
-                for image, (_, target, truth) in zip(images, items):
-                    grey = as_grey_float(image)
-                    start = time.perf_counter()
-                    verified, _ = verify_corners(grey, truth, target)
-                    times.append(time.perf_counter() - start)
+            times = []
+            for image, (_, target, truth) in zip(images, items):
+                grey = as_grey_float(image)
+                start = time.perf_counter()
+                verified, _ = verify_corners(grey, truth, target)
+                times.append(time.perf_counter() - start)
+                if sensor_name == "clean":
                     assert verified.all(), "the true corners of a clean render must verify"
-                verification[preset] = 1000.0 * np.median(times)
+            verification[(preset, sensor_name)] = 1000.0 * np.median(times)
             for name in args.detectors:
                 detector = DETECTORS[name]
                 ok = partial = 0
@@ -126,9 +126,10 @@ def main() -> None:
                 worst = f"{errors.max():.3f}" if len(errors) else "–"
                 print(f"| {preset} | {sensor_name} | {name} | {ok}/{len(items)} | {partial} | "
                       f"{len(errors)}/{n_corners} | {rms} | {worst} | {1000.0 * np.mean(times):.0f} |", flush=True)
-    print("\nverification alone (verify_corners on the true corners of the clean renders, median):")
-    for preset, ms in verification.items():
-        print(f"  {preset}: {ms:.1f} ms / image")
+    print("\nverification alone (verify_corners on the true corners, median ms per image):")
+    print("| preset | " + " | ".join(SENSORS) + " |\n|---|" + "---:|" * len(SENSORS))
+    for preset in args.presets:
+        print(f"| {preset} | " + " | ".join(f"{verification[(preset, name)]:.1f}" for name in SENSORS) + " |")
 
 
 if __name__ == "__main__":
