@@ -5,7 +5,7 @@ Every detector has the signature ``fn(image, target) -> Detection``;
 user's ``module:function``.
 
 =============  ===============================================================
-``classic``    cv2.findChessboardCorners (on a 1.5 px-smoothed copy) + cornerSubPix
+``classic``    cv2.findChessboardCorners (on smoothed copies) + cornerSubPix
                (window ¼ of the spacing)
 ``sb``         cv2.findChessboardCornersSB + cornerSubPix
 ``skimage``    scikit-image Hessian saddles seed a grid grown by X-junction probes
@@ -16,7 +16,9 @@ odd, one even) and verified on the image; a detection whose order cannot be
 verified is reported as not found, never silently flipped or shifted. Every
 corner is then verified against the image and its neighbours, and the grid
 against the board's outline (:mod:`checkerpose.detect._verify`); a corner that
-fails is not found.
+fails is not found. A plugin detector gets the same orientation and checks by
+returning :func:`oriented_detection` of its corners in row-major grid order
+(``run`` scores a plugin's Detection as it is returned).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from checkerpose.detect._detection import Detection
+from checkerpose.detect._grid import oriented_detection
 from checkerpose.detect.classic import classic
 from checkerpose.detect.harris import skimage
 from checkerpose.detect.sb import sb
@@ -37,4 +40,4 @@ def get_detector(name: str | Callable[..., Detection]) -> Callable[..., Detectio
     return resolve(name, DETECTORS, "detector")
 
 
-__all__ = ["DETECTORS", "Detection", "get_detector", "classic", "sb", "skimage"]
+__all__ = ["DETECTORS", "Detection", "get_detector", "oriented_detection", "classic", "sb", "skimage"]

@@ -119,7 +119,7 @@ def test_a_grid_on_a_larger_checker_pattern_is_never_found():
     board: colours and geometry are consistent (a shift by whole rows keeps both), only the outline —
     X-junctions where the board's white quiet zone should be — gives it away. Every window is not found."""
     from checkerpose.detect._detection import as_grey_float
-    from checkerpose.detect._grid import oriented_detection
+    from checkerpose.detect import oriented_detection
 
     larger = Target(11, 10, 20.0, 20.0)
     pose = Pose.from_rvec([0.3, -0.2, 0.4], [5.0, 0.0, 800.0])
