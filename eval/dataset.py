@@ -38,6 +38,7 @@ from checkerpose.eval.parallel import parallel_map
 from checkerpose.io import atomic_path, write_json
 from checkerpose.render import CheckerScene, RenderSettings
 from checkerpose.render.output import item_paths, photograph
+from checkerpose.render.scene import MAX_WAVEFRONT
 from checkerpose.render.texture import texels_per_square
 from checkerpose.render.sensor import MAX_BLUR_FRACTION, NOISE_LEVELS, SensorModel  # noqa: F401 (docs)
 from checkerpose.rotations import matrix_from_rotation_vector
@@ -97,12 +98,15 @@ _KEYS = {section: set(keys) for section, keys in _SCHEMA.items()}
 #: Upper bounds on what one item may cost, checked before anything is built. A side of 16 384 px and
 #: 2**26 pixels (67 Mpx, e.g. 8192 × 8192: more than machine-vision sensors have) bound the film and the
 #: sensor image (~40 bytes a pixel at peak: ~2.7 GB); 65 536 samples per pixel is 540× the default 121;
-#: 2**34 samples in all (e.g. 1280 × 1024 at 13 000 spp) bounds the render time; 1000 squares a side and
+#: 2**34 samples in all (e.g. 1280 × 1024 at 13 000 spp; ~12 min an item on 2 cores, measured at 2.3e7
+#: samples/s) bounds the render time, and 2**26 in one row its memory; 1000 squares a side and
 #: 2**26 texels (256 MiB of float32, :func:`checkerpose.render.texture.target_texture`) bound the texture.
 MAX_IMAGE_SIDE_PX = 16_384
 MAX_IMAGE_PIXELS = 2**26
 MAX_SPP = 65_536
 MAX_SAMPLES = 2**34
+#: Samples in one row of pixels: the renderer traces at least a row at once (two of its wavefronts, ~2 GB).
+MAX_ROW_SAMPLES = 2 * MAX_WAVEFRONT
 MAX_SQUARES = 1000
 MAX_TEXELS = 2**26
 
@@ -191,6 +195,9 @@ def _check_limits(raw: dict) -> None:
             raise ValueError(f"expected [camera].width × [camera].height × [render].spp ≤ {MAX_SAMPLES} samples "
                              f"(e.g. 1280 × 1024 at 13 000 spp), found {cam['width']} × {cam['height']} × {spp} = "
                              f"{pixels * spp}")
+        if cam["width"] * spp > MAX_ROW_SAMPLES:
+            raise ValueError(f"expected [camera].width × [render].spp ≤ {MAX_ROW_SAMPLES} samples (one row of pixels "
+                             f"is traced at once), found {cam['width']} × {spp} = {cam['width'] * spp}")
 
 
 def _check_texture(target: Target) -> None:

@@ -413,6 +413,14 @@ def test_image_samples_and_texture_totals_are_bounded(preset):
 
 
 @pytest.mark.parametrize("preset", ["small", "horn1999"])
+def test_samples_in_one_row_are_bounded(preset):
+    raw = _with(_with(load_dataset_config(preset).raw, "camera", "width", 16_384), "camera", "height", 16)
+    with pytest.raises(ValueError, match=re.escape("found 16384 × 4097 = 67125248")):  # past 2**26 = 16384 × 4096
+        parse_dataset_config(_with(raw, "render", "spp", 4097))
+    assert parse_dataset_config(_with(raw, "render", "spp", 4096)).render.spp == 4096
+
+
+@pytest.mark.parametrize("preset", ["small", "horn1999"])
 def test_sizes_at_their_bounds_are_accepted(preset):
     raw = load_dataset_config(preset).raw
     at_bounds = _with(_with(_with(raw, "camera", "width", 16_384), "camera", "height", 4096), "render", "spp", 256)
