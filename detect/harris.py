@@ -47,7 +47,7 @@ SADDLE_SCALE_PX = 3.0
 #: Candidates are peaks above this fraction of the strongest.
 SADDLE_THRESHOLD = 0.05
 #: Images larger than about this many pixels are reduced by a whole factor before the candidates.
-CANDIDATE_PIXELS = 400_000
+CANDIDATE_PIXELS = 300_000
 #: Seeds tried, strongest candidate first.
 MAX_SEEDS = 10
 #: Largest angle (degrees) between a seed's line and the candidate taken as its grid step.
