@@ -80,6 +80,9 @@ class Column:
 
 
 #: Columns the report reads from RESULTS.csv|parquet (README, "Results"); others are ignored.
+#: The columns that name a result row: at most one row per key in a results file.
+RESULT_KEY = ("item", "detector", "estimator", "subset")
+
 RESULT_COLUMNS: dict[str, Column] = {
     "item": Column("text", required=True),
     "detector": Column("text", required=True),
@@ -213,7 +216,9 @@ def _read_columns(path: Path, expected: dict[str, Column], what: str) -> tuple[d
     return columns, where
 
 
-def _typed_columns(path: Path, expected: dict[str, Column], what: str) -> dict[str, list | np.ndarray]:
+def _typed_columns(path: Path, expected: dict[str, Column], what: str
+                   ) -> tuple[dict[str, list | np.ndarray], Callable[[int], str]]:
+    """The expected columns, each cell checked and typed, and how to name row ``i`` in a message."""
     columns, where = _read_columns(path, expected, what)
     typed: dict[str, list | np.ndarray] = {}
     for name, column in expected.items():
@@ -229,7 +234,7 @@ def _typed_columns(path: Path, expected: dict[str, Column], what: str) -> dict[s
             except ValueError as error:
                 raise ReportError(f"{path}, {where(i)}, column {name!r}: {error}") from None
         typed[name] = parsed
-    return typed
+    return typed, where
 
 
 def load_results(path: Path | str) -> list[dict]:
@@ -239,15 +244,26 @@ def load_results(path: Path | str) -> list[dict]:
     ------
     ReportError
         No such file, a missing column (:data:`RESULT_COLUMNS`), or a cell that is not what its column holds
-        (a non-number, NaN or infinity, a negative error, an ``ok`` that is not true/false or 1/0); the
-        message names the file, the line (row) and the column.
+        (a non-number, NaN or infinity, a negative error, an ``ok`` that is not true/false or 1/0), or two rows
+        of one (item, detector, estimator, subset) (:data:`RESULT_KEY`); the message names the file, the
+        line (row) and the column.
     """
     path = Path(path)
     if not path.is_file():
         raise ReportError(f"expected a results file (RESULTS.csv or .parquet), found {str(path)!r}")
-    columns = _typed_columns(path, RESULT_COLUMNS, "`checkerpose run` results")
+    columns, where = _typed_columns(path, RESULT_COLUMNS, "`checkerpose run` results")
     names = list(columns)
-    return [dict(zip(names, values)) for values in zip(*(list(columns[n]) for n in names))]
+    rows = [dict(zip(names, values)) for values in zip(*(list(columns[n]) for n in names))]
+    first_seen: dict[tuple, int] = {}
+    for i, row in enumerate(rows):  # a row counted twice would weigh its item twice in every figure
+        key = tuple(row[name] or "" for name in RESULT_KEY)
+        if key in first_seen:
+            shown = ", ".join(f"{name} {value!r}" for name, value in zip(RESULT_KEY, key))
+            raise ReportError(f"{path}, {where(i)}: duplicate row ({shown}), first at {where(first_seen[key])}; "
+                              f"expected one row per (item, detector, estimator, subset), as `checkerpose run` "
+                              f"writes (two results files concatenated?)")
+        first_seen[key] = i
+    return rows
 
 
 def load_corners(path: Path | str) -> dict[str, np.ndarray]:
@@ -255,7 +271,7 @@ def load_corners(path: Path | str) -> dict[str, np.ndarray]:
     when absent), corner (int), u_true, v_true, du, dv (px, float64). Raises :class:`ReportError` as
     :func:`load_results` does."""
     path = Path(path)
-    columns = _typed_columns(path, CORNER_COLUMNS_READ, "per-corner residuals (`checkerpose run`)")
+    columns, _ = _typed_columns(path, CORNER_COLUMNS_READ, "per-corner residuals (`checkerpose run`)")
     return {name: np.asarray(values, dtype=object if CORNER_COLUMNS_READ[name].kind == "text" else None)
             for name, values in columns.items()}
 

@@ -49,7 +49,7 @@ def test_hostile_strings_from_data_are_escaped(inputs, tmp_path):
     with open(root / "results.csv", newline="") as stream:
         rows = list(csv.DictReader(stream))
     for row in rows:
-        row["detector"] = HOSTILE
+        row["detector"] = HOSTILE + row["detector"]
         row["item"] = HOSTILE + row["item"]
     with open(tmp_path / "hostile.csv", "w", newline="") as stream:
         writer = csv.DictWriter(stream, fieldnames=list(rows[0]))

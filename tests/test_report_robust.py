@@ -419,3 +419,15 @@ def test_out_ending_in_html_or_htm_is_written(tmp_path, name):
     assert result.exit_code == 0, result.output
     assert (tmp_path / name).read_text(encoding="utf-8").lstrip().lower().startswith("<!doctype html")
 
+
+@pytest.mark.parametrize("changed", [{}, {"rot_err_deg": 45.0, "ok": "false"}])
+def test_a_duplicated_result_row_is_an_error_naming_the_file_and_both_lines(tmp_path, changed):
+    results, rows, _ = synthetic_results(tmp_path, items=2)
+    duplicate = dict(rows[2], **changed)  # rows[2]: item 000000, classic, perspective on outer4; line 4 of the file
+    write_table(results, RESULT_FIELDS, [*rows, duplicate])
+    line = len(rows) + 2  # the header, then one line a row
+    assert_refused(report(results, "--out", tmp_path / "r.html"), str(results), f"line {line}: duplicate row",
+                   "item '000000', detector 'classic', estimator 'perspective', subset 'outer4'", "first at line 4")
+    assert not (tmp_path / "r.html").exists()
+    with pytest.raises(ValueError, match="duplicate row"):
+        load_results(results)
