@@ -165,3 +165,23 @@ def test_local_homography_predictions_are_exact_and_refuse_an_undetermined_neigh
     usable = column | (np.arange(len(corners)) == 2 * cols + 4)  # column 3 whole, and (4, 2)
     predicted = local_predictions(corners, pattern, usable, np.array([[4, 3], [5, 2]]), min_points=4)
     assert np.all(np.isnan(predicted))
+
+
+def test_the_x_junction_fit_recovers_an_analytic_corner():
+    """The model written out with scipy's erf (oblique lines, blur, a ramp, noise-free) and started
+    0.5 px and 6° off: the compiled fit lands on the true corner, blur and contrast."""
+    from scipy.special import erf
+
+    from checkerpose.detect._xcorner import fit_xcorners
+
+    corner, angles, sigma, a, b, ramp = np.array([30.3, 29.6]), np.array([0.2, 1.9]), 1.7, 0.5, 0.4, 0.002
+    y, x = np.mgrid[0:60, 0:60].astype(np.float64)
+    t = [(-np.sin(angle) * (x - corner[0]) + np.cos(angle) * (y - corner[1])) / (np.sqrt(2) * sigma)
+         for angle in angles]
+    image = a + b * erf(t[0]) * erf(t[1]) + ramp * x
+    start = angles + np.radians(6.0)
+    directions = np.stack([np.cos(start), np.sin(start)], axis=1)[None]
+    fit = fit_xcorners(image, (corner + [0.4, -0.3])[None], directions, np.array([10.0]))
+    np.testing.assert_allclose(fit.corners[0], corner, atol=1e-3)
+    assert abs(fit.sigma[0] - sigma) < 1e-3 and abs(fit.contrast[0] - b) < 1e-3
+    assert fit.residual_rms[0] < 1e-4
