@@ -1,6 +1,6 @@
 """One Mitsuba 3 scene of the checker target, reused across poses.
 
-Mitsuba ↔ OpenCV (DESIGN.md, verified by the oracle tests):
+Mitsuba ↔ OpenCV (docs/design.md, verified by the oracle tests):
 
 * The sensor sits at the origin with ``look_at(origin=0, target=+z, up=−y)``,
   so Mitsuba's world frame *is* the OpenCV camera frame (Mitsuba's camera-local

@@ -24,7 +24,8 @@ def test_preset_is_the_papers_setting(horn):
 
 
 def test_crlb_of_the_preset_is_the_known_figure(horn):
-    # DESIGN.md: the bound for this setting with σ = 0.2 px is 0.0966° expected mean attitude error
+    # the paper's setting at σ = 0.2 px: the bound's expected mean attitude error is ≈ 0.0966–0.0969°
+    # (README, "Monte Carlo"); the next test derives the mean independently (Maxwell oracle)
     bound = cramer_rao_bound(horn.object_points, horn.pose, horn.camera, horn.sigma_px)
     assert bound.mean_attitude_error_deg == pytest.approx(0.0966, abs=0.0005)
     # the bound scales linearly with σ

@@ -158,7 +158,7 @@ DETECTOR_POSES = {  # rvec (rad); the target 700 mm away, slightly off-axis
 def test_detected_corners_agree_with_the_truth_to_0_03_px(tmp_path):
     """Noise-free renders through both OpenCV detectors: mean bias ≤ 0.03 px per axis.
 
-    findChessboardCornersSB has a bias of its own that depends on the pose (DESIGN.md: 0.02–0.05 px).
+    findChessboardCornersSB has a bias of its own that depends on the pose (docs/design.md: 0.02–0.07 px).
     At the oblique, rolled pose it is 0.07 px — on the exact analytic image as well — so there the
     test asserts what the renderer answers for: the detector sees the render as it sees the oracle.
     """
