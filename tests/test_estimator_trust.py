@@ -15,7 +15,7 @@ from checkerpose.estimate import (
 from checkerpose.estimate._inputs import target_conditioning
 from checkerpose.rotations import attitude_error
 
-from conftest import random_configuration
+from _helpers import random_configuration
 
 FOUR_POINT_ESTIMATORS = sorted(name for name in ESTIMATORS if name != "church")
 

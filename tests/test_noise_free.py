@@ -19,7 +19,7 @@ from checkerpose.estimate.absolute_orientation import absolute_orientation, matr
 from checkerpose.estimate.church import leg_lengths_batch
 from checkerpose.rotations import attitude_error
 
-from conftest import random_configuration
+from _helpers import random_configuration
 
 TRIALS = 1000
 
@@ -102,7 +102,7 @@ def test_church_solution_set_contains_truth_and_equals_solvep3p():
 
 
 def random_triangles(rng, count, half_size=1.0, depth=(3.0, 10.0), min_area_fraction=0.01):
-    """``count`` noise-free 3-point views, vectorised: by default OpenCV's protocol (conftest.random_configuration).
+    """``count`` noise-free 3-point views, vectorised: by default OpenCV's protocol (_helpers.random_configuration).
 
     Target points uniform in [−h, h]² (h = ``half_size``) whose triangle covers at least
     ``min_area_fraction`` of the square; a uniformly random rotation (scipy) whose target normal is within

@@ -12,7 +12,7 @@ from checkerpose.estimate import cv_ippe, perspective, perspective_batch, projec
 from checkerpose.projection import project
 from checkerpose.rotations import attitude_error, matrix_from_rotation_vector
 
-from conftest import random_configuration
+from _helpers import random_configuration
 
 
 def _cost(obj, img, camera, pose):
