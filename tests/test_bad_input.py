@@ -3,11 +3,15 @@ returns NaN and never reports success with an absurd reprojection error."""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from checkerpose import Camera, Pose
 from checkerpose.estimate import ESTIMATORS, MIN_POINTS, get_estimator, perspective_batch, projective_batch
+from checkerpose.estimate._estimate import MAX_RMS_PX
+from checkerpose.estimate.opencv import FIT_FLOOR_PX
 from checkerpose.projection import project
 from checkerpose.rotations import matrix_from_rotation_vector
 
@@ -22,18 +26,78 @@ def _points(name):
     return obj, project(obj, POSE, CAMERA)
 
 
-@pytest.mark.parametrize("name", sorted(ESTIMATORS))
+#: OpenCV's EPnP is a baseline, not promised to recover a planar view: what checkerpose promises for it is
+#: the verdict (test_cv_epnp_verdict_agrees_with_an_independent_check_of_opencvs_pose) and the guard
+#: (test_the_guard_refuses_a_plausible_pose_that_is_not_a_solution).
+RECOVERING = sorted(set(ESTIMATORS) - {"cv_epnp"})
+
+
+@pytest.mark.parametrize("name", RECOVERING)
 def test_every_estimator_recovers_a_clean_pose(name):
     obj, img = _points(name)
     estimate = ESTIMATORS[name](obj, img, CAMERA)
-    if name == "cv_epnp":
-        # OpenCV 5.1's EPnP returns a pose with RMS ≈ 94 px on these six planar points: the guard
-        # must turn that into a failure with its reason instead of a success
-        assert not estimate and "plausibility limit" in estimate.reason
-        return
     assert estimate and estimate.rms < 1e-4
     best = min(estimate.poses, key=lambda p: np.max(np.abs(p.R - POSE.R)))
     np.testing.assert_allclose(best.R, POSE.R, atol=1e-5)
+
+
+def _pinhole_rms(R, t, obj, img):
+    """The test's own reprojection RMS of a pose, px (plain pinhole of CAMERA, not checkerpose's)."""
+    points = obj @ np.asarray(R).T + np.asarray(t).reshape(3)
+    projected = np.column_stack([CAMERA.fx * points[:, 0] / points[:, 2] + CAMERA.cx,
+                                 CAMERA.fy * points[:, 1] / points[:, 2] + CAMERA.cy])
+    return float(np.sqrt(np.mean(np.sum((projected - img) ** 2, axis=1))))
+
+
+def test_cv_epnp_verdict_agrees_with_an_independent_check_of_opencvs_pose():
+    """A success exactly when OpenCV's own EPnP pose (the test's call) fits the exact data, and then it is that
+    pose; otherwise a failure with a reason — whatever the OpenCV version returns on this view."""
+    obj, img = _points("cv_epnp")
+    _, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, CAMERA.K, None, flags=cv2.SOLVEPNP_EPNP)
+    R_opencv = Rotation.from_rotvec(np.ravel(rvecs[0])).as_matrix()
+    # exact data: the least-squares pose fits to 1e-12 px, and the guard keeps whatever is within FIT_FLOOR_PX
+    opencv_is_right = _pinhole_rms(R_opencv, tvecs[0], obj, img) < FIT_FLOOR_PX
+    estimate = ESTIMATORS["cv_epnp"](obj, img, CAMERA)
+    assert bool(estimate) == opencv_is_right, (estimate.reason, _pinhole_rms(R_opencv, tvecs[0], obj, img))
+    assert estimate.reason or estimate.pose is not None
+    assert not estimate or np.allclose(estimate.pose.R, R_opencv, atol=1e-12)
+
+
+def _opencv_returning(monkeypatch, flag, rvecs, tvecs):
+    """cv2.solvePnPGeneric answering (rvecs, tvecs) for ``flag``, OpenCV's own answer for every other flag."""
+    real = cv2.solvePnPGeneric
+
+    def fake(*args, flags, **kwargs):
+        if flags != flag:
+            return real(*args, flags=flags, **kwargs)
+        as_columns = [tuple(np.reshape(v, (3, 1)) for v in vectors) for vectors in (rvecs, tvecs)]
+        return len(rvecs), *as_columns, None
+
+    monkeypatch.setattr(cv2, "solvePnPGeneric", fake)
+
+
+def test_the_guard_refuses_a_plausible_pose_that_is_not_a_solution(monkeypatch):
+    """OpenCV answering the truth twisted by 0.3° about the optical axis: 0.8 px RMS on exact data (the test's
+    own pinhole), under the plausibility limit, where least squares fits to 1e-12 px — refused with the
+    guard's reason, naming the witness's 0.3°."""
+    obj, img = _points("cv_epnp")
+    twisted = Rotation.from_rotvec([0.0, 0.0, np.radians(0.3)]) * Rotation.from_matrix(POSE.R)
+    assert 0.1 < _pinhole_rms(twisted.as_matrix(), POSE.t, obj, img) < MAX_RMS_PX
+    _opencv_returning(monkeypatch, cv2.SOLVEPNP_EPNP, [twisted.as_rotvec()], [POSE.t])
+    estimate = ESTIMATORS["cv_epnp"](obj, img, CAMERA)
+    assert not estimate and estimate.pose is None and estimate.rms is None
+    assert estimate.reason.startswith("not a solution of the data: least squares from"), estimate.reason
+    assert "a pose 0.3° and" in estimate.reason and "not noise" in estimate.reason
+
+
+def test_the_guard_keeps_a_pose_that_is_the_solution(monkeypatch):
+    """The same path with OpenCV answering the exact truth: a success with that pose (the guard, not another
+    check, refuses the twisted one)."""
+    obj, img = _points("cv_epnp")
+    _opencv_returning(monkeypatch, cv2.SOLVEPNP_EPNP, [Rotation.from_matrix(POSE.R).as_rotvec()], [POSE.t])
+    estimate = ESTIMATORS["cv_epnp"](obj, img, CAMERA)
+    assert estimate, estimate.reason
+    np.testing.assert_allclose(estimate.pose.R, POSE.R, atol=1e-12)
 
 
 @pytest.mark.parametrize("name", sorted(ESTIMATORS))
@@ -111,18 +175,29 @@ def test_garbage_correspondences_fail_with_a_reason_never_nan_or_absurd_success(
         assert failures > 0
 
 
-def test_ippe_exactly_fronto_parallel_is_never_nan():
-    obj = SQUARE
-    img = project(obj, Pose(np.eye(3), [0.0, 0.0, 5.0]), CAMERA)
-    estimate = ESTIMATORS["cv_ippe"](obj, img, CAMERA)
-    if estimate:
-        assert all(np.all(np.isfinite(p.R)) for p in estimate.poses)
-    else:
-        assert estimate.reason
-    # checkerpose's own methods handle it exactly
+def test_an_exactly_fronto_parallel_view_is_solved_exactly_and_never_nan():
+    img = project(SQUARE, Pose(np.eye(3), [0.0, 0.0, 5.0]), CAMERA)
+    estimate = ESTIMATORS["cv_ippe"](SQUARE, img, CAMERA)  # OpenCV's answer here varies by version
+    assert all(np.all(np.isfinite(p.R)) and np.all(np.isfinite(p.t)) for p in estimate.poses)
+    assert estimate.reason or estimate.pose is not None
     for name in ("projective", "projective_svd", "perspective"):
-        result = ESTIMATORS[name](obj, img, CAMERA)
+        result = ESTIMATORS[name](SQUARE, img, CAMERA)
         np.testing.assert_allclose(result.pose.R, np.eye(3), atol=1e-9)
+
+
+def test_a_nan_pose_from_opencv_is_a_failure_with_its_reason(monkeypatch):
+    """IPPE on an exactly fronto-parallel plane can answer NaN (OpenCV): both poses NaN → a failure that says
+    so; one NaN beside a good pose → the good pose alone, never a NaN in the estimate."""
+    img = project(SQUARE, Pose(np.eye(3), [0.0, 0.0, 5.0]), CAMERA)
+    nan = np.full(3, np.nan)
+    _opencv_returning(monkeypatch, cv2.SOLVEPNP_IPPE, [nan, nan], [[0.0, 0.0, 5.0]] * 2)
+    estimate = ESTIMATORS["cv_ippe"](SQUARE, img, CAMERA)
+    assert not estimate and estimate.pose is None and estimate.rms is None
+    assert estimate.reason == "OpenCV returned no usable pose (non-finite)"
+    _opencv_returning(monkeypatch, cv2.SOLVEPNP_IPPE, [nan, np.zeros(3)], [[0.0, 0.0, 5.0]] * 2)
+    estimate = ESTIMATORS["cv_ippe"](SQUARE, img, CAMERA)
+    assert estimate and len(estimate.poses) == 1
+    np.testing.assert_allclose(estimate.pose.R, np.eye(3), atol=1e-12)
 
 
 def test_batch_refuses_bad_shapes_and_non_finite_values():
