@@ -9,6 +9,8 @@ from click.testing import CliRunner
 
 from checkerpose.eval.cli import main
 
+from _helpers import paper_figures
+
 
 @pytest.mark.parametrize("args", [["--help"], ["montecarlo", "--help"], ["render", "--help"], ["generate", "--help"], ["run", "--help"],
                                   ["regress", "--help"]])
@@ -21,17 +23,33 @@ def test_montecarlo_prints_the_table_with_the_papers_figures(tmp_path):
     out = tmp_path / "mc.json"
     result = CliRunner().invoke(main, ["montecarlo", "--trials", "200", "--seed", "1", "--json", str(out)])
     assert result.exit_code == 0, result.output
-    for word in ("projective", "perspective", "church", "cv_ippe", "CRLB", "4.30", "0.18", "0.23"):
-        assert word in result.output
     document = json.loads(out.read_text())
     assert document["schema"] == "checkerpose.montecarlo/1"
     assert document["trials"] == 200 and document["seed"] == 1
     assert {"4", "3"} <= document["crlb"].keys()
-    row = next(r for r in document["results"] if r["estimator"] == "perspective")
+    assert "numpy" in document["versions"]
+    rows = {r["estimator"]: r for r in document["results"]}
+    assert {"projective", "perspective", "church", "cv_ippe"} <= rows.keys()
     for key in ("n_points", "failures", "mean_attitude_error_deg", "median_attitude_error_deg",
                 "p95_attitude_error_deg", "mean_translation_error_mm", "efficiency", "crlb_mean_attitude_error_deg"):
-        assert key in row
-    assert "numpy" in document["versions"]
+        assert key in rows["perspective"]
+    # the paper's figures, as the preset file states them, beside each of its estimators — and no other
+    paper = paper_figures("horn1999")
+    assert paper.keys() == {"projective", "perspective", "church"}
+    for name, row in rows.items():
+        assert row["paper_mean_attitude_error_deg"] == paper.get(name), name
+    # the printed table: one line per estimator, its last column the paper's figure, its mean° the JSON's
+    table = {line.split()[0]: line.split() for line in result.output.splitlines()
+             if line.split() and line.split()[0] in rows}
+    assert table.keys() == rows.keys()
+    for name, cells in table.items():
+        assert float(cells[3]) == pytest.approx(rows[name]["mean_attitude_error_deg"], abs=5e-5), name
+        if name in paper:
+            assert float(cells[-1]) == paper[name], name
+        else:
+            assert len(cells) == 10, cells  # the paper° column is blank
+    crlb4 = document["crlb"]["4"]["mean_attitude_error_deg"]
+    assert f"CRLB, 4 points, σ = 0.2 px: mean δθ {crlb4:.4f}°" in result.output
 
 
 def test_existing_json_is_not_overwritten_without_force(tmp_path):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import shutil
 import subprocess
 
@@ -13,6 +14,8 @@ from checkerpose.eval.montecarlo import load_preset, run_monte_carlo
 from checkerpose.eval.report import write_report
 from checkerpose.eval.run import find_items, run, write_results
 from checkerpose.io import write_json
+
+from _helpers import html_tables, paper_figures
 
 HOSTILE = '<script>alert("pwned")</script>'
 
@@ -39,9 +42,30 @@ def test_report_holds_every_section_inline(inputs):
         assert f'id="{section}"' in html
     assert html.count("<svg") >= 3 and "data:image/png;base64," in html
     assert 'id="bias-caption"' in html  # the corner file written with the results is theirs: shown
-    assert "4.30" in html and "0.18" in html  # the paper's figures beside ours
     assert "http://" not in html.replace("http://www.w3.org", "") and "https://" not in html  # no external resource
     assert "config sha256" in html
+
+
+def test_the_papers_table_holds_each_estimators_figures_beside_the_papers(inputs):
+    """The table under id="paper": one row per Monte Carlo estimator, its mean δθ the JSON's, its paper° the
+    preset file's figure (blank where the paper has none) — cell by cell, not a substring anywhere."""
+    root, dataset = inputs
+    html = write_report(root / "results.csv", root / "paper.html", root / "mc.json", dataset).read_text()
+    document = json.loads((root / "mc.json").read_text())
+    tables = [table for table in html_tables(html) if table.section == "paper"]
+    assert len(tables) == 1
+    table = tables[0]
+    assert [row[0] for row in table.rows] == [r["estimator"] for r in document["results"]]
+    paper = paper_figures("horn1999")
+    assert paper.keys() <= {r["estimator"] for r in document["results"]}
+    for result in document["results"]:
+        cells = table.row(result["estimator"])
+        assert float(cells["mean δθ°"]) == pytest.approx(result["mean_attitude_error_deg"], abs=5e-5)
+        assert int(cells["points"]) == result["n_points"]
+        if result["estimator"] in paper:
+            assert float(cells["paper°"]) == paper[result["estimator"]]
+        else:
+            assert cells["paper°"] == ""
 
 
 def test_hostile_strings_from_data_are_escaped(inputs, tmp_path):
