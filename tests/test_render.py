@@ -155,21 +155,23 @@ DETECTOR_POSES = {  # rvec (rad); the target 700 mm away, slightly off-axis
 }
 
 
-def test_detected_corners_agree_with_the_truth_to_0_03_px(tmp_path):
-    """Noise-free renders through both OpenCV detectors: mean bias ≤ 0.03 px per axis.
+@pytest.fixture(scope="module")
+def detector_biases(tmp_path_factory):
+    """{(pose name, detector): (mean bias on the render, mean bias on the exact analytic image)}, px (2,) each.
 
-    findChessboardCornersSB has a bias of its own that depends on the pose (docs/design.md: 0.02–0.07 px).
-    At the oblique, rolled pose it is 0.07 px — on the exact analytic image as well — so there the
-    test asserts what the renderer answers for: the detector sees the render as it sees the oracle.
+    Noise-free renders of DETECTOR_POSES (spp 64) and the oracle's image of the same view, both through
+    findChessboardCornersSB and findChessboardCorners + cornerSubPix; rendered once for the tests below.
     """
+    out_dir = tmp_path_factory.mktemp("detector")
     camera = Camera(800.0, 800.0, 319.5, 239.5, 640, 480)
     target = Target(9, 8, 20.0, 20.0)
     scene = CheckerScene(camera, target, RenderSettings(spp=64))
     k_texels = scene.texels_per_square
+    biases = {}
     for k, (name, rvec) in enumerate(DETECTOR_POSES.items()):
         pose = Pose.from_rvec(rvec, [3.0, -2.0, 700.0])
-        truth = photograph(scene, pose, SensorModel(), seed=k, out_dir=tmp_path, item_id=f"d{k}")
-        image = cv2.imread(str(tmp_path / truth["image"]), cv2.IMREAD_UNCHANGED)
+        truth = photograph(scene, pose, SensorModel(), seed=k, out_dir=out_dir, item_id=f"d{k}")
+        image = cv2.imread(str(out_dir / truth["image"]), cv2.IMREAD_UNCHANGED)
         image8 = np.clip(np.rint(image / 257.0), 0, 255).astype(np.uint8)
         exact = oracle_image(camera, target, pose, 0.05, 0.85, 0.2, k_texels)
         exact8 = np.clip(np.rint(exact * 255.0), 0, 255).astype(np.uint8)
@@ -177,15 +179,35 @@ def test_detected_corners_agree_with_the_truth_to_0_03_px(tmp_path):
         on_render = _detector_errors(image8, corners, target.pattern)
         on_oracle = _detector_errors(exact8, corners, target.pattern)
         for detector, error in on_render.items():
-            bias = np.mean(error, axis=0)
-            rms = np.sqrt(np.mean(np.sum(error**2, axis=1)))
-            bias_exact = np.mean(on_oracle[detector], axis=0)
-            print(f"{detector:13s} {name:16s}: bias ({bias[0]:+.4f}, {bias[1]:+.4f}) px, RMS {rms:.4f} px; "
-                  f"on the analytic image ({bias_exact[0]:+.4f}, {bias_exact[1]:+.4f})")
-            assert np.all(np.abs(bias - bias_exact) <= 0.01), (detector, name, bias, bias_exact)
-            if detector == "sb" and name == "oblique, rolled":
-                continue
-            assert np.all(np.abs(bias) <= 0.03), (detector, name, bias)
+            biases[name, detector] = np.mean(error, axis=0), np.mean(on_oracle[detector], axis=0)
+    return biases
+
+
+DETECTORS = ("sb", "cornerSubPix")
+
+
+def test_detectors_see_the_render_as_they_see_the_analytic_image(detector_biases):
+    """What the renderer answers for: at every pose each detector's bias on the render is its bias on the exact
+    analytic image of the view, to 0.01 px per axis."""
+    assert detector_biases.keys() == {(name, detector) for name in DETECTOR_POSES for detector in DETECTORS}
+    for (name, detector), (bias, bias_exact) in detector_biases.items():
+        assert np.all(np.abs(bias - bias_exact) <= 0.01), (detector, name, bias, bias_exact)
+
+
+SB_OWN_BIAS = ("findChessboardCornersSB has a pose-dependent bias of its own (docs/design.md: 0.02–0.07 px): at "
+               "the oblique, rolled pose it is 0.07 px on the exact analytic image as well, so the detector, not "
+               "the renderer, misses 0.03 px there; strict: passing would mean OpenCV changed — remove the mark")
+
+
+@pytest.mark.parametrize("name, detector", [
+    pytest.param(name, detector, marks=pytest.mark.xfail(reason=SB_OWN_BIAS, strict=True))
+    if (name, detector) == ("oblique, rolled", "sb") else (name, detector)
+    for name in DETECTOR_POSES for detector in DETECTORS
+])
+def test_detected_corners_agree_with_the_truth_to_0_03_px(detector_biases, name, detector):
+    """Noise-free renders through both OpenCV detectors: mean bias ≤ 0.03 px per axis."""
+    bias, _ = detector_biases[name, detector]
+    assert np.all(np.abs(bias) <= 0.03), (detector, name, bias)
 
 
 def test_flat_patch_noise_matches_shot_plus_read_noise():
