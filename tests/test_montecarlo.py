@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from checkerpose.eval.crlb import cramer_rao_bound
 from checkerpose.eval.montecarlo import load_preset, run_monte_carlo, run_sweep, scenario_from_config
@@ -23,11 +24,50 @@ def test_preset_is_the_papers_setting(horn):
     assert horn.sigma_px == 0.2
 
 
-def test_crlb_of_the_preset_is_the_known_figure(horn):
-    # the paper's setting at σ = 0.2 px: the bound's expected mean attitude error is ≈ 0.0966–0.0969°
-    # (README, "Monte Carlo"); the next test derives the mean independently (Maxwell oracle)
+def _pinhole(object_points, rotation, t, camera):
+    """The test's own projection: u = fx·X/Z + cx, v = fy·Y/Z + cy of the camera-frame points, px (N, 2)."""
+    points = rotation.apply(object_points) + t
+    return np.column_stack([camera.fx * points[:, 0] / points[:, 2] + camera.cx,
+                            camera.fy * points[:, 1] / points[:, 2] + camera.cy])
+
+
+def _finite_difference_jacobian(object_points, pose, camera, step_rad=1e-6, step_mm=1e-4):
+    """(2N, 6) Jacobian of the projections w.r.t. (ω rad about the camera axes, t mm), central differences.
+
+    R(ω) = exp([ω]×)·R; scipy's Rotation, not checkerpose's rotations or projection. The rotation block of the
+    inverse Fisher information does not depend on how t is parametrised (any t' = t + Aω leaves it unchanged).
+    """
+    base = Rotation.from_matrix(pose.R)
+    columns = []
+    for k in range(6):
+        delta = np.zeros(6)
+        delta[k] = step_rad if k < 3 else step_mm
+        plus = _pinhole(object_points, Rotation.from_rotvec(delta[:3]) * base, pose.t + delta[3:], camera)
+        minus = _pinhole(object_points, Rotation.from_rotvec(-delta[:3]) * base, pose.t - delta[3:], camera)
+        columns.append(((plus - minus) / (2 * delta[k])).ravel())
+    return np.column_stack(columns)
+
+
+def test_crlb_of_the_preset_is_derived_independently(horn):
+    """The bound on horn1999 (four corners, σ = 0.2 px) against the test's own derivation: an 8×6 Jacobian by
+    central differences of a plain pinhole projection, Fisher = JᵀJ/σ², the rotation block C_ωω of its inverse,
+    and E‖ω‖ for ω ~ N(0, C_ωω) from 2 000 000 samples of the test's own generator (seed 7).
+
+    Tolerances: the differences' truncation and rounding error is ~1e-9 relative; the two sample means have
+    relative standard errors 0.42/√400 000 ≈ 6.6e-4 (the bound's) and 0.42/√2 000 000 ≈ 3e-4 (the test's),
+    so 3e-3 is over 4 standard errors of their difference."""
+    object_points = np.column_stack([horn.object_points, np.zeros(len(horn.object_points))])
+    assert object_points.shape == (4, 3)
+    jacobian = _finite_difference_jacobian(object_points, horn.pose, horn.camera)
+    assert jacobian.shape == (8, 6)
+    fisher = jacobian.T @ jacobian / horn.sigma_px**2
+    rotation_covariance = np.linalg.inv(fisher)[:3, :3]  # rad²
+    samples = np.random.default_rng(7).multivariate_normal(np.zeros(3), rotation_covariance, size=2_000_000)
+    expected_mean_deg = float(np.degrees(np.mean(np.linalg.norm(samples, axis=1))))
+
     bound = cramer_rao_bound(horn.object_points, horn.pose, horn.camera, horn.sigma_px)
-    assert bound.mean_attitude_error_deg == pytest.approx(0.0966, abs=0.0005)
+    np.testing.assert_allclose(bound.rotation_std_deg, np.degrees(np.sqrt(np.diag(rotation_covariance))), rtol=1e-6)
+    assert bound.mean_attitude_error_deg == pytest.approx(expected_mean_deg, rel=3e-3)
     # the bound scales linearly with σ
     double = cramer_rao_bound(horn.object_points, horn.pose, horn.camera, 2 * horn.sigma_px)
     assert double.mean_attitude_error_deg == pytest.approx(2 * bound.mean_attitude_error_deg, rel=1e-12)
