@@ -3,9 +3,16 @@
 An :class:`Estimate` is falsy when it failed, and then carries its reason
 (after scikit-image's ``from_estimate``). Every estimator hands its candidate
 poses to :func:`finish`, which drops candidates that put points behind the
-camera or are not finite, sorts the rest by reprojection RMS, and refuses a
-"success" whose RMS is absurd (OpenCV #25094: ITERATIVE reporting success
-with a huge reprojection error).
+camera, are not finite or are not rotations, sorts the rest by reprojection
+RMS, and refuses a "success" whose RMS is absurd (OpenCV #25094: ITERATIVE
+reporting success with a huge reprojection error).
+
+The checks themselves are :func:`check_candidates` (vectorised over
+candidates) and the two reason builders :func:`no_candidate_reason` and
+:func:`implausible_rms_reason`; the batch estimators
+(:mod:`checkerpose.estimate.batch`) judge every trial with the same three
+through :func:`judge_each`, so a trial fails in the batch exactly when, and
+with the words with which, the single estimator fails.
 """
 
 from __future__ import annotations
@@ -17,8 +24,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from checkerpose import Camera, Pose
+from checkerpose.rotations import _ORTHONORMAL_TOL
 
-__all__ = ["Estimate", "finish", "failure", "MAX_RMS_PX"]
+__all__ = [
+    "Estimate", "finish", "failure", "MAX_RMS_PX", "check_candidates", "judge_each",
+    "no_candidate_reason", "implausible_rms_reason",
+]
 
 #: Default plausibility limit on the reprojection RMS of a successful estimate, pixels.
 MAX_RMS_PX = 10.0
@@ -74,6 +85,7 @@ def failure(method: str, reason: str, iterations: int = 0) -> Estimate:
 
 
 def _rms(obj: NDArray, img: NDArray, camera: Camera, R: NDArray, t: NDArray) -> tuple[float, float]:
+    """Reprojection RMS (px; inf when behind) and the smallest depth (mm) of one pose (used by opencv.py)."""
     points = np.column_stack([obj, np.zeros(len(obj))]) if obj.shape[1] == 2 else obj
     camera_points = points @ R.T + t
     depth = float(np.min(camera_points[:, 2]))
@@ -81,6 +93,101 @@ def _rms(obj: NDArray, img: NDArray, camera: Camera, R: NDArray, t: NDArray) -> 
         return np.inf, depth
     predicted = camera.project(camera_points)
     return float(np.sqrt(np.mean(np.sum((predicted - img) ** 2, axis=1)))), depth
+
+
+def check_candidates(
+    R: NDArray, t: NDArray, object_points: NDArray, image_points: NDArray, camera: Camera
+) -> tuple[NDArray[np.float64], NDArray[np.object_]]:
+    """The checks every candidate pose passes: finite, a rotation, in front of the camera; and its RMS.
+
+    Parameters
+    ----------
+    R : ndarray, shape (K, 3, 3)
+        Candidate rotations.
+    t : ndarray, shape (K, 3)
+        Candidate translations, mm.
+    object_points : ndarray, shape (N, 2) or (N, 3)
+        Target points, mm.
+    image_points : ndarray, shape (N, 2) or (K, N, 2)
+        Pixels: the same for every candidate, or one set per candidate.
+    camera : Camera
+
+    Returns
+    -------
+    rms : ndarray, shape (K,)
+        Reprojection RMS, pixels; inf for a dropped candidate.
+    problems : ndarray of str, shape (K,)
+        Why each candidate is dropped — "non-finite", "not a rotation"
+        (``max|RᵀR − I|`` or ``|det R − 1|`` above the tolerance of
+        :class:`~checkerpose.Pose`), "behind the camera" (some point at depth
+        ≤ 0) — or "" when it is kept. Checked in that order.
+    """
+    R = np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)
+    t = np.asarray(t, dtype=np.float64).reshape(-1, 3)
+    image_points = np.asarray(image_points, dtype=np.float64)
+    count = len(R)
+    problems = np.full(count, "", dtype=object)
+    finite = np.all(np.isfinite(R), axis=(1, 2)) & np.all(np.isfinite(t), axis=1)
+    problems[~finite] = "non-finite"
+    R_safe = np.where(finite[:, None, None], R, np.eye(3))
+    t_safe = np.where(finite[:, None], t, 0.0)
+    deviation = np.max(np.abs(np.swapaxes(R_safe, 1, 2) @ R_safe - np.eye(3)), axis=(1, 2))
+    proper = (deviation <= _ORTHONORMAL_TOL) & (np.abs(np.linalg.det(R_safe) - 1.0) <= _ORTHONORMAL_TOL)
+    problems[finite & ~proper] = "not a rotation"
+    points = np.column_stack([object_points, np.zeros(len(object_points))]) if object_points.shape[1] == 2 else object_points
+    camera_points = points @ np.swapaxes(R_safe, 1, 2) + t_safe[:, None, :]  # (K, N, 3)
+    in_front = np.min(camera_points[..., 2], axis=1) > 0
+    problems[finite & proper & ~in_front] = "behind the camera"
+    kept = problems == ""
+    rms = np.full(count, np.inf)
+    if kept.any():
+        measured = image_points[kept] if image_points.ndim == 3 else image_points
+        predicted = camera.project(camera_points[kept])
+        rms[kept] = np.sqrt(np.mean(np.sum((predicted - measured) ** 2, axis=-1), axis=-1))
+    return rms, problems
+
+
+def no_candidate_reason(problems: Iterable[str], empty_reason: str = "no candidate pose") -> str:
+    """Why no candidate survived :func:`check_candidates`, e.g. "no candidate pose (behind the camera)"."""
+    found = sorted({problem for problem in problems if problem})
+    return f"{empty_reason} ({', '.join(found)})" if found else empty_reason
+
+
+def implausible_rms_reason(rms: float, max_rms_px: float) -> str:
+    """Why a best RMS is refused as implausible, or "" when ``rms ≤ max_rms_px``."""
+    if rms <= max_rms_px:
+        return ""
+    return f"reprojection RMS {rms:.4g} px exceeds the plausibility limit {max_rms_px:g} px"
+
+
+def judge_each(
+    R: NDArray, t: NDArray, object_points: NDArray, image_points: NDArray, camera: Camera, max_rms_px: float
+) -> tuple[NDArray[np.float64], NDArray[np.object_]]:
+    """:func:`finish`'s verdict on K one-candidate problems at once (the batch estimators' check).
+
+    Parameters
+    ----------
+    R : (K, 3, 3), t : (K, 3) mm
+        One candidate per problem.
+    object_points : (N, 2|3) mm
+    image_points : (K, N, 2) pixels
+    camera : Camera
+    max_rms_px : float
+
+    Returns
+    -------
+    rms : ndarray, shape (K,)
+        Pixels; inf where the candidate was dropped.
+    reasons : ndarray of str, shape (K,)
+        "" where ``finish`` would succeed, else exactly its failure reason.
+    """
+    rms, problems = check_candidates(R, t, object_points, image_points, camera)
+    reasons = np.array(
+        [no_candidate_reason([problem]) if problem else implausible_rms_reason(value, max_rms_px)
+         for value, problem in zip(rms, problems)],
+        dtype=object,
+    ).reshape(len(rms))
+    return rms, reasons
 
 
 def finish(
@@ -111,36 +218,20 @@ def finish(
     sort : bool
         Sort candidates by RMS (stable).
     """
-    kept: list[tuple[float, Pose, int]] = []
-    dropped: list[str] = []
-    for index, (R, t) in enumerate(candidates):
-        R = np.asarray(R, dtype=np.float64)
-        t = np.asarray(t, dtype=np.float64)
-        if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t))):
-            dropped.append("non-finite")
-            continue
-        try:
-            pose = Pose(R, t)
-        except ValueError:
-            dropped.append("not a rotation")
-            continue
-        rms, depth = _rms(object_points, image_points, camera, pose.R, pose.t)
-        if depth <= 0:
-            dropped.append("behind the camera")
-            continue
-        kept.append((rms, pose, index))
+    pairs = [(np.asarray(R, dtype=np.float64), np.asarray(t, dtype=np.float64).reshape(-1)) for R, t in candidates]
+    if not pairs:
+        return failure(method, empty_reason, iterations)
+    rms_all, problems = check_candidates(
+        np.stack([R for R, _ in pairs]), np.stack([t for _, t in pairs]), object_points, image_points, camera
+    )
+    kept = [(float(rms_all[i]), Pose(*pairs[i]), i) for i in np.flatnonzero(problems == "")]
     if not kept:
-        detail = f" ({', '.join(sorted(set(dropped)))})" if dropped else ""
-        return failure(method, f"{empty_reason}{detail}", iterations)
+        return failure(method, no_candidate_reason(problems, empty_reason), iterations)
     if sort:
         kept.sort(key=lambda item: item[0])
     best_rms = kept[0][0]
-    if not best_rms <= max_rms_px:
-        return failure(
-            method,
-            f"reprojection RMS {best_rms:.4g} px exceeds the plausibility limit {max_rms_px:g} px",
-            iterations,
-        )
+    if reason := implausible_rms_reason(best_rms, max_rms_px):
+        return failure(method, reason, iterations)
     if covariance is not None and kept[0][2] != 0:
         covariance = None
     return Estimate(

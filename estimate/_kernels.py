@@ -503,46 +503,40 @@ def _normalise_points(img, fx, fy, cx, cy):
 
 
 @njit(cache=True, parallel=True)
-def projective_batch_kernel(obj, img, fx, fy, cx, cy, max_iterations, R_out, t_out, status_out, cost_out,
-                            iterations_out):
-    """``projective_kernel`` over trials: img (B, N, 2); closed form, so ``max_iterations`` is unused."""
+def projective_batch_kernel(obj, img, fx, fy, cx, cy, R_out, t_out, status_out):
+    """``projective_kernel`` over trials: img (B, N, 2) pixels.
+
+    Writes each trial's R (B, 3, 3), t (B, 3) and kernel status (B,); the
+    checks on the result (finite, a rotation, in front, plausible RMS) are
+    the single estimators', applied by the Python front end.
+    """
     for b in prange(img.shape[0]):
         xn = _normalise_points(img[b], fx, fy, cx, cy)
         R = np.empty((3, 3))
         t = np.empty(3)
-        status = projective_kernel(obj, xn, R, t)
-        cost = np.inf
-        if status == OK:
-            cost, min_depth = reprojection_cost(obj, img[b], fx, fy, cx, cy, R, t)
-            if min_depth <= 0.0:
-                status = BEHIND_CAMERA
+        status_out[b] = projective_kernel(obj, xn, R, t)
         R_out[b] = R
         t_out[b] = t
-        status_out[b] = status
-        cost_out[b] = cost
-        iterations_out[b] = 0
 
 
 @njit(cache=True, parallel=True)
-def perspective_batch_kernel(obj, img, fx, fy, cx, cy, max_iterations, R_out, t_out, status_out, cost_out, iterations_out):
-    """Projective start, then ``perspective_kernel``, over trials: img (B, N, 2)."""
+def perspective_batch_kernel(obj, img, fx, fy, cx, cy, max_iterations, run, R_io, t_io, status_out, iterations_out):
+    """``perspective_kernel`` over the trials with ``run[b]``, from the starts in R_io / t_io, in place.
+
+    img (B, N, 2) pixels; R_io (B, 3, 3), t_io (B, 3) mm hold the starts and
+    receive the results; status_out, iterations_out (B,). Trials with
+    ``run[b]`` false are left untouched.
+    """
     for b in prange(img.shape[0]):
-        image_points = img[b]
-        xn = _normalise_points(image_points, fx, fy, cx, cy)
-        R = np.empty((3, 3))
-        t = np.empty(3)
+        if not run[b]:
+            continue
+        R = R_io[b].copy()
+        t = t_io[b].copy()
         JtJ = np.empty((6, 6))
-        status = projective_kernel(obj, xn, R, t)
-        cost = np.inf
-        iterations = 0
-        if status == OK:
-            status, cost, iterations = perspective_kernel(
-                obj, image_points, fx, fy, cx, cy, R, t, max_iterations, JtJ
-            )
-        R_out[b] = R
-        t_out[b] = t
+        status, cost, iterations = perspective_kernel(obj, img[b], fx, fy, cx, cy, R, t, max_iterations, JtJ)
+        R_io[b] = R
+        t_io[b] = t
         status_out[b] = status
-        cost_out[b] = cost
         iterations_out[b] = iterations
 
 

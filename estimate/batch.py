@@ -1,8 +1,21 @@
 """Vectorised estimators over B trials of the same target: the Monte Carlo workhorse.
 
-The trials run through the same compiled kernels as :func:`projective` and
-:func:`perspective` (``checkerpose.estimate._kernels``), in a parallel
-compiled loop; no Python runs per trial.
+One contract with the single estimators: trial ``b`` of
+``projective_batch`` / ``perspective_batch`` succeeds exactly when
+:func:`~checkerpose.estimate.projective` / :func:`~checkerpose.estimate.perspective`
+on ``image_points[b]`` succeeds, with the same reason when it fails and the
+same (best) pose when it does.
+
+* The closed form and the refinement run through the same compiled kernels
+  (``checkerpose.estimate._kernels``) in a parallel compiled loop.
+* Every result passes the single estimators' own check,
+  :func:`checkerpose.estimate._estimate.judge_each` (finite, a rotation, in
+  front of the camera, plausible RMS), with the same messages.
+* ``perspective_batch``: a trial whose projective start fails (the start is
+  refused by the same check) is re-solved by
+  :func:`~checkerpose.estimate.perspective` itself, which falls back to the
+  60 icosahedral starts. That runs in Python, a few ms per such trial; with
+  Gaussian noise on a sane target it is rare (``restarted`` says which).
 """
 
 from __future__ import annotations
@@ -14,8 +27,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from checkerpose import Camera
 from checkerpose.estimate import _kernels
-from checkerpose.estimate._estimate import MAX_RMS_PX
+from checkerpose.estimate._estimate import MAX_RMS_PX, judge_each
 from checkerpose.estimate._inputs import correspondences, degeneracy_reason
+from checkerpose.estimate.perspective import perspective
 
 __all__ = ["BatchEstimate", "perspective_batch", "projective_batch"]
 
@@ -27,16 +41,20 @@ class BatchEstimate:
     Attributes
     ----------
     R : ndarray, shape (B, 3, 3)
+        The (best) rotation of each trial; NaN where the trial failed.
     t : ndarray, shape (B, 3), mm
+        NaN where the trial failed.
     ok : ndarray of bool, shape (B,)
     rms : ndarray, shape (B,)
-        Reprojection RMS, pixels (inf where the kernel failed).
+        Reprojection RMS, pixels: the single estimator's ``rms`` on success;
+        on failure the refused pose's RMS, or inf where no pose got that far.
     iterations : ndarray of int, shape (B,)
-    status : ndarray of int, shape (B,)
-        Kernel status codes; :meth:`reason` turns one into words.
+    reasons : ndarray of str, shape (B,)
+        Why each trial failed, in the single estimator's words ("" on success).
+    restarted : ndarray of bool, shape (B,)
+        Trials whose projective start failed and that were re-solved by the
+        single estimator (its icosahedral fallback); all False for ``projective_batch``.
     max_rms_px : float
-    target_reason : str
-        Why the target itself was refused (every trial then fails), or "".
     """
 
     R: NDArray[np.float64]
@@ -44,48 +62,62 @@ class BatchEstimate:
     ok: NDArray[np.bool_]
     rms: NDArray[np.float64]
     iterations: NDArray[np.int64]
-    status: NDArray[np.int64]
+    reasons: NDArray[np.object_]
+    restarted: NDArray[np.bool_]
     max_rms_px: float = MAX_RMS_PX
-    target_reason: str = ""
 
     def __len__(self) -> int:
         return len(self.ok)
 
     def reason(self, index: int) -> str:
         """Why trial ``index`` failed ("" if it did not)."""
-        if self.ok[index]:
-            return ""
-        if self.status[index] == _kernels.DEGENERATE_TARGET and self.target_reason:
-            return self.target_reason
-        if self.status[index] != _kernels.OK:
-            return _kernels.REASONS[int(self.status[index])]
-        return f"reprojection RMS {self.rms[index]:.4g} px exceeds the plausibility limit {self.max_rms_px:g} px"
+        return str(self.reasons[index])
 
 
-def _run(kernel, object_points, image_points, camera, max_iterations: int, max_rms_px: float) -> BatchEstimate:
-    """Validate, allocate the outputs, run a batch kernel, and flag implausible trials."""
+def _inputs(object_points: ArrayLike, image_points: ArrayLike, camera: Camera) -> tuple[NDArray, NDArray, Camera]:
     obj, img, camera = correspondences(object_points, image_points, camera, min_points=4, batch=True)
+    return obj, np.ascontiguousarray(img), camera
+
+
+def _refused(trials: int, reason: str, max_rms_px: float) -> BatchEstimate:
+    """Every trial failed for one reason (the target itself is refused)."""
+    return BatchEstimate(np.full((trials, 3, 3), np.nan), np.full((trials, 3), np.nan), np.zeros(trials, dtype=bool),
+                         np.full(trials, np.inf), np.zeros(trials, dtype=np.int64),
+                         np.full(trials, reason, dtype=object), np.zeros(trials, dtype=bool), max_rms_px)
+
+
+def _projective_starts(obj: NDArray, img: NDArray, camera: Camera) -> tuple[NDArray, NDArray, NDArray]:
+    """The projective kernel on every trial: R (B, 3, 3), t (B, 3), status (B,)."""
     B = len(img)
-    if reason := degeneracy_reason(obj):
-        return BatchEstimate(np.full((B, 3, 3), np.nan), np.full((B, 3), np.nan), np.zeros(B, dtype=bool),
-                             np.full(B, np.inf), np.zeros(B, dtype=np.int64),
-                             np.full(B, _kernels.DEGENERATE_TARGET, dtype=np.int64), max_rms_px, reason)
-    R = np.empty((B, 3, 3))
-    t = np.empty((B, 3))
+    R = np.full((B, 3, 3), np.nan)
+    t = np.full((B, 3), np.nan)
     status = np.empty(B, dtype=np.int64)
-    cost = np.empty(B)
-    iterations = np.empty(B, dtype=np.int64)
-    kernel(obj, img, camera.fx, camera.fy, camera.cx, camera.cy, int(max_iterations), R, t, status, cost, iterations)
-    rms = np.sqrt(cost / len(obj))
-    ok = (status == _kernels.OK) & np.isfinite(rms) & (rms <= max_rms_px)
-    ok &= np.all(np.isfinite(R), axis=(1, 2)) & np.all(np.isfinite(t), axis=1)
-    return BatchEstimate(R, t, ok, rms, iterations, status, max_rms_px)
+    _kernels.projective_batch_kernel(obj, img, camera.fx, camera.fy, camera.cx, camera.cy, R, t, status)
+    return R, t, status
+
+
+def _judge(R: NDArray, t: NDArray, status: NDArray, obj: NDArray, img: NDArray, camera: Camera,
+           max_rms_px: float) -> tuple[NDArray, NDArray]:
+    """Kernel failures in the kernels' words, the rest through ``finish``'s check: rms (B,), reasons (B,)."""
+    reasons = np.array([_kernels.REASONS[int(code)] for code in status], dtype=object).reshape(len(status))
+    rms = np.full(len(status), np.inf)
+    ran = status == _kernels.OK
+    if ran.any():
+        rms[ran], reasons[ran] = judge_each(R[ran], t[ran], obj, img[ran], camera, max_rms_px)
+    return rms, reasons
+
+
+def _result(R, t, rms, iterations, reasons, restarted, max_rms_px) -> BatchEstimate:
+    ok = reasons == ""
+    R[~ok] = np.nan
+    t[~ok] = np.nan
+    return BatchEstimate(R, t, ok, rms, iterations, reasons, restarted, max_rms_px)
 
 
 def projective_batch(
     object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *, max_rms_px: float = MAX_RMS_PX
 ) -> BatchEstimate:
-    """:func:`~checkerpose.estimate.projective` over trials.
+    """:func:`~checkerpose.estimate.projective` over trials, trial by trial the same verdict.
 
     Parameters
     ----------
@@ -94,12 +126,19 @@ def projective_batch(
     image_points : array_like, shape (B, N, 2)
         Pixels.
     camera : Camera
+    max_rms_px : float
 
     Returns
     -------
     BatchEstimate
     """
-    return _run(_kernels.projective_batch_kernel, object_points, image_points, camera, 0, max_rms_px)
+    obj, img, camera = _inputs(object_points, image_points, camera)
+    B = len(img)
+    if reason := degeneracy_reason(obj):
+        return _refused(B, reason, max_rms_px)
+    R, t, status = _projective_starts(obj, img, camera)
+    rms, reasons = _judge(R, t, status, obj, img, camera, max_rms_px)
+    return _result(R, t, rms, np.zeros(B, dtype=np.int64), reasons, np.zeros(B, dtype=bool), max_rms_px)
 
 
 def perspective_batch(
@@ -110,7 +149,11 @@ def perspective_batch(
     max_iterations: int = 50,
     max_rms_px: float = MAX_RMS_PX,
 ) -> BatchEstimate:
-    """:func:`~checkerpose.estimate.perspective` (projective start) over trials.
+    """:func:`~checkerpose.estimate.perspective` (``starts="auto"``, N ≥ 4) over trials, trial by trial the same verdict.
+
+    The projective start of every trial is checked as the single estimator
+    checks it; where it fails, the trial is solved by ``perspective`` itself
+    (icosahedral starts) and ``restarted`` is set.
 
     Parameters
     ----------
@@ -120,11 +163,35 @@ def perspective_batch(
         Pixels.
     camera : Camera
     max_iterations : int
+    max_rms_px : float
 
     Returns
     -------
     BatchEstimate
+        R, t, rms are those of the single estimator's best pose.
     """
     if int(max_iterations) != max_iterations or max_iterations < 1:
         raise ValueError(f"expected max_iterations to be a positive integer, found {max_iterations!r}")
-    return _run(_kernels.perspective_batch_kernel, object_points, image_points, camera, max_iterations, max_rms_px)
+    obj, img, camera = _inputs(object_points, image_points, camera)
+    B = len(img)
+    if reason := degeneracy_reason(obj):
+        return _refused(B, reason, max_rms_px)
+    R, t, start_status = _projective_starts(obj, img, camera)
+    # the start is the single projective(..., max_rms_px=inf): refused by the same check
+    _, start_reasons = _judge(R, t, start_status, obj, img, camera, np.inf)
+    good_start = start_reasons == ""
+    status = np.full(B, _kernels.OK, dtype=np.int64)
+    iterations = np.zeros(B, dtype=np.int64)
+    _kernels.perspective_batch_kernel(obj, img, camera.fx, camera.fy, camera.cx, camera.cy, int(max_iterations),
+                                      good_start, R, t, status, iterations)
+    rms, reasons = _judge(R, t, status, obj, img, camera, max_rms_px)
+    restarted = ~good_start
+    for b in np.flatnonzero(restarted):
+        single = perspective(obj, img[b], camera, max_iterations=int(max_iterations), max_rms_px=max_rms_px)
+        reasons[b] = single.reason
+        iterations[b] = single.iterations
+        if single:
+            R[b], t[b], rms[b] = single.pose.R, single.pose.t, single.rms
+        else:
+            rms[b] = np.inf
+    return _result(R, t, rms, iterations, reasons, restarted, max_rms_px)

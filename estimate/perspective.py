@@ -12,7 +12,11 @@ in a handful of steps.
 Starts: the projective method (the paper's suggestion, the default for
 N ≥ 4), Church's solutions (the default for N = 3), or the 60 rotations of
 the icosahedral group — the paper's systematic alternative, which escapes
-the planar two-fold ambiguity that can trap a single start.
+the planar two-fold ambiguity that can trap a single start. With "auto",
+a projective start that fails (refused by :func:`finish`'s checks, e.g. a
+target whose origin lies behind the camera, where t33 = 1 is degenerate)
+falls back to the icosahedral starts; :func:`checkerpose.estimate.perspective_batch`
+does the same per trial, by calling this function.
 """
 
 from __future__ import annotations

@@ -59,7 +59,8 @@ DEFAULT_METHODS: tuple[tuple[str, str], ...] = (
     ("cv_ap3p", "four"),
 )
 
-#: Vectorised equivalents used for speed (same kernels, same results).
+#: Vectorised equivalents used for speed: trial by trial the single estimator's verdict, reason and pose
+#: (see checkerpose.estimate.batch; perspective_batch re-solves failed starts with perspective itself).
 _BATCH = {"projective": projective_batch, "perspective": perspective_batch}
 
 #: Values of each sweep: σ (px), tilt (deg), distance (mm), points per side of a grid.
