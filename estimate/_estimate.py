@@ -131,8 +131,9 @@ def check_candidates(
     problems[~finite] = "non-finite"
     R_safe = np.where(finite[:, None, None], R, np.eye(3))
     t_safe = np.where(finite[:, None], t, 0.0)
-    deviation = np.max(np.abs(np.swapaxes(R_safe, 1, 2) @ R_safe - np.eye(3)), axis=(1, 2))
-    proper = (deviation <= _ORTHONORMAL_TOL) & (np.abs(np.linalg.det(R_safe) - 1.0) <= _ORTHONORMAL_TOL)
+    with np.errstate(over="ignore", invalid="ignore"):  # a huge finite matrix overflows: not a rotation
+        deviation = np.max(np.abs(np.swapaxes(R_safe, 1, 2) @ R_safe - np.eye(3)), axis=(1, 2))
+        proper = (deviation <= _ORTHONORMAL_TOL) & (np.abs(np.linalg.det(R_safe) - 1.0) <= _ORTHONORMAL_TOL)
     problems[finite & ~proper] = "not a rotation"
     points = np.column_stack([object_points, np.zeros(len(object_points))]) if object_points.shape[1] == 2 else object_points
     camera_points = points @ np.swapaxes(R_safe, 1, 2) + t_safe[:, None, :]  # (K, N, 3)

@@ -16,6 +16,9 @@ same (best) pose when it does.
   :func:`~checkerpose.estimate.perspective` itself, which falls back to the
   60 icosahedral starts. That runs in Python, a few ms per such trial; with
   Gaussian noise on a sane target it is rare (``restarted`` says which).
+* Where the single estimator would refuse a trial's input with a ValueError
+  (its image points on one line), the batch records that message as the
+  trial's failure instead of stopping every trial.
 """
 
 from __future__ import annotations
@@ -107,6 +110,15 @@ def _judge(R: NDArray, t: NDArray, status: NDArray, obj: NDArray, img: NDArray, 
     return rms, reasons
 
 
+def _input_refusals(obj: NDArray, img: NDArray, camera: Camera, reasons: NDArray) -> None:
+    """Where the single estimator would refuse a failed trial's input (e.g. image points on one line), its message."""
+    for b in np.flatnonzero(reasons != ""):
+        try:
+            correspondences(obj, img[b], camera, min_points=4)
+        except ValueError as error:
+            reasons[b] = str(error)
+
+
 def _result(R, t, rms, iterations, reasons, restarted, max_rms_px) -> BatchEstimate:
     ok = reasons == ""
     R[~ok] = np.nan
@@ -138,6 +150,7 @@ def projective_batch(
         return _refused(B, reason, max_rms_px)
     R, t, status = _projective_starts(obj, img, camera)
     rms, reasons = _judge(R, t, status, obj, img, camera, max_rms_px)
+    _input_refusals(obj, img, camera, reasons)
     return _result(R, t, rms, np.zeros(B, dtype=np.int64), reasons, np.zeros(B, dtype=bool), max_rms_px)
 
 
@@ -187,11 +200,16 @@ def perspective_batch(
     rms, reasons = _judge(R, t, status, obj, img, camera, max_rms_px)
     restarted = ~good_start
     for b in np.flatnonzero(restarted):
-        single = perspective(obj, img[b], camera, max_iterations=int(max_iterations), max_rms_px=max_rms_px)
+        try:
+            single = perspective(obj, img[b], camera, max_iterations=int(max_iterations), max_rms_px=max_rms_px)
+        except ValueError as error:  # e.g. this trial's image points on one line: its failure, not the batch's
+            reasons[b], rms[b] = str(error), np.inf
+            continue
         reasons[b] = single.reason
         iterations[b] = single.iterations
         if single:
             R[b], t[b], rms[b] = single.pose.R, single.pose.t, single.rms
         else:
             rms[b] = np.inf
+    _input_refusals(obj, img, camera, reasons)
     return _result(R, t, rms, iterations, reasons, restarted, max_rms_px)

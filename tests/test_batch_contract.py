@@ -110,6 +110,15 @@ def test_garbage_trials_fail_with_the_single_estimators_reason():
             assert not batch.ok.any()
             assert all(batch.reason(b) for b in range(len(garbage)))
 
+    # image points on one line: the single estimators refuse the input; the batch records their message
+    for batch_fn, single_fn in PAIRS:
+        collinear = np.column_stack([np.linspace(100, 900, n), np.full(n, 300.0)])
+        with pytest.raises(ValueError) as refusal:
+            single_fn(obj, collinear, CAMERA)
+        batch = batch_fn(obj, np.stack([exact, collinear, exact]), CAMERA)
+        np.testing.assert_array_equal(batch.ok, [True, False, True])
+        assert batch.reason(1) == str(refusal.value) and "one line" in batch.reason(1)
+
 
 def _flip_normal(R):
     """R with its third column negated: det −1, yet planar points (z = 0) reproject exactly as before."""
