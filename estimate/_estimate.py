@@ -24,6 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from checkerpose import Camera, Pose
+from checkerpose.estimate import _kernels
 from checkerpose.rotations import _ORTHONORMAL_TOL
 
 __all__ = [
@@ -122,30 +123,24 @@ def check_candidates(
         :class:`~checkerpose.Pose`), "behind the camera" (some point at depth
         ≤ 0) — or "" when it is kept. Checked in that order.
     """
-    R = np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)
-    t = np.asarray(t, dtype=np.float64).reshape(-1, 3)
-    image_points = np.asarray(image_points, dtype=np.float64)
+    R = np.ascontiguousarray(R, dtype=np.float64).reshape(-1, 3, 3)
+    t = np.ascontiguousarray(t, dtype=np.float64).reshape(-1, 3)
     count = len(R)
-    problems = np.full(count, "", dtype=object)
-    finite = np.all(np.isfinite(R), axis=(1, 2)) & np.all(np.isfinite(t), axis=1)
-    problems[~finite] = "non-finite"
-    R_safe = np.where(finite[:, None, None], R, np.eye(3))
-    t_safe = np.where(finite[:, None], t, 0.0)
-    with np.errstate(over="ignore", invalid="ignore"):  # a huge finite matrix overflows: not a rotation
-        deviation = np.max(np.abs(np.swapaxes(R_safe, 1, 2) @ R_safe - np.eye(3)), axis=(1, 2))
-        proper = (deviation <= _ORTHONORMAL_TOL) & (np.abs(np.linalg.det(R_safe) - 1.0) <= _ORTHONORMAL_TOL)
-    problems[finite & ~proper] = "not a rotation"
-    points = np.column_stack([object_points, np.zeros(len(object_points))]) if object_points.shape[1] == 2 else object_points
-    camera_points = points @ np.swapaxes(R_safe, 1, 2) + t_safe[:, None, :]  # (K, N, 3)
-    in_front = np.min(camera_points[..., 2], axis=1) > 0
-    problems[finite & proper & ~in_front] = "behind the camera"
-    kept = problems == ""
-    rms = np.full(count, np.inf)
-    if kept.any():
-        measured = image_points[kept] if image_points.ndim == 3 else image_points
-        predicted = camera.project(camera_points[kept])
-        rms[kept] = np.sqrt(np.mean(np.sum((predicted - measured) ** 2, axis=-1), axis=-1))
-    return rms, problems
+    object_points = np.asarray(object_points, dtype=np.float64)
+    points = (np.column_stack([object_points, np.zeros(len(object_points))]) if object_points.shape[1] == 2
+              else np.ascontiguousarray(object_points))
+    image_points = np.asarray(image_points, dtype=np.float64)
+    if image_points.ndim == 2:
+        image_points = np.broadcast_to(image_points, (count, *image_points.shape))
+    rms = np.empty(count)
+    codes = np.empty(count, dtype=np.int64)
+    _kernels.check_candidates_kernel(R, t, points, np.ascontiguousarray(image_points), camera.fx, camera.fy,
+                                     camera.cx, camera.cy, _ORTHONORMAL_TOL, rms, codes)
+    return rms, _CANDIDATE_PROBLEMS[codes]
+
+
+#: :func:`check_candidates`' words for the kernel's codes (CANDIDATE_OK, _NON_FINITE, _NOT_A_ROTATION, _BEHIND).
+_CANDIDATE_PROBLEMS = np.array(["", "non-finite", "not a rotation", "behind the camera"], dtype=object)
 
 
 def no_candidate_reason(problems: Iterable[str], empty_reason: str = "no candidate pose") -> str:
@@ -183,11 +178,11 @@ def judge_each(
         "" where ``finish`` would succeed, else exactly its failure reason.
     """
     rms, problems = check_candidates(R, t, object_points, image_points, camera)
-    reasons = np.array(
-        [no_candidate_reason([problem]) if problem else implausible_rms_reason(value, max_rms_px)
-         for value, problem in zip(rms, problems)],
-        dtype=object,
-    ).reshape(len(rms))
+    reasons = np.full(len(rms), "", dtype=object)
+    for problem in _CANDIDATE_PROBLEMS[1:]:  # vectorised: a Python call only per failed problem
+        reasons[problems == problem] = no_candidate_reason([problem])
+    for k in np.flatnonzero((problems == "") & (rms > max_rms_px)):
+        reasons[k] = implausible_rms_reason(float(rms[k]), max_rms_px)
     return rms, reasons
 
 

@@ -724,3 +724,56 @@ def p3p_leg_lengths_batch_kernel(one_minus_cosines, distances_sq, out, counts):
         counts[b] = p3p_leg_lengths_kernel(one_minus_cosines[b, 0], one_minus_cosines[b, 1],
                                            one_minus_cosines[b, 2], distances_sq[b, 0], distances_sq[b, 1],
                                            distances_sq[b, 2], out[b])
+
+
+# --- the checks every candidate pose passes (estimate/_estimate.py::check_candidates) -------------
+CANDIDATE_OK, CANDIDATE_NON_FINITE, CANDIDATE_NOT_A_ROTATION, CANDIDATE_BEHIND = 0, 1, 2, 3
+
+
+@njit(cache=True, parallel=True)
+def check_candidates_kernel(R, t, points, img, fx, fy, cx, cy, tolerance, rms_out, code_out):
+    """Per candidate k: finite, a proper rotation (max|RᵀR − I| and |det R − 1| ≤ tolerance), every point
+    in front (z > 0), then the reprojection RMS (px) — in that order; ``code_out[k]`` says which failed.
+
+    R (K, 3, 3), t (K, 3), points (N, 3) mm, img (K, N, 2) px (one set per candidate).
+    """
+    for k in prange(R.shape[0]):
+        rms_out[k] = np.inf
+        finite = True
+        for i in range(3):
+            if not np.isfinite(t[k, i]):
+                finite = False
+            for j in range(3):
+                if not np.isfinite(R[k, i, j]):
+                    finite = False
+        if not finite:
+            code_out[k] = CANDIDATE_NON_FINITE
+            continue
+        deviation = 0.0
+        for i in range(3):
+            for j in range(3):
+                gram = R[k, 0, i] * R[k, 0, j] + R[k, 1, i] * R[k, 1, j] + R[k, 2, i] * R[k, 2, j]
+                deviation = max(deviation, abs(gram - (1.0 if i == j else 0.0)))
+        det = (R[k, 0, 0] * (R[k, 1, 1] * R[k, 2, 2] - R[k, 1, 2] * R[k, 2, 1])
+               - R[k, 0, 1] * (R[k, 1, 0] * R[k, 2, 2] - R[k, 1, 2] * R[k, 2, 0])
+               + R[k, 0, 2] * (R[k, 1, 0] * R[k, 2, 1] - R[k, 1, 1] * R[k, 2, 0]))
+        if not (deviation <= tolerance and abs(det - 1.0) <= tolerance):  # NaN from overflow fails too
+            code_out[k] = CANDIDATE_NOT_A_ROTATION
+            continue
+        total = 0.0
+        behind = False
+        for n in range(points.shape[0]):
+            x = R[k, 0, 0] * points[n, 0] + R[k, 0, 1] * points[n, 1] + R[k, 0, 2] * points[n, 2] + t[k, 0]
+            y = R[k, 1, 0] * points[n, 0] + R[k, 1, 1] * points[n, 1] + R[k, 1, 2] * points[n, 2] + t[k, 1]
+            z = R[k, 2, 0] * points[n, 0] + R[k, 2, 1] * points[n, 1] + R[k, 2, 2] * points[n, 2] + t[k, 2]
+            if not z > 0.0:
+                behind = True
+                break
+            du = fx * x / z + cx - img[k, n, 0]
+            dv = fy * y / z + cy - img[k, n, 1]
+            total += du * du + dv * dv
+        if behind:
+            code_out[k] = CANDIDATE_BEHIND
+            continue
+        code_out[k] = CANDIDATE_OK
+        rms_out[k] = np.sqrt(total / points.shape[0])

@@ -99,10 +99,14 @@ def _projective_starts(obj: NDArray, img: NDArray, camera: Camera) -> tuple[NDAr
     return R, t, status
 
 
+#: The kernels' status codes in words, indexable by a status array.
+_KERNEL_REASONS = np.array([_kernels.REASONS[code] for code in range(max(_kernels.REASONS) + 1)], dtype=object)
+
+
 def _judge(R: NDArray, t: NDArray, status: NDArray, obj: NDArray, img: NDArray, camera: Camera,
            max_rms_px: float) -> tuple[NDArray, NDArray]:
     """Kernel failures in the kernels' words, the rest through ``finish``'s check: rms (B,), reasons (B,)."""
-    reasons = np.array([_kernels.REASONS[int(code)] for code in status], dtype=object).reshape(len(status))
+    reasons = _KERNEL_REASONS[status]
     rms = np.full(len(status), np.inf)
     ran = status == _kernels.OK
     if ran.any():

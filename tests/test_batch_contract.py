@@ -150,3 +150,30 @@ def test_a_kernel_result_that_is_not_a_rotation_fails_in_both(monkeypatch):
     persp, _ = assert_same_verdicts(perspective_batch, perspective, scenario.object_points, images, scenario.camera)
     assert persp.ok.all() and persp.restarted.all()
     assert np.all(np.degrees(attitude_error(persp.R, scenario.pose.R)) < 0.5)
+
+
+def test_the_shared_candidate_check_against_opencv_and_hand_made_failures():
+    """check_candidates (the compiled check both forms use): RMS equal to cv2.projectPoints' reprojection error,
+    and each failure named — a NaN, a reflection (det −1), a scaled matrix, a pose with the target behind."""
+    import cv2
+
+    from checkerpose.estimate._estimate import check_candidates
+
+    rng = np.random.default_rng(23)
+    camera = Camera(800.0, 810.0, 320.0, 240.0, 640, 480)
+    obj = np.column_stack([rng.uniform(-50, 50, (12, 2)), np.zeros(12)])
+    poses = [matrix_from_rotation_vector(rng.normal(scale=0.4, size=3)) for _ in range(5)]
+    t = np.array([[rng.uniform(-20, 20), rng.uniform(-20, 20), rng.uniform(400, 900)] for _ in range(5)])
+    image = rng.uniform(0, 640, (12, 2))
+    R = np.array(poses)
+    rms, problems = check_candidates(R, t, obj[:, :2], image, camera)
+    for k in range(5):
+        projected, _ = cv2.projectPoints(obj, cv2.Rodrigues(R[k])[0], t[k], camera.K, None)
+        expected = np.sqrt(np.mean(np.sum((projected.reshape(-1, 2) - image) ** 2, axis=1)))
+        assert rms[k] == pytest.approx(expected, rel=1e-12) and problems[k] == ""
+    bad_R = np.array([R[0], R[0] * np.array([1, 1, -1]), 1.01 * R[0], R[0]])
+    bad_R[0, 1, 1] = np.nan
+    bad_t = np.array([t[0], t[0], t[0], -t[0]])
+    rms, problems = check_candidates(bad_R, bad_t, obj, image, camera)
+    assert list(problems) == ["non-finite", "not a rotation", "not a rotation", "behind the camera"]
+    assert np.all(np.isinf(rms))
