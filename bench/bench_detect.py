@@ -21,8 +21,6 @@ the true corners of every render (and checks that those of the clean renders all
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import time
 from pathlib import Path
 
@@ -35,21 +33,13 @@ from checkerpose.detect._verify import verify_corners
 from checkerpose.eval.dataset import item_pose, load_dataset_config
 from checkerpose.projection import project
 from checkerpose.render.sensor import SensorModel
+import _machine  # bench/_machine.py (the scripts run from bench/)
 
 SENSORS = {"clean": ("none", 0.0), "preset": ("low", 1.0), "high": ("high", 3.0), "blur6": ("high", 6.0)}
 
 
 def machine() -> str:
-    model = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as stream:
-            for line in stream:
-                if line.startswith("model name"):
-                    model = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    return f"{model}, {os.cpu_count()} cores, Python {platform.python_version()}, OpenCV {cv2.__version__}"
+    return _machine.machine(f"OpenCV {cv2.__version__}")
 
 
 def renders(preset: str, count: int, spp: int, cache: Path | None):

@@ -15,8 +15,6 @@ Run with ``make bench``.
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import time
 
 import cv2
@@ -29,19 +27,11 @@ from checkerpose.eval.metrics import attitude_error_deg
 from checkerpose.eval.montecarlo import load_preset
 from checkerpose.projection import project
 from checkerpose.rotations import matrix_from_rotation_vector
+import _machine  # bench/_machine.py (the scripts run from bench/)
 
 
 def machine() -> str:
-    model = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as stream:
-            for line in stream:
-                if line.startswith("model name"):
-                    model = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    return f"{model}, {os.cpu_count()} cores, Python {platform.python_version()}, OpenCV {cv2.__version__}, numba {numba.__version__}"
+    return _machine.machine(f"OpenCV {cv2.__version__}", f"numba {numba.__version__}")
 
 
 def problems(n_points: int, trials: int, seed: int):
