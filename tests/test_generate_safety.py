@@ -470,13 +470,18 @@ def _pose_list_config(small, tvecs) -> dict:
                 poses={"list": [{"rvec": [0.0, 0.0, 0.0], "tvec": list(t)} for t in tvecs]})
 
 
+def _write_toml(path: Path, raw: dict) -> None:
+    """``raw`` as a TOML file: top-level keys, then one table per section, the pose list inline."""
+    path.write_text(
+        "\n".join(f"{k} = {_toml(v)}" for k, v in raw.items() if not isinstance(v, dict)) + "\n" +
+        "\n".join(f"[{s}]\n" + "\n".join(f"{k} = {_toml(v)}" for k, v in t.items())
+                  for s, t in raw.items() if isinstance(t, dict) and s != "poses")
+        + "\n[poses]\nlist = [" + ", ".join(_toml(e) for e in raw["poses"]["list"]) + "]\n")
+
+
 def test_generate_exits_1_when_every_item_failed_with_the_reasons(small, tmp_path):
     behind = _pose_list_config(small, [(0.0, 0.0, -500.0), (0.0, 0.0, -700.0)])  # the target behind the camera
-    (tmp_path / "behind.toml").write_text(
-        "\n".join(f"{k} = {_toml(v)}" for k, v in behind.items() if not isinstance(v, dict)) + "\n" +
-        "\n".join(f"[{s}]\n" + "\n".join(f"{k} = {_toml(v)}" for k, v in t.items())
-                  for s, t in behind.items() if isinstance(t, dict) and s != "poses")
-        + "\n[poses]\nlist = [" + ", ".join(_toml(e) for e in behind["poses"]["list"]) + "]\n")
+    _write_toml(tmp_path / "behind.toml", behind)
     result = CliRunner().invoke(main, ["generate", str(tmp_path / "behind.toml"), "--out", str(tmp_path / "out")])
     assert result.exit_code == 1 and "Traceback" not in result.output, result.output
     assert "no item could be made, all 2 failed" in result.output
@@ -488,11 +493,7 @@ def test_generate_exits_1_when_every_item_failed_with_the_reasons(small, tmp_pat
 
 def test_generate_exits_0_when_some_items_were_made(small, tmp_path):
     partial = _pose_list_config(small, [(0.0, 0.0, -500.0), (0.0, 0.0, 700.0)])  # item 0 behind, item 1 in view
-    (tmp_path / "partial.toml").write_text(
-        "\n".join(f"{k} = {_toml(v)}" for k, v in partial.items() if not isinstance(v, dict)) + "\n" +
-        "\n".join(f"[{s}]\n" + "\n".join(f"{k} = {_toml(v)}" for k, v in t.items())
-                  for s, t in partial.items() if isinstance(t, dict) and s != "poses")
-        + "\n[poses]\nlist = [" + ", ".join(_toml(e) for e in partial["poses"]["list"]) + "]\n")
+    _write_toml(tmp_path / "partial.toml", partial)
     result = CliRunner().invoke(main, ["generate", str(tmp_path / "partial.toml"), "--out", str(tmp_path / "out")])
     assert result.exit_code == 0, result.output
     assert "1 of 2 items; 1 failed (see failures.json)" in result.output
