@@ -51,9 +51,9 @@ def sb(image: object, target: Target) -> Detection:
     half = max(2, int(round(WINDOW_FRACTION * spacing)))
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4)
     # the full bit depth: a 12- or 16-bit image is not quantised to 8 bits for the refinement
-    fine = as_grey_float(image).astype(np.float32)
-    refined = cv2.cornerSubPix(fine, corners.copy(), (half, half), (-1, -1), criteria).reshape(-1, 2)
+    fine = as_grey_float(image)
+    refined = cv2.cornerSubPix(fine.astype(np.float32), corners.copy(), (half, half), (-1, -1), criteria).reshape(-1, 2)
     corners = corners.reshape(-1, 2)
     moved = np.linalg.norm(refined - corners, axis=1) > MAX_REFINEMENT_FRACTION * spacing
     refined[moved] = corners[moved]
-    return oriented_detection(as_grey_float(image), refined.astype(np.float64), target, "sb")
+    return oriented_detection(fine, refined.astype(np.float64), target, "sb")

@@ -24,7 +24,6 @@ DEGENERATE_HOMOGRAPHY = 2
 BEHIND_CAMERA = 3
 NOT_CONVERGED = 4
 NON_FINITE = 5
-DEGENERATE_TARGET = 6  # set by the batch front end, never by a kernel
 
 REASONS = {
     OK: "",
@@ -33,7 +32,6 @@ REASONS = {
     BEHIND_CAMERA: "the solution puts target points behind the camera",
     NOT_CONVERGED: "the iteration did not converge within the iteration limit",
     NON_FINITE: "the computation produced a non-finite value",
-    DEGENERATE_TARGET: "near-degenerate target: the pose cannot be trusted",
 }
 
 _STEP_TOLERANCE = 1e-12  # relative step size taken as convergence: what remains is ~1e-13

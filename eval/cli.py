@@ -13,6 +13,8 @@ import numpy as np
 from checkerpose import __version__
 from checkerpose.io import write_json
 from checkerpose.estimate import ESTIMATORS
+from checkerpose.eval.crlb import MAX_SIGMA_PX, MIN_SIGMA_PX
+from checkerpose.eval.dataset import MAX_SPP
 from checkerpose.eval.montecarlo import (
     DEFAULT_METHODS, PRESETS, SWEEPS, load_preset, preset_config, render_target_from_config,
     run_monte_carlo, run_sweep, scenario_from_config,
@@ -53,7 +55,7 @@ def main() -> None:
               help="A TOML configuration instead of the preset (same keys as the preset file).")
 @click.option("--trials", type=click.IntRange(min=1), default=10_000, show_default=True,
               help="Noisy images per configuration (per sweep value with --sweep).")
-@click.option("--sigma", type=click.FloatRange(min=1e-9, max=1000.0), default=None,
+@click.option("--sigma", type=click.FloatRange(min=MIN_SIGMA_PX, max=MAX_SIGMA_PX), default=None,
               help="Image noise per coordinate, pixels, in [1e-9, 1000] as in a config (default: the preset's).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Root seed of the noise.")
 @click.option("--estimator", "estimators", multiple=True,
@@ -99,9 +101,9 @@ def montecarlo(preset, config_path, trials, sigma, seed, estimators, sweep, json
 
 
 def _check_spp(context, parameter, spp: int) -> int:
-    """``render --spp``: a positive integer ≤ 65 536 (the bound of a dataset config's [render].spp)."""
-    if not 1 <= spp <= 65_536:
-        raise click.BadParameter(f"expected spp to be a positive integer ≤ 65536, found {spp}")
+    """``render --spp``: a positive integer ≤ :data:`~checkerpose.eval.dataset.MAX_SPP` (a config's [render].spp)."""
+    if not 1 <= spp <= MAX_SPP:
+        raise click.BadParameter(f"expected spp to be a positive integer ≤ {MAX_SPP}, found {spp}")
     return spp
 
 

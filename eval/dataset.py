@@ -40,7 +40,7 @@ from checkerpose.render import CheckerScene, RenderSettings
 from checkerpose.render.output import item_paths, photograph
 from checkerpose.render.scene import MAX_WAVEFRONT
 from checkerpose.render.texture import texels_per_square
-from checkerpose.render.sensor import MAX_BLUR_FRACTION, NOISE_LEVELS, SensorModel  # noqa: F401 (docs)
+from checkerpose.render.sensor import NOISE_LEVELS, SensorModel
 from checkerpose.rotations import matrix_from_rotation_vector
 
 __all__ = ["DatasetConfig", "load_dataset_config", "generate", "DATASET_PRESETS", "item_pose", "BOP_OBJECT_ID",
@@ -252,7 +252,7 @@ def parse_dataset_config(raw: dict) -> DatasetConfig:
     ------
     ValueError
         An unknown key, a value of the wrong kind (``width = "640"``, ``crop = "no"``, ``[poses] list = []``),
-        or one out of its range (including a blur σ too wide for the image, :data:`MAX_BLUR_FRACTION`).
+        or one out of its range (including a blur σ too wide for the image, :data:`checkerpose.render.sensor.MAX_BLUR_FRACTION`).
     """
     _check(raw, "")
     for section in ("camera", "target"):
@@ -728,7 +728,8 @@ def write_bop(config: DatasetConfig, out_dir: Path | str) -> Path:
         raise ValueError(f"expected a generated dataset in {out_dir}, found no {_MANIFEST}")
     made = [f"{i:06d}" for i in range(config.count) if (out_dir / f"{i:06d}.json").exists()]
     names = _bop_files(made, config.sensor_format)
-    foreign = [n for n in _existing(out_dir, names) if n not in _owned(manifest) or not _inside(out_dir, n)]
+    owned = _owned(manifest)  # once: it lists every item's files
+    foreign = [n for n in _existing(out_dir, names) if n not in owned or not _inside(out_dir, n)]
     if foreign:
         raise FileExistsError(f"{out_dir} holds files checkerpose did not write where the BOP export goes: "
                               f"{', '.join(foreign[:5])}; move them away")

@@ -55,7 +55,7 @@ from checkerpose.projection import project
 
 __all__ = ["COLUMNS", "CORNER_COLUMNS", "Item", "find_items", "score_item", "run", "write_results", "SUBSETS",
            "PLUGIN_ERROR_PREFIX", "SkippedFilesWarning", "check_out_path", "corners_path", "matching_corners",
-           "read_csv", "read_image", "write_csv", "is_plugin_error"]
+           "read_csv", "read_image", "is_plugin_error"]
 
 SUBSETS = ("all", "outer4", "three")
 EXACT_POINTS = {"church": 3, "church4": 4}
@@ -534,7 +534,7 @@ def _call_plugin(name: str, function: Callable, args: tuple, timeout_s: float | 
 
 
 def _check_detection(name: str, detection: object, target: Target) -> Detection:
-    n = len(target.corners())
+    n = target.pattern[0] * target.pattern[1]  # the inner corners, without building them
     problem = ""
     if not isinstance(detection, Detection):
         problem = f"returned {type(detection).__name__}, expected a checkerpose.detect.Detection"
@@ -941,11 +941,6 @@ def _table_lines(columns: tuple[str, ...], rows: list[dict]) -> Iterator[list[st
     yield list(columns)
     for row in rows:
         yield [_cell(row.get(c)) for c in columns]
-
-
-def write_csv(path: Path, columns: tuple[str, ...], rows: list[dict], force: bool) -> None:
-    with atomic_path(path, force) as temporary:
-        _write_csv_to(temporary, columns, rows)
 
 
 def _write_csv_to(temporary: Path, columns: tuple[str, ...], rows: list[dict]) -> None:

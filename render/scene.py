@@ -230,7 +230,7 @@ def deterministic_film(scene, window: tuple[int, int, int, int], seed: int) -> N
         if w * h * spp > MAX_WAVEFRONT * 8:
             raise ValueError(f"expected at most {MAX_WAVEFRONT * 8} samples with a filter wider than the box, "
                              f"found {w}×{h} pixels × {spp} spp; use the box filter or fewer samples")
-        value, position = _trace_samples(scene, window, 0, h, seed)
+        value, position = _trace_samples(scene, window, 0, h, seed, with_position=True)
         return _filtered_film(value, position, window, spp, rfilter)
     rows_per_band = max(1, MAX_WAVEFRONT // (w * spp))
     bands = []
@@ -240,7 +240,7 @@ def deterministic_film(scene, window: tuple[int, int, int, int], seed: int) -> N
         # independent streams, since Mitsuba's sampler seeds its per-pixel permutations by the pixel's
         # index within the wavefront
         band_seed = seed if band == 0 else int(np.random.SeedSequence([seed, band]).generate_state(1)[0])
-        value, _ = _trace_samples(scene, window, top, rows, band_seed)
+        value, _ = _trace_samples(scene, window, top, rows, band_seed, with_position=False)
         first = dr.arange(mi.UInt32, w * rows) * dr.opaque(mi.UInt32, spp)
         total = _sum_in_order(value, first, spp)
         bands.append(np.array(total / spp, dtype=np.float64))
@@ -260,15 +260,17 @@ def _sum_in_order(value, first, spp: int):
     return total
 
 
-def _trace_samples(scene, window: tuple[int, int, int, int], top: int, rows: int, seed: int):
+def _trace_samples(scene, window: tuple[int, int, int, int], top: int, rows: int, seed: int,
+                   with_position: bool):
     """Radiance (and film position) of every sample of rows [top, top + rows) of the window.
 
     Returns
     -------
     value : mi.Float, shape (rows · width · spp,)
         Lane ``(row · width + column) · spp + s`` is sample ``s`` of that pixel (Mitsuba's order).
-    position : mi.Point2f
-        The sample's position on the film, pixels (pixel i spans [i, i + 1)).
+    position : mi.Point2f or None
+        The sample's position on the film, pixels (pixel i spans [i, i + 1)); None unless
+        ``with_position`` (only filters wider than the box need it).
     """
     import drjit as dr
     import mitsuba as mi
@@ -302,6 +304,9 @@ def _trace_samples(scene, window: tuple[int, int, int, int], top: int, rows: int
     ray.scale_differential(float(1.0 / np.sqrt(np.float32(spp))))
     spectrum, _, _ = scene.integrator().sample(scene, sampler, ray, None, True)
     value = mi.Float((ray_weight * spectrum)[0])
+    if not with_position:  # the box filter needs only the radiance: no buffer of 2 floats per sample
+        dr.eval(value)
+        return value, None
     dr.eval(value, position)
     return value, position
 

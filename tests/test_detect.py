@@ -105,6 +105,7 @@ def test_a_blurred_board_is_never_ok_with_far_corners(scene):
         radiance = scene.render(pose, seed=index)
         for seed in range(2):
             image = SensorModel.from_names("low", 6.0).apply(radiance, seed)
+            refused_for_blur = 0
             for name, detector in DETECTORS.items():
                 detection = detector(image, TARGET)
                 if detection.found.any():
@@ -112,6 +113,9 @@ def test_a_blurred_board_is_never_ok_with_far_corners(scene):
                     assert error.max() < 1.0, (name, index, seed, detection.status, error.max())
                 if detection.status != "ok":
                     assert detection.reason
+                    refused_for_blur += "blurred beyond 0.2 of the corner spacing" in detection.reason
+            # the verification ran and named the blur, not a detector that merely failed to find the board
+            assert refused_for_blur >= 1, (index, seed)
 
 
 def test_a_grid_on_a_larger_checker_pattern_is_never_found():

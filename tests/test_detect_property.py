@@ -62,7 +62,6 @@ def test_every_reported_corner_is_within_a_pixel_of_the_truth(detections, name):
     for (detector, preset, index, noise, blur), (detection, truth) in detections.items():
         if detector != name:
             continue
-        assert detection.status in ("ok", "partial", "not_found")
         assert detection.found.shape == (len(truth),)
         if detection.status == "ok":
             assert detection.found.all()

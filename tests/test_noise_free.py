@@ -196,7 +196,9 @@ def test_church4_picks_the_truth_and_agrees_with_church():
         three = church(config.object_points[:3], config.image_points[:3], config.camera)
         four = church4(config.object_points, config.image_points, config.camera)
         if not three:  # the first three points too close to a line: church4 refuses too
-            assert not four and four.reason == three.reason.replace("3 target", "4 target") or not four
+            assert not four and four.reason
+            if three.reason.startswith("near-degenerate target"):  # church4 leaves one point out: other words
+                assert four.reason.startswith("near-degenerate target"), four.reason
             continue
         assert four, four.reason
         assert len(four.poses) == len(three.poses)
