@@ -21,6 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from checkerpose.subsets import subset_indices
+
 __all__ = ["Target"]
 
 
@@ -77,9 +79,16 @@ class Target:
 
     def outer_corner_indices(self) -> NDArray[np.intp]:
         """Indices into :meth:`corners` of the four extreme inner corners:
-        top-left, top-right, bottom-right, bottom-left."""
-        cols, rows = self.pattern
-        return np.array([0, cols - 1, rows * cols - 1, (rows - 1) * cols])
+        top-left, top-right, bottom-right, bottom-left — the ``outer4`` subset
+        (:func:`checkerpose.subsets.subset_indices`): for ``pattern = (cols, rows)``,
+        ``[0, cols − 1, rows·cols − 1, (rows − 1)·cols]``.
+
+        Raises
+        ------
+        ValueError
+            For a board with a single row or column of inner corners (no four distinct corners).
+        """
+        return subset_indices(self.corners(), "outer4")
 
     def outer_corners(self) -> NDArray[np.float64]:
         """The four extreme inner corners (the paper's 4-point case), shape (4, 3)."""

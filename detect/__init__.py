@@ -25,7 +25,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from checkerpose.detect._detection import Detection
+from checkerpose.detect._detection import Detection, why_not_a_detection
 from checkerpose.detect._grid import oriented_detection
 from checkerpose.detect.classic import classic
 from checkerpose.detect.harris import skimage
@@ -40,4 +40,4 @@ def get_detector(name: str | Callable[..., Detection]) -> Callable[..., Detectio
     return resolve(name, DETECTORS, "detector")
 
 
-__all__ = ["DETECTORS", "Detection", "get_detector", "oriented_detection", "classic", "sb", "skimage"]
+__all__ = ["DETECTORS", "Detection", "get_detector", "oriented_detection", "why_not_a_detection", "classic", "sb", "skimage"]

@@ -7,7 +7,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Detection", "as_grey8", "as_grey_float"]
+from checkerpose import Target
+
+__all__ = ["Detection", "as_grey8", "as_grey_float", "why_not_a_detection"]
 
 STATUSES = ("ok", "not_found", "partial")
 
@@ -47,6 +49,44 @@ class Detection:
     @classmethod
     def not_found(cls, n_corners: int, reason: str, detector: str) -> "Detection":
         return cls(np.full((n_corners, 2), np.nan), "not_found", reason, np.zeros(n_corners, bool), detector)
+
+
+def why_not_a_detection(value: object, target: Target) -> str:
+    """Why a detector's return value is not a usable :class:`Detection` of ``target``, or "" when it is.
+
+    The one check of what a detector (a built-in or a user's plugin) returned, before its corners
+    are used. The text continues the detector's name, e.g. ``f"{name} {problem}"``.
+
+    Parameters
+    ----------
+    value : object
+        What the detector returned.
+    target : Target
+        The board it was asked to find; N = its inner corners.
+
+    Returns
+    -------
+    str
+        "" for a :class:`Detection` whose ``corners`` are real numbers of shape (N, 2), finite where
+        ``found``; ``found`` booleans of shape (N,); and, with status ``ok``, every corner found.
+        Otherwise the first problem, in that order, starting with "returned".
+    """
+    n = target.pattern[0] * target.pattern[1]  # the inner corners, without building them
+    if not isinstance(value, Detection):
+        return f"returned {type(value).__name__}, expected a checkerpose.detect.Detection"
+    corners, found = np.asarray(value.corners), np.asarray(value.found)
+    if corners.shape != (n, 2):
+        return (f"returned corners of shape {corners.shape}, expected ({n}, 2) for a "
+                f"{target.squares_x}×{target.squares_y} board")
+    if corners.dtype.kind not in "iuf":
+        return f"returned corners of dtype {corners.dtype}, expected real numbers (pixels)"
+    if found.shape != (n,) or found.dtype != np.bool_:
+        return f"returned found of shape {found.shape} ({found.dtype}), expected ({n},) booleans"
+    if not np.all(np.isfinite(corners[found])):
+        return "returned NaN or inf for corners marked found"
+    if value.status == "ok" and not found.all():
+        return f"returned status ok with {int(n - found.sum())} corners not found"
+    return ""
 
 
 def _check_image(image: object) -> NDArray:

@@ -1,8 +1,14 @@
 """checkerpose.estimate: corners + target + camera → pose(s).
 
 Every estimator has the signature ``fn(object_points (N, 2|3), image_points
-(N, 2), camera) -> Estimate``; :data:`ESTIMATORS` maps names to them and
-:func:`get_estimator` also accepts a user's ``module:function``.
+(N, 2), camera) -> Estimate``. :data:`ESTIMATOR_SPECS` holds one
+:class:`EstimatorSpec` per estimator (function, point counts, planarity,
+batched form, whether it returns several exact fits), built from the metadata
+each function declares (:func:`~checkerpose.estimate._spec.estimator_metadata`);
+:data:`ESTIMATORS` and :data:`MIN_POINTS` are views of it, and
+:func:`get_estimator` / :func:`estimator_spec` also accept a user's
+``module:function``. The table below is checked against the specs
+(tests/test_registry.py).
 
 ========================  =====================================================  ========
 name                      method                                                 points
@@ -27,45 +33,21 @@ line, or all but one of N ≥ 4 points near one line (conditioning below
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
-from checkerpose.plugins import resolve
-from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate
+from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, why_not_an_estimate
 from checkerpose.estimate._inputs import MIN_CONDITIONING
+from checkerpose.estimate._spec import EstimatorSpec, estimator_metadata
 from checkerpose.estimate.batch import BatchEstimate, perspective_batch, projective_batch
 from checkerpose.estimate.church import church, church4
 from checkerpose.estimate.opencv import cv_ap3p, cv_epnp, cv_ippe, cv_iterative, cv_sqpnp
 from checkerpose.estimate.perspective import perspective
 from checkerpose.estimate.projective import projective
 from checkerpose.estimate.projective_svd import projective_svd
-
-ESTIMATORS: dict[str, Callable[..., Estimate]] = {
-    "projective": projective,
-    "projective_svd": projective_svd,
-    "perspective": perspective,
-    "church": church,
-    "church4": church4,
-    "cv_iterative": cv_iterative,
-    "cv_ippe": cv_ippe,
-    "cv_sqpnp": cv_sqpnp,
-    "cv_epnp": cv_epnp,
-    "cv_ap3p": cv_ap3p,
-}
-
-#: Fewest points each estimator accepts (and, for church/church4, exactly that many).
-MIN_POINTS = {
-    "projective": 4, "projective_svd": 4, "perspective": 3, "church": 3, "church4": 4,
-    "cv_iterative": 4, "cv_ippe": 4, "cv_sqpnp": 3, "cv_epnp": 4, "cv_ap3p": 3,
-}
-
-
-def get_estimator(name: str | Callable[..., Estimate]) -> Callable[..., Estimate]:
-    """A registered name, ``"module:function"``, or a callable → the estimator."""
-    return resolve(name, ESTIMATORS, "estimator")
-
+from checkerpose.estimate.registry import ESTIMATOR_SPECS, ESTIMATORS, MIN_POINTS, estimator_spec, get_estimator
 
 __all__ = [
-    "ESTIMATORS", "MIN_POINTS", "MAX_RMS_PX", "MIN_CONDITIONING", "Estimate", "BatchEstimate", "get_estimator",
+    "ESTIMATOR_SPECS", "ESTIMATORS", "MIN_POINTS", "EstimatorSpec", "estimator_spec", "estimator_metadata",
+    "get_estimator", "why_not_an_estimate",
+    "MAX_RMS_PX", "MIN_CONDITIONING", "Estimate", "BatchEstimate",
     "projective", "projective_svd", "perspective", "church", "church4",
     "cv_iterative", "cv_ippe", "cv_sqpnp", "cv_epnp", "cv_ap3p",
     "perspective_batch", "projective_batch",

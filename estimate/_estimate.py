@@ -13,10 +13,14 @@ candidates) and the two reason builders :func:`no_candidate_reason` and
 (:mod:`checkerpose.estimate.batch`) judge every trial with the same three
 through :func:`judge_each`, so a trial fails in the batch exactly when, and
 with the words with which, the single estimator fails.
+
+:func:`why_not_an_estimate` is the one check of what any estimator — a
+user's plugin included — returned, before anything scores it.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
@@ -29,7 +33,7 @@ from checkerpose.rotations import _ORTHONORMAL_TOL
 
 __all__ = [
     "Estimate", "finish", "failure", "MAX_RMS_PX", "check_candidates", "judge_each",
-    "no_candidate_reason", "implausible_rms_reason",
+    "no_candidate_reason", "implausible_rms_reason", "why_not_an_estimate",
 ]
 
 #: Default plausibility limit on the reprojection RMS of a successful estimate, pixels.
@@ -78,6 +82,67 @@ class Estimate:
     def pose(self) -> Pose | None:
         """The best pose, or None when the estimate failed."""
         return self.poses[0] if self.ok and self.poses else None
+
+
+def _why_not_a_pose(pose: object) -> str:
+    """Why a successful estimate's pose is unusable ("" when it is a finite proper rotation and translation)."""
+    if not isinstance(pose, Pose):
+        return f"returned a {type(pose).__name__} as a pose, expected a checkerpose.Pose"
+    try:
+        R, t = np.asarray(pose.R, dtype=np.float64), np.asarray(pose.t, dtype=np.float64)
+    except (TypeError, ValueError):
+        return "returned ok=True with a pose whose R or t is not numeric"
+    if R.shape != (3, 3) or t.shape != (3,):
+        return f"returned ok=True with a pose of R shape {R.shape} and t shape {t.shape}, expected (3, 3) and (3,)"
+    if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t))):
+        return "returned ok=True with a non-finite pose (NaN or inf)"
+    deviation, det = float(np.max(np.abs(R.T @ R - np.eye(3)))), float(np.linalg.det(R))
+    if deviation > _ORTHONORMAL_TOL or det <= 0:
+        return (f"returned ok=True with a rotation that is not proper and orthonormal: "
+                f"max|RᵀR − I| = {deviation:.3g} (expected ≤ {_ORTHONORMAL_TOL:g}), "
+                f"det R = {det:.6g} (expected > 0)")
+    return ""
+
+
+def why_not_an_estimate(value: object) -> str:
+    """Why an estimator's return value is not a usable :class:`Estimate`, or "" when it is.
+
+    The one check of what an estimator (a built-in or a user's plugin) returned, before its result
+    is scored. The text continues the estimator's name, e.g. ``f"{name} {problem}"``.
+
+    Parameters
+    ----------
+    value : object
+        What the estimator returned.
+
+    Returns
+    -------
+    str
+        "" for an :class:`Estimate` whose ``ok`` is a bool and ``reason`` a str, and which, when
+        ``ok``, has at least one pose, every pose a :class:`~checkerpose.Pose` with finite R and t,
+        R orthonormal (``max|RᵀR − I|`` ≤ 1e-6) with det R > 0, and ``rms`` None or a finite
+        non-negative number (pixels). Otherwise the first problem found, in that order, starting
+        with "returned".
+    """
+    if not isinstance(value, Estimate):
+        return f"returned {type(value).__name__}, expected a checkerpose.estimate.Estimate"
+    if not isinstance(value.ok, (bool, np.bool_)):
+        return f"returned ok={value.ok!r} ({type(value.ok).__name__}), expected True or False"
+    if not isinstance(value.reason, str):
+        return f"returned reason={value.reason!r:.80} ({type(value.reason).__name__}), expected a string"
+    if not value.ok:
+        return ""
+    poses = value.poses
+    if not isinstance(poses, (tuple, list)) or not poses:
+        return "returned ok=True without a pose (expected poses=(Pose(R, t), …))"
+    for pose in poses:
+        if problem := _why_not_a_pose(pose):
+            return problem
+    rms = value.rms
+    number = isinstance(rms, (int, float, np.integer, np.floating)) and not isinstance(rms, (bool, np.bool_))
+    if rms is not None and not (number and math.isfinite(rms) and rms >= 0):
+        return f"returned rms={rms!r}, expected a finite non-negative number of pixels or None"
+    return ""
 
 
 def failure(method: str, reason: str, iterations: int = 0) -> Estimate:

@@ -33,6 +33,7 @@ from checkerpose.estimate import _kernels
 from checkerpose.estimate._estimate import MAX_RMS_PX, judge_each
 from checkerpose.estimate._inputs import correspondences, degeneracy_reason
 from checkerpose.estimate.perspective import perspective
+from checkerpose.estimate.projective import projective
 
 __all__ = ["BatchEstimate", "perspective_batch", "projective_batch"]
 
@@ -78,7 +79,9 @@ class BatchEstimate:
 
 
 def _inputs(object_points: ArrayLike, image_points: ArrayLike, camera: Camera) -> tuple[NDArray, NDArray, Camera]:
-    obj, img, camera = correspondences(object_points, image_points, camera, min_points=4, batch=True)
+    # both batches start from the projective method, so both need its points
+    obj, img, camera = correspondences(object_points, image_points, camera, min_points=projective.min_points,
+                                       batch=True)
     return obj, np.ascontiguousarray(img), camera
 
 
@@ -118,7 +121,7 @@ def _input_refusals(obj: NDArray, img: NDArray, camera: Camera, reasons: NDArray
     """Where the single estimator would refuse a failed trial's input (e.g. image points on one line), its message."""
     for b in np.flatnonzero(reasons != ""):
         try:
-            correspondences(obj, img[b], camera, min_points=4)
+            correspondences(obj, img[b], camera, min_points=projective.min_points)
         except ValueError as error:
             reasons[b] = str(error)
 

@@ -51,6 +51,7 @@ from checkerpose import Camera
 from checkerpose.estimate import _kernels
 from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, failure, finish
 from checkerpose.estimate._inputs import correspondences, degeneracy_reason
+from checkerpose.estimate._spec import estimator_metadata
 from checkerpose.estimate.absolute_orientation import absolute_orientation, matrix_orientation
 
 __all__ = ["church", "church4", "leg_lengths", "leg_lengths_batch"]
@@ -132,6 +133,8 @@ def _church_candidates(
     return candidates
 
 
+@estimator_metadata(min_points=3, exact_points=3, several_exact_fits=True,
+                    method="Church's tripod method, all solutions")
 def church(
     object_points: ArrayLike,
     image_points: ArrayLike,
@@ -161,9 +164,10 @@ def church(
         carries no preference: choose with a fourth point (:func:`church4`)
         or a prior.
     """
-    obj, img, camera = correspondences(object_points, image_points, camera, min_points=3)
-    if len(obj) != 3:
-        raise ValueError(f"expected exactly 3 points for church (use church4 for 4), found {len(obj)}")
+    obj, img, camera = correspondences(object_points, image_points, camera, min_points=church.min_points)
+    if len(obj) != church.exact_points:
+        raise ValueError(f"expected exactly {church.exact_points} points for church "
+                         f"(use church4 for {church4.exact_points}), found {len(obj)}")
     if reason := degeneracy_reason(obj):
         return failure("church", reason)
     candidates = _church_candidates(obj, img, camera, rotation)
@@ -173,6 +177,7 @@ def church(
     )
 
 
+@estimator_metadata(min_points=4, exact_points=4, method="Church on three points, the fourth chooses")
 def church4(
     object_points: ArrayLike,
     image_points: ArrayLike,
@@ -196,9 +201,9 @@ def church4(
     Estimate
         All of Church's solutions, sorted by reprojection RMS over the four points.
     """
-    obj, img, camera = correspondences(object_points, image_points, camera, min_points=4)
-    if len(obj) != 4:
-        raise ValueError(f"expected exactly 4 points for church4, found {len(obj)}")
+    obj, img, camera = correspondences(object_points, image_points, camera, min_points=church4.min_points)
+    if len(obj) != church4.exact_points:
+        raise ValueError(f"expected exactly {church4.exact_points} points for church4, found {len(obj)}")
     if reason := degeneracy_reason(obj):
         return failure("church4", reason)
     candidates = _church_candidates(obj[:3], img[:3], camera, rotation)

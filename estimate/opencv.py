@@ -19,6 +19,8 @@ baseline returns is always OpenCV's own: the witnesses change only the verdict.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -27,6 +29,7 @@ from checkerpose import Camera
 from checkerpose.estimate import _kernels
 from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, _rms, failure, finish
 from checkerpose.estimate._inputs import correspondences, degeneracy_reason
+from checkerpose.estimate._spec import estimator_metadata
 from checkerpose.rotations import attitude_error, matrix_from_rotation_vector
 
 __all__ = [
@@ -191,9 +194,11 @@ def _verified(name: str, estimate: Estimate, obj: NDArray, img: NDArray, camera:
     return estimate
 
 
-def _solve_pnp(name: str, flag: int, object_points, image_points, camera, min_points: int, planar: bool,
-               max_rms_px: float) -> Estimate:
-    obj, img, camera = correspondences(object_points, image_points, camera, min_points=min_points, planar=planar)
+def _solve_pnp(estimator: Callable, flag: int, object_points, image_points, camera, max_rms_px: float) -> Estimate:
+    """``cv2.solvePnPGeneric`` with ``flag``, for the wrapper ``estimator`` (its name, point count and planarity)."""
+    name = estimator.__name__
+    obj, img, camera = correspondences(object_points, image_points, camera, min_points=estimator.min_points,
+                                       planar=estimator.planar_only)
     if reason := degeneracy_reason(obj):
         return failure(name, reason)
     obj3 = np.column_stack([obj, np.zeros(len(obj))]) if obj.shape[1] == 2 else obj
@@ -219,31 +224,35 @@ def _spread_triple(points: NDArray) -> list[int]:
     return [0, second, int(np.argmax(distances))]
 
 
+@estimator_metadata(min_points=4, planar_only=False, method="cv2.SOLVEPNP_ITERATIVE")
 def cv_iterative(object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *,
                  max_rms_px: float = MAX_RMS_PX) -> Estimate:
     """``cv2.SOLVEPNP_ITERATIVE`` (homography start, then Levenberg–Marquardt); N ≥ 4."""
-    return _solve_pnp("cv_iterative", cv2.SOLVEPNP_ITERATIVE, object_points, image_points, camera, 4, False,
-                      max_rms_px)
+    return _solve_pnp(cv_iterative, cv2.SOLVEPNP_ITERATIVE, object_points, image_points, camera, max_rms_px)
 
 
+@estimator_metadata(min_points=4, planar_only=True, method="cv2.SOLVEPNP_IPPE (both poses)")
 def cv_ippe(object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *,
             max_rms_px: float = MAX_RMS_PX) -> Estimate:
     """``cv2.SOLVEPNP_IPPE`` (planar); both poses of the two-fold ambiguity in ``.poses``; N ≥ 4."""
-    return _solve_pnp("cv_ippe", cv2.SOLVEPNP_IPPE, object_points, image_points, camera, 4, True, max_rms_px)
+    return _solve_pnp(cv_ippe, cv2.SOLVEPNP_IPPE, object_points, image_points, camera, max_rms_px)
 
 
+@estimator_metadata(min_points=3, planar_only=False, method="cv2.SOLVEPNP_SQPNP")
 def cv_sqpnp(object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *,
              max_rms_px: float = MAX_RMS_PX) -> Estimate:
     """``cv2.SOLVEPNP_SQPNP``; N ≥ 3."""
-    return _solve_pnp("cv_sqpnp", cv2.SOLVEPNP_SQPNP, object_points, image_points, camera, 3, False, max_rms_px)
+    return _solve_pnp(cv_sqpnp, cv2.SOLVEPNP_SQPNP, object_points, image_points, camera, max_rms_px)
 
 
+@estimator_metadata(min_points=4, planar_only=False, method="cv2.SOLVEPNP_EPNP")
 def cv_epnp(object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *,
             max_rms_px: float = MAX_RMS_PX) -> Estimate:
     """``cv2.SOLVEPNP_EPNP``; N ≥ 4."""
-    return _solve_pnp("cv_epnp", cv2.SOLVEPNP_EPNP, object_points, image_points, camera, 4, False, max_rms_px)
+    return _solve_pnp(cv_epnp, cv2.SOLVEPNP_EPNP, object_points, image_points, camera, max_rms_px)
 
 
+@estimator_metadata(min_points=3, planar_only=False, several_exact_fits=True, method="cv2.solveP3P, AP3P")
 def cv_ap3p(object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *,
             max_rms_px: float = MAX_RMS_PX) -> Estimate:
     """``cv2.solveP3P`` with AP3P on three of the points, all solutions.
@@ -253,7 +262,8 @@ def cv_ap3p(object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *
     farthest from it, and the one farthest from the line through both — and
     the solutions are sorted by reprojection RMS over all N points.
     """
-    obj, img, camera = correspondences(object_points, image_points, camera, min_points=3, planar=False)
+    obj, img, camera = correspondences(object_points, image_points, camera, min_points=cv_ap3p.min_points,
+                                       planar=cv_ap3p.planar_only)
     if reason := degeneracy_reason(obj):
         return failure("cv_ap3p", reason)
     triple = _spread_triple(obj)

@@ -31,6 +31,7 @@ from checkerpose import Camera, Pose
 from checkerpose.estimate import _kernels
 from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, failure, finish
 from checkerpose.estimate._inputs import correspondences, degeneracy_reason
+from checkerpose.estimate._spec import estimator_metadata
 from checkerpose.estimate.church import church
 from checkerpose.estimate.projective import projective
 from checkerpose.projection import pose_jacobian
@@ -66,18 +67,20 @@ def _start_poses(
         return [(np.array(starts.R), np.array(starts.t))], ""
     if isinstance(starts, str):
         if starts == "auto":
-            if len(obj) == 3:
+            if len(obj) == church.exact_points:
                 return _start_poses(obj, img, camera, "church")
             pairs, reason = _start_poses(obj, img, camera, "projective")
             return (pairs, reason) if pairs else _start_poses(obj, img, camera, "icosahedral")
         if starts == "projective":
-            if len(obj) < 4:
-                raise ValueError(f"expected at least 4 points for starts='projective', found {len(obj)}")
+            if len(obj) < projective.min_points:
+                raise ValueError(f"expected at least {projective.min_points} points for starts='projective', "
+                                 f"found {len(obj)}")
             start = projective(obj, img, camera, max_rms_px=np.inf)
             return [(np.array(p.R), np.array(p.t)) for p in start.poses], start.reason
         if starts == "church":
-            if len(obj) != 3:
-                raise ValueError(f"expected exactly 3 points for starts='church', found {len(obj)}")
+            if len(obj) != church.exact_points:
+                raise ValueError(f"expected exactly {church.exact_points} points for starts='church', "
+                                 f"found {len(obj)}")
             start = church(obj, img, camera, max_rms_px=np.inf)
             return [(np.array(p.R), np.array(p.t)) for p in start.poses], start.reason
         if starts == "icosahedral":
@@ -101,6 +104,8 @@ def _same_pose(a: tuple[NDArray, NDArray], b: tuple[NDArray, NDArray]) -> bool:
     return attitude_error(a[0], b[0]) < 1e-7 and np.linalg.norm(a[1] - b[1]) <= 1e-7 * max(np.linalg.norm(a[1]), 1.0)
 
 
+@estimator_metadata(min_points=3, several_exact_fits=True,
+                    method="minimum image error (Gauss–Newton/LM, quaternions)")
 def perspective(
     object_points: ArrayLike,
     image_points: ArrayLike,
@@ -138,7 +143,7 @@ def perspective(
         ``covariance`` is σ²(JᵀJ)⁻¹ over (ω, t): ω a small left rotation
         vector (rad), t in mm.
     """
-    obj, img, camera = correspondences(object_points, image_points, camera, min_points=3)
+    obj, img, camera = correspondences(object_points, image_points, camera, min_points=perspective.min_points)
     if int(max_iterations) != max_iterations or max_iterations < 1:
         raise ValueError(f"expected max_iterations to be a positive integer, found {max_iterations!r}")
     if reason := degeneracy_reason(obj):

@@ -27,10 +27,12 @@ from checkerpose import Camera
 from checkerpose.estimate import _kernels
 from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, failure, finish
 from checkerpose.estimate._inputs import correspondences, degeneracy_reason
+from checkerpose.estimate._spec import estimator_metadata
 
 __all__ = ["projective"]
 
 
+@estimator_metadata(min_points=4, method="Horn (1999): DLT with t33 = 1, vanishing points")
 def projective(
     object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *, max_rms_px: float = MAX_RMS_PX
 ) -> Estimate:
@@ -52,7 +54,7 @@ def projective(
     Estimate
         One pose; ``iterations`` is 0.
     """
-    obj, img, camera = correspondences(object_points, image_points, camera, min_points=4)
+    obj, img, camera = correspondences(object_points, image_points, camera, min_points=projective.min_points)
     if reason := degeneracy_reason(obj):
         return failure("projective", reason)
     xn = camera.normalize(img)

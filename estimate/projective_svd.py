@@ -21,6 +21,7 @@ from numpy.typing import ArrayLike, NDArray
 from checkerpose import Camera
 from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, failure, finish
 from checkerpose.estimate._inputs import correspondences, degeneracy_reason
+from checkerpose.estimate._spec import estimator_metadata
 from checkerpose.rotations import nearest_rotation
 
 __all__ = ["projective_svd", "normalised_dlt"]
@@ -64,6 +65,7 @@ def normalised_dlt(source: NDArray[np.float64], destination: NDArray[np.float64]
     return H / np.linalg.norm(H)
 
 
+@estimator_metadata(min_points=4, method="Hartley-normalised DLT, nearest rotation by SVD")
 def projective_svd(
     object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *, max_rms_px: float = MAX_RMS_PX
 ) -> Estimate:
@@ -82,7 +84,7 @@ def projective_svd(
     -------
     Estimate
     """
-    obj, img, camera = correspondences(object_points, image_points, camera, min_points=4)
+    obj, img, camera = correspondences(object_points, image_points, camera, min_points=projective_svd.min_points)
     if reason := degeneracy_reason(obj):
         return failure("projective_svd", reason)
     H = normalised_dlt(obj, camera.normalize(img))  # ∝ [r1 r2 t]

@@ -1,13 +1,23 @@
-"""Error metrics of an estimated pose against the truth (Horn 1999, Monte Carlo section)."""
+"""Error metrics of an estimated pose against the truth (Horn 1999, Monte Carlo section), and which pose is scored."""
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from checkerpose import Pose
+from checkerpose.estimate import EstimatorSpec
 from checkerpose.rotations import attitude_error
 
-__all__ = ["attitude_error_deg", "translation_error_mm", "translation_error_percent", "reprojection_rms_px"]
+__all__ = [
+    "attitude_error_deg", "translation_error_mm", "translation_error_percent", "pose_to_score",
+    "MINIMAL_POINTS",
+]
+
+#: The minimal set: three points, where a P3P solver's solutions all fit the data exactly.
+MINIMAL_POINTS = 3
 
 
 def attitude_error_deg(R_true: ArrayLike, R_estimated: ArrayLike) -> NDArray[np.float64] | float:
@@ -26,8 +36,35 @@ def translation_error_percent(t_true: ArrayLike, t_estimated: ArrayLike) -> NDAr
     return 100.0 * translation_error_mm(t_true, t_estimated) / np.linalg.norm(np.asarray(t_true, float), axis=-1)
 
 
-def reprojection_rms_px(predicted: ArrayLike, measured: ArrayLike) -> NDArray[np.float64] | float:
-    """RMS point distance ``sqrt(mean ‖p̂ − p‖²)`` over the last-but-one axis; (..., N, 2)."""
-    squared = np.sum((np.asarray(predicted, float) - np.asarray(measured, float)) ** 2, axis=-1)
-    rms = np.sqrt(np.mean(squared, axis=-1))
-    return float(rms) if np.ndim(rms) == 0 else rms
+def pose_to_score(spec: EstimatorSpec, poses: Sequence[Pose], n_points: int, R_true: ArrayLike | None) -> Pose:
+    """The one pose of a successful estimate that is scored (Monte Carlo and ``run`` alike).
+
+    The estimator's first pose — its own ranking — except for an estimator that returns every exact
+    fit of a minimal set (``spec.several_exact_fits``) given three points: there every returned pose
+    images the three points exactly, so the data cannot choose and the order carries no preference;
+    the pose nearest ``R_true`` in attitude is scored (the first when there is no truth). That is the
+    usual convention for evaluating P3P solvers: it measures the accuracy of the right solution and
+    leaves choosing it to a fourth point (``church4``) or a prior. It is a best case, to be read as
+    one; with more points every estimator's own ranking counts.
+
+    Parameters
+    ----------
+    spec : EstimatorSpec
+        The estimator (:func:`checkerpose.estimate.estimator_spec`).
+    poses : sequence of Pose
+        Its poses, in its order; at least one.
+    n_points : int
+        Correspondences it was given.
+    R_true : array_like, shape (3, 3), or None
+        The true rotation, when known.
+
+    Returns
+    -------
+    Pose
+    """
+    if not poses:
+        raise ValueError(f"expected at least one pose of {spec.name} to score, found none")
+    if not spec.several_exact_fits or n_points != MINIMAL_POINTS or R_true is None or len(poses) == 1:
+        return poses[0]
+    errors = [attitude_error(R_true, pose.R) for pose in poses]
+    return poses[int(np.argmin(errors))]

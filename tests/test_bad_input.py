@@ -9,7 +9,10 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from checkerpose import Camera, Pose
-from checkerpose.estimate import ESTIMATORS, MIN_POINTS, get_estimator, perspective_batch, projective_batch
+from checkerpose.estimate import (
+    ESTIMATOR_SPECS, ESTIMATORS, MIN_POINTS, Estimate, get_estimator, perspective_batch, projective_batch,
+    why_not_an_estimate,
+)
 from checkerpose.estimate._estimate import MAX_RMS_PX
 from checkerpose.estimate.opencv import FIT_FLOOR_PX
 from checkerpose.projection import project
@@ -21,9 +24,15 @@ SQUARE = np.array([[-1.0, -1.0, 0], [1.0, -1.0, 0], [1.0, 1.0, 0], [-1.0, 1.0, 0
 
 
 def _points(name):
-    n = 3 if name == "church" else (4 if name == "church4" else 6)
+    """Every point of SQUARE, or the estimator's exact count (church 3, church4 4)."""
+    n = ESTIMATOR_SPECS[name].exact_points or len(SQUARE)
     obj = SQUARE[:n]
     return obj, project(obj, POSE, CAMERA)
+
+
+PLANAR_ONLY = sorted(name for name, spec in ESTIMATOR_SPECS.items() if spec.planar_only)
+NOT_PLANAR_ONLY = sorted(set(ESTIMATOR_SPECS) - set(PLANAR_ONLY))
+EXACT_COUNT = sorted(name for name, spec in ESTIMATOR_SPECS.items() if spec.exact_points is not None)
 
 
 #: OpenCV's EPnP is a baseline, not promised to recover a planar view: what checkerpose promises for it is
@@ -111,7 +120,6 @@ def test_the_guard_keeps_a_pose_that_is_the_solution(monkeypatch):
         (lambda o, i: (np.vstack([o[:1], o[:1], o[2:]]), i), "coincident"),
         (lambda o, i: (np.column_stack([np.linspace(-1, 1, len(o)), np.linspace(-1, 1, len(o)), np.zeros(len(o))]), i),
          "collinear"),
-        (lambda o, i: (o[:2], i[:2]), "expected at least"),
     ],
 )
 def test_bad_input_is_a_value_error_naming_expected_and_found(name, mutate, message):
@@ -120,7 +128,22 @@ def test_bad_input_is_a_value_error_naming_expected_and_found(name, mutate, mess
         ESTIMATORS[name](obj, img, CAMERA)
 
 
-@pytest.mark.parametrize("name", ["projective", "projective_svd", "perspective", "church", "church4", "cv_ippe"])
+@pytest.mark.parametrize("name", sorted(ESTIMATOR_SPECS))
+def test_too_few_points_are_refused_naming_the_estimators_minimum(name):
+    minimum = ESTIMATOR_SPECS[name].min_points
+    obj = SQUARE[: minimum - 1]
+    with pytest.raises(ValueError, match=f"expected at least {minimum} points, found {minimum - 1}"):
+        ESTIMATORS[name](obj, project(obj, POSE, CAMERA), CAMERA)
+
+
+def test_the_specs_planar_and_exact_counts_are_the_papers_and_opencvs():
+    """Hand-listed from the methods: the homography methods, the perspective method, Church's and IPPE are
+    planar; OpenCV's general PnP solvers are not; only Church's two take one count."""
+    assert PLANAR_ONLY == ["church", "church4", "cv_ippe", "perspective", "projective", "projective_svd"]
+    assert {name: ESTIMATOR_SPECS[name].exact_points for name in EXACT_COUNT} == {"church": 3, "church4": 4}
+
+
+@pytest.mark.parametrize("name", PLANAR_ONLY)
 def test_planar_methods_refuse_non_planar_points(name):
     obj, img = _points(name)
     obj = obj.copy()
@@ -136,11 +159,23 @@ def test_a_camera_that_is_not_a_camera_is_refused(name):
         ESTIMATORS[name](obj, img, CAMERA.K)
 
 
-def test_church_counts_are_exact():
-    with pytest.raises(ValueError, match="exactly 3"):
-        ESTIMATORS["church"](SQUARE[:4], project(SQUARE[:4], POSE, CAMERA), CAMERA)
-    with pytest.raises(ValueError, match="exactly 4"):
-        ESTIMATORS["church4"](SQUARE[:5], project(SQUARE[:5], POSE, CAMERA), CAMERA)
+@pytest.mark.parametrize("name", NOT_PLANAR_ONLY)
+def test_general_methods_take_non_planar_points(name):
+    """Non-planar points (z ≠ 0) and their exact images: no planarity refusal, and the pose recovered."""
+    obj = SQUARE.copy()
+    obj[:, 2] = [0.0, 0.3, -0.2, 0.1, 0.4, -0.3]
+    estimate = ESTIMATORS[name](obj, project(obj, POSE, CAMERA), CAMERA)
+    assert estimate, estimate.reason
+    best = min(estimate.poses, key=lambda p: np.max(np.abs(p.R - POSE.R)))
+    np.testing.assert_allclose(best.R, POSE.R, atol=1e-5)
+
+
+@pytest.mark.parametrize("name", EXACT_COUNT)
+def test_exact_counts_are_exact(name):
+    exact = ESTIMATOR_SPECS[name].exact_points
+    obj = SQUARE[: exact + 1]
+    with pytest.raises(ValueError, match=f"expected exactly {exact} points for {name}"):
+        ESTIMATORS[name](obj, project(obj, POSE, CAMERA), CAMERA)
 
 
 def test_non_positive_focal_length_is_refused():
@@ -171,7 +206,7 @@ def test_garbage_correspondences_fail_with_a_reason_never_nan_or_absurd_success(
             failures += 1
             assert estimate.reason and estimate.pose is None and estimate.rms is None
             assert not estimate
-    if len(_points(name)[0]) > 4 or name == "church4":  # over-determined: garbage cannot fit
+    if len(_points(name)[0]) > 3:  # over-determined (six unknowns, two equations a point): garbage cannot fit
         assert failures > 0
 
 
@@ -226,4 +261,66 @@ def test_batch_garbage_trials_are_flagged_not_nan():
 
 def test_user_estimator_by_module_function():
     assert get_estimator("checkerpose.estimate.perspective:perspective") is ESTIMATORS["perspective"]
-    assert MIN_POINTS.keys() == ESTIMATORS.keys()
+    assert MIN_POINTS == {name: spec.min_points for name, spec in ESTIMATOR_SPECS.items()}
+
+
+class _FakePose:
+    """Pose-shaped, not a Pose: what a plugin might build to get round Pose's own checks."""
+
+    def __init__(self, R, t):
+        self.R, self.t = np.asarray(R, float), np.asarray(t, float)
+
+
+def _bypassing_checks(R, t=(0.0, 0.0, 5.0)):
+    """A Pose whose R and t were set after its checks ran (object.__setattr__ on the frozen dataclass)."""
+    pose = Pose(np.eye(3), [0.0, 0.0, 5.0])
+    object.__setattr__(pose, "R", np.asarray(R, float))
+    object.__setattr__(pose, "t", np.asarray(t, float))
+    return pose
+
+
+_GOOD = Pose(np.eye(3), [0.0, 0.0, 5.0])
+_REFLECTION = np.diag([1.0, 1.0, -1.0])
+
+
+@pytest.mark.parametrize("value, problem", [
+    (None, "returned NoneType, expected a checkerpose.estimate.Estimate"),
+    ((_GOOD,), "returned tuple, expected a checkerpose.estimate.Estimate"),
+    (Estimate(ok=1, poses=(_GOOD,)), "returned ok=1 (int), expected True or False"),
+    (Estimate(ok=False, reason=None), "returned reason=None (NoneType), expected a string"),
+    (Estimate(ok=True), "returned ok=True without a pose (expected poses=(Pose(R, t), …))"),
+    (Estimate(ok=True, poses=_GOOD), "returned ok=True without a pose"),
+    (Estimate(ok=True, poses=(_FakePose(np.eye(3), [0, 0, 5]),)),
+     "returned a _FakePose as a pose, expected a checkerpose.Pose"),
+    (Estimate(ok=True, poses=(_GOOD, _bypassing_checks(np.full((3, 3), np.nan)))),
+     "returned ok=True with a non-finite pose (NaN or inf)"),
+    (Estimate(ok=True, poses=(_bypassing_checks(np.eye(3), [0.0, np.inf, 5.0]),)),
+     "returned ok=True with a non-finite pose (NaN or inf)"),
+    (Estimate(ok=True, poses=(_bypassing_checks(np.eye(3)[:2]),)),
+     "returned ok=True with a pose of R shape (2, 3) and t shape (3,), expected (3, 3) and (3,)"),
+    (Estimate(ok=True, poses=(_bypassing_checks(1.01 * np.eye(3)),)),
+     "not proper and orthonormal: max|RᵀR − I| = 0.0201 (expected ≤ 1e-06)"),  # 1.01² − 1
+    (Estimate(ok=True, poses=(_bypassing_checks(_REFLECTION),)), "det R = -1 (expected > 0)"),
+    (Estimate(ok=True, poses=(_GOOD,), rms=-0.5), "returned rms=-0.5, expected a finite non-negative number"),
+    (Estimate(ok=True, poses=(_GOOD,), rms=np.nan), "returned rms=nan, expected a finite non-negative number"),
+    (Estimate(ok=True, poses=(_GOOD,), rms=True), "returned rms=True, expected a finite non-negative number"),
+    (Estimate(ok=True, poses=(_GOOD,), rms="0.1"), "returned rms='0.1', expected a finite non-negative number"),
+])
+def test_why_not_an_estimate_names_each_problem(value, problem):
+    assert problem in why_not_an_estimate(value)
+
+
+@pytest.mark.parametrize("value", [
+    Estimate(ok=False, reason="no solution"),
+    Estimate(ok=np.bool_(False)),
+    Estimate(ok=True, poses=(_GOOD,)),  # rms None: allowed
+    Estimate(ok=np.bool_(True), poses=[_GOOD, Pose(_REFLECTION @ _REFLECTION, [1.0, 0, 5])], rms=np.float32(0.2)),
+])
+def test_a_valid_estimate_has_no_problem(value):
+    assert why_not_an_estimate(value) == ""
+
+
+@pytest.mark.parametrize("name", sorted(ESTIMATORS))
+def test_every_estimators_own_result_is_valid(name):
+    obj, img = _points(name)
+    assert why_not_an_estimate(ESTIMATORS[name](obj, img, CAMERA)) == ""

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from checkerpose import Camera, Pose, Target
-from checkerpose.detect import DETECTORS, Detection, get_detector
+from checkerpose.detect import DETECTORS, Detection, get_detector, why_not_a_detection
 from checkerpose.projection import project
 from checkerpose.render import CheckerScene, RenderSettings
 from checkerpose.render.sensor import SensorModel
@@ -189,3 +189,52 @@ def test_the_x_junction_fit_recovers_an_analytic_corner():
     np.testing.assert_allclose(fit.corners[0], corner, atol=1e-3)
     assert abs(fit.sigma[0] - sigma) < 1e-3 and abs(fit.contrast[0] - b) < 1e-3
     assert fit.residual_rms[0] < 1e-4
+
+
+SMALL = Target(5, 4, 10.0)  # 4 × 3 = 12 inner corners
+_CORNERS = np.arange(24, dtype=float).reshape(12, 2)
+_SOME = np.arange(12) % 2 == 0
+
+
+def _bypassing_checks(**fields):
+    """A Detection with fields set after its own checks ran (what a careless plugin can return)."""
+    detection = Detection(_CORNERS.copy(), "ok")
+    for name, value in fields.items():
+        object.__setattr__(detection, name, value)
+    return detection
+
+
+@pytest.mark.parametrize("value, problem", [
+    ("corners", "returned str, expected a checkerpose.detect.Detection"),
+    (Detection(_CORNERS[:11], "ok"), "returned corners of shape (11, 2), expected (12, 2) for a 5×4 board"),
+    (_bypassing_checks(corners=_CORNERS.astype(str)), "returned corners of dtype <U32, expected real numbers (pixels)"),
+    (_bypassing_checks(corners=_CORNERS.astype(complex)),
+     "returned corners of dtype complex128, expected real numbers (pixels)"),
+    (Detection(_CORNERS, "ok", found=_SOME.astype(int)),
+     "returned found of shape (12,) (int64), expected (12,) booleans"),
+    (Detection(_CORNERS, "partial", found=_SOME[:6]), "returned found of shape (6,) (bool), expected (12,) booleans"),
+    (Detection(np.where(_SOME[:, None], np.nan, _CORNERS), "partial", found=np.ones(12, bool)),
+     "returned NaN or inf for corners marked found"),
+    (Detection(np.where(_SOME[:, None], _CORNERS, np.nan), "ok", found=_SOME),
+     "returned status ok with 6 corners not found"),
+])
+def test_why_not_a_detection_names_each_problem(value, problem):
+    assert why_not_a_detection(value, SMALL) == problem
+
+
+@pytest.mark.parametrize("value", [
+    Detection(_CORNERS, "ok"),
+    Detection(_CORNERS.astype(np.float32), "ok"),
+    Detection(np.where(_SOME[:, None], _CORNERS, np.nan), "partial", "half hidden", _SOME),
+    Detection.not_found(12, "no board", "x"),
+])
+def test_a_valid_detection_has_no_problem(value):
+    assert why_not_a_detection(value, SMALL) == ""
+
+
+@pytest.mark.parametrize("name", sorted(DETECTORS))
+def test_every_detectors_own_result_is_valid(scene, name):
+    pose = Pose.from_rvec([0.25, -0.15, 0.3], [3.0, -2.0, 700.0])
+    image = SensorModel.from_names("low", 1.0).apply(scene.render(pose, seed=1), 0)
+    detection = DETECTORS[name](image, TARGET)
+    assert detection.status == "ok" and why_not_a_detection(detection, TARGET) == ""

@@ -1,0 +1,149 @@
+"""The estimator registry: one spec per estimator, the views derived from it, the documented table
+agreeing with it, a user's estimator getting a spec, and the several-exact-fits flag meaning what it says."""
+
+from __future__ import annotations
+
+import re
+
+import cv2
+import numpy as np
+import pytest
+
+import checkerpose.estimate as estimate_package
+from checkerpose import Camera, Pose
+from checkerpose.estimate import (
+    ESTIMATOR_SPECS, ESTIMATORS, MIN_POINTS, Estimate, EstimatorSpec, estimator_spec, perspective_batch,
+    projective_batch,
+)
+from checkerpose.projection import project
+from checkerpose.rotations import attitude_error, matrix_from_rotation_vector
+
+CAMERA = Camera(800.0, 800.0, 320.0, 240.0, 640, 480)
+
+
+def _documented_table() -> dict[str, tuple[str, str]]:
+    """name → (method, points) from the table in checkerpose.estimate's docstring."""
+    lines = estimate_package.__doc__.splitlines()
+    rules = [i for i, line in enumerate(lines) if re.fullmatch(r"=+( +=+)+", line)]
+    assert len(rules) == 3, rules
+    rows = {}
+    for line in lines[rules[1] + 1: rules[2]]:
+        name, method, points = re.split(r" {2,}", line.strip())
+        rows[name.strip("`")] = (method, points)
+    return rows
+
+
+def test_the_documented_table_is_the_registry():
+    expected = {name: (spec.method, str(spec.exact_points) if spec.exact_points else f"≥ {spec.min_points}")
+                for name, spec in ESTIMATOR_SPECS.items()}
+    assert _documented_table() == expected
+
+
+def test_the_old_names_are_views_of_the_specs():
+    assert list(ESTIMATORS) == list(ESTIMATOR_SPECS)
+    assert all(ESTIMATORS[name] is spec.function and MIN_POINTS[name] == spec.min_points
+               for name, spec in ESTIMATOR_SPECS.items())
+    assert all(spec.name == name for name, spec in ESTIMATOR_SPECS.items())
+    assert {name for name, spec in ESTIMATOR_SPECS.items() if spec.batched} == {"projective", "perspective"}
+    assert ESTIMATOR_SPECS["projective"].batched is projective_batch
+    assert ESTIMATOR_SPECS["perspective"].batched is perspective_batch
+
+
+@pytest.mark.parametrize("exact, counts, accepted", [
+    (None, (2, 3, 4, 100), (False, False, True, True)),
+    (4, (3, 4, 5), (False, True, False)),
+])
+def test_accepts_is_the_minimum_or_the_exact_count(exact, counts, accepted):
+    spec = EstimatorSpec("x", lambda *a: None, 4 if exact is None else exact, exact, True, None, False, "")
+    assert tuple(spec.accepts(n) for n in counts) == accepted
+
+
+def test_a_registered_name_and_its_function_and_module_function_give_the_registered_spec():
+    spec = ESTIMATOR_SPECS["church"]
+    assert estimator_spec("church") is spec
+    assert estimator_spec(spec.function) is spec
+    assert estimator_spec("checkerpose.estimate.church:church") is spec
+
+
+def _plain(object_points, image_points, camera):
+    """Returns nothing useful."""
+    return Estimate(ok=False, reason="never")
+
+
+def _declared(object_points, image_points, camera):
+    return Estimate(ok=False, reason="never")
+
+
+_declared.min_points = 5
+_declared.exact_points = 5
+_declared.planar_only = True
+_declared.several_exact_fits = True
+_declared.method = "a five-point method"
+
+
+def test_a_users_estimator_gets_a_spec_from_its_attributes_or_the_defaults():
+    plain = estimator_spec(_plain)
+    assert (plain.name, plain.min_points, plain.exact_points, plain.planar_only, plain.batched,
+            plain.several_exact_fits, plain.method) == ("_plain", 3, None, False, None, False,
+                                                        "Returns nothing useful.")
+    declared = estimator_spec(f"{__name__}:_declared")
+    assert (declared.name, declared.min_points, declared.exact_points, declared.planar_only,
+            declared.several_exact_fits, declared.method) == (f"{__name__}:_declared", 5, 5, True, True,
+                                                              "a five-point method")
+    assert declared.accepts(5) and not declared.accepts(6)
+
+
+def test_a_users_attribute_of_the_wrong_type_is_refused_naming_it():
+    def estimator(object_points, image_points, camera):
+        return Estimate(ok=False)
+
+    estimator.min_points = "4"
+    with pytest.raises(ValueError, match=r"expected .*estimator\.min_points to be int, found '4'"):
+        estimator_spec(estimator)
+    estimator.min_points = True
+    with pytest.raises(ValueError, match=r"min_points to be int, found True"):
+        estimator_spec(estimator)
+    estimator.min_points = 0
+    with pytest.raises(ValueError, match="min_points to be ≥ 1, found 0"):
+        estimator_spec(estimator)
+
+
+def test_unknown_names_are_refused_as_plugins_resolve_refuses_them():
+    with pytest.raises(ValueError, match=r"unknown estimator 'nope': expected one of \[.*'church'.*\]"):
+        estimator_spec("nope")
+    with pytest.raises(ValueError, match="cannot import module 'no_such_module'"):
+        estimator_spec("no_such_module:fn")
+
+
+def _triangles_with_several_solutions(count):
+    """Random triangles (mm) and views whose P3P has at least two solutions (cv2.solveP3P, the P3P flag)."""
+    rng = np.random.default_rng(7)
+    found = []
+    while len(found) < count:
+        obj = np.column_stack([rng.uniform(-100, 100, (3, 2)), np.zeros(3)])
+        pose = Pose(matrix_from_rotation_vector(rng.normal(0, 0.5, 3)),
+                    [rng.uniform(-50, 50), rng.uniform(-50, 50), rng.uniform(500, 1500)])
+        img = project(obj, pose, CAMERA)
+        n, rvecs, tvecs = cv2.solveP3P(obj, img, CAMERA.K, None, flags=cv2.SOLVEPNP_P3P)
+        if n >= 2:
+            found.append((obj, img, [matrix_from_rotation_vector(np.ravel(r)) for r in rvecs]))
+    return found
+
+
+SEVERAL = sorted(name for name, spec in ESTIMATOR_SPECS.items() if spec.several_exact_fits)
+
+
+def test_the_several_exact_fits_estimators_are_the_p3p_solvers_and_perspective_on_church_starts():
+    assert SEVERAL == ["church", "cv_ap3p", "perspective"]
+
+
+@pytest.mark.parametrize("name", SEVERAL)
+def test_several_exact_fits_means_every_p3p_solution_each_fitting_exactly(name):
+    """On three points: each pose images them exactly (RMS far below any detector's error, 1e-6 px),
+    and every solution of OpenCV's P3P (an independent solver, accurate to ~1e-6) is among them."""
+    for obj, img, opencv_rotations in _triangles_with_several_solutions(20):
+        estimate = ESTIMATORS[name](obj, img, CAMERA)
+        assert estimate, estimate.reason
+        assert max(estimate.rms_all) < 1e-6, estimate.rms_all
+        for R in opencv_rotations:
+            assert min(attitude_error(R, pose.R) for pose in estimate.poses) < 1e-5
