@@ -1,7 +1,11 @@
-"""Writing files safely: a temporary name in the same folder, then an atomic rename.
+"""Files: writing them safely, reading JSON strictly, and resolving a name inside a folder.
 
-An interrupted write never leaves a half-written file under the final name,
+Writing goes to a temporary name in the same folder, then an atomic rename:
+an interrupted write never leaves a half-written file under the final name,
 and nothing a user already has is overwritten unless ``force`` is given.
+Reading JSON refuses what Python's ``json`` accepts beyond the standard
+(``NaN``, ``Infinity``) and undecodable bytes. A name read from a file is
+turned into a path only if it stays inside its folder.
 """
 
 from __future__ import annotations
@@ -11,9 +15,10 @@ import os
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
-from pathlib import Path
+from pathlib import Path, PurePath
 
-__all__ = ["atomic_path", "write_json", "refuse_existing"]
+__all__ = ["atomic_path", "write_json", "refuse_existing", "read_json", "JSONFileError", "path_inside",
+           "relative_path"]
 
 
 def refuse_existing(paths: list[Path], force: bool) -> None:
@@ -51,3 +56,105 @@ def write_json(path: Path | str, document: dict, force: bool = False) -> None:
     """Write ``document`` as indented JSON (no NaN), atomically."""
     with atomic_path(path, force) as temporary:
         temporary.write_text(json.dumps(document, indent=2, allow_nan=False) + "\n")
+
+
+class JSONFileError(ValueError):
+    """A JSON file that cannot be read, decoded or parsed (:func:`read_json`).
+
+    Attributes
+    ----------
+    path : Path
+    problem : str
+        What is wrong, without the file's name (e.g. ``"Expecting value: line 1 column 1 (char 0)"``).
+    """
+
+    def __init__(self, path: Path, what: str, problem: str):
+        self.path, self.problem = path, problem
+        super().__init__(f"cannot read {what} {path}: {problem}")
+
+
+def _refuse_constant(name: str):
+    raise ValueError(f"expected finite numbers (standard JSON), found the constant {name}")
+
+
+def read_json(path: Path | str, what: str) -> object:
+    """The document of a strict JSON file (UTF-8; no ``NaN``, ``Infinity`` or ``-Infinity``).
+
+    Parameters
+    ----------
+    path : path
+    what : str
+        What the file is, for the message (e.g. ``"the dataset manifest"``).
+
+    Raises
+    ------
+    FileNotFoundError
+        If there is no file at ``path`` (unchanged, so that a caller can say how to make one).
+    JSONFileError
+        A ValueError, ``"cannot read {what} {path}: {problem}"``, where the file cannot be read (a folder,
+        no permission), holds bytes that are not UTF-8, is not JSON, or holds a non-standard constant.
+    """
+    path = Path(path)
+    try:
+        text = path.read_bytes().decode("utf-8")
+        return json.loads(text, parse_constant=_refuse_constant)
+    except FileNotFoundError:
+        raise
+    except OSError as error:
+        raise JSONFileError(path, what, str(error.strerror or error)) from None
+    except UnicodeDecodeError as error:
+        raise JSONFileError(path, what, f"expected UTF-8 text, found undecodable bytes ({error})") from None
+    except ValueError as error:  # json.JSONDecodeError is a ValueError, and so is a refused constant
+        raise JSONFileError(path, what, str(error)) from None
+
+
+def relative_path(relative: object) -> PurePath:
+    """``relative`` as a path that stays below the folder it is relative to, judged by its text alone.
+
+    Raises
+    ------
+    ValueError
+        If ``relative`` is not a non-empty string, is absolute (or has a drive), has a ``..`` part, or
+        names the folder itself (``"."``).
+    """
+    if not isinstance(relative, str) or not relative:
+        raise ValueError(f"expected a non-empty relative path, found {relative!r}")
+    pure = PurePath(relative)
+    if pure.is_absolute() or pure.drive:
+        raise ValueError(f"expected a relative path, found the absolute path {relative!r}")
+    if ".." in pure.parts:
+        raise ValueError(f"expected a path that stays inside its folder, found {relative!r}, which has a '..' part")
+    if not pure.parts:
+        raise ValueError(f"expected a path below its folder, found {relative!r}, which names the folder itself")
+    return pure
+
+
+def path_inside(folder: Path | str, relative: object, *, follow_last_link: bool = True) -> Path:
+    """``folder / relative`` when that names something inside ``folder``; a ValueError says why not.
+
+    Refused: what :func:`relative_path` refuses, and a path that leads out of ``folder`` once symbolic
+    links are followed (``folder``'s own links are followed too, so a folder reached through a link is
+    fine).
+
+    Parameters
+    ----------
+    folder : path
+    relative : object
+        A name read from a file (e.g. a manifest's ``files`` entry or a truth file's ``image``).
+    follow_last_link : bool
+        Whether the last component is followed when it is a symbolic link. False for a caller that
+        acts on the link itself (removes it), never on what it points to: only its folders must lie
+        inside ``folder``.
+
+    Returns
+    -------
+    Path
+        ``folder / relative``, not resolved.
+    """
+    folder = Path(folder)
+    path = folder / relative_path(relative)
+    reached = path.resolve() if follow_last_link else path.parent.resolve() / path.name
+    if not reached.is_relative_to(folder.resolve()):
+        raise ValueError(f"expected a path inside {folder}, found {relative!r}, which leads out of it through a "
+                         f"symbolic link (to {reached})")
+    return path

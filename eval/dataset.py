@@ -34,8 +34,10 @@ import numpy as np
 from tqdm import tqdm
 
 from checkerpose import Camera, Pose, Target, __version__
+from checkerpose.eval.manifest import FAILURES_FILE, MANIFEST_FILE, MANIFEST_SCHEMA, Manifest, ManifestError, \
+    read_manifest
 from checkerpose.eval.parallel import parallel_map
-from checkerpose.io import atomic_path, write_json
+from checkerpose.io import atomic_path, path_inside, write_json
 from checkerpose.render import CheckerScene, RenderSettings
 from checkerpose.render.output import item_paths, photograph
 from checkerpose.render.scene import MAX_WAVEFRONT
@@ -44,7 +46,7 @@ from checkerpose.render.sensor import NOISE_LEVELS, SensorModel
 from checkerpose.rotations import matrix_from_rotation_vector
 
 __all__ = ["DatasetConfig", "load_dataset_config", "generate", "DATASET_PRESETS", "item_pose", "BOP_OBJECT_ID",
-           "read_manifest", "write_bop", "MANIFEST_SCHEMA", "summarise_failures"]
+           "read_own_manifest", "write_bop", "MANIFEST_SCHEMA", "summarise_failures"]
 
 DATASET_PRESETS = ("horn1999", "small")
 BOP_OBJECT_ID = 1
@@ -404,11 +406,9 @@ def _complete(out_dir: Path, index: int, sensor_format: str) -> bool:
 
 
 # --- the folder: what checkerpose owns there -------------------------------------------------------
-MANIFEST_SCHEMA = "checkerpose.dataset/1"
-_MANIFEST = "manifest.json"
-_FAILURES = "failures.json"
+_MANIFEST = MANIFEST_FILE
+_FAILURES = FAILURES_FILE
 _BOP_SCENE = "bop/000000"
-_ITEM_ID = re.compile(r"[0-9]{6,}")
 #: The temporary name :func:`checkerpose.io.atomic_path` gives ``<stem><suffix>`` (mkstemp's 8 characters).
 _TEMPORARY = re.compile(r"\.(?P<stem>.+)\.[a-z0-9_]{8}\.tmp(?P<suffix>\.[A-Za-z0-9]+)")
 
@@ -453,76 +453,44 @@ def manifest_document(config: DatasetConfig, files: list[str] = ()) -> dict:
     }
 
 
-def _not_ours(out_dir: Path, why: str) -> FileExistsError:
-    return FileExistsError(
-        f"{out_dir / _MANIFEST} is not a checkerpose dataset manifest ({why}); checkerpose touches nothing in "
-        f"{out_dir}, even with --force: choose another --out folder")
-
-
-def read_manifest(out_dir: Path | str) -> dict | None:
-    """The checkerpose manifest of ``out_dir``; None when there is no ``manifest.json``.
+def read_own_manifest(out_dir: Path | str) -> Manifest | None:
+    """The checkerpose manifest of ``out_dir`` (:func:`checkerpose.eval.manifest.read_manifest`); None when
+    there is no ``manifest.json``.
 
     Raises
     ------
     FileExistsError
         If ``manifest.json`` is not checkerpose's (not JSON, a schema other than ``checkerpose.dataset/…``)
-        or is damaged (its list of items or files cannot be trusted to say what checkerpose wrote).
+        or is damaged (its list of items or files cannot be trusted to say what checkerpose wrote):
+        checkerpose touches nothing in such a folder, even with ``force``.
     """
-    out_dir = Path(out_dir)
-    path = out_dir / _MANIFEST
-    if not path.exists() and not path.is_symlink():
-        return None
     try:
-        document = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise _not_ours(out_dir, f"not JSON: {error}") from None
-    schema = document.get("schema") if isinstance(document, dict) else None
-    if not isinstance(schema, str) or not schema.startswith("checkerpose.dataset/"):
-        found = f"schema {schema!r}" if isinstance(document, dict) else f"a JSON {type(document).__name__}"
-        raise _not_ours(out_dir, f"expected schema 'checkerpose.dataset/…', found {found}")
-    items, config, sensor_format = document.get("items"), document.get("config"), _sensor_format(document)
-    files = document.get("files", [])
-    damaged = (
-        not isinstance(config, dict)
-        or not isinstance(items, list) or not all(isinstance(i, str) and _ITEM_ID.fullmatch(i) for i in items)
-        or sensor_format not in ("png", "exr")
-        or not isinstance(files, list) or not all(_is_relative(f) for f in files)
-    )
-    if damaged:
-        raise FileExistsError(
-            f"{path} is damaged (expected config, items of digits, sensor_format png|exr and relative files); "
-            f"checkerpose cannot tell its files from yours and touches nothing in {out_dir}: remove them yourself")
-    return document
+        return read_manifest(out_dir)
+    except ManifestError as error:
+        if error.foreign:
+            raise FileExistsError(f"{error}; checkerpose touches nothing in {out_dir}, even with --force: choose "
+                                  f"another --out folder") from None
+        raise FileExistsError(f"{error}; checkerpose cannot tell its files from yours and touches nothing in "
+                              f"{out_dir}: remove them yourself") from None
 
 
-def _sensor_format(manifest: dict) -> str | None:
-    """The items' sensor format a manifest names (older manifests: in their config); None if unreadable."""
-    if "sensor_format" in manifest:
-        return manifest["sensor_format"]
-    config = manifest.get("config")
-    sensor = config.get("sensor", {}) if isinstance(config, dict) else None
-    return sensor.get("format", "png") if isinstance(sensor, dict) else None
-
-
-def _is_relative(name) -> bool:
-    if not isinstance(name, str) or not name or "\\" in name:
-        return False
-    path = PurePosixPath(name)
-    return not path.is_absolute() and ".." not in path.parts and "." not in path.parts
-
-
-def _owned(manifest: dict) -> set[str]:
+def _owned(manifest: Manifest) -> set[str]:
     """Every path, relative to the folder, that ``manifest`` says checkerpose wrote."""
-    items, sensor_format = manifest["items"], _sensor_format(manifest)
-    owned = {_MANIFEST, *_item_files(items, sensor_format), *manifest.get("files", [])}
-    if "files" not in manifest:  # written before manifests recorded their other files
+    items, sensor_format = list(manifest.items), manifest.sensor_format
+    owned = {_MANIFEST, *_item_files(items, sensor_format), *manifest.files}
+    if not manifest.files_recorded:  # written before manifests recorded their other files
         owned.update([_FAILURES, *_bop_files(items, sensor_format)])
     return owned
 
 
 def _inside(out_dir: Path, relative: str) -> bool:
-    """Whether ``out_dir/relative`` lies in ``out_dir`` once its folders' links are followed."""
-    return (out_dir / relative).parent.resolve().is_relative_to(out_dir.resolve())
+    """Whether ``out_dir/relative`` lies in ``out_dir`` once its folders' links are followed (a link at
+    ``relative`` itself is checkerpose's to remove, never followed)."""
+    try:
+        path_inside(out_dir, relative, follow_last_link=False)
+    except ValueError:
+        return False
+    return True
 
 
 def _existing(out_dir: Path, names) -> list[str]:
@@ -564,19 +532,19 @@ def _differences(old: dict, new: dict) -> list[str]:
     return lines
 
 
-def _why_not_resumable(manifest: dict, config: DatasetConfig) -> str | None:
+def _why_not_resumable(manifest: Manifest, config: DatasetConfig) -> str | None:
     """Why the dataset ``manifest`` describes cannot be resumed into ``config``'s; None when it can.
 
     Resumable: the same config (the count aside) and versions, and a count no smaller.
     """
-    old = {k: v for k, v in manifest["config"].items() if k != "count"}
+    old = {k: v for k, v in manifest.config.items() if k != "count"}
     new = {k: v for k, v in config.raw.items() if k != "count"}
     if json.dumps(old, sort_keys=True) != json.dumps(new, sort_keys=True):
         return "another config: " + "; ".join(_differences(old, new))
-    count = len(manifest["items"])
+    count = len(manifest.items)
     if config.count < count:
         return f"another config: {count} items, this one asks for {config.count} (a larger count resumes)"
-    versions, current = manifest.get("versions", {}), _versions()
+    versions, current = manifest.versions, _versions()
     if versions != current:
         return f"another config: rendered with {versions}, this is {current}"
     return None
@@ -592,7 +560,7 @@ def _prepare_folder(config: DatasetConfig, out_dir: Path, force: bool, export_bo
     """
     if out_dir.exists() and not out_dir.is_dir():
         raise FileExistsError(f"expected --out to be a folder, found a file: {out_dir}")
-    manifest = read_manifest(out_dir)
+    manifest = read_own_manifest(out_dir)
     replace = False
     if manifest is None:
         owned: set[str] = set()
@@ -621,7 +589,7 @@ def _prepare_folder(config: DatasetConfig, out_dir: Path, force: bool, export_bo
     if replace:
         _remove_owned(out_dir, owned)
     kept = [] if manifest is None or replace else sorted(_existing(out_dir, owned - {_MANIFEST} - set(
-        _item_files(manifest["items"], config.sensor_format))))
+        _item_files(list(manifest.items), config.sensor_format))))
     write_json(out_dir / _MANIFEST, manifest_document(config, kept), force=True)
     return {_MANIFEST, *_item_files(ids, config.sensor_format), *kept}
 
@@ -629,10 +597,10 @@ def _prepare_folder(config: DatasetConfig, out_dir: Path, force: bool, export_bo
 def _record(out_dir: Path, names: list[str], removed: list[str] = ()) -> None:
     """Add ``names`` to the manifest's ``files`` before they are written (a killed write stays checkerpose's);
     drop ``removed`` after they are deleted."""
-    manifest = read_manifest(out_dir)
-    files = sorted((set(manifest.get("files", [])) | set(names)) - set(removed))
-    if files != manifest.get("files"):
-        write_json(out_dir / _MANIFEST, dict(manifest, files=files), force=True)
+    manifest = read_own_manifest(out_dir)
+    files = sorted((set(manifest.files) | set(names)) - set(removed))
+    if not manifest.files_recorded or files != list(manifest.files):
+        write_json(out_dir / _MANIFEST, dict(manifest.document, files=files), force=True)
 
 
 def generate(
@@ -723,7 +691,7 @@ def write_bop(config: DatasetConfig, out_dir: Path | str) -> Path:
         If a file checkerpose did not write is where the export goes.
     """
     out_dir = Path(out_dir)
-    manifest = read_manifest(out_dir)
+    manifest = read_own_manifest(out_dir)
     if manifest is None:
         raise ValueError(f"expected a generated dataset in {out_dir}, found no {_MANIFEST}")
     made = [f"{i:06d}" for i in range(config.count) if (out_dir / f"{i:06d}.json").exists()]

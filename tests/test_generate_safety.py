@@ -98,6 +98,133 @@ def test_a_manifest_that_is_not_checkerposes_is_refused_even_with_force(small, t
     assert isinstance(result.exception, SystemExit) and _tree(out) == before
 
 
+def _manifest_document(**change) -> dict:
+    """A manifest as generate writes it, by hand, with some keys changed (None: removed)."""
+    document = {"schema": "checkerpose.dataset/1", "name": "mine", "config": {"camera": {"width": 64, "height": 48}},
+                "config_sha256": "0" * 64, "seed": 0, "count": 1, "items": ["000000"], "sensor_format": "png",
+                "files": [], "versions": {}}
+    document.update(change)
+    return {k: v for k, v in document.items() if v is not None}
+
+
+@pytest.mark.parametrize("change, key", [
+    ({"items": ["0001"]}, "'items'"),
+    ({"items": "000000"}, "'items'"),
+    ({"config": 5}, "'config'"),
+    ({"config": {"camera": {"width": "64", "height": 48}}}, "'config.camera.width'"),
+    ({"config": {}}, "'config.camera'"),
+    ({"sensor_format": "tiff"}, "'sensor_format'"),
+    ({"files": ["../outside.txt"]}, "'files[0]'"),
+    ({"files": ["/etc/passwd"]}, "'files[0]'"),
+    ({"files": ["bop\\000000\\scene_gt.json"]}, "'files[0]'"),
+    ({"files": "failures.json"}, "'files'"),
+    ({"versions": []}, "'versions'"),
+])
+def test_a_damaged_manifest_names_its_key_and_generate_touches_nothing_even_with_force(small, tmp_path, change, key):
+    from checkerpose.eval.manifest import ManifestError, read_manifest
+
+    (tmp_path / "manifest.json").write_text(json.dumps(_manifest_document(**change)))
+    (tmp_path / "000000.json").write_text('{"their": "data"}')
+    with pytest.raises(ManifestError, match=re.escape(key)) as error:
+        read_manifest(tmp_path)
+    assert not error.value.foreign and str(tmp_path / "manifest.json") in str(error.value)
+    before = _tree(tmp_path)
+    for force in (False, True):
+        with pytest.raises(FileExistsError, match=f"is damaged: key {re.escape(key)}.*touches nothing"):
+            generate(small, tmp_path, force=force)
+        assert _tree(tmp_path) == before
+
+
+def test_the_manifest_reader_returns_what_the_file_says(tmp_path):
+    from checkerpose.eval.manifest import read_manifest
+
+    assert read_manifest(tmp_path) is None
+    document = _manifest_document(items=["000000", "000001"], files=["failures.json"])
+    (tmp_path / "manifest.json").write_text(json.dumps(document))
+    (tmp_path / "failures.json").write_text('{"000001": "the target is outside the view"}')
+    manifest = read_manifest(tmp_path)
+    assert (manifest.items, manifest.files, manifest.sensor_format) == (("000000", "000001"), ("failures.json",), "png")
+    assert (manifest.width, manifest.height, manifest.name, manifest.files_recorded) == (64, 48, "mine", True)
+    assert manifest.failures == {"000001": "the target is outside the view"}
+    # as checkerpose 0.1.0 wrote it: no files, the sensor format in the config
+    legacy = _manifest_document(files=None, sensor_format=None,
+                                config={"camera": {"width": 64, "height": 48}, "sensor": {"format": "exr"}})
+    (tmp_path / "manifest.json").write_text(json.dumps(legacy))
+    manifest = read_manifest(tmp_path)
+    assert (manifest.files, manifest.files_recorded, manifest.sensor_format) == ((), False, "exr")
+
+
+@pytest.mark.parametrize("content, words", [
+    (b"[1, 2]", "expected a JSON object, found a JSON list"),
+    (b'{"schema": "other/1"}', "key 'schema': expected 'checkerpose.dataset/N', found 'other/1'"),
+    (b'{"items": []}', "found no schema"),
+    (b'{"schema": "checkerpose.dataset/1", "seed": NaN}', "not JSON: expected finite numbers"),
+    (b'{"schema": "checkerpose.dataset/1", "name": "\xff"}', "not JSON: expected UTF-8 text"),
+    (b"{", "not JSON: Expecting property name"),
+])
+def test_a_foreign_manifest_is_told_apart_from_a_damaged_one(tmp_path, content, words):
+    from checkerpose.eval.manifest import ManifestError, read_manifest
+
+    (tmp_path / "manifest.json").write_bytes(content)
+    with pytest.raises(ManifestError, match=re.escape(words)) as error:
+        read_manifest(tmp_path)
+    assert error.value.foreign and "is not a checkerpose dataset manifest" in str(error.value)
+
+
+@pytest.mark.parametrize("relative, why", [
+    ("", "non-empty"), (None, "non-empty"), (3, "non-empty"), (".", "names the folder itself"),
+    ("/etc/passwd", "absolute"), ("../x.png", "'..'"), ("a/../../x.png", "'..'"),
+    ("out/x.png", "symbolic link"), ("link.png", "symbolic link"),
+])
+def test_path_inside_refuses_what_leaves_the_folder_and_says_why(tmp_path, relative, why):
+    from checkerpose.io import path_inside
+
+    folder, outside = tmp_path / "data", tmp_path / "elsewhere"
+    folder.mkdir(), outside.mkdir()
+    (outside / "x.png").write_bytes(b"not yours")
+    (folder / "out").symlink_to(outside)
+    (folder / "link.png").symlink_to(outside / "x.png")
+    with pytest.raises(ValueError, match=re.escape(why)):
+        path_inside(folder, relative)
+
+
+def test_path_inside_takes_names_below_the_folder_and_a_link_itself_when_asked(tmp_path):
+    from checkerpose.io import path_inside
+
+    (tmp_path / "real").mkdir()
+    (tmp_path / "via").symlink_to(tmp_path / "real")  # the folder reached through a link: still inside
+    (tmp_path / "real" / "link.png").symlink_to("/etc/hostname")
+    assert path_inside(tmp_path, "sub/a.png") == tmp_path / "sub" / "a.png"
+    assert path_inside(tmp_path / "via", "x.json") == tmp_path / "via" / "x.json"
+    assert path_inside(tmp_path / "real", "link.png", follow_last_link=False) == tmp_path / "real" / "link.png"
+    with pytest.raises(ValueError, match="symbolic link"):
+        path_inside(tmp_path / "real", "link.png")
+
+
+@pytest.mark.parametrize("content, words", [
+    (b'{"a": NaN}', "constant NaN"), (b"[Infinity]", "constant Infinity"), (b'{"a": -Infinity}', "-Infinity"),
+    (b'"\xff"', "undecodable bytes"), (b"{'a': 1}", "Expecting property name"),
+])
+def test_read_json_is_strict_and_names_the_file_and_what_it_is(tmp_path, content, words):
+    from checkerpose.io import read_json
+
+    path = tmp_path / "thing.json"
+    path.write_bytes(content)
+    with pytest.raises(ValueError, match=re.escape(f"cannot read the thing {path}: ") + ".*" + re.escape(words)):
+        read_json(path, "the thing")
+
+
+def test_read_json_reads_standard_json_and_leaves_a_missing_file_to_the_caller(tmp_path):
+    from checkerpose.io import read_json
+
+    (tmp_path / "a.json").write_text('{"x": [1, 2.5, null, "é"]}', encoding="utf-8")
+    assert read_json(tmp_path / "a.json", "a") == {"x": [1, 2.5, None, "é"]}
+    with pytest.raises(FileNotFoundError):
+        read_json(tmp_path / "missing.json", "a")
+    with pytest.raises(ValueError, match="cannot read a folder"):
+        read_json(tmp_path, "a folder")
+
+
 def test_a_non_empty_folder_without_manifest_takes_the_dataset_beside_its_files_only_with_force(small, tmp_path):
     out = tmp_path / "mixed"
     out.mkdir()
