@@ -131,10 +131,13 @@ class Camera:
         v = self.fy * points[..., 1] / z + self.cy
         return np.stack([u, v], axis=-1)
 
-    def normalize(self, pixels: ArrayLike) -> NDArray[np.float64]:
-        """Pixels to normalised image coordinates ``((u − cx)/fx, (v − cy)/fy)``."""
+    def normalise(self, pixels: ArrayLike) -> NDArray[np.float64]:
+        """Pixels (..., 2) to normalised image coordinates ``((u − cx)/fx, (v − cy)/fy)`` (..., 2)."""
         pixels = np.asarray(pixels, dtype=np.float64)
         return np.stack([(pixels[..., 0] - self.cx) / self.fx, (pixels[..., 1] - self.cy) / self.fy], axis=-1)
+
+    #: The US spelling of :meth:`normalise`, for callers written before the project settled on one.
+    normalize = normalise
 
     def to_dict(self) -> dict:
         """The intrinsics as plain JSON-ready numbers."""

@@ -202,8 +202,10 @@ def nearest_rotation(M: ArrayLike) -> NDArray[np.float64]:
 def attitude_error(R_1: ArrayLike, R_2: ArrayLike) -> NDArray[np.float64] | float:
     """Angle δθ (radians) of ``dR = R_1 R_2ᵀ`` (Horn 1999, Monte Carlo section).
 
-    Computed as ``2·atan2(‖v‖, |w|)`` from the quaternion of ``dR``, which
-    keeps full precision for small angles.
+    Computed from the matrix as ``atan2(‖a‖, trace(dR) − 1)``, ``a`` the
+    axial vector of ``dR − dRᵀ`` (‖a‖ = 2 sin δθ, trace − 1 = 2 cos δθ); that is
+    ``2·atan2(‖v‖, |w|)`` of dR's unit quaternion (w, v), without forming it,
+    and keeps full precision at every angle, unlike ``arccos((trace − 1)/2)``.
 
     Parameters
     ----------

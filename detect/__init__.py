@@ -9,6 +9,7 @@ user's ``module:function``.
                (window ¼ of the spacing)
 ``sb``         cv2.findChessboardCornersSB + cornerSubPix
 ``skimage``    scikit-image Hessian saddles seed a grid grown by X-junction probes
+               (:func:`~checkerpose.detect.harris.saddle_grid`)
 =============  ===============================================================
 
 The board's orientation is resolved from its unique layout (one square count
@@ -28,11 +29,11 @@ from collections.abc import Callable
 from checkerpose.detect._detection import Detection, why_not_a_detection
 from checkerpose.detect._grid import oriented_detection
 from checkerpose.detect.classic import classic
-from checkerpose.detect.harris import skimage
+from checkerpose.detect.harris import saddle_grid
 from checkerpose.detect.sb import sb
 from checkerpose.plugins import resolve
 
-DETECTORS: dict[str, Callable[..., Detection]] = {"classic": classic, "sb": sb, "skimage": skimage}
+DETECTORS: dict[str, Callable[..., Detection]] = {"classic": classic, "sb": sb, "skimage": saddle_grid}
 
 
 def get_detector(name: str | Callable[..., Detection]) -> Callable[..., Detection]:
@@ -40,4 +41,5 @@ def get_detector(name: str | Callable[..., Detection]) -> Callable[..., Detectio
     return resolve(name, DETECTORS, "detector")
 
 
-__all__ = ["DETECTORS", "Detection", "get_detector", "oriented_detection", "why_not_a_detection", "classic", "sb", "skimage"]
+__all__ = ["DETECTORS", "Detection", "get_detector", "oriented_detection", "why_not_a_detection", "classic", "sb",
+           "saddle_grid"]

@@ -35,14 +35,13 @@ def _bilinear(image: NDArray, points: NDArray) -> NDArray:
             + image[y0 + 1, x0] * (1 - fx) * fy + image[y0 + 1, x0 + 1] * fx * fy)
 
 
-def square_contrast(image: NDArray, grid: NDArray, target: Target) -> float:
+def square_contrast(image: NDArray, grid: NDArray) -> float:
     """Correlation of the brightness at inner-square centres with the board's dark/white pattern.
 
     Parameters
     ----------
     image : (H, W) float
     grid : (rows, cols, 2) corners in candidate order
-    target : Target
 
     Returns
     -------
@@ -100,7 +99,7 @@ def orient(image: NDArray, corners: NDArray, target: Target) -> tuple[NDArray | 
     for candidate in candidates:
         if not _handedness(candidate) > 0:
             continue
-        correlation = square_contrast(image, candidate, target)
+        correlation = square_contrast(image, candidate)
         if correlation >= MIN_PATTERN_CORRELATION:
             accepted.append(candidate)
     if len(accepted) != 1:

@@ -17,21 +17,12 @@ import numpy as np
 from checkerpose import Target
 from checkerpose.detect._detection import Detection, as_grey8, as_grey_float
 from checkerpose.detect._grid import oriented_detection
+from checkerpose.detect._subpix import corner_spacing, refine_corners
 
-__all__ = ["classic", "corner_spacing"]
+__all__ = ["classic"]
 
 #: σ (px) of the Gaussians the quad search sees, in turn until one finds the board.
 SEARCH_SMOOTHING_PX = (1.5, 0.75)
-#: cornerSubPix half-window as a fraction of the corner spacing (a quarter stays inside the four squares
-#: around the corner).
-WINDOW_FRACTION = 0.25
-
-
-def corner_spacing(grid: np.ndarray) -> float:
-    """Median distance between neighbouring corners of a (rows, cols, 2) grid, px."""
-    return float(np.median(np.concatenate([
-        np.linalg.norm(np.diff(grid, axis=1), axis=-1).ravel(), np.linalg.norm(np.diff(grid, axis=0), axis=-1).ravel()
-    ])))
 
 
 def classic(image: object, target: Target) -> Detection:
@@ -56,9 +47,5 @@ def classic(image: object, target: Target) -> Detection:
             break
     if not found:
         return Detection.not_found(n, "cv2.findChessboardCorners found no complete board", "classic")
-    cols, rows = target.pattern
-    spacing = corner_spacing(corners.reshape(rows, cols, 2))
-    half = max(2, int(round(WINDOW_FRACTION * spacing)))
-    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4)
-    refined = cv2.cornerSubPix(grey, corners, (half, half), (-1, -1), criteria).reshape(-1, 2)
+    refined = refine_corners(grey, corners, corner_spacing(corners, target.pattern))
     return oriented_detection(as_grey_float(image), refined.astype(np.float64), target, "classic")

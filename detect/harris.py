@@ -1,4 +1,4 @@
-"""``skimage``: scikit-image saddle points seed the board's grid, which grows by probing the image.
+"""``skimage`` (:func:`saddle_grid`): scikit-image saddle points seed the board's grid, which grows by probing.
 
 1. **Candidates.** Saddle points of the image: local maxima of −det H, the Hessian of the image
    smoothed at :data:`SADDLE_SCALE_PX` (``skimage.feature.hessian_matrix``,
@@ -37,10 +37,10 @@ from checkerpose import Target
 from checkerpose.detect._detection import Detection, as_grey_float
 from checkerpose.detect._grid import oriented_detection
 from checkerpose.detect._verify import (MAX_QUADRANT_ASYMMETRY, MIN_QUADRANT_CONTRAST_FRACTION, WINDOW_FRACTION,
-                                        local_predictions, quadrant_contrast)
+                                        grid_frame, local_predictions, quadrant_contrast)
 from checkerpose.detect._xcorner import fit_xcorners
 
-__all__ = ["skimage"]
+__all__ = ["saddle_grid"]
 
 #: σ (px, full resolution) of the Hessian whose −det peaks are the candidates.
 SADDLE_SCALE_PX = 3.0
@@ -58,20 +58,20 @@ PROBE_MATCH_FRACTION = 0.25
 _RING_SECTORS = 48
 
 
-def _candidates(grey: NDArray) -> tuple[NDArray, NDArray]:
-    """Saddle points (M, 2) in (x, y) px and their strength (M,), strongest first."""
+def _candidates(grey: NDArray) -> NDArray:
+    """Saddle points (M, 2) in (x, y) px, strongest first."""
     factor = max(1, int(np.sqrt(grey.size / CANDIDATE_PIXELS)))
     reduced = downscale_local_mean(grey, (factor, factor)) if factor > 1 else grey
     Hrr, Hrc, Hcc = hessian_matrix(reduced, sigma=SADDLE_SCALE_PX / factor, order="rc",
                                    use_gaussian_derivatives=False)
     saddle = np.maximum(-(Hrr * Hcc - Hrc**2), 0.0)
     if not saddle.any():
-        return np.empty((0, 2)), np.empty(0)
+        return np.empty((0, 2))
     peaks = peak_local_max(saddle, min_distance=2, threshold_rel=SADDLE_THRESHOLD, exclude_border=False)
     strength = saddle[peaks[:, 0], peaks[:, 1]]
     order = np.argsort(-strength, kind="stable")
     # the centre of a reduced pixel: factor · index + (factor − 1) / 2 in full-resolution pixels
-    return peaks[order, ::-1] * float(factor) + (factor - 1) / 2.0, strength[order]
+    return peaks[order, ::-1] * float(factor) + (factor - 1) / 2.0
 
 
 def _seed_lines(grey: NDArray, point: NDArray, radius: float) -> NDArray:
@@ -129,16 +129,6 @@ def _homography(slots: NDArray, points: NDArray) -> NDArray | None:
         if rank == 3:
             return np.vstack([affine.T, [0.0, 0.0, 1.0]])
     return None
-
-
-def _frame(H: NDArray, slots: NDArray) -> tuple[NDArray, NDArray, NDArray]:
-    """Predicted px (M, 2), grid directions (M, 2, 2) and spacing (M,) at slots (M, 2) under H."""
-    def apply(s: NDArray) -> NDArray:
-        return cv2.perspectiveTransform(s[None].astype(np.float64), H)[0]
-    points = apply(slots)
-    directions = np.stack([apply(slots + [0.5, 0.0]) - apply(slots - [0.5, 0.0]),
-                           apply(slots + [0.0, 0.5]) - apply(slots - [0.0, 0.5])], axis=1)
-    return points, directions, np.linalg.norm(directions, axis=2).min(axis=1)
 
 
 def _probe(grey: NDArray, points: NDArray, directions: NDArray, spacing: NDArray, polarity: NDArray,
@@ -215,7 +205,9 @@ def _grow(grey: NDArray, seed_point: NDArray, steps: NDArray, pattern: tuple[int
         if H is None:
             break
         support.update({(int(i), int(j)): int(c) for (i, j), c in zip(frontier, count)})
-        global_points, directions, spacing = _frame(H, frontier.astype(np.float64))
+        frontier_slots = frontier.astype(np.float64)
+        global_points = cv2.perspectiveTransform(frontier_slots[None], H)[0]
+        directions, spacing = grid_frame(H, frontier_slots)
         predicted = local_predictions(grid, (size, size), taken, frontier + reach, min_points=5)
         predicted = np.where(np.isfinite(predicted), predicted, global_points)
     return {(int(k % size - reach), int(k // size - reach)): grid[k] for k in np.flatnonzero(taken)}
@@ -254,7 +246,7 @@ def _assemble(grey: NDArray, points: NDArray, pattern: tuple[int, int]) -> tuple
                   f"saddle points (largest {largest[0]} × {largest[1]})")
 
 
-def skimage(image: object, target: Target) -> Detection:
+def saddle_grid(image: object, target: Target) -> Detection:
     """Detect the inner corners with scikit-image saddle points and grid growth by X-junction probes.
 
     Parameters
@@ -269,7 +261,7 @@ def skimage(image: object, target: Target) -> Detection:
     """
     grey = as_grey_float(image)
     n = len(target.corners())
-    points, _ = _candidates(grey)
+    points = _candidates(grey)
     if len(points) < 3:
         return Detection.not_found(n, f"found {len(points)} saddle points, too few to seed a grid", "skimage")
     grid, reason = _assemble(grey, points, target.pattern)

@@ -21,7 +21,7 @@ import numpy as np
 from checkerpose import Target
 from checkerpose.detect._detection import Detection, as_grey8, as_grey_float
 from checkerpose.detect._grid import oriented_detection
-from checkerpose.detect.classic import WINDOW_FRACTION, corner_spacing
+from checkerpose.detect._subpix import corner_spacing, refine_corners
 
 __all__ = ["sb"]
 
@@ -46,13 +46,10 @@ def sb(image: object, target: Target) -> Detection:
     found, corners = cv2.findChessboardCornersSB(grey, target.pattern, flags=0)
     if not found:
         return Detection.not_found(n, "cv2.findChessboardCornersSB found no complete board", "sb")
-    cols, rows = target.pattern
-    spacing = corner_spacing(corners.reshape(rows, cols, 2))
-    half = max(2, int(round(WINDOW_FRACTION * spacing)))
-    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4)
     # the full bit depth: a 12- or 16-bit image is not quantised to 8 bits for the refinement
     fine = as_grey_float(image)
-    refined = cv2.cornerSubPix(fine.astype(np.float32), corners.copy(), (half, half), (-1, -1), criteria).reshape(-1, 2)
+    spacing = corner_spacing(corners, target.pattern)
+    refined = refine_corners(fine.astype(np.float32), corners, spacing)
     corners = corners.reshape(-1, 2)
     moved = np.linalg.norm(refined - corners, axis=1) > MAX_REFINEMENT_FRACTION * spacing
     refined[moved] = corners[moved]

@@ -57,6 +57,20 @@ from checkerpose.estimate.absolute_orientation import absolute_orientation, matr
 __all__ = ["church", "church4", "leg_lengths", "leg_lengths_batch"]
 
 
+#: The side pairs of eqs. (21), in their order: (1,2), (2,3), (3,1).
+_PAIRS = ((0, 1), (1, 2), (2, 0))
+
+
+def _cosine_law_terms(rays: NDArray, points: NDArray) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The coefficients of eqs. (21) for B triangles: 1 − cos θ_ij (B, 3) and d_ij² (B, 3) mm², pairs as :data:`_PAIRS`.
+
+    1 − cos θ_ij = ‖b̂_i − b̂_j‖²/2 from the chord: exact to rounding even for nearly parallel rays.
+    """
+    one_minus_cosines = np.stack([0.5 * np.sum((rays[:, i] - rays[:, j]) ** 2, axis=1) for i, j in _PAIRS], axis=1)
+    distances_sq = np.stack([np.sum((points[:, i] - points[:, j]) ** 2, axis=1) for i, j in _PAIRS], axis=1)
+    return one_minus_cosines, distances_sq
+
+
 def leg_lengths_batch(rays: ArrayLike, object_points: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
     """Every positive solution (r1, r2, r3) of eqs. (21), for B triangles at once (compiled, parallel).
 
@@ -78,10 +92,7 @@ def leg_lengths_batch(rays: ArrayLike, object_points: ArrayLike) -> tuple[NDArra
     if rays.ndim != 3 or rays.shape[1:] != (3, 3):
         raise ValueError(f"expected rays of shape (B, 3, 3), found shape {rays.shape}")
     points = np.broadcast_to(np.asarray(object_points, dtype=np.float64), rays.shape)
-    pairs = ((0, 1), (1, 2), (2, 0))  # the order of eqs. (21): (1,2), (2,3), (3,1)
-    # 1 − cos θ_ij = ‖b̂_i − b̂_j‖²/2 from the chord: exact to rounding even for nearly parallel rays
-    one_minus_cosines = np.stack([0.5 * np.sum((rays[:, i] - rays[:, j]) ** 2, axis=1) for i, j in pairs], axis=1)
-    distances_sq = np.stack([np.sum((points[:, i] - points[:, j]) ** 2, axis=1) for i, j in pairs], axis=1)
+    one_minus_cosines, distances_sq = _cosine_law_terms(rays, points)
     B = len(rays)
     out = np.full((B, _kernels.P3P_CANDIDATES, 3), np.nan)
     counts = np.zeros(B, dtype=np.intp)
@@ -104,12 +115,11 @@ def leg_lengths(rays: NDArray[np.float64], object_points: NDArray[np.float64]) -
     solutions : list of ndarray, shape (3,)
         Leg lengths in mm, up to four.
     """
-    rays = np.asarray(rays, dtype=np.float64)
-    points = np.asarray(object_points, dtype=np.float64)
-    pairs = ((0, 1), (1, 2), (2, 0))
+    one_minus_cosines, distances_sq = _cosine_law_terms(np.asarray(rays, dtype=np.float64)[None],
+                                                        np.asarray(object_points, dtype=np.float64)[None])
     out = np.full((_kernels.P3P_CANDIDATES, 3), np.nan)
-    count = _kernels.p3p_leg_lengths_kernel(*(0.5 * float(np.sum((rays[i] - rays[j]) ** 2)) for i, j in pairs),
-                                            *(float(np.sum((points[i] - points[j]) ** 2)) for i, j in pairs), out)
+    count = _kernels.p3p_leg_lengths_kernel(*(float(v) for v in one_minus_cosines[0]),
+                                            *(float(v) for v in distances_sq[0]), out)
     return [out[k].copy() for k in range(count)]
 
 
@@ -121,7 +131,7 @@ def _church_candidates(
 ) -> list[tuple[NDArray, NDArray]]:
     if rotation not in ("horn", "matrix"):
         raise ValueError(f"expected rotation 'horn' or 'matrix', found {rotation!r}")
-    normalised = camera.normalize(img3)
+    normalised = camera.normalise(img3)
     rays = np.column_stack([normalised, np.ones(3)])
     rays /= np.linalg.norm(rays, axis=1, keepdims=True)
     object_3d = np.column_stack([obj3, np.zeros(3)])

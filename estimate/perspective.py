@@ -50,7 +50,7 @@ def translation_for_rotation(obj: NDArray, img: NDArray, camera: Camera, R: NDAr
     """
     points = np.column_stack([obj, np.zeros(len(obj))]) if obj.shape[1] == 2 else obj
     p = points @ R.T
-    a, b = camera.normalize(img).T
+    a, b = camera.normalise(img).T
     n = len(obj)
     A = np.zeros((2 * n, 3))
     A[:n, 0], A[:n, 2] = 1.0, -a

@@ -57,7 +57,7 @@ def projective(
     obj, img, camera = correspondences(object_points, image_points, camera, min_points=projective.min_points)
     if reason := degeneracy_reason(obj):
         return failure("projective", reason)
-    xn = camera.normalize(img)
+    xn = camera.normalise(img)
     R = np.empty((3, 3))
     t = np.empty(3)
     status = _kernels.projective_kernel(obj, np.ascontiguousarray(xn), R, t)

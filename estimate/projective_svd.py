@@ -87,7 +87,7 @@ def projective_svd(
     obj, img, camera = correspondences(object_points, image_points, camera, min_points=projective_svd.min_points)
     if reason := degeneracy_reason(obj):
         return failure("projective_svd", reason)
-    H = normalised_dlt(obj, camera.normalize(img))  # ∝ [r1 r2 t]
+    H = normalised_dlt(obj, camera.normalise(img))  # ∝ [r1 r2 t]
     h1, h2, h3 = H[:, 0], H[:, 1], H[:, 2]
     scale = 0.5 * (np.linalg.norm(h1) + np.linalg.norm(h2))
     if not scale > 0:

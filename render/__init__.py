@@ -7,6 +7,6 @@ the exact analytic box-filtered image that guards the ground truth;
 :mod:`~checkerpose.render.output` writes the files.
 """
 
-from checkerpose.render.scene import VARIANTS, CheckerScene, RenderSettings, choose_variant, target_window
+from checkerpose.render.scene import VARIANTS, CheckerScene, RenderSettings, choose_variant, target_window, use_variant
 
-__all__ = ["CheckerScene", "RenderSettings", "VARIANTS", "choose_variant", "target_window"]
+__all__ = ["CheckerScene", "RenderSettings", "VARIANTS", "choose_variant", "target_window", "use_variant"]

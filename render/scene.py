@@ -24,9 +24,10 @@ Mitsuba ↔ OpenCV (docs/design.md, verified by the oracle tests):
 
 from __future__ import annotations
 
-import sys
 import threading
+import warnings
 from dataclasses import dataclass, field
+from types import ModuleType
 
 import numpy as np
 from numpy.typing import NDArray
@@ -34,7 +35,8 @@ from numpy.typing import NDArray
 from checkerpose import Camera, Pose, Target
 from checkerpose.render.texture import target_texture, texels_per_square
 
-__all__ = ["RenderSettings", "CheckerScene", "choose_variant", "VARIANTS", "target_window", "deterministic_film"]
+__all__ = ["RenderSettings", "CheckerScene", "choose_variant", "use_variant", "VARIANTS", "target_window",
+           "deterministic_film"]
 
 VARIANTS = ("llvm_ad_mono", "scalar_rgb", "cuda_ad_mono")
 LIGHTING = ("emissive", "environment")
@@ -154,10 +156,33 @@ def choose_variant(requested: str | None = None) -> str:
     if requested == "llvm_ad_mono":
         raise ValueError(f"variant 'llvm_ad_mono' requested, but {problem}; install libllvm19 "
                          "(Debian: apt-get install libllvm19) or set DRJIT_LIBLLVM_PATH")
-    print(f"checkerpose.render: using scalar_rgb (slow) because {problem}; fix: install libllvm19 "
-          "(Debian: apt-get install libllvm19, which `make` does as root) or set DRJIT_LIBLLVM_PATH",
-          file=sys.stderr)
+    warnings.warn(f"checkerpose.render: using scalar_rgb (slow) because {problem}; fix: install libllvm19 "
+                  "(Debian: apt-get install libllvm19, which `make` does as root) or set DRJIT_LIBLLVM_PATH",
+                  RuntimeWarning, stacklevel=2)
     return "scalar_rgb"
+
+
+_VARIANT_LOCK = threading.Lock()
+
+
+def use_variant(variant: str) -> ModuleType:
+    """Mitsuba with ``variant`` active: ``mi.set_variant`` only when another variant (or none) is.
+
+    Mitsuba's variant is global to the process and ``mi.set_variant`` re-initialises its plugins, so
+    it is set once per process — again only when a scene of another variant renders in between.
+    Scenes of two variants therefore must not render at the same time in two threads.
+
+    Returns
+    -------
+    module
+        ``mitsuba``.
+    """
+    import mitsuba as mi
+
+    with _VARIANT_LOCK:
+        if mi.variant() != variant:
+            mi.set_variant(variant)
+    return mi
 
 
 def target_window(camera: Camera, target: Target, pose: Pose, margin_px: int) -> tuple[int, int, int, int]:
@@ -395,9 +420,8 @@ class CheckerScene:
         if self.threads is not None and (int(self.threads) != self.threads or self.threads < 1):
             raise ValueError(f"expected threads to be a positive integer, found {self.threads!r}")
         import drjit as dr
-        import mitsuba as mi
 
-        mi.set_variant(self.variant)
+        mi = use_variant(self.variant)
         if self.threads is not None:
             dr.set_thread_count(int(self.threads))
         self._mi = mi
@@ -504,6 +528,7 @@ class CheckerScene:
         one thread already, so there ``mi.render`` is used as it is.
         """
         with self._lock:  # one pose at a time: the scene's parameters are shared by every caller's thread
+            use_variant(self.variant)  # a scene of another variant may have been made since
             window = self._pose_scene(pose)
             if self.variant.startswith("scalar"):
                 crop = self._mitsuba_film(seed)

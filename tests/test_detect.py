@@ -11,6 +11,8 @@ from checkerpose.projection import project
 from checkerpose.render import CheckerScene, RenderSettings
 from checkerpose.render.sensor import SensorModel
 
+from _detect_helpers import found_corner_errors
+
 CAMERA = Camera(800.0, 800.0, 319.5, 239.5, 640, 480)
 TARGET = Target(9, 8, 20.0, 20.0)
 
@@ -41,11 +43,10 @@ def test_board_half_out_of_view_is_a_reason_not_a_wrong_answer(scene, name):
     truth = project(TARGET.corners(), pose, CAMERA)
     detection = DETECTORS[name](image, TARGET)
     assert detection.status in ("not_found", "partial") and detection.reason
+    errors = found_corner_errors(detection, truth)
     if detection.status == "partial":
-        found = detection.found
-        assert 0 < found.sum() < len(truth)
-        assert np.max(np.linalg.norm(detection.corners[found] - truth[found], axis=1)) < 0.5
-        assert np.all(np.isnan(detection.corners[~found]))
+        assert 0 < len(errors) < len(truth)
+        assert np.max(errors) < 0.5
     assert not detection
 
 
@@ -108,9 +109,8 @@ def test_a_blurred_board_is_never_ok_with_far_corners(scene):
             refused_for_blur = 0
             for name, detector in DETECTORS.items():
                 detection = detector(image, TARGET)
-                if detection.found.any():
-                    error = np.linalg.norm(detection.corners[detection.found] - truth[detection.found], axis=1)
-                    assert error.max() < 1.0, (name, index, seed, detection.status, error.max())
+                errors = found_corner_errors(detection, truth)
+                assert np.all(errors < 1.0), (name, index, seed, detection.status, errors.max(initial=0.0))
                 if detection.status != "ok":
                     assert detection.reason
                     refused_for_blur += "blurred beyond 0.2 of the corner spacing" in detection.reason

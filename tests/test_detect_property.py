@@ -3,8 +3,9 @@
 Poses are the shipped presets' own (small and horn1999, drawn by ``item_pose`` with fixed seeds;
 horn1999 with seed 11, whose items 1 and 4 gave the old skimage a 34 px wrong corner and an
 IndexError, and with its own seed 1999, whose item 6 at high noise once had the outline check
-extrapolate a ring slot from an undetermined neighbourhood onto an inner corner), rendered once each at reduced spp and photographed through sensors from noise-free
-to heavy noise and blur up to σ = 6 px. The reference is the renderer's exact projection of the
+extrapolate a ring slot from an undetermined neighbourhood onto an inner corner), rendered once
+each at reduced spp and photographed through sensors from noise-free to heavy noise and blur up
+to σ = 6 px. The reference is the renderer's exact projection of the
 target corners, independent of every detector.
 """
 
@@ -20,6 +21,8 @@ from checkerpose.eval.dataset import item_pose, load_dataset_config
 from checkerpose.projection import project
 from checkerpose.render import CheckerScene, RenderSettings
 from checkerpose.render.sensor import SensorModel
+
+from _detect_helpers import found_corner_errors
 
 #: (preset, seed, items): reduced counts of the shipped presets.
 POSES = [("small", 7, (0, 1, 2, 3)), ("horn1999", 11, (0, 1, 3, 4)), ("horn1999", 1999, (6,))]
@@ -62,15 +65,11 @@ def test_every_reported_corner_is_within_a_pixel_of_the_truth(detections, name):
     for (detector, preset, index, noise, blur), (detection, truth) in detections.items():
         if detector != name:
             continue
-        assert detection.found.shape == (len(truth),)
-        if detection.status == "ok":
-            assert detection.found.all()
         if detection.status != "ok":
             assert detection.reason
-        if detection.found.any():
-            error = np.linalg.norm(detection.corners[detection.found] - truth[detection.found], axis=1)
-            worst[(preset, index, noise, blur)] = float(error.max())
-        assert np.all(np.isnan(detection.corners[~detection.found]))
+        errors = found_corner_errors(detection, truth)
+        if len(errors):
+            worst[(preset, index, noise, blur)] = float(errors.max())
     bad = {key: value for key, value in worst.items() if value > MAX_ERROR_PX}
     assert not bad, f"{name}: corners reported as found more than {MAX_ERROR_PX} px from the truth: {bad}"
 

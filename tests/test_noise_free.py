@@ -234,7 +234,7 @@ def test_partitioned_dlt_is_the_full_least_squares_solution():
     rng = np.random.default_rng(21)
     for _ in range(50):
         config = random_configuration(rng, n_points=int(rng.integers(5, 40)))
-        xn = config.camera.normalize(config.image_points + rng.normal(scale=0.5, size=config.image_points.shape))
+        xn = config.camera.normalise(config.image_points + rng.normal(scale=0.5, size=config.image_points.shape))
         obj = np.ascontiguousarray(config.object_points[:, :2])
         x, y, u, v = obj[:, 0], obj[:, 1], xn[:, 0], xn[:, 1]
         n = len(obj)

@@ -342,20 +342,42 @@ def test_scalar_rgb_variant_agrees_with_the_oracle_too():
     pose = Pose(matrix_from_rotation_vector([0.4, -0.2, 0.3]), [1.0, -2.0, 300.0])
     settings = RenderSettings(spp=16)
     scene = CheckerScene(camera, TARGET, settings, variant="scalar_rgb")
-    try:
-        image = scene.render(pose, seed=2)
-        z, exact_error, mixed = _z_scores(image, camera, pose, settings, scene)
-        assert mixed > 20 and exact_error < 1e-6 and np.sqrt(np.mean(z**2)) < 1.0
-    finally:
-        CheckerScene(CAMERA, TARGET, RenderSettings(spp=4))  # back to the default variant
+    image = scene.render(pose, seed=2)
+    z, exact_error, mixed = _z_scores(image, camera, pose, settings, scene)
+    assert mixed > 20 and exact_error < 1e-6 and np.sqrt(np.mean(z**2)) < 1.0
 
 
-def test_missing_llvm_falls_back_to_scalar_rgb_with_one_line_naming_cause_and_fix(monkeypatch, capsys):
+def test_the_variant_is_set_once_per_process_and_again_only_on_a_change(monkeypatch):
+    """Scenes of one variant never call mi.set_variant again; a scene renders in its own variant after a
+    scene of another was made, and gives the same image as before."""
+    import mitsuba as mi
+
+    camera = Camera(100.0, 100.0, 39.5, 29.5, 80, 60)
+    pose = Pose(matrix_from_rotation_vector([0.4, -0.2, 0.3]), [1.0, -2.0, 300.0])
+    first = CheckerScene(camera, TARGET, RenderSettings(spp=4))
+    before = first.render(pose, seed=1)
+    calls = []
+    real = mi.set_variant
+    monkeypatch.setattr(mi, "set_variant", lambda variant: (calls.append(variant), real(variant))[1])
+    CheckerScene(camera, TARGET, RenderSettings(spp=4)).render(pose, seed=1)
+    assert calls == []
+    other = "scalar_rgb" if first.variant != "scalar_rgb" else "llvm_ad_mono"
+    if other == "llvm_ad_mono":
+        pytest.skip("only scalar_rgb here (no libLLVM ≥ 16): no second variant to switch to")
+    CheckerScene(camera, TARGET, RenderSettings(spp=4), variant=other)
+    assert calls == [other] and mi.variant() == other
+    np.testing.assert_array_equal(first.render(pose, seed=1), before)
+    assert calls == [other, first.variant] and mi.variant() == first.variant
+
+
+def test_missing_llvm_falls_back_to_scalar_rgb_with_one_warning_naming_cause_and_fix(monkeypatch):
     from checkerpose.render import scene as scene_module
 
     monkeypatch.setattr(scene_module, "_llvm_problem", lambda: "Dr.Jit found LLVM 15.0.6, and drjit 1.5 aborts on LLVM < 16")
-    assert scene_module.choose_variant() == "scalar_rgb"
-    message = capsys.readouterr().err.strip().splitlines()
-    assert len(message) == 1 and "LLVM 15.0.6" in message[0] and "libllvm19" in message[0]
+    with pytest.warns(RuntimeWarning) as caught:
+        assert scene_module.choose_variant() == "scalar_rgb"
+    assert len(caught) == 1
+    message = str(caught[0].message)
+    assert "\n" not in message and "LLVM 15.0.6" in message and "libllvm19" in message
     with pytest.raises(ValueError, match="llvm_ad_mono' requested, but Dr.Jit found LLVM 15"):
         scene_module.choose_variant("llvm_ad_mono")
