@@ -25,6 +25,7 @@ from checkerpose.io import atomic_path, refuse_existing, write_json
 from checkerpose.projection import project
 from checkerpose.render.scene import CheckerScene
 from checkerpose.render.sensor import SensorModel
+from checkerpose.truth import TRUTH_SCHEMA  # the format run reads: checkerpose/truth.py
 
 __all__ = ["photograph", "write_exr", "read_exr", "item_paths"]
 
@@ -48,13 +49,11 @@ def item_paths(out_dir: Path, item_id: str, sensor_format: str = "png") -> dict[
     return {"radiance": out_dir / f"{item_id}.exr", "image": out_dir / sensor_name, "truth": out_dir / f"{item_id}.json"}
 
 
-#: The ``schema`` of every truth JSON: what marks a file as a checkerpose item (``run`` skips JSON without it
-#: unless it is an older item, recognised by its image beside it or the manifest).
-TRUTH_SCHEMA = "checkerpose.truth/1"
-
-
 def ground_truth(camera: Camera, target: Target, pose: Pose) -> dict:
-    """The geometric ground truth: intrinsics, pose, object points and their exact projections."""
+    """The geometric ground truth: intrinsics, pose, object points and their exact projections.
+
+    The format (schema :data:`checkerpose.truth.TRUTH_SCHEMA`, the keys ``run`` requires) is defined and
+    validated in :mod:`checkerpose.truth`."""
     object_points = target.corners()
     return {
         "schema": TRUTH_SCHEMA,

@@ -1,0 +1,218 @@
+"""The ground-truth JSON of one item: the format ``render`` writes and ``run`` reads, and its validation.
+
+A truth document (``<id>.json``, schema :data:`TRUTH_SCHEMA`) holds at least
+:data:`TRUTH_KEYS`: the pinhole ``K`` (3 × 3) with the image ``width`` and
+``height`` (pixels), the pose ``R`` (3 × 3) and ``t`` (3, mm) mapping target to
+camera, the ``target`` (:data:`TARGET_KEYS`), the exact projections
+``corners`` (N × 2 pixels, in :meth:`Target.corners` order) and the sensor
+``image``'s file name. :func:`parse_truth` turns one into typed values and
+refuses, with a :class:`TruthError` naming the file and what was expected and
+found, anything that cannot be trusted: a missing key, an unknown schema, a
+K that is not a pinhole, R not a rotation, a board too large to build, or
+corners that are not the target's projections at (R, t) through K.
+
+The core imports no stage; this module is read by ``eval`` and written by
+``render`` (:func:`checkerpose.render.output.ground_truth`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from checkerpose.camera import Camera
+from checkerpose.pose import Pose
+from checkerpose.projection import project
+from checkerpose.target import Target
+
+__all__ = [
+    "TRUTH_SCHEMA", "TRUTH_SCHEMA_PREFIX", "TRUTH_SCHEMAS", "TRUTH_KEYS", "TARGET_KEYS", "MAX_CORNERS",
+    "TRUTH_CONSISTENCY_PX", "TruthError", "Truth", "parse_truth", "parse_target", "camera_from_K",
+    "check_board_size", "number_array", "positive_int", "json_kind", "is_truth_schema",
+]
+
+#: The ``schema`` of every truth JSON ``render`` writes: what marks a file as a checkerpose item.
+TRUTH_SCHEMA = "checkerpose.truth/1"
+#: Every version of the truth schema starts with this.
+TRUTH_SCHEMA_PREFIX = "checkerpose.truth"
+#: The versions this reader knows.
+TRUTH_SCHEMAS = (TRUTH_SCHEMA,)
+#: Keys every truth JSON must hold (``render`` writes these and more: quaternion, rvec, object_points, …).
+TRUTH_KEYS = ("K", "width", "height", "R", "t", "target", "corners", "image")
+#: Keys of the ``target`` object (``margin_mm`` optional), as :meth:`Target.to_dict` writes them.
+TARGET_KEYS = ("squares_x", "squares_y", "square_mm", "margin_mm")
+#: The most inner corners a board may have (a 1001 × 1001 board): checked before any array is built.
+MAX_CORNERS = 1_000_000
+#: The truth corners must be the projections of the target at (R, t) through K to within this, pixels.
+TRUTH_CONSISTENCY_PX = 1e-3
+
+
+class TruthError(ValueError):
+    """A truth (or camera) document that cannot be trusted; the message names the file and what was
+    expected and found."""
+
+
+@dataclass(frozen=True)
+class Truth:
+    """The typed content of one truth document.
+
+    Attributes
+    ----------
+    camera : Camera
+        From K, width and height.
+    target : Target
+    pose : Pose
+        Target to camera, ``X_c = R · X_t + t`` (mm).
+    corners : ndarray, shape (N, 2)
+        The exact projections of the target's inner corners, pixels (N = columns × rows of the pattern).
+    image : str
+        The sensor image's file name as written (a non-empty string; whether it lies inside the dataset
+        folder is the reader's to check).
+    """
+
+    camera: Camera
+    target: Target
+    pose: Pose
+    corners: NDArray[np.float64]
+    image: str
+
+
+def json_kind(value: object) -> str:
+    """What a JSON value is, in words ("an object", "a list", "a number", …), for messages."""
+    return {dict: "an object", list: "a list", str: "a string", bool: "a boolean", int: "a number",
+            float: "a number", type(None): "null"}.get(type(value), type(value).__name__)
+
+
+def is_truth_schema(schema: object) -> bool:
+    """Whether ``schema`` names some version of the truth format (known to this reader or not)."""
+    return isinstance(schema, str) and schema.startswith(TRUTH_SCHEMA_PREFIX)
+
+
+def number_array(document: dict, key: str, shape: tuple[int | None, ...], where: str) -> NDArray[np.float64]:
+    """``document[key]`` as finite float64 of ``shape`` (None: any length); :class:`TruthError` otherwise.
+
+    ``where`` names the file in the message.
+    """
+    expected = tuple("N" if s is None else s for s in shape)
+    try:
+        array = np.asarray(document[key], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TruthError(f"{where}: expected {key} to be an array of numbers of shape {expected}, "
+                         f"found {document[key]!r:.80}") from None
+    if array.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, array.shape)):
+        raise TruthError(f"{where}: expected {key} of shape {expected}, found shape {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise TruthError(f"{where}: expected finite numbers in {key}, found NaN or inf")
+    return array
+
+
+def positive_int(document: dict, key: str, where: str) -> int:
+    """``document[key]`` when it is an integer > 0 (pixels; not a boolean); :class:`TruthError` otherwise."""
+    value = document[key]
+    if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+        raise TruthError(f"{where}: expected {key} to be a positive integer (pixels), found {value!r}")
+    return value
+
+
+def camera_from_K(K: object, width: int, height: int) -> Camera:
+    """The camera of a pinhole K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (pixels; fx, fy > 0, finite).
+
+    Raises
+    ------
+    ValueError
+        Saying what was found otherwise (a shape other than 3 × 3, skew, a projective bottom row, …).
+    """
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3):
+        raise ValueError(f"expected K of shape (3, 3), found {K.shape}")
+    fx, fy = K[0, 0], K[1, 1]
+    pinhole = (np.all(np.isfinite(K)) and fx > 0 and fy > 0 and K[0, 1] == 0 and K[1, 0] == 0
+               and K[2, 0] == 0 and K[2, 1] == 0 and K[2, 2] == 1)
+    if not pinhole:
+        raise ValueError(f"expected K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, found "
+                         f"{[[float(f'{v:.6g}') for v in row] for row in K.tolist()]}")
+    return Camera(fx, fy, K[0, 2], K[1, 2], width, height)
+
+
+def check_board_size(target: Target, where: str) -> None:
+    """:class:`TruthError` for a board of more than :data:`MAX_CORNERS` inner corners (before any array)."""
+    cols, rows = target.pattern
+    if cols * rows > MAX_CORNERS:
+        raise TruthError(f"{where}: expected a board of at most {MAX_CORNERS} inner corners, found "
+                         f"{target.squares_x}×{target.squares_y} squares ({cols * rows} inner corners)")
+
+
+def parse_target(value: object, where: str) -> Target:
+    """The :class:`Target` of a ``target`` object (:data:`TARGET_KEYS`, numbers); :class:`TruthError`
+    naming ``where`` for unknown or missing keys, non-numbers, a board Target refuses or one too large."""
+    if not isinstance(value, dict):
+        raise TruthError(f"{where}: expected target to be an object with {list(TARGET_KEYS)}, "
+                         f"found {json_kind(value)}")
+    unknown = sorted(set(value) - set(TARGET_KEYS))
+    missing = [k for k in TARGET_KEYS[:3] if k not in value]
+    if unknown or missing:
+        raise TruthError(f"{where}: expected target keys {list(TARGET_KEYS)} (margin_mm optional), found "
+                         + (f"unknown {unknown}" if unknown else "") + (" and " if unknown and missing else "")
+                         + (f"missing {missing}" if missing else ""))
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value.values()):
+        raise TruthError(f"{where}: expected numbers in target, found {value!r}")
+    try:
+        target = Target(**value)
+    except ValueError as error:
+        raise TruthError(f"{where}: target: {error}") from None
+    check_board_size(target, where)
+    return target
+
+
+def parse_truth(document: object, where: str) -> Truth:
+    """The typed truth of one truth document; ``where`` (the file's name) starts every message.
+
+    Raises
+    ------
+    TruthError
+        Not an object; a key of :data:`TRUTH_KEYS` missing; a schema other than :data:`TRUTH_SCHEMAS`;
+        width or height not a positive integer; K not a finite pinhole; a bad target; R not a rotation;
+        a corner count other than the board's inner corners; corners farther than
+        :data:`TRUTH_CONSISTENCY_PX` from the target's projections at (R, t) through K (eqs. 1–2); an
+        image that is not a file name.
+    """
+    if not isinstance(document, dict):
+        raise TruthError(f"{where}: expected a JSON object (the ground truth), found {json_kind(document)}")
+    missing = [key for key in TRUTH_KEYS if key not in document]
+    if missing:
+        raise TruthError(f"{where}: expected the ground-truth keys {list(TRUTH_KEYS)}, missing {missing}")
+    schema = document.get("schema")
+    if schema is not None and schema not in TRUTH_SCHEMAS:
+        raise TruthError(f"{where}: expected schema {' or '.join(TRUTH_SCHEMAS)} (a truth file this version of "
+                         f"checkerpose can read), found {schema!r}")
+    width, height = positive_int(document, "width", where), positive_int(document, "height", where)
+    K = number_array(document, "K", (3, 3), where)
+    try:
+        camera = camera_from_K(K, width, height)
+    except ValueError as error:
+        raise TruthError(f"{where}: K: {error}") from None
+    target = parse_target(document["target"], where)
+    R, t = number_array(document, "R", (3, 3), where), number_array(document, "t", (3,), where)
+    try:
+        pose = Pose(R, t)
+    except ValueError as error:
+        raise TruthError(f"{where}: R is not a rotation: {error}") from None
+    cols, rows = target.pattern
+    corners = number_array(document, "corners", (None, 2), where)
+    if len(corners) != cols * rows:
+        raise TruthError(f"{where}: expected {cols * rows} corners (the inner corners of a {target.squares_x}×"
+                         f"{target.squares_y} board), found {len(corners)}")
+    try:
+        exact = project(target.corners(), pose, camera)
+    except ValueError as error:
+        raise TruthError(f"{where}: the target at R, t cannot be projected: {error}") from None
+    deviation = float(np.max(np.abs(exact - corners)))
+    if deviation > TRUTH_CONSISTENCY_PX:
+        raise TruthError(f"{where}: expected corners to be the target's corners projected at R, t through K, "
+                         f"found them up to {deviation:.3g} px away")
+    image = document["image"]
+    if not isinstance(image, str) or not image:
+        raise TruthError(f"{where}: expected image to be a file name, found {image!r}")
+    return Truth(camera, target, pose, corners, image)
