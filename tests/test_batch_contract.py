@@ -14,12 +14,15 @@ import numpy as np
 import pytest
 
 from checkerpose import Camera, Pose
-from checkerpose.estimate import _kernels, perspective, perspective_batch, projective, projective_batch
+from checkerpose.estimate import (
+    ESTIMATOR_SPECS, _kernels, perspective, perspective_batch, projective, projective_batch,
+)
 from checkerpose.eval.montecarlo import load_preset
 from checkerpose.projection import project
 from checkerpose.rotations import attitude_error, matrix_from_rotation_vector
 
-PAIRS = ((projective_batch, projective), (perspective_batch, perspective))
+#: (batched, single) of every estimator with a batched form in the registry.
+PAIRS = tuple((spec.batched, spec.function) for spec in ESTIMATOR_SPECS.values() if spec.batched)
 
 
 def assert_same_verdicts(batch_fn, single_fn, obj, images, camera, **kwargs):

@@ -10,14 +10,14 @@ import numpy as np
 import pytest
 
 from checkerpose.estimate import (
-    ESTIMATORS, MIN_CONDITIONING, perspective, perspective_batch, projective_batch, projective_svd,
+    ESTIMATOR_SPECS, ESTIMATORS, MIN_CONDITIONING, perspective, perspective_batch, projective_batch, projective_svd,
 )
 from checkerpose.estimate._inputs import target_conditioning
 from checkerpose.rotations import attitude_error
 
 from _helpers import random_configuration
 
-FOUR_POINT_ESTIMATORS = sorted(name for name in ESTIMATORS if name != "church")
+FOUR_POINT_ESTIMATORS = sorted(name for name, spec in ESTIMATOR_SPECS.items() if spec.accepts(4))
 
 
 def _three_on_a_line_plus_one(rng, offset):
@@ -90,7 +90,8 @@ def test_batch_estimators_refuse_a_near_degenerate_target_in_every_trial():
     obj, image, _ = _three_on_a_line_plus_one(rng, 1e-5)
     config = random_configuration(rng, n_points=4)
     images = np.repeat(config.camera.project(config.pose.apply(obj))[None], 5, axis=0)
-    for batch in (projective_batch, perspective_batch):
+    batches = [spec.batched for spec in ESTIMATOR_SPECS.values() if spec.batched]
+    for batch in batches:
         result = batch(obj, images, config.camera)
         assert not result.ok.any()
         assert all("near-degenerate target" in result.reason(i) for i in range(5))
@@ -149,17 +150,17 @@ def test_every_subset_of_the_shipped_presets_is_far_above_the_threshold():
     from importlib.resources import files
 
     from checkerpose import Target
-    from checkerpose.eval.montecarlo import load_preset
-    from checkerpose.eval.run import SUBSETS, subset_indices
+    from checkerpose.subsets import SUBSETS, subset_indices
 
+    presets = files("checkerpose.eval").joinpath("presets")
+    monte_carlo_points = tomllib.loads(presets.joinpath("horn1999.toml").read_text())["target"]["points"]
+    point_sets = [np.asarray(monte_carlo_points, dtype=float)]
     for preset in ("horn1999", "small"):
-        board = tomllib.loads(files("checkerpose.eval").joinpath(f"presets/datasets/{preset}.toml").read_text())["target"]
-        target = Target(board["squares_x"], board["squares_y"], board["square_mm"], board.get("margin_mm", board["square_mm"]))
+        board = tomllib.loads(presets.joinpath(f"datasets/{preset}.toml").read_text())["target"]
+        point_sets.append(Target(board["squares_x"], board["squares_y"], board["square_mm"]).corners())
+    for points in point_sets:
         for subset in SUBSETS:
-            assert target_conditioning(target.corners()[subset_indices(target, subset)])[0] > 100 * MIN_CONDITIONING
-    scenario = load_preset("horn1999")
-    for subset in ("all", "four", "three"):
-        assert target_conditioning(scenario.object_points[scenario.subset(subset)])[0] > 100 * MIN_CONDITIONING
+            assert target_conditioning(points[subset_indices(points, subset)])[0] > 100 * MIN_CONDITIONING
 
 
 def test_a_pile_of_identical_points_is_refused_quickly():
