@@ -1,0 +1,658 @@
+"""The results of ``checkerpose run``: their columns, writing and reading them, summarising them, provenance.
+
+One row per item × detector × estimator × point subset (:data:`COLUMNS`), and
+beside ``RESULTS.csv|parquet`` the per-corner detection residuals
+``RESULTS_corners.csv`` (:data:`CORNER_COLUMNS`); both files of one run carry
+the same ``run_id``. Every column has one type (:class:`Column`) used both to
+write it (empty cells and Parquet nulls are missing values) and to read it
+back: :func:`read_results` checks every cell and types it (``ok`` is a bool
+whether it was written true/false, True/False or 1/0), and its errors name the
+file, the line (row) and the column.
+
+:func:`summarise` is the one aggregation of result rows (per detector ×
+estimator × subset) behind the CLI's table, the report's summary and the
+regression gate; :func:`provenance` the one record of the versions a result
+was made with.
+
+This module reads and writes tables only: it imports no stage (no detector,
+estimator or renderer), nor OpenCV, Mitsuba or numba.
+"""
+
+from __future__ import annotations
+
+import csv
+import functools
+import hashlib
+import importlib.metadata
+import io
+import math
+import os
+import platform
+import tempfile
+from collections import defaultdict
+from collections.abc import Callable, Collection, Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from checkerpose import __version__
+from checkerpose.io import atomic_path
+
+__all__ = [
+    "Column", "RESULT_COLUMNS", "CORNER_COLUMN_TYPES", "COLUMNS", "CORNER_COLUMNS", "TEXT_COLUMNS", "RESULT_KEY",
+    "POSE_COLUMNS", "ResultsError", "write_results", "check_out_path", "corners_path", "run_id", "read_results",
+    "read_corners", "read_csv", "corners_problem", "matching_corners", "Summary", "summarise", "summarise_group",
+    "corner_rms_by_detector", "provenance",
+]
+
+
+@dataclass(frozen=True)
+class Column:
+    """What one column holds, for writing and for reading.
+
+    Attributes
+    ----------
+    kind : str
+        ``text``, ``flag`` (a bool: written true/false; read from true/false, True/False or 1/0),
+        ``count`` (an integer ≥ 0) or ``number`` (a finite float; empty when missing).
+    required : bool
+        An empty cell is an error.
+    minimum : float or None
+        Smallest value allowed (numbers).
+    optional : bool
+        A file may lack the column (then every cell reads as empty): the columns nothing downstream
+        needs and those added after files were first written (``run_id``, the estimated pose).
+    """
+
+    kind: str
+    required: bool = False
+    minimum: float | None = None
+    optional: bool = False
+
+
+_TEXT, _ERROR, _COORDINATE = Column("text"), Column("number", minimum=0.0), Column("number", optional=True)
+
+#: The columns of RESULTS.csv|parquet, in order (README, "Scoring"), with their types. ``run_id`` is last:
+#: it is the digest of the others (:func:`run_id`).
+RESULT_COLUMNS: dict[str, Column] = {
+    "item": Column("text", required=True),
+    "detector": Column("text", required=True),
+    "estimator": _TEXT,  # empty on the one row of a detection that gave nothing to estimate from
+    "subset": _TEXT,
+    "n_points": Column("count", required=True),
+    "ok": Column("flag", required=True),
+    "reason": Column("text", optional=True),
+    "rot_err_deg": _ERROR,  # δθ against the truth
+    "trans_err_mm": _ERROR,
+    "trans_err_percent": Column("number", minimum=0.0, optional=True),
+    "reproj_rms_px": Column("number", minimum=0.0, optional=True),  # recomputed by run (eqs. 1–2)
+    "agreement_deg": Column("number", minimum=0.0, optional=True),  # δθ from the perspective estimate
+    "corner_rms_px": Column("number", minimum=0.0, optional=True),
+    "corner_sigma_px": _ERROR,  # per coordinate: corner RMS / √2
+    "crlb_rot_deg": _ERROR,  # the CRLB's mean δθ at corner_sigma_px
+    "detect_status": Column("text", optional=True),
+    "true_rvec_x": _COORDINATE, "true_rvec_y": _COORDINATE, "true_rvec_z": _COORDINATE,  # rad (Rodrigues)
+    "true_tx_mm": _COORDINATE, "true_ty_mm": _COORDINATE, "true_tz_mm": _COORDINATE,
+    "est_rvec_x": _COORDINATE, "est_rvec_y": _COORDINATE, "est_rvec_z": _COORDINATE,  # the scored estimate
+    "est_tx_mm": _COORDINATE, "est_ty_mm": _COORDINATE, "est_tz_mm": _COORDINATE,
+    "n_solutions": Column("count", optional=True),  # poses the estimator returned
+    "tilt_deg": _ERROR,
+    "distance_mm": _ERROR,
+    "image": _TEXT,
+    "run_id": Column("text", optional=True),
+}
+
+#: The columns of ``RESULTS_corners.csv`` (every cell required but ``run_id``'s).
+CORNER_COLUMN_TYPES: dict[str, Column] = {
+    "item": Column("text", required=True),
+    "detector": Column("text", required=True),
+    "corner": Column("count", required=True),  # index in Target.corners() order
+    "u_true": Column("number", required=True),
+    "v_true": Column("number", required=True),
+    "du": Column("number", required=True),  # detected − true, pixels
+    "dv": Column("number", required=True),
+    "run_id": Column("text", optional=True),
+}
+
+COLUMNS = tuple(RESULT_COLUMNS)
+CORNER_COLUMNS = tuple(CORNER_COLUMN_TYPES)
+TEXT_COLUMNS = tuple(name for name, column in RESULT_COLUMNS.items() if column.kind == "text")
+#: The columns that name a result row: at most one row per key in a results file.
+RESULT_KEY = ("item", "detector", "estimator", "subset")
+#: The pose columns of a prefix ("true" or "est"): Rodrigues vector (rad), then translation (mm).
+POSE_COLUMNS = {prefix: tuple(f"{prefix}_{suffix}" for suffix in ("rvec_x", "rvec_y", "rvec_z", "tx_mm", "ty_mm",
+                                                                    "tz_mm")) for prefix in ("true", "est")}
+
+_TRUE, _FALSE = ("true", "1"), ("false", "0")
+
+
+class ResultsError(ValueError):
+    """A results or corner file that is not what ``checkerpose run`` writes; the message names the file, the
+    line (or row) and the column."""
+
+
+# ----------------------------------------------------------------------------------------------- writing
+
+def _cell(value) -> str:
+    """One CSV cell: empty for a missing or non-finite value, true/false, floats at full precision."""
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return ""
+    if isinstance(value, (bool, np.bool_)):
+        return "true" if value else "false"
+    if isinstance(value, np.floating):
+        return repr(float(value)) if math.isfinite(value) else ""
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def _parquet_value(value, column: Column):
+    """One Parquet value of ``column``'s type (None for a missing or non-finite value)."""
+    if value is None or (isinstance(value, (float, np.floating)) and not math.isfinite(value)):
+        return None
+    return {"text": str, "flag": bool, "count": int, "number": float}[column.kind](value)
+
+
+def corners_path(results_path: Path | str) -> Path:
+    """Where the per-corner residuals of ``RESULTS.csv|parquet`` go: ``RESULTS_corners.csv``."""
+    results_path = Path(results_path)
+    return results_path.with_name(f"{results_path.stem}_corners.csv")
+
+
+def check_out_path(path: Path | str, force: bool = False) -> Path:
+    """Validate a results path before any work: ``.csv`` or ``.parquet`` (with pyarrow), in an existing
+    writable folder, and neither it nor its ``_corners.csv`` existing unless ``force``.
+
+    Raises
+    ------
+    ValueError
+        A wrong suffix, a missing or unwritable folder, a folder in the way, or no pyarrow for Parquet.
+    FileExistsError
+        The results or the corner file exists and ``force`` is false.
+    """
+    path = Path(path)
+    if path.suffix not in (".csv", ".parquet"):
+        raise ValueError(f"expected RESULTS.csv or RESULTS.parquet, found {path.name!r}")
+    if path.suffix == ".parquet":
+        try:
+            import pyarrow.parquet  # noqa: F401
+        except ImportError:
+            raise ValueError("Parquet output needs pyarrow: pip install 'checkerpose[parquet]' (or write .csv)") from None
+    parent = path.parent
+    if not parent.is_dir():
+        raise ValueError(f"cannot write {path}: the folder {parent} does not exist")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f"cannot write {path}: the folder {parent} is not writable")
+    try:  # access() can say yes where writing fails (/proc, a read-only mount, ACLs): try it
+        with tempfile.NamedTemporaryFile(dir=parent, prefix=f".{path.name}.", suffix=".probe"):
+            pass
+    except OSError as error:
+        raise ValueError(f"cannot write {path}: a file cannot be created in the folder {parent} "
+                         f"({error.strerror or error})") from None
+    targets = (path, corners_path(path))
+    for target in targets:
+        if target.is_dir():
+            raise ValueError(f"cannot write {target}: it is a folder")
+    existing = [str(t) for t in targets if t.exists() or t.is_symlink()]
+    if existing and not force:
+        # the CLI prints this message as it is (its --force is force=True)
+        raise FileExistsError(f"{' and '.join(existing)} exist(s); pass --force to overwrite "
+                              f"(it replaces {path.name} and {corners_path(path).name}, nothing else)")
+    return path
+
+
+def _table_lines(columns: tuple[str, ...], rows: list[dict]) -> Iterator[list[str]]:
+    yield list(columns)
+    for row in rows:
+        yield [_cell(row.get(c)) for c in columns]
+
+
+def _write_csv(path: Path, columns: tuple[str, ...], rows: list[dict]) -> None:
+    with open(path, "w", newline="") as stream:
+        csv.writer(stream).writerows(_table_lines(columns, rows))
+
+
+def _write_parquet(path: Path, rows: list[dict]) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    types = {"text": pa.string(), "flag": pa.bool_(), "count": pa.int64(), "number": pa.float64()}
+    schema = pa.schema([(name, types[column.kind]) for name, column in RESULT_COLUMNS.items()])
+    table = pa.Table.from_pylist([{name: _parquet_value(row.get(name), column)
+                                   for name, column in RESULT_COLUMNS.items()} for row in rows], schema=schema)
+    pq.write_table(table, str(path))
+
+
+def run_id(rows: list[dict], corner_rows: list[dict]) -> str:
+    """16 hex digits of the SHA-256 of a run's rows and corner rows (their CSV text without the id): the
+    results and corner files of one run carry the same id, files of different outputs different ones."""
+    digest = hashlib.sha256()
+    for columns, table in ((COLUMNS[:-1], rows), (CORNER_COLUMNS[:-1], corner_rows)):
+        buffer = io.StringIO()
+        csv.writer(buffer).writerows(_table_lines(columns, table))
+        digest.update(buffer.getvalue().encode())
+    return digest.hexdigest()[:16]
+
+
+def write_results(rows: list[dict], path: Path | str, force: bool = False,
+                  corner_rows: list[dict] | None = None) -> str:
+    """CSV or Parquet (``.parquet``, needs pyarrow), written atomically; empty cells are missing values.
+
+    Parameters
+    ----------
+    rows : list of dict
+        Result rows; keys of :data:`COLUMNS` (others ignored, absent ones empty).
+    path : path
+        ``RESULTS.csv`` or ``RESULTS.parquet``.
+    force : bool
+        Replace existing files.
+    corner_rows : list of dict, optional
+        With a list (possibly empty) also ``<RESULTS>_corners.csv`` (:data:`CORNER_COLUMNS`): both files
+        are written to temporary names and renamed together, and both carry the same ``run_id`` (the
+        reader of one checks the other's).
+
+    Returns
+    -------
+    str
+        The run id ("" without ``corner_rows``: the rows' own ids are kept).
+
+    Raises
+    ------
+    ValueError, FileExistsError
+        See :func:`check_out_path`; nothing is written then.
+    """
+    path = check_out_path(path, force)
+    identity = ""
+    if corner_rows is not None:
+        identity = run_id(rows, corner_rows)
+        rows = [dict(row, run_id=identity) for row in rows]
+        corner_rows = [dict(row, run_id=identity) for row in corner_rows]
+    write = _write_parquet if path.suffix == ".parquet" else functools.partial(_write_csv, columns=COLUMNS)
+    with atomic_path(path, force=True) as temporary:
+        if corner_rows is None:
+            write(temporary, rows=rows)
+        else:
+            with atomic_path(corners_path(path), force=True) as corner_temporary:
+                write(temporary, rows=rows)
+                _write_csv(corner_temporary, CORNER_COLUMNS, corner_rows)
+            # the corner file is in place; the results follow as the context closes
+    return identity
+
+
+# ----------------------------------------------------------------------------------------------- reading
+
+def _parse_cell(value, column: Column):
+    """One cell (a CSV string or a Parquet value) as its column's type; ``ValueError`` says what was found."""
+    if value is None or (isinstance(value, str) and not value.strip()):
+        if column.required:
+            raise ValueError("expected a value, found an empty cell")
+        return "" if column.kind == "text" else None
+    if column.kind == "text":
+        return str(value)
+    if column.kind == "flag":
+        if isinstance(value, (bool, np.bool_)):
+            return bool(value)
+        text = str(value).strip().lower()
+        if text in _TRUE or text in _FALSE:
+            return text in _TRUE
+        raise ValueError(f"expected true/false (also True/False or 1/0), found {value!r}")
+    if isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"expected a number, found the boolean {value!r}")
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"expected a number, found {value!r}") from None
+    if not math.isfinite(number):
+        raise ValueError(f"expected a finite number (an empty cell for a missing value), found {value!r}")
+    if column.minimum is not None and number < column.minimum:
+        raise ValueError(f"expected a number ≥ {column.minimum:g}, found {value!r}")
+    if column.kind == "count":
+        if not number.is_integer() or number < 0:
+            raise ValueError(f"expected an integer ≥ 0, found {value!r}")
+        return int(number)
+    return number
+
+
+def _fast_numbers(values: list, column: Column) -> np.ndarray | None:
+    """All cells of a required numeric column at once, or None when any needs a closer look."""
+    if not column.required or column.kind not in ("number", "count"):
+        return None
+    try:
+        array = np.asarray(values, dtype=np.float64)
+    except (TypeError, ValueError):
+        return None
+    if array.ndim != 1 or not np.isfinite(array).all():
+        return None
+    if column.minimum is not None and (array < column.minimum).any():
+        return None
+    if column.kind == "count" and ((array < 0).any() or (array != np.round(array)).any()):
+        return None
+    return array.astype(np.int64) if column.kind == "count" else array
+
+
+def _read_parquet(path: Path, expected: dict[str, Column], what: str) -> tuple[list[str], dict[str, list], int]:
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError as error:
+        raise ResultsError(f"{path}: reading Parquet needs pyarrow (pip install 'checkerpose[parquet]')") from error
+    try:
+        table = pq.read_table(path)
+    except (OSError, ValueError, pa.ArrowException) as error:
+        raise ResultsError(f"{path}: expected a Parquet file of {what}, cannot read it: {error}") from error
+    found = list(table.column_names)
+    return found, {name: table.column(name).to_pylist() for name in expected if name in found}, table.num_rows
+
+
+def _read_csv_cells(path: Path, expected: dict[str, Column], what: str
+                    ) -> tuple[list[str], dict[str, list], list[int]]:
+    try:
+        with open(path, newline="", encoding="utf-8") as stream:
+            reader = csv.reader(stream)
+            header = next(reader, None)
+            if header is None:
+                raise ResultsError(f"{path}: expected a CSV of {what} with a header line, found an empty file")
+            found = [name.strip() for name in header]
+            records, lines = [], []
+            for record in reader:
+                if not record:
+                    continue
+                if len(record) != len(found):
+                    raise ResultsError(f"{path}, line {reader.line_num}: expected {len(found)} cells as in the "
+                                       f"header, found {len(record)} (a truncated or hand-edited file?)")
+                records.append(record)
+                lines.append(reader.line_num)
+    except UnicodeDecodeError as error:
+        raise ResultsError(f"{path}: expected a UTF-8 CSV of {what}, found undecodable bytes ({error})") from error
+    except csv.Error as error:
+        raise ResultsError(f"{path}: expected a CSV of {what}, cannot parse it: {error}") from error
+    index = {name: k for k, name in enumerate(found)}
+    return found, {name: [record[index[name]] for record in records] for name in expected if name in index}, lines
+
+
+def _read_columns(path: Path, expected: dict[str, Column], what: str) -> tuple[dict[str, list], Callable[[int], str]]:
+    """The expected columns of a CSV or Parquet file, raw, and how to name row ``i`` in a message."""
+    if path.suffix == ".parquet":
+        found, columns, n_rows = _read_parquet(path, expected, what)
+        where = lambda i: f"row {i + 1}"  # noqa: E731
+    else:
+        found, columns, lines = _read_csv_cells(path, expected, what)
+        n_rows = len(lines)
+        where = lambda i: f"line {lines[i]}"  # noqa: E731
+    missing = [name for name, column in expected.items() if name not in found and not column.optional]
+    if missing:
+        raise ResultsError(f"{path}: missing column(s) {missing}; expected {what} with the columns "
+                           f"{[name for name, column in expected.items() if not column.optional]}")
+    for name in expected:
+        columns.setdefault(name, [None] * n_rows)
+    return columns, where
+
+
+def _typed_columns(path: Path, expected: dict[str, Column], what: str
+                   ) -> tuple[dict[str, list | np.ndarray], Callable[[int], str]]:
+    """The expected columns, each cell checked and typed, and how to name row ``i`` in a message."""
+    columns, where = _read_columns(path, expected, what)
+    typed: dict[str, list | np.ndarray] = {}
+    for name, column in expected.items():
+        values = columns[name]
+        fast = _fast_numbers(values, column)
+        if fast is not None:
+            typed[name] = fast
+            continue
+        parsed = []
+        for i, value in enumerate(values):
+            try:
+                parsed.append(_parse_cell(value, column))
+            except ValueError as error:
+                raise ResultsError(f"{path}, {where(i)}, column {name!r}: {error}") from None
+        typed[name] = parsed
+    return typed, where
+
+
+def _as_rows(columns: dict[str, list | np.ndarray]) -> list[dict]:
+    """Columns (lists or arrays of one length) as rows of plain Python values."""
+    names = list(columns)
+    cells = (columns[n].tolist() if isinstance(columns[n], np.ndarray) else columns[n] for n in names)
+    return [dict(zip(names, values)) for values in zip(*cells)]
+
+
+def read_results(path: Path | str) -> list[dict]:
+    """The rows of a RESULTS.csv or RESULTS.parquet, every column of :data:`RESULT_COLUMNS` checked and typed.
+
+    Text cells are str ("" when empty), ``ok`` a bool however it was written (true/false, True/False, 1/0,
+    a Parquet bool), counts int, numbers float; empty cells of other columns are None. Columns marked
+    ``optional`` may be absent (all empty); columns not in :data:`RESULT_COLUMNS` are ignored.
+
+    Raises
+    ------
+    ResultsError
+        No such file, a missing column, a cell that is not what its column holds (a non-number, NaN or
+        infinity, a negative error, an ``ok`` that is not true/false or 1/0), or two rows of one
+        :data:`RESULT_KEY`; the message names the file, the line (row) and the column.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ResultsError(f"expected a results file (RESULTS.csv or .parquet), found {str(path)!r}")
+    columns, where = _typed_columns(path, RESULT_COLUMNS, "`checkerpose run` results")
+    rows = _as_rows(columns)
+    first_seen: dict[tuple, int] = {}
+    for i, row in enumerate(rows):  # a row counted twice would weigh its item twice in every figure
+        key = tuple(row[name] or "" for name in RESULT_KEY)
+        if key in first_seen:
+            shown = ", ".join(f"{name} {value!r}" for name, value in zip(RESULT_KEY, key))
+            raise ResultsError(f"{path}, {where(i)}: duplicate row ({shown}), first at {where(first_seen[key])}; "
+                               f"expected one row per (item, detector, estimator, subset), as `checkerpose run` "
+                               f"writes (two results files concatenated?)")
+        first_seen[key] = i
+    return rows
+
+
+def read_corners(path: Path | str) -> dict[str, np.ndarray]:
+    """The per-corner residuals ``RESULTS_corners.csv`` as arrays of length N: item, detector, run_id (str; ""
+    when absent), corner (int), u_true, v_true, du, dv (px, float64). Raises :class:`ResultsError` as
+    :func:`read_results` does."""
+    columns, _ = _typed_columns(Path(path), CORNER_COLUMN_TYPES, "per-corner residuals (`checkerpose run`)")
+    return {name: np.asarray(values, dtype=object if CORNER_COLUMN_TYPES[name].kind == "text" else None)
+            for name, values in columns.items()}
+
+
+def read_csv(path: Path | str) -> list[dict]:
+    """The typed rows of a results file or of a corner file (told apart by the corner file's ``du``
+    column): :func:`read_results`, or :func:`read_corners` row by row."""
+    path = Path(path)
+    with open(path, newline="", encoding="utf-8") as stream:
+        header = {name.strip() for name in next(csv.reader(stream), [])}
+    if {"corner", "du"} <= header and "estimator" not in header:
+        return _as_rows(read_corners(path))
+    return read_results(path)
+
+
+def corners_problem(corner_file: Path | str, corners: dict[str, np.ndarray], results_path: Path | str,
+                    rows: list[dict]) -> str:
+    """Why ``corners`` (read from ``corner_file``) are not the residuals of ``rows`` (read from
+    ``results_path``); "" when they are and may be shown.
+
+    Every corner row's (item, detector, run_id) must be a row of the results: ``run`` gives the results
+    and the corner file of one run the same ``run_id``, so a corner file left from another run (other
+    items, detectors or run) is never shown. Files written before run ids existed (no ``run_id`` in
+    either) must also not be older than the results, as the ``run`` of that time wrote them last.
+    """
+    corner_file, results_path = Path(corner_file), Path(results_path)
+    ids = [str(r.get("run_id") or "") for r in rows]
+    detections = {(r["item"], r["detector"], i) for r, i in zip(rows, ids)}
+    corner_ids = [str(i or "") for i in corners["run_id"]]
+    foreign = sorted(set(zip(corners["item"], corners["detector"], corner_ids)) - detections)
+    if foreign:
+        results_ids, found_ids = {i for i in ids if i}, {i for i in corner_ids if i}
+        if results_ids != found_ids:
+            def name(keys: set[str]) -> str:
+                return ", ".join(sorted(keys))[:60] or "none"
+
+            return (f"{corner_file.name} is not shown: it is from another run (its run_id {name(found_ids)}, "
+                    f"{results_path.name}'s {name(results_ids)})")
+        shown = ", ".join(f"{i}/{d}" for i, d, _ in foreign[:3]) + (" …" if len(foreign) > 3 else "")
+        return (f"{corner_file.name} is not shown: {len(foreign)} of its item/detector pairs are not detections "
+                f"of {results_path.name} ({shown}), so it is from another run")
+    legacy = not any(corner_ids) and not any(ids)
+    if legacy and corner_file.stat().st_mtime < results_path.stat().st_mtime:
+        return (f"{corner_file.name} is not shown: it has no run_id and is older than {results_path.name}, so it "
+                f"may be from an earlier run (rerun `checkerpose run` to write both)")
+    return ""
+
+
+def matching_corners(results_path: Path | str, rows: list[dict]) -> tuple[list[dict], str]:
+    """The corner rows of ``RESULTS_corners.csv`` if they belong to ``rows`` (the results read from
+    ``results_path``, :func:`corners_problem`), else ``[]`` and why not (also: no corner file)."""
+    corner_file = corners_path(results_path)
+    if not corner_file.is_file():
+        return [], f"no corner file {corner_file.name}"
+    corners = read_corners(corner_file)
+    problem = corners_problem(corner_file, corners, results_path, rows)
+    return ([], problem) if problem else (_as_rows(corners), "")
+
+
+# ----------------------------------------------------------------------------------------------- summary
+
+@dataclass(frozen=True)
+class Summary:
+    """The aggregate of one detector × estimator × subset.
+
+    Statistics are over the rows scored ok that hold the figure (errors need ground truth); None where
+    there is none. Percentiles are numpy's (linear interpolation).
+
+    Attributes
+    ----------
+    detector, estimator, subset : str
+    n : int
+        Rows of the group (or, with ``items``, the items expected in it).
+    ok : int
+        Of these, the rows scored ok.
+    mean_rot_err_deg, median_rot_err_deg, p95_rot_err_deg : float or None
+        Attitude error δθ against the truth, degrees.
+    mean_trans_err_mm, median_trans_err_mm, p95_trans_err_mm : float or None
+        ‖Δt‖ against the truth, mm.
+    mean_crlb_rot_deg : float or None
+        Mean of the rows' CRLB mean δθ, degrees.
+    mean_reproj_rms_px : float or None
+        Mean reprojection RMS, pixels.
+    """
+
+    detector: str
+    estimator: str
+    subset: str
+    n: int
+    ok: int
+    mean_rot_err_deg: float | None = None
+    median_rot_err_deg: float | None = None
+    p95_rot_err_deg: float | None = None
+    mean_trans_err_mm: float | None = None
+    median_trans_err_mm: float | None = None
+    p95_trans_err_mm: float | None = None
+    mean_crlb_rot_deg: float | None = None
+    mean_reproj_rms_px: float | None = None
+
+    @property
+    def failures(self) -> int:
+        """Rows (items) of the group not scored ok."""
+        return self.n - self.ok
+
+    @property
+    def failure_rate(self) -> float:
+        """``failures / n``; 1.0 for an empty group (nothing was scored)."""
+        return self.failures / self.n if self.n else 1.0
+
+    @property
+    def efficiency(self) -> float | None:
+        """Mean δθ over the mean CRLB (1 is the bound); None without both or with a zero bound."""
+        if self.mean_rot_err_deg is None or not self.mean_crlb_rot_deg:
+            return None
+        return self.mean_rot_err_deg / self.mean_crlb_rot_deg
+
+
+def _values(rows: Iterable[dict], column: str) -> np.ndarray:
+    return np.array([r[column] for r in rows if r.get(column) is not None], dtype=np.float64)
+
+
+def _statistic(values: np.ndarray, function: Callable[[np.ndarray], float]) -> float | None:
+    return float(function(values)) if len(values) else None
+
+
+def _p95(values: np.ndarray) -> float:
+    return np.percentile(values, 95)
+
+
+def summarise_group(detector: str, estimator: str, subset: str, rows: Iterable[dict],
+                    items: Collection[str] | None = None) -> Summary:
+    """The :class:`Summary` of ``rows``, all of one detector × estimator × subset (not checked).
+
+    With ``items``, ``n`` is the number of those items and only their rows count: an item without an ok row
+    is a failure (its detection may have given no row for this subset at all) — the gate's failure rate.
+    """
+    rows = list(rows)
+    if items is not None:
+        expected = set(items)
+        rows = list({r["item"]: r for r in rows if r["item"] in expected}.values())
+    good = [r for r in rows if r["ok"]]
+    rot, trans = _values(good, "rot_err_deg"), _values(good, "trans_err_mm")
+    return Summary(
+        detector, estimator, subset, n=len(rows) if items is None else len(set(items)), ok=len(good),
+        mean_rot_err_deg=_statistic(rot, np.mean), median_rot_err_deg=_statistic(rot, np.median),
+        p95_rot_err_deg=_statistic(rot, _p95), mean_trans_err_mm=_statistic(trans, np.mean),
+        median_trans_err_mm=_statistic(trans, np.median), p95_trans_err_mm=_statistic(trans, _p95),
+        mean_crlb_rot_deg=_statistic(_values(good, "crlb_rot_deg"), np.mean),
+        mean_reproj_rms_px=_statistic(_values(good, "reproj_rms_px"), np.mean),
+    )
+
+
+def summarise(rows: Iterable[dict], items: Collection[str] | None = None) -> list[Summary]:
+    """One :class:`Summary` per detector × estimator × subset of ``rows`` that ran an estimator, sorted by
+    (detector, estimator, subset); ``items`` as in :func:`summarise_group`."""
+    groups: dict[tuple[str, str, str], list[dict]] = defaultdict(list)
+    for row in rows:
+        if row["estimator"]:
+            groups[(row["detector"], row["estimator"], row["subset"])].append(row)
+    return [summarise_group(*key, group, items) for key, group in sorted(groups.items())]
+
+
+def corner_rms_by_detector(rows: Iterable[dict]) -> dict[str, float]:
+    """Per detector, the mean over its items of the item's corner RMS against the truth (px): one value per
+    item × detector (every row of a detection carries it); detectors with none are left out."""
+    per_item: dict[str, dict[str, float]] = defaultdict(dict)
+    for row in rows:
+        if row.get("corner_rms_px") is not None:
+            per_item[row["detector"]].setdefault(row["item"], row["corner_rms_px"])
+    return {detector: float(np.mean(list(values.values()))) for detector, values in sorted(per_item.items())}
+
+
+# ----------------------------------------------------------------------------------------------- provenance
+
+#: The distributions whose versions :func:`provenance` records, by key (the first one installed is taken).
+PROVENANCE_DISTRIBUTIONS = {
+    "numpy": ("numpy",), "scipy": ("scipy",), "numba": ("numba",),
+    "opencv": ("opencv-contrib-python-headless", "opencv-contrib-python", "opencv-python-headless", "opencv-python"),
+    "mitsuba": ("mitsuba",), "drjit": ("drjit",), "openexr": ("OpenEXR",),
+}
+
+
+def _installed_version(distributions: tuple[str, ...]) -> str:
+    for distribution in distributions:
+        try:
+            return importlib.metadata.version(distribution)
+        except importlib.metadata.PackageNotFoundError:
+            continue
+    return "not installed"
+
+
+@functools.cache
+def _provenance() -> tuple[tuple[str, str], ...]:
+    return (("checkerpose", __version__), ("python", platform.python_version()),
+            *((key, _installed_version(names)) for key, names in PROVENANCE_DISTRIBUTIONS.items()),
+            ("machine", f"{platform.machine()} {platform.system()}, {os.cpu_count()} cores"))
+
+
+def provenance() -> dict[str, str]:
+    """The versions a result is made with: checkerpose, Python, numpy, scipy, numba, OpenCV, Mitsuba, Dr.Jit,
+    OpenEXR (installed distributions' versions, read with :mod:`importlib.metadata` without importing them;
+    "not installed" for one that is not) and the machine (architecture, system, cores)."""
+    return dict(_provenance())
