@@ -19,24 +19,24 @@ number of corners. Thumbnails are read only from inside ``--dataset``.
 from __future__ import annotations
 
 import base64
-import csv
 import io
 import json
 import math
-import platform
 import warnings
 from collections import defaultdict
-from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from collections.abc import Iterable
 from pathlib import Path
 
-import cv2
 import numpy as np
 from jinja2 import Environment, PackageLoader, select_autoescape
 
-from checkerpose import __version__
-from checkerpose.io import atomic_path
-from checkerpose.eval.run import corners_path, read_image
+from checkerpose.eval.manifest import MANIFEST_FILE, Manifest, ManifestError, read_manifest
+from checkerpose.eval.results import (
+    CORNER_COLUMN_TYPES, RESULT_COLUMNS, corners_path, corners_problem, provenance, read_corners, read_results,
+    summarise,
+)
+from checkerpose.io import JSONFileError, atomic_path, path_inside, read_json
+from checkerpose.subsets import SUBSETS
 
 __all__ = ["ReportError", "ReportWarning", "build_report", "write_report", "load_results", "load_corners",
            "load_montecarlo", "load_manifest", "RESULT_COLUMNS", "CORNER_COLUMNS_READ", "MAX_ARROWS",
@@ -52,7 +52,6 @@ SUBSAMPLE_SEED = 0
 RASTER_ABOVE = 500
 RASTER_DPI = 150
 MONTECARLO_SCHEMA = "checkerpose.montecarlo/1"
-DATASET_SCHEMA_PREFIX = "checkerpose.dataset/"
 
 
 class ReportError(ValueError):
@@ -63,257 +62,22 @@ class ReportWarning(UserWarning):
     """Something the report leaves out, and why (also written into the report)."""
 
 
-@dataclass(frozen=True)
-class Column:
-    """What one column holds.
-
-    kind : ``text``, ``flag`` (true/false, True/False or 1/0), ``count`` (integer ≥ 0) or ``number``
-    required : an empty cell is an error
-    minimum : smallest value allowed (numbers)
-    optional : the column may be absent (then every cell is empty)
-    """
-
-    kind: str
-    required: bool = False
-    minimum: float | None = None
-    optional: bool = False
-
-
-#: Columns the report reads from RESULTS.csv|parquet (README, "Results"); others are ignored.
-#: The columns that name a result row: at most one row per key in a results file.
-RESULT_KEY = ("item", "detector", "estimator", "subset")
-
-RESULT_COLUMNS: dict[str, Column] = {
-    "item": Column("text", required=True),
-    "detector": Column("text", required=True),
-    "estimator": Column("text"),
-    "subset": Column("text"),
-    "image": Column("text"),
-    "n_points": Column("count", required=True),
-    "ok": Column("flag", required=True),
-    "rot_err_deg": Column("number", minimum=0.0),
-    "trans_err_mm": Column("number", minimum=0.0),
-    "crlb_rot_deg": Column("number", minimum=0.0),
-    "corner_sigma_px": Column("number", minimum=0.0),
-    "tilt_deg": Column("number", minimum=0.0),
-    "distance_mm": Column("number", minimum=0.0),
-    "run_id": Column("text", optional=True),  # shared with RESULTS_corners.csv by the run that wrote both
-}
-
-#: Columns of ``RESULTS_corners.csv`` (every cell required).
-CORNER_COLUMNS_READ: dict[str, Column] = {
-    "item": Column("text", required=True),
-    "detector": Column("text", required=True),
-    "corner": Column("count", required=True),
-    "u_true": Column("number", required=True),
-    "v_true": Column("number", required=True),
-    "du": Column("number", required=True),
-    "dv": Column("number", required=True),
-    "run_id": Column("text", optional=True),
-}
-
-_TRUE, _FALSE = ("true", "1"), ("false", "0")
-
-
-# ----------------------------------------------------------------------------------------------- reading tables
-
-def _parse_cell(value, column: Column):
-    """One cell (a CSV string or a Parquet value) as its column's type; ``ValueError`` says what was found."""
-    if value is None or (isinstance(value, str) and not value.strip()):
-        if column.required:
-            raise ValueError("expected a value, found an empty cell")
-        return "" if column.kind == "text" else None
-    if column.kind == "text":
-        return str(value)
-    if column.kind == "flag":
-        if isinstance(value, (bool, np.bool_)):
-            return bool(value)
-        text = str(value).strip().lower()
-        if text in _TRUE or text in _FALSE:
-            return text in _TRUE
-        raise ValueError(f"expected true/false (also True/False or 1/0), found {value!r}")
-    if isinstance(value, (bool, np.bool_)):
-        raise ValueError(f"expected a number, found the boolean {value!r}")
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"expected a number, found {value!r}") from None
-    if not math.isfinite(number):
-        raise ValueError(f"expected a finite number (an empty cell for a missing value), found {value!r}")
-    if column.minimum is not None and number < column.minimum:
-        raise ValueError(f"expected a number ≥ {column.minimum:g}, found {value!r}")
-    if column.kind == "count":
-        if not number.is_integer() or number < 0:
-            raise ValueError(f"expected an integer ≥ 0, found {value!r}")
-        return int(number)
-    return number
-
-
-def _fast_numbers(values: list, column: Column) -> np.ndarray | None:
-    """All cells of a required numeric column at once, or None when any needs a closer look."""
-    if not column.required or column.kind not in ("number", "count"):
-        return None
-    try:
-        array = np.asarray(values, dtype=np.float64)
-    except (TypeError, ValueError):
-        return None
-    if array.ndim != 1 or not np.isfinite(array).all():
-        return None
-    if column.minimum is not None and (array < column.minimum).any():
-        return None
-    if column.kind == "count" and ((array < 0).any() or (array != np.round(array)).any()):
-        return None
-    return array.astype(np.int64) if column.kind == "count" else array
-
-
-def _read_columns(path: Path, expected: dict[str, Column], what: str) -> tuple[dict[str, list], Callable[[int], str]]:
-    """The expected columns of a CSV or Parquet file, raw, and how to name row ``i`` in a message."""
-    if path.suffix == ".parquet":
-        try:
-            import pyarrow as pa
-            import pyarrow.parquet as pq
-        except ImportError as error:
-            raise ReportError(f"{path}: reading Parquet needs pyarrow (pip install 'checkerpose[parquet]')") from error
-        try:
-            table = pq.read_table(path)
-        except (OSError, ValueError, pa.ArrowException) as error:
-            raise ReportError(f"{path}: expected a Parquet file of {what}, cannot read it: {error}") from error
-        found = list(table.column_names)
-        columns = {name: table.column(name).to_pylist() for name in expected if name in found}
-        n_rows = table.num_rows
-        where = lambda i: f"row {i + 1}"  # noqa: E731
-    else:
-        try:
-            with open(path, newline="", encoding="utf-8") as stream:
-                reader = csv.reader(stream)
-                header = next(reader, None)
-                if header is None:
-                    raise ReportError(f"{path}: expected a CSV of {what} with a header line, found an empty file")
-                found = [name.strip() for name in header]
-                records, lines = [], []
-                for record in reader:
-                    if not record:
-                        continue
-                    if len(record) != len(found):
-                        raise ReportError(f"{path}, line {reader.line_num}: expected {len(found)} cells as in the "
-                                          f"header, found {len(record)} (a truncated or hand-edited file?)")
-                    records.append(record)
-                    lines.append(reader.line_num)
-        except UnicodeDecodeError as error:
-            raise ReportError(f"{path}: expected a UTF-8 CSV of {what}, found undecodable bytes ({error})") from error
-        except csv.Error as error:
-            raise ReportError(f"{path}: expected a CSV of {what}, cannot parse it: {error}") from error
-        index = {name: k for k, name in enumerate(found)}
-        columns = {name: [record[index[name]] for record in records] for name in expected if name in index}
-        n_rows = len(records)
-        where = lambda i: f"line {lines[i]}"  # noqa: E731
-    missing = [name for name, column in expected.items() if name not in found and not column.optional]
-    if missing:
-        raise ReportError(f"{path}: missing column(s) {missing}; expected {what} with the columns "
-                          f"{[name for name, column in expected.items() if not column.optional]}")
-    for name in expected:
-        columns.setdefault(name, [None] * n_rows)
-    return columns, where
-
-
-def _typed_columns(path: Path, expected: dict[str, Column], what: str
-                   ) -> tuple[dict[str, list | np.ndarray], Callable[[int], str]]:
-    """The expected columns, each cell checked and typed, and how to name row ``i`` in a message."""
-    columns, where = _read_columns(path, expected, what)
-    typed: dict[str, list | np.ndarray] = {}
-    for name, column in expected.items():
-        values = columns[name]
-        fast = _fast_numbers(values, column)
-        if fast is not None:
-            typed[name] = fast
-            continue
-        parsed = []
-        for i, value in enumerate(values):
-            try:
-                parsed.append(_parse_cell(value, column))
-            except ValueError as error:
-                raise ReportError(f"{path}, {where(i)}, column {name!r}: {error}") from None
-        typed[name] = parsed
-    return typed, where
-
-
-def load_results(path: Path | str) -> list[dict]:
-    """Rows of a RESULTS.csv or RESULTS.parquet, each cell checked and typed (empty cells: None).
-
-    Raises
-    ------
-    ReportError
-        No such file, a missing column (:data:`RESULT_COLUMNS`), or a cell that is not what its column holds
-        (a non-number, NaN or infinity, a negative error, an ``ok`` that is not true/false or 1/0), or two rows
-        of one (item, detector, estimator, subset) (:data:`RESULT_KEY`); the message names the file, the
-        line (row) and the column.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise ReportError(f"expected a results file (RESULTS.csv or .parquet), found {str(path)!r}")
-    columns, where = _typed_columns(path, RESULT_COLUMNS, "`checkerpose run` results")
-    names = list(columns)
-    rows = [dict(zip(names, values)) for values in zip(*(list(columns[n]) for n in names))]
-    first_seen: dict[tuple, int] = {}
-    for i, row in enumerate(rows):  # a row counted twice would weigh its item twice in every figure
-        key = tuple(row[name] or "" for name in RESULT_KEY)
-        if key in first_seen:
-            shown = ", ".join(f"{name} {value!r}" for name, value in zip(RESULT_KEY, key))
-            raise ReportError(f"{path}, {where(i)}: duplicate row ({shown}), first at {where(first_seen[key])}; "
-                              f"expected one row per (item, detector, estimator, subset), as `checkerpose run` "
-                              f"writes (two results files concatenated?)")
-        first_seen[key] = i
-    return rows
-
-
-def load_corners(path: Path | str) -> dict[str, np.ndarray]:
-    """The per-corner residuals ``RESULTS_corners.csv`` as arrays of length N: item, detector, run_id (str; ""
-    when absent), corner (int), u_true, v_true, du, dv (px, float64). Raises :class:`ReportError` as
-    :func:`load_results` does."""
-    path = Path(path)
-    columns, _ = _typed_columns(path, CORNER_COLUMNS_READ, "per-corner residuals (`checkerpose run`)")
-    return {name: np.asarray(values, dtype=object if CORNER_COLUMNS_READ[name].kind == "text" else None)
-            for name, values in columns.items()}
-
-
-def _stale_corners(corners: dict[str, np.ndarray], rows: list[dict], corner_file: Path, results_path: Path) -> str:
-    """Why ``corner_file`` is not the residuals of these results ("" when it may be shown).
-
-    Every corner row's (item, detector, run_id) must be a row of the results: ``run`` gives the results
-    and the corner file of one run the same ``run_id``, so a corner file left from another run (other
-    items, detectors or run) is never shown. Files written before run ids existed (no ``run_id`` in
-    either) must also not be older than the results, as the ``run`` of that time wrote them last.
-    """
-    detections = {(r["item"], r["detector"], r["run_id"]) for r in rows}
-    foreign = sorted(set(zip(corners["item"], corners["detector"], corners["run_id"])) - detections)
-    if foreign:
-        ids, corner_ids = ({k for k in keys if k} for keys in ({r["run_id"] for r in rows}, set(corners["run_id"])))
-        if ids != corner_ids:
-            def name(keys: set[str]) -> str:
-                return ", ".join(sorted(keys))[:60] or "none"
-
-            return (f"{corner_file.name} is not shown: it is from another run (its run_id {name(corner_ids)}, "
-                    f"{results_path.name}'s {name(ids)})")
-        shown = ", ".join(f"{i}/{d}" for i, d, _ in foreign[:3]) + (" …" if len(foreign) > 3 else "")
-        return (f"{corner_file.name} is not shown: {len(foreign)} of its item/detector pairs are not detections "
-                f"of {results_path.name} ({shown}), so it is from another run")
-    legacy = not any(corners["run_id"]) and not any(r["run_id"] for r in rows)
-    if legacy and corner_file.stat().st_mtime < results_path.stat().st_mtime:
-        return (f"{corner_file.name} is not shown: it has no run_id and is older than {results_path.name}, so it "
-                f"may be from an earlier run (rerun `checkerpose run` to write both)")
-    return ""
+#: The results and corner files are read by :mod:`checkerpose.eval.results` (one reader for every tool).
+load_results = read_results
+load_corners = read_corners
+CORNER_COLUMNS_READ = CORNER_COLUMN_TYPES
 
 
 # ----------------------------------------------------------------------------------------------- reading JSON
 
 def _read_json(path: Path, what: str):
-    def refuse(constant: str):
-        raise ValueError(f"expected finite numbers, found {constant}")
-
+    """The document of a strict JSON file (:func:`checkerpose.io.read_json`); :class:`ReportError` otherwise."""
     try:
-        return json.loads(path.read_text(encoding="utf-8"), parse_constant=refuse)
-    except (OSError, UnicodeDecodeError, ValueError) as error:  # JSONDecodeError is a ValueError
-        raise ReportError(f"cannot read {what} {path}: {error}") from error
+        return read_json(path, what)
+    except FileNotFoundError as error:
+        raise ReportError(f"cannot read {what} {path}: no such file") from error
+    except JSONFileError as error:
+        raise ReportError(str(error)) from error
 
 
 def _json_number(value, where: str, integer: bool = False, allow_null: bool = True, minimum: float | None = 0.0):
@@ -381,48 +145,31 @@ def load_montecarlo(path: Path | str) -> dict:
     return document
 
 
-def load_manifest(dataset: Path | str) -> dict:
-    """The ``manifest.json`` of a folder from ``checkerpose generate``, checked (schema, config.camera width and
-    height, items). Raises :class:`ReportError` naming the file and the key."""
-    path = Path(dataset) / "manifest.json"
-    if not path.is_file():
-        raise ReportError(f"{dataset}: expected a dataset folder from `checkerpose generate` (with manifest.json), "
-                          "found no manifest.json")
-    manifest = _read_json(path, "the dataset manifest")
-    if not isinstance(manifest, dict):
-        raise ReportError(f"{path}: expected a JSON object, found {type(manifest).__name__}")
-    schema = manifest.get("schema")
-    if not (isinstance(schema, str) and schema.startswith(DATASET_SCHEMA_PREFIX)):
-        raise ReportError(f"{path}: key 'schema': expected {DATASET_SCHEMA_PREFIX}N (a checkerpose dataset), "
-                          f"found {schema!r}")
-    config = manifest.get("config")
-    camera = config.get("camera") if isinstance(config, dict) else None
-    if not isinstance(camera, dict):
-        raise ReportError(f"{path}: key 'config.camera': expected an object, found "
-                          f"{camera if isinstance(config, dict) else config!r}")
-    for key in ("width", "height"):
-        _json_number(camera.get(key), f"{path}: config.camera.{key}", integer=True, allow_null=False, minimum=1)
-    items = manifest.get("items")
-    if not isinstance(items, list) or not all(isinstance(i, str) for i in items):
-        raise ReportError(f"{path}: key 'items': expected a list of item names, found {items!r}")
-    if not isinstance(manifest.get("versions", {}), dict):
-        raise ReportError(f"{path}: key 'versions': expected an object, found {manifest['versions']!r}")
+def load_manifest(dataset: Path | str) -> Manifest:
+    """The manifest of a folder from ``checkerpose generate`` (:func:`checkerpose.eval.manifest.read_manifest`);
+    :class:`ReportError` naming the file and the key for none, a foreign or a damaged one."""
+    try:
+        manifest = read_manifest(dataset)
+    except ManifestError as error:
+        raise ReportError(str(error)) from error
+    if manifest is None:
+        raise ReportError(f"{dataset}: expected a dataset folder from `checkerpose generate` (with {MANIFEST_FILE}), "
+                          f"found no {MANIFEST_FILE}")
     return manifest
 
 
 def _inside(folder: Path, name: str) -> tuple[Path | None, str]:
-    """``folder / name`` if that file lies inside ``folder`` (symbolic links followed); else None and why."""
+    """``folder / name`` if that file lies inside ``folder`` (:func:`checkerpose.io.path_inside`); else None
+    and why."""
     if not name:
         return None, "no image named"
-    candidate = Path(name)
-    if candidate.is_absolute() or ".." in candidate.parts:
-        return None, f"{name!r} is not a name inside --dataset (absolute or with '..'), not read"
-    resolved = (folder / candidate).resolve()
-    if not resolved.is_relative_to(folder.resolve()):
-        return None, f"{name!r} leads outside --dataset (a symbolic link), not read"
-    if not resolved.is_file():
+    try:
+        path = path_inside(folder, name)
+    except ValueError as error:
+        return None, f"{name!r} is not a file inside --dataset ({error}), not read"
+    if not path.is_file():
         return None, f"{name!r} is not in {folder}"
-    return resolved, ""
+    return path.resolve(), ""
 
 
 def _truth_corners(path: Path) -> np.ndarray:
@@ -492,31 +239,15 @@ def _fmt(value, digits: int = 4) -> str:
 
 
 def _summary(rows: list[dict]) -> tuple[list[str], list[dict]]:
-    groups: dict[tuple, list[dict]] = defaultdict(list)
-    for row in rows:
-        if row["estimator"]:
-            groups[(row["detector"], row["estimator"], row["subset"])].append(row)
+    """The summary table: one row per detector × estimator × subset (:func:`~checkerpose.eval.results.summarise`);
+    ``worse`` marks an efficiency above 2 (twice the bound)."""
     header = ["detector", "estimator", "subset", "n", "failures", "mean δθ°", "median δθ°", "p95 δθ°",
               "mean Δt mm", "median Δt mm", "p95 Δt mm", "CRLB°", "efficiency"]
-    table = []
-    for (detector, estimator, subset), group in sorted(groups.items()):
-        good = [r for r in group if r["ok"]]
-        rot = np.array([r["rot_err_deg"] for r in good if r["rot_err_deg"] is not None])
-        trans = np.array([r["trans_err_mm"] for r in good if r["trans_err_mm"] is not None])
-        crlb = np.array([r["crlb_rot_deg"] for r in good if r["crlb_rot_deg"] is not None])
-
-        def stat(values, fn):
-            return fn(values) if len(values) else None
-
-        efficiency = stat(rot, np.mean) / np.mean(crlb) if len(rot) and len(crlb) and np.mean(crlb) > 0 else None
-        table.append({
-            "cells": [detector, estimator, subset, len(group), f"{1 - len(good) / len(group):.1%}",
-                      _fmt(stat(rot, np.mean)), _fmt(stat(rot, np.median)), _fmt(stat(rot, lambda v: np.percentile(v, 95))),
-                      _fmt(stat(trans, np.mean), 3), _fmt(stat(trans, np.median), 3),
-                      _fmt(stat(trans, lambda v: np.percentile(v, 95)), 3), _fmt(stat(crlb, np.mean)),
-                      _fmt(efficiency, 2)],
-            "worse": efficiency is not None and efficiency > 2.0,
-        })
+    table = [{"cells": [s.detector, s.estimator, s.subset, s.n, f"{s.failure_rate:.1%}", _fmt(s.mean_rot_err_deg),
+                        _fmt(s.median_rot_err_deg), _fmt(s.p95_rot_err_deg), _fmt(s.mean_trans_err_mm, 3),
+                        _fmt(s.median_trans_err_mm, 3), _fmt(s.p95_trans_err_mm, 3), _fmt(s.mean_crlb_rot_deg),
+                        _fmt(s.efficiency, 2)],
+              "worse": s.efficiency is not None and s.efficiency > 2.0} for s in summarise(rows)]
     return header, table
 
 
@@ -524,7 +255,7 @@ def _distributions(rows: list[dict]) -> str:
     estimated = [r for r in rows if r["estimator"]]
     detectors = sorted({r["detector"] for r in estimated})
     estimators = sorted({r["estimator"] for r in estimated})
-    subsets = ["all", "outer4", "three"]
+    subsets = SUBSETS
     figure = _new_figure(figsize=(4.2 * max(1, len(detectors)), 9))
     axes = figure.subplots(len(subsets), max(1, len(detectors)), squeeze=False)
     values: dict[tuple, list[float]] = defaultdict(list)
@@ -570,7 +301,7 @@ def _conditions(rows: list[dict]) -> str:
         _log_scale(ax, "y")
         ax.set_ylabel("δθ (deg)")
     ax = axes[3]
-    subsets = ("three", "outer4", "all")
+    subsets = SUBSETS[::-1]  # fewest points first
 
     def by_subset(estimator=None, column="rot_err_deg"):
         xs, ys = [], []
@@ -661,6 +392,12 @@ def _thumbnails(rows: list[dict], corners: dict[str, np.ndarray] | None, dataset
     scored = [r for r in rows if r["estimator"] == "perspective" and r["subset"] == "all" and r["ok"]
               and r["rot_err_deg"] is not None]
     worst = sorted(scored, key=lambda r: -r["rot_err_deg"])[:WORST]
+    if not worst:
+        return [], [], "No successful perspective estimates with ground truth to show."
+    import cv2  # only for thumbnails: reading results needs no OpenCV
+
+    from checkerpose.eval.items import read_image
+
     thumbs, notes = [], []
     for row in worst:
         image_path, why = _inside(dataset, row["image"])
@@ -694,8 +431,7 @@ def _thumbnails(rows: list[dict], corners: dict[str, np.ndarray] | None, dataset
         _, png = cv2.imencode(".png", crop)
         thumbs.append({"item": row["item"], "png": base64.b64encode(png.tobytes()).decode("ascii"),
                        "caption": f"{row['item']} — {row['detector']}: δθ {row['rot_err_deg']:.4f}°"})
-    hint = "" if worst else "No successful perspective estimates with ground truth to show."
-    return thumbs, notes, hint
+    return thumbs, notes, ""
 
 
 def _paper_table(montecarlo: dict | None) -> dict | None:
@@ -754,20 +490,20 @@ def build_report(results_path: Path | str, montecarlo_path: Path | str | None = 
     dataset = Path(dataset) if dataset is not None else None
     manifest = load_manifest(dataset) if dataset is not None else None
     if manifest is not None:
-        unknown = sorted({r["item"] for r in rows} - set(manifest["items"]))
+        unknown = sorted({r["item"] for r in rows} - set(manifest.items))
         if unknown:
-            raise ReportError(f"{dataset / 'manifest.json'}: key 'items' lacks {len(unknown)} item(s) of "
+            raise ReportError(f"{manifest.path}: key 'items' lacks {len(unknown)} item(s) of "
                               f"{results_path.name} (e.g. {unknown[:3]}); expected --dataset to be the folder "
                               "the results were scored from")
     corner_file = corners_path(results_path)
     corners, corners_note = None, ""
     if corner_file.exists():
         corners = load_corners(corner_file)
-        corners_note = _stale_corners(corners, rows, corner_file, results_path)
+        corners_note = corners_problem(corner_file, corners, results_path, rows)
         if corners_note or not len(corners["item"]):
             corners = None
     if manifest is not None:
-        width, height = manifest["config"]["camera"]["width"], manifest["config"]["camera"]["height"]
+        width, height = manifest.width, manifest.height
     elif corners is not None:
         width, height = corners["u_true"].max() * 1.1, corners["v_true"].max() * 1.1
     thumbnails, thumbnails_notes, thumbnails_hint = _thumbnails(rows, corners, dataset)  # the last input read
@@ -780,15 +516,14 @@ def build_report(results_path: Path | str, montecarlo_path: Path | str | None = 
         if corners is not None:
             figures["bias"], bias = _bias(corners, width, height)
     summary_header, summary = _summary(rows)
-    provenance = [("results", results_path.name), ("checkerpose", __version__),
-                  ("machine", f"{platform.machine()} {platform.system()}, Python {platform.python_version()}")]
+    made_with = [("results", results_path.name), *provenance().items()]
     if manifest is not None:
-        provenance += [("dataset", manifest.get("name")), ("config sha256", manifest.get("config_sha256")),
-                       ("root seed", manifest.get("seed")), ("items", manifest.get("count"))]
-        provenance += [(f"{k} (dataset)", v) for k, v in manifest.get("versions", {}).items()]
+        made_with += [("dataset", manifest.name), ("config sha256", manifest.config_sha256),
+                      ("root seed", manifest.seed), ("items", manifest.count)]
+        made_with += [(f"{k} (dataset)", v) for k, v in manifest.versions.items()]
     if montecarlo is not None:
-        provenance += [("Monte Carlo seed", montecarlo.get("seed")), ("Monte Carlo trials", montecarlo.get("trials"))]
-        provenance += [(f"{k} (Monte Carlo)", v) for k, v in montecarlo.get("versions", {}).items()]
+        made_with += [("Monte Carlo seed", montecarlo.get("seed")), ("Monte Carlo trials", montecarlo.get("trials"))]
+        made_with += [(f"{k} (Monte Carlo)", v) for k, v in montecarlo.get("versions", {}).items()]
     environment = Environment(loader=PackageLoader("checkerpose.eval", "templates"),
                               autoescape=select_autoescape(["html", "j2"], default=True))
     return environment.get_template("report.html.j2").render(
@@ -813,8 +548,8 @@ def build_report(results_path: Path | str, montecarlo_path: Path | str | None = 
         thumbnails_hint=thumbnails_hint,
         worst_by="perspective, all corners, largest δθ",
         paper=_paper_table(montecarlo),
-        provenance=provenance,
-        config=json.dumps(manifest["config"], indent=2) if manifest is not None else "",
+        provenance=made_with,
+        config=json.dumps(manifest.config, indent=2) if manifest is not None else "",
     )
 
 

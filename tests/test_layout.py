@@ -44,6 +44,39 @@ def test_imports_run_one_way(folder):
                 assert imported in ALLOWED[stage], f"{path.relative_to(ROOT)} imports {name} ({stage} → {imported})"
 
 
+#: eval modules that read and write files only: they import no stage, so that reading results, a manifest or
+#: a truth file loads no detector, estimator or renderer.
+STAGE_FREE = ("eval/results.py", "eval/report.py", "eval/manifest.py", "eval/items.py")
+#: What importing them must not load (cv2 only lazily, for the report's thumbnails and reading an image).
+NOT_LOADED = ("checkerpose.detect", "checkerpose.estimate", "checkerpose.render", "mitsuba", "drjit", "numba", "cv2")
+
+
+def _imported_modules(path: Path) -> list[str]:
+    names = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names += [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.append(node.module)
+    return names
+
+
+@pytest.mark.parametrize("module", STAGE_FREE)
+def test_the_readers_and_the_report_import_no_stage(module):
+    stages = {name for name in _imported_modules(ROOT / module) if _stage_of(name) in ("render", "detect", "estimate")}
+    assert not stages, f"{module} imports {sorted(stages)}"
+
+
+@pytest.mark.parametrize("module", ["checkerpose.eval.report", "checkerpose.eval.results"])
+def test_importing_the_report_or_the_results_loads_no_stage_and_no_heavy_library(module):
+    code = (f"import sys, {module}; "
+            f"print('\\n'.join(sorted(m for m in sys.modules if m.split('.')[0] in {NOT_LOADED!r} "
+            f"or m.startswith({NOT_LOADED!r}))))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == [], f"import {module} loads {done.stdout.split()}"
+
+
 def test_non_editable_install_imports_every_subpackage(tmp_path):
     # build from a copy, so that no build/ folder is left in (or reused from) the checkout
     source = tmp_path / "source"

@@ -1,0 +1,284 @@
+"""Finding the items to score and reading their images.
+
+An item is a generated one (``<id>.json`` ground truth, :mod:`checkerpose.truth`, beside its sensor
+image) or a photograph in a folder with a camera file (K, image size, OpenCV distortion coefficients,
+the board). An item whose files cannot be trusted is still an :class:`Item`, with ``problem`` set: the
+run records it as failed rows with that reason and never scores it.
+
+This module imports no stage (no detector, estimator or renderer); OpenCV and OpenEXR only to read an
+image.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from checkerpose import Camera, Pose, Target
+from checkerpose.eval.manifest import FAILURES_FILE, MANIFEST_FILE, ManifestError, read_manifest
+from checkerpose.io import JSONFileError, path_inside, read_json
+from checkerpose.truth import (
+    TruthError, camera_from_K, check_board_size, is_truth_schema, json_kind, number_array, parse_target,
+    parse_truth, positive_int,
+)
+
+__all__ = ["Item", "ItemError", "SkippedFilesWarning", "find_items", "read_image", "IMAGE_SUFFIXES",
+           "DISTORTION_LENGTHS", "RESERVED_FILES"]
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".exr")
+#: Files of a dataset folder that are not items.
+RESERVED_FILES = (MANIFEST_FILE, FAILURES_FILE)
+#: Numbers of OpenCV distortion coefficients (k1 k2 p1 p2 [k3 [k4 k5 k6 [s1 s2 s3 s4 [τx τy]]]]).
+DISTORTION_LENGTHS = (0, 4, 5, 8, 12, 14)
+
+#: A truth file that cannot be trusted (the message names the file and what was expected and found).
+ItemError = TruthError
+
+
+class SkippedFilesWarning(UserWarning):
+    """Files in a dataset folder that are not checkerpose items (no truth schema) were skipped."""
+
+
+@dataclass(frozen=True)
+class Item:
+    """One image to score: its path, camera, target, distortion and (optionally) its truth.
+
+    Attributes
+    ----------
+    name : str
+        The item's id (its file stem).
+    image_path : str
+        The sensor image ("" when the item has a problem before one is known).
+    camera : Camera or None
+    target : Target or None
+    distortion : tuple of float
+        OpenCV distortion coefficients of a photograph's camera (empty: none).
+    pose : Pose or None
+        The true pose (generated items).
+    corners : ndarray, shape (N, 2), or None
+        The exact projections of the target's inner corners (ground truth), pixels.
+    problem : str
+        Why the item cannot be scored ("" when it can); then camera and target may be None.
+    source : str
+        The file the camera (and size) came from: ``<id>.json`` or the camera file.
+    """
+
+    name: str
+    image_path: str
+    camera: Camera | None
+    target: Target | None
+    distortion: tuple[float, ...] = ()
+    pose: Pose | None = None
+    corners: np.ndarray | None = None
+    problem: str = ""
+    source: str = ""
+
+
+def _read_json(path: Path, what: str) -> tuple[object, str]:
+    """(document, "") or (None, what is wrong with the file, without its name)."""
+    try:
+        return read_json(path, what), ""
+    except FileNotFoundError as error:
+        return None, f"cannot be read ({error.strerror or error})"
+    except JSONFileError as error:
+        readable = path.is_file() and os.access(path, os.R_OK)
+        return None, f"not valid JSON ({error.problem})" if readable else f"cannot be read ({error.problem})"
+
+
+def _listed(folder: Path) -> tuple[set[str], dict[str, str]]:
+    """Item ids the folder's checkerpose manifest lists and the reasons in its failures.json (both empty
+    without one; a manifest that is not checkerpose's, or is damaged, lists nothing)."""
+    try:
+        manifest = read_manifest(folder)
+    except ManifestError:
+        return set(), {}
+    return (set(manifest.items), dict(manifest.failures)) if manifest is not None else (set(), {})
+
+
+def _is_item(folder: Path, stem: str, document: object, listed: set[str]) -> bool:
+    """Whether ``<stem>.json`` is meant as a checkerpose item (then a broken one is a failed row):
+    the manifest lists it, or its schema is checkerpose's truth, or its image is beside it, or it holds
+    the truth's K and corners (datasets written before the schema key)."""
+    if stem in listed:
+        return True
+    schema = document.get("schema") if isinstance(document, dict) else None
+    if schema is not None:
+        return is_truth_schema(schema)
+    if any((folder / name).exists() for name in (f"{stem}.png", f"{stem}.exr", f"{stem}_sensor.exr")):
+        return True
+    return isinstance(document, dict) and {"K", "corners"} <= set(document)
+
+
+def _truth_item(folder: Path, truth_path: Path, document: object, problem: str) -> Item:
+    """The item of one truth JSON; :class:`ItemError` names the file and what is wrong."""
+    where = truth_path.name
+    if problem:
+        raise ItemError(f"{where}: {problem}")
+    truth = parse_truth(document, where)
+    try:
+        image_path = path_inside(folder, truth.image)
+    except ValueError:
+        raise ItemError(f"{where}: image {truth.image!r} leaves the dataset folder; expected a file inside "
+                        f"{folder}") from None
+    return Item(truth_path.stem, str(image_path), truth.camera, truth.target, pose=truth.pose,
+                corners=truth.corners, source=where)
+
+
+def _dataset_items(folder: Path) -> list[Item]:
+    listed, failures = _listed(folder)
+    items, skipped = [], []
+    for truth_path in sorted(folder.glob("[!.]*.json")):
+        if truth_path.name in RESERVED_FILES or not truth_path.is_file():
+            continue
+        document, problem = _read_json(truth_path, "the ground truth")
+        if not _is_item(folder, truth_path.stem, document, listed):
+            skipped.append(truth_path.name)
+            continue
+        try:
+            items.append(_truth_item(folder, truth_path, document, problem))
+        except ItemError as error:
+            items.append(Item(truth_path.stem, "", None, None, problem=str(error), source=truth_path.name))
+    present = {item.name for item in items}
+    for stem in sorted(listed - present):
+        why = failures.get(stem)
+        items.append(Item(stem, "", None, None, source=MANIFEST_FILE, problem=(
+            f"{stem}.json: listed in {MANIFEST_FILE} but missing"
+            + (f" (not rendered: {why})" if why else " (an interrupted or incomplete generate?)"))))
+    if skipped:
+        warnings.warn(f"skipped {len(skipped)} file(s) in {folder} that are not checkerpose items (no truth "
+                      f"schema, not in the manifest, no image beside them): {', '.join(skipped)}",
+                      SkippedFilesWarning, stacklevel=3)
+    if not items:
+        raise ValueError(f"no items in {folder}: expected <id>.json ground-truth files "
+                         "(from checkerpose generate), or pass --camera for photographs")
+    return sorted(items, key=lambda item: item.name)
+
+
+def _distortion(spec: dict, where: str) -> tuple[float, ...]:
+    """The camera file's ``dist`` (OpenCV's order), () when absent or all zero; ValueError naming ``where``."""
+    if spec.get("dist") is None:
+        return ()
+    try:
+        dist = np.ravel(np.asarray(spec["dist"], dtype=np.float64))
+    except (TypeError, ValueError):
+        raise ValueError(f"{where}: expected dist to be a list of numbers, found {spec['dist']!r:.80}") from None
+    if not np.all(np.isfinite(dist)):
+        raise ValueError(f"{where}: expected finite numbers in dist, found NaN or inf")
+    if len(dist) not in DISTORTION_LENGTHS:
+        raise ValueError(f"{where}: expected dist to hold 4, 5, 8, 12 or 14 OpenCV distortion coefficients "
+                         f"(k1 k2 p1 p2 [k3 …]), found {len(dist)}")
+    return tuple(float(d) for d in dist) if np.any(dist) else ()
+
+
+def _photo_camera(camera_file: Path, target: Target | None) -> tuple[Camera, tuple[float, ...], Target]:
+    """Camera, distortion and board of a camera file; a usage error (ValueError) names the file and key."""
+    where = f"the camera file {camera_file}"
+    spec, problem = _read_json(camera_file, "the camera file")
+    if problem:
+        raise ValueError(f"{where}: {problem}")
+    if not isinstance(spec, dict):
+        raise ValueError(f"{where}: expected a JSON object with K, width, height (dist, target), "
+                         f"found {json_kind(spec)}")
+    for key in ("K", "width", "height"):
+        if key not in spec:
+            raise ValueError(f"expected key {key!r} in {where}, found {sorted(spec)}")
+    try:
+        width, height = positive_int(spec, "width", where), positive_int(spec, "height", where)
+        camera = camera_from_K(number_array(spec, "K", (3, 3), where), width, height)
+        distortion = _distortion(spec, where)
+        if target is None:
+            if "target" not in spec:
+                raise ValueError("expected the board: pass --target or put 'target' in the camera file")
+            target = parse_target(spec["target"], where)
+    except TruthError as error:
+        raise ValueError(str(error)) from None
+    except ValueError as error:
+        if str(error).startswith(where) or "--target" in str(error):
+            raise
+        raise ValueError(f"{where}: {error}") from None
+    return camera, distortion, target
+
+
+def find_items(folder: Path | str, camera_file: Path | str | None = None,
+               target: Target | None = None) -> list[Item]:
+    """The items of a dataset folder (truth JSONs), or of a folder of photographs with a camera file.
+
+    In a dataset folder, a ``<id>.json`` is an item when the checkerpose manifest lists it, its
+    ``schema`` is checkerpose's truth, its image (``<id>.png``, ``<id>_sensor.exr``) or radiance
+    (``<id>.exr``) is beside it, or it holds the truth's ``K`` and ``corners``. An item whose truth
+    cannot be trusted (not JSON, missing keys, wrong corner count, R not a rotation, an image path
+    leaving the folder, …, see :func:`checkerpose.truth.parse_truth`) is returned with its ``problem``
+    set; other JSON files are skipped with one :class:`SkippedFilesWarning`.
+
+    Raises
+    ------
+    ValueError
+        Not a folder, no items, or an unusable camera file (a usage error: it applies to every image).
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise ValueError(f"expected a folder of items, found {str(folder)!r} (not a folder)")
+    if camera_file is None:
+        return _dataset_items(folder)
+    if target is not None:
+        check_board_size(target, "--target")
+    camera, distortion, target = _photo_camera(Path(camera_file), target)
+    items = [Item(path.stem, str(path), camera, target, distortion, source=Path(camera_file).name)
+             for path in sorted(folder.iterdir())
+             if path.suffix.lower() in IMAGE_SUFFIXES and not path.name.startswith(".") and path.is_file()]
+    if not items:
+        raise ValueError(f"no images ({', '.join(IMAGE_SUFFIXES)}) in {folder}")
+    return items
+
+
+def _read_exr(path: Path) -> np.ndarray:
+    """The grey channel of an EXR (``Y``, the only channel, or the mean of R, G, B), float."""
+    import OpenEXR  # the bundled OpenCV is built without OpenEXR
+
+    try:
+        with OpenEXR.File(str(path)) as exr:
+            channels = {name: np.array(channel.pixels) for name, channel in exr.channels().items()}
+    except (RuntimeError, OSError) as error:
+        raise ValueError(f"cannot read image {path.name} (missing, truncated or not an EXR: {error})") from None
+    if "Y" in channels:
+        return channels["Y"]
+    if len(channels) == 1:
+        return next(iter(channels.values()))
+    for name in ("RGB", "RGBA"):
+        if name in channels and channels[name].ndim == 3:
+            return channels[name][..., :3].mean(axis=2)
+    raise ValueError(f"cannot read image {path.name}: expected a Y (grey) or RGB channel, found {sorted(channels)}")
+
+
+def read_image(path: Path | str) -> np.ndarray:
+    """A grey image, shape (H, W): 8/16-bit as stored (OpenCV), float for EXR (OpenEXR).
+
+    Raises
+    ------
+    ValueError
+        A missing, truncated or unreadable file, or an image with NaN or inf pixels.
+    """
+    import cv2  # here, so that finding items (and the report) loads no OpenCV
+
+    path = Path(path)
+    exr = path.suffix.lower() == ".exr"
+    if exr:
+        image = _read_exr(path)
+    else:
+        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED) if path.is_file() else None
+        if image is None:
+            raise ValueError(f"cannot read image {path.name} (missing, truncated or not an image)")
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[..., 0]
+    elif image.ndim == 3 and image.shape[2] in (3, 4):
+        image = image[..., :3].mean(axis=2) if exr else \
+            cv2.cvtColor(image, cv2.COLOR_BGR2GRAY if image.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
+    if image.ndim != 2:
+        raise ValueError(f"cannot read image {path.name}: expected a grey or colour image, found shape {image.shape}")
+    if image.dtype.kind == "f" and not np.all(np.isfinite(image)):
+        raise ValueError(f"image {path.name} has NaN or inf pixels")
+    return image
