@@ -25,6 +25,10 @@ name                      method                                                
 ``cv_ap3p``               cv2.solveP3P, AP3P                                      ≥ 3
 ========================  =====================================================  ========
 
+On three points ``perspective``, ``church``, ``cv_sqpnp`` and ``cv_ap3p``
+return several poses that fit exactly, in no order of preference
+(:attr:`EstimatorSpec.several_exact_fits`): the data cannot choose among them.
+
 Every estimator refuses — a falsy :class:`Estimate` with the reason — a target
 too close to degenerate for any pose to be trusted: three points near one
 line, or all but one of N ≥ 4 points near one line (conditioning below

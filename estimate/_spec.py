@@ -46,8 +46,11 @@ class EstimatorSpec:
         batched forms start from the projective method, so they need N ≥ 4 even where the single
         estimator takes 3 (``perspective``).
     several_exact_fits : bool
-        On a minimal set (three points) it returns every pose that fits the points exactly, in no
-        order of preference (the P3P solutions), rather than one pose it ranks best.
+        On a minimal set (three points) it returns several poses that fit the points exactly — P3P
+        solutions — and its order among them carries no information (their RMS differ by rounding),
+        rather than one pose it ranks best. ``church``, ``cv_ap3p`` and ``perspective`` (from
+        Church's starts) return every solution; ``cv_sqpnp`` some, with at times a candidate that
+        does not fit beside them.
     method : str
         One line: what it computes.
     """

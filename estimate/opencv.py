@@ -238,7 +238,7 @@ def cv_ippe(object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *
     return _solve_pnp(cv_ippe, cv2.SOLVEPNP_IPPE, object_points, image_points, camera, max_rms_px)
 
 
-@estimator_metadata(min_points=3, planar_only=False, method="cv2.SOLVEPNP_SQPNP")
+@estimator_metadata(min_points=3, planar_only=False, several_exact_fits=True, method="cv2.SOLVEPNP_SQPNP")
 def cv_sqpnp(object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *,
              max_rms_px: float = MAX_RMS_PX) -> Estimate:
     """``cv2.SOLVEPNP_SQPNP``; N ≥ 3."""

@@ -44,7 +44,7 @@ def test_otherwise_the_estimators_first_pose_is_scored():
     assert pose_to_score(_spec(True), POSES, 3, None) is POSES[0]  # no truth: its own order
     assert pose_to_score(_spec(True), POSES, 4, np.eye(3)) is POSES[0]  # a fourth point ranks them
     assert pose_to_score(_spec(False), POSES, 3, np.eye(3)) is POSES[0]  # one pose it ranks best
-    assert pose_to_score(ESTIMATOR_SPECS["cv_sqpnp"], POSES, 3, np.eye(3)) is POSES[0]
+    assert pose_to_score(ESTIMATOR_SPECS["church4"], POSES, 4, np.eye(3)) is POSES[0]  # the fourth point chose
 
 
 def test_no_pose_to_score_is_an_error():

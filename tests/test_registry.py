@@ -15,6 +15,7 @@ from checkerpose.estimate import (
     ESTIMATOR_SPECS, ESTIMATORS, MIN_POINTS, Estimate, EstimatorSpec, estimator_spec, perspective_batch,
     projective_batch,
 )
+from checkerpose.estimate.opencv import FIT_FLOOR_PX
 from checkerpose.projection import project
 from checkerpose.rotations import attitude_error, matrix_from_rotation_vector
 
@@ -116,7 +117,8 @@ def test_unknown_names_are_refused_as_plugins_resolve_refuses_them():
 
 
 def _triangles_with_several_solutions(count):
-    """Random triangles (mm) and views whose P3P has at least two solutions (cv2.solveP3P, the P3P flag)."""
+    """(points mm, pixels, OpenCV's P3P rotations, the true pose) of random views with at least two P3P
+    solutions (cv2.solveP3P with the P3P flag)."""
     rng = np.random.default_rng(7)
     found = []
     while len(found) < count:
@@ -126,22 +128,42 @@ def _triangles_with_several_solutions(count):
         img = project(obj, pose, CAMERA)
         n, rvecs, tvecs = cv2.solveP3P(obj, img, CAMERA.K, None, flags=cv2.SOLVEPNP_P3P)
         if n >= 2:
-            found.append((obj, img, [matrix_from_rotation_vector(np.ravel(r)) for r in rvecs]))
+            found.append((obj, img, [matrix_from_rotation_vector(np.ravel(r)) for r in rvecs], pose))
     return found
 
 
 SEVERAL = sorted(name for name, spec in ESTIMATOR_SPECS.items() if spec.several_exact_fits)
+#: The estimators that return every P3P solution (their docstrings: Church's all solutions, cv2.solveP3P's,
+#: and the perspective method polishing each of Church's).
+EVERY_SOLUTION = ["church", "cv_ap3p", "perspective"]
 
 
-def test_the_several_exact_fits_estimators_are_the_p3p_solvers_and_perspective_on_church_starts():
-    assert SEVERAL == ["church", "cv_ap3p", "perspective"]
+def test_the_several_exact_fits_estimators_are_the_three_point_ones():
+    """On three points each built-in that takes them returns the P3P solutions it finds, unranked."""
+    assert SEVERAL == ["church", "cv_ap3p", "cv_sqpnp", "perspective"]
+    assert SEVERAL == sorted(name for name, spec in ESTIMATOR_SPECS.items() if spec.accepts(3))
 
 
 @pytest.mark.parametrize("name", SEVERAL)
-def test_several_exact_fits_means_every_p3p_solution_each_fitting_exactly(name):
-    """On three points: each pose images them exactly (RMS far below any detector's error, 1e-6 px),
-    and every solution of OpenCV's P3P (an independent solver, accurate to ~1e-6) is among them."""
-    for obj, img, opencv_rotations in _triangles_with_several_solutions(20):
+def test_several_exact_fits_means_several_poses_that_fit_the_three_points(name):
+    """On views with at least two P3P solutions (OpenCV's P3P, an independent solver): the truth is among
+    the poses, and in some view more than one pose fits the three points to below what a detector
+    resolves (FIT_FLOOR_PX) — the data cannot choose."""
+    several = 0
+    for obj, img, _, truth in _triangles_with_several_solutions(20):
+        estimate = ESTIMATORS[name](obj, img, CAMERA)
+        assert estimate, estimate.reason
+        fitting = [pose for pose, rms in zip(estimate.poses, estimate.rms_all) if rms < FIT_FLOOR_PX]
+        assert min(attitude_error(truth.R, pose.R) for pose in fitting) < 1e-6
+        several += len(fitting) >= 2
+    assert several > 0
+
+
+@pytest.mark.parametrize("name", EVERY_SOLUTION)
+def test_every_p3p_solution_is_returned_each_fitting_exactly(name):
+    """Each pose images the three points to 1e-6 px (rounding, far below FIT_FLOOR_PX), and every solution
+    of OpenCV's P3P (accurate to ~1e-6) is among them."""
+    for obj, img, opencv_rotations, _ in _triangles_with_several_solutions(20):
         estimate = ESTIMATORS[name](obj, img, CAMERA)
         assert estimate, estimate.reason
         assert max(estimate.rms_all) < 1e-6, estimate.rms_all
