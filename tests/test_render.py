@@ -373,7 +373,8 @@ def test_the_variant_is_set_once_per_process_and_again_only_on_a_change(monkeypa
 def test_missing_llvm_falls_back_to_scalar_rgb_with_one_warning_naming_cause_and_fix(monkeypatch):
     from checkerpose.render import scene as scene_module
 
-    monkeypatch.setattr(scene_module, "_llvm_problem", lambda: "Dr.Jit found LLVM 15.0.6, and drjit 1.5 aborts on LLVM < 16")
+    problem = "Dr.Jit found LLVM 15.0.6, and drjit 1.5 aborts on LLVM < 16"
+    monkeypatch.setattr(scene_module, "_llvm_problem", lambda: problem)
     with pytest.warns(RuntimeWarning) as caught:
         assert scene_module.choose_variant() == "scalar_rgb"
     assert len(caught) == 1
