@@ -1,0 +1,433 @@
+"""Scoring one item, in three steps: detect, estimate, score.
+
+1. :func:`detect` calls a detector, checks what it returned
+   (:func:`checkerpose.detect._detection.why_not_a_detection`), undistorts the corners of a
+   photograph and measures them against the true corners → a :class:`DetectionResult`.
+2. :func:`estimate` calls an estimator on one point subset (:mod:`checkerpose.subsets`), checks what
+   it returned (:func:`checkerpose.estimate._estimate.why_not_an_estimate`), drops poses that put a
+   target point behind the camera, chooses the pose to score (:func:`checkerpose.eval.metrics.pose_to_score`)
+   and recomputes its reprojection RMS → an :class:`EstimateResult`.
+3. :func:`score` measures the chosen pose against the truth, beside the CRLB of that item and subset
+   at the measured corner noise, and against the perspective estimate of the same corners → one
+   result row (:data:`checkerpose.eval.results.COLUMNS`).
+
+:func:`score_item` runs the three for every detector × subset × estimator of an item. Nothing
+untrusted is scored and nothing raises for a bad item or a broken plugin: each becomes a failed row
+(``ok`` false) with its reason. How a plugin is called (in this process or a supervised worker, with a
+time limit) is the caller's: the steps take a :data:`PluginCall`, and :class:`PluginCalls` remembers
+which plugins are not to be called again on this item.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from checkerpose import Camera, Pose, Target
+from checkerpose.detect import get_detector
+from checkerpose.detect._detection import why_not_a_detection
+from checkerpose.estimate import EstimatorSpec, estimator_spec
+from checkerpose.estimate._estimate import why_not_an_estimate
+from checkerpose.eval.crlb import cramer_rao_bound
+from checkerpose.eval.items import Item, read_image
+from checkerpose.eval.metrics import attitude_error_deg, pose_to_score, translation_error_mm, translation_error_percent
+from checkerpose.eval.results import COLUMNS, POSE_COLUMNS
+from checkerpose.projection import project
+from checkerpose.subsets import SUBSETS, subset_indices
+
+__all__ = ["PLUGIN_ERROR_PREFIX", "PluginError", "PluginTimeout", "PluginCall", "PluginCalls", "DetectionResult",
+           "EstimateResult", "ItemScore", "detect", "estimate", "score", "score_item", "target_subset_indices",
+           "failed_rows", "REFERENCE_ESTIMATOR", "CRLB_SAMPLES"]
+
+#: Reasons of rows that are a detector's or estimator's fault (it raised, returned the wrong type or
+#: did not return in time) start with this, then the plugin's name and the message.
+PLUGIN_ERROR_PREFIX = "plugin error: "
+#: The estimator every other one is compared with (``agreement_deg``: what photographs without truth report).
+REFERENCE_ESTIMATOR = "perspective"
+#: Draws of the CRLB's expected mean attitude error (relative precision ≈ 0.5/√samples ≈ 0.2 %).
+CRLB_SAMPLES = 50_000
+
+
+class PluginError(Exception):
+    """A detector or estimator that raised, returned the wrong type or did not return in time; the message
+    starts with :data:`PLUGIN_ERROR_PREFIX`."""
+
+
+class PluginTimeout(PluginError):
+    """A detector or estimator that did not return in time."""
+
+
+#: ``call(name, function, args) -> value``: calls a plugin. Raises :class:`PluginError` (or
+#: :class:`PluginTimeout`) for a plugin at fault, and passes on a built-in's ValueError (its documented
+#: refusal of an input, e.g. degenerate corners).
+PluginCall = Callable[[str, Callable, tuple], object]
+
+
+@dataclass
+class PluginCalls:
+    """Calls plugins for one item, and does not call again one that did not return in time.
+
+    Attributes
+    ----------
+    call : PluginCall
+    not_again : dict of str to str
+        Plugin → the reason of its rows: not called (again) on this item. Starts with the plugins
+        that ended or hung a worker process before (their reasons given by the caller).
+    """
+
+    call: PluginCall
+    not_again: dict[str, str] = field(default_factory=dict)
+
+    def __call__(self, name: str, function: Callable, args: tuple) -> object:
+        """``function(*args)`` through :attr:`call`; :class:`PluginError` with the recorded reason for a
+        plugin not to be called again."""
+        if name in self.not_again:
+            raise PluginError(self.not_again[name])
+        try:
+            return self.call(name, function, args)
+        except PluginTimeout as error:
+            self.not_again[name] = (f"{PLUGIN_ERROR_PREFIX}{name} not called again on this item: "
+                                    f"{str(error).removeprefix(PLUGIN_ERROR_PREFIX)}")
+            raise
+
+
+# ----------------------------------------------------------------------------------------------- records
+
+@dataclass(frozen=True)
+class DetectionResult:
+    """What one detector gave on one image.
+
+    Attributes
+    ----------
+    detector : str
+    reason : str
+        Why nothing can be estimated from it ("" when some corners were found).
+    status : str or None
+        The detection's status (ok, partial, not_found); None when the detector gave no usable detection.
+    corners : ndarray, shape (N, 2), or None
+        Detected corners in :meth:`Target.corners` order, undistorted for a photograph, pixels.
+    found : ndarray of bool, shape (N,), or None
+    corner_rms_px : float or None
+        ``sqrt(mean ‖detected − true‖²)`` over the found corners, with ground truth.
+    corner_sigma_px : float or None
+        The corner noise per coordinate, ``corner_rms_px / √2``.
+    residuals : list of dict
+        One row per found corner (:data:`checkerpose.eval.results.CORNER_COLUMNS` without ``run_id``),
+        with ground truth.
+    """
+
+    detector: str
+    reason: str = ""
+    status: str | None = None
+    corners: NDArray[np.float64] | None = None
+    found: NDArray[np.bool_] | None = None
+    corner_rms_px: float | None = None
+    corner_sigma_px: float | None = None
+    residuals: list[dict] = field(default_factory=list)
+
+    @property
+    def columns(self) -> dict:
+        """The detection's columns of every row it gives."""
+        return {"detector": self.detector, "detect_status": self.status, "corner_rms_px": self.corner_rms_px,
+                "corner_sigma_px": self.corner_sigma_px}
+
+
+@dataclass(frozen=True)
+class EstimateResult:
+    """What one estimator gave on one point subset.
+
+    Attributes
+    ----------
+    estimator : str
+    ok : bool
+        Whether a pose is scored.
+    reason : str
+        Why not ("" when ok).
+    pose : Pose or None
+        The pose scored: one the estimator returned, in front of the camera, chosen by
+        :func:`~checkerpose.eval.metrics.pose_to_score`.
+    n_solutions : int or None
+        How many poses the estimator returned (None when it returned no usable Estimate).
+    reproj_rms_px : float or None
+        The scored pose's reprojection RMS on the given corners, recomputed here (eqs. 1–2), pixels.
+    """
+
+    estimator: str
+    ok: bool
+    reason: str = ""
+    pose: Pose | None = None
+    n_solutions: int | None = None
+    reproj_rms_px: float | None = None
+
+
+@dataclass(frozen=True)
+class ItemScore:
+    """The result rows of one item (:data:`~checkerpose.eval.results.COLUMNS`) and its per-corner residuals."""
+
+    rows: list[dict]
+    corners: list[dict] = field(default_factory=list)
+
+
+# ----------------------------------------------------------------------------------------------- columns
+
+def _pose_columns(prefix: str, pose: Pose | None) -> dict:
+    """``{prefix}_rvec_x/y/z`` (rad) and ``{prefix}_tx/ty/tz_mm`` of ``pose`` (None when there is none)."""
+    values = (None,) * 6 if pose is None else (*map(float, pose.rvec), *map(float, pose.t))
+    return dict(zip(POSE_COLUMNS[prefix], values))
+
+
+def _item_columns(item: Item) -> dict:
+    """The item's columns of every row: its name, image, true pose, tilt and distance."""
+    tilt = distance = None
+    if item.pose is not None:
+        tilt = math.degrees(math.acos(min(1.0, abs(float(item.pose.R[2, 2])))))
+        distance = float(np.linalg.norm(item.pose.t))
+    return {"item": item.name, "image": Path(item.image_path).name if item.image_path else None,
+            **_pose_columns("true", item.pose), "tilt_deg": tilt, "distance_mm": distance}
+
+
+def _finish(rows: list[dict]) -> list[dict]:
+    """Rows with every column (in order) and reasons on one line."""
+    return [{column: (" ".join(row["reason"].split()) if column == "reason" and row.get("reason") else row.get(column))
+             for column in COLUMNS} for row in rows]
+
+
+def _failed_row(base: dict, reason: str, **columns) -> dict:
+    return {**base, "estimator": "", "subset": "", "n_points": 0, **columns, "ok": False, "reason": reason}
+
+
+def failed_rows(item: Item, detectors: Iterable[str], reason: str) -> list[dict]:
+    """One failed row per detector of ``item``, all with ``reason`` (an item that cannot be scored)."""
+    base = _item_columns(item)
+    return _finish([_failed_row(base, reason, detector=d) for d in detectors])
+
+
+def target_subset_indices(target: Target, subset: str) -> NDArray[np.intp]:
+    """Indices into ``target.corners()`` of a subset (:func:`checkerpose.subsets.subset_indices`)."""
+    return subset_indices(target.corners(), subset)
+
+
+# ----------------------------------------------------------------------------------------------- step 1
+
+def _undistorted(corners: NDArray[np.float64], found: NDArray[np.bool_], item: Item) -> NDArray[np.float64]:
+    """The found corners of a photograph through ``cv2.undistortPoints`` (P = K); others unchanged."""
+    if not item.distortion or not found.any():
+        return corners
+    import cv2
+
+    undistorted = cv2.undistortPoints(corners[found].reshape(-1, 1, 2), item.camera.K, np.array(item.distortion),
+                                      P=item.camera.K).reshape(-1, 2)
+    corners = corners.copy()
+    corners[found] = undistorted
+    return corners
+
+
+def detect(item: Item, image: np.ndarray, name: str, calls: PluginCalls) -> DetectionResult:
+    """Step 1: detector ``name`` on ``image`` (its own copy) → a :class:`DetectionResult`.
+
+    A plugin error, a built-in's refusal, a board not found or no corner found give a result with a
+    ``reason``; otherwise the corners (undistorted for a photograph) and, with ground truth, their
+    residuals against it.
+    """
+    try:
+        # each detector its own copy: one that writes into the image cannot change what the next one sees
+        value = calls(name, get_detector(name), (image.copy(), item.target))
+    except PluginError as error:
+        return DetectionResult(name, str(error))
+    except ValueError as error:  # a built-in detector refusing the image
+        return DetectionResult(name, f"{name}: {error}")
+    problem = why_not_a_detection(value, item.target)
+    if problem:
+        return DetectionResult(name, f"{PLUGIN_ERROR_PREFIX}{name} {problem}")
+    found = np.asarray(value.found)
+    corners = _undistorted(np.asarray(value.corners, dtype=np.float64), found, item)
+    rms = sigma = None
+    residuals = []
+    if item.corners is not None and found.any():
+        errors = corners[found] - item.corners[found]
+        rms = float(np.sqrt(np.mean(np.sum(errors**2, axis=1))))
+        sigma = rms / math.sqrt(2.0)
+        residuals = [{"item": item.name, "detector": name, "corner": int(k), "u_true": float(item.corners[k, 0]),
+                      "v_true": float(item.corners[k, 1]), "du": float(corners[k, 0] - item.corners[k, 0]),
+                      "dv": float(corners[k, 1] - item.corners[k, 1])} for k in np.flatnonzero(found)]
+    reason = ""
+    if value.status == "not_found" or not found.any():
+        reason = value.reason or f"{name}: board not found"
+    return DetectionResult(name, reason, value.status, corners, found, rms, sigma, residuals)
+
+
+# ----------------------------------------------------------------------------------------------- step 2
+
+def _behind(object_points: NDArray[np.float64], pose: Pose) -> int:
+    """How many target points (N, 3) lie on or behind the camera's image plane (z ≤ 0) at ``pose``."""
+    return int(np.sum(pose.apply(object_points)[:, 2] <= 0))
+
+
+def _reprojection_rms(object_points: NDArray[np.float64], image_points: NDArray[np.float64], pose: Pose,
+                      camera: Camera) -> float:
+    """``sqrt(Σ‖π(R X_i + t) − u_i‖² / N)``, pixels (eqs. 1–2): run's own figure, whatever the estimator says."""
+    return float(np.sqrt(np.mean(np.sum((project(object_points, pose, camera) - image_points) ** 2, axis=1))))
+
+
+def estimate(spec: EstimatorSpec, object_points: NDArray[np.float64], image_points: NDArray[np.float64],
+             camera: Camera, calls: PluginCalls, R_true: NDArray[np.float64] | None = None) -> EstimateResult:
+    """Step 2: estimator ``spec`` on N correspondences → an :class:`EstimateResult`.
+
+    Parameters
+    ----------
+    spec : EstimatorSpec
+    object_points : ndarray, shape (N, 3)
+        Target points, mm.
+    image_points : ndarray, shape (N, 2)
+        Their detected (undistorted) images, pixels.
+    camera : Camera
+    calls : PluginCalls
+    R_true : ndarray, shape (3, 3), or None
+        The true rotation, which :func:`~checkerpose.eval.metrics.pose_to_score` may use to choose among
+        several exact fits.
+
+    A pose that puts a target point on or behind the camera (z ≤ 0) is not a solution: such poses are
+    dropped before the pose to score is chosen, and an estimate with none left is refused.
+    """
+    name = spec.name
+    try:
+        value = calls(name, spec.function, (object_points, image_points, camera))
+    except PluginError as error:
+        return EstimateResult(name, False, str(error))
+    except ValueError as error:  # a built-in estimator refusing its input, e.g. degenerate corners
+        return EstimateResult(name, False, str(error))
+    problem = why_not_an_estimate(value)
+    if problem:
+        return EstimateResult(name, False, f"{PLUGIN_ERROR_PREFIX}{name} {problem}")
+    solutions = len(value.poses) if isinstance(value.poses, (tuple, list)) else 0  # a failure may carry none
+    if not value.ok:
+        return EstimateResult(name, False, value.reason or f"{name} failed (no reason)", n_solutions=solutions)
+    in_front = [pose for pose in value.poses if not _behind(object_points, pose)]
+    if not in_front:
+        return EstimateResult(name, False, (
+            f"{name}'s pose puts {_behind(object_points, value.poses[0])} of {len(object_points)} target points "
+            "behind the camera (z ≤ 0): not a solution, not scored"), n_solutions=solutions)
+    pose = pose_to_score(spec, in_front, len(object_points), R_true)
+    return EstimateResult(name, True, value.reason, pose, solutions,
+                          _reprojection_rms(object_points, image_points, pose, camera))
+
+
+# ----------------------------------------------------------------------------------------------- step 3
+
+def score(item: Item, detection: DetectionResult, subset: str, n_points: int, result: EstimateResult,
+          crlb_rot_deg: float | None, reference: Pose | None) -> dict:
+    """Step 3: the result row of ``result`` — its errors against the item's truth (when it has one) and its
+    agreement with the ``reference`` (perspective) pose of the same corners."""
+    pose = result.pose
+    row = {**_item_columns(item), **detection.columns, "estimator": result.estimator, "subset": subset,
+           "n_points": n_points, "ok": result.ok, "reason": result.reason, "crlb_rot_deg": crlb_rot_deg,
+           "reproj_rms_px": result.reproj_rms_px, "n_solutions": result.n_solutions, **_pose_columns("est", pose)}
+    if pose is not None and item.pose is not None:
+        row["rot_err_deg"] = float(attitude_error_deg(item.pose.R, pose.R))
+        row["trans_err_mm"] = float(translation_error_mm(item.pose.t, pose.t))
+        row["trans_err_percent"] = float(translation_error_percent(item.pose.t, pose.t))
+    if pose is not None and reference is not None:
+        row["agreement_deg"] = float(attitude_error_deg(reference.R, pose.R))
+    return row
+
+
+# ----------------------------------------------------------------------------------------------- one item
+
+class _Bounds:
+    """The CRLB mean attitude error of an item's point sets at σ = 1 px, each computed once (it scales
+    linearly with σ)."""
+
+    def __init__(self, item: Item):
+        self.item, self.unit = item, {}
+
+    def at(self, index: NDArray[np.intp], sigma_px: float | None) -> float | None:
+        """The bound for the target points ``index`` at ``sigma_px`` (None without truth or σ)."""
+        if self.item.pose is None or not sigma_px:
+            return None
+        key = index.tobytes()
+        if key not in self.unit:
+            self.unit[key] = cramer_rao_bound(self.item.target.corners()[index], self.item.pose, self.item.camera,
+                                              1.0, samples=CRLB_SAMPLES).mean_attitude_error_deg
+        return self.unit[key] * sigma_px
+
+
+def _subset_rows(item: Item, detection: DetectionResult, subset: str, specs: list[EstimatorSpec],
+                 calls: PluginCalls, bounds: _Bounds) -> list[dict]:
+    """The rows of every estimator that accepts the subset's point count, on one detection."""
+    try:
+        index = target_subset_indices(item.target, subset)
+    except ValueError as error:  # e.g. a board of one row has no four outer corners
+        return [_failed_row({**_item_columns(item), **detection.columns}, f"subset {subset}: {error}", subset=subset)]
+    usable = index[detection.found[index]]
+    if subset != "all" and len(usable) < len(index):
+        return [_failed_row({**_item_columns(item), **detection.columns}, f"subset {subset} incomplete: corners "
+                            "not found", subset=subset, n_points=len(usable))]
+    object_points, image_points = item.target.corners()[usable], detection.corners[usable]
+    R_true = item.pose.R if item.pose is not None else None
+    results = [estimate(spec, object_points, image_points, item.camera, calls, R_true)
+               for spec in specs if spec.accepts(len(usable))]
+    reference = next((r.pose for r in results if r.estimator == REFERENCE_ESTIMATOR), None)
+    crlb = bounds.at(usable, detection.corner_sigma_px)
+    return [score(item, detection, subset, len(usable), result, crlb, reference) for result in results]
+
+
+def _detector_score(item: Item, image: np.ndarray, detector: str, specs: list[EstimatorSpec], calls: PluginCalls,
+                    bounds: _Bounds) -> ItemScore:
+    detection = detect(item, image, detector, calls)
+    if detection.reason:
+        return ItemScore([_failed_row({**_item_columns(item), **detection.columns}, detection.reason)],
+                         detection.residuals)
+    rows = [row for subset in SUBSETS for row in _subset_rows(item, detection, subset, specs, calls, bounds)]
+    return ItemScore(rows, detection.residuals)
+
+
+def _image(item: Item) -> np.ndarray:
+    """The item's image; ValueError when it cannot be read or its size is not the camera's."""
+    image = read_image(item.image_path)
+    if image.shape != (item.camera.height, item.camera.width):
+        raise ValueError(f"size mismatch: {Path(item.image_path).name} is {image.shape[1]}×{image.shape[0]} px, "
+                         f"expected {item.camera.width}×{item.camera.height} px (from {item.source or 'the camera'})")
+    return image
+
+
+def score_item(item: Item, detectors: list[str], estimators: list[str], call: PluginCall,
+               not_again: dict[str, str] | None = None) -> ItemScore:
+    """Every detector × subset × estimator row of one item, and its corner residuals.
+
+    Parameters
+    ----------
+    item : Item
+    detectors, estimators : list of str
+        Names (registered or ``module:function``), already known to resolve.
+    call : PluginCall
+        How to call a plugin (see :data:`PluginCall`).
+    not_again : dict of str to str, optional
+        Plugins not to call on this item (they ended or hung a worker process), with the reason of
+        their rows.
+
+    Never raises for a bad item or a broken plugin: those are failed rows with their reason; an
+    internal error while scoring one detector fails that detector's rows only.
+    """
+    if item.problem:
+        return ItemScore(failed_rows(item, detectors, item.problem))
+    try:
+        image = _image(item)
+    except ValueError as error:
+        return ItemScore(failed_rows(item, detectors, str(error)))
+    calls, bounds = PluginCalls(call, dict(not_again or {})), _Bounds(item)
+    specs = [estimator_spec(name) for name in estimators]
+    rows, corners = [], []
+    for detector in detectors:
+        try:
+            scored = _detector_score(item, image, detector, specs, calls, bounds)
+        except Exception as error:  # a checkerpose bug must not stop the run: a recorded failure
+            scored = ItemScore([_failed_row(_item_columns(item), f"internal error scoring {item.name} with "
+                                            f"{detector}: {type(error).__name__}: {error}", detector=detector)])
+        rows += scored.rows
+        corners += scored.corners
+    return ItemScore(_finish(rows), corners)
