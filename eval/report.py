@@ -7,9 +7,13 @@ Jinja2's autoescaping, and matplotlib draws it literally (its ``$`` escaped,
 so a name like ``$x^$`` is text, never mathtext).
 
 Every input is checked before anything is drawn: a missing column, a cell
-that is not what its column holds, a NaN or infinite value, a Monte Carlo or
-dataset file of the wrong shape raise :class:`ReportError` naming the file,
-the line (or key) and what was expected and found. Dense figures stay small:
+that is not what its column holds, a NaN or infinite value (read by
+:mod:`checkerpose.eval.results`, :class:`~checkerpose.eval.results.ResultsError`),
+a Monte Carlo or dataset file of the wrong shape (:class:`ReportError`; the
+manifest is read by :mod:`checkerpose.eval.manifest`) raise a ValueError
+naming the file, the line (or key) and what was expected and found. Reading
+the inputs loads no detector, estimator or renderer, and OpenCV only to draw
+a thumbnail. Dense figures stay small:
 point sets above :data:`RASTER_ABOVE` are rasterised inside the SVG and the
 bias arrows are a seeded random subset of at most :data:`MAX_ARROWS` per
 detector (said in the caption), so the file's size does not grow with the
@@ -62,7 +66,8 @@ class ReportWarning(UserWarning):
     """Something the report leaves out, and why (also written into the report)."""
 
 
-#: The results and corner files are read by :mod:`checkerpose.eval.results` (one reader for every tool).
+#: The results and corner files are read by :mod:`checkerpose.eval.results` (one reader for every tool);
+#: these names stay for callers of the report's own readers.
 load_results = read_results
 load_corners = read_corners
 CORNER_COLUMNS_READ = CORNER_COLUMN_TYPES
@@ -471,9 +476,10 @@ def build_report(results_path: Path | str, montecarlo_path: Path | str | None = 
 
     Raises
     ------
-    ReportError
-        Any input that is not what it should be (see :func:`load_results`, :func:`load_corners`,
-        :func:`load_montecarlo`, :func:`load_manifest`); the message names the file and the column or key.
+    ResultsError, ReportError
+        Any input that is not what it should be (see :func:`~checkerpose.eval.results.read_results`,
+        :func:`~checkerpose.eval.results.read_corners`, :func:`load_montecarlo`, :func:`load_manifest`);
+        both are ValueErrors whose message names the file and the column or key.
 
     Warns
     -----
