@@ -5,25 +5,28 @@ coordinate) → every estimator → attitude and translation errors → mean,
 median and 95th percentile, and the efficiency against the bound.
 
 All estimators see the same noisy images (common random numbers), drawn from
-``numpy.random.SeedSequence(seed)``. Point subsets: ``all`` (every point),
-``four`` (the four extreme points, for church4) and ``three`` (three of them,
-for Church's 3-point method and AP3P).
+``numpy.random.SeedSequence(seed)`` (:func:`checkerpose.eval.sampling.noisy_images`).
+Point subsets (:mod:`checkerpose.subsets`): ``all`` (every point), ``outer4``
+(the four extreme points, for church4) and ``three`` (three of them, for
+Church's 3-point method and AP3P). What each estimator accepts, and its
+batched form, come from its spec (:func:`checkerpose.estimate.estimator_spec`);
+the pose scored is :func:`checkerpose.eval.metrics.pose_to_score`'s, as in
+``run``. An estimator with a batched form runs batched on ``all`` (the same
+kernels, trial by trial the single estimator's verdict, reason and pose, see
+:mod:`checkerpose.estimate.batch`).
 
 A trial is a failure, with its reason, when the estimator fails, raises,
-returns something that is not an :class:`~checkerpose.estimate.Estimate`,
-or reports success with no pose or a pose that is not finite or not a
-rotation. Failures are counted per method with their most common reasons;
-a method that fails every trial has no figures (None, null in JSON), never
-a NaN mean.
+or returns what :func:`checkerpose.estimate.why_not_an_estimate` refuses
+(not an :class:`~checkerpose.estimate.Estimate`, success with no pose or a
+pose that is not finite or not a rotation). Failures are counted per method
+with their most common reasons; a method that fails every trial has no
+figures (None, null in JSON), never a NaN mean.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import importlib.resources
-import tomllib
 from collections import Counter
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -32,18 +35,22 @@ from numpy.typing import NDArray
 from tqdm import tqdm
 
 from checkerpose import Camera, Pose, Target
-from checkerpose.estimate import MIN_POINTS, Estimate, get_estimator, perspective_batch, projective_batch
-from checkerpose.eval.crlb import MAX_SIGMA_PX, MIN_SIGMA_PX, CramerRaoBound, cramer_rao_bound
-from checkerpose.eval.metrics import attitude_error_deg, translation_error_mm, translation_error_percent
-from checkerpose.projection import project
-from checkerpose.rotations import matrix_from_rotation_vector
+from checkerpose.estimate import EstimatorSpec, estimator_spec, why_not_an_estimate
+from checkerpose.eval.config import (
+    ConfigNotFound, Scenario, load, parse_board, parse_scenario, presets, read_toml,
+)
+from checkerpose.eval.crlb import CramerRaoBound, cramer_rao_bound
+from checkerpose.eval.metrics import attitude_error_deg, pose_to_score, translation_error_mm, translation_error_percent
+from checkerpose.eval.sampling import noisy_images
 
 __all__ = [
     "Scenario", "MethodResult", "MonteCarloResult", "DEFAULT_METHODS", "load_preset", "scenario_from_config",
     "run_monte_carlo", "run_sweep", "SWEEPS", "PRESETS", "format_table", "format_sweep", "load_config",
+    "preset_config", "render_target_from_config",
 ]
 
-PRESETS = ("horn1999",)
+#: The shipped Monte Carlo presets (derived from the preset folder, :func:`checkerpose.eval.config.presets`).
+PRESETS = presets("montecarlo")
 
 #: (estimator, point subset) pairs of the default table, in display order.
 DEFAULT_METHODS: tuple[tuple[str, str], ...] = (
@@ -51,17 +58,13 @@ DEFAULT_METHODS: tuple[tuple[str, str], ...] = (
     ("projective_svd", "all"),
     ("perspective", "all"),
     ("church", "three"),
-    ("church4", "four"),
+    ("church4", "outer4"),
     ("cv_iterative", "all"),
     ("cv_ippe", "all"),
     ("cv_sqpnp", "all"),
     ("cv_epnp", "all"),
-    ("cv_ap3p", "four"),
+    ("cv_ap3p", "outer4"),
 )
-
-#: Vectorised equivalents used for speed: trial by trial the single estimator's verdict, reason and pose
-#: (see checkerpose.estimate.batch; perspective_batch re-solves failed starts with perspective itself).
-_BATCH = {"projective": projective_batch, "perspective": perspective_batch}
 
 #: Values of each sweep: σ (px), tilt (deg), distance (mm), points per side of a grid.
 SWEEPS: dict[str, tuple[float, ...]] = {
@@ -72,189 +75,41 @@ SWEEPS: dict[str, tuple[float, ...]] = {
 }
 
 
-@dataclass(frozen=True)
-class Scenario:
-    """One Monte Carlo configuration.
-
-    Attributes
-    ----------
-    name : str
-    camera : Camera
-    object_points : ndarray, shape (N, 2), mm
-    tilt_deg, distance_mm, roll_deg : float
-        The pose: roll about the target normal, then tilt about the target x
-        axis; the target centre on the optical axis at ``distance_mm``.
-    sigma_px : float
-        Image noise per coordinate.
-    paper : dict of str to float
-        The paper's mean attitude errors (deg), by estimator.
-    """
-
-    name: str
-    camera: Camera
-    object_points: NDArray[np.float64]
-    tilt_deg: float
-    distance_mm: float
-    roll_deg: float
-    sigma_px: float
-    paper: dict[str, float] = field(default_factory=dict)
-
-    @property
-    def pose(self) -> Pose:
-        tilt = matrix_from_rotation_vector([np.radians(self.tilt_deg), 0.0, 0.0])
-        roll = matrix_from_rotation_vector([0.0, 0.0, np.radians(self.roll_deg)])
-        return Pose(tilt @ roll, [0.0, 0.0, self.distance_mm])
-
-    def subset(self, name: str) -> NDArray[np.intp]:
-        """Indices of a point subset: ``all``, ``four`` (extreme points) or ``three``."""
-        points = self.object_points
-        if name == "all":
-            return np.arange(len(points))
-        s, d = points[:, 0] + points[:, 1], points[:, 0] - points[:, 1]
-        extreme = [int(np.argmin(s)), int(np.argmax(d)), int(np.argmax(s)), int(np.argmin(d))]
-        if len(set(extreme)) < 4:
-            raise ValueError(f"expected four distinct extreme points for the subset {name!r}, found {extreme}")
-        if name == "four":
-            return np.array(extreme)
-        if name == "three":
-            return np.array(extreme[:3])
-        raise ValueError(f"expected a subset 'all', 'four' or 'three', found {name!r}")
-
-    def replace(self, **changes) -> "Scenario":
-        """A copy with some fields changed (``dataclasses.replace``)."""
-        return dataclasses.replace(self, **changes)
-
-    def to_dict(self) -> dict:
-        return {
-            "name": self.name,
-            "camera": self.camera.to_dict(),
-            "object_points": self.object_points.tolist(),
-            "tilt_deg": self.tilt_deg,
-            "distance_mm": self.distance_mm,
-            "roll_deg": self.roll_deg,
-            "sigma_px": self.sigma_px,
-            "pose": self.pose.to_dict(),
-        }
-
-
-_CONFIG_KEYS = {
-    "": {"name", "description", "camera", "target", "pose", "noise", "paper", "render"},
-    "camera": {"focal_mm", "pixel_um", "width", "height", "principal_point"},
-    "target": {"points"},
-    "pose": {"tilt_deg", "distance_mm", "roll_deg"},
-    "noise": {"sigma_px"},
-    "render": {"squares_x", "squares_y", "square_mm", "margin_mm"},
-}
-
-
-def _check_keys(table: dict, section: str) -> None:
-    unknown = set(table) - _CONFIG_KEYS[section]
-    if unknown:
-        where = f"[{section}]" if section else "the top level"
-        raise ValueError(f"unknown key(s) {sorted(unknown)} in {where}; expected some of {sorted(_CONFIG_KEYS[section])}")
-
-
-def _number(table: dict, section: str, key: str, low: float, high: float, default: float | None = None) -> float:
-    if key not in table:
-        if default is None:
-            raise ValueError(f"missing key [{section}].{key}")
-        return default
-    value = table[key]
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not low <= value <= high:
-        raise ValueError(f"expected [{section}].{key} in [{low:g}, {high:g}], found {value!r}")
-    return float(value)
-
-
-def _integer(table: dict, section: str, key: str, low: int, high: int) -> int:
-    value = table.get(key)
-    if key in table and (isinstance(value, bool) or not isinstance(value, int)):
-        raise ValueError(f"expected [{section}].{key} to be an integer in [{low}, {high}], found {value!r}")
-    return int(_number(table, section, key, low, high))
-
-
-def _points(target: dict) -> NDArray[np.float64]:
-    """``[target].points``: at least 4 [x, y] pairs of finite numbers (mm)."""
-    if "points" not in target:
-        raise ValueError("missing key [target].points")
-    value = target["points"]
-    pairs = isinstance(value, list) and all(
-        isinstance(p, list) and len(p) == 2
-        and all(isinstance(c, (int, float)) and not isinstance(c, bool) and np.isfinite(c) for c in p)
-        for p in value)
-    if not pairs or len(value) < 4:
-        raise ValueError(f"expected [target].points to be a list of at least 4 [x, y] pairs of finite numbers (mm), "
-                         f"found {value!r:.200}")
-    return np.asarray(value, dtype=np.float64)
+def scenario_from_config(config: dict) -> Scenario:
+    """A :class:`Scenario` from a parsed TOML config (:func:`checkerpose.eval.config.parse_scenario`)."""
+    return parse_scenario(config)
 
 
 def load_config(path: Path | str) -> dict:
-    """The parsed TOML of a Monte Carlo config file; errors name the file.
+    """The parsed TOML of a Monte Carlo config file; errors name the file (:func:`checkerpose.eval.config.read_toml`).
 
     Raises
     ------
     ValueError
-        If the file is not UTF-8 or not TOML.
+        If there is no such file, or it is not UTF-8 or not TOML.
     """
-    path = Path(path)
-    try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
-    except UnicodeDecodeError as error:
-        raise ValueError(f"cannot read {path}: expected a UTF-8 TOML config, found undecodable bytes ({error})") from None
-    except tomllib.TOMLDecodeError as error:
-        raise ValueError(f"cannot parse {path}: {error}") from None
-
-
-def scenario_from_config(config: dict) -> Scenario:
-    """Build a Scenario from a parsed TOML config; errors name the offending key."""
-    _check_keys(config, "")
-    for section in ("camera", "target", "pose", "noise"):
-        if section not in config:
-            raise ValueError(f"missing section [{section}]")
-        _check_keys(config[section], section)
-    cam = config["camera"]
-    camera = Camera.from_physical(
-        _number(cam, "camera", "focal_mm", 1e-3, 1e4),
-        _number(cam, "camera", "pixel_um", 1e-3, 1e3),
-        _integer(cam, "camera", "width", 1, 1_000_000),
-        _integer(cam, "camera", "height", 1, 1_000_000),
-        tuple(cam["principal_point"]) if "principal_point" in cam else None,
-    )
-    points = _points(config["target"])
-    pose = config["pose"]
-    return Scenario(
-        name=str(config.get("name", "custom")),
-        camera=camera,
-        object_points=points,
-        tilt_deg=_number(pose, "pose", "tilt_deg", 0.0, 89.0),
-        distance_mm=_number(pose, "pose", "distance_mm", 1e-3, 1e9),
-        roll_deg=_number(pose, "pose", "roll_deg", -360.0, 360.0, default=0.0),
-        sigma_px=_number(config["noise"], "noise", "sigma_px", MIN_SIGMA_PX, MAX_SIGMA_PX),
-        paper={str(k): float(v) for k, v in config.get("paper", {}).items()},
-    )
+    return read_toml("montecarlo", Path(path))[0]
 
 
 def preset_config(name: str) -> dict:
     """The parsed TOML of a shipped preset (see :data:`PRESETS`)."""
     if name not in PRESETS:
-        raise ValueError(f"unknown preset {name!r}: expected one of {list(PRESETS)}")
-    return tomllib.loads(importlib.resources.files("checkerpose.eval").joinpath(f"presets/{name}.toml").read_text())
+        raise ConfigNotFound(f"unknown preset {name!r}: expected one of {list(PRESETS)}")
+    return read_toml("montecarlo", name)[0]
 
 
 def load_preset(name: str) -> Scenario:
     """The Monte Carlo scenario of a shipped preset."""
-    return scenario_from_config(preset_config(name))
+    if name not in PRESETS:
+        raise ConfigNotFound(f"unknown preset {name!r}: expected one of {list(PRESETS)}")
+    return load("montecarlo", name)
 
 
 def render_target_from_config(config: dict) -> Target:
-    """The checker board of a config's ``[render]`` section."""
+    """The checker board of a config's ``[render]`` section (:func:`checkerpose.eval.config.parse_board`)."""
     if "render" not in config:
         raise ValueError("missing section [render] (the board to photograph)")
-    table = config["render"]
-    _check_keys(table, "render")
-    missing = {"squares_x", "squares_y", "square_mm"} - set(table)
-    if missing:
-        raise ValueError(f"missing key(s) {sorted(missing)} in [render]")
-    return Target(table["squares_x"], table["squares_y"], table["square_mm"], table.get("margin_mm", table["square_mm"]))
+    return parse_board(config["render"], "render")
 
 
 #: Distinct failure reasons kept per method (the most common); the rest are counted as "other reasons".
@@ -314,58 +169,37 @@ class MonteCarloResult:
         }
 
 
-def _noisy_images(scenario: Scenario, trials: int, seed: int) -> tuple[NDArray, NDArray]:
-    exact = project(scenario.object_points, scenario.pose, scenario.camera)
-    rng = np.random.default_rng(np.random.SeedSequence(seed))
-    noise = rng.standard_normal((trials, len(exact), 2)) * scenario.sigma_px
-    return exact, exact[None] + noise
+def _trial_pose(spec: EstimatorSpec, obj: NDArray, image: NDArray, camera: Camera, truth: Pose) -> tuple[Pose | None, str]:
+    """The pose one trial scores (:func:`~checkerpose.eval.metrics.pose_to_score`), or None and why it failed.
 
-
-def _checked_poses(estimate: object) -> tuple[tuple[Pose, ...], str]:
-    """The poses of a successful Estimate, or () and why the trial failed."""
-    if not isinstance(estimate, Estimate):
-        return (), f"the estimator returned {type(estimate).__name__}, expected a checkerpose Estimate"
-    if not estimate:
-        return (), estimate.reason or "the estimator failed without a reason"
-    if not estimate.poses:
-        return (), "the estimator reported success without a pose"
-    for pose in estimate.poses:
-        if not isinstance(pose, Pose):
-            return (), f"the estimator reported a {type(pose).__name__} as a pose, expected a checkerpose Pose"
-        R, t = np.asarray(pose.R, dtype=float), np.asarray(pose.t, dtype=float)
-        if R.shape != (3, 3) or t.shape != (3,) or not (np.all(np.isfinite(R)) and np.all(np.isfinite(t))):
-            return (), "the estimator reported success with a non-finite pose (NaN or inf)"
-        if np.max(np.abs(R.T @ R - np.eye(3))) > 1e-6 or np.linalg.det(R) <= 0:
-            return (), "the estimator reported success with a rotation that is not orthonormal"
-    return tuple(estimate.poses), ""
+    An estimator that raises, returns what :func:`~checkerpose.estimate.why_not_an_estimate` refuses,
+    or fails fails that trial, with the reason; the run goes on.
+    """
+    try:
+        estimate = spec.function(obj, image, camera)
+    except Exception as error:  # a plugin's bug fails its trial, never the run
+        return None, f"the estimator raised {type(error).__name__}: {error}"
+    problem = why_not_an_estimate(estimate)
+    if problem:
+        return None, f"the estimator {problem}"
+    if not estimate.ok:
+        return None, estimate.reason or "the estimator failed without a reason"
+    return pose_to_score(spec, estimate.poses, len(obj), truth.R), ""
 
 
 def _loop(
-    estimator: Callable, obj: NDArray, images: NDArray, camera: Camera, truth: Pose, pick_nearest: bool,
-    progress: tqdm | None,
+    spec: EstimatorSpec, obj: NDArray, images: NDArray, camera: Camera, truth: Pose, progress: tqdm | None,
 ) -> tuple[NDArray, NDArray, NDArray, list[str]]:
-    """Run a per-trial estimator; return R (B,3,3), t (B,3), ok (B,), and the reason of each failed trial.
-
-    An estimator that raises, returns the wrong type or an unusable pose fails that trial, with the
-    reason; the run goes on.
-    """
+    """Run a per-trial estimator; return R (B,3,3), t (B,3), ok (B,), and the reason of each failed trial."""
     B = len(images)
     R = np.full((B, 3, 3), np.nan)
     t = np.full((B, 3), np.nan)
     ok = np.zeros(B, dtype=bool)
     reasons: list[str] = []
     for b in range(B):
-        try:
-            poses, reason = _checked_poses(estimator(obj, images[b], camera))
-        except Exception as error:  # a plugin's bug fails its trial, never the run
-            poses, reason = (), f"the estimator raised {type(error).__name__}: {error}"
-        if poses:
-            if pick_nearest:  # several exact solutions: score the one nearest the truth
-                errors = [attitude_error_deg(truth.R, p.R) for p in poses]
-                chosen = poses[int(np.argmin(errors))]
-            else:
-                chosen = poses[0]
-            R[b], t[b], ok[b] = chosen.R, chosen.t, True
+        pose, reason = _trial_pose(spec, obj, images[b], camera, truth)
+        if pose is not None:
+            R[b], t[b], ok[b] = pose.R, pose.t, True
         else:
             reasons.append(reason)
         if progress is not None:
@@ -381,6 +215,11 @@ def _reason_counts(reasons: list[str]) -> dict[str, int]:
     if rest:
         kept["other reasons"] = rest
     return kept
+
+
+def _batched(spec: EstimatorSpec, subset: str) -> bool:
+    """Whether a method runs batched: an estimator with a batched form, on every point."""
+    return spec.batched is not None and subset == "all"
 
 
 def run_monte_carlo(
@@ -410,33 +249,30 @@ def run_monte_carlo(
     methods = [(name, subset) for name, subset in methods]
     truth = scenario.pose
     camera = scenario.camera
-    _, images = _noisy_images(scenario, int(trials), seed)
+    _, images = noisy_images(scenario, int(trials), seed)
     bounds: dict[int, CramerRaoBound] = {}
     plan = []
     for name, subset in methods:
+        spec = estimator_spec(name)
         index = scenario.subset(subset)
-        needed = MIN_POINTS.get(name, 3)
-        if len(index) < needed or (name == "church" and len(index) != 3) or (name == "church4" and len(index) != 4):
+        if not spec.accepts(len(index)):
             raise ValueError(f"estimator {name!r} cannot run on subset {subset!r} of {len(index)} points")
-        plan.append((name, subset, index))
+        plan.append((name, spec, subset, index))
         if len(index) not in bounds:
             bounds[len(index)] = cramer_rao_bound(scenario.object_points[index], truth, camera, scenario.sigma_px)
-    loop_trials = sum(trials for name, subset, _ in plan if not (name in _BATCH and subset == "all"))
+    loop_trials = sum(trials for _, spec, subset, _ in plan if not _batched(spec, subset))
     bar = tqdm(total=loop_trials, desc="monte carlo", unit="solve", disable=not progress, leave=False)
     results = []
     try:
-        for name, subset, index in plan:
+        for name, spec, subset, index in plan:
             obj = scenario.object_points[index]
             imgs = np.ascontiguousarray(images[:, index])
-            reasons: list[str] = []
-            if name in _BATCH and subset == "all":
-                batch = _BATCH[name](obj, imgs, camera)
+            if _batched(spec, subset):
+                batch = spec.batched(obj, imgs, camera)
                 R, t, ok = batch.R, batch.t, batch.ok
                 reasons = [batch.reason(i) for i in np.flatnonzero(~ok)]
             else:
-                R, t, ok, reasons = _loop(
-                    get_estimator(name), obj, imgs, camera, truth, pick_nearest=(name == "church"), progress=bar
-                )
+                R, t, ok, reasons = _loop(spec, obj, imgs, camera, truth, progress=bar)
             bound = bounds[len(index)]
             figures: dict[str, float | None] = dict.fromkeys(
                 ("mean_attitude_error_deg", "median_attitude_error_deg", "p95_attitude_error_deg",
@@ -517,8 +353,7 @@ def run_sweep(
             varied = scenario.replace(distance_mm=float(value))
         else:
             varied = scenario.replace(object_points=_grid_points(scenario.object_points, int(value)))
-        usable = [(n, s) for n, s in methods if not (n == "church4" and len(varied.subset("all")) < 4)]
-        result = run_monte_carlo(varied, trials=trials, seed=seed, methods=usable)
+        result = run_monte_carlo(varied, trials=trials, seed=seed, methods=methods)
         curve.append(
             {
                 "value": value,

@@ -19,11 +19,28 @@ from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 
 __all__ = ["local_pool", "parallel_map", "executor_for", "exit_with_parent", "supervised_map", "plugin_call",
-           "in_supervised_worker", "KILL_GRACE_S"]
+           "in_supervised_worker", "configure_threads", "KILL_GRACE_S"]
 
 #: Seconds past its own time limit a plugin call may run before its supervised worker is killed.
 KILL_GRACE_S = 2.0
 _NAME_BYTES = 512
+
+
+def configure_threads(threads: int) -> None:
+    """Thread counts of every library a worker uses: Dr.Jit, OpenCV, numba and BLAS (threadpoolctl).
+
+    Every task function calls it with its thread budget (:func:`parallel_map`'s last argument). Idle
+    OpenBLAS threads spin: two workers with two BLAS threads each on two cores would throttle each other.
+    """
+    import cv2
+    import drjit as dr
+    import numba
+    from threadpoolctl import threadpool_limits
+
+    dr.set_thread_count(int(threads))
+    cv2.setNumThreads(int(threads))
+    numba.set_num_threads(min(int(threads), numba.config.NUMBA_NUM_THREADS))
+    threadpool_limits(limits=int(threads))
 
 
 def exit_with_parent() -> None:

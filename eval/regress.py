@@ -15,13 +15,11 @@ carries an ``<error>`` with the plugin's message.
 from __future__ import annotations
 
 import hashlib
-import importlib.resources
 import json
 import math
 import os
 import re
 import shutil
-import tomllib
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,7 +29,10 @@ import numpy as np
 
 from checkerpose.detect import get_detector
 from checkerpose.estimate import get_estimator
-from checkerpose.eval.dataset import DatasetConfig, generate, parse_dataset_config
+from checkerpose.eval.config import (  # noqa: F401 (METRICS, SUITE_NAME, DEFAULT_CALL_TIMEOUT_S: importable here)
+    DEFAULT_CALL_TIMEOUT_S, METRICS, SUITE_NAME, ConfigError, ConfigNotFound, SuiteConfig, load, presets,
+)
+from checkerpose.eval.dataset import generate
 from checkerpose.eval.run import find_items, is_plugin_error, run
 from checkerpose.io import atomic_path, write_json
 
@@ -39,13 +40,9 @@ __all__ = ["Suite", "load_suite", "load_baseline", "measure", "compare", "write_
            "write_baseline", "METRICS", "SUITES", "RegressError", "PluginFault", "DEFAULT_CALL_TIMEOUT_S",
            "check_junit_path", "CacheWarning", "JUNIT_SUITE_PREFIX"]
 
-SUITES = ("ci",)
-METRICS = ("mean_rot_err_deg", "p95_rot_err_deg", "mean_trans_err_mm", "failure_rate", "corner_rms_px")
+#: The shipped suites (derived from the preset folder, :func:`checkerpose.eval.config.presets`).
+SUITES = presets("suite")
 BASELINE_SCHEMA = "checkerpose.baseline/1"
-#: Seconds one detector or estimator call may take (a suite's ``call_timeout_s``, ``--call-timeout``).
-DEFAULT_CALL_TIMEOUT_S = 60.0
-#: A suite's name names its cache folder: letters, digits, ``.``, ``-``, ``_``; no path.
-SUITE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
 #: Characters XML 1.0 cannot hold (even escaped).
 _NOT_XML = re.compile("[^\t\n\r\u0020-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")
 
@@ -78,20 +75,8 @@ class PluginFault(RegressError):
         super().__init__(f"{messages[0]}{more}; this is an error in the plugin, not a regression")
 
 
-@dataclass(frozen=True)
-class Suite:
-    name: str
-    path: Path | None  # None for a built-in suite read from the package
-    dataset: DatasetConfig
-    scenarios: tuple[tuple[str, str], ...]  # (name, subset)
-    tolerances: dict[str, tuple[float, float]]  # metric → (rtol, atol)
-    call_timeout_s: float = DEFAULT_CALL_TIMEOUT_S
-
-    @property
-    def default_baseline(self) -> Path:
-        if self.path is None:
-            return Path(str(importlib.resources.files("checkerpose.eval").joinpath(f"presets/suites/{self.name}_baseline.json")))
-        return self.path.with_name(f"{self.path.stem}_baseline.json")
+#: A suite, parsed (:class:`checkerpose.eval.config.SuiteConfig`).
+Suite = SuiteConfig
 
 
 def _number(value: object) -> bool:
@@ -99,66 +84,14 @@ def _number(value: object) -> bool:
 
 
 def load_suite(name_or_path: str) -> Suite:
-    """A built-in suite by name (:data:`SUITES`) or a suite TOML file; every mistake is a :class:`RegressError`."""
-    if name_or_path in SUITES:
-        text = importlib.resources.files("checkerpose.eval").joinpath(f"presets/suites/{name_or_path}.toml").read_text()
-        path = None
-    else:
-        path = Path(name_or_path)
-        if not path.is_file():
-            raise RegressError(f"unknown suite {name_or_path!r}: expected one of {list(SUITES)} or a suite .toml file")
-        try:
-            text = path.read_text()
-        except (OSError, UnicodeDecodeError) as error:
-            raise RegressError(f"cannot read suite {name_or_path}: {error}") from error
-    where = f"malformed suite {name_or_path}"
+    """A built-in suite by name (:data:`SUITES`) or a suite TOML file (:func:`checkerpose.eval.config.load`);
+    every mistake is a :class:`RegressError`."""
     try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as error:
-        raise RegressError(f"{where}: {error}") from error
-    unknown = set(raw) - {"name", "description", "tolerances", "scenarios", "dataset", "call_timeout_s"}
-    if unknown:
-        raise RegressError(f"{where}: unknown key(s) {sorted(unknown)}")
-    for key in ("dataset", "scenarios", "tolerances"):
-        if key not in raw:
-            raise RegressError(f"{where}: missing [{key}]")
-    name = raw.get("name", Path(name_or_path).stem)
-    if not isinstance(name, str) or not SUITE_NAME.fullmatch(name) or ".." in name:
-        raise RegressError(f"{where}: expected name to be 1–64 letters, digits, '.', '-' or '_' (it names the "
-                           f"render cache folder; no path), found {name!r}")
-    if not isinstance(raw.get("description", ""), str):
-        raise RegressError(f"{where}: expected description to be a string, found {raw['description']!r}")
-    timeout = raw.get("call_timeout_s", DEFAULT_CALL_TIMEOUT_S)
-    if not _number(timeout) or timeout <= 0:
-        raise RegressError(f"{where}: expected call_timeout_s to be a positive number of seconds, found {timeout!r}")
-    try:
-        dataset = parse_dataset_config(raw["dataset"])
-    except (ValueError, TypeError) as error:
-        raise RegressError(f"{where}: [dataset]: {error}") from error
-    if not isinstance(raw["scenarios"], list) or not raw["scenarios"]:
-        raise RegressError(f"{where}: expected [[scenarios]] to be a non-empty list of tables with a name and a "
-                           f"subset, found {raw['scenarios']!r}")
-    scenarios = []
-    for k, scenario in enumerate(raw["scenarios"]):
-        if not isinstance(scenario, dict) or set(scenario) != {"name", "subset"} or \
-                not isinstance(scenario["name"], str) or not scenario["name"] or \
-                scenario["subset"] not in ("all", "outer4", "three"):
-            raise RegressError(f"{where}: scenarios[{k}] needs a name (a non-empty string) and a subset "
-                               f"(all, outer4 or three), found {scenario!r}")
-        if scenario["name"] in dict(scenarios):
-            raise RegressError(f"{where}: scenarios[{k}]: the name {scenario['name']!r} is used twice")
-        scenarios.append((scenario["name"], scenario["subset"]))
-    if not isinstance(raw["tolerances"], dict) or not raw["tolerances"]:
-        raise RegressError(f"{where}: expected [tolerances] to be a non-empty table of metric = {{ rtol, atol }} "
-                           f"(metrics {list(METRICS)}), found {raw['tolerances']!r}")
-    tolerances = {}
-    for metric, value in raw["tolerances"].items():
-        if metric not in METRICS or not isinstance(value, dict) or set(value) != {"rtol", "atol"} or \
-                not all(_number(v) and v >= 0 for v in value.values()):
-            raise RegressError(f"{where}: tolerance {metric!r} = {value!r}; expected a "
-                               f"metric in {list(METRICS)} with non-negative rtol and atol")
-        tolerances[metric] = (float(value["rtol"]), float(value["atol"]))
-    return Suite(name, path, dataset, tuple(scenarios), tolerances, float(timeout))
+        return load("suite", name_or_path)
+    except ConfigNotFound as error:
+        raise RegressError(str(error)) from None
+    except ConfigError as error:
+        raise RegressError(f"malformed suite: {error}") from None
 
 
 def _refuse_constant(name: str):

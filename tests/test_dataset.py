@@ -121,10 +121,10 @@ def test_manifest_and_bop_layout(small, one_worker, tmp_path):
 @pytest.mark.parametrize("mutate, message", [
     (lambda c: c.update(colour="red"), r"unknown key\(s\) \['colour'\] in the top level"),
     (lambda c: c["poses"].update(tilt_deg=[10.0, 95.0]), r"\[poses\].tilt_deg within \[0, 85\]"),
-    (lambda c: c["render"].update(spp=0), "spp to be a positive integer"),
+    (lambda c: c["render"].update(spp=0), r"\[render\].spp in \[1, 65536\] samples per pixel, found 0"),
     (lambda c: c["sensor"].update(noise="loud"), r"\[sensor\].noise in"),
     (lambda c: c["target"].update(squares_x=8), "one square count odd"),
-    (lambda c: c.update(count=0), "count to be an integer"),
+    (lambda c: c.update(count=0), r"expected count in \[1, 10000000\], found 0"),
 ])
 def test_bad_configs_name_the_key(small, mutate, message):
     raw = json.loads(json.dumps(small.raw))

@@ -430,7 +430,8 @@ def test_a_value_of_the_wrong_type_names_the_key_what_was_expected_and_what_was_
     (tmp_path / "bad.toml").write_text("\n".join(lines) + "\n")
     result = CliRunner().invoke(main, ["generate", str(tmp_path / "bad.toml"), "--out", str(tmp_path / "out")])
     assert result.exit_code == 1 and isinstance(result.exception, SystemExit), result.output
-    assert f"Error: expected {name} to be" in result.output and "Traceback" not in result.output
+    assert f"Error: {tmp_path / 'bad.toml'}: expected {name} to be" in result.output, result.output  # names the file
+    assert "Traceback" not in result.output
     assert not (tmp_path / "out").exists()
 
 
@@ -500,14 +501,20 @@ def test_a_renderer_error_on_one_item_is_a_recorded_failure_and_the_rest_is_made
 # --- sizes that would exhaust the machine are refused before anything is built ------------------------------
 #: (section, key, value, what the message says): past each bound by the smallest step, and far past it.
 TOO_LARGE = [
-    ("camera", "width", 16_385, "[camera].width ≤ 16384 px"),
-    ("camera", "width", 1_000_000, "[camera].width ≤ 16384 px"),
-    ("camera", "height", 16_385, "[camera].height ≤ 16384 px"),
-    ("render", "spp", 65_537, "[render].spp ≤ 65536 samples per pixel"),
-    ("render", "spp", 100_000_000, "[render].spp ≤ 65536 samples per pixel"),
-    ("target", "squares_x", 1001, "[target].squares_x ≤ 1000 squares"),
-    ("target", "squares_x", 100_001, "[target].squares_x ≤ 1000 squares"),
-    ("target", "squares_y", 100_000, "[target].squares_y ≤ 1000 squares"),
+    ("camera", "width", 16_385, "[camera].width in [1, 16384] px"),
+    ("camera", "width", 1_000_000, "[camera].width in [1, 16384] px"),
+    ("camera", "height", 16_385, "[camera].height in [1, 16384] px"),
+    ("render", "spp", 65_537, "[render].spp in [1, 65536] samples per pixel"),
+    ("render", "spp", 100_000_000, "[render].spp in [1, 65536] samples per pixel"),
+    ("target", "squares_x", 1001, "[target].squares_x in [2, 1000] squares"),
+    ("target", "squares_x", 100_001, "[target].squares_x in [2, 1000] squares"),
+    ("target", "squares_y", 100_000, "[target].squares_y in [2, 1000] squares"),
+    # and the lower bounds, named the same way
+    ("camera", "width", 0, "[camera].width in [1, 16384] px"),
+    ("render", "spp", 0, "[render].spp in [1, 65536] samples per pixel"),
+    ("target", "squares_y", 1, "[target].squares_y in [2, 1000] squares"),
+    ("", "count", 0, "count in [1, 10000000]"),
+    ("", "seed", -1, "seed ≥ 0"),
 ]
 
 

@@ -91,7 +91,7 @@ def test_horn1999_headline_at_10000_trials(horn):
 
 
 def test_church_on_three_points_is_near_its_own_bound(horn):
-    result = run_monte_carlo(horn, trials=2000, seed=2, methods=[("church", "three"), ("church4", "four")])
+    result = run_monte_carlo(horn, trials=2000, seed=2, methods=[("church", "three"), ("church4", "outer4")])
     church, church4 = result.results
     assert church.n_points == 3 and church4.n_points == 4
     assert church.efficiency <= 1.1  # against the 3-point bound
@@ -148,10 +148,10 @@ def test_config_errors_name_the_key(mutate, message):
     "plugin, reason",
     [
         ("estimator_raises", "the estimator raised ZeroDivisionError: boom from the estimator plugin"),
-        ("estimator_returns_none", "the estimator returned NoneType, expected a checkerpose Estimate"),
-        ("estimator_wrong_type", "the estimator returned dict, expected a checkerpose Estimate"),
-        ("estimator_ok_without_pose", "the estimator reported success without a pose"),
-        ("estimator_nan_pose", "the estimator reported success with a non-finite pose (NaN or inf)"),
+        ("estimator_returns_none", "the estimator returned NoneType, expected a checkerpose.estimate.Estimate"),
+        ("estimator_wrong_type", "the estimator returned dict, expected a checkerpose.estimate.Estimate"),
+        ("estimator_ok_without_pose", "the estimator returned ok=True without a pose (expected poses=(Pose(R, t), …))"),
+        ("estimator_nan_pose", "the estimator returned ok=True with a non-finite pose (NaN or inf)"),
     ],
 )
 def test_a_plugin_that_fails_every_trial_is_a_row_of_failures_without_figures(horn, plugin, reason):
@@ -176,13 +176,14 @@ def test_a_plugin_that_fails_every_trial_is_a_row_of_failures_without_figures(ho
 
 
 def test_a_plugin_that_fails_some_trials_counts_exactly_those(horn):
-    from checkerpose.eval.montecarlo import _noisy_images, format_table
+    from checkerpose.eval.montecarlo import format_table
+    from checkerpose.eval.sampling import noisy_images
 
     trials = 200
     result = run_monte_carlo(horn, trials=trials, seed=8,
                              methods=[("plugins_for_tests:estimator_nan_pose_when_u0_fraction_below_half", "all")])
     (row,) = result.results
-    _, images = _noisy_images(horn, trials, 8)  # the trials' images; the plugin breaks where u0 % 1 < 0.5
+    _, images = noisy_images(horn, trials, 8)  # the trials' images; the plugin breaks where u0 % 1 < 0.5
     expected = int(np.sum(images[:, 0, 0] % 1.0 < 0.5))
     assert 0 < expected < trials
     assert row.failures == expected and sum(row.failure_reasons.values()) == expected
@@ -279,9 +280,13 @@ def _config(**changes):
 
 
 @pytest.mark.parametrize("change, message", [
-    ({"camera__width": 1280.5}, "expected [camera].width to be an integer in [1, 1000000], found 1280.5"),
-    ({"camera__height": "1024"}, "expected [camera].height to be an integer in [1, 1000000], found '1024'"),
+    ({"camera__width": 1280.5}, "expected [camera].width to be an integer, found 1280.5 (a float)"),
+    ({"camera__height": "1024"}, "expected [camera].height to be an integer, found '1024' (a string)"),
     ({"camera__width": True}, "expected [camera].width to be an integer"),
+    # the camera section is the dataset's, the stricter: a side past 16384 px, a principal point of one number
+    ({"camera__width": 16_385}, "expected [camera].width in [1, 16384] px, found 16385"),
+    ({"camera__principal_point": 640.0}, "expected [camera].principal_point to be [cx, cy], two finite numbers"),
+    ({"camera__focal_mm": 0.0}, "expected [camera].focal_mm in [0.001, 10000] mm, found 0.0"),
     ({"target__points": "square"}, "expected [target].points to be a list of at least 4 [x, y] pairs of finite "
                                    "numbers (mm), found 'square'"),
     ({"target__points": [[0, 0], [1, 0], [1, "a"], [0, 1]]}, "expected [target].points to be a list"),

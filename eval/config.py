@@ -1,0 +1,816 @@
+"""Every config checkerpose reads, parsed once into a typed, validated record.
+
+Three kinds, each a TOML file or a shipped preset (the ``.toml`` files of its
+folder under ``eval/presets``, found by :func:`presets`):
+
+``montecarlo`` → :class:`Scenario`
+    ``[camera] [target] [pose] [noise]``, optional ``[paper]`` and ``[render]``
+    (the board ``checkerpose render`` photographs).
+``dataset`` → :class:`DatasetConfig`
+    ``[camera] [target]``, optional ``[poses] [render] [sensor]`` and the top-level
+    ``name``, ``description``, ``count`` and ``seed``.
+``suite`` → :class:`SuiteConfig`
+    a ``[dataset]`` (a dataset config), ``[[scenarios]]``, ``[tolerances]``,
+    ``call_timeout_s``.
+
+One schema mechanism checks every section (:class:`Key`: the kind of value a key
+takes and its bounds), one parser reads a camera section and one a board, in
+whichever kind they appear. Every error is a :class:`ConfigError` (a ValueError)
+that names where the config came from (its file, or ``preset NAME``), the key,
+what was expected and what was found.
+
+Conventions decided here once:
+
+* The camera section is the stricter of the two that existed (the dataset's):
+  unknown keys refused, ``principal_point`` two finite numbers, sides ≤
+  :data:`MAX_IMAGE_SIDE_PX` and the image ≤ :data:`MAX_IMAGE_PIXELS`; and the
+  Monte Carlo bounds on ``focal_mm`` and ``pixel_um``.
+* A config's board has a quiet zone of :data:`DEFAULT_MARGIN_SQUARES` square
+  around its outer squares unless ``margin_mm`` says otherwise (:func:`board`);
+  :class:`checkerpose.Target` itself defaults to no quiet zone.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import importlib.resources
+import json
+import math
+import re
+import tomllib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from checkerpose import Camera, Pose, Target
+from checkerpose.eval.crlb import MAX_SIGMA_PX, MIN_SIGMA_PX
+from checkerpose.render.scene import MAX_WAVEFRONT, RenderSettings
+from checkerpose.render.sensor import NOISE_LEVELS, SensorModel
+from checkerpose.render.texture import texels_per_square
+from checkerpose.rotations import matrix_from_rotation_vector
+from checkerpose.subsets import SUBSETS, subset_indices
+
+__all__ = [
+    "KINDS", "ConfigError", "ConfigNotFound", "Key", "presets", "read_toml", "load",
+    "Scenario", "parse_scenario", "DatasetConfig", "PoseRanges", "parse_dataset", "SuiteConfig", "parse_suite",
+    "parse_camera", "parse_board", "board", "check_render_size",
+    "DEFAULT_MARGIN_SQUARES", "MAX_IMAGE_SIDE_PX", "MAX_IMAGE_PIXELS", "MAX_SPP", "MAX_SAMPLES", "MAX_ROW_SAMPLES",
+    "MAX_SQUARES", "MAX_TEXELS", "MAX_COUNT", "SENSOR_FORMATS", "METRICS", "SUITE_NAME", "DEFAULT_CALL_TIMEOUT_S",
+]
+
+#: Upper bounds on what one item may cost, checked before anything is built. A side of 16 384 px and
+#: 2**26 pixels (67 Mpx, e.g. 8192 × 8192: more than machine-vision sensors have) bound the film and the
+#: sensor image (~40 bytes a pixel at peak: ~2.7 GB); 65 536 samples per pixel is 540× the default 121;
+#: 2**34 samples in all (e.g. 1280 × 1024 at 13 000 spp; ~12 min an item on 2 cores, measured at 2.3e7
+#: samples/s) bounds the render time, and 2**26 in one row its memory; 1000 squares a side and
+#: 2**26 texels (256 MiB of float32, :func:`checkerpose.render.texture.target_texture`) bound the texture.
+MAX_IMAGE_SIDE_PX = 16_384
+MAX_IMAGE_PIXELS = 2**26
+MAX_SPP = 65_536
+MAX_SAMPLES = 2**34
+#: Samples in one row of pixels: the renderer traces at least a row at once (two of its wavefronts, ~2 GB).
+MAX_ROW_SAMPLES = 2 * MAX_WAVEFRONT
+MAX_SQUARES = 1000
+MAX_TEXELS = 2**26
+#: Items one dataset may have.
+MAX_COUNT = 10_000_000
+#: A board's quiet zone, in squares, when its config gives no ``margin_mm``: one square of white
+#: paper around the outer squares, as the shipped boards have (a detector needs the outer squares'
+#: edges to end on white). :class:`checkerpose.Target` defaults to 0 (no quiet zone).
+DEFAULT_MARGIN_SQUARES = 1.0
+#: How a dataset's sensor images may be written.
+SENSOR_FORMATS = ("png", "exr")
+#: The metrics a suite's ``[tolerances]`` may name (the regression gate's, in its order).
+METRICS = ("mean_rot_err_deg", "p95_rot_err_deg", "mean_trans_err_mm", "failure_rate", "corner_rms_px")
+#: A suite's name names its render cache folder: letters, digits, ``.``, ``-``, ``_``; no path.
+SUITE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
+#: Seconds one detector or estimator call may take unless a suite's ``call_timeout_s`` says otherwise.
+DEFAULT_CALL_TIMEOUT_S = 60.0
+
+#: Each kind's preset folder (inside the ``checkerpose.eval`` package) and what its configs are called.
+KINDS: dict[str, tuple[str, str]] = {
+    "montecarlo": ("presets", "Monte Carlo config"),
+    "dataset": ("presets/datasets", "dataset config"),
+    "suite": ("presets/suites", "suite"),
+}
+
+
+class ConfigError(ValueError):
+    """A config that cannot be used; the message names its file (or preset), the key, what was expected and
+    what was found."""
+
+
+class ConfigNotFound(ConfigError):
+    """Neither a preset of the kind nor a file of that name."""
+
+
+# ----------------------------------------------------------------------------------------------- the schema
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _is_integer(value: object) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _are_numbers(value: object, n: int) -> bool:
+    return isinstance(value, list) and len(value) == n and all(_is_number(v) for v in value)
+
+
+def _is_range(value: object) -> bool:
+    return _is_number(value) or _are_numbers(value, 2)
+
+
+@dataclass(frozen=True)
+class Key:
+    """What one key takes: a kind in words and its test, then optional bounds (inclusive) and their unit.
+
+    ``label`` names the key in messages where the TOML spelling is not ``[section].key`` (``[[scenarios]]``).
+    """
+
+    expected: str
+    test: Callable[[object], bool]
+    low: float | None = None
+    high: float | None = None
+    unit: str = ""
+    label: str = ""
+
+    def within(self, low: float | None = None, high: float | None = None, unit: str = "") -> "Key":
+        """The same kind, bounded."""
+        return dataclasses.replace(self, low=low, high=high, unit=unit)
+
+    def bounds(self) -> str:
+        """The bounds in words: ``in [1, 16384] px``, ``≥ 0``, ``≤ 1000 squares``."""
+        unit = f" {self.unit}" if self.unit else ""
+        if self.low is not None and self.high is not None:
+            return f"in [{_number_text(self.low)}, {_number_text(self.high)}]{unit}"
+        if self.low is not None:
+            return f"≥ {_number_text(self.low)}{unit}"
+        return f"≤ {_number_text(self.high)}{unit}"
+
+    def holds(self, value: float) -> bool:
+        return (self.low is None or value >= self.low) and (self.high is None or value <= self.high)
+
+
+def _number_text(value: float) -> str:
+    return str(value) if isinstance(value, int) else f"{value:g}"
+
+
+NUMBER = Key("a finite number", _is_number)
+INTEGER = Key("an integer", _is_integer)
+STRING = Key("a string", lambda v: isinstance(v, str))
+BOOLEAN = Key("true or false", lambda v: isinstance(v, bool))
+TABLE = Key("a table", lambda v: isinstance(v, dict))
+RANGE = Key("a finite number or [min, max] of finite numbers", _is_range)
+POINT = Key("[cx, cy], two finite numbers (pixels)", lambda v: _are_numbers(v, 2))
+POINTS = Key("a list of at least 4 [x, y] pairs of finite numbers (mm)",
+             lambda v: isinstance(v, list) and len(v) >= 4 and all(_are_numbers(p, 2) for p in v))
+POSE_LIST = Key("a non-empty array of {rvec = [3 numbers], tvec = [3 numbers]}",
+                lambda v: isinstance(v, list) and len(v) > 0)  # the entries are checked one by one
+BLUR = Key('a finite number (pixels) or "none"', lambda v: _is_number(v) or v == "none")
+
+
+def _toml_type(value: object) -> str:
+    """The TOML name of a value's type, for error messages."""
+    for kind, name in ((bool, "a boolean"), (int, "an integer"), (float, "a float"), (str, "a string"),
+                       (list, "an array"), (dict, "a table")):
+        if isinstance(value, kind):
+            return name
+    return type(value).__name__
+
+
+@dataclass(frozen=True)
+class _Where:
+    """Where the values being checked come from: the config's source and the sections' prefix.
+
+    ``source`` is the file or ``preset NAME`` ("" for a dict given directly); ``prefix`` is the table the
+    config sits in (``dataset.`` inside a suite), so that keys are named as the file spells them.
+    """
+
+    source: str = ""
+    prefix: str = ""
+
+    def section(self, section: str) -> str:
+        """``[camera]``, or ``the top level``."""
+        name = (self.prefix + section) if section else self.prefix.rstrip(".")
+        return f"[{name}]" if name else "the top level"
+
+    def key(self, section: str, key: str) -> str:
+        """``[camera].width``, or ``count`` at the top level."""
+        name = (self.prefix + section) if section else self.prefix.rstrip(".")
+        return f"[{name}].{key}" if name else key
+
+    def error(self, message: str) -> ConfigError:
+        return ConfigError(f"{self.source}: {message}" if self.source else message)
+
+    def build(self, section: str, build: Callable, *args, **kwargs):
+        """``build(*args, **kwargs)``; its ValueError names the source, and the section unless it is ""."""
+        try:
+            return build(*args, **kwargs)
+        except ValueError as error:
+            raise self.error(f"in {self.section(section)}: {error}" if section else str(error)) from None
+
+
+def _check(table: object, section: str, schema: dict[str, Key], where: _Where, required: tuple[str, ...] = ()) -> dict:
+    """``table`` once every key is known, of its kind and within its bounds, and every ``required`` key given.
+
+    Raises
+    ------
+    ConfigError
+        Naming the key (an unknown key, a value of the wrong kind or out of bounds, a missing key).
+    """
+    if not isinstance(table, dict):
+        raise where.error(f"expected {where.section(section)} to be a table, found {table!r} ({_toml_type(table)})")
+    unknown = set(table) - set(schema)
+    if unknown:
+        raise where.error(f"unknown key(s) {sorted(unknown)} in {where.section(section)}; expected some of "
+                          f"{sorted(schema)}")
+    for key, value in table.items():
+        spec = schema[key]
+        name = spec.label or where.key(section, key)
+        if not spec.test(value):
+            raise where.error(f"expected {name} to be {spec.expected}, found {value!r:.200} ({_toml_type(value)})")
+        if (spec.low is not None or spec.high is not None) and not spec.holds(value):
+            raise where.error(f"expected {name} {spec.bounds()}, found {value!r}")
+    for key in required:
+        if key not in table:
+            raise where.error(f"missing key {where.key(section, key)}")
+    return table
+
+
+def _sections(raw: dict, where: _Where, required: tuple[str, ...]) -> None:
+    """Refuse a config without one of the ``required`` sections (the first missing is named)."""
+    for section in required:
+        if section not in raw:
+            raise where.error(f"missing section {where.section(section)}")
+
+
+def _section(raw: dict, section: str, where: _Where) -> object:
+    """``raw[section]``, or a :class:`ConfigError` naming the missing section."""
+    _sections(raw, where, (section,))
+    return raw[section]
+
+
+# ----------------------------------------------------------------------------------------------- camera, board, size
+
+#: ``[camera]``, wherever it appears.
+CAMERA_KEYS: dict[str, Key] = {
+    "focal_mm": NUMBER.within(1e-3, 1e4, "mm"),
+    "pixel_um": NUMBER.within(1e-3, 1e3, "µm"),
+    "width": INTEGER.within(1, MAX_IMAGE_SIDE_PX, "px"),
+    "height": INTEGER.within(1, MAX_IMAGE_SIDE_PX, "px"),
+    "principal_point": POINT,
+}
+#: A board: the dataset's ``[target]``, a Monte Carlo config's ``[render]``.
+BOARD_KEYS: dict[str, Key] = {
+    "squares_x": INTEGER.within(2, MAX_SQUARES, "squares"),
+    "squares_y": INTEGER.within(2, MAX_SQUARES, "squares"),
+    "square_mm": NUMBER,
+    "margin_mm": NUMBER,
+}
+
+
+def parse_camera(table: object, section: str = "camera", where: _Where = _Where()) -> Camera:
+    """A camera section: ``focal_mm``, ``pixel_um``, ``width``, ``height`` and optional ``principal_point``.
+
+    Raises
+    ------
+    ConfigError
+        An unknown or missing key, a value of the wrong kind or out of its bounds (:data:`CAMERA_KEYS`), or an
+        image of more than :data:`MAX_IMAGE_PIXELS` pixels.
+    """
+    cam = _check(table, section, CAMERA_KEYS, where, required=("focal_mm", "pixel_um", "width", "height"))
+    pixels = cam["width"] * cam["height"]
+    if pixels > MAX_IMAGE_PIXELS:
+        raise where.error(
+            f"expected {where.key(section, 'width')} × {where.key(section, 'height')} ≤ {MAX_IMAGE_PIXELS} pixels "
+            f"(e.g. 8192 × 8192), found {cam['width']} × {cam['height']} = {pixels}")
+    principal_point = tuple(cam["principal_point"]) if "principal_point" in cam else None
+    return where.build(section, Camera.from_physical, cam["focal_mm"], cam["pixel_um"], cam["width"], cam["height"],
+                       principal_point)
+
+
+def board(squares_x: int, squares_y: int, square_mm: float, margin_mm: float | None = None) -> Target:
+    """A config's board: ``margin_mm`` defaults to :data:`DEFAULT_MARGIN_SQUARES` × ``square_mm``.
+
+    Raises
+    ------
+    ValueError
+        From :class:`checkerpose.Target` (two even square counts, a size that is not positive, …).
+    """
+    margin = DEFAULT_MARGIN_SQUARES * square_mm if margin_mm is None else margin_mm
+    return Target(squares_x, squares_y, square_mm, margin)
+
+
+def parse_board(table: object, section: str = "target", where: _Where = _Where()) -> Target:
+    """A board section: ``squares_x``, ``squares_y``, ``square_mm`` and optional ``margin_mm`` (:func:`board`).
+
+    Raises
+    ------
+    ConfigError
+        An unknown or missing key, a value of the wrong kind or out of bounds (:data:`BOARD_KEYS`), a board
+        :class:`~checkerpose.Target` refuses, or one whose texture would exceed :data:`MAX_TEXELS`.
+    """
+    tgt = _check(table, section, BOARD_KEYS, where, required=("squares_x", "squares_y", "square_mm"))
+    target = where.build(section, board, tgt["squares_x"], tgt["squares_y"], tgt["square_mm"], tgt.get("margin_mm"))
+    where.build(section, _check_texture, target)
+    return target
+
+
+def _texture_shape(target: Target) -> tuple[int, int]:
+    """(rows, cols) of :func:`checkerpose.render.texture.target_texture` for ``target``, without building it."""
+    k = texels_per_square(target)
+    margin = int(round(target.margin_mm / target.square_mm * k))
+    return target.squares_y * k + 2 * margin, target.squares_x * k + 2 * margin
+
+
+def _check_texture(target: Target) -> None:
+    """Refuse a board whose texture exceeds :data:`MAX_TEXELS`."""
+    rows, cols = _texture_shape(target)
+    if rows * cols > MAX_TEXELS:
+        k = texels_per_square(target)
+        raise ValueError(
+            f"expected the board's texture ≤ {MAX_TEXELS} texels, found {cols} × {rows} = {cols * rows} "
+            f"(squares_x = {target.squares_x}, squares_y = {target.squares_y} at {k} texels a square, "
+            f"margin_mm = {target.margin_mm:g}): use fewer squares or a margin_mm that is a coarser fraction "
+            f"of square_mm")
+
+
+def check_render_size(width: int, height: int, spp: int,
+                      names: tuple[str, str, str] = ("[camera].width", "[camera].height", "[render].spp")) -> None:
+    """Refuse a render of more than :data:`MAX_SAMPLES` samples, or :data:`MAX_ROW_SAMPLES` in one row of pixels.
+
+    Parameters
+    ----------
+    width, height : int
+        The image, pixels.
+    spp : int
+        Samples per pixel.
+    names : (str, str, str)
+        What the caller calls the three values, for the message.
+
+    Raises
+    ------
+    ValueError
+        Naming the three values, the bound and the product found.
+    """
+    w, h, s = names
+    samples = width * height * spp
+    if samples > MAX_SAMPLES:
+        raise ValueError(f"expected {w} × {h} × {s} ≤ {MAX_SAMPLES} samples (e.g. 1280 × 1024 at 13 000 spp), found "
+                         f"{width} × {height} × {spp} = {samples}")
+    if width * spp > MAX_ROW_SAMPLES:
+        raise ValueError(f"expected {w} × {s} ≤ {MAX_ROW_SAMPLES} samples (one row of pixels is traced at once), "
+                         f"found {width} × {spp} = {width * spp}")
+
+
+# ----------------------------------------------------------------------------------------------- Monte Carlo
+
+@dataclass(frozen=True)
+class Scenario:
+    """One Monte Carlo configuration.
+
+    Attributes
+    ----------
+    name : str
+    camera : Camera
+    object_points : ndarray, shape (N, 2), mm
+    tilt_deg, distance_mm, roll_deg : float
+        The pose: roll about the target normal, then tilt about the target x
+        axis; the target centre on the optical axis at ``distance_mm``.
+    sigma_px : float
+        Image noise per coordinate.
+    paper : dict of str to float
+        The paper's mean attitude errors (deg), by estimator.
+    board : Target or None
+        The board ``checkerpose render`` photographs (the config's ``[render]``), None without one.
+    """
+
+    name: str
+    camera: Camera
+    object_points: NDArray[np.float64]
+    tilt_deg: float
+    distance_mm: float
+    roll_deg: float
+    sigma_px: float
+    paper: dict[str, float] = field(default_factory=dict)
+    board: Target | None = None
+
+    @property
+    def pose(self) -> Pose:
+        tilt = matrix_from_rotation_vector([np.radians(self.tilt_deg), 0.0, 0.0])
+        roll = matrix_from_rotation_vector([0.0, 0.0, np.radians(self.roll_deg)])
+        return Pose(tilt @ roll, [0.0, 0.0, self.distance_mm])
+
+    def subset(self, name: str) -> NDArray[np.intp]:
+        """Indices of a point subset (:data:`checkerpose.subsets.SUBSETS`: all, outer4, three)."""
+        return subset_indices(self.object_points, name)
+
+    def replace(self, **changes) -> "Scenario":
+        """A copy with some fields changed (``dataclasses.replace``)."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return {
+            "name": self.name,
+            "camera": self.camera.to_dict(),
+            "object_points": self.object_points.tolist(),
+            "tilt_deg": self.tilt_deg,
+            "distance_mm": self.distance_mm,
+            "roll_deg": self.roll_deg,
+            "sigma_px": self.sigma_px,
+            "pose": self.pose.to_dict(),
+        }
+
+
+SCENARIO_SCHEMA: dict[str, dict[str, Key]] = {
+    "": {"name": STRING, "description": STRING, **{s: TABLE for s in ("camera", "target", "pose", "noise", "paper",
+                                                                          "render")}},
+    "target": {"points": POINTS},
+    "pose": {"tilt_deg": NUMBER.within(0.0, 89.0), "distance_mm": NUMBER.within(1e-3, 1e9),
+             "roll_deg": NUMBER.within(-360.0, 360.0)},
+    "noise": {"sigma_px": NUMBER.within(MIN_SIGMA_PX, MAX_SIGMA_PX)},
+}
+
+
+def parse_scenario(raw: dict, source: str = "") -> Scenario:
+    """A Monte Carlo :class:`Scenario` from a parsed TOML config; errors name ``source`` and the key.
+
+    ``[paper]`` maps estimator names to the paper's mean attitude errors (finite numbers, degrees);
+    ``[render]``, when present, is the board to photograph (:func:`parse_board`).
+    """
+    where = _Where(source)
+    _check(raw, "", SCENARIO_SCHEMA[""], where)
+    camera = parse_camera(_section(raw, "camera", where), "camera", where)
+    target = _check(_section(raw, "target", where), "target", SCENARIO_SCHEMA["target"], where, required=("points",))
+    pose = _check(_section(raw, "pose", where), "pose", SCENARIO_SCHEMA["pose"], where,
+                  required=("tilt_deg", "distance_mm"))
+    noise = _check(_section(raw, "noise", where), "noise", SCENARIO_SCHEMA["noise"], where, required=("sigma_px",))
+    paper = _check(raw.get("paper", {}), "paper", dict.fromkeys(raw.get("paper", {}), NUMBER), where)
+    return Scenario(
+        name=str(raw.get("name", "custom")),
+        camera=camera,
+        object_points=np.asarray(target["points"], dtype=np.float64),
+        tilt_deg=float(pose["tilt_deg"]),
+        distance_mm=float(pose["distance_mm"]),
+        roll_deg=float(pose.get("roll_deg", 0.0)),
+        sigma_px=float(noise["sigma_px"]),
+        paper={str(k): float(v) for k, v in paper.items()},
+        board=parse_board(raw["render"], "render", where) if "render" in raw else None,
+    )
+
+
+# ----------------------------------------------------------------------------------------------- datasets
+
+@dataclass(frozen=True)
+class PoseRanges:
+    """Where a dataset's poses are drawn from: each a (min, max) range, drawn uniformly.
+
+    Attributes
+    ----------
+    distance_mm : (float, float)
+        Camera centre to target centre.
+    tilt_deg : (float, float)
+        Angle between the target normal and the optical axis.
+    roll_deg : (float, float)
+        Rotation of the target about its normal, before the tilt.
+    azimuth_deg : (float, float)
+        Direction of the tilt axis in the target plane.
+    offset_fraction : (float, float)
+        How far the target centre is from the principal point, as a fraction of the half image.
+    """
+
+    distance_mm: tuple[float, float] = (1600.0, 1600.0)
+    tilt_deg: tuple[float, float] = (60.0, 60.0)
+    roll_deg: tuple[float, float] = (-180.0, 180.0)
+    azimuth_deg: tuple[float, float] = (0.0, 0.0)
+    offset_fraction: tuple[float, float] = (0.0, 0.0)
+
+
+#: Each pose range's (lowest, highest) allowed value.
+POSE_RANGE_BOUNDS: dict[str, tuple[float, float]] = {
+    "distance_mm": (1e-3, 1e9),
+    "tilt_deg": (0.0, 85.0),
+    "roll_deg": (-360.0, 360.0),
+    "azimuth_deg": (-360.0, 360.0),
+    "offset_fraction": (0.0, 1.0),
+}
+
+DATASET_SCHEMA: dict[str, dict[str, Key]] = {
+    "": {"name": STRING, "description": STRING, "count": INTEGER.within(1, MAX_COUNT), "seed": INTEGER.within(0),
+         **{s: TABLE for s in ("camera", "target", "poses", "render", "sensor")}},
+    "poses": {**dict.fromkeys(POSE_RANGE_BOUNDS, RANGE), "list": POSE_LIST},
+    "render": {"spp": INTEGER.within(1, MAX_SPP, "samples per pixel"), "lighting": STRING, "sampler": STRING,
+               "rfilter": STRING, "black": NUMBER, "white": NUMBER, "background": NUMBER, "environment": NUMBER,
+               "crop": BOOLEAN, "aperture_radius_mm": NUMBER},
+    "sensor": {"noise": STRING, "blur_sigma_px": BLUR, "bits": INTEGER, "exposure": NUMBER, "format": STRING},
+}
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """A parsed, validated dataset configuration (see README, "Datasets").
+
+    Attributes
+    ----------
+    raw : dict
+        The config as read (its canonical JSON is hashed into :attr:`digest` and kept in the manifest).
+    name : str
+    count : int
+        Items.
+    seed : int
+        The root seed: item i's pose, render and noise come from ``SeedSequence(seed, spawn_key=(i,))``.
+    camera : Camera
+    target : Target
+    render : RenderSettings
+    sensor : SensorModel
+    sensor_format : {"png", "exr"}
+    poses : PoseRanges or tuple of Pose
+        The ranges poses are drawn from, or the explicit list (item i takes entry i mod its length).
+    """
+
+    raw: dict
+    name: str
+    count: int
+    seed: int
+    camera: Camera
+    target: Target
+    render: RenderSettings
+    sensor: SensorModel
+    sensor_format: str
+    poses: PoseRanges | tuple[Pose, ...] = PoseRanges()
+
+    @property
+    def digest(self) -> str:
+        """SHA-256 of the canonical JSON of the config."""
+        return hashlib.sha256(json.dumps(self.raw, sort_keys=True).encode()).hexdigest()
+
+    def replace_count(self, count: int) -> "DatasetConfig":
+        return parse_dataset(dict(self.raw, count=int(count)))
+
+
+def _pose_list(entries: list, where: _Where) -> tuple[Pose, ...]:
+    poses = []
+    for k, entry in enumerate(entries):
+        name = where.key("poses", f"list[{k}]")
+        if not isinstance(entry, dict) or set(entry) != {"rvec", "tvec"}:
+            raise where.error(f"expected {name} to be a table with exactly rvec and tvec, found {entry!r}")
+        for key in ("rvec", "tvec"):
+            if not _are_numbers(entry[key], 3):
+                raise where.error(f"expected {name}.{key} to be 3 finite numbers, found {entry[key]!r}")
+        poses.append(Pose.from_rvec(entry["rvec"], entry["tvec"]))
+    return tuple(poses)
+
+
+def _pose_range(table: dict, key: str, where: _Where) -> tuple[float, float]:
+    low, high = POSE_RANGE_BOUNDS[key]
+    value = table.get(key, list(getattr(PoseRanges, key)))
+    pair = [value, value] if _is_number(value) else value
+    lo, hi = float(pair[0]), float(pair[1])
+    if not (low <= lo <= hi <= high):
+        raise where.error(f"expected {where.key('poses', key)} within [{low:g}, {high:g}] with min ≤ max, "
+                          f"found {value!r}")
+    return lo, hi
+
+
+def _poses(table: dict, where: _Where) -> PoseRanges | tuple[Pose, ...]:
+    if "list" in table:
+        if set(table) != {"list"}:
+            raise where.error(f"expected {where.section('poses')} to hold either list or the ranges, found both: "
+                              f"{sorted(table)}")
+        return _pose_list(table["list"], where)
+    return PoseRanges(**{key: _pose_range(table, key, where) for key in POSE_RANGE_BOUNDS})
+
+
+def _sensor(table: dict, camera: Camera, where: _Where) -> tuple[SensorModel, str]:
+    table = dict(table)
+    sensor_format = table.pop("format", "png")
+    if sensor_format not in SENSOR_FORMATS:
+        raise where.error(f"expected {where.key('sensor', 'format')} in {list(SENSOR_FORMATS)}, found "
+                          f"{sensor_format!r}")
+    noise = table.pop("noise", "none")
+    if noise not in NOISE_LEVELS:
+        raise where.error(f"expected {where.key('sensor', 'noise')} in {list(NOISE_LEVELS)}, found {noise!r}")
+    blur = table.pop("blur_sigma_px", 0.0)
+    sensor = where.build("sensor", SensorModel.from_names, noise, blur if blur else "none", **table)
+    where.build("sensor", sensor.check_image_size, camera.width, camera.height)
+    return sensor, sensor_format
+
+
+def parse_dataset(raw: dict, source: str = "", prefix: str = "") -> DatasetConfig:
+    """A :class:`DatasetConfig` from a parsed TOML config; every error names ``source``, the key, what it
+    expected and what it found.
+
+    Parameters
+    ----------
+    raw : dict
+    source : str
+        The file or ``preset NAME`` it came from, for messages ("" names none).
+    prefix : str
+        The table the config sits in, for messages (``"dataset."`` inside a suite).
+
+    Raises
+    ------
+    ConfigError
+        An unknown key, a value of the wrong kind (``width = "640"``, ``crop = "no"``, ``[poses] list = []``),
+        or one out of its range (including a blur σ too wide for the image,
+        :data:`checkerpose.render.sensor.MAX_BLUR_FRACTION`, and the size bounds :data:`MAX_IMAGE_SIDE_PX` …).
+    """
+    where = _Where(source, prefix)
+    _check(raw, "", DATASET_SCHEMA[""], where)
+    _sections(raw, where, ("camera", "target"))
+    camera = parse_camera(raw["camera"], "camera", where)
+    render_table = _check(raw.get("render", {}), "render", DATASET_SCHEMA["render"], where)
+    spp = render_table.get("spp", RenderSettings.spp)
+    names = (where.key("camera", "width"), where.key("camera", "height"), where.key("render", "spp"))
+    where.build("", check_render_size, camera.width, camera.height, spp, names)
+    target = parse_board(raw["target"], "target", where)
+    poses = _poses(_check(raw.get("poses", {}), "poses", DATASET_SCHEMA["poses"], where), where)
+    render = where.build("render", RenderSettings, **render_table)
+    sensor, sensor_format = _sensor(_check(raw.get("sensor", {}), "sensor", DATASET_SCHEMA["sensor"], where),
+                                    camera, where)
+    return DatasetConfig(raw, str(raw.get("name", "dataset")), raw.get("count", 1), raw.get("seed", 0), camera,
+                         target, render, sensor, sensor_format, poses)
+
+
+# ----------------------------------------------------------------------------------------------- suites
+
+@dataclass(frozen=True)
+class SuiteConfig:
+    """A regression suite: a dataset to render, the point subsets to score, the tolerances of each metric.
+
+    Attributes
+    ----------
+    name : str
+        :data:`SUITE_NAME`; it names the render cache folder.
+    path : Path or None
+        The suite file; None for a shipped preset.
+    dataset : DatasetConfig
+    scenarios : tuple of (str, str)
+        (name, subset) pairs, the subsets from :data:`checkerpose.subsets.SUBSETS`.
+    tolerances : dict of str to (float, float)
+        metric (:data:`METRICS`) → (rtol, atol): a metric fails when worse than baseline · (1 + rtol) + atol.
+    call_timeout_s : float
+        Seconds one detector or estimator call may take.
+    """
+
+    name: str
+    path: Path | None
+    dataset: DatasetConfig
+    scenarios: tuple[tuple[str, str], ...]
+    tolerances: dict[str, tuple[float, float]]
+    call_timeout_s: float = DEFAULT_CALL_TIMEOUT_S
+
+    @property
+    def default_baseline(self) -> Path:
+        """``<suite>_baseline.json`` beside the suite file (or the shipped preset's)."""
+        if self.path is None:
+            folder = importlib.resources.files("checkerpose.eval").joinpath(KINDS["suite"][0])
+            return Path(str(folder.joinpath(f"{self.name}_baseline.json")))
+        return self.path.with_name(f"{self.path.stem}_baseline.json")
+
+
+SUITE_SCHEMA: dict[str, Key] = {
+    "name": STRING, "description": STRING, "call_timeout_s": NUMBER, "dataset": TABLE,
+    "scenarios": Key("a non-empty list of tables with a name and a subset",
+                     lambda v: isinstance(v, list) and len(v) > 0, label="[[scenarios]]"),
+    "tolerances": Key(f"a non-empty table of metric = {{ rtol, atol }} (metrics {list(METRICS)})",
+                      lambda v: isinstance(v, dict) and len(v) > 0, label="[tolerances]"),
+}
+
+
+def _scenarios(entries: list, where: _Where) -> tuple[tuple[str, str], ...]:
+    scenarios: dict[str, str] = {}
+    for k, entry in enumerate(entries):
+        good = (isinstance(entry, dict) and set(entry) == {"name", "subset"} and isinstance(entry["name"], str)
+                and entry["name"] and entry["subset"] in SUBSETS)
+        if not good:
+            raise where.error(f"expected scenarios[{k}] to have a name (a non-empty string) and a subset "
+                              f"({', '.join(SUBSETS)}), found {entry!r}")
+        if entry["name"] in scenarios:
+            raise where.error(f"scenarios[{k}]: the name {entry['name']!r} is used twice")
+        scenarios[entry["name"]] = entry["subset"]
+    return tuple(scenarios.items())
+
+
+def _tolerances(table: dict, where: _Where) -> dict[str, tuple[float, float]]:
+    tolerances = {}
+    for metric, value in table.items():
+        good = (metric in METRICS and isinstance(value, dict) and set(value) == {"rtol", "atol"}
+                and all(_is_number(v) and v >= 0 for v in value.values()))
+        if not good:
+            raise where.error(f"expected tolerance {metric!r} to be a metric in {list(METRICS)} = "
+                              f"{{ rtol, atol }}, both non-negative numbers, found {value!r}")
+        tolerances[metric] = (float(value["rtol"]), float(value["atol"]))
+    return tolerances
+
+
+def parse_suite(raw: dict, source: str = "", path: Path | None = None, default_name: str = "suite") -> SuiteConfig:
+    """A :class:`SuiteConfig` from a parsed TOML suite; errors name ``source`` and the key.
+
+    ``[[scenarios]]`` are tables ``{name, subset}``; ``[tolerances]`` maps metrics to ``{rtol, atol}``;
+    ``name`` (by default ``default_name``, the file's stem) names the render cache folder.
+    """
+    where = _Where(source)
+    _check(raw, "", SUITE_SCHEMA, where)
+    _sections(raw, where, ("dataset", "scenarios", "tolerances"))
+    name = raw.get("name", default_name)
+    if not SUITE_NAME.fullmatch(name) or ".." in name:
+        raise where.error(f"expected name to be 1–64 letters, digits, '.', '-' or '_' (it names the render cache "
+                          f"folder; no path), found {name!r}")
+    timeout = raw.get("call_timeout_s", DEFAULT_CALL_TIMEOUT_S)
+    if not timeout > 0:
+        raise where.error(f"expected call_timeout_s to be a positive number of seconds, found {timeout!r}")
+    dataset = parse_dataset(raw["dataset"], source, prefix="dataset.")
+    return SuiteConfig(name, path, dataset, _scenarios(raw["scenarios"], where), _tolerances(raw["tolerances"], where),
+                       float(timeout))
+
+
+# ----------------------------------------------------------------------------------------------- presets and files
+
+def _preset_folder(kind: str):
+    if kind not in KINDS:
+        raise ValueError(f"expected a config kind in {list(KINDS)}, found {kind!r}")
+    return importlib.resources.files("checkerpose.eval").joinpath(KINDS[kind][0])
+
+
+def presets(kind: str) -> tuple[str, ...]:
+    """The names of the shipped presets of a kind (``montecarlo``, ``dataset``, ``suite``), sorted.
+
+    A preset is a ``.toml`` file of the kind's folder under ``eval/presets`` (:data:`KINDS`).
+    """
+    return tuple(sorted(entry.name[:-len(".toml")] for entry in _preset_folder(kind).iterdir()
+                        if entry.name.endswith(".toml") and entry.is_file()))
+
+
+def read_toml(kind: str, name_or_path: str | Path) -> tuple[dict, str]:
+    """The parsed TOML of a preset of ``kind`` (by name) or of a file, and its source for messages.
+
+    Returns
+    -------
+    raw : dict
+    source : str
+        ``preset NAME``, or the file's path.
+
+    Raises
+    ------
+    ConfigNotFound
+        ``name_or_path`` is neither a preset of the kind nor a file.
+    ConfigError
+        The file cannot be read, is not UTF-8, or is not TOML.
+    """
+    if str(name_or_path) in presets(kind):
+        source = f"preset {name_or_path}"
+        text = _preset_folder(kind).joinpath(f"{name_or_path}.toml").read_text(encoding="utf-8")
+    else:
+        path = Path(name_or_path)
+        if not path.is_file():
+            raise ConfigNotFound(f"unknown {KINDS[kind][1]} {str(name_or_path)!r}: expected a TOML config file or a "
+                                 f"preset in {list(presets(kind))}")
+        source = str(path)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError as error:
+            raise ConfigError(f"cannot read {path}: expected a UTF-8 TOML config, found undecodable bytes "
+                              f"({error})") from None
+        except OSError as error:
+            raise ConfigError(f"cannot read {path}: {error.strerror or error}") from None
+    try:
+        return tomllib.loads(text), source
+    except tomllib.TOMLDecodeError as error:
+        raise ConfigError(f"cannot parse {source}: {error}") from None
+
+
+def load(kind: str, name_or_path: str | Path) -> Scenario | DatasetConfig | SuiteConfig:
+    """The config of a preset (by name, :func:`presets`) or a TOML file, parsed and validated.
+
+    Parameters
+    ----------
+    kind : {"montecarlo", "dataset", "suite"}
+    name_or_path : str or path
+
+    Returns
+    -------
+    Scenario, DatasetConfig or SuiteConfig
+        By kind.
+
+    Raises
+    ------
+    ConfigNotFound
+        Neither a preset nor a file.
+    ConfigError
+        The file cannot be read or parsed, or a value is wrong; the message names the file (or
+        ``preset NAME``) and the key.
+    """
+    raw, source = read_toml(kind, name_or_path)
+    if kind == "montecarlo":
+        return parse_scenario(raw, source)
+    if kind == "dataset":
+        return parse_dataset(raw, source)
+    path = None if source.startswith("preset ") else Path(name_or_path)
+    return parse_suite(raw, source, path, default_name=Path(name_or_path).stem)
