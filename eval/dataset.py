@@ -1,5 +1,10 @@
 """Dataset generation: a config → N rendered items with exact ground truth, deterministic and resumable.
 
+This module orchestrates the rendering and owns the folder (what checkerpose may write, remove and
+record there). The config is parsed and checked in :mod:`checkerpose.eval.config`, the poses and
+seeds are drawn in :mod:`checkerpose.eval.sampling`, the manifest is read by
+:mod:`checkerpose.eval.manifest` and the BOP layout written by :mod:`checkerpose.eval.bop`.
+
 * Each item's seed is ``SeedSequence(root_seed, spawn_key=(i,))``: its pose,
   its render and its noise depend on nothing but the config and i — not on
   the worker that made it or when.
