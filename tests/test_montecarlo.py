@@ -90,6 +90,12 @@ def test_horn1999_headline_at_10000_trials(horn):
     assert perspective.paper_mean_attitude_error_deg == 0.18
 
 
+def test_the_old_subset_name_four_is_written_as_outer4(horn):
+    result = run_monte_carlo(horn, trials=20, seed=1, methods=[("church4", "four"), ("church4", "outer4")])
+    old, new = result.to_dict()["results"]
+    assert old == new and old["subset"] == "outer4" and old["n_points"] == 4
+
+
 def test_church_on_three_points_is_near_its_own_bound(horn):
     result = run_monte_carlo(horn, trials=2000, seed=2, methods=[("church", "three"), ("church4", "outer4")])
     church, church4 = result.results
