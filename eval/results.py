@@ -178,7 +178,8 @@ def check_out_path(path: Path | str, force: bool = False) -> Path:
         try:
             import pyarrow.parquet  # noqa: F401
         except ImportError:
-            raise ValueError("Parquet output needs pyarrow: pip install 'checkerpose[parquet]' (or write .csv)") from None
+            raise ValueError("Parquet output needs pyarrow: pip install 'checkerpose[parquet]' "
+                             "(or write .csv)") from None
     parent = path.parent
     if not parent.is_dir():
         raise ValueError(f"cannot write {path}: the folder {parent} does not exist")

@@ -39,11 +39,10 @@ from tqdm import tqdm
 
 from checkerpose.detect import DETECTORS, get_detector
 from checkerpose.estimate import ESTIMATORS, estimator_spec
-from checkerpose.eval.dataset import configure_threads
 from checkerpose.eval.items import (
     IMAGE_SUFFIXES, Item, ItemError, SkippedFilesWarning, find_items, read_image,
 )
-from checkerpose.eval.parallel import in_supervised_worker, parallel_map, plugin_call, supervised_map
+from checkerpose.eval.parallel import configure_threads, in_supervised_worker, parallel_map, plugin_call, supervised_map
 from checkerpose.eval.results import (
     COLUMNS, CORNER_COLUMNS, TEXT_COLUMNS, check_out_path, corners_path, matching_corners, read_csv, write_results,
 )
@@ -153,7 +152,8 @@ def call_plugin(name: str, function: Callable, args: tuple, timeout_s: float | N
 def _check_timeout(call_timeout_s: float | None) -> None:
     if call_timeout_s is not None and (isinstance(call_timeout_s, bool) or not isinstance(call_timeout_s, (int, float))
                                        or not 0 < call_timeout_s < math.inf):
-        raise ValueError(f"expected call_timeout_s to be a positive number of seconds or None, found {call_timeout_s!r}")
+        raise ValueError(f"expected call_timeout_s to be a positive number of seconds or None, "
+                         f"found {call_timeout_s!r}")
 
 
 # --- scoring ------------------------------------------------------------------------------------

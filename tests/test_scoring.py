@@ -90,7 +90,8 @@ def test_detect_measures_the_corners_against_the_truth(tmp_path):
 
 
 @pytest.mark.parametrize("answer, reason", [
-    (PluginError(f"{PLUGIN_ERROR_PREFIX}classic raised RuntimeError: boom"), "plugin error: classic raised RuntimeError"),
+    (PluginError(f"{PLUGIN_ERROR_PREFIX}classic raised RuntimeError: boom"),
+     "plugin error: classic raised RuntimeError: boom"),
     (ValueError("image too small"), "classic: image too small"),
     (np.zeros((12, 2)), f"{PLUGIN_ERROR_PREFIX}classic returned ndarray, expected a checkerpose.detect.Detection"),
     (Detection(np.full((12, 2), np.nan), "not_found", "no board here"), "no board here"),
@@ -121,7 +122,8 @@ def test_the_scored_pose_is_reprojected_by_run_itself(tmp_path):
     obj = TARGET.corners()
     img = TRUE_CORNERS + 0.1  # every corner 0.1 px right and down
     wrong = _turned(TRUTH, 3.0)  # about 3 px off at the corners; the estimate claims 0
-    result = estimate(estimator_spec("perspective"), obj, img, CAMERA, PluginCalls(_answers(perspective=_estimate(wrong))))
+    result = estimate(estimator_spec("perspective"), obj, img, CAMERA,
+                      PluginCalls(_answers(perspective=_estimate(wrong))))
     expected = np.sqrt(np.mean(np.sum((_projected(obj, cv2.Rodrigues(wrong.R)[0], wrong.t) - img) ** 2, axis=1)))
     assert result.ok and result.pose is wrong and result.n_solutions == 1
     assert result.reproj_rms_px == pytest.approx(expected, rel=1e-9) and expected > 1
