@@ -59,7 +59,7 @@ def main() -> None:
               help="Image noise per coordinate, pixels, in [1e-9, 1000] as in a config (default: the preset's).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Root seed of the noise.")
 @click.option("--estimator", "estimators", multiple=True,
-              help="Estimator to run, NAME or NAME@SUBSET (subset all|four|three), or module:function; repeatable. "
+              help="Estimator to run, NAME or NAME@SUBSET (subset all|outer4|three), or module:function; repeatable. "
                    "Default: the paper's methods and the OpenCV baselines.")
 @click.option("--sweep", type=click.Choice(sorted(SWEEPS)), default=None,
               help="Vary one parameter over its default values and write curves with the CRLB.")

@@ -112,11 +112,6 @@ def render_target_from_config(config: dict) -> Target:
     return parse_board(config["render"], "render")
 
 
-#: Subset names Monte Carlo used before :mod:`checkerpose.subsets` → the name now; accepted (and
-#: written under the new name) until no caller spells the old one (tests/test_estimator_trust.py, the
-#: CLI's --estimator help), then to be removed.
-RENAMED_SUBSETS = {"four": "outer4"}
-
 #: Distinct failure reasons kept per method (the most common); the rest are counted as "other reasons".
 MAX_REASONS = 5
 
@@ -259,7 +254,6 @@ def run_monte_carlo(
     plan = []
     for name, subset in methods:
         spec = estimator_spec(name)
-        subset = RENAMED_SUBSETS.get(subset, subset)
         index = scenario.subset(subset)
         if not spec.accepts(len(index)):
             raise ValueError(f"estimator {name!r} cannot run on subset {subset!r} of {len(index)} points")

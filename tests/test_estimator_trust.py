@@ -258,7 +258,7 @@ def test_the_guard_refuses_nothing_on_the_horn1999_monte_carlo():
     plausibility limit's, as before."""
     from checkerpose.eval.montecarlo import load_preset, run_monte_carlo
 
-    methods = [("projective", "all")] + [(name, "four" if name == "cv_ap3p" else "all") for name in CV_ESTIMATORS]
+    methods = [("projective", "all")] + [(name, "outer4" if name == "cv_ap3p" else "all") for name in CV_ESTIMATORS]
     result = run_monte_carlo(load_preset("horn1999"), trials=2000, seed=11, methods=methods)
     for method in result.results:
         assert all(not reason.startswith(GUARD_REASON) for reason in method.failure_reasons), method
@@ -275,7 +275,7 @@ def test_a_pose_near_a_rival_minimum_of_a_planar_ambiguity_is_not_refused():
     from checkerpose.eval.montecarlo import load_preset, run_monte_carlo
 
     scenario = load_preset("horn1999").replace(sigma_px=5.0)
-    result = run_monte_carlo(scenario, trials=300, seed=0, methods=[(name, "four") for name in CV_ESTIMATORS])
+    result = run_monte_carlo(scenario, trials=300, seed=0, methods=[(name, "outer4") for name in CV_ESTIMATORS])
     for method in result.results:
         assert all(not reason.startswith(GUARD_REASON) for reason in method.failure_reasons), method
 

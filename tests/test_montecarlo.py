@@ -90,10 +90,12 @@ def test_horn1999_headline_at_10000_trials(horn):
     assert perspective.paper_mean_attitude_error_deg == 0.18
 
 
-def test_the_old_subset_name_four_is_written_as_outer4(horn):
-    result = run_monte_carlo(horn, trials=20, seed=1, methods=[("church4", "four"), ("church4", "outer4")])
-    old, new = result.to_dict()["results"]
-    assert old == new and old["subset"] == "outer4" and old["n_points"] == 4
+def test_monte_carlo_speaks_the_one_subset_vocabulary(horn):
+    """``outer4`` as in run, report and the gate; the old Monte Carlo name ``four`` is refused, naming the names."""
+    result = run_monte_carlo(horn, trials=20, seed=1, methods=[("church4", "outer4")])
+    assert result.to_dict()["results"][0]["subset"] == "outer4" and result.results[0].n_points == 4
+    with pytest.raises(ValueError, match=r"expected a subset in \('all', 'outer4', 'three'\), found 'four'"):
+        run_monte_carlo(horn, trials=20, seed=1, methods=[("church4", "four")])
 
 
 def test_church_on_three_points_is_near_its_own_bound(horn):
