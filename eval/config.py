@@ -50,7 +50,7 @@ from checkerpose import Camera, Pose, Target
 from checkerpose.eval.crlb import MAX_SIGMA_PX, MIN_SIGMA_PX
 from checkerpose.render.scene import MAX_WAVEFRONT, RenderSettings
 from checkerpose.render.sensor import NOISE_LEVELS, SensorModel
-from checkerpose.render.texture import texels_per_square
+from checkerpose.render.texture import texels_per_square, texture_shape
 from checkerpose.rotations import matrix_from_rotation_vector
 from checkerpose.subsets import SUBSETS, subset_indices
 
@@ -322,18 +322,11 @@ def parse_board(table: object, section: str = "target", where: _Where = _Where()
     return target
 
 
-def _texture_shape(target: Target) -> tuple[int, int]:
-    """(rows, cols) of :func:`checkerpose.render.texture.target_texture` for ``target``, without building it."""
-    k = texels_per_square(target)
-    margin = int(round(target.margin_mm / target.square_mm * k))
-    return target.squares_y * k + 2 * margin, target.squares_x * k + 2 * margin
-
-
 def _check_texture(target: Target) -> None:
     """Refuse a board whose texture exceeds :data:`MAX_TEXELS`."""
-    rows, cols = _texture_shape(target)
+    k = texels_per_square(target)
+    rows, cols = texture_shape(target, k)
     if rows * cols > MAX_TEXELS:
-        k = texels_per_square(target)
         raise ValueError(
             f"expected the board's texture ≤ {MAX_TEXELS} texels, found {cols} × {rows} = {cols * rows} "
             f"(squares_x = {target.squares_x}, squares_y = {target.squares_y} at {k} texels a square, "

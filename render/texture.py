@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 
 from checkerpose import Target
 
-__all__ = ["texels_per_square", "target_texture"]
+__all__ = ["texels_per_square", "texture_shape", "target_texture"]
 
 MAX_TEXELS_PER_SQUARE = 64
 
@@ -36,6 +36,36 @@ def texels_per_square(target: Target) -> int:
     )
 
 
+def _margin_texels(target: Target, k: int) -> int:
+    """The quiet zone's width in texels of square_mm / k."""
+    return int(round(target.margin_mm / target.square_mm * k))
+
+
+def texture_shape(target: Target, k: int | None = None) -> tuple[int, int]:
+    """The shape of :func:`target_texture`'s texture, without building it.
+
+    Parameters
+    ----------
+    target : Target
+    k : int, optional
+        Texels per square side; by default :func:`texels_per_square`.
+
+    Returns
+    -------
+    (rows, cols) : (int, int)
+        Texels: the squares plus the quiet zone on both sides, ``squares_y · k + 2 · margin`` by
+        ``squares_x · k + 2 · margin`` with ``margin = margin_mm / square_mm · k``.
+
+    Raises
+    ------
+    ValueError
+        As :func:`texels_per_square`, when ``k`` is not given and no k fits the margin.
+    """
+    k = texels_per_square(target) if k is None else int(k)
+    margin = _margin_texels(target, k)
+    return target.squares_y * k + 2 * margin, target.squares_x * k + 2 * margin
+
+
 def target_texture(target: Target, k: int | None = None) -> tuple[NDArray[np.float32], float]:
     """The target's reflectance pattern: 0 for dark texels, 1 for white.
 
@@ -53,10 +83,8 @@ def target_texture(target: Target, k: int | None = None) -> tuple[NDArray[np.flo
     texel_mm : float
     """
     k = texels_per_square(target) if k is None else int(k)
-    margin = int(round(target.margin_mm / target.square_mm * k))
-    rows = target.squares_y * k + 2 * margin
-    cols = target.squares_x * k + 2 * margin
-    texture = np.ones((rows, cols), dtype=np.float32)
+    margin = _margin_texels(target, k)
+    texture = np.ones(texture_shape(target, k), dtype=np.float32)
     square_row = np.arange(target.squares_y * k) // k
     square_col = np.arange(target.squares_x * k) // k
     dark = (square_row[:, None] + square_col[None, :]) % 2 == 0

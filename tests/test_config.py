@@ -258,6 +258,20 @@ def test_a_board_without_margin_has_a_one_square_quiet_zone_where_target_has_non
     assert parsed.margin_mm == 12.5 * config.DEFAULT_MARGIN_SQUARES == 12.5
 
 
+def test_the_texture_limit_counts_the_texels_of_the_texture_the_renderer_builds(monkeypatch):
+    from checkerpose.render.texture import target_texture
+
+    # a quarter-square quiet zone: 4 texels a square, 9·4 + 2 by 8·4 + 2 texels (hand-derived)
+    section = {"squares_x": 9, "squares_y": 8, "square_mm": 20.0, "margin_mm": 5.0}
+    texels = target_texture(config.parse_board(section))[0].size
+    assert texels == 38 * 34
+    monkeypatch.setattr(config, "MAX_TEXELS", texels)
+    assert config.parse_board(section).squares_x == 9  # exactly at the limit: accepted
+    monkeypatch.setattr(config, "MAX_TEXELS", texels - 1)
+    with pytest.raises(ConfigError, match=re.escape(f"found 38 × 34 = {texels}")):
+        config.parse_board(section)
+
+
 def test_the_camera_section_is_parsed_by_one_parser_in_every_kind(tmp_path):
     # the same camera section in a Monte Carlo config and a dataset config: the same camera, the same refusal
     scenario = config.load("montecarlo", _write(tmp_path, MONTECARLO.replace("width = 1280", "width = 640")

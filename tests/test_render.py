@@ -14,11 +14,30 @@ from checkerpose.render import CheckerScene, RenderSettings
 from checkerpose.render.oracle import oracle_image
 from checkerpose.render.output import photograph, read_exr
 from checkerpose.render.sensor import SensorModel
+from checkerpose.render.texture import target_texture, texture_shape
 from checkerpose.rotations import matrix_from_rotation_vector
 
 CAMERA = Camera(400.0, 400.0, 159.5, 119.5, 320, 240)
 TARGET = Target(7, 6, 12.0, 6.0)
 SPP = 64
+
+
+@pytest.mark.parametrize("target, k, shape", [
+    # margin = one square at k = 1: (8 + 2) × (9 + 2) texels
+    (Target(9, 8, 20.0, 20.0), 1, (10, 11)),
+    # margin = a quarter square: k = 4, one texel of quiet zone: 8·4 + 2 by 9·4 + 2
+    (Target(9, 8, 20.0, 5.0), 4, (34, 38)),
+    # margin = 1.5 squares: k = 2, three texels: 6·2 + 6 by 7·2 + 6
+    (Target(7, 6, 12.0, 18.0), 2, (18, 20)),
+    # no quiet zone: the squares alone
+    (Target(5, 4, 10.0, 0.0), 1, (4, 5)),
+])
+def test_texture_shape_is_the_shape_of_the_texture_built(target, k, shape):
+    texture, texel_mm = target_texture(target)
+    assert texture_shape(target) == texture.shape == shape
+    assert texel_mm == target.square_mm / k
+    # an explicit k scales every count by it, as the texture built with that k
+    assert texture_shape(target, 3 * k) == target_texture(target, 3 * k)[0].shape == (3 * shape[0], 3 * shape[1])
 
 
 @pytest.fixture(scope="module")
