@@ -2,16 +2,52 @@
 
 from __future__ import annotations
 
+import inspect
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
 from checkerpose import Target
 
-__all__ = ["Detection", "as_grey8", "as_grey_float", "why_not_a_detection"]
+__all__ = ["DETECTOR_DOC", "Detection", "as_grey8", "as_grey_float", "detector_docstring", "why_not_a_detection"]
 
 STATUSES = ("ok", "not_found", "partial")
+#: The smallest image side a detector takes, px.
+MIN_IMAGE_SIDE_PX = 8
+
+#: The Parameters, Returns and Raises of every built-in detector (:func:`detector_docstring`): what
+#: :func:`as_grey8` and :func:`as_grey_float` take, and what
+#: :func:`~checkerpose.detect._grid.oriented_detection` returns.
+DETECTOR_DOC = f"""\
+Parameters
+----------
+image : array_like, (H, W) grey (uint8, uint16 or float in [0, 1]) or (H, W, 3|4) colour
+    Colour is the mean of the first three channels. H, W ≥ {MIN_IMAGE_SIDE_PX} px.
+target : Target
+    The board to find; N = its inner corners.
+
+Returns
+-------
+Detection
+    N corners in ``Target.corners()`` order, px (OpenCV convention), each verified against the
+    image and its neighbours: ``ok`` when all are, ``partial`` when some are not (their rows NaN,
+    ``found`` False there), ``not_found`` with the reason.
+
+Raises
+------
+ValueError
+    An image of another shape, smaller than {MIN_IMAGE_SIDE_PX} px a side, or with NaN or inf."""
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def detector_docstring(function: F) -> F:
+    """Decorator: a built-in detector's own docstring (what it does), then :data:`DETECTOR_DOC`."""
+    function.__doc__ = f"{inspect.cleandoc(function.__doc__ or '')}\n\n{DETECTOR_DOC}"
+    return function
 
 
 @dataclass(frozen=True)
@@ -93,8 +129,9 @@ def _check_image(image: object) -> NDArray:
     array = np.asarray(image)
     if array.ndim == 3 and array.shape[2] in (3, 4):
         array = array[..., :3].mean(axis=2)
-    if array.ndim != 2 or min(array.shape) < 8:
-        raise ValueError(f"expected a grey image of shape (H, W) (or H×W×3), found shape {np.shape(image)}")
+    if array.ndim != 2 or min(array.shape) < MIN_IMAGE_SIDE_PX:
+        raise ValueError(f"expected a grey image of shape (H, W) or a colour one (H, W, 3|4), H and W ≥ "
+                         f"{MIN_IMAGE_SIDE_PX}, found shape {np.shape(image)}")
     if not np.all(np.isfinite(array)):
         raise ValueError("expected a finite image, found NaN or inf")
     return array

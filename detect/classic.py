@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from checkerpose import Target
-from checkerpose.detect._detection import Detection, as_grey8, as_grey_float
+from checkerpose.detect._detection import Detection, as_grey8, as_grey_float, detector_docstring
 from checkerpose.detect._grid import oriented_detection
 from checkerpose.detect._subpix import corner_spacing, refine_corners
 
@@ -25,18 +25,9 @@ __all__ = ["classic"]
 SEARCH_SMOOTHING_PX = (1.5, 0.75)
 
 
+@detector_docstring
 def classic(image: object, target: Target) -> Detection:
-    """Detect the inner corners with OpenCV's classic detector and refine them.
-
-    Parameters
-    ----------
-    image : array_like, (H, W) grey (uint8, uint16 or float in [0, 1]) or H×W×3
-    target : Target
-
-    Returns
-    -------
-    Detection
-    """
+    """Detect the inner corners with OpenCV's classic detector and refine them (on 8 bits)."""
     grey = as_grey8(image)
     n = len(target.corners())
     for sigma in SEARCH_SMOOTHING_PX:

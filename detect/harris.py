@@ -34,7 +34,7 @@ from skimage.feature import hessian_matrix, peak_local_max
 from skimage.transform import downscale_local_mean
 
 from checkerpose import Target
-from checkerpose.detect._detection import Detection, as_grey_float
+from checkerpose.detect._detection import Detection, as_grey_float, detector_docstring
 from checkerpose.detect._grid import oriented_detection
 from checkerpose.detect._verify import (MAX_QUADRANT_ASYMMETRY, MIN_QUADRANT_CONTRAST_FRACTION, WINDOW_FRACTION,
                                         grid_frame, local_predictions, quadrant_contrast)
@@ -246,18 +246,11 @@ def _assemble(grey: NDArray, points: NDArray, pattern: tuple[int, int]) -> tuple
                   f"saddle points (largest {largest[0]} × {largest[1]})")
 
 
+@detector_docstring
 def saddle_grid(image: object, target: Target) -> Detection:
     """Detect the inner corners with scikit-image saddle points and grid growth by X-junction probes.
 
-    Parameters
-    ----------
-    image : array_like, (H, W) grey (uint8, uint16 or float in [0, 1]) or H×W×3
-    target : Target
-
-    Returns
-    -------
-    Detection
-        ``partial`` when slots of the board's grid hold no X-junction or fail verification.
+    ``partial`` also where slots of the board's grid hold no X-junction.
     """
     grey = as_grey_float(image)
     n = len(target.corners())

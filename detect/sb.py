@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from checkerpose import Target
-from checkerpose.detect._detection import Detection, as_grey8, as_grey_float
+from checkerpose.detect._detection import Detection, as_grey8, as_grey_float, detector_docstring
 from checkerpose.detect._grid import oriented_detection
 from checkerpose.detect._subpix import corner_spacing, refine_corners
 
@@ -29,18 +29,10 @@ __all__ = ["sb"]
 MAX_REFINEMENT_FRACTION = 0.1
 
 
+@detector_docstring
 def sb(image: object, target: Target) -> Detection:
-    """Detect the inner corners with ``cv2.findChessboardCornersSB`` and refine them with cornerSubPix.
-
-    Parameters
-    ----------
-    image : array_like, (H, W) grey (uint8, uint16 or float in [0, 1]) or H×W×3
-    target : Target
-
-    Returns
-    -------
-    Detection
-    """
+    """Detect the inner corners with ``cv2.findChessboardCornersSB`` (on 8 bits) and refine them with
+    cornerSubPix (on the image's full bit depth)."""
     grey = as_grey8(image)
     n = len(target.corners())
     found, corners = cv2.findChessboardCornersSB(grey, target.pattern, flags=0)
