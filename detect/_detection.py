@@ -125,8 +125,15 @@ def why_not_a_detection(value: object, target: Target) -> str:
     return ""
 
 
-def _check_image(image: object) -> NDArray:
+#: Full white in an integer image's units; a float image is in [0, 1].
+_FULL_SCALE = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}
+
+
+def _checked_grey(image: object) -> tuple[NDArray, float]:
+    """The image as (H, W) — a colour one as the mean of its first three channels — and full white in the
+    units of its dtype (255, 65535, or 1.0 for floats)."""
     array = np.asarray(image)
+    full_scale = _FULL_SCALE.get(array.dtype, 1.0)
     if array.ndim == 3 and array.shape[2] in (3, 4):
         array = array[..., :3].mean(axis=2)
     if array.ndim != 2 or min(array.shape) < MIN_IMAGE_SIDE_PX:
@@ -134,24 +141,27 @@ def _check_image(image: object) -> NDArray:
                          f"{MIN_IMAGE_SIDE_PX}, found shape {np.shape(image)}")
     if not np.all(np.isfinite(array)):
         raise ValueError("expected a finite image, found NaN or inf")
-    return array
+    return array, full_scale
 
 
 def as_grey8(image: object) -> NDArray[np.uint8]:
-    """An 8-bit grey view of an image: uint8 as is, uint16 scaled by 1/257, floats in [0, 1] by 255."""
-    array = _check_image(image)
+    """An 8-bit grey view of an image: uint8 as is, uint16 scaled by 1/257, floats in [0, 1] by 255.
+
+    A colour image is the mean of its first three channels, scaled as its dtype.
+    """
+    array, full_scale = _checked_grey(image)
     if array.dtype == np.uint8:
         return array
-    if array.dtype == np.uint16:
-        return np.clip(np.rint(array / 257.0), 0, 255).astype(np.uint8)
-    return np.clip(np.rint(array.astype(np.float64) * 255.0), 0, 255).astype(np.uint8)
+    if full_scale == 1.0:
+        return np.clip(np.rint(array.astype(np.float64) * 255.0), 0, 255).astype(np.uint8)
+    # 16 bits: 65535 / 255 = 257 digital numbers an 8-bit step (and 1 for a uint8 colour image's channel mean)
+    return np.clip(np.rint(array / (full_scale / 255.0)), 0, 255).astype(np.uint8)
 
 
 def as_grey_float(image: object) -> NDArray[np.float64]:
-    """A float grey image in [0, 1] (uint8 / 255, uint16 / 65535, floats as given)."""
-    array = _check_image(image)
-    if array.dtype == np.uint8:
-        return array / 255.0
-    if array.dtype == np.uint16:
-        return array / 65535.0
-    return array.astype(np.float64)
+    """A float grey image in [0, 1] (uint8 / 255, uint16 / 65535, floats as given).
+
+    A colour image is the mean of its first three channels, scaled as its dtype.
+    """
+    array, full_scale = _checked_grey(image)
+    return array.astype(np.float64) if full_scale == 1.0 else array / full_scale

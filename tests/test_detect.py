@@ -103,6 +103,22 @@ def test_classic_and_sb_report_cornersubpix_on_their_finders_corners(scene, name
     assert sorted(match) == list(range(len(expected)))
 
 
+@pytest.mark.parametrize("name", sorted(DETECTORS))
+def test_a_colour_image_is_detected_as_its_grey(scene, name):
+    """Three or four equal channels (BGR, BGRA) of uint8 or uint16: the grey image's corners, bit for bit."""
+    pose = Pose.from_rvec([0.25, -0.15, 0.3], [3.0, -2.0, 700.0])
+    grey16 = SensorModel.from_names("low", 1.0).apply(scene.render(pose, seed=4), 0)
+    grey8 = SensorModel.from_names("low", 1.0, bits=8).apply(scene.render(pose, seed=4), 0).astype(np.uint8)
+    for grey in (grey16, grey8):
+        expected = DETECTORS[name](grey, TARGET)
+        assert expected.status == "ok", expected.reason
+        for channels in (3, 4):
+            colour = np.repeat(grey[..., None], channels, axis=2)
+            detection = DETECTORS[name](colour, TARGET)
+            assert detection.status == "ok", (grey.dtype, channels, detection.reason)
+            assert np.array_equal(detection.corners, expected.corners)
+
+
 def test_user_detector_by_module_function():
     assert get_detector("checkerpose.detect.classic:classic") is DETECTORS["classic"]
     with pytest.raises(ValueError, match="unknown detector"):
