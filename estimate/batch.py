@@ -32,6 +32,7 @@ from checkerpose import Camera
 from checkerpose.estimate import _kernels
 from checkerpose.estimate._estimate import MAX_RMS_PX, judge_each
 from checkerpose.estimate._inputs import correspondences, degeneracy_reason
+from checkerpose.estimate._spec import estimator_docstring
 from checkerpose.estimate.perspective import perspective
 from checkerpose.estimate.projective import projective
 
@@ -133,19 +134,11 @@ def _result(R, t, rms, iterations, reasons, restarted, max_rms_px) -> BatchEstim
     return BatchEstimate(R, t, ok, rms, iterations, reasons, restarted, max_rms_px)
 
 
+@estimator_docstring(min_points=projective.min_points, trials=True)
 def projective_batch(
     object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *, max_rms_px: float = MAX_RMS_PX
 ) -> BatchEstimate:
     """:func:`~checkerpose.estimate.projective` over trials, trial by trial the same verdict.
-
-    Parameters
-    ----------
-    object_points : array_like, shape (N, 2) or (N, 3)
-        The same planar target points for every trial, mm; N ≥ 4.
-    image_points : array_like, shape (B, N, 2)
-        Pixels.
-    camera : Camera
-    max_rms_px : float
 
     Returns
     -------
@@ -161,6 +154,7 @@ def projective_batch(
     return _result(R, t, rms, np.zeros(B, dtype=np.int64), reasons, np.zeros(B, dtype=bool), max_rms_px)
 
 
+@estimator_docstring(min_points=projective.min_points, trials=True)
 def perspective_batch(
     object_points: ArrayLike,
     image_points: ArrayLike,
@@ -177,13 +171,8 @@ def perspective_batch(
 
     Parameters
     ----------
-    object_points : array_like, shape (N, 2) or (N, 3)
-        The same planar target points for every trial, mm; N ≥ 4.
-    image_points : array_like, shape (B, N, 2)
-        Pixels.
-    camera : Camera
     max_iterations : int
-    max_rms_px : float
+        At most this many Gauss–Newton/LM iterations for each trial (and of each start where a trial is re-solved).
 
     Returns
     -------

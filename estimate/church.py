@@ -42,6 +42,7 @@ The solver is compiled and runs over many triangles at once in
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Literal
 
 import numpy as np
@@ -143,29 +144,32 @@ def _church_candidates(
     return candidates
 
 
+def _church_estimate(estimator: Callable[..., Estimate], object_points: ArrayLike, image_points: ArrayLike,
+                     camera: Camera, rotation: str, max_rms_px: float, count_hint: str = "") -> Estimate:
+    """Church's solutions from the first three points, judged on all ``estimator.exact_points`` (sorted by
+    their RMS over more than three); ``count_hint`` continues the message for a wrong count."""
+    name = estimator.__name__
+    obj, img, camera = correspondences(object_points, image_points, camera, min_points=estimator.min_points)
+    if len(obj) != estimator.exact_points:
+        raise ValueError(f"expected exactly {estimator.exact_points} points for {name}{count_hint}, found {len(obj)}")
+    if reason := degeneracy_reason(obj):
+        return failure(name, reason)
+    candidates = _church_candidates(obj[:3], img[:3], camera, rotation)
+    return finish(name, candidates, obj, img, camera, sort=len(obj) > 3, max_rms_px=max_rms_px,
+                  empty_reason=NO_SOLUTION)
+
+
 @estimator_metadata(min_points=3, exact_points=3, several_exact_fits=True,
                     method="Church's tripod method, all solutions")
-def church(
-    object_points: ArrayLike,
-    image_points: ArrayLike,
-    camera: Camera,
-    *,
-    rotation: Literal["horn", "matrix"] = "horn",
-    max_rms_px: float = MAX_RMS_PX,
-) -> Estimate:
+def church(object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *,
+           rotation: Literal["horn", "matrix"] = "horn", max_rms_px: float = MAX_RMS_PX) -> Estimate:
     """All poses that image three target points exactly (Appendix B).
 
     Parameters
     ----------
-    object_points : array_like, shape (3, 2) or (3, 3)
-        Three planar target points, mm.
-    image_points : array_like, shape (3, 2)
-        Pixels.
-    camera : Camera
     rotation : {"horn", "matrix"}
         Horn's (1987) quaternion absolute orientation (default), or the
         paper's ``R = M_c M_o⁻¹``.
-    max_rms_px : float
 
     Returns
     -------
@@ -174,50 +178,23 @@ def church(
         carries no preference: choose with a fourth point (:func:`church4`)
         or a prior.
     """
-    obj, img, camera = correspondences(object_points, image_points, camera, min_points=church.min_points)
-    if len(obj) != church.exact_points:
-        raise ValueError(f"expected exactly {church.exact_points} points for church "
-                         f"(use church4 for {church4.exact_points}), found {len(obj)}")
-    if reason := degeneracy_reason(obj):
-        return failure("church", reason)
-    candidates = _church_candidates(obj, img, camera, rotation)
-    return finish(
-        "church", candidates, obj, img, camera, sort=False, max_rms_px=max_rms_px,
-        empty_reason=NO_SOLUTION,
-    )
+    return _church_estimate(church, object_points, image_points, camera, rotation, max_rms_px,
+                            f" (use church4 for {church4.exact_points})")
 
 
 @estimator_metadata(min_points=4, exact_points=4, method="Church on three points, the fourth chooses")
-def church4(
-    object_points: ArrayLike,
-    image_points: ArrayLike,
-    camera: Camera,
-    *,
-    rotation: Literal["horn", "matrix"] = "horn",
-    max_rms_px: float = MAX_RMS_PX,
-) -> Estimate:
+def church4(object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *,
+            rotation: Literal["horn", "matrix"] = "horn", max_rms_px: float = MAX_RMS_PX) -> Estimate:
     """Church's method on the first three points; the fourth picks the solution.
 
     Parameters
     ----------
-    object_points : array_like, shape (4, 2) or (4, 3)
-    image_points : array_like, shape (4, 2)
-    camera : Camera
     rotation : {"horn", "matrix"}
-    max_rms_px : float
+        As in :func:`church`.
 
     Returns
     -------
     Estimate
         All of Church's solutions, sorted by reprojection RMS over the four points.
     """
-    obj, img, camera = correspondences(object_points, image_points, camera, min_points=church4.min_points)
-    if len(obj) != church4.exact_points:
-        raise ValueError(f"expected exactly {church4.exact_points} points for church4, found {len(obj)}")
-    if reason := degeneracy_reason(obj):
-        return failure("church4", reason)
-    candidates = _church_candidates(obj[:3], img[:3], camera, rotation)
-    return finish(
-        "church4", candidates, obj, img, camera, max_rms_px=max_rms_px,
-        empty_reason=NO_SOLUTION,
-    )
+    return _church_estimate(church4, object_points, image_points, camera, rotation, max_rms_px)

@@ -224,32 +224,31 @@ def _spread_triple(points: NDArray) -> list[int]:
     return [0, second, int(np.argmax(distances))]
 
 
-@estimator_metadata(min_points=4, planar_only=False, method="cv2.SOLVEPNP_ITERATIVE")
-def cv_iterative(object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *,
-                 max_rms_px: float = MAX_RMS_PX) -> Estimate:
-    """``cv2.SOLVEPNP_ITERATIVE`` (homography start, then Levenberg–Marquardt); N ≥ 4."""
-    return _solve_pnp(cv_iterative, cv2.SOLVEPNP_ITERATIVE, object_points, image_points, camera, max_rms_px)
+def _solve_pnp_estimator(name: str, flag: int, summary: str, **metadata: object) -> Callable[..., Estimate]:
+    """The estimator ``name``: :func:`_solve_pnp` with ``flag``, its docstring ``summary`` (then the shared
+    parameters) and its :func:`~checkerpose.estimate._spec.estimator_metadata`."""
+    def estimator(object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *,
+                  max_rms_px: float = MAX_RMS_PX) -> Estimate:
+        return _solve_pnp(estimator, flag, object_points, image_points, camera, max_rms_px)
+
+    estimator.__name__ = estimator.__qualname__ = name  # pickled by reference, as a module-level function
+    estimator.__doc__ = summary
+    return estimator_metadata(**metadata)(estimator)
 
 
-@estimator_metadata(min_points=4, planar_only=True, method="cv2.SOLVEPNP_IPPE (both poses)")
-def cv_ippe(object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *,
-            max_rms_px: float = MAX_RMS_PX) -> Estimate:
-    """``cv2.SOLVEPNP_IPPE`` (planar); both poses of the two-fold ambiguity in ``.poses``; N ≥ 4."""
-    return _solve_pnp(cv_ippe, cv2.SOLVEPNP_IPPE, object_points, image_points, camera, max_rms_px)
-
-
-@estimator_metadata(min_points=3, planar_only=False, several_exact_fits=True, method="cv2.SOLVEPNP_SQPNP")
-def cv_sqpnp(object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *,
-             max_rms_px: float = MAX_RMS_PX) -> Estimate:
-    """``cv2.SOLVEPNP_SQPNP``; N ≥ 3."""
-    return _solve_pnp(cv_sqpnp, cv2.SOLVEPNP_SQPNP, object_points, image_points, camera, max_rms_px)
-
-
-@estimator_metadata(min_points=4, planar_only=False, method="cv2.SOLVEPNP_EPNP")
-def cv_epnp(object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *,
-            max_rms_px: float = MAX_RMS_PX) -> Estimate:
-    """``cv2.SOLVEPNP_EPNP``; N ≥ 4."""
-    return _solve_pnp(cv_epnp, cv2.SOLVEPNP_EPNP, object_points, image_points, camera, max_rms_px)
+cv_iterative = _solve_pnp_estimator(
+    "cv_iterative", cv2.SOLVEPNP_ITERATIVE,
+    "``cv2.SOLVEPNP_ITERATIVE`` (homography start, then Levenberg–Marquardt).",
+    min_points=4, planar_only=False, method="cv2.SOLVEPNP_ITERATIVE")
+cv_ippe = _solve_pnp_estimator(
+    "cv_ippe", cv2.SOLVEPNP_IPPE, "``cv2.SOLVEPNP_IPPE`` (planar); both poses of the two-fold ambiguity in ``.poses``.",
+    min_points=4, planar_only=True, method="cv2.SOLVEPNP_IPPE (both poses)")
+cv_sqpnp = _solve_pnp_estimator(
+    "cv_sqpnp", cv2.SOLVEPNP_SQPNP, "``cv2.SOLVEPNP_SQPNP``.",
+    min_points=3, planar_only=False, several_exact_fits=True, method="cv2.SOLVEPNP_SQPNP")
+cv_epnp = _solve_pnp_estimator(
+    "cv_epnp", cv2.SOLVEPNP_EPNP, "``cv2.SOLVEPNP_EPNP``.",
+    min_points=4, planar_only=False, method="cv2.SOLVEPNP_EPNP")
 
 
 @estimator_metadata(min_points=3, planar_only=False, several_exact_fits=True, method="cv2.solveP3P, AP3P")

@@ -120,11 +120,6 @@ def perspective(
 
     Parameters
     ----------
-    object_points : array_like, shape (N, 2) or (N, 3)
-        Planar target points (z = 0), mm; N ≥ 3.
-    image_points : array_like, shape (N, 2)
-        Pixels.
-    camera : Camera
     starts : {"auto", "projective", "church", "icosahedral"}, Pose or sequence of Pose
         Where the iteration starts. "auto" is "projective" for N ≥ 4 and
         "church" for N = 3, falling back to "icosahedral" where the
@@ -135,7 +130,6 @@ def perspective(
     sigma_px : float, optional
         Image noise per coordinate for the covariance; by default estimated
         as σ̂² = cost / (2N − 6) (no covariance for N = 3).
-    max_rms_px : float
 
     Returns
     -------

@@ -38,16 +38,7 @@ def projective(
 ) -> Estimate:
     """Pose from the homography, exactly as Horn (1999) describes it.
 
-    Parameters
-    ----------
-    object_points : array_like, shape (N, 2) or (N, 3)
-        Planar target points (z = 0), mm; N ≥ 4.
-    image_points : array_like, shape (N, 2)
-        Pixels (OpenCV convention).
-    camera : Camera
-        For fx ≠ fy, image coordinates are made square at focal length fx.
-    max_rms_px : float
-        Plausibility limit on the reprojection RMS.
+    For fx ≠ fy, image coordinates are made square at focal length fx.
 
     Returns
     -------

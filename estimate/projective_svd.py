@@ -71,15 +71,6 @@ def projective_svd(
 ) -> Estimate:
     """Pose from a Hartley-normalised DLT homography and the nearest rotation.
 
-    Parameters
-    ----------
-    object_points : array_like, shape (N, 2) or (N, 3)
-        Planar target points (z = 0), mm; N ≥ 4.
-    image_points : array_like, shape (N, 2)
-        Pixels.
-    camera : Camera
-    max_rms_px : float
-
     Returns
     -------
     Estimate

@@ -3,6 +3,7 @@ agreeing with it, a user's estimator getting a spec, and the several-exact-fits 
 
 from __future__ import annotations
 
+import inspect
 import re
 
 import cv2
@@ -12,8 +13,8 @@ import pytest
 import checkerpose.estimate as estimate_package
 from checkerpose import Camera, Pose
 from checkerpose.estimate import (
-    ESTIMATOR_SPECS, ESTIMATORS, MIN_POINTS, Estimate, EstimatorSpec, estimator_spec, perspective_batch,
-    projective_batch,
+    ESTIMATOR_SPECS, ESTIMATORS, MIN_POINTS, Estimate, EstimatorSpec, estimator_metadata, estimator_spec,
+    perspective_batch, projective_batch,
 )
 from checkerpose.estimate.opencv import FIT_FLOOR_PX
 from checkerpose.projection import project
@@ -38,6 +39,92 @@ def test_the_documented_table_is_the_registry():
     expected = {name: (spec.method, str(spec.exact_points) if spec.exact_points else f"≥ {spec.min_points}")
                 for name, spec in ESTIMATOR_SPECS.items()}
     assert _documented_table() == expected
+
+
+def _parameters_section(function) -> list[tuple[str, list[str]]]:
+    """(name, its description lines) of each entry of the numpydoc Parameters section of ``function``."""
+    lines = inspect.cleandoc(function.__doc__).splitlines() + [""]
+    start = lines.index("Parameters") + 2
+    assert set(lines[start - 1]) == {"-"}
+    entries: list[tuple[str, list[str]]] = []
+    for line, following in zip(lines[start:], lines[start + 1:]):
+        if line and not line.startswith(" "):
+            if following and set(following) == {"-"}:
+                break  # the next section's title
+            entries.append((line.split(" :")[0], []))
+        elif line.strip():
+            entries[-1][1].append(line.strip())
+    return entries
+
+
+@pytest.mark.parametrize("name", sorted(ESTIMATOR_SPECS))
+def test_each_estimators_docstring_documents_its_signature_in_order_with_its_point_count(name):
+    spec = ESTIMATOR_SPECS[name]
+    for function, image_shape in ((spec.function, "(N, 2)"), (spec.batched, "(B, N, 2)")):
+        if function is None:
+            continue
+        entries = dict(_parameters_section(function))
+        assert list(entries) == list(inspect.signature(function).parameters), function.__name__
+        # a batched form starts from the projective method: N ≥ 4 whatever the single estimator takes
+        count = (f"N = {spec.exact_points}" if spec.exact_points is not None and function is spec.function
+                 else f"N ≥ {spec.min_points if function is spec.function else 4}")
+        assert count in " ".join(entries["object_points"]), (function.__name__, entries["object_points"])
+        assert ("planar target points (z = 0)" in " ".join(entries["object_points"]).lower()) == spec.planar_only
+        image_entry = next(line for line in inspect.cleandoc(function.__doc__).splitlines()
+                           if line.startswith("image_points :"))
+        assert image_entry.endswith(f"shape {image_shape}")
+
+
+def test_a_users_docstring_gets_the_shared_entries_it_lacks_and_keeps_its_own():
+    @estimator_metadata(min_points=5, method="mine", planar_only=False)
+    def mine(object_points, image_points, camera, *, gain=1.0, max_rms_px=3.0):
+        """My estimator.
+
+        Parameters
+        ----------
+        camera : Camera
+            Mine, with square pixels.
+        gain : float
+            How much.
+
+        Returns
+        -------
+        Estimate
+        """
+
+    assert mine.__doc__ == """My estimator.
+
+Parameters
+----------
+object_points : array_like, shape (N, 2) or (N, 3)
+    Target points (planar or not), mm; N ≥ 5.
+image_points : array_like, shape (N, 2)
+    Their images, px (OpenCV convention).
+camera : Camera
+    Mine, with square pixels.
+gain : float
+    How much.
+max_rms_px : float
+    A best pose whose reprojection RMS exceeds this (px) is a failure, not a success.
+
+Returns
+-------
+Estimate"""
+
+    @estimator_metadata(min_points=3, exact_points=3, method="other names")
+    def three(obj, img, camera):
+        """Three points."""
+
+    assert three.__doc__ == """Three points.
+
+Parameters
+----------
+camera : Camera
+    The intrinsics.
+
+Returns
+-------
+Estimate"""
 
 
 def test_the_old_names_are_views_of_the_specs():
