@@ -42,13 +42,7 @@ def _margin_texels(target: Target, k: int) -> int:
 
 
 def texture_shape(target: Target, k: int | None = None) -> tuple[int, int]:
-    """The shape of :func:`target_texture`'s texture, without building it.
-
-    Parameters
-    ----------
-    target : Target
-    k : int, optional
-        Texels per square side; by default :func:`texels_per_square`.
+    """The shape of :func:`target_texture`'s texture (same parameters), without building it.
 
     Returns
     -------
@@ -77,7 +71,7 @@ def target_texture(target: Target, k: int | None = None) -> tuple[NDArray[np.flo
 
     Returns
     -------
-    texture : ndarray, shape (rows, cols), float32
+    texture : ndarray, shape (rows, cols) (:func:`texture_shape`), float32
         Row 0 is the top edge of the printed target (smallest y), column 0 its
         left edge (smallest x).
     texel_mm : float
