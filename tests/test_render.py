@@ -312,8 +312,9 @@ def test_existing_item_is_not_overwritten_and_an_interrupted_write_leaves_nothin
     pose = POSES["tilt 60°"][1]
     photograph(scene, pose, SensorModel(), seed=0, out_dir=tmp_path, item_id="keep")
     before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
-    with pytest.raises(FileExistsError, match="--force"):
+    with pytest.raises(FileExistsError, match=r"force=True") as refused:
         photograph(scene, pose, SensorModel(), seed=1, out_dir=tmp_path, item_id="keep")
+    assert all(name in str(refused.value) for name in before)  # the message names every file it keeps
     assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before
 
     def crash(path, image):
