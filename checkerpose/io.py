@@ -1,4 +1,5 @@
-"""Files: writing them safely, reading JSON strictly, and resolving a name inside a folder.
+"""Files: writing them safely, reading JSON strictly, resolving a name inside a folder, and errors that
+name the caller's arguments.
 
 Writing goes to a temporary name in the same folder, then an atomic rename:
 an interrupted write never leaves a half-written file under the final name,
@@ -6,6 +7,11 @@ and nothing a user already has is overwritten unless ``force`` is given.
 Reading JSON refuses what Python's ``json`` accepts beyond the standard
 (``NaN``, ``Infinity``) and undecodable bytes. A name read from a file is
 turned into a path only if it stays inside its folder.
+
+A refusal that tells the caller what to pass (``force=True``, another ``out_dir``) is a
+:class:`WordedError`: its message names the argument as Python spells it, and
+:meth:`WordedError.worded` names it as the caller does (the command line's ``--force``, ``--out``), so
+that the library never names a command-line option and the command never re-words a message.
 """
 
 from __future__ import annotations
@@ -13,19 +19,100 @@ from __future__ import annotations
 import json
 import os
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path, PurePath
 
 __all__ = ["atomic_path", "write_json", "refuse_existing", "read_json", "JSONFileError", "path_inside",
-           "relative_path"]
+           "relative_path", "Argument", "WordedError", "ExistingFileError", "WordedValueError", "FORCE"]
 
 
-def refuse_existing(paths: list[Path], force: bool) -> None:
-    """Raise ``FileExistsError`` naming the files that exist, unless ``force``."""
-    existing = [str(p) for p in paths if Path(p).exists()]
+@dataclass(frozen=True)
+class Argument:
+    """An argument of the refused call, named inside a :class:`WordedError`'s message.
+
+    Attributes
+    ----------
+    name : str
+        The parameter (``"force"``, ``"out_dir"``): the key a caller's wording is looked up by.
+    value : object, optional
+        The value to pass, if the message says one (``True`` for ``force``, ``1`` for ``workers``).
+    words : str, optional
+        How the library says it when that is not ``name`` or ``name=value`` (e.g. ``"the JUnit report"``).
+    """
+
+    name: str
+    value: object = None
+    words: str | None = None
+
+    def library_words(self) -> str:
+        """``words``, else ``name`` (``name=value`` with a value): ``force=True``, ``workers=1``, ``out_dir``."""
+        if self.words is not None:
+            return self.words
+        return self.name if self.value is None else f"{self.name}={self.value!r}"
+
+    def option_words(self, option: str) -> str:
+        """The argument as an option spells it: ``--force`` (a value True or none), ``--workers 1``."""
+        return option if self.value is None or self.value is True else f"{option} {self.value}"
+
+
+#: ``force=True``, the argument most refusals name.
+FORCE = Argument("force", True)
+
+
+class WordedError(Exception):
+    """A refusal whose message names arguments of the refused call (:class:`Argument` parts).
+
+    ``str(error)`` names them as the library does (``force=True``); :meth:`worded` as a caller does.
+    Mixed into the built-in error it is (:class:`ExistingFileError`, a ``ValueError`` of eval's).
+
+    Parameters
+    ----------
+    *parts : str or Argument
+        The message, text and arguments in order.
+    """
+
+    def __init__(self, *parts: str | Argument):
+        self.parts = parts
+        super().__init__(self.worded())
+
+    def worded(self, options: Mapping[str, str] | None = None) -> str:
+        """The message with each argument as ``options[argument.name]`` spells it (a command line's option,
+        :meth:`Argument.option_words`), or as the library does where ``options`` has no entry."""
+        options = options or {}
+        return "".join(part if isinstance(part, str) else
+                       part.option_words(options[part.name]) if part.name in options else part.library_words()
+                       for part in self.parts)
+
+
+class ExistingFileError(WordedError, FileExistsError):
+    """Something is where a write would go; the message says what and what the caller may pass.
+
+    Attributes
+    ----------
+    paths : tuple of Path
+        The files in the way, when they are named (else empty).
+    """
+
+    def __init__(self, *parts: str | Argument, paths: tuple[Path, ...] = ()):
+        self.paths = tuple(Path(p) for p in paths)
+        super().__init__(*parts)
+
+
+class WordedValueError(WordedError, ValueError):
+    """A ValueError (a usage error: a bad argument) whose message names arguments of the refused call."""
+
+
+def refuse_existing(paths: list[Path], force: bool, what_force_does: str = "overwrite") -> None:
+    """Raise :class:`ExistingFileError` naming the files (or links) that exist, unless ``force``.
+
+    The message: ``"{paths} exist(s); pass force=True to {what_force_does}"``.
+    """
+    existing = [Path(p) for p in paths if Path(p).exists() or Path(p).is_symlink()]
     if existing and not force:
-        raise FileExistsError(f"{', '.join(existing)} exist(s); pass --force (force=True) to overwrite")
+        raise ExistingFileError(f"{', '.join(map(str, existing))} exist(s); pass ", FORCE, f" to {what_force_does}",
+                                paths=tuple(existing))
 
 
 @contextmanager

@@ -20,8 +20,9 @@ import cv2
 import numpy as np
 import OpenEXR
 
-from checkerpose import Camera, Pose, Target, __version__
+from checkerpose import Camera, Pose, Target
 from checkerpose.io import atomic_path, refuse_existing, write_json
+from checkerpose.provenance import provenance
 from checkerpose.projection import project
 from checkerpose.render.scene import CheckerScene
 from checkerpose.render.sensor import SensorModel
@@ -110,8 +111,8 @@ def photograph(
     ------
     ValueError
         Bad id or format, target behind the camera or outside the view — before anything is rendered.
-    FileExistsError
-        If an item file exists and ``force`` is false.
+    checkerpose.io.ExistingFileError
+        If an item file exists and ``force`` is false (a FileExistsError).
     """
     if not item_id or not all(ch.isalnum() or ch in "-_" for ch in item_id):
         raise ValueError(f"expected an item id of letters, digits, '-' and '_', found {item_id!r}")
@@ -126,6 +127,7 @@ def photograph(
     radiance = scene.render(pose, seed=render_seed)
     digital = sensor.apply(radiance, noise_stream)
 
+    versions = scene.versions | provenance(("checkerpose",))  # the renderer's, then checkerpose's
     truth = ground_truth(scene.camera, scene.target, pose)
     truth.update(
         image=paths["image"].name,
@@ -135,12 +137,12 @@ def photograph(
         sensor=sensor.to_dict() | {"format": sensor_format,
                                    "png_shift": 16 - sensor.bits if sensor_format == "png" else None},
         seed=int(seed),
-        versions=scene.versions | {"checkerpose": __version__},
+        versions=versions,
     )
     attributes = {
         "checkerpose_K": json.dumps(truth["K"]),
         "checkerpose_pose": json.dumps({"R": truth["R"], "t": truth["t"]}),
-        "checkerpose_version": __version__,
+        "checkerpose_version": versions["checkerpose"],
     }
     out_dir.mkdir(parents=True, exist_ok=True)
     write_exr(paths["radiance"], radiance, attributes, force=True)

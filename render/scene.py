@@ -33,6 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from checkerpose import Camera, Pose, Target
+from checkerpose.provenance import provenance
 from checkerpose.render.texture import target_texture, texels_per_square
 
 __all__ = ["RenderSettings", "CheckerScene", "choose_variant", "use_variant", "VARIANTS", "target_window",
@@ -561,8 +562,7 @@ class CheckerScene:
         return crop[..., 0] if crop.ndim == 3 else crop
 
     @property
-    def versions(self) -> dict:
-        import drjit as dr
-        import mitsuba as mi
-
-        return {"mitsuba": mi.__version__, "drjit": dr.__version__, "variant": self.variant}
+    def versions(self) -> dict[str, str]:
+        """The renderer's versions (:func:`checkerpose.provenance.provenance`'s ``mitsuba`` and ``drjit``) and
+        what only this scene knows: the Mitsuba ``variant`` it renders with."""
+        return {**provenance(("mitsuba", "drjit")), "variant": self.variant}
