@@ -1,45 +1,49 @@
-"""The ``checkerpose`` command: one entry point, one subcommand per job."""
+"""The ``checkerpose`` command: one entry point, one subcommand per job.
+
+Thin by design: each command parses its options, calls the library and prints what it returns. The
+library validates (names through the registries, configs through :mod:`checkerpose.eval.config`, paths
+through the functions that write them) and its messages name its arguments, never an option: a
+:class:`checkerpose.io.WordedError` is printed with its arguments as this command spells them
+(:data:`OPTIONS`), every other error as it is.
+"""
 
 from __future__ import annotations
 
-import os
-import platform
+import math
 import sys
 from pathlib import Path
 
 import click
-import numpy as np
 
 from checkerpose import __version__
-from checkerpose.io import write_json
-from checkerpose.estimate import ESTIMATORS
+from checkerpose.eval.config import MAX_SPP, presets
 from checkerpose.eval.crlb import MAX_SIGMA_PX, MIN_SIGMA_PX
-from checkerpose.eval.dataset import MAX_SPP
-from checkerpose.eval.montecarlo import (
-    DEFAULT_METHODS, PRESETS, SWEEPS, load_preset, preset_config, render_target_from_config,
-    run_monte_carlo, run_sweep, scenario_from_config,
-)
-from checkerpose.render import VARIANTS, CheckerScene, RenderSettings
-from checkerpose.render.sensor import NOISE_LEVELS, SensorModel
+from checkerpose.eval.montecarlo import SWEEPS
+from checkerpose.io import WordedError
+from checkerpose.render import VARIANTS, RenderSettings
+from checkerpose.render.sensor import NOISE_LEVELS
 
-__all__ = ["main"]
+__all__ = ["main", "OPTIONS"]
+
+#: The option that stands for each library argument a message names (:class:`checkerpose.io.Argument`).
+OPTIONS = {
+    "force": "--force", "out_dir": "--out", "out_path": "--out", "dataset": "--dataset", "workers": "--workers",
+    "camera_file": "--camera", "target": "--target", "junit": "--junit", "update_baseline": "--update-baseline",
+}
 
 
-def versions() -> dict:
-    """Versions of checkerpose, Python and the numerical libraries, for provenance."""
-    import cv2
-    import numba
-    import scipy
+def _message(error: Exception | str) -> str:
+    """An error's message as the user reads it: a :class:`~checkerpose.io.WordedError` names options."""
+    return error.worded(OPTIONS) if isinstance(error, WordedError) else str(error)
 
-    return {
-        "checkerpose": __version__,
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "scipy": scipy.__version__,
-        "numba": numba.__version__,
-        "opencv": cv2.__version__,
-        "machine": f"{platform.machine()} {platform.system()}, {os.cpu_count()} cores",
-    }
+
+def _failure(error: Exception) -> click.ClickException:
+    """A library error as the command's exit 1 with its message."""
+    return click.ClickException(_message(error))
+
+
+def _show_progress(progress: bool | None) -> bool:
+    return sys.stderr.isatty() if progress is None else progress
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -49,7 +53,7 @@ def main() -> None:
 
 
 @main.command()
-@click.option("--preset", type=click.Choice(PRESETS), default="horn1999", show_default=True,
+@click.option("--preset", type=click.Choice(presets("montecarlo")), default="horn1999", show_default=True,
               help="Shipped configuration (the paper's Monte Carlo setting).")
 @click.option("--config", "config_path", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               help="A TOML configuration instead of the preset (same keys as the preset file).")
@@ -69,46 +73,48 @@ def main() -> None:
 @click.option("--progress/--no-progress", default=None, help="Progress bar (default: when stderr is a terminal).")
 def montecarlo(preset, config_path, trials, sigma, seed, estimators, sweep, json_path, force, progress) -> None:
     """Monte Carlo over image noise: every estimator beside the Cramér–Rao bound and the paper's figures."""
-    from checkerpose.eval.montecarlo import format_sweep, format_table, load_config
+    from checkerpose.eval.config import load
+    from checkerpose.eval.montecarlo import DEFAULT_METHODS, format_sweep, format_table, parse_method, \
+        run_monte_carlo, run_sweep
+    from checkerpose.io import refuse_existing, write_json
+    from checkerpose.provenance import provenance
 
-    if sigma is not None and not np.isfinite(sigma):  # FloatRange lets NaN through
+    if sigma is not None and not math.isfinite(sigma):  # FloatRange lets NaN through
         raise click.BadParameter(f"{sigma} is not in the range 1e-09<=x<=1000.0.", param_hint="'--sigma'")
-    if json_path is not None and json_path.exists() and not force:
-        raise click.ClickException(f"{json_path} exists; pass --force to overwrite it")
     try:
-        if config_path is not None:
-            scenario = scenario_from_config(load_config(config_path))
-        else:
-            scenario = load_preset(preset)
+        if json_path is not None:
+            refuse_existing([json_path], force)  # before the first trial
+        scenario = load("montecarlo", config_path if config_path is not None else preset)
         if sigma is not None:
             scenario = scenario.replace(sigma_px=sigma)
-        methods = _parse_methods(estimators) if estimators else DEFAULT_METHODS
-        show = sys.stderr.isatty() if progress is None else progress
+        methods = [parse_method(text) for text in estimators] if estimators else DEFAULT_METHODS
         if sweep is not None:
-            document = run_sweep(scenario, sweep, trials=trials, seed=seed, methods=methods, progress=show)
+            document = run_sweep(scenario, sweep, trials=trials, seed=seed, methods=methods,
+                                 progress=_show_progress(progress))
             click.echo(format_sweep(document))
         else:
-            result = run_monte_carlo(scenario, trials=trials, seed=seed, methods=methods, progress=show)
+            result = run_monte_carlo(scenario, trials=trials, seed=seed, methods=methods,
+                                     progress=_show_progress(progress))
             click.echo(f"{scenario.name}: {trials} trials, σ = {scenario.sigma_px:g} px, seed {seed}")
             click.echo(format_table(result))
             document = result.to_dict()
-    except ValueError as error:
-        raise click.ClickException(str(error)) from error
+        if json_path is not None:
+            write_json(json_path, document | {"versions": provenance()}, force)
+    except (ValueError, FileExistsError) as error:
+        raise _failure(error) from error
     if json_path is not None:
-        document["versions"] = versions()
-        write_json(json_path, document, force)
         click.echo(f"wrote {json_path}")
 
 
 def _check_spp(context, parameter, spp: int) -> int:
-    """``render --spp``: a positive integer ≤ :data:`~checkerpose.eval.dataset.MAX_SPP` (a config's [render].spp)."""
+    """``render --spp``: a positive integer ≤ :data:`~checkerpose.eval.config.MAX_SPP` (a config's [render].spp)."""
     if not 1 <= spp <= MAX_SPP:
         raise click.BadParameter(f"expected spp to be a positive integer ≤ {MAX_SPP}, found {spp}")
     return spp
 
 
 @main.command()
-@click.option("--preset", type=click.Choice(PRESETS), default="horn1999", show_default=True,
+@click.option("--preset", type=click.Choice(presets("montecarlo")), default="horn1999", show_default=True,
               help="Camera, board and default pose (horn1999: f = 18 mm, 8.4 µm pixels, 1280×1024, 60° tilt, 1600 mm).")
 @click.option("--rvec", type=float, nargs=3, default=None, metavar="RX RY RZ",
               help="Target rotation, OpenCV rotation vector in radians (default: the preset's tilt).")
@@ -137,33 +143,32 @@ def render(preset, rvec, tvec, spp, noise, blur, bits, exposure, lighting, apert
            sensor_format, seed, item_id, out_dir, force) -> None:
     """Photograph the checker target at a known pose: radiance EXR, sensor image and ground-truth JSON."""
     from checkerpose import Pose
-    from checkerpose.eval.dataset import MAX_SAMPLES
+    from checkerpose.eval.config import check_render_size, load
+    from checkerpose.render import CheckerScene
     from checkerpose.render.output import photograph
+    from checkerpose.render.sensor import SensorModel
 
     try:
-        config = preset_config(preset)
-        scenario = scenario_from_config(config)
-        samples = scenario.camera.width * scenario.camera.height * spp
-        if samples > MAX_SAMPLES:
-            raise ValueError(f"expected width × height × --spp ≤ {MAX_SAMPLES} samples, found {scenario.camera.width} × "
-                             f"{scenario.camera.height} × {spp} = {samples}: use a smaller --spp")
-        target = render_target_from_config(config)
-        pose = scenario.pose
-        pose = Pose.from_rvec(rvec if rvec is not None else pose.rvec, tvec if tvec is not None else pose.t)
+        scenario = load("montecarlo", preset)
+        camera = scenario.camera
+        check_render_size(camera.width, camera.height, spp, names=("width", "height", "--spp"))
+        if scenario.board is None:
+            raise ValueError(f"preset {preset} has no [render] section: it names no board to photograph")
+        pose = Pose.from_rvec(scenario.pose.rvec if rvec is None else rvec, scenario.pose.t if tvec is None else tvec)
         settings = RenderSettings(spp=spp, lighting=lighting, crop=not no_crop, aperture_radius_mm=aperture_mm)
         sensor = SensorModel.from_names(noise, blur, bits=int(bits), exposure=exposure)
-        sensor.check_image_size(scenario.camera.width, scenario.camera.height)  # before rendering
-        scene = CheckerScene(scenario.camera, target, settings, variant=variant)
+        sensor.check_image_size(camera.width, camera.height)  # before rendering
+        scene = CheckerScene(camera, scenario.board, settings, variant=variant)
         truth = photograph(scene, pose, sensor, seed, out_dir, item_id, sensor_format=sensor_format, force=force)
     except (ValueError, FileExistsError) as error:
-        raise click.ClickException(str(error)) from error
+        raise _failure(error) from error
     click.echo(f"wrote {out_dir / truth['image']}, {out_dir / truth['radiance']}, {out_dir / (item_id + '.json')} "
                f"({len(truth['corners'])} corners, variant {truth['versions']['variant']})")
 
 
 @main.command()
 @click.argument("config", required=False)
-@click.option("--preset", type=click.Choice(["horn1999", "small"]), default=None,
+@click.option("--preset", type=click.Choice(presets("dataset")), default=None,
               help="A shipped dataset config instead of CONFIG.toml.")
 @click.option("--count", type=click.IntRange(min=1), default=None, help="Items (default: the config's).")
 @click.option("--seed", type=click.IntRange(min=0), default=None, help="Root seed (default: the config's).")
@@ -180,28 +185,25 @@ def render(preset, rvec, tvec, spp, noise, blur, bits, exposure, lighting, apert
 def generate(config, preset, count, seed, workers, scheduler, layout, out_dir, force, progress) -> None:
     """Render a dataset: CONFIG.toml (or --preset) → OUT with a manifest; resumable (a larger --count adds
     items), deterministic."""
-    from checkerpose.eval.dataset import (
-        generate as generate_dataset, load_dataset_config, parse_dataset_config, summarise_failures,
-    )
+    from checkerpose.eval.config import load, parse_dataset
+    from checkerpose.eval.dataset import generate as generate_dataset, summarise_failures
     from checkerpose.eval.parallel import executor_for
 
     if (config is None) == (preset is None):
         raise click.UsageError("give exactly one of CONFIG.toml or --preset")
     try:
-        dataset = load_dataset_config(config or preset)
-        if count is not None or seed is not None:
-            raw = dict(dataset.raw)
-            raw.update({k: v for k, v in (("count", count), ("seed", seed)) if v is not None})
-            dataset = parse_dataset_config(raw)
+        dataset = load("dataset", config or preset)
+        overrides = {key: value for key, value in (("count", count), ("seed", seed)) if value is not None}
+        if overrides:
+            dataset = parse_dataset(dataset.raw | overrides)
         executor, close = executor_for(scheduler)
         try:
             failures = generate_dataset(dataset, out_dir, workers=workers, executor=executor, force=force,
-                                        progress=sys.stderr.isatty() if progress is None else progress,
-                                        export_bop=layout == "bop")
+                                        progress=_show_progress(progress), export_bop=layout == "bop")
         finally:
             close()
     except (ValueError, FileExistsError, OSError) as error:
-        raise click.ClickException(str(error)) from error
+        raise _failure(error) from error
     if dataset.count - len(failures) == 0:  # not one item: exit 1 (some items failing is exit 0, in failures.json)
         raise click.ClickException(f"{out_dir}: no item could be made, all {dataset.count} failed (see "
                                    f"failures.json): {summarise_failures(failures)}")
@@ -237,22 +239,17 @@ def run_command(folder, out_path, detectors, estimators, camera_file, target_spe
     """
     import warnings
 
-    from checkerpose import Target
-    from checkerpose.detect import DETECTORS
+    from checkerpose.eval.config import board
+    from checkerpose.eval.items import find_items
     from checkerpose.eval.parallel import executor_for
-    from checkerpose.eval.run import check_out_path, corners_path, find_items, is_plugin_error, run as run_items, \
-        write_results
+    from checkerpose.eval.results import check_out_path, corners_path, summarise, write_results
+    from checkerpose.eval.run import methods, run
+    from checkerpose.eval.tables import format_failures, format_outcome, format_summary
 
     try:
         check_out_path(out_path, force)
-        from checkerpose.detect import get_detector
-        from checkerpose.estimate import get_estimator
-
-        for name in detectors:
-            get_detector(name)
-        for name in estimators:
-            get_estimator(name)
-        target = Target(target_spec[0], target_spec[1], target_spec[2], target_spec[2]) if target_spec else None
+        detectors, estimators = methods(detectors or None, estimators or None)  # before any file is read
+        target = board(*target_spec) if target_spec else None
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             items = find_items(folder, camera_file, target)
@@ -261,51 +258,20 @@ def run_command(folder, out_path, detectors, estimators, camera_file, target_spe
         executor, close = executor_for(scheduler)
         corners: list[dict] = []
         try:
-            rows = run_items(items, detectors or tuple(DETECTORS), estimators or tuple(ESTIMATORS), workers=workers,
-                             executor=executor, progress=sys.stderr.isatty() if progress is None else progress,
-                             corners=corners, call_timeout_s=call_timeout or None)
+            rows = run(items, detectors, estimators, workers=workers, executor=executor,
+                       progress=_show_progress(progress), corners=corners, call_timeout_s=call_timeout or None)
         finally:
             close()
         write_results(rows, out_path, force=force, corner_rows=corners)
     except (ValueError, FileExistsError, OSError) as error:
-        raise click.ClickException(str(error)) from error
+        raise _failure(error) from error
     except KeyboardInterrupt:
         click.echo("interrupted (Ctrl-C): nothing written", err=True)
         sys.exit(130)
-    ok = sum(1 for r in rows if r["ok"])
-    failed = [r for r in rows if not r["ok"]]
-    plugin = sum(1 for r in failed if is_plugin_error(r["reason"]))
-    click.echo(summary_table(rows))
-    reasons: dict[str, int] = {}
-    for row in failed:
-        reasons[row["reason"] or "(no reason)"] = reasons.get(row["reason"] or "(no reason)", 0) + 1
-    for reason, count in sorted(reasons.items(), key=lambda kv: (-kv[1], kv[0]))[:5]:
-        click.echo(f"failed ×{count}: {reason}")
-    click.echo(f"wrote {out_path} and {corners_path(out_path).name}: {len(rows)} rows, {ok} ok, {len(failed)} failed"
-               + (f" ({plugin} plugin error{'s' if plugin > 1 else ''})" if plugin else "") + f", from {len(items)} items")
-
-
-def summary_table(rows: list[dict]) -> str:
-    """Mean errors per detector × subset × estimator (rows with ground truth only)."""
-    groups: dict[tuple, list[dict]] = {}
-    for row in rows:
-        if row["estimator"]:
-            groups.setdefault((row["detector"], row["subset"], row["estimator"]), []).append(row)
-    lines = [f"{'detector':<9} {'subset':<7} {'estimator':<15} {'ok':>7} {'mean°':>9} {'CRLB°':>9} {'trans mm':>9} "
-             f"{'reproj px':>9}"]
-
-    def mean(values):
-        values = [v for v in values if v is not None]
-        return f"{np.mean(values):9.4f}" if values else f"{'–':>9}"
-
-    for (detector, subset, estimator), group in sorted(groups.items()):
-        good = [r for r in group if r["ok"]]
-        lines.append(
-            f"{detector:<9} {subset:<7} {estimator:<15} {len(good):>3}/{len(group):<3} "
-            f"{mean(r['rot_err_deg'] for r in good)} {mean(r['crlb_rot_deg'] for r in good)} "
-            f"{mean(r['trans_err_mm'] for r in good)} {mean(r['reproj_rms_px'] for r in good)}"
-        )
-    return "\n".join(lines)
+    click.echo(format_summary(summarise(rows)))
+    for line in format_failures(rows):
+        click.echo(line)
+    click.echo(f"wrote {out_path} and {corners_path(out_path).name}: {format_outcome(rows)}, from {len(items)} items")
 
 
 @main.command()
@@ -331,7 +297,7 @@ def report(results, montecarlo_path, dataset, out_path, force) -> None:
             warnings.simplefilter("always", ReportWarning)
             write_report(results, out_path, montecarlo_path, dataset, force=force)
     except (ValueError, FileExistsError, OSError) as error:
-        raise click.ClickException(str(error)) from error
+        raise _failure(error) from error
     for warning in caught:
         if issubclass(warning.category, ReportWarning):
             click.echo(f"warning: {warning.message}", err=True)
@@ -371,19 +337,22 @@ def regress(suite, baseline_path, detector, estimator, junit_path, update_baseli
     """
     import warnings
 
+    from checkerpose.eval import regress as gate
+    from checkerpose.eval.config import ConfigError, ConfigNotFound, load
     from checkerpose.eval.regress import PluginFault, RegressError, check_junit_path, compare, load_baseline, \
-        load_suite, measure, read_baseline_document, write_baseline, write_junit, write_junit_error
+        read_baseline_document, write_baseline, write_junit, write_junit_error
 
     loaded = None
     junit_ok = False  # --junit checked: its folder exists and nothing but checkerpose's own report is there
 
     def fail(error: Exception | str, cases=None, kind: str = "usage error", details=None, exit_code: int = 2):
+        message = _message(error)
         if junit_path is not None and junit_ok:
             try:
-                write_junit_error(junit_path, loaded.name if loaded else "checkerpose", str(error), details, cases, kind)
+                write_junit_error(junit_path, loaded.name if loaded else "checkerpose", message, details, cases, kind)
             except OSError as junit_error:
                 click.echo(f"cannot write {junit_path}: {junit_error}", err=True)
-        failure = UsageFailure(str(error))
+        failure = UsageFailure(message)
         failure.exit_code = exit_code
         raise failure from None
 
@@ -394,7 +363,7 @@ def regress(suite, baseline_path, detector, estimator, junit_path, update_baseli
         if junit_path is not None:
             check_junit_path(junit_path)
             junit_ok = True
-        loaded = load_suite(suite)
+        loaded = load("suite", suite)
         baseline_file = baseline_path or loaded.default_baseline
         baseline = None
         if not update_baseline:
@@ -404,16 +373,20 @@ def regress(suite, baseline_path, detector, estimator, junit_path, update_baseli
             try:
                 baseline = load_baseline(baseline_file, loaded)
             except RegressError as error:
-                click.echo(f"the old baseline is replaced without comparison: {error}")
+                click.echo(f"the old baseline is replaced without comparison: {_message(error)}")
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            measured = measure(loaded, detector, estimator, workers=workers, call_timeout_s=call_timeout)
+            measured = gate.measure(loaded, detector, estimator, workers=workers, call_timeout_s=call_timeout)
         for warning in caught:
             click.echo(f"warning: {warning.message}", err=True)
         if update_baseline:
             write_baseline(baseline_file, loaded, measured, detector, estimator)
     except PluginFault as error:
         fail(error, every_case(), "plugin error", error.messages)
+    except ConfigNotFound as error:
+        fail(error)
+    except ConfigError as error:
+        fail(f"malformed suite: {error}")
     except (RegressError, ValueError, FileExistsError, OSError) as error:
         fail(error)
     except KeyboardInterrupt:  # exit 130 (128 + SIGINT), the shell's code: neither a pass nor a regression
@@ -444,17 +417,6 @@ def regress(suite, baseline_path, detector, estimator, junit_path, update_baseli
         click.echo("REGRESSION: " + "; ".join(c.text for c in regressed), err=True)
         sys.exit(1)
     click.echo(f"no regression ({len(checks)} checks)")
-
-
-def _parse_methods(specs: tuple[str, ...]) -> list[tuple[str, str]]:
-    defaults = dict(DEFAULT_METHODS)
-    methods = []
-    for spec in specs:
-        name, _, subset = spec.partition("@")
-        if name not in ESTIMATORS and ":" not in name:
-            raise ValueError(f"unknown estimator {name!r}: expected one of {sorted(ESTIMATORS)} or 'module:function'")
-        methods.append((name, subset or defaults.get(name, "all")))
-    return methods
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -32,35 +32,35 @@ from pathlib import Path, PurePosixPath
 
 from tqdm import tqdm
 
-from checkerpose import __version__
 from checkerpose.eval import bop
-from checkerpose.eval.bop import BOP_OBJECT_ID
-from checkerpose.eval.config import (  # noqa: F401 (MAX_*: importable from here until the CLI imports config)
-    MAX_IMAGE_PIXELS, MAX_IMAGE_SIDE_PX, MAX_ROW_SAMPLES, MAX_SAMPLES, MAX_SPP, MAX_SQUARES, MAX_TEXELS,
-    DatasetConfig, load, parse_dataset, presets,
-)
+from checkerpose.eval.config import DatasetConfig, load, parse_dataset, presets
 from checkerpose.eval.manifest import FAILURES_FILE, MANIFEST_FILE, MANIFEST_SCHEMA, Manifest, ManifestError, \
     read_manifest
-from checkerpose.eval.parallel import configure_threads, parallel_map  # noqa: F401 (configure_threads: run.py)
+from checkerpose.eval.parallel import configure_threads, parallel_map
 from checkerpose.eval.sampling import item_pose, item_seed
-from checkerpose.io import path_inside, write_json
+from checkerpose.io import FORCE, Argument, ExistingFileError, path_inside, write_json
+from checkerpose.provenance import provenance
 from checkerpose.render import CheckerScene
 from checkerpose.render.output import item_paths, photograph
 
-__all__ = ["DatasetConfig", "load_dataset_config", "parse_dataset_config", "generate", "make_item",
-           "DATASET_PRESETS", "item_pose", "BOP_OBJECT_ID", "read_own_manifest", "manifest_document", "write_bop",
-           "MANIFEST_SCHEMA", "summarise_failures"]
+__all__ = ["generate", "make_item", "read_own_manifest", "manifest_document", "write_bop", "summarise_failures",
+           "RENDER_VERSIONS"]
 
-#: The shipped dataset presets (derived from the preset folder, :func:`checkerpose.eval.config.presets`).
+#: The versions a dataset's renders depend on (:func:`checkerpose.provenance.provenance`'s keys): its
+#: manifest records them, and a folder rendered with others is not resumed.
+RENDER_VERSIONS = ("checkerpose", "mitsuba", "drjit")
+# The dataset folder, named in messages (checkerpose.io.WordedError); a command's option may word it.
+_OUT_DIR = Argument("out_dir")
+
+# Compatibility names, to go when nothing imports them from here (tests/test_config.py, test_determinism.py,
+# test_headline.py, test_detect.py, test_detect_property.py; bench/bench_detect.py, bench_e2e.py):
+# config.presets("dataset"), config.parse_dataset and config.load("dataset", …) are the API.
 DATASET_PRESETS = presets("dataset")
-
-#: A dataset config dict → :class:`DatasetConfig` (:func:`checkerpose.eval.config.parse_dataset`).
 parse_dataset_config = parse_dataset
 
 
 def load_dataset_config(path_or_preset: str | Path) -> DatasetConfig:
-    """A dataset TOML file, or the name of a shipped preset (:data:`DATASET_PRESETS`), parsed and validated
-    (:func:`checkerpose.eval.config.load`)."""
+    """Compatibility: :func:`checkerpose.eval.config.load` ``("dataset", path_or_preset)``."""
     return load("dataset", path_or_preset)
 
 
@@ -103,13 +103,6 @@ _FAILURES = FAILURES_FILE
 _TEMPORARY = re.compile(r"\.(?P<stem>.+)\.[a-z0-9_]{8}\.tmp(?P<suffix>\.[A-Za-z0-9]+)")
 
 
-def _versions() -> dict:
-    import drjit as dr
-    import mitsuba as mi
-
-    return {"checkerpose": __version__, "mitsuba": mi.__version__, "drjit": dr.__version__}
-
-
 def _item_files(ids: list[str], sensor_format: str) -> list[str]:
     """The names of the items' files, relative to the dataset folder."""
     return [path.name for item_id in ids for path in item_paths(Path(), item_id, sensor_format).values()]
@@ -121,7 +114,7 @@ def manifest_document(config: DatasetConfig, files: list[str] = ()) -> dict:
     ``items`` and ``sensor_format`` name the items' files (:func:`checkerpose.render.output.item_paths`);
     ``files`` lists every other path checkerpose has written (or is writing) in the folder, relative to
     it: ``failures.json``, the BOP export. These, the items' files and the manifest are all that
-    ``generate --force`` ever removes.
+    :func:`generate` with ``force`` ever removes.
     """
     return {
         "schema": MANIFEST_SCHEMA,
@@ -133,7 +126,7 @@ def manifest_document(config: DatasetConfig, files: list[str] = ()) -> dict:
         "items": [f"{i:06d}" for i in range(config.count)],
         "sensor_format": config.sensor_format,
         "files": sorted(set(files)),
-        "versions": _versions(),
+        "versions": provenance(RENDER_VERSIONS),
     }
 
 
@@ -143,7 +136,7 @@ def read_own_manifest(out_dir: Path | str) -> Manifest | None:
 
     Raises
     ------
-    FileExistsError
+    checkerpose.io.ExistingFileError
         If ``manifest.json`` is not checkerpose's (not JSON, a schema other than ``checkerpose.dataset/…``)
         or is damaged (its list of items or files cannot be trusted to say what checkerpose wrote):
         checkerpose touches nothing in such a folder, even with ``force``.
@@ -152,10 +145,10 @@ def read_own_manifest(out_dir: Path | str) -> Manifest | None:
         return read_manifest(out_dir)
     except ManifestError as error:
         if error.foreign:
-            raise FileExistsError(f"{error}; checkerpose touches nothing in {out_dir}, even with --force: choose "
-                                  f"another --out folder") from None
-        raise FileExistsError(f"{error}; checkerpose cannot tell its files from yours and touches nothing in "
-                              f"{out_dir}: remove them yourself") from None
+            raise ExistingFileError(f"{error}; checkerpose touches nothing in {out_dir}, even with ", FORCE,
+                                    ": choose another ", _OUT_DIR, paths=(error.path,)) from None
+        raise ExistingFileError(f"{error}; checkerpose cannot tell its files from yours and touches nothing in "
+                                f"{out_dir}: remove them yourself", paths=(error.path,)) from None
 
 
 def _owned(manifest: Manifest) -> set[str]:
@@ -228,7 +221,7 @@ def _why_not_resumable(manifest: Manifest, config: DatasetConfig) -> str | None:
     count = len(manifest.items)
     if config.count < count:
         return f"another config: {count} items, this one asks for {config.count} (a larger count resumes)"
-    versions, current = manifest.versions, _versions()
+    versions, current = manifest.versions, provenance(RENDER_VERSIONS)
     if versions != current:
         return f"another config: rendered with {versions}, this is {current}"
     return None
@@ -243,21 +236,21 @@ def _prepare_folder(config: DatasetConfig, out_dir: Path, force: bool, export_bo
         The paths checkerpose owns in the folder now, relative to it.
     """
     if out_dir.exists() and not out_dir.is_dir():
-        raise FileExistsError(f"expected --out to be a folder, found a file: {out_dir}")
+        raise ExistingFileError("expected ", _OUT_DIR, f" to be a folder, found a file: {out_dir}", paths=(out_dir,))
     manifest = read_own_manifest(out_dir)
     replace = False
     if manifest is None:
         owned: set[str] = set()
         if out_dir.exists() and any(out_dir.iterdir()) and not force:
-            raise FileExistsError(
-                f"{out_dir} is not empty and has no checkerpose manifest; pass --force to write the dataset beside "
-                f"its files (checkerpose never deletes or overwrites a file it did not write)")
+            raise ExistingFileError(
+                f"{out_dir} is not empty and has no checkerpose manifest; pass ", FORCE, " to write the dataset "
+                "beside its files (checkerpose never deletes or overwrites a file it did not write)", paths=(out_dir,))
     else:
         owned = _owned(manifest)
         reason = _why_not_resumable(manifest, config)
         if reason is not None and not force:
-            raise FileExistsError(f"{out_dir} holds a dataset made from {reason}; pass --force to replace it "
-                                  f"(only the files its manifest lists are removed)")
+            raise ExistingFileError(f"{out_dir} holds a dataset made from {reason}; pass ", FORCE, " to replace it "
+                                    "(only the files its manifest lists are removed)", paths=(manifest.path,))
         replace = reason is not None
     ids = [f"{i:06d}" for i in range(config.count)]
     planned = {_MANIFEST, _FAILURES, *_item_files(ids, config.sensor_format)}
@@ -266,8 +259,9 @@ def _prepare_folder(config: DatasetConfig, out_dir: Path, force: bool, export_bo
     foreign = [n for n in _existing(out_dir, planned) if n not in owned or not _inside(out_dir, n)]
     if foreign:
         shown = ", ".join(foreign[:5]) + (f" and {len(foreign) - 5} more" if len(foreign) > 5 else "")
-        raise FileExistsError(f"{out_dir} holds files checkerpose did not write where it would write its own: "
-                              f"{shown}; move them away (even --force never overwrites them)")
+        raise ExistingFileError(f"{out_dir} holds files checkerpose did not write where it would write its own: "
+                                f"{shown}; move them away (even ", FORCE, " never overwrites them)",
+                                paths=tuple(out_dir / n for n in foreign))
     out_dir.mkdir(parents=True, exist_ok=True)
     _remove_temporaries(out_dir, owned)
     if replace:
@@ -381,7 +375,7 @@ def write_bop(config: DatasetConfig, out_dir: Path | str) -> Path:
     owned = _owned(manifest)  # once: it lists every item's files
     foreign = [n for n in _existing(out_dir, names) if n not in owned or not _inside(out_dir, n)]
     if foreign:
-        raise FileExistsError(f"{out_dir} holds files checkerpose did not write where the BOP export goes: "
-                              f"{', '.join(foreign[:5])}; move them away")
+        raise ExistingFileError(f"{out_dir} holds files checkerpose did not write where the BOP export goes: "
+                                f"{', '.join(foreign[:5])}; move them away", paths=tuple(out_dir / n for n in foreign))
     _record(out_dir, names)
     return bop.write_layout(out_dir, made, config.sensor_format)

@@ -20,7 +20,7 @@ import numpy as np
 
 from checkerpose import Camera, Pose, Target
 from checkerpose.eval.manifest import FAILURES_FILE, MANIFEST_FILE, ManifestError, read_manifest
-from checkerpose.io import JSONFileError, path_inside, read_json
+from checkerpose.io import Argument, JSONFileError, WordedError, WordedValueError, path_inside, read_json
 from checkerpose.truth import (
     TruthError, camera_from_K, check_board_size, is_truth_schema, json_kind, number_array, parse_target,
     parse_truth, positive_int,
@@ -28,6 +28,9 @@ from checkerpose.truth import (
 
 __all__ = ["Item", "ItemError", "SkippedFilesWarning", "find_items", "read_image", "IMAGE_SUFFIXES",
            "DISTORTION_LENGTHS", "RESERVED_FILES"]
+
+# The arguments of find_items named in messages (checkerpose.io.WordedError); a command's option may word them.
+_CAMERA_FILE, _TARGET = Argument("camera_file"), Argument("target")
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".exr")
 #: Files of a dataset folder that are not items.
@@ -153,8 +156,8 @@ def _dataset_items(folder: Path) -> list[Item]:
                       f"schema, not in the manifest, no image beside them): {', '.join(skipped)}",
                       SkippedFilesWarning, stacklevel=3)
     if not items:
-        raise ValueError(f"no items in {folder}: expected <id>.json ground-truth files "
-                         "(from checkerpose generate), or pass --camera for photographs")
+        raise WordedValueError(f"no items in {folder}: expected <id>.json ground-truth files (from checkerpose "
+                               "generate), or pass ", _CAMERA_FILE, " for photographs")
     return sorted(items, key=lambda item: item.name)
 
 
@@ -192,12 +195,12 @@ def _photo_camera(camera_file: Path, target: Target | None) -> tuple[Camera, tup
         distortion = _distortion(spec, where)
         if target is None:
             if "target" not in spec:
-                raise ValueError("expected the board: pass --target or put 'target' in the camera file")
+                raise WordedValueError("expected the board: pass ", _TARGET, " or put 'target' in the camera file")
             target = parse_target(spec["target"], where)
     except TruthError as error:
         raise ValueError(str(error)) from None
     except ValueError as error:
-        if str(error).startswith(where) or "--target" in str(error):
+        if str(error).startswith(where) or isinstance(error, WordedError):
             raise
         raise ValueError(f"{where}: {error}") from None
     return camera, distortion, target
@@ -225,7 +228,10 @@ def find_items(folder: Path | str, camera_file: Path | str | None = None,
     if camera_file is None:
         return _dataset_items(folder)
     if target is not None:
-        check_board_size(target, "--target")
+        try:
+            check_board_size(target, _TARGET.name)
+        except TruthError as error:
+            raise WordedValueError(_TARGET, str(error).removeprefix(_TARGET.name)) from None
     camera, distortion, target = _photo_camera(Path(camera_file), target)
     items = [Item(path.stem, str(path), camera, target, distortion, source=Path(camera_file).name)
              for path in sorted(folder.iterdir())

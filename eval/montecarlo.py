@@ -28,7 +28,6 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
@@ -36,21 +35,13 @@ from tqdm import tqdm
 
 from checkerpose import Camera, Pose, Target
 from checkerpose.estimate import EstimatorSpec, estimator_spec, why_not_an_estimate
-from checkerpose.eval.config import (
-    ConfigNotFound, Scenario, load, parse_board, parse_scenario, presets, read_toml,
-)
+from checkerpose.eval.config import ConfigNotFound, Scenario, load, parse_board, parse_scenario, presets, read_toml
 from checkerpose.eval.crlb import CramerRaoBound, cramer_rao_bound
 from checkerpose.eval.metrics import attitude_error_deg, pose_to_score, translation_error_mm, translation_error_percent
 from checkerpose.eval.sampling import noisy_images
 
-__all__ = [
-    "Scenario", "MethodResult", "MonteCarloResult", "DEFAULT_METHODS", "load_preset", "scenario_from_config",
-    "run_monte_carlo", "run_sweep", "SWEEPS", "PRESETS", "format_table", "format_sweep", "load_config",
-    "preset_config", "render_target_from_config",
-]
-
-#: The shipped Monte Carlo presets (derived from the preset folder, :func:`checkerpose.eval.config.presets`).
-PRESETS = presets("montecarlo")
+__all__ = ["MethodResult", "MonteCarloResult", "DEFAULT_METHODS", "parse_method", "run_monte_carlo", "run_sweep",
+           "SWEEPS", "format_table", "format_sweep"]
 
 #: (estimator, point subset) pairs of the default table, in display order.
 DEFAULT_METHODS: tuple[tuple[str, str], ...] = (
@@ -75,38 +66,44 @@ SWEEPS: dict[str, tuple[float, ...]] = {
 }
 
 
+def parse_method(text: str) -> tuple[str, str]:
+    """``NAME`` or ``NAME@SUBSET`` → an (estimator, subset) pair of :func:`run_monte_carlo`'s ``methods``.
+
+    Without a subset, the estimator's in :data:`DEFAULT_METHODS`, else ``all``. Neither is checked here:
+    :func:`run_monte_carlo` refuses an unknown estimator (:func:`checkerpose.estimate.estimator_spec`) or
+    subset, and one that cannot run on the subset, before the first trial.
+    """
+    name, _, subset = text.partition("@")
+    return name, subset or dict(DEFAULT_METHODS).get(name, "all")
+
+
+# Compatibility names, to go when nothing imports them from here (tests/test_config.py, test_estimator_trust.py,
+# test_batch_contract.py, test_montecarlo.py; bench/): config.presets("montecarlo") and
+# config.load("montecarlo", name) are the API, a scenario's board is Scenario.board.
+PRESETS = presets("montecarlo")
+
+
 def scenario_from_config(config: dict) -> Scenario:
-    """A :class:`Scenario` from a parsed TOML config (:func:`checkerpose.eval.config.parse_scenario`)."""
+    """Compatibility: :func:`checkerpose.eval.config.parse_scenario`."""
     return parse_scenario(config)
 
 
-def load_config(path: Path | str) -> dict:
-    """The parsed TOML of a Monte Carlo config file; errors name the file (:func:`checkerpose.eval.config.read_toml`).
-
-    Raises
-    ------
-    ValueError
-        If there is no such file, or it is not UTF-8 or not TOML.
-    """
-    return read_toml("montecarlo", Path(path))[0]
-
-
 def preset_config(name: str) -> dict:
-    """The parsed TOML of a shipped preset (see :data:`PRESETS`)."""
+    """Compatibility: the parsed TOML of a shipped preset (:func:`checkerpose.eval.config.read_toml`)."""
     if name not in PRESETS:
         raise ConfigNotFound(f"unknown preset {name!r}: expected one of {list(PRESETS)}")
     return read_toml("montecarlo", name)[0]
 
 
 def load_preset(name: str) -> Scenario:
-    """The Monte Carlo scenario of a shipped preset."""
+    """Compatibility: :func:`checkerpose.eval.config.load` ``("montecarlo", name)`` for a shipped preset."""
     if name not in PRESETS:
         raise ConfigNotFound(f"unknown preset {name!r}: expected one of {list(PRESETS)}")
     return load("montecarlo", name)
 
 
 def render_target_from_config(config: dict) -> Target:
-    """The checker board of a config's ``[render]`` section (:func:`checkerpose.eval.config.parse_board`)."""
+    """Compatibility: the board of a config's ``[render]`` section (:func:`checkerpose.eval.config.parse_board`)."""
     if "render" not in config:
         raise ValueError("missing section [render] (the board to photograph)")
     return parse_board(config["render"], "render")

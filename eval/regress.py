@@ -25,22 +25,19 @@ from dataclasses import dataclass
 from pathlib import Path
 from xml.etree import ElementTree
 
-import numpy as np
-
 from checkerpose.detect import get_detector
 from checkerpose.estimate import get_estimator
-from checkerpose.eval.config import (  # noqa: F401 (METRICS, SUITE_NAME, DEFAULT_CALL_TIMEOUT_S: importable here)
-    DEFAULT_CALL_TIMEOUT_S, METRICS, SUITE_NAME, ConfigError, ConfigNotFound, SuiteConfig, load, presets,
-)
+from checkerpose.eval.config import SUITE_NAME, SuiteConfig, presets
 from checkerpose.eval.dataset import generate
-from checkerpose.eval.run import find_items, is_plugin_error, run
-from checkerpose.io import atomic_path, write_json
+from checkerpose.eval.items import find_items
+from checkerpose.eval.results import corner_rms_by_detector, is_plugin_error, summarise_group
+from checkerpose.eval.run import run
+from checkerpose.io import Argument, WordedError, atomic_path, write_json
 
-__all__ = ["Suite", "load_suite", "load_baseline", "measure", "compare", "write_junit", "write_junit_error",
-           "write_baseline", "METRICS", "SUITES", "RegressError", "PluginFault", "DEFAULT_CALL_TIMEOUT_S",
-           "check_junit_path", "CacheWarning", "JUNIT_SUITE_PREFIX"]
+__all__ = ["load_baseline", "read_baseline_document", "measure", "compare", "write_junit", "write_junit_error",
+           "write_baseline", "RegressError", "PluginFault", "check_junit_path", "CacheWarning", "JUNIT_SUITE_PREFIX"]
 
-#: The shipped suites (derived from the preset folder, :func:`checkerpose.eval.config.presets`).
+#: Compatibility: tests/test_config.py reads the shipped suites here; they are ``config.presets("suite")``.
 SUITES = presets("suite")
 BASELINE_SCHEMA = "checkerpose.baseline/1"
 #: Characters XML 1.0 cannot hold (even escaped).
@@ -56,8 +53,15 @@ class CacheWarning(UserWarning):
     """The suite's cached renders did not match the hashes recorded when they were made: re-rendered."""
 
 
-class RegressError(ValueError):
-    """A usage error of the gate (unknown suite, malformed file, plugin that cannot be imported): exit 2."""
+# Named in messages (checkerpose.io.WordedError); a command's option may word them.
+_UPDATE_BASELINE = Argument("update_baseline", words="write_baseline()")
+_JUNIT = Argument("junit", words="the JUnit file")
+
+
+class RegressError(WordedError, ValueError):
+    """A usage error of the gate (malformed baseline, a plugin that cannot be imported, a JUnit path that
+    cannot be written): exit 2. A :class:`~checkerpose.io.WordedError` whose message may name the arguments
+    ``update_baseline`` (writing a new baseline) and ``junit`` (the JUnit file)."""
 
 
 class PluginFault(RegressError):
@@ -75,23 +79,8 @@ class PluginFault(RegressError):
         super().__init__(f"{messages[0]}{more}; this is an error in the plugin, not a regression")
 
 
-#: A suite, parsed (:class:`checkerpose.eval.config.SuiteConfig`).
-Suite = SuiteConfig
-
-
 def _number(value: object) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-
-
-def load_suite(name_or_path: str) -> Suite:
-    """A built-in suite by name (:data:`SUITES`) or a suite TOML file (:func:`checkerpose.eval.config.load`);
-    every mistake is a :class:`RegressError`."""
-    try:
-        return load("suite", name_or_path)
-    except ConfigNotFound as error:
-        raise RegressError(str(error)) from None
-    except ConfigError as error:
-        raise RegressError(f"malformed suite: {error}") from None
 
 
 def _refuse_constant(name: str):
@@ -104,7 +93,7 @@ def read_baseline_document(path: Path | str) -> dict:
     try:
         document = json.loads(path.read_text(), parse_constant=_refuse_constant)
     except FileNotFoundError as error:
-        raise RegressError(f"no baseline at {path}: create it with --update-baseline") from error
+        raise RegressError(f"no baseline at {path}: create it with ", _UPDATE_BASELINE) from error
     except (OSError, UnicodeDecodeError, ValueError) as error:
         raise RegressError(f"malformed baseline {path}: {error}") from error
     if not isinstance(document, dict) or document.get("schema") != BASELINE_SCHEMA or \
@@ -113,7 +102,7 @@ def read_baseline_document(path: Path | str) -> dict:
     return document
 
 
-def load_baseline(path: Path | str, suite: Suite) -> dict:
+def load_baseline(path: Path | str, suite: SuiteConfig) -> dict:
     """The baseline's metrics by scenario; a malformed file, or one made for another suite config, is a
     :class:`RegressError`."""
     path = Path(path)
@@ -121,7 +110,7 @@ def load_baseline(path: Path | str, suite: Suite) -> dict:
     if document.get("suite_sha256") != suite.dataset.digest:
         raise RegressError(f"baseline {path} is not from this suite: its suite_sha256 is "
                            f"{str(document.get('suite_sha256'))[:16]!r}…, suite {suite.name}'s dataset is "
-                           f"{suite.dataset.digest[:16]}…; make one for it with --update-baseline")
+                           f"{suite.dataset.digest[:16]}…; make one for it with ", _UPDATE_BASELINE)
     for scenario, _ in suite.scenarios:
         values = document["metrics"].get(scenario)
         if not isinstance(values, dict) or not all(_number(values.get(m)) for m in suite.tolerances):
@@ -134,7 +123,7 @@ def load_baseline(path: Path | str, suite: Suite) -> dict:
     return document
 
 
-def cache_folder(suite: Suite) -> Path:
+def cache_folder(suite: SuiteConfig) -> Path:
     """Where the suite's renders are cached: $CHECKERPOSE_CACHE or ~/.cache/checkerpose, by config hash."""
     root = Path(os.environ.get("CHECKERPOSE_CACHE", Path.home() / ".cache" / "checkerpose")) / "suites"
     folder = root / f"{suite.name}-{suite.dataset.digest[:16]}"
@@ -149,7 +138,7 @@ def _file_hashes(folder: Path) -> dict[str, str]:
             for path in sorted(folder.rglob("*")) if path.is_file()}
 
 
-def cached_renders(suite: Suite, workers: int = 1) -> Path:
+def cached_renders(suite: SuiteConfig, workers: int = 1) -> Path:
     """The suite's renders in the cache, verified: rendered if absent; re-rendered (with a
     :class:`CacheWarning`) if any file differs from the SHA-256 recorded when they were made, or no
     record exists. The record is ``<cache folder>.sha256.json`` beside the folder."""
@@ -181,7 +170,7 @@ def cached_renders(suite: Suite, workers: int = 1) -> Path:
     return folder
 
 
-def measure(suite: Suite, detector: str, estimator: str, workers: int = 1,
+def measure(suite: SuiteConfig, detector: str, estimator: str, workers: int = 1,
             call_timeout_s: float | None = None) -> dict[str, dict[str, float]]:
     """Render (or reuse) the suite, run ``detector`` × ``estimator``, and compute every metric per scenario.
 
@@ -209,21 +198,25 @@ def measure(suite: Suite, detector: str, estimator: str, workers: int = 1,
     _raise_plugin_faults(rows)
     rows += run(items[1:], [detector], [estimator], workers=workers, call_timeout_s=timeout)
     _raise_plugin_faults(rows)
-    names = sorted({item.name for item in items})
+    names = [item.name for item in items]
+    corner_rms = corner_rms_by_detector(rows).get(detector, math.inf)
     metrics = {}
     for scenario, subset in suite.scenarios:
-        mine = {r["item"]: r for r in rows if r["subset"] == subset and r["estimator"] == estimator}
-        ok = [mine[i] for i in names if i in mine and mine[i]["ok"]]
-        rot = np.array([r["rot_err_deg"] for r in ok])
-        corner = list({r["item"]: r["corner_rms_px"] for r in rows if r.get("corner_rms_px") is not None}.values())
+        scored = summarise_group(detector, estimator, subset,
+                                 (r for r in rows if r["subset"] == subset and r["estimator"] == estimator), names)
         metrics[scenario] = {
-            "mean_rot_err_deg": float(np.mean(rot)) if len(rot) else float("inf"),
-            "p95_rot_err_deg": float(np.percentile(rot, 95)) if len(rot) else float("inf"),
-            "mean_trans_err_mm": float(np.mean([r["trans_err_mm"] for r in ok])) if ok else float("inf"),
-            "failure_rate": 1.0 - len(ok) / len(names),
-            "corner_rms_px": float(np.mean(corner)) if corner else float("inf"),
+            "mean_rot_err_deg": _or_inf(scored.mean_rot_err_deg),
+            "p95_rot_err_deg": _or_inf(scored.p95_rot_err_deg),
+            "mean_trans_err_mm": _or_inf(scored.mean_trans_err_mm),
+            "failure_rate": scored.failure_rate,
+            "corner_rms_px": corner_rms,
         }
     return metrics
+
+
+def _or_inf(value: float | None) -> float:
+    """A metric of no item scored ok (None) is infinite: worse than any baseline, never a pass."""
+    return math.inf if value is None else value
 
 
 def _raise_plugin_faults(rows: list[dict]) -> None:
@@ -247,7 +240,7 @@ class Check:
                 f"(limit {self.limit:.6g})")
 
 
-def compare(measured: dict, baseline: dict, suite: Suite) -> list[Check]:
+def compare(measured: dict, baseline: dict, suite: SuiteConfig) -> list[Check]:
     """One-sided comparison of every scenario × metric (NaN or inf measured: regressed)."""
     checks = []
     for scenario, _ in suite.scenarios:
@@ -282,9 +275,9 @@ def check_junit_path(path: Path | str) -> None:
     :data:`JUNIT_SUITE_PREFIX`): the user's files are never replaced."""
     path = Path(path)
     if not path.parent.is_dir():
-        raise RegressError(f"cannot write --junit {path}: the folder {path.parent} does not exist")
+        raise RegressError("cannot write ", _JUNIT, f" {path}: the folder {path.parent} does not exist")
     if path.is_dir():
-        raise RegressError(f"cannot write --junit {path}: it is a folder")
+        raise RegressError("cannot write ", _JUNIT, f" {path}: it is a folder")
     if not (path.exists() or path.is_symlink()):
         return
     try:
@@ -293,7 +286,7 @@ def check_junit_path(path: Path | str) -> None:
     except (ElementTree.ParseError, OSError, UnicodeDecodeError):
         ours = False
     if not ours:
-        raise RegressError(f"--junit {path} exists and is not a JUnit report written by checkerpose regress "
+        raise RegressError(_JUNIT, f" {path} exists and is not a JUnit report written by checkerpose regress "
                            f"(expected <testsuite name=\"{JUNIT_SUITE_PREFIX}…\">): not replaced; "
                            "remove it or choose another path")
 
@@ -305,7 +298,7 @@ def _write_tree(testsuite: ElementTree.Element, path: Path | str, force: bool) -
         tree.write(temporary, encoding="utf-8", xml_declaration=True)
 
 
-def write_junit(checks: list[Check], path: Path | str, suite: Suite, force: bool = True) -> None:
+def write_junit(checks: list[Check], path: Path | str, suite: SuiteConfig, force: bool = True) -> None:
     """JUnit XML: one testcase per scenario × metric; the numbers in the failure text."""
     failures = sum(1 for c in checks if c.status == "regressed")
     testsuite = _testsuite(suite.name, len(checks), failures, 0)
@@ -348,7 +341,7 @@ def write_junit_error(path: Path | str, suite_name: str, message: str, details: 
     _write_tree(testsuite, path, force)
 
 
-def write_baseline(path: Path | str, suite: Suite, measured: dict, detector: str, estimator: str) -> None:
+def write_baseline(path: Path | str, suite: SuiteConfig, measured: dict, detector: str, estimator: str) -> None:
     """Write the baseline (strict JSON); a non-finite metric is refused with the reason, nothing written."""
     bad = [f"{scenario} {metric} = {value}" for scenario, values in measured.items()
            for metric, value in values.items() if not math.isfinite(value)]

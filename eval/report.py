@@ -17,7 +17,7 @@ a thumbnail. Dense figures stay small:
 point sets above :data:`RASTER_ABOVE` are rasterised inside the SVG and the
 bias arrows are a seeded random subset of at most :data:`MAX_ARROWS` per
 detector (said in the caption), so the file's size does not grow with the
-number of corners. Thumbnails are read only from inside ``--dataset``.
+number of corners. Thumbnails are read only from inside the dataset folder.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ from checkerpose.eval.results import (
     CORNER_COLUMN_TYPES, RESULT_COLUMNS, corners_path, corners_problem, provenance, read_corners, read_results,
     summarise,
 )
-from checkerpose.io import JSONFileError, atomic_path, path_inside, read_json
+from checkerpose.io import Argument, JSONFileError, WordedError, atomic_path, path_inside, read_json, refuse_existing
 from checkerpose.subsets import SUBSETS
 
 __all__ = ["ReportError", "ReportWarning", "build_report", "write_report", "load_results", "load_corners",
@@ -58,8 +58,13 @@ RASTER_DPI = 150
 MONTECARLO_SCHEMA = "checkerpose.montecarlo/1"
 
 
-class ReportError(ValueError):
-    """An input of the report is not what it should be; the message names the file and the column or key."""
+class ReportError(WordedError, ValueError):
+    """An input of the report is not what it should be; the message names the file and the column or key
+    (a :class:`~checkerpose.io.WordedError`: it may name the arguments ``out_path`` and ``dataset``)."""
+
+
+# The arguments of write_report named in messages (checkerpose.io.WordedError); a command's option may word them.
+_OUT_PATH, _DATASET = Argument("out_path"), Argument("dataset")
 
 
 class ReportWarning(UserWarning):
@@ -112,12 +117,12 @@ def load_montecarlo(path: Path | str) -> dict:
     path = Path(path)
     document = _read_json(path, "the Monte Carlo file")
     if not isinstance(document, dict):
-        raise ReportError(f"{path}: expected a JSON object from `checkerpose montecarlo --json`, "
+        raise ReportError(f"{path}: expected a JSON object (a Monte Carlo result, schema {MONTECARLO_SCHEMA!r}), "
                           f"found {type(document).__name__}")
     schema = document.get("schema")
     if isinstance(schema, str) and schema.startswith("checkerpose.montecarlo.sweep"):
-        raise ReportError(f"{path}: is a sweep (montecarlo --sweep); the paper's table needs one run: "
-                          "`checkerpose montecarlo --json FILE` without --sweep")
+        raise ReportError(f"{path}: is a Monte Carlo sweep (schema {schema!r}); the paper's table needs the "
+                          f"result of one run (schema {MONTECARLO_SCHEMA!r})")
     if schema != MONTECARLO_SCHEMA:
         raise ReportError(f"{path}: key 'schema': expected {MONTECARLO_SCHEMA!r}, found {schema!r}")
     results = document.get("results")
@@ -171,7 +176,7 @@ def _inside(folder: Path, name: str) -> tuple[Path | None, str]:
     try:
         path = path_inside(folder, name)
     except ValueError as error:
-        return None, f"{name!r} is not a file inside --dataset ({error}), not read"
+        return None, f"{name!r} is not a file inside the dataset folder ({error}), not read"
     if not path.is_file():
         return None, f"{name!r} is not in {folder}"
     return path.resolve(), ""
@@ -393,7 +398,7 @@ def _thumbnails(rows: list[dict], corners: dict[str, np.ndarray] | None, dataset
                 ) -> tuple[list[dict], list[str], str]:
     """Thumbnails of the worst items, a note for each worst item left out (why), and a hint when none can be."""
     if dataset is None:
-        return [], [], "Give --dataset DIR (the generated folder) to see thumbnails of the worst items."
+        return [], [], "No dataset folder was given: thumbnails of the worst items need the generated folder."
     scored = [r for r in rows if r["estimator"] == "perspective" and r["subset"] == "all" and r["ok"]
               and r["rot_err_deg"] is not None]
     worst = sorted(scored, key=lambda r: -r["rot_err_deg"])[:WORST]
@@ -499,7 +504,7 @@ def build_report(results_path: Path | str, montecarlo_path: Path | str | None = 
         unknown = sorted({r["item"] for r in rows} - set(manifest.items))
         if unknown:
             raise ReportError(f"{manifest.path}: key 'items' lacks {len(unknown)} item(s) of "
-                              f"{results_path.name} (e.g. {unknown[:3]}); expected --dataset to be the folder "
+                              f"{results_path.name} (e.g. {unknown[:3]}); expected ", _DATASET, " to be the folder "
                               "the results were scored from")
     corner_file = corners_path(results_path)
     corners, corners_note = None, ""
@@ -568,12 +573,12 @@ def write_report(results_path, out_path, montecarlo_path=None, dataset=None, for
     out_path = Path(out_path)
     inputs = [Path(results_path), corners_path(results_path)] + ([Path(montecarlo_path)] if montecarlo_path else [])
     if any(out_path.resolve() == p.resolve() for p in inputs):
-        raise ReportError(f"--out {out_path} is one of the report's inputs; expected a new file such as report.html")
+        raise ReportError(_OUT_PATH, f" {out_path} is one of the report's inputs; expected a new file such as "
+                          "report.html")
     if out_path.suffix.lower() not in (".html", ".htm"):
-        raise ReportError(f"expected --out to name an HTML file (…/report.html or .htm), found {str(out_path)!r}: "
-                          f"the report is HTML, and an image or CSV is never overwritten by one")
-    if out_path.exists() and not force:
-        raise FileExistsError(f"{out_path} exists; pass --force to overwrite it")
+        raise ReportError("expected ", _OUT_PATH, f" to name an HTML file (…/report.html or .htm), found "
+                          f"{str(out_path)!r}: the report is HTML, and an image or CSV is never overwritten by one")
+    refuse_existing([out_path], force)
     html = build_report(results_path, montecarlo_path, dataset)
     with atomic_path(out_path, force) as temporary:
         temporary.write_text(html, encoding="utf-8")

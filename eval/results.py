@@ -11,8 +11,11 @@ file, the line (row) and the column.
 
 :func:`summarise` is the one aggregation of result rows (per detector ×
 estimator × subset) behind the CLI's table, the report's summary and the
-regression gate; :func:`provenance` the one record of the versions a result
-was made with.
+regression gate, :func:`failure_reasons` the one count of why rows failed;
+:func:`provenance` (:mod:`checkerpose.provenance`, re-exported here) the one
+record of the versions a result was made with. A row's ``reason`` starts with
+:data:`PLUGIN_ERROR_PREFIX` when a detector or estimator was at fault
+(:func:`is_plugin_error`).
 
 This module reads and writes tables only: it imports no stage (no detector,
 estimator or renderer), nor OpenCV, Mitsuba or numba.
@@ -23,11 +26,9 @@ from __future__ import annotations
 import csv
 import functools
 import hashlib
-import importlib.metadata
 import io
 import math
 import os
-import platform
 import tempfile
 from collections import defaultdict
 from collections.abc import Callable, Collection, Iterable, Iterator
@@ -36,14 +37,14 @@ from pathlib import Path
 
 import numpy as np
 
-from checkerpose import __version__
-from checkerpose.io import atomic_path
+from checkerpose.io import atomic_path, refuse_existing
+from checkerpose.provenance import provenance
 
 __all__ = [
     "Column", "RESULT_COLUMNS", "CORNER_COLUMN_TYPES", "COLUMNS", "CORNER_COLUMNS", "TEXT_COLUMNS", "RESULT_KEY",
     "POSE_COLUMNS", "ResultsError", "write_results", "check_out_path", "corners_path", "run_id", "read_results",
     "read_corners", "read_csv", "corners_problem", "matching_corners", "Summary", "summarise", "summarise_group",
-    "corner_rms_by_detector", "provenance",
+    "corner_rms_by_detector", "failure_reasons", "PLUGIN_ERROR_PREFIX", "is_plugin_error", "provenance",
 ]
 
 
@@ -126,6 +127,15 @@ POSE_COLUMNS = {prefix: tuple(f"{prefix}_{suffix}" for suffix in ("rvec_x", "rve
 
 _TRUE, _FALSE = ("true", "1"), ("false", "0")
 
+#: How a row's reason starts when a detector or estimator was at fault (it raised, returned the wrong type,
+#: overran its time limit or ended its worker process): ``"plugin error: NAME …"``.
+PLUGIN_ERROR_PREFIX = "plugin error: "
+
+
+def is_plugin_error(reason: str | None) -> bool:
+    """Whether a row's reason says a detector or estimator was at fault (:data:`PLUGIN_ERROR_PREFIX`)."""
+    return bool(reason) and reason.startswith(PLUGIN_ERROR_PREFIX)
+
 
 class ResultsError(ValueError):
     """A results or corner file that is not what ``checkerpose run`` writes; the message names the file, the
@@ -168,8 +178,8 @@ def check_out_path(path: Path | str, force: bool = False) -> Path:
     ------
     ValueError
         A wrong suffix, a missing or unwritable folder, a folder in the way, or no pyarrow for Parquet.
-    FileExistsError
-        The results or the corner file exists and ``force`` is false.
+    checkerpose.io.ExistingFileError
+        The results or the corner file exists and ``force`` is false (a FileExistsError).
     """
     path = Path(path)
     if path.suffix not in (".csv", ".parquet"):
@@ -195,11 +205,8 @@ def check_out_path(path: Path | str, force: bool = False) -> Path:
     for target in targets:
         if target.is_dir():
             raise ValueError(f"cannot write {target}: it is a folder")
-    existing = [str(t) for t in targets if t.exists() or t.is_symlink()]
-    if existing and not force:
-        # the CLI prints this message as it is (its --force is force=True)
-        raise FileExistsError(f"{' and '.join(existing)} exist(s); pass --force to overwrite "
-                              f"(it replaces {path.name} and {corners_path(path).name}, nothing else)")
+    refuse_existing(list(targets), force, f"overwrite (it replaces {path.name} and {corners_path(path).name}, "
+                                          f"nothing else)")
     return path
 
 
@@ -626,34 +633,11 @@ def corner_rms_by_detector(rows: Iterable[dict]) -> dict[str, float]:
     return {detector: float(np.mean(list(values.values()))) for detector, values in sorted(per_item.items())}
 
 
-# ----------------------------------------------------------------------------------------------- provenance
-
-#: The distributions whose versions :func:`provenance` records, by key (the first one installed is taken).
-PROVENANCE_DISTRIBUTIONS = {
-    "numpy": ("numpy",), "scipy": ("scipy",), "numba": ("numba",),
-    "opencv": ("opencv-contrib-python-headless", "opencv-contrib-python", "opencv-python-headless", "opencv-python"),
-    "mitsuba": ("mitsuba",), "drjit": ("drjit",), "openexr": ("OpenEXR",),
-}
-
-
-def _installed_version(distributions: tuple[str, ...]) -> str:
-    for distribution in distributions:
-        try:
-            return importlib.metadata.version(distribution)
-        except importlib.metadata.PackageNotFoundError:
-            continue
-    return "not installed"
-
-
-@functools.cache
-def _provenance() -> tuple[tuple[str, str], ...]:
-    return (("checkerpose", __version__), ("python", platform.python_version()),
-            *((key, _installed_version(names)) for key, names in PROVENANCE_DISTRIBUTIONS.items()),
-            ("machine", f"{platform.machine()} {platform.system()}, {os.cpu_count()} cores"))
-
-
-def provenance() -> dict[str, str]:
-    """The versions a result is made with: checkerpose, Python, numpy, scipy, numba, OpenCV, Mitsuba, Dr.Jit,
-    OpenEXR (installed distributions' versions, read with :mod:`importlib.metadata` without importing them;
-    "not installed" for one that is not) and the machine (architecture, system, cores)."""
-    return dict(_provenance())
+def failure_reasons(rows: Iterable[dict]) -> list[tuple[str, int]]:
+    """Why rows failed: each distinct reason of the rows not scored ok, with its count, the most common first
+    (ties by reason); a failed row without a reason counts as ``"(no reason)"``."""
+    counts: dict[str, int] = defaultdict(int)
+    for row in rows:
+        if not row["ok"]:
+            counts[row["reason"] or "(no reason)"] += 1
+    return sorted(counts.items(), key=lambda kv: (-kv[1], kv[0]))

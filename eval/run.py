@@ -18,10 +18,7 @@ cannot be read or whose size differs from its truth, and a detector or
 estimator that raises, returns the wrong type or does not return in time
 each become failed rows (``ok`` false) with a reason naming the file and what
 was expected and found. A row that is a plugin's fault has a reason starting
-with :data:`PLUGIN_ERROR_PREFIX`.
-
-The names of the modules it is built on stay importable from here
-(``write_results``, ``find_items``, ``read_image``, ``COLUMNS``, …).
+with :data:`~checkerpose.eval.results.PLUGIN_ERROR_PREFIX`.
 """
 
 from __future__ import annotations
@@ -39,27 +36,14 @@ from tqdm import tqdm
 
 from checkerpose.detect import DETECTORS, get_detector
 from checkerpose.estimate import ESTIMATORS, estimator_spec
-from checkerpose.eval.items import (
-    IMAGE_SUFFIXES, Item, ItemError, SkippedFilesWarning, find_items, read_image,
-)
+from checkerpose.eval.items import Item
+from checkerpose.eval.items import find_items  # noqa: F401 (compatibility: tests/test_headline.py, bench/bench_e2e.py)
 from checkerpose.eval.parallel import configure_threads, in_supervised_worker, parallel_map, plugin_call, supervised_map
-from checkerpose.eval.results import (
-    COLUMNS, CORNER_COLUMNS, TEXT_COLUMNS, check_out_path, corners_path, matching_corners, read_csv, write_results,
-)
-from checkerpose.eval.scoring import (
-    PLUGIN_ERROR_PREFIX, PluginError, PluginTimeout, failed_rows, score_item as score_item_fully,
-    target_subset_indices,
-)
-from checkerpose.subsets import SUBSETS
+from checkerpose.eval.results import PLUGIN_ERROR_PREFIX
+from checkerpose.eval.scoring import PluginError, PluginTimeout, failed_rows, score_item as score_item_fully
+from checkerpose.io import Argument, WordedValueError
 
-__all__ = ["COLUMNS", "CORNER_COLUMNS", "TEXT_COLUMNS", "Item", "ItemError", "find_items", "score_item", "run",
-           "write_results", "SUBSETS", "subset_indices", "IMAGE_SUFFIXES", "PLUGIN_ERROR_PREFIX", "PluginError",
-           "PluginTimeout", "CallTimeout", "SkippedFilesWarning", "check_out_path", "corners_path",
-           "matching_corners", "read_csv", "read_image", "is_plugin_error", "is_builtin", "call_with_timeout",
-           "call_plugin"]
-
-#: The indices of a subset of a target's corners (``subset_indices(target, subset)``).
-subset_indices = target_subset_indices
+__all__ = ["score_item", "run", "methods", "CallTimeout", "is_builtin", "call_with_timeout", "call_plugin"]
 
 
 # --- calling plugins ----------------------------------------------------------------------------
@@ -120,11 +104,6 @@ def _name(plugin: str | Callable) -> str:
     if isinstance(plugin, str):
         return plugin
     return f"{getattr(plugin, '__module__', '?')}:{getattr(plugin, '__qualname__', repr(plugin))}"
-
-
-def is_plugin_error(reason: str | None) -> bool:
-    """Whether a row's reason says a detector or estimator was at fault."""
-    return bool(reason) and reason.startswith(PLUGIN_ERROR_PREFIX)
 
 
 def call_plugin(name: str, function: Callable, args: tuple, timeout_s: float | None = None):
@@ -210,14 +189,38 @@ def _sort_key(row: dict) -> tuple:
     return (row["item"], row["detector"], row["subset"] or "", row["estimator"] or "")
 
 
-def run(items: list[Item], detectors: Iterable[str] = tuple(DETECTORS), estimators: Iterable[str] = tuple(ESTIMATORS),
-        *, workers: int = 1, executor: Executor | None = None, progress: bool = False,
-        corners: list[dict] | None = None, call_timeout_s: float | None = None) -> list[dict]:
+def methods(detectors: Iterable[str | Callable] | None = None,
+            estimators: Iterable[str | Callable] | None = None) -> tuple[list[str], list[str]]:
+    """The detectors and estimators a run calls, by name, each checked to resolve.
+
+    Parameters
+    ----------
+    detectors, estimators : iterable of (name, ``module:function`` or callable), optional
+        None: every built-in one (:data:`~checkerpose.detect.DETECTORS`, :data:`~checkerpose.estimate.ESTIMATORS`).
+
+    Raises
+    ------
+    ValueError
+        An unknown name or a ``module:function`` that cannot be loaded
+        (:func:`checkerpose.detect.get_detector`, :func:`checkerpose.estimate.estimator_spec`).
+    """
+    detectors = [_name(d) for d in (DETECTORS if detectors is None else detectors)]
+    estimators = [_name(e) for e in (ESTIMATORS if estimators is None else estimators)]
+    for name in detectors:
+        get_detector(name)
+    for name in estimators:
+        estimator_spec(name)
+    return detectors, estimators
+
+
+def run(items: list[Item], detectors: Iterable[str | Callable] | None = None,
+        estimators: Iterable[str | Callable] | None = None, *, workers: int = 1, executor: Executor | None = None,
+        progress: bool = False, corners: list[dict] | None = None, call_timeout_s: float | None = None) -> list[dict]:
     """Score every item; rows sorted by item, detector, subset, estimator.
 
-    If ``corners`` is a list, it is extended with the per-corner detection residuals. Bad items and
-    broken plugins are failed rows (see :func:`score_item`); ``call_timeout_s`` bounds each detector
-    and estimator call.
+    ``detectors`` and ``estimators`` as in :func:`methods` (None: every built-in one). If ``corners`` is a
+    list, it is extended with the per-corner detection residuals. Bad items and broken plugins are failed
+    rows (see :func:`score_item`); ``call_timeout_s`` bounds each detector and estimator call.
 
     When a user's plugin (not a built-in) is named and no executor is given, every item is scored in a
     supervised child process (``workers`` of them; the first costs a few seconds to start): a plugin
@@ -232,12 +235,7 @@ def run(items: list[Item], detectors: Iterable[str] = tuple(DETECTORS), estimato
         An unknown detector or estimator name, or a bad ``call_timeout_s`` (usage errors).
     """
     _check_timeout(call_timeout_s)
-    detectors = [_name(d) for d in detectors]
-    estimators = [_name(e) for e in estimators]
-    for name in detectors:
-        get_detector(name)
-    for name in estimators:
-        estimator_spec(name)
+    detectors, estimators = methods(detectors, estimators)
     rows: list[dict] = []
     tasks = [(item, detectors, estimators, call_timeout_s, {}) for item in items]
     supervised = executor is None and not all(is_builtin(name) for name in detectors + estimators)
@@ -251,8 +249,9 @@ def run(items: list[Item], detectors: Iterable[str] = tuple(DETECTORS), estimato
                     corners.extend(item_corners)
                 bar.update(1)
         except BrokenProcessPool as error:
-            raise ValueError(f"a worker process died while scoring ({error}): a detector or estimator may have "
-                             "crashed the interpreter; rerun with --workers 1 to see which item") from error
+            raise WordedValueError(f"a worker process died while scoring ({error}): a detector or estimator may "
+                                   "have crashed the interpreter; rerun with ", Argument("workers", 1),
+                                   " to see which item") from error
     if corners is not None:
         corners.sort(key=lambda c: (c["item"], c["detector"], c["corner"]))
     return sorted(rows, key=_sort_key)

@@ -36,7 +36,7 @@ from checkerpose.estimate._estimate import why_not_an_estimate
 from checkerpose.eval.crlb import cramer_rao_bound
 from checkerpose.eval.items import Item, read_image
 from checkerpose.eval.metrics import attitude_error_deg, pose_to_score, translation_error_mm, translation_error_percent
-from checkerpose.eval.results import COLUMNS, POSE_COLUMNS
+from checkerpose.eval.results import COLUMNS, PLUGIN_ERROR_PREFIX, POSE_COLUMNS
 from checkerpose.projection import project
 from checkerpose.subsets import SUBSETS, subset_indices
 
@@ -44,9 +44,6 @@ __all__ = ["PLUGIN_ERROR_PREFIX", "PluginError", "PluginTimeout", "PluginCall", 
            "EstimateResult", "ItemScore", "detect", "estimate", "score", "score_item", "target_subset_indices",
            "failed_rows", "REFERENCE_ESTIMATOR", "CRLB_SAMPLES"]
 
-#: Reasons of rows that are a detector's or estimator's fault (it raised, returned the wrong type or
-#: did not return in time) start with this, then the plugin's name and the message.
-PLUGIN_ERROR_PREFIX = "plugin error: "
 #: The estimator every other one is compared with (``agreement_deg``: what photographs without truth report).
 REFERENCE_ESTIMATOR = "perspective"
 #: Draws of the CRLB's expected mean attitude error (relative precision ≈ 0.5/√samples ≈ 0.2 %).

@@ -8,6 +8,8 @@ import pytest
 from click.testing import CliRunner
 
 from checkerpose.eval.cli import main
+from checkerpose.eval.config import presets
+from checkerpose.provenance import provenance
 
 from _helpers import paper_figures
 
@@ -27,7 +29,7 @@ def test_montecarlo_prints_the_table_with_the_papers_figures(tmp_path):
     assert document["schema"] == "checkerpose.montecarlo/1"
     assert document["trials"] == 200 and document["seed"] == 1
     assert {"4", "3"} <= document["crlb"].keys()
-    assert "numpy" in document["versions"]
+    assert document["versions"] == provenance()  # the one provenance record, with every version it holds
     rows = {r["estimator"]: r for r in document["results"]}
     assert {"projective", "perspective", "church", "cv_ippe"} <= rows.keys()
     for key in ("n_points", "failures", "mean_attitude_error_deg", "median_attitude_error_deg",
@@ -56,7 +58,7 @@ def test_existing_json_is_not_overwritten_without_force(tmp_path):
     out = tmp_path / "mc.json"
     out.write_text("precious")
     result = CliRunner().invoke(main, ["montecarlo", "--trials", "10", "--json", str(out)])
-    assert result.exit_code != 0 and "--force" in result.output
+    assert result.exit_code == 1 and result.output == f"Error: {out} exist(s); pass --force to overwrite\n"  # no trial
     assert out.read_text() == "precious"
     result = CliRunner().invoke(main, ["montecarlo", "--trials", "10", "--json", str(out), "--force",
                                        "--estimator", "perspective"])
@@ -93,7 +95,7 @@ def test_bad_config_file_names_the_key(tmp_path):
     config = tmp_path / "bad.toml"
     config.write_text('[camera]\nfocal_mm = 18.0\npixel_um = 8.4\nwidth = 10\nheight = 10\nlens = 1\n')
     result = CliRunner().invoke(main, ["montecarlo", "--config", str(config)])
-    assert result.exit_code == 1 and "['lens'] in [camera]" in result.output
+    assert result.exit_code == 1 and "['lens'] in [camera]" in result.output and str(config) in result.output
 
 
 def test_render_writes_an_item_and_refuses_to_overwrite(tmp_path):
@@ -105,7 +107,8 @@ def test_render_writes_an_item_and_refuses_to_overwrite(tmp_path):
     assert truth["width"] == 1280 and truth["K"][0][0] == pytest.approx(18 / 8.4e-3)
     assert (tmp_path / "000000.png").exists() and (tmp_path / "000000.exr").exists()
     again = CliRunner().invoke(main, args)
-    assert again.exit_code == 1 and "--force" in again.output
+    assert again.exit_code == 1 and f"{tmp_path / '000000.exr'}, " in again.output
+    assert "exist(s); pass --force to overwrite" in again.output and "force=True" not in again.output
 
 
 @pytest.mark.parametrize("args, message", [
@@ -133,15 +136,34 @@ def test_generate_then_run_from_the_command_line(tmp_path):
     assert lines[0].startswith("item,detector,estimator,subset,n_points,ok,reason,rot_err_deg")
     assert len(lines) == 1 + 2 * 3  # two items × three subsets
     again = CliRunner().invoke(main, ["run", str(out), "--out", str(tmp_path / "r.csv")])
-    assert again.exit_code == 1 and "--force" in again.output
+    assert again.exit_code == 1 and f"{tmp_path / 'r.csv'}, {tmp_path / 'r_corners.csv'} exist(s); pass --force" \
+        in again.output
+    # the summary: one line per detector × subset × estimator, both items scored on each subset
+    table = [line.split() for line in result.output.splitlines()[1:4]]
+    assert [cells[:4] for cells in table] == [["classic", subset, "perspective", "2/2"]
+                                              for subset in ("all", "outer4", "three")]
+    assert result.output.splitlines()[-1] == (f"wrote {tmp_path / 'r.csv'} and r_corners.csv: 6 rows, 6 ok, 0 failed, "
+                                              "from 2 items")
+
+
+@pytest.mark.parametrize("command, kind", [("montecarlo", "montecarlo"), ("render", "montecarlo"),
+                                           ("generate", "dataset")])
+def test_the_preset_choices_are_the_shipped_presets(command, kind):
+    (option,) = [p for p in main.commands[command].params if p.name == "preset"]
+    assert tuple(option.type.choices) == presets(kind) and presets(kind)
 
 
 @pytest.mark.parametrize("args, message", [
     (["generate", "--out", "X"], "exactly one of CONFIG.toml or --preset"),
     (["generate", "nope.toml", "--out", "X"], "expected a TOML config file"),
-    (["run", ".", "--out", "r.csv", "--detector", "nope"], "unknown detector 'nope'"),
+    (["run", ".", "--out", "r.csv", "--detector", "nope"], "unknown detector 'nope'"),  # before the folder is read
+    (["run", ".", "--out", "r.csv"], "expected <id>.json ground-truth files (from checkerpose generate), or pass "
+                                     "--camera for photographs"),
+    (["run", ".", "--out", "r.csv", "--camera", "cam.json", "--target", "2000", "1999", "1"],
+     "--target: expected a board of at most"),
 ])
 def test_generate_and_run_errors_are_clear(tmp_path, args, message, monkeypatch):
     monkeypatch.chdir(tmp_path)
+    (tmp_path / "cam.json").write_text('{"K": [[500, 0, 320], [0, 500, 240], [0, 0, 1]], "width": 640, "height": 480}')
     result = CliRunner().invoke(main, args)
     assert result.exit_code in (1, 2) and message in result.output and "Traceback" not in result.output

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import importlib.metadata
 import json
 import os
 import signal
@@ -16,8 +17,12 @@ import numpy as np
 import pytest
 
 from checkerpose import Pose
-from checkerpose.eval.dataset import generate, item_pose, load_dataset_config, parse_dataset_config, write_bop
-from checkerpose.eval.run import COLUMNS, find_items, run, score_item, write_results
+from checkerpose.eval.config import load, parse_dataset
+from checkerpose.eval.dataset import generate, write_bop
+from checkerpose.eval.items import find_items
+from checkerpose.eval.results import COLUMNS, write_results
+from checkerpose.eval.run import run, score_item
+from checkerpose.eval.sampling import item_pose
 from checkerpose.projection import project
 
 
@@ -27,7 +32,7 @@ def _digests(folder: Path) -> dict[str, str]:
 
 @pytest.fixture(scope="module")
 def small():
-    return load_dataset_config("small").replace_count(4)
+    return load("dataset", "small").replace_count(4)
 
 
 @pytest.fixture(scope="module")
@@ -91,7 +96,7 @@ def test_generate_killed_with_sigkill_then_resumed_equals_an_uninterrupted_run(o
 
 
 def test_a_folder_of_another_config_is_refused_without_force(small, one_worker, tmp_path):
-    other = parse_dataset_config(dict(small.raw, seed=99))
+    other = parse_dataset(dict(small.raw, seed=99))
     with pytest.raises(FileExistsError, match="another config"):
         generate(other, one_worker)
     assert _digests(one_worker)["manifest.json"]  # untouched
@@ -104,11 +109,17 @@ def test_a_folder_of_another_config_is_refused_without_force(small, one_worker, 
 def test_manifest_and_bop_layout(small, one_worker, tmp_path):
     manifest = json.loads((one_worker / "manifest.json").read_text())
     assert manifest["config_sha256"] == small.digest and manifest["seed"] == small.seed
-    assert manifest["count"] == 4 and manifest["versions"]["mitsuba"]
+    assert manifest["count"] == 4
     scene_dir = write_bop(small, one_worker)
     camera = json.loads((scene_dir / "scene_camera.json").read_text())
     gt = json.loads((scene_dir / "scene_gt.json").read_text())
     truth = json.loads((one_worker / "000002.json").read_text())
+    # the versions the renders depend on, as the installed distributions say (the one provenance record)
+    installed = {name: importlib.metadata.version(name) for name in ("checkerpose", "mitsuba", "drjit")}
+    assert manifest["versions"] == installed
+    assert truth["versions"] == {"mitsuba": installed["mitsuba"], "drjit": installed["drjit"],
+                                 "variant": truth["versions"]["variant"], "checkerpose": installed["checkerpose"]}
+    assert truth["versions"]["variant"] in ("llvm_ad_mono", "scalar_rgb")
     # BOP conventions: string keys of image ids; cam_K row-major; cam_R_m2c row-major; cam_t_m2c in mm
     np.testing.assert_allclose(np.reshape(camera["2"]["cam_K"], (3, 3)), truth["K"])
     assert camera["2"]["depth_scale"] == 1.0
@@ -130,7 +141,7 @@ def test_bad_configs_name_the_key(small, mutate, message):
     raw = json.loads(json.dumps(small.raw))
     mutate(raw)
     with pytest.raises(ValueError, match=message):
-        parse_dataset_config(raw)
+        parse_dataset(raw)
 
 
 def test_bad_items_are_recorded_and_the_rest_is_processed(small, one_worker, tmp_path):
@@ -158,7 +169,7 @@ def test_a_board_half_out_of_view_is_a_recorded_failure(small, tmp_path):
     raw["count"] = 2
     raw["poses"] = {"list": [{"rvec": [0.3, 0.1, 0.2], "tvec": [0.0, 0.0, 700.0]},
                              {"rvec": [0.1, 0.1, 0.0], "tvec": [260.0, 0.0, 700.0]}]}
-    config = parse_dataset_config(raw)
+    config = parse_dataset(raw)
     assert generate(config, tmp_path / "half") == {}
     rows = run(find_items(tmp_path / "half"), ["classic", "sb", "skimage"], ["perspective"])
     half = [r for r in rows if r["item"] == "000001"]

@@ -17,7 +17,9 @@ import pytest
 from click.testing import CliRunner
 
 from checkerpose.eval.cli import main
-from checkerpose.eval.dataset import generate, load_dataset_config, parse_dataset_config
+from checkerpose.eval.config import load, parse_dataset
+from checkerpose.eval.dataset import generate
+from checkerpose.io import Argument, ExistingFileError, WordedError, WordedValueError, refuse_existing
 from checkerpose.render.sensor import SensorModel
 
 
@@ -32,7 +34,7 @@ def _item_names(ids, sensor="png") -> set[str]:
 
 @pytest.fixture(scope="module")
 def small():
-    return load_dataset_config("small").replace_count(2)
+    return load("dataset", "small").replace_count(2)
 
 
 def _user_files(folder: Path) -> dict[str, bytes]:
@@ -53,7 +55,7 @@ def test_force_removes_only_the_files_the_manifest_lists(small, tmp_path):
     user = _user_files(out)
     manifest = json.loads((out / "manifest.json").read_text())
     assert {"bop/000000/scene_gt.json", "bop/000000/gray/000001.png"} <= set(manifest["files"])
-    other = parse_dataset_config(dict(small.raw, seed=99, count=1))
+    other = parse_dataset(dict(small.raw, seed=99, count=1))
     with pytest.raises(FileExistsError, match="another config: seed: 7 → 99"):
         generate(other, out)
     generate(other, out, force=True)
@@ -72,7 +74,7 @@ def test_a_manifest_from_before_files_were_recorded_still_owns_its_export(small,
     del manifest["files"], manifest["sensor_format"]  # as checkerpose 0.1.0 wrote it
     (tmp_path / "manifest.json").write_text(json.dumps(manifest))
     (tmp_path / "keep.txt").write_text("mine")
-    generate(parse_dataset_config(dict(small.raw, count=1, seed=5)), tmp_path, force=True)
+    generate(parse_dataset(dict(small.raw, count=1, seed=5)), tmp_path, force=True)
     assert set(_tree(tmp_path)) == {"keep.txt", "manifest.json"} | _item_names(["000000"])
     assert not (tmp_path / "bop").exists()
 
@@ -89,12 +91,14 @@ def test_a_manifest_that_is_not_checkerposes_is_refused_even_with_force(small, t
     (out / "manifest.json").write_text(content)
     (out / "000000.json").write_text('{"their": "data"}')
     before = _tree(out)
-    for force in (False, True):
-        with pytest.raises(FileExistsError, match="is not a checkerpose dataset manifest .*even with --force"):
+    for force in (False, True):  # the library names its arguments, the command its options
+        with pytest.raises(ExistingFileError, match="is not a checkerpose dataset manifest .*even with force=True: "
+                                                    "choose another out_dir$") as refused:
             generate(small, out, force=force)
-        assert _tree(out) == before
+        assert refused.value.paths == (out / "manifest.json",) and _tree(out) == before
     result = CliRunner().invoke(main, ["generate", "--preset", "small", "--count", "1", "--out", str(out), "--force"])
     assert result.exit_code == 1 and "not a checkerpose dataset manifest" in result.output
+    assert "even with --force: choose another --out\n" in result.output and "force=True" not in result.output
     assert isinstance(result.exception, SystemExit) and _tree(out) == before
 
 
@@ -225,20 +229,56 @@ def test_read_json_reads_standard_json_and_leaves_a_missing_file_to_the_caller(t
         read_json(tmp_path, "a folder")
 
 
+def test_refuse_existing_names_the_files_and_force_as_the_library_spells_it_or_as_a_caller_does(tmp_path):
+    (tmp_path / "a.json").write_text("mine")
+    (tmp_path / "gone.json").symlink_to(tmp_path / "nowhere")  # a dangling link is in the way too
+    refuse_existing([tmp_path / "new.json"], force=False)
+    refuse_existing([tmp_path / "a.json"], force=True)
+    with pytest.raises(ExistingFileError) as refused:
+        refuse_existing([tmp_path / "a.json", tmp_path / "new.json", tmp_path / "gone.json"], force=False)
+    error = refused.value
+    assert isinstance(error, FileExistsError) and error.paths == (tmp_path / "a.json", tmp_path / "gone.json")
+    assert str(error) == f"{tmp_path / 'a.json'}, {tmp_path / 'gone.json'} exist(s); pass force=True to overwrite"
+    assert error.worded({"force": "--force"}) == \
+        f"{tmp_path / 'a.json'}, {tmp_path / 'gone.json'} exist(s); pass --force to overwrite"
+
+
+def test_a_worded_error_names_each_argument_as_the_library_or_as_the_caller_spells_it():
+    import pickle
+
+    error = WordedValueError("rerun with ", Argument("workers", 1), " or write to ", Argument("out_dir"), " or ",
+                             Argument("junit", words="the JUnit file"))
+    assert isinstance(error, ValueError) and isinstance(error, WordedError)
+    assert str(error) == "rerun with workers=1 or write to out_dir or the JUnit file"
+    assert error.worded({"workers": "--workers", "junit": "--junit"}) == \
+        "rerun with --workers 1 or write to out_dir or --junit"  # an argument the caller has no option for: as is
+    assert str(pickle.loads(pickle.dumps(error))) == str(error)  # crosses a process boundary intact
+
+
 def test_a_non_empty_folder_without_manifest_takes_the_dataset_beside_its_files_only_with_force(small, tmp_path):
     out = tmp_path / "mixed"
     out.mkdir()
     user = _user_files(out)
-    with pytest.raises(FileExistsError, match="not empty and has no checkerpose manifest; pass --force"):
+    with pytest.raises(ExistingFileError, match="not empty and has no checkerpose manifest; pass force=True to write"):
         generate(small, out)
+    refused = CliRunner().invoke(main, ["generate", "--preset", "small", "--count", "2", "--out", str(out)])
+    assert refused.exit_code == 1 and "not empty and has no checkerpose manifest; pass --force to write" in refused.output
     assert _tree(out) == user
     assert generate(small, out, force=True) == {}
     after = _tree(out)
     assert {k: after[k] for k in user} == user
     assert set(after) == set(user) | _item_names(["000000", "000001"]) | {"manifest.json"}
     # the dataset is checkerpose's now: another config with --force removes its files, never the user's
-    generate(parse_dataset_config(dict(small.raw, seed=3, count=1)), out, force=True)
+    generate(parse_dataset(dict(small.raw, seed=3, count=1)), out, force=True)
     assert set(_tree(out)) == set(user) | _item_names(["000000"]) | {"manifest.json"}
+
+
+def test_a_file_where_the_dataset_folder_goes_is_refused(small, tmp_path):
+    (tmp_path / "a_file").write_text("mine")
+    with pytest.raises(ExistingFileError, match=re.escape(f"expected out_dir to be a folder, found a file: "
+                                                          f"{tmp_path / 'a_file'}")):
+        generate(small, tmp_path / "a_file", force=True)
+    assert (tmp_path / "a_file").read_text() == "mine"
 
 
 def test_a_users_file_where_an_item_goes_is_never_overwritten(small, tmp_path):
@@ -273,13 +313,13 @@ def test_a_larger_count_resumes_and_adds_items(tmp_path):
     assert {k: v for k, v in grown.items() if k != "manifest.json"} == \
         {k: v for k, v in reference.items() if k != "manifest.json"}
     manifest = json.loads(grown["manifest.json"])
-    expected = load_dataset_config("small").replace_count(3)
+    expected = load("dataset", "small").replace_count(3)
     assert manifest["count"] == 3 and manifest["items"] == ["000000", "000001", "000002"]
     assert manifest["config_sha256"] == expected.digest == json.loads(reference["manifest.json"])["config_sha256"]
 
 
 def test_horn1999_resumes_a_larger_count_beside_the_users_files(tmp_path):
-    horn = load_dataset_config("horn1999").replace_count(1)
+    horn = load("dataset", "horn1999").replace_count(1)
     (tmp_path / "README.txt").write_text("my shoot")
     generate(horn, tmp_path, force=True)
     first = (tmp_path / "000000.png").stat().st_mtime_ns
@@ -300,7 +340,7 @@ def test_a_smaller_count_or_other_settings_is_another_config(small, tmp_path_fac
     out = tmp_path_factory.mktemp("made")
     generate(small, out)
     before = _tree(out)
-    other = parse_dataset_config({**json.loads(json.dumps(small.raw)), **change})
+    other = parse_dataset({**json.loads(json.dumps(small.raw)), **change})
     with pytest.raises(FileExistsError, match="another config: " + reason):
         generate(other, out)
     assert _tree(out) == before
@@ -418,9 +458,9 @@ def test_a_value_of_the_wrong_type_names_the_key_what_was_expected_and_what_was_
                                                                                          value, expected):
     raw = _with(small.raw, section, key, value)
     name = f"[{section}].{key}" if section else key
-    for base in (raw, _with(load_dataset_config("horn1999").raw, section, key, value)):
+    for base in (raw, _with(load("dataset", "horn1999").raw, section, key, value)):
         with pytest.raises(ValueError) as error:
-            parse_dataset_config(base)
+            parse_dataset(base)
         message = str(error.value)
         assert f"expected {name} to be" in message and expected in message and f"found {value!r}" in message
     # the command line: the same message, exit status 1 like every other bad input, no traceback, no folder
@@ -444,7 +484,7 @@ def test_a_value_of_the_wrong_type_names_the_key_what_was_expected_and_what_was_
 def test_a_bad_pose_list_entry_names_it(small, entry, found):
     raw = dict(json.loads(json.dumps(small.raw)), poses={"list": [entry]})
     with pytest.raises(ValueError, match=re.escape(found)):
-        parse_dataset_config(raw)
+        parse_dataset(raw)
 
 
 @pytest.mark.parametrize("sigma", [1e6, 48.5, float("inf"), -1.0])
@@ -453,10 +493,10 @@ def test_a_blur_far_beyond_any_lens_is_refused_before_rendering(small, tmp_path,
     raw["sensor"]["blur_sigma_px"] = sigma
     # small is 640 × 480: the bound is a tenth of 480 px, 48 px
     with pytest.raises(ValueError, match="blur_sigma_px"):
-        parse_dataset_config(raw)
+        parse_dataset(raw)
     if sigma == 1e6:
         with pytest.raises(ValueError, match="≤ 48 px"):
-            parse_dataset_config(raw)
+            parse_dataset(raw)
 
 
 def test_the_blur_bound_is_a_tenth_of_the_shorter_side_and_apply_keeps_it():
@@ -521,54 +561,54 @@ TOO_LARGE = [
 @pytest.mark.parametrize("preset", ["small", "horn1999"])
 @pytest.mark.parametrize("section, key, value, expected", TOO_LARGE, ids=[f"{k}={v}" for _, k, v, _ in TOO_LARGE])
 def test_a_size_beyond_its_bound_is_refused_naming_the_key(preset, section, key, value, expected):
-    raw = _with(load_dataset_config(preset).raw, section, key, value)
+    raw = _with(load("dataset", preset).raw, section, key, value)
     with pytest.raises(ValueError) as error:
-        parse_dataset_config(raw)
+        parse_dataset(raw)
     assert f"expected {expected}" in str(error.value) and f"found {value!r}" in str(error.value)
 
 
 @pytest.mark.parametrize("preset", ["small", "horn1999"])
 def test_image_samples_and_texture_totals_are_bounded(preset):
-    raw = load_dataset_config(preset).raw
+    raw = load("dataset", preset).raw
     # every side within its bound, the total past it: 16384 × 4097 > 2**26 = 16384 × 4096 pixels
     with pytest.raises(ValueError, match=re.escape("width × [camera].height ≤ 67108864 pixels")):
-        parse_dataset_config(_with(_with(raw, "camera", "width", 16_384), "camera", "height", 4097))
+        parse_dataset(_with(_with(raw, "camera", "width", 16_384), "camera", "height", 4097))
     # 1280 × 1024 (horn1999) or 640 × 480 (small) at the largest spp: past 2**34 = 17179869184 samples
     width, height = raw["camera"]["width"], raw["camera"]["height"]
     with pytest.raises(ValueError, match=re.escape(f"found {width} × {height} × 65536 = {width * height * 65536}")):
-        parse_dataset_config(_with(raw, "render", "spp", 65_536))
+        parse_dataset(_with(raw, "render", "spp", 65_536))
     # 1000 × 999 squares with a quiet zone of 1 + 1/64 squares: 64 texels a square, 65 in each quiet zone,
     # 1000·64 + 2·65 = 64130 by 999·64 + 2·65 = 64066 texels (hand-derived), past 2**26 in all
     square = raw["target"]["square_mm"]
     board = _with(_with(_with(raw, "target", "squares_x", 1000), "target", "squares_y", 999),
                   "target", "margin_mm", square * (1 + 1 / 64))
     with pytest.raises(ValueError, match=re.escape("found 64130 × 64066 = 4108552580")):
-        parse_dataset_config(board)
+        parse_dataset(board)
 
 
 @pytest.mark.parametrize("preset", ["small", "horn1999"])
 def test_samples_in_one_row_are_bounded(preset):
-    raw = _with(_with(load_dataset_config(preset).raw, "camera", "width", 16_384), "camera", "height", 16)
+    raw = _with(_with(load("dataset", preset).raw, "camera", "width", 16_384), "camera", "height", 16)
     with pytest.raises(ValueError, match=re.escape("found 16384 × 4097 = 67125248")):  # past 2**26 = 16384 × 4096
-        parse_dataset_config(_with(raw, "render", "spp", 4097))
-    assert parse_dataset_config(_with(raw, "render", "spp", 4096)).render.spp == 4096
+        parse_dataset(_with(raw, "render", "spp", 4097))
+    assert parse_dataset(_with(raw, "render", "spp", 4096)).render.spp == 4096
 
 
 @pytest.mark.parametrize("preset", ["small", "horn1999"])
 def test_sizes_at_their_bounds_are_accepted(preset):
-    raw = load_dataset_config(preset).raw
+    raw = load("dataset", preset).raw
     at_bounds = _with(_with(_with(raw, "camera", "width", 16_384), "camera", "height", 4096), "render", "spp", 256)
-    config = parse_dataset_config(at_bounds)  # 2**26 pixels × 256 spp = 2**34 samples: both totals exactly
+    config = parse_dataset(at_bounds)  # 2**26 pixels × 256 spp = 2**34 samples: both totals exactly
     assert (config.camera.width, config.camera.height, config.render.spp) == (16_384, 4096, 256)
     board = _with(_with(raw, "target", "squares_x", 1000), "target", "squares_y", 999)
-    assert parse_dataset_config(board).target.squares_x == 1000  # margin = 1 square: 1002 × 1001 texels
+    assert parse_dataset(board).target.squares_x == 1000  # margin = 1 square: 1002 × 1001 texels
     small_image = _with(_with(_with(raw, "camera", "width", 512), "camera", "height", 512), "render", "spp", 65_536)
-    assert parse_dataset_config(small_image).render.spp == 65_536
+    assert parse_dataset(small_image).render.spp == 65_536
 
 
 @pytest.mark.parametrize("preset", ["small", "horn1999"])
 def test_generate_refuses_a_huge_image_at_once_with_exit_1(preset, tmp_path):
-    raw = _with(load_dataset_config(preset).raw, "camera", "width", 1_000_000)
+    raw = _with(load("dataset", preset).raw, "camera", "width", 1_000_000)
     lines = [f"{k} = {_toml(v)}" for k, v in raw.items() if not isinstance(v, dict)]
     lines += [f"[{s}]\n" + "\n".join(f"{k} = {_toml(v)}" for k, v in t.items()) for s, t in raw.items()
               if isinstance(t, dict)]
@@ -593,7 +633,7 @@ def test_render_bounds_spp_before_rendering(tmp_path, spp, code, message):
 def test_a_config_that_is_not_utf8_is_an_error_naming_the_file(tmp_path):
     (tmp_path / "latin1.toml").write_bytes('name = "caméra"\n'.encode("latin-1"))
     with pytest.raises(ValueError, match=re.escape(f"cannot read {tmp_path / 'latin1.toml'}: expected a UTF-8")):
-        load_dataset_config(tmp_path / "latin1.toml")
+        load("dataset", tmp_path / "latin1.toml")
     result = CliRunner().invoke(main, ["generate", str(tmp_path / "latin1.toml"), "--out", str(tmp_path / "out")])
     assert result.exit_code == 1 and str(tmp_path / "latin1.toml") in result.output and "UTF-8" in result.output
 

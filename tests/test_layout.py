@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ast
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -46,7 +47,7 @@ def test_imports_run_one_way(folder):
 
 #: eval modules that read and write files only: they import no stage, so that reading results, a manifest or
 #: a truth file loads no detector, estimator or renderer.
-STAGE_FREE = ("eval/results.py", "eval/report.py", "eval/manifest.py", "eval/items.py")
+STAGE_FREE = ("eval/results.py", "eval/report.py", "eval/manifest.py", "eval/items.py", "eval/tables.py")
 #: What importing them must not load (cv2 only lazily, for the report's thumbnails and reading an image).
 NOT_LOADED = ("checkerpose.detect", "checkerpose.estimate", "checkerpose.render", "mitsuba", "drjit", "numba", "cv2")
 
@@ -67,7 +68,7 @@ def test_the_readers_and_the_report_import_no_stage(module):
     assert not stages, f"{module} imports {sorted(stages)}"
 
 
-@pytest.mark.parametrize("module", ["checkerpose.eval.report", "checkerpose.eval.results"])
+@pytest.mark.parametrize("module", ["checkerpose.eval.report", "checkerpose.eval.results", "checkerpose.eval.tables"])
 def test_importing_the_report_or_the_results_loads_no_stage_and_no_heavy_library(module):
     code = (f"import sys, {module}; "
             f"print('\\n'.join(sorted(m for m in sys.modules if m.split('.')[0] in {NOT_LOADED!r} "
@@ -75,6 +76,31 @@ def test_importing_the_report_or_the_results_loads_no_stage_and_no_heavy_library
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert done.returncode == 0, done.stderr
     assert done.stdout.split() == [], f"import {module} loads {done.stdout.split()}"
+
+
+#: A command-line option inside a string: ``--force``, ``--out`` (not ``k--``, a matplotlib line style).
+OPTION = re.compile(r"(?<![\w-])--[a-z][a-z-]*")
+
+
+def _docstrings(tree: ast.AST) -> set[int]:
+    return {id(node.body[0].value) for node in ast.walk(tree)
+            if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) and node.body
+            and isinstance(node.body[0], ast.Expr) and isinstance(node.body[0].value, ast.Constant)}
+
+
+@pytest.mark.parametrize("folder", ["checkerpose", "eval"])
+def test_the_library_names_no_command_line_option(folder):
+    """Only the CLI speaks of options; the library's messages name its arguments (checkerpose.io.WordedError)."""
+    found = []
+    for path in sorted((ROOT / folder).rglob("*.py")):
+        if path.relative_to(ROOT).as_posix() == "eval/cli.py":
+            continue
+        tree = ast.parse(path.read_text())
+        docstrings = _docstrings(tree)
+        found += [f"{path.relative_to(ROOT)}:{node.lineno}: {node.value!r:.80}" for node in ast.walk(tree)
+                  if isinstance(node, ast.Constant) and isinstance(node.value, str) and id(node) not in docstrings
+                  and OPTION.search(node.value)]
+    assert not found, "\n".join(found)
 
 
 def test_non_editable_install_imports_every_subpackage(tmp_path):
@@ -92,7 +118,7 @@ def test_non_editable_install_imports_every_subpackage(tmp_path):
         "checkerpose.eval.cli, checkerpose.estimate.perspective; import sys; "
         "paths = [m.__file__ for n, m in sys.modules.items() if n.startswith('checkerpose')]; "
         f"assert all(p.startswith({str(target)!r}) for p in paths), paths; "
-        "from checkerpose.eval.montecarlo import load_preset; print(load_preset('horn1999').name)"
+        "from checkerpose.eval.config import load; print(load('montecarlo', 'horn1999').name)"
     )
     env = {**os.environ, "PYTHONPATH": str(target)}
     result = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True)

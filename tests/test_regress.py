@@ -216,10 +216,11 @@ def _without(text: str, key: str) -> str:
 
 
 def test_junit_is_valid_xml_for_any_scenario_name_and_message(tmp_path):
-    from checkerpose.eval.regress import Check, load_suite, write_junit, write_junit_error
+    from checkerpose.eval.config import load
+    from checkerpose.eval.regress import Check, write_junit, write_junit_error
 
     name = 'odd "name" <&> ]]> \x01\x1b end'
-    suite = load_suite("ci")
+    suite = load("suite", "ci")
     write_junit([Check(name, "mean_rot_err_deg", 2.0, 1.0, 1.1, "regressed"),
                  Check(name, "failure_rate", 0.0, 0.0, 0.0, "pass")], tmp_path / "j.xml", suite)
     tree = ElementTree.parse(tmp_path / "j.xml").getroot()

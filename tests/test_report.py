@@ -9,10 +9,13 @@ import subprocess
 
 import pytest
 
-from checkerpose.eval.dataset import generate, load_dataset_config
-from checkerpose.eval.montecarlo import load_preset, run_monte_carlo
+from checkerpose.eval.config import load
+from checkerpose.eval.dataset import generate
+from checkerpose.eval.items import find_items
+from checkerpose.eval.montecarlo import run_monte_carlo
 from checkerpose.eval.report import write_report
-from checkerpose.eval.run import find_items, run, write_results
+from checkerpose.eval.results import write_results
+from checkerpose.eval.run import run
 from checkerpose.io import write_json
 
 from _helpers import html_tables, paper_figures
@@ -24,12 +27,12 @@ HOSTILE = '<script>alert("pwned")</script>'
 def inputs(tmp_path_factory):
     root = tmp_path_factory.mktemp("report")
     dataset = root / "data"
-    generate(load_dataset_config("small").replace_count(3), dataset)
+    generate(load("dataset", "small").replace_count(3), dataset)
     corners: list[dict] = []
     rows = run(find_items(dataset), ["classic", "sb"], ["perspective", "projective", "church", "church4"],
                corners=corners)
     write_results(rows, root / "results.csv", corner_rows=corners)  # both files, one run_id, as `run` writes them
-    result = run_monte_carlo(load_preset("horn1999"), trials=200, seed=1)
+    result = run_monte_carlo(load("montecarlo", "horn1999"), trials=200, seed=1)
     write_json(root / "mc.json", result.to_dict())
     return root, dataset
 

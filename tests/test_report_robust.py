@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from checkerpose.eval import run as run_module
+from checkerpose.eval import results as results_module
 from checkerpose.eval.cli import main
 from checkerpose.eval.report import build_report, load_results
 
@@ -29,8 +29,8 @@ DETECTORS = ("classic", "sb")
 #: (subset, points, estimators) of one detection, as run scores a 9×8 board (56 inner corners)
 SUBSET_PLAN = (("all", 56, ("perspective", "projective")), ("outer4", 4, ("perspective", "projective", "church4")),
                ("three", 3, ("church",)))
-RESULT_FIELDS = tuple(dict.fromkeys((*run_module.COLUMNS, "run_id")))
-CORNER_FIELDS = tuple(dict.fromkeys((*run_module.CORNER_COLUMNS, "run_id")))
+RESULT_FIELDS = tuple(dict.fromkeys((*results_module.COLUMNS, "run_id")))
+CORNER_FIELDS = tuple(dict.fromkeys((*results_module.CORNER_COLUMNS, "run_id")))
 
 
 def synthetic_results(folder: Path, items: int = 4, corners: int = 56, seed: int = 0, run_id: str = "",
@@ -61,7 +61,7 @@ def synthetic_results(folder: Path, items: int = 4, corners: int = 56, seed: int
                                     "run_id": run_id if corner_run_id is None else corner_run_id})
     results = folder / name
     write_table(results, RESULT_FIELDS, rows)
-    write_table(run_module.corners_path(results), CORNER_FIELDS, corner_rows)
+    write_table(results_module.corners_path(results), CORNER_FIELDS, corner_rows)
     return results, rows, corner_rows
 
 
@@ -162,7 +162,7 @@ def test_nan_in_parquet_results_is_refused(tmp_path):
 def test_a_corner_file_with_a_bad_cell_names_it(tmp_path):
     results, _, corner_rows = synthetic_results(tmp_path)
     corner_rows[10]["du"] = "inf"
-    write_table(run_module.corners_path(results), CORNER_FIELDS, corner_rows)
+    write_table(results_module.corners_path(results), CORNER_FIELDS, corner_rows)
     assert_refused(report(results, "--out", tmp_path / "r.html"), "results_corners.csv", "line 12", "'du'")
 
 
@@ -200,7 +200,7 @@ def test_any_other_ok_is_an_error_naming_the_file_and_line(tmp_path, cell):
 def test_out_that_is_an_input_is_refused_even_with_force(tmp_path):
     results, _, _ = synthetic_results(tmp_path)
     before = results.read_bytes()
-    for target in (results, run_module.corners_path(results)):
+    for target in (results, results_module.corners_path(results)):
         assert_refused(report(results, "--out", target, "--force"), "is one of the report's inputs")
     assert results.read_bytes() == before
 
@@ -224,7 +224,7 @@ def test_latex_like_names_are_drawn_and_tabled_literally(tmp_path, detector, est
         if row.get("estimator") == "perspective":
             row["estimator"] = estimator
     write_table(results, RESULT_FIELDS, rows)
-    write_table(run_module.corners_path(results), CORNER_FIELDS, corner_rows)
+    write_table(results_module.corners_path(results), CORNER_FIELDS, corner_rows)
     result = report(results, "--out", tmp_path / "r.html")
     assert result.exit_code == 0, result.output
     html = (tmp_path / "r.html").read_text()
@@ -332,7 +332,7 @@ def _bias_shown(html: str) -> bool:
 def test_corners_of_the_same_run_are_shown(tmp_path):
     """Same run_id: shown, even though run renames the corner file first (it is older by a few ms)."""
     results, _, _ = synthetic_results(tmp_path, run_id="a1b2c3d4e5f60718")
-    corners = run_module.corners_path(results)
+    corners = results_module.corners_path(results)
     stamp = results.stat().st_mtime
     os.utime(corners, (stamp - 0.05, stamp - 0.05))
     result = report(results, "--out", tmp_path / "r.html")
@@ -348,12 +348,12 @@ def test_a_corner_file_from_another_run_is_never_shown(tmp_path, case):
         results, _, _ = synthetic_results(tmp_path, run_id="a1b2c3d4e5f60718", corner_run_id="")
     elif case == "other detector":  # files without run ids (written before they existed)
         results, _, corner_rows = synthetic_results(tmp_path)
-        write_table(run_module.corners_path(results), CORNER_FIELDS,
+        write_table(results_module.corners_path(results), CORNER_FIELDS,
                     [dict(c, detector="skimage") for c in corner_rows])
     else:
         results, _, _ = synthetic_results(tmp_path)
         stamp = results.stat().st_mtime
-        os.utime(run_module.corners_path(results), (stamp - 3600, stamp - 3600))
+        os.utime(results_module.corners_path(results), (stamp - 3600, stamp - 3600))
     result = report(results, "--out", tmp_path / "r.html")
     assert result.exit_code == 0, result.output
     assert "results_corners.csv is not shown" in result.output  # a warning on stderr

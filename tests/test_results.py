@@ -16,10 +16,13 @@ import sys
 import numpy as np
 import pytest
 
+import checkerpose.provenance
 from checkerpose.eval.results import (
     COLUMNS, CORNER_COLUMNS, RESULT_COLUMNS, ResultsError, corner_rms_by_detector, corners_path, corners_problem,
-    matching_corners, provenance, read_corners, read_csv, read_results, summarise, summarise_group, write_results,
+    failure_reasons, is_plugin_error, matching_corners, provenance, read_corners, read_csv, read_results, summarise,
+    summarise_group, write_results,
 )
+from checkerpose.eval.tables import format_failures, format_outcome, format_summary
 
 #: The columns a hand-made results file must have (every other one may be absent).
 NEEDED = [name for name, column in RESULT_COLUMNS.items() if not column.optional]
@@ -219,14 +222,47 @@ def test_corner_rms_by_detector_is_the_mean_over_items_one_value_each():
     assert corner_rms_by_detector(rows) == pytest.approx({"d": 0.3, "sb": 1.0})
 
 
+def test_failure_reasons_count_the_failed_rows_most_common_first():
+    rows = [_row(ok=False, reason="b"), _row(ok=False, reason="a"), _row(ok=False, reason="b"), _row(ok=True),
+            _row(ok=False, reason=""), _row(ok=False, reason="plugin error: x raised"), _row(ok=False, reason="a"),
+            _row(ok=False, reason="c")]
+    assert failure_reasons(rows) == [("a", 2), ("b", 2), ("(no reason)", 1), ("c", 1), ("plugin error: x raised", 1)]
+    assert format_failures(rows, shown=2) == ["failed ×2: a", "failed ×2: b"]
+    assert is_plugin_error("plugin error: x raised") and not is_plugin_error("plugin x") and not is_plugin_error(None)
+    assert format_outcome(rows) == "8 rows, 1 ok, 7 failed (1 plugin error)"
+    assert format_outcome(rows[:2]) == "2 rows, 0 ok, 2 failed"
+
+
+def test_the_summary_table_prints_the_means_of_the_ok_rows_per_detector_subset_estimator():
+    rows = [_row(item="a", rot_err_deg=1.0, crlb_rot_deg=0.5, trans_err_mm=2.0, reproj_rms_px=0.25),
+            _row(item="b", rot_err_deg=2.0, crlb_rot_deg=1.5, trans_err_mm=4.0, reproj_rms_px=None),
+            _row(item="c", ok=False, rot_err_deg=None),
+            _row(item="a", subset="outer4", estimator="e", ok=False),
+            _row(item="a", detector="c", subset="three", estimator="z", rot_err_deg=0.125)]
+    lines = format_summary(summarise(rows)).splitlines()
+    assert lines[0].split() == ["detector", "subset", "estimator", "ok", "mean°", "CRLB°", "trans", "mm", "reproj", "px"]
+    # sorted by detector, subset, estimator; means by hand over the ok rows, "–" where no ok row holds the figure
+    assert [line.split() for line in lines[1:]] == [
+        ["c", "three", "z", "1/1", "0.1250", "–", "–", "–"],
+        ["d", "all", "e", "2/3", "1.5000", "1.0000", "3.0000", "0.2500"],
+        ["d", "outer4", "e", "0/1", "–", "–", "–", "–"],
+    ]
+
+
 # ----------------------------------------------------------------------------------------------- provenance
 
 def test_provenance_has_the_installed_versions_without_importing_the_renderer():
-    code = ("import sys, json; from checkerpose.eval.results import provenance; p = provenance(); "
+    code = ("import sys, json; from checkerpose.provenance import provenance; p = provenance(); "
             "print(json.dumps([p, sorted(m for m in ('mitsuba', 'drjit', 'cv2', 'numba') if m in sys.modules)]))")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     found, imported = json.loads(done.stdout)
     assert imported == []
+    assert list(found) == ["checkerpose", "python", "numpy", "scipy", "numba", "opencv", "mitsuba", "drjit", "openexr",
+                           "machine"]
+    distributions = {"numpy": "numpy", "scipy": "scipy", "numba": "numba", "opencv": "opencv-contrib-python-headless",
+                     "mitsuba": "mitsuba", "drjit": "drjit", "openexr": "OpenEXR"}
+    assert {key: found[key] for key in distributions} == \
+        {key: importlib.metadata.version(name) for key, name in distributions.items()}
     import cv2
     import numba
     import scipy
@@ -234,6 +270,9 @@ def test_provenance_has_the_installed_versions_without_importing_the_renderer():
     assert found["numpy"] == np.__version__ and found["scipy"] == scipy.__version__
     assert found["numba"] == numba.__version__
     assert found["opencv"].startswith(cv2.__version__)  # the wheel's version has a fourth, build number
-    assert found["mitsuba"] == importlib.metadata.version("mitsuba")
     assert found["python"] == ".".join(map(str, sys.version_info[:3]))
-    assert found == provenance()
+    assert found["checkerpose"] == importlib.metadata.version("checkerpose")
+    assert found == provenance() and provenance is checkerpose.provenance.provenance  # results re-exports the one
+    assert provenance(("drjit", "checkerpose")) == {"drjit": found["drjit"], "checkerpose": found["checkerpose"]}
+    with pytest.raises(ValueError, match="expected provenance keys among .* found \\['mitsubaa'\\]"):
+        provenance(("mitsubaa",))

@@ -19,11 +19,11 @@ import pytest
 from click.testing import CliRunner
 
 from checkerpose.eval.cli import main
-from checkerpose.eval.dataset import generate, load_dataset_config, parse_dataset_config
-from checkerpose.eval.run import (
-    PLUGIN_ERROR_PREFIX, SkippedFilesWarning, corners_path, find_items, matching_corners, read_csv, run,
-    score_item,
-)
+from checkerpose.eval.config import load, parse_dataset
+from checkerpose.eval.dataset import generate
+from checkerpose.eval.items import SkippedFilesWarning, find_items
+from checkerpose.eval.results import PLUGIN_ERROR_PREFIX, corners_path, matching_corners, read_csv
+from checkerpose.eval.run import run, score_item
 from checkerpose.eval.run import call_with_timeout, CallTimeout  # noqa: E402  (the timeout mechanism itself)
 
 
@@ -31,7 +31,7 @@ from checkerpose.eval.run import call_with_timeout, CallTimeout  # noqa: E402  (
 def small(tmp_path_factory):
     """Two items of the shipped `small` preset (640 × 480, 9 × 8 board: 56 inner corners)."""
     out = tmp_path_factory.mktemp("small")
-    assert generate(load_dataset_config("small").replace_count(2), out) == {}
+    assert generate(load("dataset", "small").replace_count(2), out) == {}
     return out
 
 
@@ -39,7 +39,7 @@ def small(tmp_path_factory):
 def horn(tmp_path_factory):
     """One item of the shipped `horn1999` preset (1280 × 1024, 8 × 7 board: 42 inner corners)."""
     out = tmp_path_factory.mktemp("horn")
-    assert generate(load_dataset_config("horn1999").replace_count(1), out) == {}
+    assert generate(load("dataset", "horn1999").replace_count(1), out) == {}
     return out
 
 
@@ -229,10 +229,10 @@ def test_a_camera_file_with_bad_distortion_is_a_usage_error_before_any_work(smal
 
 
 def test_a_dataset_with_exr_sensor_images_is_scored(tmp_path):
-    raw = json.loads(json.dumps(load_dataset_config("small").raw))
+    raw = json.loads(json.dumps(load("dataset", "small").raw))
     raw["count"] = 1
     raw["sensor"]["format"] = "exr"
-    assert generate(parse_dataset_config(raw), tmp_path / "exr") == {}
+    assert generate(parse_dataset(raw), tmp_path / "exr") == {}
     assert (tmp_path / "exr" / "000000_sensor.exr").exists() and not (tmp_path / "exr" / "000000.png").exists()
     assert cv2.imread(str(tmp_path / "exr" / "000000_sensor.exr"), cv2.IMREAD_UNCHANGED) is None  # OpenCV can't
     corners: list[dict] = []
@@ -488,10 +488,10 @@ def test_a_pose_behind_the_camera_is_refused_and_the_reprojection_rms_is_runs_ow
     # the liar's pose (identity attitude, 1 m ahead) reprojected by OpenCV onto the detected corners
     detected = np.array([[c["u_true"] + c["du"], c["v_true"] + c["dv"]] for c in corner_rows])
     truth = json.loads((small / "000000.json").read_text())
-    from checkerpose.eval.run import subset_indices
+    from checkerpose.subsets import subset_indices
 
     for row in (r for r in rows if r["estimator"] == liar):
-        index = subset_indices(item.target, row["subset"])
+        index = subset_indices(item.target.corners(), row["subset"])
         projected, _ = cv2.projectPoints(item.target.corners()[index], np.zeros(3), np.array([0.0, 0.0, 1000.0]),
                                          np.array(truth["K"]), None)
         expected = np.sqrt(np.mean(np.sum((projected.reshape(-1, 2) - detected[index]) ** 2, axis=1)))
