@@ -30,7 +30,8 @@ import numpy as np
 from checkerpose.detect import DETECTORS
 from checkerpose.detect._detection import as_grey_float
 from checkerpose.detect._verify import verify_corners
-from checkerpose.eval.dataset import item_pose, load_dataset_config
+from checkerpose.eval.config import load
+from checkerpose.eval.sampling import item_pose
 from checkerpose.projection import project
 from checkerpose.render.sensor import SensorModel
 import _machine  # bench/_machine.py (the scripts run from bench/)
@@ -44,7 +45,7 @@ def machine() -> str:
 
 def renders(preset: str, count: int, spp: int, cache: Path | None):
     """[(radiance (H, W), target, truth (N, 2))] of the preset's first ``count`` poses."""
-    config = load_dataset_config(preset)
+    config = load("dataset", preset)
     out = []
     scene = None
     for index in range(count):

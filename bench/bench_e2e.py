@@ -19,15 +19,17 @@ import cv2
 
 from checkerpose.detect import DETECTORS
 from checkerpose.estimate import ESTIMATORS
-from checkerpose.eval.dataset import generate, load_dataset_config
+from checkerpose.eval.config import load
+from checkerpose.eval.dataset import generate
+from checkerpose.eval.items import find_items
 from checkerpose.eval.parallel import local_pool
-from checkerpose.eval.run import find_items, run
+from checkerpose.eval.run import run
 
 ITEMS = 24
 
 
 def end_to_end(folder: Path, executor=None) -> tuple[float, float, float]:
-    config = load_dataset_config("small").replace_count(ITEMS)
+    config = load("dataset", "small").replace_count(ITEMS)
     start = time.perf_counter()
     generate(config, folder, executor=executor)
     rendered = time.perf_counter()

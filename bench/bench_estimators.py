@@ -22,9 +22,9 @@ import numba
 import numpy as np
 
 from checkerpose.estimate import perspective_batch, projective_batch
+from checkerpose.eval.config import load
 from checkerpose.eval.crlb import cramer_rao_bound
 from checkerpose.eval.metrics import attitude_error_deg
-from checkerpose.eval.montecarlo import load_preset
 from checkerpose.projection import project
 from checkerpose.rotations import matrix_from_rotation_vector
 import _machine  # bench/_machine.py (the scripts run from bench/)
@@ -35,7 +35,7 @@ def machine() -> str:
 
 
 def problems(n_points: int, trials: int, seed: int):
-    scenario = load_preset("horn1999")
+    scenario = load("montecarlo", "horn1999")
     if n_points == 4:
         obj = scenario.object_points
     else:

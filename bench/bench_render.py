@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 
 from checkerpose import Camera, Pose, Target
-from checkerpose.eval.montecarlo import preset_config, render_target_from_config, scenario_from_config
+from checkerpose.eval.config import load
 from checkerpose.projection import project
 from checkerpose.render import CheckerScene, RenderSettings
 from checkerpose.render.oracle import oracle_image
@@ -90,9 +90,8 @@ def main() -> None:
 
     default = RenderSettings()
     vga = CheckerScene(VGA, VGA_TARGET, default)
-    config = preset_config("horn1999")
-    horn = scenario_from_config(config)
-    horn_scene = CheckerScene(horn.camera, render_target_from_config(config), default)
+    horn = load("montecarlo", "horn1999")
+    horn_scene = CheckerScene(horn.camera, horn.board, default)
     print(f"\nmultijitter {default.spp} spp, deterministic film vs Mitsuba's atomic film: "
           f"{corner_agreement(default.spp, poses, 'multijitter'):.4f} px vs "
           f"{corner_agreement(default.spp, poses, 'multijitter', film='mitsuba'):.4f} px")
@@ -113,7 +112,7 @@ def main() -> None:
     print(f"\nscene reused: {per_image_ms(vga, VGA_POSE):.0f} ms/image; reloaded per image: {reloaded:.0f} ms/image")
 
     full = CheckerScene(VGA, VGA_TARGET, RenderSettings(crop=False))
-    horn_full = CheckerScene(horn.camera, render_target_from_config(config), RenderSettings(crop=False))
+    horn_full = CheckerScene(horn.camera, horn.board, RenderSettings(crop=False))
     print("\ncrop window on vs off (default spp):")
     print("| image | crop on (ms) | crop off (ms) |\n|---|---:|---:|")
     print(f"| 640×480 | {per_image_ms(vga, VGA_POSE):.0f} | {per_image_ms(full, VGA_POSE):.0f} |")

@@ -20,7 +20,8 @@ from __future__ import annotations
 import numpy as np
 
 from checkerpose.estimate.projective_svd import normalised_dlt
-from checkerpose.eval.montecarlo import load_preset, run_monte_carlo
+from checkerpose.eval.config import load
+from checkerpose.eval.montecarlo import run_monte_carlo
 from checkerpose.projection import project
 from checkerpose.rotations import attitude_error, nearest_rotation
 
@@ -44,7 +45,7 @@ def orthogonalisations(scenario, trials, seed):
 
     for _ in range(trials):
         image = exact + rng.normal(scale=scenario.sigma_px, size=exact.shape)
-        T = normalised_dlt(scenario.object_points, scenario.camera.normalize(image))  # N = 4: T is exact
+        T = normalised_dlt(scenario.object_points, scenario.camera.normalise(image))  # N = 4: T is exact
         x, y = T[:, 0] / T[2, 2], T[:, 1] / T[2, 2]
         c, b = x @ y, x @ x + y @ y
         alpha = -2 * c / (b + np.sqrt(b * b - 4 * c * c))
@@ -61,7 +62,7 @@ def orthogonalisations(scenario, trials, seed):
 
 
 def main() -> None:
-    horn = load_preset("horn1999")
+    horn = load("montecarlo", "horn1999")
     trials, seed = 20_000, 0
     paper = horn.paper
     stated, bounds = means(horn, trials, seed)

@@ -136,9 +136,6 @@ class Camera:
         pixels = np.asarray(pixels, dtype=np.float64)
         return np.stack([(pixels[..., 0] - self.cx) / self.fx, (pixels[..., 1] - self.cy) / self.fy], axis=-1)
 
-    #: The US spelling of :meth:`normalise`, for callers written before the project settled on one.
-    normalize = normalise
-
     def to_dict(self) -> dict:
         """The intrinsics as plain JSON-ready numbers."""
         return {

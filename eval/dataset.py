@@ -33,7 +33,7 @@ from pathlib import Path, PurePosixPath
 from tqdm import tqdm
 
 from checkerpose.eval import bop
-from checkerpose.eval.config import DatasetConfig, load, parse_dataset, presets
+from checkerpose.eval.config import DatasetConfig
 from checkerpose.eval.manifest import FAILURES_FILE, MANIFEST_FILE, MANIFEST_SCHEMA, Manifest, ManifestError, \
     read_manifest
 from checkerpose.eval.parallel import configure_threads, parallel_map
@@ -51,18 +51,6 @@ __all__ = ["generate", "make_item", "read_own_manifest", "manifest_document", "w
 RENDER_VERSIONS = ("checkerpose", "mitsuba", "drjit")
 # The dataset folder, named in messages (checkerpose.io.WordedError); a command's option may word it.
 _OUT_DIR = Argument("out_dir")
-
-# Compatibility names, to go when nothing imports them from here (tests/test_config.py, test_determinism.py,
-# test_headline.py, test_detect.py, test_detect_property.py; bench/bench_detect.py, bench_e2e.py):
-# config.presets("dataset"), config.parse_dataset and config.load("dataset", …) are the API.
-DATASET_PRESETS = presets("dataset")
-parse_dataset_config = parse_dataset
-
-
-def load_dataset_config(path_or_preset: str | Path) -> DatasetConfig:
-    """Compatibility: :func:`checkerpose.eval.config.load` ``("dataset", path_or_preset)``."""
-    return load("dataset", path_or_preset)
-
 
 # --- workers ------------------------------------------------------------------------------------
 _SCENES: dict[str, CheckerScene] = {}

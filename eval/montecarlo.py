@@ -33,9 +33,9 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
 
-from checkerpose import Camera, Pose, Target
+from checkerpose import Camera, Pose
 from checkerpose.estimate import EstimatorSpec, estimator_spec, why_not_an_estimate
-from checkerpose.eval.config import ConfigNotFound, Scenario, load, parse_board, parse_scenario, presets, read_toml
+from checkerpose.eval.config import Scenario
 from checkerpose.eval.crlb import CramerRaoBound, cramer_rao_bound
 from checkerpose.eval.metrics import attitude_error_deg, pose_to_score, translation_error_mm, translation_error_percent
 from checkerpose.eval.sampling import noisy_images
@@ -75,38 +75,6 @@ def parse_method(text: str) -> tuple[str, str]:
     """
     name, _, subset = text.partition("@")
     return name, subset or dict(DEFAULT_METHODS).get(name, "all")
-
-
-# Compatibility names, to go when nothing imports them from here (tests/test_config.py, test_estimator_trust.py,
-# test_batch_contract.py, test_montecarlo.py; bench/): config.presets("montecarlo") and
-# config.load("montecarlo", name) are the API, a scenario's board is Scenario.board.
-PRESETS = presets("montecarlo")
-
-
-def scenario_from_config(config: dict) -> Scenario:
-    """Compatibility: :func:`checkerpose.eval.config.parse_scenario`."""
-    return parse_scenario(config)
-
-
-def preset_config(name: str) -> dict:
-    """Compatibility: the parsed TOML of a shipped preset (:func:`checkerpose.eval.config.read_toml`)."""
-    if name not in PRESETS:
-        raise ConfigNotFound(f"unknown preset {name!r}: expected one of {list(PRESETS)}")
-    return read_toml("montecarlo", name)[0]
-
-
-def load_preset(name: str) -> Scenario:
-    """Compatibility: :func:`checkerpose.eval.config.load` ``("montecarlo", name)`` for a shipped preset."""
-    if name not in PRESETS:
-        raise ConfigNotFound(f"unknown preset {name!r}: expected one of {list(PRESETS)}")
-    return load("montecarlo", name)
-
-
-def render_target_from_config(config: dict) -> Target:
-    """Compatibility: the board of a config's ``[render]`` section (:func:`checkerpose.eval.config.parse_board`)."""
-    if "render" not in config:
-        raise ValueError("missing section [render] (the board to photograph)")
-    return parse_board(config["render"], "render")
 
 
 #: Distinct failure reasons kept per method (the most common); the rest are counted as "other reasons".

@@ -27,7 +27,7 @@ from xml.etree import ElementTree
 
 from checkerpose.detect import get_detector
 from checkerpose.estimate import get_estimator
-from checkerpose.eval.config import SUITE_NAME, SuiteConfig, presets
+from checkerpose.eval.config import SUITE_NAME, SuiteConfig
 from checkerpose.eval.dataset import generate
 from checkerpose.eval.items import find_items
 from checkerpose.eval.results import corner_rms_by_detector, is_plugin_error, summarise_group
@@ -37,8 +37,6 @@ from checkerpose.io import Argument, WordedError, atomic_path, write_json
 __all__ = ["load_baseline", "read_baseline_document", "measure", "compare", "write_junit", "write_junit_error",
            "write_baseline", "RegressError", "PluginFault", "check_junit_path", "CacheWarning", "JUNIT_SUITE_PREFIX"]
 
-#: Compatibility: tests/test_config.py reads the shipped suites here; they are ``config.presets("suite")``.
-SUITES = presets("suite")
 BASELINE_SCHEMA = "checkerpose.baseline/1"
 #: Characters XML 1.0 cannot hold (even escaped).
 _NOT_XML = re.compile("[^\t\n\r\u0020-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")

@@ -37,7 +37,6 @@ from tqdm import tqdm
 from checkerpose.detect import DETECTORS, get_detector
 from checkerpose.estimate import ESTIMATORS, estimator_spec
 from checkerpose.eval.items import Item
-from checkerpose.eval.items import find_items  # noqa: F401 (compatibility: tests/test_headline.py, bench/bench_e2e.py)
 from checkerpose.eval.parallel import configure_threads, in_supervised_worker, parallel_map, plugin_call, supervised_map
 from checkerpose.eval.results import PLUGIN_ERROR_PREFIX
 from checkerpose.eval.scoring import PluginError, PluginTimeout, failed_rows, score_item as score_item_fully

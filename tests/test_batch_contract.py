@@ -17,7 +17,7 @@ from checkerpose import Camera, Pose
 from checkerpose.estimate import (
     ESTIMATOR_SPECS, _kernels, perspective, perspective_batch, projective, projective_batch,
 )
-from checkerpose.eval.montecarlo import load_preset
+from checkerpose.eval.config import load
 from checkerpose.projection import project
 from checkerpose.rotations import attitude_error, matrix_from_rotation_vector
 
@@ -46,7 +46,7 @@ def test_horn1999_monte_carlo_trials(sigma_px, tight):
     # The shipped preset at a reduced count. With a limit at the RMS that least squares leaves on average,
     # sqrt(E[χ²(2N − 6)]·σ²/N), a good part of perspective's trials are implausible: failures whose reason
     # must agree too (projective, further from the optimum, then fails nearly every trial).
-    scenario = load_preset("horn1999")
+    scenario = load("montecarlo", "horn1999")
     sigma = scenario.sigma_px if sigma_px is None else sigma_px
     n = len(scenario.object_points)
     max_rms_px = sigma * np.sqrt((2 * n - 6) / n) if tight else 10.0
@@ -145,7 +145,7 @@ def test_a_kernel_result_that_is_not_a_rotation_fails_in_both(monkeypatch):
 
     monkeypatch.setattr(_kernels, "projective_kernel", improper_single)
     monkeypatch.setattr(_kernels, "projective_batch_kernel", improper_batch)
-    scenario = load_preset("horn1999")
+    scenario = load("montecarlo", "horn1999")
     exact = project(scenario.object_points, scenario.pose, scenario.camera)
     images = exact + np.random.default_rng(94).normal(scale=scenario.sigma_px, size=(3,) + exact.shape)
     proj, _ = assert_same_verdicts(projective_batch, projective, scenario.object_points, images, scenario.camera)

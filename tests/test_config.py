@@ -127,12 +127,9 @@ def test_the_shipped_presets_hold_what_their_files_say():
     assert ci.tolerances["mean_rot_err_deg"] == (0.10, 0.002) and ci.call_timeout_s == 60.0
 
 
-def test_the_derived_preset_lists_are_the_folders():
-    from checkerpose.eval.dataset import DATASET_PRESETS
-    from checkerpose.eval.montecarlo import PRESETS
-    from checkerpose.eval.regress import SUITES
-
-    assert (PRESETS, DATASET_PRESETS, SUITES) == (("horn1999",), ("horn1999", "small"), ("ci",))
+def test_the_preset_lists_are_sorted_tuples():
+    assert tuple(config.presets(kind) for kind in ("montecarlo", "dataset", "suite")) == (
+        ("horn1999",), ("horn1999", "small"), ("ci",))
 
 
 def test_the_hand_written_configs_load(tmp_path):

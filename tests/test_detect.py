@@ -153,9 +153,10 @@ def test_a_blurred_board_is_never_ok_with_far_corners(scene):
     corners 1.9–8.3 px off, the old sb ok with 1.5 px; every reported corner must be within 1 px."""
     import dataclasses
 
-    from checkerpose.eval.dataset import item_pose, load_dataset_config
+    from checkerpose.eval.config import load
+    from checkerpose.eval.sampling import item_pose
 
-    config = dataclasses.replace(load_dataset_config("small"), seed=11)
+    config = dataclasses.replace(load("dataset", "small"), seed=11)
     assert config.camera.K.tolist() == CAMERA.K.tolist() and config.target == TARGET  # the fixture's scene
     for index in (1, 8):
         pose = item_pose(config, index)

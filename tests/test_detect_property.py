@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 from checkerpose.detect import DETECTORS
-from checkerpose.eval.dataset import item_pose, load_dataset_config
+from checkerpose.eval.config import load
+from checkerpose.eval.sampling import item_pose
 from checkerpose.projection import project
 from checkerpose.render import CheckerScene, RenderSettings
 from checkerpose.render.sensor import SensorModel
@@ -37,7 +38,7 @@ def rendered():
     """{(preset, item): (radiance, target, truth corners)}, rendered once per session (spp 16)."""
     images = {}
     for preset, seed, indices in POSES:
-        config = dataclasses.replace(load_dataset_config(preset), seed=seed)
+        config = dataclasses.replace(load("dataset", preset), seed=seed)
         scene = CheckerScene(config.camera, config.target, RenderSettings(spp=16))
         for index in indices:
             pose = item_pose(config, index)

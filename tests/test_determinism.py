@@ -21,7 +21,9 @@ import numpy as np
 import pytest
 
 from checkerpose import Camera, Pose, Target
-from checkerpose.eval.dataset import generate, item_pose, load_dataset_config
+from checkerpose.eval.config import load
+from checkerpose.eval.dataset import generate
+from checkerpose.eval.sampling import item_pose
 from checkerpose.render import CheckerScene, RenderSettings
 from checkerpose.render import scene as scene_module
 from checkerpose.render.oracle import oracle_image
@@ -37,7 +39,7 @@ def _digests(folder: Path) -> dict[str, str]:
 
 @pytest.fixture(scope="module")
 def horn():
-    return load_dataset_config("horn1999").replace_count(COUNT)
+    return load("dataset", "horn1999").replace_count(COUNT)
 
 
 @pytest.fixture(scope="module")

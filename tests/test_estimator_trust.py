@@ -256,10 +256,11 @@ def test_the_guard_refuses_nothing_on_the_horn1999_monte_carlo():
     which has no guard) fails for the guard's reason — EPnP there fits up to 24× worse than least squares
     and is 4–5° off at worst, an inaccuracy the table scores; its only failures, if any, are the
     plausibility limit's, as before."""
-    from checkerpose.eval.montecarlo import load_preset, run_monte_carlo
+    from checkerpose.eval.config import load
+    from checkerpose.eval.montecarlo import run_monte_carlo
 
     methods = [("projective", "all")] + [(name, "outer4" if name == "cv_ap3p" else "all") for name in CV_ESTIMATORS]
-    result = run_monte_carlo(load_preset("horn1999"), trials=2000, seed=11, methods=methods)
+    result = run_monte_carlo(load("montecarlo", "horn1999"), trials=2000, seed=11, methods=methods)
     for method in result.results:
         assert all(not reason.startswith(GUARD_REASON) for reason in method.failure_reasons), method
         if method.estimator != "cv_epnp":
@@ -272,9 +273,10 @@ def test_a_pose_near_a_rival_minimum_of_a_planar_ambiguity_is_not_refused():
     """horn1999 at σ = 5 px: in trial 194 AP3P's pose is 4.7° from the truth with RMS 9.8 px; the near-truth
     least-squares minimum fits 5.3 px, the mirrored one (119° away) 4.9 px. Both minima fit about as well —
     the data cannot tell them apart — so the pose near one of them is an answer, not a gross error."""
-    from checkerpose.eval.montecarlo import load_preset, run_monte_carlo
+    from checkerpose.eval.config import load
+    from checkerpose.eval.montecarlo import run_monte_carlo
 
-    scenario = load_preset("horn1999").replace(sigma_px=5.0)
+    scenario = load("montecarlo", "horn1999").replace(sigma_px=5.0)
     result = run_monte_carlo(scenario, trials=300, seed=0, methods=[(name, "outer4") for name in CV_ESTIMATORS])
     for method in result.results:
         assert all(not reason.startswith(GUARD_REASON) for reason in method.failure_reasons), method

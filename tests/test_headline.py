@@ -4,18 +4,20 @@ from __future__ import annotations
 
 import numpy as np
 
-from checkerpose.eval.dataset import generate, load_dataset_config, parse_dataset_config
-from checkerpose.eval.run import find_items, run
+from checkerpose.eval.config import load, parse_dataset
+from checkerpose.eval.dataset import generate
+from checkerpose.eval.items import find_items
+from checkerpose.eval.run import run
 
 ITEMS = 32
 
 
 def test_perspective_beats_projective_on_pixels_and_sits_near_the_bound(tmp_path):
     # the horn1999 dataset (paper's camera, 168 mm board, 55–65° tilt at 1500–1700 mm), fewer samples per pixel
-    raw = dict(load_dataset_config("horn1999").raw)
+    raw = dict(load("dataset", "horn1999").raw)
     raw.update(count=ITEMS, seed=4)
     raw["render"] = {"spp": 16}
-    config = parse_dataset_config(raw)
+    config = parse_dataset(raw)
     assert generate(config, tmp_path, workers=2) == {}
     rows = run(find_items(tmp_path), ["classic"], ["perspective", "projective"], workers=2)
 

@@ -7,12 +7,13 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from checkerpose.eval.crlb import cramer_rao_bound
-from checkerpose.eval.montecarlo import load_preset, run_monte_carlo, run_sweep, scenario_from_config
+from checkerpose.eval.config import load, parse_scenario
+from checkerpose.eval.montecarlo import run_monte_carlo, run_sweep
 
 
 @pytest.fixture(scope="module")
 def horn():
-    return load_preset("horn1999")
+    return load("montecarlo", "horn1999")
 
 
 def test_preset_is_the_papers_setting(horn):
@@ -147,7 +148,7 @@ def test_config_errors_name_the_key(mutate, message):
     config = tomllib.loads(importlib.resources.files("checkerpose.eval").joinpath("presets/horn1999.toml").read_text())
     mutate(config)
     with pytest.raises(ValueError, match=message):
-        scenario_from_config(config)
+        parse_scenario(config)
 
 
 # --- broken estimator plugins: failed trials with reasons, never a traceback or a NaN mean ---------------
@@ -303,7 +304,7 @@ def _config(**changes):
 ])
 def test_a_monte_carlo_config_of_the_wrong_kind_names_the_key(change, message):
     with pytest.raises(ValueError) as error:
-        scenario_from_config(_config(**change))
+        parse_scenario(_config(**change))
     assert message in str(error.value)
 
 
