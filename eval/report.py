@@ -36,10 +36,10 @@ from jinja2 import Environment, PackageLoader, select_autoescape
 
 from checkerpose.eval.manifest import MANIFEST_FILE, Manifest, ManifestError, read_manifest
 from checkerpose.eval.results import (
-    CORNER_COLUMN_TYPES, RESULT_COLUMNS, corners_path, corners_problem, provenance, read_corners, read_results,
-    summarise,
+    CORNER_COLUMN_TYPES, RESULT_COLUMNS, corners_path, corners_problem, read_corners, read_results, summarise,
 )
 from checkerpose.io import Argument, JSONFileError, WordedError, atomic_path, path_inside, read_json, refuse_existing
+from checkerpose.provenance import provenance
 from checkerpose.subsets import SUBSETS
 
 __all__ = ["ReportError", "ReportWarning", "build_report", "write_report", "load_results", "load_corners",

@@ -1,4 +1,4 @@
-"""The results of ``checkerpose run``: their columns, writing and reading them, summarising them, provenance.
+"""The results of ``checkerpose run``: their columns, writing and reading them, summarising them.
 
 One row per item × detector × estimator × point subset (:data:`COLUMNS`), and
 beside ``RESULTS.csv|parquet`` the per-corner detection residuals
@@ -11,11 +11,9 @@ file, the line (row) and the column.
 
 :func:`summarise` is the one aggregation of result rows (per detector ×
 estimator × subset) behind the CLI's table, the report's summary and the
-regression gate, :func:`failure_reasons` the one count of why rows failed;
-:func:`provenance` (:mod:`checkerpose.provenance`, re-exported here) the one
-record of the versions a result was made with. A row's ``reason`` starts with
-:data:`PLUGIN_ERROR_PREFIX` when a detector or estimator was at fault
-(:func:`is_plugin_error`).
+regression gate, :func:`failure_reasons` the one count of why rows failed. A
+row's ``reason`` starts with :data:`PLUGIN_ERROR_PREFIX` when a detector or
+estimator was at fault (:func:`is_plugin_error`).
 
 This module reads and writes tables only: it imports no stage (no detector,
 estimator or renderer), nor OpenCV, Mitsuba or numba.
@@ -38,13 +36,12 @@ from pathlib import Path
 import numpy as np
 
 from checkerpose.io import atomic_path, refuse_existing
-from checkerpose.provenance import provenance
 
 __all__ = [
     "Column", "RESULT_COLUMNS", "CORNER_COLUMN_TYPES", "COLUMNS", "CORNER_COLUMNS", "TEXT_COLUMNS", "RESULT_KEY",
     "POSE_COLUMNS", "ResultsError", "write_results", "check_out_path", "corners_path", "run_id", "read_results",
     "read_corners", "read_csv", "corners_problem", "matching_corners", "Summary", "summarise", "summarise_group",
-    "corner_rms_by_detector", "failure_reasons", "PLUGIN_ERROR_PREFIX", "is_plugin_error", "provenance",
+    "corner_rms_by_detector", "failure_reasons", "PLUGIN_ERROR_PREFIX", "is_plugin_error",
 ]
 
 

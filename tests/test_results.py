@@ -1,4 +1,4 @@
-"""The results module: columns written as documented, read back typed, summarised, and its provenance.
+"""The results module: columns written as documented, read back typed, summarised; and the one provenance record.
 
 The references are hand-written CSV text and statistics computed by hand in the test (numpy's
 default percentile is the linear interpolation between the closest ranks).
@@ -16,13 +16,13 @@ import sys
 import numpy as np
 import pytest
 
-import checkerpose.provenance
 from checkerpose.eval.results import (
     COLUMNS, CORNER_COLUMNS, RESULT_COLUMNS, ResultsError, corner_rms_by_detector, corners_path, corners_problem,
-    failure_reasons, is_plugin_error, matching_corners, provenance, read_corners, read_csv, read_results, summarise,
+    failure_reasons, is_plugin_error, matching_corners, read_corners, read_csv, read_results, summarise,
     summarise_group, write_results,
 )
 from checkerpose.eval.tables import format_failures, format_outcome, format_summary
+from checkerpose.provenance import provenance
 
 #: The columns a hand-made results file must have (every other one may be absent).
 NEEDED = [name for name, column in RESULT_COLUMNS.items() if not column.optional]
@@ -272,7 +272,7 @@ def test_provenance_has_the_installed_versions_without_importing_the_renderer():
     assert found["opencv"].startswith(cv2.__version__)  # the wheel's version has a fourth, build number
     assert found["python"] == ".".join(map(str, sys.version_info[:3]))
     assert found["checkerpose"] == importlib.metadata.version("checkerpose")
-    assert found == provenance() and provenance is checkerpose.provenance.provenance  # results re-exports the one
+    assert found == provenance()
     assert provenance(("drjit", "checkerpose")) == {"drjit": found["drjit"], "checkerpose": found["checkerpose"]}
     with pytest.raises(ValueError, match="expected provenance keys among .* found \\['mitsubaa'\\]"):
         provenance(("mitsubaa",))
