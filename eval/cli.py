@@ -29,6 +29,7 @@ __all__ = ["main", "OPTIONS"]
 OPTIONS = {
     "force": "--force", "out_dir": "--out", "out_path": "--out", "dataset": "--dataset", "workers": "--workers",
     "camera_file": "--camera", "target": "--target", "junit": "--junit", "update_baseline": "--update-baseline",
+    "blur": "--blur",
 }
 
 

@@ -15,12 +15,16 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.ndimage import gaussian_filter
 
+from checkerpose.io import Argument, WordedValueError
+
 __all__ = ["SensorModel", "NOISE_LEVELS", "MAX_BLUR_FRACTION"]
 
 #: The largest PSF σ allowed, as a fraction of the image's shorter side. A σ of a tenth of the image
 #: is far beyond any lens (it erases every square of a board that fills the view) and keeps the
 #: Gaussian filter's cost (a kernel of 8σ + 1 taps per axis) bounded; larger σ is refused.
 MAX_BLUR_FRACTION = 0.1
+# from_names' blur, named in messages (checkerpose.io.WordedError); a command's option may word it.
+_BLUR = Argument("blur")
 
 #: Named noise levels: (full well in electrons, read noise in electrons); "none" has no noise.
 NOISE_LEVELS: dict[str, tuple[float | None, float]] = {
@@ -96,14 +100,15 @@ class SensorModel:
 
         Raises
         ------
-        ValueError
-            If ``blur_sigma_px`` exceeds :meth:`max_blur_sigma_px`.
+        WordedValueError
+            If ``blur_sigma_px`` exceeds :meth:`max_blur_sigma_px`; the message names :meth:`from_names`'
+            ``blur`` too (a :class:`~checkerpose.io.WordedError`: a command's option may word it).
         """
         bound = self.max_blur_sigma_px(width, height)
         if self.blur_sigma_px > bound:
-            raise ValueError(
-                f"expected blur_sigma_px (σ of the PSF, --blur) ≤ {bound:g} px ({MAX_BLUR_FRACTION:g} of the shorter "
-                f"side of the {width}×{height} image; a wider PSF leaves no board to detect), "
+            raise WordedValueError(
+                "expected blur_sigma_px (σ of the PSF, ", _BLUR, f") ≤ {bound:g} px ({MAX_BLUR_FRACTION:g} of the "
+                f"shorter side of the {width}×{height} image; a wider PSF leaves no board to detect), "
                 f"found {self.blur_sigma_px:g}")
 
     @property

@@ -499,6 +499,18 @@ def test_a_blur_far_beyond_any_lens_is_refused_before_rendering(small, tmp_path,
             parse_dataset(raw)
 
 
+def test_the_blur_bound_names_the_argument_and_the_command_its_option(tmp_path):
+    # horn1999 is 1280 × 1024: the bound is a tenth of 1024 px
+    expected = ("expected blur_sigma_px (σ of the PSF, {}) ≤ 102.4 px (0.1 of the shorter side of the 1280×1024 "
+                "image; a wider PSF leaves no board to detect), found 1e+06")
+    with pytest.raises(ValueError) as error:
+        SensorModel(blur_sigma_px=1e6).check_image_size(1280, 1024)
+    assert str(error.value) == expected.format("blur")
+    result = CliRunner().invoke(main, ["render", "--preset", "horn1999", "--blur", "1e6", "--spp", "1",
+                                       "--out", str(tmp_path / "r")])
+    assert result.exit_code == 1 and expected.format("--blur") in result.output, result.output
+
+
 def test_the_blur_bound_is_a_tenth_of_the_shorter_side_and_apply_keeps_it():
     image = np.zeros((40, 60))
     SensorModel(blur_sigma_px=4.0).apply(image, 0)  # 0.1 × 40 px: allowed

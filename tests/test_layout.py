@@ -88,7 +88,7 @@ def _docstrings(tree: ast.AST) -> set[int]:
             and isinstance(node.body[0], ast.Expr) and isinstance(node.body[0].value, ast.Constant)}
 
 
-@pytest.mark.parametrize("folder", ["checkerpose", "eval"])
+@pytest.mark.parametrize("folder", ["checkerpose", "render", "detect", "estimate", "eval"])
 def test_the_library_names_no_command_line_option(folder):
     """Only the CLI speaks of options; the library's messages name its arguments (checkerpose.io.WordedError)."""
     found = []

@@ -165,5 +165,6 @@ def test_thumbnails_are_read_only_from_inside_the_dataset(inputs, tmp_path, wher
     assert f'alt="item {victim}"' not in html
     assert html.count('<img alt="item ') >= 1  # the others are shown
     assert "not read" in result.output and victim in result.output
+    assert "Not shown (only files inside the dataset folder are read):" in html  # a page: no command-line option
     notes = html[html.index('id="thumbnails-notes"'):]
     assert f"item {victim}" in notes[:notes.index("</ul>")]
