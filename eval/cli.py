@@ -342,6 +342,7 @@ def regress(suite, baseline_path, detector, estimator, junit_path, update_baseli
     from checkerpose.eval.config import ConfigError, ConfigNotFound, load
     from checkerpose.eval.regress import PluginFault, RegressError, check_junit_path, compare, load_baseline, \
         read_baseline_document, write_baseline, write_junit, write_junit_error
+    from checkerpose.eval.tables import format_baseline_changes, format_checks
 
     loaded = None
     junit_ok = False  # --junit checked: its folder exists and nothing but checkerpose's own report is there
@@ -396,18 +397,12 @@ def regress(suite, baseline_path, detector, estimator, junit_path, update_baseli
         fail(f"internal error: {type(error).__name__}: {error}", every_case(), "internal error")
     if update_baseline:
         click.echo(f"baseline {baseline_file} rewritten for {detector} × {estimator}:")
-        for scenario, values in measured.items():
-            for metric, value in values.items():
-                old = baseline["metrics"].get(scenario, {}).get(metric) if baseline else None
-                change = "new" if old is None else f"{old:.6g} → {value:.6g}"
-                click.echo(f"  {scenario:<16} {metric:<18} {change}")
+        for line in format_baseline_changes(measured, baseline["metrics"] if baseline else None):
+            click.echo(line)
         return
     checks = compare(measured, baseline, loaded)
     click.echo(f"suite {loaded.name}: {detector} × {estimator} against {baseline_file}")
-    click.echo(f"{'scenario':<16} {'metric':<18} {'value':>10} {'baseline':>10} {'limit':>10}  status")
-    for check in checks:
-        click.echo(f"{check.scenario:<16} {check.metric:<18} {check.value:10.5g} {check.baseline:10.5g} "
-                   f"{check.limit:10.5g}  {check.status}")
+    click.echo(format_checks(checks))
     if junit_path is not None:
         write_junit(checks, junit_path, loaded)
     regressed = [c for c in checks if c.status == "regressed"]

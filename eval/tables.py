@@ -1,16 +1,19 @@
-"""Plain-text tables of scored results, for a terminal (what ``checkerpose run`` prints).
+"""Plain-text tables for a terminal: what ``checkerpose run`` and ``checkerpose regress`` print.
 
 Formatting only: the figures are :func:`checkerpose.eval.results.summarise`'s and the failure counts
-:func:`checkerpose.eval.results.failure_reasons`'s, the same the report and the gate use.
+:func:`checkerpose.eval.results.failure_reasons`'s, the same the report and the gate use; the gate's checks
+are :func:`checkerpose.eval.regress.compare`'s and its metrics :func:`checkerpose.eval.regress.measure`'s.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
+from typing import Protocol
 
 from checkerpose.eval.results import Summary, failure_reasons, is_plugin_error
 
-__all__ = ["format_summary", "format_failures", "format_outcome", "SHOWN_REASONS"]
+__all__ = ["format_summary", "format_failures", "format_outcome", "format_checks", "format_baseline_changes",
+           "GateCheck", "SHOWN_REASONS"]
 
 #: How many of the most common failure reasons :func:`format_failures` shows.
 SHOWN_REASONS = 5
@@ -42,3 +45,43 @@ def format_outcome(rows: list[dict]) -> str:
     plugin = sum(1 for r in failed if is_plugin_error(r["reason"]))
     return (f"{len(rows)} rows, {len(rows) - len(failed)} ok, {len(failed)} failed"
             + (f" ({plugin} plugin error{'s' if plugin > 1 else ''})" if plugin else ""))
+
+
+class GateCheck(Protocol):
+    """What :func:`format_checks` reads of a check (:class:`checkerpose.eval.regress.Check`)."""
+
+    scenario: str
+    metric: str
+    value: float
+    baseline: float
+    limit: float
+    status: str
+
+
+def format_checks(checks: Iterable[GateCheck]) -> str:
+    """The gate's table: a header, then one line per check in the given order — scenario, metric, the
+    measured value, the baseline's, the limit it must not exceed (6 significant digits at most) and the
+    status (pass, improved or regressed)."""
+    lines = [f"{'scenario':<16} {'metric':<18} {'value':>10} {'baseline':>10} {'limit':>10}  status"]
+    lines += [f"{c.scenario:<16} {c.metric:<18} {c.value:10.5g} {c.baseline:10.5g} {c.limit:10.5g}  {c.status}"
+              for c in checks]
+    return "\n".join(lines)
+
+
+def format_baseline_changes(measured: Mapping[str, Mapping[str, float]],
+                            old: Mapping[str, Mapping[str, float]] | None) -> list[str]:
+    """One line per measured scenario × metric, as a rewritten baseline changes it: ``OLD → NEW``, or
+    ``new`` where ``old`` (the old baseline's ``metrics``, None without one) has no value.
+
+    Parameters
+    ----------
+    measured, old : dict of scenario to dict of metric to float
+        The new figures (:func:`checkerpose.eval.regress.measure`) and the old baseline's, in the same units.
+    """
+    lines = []
+    for scenario, values in measured.items():
+        for metric, value in values.items():
+            before = (old or {}).get(scenario, {}).get(metric)
+            change = "new" if before is None else f"{before:.6g} → {value:.6g}"
+            lines.append(f"  {scenario:<16} {metric:<18} {change}")
+    return lines

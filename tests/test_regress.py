@@ -56,11 +56,53 @@ def test_an_improvement_passes_and_says_so(tmp_path):
 
 
 def test_update_baseline_says_what_changed(tmp_path):
+    from checkerpose.eval.tables import format_baseline_changes
+
     baseline = tmp_path / "b.json"
     _regress("--baseline", str(baseline), "--update-baseline")
+    before = json.loads(baseline.read_text())["metrics"]
     again = _regress("--baseline", str(baseline), "--update-baseline", "--detector", "plugins_for_tests:biased")
     assert again.exit_code == 0 and "→" in again.output
-    assert json.loads(baseline.read_text())["detector"] == "plugins_for_tests:biased"
+    written = json.loads(baseline.read_text())
+    assert written["detector"] == "plugins_for_tests:biased"
+    assert again.output.splitlines() == [f"baseline {baseline} rewritten for plugins_for_tests:biased × perspective:",
+                                         *format_baseline_changes(written["metrics"], before)]
+
+
+# --- the gate's terminal text, against hand-written lines ---------------------------------------------
+
+def test_the_check_table_has_a_header_and_one_line_per_check_in_order():
+    from checkerpose.eval.regress import Check
+    from checkerpose.eval.tables import format_checks
+
+    checks = [Check("paper-4-points", "mean_rot_err_deg", 0.123456789, 0.12, 0.2332, "pass"),
+              Check("all-corners", "corner_rms_px", 12345678.9, 1.5, 1.6, "regressed"),
+              Check("all-corners", "failure_rate", 0.0, 0.0, 0.002, "improved")]
+    assert format_checks(checks).split("\n") == [
+        "scenario         metric                  value   baseline      limit  status",
+        "paper-4-points   mean_rot_err_deg      0.12346       0.12     0.2332  pass",
+        "all-corners      corner_rms_px      1.2346e+07        1.5        1.6  regressed",
+        "all-corners      failure_rate                0          0      0.002  improved",
+    ]
+    assert format_checks([]) == "scenario         metric                  value   baseline      limit  status"
+
+
+def test_the_baseline_changes_say_old_to_new_or_new():
+    from checkerpose.eval.tables import format_baseline_changes
+
+    measured = {"paper-4-points": {"mean_rot_err_deg": 0.1234567, "failure_rate": 0.0},
+                "all-corners": {"mean_rot_err_deg": 0.5}}
+    old = {"paper-4-points": {"mean_rot_err_deg": 0.12}}
+    assert format_baseline_changes(measured, old) == [
+        "  paper-4-points   mean_rot_err_deg   0.12 → 0.123457",
+        "  paper-4-points   failure_rate       new",
+        "  all-corners      mean_rot_err_deg   new",
+    ]
+    assert format_baseline_changes(measured, None) == [
+        "  paper-4-points   mean_rot_err_deg   new",
+        "  paper-4-points   failure_rate       new",
+        "  all-corners      mean_rot_err_deg   new",
+    ]
 
 
 @pytest.mark.parametrize("setup, args, message", [
