@@ -7,7 +7,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.checkerpose-installed
 
-.PHONY: demo test bench install clean check-python system-deps browser
+.PHONY: demo test lint bench install clean check-python system-deps browser
 
 # Dr.Jit's LLVM backend (Mitsuba's llvm_ad_* variants) needs libLLVM >= 16: drjit 1.5 aborts on
 # Debian 12's default LLVM 15. As root on Debian we install libllvm19; elsewhere we say what to do.
@@ -68,7 +68,12 @@ demo: $(STAMP)
 	$(BIN)/checkerpose report out/demo-results.csv --montecarlo out/montecarlo.json --dataset out/demo \
 	  --force --out out/report.html
 
-test: $(STAMP) browser
+# Style: ruff's linter and formatter (settings in pyproject.toml); `ruff format .` and `ruff check --fix .` mend most.
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+test: $(STAMP) browser lint
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)

@@ -7,7 +7,10 @@ import platform
 
 
 def machine(*versions: str) -> str:
-    """``"<CPU model>, <cores> cores, Python x.y.z[, <versions>…]"`` (the model from /proc/cpuinfo where there is one)."""
+    """``"<CPU model>, <cores> cores, Python x.y.z[, <versions>…]"``.
+
+    The model is read from /proc/cpuinfo where there is one.
+    """
     model = platform.processor() or platform.machine()
     try:
         with open("/proc/cpuinfo") as stream:

@@ -15,7 +15,8 @@ For every detector it prints, per preset and sensor: boards found whole (``ok``)
 part, corners reported as found, their RMS and largest distance to the exact projection of the
 target corners (the renderer's truth, independent of every detector), and the wall time per image.
 It also times the shared verification alone (:func:`checkerpose.detect._verify.verify_corners`) on
-the true corners of every render (and checks that those of the clean renders all verify). Run with ``make bench`` (or ``python bench/bench_detect.py``).
+the true corners of every render (and checks that those of the clean renders all verify). Run with
+``make bench`` (or ``python bench/bench_detect.py``).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import argparse
 import time
 from pathlib import Path
 
+import _machine  # bench/_machine.py (the scripts run from bench/)
 import cv2
 import numpy as np
 
@@ -34,7 +36,6 @@ from checkerpose.eval.config import load
 from checkerpose.eval.sampling import item_pose
 from checkerpose.projection import project
 from checkerpose.render.sensor import SensorModel
-import _machine  # bench/_machine.py (the scripts run from bench/)
 
 SENSORS = {"clean": ("none", 0.0), "preset": ("low", 1.0), "high": ("high", 3.0), "blur6": ("high", 6.0)}
 
@@ -81,8 +82,10 @@ def main() -> None:
     parser.add_argument("--cache", type=Path, default=None, help="keep the renders here (.npy) between runs")
     args = parser.parse_args()
     print(f"machine: {machine()}")
-    print(f"{args.count} poses per preset, {args.spp} spp; sensors: "
-          + ", ".join(f"{k} = {n} noise, blur {b:g} px" for k, (n, b) in SENSORS.items()))
+    print(
+        f"{args.count} poses per preset, {args.spp} spp; sensors: "
+        + ", ".join(f"{k} = {n} noise, blur {b:g} px" for k, (n, b) in SENSORS.items())
+    )
     print("\n| preset | sensor | detector | ok | partial | corners found | RMS (px) | max (px) | ms / image |")
     print("|---|---|---|---:|---:|---:|---:|---:|---:|")
     verification = {}
@@ -115,8 +118,11 @@ def main() -> None:
                 n_corners = len(items[0][2]) * len(items)
                 rms = f"{np.sqrt(np.mean(errors**2)):.3f}" if len(errors) else "–"
                 worst = f"{errors.max():.3f}" if len(errors) else "–"
-                print(f"| {preset} | {sensor_name} | {name} | {ok}/{len(items)} | {partial} | "
-                      f"{len(errors)}/{n_corners} | {rms} | {worst} | {1000.0 * np.mean(times):.0f} |", flush=True)
+                print(
+                    f"| {preset} | {sensor_name} | {name} | {ok}/{len(items)} | {partial} | "
+                    f"{len(errors)}/{n_corners} | {rms} | {worst} | {1000.0 * np.mean(times):.0f} |",
+                    flush=True,
+                )
     print("\nverification alone (verify_corners on the true corners, median ms per image):")
     print("| preset | " + " | ".join(SENSORS) + " |\n|---|" + "---:|" * len(SENSORS))
     for preset in args.presets:

@@ -48,21 +48,28 @@ def main() -> None:
             start = time.perf_counter()
             end_to_end(root / f"warm{workers}", executor=pool)
             startup[workers] = time.perf_counter() - start
-        print(f"end to end, {ITEMS} images of the small preset, every detector × estimator × subset "
-              "(steady state: warm caches, warm pools):")
-        print("| workers × threads | render (s) | detect + estimate (s) | total (s) | images/s |\n"
-              "|---|---:|---:|---:|---:|")
+        print(
+            f"end to end, {ITEMS} images of the small preset, every detector × estimator × subset "
+            "(steady state: warm caches, warm pools):"
+        )
+        print(
+            "| workers × threads | render (s) | detect + estimate (s) | total (s) | images/s |\n"
+            "|---|---:|---:|---:|---:|"
+        )
         totals = {}
-        for label, executor in (("1 × 1 (pool)", pools[1]), ("2 × 1 (pool)", pools[2]),
-                                ("1 × 2 (this process)", None)):
+        for label, executor in (("1 × 1 (pool)", pools[1]), ("2 × 1 (pool)", pools[2]), ("1 × 2 (this process)", None)):
             render_s, score_s, total = end_to_end(root / label.split()[0] / label.split()[2], executor)
             totals[label] = total
             print(f"| {label} | {render_s:.2f} | {score_s:.2f} | {total:.2f} | {ITEMS / total:.2f} |")
-        print(f"speed-up 1 → 2 workers (one thread each): {totals['1 × 1 (pool)'] / totals['2 × 1 (pool)']:.2f}×; "
-              f"2 workers against 1 process with 2 threads: "
-              f"{totals['1 × 2 (this process)'] / totals['2 × 1 (pool)']:.2f}×")
-        print(f"(the first run through a fresh pool, start-up included: {startup[1]:.1f} s with 1 worker, "
-              f"{startup[2]:.1f} s with 2)")
+        print(
+            f"speed-up 1 → 2 workers (one thread each): {totals['1 × 1 (pool)'] / totals['2 × 1 (pool)']:.2f}×; "
+            f"2 workers against 1 process with 2 threads: "
+            f"{totals['1 × 2 (this process)'] / totals['2 × 1 (pool)']:.2f}×"
+        )
+        print(
+            f"(the first run through a fresh pool, start-up included: {startup[1]:.1f} s with 1 worker, "
+            f"{startup[2]:.1f} s with 2)"
+        )
 
         items = find_items(root / "warm")
         images = [cv2.imread(item.image_path, cv2.IMREAD_UNCHANGED) for item in items]

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import time
 
+import _machine  # bench/_machine.py (the scripts run from bench/)
 import cv2
 import numba
 import numpy as np
@@ -27,7 +28,6 @@ from checkerpose.eval.crlb import cramer_rao_bound
 from checkerpose.eval.metrics import attitude_error_deg
 from checkerpose.projection import project
 from checkerpose.rotations import matrix_from_rotation_vector
-import _machine  # bench/_machine.py (the scripts run from bench/)
 
 
 def machine() -> str:
@@ -76,8 +76,10 @@ def main() -> None:
     args = parser.parse_args()
     cv2.setNumThreads(1)
     print(f"machine: {machine()}")
-    print(f"{args.trials} problems per row, horn1999 pose, sigma 0.2 px; times are the best of "
-          f"{args.repeats} (batch) or 1 (loops)\n")
+    print(
+        f"{args.trials} problems per row, horn1999 pose, sigma 0.2 px; times are the best of "
+        f"{args.repeats} (batch) or 1 (loops)\n"
+    )
     for n_points in (4, 48):
         scenario, obj3, images, bound = problems(n_points, args.trials, args.seed)
         K = scenario.camera.K
@@ -96,8 +98,11 @@ def main() -> None:
         seconds, out = timed(lambda: projective_batch(obj3, images, camera), args.repeats)
         rows.append(("projective_batch, 1 thread", seconds, out.R, out.ok))
         numba.set_num_threads(cores)
-        for label, flag in (("loop cv2 ITERATIVE", cv2.SOLVEPNP_ITERATIVE), ("loop cv2 IPPE", cv2.SOLVEPNP_IPPE),
-                            ("loop cv2 SQPNP", cv2.SOLVEPNP_SQPNP)):
+        for label, flag in (
+            ("loop cv2 ITERATIVE", cv2.SOLVEPNP_ITERATIVE),
+            ("loop cv2 IPPE", cv2.SOLVEPNP_IPPE),
+            ("loop cv2 SQPNP", cv2.SOLVEPNP_SQPNP),
+        ):
             seconds, (R, _) = timed(lambda: opencv_loop(flag, obj3, images, K), 1)
             rows.append((label, seconds, R, np.all(np.isfinite(R), axis=(1, 2))))
         iterative = next(r[1] for r in rows if r[0] == "loop cv2 ITERATIVE")
@@ -108,8 +113,11 @@ def main() -> None:
         truth = scenario.pose
         for label, seconds, R, ok in rows:
             mean = float(np.mean(attitude_error_deg(truth.R, R[ok])))
-            print(f"| {label} | {args.trials / seconds:,.0f} | {1e6 * seconds / args.trials:.1f} | "
-                  f"{iterative / seconds:.1f} | {ippe / seconds:.1f} | {mean:.4f} | {mean / bound.mean_attitude_error_deg:.3f} |")
+            print(
+                f"| {label} | {args.trials / seconds:,.0f} | {1e6 * seconds / args.trials:.1f} | "
+                f"{iterative / seconds:.1f} | {ippe / seconds:.1f} | {mean:.4f} | "
+                f"{mean / bound.mean_attitude_error_deg:.3f} |"
+            )
         print()
 
 

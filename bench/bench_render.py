@@ -67,7 +67,7 @@ def corner_agreement(spp: int, poses: list[Pose], sampler: str, film: str = "det
         else:
             rendered = np.full((VGA.height, VGA.width), np.float32(0.2), dtype=np.float32)
             x, y, w, h = scene.window(pose)
-            rendered[y:y + h, x:x + w] = mitsuba_film_render(scene, pose, k)
+            rendered[y : y + h, x : x + w] = mitsuba_film_render(scene, pose, k)
         exact = oracle_image(VGA, VGA_TARGET, pose, 0.05, 0.85, 0.2, scene.texels_per_square).astype(np.float32)
         a = cv2.cornerSubPix(rendered, truth.copy(), (5, 5), (-1, -1), criteria)
         b = cv2.cornerSubPix(exact, truth.copy(), (5, 5), (-1, -1), criteria)
@@ -80,30 +80,43 @@ def main() -> None:
 
     print(f"Dr.Jit threads: {dr.thread_count()}, LLVM {'.'.join(map(str, dr.detail.llvm_version()))}")
     rng = np.random.default_rng(0)
-    poses = [Pose.from_rvec(rng.normal(scale=0.3, size=3), [rng.uniform(-20, 20), rng.uniform(-20, 20), 700.0])
-             for _ in range(6)]
+    poses = [
+        Pose.from_rvec(rng.normal(scale=0.3, size=3), [rng.uniform(-20, 20), rng.uniform(-20, 20), 700.0])
+        for _ in range(6)
+    ]
     print("\ncorner position, render vs exact oracle (cornerSubPix from the truth, 6 poses, 640×480):")
     print("| spp | stratified (px) | multijitter (px) |\n|---:|---:|---:|")
     for spp in (4, 16, 64, 100, 121, 256):
-        print(f"| {spp} | {corner_agreement(spp, poses, 'stratified'):.4f} | "
-              f"{corner_agreement(spp, poses, 'multijitter'):.4f} |")
+        print(
+            f"| {spp} | {corner_agreement(spp, poses, 'stratified'):.4f} | "
+            f"{corner_agreement(spp, poses, 'multijitter'):.4f} |"
+        )
 
     default = RenderSettings()
     vga = CheckerScene(VGA, VGA_TARGET, default)
     horn = load("montecarlo", "horn1999")
     horn_scene = CheckerScene(horn.camera, horn.board, default)
-    print(f"\nmultijitter {default.spp} spp, deterministic film vs Mitsuba's atomic film: "
-          f"{corner_agreement(default.spp, poses, 'multijitter'):.4f} px vs "
-          f"{corner_agreement(default.spp, poses, 'multijitter', film='mitsuba'):.4f} px")
-    print(f"\nper image at the default {default.spp} spp (warm, crop window on; best of 3 interleaved rounds;"
-          " wall / CPU ms):")
+    print(
+        f"\nmultijitter {default.spp} spp, deterministic film vs Mitsuba's atomic film: "
+        f"{corner_agreement(default.spp, poses, 'multijitter'):.4f} px vs "
+        f"{corner_agreement(default.spp, poses, 'multijitter', film='mitsuba'):.4f} px"
+    )
+    print(
+        f"\nper image at the default {default.spp} spp (warm, crop window on; best of 3 interleaved rounds;"
+        " wall / CPU ms):"
+    )
     print("| image | deterministic film | Mitsuba's film | cost (CPU) |\n|---|---:|---:|---:|")
-    for name, scene, pose in (("640×480, 9×8 board at 700 mm", vga, VGA_POSE),
-                              ("1280×1024 horn1999 (60° tilt, 1600 mm)", horn_scene, horn.pose)):
+    for name, scene, pose in (
+        ("640×480, 9×8 board at 700 mm", vga, VGA_POSE),
+        ("1280×1024 horn1999 (60° tilt, 1600 mm)", horn_scene, horn.pose),
+    ):
         rounds = [(per_image(scene, pose), per_image(scene, pose, film="mitsuba")) for _ in range(3)]
         new = [min(r[0][i] for r in rounds) for i in (0, 1)]
         old = [min(r[1][i] for r in rounds) for i in (0, 1)]
-        print(f"| {name} | {new[0]:.0f} / {new[1]:.0f} | {old[0]:.0f} / {old[1]:.0f} | {100 * (new[1] / old[1] - 1):+.0f} % |")
+        print(
+            f"| {name} | {new[0]:.0f} / {new[1]:.0f} | {old[0]:.0f} / {old[1]:.0f} | "
+            f"{100 * (new[1] / old[1] - 1):+.0f} % |"
+        )
 
     start = time.perf_counter()
     for k in range(3):
@@ -116,7 +129,9 @@ def main() -> None:
     print("\ncrop window on vs off (default spp):")
     print("| image | crop on (ms) | crop off (ms) |\n|---|---:|---:|")
     print(f"| 640×480 | {per_image_ms(vga, VGA_POSE):.0f} | {per_image_ms(full, VGA_POSE):.0f} |")
-    print(f"| 1280×1024 horn1999 | {per_image_ms(horn_scene, horn.pose):.0f} | {per_image_ms(horn_full, horn.pose):.0f} |")
+    print(
+        f"| 1280×1024 horn1999 | {per_image_ms(horn_scene, horn.pose):.0f} | {per_image_ms(horn_full, horn.pose):.0f} |"
+    )
 
     print("\nwhole frames (crop off) against pixels × spp:")
     print("| size | spp | ms | M samples/s |\n|---|---:|---:|---:|")

@@ -66,12 +66,16 @@ def main() -> None:
     trials, seed = 20_000, 0
     paper = horn.paper
     stated, bounds = means(horn, trials, seed)
-    print(f"1. sigma = 0.2 px, {trials} trials (CRLB 4 points {bounds[4].mean_attitude_error_deg:.4f}°, "
-          f"3 points {bounds[3].mean_attitude_error_deg:.4f}°)")
+    print(
+        f"1. sigma = 0.2 px, {trials} trials (CRLB 4 points {bounds[4].mean_attitude_error_deg:.4f}°, "
+        f"3 points {bounds[3].mean_attitude_error_deg:.4f}°)"
+    )
     for name, value in stated.items():
         print(f"   {name:12s} {value:.4f}°   paper {paper[name]:.2f}°   paper/ours {paper[name] / value:.2f}")
-    print(f"   projective / perspective: ours {stated['projective'] / stated['perspective']:.1f}×, "
-          f"paper {paper['projective'] / paper['perspective']:.1f}×")
+    print(
+        f"   projective / perspective: ours {stated['projective'] / stated['perspective']:.1f}×, "
+        f"paper {paper['projective'] / paper['perspective']:.1f}×"
+    )
 
     # the perspective error is linear in σ at these levels: one correction, then check
     sigma_star = 0.2 * paper["perspective"] / stated["perspective"]

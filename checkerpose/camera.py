@@ -69,7 +69,7 @@ class Camera:
         width: int,
         height: int,
         principal_point: tuple[float, float] | None = None,
-    ) -> "Camera":
+    ) -> Camera:
         """A camera from its focal length and square pixel pitch.
 
         Parameters

@@ -24,8 +24,20 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path, PurePath
 
-__all__ = ["atomic_path", "write_json", "refuse_existing", "read_json", "JSONFileError", "path_inside",
-           "relative_path", "Argument", "WordedError", "ExistingFileError", "WordedValueError", "FORCE"]
+__all__ = [
+    "FORCE",
+    "Argument",
+    "ExistingFileError",
+    "JSONFileError",
+    "WordedError",
+    "WordedValueError",
+    "atomic_path",
+    "path_inside",
+    "read_json",
+    "refuse_existing",
+    "relative_path",
+    "write_json",
+]
 
 
 @dataclass(frozen=True)
@@ -81,9 +93,14 @@ class WordedError(Exception):
         """The message with each argument as ``options[argument.name]`` spells it (a command line's option,
         :meth:`Argument.option_words`), or as the library does where ``options`` has no entry."""
         options = options or {}
-        return "".join(part if isinstance(part, str) else
-                       part.option_words(options[part.name]) if part.name in options else part.library_words()
-                       for part in self.parts)
+        return "".join(
+            part
+            if isinstance(part, str)
+            else part.option_words(options[part.name])
+            if part.name in options
+            else part.library_words()
+            for part in self.parts
+        )
 
 
 class ExistingFileError(WordedError, FileExistsError):
@@ -111,8 +128,9 @@ def refuse_existing(paths: list[Path], force: bool, what_force_does: str = "over
     """
     existing = [Path(p) for p in paths if Path(p).exists() or Path(p).is_symlink()]
     if existing and not force:
-        raise ExistingFileError(f"{', '.join(map(str, existing))} exist(s); pass ", FORCE, f" to {what_force_does}",
-                                paths=tuple(existing))
+        raise ExistingFileError(
+            f"{', '.join(map(str, existing))} exist(s); pass ", FORCE, f" to {what_force_does}", paths=tuple(existing)
+        )
 
 
 @contextmanager
@@ -242,6 +260,8 @@ def path_inside(folder: Path | str, relative: object, *, follow_last_link: bool 
     path = folder / relative_path(relative)
     reached = path.resolve() if follow_last_link else path.parent.resolve() / path.name
     if not reached.is_relative_to(folder.resolve()):
-        raise ValueError(f"expected a path inside {folder}, found {relative!r}, which leads out of it through a "
-                         f"symbolic link (to {reached})")
+        raise ValueError(
+            f"expected a path inside {folder}, found {relative!r}, which leads out of it through a "
+            f"symbolic link (to {reached})"
+        )
     return path

@@ -44,16 +44,16 @@ class Pose:
         object.__setattr__(self, "t", t)
 
     @classmethod
-    def identity(cls) -> "Pose":
+    def identity(cls) -> Pose:
         return cls(np.eye(3), np.zeros(3))
 
     @classmethod
-    def from_quaternion(cls, quaternion: ArrayLike, t: ArrayLike) -> "Pose":
+    def from_quaternion(cls, quaternion: ArrayLike, t: ArrayLike) -> Pose:
         """From a unit quaternion ``(w, x, y, z)`` and a translation (mm)."""
         return cls(rotations.matrix_from_quaternion(quaternion), t)
 
     @classmethod
-    def from_rvec(cls, rvec: ArrayLike, tvec: ArrayLike) -> "Pose":
+    def from_rvec(cls, rvec: ArrayLike, tvec: ArrayLike) -> Pose:
         """From OpenCV's rotation vector (radians) and translation vector (mm)."""
         return cls(rotations.matrix_from_rotation_vector(rvec), np.asarray(tvec, dtype=np.float64).reshape(-1))
 
@@ -81,14 +81,14 @@ class Pose:
             raise ValueError(f"expected target points of shape (..., 2) or (..., 3), found shape {points.shape}")
         return points @ self.R.T + self.t
 
-    def compose(self, other: "Pose") -> "Pose":
+    def compose(self, other: Pose) -> Pose:
         """``self ∘ other``: apply ``other`` first. If self is a_from_b and other b_from_c, the result is a_from_c."""
         return Pose(self.R @ other.R, self.R @ other.t + self.t)
 
-    def __matmul__(self, other: "Pose") -> "Pose":
+    def __matmul__(self, other: Pose) -> Pose:
         return self.compose(other)
 
-    def inverse(self) -> "Pose":
+    def inverse(self) -> Pose:
         """The inverse map, target_from_camera."""
         return Pose(self.R.T, -self.R.T @ self.t)
 

@@ -13,7 +13,7 @@ from numpy.typing import ArrayLike, NDArray
 from checkerpose.camera import Camera
 from checkerpose.pose import Pose
 
-__all__ = ["project", "pose_jacobian"]
+__all__ = ["pose_jacobian", "project"]
 
 
 def _as_target_points(points_target: ArrayLike) -> NDArray[np.float64]:

@@ -16,13 +16,17 @@ from collections.abc import Iterable
 
 from checkerpose import __version__
 
-__all__ = ["PROVENANCE_DISTRIBUTIONS", "provenance", "NOT_INSTALLED"]
+__all__ = ["NOT_INSTALLED", "PROVENANCE_DISTRIBUTIONS", "provenance"]
 
 #: The distributions whose versions :func:`provenance` records, by key (the first one installed is taken).
 PROVENANCE_DISTRIBUTIONS: dict[str, tuple[str, ...]] = {
-    "numpy": ("numpy",), "scipy": ("scipy",), "numba": ("numba",),
+    "numpy": ("numpy",),
+    "scipy": ("scipy",),
+    "numba": ("numba",),
     "opencv": ("opencv-contrib-python-headless", "opencv-contrib-python", "opencv-python-headless", "opencv-python"),
-    "mitsuba": ("mitsuba",), "drjit": ("drjit",), "openexr": ("OpenEXR",),
+    "mitsuba": ("mitsuba",),
+    "drjit": ("drjit",),
+    "openexr": ("OpenEXR",),
 }
 #: The version recorded for a distribution that is not installed.
 NOT_INSTALLED = "not installed"
@@ -39,9 +43,12 @@ def _installed_version(distributions: tuple[str, ...]) -> str:
 
 @functools.cache
 def _provenance() -> tuple[tuple[str, str], ...]:
-    return (("checkerpose", __version__), ("python", platform.python_version()),
-            *((key, _installed_version(names)) for key, names in PROVENANCE_DISTRIBUTIONS.items()),
-            ("machine", f"{platform.machine()} {platform.system()}, {os.cpu_count()} cores"))
+    return (
+        ("checkerpose", __version__),
+        ("python", platform.python_version()),
+        *((key, _installed_version(names)) for key, names in PROVENANCE_DISTRIBUTIONS.items()),
+        ("machine", f"{platform.machine()} {platform.system()}, {os.cpu_count()} cores"),
+    )
 
 
 def provenance(keys: Iterable[str] | None = None) -> dict[str, str]:

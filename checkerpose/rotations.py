@@ -22,15 +22,15 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
+    "attitude_error",
     "check_matrix",
     "check_quaternion",
-    "matrix_from_quaternion",
-    "quaternion_from_matrix",
-    "matrix_from_rotation_vector",
-    "rotation_vector_from_matrix",
-    "nearest_rotation",
-    "attitude_error",
     "icosahedral_group",
+    "matrix_from_quaternion",
+    "matrix_from_rotation_vector",
+    "nearest_rotation",
+    "quaternion_from_matrix",
+    "rotation_vector_from_matrix",
 ]
 
 _ORTHONORMAL_TOL = 1e-6
@@ -62,9 +62,7 @@ def check_matrix(R: ArrayLike, tolerance: float = _ORTHONORMAL_TOL) -> NDArray[n
         raise ValueError(f"expected a finite rotation matrix, found non-finite entries:\n{R}")
     deviation = np.max(np.abs(R.T @ R - np.eye(3)))
     if deviation > tolerance:
-        raise ValueError(
-            f"expected an orthonormal matrix (max|RᵀR − I| ≤ {tolerance:g}), found {deviation:.3g}:\n{R}"
-        )
+        raise ValueError(f"expected an orthonormal matrix (max|RᵀR − I| ≤ {tolerance:g}), found {deviation:.3g}:\n{R}")
     det = np.linalg.det(R)
     if abs(det - 1.0) > tolerance:
         raise ValueError(f"expected a proper rotation (det R = +1), found det R = {det:.6g}")

@@ -28,9 +28,23 @@ from checkerpose.projection import project
 from checkerpose.target import Target
 
 __all__ = [
-    "TRUTH_SCHEMA", "TRUTH_SCHEMA_PREFIX", "TRUTH_SCHEMAS", "TRUTH_KEYS", "TARGET_KEYS", "MAX_CORNERS",
-    "TRUTH_CONSISTENCY_PX", "TruthError", "Truth", "parse_truth", "parse_target", "camera_from_K",
-    "check_board_size", "number_array", "positive_int", "json_kind", "is_truth_schema",
+    "MAX_CORNERS",
+    "TARGET_KEYS",
+    "TRUTH_CONSISTENCY_PX",
+    "TRUTH_KEYS",
+    "TRUTH_SCHEMA",
+    "TRUTH_SCHEMAS",
+    "TRUTH_SCHEMA_PREFIX",
+    "Truth",
+    "TruthError",
+    "camera_from_K",
+    "check_board_size",
+    "is_truth_schema",
+    "json_kind",
+    "number_array",
+    "parse_target",
+    "parse_truth",
+    "positive_int",
 ]
 
 #: The ``schema`` of every truth JSON ``render`` writes: what marks a file as a checkerpose item.
@@ -81,8 +95,15 @@ class Truth:
 
 def json_kind(value: object) -> str:
     """What a JSON value is, in words ("an object", "a list", "a number", …), for messages."""
-    return {dict: "an object", list: "a list", str: "a string", bool: "a boolean", int: "a number",
-            float: "a number", type(None): "null"}.get(type(value), type(value).__name__)
+    return {
+        dict: "an object",
+        list: "a list",
+        str: "a string",
+        bool: "a boolean",
+        int: "a number",
+        float: "a number",
+        type(None): "null",
+    }.get(type(value), type(value).__name__)
 
 
 def is_truth_schema(schema: object) -> bool:
@@ -99,8 +120,9 @@ def number_array(document: dict, key: str, shape: tuple[int | None, ...], where:
     try:
         array = np.asarray(document[key], dtype=np.float64)
     except (TypeError, ValueError):
-        raise TruthError(f"{where}: expected {key} to be an array of numbers of shape {expected}, "
-                         f"found {document[key]!r:.80}") from None
+        raise TruthError(
+            f"{where}: expected {key} to be an array of numbers of shape {expected}, found {document[key]!r:.80}"
+        ) from None
     if array.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, array.shape)):
         raise TruthError(f"{where}: expected {key} of shape {expected}, found shape {array.shape}")
     if not np.all(np.isfinite(array)):
@@ -128,11 +150,21 @@ def camera_from_K(K: object, width: int, height: int) -> Camera:
     if K.shape != (3, 3):
         raise ValueError(f"expected K of shape (3, 3), found {K.shape}")
     fx, fy = K[0, 0], K[1, 1]
-    pinhole = (np.all(np.isfinite(K)) and fx > 0 and fy > 0 and K[0, 1] == 0 and K[1, 0] == 0
-               and K[2, 0] == 0 and K[2, 1] == 0 and K[2, 2] == 1)
+    pinhole = (
+        np.all(np.isfinite(K))
+        and fx > 0
+        and fy > 0
+        and K[0, 1] == 0
+        and K[1, 0] == 0
+        and K[2, 0] == 0
+        and K[2, 1] == 0
+        and K[2, 2] == 1
+    )
     if not pinhole:
-        raise ValueError(f"expected K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, found "
-                         f"{[[float(f'{v:.6g}') for v in row] for row in K.tolist()]}")
+        raise ValueError(
+            f"expected K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, found "
+            f"{[[float(f'{v:.6g}') for v in row] for row in K.tolist()]}"
+        )
     return Camera(fx, fy, K[0, 2], K[1, 2], width, height)
 
 
@@ -140,22 +172,26 @@ def check_board_size(target: Target, where: str) -> None:
     """:class:`TruthError` for a board of more than :data:`MAX_CORNERS` inner corners (before any array)."""
     cols, rows = target.pattern
     if cols * rows > MAX_CORNERS:
-        raise TruthError(f"{where}: expected a board of at most {MAX_CORNERS} inner corners, found "
-                         f"{target.squares_x}×{target.squares_y} squares ({cols * rows} inner corners)")
+        raise TruthError(
+            f"{where}: expected a board of at most {MAX_CORNERS} inner corners, found "
+            f"{target.squares_x}×{target.squares_y} squares ({cols * rows} inner corners)"
+        )
 
 
 def parse_target(value: object, where: str) -> Target:
     """The :class:`Target` of a ``target`` object (:data:`TARGET_KEYS`, numbers); :class:`TruthError`
     naming ``where`` for unknown or missing keys, non-numbers, a board Target refuses or one too large."""
     if not isinstance(value, dict):
-        raise TruthError(f"{where}: expected target to be an object with {list(TARGET_KEYS)}, "
-                         f"found {json_kind(value)}")
+        raise TruthError(f"{where}: expected target to be an object with {list(TARGET_KEYS)}, found {json_kind(value)}")
     unknown = sorted(set(value) - set(TARGET_KEYS))
     missing = [k for k in TARGET_KEYS[:3] if k not in value]
     if unknown or missing:
-        raise TruthError(f"{where}: expected target keys {list(TARGET_KEYS)} (margin_mm optional), found "
-                         + (f"unknown {unknown}" if unknown else "") + (" and " if unknown and missing else "")
-                         + (f"missing {missing}" if missing else ""))
+        raise TruthError(
+            f"{where}: expected target keys {list(TARGET_KEYS)} (margin_mm optional), found "
+            + (f"unknown {unknown}" if unknown else "")
+            + (" and " if unknown and missing else "")
+            + (f"missing {missing}" if missing else "")
+        )
     if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value.values()):
         raise TruthError(f"{where}: expected numbers in target, found {value!r}")
     try:
@@ -185,8 +221,10 @@ def parse_truth(document: object, where: str) -> Truth:
         raise TruthError(f"{where}: expected the ground-truth keys {list(TRUTH_KEYS)}, missing {missing}")
     schema = document.get("schema")
     if schema is not None and schema not in TRUTH_SCHEMAS:
-        raise TruthError(f"{where}: expected schema {' or '.join(TRUTH_SCHEMAS)} (a truth file this version of "
-                         f"checkerpose can read), found {schema!r}")
+        raise TruthError(
+            f"{where}: expected schema {' or '.join(TRUTH_SCHEMAS)} (a truth file this version of "
+            f"checkerpose can read), found {schema!r}"
+        )
     width, height = positive_int(document, "width", where), positive_int(document, "height", where)
     K = number_array(document, "K", (3, 3), where)
     try:
@@ -202,16 +240,20 @@ def parse_truth(document: object, where: str) -> Truth:
     cols, rows = target.pattern
     corners = number_array(document, "corners", (None, 2), where)
     if len(corners) != cols * rows:
-        raise TruthError(f"{where}: expected {cols * rows} corners (the inner corners of a {target.squares_x}×"
-                         f"{target.squares_y} board), found {len(corners)}")
+        raise TruthError(
+            f"{where}: expected {cols * rows} corners (the inner corners of a {target.squares_x}×"
+            f"{target.squares_y} board), found {len(corners)}"
+        )
     try:
         exact = project(target.corners(), pose, camera)
     except ValueError as error:
         raise TruthError(f"{where}: the target at R, t cannot be projected: {error}") from None
     deviation = float(np.max(np.abs(exact - corners)))
     if deviation > TRUTH_CONSISTENCY_PX:
-        raise TruthError(f"{where}: expected corners to be the target's corners projected at R, t through K, "
-                         f"found them up to {deviation:.3g} px away")
+        raise TruthError(
+            f"{where}: expected corners to be the target's corners projected at R, t through K, "
+            f"found them up to {deviation:.3g} px away"
+        )
     image = document["image"]
     if not isinstance(image, str) or not image:
         raise TruthError(f"{where}: expected image to be a file name, found {image!r}")

@@ -41,5 +41,13 @@ def get_detector(name: str | Callable[..., Detection]) -> Callable[..., Detectio
     return resolve(name, DETECTORS, "detector")
 
 
-__all__ = ["DETECTORS", "Detection", "get_detector", "oriented_detection", "why_not_a_detection", "classic", "sb",
-           "saddle_grid"]
+__all__ = [
+    "DETECTORS",
+    "Detection",
+    "classic",
+    "get_detector",
+    "oriented_detection",
+    "saddle_grid",
+    "sb",
+    "why_not_a_detection",
+]

@@ -83,7 +83,7 @@ class Detection:
         return self.status == "ok"
 
     @classmethod
-    def not_found(cls, n_corners: int, reason: str, detector: str) -> "Detection":
+    def not_found(cls, n_corners: int, reason: str, detector: str) -> Detection:
         return cls(np.full((n_corners, 2), np.nan), "not_found", reason, np.zeros(n_corners, bool), detector)
 
 
@@ -112,8 +112,10 @@ def why_not_a_detection(value: object, target: Target) -> str:
         return f"returned {type(value).__name__}, expected a checkerpose.detect.Detection"
     corners, found = np.asarray(value.corners), np.asarray(value.found)
     if corners.shape != (n, 2):
-        return (f"returned corners of shape {corners.shape}, expected ({n}, 2) for a "
-                f"{target.squares_x}×{target.squares_y} board")
+        return (
+            f"returned corners of shape {corners.shape}, expected ({n}, 2) for a "
+            f"{target.squares_x}×{target.squares_y} board"
+        )
     if corners.dtype.kind not in "iuf":
         return f"returned corners of dtype {corners.dtype}, expected real numbers (pixels)"
     if found.shape != (n,) or found.dtype != np.bool_:
@@ -137,8 +139,10 @@ def _checked_grey(image: object) -> tuple[NDArray, float]:
     if array.ndim == 3 and array.shape[2] in (3, 4):
         array = array[..., :3].mean(axis=2)
     if array.ndim != 2 or min(array.shape) < MIN_IMAGE_SIDE_PX:
-        raise ValueError(f"expected a grey image of shape (H, W) or a colour one (H, W, 3|4), H and W ≥ "
-                         f"{MIN_IMAGE_SIDE_PX}, found shape {np.shape(image)}")
+        raise ValueError(
+            f"expected a grey image of shape (H, W) or a colour one (H, W, 3|4), H and W ≥ "
+            f"{MIN_IMAGE_SIDE_PX}, found shape {np.shape(image)}"
+        )
     if not np.all(np.isfinite(array)):
         raise ValueError("expected a finite image, found NaN or inf")
     return array, full_scale

@@ -23,9 +23,16 @@ def corner_spacing(corners: NDArray, pattern: tuple[int, int]) -> float:
     """Median distance (px) between neighbouring corners, given (cols · rows, [1,] 2) in row-major order."""
     cols, rows = pattern
     grid = np.asarray(corners).reshape(rows, cols, 2)
-    return float(np.median(np.concatenate([
-        np.linalg.norm(np.diff(grid, axis=1), axis=-1).ravel(), np.linalg.norm(np.diff(grid, axis=0), axis=-1).ravel()
-    ])))
+    return float(
+        np.median(
+            np.concatenate(
+                [
+                    np.linalg.norm(np.diff(grid, axis=1), axis=-1).ravel(),
+                    np.linalg.norm(np.diff(grid, axis=0), axis=-1).ravel(),
+                ]
+            )
+        )
+    )
 
 
 def refine_corners(image: NDArray, corners: NDArray, spacing: float) -> NDArray[np.float32]:
@@ -44,6 +51,6 @@ def refine_corners(image: NDArray, corners: NDArray, spacing: float) -> NDArray[
     -------
     ndarray, (M, 2) float32, px
     """
-    half = max(2, int(round(SUBPIX_WINDOW_FRACTION * spacing)))
+    half = max(2, round(SUBPIX_WINDOW_FRACTION * spacing))
     start = np.array(corners, dtype=np.float32).reshape(-1, 1, 2)  # a copy: cornerSubPix writes in place
     return cv2.cornerSubPix(image, start, (half, half), (-1, -1), _CRITERIA).reshape(-1, 2)

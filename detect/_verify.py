@@ -35,8 +35,15 @@ from scipy.ndimage import map_coordinates
 from checkerpose import Target
 from checkerpose.detect._xcorner import fit_xcorners
 
-__all__ = ["verify_corners", "local_predictions", "grid_indices", "grid_frame", "quadrant_contrast", "AGREEMENT_PX",
-           "GEOMETRY_FRACTION"]
+__all__ = [
+    "AGREEMENT_PX",
+    "GEOMETRY_FRACTION",
+    "grid_frame",
+    "grid_indices",
+    "local_predictions",
+    "quadrant_contrast",
+    "verify_corners",
+]
 
 #: Largest distance between a detector's corner and the X-junction fit, px.
 AGREEMENT_PX = 0.5
@@ -68,7 +75,7 @@ MAX_QUADRANT_ASYMMETRY = 0.5
 QUADRANT_SAMPLES = np.linspace(0.1, 0.4, 4)
 
 # the 24 grid offsets of a corner's neighbourhood (itself left out)
-_dj, _di = np.mgrid[-NEIGHBOURHOOD:NEIGHBOURHOOD + 1, -NEIGHBOURHOOD:NEIGHBOURHOOD + 1]
+_dj, _di = np.mgrid[-NEIGHBOURHOOD : NEIGHBOURHOOD + 1, -NEIGHBOURHOOD : NEIGHBOURHOOD + 1]
 _NEIGHBOUR_OFFSETS = np.column_stack([_di.ravel(), _dj.ravel()])
 _NEIGHBOUR_OFFSETS = _NEIGHBOUR_OFFSETS[np.any(_NEIGHBOUR_OFFSETS != 0, axis=1)]
 
@@ -91,15 +98,17 @@ def _global_homography(corners: NDArray, indices: NDArray) -> NDArray | None:
 def grid_frame(H: NDArray, indices: NDArray) -> tuple[NDArray, NDArray]:
     """Grid directions (M, 2, 2) (px per step along i and j) and spacing (M,) px at grid indices (M, 2)."""
     half = np.array([[0.5, 0.0], [0.0, 0.5]])
-    ends = [cv2.perspectiveTransform((indices + sign * h)[None].astype(np.float64), H)[0]
-            for h in half for sign in (1, -1)]
+    ends = [
+        cv2.perspectiveTransform((indices + sign * h)[None].astype(np.float64), H)[0] for h in half for sign in (1, -1)
+    ]
     directions = np.stack([ends[0] - ends[1], ends[2] - ends[3]], axis=1)
     spacing = np.linalg.norm(directions, axis=2).min(axis=1)
     return directions, spacing
 
 
-def local_predictions(corners: NDArray, pattern: tuple[int, int], usable: NDArray, query: NDArray,
-                      min_points: int = 5) -> NDArray:
+def local_predictions(
+    corners: NDArray, pattern: tuple[int, int], usable: NDArray, query: NDArray, min_points: int = 5
+) -> NDArray:
     """Each query slot predicted by a homography of the usable corners within :data:`NEIGHBOURHOOD`.
 
     Parameters
@@ -176,11 +185,13 @@ def quadrant_contrast(image: NDArray, points: NDArray, directions: NDArray) -> t
     directions = np.where(unmeasured[:, None, None], 0.0, directions)
     means = []
     for sign_a, sign_b in ((1, 1), (-1, -1), (1, -1), (-1, 1)):
-        offsets = ((sign_a * a)[None, :, None] * directions[:, None, 0]
-                   + (sign_b * b)[None, :, None] * directions[:, None, 1])
+        offsets = (sign_a * a)[None, :, None] * directions[:, None, 0] + (sign_b * b)[None, :, None] * directions[
+            :, None, 1
+        ]
         samples = points[:, None] + offsets
-        values = map_coordinates(image, [samples[..., 1].ravel(), samples[..., 0].ravel()], order=1,
-                                 mode="nearest").reshape(samples.shape[:2])
+        values = map_coordinates(
+            image, [samples[..., 1].ravel(), samples[..., 0].ravel()], order=1, mode="nearest"
+        ).reshape(samples.shape[:2])
         means.append(values.mean(axis=1))
     plus_plus, minus_minus, plus_minus, minus_plus = means
     contrast = 0.5 * (plus_plus + minus_minus - plus_minus - minus_plus)
@@ -192,7 +203,7 @@ def quadrant_contrast(image: NDArray, points: NDArray, directions: NDArray) -> t
 def _outline_ring(pattern: tuple[int, int]) -> NDArray:
     """(2 (cols + rows) + 4, 2) grid indices one step outside the grid."""
     cols, rows = pattern
-    j, i = np.mgrid[-1:rows + 1, -1:cols + 1]
+    j, i = np.mgrid[-1 : rows + 1, -1 : cols + 1]
     ring = (i < 0) | (i >= cols) | (j < 0) | (j >= rows)
     return np.column_stack([i[ring], j[ring]])
 
@@ -231,19 +242,20 @@ def verify_corners(image: NDArray, corners: NDArray, target: Target) -> tuple[ND
     expected_sign = np.where(indices.sum(axis=1) % 2 == 0, 1.0, -1.0)
     with np.errstate(invalid="ignore"):
         failures = {
-            "the X-junction fit disagrees by more than {:g} px".format(AGREEMENT_PX):
-                ~(np.linalg.norm(fitted - corners, axis=1) <= AGREEMENT_PX),
-            "the image shows no X-junction of the expected colours":
-                ~(contrast * expected_sign >= MIN_CONTRAST_TO_RESIDUAL * residual_rms),
-            "blurred beyond {:g} of the corner spacing".format(MAX_BLUR_FRACTION):
-                ~(sigma <= MAX_BLUR_FRACTION * spacing),
+            f"the X-junction fit disagrees by more than {AGREEMENT_PX:g} px": ~(
+                np.linalg.norm(fitted - corners, axis=1) <= AGREEMENT_PX
+            ),
+            "the image shows no X-junction of the expected colours": ~(
+                contrast * expected_sign >= MIN_CONTRAST_TO_RESIDUAL * residual_rms
+            ),
+            f"blurred beyond {MAX_BLUR_FRACTION:g} of the corner spacing": ~(sigma <= MAX_BLUR_FRACTION * spacing),
         }
     counts: dict[str, int] = {}
     for name, failed in failures.items():
         failed &= verified
         counts[name] = int(failed.sum())
         verified &= ~failed
-    geometry = "off the grid of its neighbours by more than {:g} of the spacing".format(GEOMETRY_FRACTION)
+    geometry = f"off the grid of its neighbours by more than {GEOMETRY_FRACTION:g} of the spacing"
     counts[geometry] = 0
     slots = indices.astype(int)
     while verified.any():
@@ -270,18 +282,27 @@ def verify_corners(image: NDArray, corners: NDArray, target: Target) -> tuple[ND
         inward = np.clip(ring, 0, np.array(pattern) - 1)
         predicted[~verified[inward[:, 1] * cols + inward[:, 0]]] = np.nan
         height, width = image.shape
-        predicted[~((predicted[:, 0] >= 0) & (predicted[:, 0] <= width - 1) & (predicted[:, 1] >= 0)
-                    & (predicted[:, 1] <= height - 1))] = np.nan  # outside the image: cannot be probed
+        predicted[
+            ~(
+                (predicted[:, 0] >= 0)
+                & (predicted[:, 0] <= width - 1)
+                & (predicted[:, 1] >= 0)
+                & (predicted[:, 1] <= height - 1)
+            )
+        ] = np.nan  # outside the image: cannot be probed
         board_contrast = np.median(np.abs(quadrant_contrast(image, corners[verified], directions[verified])[0]))
         ring_contrast, ring_asymmetry = quadrant_contrast(image, predicted, grid_frame(H, ring.astype(np.float64))[0])
         with np.errstate(invalid="ignore"):
-            crossings = ((np.abs(ring_contrast) >= MIN_QUADRANT_CONTRAST_FRACTION * board_contrast)
-                         & (ring_asymmetry <= MAX_QUADRANT_ASYMMETRY * np.abs(ring_contrast)))
+            crossings = (np.abs(ring_contrast) >= MIN_QUADRANT_CONTRAST_FRACTION * board_contrast) & (
+                ring_asymmetry <= MAX_QUADRANT_ASYMMETRY * np.abs(ring_contrast)
+            )
         if crossings.any():
             where = ", ".join(f"({i}, {j})" for i, j in ring[crossings][:4]) + (" …" if crossings.sum() > 4 else "")
-            outline = (f"{int(verified.sum())} otherwise verified corners rejected: {int(crossings.sum())} X-junctions "
-                       f"one grid step outside the reported grid, where the board's white quiet zone should be, at "
-                       f"slots {where} (the grid is part of a larger checker pattern, e.g. shifted by whole rows)")
+            outline = (
+                f"{int(verified.sum())} otherwise verified corners rejected: {int(crossings.sum())} X-junctions "
+                f"one grid step outside the reported grid, where the board's white quiet zone should be, at "
+                f"slots {where} (the grid is part of a larger checker pattern, e.g. shifted by whole rows)"
+            )
             reason = "; ".join([outline] + ([reason] if reason else []))
             verified[:] = False
     return verified, reason

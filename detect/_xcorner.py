@@ -57,8 +57,6 @@ class XCornerFit:
     iterations: NDArray[np.int64]
 
 
-
-
 @njit(cache=True)
 def _normal_equations(p, offsets, observed, inside, count, active, normal, gradient, cost):
     """Each active corner's JᵀJ (K, 9, 9), Jᵀr (K, 9) and Σr² (K,) at parameters p (K, 9), in place.
@@ -112,8 +110,9 @@ def _normal_equations(p, offsets, observed, inside, count, active, normal, gradi
         cost[k] = total
 
 
-def fit_xcorners(image: NDArray, corners: NDArray, directions: NDArray, radius: NDArray,
-                 iterations: int = 15) -> XCornerFit:
+def fit_xcorners(
+    image: NDArray, corners: NDArray, directions: NDArray, radius: NDArray, iterations: int = 15
+) -> XCornerFit:
     """Fit the blurred X-junction model around each corner.
 
     Parameters
@@ -141,7 +140,7 @@ def fit_xcorners(image: NDArray, corners: NDArray, directions: NDArray, radius: 
         return XCornerFit(np.empty((0, 2)), empty, empty, empty, np.empty(0, int))
     radius = np.minimum(np.asarray(radius, dtype=np.float64), MAX_RADIUS_PX)
     reach = int(np.ceil(np.nanmax(radius)))
-    oy, ox = np.mgrid[-reach:reach + 1, -reach:reach + 1]
+    oy, ox = np.mgrid[-reach : reach + 1, -reach : reach + 1]
     offsets = np.column_stack([ox.ravel(), oy.ravel()]).astype(np.float64)
     distance = np.hypot(offsets[:, 0], offsets[:, 1])
     order = np.argsort(distance, kind="stable")
@@ -185,11 +184,20 @@ def fit_xcorners(image: NDArray, corners: NDArray, directions: NDArray, radius: 
         better = np.zeros(n, bool)
         better[rows] = trial_cost[rows] < cost[rows]
         p[better], normal[better], gradient[better], cost[better] = (
-            trial[better], trial_normal[better], trial_gradient[better], trial_cost[better])
+            trial[better],
+            trial_normal[better],
+            trial_gradient[better],
+            trial_cost[better],
+        )
         damping[rows] = np.where(better[rows], damping[rows] * 0.3, damping[rows] * 10.0)
         active[rows[np.abs(step[:, 0:2]).max(axis=1) < STEP_TOLERANCE_PX]] = False
     fitted = centre + p[:, 0:2]
     fitted[~usable] = np.nan
     residual_rms = np.sqrt(cost / np.maximum(count - _N_PARAMETERS, 1))
-    return XCornerFit(fitted, np.where(usable, p[:, 6], np.nan), np.where(usable, np.exp(p[:, 4]), np.nan),
-                      np.where(usable, residual_rms, np.nan), steps)
+    return XCornerFit(
+        fitted,
+        np.where(usable, p[:, 6], np.nan),
+        np.where(usable, np.exp(p[:, 4]), np.nan),
+        np.where(usable, residual_rms, np.nan),
+        steps,
+    )

@@ -32,8 +32,10 @@ def classic(image: object, target: Target) -> Detection:
     n = len(target.corners())
     for sigma in SEARCH_SMOOTHING_PX:
         found, corners = cv2.findChessboardCorners(
-            cv2.GaussianBlur(grey, (0, 0), sigma), target.pattern,
-            flags=cv2.CALIB_CB_ADAPTIVE_THRESH + cv2.CALIB_CB_NORMALIZE_IMAGE)
+            cv2.GaussianBlur(grey, (0, 0), sigma),
+            target.pattern,
+            flags=cv2.CALIB_CB_ADAPTIVE_THRESH + cv2.CALIB_CB_NORMALIZE_IMAGE,
+        )
         if found:
             break
     if not found:

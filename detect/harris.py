@@ -36,8 +36,14 @@ from skimage.transform import downscale_local_mean
 from checkerpose import Target
 from checkerpose.detect._detection import Detection, as_grey_float, detector_docstring
 from checkerpose.detect._grid import oriented_detection
-from checkerpose.detect._verify import (MAX_QUADRANT_ASYMMETRY, MIN_QUADRANT_CONTRAST_FRACTION, WINDOW_FRACTION,
-                                        grid_frame, local_predictions, quadrant_contrast)
+from checkerpose.detect._verify import (
+    MAX_QUADRANT_ASYMMETRY,
+    MIN_QUADRANT_CONTRAST_FRACTION,
+    WINDOW_FRACTION,
+    grid_frame,
+    local_predictions,
+    quadrant_contrast,
+)
 from checkerpose.detect._xcorner import fit_xcorners
 
 __all__ = ["saddle_grid"]
@@ -62,8 +68,7 @@ def _candidates(grey: NDArray) -> NDArray:
     """Saddle points (M, 2) in (x, y) px, strongest first."""
     factor = max(1, int(np.sqrt(grey.size / CANDIDATE_PIXELS)))
     reduced = downscale_local_mean(grey, (factor, factor)) if factor > 1 else grey
-    Hrr, Hrc, Hcc = hessian_matrix(reduced, sigma=SADDLE_SCALE_PX / factor, order="rc",
-                                   use_gaussian_derivatives=False)
+    Hrr, Hrc, Hcc = hessian_matrix(reduced, sigma=SADDLE_SCALE_PX / factor, order="rc", use_gaussian_derivatives=False)
     saddle = np.maximum(-(Hrr * Hcc - Hrc**2), 0.0)
     if not saddle.any():
         return np.empty((0, 2))
@@ -131,23 +136,31 @@ def _homography(slots: NDArray, points: NDArray) -> NDArray | None:
     return None
 
 
-def _probe(grey: NDArray, points: NDArray, directions: NDArray, spacing: NDArray, polarity: NDArray,
-           board_contrast: float) -> tuple[NDArray[np.bool_], NDArray]:
+def _probe(
+    grey: NDArray, points: NDArray, directions: NDArray, spacing: NDArray, polarity: NDArray, board_contrast: float
+) -> tuple[NDArray[np.bool_], NDArray]:
     """Which predicted slots (M, 2) hold an X-junction of the expected polarity (M,) (the sign of
     :func:`~checkerpose.detect._verify.quadrant_contrast` there), and the fitted corners (M, 2)."""
     height, width = grey.shape
-    found = np.all(np.isfinite(points), axis=1) & (points[:, 0] >= 0) & (points[:, 0] <= width - 1) \
-        & (points[:, 1] >= 0) & (points[:, 1] <= height - 1)
+    found = (
+        np.all(np.isfinite(points), axis=1)
+        & (points[:, 0] >= 0)
+        & (points[:, 0] <= width - 1)
+        & (points[:, 1] >= 0)
+        & (points[:, 1] <= height - 1)
+    )
     fitted = np.full_like(points, np.nan)
     contrast, asymmetry = quadrant_contrast(grey, np.where(found[:, None], points, np.nan), directions)
     with np.errstate(invalid="ignore"):
-        found &= (contrast * polarity >= MIN_QUADRANT_CONTRAST_FRACTION * board_contrast) \
-            & (asymmetry <= MAX_QUADRANT_ASYMMETRY * np.abs(contrast))
+        found &= (contrast * polarity >= MIN_QUADRANT_CONTRAST_FRACTION * board_contrast) & (
+            asymmetry <= MAX_QUADRANT_ASYMMETRY * np.abs(contrast)
+        )
     if found.any():
         fit = fit_xcorners(grey, points[found], directions[found], WINDOW_FRACTION * spacing[found])
         with np.errstate(invalid="ignore"):
-            agree = (np.linalg.norm(fit.corners - points[found], axis=1) <= PROBE_MATCH_FRACTION * spacing[found]) \
-                & (fit.contrast * polarity[found] < 0)  # b > 0 where the +i, +j quadrant is dark: c < 0
+            agree = (np.linalg.norm(fit.corners - points[found], axis=1) <= PROBE_MATCH_FRACTION * spacing[found]) & (
+                fit.contrast * polarity[found] < 0
+            )  # b > 0 where the +i, +j quadrant is dark: c < 0
         fitted[found] = fit.corners
         found[np.flatnonzero(found)[~agree]] = False
     return found, fitted
@@ -242,8 +255,10 @@ def _assemble(grey: NDArray, points: NDArray, pattern: tuple[int, int]) -> tuple
         largest = max(largest, (width, height), key=lambda e: e[0] * e[1])
         grown = np.array(list(grid.values()))
         covered |= cKDTree(grown).query(points)[0] <= 0.25 * np.median(np.linalg.norm(steps, axis=1))
-    return None, (f"no grid of the board's {cols} × {rows} corners grew from {seeds} seeds among {len(points)} "
-                  f"saddle points (largest {largest[0]} × {largest[1]})")
+    return None, (
+        f"no grid of the board's {cols} × {rows} corners grew from {seeds} seeds among {len(points)} "
+        f"saddle points (largest {largest[0]} × {largest[1]})"
+    )
 
 
 @detector_docstring

@@ -32,8 +32,15 @@ from checkerpose.estimate import _kernels
 from checkerpose.rotations import _ORTHONORMAL_TOL
 
 __all__ = [
-    "Estimate", "finish", "failure", "MAX_RMS_PX", "check_candidates", "judge_each",
-    "no_candidate_reason", "implausible_rms_reason", "why_not_an_estimate",
+    "MAX_RMS_PX",
+    "Estimate",
+    "check_candidates",
+    "failure",
+    "finish",
+    "implausible_rms_reason",
+    "judge_each",
+    "no_candidate_reason",
+    "why_not_an_estimate",
 ]
 
 #: Default plausibility limit on the reprojection RMS of a successful estimate, pixels.
@@ -98,9 +105,11 @@ def _why_not_a_pose(pose: object) -> str:
         return "returned ok=True with a non-finite pose (NaN or inf)"
     deviation, det = float(np.max(np.abs(R.T @ R - np.eye(3)))), float(np.linalg.det(R))
     if deviation > _ORTHONORMAL_TOL or det <= 0:
-        return (f"returned ok=True with a rotation that is not proper and orthonormal: "
-                f"max|RᵀR − I| = {deviation:.3g} (expected ≤ {_ORTHONORMAL_TOL:g}), "
-                f"det R = {det:.6g} (expected > 0)")
+        return (
+            f"returned ok=True with a rotation that is not proper and orthonormal: "
+            f"max|RᵀR − I| = {deviation:.3g} (expected ≤ {_ORTHONORMAL_TOL:g}), "
+            f"det R = {det:.6g} (expected > 0)"
+        )
     return ""
 
 
@@ -192,15 +201,29 @@ def check_candidates(
     t = np.ascontiguousarray(t, dtype=np.float64).reshape(-1, 3)
     count = len(R)
     object_points = np.asarray(object_points, dtype=np.float64)
-    points = (np.column_stack([object_points, np.zeros(len(object_points))]) if object_points.shape[1] == 2
-              else np.ascontiguousarray(object_points))
+    points = (
+        np.column_stack([object_points, np.zeros(len(object_points))])
+        if object_points.shape[1] == 2
+        else np.ascontiguousarray(object_points)
+    )
     image_points = np.asarray(image_points, dtype=np.float64)
     if image_points.ndim == 2:
         image_points = np.broadcast_to(image_points, (count, *image_points.shape))
     rms = np.empty(count)
     codes = np.empty(count, dtype=np.int64)
-    _kernels.check_candidates_kernel(R, t, points, np.ascontiguousarray(image_points), camera.fx, camera.fy,
-                                     camera.cx, camera.cy, _ORTHONORMAL_TOL, rms, codes)
+    _kernels.check_candidates_kernel(
+        R,
+        t,
+        points,
+        np.ascontiguousarray(image_points),
+        camera.fx,
+        camera.fy,
+        camera.cx,
+        camera.cy,
+        _ORTHONORMAL_TOL,
+        rms,
+        codes,
+    )
     return rms, _CANDIDATE_PROBLEMS[codes]
 
 

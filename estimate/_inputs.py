@@ -24,8 +24,12 @@ from scipy.spatial.distance import pdist
 from checkerpose import Camera
 
 __all__ = [
-    "correspondences", "object_points_array", "check_camera", "target_conditioning", "degeneracy_reason",
     "MIN_CONDITIONING",
+    "check_camera",
+    "correspondences",
+    "degeneracy_reason",
+    "object_points_array",
+    "target_conditioning",
 ]
 
 _RELATIVE_TOL = 1e-9
@@ -227,7 +231,9 @@ def _image_points(image_points: ArrayLike, n: int, leading: tuple[int, ...] = ()
     expected = leading + (n, 2)
     if img.shape[-2:] != (n, 2) or img.ndim != len(expected):
         shape = "(N, 2)" if not leading else "(B, N, 2)"
-        raise ValueError(f"expected image points of shape {shape} with N = {n} (one per object point), found shape {img.shape}")
+        raise ValueError(
+            f"expected image points of shape {shape} with N = {n} (one per object point), found shape {img.shape}"
+        )
     if not np.all(np.isfinite(img)):
         count = int(np.sum(~np.isfinite(img)))
         raise ValueError(f"expected finite image points, found {count} NaN or inf values")

@@ -28,7 +28,9 @@ NON_FINITE = 5
 REASONS = {
     OK: "",
     SINGULAR_SYSTEM: "the linear system for T is singular (points degenerate)",
-    DEGENERATE_HOMOGRAPHY: "the homography T has no physical reading (vanishing-point axes or magnification degenerate)",
+    DEGENERATE_HOMOGRAPHY: (
+        "the homography T has no physical reading (vanishing-point axes or magnification degenerate)"
+    ),
     BEHIND_CAMERA: "the solution puts target points behind the camera",
     NOT_CONVERGED: "the iteration did not converge within the iteration limit",
     NON_FINITE: "the computation produced a non-finite value",
@@ -531,7 +533,7 @@ def perspective_batch_kernel(obj, img, fx, fy, cx, cy, max_iterations, run, R_io
         R = R_io[b].copy()
         t = t_io[b].copy()
         JtJ = np.empty((6, 6))
-        status, cost, iterations = perspective_kernel(obj, img[b], fx, fy, cx, cy, R, t, max_iterations, JtJ)
+        status, _cost, iterations = perspective_kernel(obj, img[b], fx, fy, cx, cy, R, t, max_iterations, JtJ)
         R_io[b] = R
         t_io[b] = t
         status_out[b] = status
@@ -705,8 +707,14 @@ def p3p_leg_lengths_kernel(s12, s23, s31, d12, d23, d31, out):
             break
         distinct = True
         for k in range(count):
-            if max(abs(candidates[slot, 0] - out[k, 0]), abs(candidates[slot, 1] - out[k, 1]),
-                   abs(candidates[slot, 2] - out[k, 2])) <= tolerance:
+            if (
+                max(
+                    abs(candidates[slot, 0] - out[k, 0]),
+                    abs(candidates[slot, 1] - out[k, 1]),
+                    abs(candidates[slot, 2] - out[k, 2]),
+                )
+                <= tolerance
+            ):
                 distinct = False
                 break
         if distinct:
@@ -719,9 +727,15 @@ def p3p_leg_lengths_kernel(s12, s23, s31, d12, d23, d31, out):
 def p3p_leg_lengths_batch_kernel(one_minus_cosines, distances_sq, out, counts):
     """``p3p_leg_lengths_kernel`` over trials: one_minus_cosines, distances_sq (B, 3); out (B, P3P_CANDIDATES, 3)."""
     for b in prange(one_minus_cosines.shape[0]):
-        counts[b] = p3p_leg_lengths_kernel(one_minus_cosines[b, 0], one_minus_cosines[b, 1],
-                                           one_minus_cosines[b, 2], distances_sq[b, 0], distances_sq[b, 1],
-                                           distances_sq[b, 2], out[b])
+        counts[b] = p3p_leg_lengths_kernel(
+            one_minus_cosines[b, 0],
+            one_minus_cosines[b, 1],
+            one_minus_cosines[b, 2],
+            distances_sq[b, 0],
+            distances_sq[b, 1],
+            distances_sq[b, 2],
+            out[b],
+        )
 
 
 # --- the checks every candidate pose passes (estimate/_estimate.py::check_candidates) -------------
@@ -752,9 +766,11 @@ def check_candidates_kernel(R, t, points, img, fx, fy, cx, cy, tolerance, rms_ou
             for j in range(3):
                 gram = R[k, 0, i] * R[k, 0, j] + R[k, 1, i] * R[k, 1, j] + R[k, 2, i] * R[k, 2, j]
                 deviation = max(deviation, abs(gram - (1.0 if i == j else 0.0)))
-        det = (R[k, 0, 0] * (R[k, 1, 1] * R[k, 2, 2] - R[k, 1, 2] * R[k, 2, 1])
-               - R[k, 0, 1] * (R[k, 1, 0] * R[k, 2, 2] - R[k, 1, 2] * R[k, 2, 0])
-               + R[k, 0, 2] * (R[k, 1, 0] * R[k, 2, 1] - R[k, 1, 1] * R[k, 2, 0]))
+        det = (
+            R[k, 0, 0] * (R[k, 1, 1] * R[k, 2, 2] - R[k, 1, 2] * R[k, 2, 1])
+            - R[k, 0, 1] * (R[k, 1, 0] * R[k, 2, 2] - R[k, 1, 2] * R[k, 2, 0])
+            + R[k, 0, 2] * (R[k, 1, 0] * R[k, 2, 1] - R[k, 1, 1] * R[k, 2, 0])
+        )
         if not (deviation <= tolerance and abs(det - 1.0) <= tolerance):  # NaN from overflow fails too
             code_out[k] = CANDIDATE_NOT_A_ROTATION
             continue

@@ -19,7 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
-__all__ = ["EstimatorSpec", "estimator_docstring", "estimator_metadata", "spec_from_function", "DEFAULT_MIN_POINTS"]
+__all__ = ["DEFAULT_MIN_POINTS", "EstimatorSpec", "estimator_docstring", "estimator_metadata", "spec_from_function"]
 
 #: The fewest points assumed for a user's estimator that does not say (a pose has six unknowns).
 DEFAULT_MIN_POINTS = 3
@@ -99,8 +99,9 @@ def estimator_metadata(
     return attach
 
 
-def _shared_parameters(min_points: int, exact_points: int | None, planar_only: bool,
-                       trials: bool) -> dict[str, list[str]]:
+def _shared_parameters(
+    min_points: int, exact_points: int | None, planar_only: bool, trials: bool
+) -> dict[str, list[str]]:
     """The numpydoc entries (name → lines) of the parameters every estimator takes, for these counts."""
     count = f"N = {exact_points}" if exact_points is not None else f"N ≥ {min_points}"
     points = "planar target points (z = 0)" if planar_only else "target points (planar or not)"
@@ -108,18 +109,26 @@ def _shared_parameters(min_points: int, exact_points: int | None, planar_only: b
     images = "Their images in each of B trials" if trials else "Their images"
     return {
         "object_points": ["object_points : array_like, shape (N, 2) or (N, 3)", f"    {points}, mm; {count}."],
-        "image_points": [f"image_points : array_like, shape {'(B, N, 2)' if trials else '(N, 2)'}",
-                         f"    {images}, px (OpenCV convention)."],
+        "image_points": [
+            f"image_points : array_like, shape {'(B, N, 2)' if trials else '(N, 2)'}",
+            f"    {images}, px (OpenCV convention).",
+        ],
         "camera": ["camera : Camera", "    The intrinsics."],
-        "max_rms_px": ["max_rms_px : float",
-                       "    A best pose whose reprojection RMS exceeds this (px) is a failure, not a success."],
+        "max_rms_px": [
+            "max_rms_px : float",
+            "    A best pose whose reprojection RMS exceeds this (px) is a failure, not a success.",
+        ],
     }
 
 
 def _is_header(lines: list[str], index: int) -> bool:
     """Whether ``lines[index]`` is a numpydoc section title (a line of dashes under it)."""
-    return (index + 1 < len(lines) and bool(lines[index].strip())
-            and len(lines[index + 1].strip()) >= 3 and set(lines[index + 1].strip()) == {"-"})
+    return (
+        index + 1 < len(lines)
+        and bool(lines[index].strip())
+        and len(lines[index + 1].strip()) >= 3
+        and set(lines[index + 1].strip()) == {"-"}
+    )
 
 
 def _complete_parameters(doc: str, first: list[str], last: list[str]) -> str:
@@ -140,11 +149,12 @@ def _complete_parameters(doc: str, first: list[str], last: list[str]) -> str:
     end = next((i for i in headers if i > start), len(lines))
     while end > start + 2 and not lines[end - 1].strip():
         end -= 1
-    return "\n".join([*lines[:start + 2], *first, *lines[start + 2:end], *last, *lines[end:]])
+    return "\n".join([*lines[: start + 2], *first, *lines[start + 2 : end], *last, *lines[end:]])
 
 
-def estimator_docstring(*, min_points: int, exact_points: int | None = None, planar_only: bool = True,
-                        trials: bool = False) -> Callable[[F], F]:
+def estimator_docstring(
+    *, min_points: int, exact_points: int | None = None, planar_only: bool = True, trials: bool = False
+) -> Callable[[F], F]:
     """Decorator: the entries of the shared parameters a function takes and does not document itself —
     ``object_points``, ``image_points``, ``camera`` first and ``max_rms_px`` last — added to the Parameters
     section of its docstring (:func:`estimator_metadata` applies it).
@@ -156,18 +166,22 @@ def estimator_docstring(*, min_points: int, exact_points: int | None = None, pla
     trials : bool
         A batched estimator: ``image_points`` is (B, N, 2), B trials of one target.
     """
+
     def complete(function: F) -> F:
         if function.__doc__ is None:  # python -OO
             return function
         taken = inspect.signature(function).parameters
         documented = {line.split(" :")[0] for line in inspect.cleandoc(function.__doc__).splitlines()}
-        entries = {name: lines for name, lines in _shared_parameters(min_points, exact_points, planar_only,
-                                                                     trials).items()
-                   if name in taken and name not in documented}
+        entries = {
+            name: lines
+            for name, lines in _shared_parameters(min_points, exact_points, planar_only, trials).items()
+            if name in taken and name not in documented
+        }
         if entries:
             last = entries.pop("max_rms_px", [])
-            function.__doc__ = _complete_parameters(function.__doc__, [line for e in entries.values() for line in e],
-                                                    last)
+            function.__doc__ = _complete_parameters(
+                function.__doc__, [line for e in entries.values() for line in e], last
+            )
         return function
 
     return complete

@@ -81,16 +81,24 @@ class BatchEstimate:
 
 def _inputs(object_points: ArrayLike, image_points: ArrayLike, camera: Camera) -> tuple[NDArray, NDArray, Camera]:
     # both batches start from the projective method, so both need its points
-    obj, img, camera = correspondences(object_points, image_points, camera, min_points=projective.min_points,
-                                       batch=True)
+    obj, img, camera = correspondences(
+        object_points, image_points, camera, min_points=projective.min_points, batch=True
+    )
     return obj, np.ascontiguousarray(img), camera
 
 
 def _refused(trials: int, reason: str, max_rms_px: float) -> BatchEstimate:
     """Every trial failed for one reason (the target itself is refused)."""
-    return BatchEstimate(np.full((trials, 3, 3), np.nan), np.full((trials, 3), np.nan), np.zeros(trials, dtype=bool),
-                         np.full(trials, np.inf), np.zeros(trials, dtype=np.int64),
-                         np.full(trials, reason, dtype=object), np.zeros(trials, dtype=bool), max_rms_px)
+    return BatchEstimate(
+        np.full((trials, 3, 3), np.nan),
+        np.full((trials, 3), np.nan),
+        np.zeros(trials, dtype=bool),
+        np.full(trials, np.inf),
+        np.zeros(trials, dtype=np.int64),
+        np.full(trials, reason, dtype=object),
+        np.zeros(trials, dtype=bool),
+        max_rms_px,
+    )
 
 
 def _projective_starts(obj: NDArray, img: NDArray, camera: Camera) -> tuple[NDArray, NDArray, NDArray]:
@@ -107,8 +115,9 @@ def _projective_starts(obj: NDArray, img: NDArray, camera: Camera) -> tuple[NDAr
 _KERNEL_REASONS = np.array([_kernels.REASONS[code] for code in range(max(_kernels.REASONS) + 1)], dtype=object)
 
 
-def _judge(R: NDArray, t: NDArray, status: NDArray, obj: NDArray, img: NDArray, camera: Camera,
-           max_rms_px: float) -> tuple[NDArray, NDArray]:
+def _judge(
+    R: NDArray, t: NDArray, status: NDArray, obj: NDArray, img: NDArray, camera: Camera, max_rms_px: float
+) -> tuple[NDArray, NDArray]:
     """Kernel failures in the kernels' words, the rest through ``finish``'s check: rms (B,), reasons (B,)."""
     reasons = _KERNEL_REASONS[status]
     rms = np.full(len(status), np.inf)
@@ -163,7 +172,8 @@ def perspective_batch(
     max_iterations: int = 50,
     max_rms_px: float = MAX_RMS_PX,
 ) -> BatchEstimate:
-    """:func:`~checkerpose.estimate.perspective` (``starts="auto"``, N ≥ 4) over trials, trial by trial the same verdict.
+    """:func:`~checkerpose.estimate.perspective` (``starts="auto"``, N ≥ 4) over trials: trial by trial
+    the same verdict.
 
     The projective start of every trial is checked as the single estimator
     checks it; where it fails, the trial is solved by ``perspective`` itself
@@ -191,8 +201,9 @@ def perspective_batch(
     good_start = start_reasons == ""
     status = np.full(B, _kernels.OK, dtype=np.int64)
     iterations = np.zeros(B, dtype=np.int64)
-    _kernels.perspective_batch_kernel(obj, img, camera.fx, camera.fy, camera.cx, camera.cy, int(max_iterations),
-                                      good_start, R, t, status, iterations)
+    _kernels.perspective_batch_kernel(
+        obj, img, camera.fx, camera.fy, camera.cx, camera.cy, int(max_iterations), good_start, R, t, status, iterations
+    )
     rms, reasons = _judge(R, t, status, obj, img, camera, max_rms_px)
     restarted = ~good_start
     for b in np.flatnonzero(restarted):

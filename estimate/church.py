@@ -116,20 +116,20 @@ def leg_lengths(rays: NDArray[np.float64], object_points: NDArray[np.float64]) -
     solutions : list of ndarray, shape (3,)
         Leg lengths in mm, up to four.
     """
-    one_minus_cosines, distances_sq = _cosine_law_terms(np.asarray(rays, dtype=np.float64)[None],
-                                                        np.asarray(object_points, dtype=np.float64)[None])
+    one_minus_cosines, distances_sq = _cosine_law_terms(
+        np.asarray(rays, dtype=np.float64)[None], np.asarray(object_points, dtype=np.float64)[None]
+    )
     out = np.full((_kernels.P3P_CANDIDATES, 3), np.nan)
-    count = _kernels.p3p_leg_lengths_kernel(*(float(v) for v in one_minus_cosines[0]),
-                                            *(float(v) for v in distances_sq[0]), out)
+    count = _kernels.p3p_leg_lengths_kernel(
+        *(float(v) for v in one_minus_cosines[0]), *(float(v) for v in distances_sq[0]), out
+    )
     return [out[k].copy() for k in range(count)]
 
 
 NO_SOLUTION = "the cosine-law equations (21) have no positive real solution"
 
 
-def _church_candidates(
-    obj3: NDArray, img3: NDArray, camera: Camera, rotation: str
-) -> list[tuple[NDArray, NDArray]]:
+def _church_candidates(obj3: NDArray, img3: NDArray, camera: Camera, rotation: str) -> list[tuple[NDArray, NDArray]]:
     if rotation not in ("horn", "matrix"):
         raise ValueError(f"expected rotation 'horn' or 'matrix', found {rotation!r}")
     normalised = camera.normalise(img3)
@@ -144,8 +144,15 @@ def _church_candidates(
     return candidates
 
 
-def _church_estimate(estimator: Callable[..., Estimate], object_points: ArrayLike, image_points: ArrayLike,
-                     camera: Camera, rotation: str, max_rms_px: float, count_hint: str = "") -> Estimate:
+def _church_estimate(
+    estimator: Callable[..., Estimate],
+    object_points: ArrayLike,
+    image_points: ArrayLike,
+    camera: Camera,
+    rotation: str,
+    max_rms_px: float,
+    count_hint: str = "",
+) -> Estimate:
     """Church's solutions from the first three points, judged on all ``estimator.exact_points`` (sorted by
     their RMS over more than three); ``count_hint`` continues the message for a wrong count."""
     name = estimator.__name__
@@ -155,14 +162,22 @@ def _church_estimate(estimator: Callable[..., Estimate], object_points: ArrayLik
     if reason := degeneracy_reason(obj):
         return failure(name, reason)
     candidates = _church_candidates(obj[:3], img[:3], camera, rotation)
-    return finish(name, candidates, obj, img, camera, sort=len(obj) > 3, max_rms_px=max_rms_px,
-                  empty_reason=NO_SOLUTION)
+    return finish(
+        name, candidates, obj, img, camera, sort=len(obj) > 3, max_rms_px=max_rms_px, empty_reason=NO_SOLUTION
+    )
 
 
-@estimator_metadata(min_points=3, exact_points=3, several_exact_fits=True,
-                    method="Church's tripod method, all solutions")
-def church(object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *,
-           rotation: Literal["horn", "matrix"] = "horn", max_rms_px: float = MAX_RMS_PX) -> Estimate:
+@estimator_metadata(
+    min_points=3, exact_points=3, several_exact_fits=True, method="Church's tripod method, all solutions"
+)
+def church(
+    object_points: ArrayLike,
+    image_points: ArrayLike,
+    camera: Camera,
+    *,
+    rotation: Literal["horn", "matrix"] = "horn",
+    max_rms_px: float = MAX_RMS_PX,
+) -> Estimate:
     """All poses that image three target points exactly (Appendix B).
 
     Parameters
@@ -178,13 +193,20 @@ def church(object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *,
         carries no preference: choose with a fourth point (:func:`church4`)
         or a prior.
     """
-    return _church_estimate(church, object_points, image_points, camera, rotation, max_rms_px,
-                            f" (use church4 for {church4.exact_points})")
+    return _church_estimate(
+        church, object_points, image_points, camera, rotation, max_rms_px, f" (use church4 for {church4.exact_points})"
+    )
 
 
 @estimator_metadata(min_points=4, exact_points=4, method="Church on three points, the fourth chooses")
-def church4(object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *,
-            rotation: Literal["horn", "matrix"] = "horn", max_rms_px: float = MAX_RMS_PX) -> Estimate:
+def church4(
+    object_points: ArrayLike,
+    image_points: ArrayLike,
+    camera: Camera,
+    *,
+    rotation: Literal["horn", "matrix"] = "horn",
+    max_rms_px: float = MAX_RMS_PX,
+) -> Estimate:
     """Church's method on the first three points; the fourth picks the solution.
 
     Parameters

@@ -33,9 +33,18 @@ from checkerpose.estimate._spec import estimator_metadata
 from checkerpose.rotations import attitude_error, matrix_from_rotation_vector
 
 __all__ = [
-    "cv_iterative", "cv_ippe", "cv_sqpnp", "cv_epnp", "cv_ap3p", "not_a_solution_reason",
-    "FIT_FLOOR_PX", "NOT_NOISE_RATIO", "GROSS_MARGIN_PX", "GROSS_FACTOR", "GROSS_ANGLE_DEG",
+    "FIT_FLOOR_PX",
+    "GROSS_ANGLE_DEG",
     "GROSS_DISTANCE_FRACTION",
+    "GROSS_FACTOR",
+    "GROSS_MARGIN_PX",
+    "NOT_NOISE_RATIO",
+    "cv_ap3p",
+    "cv_epnp",
+    "cv_ippe",
+    "cv_iterative",
+    "cv_sqpnp",
+    "not_a_solution_reason",
 ]
 
 #: A pose whose reprojection RMS is within this of the least-squares pose's is never refused, px: below
@@ -75,8 +84,9 @@ def _pose_pairs(rvecs, tvecs) -> list[tuple[NDArray, NDArray]]:
 _WITNESS_ITERATIONS = 50
 
 
-def _refined(obj: NDArray, img: NDArray, camera: Camera, R: NDArray, t: NDArray
-             ) -> tuple[float, NDArray, NDArray] | None:
+def _refined(
+    obj: NDArray, img: NDArray, camera: Camera, R: NDArray, t: NDArray
+) -> tuple[float, NDArray, NDArray] | None:
     """Where a least-squares refinement from (R, t) gets, converged or not: (RMS px, R (3, 3), t (3,)), or None.
 
     Planar points: checkerpose's perspective kernel (Gauss–Newton/LM to machine precision, a few µs);
@@ -84,13 +94,15 @@ def _refined(obj: NDArray, img: NDArray, camera: Camera, R: NDArray, t: NDArray
     """
     if obj.shape[1] == 2:
         R, t = np.array(R, dtype=np.float64), np.array(t, dtype=np.float64)
-        status, cost, _ = _kernels.perspective_kernel(obj, img, camera.fx, camera.fy, camera.cx, camera.cy, R, t,
-                                                      _WITNESS_ITERATIONS, np.empty((6, 6)))
+        status, cost, _ = _kernels.perspective_kernel(
+            obj, img, camera.fx, camera.fy, camera.cx, camera.cy, R, t, _WITNESS_ITERATIONS, np.empty((6, 6))
+        )
         ok = status in (_kernels.OK, _kernels.NOT_CONVERGED) and np.isfinite(cost)
         return (float(np.sqrt(cost / len(obj))), R, t) if ok else None  # the kernel keeps every point in front
     try:
-        rvec, tvec = cv2.solvePnPRefineLM(obj, img, camera.K, None, cv2.Rodrigues(np.asarray(R, float))[0],
-                                          np.asarray(t, float).reshape(3, 1).copy())
+        rvec, tvec = cv2.solvePnPRefineLM(
+            obj, img, camera.K, None, cv2.Rodrigues(np.asarray(R, float))[0], np.asarray(t, float).reshape(3, 1).copy()
+        )
     except cv2.error:
         return None
     R, t = cv2.Rodrigues(rvec)[0], tvec.ravel()
@@ -100,8 +112,9 @@ def _refined(obj: NDArray, img: NDArray, camera: Camera, R: NDArray, t: NDArray
     return (rms, R, t) if depth > 0 and np.isfinite(rms) else None
 
 
-def _least_squares_witnesses(obj: NDArray, img: NDArray, camera: Camera, R: NDArray, t: NDArray,
-                             with_sqpnp: bool) -> list[tuple[float, NDArray, NDArray, str]]:
+def _least_squares_witnesses(
+    obj: NDArray, img: NDArray, camera: Camera, R: NDArray, t: NDArray, with_sqpnp: bool
+) -> list[tuple[float, NDArray, NDArray, str]]:
     """Poses a least-squares refinement reaches from the pose (R, t) and from SQPnP's solutions.
 
     Returns
@@ -115,8 +128,11 @@ def _least_squares_witnesses(obj: NDArray, img: NDArray, camera: Camera, R: NDAr
         obj3 = np.column_stack([obj, np.zeros(len(obj))]) if obj.shape[1] == 2 else obj
         try:
             _, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj3, img, camera.K, None, flags=cv2.SOLVEPNP_SQPNP)
-            starts += [("SQPnP", cv2.Rodrigues(np.asarray(r, float))[0], np.asarray(v, float).ravel())
-                       for r, v in zip(rvecs, tvecs) if np.all(np.isfinite(r)) and np.all(np.isfinite(v))]
+            starts += [
+                ("SQPnP", cv2.Rodrigues(np.asarray(r, float))[0], np.asarray(v, float).ravel())
+                for r, v in zip(rvecs, tvecs)
+                if np.all(np.isfinite(r)) and np.all(np.isfinite(v))
+            ]
         except cv2.error:
             pass  # the baseline's own pose is still a start
     witnesses = []
@@ -126,8 +142,9 @@ def _least_squares_witnesses(obj: NDArray, img: NDArray, camera: Camera, R: NDAr
     return witnesses
 
 
-def not_a_solution_reason(estimate: Estimate, object_points: NDArray, image_points: NDArray, camera: Camera,
-                          *, with_sqpnp: bool = True) -> str:
+def not_a_solution_reason(
+    estimate: Estimate, object_points: NDArray, image_points: NDArray, camera: Camera, *, with_sqpnp: bool = True
+) -> str:
     """Why a successful estimate's best pose is not a solution of the data, or "" when it may be.
 
     The witnesses are the poses a least-squares refinement reaches from the estimate's pose and from
@@ -136,7 +153,8 @@ def not_a_solution_reason(estimate: Estimate, object_points: NDArray, image_poin
 
     - not noise: r > :data:`NOT_NOISE_RATIO` · r* — the data fits (nearly) exactly, the pose does not;
     - a gross error: r > :data:`GROSS_FACTOR` · r* and r − r* > :data:`GROSS_MARGIN_PX` ("much worse"),
-      and no witness within :data:`GROSS_ANGLE_DEG` and :data:`GROSS_DISTANCE_FRACTION` of the pose rivals the best (fits not much worse
+      and no witness within :data:`GROSS_ANGLE_DEG` and :data:`GROSS_DISTANCE_FRACTION` of the pose
+      rivals the best (fits not much worse
       than r*). A pose near the least-squares pose, or near the other minimum of a planar two-fold
       ambiguity that fits about as well, is an inaccurate answer and is scored; one far from every
       good minimum — at a false local minimum, or on the way to none — is not an answer.
@@ -157,37 +175,53 @@ def not_a_solution_reason(estimate: Estimate, object_points: NDArray, image_poin
     if not estimate or estimate.rms is None or estimate.rms <= FIT_FLOOR_PX:
         return ""
     pose, rms = estimate.pose, estimate.rms
-    witnesses = [(witness_rms, float(np.degrees(attitude_error(R, pose.R))),
-                  float(np.linalg.norm(t - pose.t) / np.linalg.norm(t)), source)
-                 for witness_rms, R, t, source in
-                 _least_squares_witnesses(object_points, image_points, camera, pose.R, pose.t, with_sqpnp)]
+    witnesses = [
+        (
+            witness_rms,
+            float(np.degrees(attitude_error(R, pose.R))),
+            float(np.linalg.norm(t - pose.t) / np.linalg.norm(t)),
+            source,
+        )
+        for witness_rms, R, t, source in _least_squares_witnesses(
+            object_points, image_points, camera, pose.R, pose.t, with_sqpnp
+        )
+    ]
     if not witnesses:
         return ""
     best_rms, angle, distance, source = min(witnesses)
     if rms - best_rms <= FIT_FLOOR_PX:
         return ""
-    witness = (f"least squares from {source} reaches RMS {best_rms:.2g} px at a pose {angle:.3g}° and "
-               f"{100 * distance:.2g} % of the distance away, against this pose's {rms:.3g} px")
+    witness = (
+        f"least squares from {source} reaches RMS {best_rms:.2g} px at a pose {angle:.3g}° and "
+        f"{100 * distance:.2g} % of the distance away, against this pose's {rms:.3g} px"
+    )
     if rms > NOT_NOISE_RATIO * best_rms:
-        return (f"not a solution of the data: {witness} — over {NOT_NOISE_RATIO:g}× less, so the misfit is "
-                f"the method's, not noise")
+        return (
+            f"not a solution of the data: {witness} — over {NOT_NOISE_RATIO:g}× less, so the misfit is "
+            f"the method's, not noise"
+        )
 
     def much_worse(worse: float, better: float) -> bool:
         return worse > GROSS_FACTOR * better and worse - better > GROSS_MARGIN_PX
 
     # a least-squares minimum near the pose that rivals the best (the best itself, or the other minimum of
     # an ambiguity): the pose is an inaccurate answer, not a wrong one
-    rival_nearby = any(near <= GROSS_ANGLE_DEG and off <= GROSS_DISTANCE_FRACTION and not much_worse(near_rms, best_rms)
-                       for near_rms, near, off, _ in witnesses)
+    rival_nearby = any(
+        near <= GROSS_ANGLE_DEG and off <= GROSS_DISTANCE_FRACTION and not much_worse(near_rms, best_rms)
+        for near_rms, near, off, _ in witnesses
+    )
     if much_worse(rms, best_rms) and not rival_nearby:
-        return (f"not a solution of the data: {witness} — a gross error ({GROSS_FACTOR:g}× and {GROSS_MARGIN_PX:g} px "
-                f"worse, and no minimum that fits about as well within {GROSS_ANGLE_DEG:g}° and "
-                f"{100 * GROSS_DISTANCE_FRACTION:g} % of the distance)")
+        return (
+            f"not a solution of the data: {witness} — a gross error ({GROSS_FACTOR:g}× and {GROSS_MARGIN_PX:g} px "
+            f"worse, and no minimum that fits about as well within {GROSS_ANGLE_DEG:g}° and "
+            f"{100 * GROSS_DISTANCE_FRACTION:g} % of the distance)"
+        )
     return ""
 
 
-def _verified(name: str, estimate: Estimate, obj: NDArray, img: NDArray, camera: Camera,
-              with_sqpnp: bool = True) -> Estimate:
+def _verified(
+    name: str, estimate: Estimate, obj: NDArray, img: NDArray, camera: Camera, with_sqpnp: bool = True
+) -> Estimate:
     """The estimate, or a failure when its best pose is not a solution of the data."""
     if reason := not_a_solution_reason(estimate, obj, img, camera, with_sqpnp=with_sqpnp):
         return failure(name, reason, estimate.iterations)
@@ -197,8 +231,9 @@ def _verified(name: str, estimate: Estimate, obj: NDArray, img: NDArray, camera:
 def _solve_pnp(estimator: Callable, flag: int, object_points, image_points, camera, max_rms_px: float) -> Estimate:
     """``cv2.solvePnPGeneric`` with ``flag``, for the wrapper ``estimator`` (its name, point count and planarity)."""
     name = estimator.__name__
-    obj, img, camera = correspondences(object_points, image_points, camera, min_points=estimator.min_points,
-                                       planar=estimator.planar_only)
+    obj, img, camera = correspondences(
+        object_points, image_points, camera, min_points=estimator.min_points, planar=estimator.planar_only
+    )
     if reason := degeneracy_reason(obj):
         return failure(name, reason)
     obj3 = np.column_stack([obj, np.zeros(len(obj))]) if obj.shape[1] == 2 else obj
@@ -208,8 +243,15 @@ def _solve_pnp(estimator: Callable, flag: int, object_points, image_points, came
         return failure(name, f"OpenCV raised: {str(error).strip().splitlines()[-1]}")
     if not count:
         return failure(name, "OpenCV found no solution")
-    estimate = finish(name, _pose_pairs(rvecs, tvecs), obj, img, camera, max_rms_px=max_rms_px,
-                      empty_reason="OpenCV returned no usable pose")
+    estimate = finish(
+        name,
+        _pose_pairs(rvecs, tvecs),
+        obj,
+        img,
+        camera,
+        max_rms_px=max_rms_px,
+        empty_reason="OpenCV returned no usable pose",
+    )
     return _verified(name, estimate, obj, img, camera, with_sqpnp=flag != cv2.SOLVEPNP_SQPNP)
 
 
@@ -227,8 +269,10 @@ def _spread_triple(points: NDArray) -> list[int]:
 def _solve_pnp_estimator(name: str, flag: int, summary: str, **metadata: object) -> Callable[..., Estimate]:
     """The estimator ``name``: :func:`_solve_pnp` with ``flag``, its docstring ``summary`` (then the shared
     parameters) and its :func:`~checkerpose.estimate._spec.estimator_metadata`."""
-    def estimator(object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *,
-                  max_rms_px: float = MAX_RMS_PX) -> Estimate:
+
+    def estimator(
+        object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *, max_rms_px: float = MAX_RMS_PX
+    ) -> Estimate:
         return _solve_pnp(estimator, flag, object_points, image_points, camera, max_rms_px)
 
     estimator.__name__ = estimator.__qualname__ = name  # pickled by reference, as a module-level function
@@ -237,23 +281,39 @@ def _solve_pnp_estimator(name: str, flag: int, summary: str, **metadata: object)
 
 
 cv_iterative = _solve_pnp_estimator(
-    "cv_iterative", cv2.SOLVEPNP_ITERATIVE,
+    "cv_iterative",
+    cv2.SOLVEPNP_ITERATIVE,
     "``cv2.SOLVEPNP_ITERATIVE`` (homography start, then Levenberg–Marquardt).",
-    min_points=4, planar_only=False, method="cv2.SOLVEPNP_ITERATIVE")
+    min_points=4,
+    planar_only=False,
+    method="cv2.SOLVEPNP_ITERATIVE",
+)
 cv_ippe = _solve_pnp_estimator(
-    "cv_ippe", cv2.SOLVEPNP_IPPE, "``cv2.SOLVEPNP_IPPE`` (planar); both poses of the two-fold ambiguity in ``.poses``.",
-    min_points=4, planar_only=True, method="cv2.SOLVEPNP_IPPE (both poses)")
+    "cv_ippe",
+    cv2.SOLVEPNP_IPPE,
+    "``cv2.SOLVEPNP_IPPE`` (planar); both poses of the two-fold ambiguity in ``.poses``.",
+    min_points=4,
+    planar_only=True,
+    method="cv2.SOLVEPNP_IPPE (both poses)",
+)
 cv_sqpnp = _solve_pnp_estimator(
-    "cv_sqpnp", cv2.SOLVEPNP_SQPNP, "``cv2.SOLVEPNP_SQPNP``.",
-    min_points=3, planar_only=False, several_exact_fits=True, method="cv2.SOLVEPNP_SQPNP")
+    "cv_sqpnp",
+    cv2.SOLVEPNP_SQPNP,
+    "``cv2.SOLVEPNP_SQPNP``.",
+    min_points=3,
+    planar_only=False,
+    several_exact_fits=True,
+    method="cv2.SOLVEPNP_SQPNP",
+)
 cv_epnp = _solve_pnp_estimator(
-    "cv_epnp", cv2.SOLVEPNP_EPNP, "``cv2.SOLVEPNP_EPNP``.",
-    min_points=4, planar_only=False, method="cv2.SOLVEPNP_EPNP")
+    "cv_epnp", cv2.SOLVEPNP_EPNP, "``cv2.SOLVEPNP_EPNP``.", min_points=4, planar_only=False, method="cv2.SOLVEPNP_EPNP"
+)
 
 
 @estimator_metadata(min_points=3, planar_only=False, several_exact_fits=True, method="cv2.solveP3P, AP3P")
-def cv_ap3p(object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *,
-            max_rms_px: float = MAX_RMS_PX) -> Estimate:
+def cv_ap3p(
+    object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *, max_rms_px: float = MAX_RMS_PX
+) -> Estimate:
     """``cv2.solveP3P`` with AP3P on three of the points, all solutions.
 
     With N = 3 the solutions keep OpenCV's order (each fits exactly). With
@@ -261,18 +321,32 @@ def cv_ap3p(object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *
     farthest from it, and the one farthest from the line through both — and
     the solutions are sorted by reprojection RMS over all N points.
     """
-    obj, img, camera = correspondences(object_points, image_points, camera, min_points=cv_ap3p.min_points,
-                                       planar=cv_ap3p.planar_only)
+    obj, img, camera = correspondences(
+        object_points, image_points, camera, min_points=cv_ap3p.min_points, planar=cv_ap3p.planar_only
+    )
     if reason := degeneracy_reason(obj):
         return failure("cv_ap3p", reason)
     triple = _spread_triple(obj)
     try:
-        count, rvecs, tvecs = cv2.solveP3P(np.ascontiguousarray(obj[triple]), np.ascontiguousarray(img[triple]),
-                                           camera.K, None, flags=cv2.SOLVEPNP_AP3P)
+        count, rvecs, tvecs = cv2.solveP3P(
+            np.ascontiguousarray(obj[triple]),
+            np.ascontiguousarray(img[triple]),
+            camera.K,
+            None,
+            flags=cv2.SOLVEPNP_AP3P,
+        )
     except cv2.error as error:
         return failure("cv_ap3p", f"OpenCV raised: {str(error).strip().splitlines()[-1]}")
     if not count:
         return failure("cv_ap3p", "OpenCV found no solution")
-    estimate = finish("cv_ap3p", _pose_pairs(rvecs, tvecs), obj, img, camera, sort=len(obj) > 3,
-                      max_rms_px=max_rms_px, empty_reason="OpenCV returned no usable pose")
+    estimate = finish(
+        "cv_ap3p",
+        _pose_pairs(rvecs, tvecs),
+        obj,
+        img,
+        camera,
+        sort=len(obj) > 3,
+        max_rms_px=max_rms_px,
+        empty_reason="OpenCV returned no usable pose",
+    )
     return _verified("cv_ap3p", estimate, obj, img, camera)

@@ -73,14 +73,14 @@ def _start_poses(
             return (pairs, reason) if pairs else _start_poses(obj, img, camera, "icosahedral")
         if starts == "projective":
             if len(obj) < projective.min_points:
-                raise ValueError(f"expected at least {projective.min_points} points for starts='projective', "
-                                 f"found {len(obj)}")
+                raise ValueError(
+                    f"expected at least {projective.min_points} points for starts='projective', found {len(obj)}"
+                )
             start = projective(obj, img, camera, max_rms_px=np.inf)
             return [(np.array(p.R), np.array(p.t)) for p in start.poses], start.reason
         if starts == "church":
             if len(obj) != church.exact_points:
-                raise ValueError(f"expected exactly {church.exact_points} points for starts='church', "
-                                 f"found {len(obj)}")
+                raise ValueError(f"expected exactly {church.exact_points} points for starts='church', found {len(obj)}")
             start = church(obj, img, camera, max_rms_px=np.inf)
             return [(np.array(p.R), np.array(p.t)) for p in start.poses], start.reason
         if starts == "icosahedral":
@@ -104,8 +104,7 @@ def _same_pose(a: tuple[NDArray, NDArray], b: tuple[NDArray, NDArray]) -> bool:
     return attitude_error(a[0], b[0]) < 1e-7 and np.linalg.norm(a[1] - b[1]) <= 1e-7 * max(np.linalg.norm(a[1]), 1.0)
 
 
-@estimator_metadata(min_points=3, several_exact_fits=True,
-                    method="minimum image error (Gauss–Newton/LM, quaternions)")
+@estimator_metadata(min_points=3, several_exact_fits=True, method="minimum image error (Gauss–Newton/LM, quaternions)")
 def perspective(
     object_points: ArrayLike,
     image_points: ArrayLike,

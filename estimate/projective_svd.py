@@ -24,7 +24,7 @@ from checkerpose.estimate._inputs import correspondences, degeneracy_reason
 from checkerpose.estimate._spec import estimator_metadata
 from checkerpose.rotations import nearest_rotation
 
-__all__ = ["projective_svd", "normalised_dlt"]
+__all__ = ["normalised_dlt", "projective_svd"]
 
 
 def _hartley_normalisation(points: NDArray[np.float64]) -> NDArray[np.float64]:

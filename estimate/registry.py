@@ -22,25 +22,37 @@ from checkerpose.estimate.projective import projective
 from checkerpose.estimate.projective_svd import projective_svd
 from checkerpose.plugins import resolve
 
-__all__ = ["ESTIMATOR_SPECS", "ESTIMATORS", "MIN_POINTS", "EstimatorSpec", "estimator_spec", "get_estimator"]
+__all__ = ["ESTIMATORS", "ESTIMATOR_SPECS", "MIN_POINTS", "EstimatorSpec", "estimator_spec", "get_estimator"]
 
 _BATCHED: dict[Callable, Callable] = {projective: projective_batch, perspective: perspective_batch}
 
 #: Every built-in estimator's spec, by name, in display order.
 ESTIMATOR_SPECS: dict[str, EstimatorSpec] = {
     function.__name__: spec_from_function(function.__name__, function, _BATCHED.get(function))
-    for function in (projective, projective_svd, perspective, church, church4,
-                     cv_iterative, cv_ippe, cv_sqpnp, cv_epnp, cv_ap3p)
+    for function in (
+        projective,
+        projective_svd,
+        perspective,
+        church,
+        church4,
+        cv_iterative,
+        cv_ippe,
+        cv_sqpnp,
+        cv_epnp,
+        cv_ap3p,
+    )
 }
 
 #: Name → estimator function (derived from :data:`ESTIMATOR_SPECS`).
 ESTIMATORS: MappingProxyType[str, Callable[..., Estimate]] = MappingProxyType(
-    {name: spec.function for name, spec in ESTIMATOR_SPECS.items()})
+    {name: spec.function for name, spec in ESTIMATOR_SPECS.items()}
+)
 
 #: Fewest points each estimator accepts (derived from :data:`ESTIMATOR_SPECS`; ``church`` and
 #: ``church4`` take exactly that many, see :attr:`EstimatorSpec.exact_points`).
 MIN_POINTS: MappingProxyType[str, int] = MappingProxyType(
-    {name: spec.min_points for name, spec in ESTIMATOR_SPECS.items()})
+    {name: spec.min_points for name, spec in ESTIMATOR_SPECS.items()}
+)
 
 
 def get_estimator(name: str | Callable[..., Estimate]) -> Callable[..., Estimate]:

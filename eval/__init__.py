@@ -1,5 +1,14 @@
-"""checkerpose.eval: orchestrates the stages — metrics, the Cramér–Rao bound, the Monte Carlo, the CLI.
+"""checkerpose.eval: orchestrates the stages; nothing imports it.
 
-Nothing imports eval. Modules: :mod:`~checkerpose.eval.metrics`, :mod:`~checkerpose.eval.crlb`,
-:mod:`~checkerpose.eval.montecarlo`, :mod:`~checkerpose.eval.cli` (the ``checkerpose`` command).
+One job a module: :mod:`~checkerpose.eval.config` (every TOML parsed once into a typed record),
+:mod:`~checkerpose.eval.sampling` (the random draws), :mod:`~checkerpose.eval.dataset` and
+:mod:`~checkerpose.eval.bop` (rendering a dataset), :mod:`~checkerpose.eval.manifest` and
+:mod:`~checkerpose.eval.items` (reading a dataset or photographs back), :mod:`~checkerpose.eval.scoring`
+(one item: detect → estimate → score), :mod:`~checkerpose.eval.run` (scoring many items, supervised
+plugins), :mod:`~checkerpose.eval.results` (columns, CSV/Parquet, ``summarise``),
+:mod:`~checkerpose.eval.metrics` and :mod:`~checkerpose.eval.crlb` (errors and the Cramér–Rao bound),
+:mod:`~checkerpose.eval.montecarlo`, :mod:`~checkerpose.eval.report` (the HTML report),
+:mod:`~checkerpose.eval.regress` (the CI gate), :mod:`~checkerpose.eval.parallel` (workers),
+:mod:`~checkerpose.eval.tables` (terminal text) and :mod:`~checkerpose.eval.cli` (the ``checkerpose``
+command). The readers (results, report, manifest, items, tables) import no stage.
 """

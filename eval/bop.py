@@ -19,7 +19,7 @@ import numpy as np
 from checkerpose.io import atomic_path, read_json, write_json
 from checkerpose.render.output import item_paths
 
-__all__ = ["BOP_OBJECT_ID", "BOP_SCENE", "BOP_FOLDERS", "layout_files", "write_layout"]
+__all__ = ["BOP_FOLDERS", "BOP_OBJECT_ID", "BOP_SCENE", "layout_files", "write_layout"]
 
 #: The target's object id in ``scene_gt.json``.
 BOP_OBJECT_ID = 1
@@ -53,8 +53,9 @@ def write_layout(out_dir: Path | str, ids: list[str], sensor_format: str) -> Pat
         truth = read_json(out_dir / f"{item_id}.json", "the ground truth")
         key = str(int(item_id))
         scene_camera[key] = {"cam_K": np.ravel(truth["K"]).tolist(), "depth_scale": 1.0}
-        scene_gt[key] = [{"obj_id": BOP_OBJECT_ID, "cam_R_m2c": np.ravel(truth["R"]).tolist(),
-                          "cam_t_m2c": list(truth["t"])}]
+        scene_gt[key] = [
+            {"obj_id": BOP_OBJECT_ID, "cam_R_m2c": np.ravel(truth["R"]).tolist(), "cam_t_m2c": list(truth["t"])}
+        ]
         if sensor_format == "png":
             with atomic_path(gray / f"{item_id}.png", force=True) as temporary:
                 shutil.copyfile(item_paths(out_dir, item_id)["image"], temporary)

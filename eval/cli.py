@@ -23,12 +23,19 @@ from checkerpose.io import WordedError
 from checkerpose.render import VARIANTS, RenderSettings
 from checkerpose.render.sensor import NOISE_LEVELS
 
-__all__ = ["main", "OPTIONS"]
+__all__ = ["OPTIONS", "main"]
 
 #: The option that stands for each library argument a message names (:class:`checkerpose.io.Argument`).
 OPTIONS = {
-    "force": "--force", "out_dir": "--out", "out_path": "--out", "dataset": "--dataset", "workers": "--workers",
-    "camera_file": "--camera", "target": "--target", "junit": "--junit", "update_baseline": "--update-baseline",
+    "force": "--force",
+    "out_dir": "--out",
+    "out_path": "--out",
+    "dataset": "--dataset",
+    "workers": "--workers",
+    "camera_file": "--camera",
+    "target": "--target",
+    "junit": "--junit",
+    "update_baseline": "--update-baseline",
     "blur": "--blur",
 }
 
@@ -54,29 +61,66 @@ def main() -> None:
 
 
 @main.command()
-@click.option("--preset", type=click.Choice(presets("montecarlo")), default="horn1999", show_default=True,
-              help="Shipped configuration (the paper's Monte Carlo setting).")
-@click.option("--config", "config_path", type=click.Path(exists=True, dir_okay=False, path_type=Path),
-              help="A TOML configuration instead of the preset (same keys as the preset file).")
-@click.option("--trials", type=click.IntRange(min=1), default=10_000, show_default=True,
-              help="Noisy images per configuration (per sweep value with --sweep).")
-@click.option("--sigma", type=click.FloatRange(min=MIN_SIGMA_PX, max=MAX_SIGMA_PX), default=None,
-              help="Image noise per coordinate, pixels, in [1e-9, 1000] as in a config (default: the preset's).")
+@click.option(
+    "--preset",
+    type=click.Choice(presets("montecarlo")),
+    default="horn1999",
+    show_default=True,
+    help="Shipped configuration (the paper's Monte Carlo setting).",
+)
+@click.option(
+    "--config",
+    "config_path",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="A TOML configuration instead of the preset (same keys as the preset file).",
+)
+@click.option(
+    "--trials",
+    type=click.IntRange(min=1),
+    default=10_000,
+    show_default=True,
+    help="Noisy images per configuration (per sweep value with --sweep).",
+)
+@click.option(
+    "--sigma",
+    type=click.FloatRange(min=MIN_SIGMA_PX, max=MAX_SIGMA_PX),
+    default=None,
+    help="Image noise per coordinate, pixels, in [1e-9, 1000] as in a config (default: the preset's).",
+)
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Root seed of the noise.")
-@click.option("--estimator", "estimators", multiple=True,
-              help="Estimator to run, NAME or NAME@SUBSET (subset all|outer4|three), or module:function; repeatable. "
-                   "Default: the paper's methods and the OpenCV baselines.")
-@click.option("--sweep", type=click.Choice(sorted(SWEEPS)), default=None,
-              help="Vary one parameter over its default values and write curves with the CRLB.")
-@click.option("--json", "json_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="Write the figures (or the sweep curves) as JSON (schema in README).")
+@click.option(
+    "--estimator",
+    "estimators",
+    multiple=True,
+    help="Estimator to run, NAME or NAME@SUBSET (subset all|outer4|three), or module:function; repeatable. "
+    "Default: the paper's methods and the OpenCV baselines.",
+)
+@click.option(
+    "--sweep",
+    type=click.Choice(sorted(SWEEPS)),
+    default=None,
+    help="Vary one parameter over its default values and write curves with the CRLB.",
+)
+@click.option(
+    "--json",
+    "json_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Write the figures (or the sweep curves) as JSON (schema in README).",
+)
 @click.option("--force", is_flag=True, help="Overwrite an existing --json file.")
 @click.option("--progress/--no-progress", default=None, help="Progress bar (default: when stderr is a terminal).")
 def montecarlo(preset, config_path, trials, sigma, seed, estimators, sweep, json_path, force, progress) -> None:
     """Monte Carlo over image noise: every estimator beside the Cramér–Rao bound and the paper's figures."""
     from checkerpose.eval.config import load
-    from checkerpose.eval.montecarlo import DEFAULT_METHODS, format_sweep, format_table, parse_method, \
-        run_monte_carlo, run_sweep
+    from checkerpose.eval.montecarlo import (
+        DEFAULT_METHODS,
+        format_sweep,
+        format_table,
+        parse_method,
+        run_monte_carlo,
+        run_sweep,
+    )
     from checkerpose.io import refuse_existing, write_json
     from checkerpose.provenance import provenance
 
@@ -90,12 +134,14 @@ def montecarlo(preset, config_path, trials, sigma, seed, estimators, sweep, json
             scenario = scenario.replace(sigma_px=sigma)
         methods = [parse_method(text) for text in estimators] if estimators else DEFAULT_METHODS
         if sweep is not None:
-            document = run_sweep(scenario, sweep, trials=trials, seed=seed, methods=methods,
-                                 progress=_show_progress(progress))
+            document = run_sweep(
+                scenario, sweep, trials=trials, seed=seed, methods=methods, progress=_show_progress(progress)
+            )
             click.echo(format_sweep(document))
         else:
-            result = run_monte_carlo(scenario, trials=trials, seed=seed, methods=methods,
-                                     progress=_show_progress(progress))
+            result = run_monte_carlo(
+                scenario, trials=trials, seed=seed, methods=methods, progress=_show_progress(progress)
+            )
             click.echo(f"{scenario.name}: {trials} trials, σ = {scenario.sigma_px:g} px, seed {seed}")
             click.echo(format_table(result))
             document = result.to_dict()
@@ -115,33 +161,93 @@ def _check_spp(context, parameter, spp: int) -> int:
 
 
 @main.command()
-@click.option("--preset", type=click.Choice(presets("montecarlo")), default="horn1999", show_default=True,
-              help="Camera, board and default pose (horn1999: f = 18 mm, 8.4 µm pixels, 1280×1024, 60° tilt, 1600 mm).")
-@click.option("--rvec", type=float, nargs=3, default=None, metavar="RX RY RZ",
-              help="Target rotation, OpenCV rotation vector in radians (default: the preset's tilt).")
-@click.option("--tvec", type=float, nargs=3, default=None, metavar="TX TY TZ",
-              help="Target position in the camera frame, mm (default: the preset's distance on the axis).")
-@click.option("--spp", type=int, default=RenderSettings.spp, show_default=True, callback=_check_spp,
-              help="Samples per pixel (at most 65 536, and width × height × spp ≤ 2**34, as in a dataset config).")
-@click.option("--noise", type=click.Choice(list(NOISE_LEVELS)), default="none", show_default=True,
-              help="Sensor noise: none, low (20 000 e⁻ full well, 5 e⁻ read), high (5 000 e⁻, 20 e⁻).")
+@click.option(
+    "--preset",
+    type=click.Choice(presets("montecarlo")),
+    default="horn1999",
+    show_default=True,
+    help="Camera, board and default pose (horn1999: f = 18 mm, 8.4 µm pixels, 1280×1024, 60° tilt, 1600 mm).",
+)
+@click.option(
+    "--rvec",
+    type=float,
+    nargs=3,
+    default=None,
+    metavar="RX RY RZ",
+    help="Target rotation, OpenCV rotation vector in radians (default: the preset's tilt).",
+)
+@click.option(
+    "--tvec",
+    type=float,
+    nargs=3,
+    default=None,
+    metavar="TX TY TZ",
+    help="Target position in the camera frame, mm (default: the preset's distance on the axis).",
+)
+@click.option(
+    "--spp",
+    type=int,
+    default=RenderSettings.spp,
+    show_default=True,
+    callback=_check_spp,
+    help="Samples per pixel (at most 65 536, and width × height × spp ≤ 2**34, as in a dataset config).",
+)
+@click.option(
+    "--noise",
+    type=click.Choice(list(NOISE_LEVELS)),
+    default="none",
+    show_default=True,
+    help="Sensor noise: none, low (20 000 e⁻ full well, 5 e⁻ read), high (5 000 e⁻, 20 e⁻).",
+)
 @click.option("--blur", default="none", show_default=True, help="Gaussian PSF: none, or its σ in pixels.")
 @click.option("--bits", type=click.Choice(["8", "12", "16"]), default="16", show_default=True, help="Quantisation.")
 @click.option("--exposure", type=float, default=1.0, show_default=True, help="Full-well fraction per unit radiance.")
-@click.option("--lighting", type=click.Choice(["emissive", "environment"]), default="emissive", show_default=True,
-              help="emissive: exact radiometry; environment: a diffuse board under a uniform sky.")
-@click.option("--aperture", "aperture_mm", type=float, default=0.0, show_default=True,
-              help="Thin-lens aperture radius, mm (0: pinhole); focused on the target.")
+@click.option(
+    "--lighting",
+    type=click.Choice(["emissive", "environment"]),
+    default="emissive",
+    show_default=True,
+    help="emissive: exact radiometry; environment: a diffuse board under a uniform sky.",
+)
+@click.option(
+    "--aperture",
+    "aperture_mm",
+    type=float,
+    default=0.0,
+    show_default=True,
+    help="Thin-lens aperture radius, mm (0: pinhole); focused on the target.",
+)
 @click.option("--no-crop", is_flag=True, help="Render the whole frame, not just the window around the target.")
-@click.option("--variant", type=click.Choice(list(VARIANTS)), default=None,
-              help="Mitsuba variant (default llvm_ad_mono, scalar_rgb when Dr.Jit's LLVM backend is missing).")
+@click.option(
+    "--variant",
+    type=click.Choice(list(VARIANTS)),
+    default=None,
+    help="Mitsuba variant (default llvm_ad_mono, scalar_rgb when Dr.Jit's LLVM backend is missing).",
+)
 @click.option("--sensor-format", type=click.Choice(["png", "exr"]), default="png", show_default=True)
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--id", "item_id", default="000000", show_default=True, help="File stem of the item.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True)
 @click.option("--force", is_flag=True, help="Overwrite an existing item of the same id.")
-def render(preset, rvec, tvec, spp, noise, blur, bits, exposure, lighting, aperture_mm, no_crop, variant,
-           sensor_format, seed, item_id, out_dir, force) -> None:
+def render(
+    preset,
+    rvec,
+    tvec,
+    spp,
+    noise,
+    blur,
+    bits,
+    exposure,
+    lighting,
+    aperture_mm,
+    no_crop,
+    variant,
+    sensor_format,
+    seed,
+    item_id,
+    out_dir,
+    force,
+) -> None:
     """Photograph the checker target at a known pose: radiance EXR, sensor image and ground-truth JSON."""
     from checkerpose import Pose
     from checkerpose.eval.config import check_render_size, load
@@ -163,31 +269,47 @@ def render(preset, rvec, tvec, spp, noise, blur, bits, exposure, lighting, apert
         truth = photograph(scene, pose, sensor, seed, out_dir, item_id, sensor_format=sensor_format, force=force)
     except (ValueError, FileExistsError) as error:
         raise _failure(error) from error
-    click.echo(f"wrote {out_dir / truth['image']}, {out_dir / truth['radiance']}, {out_dir / (item_id + '.json')} "
-               f"({len(truth['corners'])} corners, variant {truth['versions']['variant']})")
+    click.echo(
+        f"wrote {out_dir / truth['image']}, {out_dir / truth['radiance']}, {out_dir / (item_id + '.json')} "
+        f"({len(truth['corners'])} corners, variant {truth['versions']['variant']})"
+    )
 
 
 @main.command()
 @click.argument("config", required=False)
-@click.option("--preset", type=click.Choice(presets("dataset")), default=None,
-              help="A shipped dataset config instead of CONFIG.toml.")
+@click.option(
+    "--preset",
+    type=click.Choice(presets("dataset")),
+    default=None,
+    help="A shipped dataset config instead of CONFIG.toml.",
+)
 @click.option("--count", type=click.IntRange(min=1), default=None, help="Items (default: the config's).")
 @click.option("--seed", type=click.IntRange(min=0), default=None, help="Root seed (default: the config's).")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Local worker processes.")
 @click.option("--scheduler", default=None, metavar="tcp://HOST:PORT", help="A dask.distributed scheduler.")
-@click.option("--format", "layout", type=click.Choice(["native", "bop"]), default="native", show_default=True,
-              help="bop also writes the BOP layout under OUT/bop.")
+@click.option(
+    "--format",
+    "layout",
+    type=click.Choice(["native", "bop"]),
+    default="native",
+    show_default=True,
+    help="bop also writes the BOP layout under OUT/bop.",
+)
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True)
-@click.option("--force", is_flag=True,
-              help="Replace checkerpose's dataset of another config (removes only the files its manifest lists), "
-                   "or write into a non-empty folder beside its files. Never touches a folder whose manifest.json "
-                   "is not checkerpose's, nor a file checkerpose did not write.")
+@click.option(
+    "--force",
+    is_flag=True,
+    help="Replace checkerpose's dataset of another config (removes only the files its manifest lists), "
+    "or write into a non-empty folder beside its files. Never touches a folder whose manifest.json "
+    "is not checkerpose's, nor a file checkerpose did not write.",
+)
 @click.option("--progress/--no-progress", default=None)
 def generate(config, preset, count, seed, workers, scheduler, layout, out_dir, force, progress) -> None:
     """Render a dataset: CONFIG.toml (or --preset) → OUT with a manifest; resumable (a larger --count adds
     items), deterministic."""
     from checkerpose.eval.config import load, parse_dataset
-    from checkerpose.eval.dataset import generate as generate_dataset, summarise_failures
+    from checkerpose.eval.dataset import generate as generate_dataset
+    from checkerpose.eval.dataset import summarise_failures
     from checkerpose.eval.parallel import executor_for
 
     if (config is None) == (preset is None):
@@ -199,38 +321,75 @@ def generate(config, preset, count, seed, workers, scheduler, layout, out_dir, f
             dataset = parse_dataset(dataset.raw | overrides)
         executor, close = executor_for(scheduler)
         try:
-            failures = generate_dataset(dataset, out_dir, workers=workers, executor=executor, force=force,
-                                        progress=_show_progress(progress), export_bop=layout == "bop")
+            failures = generate_dataset(
+                dataset,
+                out_dir,
+                workers=workers,
+                executor=executor,
+                force=force,
+                progress=_show_progress(progress),
+                export_bop=layout == "bop",
+            )
         finally:
             close()
     except (ValueError, FileExistsError, OSError) as error:
         raise _failure(error) from error
     if dataset.count - len(failures) == 0:  # not one item: exit 1 (some items failing is exit 0, in failures.json)
-        raise click.ClickException(f"{out_dir}: no item could be made, all {dataset.count} failed (see "
-                                   f"failures.json): {summarise_failures(failures)}")
-    click.echo(f"{out_dir}: {dataset.count - len(failures)} of {dataset.count} items"
-               + (f"; {len(failures)} failed (see failures.json)" if failures else ""))
+        raise click.ClickException(
+            f"{out_dir}: no item could be made, all {dataset.count} failed (see "
+            f"failures.json): {summarise_failures(failures)}"
+        )
+    click.echo(
+        f"{out_dir}: {dataset.count - len(failures)} of {dataset.count} items"
+        + (f"; {len(failures)} failed (see failures.json)" if failures else "")
+    )
 
 
 @main.command(name="run")
 @click.argument("folder", type=click.Path(exists=True, file_okay=False, path_type=Path))
-@click.option("--out", "out_path", type=click.Path(dir_okay=False, path_type=Path), required=True,
-              help="RESULTS.csv, or RESULTS.parquet (needs pyarrow); RESULTS_corners.csv is written beside it.")
-@click.option("--detector", "detectors", multiple=True, help="Detector name or module:function; repeatable (default: all).")
-@click.option("--estimator", "estimators", multiple=True, help="Estimator name or module:function; repeatable (default: all).")
-@click.option("--camera", "camera_file", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
-              help="For photographs: JSON with K, width, height, dist (OpenCV coefficients) and optionally target.")
-@click.option("--target", "target_spec", type=(int, int, float), default=None, metavar="SQUARES_X SQUARES_Y SQUARE_MM",
-              help="The board in photographs, if the camera file does not name it.")
+@click.option(
+    "--out",
+    "out_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    required=True,
+    help="RESULTS.csv, or RESULTS.parquet (needs pyarrow); RESULTS_corners.csv is written beside it.",
+)
+@click.option(
+    "--detector", "detectors", multiple=True, help="Detector name or module:function; repeatable (default: all)."
+)
+@click.option(
+    "--estimator", "estimators", multiple=True, help="Estimator name or module:function; repeatable (default: all)."
+)
+@click.option(
+    "--camera",
+    "camera_file",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=None,
+    help="For photographs: JSON with K, width, height, dist (OpenCV coefficients) and optionally target.",
+)
+@click.option(
+    "--target",
+    "target_spec",
+    type=(int, int, float),
+    default=None,
+    metavar="SQUARES_X SQUARES_Y SQUARE_MM",
+    help="The board in photographs, if the camera file does not name it.",
+)
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True)
 @click.option("--scheduler", default=None, metavar="tcp://HOST:PORT")
-@click.option("--call-timeout", "call_timeout", type=click.FloatRange(min=0, min_open=False), default=300.0,
-              show_default=True, help="Seconds a detector or estimator call may take before it is recorded as a "
-                                      "plugin error (0: no limit).")
+@click.option(
+    "--call-timeout",
+    "call_timeout",
+    type=click.FloatRange(min=0, min_open=False),
+    default=300.0,
+    show_default=True,
+    help="Seconds a detector or estimator call may take before it is recorded as a plugin error (0: no limit).",
+)
 @click.option("--force", is_flag=True, help="Overwrite RESULTS and RESULTS_corners.csv (nothing else).")
 @click.option("--progress/--no-progress", default=None)
-def run_command(folder, out_path, detectors, estimators, camera_file, target_spec, workers, scheduler, call_timeout,
-                force, progress) -> None:
+def run_command(
+    folder, out_path, detectors, estimators, camera_file, target_spec, workers, scheduler, call_timeout, force, progress
+) -> None:
     """Score every item × detector × estimator × point subset (all, outer4, three) against the truth.
 
     A bad item (unreadable or inconsistent truth, unreadable image, image size differing from its truth)
@@ -259,8 +418,16 @@ def run_command(folder, out_path, detectors, estimators, camera_file, target_spe
         executor, close = executor_for(scheduler)
         corners: list[dict] = []
         try:
-            rows = run(items, detectors, estimators, workers=workers, executor=executor,
-                       progress=_show_progress(progress), corners=corners, call_timeout_s=call_timeout or None)
+            rows = run(
+                items,
+                detectors,
+                estimators,
+                workers=workers,
+                executor=executor,
+                progress=_show_progress(progress),
+                corners=corners,
+                call_timeout_s=call_timeout or None,
+            )
         finally:
             close()
         write_results(rows, out_path, force=force, corner_rows=corners)
@@ -277,10 +444,19 @@ def run_command(folder, out_path, detectors, estimators, camera_file, target_spe
 
 @main.command()
 @click.argument("results", type=click.Path(exists=True, dir_okay=False, path_type=Path))
-@click.option("--montecarlo", "montecarlo_path", type=click.Path(exists=True, dir_okay=False, path_type=Path),
-              default=None, help="JSON from `checkerpose montecarlo --json`: the paper's table.")
-@click.option("--dataset", type=click.Path(exists=True, file_okay=False, path_type=Path), default=None,
-              help="The generated folder: thumbnails of the worst items and the dataset's provenance.")
+@click.option(
+    "--montecarlo",
+    "montecarlo_path",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=None,
+    help="JSON from `checkerpose montecarlo --json`: the paper's table.",
+)
+@click.option(
+    "--dataset",
+    type=click.Path(exists=True, file_okay=False, path_type=Path),
+    default=None,
+    help="The generated folder: thumbnails of the worst items and the dataset's provenance.",
+)
 @click.option("--out", "out_path", type=click.Path(dir_okay=False, path_type=Path), required=True)
 @click.option("--force", is_flag=True, help="Overwrite an existing report.")
 def report(results, montecarlo_path, dataset, out_path, force) -> None:
@@ -315,17 +491,32 @@ class UsageFailure(click.ClickException):
 
 @main.command()
 @click.option("--suite", default="ci", show_default=True, help="A built-in suite (ci) or a suite FILE.toml.")
-@click.option("--baseline", "baseline_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="Baseline JSON (default: the suite's committed baseline).")
+@click.option(
+    "--baseline",
+    "baseline_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Baseline JSON (default: the suite's committed baseline).",
+)
 @click.option("--detector", default="classic", show_default=True, help="Detector name or module:function.")
 @click.option("--estimator", default="perspective", show_default=True, help="Estimator name or module:function.")
-@click.option("--junit", "junit_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="Write JUnit XML: one testcase per scenario × metric (with <error> when the gate cannot measure).")
+@click.option(
+    "--junit",
+    "junit_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Write JUnit XML: one testcase per scenario × metric (with <error> when the gate cannot measure).",
+)
 @click.option("--update-baseline", is_flag=True, help="Rewrite the baseline with this run's figures.")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True)
-@click.option("--call-timeout", "call_timeout", type=click.FloatRange(min=0, min_open=True), default=None,
-              help="Seconds one detector or estimator call may take before the gate stops with a plugin error "
-                   "(exit 2); default: the suite's call_timeout_s, else 60.")
+@click.option(
+    "--call-timeout",
+    "call_timeout",
+    type=click.FloatRange(min=0, min_open=True),
+    default=None,
+    help="Seconds one detector or estimator call may take before the gate stops with a plugin error "
+    "(exit 2); default: the suite's call_timeout_s, else 60.",
+)
 def regress(suite, baseline_path, detector, estimator, junit_path, update_baseline, workers, call_timeout) -> None:
     """CI gate: render a fixed suite, run the pipeline, fail (exit 1) on any metric worse than the baseline.
 
@@ -340,8 +531,17 @@ def regress(suite, baseline_path, detector, estimator, junit_path, update_baseli
 
     from checkerpose.eval import regress as gate
     from checkerpose.eval.config import ConfigError, ConfigNotFound, load
-    from checkerpose.eval.regress import PluginFault, RegressError, check_junit_path, compare, load_baseline, \
-        read_baseline_document, write_baseline, write_junit, write_junit_error
+    from checkerpose.eval.regress import (
+        PluginFault,
+        RegressError,
+        check_junit_path,
+        compare,
+        load_baseline,
+        read_baseline_document,
+        write_baseline,
+        write_junit,
+        write_junit_error,
+    )
     from checkerpose.eval.tables import format_baseline_changes, format_checks
 
     loaded = None

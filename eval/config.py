@@ -55,11 +55,37 @@ from checkerpose.rotations import matrix_from_rotation_vector
 from checkerpose.subsets import SUBSETS, subset_indices
 
 __all__ = [
-    "KINDS", "ConfigError", "ConfigNotFound", "Key", "presets", "read_toml", "load",
-    "Scenario", "parse_scenario", "DatasetConfig", "PoseRanges", "parse_dataset", "SuiteConfig", "parse_suite",
-    "parse_camera", "parse_board", "board", "check_render_size",
-    "DEFAULT_MARGIN_SQUARES", "MAX_IMAGE_SIDE_PX", "MAX_IMAGE_PIXELS", "MAX_SPP", "MAX_SAMPLES", "MAX_ROW_SAMPLES",
-    "MAX_SQUARES", "MAX_TEXELS", "MAX_COUNT", "SENSOR_FORMATS", "METRICS", "SUITE_NAME", "DEFAULT_CALL_TIMEOUT_S",
+    "DEFAULT_CALL_TIMEOUT_S",
+    "DEFAULT_MARGIN_SQUARES",
+    "KINDS",
+    "MAX_COUNT",
+    "MAX_IMAGE_PIXELS",
+    "MAX_IMAGE_SIDE_PX",
+    "MAX_ROW_SAMPLES",
+    "MAX_SAMPLES",
+    "MAX_SPP",
+    "MAX_SQUARES",
+    "MAX_TEXELS",
+    "METRICS",
+    "SENSOR_FORMATS",
+    "SUITE_NAME",
+    "ConfigError",
+    "ConfigNotFound",
+    "DatasetConfig",
+    "Key",
+    "PoseRanges",
+    "Scenario",
+    "SuiteConfig",
+    "board",
+    "check_render_size",
+    "load",
+    "parse_board",
+    "parse_camera",
+    "parse_dataset",
+    "parse_scenario",
+    "parse_suite",
+    "presets",
+    "read_toml",
 ]
 
 #: Upper bounds on what one item may cost, checked before anything is built. A side of 16 384 px and
@@ -110,6 +136,7 @@ class ConfigNotFound(ConfigError):
 
 # ----------------------------------------------------------------------------------------------- the schema
 
+
 def _is_number(value: object) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
@@ -140,7 +167,7 @@ class Key:
     unit: str = ""
     label: str = ""
 
-    def within(self, low: float | None = None, high: float | None = None, unit: str = "") -> "Key":
+    def within(self, low: float | None = None, high: float | None = None, unit: str = "") -> Key:
         """The same kind, bounded."""
         return dataclasses.replace(self, low=low, high=high, unit=unit)
 
@@ -168,17 +195,26 @@ BOOLEAN = Key("true or false", lambda v: isinstance(v, bool))
 TABLE = Key("a table", lambda v: isinstance(v, dict))
 RANGE = Key("a finite number or [min, max] of finite numbers", _is_range)
 POINT = Key("[cx, cy], two finite numbers (pixels)", lambda v: _are_numbers(v, 2))
-POINTS = Key("a list of at least 4 [x, y] pairs of finite numbers (mm)",
-             lambda v: isinstance(v, list) and len(v) >= 4 and all(_are_numbers(p, 2) for p in v))
-POSE_LIST = Key("a non-empty array of {rvec = [3 numbers], tvec = [3 numbers]}",
-                lambda v: isinstance(v, list) and len(v) > 0)  # the entries are checked one by one
+POINTS = Key(
+    "a list of at least 4 [x, y] pairs of finite numbers (mm)",
+    lambda v: isinstance(v, list) and len(v) >= 4 and all(_are_numbers(p, 2) for p in v),
+)
+POSE_LIST = Key(
+    "a non-empty array of {rvec = [3 numbers], tvec = [3 numbers]}", lambda v: isinstance(v, list) and len(v) > 0
+)  # the entries are checked one by one
 BLUR = Key('a finite number (pixels) or "none"', lambda v: _is_number(v) or v == "none")
 
 
 def _toml_type(value: object) -> str:
     """The TOML name of a value's type, for error messages."""
-    for kind, name in ((bool, "a boolean"), (int, "an integer"), (float, "a float"), (str, "a string"),
-                       (list, "an array"), (dict, "a table")):
+    for kind, name in (
+        (bool, "a boolean"),
+        (int, "an integer"),
+        (float, "a float"),
+        (str, "a string"),
+        (list, "an array"),
+        (dict, "a table"),
+    ):
         if isinstance(value, kind):
             return name
     return type(value).__name__
@@ -228,8 +264,9 @@ def _check(table: object, section: str, schema: dict[str, Key], where: _Where, r
         raise where.error(f"expected {where.section(section)} to be a table, found {table!r} ({_toml_type(table)})")
     unknown = set(table) - set(schema)
     if unknown:
-        raise where.error(f"unknown key(s) {sorted(unknown)} in {where.section(section)}; expected some of "
-                          f"{sorted(schema)}")
+        raise where.error(
+            f"unknown key(s) {sorted(unknown)} in {where.section(section)}; expected some of {sorted(schema)}"
+        )
     for key, value in table.items():
         spec = schema[key]
         name = spec.label or where.key(section, key)
@@ -289,10 +326,12 @@ def parse_camera(table: object, section: str = "camera", where: _Where = _Where(
     if pixels > MAX_IMAGE_PIXELS:
         raise where.error(
             f"expected {where.key(section, 'width')} × {where.key(section, 'height')} ≤ {MAX_IMAGE_PIXELS} pixels "
-            f"(e.g. 8192 × 8192), found {cam['width']} × {cam['height']} = {pixels}")
+            f"(e.g. 8192 × 8192), found {cam['width']} × {cam['height']} = {pixels}"
+        )
     principal_point = tuple(cam["principal_point"]) if "principal_point" in cam else None
-    return where.build(section, Camera.from_physical, cam["focal_mm"], cam["pixel_um"], cam["width"], cam["height"],
-                       principal_point)
+    return where.build(
+        section, Camera.from_physical, cam["focal_mm"], cam["pixel_um"], cam["width"], cam["height"], principal_point
+    )
 
 
 def board(squares_x: int, squares_y: int, square_mm: float, margin_mm: float | None = None) -> Target:
@@ -331,11 +370,16 @@ def _check_texture(target: Target) -> None:
             f"expected the board's texture ≤ {MAX_TEXELS} texels, found {cols} × {rows} = {cols * rows} "
             f"(squares_x = {target.squares_x}, squares_y = {target.squares_y} at {k} texels a square, "
             f"margin_mm = {target.margin_mm:g}): use fewer squares or a margin_mm that is a coarser fraction "
-            f"of square_mm")
+            f"of square_mm"
+        )
 
 
-def check_render_size(width: int, height: int, spp: int,
-                      names: tuple[str, str, str] = ("[camera].width", "[camera].height", "[render].spp")) -> None:
+def check_render_size(
+    width: int,
+    height: int,
+    spp: int,
+    names: tuple[str, str, str] = ("[camera].width", "[camera].height", "[render].spp"),
+) -> None:
     """Refuse a render of more than :data:`MAX_SAMPLES` samples, or :data:`MAX_ROW_SAMPLES` in one row of pixels.
 
     Parameters
@@ -355,14 +399,19 @@ def check_render_size(width: int, height: int, spp: int,
     w, h, s = names
     samples = width * height * spp
     if samples > MAX_SAMPLES:
-        raise ValueError(f"expected {w} × {h} × {s} ≤ {MAX_SAMPLES} samples (e.g. 1280 × 1024 at 13 000 spp), found "
-                         f"{width} × {height} × {spp} = {samples}")
+        raise ValueError(
+            f"expected {w} × {h} × {s} ≤ {MAX_SAMPLES} samples (e.g. 1280 × 1024 at 13 000 spp), found "
+            f"{width} × {height} × {spp} = {samples}"
+        )
     if width * spp > MAX_ROW_SAMPLES:
-        raise ValueError(f"expected {w} × {s} ≤ {MAX_ROW_SAMPLES} samples (one row of pixels is traced at once), "
-                         f"found {width} × {spp} = {width * spp}")
+        raise ValueError(
+            f"expected {w} × {s} ≤ {MAX_ROW_SAMPLES} samples (one row of pixels is traced at once), "
+            f"found {width} × {spp} = {width * spp}"
+        )
 
 
 # ----------------------------------------------------------------------------------------------- Monte Carlo
+
 
 @dataclass(frozen=True)
 class Scenario:
@@ -404,7 +453,7 @@ class Scenario:
         """Indices of a point subset (:data:`checkerpose.subsets.SUBSETS`: all, outer4, three)."""
         return subset_indices(self.object_points, name)
 
-    def replace(self, **changes) -> "Scenario":
+    def replace(self, **changes) -> Scenario:
         """A copy with some fields changed (``dataclasses.replace``)."""
         return dataclasses.replace(self, **changes)
 
@@ -422,11 +471,17 @@ class Scenario:
 
 
 SCENARIO_SCHEMA: dict[str, dict[str, Key]] = {
-    "": {"name": STRING, "description": STRING, **{s: TABLE for s in ("camera", "target", "pose", "noise", "paper",
-                                                                          "render")}},
+    "": {
+        "name": STRING,
+        "description": STRING,
+        **{s: TABLE for s in ("camera", "target", "pose", "noise", "paper", "render")},
+    },
     "target": {"points": POINTS},
-    "pose": {"tilt_deg": NUMBER.within(0.0, 89.0), "distance_mm": NUMBER.within(1e-3, 1e9),
-             "roll_deg": NUMBER.within(-360.0, 360.0)},
+    "pose": {
+        "tilt_deg": NUMBER.within(0.0, 89.0),
+        "distance_mm": NUMBER.within(1e-3, 1e9),
+        "roll_deg": NUMBER.within(-360.0, 360.0),
+    },
     "noise": {"sigma_px": NUMBER.within(MIN_SIGMA_PX, MAX_SIGMA_PX)},
 }
 
@@ -441,8 +496,9 @@ def parse_scenario(raw: dict, source: str = "") -> Scenario:
     _check(raw, "", SCENARIO_SCHEMA[""], where)
     camera = parse_camera(_section(raw, "camera", where), "camera", where)
     target = _check(_section(raw, "target", where), "target", SCENARIO_SCHEMA["target"], where, required=("points",))
-    pose = _check(_section(raw, "pose", where), "pose", SCENARIO_SCHEMA["pose"], where,
-                  required=("tilt_deg", "distance_mm"))
+    pose = _check(
+        _section(raw, "pose", where), "pose", SCENARIO_SCHEMA["pose"], where, required=("tilt_deg", "distance_mm")
+    )
     noise = _check(_section(raw, "noise", where), "noise", SCENARIO_SCHEMA["noise"], where, required=("sigma_px",))
     paper = _check(raw.get("paper", {}), "paper", dict.fromkeys(raw.get("paper", {}), NUMBER), where)
     return Scenario(
@@ -459,6 +515,7 @@ def parse_scenario(raw: dict, source: str = "") -> Scenario:
 
 
 # ----------------------------------------------------------------------------------------------- datasets
+
 
 @dataclass(frozen=True)
 class PoseRanges:
@@ -495,12 +552,26 @@ POSE_RANGE_BOUNDS: dict[str, tuple[float, float]] = {
 }
 
 DATASET_SCHEMA: dict[str, dict[str, Key]] = {
-    "": {"name": STRING, "description": STRING, "count": INTEGER.within(1, MAX_COUNT), "seed": INTEGER.within(0),
-         **{s: TABLE for s in ("camera", "target", "poses", "render", "sensor")}},
+    "": {
+        "name": STRING,
+        "description": STRING,
+        "count": INTEGER.within(1, MAX_COUNT),
+        "seed": INTEGER.within(0),
+        **{s: TABLE for s in ("camera", "target", "poses", "render", "sensor")},
+    },
     "poses": {**dict.fromkeys(POSE_RANGE_BOUNDS, RANGE), "list": POSE_LIST},
-    "render": {"spp": INTEGER.within(1, MAX_SPP, "samples per pixel"), "lighting": STRING, "sampler": STRING,
-               "rfilter": STRING, "black": NUMBER, "white": NUMBER, "background": NUMBER, "environment": NUMBER,
-               "crop": BOOLEAN, "aperture_radius_mm": NUMBER},
+    "render": {
+        "spp": INTEGER.within(1, MAX_SPP, "samples per pixel"),
+        "lighting": STRING,
+        "sampler": STRING,
+        "rfilter": STRING,
+        "black": NUMBER,
+        "white": NUMBER,
+        "background": NUMBER,
+        "environment": NUMBER,
+        "crop": BOOLEAN,
+        "aperture_radius_mm": NUMBER,
+    },
     "sensor": {"noise": STRING, "blur_sigma_px": BLUR, "bits": INTEGER, "exposure": NUMBER, "format": STRING},
 }
 
@@ -543,7 +614,7 @@ class DatasetConfig:
         """SHA-256 of the canonical JSON of the config."""
         return hashlib.sha256(json.dumps(self.raw, sort_keys=True).encode()).hexdigest()
 
-    def replace_count(self, count: int) -> "DatasetConfig":
+    def replace_count(self, count: int) -> DatasetConfig:
         return parse_dataset(dict(self.raw, count=int(count)))
 
 
@@ -566,16 +637,18 @@ def _pose_range(table: dict, key: str, where: _Where) -> tuple[float, float]:
     pair = [value, value] if _is_number(value) else value
     lo, hi = float(pair[0]), float(pair[1])
     if not (low <= lo <= hi <= high):
-        raise where.error(f"expected {where.key('poses', key)} within [{low:g}, {high:g}] with min ≤ max, "
-                          f"found {value!r}")
+        raise where.error(
+            f"expected {where.key('poses', key)} within [{low:g}, {high:g}] with min ≤ max, found {value!r}"
+        )
     return lo, hi
 
 
 def _poses(table: dict, where: _Where) -> PoseRanges | tuple[Pose, ...]:
     if "list" in table:
         if set(table) != {"list"}:
-            raise where.error(f"expected {where.section('poses')} to hold either list or the ranges, found both: "
-                              f"{sorted(table)}")
+            raise where.error(
+                f"expected {where.section('poses')} to hold either list or the ranges, found both: {sorted(table)}"
+            )
         return _pose_list(table["list"], where)
     return PoseRanges(**{key: _pose_range(table, key, where) for key in POSE_RANGE_BOUNDS})
 
@@ -584,8 +657,9 @@ def _sensor(table: dict, camera: Camera, where: _Where) -> tuple[SensorModel, st
     table = dict(table)
     sensor_format = table.pop("format", "png")
     if sensor_format not in SENSOR_FORMATS:
-        raise where.error(f"expected {where.key('sensor', 'format')} in {list(SENSOR_FORMATS)}, found "
-                          f"{sensor_format!r}")
+        raise where.error(
+            f"expected {where.key('sensor', 'format')} in {list(SENSOR_FORMATS)}, found {sensor_format!r}"
+        )
     noise = table.pop("noise", "none")
     if noise not in NOISE_LEVELS:
         raise where.error(f"expected {where.key('sensor', 'noise')} in {list(NOISE_LEVELS)}, found {noise!r}")
@@ -625,13 +699,25 @@ def parse_dataset(raw: dict, source: str = "", prefix: str = "") -> DatasetConfi
     target = parse_board(raw["target"], "target", where)
     poses = _poses(_check(raw.get("poses", {}), "poses", DATASET_SCHEMA["poses"], where), where)
     render = where.build("render", RenderSettings, **render_table)
-    sensor, sensor_format = _sensor(_check(raw.get("sensor", {}), "sensor", DATASET_SCHEMA["sensor"], where),
-                                    camera, where)
-    return DatasetConfig(raw, str(raw.get("name", "dataset")), raw.get("count", 1), raw.get("seed", 0), camera,
-                         target, render, sensor, sensor_format, poses)
+    sensor, sensor_format = _sensor(
+        _check(raw.get("sensor", {}), "sensor", DATASET_SCHEMA["sensor"], where), camera, where
+    )
+    return DatasetConfig(
+        raw,
+        str(raw.get("name", "dataset")),
+        raw.get("count", 1),
+        raw.get("seed", 0),
+        camera,
+        target,
+        render,
+        sensor,
+        sensor_format,
+        poses,
+    )
 
 
 # ----------------------------------------------------------------------------------------------- suites
+
 
 @dataclass(frozen=True)
 class SuiteConfig:
@@ -669,22 +755,38 @@ class SuiteConfig:
 
 
 SUITE_SCHEMA: dict[str, Key] = {
-    "name": STRING, "description": STRING, "call_timeout_s": NUMBER, "dataset": TABLE,
-    "scenarios": Key("a non-empty list of tables with a name and a subset",
-                     lambda v: isinstance(v, list) and len(v) > 0, label="[[scenarios]]"),
-    "tolerances": Key(f"a non-empty table of metric = {{ rtol, atol }} (metrics {list(METRICS)})",
-                      lambda v: isinstance(v, dict) and len(v) > 0, label="[tolerances]"),
+    "name": STRING,
+    "description": STRING,
+    "call_timeout_s": NUMBER,
+    "dataset": TABLE,
+    "scenarios": Key(
+        "a non-empty list of tables with a name and a subset",
+        lambda v: isinstance(v, list) and len(v) > 0,
+        label="[[scenarios]]",
+    ),
+    "tolerances": Key(
+        f"a non-empty table of metric = {{ rtol, atol }} (metrics {list(METRICS)})",
+        lambda v: isinstance(v, dict) and len(v) > 0,
+        label="[tolerances]",
+    ),
 }
 
 
 def _scenarios(entries: list, where: _Where) -> tuple[tuple[str, str], ...]:
     scenarios: dict[str, str] = {}
     for k, entry in enumerate(entries):
-        good = (isinstance(entry, dict) and set(entry) == {"name", "subset"} and isinstance(entry["name"], str)
-                and entry["name"] and entry["subset"] in SUBSETS)
+        good = (
+            isinstance(entry, dict)
+            and set(entry) == {"name", "subset"}
+            and isinstance(entry["name"], str)
+            and entry["name"]
+            and entry["subset"] in SUBSETS
+        )
         if not good:
-            raise where.error(f"expected scenarios[{k}] to have a name (a non-empty string) and a subset "
-                              f"({', '.join(SUBSETS)}), found {entry!r}")
+            raise where.error(
+                f"expected scenarios[{k}] to have a name (a non-empty string) and a subset "
+                f"({', '.join(SUBSETS)}), found {entry!r}"
+            )
         if entry["name"] in scenarios:
             raise where.error(f"scenarios[{k}]: the name {entry['name']!r} is used twice")
         scenarios[entry["name"]] = entry["subset"]
@@ -694,11 +796,17 @@ def _scenarios(entries: list, where: _Where) -> tuple[tuple[str, str], ...]:
 def _tolerances(table: dict, where: _Where) -> dict[str, tuple[float, float]]:
     tolerances = {}
     for metric, value in table.items():
-        good = (metric in METRICS and isinstance(value, dict) and set(value) == {"rtol", "atol"}
-                and all(_is_number(v) and v >= 0 for v in value.values()))
+        good = (
+            metric in METRICS
+            and isinstance(value, dict)
+            and set(value) == {"rtol", "atol"}
+            and all(_is_number(v) and v >= 0 for v in value.values())
+        )
         if not good:
-            raise where.error(f"expected tolerance {metric!r} to be a metric in {list(METRICS)} = "
-                              f"{{ rtol, atol }}, both non-negative numbers, found {value!r}")
+            raise where.error(
+                f"expected tolerance {metric!r} to be a metric in {list(METRICS)} = "
+                f"{{ rtol, atol }}, both non-negative numbers, found {value!r}"
+            )
         tolerances[metric] = (float(value["rtol"]), float(value["atol"]))
     return tolerances
 
@@ -714,17 +822,21 @@ def parse_suite(raw: dict, source: str = "", path: Path | None = None, default_n
     _sections(raw, where, ("dataset", "scenarios", "tolerances"))
     name = raw.get("name", default_name)
     if not SUITE_NAME.fullmatch(name) or ".." in name:
-        raise where.error(f"expected name to be 1–64 letters, digits, '.', '-' or '_' (it names the render cache "
-                          f"folder; no path), found {name!r}")
+        raise where.error(
+            f"expected name to be 1–64 letters, digits, '.', '-' or '_' (it names the render cache "
+            f"folder; no path), found {name!r}"
+        )
     timeout = raw.get("call_timeout_s", DEFAULT_CALL_TIMEOUT_S)
     if not timeout > 0:
         raise where.error(f"expected call_timeout_s to be a positive number of seconds, found {timeout!r}")
     dataset = parse_dataset(raw["dataset"], source, prefix="dataset.")
-    return SuiteConfig(name, path, dataset, _scenarios(raw["scenarios"], where), _tolerances(raw["tolerances"], where),
-                       float(timeout))
+    return SuiteConfig(
+        name, path, dataset, _scenarios(raw["scenarios"], where), _tolerances(raw["tolerances"], where), float(timeout)
+    )
 
 
 # ----------------------------------------------------------------------------------------------- presets and files
+
 
 def _preset_folder(kind: str):
     if kind not in KINDS:
@@ -737,8 +849,13 @@ def presets(kind: str) -> tuple[str, ...]:
 
     A preset is a ``.toml`` file of the kind's folder under ``eval/presets`` (:data:`KINDS`).
     """
-    return tuple(sorted(entry.name[:-len(".toml")] for entry in _preset_folder(kind).iterdir()
-                        if entry.name.endswith(".toml") and entry.is_file()))
+    return tuple(
+        sorted(
+            entry.name[: -len(".toml")]
+            for entry in _preset_folder(kind).iterdir()
+            if entry.name.endswith(".toml") and entry.is_file()
+        )
+    )
 
 
 def read_toml(kind: str, name_or_path: str | Path) -> tuple[dict, str]:
@@ -763,14 +880,17 @@ def read_toml(kind: str, name_or_path: str | Path) -> tuple[dict, str]:
     else:
         path = Path(name_or_path)
         if not path.is_file():
-            raise ConfigNotFound(f"unknown {KINDS[kind][1]} {str(name_or_path)!r}: expected a TOML config file or a "
-                                 f"preset in {list(presets(kind))}")
+            raise ConfigNotFound(
+                f"unknown {KINDS[kind][1]} {str(name_or_path)!r}: expected a TOML config file or a "
+                f"preset in {list(presets(kind))}"
+            )
         source = str(path)
         try:
             text = path.read_text(encoding="utf-8")
         except UnicodeDecodeError as error:
-            raise ConfigError(f"cannot read {path}: expected a UTF-8 TOML config, found undecodable bytes "
-                              f"({error})") from None
+            raise ConfigError(
+                f"cannot read {path}: expected a UTF-8 TOML config, found undecodable bytes ({error})"
+            ) from None
         except OSError as error:
             raise ConfigError(f"cannot read {path}: {error.strerror or error}") from None
     try:

@@ -113,7 +113,9 @@ def cramer_rao_bound(
     information = J.T @ J
     condition = np.linalg.cond(information)
     if not condition < 1e14:
-        raise ValueError(f"expected a configuration that determines the pose, found Fisher information of condition {condition:.3g}")
+        raise ValueError(
+            f"expected a configuration that determines the pose, found Fisher information of condition {condition:.3g}"
+        )
     # The bound at σ = 1 px, then scaled: covariance by σ², standard deviations and mean errors by σ
     # (E‖σx‖ = σ E‖x‖), so no σ in range underflows the sampling or overflows σ².
     unit = np.linalg.inv(information)

@@ -34,8 +34,14 @@ from tqdm import tqdm
 
 from checkerpose.eval import bop
 from checkerpose.eval.config import DatasetConfig
-from checkerpose.eval.manifest import FAILURES_FILE, MANIFEST_FILE, MANIFEST_SCHEMA, Manifest, ManifestError, \
-    read_manifest
+from checkerpose.eval.manifest import (
+    FAILURES_FILE,
+    MANIFEST_FILE,
+    MANIFEST_SCHEMA,
+    Manifest,
+    ManifestError,
+    read_manifest,
+)
 from checkerpose.eval.parallel import configure_threads, parallel_map
 from checkerpose.eval.sampling import item_pose, item_seed
 from checkerpose.io import FORCE, Argument, ExistingFileError, path_inside, write_json
@@ -43,8 +49,15 @@ from checkerpose.provenance import provenance
 from checkerpose.render import CheckerScene
 from checkerpose.render.output import item_paths, photograph
 
-__all__ = ["generate", "make_item", "read_own_manifest", "manifest_document", "write_bop", "summarise_failures",
-           "RENDER_VERSIONS"]
+__all__ = [
+    "RENDER_VERSIONS",
+    "generate",
+    "make_item",
+    "manifest_document",
+    "read_own_manifest",
+    "summarise_failures",
+    "write_bop",
+]
 
 #: The versions a dataset's renders depend on (:func:`checkerpose.provenance.provenance`'s keys): its
 #: manifest records them, and a folder rendered with others is not resumed.
@@ -70,9 +83,16 @@ def make_item(config: DatasetConfig, index: int, out_dir: str, threads: int) -> 
     configure_threads(threads)
     item_id = f"{index:06d}"
     try:
-        photograph(_scene_for(config), item_pose(config, index), config.sensor,
-                   int(item_seed(config, index).generate_state(1)[0]), out_dir, item_id,
-                   sensor_format=config.sensor_format, force=True)
+        photograph(
+            _scene_for(config),
+            item_pose(config, index),
+            config.sensor,
+            int(item_seed(config, index).generate_state(1)[0]),
+            out_dir,
+            item_id,
+            sensor_format=config.sensor_format,
+            force=True,
+        )
     except ValueError as error:  # e.g. a listed pose with the target outside the view
         return index, str(error)
     except Exception as error:  # a renderer or library failure on this item: recorded, the rest is made
@@ -133,10 +153,18 @@ def read_own_manifest(out_dir: Path | str) -> Manifest | None:
         return read_manifest(out_dir)
     except ManifestError as error:
         if error.foreign:
-            raise ExistingFileError(f"{error}; checkerpose touches nothing in {out_dir}, even with ", FORCE,
-                                    ": choose another ", _OUT_DIR, paths=(error.path,)) from None
-        raise ExistingFileError(f"{error}; checkerpose cannot tell its files from yours and touches nothing in "
-                                f"{out_dir}: remove them yourself", paths=(error.path,)) from None
+            raise ExistingFileError(
+                f"{error}; checkerpose touches nothing in {out_dir}, even with ",
+                FORCE,
+                ": choose another ",
+                _OUT_DIR,
+                paths=(error.path,),
+            ) from None
+        raise ExistingFileError(
+            f"{error}; checkerpose cannot tell its files from yours and touches nothing in "
+            f"{out_dir}: remove them yourself",
+            paths=(error.path,),
+        ) from None
 
 
 def _owned(manifest: Manifest) -> set[str]:
@@ -169,7 +197,11 @@ def _remove_owned(out_dir: Path, owned: set[str]) -> None:
         if _inside(out_dir, name) and (path.is_symlink() or path.is_file()):
             path.unlink()
     for folder in bop.BOP_FOLDERS:
-        if (out_dir / folder).is_dir() and not (out_dir / folder).is_symlink() and not any((out_dir / folder).iterdir()):
+        if (
+            (out_dir / folder).is_dir()
+            and not (out_dir / folder).is_symlink()
+            and not any((out_dir / folder).iterdir())
+        ):
             (out_dir / folder).rmdir()
 
 
@@ -191,7 +223,9 @@ def _differences(old: dict, new: dict) -> list[str]:
     for key in sorted(set(old) | set(new)):
         a, b = old.get(key), new.get(key)
         if isinstance(a, dict) and isinstance(b, dict):
-            lines += [f"[{key}].{k}: {a.get(k)!r} → {b.get(k)!r}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+            lines += [
+                f"[{key}].{k}: {a.get(k)!r} → {b.get(k)!r}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)
+            ]
         elif json.dumps(a, sort_keys=True) != json.dumps(b, sort_keys=True):
             lines.append(f"{key}: {a!r} → {b!r}")
     return lines
@@ -231,14 +265,22 @@ def _prepare_folder(config: DatasetConfig, out_dir: Path, force: bool, export_bo
         owned: set[str] = set()
         if out_dir.exists() and any(out_dir.iterdir()) and not force:
             raise ExistingFileError(
-                f"{out_dir} is not empty and has no checkerpose manifest; pass ", FORCE, " to write the dataset "
-                "beside its files (checkerpose never deletes or overwrites a file it did not write)", paths=(out_dir,))
+                f"{out_dir} is not empty and has no checkerpose manifest; pass ",
+                FORCE,
+                " to write the dataset "
+                "beside its files (checkerpose never deletes or overwrites a file it did not write)",
+                paths=(out_dir,),
+            )
     else:
         owned = _owned(manifest)
         reason = _why_not_resumable(manifest, config)
         if reason is not None and not force:
-            raise ExistingFileError(f"{out_dir} holds a dataset made from {reason}; pass ", FORCE, " to replace it "
-                                    "(only the files its manifest lists are removed)", paths=(manifest.path,))
+            raise ExistingFileError(
+                f"{out_dir} holds a dataset made from {reason}; pass ",
+                FORCE,
+                " to replace it (only the files its manifest lists are removed)",
+                paths=(manifest.path,),
+            )
         replace = reason is not None
     ids = [f"{i:06d}" for i in range(config.count)]
     planned = {_MANIFEST, _FAILURES, *_item_files(ids, config.sensor_format)}
@@ -247,15 +289,24 @@ def _prepare_folder(config: DatasetConfig, out_dir: Path, force: bool, export_bo
     foreign = [n for n in _existing(out_dir, planned) if n not in owned or not _inside(out_dir, n)]
     if foreign:
         shown = ", ".join(foreign[:5]) + (f" and {len(foreign) - 5} more" if len(foreign) > 5 else "")
-        raise ExistingFileError(f"{out_dir} holds files checkerpose did not write where it would write its own: "
-                                f"{shown}; move them away (even ", FORCE, " never overwrites them)",
-                                paths=tuple(out_dir / n for n in foreign))
+        raise ExistingFileError(
+            f"{out_dir} holds files checkerpose did not write where it would write its own: "
+            f"{shown}; move them away (even ",
+            FORCE,
+            " never overwrites them)",
+            paths=tuple(out_dir / n for n in foreign),
+        )
     out_dir.mkdir(parents=True, exist_ok=True)
     _remove_temporaries(out_dir, owned)
     if replace:
         _remove_owned(out_dir, owned)
-    kept = [] if manifest is None or replace else sorted(_existing(out_dir, owned - {_MANIFEST} - set(
-        _item_files(list(manifest.items), config.sensor_format))))
+    kept = (
+        []
+        if manifest is None or replace
+        else sorted(
+            _existing(out_dir, owned - {_MANIFEST} - set(_item_files(list(manifest.items), config.sensor_format)))
+        )
+    )
     write_json(out_dir / _MANIFEST, manifest_document(config, kept), force=True)
     return {_MANIFEST, *_item_files(ids, config.sensor_format), *kept}
 
@@ -363,7 +414,10 @@ def write_bop(config: DatasetConfig, out_dir: Path | str) -> Path:
     owned = _owned(manifest)  # once: it lists every item's files
     foreign = [n for n in _existing(out_dir, names) if n not in owned or not _inside(out_dir, n)]
     if foreign:
-        raise ExistingFileError(f"{out_dir} holds files checkerpose did not write where the BOP export goes: "
-                                f"{', '.join(foreign[:5])}; move them away", paths=tuple(out_dir / n for n in foreign))
+        raise ExistingFileError(
+            f"{out_dir} holds files checkerpose did not write where the BOP export goes: "
+            f"{', '.join(foreign[:5])}; move them away",
+            paths=tuple(out_dir / n for n in foreign),
+        )
     _record(out_dir, names)
     return bop.write_layout(out_dir, made, config.sensor_format)

@@ -22,12 +22,27 @@ from checkerpose import Camera, Pose, Target
 from checkerpose.eval.manifest import FAILURES_FILE, MANIFEST_FILE, ManifestError, read_manifest
 from checkerpose.io import Argument, JSONFileError, WordedError, WordedValueError, path_inside, read_json
 from checkerpose.truth import (
-    TruthError, camera_from_K, check_board_size, is_truth_schema, json_kind, number_array, parse_target,
-    parse_truth, positive_int,
+    TruthError,
+    camera_from_K,
+    check_board_size,
+    is_truth_schema,
+    json_kind,
+    number_array,
+    parse_target,
+    parse_truth,
+    positive_int,
 )
 
-__all__ = ["Item", "ItemError", "SkippedFilesWarning", "find_items", "read_image", "IMAGE_SUFFIXES",
-           "DISTORTION_LENGTHS", "RESERVED_FILES"]
+__all__ = [
+    "DISTORTION_LENGTHS",
+    "IMAGE_SUFFIXES",
+    "RESERVED_FILES",
+    "Item",
+    "ItemError",
+    "SkippedFilesWarning",
+    "find_items",
+    "read_image",
+]
 
 # The arguments of find_items named in messages (checkerpose.io.WordedError); a command's option may word them.
 _CAMERA_FILE, _TARGET = Argument("camera_file"), Argument("target")
@@ -125,10 +140,18 @@ def _truth_item(folder: Path, truth_path: Path, document: object, problem: str) 
     try:
         image_path = path_inside(folder, truth.image)
     except ValueError:
-        raise ItemError(f"{where}: image {truth.image!r} leaves the dataset folder; expected a file inside "
-                        f"{folder}") from None
-    return Item(truth_path.stem, str(image_path), truth.camera, truth.target, pose=truth.pose,
-                corners=truth.corners, source=where)
+        raise ItemError(
+            f"{where}: image {truth.image!r} leaves the dataset folder; expected a file inside {folder}"
+        ) from None
+    return Item(
+        truth_path.stem,
+        str(image_path),
+        truth.camera,
+        truth.target,
+        pose=truth.pose,
+        corners=truth.corners,
+        source=where,
+    )
 
 
 def _dataset_items(folder: Path) -> list[Item]:
@@ -148,16 +171,32 @@ def _dataset_items(folder: Path) -> list[Item]:
     present = {item.name for item in items}
     for stem in sorted(listed - present):
         why = failures.get(stem)
-        items.append(Item(stem, "", None, None, source=MANIFEST_FILE, problem=(
-            f"{stem}.json: listed in {MANIFEST_FILE} but missing"
-            + (f" (not rendered: {why})" if why else " (an interrupted or incomplete generate?)"))))
+        items.append(
+            Item(
+                stem,
+                "",
+                None,
+                None,
+                source=MANIFEST_FILE,
+                problem=(
+                    f"{stem}.json: listed in {MANIFEST_FILE} but missing"
+                    + (f" (not rendered: {why})" if why else " (an interrupted or incomplete generate?)")
+                ),
+            )
+        )
     if skipped:
-        warnings.warn(f"skipped {len(skipped)} file(s) in {folder} that are not checkerpose items (no truth "
-                      f"schema, not in the manifest, no image beside them): {', '.join(skipped)}",
-                      SkippedFilesWarning, stacklevel=3)
+        warnings.warn(
+            f"skipped {len(skipped)} file(s) in {folder} that are not checkerpose items (no truth "
+            f"schema, not in the manifest, no image beside them): {', '.join(skipped)}",
+            SkippedFilesWarning,
+            stacklevel=3,
+        )
     if not items:
-        raise WordedValueError(f"no items in {folder}: expected <id>.json ground-truth files (from checkerpose "
-                               "generate), or pass ", _CAMERA_FILE, " for photographs")
+        raise WordedValueError(
+            f"no items in {folder}: expected <id>.json ground-truth files (from checkerpose generate), or pass ",
+            _CAMERA_FILE,
+            " for photographs",
+        )
     return sorted(items, key=lambda item: item.name)
 
 
@@ -172,8 +211,10 @@ def _distortion(spec: dict, where: str) -> tuple[float, ...]:
     if not np.all(np.isfinite(dist)):
         raise ValueError(f"{where}: expected finite numbers in dist, found NaN or inf")
     if len(dist) not in DISTORTION_LENGTHS:
-        raise ValueError(f"{where}: expected dist to hold 4, 5, 8, 12 or 14 OpenCV distortion coefficients "
-                         f"(k1 k2 p1 p2 [k3 …]), found {len(dist)}")
+        raise ValueError(
+            f"{where}: expected dist to hold 4, 5, 8, 12 or 14 OpenCV distortion coefficients "
+            f"(k1 k2 p1 p2 [k3 …]), found {len(dist)}"
+        )
     return tuple(float(d) for d in dist) if np.any(dist) else ()
 
 
@@ -184,8 +225,9 @@ def _photo_camera(camera_file: Path, target: Target | None) -> tuple[Camera, tup
     if problem:
         raise ValueError(f"{where}: {problem}")
     if not isinstance(spec, dict):
-        raise ValueError(f"{where}: expected a JSON object with K, width, height (dist, target), "
-                         f"found {json_kind(spec)}")
+        raise ValueError(
+            f"{where}: expected a JSON object with K, width, height (dist, target), found {json_kind(spec)}"
+        )
     for key in ("K", "width", "height"):
         if key not in spec:
             raise ValueError(f"expected key {key!r} in {where}, found {sorted(spec)}")
@@ -206,8 +248,7 @@ def _photo_camera(camera_file: Path, target: Target | None) -> tuple[Camera, tup
     return camera, distortion, target
 
 
-def find_items(folder: Path | str, camera_file: Path | str | None = None,
-               target: Target | None = None) -> list[Item]:
+def find_items(folder: Path | str, camera_file: Path | str | None = None, target: Target | None = None) -> list[Item]:
     """The items of a dataset folder (truth JSONs), or of a folder of photographs with a camera file.
 
     In a dataset folder, a ``<id>.json`` is an item when the checkerpose manifest lists it, its
@@ -233,9 +274,11 @@ def find_items(folder: Path | str, camera_file: Path | str | None = None,
         except TruthError as error:
             raise WordedValueError(_TARGET, str(error).removeprefix(_TARGET.name)) from None
     camera, distortion, target = _photo_camera(Path(camera_file), target)
-    items = [Item(path.stem, str(path), camera, target, distortion, source=Path(camera_file).name)
-             for path in sorted(folder.iterdir())
-             if path.suffix.lower() in IMAGE_SUFFIXES and not path.name.startswith(".") and path.is_file()]
+    items = [
+        Item(path.stem, str(path), camera, target, distortion, source=Path(camera_file).name)
+        for path in sorted(folder.iterdir())
+        if path.suffix.lower() in IMAGE_SUFFIXES and not path.name.startswith(".") and path.is_file()
+    ]
     if not items:
         raise ValueError(f"no images ({', '.join(IMAGE_SUFFIXES)}) in {folder}")
     return items
@@ -281,8 +324,11 @@ def read_image(path: Path | str) -> np.ndarray:
     if image.ndim == 3 and image.shape[2] == 1:
         image = image[..., 0]
     elif image.ndim == 3 and image.shape[2] in (3, 4):
-        image = image[..., :3].mean(axis=2) if exr else \
-            cv2.cvtColor(image, cv2.COLOR_BGR2GRAY if image.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
+        image = (
+            image[..., :3].mean(axis=2)
+            if exr
+            else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY if image.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
+        )
     if image.ndim != 2:
         raise ValueError(f"cannot read image {path.name}: expected a grey or colour image, found shape {image.shape}")
     if image.dtype.kind == "f" and not np.all(np.isfinite(image)):

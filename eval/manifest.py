@@ -18,8 +18,17 @@ from pathlib import Path
 
 from checkerpose.io import JSONFileError, read_json, relative_path
 
-__all__ = ["MANIFEST_SCHEMA", "MANIFEST_SCHEMA_PREFIX", "MANIFEST_FILE", "FAILURES_FILE", "ITEM_ID", "SENSOR_FORMATS",
-           "Manifest", "ManifestError", "read_manifest"]
+__all__ = [
+    "FAILURES_FILE",
+    "ITEM_ID",
+    "MANIFEST_FILE",
+    "MANIFEST_SCHEMA",
+    "MANIFEST_SCHEMA_PREFIX",
+    "SENSOR_FORMATS",
+    "Manifest",
+    "ManifestError",
+    "read_manifest",
+]
 
 MANIFEST_SCHEMA = "checkerpose.dataset/1"
 #: Every version of the manifest's schema starts so; any other ``schema`` is another tool's file.
@@ -115,8 +124,15 @@ class Manifest:
 
 
 def _kind(value: object) -> str:
-    return {dict: "object", list: "list", str: "string", bool: "boolean", int: "integer", float: "number",
-            type(None): "null"}.get(type(value), type(value).__name__)
+    return {
+        dict: "object",
+        list: "list",
+        str: "string",
+        bool: "boolean",
+        int: "integer",
+        float: "number",
+        type(None): "null",
+    }.get(type(value), type(value).__name__)
 
 
 def _is_integer(value: object) -> bool:

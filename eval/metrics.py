@@ -12,8 +12,11 @@ from checkerpose.estimate import EstimatorSpec
 from checkerpose.rotations import attitude_error
 
 __all__ = [
-    "attitude_error_deg", "translation_error_mm", "translation_error_percent", "pose_to_score",
     "MINIMAL_POINTS",
+    "attitude_error_deg",
+    "pose_to_score",
+    "translation_error_mm",
+    "translation_error_percent",
 ]
 
 #: The minimal set: three points, where a P3P solver's solutions all fit the data exactly.

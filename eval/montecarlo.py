@@ -40,8 +40,17 @@ from checkerpose.eval.crlb import CramerRaoBound, cramer_rao_bound
 from checkerpose.eval.metrics import attitude_error_deg, pose_to_score, translation_error_mm, translation_error_percent
 from checkerpose.eval.sampling import noisy_images
 
-__all__ = ["MethodResult", "MonteCarloResult", "DEFAULT_METHODS", "parse_method", "run_monte_carlo", "run_sweep",
-           "SWEEPS", "format_table", "format_sweep"]
+__all__ = [
+    "DEFAULT_METHODS",
+    "SWEEPS",
+    "MethodResult",
+    "MonteCarloResult",
+    "format_sweep",
+    "format_table",
+    "parse_method",
+    "run_monte_carlo",
+    "run_sweep",
+]
 
 #: (estimator, point subset) pairs of the default table, in display order.
 DEFAULT_METHODS: tuple[tuple[str, str], ...] = (
@@ -134,7 +143,9 @@ class MonteCarloResult:
         }
 
 
-def _trial_pose(spec: EstimatorSpec, obj: NDArray, image: NDArray, camera: Camera, truth: Pose) -> tuple[Pose | None, str]:
+def _trial_pose(
+    spec: EstimatorSpec, obj: NDArray, image: NDArray, camera: Camera, truth: Pose
+) -> tuple[Pose | None, str]:
     """The pose one trial scores (:func:`~checkerpose.eval.metrics.pose_to_score`), or None and why it failed.
 
     An estimator that raises, returns what :func:`~checkerpose.estimate.why_not_an_estimate` refuses,
@@ -153,7 +164,12 @@ def _trial_pose(spec: EstimatorSpec, obj: NDArray, image: NDArray, camera: Camer
 
 
 def _loop(
-    spec: EstimatorSpec, obj: NDArray, images: NDArray, camera: Camera, truth: Pose, progress: tqdm | None,
+    spec: EstimatorSpec,
+    obj: NDArray,
+    images: NDArray,
+    camera: Camera,
+    truth: Pose,
+    progress: tqdm | None,
 ) -> tuple[NDArray, NDArray, NDArray, list[str]]:
     """Run a per-trial estimator; return R (B,3,3), t (B,3), ok (B,), and the reason of each failed trial."""
     B = len(images)
@@ -240,8 +256,15 @@ def run_monte_carlo(
                 R, t, ok, reasons = _loop(spec, obj, imgs, camera, truth, progress=bar)
             bound = bounds[len(index)]
             figures: dict[str, float | None] = dict.fromkeys(
-                ("mean_attitude_error_deg", "median_attitude_error_deg", "p95_attitude_error_deg",
-                 "mean_translation_error_mm", "mean_translation_error_percent", "efficiency"))
+                (
+                    "mean_attitude_error_deg",
+                    "median_attitude_error_deg",
+                    "p95_attitude_error_deg",
+                    "mean_translation_error_mm",
+                    "mean_translation_error_percent",
+                    "efficiency",
+                )
+            )
             if ok.any():
                 rot = attitude_error_deg(truth.R, R[ok])
                 figures.update(
@@ -389,6 +412,10 @@ def format_sweep(document: dict) -> str:
         crlb = point["crlb"][str(point["n_points"])]["mean_attitude_error_deg"]
         cells = " ".join(_cell(r["mean_attitude_error_deg"], 16, 4) for r in point["results"])
         lines.append(f"{point['value']:>9g} {crlb:8.4f} {cells}")
-        failures += [f"{point['value']:g}: {r['estimator']} failed {r['failures']} of {r['trials']} trials, e.g. "
-                     f"{r['first_failure_reason']}" for r in point["results"] if r["failures"]]
+        failures += [
+            f"{point['value']:g}: {r['estimator']} failed {r['failures']} of {r['trials']} trials, e.g. "
+            f"{r['first_failure_reason']}"
+            for r in point["results"]
+            if r["failures"]
+        ]
     return "\n".join(lines + failures)

@@ -18,8 +18,17 @@ from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 
-__all__ = ["local_pool", "parallel_map", "executor_for", "exit_with_parent", "supervised_map", "plugin_call",
-           "in_supervised_worker", "configure_threads", "KILL_GRACE_S"]
+__all__ = [
+    "KILL_GRACE_S",
+    "configure_threads",
+    "executor_for",
+    "exit_with_parent",
+    "in_supervised_worker",
+    "local_pool",
+    "parallel_map",
+    "plugin_call",
+    "supervised_map",
+]
 
 #: Seconds past its own time limit a plugin call may run before its supervised worker is killed.
 KILL_GRACE_S = 2.0
@@ -68,12 +77,14 @@ def local_pool(workers: int) -> ProcessPoolExecutor:
     Forking a process that already runs Dr.Jit's, OpenCV's or numba's thread pools can deadlock the
     child; without :func:`exit_with_parent`, workers of a killed parent would go on rendering.
     """
-    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=exit_with_parent)
+    return ProcessPoolExecutor(
+        max_workers=workers, mp_context=multiprocessing.get_context("spawn"), initializer=exit_with_parent
+    )
 
 
-def parallel_map(function: Callable, tasks: Sequence[tuple], workers: int = 1,
-                 executor: Executor | None = None) -> Iterator:
+def parallel_map(
+    function: Callable, tasks: Sequence[tuple], workers: int = 1, executor: Executor | None = None
+) -> Iterator:
     """Results of ``function(*task, threads)`` for every task, in completion order.
 
     With no executor and one worker the tasks run here with every core's threads; with more workers
@@ -127,7 +138,7 @@ def plugin_call(name: str, timeout_s: float | None) -> Iterator[None]:
         yield
         return
     name_buffer, started, limit = state
-    name_buffer.value = name.encode("utf-8", "replace")[:_NAME_BYTES - 1]
+    name_buffer.value = name.encode("utf-8", "replace")[: _NAME_BYTES - 1]
     limit.value = float(timeout_s or 0.0)
     started.value = time.monotonic()  # CLOCK_MONOTONIC: one clock for every process of the machine
     try:
@@ -160,7 +171,7 @@ def _serve(connection, function: Callable, name_buffer, started, limit) -> None:
             pass
         try:
             outcome = ("ok", function(*task, threads))
-        except BaseException as error:  # noqa: BLE001 — reported to the supervisor
+        except BaseException as error:
             outcome = ("raised", f"{type(error).__name__}: {error}")
         connection.send(outcome)
 
@@ -183,8 +194,12 @@ class _Worker:
         self.started = context.RawValue("d", 0.0)
         self.limit = context.RawValue("d", 0.0)
         self.connection, child = context.Pipe()
-        self.process = context.Process(target=_serve, args=(child, function, self.name, self.started, self.limit),
-                                       name="checkerpose-plugin-worker", daemon=True)
+        self.process = context.Process(
+            target=_serve,
+            args=(child, function, self.name, self.started, self.limit),
+            name="checkerpose-plugin-worker",
+            daemon=True,
+        )
         self.process.start()
         child.close()
 
@@ -210,8 +225,11 @@ class _Worker:
             if started > 0 and limit > 0 and time.monotonic() - started > limit + grace_s:
                 plugin = self.calling()
                 self.kill()
-                return ("died", plugin, f"did not return within {limit:g} s (its worker process was killed "
-                                        f"{grace_s:g} s later)")
+                return (
+                    "died",
+                    plugin,
+                    f"did not return within {limit:g} s (its worker process was killed {grace_s:g} s later)",
+                )
             return None
         self.process.join()
         return ("died", self.calling(), f"ended its worker process ({_exit_text(self.process.exitcode)})")
@@ -235,8 +253,13 @@ def _take(function: Callable, count: int) -> list[_Worker]:
     return workers
 
 
-def supervised_map(function: Callable, tasks: Sequence[tuple], workers: int,
-                   on_death: Callable[[tuple, str | None, str], tuple], grace_s: float = KILL_GRACE_S) -> Iterator:
+def supervised_map(
+    function: Callable,
+    tasks: Sequence[tuple],
+    workers: int,
+    on_death: Callable[[tuple, str | None, str], tuple],
+    grace_s: float = KILL_GRACE_S,
+) -> Iterator:
     """Results of ``function(*task, threads)`` for every task, each run in a supervised child process.
 
     A task whose process dies (``os._exit``, a segfault), raises past ``function``, or overruns the
@@ -256,7 +279,7 @@ def supervised_map(function: Callable, tasks: Sequence[tuple], workers: int,
     busy: dict[_Worker, tuple] = {}
     try:
         while pending or busy:
-            for index, worker in enumerate(pool):
+            for _index, worker in enumerate(pool):
                 if worker not in busy and pending:
                     task = pending.popleft()
                     busy[worker] = task
@@ -264,8 +287,9 @@ def supervised_map(function: Callable, tasks: Sequence[tuple], workers: int,
                         worker.send(task, threads)
                     except (OSError, ValueError):  # it died between tasks: its outcome says how
                         pass
-            multiprocessing.connection.wait([w.connection for w in busy] + [w.process.sentinel for w in busy],
-                                            timeout=0.2)
+            multiprocessing.connection.wait(
+                [w.connection for w in busy] + [w.process.sentinel for w in busy], timeout=0.2
+            )
             for worker, task in list(busy.items()):
                 outcome = worker.outcome(grace_s)
                 if outcome is None:

@@ -34,8 +34,20 @@ from checkerpose.eval.results import corner_rms_by_detector, is_plugin_error, su
 from checkerpose.eval.run import run
 from checkerpose.io import Argument, WordedError, atomic_path, write_json
 
-__all__ = ["load_baseline", "read_baseline_document", "measure", "compare", "write_junit", "write_junit_error",
-           "write_baseline", "RegressError", "PluginFault", "check_junit_path", "CacheWarning", "JUNIT_SUITE_PREFIX"]
+__all__ = [
+    "JUNIT_SUITE_PREFIX",
+    "CacheWarning",
+    "PluginFault",
+    "RegressError",
+    "check_junit_path",
+    "compare",
+    "load_baseline",
+    "measure",
+    "read_baseline_document",
+    "write_baseline",
+    "write_junit",
+    "write_junit_error",
+]
 
 BASELINE_SCHEMA = "checkerpose.baseline/1"
 #: Characters XML 1.0 cannot hold (even escaped).
@@ -94,8 +106,11 @@ def read_baseline_document(path: Path | str) -> dict:
         raise RegressError(f"no baseline at {path}: create it with ", _UPDATE_BASELINE) from error
     except (OSError, UnicodeDecodeError, ValueError) as error:
         raise RegressError(f"malformed baseline {path}: {error}") from error
-    if not isinstance(document, dict) or document.get("schema") != BASELINE_SCHEMA or \
-            not isinstance(document.get("metrics"), dict):
+    if (
+        not isinstance(document, dict)
+        or document.get("schema") != BASELINE_SCHEMA
+        or not isinstance(document.get("metrics"), dict)
+    ):
         raise RegressError(f"malformed baseline {path}: expected schema {BASELINE_SCHEMA!r} with 'metrics'")
     return document
 
@@ -106,18 +121,24 @@ def load_baseline(path: Path | str, suite: SuiteConfig) -> dict:
     path = Path(path)
     document = read_baseline_document(path)
     if document.get("suite_sha256") != suite.dataset.digest:
-        raise RegressError(f"baseline {path} is not from this suite: its suite_sha256 is "
-                           f"{str(document.get('suite_sha256'))[:16]!r}…, suite {suite.name}'s dataset is "
-                           f"{suite.dataset.digest[:16]}…; make one for it with ", _UPDATE_BASELINE)
+        raise RegressError(
+            f"baseline {path} is not from this suite: its suite_sha256 is "
+            f"{str(document.get('suite_sha256'))[:16]!r}…, suite {suite.name}'s dataset is "
+            f"{suite.dataset.digest[:16]}…; make one for it with ",
+            _UPDATE_BASELINE,
+        )
     for scenario, _ in suite.scenarios:
         values = document["metrics"].get(scenario)
         if not isinstance(values, dict) or not all(_number(values.get(m)) for m in suite.tolerances):
-            raise RegressError(f"malformed baseline {path}: scenario {scenario!r} lacks finite numbers for "
-                               f"{sorted(suite.tolerances)} (found {values!r:.200})")
+            raise RegressError(
+                f"malformed baseline {path}: scenario {scenario!r} lacks finite numbers for "
+                f"{sorted(suite.tolerances)} (found {values!r:.200})"
+            )
         negative = {m: values[m] for m in suite.tolerances if values[m] < 0}
         if negative:  # errors, rates and RMS are never negative: such a baseline would fail every run
-            raise RegressError(f"malformed baseline {path}: scenario {scenario!r}: expected metrics ≥ 0, found "
-                               f"{negative}")
+            raise RegressError(
+                f"malformed baseline {path}: scenario {scenario!r}: expected metrics ≥ 0, found {negative}"
+            )
     return document
 
 
@@ -132,8 +153,11 @@ def cache_folder(suite: SuiteConfig) -> Path:
 
 def _file_hashes(folder: Path) -> dict[str, str]:
     """SHA-256 of every file under ``folder``, by path relative to it."""
-    return {str(path.relative_to(folder)): hashlib.sha256(path.read_bytes()).hexdigest()
-            for path in sorted(folder.rglob("*")) if path.is_file()}
+    return {
+        str(path.relative_to(folder)): hashlib.sha256(path.read_bytes()).hexdigest()
+        for path in sorted(folder.rglob("*"))
+        if path.is_file()
+    }
 
 
 def cached_renders(suite: SuiteConfig, workers: int = 1) -> Path:
@@ -156,8 +180,11 @@ def cached_renders(suite: SuiteConfig, workers: int = 1) -> Path:
             if changed:
                 problem = f"{len(changed)} file(s) differ from when they were rendered: {', '.join(changed[:5])}"
         if problem:
-            warnings.warn(f"the cached renders in {folder} cannot be trusted ({problem}): rendering them again",
-                          CacheWarning, stacklevel=2)
+            warnings.warn(
+                f"the cached renders in {folder} cannot be trusted ({problem}): rendering them again",
+                CacheWarning,
+                stacklevel=2,
+            )
             shutil.rmtree(folder)  # the cache folder is checkerpose's own, named by the suite's hash
             record.unlink(missing_ok=True)
     if not folder.exists():
@@ -168,8 +195,9 @@ def cached_renders(suite: SuiteConfig, workers: int = 1) -> Path:
     return folder
 
 
-def measure(suite: SuiteConfig, detector: str, estimator: str, workers: int = 1,
-            call_timeout_s: float | None = None) -> dict[str, dict[str, float]]:
+def measure(
+    suite: SuiteConfig, detector: str, estimator: str, workers: int = 1, call_timeout_s: float | None = None
+) -> dict[str, dict[str, float]]:
     """Render (or reuse) the suite, run ``detector`` × ``estimator``, and compute every metric per scenario.
 
     Each detector and estimator call may take ``call_timeout_s`` seconds (default: the suite's).
@@ -200,8 +228,13 @@ def measure(suite: SuiteConfig, detector: str, estimator: str, workers: int = 1,
     corner_rms = corner_rms_by_detector(rows).get(detector, math.inf)
     metrics = {}
     for scenario, subset in suite.scenarios:
-        scored = summarise_group(detector, estimator, subset,
-                                 (r for r in rows if r["subset"] == subset and r["estimator"] == estimator), names)
+        scored = summarise_group(
+            detector,
+            estimator,
+            subset,
+            (r for r in rows if r["subset"] == subset and r["estimator"] == estimator),
+            names,
+        )
         metrics[scenario] = {
             "mean_rot_err_deg": _or_inf(scored.mean_rot_err_deg),
             "p95_rot_err_deg": _or_inf(scored.p95_rot_err_deg),
@@ -234,8 +267,10 @@ class Check:
 
     @property
     def text(self) -> str:
-        return (f"{self.scenario} {self.metric}: {self.value:.6g} against baseline {self.baseline:.6g} "
-                f"(limit {self.limit:.6g})")
+        return (
+            f"{self.scenario} {self.metric}: {self.value:.6g} against baseline {self.baseline:.6g} "
+            f"(limit {self.limit:.6g})"
+        )
 
 
 def compare(measured: dict, baseline: dict, suite: SuiteConfig) -> list[Check]:
@@ -263,8 +298,14 @@ def xml_safe(text: object) -> str:
 
 
 def _testsuite(suite_name: str, tests: int, failures: int, errors: int) -> ElementTree.Element:
-    return ElementTree.Element("testsuite", name=xml_safe(f"{JUNIT_SUITE_PREFIX}{suite_name}"), tests=str(tests),
-                               failures=str(failures), errors=str(errors), skipped="0")
+    return ElementTree.Element(
+        "testsuite",
+        name=xml_safe(f"{JUNIT_SUITE_PREFIX}{suite_name}"),
+        tests=str(tests),
+        failures=str(failures),
+        errors=str(errors),
+        skipped="0",
+    )
 
 
 def check_junit_path(path: Path | str) -> None:
@@ -284,9 +325,12 @@ def check_junit_path(path: Path | str) -> None:
     except (ElementTree.ParseError, OSError, UnicodeDecodeError):
         ours = False
     if not ours:
-        raise RegressError(_JUNIT, f" {path} exists and is not a JUnit report written by checkerpose regress "
-                           f"(expected <testsuite name=\"{JUNIT_SUITE_PREFIX}…\">): not replaced; "
-                           "remove it or choose another path")
+        raise RegressError(
+            _JUNIT,
+            f" {path} exists and is not a JUnit report written by checkerpose regress "
+            f'(expected <testsuite name="{JUNIT_SUITE_PREFIX}…">): not replaced; '
+            "remove it or choose another path",
+        )
 
 
 def _write_tree(testsuite: ElementTree.Element, path: Path | str, force: bool) -> None:
@@ -301,19 +345,28 @@ def write_junit(checks: list[Check], path: Path | str, suite: SuiteConfig, force
     failures = sum(1 for c in checks if c.status == "regressed")
     testsuite = _testsuite(suite.name, len(checks), failures, 0)
     for check in checks:
-        case = ElementTree.SubElement(testsuite, "testcase", classname=xml_safe(f"{suite.name}.{check.scenario}"),
-                                      name=xml_safe(check.metric))
+        case = ElementTree.SubElement(
+            testsuite, "testcase", classname=xml_safe(f"{suite.name}.{check.scenario}"), name=xml_safe(check.metric)
+        )
         if check.status == "regressed":
-            failure = ElementTree.SubElement(case, "failure", message=xml_safe(f"regressed: {check.text}"),
-                                             type="regression")
+            failure = ElementTree.SubElement(
+                case, "failure", message=xml_safe(f"regressed: {check.text}"), type="regression"
+            )
             failure.text = xml_safe(check.text)
         else:
             ElementTree.SubElement(case, "system-out").text = xml_safe(f"{check.status}: {check.text}")
     _write_tree(testsuite, path, force)
 
 
-def write_junit_error(path: Path | str, suite_name: str, message: str, details: list[str] | None = None,
-                      cases: list[tuple[str, str]] | None = None, kind: str = "error", force: bool = True) -> None:
+def write_junit_error(
+    path: Path | str,
+    suite_name: str,
+    message: str,
+    details: list[str] | None = None,
+    cases: list[tuple[str, str]] | None = None,
+    kind: str = "error",
+    force: bool = True,
+) -> None:
     """JUnit XML for a gate that could not measure: every testcase carries ``<error>``.
 
     Parameters
@@ -332,8 +385,9 @@ def write_junit_error(path: Path | str, suite_name: str, message: str, details: 
     cases = cases or [("regress", "setup")]
     testsuite = _testsuite(suite_name, len(cases), 0, len(cases))
     for scenario, metric in cases:
-        case = ElementTree.SubElement(testsuite, "testcase", classname=xml_safe(f"{suite_name}.{scenario}"),
-                                      name=xml_safe(metric))
+        case = ElementTree.SubElement(
+            testsuite, "testcase", classname=xml_safe(f"{suite_name}.{scenario}"), name=xml_safe(metric)
+        )
         error = ElementTree.SubElement(case, "error", message=xml_safe(message), type=kind)
         error.text = xml_safe("\n".join(details or [message]))
     _write_tree(testsuite, path, force)
@@ -341,10 +395,26 @@ def write_junit_error(path: Path | str, suite_name: str, message: str, details: 
 
 def write_baseline(path: Path | str, suite: SuiteConfig, measured: dict, detector: str, estimator: str) -> None:
     """Write the baseline (strict JSON); a non-finite metric is refused with the reason, nothing written."""
-    bad = [f"{scenario} {metric} = {value}" for scenario, values in measured.items()
-           for metric, value in values.items() if not math.isfinite(value)]
+    bad = [
+        f"{scenario} {metric} = {value}"
+        for scenario, values in measured.items()
+        for metric, value in values.items()
+        if not math.isfinite(value)
+    ]
     if bad:
-        raise RegressError(f"cannot write the baseline {path}: {'; '.join(bad)} — a baseline holds finite numbers "
-                           "only (inf: no item was scored ok, or no corner was found); fix the pipeline or the suite")
-    write_json(path, {"schema": BASELINE_SCHEMA, "suite": suite.name, "suite_sha256": suite.dataset.digest,
-                      "detector": str(detector), "estimator": str(estimator), "metrics": measured}, force=True)
+        raise RegressError(
+            f"cannot write the baseline {path}: {'; '.join(bad)} — a baseline holds finite numbers "
+            "only (inf: no item was scored ok, or no corner was found); fix the pipeline or the suite"
+        )
+    write_json(
+        path,
+        {
+            "schema": BASELINE_SCHEMA,
+            "suite": suite.name,
+            "suite_sha256": suite.dataset.digest,
+            "detector": str(detector),
+            "estimator": str(estimator),
+            "metrics": measured,
+        },
+        force=True,
+    )

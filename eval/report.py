@@ -36,15 +36,33 @@ from jinja2 import Environment, PackageLoader, select_autoescape
 
 from checkerpose.eval.manifest import MANIFEST_FILE, Manifest, ManifestError, read_manifest
 from checkerpose.eval.results import (
-    CORNER_COLUMN_TYPES, RESULT_COLUMNS, corners_path, corners_problem, read_corners, read_results, summarise,
+    CORNER_COLUMN_TYPES,
+    RESULT_COLUMNS,
+    corners_path,
+    corners_problem,
+    read_corners,
+    read_results,
+    summarise,
 )
 from checkerpose.io import Argument, JSONFileError, WordedError, atomic_path, path_inside, read_json, refuse_existing
 from checkerpose.provenance import provenance
 from checkerpose.subsets import SUBSETS
 
-__all__ = ["ReportError", "ReportWarning", "build_report", "write_report", "load_results", "load_corners",
-           "load_montecarlo", "load_manifest", "RESULT_COLUMNS", "CORNER_COLUMNS_READ", "MAX_ARROWS",
-           "SUBSAMPLE_SEED", "RASTER_ABOVE"]
+__all__ = [
+    "CORNER_COLUMNS_READ",
+    "MAX_ARROWS",
+    "RASTER_ABOVE",
+    "RESULT_COLUMNS",
+    "SUBSAMPLE_SEED",
+    "ReportError",
+    "ReportWarning",
+    "build_report",
+    "load_corners",
+    "load_manifest",
+    "load_montecarlo",
+    "load_results",
+    "write_report",
+]
 
 BIAS_SCALE = 200
 WORST = 4
@@ -80,6 +98,7 @@ CORNER_COLUMNS_READ = CORNER_COLUMN_TYPES
 
 # ----------------------------------------------------------------------------------------------- reading JSON
 
+
 def _read_json(path: Path, what: str):
     """The document of a strict JSON file (:func:`checkerpose.io.read_json`); :class:`ReportError` otherwise."""
     try:
@@ -101,8 +120,14 @@ def _json_number(value, where: str, integer: bool = False, allow_null: bool = Tr
     return value
 
 
-_MC_NUMBERS = ("mean_attitude_error_deg", "median_attitude_error_deg", "p95_attitude_error_deg",
-               "mean_translation_error_mm", "crlb_mean_attitude_error_deg", "efficiency")
+_MC_NUMBERS = (
+    "mean_attitude_error_deg",
+    "median_attitude_error_deg",
+    "p95_attitude_error_deg",
+    "mean_translation_error_mm",
+    "crlb_mean_attitude_error_deg",
+    "efficiency",
+)
 
 
 def load_montecarlo(path: Path | str) -> dict:
@@ -117,19 +142,25 @@ def load_montecarlo(path: Path | str) -> dict:
     path = Path(path)
     document = _read_json(path, "the Monte Carlo file")
     if not isinstance(document, dict):
-        raise ReportError(f"{path}: expected a JSON object (a Monte Carlo result, schema {MONTECARLO_SCHEMA!r}), "
-                          f"found {type(document).__name__}")
+        raise ReportError(
+            f"{path}: expected a JSON object (a Monte Carlo result, schema {MONTECARLO_SCHEMA!r}), "
+            f"found {type(document).__name__}"
+        )
     schema = document.get("schema")
     if isinstance(schema, str) and schema.startswith("checkerpose.montecarlo.sweep"):
-        raise ReportError(f"{path}: is a Monte Carlo sweep (schema {schema!r}); the paper's table needs the "
-                          f"result of one run (schema {MONTECARLO_SCHEMA!r})")
+        raise ReportError(
+            f"{path}: is a Monte Carlo sweep (schema {schema!r}); the paper's table needs the "
+            f"result of one run (schema {MONTECARLO_SCHEMA!r})"
+        )
     if schema != MONTECARLO_SCHEMA:
         raise ReportError(f"{path}: key 'schema': expected {MONTECARLO_SCHEMA!r}, found {schema!r}")
     results = document.get("results")
     if not isinstance(results, list) or not results:
-        raise ReportError(f"{path}: key 'results': expected a non-empty list of estimator results, found {results!r}"
-                          if not isinstance(results, list) else f"{path}: key 'results': expected estimator results, "
-                          "found an empty list")
+        raise ReportError(
+            f"{path}: key 'results': expected a non-empty list of estimator results, found {results!r}"
+            if not isinstance(results, list)
+            else f"{path}: key 'results': expected estimator results, found an empty list"
+        )
     for k, result in enumerate(results):
         where = f"{path}: results[{k}]"
         if not isinstance(result, dict):
@@ -163,8 +194,10 @@ def load_manifest(dataset: Path | str) -> Manifest:
     except ManifestError as error:
         raise ReportError(str(error)) from error
     if manifest is None:
-        raise ReportError(f"{dataset}: expected a dataset folder from `checkerpose generate` (with {MANIFEST_FILE}), "
-                          f"found no {MANIFEST_FILE}")
+        raise ReportError(
+            f"{dataset}: expected a dataset folder from `checkerpose generate` (with {MANIFEST_FILE}), "
+            f"found no {MANIFEST_FILE}"
+        )
     return manifest
 
 
@@ -190,12 +223,15 @@ def _truth_corners(path: Path) -> np.ndarray:
     except (TypeError, ValueError):
         array = np.empty((0,))
     if array.ndim != 2 or array.shape[1] != 2 or not len(array) or not np.isfinite(array).all():
-        raise ReportError(f"{path}: key 'corners': expected a list of [u, v] pixel positions, found "
-                          f"{'no such key' if corners is None else repr(corners)[:80]}")
+        raise ReportError(
+            f"{path}: key 'corners': expected a list of [u, v] pixel positions, found "
+            f"{'no such key' if corners is None else repr(corners)[:80]}"
+        )
     return array
 
 
 # ----------------------------------------------------------------------------------------------- figures
+
 
 def _new_figure(**kwargs):
     from matplotlib.figure import Figure
@@ -207,9 +243,9 @@ def _svg(figure) -> str:
     buffer = io.StringIO()
     figure.savefig(buffer, format="svg", bbox_inches="tight", metadata={"Date": None}, dpi=RASTER_DPI)
     text = buffer.getvalue()
-    text = text[text.index("<svg"):]
+    text = text[text.index("<svg") :]
     if "<metadata>" in text:  # RDF boilerplate (namespace URLs, creator): not needed inline
-        text = text[:text.index("<metadata>")] + text[text.index("</metadata>") + len("</metadata>"):]
+        text = text[: text.index("<metadata>")] + text[text.index("</metadata>") + len("</metadata>") :]
     return text
 
 
@@ -251,13 +287,42 @@ def _fmt(value, digits: int = 4) -> str:
 def _summary(rows: list[dict]) -> tuple[list[str], list[dict]]:
     """The summary table: one row per detector × estimator × subset (:func:`~checkerpose.eval.results.summarise`);
     ``worse`` marks an efficiency above 2 (twice the bound)."""
-    header = ["detector", "estimator", "subset", "n", "failures", "mean δθ°", "median δθ°", "p95 δθ°",
-              "mean Δt mm", "median Δt mm", "p95 Δt mm", "CRLB°", "efficiency"]
-    table = [{"cells": [s.detector, s.estimator, s.subset, s.n, f"{s.failure_rate:.1%}", _fmt(s.mean_rot_err_deg),
-                        _fmt(s.median_rot_err_deg), _fmt(s.p95_rot_err_deg), _fmt(s.mean_trans_err_mm, 3),
-                        _fmt(s.median_trans_err_mm, 3), _fmt(s.p95_trans_err_mm, 3), _fmt(s.mean_crlb_rot_deg),
-                        _fmt(s.efficiency, 2)],
-              "worse": s.efficiency is not None and s.efficiency > 2.0} for s in summarise(rows)]
+    header = [
+        "detector",
+        "estimator",
+        "subset",
+        "n",
+        "failures",
+        "mean δθ°",
+        "median δθ°",
+        "p95 δθ°",
+        "mean Δt mm",
+        "median Δt mm",
+        "p95 Δt mm",
+        "CRLB°",
+        "efficiency",
+    ]
+    table = [
+        {
+            "cells": [
+                s.detector,
+                s.estimator,
+                s.subset,
+                s.n,
+                f"{s.failure_rate:.1%}",
+                _fmt(s.mean_rot_err_deg),
+                _fmt(s.median_rot_err_deg),
+                _fmt(s.p95_rot_err_deg),
+                _fmt(s.mean_trans_err_mm, 3),
+                _fmt(s.median_trans_err_mm, 3),
+                _fmt(s.p95_trans_err_mm, 3),
+                _fmt(s.mean_crlb_rot_deg),
+                _fmt(s.efficiency, 2),
+            ],
+            "worse": s.efficiency is not None and s.efficiency > 2.0,
+        }
+        for s in summarise(rows)
+    ]
     return header, table
 
 
@@ -277,9 +342,13 @@ def _distributions(rows: list[dict]) -> str:
             ax = axes[i][j]
             labels = [e for e in estimators if values[(detector, subset, e)]]
             if labels:
-                boxes = ax.boxplot([values[(detector, subset, e)] for e in labels], orientation="horizontal",
-                                   tick_labels=[_literal(e) for e in labels], showfliers=True,
-                                   flierprops={"markersize": 2})
+                boxes = ax.boxplot(
+                    [values[(detector, subset, e)] for e in labels],
+                    orientation="horizontal",
+                    tick_labels=[_literal(e) for e in labels],
+                    showfliers=True,
+                    flierprops={"markersize": 2},
+                )
                 for fliers in boxes["fliers"]:
                     fliers.set_rasterized(_dense(len(fliers.get_xdata())))
                 _log_scale(ax, "x")
@@ -292,21 +361,36 @@ def _distributions(rows: list[dict]) -> str:
 
 
 def _conditions(rows: list[dict]) -> str:
-    chosen = [r for r in rows if r["estimator"] == "perspective" and r["subset"] == "all" and r["ok"]
-              and r["rot_err_deg"] is not None]
+    chosen = [
+        r
+        for r in rows
+        if r["estimator"] == "perspective" and r["subset"] == "all" and r["ok"] and r["rot_err_deg"] is not None
+    ]
     figure = _new_figure(figsize=(16, 3.6))
     axes = figure.subplots(1, 4)
-    for ax, column, label in zip(axes[:3], ("corner_sigma_px", "tilt_deg", "distance_mm"),
-                                 ("corner noise σ (px)", "tilt (deg)", "distance (mm)")):
+    for ax, column, label in zip(
+        axes[:3], ("corner_sigma_px", "tilt_deg", "distance_mm"), ("corner noise σ (px)", "tilt (deg)", "distance (mm)")
+    ):
         for detector in sorted({r["detector"] for r in chosen}):
-            points = sorted((r[column], r["rot_err_deg"], r["crlb_rot_deg"]) for r in chosen
-                            if r["detector"] == detector and r[column] is not None and r["crlb_rot_deg"])
+            points = sorted(
+                (r[column], r["rot_err_deg"], r["crlb_rot_deg"])
+                for r in chosen
+                if r["detector"] == detector and r[column] is not None and r["crlb_rot_deg"]
+            )
             if not points:
                 continue
             x, err, crlb = np.array(points).T
             line = ax.plot(x, crlb, "-", linewidth=1, label=_literal(f"{detector} CRLB"))[0]
-            ax.plot(x, err, "o", markersize=3, color=line.get_color(), alpha=0.7,
-                    label=_literal(f"{detector} perspective"), rasterized=_dense(len(x)))
+            ax.plot(
+                x,
+                err,
+                "o",
+                markersize=3,
+                color=line.get_color(),
+                alpha=0.7,
+                label=_literal(f"{detector} perspective"),
+                rasterized=_dense(len(x)),
+            )
         ax.set_xlabel(label)
         _log_scale(ax, "y")
         ax.set_ylabel("δθ (deg)")
@@ -316,8 +400,15 @@ def _conditions(rows: list[dict]) -> str:
     def by_subset(estimator=None, column="rot_err_deg"):
         xs, ys = [], []
         for subset in subsets:
-            group = [r for r in rows if r["estimator"] and r["subset"] == subset and r["ok"]
-                     and r[column] is not None and (estimator is None or r["estimator"] == estimator)]
+            group = [
+                r
+                for r in rows
+                if r["estimator"]
+                and r["subset"] == subset
+                and r["ok"]
+                and r[column] is not None
+                and (estimator is None or r["estimator"] == estimator)
+            ]
             if group:
                 xs.append(np.mean([r["n_points"] for r in group]))
                 ys.append(np.mean([r[column] for r in group]))
@@ -357,15 +448,32 @@ def _bias(corners: dict[str, np.ndarray], width: float, height: float) -> tuple[
         mine = corners["detector"] == detector
         u, v, du, dv = (corners[k][mine] for k in ("u_true", "v_true", "du", "dv"))
         shown = _arrow_subset(len(u))
-        ax.quiver(u[shown], v[shown], du[shown] * BIAS_SCALE, dv[shown] * BIAS_SCALE, angles="xy", scale_units="xy",
-                  scale=1, width=0.003, rasterized=_dense(len(shown)))
+        ax.quiver(
+            u[shown],
+            v[shown],
+            du[shown] * BIAS_SCALE,
+            dv[shown] * BIAS_SCALE,
+            angles="xy",
+            scale_units="xy",
+            scale=1,
+            width=0.003,
+            rasterized=_dense(len(shown)),
+        )
         ax.set_xlim(0, width)
         ax.set_ylim(height, 0)
         ax.set_aspect("equal")
         drawn = "" if len(shown) == len(u) else f"; {len(shown)} of {len(u)} corners drawn"
         ax.set_title(_literal(f"{detector} (×{BIAS_SCALE}{drawn})"), fontsize=9)
-        table.append({"detector": detector, "n": len(u), "drawn": len(shown), "du": f"{np.mean(du):+.4f}",
-                      "dv": f"{np.mean(dv):+.4f}", "rms": f"{np.sqrt(np.mean(du**2 + dv**2)):.4f}"})
+        table.append(
+            {
+                "detector": detector,
+                "n": len(u),
+                "drawn": len(shown),
+                "du": f"{np.mean(du):+.4f}",
+                "dv": f"{np.mean(dv):+.4f}",
+                "rms": f"{np.sqrt(np.mean(du**2 + dv**2)):.4f}",
+            }
+        )
     figure.tight_layout()
     return _svg(figure), table
 
@@ -378,8 +486,16 @@ def _ambiguity(rows: list[dict]) -> list[dict]:
     table = []
     for (detector, estimator, subset), group in sorted(groups.items()):
         flips = sum(1 for r in group if r["rot_err_deg"] > max(1.0, 20 * r["crlb_rot_deg"]))
-        table.append({"detector": detector, "estimator": estimator, "subset": subset, "n": len(group),
-                      "flips": flips, "rate": f"{flips / len(group):.1%}"})
+        table.append(
+            {
+                "detector": detector,
+                "estimator": estimator,
+                "subset": subset,
+                "n": len(group),
+                "flips": flips,
+                "rate": f"{flips / len(group):.1%}",
+            }
+        )
     return table
 
 
@@ -394,13 +510,17 @@ def _grey8(image: np.ndarray) -> np.ndarray:
     return np.clip((image - low) * (255.0 / max(high - low, 1e-12)), 0, 255).astype(np.uint8)
 
 
-def _thumbnails(rows: list[dict], corners: dict[str, np.ndarray] | None, dataset: Path | None
-                ) -> tuple[list[dict], list[str], str]:
+def _thumbnails(
+    rows: list[dict], corners: dict[str, np.ndarray] | None, dataset: Path | None
+) -> tuple[list[dict], list[str], str]:
     """Thumbnails of the worst items, a note for each worst item left out (why), and a hint when none can be."""
     if dataset is None:
         return [], [], "No dataset folder was given: thumbnails of the worst items need the generated folder."
-    scored = [r for r in rows if r["estimator"] == "perspective" and r["subset"] == "all" and r["ok"]
-              and r["rot_err_deg"] is not None]
+    scored = [
+        r
+        for r in rows
+        if r["estimator"] == "perspective" and r["subset"] == "all" and r["ok"] and r["rot_err_deg"] is not None
+    ]
     worst = sorted(scored, key=lambda r: -r["rot_err_deg"])[:WORST]
     if not worst:
         return [], [], "No successful perspective estimates with ground truth to show."
@@ -423,12 +543,12 @@ def _thumbnails(rows: list[dict], corners: dict[str, np.ndarray] | None, dataset
         truth = _truth_corners(truth_path)
         canvas = cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
         for x, y in truth:
-            cv2.circle(canvas, (int(round(x * 4)), int(round(y * 4))), 12, (0, 200, 0), 1, cv2.LINE_AA, shift=2)
+            cv2.circle(canvas, (round(x * 4), round(y * 4)), 12, (0, 200, 0), 1, cv2.LINE_AA, shift=2)
         if corners is not None:
             mine = (corners["item"] == row["item"]) & (corners["detector"] == row["detector"])
             detected = zip(corners["u_true"][mine] + corners["du"][mine], corners["v_true"][mine] + corners["dv"][mine])
             for x, y in detected:
-                cv2.circle(canvas, (int(round(x * 4)), int(round(y * 4))), 6, (0, 0, 230), -1, cv2.LINE_AA, shift=2)
+                cv2.circle(canvas, (round(x * 4), round(y * 4)), 6, (0, 0, 230), -1, cv2.LINE_AA, shift=2)
         box = np.vstack([truth.min(axis=0) - 20, truth.max(axis=0) + 20]).astype(int)
         x0, y0 = np.maximum(box[0], 0)
         x1, y1 = np.minimum(box[1], [canvas.shape[1], canvas.shape[0]])
@@ -439,24 +559,51 @@ def _thumbnails(rows: list[dict], corners: dict[str, np.ndarray] | None, dataset
         scale = min(1.0, 380 / max(crop.shape[:2]))
         crop = cv2.resize(crop, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA) if scale < 1 else crop
         _, png = cv2.imencode(".png", crop)
-        thumbs.append({"item": row["item"], "png": base64.b64encode(png.tobytes()).decode("ascii"),
-                       "caption": f"{row['item']} — {row['detector']}: δθ {row['rot_err_deg']:.4f}°"})
+        thumbs.append(
+            {
+                "item": row["item"],
+                "png": base64.b64encode(png.tobytes()).decode("ascii"),
+                "caption": f"{row['item']} — {row['detector']}: δθ {row['rot_err_deg']:.4f}°",
+            }
+        )
     return thumbs, notes, ""
 
 
 def _paper_table(montecarlo: dict | None) -> dict | None:
     if montecarlo is None:
         return None
-    header = ["estimator", "points", "failures", "mean δθ°", "median δθ°", "p95 δθ°", "mean Δt mm", "CRLB°",
-              "efficiency", "paper°"]
-    rows = [[r["estimator"], r["n_points"], r["failures"], _fmt(r["mean_attitude_error_deg"]),
-             _fmt(r["median_attitude_error_deg"]), _fmt(r["p95_attitude_error_deg"]),
-             _fmt(r["mean_translation_error_mm"], 3), _fmt(r["crlb_mean_attitude_error_deg"]), _fmt(r["efficiency"], 3),
-             "" if r.get("paper_mean_attitude_error_deg") is None else f"{r['paper_mean_attitude_error_deg']:.2f}"]
-            for r in montecarlo["results"]]
+    header = [
+        "estimator",
+        "points",
+        "failures",
+        "mean δθ°",
+        "median δθ°",
+        "p95 δθ°",
+        "mean Δt mm",
+        "CRLB°",
+        "efficiency",
+        "paper°",
+    ]
+    rows = [
+        [
+            r["estimator"],
+            r["n_points"],
+            r["failures"],
+            _fmt(r["mean_attitude_error_deg"]),
+            _fmt(r["median_attitude_error_deg"]),
+            _fmt(r["p95_attitude_error_deg"]),
+            _fmt(r["mean_translation_error_mm"], 3),
+            _fmt(r["crlb_mean_attitude_error_deg"]),
+            _fmt(r["efficiency"], 3),
+            "" if r.get("paper_mean_attitude_error_deg") is None else f"{r['paper_mean_attitude_error_deg']:.2f}",
+        ]
+        for r in montecarlo["results"]
+    ]
     scenario = montecarlo.get("scenario", {})
-    caption = (f"Monte Carlo, {scenario.get('name', '?')}: {montecarlo.get('trials')} trials, "
-               f"σ = {scenario.get('sigma_px')} px, seed {montecarlo.get('seed')}.")
+    caption = (
+        f"Monte Carlo, {scenario.get('name', '?')}: {montecarlo.get('trials')} trials, "
+        f"σ = {scenario.get('sigma_px')} px, seed {montecarlo.get('seed')}."
+    )
     return {"header": header, "rows": rows, "caption": caption}
 
 
@@ -467,8 +614,10 @@ def _warn(notes: Iterable[str]) -> None:
 
 # ----------------------------------------------------------------------------------------------- the report
 
-def build_report(results_path: Path | str, montecarlo_path: Path | str | None = None,
-                 dataset: Path | str | None = None) -> str:
+
+def build_report(
+    results_path: Path | str, montecarlo_path: Path | str | None = None, dataset: Path | str | None = None
+) -> str:
     """The report's HTML text.
 
     Parameters
@@ -503,9 +652,12 @@ def build_report(results_path: Path | str, montecarlo_path: Path | str | None = 
     if manifest is not None:
         unknown = sorted({r["item"] for r in rows} - set(manifest.items))
         if unknown:
-            raise ReportError(f"{manifest.path}: key 'items' lacks {len(unknown)} item(s) of "
-                              f"{results_path.name} (e.g. {unknown[:3]}); expected ", _DATASET, " to be the folder "
-                              "the results were scored from")
+            raise ReportError(
+                f"{manifest.path}: key 'items' lacks {len(unknown)} item(s) of "
+                f"{results_path.name} (e.g. {unknown[:3]}); expected ",
+                _DATASET,
+                " to be the folder the results were scored from",
+            )
     corner_file = corners_path(results_path)
     corners, corners_note = None, ""
     if corner_file.exists():
@@ -519,9 +671,13 @@ def build_report(results_path: Path | str, montecarlo_path: Path | str | None = 
         width, height = corners["u_true"].max() * 1.1, corners["v_true"].max() * 1.1
     thumbnails, thumbnails_notes, thumbnails_hint = _thumbnails(rows, corners, dataset)  # the last input read
     _warn(([corners_note] if corners_note else []) + [f"thumbnail of {note}" for note in thumbnails_notes])
-    with matplotlib.rc_context({"svg.fonttype": "none",  # text stays text (and is escaped by matplotlib)
-                                "svg.hashsalt": "checkerpose",  # deterministic ids
-                                "text.usetex": False}):
+    with matplotlib.rc_context(
+        {
+            "svg.fonttype": "none",  # text stays text (and is escaped by matplotlib)
+            "svg.hashsalt": "checkerpose",  # deterministic ids
+            "text.usetex": False,
+        }
+    ):
         figures = {"distributions": _distributions(rows), "conditions": _conditions(rows), "bias": ""}
         bias: list[dict] = []
         if corners is not None:
@@ -529,14 +685,20 @@ def build_report(results_path: Path | str, montecarlo_path: Path | str | None = 
     summary_header, summary = _summary(rows)
     made_with = [("results", results_path.name), *provenance().items()]
     if manifest is not None:
-        made_with += [("dataset", manifest.name), ("config sha256", manifest.config_sha256),
-                      ("root seed", manifest.seed), ("items", manifest.count)]
+        made_with += [
+            ("dataset", manifest.name),
+            ("config sha256", manifest.config_sha256),
+            ("root seed", manifest.seed),
+            ("items", manifest.count),
+        ]
         made_with += [(f"{k} (dataset)", v) for k, v in manifest.versions.items()]
     if montecarlo is not None:
         made_with += [("Monte Carlo seed", montecarlo.get("seed")), ("Monte Carlo trials", montecarlo.get("trials"))]
         made_with += [(f"{k} (Monte Carlo)", v) for k, v in montecarlo.get("versions", {}).items()]
-    environment = Environment(loader=PackageLoader("checkerpose.eval", "templates"),
-                              autoescape=select_autoescape(["html", "j2"], default=True))
+    environment = Environment(
+        loader=PackageLoader("checkerpose.eval", "templates"),
+        autoescape=select_autoescape(["html", "j2"], default=True),
+    )
     return environment.get_template("report.html.j2").render(
         title=results_path.name,
         n_rows=len(rows),
@@ -573,11 +735,16 @@ def write_report(results_path, out_path, montecarlo_path=None, dataset=None, for
     out_path = Path(out_path)
     inputs = [Path(results_path), corners_path(results_path)] + ([Path(montecarlo_path)] if montecarlo_path else [])
     if any(out_path.resolve() == p.resolve() for p in inputs):
-        raise ReportError(_OUT_PATH, f" {out_path} is one of the report's inputs; expected a new file such as "
-                          "report.html")
+        raise ReportError(
+            _OUT_PATH, f" {out_path} is one of the report's inputs; expected a new file such as report.html"
+        )
     if out_path.suffix.lower() not in (".html", ".htm"):
-        raise ReportError("expected ", _OUT_PATH, f" to name an HTML file (…/report.html or .htm), found "
-                          f"{str(out_path)!r}: the report is HTML, and an image or CSV is never overwritten by one")
+        raise ReportError(
+            "expected ",
+            _OUT_PATH,
+            f" to name an HTML file (…/report.html or .htm), found "
+            f"{str(out_path)!r}: the report is HTML, and an image or CSV is never overwritten by one",
+        )
     refuse_existing([out_path], force)
     html = build_report(results_path, montecarlo_path, dataset)
     with atomic_path(out_path, force) as temporary:

@@ -38,10 +38,31 @@ import numpy as np
 from checkerpose.io import atomic_path, refuse_existing
 
 __all__ = [
-    "Column", "RESULT_COLUMNS", "CORNER_COLUMN_TYPES", "COLUMNS", "CORNER_COLUMNS", "TEXT_COLUMNS", "RESULT_KEY",
-    "POSE_COLUMNS", "ResultsError", "write_results", "check_out_path", "corners_path", "run_id", "read_results",
-    "read_corners", "read_csv", "corners_problem", "matching_corners", "Summary", "summarise", "summarise_group",
-    "corner_rms_by_detector", "failure_reasons", "PLUGIN_ERROR_PREFIX", "is_plugin_error",
+    "COLUMNS",
+    "CORNER_COLUMNS",
+    "CORNER_COLUMN_TYPES",
+    "PLUGIN_ERROR_PREFIX",
+    "POSE_COLUMNS",
+    "RESULT_COLUMNS",
+    "RESULT_KEY",
+    "TEXT_COLUMNS",
+    "Column",
+    "ResultsError",
+    "Summary",
+    "check_out_path",
+    "corner_rms_by_detector",
+    "corners_path",
+    "corners_problem",
+    "failure_reasons",
+    "is_plugin_error",
+    "matching_corners",
+    "read_corners",
+    "read_csv",
+    "read_results",
+    "run_id",
+    "summarise",
+    "summarise_group",
+    "write_results",
 ]
 
 
@@ -90,10 +111,18 @@ RESULT_COLUMNS: dict[str, Column] = {
     "corner_sigma_px": _ERROR,  # per coordinate: corner RMS / √2
     "crlb_rot_deg": _ERROR,  # the CRLB's mean δθ at corner_sigma_px
     "detect_status": Column("text", optional=True),
-    "true_rvec_x": _COORDINATE, "true_rvec_y": _COORDINATE, "true_rvec_z": _COORDINATE,  # rad (Rodrigues)
-    "true_tx_mm": _COORDINATE, "true_ty_mm": _COORDINATE, "true_tz_mm": _COORDINATE,
-    "est_rvec_x": _COORDINATE, "est_rvec_y": _COORDINATE, "est_rvec_z": _COORDINATE,  # the scored estimate
-    "est_tx_mm": _COORDINATE, "est_ty_mm": _COORDINATE, "est_tz_mm": _COORDINATE,
+    "true_rvec_x": _COORDINATE,
+    "true_rvec_y": _COORDINATE,
+    "true_rvec_z": _COORDINATE,  # rad (Rodrigues)
+    "true_tx_mm": _COORDINATE,
+    "true_ty_mm": _COORDINATE,
+    "true_tz_mm": _COORDINATE,
+    "est_rvec_x": _COORDINATE,
+    "est_rvec_y": _COORDINATE,
+    "est_rvec_z": _COORDINATE,  # the scored estimate
+    "est_tx_mm": _COORDINATE,
+    "est_ty_mm": _COORDINATE,
+    "est_tz_mm": _COORDINATE,
     "n_solutions": Column("count", optional=True),  # poses the estimator returned
     "tilt_deg": _ERROR,
     "distance_mm": _ERROR,
@@ -119,8 +148,10 @@ TEXT_COLUMNS = tuple(name for name, column in RESULT_COLUMNS.items() if column.k
 #: The columns that name a result row: at most one row per key in a results file.
 RESULT_KEY = ("item", "detector", "estimator", "subset")
 #: The pose columns of a prefix ("true" or "est"): Rodrigues vector (rad), then translation (mm).
-POSE_COLUMNS = {prefix: tuple(f"{prefix}_{suffix}" for suffix in ("rvec_x", "rvec_y", "rvec_z", "tx_mm", "ty_mm",
-                                                                    "tz_mm")) for prefix in ("true", "est")}
+POSE_COLUMNS = {
+    prefix: tuple(f"{prefix}_{suffix}" for suffix in ("rvec_x", "rvec_y", "rvec_z", "tx_mm", "ty_mm", "tz_mm"))
+    for prefix in ("true", "est")
+}
 
 _TRUE, _FALSE = ("true", "1"), ("false", "0")
 
@@ -140,6 +171,7 @@ class ResultsError(ValueError):
 
 
 # ----------------------------------------------------------------------------------------------- writing
+
 
 def _cell(value) -> str:
     """One CSV cell: empty for a missing or non-finite value, true/false, floats at full precision."""
@@ -185,8 +217,9 @@ def check_out_path(path: Path | str, force: bool = False) -> Path:
         try:
             import pyarrow.parquet  # noqa: F401
         except ImportError:
-            raise ValueError("Parquet output needs pyarrow: pip install 'checkerpose[parquet]' "
-                             "(or write .csv)") from None
+            raise ValueError(
+                "Parquet output needs pyarrow: pip install 'checkerpose[parquet]' (or write .csv)"
+            ) from None
     parent = path.parent
     if not parent.is_dir():
         raise ValueError(f"cannot write {path}: the folder {parent} does not exist")
@@ -196,14 +229,16 @@ def check_out_path(path: Path | str, force: bool = False) -> Path:
         with tempfile.NamedTemporaryFile(dir=parent, prefix=f".{path.name}.", suffix=".probe"):
             pass
     except OSError as error:
-        raise ValueError(f"cannot write {path}: a file cannot be created in the folder {parent} "
-                         f"({error.strerror or error})") from None
+        raise ValueError(
+            f"cannot write {path}: a file cannot be created in the folder {parent} ({error.strerror or error})"
+        ) from None
     targets = (path, corners_path(path))
     for target in targets:
         if target.is_dir():
             raise ValueError(f"cannot write {target}: it is a folder")
-    refuse_existing(list(targets), force, f"overwrite (it replaces {path.name} and {corners_path(path).name}, "
-                                          f"nothing else)")
+    refuse_existing(
+        list(targets), force, f"overwrite (it replaces {path.name} and {corners_path(path).name}, nothing else)"
+    )
     return path
 
 
@@ -224,8 +259,10 @@ def _write_parquet(path: Path, rows: list[dict]) -> None:
 
     types = {"text": pa.string(), "flag": pa.bool_(), "count": pa.int64(), "number": pa.float64()}
     schema = pa.schema([(name, types[column.kind]) for name, column in RESULT_COLUMNS.items()])
-    table = pa.Table.from_pylist([{name: _parquet_value(row.get(name), column)
-                                   for name, column in RESULT_COLUMNS.items()} for row in rows], schema=schema)
+    table = pa.Table.from_pylist(
+        [{name: _parquet_value(row.get(name), column) for name, column in RESULT_COLUMNS.items()} for row in rows],
+        schema=schema,
+    )
     pq.write_table(table, str(path))
 
 
@@ -240,8 +277,9 @@ def run_id(rows: list[dict], corner_rows: list[dict]) -> str:
     return digest.hexdigest()[:16]
 
 
-def write_results(rows: list[dict], path: Path | str, force: bool = False,
-                  corner_rows: list[dict] | None = None) -> str:
+def write_results(
+    rows: list[dict], path: Path | str, force: bool = False, corner_rows: list[dict] | None = None
+) -> str:
     """CSV or Parquet (``.parquet``, needs pyarrow), written atomically; empty cells are missing values.
 
     Parameters
@@ -286,6 +324,7 @@ def write_results(rows: list[dict], path: Path | str, force: bool = False,
 
 
 # ----------------------------------------------------------------------------------------------- reading
+
 
 def _parse_cell(value, column: Column):
     """One cell (a CSV string or a Parquet value) as its column's type; ``ValueError`` says what was found."""
@@ -350,8 +389,7 @@ def _read_parquet(path: Path, expected: dict[str, Column], what: str) -> tuple[l
     return found, {name: table.column(name).to_pylist() for name in expected if name in found}, table.num_rows
 
 
-def _read_csv_cells(path: Path, expected: dict[str, Column], what: str
-                    ) -> tuple[list[str], dict[str, list], list[int]]:
+def _read_csv_cells(path: Path, expected: dict[str, Column], what: str) -> tuple[list[str], dict[str, list], list[int]]:
     try:
         with open(path, newline="", encoding="utf-8") as stream:
             reader = csv.reader(stream)
@@ -364,8 +402,10 @@ def _read_csv_cells(path: Path, expected: dict[str, Column], what: str
                 if not record:
                     continue
                 if len(record) != len(found):
-                    raise ResultsError(f"{path}, line {reader.line_num}: expected {len(found)} cells as in the "
-                                       f"header, found {len(record)} (a truncated or hand-edited file?)")
+                    raise ResultsError(
+                        f"{path}, line {reader.line_num}: expected {len(found)} cells as in the "
+                        f"header, found {len(record)} (a truncated or hand-edited file?)"
+                    )
                 records.append(record)
                 lines.append(reader.line_num)
     except UnicodeDecodeError as error:
@@ -387,15 +427,18 @@ def _read_columns(path: Path, expected: dict[str, Column], what: str) -> tuple[d
         where = lambda i: f"line {lines[i]}"  # noqa: E731
     missing = [name for name, column in expected.items() if name not in found and not column.optional]
     if missing:
-        raise ResultsError(f"{path}: missing column(s) {missing}; expected {what} with the columns "
-                           f"{[name for name, column in expected.items() if not column.optional]}")
+        raise ResultsError(
+            f"{path}: missing column(s) {missing}; expected {what} with the columns "
+            f"{[name for name, column in expected.items() if not column.optional]}"
+        )
     for name in expected:
         columns.setdefault(name, [None] * n_rows)
     return columns, where
 
 
-def _typed_columns(path: Path, expected: dict[str, Column], what: str
-                   ) -> tuple[dict[str, list | np.ndarray], Callable[[int], str]]:
+def _typed_columns(
+    path: Path, expected: dict[str, Column], what: str
+) -> tuple[dict[str, list | np.ndarray], Callable[[int], str]]:
     """The expected columns, each cell checked and typed, and how to name row ``i`` in a message."""
     columns, where = _read_columns(path, expected, what)
     typed: dict[str, list | np.ndarray] = {}
@@ -446,9 +489,11 @@ def read_results(path: Path | str) -> list[dict]:
         key = tuple(row[name] or "" for name in RESULT_KEY)
         if key in first_seen:
             shown = ", ".join(f"{name} {value!r}" for name, value in zip(RESULT_KEY, key))
-            raise ResultsError(f"{path}, {where(i)}: duplicate row ({shown}), first at {where(first_seen[key])}; "
-                               f"expected one row per (item, detector, estimator, subset), as `checkerpose run` "
-                               f"writes (two results files concatenated?)")
+            raise ResultsError(
+                f"{path}, {where(i)}: duplicate row ({shown}), first at {where(first_seen[key])}; "
+                f"expected one row per (item, detector, estimator, subset), as `checkerpose run` "
+                f"writes (two results files concatenated?)"
+            )
         first_seen[key] = i
     return rows
 
@@ -458,8 +503,10 @@ def read_corners(path: Path | str) -> dict[str, np.ndarray]:
     when absent), corner (int), u_true, v_true, du, dv (px, float64). Raises :class:`ResultsError` as
     :func:`read_results` does."""
     columns, _ = _typed_columns(Path(path), CORNER_COLUMN_TYPES, "per-corner residuals (`checkerpose run`)")
-    return {name: np.asarray(values, dtype=object if CORNER_COLUMN_TYPES[name].kind == "text" else None)
-            for name, values in columns.items()}
+    return {
+        name: np.asarray(values, dtype=object if CORNER_COLUMN_TYPES[name].kind == "text" else None)
+        for name, values in columns.items()
+    }
 
 
 def read_csv(path: Path | str) -> list[dict]:
@@ -473,8 +520,9 @@ def read_csv(path: Path | str) -> list[dict]:
     return read_results(path)
 
 
-def corners_problem(corner_file: Path | str, corners: dict[str, np.ndarray], results_path: Path | str,
-                    rows: list[dict]) -> str:
+def corners_problem(
+    corner_file: Path | str, corners: dict[str, np.ndarray], results_path: Path | str, rows: list[dict]
+) -> str:
     """Why ``corners`` (read from ``corner_file``) are not the residuals of ``rows`` (read from
     ``results_path``); "" when they are and may be shown.
 
@@ -491,18 +539,25 @@ def corners_problem(corner_file: Path | str, corners: dict[str, np.ndarray], res
     if foreign:
         results_ids, found_ids = {i for i in ids if i}, {i for i in corner_ids if i}
         if results_ids != found_ids:
+
             def name(keys: set[str]) -> str:
                 return ", ".join(sorted(keys))[:60] or "none"
 
-            return (f"{corner_file.name} is not shown: it is from another run (its run_id {name(found_ids)}, "
-                    f"{results_path.name}'s {name(results_ids)})")
+            return (
+                f"{corner_file.name} is not shown: it is from another run (its run_id {name(found_ids)}, "
+                f"{results_path.name}'s {name(results_ids)})"
+            )
         shown = ", ".join(f"{i}/{d}" for i, d, _ in foreign[:3]) + (" …" if len(foreign) > 3 else "")
-        return (f"{corner_file.name} is not shown: {len(foreign)} of its item/detector pairs are not detections "
-                f"of {results_path.name} ({shown}), so it is from another run")
+        return (
+            f"{corner_file.name} is not shown: {len(foreign)} of its item/detector pairs are not detections "
+            f"of {results_path.name} ({shown}), so it is from another run"
+        )
     legacy = not any(corner_ids) and not any(ids)
     if legacy and corner_file.stat().st_mtime < results_path.stat().st_mtime:
-        return (f"{corner_file.name} is not shown: it has no run_id and is older than {results_path.name}, so it "
-                f"may be from an earlier run (rerun `checkerpose run` to write both)")
+        return (
+            f"{corner_file.name} is not shown: it has no run_id and is older than {results_path.name}, so it "
+            f"may be from an earlier run (rerun `checkerpose run` to write both)"
+        )
     return ""
 
 
@@ -518,6 +573,7 @@ def matching_corners(results_path: Path | str, rows: list[dict]) -> tuple[list[d
 
 
 # ----------------------------------------------------------------------------------------------- summary
+
 
 @dataclass(frozen=True)
 class Summary:
@@ -587,8 +643,9 @@ def _p95(values: np.ndarray) -> float:
     return np.percentile(values, 95)
 
 
-def summarise_group(detector: str, estimator: str, subset: str, rows: Iterable[dict],
-                    items: Collection[str] | None = None) -> Summary:
+def summarise_group(
+    detector: str, estimator: str, subset: str, rows: Iterable[dict], items: Collection[str] | None = None
+) -> Summary:
     """The :class:`Summary` of ``rows``, all of one detector × estimator × subset (not checked).
 
     With ``items``, ``n`` is the number of those items and only their rows count: an item without an ok row
@@ -601,10 +658,17 @@ def summarise_group(detector: str, estimator: str, subset: str, rows: Iterable[d
     good = [r for r in rows if r["ok"]]
     rot, trans = _values(good, "rot_err_deg"), _values(good, "trans_err_mm")
     return Summary(
-        detector, estimator, subset, n=len(rows) if items is None else len(set(items)), ok=len(good),
-        mean_rot_err_deg=_statistic(rot, np.mean), median_rot_err_deg=_statistic(rot, np.median),
-        p95_rot_err_deg=_statistic(rot, _p95), mean_trans_err_mm=_statistic(trans, np.mean),
-        median_trans_err_mm=_statistic(trans, np.median), p95_trans_err_mm=_statistic(trans, _p95),
+        detector,
+        estimator,
+        subset,
+        n=len(rows) if items is None else len(set(items)),
+        ok=len(good),
+        mean_rot_err_deg=_statistic(rot, np.mean),
+        median_rot_err_deg=_statistic(rot, np.median),
+        p95_rot_err_deg=_statistic(rot, _p95),
+        mean_trans_err_mm=_statistic(trans, np.mean),
+        median_trans_err_mm=_statistic(trans, np.median),
+        p95_trans_err_mm=_statistic(trans, _p95),
         mean_crlb_rot_deg=_statistic(_values(good, "crlb_rot_deg"), np.mean),
         mean_reproj_rms_px=_statistic(_values(good, "reproj_rms_px"), np.mean),
     )

@@ -39,13 +39,15 @@ from checkerpose.estimate import ESTIMATORS, estimator_spec
 from checkerpose.eval.items import Item
 from checkerpose.eval.parallel import configure_threads, in_supervised_worker, parallel_map, plugin_call, supervised_map
 from checkerpose.eval.results import PLUGIN_ERROR_PREFIX
-from checkerpose.eval.scoring import PluginError, PluginTimeout, failed_rows, score_item as score_item_fully
+from checkerpose.eval.scoring import PluginError, PluginTimeout, failed_rows
+from checkerpose.eval.scoring import score_item as score_item_fully
 from checkerpose.io import Argument, WordedValueError
 
-__all__ = ["score_item", "run", "methods", "CallTimeout", "is_builtin", "call_with_timeout", "call_plugin"]
+__all__ = ["CallTimeout", "call_plugin", "call_with_timeout", "is_builtin", "methods", "run", "score_item"]
 
 
 # --- calling plugins ----------------------------------------------------------------------------
+
 
 class CallTimeout(BaseException):
     """Raised in a call that overran its time limit.
@@ -128,21 +130,32 @@ def call_plugin(name: str, function: Callable, args: tuple, timeout_s: float | N
 
 
 def _check_timeout(call_timeout_s: float | None) -> None:
-    if call_timeout_s is not None and (isinstance(call_timeout_s, bool) or not isinstance(call_timeout_s, (int, float))
-                                       or not 0 < call_timeout_s < math.inf):
-        raise ValueError(f"expected call_timeout_s to be a positive number of seconds or None, "
-                         f"found {call_timeout_s!r}")
+    if call_timeout_s is not None and (
+        isinstance(call_timeout_s, bool)
+        or not isinstance(call_timeout_s, (int, float))
+        or not 0 < call_timeout_s < math.inf
+    ):
+        raise ValueError(
+            f"expected call_timeout_s to be a positive number of seconds or None, found {call_timeout_s!r}"
+        )
 
 
 # --- scoring ------------------------------------------------------------------------------------
+
 
 def is_builtin(name: str) -> bool:
     """Whether ``name`` is a built-in detector or estimator (run in this process); else a user's plugin."""
     return DETECTORS.get(name) is not None or ESTIMATORS.get(name) is not None
 
 
-def score_item(item: Item, detectors: Iterable[str], estimators: Iterable[str], threads: int = 1, *,
-               call_timeout_s: float | None = None) -> list[dict]:
+def score_item(
+    item: Item,
+    detectors: Iterable[str],
+    estimators: Iterable[str],
+    threads: int = 1,
+    *,
+    call_timeout_s: float | None = None,
+) -> list[dict]:
     """Every detector × subset × estimator row of one item, in this process (sorted as :func:`run`'s).
 
     Never raises for a bad item or a broken plugin: those are failed rows with their reason. A detector or
@@ -151,19 +164,27 @@ def score_item(item: Item, detectors: Iterable[str], estimators: Iterable[str], 
     :func:`checkerpose.eval.scoring.score_item`.
     """
     _check_timeout(call_timeout_s)
-    rows, _ = _score_task(item, [_name(d) for d in detectors], [_name(e) for e in estimators], call_timeout_s, {},
-                          threads)
+    rows, _ = _score_task(
+        item, [_name(d) for d in detectors], [_name(e) for e in estimators], call_timeout_s, {}, threads
+    )
     return sorted(rows, key=_sort_key)
 
 
-def _score_task(item: Item, detectors: list[str], estimators: list[str], call_timeout_s: float | None,
-                broken: dict[str, str], threads: int) -> tuple[list[dict], list[dict]]:
+def _score_task(
+    item: Item,
+    detectors: list[str],
+    estimators: list[str],
+    call_timeout_s: float | None,
+    broken: dict[str, str],
+    threads: int,
+) -> tuple[list[dict], list[dict]]:
     """A worker's task: the rows and corner rows of one item. ``broken``: plugins not to call on this item
     (they ended or hung their worker process), with the reason of their rows."""
     try:
         configure_threads(threads)
-        scored = score_item_fully(item, detectors, estimators, functools.partial(call_plugin, timeout_s=call_timeout_s),
-                                  broken)
+        scored = score_item_fully(
+            item, detectors, estimators, functools.partial(call_plugin, timeout_s=call_timeout_s), broken
+        )
     except Exception as error:  # e.g. a thread setting failing in a worker: the item fails, the run goes on
         return _internal_failure(item, detectors, f"{type(error).__name__}: {error}")
     return scored.rows, scored.corners
@@ -178,8 +199,9 @@ def _on_worker_death(task: tuple, plugin: str | None, why: str) -> tuple:
     carry the reason), or — if it died outside any plugin call — fail the item."""
     item, detectors, estimators, call_timeout_s, broken = task
     if plugin is None or plugin in broken:
-        return "result", _internal_failure(item, detectors, f"its worker process failed outside any detector or "
-                                                            f"estimator call: it {why}")
+        return "result", _internal_failure(
+            item, detectors, f"its worker process failed outside any detector or estimator call: it {why}"
+        )
     reason = f"{PLUGIN_ERROR_PREFIX}{plugin} {why} while scoring {item.name}"
     return "task", (item, detectors, estimators, call_timeout_s, {**broken, plugin: reason})
 
@@ -188,8 +210,9 @@ def _sort_key(row: dict) -> tuple:
     return (row["item"], row["detector"], row["subset"] or "", row["estimator"] or "")
 
 
-def methods(detectors: Iterable[str | Callable] | None = None,
-            estimators: Iterable[str | Callable] | None = None) -> tuple[list[str], list[str]]:
+def methods(
+    detectors: Iterable[str | Callable] | None = None, estimators: Iterable[str | Callable] | None = None
+) -> tuple[list[str], list[str]]:
     """The detectors and estimators a run calls, by name, each checked to resolve.
 
     Parameters
@@ -212,9 +235,17 @@ def methods(detectors: Iterable[str | Callable] | None = None,
     return detectors, estimators
 
 
-def run(items: list[Item], detectors: Iterable[str | Callable] | None = None,
-        estimators: Iterable[str | Callable] | None = None, *, workers: int = 1, executor: Executor | None = None,
-        progress: bool = False, corners: list[dict] | None = None, call_timeout_s: float | None = None) -> list[dict]:
+def run(
+    items: list[Item],
+    detectors: Iterable[str | Callable] | None = None,
+    estimators: Iterable[str | Callable] | None = None,
+    *,
+    workers: int = 1,
+    executor: Executor | None = None,
+    progress: bool = False,
+    corners: list[dict] | None = None,
+    call_timeout_s: float | None = None,
+) -> list[dict]:
     """Score every item; rows sorted by item, detector, subset, estimator.
 
     ``detectors`` and ``estimators`` as in :func:`methods` (None: every built-in one). If ``corners`` is a
@@ -238,8 +269,11 @@ def run(items: list[Item], detectors: Iterable[str | Callable] | None = None,
     rows: list[dict] = []
     tasks = [(item, detectors, estimators, call_timeout_s, {}) for item in items]
     supervised = executor is None and not all(is_builtin(name) for name in detectors + estimators)
-    results = supervised_map(_score_task, tasks, workers, _on_worker_death) if supervised \
+    results = (
+        supervised_map(_score_task, tasks, workers, _on_worker_death)
+        if supervised
         else parallel_map(_score_task, tasks, workers, executor)
+    )
     with tqdm(total=len(items), desc="run", unit="image", disable=not progress) as bar:
         try:
             for item_rows, item_corners in results:
@@ -248,9 +282,12 @@ def run(items: list[Item], detectors: Iterable[str | Callable] | None = None,
                     corners.extend(item_corners)
                 bar.update(1)
         except BrokenProcessPool as error:
-            raise WordedValueError(f"a worker process died while scoring ({error}): a detector or estimator may "
-                                   "have crashed the interpreter; rerun with ", Argument("workers", 1),
-                                   " to see which item") from error
+            raise WordedValueError(
+                f"a worker process died while scoring ({error}): a detector or estimator may "
+                "have crashed the interpreter; rerun with ",
+                Argument("workers", 1),
+                " to see which item",
+            ) from error
     if corners is not None:
         corners.sort(key=lambda c: (c["item"], c["detector"], c["corner"]))
     return sorted(rows, key=_sort_key)

@@ -14,7 +14,7 @@ from checkerpose.eval.config import DatasetConfig, PoseRanges, Scenario
 from checkerpose.projection import project
 from checkerpose.rotations import matrix_from_rotation_vector
 
-__all__ = ["item_seed", "item_pose", "noisy_images"]
+__all__ = ["item_pose", "item_seed", "noisy_images"]
 
 
 def item_seed(config: DatasetConfig, index: int) -> np.random.SeedSequence:
@@ -39,8 +39,9 @@ def item_pose(config: DatasetConfig, index: int) -> Pose:
     tilt = np.radians(rng.uniform(*ranges.tilt_deg))
     roll = np.radians(rng.uniform(*ranges.roll_deg))
     azimuth = np.radians(rng.uniform(*ranges.azimuth_deg))
-    R = matrix_from_rotation_vector([tilt * np.cos(azimuth), tilt * np.sin(azimuth), 0.0]) @ \
-        matrix_from_rotation_vector([0.0, 0.0, roll])
+    R = matrix_from_rotation_vector(
+        [tilt * np.cos(azimuth), tilt * np.sin(azimuth), 0.0]
+    ) @ matrix_from_rotation_vector([0.0, 0.0, roll])
     camera = config.camera
     fraction = rng.uniform(*ranges.offset_fraction)
     angle = rng.uniform(0.0, 2 * np.pi)

@@ -40,9 +40,24 @@ from checkerpose.eval.results import COLUMNS, PLUGIN_ERROR_PREFIX, POSE_COLUMNS
 from checkerpose.projection import project
 from checkerpose.subsets import SUBSETS, subset_indices
 
-__all__ = ["PLUGIN_ERROR_PREFIX", "PluginError", "PluginTimeout", "PluginCall", "PluginCalls", "DetectionResult",
-           "EstimateResult", "ItemScore", "detect", "estimate", "score", "score_item", "target_subset_indices",
-           "failed_rows", "REFERENCE_ESTIMATOR", "CRLB_SAMPLES"]
+__all__ = [
+    "CRLB_SAMPLES",
+    "PLUGIN_ERROR_PREFIX",
+    "REFERENCE_ESTIMATOR",
+    "DetectionResult",
+    "EstimateResult",
+    "ItemScore",
+    "PluginCall",
+    "PluginCalls",
+    "PluginError",
+    "PluginTimeout",
+    "detect",
+    "estimate",
+    "failed_rows",
+    "score",
+    "score_item",
+    "target_subset_indices",
+]
 
 #: The estimator every other one is compared with (``agreement_deg``: what photographs without truth report).
 REFERENCE_ESTIMATOR = "perspective"
@@ -88,12 +103,15 @@ class PluginCalls:
         try:
             return self.call(name, function, args)
         except PluginTimeout as error:
-            self.not_again[name] = (f"{PLUGIN_ERROR_PREFIX}{name} not called again on this item: "
-                                    f"{str(error).removeprefix(PLUGIN_ERROR_PREFIX)}")
+            self.not_again[name] = (
+                f"{PLUGIN_ERROR_PREFIX}{name} not called again on this item: "
+                f"{str(error).removeprefix(PLUGIN_ERROR_PREFIX)}"
+            )
             raise
 
 
 # ----------------------------------------------------------------------------------------------- records
+
 
 @dataclass(frozen=True)
 class DetectionResult:
@@ -130,8 +148,12 @@ class DetectionResult:
     @property
     def columns(self) -> dict:
         """The detection's columns of every row it gives."""
-        return {"detector": self.detector, "detect_status": self.status, "corner_rms_px": self.corner_rms_px,
-                "corner_sigma_px": self.corner_sigma_px}
+        return {
+            "detector": self.detector,
+            "detect_status": self.status,
+            "corner_rms_px": self.corner_rms_px,
+            "corner_sigma_px": self.corner_sigma_px,
+        }
 
 
 @dataclass(frozen=True)
@@ -172,6 +194,7 @@ class ItemScore:
 
 # ----------------------------------------------------------------------------------------------- columns
 
+
 def _pose_columns(prefix: str, pose: Pose | None) -> dict:
     """``{prefix}_rvec_x/y/z`` (rad) and ``{prefix}_tx/ty/tz_mm`` of ``pose`` (None when there is none)."""
     values = (None,) * 6 if pose is None else (*map(float, pose.rvec), *map(float, pose.t))
@@ -184,14 +207,24 @@ def _item_columns(item: Item) -> dict:
     if item.pose is not None:
         tilt = math.degrees(math.acos(min(1.0, abs(float(item.pose.R[2, 2])))))
         distance = float(np.linalg.norm(item.pose.t))
-    return {"item": item.name, "image": Path(item.image_path).name if item.image_path else None,
-            **_pose_columns("true", item.pose), "tilt_deg": tilt, "distance_mm": distance}
+    return {
+        "item": item.name,
+        "image": Path(item.image_path).name if item.image_path else None,
+        **_pose_columns("true", item.pose),
+        "tilt_deg": tilt,
+        "distance_mm": distance,
+    }
 
 
 def _finish(rows: list[dict]) -> list[dict]:
     """Rows with every column (in order) and reasons on one line."""
-    return [{column: (" ".join(row["reason"].split()) if column == "reason" and row.get("reason") else row.get(column))
-             for column in COLUMNS} for row in rows]
+    return [
+        {
+            column: (" ".join(row["reason"].split()) if column == "reason" and row.get("reason") else row.get(column))
+            for column in COLUMNS
+        }
+        for row in rows
+    ]
 
 
 def _failed_row(base: dict, reason: str, **columns) -> dict:
@@ -211,14 +244,16 @@ def target_subset_indices(target: Target, subset: str) -> NDArray[np.intp]:
 
 # ----------------------------------------------------------------------------------------------- step 1
 
+
 def _undistorted(corners: NDArray[np.float64], found: NDArray[np.bool_], item: Item) -> NDArray[np.float64]:
     """The found corners of a photograph through ``cv2.undistortPoints`` (P = K); others unchanged."""
     if not item.distortion or not found.any():
         return corners
     import cv2
 
-    undistorted = cv2.undistortPoints(corners[found].reshape(-1, 1, 2), item.camera.K, np.array(item.distortion),
-                                      P=item.camera.K).reshape(-1, 2)
+    undistorted = cv2.undistortPoints(
+        corners[found].reshape(-1, 1, 2), item.camera.K, np.array(item.distortion), P=item.camera.K
+    ).reshape(-1, 2)
     corners = corners.copy()
     corners[found] = undistorted
     return corners
@@ -249,9 +284,18 @@ def detect(item: Item, image: np.ndarray, name: str, calls: PluginCalls) -> Dete
         errors = corners[found] - item.corners[found]
         rms = float(np.sqrt(np.mean(np.sum(errors**2, axis=1))))
         sigma = rms / math.sqrt(2.0)
-        residuals = [{"item": item.name, "detector": name, "corner": int(k), "u_true": float(item.corners[k, 0]),
-                      "v_true": float(item.corners[k, 1]), "du": float(corners[k, 0] - item.corners[k, 0]),
-                      "dv": float(corners[k, 1] - item.corners[k, 1])} for k in np.flatnonzero(found)]
+        residuals = [
+            {
+                "item": item.name,
+                "detector": name,
+                "corner": int(k),
+                "u_true": float(item.corners[k, 0]),
+                "v_true": float(item.corners[k, 1]),
+                "du": float(corners[k, 0] - item.corners[k, 0]),
+                "dv": float(corners[k, 1] - item.corners[k, 1]),
+            }
+            for k in np.flatnonzero(found)
+        ]
     reason = ""
     if value.status == "not_found" or not found.any():
         reason = value.reason or f"{name}: board not found"
@@ -260,19 +304,27 @@ def detect(item: Item, image: np.ndarray, name: str, calls: PluginCalls) -> Dete
 
 # ----------------------------------------------------------------------------------------------- step 2
 
+
 def _behind(object_points: NDArray[np.float64], pose: Pose) -> int:
     """How many target points (N, 3) lie on or behind the camera's image plane (z ≤ 0) at ``pose``."""
     return int(np.sum(pose.apply(object_points)[:, 2] <= 0))
 
 
-def _reprojection_rms(object_points: NDArray[np.float64], image_points: NDArray[np.float64], pose: Pose,
-                      camera: Camera) -> float:
+def _reprojection_rms(
+    object_points: NDArray[np.float64], image_points: NDArray[np.float64], pose: Pose, camera: Camera
+) -> float:
     """``sqrt(Σ‖π(R X_i + t) − u_i‖² / N)``, pixels (eqs. 1–2): run's own figure, whatever the estimator says."""
     return float(np.sqrt(np.mean(np.sum((project(object_points, pose, camera) - image_points) ** 2, axis=1))))
 
 
-def estimate(spec: EstimatorSpec, object_points: NDArray[np.float64], image_points: NDArray[np.float64],
-             camera: Camera, calls: PluginCalls, R_true: NDArray[np.float64] | None = None) -> EstimateResult:
+def estimate(
+    spec: EstimatorSpec,
+    object_points: NDArray[np.float64],
+    image_points: NDArray[np.float64],
+    camera: Camera,
+    calls: PluginCalls,
+    R_true: NDArray[np.float64] | None = None,
+) -> EstimateResult:
     """Step 2: estimator ``spec`` on N correspondences → an :class:`EstimateResult`.
 
     Parameters
@@ -306,24 +358,49 @@ def estimate(spec: EstimatorSpec, object_points: NDArray[np.float64], image_poin
         return EstimateResult(name, False, value.reason or f"{name} failed (no reason)", n_solutions=solutions)
     in_front = [pose for pose in value.poses if not _behind(object_points, pose)]
     if not in_front:
-        return EstimateResult(name, False, (
-            f"{name}'s pose puts {_behind(object_points, value.poses[0])} of {len(object_points)} target points "
-            "behind the camera (z ≤ 0): not a solution, not scored"), n_solutions=solutions)
+        return EstimateResult(
+            name,
+            False,
+            (
+                f"{name}'s pose puts {_behind(object_points, value.poses[0])} of {len(object_points)} target points "
+                "behind the camera (z ≤ 0): not a solution, not scored"
+            ),
+            n_solutions=solutions,
+        )
     pose = pose_to_score(spec, in_front, len(object_points), R_true)
-    return EstimateResult(name, True, value.reason, pose, solutions,
-                          _reprojection_rms(object_points, image_points, pose, camera))
+    return EstimateResult(
+        name, True, value.reason, pose, solutions, _reprojection_rms(object_points, image_points, pose, camera)
+    )
 
 
 # ----------------------------------------------------------------------------------------------- step 3
 
-def score(item: Item, detection: DetectionResult, subset: str, n_points: int, result: EstimateResult,
-          crlb_rot_deg: float | None, reference: Pose | None) -> dict:
+
+def score(
+    item: Item,
+    detection: DetectionResult,
+    subset: str,
+    n_points: int,
+    result: EstimateResult,
+    crlb_rot_deg: float | None,
+    reference: Pose | None,
+) -> dict:
     """Step 3: the result row of ``result`` — its errors against the item's truth (when it has one) and its
     agreement with the ``reference`` (perspective) pose of the same corners."""
     pose = result.pose
-    row = {**_item_columns(item), **detection.columns, "estimator": result.estimator, "subset": subset,
-           "n_points": n_points, "ok": result.ok, "reason": result.reason, "crlb_rot_deg": crlb_rot_deg,
-           "reproj_rms_px": result.reproj_rms_px, "n_solutions": result.n_solutions, **_pose_columns("est", pose)}
+    row = {
+        **_item_columns(item),
+        **detection.columns,
+        "estimator": result.estimator,
+        "subset": subset,
+        "n_points": n_points,
+        "ok": result.ok,
+        "reason": result.reason,
+        "crlb_rot_deg": crlb_rot_deg,
+        "reproj_rms_px": result.reproj_rms_px,
+        "n_solutions": result.n_solutions,
+        **_pose_columns("est", pose),
+    }
     if pose is not None and item.pose is not None:
         row["rot_err_deg"] = float(attitude_error_deg(item.pose.R, pose.R))
         row["trans_err_mm"] = float(translation_error_mm(item.pose.t, pose.t))
@@ -334,6 +411,7 @@ def score(item: Item, detection: DetectionResult, subset: str, n_points: int, re
 
 
 # ----------------------------------------------------------------------------------------------- one item
+
 
 class _Bounds:
     """The CRLB mean attitude error of an item's point sets at σ = 1 px, each computed once (it scales
@@ -348,13 +426,15 @@ class _Bounds:
             return None
         key = index.tobytes()
         if key not in self.unit:
-            self.unit[key] = cramer_rao_bound(self.item.target.corners()[index], self.item.pose, self.item.camera,
-                                              1.0, samples=CRLB_SAMPLES).mean_attitude_error_deg
+            self.unit[key] = cramer_rao_bound(
+                self.item.target.corners()[index], self.item.pose, self.item.camera, 1.0, samples=CRLB_SAMPLES
+            ).mean_attitude_error_deg
         return self.unit[key] * sigma_px
 
 
-def _subset_rows(item: Item, detection: DetectionResult, subset: str, specs: list[EstimatorSpec],
-                 calls: PluginCalls, bounds: _Bounds) -> list[dict]:
+def _subset_rows(
+    item: Item, detection: DetectionResult, subset: str, specs: list[EstimatorSpec], calls: PluginCalls, bounds: _Bounds
+) -> list[dict]:
     """The rows of every estimator that accepts the subset's point count, on one detection."""
     try:
         index = target_subset_indices(item.target, subset)
@@ -362,23 +442,34 @@ def _subset_rows(item: Item, detection: DetectionResult, subset: str, specs: lis
         return [_failed_row({**_item_columns(item), **detection.columns}, f"subset {subset}: {error}", subset=subset)]
     usable = index[detection.found[index]]
     if subset != "all" and len(usable) < len(index):
-        return [_failed_row({**_item_columns(item), **detection.columns}, f"subset {subset} incomplete: corners "
-                            "not found", subset=subset, n_points=len(usable))]
+        return [
+            _failed_row(
+                {**_item_columns(item), **detection.columns},
+                f"subset {subset} incomplete: corners not found",
+                subset=subset,
+                n_points=len(usable),
+            )
+        ]
     object_points, image_points = item.target.corners()[usable], detection.corners[usable]
     R_true = item.pose.R if item.pose is not None else None
-    results = [estimate(spec, object_points, image_points, item.camera, calls, R_true)
-               for spec in specs if spec.accepts(len(usable))]
+    results = [
+        estimate(spec, object_points, image_points, item.camera, calls, R_true)
+        for spec in specs
+        if spec.accepts(len(usable))
+    ]
     reference = next((r.pose for r in results if r.estimator == REFERENCE_ESTIMATOR), None)
     crlb = bounds.at(usable, detection.corner_sigma_px)
     return [score(item, detection, subset, len(usable), result, crlb, reference) for result in results]
 
 
-def _detector_score(item: Item, image: np.ndarray, detector: str, specs: list[EstimatorSpec], calls: PluginCalls,
-                    bounds: _Bounds) -> ItemScore:
+def _detector_score(
+    item: Item, image: np.ndarray, detector: str, specs: list[EstimatorSpec], calls: PluginCalls, bounds: _Bounds
+) -> ItemScore:
     detection = detect(item, image, detector, calls)
     if detection.reason:
-        return ItemScore([_failed_row({**_item_columns(item), **detection.columns}, detection.reason)],
-                         detection.residuals)
+        return ItemScore(
+            [_failed_row({**_item_columns(item), **detection.columns}, detection.reason)], detection.residuals
+        )
     rows = [row for subset in SUBSETS for row in _subset_rows(item, detection, subset, specs, calls, bounds)]
     return ItemScore(rows, detection.residuals)
 
@@ -387,13 +478,16 @@ def _image(item: Item) -> np.ndarray:
     """The item's image; ValueError when it cannot be read or its size is not the camera's."""
     image = read_image(item.image_path)
     if image.shape != (item.camera.height, item.camera.width):
-        raise ValueError(f"size mismatch: {Path(item.image_path).name} is {image.shape[1]}×{image.shape[0]} px, "
-                         f"expected {item.camera.width}×{item.camera.height} px (from {item.source or 'the camera'})")
+        raise ValueError(
+            f"size mismatch: {Path(item.image_path).name} is {image.shape[1]}×{image.shape[0]} px, "
+            f"expected {item.camera.width}×{item.camera.height} px (from {item.source or 'the camera'})"
+        )
     return image
 
 
-def score_item(item: Item, detectors: list[str], estimators: list[str], call: PluginCall,
-               not_again: dict[str, str] | None = None) -> ItemScore:
+def score_item(
+    item: Item, detectors: list[str], estimators: list[str], call: PluginCall, not_again: dict[str, str] | None = None
+) -> ItemScore:
     """Every detector × subset × estimator row of one item, and its corner residuals.
 
     Parameters
@@ -423,8 +517,15 @@ def score_item(item: Item, detectors: list[str], estimators: list[str], call: Pl
         try:
             scored = _detector_score(item, image, detector, specs, calls, bounds)
         except Exception as error:  # a checkerpose bug must not stop the run: a recorded failure
-            scored = ItemScore([_failed_row(_item_columns(item), f"internal error scoring {item.name} with "
-                                            f"{detector}: {type(error).__name__}: {error}", detector=detector)])
+            scored = ItemScore(
+                [
+                    _failed_row(
+                        _item_columns(item),
+                        f"internal error scoring {item.name} with {detector}: {type(error).__name__}: {error}",
+                        detector=detector,
+                    )
+                ]
+            )
         rows += scored.rows
         corners += scored.corners
     return ItemScore(_finish(rows), corners)

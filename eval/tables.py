@@ -12,8 +12,15 @@ from typing import Protocol
 
 from checkerpose.eval.results import Summary, failure_reasons, is_plugin_error
 
-__all__ = ["format_summary", "format_failures", "format_outcome", "format_checks", "format_baseline_changes",
-           "GateCheck", "SHOWN_REASONS"]
+__all__ = [
+    "SHOWN_REASONS",
+    "GateCheck",
+    "format_baseline_changes",
+    "format_checks",
+    "format_failures",
+    "format_outcome",
+    "format_summary",
+]
 
 #: How many of the most common failure reasons :func:`format_failures` shows.
 SHOWN_REASONS = 5
@@ -26,11 +33,15 @@ def _mean(value: float | None) -> str:
 def format_summary(summaries: Iterable[Summary]) -> str:
     """One line per detector × subset × estimator (in that order): rows ok of rows, then the means over the
     rows scored ok of δθ (°), the CRLB's δθ (°), ‖Δt‖ (mm) and the reprojection RMS (px); "–" for none."""
-    lines = [f"{'detector':<9} {'subset':<7} {'estimator':<15} {'ok':>7} {'mean°':>9} {'CRLB°':>9} {'trans mm':>9} "
-             f"{'reproj px':>9}"]
+    lines = [
+        f"{'detector':<9} {'subset':<7} {'estimator':<15} {'ok':>7} {'mean°':>9} {'CRLB°':>9} {'trans mm':>9} "
+        f"{'reproj px':>9}"
+    ]
     for s in sorted(summaries, key=lambda s: (s.detector, s.subset, s.estimator)):
-        lines.append(f"{s.detector:<9} {s.subset:<7} {s.estimator:<15} {s.ok:>3}/{s.n:<3} {_mean(s.mean_rot_err_deg)} "
-                     f"{_mean(s.mean_crlb_rot_deg)} {_mean(s.mean_trans_err_mm)} {_mean(s.mean_reproj_rms_px)}")
+        lines.append(
+            f"{s.detector:<9} {s.subset:<7} {s.estimator:<15} {s.ok:>3}/{s.n:<3} {_mean(s.mean_rot_err_deg)} "
+            f"{_mean(s.mean_crlb_rot_deg)} {_mean(s.mean_trans_err_mm)} {_mean(s.mean_reproj_rms_px)}"
+        )
     return "\n".join(lines)
 
 
@@ -43,8 +54,9 @@ def format_outcome(rows: list[dict]) -> str:
     """``N rows, K ok, F failed`` and, when some are, how many failures are plugin errors."""
     failed = [r for r in rows if not r["ok"]]
     plugin = sum(1 for r in failed if is_plugin_error(r["reason"]))
-    return (f"{len(rows)} rows, {len(rows) - len(failed)} ok, {len(failed)} failed"
-            + (f" ({plugin} plugin error{'s' if plugin > 1 else ''})" if plugin else ""))
+    return f"{len(rows)} rows, {len(rows) - len(failed)} ok, {len(failed)} failed" + (
+        f" ({plugin} plugin error{'s' if plugin > 1 else ''})" if plugin else ""
+    )
 
 
 class GateCheck(Protocol):
@@ -63,13 +75,16 @@ def format_checks(checks: Iterable[GateCheck]) -> str:
     measured value, the baseline's, the limit it must not exceed (6 significant digits at most) and the
     status (pass, improved or regressed)."""
     lines = [f"{'scenario':<16} {'metric':<18} {'value':>10} {'baseline':>10} {'limit':>10}  status"]
-    lines += [f"{c.scenario:<16} {c.metric:<18} {c.value:10.5g} {c.baseline:10.5g} {c.limit:10.5g}  {c.status}"
-              for c in checks]
+    lines += [
+        f"{c.scenario:<16} {c.metric:<18} {c.value:10.5g} {c.baseline:10.5g} {c.limit:10.5g}  {c.status}"
+        for c in checks
+    ]
     return "\n".join(lines)
 
 
-def format_baseline_changes(measured: Mapping[str, Mapping[str, float]],
-                            old: Mapping[str, Mapping[str, float]] | None) -> list[str]:
+def format_baseline_changes(
+    measured: Mapping[str, Mapping[str, float]], old: Mapping[str, Mapping[str, float]] | None
+) -> list[str]:
     """One line per measured scenario × metric, as a rewritten baseline changes it: ``OLD → NEW``, or
     ``new`` where ``old`` (the old baseline's ``metrics``, None without one) has no value.
 

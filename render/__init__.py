@@ -9,4 +9,4 @@ the exact analytic box-filtered image that guards the ground truth;
 
 from checkerpose.render.scene import VARIANTS, CheckerScene, RenderSettings, choose_variant, target_window, use_variant
 
-__all__ = ["CheckerScene", "RenderSettings", "VARIANTS", "choose_variant", "target_window", "use_variant"]
+__all__ = ["VARIANTS", "CheckerScene", "RenderSettings", "choose_variant", "target_window", "use_variant"]

@@ -22,13 +22,13 @@ import OpenEXR
 
 from checkerpose import Camera, Pose, Target
 from checkerpose.io import atomic_path, refuse_existing, write_json
-from checkerpose.provenance import provenance
 from checkerpose.projection import project
+from checkerpose.provenance import provenance
 from checkerpose.render.scene import CheckerScene
 from checkerpose.render.sensor import SensorModel
 from checkerpose.truth import TRUTH_SCHEMA  # the format run reads: checkerpose/truth.py
 
-__all__ = ["photograph", "write_exr", "read_exr", "item_paths"]
+__all__ = ["item_paths", "photograph", "read_exr", "write_exr"]
 
 
 def write_exr(path: Path, image: np.ndarray, attributes: dict[str, str], force: bool = False) -> None:
@@ -47,7 +47,11 @@ def read_exr(path: Path) -> tuple[np.ndarray, dict]:
 
 def item_paths(out_dir: Path, item_id: str, sensor_format: str = "png") -> dict[str, Path]:
     sensor_name = f"{item_id}.png" if sensor_format == "png" else f"{item_id}_sensor.exr"
-    return {"radiance": out_dir / f"{item_id}.exr", "image": out_dir / sensor_name, "truth": out_dir / f"{item_id}.json"}
+    return {
+        "radiance": out_dir / f"{item_id}.exr",
+        "image": out_dir / sensor_name,
+        "truth": out_dir / f"{item_id}.json",
+    }
 
 
 def ground_truth(camera: Camera, target: Target, pose: Pose) -> dict:
@@ -70,7 +74,7 @@ def ground_truth(camera: Camera, target: Target, pose: Pose) -> dict:
         "object_points": object_points.tolist(),
         "corners": project(object_points, pose, camera).tolist(),
         "conventions": "OpenCV camera frame and pixel centres at integers; X_c = R X_t + t, mm; "
-                       "quaternion (w, x, y, z); corners in Target.corners() order (row-major from the top-left)",
+        "quaternion (w, x, y, z); corners in Target.corners() order (row-major from the top-left)",
     }
 
 
@@ -132,10 +136,10 @@ def photograph(
     truth.update(
         image=paths["image"].name,
         radiance=paths["radiance"].name,
-        render=scene.settings.to_dict() | {"texels_per_square": scene.texels_per_square,
-                                           "window": list(scene.window(pose))},
-        sensor=sensor.to_dict() | {"format": sensor_format,
-                                   "png_shift": 16 - sensor.bits if sensor_format == "png" else None},
+        render=scene.settings.to_dict()
+        | {"texels_per_square": scene.texels_per_square, "window": list(scene.window(pose))},
+        sensor=sensor.to_dict()
+        | {"format": sensor_format, "png_shift": 16 - sensor.bits if sensor_format == "png" else None},
         seed=int(seed),
         versions=versions,
     )

@@ -36,8 +36,15 @@ from checkerpose import Camera, Pose, Target
 from checkerpose.provenance import provenance
 from checkerpose.render.texture import target_texture, texels_per_square
 
-__all__ = ["RenderSettings", "CheckerScene", "choose_variant", "use_variant", "VARIANTS", "target_window",
-           "deterministic_film"]
+__all__ = [
+    "VARIANTS",
+    "CheckerScene",
+    "RenderSettings",
+    "choose_variant",
+    "deterministic_film",
+    "target_window",
+    "use_variant",
+]
 
 VARIANTS = ("llvm_ad_mono", "scalar_rgb", "cuda_ad_mono")
 LIGHTING = ("emissive", "environment")
@@ -155,11 +162,16 @@ def choose_variant(requested: str | None = None) -> str:
     if problem is None:
         return "llvm_ad_mono"
     if requested == "llvm_ad_mono":
-        raise ValueError(f"variant 'llvm_ad_mono' requested, but {problem}; install libllvm19 "
-                         "(Debian: apt-get install libllvm19) or set DRJIT_LIBLLVM_PATH")
-    warnings.warn(f"checkerpose.render: using scalar_rgb (slow) because {problem}; fix: install libllvm19 "
-                  "(Debian: apt-get install libllvm19, which `make` does as root) or set DRJIT_LIBLLVM_PATH",
-                  RuntimeWarning, stacklevel=2)
+        raise ValueError(
+            f"variant 'llvm_ad_mono' requested, but {problem}; install libllvm19 "
+            "(Debian: apt-get install libllvm19) or set DRJIT_LIBLLVM_PATH"
+        )
+    warnings.warn(
+        f"checkerpose.render: using scalar_rgb (slow) because {problem}; fix: install libllvm19 "
+        "(Debian: apt-get install libllvm19, which `make` does as root) or set DRJIT_LIBLLVM_PATH",
+        RuntimeWarning,
+        stacklevel=2,
+    )
     return "scalar_rgb"
 
 
@@ -199,7 +211,8 @@ def target_window(camera: Camera, target: Target, pose: Pose, margin_px: int) ->
     camera_points = pose.apply(outline)
     if np.any(camera_points[:, 2] <= 0):
         raise ValueError(
-            f"expected the target in front of the camera, found corners at depth {camera_points[:, 2].round(3).tolist()} mm"
+            "expected the target in front of the camera, found corners at depth "
+            f"{camera_points[:, 2].round(3).tolist()} mm"
         )
     pixels = camera.project(camera_points)
     x0 = int(np.floor(pixels[:, 0].min() + 0.5)) - margin_px
@@ -209,7 +222,8 @@ def target_window(camera: Camera, target: Target, pose: Pose, margin_px: int) ->
     if x1 < 0 or y1 < 0 or x0 >= camera.width or y0 >= camera.height:
         raise ValueError(
             f"expected the target inside the {camera.width}×{camera.height} view, found it at "
-            f"u ∈ [{pixels[:, 0].min():.1f}, {pixels[:, 0].max():.1f}], v ∈ [{pixels[:, 1].min():.1f}, {pixels[:, 1].max():.1f}]"
+            f"u ∈ [{pixels[:, 0].min():.1f}, {pixels[:, 0].max():.1f}], "
+            f"v ∈ [{pixels[:, 1].min():.1f}, {pixels[:, 1].max():.1f}]"
         )
     x0, y0 = max(x0, 0), max(y0, 0)
     x1, y1 = min(x1, camera.width - 1), min(y1, camera.height - 1)
@@ -251,11 +265,13 @@ def deterministic_film(scene, window: tuple[int, int, int, int], seed: int) -> N
     sensor = scene.sensors()[0]
     rfilter = sensor.film().rfilter()
     spp = int(sensor.sampler().sample_count())
-    x, y, w, h = window
+    _x, _y, w, h = window
     if not rfilter.is_box_filter():
         if w * h * spp > MAX_WAVEFRONT * 8:
-            raise ValueError(f"expected at most {MAX_WAVEFRONT * 8} samples with a filter wider than the box, "
-                             f"found {w}×{h} pixels × {spp} spp; use the box filter or fewer samples")
+            raise ValueError(
+                f"expected at most {MAX_WAVEFRONT * 8} samples with a filter wider than the box, "
+                f"found {w}×{h} pixels × {spp} spp; use the box filter or fewer samples"
+            )
         value, position = _trace_samples(scene, window, 0, h, seed, with_position=True)
         return _filtered_film(value, position, window, spp, rfilter)
     rows_per_band = max(1, MAX_WAVEFRONT // (w * spp))
@@ -281,13 +297,13 @@ def _sum_in_order(value, first, spp: int):
     def body(sample, total):
         return sample + 1, total + mi.Float64(dr.gather(mi.Float, value, first + sample))
 
-    _, total = dr.while_loop((mi.UInt32(0), dr.zeros(mi.Float64, dr.width(first))),
-                             lambda sample, total: sample < spp, body)
+    _, total = dr.while_loop(
+        (mi.UInt32(0), dr.zeros(mi.Float64, dr.width(first))), lambda sample, total: sample < spp, body
+    )
     return total
 
 
-def _trace_samples(scene, window: tuple[int, int, int, int], top: int, rows: int, seed: int,
-                   with_position: bool):
+def _trace_samples(scene, window: tuple[int, int, int, int], top: int, rows: int, seed: int, with_position: bool):
     """Radiance (and film position) of every sample of rows [top, top + rows) of the window.
 
     Returns
@@ -321,8 +337,11 @@ def _trace_samples(scene, window: tuple[int, int, int, int], top: int, rows: int
     position = pixel_corner + sampler.next_2d()
     scale = np.float32(1.0) / np.array([w, h], dtype=np.float32)
     offset = -np.array([x, y], dtype=np.float32) * scale
-    adjusted = dr.fma(position, mi.Point2f(dr.opaque(mi.Float, scale[0]), dr.opaque(mi.Float, scale[1])),
-                      mi.Point2f(dr.opaque(mi.Float, offset[0]), dr.opaque(mi.Float, offset[1])))
+    adjusted = dr.fma(
+        position,
+        mi.Point2f(dr.opaque(mi.Float, scale[0]), dr.opaque(mi.Float, scale[1])),
+        mi.Point2f(dr.opaque(mi.Float, offset[0]), dr.opaque(mi.Float, offset[1])),
+    )
     aperture = sampler.next_2d() if sensor.needs_aperture_sample() else mi.Point2f(0.5)
     if sensor.shutter_open_time() > 0:
         raise ValueError("expected an instantaneous shutter (the scene sets none)")
@@ -369,7 +388,9 @@ def _filtered_film(value, position, window: tuple[int, int, int, int], spp: int,
 
     _, numerator, denominator = dr.while_loop(
         (mi.UInt32(0), dr.zeros(mi.Float64, w * h), dr.zeros(mi.Float64, w * h)),
-        lambda sample, numerator, denominator: sample < spp, body)
+        lambda sample, numerator, denominator: sample < spp,
+        body,
+    )
     film = np.array(numerator, dtype=np.float64) / np.maximum(np.array(denominator, dtype=np.float64), 1e-300)
     return film.reshape(h, w).astype(np.float32)
 
@@ -401,7 +422,8 @@ class CheckerScene:
         camera = self.camera
         if abs(camera.fx - camera.fy) > 1e-9 * camera.fx:
             raise ValueError(
-                f"expected fx = fy (Mitsuba's perspective sensor has one focal length), found fx = {camera.fx}, fy = {camera.fy}"
+                "expected fx = fy (Mitsuba's perspective sensor has one focal length), "
+                f"found fx = {camera.fx}, fy = {camera.fy}"
             )
         thin_lens = self.settings.aperture_radius_mm > 0
         centre = ((camera.width - 1) / 2.0, (camera.height - 1) / 2.0)
@@ -414,7 +436,8 @@ class CheckerScene:
         self.variant = choose_variant(self.variant)
         if self.variant.startswith("scalar") and self.settings.rfilter != "box":
             raise ValueError(
-                f"expected rfilter 'box' with the {self.variant} variant, found {self.settings.rfilter!r}: its film adds "
+                f"expected rfilter 'box' with the {self.variant} variant, found {self.settings.rfilter!r}: "
+                "its film adds "
                 "the overlapping blocks of a wider filter in thread order, so the image would change from run to run; "
                 "use the box filter, or the llvm_ad_mono variant (install libllvm19)"
             )
@@ -473,13 +496,20 @@ class CheckerScene:
             environment = {"type": "constant", "radiance": float(background)}
         else:
             # reflectance pattern (not the radiance), lit by the environment
-            reflectance = dict(bitmap, bitmap=mi.Bitmap(np.where(texture > 0.5, settings.white, settings.black)
-                                                         .astype(np.float32)[..., None]))
+            reflectance = dict(
+                bitmap,
+                bitmap=mi.Bitmap(np.where(texture > 0.5, settings.white, settings.black).astype(np.float32)[..., None]),
+            )
             target["bsdf"] = {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": reflectance}}
             integrator = {"type": "path", "max_depth": 2}
             environment = {"type": "constant", "radiance": float(settings.environment)}
-        return {"type": "scene", "integrator": integrator, "sensor": sensor, "target": target,
-                "environment": environment}
+        return {
+            "type": "scene",
+            "integrator": integrator,
+            "sensor": sensor,
+            "target": target,
+            "environment": environment,
+        }
 
     # --- rendering ----------------------------------------------------------------------------
     def _placement(self, pose: Pose) -> NDArray[np.float64]:

@@ -17,7 +17,7 @@ from scipy.ndimage import gaussian_filter
 
 from checkerpose.io import Argument, WordedValueError
 
-__all__ = ["SensorModel", "NOISE_LEVELS", "MAX_BLUR_FRACTION"]
+__all__ = ["MAX_BLUR_FRACTION", "NOISE_LEVELS", "SensorModel"]
 
 #: The largest PSF σ allowed, as a fraction of the image's shorter side. A σ of a tenth of the image
 #: is far beyond any lens (it erases every square of a board that fills the view) and keeps the
@@ -60,7 +60,7 @@ class SensorModel:
     def __post_init__(self) -> None:
         for name in ("blur_sigma_px", "exposure", "full_well_e", "read_noise_e"):
             value = getattr(self, name)
-            if (value is None and name == "full_well_e") or isinstance(value, Real) and not isinstance(value, bool):
+            if (value is None and name == "full_well_e") or (isinstance(value, Real) and not isinstance(value, bool)):
                 continue
             raise ValueError(f"expected {name} to be a number, found {value!r} ({type(value).__name__})")
         for name in ("blur_sigma_px", "read_noise_e"):
@@ -77,7 +77,7 @@ class SensorModel:
             raise ValueError(f"expected bits in (8, 12, 16), found {self.bits!r}")
 
     @classmethod
-    def from_names(cls, noise: str = "none", blur: str | float = "none", **kwargs) -> "SensorModel":
+    def from_names(cls, noise: str = "none", blur: str | float = "none", **kwargs) -> SensorModel:
         """From the CLI's names: noise none|low|high, blur none|σ."""
         if noise not in NOISE_LEVELS:
             raise ValueError(f"unknown noise level {noise!r}: expected one of {list(NOISE_LEVELS)}")
@@ -107,9 +107,12 @@ class SensorModel:
         bound = self.max_blur_sigma_px(width, height)
         if self.blur_sigma_px > bound:
             raise WordedValueError(
-                "expected blur_sigma_px (σ of the PSF, ", _BLUR, f") ≤ {bound:g} px ({MAX_BLUR_FRACTION:g} of the "
+                "expected blur_sigma_px (σ of the PSF, ",
+                _BLUR,
+                f") ≤ {bound:g} px ({MAX_BLUR_FRACTION:g} of the "
                 f"shorter side of the {width}×{height} image; a wider PSF leaves no board to detect), "
-                f"found {self.blur_sigma_px:g}")
+                f"found {self.blur_sigma_px:g}",
+            )
 
     @property
     def max_dn(self) -> int:

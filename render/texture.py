@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 
 from checkerpose import Target
 
-__all__ = ["texels_per_square", "texture_shape", "target_texture"]
+__all__ = ["target_texture", "texels_per_square", "texture_shape"]
 
 MAX_TEXELS_PER_SQUARE = 64
 
@@ -38,7 +38,7 @@ def texels_per_square(target: Target) -> int:
 
 def _margin_texels(target: Target, k: int) -> int:
     """The quiet zone's width in texels of square_mm / k."""
-    return int(round(target.margin_mm / target.square_mm * k))
+    return round(target.margin_mm / target.square_mm * k)
 
 
 def texture_shape(target: Target, k: int | None = None) -> tuple[int, int]:

@@ -37,8 +37,12 @@ def random_configuration(rng: np.random.Generator, n_points: int = 30, max_tilt_
     axis, either facing the camera or not) and a translation with depth 3–10.
     """
     camera = Camera(
-        fx=rng.uniform(400, 2000), fy=rng.uniform(400, 2000),
-        cx=rng.uniform(200, 440), cy=rng.uniform(150, 330), width=640, height=480,
+        fx=rng.uniform(400, 2000),
+        fy=rng.uniform(400, 2000),
+        cx=rng.uniform(200, 440),
+        cy=rng.uniform(150, 330),
+        width=640,
+        height=480,
     )
     while True:
         R = Rotation.random(random_state=rng).as_matrix()

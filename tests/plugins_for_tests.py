@@ -19,6 +19,7 @@ def biased(image, target):
 
 # --- broken plugins: each must be a recorded "plugin error: …" row in `run` and exit 2 in `regress` ---
 
+
 def raises(image, target):
     """A detector that raises."""
     raise RuntimeError("boom from the detector plugin")
@@ -84,6 +85,7 @@ def kills_the_process(image, target):
 
 # --- estimator plugins for the Monte Carlo: every broken trial is a counted failure with its reason ---
 
+
 def estimator_returns_none(object_points, image_points, camera):
     """An estimator that returns None."""
     return None
@@ -91,8 +93,9 @@ def estimator_returns_none(object_points, image_points, camera):
 
 def estimator_nan_pose(object_points, image_points, camera):
     """The perspective estimate with its translation overwritten by NaN after the Pose checked it."""
-    from checkerpose.estimate import perspective
     import numpy as np
+
+    from checkerpose.estimate import perspective
 
     estimate = perspective(object_points, image_points, camera)
     object.__setattr__(estimate.pose, "t", np.full(3, np.nan))
@@ -113,6 +116,7 @@ def estimator_nan_pose_when_u0_fraction_below_half(object_points, image_points, 
 
 # --- plugins that end, hang or fool their process (QA findings): each is a plugin error or a refused row ---
 
+
 def exits_0(image, target):
     """A detector that ends its interpreter with status 0, as if all went well."""
     os._exit(0)
@@ -130,7 +134,7 @@ def hangs_swallowing_everything(image, target):
     while True:
         try:
             time.sleep(0.05)
-        except BaseException:  # noqa: BLE001 — the point of this plugin
+        except BaseException:
             pass
 
 
@@ -139,7 +143,7 @@ def hangs_swallowing_exceptions(image, target):
     while True:
         try:
             time.sleep(0.05)
-        except Exception:  # noqa: BLE001
+        except Exception:
             pass
 
 
@@ -152,8 +156,9 @@ def blanks_the_image(image, target):
 def complex_corners(image, target):
     """The classic detection with corners as complex numbers (5 px imaginary parts)."""
     detection = classic(image, target)
-    return Detection(detection.corners.astype(complex) + 5j, detection.status, detection.reason, detection.found,
-                     "complex_corners")
+    return Detection(
+        detection.corners.astype(complex) + 5j, detection.status, detection.reason, detection.found, "complex_corners"
+    )
 
 
 def estimator_ok_is_a_string(object_points, image_points, camera):

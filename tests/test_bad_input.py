@@ -10,7 +10,13 @@ from scipy.spatial.transform import Rotation
 
 from checkerpose import Camera, Pose
 from checkerpose.estimate import (
-    ESTIMATOR_SPECS, ESTIMATORS, MIN_POINTS, Estimate, get_estimator, perspective_batch, projective_batch,
+    ESTIMATOR_SPECS,
+    ESTIMATORS,
+    MIN_POINTS,
+    Estimate,
+    get_estimator,
+    perspective_batch,
+    projective_batch,
     why_not_an_estimate,
 )
 from checkerpose.estimate._estimate import MAX_RMS_PX
@@ -53,8 +59,9 @@ def test_every_estimator_recovers_a_clean_pose(name):
 def _pinhole_rms(R, t, obj, img):
     """The test's own reprojection RMS of a pose, px (plain pinhole of CAMERA, not checkerpose's)."""
     points = obj @ np.asarray(R).T + np.asarray(t).reshape(3)
-    projected = np.column_stack([CAMERA.fx * points[:, 0] / points[:, 2] + CAMERA.cx,
-                                 CAMERA.fy * points[:, 1] / points[:, 2] + CAMERA.cy])
+    projected = np.column_stack(
+        [CAMERA.fx * points[:, 0] / points[:, 2] + CAMERA.cx, CAMERA.fy * points[:, 1] / points[:, 2] + CAMERA.cy]
+    )
     return float(np.sqrt(np.mean(np.sum((projected - img) ** 2, axis=1))))
 
 
@@ -118,8 +125,13 @@ def test_the_guard_keeps_a_pose_that_is_the_solution(monkeypatch):
         (lambda o, i: (o, np.where(np.arange(i.size).reshape(i.shape) == 1, np.nan, i)), "NaN or inf"),
         (lambda o, i: (np.where(np.arange(o.size).reshape(o.shape) == 0, np.inf, o), i), "NaN or inf"),
         (lambda o, i: (np.vstack([o[:1], o[:1], o[2:]]), i), "coincident"),
-        (lambda o, i: (np.column_stack([np.linspace(-1, 1, len(o)), np.linspace(-1, 1, len(o)), np.zeros(len(o))]), i),
-         "collinear"),
+        (
+            lambda o, i: (
+                np.column_stack([np.linspace(-1, 1, len(o)), np.linspace(-1, 1, len(o)), np.zeros(len(o))]),
+                i,
+            ),
+            "collinear",
+        ),
     ],
 )
 def test_bad_input_is_a_value_error_naming_expected_and_found(name, mutate, message):
@@ -155,7 +167,7 @@ def test_planar_methods_refuse_non_planar_points(name):
 @pytest.mark.parametrize("name", sorted(ESTIMATORS))
 def test_a_camera_that_is_not_a_camera_is_refused(name):
     obj, img = _points(name)
-    with pytest.raises(ValueError, match="expected a checkerpose.Camera"):
+    with pytest.raises(ValueError, match=r"expected a checkerpose\.Camera"):
         ESTIMATORS[name](obj, img, CAMERA.K)
 
 
@@ -179,7 +191,7 @@ def test_exact_counts_are_exact(name):
 
 
 def test_non_positive_focal_length_is_refused():
-    with pytest.raises(ValueError, match="fx to be a positive finite number, found 0.0"):
+    with pytest.raises(ValueError, match=r"fx to be a positive finite number, found 0\.0"):
         Camera(0.0, 800.0, 320.0, 240.0, 640, 480)
 
 
@@ -283,39 +295,55 @@ _GOOD = Pose(np.eye(3), [0.0, 0.0, 5.0])
 _REFLECTION = np.diag([1.0, 1.0, -1.0])
 
 
-@pytest.mark.parametrize("value, problem", [
-    (None, "returned NoneType, expected a checkerpose.estimate.Estimate"),
-    ((_GOOD,), "returned tuple, expected a checkerpose.estimate.Estimate"),
-    (Estimate(ok=1, poses=(_GOOD,)), "returned ok=1 (int), expected True or False"),
-    (Estimate(ok=False, reason=None), "returned reason=None (NoneType), expected a string"),
-    (Estimate(ok=True), "returned ok=True without a pose (expected poses=(Pose(R, t), …))"),
-    (Estimate(ok=True, poses=_GOOD), "returned ok=True without a pose"),
-    (Estimate(ok=True, poses=(_FakePose(np.eye(3), [0, 0, 5]),)),
-     "returned a _FakePose as a pose, expected a checkerpose.Pose"),
-    (Estimate(ok=True, poses=(_GOOD, _bypassing_checks(np.full((3, 3), np.nan)))),
-     "returned ok=True with a non-finite pose (NaN or inf)"),
-    (Estimate(ok=True, poses=(_bypassing_checks(np.eye(3), [0.0, np.inf, 5.0]),)),
-     "returned ok=True with a non-finite pose (NaN or inf)"),
-    (Estimate(ok=True, poses=(_bypassing_checks(np.eye(3)[:2]),)),
-     "returned ok=True with a pose of R shape (2, 3) and t shape (3,), expected (3, 3) and (3,)"),
-    (Estimate(ok=True, poses=(_bypassing_checks(1.01 * np.eye(3)),)),
-     "not proper and orthonormal: max|RᵀR − I| = 0.0201 (expected ≤ 1e-06)"),  # 1.01² − 1
-    (Estimate(ok=True, poses=(_bypassing_checks(_REFLECTION),)), "det R = -1 (expected > 0)"),
-    (Estimate(ok=True, poses=(_GOOD,), rms=-0.5), "returned rms=-0.5, expected a finite non-negative number"),
-    (Estimate(ok=True, poses=(_GOOD,), rms=np.nan), "returned rms=nan, expected a finite non-negative number"),
-    (Estimate(ok=True, poses=(_GOOD,), rms=True), "returned rms=True, expected a finite non-negative number"),
-    (Estimate(ok=True, poses=(_GOOD,), rms="0.1"), "returned rms='0.1', expected a finite non-negative number"),
-])
+@pytest.mark.parametrize(
+    "value, problem",
+    [
+        (None, "returned NoneType, expected a checkerpose.estimate.Estimate"),
+        ((_GOOD,), "returned tuple, expected a checkerpose.estimate.Estimate"),
+        (Estimate(ok=1, poses=(_GOOD,)), "returned ok=1 (int), expected True or False"),
+        (Estimate(ok=False, reason=None), "returned reason=None (NoneType), expected a string"),
+        (Estimate(ok=True), "returned ok=True without a pose (expected poses=(Pose(R, t), …))"),
+        (Estimate(ok=True, poses=_GOOD), "returned ok=True without a pose"),
+        (
+            Estimate(ok=True, poses=(_FakePose(np.eye(3), [0, 0, 5]),)),
+            "returned a _FakePose as a pose, expected a checkerpose.Pose",
+        ),
+        (
+            Estimate(ok=True, poses=(_GOOD, _bypassing_checks(np.full((3, 3), np.nan)))),
+            "returned ok=True with a non-finite pose (NaN or inf)",
+        ),
+        (
+            Estimate(ok=True, poses=(_bypassing_checks(np.eye(3), [0.0, np.inf, 5.0]),)),
+            "returned ok=True with a non-finite pose (NaN or inf)",
+        ),
+        (
+            Estimate(ok=True, poses=(_bypassing_checks(np.eye(3)[:2]),)),
+            "returned ok=True with a pose of R shape (2, 3) and t shape (3,), expected (3, 3) and (3,)",
+        ),
+        (
+            Estimate(ok=True, poses=(_bypassing_checks(1.01 * np.eye(3)),)),
+            "not proper and orthonormal: max|RᵀR − I| = 0.0201 (expected ≤ 1e-06)",
+        ),  # 1.01² − 1
+        (Estimate(ok=True, poses=(_bypassing_checks(_REFLECTION),)), "det R = -1 (expected > 0)"),
+        (Estimate(ok=True, poses=(_GOOD,), rms=-0.5), "returned rms=-0.5, expected a finite non-negative number"),
+        (Estimate(ok=True, poses=(_GOOD,), rms=np.nan), "returned rms=nan, expected a finite non-negative number"),
+        (Estimate(ok=True, poses=(_GOOD,), rms=True), "returned rms=True, expected a finite non-negative number"),
+        (Estimate(ok=True, poses=(_GOOD,), rms="0.1"), "returned rms='0.1', expected a finite non-negative number"),
+    ],
+)
 def test_why_not_an_estimate_names_each_problem(value, problem):
     assert problem in why_not_an_estimate(value)
 
 
-@pytest.mark.parametrize("value", [
-    Estimate(ok=False, reason="no solution"),
-    Estimate(ok=np.bool_(False)),
-    Estimate(ok=True, poses=(_GOOD,)),  # rms None: allowed
-    Estimate(ok=np.bool_(True), poses=[_GOOD, Pose(_REFLECTION @ _REFLECTION, [1.0, 0, 5])], rms=np.float32(0.2)),
-])
+@pytest.mark.parametrize(
+    "value",
+    [
+        Estimate(ok=False, reason="no solution"),
+        Estimate(ok=np.bool_(False)),
+        Estimate(ok=True, poses=(_GOOD,)),  # rms None: allowed
+        Estimate(ok=np.bool_(True), poses=[_GOOD, Pose(_REFLECTION @ _REFLECTION, [1.0, 0, 5])], rms=np.float32(0.2)),
+    ],
+)
 def test_a_valid_estimate_has_no_problem(value):
     assert why_not_an_estimate(value) == ""
 

@@ -15,7 +15,12 @@ import pytest
 
 from checkerpose import Camera, Pose
 from checkerpose.estimate import (
-    ESTIMATOR_SPECS, _kernels, perspective, perspective_batch, projective, projective_batch,
+    ESTIMATOR_SPECS,
+    _kernels,
+    perspective,
+    perspective_batch,
+    projective,
+    projective_batch,
 )
 from checkerpose.eval.config import load
 from checkerpose.projection import project
@@ -53,8 +58,9 @@ def test_horn1999_monte_carlo_trials(sigma_px, tight):
     exact = project(scenario.object_points, scenario.pose, scenario.camera)
     images = exact + np.random.default_rng(91).normal(scale=sigma, size=(40,) + exact.shape)
     for batch_fn, single_fn in PAIRS:
-        batch, singles = assert_same_verdicts(batch_fn, single_fn, scenario.object_points, images,
-                                              scenario.camera, max_rms_px=max_rms_px)
+        batch, _singles = assert_same_verdicts(
+            batch_fn, single_fn, scenario.object_points, images, scenario.camera, max_rms_px=max_rms_px
+        )
         if tight and batch_fn is perspective_batch:
             assert 0 < batch.ok.sum() < len(images)
 
@@ -81,10 +87,11 @@ def test_trials_whose_projective_start_fails_are_resolved_as_the_single_estimato
     start_failed = [not projective(OFFSET_GRID, image, CAMERA, max_rms_px=np.inf) for image in images]
     assert start_failed[:4] == [True] * 4 and start_failed[4:] == [False, False]  # the construction works
     for batch_fn, single_fn in PAIRS:
-        batch, singles = assert_same_verdicts(batch_fn, single_fn, OFFSET_GRID, images, CAMERA)
+        batch, _singles = assert_same_verdicts(batch_fn, single_fn, OFFSET_GRID, images, CAMERA)
     # projective: refused with the single estimator's words; perspective: every trial solved, and right
     assert [s.reason for s in map(lambda im: projective(OFFSET_GRID, im, CAMERA), images[:4])] == [
-        "no candidate pose (behind the camera)"] * 4
+        "no candidate pose (behind the camera)"
+    ] * 4
     assert batch.ok.all()
     np.testing.assert_array_equal(batch.restarted, start_failed)
     for b, truth in enumerate(truths):
@@ -109,7 +116,7 @@ def test_garbage_trials_fail_with_the_single_estimators_reason():
     assert sum(not projective(OFFSET_GRID, image, CAMERA, max_rms_px=np.inf) for image in offset_garbage) >= 3
     for target, garbage in ((obj, images), (OFFSET_GRID, offset_garbage)):
         for batch_fn, single_fn in PAIRS:
-            batch, singles = assert_same_verdicts(batch_fn, single_fn, target, garbage, CAMERA)
+            batch, _singles = assert_same_verdicts(batch_fn, single_fn, target, garbage, CAMERA)
             assert not batch.ok.any()
             assert all(batch.reason(b) for b in range(len(garbage)))
 

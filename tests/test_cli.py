@@ -5,17 +5,25 @@ from __future__ import annotations
 import json
 
 import pytest
+from _helpers import paper_figures
 from click.testing import CliRunner
 
 from checkerpose.eval.cli import main
 from checkerpose.eval.config import presets
 from checkerpose.provenance import provenance
 
-from _helpers import paper_figures
 
-
-@pytest.mark.parametrize("args", [["--help"], ["montecarlo", "--help"], ["render", "--help"], ["generate", "--help"], ["run", "--help"],
-                                  ["regress", "--help"]])
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--help"],
+        ["montecarlo", "--help"],
+        ["render", "--help"],
+        ["generate", "--help"],
+        ["run", "--help"],
+        ["regress", "--help"],
+    ],
+)
 def test_help_on_every_command(args):
     result = CliRunner().invoke(main, args)
     assert result.exit_code == 0 and "Usage:" in result.output
@@ -32,8 +40,16 @@ def test_montecarlo_prints_the_table_with_the_papers_figures(tmp_path):
     assert document["versions"] == provenance()  # the one provenance record, with every version it holds
     rows = {r["estimator"]: r for r in document["results"]}
     assert {"projective", "perspective", "church", "cv_ippe"} <= rows.keys()
-    for key in ("n_points", "failures", "mean_attitude_error_deg", "median_attitude_error_deg",
-                "p95_attitude_error_deg", "mean_translation_error_mm", "efficiency", "crlb_mean_attitude_error_deg"):
+    for key in (
+        "n_points",
+        "failures",
+        "mean_attitude_error_deg",
+        "median_attitude_error_deg",
+        "p95_attitude_error_deg",
+        "mean_translation_error_mm",
+        "efficiency",
+        "crlb_mean_attitude_error_deg",
+    ):
         assert key in rows["perspective"]
     # the paper's figures, as the preset file states them, beside each of its estimators — and no other
     paper = paper_figures("horn1999")
@@ -41,8 +57,9 @@ def test_montecarlo_prints_the_table_with_the_papers_figures(tmp_path):
     for name, row in rows.items():
         assert row["paper_mean_attitude_error_deg"] == paper.get(name), name
     # the printed table: one line per estimator, its last column the paper's figure, its mean° the JSON's
-    table = {line.split()[0]: line.split() for line in result.output.splitlines()
-             if line.split() and line.split()[0] in rows}
+    table = {
+        line.split()[0]: line.split() for line in result.output.splitlines() if line.split() and line.split()[0] in rows
+    }
     assert table.keys() == rows.keys()
     for name, cells in table.items():
         assert float(cells[3]) == pytest.approx(rows[name]["mean_attitude_error_deg"], abs=5e-5), name
@@ -60,16 +77,31 @@ def test_existing_json_is_not_overwritten_without_force(tmp_path):
     result = CliRunner().invoke(main, ["montecarlo", "--trials", "10", "--json", str(out)])
     assert result.exit_code == 1 and result.output == f"Error: {out} exist(s); pass --force to overwrite\n"  # no trial
     assert out.read_text() == "precious"
-    result = CliRunner().invoke(main, ["montecarlo", "--trials", "10", "--json", str(out), "--force",
-                                       "--estimator", "perspective"])
+    result = CliRunner().invoke(
+        main, ["montecarlo", "--trials", "10", "--json", str(out), "--force", "--estimator", "perspective"]
+    )
     assert result.exit_code == 0 and json.loads(out.read_text())["trials"] == 10
     assert not list(tmp_path.glob(".*.tmp"))
 
 
 def test_sweep_writes_curves(tmp_path):
     out = tmp_path / "sweep.json"
-    result = CliRunner().invoke(main, ["montecarlo", "--trials", "50", "--sweep", "distance",
-                                       "--estimator", "perspective", "--estimator", "projective", "--json", str(out)])
+    result = CliRunner().invoke(
+        main,
+        [
+            "montecarlo",
+            "--trials",
+            "50",
+            "--sweep",
+            "distance",
+            "--estimator",
+            "perspective",
+            "--estimator",
+            "projective",
+            "--json",
+            str(out),
+        ],
+    )
     assert result.exit_code == 0, result.output
     document = json.loads(out.read_text())
     assert document["parameter"] == "distance" and len(document["curve"]) == 5
@@ -93,7 +125,7 @@ def test_user_mistakes_are_clear_errors_not_tracebacks(args, message):
 
 def test_bad_config_file_names_the_key(tmp_path):
     config = tmp_path / "bad.toml"
-    config.write_text('[camera]\nfocal_mm = 18.0\npixel_um = 8.4\nwidth = 10\nheight = 10\nlens = 1\n')
+    config.write_text("[camera]\nfocal_mm = 18.0\npixel_um = 8.4\nwidth = 10\nheight = 10\nlens = 1\n")
     result = CliRunner().invoke(main, ["montecarlo", "--config", str(config)])
     assert result.exit_code == 1 and "['lens'] in [camera]" in result.output and str(config) in result.output
 
@@ -111,12 +143,15 @@ def test_render_writes_an_item_and_refuses_to_overwrite(tmp_path):
     assert "exist(s); pass --force to overwrite" in again.output and "force=True" not in again.output
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--tvec", "0", "0", "-50"], "in front of the camera"),
-    (["--spp", "0"], "spp to be a positive integer"),
-    (["--blur", "-1"], "blur_sigma_px to be a non-negative"),
-    (["--variant", "nope"], "Invalid value for '--variant'"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--tvec", "0", "0", "-50"], "in front of the camera"),
+        (["--spp", "0"], "spp to be a positive integer"),
+        (["--blur", "-1"], "blur_sigma_px to be a non-negative"),
+        (["--variant", "nope"], "Invalid value for '--variant'"),
+    ],
+)
 def test_render_refuses_bad_input_before_rendering(tmp_path, args, message):
     result = CliRunner().invoke(main, ["render", "--out", str(tmp_path / "out"), *args])
     assert result.exit_code in (1, 2) and message in result.output and "Traceback" not in result.output
@@ -125,43 +160,68 @@ def test_render_refuses_bad_input_before_rendering(tmp_path, args, message):
 
 def test_generate_then_run_from_the_command_line(tmp_path):
     out = tmp_path / "data"
-    result = CliRunner().invoke(main, ["generate", "--preset", "small", "--count", "2", "--format", "bop",
-                                       "--out", str(out), "--no-progress"])
+    result = CliRunner().invoke(
+        main, ["generate", "--preset", "small", "--count", "2", "--format", "bop", "--out", str(out), "--no-progress"]
+    )
     assert result.exit_code == 0, result.output
     assert (out / "manifest.json").exists() and (out / "bop" / "000000" / "scene_gt.json").exists()
-    result = CliRunner().invoke(main, ["run", str(out), "--out", str(tmp_path / "r.csv"), "--detector", "classic",
-                                       "--estimator", "perspective", "--no-progress"])
+    result = CliRunner().invoke(
+        main,
+        [
+            "run",
+            str(out),
+            "--out",
+            str(tmp_path / "r.csv"),
+            "--detector",
+            "classic",
+            "--estimator",
+            "perspective",
+            "--no-progress",
+        ],
+    )
     assert result.exit_code == 0, result.output
     lines = (tmp_path / "r.csv").read_text().splitlines()
     assert lines[0].startswith("item,detector,estimator,subset,n_points,ok,reason,rot_err_deg")
     assert len(lines) == 1 + 2 * 3  # two items × three subsets
     again = CliRunner().invoke(main, ["run", str(out), "--out", str(tmp_path / "r.csv")])
-    assert again.exit_code == 1 and f"{tmp_path / 'r.csv'}, {tmp_path / 'r_corners.csv'} exist(s); pass --force" \
-        in again.output
+    assert (
+        again.exit_code == 1
+        and f"{tmp_path / 'r.csv'}, {tmp_path / 'r_corners.csv'} exist(s); pass --force" in again.output
+    )
     # the summary: one line per detector × subset × estimator, both items scored on each subset
     table = [line.split() for line in result.output.splitlines()[1:4]]
-    assert [cells[:4] for cells in table] == [["classic", subset, "perspective", "2/2"]
-                                              for subset in ("all", "outer4", "three")]
-    assert result.output.splitlines()[-1] == (f"wrote {tmp_path / 'r.csv'} and r_corners.csv: 6 rows, 6 ok, 0 failed, "
-                                              "from 2 items")
+    assert [cells[:4] for cells in table] == [
+        ["classic", subset, "perspective", "2/2"] for subset in ("all", "outer4", "three")
+    ]
+    assert result.output.splitlines()[-1] == (
+        f"wrote {tmp_path / 'r.csv'} and r_corners.csv: 6 rows, 6 ok, 0 failed, from 2 items"
+    )
 
 
-@pytest.mark.parametrize("command, kind", [("montecarlo", "montecarlo"), ("render", "montecarlo"),
-                                           ("generate", "dataset")])
+@pytest.mark.parametrize(
+    "command, kind", [("montecarlo", "montecarlo"), ("render", "montecarlo"), ("generate", "dataset")]
+)
 def test_the_preset_choices_are_the_shipped_presets(command, kind):
     (option,) = [p for p in main.commands[command].params if p.name == "preset"]
     assert tuple(option.type.choices) == presets(kind) and presets(kind)
 
 
-@pytest.mark.parametrize("args, message", [
-    (["generate", "--out", "X"], "exactly one of CONFIG.toml or --preset"),
-    (["generate", "nope.toml", "--out", "X"], "expected a TOML config file"),
-    (["run", ".", "--out", "r.csv", "--detector", "nope"], "unknown detector 'nope'"),  # before the folder is read
-    (["run", ".", "--out", "r.csv"], "expected <id>.json ground-truth files (from checkerpose generate), or pass "
-                                     "--camera for photographs"),
-    (["run", ".", "--out", "r.csv", "--camera", "cam.json", "--target", "2000", "1999", "1"],
-     "--target: expected a board of at most"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["generate", "--out", "X"], "exactly one of CONFIG.toml or --preset"),
+        (["generate", "nope.toml", "--out", "X"], "expected a TOML config file"),
+        (["run", ".", "--out", "r.csv", "--detector", "nope"], "unknown detector 'nope'"),  # before the folder is read
+        (
+            ["run", ".", "--out", "r.csv"],
+            "expected <id>.json ground-truth files (from checkerpose generate), or pass --camera for photographs",
+        ),
+        (
+            ["run", ".", "--out", "r.csv", "--camera", "cam.json", "--target", "2000", "1999", "1"],
+            "--target: expected a board of at most",
+        ),
+    ],
+)
 def test_generate_and_run_errors_are_clear(tmp_path, args, message, monkeypatch):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "cam.json").write_text('{"K": [[500, 0, 320], [0, 500, 240], [0, 0, 1]], "width": 640, "height": 480}')

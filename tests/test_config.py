@@ -96,9 +96,14 @@ def _edit(text: str, old: str, new: str) -> str:
 
 
 # --- the presets --------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("kind, expected", [
-    ("montecarlo", {"horn1999"}), ("dataset", {"horn1999", "small"}), ("suite", {"ci"}),
-])
+@pytest.mark.parametrize(
+    "kind, expected",
+    [
+        ("montecarlo", {"horn1999"}),
+        ("dataset", {"horn1999", "small"}),
+        ("suite", {"ci"}),
+    ],
+)
 def test_presets_are_the_toml_files_of_each_kinds_folder(kind, expected):
     folder = Path(config.__file__).parent / config.KINDS[kind][0]
     on_disk = {p.stem for p in folder.glob("*.toml")}  # the folder listed here, independently
@@ -129,7 +134,10 @@ def test_the_shipped_presets_hold_what_their_files_say():
 
 def test_the_preset_lists_are_sorted_tuples():
     assert tuple(config.presets(kind) for kind in ("montecarlo", "dataset", "suite")) == (
-        ("horn1999",), ("horn1999", "small"), ("ci",))
+        ("horn1999",),
+        ("horn1999", "small"),
+        ("ci",),
+    )
 
 
 def test_the_hand_written_configs_load(tmp_path):
@@ -155,8 +163,12 @@ BAD = [
     ("dataset", "focal_mm = 6.0", "focal_mm = 1e5", "expected [camera].focal_mm in [0.001, 10000] mm, found 100000.0"),
     ("dataset", "width = 640", "width = 640.0", "expected [camera].width to be an integer, found 640.0 (a float)"),
     ("dataset", "width = 640", "width = 20000", "expected [camera].width in [1, 16384] px, found 20000"),
-    ("dataset", "height = 480", "height = 480\nprincipal_point = [1.0]",
-     "expected [camera].principal_point to be [cx, cy], two finite numbers (pixels), found [1.0] (an array)"),
+    (
+        "dataset",
+        "height = 480",
+        "height = 480\nprincipal_point = [1.0]",
+        "expected [camera].principal_point to be [cx, cy], two finite numbers (pixels), found [1.0] (an array)",
+    ),
     ("dataset", "height = 480", "height = 480\nlens = 1", "unknown key(s) ['lens'] in [camera]; expected some of"),
     ("dataset", "pixel_um = 7.5\n", "", "missing key [camera].pixel_um"),
     ("dataset", "square_mm = 20.0", "square_mm = [20.0]", "expected [target].square_mm to be a finite number"),
@@ -165,45 +177,81 @@ BAD = [
     ("dataset", "crop = true", 'crop = "yes"', "expected [render].crop to be true or false, found 'yes' (a string)"),
     ("dataset", "spp = 4", "spp = 70000", "expected [render].spp in [1, 65536] samples per pixel, found 70000"),
     ("dataset", "spp = 4", 'spp = 4\nsampler = "sobol"', "in [render]: expected sampler in"),
-    ("dataset", "tilt_deg = 30.0", 'tilt_deg = "steep"',
-     "expected [poses].tilt_deg to be a finite number or [min, max] of finite numbers, found 'steep'"),
-    ("dataset", "tilt_deg = 30.0", "tilt_deg = [40.0, 30.0]",
-     "expected [poses].tilt_deg within [0, 85] with min ≤ max, found [40.0, 30.0]"),
+    (
+        "dataset",
+        "tilt_deg = 30.0",
+        'tilt_deg = "steep"',
+        "expected [poses].tilt_deg to be a finite number or [min, max] of finite numbers, found 'steep'",
+    ),
+    (
+        "dataset",
+        "tilt_deg = 30.0",
+        "tilt_deg = [40.0, 30.0]",
+        "expected [poses].tilt_deg within [0, 85] with min ≤ max, found [40.0, 30.0]",
+    ),
     ("dataset", "tilt_deg = 30.0", "tilt_deg = 30.0\nlist = []", "expected [poses].list to be a non-empty array"),
-    ("dataset", "distance_mm = [600.0, 800.0]\ntilt_deg = 30.0",
-     "list = [{rvec = [0.0, 0.0], tvec = [0.0, 0.0, 700.0]}]", "expected [poses].list[0].rvec to be 3 finite numbers"),
-    ("dataset", "blur_sigma_px = 1.0", 'blur_sigma_px = "wide"',
-     'expected [sensor].blur_sigma_px to be a finite number (pixels) or "none", found \'wide\''),
+    (
+        "dataset",
+        "distance_mm = [600.0, 800.0]\ntilt_deg = 30.0",
+        "list = [{rvec = [0.0, 0.0], tvec = [0.0, 0.0, 700.0]}]",
+        "expected [poses].list[0].rvec to be 3 finite numbers",
+    ),
+    (
+        "dataset",
+        "blur_sigma_px = 1.0",
+        'blur_sigma_px = "wide"',
+        "expected [sensor].blur_sigma_px to be a finite number (pixels) or \"none\", found 'wide'",
+    ),
     ("dataset", 'noise = "low"', 'noise = "loud"', "expected [sensor].noise in ['none', 'low', 'high'], found 'loud'"),
     ("dataset", "bits = 8", 'bits = 8\nformat = "tiff"', "expected [sensor].format in ['png', 'exr'], found 'tiff'"),
     ("dataset", "[target]\nsquares_x = 9\nsquares_y = 8\nsquare_mm = 20.0\n", "", "missing section [target]"),
     ("montecarlo", "tilt_deg = 60.0", "tilt_deg = 120.0", "expected [pose].tilt_deg in [0, 89], found 120.0"),
     ("montecarlo", "sigma_px = 0.2", "sigma_px = 0.0", "expected [noise].sigma_px in [1e-09, 1000], found 0.0"),
     ("montecarlo", "distance_mm = 1600.0\n", "", "missing key [pose].distance_mm"),
-    ("montecarlo", "points = [[-84.0, -84.0], [84.0, -84.0], [84.0, 84.0], [-84.0, 84.0]]",
-     "points = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]",
-     "expected [target].points to be a list of at least 4 [x, y] pairs of finite numbers (mm)"),
+    (
+        "montecarlo",
+        "points = [[-84.0, -84.0], [84.0, -84.0], [84.0, 84.0], [-84.0, 84.0]]",
+        "points = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]",
+        "expected [target].points to be a list of at least 4 [x, y] pairs of finite numbers (mm)",
+    ),
     ("montecarlo", "projective = 4.3", 'projective = "4.3"', "expected [paper].projective to be a finite number"),
     ("montecarlo", "square_mm = 28.0", "square_mm = 28.0\nlens = 1", "unknown key(s) ['lens'] in [render]"),
     ("montecarlo", "width = 1280", "width = 1280.5", "expected [camera].width to be an integer, found 1280.5"),
     ("suite", 'name = "mine"', 'name = "../up"', "expected name to be 1–64 letters, digits, '.', '-' or '_'"),
     ("suite", "call_timeout_s = 5.0", "call_timeout_s = 0", "expected call_timeout_s to be a positive number"),
-    ("suite", 'subset = "outer4"', 'subset = "four"', "expected scenarios[0] to have a name (a non-empty string) "
-                                                     "and a subset (all, outer4, three), found"),
-    ("suite", "failure_rate = { rtol = 0.0, atol = 0.0 }", "speed = { rtol = 0.0, atol = 0.0 }",
-     "expected tolerance 'speed' to be a metric in"),
-    ("suite", "failure_rate = { rtol = 0.0, atol = 0.0 }", "failure_rate = { rtol = -1.0, atol = 0.0 }",
-     "both non-negative numbers, found {'rtol': -1.0, 'atol': 0.0}"),
-    ("suite", "[tolerances]\nfailure_rate = { rtol = 0.0, atol = 0.0 }", "tolerances = {}",
-     "expected [tolerances] to be a non-empty table of metric = { rtol, atol }"),
+    (
+        "suite",
+        'subset = "outer4"',
+        'subset = "four"',
+        "expected scenarios[0] to have a name (a non-empty string) and a subset (all, outer4, three), found",
+    ),
+    (
+        "suite",
+        "failure_rate = { rtol = 0.0, atol = 0.0 }",
+        "speed = { rtol = 0.0, atol = 0.0 }",
+        "expected tolerance 'speed' to be a metric in",
+    ),
+    (
+        "suite",
+        "failure_rate = { rtol = 0.0, atol = 0.0 }",
+        "failure_rate = { rtol = -1.0, atol = 0.0 }",
+        "both non-negative numbers, found {'rtol': -1.0, 'atol': 0.0}",
+    ),
+    (
+        "suite",
+        "[tolerances]\nfailure_rate = { rtol = 0.0, atol = 0.0 }",
+        "tolerances = {}",
+        "expected [tolerances] to be a non-empty table of metric = { rtol, atol }",
+    ),
     ("suite", "width = 640", 'width = "640"', "expected [dataset.camera].width to be an integer, found '640'"),
     ("suite", "count = 2", "count = 2\ncolour = 1", "unknown key(s) ['colour'] in [dataset]"),
     ("suite", "count = 2", "count = 0", "expected [dataset].count in [1, 10000000], found 0"),
 ]
 
 
-@pytest.mark.parametrize("kind, old, new, message", BAD, ids=[f"{k}:{(n.splitlines() or ['removed'])[-1]}"
-                                                               for k, _, n, _ in BAD])
+@pytest.mark.parametrize(
+    "kind, old, new, message", BAD, ids=[f"{k}:{(n.splitlines() or ['removed'])[-1]}" for k, _, n, _ in BAD]
+)
 def test_a_bad_value_names_the_file_the_key_what_was_expected_and_found(tmp_path, kind, old, new, message):
     path = _write(tmp_path, _edit(BASES[kind], old, new))
     with pytest.raises(ConfigError) as error:
@@ -212,14 +260,18 @@ def test_a_bad_value_names_the_file_the_key_what_was_expected_and_found(tmp_path
 
 
 def test_a_section_given_as_a_value_is_refused(tmp_path):
-    text = 'render = 5\n' + DATASET.replace("[render]\nspp = 4\ncrop = true\n", "")
+    text = "render = 5\n" + DATASET.replace("[render]\nspp = 4\ncrop = true\n", "")
     with pytest.raises(ConfigError, match=re.escape("expected render to be a table, found 5 (an integer)")):
         config.load("dataset", _write(tmp_path, text))
 
 
 def test_a_config_that_is_not_a_preset_nor_a_file_says_what_exists(tmp_path):
-    with pytest.raises(ConfigNotFound, match=re.escape(
-            "unknown dataset config 'nope.toml': expected a TOML config file or a preset in ['horn1999', 'small']")):
+    with pytest.raises(
+        ConfigNotFound,
+        match=re.escape(
+            "unknown dataset config 'nope.toml': expected a TOML config file or a preset in ['horn1999', 'small']"
+        ),
+    ):
         config.load("dataset", "nope.toml")
     with pytest.raises(ConfigNotFound, match=re.escape("unknown suite 'nightly'")):
         config.load("suite", "nightly")
@@ -227,10 +279,13 @@ def test_a_config_that_is_not_a_preset_nor_a_file_says_what_exists(tmp_path):
         config.presets("report")
 
 
-@pytest.mark.parametrize("content, message", [
-    ('name = "caméra"\n'.encode("latin-1"), "expected a UTF-8 TOML config, found undecodable bytes"),
-    (b"name = \n", "cannot parse"),
-])
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        ('name = "caméra"\n'.encode("latin-1"), "expected a UTF-8 TOML config, found undecodable bytes"),
+        (b"name = \n", "cannot parse"),
+    ],
+)
 def test_a_file_that_is_not_utf8_toml_is_named(tmp_path, content, message):
     (tmp_path / "bad.toml").write_bytes(content)
     for kind in config.KINDS:
@@ -271,10 +326,16 @@ def test_the_texture_limit_counts_the_texels_of_the_texture_the_renderer_builds(
 
 def test_the_camera_section_is_parsed_by_one_parser_in_every_kind(tmp_path):
     # the same camera section in a Monte Carlo config and a dataset config: the same camera, the same refusal
-    scenario = config.load("montecarlo", _write(tmp_path, MONTECARLO.replace("width = 1280", "width = 640")
-                                                                  .replace("height = 1024", "height = 480")
-                                                                  .replace("focal_mm = 18.0", "focal_mm = 6.0")
-                                                                  .replace("pixel_um = 8.4", "pixel_um = 7.5")))
+    scenario = config.load(
+        "montecarlo",
+        _write(
+            tmp_path,
+            MONTECARLO.replace("width = 1280", "width = 640")
+            .replace("height = 1024", "height = 480")
+            .replace("focal_mm = 18.0", "focal_mm = 6.0")
+            .replace("pixel_um = 8.4", "pixel_um = 7.5"),
+        ),
+    )
     dataset = config.load("dataset", _write(tmp_path, DATASET))
     assert scenario.camera == dataset.camera
     assert dataset.camera.fx == pytest.approx(6.0 / 7.5e-3) and dataset.camera.cx == pytest.approx(319.5)
@@ -285,8 +346,11 @@ def test_the_camera_section_is_parsed_by_one_parser_in_every_kind(tmp_path):
 
 
 def test_pose_ranges_are_parsed_once_into_the_config(tmp_path):
-    text = _edit(DATASET, "distance_mm = [600.0, 800.0]\ntilt_deg = 30.0",
-                 "distance_mm = 1000.0\ntilt_deg = 30.0\nroll_deg = 0.0\nazimuth_deg = 0.0\noffset_fraction = 0.0")
+    text = _edit(
+        DATASET,
+        "distance_mm = [600.0, 800.0]\ntilt_deg = 30.0",
+        "distance_mm = 1000.0\ntilt_deg = 30.0\nroll_deg = 0.0\nazimuth_deg = 0.0\noffset_fraction = 0.0",
+    )
     parsed = config.load("dataset", _write(tmp_path, text))
     assert parsed.poses == PoseRanges((1000.0, 1000.0), (30.0, 30.0), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0))
     from checkerpose.eval.sampling import item_pose
@@ -300,9 +364,12 @@ def test_pose_ranges_are_parsed_once_into_the_config(tmp_path):
 
 
 def test_a_pose_list_is_parsed_into_poses(tmp_path):
-    text = _edit(DATASET, "distance_mm = [600.0, 800.0]\ntilt_deg = 30.0",
-                 "list = [{rvec = [0.0, 0.0, 0.0], tvec = [0.0, 0.0, 700.0]}, "
-                 "{rvec = [0.0, 0.0, 1.5707963267948966], tvec = [10.0, 0.0, 800.0]}]")
+    text = _edit(
+        DATASET,
+        "distance_mm = [600.0, 800.0]\ntilt_deg = 30.0",
+        "list = [{rvec = [0.0, 0.0, 0.0], tvec = [0.0, 0.0, 700.0]}, "
+        "{rvec = [0.0, 0.0, 1.5707963267948966], tvec = [10.0, 0.0, 800.0]}]",
+    )
     parsed = config.load("dataset", _write(tmp_path, text))
     from checkerpose.eval.sampling import item_pose
 
@@ -311,10 +378,13 @@ def test_a_pose_list_is_parsed_into_poses(tmp_path):
     np.testing.assert_allclose(item_pose(parsed, 1).R, [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-12)  # 90° about z
 
 
-@pytest.mark.parametrize("width, height, spp, message", [
-    (1280, 1024, 13_108, "found 1280 × 1024 × 13108 = 17180917760"),  # past 2**34 = 17179869184 by hand
-    (16_384, 16, 4097, "found 16384 × 4097 = 67125248"),  # one row past 2**26 = 67108864
-])
+@pytest.mark.parametrize(
+    "width, height, spp, message",
+    [
+        (1280, 1024, 13_108, "found 1280 × 1024 × 13108 = 17180917760"),  # past 2**34 = 17179869184 by hand
+        (16_384, 16, 4097, "found 16384 × 4097 = 67125248"),  # one row past 2**26 = 67108864
+    ],
+)
 def test_the_render_size_bound_is_one_function_with_the_callers_names(width, height, spp, message):
     with pytest.raises(ValueError, match=re.escape(message)):
         config.check_render_size(width, height, spp)

@@ -131,8 +131,15 @@ def test_target_order_matches_opencv_object_points_convention():
     np.testing.assert_allclose(target.corners() - target.corners()[0], opencv)
 
 
-@pytest.mark.parametrize("args, message", [((4, 4, 10.0), "one square count odd"), ((1, 4, 10.0), "squares_x"),
-                                           ((5, 4, -1.0), "square_mm"), ((5, 4, 1.0, -2.0), "margin_mm")])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        ((4, 4, 10.0), "one square count odd"),
+        ((1, 4, 10.0), "squares_x"),
+        ((5, 4, -1.0), "square_mm"),
+        ((5, 4, 1.0, -2.0), "margin_mm"),
+    ],
+)
 def test_target_refuses_bad_specs(args, message):
     with pytest.raises(ValueError, match=message):
         Target(*args)

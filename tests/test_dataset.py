@@ -55,8 +55,12 @@ def test_items_are_byte_identical_at_1_and_2_workers_and_so_are_results(small, o
 def test_a_dask_local_cluster_on_loopback_gives_the_same_bytes(small, one_worker, tmp_path):
     from distributed import Client, LocalCluster
 
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None) as cluster, Client(cluster) as client:
+    with (
+        LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+        ) as cluster,
+        Client(cluster) as client,
+    ):
         assert generate(small, tmp_path / "dask", executor=client.get_executor()) == {}
         rows = run(find_items(tmp_path / "dask"), ["classic"], ["perspective"], executor=client.get_executor())
     assert _digests(one_worker) == _digests(tmp_path / "dask")
@@ -71,8 +75,19 @@ def test_item_seeds_do_not_depend_on_the_order_of_work(small):
 
 def test_generate_killed_with_sigkill_then_resumed_equals_an_uninterrupted_run(one_worker, tmp_path):
     out = tmp_path / "killed"
-    command = [sys.executable, "-m", "checkerpose.eval.cli", "generate", "--preset", "small", "--count", "4",
-               "--out", str(out), "--no-progress"]
+    command = [
+        sys.executable,
+        "-m",
+        "checkerpose.eval.cli",
+        "generate",
+        "--preset",
+        "small",
+        "--count",
+        "4",
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
     while time.time() < deadline and not (out / "000000.json").exists():
@@ -117,8 +132,12 @@ def test_manifest_and_bop_layout(small, one_worker, tmp_path):
     # the versions the renders depend on, as the installed distributions say (the one provenance record)
     installed = {name: importlib.metadata.version(name) for name in ("checkerpose", "mitsuba", "drjit")}
     assert manifest["versions"] == installed
-    assert truth["versions"] == {"mitsuba": installed["mitsuba"], "drjit": installed["drjit"],
-                                 "variant": truth["versions"]["variant"], "checkerpose": installed["checkerpose"]}
+    assert truth["versions"] == {
+        "mitsuba": installed["mitsuba"],
+        "drjit": installed["drjit"],
+        "variant": truth["versions"]["variant"],
+        "checkerpose": installed["checkerpose"],
+    }
     assert truth["versions"]["variant"] in ("llvm_ad_mono", "scalar_rgb")
     # BOP conventions: string keys of image ids; cam_K row-major; cam_R_m2c row-major; cam_t_m2c in mm
     np.testing.assert_allclose(np.reshape(camera["2"]["cam_K"], (3, 3)), truth["K"])
@@ -129,14 +148,17 @@ def test_manifest_and_bop_layout(small, one_worker, tmp_path):
     assert (scene_dir / "gray" / "000002.png").exists()
 
 
-@pytest.mark.parametrize("mutate, message", [
-    (lambda c: c.update(colour="red"), r"unknown key\(s\) \['colour'\] in the top level"),
-    (lambda c: c["poses"].update(tilt_deg=[10.0, 95.0]), r"\[poses\].tilt_deg within \[0, 85\]"),
-    (lambda c: c["render"].update(spp=0), r"\[render\].spp in \[1, 65536\] samples per pixel, found 0"),
-    (lambda c: c["sensor"].update(noise="loud"), r"\[sensor\].noise in"),
-    (lambda c: c["target"].update(squares_x=8), "one square count odd"),
-    (lambda c: c.update(count=0), r"expected count in \[1, 10000000\], found 0"),
-])
+@pytest.mark.parametrize(
+    "mutate, message",
+    [
+        (lambda c: c.update(colour="red"), r"unknown key\(s\) \['colour'\] in the top level"),
+        (lambda c: c["poses"].update(tilt_deg=[10.0, 95.0]), r"\[poses\].tilt_deg within \[0, 85\]"),
+        (lambda c: c["render"].update(spp=0), r"\[render\].spp in \[1, 65536\] samples per pixel, found 0"),
+        (lambda c: c["sensor"].update(noise="loud"), r"\[sensor\].noise in"),
+        (lambda c: c["target"].update(squares_x=8), "one square count odd"),
+        (lambda c: c.update(count=0), r"expected count in \[1, 10000000\], found 0"),
+    ],
+)
 def test_bad_configs_name_the_key(small, mutate, message):
     raw = json.loads(json.dumps(small.raw))
     mutate(raw)
@@ -167,8 +189,12 @@ def test_bad_items_are_recorded_and_the_rest_is_processed(small, one_worker, tmp
 def test_a_board_half_out_of_view_is_a_recorded_failure(small, tmp_path):
     raw = json.loads(json.dumps(small.raw))
     raw["count"] = 2
-    raw["poses"] = {"list": [{"rvec": [0.3, 0.1, 0.2], "tvec": [0.0, 0.0, 700.0]},
-                             {"rvec": [0.1, 0.1, 0.0], "tvec": [260.0, 0.0, 700.0]}]}
+    raw["poses"] = {
+        "list": [
+            {"rvec": [0.3, 0.1, 0.2], "tvec": [0.0, 0.0, 700.0]},
+            {"rvec": [0.1, 0.1, 0.0], "tvec": [260.0, 0.0, 700.0]},
+        ]
+    }
     config = parse_dataset(raw)
     assert generate(config, tmp_path / "half") == {}
     rows = run(find_items(tmp_path / "half"), ["classic", "sb", "skimage"], ["perspective"])
@@ -193,7 +219,7 @@ def test_results_schema_csv_and_parquet(one_worker, tmp_path):
     assert ("perspective", "all") in subsets and ("projective", "three") not in subsets
     with pytest.raises(FileExistsError):
         write_results(rows, tmp_path / "r.csv")
-    with pytest.raises(ValueError, match="RESULTS.csv or RESULTS.parquet"):
+    with pytest.raises(ValueError, match=r"RESULTS\.csv or RESULTS\.parquet"):
         write_results(rows, tmp_path / "r.txt")
 
 
@@ -212,8 +238,9 @@ def test_photographs_with_lens_distortion_are_undistorted_before_estimation(one_
     photos.mkdir()
     cv2.imwrite(str(photos / "shot.png"), distorted)
     camera_file = tmp_path / "camera.json"
-    camera_file.write_text(json.dumps({"K": truth["K"], "width": w, "height": h, "dist": dist.tolist(),
-                                       "target": truth["target"]}))
+    camera_file.write_text(
+        json.dumps({"K": truth["K"], "width": w, "height": h, "dist": dist.tolist(), "target": truth["target"]})
+    )
     item = find_items(photos, camera_file)[0]
     rows = score_item(item, ["classic"], ["perspective", "projective"])
     perspective = next(r for r in rows if r["estimator"] == "perspective" and r["subset"] == "all")

@@ -5,14 +5,13 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from _detect_helpers import found_corner_errors
 
 from checkerpose import Camera, Pose, Target
 from checkerpose.detect import DETECTORS, Detection, get_detector, why_not_a_detection
 from checkerpose.projection import project
 from checkerpose.render import CheckerScene, RenderSettings
 from checkerpose.render.sensor import SensorModel
-
-from _detect_helpers import found_corner_errors
 
 CAMERA = Camera(800.0, 800.0, 319.5, 239.5, 640, 480)
 TARGET = Target(9, 8, 20.0, 20.0)
@@ -68,9 +67,12 @@ def _reference_refinement(start: np.ndarray, image: np.ndarray) -> np.ndarray:
     neighbouring corners (rounded, at least 2 px), no zero zone, 100 iterations or a move below 1e-4 px."""
     cols, rows = TARGET.pattern
     grid = start.reshape(rows, cols, 2)
-    spacing = np.median(np.concatenate([np.hypot(*np.diff(grid, axis=1).reshape(-1, 2).T),
-                                        np.hypot(*np.diff(grid, axis=0).reshape(-1, 2).T)]))
-    half = max(2, int(round(spacing / 4)))
+    spacing = np.median(
+        np.concatenate(
+            [np.hypot(*np.diff(grid, axis=1).reshape(-1, 2).T), np.hypot(*np.diff(grid, axis=0).reshape(-1, 2).T)]
+        )
+    )
+    half = max(2, round(spacing / 4))
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4)
     return cv2.cornerSubPix(image, start.copy(), (half, half), (-1, -1), criteria).reshape(-1, 2), spacing
 
@@ -98,8 +100,10 @@ def test_classic_and_sb_report_cornersubpix_on_their_finders_corners(scene, name
     assert detection.status == "ok", detection.reason
     # the same corners, bit for bit, in the detector's (target) order: each detected corner is one of the
     # reference corners, every reference corner is used once
-    match = [int(np.flatnonzero(np.all(expected == corner, axis=1))[0]) if np.any(np.all(expected == corner, axis=1))
-             else -1 for corner in detection.corners.astype(np.float32)]
+    match = [
+        int(np.flatnonzero(np.all(expected == corner, axis=1))[0]) if np.any(np.all(expected == corner, axis=1)) else -1
+        for corner in detection.corners.astype(np.float32)
+    ]
     assert sorted(match) == list(range(len(expected)))
 
 
@@ -180,24 +184,30 @@ def test_a_grid_on_a_larger_checker_pattern_is_never_found():
     """A 10 × 9-corner pattern photographed, any 8 × 7 window of its true corners reported for the 9 × 8
     board: colours and geometry are consistent (a shift by whole rows keeps both), only the outline —
     X-junctions where the board's white quiet zone should be — gives it away. Every window is not found."""
-    from checkerpose.detect._detection import as_grey_float
     from checkerpose.detect import oriented_detection
+    from checkerpose.detect._detection import as_grey_float
 
     larger = Target(11, 10, 20.0, 20.0)
     pose = Pose.from_rvec([0.3, -0.2, 0.4], [5.0, 0.0, 800.0])
-    image = as_grey_float(SensorModel.from_names("low", 1.0).apply(
-        CheckerScene(CAMERA, larger, RenderSettings(spp=16)).render(pose, seed=3), 0))
+    image = as_grey_float(
+        SensorModel.from_names("low", 1.0).apply(
+            CheckerScene(CAMERA, larger, RenderSettings(spp=16)).render(pose, seed=3), 0
+        )
+    )
     (big_cols, big_rows), (cols, rows) = larger.pattern, TARGET.pattern
     truth = project(larger.corners(), pose, CAMERA).reshape(big_rows, big_cols, 2)  # exact, no detector
     for dj in range(big_rows - rows + 1):
         for di in range(big_cols - cols + 1):
-            window = truth[dj:dj + rows, di:di + cols].reshape(-1, 2)
+            window = truth[dj : dj + rows, di : di + cols].reshape(-1, 2)
             detection = oriented_detection(image, window, TARGET, "planted")
             assert detection.status == "not_found" and not detection.found.any(), (di, dj, detection.status)
             assert detection.reason
     # the control: the board itself, photographed alone at the same pose, is found whole
-    alone = as_grey_float(SensorModel.from_names("low", 1.0).apply(
-        CheckerScene(CAMERA, TARGET, RenderSettings(spp=16)).render(pose, seed=3), 0))
+    alone = as_grey_float(
+        SensorModel.from_names("low", 1.0).apply(
+            CheckerScene(CAMERA, TARGET, RenderSettings(spp=16)).render(pose, seed=3), 0
+        )
+    )
     detection = oriented_detection(alone, project(TARGET.corners(), pose, CAMERA), TARGET, "planted")
     assert detection.status == "ok", detection.reason
 
@@ -223,7 +233,7 @@ def test_local_homography_predictions_are_exact_and_refuse_an_undetermined_neigh
         assert np.all(np.isfinite(predicted))
         np.testing.assert_allclose(predicted, apply(slots.astype(float)), atol=1e-6)
     cols, _ = pattern
-    column = (indices[:, 0] == 3)
+    column = indices[:, 0] == 3
     usable = column | (np.arange(len(corners)) == 2 * cols + 4)  # column 3 whole, and (4, 2)
     predicted = local_predictions(corners, pattern, usable, np.array([[4, 3], [5, 2]]), min_points=4)
     assert np.all(np.isnan(predicted))
@@ -238,8 +248,9 @@ def test_the_x_junction_fit_recovers_an_analytic_corner():
 
     corner, angles, sigma, a, b, ramp = np.array([30.3, 29.6]), np.array([0.2, 1.9]), 1.7, 0.5, 0.4, 0.002
     y, x = np.mgrid[0:60, 0:60].astype(np.float64)
-    t = [(-np.sin(angle) * (x - corner[0]) + np.cos(angle) * (y - corner[1])) / (np.sqrt(2) * sigma)
-         for angle in angles]
+    t = [
+        (-np.sin(angle) * (x - corner[0]) + np.cos(angle) * (y - corner[1])) / (np.sqrt(2) * sigma) for angle in angles
+    ]
     image = a + b * erf(t[0]) * erf(t[1]) + ramp * x
     start = angles + np.radians(6.0)
     directions = np.stack([np.cos(start), np.sin(start)], axis=1)[None]
@@ -262,30 +273,50 @@ def _bypassing_checks(**fields):
     return detection
 
 
-@pytest.mark.parametrize("value, problem", [
-    ("corners", "returned str, expected a checkerpose.detect.Detection"),
-    (Detection(_CORNERS[:11], "ok"), "returned corners of shape (11, 2), expected (12, 2) for a 5×4 board"),
-    (_bypassing_checks(corners=_CORNERS.astype(str)), "returned corners of dtype <U32, expected real numbers (pixels)"),
-    (_bypassing_checks(corners=_CORNERS.astype(complex)),
-     "returned corners of dtype complex128, expected real numbers (pixels)"),
-    (Detection(_CORNERS, "ok", found=_SOME.astype(int)),
-     "returned found of shape (12,) (int64), expected (12,) booleans"),
-    (Detection(_CORNERS, "partial", found=_SOME[:6]), "returned found of shape (6,) (bool), expected (12,) booleans"),
-    (Detection(np.where(_SOME[:, None], np.nan, _CORNERS), "partial", found=np.ones(12, bool)),
-     "returned NaN or inf for corners marked found"),
-    (Detection(np.where(_SOME[:, None], _CORNERS, np.nan), "ok", found=_SOME),
-     "returned status ok with 6 corners not found"),
-])
+@pytest.mark.parametrize(
+    "value, problem",
+    [
+        ("corners", "returned str, expected a checkerpose.detect.Detection"),
+        (Detection(_CORNERS[:11], "ok"), "returned corners of shape (11, 2), expected (12, 2) for a 5×4 board"),
+        (
+            _bypassing_checks(corners=_CORNERS.astype(str)),
+            "returned corners of dtype <U32, expected real numbers (pixels)",
+        ),
+        (
+            _bypassing_checks(corners=_CORNERS.astype(complex)),
+            "returned corners of dtype complex128, expected real numbers (pixels)",
+        ),
+        (
+            Detection(_CORNERS, "ok", found=_SOME.astype(int)),
+            "returned found of shape (12,) (int64), expected (12,) booleans",
+        ),
+        (
+            Detection(_CORNERS, "partial", found=_SOME[:6]),
+            "returned found of shape (6,) (bool), expected (12,) booleans",
+        ),
+        (
+            Detection(np.where(_SOME[:, None], np.nan, _CORNERS), "partial", found=np.ones(12, bool)),
+            "returned NaN or inf for corners marked found",
+        ),
+        (
+            Detection(np.where(_SOME[:, None], _CORNERS, np.nan), "ok", found=_SOME),
+            "returned status ok with 6 corners not found",
+        ),
+    ],
+)
 def test_why_not_a_detection_names_each_problem(value, problem):
     assert why_not_a_detection(value, SMALL) == problem
 
 
-@pytest.mark.parametrize("value", [
-    Detection(_CORNERS, "ok"),
-    Detection(_CORNERS.astype(np.float32), "ok"),
-    Detection(np.where(_SOME[:, None], _CORNERS, np.nan), "partial", "half hidden", _SOME),
-    Detection.not_found(12, "no board", "x"),
-])
+@pytest.mark.parametrize(
+    "value",
+    [
+        Detection(_CORNERS, "ok"),
+        Detection(_CORNERS.astype(np.float32), "ok"),
+        Detection(np.where(_SOME[:, None], _CORNERS, np.nan), "partial", "half hidden", _SOME),
+        Detection.not_found(12, "no board", "x"),
+    ],
+)
 def test_a_valid_detection_has_no_problem(value):
     assert why_not_a_detection(value, SMALL) == ""
 

@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import dataclasses
 
-import numpy as np
 import pytest
+from _detect_helpers import found_corner_errors
 
 from checkerpose.detect import DETECTORS
 from checkerpose.eval.config import load
@@ -22,8 +22,6 @@ from checkerpose.eval.sampling import item_pose
 from checkerpose.projection import project
 from checkerpose.render import CheckerScene, RenderSettings
 from checkerpose.render.sensor import SensorModel
-
-from _detect_helpers import found_corner_errors
 
 #: (preset, seed, items): reduced counts of the shipped presets.
 POSES = [("small", 7, (0, 1, 2, 3)), ("horn1999", 11, (0, 1, 3, 4)), ("horn1999", 1999, (6,))]
@@ -86,8 +84,13 @@ def test_every_detector_finds_the_clean_boards(detections):
     complete = {name: sum(detections[key][0].status == "ok" for key in clean if key[0] == name) for name in DETECTORS}
     total = len(clean) // len(DETECTORS)
     assert complete == {name: total for name in DETECTORS}, complete
-    missed = [key[1:] for key in detections if key[0] == "skimage" and detections[key][0].status != "ok"
-              and any(detections[(other,) + key[1:]][0].status == "ok" for other in ("classic", "sb"))]
+    missed = [
+        key[1:]
+        for key in detections
+        if key[0] == "skimage"
+        and detections[key][0].status != "ok"
+        and any(detections[(other,) + key[1:]][0].status == "ok" for other in ("classic", "sb"))
+    ]
     assert not missed, f"skimage did not find boards classic or sb found whole: {missed}"
 
 

@@ -80,8 +80,12 @@ def test_horn1999_items_are_the_same_bytes_at_1_and_2_workers(horn, one_worker, 
 def test_horn1999_items_are_the_same_bytes_on_a_dask_local_cluster(horn, one_worker, tmp_path):
     from distributed import Client, LocalCluster
 
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None) as cluster, Client(cluster) as client:
+    with (
+        LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+        ) as cluster,
+        Client(cluster) as client,
+    ):
         assert generate(horn, tmp_path / "dask", executor=client.get_executor()) == {}
     assert _digests(tmp_path / "dask") == _digests(one_worker)
 
@@ -89,16 +93,28 @@ def test_horn1999_items_are_the_same_bytes_on_a_dask_local_cluster(horn, one_wor
 def test_horn1999_generate_killed_with_sigkill_then_resumed_is_the_same_bytes(one_worker, tmp_path):
     """Also the rerun at 1 worker: both items come from other processes than the reference's."""
     out = tmp_path / "killed"
-    command = [sys.executable, "-m", "checkerpose.eval.cli", "generate", "--preset", "horn1999",
-               "--count", str(COUNT), "--out", str(out), "--no-progress"]
+    command = [
+        sys.executable,
+        "-m",
+        "checkerpose.eval.cli",
+        "generate",
+        "--preset",
+        "horn1999",
+        "--count",
+        str(COUNT),
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 180
     while time.time() < deadline and not (out / "000000.json").exists() and process.poll() is None:
         time.sleep(0.02)
     os.kill(process.pid, signal.SIGKILL)
     process.wait()
-    assert (out / "000000.json").exists() and not (out / f"{COUNT - 1:06d}.json").exists(), \
+    assert (out / "000000.json").exists() and not (out / f"{COUNT - 1:06d}.json").exists(), (
         "the kill must land between the first and the last item"
+    )
     resumed = subprocess.run(command, capture_output=True, text=True)
     assert resumed.returncode == 0, resumed.stderr
     assert _digests(out) == _digests(one_worker)
@@ -134,7 +150,7 @@ def test_every_mode_traces_mitsubas_own_samples_and_gives_the_same_bytes_at_any_
     x, y, w, h = scene.window(POSE)
     brightest = max(settings.radiances)
     terms = settings.spp * (25 if settings.rfilter == "gaussian" else 1)  # a Gaussian pixel sums 5×5 pixels' samples
-    difference = np.abs(images[0][y:y + h, x:x + w] - mitsuba)
+    difference = np.abs(images[0][y : y + h, x : x + w] - mitsuba)
     assert difference.max() <= terms * 2.0**-24 * brightest, difference.max()
     assert np.mean(np.abs(np.diff(images[0], axis=1)) > 0.1) > 0.005  # edges: the board is really there
 
@@ -167,8 +183,10 @@ def test_renders_of_one_scene_from_several_threads_are_those_rendered_one_by_one
     import threading
 
     scene = CheckerScene(CAMERA, TARGET, RenderSettings(spp=16))
-    poses = [Pose(matrix_from_rotation_vector([0.3 * k - 0.4, 0.2, 0.1 * k]), [3.0 * k - 5.0, 2.0, 280.0 + 10 * k])
-             for k in range(4)]
+    poses = [
+        Pose(matrix_from_rotation_vector([0.3 * k - 0.4, 0.2, 0.1 * k]), [3.0 * k - 5.0, 2.0, 280.0 + 10 * k])
+        for k in range(4)
+    ]
     alone = [scene.render(pose, seed=k) for k, pose in enumerate(poses)]
     together: dict[tuple[int, int], np.ndarray] = {}
     errors: list[BaseException] = []
@@ -177,7 +195,7 @@ def test_renders_of_one_scene_from_several_threads_are_those_rendered_one_by_one
         try:
             for run in range(3):
                 together[(k, run)] = scene.render(poses[k], seed=k)
-        except BaseException as error:  # noqa: BLE001 — reported below, in the test's thread
+        except BaseException as error:
             errors.append(error)
 
     threads = [threading.Thread(target=work, args=(k,)) for k in range(len(poses))]
@@ -188,7 +206,9 @@ def test_renders_of_one_scene_from_several_threads_are_those_rendered_one_by_one
     assert not errors, errors
     assert len(together) == 3 * len(poses)
     for (k, run), image in together.items():
-        assert np.array_equal(image, alone[k]), f"pose {k}, run {run}: {np.count_nonzero(image != alone[k])} pixels differ"
+        assert np.array_equal(image, alone[k]), (
+            f"pose {k}, run {run}: {np.count_nonzero(image != alone[k])} pixels differ"
+        )
 
 
 def test_scalar_rgb_box_film_is_the_same_bytes_at_any_thread_count_and_refuses_a_gaussian():

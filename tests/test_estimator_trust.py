@@ -8,14 +8,17 @@ import tracemalloc
 
 import numpy as np
 import pytest
+from _helpers import random_configuration
 
 from checkerpose.estimate import (
-    ESTIMATOR_SPECS, ESTIMATORS, MIN_CONDITIONING, perspective, perspective_batch, projective_batch, projective_svd,
+    ESTIMATOR_SPECS,
+    ESTIMATORS,
+    MIN_CONDITIONING,
+    perspective,
+    projective_svd,
 )
 from checkerpose.estimate._inputs import target_conditioning
 from checkerpose.rotations import attitude_error
-
-from _helpers import random_configuration
 
 FOUR_POINT_ESTIMATORS = sorted(name for name, spec in ESTIMATOR_SPECS.items() if spec.accepts(4))
 
@@ -33,9 +36,11 @@ def _three_on_a_line_plus_one(rng, offset):
 
 def _brute_force_conditioning(points):
     """σ2/σ1 of the centred points, and of every subset with one point left out (N ≥ 4), by numpy's SVD."""
+
     def ratio(p):
         s = np.linalg.svd(p - p.mean(axis=0), compute_uv=False)
         return s[1] / s[0]
+
     subsets = [points] + ([np.delete(points, i, axis=0) for i in range(len(points))] if len(points) >= 4 else [])
     return min(ratio(p) for p in subsets)
 
@@ -87,7 +92,7 @@ def test_just_above_the_threshold_the_paper_methods_are_exact():
 
 def test_batch_estimators_refuse_a_near_degenerate_target_in_every_trial():
     rng = np.random.default_rng(44)
-    obj, image, _ = _three_on_a_line_plus_one(rng, 1e-5)
+    obj, _image, _ = _three_on_a_line_plus_one(rng, 1e-5)
     config = random_configuration(rng, n_points=4)
     images = np.repeat(config.camera.project(config.pose.apply(obj))[None], 5, axis=0)
     batches = [spec.batched for spec in ESTIMATOR_SPECS.values() if spec.batched]
@@ -184,8 +189,9 @@ def _opencv_epnp_pose(config):
     """What cv2.solvePnPGeneric(SOLVEPNP_EPNP) itself returns for the view (the test's own call)."""
     import cv2
 
-    _, rvecs, tvecs, _ = cv2.solvePnPGeneric(config.object_points, config.image_points, config.camera.K, None,
-                                             flags=cv2.SOLVEPNP_EPNP)
+    _, rvecs, tvecs, _ = cv2.solvePnPGeneric(
+        config.object_points, config.image_points, config.camera.K, None, flags=cv2.SOLVEPNP_EPNP
+    )
     return cv2.Rodrigues(rvecs[0])[0], tvecs[0].ravel()
 
 

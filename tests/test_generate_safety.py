@@ -39,9 +39,14 @@ def small():
 
 def _user_files(folder: Path) -> dict[str, bytes]:
     """A user's own files in ``folder``: some beside the dataset, one in a subfolder, one hidden, one inside bop/."""
-    files = {"notes.txt": b"my notes", "mine/data.bin": b"\x00\x01precious", ".draft.tmp": b"hidden draft",
-             ".notes.abcd1234.tmp.json": b"looks like a temporary, is not checkerpose's",
-             "000099.png": b"not an item of this dataset", "bop/mine.txt": b"my own BOP notes"}
+    files = {
+        "notes.txt": b"my notes",
+        "mine/data.bin": b"\x00\x01precious",
+        ".draft.tmp": b"hidden draft",
+        ".notes.abcd1234.tmp.json": b"looks like a temporary, is not checkerpose's",
+        "000099.png": b"not an item of this dataset",
+        "bop/mine.txt": b"my own BOP notes",
+    }
     for name, content in files.items():
         (folder / name).parent.mkdir(parents=True, exist_ok=True)
         (folder / name).write_bytes(content)
@@ -79,12 +84,15 @@ def test_a_manifest_from_before_files_were_recorded_still_owns_its_export(small,
     assert not (tmp_path / "bop").exists()
 
 
-@pytest.mark.parametrize("content", [
-    '{"name": "another tool", "items": ["000000"]}',
-    '{"schema": "othertool.dataset/1", "items": ["000000"], "config": {}}',
-    "this is not JSON {",
-    "[1, 2, 3]",
-])
+@pytest.mark.parametrize(
+    "content",
+    [
+        '{"name": "another tool", "items": ["000000"]}',
+        '{"schema": "othertool.dataset/1", "items": ["000000"], "config": {}}',
+        "this is not JSON {",
+        "[1, 2, 3]",
+    ],
+)
 def test_a_manifest_that_is_not_checkerposes_is_refused_even_with_force(small, tmp_path, content):
     out = tmp_path / "theirs"
     out.mkdir()
@@ -92,8 +100,10 @@ def test_a_manifest_that_is_not_checkerposes_is_refused_even_with_force(small, t
     (out / "000000.json").write_text('{"their": "data"}')
     before = _tree(out)
     for force in (False, True):  # the library names its arguments, the command its options
-        with pytest.raises(ExistingFileError, match="is not a checkerpose dataset manifest .*even with force=True: "
-                                                    "choose another out_dir$") as refused:
+        with pytest.raises(
+            ExistingFileError,
+            match=r"is not a checkerpose dataset manifest .*even with force=True: choose another out_dir$",
+        ) as refused:
             generate(small, out, force=force)
         assert refused.value.paths == (out / "manifest.json",) and _tree(out) == before
     result = CliRunner().invoke(main, ["generate", "--preset", "small", "--count", "1", "--out", str(out), "--force"])
@@ -104,26 +114,38 @@ def test_a_manifest_that_is_not_checkerposes_is_refused_even_with_force(small, t
 
 def _manifest_document(**change) -> dict:
     """A manifest as generate writes it, by hand, with some keys changed (None: removed)."""
-    document = {"schema": "checkerpose.dataset/1", "name": "mine", "config": {"camera": {"width": 64, "height": 48}},
-                "config_sha256": "0" * 64, "seed": 0, "count": 1, "items": ["000000"], "sensor_format": "png",
-                "files": [], "versions": {}}
+    document = {
+        "schema": "checkerpose.dataset/1",
+        "name": "mine",
+        "config": {"camera": {"width": 64, "height": 48}},
+        "config_sha256": "0" * 64,
+        "seed": 0,
+        "count": 1,
+        "items": ["000000"],
+        "sensor_format": "png",
+        "files": [],
+        "versions": {},
+    }
     document.update(change)
     return {k: v for k, v in document.items() if v is not None}
 
 
-@pytest.mark.parametrize("change, key", [
-    ({"items": ["0001"]}, "'items'"),
-    ({"items": "000000"}, "'items'"),
-    ({"config": 5}, "'config'"),
-    ({"config": {"camera": {"width": "64", "height": 48}}}, "'config.camera.width'"),
-    ({"config": {}}, "'config.camera'"),
-    ({"sensor_format": "tiff"}, "'sensor_format'"),
-    ({"files": ["../outside.txt"]}, "'files[0]'"),
-    ({"files": ["/etc/passwd"]}, "'files[0]'"),
-    ({"files": ["bop\\000000\\scene_gt.json"]}, "'files[0]'"),
-    ({"files": "failures.json"}, "'files'"),
-    ({"versions": []}, "'versions'"),
-])
+@pytest.mark.parametrize(
+    "change, key",
+    [
+        ({"items": ["0001"]}, "'items'"),
+        ({"items": "000000"}, "'items'"),
+        ({"config": 5}, "'config'"),
+        ({"config": {"camera": {"width": "64", "height": 48}}}, "'config.camera.width'"),
+        ({"config": {}}, "'config.camera'"),
+        ({"sensor_format": "tiff"}, "'sensor_format'"),
+        ({"files": ["../outside.txt"]}, "'files[0]'"),
+        ({"files": ["/etc/passwd"]}, "'files[0]'"),
+        ({"files": ["bop\\000000\\scene_gt.json"]}, "'files[0]'"),
+        ({"files": "failures.json"}, "'files'"),
+        ({"versions": []}, "'versions'"),
+    ],
+)
 def test_a_damaged_manifest_names_its_key_and_generate_touches_nothing_even_with_force(small, tmp_path, change, key):
     from checkerpose.eval.manifest import ManifestError, read_manifest
 
@@ -151,21 +173,25 @@ def test_the_manifest_reader_returns_what_the_file_says(tmp_path):
     assert (manifest.width, manifest.height, manifest.name, manifest.files_recorded) == (64, 48, "mine", True)
     assert manifest.failures == {"000001": "the target is outside the view"}
     # as checkerpose 0.1.0 wrote it: no files, the sensor format in the config
-    legacy = _manifest_document(files=None, sensor_format=None,
-                                config={"camera": {"width": 64, "height": 48}, "sensor": {"format": "exr"}})
+    legacy = _manifest_document(
+        files=None, sensor_format=None, config={"camera": {"width": 64, "height": 48}, "sensor": {"format": "exr"}}
+    )
     (tmp_path / "manifest.json").write_text(json.dumps(legacy))
     manifest = read_manifest(tmp_path)
     assert (manifest.files, manifest.files_recorded, manifest.sensor_format) == ((), False, "exr")
 
 
-@pytest.mark.parametrize("content, words", [
-    (b"[1, 2]", "expected a JSON object, found a JSON list"),
-    (b'{"schema": "other/1"}', "key 'schema': expected 'checkerpose.dataset/N', found 'other/1'"),
-    (b'{"items": []}', "found no schema"),
-    (b'{"schema": "checkerpose.dataset/1", "seed": NaN}', "not JSON: expected finite numbers"),
-    (b'{"schema": "checkerpose.dataset/1", "name": "\xff"}', "not JSON: expected UTF-8 text"),
-    (b"{", "not JSON: Expecting property name"),
-])
+@pytest.mark.parametrize(
+    "content, words",
+    [
+        (b"[1, 2]", "expected a JSON object, found a JSON list"),
+        (b'{"schema": "other/1"}', "key 'schema': expected 'checkerpose.dataset/N', found 'other/1'"),
+        (b'{"items": []}', "found no schema"),
+        (b'{"schema": "checkerpose.dataset/1", "seed": NaN}', "not JSON: expected finite numbers"),
+        (b'{"schema": "checkerpose.dataset/1", "name": "\xff"}', "not JSON: expected UTF-8 text"),
+        (b"{", "not JSON: Expecting property name"),
+    ],
+)
 def test_a_foreign_manifest_is_told_apart_from_a_damaged_one(tmp_path, content, words):
     from checkerpose.eval.manifest import ManifestError, read_manifest
 
@@ -175,11 +201,20 @@ def test_a_foreign_manifest_is_told_apart_from_a_damaged_one(tmp_path, content, 
     assert error.value.foreign and "is not a checkerpose dataset manifest" in str(error.value)
 
 
-@pytest.mark.parametrize("relative, why", [
-    ("", "non-empty"), (None, "non-empty"), (3, "non-empty"), (".", "names the folder itself"),
-    ("/etc/passwd", "absolute"), ("../x.png", "'..'"), ("a/../../x.png", "'..'"),
-    ("out/x.png", "symbolic link"), ("link.png", "symbolic link"),
-])
+@pytest.mark.parametrize(
+    "relative, why",
+    [
+        ("", "non-empty"),
+        (None, "non-empty"),
+        (3, "non-empty"),
+        (".", "names the folder itself"),
+        ("/etc/passwd", "absolute"),
+        ("../x.png", "'..'"),
+        ("a/../../x.png", "'..'"),
+        ("out/x.png", "symbolic link"),
+        ("link.png", "symbolic link"),
+    ],
+)
 def test_path_inside_refuses_what_leaves_the_folder_and_says_why(tmp_path, relative, why):
     from checkerpose.io import path_inside
 
@@ -205,10 +240,16 @@ def test_path_inside_takes_names_below_the_folder_and_a_link_itself_when_asked(t
         path_inside(tmp_path / "real", "link.png")
 
 
-@pytest.mark.parametrize("content, words", [
-    (b'{"a": NaN}', "constant NaN"), (b"[Infinity]", "constant Infinity"), (b'{"a": -Infinity}', "-Infinity"),
-    (b'"\xff"', "undecodable bytes"), (b"{'a': 1}", "Expecting property name"),
-])
+@pytest.mark.parametrize(
+    "content, words",
+    [
+        (b'{"a": NaN}', "constant NaN"),
+        (b"[Infinity]", "constant Infinity"),
+        (b'{"a": -Infinity}', "-Infinity"),
+        (b'"\xff"', "undecodable bytes"),
+        (b"{'a': 1}", "Expecting property name"),
+    ],
+)
 def test_read_json_is_strict_and_names_the_file_and_what_it_is(tmp_path, content, words):
     from checkerpose.io import read_json
 
@@ -239,19 +280,29 @@ def test_refuse_existing_names_the_files_and_force_as_the_library_spells_it_or_a
     error = refused.value
     assert isinstance(error, FileExistsError) and error.paths == (tmp_path / "a.json", tmp_path / "gone.json")
     assert str(error) == f"{tmp_path / 'a.json'}, {tmp_path / 'gone.json'} exist(s); pass force=True to overwrite"
-    assert error.worded({"force": "--force"}) == \
-        f"{tmp_path / 'a.json'}, {tmp_path / 'gone.json'} exist(s); pass --force to overwrite"
+    assert (
+        error.worded({"force": "--force"})
+        == f"{tmp_path / 'a.json'}, {tmp_path / 'gone.json'} exist(s); pass --force to overwrite"
+    )
 
 
 def test_a_worded_error_names_each_argument_as_the_library_or_as_the_caller_spells_it():
     import pickle
 
-    error = WordedValueError("rerun with ", Argument("workers", 1), " or write to ", Argument("out_dir"), " or ",
-                             Argument("junit", words="the JUnit file"))
+    error = WordedValueError(
+        "rerun with ",
+        Argument("workers", 1),
+        " or write to ",
+        Argument("out_dir"),
+        " or ",
+        Argument("junit", words="the JUnit file"),
+    )
     assert isinstance(error, ValueError) and isinstance(error, WordedError)
     assert str(error) == "rerun with workers=1 or write to out_dir or the JUnit file"
-    assert error.worded({"workers": "--workers", "junit": "--junit"}) == \
-        "rerun with --workers 1 or write to out_dir or --junit"  # an argument the caller has no option for: as is
+    assert (
+        error.worded({"workers": "--workers", "junit": "--junit"})
+        == "rerun with --workers 1 or write to out_dir or --junit"
+    )  # an argument the caller has no option for: as is
     assert str(pickle.loads(pickle.dumps(error))) == str(error)  # crosses a process boundary intact
 
 
@@ -262,7 +313,9 @@ def test_a_non_empty_folder_without_manifest_takes_the_dataset_beside_its_files_
     with pytest.raises(ExistingFileError, match="not empty and has no checkerpose manifest; pass force=True to write"):
         generate(small, out)
     refused = CliRunner().invoke(main, ["generate", "--preset", "small", "--count", "2", "--out", str(out)])
-    assert refused.exit_code == 1 and "not empty and has no checkerpose manifest; pass --force to write" in refused.output
+    assert (
+        refused.exit_code == 1 and "not empty and has no checkerpose manifest; pass --force to write" in refused.output
+    )
     assert _tree(out) == user
     assert generate(small, out, force=True) == {}
     after = _tree(out)
@@ -275,8 +328,9 @@ def test_a_non_empty_folder_without_manifest_takes_the_dataset_beside_its_files_
 
 def test_a_file_where_the_dataset_folder_goes_is_refused(small, tmp_path):
     (tmp_path / "a_file").write_text("mine")
-    with pytest.raises(ExistingFileError, match=re.escape(f"expected out_dir to be a folder, found a file: "
-                                                          f"{tmp_path / 'a_file'}")):
+    with pytest.raises(
+        ExistingFileError, match=re.escape(f"expected out_dir to be a folder, found a file: {tmp_path / 'a_file'}")
+    ):
         generate(small, tmp_path / "a_file", force=True)
     assert (tmp_path / "a_file").read_text() == "mine"
 
@@ -292,7 +346,7 @@ def test_a_users_file_where_an_item_goes_is_never_overwritten(small, tmp_path):
     # … nor one at the name of an item a larger count would add
     generate(small.replace_count(1), tmp_path / "grow")
     (tmp_path / "grow" / "000001.json").write_text('{"mine": 1}')
-    with pytest.raises(FileExistsError, match="did not write where it would write its own: 000001.json"):
+    with pytest.raises(FileExistsError, match=r"did not write where it would write its own: 000001\.json"):
         generate(small, tmp_path / "grow", force=True)
     assert (tmp_path / "grow" / "000001.json").read_text() == '{"mine": 1}'
 
@@ -310,8 +364,9 @@ def test_a_larger_count_resumes_and_adds_items(tmp_path):
     assert {p.name: p.stat().st_mtime_ns for p in out.glob("00000[01].*")} == first  # not rendered again
     assert runner.invoke(main, base + [str(whole), "--count", "3"]).exit_code == 0
     grown, reference = _tree(out), _tree(whole)
-    assert {k: v for k, v in grown.items() if k != "manifest.json"} == \
-        {k: v for k, v in reference.items() if k != "manifest.json"}
+    assert {k: v for k, v in grown.items() if k != "manifest.json"} == {
+        k: v for k, v in reference.items() if k != "manifest.json"
+    }
     manifest = json.loads(grown["manifest.json"])
     expected = load("dataset", "small").replace_count(3)
     assert manifest["count"] == 3 and manifest["items"] == ["000000", "000001", "000002"]
@@ -330,12 +385,15 @@ def test_horn1999_resumes_a_larger_count_beside_the_users_files(tmp_path):
     assert (tmp_path / "README.txt").read_text() == "my shoot"
 
 
-@pytest.mark.parametrize("change, reason", [
-    ({"count": 1}, "2 items, this one asks for 1"),
-    ({"seed": 8}, "seed: 7 → 8"),
-    ({"sensor": {"noise": "high", "blur_sigma_px": 1.0, "bits": 8}}, r"\[sensor\].noise: 'low' → 'high'"),
-    ({"render": {"spp": 4}}, r"\[render\].spp: 16 → 4"),
-])
+@pytest.mark.parametrize(
+    "change, reason",
+    [
+        ({"count": 1}, "2 items, this one asks for 1"),
+        ({"seed": 8}, "seed: 7 → 8"),
+        ({"sensor": {"noise": "high", "blur_sigma_px": 1.0, "bits": 8}}, r"\[sensor\].noise: 'low' → 'high'"),
+        ({"render": {"spp": 4}}, r"\[render\].spp: 16 → 4"),
+    ],
+)
 def test_a_smaller_count_or_other_settings_is_another_config(small, tmp_path_factory, change, reason):
     out = tmp_path_factory.mktemp("made")
     generate(small, out)
@@ -377,8 +435,21 @@ def _start_time(pid: int) -> str | None:
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc")
 def test_workers_exit_when_the_parent_is_killed(tmp_path):
     out = tmp_path / "orphans"
-    command = [sys.executable, "-m", "checkerpose.eval.cli", "generate", "--preset", "small", "--count", "400",
-               "--workers", "2", "--out", str(out), "--no-progress"]
+    command = [
+        sys.executable,
+        "-m",
+        "checkerpose.eval.cli",
+        "generate",
+        "--preset",
+        "small",
+        "--count",
+        "400",
+        "--workers",
+        "2",
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
     parent = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     workers: dict[int, str] = {}
     try:
@@ -406,29 +477,52 @@ def test_workers_exit_when_the_parent_is_killed(tmp_path):
 # --- config errors ------------------------------------------------------------------------------------------
 BAD_VALUES = [
     # (section, key, value, what the message must say it expected)
-    ("", "name", 5, "a string"), ("", "description", ["x"], "a string"), ("", "count", "4", "an integer"),
-    ("", "count", 2.5, "an integer"), ("", "seed", "7", "an integer"), ("", "seed", True, "an integer"),
-    ("", "camera", 5, "a table"), ("", "render", "fast", "a table"),
-    ("camera", "focal_mm", "6", "a finite number"), ("camera", "focal_mm", float("nan"), "a finite number"),
-    ("camera", "pixel_um", [7.5], "a finite number"), ("camera", "width", "640", "an integer"),
-    ("camera", "width", 640.0, "an integer"), ("camera", "height", True, "an integer"),
-    ("camera", "principal_point", [1], "two finite numbers"), ("camera", "principal_point", ["a", "b"], "two finite"),
+    ("", "name", 5, "a string"),
+    ("", "description", ["x"], "a string"),
+    ("", "count", "4", "an integer"),
+    ("", "count", 2.5, "an integer"),
+    ("", "seed", "7", "an integer"),
+    ("", "seed", True, "an integer"),
+    ("", "camera", 5, "a table"),
+    ("", "render", "fast", "a table"),
+    ("camera", "focal_mm", "6", "a finite number"),
+    ("camera", "focal_mm", float("nan"), "a finite number"),
+    ("camera", "pixel_um", [7.5], "a finite number"),
+    ("camera", "width", "640", "an integer"),
+    ("camera", "width", 640.0, "an integer"),
+    ("camera", "height", True, "an integer"),
+    ("camera", "principal_point", [1], "two finite numbers"),
+    ("camera", "principal_point", ["a", "b"], "two finite"),
     ("camera", "principal_point", 320.0, "two finite numbers"),
-    ("target", "squares_x", "9", "an integer"), ("target", "squares_y", 8.0, "an integer"),
-    ("target", "square_mm", "20", "a finite number"), ("target", "margin_mm", [20], "a finite number"),
-    ("poses", "list", [], "a non-empty array"), ("poses", "list", "poses.csv", "a non-empty array"),
-    ("poses", "distance_mm", "far", "[min, max]"), ("poses", "tilt_deg", [10, 20, 30], "[min, max]"),
-    ("poses", "roll_deg", {"min": 0}, "[min, max]"), ("poses", "azimuth_deg", [0, "x"], "[min, max]"),
+    ("target", "squares_x", "9", "an integer"),
+    ("target", "squares_y", 8.0, "an integer"),
+    ("target", "square_mm", "20", "a finite number"),
+    ("target", "margin_mm", [20], "a finite number"),
+    ("poses", "list", [], "a non-empty array"),
+    ("poses", "list", "poses.csv", "a non-empty array"),
+    ("poses", "distance_mm", "far", "[min, max]"),
+    ("poses", "tilt_deg", [10, 20, 30], "[min, max]"),
+    ("poses", "roll_deg", {"min": 0}, "[min, max]"),
+    ("poses", "azimuth_deg", [0, "x"], "[min, max]"),
     ("poses", "offset_fraction", True, "[min, max]"),
-    ("render", "spp", "16", "an integer"), ("render", "spp", 16.5, "an integer"), ("render", "lighting", 5, "a string"),
-    ("render", "sampler", True, "a string"), ("render", "rfilter", [], "a string"),
-    ("render", "black", "0.05", "a finite number"), ("render", "white", float("inf"), "a finite number"),
-    ("render", "background", "x", "a finite number"), ("render", "environment", [1.0], "a finite number"),
-    ("render", "crop", "no", "true or false"), ("render", "crop", 1, "true or false"),
+    ("render", "spp", "16", "an integer"),
+    ("render", "spp", 16.5, "an integer"),
+    ("render", "lighting", 5, "a string"),
+    ("render", "sampler", True, "a string"),
+    ("render", "rfilter", [], "a string"),
+    ("render", "black", "0.05", "a finite number"),
+    ("render", "white", float("inf"), "a finite number"),
+    ("render", "background", "x", "a finite number"),
+    ("render", "environment", [1.0], "a finite number"),
+    ("render", "crop", "no", "true or false"),
+    ("render", "crop", 1, "true or false"),
     ("render", "aperture_radius_mm", "0", "a finite number"),
-    ("sensor", "noise", 1, "a string"), ("sensor", "blur_sigma_px", "1", "a finite number"),
-    ("sensor", "bits", "8", "an integer"), ("sensor", "bits", 8.0, "an integer"),
-    ("sensor", "exposure", "x", "a finite number"), ("sensor", "exposure", [1.0], "a finite number"),
+    ("sensor", "noise", 1, "a string"),
+    ("sensor", "blur_sigma_px", "1", "a finite number"),
+    ("sensor", "bits", "8", "an integer"),
+    ("sensor", "bits", 8.0, "an integer"),
+    ("sensor", "exposure", "x", "a finite number"),
+    ("sensor", "exposure", [1.0], "a finite number"),
     ("sensor", "format", 1, "a string"),
 ]
 
@@ -453,9 +547,12 @@ def _with(raw: dict, section: str, key: str, value) -> dict:
     return raw
 
 
-@pytest.mark.parametrize("section, key, value, expected", BAD_VALUES, ids=[f"{s}.{k}={v!r}" for s, k, v, _ in BAD_VALUES])
-def test_a_value_of_the_wrong_type_names_the_key_what_was_expected_and_what_was_found(small, tmp_path, section, key,
-                                                                                         value, expected):
+@pytest.mark.parametrize(
+    "section, key, value, expected", BAD_VALUES, ids=[f"{s}.{k}={v!r}" for s, k, v, _ in BAD_VALUES]
+)
+def test_a_value_of_the_wrong_type_names_the_key_what_was_expected_and_what_was_found(
+    small, tmp_path, section, key, value, expected
+):
     raw = _with(small.raw, section, key, value)
     name = f"[{section}].{key}" if section else key
     for base in (raw, _with(load("dataset", "horn1999").raw, section, key, value)):
@@ -465,8 +562,9 @@ def test_a_value_of_the_wrong_type_names_the_key_what_was_expected_and_what_was_
         assert f"expected {name} to be" in message and expected in message and f"found {value!r}" in message
     # the command line: the same message, exit status 1 like every other bad input, no traceback, no folder
     lines = [f"{k} = {_toml(v)}" for k, v in raw.items() if not isinstance(v, dict)]
-    lines += [f"[{s}]\n" + "\n".join(f"{k} = {_toml(v)}" for k, v in t.items()) for s, t in raw.items()
-              if isinstance(t, dict)]
+    lines += [
+        f"[{s}]\n" + "\n".join(f"{k} = {_toml(v)}" for k, v in t.items()) for s, t in raw.items() if isinstance(t, dict)
+    ]
     (tmp_path / "bad.toml").write_text("\n".join(lines) + "\n")
     result = CliRunner().invoke(main, ["generate", str(tmp_path / "bad.toml"), "--out", str(tmp_path / "out")])
     assert result.exit_code == 1 and isinstance(result.exception, SystemExit), result.output
@@ -475,12 +573,15 @@ def test_a_value_of_the_wrong_type_names_the_key_what_was_expected_and_what_was_
     assert not (tmp_path / "out").exists()
 
 
-@pytest.mark.parametrize("entry, found", [
-    ({"rvec": [0, 0], "tvec": [0, 0, 700]}, "[poses].list[0].rvec to be 3 finite numbers"),
-    ({"rvec": [0, 0, 0], "tvec": [0, 0, "a"]}, "[poses].list[0].tvec to be 3 finite numbers"),
-    ({"rvec": [0, 0, 0]}, "[poses].list[0] to be a table with exactly rvec and tvec"),
-    (1, "[poses].list[0] to be a table"),
-])
+@pytest.mark.parametrize(
+    "entry, found",
+    [
+        ({"rvec": [0, 0], "tvec": [0, 0, 700]}, "[poses].list[0].rvec to be 3 finite numbers"),
+        ({"rvec": [0, 0, 0], "tvec": [0, 0, "a"]}, "[poses].list[0].tvec to be 3 finite numbers"),
+        ({"rvec": [0, 0, 0]}, "[poses].list[0] to be a table with exactly rvec and tvec"),
+        (1, "[poses].list[0] to be a table"),
+    ],
+)
 def test_a_bad_pose_list_entry_names_it(small, entry, found):
     raw = dict(json.loads(json.dumps(small.raw)), poses={"list": [entry]})
     with pytest.raises(ValueError, match=re.escape(found)):
@@ -501,13 +602,16 @@ def test_a_blur_far_beyond_any_lens_is_refused_before_rendering(small, tmp_path,
 
 def test_the_blur_bound_names_the_argument_and_the_command_its_option(tmp_path):
     # horn1999 is 1280 × 1024: the bound is a tenth of 1024 px
-    expected = ("expected blur_sigma_px (σ of the PSF, {}) ≤ 102.4 px (0.1 of the shorter side of the 1280×1024 "
-                "image; a wider PSF leaves no board to detect), found 1e+06")
+    expected = (
+        "expected blur_sigma_px (σ of the PSF, {}) ≤ 102.4 px (0.1 of the shorter side of the 1280×1024 "
+        "image; a wider PSF leaves no board to detect), found 1e+06"
+    )
     with pytest.raises(ValueError) as error:
         SensorModel(blur_sigma_px=1e6).check_image_size(1280, 1024)
     assert str(error.value) == expected.format("blur")
-    result = CliRunner().invoke(main, ["render", "--preset", "horn1999", "--blur", "1e6", "--spp", "1",
-                                       "--out", str(tmp_path / "r")])
+    result = CliRunner().invoke(
+        main, ["render", "--preset", "horn1999", "--blur", "1e6", "--spp", "1", "--out", str(tmp_path / "r")]
+    )
     assert result.exit_code == 1 and expected.format("--blur") in result.output, result.output
 
 
@@ -520,12 +624,15 @@ def test_the_blur_bound_is_a_tenth_of_the_shorter_side_and_apply_keeps_it():
         SensorModel(exposure="x")
 
 
-@pytest.mark.parametrize("blur, message", [("1e6", "≤ 102.4 px"), ("abc", "blur to be 'none' or a σ in pixels"),
-                                           ("nan", "non-negative finite")])
+@pytest.mark.parametrize(
+    "blur, message",
+    [("1e6", "≤ 102.4 px"), ("abc", "blur to be 'none' or a σ in pixels"), ("nan", "non-negative finite")],
+)
 def test_render_refuses_a_blur_out_of_bounds_before_rendering(tmp_path, blur, message):
     started = time.perf_counter()
-    result = CliRunner().invoke(main, ["render", "--preset", "horn1999", "--blur", blur, "--spp", "1",
-                                       "--out", str(tmp_path / "r")])
+    result = CliRunner().invoke(
+        main, ["render", "--preset", "horn1999", "--blur", blur, "--spp", "1", "--out", str(tmp_path / "r")]
+    )
     assert result.exit_code == 1 and message in result.output and "Traceback" not in result.output
     assert time.perf_counter() - started < 20 and not (tmp_path / "r").exists()
 
@@ -592,8 +699,12 @@ def test_image_samples_and_texture_totals_are_bounded(preset):
     # 1000 × 999 squares with a quiet zone of 1 + 1/64 squares: 64 texels a square, 65 in each quiet zone,
     # 1000·64 + 2·65 = 64130 by 999·64 + 2·65 = 64066 texels (hand-derived), past 2**26 in all
     square = raw["target"]["square_mm"]
-    board = _with(_with(_with(raw, "target", "squares_x", 1000), "target", "squares_y", 999),
-                  "target", "margin_mm", square * (1 + 1 / 64))
+    board = _with(
+        _with(_with(raw, "target", "squares_x", 1000), "target", "squares_y", 999),
+        "target",
+        "margin_mm",
+        square * (1 + 1 / 64),
+    )
     with pytest.raises(ValueError, match=re.escape("found 64130 × 64066 = 4108552580")):
         parse_dataset(board)
 
@@ -622,8 +733,9 @@ def test_sizes_at_their_bounds_are_accepted(preset):
 def test_generate_refuses_a_huge_image_at_once_with_exit_1(preset, tmp_path):
     raw = _with(load("dataset", preset).raw, "camera", "width", 1_000_000)
     lines = [f"{k} = {_toml(v)}" for k, v in raw.items() if not isinstance(v, dict)]
-    lines += [f"[{s}]\n" + "\n".join(f"{k} = {_toml(v)}" for k, v in t.items()) for s, t in raw.items()
-              if isinstance(t, dict)]
+    lines += [
+        f"[{s}]\n" + "\n".join(f"{k} = {_toml(v)}" for k, v in t.items()) for s, t in raw.items() if isinstance(t, dict)
+    ]
     (tmp_path / "huge.toml").write_text("\n".join(lines) + "\n")
     started = time.perf_counter()
     result = CliRunner().invoke(main, ["generate", str(tmp_path / "huge.toml"), "--out", str(tmp_path / "out")])
@@ -631,10 +743,14 @@ def test_generate_refuses_a_huge_image_at_once_with_exit_1(preset, tmp_path):
     assert time.perf_counter() - started < 10 and not (tmp_path / "out").exists()
 
 
-@pytest.mark.parametrize("spp, code, message", [
-    ("65537", 2, "Invalid value for '--spp'"), ("0", 2, "Invalid value for '--spp'"),
-    ("65536", 1, "1280 × 1024 × 65536 = 85899345920"),  # horn1999's camera: past 2**34 samples
-])
+@pytest.mark.parametrize(
+    "spp, code, message",
+    [
+        ("65537", 2, "Invalid value for '--spp'"),
+        ("0", 2, "Invalid value for '--spp'"),
+        ("65536", 1, "1280 × 1024 × 65536 = 85899345920"),  # horn1999's camera: past 2**34 samples
+    ],
+)
 def test_render_bounds_spp_before_rendering(tmp_path, spp, code, message):
     started = time.perf_counter()
     result = CliRunner().invoke(main, ["render", "--preset", "horn1999", "--spp", spp, "--out", str(tmp_path / "r")])
@@ -652,17 +768,27 @@ def test_a_config_that_is_not_utf8_is_an_error_naming_the_file(tmp_path):
 
 # --- generate's exit status: 1 when not one item could be made, 0 when some were -----------------------------
 def _pose_list_config(small, tvecs) -> dict:
-    return dict(json.loads(json.dumps(small.raw)), count=len(tvecs),
-                poses={"list": [{"rvec": [0.0, 0.0, 0.0], "tvec": list(t)} for t in tvecs]})
+    return dict(
+        json.loads(json.dumps(small.raw)),
+        count=len(tvecs),
+        poses={"list": [{"rvec": [0.0, 0.0, 0.0], "tvec": list(t)} for t in tvecs]},
+    )
 
 
 def _write_toml(path: Path, raw: dict) -> None:
     """``raw`` as a TOML file: top-level keys, then one table per section, the pose list inline."""
     path.write_text(
-        "\n".join(f"{k} = {_toml(v)}" for k, v in raw.items() if not isinstance(v, dict)) + "\n" +
-        "\n".join(f"[{s}]\n" + "\n".join(f"{k} = {_toml(v)}" for k, v in t.items())
-                  for s, t in raw.items() if isinstance(t, dict) and s != "poses")
-        + "\n[poses]\nlist = [" + ", ".join(_toml(e) for e in raw["poses"]["list"]) + "]\n")
+        "\n".join(f"{k} = {_toml(v)}" for k, v in raw.items() if not isinstance(v, dict))
+        + "\n"
+        + "\n".join(
+            f"[{s}]\n" + "\n".join(f"{k} = {_toml(v)}" for k, v in t.items())
+            for s, t in raw.items()
+            if isinstance(t, dict) and s != "poses"
+        )
+        + "\n[poses]\nlist = ["
+        + ", ".join(_toml(e) for e in raw["poses"]["list"])
+        + "]\n"
+    )
 
 
 def test_generate_exits_1_when_every_item_failed_with_the_reasons(small, tmp_path):

@@ -32,6 +32,8 @@ def test_perspective_beats_projective_on_pixels_and_sits_near_the_bound(tmp_path
     assert 5 * perspective4 <= projective4
     assert perspective4 <= 1.3 * bound4
     perspective_all, projective_all = mean("perspective", "all"), mean("projective", "all")
-    print(f"all: perspective {perspective_all:.4f}°, projective {projective_all:.4f}°, "
-          f"CRLB {mean('perspective', 'all', 'crlb_rot_deg'):.4f}°")
+    print(
+        f"all: perspective {perspective_all:.4f}°, projective {projective_all:.4f}°, "
+        f"CRLB {mean('perspective', 'all', 'crlb_rot_deg'):.4f}°"
+    )
     assert perspective_all < projective_all

@@ -15,7 +15,10 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 FOLDERS = {"checkerpose": "core", "render": "render", "detect": "detect", "estimate": "estimate", "eval": "eval"}
 ALLOWED = {  # stage → stages it may import
-    "core": set(), "render": {"core"}, "detect": {"core"}, "estimate": {"core"},
+    "core": set(),
+    "render": {"core"},
+    "detect": {"core"},
+    "estimate": {"core"},
     "eval": {"core", "render", "detect", "estimate"},
 }
 
@@ -70,9 +73,11 @@ def test_the_readers_and_the_report_import_no_stage(module):
 
 @pytest.mark.parametrize("module", ["checkerpose.eval.report", "checkerpose.eval.results", "checkerpose.eval.tables"])
 def test_importing_the_report_or_the_results_loads_no_stage_and_no_heavy_library(module):
-    code = (f"import sys, {module}; "
-            f"print('\\n'.join(sorted(m for m in sys.modules if m.split('.')[0] in {NOT_LOADED!r} "
-            f"or m.startswith({NOT_LOADED!r}))))")
+    code = (
+        f"import sys, {module}; "
+        f"print('\\n'.join(sorted(m for m in sys.modules if m.split('.')[0] in {NOT_LOADED!r} "
+        f"or m.startswith({NOT_LOADED!r}))))"
+    )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert done.returncode == 0, done.stderr
     assert done.stdout.split() == [], f"import {module} loads {done.stdout.split()}"
@@ -83,9 +88,14 @@ OPTION = re.compile(r"(?<![\w-])--[a-z][a-z-]*")
 
 
 def _docstrings(tree: ast.AST) -> set[int]:
-    return {id(node.body[0].value) for node in ast.walk(tree)
-            if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) and node.body
-            and isinstance(node.body[0], ast.Expr) and isinstance(node.body[0].value, ast.Constant)}
+    return {
+        id(node.body[0].value)
+        for node in ast.walk(tree)
+        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef))
+        and node.body
+        and isinstance(node.body[0], ast.Expr)
+        and isinstance(node.body[0].value, ast.Constant)
+    }
 
 
 @pytest.mark.parametrize("folder", ["checkerpose", "render", "detect", "estimate", "eval"])
@@ -97,9 +107,14 @@ def test_the_library_names_no_command_line_option(folder):
             continue
         tree = ast.parse(path.read_text())
         docstrings = _docstrings(tree)
-        found += [f"{path.relative_to(ROOT)}:{node.lineno}: {node.value!r:.80}" for node in ast.walk(tree)
-                  if isinstance(node, ast.Constant) and isinstance(node.value, str) and id(node) not in docstrings
-                  and OPTION.search(node.value)]
+        found += [
+            f"{path.relative_to(ROOT)}:{node.lineno}: {node.value!r:.80}"
+            for node in ast.walk(tree)
+            if isinstance(node, ast.Constant)
+            and isinstance(node.value, str)
+            and id(node) not in docstrings
+            and OPTION.search(node.value)
+        ]
     assert not found, "\n".join(found)
 
 
@@ -109,9 +124,20 @@ def test_non_editable_install_imports_every_subpackage(tmp_path):
     shutil.copytree(ROOT, source, ignore=shutil.ignore_patterns(".venv", ".git", "build", "*.egg-info", "__pycache__"))
     target = tmp_path / "site"
     subprocess.run(
-        [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
-         "--target", str(target), str(source)],
-        check=True, capture_output=True,
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "install",
+            "--quiet",
+            "--no-deps",
+            "--no-build-isolation",
+            "--target",
+            str(target),
+            str(source),
+        ],
+        check=True,
+        capture_output=True,
     )
     code = (
         "import checkerpose, checkerpose.render, checkerpose.detect, checkerpose.estimate, checkerpose.eval, "

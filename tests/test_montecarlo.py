@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from checkerpose.eval.crlb import cramer_rao_bound
 from checkerpose.eval.config import load, parse_scenario
+from checkerpose.eval.crlb import cramer_rao_bound
 from checkerpose.eval.montecarlo import run_monte_carlo, run_sweep
 
 
@@ -28,8 +28,9 @@ def test_preset_is_the_papers_setting(horn):
 def _pinhole(object_points, rotation, t, camera):
     """The test's own projection: u = fx·X/Z + cx, v = fy·Y/Z + cy of the camera-frame points, px (N, 2)."""
     points = rotation.apply(object_points) + t
-    return np.column_stack([camera.fx * points[:, 0] / points[:, 2] + camera.cx,
-                            camera.fy * points[:, 1] / points[:, 2] + camera.cy])
+    return np.column_stack(
+        [camera.fx * points[:, 0] / points[:, 2] + camera.cx, camera.fy * points[:, 1] / points[:, 2] + camera.cy]
+    )
 
 
 def _finite_difference_jacobian(object_points, pose, camera, step_rad=1e-6, step_mm=1e-4):
@@ -126,7 +127,9 @@ def test_sweep_sigma_tracks_the_bound(horn):
 
 
 def test_sweep_points_uses_grids(horn):
-    sweep = run_sweep(horn, "points", values=[3], trials=200, seed=3, methods=[("perspective", "all"), ("church", "three")])
+    sweep = run_sweep(
+        horn, "points", values=[3], trials=200, seed=3, methods=[("perspective", "all"), ("church", "three")]
+    )
     assert sweep["curve"][0]["n_points"] == 9
     assert {r["n_points"] for r in sweep["curve"][0]["results"]} == {9, 3}
 
@@ -153,6 +156,7 @@ def test_config_errors_name_the_key(mutate, message):
 
 # --- broken estimator plugins: failed trials with reasons, never a traceback or a NaN mean ---------------
 
+
 @pytest.mark.parametrize(
     "plugin, reason",
     [
@@ -168,13 +172,20 @@ def test_a_plugin_that_fails_every_trial_is_a_row_of_failures_without_figures(ho
 
     from checkerpose.eval.montecarlo import format_table
 
-    result = run_monte_carlo(horn, trials=20, seed=7, methods=[(f"plugins_for_tests:{plugin}", "all"),
-                                                               ("perspective", "all")])
+    result = run_monte_carlo(
+        horn, trials=20, seed=7, methods=[(f"plugins_for_tests:{plugin}", "all"), ("perspective", "all")]
+    )
     broken, good = result.results
     assert broken.failures == 20 and broken.all_failed
     assert broken.failure_reasons == {reason: 20} and broken.first_failure_reason == reason
-    for figure in ("mean_attitude_error_deg", "median_attitude_error_deg", "p95_attitude_error_deg",
-                   "mean_translation_error_mm", "mean_translation_error_percent", "efficiency"):
+    for figure in (
+        "mean_attitude_error_deg",
+        "median_attitude_error_deg",
+        "p95_attitude_error_deg",
+        "mean_translation_error_mm",
+        "mean_translation_error_percent",
+        "efficiency",
+    ):
         assert getattr(broken, figure) is None
     assert good.failures == 0 and good.mean_attitude_error_deg > 0  # one broken method spoils nothing else
     json.dumps(result.to_dict(), allow_nan=False)  # null, never NaN
@@ -189,8 +200,12 @@ def test_a_plugin_that_fails_some_trials_counts_exactly_those(horn):
     from checkerpose.eval.sampling import noisy_images
 
     trials = 200
-    result = run_monte_carlo(horn, trials=trials, seed=8,
-                             methods=[("plugins_for_tests:estimator_nan_pose_when_u0_fraction_below_half", "all")])
+    result = run_monte_carlo(
+        horn,
+        trials=trials,
+        seed=8,
+        methods=[("plugins_for_tests:estimator_nan_pose_when_u0_fraction_below_half", "all")],
+    )
     (row,) = result.results
     _, images = noisy_images(horn, trials, 8)  # the trials' images; the plugin breaks where u0 % 1 < 0.5
     expected = int(np.sum(images[:, 0, 0] % 1.0 < 0.5))
@@ -209,8 +224,20 @@ def test_cli_montecarlo_with_a_raising_plugin_prints_the_failures_not_a_tracebac
     from checkerpose.eval.cli import main
 
     out = tmp_path / "mc.json"
-    result = CliRunner().invoke(main, ["montecarlo", "--trials", "10", "--estimator", "perspective",
-                                       "--estimator", "plugins_for_tests:estimator_raises", "--json", str(out)])
+    result = CliRunner().invoke(
+        main,
+        [
+            "montecarlo",
+            "--trials",
+            "10",
+            "--estimator",
+            "perspective",
+            "--estimator",
+            "plugins_for_tests:estimator_raises",
+            "--json",
+            str(out),
+        ],
+    )
     assert result.exit_code == 0, result.output
     assert result.exception is None and "Traceback" not in result.output
     assert "all 10 trials failed" in result.output and "ZeroDivisionError: boom" in result.output
@@ -222,8 +249,14 @@ def test_cli_montecarlo_with_a_raising_plugin_prints_the_failures_not_a_tracebac
 def test_sweep_with_a_failing_plugin_shows_no_figure_for_it(horn):
     from checkerpose.eval.montecarlo import format_sweep
 
-    sweep = run_sweep(horn, "sigma", values=[0.2], trials=10, seed=3,
-                      methods=[("perspective", "all"), ("plugins_for_tests:estimator_returns_none", "all")])
+    sweep = run_sweep(
+        horn,
+        "sigma",
+        values=[0.2],
+        trials=10,
+        seed=3,
+        methods=[("perspective", "all"), ("plugins_for_tests:estimator_returns_none", "all")],
+    )
     text = format_sweep(sweep)
     assert "nan" not in text.lower().split() and "–" in text.split() and "failed 10 of 10 trials" in text
 
@@ -264,8 +297,9 @@ def test_the_bound_at_the_ends_of_the_range_is_the_analytic_one(horn, sigma):
 
 @pytest.mark.parametrize("sigma", [1e-9, 1e3])
 def test_monte_carlo_at_the_ends_of_the_sigma_range_gives_finite_figures(horn, sigma):
-    result = run_monte_carlo(horn.replace(sigma_px=sigma), trials=20, seed=3,
-                             methods=[("perspective", "all"), ("church", "three")])
+    result = run_monte_carlo(
+        horn.replace(sigma_px=sigma), trials=20, seed=3, methods=[("perspective", "all"), ("church", "three")]
+    )
     for method in result.results:  # a finite figure, or none with every trial a failure with its reason
         assert np.isfinite(method.crlb_mean_attitude_error_deg) and method.crlb_mean_attitude_error_deg > 0
         if method.failures < method.trials:
@@ -288,30 +322,38 @@ def _config(**changes):
     return config
 
 
-@pytest.mark.parametrize("change, message", [
-    ({"camera__width": 1280.5}, "expected [camera].width to be an integer, found 1280.5 (a float)"),
-    ({"camera__height": "1024"}, "expected [camera].height to be an integer, found '1024' (a string)"),
-    ({"camera__width": True}, "expected [camera].width to be an integer"),
-    # the camera section is the dataset's, the stricter: a side past 16384 px, a principal point of one number
-    ({"camera__width": 16_385}, "expected [camera].width in [1, 16384] px, found 16385"),
-    ({"camera__principal_point": 640.0}, "expected [camera].principal_point to be [cx, cy], two finite numbers"),
-    ({"camera__focal_mm": 0.0}, "expected [camera].focal_mm in [0.001, 10000] mm, found 0.0"),
-    ({"target__points": "square"}, "expected [target].points to be a list of at least 4 [x, y] pairs of finite "
-                                   "numbers (mm), found 'square'"),
-    ({"target__points": [[0, 0], [1, 0], [1, "a"], [0, 1]]}, "expected [target].points to be a list"),
-    ({"target__points": [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]]}, "[x, y] pairs"),
-    ({"target__points": [[0, 0], [1, 0], [1, 1]]}, "at least 4"),
-])
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"camera__width": 1280.5}, "expected [camera].width to be an integer, found 1280.5 (a float)"),
+        ({"camera__height": "1024"}, "expected [camera].height to be an integer, found '1024' (a string)"),
+        ({"camera__width": True}, "expected [camera].width to be an integer"),
+        # the camera section is the dataset's, the stricter: a side past 16384 px, a principal point of one number
+        ({"camera__width": 16_385}, "expected [camera].width in [1, 16384] px, found 16385"),
+        ({"camera__principal_point": 640.0}, "expected [camera].principal_point to be [cx, cy], two finite numbers"),
+        ({"camera__focal_mm": 0.0}, "expected [camera].focal_mm in [0.001, 10000] mm, found 0.0"),
+        (
+            {"target__points": "square"},
+            "expected [target].points to be a list of at least 4 [x, y] pairs of finite numbers (mm), found 'square'",
+        ),
+        ({"target__points": [[0, 0], [1, 0], [1, "a"], [0, 1]]}, "expected [target].points to be a list"),
+        ({"target__points": [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]]}, "[x, y] pairs"),
+        ({"target__points": [[0, 0], [1, 0], [1, 1]]}, "at least 4"),
+    ],
+)
 def test_a_monte_carlo_config_of_the_wrong_kind_names_the_key(change, message):
     with pytest.raises(ValueError) as error:
         parse_scenario(_config(**change))
     assert message in str(error.value)
 
 
-@pytest.mark.parametrize("content, message", [
-    ('name = "caméra"\n'.encode("latin-1"), "expected a UTF-8 TOML config, found undecodable bytes"),
-    (b"name = \n", "cannot parse"),
-])
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        ('name = "caméra"\n'.encode("latin-1"), "expected a UTF-8 TOML config, found undecodable bytes"),
+        (b"name = \n", "cannot parse"),
+    ],
+)
 def test_a_monte_carlo_config_that_is_not_toml_names_the_file(tmp_path, content, message):
     from click.testing import CliRunner
 

@@ -11,15 +11,13 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-
+from _helpers import random_configuration
 from scipy.spatial.transform import Rotation
 
 from checkerpose.estimate import church, church4, perspective, projective, projective_svd
 from checkerpose.estimate.absolute_orientation import absolute_orientation, matrix_orientation
 from checkerpose.estimate.church import leg_lengths_batch
 from checkerpose.rotations import attitude_error
-
-from _helpers import random_configuration
 
 TRIALS = 1000
 
@@ -83,11 +81,16 @@ def test_church_solution_set_contains_truth_and_equals_solvep3p():
         config = _well_shaped_triangle(rng)
         estimate = church(config.object_points, config.image_points, config.camera)
         assert estimate, estimate.reason
-        errors = [max(np.max(np.abs(p.R - config.pose.R)),
-                      np.linalg.norm(p.t - config.pose.t) / np.linalg.norm(config.pose.t)) for p in estimate.poses]
+        errors = [
+            max(
+                np.max(np.abs(p.R - config.pose.R)), np.linalg.norm(p.t - config.pose.t) / np.linalg.norm(config.pose.t)
+            )
+            for p in estimate.poses
+        ]
         assert min(errors) <= 1e-8, min(errors)
-        n, rvecs, tvecs = cv2.solveP3P(config.object_points, config.image_points, config.camera.K, None,
-                                       flags=cv2.SOLVEPNP_P3P)
+        _n, rvecs, tvecs = cv2.solveP3P(
+            config.object_points, config.image_points, config.camera.K, None, flags=cv2.SOLVEPNP_P3P
+        )
         opencv = [_pose_key(cv2.Rodrigues(r)[0], t.ravel()) for r, t in zip(rvecs, tvecs)]
         opencv = [k for k in opencv if np.all(np.isfinite(k))]
         ours = [_pose_key(p.R, p.t) for p in estimate.poses]
@@ -130,15 +133,20 @@ def random_triangles(rng, count, half_size=1.0, depth=(3.0, 10.0), min_area_frac
 
 
 def _rays(image_points, K):
-    normalised = np.concatenate([(image_points - K[:, None, :2, 2]) / K[:, None, [0, 1], [0, 1]],
-                                 np.ones(image_points.shape[:2] + (1,))], axis=2)
+    normalised = np.concatenate(
+        [(image_points - K[:, None, :2, 2]) / K[:, None, [0, 1], [0, 1]], np.ones(image_points.shape[:2] + (1,))],
+        axis=2,
+    )
     return normalised / np.linalg.norm(normalised, axis=2, keepdims=True)
 
 
 def _kabsch(object_points, camera_points):
     """Rotations taking centred object points onto centred camera points, by SVD (B, 3, 3): the reference."""
-    H = np.einsum("bki,bkj->bij", object_points - object_points.mean(axis=1, keepdims=True),
-                  camera_points - camera_points.mean(axis=1, keepdims=True))
+    H = np.einsum(
+        "bki,bkj->bij",
+        object_points - object_points.mean(axis=1, keepdims=True),
+        camera_points - camera_points.mean(axis=1, keepdims=True),
+    )
     U, _, Vt = np.linalg.svd(H)
     D = np.ones((len(H), 3))
     D[:, 2] = np.sign(np.linalg.det(np.einsum("bji,bkj->bik", Vt, U)))
@@ -153,8 +161,10 @@ def _angle_deg(R_a, R_b):
 
 @pytest.mark.parametrize(
     "half_size, depth",
-    [(1.0, (3.0, 10.0)),  # OpenCV's protocol: legs 1.5–5 × the square
-     (75.0, (1600.0, 6400.0))],  # a 150 mm target at 1.6–6.4 m, the paper's range: nearly parallel rays
+    [
+        (1.0, (3.0, 10.0)),  # OpenCV's protocol: legs 1.5–5 × the square
+        (75.0, (1600.0, 6400.0)),
+    ],  # a 150 mm target at 1.6–6.4 m, the paper's range: nearly parallel rays
 )
 def test_church_finds_every_solution_on_10000_random_triangles(half_size, depth):
     """Every triangle covering ≥ 1 % of its square: the truth is among Church's solutions to 1e-6°, and
@@ -170,7 +180,9 @@ def test_church_finds_every_solution_on_10000_random_triangles(half_size, depth)
     legs = solutions[np.arange(len(obj)), nearest]
     assert np.all(np.isfinite(legs)), f"{np.sum(~np.isfinite(legs).all(axis=1))} trials without a solution"
     attitude = _angle_deg(_kabsch(obj, rays * legs[..., None]), _kabsch(obj, camera_points))
-    assert np.sum(attitude > 1e-6) == 0, f"truth missed in {np.sum(attitude > 1e-6)} trials, worst {attitude.max():.3g}°"
+    assert np.sum(attitude > 1e-6) == 0, (
+        f"truth missed in {np.sum(attitude > 1e-6)} trials, worst {attitude.max():.3g}°"
+    )
 
     missing = 0
     for b in range(len(obj)):
@@ -182,8 +194,9 @@ def test_church_finds_every_solution_on_10000_random_triangles(half_size, depth)
                     continue  # not a pose in front of the camera
                 opencv_legs = np.linalg.norm(opencv_points, axis=1)
                 # up to 1e-5 relative for OpenCV's own rounding (its solutions are far better on these)
-                if not np.any(np.max(np.abs(solutions[b, : counts[b]] - opencv_legs), axis=1)
-                              <= 1e-5 * opencv_legs.max()):
+                if not np.any(
+                    np.max(np.abs(solutions[b, : counts[b]] - opencv_legs), axis=1) <= 1e-5 * opencv_legs.max()
+                ):
                     missing += 1
     assert missing == 0, f"{missing} OpenCV solutions not among ours"
 

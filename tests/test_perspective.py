@@ -5,14 +5,13 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from _helpers import random_configuration
 from scipy.optimize import least_squares
 
 from checkerpose import Camera, Pose
 from checkerpose.estimate import cv_ippe, perspective, perspective_batch, projective, projective_batch
 from checkerpose.projection import project
 from checkerpose.rotations import attitude_error, matrix_from_rotation_vector
-
-from _helpers import random_configuration
 
 
 def _cost(obj, img, camera, pose):
@@ -32,8 +31,9 @@ def test_agrees_with_opencv_refine_lm_from_the_same_start():
         rvec, tvec = cv2.solvePnPRefineLM(config.object_points, noisy, config.camera.K, None, rvec, tvec, criteria)
         opencv = Pose.from_rvec(rvec.ravel(), tvec.ravel())
         # the same minimum, and ours is never higher
-        assert _cost(config.object_points, noisy, config.camera, ours.pose) <= \
-            _cost(config.object_points, noisy, config.camera, opencv) * (1 + 1e-12)
+        assert _cost(config.object_points, noisy, config.camera, ours.pose) <= _cost(
+            config.object_points, noisy, config.camera, opencv
+        ) * (1 + 1e-12)
         differences.append(attitude_error(ours.pose.R, opencv.R))
     # OpenCV's LM stalls short of the minimum in flat (near fronto-parallel, N = 4) cases — by up to
     # ~3e-5 rad here, whatever its iteration count; ours goes on to the rounding floor.
@@ -49,7 +49,7 @@ def test_agrees_with_scipy_least_squares_to_1e_8_on_noisy_data():
         ours = perspective(config.object_points, noisy, config.camera)
         assert ours, ours.reason
 
-        def residuals(p):
+        def residuals(p, config=config, noisy=noisy):
             return (project(config.object_points, Pose.from_rvec(p[:3], p[3:]), config.camera) - noisy).ravel()
 
         start = np.concatenate([config.pose.rvec, config.pose.t])
@@ -69,6 +69,7 @@ def test_converges_to_machine_precision_in_a_handful_of_steps():
         iterations.append(estimate.iterations)
         # first-order optimality at the result: the gradient Jᵀr vanishes
         from checkerpose.projection import pose_jacobian
+
         J = pose_jacobian(config.object_points, estimate.pose, config.camera)
         r = (project(config.object_points, estimate.pose, config.camera) - noisy).ravel()
         assert np.max(np.abs(J.T @ r)) <= 1e-7 * np.max(np.abs(J)) * max(np.linalg.norm(r), 1e-3)
@@ -120,10 +121,13 @@ def test_covariance_is_sigma_squared_inverse_information_and_matches_the_scatter
     sigma = 0.5
     images = exact + rng.normal(scale=sigma, size=(4000,) + exact.shape)
     batch = perspective_batch(obj, images, camera)
-    omega = np.array([
-        # left rotation vector taking the truth to the estimate
-        Pose(R @ truth.R.T, np.zeros(3)).rvec for R in batch.R
-    ])
+    omega = np.array(
+        [
+            # left rotation vector taking the truth to the estimate
+            Pose(R @ truth.R.T, np.zeros(3)).rvec
+            for R in batch.R
+        ]
+    )
     scatter = np.cov(np.column_stack([omega, batch.t - truth.t]).T)
     single = perspective(obj, images[0], camera, sigma_px=sigma)
     # relative agreement of the standard deviations: 4000 samples give ~2.5 % precision

@@ -13,8 +13,15 @@ import pytest
 import checkerpose.estimate as estimate_package
 from checkerpose import Camera, Pose
 from checkerpose.estimate import (
-    ESTIMATOR_SPECS, ESTIMATORS, MIN_POINTS, Estimate, EstimatorSpec, estimator_metadata, estimator_spec,
-    perspective_batch, projective_batch,
+    ESTIMATOR_SPECS,
+    ESTIMATORS,
+    MIN_POINTS,
+    Estimate,
+    EstimatorSpec,
+    estimator_metadata,
+    estimator_spec,
+    perspective_batch,
+    projective_batch,
 )
 from checkerpose.estimate.opencv import FIT_FLOOR_PX
 from checkerpose.projection import project
@@ -29,15 +36,17 @@ def _documented_table() -> dict[str, tuple[str, str]]:
     rules = [i for i, line in enumerate(lines) if re.fullmatch(r"=+( +=+)+", line)]
     assert len(rules) == 3, rules
     rows = {}
-    for line in lines[rules[1] + 1: rules[2]]:
+    for line in lines[rules[1] + 1 : rules[2]]:
         name, method, points = re.split(r" {2,}", line.strip())
         rows[name.strip("`")] = (method, points)
     return rows
 
 
 def test_the_documented_table_is_the_registry():
-    expected = {name: (spec.method, str(spec.exact_points) if spec.exact_points else f"≥ {spec.min_points}")
-                for name, spec in ESTIMATOR_SPECS.items()}
+    expected = {
+        name: (spec.method, str(spec.exact_points) if spec.exact_points else f"≥ {spec.min_points}")
+        for name, spec in ESTIMATOR_SPECS.items()
+    }
     assert _documented_table() == expected
 
 
@@ -47,7 +56,7 @@ def _parameters_section(function) -> list[tuple[str, list[str]]]:
     start = lines.index("Parameters") + 2
     assert set(lines[start - 1]) == {"-"}
     entries: list[tuple[str, list[str]]] = []
-    for line, following in zip(lines[start:], lines[start + 1:]):
+    for line, following in zip(lines[start:], lines[start + 1 :]):
         if line and not line.startswith(" "):
             if following and set(following) == {"-"}:
                 break  # the next section's title
@@ -66,12 +75,16 @@ def test_each_estimators_docstring_documents_its_signature_in_order_with_its_poi
         entries = dict(_parameters_section(function))
         assert list(entries) == list(inspect.signature(function).parameters), function.__name__
         # a batched form starts from the projective method: N ≥ 4 whatever the single estimator takes
-        count = (f"N = {spec.exact_points}" if spec.exact_points is not None and function is spec.function
-                 else f"N ≥ {spec.min_points if function is spec.function else 4}")
+        count = (
+            f"N = {spec.exact_points}"
+            if spec.exact_points is not None and function is spec.function
+            else f"N ≥ {spec.min_points if function is spec.function else 4}"
+        )
         assert count in " ".join(entries["object_points"]), (function.__name__, entries["object_points"])
         assert ("planar target points (z = 0)" in " ".join(entries["object_points"]).lower()) == spec.planar_only
-        image_entry = next(line for line in inspect.cleandoc(function.__doc__).splitlines()
-                           if line.startswith("image_points :"))
+        image_entry = next(
+            line for line in inspect.cleandoc(function.__doc__).splitlines() if line.startswith("image_points :")
+        )
         assert image_entry.endswith(f"shape {image_shape}")
 
 
@@ -92,7 +105,9 @@ def test_a_users_docstring_gets_the_shared_entries_it_lacks_and_keeps_its_own():
         Estimate
         """
 
-    assert mine.__doc__ == """My estimator.
+    assert (
+        mine.__doc__
+        == """My estimator.
 
 Parameters
 ----------
@@ -110,12 +125,15 @@ max_rms_px : float
 Returns
 -------
 Estimate"""
+    )
 
     @estimator_metadata(min_points=3, exact_points=3, method="other names")
     def three(obj, img, camera):
         """Three points."""
 
-    assert three.__doc__ == """Three points.
+    assert (
+        three.__doc__
+        == """Three points.
 
 Parameters
 ----------
@@ -125,22 +143,28 @@ camera : Camera
 Returns
 -------
 Estimate"""
+    )
 
 
 def test_the_old_names_are_views_of_the_specs():
     assert list(ESTIMATORS) == list(ESTIMATOR_SPECS)
-    assert all(ESTIMATORS[name] is spec.function and MIN_POINTS[name] == spec.min_points
-               for name, spec in ESTIMATOR_SPECS.items())
+    assert all(
+        ESTIMATORS[name] is spec.function and MIN_POINTS[name] == spec.min_points
+        for name, spec in ESTIMATOR_SPECS.items()
+    )
     assert all(spec.name == name for name, spec in ESTIMATOR_SPECS.items())
     assert {name for name, spec in ESTIMATOR_SPECS.items() if spec.batched} == {"projective", "perspective"}
     assert ESTIMATOR_SPECS["projective"].batched is projective_batch
     assert ESTIMATOR_SPECS["perspective"].batched is perspective_batch
 
 
-@pytest.mark.parametrize("exact, counts, accepted", [
-    (None, (2, 3, 4, 100), (False, False, True, True)),
-    (4, (3, 4, 5), (False, True, False)),
-])
+@pytest.mark.parametrize(
+    "exact, counts, accepted",
+    [
+        (None, (2, 3, 4, 100), (False, False, True, True)),
+        (4, (3, 4, 5), (False, True, False)),
+    ],
+)
 def test_accepts_is_the_minimum_or_the_exact_count(exact, counts, accepted):
     spec = EstimatorSpec("x", lambda *a: None, 4 if exact is None else exact, exact, True, None, False, "")
     assert tuple(spec.accepts(n) for n in counts) == accepted
@@ -171,13 +195,24 @@ _declared.method = "a five-point method"
 
 def test_a_users_estimator_gets_a_spec_from_its_attributes_or_the_defaults():
     plain = estimator_spec(_plain)
-    assert (plain.name, plain.min_points, plain.exact_points, plain.planar_only, plain.batched,
-            plain.several_exact_fits, plain.method) == ("_plain", 3, None, False, None, False,
-                                                        "Returns nothing useful.")
+    assert (
+        plain.name,
+        plain.min_points,
+        plain.exact_points,
+        plain.planar_only,
+        plain.batched,
+        plain.several_exact_fits,
+        plain.method,
+    ) == ("_plain", 3, None, False, None, False, "Returns nothing useful.")
     declared = estimator_spec(f"{__name__}:_declared")
-    assert (declared.name, declared.min_points, declared.exact_points, declared.planar_only,
-            declared.several_exact_fits, declared.method) == (f"{__name__}:_declared", 5, 5, True, True,
-                                                              "a five-point method")
+    assert (
+        declared.name,
+        declared.min_points,
+        declared.exact_points,
+        declared.planar_only,
+        declared.several_exact_fits,
+        declared.method,
+    ) == (f"{__name__}:_declared", 5, 5, True, True, "a five-point method")
     assert declared.accepts(5) and not declared.accepts(6)
 
 
@@ -210,10 +245,12 @@ def _triangles_with_several_solutions(count):
     found = []
     while len(found) < count:
         obj = np.column_stack([rng.uniform(-100, 100, (3, 2)), np.zeros(3)])
-        pose = Pose(matrix_from_rotation_vector(rng.normal(0, 0.5, 3)),
-                    [rng.uniform(-50, 50), rng.uniform(-50, 50), rng.uniform(500, 1500)])
+        pose = Pose(
+            matrix_from_rotation_vector(rng.normal(0, 0.5, 3)),
+            [rng.uniform(-50, 50), rng.uniform(-50, 50), rng.uniform(500, 1500)],
+        )
         img = project(obj, pose, CAMERA)
-        n, rvecs, tvecs = cv2.solveP3P(obj, img, CAMERA.K, None, flags=cv2.SOLVEPNP_P3P)
+        n, rvecs, _tvecs = cv2.solveP3P(obj, img, CAMERA.K, None, flags=cv2.SOLVEPNP_P3P)
         if n >= 2:
             found.append((obj, img, [matrix_from_rotation_vector(np.ravel(r)) for r in rvecs], pose))
     return found

@@ -65,19 +65,24 @@ def test_update_baseline_says_what_changed(tmp_path):
     assert again.exit_code == 0 and "→" in again.output
     written = json.loads(baseline.read_text())
     assert written["detector"] == "plugins_for_tests:biased"
-    assert again.output.splitlines() == [f"baseline {baseline} rewritten for plugins_for_tests:biased × perspective:",
-                                         *format_baseline_changes(written["metrics"], before)]
+    assert again.output.splitlines() == [
+        f"baseline {baseline} rewritten for plugins_for_tests:biased × perspective:",
+        *format_baseline_changes(written["metrics"], before),
+    ]
 
 
 # --- the gate's terminal text, against hand-written lines ---------------------------------------------
+
 
 def test_the_check_table_has_a_header_and_one_line_per_check_in_order():
     from checkerpose.eval.regress import Check
     from checkerpose.eval.tables import format_checks
 
-    checks = [Check("paper-4-points", "mean_rot_err_deg", 0.123456789, 0.12, 0.2332, "pass"),
-              Check("all-corners", "corner_rms_px", 12345678.9, 1.5, 1.6, "regressed"),
-              Check("all-corners", "failure_rate", 0.0, 0.0, 0.002, "improved")]
+    checks = [
+        Check("paper-4-points", "mean_rot_err_deg", 0.123456789, 0.12, 0.2332, "pass"),
+        Check("all-corners", "corner_rms_px", 12345678.9, 1.5, 1.6, "regressed"),
+        Check("all-corners", "failure_rate", 0.0, 0.0, 0.002, "improved"),
+    ]
     assert format_checks(checks).split("\n") == [
         "scenario         metric                  value   baseline      limit  status",
         "paper-4-points   mean_rot_err_deg      0.12346       0.12     0.2332  pass",
@@ -90,8 +95,10 @@ def test_the_check_table_has_a_header_and_one_line_per_check_in_order():
 def test_the_baseline_changes_say_old_to_new_or_new():
     from checkerpose.eval.tables import format_baseline_changes
 
-    measured = {"paper-4-points": {"mean_rot_err_deg": 0.1234567, "failure_rate": 0.0},
-                "all-corners": {"mean_rot_err_deg": 0.5}}
+    measured = {
+        "paper-4-points": {"mean_rot_err_deg": 0.1234567, "failure_rate": 0.0},
+        "all-corners": {"mean_rot_err_deg": 0.5},
+    }
     old = {"paper-4-points": {"mean_rot_err_deg": 0.12}}
     assert format_baseline_changes(measured, old) == [
         "  paper-4-points   mean_rot_err_deg   0.12 → 0.123457",
@@ -105,16 +112,26 @@ def test_the_baseline_changes_say_old_to_new_or_new():
     ]
 
 
-@pytest.mark.parametrize("setup, args, message", [
-    (lambda p: (p / "b.json").write_text("{not json"), ["--baseline", "{p}/b.json"], "malformed baseline"),
-    (lambda p: (p / "b.json").write_text('{"schema": "other"}'), ["--baseline", "{p}/b.json"], "malformed baseline"),
-    (lambda p: (p / "s.toml").write_text("name = 'x'\n[[scenarios]]\nname = 1"), ["--suite", "{p}/s.toml"],
-     "malformed suite"),
-    (lambda p: (p / "s.toml").write_text("this is = not toml ["), ["--suite", "{p}/s.toml"], "malformed suite"),
-    (lambda p: None, ["--suite", "nightly"], "unknown suite 'nightly'"),
-    (lambda p: None, ["--detector", "no_such_module:detect"], "cannot use detector"),
-    (lambda p: None, ["--estimator", "plugins_for_tests:missing"], "cannot use estimator"),
-])
+@pytest.mark.parametrize(
+    "setup, args, message",
+    [
+        (lambda p: (p / "b.json").write_text("{not json"), ["--baseline", "{p}/b.json"], "malformed baseline"),
+        (
+            lambda p: (p / "b.json").write_text('{"schema": "other"}'),
+            ["--baseline", "{p}/b.json"],
+            "malformed baseline",
+        ),
+        (
+            lambda p: (p / "s.toml").write_text("name = 'x'\n[[scenarios]]\nname = 1"),
+            ["--suite", "{p}/s.toml"],
+            "malformed suite",
+        ),
+        (lambda p: (p / "s.toml").write_text("this is = not toml ["), ["--suite", "{p}/s.toml"], "malformed suite"),
+        (lambda p: None, ["--suite", "nightly"], "unknown suite 'nightly'"),
+        (lambda p: None, ["--detector", "no_such_module:detect"], "cannot use detector"),
+        (lambda p: None, ["--estimator", "plugins_for_tests:missing"], "cannot use estimator"),
+    ],
+)
 def test_usage_errors_exit_2_with_a_clear_message(tmp_path, setup, args, message):
     setup(tmp_path)
     result = _regress(*[a.format(p=tmp_path) for a in args])
@@ -124,34 +141,58 @@ def test_usage_errors_exit_2_with_a_clear_message(tmp_path, setup, args, message
 
 # --- a broken plugin is an error (exit 2), never a regression --------------------------------------
 
+
 def _errors(junit):
     tree = ElementTree.parse(junit).getroot()  # expat: a strict XML parser
     cases = list(tree.iter("testcase"))
     return tree, cases, [case.find("error") for case in cases]
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--detector", "plugins_for_tests:raises"],
-     "plugin error: plugins_for_tests:raises raised RuntimeError: boom from the detector plugin"),
-    (["--detector", "plugins_for_tests:wrong_type"],
-     "plugin error: plugins_for_tests:wrong_type returned ndarray, expected a checkerpose.detect.Detection"),
-    (["--estimator", "plugins_for_tests:estimator_wrong_type"],
-     "plugin error: plugins_for_tests:estimator_wrong_type returned dict, expected a checkerpose.estimate.Estimate"),
-    (["--estimator", "plugins_for_tests:estimator_hangs", "--call-timeout", "0.5"],
-     "plugin error: plugins_for_tests:estimator_hangs did not return within 0.5 s"),
-    # a plugin that ends its interpreter: os._exit(0) used to make the gate pass, os._exit(1) a regression
-    (["--detector", "plugins_for_tests:exits_0"],
-     "plugin error: plugins_for_tests:exits_0 ended its worker process (exit status 0) while scoring 000000"),
-    (["--detector", "plugins_for_tests:kills_the_process"],
-     "plugin error: plugins_for_tests:kills_the_process ended its worker process (exit status 3)"),
-    (["--detector", "plugins_for_tests:segfaults"],
-     "plugin error: plugins_for_tests:segfaults ended its worker process (killed by signal SIGSEGV)"),
-    (["--detector", "plugins_for_tests:hangs_swallowing_everything", "--call-timeout", "0.5"],
-     "plugin error: plugins_for_tests:hangs_swallowing_everything did not return within 0.5 s (its worker process "
-     "was killed"),
-    (["--estimator", "plugins_for_tests:estimator_ok_is_a_string"],
-     "plugin error: plugins_for_tests:estimator_ok_is_a_string returned ok='no' (str), expected True or False"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (
+            ["--detector", "plugins_for_tests:raises"],
+            "plugin error: plugins_for_tests:raises raised RuntimeError: boom from the detector plugin",
+        ),
+        (
+            ["--detector", "plugins_for_tests:wrong_type"],
+            "plugin error: plugins_for_tests:wrong_type returned ndarray, expected a checkerpose.detect.Detection",
+        ),
+        (
+            ["--estimator", "plugins_for_tests:estimator_wrong_type"],
+            "plugin error: plugins_for_tests:estimator_wrong_type returned dict, "
+            "expected a checkerpose.estimate.Estimate",
+        ),
+        (
+            ["--estimator", "plugins_for_tests:estimator_hangs", "--call-timeout", "0.5"],
+            "plugin error: plugins_for_tests:estimator_hangs did not return within 0.5 s",
+        ),
+        # a plugin that ends its interpreter: os._exit(0) used to make the gate pass, os._exit(1) a regression
+        (
+            ["--detector", "plugins_for_tests:exits_0"],
+            "plugin error: plugins_for_tests:exits_0 ended its worker process (exit status 0) while scoring 000000",
+        ),
+        (
+            ["--detector", "plugins_for_tests:kills_the_process"],
+            "plugin error: plugins_for_tests:kills_the_process ended its worker process (exit status 3)",
+        ),
+        (
+            ["--detector", "plugins_for_tests:segfaults"],
+            "plugin error: plugins_for_tests:segfaults ended its worker process (killed by signal SIGSEGV)",
+        ),
+        (
+            ["--detector", "plugins_for_tests:hangs_swallowing_everything", "--call-timeout", "0.5"],
+            "plugin error: plugins_for_tests:hangs_swallowing_everything did not return within 0.5 s "
+            "(its worker process "
+            "was killed",
+        ),
+        (
+            ["--estimator", "plugins_for_tests:estimator_ok_is_a_string"],
+            "plugin error: plugins_for_tests:estimator_ok_is_a_string returned ok='no' (str), expected True or False",
+        ),
+    ],
+)
 def test_a_broken_plugin_exits_2_with_junit_errors_carrying_its_message(tmp_path, args, message):
     start = time.monotonic()
     result = _regress(*args, "--junit", str(tmp_path / "j.xml"))
@@ -161,8 +202,9 @@ def test_a_broken_plugin_exits_2_with_junit_errors_carrying_its_message(tmp_path
     assert time.monotonic() - start < 60  # a hung plugin is given up after one item, not after every call
     tree, cases, errors = _errors(tmp_path / "j.xml")
     assert len(cases) == 10 and tree.get("errors") == "10" and tree.get("failures") == "0"
-    assert all(e is not None and e.get("message").startswith(message) and e.get("type") == "plugin error"
-               for e in errors)
+    assert all(
+        e is not None and e.get("message").startswith(message) and e.get("type") == "plugin error" for e in errors
+    )
     assert not any(case.find("failure") is not None for case in cases)
 
 
@@ -170,8 +212,7 @@ def test_the_per_call_timeout_is_a_suite_key(tmp_path):
     suite = tmp_path / "slow.toml"
     assert "call_timeout_s = 60.0" in _ci_text()
     suite.write_text(_ci_text().replace("call_timeout_s = 60.0", "call_timeout_s = 0.5"))
-    result = _regress("--suite", str(suite), "--baseline", str(_ci_baseline()),
-                      "--detector", "plugins_for_tests:hangs")
+    result = _regress("--suite", str(suite), "--baseline", str(_ci_baseline()), "--detector", "plugins_for_tests:hangs")
     assert result.exit_code == 2 and "hangs did not return within 0.5 s" in result.output, result.output
     suite.write_text(_ci_text().replace("call_timeout_s = 60.0", "call_timeout_s = -1"))
     refused = _regress("--suite", str(suite), "--baseline", str(_ci_baseline()))
@@ -179,20 +220,21 @@ def test_the_per_call_timeout_is_a_suite_key(tmp_path):
 
 
 def test_update_baseline_with_a_broken_plugin_writes_nothing(tmp_path):
-    result = _regress("--detector", "plugins_for_tests:raises", "--baseline", str(tmp_path / "b.json"),
-                      "--update-baseline")
+    result = _regress(
+        "--detector", "plugins_for_tests:raises", "--baseline", str(tmp_path / "b.json"), "--update-baseline"
+    )
     assert result.exit_code == 2 and not (tmp_path / "b.json").exists()
 
 
 def test_update_baseline_with_inf_metrics_says_why_and_writes_nothing(tmp_path):
     baseline = tmp_path / "b.json"
-    result = _regress("--detector", "plugins_for_tests:finds_nothing", "--baseline", str(baseline),
-                      "--update-baseline")
+    result = _regress("--detector", "plugins_for_tests:finds_nothing", "--baseline", str(baseline), "--update-baseline")
     assert result.exit_code == 2 and "finite numbers only" in result.output and "inf" in result.output, result.output
     assert "Traceback" not in result.output and not baseline.exists()
 
 
 # --- baselines and suites that cannot be trusted ------------------------------------------------
+
 
 def _ci_baseline():
     import importlib.resources
@@ -206,14 +248,17 @@ def _ci_text():
     return importlib.resources.files("checkerpose.eval").joinpath("presets/suites/ci.toml").read_text()
 
 
-@pytest.mark.parametrize("edit, message", [
-    (lambda text: text.replace('"suite_sha256": "', '"suite_sha256": "0'), "is not from this suite"),
-    (lambda text: text.replace("0.03246379646987914", "Infinity"), "non-standard JSON constant Infinity"),
-    (lambda text: text.replace("0.03246379646987914", "NaN"), "non-standard JSON constant NaN"),
-    (lambda text: text.replace("0.03246379646987914", "true"), "lacks finite numbers"),
-    (lambda text: text.replace("0.03246379646987914", '"0.03"'), "lacks finite numbers"),
-    (lambda text: text.replace("0.03246379646987914", "-1"), "expected metrics ≥ 0, found"),
-])
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda text: text.replace('"suite_sha256": "', '"suite_sha256": "0'), "is not from this suite"),
+        (lambda text: text.replace("0.03246379646987914", "Infinity"), "non-standard JSON constant Infinity"),
+        (lambda text: text.replace("0.03246379646987914", "NaN"), "non-standard JSON constant NaN"),
+        (lambda text: text.replace("0.03246379646987914", "true"), "lacks finite numbers"),
+        (lambda text: text.replace("0.03246379646987914", '"0.03"'), "lacks finite numbers"),
+        (lambda text: text.replace("0.03246379646987914", "-1"), "expected metrics ≥ 0, found"),
+    ],
+)
 def test_a_baseline_that_cannot_be_trusted_is_refused(tmp_path, edit, message):
     text = _ci_baseline().read_text()
     assert "0.03246379646987914" in text
@@ -224,14 +269,17 @@ def test_a_baseline_that_cannot_be_trusted_is_refused(tmp_path, edit, message):
     assert len(cases) == 1 and message in errors[0].get("message")
 
 
-@pytest.mark.parametrize("text, message", [
-    ("scenarios = 5\n", "expected [[scenarios]] to be a non-empty list"),
-    ("tolerances = 5\n", "expected [tolerances] to be a non-empty table"),
-    ("tolerances = {}\n", "expected [tolerances] to be a non-empty table"),
-    ("scenarios = []\n", "expected [[scenarios]] to be a non-empty list"),
-    ('name = "../../escaped"\n', "expected name to be 1–64 letters"),
-    ('name = "a/b"\n', "expected name to be 1–64 letters"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("scenarios = 5\n", "expected [[scenarios]] to be a non-empty list"),
+        ("tolerances = 5\n", "expected [tolerances] to be a non-empty table"),
+        ("tolerances = {}\n", "expected [tolerances] to be a non-empty table"),
+        ("scenarios = []\n", "expected [[scenarios]] to be a non-empty list"),
+        ('name = "../../escaped"\n', "expected name to be 1–64 letters"),
+        ('name = "a/b"\n', "expected name to be 1–64 letters"),
+    ],
+)
 def test_a_malformed_suite_is_exit_2_with_a_message(tmp_path, cache, text, message):
     body = _ci_text()
     for key in ("scenarios", "tolerances", "name"):  # the edited key replaces the suite's own
@@ -263,8 +311,14 @@ def test_junit_is_valid_xml_for_any_scenario_name_and_message(tmp_path):
 
     name = 'odd "name" <&> ]]> \x01\x1b end'
     suite = load("suite", "ci")
-    write_junit([Check(name, "mean_rot_err_deg", 2.0, 1.0, 1.1, "regressed"),
-                 Check(name, "failure_rate", 0.0, 0.0, 0.0, "pass")], tmp_path / "j.xml", suite)
+    write_junit(
+        [
+            Check(name, "mean_rot_err_deg", 2.0, 1.0, 1.1, "regressed"),
+            Check(name, "failure_rate", 0.0, 0.0, 0.0, "pass"),
+        ],
+        tmp_path / "j.xml",
+        suite,
+    )
     tree = ElementTree.parse(tmp_path / "j.xml").getroot()
     classnames = [case.get("classname") for case in tree.iter("testcase")]
     assert classnames == ['ci.odd "name" <&> ]]> \\x01\\x1b end'] * 2  # printable text kept, control characters escaped
@@ -274,6 +328,7 @@ def test_junit_is_valid_xml_for_any_scenario_name_and_message(tmp_path):
 
 
 # --- the JUnit file, the render cache, Ctrl-C ------------------------------------------------------
+
 
 def test_junit_never_replaces_a_file_checkerpose_did_not_write(tmp_path):
     notes = tmp_path / "notes.txt"
@@ -309,10 +364,13 @@ def test_a_cached_render_that_changed_is_rendered_again(tmp_path, cache):
     assert "cannot be trusted" not in _regress().output  # verified, not rendered again
 
 
-@pytest.mark.parametrize("raised, status, kind", [
-    (KeyboardInterrupt(), 130, "interrupted"),
-    (RuntimeError("a bug"), 2, "internal error"),
-])
+@pytest.mark.parametrize(
+    "raised, status, kind",
+    [
+        (KeyboardInterrupt(), 130, "interrupted"),
+        (RuntimeError("a bug"), 2, "internal error"),
+    ],
+)
 def test_ctrl_c_and_internal_errors_are_neither_a_pass_nor_a_regression(tmp_path, monkeypatch, raised, status, kind):
     import checkerpose.eval.regress as regress_module
 
@@ -322,5 +380,5 @@ def test_ctrl_c_and_internal_errors_are_neither_a_pass_nor_a_regression(tmp_path
     monkeypatch.setattr(regress_module, "measure", measure)
     result = _regress("--junit", str(tmp_path / "j.xml"))
     assert result.exit_code == status and "Traceback" not in result.output, result.output
-    tree, cases, errors = _errors(tmp_path / "j.xml")
+    _tree, cases, errors = _errors(tmp_path / "j.xml")
     assert len(cases) == 10 and all(e is not None and e.get("type") == kind for e in errors)

@@ -22,16 +22,19 @@ TARGET = Target(7, 6, 12.0, 6.0)
 SPP = 64
 
 
-@pytest.mark.parametrize("target, k, shape", [
-    # margin = one square at k = 1: (8 + 2) × (9 + 2) texels
-    (Target(9, 8, 20.0, 20.0), 1, (10, 11)),
-    # margin = a quarter square: k = 4, one texel of quiet zone: 8·4 + 2 by 9·4 + 2
-    (Target(9, 8, 20.0, 5.0), 4, (34, 38)),
-    # margin = 1.5 squares: k = 2, three texels: 6·2 + 6 by 7·2 + 6
-    (Target(7, 6, 12.0, 18.0), 2, (18, 20)),
-    # no quiet zone: the squares alone
-    (Target(5, 4, 10.0, 0.0), 1, (4, 5)),
-])
+@pytest.mark.parametrize(
+    "target, k, shape",
+    [
+        # margin = one square at k = 1: (8 + 2) × (9 + 2) texels
+        (Target(9, 8, 20.0, 20.0), 1, (10, 11)),
+        # margin = a quarter square: k = 4, one texel of quiet zone: 8·4 + 2 by 9·4 + 2
+        (Target(9, 8, 20.0, 5.0), 4, (34, 38)),
+        # margin = 1.5 squares: k = 2, three texels: 6·2 + 6 by 7·2 + 6
+        (Target(7, 6, 12.0, 18.0), 2, (18, 20)),
+        # no quiet zone: the squares alone
+        (Target(5, 4, 10.0, 0.0), 1, (4, 5)),
+    ],
+)
 def test_texture_shape_is_the_shape_of_the_texture_built(target, k, shape):
     texture, texel_mm = target_texture(target)
     assert texture_shape(target) == texture.shape == shape
@@ -74,10 +77,17 @@ def _z_scores(image, camera, pose, settings, scene):
 POSES = {
     "fronto-parallel": (CAMERA, Pose(np.eye(3), [0.37, -0.21, 300.0])),
     "tilt 60°": (CAMERA, Pose(matrix_from_rotation_vector([np.radians(60), 0, 0]), [5.0, -3.0, 260.0])),
-    "rotated about the normal": (CAMERA, Pose(matrix_from_rotation_vector([0.2, -0.3, 0.0])
-                                              @ matrix_from_rotation_vector([0, 0, np.radians(37)]), [-4.0, 6.0, 300.0])),
-    "off-centre principal point": (Camera(400.0, 400.0, 171.25, 108.6, 320, 240),
-                                   Pose(matrix_from_rotation_vector([0.3, 0.4, 0.2]), [8.0, 4.0, 320.0])),
+    "rotated about the normal": (
+        CAMERA,
+        Pose(
+            matrix_from_rotation_vector([0.2, -0.3, 0.0]) @ matrix_from_rotation_vector([0, 0, np.radians(37)]),
+            [-4.0, 6.0, 300.0],
+        ),
+    ),
+    "off-centre principal point": (
+        Camera(400.0, 400.0, 171.25, 108.6, 320, 240),
+        Pose(matrix_from_rotation_vector([0.3, 0.4, 0.2]), [8.0, 4.0, 320.0]),
+    ),
 }
 
 
@@ -106,7 +116,7 @@ def test_pixels_inside_one_region_are_exactly_its_radiance_at_121_spp():
     second = _oracle(camera, pose, settings, scene, squared=True)
     x, y, w, h = scene.window(pose)
     inside = np.zeros_like(mean, dtype=bool)
-    inside[y:y + h, x:x + w] = (second - mean**2)[y:y + h, x:x + w] < 1e-12  # one region, in the window
+    inside[y : y + h, x : x + w] = (second - mean**2)[y : y + h, x : x + w] < 1e-12  # one region, in the window
     assert inside.sum() > 1000
     assert np.array_equal(image[inside], mean[inside].astype(np.float32))
 
@@ -123,11 +133,13 @@ def test_crop_window_changes_nothing_but_the_time(scene):
     np.testing.assert_allclose(cropped, full, atol=6 * 0.8 / np.sqrt(SPP))
     x, y, w, h = window
     outside = np.ones_like(cropped, dtype=bool)
-    outside[y:y + h, x:x + w] = False
+    outside[y : y + h, x : x + w] = False
     assert np.all(cropped[outside] == np.float32(scene.settings.background))
 
 
-@pytest.mark.parametrize("mistake", ["half-pixel shift in u", "half-pixel shift in v", "flipped x axis", "flipped y axis"])
+@pytest.mark.parametrize(
+    "mistake", ["half-pixel shift in u", "half-pixel shift in v", "flipped x axis", "flipped y axis"]
+)
 def test_the_oracle_catches_a_mapping_mistake(scene, mistake):
     pose = POSES["rotated about the normal"][1]
     image = scene.render(pose, seed=5)
@@ -152,7 +164,7 @@ def _detector_errors(image8, truth, pattern):
     found, corners = cv2.findChessboardCorners(image8, pattern)
     assert found
     spacing = np.median(np.linalg.norm(np.diff(truth.reshape(pattern[1], pattern[0], 2), axis=1), axis=-1))
-    half = max(2, int(round(spacing / 4)))
+    half = max(2, round(spacing / 4))
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4)
     corners = cv2.cornerSubPix(image8, corners, (half, half), (-1, -1), criteria)
     errors["cornerSubPix"] = _matched(corners.reshape(-1, 2), truth)
@@ -213,16 +225,23 @@ def test_detectors_see_the_render_as_they_see_the_analytic_image(detector_biases
         assert np.all(np.abs(bias - bias_exact) <= 0.01), (detector, name, bias, bias_exact)
 
 
-SB_OWN_BIAS = ("findChessboardCornersSB has a pose-dependent bias of its own (docs/design.md: 0.02–0.07 px): at "
-               "the oblique, rolled pose it is 0.07 px on the exact analytic image as well, so the detector, not "
-               "the renderer, misses 0.03 px there; strict: passing would mean OpenCV changed — remove the mark")
+SB_OWN_BIAS = (
+    "findChessboardCornersSB has a pose-dependent bias of its own (docs/design.md: 0.02–0.07 px): at "
+    "the oblique, rolled pose it is 0.07 px on the exact analytic image as well, so the detector, not "
+    "the renderer, misses 0.03 px there; strict: passing would mean OpenCV changed — remove the mark"
+)
 
 
-@pytest.mark.parametrize("name, detector", [
-    pytest.param(name, detector, marks=pytest.mark.xfail(reason=SB_OWN_BIAS, strict=True))
-    if (name, detector) == ("oblique, rolled", "sb") else (name, detector)
-    for name in DETECTOR_POSES for detector in DETECTORS
-])
+@pytest.mark.parametrize(
+    "name, detector",
+    [
+        pytest.param(name, detector, marks=pytest.mark.xfail(reason=SB_OWN_BIAS, strict=True))
+        if (name, detector) == ("oblique, rolled", "sb")
+        else (name, detector)
+        for name in DETECTOR_POSES
+        for detector in DETECTORS
+    ],
+)
 def test_detected_corners_agree_with_the_truth_to_0_03_px(detector_biases, name, detector):
     """Noise-free renders through both OpenCV detectors: mean bias ≤ 0.03 px per axis."""
     bias, _ = detector_biases[name, detector]
@@ -245,7 +264,7 @@ def test_blur_is_a_gaussian_psf():
     impulse = np.zeros((41, 41), dtype=np.float32)
     impulse[20, 20] = 1.0  # the blurred peak stays far below the full well: no clipping
     blurred = SensorModel(blur_sigma_px=1.5).apply(impulse, seed=0).astype(float)
-    ys, xs = np.mgrid[0:41, 0:41]
+    _ys, xs = np.mgrid[0:41, 0:41]
     total = blurred.sum()
     variance = np.sum(blurred * (xs - 20) ** 2) / total
     assert np.sqrt(variance) == pytest.approx(1.5, rel=0.02)
@@ -267,8 +286,24 @@ def test_ground_truth_file_and_exr_header(scene, tmp_path):
     pose = POSES["tilt 60°"][1]
     truth = photograph(scene, pose, SensorModel(), seed=1, out_dir=tmp_path, item_id="gt")
     document = json.loads((tmp_path / "gt.json").read_text())
-    for key in ("K", "width", "height", "R", "t", "quaternion", "target", "pattern", "object_points", "corners",
-                "image", "radiance", "render", "sensor", "seed", "versions"):
+    for key in (
+        "K",
+        "width",
+        "height",
+        "R",
+        "t",
+        "quaternion",
+        "target",
+        "pattern",
+        "object_points",
+        "corners",
+        "image",
+        "radiance",
+        "render",
+        "sensor",
+        "seed",
+        "versions",
+    ):
         assert key in document
     np.testing.assert_allclose(document["corners"], np.array(truth["corners"]))
     # independent reference: OpenCV's projection of the object points
@@ -289,8 +324,12 @@ def test_ground_truth_file_and_exr_header(scene, tmp_path):
         (lambda: RenderSettings(spp=-4), "spp to be a positive integer"),
         (lambda: SensorModel(read_noise_e=-1.0, full_well_e=100.0), "read_noise_e to be a non-negative"),
         (lambda: SensorModel(bits=10), "bits in"),
-        (lambda: CheckerScene(Camera(400.0, 400.0, 150.0, 119.5, 320, 240), TARGET,
-                              RenderSettings(aperture_radius_mm=2.0)), "principal point at the image centre"),
+        (
+            lambda: CheckerScene(
+                Camera(400.0, 400.0, 150.0, 119.5, 320, 240), TARGET, RenderSettings(aperture_radius_mm=2.0)
+            ),
+            "principal point at the image centre",
+        ),
     ],
 )
 def test_bad_settings_are_refused_with_a_clear_message(build, message):
@@ -298,10 +337,13 @@ def test_bad_settings_are_refused_with_a_clear_message(build, message):
         build()
 
 
-@pytest.mark.parametrize("pose, message", [
-    (Pose(np.eye(3), [0.0, 0.0, -300.0]), "in front of the camera"),
-    (Pose(np.eye(3), [5000.0, 0.0, 300.0]), "inside the 320×240 view"),
-])
+@pytest.mark.parametrize(
+    "pose, message",
+    [
+        (Pose(np.eye(3), [0.0, 0.0, -300.0]), "in front of the camera"),
+        (Pose(np.eye(3), [5000.0, 0.0, 300.0]), "inside the 320×240 view"),
+    ],
+)
 def test_target_behind_or_outside_is_refused_before_rendering(scene, tmp_path, pose, message):
     with pytest.raises(ValueError, match=message):
         photograph(scene, pose, SensorModel(), seed=0, out_dir=tmp_path, item_id="bad")
@@ -349,8 +391,9 @@ def test_thin_lens_blurs_edges_but_keeps_the_geometry():
     camera = Camera(400.0, 400.0, 159.5, 119.5, 320, 240)
     pose = POSES["tilt 60°"][1]
     sharp = CheckerScene(camera, TARGET, RenderSettings(spp=64)).render(pose, seed=1)
-    blurred = CheckerScene(camera, TARGET, RenderSettings(spp=64, aperture_radius_mm=3.0,
-                                                          focus_distance_mm=150.0)).render(pose, seed=1)
+    blurred = CheckerScene(
+        camera, TARGET, RenderSettings(spp=64, aperture_radius_mm=3.0, focus_distance_mm=150.0)
+    ).render(pose, seed=1)
     # blur keeps the total variation across an edge but spreads it: the gradient energy drops
     gradient_energy = lambda im: np.mean(np.diff(im, axis=1)[:-1] ** 2 + np.diff(im, axis=0)[:, :-1] ** 2)  # noqa: E731
     assert gradient_energy(blurred) < 0.5 * gradient_energy(sharp)
@@ -400,5 +443,5 @@ def test_missing_llvm_falls_back_to_scalar_rgb_with_one_warning_naming_cause_and
     assert len(caught) == 1
     message = str(caught[0].message)
     assert "\n" not in message and "LLVM 15.0.6" in message and "libllvm19" in message
-    with pytest.raises(ValueError, match="llvm_ad_mono' requested, but Dr.Jit found LLVM 15"):
+    with pytest.raises(ValueError, match=r"llvm_ad_mono' requested, but Dr\.Jit found LLVM 15"):
         scene_module.choose_variant("llvm_ad_mono")

@@ -8,6 +8,7 @@ import shutil
 import subprocess
 
 import pytest
+from _helpers import html_tables, paper_figures
 
 from checkerpose.eval.config import load
 from checkerpose.eval.dataset import generate
@@ -18,8 +19,6 @@ from checkerpose.eval.results import write_results
 from checkerpose.eval.run import run
 from checkerpose.io import write_json
 
-from _helpers import html_tables, paper_figures
-
 HOSTILE = '<script>alert("pwned")</script>'
 
 
@@ -29,8 +28,9 @@ def inputs(tmp_path_factory):
     dataset = root / "data"
     generate(load("dataset", "small").replace_count(3), dataset)
     corners: list[dict] = []
-    rows = run(find_items(dataset), ["classic", "sb"], ["perspective", "projective", "church", "church4"],
-               corners=corners)
+    rows = run(
+        find_items(dataset), ["classic", "sb"], ["perspective", "projective", "church", "church4"], corners=corners
+    )
     write_results(rows, root / "results.csv", corner_rows=corners)  # both files, one run_id, as `run` writes them
     result = run_monte_carlo(load("montecarlo", "horn1999"), trials=200, seed=1)
     write_json(root / "mc.json", result.to_dict())
@@ -72,7 +72,7 @@ def test_the_papers_table_holds_each_estimators_figures_beside_the_papers(inputs
 
 
 def test_hostile_strings_from_data_are_escaped(inputs, tmp_path):
-    root, dataset = inputs
+    root, _dataset = inputs
     with open(root / "results.csv", newline="") as stream:
         rows = list(csv.DictReader(stream))
     for row in rows:
@@ -89,15 +89,28 @@ def test_hostile_strings_from_data_are_escaped(inputs, tmp_path):
 
 def _chromium() -> str:
     path = shutil.which("chromium") or shutil.which("chromium-browser")
-    assert path, "Chromium is needed for this test: `make test` installs Debian's chromium as root; or apt-get install chromium"
+    assert path, (
+        "Chromium is needed for this test: `make test` installs Debian's chromium as root; or apt-get install chromium"
+    )
     return path
 
 
 def _browser(args, tmp_path):
-    flags = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-             "--disable-background-networking", "--disable-component-update", "--disable-sync",
-             "--host-resolver-rules=MAP * ~NOTFOUND", "--proxy-server=127.0.0.1:9",
-             f"--user-data-dir={tmp_path / 'profile'}", "--enable-logging=stderr", "--v=0"]
+    flags = [
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--host-resolver-rules=MAP * ~NOTFOUND",
+        "--proxy-server=127.0.0.1:9",
+        f"--user-data-dir={tmp_path / 'profile'}",
+        "--enable-logging=stderr",
+        "--v=0",
+    ]
     return subprocess.run([_chromium(), *flags, *args], capture_output=True, text=True, timeout=120)
 
 
@@ -128,8 +141,11 @@ def _with_images(results_csv, out_csv, images: dict[str, str]) -> None:
 
 def _worst_item(results_csv) -> str:
     with open(results_csv, newline="") as stream:
-        scored = [r for r in csv.DictReader(stream) if r["estimator"] == "perspective" and r["subset"] == "all"
-                  and r["ok"] == "true" and r["rot_err_deg"]]
+        scored = [
+            r
+            for r in csv.DictReader(stream)
+            if r["estimator"] == "perspective" and r["subset"] == "all" and r["ok"] == "true" and r["rot_err_deg"]
+        ]
     return max(scored, key=lambda r: float(r["rot_err_deg"]))["item"]
 
 
@@ -158,13 +174,14 @@ def test_thumbnails_are_read_only_from_inside_the_dataset(inputs, tmp_path, wher
         (folder / f"{victim}.png").symlink_to(outside)
     assert cv2.imread(str(folder / images.get(victim, f"{victim}.png"))) is not None  # it would be readable
     _with_images(root / "results.csv", tmp_path / "results.csv", images)
-    result = CliRunner().invoke(main, ["report", str(tmp_path / "results.csv"), "--dataset", str(folder),
-                                       "--out", str(tmp_path / "r.html")])
+    result = CliRunner().invoke(
+        main, ["report", str(tmp_path / "results.csv"), "--dataset", str(folder), "--out", str(tmp_path / "r.html")]
+    )
     assert result.exit_code == 0, result.output
     html = (tmp_path / "r.html").read_text()
     assert f'alt="item {victim}"' not in html
     assert html.count('<img alt="item ') >= 1  # the others are shown
     assert "not read" in result.output and victim in result.output
     assert "Not shown (only files inside the dataset folder are read):" in html  # a page: no command-line option
-    notes = html[html.index('id="thumbnails-notes"'):]
-    assert f"item {victim}" in notes[:notes.index("</ul>")]
+    notes = html[html.index('id="thumbnails-notes"') :]
+    assert f"item {victim}" in notes[: notes.index("</ul>")]

@@ -27,15 +27,24 @@ from checkerpose.eval.report import build_report, load_results
 
 DETECTORS = ("classic", "sb")
 #: (subset, points, estimators) of one detection, as run scores a 9×8 board (56 inner corners)
-SUBSET_PLAN = (("all", 56, ("perspective", "projective")), ("outer4", 4, ("perspective", "projective", "church4")),
-               ("three", 3, ("church",)))
+SUBSET_PLAN = (
+    ("all", 56, ("perspective", "projective")),
+    ("outer4", 4, ("perspective", "projective", "church4")),
+    ("three", 3, ("church",)),
+)
 RESULT_FIELDS = tuple(dict.fromkeys((*results_module.COLUMNS, "run_id")))
 CORNER_FIELDS = tuple(dict.fromkeys((*results_module.CORNER_COLUMNS, "run_id")))
 
 
-def synthetic_results(folder: Path, items: int = 4, corners: int = 56, seed: int = 0, run_id: str = "",
-                      corner_run_id: str | None = None, name: str = "results.csv"
-                      ) -> tuple[Path, list[dict], list[dict]]:
+def synthetic_results(
+    folder: Path,
+    items: int = 4,
+    corners: int = 56,
+    seed: int = 0,
+    run_id: str = "",
+    corner_run_id: str | None = None,
+    name: str = "results.csv",
+) -> tuple[Path, list[dict], list[dict]]:
     """RESULTS.csv and RESULTS_corners.csv of a made-up run: every row ok, errors near a made-up CRLB."""
     rng = np.random.default_rng(seed)
     rows, corner_rows = [], []
@@ -47,18 +56,40 @@ def synthetic_results(folder: Path, items: int = 4, corners: int = 56, seed: int
             for subset, n, estimators in SUBSET_PLAN:
                 crlb = sigma * rng.uniform(0.2, 0.6) * math.sqrt(corners / n)
                 for estimator in estimators:
-                    rows.append({"item": item, "detector": detector, "estimator": estimator, "subset": subset,
-                                 "n_points": n, "ok": "true", "rot_err_deg": crlb * rng.lognormal(0, 0.5),
-                                 "trans_err_mm": rng.lognormal(-3, 1), "crlb_rot_deg": crlb,
-                                 "corner_sigma_px": sigma, "corner_rms_px": sigma * math.sqrt(2),
-                                 "detect_status": "ok", "tilt_deg": tilt, "distance_mm": distance,
-                                 "image": f"{item}.png", "run_id": run_id})
+                    rows.append(
+                        {
+                            "item": item,
+                            "detector": detector,
+                            "estimator": estimator,
+                            "subset": subset,
+                            "n_points": n,
+                            "ok": "true",
+                            "rot_err_deg": crlb * rng.lognormal(0, 0.5),
+                            "trans_err_mm": rng.lognormal(-3, 1),
+                            "crlb_rot_deg": crlb,
+                            "corner_sigma_px": sigma,
+                            "corner_rms_px": sigma * math.sqrt(2),
+                            "detect_status": "ok",
+                            "tilt_deg": tilt,
+                            "distance_mm": distance,
+                            "image": f"{item}.png",
+                            "run_id": run_id,
+                        }
+                    )
             u0, v0 = rng.uniform(100, 400), rng.uniform(100, 300)
             for k in range(corners):
-                corner_rows.append({"item": item, "detector": detector, "corner": k, "u_true": u0 + 20 * (k % 8),
-                                    "v_true": v0 + 20 * (k // 8), "du": rng.normal(0.01, sigma),
-                                    "dv": rng.normal(-0.01, sigma),
-                                    "run_id": run_id if corner_run_id is None else corner_run_id})
+                corner_rows.append(
+                    {
+                        "item": item,
+                        "detector": detector,
+                        "corner": k,
+                        "u_true": u0 + 20 * (k % 8),
+                        "v_true": v0 + 20 * (k // 8),
+                        "du": rng.normal(0.01, sigma),
+                        "dv": rng.normal(-0.01, sigma),
+                        "run_id": run_id if corner_run_id is None else corner_run_id,
+                    }
+                )
     results = folder / name
     write_table(results, RESULT_FIELDS, rows)
     write_table(results_module.corners_path(results), CORNER_FIELDS, corner_rows)
@@ -121,6 +152,7 @@ def summary_table(html: str) -> dict[tuple[str, str, str], dict[str, str]]:
 
 # ----------------------------------------------------------------------------------------------- bad results
 
+
 @pytest.mark.parametrize("column", ["rot_err_deg", "ok", "detector", "n_points"])
 def test_a_missing_column_names_the_file_and_the_column(tmp_path, column):
     results, rows, _ = synthetic_results(tmp_path)
@@ -129,8 +161,16 @@ def test_a_missing_column_names_the_file_and_the_column(tmp_path, column):
     assert not (tmp_path / "r.html").exists()
 
 
-@pytest.mark.parametrize("column, cell", [("rot_err_deg", "abc"), ("crlb_rot_deg", "0,5"), ("n_points", "many"),
-                                          ("n_points", "4.5"), ("trans_err_mm", "-1.0")])
+@pytest.mark.parametrize(
+    "column, cell",
+    [
+        ("rot_err_deg", "abc"),
+        ("crlb_rot_deg", "0,5"),
+        ("n_points", "many"),
+        ("n_points", "4.5"),
+        ("trans_err_mm", "-1.0"),
+    ],
+)
 def test_a_cell_that_is_not_a_number_names_the_file_line_and_column(tmp_path, column, cell):
     results, rows, _ = synthetic_results(tmp_path)
     rows[6][column] = cell  # data line 7 of the file: line 8 counting the header
@@ -143,8 +183,7 @@ def test_nan_or_infinity_in_the_results_is_refused(tmp_path, cell):
     results, rows, _ = synthetic_results(tmp_path)
     rows[3]["rot_err_deg"] = cell
     write_table(results, RESULT_FIELDS, rows)
-    assert_refused(report(results, "--out", tmp_path / "r.html"), "results.csv", "line 5", "'rot_err_deg'",
-                   "finite")
+    assert_refused(report(results, "--out", tmp_path / "r.html"), "results.csv", "line 5", "'rot_err_deg'", "finite")
 
 
 def test_nan_in_parquet_results_is_refused(tmp_path):
@@ -155,8 +194,9 @@ def test_nan_in_parquet_results_is_refused(tmp_path):
     typed = [dict(row, ok=True) for row in rows]
     typed[2]["crlb_rot_deg"] = float("nan")
     pq.write_table(pa.Table.from_pylist(typed), tmp_path / "results.parquet")
-    assert_refused(report(tmp_path / "results.parquet", "--out", tmp_path / "r.html"), "results.parquet", "row 3",
-                   "'crlb_rot_deg'")
+    assert_refused(
+        report(tmp_path / "results.parquet", "--out", tmp_path / "r.html"), "results.parquet", "row 3", "'crlb_rot_deg'"
+    )
 
 
 def test_a_corner_file_with_a_bad_cell_names_it(tmp_path):
@@ -184,7 +224,7 @@ def test_false_rows_written_by_pandas_are_failures_in_the_report(tmp_path):
     assert result.exit_code == 0, result.output
     table = summary_table((tmp_path / "r.html").read_text())
     assert len(table) == len(DETECTORS) * sum(len(e) for _, _, e in SUBSET_PLAN)
-    for (detector, estimator, subset), cells in table.items():
+    for (_detector, estimator, _subset), cells in table.items():
         assert cells["failures"] == ("100.0%" if estimator in failing else "0.0%"), (estimator, cells)
         assert (cells["mean δθ°"] == "–") == (estimator in failing)
 
@@ -206,6 +246,7 @@ def test_out_that_is_an_input_is_refused_even_with_force(tmp_path):
 
 
 # ----------------------------------------------------------------------------------------------- names
+
 
 def _svg_texts(html: str) -> list[str]:
     """The text drawn in the inline SVG figures (matplotlib writes text as <text> with svg.fonttype none)."""
@@ -237,14 +278,33 @@ def test_latex_like_names_are_drawn_and_tabled_literally(tmp_path, detector, est
 
 # ----------------------------------------------------------------------------------------------- Monte Carlo
 
+
 def _montecarlo_document() -> dict:
-    result = {"estimator": "perspective", "subset": "all", "n_points": 4, "trials": 10, "failures": 0,
-              "mean_attitude_error_deg": 0.2, "median_attitude_error_deg": 0.18, "p95_attitude_error_deg": 0.4,
-              "mean_translation_error_mm": 1.0, "mean_translation_error_percent": 0.1,
-              "crlb_mean_attitude_error_deg": 0.19, "crlb_mean_translation_error_mm": 1.0, "efficiency": 1.05,
-              "paper_mean_attitude_error_deg": 0.18, "first_failure_reason": ""}
-    return {"schema": "checkerpose.montecarlo/1", "scenario": {"name": "horn1999", "sigma_px": 0.5},
-            "trials": 10, "seed": 1, "crlb": {}, "results": [result]}
+    result = {
+        "estimator": "perspective",
+        "subset": "all",
+        "n_points": 4,
+        "trials": 10,
+        "failures": 0,
+        "mean_attitude_error_deg": 0.2,
+        "median_attitude_error_deg": 0.18,
+        "p95_attitude_error_deg": 0.4,
+        "mean_translation_error_mm": 1.0,
+        "mean_translation_error_percent": 0.1,
+        "crlb_mean_attitude_error_deg": 0.19,
+        "crlb_mean_translation_error_mm": 1.0,
+        "efficiency": 1.05,
+        "paper_mean_attitude_error_deg": 0.18,
+        "first_failure_reason": "",
+    }
+    return {
+        "schema": "checkerpose.montecarlo/1",
+        "scenario": {"name": "horn1999", "sigma_px": 0.5},
+        "trials": 10,
+        "seed": 1,
+        "crlb": {},
+        "results": [result],
+    }
 
 
 def _broken(change):
@@ -253,25 +313,29 @@ def _broken(change):
     return json.dumps(document)
 
 
-@pytest.mark.parametrize("text, words", [
-    ("[1, 2]", ["expected a JSON object", "found list"]),
-    ('{"results": []', ["cannot read"]),
-    (_broken(lambda d: d.update(results=5)), ["'results'", "found 5"]),
-    (_broken(lambda d: d.update(results=[])), ["'results'", "empty"]),
-    (_broken(lambda d: d["results"].append("perspective")), ["results[1]", "expected an object"]),
-    (_broken(lambda d: d["results"][0].pop("n_points")), ["results[0]", "'n_points'"]),
-    (_broken(lambda d: d["results"][0].update(n_points="four")), ["results[0].n_points", "'four'"]),
-    (_broken(lambda d: d["results"][0].update(efficiency="high")), ["results[0].efficiency", "'high'"]),
-    (_broken(lambda d: d.update(scenario=[])), ["'scenario'"]),
-    (_broken(lambda d: d.update(schema="something/2")), ["'schema'", "something/2"]),
-    (_broken(lambda d: d.update(schema="checkerpose.montecarlo.sweep/1")), ["sweep"]),
-    (_broken(lambda d: d["results"][0].update(mean_attitude_error_deg=1e999)), ["finite", "Infinity"]),
-])
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        ("[1, 2]", ["expected a JSON object", "found list"]),
+        ('{"results": []', ["cannot read"]),
+        (_broken(lambda d: d.update(results=5)), ["'results'", "found 5"]),
+        (_broken(lambda d: d.update(results=[])), ["'results'", "empty"]),
+        (_broken(lambda d: d["results"].append("perspective")), ["results[1]", "expected an object"]),
+        (_broken(lambda d: d["results"][0].pop("n_points")), ["results[0]", "'n_points'"]),
+        (_broken(lambda d: d["results"][0].update(n_points="four")), ["results[0].n_points", "'four'"]),
+        (_broken(lambda d: d["results"][0].update(efficiency="high")), ["results[0].efficiency", "'high'"]),
+        (_broken(lambda d: d.update(scenario=[])), ["'scenario'"]),
+        (_broken(lambda d: d.update(schema="something/2")), ["'schema'", "something/2"]),
+        (_broken(lambda d: d.update(schema="checkerpose.montecarlo.sweep/1")), ["sweep"]),
+        (_broken(lambda d: d["results"][0].update(mean_attitude_error_deg=1e999)), ["finite", "Infinity"]),
+    ],
+)
 def test_a_montecarlo_file_of_the_wrong_shape_names_the_file_and_the_key(tmp_path, text, words):
     results, _, _ = synthetic_results(tmp_path, items=2)
     (tmp_path / "mc.json").write_text(text)
-    assert_refused(report(results, "--montecarlo", tmp_path / "mc.json", "--out", tmp_path / "r.html"),
-                   "mc.json", *words)
+    assert_refused(
+        report(results, "--montecarlo", tmp_path / "mc.json", "--out", tmp_path / "r.html"), "mc.json", *words
+    )
 
 
 def test_a_good_montecarlo_file_gives_the_papers_table(tmp_path):
@@ -284,23 +348,37 @@ def test_a_good_montecarlo_file_gives_the_papers_table(tmp_path):
 
 # ----------------------------------------------------------------------------------------------- dataset
 
+
 def _manifest(**change) -> dict:
-    manifest = {"schema": "checkerpose.dataset/1", "name": "made-up", "config": {"camera": {"width": 640,
-                "height": 480}}, "config_sha256": "0" * 64, "seed": 1, "count": 4,
-                "items": [f"{i:06d}" for i in range(4)], "versions": {}}
+    manifest = {
+        "schema": "checkerpose.dataset/1",
+        "name": "made-up",
+        "config": {"camera": {"width": 640, "height": 480}},
+        "config_sha256": "0" * 64,
+        "seed": 1,
+        "count": 4,
+        "items": [f"{i:06d}" for i in range(4)],
+        "versions": {},
+    }
     manifest.update(change)
     return manifest
 
 
-@pytest.mark.parametrize("manifest, words", [
-    (None, ["no manifest.json"]),
-    ("[]", ["manifest.json", "expected a JSON object"]),
-    (_manifest(schema="other-tool/3"), ["manifest.json", "'schema'", "other-tool/3"]),
-    (_manifest(config=5), ["manifest.json", "'config.camera'"]),
-    (_manifest(config={"camera": {"width": "640", "height": 480}}), ["manifest.json", "config.camera.width", "'640'"]),
-    (_manifest(items="000000"), ["manifest.json", "'items'"]),
-    (_manifest(items=["000000"]), ["manifest.json", "'items'", "000001"]),
-])
+@pytest.mark.parametrize(
+    "manifest, words",
+    [
+        (None, ["no manifest.json"]),
+        ("[]", ["manifest.json", "expected a JSON object"]),
+        (_manifest(schema="other-tool/3"), ["manifest.json", "'schema'", "other-tool/3"]),
+        (_manifest(config=5), ["manifest.json", "'config.camera'"]),
+        (
+            _manifest(config={"camera": {"width": "640", "height": 480}}),
+            ["manifest.json", "config.camera.width", "'640'"],
+        ),
+        (_manifest(items="000000"), ["manifest.json", "'items'"]),
+        (_manifest(items=["000000"]), ["manifest.json", "'items'", "000001"]),
+    ],
+)
 def test_a_dataset_of_the_wrong_shape_names_the_file_and_the_key(tmp_path, manifest, words):
     results, _, _ = synthetic_results(tmp_path)
     dataset = tmp_path / "data"
@@ -325,6 +403,7 @@ def test_a_broken_truth_file_of_a_worst_item_names_the_file_and_the_key(tmp_path
 
 # ----------------------------------------------------------------------------------------------- stale corners
 
+
 def _bias_shown(html: str) -> bool:
     return 'id="bias-caption"' in html
 
@@ -348,8 +427,9 @@ def test_a_corner_file_from_another_run_is_never_shown(tmp_path, case):
         results, _, _ = synthetic_results(tmp_path, run_id="a1b2c3d4e5f60718", corner_run_id="")
     elif case == "other detector":  # files without run ids (written before they existed)
         results, _, corner_rows = synthetic_results(tmp_path)
-        write_table(results_module.corners_path(results), CORNER_FIELDS,
-                    [dict(c, detector="skimage") for c in corner_rows])
+        write_table(
+            results_module.corners_path(results), CORNER_FIELDS, [dict(c, detector="skimage") for c in corner_rows]
+        )
     else:
         results, _, _ = synthetic_results(tmp_path)
         stamp = results.stat().st_mtime
@@ -363,15 +443,24 @@ def test_a_corner_file_from_another_run_is_never_shown(tmp_path, case):
 
 # ----------------------------------------------------------------------------------------------- size
 
+
 def _chromium_load_seconds(path: Path, profile: Path) -> float:
     import shutil
     import subprocess
 
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")
     assert chromium, "Chromium is needed for this test (make test installs it)"
-    flags = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-background-networking",
-             "--disable-component-update", "--disable-sync", "--host-resolver-rules=MAP * ~NOTFOUND",
-             f"--user-data-dir={profile}"]
+    flags = [
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--host-resolver-rules=MAP * ~NOTFOUND",
+        f"--user-data-dir={profile}",
+    ]
     start = time.perf_counter()
     done = subprocess.run([chromium, *flags, "--dump-dom", path.as_uri()], capture_output=True, text=True, timeout=120)
     seconds = time.perf_counter() - start
@@ -426,8 +515,13 @@ def test_a_duplicated_result_row_is_an_error_naming_the_file_and_both_lines(tmp_
     duplicate = dict(rows[2], **changed)  # rows[2]: item 000000, classic, perspective on outer4; line 4 of the file
     write_table(results, RESULT_FIELDS, [*rows, duplicate])
     line = len(rows) + 2  # the header, then one line a row
-    assert_refused(report(results, "--out", tmp_path / "r.html"), str(results), f"line {line}: duplicate row",
-                   "item '000000', detector 'classic', estimator 'perspective', subset 'outer4'", "first at line 4")
+    assert_refused(
+        report(results, "--out", tmp_path / "r.html"),
+        str(results),
+        f"line {line}: duplicate row",
+        "item '000000', detector 'classic', estimator 'perspective', subset 'outer4'",
+        "first at line 4",
+    )
     assert not (tmp_path / "r.html").exists()
     with pytest.raises(ValueError, match="duplicate row"):
         load_results(results)

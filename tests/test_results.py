@@ -17,9 +17,22 @@ import numpy as np
 import pytest
 
 from checkerpose.eval.results import (
-    COLUMNS, CORNER_COLUMNS, RESULT_COLUMNS, ResultsError, corner_rms_by_detector, corners_path, corners_problem,
-    failure_reasons, is_plugin_error, matching_corners, read_corners, read_csv, read_results, summarise,
-    summarise_group, write_results,
+    COLUMNS,
+    CORNER_COLUMNS,
+    RESULT_COLUMNS,
+    ResultsError,
+    corner_rms_by_detector,
+    corners_path,
+    corners_problem,
+    failure_reasons,
+    is_plugin_error,
+    matching_corners,
+    read_corners,
+    read_csv,
+    read_results,
+    summarise,
+    summarise_group,
+    write_results,
 )
 from checkerpose.eval.tables import format_failures, format_outcome, format_summary
 from checkerpose.provenance import provenance
@@ -41,32 +54,57 @@ def _line(**cells: str) -> str:
 
 def _row(**cells) -> dict:
     """A result row with the needed columns (item a, detector d, estimator e, subset all, ok) and ``cells``."""
-    return {"item": "a", "detector": "d", "estimator": "e", "subset": "all", "n_points": 4, "ok": True,
-            **cells}
+    return {"item": "a", "detector": "d", "estimator": "e", "subset": "all", "n_points": 4, "ok": True, **cells}
 
 
 # ----------------------------------------------------------------------------------------------- columns
 
+
 def test_the_columns_are_in_the_documented_order_with_the_estimated_pose_beside_the_true_one():
     assert COLUMNS[:8] == ("item", "detector", "estimator", "subset", "n_points", "ok", "reason", "rot_err_deg")
     true = COLUMNS.index("true_rvec_x")
-    assert COLUMNS[true:true + 13] == (
-        "true_rvec_x", "true_rvec_y", "true_rvec_z", "true_tx_mm", "true_ty_mm", "true_tz_mm",
-        "est_rvec_x", "est_rvec_y", "est_rvec_z", "est_tx_mm", "est_ty_mm", "est_tz_mm", "n_solutions")
+    assert COLUMNS[true : true + 13] == (
+        "true_rvec_x",
+        "true_rvec_y",
+        "true_rvec_z",
+        "true_tx_mm",
+        "true_ty_mm",
+        "true_tz_mm",
+        "est_rvec_x",
+        "est_rvec_y",
+        "est_rvec_z",
+        "est_tx_mm",
+        "est_ty_mm",
+        "est_tz_mm",
+        "n_solutions",
+    )
     assert COLUMNS[-1] == "run_id"  # the id is the digest of the columns before it
     assert CORNER_COLUMNS == ("item", "detector", "corner", "u_true", "v_true", "du", "dv", "run_id")
 
 
 def test_a_written_row_is_the_documented_csv_text(tmp_path):
-    row = _row(ok=True, rot_err_deg=0.1, trans_err_mm=2.0, est_rvec_x=-0.5, n_solutions=2, reason="",
-               crlb_rot_deg=float("nan"), tilt_deg=None)
+    row = _row(
+        ok=True,
+        rot_err_deg=0.1,
+        trans_err_mm=2.0,
+        est_rvec_x=-0.5,
+        n_solutions=2,
+        reason="",
+        crlb_rot_deg=float("nan"),
+        tilt_deg=None,
+    )
     out = tmp_path / "r.csv"
     assert write_results([row], out) == ""
     header, line = out.read_text().splitlines()
     assert header == ",".join(COLUMNS)
     cells = dict(zip(COLUMNS, line.split(",")))
-    assert (cells["item"], cells["ok"], cells["n_points"], cells["rot_err_deg"], cells["trans_err_mm"]) == \
-        ("a", "true", "4", "0.1", "2.0")
+    assert (cells["item"], cells["ok"], cells["n_points"], cells["rot_err_deg"], cells["trans_err_mm"]) == (
+        "a",
+        "true",
+        "4",
+        "0.1",
+        "2.0",
+    )
     assert (cells["est_rvec_x"], cells["n_solutions"]) == ("-0.5", "2")
     assert cells["crlb_rot_deg"] == "" and cells["tilt_deg"] == "" and cells["est_tz_mm"] == ""  # missing values
 
@@ -96,9 +134,13 @@ def test_parquet_columns_have_their_types_and_read_back_as_csv_does(tmp_path):
     write_results(rows, tmp_path / "r.parquet")
     schema = pq.read_schema(tmp_path / "r.parquet")
     assert schema.names == list(COLUMNS)
-    assert (schema.field("ok").type, schema.field("n_points").type, schema.field("n_solutions").type,
-            schema.field("rot_err_deg").type, schema.field("item").type) == \
-        (pa.bool_(), pa.int64(), pa.int64(), pa.float64(), pa.string())
+    assert (
+        schema.field("ok").type,
+        schema.field("n_points").type,
+        schema.field("n_solutions").type,
+        schema.field("rot_err_deg").type,
+        schema.field("item").type,
+    ) == (pa.bool_(), pa.int64(), pa.int64(), pa.float64(), pa.string())
     read = read_results(tmp_path / "r.parquet")
     assert [r["ok"] for r in read] == [True, False]
     assert read[0]["n_solutions"] == 3 and read[0]["est_rvec_z"] == 0.125
@@ -106,6 +148,7 @@ def test_parquet_columns_have_their_types_and_read_back_as_csv_does(tmp_path):
 
 
 # ----------------------------------------------------------------------------------------------- reading
+
 
 @pytest.mark.parametrize("true, false", [("true", "false"), ("True", "False"), ("1", "0"), ("TRUE", "FALSE")])
 def test_ok_is_a_bool_however_it_was_written(tmp_path, true, false):
@@ -115,21 +158,25 @@ def test_ok_is_a_bool_however_it_was_written(tmp_path, true, false):
 
 
 def test_a_hand_made_file_with_only_the_needed_columns_reads_with_the_others_empty(tmp_path):
-    rows = read_results(_csv(tmp_path / "r.csv", NEEDED, _line(estimator="e", subset="all", rot_err_deg="0.5",
-                                                                image="a.png")))
+    rows = read_results(
+        _csv(tmp_path / "r.csv", NEEDED, _line(estimator="e", subset="all", rot_err_deg="0.5", image="a.png"))
+    )
     assert rows[0]["rot_err_deg"] == 0.5 and rows[0]["image"] == "a.png" and rows[0]["trans_err_mm"] is None
     assert rows[0]["est_rvec_x"] is None and rows[0]["run_id"] == "" and rows[0]["reason"] == ""
     assert set(rows[0]) == set(COLUMNS)
 
 
-@pytest.mark.parametrize("column, cell, words", [
-    ("rot_err_deg", "abc", ["expected a number", "'abc'"]),
-    ("trans_err_mm", "-1", ["≥ 0", "'-1'"]),
-    ("n_points", "4.5", ["integer", "'4.5'"]),
-    ("ok", "yes", ["true/false", "'yes'"]),
-    ("crlb_rot_deg", "inf", ["finite"]),
-    ("item", "", ["empty cell"]),
-])
+@pytest.mark.parametrize(
+    "column, cell, words",
+    [
+        ("rot_err_deg", "abc", ["expected a number", "'abc'"]),
+        ("trans_err_mm", "-1", ["≥ 0", "'-1'"]),
+        ("n_points", "4.5", ["integer", "'4.5'"]),
+        ("ok", "yes", ["true/false", "'yes'"]),
+        ("crlb_rot_deg", "inf", ["finite"]),
+        ("item", "", ["empty cell"]),
+    ],
+)
 def test_a_bad_cell_names_the_file_the_line_and_the_column(tmp_path, column, cell, words):
     lines = [_line(), _line(**{"item": "b", column: cell})]
     path = _csv(tmp_path / "r.csv", NEEDED, *lines)
@@ -145,11 +192,12 @@ def test_a_missing_column_and_a_duplicate_row_are_errors_naming_the_file(tmp_pat
     with pytest.raises(ResultsError, match=r"missing column\(s\) \['ok'\]"):
         read_results(path)
     path = _csv(tmp_path / "r.csv", NEEDED, _line(), _line())
-    with pytest.raises(ResultsError, match="line 3: duplicate row .* first at line 2"):
+    with pytest.raises(ResultsError, match=r"line 3: duplicate row .* first at line 2"):
         read_results(path)
 
 
 # ----------------------------------------------------------------------------------------------- stale corners
+
 
 def _pair(tmp_path, results_id: str, corner_id: str, corner_detector: str = "d"):
     results = _csv(tmp_path / "r.csv", [*NEEDED, "run_id"], f"{_line()},{results_id}")
@@ -157,12 +205,15 @@ def _pair(tmp_path, results_id: str, corner_id: str, corner_detector: str = "d")
     return results
 
 
-@pytest.mark.parametrize("results_id, corner_id, detector, problem", [
-    ("abc", "abc", "d", ""),
-    ("abc", "def", "d", "from another run (its run_id def, r.csv's abc)"),
-    ("abc", "", "d", "from another run (its run_id none, r.csv's abc)"),
-    ("", "", "other", "1 of its item/detector pairs are not detections of r.csv (a/other)"),
-])
+@pytest.mark.parametrize(
+    "results_id, corner_id, detector, problem",
+    [
+        ("abc", "abc", "d", ""),
+        ("abc", "def", "d", "from another run (its run_id def, r.csv's abc)"),
+        ("abc", "", "d", "from another run (its run_id none, r.csv's abc)"),
+        ("", "", "other", "1 of its item/detector pairs are not detections of r.csv (a/other)"),
+    ],
+)
 def test_a_corner_file_is_shown_only_with_its_own_results(tmp_path, results_id, corner_id, detector, problem):
     results = _pair(tmp_path, results_id, corner_id, detector)
     rows = read_results(results)
@@ -179,16 +230,21 @@ def test_a_corner_file_without_run_ids_older_than_its_results_is_not_shown(tmp_p
     found = corners_problem(corners_path(results), read_corners(corners_path(results)), results, read_results(results))
     assert "has no run_id and is older than r.csv" in found
     os.utime(corners_path(results), (stamp + 60, stamp + 60))
-    assert corners_problem(corners_path(results), read_corners(corners_path(results)), results,
-                           read_results(results)) == ""
+    assert (
+        corners_problem(corners_path(results), read_corners(corners_path(results)), results, read_results(results))
+        == ""
+    )
 
 
 # ----------------------------------------------------------------------------------------------- summary
 
+
 def test_summarise_computes_the_statistics_of_the_ok_rows():
     rot, trans, crlb, reproj = [1.0, 2.0, 3.0, 10.0], [0.5, 1.5, 2.5, 3.5], [0.5, 1.0, 1.5, 2.0], [0.1, 0.2, 0.3, 0.4]
-    rows = [_row(item=f"i{k}", rot_err_deg=r, trans_err_mm=t, crlb_rot_deg=c, reproj_rms_px=p)
-            for k, (r, t, c, p) in enumerate(zip(rot, trans, crlb, reproj))]
+    rows = [
+        _row(item=f"i{k}", rot_err_deg=r, trans_err_mm=t, crlb_rot_deg=c, reproj_rms_px=p)
+        for k, (r, t, c, p) in enumerate(zip(rot, trans, crlb, reproj))
+    ]
     rows.append(_row(item="i4", ok=False, rot_err_deg=None))
     rows.append(_row(item="i0", estimator="", subset="", ok=False))  # a detection row: no estimator, not summarised
     rows.append(_row(item="i0", subset="outer4", rot_err_deg=7.0))
@@ -211,21 +267,37 @@ def test_with_items_every_expected_item_counts_and_a_missing_one_is_a_failure():
     s = summarise(rows, items=["a", "b", "c"])[0]
     assert (s.n, s.ok, s.mean_rot_err_deg) == (3, 1, 1.0) and s.failure_rate == pytest.approx(2 / 3)
     empty = summarise_group("d", "e", "three", [], items=["a", "b"])
-    assert (empty.n, empty.ok, empty.failure_rate, empty.mean_rot_err_deg, empty.p95_rot_err_deg) == \
-        (2, 0, 1.0, None, None)
+    assert (empty.n, empty.ok, empty.failure_rate, empty.mean_rot_err_deg, empty.p95_rot_err_deg) == (
+        2,
+        0,
+        1.0,
+        None,
+        None,
+    )
 
 
 def test_corner_rms_by_detector_is_the_mean_over_items_one_value_each():
-    rows = [_row(item="a", corner_rms_px=0.2), _row(item="a", subset="outer4", corner_rms_px=0.2),
-            _row(item="b", estimator="", corner_rms_px=0.4), _row(item="c", corner_rms_px=None),
-            _row(item="a", detector="sb", corner_rms_px=1.0)]
+    rows = [
+        _row(item="a", corner_rms_px=0.2),
+        _row(item="a", subset="outer4", corner_rms_px=0.2),
+        _row(item="b", estimator="", corner_rms_px=0.4),
+        _row(item="c", corner_rms_px=None),
+        _row(item="a", detector="sb", corner_rms_px=1.0),
+    ]
     assert corner_rms_by_detector(rows) == pytest.approx({"d": 0.3, "sb": 1.0})
 
 
 def test_failure_reasons_count_the_failed_rows_most_common_first():
-    rows = [_row(ok=False, reason="b"), _row(ok=False, reason="a"), _row(ok=False, reason="b"), _row(ok=True),
-            _row(ok=False, reason=""), _row(ok=False, reason="plugin error: x raised"), _row(ok=False, reason="a"),
-            _row(ok=False, reason="c")]
+    rows = [
+        _row(ok=False, reason="b"),
+        _row(ok=False, reason="a"),
+        _row(ok=False, reason="b"),
+        _row(ok=True),
+        _row(ok=False, reason=""),
+        _row(ok=False, reason="plugin error: x raised"),
+        _row(ok=False, reason="a"),
+        _row(ok=False, reason="c"),
+    ]
     assert failure_reasons(rows) == [("a", 2), ("b", 2), ("(no reason)", 1), ("c", 1), ("plugin error: x raised", 1)]
     assert format_failures(rows, shown=2) == ["failed ×2: a", "failed ×2: b"]
     assert is_plugin_error("plugin error: x raised") and not is_plugin_error("plugin x") and not is_plugin_error(None)
@@ -234,13 +306,26 @@ def test_failure_reasons_count_the_failed_rows_most_common_first():
 
 
 def test_the_summary_table_prints_the_means_of_the_ok_rows_per_detector_subset_estimator():
-    rows = [_row(item="a", rot_err_deg=1.0, crlb_rot_deg=0.5, trans_err_mm=2.0, reproj_rms_px=0.25),
-            _row(item="b", rot_err_deg=2.0, crlb_rot_deg=1.5, trans_err_mm=4.0, reproj_rms_px=None),
-            _row(item="c", ok=False, rot_err_deg=None),
-            _row(item="a", subset="outer4", estimator="e", ok=False),
-            _row(item="a", detector="c", subset="three", estimator="z", rot_err_deg=0.125)]
+    rows = [
+        _row(item="a", rot_err_deg=1.0, crlb_rot_deg=0.5, trans_err_mm=2.0, reproj_rms_px=0.25),
+        _row(item="b", rot_err_deg=2.0, crlb_rot_deg=1.5, trans_err_mm=4.0, reproj_rms_px=None),
+        _row(item="c", ok=False, rot_err_deg=None),
+        _row(item="a", subset="outer4", estimator="e", ok=False),
+        _row(item="a", detector="c", subset="three", estimator="z", rot_err_deg=0.125),
+    ]
     lines = format_summary(summarise(rows)).splitlines()
-    assert lines[0].split() == ["detector", "subset", "estimator", "ok", "mean°", "CRLB°", "trans", "mm", "reproj", "px"]
+    assert lines[0].split() == [
+        "detector",
+        "subset",
+        "estimator",
+        "ok",
+        "mean°",
+        "CRLB°",
+        "trans",
+        "mm",
+        "reproj",
+        "px",
+    ]
     # sorted by detector, subset, estimator; means by hand over the ok rows, "–" where no ok row holds the figure
     assert [line.split() for line in lines[1:]] == [
         ["c", "three", "z", "1/1", "0.1250", "–", "–", "–"],
@@ -251,18 +336,39 @@ def test_the_summary_table_prints_the_means_of_the_ok_rows_per_detector_subset_e
 
 # ----------------------------------------------------------------------------------------------- provenance
 
+
 def test_provenance_has_the_installed_versions_without_importing_the_renderer():
-    code = ("import sys, json; from checkerpose.provenance import provenance; p = provenance(); "
-            "print(json.dumps([p, sorted(m for m in ('mitsuba', 'drjit', 'cv2', 'numba') if m in sys.modules)]))")
+    code = (
+        "import sys, json; from checkerpose.provenance import provenance; p = provenance(); "
+        "print(json.dumps([p, sorted(m for m in ('mitsuba', 'drjit', 'cv2', 'numba') if m in sys.modules)]))"
+    )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     found, imported = json.loads(done.stdout)
     assert imported == []
-    assert list(found) == ["checkerpose", "python", "numpy", "scipy", "numba", "opencv", "mitsuba", "drjit", "openexr",
-                           "machine"]
-    distributions = {"numpy": "numpy", "scipy": "scipy", "numba": "numba", "opencv": "opencv-contrib-python-headless",
-                     "mitsuba": "mitsuba", "drjit": "drjit", "openexr": "OpenEXR"}
-    assert {key: found[key] for key in distributions} == \
-        {key: importlib.metadata.version(name) for key, name in distributions.items()}
+    assert list(found) == [
+        "checkerpose",
+        "python",
+        "numpy",
+        "scipy",
+        "numba",
+        "opencv",
+        "mitsuba",
+        "drjit",
+        "openexr",
+        "machine",
+    ]
+    distributions = {
+        "numpy": "numpy",
+        "scipy": "scipy",
+        "numba": "numba",
+        "opencv": "opencv-contrib-python-headless",
+        "mitsuba": "mitsuba",
+        "drjit": "drjit",
+        "openexr": "OpenEXR",
+    }
+    assert {key: found[key] for key in distributions} == {
+        key: importlib.metadata.version(name) for key, name in distributions.items()
+    }
     import cv2
     import numba
     import scipy
@@ -274,5 +380,5 @@ def test_provenance_has_the_installed_versions_without_importing_the_renderer():
     assert found["checkerpose"] == importlib.metadata.version("checkerpose")
     assert found == provenance()
     assert provenance(("drjit", "checkerpose")) == {"drjit": found["drjit"], "checkerpose": found["checkerpose"]}
-    with pytest.raises(ValueError, match="expected provenance keys among .* found \\['mitsubaa'\\]"):
+    with pytest.raises(ValueError, match=r"expected provenance keys among .* found \['mitsubaa'\]"):
         provenance(("mitsubaa",))

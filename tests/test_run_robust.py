@@ -23,8 +23,7 @@ from checkerpose.eval.config import load, parse_dataset
 from checkerpose.eval.dataset import generate
 from checkerpose.eval.items import SkippedFilesWarning, find_items
 from checkerpose.eval.results import PLUGIN_ERROR_PREFIX, corners_path, matching_corners, read_csv
-from checkerpose.eval.run import run, score_item
-from checkerpose.eval.run import call_with_timeout, CallTimeout  # noqa: E402  (the timeout mechanism itself)
+from checkerpose.eval.run import CallTimeout, call_with_timeout, run, score_item
 
 
 @pytest.fixture(scope="module")
@@ -65,6 +64,7 @@ def _edit(key: str, change):
     def apply(truth: dict) -> dict:
         truth[key] = change(truth[key])
         return truth
+
     return apply
 
 
@@ -72,6 +72,7 @@ def _delete(key: str):
     def apply(truth: dict) -> dict:
         del truth[key]
         return truth
+
     return apply
 
 
@@ -83,22 +84,32 @@ TRUTH_CASES = {
     "extra target key": (_edit("target", lambda t: dict(t, colour="red")), "unknown ['colour']"),
     "wrong corner count": (_edit("corners", lambda c: c[:-1]), "expected 56 corners"),
     "non-orthonormal R": (_edit("R", lambda R: (np.array(R) * 1.05).tolist()), "R is not a rotation"),
-    "corners not the projections": (_edit("corners", lambda c: (np.array(c) + [2.0, 0.0]).tolist()),
-                                    "found them up to 2 px away"),
+    "corners not the projections": (
+        _edit("corners", lambda c: (np.array(c) + [2.0, 0.0]).tolist()),
+        "found them up to 2 px away",
+    ),
     "image path with ..": (_edit("image", lambda name: f"../{name}"), "leaves the dataset folder"),
     "absolute image path": (None, "leaves the dataset folder"),  # filled in below with the real path
     "symlink out of the folder": (None, "leaves the dataset folder"),
     # a board of 10^10 corners: refused before an array is built (Target.corners() would need 75 GiB)
-    "huge board": (_edit("target", lambda t: dict(t, squares_x=100001, squares_y=100000)),
-                   "expected a board of at most 1000000 inner corners"),
-    "K with skew": (_edit("K", lambda K: [[K[0][0], 40.0, K[0][2]], K[1], K[2]]),
-                    "expected K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]"),
-    "K with a projective bottom row": (_edit("K", lambda K: [K[0], K[1], [0.001, 0.0, 1.0]]),
-                                       "expected K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]"),
+    "huge board": (
+        _edit("target", lambda t: dict(t, squares_x=100001, squares_y=100000)),
+        "expected a board of at most 1000000 inner corners",
+    ),
+    "K with skew": (
+        _edit("K", lambda K: [[K[0][0], 40.0, K[0][2]], K[1], K[2]]),
+        "expected K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]",
+    ),
+    "K with a projective bottom row": (
+        _edit("K", lambda K: [K[0], K[1], [0.001, 0.0, 1.0]]),
+        "expected K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]",
+    ),
     "K[2][2] = 0": (_edit("K", lambda K: [K[0], K[1], [0.0, 0.0, 0.0]]), "expected K = [[fx, 0, cx]"),
     "negative fx": (_edit("K", lambda K: [[-K[0][0], 0.0, K[0][2]], K[1], K[2]]), "with fx, fy > 0"),
-    "unknown schema version": (_edit("schema", lambda schema: "checkerpose.truth/99"),
-                               "expected schema checkerpose.truth/1"),
+    "unknown schema version": (
+        _edit("schema", lambda schema: "checkerpose.truth/99"),
+        "expected schema checkerpose.truth/1",
+    ),
 }
 
 
@@ -188,8 +199,10 @@ def test_an_image_whose_size_differs_from_its_truth_is_a_size_mismatch_never_sco
         cv2.imwrite(str(folder / "000000.png"), cv2.resize(image, size, interpolation=cv2.INTER_AREA))
         rows = [r for r in run(find_items(folder), ["classic"], ["perspective"]) if r["item"] == "000000"]
         assert len(rows) == 1 and not rows[0]["ok"] and rows[0]["rot_err_deg"] is None
-        assert rows[0]["reason"] == (f"size mismatch: 000000.png is {size[0]}×{size[1]} px, expected "
-                                     f"{truth['width']}×{truth['height']} px (from 000000.json)")
+        assert rows[0]["reason"] == (
+            f"size mismatch: 000000.png is {size[0]}×{size[1]} px, expected "
+            f"{truth['width']}×{truth['height']} px (from 000000.json)"
+        )
 
 
 def test_a_photograph_of_another_size_than_the_camera_file_is_a_size_mismatch(small, tmp_path):
@@ -203,27 +216,46 @@ def test_a_photograph_of_another_size_than_the_camera_file_is_a_size_mismatch(sm
     camera.write_text(json.dumps({"K": truth["K"], "width": 640, "height": 480, "target": truth["target"]}))
     rows = _by_item(run(find_items(photos, camera), ["classic"], ["perspective"]))
     assert [r["reason"] for r in rows["half"]] == [
-        "size mismatch: half.png is 320×240 px, expected 640×480 px (from camera.json)"]
+        "size mismatch: half.png is 320×240 px, expected 640×480 px (from camera.json)"
+    ]
     assert any(r["ok"] and r["reproj_rms_px"] < 0.5 for r in rows["full"])
 
 
-@pytest.mark.parametrize("dist, message", [
-    ([0.1, 0.01, 0.001], "expected dist to hold 4, 5, 8, 12 or 14 OpenCV distortion coefficients"),
-    (["a", 1, 2, 3], "expected dist to be a list of numbers"),
-])
+@pytest.mark.parametrize(
+    "dist, message",
+    [
+        ([0.1, 0.01, 0.001], "expected dist to hold 4, 5, 8, 12 or 14 OpenCV distortion coefficients"),
+        (["a", 1, 2, 3], "expected dist to be a list of numbers"),
+    ],
+)
 def test_a_camera_file_with_bad_distortion_is_a_usage_error_before_any_work(small, tmp_path, dist, message):
     truth = json.loads((small / "000000.json").read_text())
     photos = tmp_path / "photos"
     photos.mkdir()
     shutil.copyfile(small / "000000.png", photos / "shot.png")
     camera = tmp_path / "camera.json"
-    camera.write_text(json.dumps({"K": truth["K"], "width": 640, "height": 480, "dist": dist,
-                                  "target": truth["target"]}))
-    with pytest.raises(ValueError, match="camera.json") as error:
+    camera.write_text(
+        json.dumps({"K": truth["K"], "width": 640, "height": 480, "dist": dist, "target": truth["target"]})
+    )
+    with pytest.raises(ValueError, match=r"camera\.json") as error:
         find_items(photos, camera)
     assert message in str(error.value)
-    result = CliRunner().invoke(main, ["run", str(photos), "--camera", str(camera), "--out", str(tmp_path / "r.csv"),
-                                       "--detector", "classic", "--estimator", "perspective", "--no-progress"])
+    result = CliRunner().invoke(
+        main,
+        [
+            "run",
+            str(photos),
+            "--camera",
+            str(camera),
+            "--out",
+            str(tmp_path / "r.csv"),
+            "--detector",
+            "classic",
+            "--estimator",
+            "perspective",
+            "--no-progress",
+        ],
+    )
     assert result.exit_code == 1 and message in result.output and "Traceback" not in result.output
     assert not (tmp_path / "r.csv").exists()
 
@@ -288,18 +320,26 @@ def test_a_polite_failure_is_not_a_plugin_error(small):
 
 def test_a_hung_plugin_times_out_in_process_and_is_not_called_again_on_the_item(small):
     start = time.monotonic()
-    rows = run(find_items(small), ["classic", "plugins_for_tests:hangs"],
-               ["perspective", "plugins_for_tests:estimator_hangs"], call_timeout_s=0.5)
+    rows = run(
+        find_items(small),
+        ["classic", "plugins_for_tests:hangs"],
+        ["perspective", "plugins_for_tests:estimator_hangs"],
+        call_timeout_s=0.5,
+    )
     elapsed = time.monotonic() - start
     assert elapsed < 20  # 2 items × (one detector + one estimator call) × 0.5 s, plus the real work
     hung_detector = [r for r in rows if r["detector"] == "plugins_for_tests:hangs"]
     assert [r["reason"] for r in hung_detector] == [
-        f"{PLUGIN_ERROR_PREFIX}plugins_for_tests:hangs did not return within 0.5 s"] * 2
+        f"{PLUGIN_ERROR_PREFIX}plugins_for_tests:hangs did not return within 0.5 s"
+    ] * 2
     hung_estimator = [r for r in rows if r["estimator"] == "plugins_for_tests:estimator_hangs"]
     assert len(hung_estimator) == 6 and not any(r["ok"] for r in hung_estimator)
     reasons = [r["reason"] for r in hung_estimator]
     assert reasons.count(f"{PLUGIN_ERROR_PREFIX}plugins_for_tests:estimator_hangs did not return within 0.5 s") == 2
-    assert sum(r.startswith(f"{PLUGIN_ERROR_PREFIX}plugins_for_tests:estimator_hangs not called again") for r in reasons) == 4
+    assert (
+        sum(r.startswith(f"{PLUGIN_ERROR_PREFIX}plugins_for_tests:estimator_hangs not called again") for r in reasons)
+        == 4
+    )
     _assert_scored_against_truth([r for r in rows if r["estimator"] == "perspective"])
 
 
@@ -338,28 +378,35 @@ def test_the_timeout_works_outside_the_main_thread_as_under_dask(small):
 
 # --- the command: --out, the corner file, the summary ---------------------------------------------
 
+
 def _run_cli(*args):
     return CliRunner().invoke(main, ["run", *map(str, args), "--no-progress"])
 
 
-@pytest.mark.parametrize("out, status, message", [
-    ("missing/r.csv", 1, "does not exist"),
-    ("r.txt", 1, "expected RESULTS.csv or RESULTS.parquet"),
-    ("existing.csv", 1, "pass --force"),
-    ("stale.csv", 1, "stale_corners.csv exist(s); pass --force"),
-    ("folder.csv", 2, "is a directory"),  # click's own check of --out
-])
+@pytest.mark.parametrize(
+    "out, status, message",
+    [
+        ("missing/r.csv", 1, "does not exist"),
+        ("r.txt", 1, "expected RESULTS.csv or RESULTS.parquet"),
+        ("existing.csv", 1, "pass --force"),
+        ("stale.csv", 1, "stale_corners.csv exist(s); pass --force"),
+        ("folder.csv", 2, "is a directory"),  # click's own check of --out
+    ],
+)
 def test_out_is_validated_before_any_work(small, tmp_path, monkeypatch, out, status, message):
     (tmp_path / "existing.csv").write_text("mine\n")
     (tmp_path / "stale_corners.csv").write_text("mine\n")
     (tmp_path / "folder.csv").mkdir()
     calls = tmp_path / "calls.txt"
     monkeypatch.setenv("CHECKERPOSE_TEST_CALLS", str(calls))
-    result = _run_cli(small, "--out", tmp_path / out, "--detector", "plugins_for_tests:records_calls",
-                      "--estimator", "perspective")
+    result = _run_cli(
+        small, "--out", tmp_path / out, "--detector", "plugins_for_tests:records_calls", "--estimator", "perspective"
+    )
     assert result.exit_code == status and message in result.output and "Traceback" not in result.output, result.output
     assert not calls.exists()  # refused before a single detector call
-    assert (tmp_path / "existing.csv").read_text() == "mine\n" and (tmp_path / "stale_corners.csv").read_text() == "mine\n"
+    assert (tmp_path / "existing.csv").read_text() == "mine\n" and (
+        tmp_path / "stale_corners.csv"
+    ).read_text() == "mine\n"
     assert not (tmp_path / "missing").exists()
 
 
@@ -372,8 +419,9 @@ def test_results_and_corners_carry_one_run_id_and_force_replaces_both(small, tmp
     assert len({r["run_id"] for r in rows}) == 1 and matching_corners(out, rows) == (corners, "")
     old_corners = corners_path(out).read_bytes()
     # a run that finds no corner must not leave the old corner file beside its results
-    again = _run_cli(small, "--out", out, "--detector", "plugins_for_tests:finds_nothing", "--estimator", "perspective",
-                     "--force")
+    again = _run_cli(
+        small, "--out", out, "--detector", "plugins_for_tests:finds_nothing", "--estimator", "perspective", "--force"
+    )
     assert again.exit_code == 0, again.output
     assert read_csv(corners_path(out)) == [] and corners_path(out).read_bytes() != old_corners
     new_rows = read_csv(out)
@@ -389,34 +437,59 @@ def test_the_command_records_every_failure_counts_them_and_exits_0(small, tmp_pa
     (folder / "000001.json").write_text("[]")
     (folder / "notes.json").write_text("{}")
     out = tmp_path / "r.csv"
-    result = _run_cli(folder, "--out", out, "--detector", "classic", "--detector", "plugins_for_tests:raises",
-                      "--estimator", "perspective")
+    result = _run_cli(
+        folder,
+        "--out",
+        out,
+        "--detector",
+        "classic",
+        "--detector",
+        "plugins_for_tests:raises",
+        "--estimator",
+        "perspective",
+    )
     assert result.exit_code == 0, result.output
     rows = read_csv(out)
     failed = [r for r in rows if not r["ok"]]
     plugin = [r for r in failed if r["reason"].startswith(PLUGIN_ERROR_PREFIX)]
     assert len(plugin) == 1 and len(failed) == 1 + 2  # the plugin on item 0; item 1 for both detectors
-    assert f"{len(rows)} rows, {len(rows) - len(failed)} ok, {len(failed)} failed ({len(plugin)} plugin error)" \
+    assert (
+        f"{len(rows)} rows, {len(rows) - len(failed)} ok, {len(failed)} failed ({len(plugin)} plugin error)"
         in result.output
+    )
     assert "warning: skipped 1 file(s)" in result.output and "notes.json" in result.output
 
 
 def test_a_plugin_that_kills_its_worker_process_is_a_recorded_plugin_error_and_the_run_goes_on(small, tmp_path):
     out = tmp_path / "r.csv"
-    result = _run_cli(small, "--out", out, "--detector", "plugins_for_tests:kills_the_process", "--detector", "classic",
-                      "--estimator", "cv_sqpnp", "--workers", "2")
+    result = _run_cli(
+        small,
+        "--out",
+        out,
+        "--detector",
+        "plugins_for_tests:kills_the_process",
+        "--detector",
+        "classic",
+        "--estimator",
+        "cv_sqpnp",
+        "--workers",
+        "2",
+    )
     assert result.exit_code == 0 and "Traceback" not in result.output, result.output
     rows = read_csv(out)
     dead = [r for r in rows if r["detector"] == "plugins_for_tests:kills_the_process"]
     assert [r["reason"] for r in dead] == [
         f"{PLUGIN_ERROR_PREFIX}plugins_for_tests:kills_the_process ended its worker process (exit status 3) "
-        f"while scoring {item}" for item in ("000000", "000001")]
+        f"while scoring {item}"
+        for item in ("000000", "000001")
+    ]
     assert "(2 plugin errors)" in result.output
     for rows_of_item in _by_item([r for r in rows if r["detector"] == "classic"]).values():
         _assert_scored_against_truth(rows_of_item)  # the item is scored again without the plugin that died
 
 
 # --- plugins that end, hang or fool their process, and estimates taken on trust (QA findings) ------
+
 
 def test_a_plugin_ending_its_interpreter_with_status_0_or_a_segfault_is_a_plugin_error(small):
     """In-process, os._exit(0) ended `run` with status 0 and no CSV; a user plugin now runs in a child."""
@@ -426,7 +499,8 @@ def test_a_plugin_ending_its_interpreter_with_status_0_or_a_segfault_is_a_plugin
     assert reasons == {
         names[0]: f"{PLUGIN_ERROR_PREFIX}{names[0]} ended its worker process (exit status 0) while scoring 000000",
         names[1]: f"{PLUGIN_ERROR_PREFIX}{names[1]} ended its worker process (killed by signal SIGSEGV) while "
-                  "scoring 000000"}
+        "scoring 000000",
+    }
     _assert_scored_against_truth([r for r in rows if r["detector"] == "classic"])
 
 
@@ -434,10 +508,12 @@ def test_the_timeout_cannot_be_swallowed_by_except_exception(small):
     """CallTimeout is a BaseException: `except Exception` in a plugin cannot catch it (in-process)."""
     assert not issubclass(CallTimeout, Exception)
     start = time.monotonic()
-    rows = score_item(find_items(small)[0], ["plugins_for_tests:hangs_swallowing_exceptions"], ["perspective"],
-                      call_timeout_s=0.3)
-    assert rows[0]["reason"] == (f"{PLUGIN_ERROR_PREFIX}plugins_for_tests:hangs_swallowing_exceptions did not "
-                                 "return within 0.3 s")
+    rows = score_item(
+        find_items(small)[0], ["plugins_for_tests:hangs_swallowing_exceptions"], ["perspective"], call_timeout_s=0.3
+    )
+    assert rows[0]["reason"] == (
+        f"{PLUGIN_ERROR_PREFIX}plugins_for_tests:hangs_swallowing_exceptions did not return within 0.3 s"
+    )
     assert time.monotonic() - start < 5
 
 
@@ -450,7 +526,8 @@ def test_a_plugin_swallowing_even_the_timeout_has_its_process_killed(small):
     assert time.monotonic() - start < 0.5 + KILL_GRACE_S + 15  # the call, the grace, a fresh worker, the scoring
     assert [r["reason"] for r in rows if r["detector"] == name] == [
         f"{PLUGIN_ERROR_PREFIX}{name} did not return within 0.5 s (its worker process was killed "
-        f"{KILL_GRACE_S:g} s later) while scoring 000000"]
+        f"{KILL_GRACE_S:g} s later) while scoring 000000"
+    ]
     _assert_scored_against_truth([r for r in rows if r["detector"] == "classic"])
 
 
@@ -459,7 +536,8 @@ def test_an_estimate_with_ok_not_a_boolean_is_a_plugin_error_and_the_other_rows_
     rows = run(find_items(small)[:1], ["classic"], ["perspective", name])
     mine = [r for r in rows if r["estimator"] == name]
     assert len(mine) == 3 and all(
-        r["reason"] == f"{PLUGIN_ERROR_PREFIX}{name} returned ok='no' (str), expected True or False" for r in mine)
+        r["reason"] == f"{PLUGIN_ERROR_PREFIX}{name} returned ok='no' (str), expected True or False" for r in mine
+    )
     perspective = [r for r in rows if r["estimator"] == "perspective"]
     assert {r["subset"] for r in perspective} == {"all", "outer4", "three"}
     _assert_scored_against_truth(perspective)
@@ -474,7 +552,8 @@ def test_complex_corners_from_a_plugin_are_a_plugin_error(small):
     name = "plugins_for_tests:complex_corners"
     rows = run(find_items(small)[:1], [name], ["perspective"])
     assert [r["reason"] for r in rows] == [
-        f"{PLUGIN_ERROR_PREFIX}{name} returned corners of dtype complex128, expected real numbers (pixels)"]
+        f"{PLUGIN_ERROR_PREFIX}{name} returned corners of dtype complex128, expected real numbers (pixels)"
+    ]
 
 
 def test_a_pose_behind_the_camera_is_refused_and_the_reprojection_rms_is_runs_own(small):
@@ -492,21 +571,25 @@ def test_a_pose_behind_the_camera_is_refused_and_the_reprojection_rms_is_runs_ow
 
     for row in (r for r in rows if r["estimator"] == liar):
         index = subset_indices(item.target.corners(), row["subset"])
-        projected, _ = cv2.projectPoints(item.target.corners()[index], np.zeros(3), np.array([0.0, 0.0, 1000.0]),
-                                         np.array(truth["K"]), None)
+        projected, _ = cv2.projectPoints(
+            item.target.corners()[index], np.zeros(3), np.array([0.0, 0.0, 1000.0]), np.array(truth["K"]), None
+        )
         expected = np.sqrt(np.mean(np.sum((projected.reshape(-1, 2) - detected[index]) ** 2, axis=1)))
         assert row["ok"] and expected > 10 and row["reproj_rms_px"] == pytest.approx(expected, rel=1e-9)
 
 
-@pytest.mark.parametrize("K, found", [
-    ([[800.0, 40.0, 319.5], [0.0, 800.0, 239.5], [0.0, 0.0, 1.0]], "40"),
-    ([[800.0, 0.0, 319.5], [0.0, 800.0, 239.5], [0.001, 0.0, 1.0]], "0.001"),
-])
+@pytest.mark.parametrize(
+    "K, found",
+    [
+        ([[800.0, 40.0, 319.5], [0.0, 800.0, 239.5], [0.0, 0.0, 1.0]], "40"),
+        ([[800.0, 0.0, 319.5], [0.0, 800.0, 239.5], [0.001, 0.0, 1.0]], "0.001"),
+    ],
+)
 def test_a_camera_file_whose_K_is_not_a_pinhole_is_a_usage_error_naming_the_file(small, tmp_path, K, found):
     truth = json.loads((small / "000000.json").read_text())
     camera = tmp_path / "camera.json"
     camera.write_text(json.dumps({"K": K, "width": 640, "height": 480, "target": truth["target"]}))
-    with pytest.raises(ValueError, match="camera.json") as error:
+    with pytest.raises(ValueError, match=r"camera\.json") as error:
         find_items(small, camera)
     assert "expected K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, found" in str(error.value)
     assert found in str(error.value).split("found", 1)[1]
@@ -516,8 +599,11 @@ def test_a_camera_file_whose_K_is_not_a_pinhole_is_a_usage_error_naming_the_file
 def test_out_in_a_folder_where_no_file_can_be_created_is_refused_before_any_work(small, tmp_path, monkeypatch):
     calls = tmp_path / "calls.txt"
     monkeypatch.setenv("CHECKERPOSE_TEST_CALLS", str(calls))
-    result = _run_cli(small, "--out", "/proc/r.csv", "--detector", "plugins_for_tests:records_calls",
-                      "--estimator", "perspective")
-    assert result.exit_code == 1 and "cannot write /proc/r.csv: a file cannot be created in the folder /proc" \
-        in result.output, result.output
+    result = _run_cli(
+        small, "--out", "/proc/r.csv", "--detector", "plugins_for_tests:records_calls", "--estimator", "perspective"
+    )
+    assert (
+        result.exit_code == 1
+        and "cannot write /proc/r.csv: a file cannot be created in the folder /proc" in result.output
+    ), result.output
     assert not calls.exists()

@@ -19,7 +19,14 @@ from checkerpose.estimate import Estimate, estimator_spec
 from checkerpose.eval.items import Item
 from checkerpose.eval.results import COLUMNS
 from checkerpose.eval.scoring import (
-    PLUGIN_ERROR_PREFIX, PluginCalls, PluginError, PluginTimeout, detect, estimate, score, score_item,
+    PLUGIN_ERROR_PREFIX,
+    PluginCalls,
+    PluginError,
+    PluginTimeout,
+    detect,
+    estimate,
+    score,
+    score_item,
 )
 
 CAMERA = Camera(800.0, 810.0, 319.5, 239.5, 640, 480)
@@ -39,8 +46,16 @@ TRUE_CORNERS = _projected(TARGET.corners(), RVEC, TVEC)
 def _item(tmp_path, **change) -> Item:
     image = tmp_path / "a.png"
     cv2.imwrite(str(image), np.zeros((CAMERA.height, CAMERA.width), np.uint8))
-    fields = {"name": "a", "image_path": str(image), "camera": CAMERA, "target": TARGET, "pose": TRUTH,
-              "corners": TRUE_CORNERS, "source": "a.json", **change}
+    fields = {
+        "name": "a",
+        "image_path": str(image),
+        "camera": CAMERA,
+        "target": TARGET,
+        "pose": TRUTH,
+        "corners": TRUE_CORNERS,
+        "source": "a.json",
+        **change,
+    }
     return Item(**fields)
 
 
@@ -71,6 +86,7 @@ def _turned(pose: Pose, degrees: float, axis=(0.0, 0.0, 1.0)) -> Pose:
 
 # ----------------------------------------------------------------------------------------------- detect
 
+
 def test_detect_measures_the_corners_against_the_truth(tmp_path):
     offsets = np.zeros_like(TRUE_CORNERS)
     offsets[0], offsets[5] = (0.3, -0.4), (0.0, 1.2)  # 0.5 px and 1.2 px off
@@ -79,8 +95,12 @@ def test_detect_measures_the_corners_against_the_truth(tmp_path):
     corners = TRUE_CORNERS + offsets
     corners[11] = np.nan
     item = _item(tmp_path)
-    result = detect(item, np.zeros((480, 640), np.uint8), "classic",
-                    PluginCalls(_answers(classic=_detection(corners, found, "partial"))))
+    result = detect(
+        item,
+        np.zeros((480, 640), np.uint8),
+        "classic",
+        PluginCalls(_answers(classic=_detection(corners, found, "partial"))),
+    )
     assert result.reason == "" and result.status == "partial"
     rms = math.sqrt((0.5**2 + 1.2**2) / 11)  # over the 11 found corners
     assert result.corner_rms_px == pytest.approx(rms) and result.corner_sigma_px == pytest.approx(rms / math.sqrt(2))
@@ -89,13 +109,18 @@ def test_detect_measures_the_corners_against_the_truth(tmp_path):
     assert result.residuals[0]["u_true"] == pytest.approx(TRUE_CORNERS[0, 0])
 
 
-@pytest.mark.parametrize("answer, reason", [
-    (PluginError(f"{PLUGIN_ERROR_PREFIX}classic raised RuntimeError: boom"),
-     "plugin error: classic raised RuntimeError: boom"),
-    (ValueError("image too small"), "classic: image too small"),
-    (np.zeros((12, 2)), f"{PLUGIN_ERROR_PREFIX}classic returned ndarray, expected a checkerpose.detect.Detection"),
-    (Detection(np.full((12, 2), np.nan), "not_found", "no board here"), "no board here"),
-])
+@pytest.mark.parametrize(
+    "answer, reason",
+    [
+        (
+            PluginError(f"{PLUGIN_ERROR_PREFIX}classic raised RuntimeError: boom"),
+            "plugin error: classic raised RuntimeError: boom",
+        ),
+        (ValueError("image too small"), "classic: image too small"),
+        (np.zeros((12, 2)), f"{PLUGIN_ERROR_PREFIX}classic returned ndarray, expected a checkerpose.detect.Detection"),
+        (Detection(np.full((12, 2), np.nan), "not_found", "no board here"), "no board here"),
+    ],
+)
 def test_a_detection_that_gives_nothing_to_estimate_from_says_why(tmp_path, answer, reason):
     result = detect(_item(tmp_path), np.zeros((480, 640), np.uint8), "classic", PluginCalls(_answers(classic=answer)))
     assert result.reason.startswith(reason) and result.residuals == []
@@ -104,8 +129,10 @@ def test_a_detection_that_gives_nothing_to_estimate_from_says_why(tmp_path, answ
 def test_a_plugin_that_timed_out_is_not_called_again_on_the_item():
     call = _answers(slow=PluginTimeout(f"{PLUGIN_ERROR_PREFIX}slow did not return within 1 s"))
     calls = PluginCalls(call)
-    for expected in ("plugin error: slow did not return within 1 s",
-                     "plugin error: slow not called again on this item: slow did not return within 1 s"):
+    for expected in (
+        "plugin error: slow did not return within 1 s",
+        "plugin error: slow not called again on this item: slow did not return within 1 s",
+    ):
         with pytest.raises(PluginError) as error:
             calls("slow", print, ())
         assert str(error.value) == expected
@@ -113,6 +140,7 @@ def test_a_plugin_that_timed_out_is_not_called_again_on_the_item():
 
 
 # ----------------------------------------------------------------------------------------------- estimate
+
 
 def _estimate(*poses: Pose, ok: bool = True, reason: str = "") -> Estimate:
     return Estimate(ok=ok, reason=reason, poses=poses, rms=0.0 if ok else None)
@@ -122,8 +150,9 @@ def test_the_scored_pose_is_reprojected_by_run_itself(tmp_path):
     obj = TARGET.corners()
     img = TRUE_CORNERS + 0.1  # every corner 0.1 px right and down
     wrong = _turned(TRUTH, 3.0)  # about 3 px off at the corners; the estimate claims 0
-    result = estimate(estimator_spec("perspective"), obj, img, CAMERA,
-                      PluginCalls(_answers(perspective=_estimate(wrong))))
+    result = estimate(
+        estimator_spec("perspective"), obj, img, CAMERA, PluginCalls(_answers(perspective=_estimate(wrong)))
+    )
     expected = np.sqrt(np.mean(np.sum((_projected(obj, cv2.Rodrigues(wrong.R)[0], wrong.t) - img) ** 2, axis=1)))
     assert result.ok and result.pose is wrong and result.n_solutions == 1
     assert result.reproj_rms_px == pytest.approx(expected, rel=1e-9) and expected > 1
@@ -137,8 +166,9 @@ def test_poses_behind_the_camera_are_dropped_and_none_left_is_refused():
     assert result.ok and result.pose is TRUTH and result.n_solutions == 2
     refused = estimate(spec, obj, TRUE_CORNERS, CAMERA, PluginCalls(_answers(perspective=_estimate(behind))))
     assert not refused.ok and refused.pose is None and refused.n_solutions == 1
-    assert refused.reason == ("perspective's pose puts 12 of 12 target points behind the camera (z ≤ 0): "
-                              "not a solution, not scored")
+    assert refused.reason == (
+        "perspective's pose puts 12 of 12 target points behind the camera (z ≤ 0): not a solution, not scored"
+    )
 
 
 def test_of_several_exact_fits_on_three_points_the_one_nearest_the_truth_is_scored():
@@ -152,34 +182,51 @@ def test_of_several_exact_fits_on_three_points_the_one_nearest_the_truth_is_scor
     assert estimate(estimator_spec("church"), obj, img, CAMERA, PluginCalls(_answers(church=answer))).pose is far
     # an estimator that ranks its poses: its first, truth or not
     four = TARGET.outer_corner_indices()
-    ranked = estimate(estimator_spec("church4"), TARGET.corners()[four], TRUE_CORNERS[four], CAMERA,
-                      PluginCalls(_answers(church4=answer)), TRUTH.R)
+    ranked = estimate(
+        estimator_spec("church4"),
+        TARGET.corners()[four],
+        TRUE_CORNERS[four],
+        CAMERA,
+        PluginCalls(_answers(church4=answer)),
+        TRUTH.R,
+    )
     assert ranked.pose is far
 
 
-@pytest.mark.parametrize("answer, reason, solutions", [
-    (_estimate(ok=False, reason="degenerate"), "degenerate", 0),
-    (_estimate(ok=False), "perspective failed (no reason)", 0),
-    (ValueError("points on one line"), "points on one line", None),
-    (Estimate(ok=True, poses=()), f"{PLUGIN_ERROR_PREFIX}perspective returned ok=True without a pose", None),
-    ("a pose", f"{PLUGIN_ERROR_PREFIX}perspective returned str, expected a checkerpose.estimate.Estimate", None),
-])
+@pytest.mark.parametrize(
+    "answer, reason, solutions",
+    [
+        (_estimate(ok=False, reason="degenerate"), "degenerate", 0),
+        (_estimate(ok=False), "perspective failed (no reason)", 0),
+        (ValueError("points on one line"), "points on one line", None),
+        (Estimate(ok=True, poses=()), f"{PLUGIN_ERROR_PREFIX}perspective returned ok=True without a pose", None),
+        ("a pose", f"{PLUGIN_ERROR_PREFIX}perspective returned str, expected a checkerpose.estimate.Estimate", None),
+    ],
+)
 def test_an_estimate_that_is_not_scored_says_why(answer, reason, solutions):
-    result = estimate(estimator_spec("perspective"), TARGET.corners(), TRUE_CORNERS, CAMERA,
-                      PluginCalls(_answers(perspective=answer)))
+    result = estimate(
+        estimator_spec("perspective"), TARGET.corners(), TRUE_CORNERS, CAMERA, PluginCalls(_answers(perspective=answer))
+    )
     assert not result.ok and result.pose is None and result.reason.startswith(reason)
     assert result.n_solutions == solutions
 
 
 # ----------------------------------------------------------------------------------------------- score
 
+
 def test_the_row_holds_the_errors_the_estimated_pose_and_the_agreement(tmp_path):
     item = _item(tmp_path)
     pose = Pose(_turned(TRUTH, 2.0, (0.0, 1.0, 0.0)).R, TRUTH.t + [3.0, 0.0, 4.0])
-    result = estimate(estimator_spec("projective"), TARGET.corners(), TRUE_CORNERS, CAMERA,
-                      PluginCalls(_answers(projective=_estimate(pose))))
-    detection = detect(item, np.zeros((480, 640), np.uint8), "classic", PluginCalls(_answers(classic=_detection(
-        TRUE_CORNERS))))
+    result = estimate(
+        estimator_spec("projective"),
+        TARGET.corners(),
+        TRUE_CORNERS,
+        CAMERA,
+        PluginCalls(_answers(projective=_estimate(pose))),
+    )
+    detection = detect(
+        item, np.zeros((480, 640), np.uint8), "classic", PluginCalls(_answers(classic=_detection(TRUE_CORNERS)))
+    )
     reference = _turned(pose, 0.5)
     row = score(item, detection, "all", 12, result, 0.01, reference)
     assert row["rot_err_deg"] == pytest.approx(2.0) and row["trans_err_mm"] == pytest.approx(5.0)
@@ -195,15 +242,26 @@ def test_the_row_holds_the_errors_the_estimated_pose_and_the_agreement(tmp_path)
 
 # ----------------------------------------------------------------------------------------------- one item
 
+
 def test_an_item_gives_one_row_per_subset_and_estimator_that_accepts_its_points(tmp_path):
     item = _item(tmp_path)
-    call = _answers(classic=_detection(TRUE_CORNERS + 0.05), perspective=_estimate(TRUTH),
-                    church=_estimate(_turned(TRUTH, 0.2)), projective=_estimate(_turned(TRUTH, 0.1)))
+    call = _answers(
+        classic=_detection(TRUE_CORNERS + 0.05),
+        perspective=_estimate(TRUTH),
+        church=_estimate(_turned(TRUTH, 0.2)),
+        projective=_estimate(_turned(TRUTH, 0.1)),
+    )
     scored = score_item(item, ["classic"], ["perspective", "church", "projective"], call)
     kept = {(r["subset"], r["estimator"]): r for r in scored.rows}
     # church takes exactly three points, projective at least four, perspective three or more
-    assert sorted(kept) == [("all", "perspective"), ("all", "projective"), ("outer4", "perspective"),
-                            ("outer4", "projective"), ("three", "church"), ("three", "perspective")]
+    assert sorted(kept) == [
+        ("all", "perspective"),
+        ("all", "projective"),
+        ("outer4", "perspective"),
+        ("outer4", "projective"),
+        ("three", "church"),
+        ("three", "perspective"),
+    ]
     assert all(list(row) == list(COLUMNS) for row in scored.rows)
     assert kept[("all", "projective")]["n_points"] == 12 and kept[("three", "church")]["n_points"] == 3
     assert kept[("all", "projective")]["agreement_deg"] == pytest.approx(0.1)
@@ -223,13 +281,15 @@ def test_an_incomplete_subset_and_an_unreadable_image_are_failed_rows(tmp_path):
     rows = score_item(_item(tmp_path), ["classic"], ["perspective"], call).rows
     outer4 = [r for r in rows if r["subset"] == "outer4"]
     assert [(r["estimator"], r["ok"], r["n_points"], r["reason"]) for r in outer4] == [
-        ("", False, 3, "subset outer4 incomplete: corners not found")]
+        ("", False, 3, "subset outer4 incomplete: corners not found")
+    ]
     assert {r["subset"] for r in rows if r["ok"]} == {"all", "three"}
     missing = _item(tmp_path, image_path=str(tmp_path / "gone.png"))
     rows = score_item(missing, ["classic", "sb"], ["perspective"], call).rows
     assert [(r["detector"], r["ok"], r["reason"]) for r in rows] == [
         ("classic", False, "cannot read image gone.png (missing, truncated or not an image)"),
-        ("sb", False, "cannot read image gone.png (missing, truncated or not an image)")]
+        ("sb", False, "cannot read image gone.png (missing, truncated or not an image)"),
+    ]
 
 
 def test_a_photograph_without_truth_reports_its_pose_and_no_errors(tmp_path):

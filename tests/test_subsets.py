@@ -66,13 +66,20 @@ def test_the_names_are_the_vocabulary():
     assert SUBSETS == ("all", "outer4", "three")
 
 
-@pytest.mark.parametrize("points, name, message", [
-    (np.zeros((4, 2)), "four", r"expected a subset in \('all', 'outer4', 'three'\), found 'four'"),
-    (np.zeros((4,)), "all", r"expected object points of shape \(N, 2\) or \(N, 3\), found shape \(4,\)"),
-    ([[0.0, np.nan], [1.0, 0.0]], "outer4", "expected finite object points, found NaN or inf"),
-    ([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]], "outer4", "expected four distinct extreme points for the subset 'outer4'"),
-    (np.zeros((0, 2)), "three", "expected four distinct extreme points for the subset 'three', found no points"),
-])
+@pytest.mark.parametrize(
+    "points, name, message",
+    [
+        (np.zeros((4, 2)), "four", r"expected a subset in \('all', 'outer4', 'three'\), found 'four'"),
+        (np.zeros((4,)), "all", r"expected object points of shape \(N, 2\) or \(N, 3\), found shape \(4,\)"),
+        ([[0.0, np.nan], [1.0, 0.0]], "outer4", "expected finite object points, found NaN or inf"),
+        (
+            [[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]],
+            "outer4",
+            "expected four distinct extreme points for the subset 'outer4'",
+        ),
+        (np.zeros((0, 2)), "three", "expected four distinct extreme points for the subset 'three', found no points"),
+    ],
+)
 def test_bad_input_says_what_was_expected_and_found(points, name, message):
     with pytest.raises(ValueError, match=message):
         subset_indices(points, name)
