@@ -54,6 +54,39 @@ def _show_progress(progress: bool | None) -> bool:
     return sys.stderr.isatty() if progress is None else progress
 
 
+# --- options several commands share ----------------------------------------------------------------------
+
+
+def _preset_option(kind: str, help: str, default: str | None = "horn1999"):
+    """``--preset``: one of the shipped presets of ``kind`` (:func:`checkerpose.eval.config.presets`)."""
+    return click.option(
+        "--preset", type=click.Choice(presets(kind)), default=default, show_default=default is not None, help=help
+    )
+
+
+def _file_option(option: str, dest: str, help: str, exists: bool = False):
+    """An optional file option (not a folder); ``exists``: it must exist."""
+    return click.option(
+        option, dest, type=click.Path(exists=exists, dir_okay=False, path_type=Path), default=None, help=help
+    )
+
+
+def _vector_option(option: str, metavar: str, help: str):
+    """An optional option of three numbers."""
+    return click.option(option, type=float, nargs=3, default=None, metavar=metavar, help=help)
+
+
+_workers_option = click.option(
+    "--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Local worker processes."
+)
+_scheduler_option = click.option(
+    "--scheduler", default=None, metavar="tcp://HOST:PORT", help="A dask.distributed scheduler."
+)
+_progress_option = click.option(
+    "--progress/--no-progress", default=None, help="Progress bar (default: when stderr is a terminal)."
+)
+
+
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="checkerpose")
 def main() -> None:
@@ -61,13 +94,7 @@ def main() -> None:
 
 
 @main.command()
-@click.option(
-    "--preset",
-    type=click.Choice(presets("montecarlo")),
-    default="horn1999",
-    show_default=True,
-    help="Shipped configuration (the paper's Monte Carlo setting).",
-)
+@_preset_option("montecarlo", "Shipped configuration (the paper's Monte Carlo setting).")
 @click.option(
     "--config",
     "config_path",
@@ -101,15 +128,9 @@ def main() -> None:
     default=None,
     help="Vary one parameter over its default values and write curves with the CRLB.",
 )
-@click.option(
-    "--json",
-    "json_path",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=None,
-    help="Write the figures (or the sweep curves) as JSON (schema in README).",
-)
+@_file_option("--json", "json_path", "Write the figures (or the sweep curves) as JSON (schema in README).")
 @click.option("--force", is_flag=True, help="Overwrite an existing --json file.")
-@click.option("--progress/--no-progress", default=None, help="Progress bar (default: when stderr is a terminal).")
+@_progress_option
 def montecarlo(preset, config_path, trials, sigma, seed, estimators, sweep, json_path, force, progress) -> None:
     """Monte Carlo over image noise: every estimator beside the Cramér–Rao bound and the paper's figures."""
     from checkerpose.eval.config import load
@@ -161,28 +182,14 @@ def _check_spp(context, parameter, spp: int) -> int:
 
 
 @main.command()
-@click.option(
-    "--preset",
-    type=click.Choice(presets("montecarlo")),
-    default="horn1999",
-    show_default=True,
-    help="Camera, board and default pose (horn1999: f = 18 mm, 8.4 µm pixels, 1280×1024, 60° tilt, 1600 mm).",
+@_preset_option(
+    "montecarlo", "Camera, board and default pose (horn1999: f = 18 mm, 8.4 µm pixels, 1280×1024, 60° tilt, 1600 mm)."
 )
-@click.option(
-    "--rvec",
-    type=float,
-    nargs=3,
-    default=None,
-    metavar="RX RY RZ",
-    help="Target rotation, OpenCV rotation vector in radians (default: the preset's tilt).",
+@_vector_option(
+    "--rvec", "RX RY RZ", "Target rotation, OpenCV rotation vector in radians (default: the preset's tilt)."
 )
-@click.option(
-    "--tvec",
-    type=float,
-    nargs=3,
-    default=None,
-    metavar="TX TY TZ",
-    help="Target position in the camera frame, mm (default: the preset's distance on the axis).",
+@_vector_option(
+    "--tvec", "TX TY TZ", "Target position in the camera frame, mm (default: the preset's distance on the axis)."
 )
 @click.option(
     "--spp",
@@ -277,16 +284,11 @@ def render(
 
 @main.command()
 @click.argument("config", required=False)
-@click.option(
-    "--preset",
-    type=click.Choice(presets("dataset")),
-    default=None,
-    help="A shipped dataset config instead of CONFIG.toml.",
-)
+@_preset_option("dataset", "A shipped dataset config instead of CONFIG.toml.", default=None)
 @click.option("--count", type=click.IntRange(min=1), default=None, help="Items (default: the config's).")
 @click.option("--seed", type=click.IntRange(min=0), default=None, help="Root seed (default: the config's).")
-@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Local worker processes.")
-@click.option("--scheduler", default=None, metavar="tcp://HOST:PORT", help="A dask.distributed scheduler.")
+@_workers_option
+@_scheduler_option
 @click.option(
     "--format",
     "layout",
@@ -303,7 +305,7 @@ def render(
     "or write into a non-empty folder beside its files. Never touches a folder whose manifest.json "
     "is not checkerpose's, nor a file checkerpose did not write.",
 )
-@click.option("--progress/--no-progress", default=None)
+@_progress_option
 def generate(config, preset, count, seed, workers, scheduler, layout, out_dir, force, progress) -> None:
     """Render a dataset: CONFIG.toml (or --preset) → OUT with a manifest; resumable (a larger --count adds
     items), deterministic."""
@@ -360,12 +362,11 @@ def generate(config, preset, count, seed, workers, scheduler, layout, out_dir, f
 @click.option(
     "--estimator", "estimators", multiple=True, help="Estimator name or module:function; repeatable (default: all)."
 )
-@click.option(
+@_file_option(
     "--camera",
     "camera_file",
-    type=click.Path(exists=True, dir_okay=False, path_type=Path),
-    default=None,
-    help="For photographs: JSON with K, width, height, dist (OpenCV coefficients) and optionally target.",
+    "For photographs: JSON with K, width, height, dist (OpenCV coefficients) and optionally target.",
+    exists=True,
 )
 @click.option(
     "--target",
@@ -375,8 +376,8 @@ def generate(config, preset, count, seed, workers, scheduler, layout, out_dir, f
     metavar="SQUARES_X SQUARES_Y SQUARE_MM",
     help="The board in photographs, if the camera file does not name it.",
 )
-@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True)
-@click.option("--scheduler", default=None, metavar="tcp://HOST:PORT")
+@_workers_option
+@_scheduler_option
 @click.option(
     "--call-timeout",
     "call_timeout",
@@ -386,7 +387,7 @@ def generate(config, preset, count, seed, workers, scheduler, layout, out_dir, f
     help="Seconds a detector or estimator call may take before it is recorded as a plugin error (0: no limit).",
 )
 @click.option("--force", is_flag=True, help="Overwrite RESULTS and RESULTS_corners.csv (nothing else).")
-@click.option("--progress/--no-progress", default=None)
+@_progress_option
 def run_command(
     folder, out_path, detectors, estimators, camera_file, target_spec, workers, scheduler, call_timeout, force, progress
 ) -> None:
@@ -444,12 +445,8 @@ def run_command(
 
 @main.command()
 @click.argument("results", type=click.Path(exists=True, dir_okay=False, path_type=Path))
-@click.option(
-    "--montecarlo",
-    "montecarlo_path",
-    type=click.Path(exists=True, dir_okay=False, path_type=Path),
-    default=None,
-    help="JSON from `checkerpose montecarlo --json`: the paper's table.",
+@_file_option(
+    "--montecarlo", "montecarlo_path", "JSON from `checkerpose montecarlo --json`: the paper's table.", exists=True
 )
 @click.option(
     "--dataset",
@@ -491,24 +488,16 @@ class UsageFailure(click.ClickException):
 
 @main.command()
 @click.option("--suite", default="ci", show_default=True, help="A built-in suite (ci) or a suite FILE.toml.")
-@click.option(
-    "--baseline",
-    "baseline_path",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=None,
-    help="Baseline JSON (default: the suite's committed baseline).",
-)
+@_file_option("--baseline", "baseline_path", "Baseline JSON (default: the suite's committed baseline).")
 @click.option("--detector", default="classic", show_default=True, help="Detector name or module:function.")
 @click.option("--estimator", default="perspective", show_default=True, help="Estimator name or module:function.")
-@click.option(
+@_file_option(
     "--junit",
     "junit_path",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=None,
-    help="Write JUnit XML: one testcase per scenario × metric (with <error> when the gate cannot measure).",
+    "Write JUnit XML: one testcase per scenario × metric (with <error> when the gate cannot measure).",
 )
 @click.option("--update-baseline", is_flag=True, help="Rewrite the baseline with this run's figures.")
-@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True)
+@_workers_option
 @click.option(
     "--call-timeout",
     "call_timeout",
