@@ -248,20 +248,28 @@ def _ci_text():
     return importlib.resources.files("checkerpose.eval").joinpath("presets/suites/ci.toml").read_text()
 
 
+def _replace_first_metric(text: str, replacement: str) -> str:
+    """The baseline's text with its first metric's value written as ``replacement`` (the rest untouched)."""
+    first = next(iter(json.loads(text)["metrics"].values()))
+    value = f": {json.dumps(next(iter(first.values())))},"
+    assert text.count(value) == 1, value
+    return text.replace(value, f": {replacement},")
+
+
 @pytest.mark.parametrize(
     "edit, message",
     [
         (lambda text: text.replace('"suite_sha256": "', '"suite_sha256": "0'), "is not from this suite"),
-        (lambda text: text.replace("0.03246379646987914", "Infinity"), "non-standard JSON constant Infinity"),
-        (lambda text: text.replace("0.03246379646987914", "NaN"), "non-standard JSON constant NaN"),
-        (lambda text: text.replace("0.03246379646987914", "true"), "lacks finite numbers"),
-        (lambda text: text.replace("0.03246379646987914", '"0.03"'), "lacks finite numbers"),
-        (lambda text: text.replace("0.03246379646987914", "-1"), "expected metrics ≥ 0, found"),
+        (lambda text: _replace_first_metric(text, "Infinity"), "non-standard JSON constant Infinity"),
+        (lambda text: _replace_first_metric(text, "NaN"), "non-standard JSON constant NaN"),
+        (lambda text: _replace_first_metric(text, "true"), "lacks finite numbers"),
+        (lambda text: _replace_first_metric(text, '"0.03"'), "lacks finite numbers"),
+        (lambda text: _replace_first_metric(text, "-1"), "expected metrics ≥ 0, found"),
     ],
 )
 def test_a_baseline_that_cannot_be_trusted_is_refused(tmp_path, edit, message):
     text = _ci_baseline().read_text()
-    assert "0.03246379646987914" in text
+    assert edit(text) != text
     (tmp_path / "b.json").write_text(edit(text))
     result = _regress("--baseline", str(tmp_path / "b.json"), "--junit", str(tmp_path / "j.xml"))
     assert result.exit_code == 2 and message in result.output and "Traceback" not in result.output, result.output
