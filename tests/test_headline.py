@@ -13,11 +13,10 @@ ITEMS = 32
 
 
 def test_perspective_beats_projective_on_pixels_and_sits_near_the_bound(tmp_path):
-    # the horn1999 dataset (paper's camera, 168 mm board, 55–65° tilt at 1500–1700 mm), fewer samples per pixel
-    raw = dict(load("dataset", "horn1999").raw)
-    raw.update(count=ITEMS, seed=4)
-    raw["render"] = {"spp": 16}
-    config = parse_dataset(raw)
+    """README's headline on pixels: `checkerpose generate --preset horn1999 --count 32 --seed 4` (the paper's
+    camera, a 168 mm board, 55–65° tilt at 1500–1700 mm, the preset's 121 spp, low noise, 1 px blur, 12 bits)
+    scored by classic; README prints the figures `checkerpose run` gives on it."""
+    config = parse_dataset({**load("dataset", "horn1999").raw, "count": ITEMS, "seed": 4})
     assert generate(config, tmp_path, workers=2) == {}
     rows = run(find_items(tmp_path), ["classic"], ["perspective", "projective"], workers=2)
 
@@ -26,14 +25,8 @@ def test_perspective_beats_projective_on_pixels_and_sits_near_the_bound(tmp_path
         assert len(values) == ITEMS, (estimator, subset, len(values))
         return float(np.mean(values))
 
-    perspective4, projective4 = mean("perspective", "outer4"), mean("projective", "outer4")
-    bound4 = mean("perspective", "outer4", "crlb_rot_deg")
-    print(f"outer4: perspective {perspective4:.4f}°, projective {projective4:.4f}°, CRLB {bound4:.4f}°")
-    assert 5 * perspective4 <= projective4
-    assert perspective4 <= 1.3 * bound4
-    perspective_all, projective_all = mean("perspective", "all"), mean("projective", "all")
-    print(
-        f"all: perspective {perspective_all:.4f}°, projective {projective_all:.4f}°, "
-        f"CRLB {mean('perspective', 'all', 'crlb_rot_deg'):.4f}°"
-    )
-    assert perspective_all < projective_all
+    for subset in ("outer4", "all"):
+        perspective, projective = mean("perspective", subset), mean("projective", subset)
+        bound = mean("perspective", subset, "crlb_rot_deg")
+        assert 5 * perspective <= projective, (subset, perspective, projective)  # the paper: an order of magnitude
+        assert perspective <= 1.3 * bound, (subset, perspective, bound)  # near the bound at the measured σ
