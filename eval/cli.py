@@ -136,12 +136,11 @@ def montecarlo(preset, config_path, trials, sigma, seed, estimators, sweep, json
     from checkerpose.eval.config import load
     from checkerpose.eval.montecarlo import (
         DEFAULT_METHODS,
-        format_sweep,
-        format_table,
         parse_method,
         run_monte_carlo,
         run_sweep,
     )
+    from checkerpose.eval.tables import format_monte_carlo, format_sweep
     from checkerpose.io import refuse_existing, write_json
     from checkerpose.provenance import provenance
 
@@ -164,7 +163,7 @@ def montecarlo(preset, config_path, trials, sigma, seed, estimators, sweep, json
                 scenario, trials=trials, seed=seed, methods=methods, progress=_show_progress(progress)
             )
             click.echo(f"{scenario.name}: {trials} trials, σ = {scenario.sigma_px:g} px, seed {seed}")
-            click.echo(format_table(result))
+            click.echo(format_monte_carlo(result))
             document = result.to_dict()
         if json_path is not None:
             write_json(json_path, document | {"versions": provenance()}, force)
@@ -311,8 +310,8 @@ def generate(config, preset, count, seed, workers, scheduler, layout, out_dir, f
     items), deterministic."""
     from checkerpose.eval.config import load, parse_dataset
     from checkerpose.eval.dataset import generate as generate_dataset
-    from checkerpose.eval.dataset import summarise_failures
     from checkerpose.eval.parallel import executor_for
+    from checkerpose.eval.tables import format_failed_items
 
     if (config is None) == (preset is None):
         raise click.UsageError("give exactly one of CONFIG.toml or --preset")
@@ -339,7 +338,7 @@ def generate(config, preset, count, seed, workers, scheduler, layout, out_dir, f
     if dataset.count - len(failures) == 0:  # not one item: exit 1 (some items failing is exit 0, in failures.json)
         raise click.ClickException(
             f"{out_dir}: no item could be made, all {dataset.count} failed (see "
-            f"failures.json): {summarise_failures(failures)}"
+            f"failures.json): {format_failed_items(failures)}"
         )
     click.echo(
         f"{out_dir}: {dataset.count - len(failures)} of {dataset.count} items"

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import json
 import re
-from collections import Counter
 from concurrent.futures import Executor
 from pathlib import Path, PurePosixPath
 
@@ -55,7 +54,6 @@ __all__ = [
     "make_item",
     "manifest_document",
     "read_own_manifest",
-    "summarise_failures",
     "write_bop",
 ]
 
@@ -384,14 +382,6 @@ def generate(
     if export_bop:
         write_bop(config, out_dir)
     return failures
-
-
-def summarise_failures(failures: dict[int, str], shown: int = 3) -> str:
-    """The ``shown`` most common reasons items failed, with their counts, on one line (for the CLI)."""
-    counts = Counter(failures.values()).most_common()
-    text = "; ".join(f"{n}× {reason}" for reason, n in counts[:shown])
-    rest = sum(n for _, n in counts[shown:])
-    return text + (f"; {rest} more with other reasons" if rest else "")
 
 
 def write_bop(config: DatasetConfig, out_dir: Path | str) -> Path:

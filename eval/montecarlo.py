@@ -45,8 +45,6 @@ __all__ = [
     "SWEEPS",
     "MethodResult",
     "MonteCarloResult",
-    "format_sweep",
-    "format_table",
     "parse_method",
     "run_monte_carlo",
     "run_sweep",
@@ -359,63 +357,3 @@ def run_sweep(
         "seed": seed,
         "curve": curve,
     }
-
-
-def _cell(value: float | None, width: int, digits: int) -> str:
-    return f"{value:{width}.{digits}f}" if value is not None else f"{'–':>{width}}"
-
-
-def format_table(result: MonteCarloResult) -> str:
-    """The Monte Carlo table as plain text: one row per method, the bounds, then every method's failures.
-
-    A method that failed every trial has no figures: its row says so instead.
-    """
-    width = max([15] + [len(r.estimator) for r in result.results])
-    header = (
-        f"{'estimator':<{width}} {'points':>6} {'fail':>5} {'mean°':>8} {'median°':>8} {'p95°':>8} "
-        f"{'trans mm':>9} {'CRLB mm':>8} {'CRLB°':>8} {'effic.':>7} {'paper°':>7}"
-    )
-    lines = [header, "-" * len(header)]
-    for r in result.results:
-        paper = _cell(r.paper_mean_attitude_error_deg, 7, 2) if r.paper_mean_attitude_error_deg is not None else " " * 7
-        start = f"{r.estimator:<{width}} {r.n_points:>6} {r.failures:>5} "
-        if r.all_failed:
-            lines.append(f"{start}all {r.trials} trials failed: no figures (reasons below)")
-            continue
-        lines.append(
-            start + f"{_cell(r.mean_attitude_error_deg, 8, 4)} {_cell(r.median_attitude_error_deg, 8, 4)} "
-            f"{_cell(r.p95_attitude_error_deg, 8, 4)} {_cell(r.mean_translation_error_mm, 9, 3)} "
-            f"{r.crlb_mean_translation_error_mm:8.3f} {r.crlb_mean_attitude_error_deg:8.4f} "
-            f"{_cell(r.efficiency, 7, 3)} {paper}"
-        )
-    for n, bound in sorted(result.crlb.items(), reverse=True):
-        lines.append(
-            f"CRLB, {n} points, σ = {bound.sigma_px:g} px: mean δθ {bound.mean_attitude_error_deg:.4f}°, "
-            f"σ(ω) = {np.array2string(bound.rotation_std_deg, precision=4)}°, "
-            f"σ(t) = {np.array2string(bound.translation_std_mm, precision=3)} mm"
-        )
-    for r in result.results:
-        if r.failures:
-            lines.append(f"{r.estimator} ({r.subset}): {r.failures} of {r.trials} trials failed:")
-            lines.extend(f"    {count:>6} × {reason}" for reason, count in r.failure_reasons.items())
-    return "\n".join(lines)
-
-
-def format_sweep(document: dict) -> str:
-    """A sweep (:func:`run_sweep`) as plain text: mean attitude error per value and method, "–" where every
-    trial failed, then the failure counts."""
-    names = [f"{r['estimator']}/{r['n_points']}" for r in document["curve"][0]["results"]]
-    header = f"{document['parameter']:>9} {'CRLB°':>8} " + " ".join(f"{n:>16}" for n in names)
-    lines = [f"mean attitude error (deg) against {document['parameter']}, {document['trials']} trials each", header]
-    failures = []
-    for point in document["curve"]:
-        crlb = point["crlb"][str(point["n_points"])]["mean_attitude_error_deg"]
-        cells = " ".join(_cell(r["mean_attitude_error_deg"], 16, 4) for r in point["results"])
-        lines.append(f"{point['value']:>9g} {crlb:8.4f} {cells}")
-        failures += [
-            f"{point['value']:g}: {r['estimator']} failed {r['failures']} of {r['trials']} trials, e.g. "
-            f"{r['first_failure_reason']}"
-            for r in point["results"]
-            if r["failures"]
-        ]
-    return "\n".join(lines + failures)

@@ -1,25 +1,39 @@
-"""Plain-text tables for a terminal: what ``checkerpose run`` and ``checkerpose regress`` print.
+"""Plain-text tables for a terminal: what ``checkerpose run``, ``regress``, ``montecarlo`` and
+``generate`` print.
 
 Formatting only: the figures are :func:`checkerpose.eval.results.summarise`'s and the failure counts
 :func:`checkerpose.eval.results.failure_reasons`'s, the same the report and the gate use; the gate's checks
-are :func:`checkerpose.eval.regress.compare`'s and its metrics :func:`checkerpose.eval.regress.measure`'s.
+are :func:`checkerpose.eval.regress.compare`'s and its metrics :func:`checkerpose.eval.regress.measure`'s;
+the Monte Carlo figures :func:`checkerpose.eval.montecarlo.run_monte_carlo`'s and
+:func:`~checkerpose.eval.montecarlo.run_sweep`'s; a dataset's failed items
+:func:`checkerpose.eval.dataset.generate`'s. This module imports none of them (nor any stage) at run time.
 """
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Iterable, Mapping
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
+
+import numpy as np
 
 from checkerpose.eval.results import Summary, failure_reasons, is_plugin_error
 
+if TYPE_CHECKING:  # montecarlo imports the estimators: for the annotations only
+    from checkerpose.eval.montecarlo import MonteCarloResult
+
 __all__ = [
+    "SHOWN_ITEM_REASONS",
     "SHOWN_REASONS",
     "GateCheck",
     "format_baseline_changes",
     "format_checks",
+    "format_failed_items",
     "format_failures",
+    "format_monte_carlo",
     "format_outcome",
     "format_summary",
+    "format_sweep",
 ]
 
 #: How many of the most common failure reasons :func:`format_failures` shows.
@@ -100,3 +114,88 @@ def format_baseline_changes(
             change = "new" if before is None else f"{before:.6g} → {value:.6g}"
             lines.append(f"  {scenario:<16} {metric:<18} {change}")
     return lines
+
+
+# --- Monte Carlo ------------------------------------------------------------------------------------------
+
+
+def _figure(value: float | None, width: int, digits: int) -> str:
+    """``value`` right-aligned in ``width`` characters with ``digits`` decimals; "–" for None (no figure)."""
+    return f"{value:{width}.{digits}f}" if value is not None else f"{'–':>{width}}"
+
+
+def format_monte_carlo(result: MonteCarloResult) -> str:
+    """The Monte Carlo table as plain text: one row per method, the bounds, then every method's failures.
+
+    A row: estimator, points, failed trials, the mean, median and 95th percentile of δθ (°), the mean ‖Δt‖
+    (mm), the CRLB's ‖Δt‖ (mm) and δθ (°), the efficiency and the paper's mean δθ (°, blank without one).
+    A method that failed every trial has no figures: its row says so instead.
+    """
+    width = max([15] + [len(r.estimator) for r in result.results])
+    header = (
+        f"{'estimator':<{width}} {'points':>6} {'fail':>5} {'mean°':>8} {'median°':>8} {'p95°':>8} "
+        f"{'trans mm':>9} {'CRLB mm':>8} {'CRLB°':>8} {'effic.':>7} {'paper°':>7}"
+    )
+    lines = [header, "-" * len(header)]
+    for r in result.results:
+        paper = (
+            _figure(r.paper_mean_attitude_error_deg, 7, 2) if r.paper_mean_attitude_error_deg is not None else " " * 7
+        )
+        start = f"{r.estimator:<{width}} {r.n_points:>6} {r.failures:>5} "
+        if r.all_failed:
+            lines.append(f"{start}all {r.trials} trials failed: no figures (reasons below)")
+            continue
+        lines.append(
+            start + f"{_figure(r.mean_attitude_error_deg, 8, 4)} {_figure(r.median_attitude_error_deg, 8, 4)} "
+            f"{_figure(r.p95_attitude_error_deg, 8, 4)} {_figure(r.mean_translation_error_mm, 9, 3)} "
+            f"{r.crlb_mean_translation_error_mm:8.3f} {r.crlb_mean_attitude_error_deg:8.4f} "
+            f"{_figure(r.efficiency, 7, 3)} {paper}"
+        )
+    for n, bound in sorted(result.crlb.items(), reverse=True):
+        lines.append(
+            f"CRLB, {n} points, σ = {bound.sigma_px:g} px: mean δθ {bound.mean_attitude_error_deg:.4f}°, "
+            f"σ(ω) = {np.array2string(bound.rotation_std_deg, precision=4)}°, "
+            f"σ(t) = {np.array2string(bound.translation_std_mm, precision=3)} mm"
+        )
+    for r in result.results:
+        if r.failures:
+            lines.append(f"{r.estimator} ({r.subset}): {r.failures} of {r.trials} trials failed:")
+            lines.extend(f"    {count:>6} × {reason}" for reason, count in r.failure_reasons.items())
+    return "\n".join(lines)
+
+
+def format_sweep(document: Mapping) -> str:
+    """A sweep (:func:`checkerpose.eval.montecarlo.run_sweep`'s document) as plain text: a title, a header,
+    then per value the CRLB's mean δθ (°) and every method's (°, "–" where every trial failed), then one
+    line per value and method with failures."""
+    names = [f"{r['estimator']}/{r['n_points']}" for r in document["curve"][0]["results"]]
+    header = f"{document['parameter']:>9} {'CRLB°':>8} " + " ".join(f"{n:>16}" for n in names)
+    lines = [f"mean attitude error (deg) against {document['parameter']}, {document['trials']} trials each", header]
+    failures = []
+    for point in document["curve"]:
+        crlb = point["crlb"][str(point["n_points"])]["mean_attitude_error_deg"]
+        cells = " ".join(_figure(r["mean_attitude_error_deg"], 16, 4) for r in point["results"])
+        lines.append(f"{point['value']:>9g} {crlb:8.4f} {cells}")
+        failures += [
+            f"{point['value']:g}: {r['estimator']} failed {r['failures']} of {r['trials']} trials, e.g. "
+            f"{r['first_failure_reason']}"
+            for r in point["results"]
+            if r["failures"]
+        ]
+    return "\n".join(lines + failures)
+
+
+# --- a dataset's failed items -----------------------------------------------------------------------------
+
+#: How many of the most common reasons :func:`format_failed_items` shows.
+SHOWN_ITEM_REASONS = 3
+
+
+def format_failed_items(failures: Mapping[int, str], shown: int = SHOWN_ITEM_REASONS) -> str:
+    """The ``shown`` most common reasons items failed (``failures``: item index → reason, as
+    :func:`checkerpose.eval.dataset.generate` returns them) on one line, ``N× REASON; …``, the most common
+    first, then ``; K more with other reasons`` for the rest; "" for none."""
+    counts = Counter(failures.values()).most_common()
+    text = "; ".join(f"{n}× {reason}" for reason, n in counts[:shown])
+    rest = sum(n for _, n in counts[shown:])
+    return text + (f"; {rest} more with other reasons" if rest else "")

@@ -170,7 +170,7 @@ def test_config_errors_name_the_key(mutate, message):
 def test_a_plugin_that_fails_every_trial_is_a_row_of_failures_without_figures(horn, plugin, reason):
     import json
 
-    from checkerpose.eval.montecarlo import format_table
+    from checkerpose.eval.tables import format_monte_carlo
 
     result = run_monte_carlo(
         horn, trials=20, seed=7, methods=[(f"plugins_for_tests:{plugin}", "all"), ("perspective", "all")]
@@ -189,15 +189,15 @@ def test_a_plugin_that_fails_every_trial_is_a_row_of_failures_without_figures(ho
         assert getattr(broken, figure) is None
     assert good.failures == 0 and good.mean_attitude_error_deg > 0  # one broken method spoils nothing else
     json.dumps(result.to_dict(), allow_nan=False)  # null, never NaN
-    table = format_table(result)
+    table = format_monte_carlo(result)
     assert f"plugins_for_tests:{plugin}" in table and reason in table
     assert f"plugins_for_tests:{plugin} 4 20 all 20 trials failed: no figures" in " ".join(table.split())
     assert "nan" not in table.lower().split()  # no NaN figure anywhere
 
 
 def test_a_plugin_that_fails_some_trials_counts_exactly_those(horn):
-    from checkerpose.eval.montecarlo import format_table
     from checkerpose.eval.sampling import noisy_images
+    from checkerpose.eval.tables import format_monte_carlo
 
     trials = 200
     result = run_monte_carlo(
@@ -213,7 +213,7 @@ def test_a_plugin_that_fails_some_trials_counts_exactly_those(horn):
     assert row.failures == expected and sum(row.failure_reasons.values()) == expected
     # the figures are those of the perspective estimates on the other trials: finite and near the bound
     assert np.isfinite(row.mean_attitude_error_deg) and row.efficiency < 1.3
-    assert f"{expected} of {trials} trials failed" in format_table(result)
+    assert f"{expected} of {trials} trials failed" in format_monte_carlo(result)
 
 
 def test_cli_montecarlo_with_a_raising_plugin_prints_the_failures_not_a_traceback(tmp_path):
@@ -247,7 +247,7 @@ def test_cli_montecarlo_with_a_raising_plugin_prints_the_failures_not_a_tracebac
 
 
 def test_sweep_with_a_failing_plugin_shows_no_figure_for_it(horn):
-    from checkerpose.eval.montecarlo import format_sweep
+    from checkerpose.eval.tables import format_sweep
 
     sweep = run_sweep(
         horn,
@@ -363,3 +363,93 @@ def test_a_monte_carlo_config_that_is_not_toml_names_the_file(tmp_path, content,
     result = CliRunner().invoke(main, ["montecarlo", "--config", str(tmp_path / "bad.toml"), "--trials", "10"])
     assert result.exit_code == 1 and str(tmp_path / "bad.toml") in result.output and message in result.output
     assert "Traceback" not in result.output
+
+
+# --- the terminal text (eval/tables.py), against hand-written lines ------------------------------------------
+
+
+def test_the_monte_carlo_table_has_one_row_per_method_then_the_bounds_then_the_failures(horn):
+    from checkerpose.eval.crlb import CramerRaoBound
+    from checkerpose.eval.montecarlo import MethodResult, MonteCarloResult
+    from checkerpose.eval.tables import format_monte_carlo
+
+    def method(estimator, subset, n_points, failures, figures, paper, reasons):
+        mean, median, p95, trans, efficiency = figures
+        return MethodResult(
+            estimator, subset, n_points, 10, failures, mean, median, p95, trans, None, 0.125, 1.5, efficiency,
+            paper, next(iter(reasons), ""), reasons,
+        )  # fmt: skip
+
+    bound = CramerRaoBound(np.eye(6), np.array([0.25, 0.5, 0.125]), np.array([1.0, 2.0, 3.5]), 0.125, 1.5, 0.2)
+    result = MonteCarloResult(
+        horn,
+        10,
+        1,
+        {4: bound},
+        [
+            method("perspective", "all", 4, 0, (0.1, 0.09, 0.2, 1.25, 0.8), 0.18, {}),
+            method("mine", "all", 4, 10, (None,) * 5, None, {"it raised": 10}),
+            method("church4", "outer4", 4, 3, (0.5, 0.5, 0.75, 2.0, None), None, {"no fit": 2, "degenerate": 1}),
+        ],
+    )
+    # widths: estimator 15, points 6, fail 5, the δθ figures 8 (4 decimals), trans 9 (3), CRLB 8, effic. 7, paper 7
+    header = "estimator       points  fail    mean°  median°     p95°  trans mm  CRLB mm    CRLB°  effic.  paper°"
+    assert format_monte_carlo(result).split("\n") == [
+        header,
+        "-" * len(header),
+        "perspective          4     0   0.1000   0.0900   0.2000     1.250    1.500   0.1250   0.800    0.18",
+        "mine                 4    10 all 10 trials failed: no figures (reasons below)",
+        "church4              4     3   0.5000   0.5000   0.7500     2.000    1.500   0.1250       –        ",
+        "CRLB, 4 points, σ = 0.2 px: mean δθ 0.1250°, σ(ω) = [0.25  0.5   0.125]°, σ(t) = [1.  2.  3.5] mm",
+        "mine (all): 10 of 10 trials failed:",
+        "        10 × it raised",
+        "church4 (outer4): 3 of 10 trials failed:",
+        "         2 × no fit",
+        "         1 × degenerate",
+    ]
+
+
+def test_the_sweep_text_has_a_title_a_header_a_line_per_value_then_the_failures():
+    from checkerpose.eval.tables import format_sweep
+
+    def result(estimator, mean, failures):
+        return {
+            "estimator": estimator,
+            "n_points": 4,
+            "trials": 5,
+            "failures": failures,
+            "mean_attitude_error_deg": mean,
+            "first_failure_reason": "no fit" if failures else "",
+        }
+
+    document = {
+        "parameter": "sigma",
+        "trials": 5,
+        "curve": [
+            {
+                "value": value,
+                "n_points": 4,
+                "crlb": {"4": {"mean_attitude_error_deg": crlb}},
+                "results": [result("perspective", mean, 0), result("mine", None, 5)],
+            }
+            for value, crlb, mean in ((0.5, 0.25, 0.375), (2.0, 1.0, 1.5))
+        ],
+    }
+    assert format_sweep(document).split("\n") == [
+        "mean attitude error (deg) against sigma, 5 trials each",
+        "    sigma    CRLB°    perspective/4           mine/4",
+        "      0.5   0.2500           0.3750                –",
+        "        2   1.0000           1.5000                –",
+        "0.5: mine failed 5 of 5 trials, e.g. no fit",
+        "2: mine failed 5 of 5 trials, e.g. no fit",
+    ]
+
+
+def test_the_failed_items_line_names_the_most_common_reasons_then_counts_the_rest():
+    from checkerpose.eval.tables import format_failed_items
+
+    failures = {0: "behind", 1: "tiny", 2: "behind", 3: "blur", 4: "odd", 5: "tiny", 6: "behind"}
+    assert format_failed_items(failures) == "3× behind; 2× tiny; 1× blur; 1 more with other reasons"
+    assert format_failed_items(failures, shown=1) == "3× behind; 4 more with other reasons"
+    assert format_failed_items({7: "behind"}) == "1× behind"
+    assert format_failed_items({}) == ""
