@@ -15,7 +15,6 @@ carries an ``<error>`` with the plugin's message.
 from __future__ import annotations
 
 import hashlib
-import json
 import math
 import os
 import re
@@ -32,7 +31,8 @@ from checkerpose.eval.dataset import generate
 from checkerpose.eval.items import find_items
 from checkerpose.eval.results import corner_rms_by_detector, is_plugin_error, summarise_group
 from checkerpose.eval.run import run
-from checkerpose.io import Argument, WordedError, atomic_path, write_json
+from checkerpose.io import Argument, JSONFileError, WordedError, atomic_path, read_json, write_json
+from checkerpose.truth import json_kind
 
 __all__ = [
     "JUNIT_SUITE_PREFIX",
@@ -93,19 +93,23 @@ def _number(value: object) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
-def _refuse_constant(name: str):
-    raise ValueError(f"non-standard JSON constant {name} (a baseline holds finite numbers only)")
-
-
 def read_baseline_document(path: Path | str) -> dict:
-    """A baseline file's document, checked only for being one (strict JSON, the schema, a metrics table)."""
+    """A baseline file's document, checked only for being one (strict JSON, the schema, a metrics table).
+
+    Raises
+    ------
+    RegressError
+        ``no baseline at PATH`` (saying how to make one) where there is no file; ``malformed baseline PATH:
+        …`` where it cannot be read, is not strict JSON (:func:`checkerpose.io.read_json`: finite numbers
+        only, UTF-8), or is not an object of schema :data:`BASELINE_SCHEMA` with ``metrics``.
+    """
     path = Path(path)
     try:
-        document = json.loads(path.read_text(), parse_constant=_refuse_constant)
+        document = read_json(path, "the baseline")
     except FileNotFoundError as error:
         raise RegressError(f"no baseline at {path}: create it with ", _UPDATE_BASELINE) from error
-    except (OSError, UnicodeDecodeError, ValueError) as error:
-        raise RegressError(f"malformed baseline {path}: {error}") from error
+    except JSONFileError as error:
+        raise RegressError(f"malformed baseline {path}: {error.problem}") from error
     if (
         not isinstance(document, dict)
         or document.get("schema") != BASELINE_SCHEMA
@@ -160,6 +164,24 @@ def _file_hashes(folder: Path) -> dict[str, str]:
     }
 
 
+def _read_hash_record(record: Path) -> tuple[dict[str, str] | None, str]:
+    """The hashes a suite's hash record holds (file name → SHA-256), or None and why it cannot be trusted:
+    there is none, it is not strict JSON (:func:`checkerpose.io.read_json`), or not an object of strings."""
+    try:
+        expected = read_json(record, "the hash record")
+    except FileNotFoundError:
+        return None, f"no record of its files' hashes ({record.name})"
+    except JSONFileError as error:
+        return None, f"its hash record {record.name} cannot be read ({error.problem})"
+    if not isinstance(expected, dict) or not all(isinstance(h, str) for h in expected.values()):
+        found = json_kind(expected) if not isinstance(expected, dict) else f"{expected!r:.80}"
+        return None, (
+            f"its hash record {record.name} is damaged: expected an object of file names to SHA-256 hashes, "
+            f"found {found}"
+        )
+    return expected, ""
+
+
 def cached_renders(suite: SuiteConfig, workers: int = 1) -> Path:
     """The suite's renders in the cache, verified: rendered if absent; re-rendered (with a
     :class:`CacheWarning`) if any file differs from the SHA-256 recorded when they were made, or no
@@ -167,13 +189,7 @@ def cached_renders(suite: SuiteConfig, workers: int = 1) -> Path:
     folder = cache_folder(suite)
     record = folder.with_name(f"{folder.name}.sha256.json")
     if folder.exists():
-        expected, problem = None, ""
-        try:
-            expected = json.loads(record.read_text())
-        except FileNotFoundError:
-            problem = f"no record of its files' hashes ({record.name})"
-        except (OSError, ValueError) as error:
-            problem = f"its hash record {record.name} cannot be read ({error})"
+        expected, problem = _read_hash_record(record)
         if expected is not None:
             found = _file_hashes(folder)
             changed = sorted(set(expected) ^ set(found) | {k for k in expected if found.get(k) != expected[k]})

@@ -117,6 +117,16 @@ def test_the_baseline_changes_say_old_to_new_or_new():
     [
         (lambda p: (p / "b.json").write_text("{not json"), ["--baseline", "{p}/b.json"], "malformed baseline"),
         (
+            lambda p: (p / "b.json").write_bytes(b'{"schema": "\xff"}'),
+            ["--baseline", "{p}/b.json"],
+            "expected UTF-8 text, found undecodable bytes",
+        ),
+        (
+            lambda p: None,
+            ["--baseline", "{p}/missing.json"],
+            "no baseline at {p}/missing.json: create it with --update-baseline",
+        ),
+        (
             lambda p: (p / "b.json").write_text('{"schema": "other"}'),
             ["--baseline", "{p}/b.json"],
             "malformed baseline",
@@ -136,7 +146,7 @@ def test_usage_errors_exit_2_with_a_clear_message(tmp_path, setup, args, message
     setup(tmp_path)
     result = _regress(*[a.format(p=tmp_path) for a in args])
     assert result.exit_code == 2, result.output
-    assert message in result.output and "Traceback" not in result.output
+    assert message.format(p=tmp_path) in result.output and "Traceback" not in result.output
 
 
 # --- a broken plugin is an error (exit 2), never a regression --------------------------------------
@@ -260,8 +270,15 @@ def _replace_first_metric(text: str, replacement: str) -> str:
     "edit, message",
     [
         (lambda text: text.replace('"suite_sha256": "', '"suite_sha256": "0'), "is not from this suite"),
-        (lambda text: _replace_first_metric(text, "Infinity"), "non-standard JSON constant Infinity"),
-        (lambda text: _replace_first_metric(text, "NaN"), "non-standard JSON constant NaN"),
+        (
+            lambda text: _replace_first_metric(text, "Infinity"),
+            "expected finite numbers (standard JSON), found the constant Infinity",
+        ),
+        (
+            lambda text: _replace_first_metric(text, "NaN"),
+            "expected finite numbers (standard JSON), found the constant NaN",
+        ),
+        (lambda text: _replace_first_metric(text, "1e400"), "lacks finite numbers"),  # a float that overflows: inf
         (lambda text: _replace_first_metric(text, "true"), "lacks finite numbers"),
         (lambda text: _replace_first_metric(text, '"0.03"'), "lacks finite numbers"),
         (lambda text: _replace_first_metric(text, "-1"), "expected metrics ≥ 0, found"),
@@ -369,6 +386,36 @@ def test_a_cached_render_that_changed_is_rendered_again(tmp_path, cache):
     result = _regress()
     assert result.exit_code == 0 and "cannot be trusted" in result.output and "000003.png" in result.output
     assert hashlib.sha256(image.read_bytes()).hexdigest() == json.loads(record.read_text())["000003.png"]
+    assert "cannot be trusted" not in _regress().output  # verified, not rendered again
+
+
+@pytest.mark.parametrize(
+    "damage, problem",
+    [
+        (b"{not json", "cannot be read (Expecting property name enclosed in double quotes"),
+        (b'{"000003.png": "\xff"}', "cannot be read (expected UTF-8 text, found undecodable bytes"),
+        (b'{"000003.png": NaN}', "cannot be read (expected finite numbers (standard JSON), found the constant NaN"),
+        (b"[1, 2]", "is damaged: expected an object of file names to SHA-256 hashes, found a list"),
+        (
+            b'{"000003.png": 5}',
+            "is damaged: expected an object of file names to SHA-256 hashes, found {'000003.png': 5}",
+        ),
+    ],
+)
+def test_a_damaged_hash_record_is_a_warning_and_the_renders_are_made_again(cache, damage, problem):
+    import hashlib
+
+    assert _regress().exit_code == 0  # the suite is in the cache, with its hash record
+    (record,) = (cache / "suites").glob("ci-*.sha256.json")
+    folder = record.with_name(record.name.removesuffix(".sha256.json"))
+    record.write_bytes(damage)
+    result = _regress()
+    assert result.exit_code == 0 and "Traceback" not in result.output, result.output
+    assert f"cannot be trusted (its hash record {record.name} {problem}" in result.output
+    files = sorted(p for p in folder.rglob("*") if p.is_file())
+    assert files and json.loads(record.read_text()) == {  # a new record of the files rendered again
+        str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest() for p in files
+    }
     assert "cannot be trusted" not in _regress().output  # verified, not rendered again
 
 
