@@ -6,8 +6,9 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.checkerpose-installed
+PEERS  := $(VENV)/.checkerpose-peers
 
-.PHONY: demo test lint bench install clean check-python system-deps browser
+.PHONY: demo test lint bench install peers clean check-python system-deps browser
 
 # Dr.Jit's LLVM backend (Mitsuba's llvm_ad_* variants) needs libLLVM >= 16: drjit 1.5 aborts on
 # Debian 12's default LLVM 15. As root on Debian we install libllvm19; elsewhere we say what to do.
@@ -61,6 +62,14 @@ $(STAMP): pyproject.toml | $(BIN)/python system-deps
 
 install: $(STAMP)
 
+# The benchmarks' peers (PoseLib, pycolmap, libcbdetect, chess-corners): the optional extra `peers`,
+# for `make bench` only (`make test` does not need them).
+$(PEERS): pyproject.toml $(STAMP)
+	$(BIN)/python -m pip install --quiet -e '.[test,peers]'
+	@touch $(PEERS)
+
+peers: $(PEERS)
+
 demo: $(STAMP)
 	$(BIN)/checkerpose generate --preset small --count 12 --workers 2 --out out/demo
 	$(BIN)/checkerpose run out/demo --workers 2 --force --out out/demo-results.csv
@@ -76,7 +85,7 @@ lint: $(STAMP)
 test: $(STAMP) browser lint
 	$(BIN)/python -m pytest -q
 
-bench: $(STAMP)
+bench: $(PEERS)
 	$(BIN)/python bench/bench_estimators.py
 	$(BIN)/python bench/paper_differences.py
 	$(BIN)/python bench/bench_render.py
