@@ -1,0 +1,108 @@
+"""The benchmarks' fairness machinery (bench/_timing.py) and their optional peers (bench/_machine.py)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+BENCH = Path(__file__).resolve().parents[1] / "bench"
+sys.path.insert(0, str(BENCH))
+
+import _machine  # noqa: E402  (bench/ is a folder of scripts, not a package)
+from _timing import Contender, round_robin  # noqa: E402
+
+
+class FakeClock:
+    """A clock that only the contenders' timed calls advance, each by its set duration for that round."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def _contenders(clock: FakeClock, log: list[str], durations: dict[str, list[float]]) -> list[Contender]:
+    def make(label: str) -> Contender:
+        rounds = iter(enumerate(durations[label], start=1))
+
+        def solve_all():
+            log.append(f"solve {label}")
+            number, seconds = next(rounds)
+            clock.now += seconds
+            return f"output of {label} #{number}"
+
+        return Contender(
+            label,
+            solve_all,
+            warm_up=lambda: log.append(f"warm {label}"),
+            prepare=lambda: log.append(f"prepare {label}"),
+        )
+
+    return [make(label) for label in durations]
+
+
+def test_round_robin_warms_every_contender_up_then_alternates_and_reports_medians():
+    clock, log = FakeClock(), []
+    durations = {"A": [3.0, 1.0, 2.0], "B": [10.0, 30.0, 20.0], "C": [5.0, 5.0, 100.0]}
+    timings = round_robin(_contenders(clock, log, durations), rounds=3, clock=clock)
+
+    warm_ups = [entry for entry in log if entry.startswith("warm")]
+    assert warm_ups == ["warm A", "warm B", "warm C"]
+    assert log.index("warm C") < log.index("solve A"), "every warm-up comes before the first timed call"
+    solves = [entry.split()[1] for entry in log if entry.startswith("solve")]
+    assert solves == ["A", "B", "C"] * 3
+    for index, entry in enumerate(log):
+        if entry.startswith("solve"):
+            assert log[index - 1] == f"prepare {entry.split()[1]}", "prepare runs just before each timed call"
+
+    assert [t.label for t in timings] == ["A", "B", "C"]
+    assert [t.median for t in timings] == [2.0, 20.0, 5.0]  # medians by hand: a slow round does not count
+    np.testing.assert_array_equal(timings[2].seconds, [5.0, 5.0, 100.0])
+    assert timings[1].output == "output of B #3"  # the last round's results
+
+
+@pytest.mark.parametrize(
+    ("rounds", "labels", "message"),
+    [(2, ["A"], "at least 3 rounds"), (3, ["A", "A"], "distinct labels"), (3, [], "at least one contender")],
+)
+def test_round_robin_refuses_too_few_rounds_and_ambiguous_contenders(rounds, labels, message):
+    contenders = [Contender(label, solve_all=lambda: None, warm_up=lambda: None) for label in labels]
+    with pytest.raises(ValueError, match=message):
+        round_robin(contenders, rounds=rounds)
+
+
+def test_a_missing_peer_is_skipped_with_one_line(capsys):
+    assert _machine.optional_peer("no_such_peer_module_xyz", "no-such-peer") is None
+    printed = capsys.readouterr().out
+    assert printed.count("\n") == 1
+    assert printed.startswith("skipping no-such-peer: cannot import no_such_peer_module_xyz")
+    assert _machine.version("no-such-peer") == "no-such-peer not installed"
+    assert _machine.optional_peer("json", "json") is sys.modules["json"]
+
+
+def test_the_estimator_benchmark_runs_without_its_peers():
+    """With PoseLib and pycolmap unimportable, every table still prints, their rows are left out, no traceback."""
+    script = (
+        "import runpy, sys; sys.modules['poselib'] = None; sys.modules['pycolmap'] = None; "
+        "sys.argv = ['bench_estimators.py', '--trials', '25', '--rounds', '3']; "
+        "runpy.run_path('bench_estimators.py', run_name='__main__')"
+    )
+    done = subprocess.run([sys.executable, "-c", script], cwd=BENCH, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert "Traceback" not in done.stdout + done.stderr
+    lines = done.stdout.splitlines()
+    assert [line.split(":")[0] for line in lines if line.startswith("skipping")] == [
+        "skipping poselib",
+        "skipping pycolmap",
+    ]
+    assert "peers: poselib skipped, pycolmap skipped" in lines
+    assert [line.split(":")[0] for line in lines if line.startswith("N = ")] == ["N = 4", "N = 48", "N = 3"]
+    rows = [line for line in lines if line.startswith("| ") and not line.startswith("| method")]
+    assert not any("PoseLib" in row or "pycolmap" in row for row in rows)
+    assert sum(row.startswith("| cv2 IPPE loop |") for row in rows) == 2
+    assert sum(row.startswith("| checkerpose church |") for row in rows) == 1
