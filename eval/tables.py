@@ -40,8 +40,9 @@ __all__ = [
 SHOWN_REASONS = 5
 
 
-def _mean(value: float | None) -> str:
-    return f"{value:9.4f}" if value is not None else f"{'–':>9}"
+def _figure(value: float | None, width: int, digits: int) -> str:
+    """``value`` right-aligned in ``width`` characters with ``digits`` decimals; "–" for None (no figure)."""
+    return f"{value:{width}.{digits}f}" if value is not None else f"{'–':>{width}}"
 
 
 def format_summary(summaries: Iterable[Summary]) -> str:
@@ -53,8 +54,9 @@ def format_summary(summaries: Iterable[Summary]) -> str:
     ]
     for s in sorted(summaries, key=lambda s: (s.detector, s.subset, s.estimator)):
         lines.append(
-            f"{s.detector:<9} {s.subset:<7} {s.estimator:<15} {s.ok:>3}/{s.n:<3} {_mean(s.mean_rot_err_deg)} "
-            f"{_mean(s.mean_crlb_rot_deg)} {_mean(s.mean_trans_err_mm)} {_mean(s.mean_reproj_rms_px)}"
+            f"{s.detector:<9} {s.subset:<7} {s.estimator:<15} {s.ok:>3}/{s.n:<3} {_figure(s.mean_rot_err_deg, 9, 4)} "
+            f"{_figure(s.mean_crlb_rot_deg, 9, 4)} {_figure(s.mean_trans_err_mm, 9, 4)} "
+            f"{_figure(s.mean_reproj_rms_px, 9, 4)}"
         )
     return "\n".join(lines)
 
@@ -117,11 +119,6 @@ def format_baseline_changes(
 
 
 # --- Monte Carlo ------------------------------------------------------------------------------------------
-
-
-def _figure(value: float | None, width: int, digits: int) -> str:
-    """``value`` right-aligned in ``width`` characters with ``digits`` decimals; "–" for None (no figure)."""
-    return f"{value:{width}.{digits}f}" if value is not None else f"{'–':>{width}}"
 
 
 def format_monte_carlo(result: MonteCarloResult) -> str:
