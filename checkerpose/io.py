@@ -1,12 +1,13 @@
-"""Files: writing them safely, reading JSON strictly, resolving a name inside a folder, and errors that
-name the caller's arguments.
+"""Files: writing them safely, reading JSON strictly, judging the values read, resolving a name inside a
+folder, and errors that name the caller's arguments.
 
 Writing goes to a temporary name in the same folder, then an atomic rename:
 an interrupted write never leaves a half-written file under the final name,
 and nothing a user already has is overwritten unless ``force`` is given.
 Reading JSON refuses what Python's ``json`` accepts beyond the standard
-(``NaN``, ``Infinity``) and undecodable bytes. A name read from a file is
-turned into a path only if it stays inside its folder.
+(``NaN``, ``Infinity``) and undecodable bytes. A value read from a JSON or TOML file is judged by one
+set of predicates (:func:`is_finite_number`, :func:`is_integer`) and named in messages by
+:func:`json_kind`. A name read from a file is turned into a path only if it stays inside its folder.
 
 A refusal that tells the caller what to pass (``force=True``, another ``out_dir``) is a
 :class:`WordedError`: its message names the argument as Python spells it, and
@@ -17,6 +18,7 @@ that the library never names a command-line option and the command never re-word
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 from collections.abc import Iterator, Mapping
@@ -32,6 +34,9 @@ __all__ = [
     "WordedError",
     "WordedValueError",
     "atomic_path",
+    "is_finite_number",
+    "is_integer",
+    "json_kind",
     "path_inside",
     "read_json",
     "refuse_existing",
@@ -211,6 +216,36 @@ def read_json(path: Path | str, what: str) -> object:
         raise JSONFileError(path, what, f"expected UTF-8 text, found undecodable bytes ({error})") from None
     except ValueError as error:  # json.JSONDecodeError is a ValueError, and so is a refused constant
         raise JSONFileError(path, what, str(error)) from None
+
+
+def is_finite_number(value: object) -> bool:
+    """Whether ``value``, read from a file, is a finite real number: an ``int`` or ``float`` (not a boolean)
+    that is not NaN or ±inf and that a float holds (JSON's ``1e400`` reads as inf, and an integer of 400
+    digits is beyond any float)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    try:
+        return math.isfinite(value)
+    except OverflowError:  # an int beyond the range of a float
+        return False
+
+
+def is_integer(value: object) -> bool:
+    """Whether ``value``, read from a file, is an integer (an ``int``, not a boolean; ``3.0`` is not one)."""
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def json_kind(value: object) -> str:
+    """What a JSON value is, in words ("an object", "a list", "a number", …), for messages."""
+    return {
+        dict: "an object",
+        list: "a list",
+        str: "a string",
+        bool: "a boolean",
+        int: "a number",
+        float: "a number",
+        type(None): "null",
+    }.get(type(value), type(value).__name__)
 
 
 def relative_path(relative: object) -> PurePath:

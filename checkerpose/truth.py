@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from checkerpose.camera import Camera
+from checkerpose.io import is_finite_number, is_integer, json_kind
 from checkerpose.pose import Pose
 from checkerpose.projection import project
 from checkerpose.target import Target
@@ -40,7 +41,6 @@ __all__ = [
     "camera_from_K",
     "check_board_size",
     "is_truth_schema",
-    "json_kind",
     "number_array",
     "parse_target",
     "parse_truth",
@@ -93,19 +93,6 @@ class Truth:
     image: str
 
 
-def json_kind(value: object) -> str:
-    """What a JSON value is, in words ("an object", "a list", "a number", …), for messages."""
-    return {
-        dict: "an object",
-        list: "a list",
-        str: "a string",
-        bool: "a boolean",
-        int: "a number",
-        float: "a number",
-        type(None): "null",
-    }.get(type(value), type(value).__name__)
-
-
 def is_truth_schema(schema: object) -> bool:
     """Whether ``schema`` names some version of the truth format (known to this reader or not)."""
     return isinstance(schema, str) and schema.startswith(TRUTH_SCHEMA_PREFIX)
@@ -133,7 +120,7 @@ def number_array(document: dict, key: str, shape: tuple[int | None, ...], where:
 def positive_int(document: dict, key: str, where: str) -> int:
     """``document[key]`` when it is an integer > 0 (pixels; not a boolean); :class:`TruthError` otherwise."""
     value = document[key]
-    if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+    if not is_integer(value) or value <= 0:
         raise TruthError(f"{where}: expected {key} to be a positive integer (pixels), found {value!r}")
     return value
 
@@ -192,8 +179,8 @@ def parse_target(value: object, where: str) -> Target:
             + (" and " if unknown and missing else "")
             + (f"missing {missing}" if missing else "")
         )
-    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value.values()):
-        raise TruthError(f"{where}: expected numbers in target, found {value!r}")
+    if not all(is_finite_number(v) for v in value.values()):
+        raise TruthError(f"{where}: expected finite numbers in target, found {value!r}")
     try:
         target = Target(**value)
     except ValueError as error:

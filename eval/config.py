@@ -36,7 +36,6 @@ import dataclasses
 import hashlib
 import importlib.resources
 import json
-import math
 import re
 import tomllib
 from collections.abc import Callable
@@ -48,6 +47,7 @@ from numpy.typing import NDArray
 
 from checkerpose import Camera, Pose, Target
 from checkerpose.eval.crlb import MAX_SIGMA_PX, MIN_SIGMA_PX
+from checkerpose.io import is_finite_number, is_integer
 from checkerpose.render.scene import MAX_WAVEFRONT, RenderSettings
 from checkerpose.render.sensor import NOISE_LEVELS, SensorModel
 from checkerpose.render.texture import texels_per_square, texture_shape
@@ -137,20 +137,12 @@ class ConfigNotFound(ConfigError):
 # ----------------------------------------------------------------------------------------------- the schema
 
 
-def _is_number(value: object) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-
-
-def _is_integer(value: object) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
 def _are_numbers(value: object, n: int) -> bool:
-    return isinstance(value, list) and len(value) == n and all(_is_number(v) for v in value)
+    return isinstance(value, list) and len(value) == n and all(is_finite_number(v) for v in value)
 
 
 def _is_range(value: object) -> bool:
-    return _is_number(value) or _are_numbers(value, 2)
+    return is_finite_number(value) or _are_numbers(value, 2)
 
 
 @dataclass(frozen=True)
@@ -188,8 +180,8 @@ def _number_text(value: float) -> str:
     return str(value) if isinstance(value, int) else f"{value:g}"
 
 
-NUMBER = Key("a finite number", _is_number)
-INTEGER = Key("an integer", _is_integer)
+NUMBER = Key("a finite number", is_finite_number)
+INTEGER = Key("an integer", is_integer)
 STRING = Key("a string", lambda v: isinstance(v, str))
 BOOLEAN = Key("true or false", lambda v: isinstance(v, bool))
 TABLE = Key("a table", lambda v: isinstance(v, dict))
@@ -202,7 +194,7 @@ POINTS = Key(
 POSE_LIST = Key(
     "a non-empty array of {rvec = [3 numbers], tvec = [3 numbers]}", lambda v: isinstance(v, list) and len(v) > 0
 )  # the entries are checked one by one
-BLUR = Key('a finite number (pixels) or "none"', lambda v: _is_number(v) or v == "none")
+BLUR = Key('a finite number (pixels) or "none"', lambda v: is_finite_number(v) or v == "none")
 
 
 def _toml_type(value: object) -> str:
@@ -634,7 +626,7 @@ def _pose_list(entries: list, where: _Where) -> tuple[Pose, ...]:
 def _pose_range(table: dict, key: str, where: _Where) -> tuple[float, float]:
     low, high = POSE_RANGE_BOUNDS[key]
     value = table.get(key, list(getattr(PoseRanges, key)))
-    pair = [value, value] if _is_number(value) else value
+    pair = [value, value] if is_finite_number(value) else value
     lo, hi = float(pair[0]), float(pair[1])
     if not (low <= lo <= hi <= high):
         raise where.error(
@@ -800,7 +792,7 @@ def _tolerances(table: dict, where: _Where) -> dict[str, tuple[float, float]]:
             metric in METRICS
             and isinstance(value, dict)
             and set(value) == {"rtol", "atol"}
-            and all(_is_number(v) and v >= 0 for v in value.values())
+            and all(is_finite_number(v) and v >= 0 for v in value.values())
         )
         if not good:
             raise where.error(

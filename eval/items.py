@@ -20,13 +20,20 @@ import numpy as np
 
 from checkerpose import Camera, Pose, Target
 from checkerpose.eval.manifest import FAILURES_FILE, MANIFEST_FILE, ManifestError, read_manifest
-from checkerpose.io import Argument, JSONFileError, WordedError, WordedValueError, path_inside, read_json
+from checkerpose.io import (
+    Argument,
+    JSONFileError,
+    WordedError,
+    WordedValueError,
+    json_kind,
+    path_inside,
+    read_json,
+)
 from checkerpose.truth import (
     TruthError,
     camera_from_K,
     check_board_size,
     is_truth_schema,
-    json_kind,
     number_array,
     parse_target,
     parse_truth,

@@ -16,7 +16,7 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from checkerpose.io import JSONFileError, read_json, relative_path
+from checkerpose.io import JSONFileError, is_integer, json_kind, read_json, relative_path
 
 __all__ = [
     "FAILURES_FILE",
@@ -123,22 +123,6 @@ class Manifest:
         return self.config["camera"]["height"]
 
 
-def _kind(value: object) -> str:
-    return {
-        dict: "object",
-        list: "list",
-        str: "string",
-        bool: "boolean",
-        int: "integer",
-        float: "number",
-        type(None): "null",
-    }.get(type(value), type(value).__name__)
-
-
-def _is_integer(value: object) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
 def _file_problem(name: object) -> str:
     """Why a ``files`` entry is not a POSIX path below the folder ("" when it is)."""
     if isinstance(name, str) and "\\" in name:
@@ -169,7 +153,7 @@ def _damage(document: dict) -> str:
         return f"key 'config.camera': expected an object, found {camera!r:.80}"
     for key in ("width", "height"):
         value = camera.get(key)
-        if not _is_integer(value) or value < 1:
+        if not is_integer(value) or value < 1:
             return f"key 'config.camera.{key}': expected a positive integer (pixels), found {value!r}"
     items = document.get("items")
     if not isinstance(items, list) or not all(isinstance(i, str) and ITEM_ID.fullmatch(i) for i in items):
@@ -179,7 +163,7 @@ def _damage(document: dict) -> str:
         return f"key 'sensor_format': expected one of {list(SENSOR_FORMATS)}, found {sensor_format!r}"
     files = document.get("files", [])
     if not isinstance(files, list):
-        return f"key 'files': expected a list of paths inside the folder, found {_kind(files)}"
+        return f"key 'files': expected a list of paths inside the folder, found {json_kind(files)}"
     for k, name in enumerate(files):
         problem = _file_problem(name)
         if problem:
@@ -188,8 +172,8 @@ def _damage(document: dict) -> str:
         ("versions", lambda v: isinstance(v, dict), "an object"),
         ("name", lambda v: isinstance(v, str), "a string"),
         ("config_sha256", lambda v: isinstance(v, str), "a string"),
-        ("seed", _is_integer, "an integer"),
-        ("count", _is_integer, "an integer"),
+        ("seed", is_integer, "an integer"),
+        ("count", is_integer, "an integer"),
     ):
         if key in document and not test(document[key]):
             return f"key '{key}': expected {expected}, found {document[key]!r:.80}"
@@ -239,7 +223,7 @@ def read_manifest(folder: Path | str) -> Manifest | None:
     except JSONFileError as error:
         raise foreign(f"not JSON: {error.problem}") from None
     if not isinstance(document, dict):
-        raise foreign(f"expected a JSON object, found a JSON {_kind(document)}")
+        raise foreign(f"expected a JSON object, found {json_kind(document)}")
     schema = document.get("schema")
     if not isinstance(schema, str) or not schema.startswith(MANIFEST_SCHEMA_PREFIX):
         found = f"{schema!r}" if "schema" in document else "no schema"

@@ -31,8 +31,16 @@ from checkerpose.eval.dataset import generate
 from checkerpose.eval.items import find_items
 from checkerpose.eval.results import corner_rms_by_detector, is_plugin_error, summarise_group
 from checkerpose.eval.run import run
-from checkerpose.io import Argument, JSONFileError, WordedError, atomic_path, read_json, write_json
-from checkerpose.truth import json_kind
+from checkerpose.io import (
+    Argument,
+    JSONFileError,
+    WordedError,
+    atomic_path,
+    is_finite_number,
+    json_kind,
+    read_json,
+    write_json,
+)
 
 __all__ = [
     "JUNIT_SUITE_PREFIX",
@@ -89,10 +97,6 @@ class PluginFault(RegressError):
         super().__init__(f"{messages[0]}{more}; this is an error in the plugin, not a regression")
 
 
-def _number(value: object) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-
-
 def read_baseline_document(path: Path | str) -> dict:
     """A baseline file's document, checked only for being one (strict JSON, the schema, a metrics table).
 
@@ -133,7 +137,7 @@ def load_baseline(path: Path | str, suite: SuiteConfig) -> dict:
         )
     for scenario, _ in suite.scenarios:
         values = document["metrics"].get(scenario)
-        if not isinstance(values, dict) or not all(_number(values.get(m)) for m in suite.tolerances):
+        if not isinstance(values, dict) or not all(is_finite_number(values.get(m)) for m in suite.tolerances):
             raise RegressError(
                 f"malformed baseline {path}: scenario {scenario!r} lacks finite numbers for "
                 f"{sorted(suite.tolerances)} (found {values!r:.200})"

@@ -44,7 +44,17 @@ from checkerpose.eval.results import (
     read_results,
     summarise,
 )
-from checkerpose.io import Argument, JSONFileError, WordedError, atomic_path, path_inside, read_json, refuse_existing
+from checkerpose.io import (
+    Argument,
+    JSONFileError,
+    WordedError,
+    atomic_path,
+    is_finite_number,
+    is_integer,
+    path_inside,
+    read_json,
+    refuse_existing,
+)
 from checkerpose.provenance import provenance
 from checkerpose.subsets import SUBSETS
 
@@ -112,9 +122,9 @@ def _read_json(path: Path, what: str):
 def _json_number(value, where: str, integer: bool = False, allow_null: bool = True, minimum: float | None = 0.0):
     if value is None and allow_null:
         return None
-    good = isinstance(value, int if integer else (int, float)) and not isinstance(value, bool)
+    good = is_integer(value) if integer else is_finite_number(value)
     if not good or (minimum is not None and value < minimum):
-        kind = "an integer" if integer else "a number"
+        kind = "an integer" if integer else "a finite number"
         bound = f" ≥ {minimum:g}" if minimum is not None else ""
         raise ReportError(f"{where}: expected {kind}{bound}{' or null' if allow_null else ''}, found {value!r}")
     return value

@@ -24,7 +24,6 @@ with :data:`~checkerpose.eval.results.PLUGIN_ERROR_PREFIX`.
 from __future__ import annotations
 
 import functools
-import math
 import signal
 import threading
 import time
@@ -41,7 +40,7 @@ from checkerpose.eval.parallel import configure_threads, in_supervised_worker, p
 from checkerpose.eval.results import PLUGIN_ERROR_PREFIX
 from checkerpose.eval.scoring import PluginError, PluginTimeout, failed_rows
 from checkerpose.eval.scoring import score_item as score_item_fully
-from checkerpose.io import Argument, WordedValueError
+from checkerpose.io import Argument, WordedValueError, is_finite_number
 
 __all__ = ["CallTimeout", "call_plugin", "call_with_timeout", "is_builtin", "methods", "run", "score_item"]
 
@@ -130,11 +129,7 @@ def call_plugin(name: str, function: Callable, args: tuple, timeout_s: float | N
 
 
 def _check_timeout(call_timeout_s: float | None) -> None:
-    if call_timeout_s is not None and (
-        isinstance(call_timeout_s, bool)
-        or not isinstance(call_timeout_s, (int, float))
-        or not 0 < call_timeout_s < math.inf
-    ):
+    if call_timeout_s is not None and (not is_finite_number(call_timeout_s) or call_timeout_s <= 0):
         raise ValueError(
             f"expected call_timeout_s to be a positive number of seconds or None, found {call_timeout_s!r}"
         )

@@ -184,7 +184,7 @@ def test_the_manifest_reader_returns_what_the_file_says(tmp_path):
 @pytest.mark.parametrize(
     "content, words",
     [
-        (b"[1, 2]", "expected a JSON object, found a JSON list"),
+        (b"[1, 2]", "expected a JSON object, found a list"),
         (b'{"schema": "other/1"}', "key 'schema': expected 'checkerpose.dataset/N', found 'other/1'"),
         (b'{"items": []}', "found no schema"),
         (b'{"schema": "checkerpose.dataset/1", "seed": NaN}', "not JSON: expected finite numbers"),
@@ -257,6 +257,45 @@ def test_read_json_is_strict_and_names_the_file_and_what_it_is(tmp_path, content
     path.write_bytes(content)
     with pytest.raises(ValueError, match=re.escape(f"cannot read the thing {path}: ") + ".*" + re.escape(words)):
         read_json(path, "the thing")
+
+
+@pytest.mark.parametrize(
+    "value, finite_number, integer",
+    [
+        (0, True, True),
+        (-3, True, True),
+        (2.5, True, False),
+        (3.0, True, False),  # a float is no integer, even a whole one
+        (10**308, True, True),  # 1e308 < the largest float, 1.797…e308
+        (10**309, False, True),  # an integer beyond every float (JSON allows one)
+        (1e308 * 10, False, False),  # inf, as JSON's 1e400 reads
+        (float("nan"), False, False),
+        (-float("inf"), False, False),
+        (True, False, False),  # a boolean is no number in a file
+        ("1", False, False),
+        (None, False, False),
+        ([1], False, False),
+    ],
+)
+def test_the_value_predicates_take_numbers_but_no_boolean_and_finite_ones_only(value, finite_number, integer):
+    from checkerpose.io import is_finite_number, is_integer
+
+    assert is_finite_number(value) is finite_number
+    assert is_integer(value) is integer
+
+
+def test_json_kind_names_each_json_value_in_words():
+    from checkerpose.io import json_kind
+
+    assert [json_kind(v) for v in ({}, [], "", True, 1, 1.5, None)] == [
+        "an object",
+        "a list",
+        "a string",
+        "a boolean",
+        "a number",
+        "a number",
+        "null",
+    ]
 
 
 def test_read_json_reads_standard_json_and_leaves_a_missing_file_to_the_caller(tmp_path):

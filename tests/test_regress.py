@@ -279,6 +279,7 @@ def _replace_first_metric(text: str, replacement: str) -> str:
             "expected finite numbers (standard JSON), found the constant NaN",
         ),
         (lambda text: _replace_first_metric(text, "1e400"), "lacks finite numbers"),  # a float that overflows: inf
+        (lambda text: _replace_first_metric(text, "1" + "0" * 400), "lacks finite numbers"),  # beyond every float
         (lambda text: _replace_first_metric(text, "true"), "lacks finite numbers"),
         (lambda text: _replace_first_metric(text, '"0.03"'), "lacks finite numbers"),
         (lambda text: _replace_first_metric(text, "-1"), "expected metrics ≥ 0, found"),

@@ -328,6 +328,10 @@ def _broken(change):
         (_broken(lambda d: d.update(schema="something/2")), ["'schema'", "something/2"]),
         (_broken(lambda d: d.update(schema="checkerpose.montecarlo.sweep/1")), ["sweep"]),
         (_broken(lambda d: d["results"][0].update(mean_attitude_error_deg=1e999)), ["finite", "Infinity"]),
+        (  # 1e400 is standard JSON and reads as inf
+            _broken(lambda d: d["results"][0].update(mean_attitude_error_deg=0.125)).replace("0.125", "1e400"),
+            ["results[0].mean_attitude_error_deg", "expected a finite number ≥ 0 or null, found inf"],
+        ),
     ],
 )
 def test_a_montecarlo_file_of_the_wrong_shape_names_the_file_and_the_key(tmp_path, text, words):

@@ -96,6 +96,9 @@ TRUTH_CASES = {
         _edit("target", lambda t: dict(t, squares_x=100001, squares_y=100000)),
         "expected a board of at most 1000000 inner corners",
     ),
+    # standard JSON that no float holds: 1e400 reads as inf, a 400-digit integer overflows a float
+    "square count 1e400": (None, "expected finite numbers in target"),
+    "square size of 400 digits": (None, "expected finite numbers in target"),
     "K with skew": (
         _edit("K", lambda K: [[K[0][0], 40.0, K[0][2]], K[1], K[2]]),
         "expected K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]",
@@ -128,6 +131,10 @@ def test_a_bad_truth_file_is_a_failed_row_naming_the_file_and_the_rest_is_scored
         (folder / "link.png").symlink_to(outside)
         truth["image"] = "link.png"
         text = json.dumps(truth)
+    elif case in ("square count 1e400", "square size of 400 digits"):
+        key, number = ("squares_x", "1e400") if case == "square count 1e400" else ("square_mm", "1" + "0" * 400)
+        truth["target"][key] = "NUMBER"
+        text = json.dumps(truth).replace('"NUMBER"', number)
     elif case in ("not JSON", "a list"):
         text = change(truth_path.read_text())
     else:
