@@ -39,7 +39,7 @@ import _machine  # bench/_machine.py (the scripts run from bench/)
 import cv2
 import numba
 import numpy as np
-from _timing import Contender, Timing, round_robin
+from _timing import MIN_ROUNDS, Contender, Timing, round_robin
 from threadpoolctl import threadpool_limits
 
 from checkerpose import Camera, Pose
@@ -408,6 +408,8 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3, help="round-robin rounds; the median is reported")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
+    if args.trials < 1 or args.rounds < MIN_ROUNDS:
+        parser.error(f"expected --trials >= 1 and --rounds >= {MIN_ROUNDS}, found {args.trials} and {args.rounds}")
     poselib = _machine.optional_peer("poselib", "poselib")
     pycolmap = _machine.optional_peer("pycolmap", "pycolmap")
     cv2.setNumThreads(1)
