@@ -2,8 +2,9 @@
 
 The core — :class:`Camera`, :class:`Pose`, :class:`Target`, rotations,
 projection, point subsets (:mod:`checkerpose.subsets`), the truth-JSON format
-(:mod:`checkerpose.truth`), atomic and strict JSON IO (:mod:`checkerpose.io`),
-provenance (:mod:`checkerpose.provenance`) and plugin loading — imports no stage. The stages (``checkerpose.render``,
+(:mod:`checkerpose.truth`), atomic and strict JSON IO and the checks of the values read
+(:mod:`checkerpose.io`), provenance (:mod:`checkerpose.provenance`) and plugin loading — imports no
+stage. The stages (``checkerpose.render``,
 ``checkerpose.detect``, ``checkerpose.estimate``) import only the core;
 ``checkerpose.eval`` orchestrates them and nothing imports it.
 
