@@ -404,8 +404,8 @@ def table(p: Problems, methods: list[Method], timings: list[Timing]) -> list[str
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--trials", type=int, default=4000, help="problems per point count (default 4000)")
-    parser.add_argument("--rounds", type=int, default=3, help="round-robin rounds; the median is reported")
+    parser.add_argument("--trials", type=int, default=3000, help="problems per point count (default 3000)")
+    parser.add_argument("--rounds", type=int, default=5, help="round-robin rounds (at least 3); the median is reported")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     if args.trials < 1 or args.rounds < MIN_ROUNDS:
