@@ -71,8 +71,10 @@ def test_the_readers_and_the_report_import_no_stage(module):
     assert not stages, f"{module} imports {sorted(stages)}"
 
 
-@pytest.mark.parametrize("module", ["checkerpose.eval.report", "checkerpose.eval.results", "checkerpose.eval.tables"])
-def test_importing_the_report_or_the_results_loads_no_stage_and_no_heavy_library(module):
+@pytest.mark.parametrize(
+    "module", [f"checkerpose.{Path(path).with_suffix('').as_posix().replace('/', '.')}" for path in STAGE_FREE]
+)
+def test_importing_a_reader_or_the_report_loads_no_stage_and_no_heavy_library(module):
     code = (
         f"import sys, {module}; "
         f"print('\\n'.join(sorted(m for m in sys.modules if m.split('.')[0] in {NOT_LOADED!r} "
@@ -100,7 +102,9 @@ def _docstrings(tree: ast.AST) -> set[int]:
 
 @pytest.mark.parametrize("folder", ["checkerpose", "render", "detect", "estimate", "eval"])
 def test_the_library_names_no_command_line_option(folder):
-    """Only the CLI speaks of options; the library's messages name its arguments (checkerpose.io.WordedError)."""
+    """Only the CLI speaks of options; the library's messages and the report's templates name its arguments
+    (checkerpose.io.WordedError)."""
+    assert folder != "eval" or any((ROOT / folder).rglob("*.j2")), "expected the report's templates in eval/"
     found = []
     for path in sorted((ROOT / folder).rglob("*.py")):
         if path.relative_to(ROOT).as_posix() == "eval/cli.py":
@@ -114,6 +118,12 @@ def test_the_library_names_no_command_line_option(folder):
             and isinstance(node.value, str)
             and id(node) not in docstrings
             and OPTION.search(node.value)
+        ]
+    for path in sorted((ROOT / folder).rglob("*.j2")):  # the report's page is the library's words too
+        found += [
+            f"{path.relative_to(ROOT)}:{number}: {line.strip():.80}"
+            for number, line in enumerate(path.read_text().splitlines(), start=1)
+            if OPTION.search(line)
         ]
     assert not found, "\n".join(found)
 
