@@ -99,15 +99,15 @@ def _edit(text: str, old: str, new: str) -> str:
 @pytest.mark.parametrize(
     "kind, expected",
     [
-        ("montecarlo", {"horn1999"}),
-        ("dataset", {"horn1999", "small"}),
-        ("suite", {"ci"}),
+        ("montecarlo", ("horn1999",)),
+        ("dataset", ("horn1999", "small")),
+        ("suite", ("ci",)),
     ],
 )
-def test_presets_are_the_toml_files_of_each_kinds_folder(kind, expected):
+def test_presets_are_the_toml_files_of_each_kinds_folder_as_a_sorted_tuple(kind, expected):
     folder = Path(config.__file__).parent / config.KINDS[kind][0]
-    on_disk = {p.stem for p in folder.glob("*.toml")}  # the folder listed here, independently
-    assert set(config.presets(kind)) == on_disk == expected
+    on_disk = tuple(sorted(p.stem for p in folder.glob("*.toml")))  # the folder listed here, independently
+    assert config.presets(kind) == on_disk == expected
 
 
 def test_every_shipped_preset_loads_into_its_typed_config():
@@ -130,14 +130,6 @@ def test_the_shipped_presets_hold_what_their_files_say():
     assert ci.path is None and ci.scenarios == (("paper-4-points", "outer4"), ("all-corners", "all"))
     assert ci.default_baseline.name == "ci_baseline.json" and ci.default_baseline.is_file()
     assert ci.tolerances["mean_rot_err_deg"] == (0.10, 0.002) and ci.call_timeout_s == 60.0
-
-
-def test_the_preset_lists_are_sorted_tuples():
-    assert tuple(config.presets(kind) for kind in ("montecarlo", "dataset", "suite")) == (
-        ("horn1999",),
-        ("horn1999", "small"),
-        ("ci",),
-    )
 
 
 def test_the_hand_written_configs_load(tmp_path):
