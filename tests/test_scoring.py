@@ -16,9 +16,11 @@ import pytest
 from checkerpose import Camera, Pose, Target
 from checkerpose.detect import Detection
 from checkerpose.estimate import Estimate, estimator_spec
+from checkerpose.eval.crlb import cramer_rao_bound
 from checkerpose.eval.items import Item
 from checkerpose.eval.results import COLUMNS
 from checkerpose.eval.scoring import (
+    CRLB_SAMPLES,
     PLUGIN_ERROR_PREFIX,
     PluginCalls,
     PluginError,
@@ -28,6 +30,7 @@ from checkerpose.eval.scoring import (
     score,
     score_item,
 )
+from checkerpose.subsets import SUBSETS, subset_indices
 
 CAMERA = Camera(800.0, 810.0, 319.5, 239.5, 640, 480)
 K = np.array([[800.0, 0.0, 319.5], [0.0, 810.0, 239.5], [0.0, 0.0, 1.0]])
@@ -268,9 +271,28 @@ def test_an_item_gives_one_row_per_subset_and_estimator_that_accepts_its_points(
     assert kept[("three", "church")]["rot_err_deg"] == pytest.approx(0.2)
     sigma = math.sqrt(2 * 0.05**2) / math.sqrt(2)
     assert kept[("all", "perspective")]["corner_sigma_px"] == pytest.approx(sigma)
-    # the bound scales with σ and shrinks with more points
-    assert 0 < kept[("all", "perspective")]["crlb_rot_deg"] < kept[("three", "perspective")]["crlb_rot_deg"]
     assert len(scored.corners) == 12
+
+
+def test_each_rows_bound_is_the_crlb_of_its_points_at_the_measured_sigma(tmp_path):
+    """The row's CRLB is the bound of the subset's own target points at the item's true pose and the corner
+    noise measured on this detection, the same figure as the bound computed directly at that σ; twice the
+    corner offsets, twice the bound."""
+    item = _item(tmp_path)
+    bounds = {}
+    for offset in (0.05, 0.1):  # every corner (offset, offset) px off: σ per coordinate = offset
+        call = _answers(classic=_detection(TRUE_CORNERS + offset), perspective=_estimate(TRUTH))
+        rows = score_item(item, ["classic"], ["perspective"], call).rows
+        bounds[offset] = {row["subset"]: row["crlb_rot_deg"] for row in rows}
+        assert [row["corner_sigma_px"] for row in rows] == pytest.approx([offset] * len(rows))
+    assert sorted(bounds[0.05]) == sorted(SUBSETS)
+    for subset in SUBSETS:
+        points = TARGET.corners()[subset_indices(TARGET.corners(), subset)]
+        direct = cramer_rao_bound(points, TRUTH, CAMERA, 0.05, samples=CRLB_SAMPLES).mean_attitude_error_deg
+        assert bounds[0.05][subset] == pytest.approx(direct, rel=1e-12), subset
+        assert bounds[0.1][subset] == pytest.approx(2 * direct, rel=1e-12), subset
+    # fewer points, a larger bound
+    assert bounds[0.05]["all"] < bounds[0.05]["outer4"] < bounds[0.05]["three"]
 
 
 def test_an_incomplete_subset_and_an_unreadable_image_are_failed_rows(tmp_path):
