@@ -103,8 +103,6 @@ def _complete(out_dir: Path, index: int, sensor_format: str) -> bool:
 
 
 # --- the folder: what checkerpose owns there -------------------------------------------------------
-_MANIFEST = MANIFEST_FILE
-_FAILURES = FAILURES_FILE
 #: The temporary name :func:`checkerpose.io.atomic_path` gives ``<stem><suffix>`` (mkstemp's 8 characters).
 _TEMPORARY = re.compile(r"\.(?P<stem>.+)\.[a-z0-9_]{8}\.tmp(?P<suffix>\.[A-Za-z0-9]+)")
 
@@ -168,9 +166,9 @@ def read_own_manifest(out_dir: Path | str) -> Manifest | None:
 def _owned(manifest: Manifest) -> set[str]:
     """Every path, relative to the folder, that ``manifest`` says checkerpose wrote."""
     items, sensor_format = list(manifest.items), manifest.sensor_format
-    owned = {_MANIFEST, *_item_files(items, sensor_format), *manifest.files}
+    owned = {MANIFEST_FILE, *_item_files(items, sensor_format), *manifest.files}
     if not manifest.files_recorded:  # written before manifests recorded their other files
-        owned.update([_FAILURES, *bop.layout_files(items, sensor_format)])
+        owned.update([FAILURES_FILE, *bop.layout_files(items, sensor_format)])
     return owned
 
 
@@ -190,7 +188,7 @@ def _existing(out_dir: Path, names) -> list[str]:
 
 def _remove_owned(out_dir: Path, owned: set[str]) -> None:
     """Delete the files checkerpose wrote (never a folder's other contents), then its folders if empty."""
-    for name in sorted(owned - {_MANIFEST}):
+    for name in sorted(owned - {MANIFEST_FILE}):
         path = out_dir / name
         if _inside(out_dir, name) and (path.is_symlink() or path.is_file()):
             path.unlink()
@@ -281,7 +279,7 @@ def _prepare_folder(config: DatasetConfig, out_dir: Path, force: bool, export_bo
             )
         replace = reason is not None
     ids = [f"{i:06d}" for i in range(config.count)]
-    planned = {_MANIFEST, _FAILURES, *_item_files(ids, config.sensor_format)}
+    planned = {MANIFEST_FILE, FAILURES_FILE, *_item_files(ids, config.sensor_format)}
     if export_bop:
         planned.update(bop.layout_files(ids, config.sensor_format))
     foreign = [n for n in _existing(out_dir, planned) if n not in owned or not _inside(out_dir, n)]
@@ -302,11 +300,11 @@ def _prepare_folder(config: DatasetConfig, out_dir: Path, force: bool, export_bo
         []
         if manifest is None or replace
         else sorted(
-            _existing(out_dir, owned - {_MANIFEST} - set(_item_files(list(manifest.items), config.sensor_format)))
+            _existing(out_dir, owned - {MANIFEST_FILE} - set(_item_files(list(manifest.items), config.sensor_format)))
         )
     )
-    write_json(out_dir / _MANIFEST, manifest_document(config, kept), force=True)
-    return {_MANIFEST, *_item_files(ids, config.sensor_format), *kept}
+    write_json(out_dir / MANIFEST_FILE, manifest_document(config, kept), force=True)
+    return {MANIFEST_FILE, *_item_files(ids, config.sensor_format), *kept}
 
 
 def _record(out_dir: Path, names: list[str], removed: list[str] = ()) -> None:
@@ -315,7 +313,7 @@ def _record(out_dir: Path, names: list[str], removed: list[str] = ()) -> None:
     manifest = read_own_manifest(out_dir)
     files = sorted((set(manifest.files) | set(names)) - set(removed))
     if not manifest.files_recorded or files != list(manifest.files):
-        write_json(out_dir / _MANIFEST, dict(manifest.document, files=files), force=True)
+        write_json(out_dir / MANIFEST_FILE, dict(manifest.document, files=files), force=True)
 
 
 def generate(
@@ -374,11 +372,11 @@ def generate(
                 failures[index] = reason
             bar.update(1)
     if failures:
-        _record(out_dir, [_FAILURES])
-        write_json(out_dir / _FAILURES, {f"{i:06d}": r for i, r in sorted(failures.items())}, force=True)
-    elif _FAILURES in owned:  # every item is made now: an earlier run's failures no longer hold
-        (out_dir / _FAILURES).unlink(missing_ok=True)
-        _record(out_dir, [], removed=[_FAILURES])
+        _record(out_dir, [FAILURES_FILE])
+        write_json(out_dir / FAILURES_FILE, {f"{i:06d}": r for i, r in sorted(failures.items())}, force=True)
+    elif FAILURES_FILE in owned:  # every item is made now: an earlier run's failures no longer hold
+        (out_dir / FAILURES_FILE).unlink(missing_ok=True)
+        _record(out_dir, [], removed=[FAILURES_FILE])
     if export_bop:
         write_bop(config, out_dir)
     return failures
@@ -398,7 +396,7 @@ def write_bop(config: DatasetConfig, out_dir: Path | str) -> Path:
     out_dir = Path(out_dir)
     manifest = read_own_manifest(out_dir)
     if manifest is None:
-        raise ValueError(f"expected a generated dataset in {out_dir}, found no {_MANIFEST}")
+        raise ValueError(f"expected a generated dataset in {out_dir}, found no {MANIFEST_FILE}")
     made = [f"{i:06d}" for i in range(config.count) if (out_dir / f"{i:06d}.json").exists()]
     names = bop.layout_files(made, config.sensor_format)
     owned = _owned(manifest)  # once: it lists every item's files

@@ -45,7 +45,6 @@ __all__ = [
     "IMAGE_SUFFIXES",
     "RESERVED_FILES",
     "Item",
-    "ItemError",
     "SkippedFilesWarning",
     "find_items",
     "read_image",
@@ -59,9 +58,6 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".exr")
 RESERVED_FILES = (MANIFEST_FILE, FAILURES_FILE)
 #: Numbers of OpenCV distortion coefficients (k1 k2 p1 p2 [k3 [k4 k5 k6 [s1 s2 s3 s4 [τx τy]]]]).
 DISTORTION_LENGTHS = (0, 4, 5, 8, 12, 14)
-
-#: A truth file that cannot be trusted (the message names the file and what was expected and found).
-ItemError = TruthError
 
 
 class SkippedFilesWarning(UserWarning):
@@ -139,15 +135,15 @@ def _is_item(folder: Path, stem: str, document: object, listed: set[str]) -> boo
 
 
 def _truth_item(folder: Path, truth_path: Path, document: object, problem: str) -> Item:
-    """The item of one truth JSON; :class:`ItemError` names the file and what is wrong."""
+    """The item of one truth JSON; :class:`~checkerpose.truth.TruthError` names the file and what is wrong."""
     where = truth_path.name
     if problem:
-        raise ItemError(f"{where}: {problem}")
+        raise TruthError(f"{where}: {problem}")
     truth = parse_truth(document, where)
     try:
         image_path = path_inside(folder, truth.image)
     except ValueError:
-        raise ItemError(
+        raise TruthError(
             f"{where}: image {truth.image!r} leaves the dataset folder; expected a file inside {folder}"
         ) from None
     return Item(
@@ -173,7 +169,7 @@ def _dataset_items(folder: Path) -> list[Item]:
             continue
         try:
             items.append(_truth_item(folder, truth_path, document, problem))
-        except ItemError as error:
+        except TruthError as error:
             items.append(Item(truth_path.stem, "", None, None, problem=str(error), source=truth_path.name))
     present = {item.name for item in items}
     for stem in sorted(listed - present):

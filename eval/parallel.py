@@ -279,7 +279,7 @@ def supervised_map(
     busy: dict[_Worker, tuple] = {}
     try:
         while pending or busy:
-            for _index, worker in enumerate(pool):
+            for worker in pool:
                 if worker not in busy and pending:
                     task = pending.popleft()
                     busy[worker] = task

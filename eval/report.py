@@ -8,10 +8,9 @@ so a name like ``$x^$`` is text, never mathtext).
 
 Every input is checked before anything is drawn: a missing column, a cell
 that is not what its column holds, a NaN or infinite value (read by
-:mod:`checkerpose.eval.results`, :class:`~checkerpose.eval.results.ResultsError`),
-a Monte Carlo or dataset file of the wrong shape (:class:`ReportError`; the
-manifest is read by :mod:`checkerpose.eval.manifest`) raise a ValueError
-naming the file, the line (or key) and what was expected and found. Reading
+:mod:`checkerpose.eval.results`), a Monte Carlo or dataset file of the wrong
+shape (the manifest is read by :mod:`checkerpose.eval.manifest`) raise a
+:class:`ReportError` (a ValueError) naming the file, the line (or key) and what was expected and found. Reading
 the inputs loads no detector, estimator or renderer, and OpenCV only to draw
 a thumbnail. Dense figures stay small:
 point sets above :data:`RASTER_ABOVE` are rasterised inside the SVG and the
@@ -36,8 +35,8 @@ from jinja2 import Environment, PackageLoader, select_autoescape
 
 from checkerpose.eval.manifest import MANIFEST_FILE, Manifest, ManifestError, read_manifest
 from checkerpose.eval.results import (
-    CORNER_COLUMN_TYPES,
     RESULT_COLUMNS,
+    ResultsError,
     corners_path,
     corners_problem,
     read_corners,
@@ -59,7 +58,6 @@ from checkerpose.provenance import provenance
 from checkerpose.subsets import SUBSETS
 
 __all__ = [
-    "CORNER_COLUMNS_READ",
     "MAX_ARROWS",
     "RASTER_ABOVE",
     "RESULT_COLUMNS",
@@ -67,10 +65,8 @@ __all__ = [
     "ReportError",
     "ReportWarning",
     "build_report",
-    "load_corners",
     "load_manifest",
     "load_montecarlo",
-    "load_results",
     "write_report",
 ]
 
@@ -99,14 +95,17 @@ class ReportWarning(UserWarning):
     """Something the report leaves out, and why (also written into the report)."""
 
 
-#: The results and corner files are read by :mod:`checkerpose.eval.results` (one reader for every tool);
-#: these names stay for callers of the report's own readers.
-load_results = read_results
-load_corners = read_corners
-CORNER_COLUMNS_READ = CORNER_COLUMN_TYPES
-
-
 # ----------------------------------------------------------------------------------------------- reading JSON
+
+
+def _read_table(reader, path: Path):
+    """``reader(path)`` (:func:`~checkerpose.eval.results.read_results` or
+    :func:`~checkerpose.eval.results.read_corners`), its :class:`~checkerpose.eval.results.ResultsError` raised
+    as the report's :class:`ReportError` with the same message."""
+    try:
+        return reader(path)
+    except ResultsError as error:
+        raise ReportError(str(error)) from error
 
 
 def _read_json(path: Path, what: str):
@@ -640,10 +639,10 @@ def build_report(
 
     Raises
     ------
-    ResultsError, ReportError
+    ReportError
         Any input that is not what it should be (see :func:`~checkerpose.eval.results.read_results`,
-        :func:`~checkerpose.eval.results.read_corners`, :func:`load_montecarlo`, :func:`load_manifest`);
-        both are ValueErrors whose message names the file and the column or key.
+        :func:`~checkerpose.eval.results.read_corners`, :func:`load_montecarlo`, :func:`load_manifest`): a
+        ValueError whose message names the file and the column or key.
 
     Warns
     -----
@@ -653,7 +652,7 @@ def build_report(
     import matplotlib
 
     results_path = Path(results_path)
-    rows = load_results(results_path)
+    rows = _read_table(read_results, results_path)
     if not rows:
         raise ReportError(f"{results_path}: expected result rows, found only the header")
     montecarlo = load_montecarlo(montecarlo_path) if montecarlo_path is not None else None
@@ -671,7 +670,7 @@ def build_report(
     corner_file = corners_path(results_path)
     corners, corners_note = None, ""
     if corner_file.exists():
-        corners = load_corners(corner_file)
+        corners = _read_table(read_corners, corner_file)
         corners_note = corners_problem(corner_file, corners, results_path, rows)
         if corners_note or not len(corners["item"]):
             corners = None

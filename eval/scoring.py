@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from checkerpose import Camera, Pose, Target
+from checkerpose import Camera, Pose
 from checkerpose.detect import get_detector
 from checkerpose.detect._detection import why_not_a_detection
 from checkerpose.estimate import EstimatorSpec, estimator_spec
@@ -42,7 +42,6 @@ from checkerpose.subsets import SUBSETS, subset_indices
 
 __all__ = [
     "CRLB_SAMPLES",
-    "PLUGIN_ERROR_PREFIX",
     "REFERENCE_ESTIMATOR",
     "DetectionResult",
     "EstimateResult",
@@ -56,7 +55,6 @@ __all__ = [
     "failed_rows",
     "score",
     "score_item",
-    "target_subset_indices",
 ]
 
 #: The estimator every other one is compared with (``agreement_deg``: what photographs without truth report).
@@ -67,7 +65,7 @@ CRLB_SAMPLES = 50_000
 
 class PluginError(Exception):
     """A detector or estimator that raised, returned the wrong type or did not return in time; the message
-    starts with :data:`PLUGIN_ERROR_PREFIX`."""
+    starts with :data:`~checkerpose.eval.results.PLUGIN_ERROR_PREFIX`."""
 
 
 class PluginTimeout(PluginError):
@@ -235,11 +233,6 @@ def failed_rows(item: Item, detectors: Iterable[str], reason: str) -> list[dict]
     """One failed row per detector of ``item``, all with ``reason`` (an item that cannot be scored)."""
     base = _item_columns(item)
     return _finish([_failed_row(base, reason, detector=d) for d in detectors])
-
-
-def target_subset_indices(target: Target, subset: str) -> NDArray[np.intp]:
-    """Indices into ``target.corners()`` of a subset (:func:`checkerpose.subsets.subset_indices`)."""
-    return subset_indices(target.corners(), subset)
 
 
 # ----------------------------------------------------------------------------------------------- step 1
@@ -437,7 +430,7 @@ def _subset_rows(
 ) -> list[dict]:
     """The rows of every estimator that accepts the subset's point count, on one detection."""
     try:
-        index = target_subset_indices(item.target, subset)
+        index = subset_indices(item.target.corners(), subset)
     except ValueError as error:  # e.g. a board of one row has no four outer corners
         return [_failed_row({**_item_columns(item), **detection.columns}, f"subset {subset}: {error}", subset=subset)]
     usable = index[detection.found[index]]

@@ -23,7 +23,8 @@ from click.testing import CliRunner
 
 from checkerpose.eval import results as results_module
 from checkerpose.eval.cli import main
-from checkerpose.eval.report import build_report, load_results
+from checkerpose.eval.report import ReportError, build_report
+from checkerpose.eval.results import read_results
 
 DETECTORS = ("classic", "sb")
 #: (subset, points, estimators) of one detection, as run scores a 9×8 board (56 inner corners)
@@ -211,7 +212,7 @@ def test_ok_written_as_true_false_or_1_0_is_read_as_written(tmp_path, true, fals
     results, rows, _ = synthetic_results(tmp_path)
     expected = [k % 3 == 0 for k in range(len(rows))]
     write_table(results, RESULT_FIELDS, [dict(row, ok=true if ok else false) for row, ok in zip(rows, expected)])
-    assert [row["ok"] for row in load_results(results)] == expected
+    assert [row["ok"] for row in read_results(results)] == expected
 
 
 def test_false_rows_written_by_pandas_are_failures_in_the_report(tmp_path):
@@ -528,4 +529,17 @@ def test_a_duplicated_result_row_is_an_error_naming_the_file_and_both_lines(tmp_
     )
     assert not (tmp_path / "r.html").exists()
     with pytest.raises(ValueError, match="duplicate row"):
-        load_results(results)
+        read_results(results)
+
+
+def test_a_results_or_corner_file_the_report_cannot_read_is_the_reports_error(tmp_path):
+    """build_report reads through eval/results.py; what that refuses is a ReportError with the same message."""
+    results, rows, corner_rows = synthetic_results(tmp_path, items=2)
+    write_table(results, RESULT_FIELDS, [*rows, rows[2]])
+    with pytest.raises(ReportError, match=r"line \d+: duplicate row"):
+        build_report(results)
+    write_table(results, RESULT_FIELDS, rows)
+    corner_rows[10]["du"] = "inf"
+    write_table(results_module.corners_path(results), CORNER_FIELDS, corner_rows)
+    with pytest.raises(ReportError, match=r"results_corners.csv, line 12, column 'du'"):
+        build_report(results)

@@ -18,10 +18,9 @@ from checkerpose.detect import Detection
 from checkerpose.estimate import Estimate, estimator_spec
 from checkerpose.eval.crlb import cramer_rao_bound
 from checkerpose.eval.items import Item
-from checkerpose.eval.results import COLUMNS
+from checkerpose.eval.results import COLUMNS, PLUGIN_ERROR_PREFIX
 from checkerpose.eval.scoring import (
     CRLB_SAMPLES,
-    PLUGIN_ERROR_PREFIX,
     PluginCalls,
     PluginError,
     PluginTimeout,
