@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from checkerpose import Camera, Pose, Target
-from checkerpose.eval.manifest import FAILURES_FILE, MANIFEST_FILE, ManifestError, read_manifest
+from checkerpose.eval.manifest import FAILURES_FILE, MANIFEST_FILE, ManifestError, read_failures, read_manifest
 from checkerpose.io import (
     Argument,
     JSONFileError,
@@ -45,6 +45,7 @@ __all__ = [
     "IMAGE_SUFFIXES",
     "RESERVED_FILES",
     "Item",
+    "ManifestWarning",
     "SkippedFilesWarning",
     "find_items",
     "read_image",
@@ -62,6 +63,11 @@ DISTORTION_LENGTHS = (0, 4, 5, 8, 12, 14)
 
 class SkippedFilesWarning(UserWarning):
     """Files in a dataset folder that are not checkerpose items (no truth schema) were skipped."""
+
+
+class ManifestWarning(UserWarning):
+    """A dataset folder's checkerpose manifest is damaged: only the items it lists are used (the message names
+    the file and the damaged key)."""
 
 
 @dataclass(frozen=True)
@@ -111,12 +117,36 @@ def _read_json(path: Path, what: str) -> tuple[object, str]:
 
 
 def _listed(folder: Path) -> tuple[set[str], dict[str, str]]:
-    """Item ids the folder's checkerpose manifest lists and the reasons in its failures.json (both empty
-    without one; a manifest that is not checkerpose's, or is damaged, lists nothing)."""
+    """Item ids the folder's checkerpose manifest lists and the reasons in its failures.json.
+
+    Both are empty without a manifest or with one that is not checkerpose's. A damaged one (a key that
+    cannot be trusted) still lists its ``items`` when they are a list of strings, with a
+    :class:`ManifestWarning` naming the file and the damaged key, so that an item it lists without its
+    JSON is still a failed row; a :class:`~checkerpose.eval.manifest.ManifestError` (a ValueError) naming
+    ``items`` when they are not.
+    """
     try:
         manifest = read_manifest(folder)
-    except ManifestError:
-        return set(), {}
+    except ManifestError as error:
+        if error.foreign:
+            return set(), {}
+        items = error.document.get("items")
+        if not isinstance(items, list) or not all(isinstance(item, str) for item in items):
+            found = f"{items!r:.80}" if "items" in error.document else "no such key"
+            raise ManifestError(
+                error.path,
+                f"{error.path} is damaged: key 'items': expected a list of item ids (strings), found {found}; "
+                "cannot tell which items to expect",
+                foreign=False,
+                document=error.document,
+            ) from None
+        warnings.warn(
+            f"{error}; the {len(items)} item(s) it lists are expected (one listed without its JSON is a failed "
+            "row), the rest of it is not used",
+            ManifestWarning,
+            stacklevel=4,
+        )
+        return set(items), read_failures(folder)
     return (set(manifest.items), dict(manifest.failures)) if manifest is not None else (set(), {})
 
 
@@ -259,12 +289,23 @@ def find_items(folder: Path | str, camera_file: Path | str | None = None, target
     (``<id>.exr``) is beside it, or it holds the truth's ``K`` and ``corners``. An item whose truth
     cannot be trusted (not JSON, missing keys, wrong corner count, R not a rotation, an image path
     leaving the folder, …, see :func:`checkerpose.truth.parse_truth`) is returned with its ``problem``
-    set; other JSON files are skipped with one :class:`SkippedFilesWarning`.
+    set; other JSON files are skipped with one :class:`SkippedFilesWarning`. An item the manifest lists
+    without its ``<id>.json`` is returned with its ``problem`` set too.
 
     Raises
     ------
     ValueError
-        Not a folder, no items, or an unusable camera file (a usage error: it applies to every image).
+        Not a folder, no items, an unusable camera file (a usage error: it applies to every image), or a
+        damaged checkerpose manifest whose ``items`` are not a list of strings
+        (:class:`~checkerpose.eval.manifest.ManifestError`).
+
+    Warns
+    -----
+    ManifestWarning
+        A damaged checkerpose manifest (a key of the wrong kind; the message names the file and the key):
+        only the ``items`` it lists are used.
+    SkippedFilesWarning
+        JSON files that are not items.
     """
     folder = Path(folder)
     if not folder.is_dir():

@@ -7,7 +7,8 @@ detector or estimator.
 
 A manifest is *foreign* when it is not checkerpose's (not JSON, not an object, another schema) and
 *damaged* when it is checkerpose's but a key cannot be trusted; both raise :class:`ManifestError`,
-whose ``foreign`` attribute tells them apart, so that each caller can say what it does about it.
+whose ``foreign`` attribute tells them apart, so that each caller can say what it does about it (a
+damaged one's ``document`` is the JSON object as read, for a caller that can still use a key of it).
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ __all__ = [
     "SENSOR_FORMATS",
     "Manifest",
     "ManifestError",
+    "read_failures",
     "read_manifest",
 ]
 
@@ -52,10 +54,12 @@ class ManifestError(ValueError):
         The manifest.
     foreign : bool
         True when the file is not a checkerpose manifest at all (not JSON, not an object, another schema).
+    document : dict or None
+        A damaged manifest's JSON object as read (None for a foreign one).
     """
 
-    def __init__(self, path: Path, message: str, foreign: bool):
-        self.path, self.foreign = path, foreign
+    def __init__(self, path: Path, message: str, foreign: bool, document: dict | None = None):
+        self.path, self.foreign, self.document = path, foreign, document
         super().__init__(message)
 
 
@@ -180,10 +184,11 @@ def _damage(document: dict) -> str:
     return ""
 
 
-def _failures(folder: Path) -> dict[str, str]:
-    """``failures.json``: item id → reason; empty when there is none or it is not a JSON object."""
+def read_failures(folder: Path | str) -> dict[str, str]:
+    """``failures.json`` beside a manifest: item id → why it could not be made; empty when there is none or it
+    is not a JSON object."""
     try:
-        document = read_json(folder / FAILURES_FILE, "the list of failed items")
+        document = read_json(Path(folder) / FAILURES_FILE, "the list of failed items")
     except (FileNotFoundError, JSONFileError):
         return {}
     return {str(k): str(v) for k, v in document.items()} if isinstance(document, dict) else {}
@@ -230,7 +235,7 @@ def read_manifest(folder: Path | str) -> Manifest | None:
         raise foreign(f"key 'schema': expected '{MANIFEST_SCHEMA_PREFIX}N', found {found}")
     damage = _damage(document)
     if damage:
-        raise ManifestError(path, f"{path} is damaged: {damage}", foreign=False)
+        raise ManifestError(path, f"{path} is damaged: {damage}", foreign=False, document=document)
     return Manifest(
         path=path,
         schema=schema,
@@ -244,6 +249,6 @@ def read_manifest(folder: Path | str) -> Manifest | None:
         files=tuple(document.get("files", [])),
         files_recorded="files" in document,
         versions=document.get("versions", {}),
-        failures=_failures(path.parent),
+        failures=read_failures(path.parent),
         document=document,
     )

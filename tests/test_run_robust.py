@@ -21,7 +21,7 @@ from click.testing import CliRunner
 from checkerpose.eval.cli import main
 from checkerpose.eval.config import load, parse_dataset
 from checkerpose.eval.dataset import generate
-from checkerpose.eval.items import SkippedFilesWarning, find_items
+from checkerpose.eval.items import ManifestWarning, SkippedFilesWarning, find_items
 from checkerpose.eval.results import PLUGIN_ERROR_PREFIX, corners_path, matching_corners, read_csv
 from checkerpose.eval.run import CallTimeout, call_with_timeout, run, score_item
 
@@ -194,6 +194,67 @@ def test_an_item_listed_in_the_manifest_but_missing_is_a_failed_row(small, tmp_p
     rows = run(find_items(folder), ["classic"], ["perspective"])
     (missing,) = _by_item(rows)["000001"]
     assert not missing["ok"] and "listed in manifest.json but missing" in missing["reason"]
+
+
+def _damage_manifest(folder: Path, **keys) -> None:
+    manifest = json.loads((folder / "manifest.json").read_text())
+    (folder / "manifest.json").write_text(json.dumps({**manifest, **keys}))
+
+
+@pytest.mark.parametrize(
+    "damage, key, listed",
+    [
+        ({"seed": "zero"}, "key 'seed': expected an integer, found 'zero'", ["000000", "000001"]),
+        ({"config": None}, "key 'config'", ["000000", "000001"]),
+        ({"items": ["000000", "000001", "7"]}, "key 'items': expected a list of item ids", ["000000", "000001", "7"]),
+    ],
+)
+def test_a_damaged_manifest_warns_and_its_listed_items_are_still_expected(small, tmp_path, damage, key, listed):
+    """Each item a damaged checkerpose manifest lists without its JSON is a failed row, never dropped."""
+    folder = _copy(small, tmp_path / "data")
+    _damage_manifest(folder, **damage)
+    (folder / "000001.json").unlink()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        items = find_items(folder)
+    (warned,) = [w for w in caught if issubclass(w.category, ManifestWarning)]
+    assert str(folder / "manifest.json") in str(warned.message) and key in str(warned.message)
+    assert [item.name for item in items] == sorted(listed)
+    for item in items[1:]:
+        assert item.problem.startswith(f"{item.name}.json: listed in manifest.json but missing"), item.problem
+    assert not items[0].problem
+    result = _run_cli(folder, "--out", tmp_path / "r.csv", "--detector", "classic", "--estimator", "perspective")
+    assert result.exit_code == 0, result.output
+    assert f"warning: {folder / 'manifest.json'} is damaged: {key}" in result.output
+    rows = _by_item(read_csv(tmp_path / "r.csv"))
+    assert sorted(rows) == sorted(listed)
+    for name in listed[1:]:
+        assert [(r["ok"], r["reason"].split(" (")[0]) for r in rows[name]] == [
+            (False, f"{name}.json: listed in manifest.json but missing")
+        ]
+
+
+@pytest.mark.parametrize(
+    "items, found",
+    [("000000", "'000000'"), ([0, 1], "[0, 1]"), (None, "None"), (..., "no such key")],
+)
+def test_a_damaged_manifest_whose_items_are_unusable_is_a_usage_error_naming_the_key(small, tmp_path, items, found):
+    folder = _copy(small, tmp_path / "data")
+    manifest = json.loads((folder / "manifest.json").read_text())
+    if items is ...:
+        del manifest["items"]
+    else:
+        manifest["items"] = items
+    (folder / "manifest.json").write_text(json.dumps(manifest))
+    message = (
+        f"{folder / 'manifest.json'} is damaged: key 'items': expected a list of item ids (strings), found {found}"
+    )
+    with pytest.raises(ValueError) as error:
+        find_items(folder)
+    assert str(error.value).startswith(message)
+    result = _run_cli(folder, "--out", tmp_path / "r.csv", "--detector", "classic", "--estimator", "perspective")
+    assert result.exit_code == 1 and message in result.output and "Traceback" not in result.output, result.output
+    assert not (tmp_path / "r.csv").exists()
 
 
 @pytest.mark.parametrize("size", [(320, 240), (4, 4)])
