@@ -10,10 +10,13 @@ Point subsets (:mod:`checkerpose.subsets`): ``all`` (every point), ``outer4``
 (the four extreme points, for church4) and ``three`` (three of them, for
 Church's 3-point method and AP3P). What each estimator accepts, and its
 batched form, come from its spec (:func:`checkerpose.estimate.estimator_spec`);
-the pose scored is :func:`checkerpose.eval.metrics.pose_to_score`'s, as in
-``run``. An estimator with a batched form runs batched on ``all`` (the same
-kernels, trial by trial the single estimator's verdict, reason and pose, see
-:mod:`checkerpose.estimate.batch`).
+the pose scored is :func:`checkerpose.eval.metrics.scored_pose`'s, as in
+``run`` (a pose behind the camera is refused, of several exact fits on three
+points the one nearest the truth is scored). An estimator with a batched form
+runs batched on ``all`` of more than three points (the same kernels, trial by
+trial the single estimator's verdict, reason and pose, see
+:mod:`checkerpose.estimate.batch`; its candidates behind the camera are
+dropped there).
 
 A trial is a failure, with its reason, when the estimator fails, raises,
 or returns what :func:`checkerpose.estimate.why_not_an_estimate` refuses
@@ -37,7 +40,13 @@ from checkerpose import Camera, Pose
 from checkerpose.estimate import EstimatorSpec, estimator_spec, why_not_an_estimate
 from checkerpose.eval.config import Scenario
 from checkerpose.eval.crlb import CramerRaoBound, cramer_rao_bound
-from checkerpose.eval.metrics import attitude_error_deg, pose_to_score, translation_error_mm, translation_error_percent
+from checkerpose.eval.metrics import (
+    MINIMAL_POINTS,
+    attitude_error_deg,
+    scored_pose,
+    translation_error_mm,
+    translation_error_percent,
+)
 from checkerpose.eval.sampling import noisy_images
 
 __all__ = [
@@ -142,12 +151,13 @@ class MonteCarloResult:
 
 
 def _trial_pose(
-    spec: EstimatorSpec, obj: NDArray, image: NDArray, camera: Camera, truth: Pose
+    name: str, spec: EstimatorSpec, obj: NDArray, image: NDArray, camera: Camera, truth: Pose
 ) -> tuple[Pose | None, str]:
-    """The pose one trial scores (:func:`~checkerpose.eval.metrics.pose_to_score`), or None and why it failed.
+    """The pose one trial scores (:func:`~checkerpose.eval.metrics.scored_pose`), or None and why it failed.
 
     An estimator that raises, returns what :func:`~checkerpose.estimate.why_not_an_estimate` refuses,
-    or fails fails that trial, with the reason; the run goes on.
+    fails, or whose pose :func:`~checkerpose.eval.metrics.scored_pose` refuses (behind the camera) fails
+    that trial, with the reason; the run goes on.
     """
     try:
         estimate = spec.function(obj, image, camera)
@@ -158,10 +168,11 @@ def _trial_pose(
         return None, f"the estimator {problem}"
     if not estimate.ok:
         return None, estimate.reason or "the estimator failed without a reason"
-    return pose_to_score(spec, estimate.poses, len(obj), truth.R), ""
+    return scored_pose(spec, estimate.poses, obj, truth.R, name=name)
 
 
 def _loop(
+    name: str,
     spec: EstimatorSpec,
     obj: NDArray,
     images: NDArray,
@@ -176,7 +187,7 @@ def _loop(
     ok = np.zeros(B, dtype=bool)
     reasons: list[str] = []
     for b in range(B):
-        pose, reason = _trial_pose(spec, obj, images[b], camera, truth)
+        pose, reason = _trial_pose(name, spec, obj, images[b], camera, truth)
         if pose is not None:
             R[b], t[b], ok[b] = pose.R, pose.t, True
         else:
@@ -196,9 +207,11 @@ def _reason_counts(reasons: list[str]) -> dict[str, int]:
     return kept
 
 
-def _batched(spec: EstimatorSpec, subset: str) -> bool:
-    """Whether a method runs batched: an estimator with a batched form, on every point."""
-    return spec.batched is not None and subset == "all"
+def _batched(spec: EstimatorSpec, subset: str, n_points: int) -> bool:
+    """Whether a method runs batched: an estimator with a batched form, on every point, more than three of
+    them (the batched forms start from the projective method, N ≥ 4; on three points the single estimator
+    runs, and the rule for several exact fits chooses its pose)."""
+    return spec.batched is not None and subset == "all" and n_points > MINIMAL_POINTS
 
 
 def run_monte_carlo(
@@ -236,22 +249,23 @@ def run_monte_carlo(
         index = scenario.subset(subset)
         if not spec.accepts(len(index)):
             raise ValueError(f"estimator {name!r} cannot run on subset {subset!r} of {len(index)} points")
-        plan.append((name, spec, subset, index))
+        label = name if isinstance(name, str) else getattr(name, "__name__", str(name))  # as the caller named it
+        plan.append((label, spec, subset, index))
         if len(index) not in bounds:
             bounds[len(index)] = cramer_rao_bound(scenario.object_points[index], truth, camera, scenario.sigma_px)
-    loop_trials = sum(trials for _, spec, subset, _ in plan if not _batched(spec, subset))
+    loop_trials = sum(trials for _, spec, subset, index in plan if not _batched(spec, subset, len(index)))
     bar = tqdm(total=loop_trials, desc="monte carlo", unit="solve", disable=not progress, leave=False)
     results = []
     try:
         for name, spec, subset, index in plan:
             obj = scenario.object_points[index]
             imgs = np.ascontiguousarray(images[:, index])
-            if _batched(spec, subset):
+            if _batched(spec, subset, len(index)):
                 batch = spec.batched(obj, imgs, camera)
                 R, t, ok = batch.R, batch.t, batch.ok
                 reasons = [batch.reason(i) for i in np.flatnonzero(~ok)]
             else:
-                R, t, ok, reasons = _loop(spec, obj, imgs, camera, truth, progress=bar)
+                R, t, ok, reasons = _loop(name, spec, obj, imgs, camera, truth, progress=bar)
             bound = bounds[len(index)]
             figures: dict[str, float | None] = dict.fromkeys(
                 (
@@ -275,7 +289,7 @@ def run_monte_carlo(
                 )
             results.append(
                 MethodResult(
-                    estimator=name if isinstance(name, str) else getattr(name, "__name__", str(name)),
+                    estimator=name,
                     subset=subset,
                     n_points=len(index),
                     trials=int(trials),

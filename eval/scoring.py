@@ -4,9 +4,9 @@
    (:func:`checkerpose.detect._detection.why_not_a_detection`), undistorts the corners of a
    photograph and measures them against the true corners → a :class:`DetectionResult`.
 2. :func:`estimate` calls an estimator on one point subset (:mod:`checkerpose.subsets`), checks what
-   it returned (:func:`checkerpose.estimate._estimate.why_not_an_estimate`), drops poses that put a
-   target point behind the camera, chooses the pose to score (:func:`checkerpose.eval.metrics.pose_to_score`)
-   and recomputes its reprojection RMS → an :class:`EstimateResult`.
+   it returned (:func:`checkerpose.estimate._estimate.why_not_an_estimate`), chooses the pose to score
+   or refuses one behind the camera (:func:`checkerpose.eval.metrics.scored_pose`) and recomputes its
+   reprojection RMS → an :class:`EstimateResult`.
 3. :func:`score` measures the chosen pose against the truth, beside the CRLB of that item and subset
    at the measured corner noise, and against the perspective estimate of the same corners → one
    result row (:data:`checkerpose.eval.results.COLUMNS`).
@@ -35,7 +35,7 @@ from checkerpose.estimate import EstimatorSpec, estimator_spec
 from checkerpose.estimate._estimate import why_not_an_estimate
 from checkerpose.eval.crlb import cramer_rao_bound
 from checkerpose.eval.items import Item, read_image
-from checkerpose.eval.metrics import attitude_error_deg, pose_to_score, translation_error_mm, translation_error_percent
+from checkerpose.eval.metrics import attitude_error_deg, scored_pose, translation_error_mm, translation_error_percent
 from checkerpose.eval.results import COLUMNS, PLUGIN_ERROR_PREFIX, POSE_COLUMNS
 from checkerpose.projection import project
 from checkerpose.subsets import SUBSETS, subset_indices
@@ -167,7 +167,7 @@ class EstimateResult:
         Why not ("" when ok).
     pose : Pose or None
         The pose scored: one the estimator returned, in front of the camera, chosen by
-        :func:`~checkerpose.eval.metrics.pose_to_score`.
+        :func:`~checkerpose.eval.metrics.scored_pose`.
     n_solutions : int or None
         How many poses the estimator returned (None when it returned no usable Estimate).
     reproj_rms_px : float or None
@@ -298,11 +298,6 @@ def detect(item: Item, image: np.ndarray, name: str, calls: PluginCalls) -> Dete
 # ----------------------------------------------------------------------------------------------- step 2
 
 
-def _behind(object_points: NDArray[np.float64], pose: Pose) -> int:
-    """How many target points (N, 3) lie on or behind the camera's image plane (z ≤ 0) at ``pose``."""
-    return int(np.sum(pose.apply(object_points)[:, 2] <= 0))
-
-
 def _reprojection_rms(
     object_points: NDArray[np.float64], image_points: NDArray[np.float64], pose: Pose, camera: Camera
 ) -> float:
@@ -330,11 +325,12 @@ def estimate(
     camera : Camera
     calls : PluginCalls
     R_true : ndarray, shape (3, 3), or None
-        The true rotation, which :func:`~checkerpose.eval.metrics.pose_to_score` may use to choose among
-        several exact fits.
+        The true rotation, which :func:`~checkerpose.eval.metrics.scored_pose` uses to choose among several
+        exact fits.
 
-    A pose that puts a target point on or behind the camera (z ≤ 0) is not a solution: such poses are
-    dropped before the pose to score is chosen, and an estimate with none left is refused.
+    A pose that puts a target point on or behind the camera (z ≤ 0) is not a solution
+    (:func:`~checkerpose.eval.metrics.scored_pose`): the estimator's first pose is refused when it is one,
+    and of several exact fits on three points those behind are dropped (none left: refused).
     """
     name = spec.name
     try:
@@ -349,18 +345,9 @@ def estimate(
     solutions = len(value.poses) if isinstance(value.poses, (tuple, list)) else 0  # a failure may carry none
     if not value.ok:
         return EstimateResult(name, False, value.reason or f"{name} failed (no reason)", n_solutions=solutions)
-    in_front = [pose for pose in value.poses if not _behind(object_points, pose)]
-    if not in_front:
-        return EstimateResult(
-            name,
-            False,
-            (
-                f"{name}'s pose puts {_behind(object_points, value.poses[0])} of {len(object_points)} target points "
-                "behind the camera (z ≤ 0): not a solution, not scored"
-            ),
-            n_solutions=solutions,
-        )
-    pose = pose_to_score(spec, in_front, len(object_points), R_true)
+    pose, why_not = scored_pose(spec, value.poses, object_points, R_true, name=name)
+    if pose is None:
+        return EstimateResult(name, False, why_not, n_solutions=solutions)
     return EstimateResult(
         name, True, value.reason, pose, solutions, _reprojection_rms(object_points, image_points, pose, camera)
     )

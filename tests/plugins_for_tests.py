@@ -185,3 +185,27 @@ def estimator_claims_rms_0(object_points, image_points, camera):
     from checkerpose.pose import Pose
 
     return Estimate(ok=True, poses=(Pose(np.eye(3), np.array([0.0, 0.0, 1000.0])),), rms=0.0)
+
+
+def estimator_first_pose_behind_the_camera(object_points, image_points, camera):
+    """The perspective pose, preceded by its mirror image through the camera centre (R, −t: the target behind
+    the camera). It ranks its poses, so its first is the one scored — and refused."""
+    from checkerpose.estimate import perspective
+    from checkerpose.pose import Pose
+
+    pose = perspective(object_points, image_points, camera).poses[0]
+    return Estimate(ok=True, poses=(Pose(pose.R, -pose.t), pose), rms=0.0)
+
+
+def p3p_first_pose_behind_the_camera(object_points, image_points, camera):
+    """Church's solutions on three points, preceded by the first one mirrored through the camera centre
+    (behind the camera); it declares several exact fits, so those behind are dropped and the nearest is scored."""
+    from checkerpose.estimate import church
+    from checkerpose.pose import Pose
+
+    poses = church(object_points, image_points, camera).poses
+    return Estimate(ok=True, poses=(Pose(poses[0].R, -poses[0].t), *poses), rms=0.0)
+
+
+p3p_first_pose_behind_the_camera.exact_points = 3
+p3p_first_pose_behind_the_camera.several_exact_fits = True

@@ -195,6 +195,43 @@ def test_a_plugin_that_fails_every_trial_is_a_row_of_failures_without_figures(ho
     assert "nan" not in table.lower().split()  # no NaN figure anywhere
 
 
+def test_a_pose_behind_the_camera_fails_its_trial_and_no_later_pose_is_scored_in_its_place(horn):
+    """The rule of run (eval.metrics.scored_pose): an estimator that ranks its poses is refused when its first is
+    behind the camera; of several exact fits on three points those behind are dropped, the nearest scored."""
+    result = run_monte_carlo(
+        horn,
+        trials=20,
+        seed=7,
+        methods=[
+            ("plugins_for_tests:estimator_first_pose_behind_the_camera", "all"),
+            ("plugins_for_tests:p3p_first_pose_behind_the_camera", "three"),
+            ("church", "three"),
+        ],
+    )
+    ranked, several, church = result.results
+    reason = (
+        "plugins_for_tests:estimator_first_pose_behind_the_camera's pose puts 4 of 4 target points behind the "
+        "camera (z ≤ 0): not a solution, not scored"
+    )
+    assert ranked.failures == 20 and ranked.failure_reasons == {reason: 20} and ranked.mean_attitude_error_deg is None
+    # the mirrored pose has the attitude of church's first: scored, it would add ~2‖t‖ = 3200 mm of translation error
+    assert several.failures == 0 and church.failures == 0
+    assert several.mean_attitude_error_deg == church.mean_attitude_error_deg
+    assert several.mean_translation_error_mm == church.mean_translation_error_mm < 100.0
+
+
+def test_on_three_points_an_estimator_with_a_batched_form_runs_single_under_the_rule_for_exact_fits(horn):
+    """The batched forms need four points; on three, perspective runs trial by trial and, like every estimator
+    with several exact fits, scores the P3P solution nearest the truth: OpenCV's AP3P figures on the same trials
+    (both exact fits of the same points: they agree to the solvers' precision, ~1e-13 relative here)."""
+    three = horn.replace(object_points=horn.object_points[:3])
+    result = run_monte_carlo(three, trials=50, seed=3, methods=[("perspective", "all"), ("cv_ap3p", "all")])
+    perspective, ap3p = result.results
+    assert perspective.failures == 0 and ap3p.failures == 0 and perspective.n_points == 3
+    assert perspective.mean_attitude_error_deg == pytest.approx(ap3p.mean_attitude_error_deg, rel=1e-9)
+    assert perspective.mean_translation_error_mm == pytest.approx(ap3p.mean_translation_error_mm, rel=1e-9)
+
+
 def test_a_plugin_that_fails_some_trials_counts_exactly_those(horn):
     from checkerpose.eval.sampling import noisy_images
     from checkerpose.eval.tables import format_monte_carlo

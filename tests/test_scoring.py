@@ -160,16 +160,34 @@ def test_the_scored_pose_is_reprojected_by_run_itself(tmp_path):
     assert result.reproj_rms_px == pytest.approx(expected, rel=1e-9) and expected > 1
 
 
-def test_poses_behind_the_camera_are_dropped_and_none_left_is_refused():
+def test_a_first_pose_behind_the_camera_is_refused_and_no_later_pose_is_scored_in_its_place():
     obj = TARGET.corners()
-    behind = Pose(TRUTH.R, -TRUTH.t)
+    behind = Pose(TRUTH.R, -TRUTH.t)  # every target point at z < 0
     spec = estimator_spec("perspective")
-    result = estimate(spec, obj, TRUE_CORNERS, CAMERA, PluginCalls(_answers(perspective=_estimate(behind, TRUTH))))
+    for answer in (_estimate(behind, TRUTH), _estimate(behind)):
+        refused = estimate(spec, obj, TRUE_CORNERS, CAMERA, PluginCalls(_answers(perspective=answer)), TRUTH.R)
+        assert not refused.ok and refused.pose is None and refused.n_solutions == len(answer.poses)
+        assert refused.reason == (
+            "perspective's pose puts 12 of 12 target points behind the camera (z ≤ 0): not a solution, not scored"
+        )
+    # a pose in front first: scored, whatever follows it
+    result = estimate(spec, obj, TRUE_CORNERS, CAMERA, PluginCalls(_answers(perspective=_estimate(TRUTH, behind))))
     assert result.ok and result.pose is TRUTH and result.n_solutions == 2
-    refused = estimate(spec, obj, TRUE_CORNERS, CAMERA, PluginCalls(_answers(perspective=_estimate(behind))))
-    assert not refused.ok and refused.pose is None and refused.n_solutions == 1
-    assert refused.reason == (
-        "perspective's pose puts 12 of 12 target points behind the camera (z ≤ 0): not a solution, not scored"
+
+
+def test_of_several_exact_fits_on_three_points_those_behind_the_camera_are_dropped_first():
+    index = TARGET.outer_corner_indices()[:3]
+    obj, img = TARGET.corners()[index], TRUE_CORNERS[index]
+    behind, far = Pose(TRUTH.R, -TRUTH.t), _turned(TRUTH, 30.0, (1.0, 0.0, 0.0))  # behind: the truth's attitude
+    church = estimator_spec("church")
+    result = estimate(church, obj, img, CAMERA, PluginCalls(_answers(church=_estimate(behind, far))), TRUTH.R)
+    assert result.ok and result.pose is far and result.n_solutions == 2
+    refused = estimate(church, obj, img, CAMERA, PluginCalls(_answers(church=_estimate(behind))), TRUTH.R)
+    assert (
+        not refused.ok
+        and refused.pose is None
+        and refused.reason
+        == ("church's pose puts 3 of 3 target points behind the camera (z ≤ 0): not a solution, not scored")
     )
 
 
