@@ -8,9 +8,9 @@ name in a table or import ``package.module:function``.
 from __future__ import annotations
 
 import importlib
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 
-__all__ = ["load_callable", "resolve"]
+__all__ = ["load_callable", "refuse_repeated", "resolve"]
 
 
 def load_callable(spec: str) -> Callable:
@@ -37,6 +37,36 @@ def load_callable(spec: str) -> Callable:
     if not callable(target):
         raise ValueError(f"expected {spec!r} to name a callable, found {type(target).__name__}")
     return target
+
+
+def refuse_repeated(named: Iterable[tuple[str, Callable]], kind: str, where: str = "") -> None:
+    """Refuse a callable named twice: one name given twice, or a registered name and its ``module:function``.
+
+    Parameters
+    ----------
+    named : iterable of (str, callable)
+        Each name as given and what it resolved to (:func:`resolve`); callables are compared by identity.
+    kind : str
+        What they are, for the message ("estimator", "detector").
+    where : str
+        Said after the names (e.g. " on subset 'all'").
+
+    Raises
+    ------
+    ValueError
+        Naming both spellings of the first callable named twice.
+    """
+    first: dict[int, tuple[str, Callable]] = {}  # id → (its first name, the callable, kept alive for its id)
+    for name, function in named:
+        if id(function) in first:
+            earlier = first[id(function)][0]
+            twice = (
+                f"{kind} {name!r} is named twice{where}"
+                if earlier == name
+                else f"{kind}s {earlier!r} and {name!r} are the same function{where}"
+            )
+            raise ValueError(f"{twice}: expected each {kind} once")
+        first[id(function)] = (name, function)
 
 
 def resolve(name: str | Callable, registry: Mapping[str, Callable], kind: str) -> Callable:

@@ -48,6 +48,7 @@ from checkerpose.eval.metrics import (
     translation_error_percent,
 )
 from checkerpose.eval.sampling import noisy_images
+from checkerpose.plugins import refuse_repeated
 
 __all__ = [
     "DEFAULT_METHODS",
@@ -253,6 +254,9 @@ def run_monte_carlo(
         plan.append((label, spec, subset, index))
         if len(index) not in bounds:
             bounds[len(index)] = cramer_rao_bound(scenario.object_points[index], truth, camera, scenario.sigma_px)
+    for subset in dict.fromkeys(subset for _, _, subset, _ in plan):  # one function twice on a subset: a row twice
+        on_subset = [(label, spec.function) for label, spec, used, _ in plan if used == subset]
+        refuse_repeated(on_subset, "estimator", f" on subset {subset!r}")
     loop_trials = sum(trials for _, spec, subset, index in plan if not _batched(spec, subset, len(index)))
     bar = tqdm(total=loop_trials, desc="monte carlo", unit="solve", disable=not progress, leave=False)
     results = []
@@ -296,7 +300,7 @@ def run_monte_carlo(
                     failures=int(np.sum(~ok)),
                     crlb_mean_attitude_error_deg=bound.mean_attitude_error_deg,
                     crlb_mean_translation_error_mm=bound.mean_translation_error_mm,
-                    paper_mean_attitude_error_deg=scenario.paper.get(name),
+                    paper_mean_attitude_error_deg=scenario.paper.get(spec.name),  # a built-in however named
                     first_failure_reason=reasons[0] if reasons else "",
                     failure_reasons=_reason_counts(reasons),
                     **figures,

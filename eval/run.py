@@ -41,6 +41,7 @@ from checkerpose.eval.results import PLUGIN_ERROR_PREFIX
 from checkerpose.eval.scoring import PluginError, PluginTimeout, failed_rows
 from checkerpose.eval.scoring import score_item as score_item_fully
 from checkerpose.io import Argument, WordedValueError, is_finite_number
+from checkerpose.plugins import load_callable, refuse_repeated
 
 __all__ = ["CallTimeout", "call_plugin", "call_with_timeout", "is_builtin", "methods", "run", "score_item"]
 
@@ -139,8 +140,21 @@ def _check_timeout(call_timeout_s: float | None) -> None:
 
 
 def is_builtin(name: str) -> bool:
-    """Whether ``name`` is a built-in detector or estimator (run in this process); else a user's plugin."""
-    return DETECTORS.get(name) is not None or ESTIMATORS.get(name) is not None
+    """Whether ``name`` is a built-in detector or estimator (run in this process); else a user's plugin.
+
+    A built-in named by its ``module:function`` (``checkerpose.estimate.perspective:perspective``, or the
+    function itself, which :func:`methods` names so) is a built-in too: it is our code, so its ValueError is its
+    documented refusal of an input (not a plugin error) and it needs no supervised worker process.
+    """
+    if name in DETECTORS or name in ESTIMATORS:
+        return True
+    if ":" not in name:
+        return False
+    try:
+        function = load_callable(name)
+    except ValueError:
+        return False
+    return any(function is builtin for builtin in (*DETECTORS.values(), *ESTIMATORS.values()))
 
 
 def score_item(
@@ -215,18 +229,23 @@ def methods(
     detectors, estimators : iterable of (name, ``module:function`` or callable), optional
         None: every built-in one (:data:`~checkerpose.detect.DETECTORS`, :data:`~checkerpose.estimate.ESTIMATORS`).
 
+    Returns
+    -------
+    detectors, estimators : list of str
+        The names as given (a callable as its ``module:function``): the rows' ``detector`` and ``estimator``.
+
     Raises
     ------
     ValueError
         An unknown name or a ``module:function`` that cannot be loaded
-        (:func:`checkerpose.detect.get_detector`, :func:`checkerpose.estimate.estimator_spec`).
+        (:func:`checkerpose.detect.get_detector`, :func:`checkerpose.estimate.estimator_spec`), or one
+        function named twice (a name given twice, or a built-in by its name and by its ``module:function``:
+        their rows would share one key).
     """
     detectors = [_name(d) for d in (DETECTORS if detectors is None else detectors)]
     estimators = [_name(e) for e in (ESTIMATORS if estimators is None else estimators)]
-    for name in detectors:
-        get_detector(name)
-    for name in estimators:
-        estimator_spec(name)
+    refuse_repeated([(name, get_detector(name)) for name in detectors], "detector")
+    refuse_repeated([(name, estimator_spec(name).function) for name in estimators], "estimator")
     return detectors, estimators
 
 

@@ -161,6 +161,7 @@ class EstimateResult:
     Attributes
     ----------
     estimator : str
+        The estimator as the caller named it (the row's ``estimator``), not necessarily its spec's name.
     ok : bool
         Whether a pose is scored.
     reason : str
@@ -312,6 +313,8 @@ def estimate(
     camera: Camera,
     calls: PluginCalls,
     R_true: NDArray[np.float64] | None = None,
+    *,
+    name: str | None = None,
 ) -> EstimateResult:
     """Step 2: estimator ``spec`` on N correspondences → an :class:`EstimateResult`.
 
@@ -327,12 +330,15 @@ def estimate(
     R_true : ndarray, shape (3, 3), or None
         The true rotation, which :func:`~checkerpose.eval.metrics.scored_pose` uses to choose among several
         exact fits.
+    name : str, optional
+        The estimator as the caller named it (a registered name or ``module:function``): the result's
+        ``estimator``, the name its plugin calls go by and its reasons say (default ``spec.name``).
 
     A pose that puts a target point on or behind the camera (z ≤ 0) is not a solution
     (:func:`~checkerpose.eval.metrics.scored_pose`): the estimator's first pose is refused when it is one,
     and of several exact fits on three points those behind are dropped (none left: refused).
     """
-    name = spec.name
+    name = spec.name if name is None else name
     try:
         value = calls(name, spec.function, (object_points, image_points, camera))
     except PluginError as error:
@@ -412,10 +418,15 @@ class _Bounds:
         return self.unit[key] * sigma_px
 
 
+#: An estimator as the caller named it, and its spec.
+NamedSpec = tuple[str, EstimatorSpec]
+
+
 def _subset_rows(
-    item: Item, detection: DetectionResult, subset: str, specs: list[EstimatorSpec], calls: PluginCalls, bounds: _Bounds
+    item: Item, detection: DetectionResult, subset: str, specs: list[NamedSpec], calls: PluginCalls, bounds: _Bounds
 ) -> list[dict]:
-    """The rows of every estimator that accepts the subset's point count, on one detection."""
+    """The rows of every estimator that accepts the subset's point count, on one detection; the agreement is
+    with the reference estimator's function (:data:`REFERENCE_ESTIMATOR`), however it was named."""
     try:
         index = subset_indices(item.target.corners(), subset)
     except ValueError as error:  # e.g. a board of one row has no four outer corners
@@ -432,18 +443,20 @@ def _subset_rows(
         ]
     object_points, image_points = item.target.corners()[usable], detection.corners[usable]
     R_true = item.pose.R if item.pose is not None else None
+    accepting = [(name, spec) for name, spec in specs if spec.accepts(len(usable))]
     results = [
-        estimate(spec, object_points, image_points, item.camera, calls, R_true)
-        for spec in specs
-        if spec.accepts(len(usable))
+        estimate(spec, object_points, image_points, item.camera, calls, R_true, name=name) for name, spec in accepting
     ]
-    reference = next((r.pose for r in results if r.estimator == REFERENCE_ESTIMATOR), None)
+    reference_function = estimator_spec(REFERENCE_ESTIMATOR).function
+    reference = next(
+        (result.pose for (_, spec), result in zip(accepting, results) if spec.function is reference_function), None
+    )
     crlb = bounds.at(usable, detection.corner_sigma_px)
     return [score(item, detection, subset, len(usable), result, crlb, reference) for result in results]
 
 
 def _detector_score(
-    item: Item, image: np.ndarray, detector: str, specs: list[EstimatorSpec], calls: PluginCalls, bounds: _Bounds
+    item: Item, image: np.ndarray, detector: str, specs: list[NamedSpec], calls: PluginCalls, bounds: _Bounds
 ) -> ItemScore:
     detection = detect(item, image, detector, calls)
     if detection.reason:
@@ -491,7 +504,7 @@ def score_item(
     except ValueError as error:
         return ItemScore(failed_rows(item, detectors, str(error)))
     calls, bounds = PluginCalls(call, dict(not_again or {})), _Bounds(item)
-    specs = [estimator_spec(name) for name in estimators]
+    specs = [(name, estimator_spec(name)) for name in estimators]  # rows carry the name as given
     rows, corners = [], []
     for detector in detectors:
         try:

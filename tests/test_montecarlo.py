@@ -253,6 +253,44 @@ def test_a_plugin_that_fails_some_trials_counts_exactly_those(horn):
     assert f"{expected} of {trials} trials failed" in format_monte_carlo(result)
 
 
+SPELLED = "checkerpose.estimate.perspective:perspective"
+
+
+def test_a_builtin_named_by_its_module_function_keeps_that_name_and_its_paper_figure(horn):
+    result = run_monte_carlo(horn, trials=5, seed=1, methods=[(SPELLED, "all"), ("perspective", "outer4")])
+    assert [(r.estimator, r.subset) for r in result.results] == [(SPELLED, "all"), ("perspective", "outer4")]
+    assert result.results[0].paper_mean_attitude_error_deg == horn.paper["perspective"] == 0.18
+
+
+@pytest.mark.parametrize(
+    "methods, message",
+    [
+        (
+            ["perspective", SPELLED],
+            f"estimators 'perspective' and '{SPELLED}' are the same function on subset 'all': expected each "
+            "estimator once",
+        ),
+        (
+            ["church4@outer4", "church4"],
+            "estimator 'church4' is named twice on subset 'outer4': expected each estimator once",
+        ),
+    ],
+)
+def test_one_function_named_twice_on_a_subset_is_refused_before_the_first_trial(tmp_path, methods, message):
+    from click.testing import CliRunner
+
+    from checkerpose.eval.cli import main
+    from checkerpose.eval.montecarlo import parse_method
+
+    with pytest.raises(ValueError) as error:
+        run_monte_carlo(load("montecarlo", "horn1999"), trials=1, methods=[parse_method(m) for m in methods])
+    assert str(error.value) == message
+    options = [word for m in methods for word in ("--estimator", m)]
+    result = CliRunner().invoke(main, ["montecarlo", "--trials", "1", *options, "--json", str(tmp_path / "mc.json")])
+    assert result.exit_code == 1 and message in result.output and "Traceback" not in result.output, result.output
+    assert not (tmp_path / "mc.json").exists()
+
+
 def test_cli_montecarlo_with_a_raising_plugin_prints_the_failures_not_a_traceback(tmp_path):
     import json
 

@@ -18,12 +18,21 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from checkerpose import Camera
+from checkerpose.estimate import perspective
 from checkerpose.eval.cli import main
 from checkerpose.eval.config import load, parse_dataset
 from checkerpose.eval.dataset import generate
 from checkerpose.eval.items import ManifestWarning, SkippedFilesWarning, find_items
-from checkerpose.eval.results import PLUGIN_ERROR_PREFIX, corners_path, matching_corners, read_csv
-from checkerpose.eval.run import CallTimeout, call_with_timeout, run, score_item
+from checkerpose.eval.results import (
+    PLUGIN_ERROR_PREFIX,
+    corners_path,
+    matching_corners,
+    read_csv,
+    read_results,
+    write_results,
+)
+from checkerpose.eval.run import CallTimeout, call_plugin, call_with_timeout, is_builtin, methods, run, score_item
 
 
 @pytest.fixture(scope="module")
@@ -194,6 +203,62 @@ def test_an_item_listed_in_the_manifest_but_missing_is_a_failed_row(small, tmp_p
     rows = run(find_items(folder), ["classic"], ["perspective"])
     (missing,) = _by_item(rows)["000001"]
     assert not missing["ok"] and "listed in manifest.json but missing" in missing["reason"]
+
+
+#: A built-in estimator named by its module:function.
+SPELLED = "checkerpose.estimate.perspective:perspective"
+
+
+@pytest.mark.parametrize(
+    "detectors, estimators, message",
+    [
+        (
+            ["classic"],
+            ["perspective", SPELLED],
+            f"estimators 'perspective' and '{SPELLED}' are the same function: expected each estimator once",
+        ),
+        (["classic"], ["church", "church"], "estimator 'church' is named twice: expected each estimator once"),
+        (
+            ["checkerpose.detect.harris:saddle_grid", "skimage"],
+            ["perspective"],
+            "detectors 'checkerpose.detect.harris:saddle_grid' and 'skimage' are the same function: expected each "
+            "detector once",
+        ),
+        (
+            ["classic"],
+            [perspective, "perspective"],
+            f"estimators '{SPELLED}' and 'perspective' are the same function: expected each estimator once",
+        ),
+    ],
+)
+def test_one_function_named_twice_is_refused_before_any_item_is_read(small, tmp_path, detectors, estimators, message):
+    """Two names of one function would write rows of one (item, detector, estimator, subset) key twice."""
+    with pytest.raises(ValueError) as error:
+        methods(detectors, estimators)
+    assert str(error.value) == message
+    with pytest.raises(ValueError) as error:
+        run(find_items(small), detectors, estimators)
+    assert str(error.value) == message
+    if all(isinstance(name, str) for name in estimators):
+        options = [word for d in detectors for word in ("--detector", d)]
+        options += [word for e in estimators for word in ("--estimator", e)]
+        result = _run_cli(small, "--out", tmp_path / "r.csv", *options)
+        assert result.exit_code == 1 and message in result.output and "Traceback" not in result.output, result.output
+        assert not (tmp_path / "r.csv").exists()
+
+
+def test_a_builtin_named_by_its_module_function_keeps_that_name_and_stays_a_builtin(small, tmp_path):
+    rows = run(find_items(small), ["classic"], [SPELLED, "projective"])
+    assert {row["estimator"] for row in rows} == {SPELLED, "projective"}
+    _assert_scored_against_truth(rows)
+    write_results(rows, tmp_path / "r.csv")
+    assert len(read_results(tmp_path / "r.csv")) == len(rows)  # one row per key: it reads back
+    # our code: its ValueError is its refusal of an input (passed on), not a plugin error
+    assert is_builtin(SPELLED) and is_builtin("checkerpose.detect.harris:saddle_grid")
+    assert not is_builtin("plugins_for_tests:estimator_raises") and not is_builtin("no_such_module:f")
+    camera = Camera(800.0, 800.0, 319.5, 239.5, 640, 480)
+    with pytest.raises(ValueError, match=r"^expected at least 3 points, found 2$"):
+        call_plugin(SPELLED, perspective, (np.zeros((2, 3)), np.zeros((2, 2)), camera))
 
 
 def _damage_manifest(folder: Path, **keys) -> None:

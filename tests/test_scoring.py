@@ -312,6 +312,23 @@ def test_each_rows_bound_is_the_crlb_of_its_points_at_the_measured_sigma(tmp_pat
     assert bounds[0.05]["all"] < bounds[0.05]["outer4"] < bounds[0.05]["three"]
 
 
+def test_rows_carry_the_estimator_as_named_and_the_reference_is_perspective_however_named(tmp_path):
+    """A built-in named by its module:function: its rows say so, its plugin calls go by that name, and it is
+    still the agreement reference (the same function as ``perspective``)."""
+    spelled = "checkerpose.estimate.perspective:perspective"
+    call = _answers(
+        classic=_detection(TRUE_CORNERS), **{spelled: _estimate(TRUTH)}, projective=_estimate(_turned(TRUTH, 0.1))
+    )
+    rows = score_item(_item(tmp_path), ["classic"], [spelled, "projective"], call).rows
+    assert {row["estimator"] for row in rows} == {spelled, "projective"}
+    assert set(call.asked) == {"classic", spelled, "projective"}
+    kept = {(r["subset"], r["estimator"]): r for r in rows}
+    assert kept[("all", "projective")]["agreement_deg"] == pytest.approx(0.1)
+    assert kept[("all", spelled)]["agreement_deg"] == 0.0 and kept[("all", spelled)]["ok"]
+    # on three points it is still the several-exact-fits perspective (projective needs four)
+    assert kept[("three", spelled)]["n_points"] == 3 and ("three", "projective") not in kept
+
+
 def test_an_incomplete_subset_and_an_unreadable_image_are_failed_rows(tmp_path):
     found = np.ones(12, bool)
     found[TARGET.outer_corner_indices()[3]] = False  # the bottom-left corner: outer4 incomplete, three whole
