@@ -111,14 +111,10 @@ def pose_to_score(spec: EstimatorSpec, poses: Sequence[Pose], n_points: int, R_t
 
     Parameters
     ----------
-    spec : EstimatorSpec
-        The estimator (:func:`checkerpose.estimate.estimator_spec`).
-    poses : sequence of Pose
-        Its poses, in its order; at least one.
+    spec, poses, R_true
+        As in :func:`scored_pose`.
     n_points : int
-        Correspondences it was given.
-    R_true : array_like, shape (3, 3), or None
-        The true rotation, when known.
+        Correspondences the estimator was given.
 
     Returns
     -------
