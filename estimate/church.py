@@ -161,6 +161,26 @@ def _church_estimate(
         raise ValueError(f"expected exactly {estimator.exact_points} points for {name}{count_hint}, found {len(obj)}")
     if reason := degeneracy_reason(obj):
         return failure(name, reason)
+    return church_of_valid(name, obj, img, camera, rotation, max_rms_px)
+
+
+def church_of_valid(
+    name: str, obj: NDArray, img: NDArray, camera: Camera, rotation: str, max_rms_px: float
+) -> Estimate:
+    """Church's solutions on inputs that already passed ``correspondences`` and ``degeneracy_reason``.
+
+    For callers that validated the same points themselves (:func:`~checkerpose.estimate.perspective`'s start).
+
+    Parameters
+    ----------
+    name : str
+        The estimator's name for the Estimate.
+    obj : ndarray, shape (N, 2), mm, and img : ndarray, shape (N, 2), px
+        N = 3 or 4: the first three give the solutions, all N judge them.
+    camera : Camera
+    rotation : {"horn", "matrix"}
+    max_rms_px : float
+    """
     candidates = _church_candidates(obj[:3], img[:3], camera, rotation)
     return finish(
         name, candidates, obj, img, camera, sort=len(obj) > 3, max_rms_px=max_rms_px, empty_reason=NO_SOLUTION

@@ -32,8 +32,8 @@ from checkerpose.estimate import _kernels
 from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, failure, finish
 from checkerpose.estimate._inputs import correspondences, degeneracy_reason
 from checkerpose.estimate._spec import estimator_metadata
-from checkerpose.estimate.church import church
-from checkerpose.estimate.projective import projective
+from checkerpose.estimate.church import church, church_of_valid
+from checkerpose.estimate.projective import projective, projective_of_valid
 from checkerpose.projection import pose_jacobian
 from checkerpose.rotations import attitude_error, icosahedral_group
 
@@ -76,12 +76,12 @@ def _start_poses(
                 raise ValueError(
                     f"expected at least {projective.min_points} points for starts='projective', found {len(obj)}"
                 )
-            start = projective(obj, img, camera, max_rms_px=np.inf)
+            start = projective_of_valid(obj, img, camera, max_rms_px=np.inf)
             return [(np.array(p.R), np.array(p.t)) for p in start.poses], start.reason
         if starts == "church":
             if len(obj) != church.exact_points:
                 raise ValueError(f"expected exactly {church.exact_points} points for starts='church', found {len(obj)}")
-            start = church(obj, img, camera, max_rms_px=np.inf)
+            start = church_of_valid("church", obj, img, camera, "horn", max_rms_px=np.inf)
             return [(np.array(p.R), np.array(p.t)) for p in start.poses], start.reason
         if starts == "icosahedral":
             pairs = []

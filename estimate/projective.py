@@ -21,7 +21,7 @@ in :func:`checkerpose.estimate._kernels.projective_kernel`:
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from checkerpose import Camera
 from checkerpose.estimate import _kernels
@@ -48,6 +48,21 @@ def projective(
     obj, img, camera = correspondences(object_points, image_points, camera, min_points=projective.min_points)
     if reason := degeneracy_reason(obj):
         return failure("projective", reason)
+    return projective_of_valid(obj, img, camera, max_rms_px)
+
+
+def projective_of_valid(obj: NDArray, img: NDArray, camera: Camera, max_rms_px: float) -> Estimate:
+    """:func:`projective` on inputs that already passed its checks (``correspondences``, ``degeneracy_reason``).
+
+    For callers that validated the same points themselves (:func:`~checkerpose.estimate.perspective`'s start).
+
+    Parameters
+    ----------
+    obj : ndarray, shape (N, 2), mm, and img : ndarray, shape (N, 2), px
+        As ``correspondences`` returns them, N ≥ 4, not near-degenerate.
+    camera : Camera
+    max_rms_px : float
+    """
     xn = camera.normalise(img)
     R = np.empty((3, 3))
     t = np.empty(3)
