@@ -41,6 +41,25 @@ _TRUSTED_STEP = 1e-7  # below this an undamped Gauss–Newton step is taken with
 
 
 @njit(cache=True)
+def _copy_vector(source, target):
+    """target[:] = source, element by element (1-D arrays of one length).
+
+    Explicit loops, here and in ``_copy_matrix``: numba's slice assignment compiles its broadcasting
+    machinery (seconds on the first call in a fresh environment) for a copy of a few numbers.
+    """
+    for i in range(source.shape[0]):
+        target[i] = source[i]
+
+
+@njit(cache=True)
+def _copy_matrix(source, target):
+    """target[:, :] = source, element by element (2-D arrays of one shape)."""
+    for i in range(source.shape[0]):
+        for j in range(source.shape[1]):
+            target[i, j] = source[i, j]
+
+
+@njit(cache=True)
 def _cross(a, b):
     out = np.empty(3)
     out[0] = a[1] * b[2] - a[2] * b[1]
@@ -311,8 +330,10 @@ def normal_equations(obj, img, fx, fy, cx, cy, R, t, JtJ, Jtr):
     q is the vector part of a unit quaternion applied on the left of R
     (q0 = sqrt(1 − |q|²)); at q = 0, ∂(R(q) p)/∂q = −2 [p]×.
     """
-    JtJ[:, :] = 0.0
-    Jtr[:] = 0.0
+    for r in range(6):
+        Jtr[r] = 0.0
+        for c in range(6):
+            JtJ[r, c] = 0.0
     ju = np.empty(6)
     jv = np.empty(6)
     for i in range(obj.shape[0]):
@@ -466,8 +487,8 @@ def perspective_kernel(obj, img, fx, fy, cx, cy, R, t, max_iterations, JtJ_out):
                 # difference is below rounding and says nothing: trust Gauss–Newton.
                 trusted = lam == 0.0 and step_size < _TRUSTED_STEP
                 if new_depth > 0.0 and (new_cost <= cost or trusted):
-                    R[:, :] = R_new
-                    t[:] = t_new
+                    _copy_matrix(R_new, R)
+                    _copy_vector(t_new, t)
                     cost = new_cost
                     accepted = True
                     # converged: at machine precision, or at the rounding floor
@@ -515,8 +536,8 @@ def projective_batch_kernel(obj, img, fx, fy, cx, cy, R_out, t_out, status_out):
         R = np.empty((3, 3))
         t = np.empty(3)
         status_out[b] = projective_kernel(obj, xn, R, t)
-        R_out[b] = R
-        t_out[b] = t
+        _copy_matrix(R, R_out[b])
+        _copy_vector(t, t_out[b])
 
 
 @njit(cache=True, parallel=True)
@@ -534,8 +555,8 @@ def perspective_batch_kernel(obj, img, fx, fy, cx, cy, max_iterations, run, R_io
         t = t_io[b].copy()
         JtJ = np.empty((6, 6))
         status, _cost, iterations = perspective_kernel(obj, img[b], fx, fy, cx, cy, R, t, max_iterations, JtJ)
-        R_io[b] = R
-        t_io[b] = t
+        _copy_matrix(R, R_io[b])
+        _copy_vector(t, t_io[b])
         status_out[b] = status
         iterations_out[b] = iterations
 
@@ -742,14 +763,15 @@ def p3p_leg_lengths_batch_kernel(one_minus_cosines, distances_sq, out, counts):
 CANDIDATE_OK, CANDIDATE_NON_FINITE, CANDIDATE_NOT_A_ROTATION, CANDIDATE_BEHIND = 0, 1, 2, 3
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def check_candidates_kernel(R, t, points, img, fx, fy, cx, cy, tolerance, rms_out, code_out):
     """Per candidate k: finite, a proper rotation (max|RᵀR − I| and |det R − 1| ≤ tolerance), every point
     in front (z > 0), then the reprojection RMS (px) — in that order; ``code_out[k]`` says which failed.
 
-    R (K, 3, 3), t (K, 3), points (N, 3) mm, img (K, N, 2) px (one set per candidate).
+    R (K, 3, 3), t (K, 3), points (N, 3) mm, img (K, N, 2) px (one set per candidate). Serial: K is a
+    single call's few candidates, and a parallel kernel costs a second to compile and a thread-pool start.
     """
-    for k in prange(R.shape[0]):
+    for k in range(R.shape[0]):
         rms_out[k] = np.inf
         finite = True
         for i in range(3):
