@@ -58,8 +58,8 @@ def _check_spread(points: NDArray, what: str) -> None:
     lowest index is named. Collinear: the second singular value of the
     centred points below 1e-9 of the first.
     """
-    centred = points - points.mean(axis=0)
-    extent = float(np.max(np.linalg.norm(centred, axis=1)))
+    centred = points - np.add.reduce(points, axis=0) / len(points)  # the mean, as ndarray.mean computes it
+    extent = float(np.sqrt(np.max(np.add.reduce(centred * centred, axis=1))))  # the largest norm
     if extent == 0.0:
         raise ValueError(f"expected distinct {what}, found all {len(points)} at one position")
     if len(points) <= _PAIRWISE_MAX_POINTS:
@@ -76,6 +76,9 @@ def _check_spread(points: NDArray, what: str) -> None:
 #: Up to this many points coincident pairs are found from all pairwise distances (cheaper than building a
 #: k-d tree below a few hundred points); above it by sorting and a k-d tree, O(N log N).
 _PAIRWISE_MAX_POINTS = 256
+#: Up to this many the pairwise distances are one broadcast N × N array (the same squared distances as
+#: scipy's ``pdist``, at a third of its call overhead); above it ``pdist``'s N(N − 1)/2.
+_BROADCAST_MAX_POINTS = 16
 
 
 def _raise_coincident(pairs: NDArray, what: str) -> None:
@@ -86,7 +89,14 @@ def _raise_coincident(pairs: NDArray, what: str) -> None:
 
 def _check_distinct_pairwise(centred: NDArray, extent: float, what: str) -> None:
     """Coincident points among few: every pair i < j within 1e-9 of the extent (equal ones included)."""
-    close = np.flatnonzero(pdist(centred, "sqeuclidean") <= (_RELATIVE_TOL * extent) ** 2)
+    tolerance_sq = (_RELATIVE_TOL * extent) ** 2
+    if len(centred) <= _BROADCAST_MAX_POINTS:
+        difference = centred[:, None, :] - centred[None, :, :]
+        close_matrix = (difference * difference).sum(axis=2) <= tolerance_sq  # the diagonal always
+        if np.count_nonzero(close_matrix) > len(centred):  # the pairs (i, j), i < j, only on the way to the error
+            _raise_coincident(np.argwhere(np.triu(close_matrix, k=1)), what)
+        return
+    close = np.flatnonzero(pdist(centred, "sqeuclidean") <= tolerance_sq)
     if len(close):  # condensed index → (i, j), i < j, only on the way to the error
         i, j = np.triu_indices(len(centred), k=1)
         _raise_coincident(np.column_stack([i[close], j[close]]), what)
