@@ -134,7 +134,9 @@ class Camera:
     def normalise(self, pixels: ArrayLike) -> NDArray[np.float64]:
         """Pixels (..., 2) to normalised image coordinates ``((u − cx)/fx, (v − cy)/fy)`` (..., 2)."""
         pixels = np.asarray(pixels, dtype=np.float64)
-        return np.stack([(pixels[..., 0] - self.cx) / self.fx, (pixels[..., 1] - self.cy) / self.fy], axis=-1)
+        if pixels.shape[-1:] != (2,):
+            return np.stack([(pixels[..., 0] - self.cx) / self.fx, (pixels[..., 1] - self.cy) / self.fy], axis=-1)
+        return (pixels - np.array([self.cx, self.cy])) / np.array([self.fx, self.fy])  # the same two operations
 
     def to_dict(self) -> dict:
         """The intrinsics as plain JSON-ready numbers."""

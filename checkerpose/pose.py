@@ -34,14 +34,33 @@ class Pose:
     t: NDArray[np.float64]
 
     def __post_init__(self) -> None:
-        R = rotations.check_matrix(self.R).copy()
-        t = np.asarray(self.t, dtype=np.float64).reshape(-1).copy()
-        if t.shape != (3,) or not np.all(np.isfinite(t)):
-            raise ValueError(f"expected a finite translation of 3 elements, found {self.t!r}")
+        self._freeze(rotations.check_matrix(self.R), self.t)
+
+    def _freeze(self, R: NDArray[np.float64], t: ArrayLike) -> None:
+        """Store read-only copies of the (checked) rotation and of t, refusing a t that is not 3 finite numbers."""
+        R = R.copy()
+        t_array = np.asarray(t, dtype=np.float64).reshape(-1).copy()
+        if t_array.shape != (3,) or not np.all(np.isfinite(t_array)):
+            raise ValueError(f"expected a finite translation of 3 elements, found {t!r}")
         R.setflags(write=False)
-        t.setflags(write=False)
+        t_array.setflags(write=False)
         object.__setattr__(self, "R", R)
-        object.__setattr__(self, "t", t)
+        object.__setattr__(self, "t", t_array)
+
+    @classmethod
+    def _of_checked_rotation(cls, R: NDArray[np.float64], t: ArrayLike) -> Pose:
+        """A Pose whose R the caller has already checked exactly as :func:`~checkerpose.rotations.check_matrix`
+        does (float64 (3, 3), finite, ``max|RᵀR − I|`` and ``|det R − 1|`` ≤ its tolerance) — as
+        :func:`checkerpose.estimate.check_candidates` does every kept candidate; t is checked here.
+
+        Parameters
+        ----------
+        R : ndarray, shape (3, 3), float64
+        t : array_like, shape (3,), mm
+        """
+        pose = object.__new__(cls)
+        pose._freeze(np.asarray(R, dtype=np.float64), t)
+        return pose
 
     @classmethod
     def identity(cls) -> Pose:

@@ -308,7 +308,8 @@ def finish(
     rms_all, problems = check_candidates(
         np.stack([R for R, _ in pairs]), np.stack([t for _, t in pairs]), object_points, image_points, camera
     )
-    kept = [(float(rms_all[i]), Pose(*pairs[i]), i) for i in np.flatnonzero(problems == "")]
+    # check_candidates checked each kept R as Pose would: not again
+    kept = [(float(rms_all[i]), Pose._of_checked_rotation(*pairs[i]), i) for i in np.flatnonzero(problems == "")]
     if not kept:
         return failure(method, no_candidate_reason(problems, empty_reason), iterations)
     if sort:
