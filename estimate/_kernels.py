@@ -15,7 +15,16 @@ least-squares problem of eq. (17) equivalent, so this is the paper's method).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, types
+from numba.np.linalg import _LAPACK, F_INT_nptype
+
+# LAPACK's dgetrf / dgesv through numba's own bindings (scipy's LAPACK): the very routines np.linalg.det
+# and np.linalg.solve call inside a kernel, without their generic wrappers, which cost seconds to compile
+# on the first call in a fresh environment. ``_LAPACK()`` loads the bindings (numba.np.linalg.ensure_lapack).
+_LAPACK()
+_lapack_getrf = _LAPACK.numba_xxgetrf(types.float64)
+_lapack_gesv = _LAPACK.numba_xgesv(types.float64)
+_DOUBLE = ord("d")  # LAPACK's kind letter for float64
 
 # Status codes returned by the kernels (see REASONS).
 OK = 0
@@ -74,6 +83,60 @@ def _dot(a, b):
 
 
 @njit(cache=True)
+def _fortran_copy(A):
+    """A (n, n) copied into Fortran order, as LAPACK reads it: the C array of Aᵀ."""
+    n = A.shape[0]
+    copy = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            copy[j, i] = A[i, j]
+    return copy
+
+
+@njit(cache=True)
+def _determinant(A):
+    """det A (n, n), bitwise as ``np.linalg.det`` in numba computes it: sign · exp(Σ log|u_kk|) of A's LU.
+
+    Raises ``np.linalg.LinAlgError`` on a non-finite A, as ``np.linalg.det`` does.
+    """
+    n = A.shape[0]
+    for i in range(n):
+        for j in range(n):
+            if not np.isfinite(A[i, j]):
+                raise np.linalg.LinAlgError("Array must not contain infs or NaNs.")
+    lu = _fortran_copy(A)
+    pivots = np.empty(n, dtype=F_INT_nptype)
+    if _lapack_getrf(_DOUBLE, n, n, lu.ctypes, n, pivots.ctypes) > 0:
+        return 0.0  # an exactly singular factor: numba's slogdet gives (0, -inf), det 0
+    sign = 1
+    for k in range(n):
+        sign = sign + (pivots[k] != (k + 1))
+    sign = sign & 1
+    if sign == 0:
+        sign = -1
+    log_abs = 0.0
+    for k in range(n):
+        u = lu[k, k]  # lu holds LUᵀ's C layout: its diagonal is LU's
+        if u < 0.0:
+            sign = -sign
+            u = -u
+        log_abs = log_abs + np.log(u)
+    return (sign + 0.0) * np.exp(log_abs)
+
+
+@njit(cache=True)
+def _solve(A, b):
+    """x (n,) with A x = b for a regular A (n, n) — LAPACK's dgesv, bitwise as ``np.linalg.solve``."""
+    n = A.shape[0]
+    lu = _fortran_copy(A)
+    x = b.copy()
+    pivots = np.empty(n, dtype=F_INT_nptype)
+    if _lapack_gesv(_DOUBLE, n, 1, lu.ctypes, n, pivots.ctypes, x.ctypes, n) != 0:
+        raise np.linalg.LinAlgError("Matrix is singular to machine precision.")
+    return x
+
+
+@njit(cache=True)
 def _dlt_square_system(obj, xn, sol):
     """Eq. (20): the eight equations of four correspondences (eq. 17, t33 = 1), solved directly.
 
@@ -107,9 +170,9 @@ def _dlt_square_system(obj, xn, sol):
         scale[j] = 1.0 / np.sqrt(s)
         for i in range(8):
             A[i, j] *= scale[j]
-    if abs(np.linalg.det(A)) < 1e-14:
+    if abs(_determinant(A)) < 1e-14:
         return SINGULAR_SYSTEM
-    x_scaled = np.linalg.solve(A, b)
+    x_scaled = _solve(A, b)
     for j in range(8):
         sol[j] = x_scaled[j] * scale[j]
     return OK
