@@ -16,6 +16,8 @@ a pose (see :data:`MIN_CONDITIONING`).
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
@@ -176,6 +178,24 @@ def target_conditioning(object_points: ArrayLike) -> tuple[float, int | None]:
     return full, None
 
 
+#: Target point sets up to this many points have their verdicts (:func:`_check_spread` passed,
+#: :func:`degeneracy_reason`) remembered by value — the last :data:`_REMEMBERED_TARGETS` sets — so a
+#: loop of single calls on one target checks it once. A refusal is never remembered: it is raised anew.
+_REMEMBER_MAX_POINTS = 1024
+_REMEMBERED_TARGETS = 16
+
+
+@functools.lru_cache(maxsize=_REMEMBERED_TARGETS)
+def _spread_passed(shape: tuple[int, ...], data: bytes, what: str) -> None:
+    """:func:`_check_spread` of the float64 points with these bytes (remembered only when it passes)."""
+    _check_spread(np.frombuffer(data).reshape(shape), what)
+
+
+@functools.lru_cache(maxsize=_REMEMBERED_TARGETS)
+def _remembered_degeneracy_reason(shape: tuple[int, ...], data: bytes, min_conditioning: float) -> str:
+    return _degeneracy_reason(np.frombuffer(data).reshape(shape), min_conditioning)
+
+
 def degeneracy_reason(object_points: ArrayLike, min_conditioning: float = MIN_CONDITIONING) -> str:
     """Why the target is too close to degenerate for any estimator, or "" when it is not.
 
@@ -191,6 +211,13 @@ def degeneracy_reason(object_points: ArrayLike, min_conditioning: float = MIN_CO
     str
         The reason, naming the conditioning found and the threshold.
     """
+    points = np.ascontiguousarray(object_points, dtype=np.float64)
+    if points.ndim == 2 and len(points) <= _REMEMBER_MAX_POINTS:
+        return _remembered_degeneracy_reason(points.shape, points.tobytes(), min_conditioning)
+    return _degeneracy_reason(points, min_conditioning)
+
+
+def _degeneracy_reason(object_points: NDArray[np.float64], min_conditioning: float) -> str:
     conditioning, left_out = target_conditioning(object_points)
     if conditioning >= min_conditioning:
         return ""
@@ -232,7 +259,10 @@ def object_points_array(object_points: ArrayLike, min_points: int, planar: bool 
     elif not planar and obj.shape[1] == 2:
         obj = np.column_stack([obj, np.zeros(len(obj))])
     obj = np.ascontiguousarray(obj)
-    _check_spread(obj, "object points")
+    if len(obj) <= _REMEMBER_MAX_POINTS:
+        _spread_passed(obj.shape, obj.tobytes(), "object points")
+    else:
+        _check_spread(obj, "object points")
     return obj
 
 
