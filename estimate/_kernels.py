@@ -313,14 +313,18 @@ def projective_kernel(obj, xn, R_out, t_out):
     if bq <= 0.0 or disc < 0.0:
         return DEGENERATE_HOMOGRAPHY
     alpha = -2.0 * c / (bq + np.sqrt(disc))
-    x_axis = ax + alpha * ay
-    y_axis = ay + alpha * ax
+    x_axis = np.empty(3)
+    y_axis = np.empty(3)
+    for r in range(3):  # scalar loops, not array expressions: the same arithmetic, less to compile
+        x_axis[r] = ax[r] + alpha * ay[r]
+        y_axis[r] = ay[r] + alpha * ax[r]
     nx = np.sqrt(_dot(x_axis, x_axis))
     ny = np.sqrt(_dot(y_axis, y_axis))
     if nx == 0.0 or ny == 0.0:
         return DEGENERATE_HOMOGRAPHY
-    x_axis /= nx
-    y_axis /= ny
+    for r in range(3):
+        x_axis[r] /= nx
+        y_axis[r] /= ny
     z_axis = _cross(x_axis, y_axis)  # eq. (12): ẑ = x̂ × ŷ
     for r in range(3):
         R_out[r, 0] = x_axis[r]
@@ -336,7 +340,9 @@ def projective_kernel(obj, xn, R_out, t_out):
         # fronto-parallel: every in-plane direction is parallel to the image plane
         d_camera = x_axis.copy()
         nd = 1.0
-    d_camera /= nd  # unit length (1 mm); the printed (−z2, z1) has length sqrt(z1² + z2²)
+    for r in range(3):
+        d_camera[r] /= nd
+    # unit length (1 mm); the printed (−z2, z1) has length sqrt(z1² + z2²)
     # Correction (a): (−z2, z1, 0) is a direction in CAMERA coordinates, but T
     # maps TARGET-plane coordinates, so express it in the target frame first:
     # d_t = Rᵀ d_c (its third component is ~0, since d_c ⊥ ẑ). Using
