@@ -39,6 +39,7 @@ __all__ = [
     "finish",
     "implausible_rms_reason",
     "judge_each",
+    "kept_candidates",
     "no_candidate_reason",
     "why_not_an_estimate",
 ]
@@ -207,8 +208,8 @@ def check_candidates(
         else np.ascontiguousarray(object_points)
     )
     image_points = np.asarray(image_points, dtype=np.float64)
-    if image_points.ndim == 2:
-        image_points = np.broadcast_to(image_points, (count, *image_points.shape))
+    if image_points.ndim == 2:  # one set for all: a view for one candidate, else broadcast (copied below)
+        image_points = image_points[None] if count == 1 else np.broadcast_to(image_points, (count, *image_points.shape))
     rms = np.empty(count)
     codes = np.empty(count, dtype=np.int64)
     _kernels.check_candidates_kernel(
@@ -302,29 +303,57 @@ def finish(
     sort : bool
         Sort candidates by RMS (stable).
     """
-    pairs = [(np.asarray(R, dtype=np.float64), np.asarray(t, dtype=np.float64).reshape(-1)) for R, t in candidates]
-    if not pairs:
-        return failure(method, empty_reason, iterations)
-    rms_all, problems = check_candidates(
-        np.stack([R for R, _ in pairs]), np.stack([t for _, t in pairs]), object_points, image_points, camera
+    kept, reason = kept_candidates(
+        candidates, object_points, image_points, camera, max_rms_px=max_rms_px, sort=sort, empty_reason=empty_reason
     )
-    # check_candidates checked each kept R as Pose would: not again
-    kept = [(float(rms_all[i]), Pose._of_checked_rotation(*pairs[i]), i) for i in np.flatnonzero(problems == "")]
-    if not kept:
-        return failure(method, no_candidate_reason(problems, empty_reason), iterations)
-    if sort:
-        kept.sort(key=lambda item: item[0])
-    best_rms = kept[0][0]
-    if reason := implausible_rms_reason(best_rms, max_rms_px):
+    if reason:
         return failure(method, reason, iterations)
-    if covariance is not None and kept[0][2] != 0:
+    if covariance is not None and kept[0][3] != 0:
         covariance = None
+    # check_candidates checked each kept R as Pose would: not again
     return Estimate(
         ok=True,
-        poses=tuple(pose for _, pose, _ in kept),
-        rms=best_rms,
-        rms_all=tuple(rms for rms, _, _ in kept),
+        poses=tuple(Pose._of_checked_rotation(R, t) for _, R, t, _ in kept),
+        rms=kept[0][0],
+        rms_all=tuple(rms for rms, _, _, _ in kept),
         iterations=iterations,
         method=method,
         covariance=covariance,
     )
+
+
+def kept_candidates(
+    candidates: Iterable[tuple[NDArray, NDArray]],
+    object_points: NDArray,
+    image_points: NDArray,
+    camera: Camera,
+    *,
+    max_rms_px: float = MAX_RMS_PX,
+    sort: bool = True,
+    empty_reason: str = "no candidate pose",
+) -> tuple[list[tuple[float, NDArray[np.float64], NDArray[np.float64], int]], str]:
+    """:func:`finish`'s judgement without the Estimate: the candidates it keeps, or its failure reason.
+
+    Parameters
+    ----------
+    As :func:`finish`.
+
+    Returns
+    -------
+    kept : list of (rms px, R (3, 3), t (3,) mm, index among the candidates)
+        The candidates that pass :func:`check_candidates`, sorted by RMS when ``sort`` (stable).
+    reason : str
+        "" when ``kept`` is a success; else why :func:`finish` fails (then ``kept`` is to be ignored).
+    """
+    pairs = [(np.asarray(R, dtype=np.float64), np.asarray(t, dtype=np.float64).reshape(-1)) for R, t in candidates]
+    if not pairs:
+        return [], empty_reason
+    rms_all, problems = check_candidates(
+        np.stack([R for R, _ in pairs]), np.stack([t for _, t in pairs]), object_points, image_points, camera
+    )
+    kept = [(float(rms_all[i]), *pairs[i], int(i)) for i in np.flatnonzero(problems == "")]
+    if not kept:
+        return [], no_candidate_reason(problems, empty_reason)
+    if sort:
+        kept.sort(key=lambda item: item[0])
+    return kept, implausible_rms_reason(kept[0][0], max_rms_px)

@@ -129,7 +129,19 @@ def leg_lengths(rays: NDArray[np.float64], object_points: NDArray[np.float64]) -
 NO_SOLUTION = "the cosine-law equations (21) have no positive real solution"
 
 
-def _church_candidates(obj3: NDArray, img3: NDArray, camera: Camera, rotation: str) -> list[tuple[NDArray, NDArray]]:
+def church_candidates(obj3: NDArray, img3: NDArray, camera: Camera, rotation: str) -> list[tuple[NDArray, NDArray]]:
+    """Every (R, t) of eqs. (21)–(27) for three validated points, unchecked (:func:`finish` checks them).
+
+    Parameters
+    ----------
+    obj3 : ndarray, shape (3, 2), mm, and img3 : ndarray, shape (3, 2), px
+    camera : Camera
+    rotation : {"horn", "matrix"}
+
+    Returns
+    -------
+    list of (R (3, 3), t (3,) mm), up to four
+    """
     if rotation not in ("horn", "matrix"):
         raise ValueError(f"expected rotation 'horn' or 'matrix', found {rotation!r}")
     normalised = camera.normalise(img3)
@@ -161,27 +173,7 @@ def _church_estimate(
         raise ValueError(f"expected exactly {estimator.exact_points} points for {name}{count_hint}, found {len(obj)}")
     if reason := degeneracy_reason(obj):
         return failure(name, reason)
-    return church_of_valid(name, obj, img, camera, rotation, max_rms_px)
-
-
-def church_of_valid(
-    name: str, obj: NDArray, img: NDArray, camera: Camera, rotation: str, max_rms_px: float
-) -> Estimate:
-    """Church's solutions on inputs that already passed ``correspondences`` and ``degeneracy_reason``.
-
-    For callers that validated the same points themselves (:func:`~checkerpose.estimate.perspective`'s start).
-
-    Parameters
-    ----------
-    name : str
-        The estimator's name for the Estimate.
-    obj : ndarray, shape (N, 2), mm, and img : ndarray, shape (N, 2), px
-        N = 3 or 4: the first three give the solutions, all N judge them.
-    camera : Camera
-    rotation : {"horn", "matrix"}
-    max_rms_px : float
-    """
-    candidates = _church_candidates(obj[:3], img[:3], camera, rotation)
+    candidates = church_candidates(obj[:3], img[:3], camera, rotation)
     return finish(
         name, candidates, obj, img, camera, sort=len(obj) > 3, max_rms_px=max_rms_px, empty_reason=NO_SOLUTION
     )

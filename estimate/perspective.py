@@ -29,11 +29,11 @@ from numpy.typing import ArrayLike, NDArray
 
 from checkerpose import Camera, Pose
 from checkerpose.estimate import _kernels
-from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, failure, finish
+from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, failure, finish, kept_candidates
 from checkerpose.estimate._inputs import correspondences, degeneracy_reason
 from checkerpose.estimate._spec import estimator_metadata
-from checkerpose.estimate.church import church, church_of_valid
-from checkerpose.estimate.projective import projective, projective_of_valid
+from checkerpose.estimate.church import NO_SOLUTION, church, church_candidates
+from checkerpose.estimate.projective import projective, projective_candidates
 from checkerpose.projection import pose_jacobian
 from checkerpose.rotations import attitude_error, icosahedral_group
 
@@ -59,6 +59,25 @@ def translation_for_rotation(obj: NDArray, img: NDArray, camera: Camera, R: NDAr
     return np.linalg.lstsq(A, rhs, rcond=None)[0]
 
 
+def _checked_starts(
+    candidates: list[tuple[NDArray, NDArray]],
+    reason: str,
+    obj: NDArray,
+    img: NDArray,
+    camera: Camera,
+    *,
+    sort: bool = True,
+    empty_reason: str = "no candidate pose",
+) -> tuple[list[tuple[NDArray, NDArray]], str]:
+    """The start method's candidates that :func:`finish` would keep (no RMS limit), or why there are none."""
+    if reason:
+        return [], reason
+    kept, reason = kept_candidates(
+        candidates, obj, img, camera, max_rms_px=np.inf, sort=sort, empty_reason=empty_reason
+    )
+    return ([] if reason else [(R, t) for _, R, t, _ in kept]), reason
+
+
 def _start_poses(
     obj: NDArray, img: NDArray, camera: Camera, starts: object
 ) -> tuple[list[tuple[NDArray, NDArray]], str]:
@@ -76,13 +95,12 @@ def _start_poses(
                 raise ValueError(
                     f"expected at least {projective.min_points} points for starts='projective', found {len(obj)}"
                 )
-            start = projective_of_valid(obj, img, camera, max_rms_px=np.inf)
-            return [(np.array(p.R), np.array(p.t)) for p in start.poses], start.reason
+            return _checked_starts(*projective_candidates(obj, img, camera), obj, img, camera)
         if starts == "church":
             if len(obj) != church.exact_points:
                 raise ValueError(f"expected exactly {church.exact_points} points for starts='church', found {len(obj)}")
-            start = church_of_valid("church", obj, img, camera, "horn", max_rms_px=np.inf)
-            return [(np.array(p.R), np.array(p.t)) for p in start.poses], start.reason
+            candidates = church_candidates(obj, img, camera, "horn")
+            return _checked_starts(candidates, "", obj, img, camera, sort=False, empty_reason=NO_SOLUTION)
         if starts == "icosahedral":
             pairs = []
             for R in icosahedral_group():

@@ -48,25 +48,34 @@ def projective(
     obj, img, camera = correspondences(object_points, image_points, camera, min_points=projective.min_points)
     if reason := degeneracy_reason(obj):
         return failure("projective", reason)
-    return projective_of_valid(obj, img, camera, max_rms_px)
+    candidates, reason = projective_candidates(obj, img, camera)
+    if reason:
+        return failure("projective", reason)
+    return finish("projective", candidates, obj, img, camera, max_rms_px=max_rms_px)
 
 
-def projective_of_valid(obj: NDArray, img: NDArray, camera: Camera, max_rms_px: float) -> Estimate:
-    """:func:`projective` on inputs that already passed its checks (``correspondences``, ``degeneracy_reason``).
+def projective_candidates(obj: NDArray, img: NDArray, camera: Camera) -> tuple[list[tuple[NDArray, NDArray]], str]:
+    """:func:`projective`'s one (R, t), unchecked, on inputs that already passed its checks.
 
     For callers that validated the same points themselves (:func:`~checkerpose.estimate.perspective`'s start).
 
     Parameters
     ----------
     obj : ndarray, shape (N, 2), mm, and img : ndarray, shape (N, 2), px
-        As ``correspondences`` returns them, N ≥ 4, not near-degenerate.
+        As ``correspondences`` returns them, N ≥ 4, not near-degenerate (``degeneracy_reason``).
     camera : Camera
-    max_rms_px : float
+
+    Returns
+    -------
+    candidates : list of (R (3, 3), t (3,) mm)
+        One pair, or none when the kernel fails.
+    reason : str
+        The kernel's reason for failing, else "".
     """
     xn = camera.normalise(img)
     R = np.empty((3, 3))
     t = np.empty(3)
     status = _kernels.projective_kernel(obj, np.ascontiguousarray(xn), R, t)
     if status != _kernels.OK:
-        return failure("projective", _kernels.REASONS[status])
-    return finish("projective", [(R, t)], obj, img, camera, max_rms_px=max_rms_px)
+        return [], _kernels.REASONS[status]
+    return [(R, t)], ""
