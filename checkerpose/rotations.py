@@ -105,7 +105,7 @@ def matrix_from_quaternion(q: ArrayLike) -> NDArray[np.float64]:
     -------
     R : ndarray, shape (3, 3)
     """
-    w, x, y, z = check_quaternion(q)
+    w, x, y, z = check_quaternion(q).tolist()  # Python floats: the same IEEE products, without numpy's scalar overhead
     return np.array(
         [
             [w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)],

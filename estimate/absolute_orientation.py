@@ -37,7 +37,7 @@ def absolute_orientation(
     left = object_points - object_centroid
     right = camera_points - camera_centroid
     S = left.T @ right  # S[a, b] = Σ l'_a r'_b  (Horn 1987, section 4.A)
-    (Sxx, Sxy, Sxz), (Syx, Syy, Syz), (Szx, Szy, Szz) = S
+    (Sxx, Sxy, Sxz), (Syx, Syy, Syz), (Szx, Szy, Szz) = S.tolist()  # Python floats: the same sums, faster
     N = np.array(
         [
             [Sxx + Syy + Szz, Syz - Szy, Szx - Sxz, Sxy - Syx],
