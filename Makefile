@@ -56,8 +56,11 @@ browser:
 	    echo "note: the report's browser test needs Chromium; install it (Debian/Ubuntu: sudo apt-get install chromium)"; \
 	  fi; }
 
+# After installing, compile the estimators' numba kernels once (about 15 s): numba caches them beside the
+# sources, so no later process (a test, `checkerpose run`'s workers, a user's first call) compiles them.
 $(STAMP): pyproject.toml | $(BIN)/python system-deps
 	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/python -m checkerpose.estimate._warm_up
 	@touch $(STAMP)
 
 install: $(STAMP)
