@@ -60,6 +60,7 @@ __all__ = ["church", "church4", "leg_lengths", "leg_lengths_batch"]
 
 #: The side pairs of eqs. (21), in their order: (1,2), (2,3), (3,1).
 _PAIRS = ((0, 1), (1, 2), (2, 0))
+_PAIR_FIRST, _PAIR_SECOND = [i for i, _ in _PAIRS], [j for _, j in _PAIRS]
 
 
 def _cosine_law_terms(rays: NDArray, points: NDArray) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -67,8 +68,9 @@ def _cosine_law_terms(rays: NDArray, points: NDArray) -> tuple[NDArray[np.float6
 
     1 − cos θ_ij = ‖b̂_i − b̂_j‖²/2 from the chord: exact to rounding even for nearly parallel rays.
     """
-    one_minus_cosines = np.stack([0.5 * np.sum((rays[:, i] - rays[:, j]) ** 2, axis=1) for i, j in _PAIRS], axis=1)
-    distances_sq = np.stack([np.sum((points[:, i] - points[:, j]) ** 2, axis=1) for i, j in _PAIRS], axis=1)
+    first, second = _PAIR_FIRST, _PAIR_SECOND  # the three pairs at once, (B, 3 pairs, 3)
+    one_minus_cosines = 0.5 * np.sum((rays[:, first] - rays[:, second]) ** 2, axis=2)
+    distances_sq = np.sum((points[:, first] - points[:, second]) ** 2, axis=2)
     return one_minus_cosines, distances_sq
 
 
