@@ -202,11 +202,11 @@ def check_candidates(
     t = np.ascontiguousarray(t, dtype=np.float64).reshape(-1, 3)
     count = len(R)
     object_points = np.asarray(object_points, dtype=np.float64)
-    points = (
-        np.column_stack([object_points, np.zeros(len(object_points))])
-        if object_points.shape[1] == 2
-        else np.ascontiguousarray(object_points)
-    )
+    if object_points.shape[1] == 2:  # z = 0 appended
+        points = np.zeros((len(object_points), 3))
+        points[:, :2] = object_points
+    else:
+        points = np.ascontiguousarray(object_points)
     image_points = np.asarray(image_points, dtype=np.float64)
     if image_points.ndim == 2:  # one set for all: a view for one candidate, else broadcast (copied below)
         image_points = image_points[None] if count == 1 else np.broadcast_to(image_points, (count, *image_points.shape))
@@ -349,7 +349,7 @@ def kept_candidates(
     if not pairs:
         return [], empty_reason
     rms_all, problems = check_candidates(
-        np.stack([R for R, _ in pairs]), np.stack([t for _, t in pairs]), object_points, image_points, camera
+        np.array([R for R, _ in pairs]), np.array([t for _, t in pairs]), object_points, image_points, camera
     )
     kept = [(float(rms_all[i]), *pairs[i], int(i)) for i in np.flatnonzero(problems == "")]
     if not kept:
