@@ -1,35 +1,49 @@
-"""Benchmark: end to end — render + the three detectors + every estimator — at 1 and 2 workers.
+"""Benchmark: end to end — render + the three detectors + every estimator — per stage, and at 1 and 2 workers.
 
-Each row makes a fresh dataset from the ``small`` preset (640×480, 16 spp) and
-scores it with every detector and estimator, through ``generate`` and ``run``
-with 1 worker (this process, all cores' threads) and 2 (a warm pool of
-spawned processes, one thread each), in the steady state: caches compiled and
-each pool worker's scene built by a first, untimed run. It also times each detector
-per image, in this process. Run with ``make bench``.
+First, where the time goes, in this process (all cores' threads), each stage warmed up and timed in
+round-robin rounds (bench/_timing.py), medians:
+
+* render: ``generate`` of the ``small`` preset (640×480, 16 spp) into a fresh folder;
+* detect: each detector on every rendered image;
+* estimate: each estimator on every item's true corners, on every point subset whose point count it
+  accepts (``all``, ``outer4``, ``three``), as ``run`` calls it.
+
+Then the whole run: each row makes a fresh dataset of the same preset and scores it with every detector
+and estimator, through ``generate`` and ``run`` with 1 worker (this process, all cores' threads) and 2 (a
+warm pool of spawned processes, one thread each), in the steady state: caches compiled and each pool
+worker's scene built by a first, untimed run. Run with ``make bench``
+(or ``.venv/bin/python bench/bench_e2e.py [--items N] [--rounds R]``).
 """
 
 from __future__ import annotations
 
+import argparse
 import shutil
 import tempfile
 import time
 from pathlib import Path
 
 import cv2
+from _machine import load_average, machine, version
+from _timing import MIN_ROUNDS, Contender, Timing, round_robin
 
 from checkerpose.detect import DETECTORS
-from checkerpose.estimate import ESTIMATORS
+from checkerpose.estimate import ESTIMATOR_SPECS, ESTIMATORS
 from checkerpose.eval.config import load
 from checkerpose.eval.dataset import generate
-from checkerpose.eval.items import find_items
+from checkerpose.eval.items import Item, find_items
 from checkerpose.eval.parallel import local_pool
 from checkerpose.eval.run import run
+from checkerpose.subsets import SUBSETS, subset_indices
 
 ITEMS = 24
+ROUNDS = MIN_ROUNDS
+PRESET = "small"
 
 
-def end_to_end(folder: Path, executor=None) -> tuple[float, float, float]:
-    config = load("dataset", "small").replace_count(ITEMS)
+def end_to_end(folder: Path, items: int, executor=None) -> tuple[float, float, float]:
+    """Render ``items`` images of :data:`PRESET` into ``folder``, then score them all; (render, score, total) s."""
+    config = load("dataset", PRESET).replace_count(items)
     start = time.perf_counter()
     generate(config, folder, executor=executor)
     rendered = time.perf_counter()
@@ -38,19 +52,116 @@ def end_to_end(folder: Path, executor=None) -> tuple[float, float, float]:
     return rendered - start, scored - rendered, scored - start
 
 
-def main() -> None:
-    root = Path(tempfile.mkdtemp(prefix="checkerpose-bench-"))
+def accepted_subsets(items: list[Item], name: str) -> list[str]:
+    """The point subsets (:data:`~checkerpose.subsets.SUBSETS`) of the first item's board that ``name`` accepts."""
+    corners = items[0].target.corners()
+    return [subset for subset in SUBSETS if ESTIMATOR_SPECS[name].accepts(len(subset_indices(corners, subset)))]
+
+
+def estimate_problems(items: list[Item], name: str) -> list[tuple]:
+    """``(object_points, image_points, camera)`` of every item × subset estimator ``name`` accepts (true corners)."""
+    problems = []
+    for item in items:
+        for subset in accepted_subsets(items, name):
+            index = subset_indices(item.target.corners(), subset)
+            problems.append((item.target.corners()[index], item.corners[index], item.camera))
+    return problems
+
+
+def call_all(function, problems: list[tuple]) -> int:
+    """Call ``function(*problem)`` on every problem; how many it refused (a ValueError)."""
+    refused = 0
+    for problem in problems:
+        try:
+            function(*problem)
+        except ValueError:
+            refused += 1
+    return refused
+
+
+def stage_timings(root: Path, items: int, rounds: int) -> tuple[list[Timing], list[Timing], list[Timing]]:
+    """Render, detect (per detector) and estimate (per estimator) timings, each over ``items`` images."""
+    config = load("dataset", PRESET).replace_count(items)
+    folders = iter(range(10**6))
+    render = round_robin(
+        [
+            Contender(
+                f"render ({PRESET} preset)",
+                solve_all=lambda: generate(config, root / f"render{next(folders)}"),
+                warm_up=lambda: generate(config.replace_count(1), root / "render-warm"),
+            )
+        ],
+        rounds,
+    )
+    generate(config, root / "stages")
+    dataset = find_items(root / "stages")
+    images = [cv2.imread(item.image_path, cv2.IMREAD_UNCHANGED) for item in dataset]
+
+    def detect_all(detector) -> list:
+        return [detector(image, item.target) for image, item in zip(images, dataset)]
+
+    detect = round_robin(
+        [
+            Contender(
+                name,
+                solve_all=lambda detector=detector: detect_all(detector),
+                warm_up=lambda detector=detector: detector(images[0], dataset[0].target),
+            )
+            for name, detector in DETECTORS.items()
+        ],
+        rounds,
+    )
+    problems = {name: estimate_problems(dataset, name) for name in ESTIMATORS}
+    estimate = round_robin(
+        [
+            Contender(
+                f"{name} on {', '.join(accepted_subsets(dataset, name))}",
+                solve_all=lambda function=function, name=name: call_all(function, problems[name]),
+                warm_up=lambda function=function, name=name: call_all(function, problems[name][:3]),
+            )
+            for name, function in ESTIMATORS.items()
+        ],
+        rounds,
+    )
+    return render, detect, estimate
+
+
+def stage_row(stage: str, method: str, seconds: float, images: int) -> str:
+    """One table row: images/s and ms/image of ``seconds`` spent on ``images`` images."""
+    return f"| {stage} | {method} | {images / seconds:.1f} | {1000 * seconds / images:.1f} |"
+
+
+def print_stages(render: list[Timing], detect: list[Timing], estimate: list[Timing], items: int, rounds: int) -> None:
+    print(
+        f"\nper stage, {items} images of the {PRESET} preset, this process, "
+        f"median of {rounds} round-robin rounds after a warm-up:"
+    )
+    print("| stage | method | images/s | ms/image |\n|---|---|---:|---:|")
+    for timing in render:
+        print(stage_row("render", timing.label, timing.median, items))
+    for timing in detect:
+        print(stage_row("detect", timing.label, timing.median, items))
+    for timing in estimate:
+        refused = f" ({timing.output} calls refused)" if timing.output else ""
+        print(stage_row("estimate", timing.label + refused, timing.median, items))
+    detect_s = sum(timing.median for timing in detect)
+    estimate_s = sum(timing.median for timing in estimate)
+    print(stage_row("detect", f"all {len(detect)} detectors", detect_s, items))
+    print(stage_row("estimate", f"all {len(estimate)} estimators × subsets", estimate_s, items))
+    print(stage_row("whole", "render + detect + estimate", render[0].median + detect_s + estimate_s, items))
+
+
+def print_scaling(root: Path, items: int) -> None:
     pools = {1: local_pool(1), 2: local_pool(2)}
     try:
-        end_to_end(root / "warm")  # compile caches (numba, Dr.Jit) before timing
         startup = {}
         for workers, pool in pools.items():  # each worker imports, compiles and builds its scene once
             start = time.perf_counter()
-            end_to_end(root / f"warm{workers}", executor=pool)
+            end_to_end(root / f"warm{workers}", items, executor=pool)
             startup[workers] = time.perf_counter() - start
         print(
-            f"end to end, {ITEMS} images of the small preset, every detector × estimator × subset "
-            "(steady state: warm caches, warm pools):"
+            f"\nend to end, {items} images of the {PRESET} preset, every detector × estimator × subset "
+            "(steady state: warm caches, warm pools; one run each):"
         )
         print(
             "| workers × threads | render (s) | detect + estimate (s) | total (s) | images/s |\n"
@@ -58,9 +169,9 @@ def main() -> None:
         )
         totals = {}
         for label, executor in (("1 × 1 (pool)", pools[1]), ("2 × 1 (pool)", pools[2]), ("1 × 2 (this process)", None)):
-            render_s, score_s, total = end_to_end(root / label.split()[0] / label.split()[2], executor)
+            render_s, score_s, total = end_to_end(root / label.split()[0] / label.split()[2], items, executor)
             totals[label] = total
-            print(f"| {label} | {render_s:.2f} | {score_s:.2f} | {total:.2f} | {ITEMS / total:.2f} |")
+            print(f"| {label} | {render_s:.2f} | {score_s:.2f} | {total:.2f} | {items / total:.2f} |")
         print(
             f"speed-up 1 → 2 workers (one thread each): {totals['1 × 1 (pool)'] / totals['2 × 1 (pool)']:.2f}×; "
             f"2 workers against 1 process with 2 threads: "
@@ -70,20 +181,26 @@ def main() -> None:
             f"(the first run through a fresh pool, start-up included: {startup[1]:.1f} s with 1 worker, "
             f"{startup[2]:.1f} s with 2)"
         )
-
-        items = find_items(root / "warm")
-        images = [cv2.imread(item.image_path, cv2.IMREAD_UNCHANGED) for item in items]
-        print("\ndetector time per 640×480 image (this process):")
-        print("| detector | ms/image |\n|---|---:|")
-        for name, detector in DETECTORS.items():
-            detector(images[0], items[0].target)
-            start = time.perf_counter()
-            for image, item in zip(images, items):
-                detector(image, item.target)
-            print(f"| {name} | {1000 * (time.perf_counter() - start) / len(images):.1f} |")
     finally:
         for pool in pools.values():
             pool.shutdown()
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--items", type=int, default=ITEMS, help=f"images per run (default {ITEMS})")
+    parser.add_argument("--rounds", type=int, default=ROUNDS, help=f"round-robin rounds (default {ROUNDS})")
+    parser.add_argument("--no-scaling", action="store_true", help="skip the 1 → 2 worker runs")
+    args = parser.parse_args(argv)
+    print(f"machine: {machine(version('mitsuba'), version('opencv-contrib-python-headless'))}; {load_average()}")
+    root = Path(tempfile.mkdtemp(prefix="checkerpose-bench-"))
+    try:
+        end_to_end(root / "warm", args.items)  # compile caches (numba, Dr.Jit) before timing
+        print_stages(*stage_timings(root, args.items, args.rounds), args.items, args.rounds)
+        if not args.no_scaling:
+            print_scaling(root, args.items)
+        print(f"\n{load_average()} at the end")
+    finally:
         shutil.rmtree(root, ignore_errors=True)
 
 

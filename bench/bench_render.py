@@ -30,6 +30,9 @@ VGA = Camera(800.0, 800.0, 319.5, 239.5, 640, 480)
 VGA_TARGET = Target(9, 8, 20.0, 20.0)
 VGA_POSE = Pose.from_rvec([0.5, 0.2, 0.1], [3.0, -2.0, 700.0])
 
+#: Issue 10: the deterministic film may cost at most this much CPU time over Mitsuba's own film, %.
+DETERMINISM_TARGET_PERCENT = 15.0
+
 
 def mitsuba_film_render(scene: CheckerScene, pose: Pose, seed: int) -> np.ndarray:
     """The crop window rendered by ``mi.render`` (Mitsuba's atomic film): the renderer before issue 8."""
@@ -53,6 +56,21 @@ def per_image(scene: CheckerScene, pose: Pose, repeats: int = 5, film: str = "de
 def per_image_ms(scene: CheckerScene, pose: Pose, repeats: int = 5) -> float:
     """Mean wall-clock ms per warm image."""
     return per_image(scene, pose, repeats)[0]
+
+
+def determinism_verdict(costs_percent: list[float], target_percent: float = DETERMINISM_TARGET_PERCENT) -> str:
+    """One line: the deterministic film's worst CPU cost against Mitsuba's film, and whether it meets the target.
+
+    Parameters
+    ----------
+    costs_percent : list of float, %
+        The cost of each image size (``100 (deterministic / mitsuba − 1)``); at least one.
+    target_percent : float, %
+        The most it may cost.
+    """
+    worst = max(costs_percent)
+    verdict = "within" if worst < target_percent else "OVER"
+    return f"determinism cost target < {target_percent:.0f} % (CPU): measured {worst:+.0f} % at worst, {verdict} target"
 
 
 def corner_agreement(spp: int, poses: list[Pose], sampler: str, film: str = "deterministic") -> float:
@@ -106,6 +124,7 @@ def main() -> None:
         " wall / CPU ms):"
     )
     print("| image | deterministic film | Mitsuba's film | cost (CPU) |\n|---|---:|---:|---:|")
+    costs = []
     for name, scene, pose in (
         ("640×480, 9×8 board at 700 mm", vga, VGA_POSE),
         ("1280×1024 horn1999 (60° tilt, 1600 mm)", horn_scene, horn.pose),
@@ -113,10 +132,9 @@ def main() -> None:
         rounds = [(per_image(scene, pose), per_image(scene, pose, film="mitsuba")) for _ in range(3)]
         new = [min(r[0][i] for r in rounds) for i in (0, 1)]
         old = [min(r[1][i] for r in rounds) for i in (0, 1)]
-        print(
-            f"| {name} | {new[0]:.0f} / {new[1]:.0f} | {old[0]:.0f} / {old[1]:.0f} | "
-            f"{100 * (new[1] / old[1] - 1):+.0f} % |"
-        )
+        costs.append(100 * (new[1] / old[1] - 1))
+        print(f"| {name} | {new[0]:.0f} / {new[1]:.0f} | {old[0]:.0f} / {old[1]:.0f} | {costs[-1]:+.0f} % |")
+    print(determinism_verdict(costs))
 
     start = time.perf_counter()
     for k in range(3):
