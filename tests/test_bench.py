@@ -106,3 +106,50 @@ def test_the_estimator_benchmark_runs_without_its_peers():
     assert not any("PoseLib" in row or "pycolmap" in row for row in rows)
     assert sum(row.startswith("| cv2 IPPE loop |") for row in rows) == 2
     assert sum(row.startswith("| checkerpose church |") for row in rows) == 1
+
+
+def test_the_determinism_verdict_names_the_target_and_the_worst_cost():
+    import bench_render
+
+    assert bench_render.DETERMINISM_TARGET_PERCENT == 15.0  # issue 10: the determinism fix costs < 15 %
+    within = bench_render.determinism_verdict([3.2, 11.6])
+    assert within == "determinism cost target < 15 % (CPU): measured +12 % at worst, within target"
+    assert bench_render.determinism_verdict([4.0, 15.0]).endswith("measured +15 % at worst, OVER target")
+
+
+def test_the_end_to_end_benchmark_reports_every_stage_per_method():
+    """One row per render preset, detector and estimator (on the subsets it accepts), then the totals."""
+    script = (
+        "import runpy, sys; sys.argv = ['bench_e2e.py', '--items', '2', '--no-scaling']; "
+        "runpy.run_path('bench_e2e.py', run_name='__main__')"
+    )
+    done = subprocess.run([sys.executable, "-c", script], cwd=BENCH, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.splitlines()
+    assert lines[0].startswith("machine: ") and " cores, Python " in lines[0] and "; load " in lines[0]
+    rows = [line.split(" | ") for line in lines if line.startswith("| ") and not line.startswith("| stage")]
+    methods = [(row[0].lstrip("| "), row[1]) for row in rows]
+    assert methods == [
+        ("render", "render (small preset)"),
+        ("detect", "classic"),
+        ("detect", "sb"),
+        ("detect", "skimage"),
+        # the small preset's board of 9×8 squares: all (56 inner corners) and outer4 (4) go to every general
+        # estimator, three (3) to the minimal ones; church takes exactly 3 points, church4 exactly 4
+        ("estimate", "projective on all, outer4"),
+        ("estimate", "projective_svd on all, outer4"),
+        ("estimate", "perspective on all, outer4, three"),
+        ("estimate", "church on three"),
+        ("estimate", "church4 on outer4"),
+        ("estimate", "cv_iterative on all, outer4"),
+        ("estimate", "cv_ippe on all, outer4"),
+        ("estimate", "cv_sqpnp on all, outer4, three"),
+        ("estimate", "cv_epnp on all, outer4"),
+        ("estimate", "cv_ap3p on all, outer4, three"),
+        ("detect", "all 3 detectors"),
+        ("estimate", "all 10 estimators × subsets"),
+        ("whole", "render + detect + estimate"),
+    ]
+    for row in rows:
+        images_per_s, ms_per_image = float(row[2]), float(row[3].rstrip(" |"))
+        assert images_per_s > 0 and ms_per_image > 0
