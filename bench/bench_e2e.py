@@ -148,7 +148,11 @@ def print_stages(render: list[Timing], detect: list[Timing], estimate: list[Timi
     estimate_s = sum(timing.median for timing in estimate)
     print(stage_row("detect", f"all {len(detect)} detectors", detect_s, items))
     print(stage_row("estimate", f"all {len(estimate)} estimators × subsets", estimate_s, items))
-    print(stage_row("whole", "render + detect + estimate", render[0].median + detect_s + estimate_s, items))
+    print(
+        stage_row(
+            "whole", "render + detect + estimate (sum of the stages)", render[0].median + detect_s + estimate_s, items
+        )
+    )
 
 
 def print_scaling(root: Path, items: int) -> None:

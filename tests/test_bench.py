@@ -148,7 +148,7 @@ def test_the_end_to_end_benchmark_reports_every_stage_per_method():
         ("estimate", "cv_ap3p on all, outer4, three"),
         ("detect", "all 3 detectors"),
         ("estimate", "all 10 estimators × subsets"),
-        ("whole", "render + detect + estimate"),
+        ("whole", "render + detect + estimate (sum of the stages)"),
     ]
     for row in rows:
         images_per_s, ms_per_image = float(row[2]), float(row[3].rstrip(" |"))
