@@ -94,6 +94,7 @@ bench: $(PEERS)
 	$(BIN)/python bench/bench_render.py
 	$(BIN)/python bench/bench_e2e.py
 	$(BIN)/python bench/bench_detect.py
+	$(BIN)/python bench/bench_first_call.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache
