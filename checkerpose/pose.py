@@ -63,6 +63,25 @@ class Pose:
         return pose
 
     @classmethod
+    def _of_checked(cls, R: NDArray[np.float64], t: NDArray[np.float64]) -> Pose:
+        """A Pose that takes ownership of R and t, both checked by the caller: R as for
+        :meth:`_of_checked_rotation`, t a finite float64 (3,) array — as the compiled single-call paths
+        (:mod:`checkerpose.estimate._single`) check the arrays they write. Nothing else may hold them:
+        they are made read-only, not copied.
+
+        Parameters
+        ----------
+        R : ndarray, shape (3, 3), float64, C-contiguous
+        t : ndarray, shape (3,), float64, mm
+        """
+        R.setflags(write=False)
+        t.setflags(write=False)
+        pose = object.__new__(cls)
+        object.__setattr__(pose, "R", R)
+        object.__setattr__(pose, "t", t)
+        return pose
+
+    @classmethod
     def identity(cls) -> Pose:
         return cls(np.eye(3), np.zeros(3))
 

@@ -86,6 +86,31 @@ class Estimate:
     def __bool__(self) -> bool:
         return self.ok
 
+    @classmethod
+    def _success(
+        cls,
+        method: str,
+        poses: tuple[Pose, ...],
+        rms: float,
+        rms_all: tuple[float, ...],
+        iterations: int,
+        covariance: NDArray[np.float64] | None,
+    ) -> Estimate:
+        """``Estimate(ok=True, reason="", ...)`` without the dataclass's per-field ``__init__`` (the
+        single-call fast paths): the same fields, the same frozen instance."""
+        estimate = object.__new__(cls)
+        estimate.__dict__.update(
+            ok=True,
+            reason="",
+            poses=poses,
+            rms=rms,
+            rms_all=rms_all,
+            iterations=iterations,
+            method=method,
+            covariance=covariance,
+        )
+        return estimate
+
     @property
     def pose(self) -> Pose | None:
         """The best pose, or None when the estimate failed."""

@@ -31,6 +31,7 @@ __all__ = [
     "correspondences",
     "degeneracy_reason",
     "object_points_array",
+    "remembered_planar_target",
     "target_conditioning",
 ]
 
@@ -264,6 +265,40 @@ def object_points_array(object_points: ArrayLike, min_points: int, planar: bool 
     else:
         _check_spread(obj, "object points")
     return obj
+
+
+@functools.lru_cache(maxsize=_REMEMBERED_TARGETS)
+def _remembered_planar_target(shape: tuple[int, ...], data: bytes) -> tuple[NDArray[np.float64], str]:
+    """:func:`object_points_array` (planar) and :func:`degeneracy_reason` of the float64 points with these bytes."""
+    obj = object_points_array(np.frombuffer(data).reshape(shape), min_points=1)
+    if not obj.flags.writeable:  # a view of the bytes: the kernels take writable arrays (one numba signature)
+        obj = obj.copy()
+    return obj, degeneracy_reason(obj)
+
+
+def remembered_planar_target(object_points: ArrayLike) -> tuple[NDArray[np.float64], str] | None:
+    """A planar target's validated points and degeneracy verdict, remembered by value (the single-call fast paths).
+
+    Parameters
+    ----------
+    object_points : array_like, shape (N, 2) or (N, 3), mm
+
+    Returns
+    -------
+    (obj, reason) or None
+        ``obj`` (N, 2) float64, C-contiguous, as :func:`object_points_array` returns it with
+        ``planar=True`` — shared by every call with these values: never to be written — and
+        :func:`degeneracy_reason`'s verdict on it; None when the points are refused (the caller's
+        general path raises the error) or more than ``_REMEMBER_MAX_POINTS``. The count is not
+        checked against an estimator's minimum here.
+    """
+    obj = np.asarray(object_points, dtype=np.float64)
+    if obj.ndim != 2 or len(obj) > _REMEMBER_MAX_POINTS:
+        return None
+    try:
+        return _remembered_planar_target(obj.shape, obj.tobytes())
+    except ValueError:
+        return None
 
 
 def _image_points(image_points: ArrayLike, n: int, leading: tuple[int, ...] = ()) -> NDArray[np.float64]:

@@ -31,6 +31,7 @@ from checkerpose import Camera, Pose
 from checkerpose.estimate import _kernels
 from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, failure, finish, kept_candidates
 from checkerpose.estimate._inputs import correspondences, degeneracy_reason
+from checkerpose.estimate._single import perspective_fast
 from checkerpose.estimate._spec import estimator_metadata
 from checkerpose.estimate.church import NO_SOLUTION, church, church_candidates
 from checkerpose.estimate.projective import projective, projective_candidates
@@ -154,6 +155,9 @@ def perspective(
         ``covariance`` is σ²(JᵀJ)⁻¹ over (ω, t): ω a small left rotation
         vector (rad), t in mm.
     """
+    fast = perspective_fast(object_points, image_points, camera, starts, max_iterations, sigma_px, max_rms_px)
+    if fast is not None:  # the common success, in one compiled call (estimate/_single.py)
+        return fast
     obj, img, camera = correspondences(object_points, image_points, camera, min_points=perspective.min_points)
     if int(max_iterations) != max_iterations or max_iterations < 1:
         raise ValueError(f"expected max_iterations to be a positive integer, found {max_iterations!r}")

@@ -27,6 +27,7 @@ from checkerpose import Camera
 from checkerpose.estimate import _kernels
 from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, failure, finish
 from checkerpose.estimate._inputs import correspondences, degeneracy_reason
+from checkerpose.estimate._single import projective_fast
 from checkerpose.estimate._spec import estimator_metadata
 
 __all__ = ["projective"]
@@ -45,6 +46,9 @@ def projective(
     Estimate
         One pose; ``iterations`` is 0.
     """
+    fast = projective_fast(object_points, image_points, camera, max_rms_px)
+    if fast is not None:  # the common success, in one compiled call (estimate/_single.py)
+        return fast
     obj, img, camera = correspondences(object_points, image_points, camera, min_points=projective.min_points)
     if reason := degeneracy_reason(obj):
         return failure("projective", reason)

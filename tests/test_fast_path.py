@@ -3,10 +3,15 @@ are those of the Python checks (estimate/_inputs.py), the reference for both."""
 
 from __future__ import annotations
 
+import importlib
+
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
-from checkerpose.estimate import _input_kernels, _inputs
+from checkerpose import Camera, Pose
+from checkerpose.estimate import _input_kernels, _inputs, _single, perspective, projective, why_not_an_estimate
+from checkerpose.projection import project
 
 # --- image_points_code against _inputs._image_points + _inputs._check_spread -----------------------
 
@@ -146,3 +151,260 @@ def test_the_singular_value_ratio_is_lapacks():
             singular = np.linalg.svd(centred, compute_uv=False)
             ratio = _input_kernels.singular_value_ratio(np.ascontiguousarray(centred))
             assert abs(ratio - singular[1] / singular[0]) <= 1e-13 + 1e-10 * singular[1] / singular[0]
+
+
+# --- the fast path against the general path --------------------------------------------------------
+
+#: The presets' geometry: (camera, target points, distance range mm, tilt range deg).
+#: horn1999: its square and an 8 × 6 grid over the same extent (bench_estimators' N = 48); small: its
+#: 9 × 8 board's outer inner corners and an 8 × 6 block of its 8 × 7 inner corners (20 mm squares).
+_HORN_CAMERA = Camera.from_physical(18.0, 8.4, 1280, 1024)
+_SMALL_CAMERA = Camera.from_physical(6.0, 7.5, 640, 480)
+_HORN_SQUARE = np.array([[-84.0, -84.0], [84.0, -84.0], [84.0, 84.0], [-84.0, 84.0]])
+_HORN_GRID = np.array([[x, y] for y in np.linspace(-84, 84, 6) for x in np.linspace(-84, 84, 8)])
+_SMALL_CORNERS = np.array([[x, y] for y in np.arange(7) * 20.0 - 60.0 for x in np.arange(8) * 20.0 - 70.0])
+_SMALL_OUTER = _SMALL_CORNERS[[0, 7, 55, 48]]
+_SMALL_BLOCK = _SMALL_CORNERS[:48]
+GEOMETRIES = {
+    "horn1999-4": (_HORN_CAMERA, _HORN_SQUARE, (1600.0, 1600.0), (60.0, 60.0)),
+    "horn1999-48": (_HORN_CAMERA, _HORN_GRID, (1600.0, 1600.0), (60.0, 60.0)),
+    "small-4": (_SMALL_CAMERA, _SMALL_OUTER, (600.0, 800.0), (20.0, 45.0)),
+    "small-48": (_SMALL_CAMERA, _SMALL_BLOCK, (600.0, 800.0), (20.0, 45.0)),
+}
+
+
+def _view(rng, camera, points, distances, tilts, sigma_px):
+    """A random pose of the geometry (tilt about a random in-plane axis, random roll) and its noisy image."""
+    tilt = np.radians(rng.uniform(*tilts))
+    axis_angle = rng.uniform(0, 2 * np.pi)
+    roll = rng.uniform(-np.pi, np.pi)
+    R = (
+        Rotation.from_rotvec(tilt * np.array([np.cos(axis_angle), np.sin(axis_angle), 0.0]))
+        * Rotation.from_rotvec([0.0, 0.0, roll])
+    ).as_matrix()
+    t = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), 1.0]) * rng.uniform(*distances)
+    image = project(points, Pose(R, t), camera)
+    return image + rng.normal(scale=sigma_px, size=image.shape) if sigma_px else image
+
+
+def _general_path(monkeypatch, module_name: str, fast_name: str):
+    """Make the estimator of ``module_name`` skip its fast path (``fast_name`` answering None)."""
+    monkeypatch.setattr(importlib.import_module(module_name), fast_name, lambda *args, **kwargs: None)
+
+
+def _outcome(estimator, *args, **kwargs):
+    try:
+        return estimator(*args, **kwargs)
+    except ValueError as error:
+        return f"ValueError: {error}"
+
+
+def _assert_same(fast, general):
+    """The same result: failures with the same reason (or the same ValueError), successes field by field."""
+    if isinstance(general, str) or isinstance(fast, str):
+        assert fast == general
+        return
+    assert (fast.ok, fast.reason, fast.method, fast.iterations) == (
+        general.ok,
+        general.reason,
+        general.method,
+        general.iterations,
+    )
+    assert fast.rms == general.rms and fast.rms_all == general.rms_all
+    assert len(fast.poses) == len(general.poses)
+    for a, b in zip(fast.poses, general.poses, strict=True):
+        np.testing.assert_allclose(a.R, b.R, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(a.t, b.t, rtol=1e-12, atol=0)
+        assert not a.R.flags.writeable and not a.t.flags.writeable
+    assert (fast.covariance is None) == (general.covariance is None)
+    if general.covariance is not None:  # NaN where σ is NaN
+        scale = np.nanmax(np.abs(general.covariance), initial=0.0)
+        np.testing.assert_allclose(fast.covariance, general.covariance, rtol=0, atol=1e-9 * scale, equal_nan=True)
+    assert not why_not_an_estimate(fast)
+
+
+def _both(monkeypatch, estimator_name, *args, **kwargs):
+    """(fast, general) outcomes of one estimator call."""
+    module_name = f"checkerpose.estimate.{estimator_name}"
+    estimator = getattr(importlib.import_module(module_name), estimator_name)
+    fast = _outcome(estimator, *args, **kwargs)
+    with monkeypatch.context() as patch:
+        _general_path(patch, module_name, f"{estimator_name}_fast")
+        general = _outcome(estimator, *args, **kwargs)
+    return fast, general
+
+
+@pytest.mark.parametrize("geometry", sorted(GEOMETRIES))
+@pytest.mark.parametrize("sigma_px", [0.0, 0.2, 1.0])
+@pytest.mark.parametrize("estimator_name", ["perspective", "projective"])
+def test_the_fast_path_gives_the_general_paths_result_on_the_presets_geometry(
+    monkeypatch, geometry, sigma_px, estimator_name
+):
+    camera, points, distances, tilts = GEOMETRIES[geometry]
+    rng = np.random.default_rng([len(points), int(10 * sigma_px), len(estimator_name)])
+    taken = 0
+    for _ in range(25):
+        image = _view(rng, camera, points, distances, tilts, sigma_px)
+        fast, general = _both(monkeypatch, estimator_name, points, image, camera)
+        _assert_same(fast, general)
+        taken += bool(fast)
+    assert taken >= 10  # most views succeed: the comparison is of successes, not only of failures
+
+
+def test_the_fast_path_is_taken_on_a_common_success():
+    camera, points, distances, tilts = GEOMETRIES["horn1999-4"]
+    image = _view(np.random.default_rng(1), camera, points, distances, tilts, 0.2)
+    assert _single.perspective_fast(points, image, camera, "auto", 50, None, 10.0) is not None
+    assert _single.projective_fast(points, image, camera, 10.0) is not None
+
+
+@pytest.mark.parametrize("geometry", ["horn1999-4", "small-48"])
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"sigma_px": 0.2},
+        {"sigma_px": 1},
+        {"sigma_px": 0.0},
+        {"sigma_px": float("nan")},
+        {"sigma_px": 1e30},
+        {"max_rms_px": 0.05},
+        {"max_rms_px": 1},
+        {"max_rms_px": float("inf")},
+        {"max_rms_px": float("nan")},
+        {"max_iterations": 1},
+        {"max_iterations": 2},
+        {"max_iterations": 3.0},
+        {"max_iterations": 0},
+        {"max_iterations": 2.5},
+        {"starts": "projective"},
+        {"starts": "icosahedral"},
+        {"starts": "church"},
+        {"starts": "nonsense"},
+    ],
+    ids=repr,
+)
+def test_the_fast_path_keeps_perspectives_options(monkeypatch, geometry, options):
+    camera, points, distances, tilts = GEOMETRIES[geometry]
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        image = _view(rng, camera, points, distances, tilts, 0.5)
+        _assert_same(*_both(monkeypatch, "perspective", points, image, camera, **options))
+
+
+@pytest.mark.parametrize("max_rms_px", [0.05, 1, float("inf"), float("nan"), -1.0])
+def test_the_fast_path_keeps_projectives_rms_limit(monkeypatch, max_rms_px):
+    camera, points, distances, tilts = GEOMETRIES["small-48"]
+    image = _view(np.random.default_rng(6), camera, points, distances, tilts, 0.5)
+    _assert_same(*_both(monkeypatch, "projective", points, image, camera, max_rms_px=max_rms_px))
+
+
+@pytest.mark.parametrize("estimator_name", ["perspective", "projective"])
+@pytest.mark.parametrize("geometry", sorted(GEOMETRIES))
+def test_failures_are_the_general_paths(monkeypatch, estimator_name, geometry):
+    """Behind the camera, an implausible RMS, a near-degenerate target: the same failure and reason."""
+    camera, points, distances, tilts = GEOMETRIES[geometry]
+    rng = np.random.default_rng(8)
+    image = _view(rng, camera, points, distances, tilts, 0.0)
+    behind = Pose.from_rvec([0.2, 0.1, 0.0], [0.0, 0.0, -600.0])
+    cases = [
+        (points, np.column_stack([-1.0, 1.0]) * (project(points, behind.inverse(), camera) - 320.0) + 320.0),
+        (points, image + rng.normal(scale=60.0, size=image.shape)),  # implausible RMS (or worse)
+        (points, _view(rng, camera, points, distances, (89.5, 89.9), 0.3)),  # nearly edge-on
+    ]
+    squashed = points * [1.0, 1e-5]  # near-degenerate target (σ2/σ1 ~ 1e-5)
+    cases.append((squashed, project(squashed, Pose.from_rvec([0.3, 0.0, 0.0], [0.0, 0.0, 700.0]), camera)))
+    failures = 0
+    for obj, img in cases:
+        fast, general = _both(monkeypatch, estimator_name, obj, img, camera)
+        _assert_same(fast, general)
+        failures += isinstance(general, str) or not general
+    assert failures >= 2
+
+
+def _mutations(obj, img):
+    """Bad inputs (object, image) and the ValueError words each gives."""
+    n = len(obj)
+    nan_image = img.copy()
+    nan_image[1, 0] = np.nan
+    inf_object = obj.copy()
+    inf_object[0, 0] = np.inf
+    coincident_image = img.copy()
+    coincident_image[2] = coincident_image[0] + 1e-13
+    coincident_object = obj.copy()
+    coincident_object[1] = coincident_object[0]
+    line = np.column_stack([np.linspace(-1, 1, n), np.linspace(-1, 1, n) * 0.37 + 5.0])
+    non_planar = np.column_stack([obj, np.zeros(n)])
+    non_planar[0, 2] = 0.3
+    return [
+        (obj, img[:-1], "expected image points of shape"),
+        (obj, img[:, :1], "expected image points of shape"),
+        (obj, img[None], "expected image points of shape"),
+        (obj[:, :1], img, "expected object points of shape"),
+        (obj, nan_image, "NaN or inf"),
+        (inf_object, img, "NaN or inf"),
+        (coincident_object, img, "coincident"),
+        (obj, coincident_image, "coincident"),
+        (obj, np.full_like(img, 7.0), "at one position"),
+        (line, img, "collinear"),
+        (obj, 100.0 * line + 300.0, "collinear"),
+        (non_planar, img, "expected planar target points"),
+        (obj[:3], img[:3], "expected at least 4 points"),
+        (obj, np.full(img.shape, "x"), "could not convert"),
+    ]
+
+
+@pytest.mark.parametrize("estimator_name", ["perspective", "projective"])
+@pytest.mark.parametrize("geometry", sorted(GEOMETRIES))
+def test_every_bad_input_raises_the_general_paths_error(monkeypatch, estimator_name, geometry):
+    camera, points, distances, tilts = GEOMETRIES[geometry]
+    image = _view(np.random.default_rng(9), camera, points, distances, tilts, 0.1)
+    for obj, img, words in _mutations(points, image):
+        if words == "expected at least 4 points" and estimator_name == "perspective":
+            continue  # three points are perspective's Church case, not a refusal
+        fast, general = _both(monkeypatch, estimator_name, obj, img, camera)
+        assert isinstance(general, str) and words in general, (words, general)
+        assert fast == general
+    fast, general = _both(monkeypatch, estimator_name, points, image, camera.K)
+    assert isinstance(general, str) and "expected a checkerpose.Camera" in general and fast == general
+
+
+def test_inputs_of_any_layout_and_type_give_the_general_paths_result(monkeypatch):
+    camera, points, distances, tilts = GEOMETRIES["small-48"]
+    image = _view(np.random.default_rng(10), camera, points, distances, tilts, 0.3)
+    with_z = np.column_stack([points, np.zeros(len(points))])
+    for obj, img in [
+        (with_z, image),
+        (points.tolist(), image.tolist()),
+        (np.asfortranarray(points), np.asfortranarray(image)),
+        (points.astype(np.float32), image.astype(np.float32)),
+        (with_z[::1, :2], image[::-1][::-1]),
+    ]:
+        for name in ("perspective", "projective"):
+            _assert_same(*_both(monkeypatch, name, obj, img, camera))
+
+
+def test_a_target_is_checked_by_value_each_call():
+    """A target remembered as valid, then made collinear in place, is refused by the fast path's caller."""
+    camera, points, distances, tilts = GEOMETRIES["horn1999-48"]
+    obj = points.copy()
+    image = _view(np.random.default_rng(11), camera, obj, distances, tilts, 0.2)
+    assert perspective(obj, image, camera) and projective(obj, image, camera)
+    obj[:, 1] = 0.0
+    obj[:, 0] = np.arange(len(obj))
+    for estimator in (perspective, projective):
+        with pytest.raises(ValueError, match="expected object points not all on one line"):
+            estimator(obj, image, camera)
+
+
+def test_the_returned_arrays_are_the_callers_alone():
+    """A success's pose is read-only and its covariance a fresh array: later calls do not touch them."""
+    camera, points, distances, tilts = GEOMETRIES["horn1999-4"]
+    rng = np.random.default_rng(12)
+    first = perspective(points, _view(rng, camera, points, distances, tilts, 0.2), camera)
+    R, t, covariance = first.pose.R.copy(), first.pose.t.copy(), first.covariance.copy()
+    perspective(points, _view(rng, camera, points, distances, tilts, 0.2), camera)
+    np.testing.assert_array_equal(first.pose.R, R)
+    np.testing.assert_array_equal(first.pose.t, t)
+    np.testing.assert_array_equal(first.covariance, covariance)
+    with pytest.raises(ValueError):
+        first.pose.R[0, 0] = 2.0

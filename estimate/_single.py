@@ -1,0 +1,371 @@
+"""The single-call fast paths of :func:`~checkerpose.estimate.perspective` and
+:func:`~checkerpose.estimate.projective`: the common success in one compiled call.
+
+A single estimate on a few points is mostly overhead around the kernels: input checks, the start's and
+the finish's candidate checks, the covariance, numpy calls on 3 × 3 arrays. Here one compiled entry
+point per estimator runs, in order,
+
+1. the image-point checks (:func:`~checkerpose.estimate._input_kernels.image_points_code`: finite, not
+   all at one position, no two coincident, not collinear — the verdicts of ``_inputs``);
+2. the projective method (``_kernels.projective_kernel``, Appendix A, eqs. 10–15) on the normalised
+   image points, and its candidate check (``_kernels.check_candidates_kernel``: finite, a rotation, in
+   front of the camera) — :func:`~checkerpose.estimate.projective` ends here, with the RMS limit;
+3. for ``perspective``, Levenberg–Marquardt (``_kernels.perspective_kernel``, eq. 16) from that start,
+   the final candidate check, and the covariance σ²(JᵀJ)⁻¹ over (ω, t) from the JᵀJ the kernel returns
+   over (q, t) — ∂/∂q = 2·∂/∂ω at q = 0, so the rotation rows and columns are halved (exactly) — its
+   condition number λ_max/λ_min and inverse from a Jacobi eigen-decomposition (JᵀJ is symmetric
+   positive definite, where ``np.linalg.cond`` is that same ratio).
+
+The target points come validated from ``_inputs.remembered_planar_target`` (remembered by value).
+Anything but the common success — a refused input, a failing kernel, a dropped candidate, an
+implausible RMS, a condition number within a factor :data:`COND_UNDECIDED_FACTOR` of the limit, a
+non-default argument — returns None, and the estimator runs its general path, which raises the same
+``ValueError`` or returns the same failure as before: the fast path only detects, it never words. On a
+success the pose, RMS and iterations are those of the general path bit for bit (the same kernels on the
+same arrays); the covariance agrees to rounding (a different but equally accurate inverse).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+from numba import njit
+from numpy.typing import ArrayLike
+
+from checkerpose import Camera, Pose
+from checkerpose.estimate import _input_kernels, _kernels
+from checkerpose.estimate._estimate import Estimate
+from checkerpose.estimate._inputs import remembered_planar_target
+from checkerpose.rotations import _ORTHONORMAL_TOL
+
+__all__ = ["perspective_fast", "projective_fast"]
+
+# The entry points' codes: SUCCESS, or why the general path must run.
+SUCCESS = 0
+GENERAL_PATH = 1
+
+#: The general path's rule: a covariance where ``np.linalg.cond(JᵀJ) < 1e14``.
+MAX_COND = 1e14
+#: A condition number within this factor of :data:`MAX_COND` (or a JᵀJ not positive definite here) is
+#: left to the general path's LAPACK (the two computations round differently, by ~cond·ε relative).
+COND_UNDECIDED_FACTOR = 2.0
+#: Most Jacobi sweeps (a 6 × 6 converges in 5–8).
+_MAX_SWEEPS = 50
+#: Largest ``max_iterations`` passed to the compiled code (an int64); above it the general path.
+_MAX_ITERATIONS = 2**62
+#: Largest |σ| taken here (σ² exact for an int, no overflow for a float); above it the general path.
+_MAX_SIGMA_PX = 2.0**26
+
+
+@njit(cache=True)
+def _jacobi_eigen(A, eigenvalues, V):
+    """Eigen-decomposition of a symmetric matrix by cyclic Jacobi rotations: A = V diag(λ) Vᵀ.
+
+    A (n, n) is overwritten. Stops when every off-diagonal element is below ε·sqrt(|a_pp a_qq|), the
+    criterion under which Jacobi gives positive definite matrices' eigenvalues to high relative accuracy
+    (Demmel & Veselić 1992). Returns False if it did not converge.
+    """
+    n = A.shape[0]
+    for i in range(n):
+        for j in range(n):
+            V[i, j] = 1.0 if i == j else 0.0
+    converged = False
+    for _ in range(_MAX_SWEEPS):
+        rotated = False
+        for p in range(n - 1):
+            for q in range(p + 1, n):
+                apq = A[p, q]
+                if abs(apq) <= 2.220446049250313e-16 * np.sqrt(abs(A[p, p] * A[q, q])) or apq == 0.0:
+                    continue
+                rotated = True
+                theta = (A[q, q] - A[p, p]) / (2.0 * apq)
+                if abs(theta) > 1e150:
+                    tangent = 0.5 / theta
+                else:
+                    tangent = (1.0 if theta >= 0.0 else -1.0) / (abs(theta) + np.sqrt(theta * theta + 1.0))
+                c = 1.0 / np.sqrt(tangent * tangent + 1.0)
+                s = tangent * c
+                for k in range(n):  # A ← A·G (columns p, q)
+                    akp = A[k, p]
+                    akq = A[k, q]
+                    A[k, p] = c * akp - s * akq
+                    A[k, q] = s * akp + c * akq
+                for k in range(n):  # A ← Gᵀ·A (rows p, q)
+                    apk = A[p, k]
+                    aqk = A[q, k]
+                    A[p, k] = c * apk - s * aqk
+                    A[q, k] = s * apk + c * aqk
+                A[p, q] = 0.0
+                A[q, p] = 0.0
+                for k in range(n):  # V ← V·G
+                    vkp = V[k, p]
+                    vkq = V[k, q]
+                    V[k, p] = c * vkp - s * vkq
+                    V[k, q] = s * vkp + c * vkq
+        if not rotated:
+            converged = True
+            break
+    for i in range(n):
+        eigenvalues[i] = A[i, i]
+    return converged
+
+
+@njit(cache=True)
+def _covariance(JtJ_q, variance, covariance):
+    """σ²·I⁻¹ of I = JᵀJ over (ω, t), from the kernel's JᵀJ over (q, t); False where the general path decides.
+
+    Writes ``covariance`` (6, 6) and returns (decided, has_covariance): the general path's
+    ``np.linalg.cond(I) < 1e14`` (cond = λ_max/λ_min for symmetric positive definite I).
+    """
+    information = np.empty((6, 6))
+    for r in range(6):
+        for c in range(6):
+            scale = (0.5 if r < 3 else 1.0) * (0.5 if c < 3 else 1.0)  # J_q = J_ω·diag(2, 2, 2, 1, 1, 1)
+            information[r, c] = JtJ_q[r, c] * scale
+    eigenvalues = np.empty(6)
+    V = np.empty((6, 6))
+    if not _jacobi_eigen(information, eigenvalues, V):
+        return False, False
+    smallest = eigenvalues.min()
+    largest = eigenvalues.max()
+    if not (smallest > 0.0 and np.isfinite(largest)):
+        return False, False
+    cond = largest / smallest
+    if cond >= MAX_COND * COND_UNDECIDED_FACTOR:
+        return True, False
+    if cond >= MAX_COND / COND_UNDECIDED_FACTOR:
+        return False, False
+    for r in range(6):
+        for c in range(6):
+            total = 0.0
+            for k in range(6):
+                total += V[r, k] * V[c, k] / eigenvalues[k]
+            covariance[r, c] = variance * total
+    return True, True
+
+
+def _source_fingerprint(*modules: object) -> int:
+    """A number that changes with the source of any of ``modules`` (0 where a source cannot be read)."""
+    digest = hashlib.sha256()
+    try:
+        for module in modules:
+            digest.update(Path(module.__file__).read_bytes())
+    except (OSError, TypeError):
+        return 0
+    return int.from_bytes(digest.digest()[:7], "little")
+
+
+def _build(fingerprint: int) -> None:
+    """Compile-on-demand definitions of the entry points and their start, closing over ``fingerprint``.
+
+    numba's cache keys a function by its own source file and its closure variables, not by the
+    functions it calls: a cached entry point keeps the machine code of the kernels it was compiled with
+    (``_kernels``, ``_input_kernels``, linked in) even after their source changes. The fingerprint of
+    their source, a closure variable of each function here that calls them, makes such a change a
+    cache miss. The names are module globals (``global``), so the functions refer to each other as
+    globals, not as closure variables.
+    """
+    global _projective_start, projective_single, perspective_single
+
+    @njit(cache=True)
+    def _projective_start(obj, img, fx, fy, cx, cy, R, t, points, rms, codes):
+        """Steps 1–2: image checks, the projective pose into R[0], t[0] and its candidate check; True if kept.
+
+        ``points`` (N, 3) receives the target points with z = 0 (for the candidate check); rms, codes (1,).
+        """
+        _ = fingerprint
+        if _input_kernels.image_points_code(img) != _input_kernels.POINTS_OK:
+            return False
+        n = obj.shape[0]
+        xn = np.empty((n, 2))
+        for i in range(n):  # Camera.normalise: the same two operations
+            xn[i, 0] = (img[i, 0] - cx) / fx
+            xn[i, 1] = (img[i, 1] - cy) / fy
+            points[i, 0] = obj[i, 0]
+            points[i, 1] = obj[i, 1]
+            points[i, 2] = 0.0
+        if _kernels.projective_kernel(obj, xn, R[0], t[0]) != _kernels.OK:
+            return False
+        _kernels.check_candidates_kernel(
+            R, t, points, img.reshape((1, n, 2)), fx, fy, cx, cy, _ORTHONORMAL_TOL, rms, codes
+        )
+        return codes[0] == _kernels.CANDIDATE_OK
+
+    @njit(cache=True)
+    def projective_single(obj, img, fx, fy, cx, cy, max_rms_px, R, t):
+        """:func:`~checkerpose.estimate.projective`'s success in one call.
+
+        Parameters
+        ----------
+        obj : (N, 2) mm and img : (N, 2) px, float64, C-contiguous, N ≥ 4; obj validated, not near-degenerate.
+        fx, fy, cx, cy : float, px
+        max_rms_px : float
+        R : (3, 3), t : (3,) mm, written with the pose on success.
+
+        Returns
+        -------
+        code : int
+            SUCCESS or GENERAL_PATH.
+        rms : float
+            px, on success.
+        """
+        _ = fingerprint
+        Rk = np.empty((1, 3, 3))
+        tk = np.empty((1, 3))
+        points = np.empty((obj.shape[0], 3))
+        rms = np.empty(1)
+        codes = np.empty(1, dtype=np.int64)
+        if not _projective_start(obj, img, fx, fy, cx, cy, Rk, tk, points, rms, codes):
+            return GENERAL_PATH, 0.0
+        if not rms[0] <= max_rms_px:  # implausible (or NaN): the general path words it
+            return GENERAL_PATH, 0.0
+        _kernels._copy_matrix(Rk[0], R)
+        _kernels._copy_vector(tk[0], t)
+        return SUCCESS, rms[0]
+
+    @njit(cache=True)
+    def perspective_single(obj, img, fx, fy, cx, cy, max_iterations, variance, max_rms_px, R, t, covariance):
+        """:func:`~checkerpose.estimate.perspective`'s success from the projective start, in one call.
+
+        Parameters
+        ----------
+        obj, img, fx, fy, cx, cy, max_rms_px, R, t
+            As :func:`projective_single`.
+        max_iterations : int
+        variance : float
+            σ², px²; negative: estimated as cost / (2N − 6).
+        covariance : (6, 6), written on success when there is one.
+
+        Returns
+        -------
+        code : int
+            SUCCESS or GENERAL_PATH.
+        rms : float
+            px.
+        iterations : int
+        has_covariance : bool
+        """
+        _ = fingerprint
+        Rk = np.empty((1, 3, 3))
+        tk = np.empty((1, 3))
+        points = np.empty((obj.shape[0], 3))
+        rms = np.empty(1)
+        codes = np.empty(1, dtype=np.int64)
+        if not _projective_start(obj, img, fx, fy, cx, cy, Rk, tk, points, rms, codes):
+            return GENERAL_PATH, 0.0, 0, False
+        if not rms[0] <= np.inf:  # _checked_starts' limit (NaN fails it)
+            return GENERAL_PATH, 0.0, 0, False
+        JtJ = np.empty((6, 6))
+        status, cost, iterations = _kernels.perspective_kernel(
+            obj, img, fx, fy, cx, cy, Rk[0], tk[0], max_iterations, JtJ
+        )
+        if status != _kernels.OK:
+            return GENERAL_PATH, 0.0, 0, False
+        _kernels.check_candidates_kernel(
+            Rk, tk, points, img.reshape((1, obj.shape[0], 2)), fx, fy, cx, cy, _ORTHONORMAL_TOL, rms, codes
+        )
+        if codes[0] != _kernels.CANDIDATE_OK or not rms[0] <= max_rms_px:
+            return GENERAL_PATH, 0.0, 0, False
+        if variance < 0.0:
+            variance = cost / (2 * obj.shape[0] - 6)
+        decided, has_covariance = _covariance(JtJ, variance, covariance)
+        if not decided:
+            return GENERAL_PATH, 0.0, 0, False
+        _kernels._copy_matrix(Rk[0], R)
+        _kernels._copy_vector(tk[0], t)
+        return SUCCESS, rms[0], iterations, has_covariance
+
+
+_build(_source_fingerprint(_kernels, _input_kernels))
+
+
+def _checked_points(object_points: ArrayLike, image_points: ArrayLike, camera: object):
+    """The validated (obj, img) of the fast path, or None where the general path must check them."""
+    if not isinstance(camera, Camera):
+        return None
+    target = remembered_planar_target(object_points)
+    if target is None or target[1] or len(target[0]) < 4:  # refused, near-degenerate, or too few for a start
+        return None
+    obj = target[0]
+    img = np.asarray(image_points, dtype=np.float64)
+    if img.shape != obj.shape:
+        return None
+    if not img.flags.c_contiguous:
+        img = np.ascontiguousarray(img)
+    return obj, img
+
+
+def _is_real(value: object, limit: float = np.inf) -> bool:
+    """A Python float of magnitude ≤ ``limit`` (NaN passes), or an int a float holds exactly (≤ 2⁵³ and ``limit``)."""
+    if type(value) is float:
+        return not abs(value) > limit
+    return type(value) is int and abs(value) <= min(limit, 2.0**53)
+
+
+def _success(method: str, R, t, rms: float, iterations: int, covariance) -> Estimate:
+    """The Estimate :func:`~checkerpose.estimate._estimate.finish` builds for one kept candidate."""
+    pose = Pose._of_checked(R, t)
+    return Estimate._success(method, (pose,), rms, (rms,), iterations, covariance)
+
+
+def projective_fast(object_points: ArrayLike, image_points: ArrayLike, camera: object, max_rms_px: object):
+    """:func:`~checkerpose.estimate.projective`'s result when it is the common success, else None."""
+    if not _is_real(max_rms_px):
+        return None
+    checked = _checked_points(object_points, image_points, camera)
+    if checked is None:
+        return None
+    R = np.empty((3, 3))
+    t = np.empty(3)
+    code, rms = projective_single(*checked, camera.fx, camera.fy, camera.cx, camera.cy, float(max_rms_px), R, t)
+    if code != SUCCESS:
+        return None
+    return _success("projective", R, t, rms, 0, None)
+
+
+def perspective_fast(
+    object_points: ArrayLike,
+    image_points: ArrayLike,
+    camera: object,
+    starts: object,
+    max_iterations: object,
+    sigma_px: object,
+    max_rms_px: object,
+):
+    """:func:`~checkerpose.estimate.perspective`'s result when it is the common success, else None."""
+    if not (
+        type(starts) is str
+        and starts == "auto"
+        and type(max_iterations) is int
+        and 1 <= max_iterations <= _MAX_ITERATIONS
+        and (sigma_px is None or _is_real(sigma_px, _MAX_SIGMA_PX))
+        and _is_real(max_rms_px)
+    ):
+        return None
+    checked = _checked_points(object_points, image_points, camera)
+    if checked is None:
+        return None
+    variance = -1.0 if sigma_px is None else float(sigma_px**2)  # negative: estimated from the cost
+    if variance != variance:  # σ = NaN: left to the general path
+        return None
+    R = np.empty((3, 3))
+    t = np.empty(3)
+    covariance = np.empty((6, 6))
+    code, rms, iterations, has_covariance = perspective_single(
+        *checked,
+        camera.fx,
+        camera.fy,
+        camera.cx,
+        camera.cy,
+        max_iterations,
+        variance,
+        float(max_rms_px),
+        R,
+        t,
+        covariance,
+    )
+    if code != SUCCESS:
+        return None
+    return _success("perspective", R, t, rms, iterations, covariance if has_covariance else None)
