@@ -15,16 +15,7 @@ least-squares problem of eq. (17) equivalent, so this is the paper's method).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange, types
-from numba.np.linalg import _LAPACK, F_INT_nptype
-
-# LAPACK's dgetrf / dgesv through numba's own bindings (scipy's LAPACK): the very routines np.linalg.det
-# and np.linalg.solve call inside a kernel, without their generic wrappers, which cost seconds to compile
-# on the first call in a fresh environment. ``_LAPACK()`` loads the bindings (numba.np.linalg.ensure_lapack).
-_LAPACK()
-_lapack_getrf = _LAPACK.numba_xxgetrf(types.float64)
-_lapack_gesv = _LAPACK.numba_xgesv(types.float64)
-_DOUBLE = ord("d")  # LAPACK's kind letter for float64
+from numba import njit, prange
 
 # Status codes returned by the kernels (see REASONS).
 OK = 0
@@ -47,6 +38,10 @@ REASONS = {
 
 _STEP_TOLERANCE = 1e-12  # relative step size taken as convergence: what remains is ~1e-13
 _TRUSTED_STEP = 1e-7  # below this an undamped Gauss–Newton step is taken without a cost test
+_SINGULAR_DETERMINANT = 1e-14  # |det| of the equilibrated 8 × 8 system (eq. 20) below which it is singular
+#: Trials per work-array allocation in the batch kernels: each parallel chunk allocates its work arrays
+#: once and reuses them for this many trials (an allocation costs about as much as a 4-point Gauss–Newton step).
+_CHUNK = 32
 
 
 @njit(cache=True)
@@ -68,118 +63,114 @@ def _copy_matrix(source, target):
             target[i, j] = source[i, j]
 
 
-@njit(cache=True)
-def _cross(a, b):
-    out = np.empty(3)
-    out[0] = a[1] * b[2] - a[2] * b[1]
-    out[1] = a[2] * b[0] - a[0] * b[2]
-    out[2] = a[0] * b[1] - a[1] * b[0]
-    return out
+# --- the projective method (Appendix A) --------------------------------------------------------------
+#
+# No allocation per solve: every array a solve needs is a work array its caller allocates once (the single
+# kernel per call, the batch kernel per chunk of trials), and 3-vectors are scalars.
 
 
 @njit(cache=True)
-def _dot(a, b):
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+def _projective_work(n):
+    """Work arrays of the projective method for N points.
 
-
-@njit(cache=True)
-def _fortran_copy(A):
-    """A (n, n) copied into Fortran order, as LAPACK reads it: the C array of Aᵀ."""
-    n = A.shape[0]
-    copy = np.empty((n, n))
-    for i in range(n):
-        for j in range(n):
-            copy[j, i] = A[i, j]
-    return copy
-
-
-@njit(cache=True)
-def _determinant(A):
-    """det A (n, n), bitwise as ``np.linalg.det`` in numba computes it: sign · exp(Σ log|u_kk|) of A's LU.
-
-    Raises ``np.linalg.LinAlgError`` on a non-finite A, as ``np.linalg.det`` does.
+    Returns ``(Q (N, 3), system (8, 9), gram (3, 3), projections (3, 6), sol (8,))``: the orthonormal
+    basis, the Gram–Schmidt factor and the projections Qᵀz of the partitioned least squares, the
+    augmented square system of eq. (20), and T's eight unknowns.
     """
-    n = A.shape[0]
-    for i in range(n):
-        for j in range(n):
-            if not np.isfinite(A[i, j]):
-                raise np.linalg.LinAlgError("Array must not contain infs or NaNs.")
-    lu = _fortran_copy(A)
-    pivots = np.empty(n, dtype=F_INT_nptype)
-    if _lapack_getrf(_DOUBLE, n, n, lu.ctypes, n, pivots.ctypes) > 0:
-        return 0.0  # an exactly singular factor: numba's slogdet gives (0, -inf), det 0
-    sign = 1
-    for k in range(n):
-        sign = sign + (pivots[k] != (k + 1))
-    sign = sign & 1
-    if sign == 0:
-        sign = -1
-    log_abs = 0.0
-    for k in range(n):
-        u = lu[k, k]  # lu holds LUᵀ's C layout: its diagonal is LU's
-        if u < 0.0:
-            sign = -sign
-            u = -u
-        log_abs = log_abs + np.log(u)
-    return (sign + 0.0) * np.exp(log_abs)
+    return (
+        np.empty((n, 3)),
+        np.empty((8, 9)),
+        np.empty((3, 3)),
+        np.empty((3, 6)),
+        np.empty(8),
+    )
 
 
 @njit(cache=True)
-def _solve(A, b):
-    """x (n,) with A x = b for a regular A (n, n) — LAPACK's dgesv, bitwise as ``np.linalg.solve``."""
-    n = A.shape[0]
-    lu = _fortran_copy(A)
-    x = b.copy()
-    pivots = np.empty(n, dtype=F_INT_nptype)
-    if _lapack_gesv(_DOUBLE, n, 1, lu.ctypes, n, pivots.ctypes, x.ctypes, n) != 0:
-        raise np.linalg.LinAlgError("Matrix is singular to machine precision.")
-    return x
-
-
-@njit(cache=True)
-def _dlt_square_system(obj, xn, sol):
+def _dlt_square_system(obj, xn, sol, system):
     """Eq. (20): the eight equations of four correspondences (eq. 17, t33 = 1), solved directly.
 
-    Unknowns (t11, t12, t13, t21, t22, t23, t31, t32); columns are equilibrated
-    first (mm against normalised units), a change of scale of the unknowns.
+    Unknowns (t11, t12, t13, t21, t22, t23, t31, t32); columns are equilibrated first (mm against
+    normalised units), a change of scale of the unknowns. ``system`` (8, 9) is the work array of the
+    augmented matrix [A | b]; Gaussian elimination with partial pivoting (LAPACK's dgesv: the pivot of
+    largest magnitude, the multipliers scaled by the pivot's reciprocal) gives x and det A = ±Π u_kk,
+    refused below ``_SINGULAR_DETERMINANT``. Raises ``np.linalg.LinAlgError`` where the equilibrated A
+    is not finite, as ``np.linalg.det`` would.
     """
-    A = np.zeros((8, 8))
-    b = np.empty(8)
+    for i in range(8):
+        for j in range(9):
+            system[i, j] = 0.0
     for i in range(4):
         x, y = obj[i, 0], obj[i, 1]
         u, v = xn[i, 0], xn[i, 1]
-        A[i, 0] = x
-        A[i, 1] = y
-        A[i, 2] = 1.0
-        A[i, 6] = -x * u
-        A[i, 7] = -y * u
-        b[i] = u
-        A[4 + i, 3] = x
-        A[4 + i, 4] = y
-        A[4 + i, 5] = 1.0
-        A[4 + i, 6] = -x * v
-        A[4 + i, 7] = -y * v
-        b[4 + i] = v
-    scale = np.empty(8)
-    for j in range(8):
+        system[i, 0] = x
+        system[i, 1] = y
+        system[i, 2] = 1.0
+        system[i, 6] = -x * u
+        system[i, 7] = -y * u
+        system[i, 8] = u
+        system[4 + i, 3] = x
+        system[4 + i, 4] = y
+        system[4 + i, 5] = 1.0
+        system[4 + i, 6] = -x * v
+        system[4 + i, 7] = -y * v
+        system[4 + i, 8] = v
+    overflow = False
+    for j in range(8):  # sol holds the column scales until the solution replaces them
         s = 0.0
         for i in range(8):
-            s += A[i, j] * A[i, j]
+            s += system[i, j] * system[i, j]
         if s == 0.0:
             return SINGULAR_SYSTEM
-        scale[j] = 1.0 / np.sqrt(s)
+        overflow = overflow or not np.isfinite(s)
+        sol[j] = 1.0 / np.sqrt(s)
         for i in range(8):
-            A[i, j] *= scale[j]
-    if abs(_determinant(A)) < 1e-14:
+            system[i, j] *= sol[j]
+    if overflow:  # a square sum overflowed: an entry may now be 0·inf
+        for i in range(8):
+            for j in range(8):
+                if not np.isfinite(system[i, j]):
+                    raise np.linalg.LinAlgError("Array must not contain infs or NaNs.")
+    determinant = 1.0  # |det A|: row swaps change only its sign
+    for k in range(8):
+        pivot_row = k
+        largest = abs(system[k, k])
+        for i in range(k + 1, 8):
+            if abs(system[i, k]) > largest:
+                largest = abs(system[i, k])
+                pivot_row = i
+        if largest == 0.0:
+            return SINGULAR_SYSTEM  # an exactly singular factor: det 0
+        if pivot_row != k:
+            for j in range(k, 9):
+                system[k, j], system[pivot_row, j] = system[pivot_row, j], system[k, j]
+        determinant *= largest
+        reciprocal = 1.0 / system[k, k]
+        for i in range(k + 1, 8):
+            multiplier = system[i, k] * reciprocal
+            for j in range(k + 1, 9):
+                system[i, j] -= multiplier * system[k, j]
+    if determinant < _SINGULAR_DETERMINANT:
         return SINGULAR_SYSTEM
-    x_scaled = _solve(A, b)
+    for k in range(7, -1, -1):  # back substitution: the solution replaces column 8
+        s = system[k, 8]
+        for m in range(k + 1, 8):
+            s -= system[k, m] * system[m, 8]
+        system[k, 8] = s / system[k, k]
     for j in range(8):
-        sol[j] = x_scaled[j] * scale[j]
+        sol[j] = system[j, 8] * sol[j]
     return OK
 
 
 @njit(cache=True)
 def _dlt_partitioned_least_squares(obj, xn, sol):
+    """``_partitioned_least_squares`` with its own work arrays: sol (8,) receives T's unknowns."""
+    Q, _, gram, projections, _ = _projective_work(obj.shape[0])
+    return _partitioned_least_squares(obj, xn, sol, Q, gram, projections)
+
+
+@njit(cache=True)
+def _partitioned_least_squares(obj, xn, sol, Q, gram, projections):
     """Least squares of eq. (17) with t33 = 1 for N > 4, exploiting its block structure.
 
     Appendix A notes the two blocks of zeros "can be exploited to partition the
@@ -190,10 +181,14 @@ def _dlt_partitioned_least_squares(obj, xn, sol):
     min ‖P(u + Uc)‖² + ‖P(v + Vc)‖², a 2 × 2 system in c. The same minimiser
     as the full 2N × 8 least squares, in O(N) operations; P through an
     orthonormal basis Q of the columns of A1 (Gram–Schmidt, twice).
+
+    Work arrays: Q (N, 3), gram (3, 3) the Gram–Schmidt factor, projections (3, 6) Qᵀz of the columns
+    z = u, v, x·u, y·u, x·v, y·v (computed from the points where used, not stored).
     """
     n = obj.shape[0]
-    Q = np.empty((n, 3))
-    Rg = np.zeros((3, 3))
+    for k in range(3):
+        for j in range(3):
+            gram[k, j] = 0.0
     for i in range(n):
         Q[i, 0] = 1.0
         Q[i, 1] = obj[i, 0]
@@ -204,7 +199,7 @@ def _dlt_partitioned_least_squares(obj, xn, sol):
                 d = 0.0
                 for i in range(n):
                     d += Q[i, k] * Q[i, j]
-                Rg[k, j] += d
+                gram[k, j] += d
                 for i in range(n):
                     Q[i, j] -= d * Q[i, k]
         norm = 0.0
@@ -213,39 +208,44 @@ def _dlt_partitioned_least_squares(obj, xn, sol):
         norm = np.sqrt(norm)
         if norm == 0.0:
             return SINGULAR_SYSTEM
-        Rg[j, j] = norm
+        gram[j, j] = norm
         for i in range(n):
             Q[i, j] /= norm
-    # columns to project: u, v, x·u, y·u, x·v, y·v
-    Z = np.empty((n, 6))
+    for k in range(3):  # Qᵀz for z = u, v, x·u, y·u, x·v, y·v
+        d0 = d1 = d2 = d3 = d4 = d5 = 0.0
+        for i in range(n):
+            x, y = obj[i, 0], obj[i, 1]
+            u, v = xn[i, 0], xn[i, 1]
+            q = Q[i, k]
+            d0 += q * u
+            d1 += q * v
+            d2 += q * (x * u)
+            d3 += q * (y * u)
+            d4 += q * (x * v)
+            d5 += q * (y * v)
+        projections[k, 0] = d0
+        projections[k, 1] = d1
+        projections[k, 2] = d2
+        projections[k, 3] = d3
+        projections[k, 4] = d4
+        projections[k, 5] = d5
+    # (UᵀPU + VᵀPV) c = −(UᵀPu + VᵀPv), with Pz = z − Q Qᵀz
+    m00 = m01 = m11 = r0 = r1 = 0.0
     for i in range(n):
         x, y = obj[i, 0], obj[i, 1]
         u, v = xn[i, 0], xn[i, 1]
-        Z[i, 0] = u
-        Z[i, 1] = v
-        Z[i, 2] = x * u
-        Z[i, 3] = y * u
-        Z[i, 4] = x * v
-        Z[i, 5] = y * v
-    QtZ = np.zeros((3, 6))
-    for k in range(3):
-        for c in range(6):
-            d = 0.0
-            for i in range(n):
-                d += Q[i, k] * Z[i, c]
-            QtZ[k, c] = d
-    PZ = np.empty((n, 6))
-    for i in range(n):
-        for c in range(6):
-            PZ[i, c] = Z[i, c] - Q[i, 0] * QtZ[0, c] - Q[i, 1] * QtZ[1, c] - Q[i, 2] * QtZ[2, c]
-    # (UᵀPU + VᵀPV) c = −(UᵀPu + VᵀPv)
-    m00 = m01 = m11 = r0 = r1 = 0.0
-    for i in range(n):
-        m00 += PZ[i, 2] * PZ[i, 2] + PZ[i, 4] * PZ[i, 4]
-        m01 += PZ[i, 2] * PZ[i, 3] + PZ[i, 4] * PZ[i, 5]
-        m11 += PZ[i, 3] * PZ[i, 3] + PZ[i, 5] * PZ[i, 5]
-        r0 -= PZ[i, 2] * PZ[i, 0] + PZ[i, 4] * PZ[i, 1]
-        r1 -= PZ[i, 3] * PZ[i, 0] + PZ[i, 5] * PZ[i, 1]
+        q0, q1, q2 = Q[i, 0], Q[i, 1], Q[i, 2]
+        pu = u - q0 * projections[0, 0] - q1 * projections[1, 0] - q2 * projections[2, 0]
+        pv = v - q0 * projections[0, 1] - q1 * projections[1, 1] - q2 * projections[2, 1]
+        pxu = x * u - q0 * projections[0, 2] - q1 * projections[1, 2] - q2 * projections[2, 2]
+        pyu = y * u - q0 * projections[0, 3] - q1 * projections[1, 3] - q2 * projections[2, 3]
+        pxv = x * v - q0 * projections[0, 4] - q1 * projections[1, 4] - q2 * projections[2, 4]
+        pyv = y * v - q0 * projections[0, 5] - q1 * projections[1, 5] - q2 * projections[2, 5]
+        m00 += pxu * pxu + pxv * pxv
+        m01 += pxu * pyu + pxv * pyv
+        m11 += pyu * pyu + pyv * pyv
+        r0 -= pxu * pu + pxv * pv
+        r1 -= pyu * pu + pyv * pv
     det = m00 * m11 - m01 * m01
     if not det > 1e-14 * (m00 * m11):
         return SINGULAR_SYSTEM
@@ -254,44 +254,28 @@ def _dlt_partitioned_least_squares(obj, xn, sol):
     # first two rows: A1⁺(u + Uc) = Rg⁻¹ Qᵀ(u + Uc), in the column order (1, x, y)
     for row in range(2):
         base, cx, cy = (0, 2, 3) if row == 0 else (1, 4, 5)
-        w = np.empty(3)
-        for k in range(3):
-            w[k] = QtZ[k, base] + QtZ[k, cx] * t31 + QtZ[k, cy] * t32
-        coef = np.empty(3)
-        for k in range(2, -1, -1):
-            s = w[k]
-            for m in range(k + 1, 3):
-                s -= Rg[k, m] * coef[m]
-            coef[k] = s / Rg[k, k]
+        w0 = projections[0, base] + projections[0, cx] * t31 + projections[0, cy] * t32
+        w1 = projections[1, base] + projections[1, cx] * t31 + projections[1, cy] * t32
+        w2 = projections[2, base] + projections[2, cx] * t31 + projections[2, cy] * t32
+        coef2 = w2 / gram[2, 2]
+        coef1 = (w1 - gram[1, 2] * coef2) / gram[1, 1]
+        coef0 = (w0 - gram[0, 1] * coef1 - gram[0, 2] * coef2) / gram[0, 0]
         # coef = (t_r3, t_r1, t_r2) for columns (1, x, y)
-        sol[3 * row + 0] = coef[1]
-        sol[3 * row + 1] = coef[2]
-        sol[3 * row + 2] = coef[0]
+        sol[3 * row + 0] = coef1
+        sol[3 * row + 1] = coef2
+        sol[3 * row + 2] = coef0
     sol[6] = t31
     sol[7] = t32
     return OK
 
 
 @njit(cache=True)
-def projective_kernel(obj, xn, R_out, t_out):
-    """The paper's projective method in normalised image coordinates.
-
-    Parameters
-    ----------
-    obj : (N, 2) target points, mm.
-    xn : (N, 2) normalised image points, (u − cx)/fx, (v − cy)/fy.
-    R_out : (3, 3) written with the rotation (eq. 12).
-    t_out : (3,) written with the translation, mm.
-
-    Returns
-    -------
-    status : int
-    """
-    sol = np.empty(8)
+def _projective(obj, xn, R_out, t_out, Q, system, gram, projections, sol):
+    """``projective_kernel`` on the caller's work arrays (``_projective_work``)."""
     if obj.shape[0] == 4:
-        status = _dlt_square_system(obj, xn, sol)
+        status = _dlt_square_system(obj, xn, sol, system)
     else:
-        status = _dlt_partitioned_least_squares(obj, xn, sol)
+        status = _partitioned_least_squares(obj, xn, sol, Q, gram, projections)
     if status != OK:
         return status
     for j in range(8):
@@ -300,56 +284,51 @@ def projective_kernel(obj, xn, R_out, t_out):
     t11, t12, t13, t21, t22, t23, t31, t32 = sol[0], sol[1], sol[2], sol[3], sol[4], sol[5], sol[6], sol[7]
     t33 = 1.0
 
-    # eq. (11): directions of the target's x and y axes, f = 1
-    ax = np.array([t11, t21, t31])
-    ay = np.array([t12, t22, t32])
+    # eq. (11): directions of the target's x and y axes, f = 1: (t11, t21, t31) and (t12, t22, t32)
     # eqs. (14)-(15): x' = x + αy, y' = y + αx with α²(x·y) + α(x·x + y·y) + x·y = 0.
     # The root of smallest magnitude in the cancellation-free form
     # α = −2c / (b + sqrt(b² − 4c²)), which avoids the ill-conditioning the
     # paper notes (x·y small).
-    c = _dot(ax, ay)
-    bq = _dot(ax, ax) + _dot(ay, ay)
+    c = t11 * t12 + t21 * t22 + t31 * t32
+    bq = (t11 * t11 + t21 * t21 + t31 * t31) + (t12 * t12 + t22 * t22 + t32 * t32)
     disc = bq * bq - 4.0 * c * c
     if bq <= 0.0 or disc < 0.0:
         return DEGENERATE_HOMOGRAPHY
     alpha = -2.0 * c / (bq + np.sqrt(disc))
-    x_axis = np.empty(3)
-    y_axis = np.empty(3)
-    for r in range(3):  # scalar loops, not array expressions: the same arithmetic, less to compile
-        x_axis[r] = ax[r] + alpha * ay[r]
-        y_axis[r] = ay[r] + alpha * ax[r]
-    nx = np.sqrt(_dot(x_axis, x_axis))
-    ny = np.sqrt(_dot(y_axis, y_axis))
+    x0, x1, x2 = t11 + alpha * t12, t21 + alpha * t22, t31 + alpha * t32
+    y0, y1, y2 = t12 + alpha * t11, t22 + alpha * t21, t32 + alpha * t31
+    nx = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+    ny = np.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
     if nx == 0.0 or ny == 0.0:
         return DEGENERATE_HOMOGRAPHY
-    for r in range(3):
-        x_axis[r] /= nx
-        y_axis[r] /= ny
-    z_axis = _cross(x_axis, y_axis)  # eq. (12): ẑ = x̂ × ŷ
-    for r in range(3):
-        R_out[r, 0] = x_axis[r]
-        R_out[r, 1] = y_axis[r]
-        R_out[r, 2] = z_axis[r]
+    x0, x1, x2 = x0 / nx, x1 / nx, x2 / nx
+    y0, y1, y2 = y0 / ny, y1 / ny, y2 / ny
+    # eq. (12): ẑ = x̂ × ŷ
+    z0 = x1 * y2 - x2 * y1
+    z1 = x2 * y0 - x0 * y2
+    z2 = x0 * y1 - x1 * y0
+    R_out[0, 0], R_out[1, 0], R_out[2, 0] = x0, x1, x2
+    R_out[0, 1], R_out[1, 1], R_out[2, 1] = y0, y1, y2
+    R_out[0, 2], R_out[1, 2], R_out[2, 2] = z0, z1, z2
 
     # eq. (13): t ∥ (t13, t23, f·t33); the origin images at (t13/t33, t23/t33).
     # Magnification M of a line in the target plane parallel to the image
     # plane: its camera-frame direction is e_z × ẑ = (−z2, z1, 0).
-    d_camera = np.array([-z_axis[1], z_axis[0], 0.0])
-    nd = np.sqrt(_dot(d_camera, d_camera))
+    d0, d1, d2 = -z1, z0, 0.0
+    nd = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
     if nd < 1e-12:
         # fronto-parallel: every in-plane direction is parallel to the image plane
-        d_camera = x_axis.copy()
+        d0, d1, d2 = x0, x1, x2
         nd = 1.0
-    for r in range(3):
-        d_camera[r] /= nd
+    d0, d1, d2 = d0 / nd, d1 / nd, d2 / nd
     # unit length (1 mm); the printed (−z2, z1) has length sqrt(z1² + z2²)
     # Correction (a): (−z2, z1, 0) is a direction in CAMERA coordinates, but T
     # maps TARGET-plane coordinates, so express it in the target frame first:
     # d_t = Rᵀ d_c (its third component is ~0, since d_c ⊥ ẑ). Using
     # (−z2, z1) as target coordinates is right only without a rotation about
     # the target normal.
-    da = R_out[0, 0] * d_camera[0] + R_out[1, 0] * d_camera[1] + R_out[2, 0] * d_camera[2]
-    db = R_out[0, 1] * d_camera[0] + R_out[1, 1] * d_camera[1] + R_out[2, 1] * d_camera[2]
+    da = x0 * d0 + x1 * d1 + x2 * d2
+    db = y0 * d0 + y1 * d1 + y2 * d2
     h0 = t11 * da + t12 * db + t13
     h1 = t21 * da + t22 * db + t23
     h2 = t31 * da + t32 * db + t33
@@ -375,6 +354,28 @@ def projective_kernel(obj, xn, R_out, t_out):
 
 
 @njit(cache=True)
+def projective_kernel(obj, xn, R_out, t_out):
+    """The paper's projective method in normalised image coordinates.
+
+    Parameters
+    ----------
+    obj : (N, 2) target points, mm.
+    xn : (N, 2) normalised image points, (u − cx)/fx, (v − cy)/fy.
+    R_out : (3, 3) written with the rotation (eq. 12).
+    t_out : (3,) written with the translation, mm.
+
+    Returns
+    -------
+    status : int
+    """
+    Q, system, gram, projections, sol = _projective_work(obj.shape[0])
+    return _projective(obj, xn, R_out, t_out, Q, system, gram, projections, sol)
+
+
+# --- the perspective refinement (eq. 16) ---------------------------------------------------------------
+
+
+@njit(cache=True)
 def reprojection_cost(obj, img, fx, fy, cx, cy, R, t):
     """Sum of squared pixel errors and the smallest depth of the points."""
     cost = 0.0
@@ -393,26 +394,32 @@ def reprojection_cost(obj, img, fx, fy, cx, cy, R, t):
 
 
 @njit(cache=True)
-def normal_equations(obj, img, fx, fy, cx, cy, R, t, JtJ, Jtr):
-    """Accumulate JᵀJ (6×6) and Jᵀr (6) of the pixel residuals w.r.t. (q, t).
+def _cost_and_normal_equations(obj, img, fx, fy, cx, cy, R, t, JtJ, Jtr):
+    """``reprojection_cost`` and ``normal_equations`` in one pass over the points: returns (cost, min_depth).
 
-    q is the vector part of a unit quaternion applied on the left of R
-    (q0 = sqrt(1 − |q|²)); at q = 0, ∂(R(q) p)/∂q = −2 [p]×.
+    The cost and the smallest depth bitwise as ``reprojection_cost`` computes them; JᵀJ, Jᵀr accumulated in
+    scalars (the same sums in the same order, the structural zeros of J left out: ∂u/∂t_y = ∂v/∂t_x = 0).
     """
-    for r in range(6):
-        Jtr[r] = 0.0
-        for c in range(6):
-            JtJ[r, c] = 0.0
-    ju = np.empty(6)
-    jv = np.empty(6)
+    r00, r01, r10, r11, r20, r21 = R[0, 0], R[0, 1], R[1, 0], R[1, 1], R[2, 0], R[2, 1]
+    t0, t1, t2 = t[0], t[1], t[2]
+    cost = 0.0
+    min_depth = np.inf
+    g0 = g1 = g2 = g3 = g4 = g5 = 0.0
+    h00 = h01 = h02 = h03 = h04 = h05 = h11 = h12 = h13 = h14 = h15 = 0.0
+    h22 = h23 = h24 = h25 = h33 = h35 = h44 = h45 = h55 = 0.0
     for i in range(obj.shape[0]):
         x, y = obj[i, 0], obj[i, 1]
-        px = R[0, 0] * x + R[0, 1] * y
-        py = R[1, 0] * x + R[1, 1] * y
-        pz = R[2, 0] * x + R[2, 1] * y
-        X = px + t[0]
-        Y = py + t[1]
-        Z = pz + t[2]
+        px = r00 * x + r01 * y
+        py = r10 * x + r11 * y
+        pz = r20 * x + r21 * y
+        X = px + t0
+        Y = py + t1
+        Z = pz + t2
+        if Z < min_depth:
+            min_depth = Z
+        du = fx * X / Z + cx - img[i, 0]
+        dv = fy * Y / Z + cy - img[i, 1]
+        cost += du * du + dv * dv
         iz = 1.0 / Z
         ru = fx * X * iz + cx - img[i, 0]
         rv = fy * Y * iz + cy - img[i, 1]
@@ -421,78 +428,216 @@ def normal_equations(obj, img, fx, fy, cx, cy, R, t, JtJ, Jtr):
         a2 = -fx * X * iz * iz
         b1 = fy * iz
         b2 = -fy * Y * iz * iz
-        # rows of −2[p]×: (0, 2pz, −2py), (−2pz, 0, 2px), (2py, −2px, 0)
-        ju[0] = a2 * 2.0 * py
-        ju[1] = a0 * 2.0 * pz - a2 * 2.0 * px
-        ju[2] = -a0 * 2.0 * py
-        ju[3] = a0
-        ju[4] = 0.0
-        ju[5] = a2
-        jv[0] = -b1 * 2.0 * pz + b2 * 2.0 * py
-        jv[1] = -b2 * 2.0 * px
-        jv[2] = b1 * 2.0 * px
-        jv[3] = 0.0
-        jv[4] = b1
-        jv[5] = b2
-        for r in range(6):
-            Jtr[r] += ju[r] * ru + jv[r] * rv
-            for c in range(r, 6):
-                JtJ[r, c] += ju[r] * ju[c] + jv[r] * jv[c]
-    for r in range(6):
-        for c in range(r):
-            JtJ[r, c] = JtJ[c, r]
+        # rows of −2[p]×: (0, 2pz, −2py), (−2pz, 0, 2px), (2py, −2px, 0); ju4 = jv3 = 0
+        ju0 = a2 * 2.0 * py
+        ju1 = a0 * 2.0 * pz - a2 * 2.0 * px
+        ju2 = -a0 * 2.0 * py
+        ju3 = a0
+        ju5 = a2
+        jv0 = -b1 * 2.0 * pz + b2 * 2.0 * py
+        jv1 = -b2 * 2.0 * px
+        jv2 = b1 * 2.0 * px
+        jv4 = b1
+        jv5 = b2
+        g0 += ju0 * ru + jv0 * rv
+        g1 += ju1 * ru + jv1 * rv
+        g2 += ju2 * ru + jv2 * rv
+        g3 += ju3 * ru
+        g4 += jv4 * rv
+        g5 += ju5 * ru + jv5 * rv
+        h00 += ju0 * ju0 + jv0 * jv0
+        h01 += ju0 * ju1 + jv0 * jv1
+        h02 += ju0 * ju2 + jv0 * jv2
+        h03 += ju0 * ju3
+        h04 += jv0 * jv4
+        h05 += ju0 * ju5 + jv0 * jv5
+        h11 += ju1 * ju1 + jv1 * jv1
+        h12 += ju1 * ju2 + jv1 * jv2
+        h13 += ju1 * ju3
+        h14 += jv1 * jv4
+        h15 += ju1 * ju5 + jv1 * jv5
+        h22 += ju2 * ju2 + jv2 * jv2
+        h23 += ju2 * ju3
+        h24 += jv2 * jv4
+        h25 += ju2 * ju5 + jv2 * jv5
+        h33 += ju3 * ju3
+        h35 += ju3 * ju5
+        h44 += jv4 * jv4
+        h45 += jv4 * jv5
+        h55 += ju5 * ju5 + jv5 * jv5
+    Jtr[0], Jtr[1], Jtr[2], Jtr[3], Jtr[4], Jtr[5] = g0, g1, g2, g3, g4, g5
+    JtJ[0, 0], JtJ[0, 1], JtJ[0, 2], JtJ[0, 3], JtJ[0, 4], JtJ[0, 5] = h00, h01, h02, h03, h04, h05
+    JtJ[1, 0], JtJ[1, 1], JtJ[1, 2], JtJ[1, 3], JtJ[1, 4], JtJ[1, 5] = h01, h11, h12, h13, h14, h15
+    JtJ[2, 0], JtJ[2, 1], JtJ[2, 2], JtJ[2, 3], JtJ[2, 4], JtJ[2, 5] = h02, h12, h22, h23, h24, h25
+    JtJ[3, 0], JtJ[3, 1], JtJ[3, 2], JtJ[3, 3], JtJ[3, 4], JtJ[3, 5] = h03, h13, h23, h33, 0.0, h35
+    JtJ[4, 0], JtJ[4, 1], JtJ[4, 2], JtJ[4, 3], JtJ[4, 4], JtJ[4, 5] = h04, h14, h24, 0.0, h44, h45
+    JtJ[5, 0], JtJ[5, 1], JtJ[5, 2], JtJ[5, 3], JtJ[5, 4], JtJ[5, 5] = h05, h15, h25, h35, h45, h55
+    return cost, min_depth
+
+
+@njit(cache=True)
+def normal_equations(obj, img, fx, fy, cx, cy, R, t, JtJ, Jtr):
+    """Accumulate JᵀJ (6×6) and Jᵀr (6) of the pixel residuals w.r.t. (q, t).
+
+    q is the vector part of a unit quaternion applied on the left of R
+    (q0 = sqrt(1 − |q|²)); at q = 0, ∂(R(q) p)/∂q = −2 [p]×.
+    """
+    _cost_and_normal_equations(obj, img, fx, fy, cx, cy, R, t, JtJ, Jtr)
 
 
 @njit(cache=True)
 def _cholesky_solve(A, b, out):
-    """Solve A x = b for symmetric positive definite A (6×6); False if not SPD."""
+    """Solve A x = b for symmetric positive definite A (6×6); False if not SPD.
+
+    In place: A's lower triangle (which is all it reads) receives the factor L, ``out`` first y = L⁻¹b.
+    """
     n = A.shape[0]
-    L = np.zeros((n, n))
     for j in range(n):
         s = A[j, j]
         for k in range(j):
-            s -= L[j, k] * L[j, k]
+            s -= A[j, k] * A[j, k]
         if s <= 0.0 or not np.isfinite(s):
             return False
-        L[j, j] = np.sqrt(s)
+        A[j, j] = np.sqrt(s)
         for i in range(j + 1, n):
             s = A[i, j]
             for k in range(j):
-                s -= L[i, k] * L[j, k]
-            L[i, j] = s / L[j, j]
-    y = np.empty(n)
+                s -= A[i, k] * A[j, k]
+            A[i, j] = s / A[j, j]
     for i in range(n):
         s = b[i]
         for k in range(i):
-            s -= L[i, k] * y[k]
-        y[i] = s / L[i, i]
+            s -= A[i, k] * out[k]
+        out[i] = s / A[i, i]
     for i in range(n - 1, -1, -1):
-        s = y[i]
+        s = out[i]
         for k in range(i + 1, n):
-            s -= L[k, i] * out[k]
-        out[i] = s / L[i, i]
+            s -= A[k, i] * out[k]
+        out[i] = s / A[i, i]
     return True
 
 
 @njit(cache=True)
-def _left_rotate(q, R, R_new):
-    """R_new = R(q0, q) · R with q0 = sqrt(1 − |q|²) (Horn 1987, eq. 4)."""
-    qq = q[0] * q[0] + q[1] * q[1] + q[2] * q[2]
+def _left_rotate(step, R, R_new):
+    """R_new = R(q0, q) · R with q = step[:3], q0 = sqrt(1 − |q|²) (Horn 1987, eq. 4)."""
+    x, y, z = step[0], step[1], step[2]
+    qq = x * x + y * y + z * z
     w = np.sqrt(1.0 - qq)
-    x, y, z = q[0], q[1], q[2]
-    Q = np.empty((3, 3))
-    Q[0, 0] = w * w + x * x - y * y - z * z
-    Q[0, 1] = 2.0 * (x * y - w * z)
-    Q[0, 2] = 2.0 * (x * z + w * y)
-    Q[1, 0] = 2.0 * (y * x + w * z)
-    Q[1, 1] = w * w - x * x + y * y - z * z
-    Q[1, 2] = 2.0 * (y * z - w * x)
-    Q[2, 0] = 2.0 * (z * x - w * y)
-    Q[2, 1] = 2.0 * (z * y + w * x)
-    Q[2, 2] = w * w - x * x - y * y + z * z
-    for r in range(3):
-        for c in range(3):
-            R_new[r, c] = Q[r, 0] * R[0, c] + Q[r, 1] * R[1, c] + Q[r, 2] * R[2, c]
+    q00 = w * w + x * x - y * y - z * z
+    q01 = 2.0 * (x * y - w * z)
+    q02 = 2.0 * (x * z + w * y)
+    q10 = 2.0 * (y * x + w * z)
+    q11 = w * w - x * x + y * y - z * z
+    q12 = 2.0 * (y * z - w * x)
+    q20 = 2.0 * (z * x - w * y)
+    q21 = 2.0 * (z * y + w * x)
+    q22 = w * w - x * x - y * y + z * z
+    for c in range(3):
+        a, b, d = R[0, c], R[1, c], R[2, c]
+        R_new[0, c] = q00 * a + q01 * b + q02 * d
+        R_new[1, c] = q10 * a + q11 * b + q12 * d
+        R_new[2, c] = q20 * a + q21 * b + q22 * d
+
+
+@njit(cache=True)
+def _refine_work():
+    """Work arrays of ``_refine``: JᵀJ (6, 6) and Jᵀr (6,) twice (at the estimate and at a tried step),
+    the damped system (6, 6), its right-hand side and solution (6,), the tried R (3, 3) and t (3,)."""
+    return (
+        np.empty((6, 6)),
+        np.empty(6),
+        np.empty((6, 6)),
+        np.empty(6),
+        np.empty((6, 6)),
+        np.empty(6),
+        np.empty(6),
+        np.empty((3, 3)),
+        np.empty(3),
+    )
+
+
+@njit(cache=True)
+def _refine(obj, img, fx, fy, cx, cy, R, t, max_iterations, JtJ_out, with_normal_equations, work):
+    """``perspective_kernel`` on the work arrays of ``_refine_work``: returns (status, cost, iterations).
+
+    One pass over the points per tried step: the cost at the tried pose and JᵀJ, Jᵀr there
+    (``_cost_and_normal_equations``), which are the next iteration's normal equations if the step is
+    taken. A step that, taken, ends the iteration (converged, or the last one allowed) is judged by
+    ``reprojection_cost`` alone unless ``with_normal_equations``, which asks for JᵀJ at the result in
+    ``JtJ_out`` (written once the iteration has run). The steps, their tests and the result are those
+    of evaluating the cost and the normal equations in separate passes.
+    """
+    JtJ, Jtr, JtJ_tried, Jtr_tried, A, rhs, step, R_new, t_new = work
+    cost, min_depth = _cost_and_normal_equations(obj, img, fx, fy, cx, cy, R, t, JtJ, Jtr)
+    if min_depth <= 0.0:
+        return BEHIND_CAMERA, cost, 0
+    if not np.isfinite(cost):
+        return NON_FINITE, cost, 0
+    lam = 0.0
+    iterations = 0
+    status = NOT_CONVERGED
+    previous_step = np.inf
+    while iterations < max_iterations:
+        accepted = False
+        converged = False
+        while True:
+            for r in range(6):
+                rhs[r] = -Jtr[r]
+                for c in range(r + 1):  # the lower triangle: all the Cholesky factorisation reads
+                    A[r, c] = JtJ[r, c]
+                A[r, r] += lam * JtJ[r, r]
+            solved = _cholesky_solve(A, rhs, step)
+            t_norm = np.sqrt(t[0] * t[0] + t[1] * t[1] + t[2] * t[2])
+            step_size = np.inf
+            if solved:
+                q_size = np.sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2])
+                t_size = np.sqrt(step[3] * step[3] + step[4] * step[4] + step[5] * step[5]) / t_norm
+                step_size = max(q_size, t_size)
+            if step_size < 0.5:
+                _left_rotate(step, R, R_new)
+                for r in range(3):
+                    t_new[r] = t[r] + step[3 + r]
+                # Inside the quadratic region (a tiny undamped step) the cost
+                # difference is below rounding and says nothing: trust Gauss–Newton.
+                trusted = lam == 0.0 and step_size < _TRUSTED_STEP
+                # converged, if taken: at machine precision, or at the rounding floor
+                # where the steps stop shrinking
+                converges = step_size < _STEP_TOLERANCE or (
+                    trusted and step_size < 1e-10 and step_size > 0.25 * previous_step
+                )
+                last = converges or iterations + 1 >= max_iterations
+                if last and not with_normal_equations:
+                    new_cost, new_depth = reprojection_cost(obj, img, fx, fy, cx, cy, R_new, t_new)
+                else:
+                    new_cost, new_depth = _cost_and_normal_equations(
+                        obj, img, fx, fy, cx, cy, R_new, t_new, JtJ_tried, Jtr_tried
+                    )
+                if new_depth > 0.0 and (new_cost <= cost or trusted):
+                    _copy_matrix(R_new, R)
+                    _copy_vector(t_new, t)
+                    cost = new_cost
+                    accepted = True
+                    converged = converges
+                    previous_step = step_size
+                    if not last or with_normal_equations:  # the normal equations at the new estimate
+                        JtJ, JtJ_tried = JtJ_tried, JtJ
+                        Jtr, Jtr_tried = Jtr_tried, Jtr
+                    break
+            lam = 1e-6 if lam == 0.0 else lam * 10.0
+            if lam > 1e12:
+                converged = True  # no descent direction left: a stationary point
+                break
+        if accepted:
+            iterations += 1
+            lam = 0.0 if lam <= 1e-6 else lam / 10.0
+        if converged:
+            status = OK
+            break
+    if with_normal_equations:
+        _copy_matrix(JtJ, JtJ_out)
+    if not np.isfinite(cost):
+        return NON_FINITE, cost, iterations
+    return status, cost, iterations
 
 
 @njit(cache=True)
@@ -514,82 +659,15 @@ def perspective_kernel(obj, img, fx, fy, cx, cy, R, t, max_iterations, JtJ_out):
 
     ``JtJ_out`` (6×6) receives JᵀJ at the solution, for the covariance.
     """
-    cost, min_depth = reprojection_cost(obj, img, fx, fy, cx, cy, R, t)
-    if min_depth <= 0.0:
-        return BEHIND_CAMERA, cost, 0
-    if not np.isfinite(cost):
-        return NON_FINITE, cost, 0
-    JtJ = np.empty((6, 6))
-    Jtr = np.empty(6)
-    A = np.empty((6, 6))
-    rhs = np.empty(6)
-    step = np.empty(6)
-    R_new = np.empty((3, 3))
-    t_new = np.empty(3)
-    lam = 0.0
-    iterations = 0
-    status = NOT_CONVERGED
-    previous_step = np.inf
-    while iterations < max_iterations:
-        normal_equations(obj, img, fx, fy, cx, cy, R, t, JtJ, Jtr)
-        accepted = False
-        converged = False
-        while True:
-            for r in range(6):
-                rhs[r] = -Jtr[r]
-                for c in range(6):
-                    A[r, c] = JtJ[r, c]
-                A[r, r] += lam * JtJ[r, r]
-            solved = _cholesky_solve(A, rhs, step)
-            t_norm = np.sqrt(t[0] * t[0] + t[1] * t[1] + t[2] * t[2])
-            step_size = np.inf
-            if solved:
-                q_size = np.sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2])
-                t_size = np.sqrt(step[3] * step[3] + step[4] * step[4] + step[5] * step[5]) / t_norm
-                step_size = max(q_size, t_size)
-            if step_size < 0.5:
-                _left_rotate(step[:3], R, R_new)
-                for r in range(3):
-                    t_new[r] = t[r] + step[3 + r]
-                new_cost, new_depth = reprojection_cost(obj, img, fx, fy, cx, cy, R_new, t_new)
-                # Inside the quadratic region (a tiny undamped step) the cost
-                # difference is below rounding and says nothing: trust Gauss–Newton.
-                trusted = lam == 0.0 and step_size < _TRUSTED_STEP
-                if new_depth > 0.0 and (new_cost <= cost or trusted):
-                    _copy_matrix(R_new, R)
-                    _copy_vector(t_new, t)
-                    cost = new_cost
-                    accepted = True
-                    # converged: at machine precision, or at the rounding floor
-                    # where the steps stop shrinking
-                    converged = step_size < _STEP_TOLERANCE or (
-                        trusted and step_size < 1e-10 and step_size > 0.25 * previous_step
-                    )
-                    previous_step = step_size
-                    break
-            lam = 1e-6 if lam == 0.0 else lam * 10.0
-            if lam > 1e12:
-                converged = True  # no descent direction left: a stationary point
-                break
-        if accepted:
-            iterations += 1
-            lam = 0.0 if lam <= 1e-6 else lam / 10.0
-        if converged:
-            status = OK
-            break
-    normal_equations(obj, img, fx, fy, cx, cy, R, t, JtJ_out, Jtr)
-    if not np.isfinite(cost):
-        return NON_FINITE, cost, iterations
-    return status, cost, iterations
+    return _refine(obj, img, fx, fy, cx, cy, R, t, max_iterations, JtJ_out, True, _refine_work())
 
 
 @njit(cache=True)
-def _normalise_points(img, fx, fy, cx, cy):
-    xn = np.empty_like(img)
+def _normalise_points(img, fx, fy, cx, cy, xn):
+    """xn (N, 2) = ((u − cx)/fx, (v − cy)/fy) of the pixels img (N, 2)."""
     for i in range(img.shape[0]):
         xn[i, 0] = (img[i, 0] - cx) / fx
         xn[i, 1] = (img[i, 1] - cy) / fy
-    return xn
 
 
 @njit(cache=True, parallel=True)
@@ -598,15 +676,16 @@ def projective_batch_kernel(obj, img, fx, fy, cx, cy, R_out, t_out, status_out):
 
     Writes each trial's R (B, 3, 3), t (B, 3) and kernel status (B,); the
     checks on the result (finite, a rotation, in front, plausible RMS) are
-    the single estimators', applied by the Python front end.
+    the single estimators', applied by the Python front end. Each chunk of
+    ``_CHUNK`` trials allocates its work arrays once.
     """
-    for b in prange(img.shape[0]):
-        xn = _normalise_points(img[b], fx, fy, cx, cy)
-        R = np.empty((3, 3))
-        t = np.empty(3)
-        status_out[b] = projective_kernel(obj, xn, R, t)
-        _copy_matrix(R, R_out[b])
-        _copy_vector(t, t_out[b])
+    trials = img.shape[0]
+    for chunk in prange((trials + _CHUNK - 1) // _CHUNK):
+        xn = np.empty((obj.shape[0], 2))
+        Q, system, gram, projections, sol = _projective_work(obj.shape[0])
+        for b in range(chunk * _CHUNK, min(trials, (chunk + 1) * _CHUNK)):
+            _normalise_points(img[b], fx, fy, cx, cy, xn)
+            status_out[b] = _projective(obj, xn, R_out[b], t_out[b], Q, system, gram, projections, sol)
 
 
 @njit(cache=True, parallel=True)
@@ -615,19 +694,22 @@ def perspective_batch_kernel(obj, img, fx, fy, cx, cy, max_iterations, run, R_io
 
     img (B, N, 2) pixels; R_io (B, 3, 3), t_io (B, 3) mm hold the starts and
     receive the results; status_out, iterations_out (B,). Trials with
-    ``run[b]`` false are left untouched.
+    ``run[b]`` false are left untouched. JᵀJ at the results is not wanted, so a
+    step that ends a trial's iteration costs a cost evaluation only; each chunk
+    of ``_CHUNK`` trials allocates its work arrays once.
     """
-    for b in prange(img.shape[0]):
-        if not run[b]:
-            continue
-        R = R_io[b].copy()
-        t = t_io[b].copy()
-        JtJ = np.empty((6, 6))
-        status, _cost, iterations = perspective_kernel(obj, img[b], fx, fy, cx, cy, R, t, max_iterations, JtJ)
-        _copy_matrix(R, R_io[b])
-        _copy_vector(t, t_io[b])
-        status_out[b] = status
-        iterations_out[b] = iterations
+    trials = img.shape[0]
+    for chunk in prange((trials + _CHUNK - 1) // _CHUNK):
+        work = _refine_work()
+        unused = np.empty((6, 6))
+        for b in range(chunk * _CHUNK, min(trials, (chunk + 1) * _CHUNK)):
+            if not run[b]:
+                continue
+            status, _cost, iterations = _refine(
+                obj, img[b], fx, fy, cx, cy, R_io[b], t_io[b], max_iterations, unused, False, work
+            )
+            status_out[b] = status
+            iterations_out[b] = iterations
 
 
 # --- Church's 3-point method (Appendix B): every positive solution of the cosine-law equations (21) -------
