@@ -5,8 +5,10 @@ Every detector has the signature ``fn(image, target) -> Detection``;
 user's ``module:function``.
 
 =============  ===============================================================
-``classic``    cv2.findChessboardCorners (on smoothed copies) + cornerSubPix
-               (window ¼ of the spacing)
+``classic``    cv2.findChessboardCorners (on smoothed copies) + cornerSubPix (on 8
+               bits) as the start of the blurred X-junction fit inside each corner's
+               2×2 block of squares, on the full bit depth
+               (:func:`~checkerpose.detect._refine.refine_xcorners`)
 ``sb``         cv2.findChessboardCornersSB + cornerSubPix
 ``skimage``    scikit-image Hessian saddles seed a grid grown by X-junction probes
                (:func:`~checkerpose.detect.harris.saddle_grid`)

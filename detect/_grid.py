@@ -12,11 +12,14 @@ the image; an order that fails either is never returned silently.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from numpy.typing import NDArray
 
 from checkerpose import Target
 from checkerpose.detect._detection import Detection
+from checkerpose.detect._refine import Refinement
 from checkerpose.detect._verify import MIN_VERIFIED_FRACTION, verify_corners
 
 __all__ = ["orient", "oriented_detection", "square_contrast"]
@@ -114,13 +117,21 @@ def orient(image: NDArray, corners: NDArray, target: Target) -> tuple[NDArray | 
     return accepted[0].reshape(-1, 2), ""
 
 
-def oriented_detection(image: NDArray, corners: NDArray, target: Target, detector: str) -> Detection:
+def oriented_detection(
+    image: NDArray,
+    corners: NDArray,
+    target: Target,
+    detector: str,
+    refine: Callable[[NDArray, NDArray, Target], Refinement] | None = None,
+) -> Detection:
     """A detector's grid-ordered corners (NaN where missing) → a verified Detection in target order.
 
-    The orientation is resolved (:func:`orient`), then every corner is checked against the image
-    and the grid (:func:`~checkerpose.detect._verify.verify_corners`); corners that fail are not
-    found. ``ok`` when every corner was found and verified, ``partial`` when some were not (the
-    reason says which checks failed), ``not_found`` when the orientation cannot be verified or
+    The orientation is resolved (:func:`orient`), the corners are refined if ``refine`` is given
+    (e.g. :func:`~checkerpose.detect._refine.refine_xcorners`; a corner it refuses is not found, with
+    its reason), then every corner is checked against the image and the grid
+    (:func:`~checkerpose.detect._verify.verify_corners`); corners that fail are not found. ``ok``
+    when every corner was found and verified, ``partial`` when some were not (the reason says which
+    checks failed), ``not_found`` when the orientation cannot be verified or
     fewer than :data:`~checkerpose.detect._verify.MIN_VERIFIED_FRACTION` of the corners remain.
     """
     n = len(target.corners())
@@ -129,9 +140,14 @@ def oriented_detection(image: NDArray, corners: NDArray, target: Target, detecto
     if ordered is None:
         return Detection.not_found(n, reason, detector)
     reported = np.all(np.isfinite(ordered), axis=1)
+    missing = [f"{int(n - reported.sum())} not detected"] if not reported.all() else []
+    if refine is not None:
+        refinement = refine(image, ordered, target)
+        missing += [f"{int(mask.sum())} {why}" for why, mask in refinement.refused.items() if mask.any()]
+        ordered = refinement.corners
+        reported = np.all(np.isfinite(ordered), axis=1)
     verified, failures = verify_corners(image, ordered, target)
     found = reported & verified
-    missing = [f"{int(n - reported.sum())} not detected"] if not reported.all() else []
     reason = "; ".join(missing + ([failures] if failures else []))
     if found.all():
         return Detection(ordered, "ok", detector=detector)

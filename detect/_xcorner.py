@@ -33,6 +33,9 @@ _TWO_OVER_SQRT_PI = 2.0 / math.sqrt(math.pi)
 #: The largest window radius, px: enough for a PSF of σ ≈ 6 px, and it bounds the cost.
 MAX_RADIUS_PX = 12.0
 _N_PARAMETERS = 9
+#: Beyond this many √2 σ from a line, erf is ±1 and exp(−t²) below 10⁻¹⁵ in double precision
+#: (erfc(6) ≈ 2·10⁻¹⁷): the pixel's model needs neither (:func:`_normal_equations`).
+_PLATEAU = 6.0
 #: A corner whose Levenberg–Marquardt step moves it by less than this (px, each axis) has converged.
 STEP_TOLERANCE_PX = 1e-3
 
@@ -48,6 +51,10 @@ class XCornerFit:
     sigma : (K,) fitted blur σ, px
     residual_rms : (K,) RMS of the fit residual, image units
     iterations : (K,) Levenberg–Marquardt steps taken
+    pixels : (K,) int, the disc's pixels inside the image
+    converged : (K,) bool, the last step moved the corner by less than the tolerance
+    covariance : (K, 2, 2) the corner's covariance, px²: the residual variance times the corner block of
+        (JᵀJ)⁻¹ at the fit (Gauss–Newton; white noise assumed)
     """
 
     corners: NDArray[np.float64]
@@ -55,6 +62,9 @@ class XCornerFit:
     sigma: NDArray[np.float64]
     residual_rms: NDArray[np.float64]
     iterations: NDArray[np.int64]
+    pixels: NDArray[np.int64]
+    converged: NDArray[np.bool_]
+    covariance: NDArray[np.float64]
 
 
 @njit(cache=True)
@@ -62,7 +72,10 @@ def _normal_equations(p, offsets, observed, inside, count, active, normal, gradi
     """Each active corner's JᵀJ (K, 9, 9), Jᵀr (K, 9) and Σr² (K,) at parameters p (K, 9), in place.
 
     ``offsets`` (P, 2) are sorted by distance from the window centre; corner k uses the first
-    ``count[k]`` of them, where ``inside[k]`` (the pixel lies in the image).
+    ``count[k]`` of them, where ``inside[k]`` (the pixel lies in the image). A pixel farther than
+    :data:`_PLATEAU` (in units of √2 σ) from both lines lies where erf is ±1 and its derivative 0 in
+    double precision: its model is a ± b + g·x, and only the linear parameters' block is accumulated
+    (the same sums, without the two erf and two exp).
     """
     jac = np.empty(9)
     for k in range(p.shape[0]):
@@ -84,6 +97,16 @@ def _normal_equations(p, offsets, observed, inside, count, active, normal, gradi
             ux, uy = x - cx, y - cy
             t1 = (-s1 * ux + c1 * uy) / scale
             t2 = (-s2 * ux + c2 * uy) / scale
+            if abs(t1) > _PLATEAU and abs(t2) > _PLATEAU:
+                shape = 1.0 if (t1 > 0.0) == (t2 > 0.0) else -1.0
+                residual = observed[k, q] - (a + b * shape + gx * x + gy * y)
+                jac[5], jac[6], jac[7], jac[8] = 1.0, shape, x, y
+                for i in range(5, 9):
+                    gradient[k, i] += jac[i] * residual
+                    for j in range(5, i + 1):
+                        normal[k, i, j] += jac[i] * jac[j]
+                total += residual * residual
+                continue
             e1, e2 = math.erf(t1), math.erf(t2)
             g1 = _TWO_OVER_SQRT_PI * math.exp(-t1 * t1)
             g2 = _TWO_OVER_SQRT_PI * math.exp(-t2 * t2)
@@ -111,7 +134,13 @@ def _normal_equations(p, offsets, observed, inside, count, active, normal, gradi
 
 
 def fit_xcorners(
-    image: NDArray, corners: NDArray, directions: NDArray, radius: NDArray, iterations: int = 15
+    image: NDArray,
+    corners: NDArray,
+    directions: NDArray,
+    radius: NDArray,
+    iterations: int = 15,
+    max_radius: float = MAX_RADIUS_PX,
+    tolerance: float = STEP_TOLERANCE_PX,
 ) -> XCornerFit:
     """Fit the blurred X-junction model around each corner.
 
@@ -121,10 +150,15 @@ def fit_xcorners(
     corners : (K, 2) starting corners, px (OpenCV convention: pixel centres at integers)
     directions : (K, 2, 2) the two grid directions at each corner (any length; row 0 along the
         target's x axis, row 1 along its y axis)
-    radius : (K,) window radius, px (capped at :data:`MAX_RADIUS_PX`)
+    radius : (K,) window radius, px (capped at ``max_radius``)
     iterations : int
         The most Levenberg–Marquardt steps per corner; a corner stops earlier once its step moves
-        it by less than :data:`STEP_TOLERANCE_PX`.
+        it by less than ``tolerance``.
+    max_radius : float
+        The largest window radius, px (:data:`MAX_RADIUS_PX` by default: it bounds the cost).
+    tolerance : float
+        A step that moves the corner by less than this (px, each axis) ends its iteration
+        (:data:`STEP_TOLERANCE_PX` by default).
 
     Returns
     -------
@@ -137,8 +171,17 @@ def fit_xcorners(
     n = len(corners)
     if n == 0:
         empty = np.empty(0)
-        return XCornerFit(np.empty((0, 2)), empty, empty, empty, np.empty(0, int))
-    radius = np.minimum(np.asarray(radius, dtype=np.float64), MAX_RADIUS_PX)
+        return XCornerFit(
+            np.empty((0, 2)),
+            empty,
+            empty,
+            empty,
+            np.empty(0, int),
+            np.empty(0, int),
+            np.empty(0, bool),
+            np.empty((0, 2, 2)),
+        )
+    radius = np.minimum(np.asarray(radius, dtype=np.float64), max_radius)
     reach = int(np.ceil(np.nanmax(radius)))
     oy, ox = np.mgrid[-reach : reach + 1, -reach : reach + 1]
     offsets = np.column_stack([ox.ravel(), oy.ravel()]).astype(np.float64)
@@ -170,6 +213,7 @@ def fit_xcorners(
     trial_normal, trial_gradient, trial_cost = normal.copy(), gradient.copy(), cost.copy()
     eye = np.eye(_N_PARAMETERS)
     steps = np.zeros(n, int)
+    converged = np.zeros(n, bool)
     for _ in range(iterations):
         rows = np.flatnonzero(active)
         if len(rows) == 0:
@@ -190,14 +234,23 @@ def fit_xcorners(
             trial_cost[better],
         )
         damping[rows] = np.where(better[rows], damping[rows] * 0.3, damping[rows] * 10.0)
-        active[rows[np.abs(step[:, 0:2]).max(axis=1) < STEP_TOLERANCE_PX]] = False
+        done = rows[np.abs(step[:, 0:2]).max(axis=1) < tolerance]
+        active[done], converged[done] = False, True
     fitted = centre + p[:, 0:2]
     fitted[~usable] = np.nan
     residual_rms = np.sqrt(cost / np.maximum(count - _N_PARAMETERS, 1))
+    covariance = np.full((n, 2, 2), np.nan)
+    # normal holds JᵀJ at the accepted parameters: cov(c) = s² [(JᵀJ)⁻¹]₀:₂,₀:₂ (Gauss–Newton)
+    rows = np.flatnonzero(usable)
+    inverse = np.linalg.pinv(normal[rows], hermitian=True)[:, 0:2, 0:2]
+    covariance[rows] = residual_rms[rows, None, None] ** 2 * inverse
     return XCornerFit(
         fitted,
         np.where(usable, p[:, 6], np.nan),
         np.where(usable, np.exp(p[:, 4]), np.nan),
         np.where(usable, residual_rms, np.nan),
         steps,
+        count,
+        converged & usable,
+        covariance,
     )

@@ -77,25 +77,19 @@ def _reference_refinement(start: np.ndarray, image: np.ndarray) -> np.ndarray:
     return cv2.cornerSubPix(image, start.copy(), (half, half), (-1, -1), criteria).reshape(-1, 2), spacing
 
 
-@pytest.mark.parametrize("name", ["classic", "sb"])
-def test_classic_and_sb_report_cornersubpix_on_their_finders_corners(scene, name):
-    """The refinement is OpenCV's, called directly here: classic refines its quad search's corners (found on
-    the 8-bit image smoothed at σ = 1.5 px) on the 8-bit image; sb refines findChessboardCornersSB's corners
-    on the full bit depth (float32) and keeps SB's corner where the refinement moved it over 0.1 spacing."""
+@pytest.mark.parametrize("name", ["sb"])
+def test_sb_reports_cornersubpix_on_its_finders_corners(scene, name):
+    """The refinement is OpenCV's, called directly here: sb refines findChessboardCornersSB's corners on the
+    full bit depth (float32) and keeps SB's corner where the refinement moved it over 0.1 spacing. (classic's
+    X-junction fit is checked against scipy in tests/test_detect_refine.py.)"""
     pose = Pose.from_rvec([0.3, -0.2, 0.4], [3.0, -2.0, 650.0])
     image = SensorModel.from_names("low", 1.0).apply(scene.render(pose, seed=2), 0)  # 16 bits
     grey8 = np.clip(np.rint(image / 257.0), 0, 255).astype(np.uint8)
-    if name == "classic":
-        flags = cv2.CALIB_CB_ADAPTIVE_THRESH + cv2.CALIB_CB_NORMALIZE_IMAGE
-        found, start = cv2.findChessboardCorners(cv2.GaussianBlur(grey8, (0, 0), 1.5), TARGET.pattern, flags=flags)
-        assert found
-        expected, _ = _reference_refinement(start, grey8)
-    else:
-        found, start = cv2.findChessboardCornersSB(grey8, TARGET.pattern, flags=0)
-        assert found
-        expected, spacing = _reference_refinement(start, (image / 65535.0).astype(np.float32))
-        moved = np.linalg.norm(expected - start.reshape(-1, 2), axis=1) > 0.1 * spacing
-        expected[moved] = start.reshape(-1, 2)[moved]
+    found, start = cv2.findChessboardCornersSB(grey8, TARGET.pattern, flags=0)
+    assert found
+    expected, spacing = _reference_refinement(start, (image / 65535.0).astype(np.float32))
+    moved = np.linalg.norm(expected - start.reshape(-1, 2), axis=1) > 0.1 * spacing
+    expected[moved] = start.reshape(-1, 2)[moved]
     detection = DETECTORS[name](image, TARGET)
     assert detection.status == "ok", detection.reason
     # the same corners, bit for bit, in the detector's (target) order: each detected corner is one of the

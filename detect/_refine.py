@@ -1,0 +1,176 @@
+"""Sub-pixel refinement by the blurred X-junction fit, on the image's full bit depth.
+
+Around an inner corner the board is, exactly, two straight lines crossing inside the 2×2 block of
+squares that meet there: a pinhole maps the block's sides to lines, and nothing else of the board
+lies within it. The model of :mod:`checkerpose.detect._xcorner` (the crossing blurred by a Gaussian
+PSF, plus a linear ramp) is fitted by least squares to every pixel of a disc inside that block, on
+the float image (a 12- or 16-bit image is not quantised to 8 bits). The largest such disc gives the
+most edge pixels, hence the least noise, without pixels from outside the block, where the model no
+longer holds:
+
+1. **Geometry.** A homography of the grid (grid indices → the search's corners) gives each corner's
+   grid directions and the four outer sides of its block (the grid lines one step away, x = i ± 1
+   and y = j ± 1); ``d`` is the distance to the nearest (:func:`block_distances`).
+2. **Blur.** A first fit on a disc of radius ``d / 2`` (:data:`FIRST_WINDOW_FRACTION`) measures the
+   blur σ and moves the start onto the junction.
+3. **Fit.** The final fit uses a disc of radius ``d − (3 σ + 1 px)`` (:data:`BLUR_MARGIN`,
+   :data:`PIXEL_MARGIN_PX`; capped at :data:`MAX_REFINE_RADIUS_PX`): a blurred edge of the
+   neighbouring squares reaches about 3 σ, and a pixel's own footprint half a pixel, beyond the
+   side. Under a blur so heavy that this disc would be smaller than the first, the first's radius
+   is kept: the blurred neighbouring edges then reach every window, but a checker under an affine
+   view is point-symmetric about each inner corner, so they pull it about equally from opposite
+   sides (the verification refuses a blur beyond 0.2 of the spacing).
+
+A corner is refined only where the fit can be trusted; otherwise it is reported as not found, with
+the reason (:data:`REFUSALS`): the final fit did not converge, its window lost more than half of
+its disc to the image's edge, the block is too small for a disc of :data:`MIN_RADIUS_PX`, or the fit moved it more than
+:data:`~checkerpose.detect._verify.AGREEMENT_PX` from the search's corner (the two disagree, and
+which one is wrong cannot be told).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from checkerpose import Target
+from checkerpose.detect._verify import AGREEMENT_PX, grid_frame, grid_indices
+from checkerpose.detect._xcorner import fit_xcorners
+
+__all__ = ["REFUSALS", "Refinement", "block_distances", "refine_xcorners"]
+
+#: The first fit's window radius as a fraction of the distance to the block's nearest side.
+FIRST_WINDOW_FRACTION = 0.5
+#: The final window stays this many blur σ …
+BLUR_MARGIN = 3.0
+#: … plus this many pixels inside the corner's 2×2 block.
+PIXEL_MARGIN_PX = 1.0
+#: The largest final window radius, px: beyond it more pixels add little precision at quadratic cost.
+MAX_REFINE_RADIUS_PX = 16.0
+#: The smallest window radius, px: a smaller disc holds too few pixels for the fit's nine parameters.
+MIN_RADIUS_PX = 3.0
+#: The final fit stops once a step moves the corner by less than this, px.
+REFINE_TOLERANCE_PX = 1e-4
+#: The most Levenberg–Marquardt steps of each fit.
+REFINE_ITERATIONS = 30
+
+#: Why a corner's refinement is refused (the keys of :attr:`Refinement.refused`), in the order checked.
+REFUSALS = (
+    "the X-junction fit did not converge",
+    "the X-junction fit's window leaves the image",
+    f"its 2×2 block of squares leaves no window of {MIN_RADIUS_PX:g} px radius",
+    f"the X-junction fit moved it more than {AGREEMENT_PX:g} px from the search's corner",
+)
+
+
+@dataclass(frozen=True)
+class Refinement:
+    """The refined corners, in the order given (N corners).
+
+    Attributes
+    ----------
+    corners : (N, 2) px, NaN where not refined (not given, or refused)
+    refused : dict of str → (N,) bool
+        For each reason of :data:`REFUSALS`, the corners refused for it (each corner under its first).
+    sigma : (N,) the blur σ of the final fit, px
+    radius : (N,) its window radius, px
+    covariance : (N, 2, 2) its corner's covariance, px² (:class:`~checkerpose.detect._xcorner.XCornerFit`)
+    """
+
+    corners: NDArray[np.float64]
+    refused: dict[str, NDArray[np.bool_]]
+    sigma: NDArray[np.float64]
+    radius: NDArray[np.float64]
+    covariance: NDArray[np.float64]
+
+
+def block_distances(H: NDArray, indices: NDArray, points: NDArray) -> NDArray[np.float64]:
+    """Distance from each point to the nearest outer side of its corner's 2×2 block of squares.
+
+    Parameters
+    ----------
+    H : (3, 3) homography, grid indices (i, j) → pixels
+    indices : (M, 2) grid indices of the corners
+    points : (M, 2) the corners, px
+
+    Returns
+    -------
+    (M,) px: the smallest distance to the image lines of x = i ± 1 and y = j ± 1.
+    """
+    inverse_t = np.linalg.inv(H).T  # a line l of the grid maps to H⁻ᵀ l in the image
+    ones = np.ones(len(indices))
+    zeros = np.zeros(len(indices))
+    homogeneous = np.column_stack([points, ones])
+    distances = []
+    for axis in (0, 1):
+        for step in (-1.0, 1.0):
+            # the grid line x = i + step (axis 0) or y = j + step (axis 1): (1, 0, −x₀) or (0, 1, −y₀)
+            line = np.column_stack(
+                [ones if axis == 0 else zeros, zeros if axis == 0 else ones, -(indices[:, axis] + step)]
+            )
+            image_line = line @ inverse_t.T
+            distances.append(
+                np.abs(np.sum(image_line * homogeneous, axis=1)) / np.hypot(image_line[:, 0], image_line[:, 1])
+            )
+    return np.min(distances, axis=0)
+
+
+def refine_xcorners(image: NDArray, corners: NDArray, target: Target) -> Refinement:
+    """Refine each corner by the blurred X-junction fit inside its 2×2 block of squares.
+
+    Parameters
+    ----------
+    image : (H, W) float grey image (the full bit depth, e.g. ``as_grey_float``)
+    corners : (N, 2) px in ``Target.corners()`` order (or any of its flips: the grid directions need
+        only be the grid's), NaN where not found; at least 4 found
+    target : Target
+
+    Returns
+    -------
+    Refinement
+        Every corner found and not refused (:data:`REFUSALS`) refined; the rest NaN.
+    """
+    corners = np.asarray(corners, dtype=np.float64)
+    n = len(corners)
+    indices = grid_indices(target.pattern)
+    given = np.all(np.isfinite(corners), axis=1)
+    refined = np.full((n, 2), np.nan)
+    sigma, radius = np.full(n, np.nan), np.full(n, np.nan)
+    covariance = np.full((n, 2, 2), np.nan)
+    refused = {reason: np.zeros(n, bool) for reason in REFUSALS}
+    if given.sum() < 4:
+        return Refinement(refined, refused, sigma, radius, covariance)
+    H, _ = cv2.findHomography(indices[given], corners[given], cv2.LMEDS)
+    if H is None:
+        return Refinement(refined, refused, sigma, radius, covariance)
+    rows = np.flatnonzero(given)
+    start = corners[rows]
+    directions, _ = grid_frame(H, indices[rows])
+    distance = block_distances(H, indices[rows], start)
+    first = fit_xcorners(image, start, directions, FIRST_WINDOW_FRACTION * distance, REFINE_ITERATIONS)
+    moved_on = np.where(np.all(np.isfinite(first.corners), axis=1)[:, None], first.corners, start)
+    blur = np.where(np.isfinite(first.sigma), first.sigma, 0.0)
+    window = np.minimum(distance - (BLUR_MARGIN * blur + PIXEL_MARGIN_PX), MAX_REFINE_RADIUS_PX)
+    window = np.maximum(window, FIRST_WINDOW_FRACTION * distance)
+    final = fit_xcorners(
+        image, moved_on, directions, window, REFINE_ITERATIONS, MAX_REFINE_RADIUS_PX, REFINE_TOLERANCE_PX
+    )
+    disc = np.pi * window**2
+    with np.errstate(invalid="ignore"):
+        failures = (
+            ~final.converged,
+            final.pixels < 0.5 * disc,
+            ~(window >= MIN_RADIUS_PX),
+            ~(np.linalg.norm(final.corners - start, axis=1) <= AGREEMENT_PX),
+        )
+    left = np.ones(len(rows), bool)
+    for reason, failed in zip(REFUSALS, failures):
+        refused[reason][rows[left & failed]] = True
+        left &= ~failed
+    kept = rows[left]
+    refined[kept] = final.corners[left]
+    sigma[rows], radius[rows], covariance[rows] = final.sigma, window, final.covariance
+    return Refinement(refined, refused, sigma, radius, covariance)
