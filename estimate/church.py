@@ -48,12 +48,13 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from checkerpose import Camera
-from checkerpose.estimate import _kernels
+from checkerpose import Camera, Pose
+from checkerpose.estimate import _church_kernels, _kernels
 from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, failure, finish
-from checkerpose.estimate._inputs import correspondences, degeneracy_reason
+from checkerpose.estimate._inputs import MIN_CONDITIONING, correspondences, degeneracy_reason
 from checkerpose.estimate._spec import estimator_metadata
 from checkerpose.estimate.absolute_orientation import absolute_orientation, matrix_orientation
+from checkerpose.rotations import _ORTHONORMAL_TOL
 
 __all__ = ["church", "church4", "leg_lengths", "leg_lengths_batch"]
 
@@ -129,6 +130,9 @@ def leg_lengths(rays: NDArray[np.float64], object_points: NDArray[np.float64]) -
 
 
 NO_SOLUTION = "the cosine-law equations (21) have no positive real solution"
+#: The compiled path's best RMS must pass the plausibility limit by this fraction (px, plus as many px) to
+#: succeed there; closer calls go to the general path, whose RMS may differ by rounding.
+_RMS_LIMIT_MARGIN = 1e-9
 
 
 def church_candidates(obj3: NDArray, img3: NDArray, camera: Camera, rotation: str) -> list[tuple[NDArray, NDArray]]:
@@ -156,6 +160,45 @@ def church_candidates(obj3: NDArray, img3: NDArray, camera: Camera, rotation: st
         camera_points = rays * r[:, None]  # the three points in the camera frame
         candidates.append(orient(object_3d, camera_points))
     return candidates
+
+
+def _fast_estimate(
+    estimator: Callable[..., Estimate],
+    object_points: ArrayLike,
+    image_points: ArrayLike,
+    camera: object,
+    max_rms_px: float,
+) -> Estimate | None:
+    """The whole estimate in one compiled call (:func:`_church_kernels.church_kernel`), or None.
+
+    None whenever any check of the general path (:func:`_church_estimate`) does not pass, or cannot be
+    decided to rounding here: then the general path runs, and raises or fails in its own words. A
+    success is the general path's Estimate: the same poses in the same order (to ~1e-15), the same RMS.
+    """
+    if type(camera) is not Camera:
+        return None
+    try:
+        obj = np.ascontiguousarray(object_points, dtype=np.float64)
+        img = np.ascontiguousarray(image_points, dtype=np.float64)
+    except (TypeError, ValueError):
+        return None
+    n = estimator.exact_points
+    if obj.ndim != 2 or obj.shape[0] != n or obj.shape[1] not in (2, 3) or img.shape != (n, 2):
+        return None
+    out = np.empty((_kernels.P3P_CANDIDATES, _church_kernels.FAST_FIELDS))
+    count = _church_kernels.church_kernel(
+        obj, img, camera.fx, camera.fy, camera.cx, camera.cy, MIN_CONDITIONING, _ORTHONORMAL_TOL, n > 3, out
+    )
+    if count <= 0:
+        return None
+    rms_all = out[:count, 12].tolist()
+    # implausible_rms_reason's comparison, with a margin for the rounding by which the RMS differs here
+    if not (
+        isinstance(max_rms_px, (int, float)) and rms_all[0] <= max_rms_px * (1 - _RMS_LIMIT_MARGIN) - _RMS_LIMIT_MARGIN
+    ):
+        return None
+    poses = tuple(Pose._of_checked_rotation(row[:9].reshape(3, 3), row[9:12]) for row in out[:count])
+    return Estimate(ok=True, poses=poses, rms=rms_all[0], rms_all=tuple(rms_all), method=estimator.__name__)
 
 
 def _church_estimate(
@@ -207,6 +250,8 @@ def church(
         carries no preference: choose with a fourth point (:func:`church4`)
         or a prior.
     """
+    if rotation == "horn" and (estimate := _fast_estimate(church, object_points, image_points, camera, max_rms_px)):
+        return estimate
     return _church_estimate(
         church, object_points, image_points, camera, rotation, max_rms_px, f" (use church4 for {church4.exact_points})"
     )
@@ -233,4 +278,6 @@ def church4(
     Estimate
         All of Church's solutions, sorted by reprojection RMS over the four points.
     """
+    if rotation == "horn" and (estimate := _fast_estimate(church4, object_points, image_points, camera, max_rms_px)):
+        return estimate
     return _church_estimate(church4, object_points, image_points, camera, rotation, max_rms_px)
