@@ -3,7 +3,7 @@
 
 A single estimate on a few points is mostly overhead around the kernels: input checks, the start's and
 the finish's candidate checks, the covariance, numpy calls on 3 × 3 arrays. Here one compiled entry
-point per estimator runs, in order,
+point, :func:`single_estimate`, runs for either estimator, in order,
 
 1. the image-point checks (:func:`~checkerpose.estimate._input_kernels.image_points_code`: finite, not
    all at one position, no two coincident, not collinear — the verdicts of ``_inputs``);
@@ -42,7 +42,7 @@ from checkerpose.rotations import _ORTHONORMAL_TOL
 
 __all__ = ["perspective_fast", "projective_fast"]
 
-# The entry points' codes: SUCCESS, or why the general path must run.
+# single_estimate's codes: SUCCESS, or the general path must run.
 SUCCESS = 0
 GENERAL_PATH = 1
 
@@ -51,12 +51,14 @@ MAX_COND = 1e14
 #: A condition number within this factor of :data:`MAX_COND` (or a JᵀJ not positive definite here) is
 #: left to the general path's LAPACK (the two computations round differently, by ~cond·ε relative).
 COND_UNDECIDED_FACTOR = 2.0
-#: Most Jacobi sweeps (a 6 × 6 converges in 5–8).
+#: Most Jacobi sweeps (a 6 × 6 converges in a handful: quadratic convergence once the rotations are small).
 _MAX_SWEEPS = 50
 #: Largest ``max_iterations`` passed to the compiled code (an int64); above it the general path.
 _MAX_ITERATIONS = 2**62
 #: Largest |σ| taken here (σ² exact for an int, no overflow for a float); above it the general path.
 _MAX_SIGMA_PX = 2.0**26
+#: The covariance argument of a projective call (never written).
+_NO_COVARIANCE = np.empty((6, 6))
 
 
 @njit(cache=True)
@@ -128,8 +130,11 @@ def _covariance(JtJ_q, variance, covariance):
     V = np.empty((6, 6))
     if not _jacobi_eigen(information, eigenvalues, V):
         return False, False
-    smallest = eigenvalues.min()
-    largest = eigenvalues.max()
+    smallest = eigenvalues[0]
+    largest = eigenvalues[0]
+    for k in range(1, 6):
+        smallest = min(smallest, eigenvalues[k])
+        largest = max(largest, eigenvalues[k])
     if not (smallest > 0.0 and np.isfinite(largest)):
         return False, False
     cond = largest / smallest
@@ -158,85 +163,34 @@ def _source_fingerprint(*modules: object) -> int:
 
 
 def _build(fingerprint: int) -> None:
-    """Compile-on-demand definitions of the entry points and their start, closing over ``fingerprint``.
+    """Define :func:`single_estimate`, closing over ``fingerprint``.
 
     numba's cache keys a function by its own source file and its closure variables, not by the
     functions it calls: a cached entry point keeps the machine code of the kernels it was compiled with
     (``_kernels``, ``_input_kernels``, linked in) even after their source changes. The fingerprint of
-    their source, a closure variable of each function here that calls them, makes such a change a
-    cache miss. The names are module globals (``global``), so the functions refer to each other as
-    globals, not as closure variables.
+    their source, a closure variable, makes such a change a cache miss. (``global``: the entry point is
+    a module global, and refers to the helpers here as globals, not as closure variables.)
     """
-    global _projective_start, projective_single, perspective_single
+    global single_estimate
 
     @njit(cache=True)
-    def _projective_start(obj, img, fx, fy, cx, cy, R, t, points, rms, codes):
-        """Steps 1–2: image checks, the projective pose into R[0], t[0] and its candidate check; True if kept.
-
-        ``points`` (N, 3) receives the target points with z = 0 (for the candidate check); rms, codes (1,).
-        """
-        _ = fingerprint
-        if _input_kernels.image_points_code(img) != _input_kernels.POINTS_OK:
-            return False
-        n = obj.shape[0]
-        xn = np.empty((n, 2))
-        for i in range(n):  # Camera.normalise: the same two operations
-            xn[i, 0] = (img[i, 0] - cx) / fx
-            xn[i, 1] = (img[i, 1] - cy) / fy
-            points[i, 0] = obj[i, 0]
-            points[i, 1] = obj[i, 1]
-            points[i, 2] = 0.0
-        if _kernels.projective_kernel(obj, xn, R[0], t[0]) != _kernels.OK:
-            return False
-        _kernels.check_candidates_kernel(
-            R, t, points, img.reshape((1, n, 2)), fx, fy, cx, cy, _ORTHONORMAL_TOL, rms, codes
-        )
-        return codes[0] == _kernels.CANDIDATE_OK
-
-    @njit(cache=True)
-    def projective_single(obj, img, fx, fy, cx, cy, max_rms_px, R, t):
-        """:func:`~checkerpose.estimate.projective`'s success in one call.
+    def single_estimate(obj, img, fx, fy, cx, cy, max_iterations, variance, max_rms_px, R, t, covariance):
+        """:func:`~checkerpose.estimate.projective`'s (``max_iterations`` 0) or
+        :func:`~checkerpose.estimate.perspective`'s success from the projective start, in one call.
 
         Parameters
         ----------
-        obj : (N, 2) mm and img : (N, 2) px, float64, C-contiguous, N ≥ 4; obj validated, not near-degenerate.
+        obj : (N, 2) mm and img : (N, 2) px, float64, C-contiguous, N ≥ 4
+            ``obj`` validated and not near-degenerate; ``img`` of any values.
         fx, fy, cx, cy : float, px
-        max_rms_px : float
-        R : (3, 3), t : (3,) mm, written with the pose on success.
-
-        Returns
-        -------
-        code : int
-            SUCCESS or GENERAL_PATH.
-        rms : float
-            px, on success.
-        """
-        _ = fingerprint
-        Rk = np.empty((1, 3, 3))
-        tk = np.empty((1, 3))
-        points = np.empty((obj.shape[0], 3))
-        rms = np.empty(1)
-        codes = np.empty(1, dtype=np.int64)
-        if not _projective_start(obj, img, fx, fy, cx, cy, Rk, tk, points, rms, codes):
-            return GENERAL_PATH, 0.0
-        if not rms[0] <= max_rms_px:  # implausible (or NaN): the general path words it
-            return GENERAL_PATH, 0.0
-        _kernels._copy_matrix(Rk[0], R)
-        _kernels._copy_vector(tk[0], t)
-        return SUCCESS, rms[0]
-
-    @njit(cache=True)
-    def perspective_single(obj, img, fx, fy, cx, cy, max_iterations, variance, max_rms_px, R, t, covariance):
-        """:func:`~checkerpose.estimate.perspective`'s success from the projective start, in one call.
-
-        Parameters
-        ----------
-        obj, img, fx, fy, cx, cy, max_rms_px, R, t
-            As :func:`projective_single`.
         max_iterations : int
+            Of Levenberg–Marquardt; 0: the projective pose is the result.
         variance : float
-            σ², px²; negative: estimated as cost / (2N − 6).
-        covariance : (6, 6), written on success when there is one.
+            σ², px², for the covariance; negative: estimated as cost / (2N − 6).
+        max_rms_px : float
+            The plausibility limit of the result's RMS.
+        R : (3, 3), t : (3,) mm, covariance : (6, 6)
+            Written on success (``covariance`` where there is one).
 
         Returns
         -------
@@ -248,31 +202,50 @@ def _build(fingerprint: int) -> None:
         has_covariance : bool
         """
         _ = fingerprint
-        Rk = np.empty((1, 3, 3))
+        failed = (GENERAL_PATH, 0.0, 0, False)
+        if _input_kernels.image_points_code(img) != _input_kernels.POINTS_OK:  # step 1
+            return failed
+        n = obj.shape[0]
+        xn = np.empty((n, 2))
+        points = np.empty((n, 3))
+        for i in range(n):  # Camera.normalise (the same two operations), and z = 0 appended
+            xn[i, 0] = (img[i, 0] - cx) / fx
+            xn[i, 1] = (img[i, 1] - cy) / fy
+            points[i, 0] = obj[i, 0]
+            points[i, 1] = obj[i, 1]
+            points[i, 2] = 0.0
+        Rk = np.empty((1, 3, 3))  # check_candidates_kernel's one candidate
         tk = np.empty((1, 3))
-        points = np.empty((obj.shape[0], 3))
+        img_k = img.reshape((1, n, 2))
         rms = np.empty(1)
         codes = np.empty(1, dtype=np.int64)
-        if not _projective_start(obj, img, fx, fy, cx, cy, Rk, tk, points, rms, codes):
-            return GENERAL_PATH, 0.0, 0, False
-        if not rms[0] <= np.inf:  # _checked_starts' limit (NaN fails it)
-            return GENERAL_PATH, 0.0, 0, False
-        JtJ = np.empty((6, 6))
-        status, cost, iterations = _kernels.perspective_kernel(
-            obj, img, fx, fy, cx, cy, Rk[0], tk[0], max_iterations, JtJ
-        )
-        if status != _kernels.OK:
-            return GENERAL_PATH, 0.0, 0, False
-        _kernels.check_candidates_kernel(
-            Rk, tk, points, img.reshape((1, obj.shape[0], 2)), fx, fy, cx, cy, _ORTHONORMAL_TOL, rms, codes
-        )
-        if codes[0] != _kernels.CANDIDATE_OK or not rms[0] <= max_rms_px:
-            return GENERAL_PATH, 0.0, 0, False
-        if variance < 0.0:
-            variance = cost / (2 * obj.shape[0] - 6)
-        decided, has_covariance = _covariance(JtJ, variance, covariance)
-        if not decided:
-            return GENERAL_PATH, 0.0, 0, False
+        if _kernels.projective_kernel(obj, xn, Rk[0], tk[0]) != _kernels.OK:  # step 2
+            return failed
+        _kernels.check_candidates_kernel(Rk, tk, points, img_k, fx, fy, cx, cy, _ORTHONORMAL_TOL, rms, codes)
+        if codes[0] != _kernels.CANDIDATE_OK:
+            return failed
+        cost = 0.0
+        iterations = 0
+        has_covariance = False
+        if max_iterations > 0:  # step 3
+            if not rms[0] <= np.inf:  # the start's limit (NaN fails it)
+                return failed
+            JtJ = np.empty((6, 6))
+            status, cost, iterations = _kernels.perspective_kernel(
+                obj, img, fx, fy, cx, cy, Rk[0], tk[0], max_iterations, JtJ
+            )
+            if status != _kernels.OK:
+                return failed
+            _kernels.check_candidates_kernel(Rk, tk, points, img_k, fx, fy, cx, cy, _ORTHONORMAL_TOL, rms, codes)
+            if codes[0] != _kernels.CANDIDATE_OK:
+                return failed
+            if variance < 0.0:
+                variance = cost / (2 * n - 6)
+            decided, has_covariance = _covariance(JtJ, variance, covariance)
+            if not decided:
+                return failed
+        if not rms[0] <= max_rms_px:  # implausible (or NaN): the general path words it
+            return failed
         _kernels._copy_matrix(Rk[0], R)
         _kernels._copy_vector(tk[0], t)
         return SUCCESS, rms[0], iterations, has_covariance
@@ -319,7 +292,9 @@ def projective_fast(object_points: ArrayLike, image_points: ArrayLike, camera: o
         return None
     R = np.empty((3, 3))
     t = np.empty(3)
-    code, rms = projective_single(*checked, camera.fx, camera.fy, camera.cx, camera.cy, float(max_rms_px), R, t)
+    code, rms, _, _ = single_estimate(
+        *checked, camera.fx, camera.fy, camera.cx, camera.cy, 0, -1.0, float(max_rms_px), R, t, _NO_COVARIANCE
+    )
     if code != SUCCESS:
         return None
     return _success("projective", R, t, rms, 0, None)
@@ -353,7 +328,7 @@ def perspective_fast(
     R = np.empty((3, 3))
     t = np.empty(3)
     covariance = np.empty((6, 6))
-    code, rms, iterations, has_covariance = perspective_single(
+    code, rms, iterations, has_covariance = single_estimate(
         *checked,
         camera.fx,
         camera.fy,

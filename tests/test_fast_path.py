@@ -408,3 +408,26 @@ def test_the_returned_arrays_are_the_callers_alone():
     np.testing.assert_array_equal(first.covariance, covariance)
     with pytest.raises(ValueError):
         first.pose.R[0, 0] = 2.0
+
+
+@pytest.mark.parametrize("log_cond", [0, 3, 6, 9, 12, 13.5, 13.9, 14.1, 14.5, 16, 20])
+def test_the_covariance_and_its_condition_rule_are_numpys(log_cond):
+    """σ²·I⁻¹ where np.linalg.cond(I) < 1e14, no covariance where not; near 1e14 left to the general path."""
+    rng = np.random.default_rng(int(10 * log_cond))
+    d = np.array([2.0, 2.0, 2.0, 1.0, 1.0, 1.0])  # the kernel's JᵀJ is over (q, t), q = ω/2
+    for _ in range(20):
+        Q = np.linalg.qr(rng.normal(size=(6, 6)))[0]
+        eigenvalues = np.geomspace(1.0, 10.0**-log_cond, 6) * 10.0 ** rng.uniform(-3, 6)
+        information = (Q * eigenvalues) @ Q.T
+        information = 0.5 * (information + information.T)
+        covariance = np.full((6, 6), np.nan)
+        decided, has_covariance = _single._covariance(information * np.outer(d, d), 0.04, covariance)
+        cond = np.linalg.cond(information)
+        if not decided:
+            assert 0.5e14 <= cond <= 2e14 or log_cond >= 16  # near the limit, or I numerically singular
+            continue
+        assert has_covariance == (cond < 1e14)
+        if has_covariance:
+            expected = 0.04 * np.linalg.inv(information)
+            scale = np.max(np.abs(expected))
+            np.testing.assert_allclose(covariance, expected, rtol=0, atol=max(cond, 1.0) * 1e-14 * scale)
