@@ -292,12 +292,12 @@ def remembered_planar_target(object_points: ArrayLike) -> tuple[NDArray[np.float
         general path raises the error) or more than ``_REMEMBER_MAX_POINTS``. The count is not
         checked against an estimator's minimum here.
     """
-    obj = np.asarray(object_points, dtype=np.float64)
-    if obj.ndim != 2 or len(obj) > _REMEMBER_MAX_POINTS:
-        return None
     try:
+        obj = np.asarray(object_points, dtype=np.float64)
+        if obj.ndim != 2 or len(obj) > _REMEMBER_MAX_POINTS:
+            return None
         return _remembered_planar_target(obj.shape, obj.tobytes())
-    except ValueError:
+    except (TypeError, ValueError):
         return None
 
 

@@ -255,26 +255,39 @@ _build(_source_fingerprint(_kernels, _input_kernels))
 
 
 def _checked_points(object_points: ArrayLike, image_points: ArrayLike, camera: object):
-    """The validated (obj, img) of the fast path, or None where the general path must check them."""
-    if not isinstance(camera, Camera):
+    """The validated (obj, img) of the fast path, or None where the general path must check them.
+
+    ``img`` is made C-contiguous, aligned and writable where it is not (a copy): the one layout
+    :func:`single_estimate` is compiled for.
+    """
+    if type(camera) is not Camera:  # a subclass may normalise differently
         return None
     target = remembered_planar_target(object_points)
     if target is None or target[1] or len(target[0]) < 4:  # refused, near-degenerate, or too few for a start
         return None
     obj = target[0]
-    img = np.asarray(image_points, dtype=np.float64)
+    try:
+        img = np.asarray(image_points, dtype=np.float64)
+    except (TypeError, ValueError):
+        return None
     if img.shape != obj.shape:
         return None
-    if not img.flags.c_contiguous:
-        img = np.ascontiguousarray(img)
+    flags = img.flags
+    if not (flags.c_contiguous and flags.aligned and flags.writeable):
+        img = np.array(img, order="C")
     return obj, img
 
 
 def _is_real(value: object, limit: float = np.inf) -> bool:
-    """A Python float of magnitude ≤ ``limit`` (NaN passes), or an int a float holds exactly (≤ 2⁵³ and ``limit``)."""
-    if type(value) is float:
+    """A float (Python's or numpy's) of magnitude ≤ ``limit`` (NaN passes), or an int a float holds exactly."""
+    if isinstance(value, float):
         return not abs(value) > limit
-    return type(value) is int and abs(value) <= min(limit, 2.0**53)
+    return _is_int(value) and abs(value) <= min(limit, 2.0**53)
+
+
+def _is_int(value: object) -> bool:
+    """An int (Python's or numpy's), not a bool."""
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
 
 
 def _success(method: str, R, t, rms: float, iterations: int, covariance) -> Estimate:
@@ -313,7 +326,7 @@ def perspective_fast(
     if not (
         type(starts) is str
         and starts == "auto"
-        and type(max_iterations) is int
+        and _is_int(max_iterations)
         and 1 <= max_iterations <= _MAX_ITERATIONS
         and (sigma_px is None or _is_real(sigma_px, _MAX_SIGMA_PX))
         and _is_real(max_rms_px)
@@ -334,7 +347,7 @@ def perspective_fast(
         camera.fy,
         camera.cx,
         camera.cy,
-        max_iterations,
+        int(max_iterations),
         variance,
         float(max_rms_px),
         R,

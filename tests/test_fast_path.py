@@ -276,6 +276,10 @@ def test_the_fast_path_is_taken_on_a_common_success():
         {"max_iterations": 3.0},
         {"max_iterations": 0},
         {"max_iterations": 2.5},
+        {"max_iterations": np.int64(20)},
+        {"max_iterations": True},
+        {"sigma_px": np.float64(0.3), "max_rms_px": np.float64(5.0)},
+        {"max_rms_px": np.int32(3)},
         {"starts": "projective"},
         {"starts": "icosahedral"},
         {"starts": "church"},
@@ -378,9 +382,12 @@ def test_inputs_of_any_layout_and_type_give_the_general_paths_result(monkeypatch
         (np.asfortranarray(points), np.asfortranarray(image)),
         (points.astype(np.float32), image.astype(np.float32)),
         (with_z[::1, :2], image[::-1][::-1]),
+        (points, np.frombuffer(image.tobytes()).reshape(image.shape)),  # read-only
+        (points, np.repeat(image, 2, axis=0)[::2]),  # strided
     ]:
         for name in ("perspective", "projective"):
             _assert_same(*_both(monkeypatch, name, obj, img, camera))
+    assert len(_single.single_estimate.signatures) == 1  # every layout copied to the one compiled for
 
 
 def test_a_target_is_checked_by_value_each_call():
@@ -431,3 +438,17 @@ def test_the_covariance_and_its_condition_rule_are_numpys(log_cond):
             expected = 0.04 * np.linalg.inv(information)
             scale = np.max(np.abs(expected))
             np.testing.assert_allclose(covariance, expected, rtol=0, atol=max(cond, 1.0) * 1e-14 * scale)
+
+
+def test_a_camera_subclass_takes_the_general_path():
+    """A subclass may normalise differently: the fast path, which normalises itself, is not for it."""
+
+    class Shifted(Camera):
+        def normalise(self, pixels):
+            return super().normalise(np.asarray(pixels) + 0.5)
+
+    camera, points, distances, tilts = GEOMETRIES["small-48"]
+    shifted = Shifted(camera.fx, camera.fy, camera.cx, camera.cy, camera.width, camera.height)
+    image = _view(np.random.default_rng(13), camera, points, distances, tilts, 0.0)
+    assert _single.projective_fast(points, image, shifted, 10.0) is None
+    assert _single.perspective_fast(points, image, shifted, "auto", 50, None, 10.0) is None
