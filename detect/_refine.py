@@ -22,8 +22,9 @@ longer holds:
    sides (the verification refuses a blur beyond 0.2 of the spacing).
 
 A corner is refined only where the fit can be trusted; otherwise it is reported as not found, with
-the reason (:data:`REFUSALS`): the final fit did not converge, its window lost more than half of
-its disc to the image's edge, the block is too small for a disc of :data:`MIN_RADIUS_PX`, or the fit moved it more than
+the reason (:data:`REFUSALS`): the final fit did not converge, the junction it found is not inside
+the image with its blurred core (3 σ + 1 px: beyond the edge the fit extrapolates where the lines
+cross), the block is too small for a disc of :data:`MIN_RADIUS_PX`, or the fit moved it more than
 :data:`~checkerpose.detect._verify.AGREEMENT_PX` from the search's corner (the two disagree, and
 which one is wrong cannot be told).
 """
@@ -60,7 +61,7 @@ REFINE_ITERATIONS = 30
 #: Why a corner's refinement is refused (the keys of :attr:`Refinement.refused`), in the order checked.
 REFUSALS = (
     "the X-junction fit did not converge",
-    "the X-junction fit's window leaves the image",
+    "its blurred junction (3 σ + 1 px about the fit) is not inside the image",
     f"its 2×2 block of squares leaves no window of {MIN_RADIUS_PX:g} px radius",
     f"the X-junction fit moved it more than {AGREEMENT_PX:g} px from the search's corner",
 )
@@ -158,11 +159,15 @@ def refine_xcorners(image: NDArray, corners: NDArray, target: Target) -> Refinem
     final = fit_xcorners(
         image, moved_on, directions, window, REFINE_ITERATIONS, MAX_REFINE_RADIUS_PX, REFINE_TOLERANCE_PX
     )
-    disc = np.pi * window**2
+    height, width = image.shape
+    core = BLUR_MARGIN * final.sigma + PIXEL_MARGIN_PX
     with np.errstate(invalid="ignore"):
+        inside = np.all(final.corners - core[:, None] >= -0.5, axis=1) & np.all(
+            final.corners + core[:, None] <= np.array([width, height]) - 0.5, axis=1
+        )
         failures = (
             ~final.converged,
-            final.pixels < 0.5 * disc,
+            ~inside,
             ~(window >= MIN_RADIUS_PX),
             ~(np.linalg.norm(final.corners - start, axis=1) <= AGREEMENT_PX),
         )

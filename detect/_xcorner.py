@@ -51,7 +51,6 @@ class XCornerFit:
     sigma : (K,) fitted blur σ, px
     residual_rms : (K,) RMS of the fit residual, image units
     iterations : (K,) Levenberg–Marquardt steps taken
-    pixels : (K,) int, the disc's pixels inside the image
     converged : (K,) bool, the last step moved the corner by less than the tolerance
     covariance : (K, 2, 2) the corner's covariance, px²: the residual variance times the corner block of
         (JᵀJ)⁻¹ at the fit (Gauss–Newton; white noise assumed)
@@ -62,7 +61,6 @@ class XCornerFit:
     sigma: NDArray[np.float64]
     residual_rms: NDArray[np.float64]
     iterations: NDArray[np.int64]
-    pixels: NDArray[np.int64]
     converged: NDArray[np.bool_]
     covariance: NDArray[np.float64]
 
@@ -177,7 +175,6 @@ def fit_xcorners(
             empty,
             empty,
             np.empty(0, int),
-            np.empty(0, int),
             np.empty(0, bool),
             np.empty((0, 2, 2)),
         )
@@ -250,7 +247,6 @@ def fit_xcorners(
         np.where(usable, np.exp(p[:, 4]), np.nan),
         np.where(usable, residual_rms, np.nan),
         steps,
-        count,
         converged & usable,
         covariance,
     )

@@ -1,0 +1,245 @@
+"""classic's refinement: the blurred X-junction fit on the full bit depth (checkerpose.detect._refine).
+
+References, each independent of the code under test: the renderer's exact projection of the target
+corners (the truth), cv2.cornerSubPix on 8 bits from the same search (what classic reported before),
+the exact analytic image of render/oracle.py (no sampling, no quantisation), and the model written
+out with scipy's erf and fitted by scipy's least squares.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from scipy.ndimage import gaussian_filter
+from scipy.optimize import least_squares
+from scipy.special import erf
+
+from checkerpose import Camera, Pose, Target
+from checkerpose.detect import classic, oriented_detection
+from checkerpose.detect._detection import as_grey8, as_grey_float
+from checkerpose.detect._refine import REFUSALS, refine_xcorners
+from checkerpose.detect._subpix import corner_spacing, refine_corners
+from checkerpose.detect._verify import grid_frame, grid_indices
+from checkerpose.eval.config import load
+from checkerpose.eval.sampling import item_pose
+from checkerpose.projection import project
+from checkerpose.render import CheckerScene, RenderSettings
+from checkerpose.render.oracle import oracle_image
+from checkerpose.render.sensor import SensorModel
+from checkerpose.render.texture import texels_per_square
+
+#: The shipped presets, three poses each (their own seeds: ``item_pose``).
+PRESETS = ("small", "horn1999")
+ITEMS = (0, 1, 2)
+#: The renders' own accuracy: at 121 spp the render agrees with the exact oracle to 0.01 px RMS in corner
+#: position (RenderSettings.spp, bench/bench_render.py). A refinement that reaches the truth to within it
+#: is as exact as these renders can show; the bound is the renderer's, not what the fit happened to give.
+RENDER_ACCURACY_PX = 0.01
+SPP = 121
+_FLAGS = cv2.CALIB_CB_ADAPTIVE_THRESH + cv2.CALIB_CB_NORMALIZE_IMAGE
+
+
+def _rms(errors: list[np.ndarray]) -> float:
+    return float(np.sqrt(np.mean(np.sum(np.concatenate(errors) ** 2, axis=1))))
+
+
+def _cornersubpix_8bit(image: np.ndarray, target: Target) -> np.ndarray:
+    """What classic reported before its refinement: the search's corners refined by cornerSubPix on 8 bits."""
+    grey = as_grey8(image)
+    found, corners = cv2.findChessboardCorners(cv2.GaussianBlur(grey, (0, 0), 1.5), target.pattern, flags=_FLAGS)
+    assert found
+    return refine_corners(grey, corners, corner_spacing(corners, target.pattern)).astype(np.float64)
+
+
+def _nearest(points: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """Each true corner's nearest point (the search's grid order is not the target's), px."""
+    return points[np.argmin(np.linalg.norm(truth[:, None] - points[None], axis=2), axis=1)]
+
+
+@pytest.fixture(scope="module")
+def renders():
+    """{preset: [(radiance, target, truth)]} of ITEMS at 121 spp, rendered once."""
+    out = {}
+    for preset in PRESETS:
+        config = load("dataset", preset)
+        scene = CheckerScene(config.camera, config.target, RenderSettings(spp=SPP))
+        out[preset] = [
+            (
+                scene.render(item_pose(config, index), seed=index),
+                config.target,
+                project(config.target.corners(), item_pose(config, index), config.camera),
+            )
+            for index in ITEMS
+        ]
+    return out
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+@pytest.mark.parametrize("sensor_name", ["clean", "preset"])
+def test_refined_corners_reach_the_renders_accuracy(renders, preset, sensor_name):
+    """Noise-free 16-bit photographs and the preset's own sensor (noise, 1 px blur, 8 or 12 bits): classic's
+    corners are within the renders' accuracy of the truth (RMS), and closer than cornerSubPix on 8 bits
+    from the same search."""
+    config = load("dataset", preset)
+    sensor = SensorModel(bits=16) if sensor_name == "clean" else config.sensor
+    ours, before = [], []
+    for index, (radiance, target, truth) in zip(ITEMS, renders[preset]):
+        image = sensor.apply(radiance, index) << (16 - sensor.bits)  # as the datasets' 16-bit PNGs store it
+        detection = classic(image, target)
+        assert detection.status == "ok", detection.reason
+        ours.append(detection.corners - truth)
+        before.append(_nearest(_cornersubpix_8bit(image, target), truth) - truth)
+    assert _rms(ours) <= RENDER_ACCURACY_PX, (_rms(ours), _rms(before))
+    assert _rms(ours) < _rms(before), (_rms(ours), _rms(before))
+
+
+def test_the_refinement_uses_the_bits_that_8_bits_drop():
+    """The exact analytic image of a dim, low-contrast board (radiance 0.40 and 0.45: 13 steps of 8 bits
+    between its squares) blurred by a 1 px PSF, noise-free: at 16 bits the refined corners are those of the
+    unquantised float image (16-bit steps move no corner by a thousandth of a pixel), and closer to the
+    truth by more than half than from the 8-bit image, whose steps the fit cannot see through."""
+    config = load("dataset", "horn1999")
+    k = texels_per_square(config.target)
+    errors: dict[str, list[np.ndarray]] = {"float": [], "16": [], "8": []}
+    for index in ITEMS:
+        pose = item_pose(config, index)
+        truth = project(config.target.corners(), pose, config.camera)
+        exact = oracle_image(config.camera, config.target, pose, 0.40, 0.45, 0.2, k)
+        unquantised = gaussian_filter(exact, 1.0, mode="nearest")  # the PSF, as SensorModel applies it
+        images = {
+            "float": unquantised,
+            "16": SensorModel(blur_sigma_px=1.0, bits=16).apply(exact, 0),
+            "8": SensorModel(blur_sigma_px=1.0, bits=8).apply(exact, 0).astype(np.uint8),
+        }
+        for name, image in images.items():
+            detection = classic(image, config.target)
+            assert detection.status in ("ok", "partial"), (name, detection.reason)
+            found = detection.found
+            assert found.sum() >= 0.9 * len(truth), (name, detection.reason)
+            errors[name].append(detection.corners[found] - truth[found])
+    rms = {name: _rms(value) for name, value in errors.items()}
+    assert abs(rms["16"] - rms["float"]) <= 1e-3, rms
+    assert rms["16"] <= RENDER_ACCURACY_PX, rms
+    assert rms["16"] < 0.5 * rms["8"], rms
+
+
+def _model(params: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The blurred crossing of two lines with a linear ramp (detect/_xcorner.py's model), with scipy's erf."""
+    cx, cy, angle1, angle2, log_sigma, a, b, gx, gy = params
+    scale = np.sqrt(2.0) * np.exp(log_sigma)
+    t1 = (-np.sin(angle1) * (x - cx) + np.cos(angle1) * (y - cy)) / scale
+    t2 = (-np.sin(angle2) * (x - cx) + np.cos(angle2) * (y - cy)) / scale
+    return a + b * erf(t1) * erf(t2) + gx * x + gy * y
+
+
+def _residuals(params: np.ndarray, x: np.ndarray, y: np.ndarray, observed: np.ndarray) -> np.ndarray:
+    return _model(params, x, y) - observed
+
+
+def test_classic_reports_the_least_squares_fit_of_the_model_on_its_window(renders):
+    """The fit written out here with scipy (least_squares, Levenberg–Marquardt, from 0.3 px and 5° off) on the
+    pixels of the window the refinement reports (a disc of its radius about the corner's pixel) lands on
+    classic's corner to 2·10⁻³ px: classic reports the model's least-squares optimum on the full-depth image."""
+    config = load("dataset", "horn1999")
+    radiance, target, _ = renders["horn1999"][0]
+    image16 = config.sensor.apply(radiance, 0) << (16 - config.sensor.bits)
+    detection = classic(image16, target)
+    assert detection.status == "ok", detection.reason
+    image = as_grey_float(image16)
+    # the window: the refinement's own radius (its geometry is tested by the accuracy above)
+    refinement = refine_xcorners(image, detection.corners, target)
+    H, _ = cv2.findHomography(grid_indices(target.pattern), detection.corners)
+    directions, _ = grid_frame(H, grid_indices(target.pattern))
+    fraction = detection.corners - np.floor(detection.corners)
+    clear = np.flatnonzero(np.all(np.abs(fraction - 0.5) > 0.05, axis=1))  # its pixel is not in doubt
+    for k in clear[:: max(1, len(clear) // 6)]:
+        centre = np.rint(detection.corners[k])
+        reach = int(np.ceil(refinement.radius[k]))
+        oy, ox = np.mgrid[-reach : reach + 1, -reach : reach + 1]
+        disc = np.hypot(ox, oy) <= refinement.radius[k]
+        x, y = (centre[0] + ox[disc]).astype(int), (centre[1] + oy[disc]).astype(int)
+        observed = image[y, x]
+        angles = np.arctan2(directions[k, :, 1], directions[k, :, 0]) + np.radians(5.0)
+        contrast = 0.5 * np.ptp(observed)
+        fits = [  # either colour order, the better fit kept
+            least_squares(
+                _residuals,
+                [*(detection.corners[k] + [0.3, -0.3]), *angles, 0.0, observed.mean(), sign * contrast, 0.0, 0.0],
+                method="lm",
+                args=(x, y, observed),
+            )
+            for sign in (1.0, -1.0)
+        ]
+        best = min(fits, key=lambda fit: fit.cost)
+        assert np.linalg.norm(best.x[:2] - detection.corners[k]) <= 2e-3, (k, best.x[:2], detection.corners[k])
+
+
+CAMERA = Camera(800.0, 800.0, 319.5, 239.5, 640, 480)
+TARGET = Target(9, 8, 20.0, 20.0)
+
+
+@pytest.fixture(scope="module")
+def photo():
+    """A 16-bit photograph (low noise, 1 px blur) of the small preset's board, and its true corners."""
+    pose = Pose.from_rvec([0.3, -0.2, 0.4], [3.0, -2.0, 650.0])
+    scene = CheckerScene(CAMERA, TARGET, RenderSettings(spp=SPP))
+    image = SensorModel.from_names("low", 1.0).apply(scene.render(pose, seed=2), 0)
+    return as_grey_float(image), project(TARGET.corners(), pose, CAMERA)
+
+
+def test_a_corner_the_search_misplaced_is_not_found_though_the_fit_finds_the_true_one(photo):
+    """One start planted 1.2 px off its corner: the fit lands on the true corner, but it and the search disagree
+    by more than 0.5 px and which is wrong cannot be told, so the corner is not found, with its reason; the
+    others are refined onto the truth."""
+    image, truth = photo
+    start = truth.copy()
+    start[20] += [1.0, -0.7]
+    refinement = refine_xcorners(image, start, TARGET)
+    moved = REFUSALS[3]
+    assert np.flatnonzero(refinement.refused[moved]).tolist() == [20]
+    assert np.all(np.isnan(refinement.corners[20]))
+    errors = np.linalg.norm(refinement.corners - truth, axis=1)
+    assert np.nanmax(errors) < 0.05
+    detection = oriented_detection(image, start, TARGET, "planted", refine_xcorners)
+    assert detection.status == "partial" and not detection.found[20] and detection.found.sum() == len(truth) - 1
+    assert f"1 {moved}" in detection.reason
+
+
+def test_a_fit_that_does_not_converge_reports_no_corner(photo, monkeypatch):
+    """With one Levenberg–Marquardt step allowed no fit converges: not one corner is reported, and the reason
+    says why (never the unconverged positions)."""
+    import checkerpose.detect._refine as refine_module
+
+    image, truth = photo
+    monkeypatch.setattr(refine_module, "REFINE_ITERATIONS", 1)
+    start = truth + np.random.default_rng(0).normal(0.0, 0.1, truth.shape)
+    detection = oriented_detection(image, start, TARGET, "classic", refine_module.refine_xcorners)
+    assert detection.status == "not_found" and not detection.found.any()
+    assert f"{len(truth)} {REFUSALS[0]}" in detection.reason
+
+
+def test_a_window_cut_by_the_image_edge_is_refused(photo):
+    """The photograph cropped through its leftmost corner: that junction's blurred core is not inside the
+    image, and it is refused (only corners that close to the edge are); the rest are refined."""
+    image, truth = photo
+    leftmost = int(np.argmin(truth[:, 0]))
+    left = int(np.rint(truth[leftmost, 0]))
+    cropped = image[:, left:]
+    start = truth - [left, 0.0]
+    refinement = refine_xcorners(cropped, start, TARGET)
+    cut = refinement.refused[REFUSALS[1]]
+    assert cut[leftmost] and np.all(start[cut, 0] < 5.0), start[cut]  # 3 σ + 1 px of a 1 px blur
+    kept = np.all(np.isfinite(refinement.corners), axis=1)
+    assert kept.sum() == len(truth) - cut.sum()
+    assert np.max(np.linalg.norm(refinement.corners[kept] - start[kept], axis=1)) < 0.05
+
+
+def test_a_board_too_small_for_a_window_is_refused():
+    """A board 4 m away (5 px squares): its 2×2 blocks leave no window of 3 px radius, every corner is refused."""
+    pose = Pose.from_rvec([0.1, -0.1, 0.2], [0.0, 0.0, 4000.0])
+    exact = oracle_image(CAMERA, TARGET, pose, 0.05, 0.85, 0.2, texels_per_square(TARGET))
+    truth = project(TARGET.corners(), pose, CAMERA)
+    refinement = refine_xcorners(exact, truth, TARGET)
+    assert refinement.refused[REFUSALS[2]].all()
+    assert np.all(np.isnan(refinement.corners))
