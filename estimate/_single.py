@@ -254,13 +254,34 @@ def _build(fingerprint: int) -> None:
 _build(_source_fingerprint(_kernels, _input_kernels))
 
 
+#: The kernels :func:`single_estimate` calls, as they were when it was defined (compiled code binds them).
+_COMPILED_WITH = (
+    _kernels.projective_kernel,
+    _kernels.perspective_kernel,
+    _kernels.check_candidates_kernel,
+    _input_kernels.image_points_code,
+)
+
+
+def _kernels_as_compiled() -> bool:
+    """Whether the kernels are still the ones :func:`single_estimate` calls: a kernel replaced by name
+    (a test injecting a fault) is called only by the general path, which looks it up at each call."""
+    projective_kernel, perspective_kernel, check_kernel, image_kernel = _COMPILED_WITH
+    return (
+        _kernels.projective_kernel is projective_kernel
+        and _kernels.perspective_kernel is perspective_kernel
+        and _kernels.check_candidates_kernel is check_kernel
+        and _input_kernels.image_points_code is image_kernel
+    )
+
+
 def _checked_points(object_points: ArrayLike, image_points: ArrayLike, camera: object):
     """The validated (obj, img) of the fast path, or None where the general path must check them.
 
     ``img`` is made C-contiguous, aligned and writable where it is not (a copy): the one layout
     :func:`single_estimate` is compiled for.
     """
-    if type(camera) is not Camera:  # a subclass may normalise differently
+    if type(camera) is not Camera or not _kernels_as_compiled():  # a subclass may normalise differently
         return None
     target = remembered_planar_target(object_points)
     if target is None or target[1] or len(target[0]) < 4:  # refused, near-degenerate, or too few for a start

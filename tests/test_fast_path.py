@@ -452,3 +452,18 @@ def test_a_camera_subclass_takes_the_general_path():
     image = _view(np.random.default_rng(13), camera, points, distances, tilts, 0.0)
     assert _single.projective_fast(points, image, shifted, 10.0) is None
     assert _single.perspective_fast(points, image, shifted, "auto", 50, None, 10.0) is None
+
+
+@pytest.mark.parametrize("name", ["projective_kernel", "perspective_kernel", "check_candidates_kernel"])
+def test_a_kernel_replaced_by_name_is_called_by_the_general_path(monkeypatch, name):
+    """Compiled code binds the kernels it calls; a replaced one (a test's fault) is honoured by stepping aside."""
+    from checkerpose.estimate import _kernels
+
+    camera, points, distances, tilts = GEOMETRIES["small-4"]
+    image = _view(np.random.default_rng(14), camera, points, distances, tilts, 0.1)
+    calls = []
+    real = getattr(_kernels, name)
+    monkeypatch.setattr(_kernels, name, lambda *args: calls.append(name) or real(*args))
+    assert _single.perspective_fast(points, image, camera, "auto", 50, None, 10.0) is None
+    assert _single.projective_fast(points, image, camera, 10.0) is None
+    assert perspective(points, image, camera) and calls
