@@ -393,86 +393,69 @@ def reprojection_cost(obj, img, fx, fy, cx, cy, R, t):
     return cost, min_depth
 
 
-@njit(cache=True)
-def _cost_and_normal_equations(obj, img, fx, fy, cx, cy, R, t, JtJ, Jtr):
-    """``reprojection_cost`` and ``normal_equations`` in one pass over the points: returns (cost, min_depth).
+#: fastmath flags of the normal equations: reassociation (the sums over the points vectorised) and
+#: contraction (fused multiply-adds). Neither assumes finite values, so a NaN or inf still propagates.
+_NORMAL_EQUATIONS_FASTMATH = {"reassoc", "contract"}
 
-    The cost and the smallest depth bitwise as ``reprojection_cost`` computes them; JᵀJ, Jᵀr accumulated in
-    scalars (the same sums in the same order, the structural zeros of J left out: ∂u/∂t_y = ∂v/∂t_x = 0).
+
+@njit(cache=True, fastmath=_NORMAL_EQUATIONS_FASTMATH, error_model="numpy")
+def _normal_equations(obj, img, fx, fy, cx, cy, R, t, J, JtJ, Jtr):
+    """JᵀJ (6, 6) and Jᵀr (6,) of the pixel residuals w.r.t. (q, t) at (R, t), every point in front.
+
+    q is the vector part of a unit quaternion applied on the left of R (q0 = sqrt(1 − |q|²)); at q = 0,
+    ∂(R(q) p)/∂q = −2 [p]×. ``J`` (7, 2N) is a work array: rows 0–5 receive the Jacobian's columns
+    (u residuals of the N points, then their v residuals), row 6 the residuals; the products are then
+    its row dot products. Rounding differs from a sequential sum only in the order of the additions
+    (reassociated) and in fused multiply-adds. ``error_model="numpy"``: the caller has checked every
+    depth Z > 0, so 1/Z raises nothing here.
     """
+    n = obj.shape[0]
     r00, r01, r10, r11, r20, r21 = R[0, 0], R[0, 1], R[1, 0], R[1, 1], R[2, 0], R[2, 1]
     t0, t1, t2 = t[0], t[1], t[2]
-    cost = 0.0
-    min_depth = np.inf
-    g0 = g1 = g2 = g3 = g4 = g5 = 0.0
-    h00 = h01 = h02 = h03 = h04 = h05 = h11 = h12 = h13 = h14 = h15 = 0.0
-    h22 = h23 = h24 = h25 = h33 = h35 = h44 = h45 = h55 = 0.0
-    for i in range(obj.shape[0]):
+    for i in range(n):
         x, y = obj[i, 0], obj[i, 1]
         px = r00 * x + r01 * y
         py = r10 * x + r11 * y
         pz = r20 * x + r21 * y
         X = px + t0
         Y = py + t1
-        Z = pz + t2
-        if Z < min_depth:
-            min_depth = Z
-        du = fx * X / Z + cx - img[i, 0]
-        dv = fy * Y / Z + cy - img[i, 1]
-        cost += du * du + dv * dv
-        iz = 1.0 / Z
-        ru = fx * X * iz + cx - img[i, 0]
-        rv = fy * Y * iz + cy - img[i, 1]
+        iz = 1.0 / (pz + t2)
         # ∂u/∂X_c = (fx/Z, 0, −fx X/Z²), ∂v/∂X_c = (0, fy/Z, −fy Y/Z²)
         a0 = fx * iz
         a2 = -fx * X * iz * iz
         b1 = fy * iz
         b2 = -fy * Y * iz * iz
-        # rows of −2[p]×: (0, 2pz, −2py), (−2pz, 0, 2px), (2py, −2px, 0); ju4 = jv3 = 0
-        ju0 = a2 * 2.0 * py
-        ju1 = a0 * 2.0 * pz - a2 * 2.0 * px
-        ju2 = -a0 * 2.0 * py
-        ju3 = a0
-        ju5 = a2
-        jv0 = -b1 * 2.0 * pz + b2 * 2.0 * py
-        jv1 = -b2 * 2.0 * px
-        jv2 = b1 * 2.0 * px
-        jv4 = b1
-        jv5 = b2
-        g0 += ju0 * ru + jv0 * rv
-        g1 += ju1 * ru + jv1 * rv
-        g2 += ju2 * ru + jv2 * rv
-        g3 += ju3 * ru
-        g4 += jv4 * rv
-        g5 += ju5 * ru + jv5 * rv
-        h00 += ju0 * ju0 + jv0 * jv0
-        h01 += ju0 * ju1 + jv0 * jv1
-        h02 += ju0 * ju2 + jv0 * jv2
-        h03 += ju0 * ju3
-        h04 += jv0 * jv4
-        h05 += ju0 * ju5 + jv0 * jv5
-        h11 += ju1 * ju1 + jv1 * jv1
-        h12 += ju1 * ju2 + jv1 * jv2
-        h13 += ju1 * ju3
-        h14 += jv1 * jv4
-        h15 += ju1 * ju5 + jv1 * jv5
-        h22 += ju2 * ju2 + jv2 * jv2
-        h23 += ju2 * ju3
-        h24 += jv2 * jv4
-        h25 += ju2 * ju5 + jv2 * jv5
-        h33 += ju3 * ju3
-        h35 += ju3 * ju5
-        h44 += jv4 * jv4
-        h45 += jv4 * jv5
-        h55 += ju5 * ju5 + jv5 * jv5
-    Jtr[0], Jtr[1], Jtr[2], Jtr[3], Jtr[4], Jtr[5] = g0, g1, g2, g3, g4, g5
-    JtJ[0, 0], JtJ[0, 1], JtJ[0, 2], JtJ[0, 3], JtJ[0, 4], JtJ[0, 5] = h00, h01, h02, h03, h04, h05
-    JtJ[1, 0], JtJ[1, 1], JtJ[1, 2], JtJ[1, 3], JtJ[1, 4], JtJ[1, 5] = h01, h11, h12, h13, h14, h15
-    JtJ[2, 0], JtJ[2, 1], JtJ[2, 2], JtJ[2, 3], JtJ[2, 4], JtJ[2, 5] = h02, h12, h22, h23, h24, h25
-    JtJ[3, 0], JtJ[3, 1], JtJ[3, 2], JtJ[3, 3], JtJ[3, 4], JtJ[3, 5] = h03, h13, h23, h33, 0.0, h35
-    JtJ[4, 0], JtJ[4, 1], JtJ[4, 2], JtJ[4, 3], JtJ[4, 4], JtJ[4, 5] = h04, h14, h24, 0.0, h44, h45
-    JtJ[5, 0], JtJ[5, 1], JtJ[5, 2], JtJ[5, 3], JtJ[5, 4], JtJ[5, 5] = h05, h15, h25, h35, h45, h55
-    return cost, min_depth
+        # rows of −2[p]×: (0, 2pz, −2py), (−2pz, 0, 2px), (2py, −2px, 0)
+        J[0, i] = a2 * 2.0 * py
+        J[1, i] = a0 * 2.0 * pz - a2 * 2.0 * px
+        J[2, i] = -a0 * 2.0 * py
+        J[3, i] = a0
+        J[4, i] = 0.0
+        J[5, i] = a2
+        J[6, i] = fx * X * iz + cx - img[i, 0]
+        J[0, n + i] = -b1 * 2.0 * pz + b2 * 2.0 * py
+        J[1, n + i] = -b2 * 2.0 * px
+        J[2, n + i] = b1 * 2.0 * px
+        J[3, n + i] = 0.0
+        J[4, n + i] = b1
+        J[5, n + i] = b2
+        J[6, n + i] = fy * Y * iz + cy - img[i, 1]
+    for r in range(6):  # row r of JᵀJ and Jᵀr in one pass over the 2N residuals
+        s0 = s1 = s2 = s3 = s4 = s5 = s6 = 0.0
+        for k in range(2 * n):
+            a = J[r, k]
+            s0 += a * J[0, k]
+            s1 += a * J[1, k]
+            s2 += a * J[2, k]
+            s3 += a * J[3, k]
+            s4 += a * J[4, k]
+            s5 += a * J[5, k]
+            s6 += a * J[6, k]
+        JtJ[r, 0], JtJ[r, 1], JtJ[r, 2], JtJ[r, 3], JtJ[r, 4], JtJ[r, 5] = s0, s1, s2, s3, s4, s5
+        Jtr[r] = s6
+    for r in range(6):  # symmetric to rounding; made exactly so from the upper triangle
+        for c in range(r):
+            JtJ[r, c] = JtJ[c, r]
 
 
 @njit(cache=True)
@@ -482,38 +465,109 @@ def normal_equations(obj, img, fx, fy, cx, cy, R, t, JtJ, Jtr):
     q is the vector part of a unit quaternion applied on the left of R
     (q0 = sqrt(1 − |q|²)); at q = 0, ∂(R(q) p)/∂q = −2 [p]×.
     """
-    _cost_and_normal_equations(obj, img, fx, fy, cx, cy, R, t, JtJ, Jtr)
+    _normal_equations(obj, img, fx, fy, cx, cy, R, t, np.empty((7, 2 * obj.shape[0])), JtJ, Jtr)
 
 
 @njit(cache=True)
-def _cholesky_solve(A, b, out):
-    """Solve A x = b for symmetric positive definite A (6×6); False if not SPD.
+def _damped_step(JtJ, Jtr, lam, step):
+    """step (6,) = −(JᵀJ + λ diag JᵀJ)⁻¹ Jᵀr by LDLᵀ on scalars; False where the matrix is not positive definite.
 
-    In place: A's lower triangle (which is all it reads) receives the factor L, ``out`` first y = L⁻¹b.
+    The factorisation of the lower triangle, written out for 6 × 6: the only division per column is
+    the pivot's reciprocal, so the chain of dependent operations is short and nothing goes through
+    memory (an LDLᵀ, not Cholesky's LLᵀ: no square roots). A pivot d_j ≤ 0, inf or NaN fails, where a
+    Cholesky factorisation fails.
     """
-    n = A.shape[0]
-    for j in range(n):
-        s = A[j, j]
-        for k in range(j):
-            s -= A[j, k] * A[j, k]
-        if s <= 0.0 or not np.isfinite(s):
-            return False
-        A[j, j] = np.sqrt(s)
-        for i in range(j + 1, n):
-            s = A[i, j]
-            for k in range(j):
-                s -= A[i, k] * A[j, k]
-            A[i, j] = s / A[j, j]
-    for i in range(n):
-        s = b[i]
-        for k in range(i):
-            s -= A[i, k] * out[k]
-        out[i] = s / A[i, i]
-    for i in range(n - 1, -1, -1):
-        s = out[i]
-        for k in range(i + 1, n):
-            s -= A[k, i] * out[k]
-        out[i] = s / A[i, i]
+    # the damped lower triangle
+    a00 = JtJ[0, 0] + lam * JtJ[0, 0]
+    a10 = JtJ[1, 0]
+    a11 = JtJ[1, 1] + lam * JtJ[1, 1]
+    a20 = JtJ[2, 0]
+    a21 = JtJ[2, 1]
+    a22 = JtJ[2, 2] + lam * JtJ[2, 2]
+    a30 = JtJ[3, 0]
+    a31 = JtJ[3, 1]
+    a32 = JtJ[3, 2]
+    a33 = JtJ[3, 3] + lam * JtJ[3, 3]
+    a40 = JtJ[4, 0]
+    a41 = JtJ[4, 1]
+    a42 = JtJ[4, 2]
+    a43 = JtJ[4, 3]
+    a44 = JtJ[4, 4] + lam * JtJ[4, 4]
+    a50 = JtJ[5, 0]
+    a51 = JtJ[5, 1]
+    a52 = JtJ[5, 2]
+    a53 = JtJ[5, 3]
+    a54 = JtJ[5, 4]
+    a55 = JtJ[5, 5] + lam * JtJ[5, 5]
+    # A = L D Lᵀ column by column: e_ij = l_ij d_j, r_j = 1/d_j
+    d0 = a00
+    if not (d0 > 0.0 and d0 < np.inf):
+        return False
+    r0 = 1.0 / d0
+    e10 = a10
+    l10 = e10 * r0
+    e20 = a20
+    l20 = e20 * r0
+    e30 = a30
+    l30 = e30 * r0
+    e40 = a40
+    l40 = e40 * r0
+    e50 = a50
+    l50 = e50 * r0
+    d1 = a11 - l10 * e10
+    if not (d1 > 0.0 and d1 < np.inf):
+        return False
+    r1 = 1.0 / d1
+    e21 = a21 - l20 * e10
+    l21 = e21 * r1
+    e31 = a31 - l30 * e10
+    l31 = e31 * r1
+    e41 = a41 - l40 * e10
+    l41 = e41 * r1
+    e51 = a51 - l50 * e10
+    l51 = e51 * r1
+    d2 = a22 - l20 * e20 - l21 * e21
+    if not (d2 > 0.0 and d2 < np.inf):
+        return False
+    r2 = 1.0 / d2
+    e32 = a32 - l30 * e20 - l31 * e21
+    l32 = e32 * r2
+    e42 = a42 - l40 * e20 - l41 * e21
+    l42 = e42 * r2
+    e52 = a52 - l50 * e20 - l51 * e21
+    l52 = e52 * r2
+    d3 = a33 - l30 * e30 - l31 * e31 - l32 * e32
+    if not (d3 > 0.0 and d3 < np.inf):
+        return False
+    r3 = 1.0 / d3
+    e43 = a43 - l40 * e30 - l41 * e31 - l42 * e32
+    l43 = e43 * r3
+    e53 = a53 - l50 * e30 - l51 * e31 - l52 * e32
+    l53 = e53 * r3
+    d4 = a44 - l40 * e40 - l41 * e41 - l42 * e42 - l43 * e43
+    if not (d4 > 0.0 and d4 < np.inf):
+        return False
+    r4 = 1.0 / d4
+    e54 = a54 - l50 * e40 - l51 * e41 - l52 * e42 - l53 * e43
+    l54 = e54 * r4
+    d5 = a55 - l50 * e50 - l51 * e51 - l52 * e52 - l53 * e53 - l54 * e54
+    if not (d5 > 0.0 and d5 < np.inf):
+        return False
+    r5 = 1.0 / d5
+    # L y = −Jᵀr, then Lᵀ x = D⁻¹ y
+    y0 = -Jtr[0]
+    y1 = -Jtr[1] - l10 * y0
+    y2 = -Jtr[2] - l20 * y0 - l21 * y1
+    y3 = -Jtr[3] - l30 * y0 - l31 * y1 - l32 * y2
+    y4 = -Jtr[4] - l40 * y0 - l41 * y1 - l42 * y2 - l43 * y3
+    y5 = -Jtr[5] - l50 * y0 - l51 * y1 - l52 * y2 - l53 * y3 - l54 * y4
+    x5 = y5 * r5
+    x4 = y4 * r4 - l54 * x5
+    x3 = y3 * r3 - l43 * x4 - l53 * x5
+    x2 = y2 * r2 - l32 * x3 - l42 * x4 - l52 * x5
+    x1 = y1 * r1 - l21 * x2 - l31 * x3 - l41 * x4 - l51 * x5
+    x0 = y0 * r0 - l10 * x1 - l20 * x2 - l30 * x3 - l40 * x4 - l50 * x5
+    step[0], step[1], step[2], step[3], step[4], step[5] = x0, x1, x2, x3, x4, x5
     return True
 
 
@@ -540,39 +594,28 @@ def _left_rotate(step, R, R_new):
 
 
 @njit(cache=True)
-def _refine_work():
-    """Work arrays of ``_refine``: JᵀJ (6, 6) and Jᵀr (6,) twice (at the estimate and at a tried step),
-    the damped system (6, 6), its right-hand side and solution (6,), the tried R (3, 3) and t (3,)."""
-    return (
-        np.empty((6, 6)),
-        np.empty(6),
-        np.empty((6, 6)),
-        np.empty(6),
-        np.empty((6, 6)),
-        np.empty(6),
-        np.empty(6),
-        np.empty((3, 3)),
-        np.empty(3),
-    )
+def _refine_work(n):
+    """Work arrays of ``_refine`` for N points: JᵀJ (6, 6), Jᵀr (6,), the step (6,), the tried R (3, 3)
+    and t (3,), and the Jacobian with the residuals (7, 2N) (``_normal_equations``)."""
+    return np.empty((6, 6)), np.empty(6), np.empty(6), np.empty((3, 3)), np.empty(3), np.empty((7, 2 * n))
 
 
 @njit(cache=True)
 def _refine(obj, img, fx, fy, cx, cy, R, t, max_iterations, JtJ_out, with_normal_equations, work):
     """``perspective_kernel`` on the work arrays of ``_refine_work``: returns (status, cost, iterations).
 
-    One pass over the points per tried step: the cost at the tried pose and JᵀJ, Jᵀr there
-    (``_cost_and_normal_equations``), which are the next iteration's normal equations if the step is
-    taken. A step that, taken, ends the iteration (converged, or the last one allowed) is judged by
-    ``reprojection_cost`` alone unless ``with_normal_equations``, which asks for JᵀJ at the result in
-    ``JtJ_out`` (written once the iteration has run). The steps, their tests and the result are those
-    of evaluating the cost and the normal equations in separate passes.
+    A tried step costs one pass over the points for its cost (``reprojection_cost``, exact, as every
+    test on it is); only a step taken costs the normal equations at the new estimate, and not the step
+    that ends the iteration (converged, or the last one allowed) unless ``with_normal_equations``, which
+    asks for JᵀJ at the result in ``JtJ_out`` (written once the iteration has run).
     """
-    JtJ, Jtr, JtJ_tried, Jtr_tried, A, rhs, step, R_new, t_new = work
-    cost, min_depth = _cost_and_normal_equations(obj, img, fx, fy, cx, cy, R, t, JtJ, Jtr)
+    JtJ, Jtr, step, R_new, t_new, J = work
+    cost, min_depth = reprojection_cost(obj, img, fx, fy, cx, cy, R, t)
     if min_depth <= 0.0:
         return BEHIND_CAMERA, cost, 0
     if not np.isfinite(cost):
         return NON_FINITE, cost, 0
+    _normal_equations(obj, img, fx, fy, cx, cy, R, t, J, JtJ, Jtr)
     lam = 0.0
     iterations = 0
     status = NOT_CONVERGED
@@ -581,12 +624,7 @@ def _refine(obj, img, fx, fy, cx, cy, R, t, max_iterations, JtJ_out, with_normal
         accepted = False
         converged = False
         while True:
-            for r in range(6):
-                rhs[r] = -Jtr[r]
-                for c in range(r + 1):  # the lower triangle: all the Cholesky factorisation reads
-                    A[r, c] = JtJ[r, c]
-                A[r, r] += lam * JtJ[r, r]
-            solved = _cholesky_solve(A, rhs, step)
+            solved = _damped_step(JtJ, Jtr, lam, step)
             t_norm = np.sqrt(t[0] * t[0] + t[1] * t[1] + t[2] * t[2])
             step_size = np.inf
             if solved:
@@ -597,31 +635,23 @@ def _refine(obj, img, fx, fy, cx, cy, R, t, max_iterations, JtJ_out, with_normal
                 _left_rotate(step, R, R_new)
                 for r in range(3):
                     t_new[r] = t[r] + step[3 + r]
+                new_cost, new_depth = reprojection_cost(obj, img, fx, fy, cx, cy, R_new, t_new)
                 # Inside the quadratic region (a tiny undamped step) the cost
                 # difference is below rounding and says nothing: trust Gauss–Newton.
                 trusted = lam == 0.0 and step_size < _TRUSTED_STEP
-                # converged, if taken: at machine precision, or at the rounding floor
-                # where the steps stop shrinking
-                converges = step_size < _STEP_TOLERANCE or (
-                    trusted and step_size < 1e-10 and step_size > 0.25 * previous_step
-                )
-                last = converges or iterations + 1 >= max_iterations
-                if last and not with_normal_equations:
-                    new_cost, new_depth = reprojection_cost(obj, img, fx, fy, cx, cy, R_new, t_new)
-                else:
-                    new_cost, new_depth = _cost_and_normal_equations(
-                        obj, img, fx, fy, cx, cy, R_new, t_new, JtJ_tried, Jtr_tried
-                    )
                 if new_depth > 0.0 and (new_cost <= cost or trusted):
                     _copy_matrix(R_new, R)
                     _copy_vector(t_new, t)
                     cost = new_cost
                     accepted = True
-                    converged = converges
+                    # converged: at machine precision, or at the rounding floor
+                    # where the steps stop shrinking
+                    converged = step_size < _STEP_TOLERANCE or (
+                        trusted and step_size < 1e-10 and step_size > 0.25 * previous_step
+                    )
                     previous_step = step_size
-                    if not last or with_normal_equations:  # the normal equations at the new estimate
-                        JtJ, JtJ_tried = JtJ_tried, JtJ
-                        Jtr, Jtr_tried = Jtr_tried, Jtr
+                    if with_normal_equations or not (converged or iterations + 1 >= max_iterations):
+                        _normal_equations(obj, img, fx, fy, cx, cy, R, t, J, JtJ, Jtr)
                     break
             lam = 1e-6 if lam == 0.0 else lam * 10.0
             if lam > 1e12:
@@ -659,7 +689,7 @@ def perspective_kernel(obj, img, fx, fy, cx, cy, R, t, max_iterations, JtJ_out):
 
     ``JtJ_out`` (6×6) receives JᵀJ at the solution, for the covariance.
     """
-    return _refine(obj, img, fx, fy, cx, cy, R, t, max_iterations, JtJ_out, True, _refine_work())
+    return _refine(obj, img, fx, fy, cx, cy, R, t, max_iterations, JtJ_out, True, _refine_work(obj.shape[0]))
 
 
 @njit(cache=True)
@@ -700,7 +730,7 @@ def perspective_batch_kernel(obj, img, fx, fy, cx, cy, max_iterations, run, R_io
     """
     trials = img.shape[0]
     for chunk in prange((trials + _CHUNK - 1) // _CHUNK):
-        work = _refine_work()
+        work = _refine_work(obj.shape[0])
         unused = np.empty((6, 6))
         for b in range(chunk * _CHUNK, min(trials, (chunk + 1) * _CHUNK)):
             if not run[b]:
