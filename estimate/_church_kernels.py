@@ -3,18 +3,17 @@
 :func:`church_kernel` does in machine code what the general path does in Python, and only detects:
 it returns a count of kept poses when every check the general path makes passes, and a code ≤ 0
 otherwise — then the caller runs the general path, which raises the exact ``ValueError`` or returns
-the exact failure reason. A check the kernel cannot decide to rounding (a conditioning or a top
-eigenvalue within a hair of its threshold) is also a code, never a guess.
+the exact failure. What the kernel cannot decide to rounding (a top eigenvalue of Horn's N, a depth
+or two RMS values within a hair of each other) is also a code, never a guess. The target points come
+validated, with their degeneracy verdict, from ``_inputs.remembered_planar_target``.
 
 In order:
 
-1. The inputs: every value finite; planar target points (``max|z| ≤ 1e-9 · max|x, y|``, as
-   ``_inputs.object_points_array``); neither point set at one position, with a coincident pair or
-   collinear (``_input_kernels.image_points_code``, the verdicts of ``_inputs._check_spread``);
-   the target's conditioning σ₂/σ₁ — of all points, and for N ≥ 4 with each point left out — at
-   least ``min_conditioning`` (``_inputs.target_conditioning``).
+1. The image points: finite, not all at one position, no two coincident, not collinear
+   (``_input_kernels.image_points_code``, the verdicts of ``_inputs``).
 2. The unit rays b̂_i of the first three image points (normalised as ``Camera.normalise``) and the
-   coefficients of eqs. (21): 1 − cos θ_ij from the chord and d_ij².
+   coefficients of eqs. (21): 1 − cos θ_ij from the chord and d_ij², the same operations as
+   ``church._cosine_law_terms``.
 3. Every positive solution of eqs. (21) (``_kernels.p3p_leg_lengths_kernel``).
 4. For each: the camera-frame points r_i b̂_i and the pose by Horn's (1987) absolute orientation —
    the top eigenvector of his symmetric 4 × 4 matrix N by cyclic Jacobi rotations — and
@@ -22,7 +21,7 @@ In order:
 5. ``finish``'s candidate checks on all N points (``_kernels.check_candidates_kernel``: finite, a
    rotation, in front, the RMS), the kept ones in candidate order or, when ``sort``, stably by RMS.
 
-The caller compares the best RMS with its plausibility limit (the general path's exact comparison).
+The caller compares the best RMS with its plausibility limit (with a margin for rounding).
 """
 
 from __future__ import annotations
@@ -30,80 +29,29 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from checkerpose.estimate import _kernels
+from checkerpose.estimate import _input_kernels, _kernels
 from checkerpose.estimate._input_kernels import POINTS_OK, image_points_code
+from checkerpose.estimate._single import _source_fingerprint
 
-__all__ = [
-    "CONDITIONING_MARGIN",
-    "FAST_FIELDS",
-    "NOT_DECIDED",
-    "church_kernel",
-    "horn_orientation",
-]
+__all__ = ["FAST_FIELDS", "church_kernel", "horn_orientation", "kernels_as_compiled"]
 
 #: Columns of one kept pose in ``church_kernel``'s output row: R row-major (9), t mm (3), RMS px (1).
 FAST_FIELDS = 13
 
 #: Codes ≤ 0 that ``church_kernel`` returns instead of a count: the general path decides and words it.
-BAD_INPUT = -1  # an input check failed: the general path raises (or, for the conditioning, fails)
+BAD_INPUT = -1  # an image-point check failed: the general path raises
 NOT_DECIDED = -2  # a check within rounding of its threshold
 NO_POSE = 0  # no solution of eqs. (21), or every candidate dropped by the checks
 
-#: The conditioning must exceed ``min_conditioning`` by this relative margin to pass here; closer calls
-#: go to the general path. The closed-form σ₂²/σ₁² of a 2 × 2 scatter is accurate to a few ε absolute,
-#: i.e. ~1e-9 relative at σ₂/σ₁ = 1e-3: the margin is a thousand times that.
-CONDITIONING_MARGIN = 1e-6
 #: The top eigenvalue of Horn's N must exceed the second by this fraction of max|λ|: below it the
 #: eigenvector (the rotation) is not determined to the accuracy the general path's LAPACK gives.
 _EIGENVALUE_GAP = 1e-8
 _JACOBI_SWEEPS = 50
-_PLANAR_TOLERANCE = 1e-9  # _inputs._RELATIVE_TOL: |z| relative to the largest |x|, |y|
 #: A candidate's depth within this fraction of its scale (|t|₁ + max|x, y|) of 0, or two RMS values within
 #: this fraction of each other (px, plus 1e-9 px), may fall either way of the general path's decision: the
 #: poses here differ from its poses by rounding (~1e-15 relative, more for thin triangles).
 _DEPTH_UNDECIDED = 1e-9
 _RMS_UNDECIDED = 1e-9
-
-
-@njit(cache=True)
-def _scatter_conditioning(a, b, c):
-    """σ₂/σ₁ of a point set from its 2 × 2 scatter [[a, b], [b, c]] (``_inputs._conditioning_of_scatter``)."""
-    mean = 0.5 * (a + c)
-    radius = np.hypot(0.5 * (a - c), b)
-    largest = mean + radius
-    second = max(mean - radius, 0.0)
-    return np.sqrt(second / largest) if largest > 0.0 else 0.0
-
-
-@njit(cache=True)
-def _conditioning(points):
-    """The smallest σ₂/σ₁ of the planar points (N, 2) — all of them, and each left out for N ≥ 4
-    (``_inputs.target_conditioning``, the scatter downdated by N/(N − 1) dᵢdᵢᵀ)."""
-    n = points.shape[0]
-    mx = 0.0
-    my = 0.0
-    for i in range(n):
-        mx += points[i, 0]
-        my += points[i, 1]
-    mx /= n
-    my /= n
-    a = b = c = 0.0
-    for i in range(n):
-        dx = points[i, 0] - mx
-        dy = points[i, 1] - my
-        a += dx * dx
-        b += dx * dy
-        c += dy * dy
-    smallest = _scatter_conditioning(a, b, c)
-    if n >= 4:
-        weight = n / (n - 1.0)
-        for i in range(n):
-            dx = points[i, 0] - mx
-            dy = points[i, 1] - my
-            smallest = min(
-                smallest, _scatter_conditioning(a - weight * dx * dx, b - weight * dx * dy, c - weight * dy * dy)
-            )
-    return smallest
 
 
 @njit(cache=True)
@@ -226,117 +174,129 @@ def horn_orientation(object_points, camera_points, R, t):
     return True
 
 
-@njit(cache=True)
-def church_kernel(obj, img, fx, fy, cx, cy, min_conditioning, orthonormal_tolerance, sort, out):
-    """Church's poses for N ∈ {3, 4} correspondences, every check of the general path made (see the module).
+def _build(fingerprint: int) -> None:
+    """Define :func:`church_kernel`, closing over ``fingerprint`` (the source of the kernels it calls).
 
-    Parameters
-    ----------
-    obj : (N, 2) or (N, 3) float64, C-contiguous — target points, mm (z, when given, must be 0)
-    img : (N, 2) float64, C-contiguous — pixels
-    fx, fy, cx, cy : float — the camera, pixels
-    min_conditioning : float — ``_inputs.MIN_CONDITIONING``
-    orthonormal_tolerance : float — ``rotations._ORTHONORMAL_TOL``
-    sort : bool — order the kept poses by RMS (stable), else keep the candidates' order
-    out : (P3P_CANDIDATES, FAST_FIELDS) float64 — row k: R row-major, t (mm), RMS (px) of kept pose k
-
-    Returns
-    -------
-    int
-        The number of kept poses (≥ 1), or a code ≤ 0 (BAD_INPUT, NOT_DECIDED, NO_POSE): then the
-        general path decides.
+    numba keys a cached function by its own source file and closure variables, not by its callees,
+    whose machine code it links in: the fingerprint makes a change of ``_kernels`` or
+    ``_input_kernels`` a cache miss (as ``_single._build`` does for its entry point).
     """
-    n = obj.shape[0]
-    planar = np.empty((n, 2))
-    largest_xy = 0.0
-    largest_z = 0.0
-    for i in range(n):
-        for a in range(obj.shape[1]):
-            if not np.isfinite(obj[i, a]):
-                return BAD_INPUT
-        planar[i, 0], planar[i, 1] = obj[i, 0], obj[i, 1]
-        largest_xy = max(largest_xy, abs(obj[i, 0]), abs(obj[i, 1]))
-        if obj.shape[1] == 3:
-            largest_z = max(largest_z, abs(obj[i, 2]))
-    if largest_z > _PLANAR_TOLERANCE * max(largest_xy, 1e-300):
-        return BAD_INPUT
-    for points in (planar, img):  # the verdicts of _inputs._check_spread on both point sets
-        code = image_points_code(points)
+    global church_kernel
+
+    @njit(cache=True)
+    def church_kernel(obj, img, fx, fy, cx, cy, orthonormal_tolerance, sort, out):
+        """Church's poses for N ∈ {3, 4} correspondences, every remaining check of the general path made.
+
+        Parameters
+        ----------
+        obj : (N, 2) float64, C-contiguous — validated target points, not near-degenerate, mm
+        img : (N, 2) float64, C-contiguous, writable — pixels, of any values
+        fx, fy, cx, cy : float — the camera, pixels
+        orthonormal_tolerance : float — ``rotations._ORTHONORMAL_TOL``
+        sort : bool — order the kept poses by RMS (stable), else keep the candidates' order
+        out : (P3P_CANDIDATES, FAST_FIELDS) float64 — row k: R row-major, t (mm), RMS (px) of kept pose k
+
+        Returns
+        -------
+        int
+            The number of kept poses (≥ 1), or a code ≤ 0 (BAD_INPUT, NOT_DECIDED, NO_POSE): then the
+            general path decides.
+        """
+        _ = fingerprint
+        code = image_points_code(img)  # the verdicts of _inputs on the image points
         if code != POINTS_OK:
             return BAD_INPUT if code > POINTS_OK else NOT_DECIDED
-    conditioning = _conditioning(planar)
-    if not conditioning >= min_conditioning:
-        return BAD_INPUT
-    if not conditioning > min_conditioning * (1.0 + CONDITIONING_MARGIN):
-        return NOT_DECIDED
+        n = obj.shape[0]
 
-    # the unit rays of the first three points (Camera.normalise, then each row over its norm)
-    rays = np.empty((3, 3))
-    for i in range(3):
-        x = (img[i, 0] - cx) / fx
-        y = (img[i, 1] - cy) / fy
-        norm = np.sqrt(x * x + y * y + 1.0)
-        rays[i, 0], rays[i, 1], rays[i, 2] = x / norm, y / norm, 1.0 / norm
-    # eq. (21)'s terms, pairs (1,2), (2,3), (3,1): 1 − cos θ_ij = ‖b̂_i − b̂_j‖²/2 and d_ij²
-    s = np.empty(3)
-    d = np.empty(3)
-    for k in range(3):
-        i, j = k, (k + 1) % 3
-        e0, e1, e2 = rays[i, 0] - rays[j, 0], rays[i, 1] - rays[j, 1], rays[i, 2] - rays[j, 2]
-        s[k] = 0.5 * (e0 * e0 + e1 * e1 + e2 * e2)
-        f0, f1 = planar[i, 0] - planar[j, 0], planar[i, 1] - planar[j, 1]
-        d[k] = f0 * f0 + f1 * f1
-    legs = np.empty((_kernels.P3P_CANDIDATES, 3))
-    count = _kernels.p3p_leg_lengths_kernel(s[0], s[1], s[2], d[0], d[1], d[2], legs)
-    if count == 0:
-        return NO_POSE
-
-    # Horn's pose of each solution, then finish's checks of every candidate on all N points
-    object_3d = np.zeros((3, 3))
-    for i in range(3):
-        object_3d[i, 0], object_3d[i, 1] = planar[i, 0], planar[i, 1]
-    camera_points = np.empty((3, 3))
-    R = np.empty((count, 3, 3))
-    t = np.empty((count, 3))
-    for k in range(count):
+        # the unit rays of the first three points (Camera.normalise, then each row over its norm)
+        rays = np.empty((3, 3))
         for i in range(3):
-            for a in range(3):
-                camera_points[i, a] = rays[i, a] * legs[k, i]
-        if not horn_orientation(object_3d, camera_points, R[k], t[k]):
-            return NOT_DECIDED
-    for k in range(count):  # a depth within rounding of 0 (a fourth point on the camera plane) is not decided here
-        scale = abs(t[k, 0]) + abs(t[k, 1]) + abs(t[k, 2]) + largest_xy
+            x = (img[i, 0] - cx) / fx
+            y = (img[i, 1] - cy) / fy
+            norm = np.sqrt(x * x + y * y + 1.0)
+            rays[i, 0], rays[i, 1], rays[i, 2] = x / norm, y / norm, 1.0 / norm
+        # eq. (21)'s terms, pairs (1,2), (2,3), (3,1): 1 − cos θ_ij = ‖b̂_i − b̂_j‖²/2 and d_ij²
+        s = np.empty(3)
+        d = np.empty(3)
+        for k in range(3):
+            i, j = k, (k + 1) % 3
+            e0, e1, e2 = rays[i, 0] - rays[j, 0], rays[i, 1] - rays[j, 1], rays[i, 2] - rays[j, 2]
+            s[k] = 0.5 * (e0 * e0 + e1 * e1 + e2 * e2)
+            f0, f1 = obj[i, 0] - obj[j, 0], obj[i, 1] - obj[j, 1]
+            d[k] = f0 * f0 + f1 * f1
+        legs = np.empty((_kernels.P3P_CANDIDATES, 3))
+        count = _kernels.p3p_leg_lengths_kernel(s[0], s[1], s[2], d[0], d[1], d[2], legs)
+        if count == 0:
+            return NO_POSE
+
+        # Horn's pose of each solution
+        points = np.zeros((n, 3))  # the target points with z = 0
+        largest_xy = 0.0
         for i in range(n):
-            depth = R[k, 2, 0] * planar[i, 0] + R[k, 2, 1] * planar[i, 1] + t[k, 2]
-            if abs(depth) <= _DEPTH_UNDECIDED * scale:
-                return NOT_DECIDED
-    points = np.zeros((n, 3))
-    images = np.empty((count, n, 2))
-    for i in range(n):
-        points[i, 0], points[i, 1] = planar[i, 0], planar[i, 1]
-        for k in range(count):
-            images[k, i, 0], images[k, i, 1] = img[i, 0], img[i, 1]
-    rms = np.empty(count)
-    codes = np.empty(count, dtype=np.int64)
-    _kernels.check_candidates_kernel(R, t, points, images, fx, fy, cx, cy, orthonormal_tolerance, rms, codes)
-    kept = 0
-    for k in range(count):
-        if codes[k] != _kernels.CANDIDATE_OK:
-            continue
-        slot = kept  # stable insertion by RMS when sorting: after every kept pose with RMS ≤ this one's
-        if sort:
-            while slot > 0 and out[slot - 1, 12] > rms[k]:
-                for f in range(FAST_FIELDS):
-                    out[slot, f] = out[slot - 1, f]
-                slot -= 1
+            points[i, 0], points[i, 1] = obj[i, 0], obj[i, 1]
+            largest_xy = max(largest_xy, abs(obj[i, 0]), abs(obj[i, 1]))
+        object_3d = np.zeros((3, 3))
         for i in range(3):
-            for a in range(3):
-                out[slot, 3 * i + a] = R[k, i, a]
-            out[slot, 9 + i] = t[k, i]
-        out[slot, 12] = rms[k]
-        kept += 1
-    if sort:  # RMS values within rounding of each other: their order is the general path's to decide
-        for k in range(1, kept):
-            if out[k, 12] - out[k - 1, 12] <= _RMS_UNDECIDED * (1.0 + out[k, 12]):
+            object_3d[i, 0], object_3d[i, 1] = obj[i, 0], obj[i, 1]
+        camera_points = np.empty((3, 3))
+        R = np.empty((count, 3, 3))
+        t = np.empty((count, 3))
+        for k in range(count):
+            for i in range(3):
+                for a in range(3):
+                    camera_points[i, a] = rays[i, a] * legs[k, i]
+            if not horn_orientation(object_3d, camera_points, R[k], t[k]):
                 return NOT_DECIDED
-    return kept
+            # a depth within rounding of 0 (a fourth point on the camera plane) is the general path's to decide
+            scale = abs(t[k, 0]) + abs(t[k, 1]) + abs(t[k, 2]) + largest_xy
+            for i in range(n):
+                depth = R[k, 2, 0] * obj[i, 0] + R[k, 2, 1] * obj[i, 1] + t[k, 2]
+                if abs(depth) <= _DEPTH_UNDECIDED * scale:
+                    return NOT_DECIDED
+
+        # finish's checks of every candidate on all N points, the kept ones in order
+        images = np.empty((count, n, 2))
+        for k in range(count):
+            for i in range(n):
+                images[k, i, 0], images[k, i, 1] = img[i, 0], img[i, 1]
+        rms = np.empty(count)
+        codes = np.empty(count, dtype=np.int64)
+        _kernels.check_candidates_kernel(R, t, points, images, fx, fy, cx, cy, orthonormal_tolerance, rms, codes)
+        kept = 0
+        for k in range(count):
+            if codes[k] != _kernels.CANDIDATE_OK:
+                continue
+            slot = kept  # stable insertion by RMS when sorting: after every kept pose with RMS ≤ this one's
+            if sort:
+                while slot > 0 and out[slot - 1, 12] > rms[k]:
+                    for f in range(FAST_FIELDS):
+                        out[slot, f] = out[slot - 1, f]
+                    slot -= 1
+            for i in range(3):
+                for a in range(3):
+                    out[slot, 3 * i + a] = R[k, i, a]
+                out[slot, 9 + i] = t[k, i]
+            out[slot, 12] = rms[k]
+            kept += 1
+        if sort:  # RMS values within rounding of each other: their order is the general path's to decide
+            for k in range(1, kept):
+                if out[k, 12] - out[k - 1, 12] <= _RMS_UNDECIDED * (1.0 + out[k, 12]):
+                    return NOT_DECIDED
+        return kept
+
+
+_build(_source_fingerprint(_kernels, _input_kernels))
+
+#: The kernels :func:`church_kernel` calls, as they were when it was defined (compiled code binds them).
+_COMPILED_WITH = (_kernels.p3p_leg_lengths_kernel, _kernels.check_candidates_kernel, _input_kernels.image_points_code)
+
+
+def kernels_as_compiled() -> bool:
+    """Whether the kernels are still those :func:`church_kernel` calls: one replaced by name (a test
+    injecting a fault) is called only by the general path, which looks it up at each call."""
+    p3p, check, image = _COMPILED_WITH
+    return (
+        _kernels.p3p_leg_lengths_kernel is p3p
+        and _kernels.check_candidates_kernel is check
+        and _input_kernels.image_points_code is image
+    )

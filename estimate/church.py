@@ -51,7 +51,7 @@ from numpy.typing import ArrayLike, NDArray
 from checkerpose import Camera, Pose
 from checkerpose.estimate import _church_kernels, _kernels
 from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, failure, finish
-from checkerpose.estimate._inputs import MIN_CONDITIONING, correspondences, degeneracy_reason
+from checkerpose.estimate._inputs import correspondences, degeneracy_reason, remembered_planar_target
 from checkerpose.estimate._spec import estimator_metadata
 from checkerpose.estimate.absolute_orientation import absolute_orientation, matrix_orientation
 from checkerpose.rotations import _ORTHONORMAL_TOL
@@ -167,38 +167,45 @@ def _fast_estimate(
     object_points: ArrayLike,
     image_points: ArrayLike,
     camera: object,
-    max_rms_px: float,
+    max_rms_px: object,
 ) -> Estimate | None:
     """The whole estimate in one compiled call (:func:`_church_kernels.church_kernel`), or None.
 
     None whenever any check of the general path (:func:`_church_estimate`) does not pass, or cannot be
     decided to rounding here: then the general path runs, and raises or fails in its own words. A
-    success is the general path's Estimate: the same poses in the same order (to ~1e-15), the same RMS.
+    success is the general path's Estimate: the same poses in the same order (to rounding), the same RMS.
     """
-    if type(camera) is not Camera:
+    if type(camera) is not Camera or not _church_kernels.kernels_as_compiled():  # a subclass may normalise differently
+        return None
+    target = remembered_planar_target(object_points)
+    n = estimator.exact_points
+    if target is None or target[1] or len(target[0]) != n:  # refused, near-degenerate, or the wrong count
         return None
     try:
-        obj = np.ascontiguousarray(object_points, dtype=np.float64)
-        img = np.ascontiguousarray(image_points, dtype=np.float64)
+        img = np.asarray(image_points, dtype=np.float64)
     except (TypeError, ValueError):
         return None
-    n = estimator.exact_points
-    if obj.ndim != 2 or obj.shape[0] != n or obj.shape[1] not in (2, 3) or img.shape != (n, 2):
+    if img.shape != (n, 2):
         return None
+    flags = img.flags
+    if not (flags.c_contiguous and flags.aligned and flags.writeable):  # the one compiled layout
+        img = np.array(img, order="C")
     out = np.empty((_kernels.P3P_CANDIDATES, _church_kernels.FAST_FIELDS))
     count = _church_kernels.church_kernel(
-        obj, img, camera.fx, camera.fy, camera.cx, camera.cy, MIN_CONDITIONING, _ORTHONORMAL_TOL, n > 3, out
+        target[0], img, camera.fx, camera.fy, camera.cx, camera.cy, _ORTHONORMAL_TOL, n > 3, out
     )
     if count <= 0:
         return None
     rms_all = out[:count, 12].tolist()
     # implausible_rms_reason's comparison, with a margin for the rounding by which the RMS differs here
     if not (
-        isinstance(max_rms_px, (int, float)) and rms_all[0] <= max_rms_px * (1 - _RMS_LIMIT_MARGIN) - _RMS_LIMIT_MARGIN
+        isinstance(max_rms_px, (int, float, np.integer, np.floating))
+        and rms_all[0] <= max_rms_px * (1 - _RMS_LIMIT_MARGIN) - _RMS_LIMIT_MARGIN
     ):
         return None
-    poses = tuple(Pose._of_checked_rotation(row[:9].reshape(3, 3), row[9:12]) for row in out[:count])
-    return Estimate(ok=True, poses=poses, rms=rms_all[0], rms_all=tuple(rms_all), method=estimator.__name__)
+    # check_candidates_kernel checked each kept R as Pose would, and t finite: the poses own copies
+    poses = tuple([Pose._of_checked(row[:9].reshape(3, 3).copy(), row[9:12].copy()) for row in out[:count]])
+    return Estimate._success(estimator.__name__, poses, rms_all[0], tuple(rms_all), 0, None)
 
 
 def _church_estimate(

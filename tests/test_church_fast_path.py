@@ -147,10 +147,14 @@ def test_preset_three_corner_subsets_with_noise(views):
     assert count >= 100
 
 
-def test_inputs_as_lists_and_non_contiguous_arrays():
+def test_inputs_as_lists_non_contiguous_read_only_and_float32_arrays():
     img = project(TRIANGLE, Pose.from_rvec([0.3, -0.2, 0.1], [5.0, -3.0, 600.0]), CAMERA)
     _check_success(church, TRIANGLE.tolist(), img.tolist(), CAMERA)
-    _check_success(church, np.asfortranarray(TRIANGLE), img[::-1][::-1].T.copy().T, CAMERA)
+    _check_success(church, np.asfortranarray(TRIANGLE), np.asfortranarray(img), CAMERA)
+    read_only = img.copy()
+    read_only.setflags(write=False)
+    _check_success(church, TRIANGLE, read_only, CAMERA)
+    _check_success(church, TRIANGLE.astype(np.float32), img.astype(np.float32), CAMERA)
 
 
 def test_a_candidate_behind_is_dropped_and_all_behind_fails():
@@ -192,13 +196,16 @@ def _near_line(conditioning):
     return np.array([[-100.0, 0.0], [100.0, 0.0], [0.0, np.sqrt(3.0) * conditioning * 100.0]])
 
 
-@pytest.mark.parametrize("factor", [1.0 - 1e-3, 1.0 + 1e-9, 1.0 + 1e-7])
-def test_conditioning_at_the_threshold_is_left_to_the_general_path(factor):
+@pytest.mark.parametrize("factor", [1.0 - 1e-6, 1.0 + 1e-6])
+def test_the_target_verdict_at_the_threshold_is_the_general_paths(factor):
+    """The target's degeneracy verdict is the remembered one of _inputs: a thin triangle just above the
+    limit is solved by the compiled path (poses to ~ε over Horn's eigenvalue gap), just below it fails."""
     obj = _near_line(MIN_CONDITIONING * factor)
     img = project(obj, Pose.from_rvec([0.2, 0.1, 0.0], [0.0, 0.0, 600.0]), CAMERA)
-    reference = _check_fallback(church, obj, img, CAMERA)
-    assert reference.ok == (factor > 1.0)
-    _check_success(church, _near_line(MIN_CONDITIONING * 1.01), img, CAMERA)
+    if factor > 1.0:
+        _check_success(church, obj, img, CAMERA)
+    else:
+        assert _check_fallback(church, obj, img, CAMERA).reason.startswith("near-degenerate target")
 
 
 BAD_INPUTS = {
@@ -227,9 +234,14 @@ def test_bad_input_is_refused_in_the_general_paths_words(case):
     _check_fallback(church, TRIANGLE if obj is None else obj, good_img if img is None else img, CAMERA)
 
 
-def test_not_a_camera_and_the_matrix_rotation_take_the_general_path():
+class _Shifted(Camera):
+    """A Camera subclass (it might normalise differently): left to the general path."""
+
+
+def test_not_a_camera_a_subclass_and_the_matrix_rotation_take_the_general_path():
     img = project(TRIANGLE, Pose.from_rvec([0.3, -0.2, 0.1], [5.0, -3.0, 600.0]), CAMERA)
     _check_fallback(church, TRIANGLE, img, {"fx": 800.0})
+    _check_fallback(church, TRIANGLE, img, _Shifted(800.0, 800.0, 320.0, 240.0, 640, 480))
     matrix = church(TRIANGLE, img, CAMERA, rotation="matrix")
     _assert_same(matrix, _church_estimate(church, TRIANGLE, img, CAMERA, "matrix", 10.0))
     with pytest.raises(ValueError, match="expected rotation 'horn' or 'matrix'"):
@@ -271,3 +283,26 @@ def test_horn_orientation_is_absolute_orientation_on_noisy_sets():
         error = max(np.max(np.abs(R - R_ref)), np.max(np.abs(t - t_ref)) / np.linalg.norm(t_ref))
         worst = max(worst, error / max(1e-12, 100 * np.finfo(np.float64).eps / gap))
     assert worst <= 1.0, worst
+
+
+@pytest.mark.parametrize("name", ["p3p_leg_lengths_kernel", "check_candidates_kernel"])
+def test_a_kernel_replaced_by_name_is_called_by_the_general_path(monkeypatch, name):
+    """Compiled code binds the kernels it calls; a replaced one (a test's fault injection) is honoured."""
+    from checkerpose.estimate import _kernels
+
+    img = project(TRIANGLE, Pose.from_rvec([0.3, -0.2, 0.1], [5.0, -3.0, 600.0]), CAMERA)
+    calls = []
+    real = getattr(_kernels, name)
+    monkeypatch.setattr(_kernels, name, lambda *args: calls.append(name) or real(*args))
+    assert _fast_estimate(church, TRIANGLE, img, CAMERA, 10.0) is None
+    assert church(TRIANGLE, img, CAMERA) and calls
+
+
+def test_numpy_scalar_options_and_odd_limits():
+    img = project(TRIANGLE, Pose.from_rvec([0.3, -0.2, 0.1], [5.0, -3.0, 600.0]), CAMERA)
+    for limit in (np.float64(10.0), np.float32(10.0), np.int64(10), 10, True):
+        _check_success(church, TRIANGLE, img, CAMERA, max_rms_px=limit)
+    with pytest.raises(TypeError):
+        _general(church, TRIANGLE, img, CAMERA, max_rms_px="10")
+    with pytest.raises(TypeError):
+        church(TRIANGLE, img, CAMERA, max_rms_px="10")
