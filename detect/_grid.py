@@ -128,11 +128,11 @@ def oriented_detection(
 
     The orientation is resolved (:func:`orient`), the corners are refined if ``refine`` is given
     (e.g. :func:`~checkerpose.detect._refine.refine_xcorners`; a corner it refuses is not found, with
-    its reason), then every corner is checked against the image and the grid
-    (:func:`~checkerpose.detect._verify.verify_corners`); corners that fail are not found. ``ok``
-    when every corner was found and verified, ``partial`` when some were not (the reason says which
-    checks failed), ``not_found`` when the orientation cannot be verified or
-    fewer than :data:`~checkerpose.detect._verify.MIN_VERIFIED_FRACTION` of the corners remain.
+    its reason; the verification judges its fit rather than fitting anew), then every corner is
+    checked against the image and the grid (:func:`~checkerpose.detect._verify.verify_corners`);
+    corners that fail are not found. ``ok`` when every corner was found and verified, ``partial`` when
+    some were not (the reason says which checks failed), ``not_found`` when the orientation cannot be
+    verified or fewer than :data:`~checkerpose.detect._verify.MIN_VERIFIED_FRACTION` of the corners remain.
     """
     n = len(target.corners())
     image = np.asarray(image, dtype=np.float64)
@@ -141,12 +141,13 @@ def oriented_detection(
         return Detection.not_found(n, reason, detector)
     reported = np.all(np.isfinite(ordered), axis=1)
     missing = [f"{int(n - reported.sum())} not detected"] if not reported.all() else []
+    refinement = None
     if refine is not None:
         refinement = refine(image, ordered, target)
         missing += [f"{int(mask.sum())} {why}" for why, mask in refinement.refused.items() if mask.any()]
         ordered = refinement.corners
         reported = np.all(np.isfinite(ordered), axis=1)
-    verified, failures = verify_corners(image, ordered, target)
+    verified, failures = verify_corners(image, ordered, target, refinement)
     found = reported & verified
     reason = "; ".join(missing + ([failures] if failures else []))
     if found.all():

@@ -22,9 +22,9 @@ longer holds:
    sides (the verification refuses a blur beyond 0.2 of the spacing).
 
 A corner is refined only where the fit can be trusted; otherwise it is reported as not found, with
-the reason (:data:`REFUSALS`): the final fit did not converge, the junction it found is not inside
-the image with its blurred core (3 σ + 1 px: beyond the edge the fit extrapolates where the lines
-cross), the block is too small for a disc of :data:`MIN_RADIUS_PX`, or the fit moved it more than
+the reason (:data:`REFUSALS`): the block is too small for a disc of :data:`MIN_RADIUS_PX`, the
+final fit did not converge, the junction it found is not inside the image with its blurred core
+(3 σ + 1 px: beyond the edge the fit extrapolates where the lines cross), or the fit moved it more than
 :data:`~checkerpose.detect._verify.AGREEMENT_PX` from the search's corner (the two disagree, and
 which one is wrong cannot be told).
 """
@@ -60,9 +60,9 @@ REFINE_ITERATIONS = 30
 
 #: Why a corner's refinement is refused (the keys of :attr:`Refinement.refused`), in the order checked.
 REFUSALS = (
+    f"its 2×2 block of squares leaves no window of {MIN_RADIUS_PX:g} px radius",
     "the X-junction fit did not converge",
     "its blurred junction (3 σ + 1 px about the fit) is not inside the image",
-    f"its 2×2 block of squares leaves no window of {MIN_RADIUS_PX:g} px radius",
     f"the X-junction fit moved it more than {AGREEMENT_PX:g} px from the search's corner",
 )
 
@@ -77,6 +77,8 @@ class Refinement:
     refused : dict of str → (N,) bool
         For each reason of :data:`REFUSALS`, the corners refused for it (each corner under its first).
     sigma : (N,) the blur σ of the final fit, px
+    contrast : (N,) its contrast b (:class:`~checkerpose.detect._xcorner.XCornerFit`)
+    residual_rms : (N,) its residual RMS, image units
     radius : (N,) its window radius, px
     covariance : (N, 2, 2) its corner's covariance, px² (:class:`~checkerpose.detect._xcorner.XCornerFit`)
     """
@@ -84,6 +86,8 @@ class Refinement:
     corners: NDArray[np.float64]
     refused: dict[str, NDArray[np.bool_]]
     sigma: NDArray[np.float64]
+    contrast: NDArray[np.float64]
+    residual_rms: NDArray[np.float64]
     radius: NDArray[np.float64]
     covariance: NDArray[np.float64]
 
@@ -139,14 +143,12 @@ def refine_xcorners(image: NDArray, corners: NDArray, target: Target) -> Refinem
     indices = grid_indices(target.pattern)
     given = np.all(np.isfinite(corners), axis=1)
     refined = np.full((n, 2), np.nan)
-    sigma, radius = np.full(n, np.nan), np.full(n, np.nan)
+    sigma, contrast, residual_rms, radius = (np.full(n, np.nan) for _ in range(4))
     covariance = np.full((n, 2, 2), np.nan)
     refused = {reason: np.zeros(n, bool) for reason in REFUSALS}
-    if given.sum() < 4:
-        return Refinement(refined, refused, sigma, radius, covariance)
-    H, _ = cv2.findHomography(indices[given], corners[given], cv2.LMEDS)
+    H = cv2.findHomography(indices[given], corners[given], cv2.LMEDS)[0] if given.sum() >= 4 else None
     if H is None:
-        return Refinement(refined, refused, sigma, radius, covariance)
+        return Refinement(refined, refused, sigma, contrast, residual_rms, radius, covariance)
     rows = np.flatnonzero(given)
     start = corners[rows]
     directions, _ = grid_frame(H, indices[rows])
@@ -156,8 +158,16 @@ def refine_xcorners(image: NDArray, corners: NDArray, target: Target) -> Refinem
     blur = np.where(np.isfinite(first.sigma), first.sigma, 0.0)
     window = np.minimum(distance - (BLUR_MARGIN * blur + PIXEL_MARGIN_PX), MAX_REFINE_RADIUS_PX)
     window = np.maximum(window, FIRST_WINDOW_FRACTION * distance)
+    # from the first fit's parameters (a corner without them is left unconverged, hence refused)
     final = fit_xcorners(
-        image, moved_on, directions, window, REFINE_ITERATIONS, MAX_REFINE_RADIUS_PX, REFINE_TOLERANCE_PX
+        image,
+        moved_on,
+        directions,
+        window,
+        REFINE_ITERATIONS,
+        MAX_REFINE_RADIUS_PX,
+        REFINE_TOLERANCE_PX,
+        start=first.parameters,
     )
     height, width = image.shape
     core = BLUR_MARGIN * final.sigma + PIXEL_MARGIN_PX
@@ -166,9 +176,9 @@ def refine_xcorners(image: NDArray, corners: NDArray, target: Target) -> Refinem
             final.corners + core[:, None] <= np.array([width, height]) - 0.5, axis=1
         )
         failures = (
+            ~(window >= MIN_RADIUS_PX),
             ~final.converged,
             ~inside,
-            ~(window >= MIN_RADIUS_PX),
             ~(np.linalg.norm(final.corners - start, axis=1) <= AGREEMENT_PX),
         )
     left = np.ones(len(rows), bool)
@@ -177,5 +187,6 @@ def refine_xcorners(image: NDArray, corners: NDArray, target: Target) -> Refinem
         left &= ~failed
     kept = rows[left]
     refined[kept] = final.corners[left]
-    sigma[rows], radius[rows], covariance[rows] = final.sigma, window, final.covariance
-    return Refinement(refined, refused, sigma, radius, covariance)
+    sigma[rows], contrast[rows], residual_rms[rows] = final.sigma, final.contrast, final.residual_rms
+    radius[rows], covariance[rows] = window, final.covariance
+    return Refinement(refined, refused, sigma, contrast, residual_rms, radius, covariance)

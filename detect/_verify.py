@@ -208,7 +208,9 @@ def _outline_ring(pattern: tuple[int, int]) -> NDArray:
     return np.column_stack([i[ring], j[ring]])
 
 
-def verify_corners(image: NDArray, corners: NDArray, target: Target) -> tuple[NDArray[np.bool_], str]:
+def verify_corners(
+    image: NDArray, corners: NDArray, target: Target, fit: object | None = None
+) -> tuple[NDArray[np.bool_], str]:
     """Which reported corners the image and the grid confirm.
 
     Parameters
@@ -216,6 +218,11 @@ def verify_corners(image: NDArray, corners: NDArray, target: Target) -> tuple[ND
     image : (H, W) float grey image
     corners : (N, 2) px in ``Target.corners()`` order, NaN where not found
     target : Target
+    fit : optional
+        The X-junction fit the corners already are (a
+        :class:`~checkerpose.detect._refine.Refinement`: ``corners``, ``contrast``, ``residual_rms`` and
+        ``sigma``, (N, …) in the same order), whose contrast, residual and blur check 1 then judges
+        instead of fitting anew; its corners must be the reported ones.
 
     Returns
     -------
@@ -233,11 +240,15 @@ def verify_corners(image: NDArray, corners: NDArray, target: Target) -> tuple[ND
         return np.zeros(len(corners), bool), "too few corners to check against the grid"
     directions, spacing = grid_frame(H, indices)
     verified = reported.copy()
-    fit = fit_xcorners(image, corners[reported], directions[reported], WINDOW_FRACTION * spacing[reported])
     contrast, residual_rms, sigma = (np.full(len(corners), np.nan) for _ in range(3))
     fitted = np.full((len(corners), 2), np.nan)
-    fitted[reported], contrast[reported] = fit.corners, fit.contrast
-    residual_rms[reported], sigma[reported] = fit.residual_rms, fit.sigma
+    if fit is None:
+        fit = fit_xcorners(image, corners[reported], directions[reported], WINDOW_FRACTION * spacing[reported])
+        fitted[reported], contrast[reported] = fit.corners, fit.contrast
+        residual_rms[reported], sigma[reported] = fit.residual_rms, fit.sigma
+    else:
+        fitted[reported], contrast[reported] = fit.corners[reported], fit.contrast[reported]
+        residual_rms[reported], sigma[reported] = fit.residual_rms[reported], fit.sigma[reported]
     # the square in the +x, +y quadrant of corner (i, j) is dark where i + j is even (see _grid.square_contrast)
     expected_sign = np.where(indices.sum(axis=1) % 2 == 0, 1.0, -1.0)
     with np.errstate(invalid="ignore"):

@@ -54,6 +54,8 @@ class XCornerFit:
     converged : (K,) bool, the last step moved the corner by less than the tolerance
     covariance : (K, 2, 2) the corner's covariance, px²: the residual variance times the corner block of
         (JᵀJ)⁻¹ at the fit (Gauss–Newton; white noise assumed)
+    parameters : (K, 9) the fitted model in image pixels: corner x, y, the two lines' angles (rad),
+        log σ, a, b, g_x, g_y of ``a + b · erf · erf + g · x`` (x in image pixels)
     """
 
     corners: NDArray[np.float64]
@@ -63,6 +65,23 @@ class XCornerFit:
     iterations: NDArray[np.int64]
     converged: NDArray[np.bool_]
     covariance: NDArray[np.float64]
+    parameters: NDArray[np.float64]
+
+
+def _absolute(p: NDArray, centre: NDArray) -> NDArray:
+    """Parameters about window centres (K, 2) → in image pixels: the corner, and the offset a at pixel (0, 0)."""
+    out = p.copy()
+    out[:, 0:2] += centre
+    out[:, 5] -= p[:, 7] * centre[:, 0] + p[:, 8] * centre[:, 1]
+    return out
+
+
+def _relative(parameters: NDArray, centre: NDArray) -> NDArray:
+    """The inverse of :func:`_absolute`."""
+    p = parameters.copy()
+    p[:, 0:2] -= centre
+    p[:, 5] += parameters[:, 7] * centre[:, 0] + parameters[:, 8] * centre[:, 1]
+    return p
 
 
 @njit(cache=True)
@@ -139,6 +158,7 @@ def fit_xcorners(
     iterations: int = 15,
     max_radius: float = MAX_RADIUS_PX,
     tolerance: float = STEP_TOLERANCE_PX,
+    start: NDArray | None = None,
 ) -> XCornerFit:
     """Fit the blurred X-junction model around each corner.
 
@@ -157,6 +177,10 @@ def fit_xcorners(
     tolerance : float
         A step that moves the corner by less than this (px, each axis) ends its iteration
         (:data:`STEP_TOLERANCE_PX` by default).
+    start : (K, 9), optional
+        An earlier fit's :attr:`XCornerFit.parameters` to start from (its corner, lines, blur and
+        linear terms; ``corners`` then only places the window). Default: the corners and directions
+        given, σ = 1 px, and the linear terms fitted to them.
 
     Returns
     -------
@@ -177,6 +201,7 @@ def fit_xcorners(
             np.empty(0, int),
             np.empty(0, bool),
             np.empty((0, 2, 2)),
+            np.empty((0, _N_PARAMETERS)),
         )
     radius = np.minimum(np.asarray(radius, dtype=np.float64), max_radius)
     reach = int(np.ceil(np.nanmax(radius)))
@@ -192,16 +217,20 @@ def fit_xcorners(
     in_disc = np.arange(len(offsets))[None] < window[:, None]
     count = (inside & in_disc).sum(axis=1)
     observed = image[np.clip(pixels[..., 1], 0, height - 1), np.clip(pixels[..., 0], 0, width - 1)]
-    p = np.zeros((n, _N_PARAMETERS))
-    p[:, 0:2] = corners - centre
-    p[:, 2:4] = np.arctan2(directions[..., 1], directions[..., 0])
     normal, gradient, cost = np.zeros((n, 9, 9)), np.zeros((n, 9)), np.zeros(n)
     usable = count > _N_PARAMETERS
-    # the linear parameters (a, b, g) by linear least squares at the starting geometry (σ = 1 px):
-    # with them zero the residual is the image itself
-    _normal_equations(p, offsets, observed, inside, window, usable, normal, gradient, cost)
-    linear = np.linalg.solve(normal[usable][:, 5:, 5:] + 1e-12 * np.eye(4), gradient[usable][:, 5:, None])[..., 0]
-    p[np.flatnonzero(usable)[:, None], np.arange(5, 9)[None]] = linear
+    if start is None:
+        p = np.zeros((n, _N_PARAMETERS))
+        p[:, 0:2] = corners - centre
+        p[:, 2:4] = np.arctan2(directions[..., 1], directions[..., 0])
+        # the linear parameters (a, b, g) by linear least squares at the starting geometry (σ = 1 px):
+        # with them zero the residual is the image itself
+        _normal_equations(p, offsets, observed, inside, window, usable, normal, gradient, cost)
+        linear = np.linalg.solve(normal[usable][:, 5:, 5:] + 1e-12 * np.eye(4), gradient[usable][:, 5:, None])[..., 0]
+        p[np.flatnonzero(usable)[:, None], np.arange(5, 9)[None]] = linear
+    else:
+        p = _relative(np.asarray(start, dtype=np.float64), centre)
+        usable &= np.all(np.isfinite(p), axis=1)
     _normal_equations(p, offsets, observed, inside, window, usable, normal, gradient, cost)
     damping = np.full(n, 1e-3)
     log_sigma_bounds = (np.log(0.2), np.log(np.maximum(radius / 2.0, 0.3)))
@@ -241,6 +270,8 @@ def fit_xcorners(
     rows = np.flatnonzero(usable)
     inverse = np.linalg.pinv(normal[rows], hermitian=True)[:, 0:2, 0:2]
     covariance[rows] = residual_rms[rows, None, None] ** 2 * inverse
+    parameters = _absolute(p, centre)
+    parameters[~usable] = np.nan
     return XCornerFit(
         fitted,
         np.where(usable, p[:, 6], np.nan),
@@ -249,4 +280,5 @@ def fit_xcorners(
         steps,
         converged & usable,
         covariance,
+        parameters,
     )

@@ -14,8 +14,11 @@ found, with the reason.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import cv2
 import numpy as np
+from numpy.typing import NDArray
 
 from checkerpose import Target
 from checkerpose.detect._detection import Detection, as_grey8, as_grey_float, detector_docstring
@@ -23,18 +26,26 @@ from checkerpose.detect._grid import oriented_detection
 from checkerpose.detect._refine import refine_xcorners
 from checkerpose.detect._subpix import corner_spacing, refine_corners
 
-__all__ = ["classic"]
+__all__ = ["classic", "classic_cornersubpix", "quad_search"]
 
 #: σ (px) of the Gaussians the quad search sees, in turn until one finds the board.
 SEARCH_SMOOTHING_PX = (1.5, 0.75)
+#: The reason when no pass found the board.
+NOT_FOUND = "cv2.findChessboardCorners found no complete board"
 
 
-@detector_docstring
-def classic(image: object, target: Target) -> Detection:
-    """Detect the inner corners with OpenCV's classic detector, start them with cornerSubPix (on 8 bits) and
-    place them by the blurred X-junction fit (on the full bit depth)."""
-    grey = as_grey8(image)
-    n = len(target.corners())
+def quad_search(grey: NDArray[np.uint8], target: Target) -> NDArray[np.float32] | None:
+    """cv2.findChessboardCorners on the image smoothed at each σ of :data:`SEARCH_SMOOTHING_PX` in turn.
+
+    Parameters
+    ----------
+    grey : (H, W) uint8
+    target : Target
+
+    Returns
+    -------
+    (N, 1, 2) float32 corners in OpenCV's order for ``target.pattern``, px, or None if no pass found the board.
+    """
     for sigma in SEARCH_SMOOTHING_PX:
         found, corners = cv2.findChessboardCorners(
             cv2.GaussianBlur(grey, (0, 0), sigma),
@@ -42,8 +53,29 @@ def classic(image: object, target: Target) -> Detection:
             flags=cv2.CALIB_CB_ADAPTIVE_THRESH + cv2.CALIB_CB_NORMALIZE_IMAGE,
         )
         if found:
-            break
-    if not found:
-        return Detection.not_found(n, "cv2.findChessboardCorners found no complete board", "classic")
+            return corners
+    return None
+
+
+def _searched_and_refined(image: object, target: Target, name: str, refine: Callable | None) -> Detection:
+    """The quad search, cornerSubPix on 8 bits, then ``refine`` (if any) and the verification."""
+    grey = as_grey8(image)
+    corners = quad_search(grey, target)
+    if corners is None:
+        return Detection.not_found(len(target.corners()), NOT_FOUND, name)
     start = refine_corners(grey, corners, corner_spacing(corners, target.pattern))
-    return oriented_detection(as_grey_float(image), start.astype(np.float64), target, "classic", refine_xcorners)
+    return oriented_detection(as_grey_float(image), start.astype(np.float64), target, name, refine)
+
+
+@detector_docstring
+def classic(image: object, target: Target) -> Detection:
+    """Detect the inner corners with OpenCV's classic detector, start them with cornerSubPix (on 8 bits) and
+    place them by the blurred X-junction fit (on the full bit depth)."""
+    return _searched_and_refined(image, target, "classic", refine_xcorners)
+
+
+@detector_docstring
+def classic_cornersubpix(image: object, target: Target) -> Detection:
+    """``classic`` without its X-junction fit: the search's corners refined by cornerSubPix on 8 bits and
+    verified, as ``classic`` reported them before (a reference for the benchmark; not registered)."""
+    return _searched_and_refined(image, target, "classic_cornersubpix", None)

@@ -216,7 +216,7 @@ def test_a_fit_that_does_not_converge_reports_no_corner(photo, monkeypatch):
     start = truth + np.random.default_rng(0).normal(0.0, 0.1, truth.shape)
     detection = oriented_detection(image, start, TARGET, "classic", refine_module.refine_xcorners)
     assert detection.status == "not_found" and not detection.found.any()
-    assert f"{len(truth)} {REFUSALS[0]}" in detection.reason
+    assert f"{len(truth)} {REFUSALS[1]}" in detection.reason
 
 
 def test_a_window_cut_by_the_image_edge_is_refused(photo):
@@ -228,7 +228,7 @@ def test_a_window_cut_by_the_image_edge_is_refused(photo):
     cropped = image[:, left:]
     start = truth - [left, 0.0]
     refinement = refine_xcorners(cropped, start, TARGET)
-    cut = refinement.refused[REFUSALS[1]]
+    cut = refinement.refused[REFUSALS[2]]
     assert cut[leftmost] and np.all(start[cut, 0] < 5.0), start[cut]  # 3 σ + 1 px of a 1 px blur
     kept = np.all(np.isfinite(refinement.corners), axis=1)
     assert kept.sum() == len(truth) - cut.sum()
@@ -241,5 +241,5 @@ def test_a_board_too_small_for_a_window_is_refused():
     exact = oracle_image(CAMERA, TARGET, pose, 0.05, 0.85, 0.2, texels_per_square(TARGET))
     truth = project(TARGET.corners(), pose, CAMERA)
     refinement = refine_xcorners(exact, truth, TARGET)
-    assert refinement.refused[REFUSALS[2]].all()
+    assert refinement.refused[REFUSALS[0]].all()
     assert np.all(np.isnan(refinement.corners))
