@@ -62,91 +62,96 @@ _NO_COVARIANCE = np.empty((6, 6))
 
 
 @njit(cache=True)
-def _jacobi_eigen(A, eigenvalues, V):
-    """Eigen-decomposition of a symmetric matrix by cyclic Jacobi rotations: A = V diag(λ) Vᵀ.
+def _jacobi_rotations(A, V):
+    """Cyclic Jacobi rotations until A (n, n, symmetric, overwritten) is diagonal: A₀ = V·diag(A)·Vᵀ.
 
-    A (n, n) is overwritten. Stops when every off-diagonal element is below ε·sqrt(|a_pp a_qq|), the
-    criterion under which Jacobi gives positive definite matrices' eigenvalues to high relative accuracy
-    (Demmel & Veselić 1992). Returns False if it did not converge.
+    Stops when every off-diagonal element is below ε·sqrt(|a_pp a_qq|), the criterion under which
+    Jacobi gives a positive definite matrix's eigenvalues to high relative accuracy (Demmel & Veselić
+    1992). Loop bounds from the shapes, not constants: LLVM then does not unroll the 6 × 6 loops, which
+    makes the first call compile in a fraction of the time. Returns False if it did not converge.
     """
     n = A.shape[0]
     for i in range(n):
         for j in range(n):
             V[i, j] = 1.0 if i == j else 0.0
-    converged = False
     for _ in range(_MAX_SWEEPS):
         rotated = False
         for p in range(n - 1):
             for q in range(p + 1, n):
                 apq = A[p, q]
-                if abs(apq) <= 2.220446049250313e-16 * np.sqrt(abs(A[p, p] * A[q, q])) or apq == 0.0:
+                if apq == 0.0 or abs(apq) <= 2.220446049250313e-16 * np.sqrt(abs(A[p, p] * A[q, q])):
                     continue
                 rotated = True
-                theta = (A[q, q] - A[p, p]) / (2.0 * apq)
+                theta = (A[q, q] - A[p, p]) / (2.0 * apq)  # the rotation that zeroes a_pq (Rutishauser)
                 if abs(theta) > 1e150:
                     tangent = 0.5 / theta
                 else:
                     tangent = (1.0 if theta >= 0.0 else -1.0) / (abs(theta) + np.sqrt(theta * theta + 1.0))
                 c = 1.0 / np.sqrt(tangent * tangent + 1.0)
                 s = tangent * c
-                for k in range(n):  # A ← A·G (columns p, q)
-                    akp = A[k, p]
-                    akq = A[k, q]
-                    A[k, p] = c * akp - s * akq
-                    A[k, q] = s * akp + c * akq
-                for k in range(n):  # A ← Gᵀ·A (rows p, q)
-                    apk = A[p, k]
-                    aqk = A[q, k]
-                    A[p, k] = c * apk - s * aqk
-                    A[q, k] = s * apk + c * aqk
+                for k in range(n):  # A ← A·G (columns p, q), then A ← Gᵀ·A (rows p, q), V ← V·G
+                    akp, akq = A[k, p], A[k, q]
+                    A[k, p], A[k, q] = c * akp - s * akq, s * akp + c * akq
+                for k in range(n):
+                    apk, aqk = A[p, k], A[q, k]
+                    A[p, k], A[q, k] = c * apk - s * aqk, s * apk + c * aqk
+                    vkp, vkq = V[k, p], V[k, q]
+                    V[k, p], V[k, q] = c * vkp - s * vkq, s * vkp + c * vkq
                 A[p, q] = 0.0
                 A[q, p] = 0.0
-                for k in range(n):  # V ← V·G
-                    vkp = V[k, p]
-                    vkq = V[k, q]
-                    V[k, p] = c * vkp - s * vkq
-                    V[k, q] = s * vkp + c * vkq
         if not rotated:
-            converged = True
-            break
-    for i in range(n):
-        eigenvalues[i] = A[i, i]
-    return converged
+            return True
+    return False
 
 
 @njit(cache=True)
 def _covariance(JtJ_q, variance, covariance):
-    """σ²·I⁻¹ of I = JᵀJ over (ω, t), from the kernel's JᵀJ over (q, t); False where the general path decides.
+    """σ²·I⁻¹ of I = JᵀJ over (ω, t), from the kernel's JᵀJ over (q, t), where the general path gives one.
 
-    Writes ``covariance`` (6, 6) and returns (decided, has_covariance): the general path's
-    ``np.linalg.cond(I) < 1e14`` (cond = λ_max/λ_min for symmetric positive definite I).
+    The general path's rule is ``np.linalg.cond(I) < 1e14``; for symmetric positive definite I, cond
+    = λ_max/λ_min, here from Jacobi's eigenvalues, and I⁻¹ = V·diag(1/λ)·Vᵀ.
+
+    Parameters
+    ----------
+    JtJ_q : (6, 6)
+        JᵀJ over (q, t): q the quaternion's vector part, ∂/∂q = 2·∂/∂ω at q = 0.
+    variance : float
+        σ², px².
+    covariance : (6, 6)
+        Written where there is a covariance.
+
+    Returns
+    -------
+    decided : bool
+        False where the general path must decide: I not positive definite here, or cond within
+        :data:`COND_UNDECIDED_FACTOR` of the limit.
+    has_covariance : bool
     """
-    information = np.empty((6, 6))
-    for r in range(6):
-        for c in range(6):
-            scale = (0.5 if r < 3 else 1.0) * (0.5 if c < 3 else 1.0)  # J_q = J_ω·diag(2, 2, 2, 1, 1, 1)
-            information[r, c] = JtJ_q[r, c] * scale
-    eigenvalues = np.empty(6)
-    V = np.empty((6, 6))
-    if not _jacobi_eigen(information, eigenvalues, V):
+    n = JtJ_q.shape[0]
+    information = np.empty((n, n))
+    for r in range(n):
+        for c in range(n):  # J_q = J_ω·diag(2, 2, 2, 1, 1, 1): halve the rotation rows and columns (exact)
+            information[r, c] = JtJ_q[r, c] * (0.5 if r < 3 else 1.0) * (0.5 if c < 3 else 1.0)
+    V = np.empty((n, n))
+    if not _jacobi_rotations(information, V):
         return False, False
-    smallest = eigenvalues[0]
-    largest = eigenvalues[0]
-    for k in range(1, 6):
-        smallest = min(smallest, eigenvalues[k])
-        largest = max(largest, eigenvalues[k])
-    if not (smallest > 0.0 and np.isfinite(largest)):
+    smallest = np.inf
+    largest = -np.inf
+    for k in range(n):
+        smallest = min(smallest, information[k, k])
+        largest = max(largest, information[k, k])
+    if not (smallest > 0.0 and largest < np.inf):
         return False, False
     cond = largest / smallest
     if cond >= MAX_COND * COND_UNDECIDED_FACTOR:
         return True, False
     if cond >= MAX_COND / COND_UNDECIDED_FACTOR:
         return False, False
-    for r in range(6):
-        for c in range(6):
+    for r in range(n):
+        for c in range(n):
             total = 0.0
-            for k in range(6):
-                total += V[r, k] * V[c, k] / eigenvalues[k]
+            for k in range(n):
+                total += V[r, k] * V[c, k] / information[k, k]
             covariance[r, c] = variance * total
     return True, True
 

@@ -467,3 +467,20 @@ def test_a_kernel_replaced_by_name_is_called_by_the_general_path(monkeypatch, na
     assert _single.perspective_fast(points, image, camera, "auto", 50, None, 10.0) is None
     assert _single.projective_fast(points, image, camera, 10.0) is None
     assert perspective(points, image, camera) and calls
+
+
+def test_the_entry_points_cache_key_holds_the_source_of_the_kernels_it_links(tmp_path):
+    """numba keys a cached function by its own file and closure, not by its callees': the fingerprint of
+    the callees' source is a closure variable, so an edit of _kernels.py recompiles the entry point."""
+    from checkerpose.estimate import _kernels
+
+    (closure,) = _single.single_estimate.py_func.__closure__
+    assert closure.cell_contents == _single._source_fingerprint(_kernels, _input_kernels)
+
+    class Module:
+        __file__ = str(tmp_path / "kernels.py")
+
+    (tmp_path / "kernels.py").write_text("x = 1\n")
+    before = _single._source_fingerprint(Module)
+    (tmp_path / "kernels.py").write_text("x = 2\n")
+    assert _single._source_fingerprint(Module) != before
