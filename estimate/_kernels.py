@@ -73,12 +73,12 @@ def _copy_matrix(source, target):
 def _projective_work(n):
     """Work arrays of the projective method for N points.
 
-    Returns ``(Q (N, 3), system (8, 9), gram (3, 3), projections (3, 6), sol (8,))``: the orthonormal
+    Returns ``(Q (3, N), system (8, 9), gram (3, 3), projections (3, 6), sol (8,))``: the orthonormal
     basis, the Gram–Schmidt factor and the projections Qᵀz of the partitioned least squares, the
     augmented square system of eq. (20), and T's eight unknowns.
     """
     return (
-        np.empty((n, 3)),
+        np.empty((3, n)),
         np.empty((8, 9)),
         np.empty((3, 3)),
         np.empty((3, 6)),
@@ -166,10 +166,56 @@ def _dlt_square_system(obj, xn, sol, system):
 def _dlt_partitioned_least_squares(obj, xn, sol):
     """``_partitioned_least_squares`` with its own work arrays: sol (8,) receives T's unknowns."""
     Q, _, gram, projections, _ = _projective_work(obj.shape[0])
+    status = _orthonormal_basis(obj, Q, gram)
+    if status != OK:
+        return status
     return _partitioned_least_squares(obj, xn, sol, Q, gram, projections)
 
 
-@njit(cache=True)
+#: fastmath flags of the sums over the points (the partitioned least squares, the normal equations):
+#: reassociation (vectorised sums) and contraction (fused multiply-adds). Neither assumes finite values,
+#: so a NaN or inf still propagates to the checks.
+_SUMS_FASTMATH = {"reassoc", "contract"}
+
+
+@njit(cache=True, fastmath=_SUMS_FASTMATH, error_model="numpy")
+def _orthonormal_basis(obj, Q, gram):
+    """Q (3, N): an orthonormal basis of the columns 1, x, y of A1 (Gram–Schmidt, twice); gram (3, 3) its
+    upper triangular factor, A1 = Qᵀ·gram. Depends on the target only, so a batch computes it once.
+
+    Returns SINGULAR_SYSTEM where the columns are dependent (a zero norm), else OK. The sums are
+    reassociated (``_SUMS_FASTMATH``); the only division is by a norm checked non-zero.
+    """
+    n = obj.shape[0]
+    for k in range(3):
+        for j in range(3):
+            gram[k, j] = 0.0
+    for i in range(n):
+        Q[0, i] = 1.0
+        Q[1, i] = obj[i, 0]
+        Q[2, i] = obj[i, 1]
+    for j in range(3):
+        for _ in range(2):  # re-orthogonalisation keeps Q orthonormal to rounding
+            for k in range(j):
+                d = 0.0
+                for i in range(n):
+                    d += Q[k, i] * Q[j, i]
+                gram[k, j] += d
+                for i in range(n):
+                    Q[j, i] -= d * Q[k, i]
+        norm = 0.0
+        for i in range(n):
+            norm += Q[j, i] * Q[j, i]
+        norm = np.sqrt(norm)
+        if norm == 0.0:
+            return SINGULAR_SYSTEM
+        gram[j, j] = norm
+        for i in range(n):
+            Q[j, i] /= norm
+    return OK
+
+
+@njit(cache=True, fastmath=_SUMS_FASTMATH, error_model="numpy")
 def _partitioned_least_squares(obj, xn, sol, Q, gram, projections):
     """Least squares of eq. (17) with t33 = 1 for N > 4, exploiting its block structure.
 
@@ -180,61 +226,52 @@ def _partitioned_least_squares(obj, xn, sol, Q, gram, projections):
     are A1⁺(u + Uc) and A1⁺(v + Vc); with P = I − A1 A1⁺ what remains is
     min ‖P(u + Uc)‖² + ‖P(v + Vc)‖², a 2 × 2 system in c. The same minimiser
     as the full 2N × 8 least squares, in O(N) operations; P through an
-    orthonormal basis Q of the columns of A1 (Gram–Schmidt, twice).
+    orthonormal basis Q of the columns of A1 (``_orthonormal_basis``: Q (3, N), gram (3, 3)).
 
-    Work arrays: Q (N, 3), gram (3, 3) the Gram–Schmidt factor, projections (3, 6) Qᵀz of the columns
-    z = u, v, x·u, y·u, x·v, y·v (computed from the points where used, not stored).
+    Work array: projections (3, 6), Qᵀz of the columns z = u, v, x·u, y·u, x·v, y·v (computed from the
+    points where used, not stored). The sums over the points are reassociated (``_SUMS_FASTMATH``);
+    every division is by a norm or a determinant checked non-zero (``error_model="numpy"`` raises
+    nothing then).
     """
     n = obj.shape[0]
-    for k in range(3):
-        for j in range(3):
-            gram[k, j] = 0.0
+    p00 = p01 = p02 = p03 = p04 = p05 = 0.0  # Qᵀz, one pass over the points
+    p10 = p11 = p12 = p13 = p14 = p15 = 0.0
+    p20 = p21 = p22 = p23 = p24 = p25 = 0.0
     for i in range(n):
-        Q[i, 0] = 1.0
-        Q[i, 1] = obj[i, 0]
-        Q[i, 2] = obj[i, 1]
-    for j in range(3):
-        for _ in range(2):  # re-orthogonalisation keeps Q orthonormal to rounding
-            for k in range(j):
-                d = 0.0
-                for i in range(n):
-                    d += Q[i, k] * Q[i, j]
-                gram[k, j] += d
-                for i in range(n):
-                    Q[i, j] -= d * Q[i, k]
-        norm = 0.0
-        for i in range(n):
-            norm += Q[i, j] * Q[i, j]
-        norm = np.sqrt(norm)
-        if norm == 0.0:
-            return SINGULAR_SYSTEM
-        gram[j, j] = norm
-        for i in range(n):
-            Q[i, j] /= norm
-    for k in range(3):  # Qᵀz for z = u, v, x·u, y·u, x·v, y·v
-        d0 = d1 = d2 = d3 = d4 = d5 = 0.0
-        for i in range(n):
-            x, y = obj[i, 0], obj[i, 1]
-            u, v = xn[i, 0], xn[i, 1]
-            q = Q[i, k]
-            d0 += q * u
-            d1 += q * v
-            d2 += q * (x * u)
-            d3 += q * (y * u)
-            d4 += q * (x * v)
-            d5 += q * (y * v)
-        projections[k, 0] = d0
-        projections[k, 1] = d1
-        projections[k, 2] = d2
-        projections[k, 3] = d3
-        projections[k, 4] = d4
-        projections[k, 5] = d5
+        x, y = obj[i, 0], obj[i, 1]
+        u, v = xn[i, 0], xn[i, 1]
+        xu, yu, xv, yv = x * u, y * u, x * v, y * v
+        q0, q1, q2 = Q[0, i], Q[1, i], Q[2, i]
+        p00 += q0 * u
+        p01 += q0 * v
+        p02 += q0 * xu
+        p03 += q0 * yu
+        p04 += q0 * xv
+        p05 += q0 * yv
+        p10 += q1 * u
+        p11 += q1 * v
+        p12 += q1 * xu
+        p13 += q1 * yu
+        p14 += q1 * xv
+        p15 += q1 * yv
+        p20 += q2 * u
+        p21 += q2 * v
+        p22 += q2 * xu
+        p23 += q2 * yu
+        p24 += q2 * xv
+        p25 += q2 * yv
+    projections[0, 0], projections[0, 1], projections[0, 2] = p00, p01, p02
+    projections[0, 3], projections[0, 4], projections[0, 5] = p03, p04, p05
+    projections[1, 0], projections[1, 1], projections[1, 2] = p10, p11, p12
+    projections[1, 3], projections[1, 4], projections[1, 5] = p13, p14, p15
+    projections[2, 0], projections[2, 1], projections[2, 2] = p20, p21, p22
+    projections[2, 3], projections[2, 4], projections[2, 5] = p23, p24, p25
     # (UᵀPU + VᵀPV) c = −(UᵀPu + VᵀPv), with Pz = z − Q Qᵀz
     m00 = m01 = m11 = r0 = r1 = 0.0
     for i in range(n):
         x, y = obj[i, 0], obj[i, 1]
         u, v = xn[i, 0], xn[i, 1]
-        q0, q1, q2 = Q[i, 0], Q[i, 1], Q[i, 2]
+        q0, q1, q2 = Q[0, i], Q[1, i], Q[2, i]
         pu = u - q0 * projections[0, 0] - q1 * projections[1, 0] - q2 * projections[2, 0]
         pv = v - q0 * projections[0, 1] - q1 * projections[1, 1] - q2 * projections[2, 1]
         pxu = x * u - q0 * projections[0, 2] - q1 * projections[1, 2] - q2 * projections[2, 2]
@@ -270,10 +307,16 @@ def _partitioned_least_squares(obj, xn, sol, Q, gram, projections):
 
 
 @njit(cache=True)
-def _projective(obj, xn, R_out, t_out, Q, system, gram, projections, sol):
-    """``projective_kernel`` on the caller's work arrays (``_projective_work``)."""
+def _projective(obj, xn, R_out, t_out, Q, system, gram, projections, sol, basis):
+    """``projective_kernel`` on the caller's work arrays (``_projective_work``).
+
+    For N > 4, Q and gram hold the target's orthonormal basis and ``basis`` is ``_orthonormal_basis``'s
+    status for it (ignored for N = 4).
+    """
     if obj.shape[0] == 4:
         status = _dlt_square_system(obj, xn, sol, system)
+    elif basis != OK:
+        status = basis
     else:
         status = _partitioned_least_squares(obj, xn, sol, Q, gram, projections)
     if status != OK:
@@ -369,7 +412,8 @@ def projective_kernel(obj, xn, R_out, t_out):
     status : int
     """
     Q, system, gram, projections, sol = _projective_work(obj.shape[0])
-    return _projective(obj, xn, R_out, t_out, Q, system, gram, projections, sol)
+    basis = _orthonormal_basis(obj, Q, gram) if obj.shape[0] > 4 else OK
+    return _projective(obj, xn, R_out, t_out, Q, system, gram, projections, sol, basis)
 
 
 # --- the perspective refinement (eq. 16) ---------------------------------------------------------------
@@ -393,12 +437,7 @@ def reprojection_cost(obj, img, fx, fy, cx, cy, R, t):
     return cost, min_depth
 
 
-#: fastmath flags of the normal equations: reassociation (the sums over the points vectorised) and
-#: contraction (fused multiply-adds). Neither assumes finite values, so a NaN or inf still propagates.
-_NORMAL_EQUATIONS_FASTMATH = {"reassoc", "contract"}
-
-
-@njit(cache=True, fastmath=_NORMAL_EQUATIONS_FASTMATH, error_model="numpy")
+@njit(cache=True, fastmath=_SUMS_FASTMATH, error_model="numpy")
 def _normal_equations(obj, img, fx, fy, cx, cy, R, t, J, JtJ, Jtr):
     """JᵀJ (6, 6) and Jᵀr (6,) of the pixel residuals w.r.t. (q, t) at (R, t), every point in front.
 
@@ -692,9 +731,10 @@ def perspective_kernel(obj, img, fx, fy, cx, cy, R, t, max_iterations, JtJ_out):
     return _refine(obj, img, fx, fy, cx, cy, R, t, max_iterations, JtJ_out, True, _refine_work(obj.shape[0]))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _normalise_points(img, fx, fy, cx, cy, xn):
-    """xn (N, 2) = ((u − cx)/fx, (v − cy)/fy) of the pixels img (N, 2)."""
+    """xn (N, 2) = ((u − cx)/fx, (v − cy)/fy) of the pixels img (N, 2); fx, fy > 0 (a Camera's), so the
+    divisions raise nothing and vectorise (each quotient correctly rounded, as ever)."""
     for i in range(img.shape[0]):
         xn[i, 0] = (img[i, 0] - cx) / fx
         xn[i, 1] = (img[i, 1] - cy) / fy
@@ -707,15 +747,16 @@ def projective_batch_kernel(obj, img, fx, fy, cx, cy, R_out, t_out, status_out):
     Writes each trial's R (B, 3, 3), t (B, 3) and kernel status (B,); the
     checks on the result (finite, a rotation, in front, plausible RMS) are
     the single estimators', applied by the Python front end. Each chunk of
-    ``_CHUNK`` trials allocates its work arrays once.
+    ``_CHUNK`` trials allocates its work arrays and computes the target's orthonormal basis once.
     """
     trials = img.shape[0]
     for chunk in prange((trials + _CHUNK - 1) // _CHUNK):
         xn = np.empty((obj.shape[0], 2))
         Q, system, gram, projections, sol = _projective_work(obj.shape[0])
+        basis = _orthonormal_basis(obj, Q, gram) if obj.shape[0] > 4 else OK
         for b in range(chunk * _CHUNK, min(trials, (chunk + 1) * _CHUNK)):
             _normalise_points(img[b], fx, fy, cx, cy, xn)
-            status_out[b] = _projective(obj, xn, R_out[b], t_out[b], Q, system, gram, projections, sol)
+            status_out[b] = _projective(obj, xn, R_out[b], t_out[b], Q, system, gram, projections, sol, basis)
 
 
 @njit(cache=True, parallel=True)
