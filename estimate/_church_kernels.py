@@ -33,10 +33,7 @@ from checkerpose.estimate import _input_kernels, _kernels
 from checkerpose.estimate._input_kernels import POINTS_OK, image_points_code
 from checkerpose.estimate._single import _source_fingerprint
 
-__all__ = ["FAST_FIELDS", "church_kernel", "horn_orientation", "kernels_as_compiled"]
-
-#: Columns of one kept pose in ``church_kernel``'s output row: R row-major (9), t mm (3), RMS px (1).
-FAST_FIELDS = 13
+__all__ = ["church_kernel", "horn_orientation", "kernels_as_compiled"]
 
 #: Codes ≤ 0 that ``church_kernel`` returns instead of a count: the general path decides and words it.
 BAD_INPUT = -1  # an image-point check failed: the general path raises
@@ -174,6 +171,16 @@ def horn_orientation(object_points, camera_points, R, t):
     return True
 
 
+@njit(cache=True)
+def _copy_pose(R, t, rms, source, target, R_to, t_to, rms_to):
+    """Row ``source`` of (R (K, 3, 3), t (K, 3), rms (K,)) into row ``target`` of (R_to, t_to, rms_to)."""
+    for i in range(3):
+        for a in range(3):
+            R_to[target, i, a] = R[source, i, a]
+        t_to[target, i] = t[source, i]
+    rms_to[target] = rms[source]
+
+
 def _build(fingerprint: int) -> None:
     """Define :func:`church_kernel`, closing over ``fingerprint`` (the source of the kernels it calls).
 
@@ -184,7 +191,7 @@ def _build(fingerprint: int) -> None:
     global church_kernel
 
     @njit(cache=True)
-    def church_kernel(obj, img, fx, fy, cx, cy, orthonormal_tolerance, sort, out):
+    def church_kernel(obj, img, fx, fy, cx, cy, orthonormal_tolerance, sort, R_out, t_out, rms_out):
         """Church's poses for N ∈ {3, 4} correspondences, every remaining check of the general path made.
 
         Parameters
@@ -194,7 +201,8 @@ def _build(fingerprint: int) -> None:
         fx, fy, cx, cy : float — the camera, pixels
         orthonormal_tolerance : float — ``rotations._ORTHONORMAL_TOL``
         sort : bool — order the kept poses by RMS (stable), else keep the candidates' order
-        out : (P3P_CANDIDATES, FAST_FIELDS) float64 — row k: R row-major, t (mm), RMS (px) of kept pose k
+        R_out : (P3P_CANDIDATES, 3, 3), t_out : (P3P_CANDIDATES, 3) mm, rms_out : (P3P_CANDIDATES,) px
+            Written: kept pose k in row k.
 
         Returns
         -------
@@ -268,19 +276,14 @@ def _build(fingerprint: int) -> None:
                 continue
             slot = kept  # stable insertion by RMS when sorting: after every kept pose with RMS ≤ this one's
             if sort:
-                while slot > 0 and out[slot - 1, 12] > rms[k]:
-                    for f in range(FAST_FIELDS):
-                        out[slot, f] = out[slot - 1, f]
+                while slot > 0 and rms_out[slot - 1] > rms[k]:
+                    _copy_pose(R_out, t_out, rms_out, slot - 1, slot, R_out, t_out, rms_out)
                     slot -= 1
-            for i in range(3):
-                for a in range(3):
-                    out[slot, 3 * i + a] = R[k, i, a]
-                out[slot, 9 + i] = t[k, i]
-            out[slot, 12] = rms[k]
+            _copy_pose(R, t, rms, k, slot, R_out, t_out, rms_out)
             kept += 1
         if sort:  # RMS values within rounding of each other: their order is the general path's to decide
             for k in range(1, kept):
-                if out[k, 12] - out[k - 1, 12] <= _RMS_UNDECIDED * (1.0 + out[k, 12]):
+                if rms_out[k] - rms_out[k - 1] <= _RMS_UNDECIDED * (1.0 + rms_out[k]):
                     return NOT_DECIDED
         return kept
 

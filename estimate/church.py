@@ -190,13 +190,15 @@ def _fast_estimate(
     flags = img.flags
     if not (flags.c_contiguous and flags.aligned and flags.writeable):  # the one compiled layout
         img = np.array(img, order="C")
-    out = np.empty((_kernels.P3P_CANDIDATES, _church_kernels.FAST_FIELDS))
+    R = np.empty((_kernels.P3P_CANDIDATES, 3, 3))
+    t = np.empty((_kernels.P3P_CANDIDATES, 3))
+    rms = np.empty(_kernels.P3P_CANDIDATES)
     count = _church_kernels.church_kernel(
-        target[0], img, camera.fx, camera.fy, camera.cx, camera.cy, _ORTHONORMAL_TOL, n > 3, out
+        target[0], img, camera.fx, camera.fy, camera.cx, camera.cy, _ORTHONORMAL_TOL, n > 3, R, t, rms
     )
     if count <= 0:
         return None
-    rms_all = out[:count, 12].tolist()
+    rms_all = rms[:count].tolist()
     # implausible_rms_reason's comparison, with a margin for the rounding by which the RMS differs here
     if not (
         isinstance(max_rms_px, (int, float, np.integer, np.floating))
@@ -204,7 +206,7 @@ def _fast_estimate(
     ):
         return None
     # check_candidates_kernel checked each kept R as Pose would, and t finite: the poses own copies
-    poses = tuple([Pose._of_checked(row[:9].reshape(3, 3).copy(), row[9:12].copy()) for row in out[:count]])
+    poses = tuple([Pose._of_checked(R[k].copy(), t[k].copy()) for k in range(count)])
     return Estimate._success(estimator.__name__, poses, rms_all[0], tuple(rms_all), 0, None)
 
 
