@@ -13,20 +13,20 @@ longer holds:
    and y = j ± 1); ``d`` is the distance to the nearest (:func:`block_distances`).
 2. **Blur.** A first fit on a disc of radius ``d / 2`` (:data:`FIRST_WINDOW_FRACTION`) measures the
    blur σ and moves the start onto the junction.
-3. **Fit.** The final fit uses a disc of radius ``d − (3 σ + 1 px)`` (:data:`BLUR_MARGIN`,
-   :data:`PIXEL_MARGIN_PX`; capped at :data:`MAX_REFINE_RADIUS_PX`): a blurred edge of the
-   neighbouring squares reaches about 3 σ, and a pixel's own footprint half a pixel, beyond the
-   side. Under a blur so heavy that this disc would be smaller than the first, the first's radius
-   is kept: the blurred neighbouring edges then reach every window, but a checker under an affine
-   view is point-symmetric about each inner corner, so they pull it about equally from opposite
-   sides (the verification refuses a blur beyond 0.2 of the spacing).
+3. **Fit.** The final fit, started from the first's parameters, uses a disc of radius
+   ``d − (1.5 σ + 1 px)`` (:data:`BLUR_MARGIN`, :data:`PIXEL_MARGIN_PX`; at most
+   :data:`MAX_REFINE_RADIUS_PX`, at least the first's radius), clear of a pixel's own footprint and
+   of the neighbouring squares' blurred edges but for their tails. Those tails, and under a heavy
+   blur the edges themselves, pull about equally from opposite sides: a checker under an affine
+   view is point-symmetric about each inner corner (the verification refuses a blur beyond 0.2 of
+   the spacing).
 
 A corner is refined only where the fit can be trusted; otherwise it is reported as not found, with
-the reason (:data:`REFUSALS`): the block is too small for a disc of :data:`MIN_RADIUS_PX`, the
-final fit did not converge, the junction it found is not inside the image with its blurred core
-(3 σ + 1 px: beyond the edge the fit extrapolates where the lines cross), or the fit moved it more than
-:data:`~checkerpose.detect._verify.AGREEMENT_PX` from the search's corner (the two disagree, and
-which one is wrong cannot be told).
+the reason (:data:`REFUSALS`): the block is too small for a disc of :data:`MIN_RADIUS_PX`, the final
+fit did not converge, the junction it found is not inside the image with its blurred core
+(:data:`CORE_SIGMA` σ + 1 px: beyond the edge the fit extrapolates where the lines cross), or the
+fit moved it more than :data:`~checkerpose.detect._verify.AGREEMENT_PX` from the search's corner
+(the two disagree, and which one is wrong cannot be told).
 """
 
 from __future__ import annotations
@@ -45,10 +45,16 @@ __all__ = ["REFUSALS", "Refinement", "block_distances", "refine_xcorners"]
 
 #: The first fit's window radius as a fraction of the distance to the block's nearest side.
 FIRST_WINDOW_FRACTION = 0.5
-#: The final window stays this many blur σ …
-BLUR_MARGIN = 3.0
+#: The final window stays this many blur σ … (1.5 rather than the ~3 σ a blurred edge reaches: under
+#: a heavy blur the larger window's noise averaging outweighs the neighbouring edges' tails, which
+#: pull from opposite sides alike. At 3 px blur and high noise, 6 renders per preset: RMS 0.047 →
+#: 0.027 px (small), 0.10 → 0.061 px (horn1999); no change on clean and preset-noise renders.)
+BLUR_MARGIN = 1.5
 #: … plus this many pixels inside the corner's 2×2 block.
 PIXEL_MARGIN_PX = 1.0
+#: A junction's blurred core reaches this many σ (plus :data:`PIXEL_MARGIN_PX`) about it: it must lie in
+#: the image.
+CORE_SIGMA = 3.0
 #: The largest final window radius, px: beyond it more pixels add little precision at quadratic cost.
 MAX_REFINE_RADIUS_PX = 16.0
 #: The smallest window radius, px: a smaller disc holds too few pixels for the fit's nine parameters.
@@ -170,7 +176,7 @@ def refine_xcorners(image: NDArray, corners: NDArray, target: Target) -> Refinem
         start=first.parameters,
     )
     height, width = image.shape
-    core = BLUR_MARGIN * final.sigma + PIXEL_MARGIN_PX
+    core = CORE_SIGMA * final.sigma + PIXEL_MARGIN_PX
     with np.errstate(invalid="ignore"):
         inside = np.all(final.corners - core[:, None] >= -0.5, axis=1) & np.all(
             final.corners + core[:, None] <= np.array([width, height]) - 0.5, axis=1
