@@ -16,7 +16,7 @@ from test_noise_free import random_triangles
 
 from checkerpose import Camera, Pose
 from checkerpose.estimate import church, church4
-from checkerpose.estimate._church_kernels import horn_orientation
+from checkerpose.estimate._church_kernels import planar_orientation
 from checkerpose.estimate._inputs import MIN_CONDITIONING
 from checkerpose.estimate.absolute_orientation import absolute_orientation
 from checkerpose.estimate.church import _church_estimate, _fast_estimate
@@ -262,13 +262,13 @@ def _horn_matrix(obj, cam):
     )
 
 
-def test_horn_orientation_is_absolute_orientation_on_noisy_sets():
-    """The compiled Jacobi eigenvector against LAPACK's (numpy.linalg.eigh) on congruent and noisy point sets:
-    to 1e-12, or ~ε over the relative gap of N's top two eigenvalues where that is small; refused (False) only
-    where the gap is below 1e-8 of max|λ|, where the rotation is not determined."""
+def test_planar_orientation_is_absolute_orientation_on_congruent_and_noisy_sets():
+    """The compiled closed form against the quaternion method (LAPACK's eigenvector of Horn's N,
+    numpy.linalg.eigh): to 1e-12, or ~ε over the relative gap of N's top two eigenvalues where that is
+    small (both are that far from the exact minimiser); refused only where the gap is below ~1e-7."""
     rng = np.random.default_rng(9)
     worst = 0.0
-    for _ in range(2000):
+    for _ in range(3000):
         obj = np.column_stack([rng.uniform(-100, 100, (3, 2)), np.zeros(3)])
         R_true = Pose.from_rvec(rng.normal(size=3), [0.0, 0.0, 0.0]).R
         cam = obj @ R_true.T + rng.uniform(-50, 50, 3) + [0.0, 0.0, 600.0]
@@ -276,9 +276,10 @@ def test_horn_orientation_is_absolute_orientation_on_noisy_sets():
         eigenvalues = np.linalg.eigvalsh(_horn_matrix(obj, cam))
         gap = (eigenvalues[3] - eigenvalues[2]) / np.max(np.abs(eigenvalues))
         R, t = np.empty((3, 3)), np.empty(3)
-        if not horn_orientation(np.ascontiguousarray(obj), np.ascontiguousarray(cam), R, t):
-            assert gap < 2e-8, gap
+        if not planar_orientation(np.ascontiguousarray(obj[:, :2]), np.ascontiguousarray(cam), R, t):
+            assert gap < 1e-7, gap
             continue
+        assert np.max(np.abs(R.T @ R - np.eye(3))) < 1e-15 and np.linalg.det(R) > 0
         R_ref, t_ref = absolute_orientation(obj, cam)
         error = max(np.max(np.abs(R - R_ref)), np.max(np.abs(t - t_ref)) / np.linalg.norm(t_ref))
         worst = max(worst, error / max(1e-12, 100 * np.finfo(np.float64).eps / gap))
