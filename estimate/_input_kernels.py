@@ -28,6 +28,7 @@ __all__ = [
     "POINTS_OK",
     "UNDECIDED_FACTOR",
     "image_points_code",
+    "prepared_image_points",
 ]
 
 # Verdicts of image_points_code.
@@ -145,4 +146,39 @@ def image_points_code(img):
         return COLLINEAR
     if ratio <= RELATIVE_TOL * UNDECIDED_FACTOR:
         return NOT_DECIDED
+    return POINTS_OK
+
+
+@njit(cache=True)
+def prepared_image_points(obj, img, fx, fy, cx, cy, xn, points):
+    """:func:`image_points_code`, and where it is :data:`POINTS_OK` the arrays a single estimate starts from.
+
+    Parameters
+    ----------
+    obj : ndarray, shape (N, 2), float64
+        Target points, mm.
+    img : ndarray, shape (N, 2), float64, C-contiguous
+        Pixels.
+    fx, fy, cx, cy : float
+        The camera's intrinsics, px.
+    xn : ndarray, shape (N, 2), float64
+        Written with the normalised image points ((u − cx)/fx, (v − cy)/fy): ``Camera.normalise``'s
+        two operations per coordinate.
+    points : ndarray, shape (N, 3), float64
+        Written with the target points, z = 0.
+
+    Returns
+    -------
+    int
+        :func:`image_points_code`'s verdict.
+    """
+    code = image_points_code(img)
+    if code != POINTS_OK:
+        return code
+    for i in range(img.shape[0]):
+        xn[i, 0] = (img[i, 0] - cx) / fx
+        xn[i, 1] = (img[i, 1] - cy) / fy
+        points[i, 0] = obj[i, 0]
+        points[i, 1] = obj[i, 1]
+        points[i, 2] = 0.0
     return POINTS_OK

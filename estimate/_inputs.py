@@ -30,6 +30,7 @@ __all__ = [
     "check_camera",
     "correspondences",
     "degeneracy_reason",
+    "kernel_layout",
     "object_points_array",
     "remembered_planar_target",
     "target_conditioning",
@@ -259,7 +260,7 @@ def object_points_array(object_points: ArrayLike, min_points: int, planar: bool 
         obj = obj[:, :2]
     elif not planar and obj.shape[1] == 2:
         obj = np.column_stack([obj, np.zeros(len(obj))])
-    obj = np.ascontiguousarray(obj)
+    obj = kernel_layout(obj)
     if len(obj) <= _REMEMBER_MAX_POINTS:
         _spread_passed(obj.shape, obj.tobytes(), "object points")
     else:
@@ -270,9 +271,7 @@ def object_points_array(object_points: ArrayLike, min_points: int, planar: bool 
 @functools.lru_cache(maxsize=_REMEMBERED_TARGETS)
 def _remembered_planar_target(shape: tuple[int, ...], data: bytes) -> tuple[NDArray[np.float64], str]:
     """:func:`object_points_array` (planar) and :func:`degeneracy_reason` of the float64 points with these bytes."""
-    obj = object_points_array(np.frombuffer(data).reshape(shape), min_points=1)
-    if not obj.flags.writeable:  # a view of the bytes: the kernels take writable arrays (one numba signature)
-        obj = obj.copy()
+    obj = object_points_array(np.frombuffer(data).reshape(shape), min_points=1)  # a writable copy
     return obj, degeneracy_reason(obj)
 
 
@@ -312,7 +311,14 @@ def _image_points(image_points: ArrayLike, n: int, leading: tuple[int, ...] = ()
     if not np.all(np.isfinite(img)):
         count = int(np.sum(~np.isfinite(img)))
         raise ValueError(f"expected finite image points, found {count} NaN or inf values")
-    return np.ascontiguousarray(img)
+    return kernel_layout(img)
+
+
+def kernel_layout(points: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``points`` C-contiguous, aligned and writable — copied where not: the one array type the kernels are
+    compiled for (numba compiles a read-only or unaligned array as another type, seconds on a first call)."""
+    flags = points.flags
+    return points if flags.c_contiguous and flags.aligned and flags.writeable else np.array(points, order="C")
 
 
 def correspondences(

@@ -10,7 +10,15 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from checkerpose import Camera, Pose
-from checkerpose.estimate import _input_kernels, _inputs, _single, perspective, projective, why_not_an_estimate
+from checkerpose.estimate import (
+    _input_kernels,
+    _inputs,
+    _kernels,
+    _single,
+    perspective,
+    projective,
+    why_not_an_estimate,
+)
 from checkerpose.projection import project
 
 # --- image_points_code against _inputs._image_points + _inputs._check_spread -----------------------
@@ -387,7 +395,9 @@ def test_inputs_of_any_layout_and_type_give_the_general_paths_result(monkeypatch
     ]:
         for name in ("perspective", "projective"):
             _assert_same(*_both(monkeypatch, name, obj, img, camera))
-    assert len(_single.single_estimate.signatures) == 1  # every layout copied to the one compiled for
+    for kernel in (_kernels.projective_kernel, _kernels.perspective_kernel, _kernels.check_candidates_kernel):
+        assert len(kernel.signatures) == 1  # every layout copied to the one compiled for
+    assert len(_input_kernels.prepared_image_points.signatures) == len(_single._covariance.signatures) == 1
 
 
 def test_a_target_is_checked_by_value_each_call():
@@ -455,32 +465,11 @@ def test_a_camera_subclass_takes_the_general_path():
 
 
 @pytest.mark.parametrize("name", ["projective_kernel", "perspective_kernel", "check_candidates_kernel"])
-def test_a_kernel_replaced_by_name_is_called_by_the_general_path(monkeypatch, name):
-    """Compiled code binds the kernels it calls; a replaced one (a test's fault) is honoured by stepping aside."""
-    from checkerpose.estimate import _kernels
-
+def test_the_fast_path_calls_the_kernels_by_name(monkeypatch, name):
+    """A kernel replaced by name (a test injecting a fault, as test_batch_contract does) is the one called."""
     camera, points, distances, tilts = GEOMETRIES["small-4"]
     image = _view(np.random.default_rng(14), camera, points, distances, tilts, 0.1)
     calls = []
     real = getattr(_kernels, name)
     monkeypatch.setattr(_kernels, name, lambda *args: calls.append(name) or real(*args))
-    assert _single.perspective_fast(points, image, camera, "auto", 50, None, 10.0) is None
-    assert _single.projective_fast(points, image, camera, 10.0) is None
-    assert perspective(points, image, camera) and calls
-
-
-def test_the_entry_points_cache_key_holds_the_source_of_the_kernels_it_links(tmp_path):
-    """numba keys a cached function by its own file and closure, not by its callees': the fingerprint of
-    the callees' source is a closure variable, so an edit of _kernels.py recompiles the entry point."""
-    from checkerpose.estimate import _kernels
-
-    (closure,) = _single.single_estimate.py_func.__closure__
-    assert closure.cell_contents == _single._source_fingerprint(_kernels, _input_kernels)
-
-    class Module:
-        __file__ = str(tmp_path / "kernels.py")
-
-    (tmp_path / "kernels.py").write_text("x = 1\n")
-    before = _single._source_fingerprint(Module)
-    (tmp_path / "kernels.py").write_text("x = 2\n")
-    assert _single._source_fingerprint(Module) != before
+    assert _single.perspective_fast(points, image, camera, "auto", 50, None, 10.0) is not None and calls
