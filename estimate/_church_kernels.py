@@ -129,16 +129,6 @@ def planar_orientation(target_points, camera_points, R, t):
 
 
 @njit(cache=True)
-def _copy_pose(R, t, rms, source, target, R_to, t_to, rms_to):
-    """Row ``source`` of (R (K, 3, 3), t (K, 3), rms (K,)) into row ``target`` of (R_to, t_to, rms_to)."""
-    for i in range(3):
-        for a in range(3):
-            R_to[target, i, a] = R[source, i, a]
-        t_to[target, i] = t[source, i]
-    rms_to[target] = rms[source]
-
-
-@njit(cache=True)
 def _cosine_law_terms(rays, obj, i, j):
     """1 − cos θ_ij = ‖b̂_i − b̂_j‖²/2 from the chord, and d_ij² (mm²): eq. (21)'s terms of one pair,
     the operations of ``church._cosine_law_terms``."""
@@ -201,11 +191,12 @@ def _build(fingerprint: int) -> None:
             norm = np.sqrt(x * x + y * y + 1.0)
             rays[i, 0], rays[i, 1], rays[i, 2] = x / norm, y / norm, 1.0 / norm
         # eq. (21)'s terms, pairs (1,2), (2,3), (3,1): 1 − cos θ_ij = ‖b̂_i − b̂_j‖²/2 and d_ij²
-        s12, d12 = _cosine_law_terms(rays, obj, 0, 1)
-        s23, d23 = _cosine_law_terms(rays, obj, 1, 2)
-        s31, d31 = _cosine_law_terms(rays, obj, 2, 0)
+        s = np.empty(3)
+        d = np.empty(3)
+        for k in range(3):  # a loop index, not literals: one compiled signature of _cosine_law_terms
+            s[k], d[k] = _cosine_law_terms(rays, obj, k, (k + 1) % 3)
         legs = np.empty((_kernels.P3P_CANDIDATES, 3))
-        count = _kernels.p3p_leg_lengths_kernel(s12, s23, s31, d12, d23, d31, legs)
+        count = _kernels.p3p_leg_lengths_kernel(s[0], s[1], s[2], d[0], d[1], d[2], legs)
 
         # Horn's pose of each solution, then finish's checks on all N points; the kept ones in order
         points = np.zeros((n, 3))  # the target points with z = 0
@@ -235,11 +226,18 @@ def _build(fingerprint: int) -> None:
             if codes[0] != _kernels.CANDIDATE_OK:
                 continue
             slot = kept  # stable insertion by RMS when sorting: after every kept pose with RMS ≤ this one's
-            if sort:
-                while slot > 0 and rms_out[slot - 1] > rms[0]:
-                    _copy_pose(R_out, t_out, rms_out, slot - 1, slot, R_out, t_out, rms_out)
-                    slot -= 1
-            _copy_pose(R, t, rms, 0, slot, R_out, t_out, rms_out)
+            while sort and slot > 0 and rms_out[slot - 1] > rms[0]:
+                for i in range(3):
+                    for a in range(3):
+                        R_out[slot, i, a] = R_out[slot - 1, i, a]
+                    t_out[slot, i] = t_out[slot - 1, i]
+                rms_out[slot] = rms_out[slot - 1]
+                slot -= 1
+            for i in range(3):
+                for a in range(3):
+                    R_out[slot, i, a] = R[0, i, a]
+                t_out[slot, i] = t[0, i]
+            rms_out[slot] = rms[0]
             kept += 1
         if sort:  # RMS values within rounding of each other: their order is the general path's to decide
             for k in range(1, kept):
