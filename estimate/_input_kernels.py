@@ -47,7 +47,7 @@ MAX_CHECKED_POINTS = 256
 UNDECIDED_FACTOR = 2.0
 
 
-@njit(cache=True)
+@njit(inline="always")  # compiled into its caller: no library of its own to link
 def centred_points(img, centred):
     """``centred[:] = img − mean`` with the mean of ``np.add.reduce(img, axis=0) / N`` (rows summed in order).
 
@@ -69,7 +69,7 @@ def centred_points(img, centred):
         centred[i, 1] = img[i, 1] - mean_y
 
 
-@njit(cache=True)
+@njit(inline="always")
 def singular_value_ratio(centred):
     """σ₂/σ₁ of the (N, 2) matrix ``centred`` (0 when σ₁ = 0; NaN on overflow).
 

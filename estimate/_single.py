@@ -60,7 +60,7 @@ _MAX_ITERATIONS = 2**62
 _MAX_SIGMA_PX = 2.0**26
 
 
-@njit(cache=True)
+@njit(inline="always")  # compiled into _covariance: no library of its own to link
 def _jacobi_rotations(A, V):
     """Cyclic Jacobi rotations until A (n, n, symmetric, overwritten) is diagonal: A₀ = V·diag(A)·Vᵀ.
 
