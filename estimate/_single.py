@@ -54,7 +54,7 @@ MAX_COND = 1e14
 COND_UNDECIDED_FACTOR = 2.0
 #: Most Jacobi sweeps (a 6 × 6 converges in a handful: quadratic convergence once the rotations are small).
 _MAX_SWEEPS = 50
-#: Largest ``max_iterations`` passed to the compiled code (an int64); above it the general path.
+#: Largest ``max_iterations`` passed to the kernel (an int64); above it the general path.
 _MAX_ITERATIONS = 2**62
 #: Largest |σ| taken here (σ² exact for an int, no overflow for a float); above it the general path.
 _MAX_SIGMA_PX = 2.0**26
@@ -182,12 +182,6 @@ def _is_real(value: object, limit: float = np.inf) -> bool:
 def _is_int(value: object) -> bool:
     """An int (Python's or numpy's), not a bool."""
     return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
-
-
-def _success(method: str, R, t, rms: float, iterations: int, covariance) -> Estimate:
-    """The Estimate :func:`~checkerpose.estimate._estimate.finish` builds for one kept candidate."""
-    pose = Pose._of_checked(R, t)
-    return Estimate._success(method, (pose,), rms, (rms,), iterations, covariance)
 
 
 def _fast_estimate(obj, img, camera: Camera, max_iterations: int, variance: float, max_rms_px: float):
