@@ -307,3 +307,15 @@ def test_numpy_scalar_options_and_odd_limits():
         _general(church, TRIANGLE, img, CAMERA, max_rms_px="10")
     with pytest.raises(TypeError):
         church(TRIANGLE, img, CAMERA, max_rms_px="10")
+
+
+def test_the_entry_points_cache_key_holds_the_source_of_the_kernels_it_links():
+    """numba keys a cached function by its own file and closure, not its callees: the fingerprint of
+    _kernels and _input_kernels, a closure variable, makes an edit of either a cache miss."""
+    from checkerpose.estimate import _church_kernels, _input_kernels, _kernels
+
+    closure = [cell.cell_contents for cell in _church_kernels.church_kernel.py_func.__closure__]
+    assert _church_kernels._source_fingerprint(_kernels, _input_kernels) in closure
+    assert _church_kernels._source_fingerprint(_kernels) != _church_kernels._source_fingerprint(
+        _kernels, _input_kernels
+    )
