@@ -38,6 +38,19 @@ OpenCV's P3P and AP3P is among ours (tests/test_noise_free.py).
 
 The solver is compiled and runs over many triangles at once in
 :func:`leg_lengths_batch`.
+
+Single calls
+------------
+With the default ``rotation="horn"``, :func:`church` and :func:`church4` first try one compiled call
+(:mod:`checkerpose.estimate._church_kernels`): the target's verdicts remembered by value
+(``_inputs.remembered_planar_target``), the image-point checks, the rays, every solution of eqs.
+(21) by the same leg-length kernel, Horn's least-squares rotation of each in closed form for a
+planar target, and the candidate checks of :func:`~checkerpose.estimate._estimate.finish`. Anything
+but a success — a refused input, no solution, every candidate dropped, an implausible RMS, a value
+within rounding of a threshold — runs the general path below, which raises or fails in its own
+words. A success has the general path's poses, in its order, to rounding (Horn's rotation computed
+another way: ~1e-15, or ~ε over the relative gap of the top eigenvalues of Horn's N for a thin
+triangle, ~1e-10 at the target conditioning limit).
 """
 
 from __future__ import annotations
@@ -162,6 +175,11 @@ def church_candidates(obj3: NDArray, img3: NDArray, camera: Camera, rotation: st
     return candidates
 
 
+def _is_horn(rotation: object) -> bool:
+    """Whether ``rotation`` is the default "horn" (a str: an array's ``==`` would not be a bool)."""
+    return isinstance(rotation, str) and rotation == "horn"
+
+
 def _fast_estimate(
     estimator: Callable[..., Estimate],
     object_points: ArrayLike,
@@ -259,7 +277,7 @@ def church(
         carries no preference: choose with a fourth point (:func:`church4`)
         or a prior.
     """
-    if rotation == "horn" and (estimate := _fast_estimate(church, object_points, image_points, camera, max_rms_px)):
+    if _is_horn(rotation) and (estimate := _fast_estimate(church, object_points, image_points, camera, max_rms_px)):
         return estimate
     return _church_estimate(
         church, object_points, image_points, camera, rotation, max_rms_px, f" (use church4 for {church4.exact_points})"
@@ -287,6 +305,6 @@ def church4(
     Estimate
         All of Church's solutions, sorted by reprojection RMS over the four points.
     """
-    if rotation == "horn" and (estimate := _fast_estimate(church4, object_points, image_points, camera, max_rms_px)):
+    if _is_horn(rotation) and (estimate := _fast_estimate(church4, object_points, image_points, camera, max_rms_px)):
         return estimate
     return _church_estimate(church4, object_points, image_points, camera, rotation, max_rms_px)
