@@ -20,8 +20,8 @@ baseline returns is always OpenCV's own: the witnesses change only the verdict.
 from __future__ import annotations
 
 from collections.abc import Callable
+from types import ModuleType
 
-import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -46,6 +46,15 @@ __all__ = [
     "cv_sqpnp",
     "not_a_solution_reason",
 ]
+
+
+def _cv2() -> ModuleType:
+    """OpenCV, imported on first use: importing :mod:`checkerpose.estimate` (the kernels' warm-up, run
+    while a wheel is built, imports nothing else) needs no OpenCV."""
+    import cv2
+
+    return cv2
+
 
 #: A pose whose reprojection RMS is within this of the least-squares pose's is never refused, px: below
 #: what a corner detector resolves (the best reach a few hundredths of a pixel), far above the
@@ -99,6 +108,7 @@ def _refined(
         )
         ok = status in (_kernels.OK, _kernels.NOT_CONVERGED) and np.isfinite(cost)
         return (float(np.sqrt(cost / len(obj))), R, t) if ok else None  # the kernel keeps every point in front
+    cv2 = _cv2()
     try:
         rvec, tvec = cv2.solvePnPRefineLM(
             obj, img, camera.K, None, cv2.Rodrigues(np.asarray(R, float))[0], np.asarray(t, float).reshape(3, 1).copy()
@@ -125,6 +135,7 @@ def _least_squares_witnesses(
         obj = np.ascontiguousarray(obj[:, :2])  # a planar target given as 3-D points
     starts = [("the baseline's own pose", np.asarray(R, float), np.asarray(t, float))]
     if with_sqpnp:
+        cv2 = _cv2()
         obj3 = np.column_stack([obj, np.zeros(len(obj))]) if obj.shape[1] == 2 else obj
         try:
             _, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj3, img, camera.K, None, flags=cv2.SOLVEPNP_SQPNP)
@@ -228,8 +239,10 @@ def _verified(
     return estimate
 
 
-def _solve_pnp(estimator: Callable, flag: int, object_points, image_points, camera, max_rms_px: float) -> Estimate:
-    """``cv2.solvePnPGeneric`` with ``flag``, for the wrapper ``estimator`` (its name, point count and planarity)."""
+def _solve_pnp(estimator: Callable, flag: str, object_points, image_points, camera, max_rms_px: float) -> Estimate:
+    """``cv2.solvePnPGeneric`` with the flag named ``flag`` (``"SOLVEPNP_EPNP"``…), for the wrapper ``estimator``
+    (its name, point count and planarity)."""
+    cv2 = _cv2()
     name = estimator.__name__
     obj, img, camera = correspondences(
         object_points, image_points, camera, min_points=estimator.min_points, planar=estimator.planar_only
@@ -238,7 +251,7 @@ def _solve_pnp(estimator: Callable, flag: int, object_points, image_points, came
         return failure(name, reason)
     obj3 = np.column_stack([obj, np.zeros(len(obj))]) if obj.shape[1] == 2 else obj
     try:
-        count, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj3, img, camera.K, None, flags=flag)
+        count, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj3, img, camera.K, None, flags=getattr(cv2, flag))
     except cv2.error as error:
         return failure(name, f"OpenCV raised: {str(error).strip().splitlines()[-1]}")
     if not count:
@@ -252,7 +265,7 @@ def _solve_pnp(estimator: Callable, flag: int, object_points, image_points, came
         max_rms_px=max_rms_px,
         empty_reason="OpenCV returned no usable pose",
     )
-    return _verified(name, estimate, obj, img, camera, with_sqpnp=flag != cv2.SOLVEPNP_SQPNP)
+    return _verified(name, estimate, obj, img, camera, with_sqpnp=flag != "SOLVEPNP_SQPNP")
 
 
 def _spread_triple(points: NDArray) -> list[int]:
@@ -266,7 +279,7 @@ def _spread_triple(points: NDArray) -> list[int]:
     return [0, second, int(np.argmax(distances))]
 
 
-def _solve_pnp_estimator(name: str, flag: int, summary: str, **metadata: object) -> Callable[..., Estimate]:
+def _solve_pnp_estimator(name: str, flag: str, summary: str, **metadata: object) -> Callable[..., Estimate]:
     """The estimator ``name``: :func:`_solve_pnp` with ``flag``, its docstring ``summary`` (then the shared
     parameters) and its :func:`~checkerpose.estimate._spec.estimator_metadata`."""
 
@@ -282,7 +295,7 @@ def _solve_pnp_estimator(name: str, flag: int, summary: str, **metadata: object)
 
 cv_iterative = _solve_pnp_estimator(
     "cv_iterative",
-    cv2.SOLVEPNP_ITERATIVE,
+    "SOLVEPNP_ITERATIVE",
     "``cv2.SOLVEPNP_ITERATIVE`` (homography start, then Levenberg–Marquardt).",
     min_points=4,
     planar_only=False,
@@ -290,7 +303,7 @@ cv_iterative = _solve_pnp_estimator(
 )
 cv_ippe = _solve_pnp_estimator(
     "cv_ippe",
-    cv2.SOLVEPNP_IPPE,
+    "SOLVEPNP_IPPE",
     "``cv2.SOLVEPNP_IPPE`` (planar); both poses of the two-fold ambiguity in ``.poses``.",
     min_points=4,
     planar_only=True,
@@ -298,7 +311,7 @@ cv_ippe = _solve_pnp_estimator(
 )
 cv_sqpnp = _solve_pnp_estimator(
     "cv_sqpnp",
-    cv2.SOLVEPNP_SQPNP,
+    "SOLVEPNP_SQPNP",
     "``cv2.SOLVEPNP_SQPNP``.",
     min_points=3,
     planar_only=False,
@@ -306,7 +319,7 @@ cv_sqpnp = _solve_pnp_estimator(
     method="cv2.SOLVEPNP_SQPNP",
 )
 cv_epnp = _solve_pnp_estimator(
-    "cv_epnp", cv2.SOLVEPNP_EPNP, "``cv2.SOLVEPNP_EPNP``.", min_points=4, planar_only=False, method="cv2.SOLVEPNP_EPNP"
+    "cv_epnp", "SOLVEPNP_EPNP", "``cv2.SOLVEPNP_EPNP``.", min_points=4, planar_only=False, method="cv2.SOLVEPNP_EPNP"
 )
 
 
@@ -327,6 +340,7 @@ def cv_ap3p(
     if reason := degeneracy_reason(obj):
         return failure("cv_ap3p", reason)
     triple = _spread_triple(obj)
+    cv2 = _cv2()
     try:
         count, rvecs, tvecs = cv2.solveP3P(
             np.ascontiguousarray(obj[triple]),
