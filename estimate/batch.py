@@ -119,9 +119,11 @@ def _judge(
     R: NDArray, t: NDArray, status: NDArray, obj: NDArray, img: NDArray, camera: Camera, max_rms_px: float
 ) -> tuple[NDArray, NDArray]:
     """Kernel failures in the kernels' words, the rest through ``finish``'s check: rms (B,), reasons (B,)."""
+    ran = status == _kernels.OK
+    if ran.all():  # the common case: every trial checked, without copying the arrays out
+        return judge_each(R, t, obj, img, camera, max_rms_px)
     reasons = _KERNEL_REASONS[status]
     rms = np.full(len(status), np.inf)
-    ran = status == _kernels.OK
     if ran.any():
         rms[ran], reasons[ran] = judge_each(R[ran], t[ran], obj, img[ran], camera, max_rms_px)
     return rms, reasons
