@@ -9,9 +9,10 @@ user's ``module:function``.
                bits) as the start of the blurred X-junction fit inside each corner's
                2×2 block of squares, on the full bit depth
                (:func:`~checkerpose.detect._refine.refine_xcorners`)
-``sb``         cv2.findChessboardCornersSB + cornerSubPix
+``sb``         cv2.findChessboardCornersSB + cornerSubPix (full bit depth), then the
+               same X-junction fit
 ``skimage``    scikit-image Hessian saddles seed a grid grown by X-junction probes
-               (:func:`~checkerpose.detect.harris.saddle_grid`)
+               (:func:`~checkerpose.detect.harris.saddle_grid`), then the same fit
 =============  ===============================================================
 
 The board's orientation is resolved from its unique layout (one square count

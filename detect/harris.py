@@ -19,8 +19,10 @@
    noise. It stops at the board's outline (the quiet zone has no X-junctions). A grid that spans
    exactly the board's ``pattern`` (either way round) is the board; one that spans less or more is
    not used — which of its slots is which cannot be known — and the next seed is tried.
-4. The corners are the probes' fits; :func:`~checkerpose.detect._grid.oriented_detection` resolves
-   the orientation and verifies every corner against the image, the grid and the outline.
+4. The probes' fits start the blurred X-junction fit inside each corner's 2×2 block of squares
+   (:func:`~checkerpose.detect._refine.refine_xcorners`, as for ``classic``; a corner it cannot trust
+   is not found, with the reason); :func:`~checkerpose.detect._grid.oriented_detection` resolves the
+   orientation and verifies every corner against the image, the grid and the outline.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from skimage.transform import downscale_local_mean
 from checkerpose import Target
 from checkerpose.detect._detection import Detection, as_grey_float, detector_docstring
 from checkerpose.detect._grid import oriented_detection
+from checkerpose.detect._refine import refine_xcorners
 from checkerpose.detect._verify import (
     MAX_QUADRANT_ASYMMETRY,
     MIN_QUADRANT_CONTRAST_FRACTION,
@@ -275,4 +278,4 @@ def saddle_grid(image: object, target: Target) -> Detection:
     grid, reason = _assemble(grey, points, target.pattern)
     if grid is None:
         return Detection.not_found(n, reason, "skimage")
-    return oriented_detection(grey, grid.reshape(-1, 2), target, "skimage")
+    return oriented_detection(grey, grid.reshape(-1, 2), target, "skimage", refine_xcorners)

@@ -1,4 +1,4 @@
-"""``sb``: cv2.findChessboardCornersSB (the sector-based detector), refined by cornerSubPix.
+"""``sb``: cv2.findChessboardCornersSB (the sector-based detector), then cornerSubPix, then the X-junction fit.
 
 findChessboardCornersSB's own sub-pixel estimate (CALIB_CB_ACCURACY) is biased at the board's
 outer row and column of inner corners, next to the quiet zone: 0.3–0.8 px on clean renders of the
@@ -10,7 +10,9 @@ boards without it on both shipped presets' renders (``make bench``).
 cornerSubPix with a half-window of a quarter of the corner spacing stays inside the four squares
 around each corner; it starts from SB's corners and is kept only where it moved a corner by less
 than :data:`MAX_REFINEMENT_FRACTION` of the spacing (a larger move is a refinement that slid away
-under heavy blur; SB's corner stands, and verification decides).
+under heavy blur; SB's corner stands). From there the blurred X-junction fit places each corner
+on the full bit depth (:func:`~checkerpose.detect._refine.refine_xcorners`, as for ``classic``); a
+corner the fit cannot trust is not found, with the reason.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import numpy as np
 from checkerpose import Target
 from checkerpose.detect._detection import Detection, as_grey8, as_grey_float, detector_docstring
 from checkerpose.detect._grid import oriented_detection
+from checkerpose.detect._refine import refine_xcorners
 from checkerpose.detect._subpix import corner_spacing, refine_corners
 
 __all__ = ["sb"]
@@ -31,8 +34,8 @@ MAX_REFINEMENT_FRACTION = 0.1
 
 @detector_docstring
 def sb(image: object, target: Target) -> Detection:
-    """Detect the inner corners with ``cv2.findChessboardCornersSB`` (on 8 bits) and refine them with
-    cornerSubPix (on the image's full bit depth)."""
+    """Detect the inner corners with ``cv2.findChessboardCornersSB`` (on 8 bits), start them with cornerSubPix
+    and place them by the blurred X-junction fit (both on the image's full bit depth)."""
     grey = as_grey8(image)
     n = len(target.corners())
     found, corners = cv2.findChessboardCornersSB(grey, target.pattern, flags=0)
@@ -45,4 +48,4 @@ def sb(image: object, target: Target) -> Detection:
     corners = corners.reshape(-1, 2)
     moved = np.linalg.norm(refined - corners, axis=1) > MAX_REFINEMENT_FRACTION * spacing
     refined[moved] = corners[moved]
-    return oriented_detection(fine, refined.astype(np.float64), target, "sb")
+    return oriented_detection(fine, refined.astype(np.float64), target, "sb", refine_xcorners)

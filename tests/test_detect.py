@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 import pytest
 from _detect_helpers import found_corner_errors
@@ -60,45 +59,6 @@ def test_no_board_and_bad_images(name):
         DETECTORS[name](np.zeros(10), TARGET)
     with pytest.raises(ValueError, match="finite image"):
         DETECTORS[name](np.full((20, 20), np.nan), TARGET)
-
-
-def _reference_refinement(start: np.ndarray, image: np.ndarray) -> np.ndarray:
-    """cv2.cornerSubPix as the detectors document it: a half-window of a quarter of the median spacing of
-    neighbouring corners (rounded, at least 2 px), no zero zone, 100 iterations or a move below 1e-4 px."""
-    cols, rows = TARGET.pattern
-    grid = start.reshape(rows, cols, 2)
-    spacing = np.median(
-        np.concatenate(
-            [np.hypot(*np.diff(grid, axis=1).reshape(-1, 2).T), np.hypot(*np.diff(grid, axis=0).reshape(-1, 2).T)]
-        )
-    )
-    half = max(2, round(spacing / 4))
-    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4)
-    return cv2.cornerSubPix(image, start.copy(), (half, half), (-1, -1), criteria).reshape(-1, 2), spacing
-
-
-@pytest.mark.parametrize("name", ["sb"])
-def test_sb_reports_cornersubpix_on_its_finders_corners(scene, name):
-    """The refinement is OpenCV's, called directly here: sb refines findChessboardCornersSB's corners on the
-    full bit depth (float32) and keeps SB's corner where the refinement moved it over 0.1 spacing. (classic's
-    X-junction fit is checked against scipy in tests/test_detect_refine.py.)"""
-    pose = Pose.from_rvec([0.3, -0.2, 0.4], [3.0, -2.0, 650.0])
-    image = SensorModel.from_names("low", 1.0).apply(scene.render(pose, seed=2), 0)  # 16 bits
-    grey8 = np.clip(np.rint(image / 257.0), 0, 255).astype(np.uint8)
-    found, start = cv2.findChessboardCornersSB(grey8, TARGET.pattern, flags=0)
-    assert found
-    expected, spacing = _reference_refinement(start, (image / 65535.0).astype(np.float32))
-    moved = np.linalg.norm(expected - start.reshape(-1, 2), axis=1) > 0.1 * spacing
-    expected[moved] = start.reshape(-1, 2)[moved]
-    detection = DETECTORS[name](image, TARGET)
-    assert detection.status == "ok", detection.reason
-    # the same corners, bit for bit, in the detector's (target) order: each detected corner is one of the
-    # reference corners, every reference corner is used once
-    match = [
-        int(np.flatnonzero(np.all(expected == corner, axis=1))[0]) if np.any(np.all(expected == corner, axis=1)) else -1
-        for corner in detection.corners.astype(np.float32)
-    ]
-    assert sorted(match) == list(range(len(expected)))
 
 
 @pytest.mark.parametrize("name", sorted(DETECTORS))

@@ -1,4 +1,4 @@
-"""classic's refinement: the blurred X-junction fit on the full bit depth (checkerpose.detect._refine).
+"""The detectors' refinement: the blurred X-junction fit on the full bit depth (checkerpose.detect._refine).
 
 References, each independent of the code under test: the renderer's exact projection of the target
 corners (the truth), cv2.cornerSubPix on 8 bits from the same search (what classic reported before),
@@ -16,7 +16,7 @@ from scipy.optimize import least_squares
 from scipy.special import erf
 
 from checkerpose import Camera, Pose, Target
-from checkerpose.detect import classic, oriented_detection
+from checkerpose.detect import DETECTORS, oriented_detection
 from checkerpose.detect._detection import as_grey8, as_grey_float
 from checkerpose.detect._refine import REFUSALS, refine_xcorners
 from checkerpose.detect._subpix import corner_spacing, refine_corners
@@ -75,18 +75,19 @@ def renders():
     return out
 
 
+@pytest.mark.parametrize("name", sorted(DETECTORS))
 @pytest.mark.parametrize("preset", PRESETS)
 @pytest.mark.parametrize("sensor_name", ["clean", "preset"])
-def test_refined_corners_reach_the_renders_accuracy(renders, preset, sensor_name):
-    """Noise-free 16-bit photographs and the preset's own sensor (noise, 1 px blur, 8 or 12 bits): classic's
-    corners are within the renders' accuracy of the truth (RMS), and closer than cornerSubPix on 8 bits
-    from the same search."""
+def test_refined_corners_reach_the_renders_accuracy(renders, name, preset, sensor_name):
+    """Noise-free 16-bit photographs and the preset's own sensor (noise, 1 px blur, 8 or 12 bits): every
+    detector's corners are within the renders' accuracy of the truth (RMS), and closer than cornerSubPix on 8
+    bits from classic's search (what classic reported before)."""
     config = load("dataset", preset)
     sensor = SensorModel(bits=16) if sensor_name == "clean" else config.sensor
     ours, before = [], []
     for index, (radiance, target, truth) in zip(ITEMS, renders[preset]):
         image = sensor.apply(radiance, index) << (16 - sensor.bits)  # as the datasets' 16-bit PNGs store it
-        detection = classic(image, target)
+        detection = DETECTORS[name](image, target)
         assert detection.status == "ok", detection.reason
         ours.append(detection.corners - truth)
         before.append(_nearest(_cornersubpix_8bit(image, target), truth) - truth)
@@ -113,7 +114,7 @@ def test_the_refinement_uses_the_bits_that_8_bits_drop():
             "8": SensorModel(blur_sigma_px=1.0, bits=8).apply(exact, 0).astype(np.uint8),
         }
         for name, image in images.items():
-            detection = classic(image, config.target)
+            detection = DETECTORS["classic"](image, config.target)
             assert detection.status in ("ok", "partial"), (name, detection.reason)
             found = detection.found
             assert found.sum() >= 0.9 * len(truth), (name, detection.reason)
@@ -137,14 +138,16 @@ def _residuals(params: np.ndarray, x: np.ndarray, y: np.ndarray, observed: np.nd
     return _model(params, x, y) - observed
 
 
-def test_classic_reports_the_least_squares_fit_of_the_model_on_its_window(renders):
+@pytest.mark.parametrize("name", sorted(DETECTORS))
+def test_the_corners_are_the_least_squares_fit_of_the_model_on_their_window(renders, name):
     """The fit written out here with scipy (least_squares, Levenberg–Marquardt, from 0.3 px and 5° off) on the
-    pixels of the window the refinement reports (a disc of its radius about the corner's pixel) lands on
-    classic's corner to 2·10⁻³ px: classic reports the model's least-squares optimum on the full-depth image."""
+    pixels of the window the refinement reports (a disc of its radius about the corner's pixel) lands on the
+    detector's corner to 2·10⁻³ px: every detector reports the model's least-squares optimum on the full-depth
+    image."""
     config = load("dataset", "horn1999")
     radiance, target, _ = renders["horn1999"][0]
     image16 = config.sensor.apply(radiance, 0) << (16 - config.sensor.bits)
-    detection = classic(image16, target)
+    detection = DETECTORS[name](image16, target)
     assert detection.status == "ok", detection.reason
     image = as_grey_float(image16)
     # the window: the refinement's own radius (its geometry is tested by the accuracy above)
