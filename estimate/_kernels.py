@@ -10,6 +10,22 @@ kernel works in normalised image coordinates ``((u − cx)/fx, (v − cy)/fy)``,
 i.e. "measurements referred to the principal point" with f = 1 (scaling image
 coordinates by one factor changes T by ``diag(s, s, 1)`` and leaves the
 least-squares problem of eq. (17) equivalent, so this is the paper's method).
+
+Speed (a batch solve is a few µs, so what is around the arithmetic counts):
+
+* No allocation per solve. Every array a solve needs is a work array (``_projective_work``,
+  ``_refine_work``) that the single kernels allocate per call and the batch kernels once per chunk of
+  ``_CHUNK`` trials; 3-vectors and the 6 × 6 factor are scalars.
+* The small dense systems are solved here, not by LAPACK: the 8 × 8 system of eq. (20) by Gaussian
+  elimination with partial pivoting (dgesv's algorithm), Levenberg–Marquardt's 6 × 6 step by an LDLᵀ
+  written out on scalars (one reciprocal per column, no square root, nothing through memory).
+* A tried step costs one exact pass over the points for its cost; the normal equations are computed
+  only at a step taken, and not after the step that ends a batch trial's iteration.
+* The sums over the points (normal equations, partitioned least squares) are reassociated and fused
+  (``_SUMS_FASTMATH``: no assumption of finite values, so NaN checks keep working); the cost, the
+  depths and every test on them are evaluated exactly.
+* The target's orthonormal basis for the partitioned least squares depends on the target only: a
+  batch chunk computes it once.
 """
 
 from __future__ import annotations
@@ -40,8 +56,12 @@ _STEP_TOLERANCE = 1e-12  # relative step size taken as convergence: what remains
 _TRUSTED_STEP = 1e-7  # below this an undamped Gauss–Newton step is taken without a cost test
 _SINGULAR_DETERMINANT = 1e-14  # |det| of the equilibrated 8 × 8 system (eq. 20) below which it is singular
 #: Trials per work-array allocation in the batch kernels: each parallel chunk allocates its work arrays
-#: once and reuses them for this many trials (an allocation costs about as much as a 4-point Gauss–Newton step).
+#: once and reuses them for this many trials (tens of ns per allocation, against ~0.2 µs per 4-point iteration).
 _CHUNK = 32
+#: fastmath flags of the sums over the points (the partitioned least squares, the normal equations):
+#: reassociation (vectorised sums) and contraction (fused multiply-adds). Neither assumes finite values,
+#: so a NaN or inf still propagates to the checks.
+_SUMS_FASTMATH = {"reassoc", "contract"}
 
 
 @njit(cache=True)
@@ -147,9 +167,10 @@ def _dlt_square_system(obj, xn, sol, system):
         determinant *= largest
         reciprocal = 1.0 / system[k, k]
         for i in range(k + 1, 8):
-            multiplier = system[i, k] * reciprocal
-            for j in range(k + 1, 9):
-                system[i, j] -= multiplier * system[k, j]
+            if system[i, k] != 0.0:  # eq. (20)'s zero blocks: a zero multiplier would leave the row as it is
+                multiplier = system[i, k] * reciprocal
+                for j in range(k + 1, 9):
+                    system[i, j] -= multiplier * system[k, j]
     if determinant < _SINGULAR_DETERMINANT:
         return SINGULAR_SYSTEM
     for k in range(7, -1, -1):  # back substitution: the solution replaces column 8
@@ -170,12 +191,6 @@ def _dlt_partitioned_least_squares(obj, xn, sol):
     if status != OK:
         return status
     return _partitioned_least_squares(obj, xn, sol, Q, gram, projections)
-
-
-#: fastmath flags of the sums over the points (the partitioned least squares, the normal equations):
-#: reassociation (vectorised sums) and contraction (fused multiply-adds). Neither assumes finite values,
-#: so a NaN or inf still propagates to the checks.
-_SUMS_FASTMATH = {"reassoc", "contract"}
 
 
 @njit(cache=True, fastmath=_SUMS_FASTMATH, error_model="numpy")
