@@ -44,8 +44,9 @@ NOT_DECIDED = -2  # a check within rounding of its threshold
 NO_POSE = 0  # no solution of eqs. (21), or every candidate dropped by the checks
 
 #: The rotation about a target line is not determined when |h₁ × h₂| = √det(HᵀH) ≤ this fraction of
-#: tr(HᵀH) (:func:`planar_orientation`): ~σ₂/σ₁ of the target, 1e-8 where the general path's top two
-#: eigenvalues of Horn's N are 2e-8 apart (relative). Targets the conditioning check passes are above 1e-3.
+#: tr(HᵀH) (:func:`planar_orientation`). For congruent sets the ratio is ~(σ₂/σ₁)² of the target, half
+#: the relative gap of the top two eigenvalues of Horn's N: 1e-8 here where they are 2e-8 apart. Targets
+#: that pass the conditioning check (σ₂/σ₁ ≥ 1e-3) are above 1e-6.
 _ORIENTATION_UNDECIDED = 1e-8
 #: A candidate's depth within this fraction of its scale (|t|₁ + max|x, y|) of 0, or two RMS values within
 #: this fraction of each other (px, plus 1e-9 px), may fall either way of the general path's decision: the
