@@ -1,8 +1,9 @@
 """church / church4's one-call compiled path agrees with the general path, which is the reference here.
 
 A success from the compiled path must be the general path's Estimate: the same poses (R to 1e-12, t to
-1e-12 relative) in the same order, the same RMS values (to 1e-9 px: an exact fit's ~1e-13 px is all
-rounding); every failure and every refusal must come from the general path, in its words. Each case
+1e-12 relative, or ~ε over the eigenvalue gap of Horn's N for a thin triangle: both rotations are that
+far from the exact one) in the same order, the same RMS values (to 1e-9 px: an exact fit's ~1e-13 px is
+all rounding); every failure and every refusal must come from the general path, in its words. Each case
 also checks that the compiled path itself ran (``_fast_estimate`` returned an Estimate) or stood aside
 (returned None), so a fallback cannot hide a wrong fast answer nor a fast path that never runs.
 """
