@@ -221,8 +221,8 @@ def _assert_same(fast, general):
     assert fast.rms == general.rms and fast.rms_all == general.rms_all
     assert len(fast.poses) == len(general.poses)
     for a, b in zip(fast.poses, general.poses, strict=True):
-        np.testing.assert_allclose(a.R, b.R, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(a.t, b.t, rtol=1e-12, atol=0)
+        np.testing.assert_array_equal(a.R, b.R)  # the same kernels on the same arrays: bit for bit
+        np.testing.assert_array_equal(a.t, b.t)
         assert not a.R.flags.writeable and not a.t.flags.writeable
     assert (fast.covariance is None) == (general.covariance is None)
     if general.covariance is not None:  # NaN where σ is NaN
