@@ -473,3 +473,14 @@ def test_the_fast_path_calls_the_kernels_by_name(monkeypatch, name):
     real = getattr(_kernels, name)
     monkeypatch.setattr(_kernels, name, lambda *args: calls.append(name) or real(*args))
     assert _single.perspective_fast(points, image, camera, "auto", 50, None, 10.0) is not None and calls
+
+
+def test_more_image_points_than_the_compiled_check_takes_get_the_general_paths_result(monkeypatch):
+    """Above MAX_CHECKED_POINTS the image points are left to the Python check (its k-d tree): the general path."""
+    camera = _SMALL_CAMERA
+    points = np.array([[x, y] for y in np.linspace(-70, 70, 15) for x in np.linspace(-90, 90, 20)])
+    assert len(points) > _input_kernels.MAX_CHECKED_POINTS
+    image = _view(np.random.default_rng(15), camera, points, (600.0, 800.0), (20.0, 45.0), 0.2)
+    assert _single.perspective_fast(points, image, camera, "auto", 50, None, 10.0) is None
+    for name in ("perspective", "projective"):
+        _assert_same(*_both(monkeypatch, name, points, image, camera))
