@@ -1,8 +1,10 @@
-"""The first call in a fresh environment compiles only what it runs, once, and a cached kernel is not recompiled.
+"""The first call in a fresh environment compiles only what it runs, once, and a cached kernel is not recompiled;
+a wheel ships the kernels compiled, and an environment it is installed into loads them without compiling.
 
-Each process here starts with its own numba cache directory (``NUMBA_CACHE_DIR``), as a fresh
-install does. What is compiled is read from numba's dispatchers (their signatures and cache
-statistics), not timed.
+Each process of the first test starts with its own numba cache directory (``NUMBA_CACHE_DIR``), as an
+install whose caches miss does; the second builds a wheel with the project's build step and installs it
+into a new virtual environment (numba's default cache location: beside the installed sources). What is
+compiled is read from numba's dispatchers (their signatures and cache statistics), not timed.
 """
 
 from __future__ import annotations
@@ -11,6 +13,8 @@ import json
 import os
 import subprocess
 import sys
+import zipfile
+from pathlib import Path
 
 # A fresh process: one `perspective` call on an exact 3 × 3 grid seen from 600 mm, then, per kernel of
 # checkerpose.estimate._kernels that holds compiled code, its signature count and numba's cache misses /
@@ -63,3 +67,56 @@ def test_perspective_compiles_only_its_kernels_once_and_then_loads_them_from_the
     for name in PERSPECTIVE_ENTRY_KERNELS:
         signatures, misses, hits = again[name]
         assert (signatures, misses, hits) == (1, 0, 1), f"{name}: loaded from the cache, not recompiled"
+
+
+#: Kernels no estimator calls, so the warm-up (and so the wheel) leaves them to compile on first use: a
+#: test's direct check of the DLT's least squares, and the normal equations as a kernel of their own.
+NOT_WARMED_UP = {
+    "checkerpose.estimate._kernels._dlt_partitioned_least_squares",
+    "checkerpose.estimate._kernels.normal_equations",
+}
+
+# In the new environment: where checkerpose was imported from, then the warm-up's calls (every estimator
+# with a compiled kernel) and what each kernel of the package compiled, loaded and has as its cache index.
+_FROM_THE_WHEEL = """
+import json
+import checkerpose
+from checkerpose.estimate import _warm_up
+_warm_up.warm_up()
+print(json.dumps({"package": checkerpose.__file__, "kernels": _warm_up.kernel_report()}))
+"""
+
+
+def test_a_wheel_ships_every_kernel_compiled_and_an_install_loads_them_without_compiling(tmp_path):
+    """The project's build step (``pip wheel``) on a copy of the sources; the wheel installed into a new
+    virtual environment; there, every estimator's first call loads its kernels from the wheel's caches."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    from bench_first_call import build_wheel, fresh_environment, install_in_new_venv
+
+    wheel = build_wheel(tmp_path)
+    with zipfile.ZipFile(wheel) as archive:
+        shipped = {name for name in archive.namelist() if name.endswith((".nbi", ".nbc"))}
+    assert shipped, "the wheel has no numba cache"
+    assert all(name.startswith("checkerpose/estimate/__pycache__/") for name in shipped)
+
+    python = install_in_new_venv(wheel, tmp_path / "venv")
+    # -P: not the working directory (a checkout) first on the path, but the installed package
+    done = subprocess.run(
+        [python, "-P", "-c", _FROM_THE_WHEEL], env=fresh_environment(), capture_output=True, text=True, check=True
+    )
+    found = json.loads(done.stdout.strip().splitlines()[-1])
+    installed = Path(found["package"]).resolve().parent
+    assert installed.is_relative_to((tmp_path / "venv").resolve()), f"checkerpose imported from {installed}"
+    kernels = found["kernels"]
+    assert {f"checkerpose.estimate._kernels.{name}" for name in PERSPECTIVE_ENTRY_KERNELS} <= kernels.keys()
+
+    cached = {name for name, entry in kernels.items() if entry["index"]}
+    assert kernels.keys() - cached <= NOT_WARMED_UP, "kernels without a cache index in the wheel"
+    for name in cached:  # each index is the wheel's, installed beside the sources
+        index = Path(kernels[name]["index"]).resolve()
+        assert f"checkerpose/estimate/__pycache__/{index.name}" in shipped, name
+        assert index.is_relative_to(installed / "estimate")
+    called = {name: entry for name, entry in kernels.items() if entry["signatures"]}
+    assert called, "the warm-up called no kernel"
+    for name, entry in called.items():
+        assert (entry["misses"], entry["hits"]) == (0, entry["signatures"]), f"{name} compiled: {entry}"
