@@ -8,7 +8,7 @@ user's ``module:function``.
 ``classic``    cv2.findChessboardCorners (on smoothed copies) + cornerSubPix (on 8
                bits) as the start of the blurred X-junction fit inside each corner's
                2×2 block of squares, on the full bit depth
-               (:func:`~checkerpose.detect._refine.refine_xcorners`)
+               (:func:`refine_xcorners`)
 ``sb``         cv2.findChessboardCornersSB + cornerSubPix (full bit depth), then the
                same X-junction fit
 ``skimage``    scikit-image Hessian saddles seed a grid grown by X-junction probes
@@ -21,8 +21,9 @@ verified is reported as not found, never silently flipped or shifted. Every
 corner is then verified against the image and its neighbours, and the grid
 against the board's outline (:mod:`checkerpose.detect._verify`); a corner that
 fails is not found. A plugin detector gets the same orientation and checks by
-returning :func:`oriented_detection` of its corners in row-major grid order
-(``run`` scores a plugin's Detection as it is returned).
+returning :func:`oriented_detection` of its corners in row-major grid order, and the
+built-ins' refinement too with ``oriented_detection(image, corners, target, name,
+refine_xcorners)`` (``run`` scores a plugin's Detection as it is returned).
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from collections.abc import Callable
 
 from checkerpose.detect._detection import Detection, why_not_a_detection
 from checkerpose.detect._grid import oriented_detection
+from checkerpose.detect._refine import refine_xcorners
 from checkerpose.detect.classic import classic
 from checkerpose.detect.harris import saddle_grid
 from checkerpose.detect.sb import sb
@@ -50,6 +52,7 @@ __all__ = [
     "classic",
     "get_detector",
     "oriented_detection",
+    "refine_xcorners",
     "saddle_grid",
     "sb",
     "why_not_a_detection",
