@@ -100,18 +100,19 @@ def kernel_report() -> dict[str, dict[str, object]]:
     """
     report = {}
     for name, kernel in cached_kernels().items():
-        index = kernel._cache._cache_file._index_path
+        index = getattr(getattr(kernel._cache, "_cache_file", None), "_index_path", "")  # numba's, not public
         report[name] = {
             "signatures": len(kernel.signatures),
             "misses": sum(kernel.stats.cache_misses.values()),
             "hits": sum(kernel.stats.cache_hits.values()),
-            "index": index if os.path.exists(index) else None,
+            "index": index if index and os.path.exists(index) else None,
         }
     return report
 
 
 def main() -> int:
-    """Run :func:`warm_up` and say in one line what was compiled, loaded and cached where.
+    """Run :func:`warm_up` and say in a line what was compiled, loaded and cached where (a second line names
+    any kernel left to compile on first use).
 
     Returns
     -------

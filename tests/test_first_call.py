@@ -16,6 +16,10 @@ import sys
 import zipfile
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))  # the wheel build and venv helpers
+
+from bench_first_call import build_wheel, fresh_environment, install_in_new_venv  # bench/ is a folder of scripts
+
 # A fresh process: one `perspective` call on an exact 3 × 3 grid seen from 600 mm, then, per kernel of
 # checkerpose.estimate._kernels that holds compiled code, its signature count and numba's cache misses /
 # hits (a miss compiles, a hit loads from the cache directory).
@@ -90,9 +94,6 @@ print(json.dumps({"package": checkerpose.__file__, "kernels": _warm_up.kernel_re
 def test_a_wheel_ships_every_kernel_compiled_and_an_install_loads_them_without_compiling(tmp_path):
     """The project's build step (``pip wheel``) on a copy of the sources; the wheel installed into a new
     virtual environment; there, every estimator's first call loads its kernels from the wheel's caches."""
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
-    from bench_first_call import build_wheel, fresh_environment, install_in_new_venv
-
     wheel = build_wheel(tmp_path)
     with zipfile.ZipFile(wheel) as archive:
         shipped = {name for name in archive.namelist() if name.endswith((".nbi", ".nbc"))}
@@ -116,6 +117,10 @@ def test_a_wheel_ships_every_kernel_compiled_and_an_install_loads_them_without_c
         index = Path(kernels[name]["index"]).resolve()
         assert f"checkerpose/estimate/__pycache__/{index.name}" in shipped, name
         assert index.is_relative_to(installed / "estimate")
+    on_disk = {
+        path.name for path in (installed / "estimate" / "__pycache__").iterdir() if path.suffix in (".nbi", ".nbc")
+    }
+    assert on_disk == {Path(name).name for name in shipped}, "the first calls wrote numba caches of their own"
     called = {name: entry for name, entry in kernels.items() if entry["signatures"]}
     assert called, "the warm-up called no kernel"
     for name, entry in called.items():
