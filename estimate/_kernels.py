@@ -113,9 +113,9 @@ def _dlt_square_system(obj, xn, sol, system):
     Unknowns (t11, t12, t13, t21, t22, t23, t31, t32); columns are equilibrated first (mm against
     normalised units), a change of scale of the unknowns. ``system`` (8, 9) is the work array of the
     augmented matrix [A | b]; Gaussian elimination with partial pivoting (LAPACK's dgesv: the pivot of
-    largest magnitude, the multipliers scaled by the pivot's reciprocal) gives x and det A = ±Π u_kk,
-    refused below ``_SINGULAR_DETERMINANT``. Raises ``np.linalg.LinAlgError`` where the equilibrated A
-    is not finite, as ``np.linalg.det`` would.
+    largest magnitude, the multipliers scaled by the pivot's reciprocal; ``_eliminate_block``) gives x
+    and det A = ±Π u_kk, refused below ``_SINGULAR_DETERMINANT``. Raises ``np.linalg.LinAlgError``
+    where the equilibrated A is not finite, as ``np.linalg.det`` would.
     """
     for i in range(8):
         for j in range(9):
@@ -151,36 +151,81 @@ def _dlt_square_system(obj, xn, sol, system):
             for j in range(8):
                 if not np.isfinite(system[i, j]):
                     raise np.linalg.LinAlgError("Array must not contain infs or NaNs.")
-    determinant = 1.0  # |det A|: row swaps change only its sign
-    for k in range(8):
-        pivot_row = k
-        largest = abs(system[k, k])
-        for i in range(k + 1, 8):
-            if abs(system[i, k]) > largest:
-                largest = abs(system[i, k])
-                pivot_row = i
-        if largest == 0.0:
-            return SINGULAR_SYSTEM  # an exactly singular factor: det 0
-        if pivot_row != k:
-            for j in range(k, 9):
-                system[k, j], system[pivot_row, j] = system[pivot_row, j], system[k, j]
-        determinant *= largest
-        reciprocal = 1.0 / system[k, k]
-        for i in range(k + 1, 8):
-            if system[i, k] != 0.0:  # eq. (20)'s zero blocks: a zero multiplier would leave the row as it is
-                multiplier = system[i, k] * reciprocal
-                for j in range(k + 1, 9):
-                    system[i, j] -= multiplier * system[k, j]
+    # Partial pivoting never mixes eq. (20)'s blocks: rows 0–3 (zero in columns 3–5) hold every pivot of
+    # columns 0–2 and rows 4–7 (zero in columns 0–2) every pivot of columns 3–5, so each block is
+    # eliminated on its own, leaving one row each (3 and 7) for columns 6 and 7: the operations of the
+    # full elimination less those on zeros, with two independent chains instead of one.
+    determinant = _eliminate_block(system, 0, 0, 1.0)  # |det A|: row swaps change only its sign
+    determinant = _eliminate_block(system, 4, 3, determinant)
+    if determinant == 0.0:
+        return SINGULAR_SYSTEM  # an exactly singular factor: det 0
+    top, bottom = (7, 3) if abs(system[7, 6]) > abs(system[3, 6]) else (3, 7)
+    if system[top, 6] == 0.0:
+        return SINGULAR_SYSTEM
+    determinant *= abs(system[top, 6])
+    if system[bottom, 6] != 0.0:
+        multiplier = system[bottom, 6] * (1.0 / system[top, 6])
+        system[bottom, 7] -= multiplier * system[top, 7]
+        system[bottom, 8] -= multiplier * system[top, 8]
+    determinant *= abs(system[bottom, 7])
     if determinant < _SINGULAR_DETERMINANT:
         return SINGULAR_SYSTEM
-    for k in range(7, -1, -1):  # back substitution: the solution replaces column 8
-        s = system[k, 8]
-        for m in range(k + 1, 8):
-            s -= system[k, m] * system[m, 8]
-        system[k, 8] = s / system[k, k]
-    for j in range(8):
+    # back substitution, column 7 to 0; the solution replaces column 8 of each column's pivot row
+    x7 = system[bottom, 8] / system[bottom, 7]
+    x6 = (system[top, 8] - system[top, 7] * x7) / system[top, 6]
+    for first_row, first_column in ((4, 3), (0, 0)):
+        for c in range(2, -1, -1):
+            row = first_row + c
+            s = system[row, 8]
+            for m in range(c + 1, 3):
+                s -= system[row, first_column + m] * system[first_row + m, 8]
+            s -= system[row, 6] * x6
+            s -= system[row, 7] * x7
+            system[row, 8] = s / system[row, first_column + c]
+    for j in range(3):
         sol[j] = system[j, 8] * sol[j]
+        sol[3 + j] = system[4 + j, 8] * sol[3 + j]
+    sol[6] = x6 * sol[6]
+    sol[7] = x7 * sol[7]
     return OK
+
+
+@njit(cache=True)
+def _eliminate_block(system, first_row, first_column, determinant):
+    """Gaussian elimination with partial pivoting of one block of eq. (20)'s augmented system (8, 9).
+
+    The block: rows first_row … first_row + 3, nonzero in columns first_column … first_column + 2 and
+    6, 7, 8 only. Pivots the largest magnitude of each column into rows first_row … first_row + 2 and
+    scales the multipliers by the pivot's reciprocal (dgesv's algorithm); row first_row + 3 is left
+    with columns 6–8. Returns ``determinant`` times the pivots' magnitudes, 0 where a column has none.
+    """
+    last = first_row + 4
+    for step in range(3):
+        k = first_row + step
+        c = first_column + step
+        pivot_row = k
+        largest = abs(system[k, c])
+        for i in range(k + 1, last):
+            if abs(system[i, c]) > largest:
+                largest = abs(system[i, c])
+                pivot_row = i
+        if largest == 0.0:
+            return 0.0
+        if pivot_row != k:
+            for j in range(c, first_column + 3):
+                system[k, j], system[pivot_row, j] = system[pivot_row, j], system[k, j]
+            for j in range(6, 9):
+                system[k, j], system[pivot_row, j] = system[pivot_row, j], system[k, j]
+        determinant *= largest
+        reciprocal = 1.0 / system[k, c]
+        for i in range(k + 1, last):
+            if system[i, c] != 0.0:  # a zero multiplier would leave the row as it is
+                multiplier = system[i, c] * reciprocal
+                for j in range(c + 1, first_column + 3):
+                    system[i, j] -= multiplier * system[k, j]
+                for j in range(6, 9):
+                    system[i, j] -= multiplier * system[k, j]
+    return determinant
 
 
 @njit(cache=True)
