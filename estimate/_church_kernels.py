@@ -14,7 +14,7 @@ In order:
 2. The unit rays b̂_i of the first three image points (normalised as ``Camera.normalise``) and the
    coefficients of eqs. (21): 1 − cos θ_ij from the chord and d_ij², the same operations as
    ``church._cosine_law_terms``.
-3. Every positive solution of eqs. (21) (``_kernels.p3p_leg_lengths_kernel``).
+3. Every positive solution of eqs. (21) (``_p3p_kernels.p3p_leg_lengths_kernel``).
 4. For each: the camera-frame points r_i b̂_i and the pose by Horn's (1987) absolute orientation:
    its least-squares rotation in closed form for a planar target (:func:`planar_orientation`, the
    orthonormal polar factor of a 3 × 2 matrix, as accurate as the eigenvector of Horn's 4 × 4 N
@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
-from checkerpose.estimate import _input_kernels, _kernels
+from checkerpose.estimate import _input_kernels, _kernels, _p3p_kernels
 from checkerpose.estimate._input_kernels import POINTS_OK, image_points_code
 
 __all__ = ["church_kernel", "kernels_as_compiled", "planar_orientation"]
@@ -153,8 +153,8 @@ def _build(fingerprint: int) -> None:
     """Define :func:`church_kernel`, closing over ``fingerprint`` (the source of the kernels it calls).
 
     numba keys a cached function by its own source file and closure variables, not by its callees,
-    whose machine code it links in: the fingerprint makes a change of ``_kernels`` or
-    ``_input_kernels`` a cache miss (as ``_single._build`` does for its entry point).
+    whose machine code it links in: the fingerprint makes a change of ``_kernels``,
+    ``_input_kernels`` or ``_p3p_kernels`` a cache miss (as ``_single._build`` does for its entry point).
     """
     global church_kernel
 
@@ -196,8 +196,8 @@ def _build(fingerprint: int) -> None:
         d = np.empty(3)
         for k in range(3):  # a loop index, not literals: one compiled signature of _cosine_law_terms
             s[k], d[k] = _cosine_law_terms(rays, obj, k, (k + 1) % 3)
-        legs = np.empty((_kernels.P3P_CANDIDATES, 3))
-        count = _kernels.p3p_leg_lengths_kernel(s[0], s[1], s[2], d[0], d[1], d[2], legs)
+        legs = np.empty((_p3p_kernels.P3P_CANDIDATES, 3))
+        count = _p3p_kernels.p3p_leg_lengths_kernel(s[0], s[1], s[2], d[0], d[1], d[2], legs)
 
         # Horn's pose of each solution, then finish's checks on all N points; the kept ones in order
         points = np.zeros((n, 3))  # the target points with z = 0
@@ -247,10 +247,14 @@ def _build(fingerprint: int) -> None:
         return kept
 
 
-_build(_source_fingerprint(_kernels, _input_kernels))
+_build(_source_fingerprint(_kernels, _input_kernels, _p3p_kernels))
 
 #: The kernels :func:`church_kernel` calls, as they were when it was defined (compiled code binds them).
-_COMPILED_WITH = (_kernels.p3p_leg_lengths_kernel, _kernels.check_candidates_kernel, _input_kernels.image_points_code)
+_COMPILED_WITH = (
+    _p3p_kernels.p3p_leg_lengths_kernel,
+    _kernels.check_candidates_kernel,
+    _input_kernels.image_points_code,
+)
 
 
 def kernels_as_compiled() -> bool:
@@ -258,7 +262,7 @@ def kernels_as_compiled() -> bool:
     injecting a fault) is called only by the general path, which looks it up at each call."""
     p3p, check, image = _COMPILED_WITH
     return (
-        _kernels.p3p_leg_lengths_kernel is p3p
+        _p3p_kernels.p3p_leg_lengths_kernel is p3p
         and _kernels.check_candidates_kernel is check
         and _input_kernels.image_points_code is image
     )

@@ -17,14 +17,16 @@ near-multiple root, its computed roots come out as a complex pair or a few
 real roots ~1e-5 off, and u = Nu(v)/Du(v) is ill-conditioned there
 (Du(v) → 0). For a far target it is worse: with rays ~0.1 rad apart,
 writing eq. (21) with cos θ loses (r/d)² ≈ 100× to cancellation in every
-residual and coefficient. So (see ``_kernels.p3p_leg_lengths_kernel``):
+residual and coefficient. So (see ``_p3p_kernels.p3p_leg_lengths_kernel``):
 
 * eq. (21) is used in the cancellation-free form (r_i − r_j)² + 2 r_i r_j s_ij
   = d_ij², s_ij = 1 − cos θ_ij = ‖b̂_i − b̂_j‖²/2 from the chord, and the
   quartic is written in w = v − 1, where far targets put its roots;
-* every one of the four roots (companion-matrix eigenvalues, real part kept
-  whatever the imaginary part) is a candidate, each with every u any of the
-  equations allows — Nu/Du, both roots of (B), both roots of (A);
+* every one of the four roots (Aberth–Ehrlich approximations with a proven
+  cover: every root of the quartic lies within a computed distance of one
+  of them; real part kept whatever the imaginary part) is a candidate, each
+  with every u any of the equations allows — Nu/Du, both roots of (B), both
+  roots of (A);
 * each candidate (r1, u·r1, v·r1) is polished by the paper's Newton step
   (eq. 22) on the full system and is a solution when it converges to a
   positive point whose residuals vanish to rounding (1e-10 of the largest
@@ -62,7 +64,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from checkerpose import Camera, Pose
-from checkerpose.estimate import _church_kernels, _kernels
+from checkerpose.estimate import _church_kernels, _p3p_kernels
 from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, failure, finish
 from checkerpose.estimate._inputs import correspondences, degeneracy_reason, remembered_planar_target
 from checkerpose.estimate._spec import estimator_metadata
@@ -111,9 +113,9 @@ def leg_lengths_batch(rays: ArrayLike, object_points: ArrayLike) -> tuple[NDArra
     points = np.broadcast_to(np.asarray(object_points, dtype=np.float64), rays.shape)
     one_minus_cosines, distances_sq = _cosine_law_terms(rays, points)
     B = len(rays)
-    out = np.full((B, _kernels.P3P_CANDIDATES, 3), np.nan)
+    out = np.full((B, _p3p_kernels.P3P_CANDIDATES, 3), np.nan)
     counts = np.zeros(B, dtype=np.intp)
-    _kernels.p3p_leg_lengths_batch_kernel(one_minus_cosines, distances_sq, out, counts)
+    _p3p_kernels.p3p_leg_lengths_batch_kernel(one_minus_cosines, distances_sq, out, counts)
     return out[:, : max(int(counts.max(initial=0)), 1)], counts
 
 
@@ -135,8 +137,8 @@ def leg_lengths(rays: NDArray[np.float64], object_points: NDArray[np.float64]) -
     one_minus_cosines, distances_sq = _cosine_law_terms(
         np.asarray(rays, dtype=np.float64)[None], np.asarray(object_points, dtype=np.float64)[None]
     )
-    out = np.full((_kernels.P3P_CANDIDATES, 3), np.nan)
-    count = _kernels.p3p_leg_lengths_kernel(
+    out = np.full((_p3p_kernels.P3P_CANDIDATES, 3), np.nan)
+    count = _p3p_kernels.p3p_leg_lengths_kernel(
         *(float(v) for v in one_minus_cosines[0]), *(float(v) for v in distances_sq[0]), out
     )
     return [out[k].copy() for k in range(count)]
@@ -208,9 +210,9 @@ def _fast_estimate(
     flags = img.flags
     if not (flags.c_contiguous and flags.aligned and flags.writeable):  # the one compiled layout
         img = np.array(img, order="C")
-    R = np.empty((_kernels.P3P_CANDIDATES, 3, 3))
-    t = np.empty((_kernels.P3P_CANDIDATES, 3))
-    rms = np.empty(_kernels.P3P_CANDIDATES)
+    R = np.empty((_p3p_kernels.P3P_CANDIDATES, 3, 3))
+    t = np.empty((_p3p_kernels.P3P_CANDIDATES, 3))
+    rms = np.empty(_p3p_kernels.P3P_CANDIDATES)
     count = _church_kernels.church_kernel(
         target[0], img, camera.fx, camera.fy, camera.cx, camera.cy, _ORTHONORMAL_TOL, n > 3, R, t, rms
     )

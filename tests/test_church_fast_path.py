@@ -287,15 +287,18 @@ def test_planar_orientation_is_absolute_orientation_on_congruent_and_noisy_sets(
     assert worst <= 1.0, worst
 
 
-@pytest.mark.parametrize("name", ["p3p_leg_lengths_kernel", "check_candidates_kernel"])
-def test_a_kernel_replaced_by_name_is_called_by_the_general_path(monkeypatch, name):
+@pytest.mark.parametrize(
+    ("module_name", "name"), [("_p3p_kernels", "p3p_leg_lengths_kernel"), ("_kernels", "check_candidates_kernel")]
+)
+def test_a_kernel_replaced_by_name_is_called_by_the_general_path(monkeypatch, module_name, name):
     """Compiled code binds the kernels it calls; a replaced one (a test's fault injection) is honoured."""
-    from checkerpose.estimate import _kernels
+    import importlib
 
+    module = importlib.import_module(f"checkerpose.estimate.{module_name}")
     img = project(TRIANGLE, Pose.from_rvec([0.3, -0.2, 0.1], [5.0, -3.0, 600.0]), CAMERA)
     calls = []
-    real = getattr(_kernels, name)
-    monkeypatch.setattr(_kernels, name, lambda *args: calls.append(name) or real(*args))
+    real = getattr(module, name)
+    monkeypatch.setattr(module, name, lambda *args: calls.append(name) or real(*args))
     assert _fast_estimate(church, TRIANGLE, img, CAMERA, 10.0) is None
     assert church(TRIANGLE, img, CAMERA) and calls
 
@@ -312,11 +315,10 @@ def test_numpy_scalar_options_and_odd_limits():
 
 def test_the_entry_points_cache_key_holds_the_source_of_the_kernels_it_links():
     """numba keys a cached function by its own file and closure, not its callees: the fingerprint of
-    _kernels and _input_kernels, a closure variable, makes an edit of either a cache miss."""
-    from checkerpose.estimate import _church_kernels, _input_kernels, _kernels
+    _kernels, _input_kernels and _p3p_kernels, a closure variable, makes an edit of any a cache miss."""
+    from checkerpose.estimate import _church_kernels, _input_kernels, _kernels, _p3p_kernels
 
     closure = [cell.cell_contents for cell in _church_kernels.church_kernel.py_func.__closure__]
-    assert _church_kernels._source_fingerprint(_kernels, _input_kernels) in closure
-    assert _church_kernels._source_fingerprint(_kernels) != _church_kernels._source_fingerprint(
-        _kernels, _input_kernels
-    )
+    fingerprint = _church_kernels._source_fingerprint
+    assert fingerprint(_kernels, _input_kernels, _p3p_kernels) in closure
+    assert fingerprint(_kernels, _input_kernels) != fingerprint(_kernels, _input_kernels, _p3p_kernels)

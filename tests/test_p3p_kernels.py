@@ -1,0 +1,228 @@
+"""The leg-length solver of Church's method (estimate/_p3p_kernels.py) against independent references.
+
+* Its quartic root finder (Aberth–Ehrlich with an inclusion cover) against numpy.roots (companion-matrix
+  eigenvalues) and the roots each quartic was built from, on random quartics with simple, multiple,
+  clustered and complex-pair roots and coefficients over hundreds of orders of magnitude: every root
+  of the polynomial lies within the returned cover of one approximation.
+* The solver against a vectorised numpy reference of the former method (companion eigenvalues of the
+  same quartic, every u of eqs. (A) and (B), Newton's eq. (22) for a fixed number of steps, the same
+  acceptance and de-duplication): the same solution sets on both 10 000-triangle protocols of
+  tests/test_noise_free.py (which also checks the truth and OpenCV's P3P/AP3P solutions against them).
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from test_noise_free import _rays, random_triangles
+
+from checkerpose.estimate import _p3p_kernels
+from checkerpose.estimate.church import _cosine_law_terms, leg_lengths_batch
+
+EPS = np.finfo(np.float64).eps
+
+
+def _roots(coefficients):
+    """The kernel's roots and covers of a polynomial given lowest degree first."""
+    roots = np.empty(4, dtype=np.complex128)
+    cover = np.empty(4)
+    degree = _p3p_kernels._polynomial_roots(np.asarray(coefficients, dtype=np.float64), roots, cover)
+    return roots[:degree], cover[:degree]
+
+
+def _from_roots(roots, leading=1.0):
+    """Real coefficients, lowest degree first, of leading · ∏(z − root)."""
+    return np.real(np.polynomial.polynomial.polyfromroots(roots)) * leading
+
+
+def _assert_covered(reference, roots, cover, slack):
+    """Each reference root within ``cover`` of a distinct approximation (the best pairing), plus ``slack``
+    (the reference's own error, absolute)."""
+    best = min(
+        max(abs(reference[i] - roots[k]) - cover[k] - slack[i] for i, k in enumerate(pairing))
+        for pairing in itertools.permutations(range(len(roots)))
+    )
+    assert best <= 0.0, (reference, roots, cover)
+
+
+def _random_roots(rng, kind):
+    """Four roots of one kind and the error to allow a backward-stable reference on each, relative to its
+    modulus (~ε^(1/m) for an m-fold cluster)."""
+    scale = 10.0 ** rng.uniform(-3, 3)
+    if kind == "simple":
+        return rng.uniform(-1, 1, 4) * scale, 1e-10
+    if kind == "pairs":
+        a, b = (
+            (rng.uniform(-1, 1) + 1j * rng.uniform(0.01, 1)) * scale,
+            (rng.uniform(-1, 1) + 1j * rng.uniform(0.01, 1)),
+        )
+        return np.array([a, np.conj(a), b * scale, np.conj(b) * scale]), 1e-10
+    if kind == "real and pair":
+        a = (rng.uniform(-1, 1) + 1j * rng.uniform(0.01, 1)) * scale
+        return np.array([a, np.conj(a), *rng.uniform(-1, 1, 2) * scale]), 1e-10
+    if kind == "double":
+        r = rng.uniform(-1, 1, 3) * scale
+        return np.array([r[0], r[0], r[1], r[2]]), 1e-6
+    if kind == "two doubles":
+        r = rng.uniform(-1, 1, 2) * scale
+        return np.array([r[0], r[0], r[1], r[1]]), 1e-6
+    if kind == "triple":
+        r = rng.uniform(-1, 1, 2) * scale
+        return np.array([r[0], r[0], r[0], r[1]]), 1e-4
+    if kind == "quadruple":
+        r = rng.uniform(0.1, 1) * rng.choice([-1, 1]) * scale
+        return np.full(4, r), 1e-2
+    if kind == "cluster":  # three roots within 1e-6 relative of each other
+        r = rng.uniform(0.1, 1) * scale
+        return np.array([r, r * (1 + 1e-6), r * (1 - 1e-6), -r]), 1e-4
+    if kind == "spread":  # moduli over 8 orders of magnitude (a wider spread drops the leading term, as documented)
+        return rng.choice([-1, 1], 4) * 10.0 ** rng.uniform(-5, 3, 4), 1e-9
+    raise AssertionError(kind)
+
+
+KINDS = ["simple", "pairs", "real and pair", "double", "two doubles", "triple", "quadruple", "cluster", "spread"]
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_every_root_is_within_its_cover_against_numpy_roots_and_the_construction(kind):
+    rng = np.random.default_rng(KINDS.index(kind) + 101)
+    for _ in range(300):
+        true_roots, relative = _random_roots(rng, kind)
+        leading = 10.0 ** rng.uniform(-100, 100)  # coefficients anywhere in 1e-100 … 1e100
+        coefficients = _from_roots(true_roots, leading)
+        roots, cover = _roots(coefficients)
+        assert len(roots) == 4 and np.all(np.isfinite(roots)) and np.all(cover >= 0)
+        # numpy.roots wants the highest degree first; its error on an m-fold root is ~ε^(1/m) as ours
+        reference = np.roots(coefficients[::-1])
+        size = np.max(np.abs(true_roots))
+        slack = relative * np.maximum(np.abs(reference), 1e-12 * size)
+        _assert_covered(reference, roots, cover, slack)
+        _assert_covered(true_roots, roots, cover, relative * np.abs(true_roots) + 1e-12 * size)
+
+
+@pytest.mark.parametrize("kind", ["simple", "pairs", "real and pair", "spread"])
+def test_the_cover_of_simple_roots_is_tight(kind):
+    """The cover is informative: well-separated simple roots are pinned to ~1e-12 relative."""
+    rng = np.random.default_rng(KINDS.index(kind) + 202)
+    for _ in range(300):
+        true_roots, _ = _random_roots(rng, kind)
+        sorted_moduli = np.sort(np.abs(true_roots))
+        gaps = min(abs(a - b) for a, b in itertools.combinations(true_roots, 2))
+        if gaps < 1e-2 * sorted_moduli[-1] and kind != "spread":
+            continue
+        roots, cover = _roots(_from_roots(true_roots))
+        assert np.all(cover <= 1e-9 * np.maximum(np.abs(roots), 1e-300)), (true_roots, roots, cover)
+
+
+def test_degenerate_polynomials():
+    roots, cover = _roots([0.0, 0.0, 2.0, -3.0, 1.0])  # z²(z − 1)(z − 2): exact zeros deflated
+    assert sorted(roots.real) == pytest.approx([0.0, 0.0, 1.0, 2.0], abs=1e-14)
+    assert np.all(roots.imag == pytest.approx(0.0, abs=1e-14))
+    assert np.all(cover[:2] == 0.0) and np.all(cover <= 1e-12)
+    roots, _ = _roots([-6.0, 11.0, -6.0, 1.0, 1e-20])  # a negligible leading coefficient: degree 3
+    assert sorted(roots.real) == pytest.approx([1.0, 2.0, 3.0], rel=1e-13)
+    roots, _ = _roots([0.0, 0.0, 0.0, 0.0, 0.0])
+    assert len(roots) == 0
+
+
+# --- the leg lengths against a vectorised reference of the companion-matrix method ------------------------
+
+
+def _conv(a, b):
+    """Products of polynomials (lowest degree first) row by row: (B, n) × (B, m) → (B, n + m − 1)."""
+    out = np.zeros((a.shape[0], a.shape[1] + b.shape[1] - 1))
+    for i in range(a.shape[1]):
+        for j in range(b.shape[1]):
+            out[:, i + j] += a[:, i] * b[:, j]
+    return out
+
+
+def _residuals(r, s, d):
+    """Eq. (21), (r_i − r_j)² + 2 r_i r_j s_ij − d_ij², for candidates r (B, C, 3)."""
+    i, j = [0, 1, 2], [1, 2, 0]
+    return (r[..., i] - r[..., j]) ** 2 + 2 * r[..., i] * r[..., j] * s[:, None] - d[:, None]
+
+
+def _reference_leg_lengths(s, d):
+    """Every positive solution of eqs. (21) by the companion matrix's eigenvalues and Newton: (B, 20, 3)
+    solutions (NaN rows beyond each trial's count) and the counts."""
+    s12, s23, s31 = s.T
+    d12, d23, d31 = d.T
+    rho_12, rho_23, rho = d12 / d31, d23 / d31, (d23 - d12) / d31
+    K = np.column_stack([2 * s31, 2 * s31, np.ones_like(s31)])
+    Nu = np.column_stack([-rho * K[:, 0], 2 - rho * K[:, 1], 1 - rho * K[:, 2]])
+    Du = np.column_stack([2 * (s12 - s23), 2 * (1 - s23)])
+    NmD = Nu - np.column_stack([Du, np.zeros_like(s12)])
+    quartic = _conv(NmD, NmD) + 2 * s12[:, None] * np.pad(_conv(Nu, Du), ((0, 0), (0, 1)))
+    quartic -= rho_12[:, None] * _conv(_conv(Du, Du), K)
+    companion = np.zeros((len(s), 4, 4))
+    companion[:, 0, :] = -quartic[:, 3::-1] / quartic[:, 4:5]
+    companion[:, [1, 2, 3], [0, 1, 2]] = 1.0
+    w = np.linalg.eigvals(companion).real  # (B, 4): every root's real part
+    v = 1 + w
+    k_w = w * w + 2 * s31[:, None] * (w + 1)
+    r1 = np.sqrt(d31[:, None] / np.where(k_w > 0, k_w, np.nan))
+    du = Du[:, :1] + Du[:, 1:] * w
+    nu = Nu[:, :1] + w * (Nu[:, 1:2] + w * Nu[:, 2:])
+    root_b = np.sqrt(np.maximum(rho_12[:, None] * k_w - s12[:, None] * (2 - s12[:, None]), 0))
+    root_a = np.sqrt(np.maximum(rho_23[:, None] * k_w - v * v * (s23 * (2 - s23))[:, None], 0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = np.stack(
+            [
+                (nu - du) / du,
+                -s12[:, None] + root_b,
+                -s12[:, None] - root_b,
+                w - v * s23[:, None] + root_a,
+                w - v * s23[:, None] - root_a,
+            ],
+            axis=2,
+        ).reshape(len(s), 20)
+    r = np.stack([np.repeat(r1, 5, axis=1), (1 + x) * np.repeat(r1, 5, axis=1), np.repeat(v * r1, 5, axis=1)], 2)
+    ss = s[:, None, :]
+    with np.errstate(all="ignore"):
+        for _ in range(40):  # eq. (22): r ← r − D⁻¹ e, D the sparse Jacobian of eqs. (21)
+            e = _residuals(r, s, d)
+            D = np.zeros(r.shape + (3,))
+            for row, (i, j) in enumerate([(0, 1), (1, 2), (2, 0)]):
+                D[..., row, i] = 2 * (r[..., i] - r[..., j]) + 2 * r[..., j] * ss[..., row]
+                D[..., row, j] = 2 * (r[..., j] - r[..., i]) + 2 * r[..., i] * ss[..., row]
+            ok = np.isfinite(D).all(axis=(2, 3)) & (np.abs(np.linalg.det(np.where(np.isfinite(D), D, 1))) > 0)
+            step = np.linalg.solve(
+                np.where(ok[..., None, None], D, np.eye(3)), np.where(ok[..., None], e, 0)[..., None]
+            )
+            step = step[..., 0]
+            r = r - step
+        residual = np.max(np.abs(_residuals(r, s, d)), axis=2) / np.max(d, axis=1)[:, None]
+    good = (residual <= 1e-10) & np.all(r > 0, axis=2)
+    solutions = np.full((len(s), 20, 3), np.nan)
+    counts = np.zeros(len(s), dtype=int)
+    tolerance = 1e-7 * np.sqrt(np.max(d, axis=1))
+    for b in range(len(s)):
+        for c in np.argsort(np.where(good[b], residual[b], np.inf)):
+            if not good[b, c]:
+                break
+            if not np.any(np.max(np.abs(solutions[b, : counts[b]] - r[b, c]), axis=1) <= tolerance[b]):
+                solutions[b, counts[b]] = r[b, c]
+                counts[b] += 1
+    return solutions, counts
+
+
+@pytest.mark.parametrize(
+    "half_size, depth",
+    [(1.0, (3.0, 10.0)), (75.0, (1600.0, 6400.0))],  # tests/test_noise_free.py's protocols
+)
+def test_the_same_solutions_as_the_companion_matrix_method_on_10000_triangles(half_size, depth):
+    rng = np.random.default_rng(2026)
+    obj, _, image_points, K = random_triangles(rng, 10_000, half_size, depth)
+    rays = _rays(image_points, K)
+    s, d = _cosine_law_terms(rays, obj)
+    reference, reference_counts = _reference_leg_lengths(s, d)
+    solutions, counts = leg_lengths_batch(rays, obj)
+    assert np.array_equal(counts, reference_counts), np.flatnonzero(counts != reference_counts)[:10]
+    for b in range(len(obj)):
+        ours = solutions[b, : counts[b]]
+        theirs = reference[b, : counts[b]]
+        for leg in theirs:  # each reference solution is one of ours, to 1e-9 of the longest leg
+            assert np.min(np.max(np.abs(ours - leg), axis=1)) <= 1e-9 * np.max(leg), (b, ours, theirs)
