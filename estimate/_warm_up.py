@@ -19,11 +19,14 @@ says per kernel what was compiled, loaded from the cache, and where its cache in
 
 from __future__ import annotations
 
+import contextlib
+import dis
 import importlib
 import os
 import pkgutil
 import sys
 import time
+from types import CodeType, FunctionType, ModuleType
 
 import numpy as np
 from numba.core.caching import NullCache
@@ -86,6 +89,45 @@ def cached_kernels() -> dict[str, Dispatcher]:
     return kernels
 
 
+def _loaded(function: FunctionType) -> list[object]:
+    """What ``function``'s code (nested functions' too) loads: its globals by name, ``module.attribute``
+    (a module global, then one attribute), its closure cells."""
+    values = []
+    for cell in function.__closure__ or ():
+        with contextlib.suppress(ValueError):  # an empty cell
+            values.append(cell.cell_contents)
+    codes = [function.__code__]
+    while codes:
+        code = codes.pop()
+        codes += [constant for constant in code.co_consts if isinstance(constant, CodeType)]
+        module = None
+        for instruction in dis.get_instructions(code):
+            if module is not None and instruction.opname in ("LOAD_ATTR", "LOAD_METHOD"):
+                values.append(getattr(module, instruction.argval, None))
+            module = None
+            if instruction.opname == "LOAD_GLOBAL":
+                values.append(value := function.__globals__.get(instruction.argval))
+                module = value if isinstance(value, ModuleType) else None
+    return values
+
+
+def _callees(kernel: Dispatcher, kernels: dict[int, str]) -> list[str]:
+    """The kernels of ``kernels`` (``id`` → name) that ``kernel``'s code calls, through ``inline`` helpers too.
+
+    Read from the code (:func:`_loaded`), not from numba: a kernel another one calls is compiled into
+    its caller and, in a process that loaded its caller from the cache, has no signature of its own.
+    """
+    found, seen, pending = set(), {id(kernel)}, [kernel]
+    while pending:
+        for value in _loaded(pending.pop().py_func):
+            if isinstance(value, Dispatcher) and id(value) not in seen:
+                seen.add(id(value))
+                pending.append(value)
+                if id(value) in kernels:
+                    found.add(kernels[id(value)])
+    return sorted(found)
+
+
 def kernel_report() -> dict[str, dict[str, object]]:
     """What this process compiled and loaded of each kernel of :func:`cached_kernels`, and its cache index.
 
@@ -94,18 +136,21 @@ def kernel_report() -> dict[str, dict[str, object]]:
     dict
         ``"module.qualname"`` → ``{"signatures": compiled or loaded in this process, "misses": compiled
         here (numba's cache misses), "hits": loaded from the cache, "index": the path of its cache index
-        (``.nbi``) where one exists, else None}``. A kernel another one calls is loaded within its
-        caller's cached code: it has an index but no signature of its own in a process that compiled
-        nothing.
+        (``.nbi``) where one exists, else None, "calls": the kernels its code calls}``. A kernel another
+        one calls is loaded within its caller's cached code: it has an index but no signature of its
+        own in a process that compiled nothing.
     """
     report = {}
-    for name, kernel in cached_kernels().items():
+    kernels = cached_kernels()
+    names = {id(kernel): name for name, kernel in kernels.items()}
+    for name, kernel in kernels.items():
         index = getattr(getattr(kernel._cache, "_cache_file", None), "_index_path", "")  # numba's, not public
         report[name] = {
             "signatures": len(kernel.signatures),
             "misses": sum(kernel.stats.cache_misses.values()),
             "hits": sum(kernel.stats.cache_hits.values()),
             "index": index if index and os.path.exists(index) else None,
+            "calls": _callees(kernel, names),
         }
     return report
 

@@ -73,15 +73,9 @@ def test_perspective_compiles_only_its_kernels_once_and_then_loads_them_from_the
         assert (signatures, misses, hits) == (1, 0, 1), f"{name}: loaded from the cache, not recompiled"
 
 
-#: Kernels no estimator calls, so the warm-up (and so the wheel) leaves them to compile on first use: a
-#: test's direct check of the DLT's least squares, and the normal equations as a kernel of their own.
-NOT_WARMED_UP = {
-    "checkerpose.estimate._kernels._dlt_partitioned_least_squares",
-    "checkerpose.estimate._kernels.normal_equations",
-}
-
 # In the new environment: where checkerpose was imported from, then the warm-up's calls (every estimator
-# with a compiled kernel) and what each kernel of the package compiled, loaded and has as its cache index.
+# with a compiled kernel) and, per kernel of the package, what it compiled and loaded, its cache index and
+# the kernels its code calls (compiled into it, so loaded with it: no signature of their own here).
 _FROM_THE_WHEEL = """
 import json
 import checkerpose
@@ -111,9 +105,11 @@ def test_a_wheel_ships_every_kernel_compiled_and_an_install_loads_them_without_c
     kernels = found["kernels"]
     assert {f"checkerpose.estimate._kernels.{name}" for name in PERSPECTIVE_ENTRY_KERNELS} <= kernels.keys()
 
-    cached = {name for name, entry in kernels.items() if entry["index"]}
-    assert kernels.keys() - cached <= NOT_WARMED_UP, "kernels without a cache index in the wheel"
-    for name in cached:  # each index is the wheel's, installed beside the sources
+    called = {name for name, entry in kernels.items() if entry["signatures"]}  # by the warm-up's calls
+    assert called, "the warm-up called no kernel"
+    compiled = called | {callee for name in called for callee in kernels[name]["calls"]}  # into the callers
+    for name in compiled:  # each one's index is the wheel's, installed beside the sources
+        assert kernels[name]["index"], f"{name}: no cache index in the wheel"
         index = Path(kernels[name]["index"]).resolve()
         assert f"checkerpose/estimate/__pycache__/{index.name}" in shipped, name
         assert index.is_relative_to(installed / "estimate")
@@ -121,7 +117,6 @@ def test_a_wheel_ships_every_kernel_compiled_and_an_install_loads_them_without_c
         path.name for path in (installed / "estimate" / "__pycache__").iterdir() if path.suffix in (".nbi", ".nbc")
     }
     assert on_disk == {Path(name).name for name in shipped}, "the first calls wrote numba caches of their own"
-    called = {name: entry for name, entry in kernels.items() if entry["signatures"]}
-    assert called, "the warm-up called no kernel"
-    for name, entry in called.items():
+    for name in called:
+        entry = kernels[name]
         assert (entry["misses"], entry["hits"]) == (0, entry["signatures"]), f"{name} compiled: {entry}"
