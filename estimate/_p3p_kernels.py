@@ -57,7 +57,8 @@ _P3P_SAME_START = 1e-10  # a start this close (relative to the longest side) to 
 _ABERTH_ITERATIONS = 120  # quadratic (cubic near convergence) from the Newton-polygon start: ~5–10 typical
 _RESTARTS = 2  # further starts, turned, when the cover of the first is not tight
 _TIGHT_COVER = 1e-6  # a cover (component diameter) below this fraction of 1 + |z| needs no restart
-_HORNER_ROUNDING = 4.0 * 2.220446049250313e-16  # per degree: |fl(p(z)) − p(z)| ≤ 4 n ε Σ|a_j||z|^j
+_EPS = 2.220446049250313e-16
+_HORNER_ROUNDING = 4.0 * _EPS  # per degree: |fl(p(z)) − p(z)| ≤ 4 n ε Σ|a_j||z|^j
 
 
 @njit(cache=True)
@@ -66,7 +67,7 @@ def _horner(monic, degree, z):
     p = monic[degree] + 0.0j
     dp = 0.0j
     size = abs(monic[degree])
-    modulus = abs(z)
+    modulus = np.sqrt(z.real * z.real + z.imag * z.imag)
     for j in range(degree - 1, -1, -1):
         dp = dp * z + p
         p = p * z + monic[j]
@@ -75,20 +76,27 @@ def _horner(monic, degree, z):
 
 
 @njit(cache=True)
+def _reciprocal(z):
+    """1/z as conj(z)/|z|² (one real division; the scaled roots of :func:`_aberth` keep |z|² in range)."""
+    inverse = 1.0 / (z.real * z.real + z.imag * z.imag)
+    return complex(z.real * inverse, -z.imag * inverse)
+
+
+@njit(cache=True)
 def _newton_polygon_start(monic, degree, turn, z):
     """Initial approximations (Bini 1996): on one circle per edge of the upper convex hull of
     (j, log|a_j|), radius (|a_i|/|a_k|)^(1/(k−i)) for the edge (i, k), k − i points on it, turned by
     ``turn`` rad and by the edge's offset so that none lies on the real axis. ``monic[0] ≠ 0``."""
     hull = np.empty(degree + 1, dtype=np.int64)  # indices of the hull's vertices, increasing
+    logs = np.empty(degree + 1)
     size = 0
     for j in range(degree + 1):
         if monic[j] == 0.0:
             continue
-        logj = np.log(abs(monic[j]))
+        logs[j] = np.log(abs(monic[j]))
         while size >= 2:  # drop the last vertex while it lies on or below the chord to j
             i0, i1 = hull[size - 2], hull[size - 1]
-            l0, l1 = np.log(abs(monic[i0])), np.log(abs(monic[i1]))
-            if (l1 - l0) * (j - i0) <= (logj - l0) * (i1 - i0):
+            if (logs[i1] - logs[i0]) * (j - i0) <= (logs[j] - logs[i0]) * (i1 - i0):
                 size -= 1
             else:
                 break
@@ -98,40 +106,43 @@ def _newton_polygon_start(monic, degree, turn, z):
     for e in range(size - 1):
         i, k = hull[e], hull[e + 1]
         m = k - i
-        radius = (abs(monic[i]) / abs(monic[k])) ** (1.0 / m)
+        radius = np.exp((logs[i] - logs[k]) / m)
         for q in range(m):
             angle = 2.0 * np.pi * q / m + 2.0 * np.pi * e / degree + turn
-            z[slot] = radius * complex(np.cos(angle), np.sin(angle))
+            z[slot] = complex(radius * np.cos(angle), radius * np.sin(angle))
             slot += 1
 
 
 @njit(cache=True)
 def _aberth(monic, degree, turn, z, cover):
     """Aberth–Ehrlich iteration from :func:`_newton_polygon_start`; ``cover[k]`` receives the diameter
-    bound of the inclusion component of ``z[k]`` (module docstring). Returns the largest relative cover."""
+    bound of the inclusion component of ``z[k]`` (module docstring). Returns the largest cover relative
+    to 1 + |z_k|. ``monic`` is scaled so that its roots' geometric mean modulus is ~1."""
     _newton_polygon_start(monic, degree, turn, z)
-    done = np.zeros(degree, dtype=np.bool_)
+    done = 0  # bit k: z[k] has stopped
     for _ in range(_ABERTH_ITERATIONS):
         moving = False
         for k in range(degree):  # Gauss–Seidel: each update uses the latest of the others
-            if done[k]:
+            if done & (1 << k):
                 continue
             p, dp, size = _horner(monic, degree, z[k])
-            if abs(p) <= _HORNER_ROUNDING * degree * size:
-                done[k] = True  # a root of a polynomial within rounding of p: backward stable
+            noise = _HORNER_ROUNDING * degree * size
+            if p.real * p.real + p.imag * p.imag <= noise * noise:
+                done |= 1 << k  # a root of a polynomial within rounding of p: backward stable
                 continue
             repulsion = 0.0j
             for j in range(degree):
                 if j != k:
-                    repulsion += 1.0 / (z[k] - z[j])
-            ratio = p / dp
-            step = ratio / (1.0 - ratio * repulsion)
+                    repulsion += _reciprocal(z[k] - z[j])
+            ratio = p * _reciprocal(dp)
+            step = ratio * _reciprocal(1.0 - ratio * repulsion)
             if not (np.isfinite(step.real) and np.isfinite(step.imag)):
-                done[k] = True
+                done |= 1 << k
                 continue
             z[k] -= step
-            if abs(step) <= 2.220446049250313e-16 * abs(z[k]):
-                done[k] = True
+            step_sq = step.real * step.real + step.imag * step.imag
+            if step_sq <= (_EPS * _EPS) * (z[k].real * z[k].real + z[k].imag * z[k].imag):
+                done |= 1 << k
             else:
                 moving = True
         if not moving:
@@ -196,9 +207,13 @@ def _polynomial_roots(coefficients, roots, cover):
     rest = degree - zeros
     if rest == 0:
         return degree
+    # z = σ y, σ a power of two near the roots' geometric mean modulus |a_0/a_n|^(1/n): exact scaling
+    sigma = 2.0 ** np.round(np.log2(abs(coefficients[zeros] / coefficients[degree])) / rest)
     monic = np.empty(rest + 1)
-    for j in range(rest + 1):
-        monic[j] = coefficients[zeros + j] / coefficients[degree]
+    power = 1.0
+    for j in range(rest, -1, -1):  # b_j = a_j σ^(j−n) / a_n
+        monic[j] = coefficients[zeros + j] / coefficients[degree] * power
+        power /= sigma
     z = np.empty(rest, dtype=np.complex128)
     z_cover = np.empty(rest)
     best = np.inf
@@ -207,30 +222,30 @@ def _polynomial_roots(coefficients, roots, cover):
         if worst < best:
             best = worst
             for k in range(rest):
-                roots[zeros + k] = z[k]
-                cover[zeros + k] = z_cover[k]
+                roots[zeros + k] = sigma * z[k]
+                cover[zeros + k] = sigma * z_cover[k]
         if best <= _TIGHT_COVER:
             break
     return degree
 
 
 @njit(cache=True)
-def _cosine_law_residuals(r, s12, s23, s31, d12, d23, d31, e):
-    """e_ij = (r_i − r_j)² + 2 r_i r_j s_ij − d_ij² (eq. 21), pairs (1,2), (2,3), (3,1); returns max|e|."""
-    e[0] = (r[0] - r[1]) ** 2 + 2.0 * r[0] * r[1] * s12 - d12
-    e[1] = (r[1] - r[2]) ** 2 + 2.0 * r[1] * r[2] * s23 - d23
-    e[2] = (r[2] - r[0]) ** 2 + 2.0 * r[2] * r[0] * s31 - d31
-    return max(abs(e[0]), abs(e[1]), abs(e[2]))
+def _cosine_law_residuals(r1, r2, r3, s12, s23, s31, d12, d23, d31):
+    """e_ij = (r_i − r_j)² + 2 r_i r_j s_ij − d_ij² (eq. 21), pairs (1,2), (2,3), (3,1)."""
+    return (
+        (r1 - r2) ** 2 + 2.0 * r1 * r2 * s12 - d12,
+        (r2 - r3) ** 2 + 2.0 * r2 * r3 * s23 - d23,
+        (r3 - r1) ** 2 + 2.0 * r3 * r1 * s31 - d31,
+    )
 
 
 @njit(cache=True)
-def _cosine_law_newton(r, s12, s23, s31, d12, d23, d31, e):
-    """Eq. (22), r' = r − D⁻¹e, in place (D⁻¹e by Cramer's rule on the sparse D; ``e`` (3,) work);
-    returns max|e|."""
+def _cosine_law_newton(r1, r2, r3, s12, s23, s31, d12, d23, d31):
+    """Eq. (22), r' = r − D⁻¹e, from (r1, r2, r3) (D⁻¹e by Cramer's rule on the sparse D); returns the
+    polished (r1, r2, r3) and its max|e|."""
     previous = np.inf
     for _ in range(_P3P_NEWTON_STEPS):
-        _cosine_law_residuals(r, s12, s23, s31, d12, d23, d31, e)
-        r1, r2, r3 = r[0], r[1], r[2]
+        e0, e1, e2 = _cosine_law_residuals(r1, r2, r3, s12, s23, s31, d12, d23, d31)
         # D = [[a, b, 0], [0, c, d], [g, 0, h]], ∂e_ij/∂r_i = 2(r_i − r_j) + 2 r_j s_ij
         a, b = 2.0 * (r1 - r2) + 2.0 * r2 * s12, 2.0 * (r2 - r1) + 2.0 * r1 * s12
         c, d = 2.0 * (r2 - r3) + 2.0 * r3 * s23, 2.0 * (r3 - r2) + 2.0 * r2 * s23
@@ -238,21 +253,20 @@ def _cosine_law_newton(r, s12, s23, s31, d12, d23, d31, e):
         det = a * c * h + b * d * g
         if det == 0.0 or not np.isfinite(det):
             break
-        step1 = (e[0] * c * h - b * e[1] * h + b * d * e[2]) / det
-        step2 = (a * e[1] * h - a * d * e[2] + e[0] * d * g) / det
-        step3 = (a * c * e[2] + b * g * e[1] - c * g * e[0]) / det
+        step1 = (e0 * c * h - b * e1 * h + b * d * e2) / det
+        step2 = (a * e1 * h - a * d * e2 + e0 * d * g) / det
+        step3 = (a * c * e2 + b * g * e1 - c * g * e0) / det
         if not (np.isfinite(step1) and np.isfinite(step2) and np.isfinite(step3)):
             break
-        r[0] = r1 - step1
-        r[1] = r2 - step2
-        r[2] = r3 - step3
+        r1, r2, r3 = r1 - step1, r2 - step2, r3 - step3
         # converged to working precision: a step of rounding size, or a small step no smaller than the
         # last (Newton's steps shrink, quadratically or at a near-double root by half, until rounding)
-        size, magnitude = max(abs(step1), abs(step2), abs(step3)), max(abs(r[0]), abs(r[1]), abs(r[2]))
+        size, magnitude = max(abs(step1), abs(step2), abs(step3)), max(abs(r1), abs(r2), abs(r3))
         if size <= _ROUNDING_STEP * magnitude or (size >= previous and size <= _SMALL_STEP * magnitude):
             break
         previous = size
-    return _cosine_law_residuals(r, s12, s23, s31, d12, d23, d31, e)
+    e0, e1, e2 = _cosine_law_residuals(r1, r2, r3, s12, s23, s31, d12, d23, d31)
+    return r1, r2, r3, max(abs(e0), abs(e1), abs(e2))
 
 
 @njit(cache=True)
@@ -314,12 +328,9 @@ def p3p_leg_lengths_kernel(s12, s23, s31, d12, d23, d31, out):
 
     scale_sq = max(d12, d23, d31)
     same_start = _P3P_SAME_START * np.sqrt(scale_sq)
-    candidates = np.empty((P3P_CANDIDATES, 3))
-    residuals = np.full(P3P_CANDIDATES, np.inf)
-    starts = np.empty((P3P_CANDIDATES, 3))
-    polished = 0  # the starts in ``starts[:polished]`` were polished (bit-for-bit duplicates are skipped)
-    r = np.empty(3)
-    e = np.empty(3)
+    kept = np.empty((P3P_CANDIDATES, 4))  # converged candidates: r1, r2, r3, residual, in polishing order
+    starts = np.empty((P3P_CANDIDATES, 3))  # the starts polished
+    n_kept = n_starts = 0
     x = np.empty(5)
     sin_sq_12 = s12 * (2.0 - s12)
     sin_sq_23 = s23 * (2.0 - s23)
@@ -340,59 +351,56 @@ def p3p_leg_lengths_kernel(s12, s23, s31, d12, d23, d31, out):
         root_a = np.sqrt(max(rho_23 * k_w - v * v * sin_sq_23, 0.0))
         x[3], x[4] = w - v * s23 + root_a, w - v * s23 - root_a
         for j in range(5):
-            slot = 5 * i + j
             if not np.isfinite(x[j]):
                 continue
-            r[0], r[1], r[2] = r1, (1.0 + x[j]) * r1, v * r1
-            if not _new_start(r, starts, polished, candidates, residuals, same_start):
+            a1, a2, a3 = r1, (1.0 + x[j]) * r1, v * r1
+            if not _new_start(a1, a2, a3, starts, n_starts, kept, n_kept, same_start):
                 continue
-            starts[polished] = r
-            polished += 1
-            residual = _cosine_law_newton(r, s12, s23, s31, d12, d23, d31, e) / scale_sq
-            if r[0] > 0.0 and r[1] > 0.0 and r[2] > 0.0 and residual <= _P3P_RESIDUAL_TOLERANCE:
-                candidates[slot] = r
-                residuals[slot] = residual
-    return _distinct_solutions(candidates, residuals, _P3P_DISTINCT_TOLERANCE * np.sqrt(scale_sq), out)
+            starts[n_starts, 0], starts[n_starts, 1], starts[n_starts, 2] = a1, a2, a3
+            n_starts += 1
+            b1, b2, b3, residual = _cosine_law_newton(a1, a2, a3, s12, s23, s31, d12, d23, d31)
+            residual /= scale_sq
+            if b1 > 0.0 and b2 > 0.0 and b3 > 0.0 and residual <= _P3P_RESIDUAL_TOLERANCE:
+                kept[n_kept, 0], kept[n_kept, 1], kept[n_kept, 2], kept[n_kept, 3] = b1, b2, b3, residual
+                n_kept += 1
+    return _distinct_solutions(kept, n_kept, _P3P_DISTINCT_TOLERANCE * np.sqrt(scale_sq), out)
 
 
 @njit(cache=True)
-def _new_start(r, starts, polished, candidates, residuals, same_start):
-    """Whether Newton from ``r`` can find anything new: False when ``r`` is bit for bit a polished start,
-    or within ``same_start`` (max-norm, mm) of a kept solution."""
-    for k in range(polished):
-        if r[0] == starts[k, 0] and r[1] == starts[k, 1] and r[2] == starts[k, 2]:
+def _new_start(r1, r2, r3, starts, n_starts, kept, n_kept, same_start):
+    """Whether Newton from (r1, r2, r3) can find anything new: False when it is bit for bit a polished
+    start (``starts[:n_starts]``), or within ``same_start`` (max-norm, mm) of a kept solution."""
+    for k in range(n_starts):
+        if r1 == starts[k, 0] and r2 == starts[k, 1] and r3 == starts[k, 2]:
             return False
-    for k in range(candidates.shape[0]):
-        if np.isfinite(residuals[k]) and (
-            max(abs(r[0] - candidates[k, 0]), abs(r[1] - candidates[k, 1]), abs(r[2] - candidates[k, 2])) <= same_start
-        ):
+    for k in range(n_kept):
+        if max(abs(r1 - kept[k, 0]), abs(r2 - kept[k, 1]), abs(r3 - kept[k, 2])) <= same_start:
             return False
     return True
 
 
 @njit(cache=True)
-def _distinct_solutions(candidates, residuals, tolerance, out):
-    """The kept candidates, best converged first (it stands for its cluster), those within ``tolerance``
-    (max-norm, mm) of one already out dropped; returns their count."""
-    order = np.argsort(residuals)
+def _distinct_solutions(kept, n_kept, tolerance, out):
+    """The kept candidates (rows r1, r2, r3, residual) best converged first (it stands for its cluster; a
+    stable insertion sort), those within ``tolerance`` (max-norm, mm) of one already out dropped; returns
+    their count."""
+    for k in range(1, n_kept):  # stable insertion sort by residual
+        row0, row1, row2, row3 = kept[k, 0], kept[k, 1], kept[k, 2], kept[k, 3]
+        slot = k
+        while slot > 0 and kept[slot - 1, 3] > row3:
+            for q in range(4):
+                kept[slot, q] = kept[slot - 1, q]
+            slot -= 1
+        kept[slot, 0], kept[slot, 1], kept[slot, 2], kept[slot, 3] = row0, row1, row2, row3
     count = 0
-    for slot in order:
-        if not np.isfinite(residuals[slot]):
-            break
+    for k in range(n_kept):
         distinct = True
-        for k in range(count):
-            if (
-                max(
-                    abs(candidates[slot, 0] - out[k, 0]),
-                    abs(candidates[slot, 1] - out[k, 1]),
-                    abs(candidates[slot, 2] - out[k, 2]),
-                )
-                <= tolerance
-            ):
+        for q in range(count):
+            if max(abs(kept[k, 0] - out[q, 0]), abs(kept[k, 1] - out[q, 1]), abs(kept[k, 2] - out[q, 2])) <= tolerance:
                 distinct = False
                 break
         if distinct:
-            out[count] = candidates[slot]
+            out[count, 0], out[count, 1], out[count, 2] = kept[k, 0], kept[k, 1], kept[k, 2]
             count += 1
     return count
 
