@@ -20,35 +20,41 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))  # the wh
 
 from bench_first_call import build_wheel, fresh_environment, install_in_new_venv  # bench/ is a folder of scripts
 
-# A fresh process: one `perspective` call on an exact 3 × 3 grid seen from 600 mm, then, per kernel of
-# checkerpose.estimate._kernels that holds compiled code, its signature count and numba's cache misses /
-# hits (a miss compiles, a hit loads from the cache directory).
+# A fresh process: one `perspective` call on an exact 3 × 3 grid seen from 600 mm, then, per cached kernel of
+# checkerpose.estimate (every module's, named "module.function") that holds compiled code, its signature count
+# and numba's cache misses / hits (a miss compiles, a hit loads from the cache directory).
 _FIRST_CALL = """
 import json
 import numpy as np
 from checkerpose import Camera, Pose
-from checkerpose.estimate import _kernels, perspective
+from checkerpose.estimate import perspective
+from checkerpose.estimate._warm_up import cached_kernels
 from checkerpose.projection import project
 camera = Camera(fx=800.0, fy=800.0, cx=320.0, cy=240.0, width=640, height=480)
 pose = Pose(np.eye(3), np.array([10.0, -5.0, 600.0]))
 grid = np.array([[x, y] for y in (-40.0, 0.0, 40.0) for x in (-40.0, 0.0, 40.0)])
 assert perspective(grid, project(grid, pose, camera), camera)
-kernels = {name: kernel for name, kernel in vars(_kernels).items() if hasattr(kernel, "signatures")}
 print(json.dumps({
-    name: [len(kernel.signatures), sum(kernel.stats.cache_misses.values()), sum(kernel.stats.cache_hits.values())]
-    for name, kernel in kernels.items() if kernel.signatures
+    name.removeprefix("checkerpose.estimate."):
+    [len(kernel.signatures), sum(kernel.stats.cache_misses.values()), sum(kernel.stats.cache_hits.values())]
+    for name, kernel in cached_kernels().items() if kernel.signatures
 }))
 """
 
 #: What a single `perspective` call runs (estimate/_kernels.py): the projective start (the partitioned
 #: least squares of N > 4 points), Levenberg–Marquardt, and the check of the candidates.
-PERSPECTIVE_ENTRY_KERNELS = {"projective_kernel", "perspective_kernel", "check_candidates_kernel"}
+PERSPECTIVE_ENTRY_KERNELS = {
+    "_kernels.projective_kernel",
+    "_kernels.perspective_kernel",
+    "_kernels.check_candidates_kernel",
+}
 #: Kernels a single `perspective` call must not compile: the batches' parallel loops and Church's method.
 NOT_PERSPECTIVE = {
-    "projective_batch_kernel",
-    "perspective_batch_kernel",
-    "p3p_leg_lengths_kernel",
-    "p3p_leg_lengths_batch_kernel",
+    "_kernels.projective_batch_kernel",
+    "_kernels.perspective_batch_kernel",
+    "_church_kernels.church_kernel",
+    "_p3p_kernels.p3p_leg_lengths_kernel",
+    "_p3p_kernels.p3p_leg_lengths_batch_kernel",
 }
 
 
@@ -103,7 +109,7 @@ def test_a_wheel_ships_every_kernel_compiled_and_an_install_loads_them_without_c
     installed = Path(found["package"]).resolve().parent
     assert installed.is_relative_to((tmp_path / "venv").resolve()), f"checkerpose imported from {installed}"
     kernels = found["kernels"]
-    assert {f"checkerpose.estimate._kernels.{name}" for name in PERSPECTIVE_ENTRY_KERNELS} <= kernels.keys()
+    assert {f"checkerpose.estimate.{name}" for name in PERSPECTIVE_ENTRY_KERNELS} <= kernels.keys()
 
     called = {name for name, entry in kernels.items() if entry["signatures"]}  # by the warm-up's calls
     assert called, "the warm-up called no kernel"
