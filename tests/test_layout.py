@@ -148,6 +148,10 @@ def test_non_editable_install_imports_every_subpackage(tmp_path):
         ],
         check=True,
         capture_output=True,
+        env={
+            **os.environ,
+            "CHECKERPOSE_NO_KERNEL_CACHE": "1",
+        },  # the imports need no compiled kernels (test_first_call)
     )
     code = (
         "import checkerpose, checkerpose.render, checkerpose.detect, checkerpose.estimate, checkerpose.eval, "
