@@ -3,13 +3,16 @@
 The quartic the three equations reduce to (Grunert 1841, in w = v − 1) has its four roots found by
 the Aberth–Ehrlich iteration (:func:`_polynomial_roots`), with no companion matrix and no LAPACK:
 
+* **Scale**: z = σ y with σ a power of two near the roots' geometric mean modulus |a_0/a_n|^(1/n)
+  (exact in floating point), so every modulus and squared modulus of the iteration is in range and a
+  complex reciprocal can be conj(z)/|z|² (one real division) instead of a guarded division.
 * **Start** (Bini 1996): the initial approximations lie on circles whose radii are read off the
   Newton polygon of the coefficients (the upper convex hull of (j, log|a_j|)): one circle per hull
   edge, as many points on it as the edge is long, turned off the real axis. So coefficients spanning
   many orders of magnitude start every approximation at its root's scale. Zero trailing coefficients
   are exact roots at 0 and are deflated.
 * **Stop**: an approximation stops moving when |p(z)| is below Horner's rounding bound
-  4 n ε Σ|a_j||z|^j — z is then an exact root of a polynomial whose coefficients differ from p's by
+  8 n ε Σ|a_j||z|^j — z is then an exact root of a polynomial whose coefficients differ from p's by
   that rounding (backward stable, like the companion matrix's eigenvalues).
 * **Coverage** (proof that no root is missed): with the Weierstrass corrections
   W_k = p(z_k) / ∏_{j≠k}(z_k − z_j) (p monic), every root of p lies in the union of the discs
@@ -18,17 +21,22 @@ the Aberth–Ehrlich iteration (:func:`_polynomial_roots`), with no companion ma
   returns, for each z_k, the diameter bound of its component (Σ 2 n|W_k| over it, |p(z_k)| enlarged
   by the rounding bound): every root of that component is within it of z_k. Two approximations on
   one simple root — the only way a root can be missed — make the bound of their component large; the
-  iteration then restarts from turned circles (at most ``_RESTARTS`` times) and keeps the best cover.
+  iteration then restarts from turned circles (at most ``_RESTARTS`` times) and keeps the best cover
+  (a loose cover still bounds the roots; their real parts are candidates all the same).
   Near-multiple roots come out as close approximations (possibly a complex pair) with a cover of
   the cluster's size (~ε^(1/m) for an m-fold root, as for any backward-stable method): the real part
   of each of the four approximations is a candidate, whatever its imaginary part.
 
 Every candidate v = 1 + Re z_k gets every u the equations allow (five), and each is polished by the
 paper's Newton step (eq. 22) on the full system, kept when it converges to a positive point whose
-residuals vanish to rounding. Polishing is skipped only for a start that is bit for bit one already
-polished (the same start polishes to the same point) or lies within ``_P3P_SAME_START`` of a solution
-already kept: Newton from there converges to that solution, or to one within the distinct tolerance
-that the de-duplication would merge with it.
+residuals vanish to rounding. Newton stops at a step of rounding size (4ε relative), or at a step
+below 1e-8 relative that does not shrink (its steps shrink, quadratically, or by half at a
+near-double root, until rounding takes over): beyond that it only moves within rounding.
+Polishing is skipped only for a start that is bit for bit one already polished (the same start
+polishes to the same point) or lies within ``_P3P_SAME_START`` (1e-10 of the longest side) of a
+solution already kept: Newton from there converges to that solution (its basin reaches about half way
+to the nearest other solution), or to one within the distinct tolerance (1e-7) that the
+de-duplication would merge with it.
 """
 
 from __future__ import annotations
@@ -58,7 +66,7 @@ _ABERTH_ITERATIONS = 120  # quadratic (cubic near convergence) from the Newton-p
 _RESTARTS = 2  # further starts, turned, when the cover of the first is not tight
 _TIGHT_COVER = 1e-6  # a cover (component diameter) below this fraction of 1 + |z| needs no restart
 _EPS = 2.220446049250313e-16
-_HORNER_ROUNDING = 4.0 * _EPS  # per degree: |fl(p(z)) − p(z)| ≤ 4 n ε Σ|a_j||z|^j
+_HORNER_ROUNDING = 8.0 * _EPS  # per degree: |fl(p(z)) − p(z)| ≤ 8 n ε Σ|a_j||z|^j (complex Horner, Higham 2002 §5.1)
 
 
 @njit(cache=True)

@@ -34,7 +34,8 @@ residual and coefficient. So (see ``_p3p_kernels.p3p_leg_lengths_kernel``):
 
 A spurious candidate cannot pass (its residual is checked); a genuine
 solution always has a candidate near it, because its own v is a root of the
-quartic and its own u a root of (B). On 10 000 random triangles in each of
+quartic — within the root finder's computed cover of one of the four
+approximations — and its own u a root of (B). On 10 000 random triangles in each of
 two protocols the truth is always found to 1e-6° and every solution of
 OpenCV's P3P and AP3P is among ours (tests/test_noise_free.py).
 

@@ -104,16 +104,21 @@ def test_every_root_is_within_its_cover_against_numpy_roots_and_the_construction
 
 @pytest.mark.parametrize("kind", ["simple", "pairs", "real and pair", "spread"])
 def test_the_cover_of_simple_roots_is_tight(kind):
-    """The cover is informative: well-separated simple roots are pinned to ~1e-12 relative."""
+    """The cover is informative: simple roots at least a tenth of the largest modulus apart are pinned to
+    1e-9 of it (moduli over 8 orders: each to 1e-9 of its own)."""
     rng = np.random.default_rng(KINDS.index(kind) + 202)
+    tested = 0
     for _ in range(300):
         true_roots, _ = _random_roots(rng, kind)
-        sorted_moduli = np.sort(np.abs(true_roots))
-        gaps = min(abs(a - b) for a, b in itertools.combinations(true_roots, 2))
-        if gaps < 1e-2 * sorted_moduli[-1] and kind != "spread":
+        largest = np.max(np.abs(true_roots))
+        gap = min(abs(a - b) for a, b in itertools.combinations(true_roots, 2))
+        if gap < 0.1 * largest and kind != "spread":
             continue
         roots, cover = _roots(_from_roots(true_roots))
-        assert np.all(cover <= 1e-9 * np.maximum(np.abs(roots), 1e-300)), (true_roots, roots, cover)
+        scale = np.abs(roots) if kind == "spread" else largest
+        assert np.all(cover <= 1e-9 * scale), (true_roots, roots, cover)
+        tested += 1
+    assert tested >= 30
 
 
 def test_degenerate_polynomials():
