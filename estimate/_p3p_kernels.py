@@ -218,10 +218,11 @@ def _polynomial_roots(coefficients, roots, cover):
     # z = σ y, σ a power of two near the roots' geometric mean modulus |a_0/a_n|^(1/n): exact scaling
     sigma = 2.0 ** np.round(np.log2(abs(coefficients[zeros] / coefficients[degree])) / rest)
     monic = np.empty(rest + 1)
-    power = 1.0
-    for j in range(rest, -1, -1):  # b_j = a_j σ^(j−n) / a_n
-        monic[j] = coefficients[zeros + j] / coefficients[degree] * power
-        power /= sigma
+    inverse = 1.0 / sigma
+    for j in range(rest + 1):  # b_j = a_j σ^(j−n) / a_n, one exact factor at a time (σ^(j−n) may not be a float)
+        monic[j] = coefficients[zeros + j] / coefficients[degree]
+        for _ in range(rest - j):
+            monic[j] *= inverse
     z = np.empty(rest, dtype=np.complex128)
     z_cover = np.empty(rest)
     best = np.inf
