@@ -64,7 +64,7 @@ _P3P_SAME_START = 1e-10  # a start this close (relative to the longest side) to 
 
 _ABERTH_ITERATIONS = 120  # quadratic (cubic near convergence) from the Newton-polygon start: ~5–10 typical
 _RESTARTS = 2  # further starts, turned, when the cover of the first is not tight
-_TIGHT_COVER = 1e-6  # a cover (component diameter) below this fraction of 1 + |z| needs no restart
+_TIGHT_COVER = 1e-6  # a cover below this fraction of 1 + |y| (y = z/σ, the scaled root) needs no restart
 _EPS = 2.220446049250313e-16
 _HORNER_ROUNDING = 8.0 * _EPS  # per degree: |fl(p(z)) − p(z)| ≤ 8 n ε Σ|a_j||z|^j (complex Horner, Higham 2002 §5.1)
 
