@@ -128,7 +128,7 @@ def stage_timings(root: Path, items: int, rounds: int) -> tuple[list[Timing], li
 
 def stage_row(stage: str, method: str, seconds: float, images: int) -> str:
     """One table row: images/s and ms/image of ``seconds`` spent on ``images`` images (3 figures: µs show)."""
-    return f"| {stage} | {method} | {images / seconds:.4g} | {1000 * seconds / images:.3g} |"
+    return f"| {stage} | {method} | {images / seconds:,.1f} | {1000 * seconds / images:.3g} |"
 
 
 def print_stages(render: list[Timing], detect: list[Timing], estimate: list[Timing], items: int, rounds: int) -> None:

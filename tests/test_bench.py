@@ -151,5 +151,5 @@ def test_the_end_to_end_benchmark_reports_every_stage_per_method():
         ("whole", "render + detect + estimate (sum of the stages)"),
     ]
     for row in rows:
-        images_per_s, ms_per_image = float(row[2]), float(row[3].rstrip(" |"))
+        images_per_s, ms_per_image = float(row[2].replace(",", "")), float(row[3].rstrip(" |"))
         assert images_per_s > 0 and ms_per_image > 0
