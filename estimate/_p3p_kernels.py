@@ -21,8 +21,15 @@ the Aberth–Ehrlich iteration (:func:`_polynomial_roots`), with no companion ma
   returns, for each z_k, the diameter bound of its component (Σ 2 n|W_k| over it, |p(z_k)| enlarged
   by the rounding bound): every root of that component is within it of z_k. Two approximations on
   one simple root — the only way a root can be missed — make the bound of their component large; the
-  iteration then restarts from turned circles (at most ``_RESTARTS`` times) and keeps the best cover
-  (a loose cover still bounds the roots; their real parts are candidates all the same).
+  iteration then restarts from turned circles (at most ``_RESTARTS`` times) and keeps the best cover.
+  Where even that is not tight (``_TIGHT_COVER``), the real axis is searched a second way
+  (:func:`_real_axis_candidates`: bisection between the real roots of the derivatives, bottom up),
+  and its real roots of p and p′ are candidates besides the four approximations' real parts: each
+  candidate is residual-checked, so extra ones cannot add a wrong solution, and no real root is
+  missed whatever the cover.
+* **Errors**: the root finder's kernels use numpy's error model, so a division by zero (two
+  approximations bitwise equal, p′(z_k) = 0) gives inf or NaN, which the finiteness guards stop,
+  instead of raising.
   Near-multiple roots come out as close approximations (possibly a complex pair) with a cover of
   the cluster's size (~ε^(1/m) for an m-fold root, as for any backward-stable method): the real part
   of each of the four approximations is a candidate, whatever its imaginary part.
@@ -66,10 +73,13 @@ _ABERTH_ITERATIONS = 120  # quadratic (cubic near convergence) from the Newton-p
 _RESTARTS = 2  # further starts, turned, when the cover of the first is not tight
 _TIGHT_COVER = 1e-6  # a cover below this fraction of 1 + |y| (y = z/σ, the scaled root) needs no restart
 _EPS = 2.220446049250313e-16
+_BISECTIONS = 200  # halvings of [−R, R] in the fallback: R 2^−200 is far below the roots' rounding
+_MAX_W = 4 + 7  # candidate roots w: the quartic's four, and the fallback's real roots of p and p′
+_MAX_STARTS = 5 * _MAX_W  # each with five values of u
 _HORNER_ROUNDING = 8.0 * _EPS  # per degree: |fl(p(z)) − p(z)| ≤ 8 n ε Σ|a_j||z|^j (complex Horner, Higham 2002 §5.1)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _horner(monic, degree, z):
     """p(z), p'(z) and Σ|a_j||z|^j of the monic polynomial ``monic`` (lowest degree first)."""
     p = monic[degree] + 0.0j
@@ -83,7 +93,7 @@ def _horner(monic, degree, z):
     return p, dp, size
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _reciprocal(z):
     """1/z as conj(z)/|z|² (one real division; the scaled roots of :func:`_aberth` keep |z|² in range)."""
     inverse = 1.0 / (z.real * z.real + z.imag * z.imag)
@@ -121,7 +131,7 @@ def _newton_polygon_start(monic, degree, turn, z):
             slot += 1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _aberth(monic, degree, turn, z, cover):
     """Aberth–Ehrlich iteration from :func:`_newton_polygon_start`; ``cover[k]`` receives the diameter
     bound of the inclusion component of ``z[k]`` (module docstring). Returns the largest cover relative
@@ -185,14 +195,16 @@ def _aberth(monic, degree, turn, z, cover):
     return worst
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _polynomial_roots(coefficients, roots, cover):
     """All complex roots of a real polynomial (lowest degree first, length ≤ 5), with a cover of each.
 
     Leading coefficients below 1e-13 of the largest are dropped (those roots lie beyond ~1e13);
     the roots fill ``roots`` first, the rest is NaN. ``cover[k]`` (same length) bounds the distance
     from ``roots[k]`` to every root of p in its inclusion component (0 for an exact root at 0, inf
-    where no bound holds): every root of p is within its cover of one of ``roots``. Returns the degree.
+    where no bound holds): every root of p is within its cover of one of ``roots``. Returns the degree
+    and whether the cover is tight (every cover below ``_TIGHT_COVER`` of 1 + |y|, y the scaled root):
+    where it is not, :func:`_real_axis_candidates` finds the real roots another way.
     """
     scale = 0.0
     for c in coefficients:
@@ -201,12 +213,12 @@ def _polynomial_roots(coefficients, roots, cover):
         roots[i] = np.nan
         cover[i] = np.nan
     if scale == 0.0:
-        return 0
+        return 0, True
     degree = coefficients.shape[0] - 1
     while degree > 0 and abs(coefficients[degree]) <= 1e-13 * scale:
         degree -= 1
     if degree == 0:
-        return 0
+        return 0, True
     zeros = 0  # trailing zero coefficients: exact roots at 0
     while coefficients[zeros] == 0.0:
         roots[zeros] = 0.0
@@ -214,7 +226,7 @@ def _polynomial_roots(coefficients, roots, cover):
         zeros += 1
     rest = degree - zeros
     if rest == 0:
-        return degree
+        return degree, True
     # z = σ y, σ a power of two near the roots' geometric mean modulus |a_0/a_n|^(1/n): exact scaling
     sigma = 2.0 ** np.round(np.log2(abs(coefficients[zeros] / coefficients[degree])) / rest)
     monic = np.empty(rest + 1)
@@ -235,7 +247,86 @@ def _polynomial_roots(coefficients, roots, cover):
                 cover[zeros + k] = sigma * z_cover[k]
         if best <= _TIGHT_COVER:
             break
-    return degree
+    return degree, best <= _TIGHT_COVER
+
+
+@njit(cache=True, error_model="numpy")
+def _evaluate(coefficients, degree, x):
+    """p(x) by Horner's rule, ``coefficients`` lowest degree first."""
+    value = coefficients[degree]
+    for j in range(degree - 1, -1, -1):
+        value = value * x + coefficients[j]
+    return value
+
+
+@njit(cache=True, error_model="numpy")
+def _bisect(coefficients, degree, lo, hi, value_lo):
+    """The root of p in [lo, hi], where p changes sign once (``value_lo`` = p(lo)), to the last bit."""
+    for _ in range(_BISECTIONS):
+        middle = 0.5 * (lo + hi)
+        if middle <= lo or middle >= hi:
+            break
+        value = _evaluate(coefficients, degree, middle)
+        if value == 0.0:
+            return middle
+        if (value < 0.0) == (value_lo < 0.0):
+            lo, value_lo = middle, value
+        else:
+            hi = middle
+    return 0.5 * (lo + hi)
+
+
+@njit(cache=True, error_model="numpy")
+def _real_axis_candidates(coefficients, degree, out):
+    """Every real root of p and of p′ (``coefficients`` lowest degree first, degree ≤ 4), without the
+    complex roots: the fallback of a cover that is not tight. Returns their count, in ``out`` (≥ 2n − 1).
+
+    Bottom up from p^(n−1) (linear): between consecutive real roots of p^(k+1) (and the Cauchy bound
+    ±R, R = 1 + max|a_j/a_n|, which bounds the roots of every derivative by Gauss–Lucas) p^(k) is
+    monotone, so it has a root there exactly where it changes sign, found by bisection. The real roots
+    of p′ are kept too: a double real root of p, or a near-double one that came out as a complex pair,
+    is one of them to rounding.
+    """
+    if degree < 1:
+        return 0
+    bound = 0.0
+    for j in range(degree):
+        bound = max(bound, abs(coefficients[j] / coefficients[degree]))
+    bound += 1.0
+    derivative = np.empty(degree + 1)  # the k-th derivative of p, lowest degree first
+    points = np.empty(degree + 1)  # the real roots of the level above, sorted, between −R and R
+    roots = np.empty(degree + 1)
+    n_points = 0
+    count = 0
+    for k in range(degree - 1, -1, -1):
+        order = degree - k
+        for j in range(order + 1):  # a_{j+k} (j+k)!/j!
+            factor = 1.0
+            for q in range(j + 1, j + k + 1):
+                factor *= q
+            derivative[j] = coefficients[j + k] * factor
+        n_roots = 0
+        lo = -bound
+        value_lo = _evaluate(derivative, order, lo)
+        for i in range(n_points + 1):
+            hi = points[i] if i < n_points else bound
+            value_hi = _evaluate(derivative, order, hi)
+            if value_lo == 0.0:
+                if n_roots == 0 or roots[n_roots - 1] != lo:
+                    roots[n_roots] = lo
+                    n_roots += 1
+            elif value_hi != 0.0 and (value_lo < 0.0) != (value_hi < 0.0):
+                roots[n_roots] = _bisect(derivative, order, lo, hi, value_lo)
+                n_roots += 1
+            lo, value_lo = hi, value_hi
+        if k <= 1:  # the real roots of p′ (k = 1), then of p (k = 0), are candidates
+            for i in range(n_roots):
+                out[count] = roots[i]
+                count += 1
+        for i in range(n_roots):
+            points[i] = roots[i]
+        n_points = n_roots
+    return count
 
 
 @njit(cache=True)
@@ -301,7 +392,7 @@ def _grunert_quartic(s12, s23, s31, rho_12, rho, quartic):
     return N0, N1, N2, D0, D1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def p3p_leg_lengths_kernel(s12, s23, s31, d12, d23, d31, out):
     """Every positive solution (r1, r2, r3) of eqs. (21) for one triangle.
 
@@ -320,7 +411,9 @@ def p3p_leg_lengths_kernel(s12, s23, s31, d12, d23, d31, out):
     the classical quartic (Grunert 1841) shifted to w = v − 1, where far
     targets put its roots (v ≈ 1) and where its coefficients carry no
     cancellation. Every root's real part is a candidate (a near-double root
-    comes out as a complex pair), each with every x the equations allow —
+    comes out as a complex pair; where the roots' cover is not tight, the
+    real roots of the quartic and of its derivative found by bisection too),
+    each with every x the equations allow —
     the ratio above, both roots of (B), both roots of (A): where two
     solutions share v, Du → 0 and only (B) separates them. Each candidate is
     polished by Newton on the full system and kept if it converges to a
@@ -333,18 +426,25 @@ def p3p_leg_lengths_kernel(s12, s23, s31, d12, d23, d31, out):
     N0, N1, N2, D0, D1 = _grunert_quartic(s12, s23, s31, rho_12, rho, quartic)
     roots = np.empty(4, dtype=np.complex128)
     cover = np.empty(4)
-    _polynomial_roots(quartic, roots, cover)
+    degree, tight = _polynomial_roots(quartic, roots, cover)
+    candidates = np.empty(_MAX_W)  # every root's real part; where the cover is loose, the real axis's too
+    n_candidates = 0
+    for i in range(4):
+        candidates[n_candidates] = roots[i].real
+        n_candidates += 1
+    if not tight:
+        n_candidates += _real_axis_candidates(quartic, degree, candidates[n_candidates:])
 
     scale_sq = max(d12, d23, d31)
     same_start = _P3P_SAME_START * np.sqrt(scale_sq)
-    kept = np.empty((P3P_CANDIDATES, 4))  # converged candidates: r1, r2, r3, residual, in polishing order
-    starts = np.empty((P3P_CANDIDATES, 3))  # the starts polished
+    kept = np.empty((_MAX_STARTS, 4))  # converged candidates: r1, r2, r3, residual, in polishing order
+    starts = np.empty((_MAX_STARTS, 3))  # the starts polished
     n_kept = n_starts = 0
     x = np.empty(5)
     sin_sq_12 = s12 * (2.0 - s12)
     sin_sq_23 = s23 * (2.0 - s23)
-    for i in range(4):
-        w = roots[i].real
+    for i in range(n_candidates):
+        w = candidates[i]
         if not np.isfinite(w):
             continue
         v = 1.0 + w
@@ -408,7 +508,7 @@ def _distinct_solutions(kept, n_kept, tolerance, out):
             if max(abs(kept[k, 0] - out[q, 0]), abs(kept[k, 1] - out[q, 1]), abs(kept[k, 2] - out[q, 2])) <= tolerance:
                 distinct = False
                 break
-        if distinct:
+        if distinct and count < out.shape[0]:
             out[count, 0], out[count, 1], out[count, 2] = kept[k, 0], kept[k, 1], kept[k, 2]
             count += 1
     return count

@@ -28,7 +28,7 @@ def _roots(coefficients):
     """The kernel's roots and covers of a polynomial given lowest degree first."""
     roots = np.empty(4, dtype=np.complex128)
     cover = np.empty(4)
-    degree = _p3p_kernels._polynomial_roots(np.asarray(coefficients, dtype=np.float64), roots, cover)
+    degree, _ = _p3p_kernels._polynomial_roots(np.asarray(coefficients, dtype=np.float64), roots, cover)
     return roots[:degree], cover[:degree]
 
 
@@ -132,6 +132,50 @@ def test_degenerate_polynomials():
     assert len(roots) == 0
 
 
+def test_a_division_by_zero_in_the_root_finder_gives_nan_not_an_exception():
+    # 1/0 in the Aberth step (two approximations bitwise equal, or p′(z_k) = 0): NaN, stopped by its guards
+    assert not np.isfinite(_p3p_kernels._reciprocal(0j))
+    # z⁴ − z³ − z²/2 + 1 from its unit start circle unturned: the first start is z = 1, where p′ = 0 exactly
+    monic = np.array([1.0, 0.0, -0.5, -1.0, 1.0])
+    z = np.empty(4, dtype=np.complex128)
+    cover = np.empty(4)
+    worst = _p3p_kernels._aberth(monic, 4, 0.0, z, cover)
+    assert z[0] == 1.0 and worst > _p3p_kernels._TIGHT_COVER  # that approximation stopped; the cover says so
+    _assert_covered(np.roots(monic[::-1]), z, cover, np.full(4, 1e-12))  # and still bounds every root
+    roots, cover = _roots(monic)  # the root finder restarts from turned circles: a tight cover
+    assert np.all(cover <= 1e-12)
+    _assert_covered(np.roots(monic[::-1]), roots, cover, np.full(4, 1e-12))
+
+
+@pytest.mark.parametrize(
+    "terms",
+    [
+        (0.0, 0.0, 0.0, 1.0, 1.0, 1.0),  # one ray, three points: |r_i − r_j| = 1 for all three pairs has no solution
+        (0.1, 0.1, 0.1, 0.0, 0.0, 0.0),  # one point, three rays: only r = 0
+        (0.1, 0.2, 0.1, 1.0, 1.0, 0.0),  # points 3 and 1 one, their rays apart: r1 = r3 = 0
+    ],
+)
+def test_degenerate_terms_give_no_solution_and_raise_nothing(terms):
+    # a zero side d31 divides by zero in the quartic's ratios; numpy's error model gives inf/NaN there
+    out = np.empty((_p3p_kernels.P3P_CANDIDATES, 3))
+    assert _p3p_kernels.p3p_leg_lengths_kernel(*terms, out) == 0
+    assert _p3p_kernels.p3p_leg_lengths_kernel(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, out) >= 0  # a continuum: a clean count
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_the_real_axis_fallback_finds_every_real_root_against_numpy_roots(kind):
+    rng = np.random.default_rng(KINDS.index(kind) + 303)
+    out = np.empty(7)
+    for _ in range(300):
+        true_roots, relative = _random_roots(rng, kind)
+        coefficients = _from_roots(true_roots, 10.0 ** rng.uniform(-20, 20))
+        found = out[: _p3p_kernels._real_axis_candidates(coefficients, 4, out)]
+        reference = np.roots(coefficients[::-1])
+        size = np.max(np.abs(true_roots))
+        for root in reference[np.abs(reference.imag) <= relative * np.abs(reference)].real:
+            assert np.min(np.abs(found - root)) <= 2 * relative * max(abs(root), 1e-12 * size), (root, found)
+
+
 # --- the leg lengths against a vectorised reference of the companion-matrix method ------------------------
 
 
@@ -231,3 +275,28 @@ def test_the_same_solutions_as_the_companion_matrix_method_on_10000_triangles(ha
         theirs = reference[b, : counts[b]]
         for leg in theirs:  # each reference solution is one of ours, to 1e-9 of the longest leg
             assert np.min(np.max(np.abs(ours - leg), axis=1)) <= 1e-9 * np.max(leg), (b, ours, theirs)
+
+
+def test_a_loose_cover_still_finds_every_solution(monkeypatch):
+    """Where the roots' cover is not tight, the real-axis fallback alone finds every solution: the quartic's
+    approximations replaced by NaN with a loose cover (the kernel run as Python, its callees compiled)."""
+    real_roots = _p3p_kernels._polynomial_roots
+
+    def no_roots(coefficients, roots, cover):
+        degree, _ = real_roots(coefficients, roots, cover)
+        roots[:] = np.nan
+        cover[:] = np.inf
+        return degree, False
+
+    monkeypatch.setattr(_p3p_kernels, "_polynomial_roots", no_roots)
+    kernel = _p3p_kernels.p3p_leg_lengths_kernel.py_func
+    for seed, (half_size, depth) in enumerate([(1.0, (3.0, 10.0)), (75.0, (1600.0, 6400.0))]):
+        obj, _, image_points, K = random_triangles(np.random.default_rng(seed + 7), 1000, half_size, depth)
+        s, d = _cosine_law_terms(_rays(image_points, K), obj)
+        reference, reference_counts = _reference_leg_lengths(s, d)
+        out = np.empty((_p3p_kernels.P3P_CANDIDATES, 3))
+        for b in range(len(obj)):
+            count = kernel(*s[b], *d[b], out)
+            assert count == reference_counts[b], (b, out[:count], reference[b, : reference_counts[b]])
+            for leg in reference[b, :count]:
+                assert np.min(np.max(np.abs(out[:count] - leg), axis=1)) <= 1e-9 * np.max(leg), b
