@@ -53,13 +53,33 @@ def _cache_files(package_dir: Path) -> list[Path]:
 
 
 def compile_kernels(build_lib: Path) -> list[Path]:
-    """Run the warm-up on the build tree ``build_lib``, so numba's caches land in it.
+    """Run the warm-up on the build tree ``build_lib``, so numba's caches land in it; never raises.
 
     Returns
     -------
     list of Path
         The cache files written (none when the warm-up could not run: then one line says why).
     """
+    try:
+        return _compile_kernels(build_lib)
+    except Exception as error:  # any failure: the wheel ships without caches and the build goes on
+        why = f"{type(error).__name__}: {error}"
+    try:
+        for partial in _cache_files(build_lib / ESTIMATE_PACKAGE):
+            partial.unlink()
+    except OSError:
+        pass  # caches that cannot be removed are a previous build's or partial: numba checks them on load
+    _say_without_caches(why)
+    return []
+
+
+def _say_without_caches(why: str) -> None:
+    """The one line a build without precompiled kernels prints."""
+    print(f"checkerpose: building without precompiled numba kernels (they compile on first use): {why}")
+
+
+def _compile_kernels(build_lib: Path) -> list[Path]:
+    """:func:`compile_kernels`, which may raise."""
     package_dir = build_lib / ESTIMATE_PACKAGE
     for stale in _cache_files(package_dir):  # a previous build's, for other sources or another numba
         stale.unlink()
@@ -87,7 +107,7 @@ def compile_kernels(build_lib: Path) -> list[Path]:
         why = lines[-1]
     for partial in _cache_files(package_dir):
         partial.unlink()
-    print(f"checkerpose: building without precompiled numba kernels (they compile on first use): {why}")
+    _say_without_caches(why)
     return []
 
 

@@ -154,7 +154,8 @@ def _build(fingerprint: int) -> None:
 
     numba keys a cached function by its own source file and closure variables, not by its callees,
     whose machine code it links in: the fingerprint makes a change of ``_kernels``,
-    ``_input_kernels`` or ``_p3p_kernels`` a cache miss (as ``_single._build`` does for its entry point).
+    ``_input_kernels`` or ``_p3p_kernels`` a cache miss, which a change of this module alone would
+    already be.
     """
     global church_kernel
 

@@ -9,12 +9,16 @@ compiled is read from numba's dispatchers (their signatures and cache statistics
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import subprocess
 import sys
 import zipfile
 from pathlib import Path
+
+import pytest
+import setuptools
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))  # the wheel build and venv helpers
 
@@ -126,3 +130,33 @@ def test_a_wheel_ships_every_kernel_compiled_and_an_install_loads_them_without_c
     for name in called:
         entry = kernels[name]
         assert (entry["misses"], entry["hits"]) == (0, entry["signatures"]), f"{name} compiled: {entry}"
+
+
+def _build_hook(monkeypatch):
+    """setup.py as a module, its ``setup()`` call a no-op."""
+    monkeypatch.setattr(setuptools, "setup", lambda **_: None)
+    spec = importlib.util.spec_from_file_location("checkerpose_setup", Path(__file__).resolve().parents[1] / "setup.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("failure", ["a stale cache that cannot be removed", "the warm-up cannot start"])
+def test_the_build_hook_never_fails_the_build(tmp_path, monkeypatch, capsys, failure):
+    """Any error in the warm-up step (not only OSError or a timeout): one line, no caches, no exception."""
+    hook = _build_hook(monkeypatch)
+    cache = tmp_path / hook.ESTIMATE_PACKAGE / "__pycache__"
+    cache.mkdir(parents=True)
+    (cache / "stale.nbi").write_bytes(b"")
+
+    def refuse(*_, **__):
+        raise PermissionError("refused") if failure.startswith("a stale") else RuntimeError("no interpreter")
+
+    if failure.startswith("a stale"):
+        monkeypatch.setattr(Path, "unlink", refuse)
+    else:
+        monkeypatch.setattr(subprocess, "run", refuse)
+    assert hook.compile_kernels(tmp_path) == []
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("checkerpose: building without precompiled numba kernels")
+    assert ("PermissionError" if failure.startswith("a stale") else "RuntimeError") in lines[0]
