@@ -6,24 +6,31 @@ lies within it. The model of :mod:`checkerpose.detect._xcorner` (the crossing bl
 PSF, plus a linear ramp) is fitted by least squares to every pixel of a disc inside that block, on
 the float image (a 12- or 16-bit image is not quantised to 8 bits). The largest such disc gives the
 most edge pixels, hence the least noise, without pixels from outside the block, where the model no
-longer holds:
+longer holds.
+
+The model assumes the block's sides are straight lines (a pinhole camera). Under strong lens
+distortion they curve, and the accuracy drops, though the corners stay within a pixel of the truth:
+on a 16-bit render at f = 400 px, k₁ = −0.4, k₂ = 0.08, the board 160 mm away, 0.046 px RMS against
+0.034 px for cornerSubPix on the same search; at f = 500 px, k₁ = −0.3, 300 mm, the board central,
+0.012 against 0.025 px. The steps:
 
 1. **Geometry.** A homography of the grid (grid indices → the search's corners) gives each corner's
    grid directions and the four outer sides of its block (the grid lines one step away, x = i ± 1
    and y = j ± 1); ``d`` is the distance to the nearest (:func:`block_distances`).
 2. **Blur.** A first fit on a disc of radius ``d / 2`` (:data:`FIRST_WINDOW_FRACTION`) measures the
    blur σ and moves the start onto the junction.
-3. **Fit.** The final fit, started from the first's parameters, uses a disc of radius
-   ``d − (1.5 σ + 1 px)`` (:data:`BLUR_MARGIN`, :data:`PIXEL_MARGIN_PX`; at most
-   :data:`MAX_REFINE_RADIUS_PX`, at least the first's radius), clear of a pixel's own footprint and
-   of the neighbouring squares' blurred edges but for their tails. Those tails, and under a heavy
-   blur the edges themselves, pull about equally from opposite sides: a checker under an affine
-   view is point-symmetric about each inner corner (the verification refuses a blur beyond 0.2 of
-   the spacing).
+3. **Fit.** The final fit, started from the first's parameters, uses a disc about the first fit's
+   corner of radius ``d′ − (1.5 σ + 1 px)``, ``d′`` the distance from that corner to the block's
+   nearest side (:data:`BLUR_MARGIN`, :data:`PIXEL_MARGIN_PX`; at most :data:`MAX_REFINE_RADIUS_PX`,
+   at least ``d′ / 2``), clear of a pixel's own footprint and of the neighbouring squares' blurred
+   edges but for their tails. Those tails, and under a heavy blur the edges themselves, pull about
+   equally from opposite sides: a checker under an affine view is point-symmetric about each inner
+   corner (the verification refuses a blur beyond 0.2 of the spacing).
 
 A corner is refined only where the fit can be trusted; otherwise it is reported as not found, with
 the reason (:data:`REFUSALS`): the block is too small for a disc of :data:`MIN_RADIUS_PX`, the final
-fit did not converge, the junction it found is not inside the image with its blurred core
+fit did not converge (its iteration budget ran out, or it stalled: no step lowered the cost, see
+:data:`~checkerpose.detect._xcorner.MAX_DAMPING`), the junction it found is not inside the image with its blurred core
 (:data:`CORE_SIGMA` σ + 1 px: beyond the edge the fit extrapolates where the lines cross), or the
 fit moved it more than :data:`~checkerpose.detect._verify.AGREEMENT_PX` from the search's corner
 (the two disagree, and which one is wrong cannot be told).
@@ -162,8 +169,11 @@ def refine_xcorners(image: NDArray, corners: NDArray, target: Target) -> Refinem
     first = fit_xcorners(image, start, directions, FIRST_WINDOW_FRACTION * distance, REFINE_ITERATIONS)
     moved_on = np.where(np.all(np.isfinite(first.corners), axis=1)[:, None], first.corners, start)
     blur = np.where(np.isfinite(first.sigma), first.sigma, 0.0)
-    window = np.minimum(distance - (BLUR_MARGIN * blur + PIXEL_MARGIN_PX), MAX_REFINE_RADIUS_PX)
-    window = np.maximum(window, FIRST_WINDOW_FRACTION * distance)
+    # the final disc is centred on the first fit's corner, so it is sized from the block's sides there
+    # (the search's corner may lie closer to the block's middle than the junction does)
+    final_distance = block_distances(H, indices[rows], moved_on)
+    window = np.minimum(final_distance - (BLUR_MARGIN * blur + PIXEL_MARGIN_PX), MAX_REFINE_RADIUS_PX)
+    window = np.maximum(window, FIRST_WINDOW_FRACTION * final_distance)
     # from the first fit's parameters (a corner without them is left unconverged, hence refused)
     final = fit_xcorners(
         image,

@@ -7,7 +7,10 @@ Four independent checks, in ``Target.corners()`` order:
    it, the fitted contrast has the sign the target's layout puts at that slot (a dark square where
    the target has one — a corner taken from its neighbour has the opposite sign) and stands above
    the fit residual by :data:`MIN_CONTRAST_TO_RESIDUAL`, and the fitted blur is below
-   :data:`MAX_BLUR_FRACTION` of the corner spacing.
+   :data:`MAX_BLUR_FRACTION` of the corner spacing. When the corners are a refinement's own fit
+   (:func:`~checkerpose.detect._refine.refine_xcorners`), the fit is the corner and is not compared
+   with itself: the refinement's refusal of a fit that moved more than :data:`AGREEMENT_PX` from the
+   search's corner plays the agreement check's role, and contrast and blur are judged on that fit.
 2. **Grid.** Each corner is predicted by a homography fitted to its verified neighbours (grid
    indices within :data:`NEIGHBOURHOOD`, itself left out); a residual over
    :data:`GEOMETRY_FRACTION` of the local corner spacing fails it — a corner in the wrong slot, a
@@ -242,6 +245,7 @@ def verify_corners(
     verified = reported.copy()
     contrast, residual_rms, sigma = (np.full(len(corners), np.nan) for _ in range(3))
     fitted = np.full((len(corners), 2), np.nan)
+    refined = fit is not None
     if fit is None:
         fit = fit_xcorners(image, corners[reported], directions[reported], WINDOW_FRACTION * spacing[reported])
         fitted[reported], contrast[reported] = fit.corners, fit.contrast
@@ -252,10 +256,16 @@ def verify_corners(
     # the square in the +x, +y quadrant of corner (i, j) is dark where i + j is even (see _grid.square_contrast)
     expected_sign = np.where(indices.sum(axis=1) % 2 == 0, 1.0, -1.0)
     with np.errstate(invalid="ignore"):
-        failures = {
-            f"the X-junction fit disagrees by more than {AGREEMENT_PX:g} px": ~(
-                np.linalg.norm(fitted - corners, axis=1) <= AGREEMENT_PX
-            ),
+        failures = (
+            {}
+            if refined
+            else {  # a refinement's fit is the corner: its refusals judged the move
+                f"the X-junction fit disagrees by more than {AGREEMENT_PX:g} px": ~(
+                    np.linalg.norm(fitted - corners, axis=1) <= AGREEMENT_PX
+                )
+            }
+        )
+        failures |= {
             "the image shows no X-junction of the expected colours": ~(
                 contrast * expected_sign >= MIN_CONTRAST_TO_RESIDUAL * residual_rms
             ),

@@ -36,8 +36,17 @@ _N_PARAMETERS = 9
 #: Beyond this many √2 σ from a line, erf is ±1 and exp(−t²) below 10⁻¹⁵ in double precision
 #: (erfc(6) ≈ 2·10⁻¹⁷): the pixel's model needs neither (:func:`_normal_equations`).
 _PLATEAU = 6.0
-#: A corner whose Levenberg–Marquardt step moves it by less than this (px, each axis) has converged.
+#: A corner whose accepted Levenberg–Marquardt step moves it by less than this (px, each axis) has converged.
 STEP_TOLERANCE_PX = 1e-3
+#: The damping λ (relative to JᵀJ's diagonal) of the first step; ×0.3 after a step that lowers the
+#: cost, ×10 after one that does not.
+INITIAL_DAMPING = 1e-3
+#: A small accepted step counts as convergence only at a damping up to this: the step is then within
+#: about a factor 1/(1 + λ) of the Gauss–Newton step, not one shrunk by rejections.
+CONVERGED_DAMPING = 1.0
+#: A damping beyond this (eight rejections in a row from :data:`CONVERGED_DAMPING`) is a stalled fit:
+#: no step lowers the cost, and the corner leaves the iteration unconverged.
+MAX_DAMPING = 1e8
 
 
 @dataclass(frozen=True)
@@ -51,7 +60,8 @@ class XCornerFit:
     sigma : (K,) fitted blur σ, px
     residual_rms : (K,) RMS of the fit residual, image units
     iterations : (K,) Levenberg–Marquardt steps taken
-    converged : (K,) bool, the last step moved the corner by less than the tolerance
+    converged : (K,) bool, an accepted step (one that lowered the cost) at a damping of at most
+        :data:`CONVERGED_DAMPING` moved the corner by less than the tolerance
     covariance : (K, 2, 2) the corner's covariance, px²: the residual variance times the corner block of
         (JᵀJ)⁻¹ at the fit (Gauss–Newton; white noise assumed)
     parameters : (K, 9) the fitted model in image pixels: corner x, y, the two lines' angles (rad),
@@ -170,12 +180,13 @@ def fit_xcorners(
         target's x axis, row 1 along its y axis)
     radius : (K,) window radius, px (capped at ``max_radius``)
     iterations : int
-        The most Levenberg–Marquardt steps per corner; a corner stops earlier once its step moves
-        it by less than ``tolerance``.
+        The most Levenberg–Marquardt steps per corner; a corner stops earlier once an accepted step
+        moves it by less than ``tolerance`` (converged) or its damping passes :data:`MAX_DAMPING`
+        (stalled: not converged).
     max_radius : float
         The largest window radius, px (:data:`MAX_RADIUS_PX` by default: it bounds the cost).
     tolerance : float
-        A step that moves the corner by less than this (px, each axis) ends its iteration
+        An accepted step that moves the corner by less than this (px, each axis) ends its iteration
         (:data:`STEP_TOLERANCE_PX` by default).
     start : (K, 9), optional
         An earlier fit's :attr:`XCornerFit.parameters` to start from (its corner, lines, blur and
@@ -232,7 +243,7 @@ def fit_xcorners(
         p = _relative(np.asarray(start, dtype=np.float64), centre)
         usable &= np.all(np.isfinite(p), axis=1)
     _normal_equations(p, offsets, observed, inside, window, usable, normal, gradient, cost)
-    damping = np.full(n, 1e-3)
+    damping = np.full(n, INITIAL_DAMPING)
     log_sigma_bounds = (np.log(0.2), np.log(np.maximum(radius / 2.0, 0.3)))
     active = usable.copy()
     trial = p.copy()
@@ -259,9 +270,13 @@ def fit_xcorners(
             trial_gradient[better],
             trial_cost[better],
         )
-        damping[rows] = np.where(better[rows], damping[rows] * 0.3, damping[rows] * 10.0)
-        done = rows[np.abs(step[:, 0:2]).max(axis=1) < tolerance]
+        # converged: a step that lowered the cost, moved the corner by less than the tolerance, and was
+        # not shrunk by the damping (a rejected step says nothing: after rejections every step is small)
+        small = np.abs(step[:, 0:2]).max(axis=1) < tolerance
+        done = rows[better[rows] & small & (damping[rows] <= CONVERGED_DAMPING)]
         active[done], converged[done] = False, True
+        damping[rows] = np.where(better[rows], damping[rows] * 0.3, damping[rows] * 10.0)
+        active[rows[damping[rows] > MAX_DAMPING]] = False  # stalled: no step lowers the cost
     fitted = centre + p[:, 0:2]
     fitted[~usable] = np.nan
     residual_rms = np.sqrt(cost / np.maximum(count - _N_PARAMETERS, 1))

@@ -21,6 +21,7 @@ from checkerpose.detect._detection import as_grey8, as_grey_float
 from checkerpose.detect._refine import REFUSALS, refine_xcorners
 from checkerpose.detect._subpix import corner_spacing, refine_corners
 from checkerpose.detect._verify import grid_frame, grid_indices
+from checkerpose.detect._xcorner import fit_xcorners
 from checkerpose.eval.config import load
 from checkerpose.eval.sampling import item_pose
 from checkerpose.projection import project
@@ -246,3 +247,65 @@ def test_a_board_too_small_for_a_window_is_refused():
     refinement = refine_xcorners(exact, truth, TARGET)
     assert refinement.refused[REFUSALS[0]].all()
     assert np.all(np.isnan(refinement.corners))
+
+
+@pytest.mark.parametrize("fill", ["black", "noise"])
+def test_a_junction_painted_out_is_refused_as_not_converged(photo, fill):
+    """One corner's surroundings painted over (a disc of 20 px, wider than its windows): black, where every
+    residual is exactly zero and no step lowers the cost, or pure noise. Its fit stalls, and the corner is
+    refused as not converged (before, rejected steps, shrunk by the damping, counted as convergence, and the
+    black corner was reported where it had been started)."""
+    image, truth = photo
+    painted = image.copy()
+    yy, xx = np.mgrid[: image.shape[0], : image.shape[1]]
+    disc = np.hypot(xx - truth[20, 0], yy - truth[20, 1]) <= 20.0
+    painted[disc] = 0.0 if fill == "black" else np.random.default_rng(0).normal(0.5, 0.1, disc.sum())
+    refinement = refine_xcorners(painted, truth, TARGET)
+    assert refinement.refused[REFUSALS[1]][20]
+    assert np.all(np.isnan(refinement.corners[20]))
+
+
+def test_a_stalled_fit_leaves_unconverged():
+    """A window with nothing to fit (black: the fit's start is exact, every step is rejected): the damping
+    passes its bound before the iteration budget is spent, and the fit is not converged."""
+    fit = fit_xcorners(np.zeros((40, 40)), np.array([[20.2, 19.7]]), 20.0 * np.eye(2)[None], np.array([10.0]), 30)
+    assert not fit.converged[0]
+    assert fit.iterations[0] < 30
+
+
+def _distance_to_block_sides(truth: np.ndarray, pattern: tuple[int, int], k: int, point: np.ndarray) -> float:
+    """From a point to the nearest outer side of interior corner k's 2×2 block, the sides being the lines
+    through the true neighbouring corners (a pinhole keeps the grid lines straight), px."""
+    cols, _ = pattern
+    i, j = k % cols, k // cols
+
+    def at(a: int, b: int) -> np.ndarray:
+        return truth[b * cols + a]
+
+    sides = [
+        (at(i - 1, j - 1), at(i - 1, j + 1)),
+        (at(i + 1, j - 1), at(i + 1, j + 1)),
+        (at(i - 1, j - 1), at(i + 1, j - 1)),
+        (at(i - 1, j + 1), at(i + 1, j + 1)),
+    ]
+    return min(abs((q - p)[0] * (point - p)[1] - (q - p)[1] * (point - p)[0]) / np.linalg.norm(q - p) for p, q in sides)
+
+
+def test_the_final_window_stays_in_the_block_when_the_first_fit_moves():
+    """A steep view (75°, f = 400 px, 150 mm, the exact image blurred by 1 px) where the junction lies 2.5 px
+    off the middle of its block, the search's corner planted 2.5 px away towards the middle: the first fit
+    moves onto the junction, and the final disc about it keeps a pixel's margin inside the block's true
+    sides (sized from the search's corner, its radius reached past a side)."""
+    camera = Camera(400.0, 400.0, 319.5, 239.5, 640, 480)
+    pose = Pose.from_rvec(np.array([1.0, 1.0, 0.0]) / np.sqrt(2.0) * np.radians(75.0), [0.0, 0.0, 150.0])
+    exact = oracle_image(camera, TARGET, pose, 0.05, 0.85, 0.2, texels_per_square(TARGET))
+    image = gaussian_filter(exact, 1.0, mode="nearest")
+    truth = project(TARGET.corners(), pose, camera)
+    k = 27
+    around = truth[k] + 2.5 * np.column_stack([np.cos(angles := np.linspace(0, 2 * np.pi, 48)), np.sin(angles)])
+    distances = [_distance_to_block_sides(truth, TARGET.pattern, k, point) for point in around]
+    start = truth.copy()
+    start[k] = around[int(np.argmax(distances))]
+    assert max(distances) > _distance_to_block_sides(truth, TARGET.pattern, k, truth[k]) + 2.0  # the planted case
+    refinement = refine_xcorners(image, start, TARGET)
+    assert refinement.radius[k] <= _distance_to_block_sides(truth, TARGET.pattern, k, truth[k]) - 1.0
