@@ -61,7 +61,7 @@ __all__ = ["P3P_CANDIDATES", "p3p_leg_lengths_batch_kernel", "p3p_leg_lengths_ke
 # in every residual and in the quartic's coefficients, and three solutions within ~1 % of each other
 # then come out of the quartic ~1e-5 off — enough for Newton to fall into a neighbour and lose one.
 
-P3P_CANDIDATES = 20  # 4 roots of the quartic × 5 values of u each
+P3P_CANDIDATES = 20  # rows of the solutions out: 4 roots of the quartic × 5 values of u (more than are distinct)
 _P3P_NEWTON_STEPS = 40  # quadratic convergence needs ~5; at a near-double root it is linear
 _P3P_RESIDUAL_TOLERANCE = 1e-10  # largest residual of (21) relative to the largest squared side
 _P3P_DISTINCT_TOLERANCE = 1e-7  # solutions closer than this, relative to the longest side, are one
