@@ -2,8 +2,9 @@
 
 References, each independent of the code under test: the renderer's exact projection of the target
 corners (the truth), cv2.cornerSubPix on 8 bits from the same search (what classic reported before),
-the exact analytic image of render/oracle.py (no sampling, no quantisation), and the model written
-out with scipy's erf and fitted by scipy's least squares.
+the exact analytic image of render/oracle.py (no sampling, no quantisation), the model written
+out with scipy's erf and fitted by scipy's least squares, the true block sides (lines through the true
+neighbouring corners), and OpenCV's lens distortion (cv2.undistortPoints, cv2.projectPoints).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from checkerpose.projection import project
 from checkerpose.render import CheckerScene, RenderSettings
 from checkerpose.render.oracle import oracle_image
 from checkerpose.render.sensor import SensorModel
-from checkerpose.render.texture import texels_per_square
+from checkerpose.render.texture import target_texture, texels_per_square
 
 #: The shipped presets, three poses each (their own seeds: ``item_pose``).
 PRESETS = ("small", "horn1999")
@@ -309,3 +310,44 @@ def test_the_final_window_stays_in_the_block_when_the_first_fit_moves():
     assert max(distances) > _distance_to_block_sides(truth, TARGET.pattern, k, truth[k]) + 2.0  # the planted case
     refinement = refine_xcorners(image, start, TARGET)
     assert refinement.radius[k] <= _distance_to_block_sides(truth, TARGET.pattern, k, truth[k]) - 1.0
+
+
+def _distorted_render(camera_matrix: np.ndarray, distortion: np.ndarray, rvec: np.ndarray, tvec: np.ndarray):
+    """The target through OpenCV's radial distortion (each of 4 × 4 samples per pixel traced back by
+    cv2.undistortPoints onto the board's plane), blurred by a 1 px PSF, as a 16-bit image (640 × 480)."""
+    width, height, samples = 640, 480, 4
+    texture, texel = target_texture(TARGET, 4)
+    board_w, board_h = TARGET.size_mm
+    R = cv2.Rodrigues(rvec)[0]
+    image = np.zeros((height, width))
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14)
+    for dy in (np.arange(samples) + 0.5) / samples - 0.5:
+        for dx in (np.arange(samples) + 0.5) / samples - 0.5:
+            u, v = np.meshgrid(np.arange(width) + dx, np.arange(height) + dy)
+            pixels = np.column_stack([u.ravel(), v.ravel()]).reshape(-1, 1, 2)
+            normalised = cv2.undistortPoints(pixels, camera_matrix, distortion, None, None, None, criteria)
+            ray = np.column_stack([normalised.reshape(-1, 2), np.ones(u.size)])
+            depth = (R[:, 2] @ tvec) / (ray @ R[:, 2])
+            board = (depth[:, None] * ray - tvec) @ R  # Rᵀ (λ ray − t): the board's frame, mm
+            col = np.floor((board[:, 0] + board_w / 2) / texel).astype(int)
+            row = np.floor((board[:, 1] + board_h / 2) / texel).astype(int)
+            on = (col >= 0) & (col < texture.shape[1]) & (row >= 0) & (row < texture.shape[0]) & (depth > 0)
+            value = np.full(u.size, 0.2)
+            value[on] = 0.05 + 0.8 * texture[row[on], col[on]]
+            image += value.reshape(height, width)
+    image = gaussian_filter(image / samples**2, 1.0, mode="nearest")
+    return np.round(image * 65535).astype(np.uint16)
+
+
+def test_corners_under_strong_lens_distortion_stay_within_a_pixel():
+    """The model assumes straight block sides (a pinhole); through a strong barrel distortion (f = 400 px,
+    k₁ = −0.4, k₂ = 0.08, the board 160 mm away, filling the image's middle) its sides curve, and every corner
+    is still found within the suite's 1 px of the truth (cv2.projectPoints through the same distortion)."""
+    camera_matrix = np.array([[400.0, 0.0, 319.5], [0.0, 400.0, 239.5], [0.0, 0.0, 1.0]])
+    distortion = np.array([-0.4, 0.08, 0.0, 0.0, 0.0])
+    rvec, tvec = np.array([0.25, -0.2, 0.1]), np.array([5.0, -3.0, 160.0])
+    image = _distorted_render(camera_matrix, distortion, rvec, tvec)
+    truth = cv2.projectPoints(TARGET.corners(), rvec, tvec, camera_matrix, distortion)[0].reshape(-1, 2)
+    detection = DETECTORS["classic"](image, TARGET)
+    assert detection.status == "ok", detection.reason
+    assert np.max(np.linalg.norm(detection.corners - truth, axis=1)) < 1.0
