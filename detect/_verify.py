@@ -267,8 +267,8 @@ def verify_corners(
         )
         failures |= {
             "the image shows no X-junction of the expected colours": ~(
-                contrast * expected_sign >= MIN_CONTRAST_TO_RESIDUAL * residual_rms
-            ),
+                (contrast * expected_sign > 0) & (contrast * expected_sign >= MIN_CONTRAST_TO_RESIDUAL * residual_rms)
+            ),  # a flat patch (contrast 0, residual 0) is no junction
             f"blurred beyond {MAX_BLUR_FRACTION:g} of the corner spacing": ~(sigma <= MAX_BLUR_FRACTION * spacing),
         }
     counts: dict[str, int] = {}

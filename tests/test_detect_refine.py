@@ -266,6 +266,20 @@ def test_a_junction_painted_out_is_refused_as_not_converged(photo, fill):
     assert np.all(np.isnan(refinement.corners[20]))
 
 
+def test_a_flat_patch_is_no_junction_for_a_plugin_either(photo):
+    """A plugin's corners (no refinement) verified on an image with one corner painted flat black: the
+    verification's own fit finds contrast 0 at residual 0 there, which is no X-junction — the corner is
+    not found; corners whose windows (at most 16 px) cannot reach the 20 px disc are found."""
+    image, truth = photo
+    painted = image.copy()
+    yy, xx = np.mgrid[: image.shape[0], : image.shape[1]]
+    painted[np.hypot(xx - truth[20, 0], yy - truth[20, 1]) <= 20.0] = 0.0
+    detection = oriented_detection(painted, truth.copy(), TARGET, "plugin")
+    assert not detection.found[20]
+    far = np.hypot(*(truth - truth[20]).T) > 20.0 + 16.0 + 2.0
+    assert detection.found[far].all()
+
+
 def test_a_stalled_fit_leaves_unconverged():
     """A window with nothing to fit (black: the fit's start is exact, every step is rejected): the damping
     passes its bound before the iteration budget is spent, and the fit is not converged."""
