@@ -7,14 +7,19 @@ Conventions
   ``[-0.5, width - 0.5] × [-0.5, height - 0.5]``.
 * ``u = fx · x_c / z_c + cx`` and ``v = fy · y_c / z_c + cy`` (eq. 2, with a
   focal length per axis; Horn's single principal distance f is ``fx = fy``).
+* With lens distortion (OpenCV's models, :mod:`checkerpose.distortion`) the normalised point
+  ``(x_c / z_c, y_c / z_c)`` is distorted before the intrinsics apply, exactly as
+  ``cv2.projectPoints`` (``model="opencv"``) or ``cv2.fisheye.projectPoints`` (``"fisheye"``) do.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from checkerpose import distortion as lens
 
 __all__ = ["Camera"]
 
@@ -28,7 +33,7 @@ def _positive_finite(name: str, value: float) -> float:
 
 @dataclass(frozen=True)
 class Camera:
-    """Intrinsics of a distortion-free pinhole camera, in pixels.
+    """Intrinsics of a pinhole camera, in pixels, with optional lens distortion.
 
     Parameters
     ----------
@@ -38,6 +43,13 @@ class Camera:
         Principal point in pixels (OpenCV convention: pixel centres at integers).
     width, height : int
         Image size in pixels (> 0).
+    distortion : tuple of float
+        Lens distortion coefficients in OpenCV's order (``model="opencv"``: k1 k2 p1 p2 [k3 [k4 k5 k6
+        [s1 s2 s3 s4]]], 4, 5, 8 or 12 of them; ``"fisheye"``: k1 k2 k3 k4); ``()`` is none. All-zero
+        opencv coefficients are stored as ``()`` (the same camera); the fisheye model with zero
+        coefficients is the equidistant lens, not a pinhole, and is kept.
+    model : {"opencv", "fisheye"}
+        The lens model of ``distortion``.
     """
 
     fx: float
@@ -46,6 +58,8 @@ class Camera:
     cy: float
     width: int
     height: int
+    distortion: tuple[float, ...] = ()
+    model: str = "opencv"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "fx", _positive_finite("fx", self.fx))
@@ -60,6 +74,14 @@ class Camera:
             if int(value) != value or int(value) <= 0:
                 raise ValueError(f"expected {name} to be a positive integer, found {value!r}")
             object.__setattr__(self, name, int(value))
+        if self.model not in lens.MODELS:
+            raise ValueError(f"expected the lens model to be one of {list(lens.MODELS)}, found {self.model!r}")
+        if self.model == "fisheye" and len(self.distortion) == 0:
+            raise ValueError("expected 4 fisheye distortion coefficients (k1 k2 k3 k4), found none")
+        coefficients = lens.coefficients(self.distortion, self.model) if len(self.distortion) else ()
+        if self.model == "opencv" and not any(coefficients):
+            coefficients = ()
+        object.__setattr__(self, "distortion", coefficients)
 
     @classmethod
     def from_physical(
@@ -69,6 +91,8 @@ class Camera:
         width: int,
         height: int,
         principal_point: tuple[float, float] | None = None,
+        distortion: tuple[float, ...] = (),
+        model: str = "opencv",
     ) -> Camera:
         """A camera from its focal length and square pixel pitch.
 
@@ -83,6 +107,8 @@ class Camera:
         principal_point : (float, float), optional
             ``(cx, cy)`` in pixels; by default the image centre
             ``((width − 1)/2, (height − 1)/2)``.
+        distortion, model
+            As for :class:`Camera`.
         """
         focal_mm = _positive_finite("focal_mm", focal_mm)
         pixel_um = _positive_finite("pixel_um", pixel_um)
@@ -90,7 +116,22 @@ class Camera:
         if principal_point is None:
             principal_point = ((width - 1) / 2.0, (height - 1) / 2.0)
         cx, cy = principal_point
-        return cls(focal_px, focal_px, cx, cy, width, height)
+        return cls(focal_px, focal_px, cx, cy, width, height, tuple(distortion), model)
+
+    @property
+    def is_distorted(self) -> bool:
+        """True when the camera has lens distortion (pixels are not eq. 2's pinhole projections)."""
+        return bool(self.distortion)
+
+    @property
+    def pinhole(self) -> Camera:
+        """The same intrinsics without distortion (``self`` when there is none)."""
+        return replace(self, distortion=(), model="opencv") if self.is_distorted else self
+
+    @property
+    def dist(self) -> NDArray[np.float64]:
+        """The distortion coefficients as OpenCV takes them (``distCoeffs`` / fisheye ``D``), shape (n,)."""
+        return np.array(self.distortion, dtype=np.float64)
 
     @property
     def K(self) -> NDArray[np.float64]:
@@ -127,20 +168,50 @@ class Camera:
                 f"expected every point in front of the camera (z > 0), found {count} with z ≤ 0 "
                 f"(smallest z = {float(np.min(z)):.6g} mm)"
             )
-        u = self.fx * points[..., 0] / z + self.cx
-        v = self.fy * points[..., 1] / z + self.cy
-        return np.stack([u, v], axis=-1)
+        x, y = points[..., 0] / z, points[..., 1] / z
+        if self.is_distorted:
+            shape = x.shape
+            xy = lens.distort(np.column_stack([x.ravel(), y.ravel()]), self.distortion, self.model)
+            x, y = xy[:, 0].reshape(shape), xy[:, 1].reshape(shape)
+        return np.stack([self.fx * x + self.cx, self.fy * y + self.cy], axis=-1)
+
+    def undistort_pixels(self, pixels: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+        """Distorted pixels (..., 2) → the pinhole pixels of the same rays (..., 2), and where that worked.
+
+        Inverts the lens model to :data:`checkerpose.distortion.TOLERANCE` in normalised units
+        (:func:`checkerpose.distortion.undistort`). Without distortion the pixels come back as given.
+
+        Returns
+        -------
+        pixels : ndarray, shape (..., 2)
+            ``K · undistort(K⁻¹ · pixel)``; NaN where ``ok`` is False.
+        ok : ndarray of bool, shape (...)
+            False where the model cannot be inverted at that pixel (Newton does not converge, or the
+            pixel is beyond a fold of the model).
+        """
+        pixels = np.asarray(pixels, dtype=np.float64)
+        if pixels.shape[-1:] != (2,):
+            raise ValueError(f"expected pixels of shape (..., 2), found shape {pixels.shape}")
+        if not self.is_distorted:
+            return pixels.copy(), np.ones(pixels.shape[:-1], dtype=bool)
+        flat = pixels.reshape(-1, 2)
+        ideal, ok = lens.undistort(self.normalise(flat), self.distortion, self.model)
+        ideal = ideal * np.array([self.fx, self.fy]) + np.array([self.cx, self.cy])
+        return ideal.reshape(pixels.shape), ok.reshape(pixels.shape[:-1])
 
     def normalise(self, pixels: ArrayLike) -> NDArray[np.float64]:
-        """Pixels (..., 2) to normalised image coordinates ``((u − cx)/fx, (v − cy)/fy)`` (..., 2)."""
+        """Pixels (..., 2) to normalised image coordinates ``((u − cx)/fx, (v − cy)/fy)`` (..., 2).
+
+        This is the pinhole inverse of the intrinsics only; distorted pixels give distorted normalised
+        coordinates (see :meth:`undistort_pixels`)."""
         pixels = np.asarray(pixels, dtype=np.float64)
         if pixels.shape[-1:] != (2,):
             return np.stack([(pixels[..., 0] - self.cx) / self.fx, (pixels[..., 1] - self.cy) / self.fy], axis=-1)
         return (pixels - np.array([self.cx, self.cy])) / np.array([self.fx, self.fy])  # the same two operations
 
     def to_dict(self) -> dict:
-        """The intrinsics as plain JSON-ready numbers."""
-        return {
+        """The intrinsics as plain JSON-ready numbers (and ``dist``, ``camera_model`` when distorted)."""
+        values = {
             "fx": self.fx,
             "fy": self.fy,
             "cx": self.cx,
@@ -148,3 +219,6 @@ class Camera:
             "width": self.width,
             "height": self.height,
         }
+        if self.is_distorted:
+            values |= {"dist": list(self.distortion), "camera_model": self.model}
+        return values

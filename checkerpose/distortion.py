@@ -19,7 +19,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["TOLERANCE", "check_invertible", "distort", "undistort"]
+__all__ = ["MODELS", "TOLERANCE", "check_invertible", "coefficients", "distort", "distort_with_jacobian", "undistort"]
 
 #: Newton's stopping residual |distort(x) - x_d|, normalised units (1e-9 px at f = 1000 px).
 TOLERANCE = 1e-12
@@ -28,6 +28,8 @@ MAX_STEPS = 100
 #: Points on the ray from the centre to each root where det J (fisheye: dθ_d/dθ) must be > 0.
 RAY_SAMPLES = 32
 _COUNTS = {"opencv": (4, 5, 8, 12), "fisheye": (4,)}
+#: The lens models, by name: OpenCV's rational/thin-prism model and OpenCV's fisheye (Kannala–Brandt).
+MODELS = tuple(_COUNTS)
 
 
 def _coefficients(coefficients: Sequence[float] | ArrayLike, model: str) -> NDArray[np.float64]:
@@ -43,6 +45,19 @@ def _coefficients(coefficients: Sequence[float] | ArrayLike, model: str) -> NDAr
     if not np.all(np.isfinite(c)):
         raise ValueError(f"expected finite distortion coefficients, found {c.tolist()}")
     return np.pad(c, (0, 12 - c.size)) if model == "opencv" else c
+
+
+def coefficients(values: Sequence[float] | ArrayLike, model: str) -> tuple[float, ...]:
+    """Validated coefficients as given (not padded): 4, 5, 8 or 12 for ``"opencv"``, 4 for ``"fisheye"``.
+
+    Raises
+    ------
+    ValueError
+        An unknown model, a count the model does not take (14: the tilted-sensor model is refused), or a
+        value that is not finite; the message says what was expected and what was found.
+    """
+    checked = _coefficients(values, model)
+    return tuple(float(v) for v in checked[: np.asarray(values, dtype=np.float64).size])
 
 
 def _points(xy: ArrayLike) -> NDArray[np.float64]:
@@ -108,6 +123,40 @@ def distort(xy: ArrayLike, coefficients: Sequence[float] | ArrayLike, model: str
     theta = np.arctan(r)
     scale = np.divide(_theta_d(theta, c)[0], r, out=np.ones_like(r), where=r > 0)
     return p * scale[:, None]
+
+
+def distort_with_jacobian(
+    xy: ArrayLike, coefficients: Sequence[float] | ArrayLike, model: str = "opencv"
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """`distort` and its Jacobian ``∂(x_d, y_d)/∂(x, y)``.
+
+    Parameters
+    ----------
+    xy : array_like, shape (N, 2)
+        Ideal normalised coordinates, dimensionless.
+    coefficients : sequence of float
+        As for `distort`.
+    model : {"opencv", "fisheye"}
+
+    Returns
+    -------
+    distorted : ndarray, shape (N, 2)
+    jacobian : ndarray, shape (N, 2, 2)
+        ``jacobian[i, a, b] = ∂x_d[i, a] / ∂x[i, b]``.
+    """
+    c, p = _coefficients(coefficients, model), _points(xy)
+    if model == "opencv":
+        return _opencv(p, c)
+    # fisheye: x_d = s(r) x with s = θ_d(atan r) / r; ∂x_d/∂x = s I + s'(r) x xᵀ / r
+    r = np.hypot(p[:, 0], p[:, 1])
+    theta = np.arctan(r)
+    value, slope = _theta_d(theta, c)
+    safe = np.where(r > 0, r, 1.0)
+    scale = np.where(r > 0, value / safe, 1.0)
+    # s'(r) = (θ_d'(θ) r / (1 + r²) − θ_d) / r²; s'(r) / r → 0 as r → 0 (s is even in r)
+    ds_over_r = np.where(r > 1e-8, (slope * r / (1 + r * r) - value) / safe**3, 0.0)
+    jac = scale[:, None, None] * np.eye(2) + ds_over_r[:, None, None] * p[:, :, None] * p[:, None, :]
+    return p * scale[:, None], jac
 
 
 def undistort(

@@ -1,5 +1,7 @@
 """Perspective projection of target points and its Jacobian with respect to the pose.
 
+With lens distortion the Jacobian is the chain ``K · ∂distort/∂(x, y) · ∂(x, y)/∂(ω, t)``.
+
 The image error that the perspective method minimises and the Cramér–Rao
 bound both need ``∂(u, v)/∂(ω, t)``: ``ω`` is a small rotation applied on the
 left, ``R(ω) = exp([ω]×) · R``, in radians, and ``t`` the translation in mm.
@@ -10,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from checkerpose import distortion as lens
 from checkerpose.camera import Camera
 from checkerpose.pose import Pose
 
@@ -63,12 +66,17 @@ def pose_jacobian(points_target: ArrayLike, pose: Pose, camera: Camera) -> NDArr
         raise ValueError("expected every point in front of the camera (z > 0) at this pose")
     x, y, z = camera_points.T
     n = len(points)
-    # ∂(u, v)/∂X_c of eq. (2), shape (N, 2, 3)
-    d_pixel_d_camera = np.zeros((n, 2, 3))
-    d_pixel_d_camera[:, 0, 0] = camera.fx / z
-    d_pixel_d_camera[:, 0, 2] = -camera.fx * x / z**2
-    d_pixel_d_camera[:, 1, 1] = camera.fy / z
-    d_pixel_d_camera[:, 1, 2] = -camera.fy * y / z**2
+    # ∂(x/z, y/z)/∂X_c, shape (N, 2, 3)
+    d_normal_d_camera = np.zeros((n, 2, 3))
+    d_normal_d_camera[:, 0, 0] = 1 / z
+    d_normal_d_camera[:, 0, 2] = -x / z**2
+    d_normal_d_camera[:, 1, 1] = 1 / z
+    d_normal_d_camera[:, 1, 2] = -y / z**2
+    if camera.is_distorted:  # through the lens model's 2 × 2 Jacobian at each ideal point
+        ideal = np.column_stack([x / z, y / z])
+        d_normal_d_camera = lens.distort_with_jacobian(ideal, camera.distortion, camera.model)[1] @ d_normal_d_camera
+    # ∂(u, v)/∂X_c of eq. (2): the focal lengths scale the rows
+    d_pixel_d_camera = d_normal_d_camera * np.array([camera.fx, camera.fy])[None, :, None]
     # ∂X_c/∂ω = −[p]× (left-multiplied small rotation), ∂X_c/∂t = I
     px, py, pz = rotated.T
     minus_cross = np.zeros((n, 3, 3))
