@@ -6,8 +6,10 @@ and renamed):
 * ``<id>.exr`` — the noise-free linear radiance, float32, channel ``Y``;
   header attributes ``checkerpose_K``, ``checkerpose_pose`` (JSON strings,
   full precision) and ``checkerpose_version``.
-* ``<id>.png`` — the sensor image, 16-bit: DN · 2^(16 − bits); or
-  ``<id>_sensor.exr`` (float32 DN / (2^bits − 1)) with ``sensor_format="exr"``.
+* ``<id>.png`` — the sensor image, 16-bit: DN · 2^(16 − bits) (bits of the sensor image: 8 after
+  the sRGB tone curve); or ``<id>_sensor.exr`` (float32 DN / (2^bits − 1)) with
+  ``sensor_format="exr"``; or ``<id>.jpg`` (8-bit grey) with a sensor's ``jpeg_quality`` > 0.
+* ``<id>_raw.png`` — with a sensor's ``bayer`` set: the raw Bayer mosaic, 16-bit, DN · 2^(16 − bits).
 * ``<id>.json`` — the ground truth (see README, "Rendering").
 """
 
@@ -24,6 +26,7 @@ from checkerpose import Camera, Pose, Target
 from checkerpose.io import atomic_path, refuse_existing, write_json
 from checkerpose.projection import project
 from checkerpose.provenance import provenance
+from checkerpose.render.motion import TRUTH_AT, MotionBlur, render_motion_blur
 from checkerpose.render.scene import CheckerScene
 from checkerpose.render.sensor import SensorModel
 from checkerpose.truth import TRUTH_SCHEMA  # the format run reads: checkerpose/truth.py
@@ -45,13 +48,23 @@ def read_exr(path: Path) -> tuple[np.ndarray, dict]:
         return np.array(exr.channels()["Y"].pixels), dict(exr.header())
 
 
-def item_paths(out_dir: Path, item_id: str, sensor_format: str = "png") -> dict[str, Path]:
-    sensor_name = f"{item_id}.png" if sensor_format == "png" else f"{item_id}_sensor.exr"
-    return {
-        "radiance": out_dir / f"{item_id}.exr",
-        "image": out_dir / sensor_name,
-        "truth": out_dir / f"{item_id}.json",
-    }
+def item_paths(
+    out_dir: Path, item_id: str, sensor_format: str = "png", sensor: SensorModel | None = None
+) -> dict[str, Path]:
+    """The item's files: ``radiance``, ``image``, ``raw_image`` (only with a Bayer ``sensor``) and ``truth``.
+
+    ``image`` is ``<id>.jpg`` for a ``sensor`` with ``jpeg_quality`` > 0, else ``<id>.png``
+    (``sensor_format="png"``) or ``<id>_sensor.exr``; ``raw_image`` is ``<id>_raw.png``, the Bayer mosaic.
+    Without ``sensor``: the files of a sensor at its defaults (no JPEG, no mosaic).
+    """
+    if sensor is not None and sensor.jpeg_quality > 0:
+        sensor_name = f"{item_id}.jpg"
+    else:
+        sensor_name = f"{item_id}.png" if sensor_format == "png" else f"{item_id}_sensor.exr"
+    paths = {"radiance": out_dir / f"{item_id}.exr", "image": out_dir / sensor_name}
+    if sensor is not None and sensor.bayer != "none":
+        paths["raw_image"] = out_dir / f"{item_id}_raw.png"
+    return paths | {"truth": out_dir / f"{item_id}.json"}
 
 
 def ground_truth(camera: Camera, target: Target, pose: Pose) -> dict:
@@ -78,6 +91,14 @@ def ground_truth(camera: Camera, target: Target, pose: Pose) -> dict:
     }
 
 
+def _write_png16(path: Path, digital: np.ndarray, bits: int) -> None:
+    """``digital`` (DN of ``bits`` bits) as a 16-bit PNG, DN · 2^(16 − bits), atomically (overwriting)."""
+    with atomic_path(path, force=True) as temporary:
+        shifted = (digital.astype(np.uint32) << (16 - bits)).astype(np.uint16)
+        if not cv2.imwrite(str(temporary), shifted):
+            raise OSError(f"OpenCV could not write {path}")
+
+
 def photograph(
     scene: CheckerScene,
     pose: Pose,
@@ -88,14 +109,19 @@ def photograph(
     *,
     sensor_format: str = "png",
     force: bool = False,
+    motion: MotionBlur | None = None,
 ) -> dict:
-    """Render ``pose``, apply ``sensor`` and write the item's three files.
+    """Render ``pose``, apply ``sensor`` and write the item's files (:func:`item_paths`).
 
     Parameters
     ----------
     scene : CheckerScene
     pose : Pose
+        The target's pose; with ``motion``, its pose at mid-exposure (the ground truth).
     sensor : SensorModel
+        Its chain runs with the scene's camera (vignetting). With ``bayer`` set, the raw mosaic is written
+        too (``<id>_raw.png``, 16-bit, DN · 2^(16 − bits)); with ``jpeg_quality`` > 0 the sensor image is
+        the JPEG file itself (``<id>.jpg``, 8-bit grey).
     seed : int
         Root seed of the item: Mitsuba's sampler and the sensor noise draw
         independent streams from ``SeedSequence(seed)``.
@@ -103,18 +129,24 @@ def photograph(
     item_id : str
         File stem; letters, digits, ``-`` and ``_``.
     sensor_format : {"png", "exr"}
+        How a sensor image without JPEG is written; JPEG needs "png" (the default).
     force : bool
         Overwrite existing files of the same item.
+    motion : MotionBlur, optional
+        The target's motion during the exposure: the radiance is the mean of the sub-frame renders
+        (:func:`~checkerpose.render.motion.render_motion_blur`), recorded in the truth as ``motion``.
 
     Returns
     -------
     dict
-        The ground truth as written.
+        The ground truth as written: ``image`` and ``raw_image`` (None without a mosaic) name the files
+        written; ``motion`` is the motion's fields and ``"truth": "pose at mid-exposure"`` (None when still).
 
     Raises
     ------
     ValueError
-        Bad id or format, target behind the camera or outside the view — before anything is rendered.
+        Bad id or format, target behind the camera or outside the view (at any sub-frame) — before anything
+        is rendered.
     checkerpose.io.ExistingFileError
         If an item file exists and ``force`` is false (a FileExistsError).
     """
@@ -122,24 +154,45 @@ def photograph(
         raise ValueError(f"expected an item id of letters, digits, '-' and '_', found {item_id!r}")
     if sensor_format not in ("png", "exr"):
         raise ValueError(f"expected sensor_format 'png' or 'exr', found {sensor_format!r}")
+    if sensor.jpeg_quality > 0 and sensor_format != "png":
+        raise ValueError(
+            f"expected sensor_format 'png' with jpeg_quality {sensor.jpeg_quality} (the sensor image is then the "
+            f"JPEG file), found {sensor_format!r}"
+        )
     out_dir = Path(out_dir)
-    paths = item_paths(out_dir, item_id, sensor_format)
+    paths = item_paths(out_dir, item_id, sensor_format, sensor)
     scene.window(pose)  # refuses a target behind the camera or outside the view before rendering
+    if motion is not None and not motion.is_static:
+        for subframe in motion.subframe_poses(pose):
+            scene.window(subframe)
+    sensor.check_camera(scene.camera)
     refuse_existing(list(paths.values()), force)
     render_stream, noise_stream = np.random.SeedSequence(seed).spawn(2)
     render_seed = int(render_stream.generate_state(1)[0])
-    radiance = scene.render(pose, seed=render_seed)
-    digital = sensor.apply(radiance, noise_stream)
+    if motion is None:
+        radiance = scene.render(pose, seed=render_seed)
+    else:
+        radiance = render_motion_blur(scene, motion, pose, render_seed)
+    developed = sensor.develop(radiance, noise_stream, camera=scene.camera)
+    digital = developed.image
 
     versions = scene.versions | provenance(("checkerpose",))  # the renderer's, then checkerpose's
     truth = ground_truth(scene.camera, scene.target, pose)
+    jpeg = sensor.jpeg_quality > 0
     truth.update(
         image=paths["image"].name,
+        raw_image=paths["raw_image"].name if "raw_image" in paths else None,
         radiance=paths["radiance"].name,
         render=scene.settings.to_dict()
         | {"texels_per_square": scene.texels_per_square, "window": list(scene.window(pose))},
         sensor=sensor.to_dict()
-        | {"format": sensor_format, "png_shift": 16 - sensor.bits if sensor_format == "png" else None},
+        | {
+            "format": "jpeg" if jpeg else sensor_format,
+            "png_shift": 16 - developed.image_bits if sensor_format == "png" and not jpeg else None,
+            "image_bits": developed.image_bits,
+            "raw_png_shift": 16 - developed.raw_bits if "raw_image" in paths else None,
+        },
+        motion=None if motion is None else motion.to_dict() | {"truth": TRUTH_AT},
         seed=int(seed),
         versions=versions,
     )
@@ -150,12 +203,14 @@ def photograph(
     }
     out_dir.mkdir(parents=True, exist_ok=True)
     write_exr(paths["radiance"], radiance, attributes, force=True)
-    if sensor_format == "png":
+    if "raw_image" in paths:
+        _write_png16(paths["raw_image"], developed.raw, developed.raw_bits)
+    if jpeg:  # the very JPEG file the chain decoded its sensor image from
         with atomic_path(paths["image"], force=True) as temporary:
-            shifted = (digital.astype(np.uint32) << (16 - sensor.bits)).astype(np.uint16)
-            if not cv2.imwrite(str(temporary), shifted):
-                raise OSError(f"OpenCV could not write {paths['image']}")
+            temporary.write_bytes(developed.jpeg)
+    elif sensor_format == "png":
+        _write_png16(paths["image"], digital, developed.image_bits)
     else:
-        write_exr(paths["image"], digital.astype(np.float32) / sensor.max_dn, attributes, force=True)
+        write_exr(paths["image"], digital.astype(np.float32) / (2**developed.image_bits - 1), attributes, force=True)
     write_json(paths["truth"], truth, force=True)  # last: a complete JSON marks a complete item
     return truth
