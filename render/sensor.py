@@ -97,28 +97,37 @@ def srgb_encode(linear: NDArray) -> NDArray[np.float64]:
 def vignetting_gain(camera: Camera, cos4: bool, falloff: float) -> NDArray[np.float64]:
     """The vignetting gain of every pixel centre, shape (height, width), values in (0, 1].
 
-    With ``x = (u − cx)/fx`` and ``y = (v − cy)/fy`` the normalised coordinates of pixel centre (u, v)
-    (u the column, v the row), ``ρ² = x² + y²`` is tan² of the ray's off-axis angle θ, and
+    With ``(x, y)`` the normalised coordinates of the ray through pixel centre (u, v) (u the column, v the
+    row): ``((u − cx)/fx, (v − cy)/fy)`` for a pinhole camera, and those of the undistorted ray
+    (:meth:`~checkerpose.Camera.undistort_pixels`) for a camera with lens distortion, ``ρ² = x² + y²`` is
+    tan² of the ray's off-axis angle θ, and
 
     * the natural falloff is ``cos⁴θ = 1 / (1 + ρ²)²`` (``cos4``; 1 otherwise);
-    * the extra radial falloff is ``1 − a · (ρ / ρ_corner)²``, ``a = falloff``, where ``ρ_corner`` is the
-      largest ρ of the four corner pixel centres (0, 0), (W − 1, 0), (0, H − 1), (W − 1, H − 1): the gain
-      is 1 − a at the farthest corner, so 0 ≤ a < 1 keeps every gain positive.
+    * the extra radial falloff is ``1 − a · (ρ / ρ_max)²``, ``a = falloff``, where ``ρ_max`` is the largest
+      ρ of any pixel centre (for a pinhole camera: that of the corner farthest from the principal point):
+      the gain is 1 − a there, so 0 ≤ a < 1 keeps every gain positive.
 
     The gain is the product, evaluated at the pixel centre (not averaged over the pixel).
+
+    Raises
+    ------
+    ValueError
+        If the lens model cannot be inverted at some pixel.
     """
-    u = np.arange(camera.width, dtype=np.float64)
-    v = np.arange(camera.height, dtype=np.float64)
-    x = (u[None, :] - camera.cx) / camera.fx
-    y = (v[:, None] - camera.cy) / camera.fy
-    rho2 = x**2 + y**2
+    u, v = np.meshgrid(np.arange(camera.width, dtype=np.float64), np.arange(camera.height, dtype=np.float64))
+    pixels = np.stack([u, v], axis=-1)
+    if camera.is_distorted:
+        pixels, ok = camera.undistort_pixels(pixels)
+        if not np.all(ok):
+            raise ValueError(
+                "expected the lens model to be invertible at every pixel for vignetting (the off-axis angle of "
+                f"each pixel's ray), found it not at {int(np.size(ok) - np.count_nonzero(ok))} pixels"
+            )
+    normalised = camera.pinhole.normalise(pixels)
+    rho2 = normalised[..., 0] ** 2 + normalised[..., 1] ** 2
     gain = 1.0 / (1.0 + rho2) ** 2 if cos4 else np.ones_like(rho2)
-    if falloff > 0:
-        corner_x = (np.array([0.0, camera.width - 1.0]) - camera.cx) / camera.fx
-        corner_y = (np.array([0.0, camera.height - 1.0]) - camera.cy) / camera.fy
-        corner2 = float((corner_x[:, None] ** 2 + corner_y[None, :] ** 2).max())
-        if corner2 > 0:  # a one-pixel image at its principal point has no radius to fall off along
-            gain = gain * (1.0 - falloff * rho2 / corner2)
+    if falloff > 0 and rho2.max() > 0:  # a one-pixel image at its principal point has no radius to fall along
+        gain = gain * (1.0 - falloff * rho2 / rho2.max())
     return gain
 
 
@@ -174,7 +183,7 @@ class SensorModel:
     vignetting : {"none", "cos4"}
         The natural cos⁴ falloff of the off-axis angle (:func:`vignetting_gain`); needs the camera.
     vignetting_falloff : float
-        0 ≤ a < 1: an extra radial gain ``1 − a · (ρ / ρ_corner)²`` (:func:`vignetting_gain`); > 0 needs
+        0 ≤ a < 1: an extra radial gain ``1 − a · (ρ / ρ_max)²`` (:func:`vignetting_gain`); > 0 needs
         the camera.
     bayer : {"none", "RGGB", "BGGR", "GRBG", "GBRG"}
         The colour filter array (:data:`BAYER_PATTERNS`): the raw image is then its mosaic.

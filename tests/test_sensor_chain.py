@@ -83,6 +83,17 @@ def test_cos4_vignetting_is_the_cosine_of_the_off_axis_angle_to_the_fourth():
     assert falloff_only[30, 40] == np.rint(0.8 * (1 - 0.3 / 4) * 65535)
 
 
+def test_cos4_vignetting_of_a_distorted_camera_takes_the_angle_of_the_undistorted_ray():
+    camera = Camera(150.0, 150.0, 83.25, 57.5, 160, 120, distortion=(-0.25, 0.08, 0.001, -0.002, 0.0))
+    raw = SensorModel(vignetting="cos4").apply(np.full((120, 160), 0.8), 0, camera=camera)
+    corners = np.array([[[0.0, 0.0]], [[159.0, 119.0]], [[120.0, 10.0]], [[5.0, 100.0]]])
+    ideal = cv2.undistortPoints(corners, camera.K, camera.dist, criteria=(cv2.TERM_CRITERIA_COUNT, 200, 0))[:, 0]
+    for (u, v), (x, y) in zip(corners[:, 0].astype(int), ideal, strict=True):
+        assert abs(int(raw[v, u]) - 0.8 * 65535 / (1 + x * x + y * y) ** 2) <= 0.5 + 1e-6 * 65535, (u, v)
+    pinhole = SensorModel(vignetting="cos4").apply(np.full((120, 160), 0.8), 0, camera=camera.pinhole)
+    assert pinhole[0, 0] - raw[0, 0] > 100  # barrel distortion: the corner's ray is farther off axis
+
+
 @pytest.mark.parametrize("pattern", sorted(TILES))
 def test_the_mosaic_is_the_hand_built_tile(pattern):
     radiance = np.full((120, 160), 0.6)
