@@ -281,7 +281,8 @@ def _prepare_folder(config: DatasetConfig, out_dir: Path, force: bool, export_bo
     ids = [f"{i:06d}" for i in range(config.count)]
     planned = {MANIFEST_FILE, FAILURES_FILE, *_item_files(ids, config.sensor_format)}
     if export_bop:
-        planned.update(bop.layout_files(ids, config.sensor_format))
+        bop.check_exportable(config)  # before anything is written or rendered
+        planned.update(bop.layout_files(ids, config.sensor_format, config.sensor))
     foreign = [n for n in _existing(out_dir, planned) if n not in owned or not _inside(out_dir, n)]
     if foreign:
         shown = ", ".join(foreign[:5]) + (f" and {len(foreign) - 5} more" if len(foreign) > 5 else "")
@@ -389,7 +390,8 @@ def write_bop(config: DatasetConfig, out_dir: Path | str) -> Path:
     Raises
     ------
     ValueError
-        If ``out_dir`` has no checkerpose manifest.
+        If ``out_dir`` has no checkerpose manifest, or the dataset cannot be written in the BOP layout
+        (:func:`checkerpose.eval.bop.check_exportable`: lens distortion, a target too far for 16-bit depth).
     FileExistsError
         If a file checkerpose did not write is where the export goes.
     """
@@ -398,7 +400,7 @@ def write_bop(config: DatasetConfig, out_dir: Path | str) -> Path:
     if manifest is None:
         raise ValueError(f"expected a generated dataset in {out_dir}, found no {MANIFEST_FILE}")
     made = [f"{i:06d}" for i in range(config.count) if (out_dir / f"{i:06d}.json").exists()]
-    names = bop.layout_files(made, config.sensor_format)
+    names = bop.layout_files(made, config.sensor_format, config.sensor)
     owned = _owned(manifest)  # once: it lists every item's files
     foreign = [n for n in _existing(out_dir, names) if n not in owned or not _inside(out_dir, n)]
     if foreign:
@@ -408,4 +410,4 @@ def write_bop(config: DatasetConfig, out_dir: Path | str) -> Path:
             paths=tuple(out_dir / n for n in foreign),
         )
     _record(out_dir, names)
-    return bop.write_layout(out_dir, made, config.sensor_format)
+    return bop.write_layout(out_dir, made, config, _scene_for(config))

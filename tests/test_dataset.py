@@ -18,7 +18,7 @@ import pytest
 
 from checkerpose import Pose
 from checkerpose.eval.config import load, parse_dataset
-from checkerpose.eval.dataset import generate, write_bop
+from checkerpose.eval.dataset import generate
 from checkerpose.eval.items import find_items
 from checkerpose.eval.results import COLUMNS, write_results
 from checkerpose.eval.run import run, score_item
@@ -121,13 +121,11 @@ def test_a_folder_of_another_config_is_refused_without_force(small, one_worker, 
     assert json.loads((target / "manifest.json").read_text())["seed"] == 99
 
 
-def test_manifest_and_bop_layout(small, one_worker, tmp_path):
+def test_manifest_records_the_config_and_the_versions(small, one_worker):
+    """(The BOP layout's tests are in tests/test_bop.py.)"""
     manifest = json.loads((one_worker / "manifest.json").read_text())
     assert manifest["config_sha256"] == small.digest and manifest["seed"] == small.seed
     assert manifest["count"] == 4
-    scene_dir = write_bop(small, one_worker)
-    camera = json.loads((scene_dir / "scene_camera.json").read_text())
-    gt = json.loads((scene_dir / "scene_gt.json").read_text())
     truth = json.loads((one_worker / "000002.json").read_text())
     # the versions the renders depend on, as the installed distributions say (the one provenance record)
     installed = {name: importlib.metadata.version(name) for name in ("checkerpose", "mitsuba", "drjit")}
@@ -139,13 +137,6 @@ def test_manifest_and_bop_layout(small, one_worker, tmp_path):
         "checkerpose": installed["checkerpose"],
     }
     assert truth["versions"]["variant"] in ("llvm_ad_mono", "scalar_rgb")
-    # BOP conventions: string keys of image ids; cam_K row-major; cam_R_m2c row-major; cam_t_m2c in mm
-    np.testing.assert_allclose(np.reshape(camera["2"]["cam_K"], (3, 3)), truth["K"])
-    assert camera["2"]["depth_scale"] == 1.0
-    assert gt["2"][0]["obj_id"] == 1
-    np.testing.assert_allclose(np.reshape(gt["2"][0]["cam_R_m2c"], (3, 3)), truth["R"])
-    np.testing.assert_allclose(gt["2"][0]["cam_t_m2c"], truth["t"])
-    assert (scene_dir / "gray" / "000002.png").exists()
 
 
 @pytest.mark.parametrize(
