@@ -18,9 +18,9 @@ sampled at each pixel's centre instead, by a second, small Mitsuba scene of the 
   distance (2.5e-4 mm at 700 mm). Z is therefore read from the ``position`` AOV (the hit point), in a
   world frame whose origin is the target's centre rounded to whole millimetres (exact in float32):
   the coordinates Mitsuba computes stay small (≤ the target's size), the camera's position is exact,
-  and Z = position.z + that origin's z, in float64, is within 1e-4 mm of the plane's exact Z (measured:
-  ≤ 4.3e-5 mm with llvm_ad_mono, ≤ 9.5e-5 mm with scalar_rgb, boards at 400–900 mm; 1.5e-4 mm with the
-  camera at the world's origin).
+  and Z = position.z + that origin's z, in float64, is within ~1e-4 mm of the plane's exact Z (measured
+  on the small preset's first six poses and one at 400 mm: ≤ 7.7e-5 mm with llvm_ad_mono, ≤ 1.2e-4 mm
+  with scalar_rgb; 1.5e-4 mm with llvm_ad_mono and the camera at the world's origin).
   The depth AOV marks the hits (Mitsuba writes 0 where a ray misses).
 
 Only pinhole geometry is rendered: a camera with lens distortion is refused.
