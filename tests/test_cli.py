@@ -164,7 +164,7 @@ def test_generate_then_run_from_the_command_line(tmp_path):
         main, ["generate", "--preset", "small", "--count", "2", "--format", "bop", "--out", str(out), "--no-progress"]
     )
     assert result.exit_code == 0, result.output
-    assert (out / "manifest.json").exists() and (out / "bop" / "000000" / "scene_gt.json").exists()
+    assert (out / "manifest.json").exists() and (out / "bop" / "test" / "000000" / "scene_gt.json").exists()
     result = CliRunner().invoke(
         main,
         [

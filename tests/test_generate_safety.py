@@ -59,7 +59,7 @@ def test_force_removes_only_the_files_the_manifest_lists(small, tmp_path):
     generate(small, out, export_bop=True)
     user = _user_files(out)
     manifest = json.loads((out / "manifest.json").read_text())
-    assert {"bop/000000/scene_gt.json", "bop/000000/gray/000001.png"} <= set(manifest["files"])
+    assert {"bop/test/000000/scene_gt.json", "bop/test/000000/gray/000001.png"} <= set(manifest["files"])
     other = parse_dataset(dict(small.raw, seed=99, count=1))
     with pytest.raises(FileExistsError, match="another config: seed: 7 → 99"):
         generate(other, out)
