@@ -20,20 +20,26 @@ from numba import njit
 from numpy.typing import NDArray
 
 from checkerpose import Camera, Pose, Target
+from checkerpose.render.distorted_sensor import check_board_in_lens, subdivided_lines
 from checkerpose.render.texture import target_texture
 
-__all__ = ["oracle_image", "target_polygons"]
+__all__ = ["CHORD_TOLERANCE_PX", "oracle_image", "target_polygons"]
+
+#: With distortion: the largest distance (pixels) of a polygon's chord from the projected edge it follows.
+CHORD_TOLERANCE_PX = 1e-3
 
 
 @njit(cache=True)
-def _clip_area(poly_x, poly_y, n, x0, x1, y0, y1):
-    """Area of a convex polygon (n vertices) inside the box [x0, x1] × [y0, y1]."""
-    # Sutherland–Hodgman against the four half-planes; at most n + 4 vertices.
-    cap = n + 8
-    ax = np.empty(cap)
-    ay = np.empty(cap)
-    bx = np.empty(cap)
-    by = np.empty(cap)
+def _clip_area(poly_x, poly_y, n, x0, x1, y0, y1, ax, ay, bx, by):
+    """Area of a polygon (n vertices) inside the box [x0, x1] × [y0, y1].
+
+    ax, ay, bx, by are work buffers: n + 8 long for a convex polygon, 2n + 64 for a texel's image through
+    a lens (its four gently curved sides cross each side of the box at most twice).
+
+    Sutherland–Hodgman against the four half-planes. A simple polygon that is not convex (a square's
+    image through a lens) is clipped correctly too: the pieces may be joined by edges of zero area, which
+    the shoelace sum ignores.
+    """
     for k in range(n):
         ax[k] = poly_x[k]
         ay[k] = poly_y[k]
@@ -73,32 +79,125 @@ def _clip_area(poly_x, poly_y, n, x0, x1, y0, y1):
 
 
 @njit(cache=True)
+def _add_polygon(xs, ys, n, value, image, covered, x_offset, y_offset, ax, ay, bx, by):
+    """Add ``value`` × (area of the polygon in each pixel) to ``image`` and the area to ``covered``.
+
+    The polygon (n vertices, pixels) is clipped against every pixel square of its bounding box;
+    ``image`` and ``covered`` hold the window starting at pixel (x_offset, y_offset).
+    """
+    height, width = image.shape
+    i0 = max(int(np.floor(xs[:n].min() + 0.5)) - x_offset, 0)
+    i1 = min(int(np.floor(xs[:n].max() + 0.5)) - x_offset, width - 1)
+    j0 = max(int(np.floor(ys[:n].min() + 0.5)) - y_offset, 0)
+    j1 = min(int(np.floor(ys[:n].max() + 0.5)) - y_offset, height - 1)
+    for j in range(j0, j1 + 1):
+        cy = j + y_offset
+        for i in range(i0, i1 + 1):
+            cx = i + x_offset
+            a = _clip_area(xs, ys, n, cx - 0.5, cx + 0.5, cy - 0.5, cy + 0.5, ax, ay, bx, by)
+            if a > 0.0:
+                image[j, i] += value * a
+                covered[j, i] += a
+
+
+@njit(cache=True)
 def _rasterise(polygons, values, background, width, height, x_offset, y_offset):
     """Coverage-weighted image of convex quadrilaterals (P, 4, 2) in pixel coordinates."""
     image = np.zeros((height, width))
     covered = np.zeros((height, width))
     xs = np.empty(4)
     ys = np.empty(4)
+    ax, ay, bx, by = np.empty(12), np.empty(12), np.empty(12), np.empty(12)
     for p in range(polygons.shape[0]):
         for k in range(4):
             xs[k] = polygons[p, k, 0]
             ys[k] = polygons[p, k, 1]
-        i0 = max(int(np.floor(xs.min() + 0.5)) - x_offset, 0)
-        i1 = min(int(np.floor(xs.max() + 0.5)) - x_offset, width - 1)
-        j0 = max(int(np.floor(ys.min() + 0.5)) - y_offset, 0)
-        j1 = min(int(np.floor(ys.max() + 0.5)) - y_offset, height - 1)
-        for j in range(j0, j1 + 1):
-            cy = j + y_offset
-            for i in range(i0, i1 + 1):
-                cx = i + x_offset
-                a = _clip_area(xs, ys, 4, cx - 0.5, cx + 0.5, cy - 0.5, cy + 0.5)
-                if a > 0.0:
-                    image[j, i] += values[p] * a
-                    covered[j, i] += a
+        _add_polygon(xs, ys, 4, values[p], image, covered, x_offset, y_offset, ax, ay, bx, by)
     for j in range(height):
         for i in range(width):
             image[j, i] += background * max(0.0, 1.0 - covered[j, i])
     return image
+
+
+@njit(cache=True)
+def _rasterise_lattice(
+    rows_x, rows_y, columns_x, columns_y, texel_values, m_rows, m_columns, background, width, height, x_offset, y_offset
+):
+    """Coverage-weighted image of the texels, each a polygon of its four projected sides.
+
+    ``rows_*`` (rows + 1, columns · m_rows + 1) are the projected horizontal texel lines (top to bottom,
+    vertices left to right), ``columns_*`` (columns + 1, rows · m_columns + 1) the vertical ones (left to
+    right, vertices top to bottom), pixels. Texel (r, c) is bounded by rows r, r + 1 and columns c, c + 1;
+    neighbouring texels share their sides' vertices exactly, so no sliver is counted twice or missed.
+    """
+    rows, columns = texel_values.shape
+    n = 2 * m_rows + 2 * m_columns
+    xs = np.empty(n)
+    ys = np.empty(n)
+    cap = 2 * n + 64
+    ax, ay, bx, by = np.empty(cap), np.empty(cap), np.empty(cap), np.empty(cap)
+    image = np.zeros((height, width))
+    covered = np.zeros((height, width))
+    for r in range(rows):
+        for c in range(columns):
+            k = 0
+            for i in range(m_rows):  # top side, left to right
+                xs[k], ys[k] = rows_x[r, c * m_rows + i], rows_y[r, c * m_rows + i]
+                k += 1
+            for j in range(m_columns):  # right side, top to bottom
+                xs[k], ys[k] = columns_x[c + 1, r * m_columns + j], columns_y[c + 1, r * m_columns + j]
+                k += 1
+            for i in range(m_rows):  # bottom side, right to left
+                xs[k], ys[k] = rows_x[r + 1, (c + 1) * m_rows - i], rows_y[r + 1, (c + 1) * m_rows - i]
+                k += 1
+            for j in range(m_columns):  # left side, bottom to top
+                xs[k], ys[k] = columns_x[c, (r + 1) * m_columns - j], columns_y[c, (r + 1) * m_columns - j]
+                k += 1
+            _add_polygon(xs, ys, n, texel_values[r, c], image, covered, x_offset, y_offset, ax, ay, bx, by)
+    for j in range(height):
+        for i in range(width):
+            image[j, i] += background * max(0.0, 1.0 - covered[j, i])
+    return image
+
+
+def _distorted_oracle(camera, target, pose, values, background, texels_per_square, window, chord_tolerance_px):
+    """:func:`oracle_image` through the lens: the texel grid's lines as polylines of subdivided chords."""
+    texture, texel_mm = target_texture(target, texels_per_square)
+    rows, columns = texture.shape
+    left, top = -target.size_mm[0] / 2, -target.size_mm[1] / 2
+    xs, ys = left + np.arange(columns + 1) * texel_mm, top + np.arange(rows + 1) * texel_mm
+    row_lines, m_rows = subdivided_lines(
+        camera,
+        pose,
+        np.column_stack([np.full(rows + 1, xs[0]), ys]),
+        np.column_stack([np.full(rows + 1, xs[-1]), ys]),
+        columns,
+        chord_tolerance_px,
+    )
+    column_lines, m_columns = subdivided_lines(
+        camera,
+        pose,
+        np.column_stack([xs, np.full(columns + 1, ys[0])]),
+        np.column_stack([xs, np.full(columns + 1, ys[-1])]),
+        rows,
+        chord_tolerance_px,
+    )
+    x, y, w, h = window
+    texel_values = np.where(texture > 0.5, values[1], values[0]).astype(np.float64)
+    return _rasterise_lattice(
+        *(
+            np.ascontiguousarray(a)
+            for a in (row_lines[..., 0], row_lines[..., 1], column_lines[..., 0], column_lines[..., 1])
+        ),
+        texel_values,
+        m_rows,
+        m_columns,
+        float(background),
+        int(w),
+        int(h),
+        int(x),
+        int(y),
+    )
 
 
 def target_polygons(target: Target, texels_per_square: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -136,8 +235,16 @@ def oracle_image(
     background: float,
     texels_per_square: int,
     window: tuple[int, int, int, int] | None = None,
+    chord_tolerance_px: float = CHORD_TOLERANCE_PX,
 ) -> NDArray[np.float64]:
     """The exact box-filtered image of the target at ``pose``.
+
+    With lens distortion (``camera.is_distorted``) a texel's sides are curves in the image: each texel
+    line is projected through the camera's full model (:meth:`Camera.project`, as ``cv2.projectPoints``)
+    as a polyline whose chords stay within ``chord_tolerance_px`` of the curve
+    (:func:`~checkerpose.render.distorted_sensor.subdivided_lines`), and each texel's polygon is clipped
+    against every pixel square as the pinhole's quadrilaterals are. The error of a pixel's value is then
+    below ``chord_tolerance_px`` × (its length of edge, ≤ ~3 px) × the contrast.
 
     Parameters
     ----------
@@ -150,11 +257,27 @@ def oracle_image(
         As in :func:`~checkerpose.render.texture.target_texture`.
     window : (x, y, width, height), optional
         Only this part of the image (pixels); default the whole image.
+    chord_tolerance_px : float
+        With distortion: the largest distance of a chord from the projected edge, pixels.
 
     Returns
     -------
     image : ndarray, shape (height, width), float64
     """
+    if camera.is_distorted:
+        if not chord_tolerance_px > 0:
+            raise ValueError(f"expected chord_tolerance_px > 0, found {chord_tolerance_px!r}")
+        check_board_in_lens(camera, pose.apply(target_polygons(target, texels_per_square)[0].reshape(-1, 2)))
+        return _distorted_oracle(
+            camera,
+            target,
+            pose,
+            (black, white),
+            background,
+            texels_per_square,
+            window if window is not None else (0, 0, camera.width, camera.height),
+            chord_tolerance_px,
+        )
     quads, texel_values = target_polygons(target, texels_per_square)
     camera_points = pose.apply(quads.reshape(-1, 2)).reshape(len(quads), 4, 3)
     pixels = camera.project(camera_points)

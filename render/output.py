@@ -71,8 +71,24 @@ def ground_truth(camera: Camera, target: Target, pose: Pose) -> dict:
     """The geometric ground truth: intrinsics, pose, object points and their exact projections.
 
     The format (schema :data:`checkerpose.truth.TRUTH_SCHEMA`, the keys ``run`` requires) is defined and
-    validated in :mod:`checkerpose.truth`."""
+    validated in :mod:`checkerpose.truth`.
+
+    With lens distortion it also holds ``dist`` (the coefficients in OpenCV's order, as
+    ``cv2.projectPoints`` / ``cv2.fisheye.projectPoints`` take them) and ``camera_model`` (``"opencv"`` or
+    ``"fisheye"``), and ``corners`` are the distorted projections, exactly OpenCV's.
+
+    Raises
+    ------
+    ValueError
+        With distortion, if part of the target is seen past a fold of the lens model (its projected
+        corners would not be where the photograph shows them).
+    """
+    from checkerpose.render.distorted_sensor import check_board_in_lens
+
     object_points = target.corners()
+    if camera.is_distorted:  # a corner past a fold of the lens would be reported where it is not seen
+        check_board_in_lens(camera, pose.apply(object_points))
+    lens = {"dist": list(camera.distortion), "camera_model": camera.model} if camera.is_distorted else {}
     return {
         "schema": TRUTH_SCHEMA,
         "K": camera.K.tolist(),
@@ -88,7 +104,7 @@ def ground_truth(camera: Camera, target: Target, pose: Pose) -> dict:
         "corners": project(object_points, pose, camera).tolist(),
         "conventions": "OpenCV camera frame and pixel centres at integers; X_c = R X_t + t, mm; "
         "quaternion (w, x, y, z); corners in Target.corners() order (row-major from the top-left)",
-    }
+    } | lens
 
 
 def _write_png16(path: Path, digital: np.ndarray, bits: int) -> None:

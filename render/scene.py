@@ -34,6 +34,8 @@ from numpy.typing import NDArray
 
 from checkerpose import Camera, Pose, Target
 from checkerpose.provenance import provenance
+from checkerpose.render import distorted_sensor
+from checkerpose.render.distorted_sensor import distorted_outline
 from checkerpose.render.texture import target_texture, texels_per_square
 
 __all__ = [
@@ -201,10 +203,16 @@ def use_variant(variant: str) -> ModuleType:
 def target_window(camera: Camera, target: Target, pose: Pose, margin_px: int) -> tuple[int, int, int, int]:
     """Pixel window (x, y, width, height) holding the projected printed target plus a margin.
 
+    With lens distortion the target's edges are curves: its outline is sampled densely (chords within
+    :data:`~checkerpose.render.distorted_sensor.OUTLINE_TOLERANCE_PX` of the curve) and projected through
+    the lens, and the target must not reach past a fold of the lens model into the image
+    (:func:`~checkerpose.render.distorted_sensor.check_board_in_lens`).
+
     Raises
     ------
     ValueError
-        If a corner of the printed target is behind the camera, or the target is outside the view.
+        If a corner of the printed target is behind the camera, the target is outside the view, or (with
+        distortion) part of it is seen past a fold of the lens model.
     """
     w, h = target.size_mm
     outline = np.array([[-w / 2, -h / 2], [w / 2, -h / 2], [w / 2, h / 2], [-w / 2, h / 2]])
@@ -214,11 +222,14 @@ def target_window(camera: Camera, target: Target, pose: Pose, margin_px: int) ->
             "expected the target in front of the camera, found corners at depth "
             f"{camera_points[:, 2].round(3).tolist()} mm"
         )
-    pixels = camera.project(camera_points)
-    x0 = int(np.floor(pixels[:, 0].min() + 0.5)) - margin_px
-    x1 = int(np.floor(pixels[:, 0].max() + 0.5)) + margin_px
-    y0 = int(np.floor(pixels[:, 1].min() + 0.5)) - margin_px
-    y1 = int(np.floor(pixels[:, 1].max() + 0.5)) + margin_px
+    if camera.is_distorted:
+        pixels, slack = distorted_outline(camera, target, pose)
+    else:
+        pixels, slack = camera.project(camera_points), 0.0
+    x0 = int(np.floor(pixels[:, 0].min() - slack + 0.5)) - margin_px
+    x1 = int(np.floor(pixels[:, 0].max() + slack + 0.5)) + margin_px
+    y0 = int(np.floor(pixels[:, 1].min() - slack + 0.5)) - margin_px
+    y1 = int(np.floor(pixels[:, 1].max() + slack + 0.5)) + margin_px
     if x1 < 0 or y1 < 0 or x0 >= camera.width or y0 >= camera.height:
         raise ValueError(
             f"expected the target inside the {camera.width}×{camera.height} view, found it at "
@@ -402,7 +413,10 @@ class CheckerScene:
     Parameters
     ----------
     camera : Camera
-        fx must equal fy (Mitsuba's perspective sensor has one focal length).
+        Without distortion fx must equal fy (Mitsuba's perspective sensor has one focal length). With
+        distortion (``camera.is_distorted``) the scene photographs through the lens exactly
+        (:mod:`~checkerpose.render.distorted_sensor`: every sample undistorted, then a pinhole ray; fx ≠ fy
+        allowed); the lens must be invertible over the whole image, and a thin lens is refused.
     target : Target
     settings : RenderSettings
     variant : str, optional
@@ -420,12 +434,18 @@ class CheckerScene:
 
     def __post_init__(self) -> None:
         camera = self.camera
-        if abs(camera.fx - camera.fy) > 1e-9 * camera.fx:
+        thin_lens = self.settings.aperture_radius_mm > 0
+        if camera.is_distorted and thin_lens:
+            raise ValueError(
+                f"expected a pinhole (aperture_radius_mm = 0) with lens distortion, found aperture_radius_mm = "
+                f"{self.settings.aperture_radius_mm} and the {camera.model} distortion {list(camera.distortion)}: "
+                "a thin lens with distortion is not rendered"
+            )
+        if not camera.is_distorted and abs(camera.fx - camera.fy) > 1e-9 * camera.fx:
             raise ValueError(
                 "expected fx = fy (Mitsuba's perspective sensor has one focal length), "
                 f"found fx = {camera.fx}, fy = {camera.fy}"
             )
-        thin_lens = self.settings.aperture_radius_mm > 0
         centre = ((camera.width - 1) / 2.0, (camera.height - 1) / 2.0)
         if thin_lens and (abs(camera.cx - centre[0]) > 1e-9 or abs(camera.cy - centre[1]) > 1e-9):
             raise ValueError(
@@ -434,6 +454,9 @@ class CheckerScene:
             )
         self.texels_per_square = texels_per_square(self.target)
         self.variant = choose_variant(self.variant)
+        # the lens must be invertible over the image; the sensor's Newton steps (float32, float64) are fixed here
+        single = not self.variant.startswith("scalar")
+        self.newton_steps = distorted_sensor.newton_steps(camera, single) if camera.is_distorted else (0, 0)
         if self.variant.startswith("scalar") and self.settings.rfilter != "box":
             raise ValueError(
                 f"expected rfilter 'box' with the {self.variant} variant, found {self.settings.rfilter!r}: "
@@ -446,6 +469,8 @@ class CheckerScene:
         import drjit as dr
 
         mi = use_variant(self.variant)
+        if camera.is_distorted:
+            distorted_sensor.register(mi)
         if self.threads is not None:
             dr.set_thread_count(int(self.threads))
         self._mi = mi
@@ -476,7 +501,23 @@ class CheckerScene:
             },
             "sampler": {"type": settings.sampler, "sample_count": int(settings.spp)},
         }
-        if settings.aperture_radius_mm > 0:
+        if camera.is_distorted:  # every sample undistorted, then a pinhole ray: distorted_sensor
+            lens = distorted_sensor.lens_parameters(camera)
+            sensor = {
+                "type": distorted_sensor.PLUGIN,
+                "film": sensor["film"],
+                "sampler": sensor["sampler"],
+                "model": camera.model,
+                "terms": len(camera.distortion),
+                "single_steps": int(self.newton_steps[0]),
+                "double_steps": int(self.newton_steps[1]),
+                "fx": camera.fx,
+                "fy": camera.fy,
+                "cx": camera.cx,
+                "cy": camera.cy,
+                **{f"c{i}": float(value) for i, value in enumerate(lens)},
+            }
+        elif settings.aperture_radius_mm > 0:
             sensor["aperture_radius"] = float(settings.aperture_radius_mm)
             sensor["focus_distance"] = float(settings.focus_distance_mm or 1000.0)
         else:
