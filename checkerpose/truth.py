@@ -5,10 +5,14 @@ A truth document (``<id>.json``, schema :data:`TRUTH_SCHEMA`) holds at least
 ``height`` (pixels), the pose ``R`` (3 × 3) and ``t`` (3, mm) mapping target to
 camera, the ``target`` (:data:`TARGET_KEYS`), the exact projections
 ``corners`` (N × 2 pixels, in :meth:`Target.corners` order) and the sensor
-``image``'s file name. :func:`parse_truth` turns one into typed values and
-refuses, with a :class:`TruthError` naming the file and what was expected and
-found, anything that cannot be trusted: a missing key, an unknown schema, a
-K that is not a pinhole, R not a rotation, a board too large to build, or
+``image``'s file name. A distorted camera adds ``dist`` (its coefficients in OpenCV's order) and
+``camera_model`` (``"opencv"``, the default, or ``"fisheye"``): the corners are then the projections
+through the lens (``cv2.projectPoints`` / ``cv2.fisheye.projectPoints``). ``sensor`` (an object, the
+sensor settings the image was made with) is optional and passed on as written.
+:func:`parse_truth` turns one into typed values and refuses, with a :class:`TruthError` naming the
+file and what was expected and found, anything that cannot be trusted: a missing key, an unknown
+schema, a K that is not a pinhole, a ``dist`` or ``camera_model`` the lens models do not take (or a
+distortion that cannot be inverted at a true corner), R not a rotation, a board too large to build, or
 corners that are not the target's projections at (R, t) through K.
 
 The core imports no stage; this module is read by ``eval`` and written by
@@ -17,11 +21,12 @@ The core imports no stage; this module is read by ``eval`` and written by
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
 
+from checkerpose import distortion as lens
 from checkerpose.camera import Camera
 from checkerpose.io import is_finite_number, is_integer, json_kind
 from checkerpose.pose import Pose
@@ -42,6 +47,7 @@ __all__ = [
     "check_board_size",
     "is_truth_schema",
     "number_array",
+    "parse_lens",
     "parse_target",
     "parse_truth",
     "positive_int",
@@ -75,7 +81,7 @@ class Truth:
     Attributes
     ----------
     camera : Camera
-        From K, width and height.
+        From K, width and height, with the lens distortion of ``dist`` and ``camera_model`` (none when absent).
     target : Target
     pose : Pose
         Target to camera, ``X_c = R · X_t + t`` (mm).
@@ -84,6 +90,8 @@ class Truth:
     image : str
         The sensor image's file name as written (a non-empty string; whether it lies inside the dataset
         folder is the reader's to check).
+    sensor : dict
+        The ``sensor`` settings as written (JSON values; empty when the document has none).
     """
 
     camera: Camera
@@ -91,6 +99,7 @@ class Truth:
     pose: Pose
     corners: NDArray[np.float64]
     image: str
+    sensor: dict = field(default_factory=dict)
 
 
 def is_truth_schema(schema: object) -> bool:
@@ -125,8 +134,11 @@ def positive_int(document: dict, key: str, where: str) -> int:
     return value
 
 
-def camera_from_K(K: object, width: int, height: int) -> Camera:
-    """The camera of a pinhole K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (pixels; fx, fy > 0, finite).
+def camera_from_K(
+    K: object, width: int, height: int, distortion: tuple[float, ...] = (), model: str = "opencv"
+) -> Camera:
+    """The camera of a pinhole K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (pixels; fx, fy > 0, finite), with the
+    lens ``distortion`` of ``model`` (as :class:`Camera` takes them; see :func:`parse_lens`).
 
     Raises
     ------
@@ -152,7 +164,67 @@ def camera_from_K(K: object, width: int, height: int) -> Camera:
             f"expected K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, found "
             f"{[[float(f'{v:.6g}') for v in row] for row in K.tolist()]}"
         )
-    return Camera(fx, fy, K[0, 2], K[1, 2], width, height)
+    return Camera(fx, fy, K[0, 2], K[1, 2], width, height, tuple(distortion), model)
+
+
+#: What ``dist`` holds for each ``camera_model``, for the messages.
+_LENS_COUNTS = {
+    "opencv": (
+        (4, 5, 8, 12),
+        "4, 5, 8 or 12 OpenCV distortion coefficients (k1 k2 p1 p2 [k3 [k4 k5 k6 [s1 s2 s3 s4]]])",
+    ),
+    "fisheye": ((4,), "the 4 fisheye coefficients (k1 k2 k3 k4)"),
+}
+
+
+def parse_lens(document: dict, where: str) -> tuple[tuple[float, ...], str]:
+    """The lens of a truth or camera document: its ``dist`` and ``camera_model`` → (coefficients, model).
+
+    ``dist`` is a list of numbers in OpenCV's order (a 1 × n nested list, as OpenCV writes a calibration, is
+    taken too); absent or null: none. ``camera_model`` is ``"opencv"`` (absent or null: this one) or
+    ``"fisheye"`` (which needs its four coefficients). All-zero OpenCV coefficients are no distortion.
+
+    Raises
+    ------
+    TruthError
+        Naming ``where`` and the key: an unknown model, ``dist`` not numbers, not finite, or a count the model
+        does not take (the 14-coefficient tilted-sensor model is refused).
+    """
+    model = document.get("camera_model")
+    model = "opencv" if model is None else model
+    if model not in lens.MODELS:
+        raise TruthError(f"{where}: expected camera_model to be one of {list(lens.MODELS)}, found {model!r:.80}")
+    value = document.get("dist")
+    if value is None:
+        if model == "fisheye":
+            raise TruthError(
+                f"{where}: expected dist to hold {_LENS_COUNTS[model][1]} for camera_model 'fisheye', found none"
+            )
+        return (), model
+    if isinstance(value, bool) or not isinstance(value, list) or _has_bool(value):
+        raise TruthError(f"{where}: expected dist to be a list of numbers, found {value!r:.80}")
+    try:
+        dist = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TruthError(f"{where}: expected dist to be a list of numbers, found {value!r:.80}") from None
+    if dist.ndim == 2 and 1 in dist.shape:
+        dist = dist.ravel()
+    if dist.ndim != 1:
+        raise TruthError(f"{where}: expected dist to be a flat list of numbers, found shape {dist.shape}")
+    if not np.all(np.isfinite(dist)):
+        raise TruthError(f"{where}: expected finite numbers in dist, found NaN or inf")
+    counts, words = _LENS_COUNTS[model]
+    if len(dist) not in counts:
+        extra = " (the 14-coefficient tilted-sensor model is not supported)" if len(dist) == 14 else ""
+        raise TruthError(f"{where}: expected dist to hold {words}, found {len(dist)}{extra}")
+    return tuple(float(d) for d in dist), model
+
+
+def _has_bool(value: object) -> bool:
+    """Whether a (nested) list holds a boolean (which numpy would take for 0 or 1)."""
+    if isinstance(value, list):
+        return any(_has_bool(v) for v in value)
+    return isinstance(value, bool)
 
 
 def check_board_size(target: Target, where: str) -> None:
@@ -214,10 +286,15 @@ def parse_truth(document: object, where: str) -> Truth:
         )
     width, height = positive_int(document, "width", where), positive_int(document, "height", where)
     K = number_array(document, "K", (3, 3), where)
+    distortion, model = parse_lens(document, where)
     try:
         camera = camera_from_K(K, width, height)
     except ValueError as error:
         raise TruthError(f"{where}: K: {error}") from None
+    try:
+        camera = replace(camera, distortion=distortion, model=model)
+    except ValueError as error:  # parse_lens checked the counts; what Camera refuses beyond them
+        raise TruthError(f"{where}: dist: {error}") from None
     target = parse_target(document["target"], where)
     R, t = number_array(document, "R", (3, 3), where), number_array(document, "t", (3,), where)
     try:
@@ -241,7 +318,30 @@ def parse_truth(document: object, where: str) -> Truth:
             f"{where}: expected corners to be the target's corners projected at R, t through K, "
             f"found them up to {deviation:.3g} px away"
         )
+    if camera.is_distorted:
+        _check_undistortable(camera, target, pose, corners, where)
     image = document["image"]
     if not isinstance(image, str) or not image:
         raise TruthError(f"{where}: expected image to be a file name, found {image!r}")
-    return Truth(camera, target, pose, corners, image)
+    sensor = document.get("sensor")
+    if sensor is not None and not isinstance(sensor, dict):
+        raise TruthError(f"{where}: expected sensor to be an object (the sensor settings), found {json_kind(sensor)}")
+    return Truth(camera, target, pose, corners, image, dict(sensor or {}))
+
+
+def _check_undistortable(camera: Camera, target: Target, pose: Pose, corners: NDArray[np.float64], where: str) -> None:
+    """:class:`TruthError` naming ``dist`` when a true corner is not seen through the principal branch of the lens
+    model: undistorting it does not give its pinhole projection (it lies past a fold of the model, where the
+    inverse gives another ray or none). Such a truth cannot be scored through its own lens."""
+    undone, ok = camera.undistort_pixels(corners)
+    ideal = project(target.corners(), pose, camera.pinhole)
+    with np.errstate(invalid="ignore"):
+        bad = ~ok | (np.max(np.abs(undone - ideal), axis=1) > TRUTH_CONSISTENCY_PX)
+    if bad.any():
+        first = int(np.argmax(bad))
+        raise TruthError(
+            f"{where}: dist: expected every true corner within the invertible part of the {camera.model} lens "
+            f"model (undistorting it gives its pinhole projection), found {int(np.count_nonzero(bad))} of "
+            f"{len(bad)} past a fold of the model (e.g. corner {first} at ({corners[first, 0]:.6g}, "
+            f"{corners[first, 1]:.6g}) px)"
+        )

@@ -1,9 +1,10 @@
 """Finding the items to score and reading their images.
 
 An item is a generated one (``<id>.json`` ground truth, :mod:`checkerpose.truth`, beside its sensor
-image) or a photograph in a folder with a camera file (K, image size, OpenCV distortion coefficients,
-the board). An item whose files cannot be trusted is still an :class:`Item`, with ``problem`` set: the
-run records it as failed rows with that reason and never scores it.
+image) or a photograph in a folder with a camera file (K, image size, lens distortion, the board). Either
+way the item's :class:`~checkerpose.Camera` carries the lens distortion (``dist`` and ``camera_model``,
+:func:`checkerpose.truth.parse_lens`). An item whose files cannot be trusted is still an :class:`Item`,
+with ``problem`` set: the run records it as failed rows with that reason and never scores it.
 
 This module imports no stage (no detector, estimator or renderer); OpenCV and OpenEXR only to read an
 image.
@@ -13,7 +14,7 @@ from __future__ import annotations
 
 import os
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -35,13 +36,13 @@ from checkerpose.truth import (
     check_board_size,
     is_truth_schema,
     number_array,
+    parse_lens,
     parse_target,
     parse_truth,
     positive_int,
 )
 
 __all__ = [
-    "DISTORTION_LENGTHS",
     "IMAGE_SUFFIXES",
     "RESERVED_FILES",
     "Item",
@@ -57,8 +58,6 @@ _CAMERA_FILE, _TARGET = Argument("camera_file"), Argument("target")
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".exr")
 #: Files of a dataset folder that are not items.
 RESERVED_FILES = (MANIFEST_FILE, FAILURES_FILE)
-#: Numbers of OpenCV distortion coefficients (k1 k2 p1 p2 [k3 [k4 k5 k6 [s1 s2 s3 s4 [τx τy]]]]).
-DISTORTION_LENGTHS = (0, 4, 5, 8, 12, 14)
 
 
 class SkippedFilesWarning(UserWarning):
@@ -72,7 +71,7 @@ class ManifestWarning(UserWarning):
 
 @dataclass(frozen=True)
 class Item:
-    """One image to score: its path, camera, target, distortion and (optionally) its truth.
+    """One image to score: its path, camera (with its lens distortion), target and (optionally) its truth.
 
     Attributes
     ----------
@@ -81,9 +80,8 @@ class Item:
     image_path : str
         The sensor image ("" when the item has a problem before one is known).
     camera : Camera or None
+        The intrinsics and the lens distortion (``camera.is_distorted``): the truth's or the camera file's.
     target : Target or None
-    distortion : tuple of float
-        OpenCV distortion coefficients of a photograph's camera (empty: none).
     pose : Pose or None
         The true pose (generated items).
     corners : ndarray, shape (N, 2), or None
@@ -92,17 +90,19 @@ class Item:
         Why the item cannot be scored ("" when it can); then camera and target may be None.
     source : str
         The file the camera (and size) came from: ``<id>.json`` or the camera file.
+    sensor : dict
+        The sensor settings the truth records (its ``sensor`` object, JSON values; empty for a photograph).
     """
 
     name: str
     image_path: str
     camera: Camera | None
     target: Target | None
-    distortion: tuple[float, ...] = ()
     pose: Pose | None = None
     corners: np.ndarray | None = None
     problem: str = ""
     source: str = ""
+    sensor: dict = field(default_factory=dict)
 
 
 def _read_json(path: Path, what: str) -> tuple[object, str]:
@@ -159,7 +159,7 @@ def _is_item(folder: Path, stem: str, document: object, listed: set[str]) -> boo
     schema = document.get("schema") if isinstance(document, dict) else None
     if schema is not None:
         return is_truth_schema(schema)
-    if any((folder / name).exists() for name in (f"{stem}.png", f"{stem}.exr", f"{stem}_sensor.exr")):
+    if any((folder / name).exists() for name in (f"{stem}.png", f"{stem}.jpg", f"{stem}.exr", f"{stem}_sensor.exr")):
         return True
     return isinstance(document, dict) and {"K", "corners"} <= set(document)
 
@@ -184,6 +184,7 @@ def _truth_item(folder: Path, truth_path: Path, document: object, problem: str) 
         pose=truth.pose,
         corners=truth.corners,
         source=where,
+        sensor=truth.sensor,
     )
 
 
@@ -233,41 +234,24 @@ def _dataset_items(folder: Path) -> list[Item]:
     return sorted(items, key=lambda item: item.name)
 
 
-def _distortion(spec: dict, where: str) -> tuple[float, ...]:
-    """The camera file's ``dist`` (OpenCV's order), () when absent or all zero; ValueError naming ``where``."""
-    if spec.get("dist") is None:
-        return ()
-    try:
-        dist = np.ravel(np.asarray(spec["dist"], dtype=np.float64))
-    except (TypeError, ValueError):
-        raise ValueError(f"{where}: expected dist to be a list of numbers, found {spec['dist']!r:.80}") from None
-    if not np.all(np.isfinite(dist)):
-        raise ValueError(f"{where}: expected finite numbers in dist, found NaN or inf")
-    if len(dist) not in DISTORTION_LENGTHS:
-        raise ValueError(
-            f"{where}: expected dist to hold 4, 5, 8, 12 or 14 OpenCV distortion coefficients "
-            f"(k1 k2 p1 p2 [k3 …]), found {len(dist)}"
-        )
-    return tuple(float(d) for d in dist) if np.any(dist) else ()
-
-
-def _photo_camera(camera_file: Path, target: Target | None) -> tuple[Camera, tuple[float, ...], Target]:
-    """Camera, distortion and board of a camera file; a usage error (ValueError) names the file and key."""
+def _photo_camera(camera_file: Path, target: Target | None) -> tuple[Camera, Target]:
+    """Camera (with its lens) and board of a camera file; a usage error (ValueError) names the file and key."""
     where = f"the camera file {camera_file}"
     spec, problem = _read_json(camera_file, "the camera file")
     if problem:
         raise ValueError(f"{where}: {problem}")
     if not isinstance(spec, dict):
         raise ValueError(
-            f"{where}: expected a JSON object with K, width, height (dist, target), found {json_kind(spec)}"
+            f"{where}: expected a JSON object with K, width, height (dist, camera_model, target), "
+            f"found {json_kind(spec)}"
         )
     for key in ("K", "width", "height"):
         if key not in spec:
             raise ValueError(f"expected key {key!r} in {where}, found {sorted(spec)}")
     try:
         width, height = positive_int(spec, "width", where), positive_int(spec, "height", where)
-        camera = camera_from_K(number_array(spec, "K", (3, 3), where), width, height)
-        distortion = _distortion(spec, where)
+        distortion, model = parse_lens(spec, where)
+        camera = camera_from_K(number_array(spec, "K", (3, 3), where), width, height, distortion, model)
         if target is None:
             if "target" not in spec:
                 raise WordedValueError("expected the board: pass ", _TARGET, " or put 'target' in the camera file")
@@ -278,14 +262,14 @@ def _photo_camera(camera_file: Path, target: Target | None) -> tuple[Camera, tup
         if str(error).startswith(where) or isinstance(error, WordedError):
             raise
         raise ValueError(f"{where}: {error}") from None
-    return camera, distortion, target
+    return camera, target
 
 
 def find_items(folder: Path | str, camera_file: Path | str | None = None, target: Target | None = None) -> list[Item]:
     """The items of a dataset folder (truth JSONs), or of a folder of photographs with a camera file.
 
     In a dataset folder, a ``<id>.json`` is an item when the checkerpose manifest lists it, its
-    ``schema`` is checkerpose's truth, its image (``<id>.png``, ``<id>_sensor.exr``) or radiance
+    ``schema`` is checkerpose's truth, its image (``<id>.png``, ``<id>.jpg``, ``<id>_sensor.exr``) or radiance
     (``<id>.exr``) is beside it, or it holds the truth's ``K`` and ``corners``. An item whose truth
     cannot be trusted (not JSON, missing keys, wrong corner count, R not a rotation, an image path
     leaving the folder, …, see :func:`checkerpose.truth.parse_truth`) is returned with its ``problem``
@@ -317,9 +301,9 @@ def find_items(folder: Path | str, camera_file: Path | str | None = None, target
             check_board_size(target, _TARGET.name)
         except TruthError as error:
             raise WordedValueError(_TARGET, str(error).removeprefix(_TARGET.name)) from None
-    camera, distortion, target = _photo_camera(Path(camera_file), target)
+    camera, target = _photo_camera(Path(camera_file), target)
     items = [
-        Item(path.stem, str(path), camera, target, distortion, source=Path(camera_file).name)
+        Item(path.stem, str(path), camera, target, source=Path(camera_file).name)
         for path in sorted(folder.iterdir())
         if path.suffix.lower() in IMAGE_SUFFIXES and not path.name.startswith(".") and path.is_file()
     ]
@@ -328,8 +312,9 @@ def find_items(folder: Path | str, camera_file: Path | str | None = None, target
     return items
 
 
-def _read_exr(path: Path) -> np.ndarray:
-    """The grey channel of an EXR (``Y``, the only channel, or the mean of R, G, B), float."""
+def _read_exr(path: Path, grey: bool) -> np.ndarray:
+    """The pixels of an EXR, float: ``Y`` or the only channel; an RGB(A) one as its mean (``grey``) or as
+    B, G, R (OpenCV's channel order, as :func:`read_image` gives every colour image)."""
     import OpenEXR  # the bundled OpenCV is built without OpenEXR
 
     try:
@@ -343,12 +328,21 @@ def _read_exr(path: Path) -> np.ndarray:
         return next(iter(channels.values()))
     for name in ("RGB", "RGBA"):
         if name in channels and channels[name].ndim == 3:
-            return channels[name][..., :3].mean(axis=2)
+            rgb = channels[name][..., :3]
+            return rgb.mean(axis=2) if grey else np.ascontiguousarray(rgb[..., ::-1])
     raise ValueError(f"cannot read image {path.name}: expected a Y (grey) or RGB channel, found {sorted(channels)}")
 
 
-def read_image(path: Path | str) -> np.ndarray:
-    """A grey image, shape (H, W): 8/16-bit as stored (OpenCV), float for EXR (OpenEXR).
+def read_image(path: Path | str, grey: bool = True) -> np.ndarray:
+    """An image as stored: 8/16-bit PNG, JPEG, TIFF, BMP (OpenCV), float EXR (OpenEXR).
+
+    Parameters
+    ----------
+    path : path
+    grey : bool
+        True: a colour image is converted to grey (``cv2.COLOR_BGR2GRAY``; an EXR's RGB: their mean), shape
+        (H, W). False: a colour image is kept, shape (H, W, 3), in OpenCV's B, G, R order (an alpha channel
+        dropped); a grey one is (H, W) either way.
 
     Raises
     ------
@@ -360,20 +354,19 @@ def read_image(path: Path | str) -> np.ndarray:
     path = Path(path)
     exr = path.suffix.lower() == ".exr"
     if exr:
-        image = _read_exr(path)
+        image = _read_exr(path, grey)
     else:
         image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED) if path.is_file() else None
         if image is None:
             raise ValueError(f"cannot read image {path.name} (missing, truncated or not an image)")
     if image.ndim == 3 and image.shape[2] == 1:
         image = image[..., 0]
-    elif image.ndim == 3 and image.shape[2] in (3, 4):
-        image = (
-            image[..., :3].mean(axis=2)
-            if exr
-            else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY if image.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
-        )
-    if image.ndim != 2:
+    elif image.ndim == 3 and image.shape[2] in (3, 4) and not exr:
+        if grey:
+            image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY if image.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
+        elif image.shape[2] == 4:
+            image = cv2.cvtColor(image, cv2.COLOR_BGRA2BGR)
+    if image.ndim != 2 and not (not grey and image.ndim == 3 and image.shape[2] == 3):
         raise ValueError(f"cannot read image {path.name}: expected a grey or colour image, found shape {image.shape}")
     if image.dtype.kind == "f" and not np.all(np.isfinite(image)):
         raise ValueError(f"image {path.name} has NaN or inf pixels")

@@ -6,10 +6,11 @@ suite's renders are cached by the hash of their config, so CI renders them
 once. A JUnit XML file holds one testcase per scenario × metric with the
 numbers in the failure text.
 
-A broken plugin is an error, never a regression: a detector or estimator that
-raises, returns the wrong type or overruns the per-call timeout stops the gate
-with :class:`PluginFault` (exit 2), and every testcase of the JUnit file then
-carries an ``<error>`` with the plugin's message.
+A broken plugin is an error, never a regression: a detector, estimator or image
+pipeline (the user's ISP, :mod:`checkerpose.eval.pipeline`) that raises, returns
+the wrong type or overruns the per-call timeout stops the gate with
+:class:`PluginFault` (exit 2), and every testcase of the JUnit file then carries
+an ``<error>`` with the plugin's message.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from checkerpose.estimate import get_estimator
 from checkerpose.eval.config import SUITE_NAME, SuiteConfig
 from checkerpose.eval.dataset import generate
 from checkerpose.eval.items import find_items
+from checkerpose.eval.pipeline import load_pipeline, pipeline_provenance
 from checkerpose.eval.results import corner_rms_by_detector, is_plugin_error, summarise_group
 from checkerpose.eval.run import run
 from checkerpose.io import (
@@ -83,7 +85,8 @@ class RegressError(WordedError, ValueError):
 
 
 class PluginFault(RegressError):
-    """A detector or estimator that raised, returned the wrong type or hung: exit 2, never a regression.
+    """A detector, estimator or pipeline that raised, returned the wrong type or hung: exit 2, never a
+    regression.
 
     Attributes
     ----------
@@ -216,33 +219,47 @@ def cached_renders(suite: SuiteConfig, workers: int = 1) -> Path:
 
 
 def measure(
-    suite: SuiteConfig, detector: str, estimator: str, workers: int = 1, call_timeout_s: float | None = None
+    suite: SuiteConfig,
+    detector: str,
+    estimator: str,
+    workers: int = 1,
+    call_timeout_s: float | None = None,
+    pipeline: str | None = None,
 ) -> dict[str, dict[str, float]]:
-    """Render (or reuse) the suite, run ``detector`` × ``estimator``, and compute every metric per scenario.
+    """Render (or reuse) the suite, run ``pipeline`` → ``detector`` × ``estimator``, and compute every metric
+    per scenario.
 
-    Each detector and estimator call may take ``call_timeout_s`` seconds (default: the suite's).
+    Each detector, estimator and pipeline call may take ``call_timeout_s`` seconds (default: the suite's).
+    ``pipeline`` is the user's image pipeline, ``"module:function"`` (:mod:`checkerpose.eval.pipeline`), run
+    on each sensor image before the detector; None: the sensor images as rendered.
 
     Raises
     ------
     RegressError
-        A plugin that cannot be imported, or renders that failed.
+        A plugin or pipeline that cannot be imported, or renders that failed.
     PluginFault
-        A plugin that raised, returned the wrong type or did not return in time. The first item is
-        scored on its own first, so that a plugin broken everywhere is reported after one item.
+        A plugin or pipeline that raised, returned the wrong type (a pipeline: no image of the input's
+        size, dtype and finite values) or did not return in time. The first item is scored on its own
+        first, so that a plugin broken everywhere is reported after one item.
     """
     for name, getter, kind in ((detector, get_detector, "detector"), (estimator, get_estimator, "estimator")):
         try:
             getter(name)
         except ValueError as error:
             raise RegressError(f"cannot use {kind} {name!r}: {error}") from error
+    if pipeline is not None:
+        try:
+            load_pipeline(pipeline)
+        except ValueError as error:
+            raise RegressError(str(error)) from error
     timeout = suite.call_timeout_s if call_timeout_s is None else call_timeout_s
     folder = cached_renders(suite, workers)
     items = find_items(folder)
     # a user's plugin runs in a supervised child process (see run.run): one that ends or hangs it is a
     # plugin error too
-    rows = run(items[:1], [detector], [estimator], call_timeout_s=timeout)
+    rows = run(items[:1], [detector], [estimator], call_timeout_s=timeout, pipeline=pipeline)
     _raise_plugin_faults(rows)
-    rows += run(items[1:], [detector], [estimator], workers=workers, call_timeout_s=timeout)
+    rows += run(items[1:], [detector], [estimator], workers=workers, call_timeout_s=timeout, pipeline=pipeline)
     _raise_plugin_faults(rows)
     names = [item.name for item in items]
     corner_rms = corner_rms_by_detector(rows).get(detector, math.inf)
@@ -413,8 +430,18 @@ def write_junit_error(
     _write_tree(testsuite, path, force)
 
 
-def write_baseline(path: Path | str, suite: SuiteConfig, measured: dict, detector: str, estimator: str) -> None:
-    """Write the baseline (strict JSON); a non-finite metric is refused with the reason, nothing written."""
+def write_baseline(
+    path: Path | str,
+    suite: SuiteConfig,
+    measured: dict,
+    detector: str,
+    estimator: str,
+    pipeline: str | None = None,
+) -> None:
+    """Write the baseline (strict JSON); a non-finite metric is refused with the reason, nothing written.
+
+    With a ``pipeline`` the baseline records it (``pipeline``: its name, ``pipeline_sha256``: its module
+    file's SHA-256, :func:`~checkerpose.eval.pipeline.pipeline_provenance`)."""
     bad = [
         f"{scenario} {metric} = {value}"
         for scenario, values in measured.items()
@@ -426,15 +453,17 @@ def write_baseline(path: Path | str, suite: SuiteConfig, measured: dict, detecto
             f"cannot write the baseline {path}: {'; '.join(bad)} — a baseline holds finite numbers "
             "only (inf: no item was scored ok, or no corner was found); fix the pipeline or the suite"
         )
-    write_json(
-        path,
-        {
-            "schema": BASELINE_SCHEMA,
-            "suite": suite.name,
-            "suite_sha256": suite.dataset.digest,
-            "detector": str(detector),
-            "estimator": str(estimator),
-            "metrics": measured,
-        },
-        force=True,
-    )
+    document = {
+        "schema": BASELINE_SCHEMA,
+        "suite": suite.name,
+        "suite_sha256": suite.dataset.digest,
+        "detector": str(detector),
+        "estimator": str(estimator),
+    }
+    if pipeline is not None:
+        try:
+            made_with = pipeline_provenance(pipeline)
+        except ValueError as error:
+            raise RegressError(str(error)) from error
+        document |= {"pipeline": made_with["pipeline"], "pipeline_sha256": made_with["pipeline_sha256"]}
+    write_json(path, document | {"metrics": measured}, force=True)

@@ -19,6 +19,11 @@ estimator that raises, returns the wrong type or does not return in time
 each become failed rows (``ok`` false) with a reason naming the file and what
 was expected and found. A row that is a plugin's fault has a reason starting
 with :data:`~checkerpose.eval.results.PLUGIN_ERROR_PREFIX`.
+
+A run may name the user's image pipeline (:mod:`checkerpose.eval.pipeline`: ``fn(image, metadata) ->
+image``, their ISP): it runs once per item on the sensor image, before every detector, as a user's
+plugin (a supervised worker, the per-call time limit); one that raises, overruns or returns no image of
+the input's size fails that item's rows with the reason (``plugin error: pipeline NAME …``).
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ from checkerpose.detect import DETECTORS, get_detector
 from checkerpose.estimate import ESTIMATORS, estimator_spec
 from checkerpose.eval.items import Item
 from checkerpose.eval.parallel import configure_threads, in_supervised_worker, parallel_map, plugin_call, supervised_map
+from checkerpose.eval.pipeline import load_pipeline, pipeline_name
 from checkerpose.eval.results import PLUGIN_ERROR_PREFIX
 from checkerpose.eval.scoring import PluginError, PluginTimeout, failed_rows
 from checkerpose.eval.scoring import score_item as score_item_fully
@@ -108,7 +114,7 @@ def _name(plugin: str | Callable) -> str:
 
 
 def call_plugin(name: str, function: Callable, args: tuple, timeout_s: float | None = None):
-    """Call a detector or estimator (a :data:`~checkerpose.eval.scoring.PluginCall`); :class:`PluginError`
+    """Call a detector, estimator or pipeline (a :data:`~checkerpose.eval.scoring.PluginCall`); :class:`PluginError`
     if it raised or overran ``timeout_s`` seconds (:class:`PluginTimeout`).
 
     A ``ValueError`` from a built-in method (:func:`is_builtin`) is its documented refusal of an input
@@ -164,19 +170,35 @@ def score_item(
     threads: int = 1,
     *,
     call_timeout_s: float | None = None,
+    pipeline: str | Callable | None = None,
 ) -> list[dict]:
     """Every detector × subset × estimator row of one item, in this process (sorted as :func:`run`'s).
 
-    Never raises for a bad item or a broken plugin: those are failed rows with their reason. A detector or
-    estimator call that does not return within ``call_timeout_s`` seconds is a plugin error (and that
-    plugin is not called again for this item). The corner residuals too:
-    :func:`checkerpose.eval.scoring.score_item`.
+    Never raises for a bad item or a broken plugin: those are failed rows with their reason. A detector,
+    estimator or ``pipeline`` call that does not return within ``call_timeout_s`` seconds is a plugin error
+    (and that plugin is not called again for this item). The corner residuals too:
+    :func:`checkerpose.eval.scoring.score_item`. ``pipeline`` as for :func:`run`.
+
+    Raises
+    ------
+    ValueError
+        A bad ``call_timeout_s``, or a pipeline that cannot be loaded (usage errors).
     """
     _check_timeout(call_timeout_s)
+    pipeline = _pipeline(pipeline)
     rows, _ = _score_task(
-        item, [_name(d) for d in detectors], [_name(e) for e in estimators], call_timeout_s, {}, threads
+        item, [_name(d) for d in detectors], [_name(e) for e in estimators], call_timeout_s, {}, pipeline, threads
     )
     return sorted(rows, key=_sort_key)
+
+
+def _pipeline(pipeline: str | Callable | None) -> str | None:
+    """The pipeline's name, checked to load (the workers load it by name); None without one."""
+    if pipeline is None:
+        return None
+    name = pipeline_name(pipeline)
+    load_pipeline(name)
+    return name
 
 
 def _score_task(
@@ -185,14 +207,16 @@ def _score_task(
     estimators: list[str],
     call_timeout_s: float | None,
     broken: dict[str, str],
+    pipeline: str | None,
     threads: int,
 ) -> tuple[list[dict], list[dict]]:
     """A worker's task: the rows and corner rows of one item. ``broken``: plugins not to call on this item
-    (they ended or hung their worker process), with the reason of their rows."""
+    (they ended or hung their worker process), with the reason of their rows; ``pipeline``: the image
+    pipeline's ``module:function`` or None."""
     try:
         configure_threads(threads)
         scored = score_item_fully(
-            item, detectors, estimators, functools.partial(call_plugin, timeout_s=call_timeout_s), broken
+            item, detectors, estimators, functools.partial(call_plugin, timeout_s=call_timeout_s), broken, pipeline
         )
     except Exception as error:  # e.g. a thread setting failing in a worker: the item fails, the run goes on
         return _internal_failure(item, detectors, f"{type(error).__name__}: {error}")
@@ -206,13 +230,13 @@ def _internal_failure(item: Item, detectors: list[str], why: str) -> tuple[list[
 def _on_worker_death(task: tuple, plugin: str | None, why: str) -> tuple:
     """A supervised worker died or hung on ``task``: score the item again without that plugin (its rows
     carry the reason), or — if it died outside any plugin call — fail the item."""
-    item, detectors, estimators, call_timeout_s, broken = task
+    item, detectors, estimators, call_timeout_s, broken, pipeline = task
     if plugin is None or plugin in broken:
         return "result", _internal_failure(
-            item, detectors, f"its worker process failed outside any detector or estimator call: it {why}"
+            item, detectors, f"its worker process failed outside any detector, estimator or pipeline call: it {why}"
         )
     reason = f"{PLUGIN_ERROR_PREFIX}{plugin} {why} while scoring {item.name}"
-    return "task", (item, detectors, estimators, call_timeout_s, {**broken, plugin: reason})
+    return "task", (item, detectors, estimators, call_timeout_s, {**broken, plugin: reason}, pipeline)
 
 
 def _sort_key(row: dict) -> tuple:
@@ -259,15 +283,22 @@ def run(
     progress: bool = False,
     corners: list[dict] | None = None,
     call_timeout_s: float | None = None,
+    pipeline: str | Callable | None = None,
 ) -> list[dict]:
     """Score every item; rows sorted by item, detector, subset, estimator.
 
     ``detectors`` and ``estimators`` as in :func:`methods` (None: every built-in one). If ``corners`` is a
     list, it is extended with the per-corner detection residuals. Bad items and broken plugins are failed
-    rows (see :func:`score_item`); ``call_timeout_s`` bounds each detector and estimator call.
+    rows (see :func:`score_item`); ``call_timeout_s`` bounds each detector, estimator and pipeline call.
 
-    When a user's plugin (not a built-in) is named and no executor is given, every item is scored in a
-    supervised child process (``workers`` of them; the first costs a few seconds to start): a plugin
+    ``pipeline`` is the user's image pipeline, ``"module:function"`` or a callable importable by its
+    ``module:qualname`` (:mod:`checkerpose.eval.pipeline`): ``fn(image, metadata) -> image`` on each item's
+    sensor image, once, before every detector. Its failure on an item (it raised, overran, or returned no
+    image of the input's height and width, a dtype other than uint8/uint16/float32/float64, or NaN) fails
+    that item's rows with the reason, which starts ``"plugin error: pipeline NAME"``.
+
+    When a user's plugin (not a built-in) or a pipeline is named and no executor is given, every item is
+    scored in a supervised child process (``workers`` of them; the first costs a few seconds to start): a plugin
     that ends its process (``os._exit``, a segfault) or does not return within ``call_timeout_s`` plus
     :data:`~checkerpose.eval.parallel.KILL_GRACE_S` (its process is killed, even if it catches
     :class:`CallTimeout`) is a plugin error on that item, whose rows of the other methods are scored
@@ -276,13 +307,17 @@ def run(
     Raises
     ------
     ValueError
-        An unknown detector or estimator name, or a bad ``call_timeout_s`` (usage errors).
+        An unknown detector or estimator name, a pipeline that cannot be loaded, or a bad ``call_timeout_s``
+        (usage errors).
     """
     _check_timeout(call_timeout_s)
     detectors, estimators = methods(detectors, estimators)
+    pipeline = _pipeline(pipeline)
     rows: list[dict] = []
-    tasks = [(item, detectors, estimators, call_timeout_s, {}) for item in items]
-    supervised = executor is None and not all(is_builtin(name) for name in detectors + estimators)
+    tasks = [(item, detectors, estimators, call_timeout_s, {}, pipeline) for item in items]
+    supervised = executor is None and (
+        pipeline is not None or not all(is_builtin(name) for name in detectors + estimators)
+    )
     results = (
         supervised_map(_score_task, tasks, workers, _on_worker_death)
         if supervised

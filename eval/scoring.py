@@ -1,8 +1,12 @@
 """Scoring one item, in three steps: detect, estimate, score.
 
+0. The item's sensor image is read (grey or colour) and, when the run names one, given to the user's
+   image pipeline (:mod:`checkerpose.eval.pipeline`) once; its image, made grey
+   (:func:`~checkerpose.eval.pipeline.to_grey`), is what every detector sees.
 1. :func:`detect` calls a detector, checks what it returned
-   (:func:`checkerpose.detect._detection.why_not_a_detection`), undistorts the corners of a
-   photograph and measures them against the true corners → a :class:`DetectionResult`.
+   (:func:`checkerpose.detect._detection.why_not_a_detection`) and measures the corners against the true
+   corners (both in the image's own, distorted pixels) → a :class:`DetectionResult`; through a lens,
+   each corner is also undistorted (:meth:`Camera.undistort_pixels`, exact to 1e-12 normalised).
 2. :func:`estimate` calls an estimator on one point subset (:mod:`checkerpose.subsets`), checks what
    it returned (:func:`checkerpose.estimate._estimate.why_not_an_estimate`), chooses the pose to score
    or refuses one behind the camera (:func:`checkerpose.eval.metrics.scored_pose`) and recomputes its
@@ -12,10 +16,20 @@
    result row (:data:`checkerpose.eval.results.COLUMNS`).
 
 :func:`score_item` runs the three for every detector × subset × estimator of an item. Nothing
-untrusted is scored and nothing raises for a bad item or a broken plugin: each becomes a failed row
-(``ok`` false) with its reason. How a plugin is called (in this process or a supervised worker, with a
-time limit) is the caller's: the steps take a :data:`PluginCall`, and :class:`PluginCalls` remembers
-which plugins are not to be called again on this item.
+untrusted is scored and nothing raises for a bad item or a broken plugin (detector, estimator or
+pipeline): each becomes a failed row (``ok`` false) with its reason. How a plugin is called (in this
+process or a supervised worker, with a time limit) is the caller's: the steps take a
+:data:`PluginCall`, and :class:`PluginCalls` remembers which plugins are not to be called again on
+this item.
+
+Lens distortion
+---------------
+With a distorted camera (``item.camera.is_distorted``) a built-in estimator is given the distorted
+detected corners and the distorted camera (it handles the lens itself); a user's estimator is given the
+corners undistorted (:meth:`Camera.undistort_pixels`) and the pinhole camera (:attr:`Camera.pinhole`), so
+that a plugin written for eq. 2 needs to know nothing of the lens. A detected corner where the lens model
+cannot be inverted (past a fold of the model) is used by no estimator; the rows say how many. The
+reprojection RMS is measured in the image's distorted pixels whichever the estimator, through the lens.
 """
 
 from __future__ import annotations
@@ -31,11 +45,12 @@ from numpy.typing import NDArray
 from checkerpose import Camera, Pose
 from checkerpose.detect import get_detector
 from checkerpose.detect._detection import why_not_a_detection
-from checkerpose.estimate import EstimatorSpec, estimator_spec
+from checkerpose.estimate import ESTIMATOR_SPECS, EstimatorSpec, estimator_spec
 from checkerpose.estimate._estimate import why_not_an_estimate
 from checkerpose.eval.crlb import cramer_rao_bound
 from checkerpose.eval.items import Item, read_image
 from checkerpose.eval.metrics import attitude_error_deg, scored_pose, translation_error_mm, translation_error_percent
+from checkerpose.eval.pipeline import load_pipeline, pipeline_label, pipeline_metadata, to_grey, why_not_an_image
 from checkerpose.eval.results import COLUMNS, PLUGIN_ERROR_PREFIX, POSE_COLUMNS
 from checkerpose.projection import project
 from checkerpose.subsets import SUBSETS, subset_indices
@@ -53,6 +68,7 @@ __all__ = [
     "detect",
     "estimate",
     "failed_rows",
+    "is_builtin_estimator",
     "score",
     "score_item",
 ]
@@ -64,12 +80,12 @@ CRLB_SAMPLES = 50_000
 
 
 class PluginError(Exception):
-    """A detector or estimator that raised, returned the wrong type or did not return in time; the message
-    starts with :data:`~checkerpose.eval.results.PLUGIN_ERROR_PREFIX`."""
+    """A detector, estimator or pipeline that raised, returned the wrong type or did not return in time; the
+    message starts with :data:`~checkerpose.eval.results.PLUGIN_ERROR_PREFIX`."""
 
 
 class PluginTimeout(PluginError):
-    """A detector or estimator that did not return in time."""
+    """A detector, estimator or pipeline that did not return in time."""
 
 
 #: ``call(name, function, args) -> value``: calls a plugin. Raises :class:`PluginError` (or
@@ -123,15 +139,24 @@ class DetectionResult:
     status : str or None
         The detection's status (ok, partial, not_found); None when the detector gave no usable detection.
     corners : ndarray, shape (N, 2), or None
-        Detected corners in :meth:`Target.corners` order, undistorted for a photograph, pixels.
+        Detected corners in :meth:`Target.corners` order, pixels, as detected (through the lens: distorted).
     found : ndarray of bool, shape (N,), or None
     corner_rms_px : float or None
-        ``sqrt(mean ‖detected − true‖²)`` over the found corners, with ground truth.
+        ``sqrt(mean ‖detected − true‖²)`` over the found corners, with ground truth (distorted pixels through
+        a lens: the detected and the true corners as the image shows them).
     corner_sigma_px : float or None
         The corner noise per coordinate, ``corner_rms_px / √2``.
     residuals : list of dict
         One row per found corner (:data:`checkerpose.eval.results.CORNER_COLUMNS` without ``run_id``),
         with ground truth.
+    usable : ndarray of bool, shape (N,), or None
+        The found corners the estimators get: all found ones, but (through a lens) those where the lens model
+        cannot be inverted. None: as ``found``.
+    undistorted : ndarray, shape (N, 2), or None
+        Through a lens, the pinhole pixels of the same rays as ``corners`` (NaN where not ``usable``): what a
+        user's estimator gets. None without distortion.
+    note : str
+        Said on every row of this detection (e.g. corners left out where the lens cannot be undistorted).
     """
 
     detector: str
@@ -142,6 +167,14 @@ class DetectionResult:
     corner_rms_px: float | None = None
     corner_sigma_px: float | None = None
     residuals: list[dict] = field(default_factory=list)
+    usable: NDArray[np.bool_] | None = None
+    undistorted: NDArray[np.float64] | None = None
+    note: str = ""
+
+    @property
+    def estimated_from(self) -> NDArray[np.bool_] | None:
+        """The corners the estimators get (:attr:`usable`, else :attr:`found`)."""
+        return self.found if self.usable is None else self.usable
 
     @property
     def columns(self) -> dict:
@@ -239,26 +272,34 @@ def failed_rows(item: Item, detectors: Iterable[str], reason: str) -> list[dict]
 # ----------------------------------------------------------------------------------------------- step 1
 
 
-def _undistorted(corners: NDArray[np.float64], found: NDArray[np.bool_], item: Item) -> NDArray[np.float64]:
-    """The found corners of a photograph through ``cv2.undistortPoints`` (P = K); others unchanged."""
-    if not item.distortion or not found.any():
-        return corners
-    import cv2
-
-    undistorted = cv2.undistortPoints(
-        corners[found].reshape(-1, 1, 2), item.camera.K, np.array(item.distortion), P=item.camera.K
-    ).reshape(-1, 2)
-    corners = corners.copy()
-    corners[found] = undistorted
-    return corners
+def _through_the_lens(
+    corners: NDArray[np.float64], found: NDArray[np.bool_], camera: Camera
+) -> tuple[NDArray[np.bool_], NDArray[np.float64], str]:
+    """The usable corners, their pinhole pixels (:meth:`Camera.undistort_pixels`, NaN where unusable) and a
+    note naming the found corners where the lens model cannot be inverted ("" when there are none)."""
+    undistorted = np.full_like(corners, np.nan)
+    ok = np.zeros(len(corners), dtype=bool)
+    if found.any():
+        undistorted[found], ok[found] = camera.undistort_pixels(corners[found])
+    lost = found & ~ok
+    if not lost.any():
+        return found.copy(), undistorted, ""
+    first = int(np.flatnonzero(lost)[0])
+    note = (
+        f"{int(lost.sum())} of {int(found.sum())} found corners not used: the {camera.model} lens model cannot be "
+        f"undistorted there (past a fold of the model; e.g. corner {first} at ({corners[first, 0]:.6g}, "
+        f"{corners[first, 1]:.6g}) px)"
+    )
+    return found & ok, undistorted, note
 
 
 def detect(item: Item, image: np.ndarray, name: str, calls: PluginCalls) -> DetectionResult:
     """Step 1: detector ``name`` on ``image`` (its own copy) → a :class:`DetectionResult`.
 
     A plugin error, a built-in's refusal, a board not found or no corner found give a result with a
-    ``reason``; otherwise the corners (undistorted for a photograph) and, with ground truth, their
-    residuals against it.
+    ``reason``; otherwise the corners as detected, their undistorted pixels through a lens (a corner where
+    the lens model cannot be inverted is not used, with a ``note``) and, with ground truth, their residuals
+    against it (distorted pixels: the detected and true corners as the image shows them).
     """
     try:
         # each detector its own copy: one that writes into the image cannot change what the next one sees
@@ -271,7 +312,10 @@ def detect(item: Item, image: np.ndarray, name: str, calls: PluginCalls) -> Dete
     if problem:
         return DetectionResult(name, f"{PLUGIN_ERROR_PREFIX}{name} {problem}")
     found = np.asarray(value.found)
-    corners = _undistorted(np.asarray(value.corners, dtype=np.float64), found, item)
+    corners = np.asarray(value.corners, dtype=np.float64)
+    usable, undistorted, note = found, None, ""
+    if item.camera.is_distorted:
+        usable, undistorted, note = _through_the_lens(corners, found, item.camera)
     rms = sigma = None
     residuals = []
     if item.corners is not None and found.any():
@@ -293,7 +337,9 @@ def detect(item: Item, image: np.ndarray, name: str, calls: PluginCalls) -> Dete
     reason = ""
     if value.status == "not_found" or not found.any():
         reason = value.reason or f"{name}: board not found"
-    return DetectionResult(name, reason, value.status, corners, found, rms, sigma, residuals)
+    elif not usable.any():
+        reason = f"{name}: {note}"
+    return DetectionResult(name, reason, value.status, corners, found, rms, sigma, residuals, usable, undistorted, note)
 
 
 # ----------------------------------------------------------------------------------------------- step 2
@@ -315,6 +361,7 @@ def estimate(
     R_true: NDArray[np.float64] | None = None,
     *,
     name: str | None = None,
+    measured: tuple[NDArray[np.float64], Camera] | None = None,
 ) -> EstimateResult:
     """Step 2: estimator ``spec`` on N correspondences → an :class:`EstimateResult`.
 
@@ -324,8 +371,9 @@ def estimate(
     object_points : ndarray, shape (N, 3)
         Target points, mm.
     image_points : ndarray, shape (N, 2)
-        Their detected (undistorted) images, pixels.
+        Their detected images as the estimator gets them, pixels.
     camera : Camera
+        The camera the estimator gets.
     calls : PluginCalls
     R_true : ndarray, shape (3, 3), or None
         The true rotation, which :func:`~checkerpose.eval.metrics.scored_pose` uses to choose among several
@@ -333,6 +381,9 @@ def estimate(
     name : str, optional
         The estimator as the caller named it (a registered name or ``module:function``): the result's
         ``estimator``, the name its plugin calls go by and its reasons say (default ``spec.name``).
+    measured : (ndarray (N, 2), Camera), optional
+        The image points and camera the reprojection RMS is measured with (default: ``image_points`` and
+        ``camera``): the distorted corners and camera when the estimator was given undistorted ones.
 
     A pose that puts a target point on or behind the camera (z ≤ 0) is not a solution
     (:func:`~checkerpose.eval.metrics.scored_pose`): the estimator's first pose is refused when it is one,
@@ -354,9 +405,21 @@ def estimate(
     pose, why_not = scored_pose(spec, value.poses, object_points, R_true, name=name)
     if pose is None:
         return EstimateResult(name, False, why_not, n_solutions=solutions)
+    measured_points, measured_camera = (image_points, camera) if measured is None else measured
     return EstimateResult(
-        name, True, value.reason, pose, solutions, _reprojection_rms(object_points, image_points, pose, camera)
+        name,
+        True,
+        value.reason,
+        pose,
+        solutions,
+        _reprojection_rms(object_points, measured_points, pose, measured_camera),
     )
+
+
+def is_builtin_estimator(spec: EstimatorSpec) -> bool:
+    """Whether ``spec`` is one of checkerpose's estimators (however it was named): given a lens, a built-in
+    handles it itself; a user's estimator gets undistorted corners and the pinhole camera."""
+    return any(spec.function is builtin.function for builtin in ESTIMATOR_SPECS.values())
 
 
 # ----------------------------------------------------------------------------------------------- step 3
@@ -431,28 +494,48 @@ def _subset_rows(
         index = subset_indices(item.target.corners(), subset)
     except ValueError as error:  # e.g. a board of one row has no four outer corners
         return [_failed_row({**_item_columns(item), **detection.columns}, f"subset {subset}: {error}", subset=subset)]
-    usable = index[detection.found[index]]
+    usable = index[detection.estimated_from[index]]
     if subset != "all" and len(usable) < len(index):
+        lens_lost = detection.found[index].sum() > len(usable)
         return [
             _failed_row(
                 {**_item_columns(item), **detection.columns},
-                f"subset {subset} incomplete: corners not found",
+                f"subset {subset} incomplete: corners not found" + (f" ({detection.note})" if lens_lost else ""),
                 subset=subset,
                 n_points=len(usable),
             )
         ]
     object_points, image_points = item.target.corners()[usable], detection.corners[usable]
+    camera = item.camera
     R_true = item.pose.R if item.pose is not None else None
     accepting = [(name, spec) for name, spec in specs if spec.accepts(len(usable))]
-    results = [
-        estimate(spec, object_points, image_points, item.camera, calls, R_true, name=name) for name, spec in accepting
-    ]
+    results = []
+    for name, spec in accepting:
+        if camera.is_distorted and not is_builtin_estimator(spec):  # a user's estimator: eq. 2's pinhole view
+            pinhole = detection.undistorted[usable]
+            given = estimate(
+                spec,
+                object_points,
+                pinhole,
+                camera.pinhole,
+                calls,
+                R_true,
+                name=name,
+                measured=(image_points, camera),
+            )
+        else:
+            given = estimate(spec, object_points, image_points, camera, calls, R_true, name=name)
+        results.append(given)
     reference_function = estimator_spec(REFERENCE_ESTIMATOR).function
     reference = next(
         (result.pose for (_, spec), result in zip(accepting, results) if spec.function is reference_function), None
     )
     crlb = bounds.at(usable, detection.corner_sigma_px)
-    return [score(item, detection, subset, len(usable), result, crlb, reference) for result in results]
+    rows = [score(item, detection, subset, len(usable), result, crlb, reference) for result in results]
+    if detection.note:
+        for row in rows:
+            row["reason"] = "; ".join(part for part in (row["reason"], detection.note) if part)
+    return rows
 
 
 def _detector_score(
@@ -468,9 +551,10 @@ def _detector_score(
 
 
 def _image(item: Item) -> np.ndarray:
-    """The item's image; ValueError when it cannot be read or its size is not the camera's."""
-    image = read_image(item.image_path)
-    if image.shape != (item.camera.height, item.camera.width):
+    """The item's sensor image as stored (grey (H, W) or colour (H, W, 3)); ValueError when it cannot be read
+    or its size is not the camera's."""
+    image = read_image(item.image_path, grey=False)
+    if image.shape[:2] != (item.camera.height, item.camera.width):
         raise ValueError(
             f"size mismatch: {Path(item.image_path).name} is {image.shape[1]}×{image.shape[0]} px, "
             f"expected {item.camera.width}×{item.camera.height} px (from {item.source or 'the camera'})"
@@ -478,8 +562,29 @@ def _image(item: Item) -> np.ndarray:
     return image
 
 
+def _through_pipeline(item: Item, image: np.ndarray, pipeline: str, calls: PluginCalls) -> np.ndarray:
+    """The user's pipeline on the item's image (its own copy), checked; :class:`PluginError` with the reason
+    (``plugin error: pipeline NAME …``) when it cannot be loaded, raised, overran or returned no image."""
+    label = pipeline_label(pipeline)
+    try:
+        function = load_pipeline(pipeline)
+    except ValueError as error:  # loaded by the caller before: here only if a worker cannot import it
+        raise PluginError(f"{PLUGIN_ERROR_PREFIX}{error}") from None
+    metadata = pipeline_metadata(item.name, Path(item.image_path).name, item.camera, item.sensor, image)
+    value = calls(label, function, (image.copy(), metadata))
+    problem = why_not_an_image(value, *image.shape[:2])
+    if problem:
+        raise PluginError(f"{PLUGIN_ERROR_PREFIX}{label} {problem}")
+    return value
+
+
 def score_item(
-    item: Item, detectors: list[str], estimators: list[str], call: PluginCall, not_again: dict[str, str] | None = None
+    item: Item,
+    detectors: list[str],
+    estimators: list[str],
+    call: PluginCall,
+    not_again: dict[str, str] | None = None,
+    pipeline: str | None = None,
 ) -> ItemScore:
     """Every detector × subset × estimator row of one item, and its corner residuals.
 
@@ -489,10 +594,14 @@ def score_item(
     detectors, estimators : list of str
         Names (registered or ``module:function``), already known to resolve.
     call : PluginCall
-        How to call a plugin (see :data:`PluginCall`).
+        How to call a plugin (see :data:`PluginCall`); the pipeline is called through it too, as
+        ``"pipeline NAME"`` (:func:`~checkerpose.eval.pipeline.pipeline_label`).
     not_again : dict of str to str, optional
         Plugins not to call on this item (they ended or hung a worker process), with the reason of
         their rows.
+    pipeline : str, optional
+        The user's image pipeline, ``module:function`` (:mod:`checkerpose.eval.pipeline`): run once on the
+        sensor image before the detectors. Its failure fails every row of the item, with its reason.
 
     Never raises for a bad item or a broken plugin: those are failed rows with their reason; an
     internal error while scoring one detector fails that detector's rows only.
@@ -504,6 +613,12 @@ def score_item(
     except ValueError as error:
         return ItemScore(failed_rows(item, detectors, str(error)))
     calls, bounds = PluginCalls(call, dict(not_again or {})), _Bounds(item)
+    if pipeline is not None:
+        try:
+            image = _through_pipeline(item, image, pipeline, calls)
+        except PluginError as error:
+            return ItemScore(failed_rows(item, detectors, str(error)))
+    image = to_grey(image)  # the one conversion of a colour image for the detectors
     specs = [(name, estimator_spec(name)) for name in estimators]  # rows carry the name as given
     rows, corners = [], []
     for detector in detectors:

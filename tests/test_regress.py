@@ -438,3 +438,50 @@ def test_ctrl_c_and_internal_errors_are_neither_a_pass_nor_a_regression(tmp_path
     assert result.exit_code == status and "Traceback" not in result.output, result.output
     _tree, cases, errors = _errors(tmp_path / "j.xml")
     assert len(cases) == 10 and all(e is not None and e.get("type") == kind for e in errors)
+
+
+# --- the user's image pipeline in the gate ------------------------------------------------------------------
+
+BROKEN_PIPELINES = {
+    "raises": "raised ValueError: the ISP lost its tuning file",
+    "wrong_shape": "returned shape (10, 10), expected (480, 640) or (480, 640, 3)",
+    "returns_nan": "returned 1 NaN or inf pixel value(s), expected finite values",
+}
+
+
+def test_a_broken_image_pipeline_is_a_plugin_fault_never_a_regression():
+    from checkerpose.eval import regress as gate
+    from checkerpose.eval.config import load
+
+    suite = load("suite", "ci")
+    for pipeline, problem in BROKEN_PIPELINES.items():
+        name = f"pipelines_for_tests:{pipeline}"
+        with pytest.raises(gate.PluginFault) as error:  # the CLI's exit 2, as for a broken detector
+            gate.measure(suite, "classic", "perspective", pipeline=name)
+        assert error.value.messages == [f"plugin error: pipeline {name} {problem}"]
+        assert "not a regression" in str(error.value)
+    with pytest.raises(gate.RegressError, match="cannot use pipeline 'nosuchmodule:isp'"):
+        gate.measure(suite, "classic", "perspective", pipeline="nosuchmodule:isp")
+
+
+def test_an_image_pipeline_that_moves_the_corners_regresses_and_one_that_keeps_them_passes(tmp_path):
+    import hashlib
+
+    from checkerpose.eval import regress as gate
+    from checkerpose.eval.config import load
+
+    suite = load("suite", "ci")
+    baseline = gate.load_baseline(_ci_baseline(), suite)
+    shifted = gate.compare(
+        gate.measure(suite, "classic", "perspective", pipeline="pipelines_for_tests:shift_half_pixel"), baseline, suite
+    )
+    regressed = {(c.scenario, c.metric) for c in shifted if c.status == "regressed"}
+    assert ("all-corners", "corner_rms_px") in regressed  # every corner 0.5 px off: far past 0.012 px
+    colour = gate.measure(suite, "classic", "perspective", pipeline="pipelines_for_tests:to_colour")
+    assert all(c.status == "pass" for c in gate.compare(colour, baseline, suite))  # B = G = R made grey: no change
+    gate.write_baseline(tmp_path / "b.json", suite, colour, "classic", "perspective", "pipelines_for_tests:to_colour")
+    written = json.loads((tmp_path / "b.json").read_text())
+    plugin_file = Path(__file__).with_name("pipelines_for_tests.py")
+    assert written["pipeline"] == "pipelines_for_tests:to_colour"
+    assert written["pipeline_sha256"] == hashlib.sha256(plugin_file.read_bytes()).hexdigest()
+    assert gate.load_baseline(tmp_path / "b.json", suite)["metrics"] == colour

@@ -357,8 +357,12 @@ def test_a_photograph_of_another_size_than_the_camera_file_is_a_size_mismatch(sm
 @pytest.mark.parametrize(
     "dist, message",
     [
-        ([0.1, 0.01, 0.001], "expected dist to hold 4, 5, 8, 12 or 14 OpenCV distortion coefficients"),
+        ([0.1, 0.01, 0.001], "expected dist to hold 4, 5, 8 or 12 OpenCV distortion coefficients"),
+        ([0.1] * 14, "found 14 (the 14-coefficient tilted-sensor model is not supported)"),
         (["a", 1, 2, 3], "expected dist to be a list of numbers"),
+        ([True, 0, 0, 0], "expected dist to be a list of numbers"),
+        ([0.1, 0, 0, 0, 0, 0, 0, 0, 0], "expected dist to hold 4, 5, 8 or 12 OpenCV distortion coefficients"),
+        ({"k1": 0.1}, "expected dist to be a list of numbers"),
     ],
 )
 def test_a_camera_file_with_bad_distortion_is_a_usage_error_before_any_work(small, tmp_path, dist, message):
