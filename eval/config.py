@@ -38,7 +38,7 @@ import importlib.resources
 import json
 import re
 import tomllib
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -46,10 +46,19 @@ import numpy as np
 from numpy.typing import NDArray
 
 from checkerpose import Camera, Pose, Target
+from checkerpose import distortion as lens
 from checkerpose.eval.crlb import MAX_SIGMA_PX, MIN_SIGMA_PX
 from checkerpose.io import is_finite_number, is_integer
+from checkerpose.render.motion import MAX_SUBFRAMES, MotionBlur
 from checkerpose.render.scene import MAX_WAVEFRONT, RenderSettings
-from checkerpose.render.sensor import NOISE_LEVELS, SensorModel
+from checkerpose.render.sensor import (
+    BAYER_PATTERNS,
+    DEMOSAIC_METHODS,
+    NOISE_LEVELS,
+    TONE_CURVES,
+    VIGNETTING_MODELS,
+    SensorModel,
+)
 from checkerpose.render.texture import texels_per_square, texture_shape
 from checkerpose.rotations import matrix_from_rotation_vector
 from checkerpose.subsets import SUBSETS, subset_indices
@@ -78,10 +87,12 @@ __all__ = [
     "SuiteConfig",
     "board",
     "check_render_size",
+    "lens_camera",
     "load",
     "parse_board",
     "parse_camera",
     "parse_dataset",
+    "parse_pipeline",
     "parse_scenario",
     "parse_suite",
     "presets",
@@ -195,6 +206,25 @@ POSE_LIST = Key(
     "a non-empty array of {rvec = [3 numbers], tvec = [3 numbers]}", lambda v: isinstance(v, list) and len(v) > 0
 )  # the entries are checked one by one
 BLUR = Key('a finite number (pixels) or "none"', lambda v: is_finite_number(v) or v == "none")
+DISTORTION = Key(
+    "an array of finite numbers (the lens's coefficients in OpenCV's order: opencv k1 k2 p1 p2 [k3 [k4 k5 k6 "
+    "[s1 s2 s3 s4]]], fisheye k1 k2 k3 k4)",
+    lambda v: isinstance(v, list) and all(is_finite_number(c) for c in v),
+)
+#: ``"module:function"``: a dotted module path, a colon, a dotted attribute path (as
+#: :func:`checkerpose.plugins.load_callable` imports it).
+PLUGIN_SPEC = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*(\.[A-Za-z_]\w*)*")
+
+
+PIPELINE = Key(
+    "'module:function' (a Python module path, a colon and a function name, e.g. 'my_isp:process')",
+    lambda v: isinstance(v, str) and PLUGIN_SPEC.fullmatch(v) is not None,
+)
+
+
+def choice(values: tuple[str, ...]) -> Key:
+    """A key that takes one of ``values`` (strings)."""
+    return Key(f"one of {list(values)}", lambda v: isinstance(v, str) and v in values)
 
 
 def _toml_type(value: object) -> str:
@@ -294,6 +324,8 @@ CAMERA_KEYS: dict[str, Key] = {
     "width": INTEGER.within(1, MAX_IMAGE_SIDE_PX, "px"),
     "height": INTEGER.within(1, MAX_IMAGE_SIDE_PX, "px"),
     "principal_point": POINT,
+    "distortion": DISTORTION,
+    "model": choice(lens.MODELS),
 }
 #: A board: the dataset's ``[target]``, a Monte Carlo config's ``[render]``.
 BOARD_KEYS: dict[str, Key] = {
@@ -321,9 +353,74 @@ def parse_camera(table: object, section: str = "camera", where: _Where = _Where(
             f"(e.g. 8192 × 8192), found {cam['width']} × {cam['height']} = {pixels}"
         )
     principal_point = tuple(cam["principal_point"]) if "principal_point" in cam else None
-    return where.build(
+    camera = where.build(
         section, Camera.from_physical, cam["focal_mm"], cam["pixel_um"], cam["width"], cam["height"], principal_point
     )
+    if "distortion" not in cam and "model" not in cam:
+        return camera
+    names = (where.key(section, "distortion"), where.key(section, "model"))
+    return where.build("", lens_camera, camera, cam.get("distortion", []), cam.get("model", "opencv"), names)
+
+
+def lens_camera(
+    camera: Camera,
+    distortion: Sequence[float],
+    model: str = "opencv",
+    names: tuple[str, str] = ("distortion", "model"),
+) -> Camera:
+    """``camera`` with lens distortion, refused unless the lens model can be inverted over the whole image.
+
+    Every pixel of a distorted render is traced through the inverse of the model, and every estimate
+    undistorts its image points: a model that folds over, or whose inverse does not converge, somewhere in
+    the image is refused here (:func:`checkerpose.distortion.check_invertible` over the bounding box of the
+    image's four outer corners, ``(-0.5, -0.5)`` … ``(width - 0.5, height - 0.5)``, in normalised
+    coordinates).
+
+    Parameters
+    ----------
+    camera : Camera
+        The intrinsics; its own distortion, if any, is replaced.
+    distortion : sequence of float
+        OpenCV's order: ``"opencv"`` k1 k2 p1 p2 [k3 [k4 k5 k6 [s1 s2 s3 s4]]] (4, 5, 8 or 12), ``"fisheye"``
+        k1 k2 k3 k4. Empty (or all zero, ``"opencv"``): no distortion.
+    model : {"opencv", "fisheye"}
+    names : (str, str)
+        What the caller calls ``distortion`` and ``model``, for the messages.
+
+    Raises
+    ------
+    ValueError
+        An unknown model, a number of coefficients the model does not take (14: the tilted-sensor model is
+        not supported), a coefficient that is not finite, or a distortion not invertible over the image;
+        the message names ``names``, what was expected and what was found.
+    """
+    dist_name, model_name = names
+    if not isinstance(model, str) or model not in lens.MODELS:
+        raise ValueError(f"expected {model_name} to be one of {list(lens.MODELS)}, found {model!r}")
+    values = tuple(distortion)
+    if not values and model == "opencv":
+        return camera.pinhole
+    if not values:
+        raise ValueError(
+            f"expected {dist_name} to hold the 4 fisheye coefficients (k1 k2 k3 k4) with {model_name} = "
+            f"{model!r}, found none"
+        )
+    try:
+        coefficients = lens.coefficients(values, model)
+    except ValueError as error:
+        raise ValueError(f"{dist_name}: {error}") from None
+    distorted = dataclasses.replace(camera, distortion=coefficients, model=model)
+    if not distorted.is_distorted:
+        return distorted
+    w, h = camera.width, camera.height
+    corners = distorted.normalise([[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5]])
+    reason = lens.check_invertible(coefficients, model, corners)
+    if reason:
+        raise ValueError(
+            f"{dist_name} = {list(coefficients)} ({model_name} {model!r}) cannot be used over the {w}×{h} image "
+            f"(each pixel's ray is found by inverting the lens model): {reason}"
+        )
+    return distorted
 
 
 def board(squares_x: int, squares_y: int, square_mm: float, margin_mm: float | None = None) -> Target:
@@ -371,6 +468,8 @@ def check_render_size(
     height: int,
     spp: int,
     names: tuple[str, str, str] = ("[camera].width", "[camera].height", "[render].spp"),
+    subframes: int = 1,
+    subframes_name: str = "[motion].subframes",
 ) -> None:
     """Refuse a render of more than :data:`MAX_SAMPLES` samples, or :data:`MAX_ROW_SAMPLES` in one row of pixels.
 
@@ -382,18 +481,26 @@ def check_render_size(
         Samples per pixel.
     names : (str, str, str)
         What the caller calls the three values, for the message.
+    subframes : int
+        Renders the image is the mean of (motion blur's sub-frames, :class:`~checkerpose.render.motion.MotionBlur`):
+        they count together against :data:`MAX_SAMPLES`.
+    subframes_name : str
+        What the caller calls ``subframes``.
 
     Raises
     ------
     ValueError
-        Naming the three values, the bound and the product found.
+        Naming the values, the bound and the product found.
     """
     w, h, s = names
-    samples = width * height * spp
+    samples = width * height * spp * subframes
     if samples > MAX_SAMPLES:
+        factors = f"{w} × {h} × {s}" + (f" × {subframes_name}" if subframes > 1 else "")
+        values = f"{width} × {height} × {spp}" + (f" × {subframes}" if subframes > 1 else "")
         raise ValueError(
-            f"expected {w} × {h} × {s} ≤ {MAX_SAMPLES} samples (e.g. 1280 × 1024 at 13 000 spp), found "
-            f"{width} × {height} × {spp} = {samples}"
+            f"expected {factors} ≤ {MAX_SAMPLES} samples (e.g. 1280 × 1024 at 13 000 spp"
+            + ("; each sub-frame is a whole render" if subframes > 1 else "")
+            + f"), found {values} = {samples}"
         )
     if width * spp > MAX_ROW_SAMPLES:
         raise ValueError(
@@ -549,7 +656,7 @@ DATASET_SCHEMA: dict[str, dict[str, Key]] = {
         "description": STRING,
         "count": INTEGER.within(1, MAX_COUNT),
         "seed": INTEGER.within(0),
-        **{s: TABLE for s in ("camera", "target", "poses", "render", "sensor")},
+        **{s: TABLE for s in ("camera", "target", "poses", "render", "sensor", "motion", "pipeline")},
     },
     "poses": {**dict.fromkeys(POSE_RANGE_BOUNDS, RANGE), "list": POSE_LIST},
     "render": {
@@ -564,7 +671,33 @@ DATASET_SCHEMA: dict[str, dict[str, Key]] = {
         "crop": BOOLEAN,
         "aperture_radius_mm": NUMBER,
     },
-    "sensor": {"noise": STRING, "blur_sigma_px": BLUR, "bits": INTEGER, "exposure": NUMBER, "format": STRING},
+    "sensor": {
+        "noise": STRING,
+        "blur_sigma_px": BLUR,
+        "bits": INTEGER,
+        "exposure": NUMBER,
+        "format": STRING,
+        "vignetting": choice(VIGNETTING_MODELS),
+        "vignetting_falloff": Key(
+            "a finite number in [0, 1) (the gain at the farthest corner is 1 − vignetting_falloff)",
+            lambda v: is_finite_number(v) and 0 <= v < 1,
+        ),
+        "bayer": choice(BAYER_PATTERNS),
+        "bayer_gains": Key(
+            "[r, g, b], three positive finite numbers (the colour filter's sensitivities)",
+            lambda v: _are_numbers(v, 3) and all(g > 0 for g in v),
+        ),
+        "demosaic": choice(DEMOSAIC_METHODS),
+        "tone": choice(TONE_CURVES),
+        "jpeg_quality": INTEGER.within(0, 100, "(0: no JPEG)"),
+    },
+    "motion": {
+        "velocity_mm_s": Key("[vx, vy, vz], three finite numbers (mm/s, camera frame)", lambda v: _are_numbers(v, 3)),
+        "angular_deg_s": Key("[wx, wy, wz], three finite numbers (deg/s, camera frame)", lambda v: _are_numbers(v, 3)),
+        "exposure_ms": Key("a positive finite number (ms)", lambda v: is_finite_number(v) and v > 0),
+        "subframes": INTEGER.within(1, MAX_SUBFRAMES, "sub-frames"),
+    },
+    "pipeline": {"function": PIPELINE},
 }
 
 
@@ -588,6 +721,11 @@ class DatasetConfig:
     sensor_format : {"png", "exr"}
     poses : PoseRanges or tuple of Pose
         The ranges poses are drawn from, or the explicit list (item i takes entry i mod its length).
+    motion : MotionBlur or None
+        The target's motion during the exposure (``[motion]``); None: a still target.
+    pipeline : str or None
+        ``"module:function"`` (``[pipeline].function``): the image pipeline each item's sensor image goes
+        through before it is written; None: none.
     """
 
     raw: dict
@@ -600,6 +738,8 @@ class DatasetConfig:
     sensor: SensorModel
     sensor_format: str
     poses: PoseRanges | tuple[Pose, ...] = PoseRanges()
+    motion: MotionBlur | None = None
+    pipeline: str | None = None
 
     @property
     def digest(self) -> str:
@@ -694,6 +834,15 @@ def parse_dataset(raw: dict, source: str = "", prefix: str = "") -> DatasetConfi
     sensor, sensor_format = _sensor(
         _check(raw.get("sensor", {}), "sensor", DATASET_SCHEMA["sensor"], where), camera, where
     )
+    motion = _motion(raw["motion"], camera, spp, where) if "motion" in raw else None
+    pipeline = parse_pipeline(raw["pipeline"], where) if "pipeline" in raw else None
+    if pipeline is not None and sensor.jpeg_quality > 0:
+        raise where.error(
+            f"expected {where.key('sensor', 'jpeg_quality')} = 0 with {where.key('pipeline', 'function')} (the "
+            "pipeline's output replaces the sensor image and is written losslessly; a JPEG file would compress "
+            f"it again), found {sensor.jpeg_quality}: run the pipeline on the JPEG images when they are scored "
+            "instead"
+        )
     return DatasetConfig(
         raw,
         str(raw.get("name", "dataset")),
@@ -705,7 +854,43 @@ def parse_dataset(raw: dict, source: str = "", prefix: str = "") -> DatasetConfi
         sensor,
         sensor_format,
         poses,
+        motion,
+        pipeline,
     )
+
+
+def _motion(table: object, camera: Camera, spp: int, where: _Where) -> MotionBlur:
+    """``[motion]``: ``exposure_ms`` (required), ``velocity_mm_s``, ``angular_deg_s``, ``subframes``.
+
+    A moving target costs ``subframes`` renders an item: their samples together are bounded as one render's
+    (:func:`check_render_size`).
+    """
+    table = _check(table, "motion", DATASET_SCHEMA["motion"], where, required=("exposure_ms",))
+    motion = where.build("motion", MotionBlur, **table)
+    if not motion.is_static:
+        names = (where.key("camera", "width"), where.key("camera", "height"), where.key("render", "spp"))
+        where.build(
+            "",
+            check_render_size,
+            camera.width,
+            camera.height,
+            spp,
+            names,
+            motion.subframes,
+            where.key("motion", "subframes"),
+        )
+    return motion
+
+
+def parse_pipeline(table: object, where: _Where = _Where()) -> str:
+    """``[pipeline]``: ``function = "module:function"``, returned as that string (imported where it is used).
+
+    Raises
+    ------
+    ConfigError
+        A table with another key, or without ``function``, or a ``function`` not of that form.
+    """
+    return _check(table, "pipeline", DATASET_SCHEMA["pipeline"], where, required=("function",))["function"]
 
 
 # ----------------------------------------------------------------------------------------------- suites
@@ -728,6 +913,9 @@ class SuiteConfig:
         metric (:data:`METRICS`) → (rtol, atol): a metric fails when worse than baseline · (1 + rtol) + atol.
     call_timeout_s : float
         Seconds one detector or estimator call may take.
+    pipeline : str or None
+        ``"module:function"`` (the suite's ``[pipeline].function``): the image pipeline applied to every sensor
+        image before detection when the suite is measured; None: none.
     """
 
     name: str
@@ -736,6 +924,7 @@ class SuiteConfig:
     scenarios: tuple[tuple[str, str], ...]
     tolerances: dict[str, tuple[float, float]]
     call_timeout_s: float = DEFAULT_CALL_TIMEOUT_S
+    pipeline: str | None = None
 
     @property
     def default_baseline(self) -> Path:
@@ -751,6 +940,7 @@ SUITE_SCHEMA: dict[str, Key] = {
     "description": STRING,
     "call_timeout_s": NUMBER,
     "dataset": TABLE,
+    "pipeline": TABLE,
     "scenarios": Key(
         "a non-empty list of tables with a name and a subset",
         lambda v: isinstance(v, list) and len(v) > 0,
@@ -823,7 +1013,13 @@ def parse_suite(raw: dict, source: str = "", path: Path | None = None, default_n
         raise where.error(f"expected call_timeout_s to be a positive number of seconds, found {timeout!r}")
     dataset = parse_dataset(raw["dataset"], source, prefix="dataset.")
     return SuiteConfig(
-        name, path, dataset, _scenarios(raw["scenarios"], where), _tolerances(raw["tolerances"], where), float(timeout)
+        name,
+        path,
+        dataset,
+        _scenarios(raw["scenarios"], where),
+        _tolerances(raw["tolerances"], where),
+        float(timeout),
+        parse_pipeline(raw["pipeline"], where) if "pipeline" in raw else None,
     )
 
 

@@ -100,7 +100,7 @@ def _edit(text: str, old: str, new: str) -> str:
     "kind, expected",
     [
         ("montecarlo", ("horn1999",)),
-        ("dataset", ("horn1999", "small")),
+        ("dataset", ("horn1999", "realism", "small")),
         ("suite", ("ci",)),
     ],
 )
@@ -261,7 +261,8 @@ def test_a_config_that_is_not_a_preset_nor_a_file_says_what_exists(tmp_path):
     with pytest.raises(
         ConfigNotFound,
         match=re.escape(
-            "unknown dataset config 'nope.toml': expected a TOML config file or a preset in ['horn1999', 'small']"
+            "unknown dataset config 'nope.toml': expected a TOML config file or a preset in "
+            "['horn1999', 'realism', 'small']"
         ),
     ):
         config.load("dataset", "nope.toml")
