@@ -14,6 +14,7 @@ import shutil
 import cv2
 import numpy as np
 import pytest
+from pipelines_for_tests import METADATA_FOLDER_VARIABLE
 from scipy.spatial.transform import Rotation
 
 from checkerpose import Camera, Pose, Target
@@ -218,3 +219,44 @@ def test_a_camera_files_dist_and_camera_model_are_the_photographs_camera(distort
     camera_file.write_text(json.dumps(spec | {"dist": list(DIST)}))
     rows = run(find_items(photos, camera_file), ["classic"], ["perspective"])
     assert all(r["ok"] and r["reproj_rms_px"] < 0.1 for r in rows)
+
+
+def test_a_rendered_lens_bayer_and_jpeg_item_is_scored_through_its_lens(tmp_path, monkeypatch):
+    """The shipped `realism` preset (barrel lens, RGGB + demosaic, sRGB, JPEG 90) rendered: its `<id>.jpg` is the
+    item's image, its truth's lens the item's camera, and a pinhole plugin given the undistorted corners recovers
+    the pose; the residuals are against cv2.projectPoints through the same lens."""
+    from checkerpose.eval.config import load
+    from checkerpose.eval.dataset import generate
+
+    config = load("dataset", "realism").replace_count(1)
+    assert generate(config, tmp_path) == {}
+    (item,) = find_items(tmp_path)
+    truth = json.loads((tmp_path / "000000.json").read_text())
+    assert truth["image"] == "000000.jpg" and item.image_path.endswith("000000.jpg")
+    assert item.camera.distortion == tuple(truth["dist"]) and item.camera.is_distorted
+    reference = cv2.projectPoints(item.target.corners(), item.pose.rvec, item.pose.t, item.camera.K, item.camera.dist)
+    np.testing.assert_allclose(item.corners, reference[0].reshape(-1, 2), atol=1e-9)
+    call = functools.partial(call_plugin, timeout_s=30.0)
+    scored = score_item(item, ["classic"], ["pipelines_for_tests:pinhole_pnp"], call)
+    row = next(r for r in scored.rows if r["subset"] == "all")
+    assert row["ok"] and row["n_points"] == 56, row["reason"]
+    assert row["corner_rms_px"] < 0.15 and row["rot_err_deg"] < 0.1 and row["reproj_rms_px"] < 0.15
+    coloured = score_item(
+        item, ["classic"], ["pipelines_for_tests:pinhole_pnp"], call, None, "pipelines_for_tests:to_colour"
+    )
+    assert coloured.rows == scored.rows  # the JPEG is grey: as B = G = R and back, the very same rows
+    # the pipeline's metadata carries the lens and the sensor chain as the truth records them
+    records = tmp_path / "metadata"
+    records.mkdir()
+    monkeypatch.setenv(METADATA_FOLDER_VARIABLE, str(records))
+    score_item(item, ["classic"], ["perspective"], call, None, "pipelines_for_tests:records_metadata")
+    metadata = json.loads((records / "000000.json").read_text())["metadata"]
+    assert metadata["camera"] == {
+        "K": truth["K"],
+        "width": 640,
+        "height": 480,
+        "dist": truth["dist"],
+        "model": truth["camera_model"],
+    }
+    assert metadata["sensor"] == truth["sensor"] and metadata["sensor"]["bayer"] == "RGGB"
+    assert (metadata["dtype"], metadata["bits"], metadata["channels"]) == ("uint8", 8, 1)
