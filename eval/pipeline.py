@@ -24,6 +24,11 @@ uint16, float32 or float64, with finite values. Integers are read at full scale 
 1.0 (as the detectors read images). A colour result (B, G, R) is made grey for the detectors in one
 place, :func:`to_grey` (``cv2.COLOR_BGR2GRAY``: 0.114 B + 0.587 G + 0.299 R).
 
+A pipeline changes what the detectors see, so it can change which corners they report, not only where:
+a negative (black and white squares swapped), for one, leaves every X-junction where it was but moves the
+board's first corner, so ``sb`` numbers the same points from another corner of the board (a corner RMS of
+the board's size) and ``classic``, which needs the white quiet zone, does not find the board.
+
 What else it returns, an exception it raises, or a call past the run's per-call time limit is the
 pipeline's fault: in ``run`` every row of that item fails with the reason (``"plugin error: pipeline
 NAME raised ValueError: …"``, ``"… returned shape (10, 10), expected (480, 640) or (480, 640, 3)"``),

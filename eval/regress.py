@@ -231,7 +231,8 @@ def measure(
 
     Each detector, estimator and pipeline call may take ``call_timeout_s`` seconds (default: the suite's).
     ``pipeline`` is the user's image pipeline, ``"module:function"`` (:mod:`checkerpose.eval.pipeline`), run
-    on each sensor image before the detector; None: the sensor images as rendered.
+    on each sensor image before the detector; None: the suite's (``suite.pipeline``, its ``[pipeline]``), and
+    without one the sensor images as rendered.
 
     Raises
     ------
@@ -247,6 +248,7 @@ def measure(
             getter(name)
         except ValueError as error:
             raise RegressError(f"cannot use {kind} {name!r}: {error}") from error
+    pipeline = suite.pipeline if pipeline is None else pipeline
     if pipeline is not None:
         try:
             load_pipeline(pipeline)

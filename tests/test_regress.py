@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -462,6 +463,8 @@ def test_a_broken_image_pipeline_is_a_plugin_fault_never_a_regression():
         assert "not a regression" in str(error.value)
     with pytest.raises(gate.RegressError, match="cannot use pipeline 'nosuchmodule:isp'"):
         gate.measure(suite, "classic", "perspective", pipeline="nosuchmodule:isp")
+    with pytest.raises(gate.PluginFault, match="pipeline pipelines_for_tests:raises raised ValueError"):  # [pipeline]
+        gate.measure(dataclasses.replace(suite, pipeline="pipelines_for_tests:raises"), "classic", "perspective")
 
 
 def test_an_image_pipeline_that_moves_the_corners_regresses_and_one_that_keeps_them_passes(tmp_path):
