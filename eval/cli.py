@@ -10,18 +10,21 @@ through the functions that write them) and its messages name its arguments, neve
 from __future__ import annotations
 
 import math
+import re
 import sys
 from pathlib import Path
 
 import click
 
 from checkerpose import __version__
+from checkerpose.distortion import MODELS as LENS_MODELS
 from checkerpose.eval.config import MAX_SPP, presets
 from checkerpose.eval.crlb import MAX_SIGMA_PX, MIN_SIGMA_PX
 from checkerpose.eval.montecarlo import SWEEPS
 from checkerpose.io import WordedError
 from checkerpose.render import VARIANTS, RenderSettings
-from checkerpose.render.sensor import NOISE_LEVELS
+from checkerpose.render.motion import MAX_SUBFRAMES
+from checkerpose.render.sensor import BAYER_PATTERNS, DEMOSAIC_METHODS, NOISE_LEVELS, TONE_CURVES, VIGNETTING_MODELS
 
 __all__ = ["OPTIONS", "main"]
 
@@ -74,6 +77,78 @@ def _file_option(option: str, dest: str, help: str, exists: bool = False):
 def _vector_option(option: str, metavar: str, help: str):
     """An optional option of three numbers."""
     return click.option(option, type=float, nargs=3, default=None, metavar=metavar, help=help)
+
+
+def _is_number(text: object) -> bool:
+    try:
+        float(text)
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
+class _Numbers(click.ParamType):
+    """Numbers given one after another (``--dist -0.2 0.05 0 0``) or in one word with commas (``-0.2,0.05,0,0``)."""
+
+    name = "numbers"
+
+    def convert(self, value, parameter, context) -> tuple[float, ...]:
+        if isinstance(value, tuple) and all(isinstance(v, float) for v in value):
+            return value
+        words = [w for text in (value if isinstance(value, (tuple, list)) else [value]) for w in str(text).split(",")]
+        numbers = []
+        for word in words:
+            if not _is_number(word) or not math.isfinite(float(word)):
+                self.fail(f"expected finite numbers, found {word!r}", parameter, context)
+            numbers.append(float(word))
+        return tuple(numbers)
+
+
+class _GreedyOption(click.Option):
+    """An option that takes its first value and then every following word that is a number (negative ones too).
+
+    Click options take a fixed number of values; this one wraps the parser's handling of the option (the
+    parser's ``_long_opt`` table, present in click 8). Where that is missing, the option takes one word and
+    the comma form still works.
+    """
+
+    def add_to_parser(self, parser, context) -> None:
+        super().add_to_parser(parser, context)
+        for name in self.opts:
+            handler = getattr(parser, "_long_opt", {}).get(name)
+            if handler is None:
+                continue
+            process = handler.process
+
+            def greedy(value, state, process=process):
+                values = [value]
+                while state.rargs and _is_number(state.rargs[0]):
+                    values.append(state.rargs.pop(0))
+                process(tuple(values), state)
+
+            handler.process = greedy
+
+
+def _check_pipeline(context, parameter, pipeline: str | None) -> str | None:
+    """``--pipeline``: a ``module:function`` that imports (:func:`checkerpose.eval.pipeline.load_pipeline`)."""
+    if pipeline is None:
+        return None
+    from checkerpose.eval.pipeline import load_pipeline
+
+    try:
+        load_pipeline(pipeline)
+    except ValueError as error:
+        raise click.BadParameter(str(error)) from None
+    return pipeline
+
+
+def _choice_option(option: str, choices, default: str, help: str):
+    """An option taking one of ``choices``, ``default`` shown."""
+    return click.option(option, type=click.Choice(list(choices)), default=default, show_default=True, help=help)
+
+
+def _pipeline_option(help: str):
+    return click.option("--pipeline", default=None, metavar="MODULE:FUNCTION", callback=_check_pipeline, help=help)
 
 
 _workers_option = click.option(
@@ -180,9 +255,39 @@ def _check_spp(context, parameter, spp: int) -> int:
     return spp
 
 
+#: The sensor model's fields and motion blur's, as ``render`` spells them (its messages name the fields).
+SENSOR_OPTIONS = {
+    "vignetting_falloff": "--vignetting-falloff",
+    "vignetting": "--vignetting",
+    "bayer_gains": "--bayer-gains",
+    "bayer": "--bayer",
+    "demosaic": "--demosaic",
+    "tone": "--tone",
+    "jpeg_quality": "--jpeg-quality",
+    "bits": "--bits",
+    "exposure": "--exposure",
+    "velocity_mm_s": "--velocity",
+    "angular_deg_s": "--angular",
+    "exposure_ms": "--shutter-ms",
+    "subframes": "--subframes",
+}
+
+
+def _sensor_message(error: Exception) -> str:
+    """A sensor model's or motion blur's message with its fields named as ``render``'s options."""
+    pattern = r"\b(" + "|".join(SENSOR_OPTIONS) + r")\b"
+    return re.sub(pattern, lambda match: SENSOR_OPTIONS[match[1]], _message(error))
+
+
 @main.command()
 @_preset_option(
     "montecarlo", "Camera, board and default pose (horn1999: f = 18 mm, 8.4 µm pixels, 1280×1024, 60° tilt, 1600 mm)."
+)
+@click.option(
+    "--config",
+    "config_path",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="A Monte Carlo TOML config with a [render] board instead of the preset (its [camera] may have a lens).",
 )
 @_vector_option(
     "--rvec", "RX RY RZ", "Target rotation, OpenCV rotation vector in radians (default: the preset's tilt)."
@@ -223,6 +328,70 @@ def _check_spp(context, parameter, spp: int) -> int:
     show_default=True,
     help="Thin-lens aperture radius, mm (0: pinhole); focused on the target.",
 )
+@click.option(
+    "--dist",
+    "distortion",
+    cls=_GreedyOption,
+    type=_Numbers(),
+    default=None,
+    metavar="K1 K2 P1 P2 [K3 ...]",
+    help="Lens distortion, OpenCV's order: 4, 5, 8 or 12 coefficients (opencv), 4 (fisheye: k1 k2 k3 k4); "
+    "the image is the exact distorted photograph and the truth's corners are cv2.projectPoints'.",
+)
+@_choice_option(
+    "--model",
+    LENS_MODELS,
+    "opencv",
+    "Lens model of --dist: OpenCV's (cv2.projectPoints) or its fisheye (cv2.fisheye.projectPoints).",
+)
+@_choice_option("--vignetting", VIGNETTING_MODELS, "none", "Natural cos⁴ falloff of the off-axis angle.")
+@click.option(
+    "--vignetting-falloff",
+    type=click.FloatRange(0.0, 1.0, max_open=True),
+    default=0.0,
+    show_default=True,
+    help="An extra radial gain 1 − a·(ρ/ρ_corner)², a in [0, 1).",
+)
+@_choice_option(
+    "--bayer",
+    BAYER_PATTERNS,
+    "none",
+    "Colour filter array: the raw image is its mosaic, the sensor image demosaiced (OpenCV) to grey.",
+)
+@click.option(
+    "--bayer-gains",
+    type=click.FloatRange(min=0.0, min_open=True),
+    nargs=3,
+    default=None,
+    metavar="R G B",
+    help="Sensitivities of the colour filter's channels, > 0 (default: the sensor model's).",
+)
+@_choice_option("--demosaic", DEMOSAIC_METHODS, "bilinear", "OpenCV's demosaicing of the --bayer mosaic.")
+@_choice_option(
+    "--tone", TONE_CURVES, "linear", "Tone curve: linear keeps --bits; srgb (IEC 61966-2-1) quantises to 8 bits."
+)
+@click.option(
+    "--jpeg-quality",
+    type=click.IntRange(0, 100),
+    default=0,
+    show_default=True,
+    help="JPEG quality of the sensor image, 1-100 (0: no JPEG); needs 8 bits (--bits 8 or --tone srgb).",
+)
+@_vector_option("--velocity", "VX VY VZ", "Target velocity during the exposure, mm/s, camera frame (motion blur).")
+@_vector_option("--angular", "WX WY WZ", "Target angular velocity during the exposure, deg/s, camera frame.")
+@click.option(
+    "--shutter-ms",
+    type=click.FloatRange(min=0.0, min_open=True),
+    default=None,
+    help="Exposure time of the motion blur, ms (needed with --velocity or --angular).",
+)
+@click.option(
+    "--subframes",
+    type=click.IntRange(1, MAX_SUBFRAMES),
+    default=16,
+    show_default=True,
+    help="Sub-frame renders the motion blur's exposure is integrated over (each costs a render).",
+)
 @click.option("--no-crop", is_flag=True, help="Render the whole frame, not just the window around the target.")
 @click.option(
     "--variant",
@@ -237,6 +406,7 @@ def _check_spp(context, parameter, spp: int) -> int:
 @click.option("--force", is_flag=True, help="Overwrite an existing item of the same id.")
 def render(
     preset,
+    config_path,
     rvec,
     tvec,
     spp,
@@ -246,6 +416,19 @@ def render(
     exposure,
     lighting,
     aperture_mm,
+    distortion,
+    model,
+    vignetting,
+    vignetting_falloff,
+    bayer,
+    bayer_gains,
+    demosaic,
+    tone,
+    jpeg_quality,
+    velocity,
+    angular,
+    shutter_ms,
+    subframes,
     no_crop,
     variant,
     sensor_format,
@@ -256,23 +439,63 @@ def render(
 ) -> None:
     """Photograph the checker target at a known pose: radiance EXR, sensor image and ground-truth JSON."""
     from checkerpose import Pose
-    from checkerpose.eval.config import check_render_size, load
+    from checkerpose.eval.config import check_render_size, lens_camera, load
     from checkerpose.render import CheckerScene
+    from checkerpose.render.motion import MotionBlur
     from checkerpose.render.output import photograph
     from checkerpose.render.sensor import SensorModel
 
+    moving = velocity is not None or angular is not None
+    if moving and shutter_ms is None:
+        raise click.UsageError("--velocity and --angular need --shutter-ms, the exposure time of the motion blur")
     try:
-        scenario = load("montecarlo", preset)
-        camera = scenario.camera
-        check_render_size(camera.width, camera.height, spp, names=("width", "height", "--spp"))
+        scenario = load("montecarlo", config_path if config_path is not None else preset)
+    except ValueError as error:
+        raise _failure(error) from error
+    camera = scenario.camera
+    if distortion is not None or model != "opencv":
+        try:
+            camera = lens_camera(camera, distortion or (), model, names=("--dist", "--model"))
+        except ValueError as error:
+            raise click.UsageError(str(error)) from None
+    chain = {
+        "vignetting": vignetting,
+        "vignetting_falloff": vignetting_falloff,
+        "bayer": bayer,
+        "demosaic": demosaic,
+        "tone": tone,
+        "jpeg_quality": jpeg_quality,
+    } | ({"bayer_gains": bayer_gains} if bayer_gains else {})
+    try:
+        sensor = SensorModel.from_names(noise, blur, bits=int(bits), exposure=exposure, **chain)
+        motion = (
+            MotionBlur(velocity or (0.0, 0.0, 0.0), angular or (0.0, 0.0, 0.0), shutter_ms, subframes)
+            if moving
+            else None
+        )
+    except ValueError as error:
+        raise click.ClickException(_sensor_message(error)) from None
+    try:
+        renders = 1 if motion is None or motion.is_static else motion.subframes
+        check_render_size(camera.width, camera.height, spp, ("width", "height", "--spp"), renders, "--subframes")
         if scenario.board is None:
-            raise ValueError(f"preset {preset} has no [render] section: it names no board to photograph")
+            source = config_path if config_path is not None else f"preset {preset}"
+            raise ValueError(f"{source} has no [render] section: it names no board to photograph")
         pose = Pose.from_rvec(scenario.pose.rvec if rvec is None else rvec, scenario.pose.t if tvec is None else tvec)
         settings = RenderSettings(spp=spp, lighting=lighting, crop=not no_crop, aperture_radius_mm=aperture_mm)
-        sensor = SensorModel.from_names(noise, blur, bits=int(bits), exposure=exposure)
         sensor.check_image_size(camera.width, camera.height)  # before rendering
         scene = CheckerScene(camera, scenario.board, settings, variant=variant)
-        truth = photograph(scene, pose, sensor, seed, out_dir, item_id, sensor_format=sensor_format, force=force)
+        truth = photograph(
+            scene,
+            pose,
+            sensor,
+            seed,
+            out_dir,
+            item_id,
+            sensor_format=sensor_format,
+            force=force,
+            motion=motion,
+        )
     except (ValueError, FileExistsError) as error:
         raise _failure(error) from error
     click.echo(
@@ -296,6 +519,10 @@ def render(
     show_default=True,
     help="bop also writes the BOP layout under OUT/bop.",
 )
+@_pipeline_option(
+    "An image pipeline fn(image, metadata) -> image run on each item's sensor image; its output is written as "
+    "the item's image (the config's [pipeline] otherwise)."
+)
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True)
 @click.option(
     "--force",
@@ -305,10 +532,10 @@ def render(
     "is not checkerpose's, nor a file checkerpose did not write.",
 )
 @_progress_option
-def generate(config, preset, count, seed, workers, scheduler, layout, out_dir, force, progress) -> None:
+def generate(config, preset, count, seed, workers, scheduler, layout, pipeline, out_dir, force, progress) -> None:
     """Render a dataset: CONFIG.toml (or --preset) → OUT with a manifest; resumable (a larger --count adds
     items), deterministic."""
-    from checkerpose.eval.config import load, parse_dataset
+    from checkerpose.eval.config import ConfigError, load, parse_dataset
     from checkerpose.eval.dataset import generate as generate_dataset
     from checkerpose.eval.parallel import executor_for
     from checkerpose.eval.tables import format_failed_items
@@ -318,8 +545,15 @@ def generate(config, preset, count, seed, workers, scheduler, layout, out_dir, f
     try:
         dataset = load("dataset", config or preset)
         overrides = {key: value for key, value in (("count", count), ("seed", seed)) if value is not None}
+        if pipeline is not None:
+            overrides["pipeline"] = {"function": pipeline}
         if overrides:
-            dataset = parse_dataset(dataset.raw | overrides)
+            try:
+                dataset = parse_dataset(dataset.raw | overrides)
+            except ConfigError as error:  # e.g. --pipeline with a config's JPEG sensor images
+                if pipeline is None or "[pipeline].function" not in str(error):
+                    raise
+                raise click.UsageError(str(error).replace("[pipeline].function", "--pipeline")) from None
         executor, close = executor_for(scheduler)
         try:
             failures = generate_dataset(
@@ -385,10 +619,25 @@ def generate(config, preset, count, seed, workers, scheduler, layout, out_dir, f
     show_default=True,
     help="Seconds a detector or estimator call may take before it is recorded as a plugin error (0: no limit).",
 )
+@_pipeline_option(
+    "An image pipeline fn(image, metadata) -> image (your ISP, denoiser, compressor) run on each sensor image "
+    "before detection; its failure on an item fails that item's rows."
+)
 @click.option("--force", is_flag=True, help="Overwrite RESULTS and RESULTS_corners.csv (nothing else).")
 @_progress_option
 def run_command(
-    folder, out_path, detectors, estimators, camera_file, target_spec, workers, scheduler, call_timeout, force, progress
+    folder,
+    out_path,
+    detectors,
+    estimators,
+    camera_file,
+    target_spec,
+    workers,
+    scheduler,
+    call_timeout,
+    pipeline,
+    force,
+    progress,
 ) -> None:
     """Score every item × detector × estimator × point subset (all, outer4, three) against the truth.
 
@@ -427,6 +676,7 @@ def run_command(
                 progress=_show_progress(progress),
                 corners=corners,
                 call_timeout_s=call_timeout or None,
+                pipeline=pipeline,
             )
         finally:
             close()
@@ -505,7 +755,16 @@ class UsageFailure(click.ClickException):
     help="Seconds one detector or estimator call may take before the gate stops with a plugin error "
     "(exit 2); default: the suite's call_timeout_s, else 60.",
 )
-def regress(suite, baseline_path, detector, estimator, junit_path, update_baseline, workers, call_timeout) -> None:
+@click.option(
+    "--pipeline",
+    default=None,
+    metavar="MODULE:FUNCTION",
+    help="An image pipeline fn(image, metadata) -> image run on each sensor image before the detector "
+    "(default: the suite's [pipeline]); one that raises or returns no image is an error (exit 2).",
+)
+def regress(
+    suite, baseline_path, detector, estimator, junit_path, update_baseline, workers, call_timeout, pipeline
+) -> None:
     """CI gate: render a fixed suite, run the pipeline, fail (exit 1) on any metric worse than the baseline.
 
     A metric fails only when it is worse than baseline · (1 + rtol) + atol; an improvement is reported.
@@ -519,6 +778,7 @@ def regress(suite, baseline_path, detector, estimator, junit_path, update_baseli
 
     from checkerpose.eval import regress as gate
     from checkerpose.eval.config import ConfigError, ConfigNotFound, load
+    from checkerpose.eval.pipeline import load_pipeline
     from checkerpose.eval.regress import (
         PluginFault,
         RegressError,
@@ -554,6 +814,12 @@ def regress(suite, baseline_path, detector, estimator, junit_path, update_baseli
             check_junit_path(junit_path)
             junit_ok = True
         loaded = load("suite", suite)
+        if pipeline is not None:
+            try:
+                load_pipeline(pipeline)
+            except ValueError as error:
+                raise ValueError(f"--pipeline: {error}") from None
+        chosen_pipeline = pipeline if pipeline is not None else loaded.pipeline
         baseline_file = baseline_path or loaded.default_baseline
         baseline = None
         if not update_baseline:
@@ -566,11 +832,18 @@ def regress(suite, baseline_path, detector, estimator, junit_path, update_baseli
                 click.echo(f"the old baseline is replaced without comparison: {_message(error)}")
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            measured = gate.measure(loaded, detector, estimator, workers=workers, call_timeout_s=call_timeout)
+            measured = gate.measure(
+                loaded,
+                detector,
+                estimator,
+                workers=workers,
+                call_timeout_s=call_timeout,
+                pipeline=chosen_pipeline,
+            )
         for warning in caught:
             click.echo(f"warning: {warning.message}", err=True)
         if update_baseline:
-            write_baseline(baseline_file, loaded, measured, detector, estimator)
+            write_baseline(baseline_file, loaded, measured, detector, estimator, chosen_pipeline)
     except PluginFault as error:
         fail(error, every_case(), "plugin error", error.messages)
     except ConfigNotFound as error:
@@ -583,13 +856,14 @@ def regress(suite, baseline_path, detector, estimator, junit_path, update_baseli
         fail("interrupted (Ctrl-C): nothing was measured", every_case(), "interrupted", exit_code=130)
     except Exception as error:  # a checkerpose bug: an error (exit 2), never a pass or a regression
         fail(f"internal error: {type(error).__name__}: {error}", every_case(), "internal error")
+    methods = f"{detector} × {estimator}" + (f" after pipeline {chosen_pipeline}" if chosen_pipeline else "")
     if update_baseline:
-        click.echo(f"baseline {baseline_file} rewritten for {detector} × {estimator}:")
+        click.echo(f"baseline {baseline_file} rewritten for {methods}:")
         for line in format_baseline_changes(measured, baseline["metrics"] if baseline else None):
             click.echo(line)
         return
     checks = compare(measured, baseline, loaded)
-    click.echo(f"suite {loaded.name}: {detector} × {estimator} against {baseline_file}")
+    click.echo(f"suite {loaded.name}: {methods} against {baseline_file}")
     click.echo(format_checks(checks))
     if junit_path is not None:
         write_junit(checks, junit_path, loaded)

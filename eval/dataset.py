@@ -32,7 +32,7 @@ from pathlib import Path, PurePosixPath
 from tqdm import tqdm
 
 from checkerpose.eval import bop
-from checkerpose.eval.config import DatasetConfig
+from checkerpose.eval.config import ConfigError, DatasetConfig, parse_dataset
 from checkerpose.eval.manifest import (
     FAILURES_FILE,
     MANIFEST_FILE,
@@ -42,11 +42,22 @@ from checkerpose.eval.manifest import (
     read_manifest,
 )
 from checkerpose.eval.parallel import configure_threads, parallel_map
+from checkerpose.eval.pipeline import apply_pipeline, pipeline_metadata, pipeline_provenance
 from checkerpose.eval.sampling import item_pose, item_seed
-from checkerpose.io import FORCE, Argument, ExistingFileError, path_inside, write_json
+from checkerpose.io import (
+    FORCE,
+    Argument,
+    ExistingFileError,
+    JSONFileError,
+    atomic_path,
+    path_inside,
+    read_json,
+    write_json,
+)
 from checkerpose.provenance import provenance
 from checkerpose.render import CheckerScene
-from checkerpose.render.output import item_paths, photograph
+from checkerpose.render.output import item_paths, photograph, write_exr
+from checkerpose.render.sensor import SensorModel
 
 __all__ = [
     "RENDER_VERSIONS",
@@ -77,11 +88,15 @@ def _scene_for(config: DatasetConfig) -> CheckerScene:
 
 
 def make_item(config: DatasetConfig, index: int, out_dir: str, threads: int) -> tuple[int, str]:
-    """Render item ``index`` into ``out_dir`` (a worker task); returns (index, "" or the reason it failed)."""
+    """Render item ``index`` into ``out_dir`` (a worker task); returns (index, "" or the reason it failed).
+
+    With a config's ``pipeline``, the sensor image is then replaced by the pipeline's output
+    (:func:`_apply_pipeline`); a pipeline that raises or returns no image of the item's size fails the item.
+    """
     configure_threads(threads)
     item_id = f"{index:06d}"
     try:
-        photograph(
+        truth = photograph(
             _scene_for(config),
             item_pose(config, index),
             config.sensor,
@@ -90,16 +105,75 @@ def make_item(config: DatasetConfig, index: int, out_dir: str, threads: int) -> 
             item_id,
             sensor_format=config.sensor_format,
             force=True,
+            motion=config.motion,
         )
-    except ValueError as error:  # e.g. a listed pose with the target outside the view
+        if config.pipeline is not None:
+            _apply_pipeline(config, Path(out_dir), item_id, truth)
+    except ValueError as error:  # e.g. a listed pose with the target outside the view, a pipeline's fault
         return index, str(error)
     except Exception as error:  # a renderer or library failure on this item: recorded, the rest is made
         return index, f"{type(error).__name__} while rendering item {item_id}: {error}"
     return index, ""
 
 
-def _complete(out_dir: Path, index: int, sensor_format: str) -> bool:
-    return all(p.exists() for p in item_paths(out_dir, f"{index:06d}", sensor_format).values())
+def _pipeline_record(pipeline: str) -> dict:
+    """What an item's truth (``pipeline``) and the manifest record of the pipeline its image went through."""
+    record = pipeline_provenance(pipeline)
+    return {"function": record["pipeline"], "file": record["pipeline_file"], "sha256": record["pipeline_sha256"]}
+
+
+def _apply_pipeline(config: DatasetConfig, out_dir: Path, item_id: str, truth: dict) -> None:
+    """Replace item ``item_id``'s sensor image by ``config.pipeline``'s output, then record it in its truth.
+
+    The pipeline gets the image as ``run`` reads it (:func:`checkerpose.eval.items.read_image`, colour kept)
+    and :func:`checkerpose.eval.pipeline.pipeline_metadata`. Its output is written losslessly in the item's
+    format: a PNG as uint8 or uint16 as returned (a float image at full scale 1.0 as 16 bits), an EXR as float
+    (integers at full scale 1.0; a colour result as its grey, :func:`checkerpose.eval.pipeline.to_grey`). The
+    truth JSON is rewritten last with ``pipeline`` (function, file, sha256): until then the item is not
+    complete (:func:`_complete`) and is made again.
+
+    Raises
+    ------
+    checkerpose.eval.pipeline.PipelineError
+        The pipeline raised, or returned something other than an image of the item's size (a ValueError).
+    """
+    import cv2
+    import numpy as np
+
+    from checkerpose.eval.items import read_image
+    from checkerpose.eval.pipeline import to_grey
+
+    paths = item_paths(out_dir, item_id, config.sensor_format, config.sensor)
+    image = read_image(paths["image"], grey=False)
+    metadata = pipeline_metadata(item_id, paths["image"].name, config.camera, truth.get("sensor"), image)
+    output = apply_pipeline(config.pipeline, image, metadata)
+    if paths["image"].suffix == ".png":
+        if output.dtype.kind == "f":
+            output = np.rint(np.clip(output, 0.0, 1.0) * 65535).astype(np.uint16)
+        with atomic_path(paths["image"], force=True) as temporary:
+            if not cv2.imwrite(str(temporary), np.ascontiguousarray(output)):
+                raise OSError(f"OpenCV could not write {paths['image']}")
+    else:  # <id>_sensor.exr: float, full scale 1.0
+        grey = to_grey(output)
+        scale = float(np.iinfo(grey.dtype).max) if grey.dtype.kind in "ui" else 1.0
+        write_exr(paths["image"], grey.astype(np.float64) / scale, {}, force=True)
+    truth["pipeline"] = _pipeline_record(config.pipeline) | {"dtype": str(output.dtype)}
+    write_json(paths["truth"], truth, force=True)  # last: the item is complete once its truth names the pipeline
+
+
+def _complete(out_dir: Path, index: int, config: DatasetConfig) -> bool:
+    """Whether item ``index`` has every file; with a pipeline, whether its truth says the pipeline ran."""
+    paths = item_paths(out_dir, f"{index:06d}", config.sensor_format, config.sensor)
+    if not all(p.exists() for p in paths.values()):
+        return False
+    if config.pipeline is None:
+        return True
+    try:
+        truth = read_json(paths["truth"], "the item's truth")
+    except (OSError, JSONFileError):
+        return False
+    record = truth.get("pipeline") if isinstance(truth, dict) else None
+    return isinstance(record, dict) and record.get("function") == config.pipeline
 
 
 # --- the folder: what checkerpose owns there -------------------------------------------------------
@@ -107,9 +181,19 @@ def _complete(out_dir: Path, index: int, sensor_format: str) -> bool:
 _TEMPORARY = re.compile(r"\.(?P<stem>.+)\.[a-z0-9_]{8}\.tmp(?P<suffix>\.[A-Za-z0-9]+)")
 
 
-def _item_files(ids: list[str], sensor_format: str) -> list[str]:
-    """The names of the items' files, relative to the dataset folder."""
-    return [path.name for item_id in ids for path in item_paths(Path(), item_id, sensor_format).values()]
+def _item_files(ids: list[str], sensor_format: str, sensor: SensorModel | None = None) -> list[str]:
+    """The names of the items' files, relative to the dataset folder (``sensor``: JPEG and Bayer items have
+    their own, :func:`checkerpose.render.output.item_paths`)."""
+    return [path.name for item_id in ids for path in item_paths(Path(), item_id, sensor_format, sensor).values()]
+
+
+def _manifest_sensor(manifest: Manifest) -> SensorModel | None:
+    """The sensor of the config a manifest records (it decides the items' file names); None when that config
+    no longer parses (then the files of a sensor at its defaults)."""
+    try:
+        return parse_dataset(manifest.config).sensor
+    except ConfigError:
+        return None
 
 
 def manifest_document(config: DatasetConfig, files: list[str] = ()) -> dict:
@@ -120,7 +204,7 @@ def manifest_document(config: DatasetConfig, files: list[str] = ()) -> dict:
     it: ``failures.json``, the BOP export. These, the items' files and the manifest are all that
     :func:`generate` with ``force`` ever removes.
     """
-    return {
+    document = {
         "schema": MANIFEST_SCHEMA,
         "name": config.name,
         "config": config.raw,
@@ -132,6 +216,9 @@ def manifest_document(config: DatasetConfig, files: list[str] = ()) -> dict:
         "files": sorted(set(files)),
         "versions": provenance(RENDER_VERSIONS),
     }
+    if config.pipeline is not None:  # the function, its file and the file's SHA-256 (ValueError: not loadable)
+        document["pipeline"] = _pipeline_record(config.pipeline)
+    return document
 
 
 def read_own_manifest(out_dir: Path | str) -> Manifest | None:
@@ -166,7 +253,7 @@ def read_own_manifest(out_dir: Path | str) -> Manifest | None:
 def _owned(manifest: Manifest) -> set[str]:
     """Every path, relative to the folder, that ``manifest`` says checkerpose wrote."""
     items, sensor_format = list(manifest.items), manifest.sensor_format
-    owned = {MANIFEST_FILE, *_item_files(items, sensor_format), *manifest.files}
+    owned = {MANIFEST_FILE, *_item_files(items, sensor_format, _manifest_sensor(manifest)), *manifest.files}
     if not manifest.files_recorded:  # written before manifests recorded their other files
         owned.update([FAILURES_FILE, *bop.layout_files(items, sensor_format)])
     return owned
@@ -242,6 +329,14 @@ def _why_not_resumable(manifest: Manifest, config: DatasetConfig) -> str | None:
     versions, current = manifest.versions, provenance(RENDER_VERSIONS)
     if versions != current:
         return f"another config: rendered with {versions}, this is {current}"
+    if config.pipeline is not None:
+        old_pipeline, new_pipeline = manifest.document.get("pipeline"), _pipeline_record(config.pipeline)
+        if not isinstance(old_pipeline, dict) or old_pipeline.get("sha256") != new_pipeline["sha256"]:
+            old_sha = old_pipeline.get("sha256") if isinstance(old_pipeline, dict) else None
+            return (
+                f"another pipeline: {config.pipeline}'s file {new_pipeline['file']} has SHA-256 "
+                f"{str(new_pipeline['sha256'])[:16]}…, the items were made with {str(old_sha)[:16]}…"
+            )
     return None
 
 
@@ -279,7 +374,7 @@ def _prepare_folder(config: DatasetConfig, out_dir: Path, force: bool, export_bo
             )
         replace = reason is not None
     ids = [f"{i:06d}" for i in range(config.count)]
-    planned = {MANIFEST_FILE, FAILURES_FILE, *_item_files(ids, config.sensor_format)}
+    planned = {MANIFEST_FILE, FAILURES_FILE, *_item_files(ids, config.sensor_format, config.sensor)}
     if export_bop:
         bop.check_exportable(config)  # before anything is written or rendered
         planned.update(bop.layout_files(ids, config.sensor_format, config.sensor))
@@ -301,11 +396,14 @@ def _prepare_folder(config: DatasetConfig, out_dir: Path, force: bool, export_bo
         []
         if manifest is None or replace
         else sorted(
-            _existing(out_dir, owned - {MANIFEST_FILE} - set(_item_files(list(manifest.items), config.sensor_format)))
+            _existing(
+                out_dir,
+                owned - {MANIFEST_FILE} - set(_item_files(list(manifest.items), config.sensor_format, config.sensor)),
+            )
         )
     )
     write_json(out_dir / MANIFEST_FILE, manifest_document(config, kept), force=True)
-    return {MANIFEST_FILE, *_item_files(ids, config.sensor_format), *kept}
+    return {MANIFEST_FILE, *_item_files(ids, config.sensor_format, config.sensor), *kept}
 
 
 def _record(out_dir: Path, names: list[str], removed: list[str] = ()) -> None:
@@ -365,7 +463,7 @@ def generate(
     if int(workers) != workers or workers < 1:
         raise ValueError(f"expected workers to be a positive integer, found {workers!r}")
     owned = _prepare_folder(config, out_dir, force, export_bop)
-    todo = [(config, i, str(out_dir)) for i in range(config.count) if not _complete(out_dir, i, config.sensor_format)]
+    todo = [(config, i, str(out_dir)) for i in range(config.count) if not _complete(out_dir, i, config)]
     failures: dict[int, str] = {}
     with tqdm(total=len(todo), desc=f"generate {config.name}", unit="image", disable=not progress) as bar:
         for index, reason in parallel_map(make_item, todo, workers, executor):

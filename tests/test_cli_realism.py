@@ -1,0 +1,401 @@
+"""The checkerpose command, photographic realism: ``render --dist/--model`` and the sensor-chain options reach
+the renderer, ``--pipeline`` reaches ``generate``, ``run`` and ``regress``, a distorted Monte Carlo camera
+comes from its config; a bad value is a usage error naming the option, never a traceback.
+
+The pipelines these tests name live in this module (``test_cli_realism:NAME``; tests/ is on sys.path).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from checkerpose.eval.cli import main
+
+# --- pipelines (fn(image, metadata) -> image) named by the tests -------------------------------------------
+
+
+def negative(image, metadata):
+    """Full scale minus the image."""
+    full = np.iinfo(image.dtype).max if image.dtype.kind == "u" else 1.0
+    return (full - image).astype(image.dtype)
+
+
+def to_8_bits(image, metadata):
+    """The top 8 bits of a 16-bit image, as uint8."""
+    return (image >> 8).astype(np.uint8)
+
+
+def broken(image, metadata):
+    raise RuntimeError("the ISP is broken")
+
+
+# --- a tiny camera and board: 64 × 48 px at f = 160 px, a 4 × 3 board of 20 mm squares 600 mm away ------------
+TINY_CAMERA = """\
+[camera]
+focal_mm = 1.2
+pixel_um = 7.5
+width = 64
+height = 48
+"""
+TINY_MONTECARLO = (
+    """\
+name = "tiny"
+"""
+    + TINY_CAMERA
+    + """{lens}
+[target]
+points = [[-20.0, -10.0], [20.0, -10.0], [20.0, 10.0], [-20.0, 10.0]]
+[pose]
+tilt_deg = 30.0
+distance_mm = 600.0
+roll_deg = 10.0
+[noise]
+sigma_px = 0.2
+[render]
+squares_x = 4
+squares_y = 3
+square_mm = 20.0
+"""
+)
+TINY_DATASET = (
+    """\
+name = "tiny"
+count = 2
+seed = 11
+"""
+    + TINY_CAMERA
+    + """{lens}
+[target]
+squares_x = 4
+squares_y = 3
+square_mm = 20.0
+[poses]
+distance_mm = [550.0, 650.0]
+tilt_deg = [10.0, 30.0]
+[render]
+spp = 1
+[sensor]
+bits = 16
+"""
+)
+
+LENS = [-0.1, 0.02, 0.001, -0.002, 0.003]
+
+
+def _write(path: Path, text: str) -> Path:
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def _lens_lines(dist=LENS, model="opencv") -> str:
+    return f"distortion = {list(dist)}\nmodel = {model!r}".replace("'", '"')
+
+
+def _distorted_rendering_available() -> bool:
+    try:
+        import checkerpose.render.distorted_sensor  # noqa: F401  (the distorted render, issue 11)
+    except ImportError:
+        return False
+    return True
+
+
+needs_distorted_render = pytest.mark.skipif(
+    not _distorted_rendering_available(), reason="the distorted render (render/distorted_sensor.py) is not there yet"
+)
+
+
+# --- render ------------------------------------------------------------------------------------------------
+@needs_distorted_render
+@pytest.mark.parametrize(
+    "dist, model, project",
+    [
+        (LENS, "opencv", cv2.projectPoints),
+        ([0.05, -0.01, 0.002, 0.0], "fisheye", cv2.fisheye.projectPoints),
+    ],
+)
+def test_render_dist_writes_the_distorted_truth_opencv_projects(tmp_path, dist, model, project):
+    config = _write(tmp_path / "tiny.toml", TINY_MONTECARLO.format(lens=""))
+    out = tmp_path / "out"
+    args = ["render", "--config", str(config), "--spp", "1", "--out", str(out), "--model", model, "--dist"]
+    result = CliRunner().invoke(main, [*args, *map(str, dist), "--bayer", "RGGB", "--tone", "srgb"])
+    assert result.exit_code == 0, result.output
+    truth = json.loads((out / "000000.json").read_text())
+    assert truth["dist"] == dist and truth["camera_model"] == model
+    assert truth["sensor"]["bayer"] == "RGGB" and truth["sensor"]["tone"] == "srgb"
+    assert (out / "000000_raw.png").exists()  # the Bayer mosaic
+    points = np.asarray(truth["object_points"], dtype=np.float64).reshape(-1, 1, 3)
+    K, rvec, t = np.asarray(truth["K"]), np.asarray(truth["rvec"]), np.asarray(truth["t"])
+    expected, _ = project(points, rvec.reshape(3, 1), t.reshape(3, 1), K, np.asarray(dist, dtype=np.float64))
+    assert np.abs(np.asarray(truth["corners"]) - expected.reshape(-1, 2)).max() < 1e-9
+
+
+def test_render_takes_the_sensor_chain_and_a_lens_from_a_config(tmp_path):
+    # JPEG at quality 70 on 8 bits; the lens comes from the config's [camera] (no --dist)
+    config = _write(tmp_path / "tiny.toml", TINY_MONTECARLO.format(lens=_lens_lines()))
+    out = tmp_path / "out"
+    args = ["render", "--config", str(config), "--spp", "1", "--out", str(out), "--bits", "8", "--jpeg-quality", "70"]
+    result = CliRunner().invoke(main, [*args, "--vignetting", "cos4", "--vignetting-falloff", "0.2"])
+    if not _distorted_rendering_available():
+        pytest.skip("the distorted render (render/distorted_sensor.py) is not there yet")
+    assert result.exit_code == 0, result.output
+    truth = json.loads((out / "000000.json").read_text())
+    assert truth["image"] == "000000.jpg" and truth["dist"] == LENS
+    sensor = truth["sensor"]
+    assert (sensor["jpeg_quality"], sensor["bits"], sensor["vignetting"], sensor["vignetting_falloff"]) == (
+        70,
+        8,
+        "cos4",
+        0.2,
+    )
+    assert cv2.imread(str(out / "000000.jpg"), cv2.IMREAD_UNCHANGED).shape == (48, 64)
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--dist", "0.1", "0", "0"], "--dist: expected 4 or 5 or 8 or 12 opencv distortion coefficients, found 3"),
+        (["--dist", *["0.01"] * 14], "found 14 (the 14-coefficient tilted-sensor model is not supported)"),
+        (["--dist", "-0.1", "nan", "0", "0"], "Invalid value for '--dist': expected finite numbers, found 'nan'"),
+        (["--dist", "-0.1", "0", "0", "x"], "Got unexpected extra argument (x)"),
+        (["--dist", "-0.1,0,0,zero"], "Invalid value for '--dist': expected finite numbers, found 'zero'"),
+        # horn1999's corners are 0.38 (normalised) from the centre; k1 = -2 folds at r_d = 0.27 (r = 1/√6)
+        (["--dist", "-2", "0", "0", "0"], "--dist = [-2.0, 0.0, 0.0, 0.0] (--model 'opencv') cannot be used over"),
+        (["--model", "fisheye"], "expected --dist to hold the 4 fisheye coefficients (k1 k2 k3 k4) with --model"),
+        (["--model", "kannala"], "Invalid value for '--model'"),
+        (["--bayer", "RGBG"], "Invalid value for '--bayer'"),
+        (["--demosaic", "vng"], "Invalid value for '--demosaic'"),
+        (["--tone", "gamma"], "Invalid value for '--tone'"),
+        (["--vignetting", "cos3"], "Invalid value for '--vignetting'"),
+        (["--vignetting-falloff", "1"], "Invalid value for '--vignetting-falloff'"),
+        (["--jpeg-quality", "101"], "Invalid value for '--jpeg-quality'"),
+        (["--jpeg-quality", "-1"], "Invalid value for '--jpeg-quality'"),
+        (["--jpeg-quality", "50.5"], "Invalid value for '--jpeg-quality'"),
+        (["--bayer-gains", "1", "0", "1"], "Invalid value for '--bayer-gains'"),
+        (["--velocity", "10", "0", "0"], "--velocity and --angular need --shutter-ms"),
+        (["--velocity", "10", "0", "0", "--shutter-ms", "0"], "Invalid value for '--shutter-ms'"),
+        (["--angular", "1", "0", "0", "--shutter-ms", "5", "--subframes", "0"], "Invalid value for '--subframes'"),
+    ],
+)
+def test_render_refuses_a_bad_lens_or_sensor_option_as_a_usage_error(tmp_path, args, message):
+    result = CliRunner().invoke(main, ["render", "--out", str(tmp_path / "out"), *args])
+    assert result.exit_code == 2 and message in result.output, result.output
+    assert "Traceback" not in result.output and not (tmp_path / "out").exists()
+
+
+def test_render_names_its_options_in_a_sensor_models_refusal(tmp_path):
+    # JPEG holds 8 bits: the sensor model refuses it on 16 (its message, with the fields named as options)
+    result = CliRunner().invoke(main, ["render", "--out", str(tmp_path / "out"), "--jpeg-quality", "50"])
+    assert result.exit_code == 1 and "expected --jpeg-quality 0 with a 16-bit sensor image" in result.output
+    assert "use --tone 'srgb' or --bits 8" in result.output and "Traceback" not in result.output
+
+
+def test_the_greedy_dist_option_takes_negative_numbers_and_stops_at_the_next_option(tmp_path):
+    # --dist takes every number after it (negative ones too), then --model is an option again; a fold is refused
+    # after parsing: the message shows the coefficients as parsed
+    result = CliRunner().invoke(
+        main, ["render", "--out", str(tmp_path / "o"), "--dist", "-3", "-0.5", "0.25", "-1e-3", "--model", "opencv"]
+    )
+    assert result.exit_code == 2 and "--dist = [-3.0, -0.5, 0.25, -0.001]" in result.output, result.output
+
+
+def test_render_motion_options_reach_the_renderer(tmp_path):
+    config = _write(tmp_path / "tiny.toml", TINY_MONTECARLO.format(lens=""))
+    out = tmp_path / "out"
+    args = ["render", "--config", str(config), "--spp", "1", "--out", str(out), "--velocity", "100", "0", "-50"]
+    result = CliRunner().invoke(main, [*args, "--angular", "0", "2", "0", "--shutter-ms", "4", "--subframes", "2"])
+    assert result.exit_code == 0, result.output
+    motion = json.loads((out / "000000.json").read_text())["motion"]
+    assert motion == {
+        "velocity_mm_s": [100.0, 0.0, -50.0],
+        "angular_deg_s": [0.0, 2.0, 0.0],
+        "exposure_ms": 4.0,
+        "subframes": 2,
+        "truth": "pose at mid-exposure",
+    }
+
+
+def test_generate_takes_motion_from_the_config(tmp_path):
+    config = _write(
+        tmp_path / "moving.toml",
+        TINY_DATASET.format(lens="").replace("count = 2", "count = 1")
+        + "[motion]\nvelocity_mm_s = [0.0, 80.0, 0.0]\nexposure_ms = 5.0\nsubframes = 2\n",
+    )
+    result = CliRunner().invoke(main, ["generate", str(config), "--out", str(tmp_path / "data"), "--no-progress"])
+    assert result.exit_code == 0, result.output
+    motion = json.loads((tmp_path / "data" / "000000.json").read_text())["motion"]
+    assert (motion["velocity_mm_s"], motion["exposure_ms"], motion["subframes"]) == ([0.0, 80.0, 0.0], 5.0, 2)
+
+
+# --- montecarlo: a distorted camera from the scenario ---------------------------------------------------------
+def test_montecarlo_takes_a_distorted_camera_from_its_config(tmp_path):
+    text = TINY_MONTECARLO.format(lens=_lens_lines()).replace("width = 64\nheight = 48", "width = 640\nheight = 480")
+    config = _write(tmp_path / "mc.toml", text.replace("focal_mm = 1.2", "focal_mm = 6.0"))
+    out = tmp_path / "mc.json"
+    args = ["montecarlo", "--config", str(config), "--trials", "20", "--estimator", "perspective", "--json", str(out)]
+    result = CliRunner().invoke(main, args)
+    assert result.exit_code == 0, result.output
+    document = json.loads(out.read_text())
+    assert document["scenario"]["camera"]["dist"] == LENS and document["scenario"]["camera"]["camera_model"] == "opencv"
+    bad = _write(tmp_path / "bad.toml", text.replace("distortion = [", "distortion = [0.0, "))
+    result = CliRunner().invoke(main, ["montecarlo", "--config", str(bad), "--trials", "5"])
+    assert result.exit_code == 1 and f"{bad}: [camera].distortion: expected 4 or 5 or 8 or 12" in result.output
+
+
+# --- generate / run / regress --pipeline ------------------------------------------------------------------
+def _generate(tmp_path: Path, out: Path, *extra: str, lens: str = "") -> object:
+    config = _write(tmp_path / "tiny_dataset.toml", TINY_DATASET.format(lens=lens))
+    return CliRunner().invoke(main, ["generate", str(config), "--out", str(out), "--no-progress", *extra])
+
+
+def test_generate_pipeline_writes_its_output_as_each_items_image_and_records_it(tmp_path):
+    plain, processed = tmp_path / "plain", tmp_path / "processed"
+    assert _generate(tmp_path, plain).exit_code == 0
+    result = _generate(tmp_path, processed, "--pipeline", "test_cli_realism:negative")
+    assert result.exit_code == 0, result.output
+    for item in ("000000", "000001"):
+        original = cv2.imread(str(plain / f"{item}.png"), cv2.IMREAD_UNCHANGED)
+        image = cv2.imread(str(processed / f"{item}.png"), cv2.IMREAD_UNCHANGED)
+        assert original.dtype == image.dtype == np.uint16 and original.max() > original.min()
+        assert np.array_equal(image, 65535 - original)  # the same render (same seed), through the pipeline
+        truth = json.loads((processed / f"{item}.json").read_text())
+        assert truth["pipeline"]["function"] == "test_cli_realism:negative"
+        assert truth["pipeline"]["sha256"] and truth["pipeline"]["dtype"] == "uint16"
+        assert "pipeline" not in json.loads((plain / f"{item}.json").read_text())
+    manifest = json.loads((processed / "manifest.json").read_text())
+    assert manifest["config"]["pipeline"] == {"function": "test_cli_realism:negative"}
+    assert manifest["pipeline"]["function"] == "test_cli_realism:negative"
+    # resumed: nothing to make again (the truth names the pipeline); another pipeline is another config
+    before = (processed / "000000.png").stat().st_mtime_ns
+    assert _generate(tmp_path, processed, "--pipeline", "test_cli_realism:negative").exit_code == 0
+    assert (processed / "000000.png").stat().st_mtime_ns == before
+    result = _generate(tmp_path, processed, "--pipeline", "test_cli_realism:to_8_bits")
+    assert result.exit_code == 1 and "[pipeline].function: 'test_cli_realism:negative' → " in result.output
+    # an 8-bit result is written as an 8-bit PNG
+    result = _generate(tmp_path, processed, "--pipeline", "test_cli_realism:to_8_bits", "--force")
+    assert result.exit_code == 0, result.output
+    image = cv2.imread(str(processed / "000001.png"), cv2.IMREAD_UNCHANGED)
+    original = cv2.imread(str(plain / "000001.png"), cv2.IMREAD_UNCHANGED)
+    assert image.dtype == np.uint8 and np.array_equal(image, (original >> 8).astype(np.uint8))
+
+
+def test_generate_pipeline_on_exr_sensor_images_writes_float_exr(tmp_path):
+    from checkerpose.eval.items import read_image
+
+    text = (
+        TINY_DATASET.format(lens="").replace("count = 2", "count = 1").replace("bits = 16", 'bits = 16\nformat = "exr"')
+    )
+    config = _write(tmp_path / "exr.toml", text)
+    for folder, extra in (("plain", []), ("processed", ["--pipeline", "test_cli_realism:negative"])):
+        result = CliRunner().invoke(
+            main, ["generate", str(config), "--out", str(tmp_path / folder), "--no-progress", *extra]
+        )
+        assert result.exit_code == 0, result.output
+    original = read_image(tmp_path / "plain" / "000000_sensor.exr")
+    image = read_image(tmp_path / "processed" / "000000_sensor.exr")
+    assert original.max() > original.min() and np.array_equal(image, (1.0 - original).astype(np.float32))
+
+
+def test_generate_owns_the_jpeg_and_raw_mosaic_of_its_items(tmp_path):
+    out = tmp_path / "data"
+    chain = 'bits = 16\nbayer = "RGGB"\ntone = "srgb"\njpeg_quality = 80'
+    config = _write(tmp_path / "jpeg.toml", TINY_DATASET.format(lens="").replace("bits = 16", chain))
+    assert CliRunner().invoke(main, ["generate", str(config), "--out", str(out), "--no-progress"]).exit_code == 0
+    made = {"000000.jpg", "000000_raw.png", "000000.exr", "000000.json", "000001.jpg", "000001_raw.png"}
+    assert made <= {p.name for p in out.iterdir()}
+    before = (out / "000000.jpg").stat().st_mtime_ns
+    assert CliRunner().invoke(main, ["generate", str(config), "--out", str(out), "--no-progress"]).exit_code == 0
+    assert (out / "000000.jpg").stat().st_mtime_ns == before  # complete items (their .jpg) are not made again
+    (out / "mine.jpg").write_bytes(b"a user's file")
+    plain = _write(tmp_path / "plain.toml", TINY_DATASET.format(lens=""))
+    result = CliRunner().invoke(main, ["generate", str(plain), "--out", str(out), "--no-progress", "--force"])
+    assert result.exit_code == 0, result.output
+    names = {p.name for p in out.iterdir()}
+    assert not any(n.endswith(".jpg") or n.endswith("_raw.png") for n in names - {"mine.jpg"})  # removed as owned
+    assert "mine.jpg" in names and {"000000.png", "000001.png"} <= names
+
+
+def test_generate_records_a_broken_pipeline_as_failed_items(tmp_path):
+    out = tmp_path / "broken"
+    result = _generate(tmp_path, out, "--pipeline", "test_cli_realism:broken")
+    assert result.exit_code == 1 and "no item could be made" in result.output, result.output
+    failures = json.loads((out / "failures.json").read_text())
+    assert failures.keys() == {"000000", "000001"}
+    assert "pipeline test_cli_realism:broken raised RuntimeError: the ISP is broken" in failures["000000"]
+
+
+@pytest.mark.parametrize("command", ["generate", "run", "regress"])
+@pytest.mark.parametrize(
+    "pipeline, message",
+    [("nocolon", "expected 'module:function'"), ("no_such_module_here:f", "cannot import module")],
+)
+def test_a_pipeline_that_cannot_be_loaded_is_a_usage_error(tmp_path, command, pipeline, message, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    args = {
+        "generate": ["generate", "--preset", "small", "--out", "data"],
+        "run": ["run", ".", "--out", "r.csv"],
+        "regress": ["regress"],
+    }[command]
+    result = CliRunner().invoke(main, [*args, "--pipeline", pipeline])
+    assert result.exit_code == 2 and message in result.output and "--pipeline" in result.output, result.output
+    assert "Traceback" not in result.output and not (tmp_path / "data").exists() and not (tmp_path / "r.csv").exists()
+
+
+def test_generate_pipeline_with_jpeg_sensor_images_is_a_usage_error(tmp_path):
+    result = CliRunner().invoke(
+        main,
+        ["generate", "--preset", "realism", "--out", str(tmp_path / "d"), "--pipeline", "test_cli_realism:negative"],
+    )
+    assert result.exit_code == 2 and "expected [sensor].jpeg_quality = 0 with --pipeline" in result.output, (
+        result.output
+    )
+    assert not (tmp_path / "d").exists()
+
+
+def test_run_pipeline_reaches_every_item(tmp_path):
+    data = tmp_path / "data"
+    assert _generate(tmp_path, data).exit_code == 0
+    out = tmp_path / "r.csv"
+    args = ["run", str(data), "--out", str(out), "--detector", "classic", "--estimator", "perspective"]
+    result = CliRunner().invoke(main, [*args, "--pipeline", "test_cli_realism:broken", "--no-progress"])
+    assert result.exit_code == 0, result.output
+    lines = out.read_text().splitlines()[1:]
+    assert sorted(line.split(",")[0] for line in lines) == ["000000", "000001"]  # each item failed, before its subsets
+    assert all(line.split(",")[5] == "false" for line in lines)
+    assert all("pipeline test_cli_realism:broken raised RuntimeError: the ISP is broken" in line for line in lines)
+
+
+@pytest.mark.parametrize(
+    "suite_pipeline, option, expected",
+    [
+        (None, None, None),
+        ("test_cli_realism:negative", None, "test_cli_realism:negative"),
+        ("test_cli_realism:negative", "test_cli_realism:to_8_bits", "test_cli_realism:to_8_bits"),
+    ],
+)
+def test_regress_passes_the_option_or_the_suites_pipeline_to_the_gate(
+    tmp_path, monkeypatch, suite_pipeline, option, expected
+):
+    from checkerpose.eval import regress as gate
+
+    suite = (Path(__file__).parents[1] / "eval" / "presets" / "suites" / "ci.toml").read_text(encoding="utf-8")
+    if suite_pipeline:
+        suite = suite.replace("[tolerances]", f'[pipeline]\nfunction = "{suite_pipeline}"\n\n[tolerances]', 1)
+    path = _write(tmp_path / "ci.toml", suite)
+    seen = {}
+
+    def measure(loaded, detector, estimator, **kwargs):
+        seen.update(kwargs, suite_pipeline=loaded.pipeline)
+        raise gate.RegressError("measured nothing: a stand-in for the gate")
+
+    monkeypatch.setattr(gate, "measure", measure)
+    monkeypatch.setattr(gate, "load_baseline", lambda *args: {})
+    args = ["regress", "--suite", str(path)] + (["--pipeline", option] if option else [])
+    result = CliRunner().invoke(main, args)
+    assert result.exit_code == 2 and "a stand-in for the gate" in result.output, result.output
+    assert seen["pipeline"] == expected and seen["suite_pipeline"] == suite_pipeline
