@@ -284,6 +284,21 @@ def test_generate_pipeline_writes_its_output_as_each_items_image_and_records_it(
     assert image.dtype == np.uint8 and np.array_equal(image, (original >> 8).astype(np.uint8))
 
 
+def test_a_changed_pipeline_file_is_not_resumed(tmp_path, monkeypatch):
+    module = tmp_path / "my_isp_for_resume.py"
+    module.write_text("def develop(image, metadata):\n    return image\n", encoding="utf-8")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    out = tmp_path / "data"
+    args = ("--count", "1", "--pipeline", "my_isp_for_resume:develop")
+    assert _generate(tmp_path, out, *args).exit_code == 0
+    assert _generate(tmp_path, out, *args).exit_code == 0  # the same file: resumed
+    module.write_text("def develop(image, metadata):\n    return image  # changed\n", encoding="utf-8")
+    result = _generate(tmp_path, out, *args)
+    assert result.exit_code == 1 and "another pipeline: my_isp_for_resume:develop's file" in result.output, (
+        result.output
+    )
+
+
 def test_generate_pipeline_on_exr_sensor_images_writes_float_exr(tmp_path):
     from checkerpose.eval.items import read_image
 
