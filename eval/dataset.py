@@ -42,7 +42,7 @@ from checkerpose.eval.manifest import (
     read_manifest,
 )
 from checkerpose.eval.parallel import configure_threads, parallel_map
-from checkerpose.eval.pipeline import apply_pipeline, pipeline_metadata, pipeline_provenance
+from checkerpose.eval.pipeline import apply_pipeline, load_pipeline, pipeline_metadata, pipeline_provenance
 from checkerpose.eval.sampling import item_pose, item_seed
 from checkerpose.io import (
     FORCE,
@@ -462,6 +462,8 @@ def generate(
     out_dir = Path(out_dir)
     if int(workers) != workers or workers < 1:
         raise ValueError(f"expected workers to be a positive integer, found {workers!r}")
+    if config.pipeline is not None:
+        load_pipeline(config.pipeline)  # a ValueError naming it before the folder is touched
     owned = _prepare_folder(config, out_dir, force, export_bop)
     todo = [(config, i, str(out_dir)) for i in range(config.count) if not _complete(out_dir, i, config)]
     failures: dict[int, str] = {}

@@ -284,6 +284,13 @@ def test_generate_pipeline_writes_its_output_as_each_items_image_and_records_it(
     assert image.dtype == np.uint8 and np.array_equal(image, (original >> 8).astype(np.uint8))
 
 
+def test_a_configs_pipeline_that_cannot_be_loaded_touches_no_folder(tmp_path):
+    config = _write(tmp_path / "p.toml", TINY_DATASET.format(lens="") + '[pipeline]\nfunction = "no_such_isp:f"\n')
+    result = CliRunner().invoke(main, ["generate", str(config), "--out", str(tmp_path / "data")])
+    assert result.exit_code == 1 and "cannot use pipeline 'no_such_isp:f': cannot import module" in result.output
+    assert not (tmp_path / "data").exists() and "Traceback" not in result.output
+
+
 def test_a_changed_pipeline_file_is_not_resumed(tmp_path, monkeypatch):
     module = tmp_path / "my_isp_for_resume.py"
     module.write_text("def develop(image, metadata):\n    return image\n", encoding="utf-8")
