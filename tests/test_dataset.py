@@ -245,8 +245,8 @@ def test_photographs_with_lens_distortion_are_undistorted_before_estimation(one_
 
     detected = classic(distorted, item.target).corners
     undistorted = cv2.undistortPoints(detected.reshape(-1, 1, 2), K, dist, P=K).reshape(-1, 2)
-    good = estimate_perspective(item.target.corners(), undistorted, item.camera)
-    exact = project(item.target.corners(), pose, item.camera)
+    good = estimate_perspective(item.target.corners(), undistorted, item.camera.pinhole)
+    exact = project(item.target.corners(), pose, item.camera.pinhole)
     assert np.max(np.linalg.norm(detected - exact, axis=1)) > 1.5  # the distortion is really there …
     np.testing.assert_allclose(undistorted, exact, atol=0.3)  # … and undistortion removes it
     assert np.degrees(attitude_error(good.pose.R, pose.R)) < 0.2
