@@ -29,6 +29,14 @@ On three points ``perspective``, ``church``, ``cv_sqpnp`` and ``cv_ap3p``
 return several poses that fit exactly, in no order of preference
 (:attr:`EstimatorSpec.several_exact_fits`): the data cannot choose among them.
 
+Every estimator takes a camera with lens distortion (``Camera(..., distortion=..., model=...)``,
+OpenCV's model or its fisheye) and the image points as photographed, in distorted pixels
+(:mod:`checkerpose.estimate._distortion`): the points are undistorted exactly with the camera's model,
+the method runs on ``camera.pinhole``, and every candidate is judged — RMS, plausibility limit, order —
+in distorted pixels; ``perspective`` (and ``perspective_batch``) then minimise the image error in the
+distorted pixels themselves, with the covariance from the distorted Jacobian. A point the model cannot
+undistort (past a fold) makes the estimate a failure naming the point.
+
 Every estimator refuses — a falsy :class:`Estimate` with the reason — a target
 too close to degenerate for any pose to be trusted: three points near one
 line, or all but one of N ≥ 4 points near one line (conditioning below

@@ -29,7 +29,8 @@ from numpy.typing import NDArray
 
 from checkerpose import Camera, Pose
 from checkerpose.estimate import _kernels
-from checkerpose.rotations import _ORTHONORMAL_TOL
+from checkerpose.projection import pose_jacobian
+from checkerpose.rotations import _ORTHONORMAL_TOL, attitude_error
 
 __all__ = [
     "MAX_RMS_PX",
@@ -41,6 +42,8 @@ __all__ = [
     "judge_each",
     "kept_candidates",
     "no_candidate_reason",
+    "pose_covariance",
+    "same_pose",
     "why_not_an_estimate",
 ]
 
@@ -180,6 +183,23 @@ def why_not_an_estimate(value: object) -> str:
     return ""
 
 
+def same_pose(a: tuple[NDArray, NDArray], b: tuple[NDArray, NDArray]) -> bool:
+    """Whether two (R, t) are one local minimum: within 1e-7 rad, and 1e-7 of the distance (or 1e-7 mm)."""
+    return attitude_error(a[0], b[0]) < 1e-7 and np.linalg.norm(a[1] - b[1]) <= 1e-7 * max(np.linalg.norm(a[1]), 1.0)
+
+
+def pose_covariance(
+    object_points: NDArray, pose: Pose, camera: Camera, variance: float | None
+) -> NDArray[np.float64] | None:
+    """σ²(JᵀJ)⁻¹ over (ω rad, t mm), J = :func:`~checkerpose.projection.pose_jacobian` (through the lens
+    model where the camera has one); None without a variance or where ``cond(JᵀJ) ≥ 1e14``."""
+    if variance is None:
+        return None
+    J = pose_jacobian(object_points, pose, camera)
+    information = J.T @ J
+    return variance * np.linalg.inv(information) if np.linalg.cond(information) < 1e14 else None
+
+
 def failure(method: str, reason: str, iterations: int = 0) -> Estimate:
     """A failed Estimate with its reason."""
     return Estimate(ok=False, reason=reason, method=method, iterations=iterations)
@@ -212,6 +232,7 @@ def check_candidates(
     image_points : ndarray, shape (N, 2) or (K, N, 2)
         Pixels: the same for every candidate, or one set per candidate.
     camera : Camera
+        With lens distortion the RMS is in the distorted pixels (``Camera.project``).
 
     Returns
     -------
@@ -250,7 +271,22 @@ def check_candidates(
         rms,
         codes,
     )
+    if camera.is_distorted:  # the kernel's RMS is the pinhole's: the kept candidates' in distorted pixels
+        _distorted_rms(R, t, points, image_points, camera, codes == _kernels.CANDIDATE_OK, rms)
     return rms, _CANDIDATE_PROBLEMS[codes]
+
+
+def _distorted_rms(
+    R: NDArray, t: NDArray, points: NDArray, image_points: NDArray, camera: Camera, kept: NDArray, rms: NDArray
+) -> None:
+    """``rms[kept]`` = the reprojection RMS (px) through the camera's lens model (``Camera.project``) of the
+    candidates ``kept`` (every point in front of the camera), R (K, 3, 3), t (K, 3), points (N, 3), image
+    points (K, N, 2)."""
+    if not kept.any():
+        return
+    camera_points = np.einsum("kij,nj->kni", R[kept], points) + t[kept][:, None, :]
+    difference = camera.project(camera_points) - image_points[kept]
+    rms[kept] = np.sqrt(np.mean(np.sum(difference * difference, axis=2), axis=1))
 
 
 #: :func:`check_candidates`' words for the kernel's codes (CANDIDATE_OK, _NON_FINITE, _NOT_A_ROTATION, _BEHIND).

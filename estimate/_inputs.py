@@ -33,6 +33,7 @@ __all__ = [
     "kernel_layout",
     "object_points_array",
     "remembered_planar_target",
+    "require_pinhole",
     "target_conditioning",
 ]
 
@@ -51,6 +52,23 @@ def check_camera(camera: object) -> Camera:
     if not isinstance(camera, Camera):
         raise ValueError(f"expected a checkerpose.Camera, found {type(camera).__name__}")
     return camera
+
+
+def require_pinhole(camera: object, where: str) -> None:
+    """Refuse a distorted camera where only the pinhole intrinsics fx, fy, cx, cy are read (the methods
+    themselves and their compiled kernels; :mod:`checkerpose.estimate._distortion` hands them the
+    undistorted points and ``camera.pinhole``).
+
+    Raises
+    ------
+    ValueError
+        ``camera`` has lens distortion: the code at ``where`` would silently treat it as a pinhole.
+    """
+    if getattr(camera, "distortion", None):
+        raise ValueError(
+            f"expected a pinhole camera in {where}, found one with {camera.model} lens distortion: "
+            f"estimate through the public estimator, which undistorts the points first"
+        )
 
 
 def _check_spread(points: NDArray, what: str) -> None:
@@ -346,6 +364,7 @@ def correspondences(
     object_points, image_points, camera
     """
     camera = check_camera(camera)
+    require_pinhole(camera, "an estimator's pinhole method")
     obj = object_points_array(object_points, min_points, planar)
     leading = (np.shape(image_points)[0],) if batch and np.ndim(image_points) == 3 else ()
     if batch and not leading:

@@ -157,8 +157,8 @@ def _covariance(JtJ_q, variance, covariance):
 
 def _checked_points(object_points: ArrayLike, image_points: ArrayLike, camera: object):
     """The validated (obj, img) of the fast path, or None where the general path must check them."""
-    if type(camera) is not Camera:  # a subclass may normalise differently
-        return None
+    if type(camera) is not Camera or camera.distortion:  # a subclass may normalise differently; the kernels
+        return None  # read fx, fy, cx, cy only (a distorted camera: estimate/_distortion.py, never here)
     target = remembered_planar_target(object_points)
     if target is None or target[1] or len(target[0]) < 4:  # refused, near-degenerate, or too few for a start
         return None

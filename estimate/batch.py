@@ -16,6 +16,10 @@ same (best) pose when it does.
   :func:`~checkerpose.estimate.perspective` itself, which falls back to the
   60 icosahedral starts. That runs in Python, a few ms per such trial; with
   Gaussian noise on a sane target it is rare (``restarted`` says which).
+* With lens distortion both take the single estimators' path trial by trial
+  (:func:`checkerpose.estimate._distortion.lens_aware_batch`): the points undistorted, the pinhole
+  kernels, for ``perspective_batch`` the refinement on the distorted image error (vectorised over the
+  trials), the check in distorted pixels; a trial with a point the lens cannot undistort fails alone.
 * Where the single estimator would refuse a trial's input with a ValueError
   (its image points on one line), the batch records that message as the
   trial's failure instead of stopping every trial.
@@ -30,6 +34,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from checkerpose import Camera
 from checkerpose.estimate import _kernels
+from checkerpose.estimate._distortion import lens_aware_batch
 from checkerpose.estimate._estimate import MAX_RMS_PX, judge_each
 from checkerpose.estimate._inputs import correspondences, degeneracy_reason
 from checkerpose.estimate._spec import estimator_docstring
@@ -145,6 +150,7 @@ def _result(R, t, rms, iterations, reasons, restarted, max_rms_px) -> BatchEstim
     return BatchEstimate(R, t, ok, rms, iterations, reasons, restarted, max_rms_px)
 
 
+@lens_aware_batch()
 @estimator_docstring(min_points=projective.min_points, trials=True)
 def projective_batch(
     object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *, max_rms_px: float = MAX_RMS_PX
@@ -165,6 +171,7 @@ def projective_batch(
     return _result(R, t, rms, np.zeros(B, dtype=np.int64), reasons, np.zeros(B, dtype=bool), max_rms_px)
 
 
+@lens_aware_batch(refine=True)
 @estimator_docstring(min_points=projective.min_points, trials=True)
 def perspective_batch(
     object_points: ArrayLike,

@@ -66,8 +66,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from checkerpose import Camera, Pose
 from checkerpose.estimate import _church_kernels, _p3p_kernels
+from checkerpose.estimate._distortion import lens_aware
 from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, failure, finish
-from checkerpose.estimate._inputs import correspondences, degeneracy_reason, remembered_planar_target
+from checkerpose.estimate._inputs import correspondences, degeneracy_reason, remembered_planar_target, require_pinhole
 from checkerpose.estimate._spec import estimator_metadata
 from checkerpose.estimate.absolute_orientation import absolute_orientation, matrix_orientation
 from checkerpose.rotations import _ORTHONORMAL_TOL
@@ -166,6 +167,7 @@ def church_candidates(obj3: NDArray, img3: NDArray, camera: Camera, rotation: st
     """
     if rotation not in ("horn", "matrix"):
         raise ValueError(f"expected rotation 'horn' or 'matrix', found {rotation!r}")
+    require_pinhole(camera, "church_candidates")
     normalised = camera.normalise(img3)
     rays = np.column_stack([normalised, np.ones(3)])
     rays /= np.linalg.norm(rays, axis=1, keepdims=True)
@@ -196,8 +198,8 @@ def _fast_estimate(
     decided to rounding here: then the general path runs, and raises or fails in its own words. A
     success is the general path's Estimate: the same poses in the same order (to rounding), the same RMS.
     """
-    if type(camera) is not Camera or not _church_kernels.kernels_as_compiled():  # a subclass may normalise differently
-        return None
+    if type(camera) is not Camera or camera.distortion or not _church_kernels.kernels_as_compiled():
+        return None  # a subclass may normalise differently; the kernel reads fx, fy, cx, cy only
     target = remembered_planar_target(object_points)
     n = estimator.exact_points
     if target is None or target[1] or len(target[0]) != n:  # refused, near-degenerate, or the wrong count
@@ -254,6 +256,7 @@ def _church_estimate(
     )
 
 
+@lens_aware()
 @estimator_metadata(
     min_points=3, exact_points=3, several_exact_fits=True, method="Church's tripod method, all solutions"
 )
@@ -287,6 +290,7 @@ def church(
     )
 
 
+@lens_aware()
 @estimator_metadata(min_points=4, exact_points=4, method="Church on three points, the fourth chooses")
 def church4(
     object_points: ArrayLike,

@@ -27,8 +27,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from checkerpose import Camera
 from checkerpose.estimate import _kernels
+from checkerpose.estimate._distortion import lens_aware
 from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, _rms, failure, finish
-from checkerpose.estimate._inputs import correspondences, degeneracy_reason
+from checkerpose.estimate._inputs import correspondences, degeneracy_reason, require_pinhole
 from checkerpose.estimate._spec import estimator_metadata
 from checkerpose.rotations import attitude_error, matrix_from_rotation_vector
 
@@ -183,6 +184,7 @@ def not_a_solution_reason(
     -------
     str
     """
+    require_pinhole(camera, "not_a_solution_reason")
     if not estimate or estimate.rms is None or estimate.rms <= FIT_FLOOR_PX:
         return ""
     pose, rms = estimate.pose, estimate.rms
@@ -290,7 +292,7 @@ def _solve_pnp_estimator(name: str, flag: str, summary: str, **metadata: object)
 
     estimator.__name__ = estimator.__qualname__ = name  # pickled by reference, as a module-level function
     estimator.__doc__ = summary
-    return estimator_metadata(**metadata)(estimator)
+    return lens_aware()(estimator_metadata(**metadata)(estimator))
 
 
 cv_iterative = _solve_pnp_estimator(
@@ -323,6 +325,7 @@ cv_epnp = _solve_pnp_estimator(
 )
 
 
+@lens_aware()
 @estimator_metadata(min_points=3, planar_only=False, several_exact_fits=True, method="cv2.solveP3P, AP3P")
 def cv_ap3p(
     object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *, max_rms_px: float = MAX_RMS_PX

@@ -17,6 +17,10 @@ a projective start that fails (refused by :func:`finish`'s checks, e.g. a
 target whose origin lies behind the camera, where t33 = 1 is degenerate)
 falls back to the icosahedral starts; :func:`checkerpose.estimate.perspective_batch`
 does the same per trial, by calling this function.
+
+With lens distortion the image error minimised is the one in the distorted pixels of the photograph
+(the maximum-likelihood pose for noise there): the method runs on the undistorted points, then
+Levenberg–Marquardt refines each minimum through the lens model (:mod:`checkerpose.estimate._distortion`).
 """
 
 from __future__ import annotations
@@ -29,14 +33,22 @@ from numpy.typing import ArrayLike, NDArray
 
 from checkerpose import Camera, Pose
 from checkerpose.estimate import _kernels
-from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, failure, finish, kept_candidates
-from checkerpose.estimate._inputs import correspondences, degeneracy_reason
+from checkerpose.estimate._distortion import lens_aware
+from checkerpose.estimate._estimate import (
+    MAX_RMS_PX,
+    Estimate,
+    failure,
+    finish,
+    kept_candidates,
+    pose_covariance,
+    same_pose,
+)
+from checkerpose.estimate._inputs import correspondences, degeneracy_reason, require_pinhole
 from checkerpose.estimate._single import perspective_fast
 from checkerpose.estimate._spec import estimator_metadata
 from checkerpose.estimate.church import NO_SOLUTION, church, church_candidates
 from checkerpose.estimate.projective import projective, projective_candidates
-from checkerpose.projection import pose_jacobian
-from checkerpose.rotations import attitude_error, icosahedral_group
+from checkerpose.rotations import icosahedral_group
 
 __all__ = ["perspective", "translation_for_rotation"]
 
@@ -49,6 +61,7 @@ def translation_for_rotation(obj: NDArray, img: NDArray, camera: Camera, R: NDAr
     With p = R·X and normalised image point (a, b), eq. (2) gives the linear
     equations t_x − a·t_z = a·p_z − p_x and t_y − b·t_z = b·p_z − p_y.
     """
+    require_pinhole(camera, "translation_for_rotation")
     points = np.column_stack([obj, np.zeros(len(obj))]) if obj.shape[1] == 2 else obj
     p = points @ R.T
     a, b = camera.normalise(img).T
@@ -119,10 +132,7 @@ def _start_poses(
     raise ValueError(f"expected starts to be a name, a Pose or a sequence of Poses, found {type(starts).__name__}")
 
 
-def _same_pose(a: tuple[NDArray, NDArray], b: tuple[NDArray, NDArray]) -> bool:
-    return attitude_error(a[0], b[0]) < 1e-7 and np.linalg.norm(a[1] - b[1]) <= 1e-7 * max(np.linalg.norm(a[1]), 1.0)
-
-
+@lens_aware(refine=True)
 @estimator_metadata(min_points=3, several_exact_fits=True, method="minimum image error (Gauss–Newton/LM, quaternions)")
 def perspective(
     object_points: ArrayLike,
@@ -178,20 +188,15 @@ def perspective(
         if status != _kernels.OK:
             reasons.append(_kernels.REASONS[status])
             continue
-        if not any(_same_pose((R, t), (m[1], m[2])) for m in minima):
+        if not any(same_pose((R, t), (m[1], m[2])) for m in minima):
             minima.append((cost, R.copy(), t.copy(), iterations))
     if not minima:
         return failure("perspective", "; ".join(sorted(set(reasons))))
     minima.sort(key=lambda m: m[0])
     best_cost, best_R, best_t, best_iterations = minima[0]
-    covariance = None
     dof = 2 * len(obj) - 6
     variance = sigma_px**2 if sigma_px is not None else (best_cost / dof if dof > 0 else None)
-    if variance is not None:
-        J = pose_jacobian(obj, Pose(best_R, best_t), camera)
-        information = J.T @ J
-        if np.linalg.cond(information) < 1e14:
-            covariance = variance * np.linalg.inv(information)
+    covariance = pose_covariance(obj, Pose(best_R, best_t), camera, variance)
     return finish(
         "perspective",
         [(m[1], m[2]) for m in minima],

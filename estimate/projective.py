@@ -25,14 +25,16 @@ from numpy.typing import ArrayLike, NDArray
 
 from checkerpose import Camera
 from checkerpose.estimate import _kernels
+from checkerpose.estimate._distortion import lens_aware
 from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, failure, finish
-from checkerpose.estimate._inputs import correspondences, degeneracy_reason
+from checkerpose.estimate._inputs import correspondences, degeneracy_reason, require_pinhole
 from checkerpose.estimate._single import projective_fast
 from checkerpose.estimate._spec import estimator_metadata
 
 __all__ = ["projective"]
 
 
+@lens_aware()
 @estimator_metadata(min_points=4, method="Horn (1999): DLT with t33 = 1, vanishing points")
 def projective(
     object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *, max_rms_px: float = MAX_RMS_PX
@@ -76,6 +78,7 @@ def projective_candidates(obj: NDArray, img: NDArray, camera: Camera) -> tuple[l
     reason : str
         The kernel's reason for failing, else "".
     """
+    require_pinhole(camera, "projective_candidates")
     xn = camera.normalise(img)
     R = np.empty((3, 3))
     t = np.empty(3)

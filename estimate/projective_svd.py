@@ -19,6 +19,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from checkerpose import Camera
+from checkerpose.estimate._distortion import lens_aware
 from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, failure, finish
 from checkerpose.estimate._inputs import correspondences, degeneracy_reason
 from checkerpose.estimate._spec import estimator_metadata
@@ -65,6 +66,7 @@ def normalised_dlt(source: NDArray[np.float64], destination: NDArray[np.float64]
     return H / np.linalg.norm(H)
 
 
+@lens_aware()
 @estimator_metadata(min_points=4, method="Hartley-normalised DLT, nearest rotation by SVD")
 def projective_svd(
     object_points: ArrayLike, image_points: ArrayLike, camera: Camera, *, max_rms_px: float = MAX_RMS_PX

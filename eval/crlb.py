@@ -6,6 +6,12 @@ Jacobian of the projections at the true pose
 (:func:`checkerpose.projection.pose_jacobian`); no unbiased estimator has a
 smaller covariance than C = σ²(JᵀJ)⁻¹. The expected mean attitude error of
 an efficient estimator is E‖ω‖ for ω ~ N(0, C_ωω), found by sampling.
+
+With lens distortion the noise is in the distorted pixels of the photograph, and J is the
+Jacobian of the distorted projection ``K · distort(x/z, y/z)``: ``pose_jacobian`` chains the lens
+model's 2 × 2 Jacobian at each point (the camera's ``distortion`` and ``model``), so the bound is
+that of the distorted camera — the one the perspective method's distortion-aware refinement
+attains (:mod:`checkerpose.estimate._distortion`).
 """
 
 from __future__ import annotations
@@ -94,6 +100,7 @@ def cramer_rao_bound(
     pose : Pose
         The true pose.
     camera : Camera
+        With or without lens distortion (σ is then per coordinate of the distorted pixels).
     sigma_px : float
         Standard deviation of the image noise per coordinate, pixels, in [:data:`MIN_SIGMA_PX`, :data:`MAX_SIGMA_PX`].
     seed : int

@@ -4,6 +4,12 @@ Target + Pose + Camera → exact projections + Gaussian noise (σ px per
 coordinate) → every estimator → attitude and translation errors → mean,
 median and 95th percentile, and the efficiency against the bound.
 
+With lens distortion (the scenario's camera ``is_distorted``) the exact projections are the distorted
+ones (``cv2.projectPoints``'s), the noise is added in distorted pixels, every estimator gets the
+distorted camera (each undistorts and, for the perspective method, refines on the distorted image
+error: :mod:`checkerpose.estimate._distortion`) and the bound is the distorted camera's
+(:mod:`checkerpose.eval.crlb`).
+
 All estimators see the same noisy images (common random numbers), drawn from
 ``numpy.random.SeedSequence(seed)`` (:func:`checkerpose.eval.sampling.noisy_images`).
 Point subsets (:mod:`checkerpose.subsets`): ``all`` (every point), ``outer4``
