@@ -65,7 +65,8 @@ class Estimate:
         All candidate poses, best (lowest reprojection RMS) first.
     rms : float or None
         Reprojection RMS of the best pose, pixels (None on failure). RMS is
-        ``sqrt(Σ‖û_i − u_i‖² / N)``, the root-mean-square point distance.
+        ``sqrt(Σ‖û_i − u_i‖² / N)``, the root-mean-square point distance; with a
+        distorted camera in the distorted pixels (û through the lens model).
     rms_all : tuple of float
         Reprojection RMS of each candidate, in the order of ``poses``.
     iterations : int

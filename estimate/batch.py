@@ -56,7 +56,7 @@ class BatchEstimate:
         NaN where the trial failed.
     ok : ndarray of bool, shape (B,)
     rms : ndarray, shape (B,)
-        Reprojection RMS, pixels: the single estimator's ``rms`` on success;
+        Reprojection RMS, pixels (distorted ones with a distorted camera): the single estimator's ``rms`` on success;
         on failure the refused pose's RMS, or inf where no pose got that far.
     iterations : ndarray of int, shape (B,)
     reasons : ndarray of str, shape (B,)

@@ -5,10 +5,12 @@ coordinate) → every estimator → attitude and translation errors → mean,
 median and 95th percentile, and the efficiency against the bound.
 
 With lens distortion (the scenario's camera ``is_distorted``) the exact projections are the distorted
-ones (``cv2.projectPoints``'s), the noise is added in distorted pixels, every estimator gets the
-distorted camera (each undistorts and, for the perspective method, refines on the distorted image
-error: :mod:`checkerpose.estimate._distortion`) and the bound is the distorted camera's
-(:mod:`checkerpose.eval.crlb`).
+ones (``cv2.projectPoints``'s), the noise is added in distorted pixels and the bound is the distorted
+camera's (:mod:`checkerpose.eval.crlb`). As in ``run``, a built-in estimator gets the distorted points
+and camera (it undistorts them and, for the perspective method, refines on the distorted image error:
+:mod:`checkerpose.estimate._distortion`); a user's estimator gets the points undistorted exactly with
+the camera's model and ``camera.pinhole``, and a trial with a point the model cannot undistort is that
+estimator's failure, with the reason.
 
 All estimators see the same noisy images (common random numbers), drawn from
 ``numpy.random.SeedSequence(seed)`` (:func:`checkerpose.eval.sampling.noisy_images`).
@@ -43,7 +45,8 @@ from numpy.typing import NDArray
 from tqdm import tqdm
 
 from checkerpose import Camera, Pose
-from checkerpose.estimate import EstimatorSpec, estimator_spec, why_not_an_estimate
+from checkerpose.estimate import ESTIMATOR_SPECS, EstimatorSpec, estimator_spec, why_not_an_estimate
+from checkerpose.estimate._distortion import not_undistorted_reason
 from checkerpose.eval.config import Scenario
 from checkerpose.eval.crlb import CramerRaoBound, cramer_rao_bound
 from checkerpose.eval.metrics import (
@@ -186,15 +189,22 @@ def _loop(
     camera: Camera,
     truth: Pose,
     progress: tqdm | None,
+    refused: dict[int, str] | None = None,
 ) -> tuple[NDArray, NDArray, NDArray, list[str]]:
-    """Run a per-trial estimator; return R (B,3,3), t (B,3), ok (B,), and the reason of each failed trial."""
+    """Run a per-trial estimator; return R (B,3,3), t (B,3), ok (B,), and the reason of each failed trial.
+
+    ``refused`` maps trials the estimator is not called on to their reason (failures)."""
     B = len(images)
     R = np.full((B, 3, 3), np.nan)
     t = np.full((B, 3), np.nan)
     ok = np.zeros(B, dtype=bool)
     reasons: list[str] = []
+    refused = refused or {}
     for b in range(B):
-        pose, reason = _trial_pose(name, spec, obj, images[b], camera, truth)
+        if b in refused:
+            pose, reason = None, refused[b]
+        else:
+            pose, reason = _trial_pose(name, spec, obj, images[b], camera, truth)
         if pose is not None:
             R[b], t[b], ok[b] = pose.R, pose.t, True
         else:
@@ -212,6 +222,17 @@ def _reason_counts(reasons: list[str]) -> dict[str, int]:
     if rest:
         kept["other reasons"] = rest
     return kept
+
+
+def _plugin_view(spec: EstimatorSpec, images: NDArray, camera: Camera) -> tuple[NDArray, Camera, dict[int, str]]:
+    """What an estimator is given: a built-in (or any estimator on a pinhole camera) the images and camera
+    as they are; a user's estimator through a lens the images undistorted (:meth:`Camera.undistort_pixels`)
+    and ``camera.pinhole``, with the trials where a point cannot be undistorted refused (trial → reason)."""
+    if not camera.is_distorted or any(spec.function is builtin.function for builtin in ESTIMATOR_SPECS.values()):
+        return images, camera, {}
+    undistorted, ok = camera.undistort_pixels(images)
+    refused = {int(b): not_undistorted_reason(np.flatnonzero(~ok[b]), camera) for b in np.flatnonzero(~ok.all(axis=1))}
+    return undistorted, camera.pinhole, refused
 
 
 def _batched(spec: EstimatorSpec, subset: str, n_points: int) -> bool:
@@ -275,7 +296,8 @@ def run_monte_carlo(
                 R, t, ok = batch.R, batch.t, batch.ok
                 reasons = [batch.reason(i) for i in np.flatnonzero(~ok)]
             else:
-                R, t, ok, reasons = _loop(name, spec, obj, imgs, camera, truth, progress=bar)
+                given, given_camera, refused = _plugin_view(spec, imgs, camera)
+                R, t, ok, reasons = _loop(name, spec, obj, given, given_camera, truth, bar, refused)
             bound = bounds[len(index)]
             figures: dict[str, float | None] = dict.fromkeys(
                 (

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from checkerpose import Camera
-from checkerpose.estimate import perspective_batch
+from checkerpose.estimate import perspective, perspective_batch
 from checkerpose.eval.config import load
 from checkerpose.eval.crlb import cramer_rao_bound
 from checkerpose.eval.metrics import attitude_error_deg
@@ -111,3 +111,42 @@ def test_every_default_method_runs_on_a_distorted_camera(horn):
     for row in result.results:
         assert row.failures == 0, (row.estimator, row.failure_reasons)
         assert np.isfinite(row.efficiency) and row.efficiency > 0
+
+
+SEEN_CAMERAS: list[Camera] = []
+
+
+def pinhole_only_perspective(object_points, image_points, camera):
+    """A user's estimator that knows nothing of lenses: it reads the pinhole intrinsics only."""
+    SEEN_CAMERAS.append(camera)
+    return perspective(object_points, image_points, Camera(camera.fx, camera.fy, camera.cx, camera.cy, 1280, 1024))
+
+
+def test_a_users_estimator_gets_undistorted_points_and_the_pinhole_camera(horn):
+    """As in run: the plugin sees camera.pinhole and exactly undistorted points, so a lens-unaware method
+    is as efficient through the lens as on a pinhole camera (and not the > 2 of ignoring the lens)."""
+    scenario = _distorted(horn, distance_mm=400.0)
+    SEEN_CAMERAS.clear()
+    result = run_monte_carlo(scenario, trials=2_000, seed=2, methods=[(pinhole_only_perspective, "all")])
+    row = result.results[0]
+    assert len(SEEN_CAMERAS) == 2_000 and not any(camera.is_distorted for camera in SEEN_CAMERAS)
+    assert row.failures == 0 and 0.95 <= row.efficiency <= 1.05
+
+
+def test_a_users_estimator_is_not_called_where_a_point_cannot_be_undistorted():
+    from checkerpose.estimate import estimator_spec
+    from checkerpose.eval.montecarlo import _plugin_view
+
+    camera = Camera(1000.0, 1000.0, 640.0, 512.0, 1280, 1024, distortion=(-0.4, 0.0, 0.0, 0.0))
+    images = np.tile(np.array([[600.0, 500.0], [700.0, 520.0], [650.0, 560.0], [610.0, 540.0]]), (3, 1, 1))
+    images[2, 3] = [640.0 + 700.0, 512.0]  # r_d = 0.7, past the fold's 0.609
+    given, given_camera, refused = _plugin_view(estimator_spec(pinhole_only_perspective), images, camera)
+    assert given_camera == camera.pinhole and list(refused) == [2]
+    assert refused[2].startswith("image point 3 cannot be undistorted")
+    expected = cv2.undistortPoints(
+        images[0].reshape(-1, 1, 2), camera.K, camera.dist, P=camera.K, criteria=(3, 100, 1e-15)
+    ).reshape(-1, 2)
+    np.testing.assert_allclose(given[0], expected, atol=1e-6)
+    # a built-in gets the images and camera as they are
+    same, same_camera, none = _plugin_view(estimator_spec("perspective"), images, camera)
+    assert same is images and same_camera is camera and none == {}
