@@ -8,7 +8,8 @@
   Mitsuba's own film (atomic scatter-adds in thread order, ~1 ulp run to run);
 * the scene reused (re-posed through mi.traverse) against reloaded per image;
 * the crop window on against off;
-* how the time grows with pixels × spp (whole frames).
+* how the time grows with pixels × spp (whole frames), for the pinhole and through a lens (OpenCV's
+  k1 k2 p1 p2 k3 model: every sample undistorted by Newton's method in the sensor), and the ratio.
 
 Run with ``make bench`` (or ``.venv/bin/python bench/bench_render.py``).
 """
@@ -16,6 +17,7 @@ Run with ``make bench`` (or ``.venv/bin/python bench/bench_render.py``).
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -32,6 +34,10 @@ VGA_POSE = Pose.from_rvec([0.5, 0.2, 0.1], [3.0, -2.0, 700.0])
 
 #: Issue 10: the deterministic film may cost at most this much CPU time over Mitsuba's own film, %.
 DETERMINISM_TARGET_PERCENT = 15.0
+#: Issue 11: a distorted camera may cost at most this many times the pinhole's CPU time.
+DISTORTION_TARGET_RATIO = 1.5
+#: The lens of the distorted column (OpenCV's order; ~25 px at the corners of a 640 × 480, f = 800 px image).
+BENCH_DISTORTION = (-0.28, 0.09, 0.0012, -0.0008, -0.015)
 
 
 def mitsuba_film_render(scene: CheckerScene, pose: Pose, seed: int) -> np.ndarray:
@@ -73,6 +79,13 @@ def determinism_verdict(costs_percent: list[float], target_percent: float = DETE
     return f"determinism cost target < {target_percent:.0f} % (CPU): measured {worst:+.0f} % at worst, {verdict} target"
 
 
+def distortion_verdict(ratios: list[float], target: float = DISTORTION_TARGET_RATIO) -> str:
+    """One line: the distorted camera's worst CPU time over the pinhole's, and whether it meets the target."""
+    worst = max(ratios)
+    verdict = "within" if worst < target else "OVER"
+    return f"distortion cost target < {target:.1f}× the pinhole (CPU): measured {worst:.2f}× at worst, {verdict} target"
+
+
 def corner_agreement(spp: int, poses: list[Pose], sampler: str, film: str = "deterministic") -> float:
     """RMS over corners and poses of |cornerSubPix(render) − cornerSubPix(oracle)|, px."""
     scene = CheckerScene(VGA, VGA_TARGET, RenderSettings(spp=spp, sampler=sampler))
@@ -91,6 +104,37 @@ def corner_agreement(spp: int, poses: list[Pose], sampler: str, film: str = "det
         b = cv2.cornerSubPix(exact, truth.copy(), (5, 5), (-1, -1), criteria)
         differences.append(np.linalg.norm((a - b).reshape(-1, 2), axis=1))
     return float(np.sqrt(np.mean(np.concatenate(differences) ** 2)))
+
+
+def whole_frames() -> None:
+    """The whole-frame table: ms per image against pixels × spp, the pinhole and through BENCH_DISTORTION.
+
+    Run alone with ``.venv/bin/python -c "import sys; sys.path.insert(0, 'bench'); import bench_render as b;
+    b.whole_frames()"``.
+    """
+    print(
+        "\nwhole frames (crop off) against pixels × spp, pinhole and distorted (best of 3 interleaved rounds;"
+        " wall / CPU ms):"
+    )
+    print(
+        "| size | spp | pinhole | M samples/s | distorted | distorted / pinhole (CPU) |\n|---|---:|---:|---:|---:|---:|"
+    )
+    ratios = []
+    for width, height in ((320, 240), (640, 480), (1280, 960)):
+        camera = Camera(800.0 * width / 640, 800.0 * width / 640, (width - 1) / 2, (height - 1) / 2, width, height)
+        lens = replace(camera, distortion=BENCH_DISTORTION)
+        for spp in (4, 16, 64):
+            settings = RenderSettings(spp=spp, crop=False)
+            pinhole, distorted = CheckerScene(camera, VGA_TARGET, settings), CheckerScene(lens, VGA_TARGET, settings)
+            rounds = [(per_image(pinhole, VGA_POSE, 3), per_image(distorted, VGA_POSE, 3)) for _ in range(3)]
+            plain = [min(r[0][i] for r in rounds) for i in (0, 1)]
+            bent = [min(r[1][i] for r in rounds) for i in (0, 1)]
+            ratios.append(bent[1] / plain[1])
+            print(
+                f"| {width}×{height} | {spp} | {plain[0]:.0f} / {plain[1]:.0f} | "
+                f"{width * height * spp / plain[0] / 1000:.1f} | {bent[0]:.0f} / {bent[1]:.0f} | {ratios[-1]:.2f}× |"
+            )
+    print(distortion_verdict(ratios))
 
 
 def main() -> None:
@@ -151,14 +195,7 @@ def main() -> None:
         f"| 1280×1024 horn1999 | {per_image_ms(horn_scene, horn.pose):.0f} | {per_image_ms(horn_full, horn.pose):.0f} |"
     )
 
-    print("\nwhole frames (crop off) against pixels × spp:")
-    print("| size | spp | ms | M samples/s |\n|---|---:|---:|---:|")
-    for width, height in ((320, 240), (640, 480), (1280, 960)):
-        camera = Camera(800.0 * width / 640, 800.0 * width / 640, (width - 1) / 2, (height - 1) / 2, width, height)
-        for spp in (4, 16, 64):
-            scene = CheckerScene(camera, VGA_TARGET, RenderSettings(spp=spp, crop=False))
-            ms = per_image_ms(scene, VGA_POSE, repeats=3)
-            print(f"| {width}×{height} | {spp} | {ms:.0f} | {width * height * spp / ms / 1000:.1f} |")
+    whole_frames()
 
 
 if __name__ == "__main__":

@@ -107,9 +107,10 @@ def _opencv_step(x, y, xd, yd, c, terms: int):
 def undistort_newton(xd, yd, coefficients, model: str, terms: int, steps: tuple[int, int], ops=_NUMPY):
     """The sensor's inverse of the lens: distorted normalised (xd, yd) → the ideal ray's direction.
 
-    Newton's method from the distorted point (fisheye: on θ, from r_d): ``steps[0]`` steps in float32
-    (twice the SIMD lanes of float64), then ``steps[1]`` in float64 against the float64 target, each of
-    which squares the error (a float32 start at ~1e-7 is within ~1e-14 after one).
+    Newton's method (fisheye: on θ) from the distorted point with its radial k1, k2 part inverted to first
+    order: ``steps[0]`` steps in float32 (twice the SIMD lanes of float64), then ``steps[1]`` in float64
+    against the float64 target, each of which squares the error (a float32 start at ~1e-7 is within
+    ~1e-14 after one).
 
     Parameters
     ----------
@@ -137,7 +138,10 @@ def undistort_newton(xd, yd, coefficients, model: str, terms: int, steps: tuple[
     c32, c64 = coefficients
     if model == "opencv":
         xs, ys = ops.single(xd), ops.single(yd)
-        x, y = xs, ys
+        # start: the radial part k1, k2 inverted to first order, x ≈ x_d / (1 + k1 r_d² + k2 r_d⁴)
+        r2 = xs * xs + ys * ys
+        start = 1.0 / (1.0 + r2 * (c32[0] + r2 * c32[1]))
+        x, y = xs * start, ys * start
         for _ in range(single_steps):
             x, y = _opencv_step(x, y, xs, ys, c32, terms)
         x, y = ops.double(x), ops.double(y)
@@ -146,7 +150,7 @@ def undistort_newton(xd, yd, coefficients, model: str, terms: int, steps: tuple[
         return x, y, 1.0 + 0.0 * x
     rd = ops.sqrt(xd * xd + yd * yd)
     rs = ops.single(rd)
-    theta = rs
+    theta = rs / (1.0 + rs * rs * (c32[0] + rs * rs * c32[1]))  # θ_d = θ (1 + k1 θ² + …) inverted to first order
     for _ in range(single_steps):
         theta = _fisheye_step(theta, rs, c32)
     theta = ops.double(theta)
@@ -195,9 +199,10 @@ def newton_steps(camera: Camera, single: bool = True) -> tuple[int, int]:
     the image's outline, pixel edges included); then the sensor's own iteration (:func:`undistort_newton`,
     here on numpy) runs on the image's border (every pixel) and a 4 px grid inside it, and the smallest
     step count at which every point's ray is within :data:`checkerpose.distortion.TOLERANCE` (normalised)
-    of :func:`checkerpose.distortion.undistort`'s is taken, plus one step (Newton's convergence is
-    quadratic: the extra step takes it to rounding). With ``single`` (the JIT variants) the steps but the
-    last are float32 and the margin is a float32 step; otherwise (scalar_rgb) every step is float64.
+    of :func:`checkerpose.distortion.undistort`'s is taken, plus one step unless it is 100× within
+    (Newton's convergence is quadratic: the extra step takes it to rounding). With ``single`` (the JIT
+    variants) the steps but the last are float32 and the margin is a float32 step; otherwise (scalar_rgb)
+    every step is float64.
 
     Returns
     -------
@@ -235,7 +240,7 @@ def newton_steps(camera: Camera, single: bool = True) -> tuple[int, int]:
     c64 = lens_parameters(camera)
     coefficients, terms = (tuple(np.float32(c) for c in c64), c64), len(camera.distortion)
     worst = np.inf
-    for count in range(1, MAX_NEWTON_STEPS):
+    for count in range(1, MAX_NEWTON_STEPS + 1):
         steps = (count - 1, 1) if single else (0, count)
         with np.errstate(all="ignore"):
             x, y, z = undistort_newton(points[:, 0], points[:, 1], coefficients, camera.model, terms, steps)
@@ -243,7 +248,8 @@ def newton_steps(camera: Camera, single: bool = True) -> tuple[int, int]:
             error = np.maximum(np.abs(x / z - ex / ez), np.abs(y / z - ey / ez))
         worst = float(np.max(np.where(np.isfinite(error), error, np.inf)))
         if worst <= lens.TOLERANCE:
-            return (steps[0] + 1, 1) if single else (0, count + 1)
+            margin = int(worst > lens.TOLERANCE / 100)  # one more step unless already 100× inside
+            return (steps[0] + margin, 1) if single else (0, count + margin)
     raise ValueError(
         f"expected Newton's method from the distorted point to invert {_describe(camera)} over the {W}×{H} "
         f"image within {MAX_NEWTON_STEPS} steps, found an error of {worst:.3g} (normalised) after "

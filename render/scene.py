@@ -20,6 +20,9 @@ Mitsuba ↔ OpenCV (docs/design.md, verified by the oracle tests):
   emitter, and a two-sided BSDF.
 * The built-in ``checkerboard`` texture has opposite parity in two code paths:
   a ``bitmap`` with ``filter_type: nearest`` is used instead.
+* A camera with lens distortion uses :mod:`~checkerpose.render.distorted_sensor`'s sensor instead of
+  ``perspective``: it shoots its rays from the world origin in the OpenCV camera frame (the world frame
+  above) and handles fx, fy, cx, cy itself, so ``to_world`` and the principal-point offset are not used.
 """
 
 from __future__ import annotations
