@@ -14,8 +14,13 @@ principal point is handled here (Mitsuba's ``principal_point_offset`` is not use
 
 The same Newton iteration is written once, on plain arithmetic, and runs on numpy arrays (to check
 its convergence over the image when the scene is built) and on Dr.Jit's float64 arrays (in the
-sensor), so what is checked is what renders. The intrinsics and coefficients enter the kernel as
-``dr.opaque`` values: another camera reuses the compiled kernel.
+sensor), so what is checked is what renders. The intrinsics, coefficients and crop window enter the
+kernel as ``dr.opaque`` values, never as literals.
+
+Cost (``bench/bench_render.py``, whole frames): llvm_ad_mono 1.1–1.3× the pinhole's CPU time from
+640 × 480 up (1.5× at 320 × 240 and 4 spp, where the fixed cost of tracing the kernel shows). In
+scalar_rgb, Mitsuba calls this Python sensor once per sample (~35 µs each, measured on a loaded 2-core
+machine: 80 × 60 pixels at 16 spp take ~1.6 s), so there a distorted image is for small tests only.
 """
 
 from __future__ import annotations
