@@ -369,8 +369,14 @@ def _lens_decorator(distorted: Callable, refine: bool) -> Callable[[F], F]:
     def decorate(function: F) -> F:
         @functools.wraps(function)
         def estimator(object_points, image_points, camera, **options):
-            if not getattr(camera, "distortion", None):
-                return function(object_points, image_points, camera, **options)
+            try:  # the pinhole call first, at the least cost (~0.1 µs): no getattr default, no empty **{}
+                lens_coefficients = camera.distortion
+            except AttributeError:  # not a Camera: the method refuses it in its own words
+                lens_coefficients = ()
+            if not lens_coefficients:
+                if options:
+                    return function(object_points, image_points, camera, **options)
+                return function(object_points, image_points, camera)
             return distorted(function, refine, object_points, image_points, camera, options)
 
         return estimator  # type: ignore[return-value]
