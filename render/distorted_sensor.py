@@ -37,6 +37,7 @@ __all__ = [
     "MAX_NEWTON_STEPS",
     "OUTLINE_TOLERANCE_PX",
     "PLUGIN",
+    "array_ops",
     "check_board_in_lens",
     "distorted_outline",
     "lens_parameters",
@@ -397,6 +398,25 @@ def check_board_in_lens(camera: Camera, board_points: NDArray[np.float64]) -> No
 _REGISTERED: set[str] = set()
 
 
+def array_ops(mi: ModuleType) -> SimpleNamespace:
+    """:func:`undistort_newton`'s ``ops`` for Mitsuba's current variant: Dr.Jit's (JIT variants) or Python's
+    ``math`` (scalar variants, where every step is float64: ``newton_steps(camera, single=False)``)."""
+    if mi.variant().startswith("scalar"):
+        import math
+
+        return SimpleNamespace(
+            sqrt=math.sqrt,
+            sin=math.sin,
+            cos=math.cos,
+            select=lambda condition, a, b: a if condition else b,
+            single=float,
+            double=float,
+        )
+    import drjit as dr
+
+    return SimpleNamespace(sqrt=dr.sqrt, sin=dr.sin, cos=dr.cos, select=dr.select, single=mi.Float, double=mi.Float64)
+
+
 def register(mi: ModuleType) -> str:
     """Register the sensor plugin for Mitsuba's current variant (once per variant); returns its name."""
     variant = mi.variant()
@@ -405,21 +425,7 @@ def register(mi: ModuleType) -> str:
     import drjit as dr
 
     scalar = variant.startswith("scalar")
-    if scalar:  # Python floats: every step in float64 (newton_steps(camera, single=False))
-        import math
-
-        ops = SimpleNamespace(
-            sqrt=math.sqrt,
-            sin=math.sin,
-            cos=math.cos,
-            select=lambda condition, a, b: a if condition else b,
-            single=float,
-            double=float,
-        )
-    else:
-        ops = SimpleNamespace(
-            sqrt=dr.sqrt, sin=dr.sin, cos=dr.cos, select=dr.select, single=mi.Float, double=mi.Float64
-        )
+    ops = array_ops(mi)
 
     class DistortedSensor(mi.Sensor):
         """Pinhole rays through the undistorted position of every sample (see the module's docstring).

@@ -14,10 +14,10 @@ from checkerpose import Camera, Pose, Target
 from checkerpose import distortion as lens
 from checkerpose.detect import classic
 from checkerpose.render import CheckerScene, RenderSettings
-from checkerpose.render.distorted_sensor import lens_parameters, newton_steps, undistort_newton
+from checkerpose.render.distorted_sensor import array_ops, lens_parameters, newton_steps, undistort_newton
 from checkerpose.render.oracle import oracle_image
 from checkerpose.render.output import ground_truth, photograph
-from checkerpose.render.scene import target_window
+from checkerpose.render.scene import choose_variant, target_window, use_variant
 from checkerpose.render.sensor import SensorModel
 from checkerpose.rotations import matrix_from_rotation_vector
 
@@ -110,10 +110,12 @@ def test_scalar_rgb_renders_the_distortion_too():
     assert mixed > 20 and exact_error < 1e-6 and np.sqrt(np.mean(z**2)) < 1.0
 
 
-@pytest.mark.parametrize("name", ["opencv rational, fx ≠ fy", "fisheye"])
-def test_the_sensors_newton_meets_the_tolerance_over_the_image(name):
-    """The sensor's iteration at the step counts the scene chose, on 20 000 random points of the image,
-    against checkerpose.distortion.undistort (itself tested against cv2.undistortPoints)."""
+@pytest.mark.parametrize("arrays", ["numpy", "Dr.Jit"])
+@pytest.mark.parametrize("name", ["opencv rational, fx ≠ fy", "opencv thin prism", "fisheye"])
+def test_the_sensors_newton_meets_the_tolerance_over_the_image(name, arrays):
+    """The sensor's iteration at the step counts the scene chose, on 20 000 random points of the image —
+    run on numpy (as the scene's check runs it) and on Dr.Jit's arrays (as the sensor runs it) — against
+    checkerpose.distortion.undistort (itself tested against cv2.undistortPoints)."""
     camera, _ = CAMERAS[name]
     rng = np.random.default_rng(7)
     pixels = rng.uniform([-0.5, -0.5], [camera.width - 0.5, camera.height - 0.5], (20_000, 2))
@@ -123,9 +125,22 @@ def test_the_sensors_newton_meets_the_tolerance_over_the_image(name):
     coefficients = lens_parameters(camera)
     steps = newton_steps(camera)
     assert steps[1] == 1  # float32 steps, then one in float64
-    x, y, z = undistort_newton(
-        xd[:, 0], xd[:, 1], (np.float32(coefficients), coefficients), camera.model, len(camera.distortion), steps
-    )
+    terms = len(camera.distortion)
+    if arrays == "numpy":
+        x, y, z = undistort_newton(
+            xd[:, 0], xd[:, 1], (np.float32(coefficients), coefficients), camera.model, terms, steps
+        )
+    else:
+        import drjit as dr
+
+        mi = use_variant(choose_variant())
+        if mi.variant().startswith("scalar"):
+            pytest.skip("no JIT variant here")
+        c32, c64 = [dr.opaque(mi.Float, c) for c in coefficients], [dr.opaque(mi.Float64, c) for c in coefficients]
+        result = undistort_newton(
+            mi.Float64(xd[:, 0]), mi.Float64(xd[:, 1]), (c32, c64), camera.model, terms, steps, array_ops(mi)
+        )
+        x, y, z = (np.array(value, dtype=np.float64) for value in result)
     ideal = np.column_stack([x / z, y / z])  # fisheye: (sin θ x_d / r_d) / cos θ = tan θ · x_d / r_d, the same
     assert np.max(np.abs(ideal - exact)) <= lens.TOLERANCE
 
