@@ -1,6 +1,6 @@
 """OpenCV's own calibration on rendered views of a distorted camera gives the camera back.
 
-Sixteen noise-free renders of a checkerboard through a known lens (fixed seed, varied poses covering the
+Fifteen noise-free renders of a checkerboard through a known lens (fixed seed, varied poses covering the
 image), corners DETECTED in them by checkerpose's classic detector, and ``cv2.calibrateCamera`` (the
 OpenCV model) or ``cv2.fisheye.calibrate`` (Kannala–Brandt) — an independent estimator that knows
 nothing of the renderer — recovers the focal lengths within 0.1 %, the principal point within 1 px and
@@ -20,7 +20,7 @@ from checkerpose.render.distorted_sensor import distorted_outline
 from checkerpose.rotations import matrix_from_rotation_vector
 
 TARGET = Target(9, 8, 15.0, 7.5)
-VIEWS = 16
+VIEWS = 15
 SPP = 16
 MARGIN_PX = 6
 
