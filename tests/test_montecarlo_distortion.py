@@ -22,6 +22,7 @@ from checkerpose.eval.sampling import noisy_images
 from checkerpose.rotations import matrix_from_rotation_vector
 
 LENS = (-0.25, 0.08, 0.0, 0.0)
+FISHEYE = (0.05, -0.02, 0.003, 0.001)  # Kannala–Brandt k1..k4
 _xs, _ys = np.meshgrid(np.linspace(-84, 84, 8), np.linspace(-84, 84, 6))
 GRID_48 = np.column_stack([_xs.ravel(), _ys.ravel()])  # the 8 × 6 grid over the square (bench's N = 48)
 
@@ -31,18 +32,21 @@ def horn():
     return load("montecarlo", "horn1999")
 
 
-def _distorted(scenario, **changes):
+def _distorted(scenario, model="opencv", **changes):
     c = scenario.camera
-    camera = Camera(c.fx, c.fy, c.cx, c.cy, c.width, c.height, distortion=LENS, model="opencv")
+    lens = LENS if model == "opencv" else FISHEYE
+    camera = Camera(c.fx, c.fy, c.cx, c.cy, c.width, c.height, distortion=lens, model=model)
     return scenario.replace(camera=camera, **changes)
 
 
 def _opencv_jacobian(object_points, pose, camera, step_rad=1e-7, step_mm=1e-5):
-    """(2N, 6) ∂(u, v)/∂(ω, t) by central differences of cv2.projectPoints with distCoeffs, R(ω) = exp([ω]×)·R."""
-    obj = np.column_stack([object_points, np.zeros(len(object_points))])
+    """(2N, 6) ∂(u, v)/∂(ω, t) by central differences of cv2.projectPoints with distCoeffs (cv2.fisheye's for
+    the fisheye model), R(ω) = exp([ω]×)·R."""
+    obj = np.column_stack([object_points, np.zeros(len(object_points))]).reshape(-1, 1, 3)
+    project = cv2.fisheye.projectPoints if camera.model == "fisheye" else cv2.projectPoints
 
     def projected(R, t):
-        return cv2.projectPoints(obj, cv2.Rodrigues(R)[0], t.reshape(3, 1), camera.K, camera.dist)[0].ravel()
+        return project(obj, cv2.Rodrigues(R)[0], t.reshape(3, 1), camera.K, camera.dist)[0].ravel()
 
     columns = []
     for k in range(6):
@@ -54,12 +58,13 @@ def _opencv_jacobian(object_points, pose, camera, step_rad=1e-7, step_mm=1e-5):
     return np.column_stack(columns)
 
 
+@pytest.mark.parametrize("model", ["opencv", "fisheye"])
 @pytest.mark.parametrize("points", ["square", "grid48"])
 @pytest.mark.parametrize("distance_mm", [1600.0, 400.0])
-def test_crlb_is_the_distorted_cameras(horn, points, distance_mm):
+def test_crlb_is_the_distorted_cameras(horn, points, distance_mm, model):
     """σ²(JᵀJ)⁻¹ with J from OpenCV's distorted projection (the test's own differences); and it differs from
     the pinhole bound where the lens matters, so the comparison can fail."""
-    scenario = _distorted(horn, distance_mm=distance_mm)
+    scenario = _distorted(horn, model, distance_mm=distance_mm)
     obj = scenario.object_points if points == "square" else GRID_48
     J = _opencv_jacobian(obj, scenario.pose, scenario.camera)
     expected = scenario.sigma_px**2 * np.linalg.inv(J.T @ J)
@@ -82,17 +87,22 @@ def _efficiency_ignoring_the_lens(scenario, trials, seed):
 
 
 @pytest.mark.parametrize(
-    ("points", "distance_mm", "trials"),
-    [("square", 1600.0, 10_000), ("square", 400.0, 10_000), ("grid48", 400.0, 3_000)],
+    ("model", "points", "distance_mm", "trials"),
+    [
+        ("opencv", "square", 1600.0, 10_000),
+        ("opencv", "square", 400.0, 10_000),
+        ("opencv", "grid48", 400.0, 3_000),
+        ("fisheye", "square", 400.0, 10_000),
+    ],
 )
-def test_perspective_is_efficient_through_the_lens(horn, points, distance_mm, trials):
+def test_perspective_is_efficient_through_the_lens(horn, model, points, distance_mm, trials):
     """Efficiency (mean attitude error / the distorted bound) of perspective within [0.98, 1.02].
 
     The statistics of tests/test_montecarlo.py's efficiency tests (a fixed seed, the point estimate against a
     limit): the relative standard error of a mean of ‖ω‖ is ~0.42/√trials, 0.42 % at 10 000 trials and 0.77 %
     at 3 000, so 1.02 is 4.7 and 2.6 standard errors above an efficient estimator's 1 and 0.98 as far below.
     Ignoring the lens at 400 mm gives an efficiency over 2 (the test can fail)."""
-    scenario = _distorted(horn, distance_mm=distance_mm)
+    scenario = _distorted(horn, model, distance_mm=distance_mm)
     if points == "grid48":
         scenario = scenario.replace(object_points=GRID_48)
     result = run_monte_carlo(scenario, trials=trials, seed=1, methods=[("perspective", "all")])
