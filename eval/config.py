@@ -10,7 +10,8 @@ folder under ``eval/presets``, found by :func:`presets`):
     ``[camera] [target]``, optional ``[poses] [render] [sensor]`` and the top-level
     ``name``, ``description``, ``count`` and ``seed``.
 ``suite`` → :class:`SuiteConfig`
-    a ``[dataset]`` (a dataset config), ``[[scenarios]]``, ``[tolerances]``,
+    a ``[dataset]`` (a dataset config), ``[[scenarios]]`` (each optionally with a
+    ``dataset`` of its own, merged over ``[dataset]``), ``[tolerances]``,
     ``call_timeout_s``.
 
 One schema mechanism checks every section (:class:`Key`: the kind of value a key
@@ -89,6 +90,7 @@ __all__ = [
     "check_render_size",
     "lens_camera",
     "load",
+    "merge_tables",
     "parse_board",
     "parse_camera",
     "parse_dataset",
@@ -831,6 +833,12 @@ def parse_dataset(raw: dict, source: str = "", prefix: str = "") -> DatasetConfi
     target = parse_board(raw["target"], "target", where)
     poses = _poses(_check(raw.get("poses", {}), "poses", DATASET_SCHEMA["poses"], where), where)
     render = where.build("render", RenderSettings, **render_table)
+    if camera.is_distorted and render.aperture_radius_mm > 0:
+        raise where.error(
+            f"expected {where.key('render', 'aperture_radius_mm')} = 0 (a pinhole) with "
+            f"{where.key('camera', 'distortion')} (a thin lens with distortion is not rendered), "
+            f"found {render.aperture_radius_mm:g}"
+        )
     sensor, sensor_format = _sensor(
         _check(raw.get("sensor", {}), "sensor", DATASET_SCHEMA["sensor"], where), camera, where
     )
@@ -898,24 +906,32 @@ def parse_pipeline(table: object, where: _Where = _Where()) -> str:
 
 @dataclass(frozen=True)
 class SuiteConfig:
-    """A regression suite: a dataset to render, the point subsets to score, the tolerances of each metric.
+    """A regression suite: the datasets to render, the point subsets to score, the tolerances of each metric.
 
     Attributes
     ----------
     name : str
-        :data:`SUITE_NAME`; it names the render cache folder.
+        :data:`SUITE_NAME`; it names the render cache folders.
     path : Path or None
         The suite file; None for a shipped preset.
     dataset : DatasetConfig
+        The suite's ``[dataset]``: every scenario's dataset unless the scenario has one of its own.
     scenarios : tuple of (str, str)
-        (name, subset) pairs, the subsets from :data:`checkerpose.subsets.SUBSETS`.
+        (name, subset) pairs in the file's order, the subsets from :data:`checkerpose.subsets.SUBSETS`.
     tolerances : dict of str to (float, float)
         metric (:data:`METRICS`) → (rtol, atol): a metric fails when worse than baseline · (1 + rtol) + atol.
+        These metrics are checked in every scenario.
     call_timeout_s : float
         Seconds one detector or estimator call may take.
     pipeline : str or None
         ``"module:function"`` (the suite's ``[pipeline].function``): the image pipeline applied to every sensor
         image before detection when the suite is measured; None: none.
+    scenario_datasets : dict of str to DatasetConfig
+        The scenarios whose dataset differs from :attr:`dataset`: their ``dataset`` table merged key by key over
+        the suite's ``[dataset]`` (:func:`merge_tables`). Use :meth:`dataset_of`.
+    scenario_tolerances : dict of str to dict of str to (float, float)
+        A scenario's ``tolerances`` table: (rtol, atol) of some of the :attr:`tolerances` metrics, in place of
+        the suite's. Use :meth:`tolerances_of`.
     """
 
     name: str
@@ -925,6 +941,8 @@ class SuiteConfig:
     tolerances: dict[str, tuple[float, float]]
     call_timeout_s: float = DEFAULT_CALL_TIMEOUT_S
     pipeline: str | None = None
+    scenario_datasets: dict[str, DatasetConfig] = field(default_factory=dict)
+    scenario_tolerances: dict[str, dict[str, tuple[float, float]]] = field(default_factory=dict)
 
     @property
     def default_baseline(self) -> Path:
@@ -933,6 +951,26 @@ class SuiteConfig:
             folder = importlib.resources.files("checkerpose.eval").joinpath(KINDS["suite"][0])
             return Path(str(folder.joinpath(f"{self.name}_baseline.json")))
         return self.path.with_name(f"{self.path.stem}_baseline.json")
+
+    def dataset_of(self, scenario: str) -> DatasetConfig:
+        """The dataset ``scenario`` is measured on: its own, or the suite's :attr:`dataset`."""
+        return self.scenario_datasets.get(scenario, self.dataset)
+
+    def tolerances_of(self, scenario: str) -> dict[str, tuple[float, float]]:
+        """``scenario``'s (rtol, atol) by metric: the suite's :attr:`tolerances`, with the scenario's own in
+        place of some."""
+        return self.tolerances | self.scenario_tolerances.get(scenario, {})
+
+    @property
+    def datasets(self) -> tuple[tuple[DatasetConfig, tuple[str, ...]], ...]:
+        """Every distinct dataset the scenarios are measured on (one per :attr:`DatasetConfig.digest`, in the
+        order the scenarios first use them), each with the names of its scenarios in the suite's order: a
+        dataset is rendered once, whichever scenarios share it."""
+        groups: dict[str, tuple[DatasetConfig, list[str]]] = {}
+        for scenario, _ in self.scenarios:
+            dataset = self.dataset_of(scenario)
+            groups.setdefault(dataset.digest, (dataset, []))[1].append(scenario)
+        return tuple((dataset, tuple(names)) for dataset, names in groups.values())
 
 
 SUITE_SCHEMA: dict[str, Key] = {
@@ -954,25 +992,110 @@ SUITE_SCHEMA: dict[str, Key] = {
 }
 
 
-def _scenarios(entries: list, where: _Where) -> tuple[tuple[str, str], ...]:
-    scenarios: dict[str, str] = {}
+#: The keys of one ``[[scenarios]]`` table.
+SCENARIO_KEYS = ("name", "subset", "dataset", "tolerances")
+
+
+@dataclass(frozen=True)
+class _Scenarios:
+    """What ``[[scenarios]]`` holds: (name, subset) pairs, and the datasets and tolerances of their own."""
+
+    pairs: tuple[tuple[str, str], ...]
+    datasets: dict[str, DatasetConfig]
+    tolerances: dict[str, dict[str, tuple[float, float]]]
+
+
+def merge_tables(base: dict, override: dict) -> dict:
+    """``override`` merged over ``base`` key by key: a table in both is merged the same way (recursively);
+    any other value of ``override`` (a number, string, array, or a table where ``base`` has none) replaces
+    ``base``'s. Neither argument is changed; no key of ``base`` can be removed.
+
+    Parameters
+    ----------
+    base, override : dict
+        Parsed TOML tables.
+
+    Returns
+    -------
+    dict
+        A new table.
+    """
+    merged = dict(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = merge_tables(merged[key], value)
+        else:
+            merged[key] = value
+    return merged
+
+
+def _scenario_dataset(override: object, base: dict, label: str, where: _Where) -> DatasetConfig:
+    """A scenario's dataset: its ``dataset`` table merged over the suite's ``[dataset]`` (``base``, as read),
+    validated as a dataset; errors name ``label dataset`` and the override's keys as
+    ``[scenarios.dataset.SECTION].KEY``."""
+    if not isinstance(override, dict):
+        raise where.error(
+            f"expected {label} dataset to be a table (merged key by key over [dataset]), found {override!r:.200} "
+            f"({_toml_type(override)})"
+        )
+    source = f"{where.source}: {label} dataset" if where.source else f"{label} dataset"
+    return parse_dataset(merge_tables(base, override), source, prefix="scenarios.dataset.")
+
+
+def _scenario_tolerances(
+    table: object, checked: dict[str, tuple[float, float]], label: str, where: _Where
+) -> dict[str, tuple[float, float]]:
+    """A scenario's ``tolerances``: metric = { rtol, atol } for metrics the suite's ``[tolerances]`` checks."""
+    if not isinstance(table, dict):
+        raise where.error(
+            f"expected {label} tolerances to be a table of metric = {{ rtol, atol }}, found {table!r:.200} "
+            f"({_toml_type(table)})"
+        )
+    tolerances = _tolerances(table, _Where(f"{where.source}: {label}" if where.source else label))
+    unchecked = sorted(set(tolerances) - set(checked))
+    if unchecked:
+        raise where.error(
+            f"{label} tolerances: {unchecked} are not checked by the suite's [tolerances] ({sorted(checked)}); "
+            "a scenario's tolerances replace some of those, they add none"
+        )
+    return tolerances
+
+
+def _scenarios(
+    entries: list, where: _Where, dataset: DatasetConfig, tolerances: dict[str, tuple[float, float]]
+) -> _Scenarios:
+    """``[[scenarios]]``: each a name, a subset, and optionally a ``dataset`` merged over the suite's
+    ``[dataset]`` (``dataset``) and ``tolerances`` in place of some of the suite's (``tolerances``)."""
+    pairs: dict[str, str] = {}
+    datasets: dict[str, DatasetConfig] = {}
+    own_tolerances: dict[str, dict[str, tuple[float, float]]] = {}
     for k, entry in enumerate(entries):
         good = (
             isinstance(entry, dict)
-            and set(entry) == {"name", "subset"}
-            and isinstance(entry["name"], str)
+            and isinstance(entry.get("name"), str)
             and entry["name"]
-            and entry["subset"] in SUBSETS
+            and entry.get("subset") in SUBSETS
         )
         if not good:
             raise where.error(
                 f"expected scenarios[{k}] to have a name (a non-empty string) and a subset "
-                f"({', '.join(SUBSETS)}), found {entry!r}"
+                f"({', '.join(SUBSETS)}), found {entry!r:.300}"
             )
-        if entry["name"] in scenarios:
-            raise where.error(f"scenarios[{k}]: the name {entry['name']!r} is used twice")
-        scenarios[entry["name"]] = entry["subset"]
-    return tuple(scenarios.items())
+        name = entry["name"]
+        label = f"[[scenarios]] {name}"
+        unknown = set(entry) - set(SCENARIO_KEYS)
+        if unknown:
+            raise where.error(f"unknown key(s) {sorted(unknown)} in {label}; expected some of {list(SCENARIO_KEYS)}")
+        if name in pairs:
+            raise where.error(f"scenarios[{k}]: the name {name!r} is used twice")
+        pairs[name] = entry["subset"]
+        if "dataset" in entry:
+            own = _scenario_dataset(entry["dataset"], dataset.raw, label, where)
+            if own.digest != dataset.digest:  # an override that changes nothing shares the suite's renders
+                datasets[name] = own
+        if "tolerances" in entry:
+            own_tolerances[name] = _scenario_tolerances(entry["tolerances"], tolerances, label, where)
+    return _Scenarios(tuple(pairs.items()), datasets, own_tolerances)
 
 
 def _tolerances(table: dict, where: _Where) -> dict[str, tuple[float, float]]:
@@ -996,8 +1119,17 @@ def _tolerances(table: dict, where: _Where) -> dict[str, tuple[float, float]]:
 def parse_suite(raw: dict, source: str = "", path: Path | None = None, default_name: str = "suite") -> SuiteConfig:
     """A :class:`SuiteConfig` from a parsed TOML suite; errors name ``source`` and the key.
 
-    ``[[scenarios]]`` are tables ``{name, subset}``; ``[tolerances]`` maps metrics to ``{rtol, atol}``;
-    ``name`` (by default ``default_name``, the file's stem) names the render cache folder.
+    ``[[scenarios]]`` are tables ``{name, subset}`` with an optional ``dataset`` (merged key by key over the
+    suite's ``[dataset]``, :func:`merge_tables`: the scenario is measured on that dataset) and an optional
+    ``tolerances`` (some of ``[tolerances]``'s metrics with the scenario's own rtol and atol);
+    ``[tolerances]`` maps metrics to ``{rtol, atol}``; ``name`` (by default ``default_name``, the file's
+    stem) names the render cache folders.
+
+    Raises
+    ------
+    ConfigError
+        Naming the key; a scenario's bad ``dataset`` or ``tolerances`` names ``[[scenarios]] NAME dataset``
+        (or ``tolerances``) and the key as the override spells it (``[scenarios.dataset.camera].distortion``).
     """
     where = _Where(source)
     _check(raw, "", SUITE_SCHEMA, where)
@@ -1012,14 +1144,18 @@ def parse_suite(raw: dict, source: str = "", path: Path | None = None, default_n
     if not timeout > 0:
         raise where.error(f"expected call_timeout_s to be a positive number of seconds, found {timeout!r}")
     dataset = parse_dataset(raw["dataset"], source, prefix="dataset.")
+    tolerances = _tolerances(raw["tolerances"], where)
+    scenarios = _scenarios(raw["scenarios"], where, dataset, tolerances)
     return SuiteConfig(
         name,
         path,
         dataset,
-        _scenarios(raw["scenarios"], where),
-        _tolerances(raw["tolerances"], where),
+        scenarios.pairs,
+        tolerances,
         float(timeout),
         parse_pipeline(raw["pipeline"], where) if "pipeline" in raw else None,
+        scenarios.datasets,
+        scenarios.tolerances,
     )
 
 

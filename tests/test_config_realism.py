@@ -301,3 +301,13 @@ def test_the_realism_preset_is_a_distorted_lens_a_bayer_sensor_and_jpeg():
     sensor = realism.sensor
     assert (sensor.bayer, sensor.demosaic, sensor.tone, sensor.jpeg_quality) == ("RGGB", "edge_aware", "srgb", 90)
     assert (realism.camera.width, realism.camera.height, realism.count, realism.render.spp) == (640, 480, 6, 16)
+
+
+def test_a_thin_lens_with_distortion_is_refused_naming_both_keys():
+    from checkerpose.eval.config import ConfigError, load, parse_dataset
+
+    raw = dict(load("dataset", "small").raw)
+    raw["camera"] = dict(raw["camera"], distortion=[-0.1, 0.0, 0.0, 0.0])
+    raw["render"] = dict(raw["render"], aperture_radius_mm=1.0)
+    with pytest.raises(ConfigError, match=r"aperture_radius_mm.*distortion.*found 1"):
+        parse_dataset(raw)
