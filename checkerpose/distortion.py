@@ -27,6 +27,8 @@ TOLERANCE = 1e-12
 MAX_STEPS = 100
 #: Points on the ray from the centre to each root where det J (fisheye: dθ_d/dθ) must be > 0.
 RAY_SAMPLES = 32
+# points evaluated per call of the model in the principal-branch check (memory: ~100 bytes each)
+_SAMPLES_PER_CALL = 1 << 18
 _COUNTS = {"opencv": (4, 5, 8, 12), "fisheye": (4,)}
 #: The lens models, by name: OpenCV's rational/thin-prism model and OpenCV's fisheye (Kannala–Brandt).
 MODELS = tuple(_COUNTS)
@@ -69,7 +71,7 @@ def _points(xy: ArrayLike) -> NDArray[np.float64]:
 
 def _opencv(p: NDArray[np.float64], c: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """OpenCV's model and its 2 × 2 Jacobian: (N, 2) ideal → (N, 2) distorted, (N, 2, 2)."""
-    k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4 = c
+    k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4 = c.tolist()  # Python floats: cheaper scalar arithmetic
     x, y = p[:, 0], p[:, 1]
     r2 = x * x + y * y
     # radial factor R = (1 + k1 r² + k2 r⁴ + k3 r⁶) / (1 + k4 r² + k5 r⁴ + k6 r⁶), and dR/d(r²)
@@ -202,9 +204,12 @@ def undistort(
     ok = np.max(np.abs(_opencv(x, c)[0] - target), axis=1) <= TOLERANCE
     # the root must be on the principal branch: det J > 0 all along the ray from the centre to it (a root past a
     # fold, e.g. the point-reflected one of r_d = r − 0.5 r³, has det J > 0 too but is the wrong answer)
-    for t in np.linspace(1, 0, RAY_SAMPLES, endpoint=False):
-        jac = _opencv(x * t, c)[1]
-        ok &= jac[:, 0, 0] * jac[:, 1, 1] - jac[:, 0, 1] * jac[:, 1, 0] > 0
+    fractions = np.linspace(1, 0, RAY_SAMPLES, endpoint=False)
+    per_call = max(1, _SAMPLES_PER_CALL // max(len(x), 1))  # several ray samples per call, bounded memory
+    for first in range(0, RAY_SAMPLES, per_call):
+        block = fractions[first : first + per_call]
+        jac = _opencv((block[:, None, None] * x[None]).reshape(-1, 2), c)[1]
+        ok &= np.all((jac[:, 0, 0] * jac[:, 1, 1] - jac[:, 0, 1] * jac[:, 1, 0]).reshape(len(block), -1) > 0, axis=0)
     return np.where(ok[:, None], x, np.nan), ok
 
 
@@ -222,8 +227,8 @@ def _undistort_fisheye(target: NDArray[np.float64], c: NDArray[np.float64]):
             theta = np.where(polished, theta, theta - residual / slope)
         polished |= np.abs(residual) <= TOLERANCE
     ok = (np.abs(_theta_d(theta, c)[0] - rd) <= TOLERANCE) & (theta >= 0) & (theta < np.pi / 2)
-    for t in np.linspace(1, 0, RAY_SAMPLES, endpoint=False):  # dθ_d/dθ > 0 on [0, θ]: the principal branch
-        ok &= _theta_d(theta * t, c)[1] > 0
+    fractions = np.linspace(1, 0, RAY_SAMPLES, endpoint=False)  # dθ_d/dθ > 0 on [0, θ]: the principal branch
+    ok &= np.all(_theta_d(fractions[:, None] * theta[None], c)[1] > 0, axis=0)
     with np.errstate(invalid="ignore"):
         scale = np.divide(np.tan(theta), rd, out=np.ones_like(rd), where=rd > 0)
     return np.where(ok[:, None], target * scale[:, None], np.nan), ok
