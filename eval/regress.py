@@ -1,10 +1,18 @@
 """The regression gate: render a fixed suite, run a pipeline, compare every metric with a baseline.
 
 One-sided: a metric fails only when it is worse than ``baseline · (1 + rtol) +
-atol``; a better value is reported as an improvement, never a failure. The
-suite's renders are cached by the hash of their config, so CI renders them
-once. A JUnit XML file holds one testcase per scenario × metric with the
-numbers in the failure text.
+atol``; a better value is reported as an improvement, never a failure. Each
+scenario is measured on its dataset: the suite's ``[dataset]``, or its own
+(:meth:`~checkerpose.eval.config.SuiteConfig.dataset_of`). Each distinct dataset
+is rendered once, into a cache folder named by the hash of its config, so CI
+renders it once and the scenarios that share it share its renders. A JUnit XML
+file holds one testcase per scenario × metric with the numbers in the failure
+text.
+
+The baseline (:data:`BASELINE_SCHEMA`) records the hash of the suite's
+``[dataset]`` (``suite_sha256``) and, for each scenario with a dataset of its
+own, that dataset's hash (``scenario_sha256``: scenario → SHA-256); a baseline
+whose hashes are not the suite's is refused.
 
 A broken plugin is an error, never a regression: a detector, estimator or image
 pipeline (the user's ISP, :mod:`checkerpose.eval.pipeline`) that raises, returns
@@ -27,7 +35,7 @@ from xml.etree import ElementTree
 
 from checkerpose.detect import get_detector
 from checkerpose.estimate import get_estimator
-from checkerpose.eval.config import SUITE_NAME, SuiteConfig
+from checkerpose.eval.config import SUITE_NAME, DatasetConfig, SuiteConfig
 from checkerpose.eval.dataset import generate
 from checkerpose.eval.items import find_items
 from checkerpose.eval.pipeline import load_pipeline, pipeline_provenance
@@ -126,9 +134,47 @@ def read_baseline_document(path: Path | str) -> dict:
     return document
 
 
+def _scenario_digests(suite: SuiteConfig) -> dict[str, str]:
+    """The SHA-256 of each scenario's own dataset, for the scenarios that have one (a baseline's
+    ``scenario_sha256``)."""
+    return {scenario: dataset.digest for scenario, dataset in suite.scenario_datasets.items()}
+
+
+def _check_scenario_digests(path: Path, document: dict, suite: SuiteConfig) -> None:
+    """Refuse a baseline whose ``scenario_sha256`` is not a table of strings, or whose hash of a scenario's
+    dataset (the suite's ``[dataset]``'s where it records none) is not the suite's."""
+    recorded = document.get("scenario_sha256", {})
+    if not isinstance(recorded, dict) or not all(isinstance(v, str) for v in recorded.values()):
+        raise RegressError(
+            f"malformed baseline {path}: expected scenario_sha256 to be an object of scenario names to SHA-256 "
+            f"hashes, found {recorded!r:.200}"
+        )
+    for scenario, _ in suite.scenarios:
+        expected = suite.dataset_of(scenario).digest
+        found = recorded.get(scenario, document["suite_sha256"])
+        if found == expected:
+            continue
+        if scenario not in recorded:
+            why = (
+                f"it records no dataset of its own for scenario {scenario!r} (made when the scenario was measured "
+                f"on [dataset], or before it existed), and the scenario's dataset is {expected[:16]}…"
+            )
+        elif scenario in suite.scenario_datasets:
+            why = f"its scenario_sha256 of {scenario!r} is {found[:16]!r}…, the scenario's dataset is {expected[:16]}…"
+        else:
+            why = f"it records a dataset of its own for scenario {scenario!r} ({found[:16]!r}…), which has none now"
+        raise RegressError(f"baseline {path} is not from this suite: {why}; make one for it with ", _UPDATE_BASELINE)
+
+
 def load_baseline(path: Path | str, suite: SuiteConfig) -> dict:
     """The baseline's metrics by scenario; a malformed file, or one made for another suite config, is a
-    :class:`RegressError`."""
+    :class:`RegressError`.
+
+    A baseline made for the same suite config loads, whichever checkerpose wrote it; one without
+    ``scenario_sha256`` (written before scenarios could have a dataset of their own) loads for a suite whose
+    scenarios all use its ``[dataset]``, and is refused, naming the scenario, for one where a scenario has a
+    dataset of its own.
+    """
     path = Path(path)
     document = read_baseline_document(path)
     if document.get("suite_sha256") != suite.dataset.digest:
@@ -138,6 +184,7 @@ def load_baseline(path: Path | str, suite: SuiteConfig) -> dict:
             f"{suite.dataset.digest[:16]}…; make one for it with ",
             _UPDATE_BASELINE,
         )
+    _check_scenario_digests(path, document, suite)
     for scenario, _ in suite.scenarios:
         values = document["metrics"].get(scenario)
         if not isinstance(values, dict) or not all(is_finite_number(values.get(m)) for m in suite.tolerances):
@@ -153,10 +200,13 @@ def load_baseline(path: Path | str, suite: SuiteConfig) -> dict:
     return document
 
 
-def cache_folder(suite: SuiteConfig) -> Path:
-    """Where the suite's renders are cached: $CHECKERPOSE_CACHE or ~/.cache/checkerpose, by config hash."""
+def cache_folder(suite: SuiteConfig, dataset: DatasetConfig | None = None) -> Path:
+    """Where the renders of one of the suite's datasets (by default its ``[dataset]``) are cached:
+    ``$CHECKERPOSE_CACHE`` or ``~/.cache/checkerpose``, then ``suites/<suite name>-<the dataset's config
+    hash>``."""
+    dataset = suite.dataset if dataset is None else dataset
     root = Path(os.environ.get("CHECKERPOSE_CACHE", Path.home() / ".cache" / "checkerpose")) / "suites"
-    folder = root / f"{suite.name}-{suite.dataset.digest[:16]}"
+    folder = root / f"{suite.name}-{dataset.digest[:16]}"
     if not SUITE_NAME.fullmatch(suite.name) or ".." in suite.name:  # no separator: stays directly under root
         raise RegressError(f"suite name {suite.name!r} would leave the cache folder {root}")
     return folder
@@ -189,11 +239,14 @@ def _read_hash_record(record: Path) -> tuple[dict[str, str] | None, str]:
     return expected, ""
 
 
-def cached_renders(suite: SuiteConfig, workers: int = 1) -> Path:
-    """The suite's renders in the cache, verified: rendered if absent; re-rendered (with a
-    :class:`CacheWarning`) if any file differs from the SHA-256 recorded when they were made, or no
-    record exists. The record is ``<cache folder>.sha256.json`` beside the folder."""
-    folder = cache_folder(suite)
+def cached_renders(suite: SuiteConfig, workers: int = 1, dataset: DatasetConfig | None = None) -> Path:
+    """The renders of one of the suite's datasets (by default its ``[dataset]``; one of
+    :attr:`~checkerpose.eval.config.SuiteConfig.datasets`) in the cache, verified: rendered if absent;
+    re-rendered (with a :class:`CacheWarning`) if any file differs from the SHA-256 recorded when they were
+    made, or no record exists. The record is ``<cache folder>.sha256.json`` beside the folder
+    (:func:`cache_folder`)."""
+    dataset = suite.dataset if dataset is None else dataset
+    folder = cache_folder(suite, dataset)
     record = folder.with_name(f"{folder.name}.sha256.json")
     if folder.exists():
         expected, problem = _read_hash_record(record)
@@ -211,7 +264,7 @@ def cached_renders(suite: SuiteConfig, workers: int = 1) -> Path:
             shutil.rmtree(folder)  # the cache folder is checkerpose's own, named by the suite's hash
             record.unlink(missing_ok=True)
     if not folder.exists():
-        failures = generate(suite.dataset, folder, workers=workers, force=True)
+        failures = generate(dataset, folder, workers=workers, force=True)
         if failures:
             raise RegressError(f"the suite's renders failed: {failures}")
         write_json(record, _file_hashes(folder), force=True)
@@ -226,8 +279,9 @@ def measure(
     call_timeout_s: float | None = None,
     pipeline: str | None = None,
 ) -> dict[str, dict[str, float]]:
-    """Render (or reuse) the suite, run ``pipeline`` → ``detector`` × ``estimator``, and compute every metric
-    per scenario.
+    """Render (or reuse) the suite's datasets, run ``pipeline`` → ``detector`` × ``estimator`` on each, and
+    compute every metric per scenario on its dataset (``corner_rms_px``: over the items of the scenario's
+    dataset).
 
     Each detector, estimator and pipeline call may take ``call_timeout_s`` seconds (default: the suite's).
     ``pipeline`` is the user's image pipeline, ``"module:function"`` (:mod:`checkerpose.eval.pipeline`), run
@@ -240,8 +294,9 @@ def measure(
         A plugin or pipeline that cannot be imported, or renders that failed.
     PluginFault
         A plugin or pipeline that raised, returned the wrong type (a pipeline: no image of the input's
-        size, dtype and finite values) or did not return in time. The first item is scored on its own
-        first, so that a plugin broken everywhere is reported after one item.
+        size, dtype and finite values) or did not return in time. The first item of the first dataset is
+        scored on its own first, so that a plugin broken everywhere is reported after one item; each dataset
+        is scored in turn, and a fault stops the gate before the next.
     """
     for name, getter, kind in ((detector, get_detector, "detector"), (estimator, get_estimator, "estimator")):
         try:
@@ -255,33 +310,38 @@ def measure(
         except ValueError as error:
             raise RegressError(str(error)) from error
     timeout = suite.call_timeout_s if call_timeout_s is None else call_timeout_s
-    folder = cached_renders(suite, workers)
-    items = find_items(folder)
-    # a user's plugin runs in a supervised child process (see run.run): one that ends or hangs it is a
-    # plugin error too
-    rows = run(items[:1], [detector], [estimator], call_timeout_s=timeout, pipeline=pipeline)
-    _raise_plugin_faults(rows)
-    rows += run(items[1:], [detector], [estimator], workers=workers, call_timeout_s=timeout, pipeline=pipeline)
-    _raise_plugin_faults(rows)
-    names = [item.name for item in items]
-    corner_rms = corner_rms_by_detector(rows).get(detector, math.inf)
-    metrics = {}
-    for scenario, subset in suite.scenarios:
-        scored = summarise_group(
-            detector,
-            estimator,
-            subset,
-            (r for r in rows if r["subset"] == subset and r["estimator"] == estimator),
-            names,
-        )
-        metrics[scenario] = {
-            "mean_rot_err_deg": _or_inf(scored.mean_rot_err_deg),
-            "p95_rot_err_deg": _or_inf(scored.p95_rot_err_deg),
-            "mean_trans_err_mm": _or_inf(scored.mean_trans_err_mm),
-            "failure_rate": scored.failure_rate,
-            "corner_rms_px": corner_rms,
-        }
-    return metrics
+    subsets = dict(suite.scenarios)
+    metrics: dict[str, dict[str, float]] = {}
+    for k, (dataset, scenarios) in enumerate(suite.datasets):
+        items = find_items(cached_renders(suite, workers, dataset))
+        # a user's plugin runs in a supervised child process (see run.run): one that ends or hangs it is a
+        # plugin error too
+        first, rest = (items[:1], items[1:]) if k == 0 else ([], items)
+        rows = run(first, [detector], [estimator], call_timeout_s=timeout, pipeline=pipeline) if first else []
+        _raise_plugin_faults(rows)
+        rows += run(rest, [detector], [estimator], workers=workers, call_timeout_s=timeout, pipeline=pipeline)
+        _raise_plugin_faults(rows)
+        for scenario in scenarios:
+            metrics[scenario] = _metrics(rows, [item.name for item in items], detector, estimator, subsets[scenario])
+    return {scenario: metrics[scenario] for scenario, _ in suite.scenarios}
+
+
+def _metrics(rows: list[dict], items: list[str], detector: str, estimator: str, subset: str) -> dict[str, float]:
+    """The gate's metrics of one scenario: ``rows`` of one dataset's ``items``, scored on ``subset``."""
+    scored = summarise_group(
+        detector,
+        estimator,
+        subset,
+        (r for r in rows if r["subset"] == subset and r["estimator"] == estimator),
+        items,
+    )
+    return {
+        "mean_rot_err_deg": _or_inf(scored.mean_rot_err_deg),
+        "p95_rot_err_deg": _or_inf(scored.p95_rot_err_deg),
+        "mean_trans_err_mm": _or_inf(scored.mean_trans_err_mm),
+        "failure_rate": scored.failure_rate,
+        "corner_rms_px": corner_rms_by_detector(rows).get(detector, math.inf),
+    }
 
 
 def _or_inf(value: float | None) -> float:
@@ -313,10 +373,11 @@ class Check:
 
 
 def compare(measured: dict, baseline: dict, suite: SuiteConfig) -> list[Check]:
-    """One-sided comparison of every scenario × metric (NaN or inf measured: regressed)."""
+    """One-sided comparison of every scenario × metric with the scenario's tolerances
+    (:meth:`~checkerpose.eval.config.SuiteConfig.tolerances_of`; NaN or inf measured: regressed)."""
     checks = []
     for scenario, _ in suite.scenarios:
-        for metric, (rtol, atol) in suite.tolerances.items():
+        for metric, (rtol, atol) in suite.tolerances_of(scenario).items():
             value = measured[scenario][metric]
             reference = float(baseline["metrics"][scenario][metric])
             limit = reference * (1 + rtol) + atol
@@ -442,8 +503,10 @@ def write_baseline(
 ) -> None:
     """Write the baseline (strict JSON); a non-finite metric is refused with the reason, nothing written.
 
-    With a ``pipeline`` the baseline records it (``pipeline``: its name, ``pipeline_sha256``: its module
-    file's SHA-256, :func:`~checkerpose.eval.pipeline.pipeline_provenance`)."""
+    The baseline records the hash of the suite's ``[dataset]`` (``suite_sha256``) and, where some scenarios
+    have a dataset of their own, each one's hash (``scenario_sha256``). With a ``pipeline`` it records that
+    too (``pipeline``: its name, ``pipeline_sha256``: its module file's SHA-256,
+    :func:`~checkerpose.eval.pipeline.pipeline_provenance`)."""
     bad = [
         f"{scenario} {metric} = {value}"
         for scenario, values in measured.items()
@@ -462,6 +525,9 @@ def write_baseline(
         "detector": str(detector),
         "estimator": str(estimator),
     }
+    own_datasets = _scenario_digests(suite)
+    if own_datasets:  # a suite whose scenarios all use [dataset] keeps the one-dataset form
+        document["scenario_sha256"] = own_datasets
     if pipeline is not None:
         try:
             made_with = pipeline_provenance(pipeline)

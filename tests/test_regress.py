@@ -27,13 +27,21 @@ def _regress(*args):
     return CliRunner().invoke(main, ["regress", *args])
 
 
+#: The ci suite's checks: 5 scenarios × 5 metrics.
+CI_CHECKS = 25
+CI_SCENARIOS = ("paper-4-points", "all-corners", "lens-distortion", "bayer-demosaic", "jpeg-75")
+
+
 def test_the_default_pipeline_passes_the_committed_baseline(tmp_path):
     result = _regress("--junit", str(tmp_path / "j.xml"))
     assert result.exit_code == 0, result.output
-    assert "no regression (10 checks)" in result.output
+    assert f"no regression ({CI_CHECKS} checks)" in result.output
     tree = ElementTree.parse(tmp_path / "j.xml").getroot()
-    assert tree.tag == "testsuite" and tree.get("tests") == "10" and tree.get("failures") == "0"
+    assert tree.tag == "testsuite" and tree.get("tests") == str(CI_CHECKS) and tree.get("failures") == "0"
     assert {case.get("name") for case in tree.iter("testcase")} >= {"mean_rot_err_deg", "corner_rms_px"}
+    assert {case.get("classname") for case in tree.iter("testcase")} == {f"ci.{s}" for s in CI_SCENARIOS}
+    scenarios_in_the_table = {line.split()[0] for line in result.output.splitlines()[2 : 2 + CI_CHECKS]}
+    assert scenarios_in_the_table == set(CI_SCENARIOS)
 
 
 def test_a_biased_detector_plugin_fails_and_names_the_metric(tmp_path):
@@ -49,9 +57,12 @@ def test_a_biased_detector_plugin_fails_and_names_the_metric(tmp_path):
 
 def test_an_improvement_passes_and_says_so(tmp_path):
     worse_baseline = tmp_path / "baseline.json"
-    made = _regress("--detector", "plugins_for_tests:biased", "--baseline", str(worse_baseline), "--update-baseline")
+    suite = _one_dataset_ci(tmp_path)[:2]  # the ci suite's [dataset] only: 8 items, not 20
+    made = _regress(
+        *suite, "--detector", "plugins_for_tests:biased", "--baseline", str(worse_baseline), "--update-baseline"
+    )
     assert made.exit_code == 0 and "rewritten" in made.output
-    result = _regress("--baseline", str(worse_baseline))
+    result = _regress(*suite, "--baseline", str(worse_baseline))
     assert result.exit_code == 0, result.output
     assert "improved:" in result.output and "corner_rms_px" in result.output
 
@@ -212,7 +223,7 @@ def test_a_broken_plugin_exits_2_with_junit_errors_carrying_its_message(tmp_path
     assert "REGRESSION" not in result.output
     assert time.monotonic() - start < 60  # a hung plugin is given up after one item, not after every call
     tree, cases, errors = _errors(tmp_path / "j.xml")
-    assert len(cases) == 10 and tree.get("errors") == "10" and tree.get("failures") == "0"
+    assert len(cases) == CI_CHECKS and tree.get("errors") == str(CI_CHECKS) and tree.get("failures") == "0"
     assert all(
         e is not None and e.get("message").startswith(message) and e.get("type") == "plugin error" for e in errors
     )
@@ -239,7 +250,10 @@ def test_update_baseline_with_a_broken_plugin_writes_nothing(tmp_path):
 
 def test_update_baseline_with_inf_metrics_says_why_and_writes_nothing(tmp_path):
     baseline = tmp_path / "b.json"
-    result = _regress("--detector", "plugins_for_tests:finds_nothing", "--baseline", str(baseline), "--update-baseline")
+    suite = _one_dataset_ci(tmp_path)[:2]  # the ci suite's [dataset] only: 8 items, not 20
+    result = _regress(
+        *suite, "--detector", "plugins_for_tests:finds_nothing", "--baseline", str(baseline), "--update-baseline"
+    )
     assert result.exit_code == 2 and "finite numbers only" in result.output and "inf" in result.output, result.output
     assert "Traceback" not in result.output and not baseline.exists()
 
@@ -271,6 +285,18 @@ def _replace_first_metric(text: str, replacement: str) -> str:
     "edit, message",
     [
         (lambda text: text.replace('"suite_sha256": "', '"suite_sha256": "0'), "is not from this suite"),
+        (  # a baseline of the one-dataset form, from before the scenarios had datasets of their own
+            lambda text: json.dumps({k: v for k, v in json.loads(text).items() if k != "scenario_sha256"}),
+            "is not from this suite: it records no dataset of its own for scenario 'lens-distortion' (made when",
+        ),
+        (
+            lambda text: text.replace('"jpeg-75": "', '"jpeg-75": "0'),
+            "is not from this suite: its scenario_sha256 of 'jpeg-75' is '0",
+        ),
+        (
+            lambda text: text.replace('"scenario_sha256": {', '"scenario_sha256": {"x": 1, '),
+            "expected scenario_sha256 to be an object of scenario names to SHA-256 hashes",
+        ),
         (
             lambda text: _replace_first_metric(text, "Infinity"),
             "expected finite numbers (standard JSON), found the constant Infinity",
@@ -322,11 +348,13 @@ def test_a_malformed_suite_is_exit_2_with_a_message(tmp_path, cache, text, messa
 
 
 def _without(text: str, key: str) -> str:
-    """The suite text without its [tolerances] table or [[scenarios]] tables."""
+    """The suite text without its [tolerances] table or [[scenarios]] tables (and their sub-tables, such as
+    [scenarios.dataset.camera])."""
     lines, keep, out = text.splitlines(), True, []
     for line in lines:
         if line.startswith("["):
-            keep = line.strip("[] ") != key
+            table = line.strip("[] ")
+            keep = table != key and not table.startswith(f"{key}.")
         if keep:
             out.append(line)
     return "\n".join(out) + "\n"
@@ -373,9 +401,59 @@ def test_junit_never_replaces_a_file_checkerpose_did_not_write(tmp_path):
         assert ElementTree.parse(own).getroot().get("name") == "checkerpose regress ci"
 
 
+def _ci_hash_record() -> Path:
+    """The hash record of the ci suite's [dataset] renders (one of its datasets' records)."""
+    from checkerpose.eval.config import load
+    from checkerpose.eval.regress import cache_folder
+
+    folder = cache_folder(load("suite", "ci"))
+    return folder.with_name(f"{folder.name}.sha256.json")
+
+
+def _one_dataset_ci(folder: Path) -> list[str]:
+    """``--suite`` and ``--baseline`` of the ci suite without the scenarios that have datasets of their own,
+    written in ``folder``: its [dataset] (the same renders, the same cache folder) and its first scenarios, and
+    the committed baseline in the one-dataset form (no ``scenario_sha256``), as written before scenarios
+    could have datasets: the cache tests render and score 8 items, not 20."""
+    import tomllib
+
+    text = _ci_text()
+    own_datasets = {s["name"] for s in tomllib.loads(text)["scenarios"] if "dataset" in s}
+    tables: list[list[str]] = []  # the text cut before each table header
+    for line in text.splitlines(keepends=True):
+        if line.startswith("[") or not tables:
+            tables.append([])
+        tables[-1].append(line)
+    kept, dropping = [], False
+    for table in tables:
+        header = table[0].strip()
+        if header == "[[scenarios]]":  # a scenario's table, then its [scenarios.dataset…] tables
+            dropping = any(line.strip() == f"name = {json.dumps(name)}" for name in own_datasets for line in table)
+        elif not header.startswith("[scenarios."):
+            dropping = False
+        if not dropping:
+            kept.extend(table)
+    baseline = json.loads(_ci_baseline().read_text())
+    own = baseline.pop("scenario_sha256")
+    baseline["metrics"] = {s: v for s, v in baseline["metrics"].items() if s not in own}
+    (folder / "one.toml").write_text("".join(kept))
+    (folder / "one_baseline.json").write_text(json.dumps(baseline, indent=2))
+    assert set(own) == own_datasets and len(baseline["metrics"]) == 2
+    return ["--suite", str(folder / "one.toml"), "--baseline", str(folder / "one_baseline.json")]
+
+
+def test_the_one_dataset_ci_suite_is_the_ci_suite_without_its_datasets_of_their_own(tmp_path):
+    from checkerpose.eval.config import load
+
+    suite, ci = load("suite", _one_dataset_ci(tmp_path)[1]), load("suite", "ci")
+    assert suite.scenarios == ci.scenarios[:2] and not suite.scenario_datasets and suite.name == ci.name
+    assert suite.dataset.digest == ci.dataset.digest and suite.tolerances == ci.tolerances
+
+
 def test_a_cached_render_that_changed_is_rendered_again(tmp_path, cache):
-    assert _regress().exit_code == 0  # the suite is in the cache, with its hash record
-    (record,) = (cache / "suites").glob("ci-*.sha256.json")
+    one = _one_dataset_ci(tmp_path)
+    assert _regress(*one).exit_code == 0  # the suite is in the cache, with its hash record
+    record = _ci_hash_record()
     hashes = json.loads(record.read_text())
     folder = record.with_name(record.name.removesuffix(".sha256.json"))
     image = folder / "000003.png"
@@ -385,10 +463,10 @@ def test_a_cached_render_that_changed_is_rendered_again(tmp_path, cache):
 
     assert hashes["000003.png"] == hashlib.sha256(image.read_bytes()).hexdigest()
     cv2.imwrite(str(image), cv2.GaussianBlur(cv2.imread(str(image), cv2.IMREAD_UNCHANGED), (0, 0), 6))
-    result = _regress()
+    result = _regress(*one)
     assert result.exit_code == 0 and "cannot be trusted" in result.output and "000003.png" in result.output
     assert hashlib.sha256(image.read_bytes()).hexdigest() == json.loads(record.read_text())["000003.png"]
-    assert "cannot be trusted" not in _regress().output  # verified, not rendered again
+    assert "cannot be trusted" not in _regress(*one).output  # verified, not rendered again
 
 
 @pytest.mark.parametrize(
@@ -404,21 +482,22 @@ def test_a_cached_render_that_changed_is_rendered_again(tmp_path, cache):
         ),
     ],
 )
-def test_a_damaged_hash_record_is_a_warning_and_the_renders_are_made_again(cache, damage, problem):
+def test_a_damaged_hash_record_is_a_warning_and_the_renders_are_made_again(tmp_path, cache, damage, problem):
     import hashlib
 
-    assert _regress().exit_code == 0  # the suite is in the cache, with its hash record
-    (record,) = (cache / "suites").glob("ci-*.sha256.json")
+    one = _one_dataset_ci(tmp_path)
+    assert _regress(*one).exit_code == 0  # the suite is in the cache, with its hash record
+    record = _ci_hash_record()
     folder = record.with_name(record.name.removesuffix(".sha256.json"))
     record.write_bytes(damage)
-    result = _regress()
+    result = _regress(*one)
     assert result.exit_code == 0 and "Traceback" not in result.output, result.output
     assert f"cannot be trusted (its hash record {record.name} {problem}" in result.output
     files = sorted(p for p in folder.rglob("*") if p.is_file())
     assert files and json.loads(record.read_text()) == {  # a new record of the files rendered again
         str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest() for p in files
     }
-    assert "cannot be trusted" not in _regress().output  # verified, not rendered again
+    assert "cannot be trusted" not in _regress(*one).output  # verified, not rendered again
 
 
 @pytest.mark.parametrize(
@@ -438,7 +517,7 @@ def test_ctrl_c_and_internal_errors_are_neither_a_pass_nor_a_regression(tmp_path
     result = _regress("--junit", str(tmp_path / "j.xml"))
     assert result.exit_code == status and "Traceback" not in result.output, result.output
     _tree, cases, errors = _errors(tmp_path / "j.xml")
-    assert len(cases) == 10 and all(e is not None and e.get("type") == kind for e in errors)
+    assert len(cases) == CI_CHECKS and all(e is not None and e.get("type") == kind for e in errors)
 
 
 # --- the user's image pipeline in the gate ------------------------------------------------------------------
