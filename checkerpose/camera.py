@@ -45,7 +45,7 @@ class Camera:
         Image size in pixels (> 0).
     distortion : tuple of float
         Lens distortion coefficients in OpenCV's order (``model="opencv"``: k1 k2 p1 p2 [k3 [k4 k5 k6
-        [s1 s2 s3 s4]]], 4, 5, 8 or 12 of them; ``"fisheye"``: k1 k2 k3 k4); ``()`` is none. All-zero
+        [s1 s2 s3 s4 [τx τy]]]], 4, 5, 8, 12 or 14 of them; ``"fisheye"``: k1 k2 k3 k4); ``()`` is none. All-zero
         opencv coefficients are stored as ``()`` (the same camera); the fisheye model with zero
         coefficients is the equidistant lens, not a pinhole, and is kept.
     model : {"opencv", "fisheye"}

@@ -3,8 +3,10 @@
 Normalised coordinates are ``(x, y) = (X / Z, Y / Z)`` in the camera frame (OpenCV's: x right, y down);
 pixels are ``u = fx · x + cx``. Two models, as OpenCV writes them:
 
-* ``"opencv"`` (``cv2.projectPoints``): coefficients ``k1, k2, p1, p2[, k3[, k4, k5, k6[, s1, s2, s3, s4]]]``
-  (4, 5, 8 or 12 of them; missing ones are zero). The 14-coefficient tilted-sensor model is not supported.
+* ``"opencv"`` (``cv2.projectPoints``): coefficients ``k1, k2, p1, p2[, k3[, k4, k5, k6[, s1, s2, s3, s4[, τx,
+  τy]]]]`` (4, 5, 8, 12 or 14 of them; missing ones are zero). The last two tilt the sensor (Scheimpflug):
+  the distorted point goes through OpenCV's ``computeTiltProjectionMatrix(τx, τy)`` homography, angles in
+  radians.
 * ``"fisheye"`` (``cv2.fisheye.projectPoints``, Kannala–Brandt): ``k1, k2, k3, k4``.
 
 ``undistort`` inverts either by Newton's method with the analytic Jacobian, to a residual of at most
@@ -29,7 +31,7 @@ MAX_STEPS = 100
 RAY_SAMPLES = 32
 # points evaluated per call of the model in the principal-branch check (memory: ~100 bytes each)
 _SAMPLES_PER_CALL = 1 << 18
-_COUNTS = {"opencv": (4, 5, 8, 12), "fisheye": (4,)}
+_COUNTS = {"opencv": (4, 5, 8, 12, 14), "fisheye": (4,)}
 #: The lens models, by name: OpenCV's rational/thin-prism model and OpenCV's fisheye (Kannala–Brandt).
 MODELS = tuple(_COUNTS)
 
@@ -40,23 +42,22 @@ def _coefficients(coefficients: Sequence[float] | ArrayLike, model: str) -> NDAr
         raise ValueError(f"expected a distortion model in {sorted(_COUNTS)}, found {model!r}")
     c = np.asarray(coefficients, dtype=np.float64).ravel()
     if c.size not in _COUNTS[model]:
-        extra = " (the 14-coefficient tilted-sensor model is not supported)" if c.size == 14 else ""
         raise ValueError(
-            f"expected {' or '.join(map(str, _COUNTS[model]))} {model} distortion coefficients, found {c.size}{extra}"
+            f"expected {' or '.join(map(str, _COUNTS[model]))} {model} distortion coefficients, found {c.size}"
         )
     if not np.all(np.isfinite(c)):
         raise ValueError(f"expected finite distortion coefficients, found {c.tolist()}")
-    return np.pad(c, (0, 12 - c.size)) if model == "opencv" else c
+    return np.pad(c, (0, 14 - c.size)) if model == "opencv" else c
 
 
 def coefficients(values: Sequence[float] | ArrayLike, model: str) -> tuple[float, ...]:
-    """Validated coefficients as given (not padded): 4, 5, 8 or 12 for ``"opencv"``, 4 for ``"fisheye"``.
+    """Validated coefficients as given (not padded): 4, 5, 8, 12 or 14 for ``"opencv"``, 4 for ``"fisheye"``.
 
     Raises
     ------
     ValueError
-        An unknown model, a count the model does not take (14: the tilted-sensor model is refused), or a
-        value that is not finite; the message says what was expected and what was found.
+        An unknown model, a count the model does not take, or a value that is not finite; the message says
+        what was expected and what was found.
     """
     checked = _coefficients(values, model)
     return tuple(float(v) for v in checked[: np.asarray(values, dtype=np.float64).size])
@@ -69,9 +70,46 @@ def _points(xy: ArrayLike) -> NDArray[np.float64]:
     return p
 
 
+def tilt_matrix(tau_x: float, tau_y: float) -> NDArray[np.float64]:
+    """OpenCV's ``computeTiltProjectionMatrix``: the 3 × 3 homography of a sensor tilted by τx, τy (radians).
+
+    ``R = R_y(τy) · R_x(τx)`` and ``H = [[R₂₂, 0, −R₀₂], [0, R₂₂, −R₁₂], [0, 0, 1]] · R``: the distorted point
+    ``(x, y, 1)`` maps to ``H (x, y, 1)ᵀ``, divided by its third component.
+    """
+    cx, sx, cy, sy = np.cos(tau_x), np.sin(tau_x), np.cos(tau_y), np.sin(tau_y)
+    rot_x = np.array([[1.0, 0.0, 0.0], [0.0, cx, sx], [0.0, -sx, cx]])
+    rot_y = np.array([[cy, 0.0, -sy], [0.0, 1.0, 0.0], [sy, 0.0, cy]])
+    rot = rot_y @ rot_x
+    projection = np.array([[rot[2, 2], 0.0, -rot[0, 2]], [0.0, rot[2, 2], -rot[1, 2]], [0.0, 0.0, 1.0]])
+    return projection @ rot
+
+
+def _homography(p: NDArray[np.float64], h: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``(N, 2)`` points through the homography ``h`` and its 2 × 2 Jacobian (N, 2, 2)."""
+    x, y = p[:, 0], p[:, 1]
+    num_x, num_y = h[0, 0] * x + h[0, 1] * y + h[0, 2], h[1, 0] * x + h[1, 1] * y + h[1, 2]
+    w = h[2, 0] * x + h[2, 1] * y + h[2, 2]
+    u, v = num_x / w, num_y / w
+    jac = np.empty((len(p), 2, 2))
+    jac[:, 0, 0], jac[:, 0, 1] = (h[0, 0] - u * h[2, 0]) / w, (h[0, 1] - u * h[2, 1]) / w
+    jac[:, 1, 0], jac[:, 1, 1] = (h[1, 0] - v * h[2, 0]) / w, (h[1, 1] - v * h[2, 1]) / w
+    return np.column_stack([u, v]), jac
+
+
 def _opencv(p: NDArray[np.float64], c: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """OpenCV's model and its 2 × 2 Jacobian: (N, 2) ideal → (N, 2) distorted, (N, 2, 2)."""
-    k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4 = c.tolist()  # Python floats: cheaper scalar arithmetic
+    distorted, jac = _opencv_untilted(p, c)
+    if c[12] == 0.0 and c[13] == 0.0:
+        return distorted, jac
+    tilted, tilt_jac = _homography(distorted, tilt_matrix(c[12], c[13]))
+    return tilted, tilt_jac @ jac
+
+
+def _opencv_untilted(
+    p: NDArray[np.float64], c: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The radial, tangential and thin-prism part of OpenCV's model (coefficients 0–11) and its Jacobian."""
+    k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4 = c[:12].tolist()  # Python floats: cheaper scalar arithmetic
     x, y = p[:, 0], p[:, 1]
     r2 = x * x + y * y
     # radial factor R = (1 + k1 r² + k2 r⁴ + k3 r⁶) / (1 + k4 r² + k5 r⁴ + k6 r⁶), and dR/d(r²)
@@ -109,7 +147,7 @@ def distort(xy: ArrayLike, coefficients: Sequence[float] | ArrayLike, model: str
     xy : array_like, shape (N, 2)
         Ideal (pinhole) normalised coordinates ``(X / Z, Y / Z)``, dimensionless.
     coefficients : sequence of float
-        ``"opencv"``: 4, 5, 8 or 12 coefficients in OpenCV's order; ``"fisheye"``: k1–k4.
+        ``"opencv"``: 4, 5, 8, 12 or 14 coefficients in OpenCV's order; ``"fisheye"``: k1–k4.
     model : {"opencv", "fisheye"}
 
     Returns
@@ -120,11 +158,17 @@ def distort(xy: ArrayLike, coefficients: Sequence[float] | ArrayLike, model: str
     c, p = _coefficients(coefficients, model), _points(xy)
     if model == "opencv":
         return _opencv(p, c)[0]
-    # fisheye: θ = atan r, r_d = θ_d(θ), x_d = (r_d / r) x (the factor → 1 as r → 0)
+    return p * _fisheye_scale(p, c)[0][:, None]
+
+
+def _fisheye_scale(
+    p: NDArray[np.float64], c: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Fisheye ``x_d = s(r) x`` with θ = atan r, s = θ_d(θ)/r (→ 1 as r → 0): s, r, θ_d and dθ_d/dθ, each (N,)."""
     r = np.hypot(p[:, 0], p[:, 1])
-    theta = np.arctan(r)
-    scale = np.divide(_theta_d(theta, c)[0], r, out=np.ones_like(r), where=r > 0)
-    return p * scale[:, None]
+    value, slope = _theta_d(np.arctan(r), c)
+    scale = np.divide(value, r, out=np.ones_like(r), where=r > 0)
+    return scale, r, value, slope
 
 
 def distort_with_jacobian(
@@ -150,11 +194,8 @@ def distort_with_jacobian(
     if model == "opencv":
         return _opencv(p, c)
     # fisheye: x_d = s(r) x with s = θ_d(atan r) / r; ∂x_d/∂x = s I + s'(r) x xᵀ / r
-    r = np.hypot(p[:, 0], p[:, 1])
-    theta = np.arctan(r)
-    value, slope = _theta_d(theta, c)
+    scale, r, value, slope = _fisheye_scale(p, c)
     safe = np.where(r > 0, r, 1.0)
-    scale = np.where(r > 0, value / safe, 1.0)
     # s'(r) = (θ_d'(θ) r / (1 + r²) − θ_d) / r²; s'(r) / r → 0 as r → 0 (s is even in r)
     ds_over_r = np.where(r > 1e-8, (slope * r / (1 + r * r) - value) / safe**3, 0.0)
     jac = scale[:, None, None] * np.eye(2) + ds_over_r[:, None, None] * p[:, :, None] * p[:, None, :]
@@ -187,6 +228,9 @@ def undistort(
     c, target = _coefficients(coefficients, model), _points(xy_distorted)
     if model == "fisheye":
         return _undistort_fisheye(target, c)
+    if c[12] != 0.0 or c[13] != 0.0:  # a tilted sensor: undo its homography in closed form, then Newton
+        target = _homography(target, np.linalg.inv(tilt_matrix(c[12], c[13])))[0]
+        c = np.concatenate([c[:12], [0.0, 0.0]])
     x = target.copy()
     polished = np.zeros(len(x), dtype=bool)  # reached TOLERANCE and took one more step (to ~1e-16)
     for _ in range(MAX_STEPS + 1):
@@ -279,7 +323,7 @@ def check_invertible(
         r = np.arctan(r)
         slope, name = _theta_d(r, c)[1], "dθ_d/dθ"
     else:  # d/dr of r R(r²) = R + 2 r² dR/d(r²), from the radial part of the Jacobian along the x axis
-        jac = _opencv(np.column_stack([r, np.zeros_like(r)]), np.concatenate([c[:2], [0, 0], c[4:8], [0] * 4]))[1]
+        jac = _opencv(np.column_stack([r, np.zeros_like(r)]), np.concatenate([c[:2], [0, 0], c[4:8], [0] * 6]))[1]
         slope, name = jac[:, 0, 0], "dr_d/dr"
     if np.any(slope <= 0):
         i = int(np.argmax(slope <= 0))

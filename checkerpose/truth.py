@@ -170,8 +170,8 @@ def camera_from_K(
 #: What ``dist`` holds for each ``camera_model``, for the messages.
 _LENS_COUNTS = {
     "opencv": (
-        (4, 5, 8, 12),
-        "4, 5, 8 or 12 OpenCV distortion coefficients (k1 k2 p1 p2 [k3 [k4 k5 k6 [s1 s2 s3 s4]]])",
+        (4, 5, 8, 12, 14),
+        "4, 5, 8, 12 or 14 OpenCV distortion coefficients (k1 k2 p1 p2 [k3 [k4 k5 k6 [s1 s2 s3 s4 [τx τy]]]])",
     ),
     "fisheye": ((4,), "the 4 fisheye coefficients (k1 k2 k3 k4)"),
 }
@@ -188,7 +188,7 @@ def parse_lens(document: dict, where: str) -> tuple[tuple[float, ...], str]:
     ------
     TruthError
         Naming ``where`` and the key: an unknown model, ``dist`` not numbers, not finite, or a count the model
-        does not take (the 14-coefficient tilted-sensor model is refused).
+        does not take.
     """
     model = document.get("camera_model")
     model = "opencv" if model is None else model
@@ -215,8 +215,7 @@ def parse_lens(document: dict, where: str) -> tuple[tuple[float, ...], str]:
         raise TruthError(f"{where}: expected finite numbers in dist, found NaN or inf")
     counts, words = _LENS_COUNTS[model]
     if len(dist) not in counts:
-        extra = " (the 14-coefficient tilted-sensor model is not supported)" if len(dist) == 14 else ""
-        raise TruthError(f"{where}: expected dist to hold {words}, found {len(dist)}{extra}")
+        raise TruthError(f"{where}: expected dist to hold {words}, found {len(dist)}")
     return tuple(float(d) for d in dist), model
 
 

@@ -335,7 +335,7 @@ def _sensor_message(error: Exception) -> str:
     type=_Numbers(),
     default=None,
     metavar="K1 K2 P1 P2 [K3 ...]",
-    help="Lens distortion, OpenCV's order: 4, 5, 8 or 12 coefficients (opencv), 4 (fisheye: k1 k2 k3 k4); "
+    help="Lens distortion, OpenCV's order: 4, 5, 8, 12 or 14 coefficients (opencv), 4 (fisheye: k1 k2 k3 k4); "
     "the image is the exact distorted photograph and the truth's corners are cv2.projectPoints'.",
 )
 @_choice_option(

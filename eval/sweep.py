@@ -232,7 +232,8 @@ def write_sweep_csv(points: Sequence[SweepPoint], path: Path | str, force: bool 
 
 def sweep_figure(points: Sequence[SweepPoint], subset: str, title: str = "") -> str:
     """Mean δθ (log scale, 95 % intervals) against the swept value, one line per detector × estimator of
-    ``subset``, the mean CRLB dashed; an inline SVG document (matplotlib)."""
+    ``subset``, the mean CRLB dashed, and "k/n failed" beside every mean that holds only the items scored
+    ok; an inline SVG document (matplotlib)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -263,6 +264,17 @@ def sweep_figure(points: Sequence[SweepPoint], subset: str, title: str = "") -> 
             color=colour,
             label=f"{detector} + {estimator}",
         )
+        for position, value in zip(x, values, strict=True):  # a mean over survivors is marked as such
+            point = mine.get(value)
+            if point is not None and point.ok < point.n:
+                axis.annotate(
+                    f"{point.n - point.ok}/{point.n} failed",
+                    (position, mean[position] if np.isfinite(mean[position]) else axis.get_ylim()[0]),
+                    textcoords="offset points",
+                    xytext=(4, 6 + 9 * number),
+                    fontsize=7,
+                    color=colour,
+                )
         if number == 0:
             bound = np.array([_or_nan(mine.get(v), "mean_crlb_rot_deg") for v in values])
             axis.plot(x, bound, "k--", label="Cramér–Rao bound")

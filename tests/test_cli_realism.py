@@ -159,8 +159,8 @@ def test_render_takes_the_sensor_chain_and_a_lens_from_a_config(tmp_path):
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["--dist", "0.1", "0", "0"], "--dist: expected 4 or 5 or 8 or 12 opencv distortion coefficients, found 3"),
-        (["--dist", *["0.01"] * 14], "found 14 (the 14-coefficient tilted-sensor model is not supported)"),
+        (["--dist", "0.1", "0", "0"], "--dist: expected 4 or 5 or 8 or 12 or 14 opencv distortion coefficients, found 3"),
+        (["--dist", *["0.01"] * 13], "found 13"),
         (["--dist", "-0.1", "nan", "0", "0"], "Invalid value for '--dist': expected finite numbers, found 'nan'"),
         (["--dist", "-0.1", "0", "0", "x"], "Got unexpected extra argument (x)"),
         (["--dist", "-0.1,0,0,zero"], "Invalid value for '--dist': expected finite numbers, found 'zero'"),
@@ -244,7 +244,7 @@ def test_montecarlo_takes_a_distorted_camera_from_its_config(tmp_path):
     assert document["scenario"]["camera"]["dist"] == LENS and document["scenario"]["camera"]["camera_model"] == "opencv"
     bad = _write(tmp_path / "bad.toml", text.replace("distortion = [", "distortion = [0.0, "))
     result = CliRunner().invoke(main, ["montecarlo", "--config", str(bad), "--trials", "5"])
-    assert result.exit_code == 1 and f"{bad}: [camera].distortion: expected 4 or 5 or 8 or 12" in result.output
+    assert result.exit_code == 1 and f"{bad}: [camera].distortion: expected 4 or 5 or 8 or 12 or 14" in result.output
 
 
 # --- generate / run / regress --pipeline ------------------------------------------------------------------

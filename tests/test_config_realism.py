@@ -83,12 +83,11 @@ def test_the_monte_carlo_camera_is_parsed_by_the_same_parser(tmp_path):
 BAD_LENS = [
     (
         "distortion = [-0.2, 0.05, 0.001]",
-        "[camera].distortion: expected 4 or 5 or 8 or 12 opencv distortion coefficients, found 3",
+        "[camera].distortion: expected 4 or 5 or 8 or 12 or 14 opencv distortion coefficients, found 3",
     ),
     (
-        "distortion = [-0.2, 0.05, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0.01, 0.01]",
-        "[camera].distortion: expected 4 or 5 or 8 or 12 opencv distortion coefficients, found 14 (the 14-coefficient "
-        "tilted-sensor model is not supported)",
+        "distortion = [-0.2, 0.05, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0.01]",
+        "[camera].distortion: expected 4 or 5 or 8 or 12 or 14 opencv distortion coefficients, found 13",
     ),
     (
         'distortion = [0.1, 0.0, 0.0, 0.0, 0.0]\nmodel = "fisheye"',
@@ -139,7 +138,7 @@ def test_a_lens_that_folds_inside_the_image_is_refused_at_its_key(tmp_path, corn
 def test_lens_camera_names_the_callers_arguments():
     camera = Camera.from_physical(6.0, 7.5, 640, 480)
     with pytest.raises(
-        ValueError, match=re.escape("--dist: expected 4 or 5 or 8 or 12 opencv distortion coefficients, found 3")
+        ValueError, match=re.escape("--dist: expected 4 or 5 or 8 or 12 or 14 opencv distortion coefficients, found 3")
     ):
         config.lens_camera(camera, [0.1, 0.0, 0.0], names=("--dist", "--model"))
     lens = config.lens_camera(camera, [-0.1, 0.0, 0.0, 0.0, 0.0])

@@ -88,7 +88,7 @@ def test_zero_opencv_coefficients_are_no_distortion_but_fisheye_zero_is_a_lens()
     "distortion, model, words",
     [
         ((0.1, 0.2, 0.3), "opencv", "found 3"),
-        ((0.1,) * 14, "opencv", "tilted"),
+        ((0.1,) * 13, "opencv", "found 13"),
         ((0.1, np.nan, 0, 0), "opencv", "finite"),
         ((0.1, 0.1, 0.1, 0.1), "kb", "lens model"),
         ((), "fisheye", "fisheye distortion coefficients"),

@@ -137,8 +137,8 @@ def test_a_fisheye_whose_theta_d_turns_back_is_not_invertible():
 @pytest.mark.parametrize(
     ("dist", "model", "message"),
     [
-        ([0.1, 0.0, 0.0], "opencv", "expected 4 or 5 or 8 or 12 opencv distortion coefficients, found 3"),
-        ([0.1] * 14, "opencv", "found 14 (the 14-coefficient tilted-sensor model is not supported)"),
+        ([0.1, 0.0, 0.0], "opencv", "expected 4 or 5 or 8 or 12 or 14 opencv distortion coefficients, found 3"),
+        ([0.1] * 13, "opencv", "expected 4 or 5 or 8 or 12 or 14 opencv distortion coefficients, found 13"),
         ([0.1] * 5, "fisheye", "expected 4 fisheye distortion coefficients, found 5"),
         ([0.1, np.nan, 0.0, 0.0], "opencv", "expected finite distortion coefficients"),
         ([0.1, 0.0, np.inf, 0.0], "fisheye", "expected finite distortion coefficients"),

@@ -160,8 +160,8 @@ def test_a_detected_corner_past_the_lens_fold_is_not_used_and_the_rows_say_so(tm
 # --- bad lens values in a truth file or a camera file ------------------------------------------------------
 
 BAD_TRUTH_LENS = {
-    "3 coefficients": ({"dist": [0.1, 0.01, 0.001]}, "expected dist to hold 4, 5, 8 or 12 OpenCV distortion"),
-    "14 coefficients": ({"dist": [0.0] * 13 + [0.1]}, "the 14-coefficient tilted-sensor model is not supported"),
+    "3 coefficients": ({"dist": [0.1, 0.01, 0.001]}, "expected dist to hold 4, 5, 8, 12 or 14 OpenCV distortion"),
+    "13 coefficients": ({"dist": [0.0] * 12 + [0.1]}, "found 13"),
     "strings": ({"dist": ["a", "b", "c", "d"]}, "expected dist to be a list of numbers"),
     "a number": ({"dist": 0.1}, "expected dist to be a list of numbers, found 0.1"),
     "unknown model": ({"camera_model": "pinhole"}, "expected camera_model to be one of ['opencv', 'fisheye']"),

@@ -357,11 +357,11 @@ def test_a_photograph_of_another_size_than_the_camera_file_is_a_size_mismatch(sm
 @pytest.mark.parametrize(
     "dist, message",
     [
-        ([0.1, 0.01, 0.001], "expected dist to hold 4, 5, 8 or 12 OpenCV distortion coefficients"),
-        ([0.1] * 14, "found 14 (the 14-coefficient tilted-sensor model is not supported)"),
+        ([0.1, 0.01, 0.001], "expected dist to hold 4, 5, 8, 12 or 14 OpenCV distortion coefficients"),
+        ([0.1] * 13, "found 13"),
         (["a", 1, 2, 3], "expected dist to be a list of numbers"),
         ([True, 0, 0, 0], "expected dist to be a list of numbers"),
-        ([0.1, 0, 0, 0, 0, 0, 0, 0, 0], "expected dist to hold 4, 5, 8 or 12 OpenCV distortion coefficients"),
+        ([0.1, 0, 0, 0, 0, 0, 0, 0, 0], "expected dist to hold 4, 5, 8, 12 or 14 OpenCV distortion coefficients"),
         ({"k1": 0.1}, "expected dist to be a list of numbers"),
     ],
 )

@@ -76,3 +76,28 @@ def test_set_key_copies():
     changed = set_key(raw, "sensor.bits", 12)
     assert raw == {"sensor": {"bits": 8}} and changed == {"sensor": {"bits": 12}}
     assert np.isclose(set_key(raw, "camera.focal_mm", 6.5)["camera"]["focal_mm"], 6.5)
+
+
+def test_a_mean_over_survivors_is_marked_on_the_figure():
+    from checkerpose.eval.sweep import SweepPoint
+
+    def point(value, ok):
+        return SweepPoint(
+            "sensor.jpeg_quality",
+            value,
+            "classic",
+            "perspective",
+            "all",
+            8,
+            ok,
+            0.01,
+            0.008,
+            0.012,
+            0.005,
+            0.1,
+            1 - ok / 8,
+            0.02,
+        )
+
+    svg = sweep_figure([point("90", 8), point("10", 3)], "all")
+    assert "5/8 failed" in svg and "0/8 failed" not in svg
