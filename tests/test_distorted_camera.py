@@ -13,6 +13,8 @@ from checkerpose.rotations import matrix_from_rotation_vector
 
 OPENCV = (-0.28, 0.09, 0.0012, -0.0008, -0.015)
 FISHEYE = (0.05, -0.01, 0.004, -0.001)
+# OpenCV's 14: rational (k4 k5 k6), thin prism (s1–s4) and a sensor tilted by τx, τy (radians)
+TILTED = OPENCV + (0.01, -0.02, 0.003, 0.001, -0.0005, 0.0007, 0.0002, 0.05, -0.03)
 
 
 def _camera(distortion=OPENCV, model="opencv") -> Camera:
@@ -26,7 +28,9 @@ def _scene(seed: int = 3):
     return points, pose
 
 
-@pytest.mark.parametrize("model, distortion", [("opencv", OPENCV), ("opencv", OPENCV[:4]), ("fisheye", FISHEYE)])
+@pytest.mark.parametrize(
+    "model, distortion", [("opencv", OPENCV), ("opencv", OPENCV[:4]), ("opencv", TILTED), ("fisheye", FISHEYE)]
+)
 def test_projection_is_opencvs(model, distortion):
     camera = _camera(distortion, model)
     points, pose = _scene()
@@ -40,7 +44,11 @@ def test_projection_is_opencvs(model, distortion):
 
 @pytest.mark.parametrize(
     "model, distortion",
-    [("opencv", OPENCV + (0.01, -0.02, 0.003, 0.001, -0.0005, 0.0007, 0.0002)), ("fisheye", FISHEYE)],
+    [
+        ("opencv", OPENCV + (0.01, -0.02, 0.003, 0.001, -0.0005, 0.0007, 0.0002)),
+        ("opencv", TILTED),
+        ("fisheye", FISHEYE),
+    ],
 )
 def test_pose_jacobian_matches_central_differences(model, distortion):
     camera = _camera(distortion, model)
@@ -59,8 +67,9 @@ def test_pose_jacobian_matches_central_differences(model, distortion):
     np.testing.assert_allclose(jacobian, numeric, rtol=1e-6, atol=1e-6 * np.abs(numeric).max())
 
 
-def test_undistort_pixels_returns_the_pinhole_pixels():
-    camera = _camera()
+@pytest.mark.parametrize("distortion", [OPENCV, TILTED])
+def test_undistort_pixels_returns_the_pinhole_pixels(distortion):
+    camera = _camera(distortion)
     points, pose = _scene(7)
     distorted = project(points, pose, camera)
     ideal, ok = camera.undistort_pixels(distorted)
