@@ -580,6 +580,93 @@ def generate(config, preset, count, seed, workers, scheduler, layout, pipeline, 
     )
 
 
+def _toml_values(context, parameter, text: str) -> list:
+    """``--values``: a TOML array (``[0, 95, 75]``, ``["none", "RGGB"]``, ``[[-0.1, 0, 0, 0], …]``)."""
+    import tomllib
+
+    try:
+        values = tomllib.loads(f"values = {text}")["values"]
+    except tomllib.TOMLDecodeError as error:
+        raise click.BadParameter(f"expected a TOML array such as [0, 95, 75], found {text!r} ({error})") from None
+    if not isinstance(values, list) or not values:
+        raise click.BadParameter(f"expected a non-empty TOML array such as [0, 95, 75], found {text!r}")
+    return values
+
+
+@main.command()
+@click.argument("config", required=False)
+@_preset_option("dataset", "A shipped dataset config instead of CONFIG.toml.", default=None)
+@click.option("--key", required=True, help="The config key to sweep, section.name (e.g. sensor.jpeg_quality).")
+@click.option("--values", required=True, callback=_toml_values, help='Its values, a TOML array: "[0, 95, 75, 50]".')
+@click.option("--count", type=click.IntRange(min=1), default=None, help="Items per value (default: the config's).")
+@click.option("--detector", "detectors", multiple=True, help="Detector name; repeatable (default: all).")
+@click.option("--estimator", "estimators", multiple=True, help="Estimator name; repeatable (default: all).")
+@click.option("--subset", default="all", show_default=True, help="Point subset of the figure.")
+@_workers_option
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True)
+@click.option(
+    "--csv",
+    "csv_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="The table (default: OUT/sweep.csv).",
+)
+@click.option(
+    "--svg",
+    "svg_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="The figure (default: OUT/sweep.svg).",
+)
+@click.option("--force", is_flag=True, help="Replace the datasets of another config and the CSV/SVG.")
+def sweep(
+    config, preset, key, values, count, detectors, estimators, subset, workers, out_dir, csv_path, svg_path, force
+) -> None:
+    """Pose error against one impairment: the dataset rendered once per value of --key (same poses and seeds),
+    each scored; a table and a figure of mean δθ with 95 % intervals beside the CRLB."""
+    from checkerpose.eval.config import ConfigError, load
+    from checkerpose.eval.sweep import sweep as run_sweep
+    from checkerpose.eval.sweep import sweep_figure, write_sweep_csv
+    from checkerpose.io import atomic_path, refuse_existing
+
+    if (config is None) == (preset is None):
+        raise click.UsageError("give exactly one of CONFIG.toml or --preset")
+    csv_path = csv_path or out_dir / "sweep.csv"
+    svg_path = svg_path or out_dir / "sweep.svg"
+    try:
+        dataset = load("dataset", config or preset)
+        if count is not None:
+            dataset = dataset.replace_count(count)
+        refuse_existing([csv_path, svg_path], force)
+        try:
+            points = run_sweep(
+                dataset,
+                key,
+                values,
+                out_dir,
+                detectors=list(detectors) or None,
+                estimators=list(estimators) or None,
+                workers=workers,
+                force=force,
+            )
+        except ConfigError as error:
+            raise click.UsageError(str(error)) from None
+        write_sweep_csv(points, csv_path, force=True)
+        with atomic_path(svg_path, force=True) as temporary:
+            Path(temporary).write_text(sweep_figure(points, subset))
+    except (ValueError, FileExistsError, OSError) as error:
+        raise _failure(error) from error
+    for point in points:
+        if point.subset == subset:
+            mean = "—" if point.mean_rot_err_deg is None else f"{point.mean_rot_err_deg:.4f}°"
+            bound = "—" if point.mean_crlb_rot_deg is None else f"{point.mean_crlb_rot_deg:.4f}°"
+            click.echo(
+                f"{key} = {point.value}: {point.detector} + {point.estimator}: mean δθ {mean} "
+                f"(CRLB {bound}), {point.n - point.ok}/{point.n} failed"
+            )
+    click.echo(f"wrote {csv_path} and {svg_path}")
+
+
 @main.command(name="run")
 @click.argument("folder", type=click.Path(exists=True, file_okay=False, path_type=Path))
 @click.option(

@@ -101,3 +101,45 @@ def test_a_mean_over_survivors_is_marked_on_the_figure():
 
     svg = sweep_figure([point("90", 8), point("10", 3)], "all")
     assert "5/8 failed" in svg and "0/8 failed" not in svg
+
+
+def test_the_sweep_command(tmp_path):
+    from click.testing import CliRunner
+
+    from checkerpose.eval.cli import main
+
+    out = tmp_path / "s"
+
+    def sweep(values: str, *extra: str):
+        return CliRunner().invoke(
+            main,
+            [
+                "sweep",
+                "--preset",
+                "small",
+                "--count",
+                "2",
+                "--key",
+                "sensor.jpeg_quality",
+                "--values",
+                values,
+                "--detector",
+                "classic",
+                "--estimator",
+                "perspective",
+                "--out",
+                str(out),
+                *extra,
+            ],
+        )
+
+    result = sweep("[90, 10")
+    assert result.exit_code == 2 and "expected a TOML array" in result.output
+    result = sweep("[90, 10]")  # JPEG needs 8 bits: small has bits = 8
+    assert result.exit_code == 0, result.output
+    assert "sensor.jpeg_quality = 90: classic + perspective" in result.output
+    assert (out / "sweep.csv").exists() and (out / "sweep.svg").read_text().lstrip().startswith("<?xml")
+    again = sweep("[90, 10]")
+    assert again.exit_code == 1 and "exist" in again.output  # the CSV and SVG are not overwritten without --force
+    bad = sweep("[90, 101]", "--force")
+    assert bad.exit_code == 2 and "101" in bad.output and "jpeg_quality" in bad.output
