@@ -127,7 +127,13 @@ def test_the_shipped_presets_hold_what_their_files_say():
     assert (small.count, small.seed, small.sensor_format, small.render.spp) == (6, 7, "png", 16)
     assert small.poses == PoseRanges((600.0, 800.0), (20.0, 45.0), (-180.0, 180.0), (-180.0, 180.0), (0.0, 0.2))
     ci = config.load("suite", "ci")
-    assert ci.path is None and ci.scenarios == (("paper-4-points", "outer4"), ("all-corners", "all"))
+    assert ci.path is None and ci.scenarios == (
+        ("paper-4-points", "outer4"),
+        ("all-corners", "all"),
+        ("lens-distortion", "all"),
+        ("bayer-demosaic", "all"),
+        ("jpeg-75", "all"),
+    )
     assert ci.default_baseline.name == "ci_baseline.json" and ci.default_baseline.is_file()
     assert ci.tolerances["mean_rot_err_deg"] == (0.10, 0.002) and ci.call_timeout_s == 60.0
 
