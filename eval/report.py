@@ -251,7 +251,11 @@ def _new_figure(**kwargs):
 def _svg(figure) -> str:
     buffer = io.StringIO()
     figure.savefig(buffer, format="svg", bbox_inches="tight", metadata={"Date": None}, dpi=RASTER_DPI)
-    text = buffer.getvalue()
+    return _inline(buffer.getvalue())
+
+
+def _inline(text: str) -> str:
+    """An SVG document as an inline ``<svg>`` element: no XML prolog, no RDF metadata."""
     text = text[text.index("<svg") :]
     if "<metadata>" in text:  # RDF boilerplate (namespace URLs, creator): not needed inline
         text = text[: text.index("<metadata>")] + text[text.index("</metadata>") + len("</metadata>") :]
@@ -624,8 +628,30 @@ def _warn(notes: Iterable[str]) -> None:
 # ----------------------------------------------------------------------------------------------- the report
 
 
+def _sweeps(paths: Iterable[Path | str]) -> list[dict]:
+    """Each sweep CSV (``checkerpose sweep``) as figures of its key: all corners and the four outer ones."""
+    from checkerpose.eval.sweep import read_sweep_csv, sweep_figure
+
+    sections = []
+    for path in paths:
+        points = _read_table(read_sweep_csv, Path(path))
+        subsets = [s for s in ("outer4", "all") if any(p.subset == s for p in points)]
+        keys = sorted({p.key for p in points})
+        sections.append(
+            {
+                "name": Path(path).name,
+                "key": ", ".join(keys),
+                "figures": [_inline(sweep_figure([p for p in points if p.key == k], s)) for k in keys for s in subsets],
+            }
+        )
+    return sections
+
+
 def build_report(
-    results_path: Path | str, montecarlo_path: Path | str | None = None, dataset: Path | str | None = None
+    results_path: Path | str,
+    montecarlo_path: Path | str | None = None,
+    dataset: Path | str | None = None,
+    sweeps: Iterable[Path | str] = (),
 ) -> str:
     """The report's HTML text.
 
@@ -636,6 +662,7 @@ def build_report(
         a pair of files without run ids (written before they existed) also has the corners not older
     montecarlo_path : JSON from ``checkerpose montecarlo --json``, optional
     dataset : the generated folder, optional (thumbnails, provenance); only files inside it are read
+    sweeps : CSV files from ``checkerpose sweep`` (pose error against one impairment each), optional
 
     Raises
     ------
@@ -688,6 +715,7 @@ def build_report(
         }
     ):
         figures = {"distributions": _distributions(rows), "conditions": _conditions(rows), "bias": ""}
+        sweep_sections = _sweeps(sweeps)
         bias: list[dict] = []
         if corners is not None:
             figures["bias"], bias = _bias(corners, width, height)
@@ -730,19 +758,23 @@ def build_report(
         thumbnails_hint=thumbnails_hint,
         worst_by="perspective, all corners, largest δθ",
         paper=_paper_table(montecarlo),
+        sweeps=sweep_sections,
         provenance=made_with,
         config=json.dumps(manifest.config, indent=2) if manifest is not None else "",
     )
 
 
-def write_report(results_path, out_path, montecarlo_path=None, dataset=None, force: bool = False) -> Path:
+def write_report(
+    results_path, out_path, montecarlo_path=None, dataset=None, force: bool = False, sweeps: Iterable = ()
+) -> Path:
     """Build the report and write it atomically to ``out_path``.
 
     Refused before any work: an ``out_path`` not ending in ``.html``/``.htm``, an existing one without
     ``force``, and (even with ``force``) one that is one of the inputs.
     """
     out_path = Path(out_path)
-    inputs = [Path(results_path), corners_path(results_path)] + ([Path(montecarlo_path)] if montecarlo_path else [])
+    inputs = [Path(results_path), corners_path(results_path), *map(Path, sweeps)]
+    inputs += [Path(montecarlo_path)] if montecarlo_path else []
     if any(out_path.resolve() == p.resolve() for p in inputs):
         raise ReportError(
             _OUT_PATH, f" {out_path} is one of the report's inputs; expected a new file such as report.html"
@@ -755,7 +787,7 @@ def write_report(results_path, out_path, montecarlo_path=None, dataset=None, for
             f"{str(out_path)!r}: the report is HTML, and an image or CSV is never overwritten by one",
         )
     refuse_existing([out_path], force)
-    html = build_report(results_path, montecarlo_path, dataset)
+    html = build_report(results_path, montecarlo_path, dataset, sweeps)
     with atomic_path(out_path, force) as temporary:
         temporary.write_text(html, encoding="utf-8")
     return out_path

@@ -24,14 +24,21 @@ from pathlib import Path
 
 import numpy as np
 
-from checkerpose.eval.config import ConfigError, DatasetConfig, parse_dataset
-from checkerpose.eval.dataset import generate
-from checkerpose.eval.items import find_items
-from checkerpose.eval.results import corner_rms_by_detector, summarise
-from checkerpose.eval.run import run
-from checkerpose.io import atomic_path, refuse_existing
+from checkerpose.eval.config import ConfigError, DatasetConfig
+from checkerpose.io import atomic_path, is_finite_number, refuse_existing
 
-__all__ = ["BOOTSTRAP_RESAMPLES", "SweepPoint", "set_key", "sweep", "sweep_figure", "write_sweep_csv"]
+# The sweep itself renders and scores (render/, detect/, estimate/ through generate and run): those are imported
+# inside `sweep`, so the report reads a sweep's CSV and draws its figure without loading a stage.
+
+__all__ = [
+    "BOOTSTRAP_RESAMPLES",
+    "SweepPoint",
+    "read_sweep_csv",
+    "set_key",
+    "sweep",
+    "sweep_figure",
+    "write_sweep_csv",
+]
 
 #: Bootstrap resamples of the items for each mean's 95 % interval.
 BOOTSTRAP_RESAMPLES = 2000
@@ -119,6 +126,8 @@ def _interval(values: np.ndarray, seed: int) -> tuple[float | None, float | None
 
 
 def _points(key: str, value: object, rows: list[dict], items: list[str], seed: int) -> list[SweepPoint]:
+    from checkerpose.eval.results import corner_rms_by_detector, summarise
+
     rms = corner_rms_by_detector(rows)
     points = []
     for summary in summarise(rows, items):  # an item without an ok row is a failure, even if it has no row
@@ -195,6 +204,11 @@ def sweep(
         A value that the config refuses (the message names the value and the key), before anything is
         rendered; or no values.
     """
+    from checkerpose.eval.config import parse_dataset
+    from checkerpose.eval.dataset import generate
+    from checkerpose.eval.items import find_items
+    from checkerpose.eval.run import run
+
     if not values:
         raise ConfigError(f"expected at least one value to sweep {key} over, found none")
     configs = []
@@ -230,14 +244,63 @@ def write_sweep_csv(points: Sequence[SweepPoint], path: Path | str, force: bool 
         Path(temporary).write_text(buffer.getvalue())
 
 
+_INTEGERS = ("n", "ok")
+_TEXTS = ("key", "value", "detector", "estimator", "subset")
+
+
+def read_sweep_csv(path: Path | str) -> list[SweepPoint]:
+    """The points of a CSV written by :func:`write_sweep_csv`.
+
+    Raises
+    ------
+    ValueError
+        Not UTF-8, another header, or a cell that is not what its column holds (integers ``n ≥ ok ≥ 0``;
+        finite numbers ≥ 0 or empty for the errors, bounds and RMS; a rate in [0, 1]); the message names the
+        file, the line and the column.
+    """
+    path = Path(path)
+    names = list(SweepPoint.__dataclass_fields__)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: expected a UTF-8 CSV written by checkerpose sweep, found other bytes") from None
+    reader = csv.DictReader(io.StringIO(text))
+    if reader.fieldnames != names:
+        raise ValueError(f"{path}: expected the header {','.join(names)}, found {reader.fieldnames}")
+    points = []
+    for line, row in enumerate(reader, start=2):
+        values: dict[str, object] = {}
+        for name in names:
+            cell = row[name]
+            if cell is None:
+                raise ValueError(f"{path}, line {line}: expected {len(names)} cells, found fewer")
+            if name in _TEXTS:
+                values[name] = cell
+                continue
+            if cell == "" and name not in (*_INTEGERS, "failure_rate"):
+                values[name] = None
+                continue
+            try:
+                number = int(cell) if name in _INTEGERS else float(cell)
+            except ValueError:
+                number = None
+            if number is None or not is_finite_number(number) or number < 0:
+                raise ValueError(f"{path}, line {line}, column {name}: expected a finite number ≥ 0, found {cell!r}")
+            values[name] = number
+        if values["ok"] > values["n"] or values["failure_rate"] > 1:
+            raise ValueError(f"{path}, line {line}: expected ok ≤ n and failure_rate ≤ 1, found {row}")
+        points.append(SweepPoint(**values))
+    if not points:
+        raise ValueError(f"{path}: expected sweep points, found only the header")
+    return points
+
+
 def sweep_figure(points: Sequence[SweepPoint], subset: str, title: str = "") -> str:
     """Mean δθ (log scale, 95 % intervals) against the swept value, one line per detector × estimator of
     ``subset``, the mean CRLB dashed, and "k/n failed" beside every mean that holds only the items scored
     ok; an inline SVG document (matplotlib)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    from matplotlib import pyplot as plt
+    from matplotlib import colormaps
+    from matplotlib.figure import Figure
 
     chosen = [p for p in points if p.subset == subset]
     if not chosen:
@@ -246,8 +309,9 @@ def sweep_figure(points: Sequence[SweepPoint], subset: str, title: str = "") -> 
         )
     values = list(dict.fromkeys(p.value for p in chosen))
     x = np.arange(len(values))
-    figure, axis = plt.subplots(figsize=(6.4, 3.6), layout="constrained")
-    colours = plt.get_cmap("tab10").colors  # Tableau 10: distinguishable with common colour-vision deficiencies
+    figure = Figure(figsize=(6.4, 3.6), layout="constrained")  # no pyplot: no global state, thread-safe
+    axis = figure.subplots()
+    colours = colormaps["tab10"].colors  # Tableau 10: distinguishable with common colour-vision deficiencies
     methods = list(dict.fromkeys((p.detector, p.estimator) for p in chosen))
     for number, (detector, estimator) in enumerate(methods):
         mine = {p.value: p for p in chosen if (p.detector, p.estimator) == (detector, estimator)}
@@ -285,9 +349,13 @@ def sweep_figure(points: Sequence[SweepPoint], subset: str, title: str = "") -> 
     axis.set_title(title or f"pose error against {chosen[0].key} ({subset} corners)")
     axis.legend(fontsize=7)
     buffer = io.StringIO()
-    figure.savefig(buffer, format="svg")
-    plt.close(figure)
+    figure.savefig(buffer, format="svg", metadata={"Date": None})
     return buffer.getvalue()
+
+
+def _literal(text: str) -> str:
+    """``text`` drawn literally by matplotlib (every ``$`` escaped: a name is never read as mathtext)."""
+    return text.replace("$", r"\$")
 
 
 def _or_nan(point: SweepPoint | None, name: str) -> float:

@@ -143,3 +143,35 @@ def test_the_sweep_command(tmp_path):
     assert again.exit_code == 1 and "exist" in again.output  # the CSV and SVG are not overwritten without --force
     bad = sweep("[90, 101]", "--force")
     assert bad.exit_code == 2 and "101" in bad.output and "jpeg_quality" in bad.output
+
+
+def test_the_csv_reads_back_and_is_checked(swept, tmp_path):
+    from checkerpose.eval.sweep import read_sweep_csv
+
+    _, _, points = swept
+    path = tmp_path / "sweep.csv"
+    write_sweep_csv(points, path)
+    assert read_sweep_csv(path) == points
+    lines = path.read_text().splitlines()
+    bad = tmp_path / "bad.csv"
+    bad.write_text("\n".join([lines[0], lines[1].replace(",3,", ",three,", 1)]) + "\n")
+    with pytest.raises(ValueError, match=r"bad\.csv, line 2, column n: expected a finite number"):
+        read_sweep_csv(bad)
+    bad.write_text("key,value\n")
+    with pytest.raises(ValueError, match="expected the header key,value,detector"):
+        read_sweep_csv(bad)
+
+
+def test_the_report_shows_the_sweep(swept, tmp_path):
+    from checkerpose.eval.report import build_report
+    from checkerpose.eval.results import write_results
+    from checkerpose.eval.run import run
+
+    _, out, points = swept
+    folder = sorted(p for p in out.iterdir() if p.is_dir())[0]
+    results = tmp_path / "results.csv"
+    write_results(run(find_items(folder), ["classic"], ["perspective"]), results)
+    write_sweep_csv(points, tmp_path / "sweep.csv")
+    html = build_report(results, sweeps=[tmp_path / "sweep.csv"])
+    section = html[html.index('id="impairments"') : html.index('id="paper"')]
+    assert section.count("<svg") == 2 and "sensor.blur_sigma_px" in section and "<?xml" not in section
