@@ -28,8 +28,12 @@ def item_pose(config: DatasetConfig, index: int) -> Pose:
     item's own seed within the config's :class:`~checkerpose.eval.config.PoseRanges`.
 
     A drawn pose rolls the target about its normal, then tilts it about an in-plane axis at the
-    azimuth, and puts its centre at the distance along the ray through a pixel offset from the
-    principal point by the offset fraction of the half image, in a uniformly drawn direction.
+    azimuth, and puts its centre at the distance along a ray offset from the principal point by the
+    offset fraction of the half image, in a uniformly drawn direction: the pinhole ray through that
+    pixel, ``K⁻¹ (u, v, 1)``, whatever the camera's lens. With distortion the target's centre is therefore
+    imaged at the distorted position of that pixel (nearer the centre for a barrel lens), not at the pixel
+    itself — and a camera that differs only by its lens draws the very same poses (a scenario that adds a
+    lens to a dataset keeps the dataset's poses).
     """
     if not isinstance(config.poses, PoseRanges):
         return config.poses[index % len(config.poses)]

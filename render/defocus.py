@@ -62,7 +62,7 @@ def circle_of_confusion_px(
         raise ValueError(f"expected fx = fy for the thin lens, found fx = {camera.fx}, fy = {camera.fy}")
     if camera.is_distorted:
         raise ValueError(
-            f"expected a camera without lens distortion for the thin lens, found {camera.model} coefficients "
+            f"expected a camera without lens distortion for the thin lens, found the {camera.model} distortion "
             f"{list(camera.distortion)}"
         )
     for name, value in (("depth_mm", depth_mm), ("focus_distance_mm", focus_distance_mm)):
@@ -175,8 +175,14 @@ def defocus_oracle_image(
     Raises
     ------
     ValueError
-        A board that is not fronto-parallel, or a bad lens (:func:`circle_of_confusion_px`).
+        A camera with lens distortion (the oracle has none to draw), a board that is not fronto-parallel, or
+        a bad lens (:func:`circle_of_confusion_px`).
     """
+    if camera.is_distorted:  # the oracle is the thin lens's pinhole image: a lens's distortion would be dropped
+        raise ValueError(
+            f"expected a camera without lens distortion for the defocus oracle (the thin lens is a pinhole "
+            f"blurred by its disc of confusion), found the {camera.model} distortion {list(camera.distortion)}"
+        )
     R = np.asarray(pose.R)
     if abs(R[2, 0]) > 1e-12 or abs(R[2, 1]) > 1e-12:
         raise ValueError(

@@ -1,12 +1,22 @@
 """A Mitsuba sensor that photographs through OpenCV's lens models exactly.
 
 Every pixel *sample* is traced back through the inverse of the distortion: its film position
-``(u, v)`` (OpenCV pixels) becomes the distorted normalised point ``((u − cx)/fx, (v − cy)/fy)``,
-which Newton's method undistorts (a fixed number of steps in float64, chosen and checked when the
-scene is built, so that every sample in the image lands within
-:data:`checkerpose.distortion.TOLERANCE` of the exact inverse), and a pinhole ray is shot through
-the ideal point. The image is thus the distorted photograph itself, not a warped pinhole image:
-every pixel integrates exactly the radiance its distorted footprint sees.
+``(u, v)`` (OpenCV pixels) becomes the distorted normalised point ``((u − cx)/fx, (v − cy)/fy)``;
+a tilted sensor (OpenCV's 14-coefficient model: τx, τy) is undone first, in closed form, by the
+inverse of its homography (:func:`checkerpose.distortion.tilt_matrix`); Newton's method then undoes
+the radial, tangential and thin-prism part (a fixed number of steps, the last in float64, chosen and
+checked when the scene is built, so that the ideal normalised point of every sample in the image is
+within :data:`checkerpose.distortion.TOLERANCE`, 1e-12, of the exact inverse), and a pinhole ray is
+shot through the ideal point. The image is thus the distorted photograph itself, not a warped pinhole
+image: every pixel integrates the radiance its distorted footprint sees.
+
+The ray itself is float32, as every Mitsuba ray is (``mi.Vector3f``; the pinhole ``perspective``
+sensor's too): casting the float64 direction and normalising it in float32 leaves each component of
+the unit direction within ~3e-8 (a few float32 ulps, ~1e-7 relative) of the exact ray. Where such a ray
+lands through the lens is within ~3e-8 · f of the sample's own position: at most 1.2e-5 px at f = 400 px
+(320 × 240), 2.4e-5 px at f = 600–800 px (640 × 480), 4.2e-5 px at f = 1400 px (1280 × 960) — measured
+over 200 000 random samples per camera against the float64 inverse — far below the 0.01 px the render is
+held to against the oracle, and below 1e-4 px up to f ≈ 3000 px.
 
 The rays leave the origin of Mitsuba's world frame, which :mod:`checkerpose.render.scene` makes the
 OpenCV camera frame (``look_at(0, +z, up −y)``); the sensor's own ``to_world`` is not used, and the
@@ -32,6 +42,8 @@ from numpy.typing import NDArray
 
 from checkerpose import Camera, Pose, Target
 from checkerpose import distortion as lens
+from checkerpose.projection import project
+from checkerpose.truth import TRUTH_CONSISTENCY_PX  # run's fold criterion: checkerpose/truth.py
 
 __all__ = [
     "MAX_NEWTON_STEPS",
@@ -39,9 +51,11 @@ __all__ = [
     "PLUGIN",
     "array_ops",
     "check_board_in_lens",
+    "check_corners_in_lens",
     "distorted_outline",
     "lens_parameters",
     "newton_steps",
+    "parameter_count",
     "register",
     "subdivided_lines",
     "undistort_newton",
@@ -68,19 +82,46 @@ _NUMPY = SimpleNamespace(
 )
 
 
+def parameter_count(model: str, terms: int) -> int:
+    """How many numbers :func:`lens_parameters` gives for a camera of ``model`` with ``terms`` coefficients:
+    fisheye 4; opencv 12, and 21 with the tilted sensor (``terms`` = 14)."""
+    if model != "opencv":
+        return 4
+    return 12 + 9 * (terms == 14)
+
+
 def lens_parameters(camera: Camera) -> tuple[float, ...]:
-    """The coefficients padded as the sensor takes them: 12 for ``"opencv"``, 4 for ``"fisheye"``."""
-    size = 12 if camera.model == "opencv" else 4
-    return tuple(camera.distortion) + (0.0,) * (size - len(camera.distortion))
+    """The lens as the sensor takes it.
+
+    ``"fisheye"``: k1–k4. ``"opencv"``: k1 k2 p1 p2 k3 k4 k5 k6 s1 s2 s3 s4 (the missing ones zero); with
+    14 coefficients (a tilted sensor) followed by the 9 entries, row by row, of the inverse of
+    :func:`checkerpose.distortion.tilt_matrix` (τx, τy), the homography that takes the distorted normalised
+    point back to the untilted one — 21 numbers (:func:`parameter_count`).
+    """
+    distortion = tuple(float(c) for c in camera.distortion)
+    if camera.model != "opencv":
+        return distortion
+    radial = distortion[:12] + (0.0,) * (12 - min(len(distortion), 12))
+    if len(distortion) < 14:
+        return radial
+    inverse_tilt = np.linalg.inv(lens.tilt_matrix(distortion[12], distortion[13]))
+    return radial + tuple(float(h) for h in inverse_tilt.ravel())
+
+
+def _untilt(xd, yd, h):
+    """The distorted normalised point through the homography ``h`` (9 numbers, row by row): ``(x, y)``."""
+    w = h[6] * xd + h[7] * yd + h[8]
+    return (h[0] * xd + h[1] * yd + h[2]) / w, (h[3] * xd + h[4] * yd + h[5]) / w
 
 
 def _opencv_step(x, y, xd, yd, c, terms: int):
     """One Newton step on OpenCV's model (``checkerpose.distortion``'s formulas): (x, y) → (x, y).
 
-    ``terms`` is how many coefficients the camera has (4, 5, 8, 12): the rational and thin-prism parts
-    are left out of the code when absent (a structural choice; the values stay opaque).
+    ``terms`` is how many coefficients the camera has (4, 5, 8, 12, 14): the rational and thin-prism parts
+    are left out of the code when absent (a structural choice; the values stay opaque). ``c`` is
+    :func:`lens_parameters`; only its first 12 (the untilted model) enter here.
     """
-    k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4 = c
+    k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4 = c[:12]
     r2 = x * x + y * y
     if terms >= 5:
         a, da = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3)), k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
@@ -116,7 +157,9 @@ def undistort_newton(xd, yd, coefficients, model: str, terms: int, steps: tuple[
     Newton's method (fisheye: on θ) from the distorted point with its radial k1, k2 part inverted to first
     order: ``steps[0]`` steps in float32 (twice the SIMD lanes of float64), then ``steps[1]`` in float64
     against the float64 target, each of which squares the error (a float32 start at ~1e-7 is within
-    ~1e-14 after one).
+    ~1e-14 after one). A tilted sensor (opencv, 14 coefficients) is undone first, in float64 and in closed
+    form: the distorted point goes through the inverse tilt homography (:func:`lens_parameters`' last 9),
+    as :func:`checkerpose.distortion.undistort` does, and Newton inverts the 12-coefficient model from there.
 
     Parameters
     ----------
@@ -126,7 +169,7 @@ def undistort_newton(xd, yd, coefficients, model: str, terms: int, steps: tuple[
         :func:`lens_parameters` in float32 and in float64 (numbers, or opaque Dr.Jit scalars).
     model : {"opencv", "fisheye"}
     terms : int
-        How many coefficients the camera has (opencv: 4, 5, 8 or 12).
+        How many coefficients the camera has (opencv: 4, 5, 8, 12 or 14).
     steps : (int, int)
         Newton steps in float32, then in float64, unrolled.
     ops : namespace
@@ -143,6 +186,8 @@ def undistort_newton(xd, yd, coefficients, model: str, terms: int, steps: tuple[
     single_steps, double_steps = steps
     c32, c64 = coefficients
     if model == "opencv":
+        if terms == 14:  # the tilted sensor's homography undone in float64: Newton's target is untilted
+            xd, yd = _untilt(xd, yd, c64[12:21])
         xs, ys = ops.single(xd), ops.single(yd)
         # start: the radial part k1, k2 inverted to first order, x ≈ x_d / (1 + k1 r_d² + k2 r_d⁴)
         r2 = xs * xs + ys * ys
@@ -337,7 +382,7 @@ def distorted_outline(camera: Camera, target: Target, pose: Pose) -> tuple[NDArr
     Raises
     ------
     ValueError
-        As :func:`check_board_in_lens`.
+        As :func:`check_board_in_lens` and :func:`check_corners_in_lens`.
     """
     w, h = target.size_mm
     corners = np.array([[-w / 2, -h / 2], [w / 2, -h / 2], [w / 2, h / 2], [-w / 2, h / 2]])
@@ -348,7 +393,50 @@ def distorted_outline(camera: Camera, target: Target, pose: Pose) -> tuple[NDArr
     gx, gy = np.meshgrid(np.linspace(-w / 2, w / 2, 17), np.linspace(-h / 2, h / 2, 17))
     inner = np.column_stack([gx.ravel(), gy.ravel()])
     check_board_in_lens(camera, pose.apply(np.vstack([edge_points, inner, target.corners()[:, :2]])))
+    check_corners_in_lens(camera, target, pose)
     return lines.reshape(-1, 2), OUTLINE_TOLERANCE_PX
+
+
+def _past_fold(
+    camera: Camera, pixels: NDArray[np.float64], pinhole: NDArray[np.float64], tolerance_px: float
+) -> NDArray[np.bool_]:
+    """Which distorted ``pixels`` (N, 2) do not undistort to their ``pinhole`` pixels (N, 2) within
+    ``tolerance_px`` (or do not undistort at all): the points past a fold of the lens model, (N,)."""
+    undone, ok = camera.undistort_pixels(pixels)
+    with np.errstate(invalid="ignore"):
+        return ~ok | (np.max(np.abs(undone - pinhole), axis=1) > tolerance_px)
+
+
+def check_corners_in_lens(camera: Camera, target: Target, pose: Pose) -> None:
+    """Refuse a pose where an inner corner of the target lies past a fold of the lens model, in or out of the image.
+
+    The very criterion and tolerance with which ``run`` refuses a truth (``_check_undistortable`` in
+    :mod:`checkerpose.truth`): every corner's projection through the lens, undistorted
+    (:meth:`Camera.undistort_pixels`), must give back its pinhole projection within
+    :data:`checkerpose.truth.TRUTH_CONSISTENCY_PX`. A corner past a fold fails it wherever it lands — even
+    outside the image, where :func:`check_board_in_lens` does not look — and an item with such a truth
+    could not be read back, so none is rendered.
+
+    Raises
+    ------
+    ValueError
+        If a corner is past a fold; the message names the distortion, how many corners and one of them.
+    """
+    if not camera.is_distorted:
+        return
+    object_points = target.corners()
+    corners = project(object_points, pose, camera)
+    ideal = project(object_points, pose, camera.pinhole)
+    bad = _past_fold(camera, corners, ideal, TRUTH_CONSISTENCY_PX)
+    if bad.any():
+        first = int(np.argmax(bad))
+        raise ValueError(
+            f"expected every inner corner of the target within the invertible part of {_describe(camera)} "
+            f"(undistorting its projection gives its pinhole projection), found {int(np.count_nonzero(bad))} of "
+            f"{len(bad)} past a fold of the model (e.g. corner {first} at ({corners[first, 0]:.6g}, "
+            f"{corners[first, 1]:.6g}) px, whose pinhole pixel is ({ideal[first, 0]:.6g}, {ideal[first, 1]:.6g})); "
+            "move the target into the lens's field of view"
+        )
 
 
 def check_board_in_lens(camera: Camera, board_points: NDArray[np.float64]) -> None:
@@ -382,9 +470,7 @@ def check_board_in_lens(camera: Camera, board_points: NDArray[np.float64]) -> No
     if not inside.any():
         return
     pinhole = camera.pinhole.project(board_points[inside])
-    back, ok = camera.undistort_pixels(pixels[inside])
-    with np.errstate(invalid="ignore"):
-        wrong = ~ok | (np.max(np.abs(back - pinhole), axis=1) > 1e-6)
+    wrong = _past_fold(camera, pixels[inside], pinhole, 1e-6)
     if wrong.any():
         i = int(np.argmax(wrong))
         raise ValueError(
@@ -431,8 +517,8 @@ def register(mi: ModuleType) -> str:
         """Pinhole rays through the undistorted position of every sample (see the module's docstring).
 
         Properties: ``fx, fy, cx, cy`` (pixels), ``model`` ("opencv"/"fisheye"), ``terms`` (the camera's
-        coefficient count), ``c0 … c11`` (:func:`lens_parameters`), ``single_steps`` and ``double_steps``
-        (:func:`newton_steps`); and a film and a sampler as for any sensor.
+        coefficient count), ``c0 …`` (:func:`lens_parameters`, :func:`parameter_count` of them),
+        ``single_steps`` and ``double_steps`` (:func:`newton_steps`); and a film and a sampler as for any sensor.
         """
 
         def __init__(self, props):
@@ -442,7 +528,7 @@ def register(mi: ModuleType) -> str:
             self.steps = (int(props["single_steps"]), int(props["double_steps"]))
             if scalar and self.steps[0]:
                 raise ValueError(f"expected no float32 Newton steps in {variant}, found {self.steps[0]}")
-            size = 12 if self.model == "opencv" else 4
+            size = parameter_count(self.model, self.terms)
             values = [float(props[f"c{i}"]) for i in range(size)]
             intrinsics = [float(props[name]) for name in ("fx", "fy", "cx", "cy")]
             if scalar:

@@ -80,13 +80,16 @@ def ground_truth(camera: Camera, target: Target, pose: Pose) -> dict:
     Raises
     ------
     ValueError
-        With distortion, if part of the target is seen past a fold of the lens model (its projected
-        corners would not be where the photograph shows them).
+        With distortion, if an inner corner is past a fold of the lens model, in the image or out of it
+        (:func:`~checkerpose.render.distorted_sensor.check_corners_in_lens`: the criterion with which ``run``
+        refuses a truth), or one that projects into the image is not the point seen there
+        (:func:`~checkerpose.render.distorted_sensor.check_board_in_lens`).
     """
-    from checkerpose.render.distorted_sensor import check_board_in_lens
+    from checkerpose.render.distorted_sensor import check_board_in_lens, check_corners_in_lens
 
     object_points = target.corners()
     if camera.is_distorted:  # a corner past a fold of the lens would be reported where it is not seen
+        check_corners_in_lens(camera, target, pose)
         check_board_in_lens(camera, pose.apply(object_points))
     lens = {"dist": list(camera.distortion), "camera_model": camera.model} if camera.is_distorted else {}
     return {

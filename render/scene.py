@@ -209,13 +209,15 @@ def target_window(camera: Camera, target: Target, pose: Pose, margin_px: int) ->
     With lens distortion the target's edges are curves: its outline is sampled densely (chords within
     :data:`~checkerpose.render.distorted_sensor.OUTLINE_TOLERANCE_PX` of the curve) and projected through
     the lens, and the target must not reach past a fold of the lens model into the image
-    (:func:`~checkerpose.render.distorted_sensor.check_board_in_lens`).
+    (:func:`~checkerpose.render.distorted_sensor.check_board_in_lens`), nor have an inner corner past one
+    anywhere (:func:`~checkerpose.render.distorted_sensor.check_corners_in_lens`, the criterion with which
+    ``run`` refuses a truth).
 
     Raises
     ------
     ValueError
         If a corner of the printed target is behind the camera, the target is outside the view, or (with
-        distortion) part of it is seen past a fold of the lens model.
+        distortion) part of it is seen past a fold of the lens model, or an inner corner lies past one.
     """
     w, h = target.size_mm
     outline = np.array([[-w / 2, -h / 2], [w / 2, -h / 2], [w / 2, h / 2], [-w / 2, h / 2]])

@@ -103,3 +103,16 @@ def test_in_focus_the_oracle_is_the_pinhole_oracle_and_a_tilted_board_is_refused
         circle_of_confusion_px(Camera(300.0, 301.0, 79.5, 59.5, 160, 120), 300.0, APERTURE_MM, FOCUS_MM)
     with pytest.raises(ValueError, match=r"expected focus_distance_mm to be a positive finite number, found 0\.0"):
         circle_of_confusion_px(CAMERA, 300.0, APERTURE_MM, 0.0)
+
+
+def test_a_camera_with_lens_distortion_is_refused_naming_the_distortion():
+    """The oracle draws the pinhole image: a lens's distortion would be dropped without a word, in focus too."""
+    distorted = Camera(300.0, 300.0, 79.5, 59.5, 160, 120, (-0.2, 0.05, 0.0, 0.0))
+    radiances = RenderSettings().radiances
+    message = r"without lens distortion .*found the opencv distortion \[-0\.2, 0\.05, 0\.0, 0\.0\]"
+    for focus_mm in (FOCUS_MM, 300.0):  # 300 mm: in focus, the disc of confusion has radius 0
+        with pytest.raises(ValueError, match=message):
+            defocus_oracle_image(distorted, TARGET, POSE, *radiances, 4, APERTURE_MM, focus_mm)
+    with pytest.raises(ValueError, match=message):
+        circle_of_confusion_px(distorted, 300.0, APERTURE_MM, FOCUS_MM)
+    assert defocus_oracle_image(CAMERA, TARGET, POSE, *radiances, 4, APERTURE_MM, 300.0).shape == (120, 160)

@@ -14,18 +14,26 @@ from checkerpose import Camera, Pose, Target
 from checkerpose import distortion as lens
 from checkerpose.detect import classic
 from checkerpose.render import CheckerScene, RenderSettings
-from checkerpose.render.distorted_sensor import array_ops, lens_parameters, newton_steps, undistort_newton
+from checkerpose.render.distorted_sensor import (
+    array_ops,
+    check_corners_in_lens,
+    lens_parameters,
+    newton_steps,
+    undistort_newton,
+)
 from checkerpose.render.oracle import oracle_image
 from checkerpose.render.output import ground_truth, photograph
 from checkerpose.render.scene import choose_variant, target_window, use_variant
 from checkerpose.render.sensor import SensorModel
 from checkerpose.rotations import matrix_from_rotation_vector
+from checkerpose.truth import TruthError, parse_truth
 
 TARGET = Target(7, 6, 12.0, 6.0)
 SPP = 64
 OPENCV = (-0.3, 0.1, 0.001, -0.0008, -0.02)
 RATIONAL = (-0.25, 0.06, -0.0015, 0.001, 0.01, 0.02, -0.01, 0.004)
 FISHEYE = (0.05, -0.01, 0.004, -0.001)
+TILTED = RATIONAL + (0.004, -0.002, 0.003, -0.001) + (0.04, -0.03)
 POSE_A = Pose(matrix_from_rotation_vector([0.3, -0.4, 0.2]), [10.0, 8.0, 200.0])
 POSE_B = Pose(matrix_from_rotation_vector([-0.5, 0.2, -0.3]), [-8.0, 5.0, 210.0])
 
@@ -37,6 +45,8 @@ CAMERAS = {  # name: (camera, pose); 320 × 240, f = 400 px: the image corners 0
         POSE_A,
     ),
     "fisheye": (Camera(400.0, 400.0, 161.0, 118.5, 320, 240, FISHEYE, "fisheye"), POSE_B),
+    # all 14 of OpenCV's coefficients: rational, thin prism and a sensor tilted by τx = 0.04, τy = −0.03 rad
+    "opencv tilted sensor": (Camera(400.0, 401.0, 161.5, 118.0, 320, 240, TILTED), POSE_A),
 }
 
 
@@ -57,14 +67,22 @@ def _z_scores(image, camera, pose, settings, texels_per_square):
     return difference[mixed] / scale, np.abs(difference[~mixed]).max(), int(mixed.sum())
 
 
+_RENDERS: dict = {}
+
+
+def renders_cache(camera: Camera, pose: Pose):
+    """(scene, image): ``camera`` rendered at ``pose`` (spp 64, seed 3), once per test module run."""
+    key = (camera, tuple(pose.rvec), tuple(pose.t))
+    if key not in _RENDERS:
+        scene = CheckerScene(camera, TARGET, RenderSettings(spp=SPP))
+        _RENDERS[key] = scene, scene.render(pose, seed=3)
+    return _RENDERS[key]
+
+
 @pytest.fixture(scope="module")
 def renders():
     """{name: (scene, image)}: each camera of CAMERAS rendered once at its pose (spp 64, seed 3)."""
-    result = {}
-    for name, (camera, pose) in CAMERAS.items():
-        scene = CheckerScene(camera, TARGET, RenderSettings(spp=SPP))
-        result[name] = scene, scene.render(pose, seed=3)
-    return result
+    return {name: renders_cache(camera, pose) for name, (camera, pose) in CAMERAS.items()}
 
 
 @pytest.mark.parametrize("name", list(CAMERAS))
@@ -100,8 +118,22 @@ def test_a_slightly_wrong_coefficient_is_caught_by_the_oracle(renders):
     assert np.sqrt(np.mean(z**2)) > 1.2 and exact_error > 1e-6
 
 
-def test_scalar_rgb_renders_the_distortion_too():
-    camera = Camera(100.0, 100.0, 39.5, 29.5, 80, 60, OPENCV)
+def test_the_tilt_is_rendered():
+    """The render of the tilted lens fails against the oracle of the same lens with τx = τy = 0 (the tilt
+    moves the board's corners by up to 1 px here, ~0 near the principal point): the sensor does not drop
+    the last two coefficients."""
+    camera, pose = CAMERAS["opencv tilted sensor"]
+    scene, image = renders_cache(camera, pose)
+    untilted = replace(camera, distortion=camera.distortion[:12])
+    corners = pose.apply(TARGET.corners()[:, :2])
+    assert np.max(np.linalg.norm(untilted.project(corners) - camera.project(corners), axis=1)) > 0.9
+    z, exact_error, _ = _z_scores(image, untilted, pose, scene.settings, scene.texels_per_square)
+    assert np.sqrt(np.mean(z**2)) > 10.0 and exact_error > 0.1
+
+
+@pytest.mark.parametrize("distortion", [OPENCV, TILTED], ids=["opencv", "opencv tilted"])
+def test_scalar_rgb_renders_the_distortion_too(distortion):
+    camera = Camera(100.0, 100.0, 39.5, 29.5, 80, 60, distortion)
     pose = Pose(matrix_from_rotation_vector([0.4, -0.2, 0.3]), [1.0, -2.0, 300.0])
     settings = RenderSettings(spp=16)
     scene = CheckerScene(camera, TARGET, settings, variant="scalar_rgb")
@@ -111,7 +143,7 @@ def test_scalar_rgb_renders_the_distortion_too():
 
 
 @pytest.mark.parametrize("arrays", ["numpy", "Dr.Jit"])
-@pytest.mark.parametrize("name", ["opencv rational, fx ≠ fy", "opencv thin prism", "fisheye"])
+@pytest.mark.parametrize("name", ["opencv rational, fx ≠ fy", "opencv thin prism", "fisheye", "opencv tilted sensor"])
 def test_the_sensors_newton_meets_the_tolerance_over_the_image(name, arrays):
     """The sensor's iteration at the step counts the scene chose, on 20 000 random points of the image —
     run on numpy (as the scene's check runs it) and on Dr.Jit's arrays (as the sensor runs it) — against
@@ -146,11 +178,12 @@ def test_the_sensors_newton_meets_the_tolerance_over_the_image(name, arrays):
 
 
 def test_truth_is_opencvs_projection_and_names_the_lens(tmp_path):
-    for name in ("opencv rational, fx ≠ fy", "fisheye"):
+    for k, name in enumerate(("opencv rational, fx ≠ fy", "fisheye", "opencv tilted sensor")):
         camera, pose = CAMERAS[name]
         scene = CheckerScene(camera, TARGET, RenderSettings(spp=4))
-        truth = photograph(scene, pose, SensorModel(), seed=1, out_dir=tmp_path, item_id=name[:6])
-        document = json.loads((tmp_path / f"{name[:6]}.json").read_text())
+        truth = photograph(scene, pose, SensorModel(), seed=1, out_dir=tmp_path, item_id=f"item{k}")
+        document = json.loads((tmp_path / f"item{k}.json").read_text())
+        assert len(document["dist"]) == len(camera.distortion)  # the tilted lens: all 14, τx and τy last
         assert document["dist"] == list(camera.distortion) and document["camera_model"] == camera.model
         object_points = np.array(document["object_points"])
         if camera.model == "opencv":
@@ -237,3 +270,70 @@ def test_a_target_seen_past_the_fold_of_the_lens_is_refused(tmp_path):
     with pytest.raises(ValueError, match=r"past a fold of the opencv distortion \[-0.4, 0.0, 0.0, 0.0\]"):
         photograph(scene, pose, SensorModel(), seed=0, out_dir=tmp_path, item_id="fold")
     assert not list(tmp_path.iterdir())
+
+
+# f = 800 px on 640 × 480 with k1 = −0.35: the image (r_d ≤ 0.5) is inside the fold at r = 0.98 (r_d = 0.65),
+# but a 9 × 8 board of 20 mm squares at (70, 0, 150) mm reaches r ≈ 1.3 on the right, past it
+FOLD_CAMERA = Camera(800.0, 800.0, 319.5, 239.5, 640, 480, (-0.35, 0.0, 0.0, 0.0))
+FOLD_TARGET = Target(9, 8, 20.0, 20.0)
+
+
+def _truth_document(camera: Camera, target: Target, pose: Pose) -> dict:
+    """A truth document built by hand (not by ground_truth): the keys checkerpose.truth reads."""
+    return {
+        "schema": "checkerpose.truth/1",
+        "K": camera.K.tolist(),
+        "width": camera.width,
+        "height": camera.height,
+        "R": pose.R.tolist(),
+        "t": pose.t.tolist(),
+        "target": target.to_dict(),
+        "corners": camera.project(pose.apply(target.corners()[:, :2])).tolist(),
+        "image": "x.png",
+        "dist": list(camera.distortion),
+        "camera_model": camera.model,
+    }
+
+
+def test_a_corner_past_the_fold_outside_the_image_is_refused_before_anything_is_written(tmp_path):
+    """Regression: two corners of this board lie past the lens's fold, both outside the image (by the model
+    at u ≈ 797 px, their pinhole pixels at u ≈ 1066 px), where the check of points in the image does not look;
+    run refuses such a truth ("2 of 56 past a fold"), so the renderer must not write it."""
+    pose = Pose(np.eye(3), [70.0, 0.0, 150.0])
+    with pytest.raises(TruthError, match="2 of 56 past a fold"):
+        parse_truth(_truth_document(FOLD_CAMERA, FOLD_TARGET, pose), "item.json")
+    message = r"opencv distortion \[-0.35, 0.0, 0.0, 0.0\] .*found 2 of 56 past a fold of the model"
+    with pytest.raises(ValueError, match=message):
+        ground_truth(FOLD_CAMERA, FOLD_TARGET, pose)
+    scene = CheckerScene(FOLD_CAMERA, FOLD_TARGET, RenderSettings(spp=1))
+    with pytest.raises(ValueError, match=message):
+        photograph(scene, pose, SensorModel(), seed=0, out_dir=tmp_path, item_id="fold")
+    assert not list(tmp_path.iterdir())
+
+
+def test_the_renderer_and_run_agree_on_which_corners_are_past_a_fold():
+    """On a grid of 245 poses (translations and tilts, some boards wholly in the lens's principal branch,
+    some reaching past its fold), the renderer's corner check refuses exactly the poses whose hand-built truth
+    checkerpose.truth.parse_truth refuses, and a pose ground_truth writes is one parse_truth reads."""
+    refused_by = {"render": [], "run": []}
+    for x in np.linspace(0.0, 120.0, 7):
+        for y in np.linspace(-60.0, 60.0, 5):
+            for tilt in np.radians([-30.0, 0.0, 20.0, 35.0, 50.0, 60.0, 70.0]):
+                pose = Pose(matrix_from_rotation_vector([0.0, tilt, 0.0]), [x, y, 150.0])
+                try:
+                    check_corners_in_lens(FOLD_CAMERA, FOLD_TARGET, pose)
+                    refused_by["render"].append(False)
+                except ValueError as error:
+                    assert "past a fold of the model" in str(error)
+                    refused_by["render"].append(True)
+                try:
+                    parse_truth(_truth_document(FOLD_CAMERA, FOLD_TARGET, pose), "item.json")
+                    refused_by["run"].append(False)
+                except TruthError as error:
+                    assert "past a fold" in str(error)
+                    refused_by["run"].append(True)
+                    continue
+                ground_truth(FOLD_CAMERA, FOLD_TARGET, pose)  # check_board_in_lens may refuse more, never less
+    render, run = np.array(refused_by["render"]), np.array(refused_by["run"])
+    assert 20 < run.sum() < len(run) - 20  # both outcomes, many times each
+    np.testing.assert_array_equal(render, run)
