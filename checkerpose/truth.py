@@ -8,7 +8,9 @@ camera, the ``target`` (:data:`TARGET_KEYS`), the exact projections
 ``image``'s file name. A distorted camera adds ``dist`` (its coefficients in OpenCV's order) and
 ``camera_model`` (``"opencv"``, the default, or ``"fisheye"``): the corners are then the projections
 through the lens (``cv2.projectPoints`` / ``cv2.fisheye.projectPoints``). ``sensor`` (an object, the
-sensor settings the image was made with) is optional and passed on as written.
+sensor settings the image was made with) is optional and passed on as written; so are ``raw_image`` (the
+Bayer mosaic's file name, or null) and ``pipeline`` (the record of the image pipeline ``generate`` applied
+to the sensor image: an object with its ``function``, or null).
 :func:`parse_truth` turns one into typed values and refuses, with a :class:`TruthError` naming the
 file and what was expected and found, anything that cannot be trusted: a missing key, an unknown
 schema, a K that is not a pinhole, a ``dist`` or ``camera_model`` the lens models do not take (or a
@@ -92,6 +94,13 @@ class Truth:
         folder is the reader's to check).
     sensor : dict
         The ``sensor`` settings as written (JSON values; empty when the document has none).
+    raw_image : str or None
+        The raw (Bayer mosaic) image's file name as written; None when the document names none (whether it
+        lies inside the dataset folder is the reader's to check, as for ``image``).
+    pipeline : dict or None
+        The record of the image pipeline the sensor image already went through when it was generated (its
+        ``function``, ``module:function``, and what else ``generate`` wrote: ``file``, ``sha256``, ``dtype``);
+        None when it went through none.
     """
 
     camera: Camera
@@ -100,6 +109,8 @@ class Truth:
     corners: NDArray[np.float64]
     image: str
     sensor: dict = field(default_factory=dict)
+    raw_image: str | None = None
+    pipeline: dict | None = None
 
 
 def is_truth_schema(schema: object) -> bool:
@@ -181,8 +192,9 @@ def parse_lens(document: dict, where: str) -> tuple[tuple[float, ...], str]:
     """The lens of a truth or camera document: its ``dist`` and ``camera_model`` → (coefficients, model).
 
     ``dist`` is a list of numbers in OpenCV's order (a 1 × n nested list, as OpenCV writes a calibration, is
-    taken too); absent or null: none. ``camera_model`` is ``"opencv"`` (absent or null: this one) or
-    ``"fisheye"`` (which needs its four coefficients). All-zero OpenCV coefficients are no distortion.
+    taken too); absent, null or (for ``"opencv"``) empty: none. ``camera_model`` is ``"opencv"`` (absent or
+    null: this one) or ``"fisheye"`` (which needs its four coefficients). All-zero OpenCV coefficients are no
+    distortion.
 
     Raises
     ------
@@ -209,6 +221,8 @@ def parse_lens(document: dict, where: str) -> tuple[tuple[float, ...], str]:
         raise TruthError(f"{where}: expected dist to be a list of numbers, found {value!r:.80}") from None
     if dist.ndim == 2 and 1 in dist.shape:
         dist = dist.ravel()
+    if dist.size == 0 and model == "opencv":  # [] (as pipeline metadata writes a pinhole's): no distortion
+        return (), model
     if dist.ndim != 1:
         raise TruthError(f"{where}: expected dist to be a flat list of numbers, found shape {dist.shape}")
     if not np.all(np.isfinite(dist)):
@@ -270,7 +284,8 @@ def parse_truth(document: object, where: str) -> Truth:
         width or height not a positive integer; K not a finite pinhole; a bad target; R not a rotation;
         a corner count other than the board's inner corners; corners farther than
         :data:`TRUTH_CONSISTENCY_PX` from the target's projections at (R, t) through K (eqs. 1–2); an
-        image that is not a file name.
+        image (or a raw_image other than null) that is not a file name; a pipeline record other than null
+        without its function.
     """
     if not isinstance(document, dict):
         raise TruthError(f"{where}: expected a JSON object (the ground truth), found {json_kind(document)}")
@@ -325,7 +340,25 @@ def parse_truth(document: object, where: str) -> Truth:
     sensor = document.get("sensor")
     if sensor is not None and not isinstance(sensor, dict):
         raise TruthError(f"{where}: expected sensor to be an object (the sensor settings), found {json_kind(sensor)}")
-    return Truth(camera, target, pose, corners, image, dict(sensor or {}))
+    raw_image = document.get("raw_image")
+    if raw_image is not None and (not isinstance(raw_image, str) or not raw_image):
+        raise TruthError(f"{where}: expected raw_image to be a file name or null, found {raw_image!r:.80}")
+    return Truth(camera, target, pose, corners, image, dict(sensor or {}), raw_image, _pipeline_record(document, where))
+
+
+def _pipeline_record(document: dict, where: str) -> dict | None:
+    """The truth's ``pipeline`` record (an object whose ``function`` is a non-empty string) or None when absent
+    or null; :class:`TruthError` otherwise."""
+    record = document.get("pipeline")
+    if record is None:
+        return None
+    function = record.get("function") if isinstance(record, dict) else None
+    if not isinstance(function, str) or not function:
+        raise TruthError(
+            f"{where}: expected pipeline to be an object whose function is the 'module:function' the image went "
+            f"through at generate time (or null), found {record!r:.80}"
+        )
+    return dict(record)
 
 
 def _check_undistortable(camera: Camera, target: Target, pose: Pose, corners: NDArray[np.float64], where: str) -> None:

@@ -49,6 +49,7 @@ from numpy.typing import NDArray
 from checkerpose import Camera, Pose
 from checkerpose import distortion as lens
 from checkerpose.estimate._estimate import (
+    MAX_ITERATIONS,
     MAX_RMS_PX,
     Estimate,
     failure,
@@ -291,7 +292,7 @@ def _distorted_estimate(
     candidates = [(np.array(pose.R), np.array(pose.t)) for pose in pinhole.poses]
     iterations, covariance = pinhole.iterations, None
     if refine:
-        max_iterations = int(options.get("max_iterations", 50))
+        max_iterations = int(options.get("max_iterations", MAX_ITERATIONS))
         R, t, cost, steps, converged = refine_in_distorted_pixels(
             obj,
             np.broadcast_to(img, (len(candidates), *img.shape)),
@@ -348,7 +349,7 @@ def _distorted_batch(function: Callable, refine: bool, object_points, image_poin
     ran = np.flatnonzero(pinhole.ok & ~failed_undistortion)
     if refine and ran.size:
         R[ran], t[ran], _, steps, converged = refine_in_distorted_pixels(
-            obj, img[ran], camera, R[ran], t[ran], int(options.get("max_iterations", 50))
+            obj, img[ran], camera, R[ran], t[ran], int(options.get("max_iterations", MAX_ITERATIONS))
         )
         iterations[ran] += steps
         stuck = ran[~converged]

@@ -33,6 +33,7 @@ from checkerpose.projection import pose_jacobian
 from checkerpose.rotations import _ORTHONORMAL_TOL, attitude_error
 
 __all__ = [
+    "MAX_ITERATIONS",
     "MAX_RMS_PX",
     "Estimate",
     "check_candidates",
@@ -49,6 +50,9 @@ __all__ = [
 
 #: Default plausibility limit on the reprojection RMS of a successful estimate, pixels.
 MAX_RMS_PX = 10.0
+#: Default iteration limit of the perspective method's Gauss–Newton refinement (on a pinhole camera and, through
+#: a lens, on the distorted image error): here so that both the method and the lens wrapper read one constant.
+MAX_ITERATIONS = 50
 
 
 @dataclass(frozen=True)

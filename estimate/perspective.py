@@ -35,6 +35,7 @@ from checkerpose import Camera, Pose
 from checkerpose.estimate import _kernels
 from checkerpose.estimate._distortion import lens_aware
 from checkerpose.estimate._estimate import (
+    MAX_ITERATIONS,
     MAX_RMS_PX,
     Estimate,
     failure,
@@ -51,8 +52,6 @@ from checkerpose.estimate.projective import projective, projective_candidates
 from checkerpose.rotations import icosahedral_group
 
 __all__ = ["perspective", "translation_for_rotation"]
-
-MAX_ITERATIONS = 50
 
 
 def translation_for_rotation(obj: NDArray, img: NDArray, camera: Camera, R: NDArray) -> NDArray[np.float64]:

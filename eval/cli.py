@@ -273,10 +273,71 @@ SENSOR_OPTIONS = {
 }
 
 
+#: The renderer's arguments (the scene's settings, the photograph's) as ``render`` spells them.
+RENDER_OPTIONS = {
+    "aperture_radius_mm": "--aperture",
+    "sensor_format": "--sensor-format",
+    "jpeg_quality": "--jpeg-quality",
+}
+
+
+def _named(error: Exception | str, options: dict[str, str]) -> str:
+    """A library message with the fields of ``options`` named as the options that set them."""
+    pattern = r"\b(" + "|".join(options) + r")\b"
+    return re.sub(pattern, lambda match: options[match[1]], _message(error))
+
+
 def _sensor_message(error: Exception) -> str:
     """A sensor model's or motion blur's message with its fields named as ``render``'s options."""
-    pattern = r"\b(" + "|".join(SENSOR_OPTIONS) + r")\b"
-    return re.sub(pattern, lambda match: SENSOR_OPTIONS[match[1]], _message(error))
+    return _named(error, SENSOR_OPTIONS)
+
+
+def _render_message(error: Exception) -> str:
+    """The renderer's message (the scene, the photograph) with its arguments named as ``render``'s options."""
+    return _named(error, RENDER_OPTIONS)
+
+
+def _render_lens(camera, distortion: tuple[float, ...] | None, model: str | None):
+    """``render``'s camera: the config's (or preset's), its lens replaced by ``--dist`` / ``--model``.
+
+    ``--dist`` without ``--model`` keeps the config's lens model (opencv when it has no lens): a fisheye
+    config's model is never silently read as OpenCV's. ``--model`` without ``--dist`` keeps the config's
+    coefficients of that model; naming another model than the config's lens would reinterpret them: refused.
+    """
+    from checkerpose.eval.config import lens_camera
+
+    if distortion is None and model is None:
+        return camera
+    if distortion is None and camera.is_distorted and model != camera.model:
+        raise click.UsageError(
+            f"expected --dist with --model {model!r}: the [camera] of --config has the {camera.model} lens "
+            f"{list(camera.distortion)}, whose coefficients --model {model!r} would reinterpret"
+        )
+    model = camera.model if model is None else model
+    values = camera.distortion if distortion is None else distortion
+    try:
+        return lens_camera(camera, values, model, names=("--dist", "--model"))
+    except ValueError as error:
+        raise click.UsageError(str(error)) from None
+
+
+def _refuse_idle_bayer_options(bayer: str, bayer_gains: tuple[float, ...] | None) -> None:
+    """A usage error for ``--demosaic`` or ``--bayer-gains`` given without a colour filter (``--bayer none``):
+    they act on the Bayer mosaic only, and would be recorded as if applied."""
+    from click.core import ParameterSource
+
+    context = click.get_current_context()
+    given = [
+        option
+        for option, name in (("--demosaic", "demosaic"), ("--bayer-gains", "bayer_gains"))
+        if context.get_parameter_source(name) not in (ParameterSource.DEFAULT, None)
+    ]
+    if bayer == "none" and given:
+        patterns = [p for p in BAYER_PATTERNS if p != "none"]
+        raise click.UsageError(
+            f"expected --bayer to be one of {patterns} with {' and '.join(given)} (they act on the Bayer mosaic "
+            "only; without a colour filter they do nothing), found --bayer 'none'"
+        )
 
 
 @main.command()
@@ -338,11 +399,12 @@ def _sensor_message(error: Exception) -> str:
     help="Lens distortion, OpenCV's order: 4, 5, 8, 12 or 14 coefficients (opencv), 4 (fisheye: k1 k2 k3 k4); "
     "the image is the exact distorted photograph and the truth's corners are cv2.projectPoints'.",
 )
-@_choice_option(
+@click.option(
     "--model",
-    LENS_MODELS,
-    "opencv",
-    "Lens model of --dist: OpenCV's (cv2.projectPoints) or its fisheye (cv2.fisheye.projectPoints).",
+    type=click.Choice(list(LENS_MODELS)),
+    default=None,
+    help="Lens model of --dist: OpenCV's (cv2.projectPoints) or its fisheye (cv2.fisheye.projectPoints) "
+    "[default: the --config's [camera] model, else opencv].",
 )
 @_choice_option("--vignetting", VIGNETTING_MODELS, "none", "Natural cos⁴ falloff of the off-axis angle.")
 @click.option(
@@ -439,7 +501,7 @@ def render(
 ) -> None:
     """Photograph the checker target at a known pose: radiance EXR, sensor image and ground-truth JSON."""
     from checkerpose import Pose
-    from checkerpose.eval.config import check_render_size, lens_camera, load
+    from checkerpose.eval.config import check_render_size, load
     from checkerpose.render import CheckerScene
     from checkerpose.render.motion import MotionBlur
     from checkerpose.render.output import photograph
@@ -452,12 +514,14 @@ def render(
         scenario = load("montecarlo", config_path if config_path is not None else preset)
     except ValueError as error:
         raise _failure(error) from error
-    camera = scenario.camera
-    if distortion is not None or model != "opencv":
-        try:
-            camera = lens_camera(camera, distortion or (), model, names=("--dist", "--model"))
-        except ValueError as error:
-            raise click.UsageError(str(error)) from None
+    camera = _render_lens(scenario.camera, distortion, model)
+    if camera.is_distorted and aperture_mm > 0:
+        raise click.UsageError(
+            f"expected --aperture 0 (a pinhole) with lens distortion (--dist, or the [camera] distortion of "
+            f"--config), found --aperture {aperture_mm:g} and the {camera.model} distortion "
+            f"{list(camera.distortion)}: a thin lens with distortion is not rendered"
+        )
+    _refuse_idle_bayer_options(bayer, bayer_gains)
     chain = {
         "vignetting": vignetting,
         "vignetting_falloff": vignetting_falloff,
@@ -497,7 +561,7 @@ def render(
             motion=motion,
         )
     except (ValueError, FileExistsError) as error:
-        raise _failure(error) from error
+        raise click.ClickException(_render_message(error)) from error
     click.echo(
         f"wrote {out_dir / truth['image']}, {out_dir / truth['radiance']}, {out_dir / (item_id + '.json')} "
         f"({len(truth['corners'])} corners, variant {truth['versions']['variant']})"

@@ -786,6 +786,25 @@ def _poses(table: dict, where: _Where) -> PoseRanges | tuple[Pose, ...]:
     return PoseRanges(**{key: _pose_range(table, key, where) for key in POSE_RANGE_BOUNDS})
 
 
+#: ``[sensor]`` keys that act on the Bayer mosaic only: given without a ``bayer`` pattern they would do nothing.
+BAYER_ONLY_KEYS = ("demosaic", "bayer_gains")
+
+
+def _refuse_idle_bayer_keys(table: dict, where: _Where) -> None:
+    """A ConfigError naming both keys for a ``demosaic`` or ``bayer_gains`` given (explicitly: the defaults are
+    fine) with no colour filter (``bayer`` absent or ``"none"``), which would be recorded as if applied."""
+    bayer = table.get("bayer", "none")
+    given = [key for key in BAYER_ONLY_KEYS if key in table]
+    if bayer != "none" or not given:
+        return
+    patterns = [p for p in BAYER_PATTERNS if p != "none"]
+    raise where.error(
+        f"expected {where.key('sensor', 'bayer')} to be one of {patterns} with "
+        + " and ".join(where.key("sensor", key) for key in given)
+        + f" (they act on the Bayer mosaic only; without a colour filter they do nothing), found bayer {bayer!r}"
+    )
+
+
 def _sensor(table: dict, camera: Camera, where: _Where) -> tuple[SensorModel, str]:
     table = dict(table)
     sensor_format = table.pop("format", "png")
@@ -797,6 +816,7 @@ def _sensor(table: dict, camera: Camera, where: _Where) -> tuple[SensorModel, st
     if noise not in NOISE_LEVELS:
         raise where.error(f"expected {where.key('sensor', 'noise')} in {list(NOISE_LEVELS)}, found {noise!r}")
     blur = table.pop("blur_sigma_px", 0.0)
+    _refuse_idle_bayer_keys(table, where)
     sensor = where.build("sensor", SensorModel.from_names, noise, blur if blur else "none", **table)
     where.build("sensor", sensor.check_image_size, camera.width, camera.height)
     return sensor, sensor_format

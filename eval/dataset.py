@@ -127,8 +127,9 @@ def _apply_pipeline(config: DatasetConfig, out_dir: Path, item_id: str, truth: d
 
     The pipeline gets the image as ``run`` reads it (:func:`checkerpose.eval.items.read_image`, colour kept)
     and :func:`checkerpose.eval.pipeline.pipeline_metadata`. Its output is written losslessly in the item's
-    format: a PNG as uint8 or uint16 as returned (a float image at full scale 1.0 as 16 bits), an EXR as float
-    (integers at full scale 1.0; a colour result as its grey, :func:`checkerpose.eval.pipeline.to_grey`). The
+    format: a PNG as uint8 or uint16 as returned (a float image, in [0, 1] as every command requires of it, at
+    full scale 1.0 as 16 bits), an EXR as float (integers at full scale 1.0; a colour result as its grey,
+    :func:`checkerpose.eval.pipeline.to_grey`). The
     truth JSON is rewritten last with ``pipeline`` (function, file, sha256): until then the item is not
     complete (:func:`_complete`) and is made again.
 
@@ -145,11 +146,12 @@ def _apply_pipeline(config: DatasetConfig, out_dir: Path, item_id: str, truth: d
 
     paths = item_paths(out_dir, item_id, config.sensor_format, config.sensor)
     image = read_image(paths["image"], grey=False)
-    metadata = pipeline_metadata(item_id, paths["image"].name, config.camera, truth.get("sensor"), image)
+    raw_image = paths.get("raw_image")  # the Bayer mosaic, for a pipeline that demosaics it itself
+    metadata = pipeline_metadata(item_id, paths["image"].name, config.camera, truth.get("sensor"), image, raw_image)
     output = apply_pipeline(config.pipeline, image, metadata)
     if paths["image"].suffix == ".png":
         if output.dtype.kind == "f":
-            output = np.rint(np.clip(output, 0.0, 1.0) * 65535).astype(np.uint16)
+            output = np.rint(output * 65535).astype(np.uint16)  # in [0, 1]: apply_pipeline refuses others
         with atomic_path(paths["image"], force=True) as temporary:
             if not cv2.imwrite(str(temporary), np.ascontiguousarray(output)):
                 raise OSError(f"OpenCV could not write {paths['image']}")

@@ -21,6 +21,7 @@ import numpy as np
 
 from checkerpose import Camera, Pose, Target
 from checkerpose.eval.manifest import FAILURES_FILE, MANIFEST_FILE, ManifestError, read_failures, read_manifest
+from checkerpose.eval.pipeline import to_grey
 from checkerpose.io import (
     Argument,
     JSONFileError,
@@ -92,6 +93,13 @@ class Item:
         The file the camera (and size) came from: ``<id>.json`` or the camera file.
     sensor : dict
         The sensor settings the truth records (its ``sensor`` object, JSON values; empty for a photograph).
+    raw_image_path : str or None
+        The raw image (the Bayer mosaic ``render`` writes beside a colour-filtered item): the truth's
+        ``raw_image`` inside the item's folder (refused, like ``image``, when it leads out of it); None when the
+        truth names none, and for a photograph.
+    pipeline : dict or None
+        The truth's ``pipeline`` record: the image pipeline ``generate`` already applied to the sensor image
+        (``function``, ``file``, ``sha256``, ``dtype``); None when it applied none, and for a photograph.
     """
 
     name: str
@@ -103,6 +111,8 @@ class Item:
     problem: str = ""
     source: str = ""
     sensor: dict = field(default_factory=dict)
+    raw_image_path: str | None = None
+    pipeline: dict | None = None
 
 
 def _read_json(path: Path, what: str) -> tuple[object, str]:
@@ -170,12 +180,8 @@ def _truth_item(folder: Path, truth_path: Path, document: object, problem: str) 
     if problem:
         raise TruthError(f"{where}: {problem}")
     truth = parse_truth(document, where)
-    try:
-        image_path = path_inside(folder, truth.image)
-    except ValueError:
-        raise TruthError(
-            f"{where}: image {truth.image!r} leaves the dataset folder; expected a file inside {folder}"
-        ) from None
+    image_path = _inside(folder, "image", truth.image, where)
+    raw_path = None if truth.raw_image is None else _inside(folder, "raw_image", truth.raw_image, where)
     return Item(
         truth_path.stem,
         str(image_path),
@@ -185,7 +191,20 @@ def _truth_item(folder: Path, truth_path: Path, document: object, problem: str) 
         corners=truth.corners,
         source=where,
         sensor=truth.sensor,
+        raw_image_path=None if raw_path is None else str(raw_path.resolve()),
+        pipeline=truth.pipeline,
     )
+
+
+def _inside(folder: Path, key: str, name: str, where: str) -> Path:
+    """``folder / name`` for the truth's ``key`` (``image``, ``raw_image``); :class:`TruthError` when it leads out
+    of the folder (:func:`checkerpose.io.path_inside`: ``..``, an absolute path, a symbolic link out)."""
+    try:
+        return path_inside(folder, name)
+    except ValueError:
+        raise TruthError(
+            f"{where}: {key} {name!r} leaves the dataset folder; expected a file inside {folder}"
+        ) from None
 
 
 def _dataset_items(folder: Path) -> list[Item]:
@@ -313,8 +332,9 @@ def find_items(folder: Path | str, camera_file: Path | str | None = None, target
 
 
 def _read_exr(path: Path, grey: bool) -> np.ndarray:
-    """The pixels of an EXR, float: ``Y`` or the only channel; an RGB(A) one as its mean (``grey``) or as
-    B, G, R (OpenCV's channel order, as :func:`read_image` gives every colour image)."""
+    """The pixels of an EXR, float: ``Y`` or the only channel; an RGB(A) one as B, G, R (OpenCV's channel
+    order, as :func:`read_image` gives every colour image), or with ``grey`` their BT.601 grey
+    (:func:`checkerpose.eval.pipeline.to_grey`, as for every colour image)."""
     import OpenEXR  # the bundled OpenCV is built without OpenEXR
 
     try:
@@ -324,12 +344,12 @@ def _read_exr(path: Path, grey: bool) -> np.ndarray:
         raise ValueError(f"cannot read image {path.name} (missing, truncated or not an EXR: {error})") from None
     if "Y" in channels:
         return channels["Y"]
-    if len(channels) == 1:
+    if len(channels) == 1 and next(iter(channels.values())).ndim == 2:
         return next(iter(channels.values()))
     for name in ("RGB", "RGBA"):
         if name in channels and channels[name].ndim == 3:
-            rgb = channels[name][..., :3]
-            return rgb.mean(axis=2) if grey else np.ascontiguousarray(rgb[..., ::-1])
+            bgr = np.ascontiguousarray(channels[name][..., 2::-1])
+            return to_grey(bgr) if grey else bgr
     raise ValueError(f"cannot read image {path.name}: expected a Y (grey) or RGB channel, found {sorted(channels)}")
 
 
@@ -340,9 +360,10 @@ def read_image(path: Path | str, grey: bool = True) -> np.ndarray:
     ----------
     path : path
     grey : bool
-        True: a colour image is converted to grey (``cv2.COLOR_BGR2GRAY``; an EXR's RGB: their mean), shape
-        (H, W). False: a colour image is kept, shape (H, W, 3), in OpenCV's B, G, R order (an alpha channel
-        dropped); a grey one is (H, W) either way.
+        True: a colour image (an EXR's RGB too) is converted to grey, shape (H, W), by the one conversion
+        every grey image of a colour one goes through: :func:`checkerpose.eval.pipeline.to_grey` (BT.601,
+        0.114 B + 0.587 G + 0.299 R). False: a colour image is kept, shape (H, W, 3), in OpenCV's B, G, R
+        order (an alpha channel dropped); a grey one is (H, W) either way.
 
     Raises
     ------
@@ -362,10 +383,9 @@ def read_image(path: Path | str, grey: bool = True) -> np.ndarray:
     if image.ndim == 3 and image.shape[2] == 1:
         image = image[..., 0]
     elif image.ndim == 3 and image.shape[2] in (3, 4) and not exr:
+        image = np.ascontiguousarray(image[..., :3])  # B, G, R (an alpha channel dropped)
         if grey:
-            image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY if image.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
-        elif image.shape[2] == 4:
-            image = cv2.cvtColor(image, cv2.COLOR_BGRA2BGR)
+            image = to_grey(image)
     if image.ndim != 2 and not (not grey and image.ndim == 3 and image.shape[2] == 3):
         raise ValueError(f"cannot read image {path.name}: expected a grey or colour image, found shape {image.shape}")
     if image.dtype.kind == "f" and not np.all(np.isfinite(image)):

@@ -45,7 +45,7 @@ from numpy.typing import NDArray
 from tqdm import tqdm
 
 from checkerpose import Camera, Pose
-from checkerpose.estimate import ESTIMATOR_SPECS, EstimatorSpec, estimator_spec, why_not_an_estimate
+from checkerpose.estimate import EstimatorSpec, estimator_spec, why_not_an_estimate
 from checkerpose.estimate._distortion import not_undistorted_reason
 from checkerpose.eval.config import Scenario
 from checkerpose.eval.crlb import CramerRaoBound, cramer_rao_bound
@@ -57,6 +57,7 @@ from checkerpose.eval.metrics import (
     translation_error_percent,
 )
 from checkerpose.eval.sampling import noisy_images
+from checkerpose.eval.scoring import is_builtin_estimator
 from checkerpose.plugins import refuse_repeated
 
 __all__ = [
@@ -228,7 +229,7 @@ def _plugin_view(spec: EstimatorSpec, images: NDArray, camera: Camera) -> tuple[
     """What an estimator is given: a built-in (or any estimator on a pinhole camera) the images and camera
     as they are; a user's estimator through a lens the images undistorted (:meth:`Camera.undistort_pixels`)
     and ``camera.pinhole``, with the trials where a point cannot be undistorted refused (trial → reason)."""
-    if not camera.is_distorted or any(spec.function is builtin.function for builtin in ESTIMATOR_SPECS.values()):
+    if not camera.is_distorted or is_builtin_estimator(spec):
         return images, camera, {}
     undistorted, ok = camera.undistort_pixels(images)
     refused = {int(b): not_undistorted_reason(np.flatnonzero(~ok[b]), camera) for b in np.flatnonzero(~ok.all(axis=1))}

@@ -17,12 +17,23 @@ metadata : dict
     — OpenCV's order, ``[]`` for none —, ``model``: ``"opencv"`` or ``"fisheye"``), ``sensor`` (the sensor
     settings the truth records — bits, noise, Bayer pattern, JPEG quality, … as the renderer wrote them;
     ``{}`` for a photograph), ``dtype`` (the image's, e.g. ``"uint16"``), ``bits`` (bits per sample of
-    that dtype: 8, 16, or None for floats) and ``channels`` (1 or 3).
+    that dtype: 8, 16, or None for floats), ``channels`` (1 or 3), ``raw_image`` (the absolute path, a
+    string, of the item's raw Bayer mosaic — the truth's ``raw_image``, inside the item's folder — for a
+    pipeline that demosaics it itself; None when the item has none, and for a photograph) and
+    ``pipeline_at_generate`` (the truth's ``pipeline`` record — ``function``, ``file``, ``sha256``,
+    ``dtype`` — when ``generate`` already put the image through a pipeline; None otherwise).
+
+A pipeline is never applied twice: ``run`` (and so ``regress``) with the very pipeline ``generate`` already
+applied to an item (the same ``module:function``, or the same function once loaded) fails that item's rows
+with the reason (``"pipeline NAME already applied at generate time: …"``) and does not call it; another
+pipeline runs on the generated image as usual.
 
 It returns an ndarray of shape (H, W) or (H, W, 3) — the input's height and width —, of dtype uint8,
-uint16, float32 or float64, with finite values. Integers are read at full scale 255 or 65535, floats at
-1.0 (as the detectors read images). A colour result (B, G, R) is made grey for the detectors in one
-place, :func:`to_grey` (``cv2.COLOR_BGR2GRAY``: 0.114 B + 0.587 G + 0.299 R).
+uint16, float32 or float64. Integers are read at full scale 255 or 65535, floats at 1.0 (as the detectors
+read images): a float result must be finite and within [0, 1] (``generate`` writes it as a 16-bit PNG at
+that scale; ``run`` gives it to the detectors as it is), else it is refused naming the range found. A colour
+result (B, G, R) is made grey for the detectors in one place, :func:`to_grey` (BT.601, the weights of
+``cv2.COLOR_BGR2GRAY``: 0.114 B + 0.587 G + 0.299 R).
 
 A pipeline changes what the detectors see, so it can change which corners they report, not only where:
 a negative (black and white squares swapped), for one, leaves every X-junction where it was but moves the
@@ -50,8 +61,11 @@ from checkerpose import Camera
 from checkerpose.plugins import load_callable
 
 __all__ = [
+    "FLOAT_FULL_SCALE",
+    "GREY_WEIGHTS_BGR",
     "PIPELINE_DTYPES",
     "PipelineError",
+    "already_applied_reason",
     "apply_pipeline",
     "load_pipeline",
     "pipeline_label",
@@ -64,6 +78,8 @@ __all__ = [
 
 #: The dtypes a pipeline may return.
 PIPELINE_DTYPES = (np.dtype(np.uint8), np.dtype(np.uint16), np.dtype(np.float32), np.dtype(np.float64))
+#: A float image's full scale (the value of white): a pipeline's float output must lie in [0, this].
+FLOAT_FULL_SCALE = 1.0
 #: OpenCV's ``COLOR_BGR2GRAY`` weights, in B, G, R order (ITU-R BT.601 luma).
 GREY_WEIGHTS_BGR = (0.114, 0.587, 0.299)
 
@@ -110,7 +126,13 @@ def _bits(dtype: np.dtype) -> int | None:
 
 
 def pipeline_metadata(
-    item: str, image_name: str, camera: Camera, sensor: dict | None, image: NDArray
+    item: str,
+    image_name: str,
+    camera: Camera,
+    sensor: dict | None,
+    image: NDArray,
+    raw_image: Path | str | None = None,
+    pipeline_at_generate: dict | None = None,
 ) -> dict[str, object]:
     """The ``metadata`` a pipeline is called with (plain values, a fresh dict).
 
@@ -126,12 +148,21 @@ def pipeline_metadata(
         The sensor settings the truth records (copied; ``{}`` when None).
     image : ndarray, shape (H, W) or (H, W, 3)
         The image the pipeline gets (for ``dtype``, ``bits``, ``channels``).
+    raw_image : path, optional
+        The item's raw image, the Bayer mosaic ``render`` writes beside a colour-filtered item
+        (``<id>_raw.png``: 16-bit, the mosaic's ``bits`` shifted up by the truth's ``sensor.raw_png_shift``);
+        None: the item has none.
+    pipeline_at_generate : dict, optional
+        The record of the pipeline ``generate`` already applied to this image (the truth's ``pipeline``:
+        ``function``, ``file``, ``sha256``, ``dtype``); None: none was.
 
     Returns
     -------
     dict
         ``item``, ``image``, ``camera`` (``K``, ``width``, ``height``, ``dist``, ``model``), ``sensor``,
-        ``dtype``, ``bits`` (8, 16 or None for floats), ``channels`` (1 or 3).
+        ``dtype``, ``bits`` (8, 16 or None for floats), ``channels`` (1 or 3), ``raw_image`` (the raw image's
+        absolute path as a string, or None; a user's demosaic reads it, e.g. ``cv2.imread(path,
+        cv2.IMREAD_UNCHANGED)``) and ``pipeline_at_generate`` (the record above, or None).
     """
     return {
         "item": str(item),
@@ -147,7 +178,37 @@ def pipeline_metadata(
         "dtype": str(image.dtype),
         "bits": _bits(image.dtype),
         "channels": 1 if image.ndim == 2 else int(image.shape[2]),
+        "raw_image": None if raw_image is None else str(Path(raw_image).resolve()),
+        "pipeline_at_generate": None if pipeline_at_generate is None else _plain(pipeline_at_generate),
     }
+
+
+def already_applied_reason(pipeline: str | Callable, pipeline_at_generate: dict | None) -> str:
+    """``""`` unless ``pipeline`` is the one ``generate`` already applied to the image (``pipeline_at_generate``,
+    the truth's record), else why it is not applied a second time.
+
+    The same pipeline is the recorded ``module:function`` as written, or the function ``pipeline`` loads as
+    named so (its ``module:qualname``: a callable ``isp.develop`` is the recorded ``"isp:develop"``). The
+    recorded name is never imported: a truth file does not choose what code runs.
+    """
+    recorded = (pipeline_at_generate or {}).get("function")
+    if not isinstance(recorded, str):
+        return ""
+    if recorded not in (pipeline_name(pipeline), _loaded_name(pipeline)):
+        return ""
+    return (
+        f"{pipeline_label(pipeline)} already applied at generate time: the item's image went through "
+        f"{recorded} when it was generated (its truth's pipeline record); expected a pipeline other than that "
+        "one, or none, so that it is not applied twice"
+    )
+
+
+def _loaded_name(pipeline: str | Callable) -> str | None:
+    """The ``module:qualname`` of the function a pipeline loads as; None when it cannot be loaded."""
+    try:
+        return pipeline_name(load_pipeline(pipeline))
+    except ValueError:
+        return None
 
 
 def _plain(value: object) -> object:
@@ -174,22 +235,33 @@ def why_not_an_image(value: object, height: int, width: int) -> str:
         bad = int(np.count_nonzero(~np.isfinite(value)))
         if bad:
             return f"returned {bad} NaN or inf pixel value(s), expected finite values"
+        low, high = float(value.min()), float(value.max())
+        if low < 0.0 or high > FLOAT_FULL_SCALE:
+            return (
+                f"returned {value.dtype} values in [{low:.6g}, {high:.6g}], expected them in [0, 1] "
+                "(a float image's full scale is 1.0)"
+            )
     return ""
 
 
 def to_grey(image: NDArray) -> NDArray:
-    """The detectors' grey image: (H, W) as it is, (H, W, 3) B, G, R through ``cv2.COLOR_BGR2GRAY``.
+    """The grey image of every colour image checkerpose reads: (H, W) as it is, (H, W, 3) B, G, R as their
+    ITU-R BT.601 luma ``0.114 B + 0.587 G + 0.299 R`` (:data:`GREY_WEIGHTS_BGR`, the weights OpenCV documents
+    for ``cv2.COLOR_BGR2GRAY``).
 
-    uint8, uint16 and float32 go through OpenCV; float64 (which ``cvtColor`` does not take) by the same
-    weights :data:`GREY_WEIGHTS_BGR`, in float64. The dtype is kept.
+    The sum is taken in float64 for every dtype; an integer image's is rounded to the nearest integer (halves
+    to even) and kept in its dtype, a float image's kept in its own float dtype. (OpenCV's ``cvtColor`` itself
+    uses fixed-point weights on integers, up to 1.5 DN away from these on uint16.) The detectors' image, an
+    item's grey read (:func:`checkerpose.eval.items.read_image`) and a pipeline's colour output written to an
+    EXR all go through this one conversion.
     """
     if image.ndim == 2:
         return image
-    if image.dtype == np.float64:
-        return np.ascontiguousarray(image @ np.array(GREY_WEIGHTS_BGR))
-    import cv2
-
-    return cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_BGR2GRAY)
+    luma = np.asarray(image, dtype=np.float64) @ np.array(GREY_WEIGHTS_BGR)
+    if image.dtype.kind in "ui":
+        limits = np.iinfo(image.dtype)
+        return np.clip(np.rint(luma), limits.min, limits.max).astype(image.dtype)
+    return np.ascontiguousarray(luma.astype(image.dtype, copy=False))
 
 
 def apply_pipeline(

@@ -50,7 +50,14 @@ from checkerpose.estimate._estimate import why_not_an_estimate
 from checkerpose.eval.crlb import cramer_rao_bound
 from checkerpose.eval.items import Item, read_image
 from checkerpose.eval.metrics import attitude_error_deg, scored_pose, translation_error_mm, translation_error_percent
-from checkerpose.eval.pipeline import load_pipeline, pipeline_label, pipeline_metadata, to_grey, why_not_an_image
+from checkerpose.eval.pipeline import (
+    already_applied_reason,
+    load_pipeline,
+    pipeline_label,
+    pipeline_metadata,
+    to_grey,
+    why_not_an_image,
+)
 from checkerpose.eval.results import COLUMNS, PLUGIN_ERROR_PREFIX, POSE_COLUMNS
 from checkerpose.projection import project
 from checkerpose.subsets import SUBSETS, subset_indices
@@ -570,7 +577,9 @@ def _through_pipeline(item: Item, image: np.ndarray, pipeline: str, calls: Plugi
         function = load_pipeline(pipeline)
     except ValueError as error:  # loaded by the caller before: here only if a worker cannot import it
         raise PluginError(f"{PLUGIN_ERROR_PREFIX}{error}") from None
-    metadata = pipeline_metadata(item.name, Path(item.image_path).name, item.camera, item.sensor, image)
+    metadata = pipeline_metadata(
+        item.name, Path(item.image_path).name, item.camera, item.sensor, image, item.raw_image_path, item.pipeline
+    )
     value = calls(label, function, (image.copy(), metadata))
     problem = why_not_an_image(value, *image.shape[:2])
     if problem:
@@ -601,13 +610,18 @@ def score_item(
         their rows.
     pipeline : str, optional
         The user's image pipeline, ``module:function`` (:mod:`checkerpose.eval.pipeline`): run once on the
-        sensor image before the detectors. Its failure fails every row of the item, with its reason.
+        sensor image before the detectors. Its failure fails every row of the item, with its reason; so does
+        the very pipeline ``generate`` already applied to the item's image (``item.pipeline``,
+        :func:`~checkerpose.eval.pipeline.already_applied_reason`), which is not called a second time.
 
     Never raises for a bad item or a broken plugin: those are failed rows with their reason; an
     internal error while scoring one detector fails that detector's rows only.
     """
     if item.problem:
         return ItemScore(failed_rows(item, detectors, item.problem))
+    twice = "" if pipeline is None else already_applied_reason(pipeline, item.pipeline)
+    if twice:
+        return ItemScore(failed_rows(item, detectors, twice))
     try:
         image = _image(item)
     except ValueError as error:

@@ -58,6 +58,11 @@ def records_metadata(image, metadata):
     return image
 
 
+def records_metadata_again(image, metadata):
+    """:func:`records_metadata` under another name: another pipeline, to run after it."""
+    return records_metadata(image, metadata)
+
+
 # --- broken pipelines: each must be a recorded "plugin error: pipeline …" row in `run`, exit 2 in `regress` ---
 
 
@@ -85,6 +90,13 @@ def returns_nan(image, metadata):
     """A pipeline that returns float pixels, one of them NaN."""
     result = image.astype(np.float64) / _full_scale(image)
     result[0, 0] = np.nan
+    return result
+
+
+def past_full_scale(image, metadata):
+    """A pipeline that returns float32 pixels outside [0, 1]: one at 1.5 (brighter than white), one at −0.25."""
+    result = (image / _full_scale(image)).astype(np.float32)
+    result[0, 0], result[0, 1] = 1.5, -0.25
     return result
 
 

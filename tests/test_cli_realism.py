@@ -159,7 +159,10 @@ def test_render_takes_the_sensor_chain_and_a_lens_from_a_config(tmp_path):
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["--dist", "0.1", "0", "0"], "--dist: expected 4 or 5 or 8 or 12 or 14 opencv distortion coefficients, found 3"),
+        (
+            ["--dist", "0.1", "0", "0"],
+            "--dist: expected 4 or 5 or 8 or 12 or 14 opencv distortion coefficients, found 3",
+        ),
         (["--dist", *["0.01"] * 13], "found 13"),
         (["--dist", "-0.1", "nan", "0", "0"], "Invalid value for '--dist': expected finite numbers, found 'nan'"),
         (["--dist", "-0.1", "0", "0", "x"], "Got unexpected extra argument (x)"),
@@ -177,6 +180,20 @@ def test_render_takes_the_sensor_chain_and_a_lens_from_a_config(tmp_path):
         (["--jpeg-quality", "-1"], "Invalid value for '--jpeg-quality'"),
         (["--jpeg-quality", "50.5"], "Invalid value for '--jpeg-quality'"),
         (["--bayer-gains", "1", "0", "1"], "Invalid value for '--bayer-gains'"),
+        # the colour filter's keys without a colour filter would do nothing (and be recorded as if applied)
+        (
+            ["--demosaic", "edge_aware"],
+            "expected --bayer to be one of ['RGGB', 'BGGR', 'GRBG', 'GBRG'] with --demosaic",
+        ),
+        (["--demosaic", "bilinear"], "with --demosaic (they act on the Bayer mosaic only"),  # the default, written
+        (["--bayer-gains", "1", "1", "1", "--bayer", "none"], "with --bayer-gains (they act"),
+        (["--demosaic", "bilinear", "--bayer-gains", "1", "1", "1"], "with --demosaic and --bayer-gains"),
+        # the library's fields named as the options that set them
+        (
+            ["--dist", "0.1", "0.1", "0", "0", "--aperture", "1"],
+            "expected --aperture 0 (a pinhole) with lens distortion (--dist, or the [camera] distortion of --config), "
+            "found --aperture 1",
+        ),
         (["--velocity", "10", "0", "0"], "--velocity and --angular need --shutter-ms"),
         (["--velocity", "10", "0", "0", "--shutter-ms", "0"], "Invalid value for '--shutter-ms'"),
         (["--angular", "1", "0", "0", "--shutter-ms", "5", "--subframes", "0"], "Invalid value for '--subframes'"),
@@ -193,6 +210,56 @@ def test_render_names_its_options_in_a_sensor_models_refusal(tmp_path):
     result = CliRunner().invoke(main, ["render", "--out", str(tmp_path / "out"), "--jpeg-quality", "50"])
     assert result.exit_code == 1 and "expected --jpeg-quality 0 with a 16-bit sensor image" in result.output
     assert "use --tone 'srgb' or --bits 8" in result.output and "Traceback" not in result.output
+
+
+def test_render_names_the_options_in_the_photographs_refusal(tmp_path):
+    result = CliRunner().invoke(
+        main,
+        ["render", "--out", str(tmp_path / "out"), "--jpeg-quality", "90", "--bits", "8", "--sensor-format", "exr"],
+    )
+    assert result.exit_code == 1 and "expected --sensor-format 'png' with --jpeg-quality 90" in result.output, (
+        result.output
+    )
+    assert "sensor_format" not in result.output and "jpeg_quality" not in result.output
+
+
+FISHEYE = [0.05, -0.01, 0.002, 0.0]
+
+
+@pytest.mark.parametrize(
+    "lens, args, expected",
+    [
+        # --dist alone keeps the config's lens model; opencv where the config has no lens
+        (
+            _lens_lines(FISHEYE, "fisheye"),
+            ["--dist", "0.04", "-0.02", "0.001", "0.0"],
+            ("fisheye", (0.04, -0.02, 0.001, 0.0)),
+        ),
+        ("", ["--dist", "-0.1", "0.02", "0", "0"], ("opencv", (-0.1, 0.02, 0.0, 0.0))),
+        (_lens_lines(FISHEYE, "fisheye"), ["--dist", *map(str, LENS), "--model", "opencv"], ("opencv", tuple(LENS))),
+        (_lens_lines(FISHEYE, "fisheye"), ["--model", "fisheye"], ("fisheye", tuple(FISHEYE))),
+        (_lens_lines(FISHEYE, "fisheye"), [], ("fisheye", tuple(FISHEYE))),
+    ],
+)
+def test_render_dist_without_model_keeps_the_configs_lens_model(tmp_path, monkeypatch, lens, args, expected):
+    import checkerpose.render
+
+    def scene(camera, *args, **kwargs):  # what render would photograph, without rendering
+        raise ValueError(f"scene camera {camera.model} {camera.distortion}")
+
+    monkeypatch.setattr(checkerpose.render, "CheckerScene", scene)
+    config = _write(tmp_path / "tiny.toml", TINY_MONTECARLO.format(lens=lens))
+    result = CliRunner().invoke(main, ["render", "--config", str(config), "--out", str(tmp_path / "o"), *args])
+    assert result.exit_code == 1 and f"scene camera {expected[0]} {expected[1]}" in result.output, result.output
+
+
+def test_render_model_without_dist_never_reinterprets_the_configs_coefficients(tmp_path):
+    config = _write(tmp_path / "tiny.toml", TINY_MONTECARLO.format(lens=_lens_lines(FISHEYE, "fisheye")))
+    result = CliRunner().invoke(
+        main, ["render", "--config", str(config), "--out", str(tmp_path / "o"), "--model", "opencv"]
+    )
+    assert result.exit_code == 2 and "expected --dist with --model 'opencv'" in result.output, result.output
+    assert f"has the fisheye lens {FISHEYE}" in result.output and not (tmp_path / "o").exists()
 
 
 def test_the_greedy_dist_option_takes_negative_numbers_and_stops_at_the_next_option(tmp_path):
@@ -282,6 +349,52 @@ def test_generate_pipeline_writes_its_output_as_each_items_image_and_records_it(
     image = cv2.imread(str(processed / "000001.png"), cv2.IMREAD_UNCHANGED)
     original = cv2.imread(str(plain / "000001.png"), cv2.IMREAD_UNCHANGED)
     assert image.dtype == np.uint8 and np.array_equal(image, (original >> 8).astype(np.uint8))
+
+
+def test_run_refuses_the_pipeline_generate_already_applied_and_tells_another_one(tmp_path, monkeypatch):
+    """An item whose image went through a pipeline at generate time: `run` with that pipeline again (by name, or
+    the same function as a callable) fails its rows saying so and never calls it; another pipeline runs, and its
+    metadata carries the truth's record (pipeline_at_generate) and the raw mosaic's path (raw_image)."""
+    from pipelines_for_tests import METADATA_FOLDER_VARIABLE
+
+    from checkerpose.eval.items import find_items
+    from checkerpose.eval.run import run
+
+    records = tmp_path / "records"
+    records.mkdir()
+    monkeypatch.setenv(METADATA_FOLDER_VARIABLE, str(records))
+    data = tmp_path / "data"
+    chain = 'bits = 16\nbayer = "RGGB"\ndemosaic = "edge_aware"'
+    config = _write(tmp_path / "bayer.toml", TINY_DATASET.format(lens="").replace("bits = 16", chain))
+    args = ["generate", str(config), "--out", str(data), "--no-progress", "--count", "1"]
+    result = CliRunner().invoke(main, [*args, "--pipeline", "pipelines_for_tests:records_metadata"])
+    assert result.exit_code == 0, result.output
+    raw = str((data / "000000_raw.png").resolve())
+    at_generate = json.loads((records / "000000.json").read_text())["metadata"]
+    assert at_generate["raw_image"] == raw and at_generate["pipeline_at_generate"] is None
+    truth = json.loads((data / "000000.json").read_text())
+    (item,) = find_items(data)
+    assert item.pipeline == truth["pipeline"] and item.raw_image_path == raw
+    (records / "000000.json").unlink()
+    out = tmp_path / "r.csv"
+    run_args = ["run", str(data), "--out", str(out), "--detector", "classic", "--estimator", "perspective"]
+    result = CliRunner().invoke(
+        main, [*run_args, "--pipeline", "pipelines_for_tests:records_metadata", "--no-progress"]
+    )
+    assert result.exit_code == 0, result.output
+    (line,) = out.read_text().splitlines()[1:]
+    assert "pipeline pipelines_for_tests:records_metadata already applied at generate time" in line
+    assert not (records / "000000.json").exists()  # not called a second time
+    from pipelines_for_tests import records_metadata
+
+    (row,) = run([item], ["classic"], ["perspective"], pipeline=records_metadata)  # the same function, a callable
+    assert not row["ok"] and "already applied at generate time" in row["reason"]
+    assert not (records / "000000.json").exists()
+    run([item], ["classic"], ["perspective"], pipeline="pipelines_for_tests:records_metadata_again")
+    again = json.loads((records / "000000.json").read_text())["metadata"]
+    assert again["pipeline_at_generate"] == truth["pipeline"] and again["raw_image"] == raw
+    mosaic = cv2.imread(raw, cv2.IMREAD_UNCHANGED)  # what a user's demosaic reads
+    assert mosaic.shape == (48, 64) and mosaic.dtype == np.uint16
 
 
 def test_a_configs_pipeline_that_cannot_be_loaded_touches_no_folder(tmp_path):

@@ -192,6 +192,29 @@ def test_a_bad_sensor_chain_value_names_the_key(tmp_path, lines, message):
     assert message in refusal, refusal
 
 
+@pytest.mark.parametrize(
+    "lines, keys",
+    [
+        ('demosaic = "edge_aware"', "with [sensor].demosaic (they act"),
+        ('demosaic = "bilinear"', "with [sensor].demosaic (they act"),  # even the default, when written
+        ("bayer_gains = [0.5, 1.0, 0.4]", "with [sensor].bayer_gains (they act"),
+        (
+            'bayer = "none"\ndemosaic = "bilinear"\nbayer_gains = [1, 1, 1]',
+            "[sensor].demosaic and [sensor].bayer_gains",
+        ),
+    ],
+)
+def test_a_demosaic_or_bayer_gains_without_a_colour_filter_is_refused_naming_both_keys(tmp_path, lines, keys):
+    refusal = _refusal(tmp_path, "dataset", _with(DATASET, "sensor", lines))
+    assert "expected [sensor].bayer to be one of ['RGGB', 'BGGR', 'GRBG', 'GBRG'] with " in refusal, refusal
+    assert keys in refusal and refusal.endswith("found bayer 'none'"), refusal
+    # with a colour filter they apply; and the defaults (neither key written) need none
+    filtered = 'bayer = "RGGB"\n' + "\n".join(line for line in lines.split("\n") if not line.startswith("bayer ="))
+    sensor = _load(tmp_path, "dataset", _with(DATASET, "sensor", filtered)).sensor
+    assert sensor.bayer == "RGGB" and (sensor.demosaic in filtered or str(sensor.bayer_gains[0]) in filtered)
+    assert _load(tmp_path, "dataset", DATASET).sensor.bayer == "none"
+
+
 # --- [motion] ----------------------------------------------------------------------------------------------
 def test_motion_parses_into_the_motion_blur_given_to_the_renderer(tmp_path):
     lines = "velocity_mm_s = [100.0, 0.0, -20.0]\nangular_deg_s = [0.0, 5.0, 0.0]\nexposure_ms = 8.0\nsubframes = 6"

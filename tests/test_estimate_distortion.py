@@ -231,3 +231,23 @@ def test_a_pinhole_camera_is_unchanged():
         index = _points_for(function)
         a, b = function(GRID[index], image[index], camera), function.__wrapped__(GRID[index], image[index], camera)
         assert a.ok == b.ok and a.rms == b.rms and all(np.array_equal(p.R, q.R) for p, q in zip(a.poses, b.poses))
+
+
+def test_the_refinement_through_a_lens_reads_the_perspective_methods_iteration_limit(monkeypatch):
+    """One default iteration limit: the lens wrapper's refinement (single and batched) stops at the constant the
+    perspective method's signature defaults to. Set to 1, a noisy view (whose pinhole start is not the distorted
+    minimum) stops before converging; at the default it converges."""
+    import inspect
+
+    from checkerpose.estimate import _distortion, _estimate
+
+    assert inspect.signature(perspective).parameters["max_iterations"].default == _estimate.MAX_ITERATIONS
+    camera = _camera("opencv")
+    rng = np.random.default_rng(4)
+    images = _opencv_projection(GRID, POSE, camera) + rng.normal(0.0, 0.5, (2, len(GRID), 2))
+    assert perspective(GRID, images[0], camera).ok and perspective_batch(GRID, images, camera).ok.all()
+    monkeypatch.setattr(_distortion, "MAX_ITERATIONS", 1)
+    single, batch = perspective(GRID, images[0], camera), perspective_batch(GRID, images, camera)
+    assert not single.ok and "did not converge within the iteration limit" in single.reason
+    assert not batch.ok.any()
+    assert all("did not converge within the iteration limit" in reason for reason in batch.reasons)

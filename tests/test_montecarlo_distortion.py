@@ -109,7 +109,14 @@ def test_perspective_is_efficient_through_the_lens(horn, model, points, distance
     row = result.results[0]
     assert row.failures == 0
     assert 0.98 <= row.efficiency <= 1.02
-    assert row.crlb_mean_attitude_error_deg == result.crlb[len(scenario.object_points)].mean_attitude_error_deg
+    # the row's bound is E‖δω‖ for δω ~ N(0, σ²(JᵀJ)⁻¹[:3, :3]) with J from OpenCV's projection, drawn here from
+    # another generator: 200 000 draws and the bound's 50 000 each have a relative standard error of ~0.42/√n
+    # (0.09 % and 0.19 %), so 1 % is ~4.7 standard errors of their difference
+    J = _opencv_jacobian(scenario.object_points, scenario.pose, scenario.camera)
+    rotation = scenario.sigma_px**2 * np.linalg.inv(J.T @ J)[:3, :3]
+    draws = np.random.default_rng(20261223).multivariate_normal(np.zeros(3), rotation, size=200_000)
+    expected_deg = np.degrees(np.mean(np.linalg.norm(draws, axis=1)))
+    assert row.crlb_mean_attitude_error_deg == pytest.approx(expected_deg, rel=0.01)
     if distance_mm == 400.0:
         assert _efficiency_ignoring_the_lens(scenario, trials, seed=1) > 2.0
 
@@ -141,6 +148,17 @@ def test_a_users_estimator_gets_undistorted_points_and_the_pinhole_camera(horn):
     row = result.results[0]
     assert len(SEEN_CAMERAS) == 2_000 and not any(camera.is_distorted for camera in SEEN_CAMERAS)
     assert row.failures == 0 and 0.95 <= row.efficiency <= 1.05
+
+
+def test_the_monte_carlo_and_run_tell_a_built_in_estimator_by_one_test():
+    """One rule for "a built-in, however named" (which then gets the distorted points and camera): the Monte
+    Carlo's is scoring's, and a built-in named by its module path counts as one, a user's wrapper does not."""
+    from checkerpose.estimate import estimator_spec
+    from checkerpose.eval import montecarlo, scoring
+
+    assert montecarlo.is_builtin_estimator is scoring.is_builtin_estimator
+    assert montecarlo.is_builtin_estimator(estimator_spec("checkerpose.estimate.perspective:perspective"))
+    assert not montecarlo.is_builtin_estimator(estimator_spec(pinhole_only_perspective))
 
 
 def test_a_users_estimator_is_not_called_where_a_point_cannot_be_undistorted():

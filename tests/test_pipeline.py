@@ -1,7 +1,8 @@
 """The image-pipeline hook: a user's ``fn(image, metadata) -> image`` on the sensor image before detection.
 
 References: the renderer's exact corner projections (the truth), an exact half-pixel shift (every corner
-moves by +0.5 px in u), OpenCV's own ``cvtColor`` and ``imread``, and the truth JSON itself for the metadata.
+moves by +0.5 px in u), BT.601's luma weights written out (OpenCV's documented COLOR_BGR2GRAY), OpenCV's
+``imread``, and the truth JSON itself for the metadata.
 """
 
 from __future__ import annotations
@@ -63,6 +64,8 @@ BROKEN = {
     "transposed": "returned shape (640, 480), expected (480, 640) or (480, 640, 3)",
     "wrong_dtype": "returned dtype int64, expected uint8, uint16, float32 or float64",
     "returns_nan": "returned 1 NaN or inf pixel value(s), expected finite values",
+    "past_full_scale": "returned float32 values in [-0.25, 1.5], expected them in [0, 1] (a float image's full "
+    "scale is 1.0)",
     "returns_list": "returned list, expected a numpy ndarray of shape (480, 640) or (480, 640, 3)",
 }
 
@@ -173,24 +176,90 @@ def test_the_pipeline_gets_the_sensor_image_and_plain_metadata_from_the_truth(sm
             "dtype": "uint16",
             "bits": 16,
             "channels": 1,
+            "raw_image": None,  # no Bayer filter: no mosaic
+            "pipeline_at_generate": None,
         }
     assert truth["sensor"]["bits"] == 8  # the sensor's own depth is in the sensor settings
+
+
+@pytest.mark.parametrize(
+    "change, problem",
+    [
+        ({"raw_image": "../elsewhere_raw.png"}, "raw_image '../elsewhere_raw.png' leaves the dataset folder"),
+        ({"raw_image": "/tmp/x_raw.png"}, "raw_image '/tmp/x_raw.png' leaves the dataset folder"),
+        ({"raw_image": 3}, "expected raw_image to be a file name or null, found 3"),
+        ({"pipeline": "isp:develop"}, "expected pipeline to be an object whose function is the 'module:function'"),
+        ({"pipeline": {"sha256": "ab"}}, "expected pipeline to be an object whose function"),
+    ],
+)
+def test_a_truths_raw_image_stays_inside_the_folder_and_its_pipeline_record_names_a_function(
+    small, tmp_path, change, problem
+):
+    folder = shutil.copytree(small, tmp_path / "copy")
+    truth = json.loads((folder / "000000.json").read_text())
+    (folder / "000000.json").write_text(json.dumps(truth | change))
+    item = find_items(folder)[0]
+    assert item.problem.startswith("000000.json: ") and problem in item.problem
+    (folder / "000000.json").write_text(json.dumps(truth | {"raw_image": "000000.png", "pipeline": None}))
+    item = find_items(folder)[0]
+    assert item.problem == "" and item.raw_image_path == str((folder / "000000.png").resolve())
+    assert item.pipeline is None
 
 
 # --- colour and JPEG images ---------------------------------------------------------------------------------
 
 
-def test_to_grey_is_opencvs_bgr2gray_for_every_dtype():
+def _bt601(bgr: np.ndarray) -> np.ndarray:
+    """The reference grey, float64: ITU-R BT.601 luma, the weights OpenCV documents for COLOR_BGR2GRAY
+    (Y = 0.299 R + 0.587 G + 0.114 B), written out here channel by channel."""
+    b, g, r = (bgr[..., k].astype(np.float64) for k in range(3))
+    return 0.299 * r + 0.587 * g + 0.114 * b
+
+
+def test_to_grey_is_the_bt601_luma_for_every_dtype():
+    """Integers: the luma rounded to the nearest integer (never more than 0.5 DN off, halves to even, the dtype
+    kept); floats: the luma in their dtype (float32's rounding, ≤ 1.2e-7 of the value, 6e-8 at full scale 1)."""
     rng = np.random.default_rng(3)
-    colour = rng.uniform(0, 1, (6, 7, 3))
-    for dtype, scale in ((np.uint8, 255), (np.uint16, 65535), (np.float32, 1.0)):
-        image = (colour * scale).astype(dtype)
-        np.testing.assert_array_equal(to_grey(image), cv2.cvtColor(image, cv2.COLOR_BGR2GRAY))
-    reference = cv2.cvtColor(colour.astype(np.float32), cv2.COLOR_BGR2GRAY)
-    grey = to_grey(colour)
-    assert grey.dtype == np.float64 and np.max(np.abs(grey - reference)) < 1e-6
+    colour = rng.uniform(0, 1, (60, 70, 3))
+    colour[0, 0] = (1.0, 1.0, 1.0)  # white stays full scale
+    for dtype, scale in ((np.uint8, 255), (np.uint16, 65535)):
+        image = np.rint(colour * scale).astype(dtype)
+        grey = to_grey(image)
+        assert grey.dtype == dtype and grey[0, 0] == scale
+        np.testing.assert_array_equal(grey, np.rint(_bt601(image)).astype(dtype))
+    for dtype, atol in ((np.float32, 1.2e-7), (np.float64, 1e-15)):
+        grey = to_grey(colour.astype(dtype))
+        assert grey.dtype == dtype and np.max(np.abs(grey - _bt601(colour.astype(dtype)))) <= atol
+    # OpenCV's cvtColor, fixed-point on 8 bits, is within 0.5 DN of the exact luma plus its weights' 2⁻¹⁴ rounding
+    eight = np.rint(colour * 255).astype(np.uint8)
+    assert np.max(np.abs(cv2.cvtColor(eight, cv2.COLOR_BGR2GRAY) - _bt601(eight))) <= 0.5 + 255 * 3 * 2**-14
     flat = rng.uniform(0, 1, (6, 7))
     assert to_grey(flat) is flat
+
+
+def test_every_grey_of_a_colour_image_is_the_same_bt601_conversion(tmp_path):
+    """A colour EXR and a colour PNG read grey are the BT.601 luma of their B, G, R (as the detectors' image,
+    to_grey of the colour read, is) — not the mean of R, G, B."""
+    import OpenEXR
+
+    rng = np.random.default_rng(5)
+    rgb = rng.uniform(0, 1, (24, 32, 3)).astype(np.float32)
+    rgb[..., 2] *= 0.2  # unequal channels: the mean would differ from the luma by ~0.1
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    with OpenEXR.File(header, {"RGB": rgb}) as exr:
+        exr.write(str(tmp_path / "colour.exr"))
+    bgr = rgb[..., ::-1]
+    grey = read_image(tmp_path / "colour.exr")
+    assert grey.shape == (24, 32) and np.max(np.abs(grey - _bt601(bgr))) < 2e-7
+    assert np.max(np.abs(rgb.mean(axis=2) - _bt601(bgr))) > 0.05  # the test can tell the two apart
+    np.testing.assert_array_equal(read_image(tmp_path / "colour.exr", grey=False), bgr)
+    np.testing.assert_array_equal(to_grey(read_image(tmp_path / "colour.exr", grey=False)), grey)
+    png16 = np.rint(bgr * 65535).astype(np.uint16)
+    assert cv2.imwrite(str(tmp_path / "colour.png"), png16)
+    np.testing.assert_array_equal(read_image(tmp_path / "colour.png"), np.rint(_bt601(png16)).astype(np.uint16))
+    bgra = np.dstack([png16, np.full((24, 32), 7, np.uint16)])  # an alpha channel is dropped, not weighed
+    assert cv2.imwrite(str(tmp_path / "alpha.png"), bgra)
+    np.testing.assert_array_equal(read_image(tmp_path / "alpha.png"), read_image(tmp_path / "colour.png"))
 
 
 def test_jpeg_and_colour_png_items_are_found_read_and_scored(small, tmp_path):
@@ -211,7 +280,8 @@ def test_jpeg_and_colour_png_items_are_found_read_and_scored(small, tmp_path):
     assert [Path(i.image_path).name for i in items] == ["000000.jpg", other["image"]]
     jpeg = read_image(items[0].image_path, grey=False)
     assert jpeg.shape == (480, 640, 3) and jpeg.dtype == np.uint8
-    np.testing.assert_array_equal(read_image(items[0].image_path), cv2.imread(str(folder / "000000.jpg"), 0))
+    decoded = cv2.imread(str(folder / "000000.jpg"), cv2.IMREAD_COLOR)
+    np.testing.assert_array_equal(read_image(items[0].image_path), np.rint(_bt601(decoded)).astype(np.uint8))
     assert read_image(items[1].image_path, grey=False).shape == (480, 640, 3)
     corners: list[dict] = []
     rows = run(items, ["classic"], ["perspective"], corners=corners)
@@ -241,6 +311,10 @@ def test_apply_pipeline_returns_the_checked_image_or_raises_a_worded_pipeline_er
         with pytest.raises(PipelineError) as error:
             apply_pipeline(name, image, metadata)
         assert message in str(error.value)
+    with pytest.raises(PipelineError, match=r"returned float32 values in \[-0\.25, 1\.5\], expected them in \[0, 1\]"):
+        apply_pipeline("pipelines_for_tests:past_full_scale", image, metadata)
+    white = apply_pipeline(lambda image, metadata: np.ones(image.shape), image, metadata)  # 1.0 is full scale
+    assert white.dtype == np.float64 and white.max() == 1.0
     with pytest.raises(PipelineError, match=r"pipeline pipelines_for_tests:hangs did not return within 0\.2 s"):
         apply_pipeline("pipelines_for_tests:hangs", image, metadata, timeout_s=0.2)
     assert image[0, 0] == 255  # the caller's image is never the one the pipeline gets

@@ -221,6 +221,31 @@ def test_a_camera_files_dist_and_camera_model_are_the_photographs_camera(distort
     assert all(r["ok"] and r["reproj_rms_px"] < 0.1 for r in rows)
 
 
+def test_an_empty_dist_is_no_lens_for_opencv_and_refused_for_fisheye(distorted, tmp_path):
+    """``"dist": []`` — what pipeline metadata writes for a pinhole, and what older camera files hold — is no
+    distortion (the pinhole camera of K); a fisheye lens has no such reading: its four coefficients are needed."""
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    shutil.copyfile(distorted / "000000.png", photos / "shot.png")
+    camera_file = tmp_path / "camera.json"
+    spec = {"K": CAMERA.K.tolist(), "width": 640, "height": 480, "target": TARGET.to_dict()}
+    camera_file.write_text(json.dumps(spec | {"dist": []}))
+    (item,) = find_items(photos, camera_file)
+    assert item.camera == Camera(800.0, 800.0, 319.5, 239.5, 640, 480) and not item.camera.is_distorted
+    camera_file.write_text(json.dumps(spec | {"dist": [[]]}))  # OpenCV's 1 × 0
+    assert not find_items(photos, camera_file)[0].camera.is_distorted
+    camera_file.write_text(json.dumps(spec | {"dist": [], "camera_model": "fisheye"}))
+    with pytest.raises(ValueError, match=r"expected dist to hold the 4 fisheye coefficients \(k1 k2 k3 k4\), found 0"):
+        find_items(photos, camera_file)
+    # a truth file the same way: a pinhole item
+    folder = tmp_path / "pinhole"
+    folder.mkdir()
+    pinhole = CAMERA.pinhole
+    (folder / "000000.json").write_text(json.dumps(_truth(pinhole, POSE, "000000.png") | {"dist": []}))
+    (item,) = find_items(folder)
+    assert item.problem == "" and item.camera == pinhole
+
+
 def test_a_rendered_lens_bayer_and_jpeg_item_is_scored_through_its_lens(tmp_path, monkeypatch):
     """The shipped `realism` preset (barrel lens, RGGB + demosaic, sRGB, JPEG 90) rendered: its `<id>.jpg` is the
     item's image, its truth's lens the item's camera, and a pinhole plugin given the undistorted corners recovers
