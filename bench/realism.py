@@ -41,7 +41,7 @@ IMPAIRMENTS: dict[str, tuple[str, list, dict, object]] = {
         [-0.25, 0.08, 0.0, 0.0, 0.0],
     ),
     "vignetting": ("sensor.vignetting_falloff", [0.0, 0.3, 0.6, 0.9], {"sensor.vignetting": "cos4"}, 0.9),
-    "bayer": ("sensor.bayer", ["none", "RGGB"], {"sensor.demosaic": "bilinear"}, "RGGB"),
+    "bayer": ("sensor.bayer", ["none", "RGGB"], {}, "RGGB"),  # demosaiced bilinearly (the default)
     "demosaic": ("sensor.demosaic", ["bilinear", "edge_aware"], {"sensor.bayer": "RGGB"}, "bilinear"),
     "tone": ("sensor.tone", ["linear", "srgb"], {}, "srgb"),
     "jpeg": ("sensor.jpeg_quality", [0, 95, 75, 50, 25, 10], {"sensor.tone": "srgb"}, 10),

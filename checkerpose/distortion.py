@@ -105,9 +105,7 @@ def _opencv(p: NDArray[np.float64], c: NDArray[np.float64]) -> tuple[NDArray[np.
     return tilted, tilt_jac @ jac
 
 
-def _opencv_untilted(
-    p: NDArray[np.float64], c: NDArray[np.float64]
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def _opencv_untilted(p: NDArray[np.float64], c: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The radial, tangential and thin-prism part of OpenCV's model (coefficients 0–11) and its Jacobian."""
     k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4 = c[:12].tolist()  # Python floats: cheaper scalar arithmetic
     x, y = p[:, 0], p[:, 1]

@@ -35,7 +35,7 @@ from numpy.typing import ArrayLike, NDArray
 from checkerpose import Camera
 from checkerpose.estimate import _kernels
 from checkerpose.estimate._distortion import lens_aware_batch
-from checkerpose.estimate._estimate import MAX_RMS_PX, judge_each
+from checkerpose.estimate._estimate import MAX_ITERATIONS, MAX_RMS_PX, judge_each
 from checkerpose.estimate._inputs import correspondences, degeneracy_reason
 from checkerpose.estimate._spec import estimator_docstring
 from checkerpose.estimate.perspective import perspective
@@ -178,7 +178,7 @@ def perspective_batch(
     image_points: ArrayLike,
     camera: Camera,
     *,
-    max_iterations: int = 50,
+    max_iterations: int = MAX_ITERATIONS,
     max_rms_px: float = MAX_RMS_PX,
 ) -> BatchEstimate:
     """:func:`~checkerpose.estimate.perspective` (``starts="auto"``, N ≥ 4) over trials: trial by trial

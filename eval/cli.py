@@ -854,9 +854,16 @@ def run_command(
     default=None,
     help="The generated folder: thumbnails of the worst items and the dataset's provenance.",
 )
+@click.option(
+    "--sweep",
+    "sweeps",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    multiple=True,
+    help="A CSV from `checkerpose sweep` (pose error against one impairment); repeatable.",
+)
 @click.option("--out", "out_path", type=click.Path(dir_okay=False, path_type=Path), required=True)
 @click.option("--force", is_flag=True, help="Overwrite an existing report.")
-def report(results, montecarlo_path, dataset, out_path, force) -> None:
+def report(results, montecarlo_path, dataset, sweeps, out_path, force) -> None:
     """Write one self-contained HTML error report (opens offline) from RESULTS.csv|parquet.
 
     Exit 1 with a message naming the file and the column or key for an input that is not what it should
@@ -869,7 +876,7 @@ def report(results, montecarlo_path, dataset, out_path, force) -> None:
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", ReportWarning)
-            write_report(results, out_path, montecarlo_path, dataset, force=force)
+            write_report(results, out_path, montecarlo_path, dataset, force=force, sweeps=sweeps)
     except (ValueError, FileExistsError, OSError) as error:
         raise _failure(error) from error
     for warning in caught:

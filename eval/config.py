@@ -383,8 +383,8 @@ def lens_camera(
     camera : Camera
         The intrinsics; its own distortion, if any, is replaced.
     distortion : sequence of float
-        OpenCV's order: ``"opencv"`` k1 k2 p1 p2 [k3 [k4 k5 k6 [s1 s2 s3 s4 [τx τy]]]] (4, 5, 8, 12 or 14), ``"fisheye"``
-        k1 k2 k3 k4. Empty (or all zero, ``"opencv"``): no distortion.
+        OpenCV's order: ``"opencv"`` k1 k2 p1 p2 [k3 [k4 k5 k6 [s1 s2 s3 s4 [τx τy]]]] (4, 5, 8, 12 or 14),
+        ``"fisheye"`` k1 k2 k3 k4. Empty (or all zero, ``"opencv"``): no distortion.
     model : {"opencv", "fisheye"}
     names : (str, str)
         What the caller calls ``distortion`` and ``model``, for the messages.
@@ -392,8 +392,9 @@ def lens_camera(
     Raises
     ------
     ValueError
-        An unknown model, a number of coefficients the model does not take, a coefficient that is not finite, or a distortion not invertible over the image;
-        the message names ``names``, what was expected and what was found.
+        An unknown model, a number of coefficients the model does not take, a coefficient that is not finite,
+        or a distortion not invertible over the image; the message names ``names``, what was expected and what
+        was found.
     """
     dist_name, model_name = names
     if not isinstance(model, str) or model not in lens.MODELS:
@@ -671,6 +672,7 @@ DATASET_SCHEMA: dict[str, dict[str, Key]] = {
         "environment": NUMBER,
         "crop": BOOLEAN,
         "aperture_radius_mm": NUMBER,
+        "focus_distance_mm": NUMBER,
     },
     "sensor": {
         "noise": STRING,

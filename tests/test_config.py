@@ -397,3 +397,12 @@ def test_a_suite_dataset_is_a_dataset_config_with_its_keys_named_as_the_file_spe
     assert suite.dataset.count == 2 and suite.dataset.name == "dataset"  # the dataset defaults
     assert suite.dataset.target == Target(9, 8, 20.0, 20.0)  # the one margin default here too
     assert suite.dataset.poses == PoseRanges()  # no [dataset.poses]: the documented default ranges
+
+
+def test_the_thin_lens_focus_distance_is_a_render_key():
+    raw = dict(config.load("dataset", "small").raw)
+    raw["render"] = dict(raw["render"], aperture_radius_mm=1.0, focus_distance_mm=500.0)
+    assert config.parse_dataset(raw).render.focus_distance_mm == 500.0
+    raw["render"]["focus_distance_mm"] = 0
+    with pytest.raises(config.ConfigError, match="expected focus_distance_mm > 0, found 0"):
+        config.parse_dataset(raw)
