@@ -8,19 +8,18 @@ JPEG, motion blur, defocus, PSF, noise) this renders the same horn1999 items wit
 classic detector and the paper's two estimators (perspective, projective), and writes
 
 * ``<docs>/pictures.png`` — one crop of the same item per impairment, at its strongest swept value;
-* ``<docs>/<impairment>.svg`` — mean δθ (95 % interval) against the key's value, beside the CRLB;
-* ``<docs>/sweeps.csv`` — every point; and prints the README's table (Markdown).
+* ``<docs>/sweeps.png`` — per impairment, mean δθ against the key's value beside the CRLB;
+* ``<docs>/sweeps.csv`` — every point (with 95 % bootstrap intervals: ``checkerpose report --sweep``
+  draws them); and prints the README's table (Markdown). ``--from-csv`` redraws from the CSV.
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
-import csv
 import sys
 import tempfile
 import time
-from dataclasses import asdict
 from pathlib import Path
 
 import cv2
@@ -30,7 +29,7 @@ from _machine import load_average, machine
 from checkerpose.eval.config import load, parse_dataset
 from checkerpose.eval.dataset import generate
 from checkerpose.eval.items import find_items, read_image
-from checkerpose.eval.sweep import set_key, sweep, sweep_figure
+from checkerpose.eval.sweep import read_sweep_csv, set_key, sweep, write_sweep_csv
 
 #: impairment → (key, values, base changes that make the key matter, picture value).
 IMPAIRMENTS: dict[str, tuple[str, list, dict, object]] = {
@@ -75,7 +74,7 @@ def _base(raw: dict, changes: dict) -> dict:
 
 
 def _picture(raw: dict, key: str, value: object, folder: Path) -> np.ndarray:
-    """The first item of the dataset with ``key = value``, as 8 bits, a 320 × 256 crop about a board corner."""
+    """The first item of the dataset with ``key = value``, as 8 bits, a 240 × 192 crop about the board's centre."""
     config = parse_dataset(set_key(raw, key, value)).replace_count(1)
     generate(config, folder, force=True)
     item = find_items(folder)[0]
@@ -85,10 +84,10 @@ def _picture(raw: dict, key: str, value: object, folder: Path) -> np.ndarray:
     if image.dtype != np.uint8:
         image = image.astype(np.float64) / (np.iinfo(image.dtype).max if image.dtype.kind == "u" else 1) * 255
         image = np.clip(np.rint(image), 0, 255).astype(np.uint8)
-    corner = item.corners[0]
-    x0 = int(np.clip(corner[0] - 60, 0, image.shape[1] - 320))
-    y0 = int(np.clip(corner[1] - 60, 0, image.shape[0] - 256))
-    return image[y0 : y0 + 256, x0 : x0 + 320]
+    centre = item.corners.mean(axis=0)
+    x0 = int(np.clip(centre[0] - 120, 0, image.shape[1] - 240))
+    y0 = int(np.clip(centre[1] - 96, 0, image.shape[0] - 192))
+    return image[y0 : y0 + 192, x0 : x0 + 240]
 
 
 def _pictures(crops: dict[str, tuple[np.ndarray, str]], path: Path) -> None:
@@ -109,61 +108,67 @@ def _pictures(crops: dict[str, tuple[np.ndarray, str]], path: Path) -> None:
     plt.close(figure)
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--count", type=int, default=12, help="items per value (default 12)")
-    parser.add_argument("--spp", type=int, default=None, help="override the preset's samples per pixel")
-    parser.add_argument("--out", type=Path, default=Path("../out/realism"), help="the datasets")
-    parser.add_argument("--docs", type=Path, default=Path("../docs/realism"), help="pictures, figures, CSV")
-    parser.add_argument("--only", nargs="*", default=None, help="impairments to run (default: all)")
-    parser.add_argument("--workers", type=int, default=2)
-    args = parser.parse_args(argv)
-    raw = copy.deepcopy(load("dataset", "horn1999").raw)
-    raw["count"] = args.count
-    if args.spp:
-        raw = set_key(raw, "render.spp", args.spp)
-    args.docs.mkdir(parents=True, exist_ok=True)
-    names = args.only or list(IMPAIRMENTS)
-    print(f"# {machine()}; {load_average()}; horn1999 × {args.count} items per value", flush=True)
-    table, crops, everything = [], {}, []
-    for name in names:
-        key, values, changes, shown = IMPAIRMENTS[name]
-        base = _base(raw, changes)
-        started = time.perf_counter()
-        points = sweep(
-            parse_dataset(base),
-            key,
-            values,
-            args.out / name,
-            detectors=["classic"],
-            estimators=["perspective", "projective"],
-            workers=args.workers,
-            force=True,
-        )
-        everything += points
-        for subset in ("outer4", "all"):
-            (args.docs / f"{name}_{subset}.svg").write_text(
-                sweep_figure(points, subset, f"horn1999: δθ against {key} ({subset} corners)")
-            )
-        with tempfile.TemporaryDirectory() as folder:
-            crops[name] = (_picture(base, key, shown, Path(folder)), f"{key.split('.')[1]} = {shown}")
-        for p in points:
-            if p.subset in ("outer4", "all"):
-                table.append(p)
-        print(f"{name}: {time.perf_counter() - started:.0f} s", flush=True)
-    _pictures(crops, args.docs / "pictures.png")
-    with open(args.docs / "sweeps.csv", "w", newline="") as stream:
-        writer = csv.DictWriter(stream, list(asdict(everything[0])), lineterminator="\n")
-        writer.writeheader()
-        writer.writerows(asdict(p) for p in everything)
-    print(
-        "\n| impairment | value | subset | perspective δθ (°) | projective δθ (°) | CRLB (°) | corners (px) | failed |"
-    )
+def _sweeps_figure(points: list, names: list[str], path: Path) -> None:
+    """One panel per impairment: mean δθ of perspective and projective (all corners solid, the outer four
+    dashed) against the value, the mean CRLB dotted, and the items that failed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib import pyplot as plt
+
+    columns = 5
+    rows = -(-len(names) // columns)
+    figure, axes = plt.subplots(rows, columns, figsize=(3.0 * columns, 2.6 * rows), layout="constrained")
+    colours = {"perspective": "tab:blue", "projective": "tab:orange"}
+    for axis, name in zip(axes.ravel(), names, strict=False):
+        key = IMPAIRMENTS[name][0]
+        mine = [p for p in points if p.key == key]
+        values = list(dict.fromkeys(p.value for p in mine))
+        x = np.arange(len(values))
+        for estimator, colour in colours.items():
+            for subset, style in (("all", "-"), ("outer4", "--")):
+                by = {p.value: p for p in mine if (p.estimator, p.subset) == (estimator, subset)}
+                y = [
+                    np.nan if by.get(v) is None or by[v].mean_rot_err_deg is None else by[v].mean_rot_err_deg
+                    for v in values
+                ]
+                axis.plot(x, y, style, marker="o", ms=3, color=colour, label=f"{estimator}, {subset}")
+                if estimator == "perspective":
+                    bound = [
+                        np.nan if by.get(v) is None or by[v].mean_crlb_rot_deg is None else by[v].mean_crlb_rot_deg
+                        for v in values
+                    ]
+                    axis.plot(x, bound, ":", color="black", lw=1, label=f"CRLB, {subset}")
+                    for i, v in enumerate(values):
+                        if by.get(v) is not None and by[v].ok < by[v].n:
+                            axis.annotate(
+                                f"{by[v].n - by[v].ok}/{by[v].n} failed",
+                                (i, y[i]),
+                                fontsize=6,
+                                textcoords="offset points",
+                                xytext=(3, 4),
+                            )
+        labels = [v if len(v) <= 8 else v.replace("0.0, ", "").replace(", 0.0", "") for v in values]
+        axis.set_xticks(x, labels, fontsize=6, rotation=25 if max(map(len, labels)) > 5 else 0)
+        axis.set_yscale("log")
+        axis.set_title(f"{name}: {key}", fontsize=8)
+        axis.tick_params(axis="y", labelsize=6)
+    for axis in axes.ravel()[len(names) :]:
+        axis.axis("off")
+    axes.ravel()[0].set_ylabel("mean δθ (°)", fontsize=7)
+    handles, labels = axes.ravel()[0].get_legend_handles_labels()
+    figure.legend(handles, labels, loc="outside lower center", ncol=6, fontsize=7)
+    figure.savefig(path, dpi=100)
+    plt.close(figure)
+
+
+def _table(points: list, names: list[str]) -> None:
+    print("| impairment | value | subset | perspective δθ (°) | projective δθ (°) | CRLB (°) | corners (px) | failed |")
     print("|---|---|---|---|---|---|---|---|")
-    by = {(p.key, p.value, p.subset, p.estimator): p for p in table}
+    by = {(p.key, p.value, p.subset, p.estimator): p for p in points}
     for name in names:
         key = IMPAIRMENTS[name][0]
-        for value in dict.fromkeys(p.value for p in table if p.key == key):
+        for value in dict.fromkeys(p.value for p in points if p.key == key):
             for subset in ("outer4", "all"):
                 persp, proj = by.get((key, value, subset, "perspective")), by.get((key, value, subset, "projective"))
                 if persp is None:
@@ -174,6 +179,51 @@ def main(argv: list[str] | None = None) -> int:
                     f"{(persp.mean_crlb_rot_deg or float('nan')):.4f} | {(persp.corner_rms_px or float('nan')):.4f} | "
                     f"{persp.n - persp.ok}/{persp.n} |"
                 )
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--count", type=int, default=12, help="items per value (default 12)")
+    parser.add_argument("--spp", type=int, default=None, help="override the preset's samples per pixel")
+    parser.add_argument("--out", type=Path, default=Path("../out/realism"), help="the datasets")
+    parser.add_argument("--docs", type=Path, default=Path("../docs/realism"), help="pictures, figure, CSV")
+    parser.add_argument("--only", nargs="*", default=None, help="impairments to run (default: all)")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--from-csv", action="store_true", help="redraw from <docs>/sweeps.csv (no sweep)")
+    args = parser.parse_args(argv)
+    raw = copy.deepcopy(load("dataset", "horn1999").raw)
+    raw["count"] = args.count
+    if args.spp:
+        raw = set_key(raw, "render.spp", args.spp)
+    args.docs.mkdir(parents=True, exist_ok=True)
+    names = args.only or list(IMPAIRMENTS)
+    print(f"# {machine()}; {load_average()}; horn1999 × {args.count} items per value", flush=True)
+    crops, everything = {}, []
+    if args.from_csv:
+        everything = read_sweep_csv(args.docs / "sweeps.csv")
+    for name in names:
+        key, values, changes, shown = IMPAIRMENTS[name]
+        base = _base(raw, changes)
+        started = time.perf_counter()
+        if not args.from_csv:
+            everything += sweep(
+                parse_dataset(base),
+                key,
+                values,
+                args.out / name,
+                detectors=["classic"],
+                estimators=["perspective", "projective"],
+                workers=args.workers,
+                force=True,
+            )
+        with tempfile.TemporaryDirectory() as folder:
+            crops[name] = (_picture(base, key, shown, Path(folder)), f"{key.split('.')[1]} = {shown}")
+        print(f"{name}: {time.perf_counter() - started:.0f} s", flush=True)
+    _pictures(crops, args.docs / "pictures.png")
+    _sweeps_figure(everything, names, args.docs / "sweeps.png")
+    if not args.from_csv:
+        write_sweep_csv(everything, args.docs / "sweeps.csv", force=True)
+    _table(everything, names)
     return 0
 
 
