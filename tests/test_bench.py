@@ -153,3 +153,23 @@ def test_the_end_to_end_benchmark_reports_every_stage_per_method():
     for row in rows:
         images_per_s, ms_per_image = float(row[2].replace(",", "")), float(row[3].rstrip(" |"))
         assert images_per_s > 0 and ms_per_image > 0
+
+
+def test_the_realism_figures_redraw_from_the_committed_csv(tmp_path, capsys):
+    import realism
+
+    from checkerpose.eval.config import load, parse_dataset
+    from checkerpose.eval.sweep import read_sweep_csv, set_key
+
+    points = read_sweep_csv(BENCH.parent / "docs" / "realism" / "sweeps.csv")
+    assert {p.key for p in points} == {key for key, *_ in realism.IMPAIRMENTS.values()}  # every impairment swept
+    realism._sweeps_figure(points, list(realism.IMPAIRMENTS), tmp_path / "sweeps.png")
+    assert (tmp_path / "sweeps.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    realism._table(points, list(realism.IMPAIRMENTS))
+    assert capsys.readouterr().out.count("\n") == 2 + 2 * len({(p.key, p.value) for p in points})
+    raw = load("dataset", "horn1999").raw
+    for key, values, changes, shown in realism.IMPAIRMENTS.values():  # every swept config is a valid dataset
+        base = realism._base(raw, changes)
+        assert shown in values
+        for value in values:
+            parse_dataset(set_key(base, key, value))
