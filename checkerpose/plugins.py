@@ -13,22 +13,32 @@ from collections.abc import Callable, Iterable, Mapping
 __all__ = ["load_callable", "refuse_repeated", "resolve"]
 
 
-def load_callable(spec: str) -> Callable:
+def load_callable(spec: str, kind: str = "") -> Callable:
     """Import ``"package.module:function"`` and return the callable.
+
+    Parameters
+    ----------
+    spec : str
+    kind : str
+        What it is loaded as, for the message ("pipeline", "detector"); "" for none.
 
     Raises
     ------
     ValueError
-        If ``spec`` is not of that form, the module cannot be imported, or the
-        attribute is missing or not callable.
+        If ``spec`` is not of that form, the module cannot be imported — whatever its import raised
+        (an ImportError, a SyntaxError, any exception, even ``SystemExit``; ``KeyboardInterrupt`` is passed
+        on) —, or the attribute is missing or not callable.
     """
     module_name, sep, attribute = spec.partition(":")
     if not sep or not module_name or not attribute:
         raise ValueError(f"expected 'module:function', found {spec!r}")
     try:
         module = importlib.import_module(module_name)
-    except ImportError as error:
-        raise ValueError(f"cannot import module {module_name!r} named in {spec!r}: {error}") from error
+    except (Exception, SystemExit) as error:  # the user's module, broken at import: their fault, worded
+        where = f" for {kind}" if kind else ""
+        raise ValueError(
+            f"cannot import module {module_name!r}{where} (named in {spec!r}): {type(error).__name__}: {error}"
+        ) from None
     target = module
     for part in attribute.split("."):
         if not hasattr(target, part):
@@ -84,5 +94,5 @@ def resolve(name: str | Callable, registry: Mapping[str, Callable], kind: str) -
     if name in registry:
         return registry[name]
     if ":" in name:
-        return load_callable(name)
+        return load_callable(name, kind)
     raise ValueError(f"unknown {kind} {name!r}: expected one of {sorted(registry)} or 'module:function'")

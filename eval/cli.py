@@ -587,6 +587,14 @@ def render(
     "An image pipeline fn(image, metadata) -> image run on each item's sensor image; its output is written as "
     "the item's image (the config's [pipeline] otherwise)."
 )
+@click.option(
+    "--call-timeout",
+    "call_timeout",
+    type=click.FloatRange(min=0, min_open=False),
+    default=300.0,
+    show_default=True,
+    help="Seconds the pipeline may take on one item before that item fails (0: no limit).",
+)
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True)
 @click.option(
     "--force",
@@ -596,9 +604,17 @@ def render(
     "is not checkerpose's, nor a file checkerpose did not write.",
 )
 @_progress_option
-def generate(config, preset, count, seed, workers, scheduler, layout, pipeline, out_dir, force, progress) -> None:
+def generate(
+    config, preset, count, seed, workers, scheduler, layout, pipeline, call_timeout, out_dir, force, progress
+) -> None:
     """Render a dataset: CONFIG.toml (or --preset) → OUT with a manifest; resumable (a larger --count adds
-    items), deterministic."""
+    items), deterministic.
+
+    With a pipeline (--pipeline or the config's [pipeline]) each item is made in a supervised worker process:
+    a pipeline that raises, returns no image, overruns --call-timeout or ends its process fails that item
+    (in failures.json), the rest are made. Exit 0 when at least one item is made, 1 when none is or on an
+    error, 2 on a malformed command line (a --pipeline that cannot be imported included).
+    """
     from checkerpose.eval.config import ConfigError, load, parse_dataset
     from checkerpose.eval.dataset import generate as generate_dataset
     from checkerpose.eval.parallel import executor_for
@@ -628,6 +644,7 @@ def generate(config, preset, count, seed, workers, scheduler, layout, pipeline, 
                 force=force,
                 progress=_show_progress(progress),
                 export_bop=layout == "bop",
+                call_timeout_s=call_timeout or None,
             )
         finally:
             close()
@@ -980,6 +997,7 @@ def regress(
         chosen_pipeline = pipeline if pipeline is not None else loaded.pipeline
         baseline_file = baseline_path or loaded.default_baseline
         baseline = None
+        unusable_baseline = ""  # why the old baseline cannot be compared with (said once it is replaced)
         if not update_baseline:
             baseline = load_baseline(baseline_file, loaded)
         elif Path(baseline_file).exists():
@@ -987,7 +1005,7 @@ def regress(
             try:
                 baseline = load_baseline(baseline_file, loaded)
             except RegressError as error:
-                click.echo(f"the old baseline is replaced without comparison: {_message(error)}")
+                unusable_baseline = _message(error)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             measured = gate.measure(
@@ -1016,6 +1034,8 @@ def regress(
         fail(f"internal error: {type(error).__name__}: {error}", every_case(), "internal error")
     methods = f"{detector} × {estimator}" + (f" after pipeline {chosen_pipeline}" if chosen_pipeline else "")
     if update_baseline:
+        if unusable_baseline:
+            click.echo(f"the old baseline was replaced without comparison: {unusable_baseline}")
         click.echo(f"baseline {baseline_file} rewritten for {methods}:")
         for line in format_baseline_changes(measured, baseline["metrics"] if baseline else None):
             click.echo(line)

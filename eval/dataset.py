@@ -41,7 +41,7 @@ from checkerpose.eval.manifest import (
     ManifestError,
     read_manifest,
 )
-from checkerpose.eval.parallel import configure_threads, parallel_map
+from checkerpose.eval.parallel import configure_threads, discard_idle, parallel_map, supervised_map
 from checkerpose.eval.pipeline import apply_pipeline, load_pipeline, pipeline_metadata, pipeline_provenance
 from checkerpose.eval.sampling import item_pose, item_seed
 from checkerpose.io import (
@@ -50,6 +50,7 @@ from checkerpose.io import (
     ExistingFileError,
     JSONFileError,
     atomic_path,
+    is_finite_number,
     path_inside,
     read_json,
     write_json,
@@ -87,11 +88,14 @@ def _scene_for(config: DatasetConfig) -> CheckerScene:
     return scene
 
 
-def make_item(config: DatasetConfig, index: int, out_dir: str, threads: int) -> tuple[int, str]:
+def make_item(
+    config: DatasetConfig, index: int, out_dir: str, threads: int, timeout_s: float | None = None
+) -> tuple[int, str]:
     """Render item ``index`` into ``out_dir`` (a worker task); returns (index, "" or the reason it failed).
 
     With a config's ``pipeline``, the sensor image is then replaced by the pipeline's output
-    (:func:`_apply_pipeline`); a pipeline that raises or returns no image of the item's size fails the item.
+    (:func:`_apply_pipeline`); a pipeline that raises, returns no image of the item's size or does not return
+    within ``timeout_s`` seconds (None: no limit) fails the item.
     """
     configure_threads(threads)
     item_id = f"{index:06d}"
@@ -108,12 +112,28 @@ def make_item(config: DatasetConfig, index: int, out_dir: str, threads: int) -> 
             motion=config.motion,
         )
         if config.pipeline is not None:
-            _apply_pipeline(config, Path(out_dir), item_id, truth)
+            _apply_pipeline(config, Path(out_dir), item_id, truth, timeout_s)
     except ValueError as error:  # e.g. a listed pose with the target outside the view, a pipeline's fault
         return index, str(error)
     except Exception as error:  # a renderer or library failure on this item: recorded, the rest is made
         return index, f"{type(error).__name__} while rendering item {item_id}: {error}"
     return index, ""
+
+
+def _make_item_task(
+    config: DatasetConfig, index: int, out_dir: str, timeout_s: float | None, threads: int
+) -> tuple[int, str]:
+    """:func:`make_item` as a :func:`~checkerpose.eval.parallel.parallel_map` task (the thread budget last)."""
+    return make_item(config, index, out_dir, threads, timeout_s)
+
+
+def _on_item_death(task: tuple, plugin: str | None, why: str) -> tuple:
+    """A supervised worker died or hung making ``task``'s item: that item fails with the reason, the rest goes
+    on (:func:`checkerpose.eval.parallel.supervised_map`'s ``on_death``)."""
+    index = task[1]
+    if plugin is None:
+        return "result", (index, f"its worker process failed outside the pipeline call: it {why}")
+    return "result", (index, f"{plugin} {why}")
 
 
 def _pipeline_record(pipeline: str) -> dict:
@@ -122,7 +142,9 @@ def _pipeline_record(pipeline: str) -> dict:
     return {"function": record["pipeline"], "file": record["pipeline_file"], "sha256": record["pipeline_sha256"]}
 
 
-def _apply_pipeline(config: DatasetConfig, out_dir: Path, item_id: str, truth: dict) -> None:
+def _apply_pipeline(
+    config: DatasetConfig, out_dir: Path, item_id: str, truth: dict, timeout_s: float | None = None
+) -> None:
     """Replace item ``item_id``'s sensor image by ``config.pipeline``'s output, then record it in its truth.
 
     The pipeline gets the image as ``run`` reads it (:func:`checkerpose.eval.items.read_image`, colour kept)
@@ -131,12 +153,14 @@ def _apply_pipeline(config: DatasetConfig, out_dir: Path, item_id: str, truth: d
     full scale 1.0 as 16 bits), an EXR as float (integers at full scale 1.0; a colour result as its grey,
     :func:`checkerpose.eval.pipeline.to_grey`). The
     truth JSON is rewritten last with ``pipeline`` (function, file, sha256): until then the item is not
-    complete (:func:`_complete`) and is made again.
+    complete (:func:`_complete`) and is made again. ``timeout_s``: the seconds the pipeline call may take
+    (None: no limit).
 
     Raises
     ------
     checkerpose.eval.pipeline.PipelineError
-        The pipeline raised, or returned something other than an image of the item's size (a ValueError).
+        The pipeline raised, returned something other than an image of the item's size, or overran
+        ``timeout_s`` (a ValueError).
     """
     import cv2
     import numpy as np
@@ -148,7 +172,7 @@ def _apply_pipeline(config: DatasetConfig, out_dir: Path, item_id: str, truth: d
     image = read_image(paths["image"], grey=False)
     raw_image = paths.get("raw_image")  # the Bayer mosaic, for a pipeline that demosaics it itself
     metadata = pipeline_metadata(item_id, paths["image"].name, config.camera, truth.get("sensor"), image, raw_image)
-    output = apply_pipeline(config.pipeline, image, metadata)
+    output = apply_pipeline(config.pipeline, image, metadata, timeout_s=timeout_s)
     if paths["image"].suffix == ".png":
         if output.dtype.kind == "f":
             output = np.rint(output * 65535).astype(np.uint16)  # in [0, 1]: apply_pipeline refuses others
@@ -426,6 +450,7 @@ def generate(
     force: bool = False,
     progress: bool = False,
     export_bop: bool = False,
+    call_timeout_s: float | None = None,
 ) -> dict[int, str]:
     """Render every missing item of ``config`` into ``out_dir``.
 
@@ -449,6 +474,15 @@ def generate(
     progress : bool
     export_bop : bool
         Also write the BOP layout under ``out_dir/bop``.
+    call_timeout_s : float, optional
+        Seconds the config's pipeline may take on one item (None: no limit); past it the item fails.
+
+    With a config's ``pipeline`` and no executor, every item is made in a supervised child process
+    (``workers`` of them, :func:`checkerpose.eval.parallel.supervised_map`): a pipeline that ends its process
+    (``os._exit``, a segfault) or overruns ``call_timeout_s`` plus
+    :data:`~checkerpose.eval.parallel.KILL_GRACE_S` (its process is killed) fails that item with the reason
+    (``"pipeline NAME ended its worker process (exit status 0)"``); the rest are
+    made.
 
     Returns
     -------
@@ -464,16 +498,28 @@ def generate(
     out_dir = Path(out_dir)
     if int(workers) != workers or workers < 1:
         raise ValueError(f"expected workers to be a positive integer, found {workers!r}")
+    if call_timeout_s is not None and (not is_finite_number(call_timeout_s) or call_timeout_s <= 0):
+        raise ValueError(
+            f"expected call_timeout_s to be a positive number of seconds or None, found {call_timeout_s!r}"
+        )
     if config.pipeline is not None:
         load_pipeline(config.pipeline)  # a ValueError naming it before the folder is touched
     owned = _prepare_folder(config, out_dir, force, export_bop)
-    todo = [(config, i, str(out_dir)) for i in range(config.count) if not _complete(out_dir, i, config)]
+    todo = [(config, i, str(out_dir), call_timeout_s) for i in range(config.count) if not _complete(out_dir, i, config)]
     failures: dict[int, str] = {}
+    results = (  # a user's pipeline may end or hang its process: it runs in supervised workers
+        supervised_map(_make_item_task, todo, workers, _on_item_death)
+        if config.pipeline is not None and executor is None
+        else parallel_map(_make_item_task, todo, workers, executor)
+    )
     with tqdm(total=len(todo), desc=f"generate {config.name}", unit="image", disable=not progress) as bar:
-        for index, reason in parallel_map(make_item, todo, workers, executor):
-            if reason:
-                failures[index] = reason
-            bar.update(1)
+        try:
+            for index, reason in results:
+                if reason:
+                    failures[index] = reason
+                bar.update(1)
+        finally:  # the workers imported this pipeline's module as its file is now: none is reused later
+            discard_idle(_make_item_task)
     if failures:
         _record(out_dir, [FAILURES_FILE])
         write_json(out_dir / FAILURES_FILE, {f"{i:06d}": r for i, r in sorted(failures.items())}, force=True)

@@ -12,6 +12,7 @@ image.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import warnings
 from dataclasses import dataclass, field
@@ -209,6 +210,12 @@ def _inside(folder: Path, key: str, name: str, where: str) -> Path:
 
 def _dataset_items(folder: Path) -> list[Item]:
     listed, failures = _listed(folder)
+    try:  # the pipeline the manifest says generate applied to every item (its function), or None
+        manifest = read_manifest(folder)
+    except ManifestError:
+        manifest = None
+    record = manifest.document.get("pipeline") if manifest is not None else None
+    dataset_pipeline = record.get("function") if isinstance(record, dict) else None
     items, skipped = [], []
     for truth_path in sorted(folder.glob("[!.]*.json")):
         if truth_path.name in RESERVED_FILES or not truth_path.is_file():
@@ -218,9 +225,22 @@ def _dataset_items(folder: Path) -> list[Item]:
             skipped.append(truth_path.name)
             continue
         try:
-            items.append(_truth_item(folder, truth_path, document, problem))
+            item = _truth_item(folder, truth_path, document, problem)
         except TruthError as error:
-            items.append(Item(truth_path.stem, "", None, None, problem=str(error), source=truth_path.name))
+            item = Item(truth_path.stem, "", None, None, problem=str(error), source=truth_path.name)
+        ran = (item.pipeline or {}).get("function")
+        if not item.problem and dataset_pipeline is not None and ran != dataset_pipeline:
+            why = failures.get(item.name)
+            item = dataclasses.replace(
+                item,
+                problem=(
+                    f"{truth_path.name}: incomplete: the dataset's pipeline {dataset_pipeline} (its {MANIFEST_FILE}) "
+                    "did not run on this item: its truth has "
+                    + ("no pipeline record" if ran is None else f"the pipeline record of {ran!r}")
+                    + (f" (not made: {why})" if why else " (an interrupted or incomplete generate?)")
+                ),
+            )
+        items.append(item)
     present = {item.name for item in items}
     for stem in sorted(listed - present):
         why = failures.get(stem)

@@ -21,6 +21,7 @@ from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 __all__ = [
     "KILL_GRACE_S",
     "configure_threads",
+    "discard_idle",
     "executor_for",
     "exit_with_parent",
     "in_supervised_worker",
@@ -251,6 +252,14 @@ def _take(function: Callable, count: int) -> list[_Worker]:
     for surplus in idle[count:]:
         surplus.kill()
     return workers
+
+
+def discard_idle(function: Callable) -> None:
+    """End the idle supervised workers kept for ``function`` (:func:`supervised_map`), so that the next call
+    starts fresh ones: a worker keeps the user modules it imported, and a module whose file has changed since
+    (a pipeline edited between two ``generate`` calls of one process) must be imported again."""
+    for worker in _IDLE.pop(function, []):
+        worker.kill()
 
 
 def supervised_map(

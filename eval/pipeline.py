@@ -58,6 +58,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from checkerpose import Camera
+from checkerpose.eval.parallel import in_supervised_worker, plugin_call
 from checkerpose.plugins import load_callable
 
 __all__ = [
@@ -278,7 +279,9 @@ def apply_pipeline(
     metadata : dict
         As :func:`pipeline_metadata` makes it; given as a copy.
     timeout_s : float, optional
-        Seconds the call may take (:func:`checkerpose.eval.run.call_with_timeout`); None: no limit.
+        Seconds the call may take (:func:`checkerpose.eval.run.call_with_timeout`); None: no limit. In a
+        supervised worker (:func:`checkerpose.eval.parallel.supervised_map`) the call is also noted
+        (:func:`checkerpose.eval.parallel.plugin_call`), so that the supervisor kills a process stuck past it.
 
     Returns
     -------
@@ -298,11 +301,14 @@ def apply_pipeline(
         pipeline = load_pipeline(function)
     except ValueError as error:
         raise PipelineError(str(error)) from None
+    # a KeyboardInterrupt in a supervised worker (which ignores SIGINT) is the pipeline's own doing
+    caught = (Exception, SystemExit, KeyboardInterrupt) if in_supervised_worker() else (Exception, SystemExit)
     try:
-        value = call_with_timeout(pipeline, (image.copy(), _plain(metadata)), timeout_s)
+        with plugin_call(label, timeout_s):  # a supervised worker is killed if the call overruns even this
+            value = call_with_timeout(pipeline, (image.copy(), _plain(metadata)), timeout_s)
     except CallTimeout:
         raise PipelineError(f"{label} did not return within {timeout_s:g} s") from None
-    except (Exception, SystemExit) as error:
+    except caught as error:
         raise PipelineError(f"{label} raised {type(error).__name__}: {error}") from None
     problem = why_not_an_image(value, *image.shape[:2])
     if problem:

@@ -38,9 +38,11 @@ from checkerpose.estimate import get_estimator
 from checkerpose.eval.config import SUITE_NAME, DatasetConfig, SuiteConfig
 from checkerpose.eval.dataset import generate
 from checkerpose.eval.items import find_items
+from checkerpose.eval.manifest import ManifestError, read_manifest
 from checkerpose.eval.pipeline import load_pipeline, pipeline_provenance
 from checkerpose.eval.results import corner_rms_by_detector, is_plugin_error, summarise_group
 from checkerpose.eval.run import run
+from checkerpose.eval.tables import format_failed_items
 from checkerpose.io import (
     Argument,
     JSONFileError,
@@ -239,17 +241,33 @@ def _read_hash_record(record: Path) -> tuple[dict[str, str] | None, str]:
     return expected, ""
 
 
-def cached_renders(suite: SuiteConfig, workers: int = 1, dataset: DatasetConfig | None = None) -> Path:
+def cached_renders(
+    suite: SuiteConfig,
+    workers: int = 1,
+    dataset: DatasetConfig | None = None,
+    call_timeout_s: float | None = None,
+) -> Path:
     """The renders of one of the suite's datasets (by default its ``[dataset]``; one of
     :attr:`~checkerpose.eval.config.SuiteConfig.datasets`) in the cache, verified: rendered if absent;
     re-rendered (with a :class:`CacheWarning`) if any file differs from the SHA-256 recorded when they were
-    made, or no record exists. The record is ``<cache folder>.sha256.json`` beside the folder
-    (:func:`cache_folder`)."""
+    made, or no record exists, or — for a dataset with a ``[pipeline]`` — the pipeline's file no longer has
+    the SHA-256 the renders' manifest records (the images were made with another pipeline). The record is
+    ``<cache folder>.sha256.json`` beside the folder (:func:`cache_folder`). ``call_timeout_s``: the seconds
+    the dataset's pipeline may take on one item (None: no limit).
+
+    Raises
+    ------
+    RegressError
+        Items that could not be rendered (their pipeline raised, overran ``call_timeout_s`` or ended its
+        process), or a dataset pipeline that cannot be loaded.
+    """
     dataset = suite.dataset if dataset is None else dataset
     folder = cache_folder(suite, dataset)
     record = folder.with_name(f"{folder.name}.sha256.json")
     if folder.exists():
         expected, problem = _read_hash_record(record)
+        if not problem and dataset.pipeline is not None:
+            problem = _pipeline_changed(folder, dataset.pipeline)
         if expected is not None:
             found = _file_hashes(folder)
             changed = sorted(set(expected) ^ set(found) | {k for k in expected if found.get(k) != expected[k]})
@@ -264,11 +282,40 @@ def cached_renders(suite: SuiteConfig, workers: int = 1, dataset: DatasetConfig 
             shutil.rmtree(folder)  # the cache folder is checkerpose's own, named by the suite's hash
             record.unlink(missing_ok=True)
     if not folder.exists():
-        failures = generate(dataset, folder, workers=workers, force=True)
+        if dataset.pipeline is not None:
+            try:
+                load_pipeline(dataset.pipeline)
+            except ValueError as error:
+                raise RegressError(f"the suite's dataset {dataset.name!r}: {error}") from None
+        failures = generate(dataset, folder, workers=workers, force=True, call_timeout_s=call_timeout_s)
         if failures:
-            raise RegressError(f"the suite's renders failed: {failures}")
+            raise RegressError(
+                f"the suite's renders failed: {len(failures)} of {dataset.count} item(s) of its dataset "
+                f"{dataset.name!r} could not be made: {format_failed_items(failures)}"
+            )
         write_json(record, _file_hashes(folder), force=True)
     return folder
+
+
+def _pipeline_changed(folder: Path, pipeline: str) -> str:
+    """Why renders in ``folder`` were not made with ``pipeline`` as its file is now ("" when they were): the
+    SHA-256 of the pipeline's file differs from the one the folder's manifest records, or it records none."""
+    try:
+        recorded = read_manifest(folder)
+    except ManifestError:
+        recorded = None
+    record = recorded.document.get("pipeline") if recorded is not None else None
+    old = record.get("sha256") if isinstance(record, dict) else None
+    try:
+        now = pipeline_provenance(pipeline)
+    except ValueError as error:
+        raise RegressError(f"the suite's dataset pipeline: {error}") from None
+    if old == now["pipeline_sha256"] and old is not None:
+        return ""
+    return (
+        f"made with another pipeline: {pipeline}'s file {now['pipeline_file']} has SHA-256 "
+        f"{str(now['pipeline_sha256'])[:16]}…, the renders were made with {str(old)[:16]}…"
+    )
 
 
 def measure(
@@ -291,7 +338,8 @@ def measure(
     Raises
     ------
     RegressError
-        A plugin or pipeline that cannot be imported, or renders that failed.
+        A plugin or pipeline that cannot be imported, or renders that failed (a dataset's ``[pipeline]`` that
+        raised, returned no image, overran ``call_timeout_s`` or ended its worker process).
     PluginFault
         A plugin or pipeline that raised, returned the wrong type (a pipeline: no image of the input's
         size, dtype and finite values) or did not return in time. The first item of the first dataset is
@@ -313,7 +361,7 @@ def measure(
     subsets = dict(suite.scenarios)
     metrics: dict[str, dict[str, float]] = {}
     for k, (dataset, scenarios) in enumerate(suite.datasets):
-        items = find_items(cached_renders(suite, workers, dataset))
+        items = find_items(cached_renders(suite, workers, dataset, timeout))
         # a user's plugin runs in a supervised child process (see run.run): one that ends or hangs it is a
         # plugin error too
         first, rest = (items[:1], items[1:]) if k == 0 else ([], items)
