@@ -228,9 +228,8 @@ def _dataset_items(folder: Path) -> list[Item]:
             item = _truth_item(folder, truth_path, document, problem)
         except TruthError as error:
             item = Item(truth_path.stem, "", None, None, problem=str(error), source=truth_path.name)
-        ran = (item.pipeline or {}).get("function")
+        ran, why = (item.pipeline or {}).get("function"), failures.get(item.name)
         if not item.problem and dataset_pipeline is not None and ran != dataset_pipeline:
-            why = failures.get(item.name)
             item = dataclasses.replace(
                 item,
                 problem=(
@@ -240,6 +239,8 @@ def _dataset_items(folder: Path) -> list[Item]:
                     + (f" (not made: {why})" if why else " (an interrupted or incomplete generate?)")
                 ),
             )
+        elif not item.problem and why:  # generate says it could not make this item: never scored
+            item = dataclasses.replace(item, problem=f"{truth_path.name}: listed in {FAILURES_FILE}: not made: {why}")
         items.append(item)
     present = {item.name for item in items}
     for stem in sorted(listed - present):

@@ -83,7 +83,11 @@ class Manifest:
     seed, count : int or None
         The root seed and the item count.
     items : tuple of str
-        The items' ids (:data:`ITEM_ID`).
+        The ids (:data:`ITEM_ID`) of every item the dataset is to have — each index below its count, made or
+        not: the files checkerpose owns in the folder are these items' (a failed item's renders included,
+        so that ``force`` removes them and a resume does not take them for a user's), and ``run`` fails an
+        item listed here that has no JSON, or one that ``failures.json`` names, with its reason. Which items
+        could not be made is ``failures``, not this list.
     sensor_format : {"png", "exr"}
         How the items' sensor images are written (manifests older than the key: their config's
         ``[sensor].format``, ``png`` by default).

@@ -134,6 +134,18 @@ def test_items_whose_generate_pipeline_failed_are_failed_rows_not_scored(modules
         assert "did not run on this item" in item.problem and "my ISP exploded" in item.problem
     rows = run(items, ["classic"], ["perspective"])
     assert rows and not any(row["ok"] for row in rows)
+    # the manifest lists every item the dataset is to have (their files are checkerpose's), failures.json
+    # those that could not be made
+    assert json.loads((tmp_path / "d" / "manifest.json").read_text())["items"] == ["000000", "000001"]
+    assert sorted(json.loads((tmp_path / "d" / "failures.json").read_text())) == ["000000", "000001"]
+
+
+def test_an_item_that_failures_json_names_is_never_scored(tmp_path):
+    assert generate(parse_dataset(DATASET | {"count": 1}), tmp_path / "d") == {}
+    assert not find_items(tmp_path / "d")[0].problem
+    (tmp_path / "d" / "failures.json").write_text(json.dumps({"000000": "a renderer failure"}))
+    (item,) = find_items(tmp_path / "d")
+    assert item.problem == "000000.json: listed in failures.json: not made: a renderer failure"
 
 
 def test_a_generate_pipeline_that_ends_its_process_fails_each_item_and_generate_goes_on(modules, tmp_path):
