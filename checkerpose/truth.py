@@ -47,7 +47,9 @@ __all__ = [
     "TruthError",
     "camera_from_K",
     "check_board_size",
+    "check_lens_over_image",
     "is_truth_schema",
+    "lens_fold_reason",
     "number_array",
     "parse_lens",
     "parse_target",
@@ -199,8 +201,8 @@ def parse_lens(document: dict, where: str) -> tuple[tuple[float, ...], str]:
     Raises
     ------
     TruthError
-        Naming ``where`` and the key: an unknown model, ``dist`` not numbers, not finite, or a count the model
-        does not take.
+        Naming ``where`` and the key: an unknown model, ``dist`` not a list of numbers (a string such as
+        ``"0.1"`` or a boolean is not one), not finite, or a count the model does not take.
     """
     model = document.get("camera_model")
     model = "opencv" if model is None else model
@@ -213,31 +215,61 @@ def parse_lens(document: dict, where: str) -> tuple[tuple[float, ...], str]:
                 f"{where}: expected dist to hold {_LENS_COUNTS[model][1]} for camera_model 'fisheye', found none"
             )
         return (), model
-    if isinstance(value, bool) or not isinstance(value, list) or _has_bool(value):
+    if not isinstance(value, list):
         raise TruthError(f"{where}: expected dist to be a list of numbers, found {value!r:.80}")
-    try:
-        dist = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise TruthError(f"{where}: expected dist to be a list of numbers, found {value!r:.80}") from None
-    if dist.ndim == 2 and 1 in dist.shape:
-        dist = dist.ravel()
-    if dist.size == 0 and model == "opencv":  # [] (as pipeline metadata writes a pinhole's): no distortion
+    values = _flat_coefficients(value)
+    if values is None:
+        raise TruthError(f"{where}: expected dist to be a flat list of numbers (or 1 × n), found {value!r:.80}")
+    if not values and model == "opencv":  # [] (as pipeline metadata writes a pinhole's): no distortion
         return (), model
-    if dist.ndim != 1:
-        raise TruthError(f"{where}: expected dist to be a flat list of numbers, found shape {dist.shape}")
-    if not np.all(np.isfinite(dist)):
-        raise TruthError(f"{where}: expected finite numbers in dist, found NaN or inf")
+    bad = [v for v in values if not is_finite_number(v)]
+    if bad:
+        raise TruthError(
+            f"{where}: expected dist to be a list of numbers (finite; not strings, booleans, NaN or inf), found "
+            f"{bad[0]!r:.40} in {value!r:.80}"
+        )
+    dist = np.asarray(values, dtype=np.float64)
     counts, words = _LENS_COUNTS[model]
     if len(dist) not in counts:
         raise TruthError(f"{where}: expected dist to hold {words}, found {len(dist)}")
     return tuple(float(d) for d in dist), model
 
 
-def _has_bool(value: object) -> bool:
-    """Whether a (nested) list holds a boolean (which numpy would take for 0 or 1)."""
-    if isinstance(value, list):
-        return any(_has_bool(v) for v in value)
-    return isinstance(value, bool)
+def _flat_coefficients(value: list) -> list | None:
+    """The elements of a flat list, or of a 1 × n or n × 1 nested one (as OpenCV writes a calibration);
+    None for any other nesting. The elements themselves are not checked."""
+    if not any(isinstance(v, list) for v in value):
+        return value
+    if len(value) == 1 and isinstance(value[0], list) and not any(isinstance(v, list) for v in value[0]):
+        return value[0]
+    if all(isinstance(v, list) and len(v) == 1 and not isinstance(v[0], list) for v in value):
+        return [v[0] for v in value]
+    return None
+
+
+def lens_fold_reason(camera: Camera) -> str:
+    """Why ``camera``'s lens cannot be inverted over its whole image, or ``""`` when it can (or has no lens).
+
+    Every pixel of a distorted image is traced through the inverse of the lens model, and every estimate
+    undistorts its image points: :func:`checkerpose.distortion.check_invertible` over the bounding box of the
+    image's four outer corners, ``(-0.5, -0.5)`` … ``(width - 0.5, height - 0.5)``, in normalised coordinates.
+    """
+    if not camera.is_distorted:
+        return ""
+    w, h = camera.width, camera.height
+    corners = camera.normalise([[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5]])
+    return lens.check_invertible(camera.distortion, camera.model, corners)
+
+
+def check_lens_over_image(camera: Camera, where: str) -> None:
+    """:class:`TruthError` naming ``where`` and ``dist`` when ``camera``'s lens folds (or its inverse does not
+    converge) somewhere in its image (:func:`lens_fold_reason`)."""
+    reason = lens_fold_reason(camera)
+    if reason:
+        raise TruthError(
+            f"{where}: dist = {list(camera.distortion)} (camera_model {camera.model!r}) cannot be used over the "
+            f"{camera.width}×{camera.height} image (each pixel's ray is found by inverting the lens model): {reason}"
+        )
 
 
 def check_board_size(target: Target, where: str) -> None:
@@ -281,7 +313,8 @@ def parse_truth(document: object, where: str) -> Truth:
     ------
     TruthError
         Not an object; a key of :data:`TRUTH_KEYS` missing; a schema other than :data:`TRUTH_SCHEMAS`;
-        width or height not a positive integer; K not a finite pinhole; a bad target; R not a rotation;
+        width or height not a positive integer; K not a finite pinhole; a lens (``dist``, ``camera_model``)
+        that does not invert over the whole image (:func:`check_lens_over_image`); a bad target; R not a rotation;
         a corner count other than the board's inner corners; corners farther than
         :data:`TRUTH_CONSISTENCY_PX` from the target's projections at (R, t) through K (eqs. 1–2); an
         image (or a raw_image other than null) that is not a file name; a pipeline record other than null
@@ -309,6 +342,7 @@ def parse_truth(document: object, where: str) -> Truth:
         camera = replace(camera, distortion=distortion, model=model)
     except ValueError as error:  # parse_lens checked the counts; what Camera refuses beyond them
         raise TruthError(f"{where}: dist: {error}") from None
+    check_lens_over_image(camera, where)
     target = parse_target(document["target"], where)
     R, t = number_array(document, "R", (3, 3), where), number_array(document, "t", (3,), where)
     try:
@@ -331,6 +365,12 @@ def parse_truth(document: object, where: str) -> Truth:
         raise TruthError(
             f"{where}: expected corners to be the target's corners projected at R, t through K, "
             f"found them up to {deviation:.3g} px away"
+            + (
+                f" (through the {camera.model} lens of dist and camera_model: are they the lens the corners were "
+                "projected through?)"
+                if camera.is_distorted
+                else ""
+            )
         )
     if camera.is_distorted:
         _check_undistortable(camera, target, pose, corners, where)

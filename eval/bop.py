@@ -239,8 +239,9 @@ def check_exportable(config: DatasetConfig) -> float:
     camera = config.camera
     if getattr(camera, "is_distorted", False):
         raise ValueError(
-            "expected a camera without lens distortion for the BOP layout (BOP's scene_camera has cam_K only), "
-            f"found distortion {list(camera.distortion)} ({camera.model})"
+            "expected a camera without lens distortion for the BOP layout (BOP's scene_camera has cam_K only: "
+            f"[camera].distortion absent or all zero), found distortion {list(camera.distortion)} ({camera.model}) "
+            "in [camera].distortion"
         )
     return depth_scale(config)
 

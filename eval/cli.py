@@ -23,7 +23,7 @@ from checkerpose.eval.crlb import MAX_SIGMA_PX, MIN_SIGMA_PX
 from checkerpose.eval.montecarlo import SWEEPS
 from checkerpose.io import WordedError
 from checkerpose.render import VARIANTS, RenderSettings
-from checkerpose.render.motion import MAX_SUBFRAMES
+from checkerpose.render.motion import MAX_EXPOSURE_MS, MAX_SUBFRAMES
 from checkerpose.render.sensor import BAYER_PATTERNS, DEMOSAIC_METHODS, NOISE_LEVELS, TONE_CURVES, VIGNETTING_MODELS
 
 __all__ = ["OPTIONS", "main"]
@@ -74,9 +74,19 @@ def _file_option(option: str, dest: str, help: str, exists: bool = False):
     )
 
 
+class _FiniteFloat(click.FloatRange):
+    """A finite number within optional bounds (click's FloatRange lets NaN through and takes ±inf)."""
+
+    def convert(self, value, parameter, context):
+        number = super().convert(value, parameter, context)
+        if not math.isfinite(number):
+            self.fail(f"expected a finite number, found {value!r}", parameter, context)
+        return number
+
+
 def _vector_option(option: str, metavar: str, help: str):
-    """An optional option of three numbers."""
-    return click.option(option, type=float, nargs=3, default=None, metavar=metavar, help=help)
+    """An optional option of three finite numbers."""
+    return click.option(option, type=_FiniteFloat(), nargs=3, default=None, metavar=metavar, help=help)
 
 
 def _is_number(text: object) -> bool:
@@ -255,6 +265,47 @@ def _check_spp(context, parameter, spp: int) -> int:
     return spp
 
 
+def _check_blur(context, parameter, blur: str) -> str:
+    """``render --blur``: ``none`` or a finite σ ≥ 0 in pixels, as the sensor model takes it (its refusal, as
+    the option's)."""
+    from checkerpose.render.sensor import SensorModel
+
+    try:
+        SensorModel.from_names(blur=blur)
+    except ValueError as error:
+        raise click.BadParameter(_message(error)) from None
+    return blur
+
+
+def _refuse_idle_motion_options(moving: bool) -> None:
+    """A usage error for ``--shutter-ms`` or ``--subframes`` given without ``--velocity`` or ``--angular``: a still
+    target's exposure moves nothing, and they would be recorded as if applied."""
+    from click.core import ParameterSource
+
+    context = click.get_current_context()
+    given = [
+        option
+        for option, name in (("--shutter-ms", "shutter_ms"), ("--subframes", "subframes"))
+        if context.get_parameter_source(name) not in (ParameterSource.DEFAULT, None)
+    ]
+    if given and not moving:
+        raise click.UsageError(
+            f"expected --velocity or --angular with {' and '.join(given)} (the motion blur's exposure; a still "
+            "target's does nothing), found neither"
+        )
+
+
+#: ``render``'s exit status, in its help.
+RENDER_EPILOG = (
+    "Exit status: 0 when the item is written; 2 for a usage error: a bad option value (NaN and inf included) or "
+    "a combination of options the lens, the sensor model or the motion blur refuses (--jpeg-quality with 16 "
+    "bits, --sensor-format exr with --jpeg-quality, --shutter-ms without --velocity, a render too large for "
+    "--spp × --subframes, …); 1 when the --config cannot be read, the target cannot be photographed at the "
+    "pose (behind the camera, out of the view, past a fold of the lens, at any sub-frame), or the item's files "
+    "exist without --force."
+)
+
+
 #: The sensor model's fields and motion blur's, as ``render`` spells them (its messages name the fields).
 SENSOR_OPTIONS = {
     "vignetting_falloff": "--vignetting-falloff",
@@ -278,6 +329,9 @@ RENDER_OPTIONS = {
     "aperture_radius_mm": "--aperture",
     "sensor_format": "--sensor-format",
     "jpeg_quality": "--jpeg-quality",
+    "velocity_mm_s": "--velocity",
+    "angular_deg_s": "--angular",
+    "exposure_ms": "--shutter-ms",
 }
 
 
@@ -340,7 +394,7 @@ def _refuse_idle_bayer_options(bayer: str, bayer_gains: tuple[float, ...] | None
         )
 
 
-@main.command()
+@main.command(epilog=RENDER_EPILOG)
 @_preset_option(
     "montecarlo", "Camera, board and default pose (horn1999: f = 18 mm, 8.4 µm pixels, 1280×1024, 60° tilt, 1600 mm)."
 )
@@ -371,9 +425,17 @@ def _refuse_idle_bayer_options(bayer: str, bayer_gains: tuple[float, ...] | None
     show_default=True,
     help="Sensor noise: none, low (20 000 e⁻ full well, 5 e⁻ read), high (5 000 e⁻, 20 e⁻).",
 )
-@click.option("--blur", default="none", show_default=True, help="Gaussian PSF: none, or its σ in pixels.")
+@click.option(
+    "--blur", default="none", show_default=True, callback=_check_blur, help="Gaussian PSF: none, or its σ in pixels."
+)
 @click.option("--bits", type=click.Choice(["8", "12", "16"]), default="16", show_default=True, help="Quantisation.")
-@click.option("--exposure", type=float, default=1.0, show_default=True, help="Full-well fraction per unit radiance.")
+@click.option(
+    "--exposure",
+    type=_FiniteFloat(min=0.0, min_open=True),
+    default=1.0,
+    show_default=True,
+    help="Full-well fraction per unit radiance, > 0.",
+)
 @click.option(
     "--lighting",
     type=click.Choice(["emissive", "environment"]),
@@ -384,7 +446,7 @@ def _refuse_idle_bayer_options(bayer: str, bayer_gains: tuple[float, ...] | None
 @click.option(
     "--aperture",
     "aperture_mm",
-    type=float,
+    type=_FiniteFloat(min=0.0),
     default=0.0,
     show_default=True,
     help="Thin-lens aperture radius, mm (0: pinhole); focused on the target.",
@@ -409,7 +471,7 @@ def _refuse_idle_bayer_options(bayer: str, bayer_gains: tuple[float, ...] | None
 @_choice_option("--vignetting", VIGNETTING_MODELS, "none", "Natural cos⁴ falloff of the off-axis angle.")
 @click.option(
     "--vignetting-falloff",
-    type=click.FloatRange(0.0, 1.0, max_open=True),
+    type=_FiniteFloat(0.0, 1.0, max_open=True),
     default=0.0,
     show_default=True,
     help="An extra radial gain 1 − a·(ρ/ρ_corner)², a in [0, 1).",
@@ -422,7 +484,7 @@ def _refuse_idle_bayer_options(bayer: str, bayer_gains: tuple[float, ...] | None
 )
 @click.option(
     "--bayer-gains",
-    type=click.FloatRange(min=0.0, min_open=True),
+    type=_FiniteFloat(min=0.0, min_open=True),
     nargs=3,
     default=None,
     metavar="R G B",
@@ -443,16 +505,18 @@ def _refuse_idle_bayer_options(bayer: str, bayer_gains: tuple[float, ...] | None
 @_vector_option("--angular", "WX WY WZ", "Target angular velocity during the exposure, deg/s, camera frame.")
 @click.option(
     "--shutter-ms",
-    type=click.FloatRange(min=0.0, min_open=True),
+    type=_FiniteFloat(min=0.0, min_open=True, max=MAX_EXPOSURE_MS),
     default=None,
-    help="Exposure time of the motion blur, ms (needed with --velocity or --angular).",
+    help=f"Exposure time of the motion blur, ms, at most {MAX_EXPOSURE_MS:g} (needed with --velocity or "
+    "--angular, refused without them).",
 )
 @click.option(
     "--subframes",
     type=click.IntRange(1, MAX_SUBFRAMES),
     default=16,
     show_default=True,
-    help="Sub-frame renders the motion blur's exposure is integrated over (each costs a render).",
+    help="Sub-frame renders the motion blur's exposure is integrated over (each costs a render; only with "
+    "--velocity or --angular).",
 )
 @click.option("--no-crop", is_flag=True, help="Render the whole frame, not just the window around the target.")
 @click.option(
@@ -465,7 +529,12 @@ def _refuse_idle_bayer_options(bayer: str, bayer_gains: tuple[float, ...] | None
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--id", "item_id", default="000000", show_default=True, help="File stem of the item.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True)
-@click.option("--force", is_flag=True, help="Overwrite an existing item of the same id.")
+@click.option(
+    "--force",
+    is_flag=True,
+    help="Overwrite an existing item of the same id, and remove the files its truth JSON names that this render "
+    "does not write (an earlier JPEG or Bayer mosaic of the id; nothing else).",
+)
 def render(
     preset,
     config_path,
@@ -510,6 +579,12 @@ def render(
     moving = velocity is not None or angular is not None
     if moving and shutter_ms is None:
         raise click.UsageError("--velocity and --angular need --shutter-ms, the exposure time of the motion blur")
+    _refuse_idle_motion_options(moving)
+    if jpeg_quality > 0 and sensor_format != "png":
+        raise click.UsageError(
+            f"expected --sensor-format 'png' with --jpeg-quality {jpeg_quality} (the sensor image is then the JPEG "
+            f"file), found {sensor_format!r}"
+        )
     try:
         scenario = load("montecarlo", config_path if config_path is not None else preset)
     except ValueError as error:
@@ -537,17 +612,17 @@ def render(
             if moving
             else None
         )
-    except ValueError as error:
-        raise click.ClickException(_sensor_message(error)) from None
-    try:
         renders = 1 if motion is None or motion.is_static else motion.subframes
         check_render_size(camera.width, camera.height, spp, ("width", "height", "--spp"), renders, "--subframes")
+        sensor.check_image_size(camera.width, camera.height)  # before rendering
+    except ValueError as error:  # a combination of options: a usage error, as a bad value is
+        raise click.UsageError(_sensor_message(error)) from None
+    try:
         if scenario.board is None:
             source = config_path if config_path is not None else f"preset {preset}"
             raise ValueError(f"{source} has no [render] section: it names no board to photograph")
         pose = Pose.from_rvec(scenario.pose.rvec if rvec is None else rvec, scenario.pose.t if tvec is None else tvec)
         settings = RenderSettings(spp=spp, lighting=lighting, crop=not no_crop, aperture_radius_mm=aperture_mm)
-        sensor.check_image_size(camera.width, camera.height)  # before rendering
         scene = CheckerScene(camera, scenario.board, settings, variant=variant)
         truth = photograph(
             scene,

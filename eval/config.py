@@ -50,7 +50,7 @@ from checkerpose import Camera, Pose, Target
 from checkerpose import distortion as lens
 from checkerpose.eval.crlb import MAX_SIGMA_PX, MIN_SIGMA_PX
 from checkerpose.io import is_finite_number, is_integer
-from checkerpose.render.motion import MAX_SUBFRAMES, MotionBlur
+from checkerpose.render.motion import MAX_EXPOSURE_MS, MAX_SUBFRAMES, MotionBlur
 from checkerpose.render.scene import MAX_WAVEFRONT, RenderSettings
 from checkerpose.render.sensor import (
     BAYER_PATTERNS,
@@ -63,6 +63,7 @@ from checkerpose.render.sensor import (
 from checkerpose.render.texture import texels_per_square, texture_shape
 from checkerpose.rotations import matrix_from_rotation_vector
 from checkerpose.subsets import SUBSETS, subset_indices
+from checkerpose.truth import lens_fold_reason
 
 __all__ = [
     "DEFAULT_CALL_TIMEOUT_S",
@@ -374,9 +375,8 @@ def lens_camera(
 
     Every pixel of a distorted render is traced through the inverse of the model, and every estimate
     undistorts its image points: a model that folds over, or whose inverse does not converge, somewhere in
-    the image is refused here (:func:`checkerpose.distortion.check_invertible` over the bounding box of the
-    image's four outer corners, ``(-0.5, -0.5)`` … ``(width - 0.5, height - 0.5)``, in normalised
-    coordinates).
+    the image is refused here (:func:`checkerpose.truth.lens_fold_reason`, the criterion a truth or camera
+    file's lens is held to).
 
     Parameters
     ----------
@@ -415,8 +415,7 @@ def lens_camera(
     if not distorted.is_distorted:
         return distorted
     w, h = camera.width, camera.height
-    corners = distorted.normalise([[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5]])
-    reason = lens.check_invertible(coefficients, model, corners)
+    reason = lens_fold_reason(distorted)
     if reason:
         raise ValueError(
             f"{dist_name} = {list(coefficients)} ({model_name} {model!r}) cannot be used over the {w}×{h} image "
@@ -697,7 +696,10 @@ DATASET_SCHEMA: dict[str, dict[str, Key]] = {
     "motion": {
         "velocity_mm_s": Key("[vx, vy, vz], three finite numbers (mm/s, camera frame)", lambda v: _are_numbers(v, 3)),
         "angular_deg_s": Key("[wx, wy, wz], three finite numbers (deg/s, camera frame)", lambda v: _are_numbers(v, 3)),
-        "exposure_ms": Key("a positive finite number (ms)", lambda v: is_finite_number(v) and v > 0),
+        "exposure_ms": Key(
+            f"a positive finite number ≤ {MAX_EXPOSURE_MS:g} (ms)",
+            lambda v: is_finite_number(v) and 0 < v <= MAX_EXPOSURE_MS,
+        ),
         "subframes": INTEGER.within(1, MAX_SUBFRAMES, "sub-frames"),
     },
     "pipeline": {"function": PIPELINE},
@@ -821,6 +823,11 @@ def _sensor(table: dict, camera: Camera, where: _Where) -> tuple[SensorModel, st
     _refuse_idle_bayer_keys(table, where)
     sensor = where.build("sensor", SensorModel.from_names, noise, blur if blur else "none", **table)
     where.build("sensor", sensor.check_image_size, camera.width, camera.height)
+    if sensor.jpeg_quality > 0 and sensor_format != "png":
+        raise where.error(
+            f"expected {where.key('sensor', 'format')} = 'png' (or absent) with {where.key('sensor', 'jpeg_quality')}"
+            f" = {sensor.jpeg_quality} (the sensor image is then the JPEG file), found {sensor_format!r}"
+        )
     return sensor, sensor_format
 
 
@@ -892,10 +899,20 @@ def _motion(table: object, camera: Camera, spp: int, where: _Where) -> MotionBlu
     """``[motion]``: ``exposure_ms`` (required), ``velocity_mm_s``, ``angular_deg_s``, ``subframes``.
 
     A moving target costs ``subframes`` renders an item: their samples together are bounded as one render's
-    (:func:`check_render_size`).
+    (:func:`check_render_size`). A still target (zero velocities) is taken only when both velocities are
+    given, as zeros (a sweep's zero point): a ``[motion]`` whose exposure would move nothing by omission is
+    refused.
     """
     table = _check(table, "motion", DATASET_SCHEMA["motion"], where, required=("exposure_ms",))
     motion = where.build("motion", MotionBlur, **table)
+    velocities = ("velocity_mm_s", "angular_deg_s")
+    if motion.is_static and not all(key in table for key in velocities):
+        raise where.error(
+            f"expected {where.key('motion', 'velocity_mm_s')} or {where.key('motion', 'angular_deg_s')} to move "
+            f"the target (a still [motion] must give both as zeros), found "
+            + (" and ".join(f"{key} = {table[key]}" for key in velocities if key in table) or "neither")
+            + f": {where.key('motion', 'exposure_ms')} alone does nothing"
+        )
     if not motion.is_static:
         names = (where.key("camera", "width"), where.key("camera", "height"), where.key("render", "spp"))
         where.build(

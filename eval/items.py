@@ -36,6 +36,7 @@ from checkerpose.truth import (
     TruthError,
     camera_from_K,
     check_board_size,
+    check_lens_over_image,
     is_truth_schema,
     number_array,
     parse_lens,
@@ -274,6 +275,28 @@ def _dataset_items(folder: Path) -> list[Item]:
     return sorted(items, key=lambda item: item.name)
 
 
+#: The keys of a camera file (photographs), in the order the messages list them.
+CAMERA_FILE_KEYS = ("K", "width", "height", "dist", "camera_model", "target")
+#: A dataset config's names for the lens, and the camera file's.
+_CONFIG_LENS_NAMES = {"distortion": "dist", "model": "camera_model"}
+
+
+def _refuse_unknown_camera_keys(spec: dict, where: str) -> None:
+    """A usage error (ValueError) naming the first key of a camera file outside :data:`CAMERA_FILE_KEYS`: an
+    unknown key (a misspelt lens above all) would be ignored and the camera scored as a pinhole."""
+    unknown = sorted(set(spec) - set(CAMERA_FILE_KEYS))
+    if not unknown:
+        return
+    key = next((k for k in unknown if k in _CONFIG_LENS_NAMES), unknown[0])
+    hint = (
+        f" (the camera file spells the config's distortion and model as dist and camera_model: write "
+        f"{_CONFIG_LENS_NAMES[key]!r})"
+        if key in _CONFIG_LENS_NAMES
+        else ""
+    )
+    raise ValueError(f"{where}: unknown key {key!r}; expected some of {', '.join(CAMERA_FILE_KEYS)}{hint}")
+
+
 def _photo_camera(camera_file: Path, target: Target | None) -> tuple[Camera, Target]:
     """Camera (with its lens) and board of a camera file; a usage error (ValueError) names the file and key."""
     where = f"the camera file {camera_file}"
@@ -285,6 +308,7 @@ def _photo_camera(camera_file: Path, target: Target | None) -> tuple[Camera, Tar
             f"{where}: expected a JSON object with K, width, height (dist, camera_model, target), "
             f"found {json_kind(spec)}"
         )
+    _refuse_unknown_camera_keys(spec, where)
     for key in ("K", "width", "height"):
         if key not in spec:
             raise ValueError(f"expected key {key!r} in {where}, found {sorted(spec)}")
@@ -292,6 +316,7 @@ def _photo_camera(camera_file: Path, target: Target | None) -> tuple[Camera, Tar
         width, height = positive_int(spec, "width", where), positive_int(spec, "height", where)
         distortion, model = parse_lens(spec, where)
         camera = camera_from_K(number_array(spec, "K", (3, 3), where), width, height, distortion, model)
+        check_lens_over_image(camera, where)
         if target is None:
             if "target" not in spec:
                 raise WordedValueError("expected the board: pass ", _TARGET, " or put 'target' in the camera file")

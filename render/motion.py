@@ -23,10 +23,12 @@ from checkerpose import Camera, Pose, Target
 from checkerpose.render.scene import CheckerScene
 from checkerpose.rotations import matrix_from_rotation_vector
 
-__all__ = ["MAX_SUBFRAMES", "TRUTH_AT", "MotionBlur", "render_motion_blur"]
+__all__ = ["MAX_EXPOSURE_MS", "MAX_SUBFRAMES", "TRUTH_AT", "MotionBlur", "check_subframes", "render_motion_blur"]
 
 #: The most sub-frames of one exposure (each is a whole render).
 MAX_SUBFRAMES = 1024
+#: The longest exposure, ms (1000 s: far past any photograph of a moving target).
+MAX_EXPOSURE_MS = 1e6
 #: What the ground truth of a motion-blurred image is, as recorded with it.
 TRUTH_AT = "pose at mid-exposure"
 
@@ -69,8 +71,14 @@ class MotionBlur:
         object.__setattr__(self, "velocity_mm_s", _vector("velocity_mm_s", self.velocity_mm_s))
         object.__setattr__(self, "angular_deg_s", _vector("angular_deg_s", self.angular_deg_s))
         exposure = self.exposure_ms
-        if isinstance(exposure, bool) or not isinstance(exposure, Real) or not (np.isfinite(exposure) and exposure > 0):
-            raise ValueError(f"expected exposure_ms to be a positive finite number (ms), found {exposure!r}")
+        if (
+            isinstance(exposure, bool)
+            or not isinstance(exposure, Real)
+            or not (np.isfinite(exposure) and 0 < exposure <= MAX_EXPOSURE_MS)
+        ):
+            raise ValueError(
+                f"expected exposure_ms to be a positive finite number ≤ {MAX_EXPOSURE_MS:g} (ms), found {exposure!r}"
+            )
         count = self.subframes
         if isinstance(count, bool) or not isinstance(count, Integral) or not 1 <= count <= MAX_SUBFRAMES:
             raise ValueError(f"expected subframes to be an integer in [1, {MAX_SUBFRAMES}], found {count!r}")
@@ -116,6 +124,33 @@ class MotionBlur:
         }
 
 
+def check_subframes(scene: CheckerScene, motion: MotionBlur, pose_mid: Pose) -> list[Pose]:
+    """The sub-frame poses of ``motion`` about ``pose_mid`` once the scene can frame each (:meth:`CheckerScene.window`).
+
+    Raises
+    ------
+    ValueError
+        The scene's refusal of the first sub-frame with the target behind the camera or outside the view,
+        saying which sub-frame k of K it is and its time τ from mid-exposure (ms).
+    """
+    poses = motion.subframe_poses(pose_mid)
+    for k, (pose, tau) in enumerate(zip(poses, motion.subframe_times_s())):
+        try:
+            scene.window(pose)
+        except ValueError as error:
+            raise ValueError(
+                f"at sub-frame {k + 1} of {motion.subframes} (τ = {tau * 1000:+.4g} ms from mid-exposure, "
+                f"exposure_ms = {motion.exposure_ms:g}, velocity_mm_s = {_g(motion.velocity_mm_s)}, angular_deg_s = "
+                f"{_g(motion.angular_deg_s)}): {error}"
+            ) from None
+    return poses
+
+
+def _g(vector: tuple[float, ...]) -> str:
+    """A vector's numbers in :g form, ``[0, 0, -2e+05]``."""
+    return "[" + ", ".join(f"{v:g}" for v in vector) + "]"
+
+
 def render_motion_blur(scene: CheckerScene, motion: MotionBlur, pose_mid: Pose, seed: int = 0) -> NDArray[np.float32]:
     """The motion-blurred linear radiance: the mean of the K sub-frame renders.
 
@@ -142,9 +177,7 @@ def render_motion_blur(scene: CheckerScene, motion: MotionBlur, pose_mid: Pose, 
     """
     if motion.is_static:
         return scene.render(pose_mid, seed=seed)
-    poses = motion.subframe_poses(pose_mid)
-    for pose in poses:
-        scene.window(pose)  # refuses a sub-frame with the target behind the camera or outside the view
+    poses = check_subframes(scene, motion, pose_mid)
     total = np.zeros((scene.camera.height, scene.camera.width))
     for k, pose in enumerate(poses):
         subframe_seed = int(np.random.SeedSequence([int(seed), k]).generate_state(1)[0])

@@ -26,12 +26,12 @@ from checkerpose import Camera, Pose, Target
 from checkerpose.io import atomic_path, refuse_existing, write_json
 from checkerpose.projection import project
 from checkerpose.provenance import provenance
-from checkerpose.render.motion import TRUTH_AT, MotionBlur, render_motion_blur
+from checkerpose.render.motion import TRUTH_AT, MotionBlur, check_subframes, render_motion_blur
 from checkerpose.render.scene import CheckerScene
 from checkerpose.render.sensor import SensorModel
 from checkerpose.truth import TRUTH_SCHEMA  # the format run reads: checkerpose/truth.py
 
-__all__ = ["item_paths", "photograph", "read_exr", "write_exr"]
+__all__ = ["item_file_names", "item_paths", "photograph", "read_exr", "stale_files", "write_exr"]
 
 
 def write_exr(path: Path, image: np.ndarray, attributes: dict[str, str], force: bool = False) -> None:
@@ -65,6 +65,34 @@ def item_paths(
     if sensor is not None and sensor.bayer != "none":
         paths["raw_image"] = out_dir / f"{item_id}_raw.png"
     return paths | {"truth": out_dir / f"{item_id}.json"}
+
+
+#: The truth's keys that name the files of an item.
+FILE_KEYS = ("image", "raw_image", "radiance")
+
+
+def item_file_names(item_id: str) -> set[str]:
+    """Every image file name :func:`photograph` may write for ``item_id`` (whatever its sensor and format)."""
+    return {f"{item_id}{tail}" for tail in (".exr", ".png", "_sensor.exr", ".jpg", "_raw.png")}
+
+
+def stale_files(out_dir: Path, item_id: str, keep: list[Path]) -> list[Path]:
+    """The files the item's existing truth JSON names (:data:`FILE_KEYS`) that a new item would not write.
+
+    Only names :func:`photograph` writes for ``item_id`` (:func:`item_file_names`), directly in ``out_dir``,
+    are returned: a truth that cannot be read, is not checkerpose's, or names any other path leaves nothing to
+    remove. ``keep``: the new item's files.
+    """
+    truth_path = out_dir / f"{item_id}.json"
+    try:
+        document = json.loads(truth_path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return []
+    if not isinstance(document, dict) or document.get("schema") != TRUTH_SCHEMA:
+        return []
+    names = {document.get(key) for key in FILE_KEYS} & item_file_names(item_id)
+    kept = {path.name for path in keep}
+    return [out_dir / name for name in sorted(names - kept) if (out_dir / name).is_file()]
 
 
 def ground_truth(camera: Camera, target: Target, pose: Pose) -> dict:
@@ -150,7 +178,8 @@ def photograph(
     sensor_format : {"png", "exr"}
         How a sensor image without JPEG is written; JPEG needs "png" (the default).
     force : bool
-        Overwrite existing files of the same item.
+        Overwrite existing files of the same item, and remove those of its files the existing truth JSON
+        names that this item does not write (:func:`stale_files`: a JPEG or a mosaic of an earlier render).
     motion : MotionBlur, optional
         The target's motion during the exposure: the radiance is the mean of the sub-frame renders
         (:func:`~checkerpose.render.motion.render_motion_blur`), recorded in the truth as ``motion``.
@@ -182,10 +211,10 @@ def photograph(
     paths = item_paths(out_dir, item_id, sensor_format, sensor)
     scene.window(pose)  # refuses a target behind the camera or outside the view before rendering
     if motion is not None and not motion.is_static:
-        for subframe in motion.subframe_poses(pose):
-            scene.window(subframe)
+        check_subframes(scene, motion, pose)
     sensor.check_camera(scene.camera)
     refuse_existing(list(paths.values()), force)
+    stale = stale_files(out_dir, item_id, list(paths.values())) if force else []
     render_stream, noise_stream = np.random.SeedSequence(seed).spawn(2)
     render_seed = int(render_stream.generate_state(1)[0])
     if motion is None:
@@ -232,4 +261,6 @@ def photograph(
     else:
         write_exr(paths["image"], digital.astype(np.float32) / (2**developed.image_bits - 1), attributes, force=True)
     write_json(paths["truth"], truth, force=True)  # last: a complete JSON marks a complete item
+    for path in stale:  # the replaced item's files this one does not write (its JPEG, its mosaic)
+        path.unlink(missing_ok=True)
     return truth

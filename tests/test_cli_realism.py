@@ -197,6 +197,30 @@ def test_render_takes_the_sensor_chain_and_a_lens_from_a_config(tmp_path):
         (["--velocity", "10", "0", "0"], "--velocity and --angular need --shutter-ms"),
         (["--velocity", "10", "0", "0", "--shutter-ms", "0"], "Invalid value for '--shutter-ms'"),
         (["--angular", "1", "0", "0", "--shutter-ms", "5", "--subframes", "0"], "Invalid value for '--subframes'"),
+        # NaN and inf are bad values like any other: click's own ranges let NaN through
+        (["--vignetting-falloff", "nan"], "Invalid value for '--vignetting-falloff': expected a finite number"),
+        (["--bayer", "RGGB", "--bayer-gains", "1", "nan", "1"], "Invalid value for '--bayer-gains': expected a finite"),
+        (["--velocity", "1", "0", "0", "--shutter-ms", "nan"], "Invalid value for '--shutter-ms': expected a finite"),
+        (["--velocity", "1", "0", "0", "--shutter-ms", "inf"], "Invalid value for '--shutter-ms'"),
+        (["--velocity", "1", "0", "0", "--shutter-ms", "1e300"], "Invalid value for '--shutter-ms': 1e+300 is not in"),
+        (["--velocity", "0", "nan", "0", "--shutter-ms", "5"], "Invalid value for '--velocity': expected a finite"),
+        (["--angular", "0", "0", "inf", "--shutter-ms", "5"], "Invalid value for '--angular': expected a finite"),
+        (["--rvec", "nan", "0", "0"], "Invalid value for '--rvec': expected a finite number, found 'nan'"),
+        (["--exposure", "nan"], "Invalid value for '--exposure': expected a finite number, found 'nan'"),
+        (["--exposure", "0"], "Invalid value for '--exposure'"),
+        (["--aperture", "nan"], "Invalid value for '--aperture': expected a finite number, found 'nan'"),
+        (["--blur", "nan"], "Invalid value for '--blur': expected blur_sigma_px to be a non-negative finite number"),
+        (["--blur", "-1"], "Invalid value for '--blur'"),
+        # options that would do nothing: the motion blur's exposure without a motion
+        (["--shutter-ms", "10"], "expected --velocity or --angular with --shutter-ms (the motion blur's exposure"),
+        (["--subframes", "4"], "expected --velocity or --angular with --subframes (the motion blur's"),
+        (["--shutter-ms", "10", "--subframes", "4"], "with --shutter-ms and --subframes"),
+        # combinations the sensor model or the photograph refuse: usage errors too (the command's epilog)
+        (["--jpeg-quality", "50"], "expected --jpeg-quality 0 with a 16-bit sensor image"),
+        (
+            ["--jpeg-quality", "90", "--bits", "8", "--sensor-format", "exr"],
+            "expected --sensor-format 'png' with --jpeg-quality 90 (the sensor image is then the JPEG file), found",
+        ),
     ],
 )
 def test_render_refuses_a_bad_lens_or_sensor_option_as_a_usage_error(tmp_path, args, message):
@@ -208,7 +232,7 @@ def test_render_refuses_a_bad_lens_or_sensor_option_as_a_usage_error(tmp_path, a
 def test_render_names_its_options_in_a_sensor_models_refusal(tmp_path):
     # JPEG holds 8 bits: the sensor model refuses it on 16 (its message, with the fields named as options)
     result = CliRunner().invoke(main, ["render", "--out", str(tmp_path / "out"), "--jpeg-quality", "50"])
-    assert result.exit_code == 1 and "expected --jpeg-quality 0 with a 16-bit sensor image" in result.output
+    assert result.exit_code == 2 and "expected --jpeg-quality 0 with a 16-bit sensor image" in result.output
     assert "use --tone 'srgb' or --bits 8" in result.output and "Traceback" not in result.output
 
 
@@ -217,7 +241,7 @@ def test_render_names_the_options_in_the_photographs_refusal(tmp_path):
         main,
         ["render", "--out", str(tmp_path / "out"), "--jpeg-quality", "90", "--bits", "8", "--sensor-format", "exr"],
     )
-    assert result.exit_code == 1 and "expected --sensor-format 'png' with --jpeg-quality 90" in result.output, (
+    assert result.exit_code == 2 and "expected --sensor-format 'png' with --jpeg-quality 90" in result.output, (
         result.output
     )
     assert "sensor_format" not in result.output and "jpeg_quality" not in result.output
@@ -284,6 +308,53 @@ def test_render_motion_options_reach_the_renderer(tmp_path):
         "exposure_ms": 4.0,
         "subframes": 2,
         "truth": "pose at mid-exposure",
+    }
+
+
+def test_render_names_the_sub_frame_a_motion_leaves_the_view_at(tmp_path):
+    # 600 mm away at -200 m/s along z over 10 ms in 4 sub-frames at τ = -3.75, -1.25, 1.25, 3.75 ms: the target
+    # is at 600 - 200 000 · 0.00375 = -150 mm at the last, 350 mm at the third
+    config = _write(tmp_path / "tiny.toml", TINY_MONTECARLO.format(lens=""))
+    args = ["render", "--config", str(config), "--spp", "1", "--out", str(tmp_path / "o"), "--velocity", "0", "0"]
+    result = CliRunner().invoke(main, [*args, "-2e5", "--shutter-ms", "10", "--subframes", "4"])
+    assert result.exit_code == 1, result.output
+    expected = (
+        "at sub-frame 4 of 4 (τ = +3.75 ms from mid-exposure, --shutter-ms = 10, --velocity = [0, 0, -200000], "
+        "--angular = [0, 0, 0]): expected the target in front of the camera, found corners at depth"
+    )
+    assert expected in result.output and not (tmp_path / "o").exists(), result.output
+
+
+def test_render_force_removes_the_replaced_items_files_it_does_not_write(tmp_path):
+    config = _write(tmp_path / "tiny.toml", TINY_MONTECARLO.format(lens=""))
+    out = tmp_path / "o"
+    args = ["render", "--config", str(config), "--spp", "1", "--out", str(out)]
+    result = CliRunner().invoke(main, [*args, "--jpeg-quality", "50", "--bits", "8", "--bayer", "RGGB"])
+    assert result.exit_code == 0, result.output
+    assert {p.name for p in out.iterdir()} == {"000000.json", "000000.exr", "000000.jpg", "000000_raw.png"}
+    (out / "000000_notes.txt").write_text("mine")  # not a file checkerpose writes: kept
+    (out / "other.png").write_bytes(b"")
+    result = CliRunner().invoke(main, [*args, "--force"])
+    assert result.exit_code == 0, result.output
+    assert {p.name for p in out.iterdir()} == {
+        "000000.json",
+        "000000.exr",
+        "000000.png",
+        "000000_notes.txt",
+        "other.png",
+    }
+    # a truth naming a file that is not one of the id's (hand-edited) leaves it alone
+    truth = json.loads((out / "000000.json").read_text())
+    (out / "000000.json").write_text(json.dumps(truth | {"image": "other.png", "raw_image": "../000000_raw.png"}))
+    result = CliRunner().invoke(main, [*args, "--force", "--sensor-format", "exr"])
+    assert result.exit_code == 0, result.output
+    assert {p.name for p in out.iterdir()} == {
+        "000000.json",
+        "000000.exr",
+        "000000.png",  # named by no truth now: not the replaced item's (as far as its truth says)
+        "000000_sensor.exr",
+        "000000_notes.txt",
+        "other.png",
     }
 
 

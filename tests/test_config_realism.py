@@ -220,14 +220,25 @@ def test_motion_parses_into_the_motion_blur_given_to_the_renderer(tmp_path):
     lines = "velocity_mm_s = [100.0, 0.0, -20.0]\nangular_deg_s = [0.0, 5.0, 0.0]\nexposure_ms = 8.0\nsubframes = 6"
     dataset = _load(tmp_path, "dataset", _with(DATASET, "motion", lines))
     assert dataset.motion == MotionBlur((100.0, 0.0, -20.0), (0.0, 5.0, 0.0), 8.0, 6)
-    only_exposure = _load(tmp_path, "dataset", _with(DATASET, "motion", "exposure_ms = 2"))
-    assert only_exposure.motion.exposure_ms == 2.0 and only_exposure.motion.is_static
+    still = "exposure_ms = 2\nvelocity_mm_s = [0.0, 0.0, 0.0]\nangular_deg_s = [0, 0, 0]"
+    still_motion = _load(tmp_path, "dataset", _with(DATASET, "motion", still)).motion
+    assert still_motion.exposure_ms == 2.0 and still_motion.is_static  # both zeros given: a sweep's zero point
     assert _load(tmp_path, "dataset", DATASET).motion is None
 
 
 BAD_MOTION = [
-    ("exposure_ms = 0", "expected [motion].exposure_ms to be a positive finite number (ms), found 0 (an integer)"),
-    ("exposure_ms = -3.0", "expected [motion].exposure_ms to be a positive finite number (ms), found -3.0"),
+    ("exposure_ms = 0", "expected [motion].exposure_ms to be a positive finite number ≤ 1e+06 (ms), found 0 (an"),
+    ("exposure_ms = -3.0", "expected [motion].exposure_ms to be a positive finite number ≤ 1e+06 (ms), found -3.0"),
+    ("exposure_ms = 2e6", "expected [motion].exposure_ms to be a positive finite number ≤ 1e+06 (ms), found 2000000.0"),
+    (
+        "exposure_ms = 10",
+        "expected [motion].velocity_mm_s or [motion].angular_deg_s to move the target (a still [motion] must give "
+        "both as zeros), found neither: [motion].exposure_ms alone does nothing",
+    ),
+    (
+        "exposure_ms = 10\nsubframes = 4\nvelocity_mm_s = [0, 0, 0]",
+        "found velocity_mm_s = [0, 0, 0]: [motion].exposure_ms alone does nothing",
+    ),
     ("exposure_ms = 5\nsubframes = 0", "expected [motion].subframes in [1, 1024] sub-frames, found 0"),
     ("exposure_ms = 5\nsubframes = 2.5", "expected [motion].subframes to be an integer, found 2.5 (a float)"),
     (
@@ -252,7 +263,8 @@ def test_a_bad_motion_value_names_the_key(tmp_path, lines, message):
 def test_every_sub_frame_is_a_render_in_the_sample_bound(tmp_path):
     # 640 × 480 × 50 000 = 1.536e10 samples ≤ 2**34 = 1.718e10; two sub-frames of a moving target are twice that
     text = DATASET.replace("spp = 4", "spp = 50000")
-    assert _load(tmp_path, "dataset", _with(text, "motion", "exposure_ms = 5\nsubframes = 2")).motion.subframes == 2
+    still = "exposure_ms = 5\nsubframes = 2\nvelocity_mm_s = [0, 0, 0]\nangular_deg_s = [0, 0, 0]"
+    assert _load(tmp_path, "dataset", _with(text, "motion", still)).motion.subframes == 2
     moving = _with(text, "motion", "exposure_ms = 5\nsubframes = 2\nvelocity_mm_s = [10.0, 0, 0]")
     refusal = _refusal(tmp_path, "dataset", moving)
     bound = "expected [camera].width × [camera].height × [render].spp × [motion].subframes ≤ 17179869184 samples"
@@ -288,6 +300,18 @@ def test_a_pipeline_that_is_not_module_function_names_the_key(tmp_path, lines, m
         assert message in refusal, refusal
 
 
+def test_a_jpeg_sensor_image_written_as_exr_is_refused_before_anything_is_rendered(tmp_path):
+    # the sensor image of a JPEG sensor is the JPEG file: an EXR sensor format cannot hold it
+    text = _with(DATASET, "sensor", 'jpeg_quality = 50\nformat = "exr"')  # DATASET has bits = 8
+    refusal = _refusal(tmp_path, "dataset", text)
+    assert "expected [sensor].format = 'png' (or absent) with [sensor].jpeg_quality = 50" in refusal, refusal
+    assert refusal.endswith("found 'exr'"), refusal
+    for lines in ('jpeg_quality = 50\nformat = "png"', 'jpeg_quality = 0\nformat = "exr"'):
+        _load(tmp_path, "dataset", _with(DATASET, "sensor", lines))  # png with JPEG, exr without: fine
+    suite = _with(SUITE, "dataset.sensor", 'jpeg_quality = 50\nbits = 8\nformat = "exr"')
+    assert "expected [dataset.sensor].format = 'png'" in _refusal(tmp_path, "suite", suite)
+
+
 def test_a_pipeline_with_a_jpeg_sensor_image_is_refused(tmp_path):
     text = _with(_with(DATASET, "sensor", "jpeg_quality = 90"), "pipeline", 'function = "my_isp:f"')
     with pytest.raises(ConfigError, match=re.escape("expected [sensor].jpeg_quality = 0 with [pipeline].function")):
@@ -301,7 +325,7 @@ def test_a_pipeline_with_a_jpeg_sensor_image_is_refused(tmp_path):
         ("camera", "distortion = [-0.1, 0.0, 0.0, 0.0]"),
         ("sensor", 'bayer = "RGGB"'),
         ("sensor", "jpeg_quality = 90"),
-        ("motion", "exposure_ms = 4"),
+        ("motion", "exposure_ms = 4\nvelocity_mm_s = [1.0, 0.0, 0.0]"),
         ("pipeline", 'function = "my_isp:f"'),
     ],
 )

@@ -140,7 +140,8 @@ def test_translation_parallel_to_the_image_blurs_by_a_box_of_v_t_f_over_z_pixels
     [
         ({"velocity_mm_s": (1.0, 2.0)}, "expected velocity_mm_s to be three finite numbers"),
         ({"angular_deg_s": (0.0, np.nan, 0.0)}, "expected angular_deg_s to be three finite numbers"),
-        ({"exposure_ms": 0.0}, "expected exposure_ms to be a positive finite number (ms), found 0.0"),
+        ({"exposure_ms": 0.0}, "expected exposure_ms to be a positive finite number ≤ 1e+06 (ms), found 0.0"),
+        ({"exposure_ms": 1e300}, "expected exposure_ms to be a positive finite number ≤ 1e+06 (ms), found 1e+300"),
         ({"subframes": 0}, "expected subframes to be an integer in [1, 1024], found 0"),
         ({"subframes": 2.5}, "expected subframes to be an integer in [1, 1024], found 2.5"),
     ],
@@ -168,6 +169,9 @@ def test_photograph_records_the_motion_and_refuses_a_subframe_out_of_view(tmp_pa
     }
     assert truth["t"] == [0.0, 0.0, 300.0]
     away = MotionBlur(velocity_mm_s=(1e6, 0.0, 0.0), exposure_ms=5.0, subframes=2)
+    # the sub-frames are at τ = ∓1.25 ms: the first is 1 250 mm to the left, out of the view
+    with pytest.raises(ValueError, match=r"^at sub-frame 1 of 2 \(τ = -1\.25 ms from mid-exposure, exposure_ms = 5, "):
+        photograph(scene, pose, SensorModel(), seed=1, out_dir=tmp_path, item_id="gone", motion=away)
     with pytest.raises(ValueError, match="expected the target inside the 160×120 view"):
         photograph(scene, pose, SensorModel(), seed=1, out_dir=tmp_path, item_id="gone", motion=away)
     assert not list(tmp_path.glob("gone*"))

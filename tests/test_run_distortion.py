@@ -7,6 +7,7 @@ corners from ``cv2.projectPoints`` with the distortion coefficients — the inde
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import shutil
@@ -162,7 +163,18 @@ def test_a_detected_corner_past_the_lens_fold_is_not_used_and_the_rows_say_so(tm
 BAD_TRUTH_LENS = {
     "3 coefficients": ({"dist": [0.1, 0.01, 0.001]}, "expected dist to hold 4, 5, 8, 12 or 14 OpenCV distortion"),
     "13 coefficients": ({"dist": [0.0] * 12 + [0.1]}, "found 13"),
-    "strings": ({"dist": ["a", "b", "c", "d"]}, "expected dist to be a list of numbers"),
+    "strings": ({"dist": ["a", "b", "c", "d"]}, "expected dist to be a list of numbers (finite; not strings"),
+    "numbers as strings": (
+        {"dist": ["-0.2", 0.05, 0.001, -0.001, 0.0]},
+        "expected dist to be a list of numbers (finite; not strings, booleans, NaN or inf), found '-0.2' in",
+    ),
+    "a boolean": ({"dist": [True, 0.0, 0.0, 0.0]}, "found True in [True, 0.0, 0.0, 0.0]"),
+    "nested twice": ({"dist": [[[0.1, 0.0, 0.0, 0.0]]]}, "expected dist to be a flat list of numbers (or 1 × n)"),
+    # k1 = -3 folds at r = 1/3 (r_d = 2/9 ≈ 0.222), inside the image: its corner is at r_d = hypot(320, 240)/800
+    "a lens folding inside the image": (
+        {"dist": [-3.0, 0.0, 0.0, 0.0, 0.0]},
+        "dist = [-3.0, 0.0, 0.0, 0.0, 0.0] (camera_model 'opencv') cannot be used over the 640×480 image",
+    ),
     "a number": ({"dist": 0.1}, "expected dist to be a list of numbers, found 0.1"),
     "unknown model": ({"camera_model": "pinhole"}, "expected camera_model to be one of ['opencv', 'fisheye']"),
     "fisheye without coefficients": (
@@ -170,7 +182,10 @@ BAD_TRUTH_LENS = {
         "expected dist to hold the 4 fisheye coefficients (k1 k2 k3 k4) for camera_model 'fisheye', found none",
     ),
     "fisheye with five": ({"camera_model": "fisheye"}, "expected dist to hold the 4 fisheye coefficients"),
-    "corners through another lens": ({"dist": [-0.3, 0.1, 0.001, -0.0005, 0.0]}, "found them up to"),
+    "corners through another lens": (
+        {"dist": [-0.3, 0.1, 0.001, -0.0005, 0.0]},
+        "px away (through the opencv lens of dist and camera_model: are they the lens the corners were projected",
+    ),
 }
 
 
@@ -188,16 +203,23 @@ def test_a_bad_lens_in_the_truth_is_a_failed_row_naming_the_file_and_key(distort
 
 def test_a_truth_whose_corners_lie_past_the_lens_fold_is_refused(tmp_path):
     """Corners projected through a folded lens past its fold (ideal radius > 1/√1.8 ≈ 0.745) are consistent with
-    the lens, but undistorting them gives other rays: refused."""
+    the lens, but undistorting them gives other rays: refused. The fold's image radius, r_d = 0.745 · (1 − 0.6 /
+    1.8) ≈ 0.497, is outside a 320 × 240 image (corner radius hypot(160, 120) / 600 = 1/3) and inside the 640 ×
+    480 one (2/3): the lens itself is refused over the larger image, before the corners are looked at."""
     folder = tmp_path / "folded"
     folder.mkdir()
+    small = dataclasses.replace(FOLDED, width=320, height=240, cx=159.5, cy=119.5)
     near = Pose(np.eye(3), np.array([0.0, 0.0, 110.0]) - TARGET.corners().mean(axis=0))
-    ideal = cv2.projectPoints(TARGET.corners(), near.rvec, near.t, FOLDED.K, None)[0].reshape(-1, 2)
-    assert np.max(np.linalg.norm(FOLDED.normalise(ideal), axis=1)) > 0.75
-    (folder / "000000.json").write_text(json.dumps(_truth(FOLDED, near, "000000.png")))
+    ideal = cv2.projectPoints(TARGET.corners(), near.rvec, near.t, small.K, None)[0].reshape(-1, 2)
+    assert np.max(np.linalg.norm(small.normalise(ideal), axis=1)) > 0.75
+    (folder / "000000.json").write_text(json.dumps(_truth(small, near, "000000.png")))
     (item,) = find_items(folder)
     assert "dist: expected every true corner within the invertible part of the opencv lens model" in item.problem
     assert "past a fold of the model" in item.problem
+    (folder / "000000.json").write_text(json.dumps(_truth(FOLDED, near, "000000.png")))
+    (item,) = find_items(folder)
+    assert "dist = [-0.6, 0.0, 0.0, 0.0] (camera_model 'opencv') cannot be used over the 640×480 image" in item.problem
+    assert "where Newton does not converge or the Jacobian determinant is <= 0" in item.problem, item.problem
 
 
 def test_a_camera_files_dist_and_camera_model_are_the_photographs_camera(distorted, tmp_path):
@@ -219,6 +241,39 @@ def test_a_camera_files_dist_and_camera_model_are_the_photographs_camera(distort
     camera_file.write_text(json.dumps(spec | {"dist": list(DIST)}))
     rows = run(find_items(photos, camera_file), ["classic"], ["perspective"])
     assert all(r["ok"] and r["reproj_rms_px"] < 0.1 for r in rows)
+
+
+BAD_CAMERA_FILES = {
+    # a dataset config's names for the lens would be ignored, and the photograph scored as a pinhole's
+    "config's distortion": (
+        {"distortion": list(DIST)},
+        "camera.json: unknown key 'distortion'; expected some of K, width, height, dist, camera_model, target (the "
+        "camera file spells the config's distortion and model as dist and camera_model: write 'dist')",
+    ),
+    "config's model": ({"dist": list(DIST), "model": "fisheye"}, "unknown key 'model'; expected some of K,"),
+    "a misspelt key": ({"dists": list(DIST)}, "unknown key 'dists'; expected some of K, width, height, dist, "),
+    # k1 = -3 folds at r_d = 2/9, inside the image (its corner at r_d = 0.5); k1 = -1e6 folds at once
+    "a fold in the image": (
+        {"dist": [-3.0, 0.0, 0.0, 0.0, 0.0]},
+        "camera.json: dist = [-3.0, 0.0, 0.0, 0.0, 0.0] (camera_model 'opencv') cannot be used over the 640×480",
+    ),
+    "a fold at the centre": ({"dist": [-1e6, 0.0, 0.0, 0.0, 0.0]}, "dist = [-1000000.0, 0.0, 0.0, 0.0, 0.0]"),
+    "numbers as strings": ({"dist": ["0.1", 0, 0, 0]}, "expected dist to be a list of numbers (finite; not strings"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_CAMERA_FILES))
+def test_a_camera_file_with_an_unknown_key_or_a_folding_lens_is_refused(distorted, tmp_path, case):
+    change, message = BAD_CAMERA_FILES[case]
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    shutil.copyfile(distorted / "000000.png", photos / "shot.png")
+    camera_file = tmp_path / "camera.json"
+    spec = {"K": CAMERA.K.tolist(), "width": 640, "height": 480, "target": TARGET.to_dict()}
+    camera_file.write_text(json.dumps(spec | change))
+    with pytest.raises(ValueError) as error:
+        find_items(photos, camera_file)
+    assert str(error.value).startswith(f"the camera file {camera_file}: ") and message in str(error.value), error
 
 
 def test_an_empty_dist_is_no_lens_for_opencv_and_refused_for_fisheye(distorted, tmp_path):
