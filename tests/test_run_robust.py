@@ -483,12 +483,13 @@ def test_a_hung_plugin_times_out_in_process_and_is_not_called_again_on_the_item(
 def test_broken_plugins_in_the_local_process_pool_are_rows_too(small):
     # cv_sqpnp: a fresh worker's first `perspective` call compiles numba kernels, longer than this short limit
     args = (["classic", "plugins_for_tests:hangs", "plugins_for_tests:raises"], ["cv_sqpnp"])
-    rows = run(find_items(small), *args, workers=2, call_timeout_s=1.0)
+    # 3 s: room for classic's first call in a fresh worker on a loaded machine (0.6-1.2 s measured)
+    rows = run(find_items(small), *args, workers=2, call_timeout_s=3.0)
     reasons = {r["detector"]: r["reason"] for r in rows if r["detector"] != "classic"}
-    assert reasons["plugins_for_tests:hangs"].endswith("hangs did not return within 1 s")
+    assert reasons["plugins_for_tests:hangs"].endswith("hangs did not return within 3 s")
     assert reasons["plugins_for_tests:raises"].endswith("raised RuntimeError: boom from the detector plugin")
     _assert_scored_against_truth([r for r in rows if r["detector"] == "classic"])
-    assert rows == run(find_items(small), *args, call_timeout_s=1.0)  # the same rows in-process
+    assert rows == run(find_items(small), *args, call_timeout_s=3.0)  # the same rows in-process
 
 
 def test_the_timeout_works_outside_the_main_thread_as_under_dask(small):
@@ -659,10 +660,11 @@ def test_a_plugin_swallowing_even_the_timeout_has_its_process_killed(small):
 
     name = "plugins_for_tests:hangs_swallowing_everything"
     start = time.monotonic()
-    rows = run(find_items(small)[:1], ["classic", name], ["perspective"], call_timeout_s=0.5)
-    assert time.monotonic() - start < 0.5 + KILL_GRACE_S + 15  # the call, the grace, a fresh worker, the scoring
+    # 3 s: room for classic's first call in a fresh worker on a loaded machine (0.6-1.2 s measured)
+    rows = run(find_items(small)[:1], ["classic", name], ["perspective"], call_timeout_s=3.0)
+    assert time.monotonic() - start < 3.0 + KILL_GRACE_S + 15  # the call, the grace, a fresh worker, the scoring
     assert [r["reason"] for r in rows if r["detector"] == name] == [
-        f"{PLUGIN_ERROR_PREFIX}{name} did not return within 0.5 s (its worker process was killed "
+        f"{PLUGIN_ERROR_PREFIX}{name} did not return within 3 s (its worker process was killed "
         f"{KILL_GRACE_S:g} s later) while scoring 000000"
     ]
     _assert_scored_against_truth([r for r in rows if r["detector"] == "classic"])
