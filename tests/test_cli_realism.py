@@ -286,6 +286,23 @@ def test_render_model_without_dist_never_reinterprets_the_configs_coefficients(t
     assert f"has the fisheye lens {FISHEYE}" in result.output and not (tmp_path / "o").exists()
 
 
+@pytest.mark.parametrize("model", ["fisheye", "opencv"])
+def test_render_model_without_dist_is_refused_or_keeps_an_opencv_configs_lens(tmp_path, model):
+    # the config's OpenCV lens has 4 coefficients, a count fisheye takes too: read as fisheye's they would be
+    # another lens, so --model fisheye is refused naming the config's lens; --model opencv is that lens itself
+    lens = [-0.1, 0.0, 0.0, 0.0]
+    config = _write(tmp_path / "tiny.toml", TINY_MONTECARLO.format(lens=_lens_lines(lens, "opencv")))
+    args = ["render", "--config", str(config), "--spp", "1", "--out", str(tmp_path / "o"), "--model", model]
+    result = CliRunner().invoke(main, args)
+    if model == "fisheye":
+        expected = f"expected --dist with --model 'fisheye': the [camera] of --config has the opencv lens {lens}"
+        assert result.exit_code == 2 and expected in result.output, result.output
+    else:
+        assert result.exit_code == 0, result.output
+        truth = json.loads((tmp_path / "o" / "000000.json").read_text())
+        assert (truth["dist"], truth["camera_model"]) == (lens, "opencv")
+
+
 def test_the_greedy_dist_option_takes_negative_numbers_and_stops_at_the_next_option(tmp_path):
     # --dist takes every number after it (negative ones too), then --model is an option again; a fold is refused
     # after parsing: the message shows the coefficients as parsed
