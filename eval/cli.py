@@ -157,6 +157,18 @@ def _choice_option(option: str, choices, default: str, help: str):
     return click.option(option, type=click.Choice(list(choices)), default=default, show_default=True, help=help)
 
 
+def _call_timeout_option(help: str):
+    """``--call-timeout`` of run and generate: seconds, 300 by default, 0 for no limit."""
+    return click.option(
+        "--call-timeout",
+        "call_timeout",
+        type=click.FloatRange(min=0, min_open=False),
+        default=300.0,
+        show_default=True,
+        help=help,
+    )
+
+
 def _pipeline_option(help: str):
     return click.option("--pipeline", default=None, metavar="MODULE:FUNCTION", callback=_check_pipeline, help=help)
 
@@ -662,14 +674,7 @@ def render(
     "An image pipeline fn(image, metadata) -> image run on each item's sensor image; its output is written as "
     "the item's image (the config's [pipeline] otherwise)."
 )
-@click.option(
-    "--call-timeout",
-    "call_timeout",
-    type=click.FloatRange(min=0, min_open=False),
-    default=300.0,
-    show_default=True,
-    help="Seconds the pipeline may take on one item before that item fails (0: no limit).",
-)
+@_call_timeout_option("Seconds the pipeline may take on one item before that item fails (0: no limit).")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True)
 @click.option(
     "--force",
@@ -854,13 +859,8 @@ def sweep(
 )
 @_workers_option
 @_scheduler_option
-@click.option(
-    "--call-timeout",
-    "call_timeout",
-    type=click.FloatRange(min=0, min_open=False),
-    default=300.0,
-    show_default=True,
-    help="Seconds a detector or estimator call may take before it is recorded as a plugin error (0: no limit).",
+@_call_timeout_option(
+    "Seconds a detector or estimator call may take before it is recorded as a plugin error (0: no limit)."
 )
 @_pipeline_option(
     "An image pipeline fn(image, metadata) -> image (your ISP, denoiser, compressor) run on each sensor image "
