@@ -67,6 +67,9 @@ def item_paths(
     return paths | {"truth": out_dir / f"{item_id}.json"}
 
 
+#: Ids an item may not take: ``<id>.json`` would be a dataset's manifest or failure list.
+RESERVED_IDS = frozenset({"manifest", "failures"})
+
 #: The truth's keys that name the files of an item.
 FILE_KEYS = ("image", "raw_image", "radiance")
 
@@ -80,8 +83,10 @@ def stale_files(out_dir: Path, item_id: str, keep: list[Path]) -> list[Path]:
     """The files the item's existing truth JSON names (:data:`FILE_KEYS`) that a new item would not write.
 
     Only names :func:`photograph` writes for ``item_id`` (:func:`item_file_names`), directly in ``out_dir``,
-    are returned: a truth that cannot be read, is not checkerpose's, or names any other path leaves nothing to
-    remove. ``keep``: the new item's files.
+    are returned, and only when the truth is one :func:`photograph` wrote — the truth schema is not enough (a
+    user may write truth files for their own photographs): it must also name ``<id>.exr`` as its radiance and
+    carry the renderer's ``render`` settings and ``versions`` (with mitsuba's). A truth that cannot be read,
+    is not a render's, or names any other path leaves nothing to remove. ``keep``: the new item's files.
     """
     truth_path = out_dir / f"{item_id}.json"
     try:
@@ -89,6 +94,15 @@ def stale_files(out_dir: Path, item_id: str, keep: list[Path]) -> list[Path]:
     except (OSError, ValueError):
         return []
     if not isinstance(document, dict) or document.get("schema") != TRUTH_SCHEMA:
+        return []
+    versions = document.get("versions")
+    rendered = (
+        document.get("radiance") == f"{item_id}.exr"
+        and isinstance(document.get("render"), dict)
+        and isinstance(versions, dict)
+        and "mitsuba" in versions
+    )
+    if not rendered:  # a truth checkerpose's renderer did not write: its files are the user's
         return []
     names = {document.get(key) for key in FILE_KEYS} & item_file_names(item_id)
     kept = {path.name for path in keep}
@@ -200,6 +214,10 @@ def photograph(
     """
     if not item_id or not all(ch.isalnum() or ch in "-_" for ch in item_id):
         raise ValueError(f"expected an item id of letters, digits, '-' and '_', found {item_id!r}")
+    if item_id.lower() in RESERVED_IDS:  # its truth would replace a dataset's own file
+        raise ValueError(
+            f"expected an item id other than {sorted(RESERVED_IDS)} (a dataset's own files), found {item_id!r}"
+        )
     if sensor_format not in ("png", "exr"):
         raise ValueError(f"expected sensor_format 'png' or 'exr', found {sensor_format!r}")
     if sensor.jpeg_quality > 0 and sensor_format != "png":

@@ -342,6 +342,19 @@ def test_render_names_the_sub_frame_a_motion_leaves_the_view_at(tmp_path):
     assert expected in result.output and not (tmp_path / "o").exists(), result.output
 
 
+def test_render_force_never_removes_the_photograph_of_a_hand_written_truth(tmp_path):
+    """A truth file a user wrote for their own photograph has the truth schema too: --force replaces the
+    item's own names (its JSON) but never deletes the photograph it names."""
+    config = _write(tmp_path / "tiny.toml", TINY_MONTECARLO.format(lens=""))
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "000000.jpg").write_bytes(b"the user's photograph")
+    (out / "000000.json").write_text(json.dumps({"schema": "checkerpose.truth/1", "image": "000000.jpg"}))
+    result = CliRunner().invoke(main, ["render", "--config", str(config), "--spp", "1", "--out", str(out), "--force"])
+    assert result.exit_code == 0, result.output
+    assert (out / "000000.jpg").read_bytes() == b"the user's photograph"
+
+
 def test_render_force_removes_the_replaced_items_files_it_does_not_write(tmp_path):
     config = _write(tmp_path / "tiny.toml", TINY_MONTECARLO.format(lens=""))
     out = tmp_path / "o"
@@ -622,3 +635,15 @@ def test_regress_passes_the_option_or_the_suites_pipeline_to_the_gate(
     result = CliRunner().invoke(main, args)
     assert result.exit_code == 2 and "a stand-in for the gate" in result.output, result.output
     assert seen["pipeline"] == expected and seen["suite_pipeline"] == suite_pipeline
+
+
+@pytest.mark.parametrize("item_id", ["manifest", "failures", "Manifest"])
+def test_render_refuses_an_id_whose_truth_would_be_a_datasets_own_file(tmp_path, item_id):
+    config = _write(tmp_path / "tiny.toml", TINY_MONTECARLO.format(lens=""))
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "manifest.json").write_text("{}")
+    args = ["render", "--config", str(config), "--spp", "1", "--out", str(out), "--id", item_id, "--force"]
+    result = CliRunner().invoke(main, args)
+    assert result.exit_code != 0 and "expected an item id other than ['failures', 'manifest']" in result.output
+    assert (out / "manifest.json").read_text() == "{}"
