@@ -651,7 +651,8 @@ def test_the_blur_bound_names_the_argument_and_the_command_its_option(tmp_path):
     result = CliRunner().invoke(
         main, ["render", "--preset", "horn1999", "--blur", "1e6", "--spp", "1", "--out", str(tmp_path / "r")]
     )
-    assert result.exit_code == 1 and expected.format("--blur") in result.output, result.output
+    # a bad option value: exit 2 (render's epilog)
+    assert result.exit_code == 2 and expected.format("--blur") in result.output, result.output
 
 
 def test_the_blur_bound_is_a_tenth_of_the_shorter_side_and_apply_keeps_it():
@@ -672,7 +673,7 @@ def test_render_refuses_a_blur_out_of_bounds_before_rendering(tmp_path, blur, me
     result = CliRunner().invoke(
         main, ["render", "--preset", "horn1999", "--blur", blur, "--spp", "1", "--out", str(tmp_path / "r")]
     )
-    assert result.exit_code == 1 and message in result.output and "Traceback" not in result.output
+    assert result.exit_code == 2 and message in result.output and "Traceback" not in result.output
     assert time.perf_counter() - started < 20 and not (tmp_path / "r").exists()
 
 
@@ -787,7 +788,7 @@ def test_generate_refuses_a_huge_image_at_once_with_exit_1(preset, tmp_path):
     [
         ("65537", 2, "Invalid value for '--spp'"),
         ("0", 2, "Invalid value for '--spp'"),
-        ("65536", 1, "1280 × 1024 × 65536 = 85899345920"),  # horn1999's camera: past 2**34 samples
+        ("65536", 2, "1280 × 1024 × 65536 = 85899345920"),  # horn1999's camera: past 2**34 samples
     ],
 )
 def test_render_bounds_spp_before_rendering(tmp_path, spp, code, message):
