@@ -55,6 +55,10 @@ MAX_BLUR_FRACTION = 0.1
 # from_names' blur, named in messages (checkerpose.io.WordedError); a command's option may word it.
 _BLUR = Argument("blur")
 
+#: The largest exposure (full-well fraction per unit radiance): 10⁶ saturates any scene a million times
+#: over, and keeps the electron counts within what a Poisson draw takes.
+MAX_EXPOSURE = 1e6
+
 #: Named noise levels: (full well in electrons, read noise in electrons); "none" has no noise.
 NOISE_LEVELS: dict[str, tuple[float | None, float]] = {
     "none": (None, 0.0),
@@ -223,8 +227,11 @@ class SensorModel:
             value = getattr(self, name)
             if not np.isfinite(value) or value < 0:
                 raise ValueError(f"expected {name} to be a non-negative finite number, found {value!r}")
-        if not np.isfinite(self.exposure) or self.exposure <= 0:
-            raise ValueError(f"expected exposure > 0, found {self.exposure!r}")
+        if not np.isfinite(self.exposure) or not 0 < self.exposure <= MAX_EXPOSURE:
+            raise ValueError(
+                f"expected exposure in (0, {MAX_EXPOSURE:g}] (the full-well fraction per unit radiance), "
+                f"found {self.exposure!r}"
+            )
         if self.full_well_e is not None and not (np.isfinite(self.full_well_e) and self.full_well_e > 0):
             raise ValueError(f"expected full_well_e > 0 or None, found {self.full_well_e!r}")
         if self.read_noise_e > 0 and self.full_well_e is None:
