@@ -861,11 +861,6 @@ def parse_dataset(raw: dict, source: str = "", prefix: str = "") -> DatasetConfi
     target = parse_board(raw["target"], "target", where)
     poses = _poses(_check(raw.get("poses", {}), "poses", DATASET_SCHEMA["poses"], where), where)
     render = where.build("render", RenderSettings, **render_table)
-    if render.focus_distance_mm is not None and render.aperture_radius_mm == 0:
-        raise where.error(
-            f"expected {where.key('render', 'aperture_radius_mm')} > 0 (a thin lens) with "
-            f"{where.key('render', 'focus_distance_mm')} (a pinhole has no focus), found 0"
-        )
     if camera.is_distorted and render.aperture_radius_mm > 0:
         raise where.error(
             f"expected {where.key('render', 'aperture_radius_mm')} = 0 (a pinhole) with "

@@ -408,13 +408,6 @@ def test_the_thin_lens_focus_distance_is_a_render_key():
         config.parse_dataset(raw)
 
 
-def test_a_focus_distance_without_a_thin_lens_is_refused():
-    raw = dict(config.load("dataset", "small").raw)
-    raw["render"] = dict(raw["render"], focus_distance_mm=500.0)
-    with pytest.raises(config.ConfigError, match=r"aperture_radius_mm\] > 0|aperture_radius_mm > 0"):
-        config.parse_dataset(raw)
-
-
 def test_an_absurd_exposure_is_refused_naming_it():
     from checkerpose.render.sensor import SensorModel
 
