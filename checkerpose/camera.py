@@ -199,6 +199,21 @@ class Camera:
         ideal = ideal * np.array([self.fx, self.fy]) + np.array([self.cx, self.cy])
         return ideal.reshape(pixels.shape), ok.reshape(pixels.shape[:-1])
 
+    def past_fold(self, pixels: ArrayLike, pinhole_pixels: ArrayLike, tolerance_px: float) -> NDArray[np.bool_]:
+        """Which distorted ``pixels`` (N, 2) are not seen through the principal branch of the lens model.
+
+        A pixel is past a fold when it does not undistort (:meth:`undistort_pixels`), or undistorts farther
+        than ``tolerance_px`` from ``pinhole_pixels`` (N, 2), the pinhole projections of the same points: there
+        the inverse of the model gives another ray, so the point is not what that pixel sees.
+
+        Returns
+        -------
+        ndarray of bool, shape (N,)
+        """
+        undone, ok = self.undistort_pixels(pixels)
+        with np.errstate(invalid="ignore"):
+            return ~ok | (np.max(np.abs(undone - np.asarray(pinhole_pixels, dtype=np.float64)), axis=1) > tolerance_px)
+
     def normalise(self, pixels: ArrayLike) -> NDArray[np.float64]:
         """Pixels (..., 2) to normalised image coordinates ``((u − cx)/fx, (v − cy)/fy)`` (..., 2).
 

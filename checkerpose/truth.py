@@ -405,10 +405,7 @@ def _check_undistortable(camera: Camera, target: Target, pose: Pose, corners: ND
     """:class:`TruthError` naming ``dist`` when a true corner is not seen through the principal branch of the lens
     model: undistorting it does not give its pinhole projection (it lies past a fold of the model, where the
     inverse gives another ray or none). Such a truth cannot be scored through its own lens."""
-    undone, ok = camera.undistort_pixels(corners)
-    ideal = project(target.corners(), pose, camera.pinhole)
-    with np.errstate(invalid="ignore"):
-        bad = ~ok | (np.max(np.abs(undone - ideal), axis=1) > TRUTH_CONSISTENCY_PX)
+    bad = camera.past_fold(corners, project(target.corners(), pose, camera.pinhole), TRUTH_CONSISTENCY_PX)
     if bad.any():
         first = int(np.argmax(bad))
         raise TruthError(

@@ -397,16 +397,6 @@ def distorted_outline(camera: Camera, target: Target, pose: Pose) -> tuple[NDArr
     return lines.reshape(-1, 2), OUTLINE_TOLERANCE_PX
 
 
-def _past_fold(
-    camera: Camera, pixels: NDArray[np.float64], pinhole: NDArray[np.float64], tolerance_px: float
-) -> NDArray[np.bool_]:
-    """Which distorted ``pixels`` (N, 2) do not undistort to their ``pinhole`` pixels (N, 2) within
-    ``tolerance_px`` (or do not undistort at all): the points past a fold of the lens model, (N,)."""
-    undone, ok = camera.undistort_pixels(pixels)
-    with np.errstate(invalid="ignore"):
-        return ~ok | (np.max(np.abs(undone - pinhole), axis=1) > tolerance_px)
-
-
 def check_corners_in_lens(camera: Camera, target: Target, pose: Pose) -> None:
     """Refuse a pose where an inner corner of the target lies past a fold of the lens model, in or out of the image.
 
@@ -427,7 +417,7 @@ def check_corners_in_lens(camera: Camera, target: Target, pose: Pose) -> None:
     object_points = target.corners()
     corners = project(object_points, pose, camera)
     ideal = project(object_points, pose, camera.pinhole)
-    bad = _past_fold(camera, corners, ideal, TRUTH_CONSISTENCY_PX)
+    bad = camera.past_fold(corners, ideal, TRUTH_CONSISTENCY_PX)
     if bad.any():
         first = int(np.argmax(bad))
         raise ValueError(
@@ -470,7 +460,7 @@ def check_board_in_lens(camera: Camera, board_points: NDArray[np.float64]) -> No
     if not inside.any():
         return
     pinhole = camera.pinhole.project(board_points[inside])
-    wrong = _past_fold(camera, pixels[inside], pinhole, 1e-6)
+    wrong = camera.past_fold(pixels[inside], pinhole, 1e-6)
     if wrong.any():
         i = int(np.argmax(wrong))
         raise ValueError(

@@ -97,21 +97,7 @@ def _lens_lines(dist=LENS, model="opencv") -> str:
     return f"distortion = {list(dist)}\nmodel = {model!r}".replace("'", '"')
 
 
-def _distorted_rendering_available() -> bool:
-    try:
-        import checkerpose.render.distorted_sensor  # noqa: F401  (the distorted render, issue 11)
-    except ImportError:
-        return False
-    return True
-
-
-needs_distorted_render = pytest.mark.skipif(
-    not _distorted_rendering_available(), reason="the distorted render (render/distorted_sensor.py) is not there yet"
-)
-
-
 # --- render ------------------------------------------------------------------------------------------------
-@needs_distorted_render
 @pytest.mark.parametrize(
     "dist, model, project",
     [
@@ -141,8 +127,6 @@ def test_render_takes_the_sensor_chain_and_a_lens_from_a_config(tmp_path):
     out = tmp_path / "out"
     args = ["render", "--config", str(config), "--spp", "1", "--out", str(out), "--bits", "8", "--jpeg-quality", "70"]
     result = CliRunner().invoke(main, [*args, "--vignetting", "cos4", "--vignetting-falloff", "0.2"])
-    if not _distorted_rendering_available():
-        pytest.skip("the distorted render (render/distorted_sensor.py) is not there yet")
     assert result.exit_code == 0, result.output
     truth = json.loads((out / "000000.json").read_text())
     assert truth["image"] == "000000.jpg" and truth["dist"] == LENS
