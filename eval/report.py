@@ -22,9 +22,7 @@ number of corners. Thumbnails are read only from inside the dataset folder.
 from __future__ import annotations
 
 import base64
-import io
 import json
-import math
 import warnings
 from collections import defaultdict
 from collections.abc import Iterable
@@ -33,10 +31,22 @@ from pathlib import Path
 import numpy as np
 from jinja2 import Environment, PackageLoader, select_autoescape
 
+from checkerpose.eval.figures import RASTER_ABOVE, svg_context
+from checkerpose.eval.figures import dense as _dense
+from checkerpose.eval.figures import inline as _inline
+from checkerpose.eval.figures import literal as _literal
+from checkerpose.eval.figures import log_scale as _log_scale
+from checkerpose.eval.figures import new_figure as _new_figure
+from checkerpose.eval.figures import svg as _svg
 from checkerpose.eval.manifest import MANIFEST_FILE, Manifest, ManifestError, read_manifest
+from checkerpose.eval.report_files import ReportError
+from checkerpose.eval.report_files import grey8 as _grey8
+from checkerpose.eval.report_files import inside as _inside
+from checkerpose.eval.report_files import read_json_file as _read_json
+from checkerpose.eval.report_files import read_table as _read_table
+from checkerpose.eval.report_files import truth_corners as _truth_corners
 from checkerpose.eval.results import (
     RESULT_COLUMNS,
-    ResultsError,
     corners_path,
     corners_problem,
     read_corners,
@@ -45,13 +55,9 @@ from checkerpose.eval.results import (
 )
 from checkerpose.io import (
     Argument,
-    JSONFileError,
-    WordedError,
     atomic_path,
     is_finite_number,
     is_integer,
-    path_inside,
-    read_json,
     refuse_existing,
 )
 from checkerpose.provenance import provenance
@@ -76,15 +82,7 @@ WORST = 4
 MAX_ARROWS = 2000
 #: Seed of that subsample (numpy's default_rng): the same corners are drawn every time.
 SUBSAMPLE_SEED = 0
-#: Artists with more points than this are rasterised inside the SVG (one image instead of one element per point).
-RASTER_ABOVE = 500
-RASTER_DPI = 150
 MONTECARLO_SCHEMA = "checkerpose.montecarlo/1"
-
-
-class ReportError(WordedError, ValueError):
-    """An input of the report is not what it should be; the message names the file and the column or key
-    (a :class:`~checkerpose.io.WordedError`: it may name the arguments ``out_path`` and ``dataset``)."""
 
 
 # The arguments of write_report named in messages (checkerpose.io.WordedError); a command's option may word them.
@@ -96,26 +94,6 @@ class ReportWarning(UserWarning):
 
 
 # ----------------------------------------------------------------------------------------------- reading JSON
-
-
-def _read_table(reader, path: Path):
-    """``reader(path)`` (:func:`~checkerpose.eval.results.read_results` or
-    :func:`~checkerpose.eval.results.read_corners`), its :class:`~checkerpose.eval.results.ResultsError` raised
-    as the report's :class:`ReportError` with the same message."""
-    try:
-        return reader(path)
-    except ResultsError as error:
-        raise ReportError(str(error)) from error
-
-
-def _read_json(path: Path, what: str):
-    """The document of a strict JSON file (:func:`checkerpose.io.read_json`); :class:`ReportError` otherwise."""
-    try:
-        return read_json(path, what)
-    except FileNotFoundError as error:
-        raise ReportError(f"cannot read {what} {path}: no such file") from error
-    except JSONFileError as error:
-        raise ReportError(str(error)) from error
 
 
 def _json_number(value, where: str, integer: bool = False, allow_null: bool = True, minimum: float | None = 0.0):
@@ -210,87 +188,7 @@ def load_manifest(dataset: Path | str) -> Manifest:
     return manifest
 
 
-def _inside(folder: Path, name: str) -> tuple[Path | None, str]:
-    """``folder / name`` if that file lies inside ``folder`` (:func:`checkerpose.io.path_inside`); else None
-    and why."""
-    if not name:
-        return None, "no image named"
-    try:
-        path = path_inside(folder, name)
-    except ValueError as error:
-        return None, f"{name!r} is not a file inside the dataset folder ({error}), not read"
-    if not path.is_file():
-        return None, f"{name!r} is not in {folder}"
-    return path.resolve(), ""
-
-
-def _truth_corners(path: Path) -> np.ndarray:
-    truth = _read_json(path, "the ground truth")
-    corners = truth.get("corners") if isinstance(truth, dict) else None
-    try:
-        array = np.asarray(corners, dtype=np.float64)
-    except (TypeError, ValueError):
-        array = np.empty((0,))
-    if array.ndim != 2 or array.shape[1] != 2 or not len(array) or not np.isfinite(array).all():
-        raise ReportError(
-            f"{path}: key 'corners': expected a list of [u, v] pixel positions, found "
-            f"{'no such key' if corners is None else repr(corners)[:80]}"
-        )
-    return array
-
-
 # ----------------------------------------------------------------------------------------------- figures
-
-
-def _new_figure(**kwargs):
-    from matplotlib.figure import Figure
-
-    return Figure(**kwargs)
-
-
-def _svg(figure) -> str:
-    buffer = io.StringIO()
-    figure.savefig(buffer, format="svg", bbox_inches="tight", metadata={"Date": None}, dpi=RASTER_DPI)
-    return _inline(buffer.getvalue())
-
-
-def _inline(text: str) -> str:
-    """An SVG document as an inline ``<svg>`` element: no XML prolog, no RDF metadata."""
-    text = text[text.index("<svg") :]
-    if "<metadata>" in text:  # RDF boilerplate (namespace URLs, creator): not needed inline
-        text = text[: text.index("<metadata>")] + text[text.index("</metadata>") + len("</metadata>") :]
-    return text
-
-
-def _literal(text: str) -> str:
-    """``text`` as matplotlib draws it literally: every ``$`` escaped, so no name is read as mathtext."""
-    return str(text).replace("$", r"\$")
-
-
-def _log_label(value: float, low: float, high: float) -> str:
-    """The tick label of ``value`` on a log axis spanning [low, high]: every power of ten, and 2× and 5× it
-    where the axis spans little more than a decade (else no label); plain numbers, no mathtext."""
-    if not (value > 0 and low > 0 and high > low):
-        return ""
-    mantissa = round(value / 10 ** math.floor(math.log10(value) + 1e-9), 6)
-    if mantissa == 1 or (mantissa in (2, 5) and math.log10(high / low) < 1.5):
-        return f"{value:g}"
-    return ""
-
-
-def _log_scale(ax, which: str) -> None:
-    """A log scale on ``ax``'s ``which`` ("x" or "y") axis labelled with plain numbers (0.01, 0.02, 0.05)."""
-    from matplotlib.ticker import FuncFormatter
-
-    getattr(ax, f"set_{which}scale")("log")
-    axis = ax.xaxis if which == "x" else ax.yaxis
-    formatter = FuncFormatter(lambda value, _: _log_label(value, *sorted(axis.get_view_interval())))
-    axis.set_major_formatter(formatter)
-    axis.set_minor_formatter(formatter)
-
-
-def _dense(n: int) -> bool:
-    return n > RASTER_ABOVE
 
 
 def _fmt(value, digits: int = 4) -> str:
@@ -512,17 +410,6 @@ def _ambiguity(rows: list[dict]) -> list[dict]:
     return table
 
 
-def _grey8(image: np.ndarray) -> np.ndarray:
-    """An 8-bit copy of a grey sensor image (H, W): 8-bit as is, 16-bit by its top byte, float (EXR) stretched
-    from its minimum to its maximum."""
-    if image.dtype == np.uint8:
-        return image
-    if image.dtype == np.uint16:
-        return (image >> 8).astype(np.uint8)
-    low, high = float(image.min()), float(image.max())
-    return np.clip((image - low) * (255.0 / max(high - low, 1e-12)), 0, 255).astype(np.uint8)
-
-
 def _thumbnails(
     rows: list[dict], corners: dict[str, np.ndarray] | None, dataset: Path | None
 ) -> tuple[list[dict], list[str], str]:
@@ -676,7 +563,6 @@ def build_report(
     ReportWarning
         For what is left out (a stale corners file, a thumbnail not read), also said in the report.
     """
-    import matplotlib
 
     results_path = Path(results_path)
     rows = _read_table(read_results, results_path)
@@ -707,13 +593,7 @@ def build_report(
         width, height = corners["u_true"].max() * 1.1, corners["v_true"].max() * 1.1
     thumbnails, thumbnails_notes, thumbnails_hint = _thumbnails(rows, corners, dataset)  # the last input read
     _warn(([corners_note] if corners_note else []) + [f"thumbnail of {note}" for note in thumbnails_notes])
-    with matplotlib.rc_context(
-        {
-            "svg.fonttype": "none",  # text stays text (and is escaped by matplotlib)
-            "svg.hashsalt": "checkerpose",  # deterministic ids
-            "text.usetex": False,
-        }
-    ):
+    with svg_context():
         figures = {"distributions": _distributions(rows), "conditions": _conditions(rows), "bias": ""}
         sweep_sections = _sweeps(sweeps)
         bias: list[dict] = []

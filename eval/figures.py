@@ -1,0 +1,100 @@
+"""What every figure of the reports shares: a pyplot-free matplotlib figure, inline SVG, a colour-blind-safe
+palette, literal text and log axes labelled with plain numbers.
+
+Figures are drawn with :class:`matplotlib.figure.Figure` (no pyplot: no global state, thread-safe) inside
+:func:`svg_context` (text kept as text, deterministic ids) and written by :func:`svg` as an inline ``<svg>``
+element. Names from data are drawn through :func:`literal`, so a ``$`` never starts mathtext.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import math
+from collections.abc import Iterator
+
+__all__ = [
+    "PALETTE",
+    "RASTER_ABOVE",
+    "RASTER_DPI",
+    "dense",
+    "inline",
+    "literal",
+    "log_label",
+    "log_scale",
+    "new_figure",
+    "svg",
+    "svg_context",
+]
+
+#: Okabe & Ito's colour-blind-safe palette (Color Universal Design, 2008): orange, sky blue, bluish green,
+#: yellow, blue, vermillion, reddish purple, black — distinguishable with every common colour-vision deficiency.
+PALETTE = ("#E69F00", "#56B4E9", "#009E73", "#F0E442", "#0072B2", "#D55E00", "#CC79A7", "#000000")
+#: Artists with more points than this are rasterised inside the SVG (one image instead of one element per point).
+RASTER_ABOVE = 500
+RASTER_DPI = 150
+
+
+@contextlib.contextmanager
+def svg_context() -> Iterator[None]:
+    """matplotlib's settings for the reports' SVG: text stays text (escaped by matplotlib), ids are
+    deterministic (the same input gives the same file), no TeX."""
+    import matplotlib
+
+    with matplotlib.rc_context({"svg.fonttype": "none", "svg.hashsalt": "checkerpose", "text.usetex": False}):
+        yield
+
+
+def new_figure(**kwargs):
+    """A :class:`matplotlib.figure.Figure` (keyword arguments as its own), not registered with pyplot."""
+    from matplotlib.figure import Figure
+
+    return Figure(**kwargs)
+
+
+def svg(figure) -> str:
+    """``figure`` as an inline ``<svg>`` element (tight bounding box, no date, rasterised parts at
+    :data:`RASTER_DPI`)."""
+    buffer = io.StringIO()
+    figure.savefig(buffer, format="svg", bbox_inches="tight", metadata={"Date": None}, dpi=RASTER_DPI)
+    return inline(buffer.getvalue())
+
+
+def inline(text: str) -> str:
+    """An SVG document as an inline ``<svg>`` element: no XML prolog, no RDF metadata."""
+    text = text[text.index("<svg") :]
+    if "<metadata>" in text:  # RDF boilerplate (namespace URLs, creator): not needed inline
+        text = text[: text.index("<metadata>")] + text[text.index("</metadata>") + len("</metadata>") :]
+    return text
+
+
+def literal(text: object) -> str:
+    """``text`` as matplotlib draws it literally: every ``$`` escaped, so no name is read as mathtext."""
+    return str(text).replace("$", r"\$")
+
+
+def log_label(value: float, low: float, high: float) -> str:
+    """The tick label of ``value`` on a log axis spanning [low, high]: every power of ten, and 2× and 5× it
+    where the axis spans little more than a decade (else no label); plain numbers, no mathtext."""
+    if not (value > 0 and low > 0 and high > low):
+        return ""
+    mantissa = round(value / 10 ** math.floor(math.log10(value) + 1e-9), 6)
+    if mantissa == 1 or (mantissa in (2, 5) and math.log10(high / low) < 1.5):
+        return f"{value:g}"
+    return ""
+
+
+def log_scale(ax, which: str) -> None:
+    """A log scale on ``ax``'s ``which`` ("x" or "y") axis labelled with plain numbers (0.01, 0.02, 0.05)."""
+    from matplotlib.ticker import FuncFormatter
+
+    getattr(ax, f"set_{which}scale")("log")
+    axis = ax.xaxis if which == "x" else ax.yaxis
+    formatter = FuncFormatter(lambda value, _: log_label(value, *sorted(axis.get_view_interval())))
+    axis.set_major_formatter(formatter)
+    axis.set_minor_formatter(formatter)
+
+
+def dense(n: int) -> bool:
+    """Whether an artist of ``n`` points is rasterised (more than :data:`RASTER_ABOVE`)."""
+    return n > RASTER_ABOVE
