@@ -8,9 +8,7 @@ expected figures are known by construction; no rendering is needed.
 
 from __future__ import annotations
 
-import csv
 import json
-import math
 import os
 import re
 import time
@@ -19,91 +17,20 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _helpers import (
+    CORNER_FIELDS,
+    DETECTORS,
+    RESULT_FIELDS,
+    SUBSET_PLAN,
+    synthetic_results,
+    write_table,
+)
 from click.testing import CliRunner
 
 from checkerpose.eval import results as results_module
 from checkerpose.eval.cli import main
 from checkerpose.eval.report import ReportError, build_report
 from checkerpose.eval.results import read_results
-
-DETECTORS = ("classic", "sb")
-#: (subset, points, estimators) of one detection, as run scores a 9×8 board (56 inner corners)
-SUBSET_PLAN = (
-    ("all", 56, ("perspective", "projective")),
-    ("outer4", 4, ("perspective", "projective", "church4")),
-    ("three", 3, ("church",)),
-)
-RESULT_FIELDS = tuple(dict.fromkeys((*results_module.COLUMNS, "run_id")))
-CORNER_FIELDS = tuple(dict.fromkeys((*results_module.CORNER_COLUMNS, "run_id")))
-
-
-def synthetic_results(
-    folder: Path,
-    items: int = 4,
-    corners: int = 56,
-    seed: int = 0,
-    run_id: str = "",
-    corner_run_id: str | None = None,
-    name: str = "results.csv",
-) -> tuple[Path, list[dict], list[dict]]:
-    """RESULTS.csv and RESULTS_corners.csv of a made-up run: every row ok, errors near a made-up CRLB."""
-    rng = np.random.default_rng(seed)
-    rows, corner_rows = [], []
-    for i in range(items):
-        item = f"{i:06d}"
-        tilt, distance = rng.uniform(20, 45), rng.uniform(600, 800)
-        for detector in DETECTORS:
-            sigma = rng.uniform(0.02, 0.1)
-            for subset, n, estimators in SUBSET_PLAN:
-                crlb = sigma * rng.uniform(0.2, 0.6) * math.sqrt(corners / n)
-                for estimator in estimators:
-                    rows.append(
-                        {
-                            "item": item,
-                            "detector": detector,
-                            "estimator": estimator,
-                            "subset": subset,
-                            "n_points": n,
-                            "ok": "true",
-                            "rot_err_deg": crlb * rng.lognormal(0, 0.5),
-                            "trans_err_mm": rng.lognormal(-3, 1),
-                            "crlb_rot_deg": crlb,
-                            "corner_sigma_px": sigma,
-                            "corner_rms_px": sigma * math.sqrt(2),
-                            "detect_status": "ok",
-                            "tilt_deg": tilt,
-                            "distance_mm": distance,
-                            "image": f"{item}.png",
-                            "run_id": run_id,
-                        }
-                    )
-            u0, v0 = rng.uniform(100, 400), rng.uniform(100, 300)
-            for k in range(corners):
-                corner_rows.append(
-                    {
-                        "item": item,
-                        "detector": detector,
-                        "corner": k,
-                        "u_true": u0 + 20 * (k % 8),
-                        "v_true": v0 + 20 * (k // 8),
-                        "du": rng.normal(0.01, sigma),
-                        "dv": rng.normal(-0.01, sigma),
-                        "run_id": run_id if corner_run_id is None else corner_run_id,
-                    }
-                )
-    results = folder / name
-    write_table(results, RESULT_FIELDS, rows)
-    write_table(results_module.corners_path(results), CORNER_FIELDS, corner_rows)
-    return results, rows, corner_rows
-
-
-def write_table(path: Path, fields: tuple[str, ...], rows: list[dict]) -> Path:
-    with open(path, "w", newline="") as stream:
-        writer = csv.DictWriter(stream, fieldnames=list(fields), extrasaction="ignore")
-        writer.writeheader()
-        for row in rows:
-            writer.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in row.items()})
-    return path
 
 
 def report(*args: str | Path):
