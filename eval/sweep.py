@@ -299,8 +299,9 @@ def sweep_figure(points: Sequence[SweepPoint], subset: str, title: str = "") -> 
     """Mean δθ (log scale, 95 % intervals) against the swept value, one line per detector × estimator of
     ``subset``, the mean CRLB dashed, and "k/n failed" beside every mean that holds only the items scored
     ok; an inline SVG document (matplotlib)."""
-    from matplotlib import colormaps
     from matplotlib.figure import Figure
+
+    from checkerpose.eval.figures import PALETTE, log_scale
 
     chosen = [p for p in points if p.subset == subset]
     if not chosen:
@@ -311,7 +312,7 @@ def sweep_figure(points: Sequence[SweepPoint], subset: str, title: str = "") -> 
     x = np.arange(len(values))
     figure = Figure(figsize=(6.4, 3.6), layout="constrained")  # no pyplot: no global state, thread-safe
     axis = figure.subplots()
-    colours = colormaps["tab10"].colors  # Tableau 10: distinguishable with common colour-vision deficiencies
+    colours = PALETTE  # Okabe–Ito: distinguishable with every common colour-vision deficiency
     methods = list(dict.fromkeys((p.detector, p.estimator) for p in chosen))
     for number, (detector, estimator) in enumerate(methods):
         mine = {p.value: p for p in chosen if (p.detector, p.estimator) == (detector, estimator)}
@@ -326,7 +327,7 @@ def sweep_figure(points: Sequence[SweepPoint], subset: str, title: str = "") -> 
             marker="o",
             capsize=3,
             color=colour,
-            label=f"{detector} + {estimator}",
+            label=_literal(f"{detector} + {estimator}"),
         )
         for position, value in zip(x, values, strict=True):  # a mean over survivors is marked as such
             point = mine.get(value)
@@ -343,14 +344,30 @@ def sweep_figure(points: Sequence[SweepPoint], subset: str, title: str = "") -> 
             bound = np.array([_or_nan(mine.get(v), "mean_crlb_rot_deg") for v in values])
             axis.plot(x, bound, "k--", label="Cramér–Rao bound")
     axis.set_xticks(x, values, rotation=20 if max(len(v) for v in values) > 6 else 0)
-    axis.set_xlabel(chosen[0].key)
+    axis.set_xlabel(_literal(chosen[0].key))
     axis.set_ylabel("mean attitude error δθ (°)")
-    axis.set_yscale("log")
-    axis.set_title(title or f"pose error against {chosen[0].key} ({subset} corners)")
+    log_scale(axis, "y")  # plain numbers: 0.01, 0.02, 0.05
+    axis.set_title(_literal(title or _sweep_finding(chosen, values, subset)), fontsize=10)
     axis.legend(fontsize=7)
     buffer = io.StringIO()
     figure.savefig(buffer, format="svg", metadata={"Date": None})
     return buffer.getvalue()
+
+
+def _sweep_finding(points: Sequence[SweepPoint], values: list[str], subset: str) -> str:
+    """The sweep figure's title: the swept key and the largest change of a method's mean δθ from the first
+    value to the last ("classic + perspective: δθ ×4.2 from 0.7 to 3.5")."""
+    key = points[0].key
+    changes = []
+    for detector, estimator in dict.fromkeys((p.detector, p.estimator) for p in points):
+        mine = {p.value: p.mean_rot_err_deg for p in points if (p.detector, p.estimator) == (detector, estimator)}
+        first, last = mine.get(values[0]), mine.get(values[-1])
+        if first and last and len(values) > 1:
+            changes.append((max(last / first, first / last), last / first, f"{detector} + {estimator}"))
+    if not changes:
+        return f"pose error against {key} ({subset} corners)"
+    _, factor, method = max(changes)
+    return f"{key} ({subset}): {method} δθ ×{factor:.2g} from {values[0]} to {values[-1]}"
 
 
 def _literal(text: str) -> str:
