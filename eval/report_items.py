@@ -11,15 +11,32 @@ from __future__ import annotations
 
 import base64
 import hashlib
+import math
 import re
+from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
+from checkerpose.eval.figures import PALETTE, literal, new_figure, svg, svg_context
+from checkerpose.eval.report_files import ReportError, grey8, inside, truth_corners
+from checkerpose.subsets import SUBSETS
+
 __all__ = [
     "DETECTED_BGR",
+    "DOT_RADIUS_PX",
+    "ESTIMATE_HEADER",
+    "FIGURE_MAX_SIDE",
+    "IMAGE_BUDGET_BYTES",
+    "RING_RADIUS_PX",
     "TRUE_BGR",
+    "compact_svg",
     "corner_overlay_png",
     "item_anchor",
+    "item_figure",
+    "item_sections",
+    "magnification_for",
+    "residual_arrows",
 ]
 
 #: Colours of the overlay, OpenCV's B, G, R order: Okabe–Ito bluish green (true corners, rings) and vermillion
@@ -158,3 +175,399 @@ def item_anchor(item: str) -> str:
     slug = re.sub(r"[^A-Za-z0-9_-]+", "-", str(item)).strip("-")[:40]
     digest = hashlib.sha256(str(item).encode("utf-8", "surrogatepass")).hexdigest()[:10]
     return f"item-{slug}-{digest}" if slug else f"item-{digest}"
+
+
+# ----------------------------------------------------------------------------------------------- the sections
+
+#: The item figure's image: its longest side at most this many pixels (the crop is shrunk, never enlarged).
+FIGURE_MAX_SIDE = 400
+#: Colours and markers of each detector in the item figure, in the order of the detectors' names (Okabe–Ito,
+#: bluish green left for the true corners).
+_DETECTOR_STYLES = tuple(zip((PALETTE[5], PALETTE[1], PALETTE[0], PALETTE[6], PALETTE[4], PALETTE[3]), "x+^sDv"))
+_TRUE_COLOUR = PALETTE[2]
+
+
+def magnification_for(residuals_px: np.ndarray, true_uv: np.ndarray) -> float:
+    """A magnification for residual vectors: the 1-2-5 step at or below the one that draws the 95th-percentile
+    residual length at half the median spacing of the true corners (nearest neighbours), between 1
+    and 10 000; 1 without residuals or corners.
+
+    Parameters
+    ----------
+    residuals_px : array, shape (K, 2)
+        Detected − true, pixels.
+    true_uv : array, shape (N, 2)
+        True corner positions, pixels.
+    """
+    residuals_px = np.asarray(residuals_px, dtype=np.float64).reshape(-1, 2)
+    true_uv = np.asarray(true_uv, dtype=np.float64).reshape(-1, 2)
+    if not len(residuals_px) or len(true_uv) < 2:
+        return 1.0
+    length = float(np.percentile(np.hypot(*residuals_px.T), 95))
+    gaps = np.hypot(*(true_uv[:, None, :] - true_uv[None, :, :]).transpose(2, 0, 1))
+    np.fill_diagonal(gaps, np.inf)
+    spacing = float(np.median(gaps.min(axis=1)))
+    if not (length > 0 and spacing > 0):
+        return 1.0
+    wanted = min(max(spacing / 2 / length, 1.0), 1e4)
+    decade = 10 ** math.floor(math.log10(wanted))
+    return float(max(step * decade for step in (1, 2, 5) if step * decade <= wanted * (1 + 1e-9)))
+
+
+def residual_arrows(origin_uv: np.ndarray, residual_uv: np.ndarray, magnification: float) -> np.ndarray:
+    """The polyline of residual arrows: per corner a shaft from its true position to true + ``magnification`` ×
+    residual, and a head through the tip whose two strokes run back a quarter of the shaft at ±25°; pieces
+    separated by NaN rows (one matplotlib line, one SVG path).
+
+    Parameters
+    ----------
+    origin_uv, residual_uv : arrays, shape (K, 2)
+        True positions and residuals (detected − true), pixels.
+    magnification : float
+
+    Returns
+    -------
+    array, shape (7 K, 2)
+        Per corner: origin, tip, NaN, left head point, tip, right head point, NaN (image pixels).
+    """
+    origin_uv = np.asarray(origin_uv, dtype=np.float64).reshape(-1, 2)
+    shaft = np.asarray(residual_uv, dtype=np.float64).reshape(-1, 2) * magnification
+    tip = origin_uv + shaft
+    back = -0.25 * shaft
+    cos, sin = math.cos(math.radians(25)), math.sin(math.radians(25))
+    left = tip + back @ np.array([[cos, sin], [-sin, cos]])
+    right = tip + back @ np.array([[cos, -sin], [sin, cos]])
+    gap = np.full_like(tip, np.nan)
+    return np.stack([origin_uv, tip, gap, left, tip, right, gap], axis=1).reshape(-1, 2)
+
+
+def item_figure(
+    grey: np.ndarray,
+    true_uv: np.ndarray,
+    detected: dict[str, tuple[np.ndarray, np.ndarray]],
+    magnification: float,
+    title: str = "",
+    *,
+    max_side: int = FIGURE_MAX_SIDE,
+    crop_margin_px: float = 20,
+):
+    """The item figure and its image: the image cropped to the true corners (shrunk to ``max_side``, drawn
+    unresampled at image-pixel coordinates), true corners as rings, each detector's detected corners as its own
+    marker and colour, and its residual vectors (detected − true) × ``magnification``
+    (:func:`residual_arrows`).
+
+    Parameters
+    ----------
+    grey : uint8 array, shape (H, W)
+    true_uv : array, shape (N, 2)
+        True corners, pixels.
+    detected : dict
+        Detector name → (true positions (K, 2), residuals detected − true (K, 2)), pixels: the corner file's
+        ``u_true, v_true`` and ``du, dv`` of the item.
+    magnification : float
+        Each arrow is drawn ``magnification`` × its residual long, in image pixels.
+    title : str
+        Drawn literally (no mathtext).
+
+    Returns
+    -------
+    figure : matplotlib.figure.Figure
+    crop : uint8 array, shape (h, w)
+        The image as drawn (cropped and shrunk).
+
+    Raises
+    ------
+    ValueError
+        As :func:`corner_overlay_png` (a true corner outside the image), or a magnification not positive.
+    """
+    grey = _grey_image(grey)
+    true_uv = _corner_array(true_uv, "true_uv")
+    if not (np.isfinite(magnification) and magnification > 0):
+        raise ValueError(f"magnification: expected a positive finite number, found {magnification!r}")
+    box, scale = overlay_crop(grey.shape, true_uv, crop_margin_px, max_side)
+    x0, y0, x1, y1 = box
+    crop = scaled_crop(grey, box, scale)
+    figure = new_figure(figsize=(6.0, max(1.5, 6.0 * (y1 - y0) / (x1 - x0))))
+    ax = figure.add_axes((0.0, 0.0, 1.0, 1.0))
+    extent = (x0 - 0.5, x1 - 0.5, y1 - 0.5, y0 - 0.5)  # pixel centres at integer coordinates
+    ax.imshow(crop, cmap="gray", vmin=0, vmax=255, interpolation="none", extent=extent)
+    ring = {"markersize": 7, "markerfacecolor": "none", "markeredgewidth": 1.2}
+    ax.plot(*true_uv.T, "o", color=_TRUE_COLOUR, linestyle="none", label="true corner", **ring)
+    for (name, (origin_uv, residual_uv)), (colour, marker) in zip(sorted(detected.items()), _cycle_styles()):
+        origin_uv = _corner_array(origin_uv, f"detected[{name!r}] true positions")
+        residual_uv = _corner_array(residual_uv, f"detected[{name!r}] residuals")
+        found = origin_uv + residual_uv
+        ax.plot(*found.T, marker, color=colour, markersize=4, linestyle="none", label=literal(f"{name} detected"))
+        ax.plot(
+            *residual_arrows(origin_uv, residual_uv, magnification).T,
+            "-",
+            color=colour,
+            linewidth=1.0,
+            label=literal(f"{name} residual ×{magnification:g}"),
+        )
+    ax.set_xlim(extent[:2])
+    ax.set_ylim(extent[2:])
+    ax.set_axis_off()
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncols=3, frameon=False)
+    if title:
+        ax.set_title(literal(title), fontsize=9)
+    return figure, crop
+
+
+#: An item figure's image at most this many bytes as lossless grey PNG; above it, grey JPEG (quality
+#: :data:`JPEG_QUALITY`), said in the caption.
+IMAGE_BUDGET_BYTES = 40_000
+JPEG_QUALITY = 90
+_EMBEDDED_PNG = re.compile(r'data:image/png;base64,([A-Za-z0-9+/=\s]+)"')
+
+
+_DRAWING_TAG = re.compile(r"<(?:path|use) [^<>]*>")  # text content holds no unescaped "<": never a match
+_COORDINATES = re.compile(r'( (?:d|x|y)=")([^"]*)"')
+_LONG_NUMBER = re.compile(r"-?[0-9]+\.[0-9]{3,}")
+
+
+def compact_svg(svg_text: str, crop: np.ndarray) -> tuple[str, str]:
+    """:func:`compact_image`, and the coordinates of every ``<path>`` and ``<use>`` element (their ``d``, ``x``,
+    ``y`` attributes, in points) rounded to 0.01 pt; text is left as it is."""
+    svg_text, kind = compact_image(svg_text, crop)
+
+    def rounded(match: re.Match) -> str:
+        numbers = _LONG_NUMBER.sub(lambda number: f"{float(number.group()):.2f}", match.group(2))
+        return f'{match.group(1)}{numbers}"'
+
+    return _DRAWING_TAG.sub(lambda tag: _COORDINATES.sub(rounded, tag.group()), svg_text), kind
+
+
+def compact_image(svg_text: str, crop: np.ndarray) -> tuple[str, str]:
+    """``svg_text`` with its one embedded image (matplotlib's RGBA PNG of ``crop``) replaced by ``crop`` as
+    8-bit grey PNG, or grey JPEG where that PNG exceeds :data:`IMAGE_BUDGET_BYTES`; and the format used
+    ("png" or "jpeg"). Unchanged ("png") unless there is exactly one embedded image of ``crop``'s size."""
+    import cv2
+
+    found = _EMBEDDED_PNG.findall(svg_text)
+    if len(found) != 1:
+        return svg_text, "png"
+    embedded = cv2.imdecode(np.frombuffer(base64.b64decode("".join(found[0].split())), np.uint8), cv2.IMREAD_UNCHANGED)
+    if embedded is None or embedded.shape[:2] != crop.shape:
+        return svg_text, "png"
+    _, encoded = cv2.imencode(".png", crop, [cv2.IMWRITE_PNG_COMPRESSION, 9])
+    kind = "png"
+    if len(encoded) > IMAGE_BUDGET_BYTES:
+        _, encoded = cv2.imencode(".jpg", crop, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+        kind = "jpeg"
+    data = base64.b64encode(encoded.tobytes()).decode("ascii")
+    return _EMBEDDED_PNG.sub(lambda _: f'data:image/{kind};base64,{data}"', svg_text, count=1), kind
+
+
+def _cycle_styles():
+    while True:
+        yield from _DETECTOR_STYLES
+
+
+def _number(value, digits: int = 4) -> str:
+    """A cell: ``digits`` significant figures, "–" when missing."""
+    return "–" if value is None or not math.isfinite(value) else f"{value:.{digits}g}"
+
+
+def _truth_pose(rows: list[dict]) -> list[tuple[str, str]]:
+    """The truth pose of an item's rows: angle-axis (angle and Rodrigues vector in degrees), t in mm, tilt and
+    distance; "–" for what the rows do not hold."""
+    row = next((r for r in rows if r.get("true_rvec_x") is not None), rows[0] if rows else {})
+    rvec = [row.get(f"true_rvec_{k}") for k in "xyz"]
+    t = [row.get(f"true_t{k}_mm") for k in "xyz"]
+    if all(v is not None for v in rvec):
+        degrees = np.degrees(np.asarray(rvec, dtype=np.float64))
+        angle = float(np.linalg.norm(degrees))
+        rotation = f"{angle:.3f}°"
+        axis = "(" + ", ".join(f"{v:+.4f}" for v in degrees / angle) + ")" if angle > 0 else "– (no rotation)"
+        vector = "(" + ", ".join(f"{v:+.3f}" for v in degrees) + ")"
+    else:
+        rotation = axis = vector = "–"
+    translation = "(" + ", ".join(f"{v:+.2f}" for v in t) + ")" if all(v is not None for v in t) else "–"
+    return [
+        ("rotation angle", rotation),
+        ("rotation axis (unit, camera frame)", axis),
+        ("Rodrigues vector (°)", vector),
+        ("translation t (mm)", translation),
+        ("tilt", "–" if row.get("tilt_deg") is None else f"{row['tilt_deg']:.2f}°"),
+        ("distance", "–" if row.get("distance_mm") is None else f"{row['distance_mm']:.1f} mm"),
+    ]
+
+
+ESTIMATE_HEADER = ("detector", "estimator", "subset", "points", "ok", "δθ °", "Δt mm", "corner RMS px", "reason")
+
+
+def _estimate_table(rows: list[dict]) -> list[dict]:
+    """Every detector × estimator × subset row of an item: cells in :data:`ESTIMATE_HEADER`'s order, a failed
+    row's errors "–" (never 0) and its reason; a detection-only row (no estimator) as "(detection)"."""
+    order = {name: k for k, name in enumerate(SUBSETS)}
+    table = []
+    for r in sorted(
+        rows, key=lambda r: (r["detector"], r["estimator"], order.get(r["subset"], len(order)), r["subset"])
+    ):
+        scored = bool(r["ok"])
+        table.append(
+            {
+                "cells": [
+                    r["detector"],
+                    r["estimator"] or "(detection)",
+                    r["subset"] or "–",
+                    r["n_points"],
+                    "yes" if scored else "no",
+                    _number(r.get("rot_err_deg")) if scored else "–",
+                    _number(r.get("trans_err_mm")) if scored else "–",
+                    _number(r.get("corner_rms_px"), 3),
+                    r.get("reason") or ("" if scored else "failed (no reason recorded)"),
+                ],
+                "ok": scored,
+            }
+        )
+    return table
+
+
+def _detection(rows: list[dict], detected: dict[str, tuple[np.ndarray, np.ndarray]]) -> list[dict]:
+    """Per detector: its status (the rows' ``detect_status``, else the detection-only row's reason), the corners
+    with residuals in the corner file, and the corner RMS."""
+    table = []
+    for detector in sorted({r["detector"] for r in rows}):
+        mine = [r for r in rows if r["detector"] == detector]
+        status = next((r["detect_status"] for r in mine if r.get("detect_status")), "")
+        failed = next((r.get("reason") for r in mine if not r["estimator"] and not r["ok"]), "")
+        if not status:
+            status = f"failed: {failed}" if failed else "–"
+        table.append(
+            {
+                "detector": detector,
+                "status": status,
+                "reason": failed or "",
+                "corners": len(detected[detector][0]) if detector in detected else "–",
+                "rms": _number(next((r["corner_rms_px"] for r in mine if r.get("corner_rms_px") is not None), None), 3),
+            }
+        )
+    return table
+
+
+def _detected_corners(corners: dict[str, np.ndarray] | None, item: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The corner file's rows of ``item`` per detector: (true positions (K, 2), residuals (K, 2)), pixels."""
+    if corners is None:
+        return {}
+    mine = np.asarray(corners["item"]) == item
+    found = {}
+    for detector in sorted(set(np.asarray(corners["detector"])[mine])):
+        rows = mine & (np.asarray(corners["detector"]) == detector)
+        origin = np.column_stack([corners["u_true"][rows], corners["v_true"][rows]]).astype(np.float64)
+        residual = np.column_stack([corners["du"][rows], corners["dv"][rows]]).astype(np.float64)
+        found[detector] = (origin, residual)
+    return found
+
+
+def _figure_of(
+    item: str, image: str, dataset: Path | None, detected: dict, magnification: float | None
+) -> tuple[str, str, str, float | None]:
+    """The item figure as inline SVG and its image's format ("png", "jpeg"), or "" and why not; the
+    magnification used."""
+    if dataset is None:
+        return "", "", "no dataset folder given: the image needs the generated folder", None
+    image_path, why = inside(dataset, image)
+    if image_path is None:
+        return "", "", f"image not shown: {why}", None
+    truth_path, truth_why = inside(dataset, f"{item}.json")
+    if truth_path is None:
+        return "", "", f"image not shown: ground truth {truth_why}", None
+    from checkerpose.eval.items import read_image  # OpenCV only when an image is drawn
+
+    try:
+        grey = grey8(read_image(image_path))
+        true_uv = truth_corners(truth_path)
+    except (ReportError, ValueError) as error:
+        return "", "", f"image not shown: {error}", None
+    residuals = np.vstack([r for _, r in detected.values()]) if detected else np.empty((0, 2))
+    used = magnification if magnification is not None else magnification_for(residuals, true_uv)
+    try:
+        with svg_context():
+            figure, crop = item_figure(grey, true_uv, detected, used)
+            text, kind = compact_svg(svg(figure), crop)
+            return text, kind, "", used
+    except ValueError as error:
+        return "", "", f"image not shown: {image!r}: {error}", None
+
+
+def item_sections(
+    rows: list[dict],
+    corners: dict[str, np.ndarray] | None,
+    dataset: Path | None,
+    items: Sequence[str],
+    *,
+    magnification: float | None = None,
+) -> tuple[list[dict], list[str]]:
+    """One section per item of ``items`` (in that order) for ``_items.html.j2``, and notes on what could not be
+    shown.
+
+    Parameters
+    ----------
+    rows : list of dict
+        Result rows (:func:`~checkerpose.eval.results.read_results`).
+    corners : dict of arrays, optional
+        The run's corner residuals (:func:`~checkerpose.eval.results.read_corners`); None: no detected corners
+        drawn.
+    dataset : path, optional
+        The generated folder; images and truth files are read only from inside it. None: no figures.
+    items : sequence of str
+        The items to show (the report chooses which).
+    magnification : float, optional
+        Residual vectors drawn this many times their length; None: chosen per item
+        (:func:`magnification_for`). Stated in each caption.
+
+    Returns
+    -------
+    sections : list of dict
+        Keys: ``anchor`` (:func:`item_anchor`), ``item``, ``image`` (its name), ``figure`` (inline SVG or ""),
+        ``caption``, ``figure_note`` (why there is no figure, or ""), ``magnification`` (float or None),
+        ``pose`` (list of (label, value)), ``detection`` (list of dict: detector, status, reason, corners,
+        rms), ``header`` (:data:`ESTIMATE_HEADER`) and ``estimates`` (list of dict: cells, ok).
+    notes : list of str
+        ``"item <name>: <why>"`` for each figure or row set missing.
+    """
+    if magnification is not None and not (math.isfinite(magnification) and magnification > 0):
+        raise ValueError(f"magnification: expected a positive finite number or None, found {magnification!r}")
+    dataset = Path(dataset) if dataset is not None else None
+    by_item: dict[str, list[dict]] = {}
+    for row in rows:
+        by_item.setdefault(row["item"], []).append(row)
+    sections, notes = [], []
+    for item in items:
+        mine = by_item.get(item, [])
+        detected = _detected_corners(corners, item)
+        image = next((r["image"] for r in mine if r.get("image")), "")
+        if not mine:
+            figure, kind, why, used = "", "", "no result rows for this item", None
+        else:
+            figure, kind, why, used = _figure_of(item, image, dataset, detected, magnification)
+        if why:
+            notes.append(f"item {item}: {why}")
+        caption = ""
+        if figure and not detected:
+            caption = "Green rings: true corners. No detected corners (no corner residuals of this item)."
+        elif figure:
+            caption = (
+                f"Green rings: true corners; one marker and colour per detector: its detected corners; arrows: "
+                f"residuals (detected − true) magnified ×{used:g}."
+            )
+        if kind == "jpeg":
+            caption += " The image is JPEG-compressed to keep the page small."
+        sections.append(
+            {
+                "anchor": item_anchor(item),
+                "item": item,
+                "image": image,
+                "figure": figure,
+                "caption": caption,
+                "figure_note": why,
+                "magnification": used,
+                "pose": _truth_pose(mine) if mine else [],
+                "detection": _detection(mine, detected),
+                "header": ESTIMATE_HEADER,
+                "estimates": _estimate_table(mine),
+            }
+        )
+    return sections, notes
