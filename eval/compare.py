@@ -1,0 +1,804 @@
+"""A baseline run against a candidate run: each metric's change with its bootstrap confidence interval.
+
+:func:`compare_results` compares two sets of result rows (:func:`checkerpose.eval.results.read_results`) per
+detector × estimator × subset, metric by metric (:data:`METRICS`; lower is better for all of them):
+
+- **Paired** where both runs scored the same items (the usual case: one dataset, two versions of the
+  code): over the items in both runs, the difference of the means and its interval from the bootstrap of
+  the items (each resample draws items, and an item brings its baseline and its candidate value together,
+  as :func:`scipy.stats.bootstrap` does with ``paired=True``). Errors are compared over the items scored ok
+  in *both* runs (a failed estimate has no error); the failure rate over every item in both runs (an item
+  without an ok row for the combination failed there: its detection may have given no row at all).
+- **Unpaired** where the runs have no item in common (different datasets): each run resampled on its own
+  (``paired=False``), over each run's ok rows (errors) or items (failure rate), and a note saying so.
+
+The bootstrap resamples the *items* (the experimental unit): each of ``resamples`` resamples draws n items
+with replacement from the n of the universe (the items in both runs, or, unpaired, each run's), every item
+with its baseline and candidate rows, and every comparison's mean on it is its mean over the items it
+compares (a ratio: Σ count·value / Σ count). All comparisons share the resamples (one bootstrapped dataset
+per resample), as the same resampled items would serve every metric; each comparison's interval is then the
+percentile interval of its column — for a metric over every item exactly the paired bootstrap of the mean
+difference (:func:`scipy.stats.bootstrap` with ``paired=True``, ``method="percentile"``), computed as count
+matrices times value matrices, so two 100 000-row runs compare in about a second. A change is *significant*
+when its interval excludes 0 (``correction="none"``), or, with ``correction="holm"``, by Holm's step-down
+over all the comparisons at the family-wise level 1 − ``confidence`` (p-values from the bootstrap standard
+error, normal approximation). With ``m`` comparisons and no real change about (1 − ``confidence``) · m are
+flagged by chance without a correction.
+
+Degenerate comparisons give no interval and a note, never NaN and never an exception: no item scored in
+both runs, a single item, or no spread (the same difference on every item: then a non-zero difference on
+two or more items is a change, not noise, and is significant; a zero one is no change).
+
+:func:`comparison_section` reads the baseline file and returns what the report's partial
+``_comparison.html.j2`` renders: the headline sentences, a figure and the table's rows.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from checkerpose.eval.figures import PALETTE, literal, new_figure, svg, svg_context
+from checkerpose.eval.report_files import read_table
+from checkerpose.eval.results import read_results
+
+__all__ = [
+    "CORRECTIONS",
+    "METRICS",
+    "Change",
+    "Comparison",
+    "compare_results",
+    "comparison_section",
+]
+
+
+@dataclass(frozen=True)
+class Metric:
+    """One compared metric: the result column it averages (None: the failure rate), its label and unit."""
+
+    column: str | None
+    label: str
+    unit: str
+
+
+#: The compared metrics, in table order. Lower is better for all of them. ``corner_rms_px`` is a detector's
+#: (one value per item × detector): its changes carry estimator "" and subset "".
+METRICS: dict[str, Metric] = {
+    "mean_rot_err_deg": Metric("rot_err_deg", "mean δθ", "°"),
+    "mean_trans_err_mm": Metric("trans_err_mm", "mean ‖Δt‖", "mm"),
+    "failure_rate": Metric(None, "failure rate", ""),
+    "corner_rms_px": Metric("corner_rms_px", "corner RMS", "px"),
+}
+#: The ways of deciding significance (module docstring).
+CORRECTIONS = ("none", "holm")
+#: Bootstrap resamples × items held in memory at once.
+_BATCH_ELEMENTS = 4_000_000
+#: The figure draws at most this many combinations (the largest changes).
+FIGURE_ROWS = 40
+
+
+@dataclass(frozen=True)
+class Change:
+    """One metric of one detector × estimator × subset, baseline against candidate.
+
+    Attributes
+    ----------
+    detector, estimator, subset : str
+        The combination ("" estimator and subset for a detector's ``corner_rms_px``).
+    metric : str
+        A key of :data:`METRICS`.
+    baseline, candidate : float or None
+        The metric over the compared items (paired) or over each run's rows (unpaired); None without any.
+    delta : float or None
+        ``candidate − baseline`` (positive: worse).
+    low, high : float or None
+        The interval of ``delta`` at the comparison's confidence; None where there is none (see ``note``).
+    n_baseline, n_candidate : int
+        Values compared from each run (equal when paired).
+    paired : int
+        Items in common used for a paired interval (0: unpaired).
+    significant : bool
+        The change is not noise at the comparison's confidence (module docstring).
+    direction : str
+        ``"worse"`` or ``"better"`` for a significant change, ``"same"`` otherwise.
+    p_value : float or None
+        Two-sided, from the bootstrap standard error (normal approximation); None without an interval.
+    relative : float or None
+        ``delta / baseline`` (None where the baseline is 0 or missing).
+    note : str
+        Why there is no interval ("" where there is one).
+    """
+
+    detector: str
+    estimator: str
+    subset: str
+    metric: str
+    baseline: float | None
+    candidate: float | None
+    delta: float | None
+    low: float | None
+    high: float | None
+    n_baseline: int
+    n_candidate: int
+    paired: int
+    significant: bool
+    direction: str
+    p_value: float | None = None
+    relative: float | None = None
+    note: str = ""
+
+    @property
+    def key(self) -> tuple[str, str, str]:
+        return (self.detector, self.estimator, self.subset)
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """The comparison of two runs.
+
+    Attributes
+    ----------
+    changes : tuple of Change
+        Sorted by (detector, estimator, subset, metric order).
+    only_baseline, only_candidate : tuple of (detector, estimator, subset)
+        Combinations scored in one run only (not compared).
+    notes : tuple of str
+        Items not in common, unpaired comparisons, comparisons without an interval.
+    sentences : tuple of str
+        The headline in plain text.
+    confidence : float
+        Of every interval.
+    correction : str
+        How significance was decided (:data:`CORRECTIONS`).
+    """
+
+    changes: tuple[Change, ...]
+    only_baseline: tuple[tuple[str, str, str], ...]
+    only_candidate: tuple[tuple[str, str, str], ...]
+    notes: tuple[str, ...]
+    sentences: tuple[str, ...]
+    confidence: float = 0.95
+    correction: str = "none"
+
+    @property
+    def significant(self) -> tuple[Change, ...]:
+        return tuple(c for c in self.changes if c.significant)
+
+    @property
+    def tested(self) -> int:
+        """Comparisons with an interval: those that could be flagged by chance."""
+        return sum(1 for c in self.changes if c.low is not None)
+
+
+# ----------------------------------------------------------------------------------------------- the runs
+
+
+@dataclass
+class _Run:
+    items: set[str]
+    combos: dict[tuple[str, str, str], dict[str, dict]]  # (detector, estimator, subset) → item → row
+    corners: dict[str, dict[str, float]]  # detector → item → corner RMS (px)
+    run_ids: set[str]
+
+
+def _index(rows: list[dict]) -> _Run:
+    items: set[str] = set()
+    combos: dict[tuple[str, str, str], dict[str, dict]] = defaultdict(dict)
+    corners: dict[str, dict[str, float]] = defaultdict(dict)
+    run_ids: set[str] = set()
+    for row in rows:
+        items.add(row["item"])
+        run_ids.add(str(row.get("run_id") or ""))
+        if row["estimator"]:
+            combos[(row["detector"], row["estimator"], row["subset"])][row["item"]] = row
+        if row.get("corner_rms_px") is not None:
+            corners[row["detector"]].setdefault(row["item"], float(row["corner_rms_px"]))
+    return _Run(items, dict(combos), dict(corners), run_ids)
+
+
+@dataclass
+class _Samples:
+    """One metric of one combination in both runs, each run's values on its resampled items (its universe).
+
+    Paired, both universes are the items in both runs (sorted) and the masks equal; unpaired, each universe
+    is its run's items. ``baseline`` and ``candidate`` hold the values (0 where the mask is False: not
+    compared, e.g. an estimate not ok in both runs).
+    """
+
+    key: tuple[str, str, str]
+    metric: str
+    paired: bool
+    baseline: np.ndarray
+    candidate: np.ndarray
+    baseline_mask: np.ndarray
+    candidate_mask: np.ndarray
+
+    def compared(self, side: str) -> np.ndarray:
+        """The values compared of ``side`` ("baseline" or "candidate")."""
+        return getattr(self, side)[getattr(self, f"{side}_mask")]
+
+
+def _error(row: dict | None, column: str) -> float | None:
+    if row is None or not row["ok"]:
+        return None
+    value = row.get(column)
+    return None if value is None else float(value)
+
+
+def _failed(row: dict | None) -> float:
+    return 0.0 if row is not None and row["ok"] else 1.0
+
+
+def _vector(values: list[float | None]) -> tuple[np.ndarray, np.ndarray]:
+    """Values (None: not compared) as an array (0 where None) and its mask."""
+    mask = np.array([v is not None for v in values], dtype=bool)
+    return np.array([0.0 if v is None else v for v in values], dtype=np.float64), mask
+
+
+def _metric_values(metric: str, rows: dict[str, dict], universe: list[str]) -> list[float | None]:
+    """One run's values of ``metric`` (not ``corner_rms_px``) on the items of ``universe``."""
+    column = METRICS[metric].column
+    if column is None:  # the failure rate: every item, a missing row failed
+        return [_failed(rows.get(item)) for item in universe]
+    return [_error(rows.get(item), column) for item in universe]
+
+
+def _samples(key, metric, base_values, cand_values, paired: bool) -> _Samples:
+    baseline, baseline_mask = _vector(base_values)
+    candidate, candidate_mask = _vector(cand_values)
+    if paired:  # compared where both runs have a value
+        baseline_mask = candidate_mask = baseline_mask & candidate_mask
+        baseline, candidate = baseline * baseline_mask, candidate * candidate_mask
+    return _Samples(key, metric, paired, baseline, candidate, baseline_mask, candidate_mask)
+
+
+def _all_samples(base: _Run, cand: _Run, common: list[str]) -> list[_Samples]:
+    """Every comparison of the combinations and detectors of both runs: paired over ``common`` if any."""
+    paired = bool(common)
+    base_universe = common if paired else sorted(base.items)
+    cand_universe = common if paired else sorted(cand.items)
+    samples = []
+    for key in sorted(base.combos.keys() & cand.combos.keys()):
+        for metric in METRICS:
+            if metric != "corner_rms_px":
+                base_values = _metric_values(metric, base.combos[key], base_universe)
+                cand_values = _metric_values(metric, cand.combos[key], cand_universe)
+                samples.append(_samples(key, metric, base_values, cand_values, paired))
+    for detector in sorted(base.corners.keys() & cand.corners.keys()):
+        base_values = [base.corners[detector].get(item) for item in base_universe]
+        cand_values = [cand.corners[detector].get(item) for item in cand_universe]
+        samples.append(_samples((detector, "", ""), "corner_rms_px", base_values, cand_values, paired))
+    return samples
+
+
+# ----------------------------------------------------------------------------------------------- statistics
+
+
+def _resampled_means(values: np.ndarray, masks: np.ndarray, rng: np.random.Generator, resamples: int) -> np.ndarray:
+    """The bootstrap of the items: on each resample (n items drawn with replacement from the n of the
+    universe), every column's mean over its masked items.
+
+    Parameters
+    ----------
+    values, masks : ndarray, shape (n, k)
+        Each column's values on the universe's items (0 where masked out) and its mask (1.0 or 0.0).
+    rng : numpy.random.Generator
+    resamples : int
+
+    Returns
+    -------
+    ndarray, shape (resamples, k)
+        NaN where a resample drew none of a column's items.
+    """
+    n = len(values)
+    out = np.empty((resamples, values.shape[1]))
+    step = max(1, _BATCH_ELEMENTS // n)
+    for start in range(0, resamples, step):
+        size = min(step, resamples - start)
+        draws = rng.integers(0, n, size=(size, n)) + (np.arange(size) * n)[:, None]
+        counts = np.bincount(draws.ravel(), minlength=size * n).reshape(size, n).astype(np.float64)
+        total, count = counts @ (values * masks), counts @ masks  # per resample: Σ weight·value, Σ weight
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[start : start + size] = np.where(count > 0, total / np.where(count > 0, count, 1.0), np.nan)
+    return out
+
+
+def _bootstrap_deltas(samples: list[_Samples], seed: int, resamples: int) -> np.ndarray:
+    """The bootstrap distribution of every sample's delta, shape (resamples, len(samples)) (NaN where a
+    resample drew none of its compared items). All are paired (one universe, the items resampled with both
+    runs' values) or all unpaired (each run's universe resampled on its own)."""
+    base_rng, cand_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
+    masks_b = np.stack([s.baseline_mask for s in samples], axis=1).astype(np.float64)
+    if samples[0].paired:
+        differences = np.stack([s.candidate - s.baseline for s in samples], axis=1)
+        return _resampled_means(differences, masks_b, base_rng, resamples)
+    masks_c = np.stack([s.candidate_mask for s in samples], axis=1).astype(np.float64)
+    baseline = _resampled_means(np.stack([s.baseline for s in samples], axis=1), masks_b, base_rng, resamples)
+    candidate = _resampled_means(np.stack([s.candidate for s in samples], axis=1), masks_c, cand_rng, resamples)
+    return candidate - baseline
+
+
+def _interval(distribution: np.ndarray, confidence: float) -> tuple[float, float, float] | None:
+    """The percentile interval and standard error of one bootstrap distribution; None where more than a
+    tenth of the resamples drew none of the compared items."""
+    finite = distribution[np.isfinite(distribution)]
+    if len(finite) < 0.9 * len(distribution):
+        return None
+    tail = (1 - confidence) / 2 * 100
+    low, high = np.percentile(finite, [tail, 100 - tail])
+    return float(low), float(high), float(np.std(finite, ddof=1))
+
+
+def _p_value(delta: float, standard_error: float) -> float:
+    """Two-sided p-value of ``delta`` from its standard error (normal approximation)."""
+    return math.erfc(abs(delta) / standard_error / math.sqrt(2))
+
+
+def _holm(p_values: list[float], alpha: float) -> list[bool]:
+    """Holm's step-down: which hypotheses are rejected at family-wise level ``alpha``."""
+    order = sorted(range(len(p_values)), key=lambda i: p_values[i])
+    rejected = [False] * len(p_values)
+    m = len(p_values)
+    for rank, index in enumerate(order):
+        if p_values[index] > alpha / (m - rank):
+            break
+        rejected[index] = True
+    return rejected
+
+
+def _constant(values: np.ndarray, *scales: np.ndarray) -> bool:
+    """Whether ``values`` are all the same up to rounding (1e-12 of the largest magnitude in ``scales``)."""
+    scale = max(float(np.max(np.abs(x))) for x in scales)
+    return float(np.ptp(values)) <= 1e-12 * scale
+
+
+def _degenerate(s: _Samples) -> tuple[str, bool] | None:
+    """Why ``s`` has no interval and whether a non-zero difference is still a change; None if it has one."""
+    b, c = s.compared("baseline"), s.compared("candidate")
+    if not len(b) or not len(c):
+        return ("no item scored ok in both runs" if s.paired else "no value in one of the runs"), False
+    if s.paired:
+        if len(b) < 2:
+            return "a single item in common", False
+        if _constant(c - b, b, c):
+            return "the same difference on every item (no spread)", True
+        return None
+    if len(b) < 2 or len(c) < 2:
+        return "a single value in one of the runs", False
+    if _constant(b, b, c) and _constant(c, b, c):
+        return "every value the same within each run (no spread)", True
+    return None
+
+
+def _finite(value) -> float | None:
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def compare_results(
+    baseline_rows: list[dict],
+    candidate_rows: list[dict],
+    *,
+    seed: int = 0,
+    resamples: int = 2000,
+    confidence: float = 0.95,
+    correction: str = "none",
+) -> Comparison:
+    """Compare two runs' result rows per detector × estimator × subset and metric (module docstring).
+
+    Parameters
+    ----------
+    baseline_rows, candidate_rows : list of dict
+        Rows as :func:`checkerpose.eval.results.read_results` returns them.
+    seed : int
+        Of the bootstrap (each comparison draws from its own stream derived from the seed and its key).
+    resamples : int
+        Bootstrap resamples per comparison (≥ 100).
+    confidence : float
+        Of every interval, in (0, 1).
+    correction : str
+        ``"none"`` (significant: the interval excludes 0) or ``"holm"`` (Holm's step-down across all
+        comparisons at family-wise level 1 − ``confidence``).
+
+    Returns
+    -------
+    Comparison
+
+    Raises
+    ------
+    ValueError
+        ``resamples``, ``confidence`` or ``correction`` out of range (a programming error, not the data's).
+    """
+    if not (isinstance(resamples, int) and resamples >= 100):
+        raise ValueError(f"resamples: expected an integer ≥ 100, found {resamples!r}")
+    if not (0 < confidence < 1):
+        raise ValueError(f"confidence: expected a number in (0, 1), found {confidence!r}")
+    if correction not in CORRECTIONS:
+        raise ValueError(f"correction: expected one of {list(CORRECTIONS)}, found {correction!r}")
+    base, cand = _index(baseline_rows), _index(candidate_rows)
+    common = sorted(base.items & cand.items)
+    samples = _all_samples(base, cand, common)
+    only_baseline = tuple(sorted(base.combos.keys() - cand.combos.keys()))
+    only_candidate = tuple(sorted(cand.combos.keys() - base.combos.keys()))
+
+    problems = [_degenerate(s) for s in samples]
+    bootstrapped = [index for index, problem in enumerate(problems) if problem is None]
+    intervals: dict[int, tuple[float, float, float] | None] = {}
+    if bootstrapped:  # one bootstrap of the items for all: each comparison's columns of the same resamples
+        distributions = _bootstrap_deltas([samples[i] for i in bootstrapped], seed, resamples)
+        for column, index in enumerate(bootstrapped):
+            intervals[index] = _interval(distributions[:, column], confidence)
+    changes = [_change(s, problems[i], intervals.get(i)) for i, s in enumerate(samples)]
+    if correction == "holm":
+        tested = [i for i, change in enumerate(changes) if change.p_value is not None]
+        rejected = _holm([changes[i].p_value for i in tested], 1 - confidence)
+        flags = dict(zip(tested, rejected))
+        changes = [_replace(change, significant=flags.get(i, False)) for i, change in enumerate(changes)]
+    order = {metric: k for k, metric in enumerate(METRICS)}
+    changes = sorted(
+        (_replace(change, direction=_direction(change)) for change in changes),
+        key=lambda c: (c.key, order[c.metric]),
+    )
+
+    notes = _item_notes(base, cand, common) + _degenerate_notes(changes)
+    if base.run_ids == cand.run_ids and base.run_ids != {""} and baseline_rows:
+        notes.append(f"Both files are the same run (run_id {', '.join(sorted(base.run_ids))}).")
+    comparison = Comparison(tuple(changes), only_baseline, only_candidate, tuple(notes), (), confidence, correction)
+    return _replace(comparison, sentences=tuple(_sentences(comparison)))
+
+
+def _change(s: _Samples, problem: tuple[str, bool] | None, interval: tuple[float, float, float] | None) -> Change:
+    """The :class:`Change` of one comparison, its significance without a correction."""
+    compared_b, compared_c = s.compared("baseline"), s.compared("candidate")
+    b = _finite(np.mean(compared_b)) if len(compared_b) else None
+    c = _finite(np.mean(compared_c)) if len(compared_c) else None
+    delta = None if b is None or c is None else c - b
+    low = high = p_value = None
+    note, significant = "", False
+    if problem is not None:
+        note, still_a_change = problem
+        if still_a_change and delta == 0:
+            note = "identical in both runs"
+        elif still_a_change and delta:
+            significant, p_value = True, 0.0  # the same non-zero difference on every item: a change
+    elif interval is None:
+        note = "too few items compared for an interval (most resamples draw none of them)"
+    else:
+        low, high, error = interval
+        if error > 0:
+            significant, p_value = not (low <= 0 <= high), _p_value(delta, error)
+        else:
+            low = high = None
+            note = "no spread in the bootstrap"
+    return Change(
+        *s.key,
+        s.metric,
+        b,
+        c,
+        delta,
+        low,
+        high,
+        n_baseline=len(compared_b),
+        n_candidate=len(compared_c),
+        paired=len(compared_b) if s.paired else 0,
+        significant=significant,
+        direction="same",
+        p_value=p_value,
+        relative=delta / b if delta is not None and b else None,
+        note=note,
+    )
+
+
+def _replace(instance, **changes):
+    from dataclasses import replace
+
+    return replace(instance, **changes)
+
+
+def _direction(change: Change) -> str:
+    if not change.significant or change.delta is None or change.delta == 0:
+        return "same"
+    return "worse" if change.delta > 0 else "better"
+
+
+def _names(keys, limit: int = 3) -> str:
+    shown = ", ".join(" × ".join(part for part in key if part) for key in list(keys)[:limit])
+    return shown + (f" and {len(keys) - limit} more" if len(keys) > limit else "")
+
+
+def _item_notes(base: _Run, cand: _Run, common: list[str]) -> list[str]:
+    notes = []
+    if not common and base.items and cand.items:
+        notes.append(
+            "The runs have no item in common (different datasets?): each comparison is unpaired, every run "
+            "resampled on its own, so the intervals are wider than a paired comparison's would be."
+        )
+    elif common:
+        only_b, only_c = len(base.items - cand.items), len(cand.items - base.items)
+        if only_b or only_c:
+            notes.append(
+                f"{only_b} item(s) only in the baseline and {only_c} only in the candidate are not compared; the "
+                f"comparison is paired over the {len(common)} items in both."
+            )
+    if not base.items:
+        notes.append("The baseline has no result rows.")
+    if not cand.items:
+        notes.append("The candidate has no result rows.")
+    return notes
+
+
+def _degenerate_notes(changes: list[Change]) -> list[str]:
+    by_reason: dict[str, list[Change]] = defaultdict(list)
+    for change in changes:
+        if change.note:
+            by_reason[change.note].append(change)
+    notes = []
+    for reason, group in sorted(by_reason.items()):
+        if reason == "identical in both runs":
+            continue  # nothing to say beyond the zero delta
+        shown = _names([(*c.key, METRICS[c.metric].label) for c in group])
+        notes.append(f"No interval for {len(group)} comparison(s), {reason}: {shown}.")
+    return notes
+
+
+# ----------------------------------------------------------------------------------------------- words
+
+
+def _percent(fraction: float) -> str:
+    """0.95 as "95 %"."""
+    return f"{fraction * 100:.3g} %"
+
+
+def _number(value: float | None, metric: str, signed: bool = False) -> str:
+    if value is None:
+        return "—"
+    if metric == "failure_rate":
+        return f"{value * 100:+.2f} pp" if signed else f"{value * 100:.2f} %"
+    return f"{value:+.4g}" if signed else f"{value:.4g}"
+
+
+def _unit(metric: str) -> str:
+    unit = METRICS[metric].unit
+    return "" if not unit else unit if unit == "°" else f" {unit}"
+
+
+def _describe(change: Change, confidence: float) -> str:
+    name = " × ".join(part for part in change.key if part)
+    unit = "" if change.metric == "failure_rate" else _unit(change.metric)
+    text = (
+        f"{name}: {METRICS[change.metric].label} {_number(change.baseline, change.metric)}{unit} → "
+        f"{_number(change.candidate, change.metric)}{unit} ({_number(change.delta, change.metric, True)}{unit}"
+    )
+    if change.relative is not None and change.metric != "failure_rate":
+        text += f", {change.relative * 100:+.1f} %"
+    if change.low is not None:
+        text += (
+            f"; {_percent(confidence)} CI {_number(change.low, change.metric, True)} to "
+            f"{_number(change.high, change.metric, True)}{unit}"
+        )
+    return text + ")"
+
+
+def _size(change: Change) -> float:
+    """How large a change is, for ranking changes of different units: relative, a change from 0 first."""
+    if change.relative is not None:
+        return abs(change.relative)
+    return math.inf if change.delta else 0.0
+
+
+def _sentences(comparison: Comparison) -> list[str]:
+    changes, confidence = comparison.changes, comparison.confidence
+    combos = len({c.key for c in changes if c.estimator})
+    significant = comparison.significant
+    worse = [c for c in significant if c.direction == "worse"]
+    better = [c for c in significant if c.direction == "better"]
+    sentences = []
+    if not changes:
+        sentences.append("Nothing to compare: the runs share no detector × estimator × subset.")
+    else:
+        tested = comparison.tested
+        if comparison.correction == "holm":
+            chance = (
+                f"; Holm's correction keeps the chance of any false flag among them below {_percent(1 - confidence)}"
+            )
+        elif tested:
+            chance = (
+                f"; with no real change about {_percent(1 - confidence)} of the {tested} with an interval "
+                f"(≈ {(1 - confidence) * tested:.1f}) would be flagged by chance"
+            )
+        else:
+            chance = ""
+        scope = f"{len(changes)} comparisons of {combos} detector × estimator × subset combinations"
+        if significant:
+            sentences.append(
+                f"{len(significant)} significant change(s) in {scope}: {len(worse)} worse, {len(better)} "
+                f"better{chance}."
+            )
+        elif tested:
+            sentences.append(
+                f"No significant change in {scope} (every {_percent(confidence)} interval of candidate − baseline "
+                f"contains 0){chance}."
+            )
+        elif all(c.delta == 0 for c in changes):
+            sentences.append(f"No change in {scope}: the two runs' values are identical.")
+        else:
+            sentences.append(f"No significant change in {scope}; none has an interval (see the notes).")
+    if worse:
+        sentences.append("Largest worse: " + _describe(max(worse, key=_size), confidence) + ".")
+    if better:
+        sentences.append("Largest better: " + _describe(max(better, key=_size), confidence) + ".")
+    for keys, where in ((comparison.only_baseline, "baseline"), (comparison.only_candidate, "candidate")):
+        if keys:
+            sentences.append(f"{len(keys)} combination(s) only in the {where}, not compared: {_names(keys)}.")
+    return sentences
+
+
+# ----------------------------------------------------------------------------------------------- the section
+
+_SYMBOLS = {"worse": "▲", "better": "▼", "same": ""}
+_COLOURS = {"worse": PALETTE[5], "better": PALETTE[4], "same": "#777777"}  # vermillion, blue, grey
+_MARKERS = {"worse": "^", "better": "v", "same": "o"}
+
+
+def _figure(comparison: Comparison) -> tuple[str, str]:
+    """The deltas of mean δθ with their intervals as inline SVG, and a caption ("" and a reason if none)."""
+    shown = [c for c in comparison.changes if c.metric == "mean_rot_err_deg" and c.delta is not None]
+    if not shown:
+        return "", "No mean δθ to compare in both runs."
+    caption = ""
+    if len(shown) > FIGURE_ROWS:
+        caption = f"The {FIGURE_ROWS} largest of {len(shown)} changes of mean δθ are drawn; the table has all."
+        shown = sorted(shown, key=lambda c: -abs(c.delta))[:FIGURE_ROWS]
+    shown = shown[::-1]  # the first at the top
+    worse = sum(c.direction == "worse" for c in shown)
+    better = sum(c.direction == "better" for c in shown)
+    if worse or better:
+        title = f"mean δθ: {worse} of {len(shown)} combinations significantly worse, {better} better"
+    else:
+        title = f"mean δθ: no significant change in {len(shown)} combinations"
+    with svg_context():
+        figure = new_figure(figsize=(7.0, 1.2 + 0.24 * len(shown)))
+        ax = figure.add_subplot()
+        ax.axvline(0.0, color="#000000", linewidth=0.8)
+        for y, change in enumerate(shown):
+            colour, marker = _COLOURS[change.direction], _MARKERS[change.direction]
+            if change.low is not None:
+                ax.plot([change.low, change.high], [y, y], color=colour, linewidth=1.6, solid_capstyle="butt")
+            ax.plot(
+                [change.delta],
+                [y],
+                marker=marker,
+                markersize=7,
+                color=colour,
+                markerfacecolor=colour if change.low is not None else "white",
+                linestyle="none",
+            )
+        ax.set_yticks(range(len(shown)))
+        ax.set_yticklabels([literal(" × ".join(c.key)) for c in shown], fontsize=8)
+        ax.set_ylim(-0.7, len(shown) - 0.3)
+        ax.set_xlabel(f"candidate − baseline, mean δθ (°), {_percent(comparison.confidence)} interval")
+        ax.set_title(literal(title), fontsize=10)
+        ax.grid(axis="x", color="#dddddd", linewidth=0.6)
+        handles = [
+            ax.plot([], [], marker=_MARKERS[d], color=_COLOURS[d], linestyle="none", label=label)[0]
+            for d, label in (("worse", "worse"), ("better", "better"), ("same", "no significant change"))
+        ]
+        ax.legend(handles=handles, fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
+        figure.tight_layout()
+        return svg(figure), caption
+
+
+def _cells(change: Change) -> dict:
+    unit = METRICS[change.metric].unit
+    ci = (
+        f"[{_number(change.low, change.metric, True)}, {_number(change.high, change.metric, True)}]"
+        if change.low is not None
+        else "—"
+    )
+    n = f"{change.paired} paired" if change.paired else f"{change.n_baseline} / {change.n_candidate} unpaired"
+    return {
+        "detector": change.detector,
+        "estimator": change.estimator or "—",
+        "subset": change.subset or "—",
+        "metric": METRICS[change.metric].label + (f" ({unit})" if unit else ""),
+        "baseline": _number(change.baseline, change.metric),
+        "candidate": _number(change.candidate, change.metric),
+        "delta": _number(change.delta, change.metric, True),
+        "ci": ci,
+        "n": n,
+        "css": change.direction if change.direction != "same" else "",
+        "symbol": _SYMBOLS[change.direction],
+        "note": change.note,
+        "data": {
+            "metric": change.metric,
+            "baseline": "" if change.baseline is None else repr(change.baseline),
+            "candidate": "" if change.candidate is None else repr(change.candidate),
+            "delta": "" if change.delta is None else repr(change.delta),
+            "low": "" if change.low is None else repr(change.low),
+            "high": "" if change.high is None else repr(change.high),
+            "significant": "true" if change.significant else "false",
+            "direction": change.direction,
+        },
+    }
+
+
+def _meaning(comparison: Comparison) -> str:
+    level, tested, alpha = _percent(comparison.confidence), comparison.tested, 1 - comparison.confidence
+    text = (
+        f"Each interval is a {level} bootstrap interval of candidate − baseline: paired over the items both runs "
+        f"scored (errors over the items ok in both), unpaired where the runs share no item. Lower is better for "
+        f"every metric: ▲ worse, ▼ better. "
+    )
+    if comparison.correction == "holm":
+        return text + (
+            f"A change is significant by Holm's step-down over all {comparison.tested} comparisons (family-wise "
+            f"error below {_percent(1 - comparison.confidence)}); an interval may exclude 0 without being flagged."
+        )
+    return text + (
+        f"A change is significant when its interval excludes 0. With {tested} comparisons with an interval and no "
+        f"real change, about {_percent(alpha)} of them (≈ {alpha * tested:.1f}) would be flagged by chance: a lone "
+        f"small flag may be noise."
+    )
+
+
+def comparison_section(
+    baseline_path: Path | str,
+    candidate_rows: list[dict],
+    candidate_name: str,
+    *,
+    seed: int = 0,
+    resamples: int = 2000,
+    confidence: float = 0.95,
+    correction: str = "none",
+) -> dict:
+    """What the partial ``_comparison.html.j2`` renders (its variable ``comparison``).
+
+    Parameters
+    ----------
+    baseline_path : path
+        The baseline's results file (read and checked as :func:`~checkerpose.eval.results.read_results`).
+    candidate_rows : list of dict
+        The report's rows.
+    candidate_name : str
+        How the candidate is named (its file's name).
+    seed, resamples, confidence, correction
+        As :func:`compare_results`.
+
+    Returns
+    -------
+    dict
+        ``baseline_name``, ``candidate_name``, ``sentences``, ``meaning`` (what significant means), ``figure``
+        (inline SVG, "" if none), ``figure_caption``, ``rows`` (the table's: ``cells``… see :func:`_cells`;
+        worse first, then better, then the rest), ``notes``, ``n_significant``, ``comparison`` (the
+        :class:`Comparison`).
+
+    Raises
+    ------
+    checkerpose.eval.report_files.ReportError
+        The baseline file is missing or not a results file (the message names it).
+    """
+    baseline_path = Path(baseline_path)
+    baseline_rows = read_table(read_results, baseline_path)
+    comparison = compare_results(
+        baseline_rows, candidate_rows, seed=seed, resamples=resamples, confidence=confidence, correction=correction
+    )
+    figure, caption = _figure(comparison)
+    order = {"worse": 0, "better": 1, "same": 2}
+    rows = [_cells(c) for c in sorted(comparison.changes, key=lambda c: order[c.direction])]
+    return {
+        "baseline_name": baseline_path.name,
+        "candidate_name": str(candidate_name),
+        "sentences": list(comparison.sentences),
+        "meaning": _meaning(comparison),
+        "figure": figure,
+        "figure_caption": caption,
+        "rows": rows,
+        "notes": list(comparison.notes),
+        "n_significant": len(comparison.significant),
+        "confidence_label": _percent(confidence),
+        "comparison": comparison,
+    }

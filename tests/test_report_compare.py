@@ -1,0 +1,372 @@
+"""The report's baseline-vs-candidate comparison (checkerpose.eval.compare and its partial): deltas and
+intervals against independent references (numpy's means, scipy's t and Welch intervals, scipy's bootstrap),
+the chance rate of false flags, degenerate data, bad baseline files and hostile names.
+
+Rows are synthetic (the true change is known); nothing is rendered but the partial.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import time
+from html.parser import HTMLParser
+
+import numpy as np
+import pytest
+from jinja2 import Environment, PackageLoader, select_autoescape
+from scipy import stats
+
+from checkerpose.eval.compare import compare_results, comparison_section
+from checkerpose.eval.report_files import ReportError
+from checkerpose.eval.results import read_results, write_results
+
+HOSTILE = '<script>alert("pwned")</script>'
+
+
+def make_rows(
+    rot: np.ndarray,
+    *,
+    items: list[str] | None = None,
+    ok: np.ndarray | None = None,
+    detector: str = "classic",
+    estimator: str = "perspective",
+    subset: str = "all",
+    corner_rms: np.ndarray | None = None,
+    run_id: str = "",
+) -> list[dict]:
+    """Result rows (as read_results types them) of one combination: δθ ``rot`` (deg), ‖Δt‖ = 10·δθ mm."""
+    items = items or [f"{k:06d}" for k in range(len(rot))]
+    ok = np.ones(len(rot), dtype=bool) if ok is None else ok
+    rows = []
+    for k, item in enumerate(items):
+        good = bool(ok[k])
+        rows.append(
+            {
+                "item": item,
+                "detector": detector,
+                "estimator": estimator,
+                "subset": subset,
+                "n_points": 56,
+                "ok": good,
+                "reason": "" if good else "made up",
+                "rot_err_deg": float(rot[k]) if good else None,
+                "trans_err_mm": float(10 * rot[k]) if good else None,
+                "corner_rms_px": None if corner_rms is None else float(corner_rms[k]),
+                "run_id": run_id,
+            }
+        )
+    return rows
+
+
+def change(comparison, metric: str, key=("classic", "perspective", "all")):
+    (found,) = [c for c in comparison.changes if c.metric == metric and c.key == tuple(key)]
+    return found
+
+
+def numbers(comparison) -> list[float]:
+    return [
+        value
+        for c in comparison.changes
+        for value in (c.baseline, c.candidate, c.delta, c.low, c.high, c.p_value, c.relative)
+        if value is not None
+    ]
+
+
+# ----------------------------------------------------------------------------------------------- paired
+
+
+def test_a_known_shift_on_paired_items_is_significant_worse_with_the_t_interval():
+    """+0.01° on 400 paired items, noise 0.02° per item: delta is numpy's mean difference (1e-12); the
+    bootstrap's percentile interval is within 10 % of its width of the t-interval of the paired differences
+    (the two differ by Monte Carlo noise, ~1.5 % of the width at 2000 resamples, and z/t·√((n−1)/n), 0.3 %:
+    the tolerance is 5× what they explain)."""
+    rng = np.random.default_rng(11)
+    base = rng.gamma(2.0, 0.05, 400)
+    cand = base + 0.01 + rng.normal(0, 0.02, 400)
+    comparison = compare_results(make_rows(base), make_rows(cand), seed=3)
+    rot = change(comparison, "mean_rot_err_deg")
+    assert rot.significant and rot.direction == "worse" and rot.paired == 400
+    assert rot.delta == pytest.approx(np.mean(cand) - np.mean(base), abs=1e-12)
+    assert rot.baseline == pytest.approx(np.mean(base), abs=1e-12)
+    difference = cand - base
+    t_low, t_high = stats.t.interval(0.95, 399, loc=difference.mean(), scale=stats.sem(difference))
+    width = t_high - t_low
+    assert abs(rot.low - t_low) < 0.1 * width and abs(rot.high - t_high) < 0.1 * width
+    # and scipy's own paired bootstrap (another draw of the same distribution)
+    reference = stats.bootstrap(
+        (cand, base),
+        lambda c, b, axis: np.mean(c, axis=axis) - np.mean(b, axis=axis),
+        paired=True,
+        method="percentile",
+        n_resamples=4000,
+        rng=np.random.default_rng(5),
+    ).confidence_interval
+    assert abs(rot.low - reference.low) < 0.1 * width and abs(rot.high - reference.high) < 0.1 * width
+    assert comparison.sentences[0].startswith("2 significant change(s)")  # δθ and ‖Δt‖ (10·δθ here)
+    assert comparison.sentences[1].startswith("Largest worse: classic × perspective × all: mean")
+
+
+def test_identical_runs_give_exact_zero_deltas_and_no_change():
+    rng = np.random.default_rng(1)
+    rows = make_rows(rng.gamma(2.0, 0.05, 50), ok=rng.random(50) > 0.1, corner_rms=rng.uniform(0.05, 0.1, 50))
+    comparison = compare_results(rows, [dict(r) for r in rows])
+    assert {c.metric for c in comparison.changes} == {
+        "mean_rot_err_deg",
+        "mean_trans_err_mm",
+        "failure_rate",
+        "corner_rms_px",
+    }
+    assert all(c.delta == 0.0 and not c.significant and c.direction == "same" for c in comparison.changes)
+    assert "identical" in comparison.sentences[0] and not comparison.notes
+
+
+def test_the_candidate_file_as_its_own_baseline_is_no_change(tmp_path):
+    rows = make_rows(np.random.default_rng(2).gamma(2.0, 0.05, 30))
+    path = tmp_path / "results.csv"
+    write_results(rows, path, corner_rows=[])
+    section = comparison_section(path, read_results(path), "results.csv")
+    assert section["n_significant"] == 0
+    assert all(float(row["data"]["delta"]) == 0.0 for row in section["rows"])
+    assert any("same run" in note for note in section["notes"])
+
+
+def test_a_combination_in_one_run_only_is_listed_not_compared():
+    rot = np.random.default_rng(3).gamma(2.0, 0.05, 20)
+    base = make_rows(rot) + make_rows(rot, estimator="church")
+    cand = make_rows(rot) + make_rows(rot, detector="sb")
+    comparison = compare_results(base, cand)
+    assert comparison.only_baseline == (("classic", "church", "all"),)
+    assert comparison.only_candidate == (("sb", "perspective", "all"),)
+    assert {c.key for c in comparison.changes} == {("classic", "perspective", "all")}
+    assert any("only in the baseline" in s and "classic × church × all" in s for s in comparison.sentences)
+    assert any("only in the candidate" in s and "sb × perspective × all" in s for s in comparison.sentences)
+
+
+def test_items_in_one_run_only_are_left_out_of_the_paired_comparison_and_noted():
+    rng = np.random.default_rng(4)
+    rot = rng.gamma(2.0, 0.05, 60)
+    names = [f"{k:06d}" for k in range(60)]
+    base = make_rows(rot[:50], items=names[:50])
+    cand = make_rows(rot[10:] + 0.001 * rng.normal(size=50), items=names[10:])
+    rot_change = change(compare_results(base, cand), "mean_rot_err_deg")
+    assert rot_change.paired == 40
+    assert rot_change.baseline == pytest.approx(np.mean(rot[10:50]), abs=1e-12)
+    assert any(
+        "10 item(s) only in the baseline and 10 only in the candidate" in n for n in compare_results(base, cand).notes
+    )
+
+
+# ----------------------------------------------------------------------------------------------- unpaired
+
+
+def test_disjoint_items_are_compared_unpaired_with_welchs_interval_and_a_note():
+    """Different datasets: each run resampled on its own; the percentile interval is within 10 % of its width
+    of Welch's t-interval (scipy) of the difference of the means."""
+    rng = np.random.default_rng(6)
+    base, cand = rng.normal(0.10, 0.02, 300), rng.normal(0.11, 0.03, 200)
+    comparison = compare_results(
+        make_rows(base, items=[f"a{k}" for k in range(300)]), make_rows(cand, items=[f"b{k}" for k in range(200)])
+    )
+    rot = change(comparison, "mean_rot_err_deg")
+    assert rot.paired == 0 and (rot.n_baseline, rot.n_candidate) == (300, 200)
+    assert rot.delta == pytest.approx(cand.mean() - base.mean(), abs=1e-12)
+    welch = stats.ttest_ind(cand, base, equal_var=False).confidence_interval(0.95)
+    width = welch.high - welch.low
+    assert abs(rot.low - welch.low) < 0.1 * width and abs(rot.high - welch.high) < 0.1 * width
+    assert rot.significant and rot.direction == "worse"
+    assert any("no item in common" in note and "unpaired" in note for note in comparison.notes)
+
+
+# ----------------------------------------------------------------------------------------------- chance
+
+
+def test_with_no_true_change_about_five_percent_are_flagged_and_holm_flags_almost_none():
+    """400 combinations of 100 paired items, the candidate the baseline plus zero-mean noise: the number
+    flagged is inside the 99.9 % binomial band of 400 trials at 5 % (scipy); Holm's correction keeps the
+    family-wise rate at 5 %, so at most a couple."""
+    rng = np.random.default_rng(7)
+    base, cand = [], []
+    for k in range(400):
+        rot = rng.gamma(2.0, 0.05, 100)
+        base += make_rows(rot, estimator=f"e{k:03d}")
+        cand += make_rows(rot + rng.normal(0, 0.02, 100), estimator=f"e{k:03d}")
+    comparison = compare_results(base, cand, seed=1)
+    flagged = sum(c.significant for c in comparison.changes if c.metric == "mean_rot_err_deg")
+    low, high = stats.binom.interval(0.999, 400, 0.05)
+    assert low <= flagged <= high
+    assert "≈ 40.0" in comparison.sentences[0]  # 5 % of the 800 comparisons with an interval (δθ and ‖Δt‖)
+    holm = compare_results(base, cand, seed=1, correction="holm")
+    assert sum(c.significant for c in holm.changes) <= 2
+
+
+def test_holm_still_flags_a_real_change():
+    rng = np.random.default_rng(8)
+    base = rng.gamma(2.0, 0.05, 400)
+    comparison = compare_results(make_rows(base), make_rows(base + 0.01 + rng.normal(0, 0.02, 400)), correction="holm")
+    assert change(comparison, "mean_rot_err_deg").significant
+
+
+# ----------------------------------------------------------------------------------------------- failures
+
+
+def test_a_failure_rate_increase_is_detected_with_missing_rows_counted_as_failures():
+    """Baseline: 10 of 500 items fail; candidate: 60 fail, 20 of them with no row for the combination at all
+    (the detection gave nothing: only a detection row). The delta is (60 − 10)/500 exactly; errors are
+    compared over the items ok in both runs only."""
+    rng = np.random.default_rng(9)
+    rot = rng.gamma(2.0, 0.05, 500)
+    ok_base = np.ones(500, dtype=bool)
+    ok_base[:10] = False
+    ok_cand = np.ones(500, dtype=bool)
+    ok_cand[5:65] = False
+    base = make_rows(rot, ok=ok_base)
+    cand_rows = make_rows(rot, ok=ok_cand)
+    cand = [r for r in cand_rows if not (not r["ok"] and int(r["item"]) >= 45)]  # 45..64: no row
+    cand += [dict(r, estimator="", subset="") for r in cand_rows if not r["ok"] and int(r["item"]) >= 45]
+    comparison = compare_results(base, cand)
+    failure = change(comparison, "failure_rate")
+    assert failure.baseline == 10 / 500 and failure.candidate == 60 / 500
+    assert failure.delta == pytest.approx(50 / 500, abs=1e-15)
+    assert failure.significant and failure.direction == "worse" and failure.low > 0
+    assert change(comparison, "mean_rot_err_deg").paired == 500 - 65
+    assert failure.paired == 500
+
+
+# ----------------------------------------------------------------------------------------------- degenerate
+
+
+@pytest.mark.parametrize(
+    "base, cand, why",
+    [
+        (make_rows(np.array([0.1])), make_rows(np.array([0.2])), "a single item"),
+        (make_rows(np.full(5, 0.1)), make_rows(np.full(5, 0.1), ok=np.zeros(5, dtype=bool)), "no item scored ok"),
+        (make_rows(np.full(5, 0.1)), make_rows(np.full(5, 0.1)), None),
+        (make_rows(np.array([0.1, 0.2, 0.3])), make_rows(np.array([0.2, 0.3, 0.4])), "same difference"),
+    ],
+)
+def test_degenerate_data_gives_no_interval_a_note_and_no_nan(base, cand, why):
+    comparison = compare_results(base, cand)
+    rot = change(comparison, "mean_rot_err_deg")
+    assert rot.low is None and rot.high is None
+    assert all(math.isfinite(v) for v in numbers(comparison))
+    if why:
+        assert any(why in note for note in comparison.notes)
+    if why == "same difference":  # +0.1° on every item: a change, not noise
+        assert rot.significant and rot.direction == "worse" and rot.delta == pytest.approx(0.1, abs=1e-12)
+
+
+def test_empty_runs_are_no_error():
+    comparison = compare_results([], [])
+    assert comparison.changes == () and comparison.sentences
+
+
+# ----------------------------------------------------------------------------------------------- the files
+
+
+def test_a_malformed_baseline_is_a_report_error_naming_the_file(tmp_path):
+    missing_columns = tmp_path / "baseline.csv"
+    missing_columns.write_text("item,detector\nx,classic\n")
+    with pytest.raises(ReportError, match=re.escape(str(missing_columns)) + ".*missing column"):
+        comparison_section(missing_columns, [], "candidate.csv")
+    bad_cell = tmp_path / "bad_cell.csv"
+    write_results(make_rows(np.array([0.1, 0.2])), bad_cell)
+    bad_cell.write_text(bad_cell.read_text().replace(",true,", ",maybe,", 1))
+    with pytest.raises(ReportError, match=re.escape(str(bad_cell)) + ", line 2, column 'ok'"):
+        comparison_section(bad_cell, [], "candidate.csv")
+    with pytest.raises(ReportError, match=re.escape(str(tmp_path / "nothere.csv"))):
+        comparison_section(tmp_path / "nothere.csv", [], "candidate.csv")
+
+
+class _Rows(HTMLParser):
+    """The comparison table's body rows: their attributes and cell texts."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.rows: list[tuple[dict, list[str]]] = []
+        self._inside = False
+        self._cell: list[str] | None = None
+
+    def handle_starttag(self, tag, attrs):
+        attributes = dict(attrs)
+        if tag == "table":
+            self._inside = attributes.get("id") == "comparison-table"
+        elif tag == "tr" and self._inside and "data-metric" in attributes:
+            self.rows.append((attributes, []))
+        elif tag == "td" and self._inside and self.rows:
+            self._cell = []
+
+    def handle_endtag(self, tag):
+        if tag == "td" and self._cell is not None:
+            self.rows[-1][1].append("".join(self._cell))
+            self._cell = None
+        elif tag == "table":
+            self._inside = False
+
+    def handle_data(self, data):
+        if self._cell is not None:
+            self._cell.append(data)
+
+
+def render(section: dict) -> str:
+    environment = Environment(
+        loader=PackageLoader("checkerpose.eval", "templates"),
+        autoescape=select_autoescape(["html", "j2"], default=True),
+    )
+    return environment.get_template("_comparison.html.j2").render(comparison=section)
+
+
+def test_the_partial_escapes_hostile_names_and_marks_rows_by_class_symbol_and_data(tmp_path):
+    rng = np.random.default_rng(10)
+    rot = rng.gamma(2.0, 0.05, 200)
+    hostile = {"detector": HOSTILE, "estimator": "per$spec$tive", "subset": "a&b"}
+    base_rows = make_rows(rot, **hostile)
+    base_path = tmp_path / f"base{HOSTILE[:7]}.csv".replace("/", "")
+    write_results(base_rows, base_path)
+    cand = make_rows(rot + 0.01 + rng.normal(0, 0.01, 200), **hostile)
+    html = render(comparison_section(base_path, cand, HOSTILE))
+    assert HOSTILE not in html and "&lt;script&gt;" in html
+    assert 'id="comparison"' in html and html.count("<svg") == 1
+    rows = _Rows()
+    rows.feed(html)
+    by_metric = {attributes["data-metric"]: (attributes, cells) for attributes, cells in rows.rows}
+    attributes, cells = by_metric["mean_rot_err_deg"]
+    assert attributes["class"] == "worse" and cells[0] == "▲" and cells[1] == HOSTILE
+    assert float(attributes["data-delta"]) == pytest.approx(np.mean(cand_rot(cand)) - np.mean(rot), abs=1e-12)
+    assert float(attributes["data-low"]) > 0 and attributes["data-significant"] == "true"
+    assert by_metric["failure_rate"][0]["class"] == "" and "nan" not in html.lower().replace("nano", "")
+
+
+def cand_rot(rows: list[dict]) -> np.ndarray:
+    return np.array([r["rot_err_deg"] for r in rows])
+
+
+def test_a_better_candidate_is_marked_better_in_the_table(tmp_path):
+    rng = np.random.default_rng(12)
+    rot = rng.gamma(2.0, 0.05, 200) + 0.05
+    path = tmp_path / "baseline.csv"
+    write_results(make_rows(rot), path)
+    section = comparison_section(path, make_rows(rot - 0.02 + rng.normal(0, 0.005, 200)), "candidate.csv")
+    row = next(r for r in section["rows"] if r["data"]["metric"] == "mean_rot_err_deg")
+    assert row["css"] == "better" and row["symbol"] == "▼" and section["rows"][0] is row
+    assert "better" in section["figure"] or "<svg" in section["figure"]
+
+
+# ----------------------------------------------------------------------------------------------- speed
+
+
+def test_two_100000_row_runs_compare_in_seconds():
+    """20 combinations × 5000 items per run (measured: about 1.3 s on one core); the bound catches a
+    per-comparison resampling loop, not a slow machine."""
+    rng = np.random.default_rng(13)
+    base, cand = [], []
+    for k in range(20):
+        rot = rng.gamma(2.0, 0.05, 5000)
+        ok = rng.random(5000) > 0.01
+        base += make_rows(rot, ok=ok, estimator=f"e{k}")
+        cand += make_rows(rot + rng.normal(0, 0.01, 5000), ok=ok, estimator=f"e{k}")
+    assert len(base) == len(cand) == 100_000
+    start = time.perf_counter()
+    comparison = compare_results(base, cand)
+    assert time.perf_counter() - start < 10
+    assert len(comparison.changes) == 60
