@@ -513,7 +513,7 @@ def item_sections(
     dataset : path, optional
         The generated folder; images and truth files are read only from inside it. None: no figures.
     items : sequence of str
-        The items to show (the report chooses which).
+        The items to show (the report chooses which); one named twice gets one section, at its first place.
     magnification : float, optional
         Residual vectors drawn this many times their length; None: chosen per item
         (:func:`magnification_for`). Stated in each caption.
@@ -535,7 +535,7 @@ def item_sections(
     for row in rows:
         by_item.setdefault(row["item"], []).append(row)
     sections, notes = [], []
-    for item in items:
+    for item in dict.fromkeys(items):  # an item named twice is one section (one id)
         mine = by_item.get(item, [])
         detected = _detected_corners(corners, item)
         image = next((r["image"] for r in mine if r.get("image")), "")

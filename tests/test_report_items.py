@@ -244,6 +244,13 @@ def test_a_failed_row_shows_its_reason_never_an_error_of_zero(scored):
         assert e["cells"][4:7] == ["no", "–", "–"] and e["cells"][-1] == "singular system: fewer than 4 corners"
     assert html.count('<tr class="failed">') == len(estimates)
     assert "singular system: fewer than 4 corners" in html
+    # a detection that found nothing: one row without an estimator, its reason as the detection's status
+    nothing = dict(rows[0], estimator="", subset="", ok=False, reason="no corners found", detect_status=None)
+    nothing.update(rot_err_deg=None, trans_err_mm=None, corner_rms_px=None)
+    sections, _ = item_sections([nothing], None, None, [item, item])
+    assert len(sections) == 1 and sections[0]["detection"][0]["status"] == "failed: no corners found"
+    assert sections[0]["estimates"][0]["cells"][1:5] == ["(detection)", "–", nothing["n_points"], "no"]
+    assert sections[0]["estimates"][0]["cells"][-1] == "no corners found"
 
 
 def test_an_image_outside_the_dataset_is_not_read_and_a_note_says_why(scored, tmp_path, monkeypatch):
