@@ -33,11 +33,13 @@ from numpy.typing import NDArray
 
 __all__ = [
     "BIAS_LIMIT_PX",
+    "BOOTSTRAP_UNITS",
     "CLAIM_SUBSET",
     "CONFIDENCE",
     "EFFICIENCY_LIMIT",
     "EXPECTED_ABOVE_BOUND",
     "FAILED_SHOWN",
+    "METHODS",
     "PERSPECTIVE",
     "PROJECTIVE",
     "Finding",
@@ -50,6 +52,7 @@ __all__ = [
 
 #: The paper's two methods (Horn 1999): the perspective (orthonormality-constrained) and the projective one.
 PERSPECTIVE, PROJECTIVE = "perspective", "projective"
+METHODS = (PERSPECTIVE, PROJECTIVE)
 #: The subset of the paper's claim: the target's four corner points.
 CLAIM_SUBSET = "outer4"
 #: An estimator whose mean δθ is above this many times the mean CRLB is abnormal.
@@ -60,6 +63,8 @@ BIAS_LIMIT_PX = 0.02
 EXPECTED_ABOVE_BOUND = frozenset({"projective", "projective_svd"})
 #: Confidence level of every interval.
 CONFIDENCE = 0.95
+#: Above this many paired items the bootstrap resamples this many random blocks of items (:func:`_bootstrap`).
+BOOTSTRAP_UNITS = 1000
 #: How many failed items (and above-bound estimators) a sentence names before "and N more".
 FAILED_SHOWN = 5
 
@@ -370,24 +375,42 @@ def _bootstrap(
 ) -> list[tuple[float, float] | None]:
     """95 % percentile intervals of mean(samples[b]) / mean(samples[a]) for each (a, b) of ``ratios`` (a None
     for the plain mean of b), the samples (all of one length n) resampled together: paired over the n items.
-    None for an interval that is not finite."""
+    None for an interval that is not finite.
+
+    Above :data:`BOOTSTRAP_UNITS` items, the items are dealt at random (seeded) into that many blocks of
+    sizes differing by at most one, and the blocks are resampled: every mean is then the resample's sum over
+    the resample's item count, so each statistic is the same ratio of sums; for independent items the
+    bootstrap distribution has the same centre and spread as resampling items, at a cost that does not grow
+    with n.
+    """
     from scipy import stats
+
+    n = len(samples[0])
+    generator = np.random.default_rng(seed)
+    units = min(n, BOOTSTRAP_UNITS)
+    if units < n:
+        block = np.empty(n, dtype=np.intp)
+        block[generator.permutation(n)] = np.arange(n) % units
+        counts = np.bincount(block, minlength=units).astype(np.float64)
+        samples = [np.bincount(block, sample, minlength=units) for sample in samples]
+    else:
+        counts = np.ones(n)
+    pairs = [(0 if a is None else a + 1, b + 1) for a, b in ratios]
 
     def statistic(*resampled: NDArray[np.float64], axis: int = -1) -> NDArray[np.float64]:
         means = [np.mean(sample, axis=axis) for sample in resampled]
         with np.errstate(divide="ignore", invalid="ignore"):
-            return np.stack([means[b] if a is None else means[b] / means[a] for a, b in ratios])
+            return np.stack([means[b] / means[a] for a, b in pairs])
 
-    random = {(_BOOTSTRAP_RNG or "random_state"): np.random.default_rng(seed)}
     result = stats.bootstrap(
-        tuple(samples),
+        (counts, *samples),
         statistic,
         n_resamples=resamples,
         paired=True,
         vectorized=True,
         confidence_level=CONFIDENCE,
         method="percentile",
-        **random,
+        **{(_BOOTSTRAP_RNG or "random_state"): generator},
     )
     low, high = np.atleast_1d(result.confidence_interval.low), np.atleast_1d(result.confidence_interval.high)
     return [(float(a), float(b)) if math.isfinite(a) and math.isfinite(b) else None for a, b in zip(low, high)]
@@ -439,23 +462,17 @@ def _claim(table: _Table, d: int, universe: NDArray[np.bool_], seed: int, resamp
     name = table.detectors[d]
     subset = _code(table.subsets, CLAIM_SUBSET)
     on_detector = (table.detector == d) & (table.subset == subset)
-    scores = {
-        method: _scores(table, on_detector & (table.estimator == _code(table.estimators, method)))
-        for method in (PERSPECTIVE, PROJECTIVE)
-    }
-    has_rows = {
-        method: bool((on_detector & (table.estimator == _code(table.estimators, method))).any())
-        for method in (PERSPECTIVE, PROJECTIVE)
-    }
-    absent = [method for method in (PERSPECTIVE, PROJECTIVE) if not has_rows[method]]
+    rows = {method: on_detector & (table.estimator == _code(table.estimators, method)) for method in METHODS}
+    absent = [method for method in METHODS if not rows[method].any()]
     if absent:
         return (
             f"The paper's claim cannot be said for the detector {name}: it has no {' or '.join(absent)} "
             f"results on the 4 corners ({CLAIM_SUBSET})."
         )
+    scores = {method: _scores(table, rows[method]) for method in METHODS}
     p, q = scores[PERSPECTIVE], scores[PROJECTIVE]
     paired = ~np.isnan(p.err) & ~np.isnan(q.err)
-    failed = {method: int((universe[d] & ~scores[method].ok).sum()) for method in (PERSPECTIVE, PROJECTIVE)}
+    failed = {method: int((universe[d] & ~scores[method].ok).sum()) for method in METHODS}
     if not paired.any():
         return (
             f"The paper's claim cannot be said for the detector {name}: no item has both a perspective and a "
@@ -470,11 +487,11 @@ def _claim(table: _Table, d: int, universe: NDArray[np.bool_], seed: int, resamp
     intervals: list[tuple[float, float] | None] = [None] * 5
     note = ""
     if ratio is None:
-        note = "the perspective mean error is 0, so there is no ratio"
+        note = "the perspective mean error is 0"
     elif n < 2:
-        note = "1 paired item gives no interval"
+        note = "only 1 paired item"
     elif np.ptp(pe) == 0 and np.ptp(qe) == 0:
-        note = f"all {n} paired items have the same two errors, so resampling gives no interval"
+        note = f"all {n} paired items have the same two errors, so every resample is alike"
     else:
         samples, ratios = [pe, qe], [(0, 1), (None, 0), (None, 1)]
         if p_crlb and q_crlb:  # the two CRLBs of one detection are one (resampled once)
@@ -482,7 +499,7 @@ def _claim(table: _Table, d: int, universe: NDArray[np.bool_], seed: int, resamp
             ratios += [(2, 0), (len(samples) - 1, 1)]
         intervals[: len(ratios)] = _bootstrap(samples, ratios, seed, resamples)
         if intervals[0] is None:
-            note = "a resample's perspective mean error is 0, so the ratio's interval is not finite"
+            note = "a resample's perspective mean error is 0, so the interval is not finite"
     ratio_ci, p_ci, q_ci, pe_ci, qe_ci = ((None, None) if i is None else i for i in intervals)
     return PaperClaim(
         detector=name,
@@ -521,9 +538,13 @@ def _claim_sentence(claim: PaperClaim) -> str:
 
     p = beside(PERSPECTIVE, claim.perspective_mean_deg, claim.perspective_crlb_deg, claim.perspective_efficiency)
     q = beside(PROJECTIVE, claim.projective_mean_deg, claim.projective_crlb_deg, claim.projective_efficiency)
-    over = f"over {_plural(claim.n_items, 'item')} where both succeeded"
+    counts = (claim.perspective_failed, claim.projective_failed)
+    failed = [f"{count:,} {method}" for method, count in zip(METHODS, counts) if count]
+    over = f"over {_plural(claim.n_items, 'item')} where both succeeded" + (
+        f" ({' and '.join(failed)} failed)" if failed else ""
+    )
     if claim.ratio is None:
-        return f"On the 4 corners with {claim.detector}, {over}: {p}, {q}; {claim.interval_note}."
+        return f"On the 4 corners with {claim.detector}, {over}: {p}, {q}; no ratio: {claim.interval_note}."
     head = f"On the 4 corners with {claim.detector}, the projective error is {_times(claim.ratio)}"
     if claim.ratio_low is None or claim.ratio_high is None:
         return f"{head} the perspective error {over} (no interval: {claim.interval_note}): {q}, {p}."
@@ -551,12 +572,16 @@ def _ranking_subset(table: _Table, estimates: NDArray[np.bool_]) -> int | None:
     return int(order[0])
 
 
+def _no_ranking(why: str) -> tuple[None, None, str, str]:
+    return None, None, "", f"The best and worst detector × estimator cannot be said: {why}."
+
+
 def _rank(table: _Table, universe: NDArray[np.bool_]) -> tuple[Ranked | None, Ranked | None, str, str]:
-    """Best, worst, the rule's sentence and why there is no ranking ("" when there is one)."""
+    """Best, worst, the subset ranked on, and why there is no ranking ("" when there is one)."""
     estimates = table.estimator != _code(table.estimators, "")
     subset = _ranking_subset(table, estimates)
     if subset is None:
-        return None, None, "", "The best and worst detector × estimator cannot be said: no estimator ran."
+        return _no_ranking("no estimator ran")
     on = estimates & (table.subset == subset)
     combo = table.detector[on] * len(table.estimators) + table.estimator[on]
     combos, index = np.unique(combo, return_inverse=True)
@@ -573,12 +598,7 @@ def _rank(table: _Table, universe: NDArray[np.bool_]) -> tuple[Ranked | None, Ra
     failure = (expected & ~ok).sum(axis=1) / expected.sum(axis=1)
     name = table.subsets[subset] or "(no subset)"
     if len(combos) < 2:
-        return (
-            None,
-            None,
-            "",
-            (f"The best and worst detector × estimator cannot be said: only one ran on the subset {name}."),
-        )
+        return _no_ranking(f"only one ran on the subset {name}")
 
     def label(c: int) -> tuple[str, str]:
         return table.detectors[combos[c] // len(table.estimators)], table.estimators[combos[c] % len(table.estimators)]
@@ -608,15 +628,7 @@ def _rank(table: _Table, universe: NDArray[np.bool_]) -> tuple[Ranked | None, Ra
     most = every[failure == failure.max()]
     best, worst = pick(least, largest=False), pick(most, largest=True)
     if best is None:
-        return (
-            None,
-            None,
-            "",
-            (
-                f"The best and worst detector × estimator cannot be said: no item on the subset {name} was scored "
-                f"by every one of those that failed least."
-            ),
-        )
+        return _no_ranking(f"no item on the subset {name} was scored by every one of those that failed least")
     return best, worst, name, ""
 
 
@@ -653,7 +665,8 @@ def _above_bound(table: _Table, seed: int, resamples: int) -> tuple[list[Finding
     findings: list[Finding] = []
     expected_worst: dict[str, tuple[float, str]] = {}
     unexpected: list[str] = []
-    for g in np.flatnonzero(efficiency > EFFICIENCY_LIMIT):
+    flagged = np.flatnonzero(efficiency > EFFICIENCY_LIMIT)
+    for g in flagged[np.argsort(-efficiency[flagged], kind="stable")]:  # the largest first
         detector, estimator = table.detectors[g // (n_e * n_s)], table.estimators[(g // n_s) % n_e]
         subset = table.subsets[g % n_s]
         where = f"{estimator} with {detector} on {subset}"
@@ -669,14 +682,15 @@ def _above_bound(table: _Table, seed: int, resamples: int) -> tuple[list[Finding
             continue
         rows = bounded & (group == g)
         interval = ""
-        if int(with_bound[g]) >= 2 and (np.ptp(table.rot[rows]) > 0 or np.ptp(table.crlb[rows]) > 0):
+        varied = np.ptp(table.rot[rows]) > 0 or np.ptp(table.crlb[rows]) > 0
+        if len(unexpected) < FAILED_SHOWN and int(with_bound[g]) >= 2 and varied:  # the ones the paragraph shows
             bounds = _bootstrap([table.crlb[rows], table.rot[rows]], [(0, 1)], seed, resamples)[0]
             if bounds is not None:
                 caveat = f", which includes {EFFICIENCY_LIMIT:g}" if bounds[0] <= EFFICIENCY_LIMIT else ""
                 interval = f" (95 % CI {bounds[0]:.3g}–{bounds[1]:.3g}{caveat})"
         text = (
-            f"{where} is {_times(value)} the CRLB{interval}, above the {EFFICIENCY_LIMIT:g}× expected of a "
-            f"good estimator, over {_plural(int(with_bound[g]), 'item')}."
+            f"{where} is {_times(value)} the CRLB{interval}, above the limit of {EFFICIENCY_LIMIT:g}×, over "
+            f"{_plural(int(with_bound[g]), 'item')}."
         )
         findings.append(Finding("above_bound", text))
         unexpected.append(text)
@@ -691,7 +705,8 @@ def _above_bound(table: _Table, seed: int, resamples: int) -> tuple[list[Finding
                 f"{len(unexpected) - FAILED_SHOWN} more estimators are above {EFFICIENCY_LIMIT:g}× the CRLB."
             )
     elif (with_bound > 0).any():
-        sentences.append(f"No other estimator is above {EFFICIENCY_LIMIT:g}× the CRLB.")
+        other = " other" if expected_worst else ""
+        sentences.append(f"No{other} estimator is above {EFFICIENCY_LIMIT:g}× the CRLB.")
     missing = []
     no_bound = estimates & np.isnan(table.crlb)
     if no_bound.any():
@@ -823,17 +838,20 @@ def find_verdict(
     truth (paired), and their ratio (projective / perspective, a ratio of means) with a 95 % percentile
     bootstrap interval resampling the paired items (``scipy.stats.bootstrap``, ``paired=True``, seeded with
     ``seed``); the intervals of both means and both efficiencies (mean δθ / mean CRLB) come from the same
-    resamples. Fewer than 2 pairs, or pairs all alike, give no interval, and the sentence says so.
+    resamples. Fewer than 2 pairs, or pairs all alike, give no interval, and the sentence says so. Above
+    :data:`BOOTSTRAP_UNITS` pairs, random blocks of pairs are resampled (the same interval for independent
+    items, at a bounded cost).
 
-    **Best and worst** (one rule): among the detector × estimator pairs on the subset with the most points
-    (mean ``n_points``), those that failed on the fewest of their detector's items are compared by mean δθ
-    over the items all of them scored, the lowest being the best; the worst is the highest mean of those that
-    failed on the most items (on the same items rule). A failure therefore never makes a pair look better:
-    failing ranks before any error.
+    **Best and worst** (one rule): on the subset with the most points (mean ``n_points``, normally ``all``),
+    pairs are ranked by failure rate first (the fraction of their detector's items with no successful row),
+    then by mean δθ over the items that every pair of the same failure rate scored. The best is the lowest
+    mean among the pairs that failed least; the worst the highest mean among those that failed most (one that
+    scored nothing is named with no mean). Failing thus ranks before any error: a pair never looks better
+    because its failures were left out of its mean, and all compared means are over the same items.
 
     **Abnormal**: an estimator × detector × subset whose mean δθ is above :data:`EFFICIENCY_LIMIT` × its
     mean CRLB (over the scored rows with a CRLB; the projective methods of :data:`EXPECTED_ABOVE_BOUND` are
-    expected there and marked so; the others get a bootstrap interval), a detector whose mean corner residual
+    expected there and marked so; the five largest others get a bootstrap interval), a detector whose mean corner residual
     ‖(mean du, mean dv)‖ is above :data:`BIAS_LIMIT_PX` (needs ``corners``), failed results, successful rows
     without an error against the truth. A failed row is never an error of 0: only rows with ``ok`` and an
     error count in a mean.
@@ -868,14 +886,18 @@ def find_verdict(
     table = _table(rows)
     universe = _universe(table)
     claims, sentences, missing = [], [], []
-    if _code(table.subsets, CLAIM_SUBSET) < 0:
-        missing.append(f"The paper's claim cannot be said: no result is on the 4 corners ({CLAIM_SUBSET}).")
+    on_claim = table.subset == _code(table.subsets, CLAIM_SUBSET)
+    absent = [m for m in METHODS if not (on_claim & (table.estimator == _code(table.estimators, m))).any()]
+    if absent:
+        missing.append(
+            f"The paper's claim cannot be said: there are no {' or '.join(absent)} results on the 4 corners "
+            f"({CLAIM_SUBSET})."
+        )
     else:
         for d in range(len(table.detectors)):
             claim = _claim(table, d, universe, seed, resamples)
             if isinstance(claim, str):
-                if (table.detector == d).any() and (table.estimator != _code(table.estimators, "")).any():
-                    missing.append(claim)
+                missing.append(claim)
             else:
                 claims.append(claim)
                 sentences.append(_claim_sentence(claim))
