@@ -851,10 +851,10 @@ def find_verdict(
 
     **Abnormal**: an estimator × detector × subset whose mean δθ is above :data:`EFFICIENCY_LIMIT` × its
     mean CRLB (over the scored rows with a CRLB; the projective methods of :data:`EXPECTED_ABOVE_BOUND` are
-    expected there and marked so; the five largest others get a bootstrap interval), a detector whose mean corner residual
-    ‖(mean du, mean dv)‖ is above :data:`BIAS_LIMIT_PX` (needs ``corners``), failed results, successful rows
-    without an error against the truth. A failed row is never an error of 0: only rows with ``ok`` and an
-    error count in a mean.
+    expected there and marked so; the five largest others get a bootstrap interval), a detector whose mean
+    corner residual ‖(mean du, mean dv)‖ is above :data:`BIAS_LIMIT_PX` (needs ``corners``), failed results,
+    successful rows without an error against the truth. A failed row is never an error of 0: only rows with
+    ``ok`` and an error count in a mean.
 
     Parameters
     ----------
