@@ -941,7 +941,8 @@ def _title(claims: tuple[PaperClaim, ...]) -> str:
         return "projective vs perspective error on 4 corners: no ratio (a perspective mean error is 0)"
     if len(ratios) == 1:
         c = ratios[0]
-        interval = "" if c.ratio_low is None else f" (95 % CI {c.ratio_low:.3g}–{c.ratio_high:.3g})"
+        interval = f" (no interval: {c.interval_note})" if c.ratio_low is None else ""
+        interval = interval or f" (95 % CI {c.ratio_low:.3g}–{c.ratio_high:.3g})"
         return f"projective is {_times(c.ratio)}{interval} the perspective error on 4 corners"
     low, high = min(c.ratio for c in ratios), max(c.ratio for c in ratios)
     return (
@@ -993,9 +994,10 @@ def verdict_figure(verdict: Verdict) -> str:
                     )
                     plotted.append(crlb)
             ratio = "no ratio" if claim.ratio is None else _times(claim.ratio)
-            if claim.ratio_low is not None:
-                ratio += f" ({claim.ratio_low:.3g}–{claim.ratio_high:.3g})"
-            labels.append(literal(f"{claim.detector}\n{ratio}\n{claim.n_items:,} items"))
+            if claim.ratio is not None:
+                interval = "no CI" if claim.ratio_low is None else f"{claim.ratio_low:.3g}–{claim.ratio_high:.3g}"
+                ratio += f" ({interval})"
+            labels.append(literal(f"{claim.detector}\n{ratio}\n{_plural(claim.n_items, 'item')}"))
         ax.set_xticks(range(len(verdict.claims)), labels, fontsize=8)
         ax.set_xlim(-0.6, len(verdict.claims) - 0.4)
         if plotted:

@@ -165,6 +165,18 @@ def test_no_crlb_is_said_to_be_missing_not_a_number():
     assert any("cannot be said" in s and "CRLB" in s for s in verdict.sentences)
 
 
+def test_successful_rows_without_truth_are_said_and_left_out_of_every_mean():
+    rows = [row(f"i{k}", "sb", "perspective", "outer4", 0.02 * (k + 1), 0.05) for k in range(3)]
+    rows += [row(f"i{k}", "sb", "projective", "outer4", 0.2 * (k + 1), 0.05) for k in range(2)]
+    rows.append(row("i2", "sb", "projective", "outer4", None, 0.05))
+    verdict = find_verdict(rows)
+    (claim,) = verdict.claims
+    assert claim.n_items == 2 and abs(claim.ratio - 0.6 / 0.06) < 1e-12
+    (no_truth,) = [f for f in verdict.abnormal if f.kind == "no_truth"]
+    assert "1 successful estimate has no error against the truth" in no_truth.text
+    assert not verdict.clean
+
+
 def corners(biases):
     detector, du, dv = [], [], []
     for name, bias in biases.items():
