@@ -4,7 +4,8 @@
 detector × estimator × subset, metric by metric (:data:`METRICS`; lower is better for all of them):
 
 - **Paired** where both runs scored the same items (the usual case: one dataset, two versions of the
-  code): over the items in both runs, the difference of the means and its interval from the bootstrap of
+  code; an item is the same in both when its name is and, where the rows hold it, its true pose): over
+  the items in both runs, the difference of the means and its interval from the bootstrap of
   the items (each resample draws items, and an item brings its baseline and its candidate value together,
   as :func:`scipy.stats.bootstrap` does with ``paired=True``). Errors are compared over the items scored ok
   in *both* runs (a failed estimate has no error); the failure rate over every item in both runs (an item
@@ -44,7 +45,7 @@ import numpy as np
 
 from checkerpose.eval.figures import PALETTE, literal, new_figure, svg, svg_context
 from checkerpose.eval.report_files import read_table
-from checkerpose.eval.results import read_results
+from checkerpose.eval.results import POSE_COLUMNS, read_results
 
 __all__ = [
     "CORRECTIONS",
@@ -92,7 +93,8 @@ class Change:
     metric : str
         A key of :data:`METRICS`.
     baseline, candidate : float or None
-        The metric over the compared items (paired) or over each run's rows (unpaired); None without any.
+        The metric over the compared items (paired: those with a value in both runs) or over each run's
+        rows (unpaired); where nothing is compared, each run's own (``delta`` None); None without any.
     delta : float or None
         ``candidate − baseline`` (positive: worse).
     low, high : float or None
@@ -183,6 +185,7 @@ class _Run:
     combos: dict[tuple[str, str, str], dict[str, dict]]  # (detector, estimator, subset) → item → row
     corners: dict[str, dict[str, float]]  # detector → item → corner RMS (px)
     run_ids: set[str]
+    truths: dict[str, tuple[float, ...]]  # item → its true pose (where the rows hold it)
 
 
 def _index(rows: list[dict]) -> _Run:
@@ -190,14 +193,32 @@ def _index(rows: list[dict]) -> _Run:
     combos: dict[tuple[str, str, str], dict[str, dict]] = defaultdict(dict)
     corners: dict[str, dict[str, float]] = defaultdict(dict)
     run_ids: set[str] = set()
+    truths: dict[str, tuple[float, ...]] = {}
     for row in rows:
         items.add(row["item"])
+        if row["item"] not in truths:
+            pose = tuple(row.get(column) for column in POSE_COLUMNS["true"])
+            if None not in pose:
+                truths[row["item"]] = pose
         run_ids.add(str(row.get("run_id") or ""))
         if row["estimator"]:
             combos[(row["detector"], row["estimator"], row["subset"])][row["item"]] = row
         if row.get("corner_rms_px") is not None:
             corners[row["detector"]].setdefault(row["item"], float(row["corner_rms_px"]))
-    return _Run(items, dict(combos), dict(corners), run_ids)
+    return _Run(items, dict(combos), dict(corners), run_ids, truths)
+
+
+def _common_items(base: _Run, cand: _Run) -> tuple[list[str], list[str]]:
+    """The items of both runs that are the same item (sorted): the same name and, where both runs hold it,
+    the same true pose; and the names in both runs whose true poses differ (other datasets' items)."""
+    same, differ = [], []
+    for item in sorted(base.items & cand.items):
+        a, b = base.truths.get(item), cand.truths.get(item)
+        if a is None or b is None or all(math.isclose(x, y, rel_tol=1e-9, abs_tol=1e-9) for x, y in zip(a, b)):
+            same.append(item)
+        else:
+            differ.append(item)
+    return same, differ
 
 
 @dataclass
@@ -216,6 +237,7 @@ class _Samples:
     candidate: np.ndarray
     baseline_mask: np.ndarray
     candidate_mask: np.ndarray
+    own: tuple[float | None, float | None] = (None, None)  # each run's mean over all its values
 
     def compared(self, side: str) -> np.ndarray:
         """The values compared of ``side`` ("baseline" or "candidate")."""
@@ -250,10 +272,13 @@ def _metric_values(metric: str, rows: dict[str, dict], universe: list[str]) -> l
 def _samples(key, metric, base_values, cand_values, paired: bool) -> _Samples:
     baseline, baseline_mask = _vector(base_values)
     candidate, candidate_mask = _vector(cand_values)
+    own = tuple(
+        _finite(np.mean(v[m])) if m.any() else None for v, m in ((baseline, baseline_mask), (candidate, candidate_mask))
+    )
     if paired:  # compared where both runs have a value
         baseline_mask = candidate_mask = baseline_mask & candidate_mask
         baseline, candidate = baseline * baseline_mask, candidate * candidate_mask
-    return _Samples(key, metric, paired, baseline, candidate, baseline_mask, candidate_mask)
+    return _Samples(key, metric, paired, baseline, candidate, baseline_mask, candidate_mask, own)
 
 
 def _all_samples(base: _Run, cand: _Run, common: list[str]) -> list[_Samples]:
@@ -360,7 +385,8 @@ def _degenerate(s: _Samples) -> tuple[str, bool] | None:
     """Why ``s`` has no interval and whether a non-zero difference is still a change; None if it has one."""
     b, c = s.compared("baseline"), s.compared("candidate")
     if not len(b) or not len(c):
-        return ("no item scored ok in both runs" if s.paired else "no value in one of the runs"), False
+        reason = "no item with a value in both runs" if s.paired else "no value in one of the runs"
+        return f"{reason} (none scored ok, or no ground truth)", False
     if s.paired:
         if len(b) < 2:
             return "a single item in common", False
@@ -420,7 +446,7 @@ def compare_results(
     if correction not in CORRECTIONS:
         raise ValueError(f"correction: expected one of {list(CORRECTIONS)}, found {correction!r}")
     base, cand = _index(baseline_rows), _index(candidate_rows)
-    common = sorted(base.items & cand.items)
+    common, differ = _common_items(base, cand)
     samples = _all_samples(base, cand, common)
     only_baseline = tuple(sorted(base.combos.keys() - cand.combos.keys()))
     only_candidate = tuple(sorted(cand.combos.keys() - base.combos.keys()))
@@ -444,7 +470,7 @@ def compare_results(
         key=lambda c: (c.key, order[c.metric]),
     )
 
-    notes = _item_notes(base, cand, common) + _degenerate_notes(changes)
+    notes = _item_notes(base, cand, common, differ) + _degenerate_notes(changes)
     if base.run_ids == cand.run_ids and base.run_ids != {""} and baseline_rows:
         notes.append(f"Both files are the same run (run_id {', '.join(sorted(base.run_ids))}).")
     comparison = Comparison(tuple(changes), only_baseline, only_candidate, tuple(notes), (), confidence, correction)
@@ -457,6 +483,8 @@ def _change(s: _Samples, problem: tuple[str, bool] | None, interval: tuple[float
     b = _finite(np.mean(compared_b)) if len(compared_b) else None
     c = _finite(np.mean(compared_c)) if len(compared_c) else None
     delta = None if b is None or c is None else c - b
+    if delta is None:  # nothing compared: each run's own mean, where it has one
+        b, c = s.own
     low = high = p_value = None
     note, significant = "", False
     if problem is not None:
@@ -510,15 +538,20 @@ def _names(keys, limit: int = 3) -> str:
     return shown + (f" and {len(keys) - limit} more" if len(keys) > limit else "")
 
 
-def _item_notes(base: _Run, cand: _Run, common: list[str]) -> list[str]:
+def _item_notes(base: _Run, cand: _Run, common: list[str], differ: list[str]) -> list[str]:
     notes = []
+    if differ:
+        notes.append(
+            f"{len(differ)} item name(s) in both runs have different true poses (e.g. {differ[0]!r}): other "
+            f"datasets' items, not paired."
+        )
     if not common and base.items and cand.items:
         notes.append(
             "The runs have no item in common (different datasets?): each comparison is unpaired, every run "
             "resampled on its own, so the intervals are wider than a paired comparison's would be."
         )
     elif common:
-        only_b, only_c = len(base.items - cand.items), len(cand.items - base.items)
+        only_b, only_c = len(base.items) - len(common), len(cand.items) - len(common)
         if only_b or only_c:
             notes.append(
                 f"{only_b} item(s) only in the baseline and {only_c} only in the candidate are not compared; the "
@@ -649,17 +682,21 @@ def _figure(comparison: Comparison) -> tuple[str, str]:
     shown = [c for c in comparison.changes if c.metric == "mean_rot_err_deg" and c.delta is not None]
     if not shown:
         return "", "No mean δθ to compare in both runs."
-    caption = ""
-    if len(shown) > FIGURE_ROWS:
-        caption = f"The {FIGURE_ROWS} largest of {len(shown)} changes of mean δθ are drawn; the table has all."
-        shown = sorted(shown, key=lambda c: -abs(c.delta))[:FIGURE_ROWS]
-    shown = shown[::-1]  # the first at the top
     worse = sum(c.direction == "worse" for c in shown)
     better = sum(c.direction == "better" for c in shown)
     if worse or better:
         title = f"mean δθ: {worse} of {len(shown)} combinations significantly worse, {better} better"
     else:
         title = f"mean δθ: no significant change in {len(shown)} combinations"
+    captions = []
+    if len(shown) > FIGURE_ROWS:
+        captions.append(f"The {FIGURE_ROWS} largest of {len(shown)} changes of mean δθ are drawn; the table has all.")
+        largest = set(sorted(range(len(shown)), key=lambda i: -abs(shown[i].delta))[:FIGURE_ROWS])
+        shown = [c for i, c in enumerate(shown) if i in largest]
+    if any(c.low is None for c in shown):
+        captions.append("A hollow marker has no interval (see the notes).")
+    caption = " ".join(captions)
+    shown = shown[::-1]  # the first at the top
     with svg_context():
         figure = new_figure(figsize=(7.0, 1.2 + 0.24 * len(shown)))
         ax = figure.add_subplot()

@@ -178,6 +178,41 @@ def test_disjoint_items_are_compared_unpaired_with_welchs_interval_and_a_note():
     assert any("no item in common" in note and "unpaired" in note for note in comparison.notes)
 
 
+def test_items_of_the_same_name_with_other_true_poses_are_not_paired():
+    """Two datasets generated with the same count name their items alike: the true pose tells them apart."""
+    rng = np.random.default_rng(14)
+    base = make_rows(rng.gamma(2.0, 0.05, 40))
+    cand = make_rows(rng.gamma(2.0, 0.05, 40))
+    for k, (b, c) in enumerate(zip(base, cand)):
+        b.update(true_rvec_x=0.1, true_rvec_y=0.2, true_rvec_z=0.3, true_tx_mm=0.0, true_ty_mm=0.0, true_tz_mm=700.0)
+        c.update(
+            true_rvec_x=0.1, true_rvec_y=0.2, true_rvec_z=0.3, true_tx_mm=5.0 + k, true_ty_mm=0.0, true_tz_mm=700.0
+        )
+    comparison = compare_results(base, cand)
+    assert change(comparison, "mean_rot_err_deg").paired == 0
+    assert any("40 item name(s) in both runs have different true poses" in note for note in comparison.notes)
+    same_truth = [dict(c, true_tx_mm=0.0) for c in cand]  # the same truths: paired again
+    assert change(compare_results(base, same_truth), "mean_rot_err_deg").paired == 40
+
+
+def test_errors_with_failures_compare_over_the_items_ok_in_both_with_the_t_interval():
+    """300 items, ~10 % failed in each run independently: δθ is compared over the items ok in both, its
+    interval within 10 % of its width of the t-interval of their paired differences (the bootstrap resamples
+    all common items, so the number ok in both varies: a ratio of means, as precise as the t's to O(1/n))."""
+    rng = np.random.default_rng(15)
+    rot = rng.gamma(2.0, 0.05, 300)
+    shifted = rot + 0.004 + rng.normal(0, 0.02, 300)
+    ok_base, ok_cand = rng.random(300) > 0.1, rng.random(300) > 0.1
+    rot_change = change(compare_results(make_rows(rot, ok=ok_base), make_rows(shifted, ok=ok_cand)), "mean_rot_err_deg")
+    both = ok_base & ok_cand
+    difference = shifted[both] - rot[both]
+    assert rot_change.paired == both.sum()
+    assert rot_change.delta == pytest.approx(shifted[both].mean() - rot[both].mean(), abs=1e-12)
+    t_low, t_high = stats.t.interval(0.95, both.sum() - 1, loc=difference.mean(), scale=stats.sem(difference))
+    width = t_high - t_low
+    assert abs(rot_change.low - t_low) < 0.1 * width and abs(rot_change.high - t_high) < 0.1 * width
+
+
 # ----------------------------------------------------------------------------------------------- chance
 
 
@@ -240,7 +275,7 @@ def test_a_failure_rate_increase_is_detected_with_missing_rows_counted_as_failur
     "base, cand, why",
     [
         (make_rows(np.array([0.1])), make_rows(np.array([0.2])), "a single item"),
-        (make_rows(np.full(5, 0.1)), make_rows(np.full(5, 0.1), ok=np.zeros(5, dtype=bool)), "no item scored ok"),
+        (make_rows(np.full(5, 0.1)), make_rows(np.full(5, 0.1), ok=np.zeros(5, dtype=bool)), "no item with a value"),
         (make_rows(np.full(5, 0.1)), make_rows(np.full(5, 0.1)), None),
         (make_rows(np.array([0.1, 0.2, 0.3])), make_rows(np.array([0.2, 0.3, 0.4])), "same difference"),
     ],
@@ -252,6 +287,8 @@ def test_degenerate_data_gives_no_interval_a_note_and_no_nan(base, cand, why):
     assert all(math.isfinite(v) for v in numbers(comparison))
     if why:
         assert any(why in note for note in comparison.notes)
+    if why == "no item with a value":  # nothing compared: the baseline's own mean is still shown
+        assert rot.baseline == pytest.approx(0.1) and rot.candidate is None and rot.delta is None
     if why == "same difference":  # +0.1° on every item: a change, not noise
         assert rot.significant and rot.direction == "worse" and rot.delta == pytest.approx(0.1, abs=1e-12)
 
