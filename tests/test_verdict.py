@@ -221,6 +221,14 @@ def test_failed_items_are_listed_with_reasons_and_never_count_as_zero_error():
     assert "3 of 9 results failed" in failed.text and "1 of them is a detection" in failed.text
 
 
+def test_more_failures_than_shown_are_counted_not_dropped():
+    rows = claim_rows([None] * 8 + [0.02, 0.03], [None] * 8 + [0.2, 0.3], [0.05] * 10)  # 16 failed rows, 8 items
+    verdict = find_verdict(rows)
+    assert [item for item, _ in verdict.failed_items] == [f"item{i:03d}" for i in range(5)]
+    assert verdict.n_failed == 16 and verdict.n_failed_items == 8
+    assert "16 of 20 results failed" in verdict.paragraph and "and 6 more failed results" in verdict.paragraph
+
+
 def ranking_rows(extra=()):
     rows = []
     errors = {("good", "perspective"): 0.01, ("good", "cv_epnp"): 0.02, ("bad", "projective"): 0.5}
