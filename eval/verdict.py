@@ -367,7 +367,9 @@ def _names(names: list[str], more: str = "") -> str:
     return ", ".join(names[:-1]) + " and " + names[-1] if len(names) > 1 else "".join(names)
 
 
-_BOOTSTRAP_RNG = "rng" if "rng" in inspect.signature(__import__("scipy.stats").stats.bootstrap).parameters else None
+def _seed_keyword(function) -> str:
+    """scipy ≥ 1.15 takes the generator as ``rng``, earlier versions as ``random_state``."""
+    return "rng" if "rng" in inspect.signature(function).parameters else "random_state"
 
 
 def _bootstrap(
@@ -410,7 +412,7 @@ def _bootstrap(
         vectorized=True,
         confidence_level=CONFIDENCE,
         method="percentile",
-        **{(_BOOTSTRAP_RNG or "random_state"): generator},
+        **{_seed_keyword(stats.bootstrap): generator},
     )
     low, high = np.atleast_1d(result.confidence_interval.low), np.atleast_1d(result.confidence_interval.high)
     return [(float(a), float(b)) if math.isfinite(a) and math.isfinite(b) else None for a, b in zip(low, high)]
