@@ -21,8 +21,9 @@ number of corners. Thumbnails are read only from inside the dataset folder.
 
 from __future__ import annotations
 
-import base64
+import itertools
 import json
+import math
 import warnings
 from collections import defaultdict
 from collections.abc import Iterable
@@ -31,7 +32,7 @@ from pathlib import Path
 import numpy as np
 from jinja2 import Environment, PackageLoader, select_autoescape
 
-from checkerpose.eval.figures import RASTER_ABOVE, svg_context
+from checkerpose.eval.figures import PALETTE, RASTER_ABOVE, svg_context
 from checkerpose.eval.figures import dense as _dense
 from checkerpose.eval.figures import inline as _inline
 from checkerpose.eval.figures import literal as _literal
@@ -77,12 +78,18 @@ __all__ = [
 ]
 
 BIAS_SCALE = 200
+#: A detector's mean bias above this (px) is called out in the bias figure's title.
+BIAS_LIMIT_PX = 0.02
 WORST = 4
 #: Bias arrows drawn per detector at most; more corners are subsampled (the table still uses all).
 MAX_ARROWS = 2000
 #: Seed of that subsample (numpy's default_rng): the same corners are drawn every time.
 SUBSAMPLE_SEED = 0
 MONTECARLO_SCHEMA = "checkerpose.montecarlo/1"
+#: Per-item sections at most (each holds an image); further items the tables name are listed without one.
+MAX_ITEM_SECTIONS = 16
+#: Seed of the verdict's and the comparison's bootstrap intervals (the same report every time).
+VERDICT_SEED = 0
 
 
 # The arguments of write_report named in messages (checkerpose.io.WordedError); a command's option may word them.
@@ -195,9 +202,36 @@ def _fmt(value, digits: int = 4) -> str:
     return "–" if value is None or not np.isfinite(value) else f"{value:.{digits}f}"
 
 
+def _sort_key(value) -> str:
+    """A cell's ``data-sort``: the number's repr (the browser sorts numerically), "" for none (always last)."""
+    return "" if value is None or not np.isfinite(value) else repr(float(value))
+
+
+def _worst_of(group: list[dict]) -> str:
+    """The worst item of ``group`` (rows of one detector × estimator, any subsets): a failed one first, else
+    the largest δθ relative to its bound (δθ itself where a row has no bound)."""
+
+    def badness(row: dict) -> tuple:
+        if not row["ok"] or row["rot_err_deg"] is None:
+            return (1, 0.0, row["item"])
+        bound = row["crlb_rot_deg"]
+        return (0, row["rot_err_deg"] / bound if bound else row["rot_err_deg"], row["item"])
+
+    return max(group, key=badness)["item"]
+
+
+def _groups(rows: list[dict], *fields: str) -> dict[tuple, list[dict]]:
+    grouped: dict[tuple, list[dict]] = defaultdict(list)
+    for row in rows:
+        if row["estimator"]:
+            grouped[tuple(row[f] for f in fields)].append(row)
+    return dict(sorted(grouped.items()))
+
+
 def _summary(rows: list[dict]) -> tuple[list[str], list[dict]]:
-    """The summary table: one row per detector × estimator × subset (:func:`~checkerpose.eval.results.summarise`);
-    ``worse`` marks an efficiency above 2 (twice the bound)."""
+    """The full summary table: one row per detector × estimator × subset
+    (:func:`~checkerpose.eval.results.summarise`); ``worse`` marks an efficiency above 2 (twice the bound),
+    ``worst`` is the group's worst item (:func:`_worst_of`), ``sort`` each cell's sort key."""
     header = [
         "detector",
         "estimator",
@@ -212,29 +246,109 @@ def _summary(rows: list[dict]) -> tuple[list[str], list[dict]]:
         "p95 Δt mm",
         "CRLB°",
         "efficiency",
+        "worst item",
     ]
-    table = [
-        {
-            "cells": [
-                s.detector,
-                s.estimator,
-                s.subset,
-                s.n,
-                f"{s.failure_rate:.1%}",
-                _fmt(s.mean_rot_err_deg),
-                _fmt(s.median_rot_err_deg),
-                _fmt(s.p95_rot_err_deg),
-                _fmt(s.mean_trans_err_mm, 3),
-                _fmt(s.median_trans_err_mm, 3),
-                _fmt(s.p95_trans_err_mm, 3),
-                _fmt(s.mean_crlb_rot_deg),
-                _fmt(s.efficiency, 2),
-            ],
-            "worse": s.efficiency is not None and s.efficiency > 2.0,
-        }
-        for s in summarise(rows)
-    ]
+    groups = _groups(rows, "detector", "estimator", "subset")
+    table = []
+    for s in summarise(rows):
+        numbers = (
+            s.mean_rot_err_deg,
+            s.median_rot_err_deg,
+            s.p95_rot_err_deg,
+            s.mean_trans_err_mm,
+            s.median_trans_err_mm,
+            s.p95_trans_err_mm,
+            s.mean_crlb_rot_deg,
+            s.efficiency,
+        )
+        digits = (4, 4, 4, 3, 3, 3, 4, 2)
+        table.append(
+            {
+                "cells": [
+                    s.detector,
+                    s.estimator,
+                    s.subset,
+                    s.n,
+                    f"{s.failure_rate:.1%}",
+                    *(_fmt(v, d) for v, d in zip(numbers, digits, strict=True)),
+                ],
+                "sort": ["", "", "", repr(s.n), repr(s.failure_rate), *map(_sort_key, numbers)],
+                "worse": s.efficiency is not None and s.efficiency > 2.0,
+                "worst": _worst_of(groups[(s.detector, s.estimator, s.subset)]),
+            }
+        )
     return header, table
+
+
+#: The pivot's colour scale: efficiency (mean δθ / mean CRLB) from 1 (the bound) to this, log-spaced; above it
+#: the darkest colour.
+PIVOT_TOP_EFFICIENCY = 10.0
+#: Efficiencies shown in the pivot's legend.
+PIVOT_LEGEND = (1.0, 1.5, 2.0, 3.0, 5.0, 10.0)
+_NO_BOUND_COLOUR = "#e8e8e8"
+
+
+def _efficiency_colour(efficiency: float | None) -> tuple[str, str]:
+    """The cell's background and ink for ``efficiency``: viridis (colour-blind safe, perceptually uniform,
+    reversed: light yellow at the bound, dark purple at :data:`PIVOT_TOP_EFFICIENCY` × it and above) on
+    log10(efficiency); grey where there is no bound. Ink is white on dark cells."""
+    if efficiency is None or not np.isfinite(efficiency):
+        return _NO_BOUND_COLOUR, "#222"
+    from matplotlib import colormaps
+
+    position = np.clip(np.log10(max(efficiency, 1.0)) / np.log10(PIVOT_TOP_EFFICIENCY), 0.0, 1.0)
+    red, green, blue, _ = colormaps["viridis_r"](float(position))
+    luminance = 0.2126 * red + 0.7152 * green + 0.0722 * blue
+    colour = f"#{round(red * 255):02x}{round(green * 255):02x}{round(blue * 255):02x}"
+    return colour, "#fff" if luminance < 0.45 else "#111"
+
+
+def _pivot(rows: list[dict]) -> dict:
+    """The pivot: one row per detector × estimator, one column per subset; each cell the mean δθ of that
+    group coloured by its efficiency (:func:`_efficiency_colour`), its tooltip the efficiency, n, failures
+    and p95; each row's worst item (:func:`_worst_of`)."""
+    summaries = {(s.detector, s.estimator, s.subset): s for s in summarise(rows)}
+    present = {subset for _, _, subset in summaries}
+    subsets = [s for s in SUBSETS if s in present] + sorted(present - set(SUBSETS))
+    pairs = sorted({(detector, estimator) for detector, estimator, _ in summaries})
+    groups = _groups(rows, "detector", "estimator")
+    body = []
+    for detector, estimator in pairs:
+        cells = []
+        for subset in subsets:
+            s = summaries.get((detector, estimator, subset))
+            if s is None:
+                cells.append({"text": "", "sort": "", "style": "", "title": f"{subset}: not run"})
+                continue
+            background, ink = _efficiency_colour(s.efficiency)
+            efficiency = "no bound" if s.efficiency is None else f"{s.efficiency:.2f}× the CRLB"
+            cells.append(
+                {
+                    "text": _fmt(s.mean_rot_err_deg),
+                    "sort": _sort_key(s.mean_rot_err_deg),
+                    "style": _style(background, ink),
+                    "title": f"{subset}: efficiency {efficiency}; n {s.n}; failures {s.failures}; "
+                    f"p95 {_fmt(s.p95_rot_err_deg)}°",
+                }
+            )
+        body.append(
+            {
+                "detector": detector,
+                "estimator": estimator,
+                "cells": cells,
+                "worst": _worst_of(groups[(detector, estimator)]),
+            }
+        )
+    legend = [
+        {"label": f"{e:g}×" + ("+" if e == PIVOT_TOP_EFFICIENCY else ""), "style": _style(*_efficiency_colour(e))}
+        for e in PIVOT_LEGEND
+    ]
+    legend.append({"label": "no bound", "style": _style(*_efficiency_colour(None))})
+    return {"subsets": subsets, "rows": body, "legend": legend}
+
+
+def _style(background: str, ink: str) -> str:
+    return f"background:{background};color:{ink}"
 
 
 def _distributions(rows: list[dict]) -> str:
@@ -245,6 +359,7 @@ def _distributions(rows: list[dict]) -> str:
     figure = _new_figure(figsize=(4.2 * max(1, len(detectors)), 9))
     axes = figure.subplots(len(subsets), max(1, len(detectors)), squeeze=False)
     values: dict[tuple, list[float]] = defaultdict(list)
+    fliers: list = []  # every box's outliers: rasterised together when they are many in all
     for r in estimated:
         if r["ok"] and r["rot_err_deg"] is not None and r["rot_err_deg"] > 0:  # a log axis
             values[(r["detector"], r["subset"], r["estimator"])].append(r["rot_err_deg"])
@@ -258,17 +373,52 @@ def _distributions(rows: list[dict]) -> str:
                     orientation="horizontal",
                     tick_labels=[_literal(e) for e in labels],
                     showfliers=True,
-                    flierprops={"markersize": 2},
+                    flierprops={"markersize": 2, "markeredgecolor": PALETTE[4]},
+                    medianprops={"color": PALETTE[5]},
                 )
-                for fliers in boxes["fliers"]:
-                    fliers.set_rasterized(_dense(len(fliers.get_xdata())))
+                fliers += boxes["fliers"]
                 _log_scale(ax, "x")
-            ax.set_title(_literal(f"{detector}, {subset}"), fontsize=9)
+            ax.set_title(
+                _literal(f"{detector}, {subset}\n{_lowest_median(values, detector, subset, labels)}"), fontsize=9
+            )
             ax.tick_params(which="both", labelsize=7)
             if i == len(subsets) - 1:
                 ax.set_xlabel("attitude error δθ (deg)")
+    many = _dense(sum(len(f.get_xdata()) for f in fliers))
+    for artist in fliers:
+        artist.set_rasterized(many)
     figure.tight_layout()
     return _svg(figure)
+
+
+def _lowest_median(values: dict[tuple, list[float]], detector: str, subset: str, estimators: list[str]) -> str:
+    """A panel's finding: which estimator has the lowest median δθ, and how far above it the highest is."""
+    medians = {e: float(np.median(values[(detector, subset, e)])) for e in estimators}
+    if not medians:
+        return "no successful estimate"
+    best, worst = min(medians, key=medians.get), max(medians, key=medians.get)
+    if best == worst or medians[best] <= 0:
+        return f"median {medians[best]:.3g}°"
+    return f"{best} lowest ({medians[best]:.3g}°), {worst} {medians[worst] / medians[best]:.2g}× above"
+
+
+def _bound_finding(chosen: list[dict]) -> str:
+    """The noise/tilt/distance panels' finding: the perspective method's mean δθ as a multiple of the mean
+    bound of the same rows."""
+    pairs = [(r["rot_err_deg"], r["crlb_rot_deg"]) for r in chosen if r["crlb_rot_deg"]]
+    if not pairs:
+        return "perspective, all corners (no bound)"
+    error, bound = np.mean(pairs, axis=0)
+    return f"perspective at {error / bound:.2g}× the bound"
+
+
+def _points_finding(points: list[float], errors: list[float]) -> str:
+    """The points panel's finding: how much less error the most points give than the fewest."""
+    if len(points) < 2 or min(errors) <= 0:
+        return "mean δθ against points used"
+    fewest, most = int(np.argmin(points)), int(np.argmax(points))
+    gain = errors[fewest] / errors[most]
+    return f"perspective: {gain:.2g}× less error with {points[most]:.0f} points than {points[fewest]:.0f}"
 
 
 def _conditions(rows: list[dict]) -> str:
@@ -282,7 +432,7 @@ def _conditions(rows: list[dict]) -> str:
     for ax, column, label in zip(
         axes[:3], ("corner_sigma_px", "tilt_deg", "distance_mm"), ("corner noise σ (px)", "tilt (deg)", "distance (mm)")
     ):
-        for detector in sorted({r["detector"] for r in chosen}):
+        for colour, detector in zip(itertools.cycle(PALETTE), sorted({r["detector"] for r in chosen})):
             points = sorted(
                 (r[column], r["rot_err_deg"], r["crlb_rot_deg"])
                 for r in chosen
@@ -291,7 +441,7 @@ def _conditions(rows: list[dict]) -> str:
             if not points:
                 continue
             x, err, crlb = np.array(points).T
-            line = ax.plot(x, crlb, "-", linewidth=1, label=_literal(f"{detector} CRLB"))[0]
+            line = ax.plot(x, crlb, "-", linewidth=1, color=colour, label=_literal(f"{detector} CRLB"))[0]
             ax.plot(
                 x,
                 err,
@@ -305,6 +455,7 @@ def _conditions(rows: list[dict]) -> str:
         ax.set_xlabel(label)
         _log_scale(ax, "y")
         ax.set_ylabel("δθ (deg)")
+        ax.set_title(_bound_finding(chosen), fontsize=9)
     ax = axes[3]
     subsets = SUBSETS[::-1]  # fewest points first
 
@@ -325,10 +476,10 @@ def _conditions(rows: list[dict]) -> str:
                 ys.append(np.mean([r[column] for r in group]))
         return xs, ys
 
-    for estimator in ("perspective", "projective", "church", "church4"):
+    for colour, estimator in zip(PALETTE, ("perspective", "projective", "church", "church4")):
         xs, ys = by_subset(estimator)
         if xs:
-            ax.plot(xs, ys, "o-", label=estimator)
+            ax.plot(xs, ys, "o-", color=colour, label=estimator)
     xs, ys = by_subset(column="crlb_rot_deg")
     if xs:
         ax.plot(xs, ys, "k--", label="CRLB")
@@ -336,6 +487,7 @@ def _conditions(rows: list[dict]) -> str:
     _log_scale(ax, "y")
     ax.set_xlabel("points used")
     ax.set_ylabel("mean δθ (deg)")
+    ax.set_title(_points_finding(*by_subset("perspective")), fontsize=9)
     for ax, size in ((axes[3], 7), (axes[0], 6)):
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=size)
@@ -368,8 +520,11 @@ def _bias(corners: dict[str, np.ndarray], width: float, height: float) -> tuple[
             scale_units="xy",
             scale=1,
             width=0.003,
+            color=PALETTE[4],
             rasterized=_dense(len(shown)),
         )
+        ax.set_xlabel("u (px)")
+        ax.set_ylabel("v (px)")
         ax.set_xlim(0, width)
         ax.set_ylim(height, 0)
         ax.set_aspect("equal")
@@ -385,11 +540,20 @@ def _bias(corners: dict[str, np.ndarray], width: float, height: float) -> tuple[
                 "rms": f"{np.sqrt(np.mean(du**2 + dv**2)):.4f}",
             }
         )
+    largest = max(table, key=lambda b: math.hypot(float(b["du"]), float(b["dv"])))
+    size = math.hypot(float(largest["du"]), float(largest["dv"]))
+    verdict = "above" if size > BIAS_LIMIT_PX else "below"
+    figure.suptitle(
+        _literal(f"largest mean bias: {largest['detector']}, {size:.3f} px ({verdict} {BIAS_LIMIT_PX:g} px)"),
+        fontsize=10,
+    )
     figure.tight_layout()
     return _svg(figure), table
 
 
-def _ambiguity(rows: list[dict]) -> list[dict]:
+def _ambiguity(rows: list[dict]) -> dict:
+    """The far-branch rates per detector × estimator × subset (``table``) and one sentence saying what they
+    show (``sentence``); an all-zero table is replaced by the sentence alone (``table`` empty)."""
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for row in rows:
         if row["estimator"] and row["ok"] and row["rot_err_deg"] is not None and row["crlb_rot_deg"]:
@@ -405,9 +569,22 @@ def _ambiguity(rows: list[dict]) -> list[dict]:
                 "n": len(group),
                 "flips": flips,
                 "rate": f"{flips / len(group):.1%}",
+                "share": flips / len(group),
             }
         )
-    return table
+    estimates, flips = sum(a["n"] for a in table), sum(a["flips"] for a in table)
+    if not table:
+        return {"table": [], "sentence": "No successful estimate with a bound to test."}
+    if flips == 0:
+        sentence = f"None of the {estimates} successful estimates lies on the far branch."
+        return {"table": [], "sentence": sentence}
+    top = max(table, key=lambda a: a["share"])
+    sentence = (
+        f"{flips} of {estimates} successful estimates lie on the far branch; the highest rate is {top['rate']} "
+        f"({top['detector']} + {top['estimator']}, {top['subset']})."
+    )
+    shown = [a for a in table if a["flips"]]
+    return {"table": shown, "sentence": sentence, "others": len(table) - len(shown)}
 
 
 def _thumbnails(
@@ -424,9 +601,8 @@ def _thumbnails(
     worst = sorted(scored, key=lambda r: -r["rot_err_deg"])[:WORST]
     if not worst:
         return [], [], "No successful perspective estimates with ground truth to show."
-    import cv2  # only for thumbnails: reading results needs no OpenCV
-
     from checkerpose.eval.items import read_image
+    from checkerpose.eval.report_items import corner_overlay_png
 
     thumbs, notes = [], []
     for row in worst:
@@ -440,29 +616,22 @@ def _thumbnails(
         except ValueError as error:
             notes.append(f"item {row['item']}: {error}")
             continue
-        truth = _truth_corners(truth_path)
-        canvas = cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
-        for x, y in truth:
-            cv2.circle(canvas, (round(x * 4), round(y * 4)), 12, (0, 200, 0), 1, cv2.LINE_AA, shift=2)
+        detected = None
         if corners is not None:
             mine = (corners["item"] == row["item"]) & (corners["detector"] == row["detector"])
-            detected = zip(corners["u_true"][mine] + corners["du"][mine], corners["v_true"][mine] + corners["dv"][mine])
-            for x, y in detected:
-                cv2.circle(canvas, (round(x * 4), round(y * 4)), 6, (0, 0, 230), -1, cv2.LINE_AA, shift=2)
-        box = np.vstack([truth.min(axis=0) - 20, truth.max(axis=0) + 20]).astype(int)
-        x0, y0 = np.maximum(box[0], 0)
-        x1, y1 = np.minimum(box[1], [canvas.shape[1], canvas.shape[0]])
-        crop = canvas[y0:y1, x0:x1]
-        if crop.size == 0:
-            notes.append(f"item {row['item']}: its true corners lie outside {row['image']!r}")
+            detected = np.column_stack(
+                [corners["u_true"][mine] + corners["du"][mine], corners["v_true"][mine] + corners["dv"][mine]]
+            )
+        truth = _truth_corners(truth_path)  # a broken truth file is the report's error, not a note
+        try:
+            png = corner_overlay_png(grey, truth, detected)
+        except ValueError as error:  # a truth outside its image: not this image's
+            notes.append(f"item {row['item']}: {error}")
             continue
-        scale = min(1.0, 380 / max(crop.shape[:2]))
-        crop = cv2.resize(crop, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA) if scale < 1 else crop
-        _, png = cv2.imencode(".png", crop)
         thumbs.append(
             {
                 "item": row["item"],
-                "png": base64.b64encode(png.tobytes()).decode("ascii"),
+                "png": png,
                 "caption": f"{row['item']} — {row['detector']}: δθ {row['rot_err_deg']:.4f}°",
             }
         )
@@ -534,11 +703,75 @@ def _sweeps(paths: Iterable[Path | str]) -> list[dict]:
     return sections
 
 
+def _section_items(
+    rows: list[dict], thumbnails: list[dict], pivot: dict, summary: list[dict]
+) -> tuple[list[str], list[str]]:
+    """The items given a section of their own, in order — the worst-items gallery's, each pivot row's worst,
+    the failed ones, each summary row's worst — at most :data:`MAX_ITEM_SECTIONS`; and the rest of them
+    (listed without a section)."""
+    failed = sorted({r["item"] for r in rows if not r["ok"]})
+    wanted = [t["item"] for t in thumbnails] + [r["worst"] for r in pivot["rows"]] + failed
+    wanted += [r["worst"] for r in summary]
+    wanted = list(dict.fromkeys(wanted))
+    return wanted[:MAX_ITEM_SECTIONS], wanted[MAX_ITEM_SECTIONS:]
+
+
+def _item_sections(
+    rows: list[dict], corners: dict[str, np.ndarray] | None, dataset: Path | None, items: list[str]
+) -> tuple[list[dict], dict[str, str]]:
+    """The per-item sections of ``items`` (:mod:`checkerpose.eval.report_items`; each says why it has no
+    figure, if so) and each sectioned item's HTML id (the tables and the gallery link to it)."""
+    from checkerpose.eval.report_items import item_sections
+
+    sections, _notes = item_sections(rows, corners, dataset, items)
+    return sections, {section["item"]: section["anchor"] for section in sections}
+
+
+def _number_text(value: float | None, digits: int = 3) -> str:
+    return "–" if value is None else f"{value:.{digits}g}"
+
+
+def _verdict(rows: list[dict], corners: dict[str, np.ndarray] | None) -> dict:
+    """What the report found (:func:`checkerpose.eval.verdict.find_verdict`), its figure, and each detector's
+    claim as the template writes it (the numbers also as ``repr`` for the page's data attributes)."""
+    from checkerpose.eval.verdict import find_verdict, verdict_figure
+
+    verdict = find_verdict(rows, corners, seed=VERDICT_SEED)
+    claims = [
+        {
+            "detector": claim.detector,
+            "n_items": claim.n_items,
+            "ratio": "" if claim.ratio is None else repr(claim.ratio),
+            "ratio_low": "" if claim.ratio_low is None else repr(claim.ratio_low),
+            "ratio_high": "" if claim.ratio_high is None else repr(claim.ratio_high),
+            "ratio_text": _number_text(claim.ratio),
+            "interval_text": (
+                f"{_number_text(claim.ratio_low)}–{_number_text(claim.ratio_high)}"
+                if claim.ratio_low is not None and claim.ratio_high is not None
+                else claim.interval_note or "none"
+            ),
+        }
+        for claim in verdict.claims
+    ]
+    return {"verdict": verdict, "claims": claims, "figure": verdict_figure(verdict)}
+
+
+def _comparison(baseline: Path | str | None, rows: list[dict], name: str) -> dict | None:
+    """The baseline-vs-candidate section (:func:`checkerpose.eval.compare.comparison_section`), None without a
+    baseline."""
+    if baseline is None:
+        return None
+    from checkerpose.eval.compare import comparison_section
+
+    return comparison_section(baseline, rows, name, seed=VERDICT_SEED)
+
+
 def build_report(
     results_path: Path | str,
     montecarlo_path: Path | str | None = None,
     dataset: Path | str | None = None,
     sweeps: Iterable[Path | str] = (),
+    baseline: Path | str | None = None,
 ) -> str:
     """The report's HTML text.
 
@@ -550,6 +783,8 @@ def build_report(
     montecarlo_path : JSON from ``checkerpose montecarlo --json``, optional
     dataset : the generated folder, optional (thumbnails, provenance); only files inside it are read
     sweeps : CSV files from ``checkerpose sweep`` (pose error against one impairment each), optional
+    baseline : RESULTS.csv or .parquet of an earlier run, optional: shown beside these results with the deltas
+        and their 95 % bootstrap intervals (:mod:`checkerpose.eval.compare`)
 
     Raises
     ------
@@ -591,15 +826,20 @@ def build_report(
         width, height = manifest.width, manifest.height
     elif corners is not None:
         width, height = corners["u_true"].max() * 1.1, corners["v_true"].max() * 1.1
-    thumbnails, thumbnails_notes, thumbnails_hint = _thumbnails(rows, corners, dataset)  # the last input read
+    comparison = _comparison(baseline, rows, results_path.name)
+    thumbnails, thumbnails_notes, thumbnails_hint = _thumbnails(rows, corners, dataset)
+    summary_header, summary = _summary(rows)
+    pivot = _pivot(rows)
+    chosen, unsectioned = _section_items(rows, thumbnails, pivot, summary)
+    sections, anchors = _item_sections(rows, corners, dataset, chosen)  # the last input read
     _warn(([corners_note] if corners_note else []) + [f"thumbnail of {note}" for note in thumbnails_notes])
     with svg_context():
+        verdict = _verdict(rows, corners)
         figures = {"distributions": _distributions(rows), "conditions": _conditions(rows), "bias": ""}
         sweep_sections = _sweeps(sweeps)
         bias: list[dict] = []
         if corners is not None:
             figures["bias"], bias = _bias(corners, width, height)
-    summary_header, summary = _summary(rows)
     made_with = [("results", results_path.name), *provenance().items()]
     if manifest is not None:
         made_with += [
@@ -622,8 +862,16 @@ def build_report(
         n_items=len({r["item"] for r in rows}),
         detectors=sorted({r["detector"] for r in rows}),
         estimators=sorted({r["estimator"] for r in rows if r["estimator"]}),
+        verdict=verdict,
+        comparison=comparison,
+        pivot=pivot,
+        pivot_top=PIVOT_TOP_EFFICIENCY,
         summary_header=summary_header,
         summary=summary,
+        anchors=anchors,
+        item_sections=sections,
+        unsectioned=unsectioned,
+        max_item_sections=MAX_ITEM_SECTIONS,
         figures=figures,
         bias=bias,
         bias_scale=BIAS_SCALE,
@@ -645,16 +893,23 @@ def build_report(
 
 
 def write_report(
-    results_path, out_path, montecarlo_path=None, dataset=None, force: bool = False, sweeps: Iterable = ()
+    results_path,
+    out_path,
+    montecarlo_path=None,
+    dataset=None,
+    force: bool = False,
+    sweeps: Iterable = (),
+    baseline: Path | str | None = None,
 ) -> Path:
     """Build the report and write it atomically to ``out_path``.
 
     Refused before any work: an ``out_path`` not ending in ``.html``/``.htm``, an existing one without
     ``force``, and (even with ``force``) one that is one of the inputs.
     """
-    out_path = Path(out_path)
+    out_path, sweeps = Path(out_path), list(sweeps)
     inputs = [Path(results_path), corners_path(results_path), *map(Path, sweeps)]
     inputs += [Path(montecarlo_path)] if montecarlo_path else []
+    inputs += [Path(baseline), corners_path(baseline)] if baseline is not None else []
     if any(out_path.resolve() == p.resolve() for p in inputs):
         raise ReportError(
             _OUT_PATH, f" {out_path} is one of the report's inputs; expected a new file such as report.html"
@@ -667,7 +922,7 @@ def write_report(
             f"{str(out_path)!r}: the report is HTML, and an image or CSV is never overwritten by one",
         )
     refuse_existing([out_path], force)
-    html = build_report(results_path, montecarlo_path, dataset, sweeps)
+    html = build_report(results_path, montecarlo_path, dataset, sweeps, baseline)
     with atomic_path(out_path, force) as temporary:
         temporary.write_text(html, encoding="utf-8")
     return out_path

@@ -5,10 +5,9 @@ from __future__ import annotations
 import csv
 import json
 import shutil
-import subprocess
 
 import pytest
-from _helpers import html_tables, paper_figures
+from _helpers import html_tables, offline_chromium, open_offline, paper_figures
 
 from checkerpose.eval.config import load
 from checkerpose.eval.dataset import generate
@@ -41,7 +40,8 @@ def test_report_holds_every_section_inline(inputs):
     root, dataset = inputs
     out = write_report(root / "results.csv", root / "report.html", root / "mc.json", dataset)
     html = out.read_text()
-    for section in ("summary", "distributions", "conditions", "bias", "ambiguity", "worst", "paper", "provenance"):
+    sections = ("verdict", "pivot", "summary", "distributions", "conditions", "bias", "ambiguity", "worst", "items")
+    for section in (*sections, "paper", "provenance"):
         assert f'id="{section}"' in html
     assert html.count("<svg") >= 3 and "data:image/png;base64," in html
     assert 'id="bias-caption"' in html  # the corner file written with the results is theirs: shown
@@ -87,44 +87,23 @@ def test_hostile_strings_from_data_are_escaped(inputs, tmp_path):
     assert "&lt;script&gt;alert(" in html
 
 
-def _chromium() -> str:
-    path = shutil.which("chromium") or shutil.which("chromium-browser")
-    assert path, (
-        "Chromium is needed for this test: `make test` installs Debian's chromium as root; or apt-get install chromium"
-    )
-    return path
-
-
-def _browser(args, tmp_path):
-    flags = [
-        "--headless",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--disable-quic",
-        "--no-first-run",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
-        "--host-resolver-rules=MAP * ~NOTFOUND",
-        "--proxy-server=127.0.0.1:9",
-        f"--user-data-dir={tmp_path / 'profile'}",
-        "--enable-logging=stderr",
-        "--v=0",
-    ]
-    return subprocess.run([_chromium(), *flags, *args], capture_output=True, text=True, timeout=120)
-
-
 def test_report_opens_in_chromium_offline_without_console_errors(inputs, tmp_path):
+    """The rendered run's report in Chromium (Playwright, every request but the file refused): no console
+    message, no page error, its script ran, every in-page link leads to an element, and a screenshot of the
+    first screen and of the whole page."""
     root, dataset = inputs
     report = write_report(root / "results.csv", tmp_path / "report.html", root / "mc.json", dataset)
-    dom = _browser(["--dump-dom", report.as_uri()], tmp_path)
-    assert dom.returncode == 0, dom.stderr[-2000:]
-    console = [line for line in dom.stderr.splitlines() if "CONSOLE" in line]
-    assert console == [], console
-    assert 'data-ready="1"' in dom.stdout  # the script ran to its end
-    assert dom.stdout.count("<svg") >= 3 and "<table" in dom.stdout
-    shot = _browser(["--window-size=1280,2400", f"--screenshot={tmp_path / 'report.png'}", report.as_uri()], tmp_path)
-    assert shot.returncode == 0 and (tmp_path / "report.png").stat().st_size > 50_000
+    with offline_chromium() as browser:
+        opened = open_offline(browser, report)
+        page = opened.page
+        assert opened.messages == [] and opened.errors == [] and opened.refused == []
+        assert page.locator("svg").count() >= 3 and page.locator("table").count() >= 3
+        links = page.eval_on_selector_all('a[href^="#"]', "links => links.map(a => a.getAttribute('href'))")
+        assert links and all(page.locator(f"[id='{href[1:]}']").count() == 1 for href in links)
+        assert page.locator("section.item img, section.item svg image").count() >= 1  # an item's picture
+        page.screenshot(path=tmp_path / "first.png")
+        page.screenshot(path=tmp_path / "report.png", full_page=True)
+    assert (tmp_path / "first.png").stat().st_size > 30_000 and (tmp_path / "report.png").stat().st_size > 50_000
 
 
 def _with_images(results_csv, out_csv, images: dict[str, str]) -> None:

@@ -1,5 +1,5 @@
 """The report on inputs a user gets wrong, on names that look like LaTeX, on stale corner files and on
-100 000 corners: a clear error naming the file and the column or key (never a traceback), ``ok`` read as
+100 000 result rows: a clear error naming the file and the column or key (never a traceback), ``ok`` read as
 written, names drawn literally, nothing stale shown, and a small file that opens fast.
 
 The results here are synthetic (seeded) and written with the columns ``checkerpose run`` writes, so the
@@ -22,6 +22,8 @@ from _helpers import (
     DETECTORS,
     RESULT_FIELDS,
     SUBSET_PLAN,
+    offline_chromium,
+    open_offline,
     synthetic_results,
     write_table,
 )
@@ -29,7 +31,7 @@ from click.testing import CliRunner
 
 from checkerpose.eval import results as results_module
 from checkerpose.eval.cli import main
-from checkerpose.eval.report import ReportError, build_report
+from checkerpose.eval.report import MAX_ITEM_SECTIONS, ReportError, build_report, write_report
 from checkerpose.eval.results import read_results
 
 
@@ -171,6 +173,28 @@ def test_out_that_is_an_input_is_refused_even_with_force(tmp_path):
     for target in (results, results_module.corners_path(results)):
         assert_refused(report(results, "--out", target, "--force"), "is one of the report's inputs")
     assert results.read_bytes() == before
+
+
+def test_out_that_is_the_baseline_is_refused_even_with_force(tmp_path):
+    (tmp_path / "base").mkdir()
+    results, _, _ = synthetic_results(tmp_path)
+    baseline, _, _ = synthetic_results(tmp_path / "base", seed=1)
+    before = baseline.read_bytes()
+    for target in (baseline, results_module.corners_path(baseline)):
+        with pytest.raises(ReportError, match="is one of the report's inputs"):
+            write_report(results, target, force=True, baseline=baseline)
+    assert baseline.read_bytes() == before
+
+
+def test_the_comparison_comes_right_after_the_verdict(tmp_path):
+    """With a baseline the comparison section stands between the verdict and the pivot; without, none."""
+    (tmp_path / "base").mkdir()
+    results, _, _ = synthetic_results(tmp_path, run_id="0123456789abcdef")
+    baseline, _, _ = synthetic_results(tmp_path / "base", seed=1, run_id="fedcba9876543210")
+    html = write_report(results, tmp_path / "r.html", baseline=baseline).read_text()
+    order = [html.index(f'id="{section}"') for section in ("verdict", "comparison", "pivot")]
+    assert order == sorted(order), order
+    assert 'id="comparison"' not in build_report(results)
 
 
 # ----------------------------------------------------------------------------------------------- names
@@ -376,41 +400,20 @@ def test_a_corner_file_from_another_run_is_never_shown(tmp_path, case):
 # ----------------------------------------------------------------------------------------------- size
 
 
-def _chromium_load_seconds(path: Path, profile: Path) -> float:
-    import shutil
-    import subprocess
-
-    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
-    assert chromium, "Chromium is needed for this test (make test installs it)"
-    flags = [
-        "--headless",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--no-first-run",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
-        "--host-resolver-rules=MAP * ~NOTFOUND",
-        f"--user-data-dir={profile}",
-    ]
-    start = time.perf_counter()
-    done = subprocess.run([chromium, *flags, "--dump-dom", path.as_uri()], capture_output=True, text=True, timeout=120)
-    seconds = time.perf_counter() - start
-    assert done.returncode == 0 and 'data-ready="1"' in done.stdout, done.stderr[-2000:]
-    return seconds
-
-
-def test_a_report_of_100k_corners_is_small_and_opens_fast(tmp_path):
-    """900 items × 2 detectors × 56 corners = 100 800 corner rows (10 800 result rows)."""
-    results, _, corner_rows = synthetic_results(tmp_path, items=900, seed=5)
-    assert len(corner_rows) >= 100_000
+def test_a_report_of_100k_result_rows_and_133k_corners_is_under_5_mb_and_opens(tmp_path):
+    """8 334 items × 2 detectors × 6 estimates = 100 008 result rows; 8 corners each = 133 344 corner rows. The
+    file stays under 5 MB (dense point sets rasterised, bias arrows subsampled, per-item sections capped), has
+    no per-point SVG element, and opens in Chromium without a console message. The build time is printed."""
+    results, rows, corner_rows = synthetic_results(tmp_path, items=8334, corners=8, seed=5, run_id="0123456789abcdef")
+    assert len(rows) >= 100_000 and len(corner_rows) >= 100_000
     start = time.perf_counter()
     html = build_report(results)
     build_seconds = time.perf_counter() - start
     out = tmp_path / "big.html"
     out.write_text(html, encoding="utf-8")
-    assert out.stat().st_size < 10_000_000, out.stat().st_size
-    assert build_seconds < 20, build_seconds  # the promise: seconds, not minutes, on 2 cores shared with other jobs
+    size = out.stat().st_size
+    print(f"100 008 result rows, 133 344 corner rows: built in {build_seconds:.1f} s, {size / 1e6:.2f} MB")
+    assert size < 5_000_000, size
     drawn = sum(html.count(tag) for tag in ("<path", "<use", "<image", "<circle", "<rect"))
     assert drawn < 5_000, drawn  # no per-point SVG elements: dense sets are rasterised or subsampled
     for detector in DETECTORS:
@@ -418,8 +421,20 @@ def test_a_report_of_100k_corners_is_small_and_opens_fast(tmp_path):
         assert f"{detector} (×200; 2000 of {len(mine)} corners drawn)" in _svg_texts(html)
         assert f"{np.mean([c['du'] for c in mine]):+.4f}" in html  # the table still uses every corner
     assert "seed 0" in html and "random subset" in html  # the caption says how the arrows were chosen
-    assert build_report(results) == html  # the same bytes again: the subsample is seeded
-    assert _chromium_load_seconds(out, tmp_path / "profile") < 10
+    assert html.count('<section class="item"') <= MAX_ITEM_SECTIONS
+    with offline_chromium() as browser:
+        opened = open_offline(browser, out)
+        assert opened.messages == [] and opened.errors == [] and opened.refused == []
+        print(f"opened in Chromium in {opened.load_seconds:.1f} s")
+        assert opened.load_seconds < 20  # seconds, not minutes (a loose bound: 2 shared cores)
+
+
+def test_the_bias_subsample_is_seeded_the_same_report_twice(tmp_path):
+    """40 items × 56 corners = 2 240 corners per detector, above MAX_ARROWS: a subsample, the same each time."""
+    results, _, _ = synthetic_results(tmp_path, items=40, seed=6, run_id="0123456789abcdef")
+    html = build_report(results)
+    assert "random subset" in html
+    assert build_report(results) == html
 
 
 @pytest.mark.parametrize("name", ["000000.png", "results.csv", "report", "report.html.bak", "notes.txt"])

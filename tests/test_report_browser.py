@@ -1,0 +1,232 @@
+"""The report in a real browser (Playwright driving the system's Chromium, every request but the page refused):
+the verdict on a constructed dataset, the pivot's sorting and filtering, no console message or page error,
+and every in-page link leading to an element.
+
+The results are synthetic (seeded, :func:`_helpers.synthetic_results`) with the projective method's errors on
+the four outer corners made :data:`PROJECTIVE_FACTOR` times larger and one perspective estimate failed, so the
+verdict's ratio and its interval are computed here with numpy from the rows written, independently of the
+report's code.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from _helpers import (
+    DETECTORS,
+    RESULT_FIELDS,
+    offline_chromium,
+    open_offline,
+    synthetic_results,
+    write_table,
+)
+
+from checkerpose.eval.report import write_report
+
+ITEMS = 30
+PROJECTIVE_FACTOR = 7.0
+#: The failed estimate: (item, detector, estimator, subset).
+FAILED = ("000003", "classic", "perspective", "outer4")
+
+
+@pytest.fixture(scope="module")
+def constructed(tmp_path_factory):
+    """The report of the constructed run, and its rows as written (numbers as floats, ok as bool)."""
+    root = tmp_path_factory.mktemp("browser")
+    results, rows, _ = synthetic_results(root, items=ITEMS, seed=12, run_id="0123456789abcdef")
+    for row in rows:
+        if row["estimator"] == "projective" and row["subset"] == "outer4":
+            row["rot_err_deg"] *= PROJECTIVE_FACTOR
+        if (row["item"], row["detector"], row["estimator"], row["subset"]) == FAILED:
+            row.update(ok="false", rot_err_deg="", trans_err_mm="", reason="constructed failure")
+    write_table(results, RESULT_FIELDS, rows)
+    report = write_report(results, root / "report.html")
+    return report, rows
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with offline_chromium() as chromium:
+        yield chromium
+
+
+@pytest.fixture
+def opened(browser, constructed):
+    page = open_offline(browser, constructed[0])
+    yield page
+    page.page.close()
+
+
+def _clean(opened) -> None:
+    assert opened.messages == [], opened.messages
+    assert opened.errors == [], opened.errors
+    assert opened.refused == [], opened.refused
+
+
+def _ok(row: dict) -> bool:
+    return row["ok"] == "true"
+
+
+def _paired(rows: list[dict], detector: str) -> tuple[np.ndarray, np.ndarray]:
+    """Perspective and projective δθ on outer4 of ``detector``, over the items where both succeeded."""
+    by = {
+        (r["item"], r["estimator"]): r["rot_err_deg"]
+        for r in rows
+        if r["detector"] == detector and r["subset"] == "outer4" and _ok(r)
+    }
+    items = sorted({item for item, estimator in by if estimator == "perspective"})
+    items = [item for item in items if (item, "projective") in by]
+    return np.array([by[(i, "perspective")] for i in items]), np.array([by[(i, "projective")] for i in items])
+
+
+def _bootstrap_interval(perspective: np.ndarray, projective: np.ndarray) -> tuple[float, float]:
+    """The 95 % percentile interval of mean(projective)/mean(perspective), items resampled in pairs."""
+    rng = np.random.default_rng(2024)
+    picks = rng.integers(0, len(perspective), size=(20_000, len(perspective)))
+    ratios = projective[picks].mean(axis=1) / perspective[picks].mean(axis=1)
+    low, high = np.percentile(ratios, [2.5, 97.5])
+    return float(low), float(high)
+
+
+def test_the_verdict_states_the_constructed_ratio_and_its_interval(opened, constructed):
+    _, rows = constructed
+    page = opened.page
+    claims = page.eval_on_selector_all(
+        "#verdict .verdict-claim",
+        "items => items.map(li => ({detector: li.dataset.detector, ratio: li.dataset.ratio,"
+        " low: li.dataset.ratioLow, high: li.dataset.ratioHigh, items: li.dataset.items,"
+        " text: li.querySelector('.verdict-ratio').textContent}))",
+    )
+    assert sorted(c["detector"] for c in claims) == sorted(DETECTORS)
+    for claim in claims:
+        perspective, projective = _paired(rows, claim["detector"])
+        assert int(claim["items"]) == len(perspective) == ITEMS - (claim["detector"] == FAILED[1])
+        ratio = projective.mean() / perspective.mean()
+        assert float(claim["ratio"]) == pytest.approx(ratio, rel=1e-9)
+        assert claim["text"] == f"{ratio:.3g}"
+        low, high = _bootstrap_interval(perspective, projective)
+        width = high - low
+        assert float(claim["low"]) == pytest.approx(low, abs=0.1 * width)  # bootstrap noise: ~2 % of the width
+        assert float(claim["high"]) == pytest.approx(high, abs=0.1 * width)
+        assert float(claim["low"]) < ratio < float(claim["high"])
+    failures = page.eval_on_selector("#verdict-failures", "p => [p.dataset.failed, p.dataset.estimates]")
+    assert [int(n) for n in failures] == [sum(not _ok(r) for r in rows), len(rows)]
+    text = page.inner_text("#verdict-text")
+    assert text.strip() and "None" not in text and "nan" not in text.lower()
+    _clean(opened)
+
+
+def test_the_first_screen_holds_the_verdict(opened):
+    """A reader who sees only the first 1280 × 800 screen sees the paragraph, the claims and the figure."""
+    page = opened.page
+    for selector in ("#verdict-text", "#verdict-claims", "#verdict-failures"):
+        box = page.locator(selector).bounding_box()
+        assert box is not None and box["y"] + box["height"] <= 800, (selector, box)
+    figure = page.locator("#verdict-figure")
+    if figure.count():
+        box = figure.bounding_box()
+        assert box["y"] < 800 - 100, box  # at least its top part is on the first screen
+    _clean(opened)
+
+
+def _pivot_names(page) -> list[tuple[str, str]]:
+    cells = page.eval_on_selector_all(
+        "#pivot-table tbody tr", "rows => rows.map(r => [r.cells[0].textContent, r.cells[1].textContent])"
+    )
+    return [tuple(c) for c in cells]
+
+
+def _means(rows: list[dict], subset: str) -> dict[tuple[str, str], float | None]:
+    """Mean δθ of the ok rows of ``subset`` per (detector, estimator); None for a pair that has no row there."""
+    pairs = sorted({(r["detector"], r["estimator"]) for r in rows if r["estimator"]})
+    means = {}
+    for pair in pairs:
+        values = [r["rot_err_deg"] for r in rows if (r["detector"], r["estimator"]) == pair and r["subset"] == subset]
+        values = [v for v in values if v != ""]
+        means[pair] = float(np.mean(values)) if values else None
+    return means
+
+
+@pytest.mark.parametrize("subset", ["outer4", "all"])
+def test_clicking_a_pivot_header_sorts_its_rows_and_again_reverses_them(opened, constructed, subset):
+    _, rows = constructed
+    page = opened.page
+    means = _means(rows, subset)
+    assert _pivot_names(page) == sorted(means)  # as built: by detector, then estimator
+    header = page.locator("#pivot-table thead th", has_text=subset).first
+    header.click()
+    ascending = sorted(means, key=lambda pair: (means[pair] is None, means[pair] or 0.0))
+    assert _pivot_names(page) == ascending
+    assert header.get_attribute("aria-sort") == "ascending"
+    header.click()
+    present = [pair for pair in means if means[pair] is not None]
+    descending = sorted(present, key=lambda pair: -means[pair]) + [p for p in ascending if means[p] is None]
+    assert _pivot_names(page) == descending  # a pair without the subset stays last
+    assert header.get_attribute("aria-sort") == "descending"
+    others = page.eval_on_selector_all("#pivot-table thead th", "hs => hs.map(h => h.getAttribute('aria-sort'))")
+    assert sorted(others) == ["descending"] + ["none"] * (len(others) - 1)
+    page.locator("#pivot-table thead th", has_text="estimator").first.click()  # a name column: text order
+    assert [e for _, e in _pivot_names(page)] == sorted(e for _, e in means)
+    _clean(opened)
+
+
+def test_the_filter_hides_the_rows_that_do_not_match(opened, constructed):
+    _, rows = constructed
+    page = opened.page
+    pairs = sorted({(r["detector"], r["estimator"]) for r in rows if r["estimator"]})
+
+    def shown() -> list[tuple[str, str]]:
+        cells = page.eval_on_selector_all(
+            "#pivot-table tbody tr",
+            "rows => rows.filter(r => r.offsetParent !== null)"
+            ".map(r => [r.cells[0].textContent, r.cells[1].textContent])",
+        )
+        return [tuple(c) for c in cells]
+
+    for query in ("Proj", "sb", "church", "classic persp", "nothing like it"):
+        page.fill("#pivot-filter", query)
+        needle = query.lower()
+        expected = [p for p in pairs if needle in p[0] or needle in p[1] or needle in f"{p[0]} {p[1]}"]
+        assert shown() == expected, query
+        assert page.inner_text("#pivot-count") == f"{len(expected)} of {len(pairs)} rows"
+    page.fill("#pivot-filter", "")
+    assert shown() == pairs
+    _clean(opened)
+
+
+def test_no_console_message_no_page_error_no_request(opened):
+    page = opened.page
+    page.locator("#summary > summary").click()  # open the collapsed tables too
+    page.locator("#summary-table thead th", has_text="efficiency").first.click()
+    _clean(opened)
+
+
+def test_every_in_page_link_leads_to_an_element(opened):
+    page = opened.page
+    links = page.eval_on_selector_all('a[href^="#"]', "links => links.map(a => a.getAttribute('href'))")
+    assert links  # the pivot and summary rows link to their worst item's section
+    missing = page.evaluate(
+        "links => links.filter(h => !document.getElementById(decodeURIComponent(h.slice(1))))", links
+    )
+    assert missing == []
+    pivot_links = page.eval_on_selector_all("#pivot-table tbody tr", "rows => rows.map(r => !!r.querySelector('a'))")
+    assert all(pivot_links)  # every pivot row's worst item has a section
+    _clean(opened)
+
+
+def test_a_failed_item_has_a_section_saying_why(opened):
+    """The constructed failure's item: its section exists and names the reason."""
+    page = opened.page
+    links = page.eval_on_selector_all(
+        "#pivot-table tbody tr",
+        "rows => rows.map(r => [r.cells[0].textContent, r.cells[1].textContent,"
+        " r.querySelector('a') && r.querySelector('a').getAttribute('href')])",
+    )
+    href = next(h for d, e, h in links if (d, e) == FAILED[1:3])
+    assert href is not None
+    section = page.locator(f"[id='{href[1:]}']")
+    assert FAILED[0] in section.inner_text() and "constructed failure" in section.inner_text()
+    assert math.isfinite(section.bounding_box()["y"])
+    _clean(opened)
