@@ -4,30 +4,31 @@
 detector × estimator × subset, metric by metric (:data:`METRICS`; lower is better for all of them):
 
 - **Paired** where both runs scored the same items (the usual case: one dataset, two versions of the
-  code; an item is the same in both when its name is and, where the rows hold it, its true pose): over
-  the items in both runs, the difference of the means and its interval from the bootstrap of
-  the items (each resample draws items, and an item brings its baseline and its candidate value together,
-  as :func:`scipy.stats.bootstrap` does with ``paired=True``). Errors are compared over the items scored ok
-  in *both* runs (a failed estimate has no error); the failure rate over every item in both runs (an item
+  code; an item is the same in both when its name is and, where the rows hold it, its true pose): the
+  difference of the means over the items in both runs. Errors are compared over the items scored ok in
+  *both* runs (a failed estimate has no error); the failure rate over every item in both runs (an item
   without an ok row for the combination failed there: its detection may have given no row at all).
-- **Unpaired** where the runs have no item in common (different datasets): each run resampled on its own
-  (``paired=False``), over each run's ok rows (errors) or items (failure rate), and a note saying so.
+- **Unpaired** where the runs have no item in common (different datasets): the difference of each run's
+  mean over its own ok rows (errors) or items (failure rate), and a note saying so.
 
-The bootstrap resamples the *items* (the experimental unit): each of ``resamples`` resamples draws n items
-with replacement from the n of the universe (the items in both runs, or, unpaired, each run's), every item
-with its baseline and candidate rows, and every comparison's mean on it is its mean over the items it
-compares (a ratio: Σ count·value / Σ count). All comparisons share the resamples (one bootstrapped dataset
-per resample), as the same resampled items would serve every metric; each comparison's interval is then the
-percentile interval of its column — for a metric over every item exactly the paired bootstrap of the mean
-difference (:func:`scipy.stats.bootstrap` with ``paired=True``, ``method="percentile"``), computed as count
-matrices times value matrices, so two 100 000-row runs compare in about a second. A change is *significant*
-when its interval excludes 0 (``correction="none"``), or, with ``correction="holm"``, by Holm's step-down
-over all the comparisons at the family-wise level 1 − ``confidence`` (p-values from the bootstrap standard
-error, normal approximation). With ``m`` comparisons and no real change about (1 − ``confidence``) · m are
-flagged by chance without a correction.
+The interval comes from the bootstrap of the *items* (the experimental unit). Each of ``resamples``
+resamples draws n items with replacement from the n of the universe (paired: the items in both runs, each
+bringing its baseline and its candidate rows together; unpaired: each run's items, each run on its own),
+and a comparison's mean on it is its mean over the drawn items it compares (Σ count·value / Σ count). The
+interval is the percentile interval of those resampled differences: for a metric over every item exactly
+:func:`scipy.stats.bootstrap` with ``paired=True`` (unpaired: ``paired=False``) and ``method="percentile"``.
+All comparisons share the resamples (one resampled dataset per resample), computed as count matrices times
+value matrices: the cost grows with resamples × items, not rows (two runs of 100 000 rows, 20 combinations
+of 5000 items, compare in under a second; one combination of 100 000 items in about 4 s).
 
-Degenerate comparisons give no interval and a note, never NaN and never an exception: no item scored in
-both runs, a single item, or no spread (the same difference on every item: then a non-zero difference on
+A change is *significant* when its interval excludes 0 (``correction="none"``, the default), or, with
+``correction="holm"``, by Holm's step-down over all the comparisons at the family-wise level
+1 − ``confidence`` (p-values from the bootstrap standard error, normal approximation). Without a correction,
+of m comparisons with no real change about (1 − ``confidence``) · m are flagged by chance; the headline says
+how many that is.
+
+Degenerate comparisons give no interval and a note, never NaN and never an exception: no item with a value
+in both runs, a single item, or no spread (the same difference on every item: then a non-zero difference on
 two or more items is a change, not noise, and is significant; a zero one is no change).
 
 :func:`comparison_section` reads the baseline file and returns what the report's partial
@@ -321,12 +322,14 @@ def _resampled_means(values: np.ndarray, masks: np.ndarray, rng: np.random.Gener
     """
     n = len(values)
     out = np.empty((resamples, values.shape[1]))
-    step = max(1, _BATCH_ELEMENTS // n)
+    weighted = values * masks
+    step = max(1, min(resamples, _BATCH_ELEMENTS // n))
+    counts = np.empty((step, n))
     for start in range(0, resamples, step):
         size = min(step, resamples - start)
-        draws = rng.integers(0, n, size=(size, n)) + (np.arange(size) * n)[:, None]
-        counts = np.bincount(draws.ravel(), minlength=size * n).reshape(size, n).astype(np.float64)
-        total, count = counts @ (values * masks), counts @ masks  # per resample: Σ weight·value, Σ weight
+        for row in range(size):  # one resample's counts at a time: its n counters stay in the cache
+            counts[row] = np.bincount(rng.integers(0, n, size=n), minlength=n)
+        total, count = counts[:size] @ weighted, counts[:size] @ masks  # per resample: Σ count·value, Σ count
         with np.errstate(invalid="ignore", divide="ignore"):
             out[start : start + size] = np.where(count > 0, total / np.where(count > 0, count, 1.0), np.nan)
     return out

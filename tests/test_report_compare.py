@@ -393,8 +393,8 @@ def test_a_better_candidate_is_marked_better_in_the_table(tmp_path):
 
 
 def test_two_100000_row_runs_compare_in_seconds():
-    """20 combinations × 5000 items per run (measured: about 1.3 s on one core); the bound catches a
-    per-comparison resampling loop, not a slow machine."""
+    """20 combinations × 5000 items per run (measured: 0.7 s, 1.8 s on a loaded machine); the bound catches
+    a per-comparison resampling loop (scipy's bootstrap per comparison took 14 s), not a slow machine."""
     rng = np.random.default_rng(13)
     base, cand = [], []
     for k in range(20):
