@@ -38,6 +38,8 @@ OPTIONS = {
     "camera_file": "--camera",
     "target": "--target",
     "junit": "--junit",
+    "html": "--html",
+    "summary": "--summary",
     "update_baseline": "--update-baseline",
     "blur": "--blur",
 }
@@ -979,6 +981,17 @@ def report(results, montecarlo_path, dataset, sweeps, out_path, force) -> None:
     click.echo(f"wrote {out_path.resolve()}")
 
 
+def _error_checks(cases: list[tuple[str, str]], baseline: dict | None) -> list:
+    """The checks of a gate that could not measure: each case with the baseline's value where known."""
+    from checkerpose.eval.regress import Check
+
+    def known(scenario: str, metric: str) -> float:
+        value = ((baseline or {}).get("metrics") or {}).get(scenario, {}).get(metric)
+        return float(value) if isinstance(value, (int, float)) else math.nan
+
+    return [Check(s, m, math.nan, known(s, m), math.nan, "error") for s, m in cases if s != "regress"]
+
+
 class UsageFailure(click.ClickException):
     """A usage error of ``regress``: exit status 2."""
 
@@ -995,7 +1008,23 @@ class UsageFailure(click.ClickException):
     "junit_path",
     "Write JUnit XML: one testcase per scenario × metric (with <error> when the gate cannot measure).",
 )
-@click.option("--update-baseline", is_flag=True, help="Rewrite the baseline with this run's figures.")
+@_file_option(
+    "--html",
+    "html_path",
+    "Write a self-contained HTML comparison report: the verdict, every check with its tolerance and the "
+    "baseline's run-to-run spread, the worst items' thumbnails (also on an error).",
+)
+@_file_option(
+    "--summary",
+    "summary_path",
+    "Append a Markdown summary (verdict and table) to FILE, e.g. $GITHUB_STEP_SUMMARY; created if missing.",
+)
+@click.option(
+    "--update-baseline",
+    is_flag=True,
+    help="Rewrite the baseline with this run's figures and their run-to-run spread (the suite rendered at its "
+    "spread_seeds seeds, default 3).",
+)
 @_workers_option
 @click.option(
     "--call-timeout",
@@ -1013,7 +1042,17 @@ class UsageFailure(click.ClickException):
     "(default: the suite's [pipeline]); one that raises or returns no image is an error (exit 2).",
 )
 def regress(
-    suite, baseline_path, detector, estimator, junit_path, update_baseline, workers, call_timeout, pipeline
+    suite,
+    baseline_path,
+    detector,
+    estimator,
+    junit_path,
+    html_path,
+    summary_path,
+    update_baseline,
+    workers,
+    call_timeout,
+    pipeline,
 ) -> None:
     """CI gate: render a fixed suite, run the pipeline, fail (exit 1) on any metric worse than the baseline.
 
@@ -1023,11 +1062,15 @@ def regress(
     returned the wrong type or overran the per-call timeout, or ended its worker process), never counted as a
     regression; 130: interrupted (Ctrl-C). With --junit, every exit but 0 and 1 writes a JUnit file whose
     testcases carry <error>; a file at --junit that checkerpose did not write is never replaced (exit 2).
+    --html and --summary are written on every exit, an error saying what failed; a file at --html that
+    checkerpose did not write is never replaced (exit 2), and --summary appends.
     """
     import warnings
 
+    from checkerpose.eval import gate_report
     from checkerpose.eval import regress as gate
-    from checkerpose.eval.config import ConfigError, ConfigNotFound, load
+    from checkerpose.eval.config import ConfigError, ConfigNotFound
+    from checkerpose.eval.gate_suite import load_suite
     from checkerpose.eval.pipeline import load_pipeline
     from checkerpose.eval.regress import (
         PluginFault,
@@ -1042,8 +1085,26 @@ def regress(
     )
     from checkerpose.eval.tables import format_baseline_changes, format_checks
 
-    loaded = None
-    junit_ok = False  # --junit checked: its folder exists and nothing but checkerpose's own report is there
+    loaded = keys = baseline = None
+    baseline_file = baseline_path
+    junit_ok = reports_ok = False  # the output paths checked: nothing but checkerpose's own reports there
+    evidence: dict = {}
+    methods = {"detector": str(detector), "estimator": str(estimator), "pipeline": pipeline or ""}
+
+    def write_reports(outcome) -> None:
+        """--html and --summary; a report that cannot be written is said, never changes the exit status."""
+        outcome.methods, outcome.baseline_file = methods, str(baseline_file or "")
+        if baseline:
+            outcome.baseline_methods = {
+                k: str(baseline[k]) for k in ("detector", "estimator", "pipeline") if k in baseline
+            }
+        for path, write in ((html_path, gate_report.write_html), (summary_path, gate_report.write_summary)):
+            if path is None or not reports_ok:
+                continue
+            try:
+                write(path, outcome)
+            except Exception as report_error:  # the verdict stands; the lost report is said
+                click.echo(f"cannot write {path}: {type(report_error).__name__}: {report_error}", err=True)
 
     def fail(error: Exception | str, cases=None, kind: str = "usage error", details=None, exit_code: int = 2):
         message = _message(error)
@@ -1052,6 +1113,15 @@ def regress(
                 write_junit_error(junit_path, loaded.name if loaded else "checkerpose", message, details, cases, kind)
             except OSError as junit_error:
                 click.echo(f"cannot write {junit_path}: {junit_error}", err=True)
+        write_reports(
+            gate_report.GateOutcome(
+                loaded.name if loaded else "checkerpose",
+                "error",
+                _error_checks(cases or [], baseline),
+                message=f"{kind}: {message}",
+                details=list(details or [message]),
+            )
+        )
         failure = UsageFailure(message)
         failure.exit_code = exit_code
         raise failure from None
@@ -1063,15 +1133,20 @@ def regress(
         if junit_path is not None:
             check_junit_path(junit_path)
             junit_ok = True
-        loaded = load("suite", suite)
+        if html_path is not None:
+            gate_report.check_html_path(html_path)
+        if summary_path is not None:
+            gate_report.check_summary_path(summary_path)
+        reports_ok = True
+        loaded, keys = load_suite(suite)
         if pipeline is not None:
             try:
                 load_pipeline(pipeline)
             except ValueError as error:
                 raise ValueError(f"--pipeline: {error}") from None
         chosen_pipeline = pipeline if pipeline is not None else loaded.pipeline
+        methods["pipeline"] = chosen_pipeline or ""
         baseline_file = baseline_path or loaded.default_baseline
-        baseline = None
         unusable_baseline = ""  # why the old baseline cannot be compared with (said once it is replaced)
         if not update_baseline:
             baseline = load_baseline(baseline_file, loaded)
@@ -1081,20 +1156,20 @@ def regress(
                 baseline = load_baseline(baseline_file, loaded)
             except RegressError as error:
                 unusable_baseline = _message(error)
+        options = {"workers": workers, "call_timeout_s": call_timeout, "pipeline": chosen_pipeline}
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            measured = gate.measure(
-                loaded,
-                detector,
-                estimator,
-                workers=workers,
-                call_timeout_s=call_timeout,
-                pipeline=chosen_pipeline,
-            )
+            if html_path is not None:  # the thumbnails' renders and rows
+                options["evidence"] = evidence
+            measured = gate.measure(loaded, detector, estimator, **options)
+            if update_baseline:
+                gate.check_baseline_values(baseline_file, measured)  # before the other seeds are measured
+                options.pop("evidence", None)
+                spread, seeds = gate.measure_spread(loaded, detector, estimator, measured, keys.spread_seeds, **options)
         for warning in caught:
             click.echo(f"warning: {warning.message}", err=True)
         if update_baseline:
-            write_baseline(baseline_file, loaded, measured, detector, estimator, chosen_pipeline)
+            write_baseline(baseline_file, loaded, measured, detector, estimator, chosen_pipeline, spread, seeds)
     except PluginFault as error:
         fail(error, every_case(), "plugin error", error.messages)
     except ConfigNotFound as error:
@@ -1107,20 +1182,28 @@ def regress(
         fail("interrupted (Ctrl-C): nothing was measured", every_case(), "interrupted", exit_code=130)
     except Exception as error:  # a checkerpose bug: an error (exit 2), never a pass or a regression
         fail(f"internal error: {type(error).__name__}: {error}", every_case(), "internal error")
-    methods = f"{detector} × {estimator}" + (f" after pipeline {chosen_pipeline}" if chosen_pipeline else "")
+    described = gate_report.describe_methods(methods)
     if update_baseline:
         if unusable_baseline:
             click.echo(f"the old baseline was replaced without comparison: {unusable_baseline}")
-        click.echo(f"baseline {baseline_file} rewritten for {methods}:")
+        click.echo(f"baseline {baseline_file} rewritten for {described}:")
         for line in format_baseline_changes(measured, baseline["metrics"] if baseline else None):
             click.echo(line)
+        click.echo(f"run-to-run spread (sample standard deviation over {keys.spread_seeds} seeds):")
+        for scenario, values in spread.items():
+            click.echo(f"  {scenario:<16} " + ", ".join(f"{m} {v:.3g}" for m, v in values.items()))
+        baseline = read_baseline_document(baseline_file)
+        rewritten = compare(measured, baseline, loaded, keys)
+        write_reports(gate_report.GateOutcome(loaded.name, "rewritten", rewritten, evidence=evidence))
         return
-    checks = compare(measured, baseline, loaded)
-    click.echo(f"suite {loaded.name}: {methods} against {baseline_file}")
+    checks = compare(measured, baseline, loaded, keys)
+    click.echo(f"suite {loaded.name}: {described} against {baseline_file}")
     click.echo(format_checks(checks))
     if junit_path is not None:
         write_junit(checks, junit_path, loaded)
     regressed = [c for c in checks if c.status == "regressed"]
+    verdict = "regressed" if regressed else "passed"
+    write_reports(gate_report.GateOutcome(loaded.name, verdict, checks, evidence=evidence))
     improved = [c for c in checks if c.status == "improved"]
     if improved:
         click.echo("improved: " + "; ".join(c.text for c in improved))

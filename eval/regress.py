@@ -12,7 +12,12 @@ text.
 The baseline (:data:`BASELINE_SCHEMA`) records the hash of the suite's
 ``[dataset]`` (``suite_sha256``) and, for each scenario with a dataset of its
 own, that dataset's hash (``scenario_sha256``: scenario → SHA-256); a baseline
-whose hashes are not the suite's is refused.
+whose hashes are not the suite's is refused. It records each metric at the
+suite's own seeds (``metrics``), and its run-to-run spread: the sample standard
+deviation of the metric over the suite rendered at ``spread_seeds`` seeds
+(:func:`measure_spread`; ``spread``, ``spread_seeds``). A tolerance may be a
+multiple of that spread (:mod:`checkerpose.eval.gate_suite`); a baseline of
+schema ``checkerpose.baseline/1`` has no spread, and its checks say so.
 
 A broken plugin is an error, never a regression: a detector, estimator or image
 pipeline (the user's ISP, :mod:`checkerpose.eval.pipeline`) that raises, returns
@@ -29,7 +34,7 @@ import os
 import re
 import shutil
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from xml.etree import ElementTree
 
@@ -37,6 +42,7 @@ from checkerpose.detect import get_detector
 from checkerpose.estimate import get_estimator
 from checkerpose.eval.config import SUITE_NAME, DatasetConfig, SuiteConfig
 from checkerpose.eval.dataset import generate
+from checkerpose.eval.gate_suite import GateKeys, Tolerance, reseeded, spread_seeds
 from checkerpose.eval.items import find_items
 from checkerpose.eval.manifest import ManifestError, read_manifest
 from checkerpose.eval.pipeline import load_pipeline, pipeline_provenance
@@ -55,21 +61,28 @@ from checkerpose.io import (
 )
 
 __all__ = [
+    "BASELINE_SCHEMA",
     "JUNIT_SUITE_PREFIX",
     "CacheWarning",
+    "Check",
+    "Evidence",
     "PluginFault",
     "RegressError",
+    "check_baseline_values",
     "check_junit_path",
     "compare",
     "load_baseline",
     "measure",
+    "measure_spread",
     "read_baseline_document",
     "write_baseline",
     "write_junit",
     "write_junit_error",
 ]
 
-BASELINE_SCHEMA = "checkerpose.baseline/1"
+BASELINE_SCHEMA = "checkerpose.baseline/2"
+#: The schema of baselines written before the run-to-run spread was recorded: still read, without a spread.
+BASELINE_SCHEMA_1 = "checkerpose.baseline/1"
 #: Characters XML 1.0 cannot hold (even escaped).
 _NOT_XML = re.compile("[^\t\n\r\u0020-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")
 
@@ -118,7 +131,8 @@ def read_baseline_document(path: Path | str) -> dict:
     RegressError
         ``no baseline at PATH`` (saying how to make one) where there is no file; ``malformed baseline PATH:
         …`` where it cannot be read, is not strict JSON (:func:`checkerpose.io.read_json`: finite numbers
-        only, UTF-8), or is not an object of schema :data:`BASELINE_SCHEMA` with ``metrics``.
+        only, UTF-8), or is not an object of schema :data:`BASELINE_SCHEMA` (or :data:`BASELINE_SCHEMA_1`)
+        with ``metrics``.
     """
     path = Path(path)
     try:
@@ -129,10 +143,12 @@ def read_baseline_document(path: Path | str) -> dict:
         raise RegressError(f"malformed baseline {path}: {error.problem}") from error
     if (
         not isinstance(document, dict)
-        or document.get("schema") != BASELINE_SCHEMA
+        or document.get("schema") not in (BASELINE_SCHEMA, BASELINE_SCHEMA_1)
         or not isinstance(document.get("metrics"), dict)
     ):
-        raise RegressError(f"malformed baseline {path}: expected schema {BASELINE_SCHEMA!r} with 'metrics'")
+        raise RegressError(
+            f"malformed baseline {path}: expected schema {BASELINE_SCHEMA!r} (or {BASELINE_SCHEMA_1!r}) with 'metrics'"
+        )
     return document
 
 
@@ -199,7 +215,38 @@ def load_baseline(path: Path | str, suite: SuiteConfig) -> dict:
             raise RegressError(
                 f"malformed baseline {path}: scenario {scenario!r}: expected metrics ≥ 0, found {negative}"
             )
+        if document["schema"] != BASELINE_SCHEMA_1:
+            _check_spread(path, document, scenario, suite)
     return document
+
+
+def _check_spread(path: Path, document: dict, scenario: str, suite: SuiteConfig) -> None:
+    """Refuse a baseline of :data:`BASELINE_SCHEMA` without a finite spread ≥ 0 of each of ``scenario``'s
+    metrics, or without the seeds (2 or more integers) it was measured at."""
+    spread = document.get("spread")
+    values = spread.get(scenario) if isinstance(spread, dict) else None
+    if not isinstance(values, dict) or not all(
+        is_finite_number(values.get(m)) and values[m] >= 0 for m in suite.tolerances
+    ):
+        raise RegressError(
+            f"malformed baseline {path}: scenario {scenario!r} lacks a spread (finite numbers ≥ 0) of "
+            f"{sorted(suite.tolerances)} (found {values!r:.200})"
+        )
+    seeds = document.get("spread_seeds")
+    seeds = seeds.get(scenario) if isinstance(seeds, dict) else None
+    if not (isinstance(seeds, list) and len(seeds) >= 2 and all(type(s) is int for s in seeds)):
+        raise RegressError(
+            f"malformed baseline {path}: scenario {scenario!r}: expected spread_seeds to list the 2 or more "
+            f"integer seeds its spread was measured at, found {seeds!r:.200}"
+        )
+
+
+def baseline_spread(baseline: dict, scenario: str, metric: str) -> tuple[float | None, int]:
+    """The run-to-run spread of ``scenario``'s ``metric`` a loaded baseline records and how many seeds it was
+    measured at; ``(None, 0)`` for a baseline without one (:data:`BASELINE_SCHEMA_1`)."""
+    if baseline.get("schema") == BASELINE_SCHEMA_1 or "spread" not in baseline:
+        return None, 0
+    return float(baseline["spread"][scenario][metric]), len(baseline["spread_seeds"][scenario])
 
 
 def cache_folder(suite: SuiteConfig, dataset: DatasetConfig | None = None) -> Path:
@@ -325,10 +372,14 @@ def measure(
     workers: int = 1,
     call_timeout_s: float | None = None,
     pipeline: str | None = None,
+    evidence: dict | None = None,
 ) -> dict[str, dict[str, float]]:
     """Render (or reuse) the suite's datasets, run ``pipeline`` → ``detector`` × ``estimator`` on each, and
     compute every metric per scenario on its dataset (``corner_rms_px``: over the items of the scenario's
     dataset).
+
+    ``evidence``: a dict to fill with each scenario's :class:`Evidence` (its renders' folder, its scored rows
+    and the detector's corner residuals), for the HTML report's thumbnails; None: nothing kept.
 
     Each detector, estimator and pipeline call may take ``call_timeout_s`` seconds (default: the suite's).
     ``pipeline`` is the user's image pipeline, ``"module:function"`` (:mod:`checkerpose.eval.pipeline`), run
@@ -361,17 +412,96 @@ def measure(
     subsets = dict(suite.scenarios)
     metrics: dict[str, dict[str, float]] = {}
     for k, (dataset, scenarios) in enumerate(suite.datasets):
-        items = find_items(cached_renders(suite, workers, dataset, timeout))
+        folder = cached_renders(suite, workers, dataset, timeout)
+        items = find_items(folder)
         # a user's plugin runs in a supervised child process (see run.run): one that ends or hangs it is a
         # plugin error too
         first, rest = (items[:1], items[1:]) if k == 0 else ([], items)
-        rows = run(first, [detector], [estimator], call_timeout_s=timeout, pipeline=pipeline) if first else []
+        corners: list[dict] = []
+        options = {"call_timeout_s": timeout, "pipeline": pipeline, "corners": corners}
+        rows = run(first, [detector], [estimator], **options) if first else []
         _raise_plugin_faults(rows)
-        rows += run(rest, [detector], [estimator], workers=workers, call_timeout_s=timeout, pipeline=pipeline)
+        rows += run(rest, [detector], [estimator], workers=workers, **options)
         _raise_plugin_faults(rows)
         for scenario in scenarios:
             metrics[scenario] = _metrics(rows, [item.name for item in items], detector, estimator, subsets[scenario])
+            if evidence is not None:
+                scored = [r for r in rows if r["subset"] == subsets[scenario] and r["estimator"] == estimator]
+                evidence[scenario] = Evidence(folder, scored, corners)
     return {scenario: metrics[scenario] for scenario, _ in suite.scenarios}
+
+
+@dataclass(frozen=True)
+class Evidence:
+    """What one scenario was measured on, for the HTML report's thumbnails.
+
+    Attributes
+    ----------
+    folder : Path
+        The scenario's renders (the cache folder).
+    rows : list of dict
+        The scenario's results rows (its subset, the estimator), :data:`~checkerpose.eval.results.RESULT_COLUMNS`.
+    corners : list of dict
+        The detector's corner residuals on the scenario's dataset (item, detector, corner, u_true, v_true,
+        du, dv; pixels), found corners only.
+    """
+
+    folder: Path
+    rows: list[dict]
+    corners: list[dict]
+
+
+def measure_spread(
+    suite: SuiteConfig,
+    detector: str,
+    estimator: str,
+    own: dict[str, dict[str, float]],
+    seeds: int,
+    **options,
+) -> tuple[dict[str, dict[str, float]], dict[str, list[int]]]:
+    """The run-to-run spread of every metric: the suite measured (:func:`measure`) at each of its datasets'
+    other ``seeds - 1`` spread seeds (:func:`~checkerpose.eval.gate_suite.spread_seeds`), and ``own``, its
+    measurement at its own seeds.
+
+    Parameters
+    ----------
+    suite : SuiteConfig
+    detector, estimator : str
+    own : dict of scenario to dict of metric to float
+        :func:`measure` of ``suite`` as it is (the baseline's values).
+    seeds : int
+        How many seeds in all (≥ 2).
+    **options
+        :func:`measure`'s ``workers``, ``call_timeout_s``, ``pipeline``.
+
+    Returns
+    -------
+    spread : dict of scenario to dict of metric to float
+        The sample standard deviation (``ddof=1``) of each metric over the seeds, in the metric's unit; inf
+        where a seed's metric is not finite.
+    seeds : dict of scenario to list of int
+        The seeds of each scenario's dataset, its own first.
+
+    Raises
+    ------
+    RegressError, PluginFault
+        As :func:`measure`, at any seed.
+    """
+    per_seed = [own] + [measure(reseeded(suite, k, seeds), detector, estimator, **options) for k in range(1, seeds)]
+    spread = {
+        scenario: {metric: _sample_std([measured[scenario][metric] for measured in per_seed]) for metric in values}
+        for scenario, values in own.items()
+    }
+    used = {scenario: spread_seeds(suite.dataset_of(scenario).seed, seeds) for scenario in own}
+    return spread, used
+
+
+def _sample_std(values: list[float]) -> float:
+    """The sample standard deviation (n − 1); inf where a value is not finite."""
+    if not all(math.isfinite(v) for v in values):
+        return math.inf
+    mean = math.fsum(values) / len(values)
+    return math.sqrt(math.fsum((v - mean) ** 2 for v in values) / (len(values) - 1))
 
 
 def _metrics(rows: list[dict], items: list[str], detector: str, estimator: str, subset: str) -> dict[str, float]:
@@ -405,37 +535,81 @@ def _raise_plugin_faults(rows: list[dict]) -> None:
 
 @dataclass(frozen=True)
 class Check:
+    """One scenario × metric of the gate.
+
+    Attributes
+    ----------
+    scenario, metric : str
+    value : float
+        The candidate's value (NaN where it was not measured: an error).
+    baseline : float
+        The baseline's value.
+    limit : float
+        The value the candidate must not exceed: ``baseline · (1 + rtol) + atol + k · spread``.
+    status : {"pass", "improved", "regressed", "error"}
+    tolerance : Tolerance
+        The tolerance the limit is made of.
+    spread : float or None
+        The baseline's run-to-run spread (sample standard deviation over its seeds); None: unknown (a
+        baseline of schema ``checkerpose.baseline/1``).
+    seeds : int
+        How many seeds the spread was measured at (0: unknown).
+    """
+
     scenario: str
     metric: str
     value: float
     baseline: float
     limit: float
-    status: str  # "pass", "improved", "regressed"
+    status: str
+    tolerance: Tolerance = field(default_factory=Tolerance)
+    spread: float | None = None
+    seeds: int = 0
+
+    @property
+    def tolerance_text(self) -> str:
+        """The limit's terms, e.g. ``rtol 0.1, atol 0.002, 3 × spread`` (``exact`` where all are 0)."""
+        t = self.tolerance
+        terms = [f"rtol {t.rtol:g}"] * bool(t.rtol) + [f"atol {t.atol:g}"] * bool(t.atol)
+        terms += [f"{t.spread:g} × spread"] * bool(t.spread)
+        return ", ".join(terms) or "exact"
+
+    @property
+    def spread_text(self) -> str:
+        """The baseline's run-to-run spread, or why it is unknown."""
+        if self.spread is None:
+            unknown = "run-to-run spread unknown (a checkerpose.baseline/1 baseline records none"
+            return unknown + (f": its {self.tolerance.spread:g} × spread counts 0)" if self.tolerance.spread else ")")
+        return f"run-to-run spread {self.spread:.3g} over {self.seeds} seeds"
 
     @property
     def text(self) -> str:
         return (
             f"{self.scenario} {self.metric}: {self.value:.6g} against baseline {self.baseline:.6g} "
-            f"(limit {self.limit:.6g})"
+            f"(limit {self.limit:.6g}: {self.tolerance_text}; {self.spread_text})"
         )
 
 
-def compare(measured: dict, baseline: dict, suite: SuiteConfig) -> list[Check]:
+def compare(measured: dict, baseline: dict, suite: SuiteConfig, keys: GateKeys | None = None) -> list[Check]:
     """One-sided comparison of every scenario × metric with the scenario's tolerances
-    (:meth:`~checkerpose.eval.config.SuiteConfig.tolerances_of`; NaN or inf measured: regressed)."""
+    (:meth:`~checkerpose.eval.gate_suite.GateKeys.tolerances_of`: rtol, atol and a multiple of the baseline's
+    spread; without ``keys``, the suite's rtol and atol only; NaN or inf measured: regressed)."""
+    keys = GateKeys() if keys is None else keys
     checks = []
     for scenario, _ in suite.scenarios:
-        for metric, (rtol, atol) in suite.tolerances_of(scenario).items():
+        for metric, tolerance in keys.tolerances_of(suite, scenario).items():
             value = measured[scenario][metric]
             reference = float(baseline["metrics"][scenario][metric])
-            limit = reference * (1 + rtol) + atol
+            spread, seeds = baseline_spread(baseline, scenario, metric)
+            margin = tolerance.margin(reference, spread)
+            limit = reference + margin
             if not value <= limit:
                 status = "regressed"
-            elif value < reference * (1 - rtol) - atol:
+            elif value < reference - margin:
                 status = "improved"
             else:
                 status = "pass"
-            checks.append(Check(scenario, metric, value, reference, limit, status))
+            checks.append(Check(scenario, metric, value, reference, limit, status, tolerance, spread, seeds))
     return checks
 
 
@@ -541,23 +715,16 @@ def write_junit_error(
     _write_tree(testsuite, path, force)
 
 
-def write_baseline(
-    path: Path | str,
-    suite: SuiteConfig,
-    measured: dict,
-    detector: str,
-    estimator: str,
-    pipeline: str | None = None,
+def check_baseline_values(
+    path: Path | str, measured: dict[str, dict[str, float]], spread: dict[str, dict[str, float]] | None = None
 ) -> None:
-    """Write the baseline (strict JSON); a non-finite metric is refused with the reason, nothing written.
-
-    The baseline records the hash of the suite's ``[dataset]`` (``suite_sha256``) and, where some scenarios
-    have a dataset of their own, each one's hash (``scenario_sha256``). With a ``pipeline`` it records that
-    too (``pipeline``: its name, ``pipeline_sha256``: its module file's SHA-256,
-    :func:`~checkerpose.eval.pipeline.pipeline_provenance`)."""
+    """Refuse (:class:`RegressError`, with the reason) metrics or spreads a baseline cannot hold: any that is
+    not finite (inf: no item was scored ok, or no corner was found)."""
+    tables = [("", measured)] + ([("the spread of ", spread)] if spread is not None else [])
     bad = [
-        f"{scenario} {metric} = {value}"
-        for scenario, values in measured.items()
+        f"{what}{scenario} {metric} = {value}"
+        for what, table in tables
+        for scenario, values in table.items()
         for metric, value in values.items()
         if not math.isfinite(value)
     ]
@@ -566,8 +733,32 @@ def write_baseline(
             f"cannot write the baseline {path}: {'; '.join(bad)} — a baseline holds finite numbers "
             "only (inf: no item was scored ok, or no corner was found); fix the pipeline or the suite"
         )
+
+
+def write_baseline(
+    path: Path | str,
+    suite: SuiteConfig,
+    measured: dict,
+    detector: str,
+    estimator: str,
+    pipeline: str | None = None,
+    spread: dict[str, dict[str, float]] | None = None,
+    seeds: dict[str, list[int]] | None = None,
+) -> None:
+    """Write the baseline (strict JSON); a non-finite metric or spread is refused with the reason, nothing
+    written.
+
+    The baseline records the hash of the suite's ``[dataset]`` (``suite_sha256``) and, where some scenarios
+    have a dataset of their own, each one's hash (``scenario_sha256``). With a ``pipeline`` it records that
+    too (``pipeline``: its name, ``pipeline_sha256``: its module file's SHA-256,
+    :func:`~checkerpose.eval.pipeline.pipeline_provenance`). ``spread`` and ``seeds``
+    (:func:`measure_spread`) are recorded as ``spread`` and ``spread_seeds`` (schema :data:`BASELINE_SCHEMA`);
+    without them the baseline is of schema :data:`BASELINE_SCHEMA_1`."""
+    if (spread is None) != (seeds is None):
+        raise ValueError("write_baseline: expected both spread and seeds, or neither")
+    check_baseline_values(path, measured, spread)
     document = {
-        "schema": BASELINE_SCHEMA,
+        "schema": BASELINE_SCHEMA if spread is not None else BASELINE_SCHEMA_1,
         "suite": suite.name,
         "suite_sha256": suite.dataset.digest,
         "detector": str(detector),
@@ -582,4 +773,7 @@ def write_baseline(
         except ValueError as error:
             raise RegressError(str(error)) from error
         document |= {"pipeline": made_with["pipeline"], "pipeline_sha256": made_with["pipeline_sha256"]}
-    write_json(path, document | {"metrics": measured}, force=True)
+    document["metrics"] = measured
+    if spread is not None:
+        document |= {"spread": spread, "spread_seeds": seeds}
+    write_json(path, document, force=True)

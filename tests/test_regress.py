@@ -9,18 +9,13 @@ from pathlib import Path
 from xml.etree import ElementTree
 
 import pytest
+from _gate_suite import module_cache, write_tiny_suite
 from click.testing import CliRunner
 
 from checkerpose.eval.cli import main
 
-
-@pytest.fixture(autouse=True, scope="module")
-def cache(tmp_path_factory):
-    """One render cache for the module: the suite is rendered once."""
-    folder = tmp_path_factory.mktemp("cache")
-    with pytest.MonkeyPatch.context() as patch:
-        patch.setenv("CHECKERPOSE_CACHE", str(folder))
-        yield folder
+#: One render cache for the module: each suite is rendered once.
+cache = pytest.fixture(autouse=True, scope="module", name="cache")(module_cache)
 
 
 def _regress(*args):
@@ -55,31 +50,42 @@ def test_a_biased_detector_plugin_fails_and_names_the_metric(tmp_path):
     assert "against baseline" in text and "limit" in text  # the numbers, as GitLab and Jenkins show them
 
 
-def test_an_improvement_passes_and_says_so(tmp_path):
+@pytest.fixture(scope="module")
+def tiny_suite(tmp_path_factory) -> Path:
+    """The tiny suite of tests/_gate_suite.py (2 items of 160 × 120): the tests that write baselines render
+    it at its 3 seeds, not the ci suite's 20 items at 3 seeds."""
+    return write_tiny_suite(tmp_path_factory.mktemp("tiny"))
+
+
+def test_an_improvement_passes_and_says_so(tmp_path, tiny_suite):
     worse_baseline = tmp_path / "baseline.json"
-    suite = _one_dataset_ci(tmp_path)[:2]  # the ci suite's [dataset] only: 8 items, not 20
-    made = _regress(
-        *suite, "--detector", "plugins_for_tests:biased", "--baseline", str(worse_baseline), "--update-baseline"
-    )
+    suite = ["--suite", str(tiny_suite), "--baseline", str(worse_baseline)]
+    made = _regress(*suite, "--detector", "plugins_for_tests:biased", "--update-baseline")
     assert made.exit_code == 0 and "rewritten" in made.output
-    result = _regress(*suite, "--baseline", str(worse_baseline))
+    result = _regress(*suite)
     assert result.exit_code == 0, result.output
     assert "improved:" in result.output and "corner_rms_px" in result.output
 
 
-def test_update_baseline_says_what_changed(tmp_path):
+def test_update_baseline_says_what_changed(tmp_path, tiny_suite):
     from checkerpose.eval.tables import format_baseline_changes
 
     baseline = tmp_path / "b.json"
-    _regress("--baseline", str(baseline), "--update-baseline")
+    suite = ["--suite", str(tiny_suite), "--baseline", str(baseline)]
+    _regress(*suite, "--update-baseline")
     before = json.loads(baseline.read_text())["metrics"]
-    again = _regress("--baseline", str(baseline), "--update-baseline", "--detector", "plugins_for_tests:biased")
+    again = _regress(*suite, "--update-baseline", "--detector", "plugins_for_tests:biased")
     assert again.exit_code == 0 and "→" in again.output
     written = json.loads(baseline.read_text())
     assert written["detector"] == "plugins_for_tests:biased"
     assert again.output.splitlines() == [
         f"baseline {baseline} rewritten for plugins_for_tests:biased × perspective:",
         *format_baseline_changes(written["metrics"], before),
+        "run-to-run spread (sample standard deviation over 3 seeds):",
+        *(
+            f"  {scenario:<16} " + ", ".join(f"{metric} {value:.3g}" for metric, value in spread.items())
+            for scenario, spread in written["spread"].items()
+        ),
     ]
 
 

@@ -1,0 +1,351 @@
+"""The gate's reports for people: a self-contained HTML comparison (``regress --html``) and a Markdown
+summary (``regress --summary``, fit for ``$GITHUB_STEP_SUMMARY`` and a GitLab artefact or MR note).
+
+Both say the verdict first (passed, N regressions, an error, or a baseline rewritten), then each scenario ×
+metric: baseline, candidate, the limit and its terms (rtol, atol, a multiple of the baseline's run-to-run
+spread), the spread and the verdict. The HTML adds the worst items' thumbnails of each scenario (largest
+attitude error δθ, true and detected corners, from the suite's cached renders) and the provenance. Every
+name is escaped (a plugin's name may be anything); the HTML loads nothing (CSP ``default-src 'none'``).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from checkerpose.eval.regress import Check, Evidence, RegressError
+from checkerpose.eval.report_files import ReportError, grey8, inside, truth_corners
+from checkerpose.io import Argument, atomic_path
+
+__all__ = [
+    "HTML_GENERATOR",
+    "GateOutcome",
+    "check_html_path",
+    "check_summary_path",
+    "markdown_summary",
+    "render_html",
+    "write_html",
+    "write_summary",
+]
+
+#: The ``<meta name="generator">`` of every HTML report the gate writes; a file at ``--html`` without it in
+#: its first :data:`_SNIFF_BYTES` bytes is not replaced.
+HTML_GENERATOR = "checkerpose regress"
+_SNIFF_BYTES = 4096
+#: Worst items shown per scenario.
+WORST_ITEMS = 3
+#: A thumbnail's longest side, pixels.
+THUMBNAIL_SIDE = 240
+#: Verdicts in the order the summary lists them: what needs attention first.
+_ORDER = {"error": 0, "regressed": 1, "improved": 2, "pass": 3}
+
+_HTML = Argument("html", words="the HTML report")
+_SUMMARY = Argument("summary", words="the Markdown summary")
+
+
+@dataclass
+class GateOutcome:
+    """What one run of the gate found, for its reports.
+
+    Attributes
+    ----------
+    suite : str
+        The suite's name.
+    verdict : {"passed", "regressed", "error", "rewritten"}
+        ``rewritten``: ``--update-baseline`` wrote a new baseline (the checks are the new baseline's figures).
+    checks : list of Check
+        Every scenario × metric; on an error, the cases it could not measure (status ``error``).
+    methods : dict of str to str
+        ``detector``, ``estimator`` and ``pipeline`` ("" for none) of the candidate.
+    baseline_file : str
+    baseline_methods : dict of str to str
+        What the baseline was made with (its ``detector``, ``estimator``, ``pipeline``), where known.
+    message : str
+        The error (verdict ``error``), or a note.
+    details : list of str
+        Every message of the error (e.g. each plugin error).
+    evidence : dict of str to Evidence
+        Each scenario's renders and rows, for the thumbnails; empty without.
+    """
+
+    suite: str
+    verdict: str
+    checks: list[Check] = field(default_factory=list)
+    methods: dict[str, str] = field(default_factory=dict)
+    baseline_file: str = ""
+    baseline_methods: dict[str, str] = field(default_factory=dict)
+    message: str = ""
+    details: list[str] = field(default_factory=list)
+    evidence: dict[str, Evidence] = field(default_factory=dict)
+
+    @property
+    def regressions(self) -> list[Check]:
+        return [c for c in self.checks if c.status == "regressed"]
+
+    @property
+    def headline(self) -> str:
+        """The verdict in a few words: ``passed``, ``3 regressions``, ``error``, ``baseline rewritten``."""
+        if self.verdict == "regressed":
+            n = len(self.regressions)
+            return f"{n} regression{'s' * (n != 1)}"
+        return {"rewritten": "baseline rewritten"}.get(self.verdict, self.verdict)
+
+    @property
+    def sentence(self) -> str:
+        """One line after the headline: what was compared, how many checks, or the error."""
+        if self.verdict == "error":
+            return f"the gate could not measure: {self.message}; this is neither a pass nor a regression"
+        improved = sum(c.status == "improved" for c in self.checks)
+        methods = describe_methods(self.methods)
+        if self.verdict == "rewritten":
+            return f"{self.baseline_file} rewritten for {methods} ({len(self.checks)} figures)"
+        return (
+            f"{methods} against {self.baseline_file}: {len(self.checks)} checks, {len(self.regressions)} "
+            f"regressed, {improved} improved"
+        )
+
+
+def describe_methods(methods: dict[str, str]) -> str:
+    """``detector × estimator`` (``after pipeline P`` with one)."""
+    text = f"{methods.get('detector', '?')} × {methods.get('estimator', '?')}"
+    return text + (f" after pipeline {methods['pipeline']}" if methods.get("pipeline") else "")
+
+
+# --- paths, checked before anything is measured ----------------------------------------------------------
+
+
+def _check_folder(path: Path, argument: Argument) -> None:
+    if not path.parent.is_dir():
+        raise RegressError("cannot write ", argument, f" {path}: the folder {path.parent} does not exist")
+    if path.is_dir():
+        raise RegressError("cannot write ", argument, f" {path}: it is a folder")
+
+
+def check_html_path(path: Path | str) -> None:
+    """Refuse (:class:`RegressError`) an HTML path whose folder is missing, that is a folder, or where a file
+    stands that the gate did not write (no ``<meta name="generator" content="checkerpose regress">`` near its
+    start): the user's files are never replaced."""
+    path = Path(path)
+    _check_folder(path, _HTML)
+    if not (path.exists() or path.is_symlink()):
+        return
+    try:
+        with open(path, "rb") as handle:
+            start = handle.read(_SNIFF_BYTES).decode("utf-8", errors="replace")
+    except OSError:
+        start = ""
+    if f'<meta name="generator" content="{HTML_GENERATOR}">' not in start:
+        raise RegressError(
+            _HTML,
+            f" {path} exists and is not an HTML report written by checkerpose regress (expected "
+            f'<meta name="generator" content="{HTML_GENERATOR}">): not replaced; remove it or choose another path',
+        )
+
+
+def check_summary_path(path: Path | str) -> None:
+    """Refuse (:class:`RegressError`) a summary path whose folder is missing or that is a folder (an existing
+    file is appended to, never replaced)."""
+    _check_folder(Path(path), _SUMMARY)
+
+
+# --- numbers as both reports write them ----------------------------------------------------------------------
+
+
+def number(value: float | None) -> str:
+    """4 significant digits; ``—`` for None or NaN (not measured), ``inf`` as is."""
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "—"
+    return f"{value:.4g}"
+
+
+def _ordered(checks: list[Check]) -> list[Check]:
+    return sorted(checks, key=lambda c: _ORDER.get(c.status, len(_ORDER)))
+
+
+# --- Markdown ------------------------------------------------------------------------------------------------
+
+_MARKDOWN_SPECIAL = re.compile(r"([\\`*_{}\[\]()#+!|~])")
+
+
+def _md(text: object) -> str:
+    """``text`` for a Markdown table cell: no line breaks, HTML's ``&<>`` as entities (GitHub renders HTML in
+    Markdown), Markdown's punctuation escaped with a backslash."""
+    plain = " ".join(str(text).split())
+    plain = plain.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
+    return _MARKDOWN_SPECIAL.sub(r"\\\1", plain)
+
+
+def _md_code(text: object) -> str:
+    """``text`` as a Markdown code span for a table cell: shown literally (no HTML, no emphasis), its
+    backticks as ``'`` and its ``|`` escaped (GitHub splits table cells on it even in code)."""
+    plain = " ".join(str(text).split()).replace("`", "'").replace("|", "\\|")
+    return f"`{plain}`"
+
+
+def markdown_summary(outcome: GateOutcome) -> str:
+    """The summary: a heading line with the verdict, one sentence, then a table of every check (scenario,
+    metric, baseline, candidate, limit, spread, verdict), errors and regressions first; ends with a newline."""
+    icon = {"passed": "✅", "rewritten": "📝"}.get(outcome.verdict, "❌")
+    lines = [
+        f"### {icon} checkerpose regress {_md(outcome.suite)}: {_md(outcome.headline)}",
+        "",
+        _md(outcome.sentence),
+        "",
+    ]
+    if outcome.details and outcome.verdict == "error":
+        lines += [f"- {_md(detail)}" for detail in outcome.details[:20]] + [""]
+    if outcome.checks:
+        lines += [
+            "| scenario | metric | baseline | candidate | limit | spread | verdict |",
+            "|---|---|---:|---:|---:|---:|---|",
+        ]
+        for c in _ordered(outcome.checks):
+            spread = "unknown" if c.spread is None else number(c.spread)
+            verdict = f"**{c.status}**" if c.status in ("regressed", "error") else c.status
+            cells = (
+                _md_code(c.scenario),
+                _md_code(c.metric),
+                number(c.baseline),
+                number(c.value),
+                number(c.limit),
+                spread,
+            )
+            lines.append(f"| {' | '.join(cells)} | {verdict} |")
+        lines.append("")
+        lines.append(
+            "limit = baseline · (1 + rtol) + atol + k · spread; spread: the sample standard deviation of the "
+            "metric over the baseline's seeds."
+        )
+        lines.append("")
+    return "\n".join(lines) + "\n"
+
+
+def write_summary(path: Path | str, outcome: GateOutcome) -> None:
+    """Append the summary (:func:`markdown_summary`) to ``path`` (what it holds is kept: CI runners expect
+    steps to append to ``$GITHUB_STEP_SUMMARY``); create it, atomically, where there is none."""
+    path = Path(path)
+    text = markdown_summary(outcome)
+    if path.exists():
+        with open(path, "a", encoding="utf-8") as handle:
+            handle.write(("\n" if path.stat().st_size else "") + text)
+        return
+    with atomic_path(path) as temporary:
+        temporary.write_text(text, encoding="utf-8")
+
+
+# --- HTML ----------------------------------------------------------------------------------------------------
+
+
+def thumbnails(evidence: Evidence, count: int = WORST_ITEMS) -> tuple[list[dict], list[str]]:
+    """The scenario's ``count`` worst items (failed ones first, then the largest δθ) as thumbnails with true
+    and detected corners, and a note for each one left out (why).
+
+    Returns
+    -------
+    thumbs : list of dict
+        ``item``, ``png`` (base64), ``caption``.
+    notes : list of str
+    """
+    from checkerpose.eval.items import read_image  # OpenCV only when a thumbnail is drawn
+    from checkerpose.eval.report_items import corner_overlay_png
+
+    def badness(row: dict) -> tuple[bool, float]:
+        return (bool(row["ok"]), -(row["rot_err_deg"] if row["rot_err_deg"] is not None else math.inf))
+
+    by_item: dict[str, dict] = {}
+    for row in sorted(evidence.rows, key=badness):
+        by_item.setdefault(row["item"], row)
+    thumbs, notes = [], []
+    for row in list(by_item.values())[:count]:
+        image_path, why = inside(evidence.folder, row["image"])
+        truth_path, truth_why = inside(evidence.folder, f"{row['item']}.json")
+        if image_path is None or truth_path is None:
+            notes.append(f"item {row['item']}: {why or 'ground truth ' + truth_why}")
+            continue
+        mine = [c for c in evidence.corners if c["item"] == row["item"] and c["detector"] == row["detector"]]
+        detected = [(c["u_true"] + c["du"], c["v_true"] + c["dv"]) for c in mine]
+        try:
+            png = corner_overlay_png(
+                grey8(read_image(image_path)),
+                truth_corners(truth_path),
+                detected if detected else None,
+                max_side=THUMBNAIL_SIDE,
+            )
+        except (ReportError, ValueError) as error:
+            notes.append(f"item {row['item']}: {error}")
+            continue
+        error_text = f"δθ {row['rot_err_deg']:.4f}°" if row["rot_err_deg"] is not None else "no pose"
+        state = "" if row["ok"] else f" — failed: {row['reason']}"
+        thumbs.append({"item": row["item"], "png": png, "caption": f"{row['item']}: {error_text}{state}"})
+    return thumbs, notes
+
+
+def _check_cells(check: Check) -> dict:
+    t = check.tolerance
+    return {
+        "scenario": check.scenario,
+        "metric": check.metric,
+        "baseline": number(check.baseline),
+        "candidate": number(check.value),
+        "rtol": f"{t.rtol:g}",
+        "atol": f"{t.atol:g}",
+        "k": f"{t.spread:g}",
+        "limit": number(check.limit),
+        "spread": "unknown" if check.spread is None else number(check.spread),
+        "seeds": str(check.seeds) if check.seeds else "—",
+        "status": check.status,
+        "text": check.text if check.status != "error" else "",
+    }
+
+
+def _regressed_by_scenario(checks: list[Check]) -> dict[str, list[str]]:
+    """The regressed metrics of each scenario that has some, in the checks' order."""
+    regressed: dict[str, list[str]] = {}
+    for check in checks:
+        if check.status == "regressed":
+            regressed.setdefault(check.scenario, []).append(check.metric)
+    return regressed
+
+
+def render_html(outcome: GateOutcome, provenance: dict[str, str] | None = None) -> str:
+    """The HTML report's text (autoescaped Jinja, :data:`HTML_GENERATOR` in its ``<meta name="generator">``)."""
+    from jinja2 import Environment, PackageLoader, select_autoescape
+
+    from checkerpose.provenance import provenance as versions
+
+    scenarios = []
+    for scenario in dict.fromkeys(c.scenario for c in outcome.checks):
+        checks = [c for c in outcome.checks if c.scenario == scenario]
+        thumbs, notes = thumbnails(outcome.evidence[scenario]) if scenario in outcome.evidence else ([], [])
+        scenarios.append(
+            {
+                "name": scenario,
+                "worst": min((_ORDER.get(c.status, 9) for c in checks), default=9),
+                "checks": [_check_cells(c) for c in checks],
+                "thumbs": thumbs,
+                "notes": notes,
+            }
+        )
+    environment = Environment(
+        loader=PackageLoader("checkerpose.eval", "templates"),
+        autoescape=select_autoescape(["html", "j2"], default=True),
+    )
+    return environment.get_template("gate.html.j2").render(
+        generator=HTML_GENERATOR,
+        outcome=outcome,
+        methods=outcome.methods,
+        baseline_methods=outcome.baseline_methods,
+        scenarios=scenarios,
+        regressed_by_scenario=_regressed_by_scenario(outcome.checks),
+        provenance=versions() if provenance is None else provenance,
+        has_thumbs=bool(outcome.evidence),
+    )
+
+
+def write_html(path: Path | str, outcome: GateOutcome) -> None:
+    """Write the HTML report atomically, replacing one the gate wrote (call :func:`check_html_path` first)."""
+    text = render_html(outcome)
+    with atomic_path(path, force=True) as temporary:
+        temporary.write_text(text, encoding="utf-8")

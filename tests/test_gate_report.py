@@ -1,0 +1,414 @@
+"""The gate's run-to-run spread, its tolerances, and its reports for people: regress --html and --summary.
+
+One tiny suite (tests/_gate_suite.py: 2 items of 160 × 120) is rendered at its 3 seeds once for the module;
+its baseline is made once with --update-baseline, and one candidate run (the 0.3 px biased detector) writes
+the HTML report and the summary the tests read.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import re
+import tomllib
+from pathlib import Path
+from types import SimpleNamespace
+
+import cv2
+import numpy as np
+import pytest
+from _gate_suite import TINY_SCENARIOS, TINY_SUITE, TINY_TOLERANCES, module_cache, write_tiny_suite
+from _helpers import html_tables
+from click.testing import CliRunner
+
+from checkerpose.eval import gate_report
+from checkerpose.eval import regress as gate
+from checkerpose.eval.cli import main
+from checkerpose.eval.config import ConfigError, parse_dataset
+from checkerpose.eval.gate_suite import Tolerance, load_suite, split_gate_keys
+
+EARLIER_STEP = "## An earlier step's summary\n\nkept | as it was\n"
+
+
+#: One render cache for the module: each suite is rendered once.
+cache = pytest.fixture(autouse=True, scope="module", name="cache")(module_cache)
+
+
+def _regress(*args):
+    return CliRunner().invoke(main, ["regress", *args])
+
+
+@pytest.fixture(scope="module")
+def made(tmp_path_factory):
+    """The tiny suite, its baseline (made by --update-baseline) and one biased candidate's reports."""
+    folder = tmp_path_factory.mktemp("gate")
+    suite = write_tiny_suite(folder)
+    baseline = folder / "spread_baseline.json"
+    update = _regress("--suite", str(suite), "--update-baseline")
+    assert update.exit_code == 0, update.output
+    html, summary, junit = folder / "gate.html", folder / "summary.md", folder / "gate.xml"
+    summary.write_text(EARLIER_STEP, encoding="utf-8")
+    candidate = _regress(
+        "--suite",
+        str(suite),
+        "--detector",
+        "plugins_for_tests:biased",
+        *("--html", str(html), "--summary", str(summary), "--junit", str(junit)),
+    )
+    assert candidate.exit_code == 1, candidate.output
+    return SimpleNamespace(
+        folder=folder,
+        suite=suite,
+        baseline=json.loads(baseline.read_text()),
+        update=update.output,
+        output=candidate.output,
+        html=html.read_text(encoding="utf-8"),
+        summary=summary.read_text(encoding="utf-8"),
+        junit=junit,
+    )
+
+
+def _expected_limit(baseline: dict, scenario: str, metric: str) -> float:
+    """baseline · (1 + rtol) + atol + k · spread, from the suite's tolerances as written by hand."""
+    rtol, atol, k = TINY_TOLERANCES[metric]
+    value = baseline["metrics"][scenario][metric]
+    return value * (1 + rtol) + atol + k * baseline["spread"][scenario][metric]
+
+
+# --- the spread: the sample standard deviation of each seed's own results ------------------------------------
+
+
+def _metrics_of_rows(rows: list[dict], items: list[str], subset: str) -> dict[str, float]:
+    """The gate's five metrics of one scenario, from its results rows, with numpy (not the gate's code)."""
+    scored = {r["item"]: r for r in rows if r["subset"] == subset and r["estimator"] == "perspective"}
+    good = [r for r in scored.values() if r["ok"]]
+    rms = {r["item"]: r["corner_rms_px"] for r in rows if r["corner_rms_px"] is not None}
+    rot = np.array([r["rot_err_deg"] for r in good])
+    return {
+        "mean_rot_err_deg": float(np.mean(rot)),
+        "p95_rot_err_deg": float(np.percentile(rot, 95)),
+        "mean_trans_err_mm": float(np.mean([r["trans_err_mm"] for r in good])),
+        "failure_rate": 1.0 - len(good) / len(items),
+        "corner_rms_px": float(np.mean([rms[i] for i in items])),
+    }
+
+
+def test_the_spread_is_the_sample_std_of_the_metrics_of_each_seeds_own_renders(made, tmp_path):
+    from checkerpose.eval.dataset import generate
+    from checkerpose.eval.items import find_items
+    from checkerpose.eval.run import run
+
+    own_seed = tomllib.loads(TINY_SUITE)["dataset"]["seed"]
+    derived = [int(np.random.SeedSequence([own_seed, k]).generate_state(1, dtype=np.uint32)[0]) for k in (1, 2)]
+    assert made.baseline["schema"] == "checkerpose.baseline/2"
+    assert made.baseline["spread_seeds"] == {s: [own_seed, *derived] for s in TINY_SCENARIOS}
+    per_seed = []
+    for seed in [own_seed, *derived]:  # rendered here again, scored by run(): nothing of the gate's
+        raw = dict(tomllib.loads(TINY_SUITE)["dataset"], seed=seed)
+        assert not generate(parse_dataset(raw), tmp_path / str(seed))
+        items = find_items(tmp_path / str(seed))
+        rows = run(items, ["classic"], ["perspective"])
+        per_seed.append({s: _metrics_of_rows(rows, [i.name for i in items], sub) for s, sub in TINY_SCENARIOS.items()})
+    for scenario in TINY_SCENARIOS:
+        for metric in TINY_TOLERANCES:
+            values = [measured[scenario][metric] for measured in per_seed]
+            assert made.baseline["metrics"][scenario][metric] == pytest.approx(values[0], rel=1e-12, abs=1e-15)
+            spread = made.baseline["spread"][scenario][metric]
+            assert spread == pytest.approx(np.std(values, ddof=1), rel=1e-9, abs=1e-15), (scenario, metric)
+    assert made.baseline["spread"]["all"]["mean_rot_err_deg"] > 0  # the seeds' poses differ: a spread to measure
+    assert "run-to-run spread (sample standard deviation over 3 seeds):" in made.update
+
+
+def test_each_check_states_its_limit_of_rtol_atol_and_a_multiple_of_the_spread(made):
+    texts = {}
+    from xml.etree import ElementTree
+
+    for case in ElementTree.parse(made.junit).getroot().iter("testcase"):
+        failure = case.find("failure")
+        texts[(case.get("classname"), case.get("name"))] = (
+            failure.text if failure is not None else case.find("system-out").text
+        )
+    for scenario in TINY_SCENARIOS:
+        for metric in TINY_TOLERANCES:
+            text = texts[(f"spread.{scenario}", metric)]
+            limit = float(re.search(r"\(limit ([\d.e+-]+):", text)[1])
+            assert limit == pytest.approx(_expected_limit(made.baseline, scenario, metric), rel=1e-5)
+            spread = float(re.search(r"run-to-run spread ([\d.e+-]+) over 3 seeds", text)[1])
+            assert spread == pytest.approx(made.baseline["spread"][scenario][metric], rel=2e-3, abs=1e-12)
+    assert "3 × spread" in texts[("spread.all", "mean_rot_err_deg")]
+    assert "atol 0.002, 2 × spread" in texts[("spread.all", "corner_rms_px")]
+
+
+def test_the_limit_and_the_verdict_follow_the_tolerance_on_either_side_of_it(tmp_path):
+    suite, keys = load_suite(write_tiny_suite(tmp_path))
+    values = dict.fromkeys(TINY_TOLERANCES, 1.0)
+    spreads = dict.fromkeys(TINY_TOLERANCES, 0.1)
+    baseline = {
+        "schema": gate.BASELINE_SCHEMA,
+        "metrics": {s: dict(values) for s in TINY_SCENARIOS},
+        "spread": {s: dict(spreads) for s in TINY_SCENARIOS},
+        "spread_seeds": {s: [1, 2, 3] for s in TINY_SCENARIOS},
+    }
+    for metric, (rtol, atol, k) in TINY_TOLERANCES.items():
+        margin = rtol + atol + k * 0.1  # baseline 1, spread 0.1: worked out by hand
+        for value, status in ((1 + margin + 1e-9, "regressed"), (1 + margin, "pass"), (1 - margin - 1e-9, "improved")):
+            if margin == 0 and status == "pass":
+                continue
+            measured = {s: dict(values, **{metric: value}) for s in TINY_SCENARIOS}
+            check = next(c for c in gate.compare(measured, baseline, suite, keys) if c.metric == metric)
+            assert check.limit == pytest.approx(1 + margin, abs=1e-12) and check.status == status, (metric, value)
+            assert check.tolerance == Tolerance(rtol, atol, k) and check.spread == 0.1 and check.seeds == 3
+
+
+def test_a_version_1_baseline_is_read_and_its_checks_say_the_spread_is_unknown(made, tmp_path):
+    old = {k: v for k, v in made.baseline.items() if k not in ("spread", "spread_seeds")}
+    old["schema"] = "checkerpose.baseline/1"
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    suite, keys = load_suite(made.suite)
+    loaded = gate.load_baseline(tmp_path / "old.json", suite)
+    checks = gate.compare(made.baseline["metrics"], loaded, suite, keys)
+    assert checks and all(c.spread is None and c.status == "pass" for c in checks)
+    rot = next(c for c in checks if c.metric == "mean_rot_err_deg")
+    assert rot.limit == rot.baseline  # its 3 × spread counts 0: no looser than the baseline itself
+    assert "run-to-run spread unknown (a checkerpose.baseline/1 baseline records none: its 3 × spread counts 0)" in (
+        rot.text
+    )
+    broken = dict(made.baseline, spread={"all": made.baseline["spread"]["all"]})  # a /2 without one scenario's
+    (tmp_path / "broken.json").write_text(json.dumps(broken))
+    with pytest.raises(gate.RegressError, match="scenario 'four' lacks a spread"):
+        gate.load_baseline(tmp_path / "broken.json", suite)
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (("spread_seeds = 3", "spread_seeds = 2"), "expected spread_seeds to be an integer in [3, 20]"),
+        (("spread_seeds = 3", "spread_seeds = 3.5"), "expected spread_seeds to be an integer in [3, 20]"),
+        (
+            ("{ atol = 0.002, spread = 2.0 }", "{ atol = 0.002, spread = -2.0 }"),
+            "expected [tolerances] corner_rms_px.spread to be a non-negative number",
+        ),
+        (("{ atol = 0.002, spread = 2.0 }", "{ atol = 0.002 }"), "expected tolerance 'corner_rms_px' to be"),
+    ],
+)
+def test_a_bad_gate_key_is_a_config_error_naming_it(edit, message):
+    raw = tomllib.loads(TINY_SUITE.replace(*edit))
+    with pytest.raises(ConfigError) as error:
+        from checkerpose.eval.config import parse_suite
+
+        parse_suite(split_gate_keys(raw, "spread.toml")[0], "spread.toml")
+    assert message in str(error.value) and "spread.toml" in str(error.value)
+
+
+def test_a_scenarios_own_tolerance_replaces_the_suites_spread_multiple_too():
+    raw = tomllib.loads(TINY_SUITE)
+    raw["scenarios"][1]["tolerances"] = {"corner_rms_px": {"rtol": 0.5, "atol": 0.0}}
+    raw["scenarios"][0]["tolerances"] = {"mean_rot_err_deg": {"spread": 1.5}}
+    rest, keys = split_gate_keys(raw, "spread.toml")
+    from checkerpose.eval.config import parse_suite
+
+    suite = parse_suite(rest, "spread.toml")
+    assert keys.tolerances_of(suite, "four")["corner_rms_px"] == Tolerance(0.5, 0.0, 0.0)
+    assert keys.tolerances_of(suite, "all")["corner_rms_px"] == Tolerance(0.0, 0.002, 2.0)
+    assert keys.tolerances_of(suite, "all")["mean_rot_err_deg"] == Tolerance(0.0, 0.0, 1.5)
+
+
+# --- the HTML report -----------------------------------------------------------------------------------------
+
+
+def _junit_values(junit: Path) -> dict[tuple[str, str], float]:
+    from xml.etree import ElementTree
+
+    values = {}
+    for case in ElementTree.parse(junit).getroot().iter("testcase"):
+        node = case.find("failure") if case.find("failure") is not None else case.find("system-out")
+        scenario = case.get("classname").removeprefix("spread.")
+        values[(scenario, case.get("name"))] = float(re.search(r": ([\d.e+-]+) against baseline", node.text)[1])
+    return values
+
+
+def test_the_html_report_has_the_verdict_first_and_every_checks_numbers_in_cells(made):
+    assert re.search(r'<p id="verdict" class="verdict regressed"><strong>(\d+) regressions</strong>', made.html)
+    first_heading = made.html.index("<h2")
+    assert made.html.index('id="verdict"') < first_heading  # the verdict before any table
+    (table,) = [t for t in html_tables(made.html) if t.section == "checks"]
+    assert table.header == [
+        "scenario",
+        "metric",
+        "baseline",
+        "candidate",
+        "rtol",
+        "atol",
+        "k (× spread)",
+        "limit",
+        "spread",
+        "seeds",
+        "verdict",
+    ]
+    candidate = _junit_values(made.junit)
+    assert len(table.rows) == len(TINY_SCENARIOS) * len(TINY_TOLERANCES) == len(candidate)
+    for row in table.rows:
+        cells = dict(zip(table.header, row, strict=True))
+        scenario, metric = cells["scenario"], cells["metric"]
+        rtol, atol, k = TINY_TOLERANCES[metric]
+        assert float(cells["baseline"]) == pytest.approx(made.baseline["metrics"][scenario][metric], rel=5e-4)
+        assert float(cells["candidate"]) == pytest.approx(candidate[(scenario, metric)], rel=5e-4, abs=1e-12)
+        assert (float(cells["rtol"]), float(cells["atol"]), float(cells["k (× spread)"])) == (rtol, atol, k)
+        assert float(cells["limit"]) == pytest.approx(_expected_limit(made.baseline, scenario, metric), rel=5e-4)
+        assert float(cells["spread"]) == pytest.approx(made.baseline["spread"][scenario][metric], rel=5e-4, abs=1e-12)
+        assert cells["seeds"] == "3"
+        value, reference = candidate[(scenario, metric)], made.baseline["metrics"][scenario][metric]
+        margin = _expected_limit(made.baseline, scenario, metric) - reference
+        expected = "regressed" if value > reference + margin else "improved" if value < reference - margin else "pass"
+        assert cells["verdict"] == expected, (scenario, metric)
+    verdicts = {(r[0], r[1]): r[-1] for r in table.rows}
+    assert verdicts[("all", "corner_rms_px")] == verdicts[("four", "corner_rms_px")] == "regressed"  # 0.3 px
+    assert "content=\"default-src 'none'; img-src data:; style-src 'unsafe-inline'\"" in made.html
+    assert "<script" not in made.html and "http://" not in made.html and "https://" not in made.html
+    (provenance,) = [t for t in html_tables(made.html) if t.section == "provenance"]
+    named = {row[0]: row[1] for row in provenance.rows}
+    assert named["candidate detector"] == "plugins_for_tests:biased" and named["baseline detector"] == "classic"
+    assert named["candidate estimator"] == "perspective" and named["suite"] == "spread" and "checkerpose" in named
+
+
+def test_the_html_report_shows_each_scenarios_worst_items_with_their_corners(made):
+    sections = made.html.split('<h3 class="scenario">')[1:]
+    assert [s.split("<", 1)[0] for s in sections] == list(TINY_SCENARIOS)
+    for section in sections:
+        images = re.findall(r'src="data:image/png;base64,([A-Za-z0-9+/=]+)"', section)
+        captions = re.findall(r"<figcaption>([^<]*)</figcaption>", section)
+        assert len(images) == len(captions) == 2  # both items, the worse first
+        errors = [float(re.search(r"δθ ([\d.]+)°", c)[1]) for c in captions]
+        assert errors == sorted(errors, reverse=True)
+        thumb = cv2.imdecode(np.frombuffer(base64.b64decode(images[0]), np.uint8), cv2.IMREAD_COLOR)
+        assert thumb is not None and max(thumb.shape[:2]) <= gate_report.THUMBNAIL_SIDE
+        blue, green, red = (thumb[..., c].astype(int) for c in range(3))
+        assert ((green - red > 60) & (green - blue > 30)).any()  # the true corners' rings (green)
+        assert ((red - green > 60) | (blue - green > 60)).any()  # the detected corners' dots
+
+
+def test_the_html_report_escapes_every_name():
+    hostile = '<script>alert(1)</script>"><img src=x onerror=alert(2)>'
+    check = gate.Check(hostile, "corner_rms_px", 0.5, 0.01, 0.02, "regressed", Tolerance(0.1, 0.002, 3.0), 0.001, 3)
+    outcome = gate_report.GateOutcome(
+        hostile,
+        "regressed",
+        [check],
+        methods={"detector": hostile, "estimator": "perspective", "pipeline": hostile},
+        baseline_file=hostile,
+        baseline_methods={"detector": hostile},
+    )
+    html = gate_report.render_html(outcome, provenance={"checkerpose": hostile})
+    assert "<script" not in html and "<img src=x" not in html and "onerror=alert(2)>" not in html
+    assert "&lt;script&gt;alert(1)&lt;/script&gt;" in html
+    (table,) = [t for t in html_tables(html) if t.section == "checks"]
+    assert table.rows[0][:4] == [hostile, "corner_rms_px", "0.01", "0.5"]  # the name, read back as text
+
+
+# --- the Markdown summary ------------------------------------------------------------------------------------
+
+
+def _summary_table(text: str) -> list[list[str]]:
+    lines = [line for line in text.splitlines() if line.startswith("|")]
+    assert lines[1].startswith("|---")
+    return [[cell.strip() for cell in line.strip("|").split("|")] for line in lines[2:]]
+
+
+def test_the_summary_is_appended_with_a_verdict_and_a_table_regressions_first(made):
+    assert made.summary.startswith(EARLIER_STEP)  # the earlier step's summary kept, ours after it
+    ours = made.summary[len(EARLIER_STEP) :]
+    heading = next(line for line in ours.splitlines() if line.strip())
+    assert re.fullmatch(r"### ❌ checkerpose regress spread: \d+ regressions", heading)
+    rows = _summary_table(ours)
+    assert len(rows) == len(TINY_SCENARIOS) * len(TINY_TOLERANCES)
+    verdicts = [row[-1].strip("*") for row in rows]
+    first_not_regressed = verdicts.index(next(v for v in verdicts if v != "regressed"))
+    assert set(verdicts[:first_not_regressed]) == {"regressed"} and "regressed" not in verdicts[first_not_regressed:]
+    candidate = _junit_values(made.junit)
+    for scenario_cell, metric_cell, baseline, value, limit, spread, _ in rows:
+        scenario, metric = scenario_cell.strip("`"), metric_cell.strip("`")
+        assert float(baseline) == pytest.approx(made.baseline["metrics"][scenario][metric], rel=5e-4)
+        assert float(value) == pytest.approx(candidate[(scenario, metric)], rel=5e-4, abs=1e-12)
+        assert float(limit) == pytest.approx(_expected_limit(made.baseline, scenario, metric), rel=5e-4)
+        assert float(spread) == pytest.approx(made.baseline["spread"][scenario][metric], rel=5e-4, abs=1e-12)
+
+
+def test_a_new_summary_file_is_created_and_a_name_cannot_break_its_table(tmp_path):
+    hostile = "a|b`<b>x</b>\nnext"
+    check = gate.Check(hostile, "failure_rate", 0.0, 0.0, 0.0, "pass")
+    outcome = gate_report.GateOutcome("s", "passed", [check], methods={"detector": "d", "estimator": "e"})
+    gate_report.write_summary(tmp_path / "new.md", outcome)
+    text = (tmp_path / "new.md").read_text(encoding="utf-8")
+    assert text.splitlines()[0] == "### ✅ checkerpose regress s: passed"
+    (row,) = [line for line in text.splitlines() if line.startswith("| `")]
+    assert row == r"| `a\|b'<b>x</b> next` | `failure_rate` | 0 | 0 | 0 | unknown | pass |"  # a code span
+    assert [p for p in tmp_path.iterdir()] == [tmp_path / "new.md"]  # no temporary file left
+
+
+# --- on an error, and the paths ------------------------------------------------------------------------------
+
+
+def test_an_error_writes_both_reports_saying_what_failed(made, tmp_path):
+    (tmp_path / "b.json").write_text("{not json")
+    html, summary = tmp_path / "gate.html", tmp_path / "summary.md"
+    result = _regress(
+        "--suite",
+        str(made.suite),
+        "--baseline",
+        str(tmp_path / "b.json"),
+        "--html",
+        str(html),
+        "--summary",
+        str(summary),
+    )
+    assert result.exit_code == 2 and "malformed baseline" in result.output, result.output
+    page, text = html.read_text(encoding="utf-8"), summary.read_text(encoding="utf-8")
+    assert '<p id="verdict" class="verdict error"><strong>error</strong>' in page and "malformed baseline" in page
+    assert text.startswith("### ❌ checkerpose regress spread: error") and "malformed baseline" in text
+    assert "passed" not in page.split("<body>")[1] and "passed" not in text
+
+
+def test_a_broken_plugin_writes_every_check_as_an_error(made, tmp_path):
+    summary = tmp_path / "summary.md"
+    result = _regress("--suite", str(made.suite), "--detector", "plugins_for_tests:raises", "--summary", str(summary))
+    assert result.exit_code == 2, result.output
+    rows = _summary_table(summary.read_text(encoding="utf-8"))
+    assert len(rows) == 10 and {row[-1] for row in rows} == {"**error**"}
+    assert {row[3] for row in rows} == {"—"}  # nothing measured
+    assert "boom from the detector plugin" in summary.read_text(encoding="utf-8")
+
+
+def test_an_html_path_holding_another_file_is_refused_before_anything_is_measured(made, tmp_path, monkeypatch):
+    mine = tmp_path / "mine.html"
+    mine.write_text("<html><body>my own page</body></html>")
+
+    def measure(*args, **kwargs):
+        raise AssertionError("measured")
+
+    monkeypatch.setattr(gate, "measure", measure)
+    result = _regress("--suite", str(made.suite), "--html", str(mine), "--summary", str(tmp_path / "s.md"))
+    assert result.exit_code == 2 and "measured" not in result.output, result.output
+    assert f"--html {mine} exists and is not an HTML report written by checkerpose regress" in result.output
+    assert mine.read_text() == "<html><body>my own page</body></html>" and not (tmp_path / "s.md").exists()
+    missing = _regress("--suite", str(made.suite), "--summary", str(tmp_path / "no" / "s.md"))
+    assert missing.exit_code == 2 and "cannot write --summary" in missing.output and "does not exist" in missing.output
+    gate_report.check_html_path(made.folder / "gate.html")  # the gate's own report is replaced
+
+
+def test_the_gates_html_report_loads_offline_without_console_errors(made):
+    from _helpers import offline_chromium
+
+    page_file = made.folder / "gate.html"
+    with offline_chromium() as browser:
+        page = browser.new_page()
+        messages = []
+        page.on("console", lambda message: messages.append(message.text))
+        page.on("pageerror", lambda error: messages.append(str(error)))
+        page.goto(page_file.resolve().as_uri())
+        assert (
+            page.locator("#verdict")
+            .inner_text()
+            .startswith(f"{len(re.findall('regressed</td>', made.html))} regressions")
+        )
+        images = page.eval_on_selector_all("img", "nodes => nodes.map(n => n.naturalWidth > 0)")
+    assert images and all(images) and messages == []
