@@ -955,9 +955,16 @@ def run_command(
     multiple=True,
     help="A CSV from `checkerpose sweep` (pose error against one impairment); repeatable.",
 )
+@_file_option(
+    "--baseline",
+    "baseline",
+    "RESULTS.csv|parquet of an earlier run: shown beside these results with the deltas and their confidence "
+    "intervals, significant changes highlighted.",
+    exists=True,
+)
 @click.option("--out", "out_path", type=click.Path(dir_okay=False, path_type=Path), required=True)
 @click.option("--force", is_flag=True, help="Overwrite an existing report.")
-def report(results, montecarlo_path, dataset, sweeps, out_path, force) -> None:
+def report(results, montecarlo_path, dataset, sweeps, baseline, out_path, force) -> None:
     """Write one self-contained HTML error report (opens offline) from RESULTS.csv|parquet.
 
     Exit 1 with a message naming the file and the column or key for an input that is not what it should
@@ -970,7 +977,7 @@ def report(results, montecarlo_path, dataset, sweeps, out_path, force) -> None:
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", ReportWarning)
-            write_report(results, out_path, montecarlo_path, dataset, force=force, sweeps=sweeps)
+            write_report(results, out_path, montecarlo_path, dataset, force=force, sweeps=sweeps, baseline=baseline)
     except (ValueError, FileExistsError, OSError) as error:
         raise _failure(error) from error
     for warning in caught:

@@ -227,3 +227,34 @@ def test_generate_and_run_errors_are_clear(tmp_path, args, message, monkeypatch)
     (tmp_path / "cam.json").write_text('{"K": [[500, 0, 320], [0, 500, 240], [0, 0, 1]], "width": 640, "height": 480}')
     result = CliRunner().invoke(main, args)
     assert result.exit_code in (1, 2) and message in result.output and "Traceback" not in result.output
+
+
+def test_report_baseline_shows_the_comparison_and_refuses_it_as_the_output(tmp_path):
+    from _helpers import synthetic_results
+
+    candidate, _, _ = synthetic_results(tmp_path, seed=1, name="candidate.csv")
+    baseline, _, _ = synthetic_results(tmp_path, seed=2, name="baseline.csv")
+    out = tmp_path / "report.html"
+    result = CliRunner().invoke(main, ["report", str(candidate), "--baseline", str(baseline), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    page = out.read_text(encoding="utf-8")
+    assert (
+        '<section id="comparison">' in page
+        and "<code>baseline.csv</code> → candidate <code>candidate.csv</code>" in page
+    )
+    alone = CliRunner().invoke(main, ["report", str(candidate), "--out", str(tmp_path / "alone.html")])
+    assert alone.exit_code == 0 and '<section id="comparison">' not in (tmp_path / "alone.html").read_text()
+    before = baseline.read_bytes()
+    refused = CliRunner().invoke(main, ["report", str(candidate), "--baseline", str(baseline), "--out", str(baseline)])
+    assert refused.exit_code == 1 and f"--out {baseline} is one of the report's inputs" in refused.output
+    assert "Traceback" not in refused.output and baseline.read_bytes() == before
+    missing = CliRunner().invoke(
+        main, ["report", str(candidate), "--baseline", str(tmp_path / "no.csv"), "--out", str(out)]
+    )
+    assert missing.exit_code == 2 and "--baseline" in missing.output  # click: the file does not exist
+
+
+@pytest.mark.parametrize("option", ["--html", "--summary", "--update-baseline"])
+def test_regress_help_names_the_report_options(option):
+    result = CliRunner().invoke(main, ["regress", "--help"])
+    assert result.exit_code == 0 and option in result.output
