@@ -194,6 +194,20 @@ def _residuals(r, s, d):
     return (r[..., i] - r[..., j]) ** 2 + 2 * r[..., i] * r[..., j] * s[:, None] - d[:, None]
 
 
+def _newton_step(r, s, d):
+    """D⁻¹ e of eq. (22) for candidates r (B, C, 3), D the sparse Jacobian of eqs. (21) (0 where D is singular or
+    not finite)."""
+    e = _residuals(r, s, d)
+    ss = s[:, None, :]
+    D = np.zeros(r.shape + (3,))
+    for row, (i, j) in enumerate([(0, 1), (1, 2), (2, 0)]):
+        D[..., row, i] = 2 * (r[..., i] - r[..., j]) + 2 * r[..., j] * ss[..., row]
+        D[..., row, j] = 2 * (r[..., j] - r[..., i]) + 2 * r[..., i] * ss[..., row]
+    ok = np.isfinite(D).all(axis=(2, 3)) & (np.abs(np.linalg.det(np.where(np.isfinite(D), D, 1))) > 0)
+    step = np.linalg.solve(np.where(ok[..., None, None], D, np.eye(3)), np.where(ok[..., None], e, 0)[..., None])
+    return step[..., 0]
+
+
 def _reference_leg_lengths(s, d):
     """Every positive solution of eqs. (21) by the companion matrix's eigenvalues and Newton: (B, 20, 3)
     solutions (NaN rows beyond each trial's count) and the counts."""
@@ -229,32 +243,36 @@ def _reference_leg_lengths(s, d):
             axis=2,
         ).reshape(len(s), 20)
     r = np.stack([np.repeat(r1, 5, axis=1), (1 + x) * np.repeat(r1, 5, axis=1), np.repeat(v * r1, 5, axis=1)], 2)
-    ss = s[:, None, :]
+    # eq. (22) for 40 steps; a candidate that one step leaves bit for bit where it was is at a fixed point of the
+    # iteration (the next step is the same computation on the same numbers), so it leaves the batch: the result is
+    # the 40th iterate of every candidate, as iterating all of them would give
+    trial = np.repeat(np.arange(len(s)), r.shape[1])  # the trial of each candidate of r.reshape(-1, 3)
+    legs = r.reshape(-1, 3).copy()
+    moving = np.arange(len(legs))
     with np.errstate(all="ignore"):
-        for _ in range(40):  # eq. (22): r ← r − D⁻¹ e, D the sparse Jacobian of eqs. (21)
-            e = _residuals(r, s, d)
-            D = np.zeros(r.shape + (3,))
-            for row, (i, j) in enumerate([(0, 1), (1, 2), (2, 0)]):
-                D[..., row, i] = 2 * (r[..., i] - r[..., j]) + 2 * r[..., j] * ss[..., row]
-                D[..., row, j] = 2 * (r[..., j] - r[..., i]) + 2 * r[..., i] * ss[..., row]
-            ok = np.isfinite(D).all(axis=(2, 3)) & (np.abs(np.linalg.det(np.where(np.isfinite(D), D, 1))) > 0)
-            step = np.linalg.solve(
-                np.where(ok[..., None, None], D, np.eye(3)), np.where(ok[..., None], e, 0)[..., None]
-            )
-            step = step[..., 0]
-            r = r - step
+        for _ in range(40):
+            before = legs[moving][:, None, :]  # (A, 1, 3): one trial's candidate per row
+            after = before - _newton_step(before, s[trial[moving]], d[trial[moving]])
+            still = (after == before) | (np.isnan(after) & np.isnan(before))
+            legs[moving] = after[:, 0]
+            moving = moving[~still.all(axis=(1, 2))]
+        r = legs.reshape(r.shape)
         residual = np.max(np.abs(_residuals(r, s, d)), axis=2) / np.max(d, axis=1)[:, None]
     good = (residual <= 1e-10) & np.all(r > 0, axis=2)
+    # each trial's good candidates, smallest residual first, kept unless within the tolerance of one kept before;
+    # the trials side by side (one candidate rank at a time): slots not yet filled are NaN, never within it
     solutions = np.full((len(s), 20, 3), np.nan)
     counts = np.zeros(len(s), dtype=int)
     tolerance = 1e-7 * np.sqrt(np.max(d, axis=1))
-    for b in range(len(s)):
-        for c in np.argsort(np.where(good[b], residual[b], np.inf)):
-            if not good[b, c]:
-                break
-            if not np.any(np.max(np.abs(solutions[b, : counts[b]] - r[b, c]), axis=1) <= tolerance[b]):
-                solutions[b, counts[b]] = r[b, c]
-                counts[b] += 1
+    trials = np.arange(len(s))
+    order = np.argsort(np.where(good, residual, np.inf), axis=1)  # the good ones first: the others are inf
+    for rank in range(order.shape[1]):
+        candidate = order[:, rank]
+        legs = r[trials, candidate]  # (B, 3)
+        known = np.any(np.max(np.abs(solutions - legs[:, None, :]), axis=2) <= tolerance[:, None], axis=1)
+        new = good[trials, candidate] & ~known
+        solutions[trials[new], counts[new]] = legs[new]
+        counts[new] += 1
     return solutions, counts
 
 
@@ -270,11 +288,16 @@ def test_the_same_solutions_as_the_companion_matrix_method_on_10000_triangles(ha
     reference, reference_counts = _reference_leg_lengths(s, d)
     solutions, counts = leg_lengths_batch(rays, obj)
     assert np.array_equal(counts, reference_counts), np.flatnonzero(counts != reference_counts)[:10]
-    for b in range(len(obj)):
-        ours = solutions[b, : counts[b]]
-        theirs = reference[b, : counts[b]]
-        for leg in theirs:  # each reference solution is one of ours, to 1e-9 of the longest leg
-            assert np.min(np.max(np.abs(ours - leg), axis=1)) <= 1e-9 * np.max(leg), (b, ours, theirs)
+    # each reference solution is one of ours, to 1e-9 of its longest leg: (trial, reference, ours) distances,
+    # ours beyond a trial's count never the nearest, the references beyond it not checked
+    slots = np.arange(solutions.shape[1])
+    ours = np.where((slots < counts[:, None])[..., None], solutions, np.inf)
+    theirs = reference[:, : solutions.shape[1]]
+    distance = np.max(np.abs(ours[:, None, :, :] - theirs[:, :, None, :]), axis=3)
+    found = np.min(distance, axis=2) <= 1e-9 * np.max(theirs, axis=2)
+    missed = (slots < counts[:, None]) & ~found
+    b = np.flatnonzero(missed.any(axis=1))[:1]
+    assert not missed.any(), (b, solutions[b, : counts[b[0]]], reference[b, : counts[b[0]]])
 
 
 def test_a_loose_cover_still_finds_every_solution(monkeypatch):
