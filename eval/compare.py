@@ -755,15 +755,26 @@ def _cells(change: Change) -> dict:
         "note": change.note,
         "data": {
             "metric": change.metric,
-            "baseline": "" if change.baseline is None else repr(change.baseline),
-            "candidate": "" if change.candidate is None else repr(change.candidate),
-            "delta": "" if change.delta is None else repr(change.delta),
-            "low": "" if change.low is None else repr(change.low),
-            "high": "" if change.high is None else repr(change.high),
+            "baseline": _raw(change.baseline),
+            "candidate": _raw(change.candidate),
+            "delta": _raw(change.delta),
+            "low": _raw(change.low),
+            "high": _raw(change.high),
             "significant": "true" if change.significant else "false",
             "direction": change.direction,
         },
+        "sort": {  # the numbers the report's table sorting reads (a cell's data-sort)
+            "baseline": _raw(change.baseline),
+            "candidate": _raw(change.candidate),
+            "delta": _raw(change.delta),
+            "ci": _raw(change.low),
+            "n": str(change.n_baseline),
+        },
     }
+
+
+def _raw(value: float | None) -> str:
+    return "" if value is None else repr(value)
 
 
 def _meaning(comparison: Comparison) -> str:
@@ -828,7 +839,15 @@ def comparison_section(
     )
     figure, caption = _figure(comparison)
     order = {"worse": 0, "better": 1, "same": 2}
-    rows = [_cells(c) for c in sorted(comparison.changes, key=lambda c: order[c.direction])]
+    never_failed = [c for c in comparison.changes if c.metric == "failure_rate" and c.baseline == c.candidate == 0]
+    listed = [c for c in comparison.changes if not (c.metric == "failure_rate" and c.baseline == c.candidate == 0)]
+    rows = [_cells(c) for c in sorted(listed, key=lambda c: order[c.direction])]
+    notes = list(comparison.notes)
+    if never_failed:  # an all-zero row is one sentence
+        notes.append(
+            f"No failure in either run for {len(never_failed)} combination(s): their failure rates (0 % and 0 %) "
+            f"are not listed."
+        )
     return {
         "baseline_name": baseline_path.name,
         "candidate_name": str(candidate_name),
@@ -837,7 +856,7 @@ def comparison_section(
         "figure": figure,
         "figure_caption": caption,
         "rows": rows,
-        "notes": list(comparison.notes),
+        "notes": notes,
         "n_significant": len(comparison.significant),
         "confidence_label": _percent(confidence),
         "comparison": comparison,

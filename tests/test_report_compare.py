@@ -371,7 +371,8 @@ def test_the_partial_escapes_hostile_names_and_marks_rows_by_class_symbol_and_da
     assert attributes["class"] == "worse" and cells[0] == "▲" and cells[1] == HOSTILE
     assert float(attributes["data-delta"]) == pytest.approx(np.mean(cand_rot(cand)) - np.mean(rot), abs=1e-12)
     assert float(attributes["data-low"]) > 0 and attributes["data-significant"] == "true"
-    assert by_metric["failure_rate"][0]["class"] == "" and "nan" not in html.lower().replace("nano", "")
+    assert "failure_rate" not in by_metric and "No failure in either run for 1 combination" in html
+    assert "nan" not in html.lower().replace("nano", "")
 
 
 def cand_rot(rows: list[dict]) -> np.ndarray:
