@@ -1,22 +1,30 @@
-"""The HTML error report: one self-contained file that opens offline.
+"""The HTML error report: one self-contained file that opens offline, what it found first.
 
-Figures are inline SVG (matplotlib), thumbnails base64 PNG, tables plain
-HTML; a Content-Security-Policy forbids every external request, and the only
-script sorts the summary table. Every string taken from data goes through
-Jinja2's autoescaping, and matplotlib draws it literally (its ``$`` escaped,
-so a name like ``$x^$`` is text, never mathtext).
+Its sections, top to bottom (their HTML ids): ``verdict`` (the paragraph and figure of
+:mod:`checkerpose.eval.verdict`: the paper's 4-corner claim per detector with its 95 % interval, the best and
+worst detector × estimator, the failure rate, anything abnormal), ``comparison`` (with a baseline:
+:mod:`checkerpose.eval.compare`), ``pivot`` (mean δθ per detector × estimator × subset, coloured by
+efficiency, sortable and filterable; the full ``summary`` table collapsed beneath it), ``distributions``,
+``conditions``, ``bias``, ``ambiguity`` (one sentence when no estimate is on the far branch), ``worst`` (the
+gallery), ``items`` (:mod:`checkerpose.eval.report_items`: the worst item of every table row, the gallery's
+and the failed ones, at most :data:`MAX_ITEM_SECTIONS`; the tables and the gallery link to them),
+``impairments`` (sweeps), ``paper`` and ``provenance``.
 
-Every input is checked before anything is drawn: a missing column, a cell
-that is not what its column holds, a NaN or infinite value (read by
-:mod:`checkerpose.eval.results`), a Monte Carlo or dataset file of the wrong
-shape (the manifest is read by :mod:`checkerpose.eval.manifest`) raise a
-:class:`ReportError` (a ValueError) naming the file, the line (or key) and what was expected and found. Reading
-the inputs loads no detector, estimator or renderer, and OpenCV only to draw
-a thumbnail. Dense figures stay small:
-point sets above :data:`RASTER_ABOVE` are rasterised inside the SVG and the
-bias arrows are a seeded random subset of at most :data:`MAX_ARROWS` per
-detector (said in the caption), so the file's size does not grow with the
-number of corners. Thumbnails are read only from inside the dataset folder.
+Figures are inline SVG (matplotlib, :mod:`checkerpose.eval.figures`: Okabe–Ito colours, titles that state
+the finding), thumbnails base64 PNG, tables plain HTML; a Content-Security-Policy forbids every external
+request, and the only script sorts the tables and filters the pivot. Every string taken from data goes
+through Jinja2's autoescaping, and matplotlib draws it literally (its ``$`` escaped, so a name like ``$x^$``
+is text, never mathtext).
+
+Every input is checked before anything is drawn: a missing column, a cell that is not what its column
+holds, a NaN or infinite value (read by :mod:`checkerpose.eval.results`), a Monte Carlo or dataset file of
+the wrong shape (the manifest is read by :mod:`checkerpose.eval.manifest`) raise a :class:`ReportError` (a
+ValueError) naming the file, the line (or key) and what was expected and found. Reading the inputs loads no
+detector, estimator or renderer, and OpenCV only to draw a thumbnail. Dense figures stay small: point sets
+above :data:`RASTER_ABOVE` are rasterised inside the SVG, the bias arrows are a seeded random subset of at
+most :data:`MAX_ARROWS` per detector (said in the caption) and the per-item sections are capped, so the
+file's size does not grow with the number of rows (100 000 result rows: under 5 MB). Thumbnails are read
+only from inside the dataset folder.
 """
 
 from __future__ import annotations
@@ -66,6 +74,8 @@ from checkerpose.subsets import SUBSETS
 
 __all__ = [
     "MAX_ARROWS",
+    "MAX_ITEM_SECTIONS",
+    "PIVOT_TOP_EFFICIENCY",
     "RASTER_ABOVE",
     "RESULT_COLUMNS",
     "SUBSAMPLE_SEED",
@@ -412,6 +422,19 @@ def _bound_finding(chosen: list[dict]) -> str:
     return f"perspective at {error / bound:.2g}× the bound"
 
 
+def _trend_finding(chosen: list[dict], column: str, name: str) -> str:
+    """A condition panel's finding: the perspective method's mean δθ in the highest third of ``column`` over
+    that in the lowest third."""
+    pairs = sorted((r[column], r["rot_err_deg"]) for r in chosen if r[column] is not None)
+    third = len(pairs) // 3
+    if third < 1:
+        return f"δθ against {name}"
+    low, high = np.mean([e for _, e in pairs[:third]]), np.mean([e for _, e in pairs[-third:]])
+    if low <= 0:
+        return f"δθ against {name}"
+    return f"δθ ×{high / low:.2g} from the lowest to the highest third of {name}"
+
+
 def _points_finding(points: list[float], errors: list[float]) -> str:
     """The points panel's finding: how much less error the most points give than the fewest."""
     if len(points) < 2 or min(errors) <= 0:
@@ -422,6 +445,8 @@ def _points_finding(points: list[float], errors: list[float]) -> str:
 
 
 def _conditions(rows: list[dict]) -> str:
+    from matplotlib.ticker import MaxNLocator
+
     chosen = [
         r
         for r in rows
@@ -453,9 +478,11 @@ def _conditions(rows: list[dict]) -> str:
                 rasterized=_dense(len(x)),
             )
         ax.set_xlabel(label)
+        ax.xaxis.set_major_locator(MaxNLocator(5))  # a narrow range's long tick labels never overlap
         _log_scale(ax, "y")
         ax.set_ylabel("δθ (deg)")
-        ax.set_title(_bound_finding(chosen), fontsize=9)
+        trend = _trend_finding(chosen, column, label.split(" (")[0])
+        ax.set_title(f"{_bound_finding(chosen)}\n{trend}" if column == "corner_sigma_px" else trend, fontsize=9)
     ax = axes[3]
     subsets = SUBSETS[::-1]  # fewest points first
 
@@ -476,7 +503,8 @@ def _conditions(rows: list[dict]) -> str:
                 ys.append(np.mean([r[column] for r in group]))
         return xs, ys
 
-    for colour, estimator in zip(PALETTE, ("perspective", "projective", "church", "church4")):
+    lines = (PALETTE[0], PALETTE[4], PALETTE[2], PALETTE[5])  # Okabe–Ito without its light yellow: lines
+    for colour, estimator in zip(lines, ("perspective", "projective", "church", "church4")):
         xs, ys = by_subset(estimator)
         if xs:
             ax.plot(xs, ys, "o-", color=colour, label=estimator)

@@ -47,6 +47,14 @@ def constructed(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
+def compared(tmp_path_factory, constructed):
+    """The constructed run's report against a baseline of another seed (its comparison section)."""
+    root = tmp_path_factory.mktemp("baseline")
+    baseline, _, _ = synthetic_results(root, items=ITEMS, seed=13, run_id="fedcba9876543210")
+    return write_report(constructed[0].parent / "results.csv", root / "compared.html", baseline=baseline)
+
+
+@pytest.fixture(scope="module")
 def browser():
     with offline_chromium() as chromium:
         yield chromium
@@ -158,6 +166,7 @@ def test_clicking_a_pivot_header_sorts_its_rows_and_again_reverses_them(opened, 
     header = page.locator("#pivot-table thead th", has_text=subset).first
     header.click()
     ascending = sorted(means, key=lambda pair: (means[pair] is None, means[pair] or 0.0))
+    assert ascending != sorted(means)  # the click has something to change
     assert _pivot_names(page) == ascending
     assert header.get_attribute("aria-sort") == "ascending"
     header.click()
@@ -196,24 +205,30 @@ def test_the_filter_hides_the_rows_that_do_not_match(opened, constructed):
     _clean(opened)
 
 
-def test_no_console_message_no_page_error_no_request(opened):
+@pytest.mark.parametrize("which", ["plain", "with a baseline"])
+def test_no_console_message_no_page_error_no_request_and_every_link_resolves(browser, constructed, compared, which):
+    """Opened, its collapsed tables opened and sorted: nothing logged, nothing thrown, nothing fetched; every
+    in-page link (href="#…") names an element's id, and every pivot row links to its worst item."""
+    opened = open_offline(browser, constructed[0] if which == "plain" else compared)
     page = opened.page
-    page.locator("#summary > summary").click()  # open the collapsed tables too
+    page.locator("#summary > summary").click()
     page.locator("#summary-table thead th", has_text="efficiency").first.click()
-    _clean(opened)
-
-
-def test_every_in_page_link_leads_to_an_element(opened):
-    page = opened.page
+    if which != "plain":
+        assert page.locator("#comparison").count() == 1
     links = page.eval_on_selector_all('a[href^="#"]', "links => links.map(a => a.getAttribute('href'))")
-    assert links  # the pivot and summary rows link to their worst item's section
+    assert links
     missing = page.evaluate(
         "links => links.filter(h => !document.getElementById(decodeURIComponent(h.slice(1))))", links
     )
     assert missing == []
     pivot_links = page.eval_on_selector_all("#pivot-table tbody tr", "rows => rows.map(r => !!r.querySelector('a'))")
-    assert all(pivot_links)  # every pivot row's worst item has a section
+    assert pivot_links and all(pivot_links)
+    summary_links = page.eval_on_selector_all(
+        "#summary-table tbody tr", "rows => rows.map(r => !!r.querySelector('a'))"
+    )
+    assert summary_links and all(summary_links)  # this run's few items all have a section
     _clean(opened)
+    page.close()
 
 
 def test_a_failed_item_has_a_section_saying_why(opened):
