@@ -424,9 +424,10 @@ def compare_results(
     baseline_rows, candidate_rows : list of dict
         Rows as :func:`checkerpose.eval.results.read_results` returns them.
     seed : int
-        Of the bootstrap (each comparison draws from its own stream derived from the seed and its key).
+        Of the bootstrap's resamples, which all comparisons share: an interval depends on the seed and on
+        its items' values, not on what else is compared.
     resamples : int
-        Bootstrap resamples per comparison (≥ 100).
+        Bootstrap resamples (≥ 100).
     confidence : float
         Of every interval, in (0, 1).
     correction : str
@@ -442,7 +443,7 @@ def compare_results(
     ValueError
         ``resamples``, ``confidence`` or ``correction`` out of range (a programming error, not the data's).
     """
-    if not (isinstance(resamples, int) and resamples >= 100):
+    if isinstance(resamples, bool) or not (isinstance(resamples, (int, np.integer)) and resamples >= 100):
         raise ValueError(f"resamples: expected an integer ≥ 100, found {resamples!r}")
     if not (0 < confidence < 1):
         raise ValueError(f"confidence: expected a number in (0, 1), found {confidence!r}")
@@ -458,7 +459,7 @@ def compare_results(
     bootstrapped = [index for index, problem in enumerate(problems) if problem is None]
     intervals: dict[int, tuple[float, float, float] | None] = {}
     if bootstrapped:  # one bootstrap of the items for all: each comparison's columns of the same resamples
-        distributions = _bootstrap_deltas([samples[i] for i in bootstrapped], seed, resamples)
+        distributions = _bootstrap_deltas([samples[i] for i in bootstrapped], seed, int(resamples))
         for column, index in enumerate(bootstrapped):
             intervals[index] = _interval(distributions[:, column], confidence)
     changes = [_change(s, problems[i], intervals.get(i)) for i, s in enumerate(samples)]

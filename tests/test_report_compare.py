@@ -408,3 +408,24 @@ def test_two_100000_row_runs_compare_in_seconds():
     comparison = compare_results(base, cand)
     assert time.perf_counter() - start < 10
     assert len(comparison.changes) == 60
+
+
+def test_the_same_seed_gives_the_same_intervals_whatever_else_is_compared():
+    rng = np.random.default_rng(16)
+    rot = rng.gamma(2.0, 0.05, 100)
+    base, cand = make_rows(rot), make_rows(rot + rng.normal(0, 0.01, 100))
+    alone = change(compare_results(base, cand, seed=4), "mean_rot_err_deg")
+    others = make_rows(rot, estimator="church"), make_rows(rot * 1.1, estimator="church")
+    beside = change(compare_results(base + others[0], cand + others[1], seed=4), "mean_rot_err_deg")
+    assert (alone.low, alone.high) == (beside.low, beside.high)
+    reseeded = change(compare_results(base, cand, seed=5), "mean_rot_err_deg")
+    assert reseeded.low != alone.low and reseeded.delta == alone.delta
+
+
+@pytest.mark.parametrize(
+    "options, named",
+    [({"resamples": 10}, "resamples"), ({"confidence": 1.5}, "confidence"), ({"correction": "bonf"}, "correction")],
+)
+def test_options_out_of_range_are_refused_by_name(options, named):
+    with pytest.raises(ValueError, match=named):
+        compare_results([], [], **options)
