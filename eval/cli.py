@@ -988,6 +988,20 @@ def report(results, montecarlo_path, dataset, sweeps, baseline, out_path, force)
     click.echo(f"wrote {out_path.resolve()}")
 
 
+def _shared_path(outputs: dict[str, Path | None], inputs: dict[str, Path | None]) -> str:
+    """Why two of regress's outputs, or an output and an input, are one file ("" when none are): a summary
+    appended to the baseline, or an HTML report over the JUnit file, would destroy it."""
+    seen: dict[Path, str] = {}
+    for name, path in [*inputs.items(), *outputs.items()]:
+        if path is None:
+            continue
+        resolved = Path(path).resolve()
+        if resolved in seen:
+            return f"{name} {path} is {seen[resolved]} too: expected a file of its own"
+        seen[resolved] = name
+    return ""
+
+
 def _error_checks(cases: list[tuple[str, str]], baseline: dict | None) -> list:
     """The checks of a gate that could not measure: each case with the baseline's value where known."""
     from checkerpose.eval.regress import Check
@@ -1154,6 +1168,13 @@ def regress(
         chosen_pipeline = pipeline if pipeline is not None else loaded.pipeline
         methods["pipeline"] = chosen_pipeline or ""
         baseline_file = baseline_path or loaded.default_baseline
+        shared = _shared_path(
+            {"--junit": junit_path, "--html": html_path, "--summary": summary_path},
+            {"the baseline": baseline_file, "the suite file": loaded.path},
+        )
+        if shared:
+            junit_ok = reports_ok = False  # writing the error there would destroy the other file
+            raise ValueError(shared)
         unusable_baseline = ""  # why the old baseline cannot be compared with (said once it is replaced)
         if not update_baseline:
             baseline = load_baseline(baseline_file, loaded)

@@ -412,3 +412,18 @@ def test_the_gates_html_report_loads_offline_without_console_errors(made):
         )
         images = page.eval_on_selector_all("img", "nodes => nodes.map(n => n.naturalWidth > 0)")
     assert images and all(images) and messages == []
+
+
+@pytest.mark.parametrize(
+    "outputs, message",
+    [
+        (["--junit", "{f}/same", "--html", "{f}/same"], "--html {f}/same is --junit too"),
+        (["--summary", "{f}/spread_baseline.json"], "--summary {f}/spread_baseline.json is the baseline too"),
+        (["--html", "{f}/spread.toml"], "is not an HTML report written by checkerpose regress"),
+    ],
+)
+def test_an_output_at_another_outputs_or_an_inputs_path_is_refused_and_nothing_is_written(made, outputs, message):
+    before = {p: p.read_bytes() for p in made.folder.iterdir() if p.is_file()}
+    result = _regress("--suite", str(made.suite), *[o.format(f=made.folder) for o in outputs])
+    assert result.exit_code == 2 and message.format(f=made.folder) in result.output, result.output
+    assert {p: p.read_bytes() for p in made.folder.iterdir() if p.is_file()} == before
