@@ -485,3 +485,98 @@ def test_a_results_or_corner_file_the_report_cannot_read_is_the_reports_error(tm
     write_table(results_module.corners_path(results), CORNER_FIELDS, corner_rows)
     with pytest.raises(ReportError, match=r"results_corners.csv, line 12, column 'du'"):
         build_report(results)
+
+
+# ----------------------------------------------------------------------------------------------- pivot, ambiguity
+
+
+class _Cells(HTMLParser):
+    """Each body row of the table with ``id``: its cells as (attributes, text)."""
+
+    def __init__(self, table_id: str):
+        super().__init__()
+        self.table_id, self.inside, self.body, self.cell, self.rows = table_id, False, False, False, []
+
+    def handle_starttag(self, tag, attrs):
+        if tag == "table":
+            self.inside = dict(attrs).get("id") == self.table_id
+        elif self.inside and tag == "tbody":
+            self.body = True
+        elif self.inside and self.body and tag == "tr":
+            self.rows.append([])
+        elif self.inside and self.body and tag == "td":
+            self.rows[-1].append([dict(attrs), ""])
+            self.cell = True
+
+    def handle_endtag(self, tag):
+        if tag == "table":
+            self.inside = self.body = False
+        elif tag == "td":
+            self.cell = False
+
+    def handle_data(self, data):
+        if self.inside and self.cell:
+            self.rows[-1][-1][1] += data
+
+
+def test_a_pivot_cell_is_the_groups_mean_coloured_by_its_efficiency(tmp_path):
+    """Each cell: the mean δθ of its rows (numpy), its colour viridis_r at log10(efficiency) on [1, 10]
+    (matplotlib's map), its tooltip n, failures and p95 of the same rows."""
+    from matplotlib import colormaps
+    from matplotlib.colors import to_hex
+
+    results, rows, _ = synthetic_results(tmp_path, items=5, seed=8, run_id="0123456789abcdef")
+    rows[0].update(ok="false", rot_err_deg="", reason="made up")  # 000000, classic, perspective, all
+    for row in rows:
+        if row["estimator"] == "projective":
+            row["rot_err_deg"] = row["rot_err_deg"] * 30 if row["rot_err_deg"] != "" else ""
+    write_table(results, RESULT_FIELDS, rows)
+    html = build_report(results)
+    parser = _Cells("pivot-table")
+    parser.feed(html)
+    subsets = [s for s, _, _ in SUBSET_PLAN]
+    checked = 0
+    for cells in parser.rows:
+        detector, estimator = cells[0][1], cells[1][1]
+        for (attributes, text), subset in zip(cells[2 : 2 + len(subsets)], subsets, strict=True):
+            group = [r for r in rows if (r["detector"], r["estimator"], r["subset"]) == (detector, estimator, subset)]
+            if not group:
+                assert text == "" and "not run" in attributes["title"]
+                continue
+            good = [r for r in group if r["ok"] == "true"]
+            errors = np.array([r["rot_err_deg"] for r in good])
+            efficiency = errors.mean() / np.mean([r["crlb_rot_deg"] for r in good])
+            assert float(text) == pytest.approx(errors.mean(), abs=5e-5)
+            colour = to_hex(colormaps["viridis_r"](min(max(np.log10(efficiency), 0.0), 1.0)))
+            assert attributes["style"].startswith(f"background:{colour}"), (attributes["style"], colour)
+            assert f"efficiency {efficiency:.2f}× the CRLB" in attributes["title"]
+            assert f"n {len(group)}; failures {len(group) - len(good)};" in attributes["title"]
+            assert f"p95 {np.percentile(errors, 95):.4f}°" in attributes["title"]
+            checked += 1
+    assert checked == len(DETECTORS) * sum(len(e) for _, _, e in SUBSET_PLAN)
+    worst = {tuple(c[1] for c in cells[:2]): cells[-1][1] for cells in parser.rows}
+    assert worst[("classic", "perspective")] == "000000"  # the failed item is the row's worst
+
+
+def test_an_all_zero_ambiguity_table_is_one_sentence_and_a_far_branch_is_tabled(tmp_path):
+    """The far branch: δθ above max(1°, 20 × CRLB), counted here from the rows written."""
+    results, rows, _ = synthetic_results(tmp_path, items=4, seed=9, run_id="0123456789abcdef")
+    html = build_report(results)
+    estimates = sum(1 for r in rows if r["ok"] == "true")
+    assert f"None of the {estimates} successful estimates lies on the far branch." in html
+    assert 'id="ambiguity-table"' not in html
+    flipped = [r for r in rows if r["estimator"] == "church" and r["detector"] == "sb"][:2]
+    for row in flipped:
+        row["rot_err_deg"] = 170.0
+    write_table(results, RESULT_FIELDS, rows)
+    html = build_report(results)
+    far = [r for r in rows if r["rot_err_deg"] > max(1.0, 20 * r["crlb_rot_deg"])]
+    assert len(far) == 2
+    group = len([r for r in rows if (r["detector"], r["estimator"]) == ("sb", "church")])
+    assert f"2 of {estimates} successful estimates lie on the far branch" in html
+    assert f"the highest rate is {2 / group:.1%} (sb + church, three)" in html
+    parser = _Cells("ambiguity-table")
+    parser.feed(html)
+    assert [[text for _, text in cells] for cells in parser.rows] == [
+        ["sb", "church", "three", str(group), "2", f"{2 / group:.1%}"]
+    ]
