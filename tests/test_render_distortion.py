@@ -3,6 +3,7 @@ cv2.projectPoints / cv2.fisheye.projectPoints, a detector on a distorted render,
 
 from __future__ import annotations
 
+import functools
 import json
 from dataclasses import replace
 
@@ -10,7 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
-from checkerpose import Camera, Pose, Target
+from checkerpose import Camera, Pose, Target, truth
 from checkerpose import distortion as lens
 from checkerpose.detect import classic
 from checkerpose.render import CheckerScene, RenderSettings
@@ -311,10 +312,17 @@ def test_a_corner_past_the_fold_outside_the_image_is_refused_before_anything_is_
     assert not list(tmp_path.iterdir())
 
 
-def test_the_renderer_and_run_agree_on_which_corners_are_past_a_fold():
+def test_the_renderer_and_run_agree_on_which_corners_are_past_a_fold(monkeypatch):
     """On a grid of 245 poses (translations and tilts, some boards wholly in the lens's principal branch,
     some reaching past its fold), the renderer's corner check refuses exactly the poses whose hand-built truth
-    checkerpose.truth.parse_truth refuses, and a pose ground_truth writes is one parse_truth reads."""
+    checkerpose.truth.parse_truth refuses, and a pose ground_truth writes is one parse_truth reads.
+
+    The lens over the whole image does not depend on the pose: parse_truth's check of it (lens_fold_reason,
+    pure in the camera) is memoised here, so it runs once for this camera, not once per pose (its answer, none:
+    the image r_d ≤ 0.5 is inside the fold at r_d = 0.65); every per-pose check runs at every pose."""
+    memoised = functools.cache(truth.lens_fold_reason)
+    monkeypatch.setattr(truth, "lens_fold_reason", memoised)
+    assert truth.lens_fold_reason(FOLD_CAMERA) == ""
     refused_by = {"render": [], "run": []}
     for x in np.linspace(0.0, 120.0, 7):
         for y in np.linspace(-60.0, 60.0, 5):
@@ -335,5 +343,6 @@ def test_the_renderer_and_run_agree_on_which_corners_are_past_a_fold():
                     continue
                 ground_truth(FOLD_CAMERA, FOLD_TARGET, pose)  # check_board_in_lens may refuse more, never less
     render, run = np.array(refused_by["render"]), np.array(refused_by["run"])
+    assert memoised.cache_info().misses == 1  # every truth's camera is FOLD_CAMERA
     assert 20 < run.sum() < len(run) - 20  # both outcomes, many times each
     np.testing.assert_array_equal(render, run)
