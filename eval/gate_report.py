@@ -166,7 +166,7 @@ def _ordered(checks: list[Check]) -> list[Check]:
 
 # --- Markdown ------------------------------------------------------------------------------------------------
 
-_MARKDOWN_SPECIAL = re.compile(r"([\\`*_{}\[\]()#+!|~])")
+_MARKDOWN_SPECIAL = re.compile(r"([\\`*_\[\]|~])")
 
 
 def _md(text: object) -> str:

@@ -57,6 +57,15 @@ def tiny_suite(tmp_path_factory) -> Path:
     return write_tiny_suite(tmp_path_factory.mktemp("tiny"))
 
 
+@pytest.fixture(scope="module")
+def tiny_gate(tiny_suite) -> list[str]:
+    """``--suite`` and ``--baseline`` of the tiny suite, its baseline made once (by --update-baseline): the
+    cache tests render its 2 small items again, not the ci suite's 8."""
+    made = _regress("--suite", str(tiny_suite), "--update-baseline")
+    assert made.exit_code == 0, made.output
+    return ["--suite", str(tiny_suite), "--baseline", str(tiny_suite.with_name("spread_baseline.json"))]
+
+
 def test_an_improvement_passes_and_says_so(tmp_path, tiny_suite):
     worse_baseline = tmp_path / "baseline.json"
     suite = ["--suite", str(tiny_suite), "--baseline", str(worse_baseline)]
@@ -407,12 +416,12 @@ def test_junit_never_replaces_a_file_checkerpose_did_not_write(tmp_path):
         assert ElementTree.parse(own).getroot().get("name") == "checkerpose regress ci"
 
 
-def _ci_hash_record() -> Path:
-    """The hash record of the ci suite's [dataset] renders (one of its datasets' records)."""
-    from checkerpose.eval.config import load
+def _tiny_hash_record(gate_args: list[str]) -> Path:
+    """The hash record of the tiny suite's renders at its own seed."""
+    from checkerpose.eval.gate_suite import load_suite
     from checkerpose.eval.regress import cache_folder
 
-    folder = cache_folder(load("suite", "ci"))
+    folder = cache_folder(load_suite(gate_args[1])[0])
     return folder.with_name(f"{folder.name}.sha256.json")
 
 
@@ -456,22 +465,22 @@ def test_the_one_dataset_ci_suite_is_the_ci_suite_without_its_datasets_of_their_
     assert suite.dataset.digest == ci.dataset.digest and suite.tolerances == ci.tolerances
 
 
-def test_a_cached_render_that_changed_is_rendered_again(tmp_path, cache):
-    one = _one_dataset_ci(tmp_path)
+def test_a_cached_render_that_changed_is_rendered_again(tiny_gate):
+    one = tiny_gate
     assert _regress(*one).exit_code == 0  # the suite is in the cache, with its hash record
-    record = _ci_hash_record()
+    record = _tiny_hash_record(one)
     hashes = json.loads(record.read_text())
     folder = record.with_name(record.name.removesuffix(".sha256.json"))
-    image = folder / "000003.png"
+    image = folder / "000001.png"
     import hashlib
 
     import cv2
 
-    assert hashes["000003.png"] == hashlib.sha256(image.read_bytes()).hexdigest()
+    assert hashes["000001.png"] == hashlib.sha256(image.read_bytes()).hexdigest()
     cv2.imwrite(str(image), cv2.GaussianBlur(cv2.imread(str(image), cv2.IMREAD_UNCHANGED), (0, 0), 6))
     result = _regress(*one)
-    assert result.exit_code == 0 and "cannot be trusted" in result.output and "000003.png" in result.output
-    assert hashlib.sha256(image.read_bytes()).hexdigest() == json.loads(record.read_text())["000003.png"]
+    assert result.exit_code == 0 and "cannot be trusted" in result.output and "000001.png" in result.output
+    assert hashlib.sha256(image.read_bytes()).hexdigest() == json.loads(record.read_text())["000001.png"]
     assert "cannot be trusted" not in _regress(*one).output  # verified, not rendered again
 
 
@@ -479,21 +488,21 @@ def test_a_cached_render_that_changed_is_rendered_again(tmp_path, cache):
     "damage, problem",
     [
         (b"{not json", "cannot be read (Expecting property name enclosed in double quotes"),
-        (b'{"000003.png": "\xff"}', "cannot be read (expected UTF-8 text, found undecodable bytes"),
-        (b'{"000003.png": NaN}', "cannot be read (expected finite numbers (standard JSON), found the constant NaN"),
+        (b'{"000001.png": "\xff"}', "cannot be read (expected UTF-8 text, found undecodable bytes"),
+        (b'{"000001.png": NaN}', "cannot be read (expected finite numbers (standard JSON), found the constant NaN"),
         (b"[1, 2]", "is damaged: expected an object of file names to SHA-256 hashes, found a list"),
         (
-            b'{"000003.png": 5}',
-            "is damaged: expected an object of file names to SHA-256 hashes, found {'000003.png': 5}",
+            b'{"000001.png": 5}',
+            "is damaged: expected an object of file names to SHA-256 hashes, found {'000001.png': 5}",
         ),
     ],
 )
-def test_a_damaged_hash_record_is_a_warning_and_the_renders_are_made_again(tmp_path, cache, damage, problem):
+def test_a_damaged_hash_record_is_a_warning_and_the_renders_are_made_again(tiny_gate, damage, problem):
     import hashlib
 
-    one = _one_dataset_ci(tmp_path)
+    one = tiny_gate
     assert _regress(*one).exit_code == 0  # the suite is in the cache, with its hash record
-    record = _ci_hash_record()
+    record = _tiny_hash_record(one)
     folder = record.with_name(record.name.removesuffix(".sha256.json"))
     record.write_bytes(damage)
     result = _regress(*one)
