@@ -14,9 +14,13 @@ detector × estimator × subset, metric by metric (:data:`METRICS`; lower is bet
 The interval comes from the bootstrap of the *items* (the experimental unit). Each of ``resamples``
 resamples draws n items with replacement from the n of the universe (paired: the items in both runs, each
 bringing its baseline and its candidate rows together; unpaired: each run's items, each run on its own),
-and a comparison's mean on it is its mean over the drawn items it compares (Σ count·value / Σ count). The
-interval is the percentile interval of those resampled differences: for a metric over every item exactly
-:func:`scipy.stats.bootstrap` with ``paired=True`` (unpaired: ``paired=False``) and ``method="percentile"``.
+and a comparison's mean on it is its mean over the drawn items it compares (Σ count·value / Σ count). For a
+metric over every item these are the resamples of :func:`scipy.stats.bootstrap` with ``paired=True``
+(unpaired: ``paired=False``). The interval is their *expanded* percentile interval (Hesterberg 2015): the
+percentiles at the tail that makes the interval as wide as the t-interval's √(n/(n−1)) · t_{n−1}, so that a
+suite of few items is not flagged more often than the confidence says (the plain percentile interval flags
+10–15 % of no-change comparisons of 5 to 10 items at 95 %, the expanded one 5–7 %, as the t-interval does);
+at hundreds of items the two are the same.
 All comparisons share the resamples (one resampled dataset per resample), computed as count matrices times
 value matrices: the cost grows with resamples × items, not rows (two runs of 100 000 rows, 20 combinations
 of 5000 items, compare in under a second; one combination of 100 000 items in about 4 s).
@@ -350,13 +354,25 @@ def _bootstrap_deltas(samples: list[_Samples], seed: int, resamples: int) -> np.
     return candidate - baseline
 
 
-def _interval(distribution: np.ndarray, confidence: float) -> tuple[float, float, float] | None:
-    """The percentile interval and standard error of one bootstrap distribution; None where more than a
-    tenth of the resamples drew none of the compared items."""
+def _expanded_tail(confidence: float, n: int) -> float:
+    """The tail probability of the *expanded* percentile interval (Hesterberg 2015, "What teachers should know
+    about the bootstrap", §5.1) for a mean of ``n`` items: the bootstrap's percentiles at the normal tail
+    matching √(n/(n−1)) · t_{n−1}, which undoes the plain percentile interval's narrowness at small n (at 8
+    items with normal noise it flags ~11 % of no-change comparisons at 95 %; expanded, ~5–7 %)."""
+    from scipy import stats
+
+    alpha = 1 - confidence
+    z = math.sqrt(n / (n - 1)) * float(stats.t.ppf(1 - alpha / 2, n - 1))
+    return float(stats.norm.sf(z))
+
+
+def _interval(distribution: np.ndarray, confidence: float, n: int) -> tuple[float, float, float] | None:
+    """The expanded percentile interval (:func:`_expanded_tail`, ``n`` items) and the standard error of one
+    bootstrap distribution; None where more than a tenth of the resamples drew none of the compared items."""
     finite = distribution[np.isfinite(distribution)]
     if len(finite) < 0.9 * len(distribution):
         return None
-    tail = (1 - confidence) / 2 * 100
+    tail = _expanded_tail(confidence, n) * 100
     low, high = np.percentile(finite, [tail, 100 - tail])
     return float(low), float(high), float(np.std(finite, ddof=1))
 
@@ -461,7 +477,9 @@ def compare_results(
     if bootstrapped:  # one bootstrap of the items for all: each comparison's columns of the same resamples
         distributions = _bootstrap_deltas([samples[i] for i in bootstrapped], seed, int(resamples))
         for column, index in enumerate(bootstrapped):
-            intervals[index] = _interval(distributions[:, column], confidence)
+            s = samples[index]
+            n = min(len(s.compared("baseline")), len(s.compared("candidate")))
+            intervals[index] = _interval(distributions[:, column], confidence, n)
     changes = [_change(s, problems[i], intervals.get(i)) for i, s in enumerate(samples)]
     if correction == "holm":
         tested = [i for i, change in enumerate(changes) if change.p_value is not None]
@@ -781,9 +799,9 @@ def _raw(value: float | None) -> str:
 def _meaning(comparison: Comparison) -> str:
     level, tested, alpha = _percent(comparison.confidence), comparison.tested, 1 - comparison.confidence
     text = (
-        f"Each interval is a {level} bootstrap interval of candidate − baseline: paired over the items both runs "
-        f"scored (errors over the items ok in both), unpaired where the runs share no item. Lower is better for "
-        f"every metric: ▲ worse, ▼ better. "
+        f"Each interval is a {level} bootstrap interval (expanded percentile) of candidate − baseline: paired "
+        f"over the items both runs scored (errors over the items ok in both), unpaired where the runs share no "
+        f"item. Lower is better for every metric: ▲ worse, ▼ better. "
     )
     if comparison.correction == "holm":
         return text + (

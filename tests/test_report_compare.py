@@ -78,9 +78,9 @@ def numbers(comparison) -> list[float]:
 
 def test_a_known_shift_on_paired_items_is_significant_worse_with_the_t_interval():
     """+0.01° on 400 paired items, noise 0.02° per item: delta is numpy's mean difference (1e-12); the
-    bootstrap's percentile interval is within 10 % of its width of the t-interval of the paired differences
-    (the two differ by Monte Carlo noise, ~1.5 % of the width at 2000 resamples, and z/t·√((n−1)/n), 0.3 %:
-    the tolerance is 5× what they explain)."""
+    bootstrap's expanded percentile interval is within 10 % of its width of the t-interval of the paired
+    differences (they differ by the bootstrap's Monte Carlo noise, ~1.5 % of the width at 2000 resamples (one
+    standard deviation), and the data's skewness, ~0; at 60 seeds the largest gap was 4.4 %)."""
     rng = np.random.default_rng(11)
     base = rng.gamma(2.0, 0.05, 400)
     cand = base + 0.01 + rng.normal(0, 0.02, 400)
@@ -233,6 +233,21 @@ def test_with_no_true_change_about_five_percent_are_flagged_and_holm_flags_almos
     assert "≈ 40.0" in comparison.sentences[0]  # 5 % of the 800 comparisons with an interval (δθ and ‖Δt‖)
     holm = compare_results(base, cand, seed=1, correction="holm")
     assert sum(c.significant for c in holm.changes) <= 2
+
+
+def test_with_few_items_no_true_change_is_still_flagged_about_five_percent():
+    """400 combinations of 8 paired items, normal noise: the expanded interval flags about 5 % (inside the
+    99.9 % binomial band); the plain percentile interval would flag ~11 %, above the band."""
+    rng = np.random.default_rng(17)
+    base, cand = [], []
+    for k in range(400):
+        rot = rng.gamma(2.0, 0.05, 8)
+        base += make_rows(rot, estimator=f"e{k:03d}")
+        cand += make_rows(rot + rng.normal(0, 0.02, 8), estimator=f"e{k:03d}")
+    comparison = compare_results(base, cand, seed=2)
+    flagged = sum(c.significant for c in comparison.changes if c.metric == "mean_rot_err_deg")
+    low, high = stats.binom.interval(0.999, 400, 0.05)
+    assert low <= flagged <= high
 
 
 def test_holm_still_flags_a_real_change():
