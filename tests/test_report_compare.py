@@ -216,38 +216,39 @@ def test_errors_with_failures_compare_over_the_items_ok_in_both_with_the_t_inter
 # ----------------------------------------------------------------------------------------------- chance
 
 
-def test_with_no_true_change_about_five_percent_are_flagged_and_holm_flags_almost_none():
-    """400 combinations of 100 paired items, the candidate the baseline plus zero-mean noise: the number
-    flagged is inside the 99.9 % binomial band of 400 trials at 5 % (scipy); Holm's correction keeps the
-    family-wise rate at 5 %, so at most a couple."""
-    rng = np.random.default_rng(7)
+def no_change_runs(combinations: int, items: int, seed: int) -> tuple[list[dict], list[dict]]:
+    """Two runs of ``combinations`` × ``items`` paired items, the candidate the baseline plus N(0, 0.02°)."""
+    rng = np.random.default_rng(seed)
     base, cand = [], []
-    for k in range(400):
-        rot = rng.gamma(2.0, 0.05, 100)
+    for k in range(combinations):
+        rot = rng.gamma(2.0, 0.05, items)
         base += make_rows(rot, estimator=f"e{k:03d}")
-        cand += make_rows(rot + rng.normal(0, 0.02, 100), estimator=f"e{k:03d}")
-    comparison = compare_results(base, cand, seed=1)
+        cand += make_rows(rot + rng.normal(0, 0.02, items), estimator=f"e{k:03d}")
+    return base, cand
+
+
+def flagged_in_band(comparison, trials: int = 400) -> bool:
+    """Whether the δθ comparisons flagged lie in the 99.9 % binomial band of ``trials`` at 5 % (scipy)."""
     flagged = sum(c.significant for c in comparison.changes if c.metric == "mean_rot_err_deg")
-    low, high = stats.binom.interval(0.999, 400, 0.05)
-    assert low <= flagged <= high
+    low, high = stats.binom.interval(0.999, trials, 0.05)
+    return low <= flagged <= high
+
+
+def test_with_no_true_change_about_five_percent_are_flagged_and_holm_flags_almost_none():
+    """400 combinations of 100 paired items and no true change: the number flagged is inside the binomial
+    band; Holm's correction keeps the family-wise rate at 5 %, so at most a couple."""
+    base, cand = no_change_runs(400, 100, seed=7)
+    comparison = compare_results(base, cand, seed=1)
+    assert flagged_in_band(comparison)
     assert "≈ 40.0" in comparison.sentences[0]  # 5 % of the 800 comparisons with an interval (δθ and ‖Δt‖)
     holm = compare_results(base, cand, seed=1, correction="holm")
     assert sum(c.significant for c in holm.changes) <= 2
 
 
 def test_with_few_items_no_true_change_is_still_flagged_about_five_percent():
-    """400 combinations of 8 paired items, normal noise: the expanded interval flags about 5 % (inside the
-    99.9 % binomial band); the plain percentile interval would flag ~11 %, above the band."""
-    rng = np.random.default_rng(17)
-    base, cand = [], []
-    for k in range(400):
-        rot = rng.gamma(2.0, 0.05, 8)
-        base += make_rows(rot, estimator=f"e{k:03d}")
-        cand += make_rows(rot + rng.normal(0, 0.02, 8), estimator=f"e{k:03d}")
-    comparison = compare_results(base, cand, seed=2)
-    flagged = sum(c.significant for c in comparison.changes if c.metric == "mean_rot_err_deg")
-    low, high = stats.binom.interval(0.999, 400, 0.05)
-    assert low <= flagged <= high
+    """400 combinations of 8 paired items: the expanded interval flags about 5 % (inside the band); the plain
+    percentile interval flags ~11 % (42 to 45 of 400 at three seeds), above it."""
+    assert flagged_in_band(compare_results(*no_change_runs(400, 8, seed=17), seed=2))
 
 
 def test_holm_still_flags_a_real_change():
