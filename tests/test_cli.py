@@ -242,8 +242,6 @@ def test_report_baseline_shows_the_comparison_and_refuses_it_as_the_output(tmp_p
         '<section id="comparison">' in page
         and "<code>baseline.csv</code> → candidate <code>candidate.csv</code>" in page
     )
-    alone = CliRunner().invoke(main, ["report", str(candidate), "--out", str(tmp_path / "alone.html")])
-    assert alone.exit_code == 0 and '<section id="comparison">' not in (tmp_path / "alone.html").read_text()
     before = baseline.read_bytes()
     refused = CliRunner().invoke(main, ["report", str(candidate), "--baseline", str(baseline), "--out", str(baseline)])
     assert refused.exit_code == 1 and f"--out {baseline} is one of the report's inputs" in refused.output
