@@ -62,12 +62,14 @@ from checkerpose.io import (
 
 __all__ = [
     "BASELINE_SCHEMA",
+    "BASELINE_SCHEMA_1",
     "JUNIT_SUITE_PREFIX",
     "CacheWarning",
     "Check",
     "Evidence",
     "PluginFault",
     "RegressError",
+    "baseline_spread",
     "check_baseline_values",
     "check_junit_path",
     "compare",
