@@ -184,20 +184,24 @@ def test_church_finds_every_solution_on_10000_random_triangles(half_size, depth)
         f"truth missed in {np.sum(attitude > 1e-6)} trials, worst {attitude.max():.3g}°"
     )
 
-    missing = 0
+    trial, rotations, translations = [], [], []  # every OpenCV solution: its trial, R (cv2.Rodrigues) and t
     for b in range(len(obj)):
         for flag in (cv2.SOLVEPNP_P3P, cv2.SOLVEPNP_AP3P):
             _, rvecs, tvecs = cv2.solveP3P(obj[b], image_points[b], K[b], None, flags=flag)
             for rvec, tvec in zip(rvecs, tvecs):
-                opencv_points = obj[b] @ cv2.Rodrigues(rvec)[0].T + tvec.ravel()
-                if not np.all(np.isfinite(opencv_points)) or np.any(opencv_points[:, 2] <= 0):
-                    continue  # not a pose in front of the camera
-                opencv_legs = np.linalg.norm(opencv_points, axis=1)
-                # up to 1e-5 relative for OpenCV's own rounding (its solutions are far better on these)
-                if not np.any(
-                    np.max(np.abs(solutions[b, : counts[b]] - opencv_legs), axis=1) <= 1e-5 * opencv_legs.max()
-                ):
-                    missing += 1
+                trial.append(b)
+                rotations.append(cv2.Rodrigues(rvec)[0])
+                translations.append(tvec.ravel())
+    trial = np.array(trial)
+    # all of them at once: the target points in the camera frame, (M, 3, 3), obj[b] @ R.T + t
+    opencv_points = np.einsum("mkj,mij->mki", obj[trial], np.array(rotations)) + np.array(translations)[:, None]
+    in_front = np.isfinite(opencv_points).all(axis=(1, 2)) & np.all(opencv_points[..., 2] > 0, axis=1)
+    opencv_legs = np.linalg.norm(opencv_points, axis=2)
+    # up to 1e-5 relative for OpenCV's own rounding (its solutions are far better on these); ours beyond a
+    # trial's count are NaN, never within it
+    distance = np.max(np.abs(solutions[trial] - opencv_legs[:, None, :]), axis=2)
+    ours = np.any(distance <= 1e-5 * opencv_legs.max(axis=1)[:, None], axis=1)
+    missing = np.count_nonzero(in_front & ~ours)
     assert missing == 0, f"{missing} OpenCV solutions not among ours"
 
 
