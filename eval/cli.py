@@ -1090,8 +1090,7 @@ def regress(
 
     from checkerpose.eval import gate_report
     from checkerpose.eval import regress as gate
-    from checkerpose.eval.config import ConfigError, ConfigNotFound
-    from checkerpose.eval.gate_suite import load_suite
+    from checkerpose.eval.config import ConfigError, ConfigNotFound, load
     from checkerpose.eval.pipeline import load_pipeline
     from checkerpose.eval.regress import (
         PluginFault,
@@ -1106,7 +1105,7 @@ def regress(
     )
     from checkerpose.eval.tables import format_baseline_changes, format_checks
 
-    loaded = keys = baseline = None
+    loaded = baseline = None
     baseline_file = baseline_path
     junit_ok = reports_ok = False  # the output paths checked: nothing but checkerpose's own reports there
     evidence: dict = {}
@@ -1159,7 +1158,7 @@ def regress(
         if summary_path is not None:
             gate_report.check_summary_path(summary_path)
         reports_ok = True
-        loaded, keys = load_suite(suite)
+        loaded = load("suite", suite)
         if pipeline is not None:
             try:
                 load_pipeline(pipeline)
@@ -1193,7 +1192,9 @@ def regress(
             if update_baseline:
                 gate.check_baseline_values(baseline_file, measured)  # before the other seeds are measured
                 options.pop("evidence", None)
-                spread, seeds = gate.measure_spread(loaded, detector, estimator, measured, keys.spread_seeds, **options)
+                spread, seeds = gate.measure_spread(
+                    loaded, detector, estimator, measured, loaded.spread_seeds, **options
+                )
         for warning in caught:
             click.echo(f"warning: {warning.message}", err=True)
         if update_baseline:
@@ -1217,14 +1218,14 @@ def regress(
         click.echo(f"baseline {baseline_file} rewritten for {described}:")
         for line in format_baseline_changes(measured, baseline["metrics"] if baseline else None):
             click.echo(line)
-        click.echo(f"run-to-run spread (sample standard deviation over {keys.spread_seeds} seeds):")
+        click.echo(f"run-to-run spread (sample standard deviation over {loaded.spread_seeds} seeds):")
         for scenario, values in spread.items():
             click.echo(f"  {scenario:<16} " + ", ".join(f"{m} {v:.3g}" for m, v in values.items()))
         baseline = read_baseline_document(baseline_file)
-        rewritten = compare(measured, baseline, loaded, keys)
+        rewritten = compare(measured, baseline, loaded)
         write_reports(gate_report.GateOutcome(loaded.name, "rewritten", rewritten, evidence=evidence))
         return
-    checks = compare(measured, baseline, loaded, keys)
+    checks = compare(measured, baseline, loaded)
     click.echo(f"suite {loaded.name}: {described} against {baseline_file}")
     click.echo(format_checks(checks))
     if junit_path is not None:

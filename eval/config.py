@@ -11,8 +11,8 @@ folder under ``eval/presets``, found by :func:`presets`):
     ``name``, ``description``, ``count`` and ``seed``.
 ``suite`` → :class:`SuiteConfig`
     a ``[dataset]`` (a dataset config), ``[[scenarios]]`` (each optionally with a
-    ``dataset`` of its own, merged over ``[dataset]``), ``[tolerances]``,
-    ``call_timeout_s``.
+    ``dataset`` of its own, merged over ``[dataset]``), ``[tolerances]``
+    (:class:`Tolerance`), ``call_timeout_s``, ``spread_seeds``.
 
 One schema mechanism checks every section (:class:`Key`: the kind of value a key
 takes and its bounds), one parser reads a camera section and one a board, in
@@ -68,6 +68,8 @@ from checkerpose.truth import lens_fold_reason
 __all__ = [
     "DEFAULT_CALL_TIMEOUT_S",
     "DEFAULT_MARGIN_SQUARES",
+    "DEFAULT_SPREAD_MULTIPLE",
+    "DEFAULT_SPREAD_SEEDS",
     "KINDS",
     "MAX_COUNT",
     "MAX_IMAGE_PIXELS",
@@ -75,9 +77,11 @@ __all__ = [
     "MAX_ROW_SAMPLES",
     "MAX_SAMPLES",
     "MAX_SPP",
+    "MAX_SPREAD_SEEDS",
     "MAX_SQUARES",
     "MAX_TEXELS",
     "METRICS",
+    "MIN_SPREAD_SEEDS",
     "SENSOR_FORMATS",
     "SUITE_NAME",
     "ConfigError",
@@ -87,6 +91,7 @@ __all__ = [
     "PoseRanges",
     "Scenario",
     "SuiteConfig",
+    "Tolerance",
     "board",
     "check_render_size",
     "lens_camera",
@@ -100,6 +105,8 @@ __all__ = [
     "parse_suite",
     "presets",
     "read_toml",
+    "reseeded",
+    "seeds_for_spread",
 ]
 
 #: Upper bounds on what one item may cost, checked before anything is built. A side of 16 384 px and
@@ -130,6 +137,14 @@ METRICS = ("mean_rot_err_deg", "p95_rot_err_deg", "mean_trans_err_mm", "failure_
 SUITE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
 #: Seconds one detector or estimator call may take unless a suite's ``call_timeout_s`` says otherwise.
 DEFAULT_CALL_TIMEOUT_S = 60.0
+#: The seeds a baseline's run-to-run spread is measured at unless a suite's ``spread_seeds`` says otherwise,
+#: and the bounds of ``spread_seeds``.
+DEFAULT_SPREAD_SEEDS = 3
+MIN_SPREAD_SEEDS = 3
+MAX_SPREAD_SEEDS = 20
+#: A metric's tolerance where its entry names none of ``rtol``, ``atol``, ``spread`` (``metric = {}``): this
+#: many of the baseline's run-to-run spreads.
+DEFAULT_SPREAD_MULTIPLE = 3.0
 
 #: Each kind's preset folder (inside the ``checkerpose.eval`` package) and what its configs are called.
 KINDS: dict[str, tuple[str, str]] = {
@@ -943,6 +958,49 @@ def parse_pipeline(table: object, where: _Where = _Where()) -> str:
 
 
 @dataclass(frozen=True)
+class Tolerance:
+    """How much worse than its baseline a metric may be: its limit is ``baseline · (1 + rtol) + atol + spread · σ``.
+
+    A suite's ``metric = { rtol, atol, spread }``: each optional, ≥ 0. An entry that names none of them
+    (``metric = {}``) is :data:`DEFAULT_SPREAD_MULTIPLE` spreads; one that names rtol or atol and no spread has
+    explicit margins only (spread 0).
+
+    Attributes
+    ----------
+    rtol : float
+        The relative term: a fraction of the baseline.
+    atol : float
+        The absolute term, in the metric's unit.
+    spread : float
+        The multiple ``k`` of the baseline's run-to-run spread σ (the metric's sample standard deviation over
+        the seeds the baseline was measured at).
+    """
+
+    rtol: float = 0.0
+    atol: float = 0.0
+    spread: float = 0.0
+
+    def margin(self, baseline: float, sigma: float | None) -> float:
+        """``baseline · rtol + atol + spread · σ``, in the metric's unit.
+
+        Parameters
+        ----------
+        baseline : float
+            The baseline's value of the metric.
+        sigma : float or None
+            The baseline's run-to-run spread of the metric; None: unknown, allowed only where ``spread`` is 0.
+
+        Raises
+        ------
+        ValueError
+            ``spread`` > 0 and ``sigma`` unknown: the margin cannot be known.
+        """
+        if sigma is None and self.spread:
+            raise ValueError(f"a tolerance of {self.spread:g} × spread needs the baseline's run-to-run spread")
+        return baseline * self.rtol + self.atol + (self.spread * sigma if self.spread else 0.0)
+
+
+@dataclass(frozen=True)
 class SuiteConfig:
     """A regression suite: the datasets to render, the point subsets to score, the tolerances of each metric.
 
@@ -956,9 +1014,9 @@ class SuiteConfig:
         The suite's ``[dataset]``: every scenario's dataset unless the scenario has one of its own.
     scenarios : tuple of (str, str)
         (name, subset) pairs in the file's order, the subsets from :data:`checkerpose.subsets.SUBSETS`.
-    tolerances : dict of str to (float, float)
-        metric (:data:`METRICS`) → (rtol, atol): a metric fails when worse than baseline · (1 + rtol) + atol.
-        These metrics are checked in every scenario.
+    tolerances : dict of str to Tolerance
+        metric (:data:`METRICS`) → :class:`Tolerance`: a metric fails when worse than
+        baseline · (1 + rtol) + atol + spread · σ. These metrics are checked in every scenario.
     call_timeout_s : float
         Seconds one detector or estimator call may take.
     pipeline : str or None
@@ -967,20 +1025,24 @@ class SuiteConfig:
     scenario_datasets : dict of str to DatasetConfig
         The scenarios whose dataset differs from :attr:`dataset`: their ``dataset`` table merged key by key over
         the suite's ``[dataset]`` (:func:`merge_tables`). Use :meth:`dataset_of`.
-    scenario_tolerances : dict of str to dict of str to (float, float)
-        A scenario's ``tolerances`` table: (rtol, atol) of some of the :attr:`tolerances` metrics, in place of
-        the suite's. Use :meth:`tolerances_of`.
+    scenario_tolerances : dict of str to dict of str to Tolerance
+        A scenario's ``tolerances`` table: the :class:`Tolerance` of some of the :attr:`tolerances` metrics, each
+        in place of the suite's entry whole. Use :meth:`tolerances_of`.
+    spread_seeds : int
+        The seeds a new baseline is measured at to know its run-to-run spread (the suite's own, then
+        :func:`seeds_for_spread`), in [:data:`MIN_SPREAD_SEEDS`, :data:`MAX_SPREAD_SEEDS`].
     """
 
     name: str
     path: Path | None
     dataset: DatasetConfig
     scenarios: tuple[tuple[str, str], ...]
-    tolerances: dict[str, tuple[float, float]]
+    tolerances: dict[str, Tolerance]
     call_timeout_s: float = DEFAULT_CALL_TIMEOUT_S
     pipeline: str | None = None
     scenario_datasets: dict[str, DatasetConfig] = field(default_factory=dict)
-    scenario_tolerances: dict[str, dict[str, tuple[float, float]]] = field(default_factory=dict)
+    scenario_tolerances: dict[str, dict[str, Tolerance]] = field(default_factory=dict)
+    spread_seeds: int = DEFAULT_SPREAD_SEEDS
 
     @property
     def default_baseline(self) -> Path:
@@ -994,9 +1056,9 @@ class SuiteConfig:
         """The dataset ``scenario`` is measured on: its own, or the suite's :attr:`dataset`."""
         return self.scenario_datasets.get(scenario, self.dataset)
 
-    def tolerances_of(self, scenario: str) -> dict[str, tuple[float, float]]:
-        """``scenario``'s (rtol, atol) by metric: the suite's :attr:`tolerances`, with the scenario's own in
-        place of some."""
+    def tolerances_of(self, scenario: str) -> dict[str, Tolerance]:
+        """``scenario``'s :class:`Tolerance` by metric: the suite's :attr:`tolerances`, with the scenario's own
+        in place of some (each replacing the suite's entry whole)."""
         return self.tolerances | self.scenario_tolerances.get(scenario, {})
 
     @property
@@ -1015,6 +1077,7 @@ SUITE_SCHEMA: dict[str, Key] = {
     "name": STRING,
     "description": STRING,
     "call_timeout_s": NUMBER,
+    "spread_seeds": INTEGER.within(MIN_SPREAD_SEEDS, MAX_SPREAD_SEEDS, "seeds"),
     "dataset": TABLE,
     "pipeline": TABLE,
     "scenarios": Key(
@@ -1023,7 +1086,7 @@ SUITE_SCHEMA: dict[str, Key] = {
         label="[[scenarios]]",
     ),
     "tolerances": Key(
-        f"a non-empty table of metric = {{ rtol, atol }} (metrics {list(METRICS)})",
+        f"a non-empty table of metric = {{ rtol, atol, spread }} (metrics {list(METRICS)})",
         lambda v: isinstance(v, dict) and len(v) > 0,
         label="[tolerances]",
     ),
@@ -1032,6 +1095,8 @@ SUITE_SCHEMA: dict[str, Key] = {
 
 #: The keys of one ``[[scenarios]]`` table.
 SCENARIO_KEYS = ("name", "subset", "dataset", "tolerances")
+#: The keys of one metric's tolerance (:class:`Tolerance`): each optional, a finite number ≥ 0.
+TOLERANCE_KEYS: dict[str, Key] = {key: NUMBER.within(0) for key in ("rtol", "atol", "spread")}
 
 
 @dataclass(frozen=True)
@@ -1040,7 +1105,7 @@ class _Scenarios:
 
     pairs: tuple[tuple[str, str], ...]
     datasets: dict[str, DatasetConfig]
-    tolerances: dict[str, dict[str, tuple[float, float]]]
+    tolerances: dict[str, dict[str, Tolerance]]
 
 
 def merge_tables(base: dict, override: dict) -> dict:
@@ -1081,15 +1146,17 @@ def _scenario_dataset(override: object, base: dict, label: str, where: _Where) -
 
 
 def _scenario_tolerances(
-    table: object, checked: dict[str, tuple[float, float]], label: str, where: _Where
-) -> dict[str, tuple[float, float]]:
-    """A scenario's ``tolerances``: metric = { rtol, atol } for metrics the suite's ``[tolerances]`` checks."""
+    table: object, checked: dict[str, Tolerance], label: str, where: _Where
+) -> dict[str, Tolerance]:
+    """A scenario's ``tolerances``: metric = { rtol, atol, spread } for metrics the suite's ``[tolerances]``
+    checks."""
     if not isinstance(table, dict):
         raise where.error(
-            f"expected {label} tolerances to be a table of metric = {{ rtol, atol }}, found {table!r:.200} "
-            f"({_toml_type(table)})"
+            f"expected {label} tolerances to be a table of metric = {{ rtol, atol }} (any of rtol, atol, spread), "
+            f"found {table!r:.200} ({_toml_type(table)})"
         )
-    tolerances = _tolerances(table, _Where(f"{where.source}: {label}" if where.source else label))
+    own = _Where(f"{where.source}: {label}" if where.source else label, prefix="scenarios.")
+    tolerances = _tolerances(table, own)
     unchecked = sorted(set(tolerances) - set(checked))
     if unchecked:
         raise where.error(
@@ -1099,14 +1166,12 @@ def _scenario_tolerances(
     return tolerances
 
 
-def _scenarios(
-    entries: list, where: _Where, dataset: DatasetConfig, tolerances: dict[str, tuple[float, float]]
-) -> _Scenarios:
+def _scenarios(entries: list, where: _Where, dataset: DatasetConfig, tolerances: dict[str, Tolerance]) -> _Scenarios:
     """``[[scenarios]]``: each a name, a subset, and optionally a ``dataset`` merged over the suite's
     ``[dataset]`` (``dataset``) and ``tolerances`` in place of some of the suite's (``tolerances``)."""
     pairs: dict[str, str] = {}
     datasets: dict[str, DatasetConfig] = {}
-    own_tolerances: dict[str, dict[str, tuple[float, float]]] = {}
+    own_tolerances: dict[str, dict[str, Tolerance]] = {}
     for k, entry in enumerate(entries):
         good = (
             isinstance(entry, dict)
@@ -1136,21 +1201,22 @@ def _scenarios(
     return _Scenarios(tuple(pairs.items()), datasets, own_tolerances)
 
 
-def _tolerances(table: dict, where: _Where) -> dict[str, tuple[float, float]]:
+def _tolerances(table: dict, where: _Where) -> dict[str, Tolerance]:
+    """``[tolerances]`` (or a scenario's ``tolerances``, ``where.prefix`` ``scenarios.``): metric =
+    { rtol, atol, spread }, each key optional and a finite number ≥ 0 (:data:`TOLERANCE_KEYS`); an entry that
+    names none is :data:`DEFAULT_SPREAD_MULTIPLE` spreads, one with rtol or atol and no spread has spread 0."""
     tolerances = {}
     for metric, value in table.items():
-        good = (
-            metric in METRICS
-            and isinstance(value, dict)
-            and set(value) == {"rtol", "atol"}
-            and all(is_finite_number(v) and v >= 0 for v in value.values())
-        )
-        if not good:
+        if metric not in METRICS:
             raise where.error(
-                f"expected tolerance {metric!r} to be a metric in {list(METRICS)} = "
-                f"{{ rtol, atol }}, both non-negative numbers, found {value!r}"
+                f"expected tolerance {metric!r} to be a metric in {list(METRICS)} = {{ rtol, atol, spread }}, "
+                f"found {metric!r} = {value!r:.200}"
             )
-        tolerances[metric] = (float(value["rtol"]), float(value["atol"]))
+        _check(value, f"tolerances.{metric}", TOLERANCE_KEYS, where)
+        if not value:
+            tolerances[metric] = Tolerance(spread=DEFAULT_SPREAD_MULTIPLE)
+        else:
+            tolerances[metric] = Tolerance(*(float(value.get(key, 0.0)) for key in TOLERANCE_KEYS))
     return tolerances
 
 
@@ -1159,9 +1225,11 @@ def parse_suite(raw: dict, source: str = "", path: Path | None = None, default_n
 
     ``[[scenarios]]`` are tables ``{name, subset}`` with an optional ``dataset`` (merged key by key over the
     suite's ``[dataset]``, :func:`merge_tables`: the scenario is measured on that dataset) and an optional
-    ``tolerances`` (some of ``[tolerances]``'s metrics with the scenario's own rtol and atol);
-    ``[tolerances]`` maps metrics to ``{rtol, atol}``; ``name`` (by default ``default_name``, the file's
-    stem) names the render cache folders.
+    ``tolerances`` (some of ``[tolerances]``'s metrics, each with the scenario's own :class:`Tolerance`);
+    ``[tolerances]`` maps metrics to ``{ rtol, atol, spread }`` (:func:`_tolerances`: each optional, ≥ 0; an
+    empty entry is :data:`DEFAULT_SPREAD_MULTIPLE` spreads); ``name`` (by default ``default_name``, the file's
+    stem) names the render cache folders; ``spread_seeds`` (default :data:`DEFAULT_SPREAD_SEEDS`) is how many
+    seeds a new baseline is measured at.
 
     Raises
     ------
@@ -1194,6 +1262,32 @@ def parse_suite(raw: dict, source: str = "", path: Path | None = None, default_n
         parse_pipeline(raw["pipeline"], where) if "pipeline" in raw else None,
         scenarios.datasets,
         scenarios.tolerances,
+        raw.get("spread_seeds", DEFAULT_SPREAD_SEEDS),
+    )
+
+
+def seeds_for_spread(seed: int, count: int) -> list[int]:
+    """The ``count`` seeds a dataset of seed ``seed`` is measured at for a baseline's run-to-run spread:
+    ``seed`` itself, then ``SeedSequence([seed, k]).generate_state(1)[0]`` for k = 1, 2, … (32-bit,
+    deterministic: the same suite seed gives the same seeds everywhere)."""
+    derived = (int(np.random.SeedSequence([seed, k]).generate_state(1, dtype=np.uint32)[0]) for k in range(1, count))
+    return [int(seed), *derived]
+
+
+def reseeded(suite: SuiteConfig, k: int, count: int) -> SuiteConfig:
+    """``suite`` with each of its datasets at its ``k``-th of ``count`` spread seeds (:func:`seeds_for_spread`;
+    k = 0: the suite as it is). Its datasets keep their other keys, so they render into cache folders of their
+    own."""
+    if k == 0:
+        return suite
+
+    def at_seed(dataset: DatasetConfig) -> DatasetConfig:
+        return parse_dataset(dict(dataset.raw, seed=seeds_for_spread(dataset.seed, count)[k]))
+
+    return dataclasses.replace(
+        suite,
+        dataset=at_seed(suite.dataset),
+        scenario_datasets={name: at_seed(dataset) for name, dataset in suite.scenario_datasets.items()},
     )
 
 

@@ -1,7 +1,8 @@
 """The regression gate: render a fixed suite, run a pipeline, compare every metric with a baseline.
 
 One-sided: a metric fails only when it is worse than ``baseline · (1 + rtol) +
-atol``; a better value is reported as an improvement, never a failure. Each
+atol + k · spread`` (its :class:`~checkerpose.eval.config.Tolerance`); a better
+value is reported as an improvement, never a failure. Each
 scenario is measured on its dataset: the suite's ``[dataset]``, or its own
 (:meth:`~checkerpose.eval.config.SuiteConfig.dataset_of`). Each distinct dataset
 is rendered once, into a cache folder named by the hash of its config, so CI
@@ -16,8 +17,9 @@ whose hashes are not the suite's is refused. It records each metric at the
 suite's own seeds (``metrics``), and its run-to-run spread: the sample standard
 deviation of the metric over the suite rendered at ``spread_seeds`` seeds
 (:func:`measure_spread`; ``spread``, ``spread_seeds``). A tolerance may be a
-multiple of that spread (:mod:`checkerpose.eval.gate_suite`); a baseline of
-schema ``checkerpose.baseline/1`` has no spread, and its checks say so.
+multiple ``k`` of that spread (a suite's ``{ spread = k }``, and by default); a
+baseline of schema ``checkerpose.baseline/1`` has no spread: it is refused where
+a tolerance is a multiple of it, and otherwise its checks say it is unknown.
 
 A broken plugin is an error, never a regression: a detector, estimator or image
 pipeline (the user's ISP, :mod:`checkerpose.eval.pipeline`) that raises, returns
@@ -40,9 +42,8 @@ from xml.etree import ElementTree
 
 from checkerpose.detect import get_detector
 from checkerpose.estimate import get_estimator
-from checkerpose.eval.config import SUITE_NAME, DatasetConfig, SuiteConfig
+from checkerpose.eval.config import SUITE_NAME, DatasetConfig, SuiteConfig, Tolerance, reseeded, seeds_for_spread
 from checkerpose.eval.dataset import generate
-from checkerpose.eval.gate_suite import GateKeys, Tolerance, reseeded, spread_seeds
 from checkerpose.eval.items import find_items
 from checkerpose.eval.manifest import ManifestError, read_manifest
 from checkerpose.eval.pipeline import load_pipeline, pipeline_provenance
@@ -219,7 +220,29 @@ def load_baseline(path: Path | str, suite: SuiteConfig) -> dict:
             )
         if document["schema"] != BASELINE_SCHEMA_1:
             _check_spread(path, document, scenario, suite)
+    _refuse_unknown_spread(document, suite, f"baseline {path}")
     return document
+
+
+def _refuse_unknown_spread(baseline: dict, suite: SuiteConfig, named: str) -> None:
+    """Refuse (:class:`RegressError`) a baseline without a run-to-run spread (:data:`BASELINE_SCHEMA_1`) for a
+    suite where some tolerance is a multiple of it: that term would silently count 0 (a metric of
+    ``{ spread = k }`` would have to equal its baseline exactly). ``named``: the baseline, for the message."""
+    if baseline.get("schema") != BASELINE_SCHEMA_1 and "spread" in baseline:
+        return
+    multiples = [
+        f"{scenario} {metric} ({tolerance.spread:g} × spread)"
+        for scenario, _ in suite.scenarios
+        for metric, tolerance in suite.tolerances_of(scenario).items()
+        if tolerance.spread
+    ]
+    if multiples:
+        raise RegressError(
+            f"{named} records no run-to-run spread (schema {BASELINE_SCHEMA_1}), and the suite's tolerances of "
+            f"{', '.join(multiples[:6])}{' …' * (len(multiples) > 6)} are multiples of it: update the baseline with ",
+            _UPDATE_BASELINE,
+            " so that it records the spread, or give those metrics rtol and atol instead of spread",
+        )
 
 
 def _check_spread(path: Path, document: dict, scenario: str, suite: SuiteConfig) -> None:
@@ -462,7 +485,7 @@ def measure_spread(
     **options,
 ) -> tuple[dict[str, dict[str, float]], dict[str, list[int]]]:
     """The run-to-run spread of every metric: the suite measured (:func:`measure`) at each of its datasets'
-    other ``seeds - 1`` spread seeds (:func:`~checkerpose.eval.gate_suite.spread_seeds`), and ``own``, its
+    other ``seeds - 1`` spread seeds (:func:`~checkerpose.eval.config.seeds_for_spread`), and ``own``, its
     measurement at its own seeds.
 
     Parameters
@@ -494,7 +517,7 @@ def measure_spread(
         scenario: {metric: _sample_std([measured[scenario][metric] for measured in per_seed]) for metric in values}
         for scenario, values in own.items()
     }
-    used = {scenario: spread_seeds(suite.dataset_of(scenario).seed, seeds) for scenario in own}
+    used = {scenario: seeds_for_spread(suite.dataset_of(scenario).seed, seeds) for scenario in own}
     return spread, used
 
 
@@ -580,8 +603,7 @@ class Check:
     def spread_text(self) -> str:
         """The baseline's run-to-run spread, or why it is unknown."""
         if self.spread is None:
-            unknown = "run-to-run spread unknown (a checkerpose.baseline/1 baseline records none"
-            return unknown + (f": its {self.tolerance.spread:g} × spread counts 0)" if self.tolerance.spread else ")")
+            return f"run-to-run spread unknown (a {BASELINE_SCHEMA_1} baseline records none)"
         return f"run-to-run spread {self.spread:.3g} over {self.seeds} seeds"
 
     @property
@@ -592,14 +614,20 @@ class Check:
         )
 
 
-def compare(measured: dict, baseline: dict, suite: SuiteConfig, keys: GateKeys | None = None) -> list[Check]:
+def compare(measured: dict, baseline: dict, suite: SuiteConfig) -> list[Check]:
     """One-sided comparison of every scenario × metric with the scenario's tolerances
-    (:meth:`~checkerpose.eval.gate_suite.GateKeys.tolerances_of`: rtol, atol and a multiple of the baseline's
-    spread; without ``keys``, the suite's rtol and atol only; NaN or inf measured: regressed)."""
-    keys = GateKeys() if keys is None else keys
+    (:meth:`~checkerpose.eval.config.SuiteConfig.tolerances_of`: rtol, atol and a multiple of the baseline's
+    spread; NaN or inf measured: regressed).
+
+    Raises
+    ------
+    RegressError
+        A baseline without a spread (:data:`BASELINE_SCHEMA_1`) where a tolerance is a multiple of it.
+    """
+    _refuse_unknown_spread(baseline, suite, "the baseline")
     checks = []
     for scenario, _ in suite.scenarios:
-        for metric, tolerance in keys.tolerances_of(suite, scenario).items():
+        for metric, tolerance in suite.tolerances_of(scenario).items():
             value = measured[scenario][metric]
             reference = float(baseline["metrics"][scenario][metric])
             spread, seeds = baseline_spread(baseline, scenario, metric)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-#: The suite's file: its tolerances written as the gate's suite keys allow.
+#: The suite's file: a tolerance of each shape ({ rtol, atol }, { spread }, all three, { atol, spread }).
 TINY_SUITE = """\
 name = "spread"
 spread_seeds = 3

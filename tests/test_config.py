@@ -11,7 +11,15 @@ import pytest
 
 from checkerpose import Target
 from checkerpose.eval import config
-from checkerpose.eval.config import ConfigError, ConfigNotFound, DatasetConfig, PoseRanges, Scenario, SuiteConfig
+from checkerpose.eval.config import (
+    ConfigError,
+    ConfigNotFound,
+    DatasetConfig,
+    PoseRanges,
+    Scenario,
+    SuiteConfig,
+    Tolerance,
+)
 
 MONTECARLO = """\
 name = "mine"
@@ -135,7 +143,14 @@ def test_the_shipped_presets_hold_what_their_files_say():
         ("jpeg-75", "all"),
     )
     assert ci.default_baseline.name == "ci_baseline.json" and ci.default_baseline.is_file()
-    assert ci.tolerances["mean_rot_err_deg"] == (0.10, 0.002) and ci.call_timeout_s == 60.0
+    assert ci.tolerances == {  # as ci.toml writes them
+        "mean_rot_err_deg": Tolerance(spread=3.0),
+        "p95_rot_err_deg": Tolerance(spread=3.0),
+        "mean_trans_err_mm": Tolerance(spread=3.0),
+        "failure_rate": Tolerance(0.0, 0.0, 0.0),
+        "corner_rms_px": Tolerance(0.10, 0.002, 0.0),
+    }
+    assert ci.call_timeout_s == 60.0 and ci.spread_seeds == 3
 
 
 def test_the_hand_written_configs_load(tmp_path):
@@ -233,13 +248,51 @@ BAD = [
         "suite",
         "failure_rate = { rtol = 0.0, atol = 0.0 }",
         "failure_rate = { rtol = -1.0, atol = 0.0 }",
-        "both non-negative numbers, found {'rtol': -1.0, 'atol': 0.0}",
+        "expected [tolerances.failure_rate].rtol ≥ 0, found -1.0",
+    ),
+    (
+        "suite",
+        "failure_rate = { rtol = 0.0, atol = 0.0 }",
+        "failure_rate = { spread = -3.0 }",
+        "expected [tolerances.failure_rate].spread ≥ 0, found -3.0",
+    ),
+    (
+        "suite",
+        "failure_rate = { rtol = 0.0, atol = 0.0 }",
+        "failure_rate = { atol = nan }",
+        "expected [tolerances.failure_rate].atol to be a finite number, found nan (a float)",
+    ),
+    (
+        "suite",
+        "failure_rate = { rtol = 0.0, atol = 0.0 }",
+        "failure_rate = { spread = inf }",
+        "expected [tolerances.failure_rate].spread to be a finite number, found inf (a float)",
+    ),
+    (
+        "suite",
+        "failure_rate = { rtol = 0.0, atol = 0.0 }",
+        "failure_rate = { rtol = 0.0, k = 3.0 }",
+        "unknown key(s) ['k'] in [tolerances.failure_rate]; expected some of ['atol', 'rtol', 'spread']",
+    ),
+    (
+        "suite",
+        "failure_rate = { rtol = 0.0, atol = 0.0 }",
+        "failure_rate = 3.0",
+        "expected [tolerances.failure_rate] to be a table, found 3.0 (a float)",
     ),
     (
         "suite",
         "[tolerances]\nfailure_rate = { rtol = 0.0, atol = 0.0 }",
         "tolerances = {}",
-        "expected [tolerances] to be a non-empty table of metric = { rtol, atol }",
+        "expected [tolerances] to be a non-empty table of metric = { rtol, atol, spread }",
+    ),
+    ("suite", "call_timeout_s = 5.0", "spread_seeds = 2", "expected spread_seeds in [3, 20] seeds, found 2"),
+    ("suite", "call_timeout_s = 5.0", "spread_seeds = 21", "expected spread_seeds in [3, 20] seeds, found 21"),
+    (
+        "suite",
+        "call_timeout_s = 5.0",
+        "spread_seeds = 3.5",
+        "expected spread_seeds to be an integer, found 3.5 (a float)",
     ),
     ("suite", "width = 640", 'width = "640"', "expected [dataset.camera].width to be an integer, found '640'"),
     ("suite", "count = 2", "count = 2\ncolour = 1", "unknown key(s) ['colour'] in [dataset]"),
@@ -390,6 +443,48 @@ def test_the_render_size_bound_is_one_function_with_the_callers_names(width, hei
     with pytest.raises(ValueError, match=re.escape("expected width × ") + ".*" + re.escape("--spp")):
         config.check_render_size(width, height, spp, names=("width", "height", "--spp"))
     config.check_render_size(1280, 1024, 13_107)  # 1280 · 1024 · 13107 = 17179607040 ≤ 2**34: accepted
+
+
+@pytest.mark.parametrize(
+    "entry, expected",
+    [  # a metric's entry as a suite writes it, and its (rtol, atol, spread) worked out by hand
+        ("{}", (0.0, 0.0, 3.0)),  # none named: DEFAULT_SPREAD_MULTIPLE spreads
+        ("{ rtol = 0.1 }", (0.1, 0.0, 0.0)),  # explicit margins only
+        ("{ atol = 0.002 }", (0.0, 0.002, 0.0)),
+        ("{ rtol = 0.1, atol = 0.002 }", (0.1, 0.002, 0.0)),
+        ("{ spread = 1.5 }", (0.0, 0.0, 1.5)),
+        ("{ spread = 0 }", (0.0, 0.0, 0.0)),  # exact
+        ("{ rtol = 0.1, atol = 0.002, spread = 2 }", (0.1, 0.002, 2.0)),
+    ],
+)
+def test_each_tolerance_shape_is_parsed_with_the_spread_default_only_where_none_is_named(tmp_path, entry, expected):
+    text = _edit(SUITE, "failure_rate = { rtol = 0.0, atol = 0.0 }", f"mean_rot_err_deg = {entry}")
+    suite = config.load("suite", _write(tmp_path, text))
+    assert suite.tolerances == {"mean_rot_err_deg": Tolerance(*expected)}
+    assert config.DEFAULT_SPREAD_MULTIPLE == 3.0 and suite.spread_seeds == 3  # the defaults
+
+
+def test_a_scenarios_tolerance_replaces_the_suites_entry_whole_and_spread_seeds_is_read(tmp_path):
+    text = _edit(SUITE, "failure_rate = { rtol = 0.0, atol = 0.0 }", "corner_rms_px = { atol = 0.002, spread = 2.0 }")
+    text = _edit(text, 'subset = "outer4"', 'subset = "outer4"\ntolerances = { corner_rms_px = {} }')
+    text = _edit(text, "call_timeout_s = 5.0", "call_timeout_s = 5.0\nspread_seeds = 20")
+    text += '[[scenarios]]\nname = "own"\nsubset = "all"\ntolerances = { corner_rms_px = { rtol = 0.5 } }\n'
+    suite = config.load("suite", _write(tmp_path, text))
+    assert suite.tolerances_of("four corners") == {"corner_rms_px": Tolerance(0.0, 0.0, 3.0)}  # {}: the default
+    assert suite.tolerances_of("own") == {"corner_rms_px": Tolerance(0.5, 0.0, 0.0)}  # no atol, no spread kept
+    assert suite.tolerances == {"corner_rms_px": Tolerance(0.0, 0.002, 2.0)} and suite.spread_seeds == 20
+    bad = text.replace("{ rtol = 0.5 }", "{ rtol = 0.5, spread = -1 }")
+    with pytest.raises(
+        ConfigError, match=re.escape("[[scenarios]] own: expected [scenarios.tolerances.corner_rms_px]")
+    ):
+        config.load("suite", _write(tmp_path, bad))
+
+
+def test_tolerance_margin_is_rtol_atol_and_k_spreads_and_needs_a_known_spread():
+    assert Tolerance(0.1, 0.002, 3.0).margin(0.5, 0.01) == pytest.approx(0.05 + 0.002 + 0.03, abs=1e-15)
+    assert Tolerance(0.1, 0.002).margin(0.5, None) == pytest.approx(0.052, abs=1e-15)  # no spread term: unknown is fine
+    with pytest.raises(ValueError, match="a tolerance of 3 × spread needs the baseline's run-to-run spread"):
+        Tolerance(spread=3.0).margin(0.5, None)
 
 
 def test_a_suite_dataset_is_a_dataset_config_with_its_keys_named_as_the_file_spells_them(tmp_path):

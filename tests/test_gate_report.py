@@ -24,8 +24,7 @@ from click.testing import CliRunner
 from checkerpose.eval import gate_report
 from checkerpose.eval import regress as gate
 from checkerpose.eval.cli import main
-from checkerpose.eval.config import ConfigError, parse_dataset
-from checkerpose.eval.gate_suite import Tolerance, load_suite, split_gate_keys
+from checkerpose.eval.config import Tolerance, load, parse_dataset, parse_suite
 
 EARLIER_STEP = "## An earlier step's summary\n\nkept | as it was\n"
 
@@ -140,7 +139,7 @@ def test_each_check_states_its_limit_of_rtol_atol_and_a_multiple_of_the_spread(m
 
 
 def test_the_limit_and_the_verdict_follow_the_tolerance_on_either_side_of_it(tmp_path):
-    suite, keys = load_suite(write_tiny_suite(tmp_path))
+    suite = load("suite", write_tiny_suite(tmp_path))
     values = dict.fromkeys(TINY_TOLERANCES, 1.0)
     spreads = dict.fromkeys(TINY_TOLERANCES, 0.1)
     baseline = {
@@ -155,62 +154,69 @@ def test_the_limit_and_the_verdict_follow_the_tolerance_on_either_side_of_it(tmp
             if margin == 0 and status == "pass":
                 continue
             measured = {s: dict(values, **{metric: value}) for s in TINY_SCENARIOS}
-            check = next(c for c in gate.compare(measured, baseline, suite, keys) if c.metric == metric)
+            check = next(c for c in gate.compare(measured, baseline, suite) if c.metric == metric)
             assert check.limit == pytest.approx(1 + margin, abs=1e-12) and check.status == status, (metric, value)
             assert check.tolerance == Tolerance(rtol, atol, k) and check.spread == 0.1 and check.seeds == 3
 
 
-def test_a_version_1_baseline_is_read_and_its_checks_say_the_spread_is_unknown(made, tmp_path):
+def _version_1(made, folder: Path) -> Path:
+    """The module's baseline as a ``checkerpose.baseline/1`` file (no spread, no spread seeds) in ``folder``."""
     old = {k: v for k, v in made.baseline.items() if k not in ("spread", "spread_seeds")}
-    old["schema"] = "checkerpose.baseline/1"
-    (tmp_path / "old.json").write_text(json.dumps(old))
-    suite, keys = load_suite(made.suite)
-    loaded = gate.load_baseline(tmp_path / "old.json", suite)
-    checks = gate.compare(made.baseline["metrics"], loaded, suite, keys)
-    assert checks and all(c.spread is None and c.status == "pass" for c in checks)
-    rot = next(c for c in checks if c.metric == "mean_rot_err_deg")
-    assert rot.limit == rot.baseline  # its 3 × spread counts 0: no looser than the baseline itself
-    assert "run-to-run spread unknown (a checkerpose.baseline/1 baseline records none: its 3 × spread counts 0)" in (
-        rot.text
-    )
+    (folder / "old.json").write_text(json.dumps(dict(old, schema="checkerpose.baseline/1")))
+    return folder / "old.json"
+
+
+def test_a_version_1_baseline_with_explicit_margins_is_read_and_its_checks_say_the_spread_is_unknown(made, tmp_path):
+    explicit = {metric: (rtol, atol, 0.0) for metric, (rtol, atol, _) in TINY_TOLERANCES.items()}
+    text = TINY_SUITE
+    for metric, (rtol, atol, _) in explicit.items():  # every spread term taken off, by hand
+        text = re.sub(rf"^{metric} = .*$", f"{metric} = {{ rtol = {rtol}, atol = {atol} }}", text, flags=re.M)
+    suite = parse_suite(tomllib.loads(text), "explicit.toml")
+    assert all(t.spread == 0 for t in suite.tolerances.values())
+    loaded = gate.load_baseline(_version_1(made, tmp_path), suite)
+    checks = gate.compare(made.baseline["metrics"], loaded, suite)
+    assert len(checks) == len(TINY_SCENARIOS) * len(TINY_TOLERANCES)
+    for check in checks:
+        rtol, atol, _ = explicit[check.metric]
+        assert check.spread is None and check.seeds == 0 and check.status == "pass"
+        assert check.limit == pytest.approx(check.baseline * (1 + rtol) + atol, rel=1e-12, abs=1e-15)
+        assert "run-to-run spread unknown (a checkerpose.baseline/1 baseline records none)" in check.text
     broken = dict(made.baseline, spread={"all": made.baseline["spread"]["all"]})  # a /2 without one scenario's
     (tmp_path / "broken.json").write_text(json.dumps(broken))
     with pytest.raises(gate.RegressError, match="scenario 'four' lacks a spread"):
         gate.load_baseline(tmp_path / "broken.json", suite)
 
 
-@pytest.mark.parametrize(
-    "edit, message",
-    [
-        (("spread_seeds = 3", "spread_seeds = 2"), "expected spread_seeds to be an integer in [3, 20]"),
-        (("spread_seeds = 3", "spread_seeds = 3.5"), "expected spread_seeds to be an integer in [3, 20]"),
-        (
-            ("{ atol = 0.002, spread = 2.0 }", "{ atol = 0.002, spread = -2.0 }"),
-            "expected [tolerances] corner_rms_px.spread to be a non-negative number",
-        ),
-        (("{ atol = 0.002, spread = 2.0 }", "{ atol = 0.002 }"), "expected tolerance 'corner_rms_px' to be"),
-    ],
-)
-def test_a_bad_gate_key_is_a_config_error_naming_it(edit, message):
-    raw = tomllib.loads(TINY_SUITE.replace(*edit))
-    with pytest.raises(ConfigError) as error:
-        from checkerpose.eval.config import parse_suite
-
-        parse_suite(split_gate_keys(raw, "spread.toml")[0], "spread.toml")
-    assert message in str(error.value) and "spread.toml" in str(error.value)
+def test_a_version_1_baseline_is_refused_where_a_tolerance_is_a_multiple_of_the_spread(made, tmp_path):
+    old = _version_1(made, tmp_path)
+    suite = load("suite", made.suite)
+    for refused in (
+        lambda: gate.load_baseline(old, suite),
+        lambda: gate.compare({}, json.loads(old.read_text()), suite),
+    ):
+        with pytest.raises(gate.RegressError) as error:  # never a spread term silently counted 0
+            refused()
+        assert "records no run-to-run spread (schema checkerpose.baseline/1)" in str(error.value)
+        assert "all mean_rot_err_deg (3 × spread)" in str(error.value)
+        assert "all p95_rot_err_deg" not in str(error.value)  # rtol and atol only: that one could be checked
+    result = _regress("--suite", str(made.suite), "--baseline", str(old))
+    assert result.exit_code == 2 and "Traceback" not in result.output, result.output
+    assert "update the baseline with --update-baseline so that it records the spread, or give those metrics rtol" in (
+        result.output
+    )
+    update = _regress("--suite", str(made.suite), "--baseline", str(old), "--update-baseline")  # renders cached
+    assert update.exit_code == 0 and "the old baseline was replaced without comparison" in update.output, update.output
+    assert json.loads(old.read_text())["spread"] == made.baseline["spread"]
 
 
 def test_a_scenarios_own_tolerance_replaces_the_suites_spread_multiple_too():
     raw = tomllib.loads(TINY_SUITE)
     raw["scenarios"][1]["tolerances"] = {"corner_rms_px": {"rtol": 0.5, "atol": 0.0}}
     raw["scenarios"][0]["tolerances"] = {"mean_rot_err_deg": {"spread": 1.5}}
-    rest, keys = split_gate_keys(raw, "spread.toml")
-    from checkerpose.eval.config import parse_suite
-
-    suite = parse_suite(rest, "spread.toml")
-    assert keys.tolerances_of(suite, "four")["corner_rms_px"] == Tolerance(0.5, 0.0, 0.0)
-    assert keys.tolerances_of(suite, "all")["corner_rms_px"] == Tolerance(0.0, 0.002, 2.0)
-    assert keys.tolerances_of(suite, "all")["mean_rot_err_deg"] == Tolerance(0.0, 0.0, 1.5)
+    suite = parse_suite(raw, "spread.toml")
+    assert suite.tolerances_of("four")["corner_rms_px"] == Tolerance(0.5, 0.0, 0.0)
+    assert suite.tolerances_of("all")["corner_rms_px"] == Tolerance(0.0, 0.002, 2.0)
+    assert suite.tolerances_of("all")["mean_rot_err_deg"] == Tolerance(0.0, 0.0, 1.5)
 
 
 # --- the HTML report -----------------------------------------------------------------------------------------

@@ -418,10 +418,10 @@ def test_junit_never_replaces_a_file_checkerpose_did_not_write(tmp_path):
 
 def _tiny_hash_record(gate_args: list[str]) -> Path:
     """The hash record of the tiny suite's renders at its own seed."""
-    from checkerpose.eval.gate_suite import load_suite
+    from checkerpose.eval.config import load
     from checkerpose.eval.regress import cache_folder
 
-    folder = cache_folder(load_suite(gate_args[1])[0])
+    folder = cache_folder(load("suite", gate_args[1]))
     return folder.with_name(f"{folder.name}.sha256.json")
 
 
@@ -576,7 +576,17 @@ def test_an_image_pipeline_that_moves_the_corners_regresses_and_one_that_keeps_t
     assert ("all-corners", "corner_rms_px") in regressed  # every corner 0.5 px off: far past 0.012 px
     colour = gate.measure(suite, "classic", "perspective", pipeline="pipelines_for_tests:to_colour")
     assert all(c.status == "pass" for c in gate.compare(colour, baseline, suite))  # B = G = R made grey: no change
-    gate.write_baseline(tmp_path / "b.json", suite, colour, "classic", "perspective", "pipelines_for_tests:to_colour")
+    spread = {k: v for k, v in json.loads(_ci_baseline().read_text()).items() if k in ("spread", "spread_seeds")}
+    gate.write_baseline(  # with the committed spread: ci's tolerances are multiples of it
+        tmp_path / "b.json",
+        suite,
+        colour,
+        "classic",
+        "perspective",
+        "pipelines_for_tests:to_colour",
+        spread["spread"],
+        spread["spread_seeds"],
+    )
     written = json.loads((tmp_path / "b.json").read_text())
     plugin_file = Path(__file__).with_name("pipelines_for_tests.py")
     assert written["pipeline"] == "pipelines_for_tests:to_colour"
