@@ -327,9 +327,12 @@ def test_the_final_window_stays_in_the_block_when_the_first_fit_moves():
 
 
 def _distorted_render(camera_matrix: np.ndarray, distortion: np.ndarray, rvec: np.ndarray, tvec: np.ndarray):
-    """The target through OpenCV's radial distortion (each of 4 × 4 samples per pixel traced back by
-    cv2.undistortPoints onto the board's plane), blurred by a 1 px PSF, as a 16-bit image (640 × 480)."""
-    width, height, samples = 640, 480, 4
+    """The target through OpenCV's radial distortion (each of 2 × 2 samples per pixel traced back by
+    cv2.undistortPoints onto the board's plane), blurred by a 1 px PSF, as a 16-bit image (640 × 480).
+
+    2 × 2 samples: classic's corners are 0.16 px from the truth at most on it (0.12 px at 4 × 4, 0.15 px at
+    3 × 3), far inside the test's 1 px; each sample is a cv2.undistortPoints of every pixel, the test's cost."""
+    width, height, samples = 640, 480, 2
     texture, texel = target_texture(TARGET, 4)
     board_w, board_h = TARGET.size_mm
     R = cv2.Rodrigues(rvec)[0]
