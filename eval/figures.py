@@ -9,8 +9,10 @@ element. Names from data are drawn through :func:`literal`, so a ``$`` never sta
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import io
 import math
+import re
 from collections.abc import Iterator
 
 __all__ = [
@@ -25,6 +27,7 @@ __all__ = [
     "new_figure",
     "svg",
     "svg_context",
+    "unique_ids",
 ]
 
 #: Okabe & Ito's colour-blind-safe palette (Color Universal Design, 2008): orange, sky blue, bluish green,
@@ -61,11 +64,30 @@ def svg(figure) -> str:
 
 
 def inline(text: str) -> str:
-    """An SVG document as an inline ``<svg>`` element: no XML prolog, no RDF metadata."""
+    """An SVG document as an inline ``<svg>`` element: no XML prolog, no RDF metadata, and its element ids
+    prefixed by a hash of the document (:func:`unique_ids`), so that several figures in one HTML page never
+    share an id (matplotlib numbers ``patch_1``, ``line2d_1`` … afresh in every figure)."""
     text = text[text.index("<svg") :]
     if "<metadata>" in text:  # RDF boilerplate (namespace URLs, creator): not needed inline
         text = text[: text.index("<metadata>")] + text[text.index("</metadata>") + len("</metadata>") :]
-    return text
+    return unique_ids(text)
+
+
+_ID = re.compile(r'\bid="([^"]+)"')
+
+
+def unique_ids(text: str) -> str:
+    """``text`` (SVG markup) with every ``id="x"`` and every reference to it (``url(#x)``, ``href="#x"``)
+    renamed ``f<hash>-x``, the hash the first 10 hex digits of the markup's SHA-1: deterministic (the same
+    figure gives the same markup), different for different figures."""
+    ids = set(_ID.findall(text))
+    if not ids:
+        return text
+    prefix = "f" + hashlib.sha1(text.encode("utf-8")).hexdigest()[:10] + "-"
+    reference = re.compile(
+        r'(\bid="|url\(#|href="#)(' + "|".join(re.escape(i) for i in sorted(ids, key=len, reverse=True)) + r')(?=[")])'
+    )
+    return reference.sub(lambda m: m.group(1) + prefix + m.group(2), text)
 
 
 def literal(text: object) -> str:
