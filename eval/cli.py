@@ -1077,7 +1077,9 @@ def regress(
 ) -> None:
     """CI gate: render a fixed suite, run the pipeline, fail (exit 1) on any metric worse than the baseline.
 
-    A metric fails only when it is worse than baseline · (1 + rtol) + atol; an improvement is reported.
+    A metric fails only when it is worse than baseline · (1 + rtol) + atol + k · spread (the baseline's
+    run-to-run spread over the suite's seeds; an entry naming none of them: 3 spreads); an improvement is
+    reported.
     Exit 0: no regression; 1: a regression; 2: an error — a usage error (unknown suite, malformed or
     foreign baseline, malformed suite, a plugin that cannot be imported) or a broken plugin (it raised,
     returned the wrong type or overran the per-call timeout, or ended its worker process), never counted as a

@@ -17,7 +17,7 @@ from click.testing import CliRunner
 
 from checkerpose.eval import regress as gate
 from checkerpose.eval.cli import main
-from checkerpose.eval.config import ConfigError, parse_dataset, parse_suite
+from checkerpose.eval.config import ConfigError, Tolerance, parse_dataset, parse_suite
 
 #: A small suite: 2 items of 320 × 240 at 4 spp, two scenarios on [dataset], two on one lens (the same
 #: override twice: one dataset) and one whose override changes nothing.
@@ -224,9 +224,11 @@ def test_a_scenario_tolerance_for_a_metric_the_suite_does_not_check_is_refused()
 def test_a_scenarios_tolerances_replace_the_suites_in_that_scenario_only():
     text = SUITE.replace('name = "lens"\n', 'name = "lens"\ntolerances = { failure_rate = { rtol = 0, atol = 0.5 } }\n')
     suite = parse_suite(tomllib.loads(text), "tiny.toml")
-    assert suite.tolerances_of("lens")["failure_rate"] == (0.0, 0.5)
+    assert suite.tolerances_of("lens")["failure_rate"] == Tolerance(0.0, 0.5, 0.0)
     assert (
-        suite.tolerances_of("lens")["corner_rms_px"] == (0.10, 0.002) == suite.tolerances_of("plain")["corner_rms_px"]
+        suite.tolerances_of("lens")["corner_rms_px"]
+        == Tolerance(0.10, 0.002, 0.0)
+        == suite.tolerances_of("plain")["corner_rms_px"]
     )
     values = {"mean_rot_err_deg": 0.01, "p95_rot_err_deg": 0.02, "mean_trans_err_mm": 0.03, "corner_rms_px": 0.01}
     baseline = {"metrics": {s: values | {"failure_rate": 0.0} for s, _ in suite.scenarios}}
