@@ -137,12 +137,18 @@ def test_crop_window_changes_nothing_but_the_time(scene):
     assert np.all(cropped[outside] == np.float32(scene.settings.background))
 
 
+@pytest.fixture(scope="module")
+def rotated_render(scene):
+    """The module's scene rendered at the pose rotated about the normal (seed 5), once for the tests below."""
+    return scene.render(POSES["rotated about the normal"][1], seed=5)
+
+
 @pytest.mark.parametrize(
     "mistake", ["half-pixel shift in u", "half-pixel shift in v", "flipped x axis", "flipped y axis"]
 )
-def test_the_oracle_catches_a_mapping_mistake(scene, mistake):
+def test_the_oracle_catches_a_mapping_mistake(scene, rotated_render, mistake):
     pose = POSES["rotated about the normal"][1]
-    image = scene.render(pose, seed=5)
+    image = rotated_render
     camera = CAMERA
     if mistake == "half-pixel shift in u":
         camera = Camera(CAMERA.fx, CAMERA.fy, CAMERA.cx + 0.5, CAMERA.cy, CAMERA.width, CAMERA.height)
