@@ -50,7 +50,18 @@ def test_imports_run_one_way(folder):
 
 #: eval modules that read and write files only: they import no stage, so that reading results, a manifest or
 #: a truth file loads no detector, estimator or renderer.
-STAGE_FREE = ("eval/results.py", "eval/report.py", "eval/manifest.py", "eval/items.py", "eval/tables.py")
+STAGE_FREE = (
+    "eval/results.py",
+    "eval/report.py",
+    "eval/verdict.py",
+    "eval/compare.py",
+    "eval/report_items.py",
+    "eval/figures.py",
+    "eval/report_files.py",
+    "eval/manifest.py",
+    "eval/items.py",
+    "eval/tables.py",
+)
 #: What importing them must not load (cv2 only lazily, for the report's thumbnails and reading an image).
 NOT_LOADED = ("checkerpose.detect", "checkerpose.estimate", "checkerpose.render", "mitsuba", "drjit", "numba", "cv2")
 
