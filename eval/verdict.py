@@ -12,9 +12,15 @@ and, optionally, the per-corner residuals (:func:`checkerpose.eval.results.read_
   are expected there, and said so), a detector whose mean corner residual is above :data:`BIAS_LIMIT_PX`,
   failed items, scored rows without ground truth or without a CRLB.
 
+The paragraph (:attr:`Verdict.sentences`) is short: one sentence for the claim of every detector that agrees
+(the detectors are named apart only where their verdicts differ), one for the best and worst, one for the
+failures, one that counts what is above the bound and names the worst few, one for the bias; every detail
+(each detector's claim, each group above the bound) is in :attr:`Verdict.details`. Shortening never hides a
+problem: anything abnormal is said, and counted, in the paragraph.
+
 A part that cannot be said (no projective rows on the 4 corners, no CRLB, no corner file) is said to be
-missing (:attr:`Verdict.missing`), never replaced by a default number. Sentences are plain text: the
-report's template escapes them. :func:`verdict_figure` draws the claim as one inline SVG.
+missing (:attr:`Verdict.missing`, in the paragraph too), never replaced by a default number. Sentences are
+plain text: the report's template escapes them. :func:`verdict_figure` draws the claim as one inline SVG.
 
 The computation is vectorised (numpy): 100 000 result rows take a fraction of a second. This module reads
 no file and imports no stage.
@@ -42,6 +48,7 @@ __all__ = [
     "METHODS",
     "PERSPECTIVE",
     "PROJECTIVE",
+    "SHORT_SHOWN",
     "Finding",
     "PaperClaim",
     "Ranked",
@@ -65,8 +72,11 @@ EXPECTED_ABOVE_BOUND = frozenset({"projective", "projective_svd"})
 CONFIDENCE = 0.95
 #: Above this many paired items the bootstrap resamples this many random blocks of items (:func:`_bootstrap`).
 BOOTSTRAP_UNITS = 1000
-#: How many failed items (and above-bound estimators) a sentence names before "and N more".
+#: How many failed items the details name before "and N more" (and how many of the unexpected groups above
+#: the bound, the largest first, get a bootstrap interval).
 FAILED_SHOWN = 5
+#: How many estimators (above the bound) or detectors (biased) the short paragraph names before "and N more".
+SHORT_SHOWN = 3
 
 
 # ----------------------------------------------------------------------------------------------- results
@@ -202,9 +212,14 @@ class Verdict:
         Distinct items with a failed row.
     abnormal : tuple of Finding
     sentences : tuple of str
-        The paragraph, plain text.
+        The short paragraph, plain text: the claim, the best and worst, the failures, what is above the bound
+        (counted, the worst few named), the bias, then every :attr:`missing` sentence.
     missing : tuple of str
         Why a part could not be said.
+    details : tuple of str
+        Every finding in full, plain text: each detector's claim with its numbers, the ranking and its rule,
+        the failed items, each detector × estimator × subset above the bound, each detector's bias, then the
+        missing sentences.
     """
 
     claims: tuple[PaperClaim, ...]
@@ -218,6 +233,7 @@ class Verdict:
     sentences: tuple[str, ...]
     missing: tuple[str, ...]
     n_failed_items: int = 0
+    details: tuple[str, ...] = ()
 
     @property
     def clean(self) -> bool:
@@ -365,6 +381,27 @@ def _names(names: list[str], more: str = "") -> str:
     if more:
         return ", ".join([*names, ""])[:-2] + f" and {more}" if names else more
     return ", ".join(names[:-1]) + " and " + names[-1] if len(names) > 1 else "".join(names)
+
+
+def _short(value: float, limit: float | None = None, digits: int = 2, zeros: bool = True) -> str:
+    """``value`` to ``digits`` significant digits, trailing zeros kept ("2.0", "0.97", "12") unless not
+    ``zeros``; with ``limit``, as many more digits as it takes to read above a ``value`` that is above it
+    (1.504 → "1.504", not "1.5")."""
+    for shown in range(digits, 7):
+        if abs(value) >= 10 ** (shown - 1):
+            text = f"{value:.0f}"  # whole numbers: never "1.2e+02"
+        else:
+            text = f"{value:{'#' if zeros else ''}.{shown}g}"
+            text = text.rstrip(".") if "e" not in text else f"{value:.{shown}g}"
+        if limit is None or not value > limit or float(text) > limit:
+            return text
+    return f"{value:.12g}"
+
+
+def _span(values: Sequence[float], limit: float | None = None) -> str:
+    """ "3.3" when the values read alike (:func:`_short`), else "the smallest–the largest"."""
+    low, high = _short(min(values), limit), _short(max(values), limit)
+    return low if low == high else f"{low}–{high}"
 
 
 def _seed_keyword(function) -> str:
@@ -560,6 +597,72 @@ def _claim_sentence(claim: PaperClaim) -> str:
     return f"{head} {interval} the perspective error {over}: {q}, {p}; {judgement}."
 
 
+#: The short claim's judgement of each kind (:func:`_judgement`).
+_JUDGEMENTS = {
+    "says": "as the paper says",
+    "contrary": "contrary to the paper: the projective method is the better",
+    "undecided": "but the interval includes 1: this data cannot tell the two methods apart",
+}
+
+
+def _judgement(claim: PaperClaim) -> str:
+    """The kind of a claim's verdict: ``says``, ``contrary``, ``undecided``, ``no ratio`` or ``no interval: …``."""
+    if claim.ratio is None:
+        return "no ratio"
+    if claim.ratio_low is None or claim.ratio_high is None:
+        return f"no interval: {claim.interval_note}"
+    if claim.ratio_low > 1:
+        return "says"
+    return "contrary" if claim.ratio_high < 1 else "undecided"
+
+
+def _short_claims(claims: list[PaperClaim]) -> list[str]:
+    """The claim in one sentence per kind of verdict (:func:`_judgement`), the most detectors first: the
+    detectors named only when the kinds differ ("all 3 detectors" else), each number the range over them."""
+    groups: dict[str, list[PaperClaim]] = {}
+    for claim in claims:
+        groups.setdefault(_judgement(claim), []).append(claim)
+    sentences: list[str] = []
+    said_ratio = False  # a later sentence of a ratio says "With c, it is …"
+    for kind, members in sorted(groups.items(), key=lambda group: -len(group[1])):
+        names = _names([c.detector for c in members])
+        who = f"with {names}" if len(groups) > 1 else f"all {len(members)} detectors" if len(members) > 1 else names
+        low, high = min(c.n_items for c in members), max(c.n_items for c in members)
+        items = f"{low}–{high} items" if low != high else _plural(low, "item")
+        if kind == "no ratio":
+            projective = _span([c.projective_mean_deg for c in members])
+            sentences.append(
+                f"On the 4 corners with {names}, the perspective mean error is 0 over {items}, so there is no ratio "
+                f"(projective {projective}°)."
+            )
+            continue
+        ratio = _span([c.ratio for c in members])
+        if kind.startswith("no interval"):
+            interval, judgement = kind, ""
+        else:
+            lows, highs = [c.ratio_low for c in members], [c.ratio_high for c in members]
+            alike = _span(lows) == _short(min(lows)) and _span(highs) == _short(min(highs))
+            interval = f"95 % CI{'' if alike else 's within'} {_short(min(lows))}–{_short(max(highs))}"
+            judgement = f", {_JUDGEMENTS[kind]}"
+        bounded = [c for c in members if c.perspective_efficiency and c.projective_efficiency]
+        unbounded = [c.detector for c in members if not (c.perspective_efficiency and c.projective_efficiency)]
+        crlb = ""
+        if bounded:
+            crlb = (
+                f"; projective is {_span([c.projective_efficiency for c in bounded])}× the CRLB, perspective "
+                f"{_span([c.perspective_efficiency for c in bounded])}×"
+            )
+        if unbounded:
+            crlb += f"{'; ' if crlb else ''}{'no' if not bounded else 'and no'} CRLB with {_names(unbounded)}"
+        if said_ratio:
+            head = f"{who[0].upper()}{who[1:]}, it is {ratio}× ({interval}, {items})"
+        else:
+            head = f"On the 4 corners the projective error is {ratio}× the perspective ({interval}; {who}, {items})"
+        said_ratio = True
+        sentences.append(f"{head}{judgement}{crlb}.")
+    return sentences
+
+
 def _ranking_subset(table: _Table, estimates: NDArray[np.bool_]) -> int | None:
     """The subset whose estimates have the most points (mean n_points); ties and missing counts by row count."""
     if not estimates.any():
@@ -651,9 +754,26 @@ def _rank_sentence(best: Ranked, worst: Ranked, subset: str) -> str:
     )
 
 
-def _above_bound(table: _Table, seed: int, resamples: int) -> tuple[list[Finding], list[str], list[str]]:
-    """Findings of estimators above :data:`EFFICIENCY_LIMIT` × the CRLB, their sentences, and what lacks a
-    CRLB (missing)."""
+def _short_rank(best: Ranked, worst: Ranked, subset: str) -> str:
+    """The best and worst in a few words (the rule is in the details)."""
+
+    def short(ranked: Ranked, first: bool) -> str:
+        failed = f"{_percent(ranked.failure_rate)} failed"
+        if ranked.mean_rot_err_deg is None:
+            return f"{ranked.detector} × {ranked.estimator} ({failed}, no item scored)"
+        parts = [f"{'mean δθ ' if first else ''}{_short(ranked.mean_rot_err_deg)}°"]
+        if ranked.efficiency is not None:
+            parts.append(f"{_short(ranked.efficiency)}×{' the CRLB' if first else ''}")
+        if ranked.failure_rate:
+            parts.append(failed)
+        return f"{ranked.detector} × {ranked.estimator} ({', '.join(parts)})"
+
+    return f"Best on {subset}: {short(best, True)}; worst: {short(worst, False)}."
+
+
+def _above_bound(table: _Table, seed: int, resamples: int) -> tuple[list[Finding], list[str], list[str], str]:
+    """Estimators above :data:`EFFICIENCY_LIMIT` × the CRLB: findings, the details' sentences, what lacks a
+    CRLB (missing), and the paragraph's one sentence ("" when no group has a CRLB)."""
     estimates = (table.estimator != _code(table.estimators, "")) & table.ok & ~np.isnan(table.rot)
     bounded = estimates & ~np.isnan(table.crlb)
     n_e, n_s = len(table.estimators), len(table.subsets)
@@ -685,30 +805,54 @@ def _above_bound(table: _Table, seed: int, resamples: int) -> tuple[list[Finding
         rows = bounded & (group == g)
         interval = ""
         varied = np.ptp(table.rot[rows]) > 0 or np.ptp(table.crlb[rows]) > 0
-        if len(unexpected) < FAILED_SHOWN and int(with_bound[g]) >= 2 and varied:  # the ones the paragraph shows
+        if len(unexpected) < FAILED_SHOWN and int(with_bound[g]) >= 2 and varied:  # the largest few
             bounds = _bootstrap([table.crlb[rows], table.rot[rows]], [(0, 1)], seed, resamples)[0]
             if bounds is not None:
                 caveat = f", which includes {EFFICIENCY_LIMIT:g}" if bounds[0] <= EFFICIENCY_LIMIT else ""
                 interval = f" (95 % CI {bounds[0]:.3g}–{bounds[1]:.3g}{caveat})"
         text = (
-            f"{where} is {_times(value)} the CRLB{interval}, above the limit of {EFFICIENCY_LIMIT:g}×, over "
+            f"{where} is {_short(value, EFFICIENCY_LIMIT, 3, zeros=False)}× the CRLB{interval}, above the limit of "
+            f"{EFFICIENCY_LIMIT:g}×, over "
             f"{_plural(int(with_bound[g]), 'item')}."
         )
         findings.append(Finding("above_bound", text))
         unexpected.append(text)
-    sentences = []
+    expected = [finding.text for finding in findings if finding.expected]
+    rated = int(np.isfinite(efficiency).sum())
+    details, short = list(unexpected), ""
     if expected_worst:
         parts = [f"{e} up to {_times(v)} ({where})" for e, (v, where) in sorted(expected_worst.items())]
-        sentences.append(f"As the paper expects, the projective methods are far above the CRLB: {_names(parts)}.")
+        details.append(f"As the paper expects, the projective methods are far above the CRLB: {_names(parts)}.")
+        details += expected
     if unexpected:
-        sentences += unexpected[:FAILED_SHOWN]
-        if len(unexpected) > FAILED_SHOWN:
-            sentences.append(
-                f"{len(unexpected) - FAILED_SHOWN} more estimators are above {EFFICIENCY_LIMIT:g}× the CRLB."
-            )
-    elif (with_bound > 0).any():
+        worst: dict[str, list[float]] = {}  # estimator → its groups' efficiencies, the largest first
+        for g in flagged[np.argsort(-efficiency[flagged], kind="stable")]:
+            estimator = table.estimators[(g // n_s) % n_e]
+            if estimator not in EXPECTED_ABOVE_BOUND:
+                worst.setdefault(estimator, []).append(float(efficiency[g]))
+        named = [
+            f"{estimator} {_short(values[0], EFFICIENCY_LIMIT)}×"
+            for estimator, values in list(worst.items())[:SHORT_SHOWN]
+        ]
+        more = f"{len(worst) - SHORT_SHOWN:,} more" if len(worst) > SHORT_SHOWN else ""
+        short = (
+            f"Above {EFFICIENCY_LIMIT:g}× the CRLB: {len(unexpected):,} of {rated:,} detector × estimator × subset "
+            f"groups (worst {_names(named, more)})"
+        )
+        if expected:
+            top = max(v for v, _ in expected_worst.values())
+            short += f" and, as the paper expects, {len(expected):,} more of the projective methods ({_short(top)}×)"
+        short += "."
+    elif rated:
         other = " other" if expected_worst else ""
-        sentences.append(f"No{other} estimator is above {EFFICIENCY_LIMIT:g}× the CRLB.")
+        details.append(f"No{other} estimator is above {EFFICIENCY_LIMIT:g}× the CRLB.")
+        short = details[-1]
+        if expected:
+            top = max(v for v, _ in expected_worst.values())
+            short = (
+                f"No{other} estimator is above {EFFICIENCY_LIMIT:g}× the CRLB; the projective methods are "
+                f"({_plural(len(expected), 'group')}, up to {_short(top)}×), as the paper expects."
+            )
     missing = []
     no_bound = estimates & np.isnan(table.crlb)
     if no_bound.any():
@@ -728,13 +872,16 @@ def _above_bound(table: _Table, seed: int, resamples: int) -> tuple[list[Finding
             f"{_plural(int(zero.sum()), 'detector × estimator × subset')} ha{'s' if zero.sum() == 1 else 've'} a "
             f"CRLB of 0, so their efficiency cannot be said."
         )
-    return findings, sentences, missing
+    return findings, details, missing, short
 
 
-def _bias(corners: dict[str, np.ndarray] | None, detectors: list[str]) -> tuple[list[Finding], list[str], list[str]]:
-    """Detectors whose mean corner residual is above :data:`BIAS_LIMIT_PX`: findings, sentences, missing."""
+def _bias(
+    corners: dict[str, np.ndarray] | None, detectors: list[str]
+) -> tuple[list[Finding], list[str], list[str], str]:
+    """Detectors whose mean corner residual is above :data:`BIAS_LIMIT_PX`: findings, the details' sentences,
+    missing, and the paragraph's one sentence ("" without residuals)."""
     if corners is None:
-        return [], [], ["Detector bias cannot be said: no per-corner residuals (corner file) were given."]
+        return [], [], ["Detector bias cannot be said: no per-corner residuals (corner file) were given."], ""
     if not isinstance(corners, dict):
         raise ValueError(f"expected the corner residuals as a dict of arrays, found {type(corners).__name__}")
     for key in ("detector", "du", "dv"):
@@ -777,17 +924,35 @@ def _bias(corners: dict[str, np.ndarray] | None, detectors: list[str]) -> tuple[
     without = [d for d in detectors if d not in set(found)]
     pronoun = "it" if len(without) == 1 else "them"
     missing = [f"The bias of {_names(without)} cannot be said: no corner residual is of {pronoun}."] if without else []
-    return findings, sentences, missing
+    order = np.argsort(-size, kind="stable")
+    biased = [int(i) for i in order if size[i] > BIAS_LIMIT_PX]
+    if len(biased) == 1:
+        (i,) = biased
+        short = (
+            f"The detector {found[i]} is biased: its mean corner residual is {size[i]:.3f} px (above "
+            f"{BIAS_LIMIT_PX:g} px)."
+        )
+    elif biased:
+        named = [f"{found[i]} ({size[i]:.3f} px)" for i in biased[:SHORT_SHOWN]]
+        more = f"{len(biased) - SHORT_SHOWN} more" if len(biased) > SHORT_SHOWN else ""
+        short = f"{len(biased)} detectors are biased above {BIAS_LIMIT_PX:g} px: {_names(named, more)}."
+    elif len(found):
+        i = int(order[0])
+        short = f"No detector's bias is above {BIAS_LIMIT_PX:g} px (largest: {found[i]}, {size[i]:.3f} px)."
+    else:
+        short = ""
+    return findings, sentences, missing, short
 
 
-def _failures(table: _Table) -> tuple[int, tuple[tuple[str, str], ...], int, list[Finding], list[str]]:
-    """Failed rows: their count, the first (item, reason), the items, findings and sentences."""
+def _failures(table: _Table) -> tuple[int, tuple[tuple[str, str], ...], int, list[Finding], list[str], str]:
+    """Failed rows: their count, the first (item, reason), the items, findings, the details' sentences, and
+    the paragraph's one sentence (the first failed item and how many more)."""
     failed = ~table.ok
     n, total = int(failed.sum()), len(table.ok)
     if not total:
-        return 0, (), 0, [], ["There are no results."]
+        return 0, (), 0, [], ["There are no results."], "There are no results."
     if not n:
-        return 0, (), 0, [], [f"No result failed (of {total:,})."]
+        return 0, (), 0, [], [f"No result failed (of {total:,})."], f"No result failed (of {total:,})."
     first: dict[tuple[str, str], None] = {}
     for i in np.flatnonzero(failed):
         first.setdefault((table.items[table.item[i]], table.reasons[i] or "(no reason)"), None)
@@ -799,12 +964,14 @@ def _failures(table: _Table) -> tuple[int, tuple[tuple[str, str], ...], int, lis
     rest = int(failed[: i + 1].sum()) if len(first) > FAILED_SHOWN else n  # rows up to the first not shown
     more = f"{_plural(n - rest + 1, 'more failed result')}" if len(first) > FAILED_SHOWN else ""
     listed = _names([f"{item} ({reason})" for item, reason in shown], more)
-    text = (
-        f"{n:,} of {total:,} results failed ({_percent(n / total)}), on {_plural(n_items, 'item')}: {listed}"
-        + (f"; {_detections(detections)}" if detections else "")
-        + "."
-    )
-    return n, shown, n_items, [Finding("failed", text)], [text]
+    head = f"{n:,} of {total:,} results failed ({_percent(n / total)}), on {_plural(n_items, 'item')}: "
+    text = head + listed + (f"; {_detections(detections)}" if detections else "") + "."
+    (item, reason), *_ = shown
+    if n_items == 1:
+        short = f"{n:,} of {total:,} results failed ({_percent(n / total)}), all of item {item}: {reason}."
+    else:
+        short = head + f"{item} ({reason}) and {n_items - 1:,} more."
+    return n, shown, n_items, [Finding("failed", text)], [text], short
 
 
 def _detections(n: int) -> str:
@@ -887,7 +1054,7 @@ def find_verdict(
         raise ValueError(f"expected seed to be an integer, found {seed!r}")
     table = _table(rows)
     universe = _universe(table)
-    claims, sentences, missing = [], [], []
+    claims, details, missing = [], [], []
     on_claim = table.subset == _code(table.subsets, CLAIM_SUBSET)
     absent = [m for m in METHODS if not (on_claim & (table.estimator == _code(table.estimators, m))).any()]
     if absent:
@@ -902,22 +1069,26 @@ def find_verdict(
                 missing.append(claim)
             else:
                 claims.append(claim)
-                sentences.append(_claim_sentence(claim))
+                details.append(_claim_sentence(claim))
+    sentences = _short_claims(claims)
     best, worst, subset, why = _rank(table, universe)
     if why:
         missing.append(why)
     else:
-        sentences.append(_rank_sentence(best, worst, subset))
-    n_failed, failed_items, n_failed_items, failed, failed_sentences = _failures(table)
-    sentences += failed_sentences
-    above, above_sentences, no_bound = _above_bound(table, seed, resamples)
-    sentences += above_sentences
+        details.append(_rank_sentence(best, worst, subset))
+        sentences.append(_short_rank(best, worst, subset))
+    n_failed, failed_items, n_failed_items, failed, failed_details, failed_short = _failures(table)
+    details += failed_details
+    sentences.append(failed_short)
+    above, above_details, no_bound, above_short = _above_bound(table, seed, resamples)
+    details += above_details
+    sentences += [above_short] if above_short else []
     missing += no_bound
-    biased, bias_sentences, no_bias = _bias(corners, table.detectors)
-    sentences += bias_sentences
+    biased, bias_details, no_bias, bias_short = _bias(corners, table.detectors)
+    details += bias_details
+    sentences += [bias_short] if bias_short else []
     missing += no_bias
-    no_truth = _no_truth(table)
-    sentences += [finding.text for finding in no_truth]
+    no_truth = [finding.text for finding in _no_truth(table)]
     total = len(table.ok)
     return Verdict(
         claims=tuple(claims),
@@ -927,10 +1098,11 @@ def find_verdict(
         n_failed=n_failed,
         failure_rate=n_failed / total if total else 0.0,
         failed_items=failed_items,
-        abnormal=tuple(above + biased + failed + no_truth),
-        sentences=tuple(sentences + missing),
+        abnormal=tuple(above + biased + failed + _no_truth(table)),
+        sentences=tuple(sentences + no_truth + missing),
         missing=tuple(missing),
         n_failed_items=n_failed_items,
+        details=tuple(details + no_truth + missing),
     )
 
 
@@ -946,9 +1118,8 @@ def _title(claims: tuple[PaperClaim, ...]) -> str:
         interval = f" (no interval: {c.interval_note})" if c.ratio_low is None else ""
         interval = interval or f" (95 % CI {c.ratio_low:.3g}–{c.ratio_high:.3g})"
         return f"projective is {_times(c.ratio)}{interval} the perspective error on 4 corners"
-    low, high = min(c.ratio for c in ratios), max(c.ratio for c in ratios)
     return (
-        f"projective is {_times(low)} to {_times(high)} the perspective error on 4 corners "
+        f"projective is {_span([c.ratio for c in ratios])}× the perspective error on 4 corners "
         f"({len(ratios)} detectors, 95 % CIs below)"
     )
 

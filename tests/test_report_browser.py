@@ -127,16 +127,52 @@ def test_the_verdict_states_the_constructed_ratio_and_its_interval(opened, const
 
 
 def test_the_first_screen_holds_the_verdict(opened):
-    """A reader who sees only the first 1280 × 800 screen sees the paragraph, the claims and the figure."""
+    """A reader who sees only the first 1280 × 800 screen sees the whole paragraph, the figure and the summary
+    line of the details (each detector's claim, every finding), which open on a click."""
     page = opened.page
-    for selector in ("#verdict-text", "#verdict-claims", "#verdict-failures"):
+    for selector in ("#verdict-text", "#verdict-details > summary"):
+        box = page.locator(selector).bounding_box()
+        assert box is not None and box["height"] > 0 and box["y"] + box["height"] <= 800, (selector, box)
+    box = page.locator("#verdict-figure").bounding_box()
+    assert box is not None and box["y"] + box["height"] <= 800, box  # the whole figure too
+    findings = page.locator("#verdict-findings li")
+    assert findings.count() > len(DETECTORS) and not findings.first.is_visible()  # collapsed: the paragraph is short
+    page.click("#verdict-details > summary")
+    assert findings.first.is_visible() and page.locator("#verdict-claims .verdict-claim").first.is_visible()
+    _clean(opened)
+
+
+#: The wide run's extra estimators beside synthetic_results' and their error over the perspective one's.
+WIDE_ESTIMATORS = {"cv_epnp": 4.3, "cv_ap3p": 3.7, "cv_ippe": 1.8, "cv_iterative": 1.1, "cv_sqpnp": 1.0}
+
+
+def test_the_first_screen_holds_the_verdict_of_a_3_detector_10_estimator_run(browser, tmp_path):
+    """On a run as wide as make demo's (3 detectors, 10 estimators, failures, groups above the bound), the
+    whole paragraph, the whole figure and the pivot's heading are on the first 1280 × 800 screen."""
+    results, rows, _ = synthetic_results(tmp_path, items=12, seed=14, run_id="00112233445566ff")
+    wide = []
+    for row in rows:
+        for detector in (row["detector"], "skimage") if row["detector"] == "sb" else (row["detector"],):
+            wide.append({**row, "detector": detector})
+            if row["estimator"] == "perspective":
+                wide += [{**row, "detector": detector, "estimator": "projective_svd"}]
+                wide += [
+                    {**row, "detector": detector, "estimator": name, "rot_err_deg": factor * row["rot_err_deg"]}
+                    for name, factor in WIDE_ESTIMATORS.items()
+                ]
+    for row in wide[5:400:40]:  # failures on several items
+        row.update(ok="false", rot_err_deg="", trans_err_mm="", reason="reprojection RMS 43.45 px exceeds 10 px")
+    assert len({r["detector"] for r in wide}) == 3 and len({r["estimator"] for r in wide}) == 10
+    write_table(results, RESULT_FIELDS, wide)
+    opened = open_offline(browser, write_report(results, tmp_path / "wide.html"))
+    page = opened.page
+    text = page.inner_text("#verdict-text")
+    assert "failed" in text and "Above 1.5× the CRLB" in text  # the run has what the paragraph must say
+    for selector in ("#verdict-text", "#verdict-figure", "#pivot"):
         box = page.locator(selector).bounding_box()
         assert box is not None and box["y"] + box["height"] <= 800, (selector, box)
-    figure = page.locator("#verdict-figure")
-    if figure.count():
-        box = figure.bounding_box()
-        assert box["y"] < 800 - 100, box  # at least its top part is on the first screen
     _clean(opened)
+    page.close()
 
 
 def _pivot_names(page) -> list[tuple[str, str]]:

@@ -7,6 +7,7 @@ here with numpy only, a coverage count over seeded replications, and tables whos
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -52,6 +53,37 @@ def claim_rows(perspective, projective, crlb, detector="sb"):
     return rows
 
 
+#: The first short claim sentence: "… is 3.3× the perspective (95 % CI 2.0–5.5; …, 12 items) …; projective is
+#: 3.2× the CRLB, perspective 0.97×." (a number of several detectors may be a range "3.1–3.3").
+NUMBER = r"[\d.]+(?:–[\d.]+)?"
+CLAIM_PATTERN = re.compile(
+    rf"is (?P<ratio>{NUMBER})× the perspective \(95 % CIs? (?:within )?(?P<low>[\d.]+)–(?P<high>[\d.]+); "
+    rf"(?P<who>.+?), (?P<items>\d+) items\).*?(?:projective is (?P<q>{NUMBER})× the CRLB, perspective "
+    rf"(?P<p>{NUMBER})×)?\.$"
+)
+
+
+def span(text):
+    """ "3.1–3.3" → (3.1, 3.3); "3.3" → (3.3, 3.3)."""
+    low, _, high = text.partition("–")
+    return float(low), float(high or low)
+
+
+def claim_numbers(sentence):
+    """The ratio (a range), interval, detectors, item count and efficiencies a short claim sentence states."""
+    found = CLAIM_PATTERN.search(sentence)
+    assert found, sentence
+    efficiencies = {key: span(found[key]) for key in ("p", "q") if found[key]}
+    return {
+        "ratio": span(found["ratio"]),
+        "low": float(found["low"]),
+        "high": float(found["high"]),
+        "who": found["who"],
+        "items": int(found["items"]),
+        **efficiencies,
+    }
+
+
 def paired_sample(rng, n, factor=10.0, spread=0.4):
     perspective = rng.gamma(2.0, 0.02, n)
     projective = perspective * factor * rng.lognormal(0.0, spread, n)
@@ -94,7 +126,13 @@ def test_ratio_is_numpys_ratio_of_paired_means_and_interval_matches_a_numpy_boot
     unpaired = q[reference_rng.integers(0, len(p), (draws, len(p)))].mean(axis=1) / p[index].mean(axis=1)
     assert np.subtract(*np.percentile(unpaired, [97.5, 2.5])) > (high - low) + 4 * tolerance
     assert "as the paper says" in verdict.paragraph
-    assert f"{claim.ratio:.3g}×" in verdict.paragraph
+    # The paragraph's ratio and interval, to 2 significant digits (within 5 % of numpy's), the details' to 3.
+    said = claim_numbers(verdict.sentences[0])
+    assert said["ratio"] == pytest.approx((np.mean(q) / np.mean(p),) * 2, rel=0.05)
+    assert said["who"] == "sb" and said["q"] == pytest.approx((np.mean(q) / np.mean(c),) * 2, rel=0.05)
+    assert said["low"] == pytest.approx(low, rel=0.05, abs=tolerance) and said["items"] == 37
+    assert said["high"] == pytest.approx(high, rel=0.05, abs=tolerance)
+    assert f"{claim.ratio:.3g}×" in verdict.details[0] and "37 items where both succeeded" in verdict.details[0]
 
 
 def test_many_items_are_resampled_in_blocks_with_the_interval_of_resampling_items():
@@ -137,6 +175,142 @@ def test_degenerate_pairs_give_no_interval_and_say_why():
     assert zero.claims[0].ratio is None and "perspective mean error is 0" in zero.paragraph
 
 
+def test_detectors_that_agree_share_one_claim_sentence_with_the_range_of_their_numbers():
+    rng = np.random.default_rng(21)
+    rows, ratios, efficiencies = [], {}, {}
+    for detector in ("classic", "sb", "skimage"):
+        perspective, projective = paired_sample(rng, 30, factor=6.0, spread=0.2)
+        rows += claim_rows(perspective, projective, np.full(30, 0.02), detector=detector)
+        ratios[detector] = projective.mean() / perspective.mean()
+        efficiencies[detector] = (perspective.mean() / 0.02, projective.mean() / 0.02)
+    verdict = find_verdict(rows, seed=4)
+    (sentence,) = [s for s in verdict.sentences if "the perspective" in s]  # one for all three
+    assert sentence.startswith("On the 4 corners") and "as the paper says" in sentence
+    said = claim_numbers(sentence)
+    assert said["who"] == "all 3 detectors" and said["items"] == 30
+    assert said["ratio"] == pytest.approx((min(ratios.values()), max(ratios.values())), rel=0.05)
+    assert said["p"] == pytest.approx(
+        (min(e[0] for e in efficiencies.values()), max(e[0] for e in efficiencies.values())), rel=0.05
+    )
+    assert said["q"] == pytest.approx(
+        (min(e[1] for e in efficiencies.values()), max(e[1] for e in efficiencies.values())), rel=0.05
+    )
+    assert said["low"] == pytest.approx(min(c.ratio_low for c in verdict.claims), rel=0.05)  # the widest interval
+    assert said["high"] == pytest.approx(max(c.ratio_high for c in verdict.claims), rel=0.05)
+    for detector, ratio in ratios.items():  # each detector's own sentence is in the details
+        (own,) = [s for s in verdict.details if s.startswith(f"On the 4 corners with {detector},")]
+        assert f"{ratio:.3g}×" in own
+
+
+def test_detectors_that_disagree_are_named_each_with_its_verdict():
+    rng = np.random.default_rng(22)
+    rows = []
+    for detector, factor in (("a", 6.0), ("b", 6.0), ("c", 0.3), ("d", 1.0)):
+        perspective, projective = paired_sample(rng, 30, factor=factor, spread=0.2)
+        if detector == "d":  # the mean ratio exactly 1: its interval straddles 1
+            projective *= perspective.mean() / projective.mean()
+        rows += claim_rows(perspective, projective, np.full(30, 0.02), detector=detector)
+    verdict = find_verdict(rows, seed=5)
+    first, second, third = verdict.sentences[:3]
+    assert claim_numbers(first)["who"] == "with a and b" and "as the paper says" in first
+    assert second.startswith("With c, it is 0.3") and "contrary to the paper" in second
+    assert third.startswith("With d, it is 1.0×") and "cannot tell the two methods apart" in third
+    assert "all 4 detectors" not in verdict.paragraph
+    assert sum("× the perspective" in s or s.startswith("With ") for s in verdict.sentences) == 3
+
+
+#: estimator → (its subsets, its error over the CRLB) of the constructed 3-detector × 10-estimator run.
+RUN_PLAN = {
+    "perspective": (("all", "outer4", "three"), 1.0),
+    "projective": (("all", "outer4"), 4.0),
+    "projective_svd": (("all", "outer4"), 4.2),
+    "cv_epnp": (("all", "outer4"), 4.3),
+    "cv_ap3p": (("all", "outer4", "three"), 3.7),
+    "cv_ippe": (("all", "outer4"), 1.8),
+    "cv_iterative": (("all", "outer4"), 1.1),
+    "cv_sqpnp": (("all", "outer4", "three"), 1.0),
+    "church4": (("outer4",), 1.9),
+    "church": (("three",), 1.7),
+}
+RUN_DETECTORS = ("classic", "sb", "skimage")
+RUN_FAILED = {2, 5, 7, 9}  # items whose sb × cv_epnp × outer4 failed
+RUN_REASON = "reprojection RMS 43.45 px exceeds the plausibility limit 10 px"
+
+
+def full_run(items=12, seed=31):
+    """A run like make demo's: 3 detectors × 10 estimators × their subsets, 4 failed rows on 4 items."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    for i in range(items):
+        for detector in RUN_DETECTORS:
+            crlb = {
+                "all": rng.uniform(0.005, 0.01),
+                "outer4": rng.uniform(0.01, 0.02),
+                "three": rng.uniform(0.01, 0.02),
+            }
+            for estimator, (subsets, factor) in RUN_PLAN.items():
+                for subset in subsets:
+                    failed = i in RUN_FAILED and (detector, estimator, subset) == ("sb", "cv_epnp", "outer4")
+                    error = factor * crlb[subset] * rng.lognormal(0.0, 0.2)
+                    rows.append(
+                        row(
+                            f"{i:06d}",
+                            detector,
+                            estimator,
+                            subset,
+                            0.0 if failed else error,
+                            None if failed else crlb[subset],
+                            ok=not failed,
+                            reason=RUN_REASON if failed else "",
+                            n_points={"all": 48, "outer4": 4, "three": 3}[subset],
+                        )
+                    )
+    return rows
+
+
+def test_the_paragraph_of_a_3_detector_10_estimator_run_is_short_and_counts_what_it_does_not_name():
+    rows = full_run()
+    verdict = find_verdict(rows, corners({"classic": 0.001, "sb": 0.002, "skimage": 0.0}), seed=6)
+    assert len(verdict.sentences) <= 6 and len(verdict.paragraph) <= 700, verdict.paragraph
+    # The reference: each detector × estimator × subset's mean error over its mean CRLB, from the rows.
+    groups: dict[tuple[str, str, str], list[tuple[float, float]]] = {}
+    for r in rows:
+        if r["ok"]:
+            groups.setdefault((r["detector"], r["estimator"], r["subset"]), []).append(
+                (r["rot_err_deg"], r["crlb_rot_deg"])
+            )
+    efficiency = {key: np.mean([e for e, _ in v]) / np.mean([c for _, c in v]) for key, v in groups.items()}
+    above = {key: value for key, value in efficiency.items() if value > 1.5}
+    expected = [key for key in above if key[1] in ("projective", "projective_svd")]
+    unexpected = {key: value for key, value in above.items() if key not in expected}
+    worst: dict[str, float] = {}
+    for (_, estimator, _), value in unexpected.items():
+        worst[estimator] = max(worst.get(estimator, 0.0), value)
+    named = sorted(worst, key=worst.get, reverse=True)
+    assert len(named) > 3  # the constructed run has more than the paragraph names
+    (sentence,) = [s for s in verdict.sentences if s.startswith("Above 1.5× the CRLB")]
+    counted = re.match(
+        r"Above 1.5× the CRLB: (\d+) of (\d+) detector × estimator × subset groups \(worst ([^)]+)\)", sentence
+    )
+    assert counted and (int(counted[1]), int(counted[2])) == (len(unexpected), len(efficiency)), sentence
+    shown = re.findall(r"(\w+) ([\d.]+)×", counted[3])
+    assert [name for name, _ in shown] == named[:3]
+    assert [float(value) for _, value in shown] == pytest.approx([worst[n] for n in named[:3]], rel=0.05)
+    assert counted[3].endswith(f"and {len(named) - 3} more")
+    assert f"as the paper expects, {len(expected)} more of the projective methods" in sentence
+    assert sum("above the limit of 1.5×" in s for s in verdict.details) == len(unexpected)  # each in the details
+    # The failures: the count, the rate, the first item and its reason, and how many more items.
+    first = f"{min(RUN_FAILED):06d}"
+    failed = (
+        f"4 of {len(rows)} results failed ({100 * 4 / len(rows):.2g} %), on 4 items: {first} ({RUN_REASON}) and 3 more."
+    )
+    assert failed in verdict.paragraph
+    (claim,) = [s for s in verdict.sentences if "the perspective" in s]
+    assert claim_numbers(claim)["who"] == "all 3 detectors"
+    assert "No detector's bias is above 0.02 px (largest: sb, 0.002 px)" in verdict.paragraph
+    assert not verdict.clean and verdict.sentences[1].startswith("Best on all: ")
+
+
 def efficiency_rows(estimator, efficiency, detector="sb", subset="all", n=20):
     crlb = np.linspace(0.01, 0.03, n)
     return [row(f"e{i}", detector, estimator, subset, float(efficiency * c), float(c)) for i, c in enumerate(crlb)]
@@ -152,7 +326,11 @@ def test_above_the_bound_is_flagged_at_1_6_not_at_1_4_and_projective_is_expected
     assert "cv_epnp" in unexpected.text and "95 % CI" in unexpected.text
     (expected,) = [f for f in above if f.expected]
     assert "projective" in expected.text and "as the paper expects" in expected.text
-    assert "As the paper expects" in verdict.paragraph and "11×" in verdict.paragraph
+    # The paragraph counts what is above the bound (cv_epnp; cv_ippe's 1.4 and the projective method are not
+    # among the 1 of 3) and says the projective method's excess, as the paper expects.
+    assert "Above 1.5× the CRLB: 1 of 3 detector × estimator × subset groups (worst cv_epnp 1.6×)" in verdict.paragraph
+    assert "as the paper expects, 1 more of the projective methods (11×)" in verdict.paragraph
+    assert "As the paper expects" in " ".join(verdict.details) and unexpected.text in verdict.details
     assert not verdict.clean
     assert find_verdict(efficiency_rows("cv_ippe", 1.4) + efficiency_rows("projective", 11)).clean
 
@@ -163,6 +341,7 @@ def test_no_crlb_is_said_to_be_missing_not_a_number():
     assert not [f for f in verdict.abnormal if f.kind == "above_bound"]
     assert any("no CRLB" in m for m in verdict.missing)
     assert any("cannot be said" in s and "CRLB" in s for s in verdict.sentences)
+    assert all(m in verdict.sentences for m in verdict.missing)  # what cannot be said stays in the paragraph
 
 
 def test_successful_rows_without_truth_are_said_and_left_out_of_every_mean():
@@ -194,7 +373,11 @@ def test_bias_flagged_above_0_02_px_only_and_missing_without_corners():
     assert "detector a " in bias.text and "0.025 px" in bias.text
     assert not any("detector b " in f.text for f in verdict.abnormal)
     clean = find_verdict(rows, corners({"a": 0.015, "b": 0.0}))
+    assert "The detector a is biased" in verdict.paragraph and "0.025 px" in verdict.paragraph
     assert not [f for f in clean.abnormal if f.kind == "bias"] and "0.015 px" in clean.paragraph
+    assert "No detector's bias is above 0.02 px (largest: a, 0.015 px)" in clean.paragraph
+    several = find_verdict(rows, corners({"a": 0.025, "b": 0.03}))
+    assert "2 detectors are biased above 0.02 px: b (0.030 px) and a (0.025 px)." in several.paragraph
     without = find_verdict(rows)
     assert any("bias cannot be said" in m for m in without.missing)
     partial = find_verdict(rows, corners({"a": 0.0}))
@@ -226,7 +409,8 @@ def test_more_failures_than_shown_are_counted_not_dropped():
     verdict = find_verdict(rows)
     assert [item for item, _ in verdict.failed_items] == [f"item{i:03d}" for i in range(5)]
     assert verdict.n_failed == 16 and verdict.n_failed_items == 8
-    assert "16 of 20 results failed" in verdict.paragraph and "and 6 more failed results" in verdict.paragraph
+    assert "16 of 20 results failed (80 %), on 8 items: item000 (no convergence) and 7 more." in verdict.paragraph
+    assert "and 6 more failed results" in " ".join(verdict.details)  # the details name the first 5 rows' items
 
 
 def ranking_rows(extra=()):
@@ -248,7 +432,9 @@ def test_best_and_worst_on_an_obvious_table():
     assert (
         verdict.best.failure_rate == 0 and abs(verdict.best.efficiency - verdict.best.mean_rot_err_deg / 0.01) < 1e-12
     )
-    assert "the best detector × estimator is good × perspective" in verdict.paragraph
+    assert "Best on all: good × perspective (mean δθ 0.012°" in verdict.paragraph
+    assert "worst: bad × projective" in verdict.paragraph
+    assert "the best detector × estimator is good × perspective" in " ".join(verdict.details)  # with the rule
 
 
 def test_a_pair_with_failures_never_looks_best_because_its_failures_were_dropped():
@@ -268,6 +454,7 @@ def test_no_projective_rows_gives_a_missing_sentence_no_claim_and_no_figure():
     assert verdict.claims == ()
     assert any("no projective results on the 4 corners" in m for m in verdict.missing)
     assert verdict_figure(verdict) == ""
+    assert verdict.missing and all(m in verdict.sentences for m in verdict.missing)
     assert find_verdict([]).claims == () and find_verdict([]).best is None
 
 
