@@ -16,7 +16,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from checkerpose.eval.regress import Check, Evidence, RegressError
-from checkerpose.eval.report_files import ReportError, grey8, inside, truth_corners
 from checkerpose.io import Argument, atomic_path
 
 __all__ = [
@@ -239,47 +238,30 @@ def write_summary(path: Path | str, outcome: GateOutcome) -> None:
 
 
 def thumbnails(evidence: Evidence, count: int = WORST_ITEMS) -> tuple[list[dict], list[str]]:
-    """The scenario's ``count`` worst items (failed ones first, then the largest δθ) as thumbnails with true
-    and detected corners, and a note for each one left out (why).
+    """The scenario's ``count`` worst items (failed ones first — a failed detection before a failed estimate —
+    then the largest δθ) as thumbnails with true and detected corners
+    (:func:`~checkerpose.eval.report_items.item_thumbnails`), and a note for each one left out (why).
 
     Returns
     -------
     thumbs : list of dict
-        ``item``, ``png`` (base64), ``caption``.
+        ``item``, ``png`` (base64), ``caption``, ``anchor``.
     notes : list of str
     """
-    from checkerpose.eval.items import read_image  # OpenCV only when a thumbnail is drawn
-    from checkerpose.eval.report_items import corner_overlay_png
+    from checkerpose.eval.report_items import item_thumbnails
 
-    def badness(row: dict) -> tuple[bool, float]:
-        return (bool(row["ok"]), -(row["rot_err_deg"] if row["rot_err_deg"] is not None else math.inf))
+    def badness(row: dict) -> tuple[bool, bool, float]:
+        error = row["rot_err_deg"] if row["rot_err_deg"] is not None else math.inf
+        return (bool(row["ok"]), bool(row["estimator"]), -error)
 
-    by_item: dict[str, dict] = {}
-    for row in sorted(evidence.rows, key=badness):
-        by_item.setdefault(row["item"], row)
-    thumbs, notes = [], []
-    for row in list(by_item.values())[:count]:
-        image_path, why = inside(evidence.folder, row["image"])
-        truth_path, truth_why = inside(evidence.folder, f"{row['item']}.json")
-        if image_path is None or truth_path is None:
-            notes.append(f"item {row['item']}: {why or 'ground truth ' + truth_why}")
-            continue
-        mine = [c for c in evidence.corners if c["item"] == row["item"] and c["detector"] == row["detector"]]
-        detected = [(c["u_true"] + c["du"], c["v_true"] + c["dv"]) for c in mine]
-        try:
-            png = corner_overlay_png(
-                grey8(read_image(image_path)),
-                truth_corners(truth_path),
-                detected if detected else None,
-                max_side=THUMBNAIL_SIDE,
-            )
-        except (ReportError, ValueError) as error:
-            notes.append(f"item {row['item']}: {error}")
-            continue
-        error_text = f"δθ {row['rot_err_deg']:.4f}°" if row["rot_err_deg"] is not None else "no pose"
-        state = "" if row["ok"] else f" — failed: {row['reason']}"
-        thumbs.append({"item": row["item"], "png": png, "caption": f"{row['item']}: {error_text}{state}"})
-    return thumbs, notes
+    return item_thumbnails(
+        sorted(evidence.rows, key=badness),
+        evidence.corners,
+        evidence.folder,
+        limit=count,
+        max_side=THUMBNAIL_SIDE,
+        broken_truth="note",
+    )
 
 
 def _check_cells(check: Check) -> dict:

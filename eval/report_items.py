@@ -13,7 +13,7 @@ import base64
 import hashlib
 import math
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +35,7 @@ __all__ = [
     "item_anchor",
     "item_figure",
     "item_sections",
+    "item_thumbnails",
     "magnification_for",
     "residual_arrows",
 ]
@@ -571,3 +572,109 @@ def item_sections(
             }
         )
     return sections, notes
+
+
+# ------------------------------------------------------------------------------------------ the worst items
+
+
+def _thumbnail_caption(row: dict) -> str:
+    """``item — detector: δθ 0.1234°``, or ``item — detector: failed: reason`` for a failed row."""
+    head = f"{row['item']} — {row['detector']}"
+    if row.get("ok") and row.get("rot_err_deg") is not None:
+        return f"{head}: δθ {row['rot_err_deg']:.4f}°"
+    if row.get("ok"):
+        return f"{head}: no pose error"
+    return f"{head}: failed: {row.get('reason') or 'no reason recorded'}"
+
+
+def _corner_columns(corners: dict[str, np.ndarray] | list[dict] | None) -> dict[str, np.ndarray] | None:
+    """Corner residuals as columns (:func:`~checkerpose.eval.results.read_corners`'s form) from either that
+    form or a list of row dicts (the gate's :class:`~checkerpose.eval.regress.Evidence`)."""
+    if corners is None or isinstance(corners, dict):
+        return corners
+    keys = ("item", "detector", "u_true", "v_true", "du", "dv")
+    return {key: np.asarray([c[key] for c in corners], dtype=object if key in keys[:2] else np.float64) for key in keys}
+
+
+def item_thumbnails(
+    rows: list[dict],
+    corners: dict[str, np.ndarray] | list[dict] | None,
+    folder: Path,
+    *,
+    limit: int,
+    caption: Callable[[dict], str] | None = None,
+    max_side: int = 380,
+    broken_truth: str = "raise",
+) -> tuple[list[dict], list[str]]:
+    """Thumbnails of the first ``limit`` distinct items of ``rows`` (the caller orders them, worst first): the
+    image cropped to its true corners (green rings) with the row's detector's detected corners (dots), drawn by
+    :func:`corner_overlay_png`; and a note for each of those items that cannot be shown.
+
+    Parameters
+    ----------
+    rows : list of dict
+        Result rows (:func:`~checkerpose.eval.results.read_results`) in the order to show; an item's first row
+        is its thumbnail's (its ``image``, ``detector`` and caption), later rows of it are skipped.
+    corners : dict of arrays, or list of dict, or None
+        Corner residuals: :func:`~checkerpose.eval.results.read_corners`'s columns, or rows with ``item``,
+        ``detector``, ``u_true``, ``v_true``, ``du``, ``dv`` (pixels). Detected = true + residual. None, or
+        none of the row's item and detector (e.g. a failed detection): the true corners only.
+    folder : Path
+        The dataset folder: the image and ``<item>.json`` (the truth) are read only from inside it
+        (:func:`~checkerpose.eval.report_files.inside`).
+    limit : int
+        How many items to try (≥ 0); one that cannot be shown is noted, not replaced by the next.
+    caption : callable, optional
+        row → the thumbnail's caption; default ``item — detector: δθ …°`` or ``… failed: reason``.
+    max_side : int
+        The thumbnail's longest side at most, pixels.
+    broken_truth : {"raise", "note"}
+        A truth file that cannot be read (:func:`~checkerpose.eval.report_files.truth_corners`): raise its
+        :class:`~checkerpose.eval.report_files.ReportError`, or note it and go on.
+
+    Returns
+    -------
+    thumbs : list of dict
+        In ``rows``' order: ``item``, ``png`` (base64 PNG), ``caption``, ``anchor`` (:func:`item_anchor`).
+    notes : list of str
+        ``"item <name>: <why>"`` for each tried item not shown (outside the folder, missing, unreadable).
+    """
+    if broken_truth not in ("raise", "note"):
+        raise ValueError(f"broken_truth: expected 'raise' or 'note', found {broken_truth!r}")
+    if not (isinstance(limit, int) and limit >= 0):
+        raise ValueError(f"limit: expected a whole number ≥ 0, found {limit!r}")
+    from checkerpose.eval.items import read_image  # OpenCV only when a thumbnail is drawn
+
+    caption = caption or _thumbnail_caption
+    columns = _corner_columns(corners)
+    first: dict[str, dict] = {}
+    for row in rows:
+        first.setdefault(row["item"], row)
+    thumbs, notes = [], []
+    for item, row in list(first.items())[:limit]:
+        image_path, why = inside(Path(folder), row.get("image") or "")
+        truth_path, truth_why = inside(Path(folder), f"{item}.json")
+        if image_path is None or truth_path is None:
+            notes.append(f"item {item}: {why or 'ground truth ' + truth_why}")
+            continue
+        try:
+            truth = truth_corners(truth_path)
+        except ReportError as error:
+            if broken_truth == "raise":
+                raise
+            notes.append(f"item {item}: {error}")
+            continue
+        detected = None
+        if columns is not None:
+            mine = (np.asarray(columns["item"]) == item) & (np.asarray(columns["detector"]) == row["detector"])
+            if mine.any():
+                u = np.asarray(columns["u_true"], dtype=np.float64)[mine] + np.asarray(columns["du"], np.float64)[mine]
+                v = np.asarray(columns["v_true"], dtype=np.float64)[mine] + np.asarray(columns["dv"], np.float64)[mine]
+                detected = np.column_stack([u, v])
+        try:
+            png = corner_overlay_png(grey8(read_image(image_path)), truth, detected, max_side=max_side)
+        except ValueError as error:  # an unreadable image, or a truth outside its image: not this image's
+            notes.append(f"item {item}: {error}")
+            continue
+        thumbs.append({"item": item, "png": png, "caption": caption(row), "anchor": item_anchor(item)})
+    return thumbs, notes

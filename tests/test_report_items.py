@@ -327,3 +327,64 @@ def test_the_figure_embeds_the_crop_itself_and_rounds_only_drawing_coordinates()
         else:
             assert np.abs(embedded.astype(int) - crop).mean() < 12  # quality 90 on uniform noise
         assert "1.234567" in text and "data:image/png" not in text.replace(f"data:image/{kind}", "")
+
+
+# ------------------------------------------------------------------------------------------ item_thumbnails
+
+
+def _thumbnail_folder(folder: Path, items: list[str]) -> list[dict]:
+    """Flat grey 160 × 120 images with 4 true corners each, and one ok row per item (its detector ``d``)."""
+    import cv2
+
+    folder.mkdir()
+    rows = []
+    for k, item in enumerate(items):
+        cv2.imwrite(str(folder / f"{item}.png"), _flat_grey())
+        corners = [[40.0, 30.0], [100.0, 30.0], [100.0, 80.0], [40.0, 80.0]]
+        (folder / f"{item}.json").write_text(json.dumps({"corners": corners}))
+        rows.append(
+            {"item": item, "detector": "d", "estimator": "e", "ok": True, "reason": "", "rot_err_deg": 1.0 + k}
+            | {"image": f"{item}.png"}
+        )
+    return rows
+
+
+def test_item_thumbnails_keep_the_callers_order_and_draw_the_detected_corners(tmp_path):
+    from checkerpose.eval.report_items import item_thumbnails
+
+    rows = _thumbnail_folder(tmp_path / "data", ["a", "b", "c"])
+    ordered = [rows[2], rows[0], dict(rows[2], detector="other"), rows[1]]  # c first; its second row skipped
+    corners = [  # item a, detector d: one corner found 10 px right of the true (40, 30)
+        {"item": "a", "detector": "d", "u_true": 40.0, "v_true": 30.0, "du": 10.0, "dv": 0.0},
+        {"item": "a", "detector": "x", "u_true": 100.0, "v_true": 80.0, "du": 0.0, "dv": 0.0},
+    ]
+    thumbs, notes = item_thumbnails(ordered, corners, tmp_path / "data", limit=2, caption=lambda r: f"<{r['item']}>")
+    assert notes == [] and [t["item"] for t in thumbs] == ["c", "a"]  # limit 2: b not tried
+    assert [t["caption"] for t in thumbs] == ["<c>", "<a>"] and thumbs[1]["anchor"] == item_anchor("a")
+    c, a = (_decode(t["png"]) for t in thumbs)
+    x0, y0 = 20, 10  # the true corners' box [40, 100] × [30, 80] less the 20 px margin
+    assert _is(DETECTED_BGR, a[30 - y0, 50 - x0], 10)  # the dot at true + residual
+    assert _is((128, 128, 128), a[80 - y0, 100 - x0], 2)  # detector x's corner: not the row's detector
+    assert _is((128, 128, 128), c[30 - y0, 50 - x0], 2)  # no corners of c: rings only
+    assert _is(TRUE_BGR, c[30 - y0, 40 - x0 + RING_RADIUS_PX])
+    default, _ = item_thumbnails([dict(rows[0], ok=False, reason="no board")], None, tmp_path / "data", limit=1)
+    assert default[0]["caption"] == "a — d: failed: no board"
+    assert item_thumbnails(rows, None, tmp_path / "data", limit=1)[0][0]["caption"] == "a — d: δθ 1.0000°"
+
+
+def test_item_thumbnails_note_an_image_outside_the_folder_and_a_broken_truth(tmp_path):
+    import shutil
+
+    from checkerpose.eval.report_files import ReportError
+    from checkerpose.eval.report_items import item_thumbnails
+
+    rows = _thumbnail_folder(tmp_path / "data", ["a", "b", "c"])
+    shutil.copyfile(tmp_path / "data" / "a.png", tmp_path / "outside.png")  # readable, but not the dataset's
+    rows[0]["image"] = "../outside.png"
+    (tmp_path / "data" / "b.json").write_text(json.dumps({"corners": "none"}))
+    thumbs, notes = item_thumbnails(rows, None, tmp_path / "data", limit=3, broken_truth="note")
+    assert [t["item"] for t in thumbs] == ["c"]
+    assert notes[0].startswith("item a: '../outside.png' is not a file inside the dataset folder")
+    assert notes[1].startswith("item b: ") and "'corners'" in notes[1]
+    with pytest.raises(ReportError, match="'corners'"):
+        item_thumbnails(rows, None, tmp_path / "data", limit=3)
