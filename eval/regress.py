@@ -451,9 +451,25 @@ def measure(
         for scenario in scenarios:
             metrics[scenario] = _metrics(rows, [item.name for item in items], detector, estimator, subsets[scenario])
             if evidence is not None:
-                scored = [r for r in rows if r["subset"] == subsets[scenario] and r["estimator"] == estimator]
-                evidence[scenario] = Evidence(folder, scored, corners)
+                evidence[scenario] = Evidence(
+                    folder, _evidence_rows(rows, detector, estimator, subsets[scenario]), corners
+                )
     return {scenario: metrics[scenario] for scenario, _ in suite.scenarios}
+
+
+def _evidence_rows(rows: list[dict], detector: str, estimator: str, subset: str) -> list[dict]:
+    """A scenario's rows for its thumbnails: the estimator's rows on ``subset``, and the detector's rows without
+    an estimator (a failed detection, subset ""; the subset that could not be taken, subset ``subset``) —
+    so an item whose detection failed is shown too."""
+    return [
+        r
+        for r in rows
+        if r["detector"] == detector
+        and (
+            (r["estimator"] == estimator and r["subset"] == subset)
+            or (not r["estimator"] and r["subset"] in ("", subset))
+        )
+    ]
 
 
 @dataclass(frozen=True)
@@ -465,7 +481,9 @@ class Evidence:
     folder : Path
         The scenario's renders (the cache folder).
     rows : list of dict
-        The scenario's results rows (its subset, the estimator), :data:`~checkerpose.eval.results.RESULT_COLUMNS`.
+        The scenario's results rows (:data:`~checkerpose.eval.results.RESULT_COLUMNS`): the estimator's on its
+        subset, and the detector's rows without an estimator (failed detections, a subset that could not be
+        taken).
     corners : list of dict
         The detector's corner residuals on the scenario's dataset (item, detector, corner, u_true, v_true,
         du, dv; pixels), found corners only.

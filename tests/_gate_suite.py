@@ -82,3 +82,23 @@ def module_cache(tmp_path_factory):
     with pytest.MonkeyPatch.context() as patch:
         patch.setenv("CHECKERPOSE_CACHE", str(folder))
         yield folder
+
+
+#: The environment variable naming the file :func:`fails_first_call` creates on its first call.
+FAIL_ONCE_VARIABLE = "CHECKERPOSE_TEST_FAIL_ONCE"
+
+
+def fails_first_call(image, target):
+    """A detector (``_gate_suite:fails_first_call``) that reports the board not found on its first call — the
+    one that creates the file named by ``$CHECKERPOSE_TEST_FAIL_ONCE`` (any process) — and is the classic
+    detector on every other: a detection that fails on one item of the suite."""
+    import os
+
+    from checkerpose.detect import Detection, classic
+
+    try:
+        with open(os.environ[FAIL_ONCE_VARIABLE], "x"):
+            pass
+    except FileExistsError:
+        return classic(image, target)
+    return Detection.not_found(len(target.corners()), "failed on purpose", "fails_first_call")

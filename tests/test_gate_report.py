@@ -17,7 +17,7 @@ from types import SimpleNamespace
 import cv2
 import numpy as np
 import pytest
-from _gate_suite import TINY_SCENARIOS, TINY_SUITE, TINY_TOLERANCES, module_cache, write_tiny_suite
+from _gate_suite import FAIL_ONCE_VARIABLE, TINY_SCENARIOS, TINY_SUITE, TINY_TOLERANCES, module_cache, write_tiny_suite
 from _helpers import html_tables
 from click.testing import CliRunner
 
@@ -291,6 +291,25 @@ def test_the_html_report_shows_each_scenarios_worst_items_with_their_corners(mad
         blue, green, red = (thumb[..., c].astype(int) for c in range(3))
         assert ((green - red > 60) & (green - blue > 30)).any()  # the true corners' rings (green)
         assert ((red - green > 60) | (blue - green > 60)).any()  # the detected corners' dots
+
+
+def test_an_item_whose_detection_failed_is_the_first_thumbnail_of_each_scenario(made, tmp_path, monkeypatch):
+    monkeypatch.setenv(FAIL_ONCE_VARIABLE, str(tmp_path / "failed-once"))
+    html = tmp_path / "failed.html"
+    result = _regress("--suite", str(made.suite), "--detector", "_gate_suite:fails_first_call", "--html", str(html))
+    assert result.exit_code == 1 and "failure_rate" in result.output, result.output  # 1 of 2 items failed
+    sections = html.read_text(encoding="utf-8").split('<h3 class="scenario">')[1:]
+    assert len(sections) == len(TINY_SCENARIOS)
+    for section in sections:
+        images = re.findall(r'src="data:image/png;base64,([A-Za-z0-9+/=]+)"', section)
+        captions = re.findall(r"<figcaption>([^<]*)</figcaption>", section)
+        assert len(images) == len(captions) == 2, captions  # the failed item and the other one, once each
+        assert captions[0].endswith(": failed: failed on purpose") and "δθ" in captions[1]
+        assert captions[0].split(" — ")[0] != captions[1].split(" — ")[0]
+        thumb = cv2.imdecode(np.frombuffer(base64.b64decode(images[0]), np.uint8), cv2.IMREAD_COLOR)
+        blue, green, red = (thumb[..., c].astype(int) for c in range(3))
+        assert ((green - red > 60) & (green - blue > 30)).any()  # its true corners, and no detected ones:
+        assert not ((red - green > 60) | (blue - green > 60)).any()
 
 
 def test_the_html_report_escapes_every_name():
