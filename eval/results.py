@@ -391,7 +391,7 @@ def _read_parquet(path: Path, expected: dict[str, Column], what: str) -> tuple[l
 
 def _read_csv_cells(path: Path, expected: dict[str, Column], what: str) -> tuple[list[str], dict[str, list], list[int]]:
     try:
-        with open(path, newline="", encoding="utf-8") as stream:
+        with open(path, newline="", encoding="utf-8-sig") as stream:  # a byte-order mark (Excel) is not a name
             reader = csv.reader(stream)
             header = next(reader, None)
             if header is None:
@@ -513,7 +513,7 @@ def read_csv(path: Path | str) -> list[dict]:
     """The typed rows of a results file or of a corner file (told apart by the corner file's ``du``
     column): :func:`read_results`, or :func:`read_corners` row by row."""
     path = Path(path)
-    with open(path, newline="", encoding="utf-8") as stream:
+    with open(path, newline="", encoding="utf-8-sig") as stream:
         header = {name.strip() for name in next(csv.reader(stream), [])}
     if {"corner", "du"} <= header and "estimator" not in header:
         return _as_rows(read_corners(path))

@@ -382,3 +382,12 @@ def test_provenance_has_the_installed_versions_without_importing_the_renderer():
     assert provenance(("drjit", "checkerpose")) == {"drjit": found["drjit"], "checkerpose": found["checkerpose"]}
     with pytest.raises(ValueError, match=r"expected provenance keys among .* found \['mitsubaa'\]"):
         provenance(("mitsubaa",))
+
+
+def test_a_csv_saved_with_a_byte_order_mark_reads_like_one_without(tmp_path):
+    """Excel's "CSV UTF-8" starts with U+FEFF: it is not part of the first column's name."""
+    plain = _csv(tmp_path / "plain.csv", NEEDED, _line(rot_err_deg="0.5"))
+    marked = tmp_path / "marked.csv"
+    marked.write_bytes(b"\xef\xbb\xbf" + plain.read_bytes())
+    assert read_results(marked) == read_results(plain)
+    assert read_csv(marked) == read_csv(plain)
