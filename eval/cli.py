@@ -988,29 +988,57 @@ def report(results, montecarlo_path, dataset, sweeps, baseline, out_path, force)
     click.echo(f"wrote {out_path.resolve()}")
 
 
-def _shared_path(outputs: dict[str, Path | None], inputs: dict[str, Path | None]) -> str:
-    """Why two of regress's outputs, or an output and an input, are one file ("" when none are): a summary
-    appended to the baseline, or an HTML report over the JUnit file, would destroy it."""
-    seen: dict[Path, str] = {}
+def _shared_paths(outputs: dict[str, Path | None], inputs: dict[str, Path | None]) -> dict[str, str]:
+    """Each of regress's outputs that is one file with another output or an input, and why (a summary appended
+    to the baseline, or an HTML report over the JUnit file, would destroy it); the others are safe to write."""
+    named: dict[Path, list[str]] = {}
     for name, path in [*inputs.items(), *outputs.items()]:
-        if path is None:
-            continue
-        resolved = Path(path).resolve()
-        if resolved in seen:
-            return f"{name} {path} is {seen[resolved]} too: expected a file of its own"
-        seen[resolved] = name
-    return ""
+        if path is not None:
+            named.setdefault(Path(path).resolve(), []).append(name)
+    shared = {}
+    for name, path in outputs.items():
+        others = [other for other in named.get(Path(path).resolve(), []) if other != name] if path else []
+        if others:
+            shared[name] = f"{name} {path} is {' and '.join(others)} too: expected a file of its own"
+    return shared
 
 
-def _error_checks(cases: list[tuple[str, str]], baseline: dict | None) -> list:
-    """The checks of a gate that could not measure: each case with the baseline's value where known."""
-    from checkerpose.eval.regress import Check
+def _error_checks(cases: list[tuple[str, str]], baseline: dict | None, suite=None) -> list:
+    """The checks of a gate that could not measure: each case with the baseline's value, its seed-to-seed
+    spread and the suite's tolerance where known."""
+    from checkerpose.eval.regress import Check, baseline_spread
 
     def known(scenario: str, metric: str) -> float:
         value = ((baseline or {}).get("metrics") or {}).get(scenario, {}).get(metric)
         return float(value) if isinstance(value, (int, float)) else math.nan
 
-    return [Check(s, m, math.nan, known(s, m), math.nan, "error") for s, m in cases if s != "regress"]
+    def spread(scenario: str, metric: str) -> tuple[float | None, int]:
+        try:
+            return baseline_spread(baseline, scenario, metric) if baseline else (None, 0)
+        except (KeyError, TypeError, ValueError):  # a baseline read before it was checked
+            return None, 0
+
+    checks = []
+    for scenario, metric in cases:
+        if scenario == "regress":
+            continue
+        tolerance = suite.tolerances_of(scenario).get(metric) if suite is not None else None
+        extra = {"tolerance": tolerance} if tolerance is not None else {}
+        sigma, seeds = spread(scenario, metric)
+        checks.append(
+            Check(
+                scenario,
+                metric,
+                math.nan,
+                known(scenario, metric),
+                math.nan,
+                "error",
+                **extra,
+                spread=sigma,
+                seeds=seeds,
+            )
+        )
+    return checks
 
 
 class UsageFailure(click.ClickException):
@@ -1109,24 +1137,47 @@ def regress(
 
     loaded = baseline = None
     baseline_file = baseline_path
-    junit_ok = reports_ok = False  # the output paths checked: nothing but checkerpose's own reports there
+    # the output paths checked, each on its own: nothing but checkerpose's own reports there, no file shared
+    junit_ok = html_ok = summary_ok = False
     evidence: dict = {}
     methods = {"detector": str(detector), "estimator": str(estimator), "pipeline": pipeline or ""}
+    outputs = {"--junit": junit_path, "--html": html_path, "--summary": summary_path}
+
+    def write_html(outcome) -> None:
+        """--html; where it cannot be written, the gate's page there (an earlier run's verdict, or this run's
+        "in progress") is removed or, failing that, said not to be this run's."""
+        if html_path is None:
+            return
+        if html_ok:
+            try:
+                gate_report.write_html(html_path, outcome)
+                return
+            except Exception as report_error:  # the verdict stands; the lost report is said
+                click.echo(f"cannot write {html_path}: {type(report_error).__name__}: {report_error}", err=True)
+                if gate_report.is_gate_html(html_path):
+                    try:
+                        Path(html_path).unlink()
+                        click.echo(f"removed {html_path}: it did not hold this run's verdict", err=True)
+                        return
+                    except OSError:
+                        pass
+        if gate_report.is_gate_html(html_path):
+            click.echo(f"warning: {html_path} holds an earlier run's report, not this run's", err=True)
 
     def write_reports(outcome) -> None:
-        """--html and --summary; a report that cannot be written is said, never changes the exit status."""
+        """--html and --summary, each where it is safe; one that cannot be written is said, never changes the
+        exit status."""
         outcome.methods, outcome.baseline_file = methods, str(baseline_file or "")
         if baseline:
             outcome.baseline_methods = {
                 k: str(baseline[k]) for k in ("detector", "estimator", "pipeline") if k in baseline
             }
-        for path, write in ((html_path, gate_report.write_html), (summary_path, gate_report.write_summary)):
-            if path is None or not reports_ok:
-                continue
+        write_html(outcome)
+        if summary_path is not None and summary_ok:
             try:
-                write(path, outcome)
+                gate_report.write_summary(summary_path, outcome)
             except Exception as report_error:  # the verdict stands; the lost report is said
-                click.echo(f"cannot write {path}: {type(report_error).__name__}: {report_error}", err=True)
+                click.echo(f"cannot write {summary_path}: {type(report_error).__name__}: {report_error}", err=True)
 
     def fail(error: Exception | str, cases=None, kind: str = "usage error", details=None, exit_code: int = 2):
         message = _message(error)
@@ -1139,8 +1190,8 @@ def regress(
             gate_report.GateOutcome(
                 loaded.name if loaded else "checkerpose",
                 "error",
-                _error_checks(cases or [], baseline),
-                message=f"{kind}: {message}",
+                _error_checks(cases or [], baseline, loaded),
+                message=message if message.startswith(kind) else f"{kind}: {message}",
                 details=list(details or [message]),
             )
         )
@@ -1151,15 +1202,28 @@ def regress(
     def every_case():
         return [(s, m) for s, _ in loaded.scenarios for m in loaded.tolerances] if loaded else None
 
+    def refuse_outputs(inputs: dict[str, Path | None], refuse: bool = True) -> None:
+        """Check each output on its own (and that none shares a file with another or an input); mark the safe
+        ones, and (``refuse``) raise ValueError — the gate's error, written to those — where one is not."""
+        nonlocal junit_ok, html_ok, summary_ok
+        refused = {}
+        for name, check in (
+            ("--junit", check_junit_path),
+            ("--html", gate_report.check_html_path),
+            ("--summary", gate_report.check_summary_path),
+        ):
+            if outputs[name] is not None:
+                try:
+                    check(outputs[name])
+                except RegressError as error:
+                    refused[name] = _message(error)
+        refused = _shared_paths(outputs, inputs) | refused
+        junit_ok, html_ok, summary_ok = (outputs[n] is not None and n not in refused for n in outputs)
+        if refused and refuse:
+            raise ValueError("; ".join(refused.values()))
+
     try:
-        if junit_path is not None:
-            check_junit_path(junit_path)
-            junit_ok = True
-        if html_path is not None:
-            gate_report.check_html_path(html_path)
-        if summary_path is not None:
-            gate_report.check_summary_path(summary_path)
-        reports_ok = True
+        refuse_outputs({}, refuse=False)  # the safe ones known, should the suite not load
         loaded = load("suite", suite)
         if pipeline is not None:
             try:
@@ -1169,13 +1233,9 @@ def regress(
         chosen_pipeline = pipeline if pipeline is not None else loaded.pipeline
         methods["pipeline"] = chosen_pipeline or ""
         baseline_file = baseline_path or loaded.default_baseline
-        shared = _shared_path(
-            {"--junit": junit_path, "--html": html_path, "--summary": summary_path},
-            {"the baseline": baseline_file, "the suite file": loaded.path},
-        )
-        if shared:
-            junit_ok = reports_ok = False  # writing the error there would destroy the other file
-            raise ValueError(shared)
+        refuse_outputs({"the baseline": baseline_file, "the suite file": loaded.path})
+        # an earlier run's report must not outlive this one: "in progress" until this run's verdict replaces it
+        write_html(gate_report.GateOutcome(loaded.name, "running"))
         unusable_baseline = ""  # why the old baseline cannot be compared with (said once it is replaced)
         if not update_baseline:
             baseline = load_baseline(baseline_file, loaded)

@@ -23,6 +23,7 @@ __all__ = [
     "GateOutcome",
     "check_html_path",
     "check_summary_path",
+    "is_gate_html",
     "markdown_summary",
     "render_html",
     "write_html",
@@ -52,8 +53,9 @@ class GateOutcome:
     ----------
     suite : str
         The suite's name.
-    verdict : {"passed", "regressed", "error", "rewritten"}
-        ``rewritten``: ``--update-baseline`` wrote a new baseline (the checks are the new baseline's figures).
+    verdict : {"passed", "regressed", "error", "rewritten", "running"}
+        ``rewritten``: ``--update-baseline`` wrote a new baseline (the checks are the new baseline's figures);
+        ``running``: the page written before measuring, replaced by the verdict's when the run ends.
     checks : list of Check
         Every scenario × metric; on an error, the cases it could not measure (status ``error``).
     methods : dict of str to str
@@ -89,13 +91,18 @@ class GateOutcome:
         if self.verdict == "regressed":
             n = len(self.regressions)
             return f"{n} regression{'s' * (n != 1)}"
-        return {"rewritten": "baseline rewritten"}.get(self.verdict, self.verdict)
+        return {"rewritten": "baseline rewritten", "running": "in progress"}.get(self.verdict, self.verdict)
 
     @property
     def sentence(self) -> str:
         """One line after the headline: what was compared, how many checks, or the error."""
         if self.verdict == "error":
             return f"the gate could not measure: {self.message}; this is neither a pass nor a regression"
+        if self.verdict == "running":
+            return (
+                "the gate is measuring; if this page remains, the run stopped before it could write its verdict "
+                "(killed, or its report could not be written): this is neither a pass nor a regression"
+            )
         improved = sum(c.status == "improved" for c in self.checks)
         methods = describe_methods(self.methods)
         if self.verdict == "rewritten":
@@ -122,6 +129,20 @@ def _check_folder(path: Path, argument: Argument) -> None:
         raise RegressError("cannot write ", argument, f" {path}: it is a folder")
 
 
+def is_gate_html(path: Path | str) -> bool:
+    """Whether ``path`` is a file the gate wrote (its ``<meta name="generator">`` is :data:`HTML_GENERATOR`,
+    within its first bytes)."""
+    path = Path(path)
+    if not path.is_file():
+        return False
+    try:
+        with open(path, "rb") as handle:
+            start = handle.read(_SNIFF_BYTES).decode("utf-8", errors="replace")
+    except OSError:
+        return False
+    return f'<meta name="generator" content="{HTML_GENERATOR}">' in start
+
+
 def check_html_path(path: Path | str) -> None:
     """Refuse (:class:`RegressError`) an HTML path whose folder is missing, that is a folder, or where a file
     stands that the gate did not write (no ``<meta name="generator" content="checkerpose regress">`` near its
@@ -130,12 +151,7 @@ def check_html_path(path: Path | str) -> None:
     _check_folder(path, _HTML)
     if not (path.exists() or path.is_symlink()):
         return
-    try:
-        with open(path, "rb") as handle:
-            start = handle.read(_SNIFF_BYTES).decode("utf-8", errors="replace")
-    except OSError:
-        start = ""
-    if f'<meta name="generator" content="{HTML_GENERATOR}">' not in start:
+    if not is_gate_html(path):
         raise RegressError(
             _HTML,
             f" {path} exists and is not an HTML report written by checkerpose regress (expected "

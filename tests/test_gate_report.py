@@ -414,10 +414,85 @@ def test_an_html_path_holding_another_file_is_refused_before_anything_is_measure
     result = _regress("--suite", str(made.suite), "--html", str(mine), "--summary", str(tmp_path / "s.md"))
     assert result.exit_code == 2 and "measured" not in result.output, result.output
     assert f"--html {mine} exists and is not an HTML report written by checkerpose regress" in result.output
-    assert mine.read_text() == "<html><body>my own page</body></html>" and not (tmp_path / "s.md").exists()
+    assert mine.read_text() == "<html><body>my own page</body></html>"
+    summary = (tmp_path / "s.md").read_text(encoding="utf-8")  # the summary is safe: written, with the error
+    assert summary.startswith("### ❌ checkerpose regress spread: error")
+    assert "is not an HTML report written by checkerpose regress" in summary and "passed" not in summary
     missing = _regress("--suite", str(made.suite), "--summary", str(tmp_path / "no" / "s.md"))
     assert missing.exit_code == 2 and "cannot write --summary" in missing.output and "does not exist" in missing.output
     gate_report.check_html_path(made.folder / "gate.html")  # the gate's own report is replaced
+
+
+def _passed_page(path: Path) -> None:
+    """A report of an earlier run that passed, as the gate writes it."""
+    gate_report.write_html(path, gate_report.GateOutcome("spread", "passed", methods={"detector": "classic"}))
+    assert '<p id="verdict" class="verdict passed">' in path.read_text(encoding="utf-8")
+
+
+def test_a_refused_summary_still_replaces_an_earlier_passed_html_report(made, tmp_path):
+    html = tmp_path / "g.html"
+    _passed_page(html)
+    result = _regress("--suite", str(made.suite), "--html", str(html), "--summary", str(made.suite))
+    assert result.exit_code == 2 and f"--summary {made.suite} is the suite file too" in result.output, result.output
+    page = html.read_text(encoding="utf-8")
+    assert '<p id="verdict" class="verdict error"><strong>error</strong>' in page and "the suite file too" in page
+    assert "passed" not in page.split("<body>")[1]
+    assert made.suite.read_text(encoding="utf-8") == TINY_SUITE  # the suite file untouched
+
+
+def test_an_html_report_that_cannot_be_written_leaves_no_earlier_verdict(made, tmp_path, monkeypatch):
+    html = tmp_path / "g.html"
+    _passed_page(html)
+    render = gate_report.render_html
+
+    def fails_but_in_progress(outcome, provenance=None):
+        if outcome.verdict != "running":
+            raise RuntimeError("no room left")
+        return render(outcome, provenance)
+
+    (tmp_path / "b.json").write_text("{not json")
+    arguments = ("--suite", str(made.suite), "--baseline", str(tmp_path / "b.json"), "--html", str(html))
+    monkeypatch.setattr(gate_report, "render_html", fails_but_in_progress)
+    result = _regress(*arguments)
+    assert result.exit_code == 2 and "cannot write" in result.output and "no room left" in result.output
+    assert f"removed {html}: it did not hold this run's verdict" in result.output and not html.exists()
+    monkeypatch.setattr(gate_report, "render_html", render)
+    _passed_page(html)
+    monkeypatch.setattr(gate_report, "render_html", lambda *args, **kwargs: 1 / 0)  # not even "in progress"
+    result = _regress(*arguments)
+    assert result.exit_code == 2 and f"removed {html}: it did not hold this run's verdict" in result.output
+    assert not html.exists()
+
+
+def test_the_page_written_before_measuring_says_in_progress_never_passed(made, tmp_path, monkeypatch):
+    html = tmp_path / "g.html"
+    _passed_page(html)
+    seen = []
+
+    def measure(*args, **kwargs):
+        seen.append(html.read_text(encoding="utf-8"))
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(gate, "measure", measure)
+    result = _regress("--suite", str(made.suite), "--html", str(html))
+    assert result.exit_code == 130 and len(seen) == 1, result.output
+    assert '<p id="verdict" class="verdict running"><strong>in progress</strong>' in seen[0]
+    assert "passed" not in seen[0].split("<body>")[1]
+    page = html.read_text(encoding="utf-8")
+    assert '<p id="verdict" class="verdict error">' in page and "interrupted: interrupted" not in page
+
+
+def test_an_error_check_shows_the_baselines_spread_and_the_kind_once(made, tmp_path):
+    summary = tmp_path / "summary.md"
+    result = _regress("--suite", str(made.suite), "--detector", "plugins_for_tests:raises", "--summary", str(summary))
+    assert result.exit_code == 2, result.output
+    text = summary.read_text(encoding="utf-8")
+    assert "plugin error: plugin error" not in text and "plugin error: " in text
+    for scenario_cell, metric_cell, baseline, value, limit, spread, verdict in _summary_table(text):
+        scenario, metric = scenario_cell.strip("`"), metric_cell.strip("`")
+        assert verdict == "**error**" and value == limit == "—"
+        assert float(baseline) == pytest.approx(made.baseline["metrics"][scenario][metric], rel=5e-4)
+        assert float(spread) == pytest.approx(made.baseline["spread"][scenario][metric], rel=5e-4, abs=1e-12)
 
 
 def test_the_gates_html_report_loads_offline_without_console_errors(made):
