@@ -5,7 +5,9 @@ and, optionally, the per-corner residuals (:func:`checkerpose.eval.results.read_
 
 * **the paper's claim on this data**, per detector: on the 4 corners (subset ``outer4``) the projective
   method's mean attitude error δθ against the perspective method's, over the items where both succeeded
-  (paired), their ratio with a 95 % paired bootstrap interval, each beside the Cramér–Rao bound (CRLB);
+  (paired), their ratio with a 95 % paired bootstrap interval (the expanded percentile interval of
+  :mod:`checkerpose.eval.bootstrap`, which does not undercover at few items), each beside the Cramér–Rao
+  bound (CRLB);
 * **the best and the worst detector × estimator** (:func:`find_verdict` states the rule);
 * **the failure rate** and the first few failed items with their reasons;
 * **anything abnormal**: an estimator above :data:`EFFICIENCY_LIMIT` × the CRLB (the projective methods
@@ -36,6 +38,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+
+from checkerpose.eval.bootstrap import expanded_confidence
 
 __all__ = [
     "BIAS_LIMIT_PX",
@@ -105,7 +109,7 @@ class PaperClaim:
     ratio : float or None
         Projective / perspective mean δθ (None when the perspective mean is 0).
     ratio_low, ratio_high : float or None
-        Its 95 % paired bootstrap interval (percentile).
+        Its 95 % paired bootstrap interval (expanded percentile, :mod:`checkerpose.eval.bootstrap`).
     perspective_failed, projective_failed : int
         Items of the detector with no successful row of that estimator on the subset (detections that gave
         nothing included).
@@ -369,7 +373,17 @@ def _times(value: float) -> str:
 
 
 def _percent(rate: float) -> str:
-    return "0 %" if rate == 0 else f"{100 * rate:.2g} %"
+    """A fraction in [0, 1] as a percentage to 2 significant digits, in fixed notation ("100 %", "33 %",
+    "0.4 %", "0.0012 %"), never rounded to 0 % or 100 % unless it is exactly so (99.96 % is "99.96 %")."""
+    value = 100 * rate
+    if value in (0, 100):
+        return f"{value:.0f} %"
+    decimals = max(0, 1 - math.floor(math.log10(value)))
+    while True:
+        text = f"{value:.{decimals}f}"
+        if 0 < float(text) < 100:
+            return f"{text.rstrip('0').rstrip('.') if '.' in text else text} %"
+        decimals += 1
 
 
 def _plural(n: int, word: str, plural: str | None = None) -> str:
@@ -412,9 +426,14 @@ def _seed_keyword(function) -> str:
 def _bootstrap(
     samples: Sequence[NDArray[np.float64]], ratios: Sequence[tuple[int | None, int]], seed: int, resamples: int
 ) -> list[tuple[float, float] | None]:
-    """95 % percentile intervals of mean(samples[b]) / mean(samples[a]) for each (a, b) of ``ratios`` (a None
-    for the plain mean of b), the samples (all of one length n) resampled together: paired over the n items.
-    None for an interval that is not finite.
+    """95 % expanded percentile intervals of mean(samples[b]) / mean(samples[a]) for each (a, b) of ``ratios``
+    (a None for the plain mean of b), the samples (all of one length n) resampled together: paired over the n
+    items. None for an interval that is not finite.
+
+    The interval is scipy's percentile interval at the level of
+    :func:`checkerpose.eval.bootstrap.expanded_confidence` for the units resampled (the items, or the blocks
+    below): as wide as a t-interval at few items (the plain percentile interval of a ratio of 8 items' means
+    covers ~87 % at 95 %, the expanded ~94 %), the plain one at many.
 
     Above :data:`BOOTSTRAP_UNITS` items, the items are dealt at random (seeded) into that many blocks of
     sizes differing by at most one, and the blocks are resampled: every mean is then the resample's sum over
@@ -447,7 +466,7 @@ def _bootstrap(
         n_resamples=resamples,
         paired=True,
         vectorized=True,
-        confidence_level=CONFIDENCE,
+        confidence_level=expanded_confidence(units, CONFIDENCE),
         method="percentile",
         **{_seed_keyword(stats.bootstrap): generator},
     )
@@ -1004,12 +1023,12 @@ def find_verdict(
 
     **The paper's claim**, per detector: on the 4 corners (:data:`CLAIM_SUBSET`), the mean δθ of
     :data:`PROJECTIVE` and of :data:`PERSPECTIVE` over the items where both succeeded with an error against the
-    truth (paired), and their ratio (projective / perspective, a ratio of means) with a 95 % percentile
-    bootstrap interval resampling the paired items (``scipy.stats.bootstrap``, ``paired=True``, seeded with
-    ``seed``); the intervals of both means and both efficiencies (mean δθ / mean CRLB) come from the same
-    resamples. Fewer than 2 pairs, or pairs all alike, give no interval, and the sentence says so. Above
-    :data:`BOOTSTRAP_UNITS` pairs, random blocks of pairs are resampled (the same interval for independent
-    items, at a bounded cost).
+    truth (paired), and their ratio (projective / perspective, a ratio of means) with a 95 % bootstrap interval
+    resampling the paired items (``scipy.stats.bootstrap``, ``paired=True``, seeded with ``seed``; the
+    expanded percentile interval of :mod:`checkerpose.eval.bootstrap`, as the comparison's); the intervals
+    of both means and both efficiencies (mean δθ / mean CRLB) come from the same resamples. Fewer than 2
+    pairs, or pairs all alike, give no interval, and the sentence says so. Above :data:`BOOTSTRAP_UNITS`
+    pairs, random blocks of pairs are resampled (the same interval for independent items, at a bounded cost).
 
     **Best and worst** (one rule): on the subset with the most points (mean ``n_points``, normally ``all``),
     pairs are ranked by failure rate first (the fraction of their detector's items with no successful row),

@@ -1,7 +1,8 @@
 """The report's verdict (checkerpose.eval.verdict) on constructed results whose answer is known.
 
-References are independent of the module: numpy's means of the paired items, a percentile bootstrap written
-here with numpy only, a coverage count over seeded replications, and tables whose best and worst are obvious.
+References are independent of the module: numpy's means of the paired items, an expanded percentile bootstrap
+written here with numpy only (its percentiles derived here from scipy.stats' t and normal), a coverage count
+over seeded replications, and tables whose best and worst are obvious.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import re
 
 import numpy as np
 import pytest
+from scipy import stats
 
 from checkerpose.eval.verdict import find_verdict, verdict_figure
 
@@ -84,6 +86,30 @@ def claim_numbers(sentence):
     }
 
 
+def expanded_tail(n, confidence=0.95):
+    """The lower tail probability of the expanded percentile interval of n items (Hesterberg 2015): the normal
+    tail at √(n/(n−1)) · t_{n−1, 1−α/2}."""
+    return stats.norm.sf(math.sqrt(n / (n - 1)) * stats.t.isf((1 - confidence) / 2, n - 1))
+
+
+def quantile_error(tail, spread, *draws):
+    """Monte Carlo standard error of the difference of two bootstrap estimates of the ``tail`` quantile from
+    ``draws`` resamples each: spread · √(p(1−p)) / φ(z_p) · √(Σ 1/B) (the bootstrap distribution ≈ normal
+    of standard deviation ``spread``)."""
+    factor = math.sqrt(tail * (1 - tail)) / stats.norm.pdf(stats.norm.isf(tail))
+    return spread * factor * math.sqrt(sum(1 / b for b in draws))
+
+
+def reference_interval(perspective, projective, draws, seed, units=None):
+    """The expanded percentile interval of the ratio of paired means, item indices resampled here with numpy
+    (``units``: the n of the expansion, the items by default), and the bootstrap distribution's spread."""
+    index = np.random.default_rng(seed).integers(0, len(perspective), size=(draws, len(perspective)))
+    ratios = projective[index].mean(axis=1) / perspective[index].mean(axis=1)
+    tail = expanded_tail(units or len(perspective))
+    low, high = np.percentile(ratios, [100 * tail, 100 * (1 - tail)])
+    return low, high, float(np.std(ratios)), tail, index
+
+
 def paired_sample(rng, n, factor=10.0, spread=0.4):
     perspective = rng.gamma(2.0, 0.02, n)
     projective = perspective * factor * rng.lognormal(0.0, spread, n)
@@ -111,20 +137,18 @@ def test_ratio_is_numpys_ratio_of_paired_means_and_interval_matches_a_numpy_boot
     assert abs(claim.projective_efficiency - np.mean(q) / np.mean(c)) < 1e-12
     assert claim.ratio_low < claim.ratio < claim.ratio_high
 
-    # The reference: resample item indices with replacement, the same indices for both errors (paired).
-    reference_rng = np.random.default_rng(12345)
+    # The reference: resample item indices with replacement, the same indices for both errors (paired), and
+    # read the expanded percentiles (37 items: 2.15 % and 97.85 %).
     draws = 20000
-    index = reference_rng.integers(0, len(p), size=(draws, len(p)))
-    ratios = q[index].mean(axis=1) / p[index].mean(axis=1)
-    low, high = np.percentile(ratios, [2.5, 97.5])
-    # Monte Carlo error of a 2.5 % quantile from B draws ≈ σ* √(0.025·0.975) / (√B φ(1.96)) = 2.67 σ* / √B, σ*
-    # the bootstrap distribution's spread; both estimates (5000 and 20000 draws) carry it: 5 standard errors.
-    tolerance = 5 * 2.67 * np.std(ratios) * math.sqrt(1 / 5000 + 1 / 20000)
+    low, high, spread, tail, index = reference_interval(p, q, draws, 12345)
+    # Both estimates (5000 and 20000 draws) carry the Monte Carlo error of a tail quantile: 5 standard errors.
+    tolerance = 5 * quantile_error(tail, spread, 5000, draws)
     assert abs(claim.ratio_low - low) < tolerance
     assert abs(claim.ratio_high - high) < tolerance
     # An unpaired bootstrap would be wider here (the errors are correlated item by item): the pairing shows.
+    reference_rng = np.random.default_rng(54321)
     unpaired = q[reference_rng.integers(0, len(p), (draws, len(p)))].mean(axis=1) / p[index].mean(axis=1)
-    assert np.subtract(*np.percentile(unpaired, [97.5, 2.5])) > (high - low) + 4 * tolerance
+    assert np.subtract(*np.percentile(unpaired, [100 * (1 - tail), 100 * tail])) > (high - low) + 4 * tolerance
     assert "as the paper says" in verdict.paragraph
     # The paragraph's ratio and interval, to 2 significant digits (within 5 % of numpy's), the details' to 3.
     said = claim_numbers(verdict.sentences[0])
@@ -141,27 +165,68 @@ def test_many_items_are_resampled_in_blocks_with_the_interval_of_resampling_item
     perspective, projective = paired_sample(rng, n)
     (claim,) = find_verdict(claim_rows(perspective, projective, np.full(n, 0.05)), seed=2).claims
     assert abs(claim.ratio - np.mean(projective) / np.mean(perspective)) < 1e-12
-    index = np.random.default_rng(99).integers(0, n, size=(4000, n))
-    ratios = projective[index].mean(axis=1) / perspective[index].mean(axis=1)
-    low, high = np.percentile(ratios, [2.5, 97.5])
-    tolerance = 5 * 2.67 * np.std(ratios) * math.sqrt(1 / 2000 + 1 / 4000)  # as above: 2000 and 4000 draws
+    # The expansion is that of the 1000 resampled blocks (tail 2.498 %, all but the plain 2.5 %).
+    low, high, spread, tail, index = reference_interval(perspective, projective, 4000, 99, units=1000)
+    tolerance = 5 * quantile_error(tail, spread, 2000, 4000)  # as above: 2000 and 4000 draws
     assert abs(claim.ratio_low - low) < tolerance and abs(claim.ratio_high - high) < tolerance
     means = perspective[index].mean(axis=1)
-    assert abs(claim.perspective_low - np.percentile(means, 2.5)) < 5 * 2.67 * np.std(means) * math.sqrt(3 / 4000)
+    mean_tolerance = 5 * quantile_error(tail, np.std(means), 2000, 4000)
+    assert abs(claim.perspective_low - np.percentile(means, 100 * tail)) < mean_tolerance
+
+
+def test_eight_items_get_the_expanded_percentile_interval_not_the_plain_one():
+    """At 8 items the expanded percentiles (0.574 %, 99.43 %) are far from the plain ones (2.5 %, 97.5 %): for
+    a normal bootstrap distribution 0.57 standard deviations apart on each side, far beyond the tolerance."""
+    rng = np.random.default_rng(8)
+    perspective, projective = paired_sample(rng, 8, factor=2.0, spread=0.5)
+    (claim,) = find_verdict(claim_rows(perspective, projective, np.full(8, 0.05)), seed=8, resamples=20000).claims
+    low, high, spread, tail, index = reference_interval(perspective, projective, 50000, 88)
+    assert tail == pytest.approx(0.005737, abs=1e-6)  # Φ(−√(8/7) · 2.3646)
+    tolerance = 5 * quantile_error(tail, spread, 20000, 50000)
+    assert abs(claim.ratio_low - low) < tolerance and abs(claim.ratio_high - high) < tolerance
+    ratios = projective[index].mean(axis=1) / perspective[index].mean(axis=1)
+    plain_low, plain_high = np.percentile(ratios, [2.5, 97.5])
+    assert claim.ratio_high - claim.ratio_low > plain_high - plain_low + 2 * tolerance
+    means = projective[index].mean(axis=1)
+    mean_tolerance = 5 * quantile_error(tail, np.std(means), 20000, 50000)
+    assert abs(claim.projective_high - np.percentile(means, 100 * (1 - tail))) < mean_tolerance
+
+
+def coverage(n, replications, resamples, true_ratio, sample):
+    """The fraction of seeded replications whose ratio interval covers ``true_ratio``."""
+    covered = 0
+    for replication in range(replications):
+        perspective, projective = sample(np.random.default_rng(1000 + replication))
+        verdict = find_verdict(
+            claim_rows(perspective, projective, np.full(n, 0.05)), seed=replication, resamples=resamples
+        )
+        (claim,) = verdict.claims
+        covered += claim.ratio_low <= true_ratio <= claim.ratio_high
+    return covered / replications
+
+
+def test_interval_covers_the_true_ratio_about_95_percent_of_the_time_at_eight_items():
+    """Lognormal per-item errors, true ratio 2 (the ratio of the means of two lognormals of one spread is the
+    ratio of their medians). Over 3000 replications the plain percentile interval covers 0.886 here, the
+    expanded one 0.942 (it is not exact at 8 items). The band is 0.95 ± 5 binomial standard deviations of
+    1000 replications, [0.9155, 0.9845]: the plain interval falls below it (2.9 of its standard deviations),
+    the expanded one lies 3.6 of its own above the lower edge."""
+    n, spread, replications = 8, 0.5, 1000
+
+    def sample(rng):
+        perspective = rng.lognormal(math.log(0.02), spread, n)
+        return perspective, rng.lognormal(math.log(0.04), spread, n)
+
+    half_width = 5 * math.sqrt(0.95 * 0.05 / replications)
+    found = coverage(n, replications, 1000, 2.0, sample)
+    assert 0.95 - half_width <= found <= 0.95 + half_width
 
 
 def test_interval_covers_the_true_ratio_about_95_percent_of_the_time():
-    factor, spread, n = 8.0, 0.5, 50  # percentile intervals undercover a little on fewer items
+    factor, spread, n, replications = 8.0, 0.5, 50, 300
     true_ratio = factor * math.exp(spread**2 / 2)  # E[p·L] / E[p] with L lognormal, independent of p
-    covered = 0
-    replications = 300
-    for replication in range(replications):
-        rng = np.random.default_rng(1000 + replication)
-        perspective, projective = paired_sample(rng, n, factor, spread)
-        verdict = find_verdict(claim_rows(perspective, projective, np.full(n, 0.05)), seed=replication, resamples=500)
-        (claim,) = verdict.claims
-        covered += claim.ratio_low <= true_ratio <= claim.ratio_high
-    assert 0.9 <= covered / replications <= 0.99
+    found = coverage(n, replications, 500, true_ratio, lambda rng: paired_sample(rng, n, factor, spread))
+    assert 0.9 <= found <= 0.99
 
 
 def test_degenerate_pairs_give_no_interval_and_say_why():
@@ -411,6 +476,80 @@ def test_more_failures_than_shown_are_counted_not_dropped():
     assert verdict.n_failed == 16 and verdict.n_failed_items == 8
     assert "16 of 20 results failed (80 %), on 8 items: item000 (no convergence) and 7 more." in verdict.paragraph
     assert "and 6 more failed results" in " ".join(verdict.details)  # the details name the first 5 rows' items
+
+
+def test_everything_failed_reads_100_percent_not_an_exponent():
+    rows = [
+        row(f"item{i:03d}", detector, estimator, "all", 0.0, None, ok=False, reason="no convergence")
+        for i in range(12)
+        for detector in ("a", "b")
+        for estimator in ("perspective", "cv_epnp")
+    ]
+    verdict = find_verdict(rows)
+    assert "48 of 48 results failed (100 %), on 12 items: item000 (no convergence) and 11 more." in verdict.paragraph
+    assert verdict.failure_rate == 1 and "e+" not in verdict.paragraph + " ".join(verdict.details)
+
+
+def test_the_ranking_says_a_pair_that_failed_everywhere_failed_100_percent():
+    good = [row(f"item{i:03d}", "a", "perspective", "all", 0.01 * (i + 1), 0.01) for i in range(6)]
+    bad = [row(f"item{i:03d}", "b", "cv_epnp", "all", 0.0, None, ok=False, reason="x") for i in range(6)]
+    verdict = find_verdict(good + bad)
+    assert verdict.worst.failure_rate == 1 and verdict.best.failure_rate == 0
+    text = verdict.paragraph + " ".join(verdict.details)
+    assert "b × cv_epnp (100 % failed, no item scored)" in text and "e+" not in text
+
+
+def test_small_and_near_complete_failure_rates_keep_their_digits():
+    # 1 of 250 rows failed: 0.4 % (as before); 499 of 500: 99.8 %, never rounded up to 100 %.
+    one = claim_rows([None] + [0.02] * 124, [0.2] * 125, [0.05] * 125)
+    assert "1 of 250 results failed (0.4 %)" in find_verdict(one).paragraph
+    almost = claim_rows([None] * 250, [None] * 249 + [0.2], [0.05] * 250)
+    assert "499 of 500 results failed (99.8 %)" in find_verdict(almost).paragraph
+
+
+#: The three verdicts on the paper's claim, as the details' sentence and the paragraph's short sentence end.
+JUDGEMENTS = {
+    "says": (
+        "; as the paper says, the projective method is the worse.",
+        ", as the paper says",
+    ),
+    "contrary": (
+        "; contrary to the paper, the projective method is the better.",
+        ", contrary to the paper: the projective method is the better",
+    ),
+    "undecided": (
+        "; the interval includes 1, so this data cannot tell the two methods apart.",
+        ", but the interval includes 1: this data cannot tell the two methods apart",
+    ),
+}
+
+
+@pytest.mark.parametrize(
+    ("kind", "ratio", "spread", "n"),
+    [("says", 4.0, 0.2, 30), ("contrary", 0.25, 0.2, 30), ("undecided", 1.0, 0.2, 30), ("undecided", 1.3, 0.8, 6)],
+)
+def test_the_judgement_follows_the_interval_against_1(kind, ratio, spread, n):
+    """The ratio of means set exactly (the projective errors scaled): plainly above 1, below 1, exactly 1, and
+    above 1 on few noisy items (the point ratio alone would say "worse", the interval cannot tell)."""
+    rng = np.random.default_rng(31)
+    perspective, projective = paired_sample(rng, n, factor=1.0, spread=spread)
+    projective *= ratio * perspective.mean() / projective.mean()
+    verdict = find_verdict(claim_rows(perspective, projective, np.full(n, 0.02)), seed=6)
+    (claim,) = verdict.claims
+    assert claim.ratio == pytest.approx(ratio, rel=1e-12)
+    assert claim.ratio_low < ratio < claim.ratio_high
+    # the interval against 1 decides the kind, and the kind decides the words
+    expected = "says" if claim.ratio_low > 1 else "contrary" if claim.ratio_high < 1 else "undecided"
+    assert expected == kind
+    detail, short = JUDGEMENTS[kind]
+    (sentence,) = [s for s in verdict.details if s.startswith("On the 4 corners with sb,")]
+    assert sentence.endswith(detail), sentence
+    interval = f"(95 % CI {claim.ratio_low:.3g}–{claim.ratio_high:.3g})"
+    assert sentence.startswith(f"On the 4 corners with sb, the projective error is {claim.ratio:.3g}× {interval}")
+    assert short in verdict.sentences[0], verdict.sentences[0]
+    for other, (other_detail, other_short) in JUDGEMENTS.items():
+        if other != kind:
+            assert other_detail not in sentence and other_short not in verdict.paragraph
 
 
 def ranking_rows(extra=()):
