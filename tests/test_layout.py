@@ -58,6 +58,7 @@ STAGE_FREE = (
     "eval/report_items.py",
     "eval/figures.py",
     "eval/report_files.py",
+    "eval/bootstrap.py",
     "eval/manifest.py",
     "eval/items.py",
     "eval/tables.py",
