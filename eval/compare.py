@@ -3,37 +3,57 @@
 :func:`compare_results` compares two sets of result rows (:func:`checkerpose.eval.results.read_results`) per
 detector × estimator × subset, metric by metric (:data:`METRICS`; lower is better for all of them):
 
+A combination's *universe* in a run is the items its detector has any row of there (a detection that gave
+nothing is a row): an item the detector never saw is not its failure, as in :mod:`checkerpose.eval.verdict`.
+
 - **Paired** where both runs scored the same items (the usual case: one dataset, two versions of the
   code; an item is the same in both when its name is and, where the rows hold it, its true pose): the
-  difference of the means over the items in both runs. Errors are compared over the items scored ok in
-  *both* runs (a failed estimate has no error); the failure rate over every item in both runs (an item
-  without an ok row for the combination failed there: its detection may have given no row at all).
+  difference of the means over the items in both runs that the detector saw in both. Errors are compared
+  over the items scored ok in *both* runs (a failed estimate has no error); the failure rate over every
+  such item (an item without an ok row for the combination failed there: its detection may have given a
+  detection row only).
 - **Unpaired** where the runs have no item in common (different datasets): the difference of each run's
-  mean over its own ok rows (errors) or items (failure rate), and a note saying so.
+  mean over its own ok rows (errors) or its universe (failure rate), and a note saying so.
 
 The interval comes from the bootstrap of the *items* (the experimental unit). Each of ``resamples``
-resamples draws n items with replacement from the n of the universe (paired: the items in both runs, each
-bringing its baseline and its candidate rows together; unpaired: each run's items, each run on its own),
-and a comparison's mean on it is its mean over the drawn items it compares (Σ count·value / Σ count). For a
-metric over every item these are the resamples of :func:`scipy.stats.bootstrap` with ``paired=True``
-(unpaired: ``paired=False``). The interval is their *expanded* percentile interval (Hesterberg 2015): the
-percentiles at the tail that makes the interval as wide as the t-interval's √(n/(n−1)) · t_{n−1}, so that a
-suite of few items is not flagged more often than the confidence says (the plain percentile interval flags
-10–15 % of no-change comparisons of 5 to 10 items at 95 %, the expanded one 5–7 %, as the t-interval does);
-at hundreds of items the two are the same.
-All comparisons share the resamples (one resampled dataset per resample), computed as count matrices times
+resamples draws n items with replacement from the n of the universe (paired: each item bringing its
+baseline and its candidate rows together; unpaired: each run's universe on its own), and a comparison's
+mean on it is its mean over the drawn items it compares (Σ count·value / Σ count). For a metric over every
+item these are the resamples of :func:`scipy.stats.bootstrap` with ``paired=True`` (unpaired:
+``paired=False``). The interval is their *expanded* percentile interval (Hesterberg 2015,
+:mod:`checkerpose.eval.bootstrap`, the reports' one rule): the percentiles at the tail that makes the
+interval as wide as the t-interval's √(n/(n−1)) · t_{n−1}, so that a suite of few items is not flagged more
+often than the confidence says (the plain percentile interval flags 10–15 % of no-change comparisons of 5 to
+10 items at 95 %, the expanded one 5–7 %, as the t-interval does); at hundreds of items the two are the same.
+Below the items a sign test needs (6 at 95 %) an error's interval is the same rule's t form,
+Δ ± √(n/(n−1)) · t_{n−1} · SE (SE: the bootstrap's), since percentiles never reach beyond the most extreme
+item (at 3 items the percentile interval excludes 0 whenever all three differences have one sign: a quarter
+of the comparisons without any change).
+The comparisons over the same universe share the resamples, and a universe's resamples come from the seed
+alone, so an interval does not depend on what else is compared. They are computed as count matrices times
 value matrices: the cost grows with resamples × items, not rows (two runs of 100 000 rows, 20 combinations
 of 5000 items, compare in under a second; one combination of 100 000 items in about 4 s).
 
-A change is *significant* when its interval excludes 0 (``correction="none"``, the default), or, with
-``correction="holm"``, by Holm's step-down over all the comparisons at the family-wise level
-1 − ``confidence`` (p-values from the bootstrap standard error, normal approximation). Without a correction,
-of m comparisons with no real change about (1 − ``confidence``) · m are flagged by chance; the headline says
-how many that is.
+A change is *significant* (``correction="none"``, the default) when
+
+- an error's interval excludes 0; its p-value follows the same rule (the smallest 1 − confidence whose
+  expanded interval excludes 0, read from the bootstrap distribution: :func:`_bootstrap_p`, or the t form's
+  :func:`_t_p`);
+- a failure rate's exact test gives p ≤ 1 − ``confidence`` (paired: McNemar's exact test, the binomial test
+  of the items failing in one run only; unpaired: Fisher's exact test); a rate of few items is too coarse
+  for its bootstrap interval to decide (2 items failing in the candidate only: the interval has no spread,
+  McNemar's p = 0.5). The interval is still the bootstrap's.
+
+With ``correction="holm"``, Holm's step-down over those p-values at the family-wise level 1 − ``confidence``,
+rejecting only changes significant without it: Holm never flags more than the uncorrected rule. Without a
+correction, of m comparisons with no real change about (1 − ``confidence``) · m are flagged by chance; the
+headline says how many that is.
 
 Degenerate comparisons give no interval and a note, never NaN and never an exception: no item with a value
-in both runs, a single item, or no spread (the same difference on every item: then a non-zero difference on
-two or more items is a change, not noise, and is significant; a zero one is no change).
+in both runs, a single item, or no spread. Without spread (the same difference on every item) a zero
+difference is no change; a non-zero one is tested exactly: paired, n items all of one sign have the sign
+test's p = 2 · 0.5ⁿ, significant at 95 % from 6 items (0.031; 5 items: 0.0625); unpaired (every value the
+same within each run), p = 2 / C(n_b + n_c, n_b), the chance of so complete a separation.
 
 :func:`comparison_section` reads the baseline file and returns what the report's partial
 ``_comparison.html.j2`` renders: the headline sentences, a figure and the table's rows.
@@ -48,6 +68,7 @@ from pathlib import Path
 
 import numpy as np
 
+from checkerpose.eval.bootstrap import expanded_percentiles
 from checkerpose.eval.figures import PALETTE, literal, new_figure, svg, svg_context
 from checkerpose.eval.report_files import read_table
 from checkerpose.eval.results import POSE_COLUMNS, read_results
@@ -55,6 +76,7 @@ from checkerpose.eval.results import POSE_COLUMNS, read_results
 __all__ = [
     "CORRECTIONS",
     "METRICS",
+    "TESTS",
     "Change",
     "Comparison",
     "compare_results",
@@ -81,6 +103,14 @@ METRICS: dict[str, Metric] = {
 }
 #: The ways of deciding significance (module docstring).
 CORRECTIONS = ("none", "holm")
+#: What decides a change's significance without a correction (:attr:`Change.test`), in words.
+TESTS = {
+    "interval": "the bootstrap interval (p by its rule)",
+    "mcnemar": "McNemar's exact test",
+    "fisher": "Fisher's exact test",
+    "sign": "the sign test (no spread)",
+    "separation": "the exact test of a complete separation (no spread)",
+}
 #: Bootstrap resamples × items held in memory at once.
 _BATCH_ELEMENTS = 4_000_000
 #: The figure draws at most this many combinations (the largest changes).
@@ -113,11 +143,15 @@ class Change:
     direction : str
         ``"worse"`` or ``"better"`` for a significant change, ``"same"`` otherwise.
     p_value : float or None
-        Two-sided, from the bootstrap standard error (normal approximation); None without an interval.
+        Two-sided: an error's from its bootstrap distribution by the interval rule, or without spread the
+        exact sign test's; a failure rate's from its exact test (module docstring). None where there is no
+        test (nothing compared, identical runs, too few resamples with a value).
     relative : float or None
         ``delta / baseline`` (None where the baseline is 0 or missing).
     note : str
         Why there is no interval ("" where there is one).
+    test : str
+        What gave ``p_value`` and decides ``significant`` (:data:`TESTS`), "" without a test.
     """
 
     detector: str
@@ -137,6 +171,7 @@ class Change:
     p_value: float | None = None
     relative: float | None = None
     note: str = ""
+    test: str = ""
 
     @property
     def key(self) -> tuple[str, str, str]:
@@ -177,8 +212,8 @@ class Comparison:
 
     @property
     def tested(self) -> int:
-        """Comparisons with an interval: those that could be flagged by chance."""
-        return sum(1 for c in self.changes if c.low is not None)
+        """Comparisons with a test (a p-value): those that could be flagged by chance."""
+        return sum(1 for c in self.changes if c.p_value is not None)
 
 
 # ----------------------------------------------------------------------------------------------- the runs
@@ -187,6 +222,7 @@ class Comparison:
 @dataclass
 class _Run:
     items: set[str]
+    detector_items: dict[str, set[str]]  # detector → the items it has any row of (a detection that gave nothing too)
     combos: dict[tuple[str, str, str], dict[str, dict]]  # (detector, estimator, subset) → item → row
     corners: dict[str, dict[str, float]]  # detector → item → corner RMS (px)
     run_ids: set[str]
@@ -195,12 +231,14 @@ class _Run:
 
 def _index(rows: list[dict]) -> _Run:
     items: set[str] = set()
+    detector_items: dict[str, set[str]] = defaultdict(set)
     combos: dict[tuple[str, str, str], dict[str, dict]] = defaultdict(dict)
     corners: dict[str, dict[str, float]] = defaultdict(dict)
     run_ids: set[str] = set()
     truths: dict[str, tuple[float, ...]] = {}
     for row in rows:
         items.add(row["item"])
+        detector_items[row["detector"]].add(row["item"])
         if row["item"] not in truths:
             pose = tuple(row.get(column) for column in POSE_COLUMNS["true"])
             if None not in pose:
@@ -210,7 +248,7 @@ def _index(rows: list[dict]) -> _Run:
             combos[(row["detector"], row["estimator"], row["subset"])][row["item"]] = row
         if row.get("corner_rms_px") is not None:
             corners[row["detector"]].setdefault(row["item"], float(row["corner_rms_px"]))
-    return _Run(items, dict(combos), dict(corners), run_ids, truths)
+    return _Run(items, dict(detector_items), dict(combos), dict(corners), run_ids, truths)
 
 
 def _common_items(base: _Run, cand: _Run) -> tuple[list[str], list[str]]:
@@ -230,14 +268,15 @@ def _common_items(base: _Run, cand: _Run) -> tuple[list[str], list[str]]:
 class _Samples:
     """One metric of one combination in both runs, each run's values on its resampled items (its universe).
 
-    Paired, both universes are the items in both runs (sorted) and the masks equal; unpaired, each universe
-    is its run's items. ``baseline`` and ``candidate`` hold the values (0 where the mask is False: not
-    compared, e.g. an estimate not ok in both runs).
+    A universe is the items of the combination's detector (:func:`_universes`): paired, both are those in
+    both runs (sorted) and the masks equal; unpaired, each is its run's. ``baseline`` and ``candidate`` hold
+    the values (0 where the mask is False: not compared, e.g. an estimate not ok in both runs).
     """
 
     key: tuple[str, str, str]
     metric: str
     paired: bool
+    universes: tuple[tuple[str, ...], tuple[str, ...]]  # the baseline's and the candidate's items
     baseline: np.ndarray
     candidate: np.ndarray
     baseline_mask: np.ndarray
@@ -266,15 +305,15 @@ def _vector(values: list[float | None]) -> tuple[np.ndarray, np.ndarray]:
     return np.array([0.0 if v is None else v for v in values], dtype=np.float64), mask
 
 
-def _metric_values(metric: str, rows: dict[str, dict], universe: list[str]) -> list[float | None]:
+def _metric_values(metric: str, rows: dict[str, dict], universe: tuple[str, ...]) -> list[float | None]:
     """One run's values of ``metric`` (not ``corner_rms_px``) on the items of ``universe``."""
     column = METRICS[metric].column
-    if column is None:  # the failure rate: every item, a missing row failed
+    if column is None:  # the failure rate: every item the detector saw, one without an estimate failed
         return [_failed(rows.get(item)) for item in universe]
     return [_error(rows.get(item), column) for item in universe]
 
 
-def _samples(key, metric, base_values, cand_values, paired: bool) -> _Samples:
+def _samples(key, metric, base_values, cand_values, paired: bool, universes) -> _Samples:
     baseline, baseline_mask = _vector(base_values)
     candidate, candidate_mask = _vector(cand_values)
     own = tuple(
@@ -283,25 +322,35 @@ def _samples(key, metric, base_values, cand_values, paired: bool) -> _Samples:
     if paired:  # compared where both runs have a value
         baseline_mask = candidate_mask = baseline_mask & candidate_mask
         baseline, candidate = baseline * baseline_mask, candidate * candidate_mask
-    return _Samples(key, metric, paired, baseline, candidate, baseline_mask, candidate_mask, own)
+    return _Samples(key, metric, paired, universes, baseline, candidate, baseline_mask, candidate_mask, own)
+
+
+def _universes(base: _Run, cand: _Run, common: list[str], detector: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The items a comparison of ``detector``'s results is over, in each run: those it has any row of (an item
+    it never saw is not its failure); paired, those of ``common`` it has a row of in both runs."""
+    seen_b, seen_c = base.detector_items.get(detector, set()), cand.detector_items.get(detector, set())
+    if common:
+        both = tuple(item for item in common if item in seen_b and item in seen_c)
+        return both, both
+    return tuple(sorted(seen_b)), tuple(sorted(seen_c))
 
 
 def _all_samples(base: _Run, cand: _Run, common: list[str]) -> list[_Samples]:
     """Every comparison of the combinations and detectors of both runs: paired over ``common`` if any."""
     paired = bool(common)
-    base_universe = common if paired else sorted(base.items)
-    cand_universe = common if paired else sorted(cand.items)
     samples = []
     for key in sorted(base.combos.keys() & cand.combos.keys()):
+        universes = _universes(base, cand, common, key[0])
         for metric in METRICS:
             if metric != "corner_rms_px":
-                base_values = _metric_values(metric, base.combos[key], base_universe)
-                cand_values = _metric_values(metric, cand.combos[key], cand_universe)
-                samples.append(_samples(key, metric, base_values, cand_values, paired))
+                base_values = _metric_values(metric, base.combos[key], universes[0])
+                cand_values = _metric_values(metric, cand.combos[key], universes[1])
+                samples.append(_samples(key, metric, base_values, cand_values, paired, universes))
     for detector in sorted(base.corners.keys() & cand.corners.keys()):
-        base_values = [base.corners[detector].get(item) for item in base_universe]
-        cand_values = [cand.corners[detector].get(item) for item in cand_universe]
-        samples.append(_samples((detector, "", ""), "corner_rms_px", base_values, cand_values, paired))
+        universes = _universes(base, cand, common, detector)
+        base_values = [base.corners[detector].get(item) for item in universes[0]]
+        cand_values = [cand.corners[detector].get(item) for item in universes[1]]
+        samples.append(_samples((detector, "", ""), "corner_rms_px", base_values, cand_values, paired, universes))
     return samples
 
 
@@ -341,45 +390,122 @@ def _resampled_means(values: np.ndarray, masks: np.ndarray, rng: np.random.Gener
 
 def _bootstrap_deltas(samples: list[_Samples], seed: int, resamples: int) -> np.ndarray:
     """The bootstrap distribution of every sample's delta, shape (resamples, len(samples)) (NaN where a
-    resample drew none of its compared items). All are paired (one universe, the items resampled with both
-    runs' values) or all unpaired (each run's universe resampled on its own)."""
-    base_rng, cand_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
-    masks_b = np.stack([s.baseline_mask for s in samples], axis=1).astype(np.float64)
-    if samples[0].paired:
-        differences = np.stack([s.candidate - s.baseline for s in samples], axis=1)
-        return _resampled_means(differences, masks_b, base_rng, resamples)
-    masks_c = np.stack([s.candidate_mask for s in samples], axis=1).astype(np.float64)
-    baseline = _resampled_means(np.stack([s.baseline for s in samples], axis=1), masks_b, base_rng, resamples)
-    candidate = _resampled_means(np.stack([s.candidate for s in samples], axis=1), masks_c, cand_rng, resamples)
-    return candidate - baseline
-
-
-def _expanded_tail(confidence: float, n: int) -> float:
-    """The tail probability of the *expanded* percentile interval (Hesterberg 2015, "What teachers should know
-    about the bootstrap", §5.1) for a mean of ``n`` items: the bootstrap's percentiles at the normal tail
-    matching √(n/(n−1)) · t_{n−1}, which undoes the plain percentile interval's narrowness at small n (at 8
-    items with normal noise it flags ~11 % of no-change comparisons at 95 %; expanded, ~5–7 %)."""
-    from scipy import stats
-
-    alpha = 1 - confidence
-    z = math.sqrt(n / (n - 1)) * float(stats.t.ppf(1 - alpha / 2, n - 1))
-    return float(stats.norm.sf(z))
+    resample drew none of its compared items). All are paired (each universe resampled with both runs' values)
+    or all unpaired (each run's universe resampled on its own). Samples over the same universes share their
+    resamples, and every universe's come from ``seed`` alone: the same n items drawn whatever else is compared."""
+    out = np.empty((resamples, len(samples)))
+    groups: dict[tuple, list[int]] = defaultdict(list)
+    for column, s in enumerate(samples):
+        groups[s.universes].append(column)
+    for columns in groups.values():
+        group = [samples[c] for c in columns]
+        base_rng, cand_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
+        masks_b = np.stack([s.baseline_mask for s in group], axis=1).astype(np.float64)
+        if group[0].paired:
+            differences = np.stack([s.candidate - s.baseline for s in group], axis=1)
+            out[:, columns] = _resampled_means(differences, masks_b, base_rng, resamples)
+            continue
+        masks_c = np.stack([s.candidate_mask for s in group], axis=1).astype(np.float64)
+        baseline = _resampled_means(np.stack([s.baseline for s in group], axis=1), masks_b, base_rng, resamples)
+        candidate = _resampled_means(np.stack([s.candidate for s in group], axis=1), masks_c, cand_rng, resamples)
+        out[:, columns] = candidate - baseline
+    return out
 
 
 def _interval(distribution: np.ndarray, confidence: float, n: int) -> tuple[float, float, float] | None:
-    """The expanded percentile interval (:func:`_expanded_tail`, ``n`` items) and the standard error of one
-    bootstrap distribution; None where more than a tenth of the resamples drew none of the compared items."""
+    """The expanded percentile interval (:func:`checkerpose.eval.bootstrap.expanded_percentiles`, ``n`` items)
+    and the standard error of one bootstrap distribution; None where more than a tenth of the resamples drew
+    none of the compared items."""
     finite = distribution[np.isfinite(distribution)]
     if len(finite) < 0.9 * len(distribution):
         return None
-    tail = _expanded_tail(confidence, n) * 100
-    low, high = np.percentile(finite, [tail, 100 - tail])
+    low, high = np.percentile(finite, expanded_percentiles(n, confidence))
     return float(low), float(high), float(np.std(finite, ddof=1))
 
 
-def _p_value(delta: float, standard_error: float) -> float:
-    """Two-sided p-value of ``delta`` from its standard error (normal approximation)."""
-    return math.erfc(abs(delta) / standard_error / math.sqrt(2))
+def _t_interval(delta: float, distribution: np.ndarray, confidence: float, n: int) -> tuple[float, float, float] | None:
+    """The expanded interval in its t form, for fewer items than a sign test needs (:func:`_fewest_of_one_sign`):
+    ``delta`` ± √(n/(n−1)) · t_{n−1} · SE, SE the bootstrap distribution's standard deviation (the t-interval
+    of the mean, since the bootstrap's SE is the plug-in s/√n). The percentiles cannot give it: they never
+    reach beyond the most extreme item, so at 3 items the percentile interval excludes 0 whenever all three
+    differences have one sign (a quarter of the comparisons without any change). None as :func:`_interval`."""
+    from scipy import stats
+
+    finite = distribution[np.isfinite(distribution)]
+    if len(finite) < 0.9 * len(distribution):
+        return None
+    error = float(np.std(finite, ddof=1))
+    half = math.sqrt(n / (n - 1)) * float(stats.t.ppf(1 - (1 - confidence) / 2, n - 1)) * error
+    return delta - half, delta + half, error
+
+
+def _t_p(delta: float, error: float, n: int) -> float:
+    """Two-sided p-value of :func:`_t_interval`'s rule: the smallest 1 − confidence whose interval excludes 0."""
+    return _p_of_z(abs(delta) / error, n)
+
+
+def _p_of_z(z: float, n: int) -> float:
+    """The 1 − confidence whose expanded interval of ``n`` items reaches just to ``z`` standard errors:
+    2 · T_{n−1}(−z / √(n/(n−1)))."""
+    from scipy import stats
+
+    return min(1.0, 2.0 * float(stats.t.sf(z / math.sqrt(n / (n - 1)), n - 1)))
+
+
+#: Resamples beyond 0 below which a bootstrap distribution's tail at 0 is read from its normal approximation.
+_RESOLVED_TAIL = 10
+
+
+def _bootstrap_p(distribution: np.ndarray, n: int) -> float:
+    """Two-sided p-value of a change by the interval rule: the smallest 1 − confidence whose expanded
+    percentile interval (``n`` items) excludes 0.
+
+    That interval excludes 0 when its tail, Φ(−√(n/(n−1)) · t_{n−1, 1−α/2}), exceeds q, the fraction of the
+    resamples at or beyond 0 (on the side of 0 nearer to it); so p = 2 · T_{n−1}(−Φ⁻¹(1 − q) / √(n/(n−1))).
+    Where fewer than :data:`_RESOLVED_TAIL` resamples lie at or beyond 0, q is below what the resamples
+    resolve: Φ⁻¹(1 − q) is then read from the distribution's normal approximation (its mean over its standard
+    deviation), never nearer 0 than :data:`_RESOLVED_TAIL` resamples would put it.
+    """
+    from scipy import stats
+
+    finite = distribution[np.isfinite(distribution)]
+    beyond = int(min(np.sum(finite <= 0), np.sum(finite >= 0)))
+    if beyond >= _RESOLVED_TAIL:
+        z = float(stats.norm.isf(beyond / len(finite)))
+    else:
+        spread = float(np.std(finite, ddof=1))
+        normal = abs(float(np.mean(finite))) / spread if spread > 0 else math.inf
+        z = max(normal, float(stats.norm.isf(_RESOLVED_TAIL / len(finite))))
+    return _p_of_z(z, n)
+
+
+def _failure_p(s: _Samples) -> float:
+    """Two-sided exact p-value of a failure rate's change: paired, McNemar's exact test (the binomial test at
+    1/2 of the items failing in the candidate only among those failing in one run only); unpaired, Fisher's
+    exact test of the 2 × 2 table run × (failed, ok). 1 where no item fails in one run only (paired)."""
+    from scipy import stats
+
+    b, c = s.compared("baseline") > 0.5, s.compared("candidate") > 0.5
+    if s.paired:
+        worse, better = int(np.sum(c & ~b)), int(np.sum(b & ~c))
+        return float(stats.binomtest(worse, worse + better, 0.5).pvalue) if worse + better else 1.0
+    table = [[int(c.sum()), int((~c).sum())], [int(b.sum()), int((~b).sum())]]
+    return float(stats.fisher_exact(table).pvalue)
+
+
+def _no_spread_p(s: _Samples) -> float:
+    """Two-sided exact p-value of a non-zero difference without spread. Paired, n items all of one sign: the
+    sign test's 2 · 0.5ⁿ. Unpaired, every candidate value beyond every baseline value: the chance of so
+    complete a separation when the runs do not differ (the exact Mann–Whitney test), 2 / C(n_b + n_c, n_b)."""
+    n_b, n_c = len(s.compared("baseline")), len(s.compared("candidate"))
+    if s.paired:
+        return min(1.0, 2.0 * 0.5**n_b)
+    return min(1.0, 2.0 / math.comb(n_b + n_c, n_b))
+
+
+def _fewest_of_one_sign(alpha: float) -> int:
+    """The fewest items all of one sign that a sign test finds significant at ``alpha`` (6 at 0.05)."""
+    return max(1, math.ceil(math.log2(2.0 / alpha)))
 
 
 def _holm(p_values: list[float], alpha: float) -> list[bool]:
@@ -394,6 +520,17 @@ def _holm(p_values: list[float], alpha: float) -> list[bool]:
     return rejected
 
 
+def _holm_flags(changes: list[Change], alpha: float) -> list[bool]:
+    """Each change's significance by Holm's step-down over every change with a p-value. Only a change
+    significant without the correction can be rejected: the others enter with p = 1 (raising p-values only
+    takes rejections away, so the family-wise level holds), which keeps Holm's flags a subset of the
+    uncorrected ones even where the interval's percentiles and its p-value disagree by interpolation."""
+    tested = [i for i, change in enumerate(changes) if change.p_value is not None]
+    p_values = [changes[i].p_value if changes[i].significant else 1.0 for i in tested]
+    flags = dict(zip(tested, _holm(p_values, alpha)))
+    return [flags.get(i, False) for i in range(len(changes))]
+
+
 def _constant(values: np.ndarray, *scales: np.ndarray) -> bool:
     """Whether ``values`` are all the same up to rounding (1e-12 of the largest magnitude in ``scales``)."""
     scale = max(float(np.max(np.abs(x))) for x in scales)
@@ -401,7 +538,8 @@ def _constant(values: np.ndarray, *scales: np.ndarray) -> bool:
 
 
 def _degenerate(s: _Samples) -> tuple[str, bool] | None:
-    """Why ``s`` has no interval and whether a non-zero difference is still a change; None if it has one."""
+    """Why ``s`` has no interval and whether it has no spread (a non-zero difference then is tested
+    exactly); None if it has one."""
     b, c = s.compared("baseline"), s.compared("candidate")
     if not len(b) or not len(c):
         reason = "no item with a value in both runs" if s.paired else "no value in one of the runs"
@@ -440,8 +578,8 @@ def compare_results(
     baseline_rows, candidate_rows : list of dict
         Rows as :func:`checkerpose.eval.results.read_results` returns them.
     seed : int
-        Of the bootstrap's resamples, which all comparisons share: an interval depends on the seed and on
-        its items' values, not on what else is compared.
+        Of the bootstrap's resamples, which the comparisons over the same items share: an interval depends
+        on the seed and on its own items' values, not on what else is compared.
     resamples : int
         Bootstrap resamples (≥ 100).
     confidence : float
@@ -474,18 +612,26 @@ def compare_results(
     problems = [_degenerate(s) for s in samples]
     bootstrapped = [index for index, problem in enumerate(problems) if problem is None]
     intervals: dict[int, tuple[float, float, float] | None] = {}
+    p_values: dict[int, float] = {}
     if bootstrapped:  # one bootstrap of the items for all: each comparison's columns of the same resamples
         distributions = _bootstrap_deltas([samples[i] for i in bootstrapped], seed, int(resamples))
         for column, index in enumerate(bootstrapped):
             s = samples[index]
             n = min(len(s.compared("baseline")), len(s.compared("candidate")))
-            intervals[index] = _interval(distributions[:, column], confidence, n)
-    changes = [_change(s, problems[i], intervals.get(i)) for i, s in enumerate(samples)]
+            distribution = distributions[:, column]
+            if s.metric != "failure_rate" and n < _fewest_of_one_sign(1 - confidence):
+                delta = float(np.mean(s.compared("candidate")) - np.mean(s.compared("baseline")))
+                intervals[index] = _t_interval(delta, distribution, confidence, n)
+                if intervals[index] is not None and intervals[index][2] > 0:
+                    p_values[index] = _t_p(delta, intervals[index][2], n)
+                continue
+            intervals[index] = _interval(distribution, confidence, n)
+            if intervals[index] is not None and s.metric != "failure_rate":
+                p_values[index] = _bootstrap_p(distribution, n)
+    alpha = 1 - confidence
+    changes = [_change(s, problems[i], intervals.get(i), p_values.get(i), alpha) for i, s in enumerate(samples)]
     if correction == "holm":
-        tested = [i for i, change in enumerate(changes) if change.p_value is not None]
-        rejected = _holm([changes[i].p_value for i in tested], 1 - confidence)
-        flags = dict(zip(tested, rejected))
-        changes = [_replace(change, significant=flags.get(i, False)) for i, change in enumerate(changes)]
+        changes = [_replace(c, significant=flag) for c, flag in zip(changes, _holm_flags(changes, alpha))]
     order = {metric: k for k, metric in enumerate(METRICS)}
     changes = sorted(
         (_replace(change, direction=_direction(change)) for change in changes),
@@ -499,31 +645,54 @@ def compare_results(
     return _replace(comparison, sentences=tuple(_sentences(comparison)))
 
 
-def _change(s: _Samples, problem: tuple[str, bool] | None, interval: tuple[float, float, float] | None) -> Change:
-    """The :class:`Change` of one comparison, its significance without a correction."""
+def _change(
+    s: _Samples,
+    problem: tuple[str, bool] | None,
+    interval: tuple[float, float, float] | None,
+    bootstrap_p: float | None,
+    alpha: float,
+) -> Change:
+    """The :class:`Change` of one comparison, its significance without a correction: an error's where its
+    interval excludes 0 (``bootstrap_p``, :func:`_bootstrap_p`, agrees) or, without spread, by an exact test
+    (:func:`_no_spread_p`); a failure rate's by its exact test (:func:`_failure_p`), whatever its interval."""
     compared_b, compared_c = s.compared("baseline"), s.compared("candidate")
     b = _finite(np.mean(compared_b)) if len(compared_b) else None
     c = _finite(np.mean(compared_c)) if len(compared_c) else None
     delta = None if b is None or c is None else c - b
     if delta is None:  # nothing compared: each run's own mean, where it has one
         b, c = s.own
+    failure = s.metric == "failure_rate"
     low = high = p_value = None
     note, significant = "", False
     if problem is not None:
-        note, still_a_change = problem
-        if still_a_change and delta == 0:
+        note, no_spread = problem
+        if no_spread and delta == 0:
             note = "identical in both runs"
-        elif still_a_change and delta:
-            significant, p_value = True, 0.0  # the same non-zero difference on every item: a change
+        elif no_spread and delta:
+            p_value = _failure_p(s) if failure else _no_spread_p(s)
+            note = f"{note}; {_exact_words(s, p_value, alpha)}"
+        elif failure and delta is not None:
+            p_value = _failure_p(s)
     elif interval is None:
-        note = "too few items compared for an interval (most resamples draw none of them)"
+        note = "too few items compared for an interval (more than a tenth of the resamples draw none of them)"
+        p_value = _failure_p(s) if failure else None
+    elif interval[2] > 0:
+        low, high, _ = interval
+        p_value = _failure_p(s) if failure else bootstrap_p
+        significant = not (low <= 0 <= high)
     else:
-        low, high, error = interval
-        if error > 0:
-            significant, p_value = not (low <= 0 <= high), _p_value(delta, error)
-        else:
-            low = high = None
-            note = "no spread in the bootstrap"
+        note = "no spread in the bootstrap"
+        p_value = _failure_p(s) if failure else None
+    if failure or (problem is not None and p_value is not None):  # decided by an exact test
+        significant = p_value is not None and p_value <= alpha
+    if p_value is None:
+        test = ""
+    elif failure:
+        test = "mcnemar" if s.paired else "fisher"
+    elif problem is not None:
+        test = "sign" if s.paired else "separation"
+    else:
+        test = "interval"
     return Change(
         *s.key,
         s.metric,
@@ -540,7 +709,24 @@ def _change(s: _Samples, problem: tuple[str, bool] | None, interval: tuple[float
         p_value=p_value,
         relative=delta / b if delta is not None and b else None,
         note=note,
+        test=test,
     )
+
+
+def _exact_words(s: _Samples, p_value: float, alpha: float) -> str:
+    """The exact test of a comparison without an interval, in words (for its note)."""
+    n_b, n_c = len(s.compared("baseline")), len(s.compared("candidate"))
+    if s.metric == "failure_rate":
+        test = "McNemar's exact test" if s.paired else "Fisher's exact test"
+        return f"{test}: p = {p_value:.2g}" + ("" if p_value <= alpha else ", not significant")
+    if s.paired:
+        text = f"a sign test of {n_b} items of one sign: p = 2 · 0.5^{n_b} = {p_value:.2g}"
+        fewest = _fewest_of_one_sign(alpha)
+        if p_value > alpha:
+            text += f", not significant (at {_percent(1 - alpha)} it takes {fewest} or more items of one sign)"
+        return text
+    text = f"an exact test of every candidate value beyond every baseline value: p = 2 / C({n_b + n_c}, {n_b})"
+    return text + f" = {p_value:.2g}" + ("" if p_value <= alpha else ", not significant")
 
 
 def _replace(instance, **changes):
@@ -579,6 +765,14 @@ def _item_notes(base: _Run, cand: _Run, common: list[str], differ: list[str]) ->
                 f"{only_b} item(s) only in the baseline and {only_c} only in the candidate are not compared; the "
                 f"comparison is paired over the {len(common)} items in both."
             )
+        for detector in sorted(base.detector_items.keys() & cand.detector_items.keys()):
+            seen_b, seen_c = base.detector_items[detector], cand.detector_items[detector]
+            once = sum(1 for item in common if (item in seen_b) != (item in seen_c))
+            if once:
+                notes.append(
+                    f"{once} item(s) in both runs have rows of the detector {detector} in one run only: not "
+                    f"compared for it."
+                )
     if not base.items:
         notes.append("The baseline has no result rows.")
     if not cand.items:
@@ -662,7 +856,7 @@ def _sentences(comparison: Comparison) -> list[str]:
             )
         elif tested:
             chance = (
-                f"; with no real change about {_percent(1 - confidence)} of the {tested} with an interval "
+                f"; with no real change about {_percent(1 - confidence)} of the {tested} with a test "
                 f"(≈ {(1 - confidence) * tested:.1f}) would be flagged by chance"
             )
         else:
@@ -675,13 +869,13 @@ def _sentences(comparison: Comparison) -> list[str]:
             )
         elif tested:
             sentences.append(
-                f"No significant change in {scope} (every {_percent(confidence)} interval of candidate − baseline "
-                f"contains 0){chance}."
+                f"No significant change in {scope} (no error's {_percent(confidence)} interval of candidate − "
+                f"baseline excludes 0, no exact test gives p ≤ {1 - confidence:.2g}){chance}."
             )
         elif all(c.delta == 0 for c in changes):
             sentences.append(f"No change in {scope}: the two runs' values are identical.")
         else:
-            sentences.append(f"No significant change in {scope}; none has an interval (see the notes).")
+            sentences.append(f"No significant change in {scope}; none has an interval or a test (see the notes).")
     if worse:
         sentences.append("Largest worse: " + _describe(max(worse, key=_size), confidence) + ".")
     if better:
@@ -768,6 +962,8 @@ def _cells(change: Change) -> dict:
         "candidate": _number(change.candidate, change.metric),
         "delta": _number(change.delta, change.metric, True),
         "ci": ci,
+        "p": "—" if change.p_value is None else f"{change.p_value:.2g}",
+        "test": TESTS.get(change.test, "no test"),
         "n": n,
         "css": change.direction if change.direction != "same" else "",
         "symbol": _SYMBOLS[change.direction],
@@ -781,12 +977,14 @@ def _cells(change: Change) -> dict:
             "high": _raw(change.high),
             "significant": "true" if change.significant else "false",
             "direction": change.direction,
+            "p": _raw(change.p_value),
         },
         "sort": {  # the numbers the report's table sorting reads (a cell's data-sort)
             "baseline": _raw(change.baseline),
             "candidate": _raw(change.candidate),
             "delta": _raw(change.delta),
             "ci": _raw(change.low),
+            "p": _raw(change.p_value),
             "n": str(change.n_baseline),
         },
     }
@@ -803,15 +1001,29 @@ def _meaning(comparison: Comparison) -> str:
         f"over the items both runs scored (errors over the items ok in both), unpaired where the runs share no "
         f"item. Lower is better for every metric: ▲ worse, ▼ better. "
     )
+    rule = (
+        f"Without a correction, an error's change is significant when its interval excludes 0; a failure rate's "
+        f"when an exact test gives p ≤ {alpha:.2g} (paired: McNemar's, on the items failing in one run only; "
+        f"unpaired: Fisher's), whatever its interval; and a difference without spread (the same on every item, "
+        f"no interval) when a sign test does: {_fewest_of_one_sign(alpha)} or more items of one sign. "
+    )
     if comparison.correction == "holm":
-        return text + (
-            f"A change is significant by Holm's step-down over all {comparison.tested} comparisons (family-wise "
-            f"error below {_percent(1 - comparison.confidence)}); an interval may exclude 0 without being flagged."
+        return (
+            text
+            + rule
+            + (
+                f"Here a change is significant by Holm's step-down over the p-values of all {tested} comparisons with "
+                f"a test (family-wise error below {_percent(alpha)}), and only where it is without the correction: an "
+                f"interval may exclude 0 without being flagged."
+            )
         )
-    return text + (
-        f"A change is significant when its interval excludes 0. With {tested} comparisons with an interval and no "
-        f"real change, about {_percent(alpha)} of them (≈ {alpha * tested:.1f}) would be flagged by chance: a lone "
-        f"small flag may be noise."
+    return (
+        text
+        + rule
+        + (
+            f"With {tested} comparisons with a test and no real change, about {_percent(alpha)} of them "
+            f"(≈ {alpha * tested:.1f}) would be flagged by chance: a lone small flag may be noise."
+        )
     )
 
 

@@ -1,6 +1,8 @@
 """The report's baseline-vs-candidate comparison (checkerpose.eval.compare and its partial): deltas and
 intervals against independent references (numpy's means, scipy's t and Welch intervals, scipy's bootstrap),
-the chance rate of false flags, degenerate data, bad baseline files and hostile names.
+p-values and exact tests (scipy's ttest_rel and fisher_exact, hand-derived binomial and sign-test values),
+the chance rate of false flags, Holm against the uncorrected rule, each detector's own items, degenerate
+data, bad baseline files and hostile names.
 
 Rows are synthetic (the true change is known); nothing is rendered but the partial.
 """
@@ -284,6 +286,138 @@ def test_a_failure_rate_increase_is_detected_with_missing_rows_counted_as_failur
     assert failure.paired == 500
 
 
+def failing(n: int, failed_base: list[int], failed_cand: list[int], **names) -> tuple[list[dict], list[dict]]:
+    """Two runs of ``n`` paired items (δθ 0.1° where ok), the listed items failed in each."""
+    ok_base, ok_cand = np.ones(n, dtype=bool), np.ones(n, dtype=bool)
+    ok_base[failed_base], ok_cand[failed_cand] = False, False
+    rot = np.full(n, 0.1)
+    return make_rows(rot, ok=ok_base, **names), make_rows(rot, ok=ok_cand, **names)
+
+
+@pytest.mark.parametrize(
+    "n, failed_in_candidate, p_value",
+    [(2, [0, 1], 0.5), (3, [1, 2], 0.5), (5, [0, 1, 2, 3, 4], 0.0625), (6, [0, 1, 2, 3, 4, 5], 0.03125)],
+)
+def test_a_paired_failure_rate_is_decided_by_mcnemars_exact_test(n, failed_in_candidate, p_value):
+    """Items failing in the candidate only, none in the baseline only: McNemar's exact p is the binomial test's
+    2 · 0.5^k for k discordant items all one way (hand-derived): significant from 6 items at 95 %, not at 2
+    (the reviewer's case: 3 items ok in the baseline, 2 of them failed in the candidate, is p = 0.5), with or
+    without Holm's correction."""
+    base, cand = failing(n, [], failed_in_candidate)
+    for correction in ("none", "holm"):
+        failure = change(compare_results(base, cand, correction=correction), "failure_rate")
+        assert failure.p_value == pytest.approx(p_value, abs=1e-12)
+        assert failure.significant == (p_value <= 0.05)
+        assert failure.direction == ("worse" if p_value <= 0.05 else "same")
+        assert failure.delta == pytest.approx(len(failed_in_candidate) / n, abs=1e-12)
+
+
+def test_mcnemars_test_counts_only_the_items_failing_in_one_run(tmp_path):
+    """30 items: 8 fail in the candidate only, 1 in the baseline only, 2 in both: p = 2 · (C(9,8) + C(9,9)) / 2⁹
+    = 20/512 (hand-derived), significant although its bootstrap interval is read as usual; the table's row
+    shows the p-value and names the test."""
+    base, cand = failing(30, [0, 1, 2], [1, 2, *range(10, 18)])
+    failure = change(compare_results(base, cand), "failure_rate")
+    assert failure.p_value == pytest.approx(20 / 512, abs=1e-12) and failure.test == "mcnemar"
+    assert failure.significant and failure.direction == "worse"
+    assert failure.low is not None and failure.delta == pytest.approx(7 / 30, abs=1e-12)
+    write_results(base, tmp_path / "baseline.csv")
+    rows = _Rows()
+    rows.feed(render(comparison_section(tmp_path / "baseline.csv", cand, "candidate.csv")))
+    attributes, cells = next(row for row in rows.rows if row[0]["data-metric"] == "failure_rate")
+    assert float(attributes["data-p"]) == pytest.approx(20 / 512, abs=1e-12) and cells[9] == "0.039"
+    assert attributes["class"] == "worse" and cells[0] == "▲"
+
+
+def test_an_unpaired_failure_rate_is_decided_by_fishers_exact_test():
+    """Disjoint items: 2 of 20 failed in the baseline, 9 of 20 in the candidate: p is scipy's fisher_exact of
+    the 2 × 2 table (≈ 0.03), and its hypergeometric sum by hand agrees."""
+    base = make_rows(np.full(20, 0.1), items=[f"a{k}" for k in range(20)], ok=np.arange(20) >= 2)
+    cand = make_rows(np.full(20, 0.1), items=[f"b{k}" for k in range(20)], ok=np.arange(20) >= 9)
+    failure = change(compare_results(base, cand), "failure_rate")
+    reference = stats.fisher_exact([[9, 11], [2, 18]]).pvalue
+    tables = [math.comb(20, k) * math.comb(20, 11 - k) / math.comb(40, 11) for k in range(12)]
+    by_hand = sum(t for t in tables if t <= tables[9] * (1 + 1e-9))
+    assert failure.p_value == pytest.approx(reference, rel=1e-12) == pytest.approx(by_hand, rel=1e-9)
+    assert failure.paired == 0 and failure.significant == (reference <= 0.05) and reference < 0.05
+
+
+@pytest.mark.parametrize("n, significant", [(2, False), (5, False), (6, True)])
+def test_the_same_tiny_shift_on_every_item_needs_six_items_of_one_sign(n, significant):
+    """+1e-6° on every item, no spread: no interval; the sign test's p = 2 · 0.5ⁿ (0.5 at 2 items, 0.0625 at
+    5, 0.031 at 6) decides, and the note says so."""
+    rot = np.random.default_rng(18).gamma(2.0, 0.05, n)
+    rot_change = change(compare_results(make_rows(rot), make_rows(rot + 1e-6)), "mean_rot_err_deg")
+    assert rot_change.low is None and rot_change.high is None
+    assert rot_change.p_value == pytest.approx(2 * 0.5**n, abs=1e-15)
+    assert rot_change.significant == significant and rot_change.direction == ("worse" if significant else "same")
+    assert f"sign test of {n} items" in rot_change.note
+    assert ("not significant" in rot_change.note) == (not significant)
+
+
+def test_unpaired_values_without_spread_are_decided_by_their_complete_separation():
+    """Every baseline value 0.1°, every candidate value 0.2°, disjoint items: p = 2 / C(n_b + n_c, n_b),
+    the exact Mann–Whitney p of a complete separation (hand-derived): 2/70 at 4 + 4, 2/20 at 3 + 3."""
+    for n, p_value in ((4, 2 / 70), (3, 2 / 20)):
+        base = make_rows(np.full(n, 0.1), items=[f"a{k}" for k in range(n)])
+        cand = make_rows(np.full(n, 0.2), items=[f"b{k}" for k in range(n)])
+        rot_change = change(compare_results(base, cand), "mean_rot_err_deg")
+        assert rot_change.p_value == pytest.approx(p_value, abs=1e-15) and rot_change.low is None
+        assert rot_change.significant == (p_value <= 0.05)
+
+
+def test_with_three_items_no_true_change_is_flagged_about_five_percent():
+    """400 combinations of 3 paired items, normal noise: the interval's t form flags about 5 % (inside the
+    binomial band); the percentiles would flag every comparison whose three differences share a sign, 25 %."""
+    assert flagged_in_band(compare_results(*no_change_runs(400, 3, seed=19), seed=3))
+
+
+def test_holm_never_flags_more_than_the_uncorrected_rule():
+    """On constructed comparisons of 2 to 12 items, with failures, shifts and comparisons without spread
+    (among them the reviewer's case): every change Holm flags is flagged without the correction, and the
+    uncorrected p-value of an error is at most 1 − confidence exactly where its interval excludes 0."""
+    base, cand = failing(3, [], [1, 2])  # the reviewer's case
+    assert not change(compare_results(base, cand, correction="holm"), "failure_rate").significant
+    holm_flags = 0
+    for seed in range(40):
+        rng = np.random.default_rng(100 + seed)
+        base, cand = [], []
+        for k in range(3):
+            n = int(rng.integers(2, 13))
+            rot = rng.gamma(2.0, 0.05, n)
+            shift = rng.choice([0.0, 0.01, 0.05])
+            noise = rng.choice([0.0, 0.005, 0.02])
+            ok_base, ok_cand = rng.random(n) > 0.1, rng.random(n) > rng.choice([0.1, 0.6])
+            base += make_rows(rot, ok=ok_base, estimator=f"e{k}")
+            cand += make_rows(rot + shift + rng.normal(0, noise, n), ok=ok_cand, estimator=f"e{k}")
+        plain = compare_results(base, cand, seed=seed)
+        holm = compare_results(base, cand, seed=seed, correction="holm")
+        flagged = {(c.key, c.metric) for c in plain.changes if c.significant}
+        assert {(c.key, c.metric) for c in holm.changes if c.significant} <= flagged
+        holm_flags += sum(c.significant for c in holm.changes)
+        for c in plain.changes:
+            if c.low is not None and c.metric != "failure_rate":
+                assert (c.p_value <= 0.05) == (not c.low <= 0 <= c.high), c
+    assert holm_flags > 0  # the subset is not empty: the check can fail
+
+
+def test_an_errors_p_value_is_the_paired_t_tests_at_many_items():
+    """400 paired items, mean difference set to give a t-test p ≈ 0.1: the bootstrap's p (the fraction of
+    resamples beyond 0, by the interval rule) is scipy's ttest_rel p within 4 of its Monte Carlo standard
+    errors (relative √((1 − q)/(q · R)) for a tail q ≈ p/2 of R = 2000 resamples)."""
+    for seed in range(3):
+        rng = np.random.default_rng(200 + seed)
+        base = rng.gamma(2.0, 0.05, 400)
+        difference = rng.normal(0, 0.02, 400)
+        difference += 1.645 * difference.std(ddof=1) / 20 - difference.mean()
+        rot_change = change(
+            compare_results(make_rows(base), make_rows(base + difference), seed=seed), "mean_rot_err_deg"
+        )
+        reference = stats.ttest_rel(base + difference, base).pvalue
+        q = reference / 2
+        assert abs(rot_change.p_value / reference - 1) < 4 * math.sqrt((1 - q) / (q * 2000))
+
+
 # ----------------------------------------------------------------------------------------------- degenerate
 
 
@@ -305,13 +439,42 @@ def test_degenerate_data_gives_no_interval_a_note_and_no_nan(base, cand, why):
         assert any(why in note for note in comparison.notes)
     if why == "no item with a value":  # nothing compared: the baseline's own mean is still shown
         assert rot.baseline == pytest.approx(0.1) and rot.candidate is None and rot.delta is None
-    if why == "same difference":  # +0.1° on every item: a change, not noise
-        assert rot.significant and rot.direction == "worse" and rot.delta == pytest.approx(0.1, abs=1e-12)
+    if why == "same difference":  # +0.1° on each of 3 items: the sign test's 2 · 0.5³, no evidence at 95 %
+        assert not rot.significant and rot.direction == "same" and rot.delta == pytest.approx(0.1, abs=1e-12)
+        assert rot.p_value == 0.25
 
 
 def test_empty_runs_are_no_error():
     comparison = compare_results([], [])
     assert comparison.changes == () and comparison.sentences
+
+
+def test_a_detectors_failure_rate_counts_only_the_items_it_saw():
+    """Detector d ran on 10 items and never failed; detector e also ran on 3 more items. d's failure rate is
+    0 % in both runs over its 10 items (not 3/13), and its δθ interval is the one of d compared alone."""
+    rng = np.random.default_rng(20)
+    rot = rng.gamma(2.0, 0.05, 13)
+    names = [f"{k:06d}" for k in range(13)]
+    base_d, cand_d = make_rows(rot[:10], detector="d"), make_rows(rot[:10] + rng.normal(0, 0.01, 10), detector="d")
+    base_e, cand_e = make_rows(rot, items=names, detector="e"), make_rows(rot + 0.01, items=names, detector="e")
+    comparison = compare_results(base_d + base_e, cand_d + cand_e, seed=6)
+    failure = change(comparison, "failure_rate", ("d", "perspective", "all"))
+    assert (failure.baseline, failure.candidate, failure.paired) == (0.0, 0.0, 10)
+    alone = change(compare_results(base_d, cand_d, seed=6), "mean_rot_err_deg", ("d", "perspective", "all"))
+    beside = change(comparison, "mean_rot_err_deg", ("d", "perspective", "all"))
+    assert (beside.low, beside.high, beside.paired) == (alone.low, alone.high, 10)
+
+
+def test_an_item_a_detector_saw_in_one_run_only_is_not_compared_for_it_and_noted():
+    rot = np.random.default_rng(21).gamma(2.0, 0.05, 12)
+    names = [f"{k:06d}" for k in range(12)]
+    base = make_rows(rot, items=names) + make_rows(rot, items=names, detector="e")
+    cand = make_rows(rot[:10], items=names[:10]) + make_rows(rot, items=names, detector="e")
+    comparison = compare_results(base, cand)
+    assert change(comparison, "failure_rate").paired == 10 and change(comparison, "failure_rate").candidate == 0.0
+    assert any(
+        "2 item(s) in both runs have rows of the detector classic in one run only" in n for n in comparison.notes
+    )
 
 
 # ----------------------------------------------------------------------------------------------- the files
@@ -427,6 +590,8 @@ def test_two_100000_row_runs_compare_in_seconds():
 
 
 def test_the_same_seed_gives_the_same_intervals_whatever_else_is_compared():
+    """Beside another estimator of the same detector, and beside another detector run on 30 more items (in
+    both runs): the interval is the one of the combination compared alone."""
     rng = np.random.default_rng(16)
     rot = rng.gamma(2.0, 0.05, 100)
     base, cand = make_rows(rot), make_rows(rot + rng.normal(0, 0.01, 100))
@@ -434,6 +599,15 @@ def test_the_same_seed_gives_the_same_intervals_whatever_else_is_compared():
     others = make_rows(rot, estimator="church"), make_rows(rot * 1.1, estimator="church")
     beside = change(compare_results(base + others[0], cand + others[1], seed=4), "mean_rot_err_deg")
     assert (alone.low, alone.high) == (beside.low, beside.high)
+    wider = rng.gamma(2.0, 0.05, 130)
+    more_items = [f"{k:06d}" for k in range(130)]
+    detector = (
+        make_rows(wider, items=more_items, detector="sb"),
+        make_rows(wider * 1.2, items=more_items, detector="sb"),
+    )
+    beside = compare_results(base + detector[0], cand + detector[1], seed=4)
+    assert (change(beside, "mean_rot_err_deg").low, change(beside, "mean_rot_err_deg").high) == (alone.low, alone.high)
+    assert change(beside, "mean_rot_err_deg", ("sb", "perspective", "all")).paired == 130
     reseeded = change(compare_results(base, cand, seed=5), "mean_rot_err_deg")
     assert reseeded.low != alone.low and reseeded.delta == alone.delta
 
