@@ -1061,7 +1061,7 @@ class UsageFailure(click.ClickException):
     "--html",
     "html_path",
     "Write a self-contained HTML comparison report: the verdict, every check with its tolerance and the "
-    "baseline's run-to-run spread, the worst items' thumbnails (also on an error).",
+    "baseline's seed-to-seed spread, the worst items' thumbnails (also on an error).",
 )
 @_file_option(
     "--summary",
@@ -1071,7 +1071,7 @@ class UsageFailure(click.ClickException):
 @click.option(
     "--update-baseline",
     is_flag=True,
-    help="Rewrite the baseline with this run's figures and their run-to-run spread (the suite rendered at its "
+    help="Rewrite the baseline with this run's figures and their seed-to-seed spread (the suite rendered at its "
     "spread_seeds seeds, default 3).",
 )
 @_workers_option
@@ -1106,15 +1106,18 @@ def regress(
     """CI gate: render a fixed suite, run the pipeline, fail (exit 1) on any metric worse than the baseline.
 
     A metric fails only when it is worse than baseline · (1 + rtol) + atol + k · spread (the baseline's
-    run-to-run spread over the suite's seeds; an entry naming none of them: 3 spreads); an improvement is
-    reported.
+    seed-to-seed spread: how much another draw of the suite's items moves the metric, measured over the
+    suite's seeds; an entry naming none of them: 3 spreads); an improvement is reported. A spread-only
+    tolerance against a spread of 0 is an exact check (warned).
     Exit 0: no regression; 1: a regression; 2: an error — a usage error (unknown suite, malformed or
     foreign baseline, malformed suite, a plugin that cannot be imported) or a broken plugin (it raised,
     returned the wrong type or overran the per-call timeout, or ended its worker process), never counted as a
     regression; 130: interrupted (Ctrl-C). With --junit, every exit but 0 and 1 writes a JUnit file whose
     testcases carry <error>; a file at --junit that checkerpose did not write is never replaced (exit 2).
-    --html and --summary are written on every exit, an error saying what failed; a file at --html that
-    checkerpose did not write is never replaced (exit 2), and --summary appends.
+    --html and --summary are each written on every exit where their path is safe, an error saying what
+    failed (a refused one does not stop the other); a file at --html that checkerpose did not write is never
+    replaced (exit 2), an earlier report there reads "in progress" while the gate measures, and --summary
+    appends.
     """
     import warnings
 
@@ -1239,6 +1242,9 @@ def regress(
         unusable_baseline = ""  # why the old baseline cannot be compared with (said once it is replaced)
         if not update_baseline:
             baseline = load_baseline(baseline_file, loaded)
+            exact = gate.exact_by_zero_spread_warning(gate.exact_by_zero_spread(baseline, loaded))
+            if exact:
+                click.echo(f"warning: {exact}", err=True)
         elif Path(baseline_file).exists():
             read_baseline_document(baseline_file)  # never overwrite a file that is not a baseline
             try:
@@ -1280,10 +1286,13 @@ def regress(
         click.echo(f"baseline {baseline_file} rewritten for {described}:")
         for line in format_baseline_changes(measured, baseline["metrics"] if baseline else None):
             click.echo(line)
-        click.echo(f"run-to-run spread (sample standard deviation over {loaded.spread_seeds} seeds):")
+        click.echo(f"seed-to-seed spread (sample standard deviation over {loaded.spread_seeds} seeds):")
         for scenario, values in spread.items():
             click.echo(f"  {scenario:<16} " + ", ".join(f"{m} {v:.3g}" for m, v in values.items()))
         baseline = read_baseline_document(baseline_file)
+        exact = gate.exact_by_zero_spread_warning(gate.exact_by_zero_spread(baseline, loaded))
+        if exact:
+            click.echo(f"warning: {exact}", err=True)
         rewritten = compare(measured, baseline, loaded)
         write_reports(gate_report.GateOutcome(loaded.name, "rewritten", rewritten, evidence=evidence))
         return

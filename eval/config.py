@@ -972,13 +972,20 @@ class Tolerance:
     atol : float
         The absolute term, in the metric's unit.
     spread : float
-        The multiple ``k`` of the baseline's run-to-run spread σ (the metric's sample standard deviation over
-        the seeds the baseline was measured at).
+        The multiple ``k`` of the baseline's seed-to-seed spread σ (the metric's sample standard deviation over
+        the seeds the baseline was measured at: how much another draw of the suite's items moves it). A spread
+        of 0 makes a spread-only tolerance (:attr:`spread_only`) an exact check.
     """
 
     rtol: float = 0.0
     atol: float = 0.0
     spread: float = 0.0
+
+    @property
+    def spread_only(self) -> bool:
+        """A multiple of the spread and no rtol or atol: against a recorded spread of 0 its margin is 0 — an
+        exact check, where any increase regresses."""
+        return bool(self.spread) and not self.rtol and not self.atol
 
     def margin(self, baseline: float, sigma: float | None) -> float:
         """``baseline · rtol + atol + spread · σ``, in the metric's unit.

@@ -2,7 +2,7 @@
 summary (``regress --summary``, fit for ``$GITHUB_STEP_SUMMARY`` and a GitLab artefact or MR note).
 
 Both say the verdict first (passed, N regressions, an error, or a baseline rewritten), then each scenario ×
-metric: baseline, candidate, the limit and its terms (rtol, atol, a multiple of the baseline's run-to-run
+metric: baseline, candidate, the limit and its terms (rtol, atol, a multiple of the baseline's seed-to-seed
 spread), the spread and the verdict. The HTML adds the worst items' thumbnails of each scenario (largest
 attitude error δθ, true and detected corners, from the suite's cached renders) and the provenance. Every
 name is escaped (a plugin's name may be anything); the HTML loads nothing (CSP ``default-src 'none'``).
@@ -20,6 +20,7 @@ from checkerpose.io import Argument, atomic_path
 
 __all__ = [
     "HTML_GENERATOR",
+    "SPREAD_SENTENCE",
     "GateOutcome",
     "check_html_path",
     "check_summary_path",
@@ -40,6 +41,15 @@ WORST_ITEMS = 3
 THUMBNAIL_SIDE = 240
 #: Verdicts in the order the summary lists them: what needs attention first.
 _ORDER = {"error": 0, "regressed": 1, "improved": 2, "pass": 3}
+
+#: What the spread is and what a multiple of it means, in both reports.
+SPREAD_SENTENCE = (
+    "Spread: the seed-to-seed spread σ, the sample standard deviation of the metric over the suite rendered at "
+    "the baseline's seeds — how much another draw of the suite's items moves it (the candidate is scored on the "
+    "same renders: σ is not run-to-run noise). k · σ is a chosen effect size: a change larger than k times what "
+    "another draw of the suite's items would give; with 3 seeds σ itself is uncertain by about a factor of 2. "
+    "“exact (spread 0)”: a tolerance of spreads only, against a spread of 0 — any increase regresses."
+)
 
 _HTML = Argument("html", words="the HTML report")
 _SUMMARY = Argument("summary", words="the Markdown summary")
@@ -175,6 +185,12 @@ def number(value: float | None) -> str:
     return f"{value:.4g}"
 
 
+def limit_cell(check: Check) -> str:
+    """The limit as both reports write it, ``(exact: spread 0)`` after it where a spread-only tolerance meets a
+    recorded spread of 0."""
+    return number(check.limit) + (" (exact: spread 0)" if check.exact_by_zero_spread else "")
+
+
 def _ordered(checks: list[Check]) -> list[Check]:
     return sorted(checks, key=lambda c: _ORDER.get(c.status, len(_ORDER)))
 
@@ -224,15 +240,12 @@ def markdown_summary(outcome: GateOutcome) -> str:
                 _md_code(c.metric),
                 number(c.baseline),
                 number(c.value),
-                number(c.limit),
+                limit_cell(c),
                 spread,
             )
             lines.append(f"| {' | '.join(cells)} | {verdict} |")
         lines.append("")
-        lines.append(
-            "limit = baseline · (1 + rtol) + atol + k · spread; spread: the sample standard deviation of the "
-            "metric over the baseline's seeds."
-        )
+        lines.append(f"limit = baseline · (1 + rtol) + atol + k · spread. {SPREAD_SENTENCE}")
         lines.append("")
     return "\n".join(lines) + "\n"
 
@@ -290,7 +303,7 @@ def _check_cells(check: Check) -> dict:
         "rtol": f"{t.rtol:g}",
         "atol": f"{t.atol:g}",
         "k": f"{t.spread:g}",
-        "limit": number(check.limit),
+        "limit": limit_cell(check),
         "spread": "unknown" if check.spread is None else number(check.spread),
         "seeds": str(check.seeds) if check.seeds else "—",
         "status": check.status,
@@ -338,6 +351,7 @@ def render_html(outcome: GateOutcome, provenance: dict[str, str] | None = None) 
         scenarios=scenarios,
         regressed_by_scenario=_regressed_by_scenario(outcome.checks),
         provenance=versions() if provenance is None else provenance,
+        spread_sentence=SPREAD_SENTENCE,
         has_thumbs=bool(outcome.evidence),
     )
 

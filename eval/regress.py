@@ -14,12 +14,22 @@ The baseline (:data:`BASELINE_SCHEMA`) records the hash of the suite's
 ``[dataset]`` (``suite_sha256``) and, for each scenario with a dataset of its
 own, that dataset's hash (``scenario_sha256``: scenario → SHA-256); a baseline
 whose hashes are not the suite's is refused. It records each metric at the
-suite's own seeds (``metrics``), and its run-to-run spread: the sample standard
+suite's own seeds (``metrics``), and its seed-to-seed spread: the sample standard
 deviation of the metric over the suite rendered at ``spread_seeds`` seeds
 (:func:`measure_spread`; ``spread``, ``spread_seeds``). A tolerance may be a
 multiple ``k`` of that spread (a suite's ``{ spread = k }``, and by default); a
 baseline of schema ``checkerpose.baseline/1`` has no spread: it is refused where
 a tolerance is a multiple of it, and otherwise its checks say it is unknown.
+
+The spread is seed-to-seed, not run-to-run noise: the candidate is scored on the
+baseline's own renders, so an unchanged pipeline compares equal; σ says how much
+the metric moves with another draw of the suite's few items. A tolerance of
+``k · σ`` is a chosen effect size — a change larger than ``k`` times what
+another draw of the items would give — and from 3 seeds (2 degrees of freedom)
+σ itself is uncertain by about a factor of 2 (95 %: 0.16 σ to 1.9 σ). A
+spread-only tolerance against a recorded spread of 0 (naturally, a failure rate
+of 0 at every seed) is an exact check: loaded, said in the check's text and
+warned of (:func:`exact_by_zero_spread`).
 
 A broken plugin is an error, never a regression: a detector, estimator or image
 pipeline (the user's ISP, :mod:`checkerpose.eval.pipeline`) that raises, returns
@@ -74,6 +84,8 @@ __all__ = [
     "check_baseline_values",
     "check_junit_path",
     "compare",
+    "exact_by_zero_spread",
+    "exact_by_zero_spread_warning",
     "load_baseline",
     "measure",
     "measure_spread",
@@ -84,7 +96,7 @@ __all__ = [
 ]
 
 BASELINE_SCHEMA = "checkerpose.baseline/2"
-#: The schema of baselines written before the run-to-run spread was recorded: still read, without a spread.
+#: The schema of baselines written before the seed-to-seed spread was recorded: still read, without a spread.
 BASELINE_SCHEMA_1 = "checkerpose.baseline/1"
 #: Characters XML 1.0 cannot hold (even escaped).
 _NOT_XML = re.compile("[^\t\n\r\u0020-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")
@@ -225,7 +237,7 @@ def load_baseline(path: Path | str, suite: SuiteConfig) -> dict:
 
 
 def _refuse_unknown_spread(baseline: dict, suite: SuiteConfig, named: str) -> None:
-    """Refuse (:class:`RegressError`) a baseline without a run-to-run spread (:data:`BASELINE_SCHEMA_1`) for a
+    """Refuse (:class:`RegressError`) a baseline without a seed-to-seed spread (:data:`BASELINE_SCHEMA_1`) for a
     suite where some tolerance is a multiple of it: that term would silently count 0 (a metric of
     ``{ spread = k }`` would have to equal its baseline exactly). ``named``: the baseline, for the message."""
     if baseline.get("schema") != BASELINE_SCHEMA_1 and "spread" in baseline:
@@ -238,7 +250,7 @@ def _refuse_unknown_spread(baseline: dict, suite: SuiteConfig, named: str) -> No
     ]
     if multiples:
         raise RegressError(
-            f"{named} records no run-to-run spread (schema {BASELINE_SCHEMA_1}), and the suite's tolerances of "
+            f"{named} records no seed-to-seed spread (schema {BASELINE_SCHEMA_1}), and the suite's tolerances of "
             f"{', '.join(multiples[:6])}{' …' * (len(multiples) > 6)} are multiples of it: update the baseline with ",
             _UPDATE_BASELINE,
             " so that it records the spread, or give those metrics rtol and atol instead of spread",
@@ -267,11 +279,35 @@ def _check_spread(path: Path, document: dict, scenario: str, suite: SuiteConfig)
 
 
 def baseline_spread(baseline: dict, scenario: str, metric: str) -> tuple[float | None, int]:
-    """The run-to-run spread of ``scenario``'s ``metric`` a loaded baseline records and how many seeds it was
+    """The seed-to-seed spread of ``scenario``'s ``metric`` a loaded baseline records and how many seeds it was
     measured at; ``(None, 0)`` for a baseline without one (:data:`BASELINE_SCHEMA_1`)."""
     if baseline.get("schema") == BASELINE_SCHEMA_1 or "spread" not in baseline:
         return None, 0
     return float(baseline["spread"][scenario][metric]), len(baseline["spread_seeds"][scenario])
+
+
+def exact_by_zero_spread(baseline: dict, suite: SuiteConfig) -> list[str]:
+    """``"scenario metric"`` for each check whose tolerance is a multiple of the spread only while the baseline
+    records a spread of 0 for it: its limit is the baseline itself (any increase regresses). Such a baseline is
+    loaded — an exact check never passes a change — and the caller warns."""
+    found = []
+    for scenario, _ in suite.scenarios:
+        for metric, tolerance in suite.tolerances_of(scenario).items():
+            spread, _ = baseline_spread(baseline, scenario, metric)
+            if tolerance.spread_only and spread == 0:
+                found.append(f"{scenario} {metric}")
+    return found
+
+
+def exact_by_zero_spread_warning(cases: list[str]) -> str:
+    """The warning for :func:`exact_by_zero_spread`'s cases ("" for none)."""
+    if not cases:
+        return ""
+    shown = ", ".join(cases[:6]) + " …" * (len(cases) > 6)
+    return (
+        f"the baseline's seed-to-seed spread is 0 for {shown}, whose tolerance is a multiple of the spread only: "
+        "each is an exact check (any increase regresses); give it an atol (or rtol) for a margin"
+    )
 
 
 def cache_folder(suite: SuiteConfig, dataset: DatasetConfig | None = None) -> Path:
@@ -502,7 +538,7 @@ def measure_spread(
     seeds: int,
     **options,
 ) -> tuple[dict[str, dict[str, float]], dict[str, list[int]]]:
-    """The run-to-run spread of every metric: the suite measured (:func:`measure`) at each of its datasets'
+    """The seed-to-seed spread of every metric: the suite measured (:func:`measure`) at each of its datasets'
     other ``seeds - 1`` spread seeds (:func:`~checkerpose.eval.config.seeds_for_spread`), and ``own``, its
     measurement at its own seeds.
 
@@ -593,7 +629,7 @@ class Check:
     tolerance : Tolerance
         The tolerance the limit is made of.
     spread : float or None
-        The baseline's run-to-run spread (sample standard deviation over its seeds); None: unknown (a
+        The baseline's seed-to-seed spread (sample standard deviation over its seeds); None: unknown (a
         baseline of schema ``checkerpose.baseline/1``).
     seeds : int
         How many seeds the spread was measured at (0: unknown).
@@ -610,19 +646,27 @@ class Check:
     seeds: int = 0
 
     @property
+    def exact_by_zero_spread(self) -> bool:
+        """A spread-only tolerance (:attr:`~checkerpose.eval.config.Tolerance.spread_only`) against a recorded
+        spread of 0: an exact check."""
+        return self.tolerance.spread_only and self.spread == 0
+
+    @property
     def tolerance_text(self) -> str:
-        """The limit's terms, e.g. ``rtol 0.1, atol 0.002, 3 × spread`` (``exact`` where all are 0)."""
+        """The limit's terms, e.g. ``rtol 0.1, atol 0.002, 3 × spread`` (``exact`` where all are 0; ``3 × spread
+        = exact (spread 0)`` where a spread-only tolerance meets a recorded spread of 0)."""
         t = self.tolerance
         terms = [f"rtol {t.rtol:g}"] * bool(t.rtol) + [f"atol {t.atol:g}"] * bool(t.atol)
         terms += [f"{t.spread:g} × spread"] * bool(t.spread)
-        return ", ".join(terms) or "exact"
+        text = ", ".join(terms) or "exact"
+        return f"{text} = exact (spread 0)" if self.exact_by_zero_spread else text
 
     @property
     def spread_text(self) -> str:
-        """The baseline's run-to-run spread, or why it is unknown."""
+        """The baseline's seed-to-seed spread, or why it is unknown."""
         if self.spread is None:
-            return f"run-to-run spread unknown (a {BASELINE_SCHEMA_1} baseline records none)"
-        return f"run-to-run spread {self.spread:.3g} over {self.seeds} seeds"
+            return f"seed-to-seed spread unknown (a {BASELINE_SCHEMA_1} baseline records none)"
+        return f"seed-to-seed spread {self.spread:.3g} over {self.seeds} seeds"
 
     @property
     def text(self) -> str:

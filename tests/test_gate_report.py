@@ -1,4 +1,4 @@
-"""The gate's run-to-run spread, its tolerances, and its reports for people: regress --html and --summary.
+"""The gate's seed-to-seed spread, its tolerances, and its reports for people: regress --html and --summary.
 
 One tiny suite (tests/_gate_suite.py: 2 items of 160 × 120) is rendered at its 3 seeds once for the module;
 its baseline is made once with --update-baseline, and one candidate run (the 0.3 px biased detector) writes
@@ -115,7 +115,7 @@ def test_the_spread_is_the_sample_std_of_the_metrics_of_each_seeds_own_renders(m
             spread = made.baseline["spread"][scenario][metric]
             assert spread == pytest.approx(np.std(values, ddof=1), rel=1e-9, abs=1e-15), (scenario, metric)
     assert made.baseline["spread"]["all"]["mean_rot_err_deg"] > 0  # the seeds' poses differ: a spread to measure
-    assert "run-to-run spread (sample standard deviation over 3 seeds):" in made.update
+    assert "seed-to-seed spread (sample standard deviation over 3 seeds):" in made.update
 
 
 def test_each_check_states_its_limit_of_rtol_atol_and_a_multiple_of_the_spread(made):
@@ -132,7 +132,7 @@ def test_each_check_states_its_limit_of_rtol_atol_and_a_multiple_of_the_spread(m
             text = texts[(f"spread.{scenario}", metric)]
             limit = float(re.search(r"\(limit ([\d.e+-]+):", text)[1])
             assert limit == pytest.approx(_expected_limit(made.baseline, scenario, metric), rel=1e-5)
-            spread = float(re.search(r"run-to-run spread ([\d.e+-]+) over 3 seeds", text)[1])
+            spread = float(re.search(r"seed-to-seed spread ([\d.e+-]+) over 3 seeds", text)[1])
             assert spread == pytest.approx(made.baseline["spread"][scenario][metric], rel=2e-3, abs=1e-12)
     assert "3 × spread" in texts[("spread.all", "mean_rot_err_deg")]
     assert "atol 0.002, 2 × spread" in texts[("spread.all", "corner_rms_px")]
@@ -180,7 +180,7 @@ def test_a_version_1_baseline_with_explicit_margins_is_read_and_its_checks_say_t
         rtol, atol, _ = explicit[check.metric]
         assert check.spread is None and check.seeds == 0 and check.status == "pass"
         assert check.limit == pytest.approx(check.baseline * (1 + rtol) + atol, rel=1e-12, abs=1e-15)
-        assert "run-to-run spread unknown (a checkerpose.baseline/1 baseline records none)" in check.text
+        assert "seed-to-seed spread unknown (a checkerpose.baseline/1 baseline records none)" in check.text
     broken = dict(made.baseline, spread={"all": made.baseline["spread"]["all"]})  # a /2 without one scenario's
     (tmp_path / "broken.json").write_text(json.dumps(broken))
     with pytest.raises(gate.RegressError, match="scenario 'four' lacks a spread"):
@@ -196,7 +196,7 @@ def test_a_version_1_baseline_is_refused_where_a_tolerance_is_a_multiple_of_the_
     ):
         with pytest.raises(gate.RegressError) as error:  # never a spread term silently counted 0
             refused()
-        assert "records no run-to-run spread (schema checkerpose.baseline/1)" in str(error.value)
+        assert "records no seed-to-seed spread (schema checkerpose.baseline/1)" in str(error.value)
         assert "all mean_rot_err_deg (3 × spread)" in str(error.value)
         assert "all p95_rot_err_deg" not in str(error.value)  # rtol and atol only: that one could be checked
     result = _regress("--suite", str(made.suite), "--baseline", str(old))
@@ -207,6 +207,34 @@ def test_a_version_1_baseline_is_refused_where_a_tolerance_is_a_multiple_of_the_
     update = _regress("--suite", str(made.suite), "--baseline", str(old), "--update-baseline")  # renders cached
     assert update.exit_code == 0 and "the old baseline was replaced without comparison" in update.output, update.output
     assert json.loads(old.read_text())["spread"] == made.baseline["spread"]
+
+
+def test_a_spread_only_tolerance_against_a_spread_of_0_is_said_to_be_exact_and_warned_of(made, tmp_path):
+    assert all(made.baseline["spread"][s]["failure_rate"] == 0 for s in TINY_SCENARIOS)  # no failure at any seed
+    text = TINY_SUITE.replace("failure_rate = { rtol = 0.0, atol = 0.0 }", "failure_rate = { spread = 3.0 }")
+    suite = tmp_path / "spread.toml"
+    suite.write_text(text, encoding="utf-8")  # the same datasets: the module's cached renders
+    update = _regress("--suite", str(suite), "--update-baseline")
+    assert update.exit_code == 0, update.output
+    warning = "the baseline's seed-to-seed spread is 0 for all failure_rate, four failure_rate, whose tolerance"
+    assert warning in update.output and "give it an atol" in update.output
+    summary = tmp_path / "s.md"
+    result = _regress("--suite", str(suite), "--summary", str(summary), "--junit", str(tmp_path / "j.xml"))
+    assert result.exit_code == 0 and warning in result.output, result.output
+    junit = (tmp_path / "j.xml").read_text(encoding="utf-8")
+    assert junit.count("failure_rate: 0 against baseline 0 (limit 0: 3 × spread = exact (spread 0);") == 2
+    assert junit.count("exact (spread 0)") == 2  # not the metrics with a spread > 0
+    rows = _summary_table(summary.read_text(encoding="utf-8"))
+    assert {row[4] for row in rows if row[1] == "`failure_rate`"} == {"0 (exact: spread 0)"}
+    assert not any("exact" in row[4] for row in rows if row[1] != "`failure_rate`")
+    loaded = load("suite", suite)
+    baseline = json.loads((tmp_path / "spread_baseline.json").read_text())
+    measured = {s: dict(baseline["metrics"][s], failure_rate=1e-12) for s in TINY_SCENARIOS}
+    checks = [c for c in gate.compare(measured, baseline, loaded) if c.metric == "failure_rate"]
+    assert [(c.limit, c.status, c.exact_by_zero_spread) for c in checks] == [(0.0, "regressed", True)] * 2
+    html = gate_report.render_html(gate_report.GateOutcome("spread", "regressed", checks), provenance={})
+    (table,) = [t for t in html_tables(html) if t.section == "checks"]
+    assert {row[7] for row in table.rows} == {"0 (exact: spread 0)"}
 
 
 def test_a_scenarios_own_tolerance_replaces_the_suites_spread_multiple_too():
@@ -269,6 +297,9 @@ def test_the_html_report_has_the_verdict_first_and_every_checks_numbers_in_cells
         assert cells["verdict"] == expected, (scenario, metric)
     verdicts = {(r[0], r[1]): r[-1] for r in table.rows}
     assert verdicts[("all", "corner_rms_px")] == verdicts[("four", "corner_rms_px")] == "regressed"  # 0.3 px
+    note = re.sub(r"\s+", " ", made.html[made.html.index('id="spread-note"') :].split("</p>")[0])
+    for words in ("seed-to-seed spread", "not run-to-run noise", "k · σ is a chosen effect size", "factor of 2"):
+        assert words in note and words in made.summary, words
     assert "content=\"default-src 'none'; img-src data:; style-src 'unsafe-inline'\"" in made.html
     assert "<script" not in made.html and "http://" not in made.html and "https://" not in made.html
     (provenance,) = [t for t in html_tables(made.html) if t.section == "provenance"]

@@ -90,7 +90,7 @@ def test_update_baseline_says_what_changed(tmp_path, tiny_suite):
     assert again.output.splitlines() == [
         f"baseline {baseline} rewritten for plugins_for_tests:biased × perspective:",
         *format_baseline_changes(written["metrics"], before),
-        "run-to-run spread (sample standard deviation over 3 seeds):",
+        "seed-to-seed spread (sample standard deviation over 3 seeds):",
         *(
             f"  {scenario:<16} " + ", ".join(f"{metric} {value:.3g}" for metric, value in spread.items())
             for scenario, spread in written["spread"].items()
