@@ -1238,7 +1238,7 @@ def regress(
         baseline_file = baseline_path or loaded.default_baseline
         refuse_outputs({"the baseline": baseline_file, "the suite file": loaded.path})
         # an earlier run's report must not outlive this one: "in progress" until this run's verdict replaces it
-        write_html(gate_report.GateOutcome(loaded.name, "running"))
+        write_html(gate_report.GateOutcome(loaded.name, "running", methods=methods, baseline_file=str(baseline_file)))
         unusable_baseline = ""  # why the old baseline cannot be compared with (said once it is replaced)
         if not update_baseline:
             baseline = load_baseline(baseline_file, loaded)

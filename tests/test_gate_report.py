@@ -471,6 +471,16 @@ def test_a_refused_summary_still_replaces_an_earlier_passed_html_report(made, tm
     assert made.suite.read_text(encoding="utf-8") == TINY_SUITE  # the suite file untouched
 
 
+def test_an_earlier_html_report_that_cannot_be_replaced_is_said_not_to_be_this_runs(made, tmp_path):
+    html = tmp_path / "g.html"
+    _passed_page(html)
+    before = html.read_bytes()
+    result = _regress("--suite", str(made.suite), "--html", str(html), "--summary", str(html))
+    assert result.exit_code == 2 and f"--html {html} is --summary too" in result.output, result.output
+    assert f"warning: {html} holds an earlier run's report, not this run's" in result.output
+    assert html.read_bytes() == before  # the path is --summary's too: neither written
+
+
 def test_an_html_report_that_cannot_be_written_leaves_no_earlier_verdict(made, tmp_path, monkeypatch):
     html = tmp_path / "g.html"
     _passed_page(html)
