@@ -1,14 +1,18 @@
 """The HTML error report: one self-contained file that opens offline, what it found first.
 
-Its sections, top to bottom (their HTML ids): ``verdict`` (the paragraph and figure of
-:mod:`checkerpose.eval.verdict`: the paper's 4-corner claim per detector with its 95 % interval, the best and
-worst detector × estimator, the failure rate, anything abnormal), ``comparison`` (with a baseline:
+Its sections, top to bottom (their HTML ids): ``verdict`` (:mod:`checkerpose.eval.verdict`: one short
+paragraph — the paper's 4-corner claim, projective over perspective δθ with its 95 % interval and each beside
+the CRLB, in one sentence for the detectors that agree; the best and worst detector × estimator; the failures;
+the groups above 1.5× the bound, counted with the worst few named; the detector bias — its figure beside it,
+and every finding in full under "All findings"), ``comparison`` (with a baseline:
 :mod:`checkerpose.eval.compare`), ``pivot`` (mean δθ per detector × estimator × subset, coloured by
-efficiency, sortable and filterable; the full ``summary`` table collapsed beneath it), ``distributions``,
-``conditions``, ``bias``, ``ambiguity`` (one sentence when no estimate is on the far branch), ``worst`` (the
-gallery), ``items`` (:mod:`checkerpose.eval.report_items`: the worst item of every table row, the gallery's
-and the failed ones, at most :data:`MAX_ITEM_SECTIONS`; the tables and the gallery link to them),
-``impairments`` (sweeps), ``paper`` and ``provenance``.
+efficiency, "all failed" where every estimate of a group failed, sortable and filterable; the full
+``summary`` table collapsed beneath it), ``distributions``, ``conditions``, ``bias`` (each detector's row
+linking to the item of its largest corner residual), ``ambiguity`` (one sentence when no estimate is on the
+far branch; else each group linking to its worst far-branch item), ``worst`` (the gallery: a few failed
+items first, then the largest perspective errors), ``items`` (:mod:`checkerpose.eval.report_items`: the
+worst item of every table row, the gallery's and the failed ones, at most :data:`MAX_ITEM_SECTIONS`; the
+tables and the gallery link to them), ``impairments`` (sweeps), ``paper`` and ``provenance``.
 
 Figures are inline SVG (matplotlib, :mod:`checkerpose.eval.figures`: Okabe–Ito colours, titles that state
 the finding), thumbnails base64 PNG, tables plain HTML; a Content-Security-Policy forbids every external
@@ -49,11 +53,8 @@ from checkerpose.eval.figures import new_figure as _new_figure
 from checkerpose.eval.figures import svg as _svg
 from checkerpose.eval.manifest import MANIFEST_FILE, Manifest, ManifestError, read_manifest
 from checkerpose.eval.report_files import ReportError
-from checkerpose.eval.report_files import grey8 as _grey8
-from checkerpose.eval.report_files import inside as _inside
 from checkerpose.eval.report_files import read_json_file as _read_json
 from checkerpose.eval.report_files import read_table as _read_table
-from checkerpose.eval.report_files import truth_corners as _truth_corners
 from checkerpose.eval.results import (
     RESULT_COLUMNS,
     corners_path,
@@ -90,7 +91,9 @@ __all__ = [
 BIAS_SCALE = 200
 #: A detector's mean bias above this (px) is called out in the bias figure's title.
 BIAS_LIMIT_PX = 0.02
+#: Items in the worst-items gallery, and of them at most this many failed ones first (unless too few others).
 WORST = 4
+WORST_FAILED = 2
 #: Bias arrows drawn per detector at most; more corners are subsampled (the table still uses all).
 MAX_ARROWS = 2000
 #: Seed of that subsample (numpy's default_rng): the same corners are drawn every time.
@@ -291,17 +294,19 @@ def _summary(rows: list[dict]) -> tuple[list[str], list[dict]]:
 
 
 #: The pivot's colour scale: efficiency (mean δθ / mean CRLB) from 1 (the bound) to this, log-spaced; above it
-#: the darkest colour.
+#: the darkest colour, below 1 (an error under the bound, by chance with few items) the lightest.
 PIVOT_TOP_EFFICIENCY = 10.0
 #: Efficiencies shown in the pivot's legend.
 PIVOT_LEGEND = (1.0, 1.5, 2.0, 3.0, 5.0, 10.0)
 _NO_BOUND_COLOUR = "#e8e8e8"
+#: The class of a pivot cell whose rows all failed (hatched, vermillion ink: the template's style).
+ALL_FAILED_CLASS = "all-failed"
 
 
 def _efficiency_colour(efficiency: float | None) -> tuple[str, str]:
     """The cell's background and ink for ``efficiency``: viridis (colour-blind safe, perceptually uniform,
-    reversed: light yellow at the bound, dark purple at :data:`PIVOT_TOP_EFFICIENCY` × it and above) on
-    log10(efficiency); grey where there is no bound. Ink is white on dark cells."""
+    reversed: light yellow at the bound and below it, dark purple at :data:`PIVOT_TOP_EFFICIENCY` × it and
+    above) on log10(efficiency); grey where there is no bound. Ink is white on dark cells."""
     if efficiency is None or not np.isfinite(efficiency):
         return _NO_BOUND_COLOUR, "#222"
     from matplotlib import colormaps
@@ -313,47 +318,60 @@ def _efficiency_colour(efficiency: float | None) -> tuple[str, str]:
     return colour, "#fff" if luminance < 0.45 else "#111"
 
 
+def _pivot_cell(subset: str, s) -> dict:
+    """One pivot cell of the :class:`~checkerpose.eval.results.Summary` ``s`` (None: not run): ``text``,
+    ``sort``, ``style``, ``css`` (:data:`ALL_FAILED_CLASS` where every row failed) and ``title``."""
+    if s is None:
+        return {"text": "", "sort": "", "style": "", "css": "", "title": f"{subset}: not run"}
+    counts = f"n {s.n}; failures {s.failures}"
+    if s.ok == 0:
+        title = f"{subset}: all {s.n} failed, no error to average; {counts}"
+        return {"text": "all failed", "sort": "", "style": "", "css": ALL_FAILED_CLASS, "title": title}
+    if s.mean_rot_err_deg is None:
+        efficiency = "none: no error against the truth (no ground truth?)"
+    elif s.efficiency is None:
+        efficiency = "no bound"
+    elif s.efficiency < 1.0:
+        efficiency = f"{s.efficiency:.2f}× the CRLB (below the bound: coloured as 1×)"
+    else:
+        efficiency = f"{s.efficiency:.2f}× the CRLB"
+    return {
+        "text": _fmt(s.mean_rot_err_deg),
+        "sort": _sort_key(s.mean_rot_err_deg),
+        "style": _style(*_efficiency_colour(s.efficiency)),
+        "css": "",
+        "title": f"{subset}: efficiency {efficiency}; {counts}; p95 {_fmt(s.p95_rot_err_deg)}°",
+    }
+
+
 def _pivot(rows: list[dict]) -> dict:
     """The pivot: one row per detector × estimator, one column per subset; each cell the mean δθ of that
     group coloured by its efficiency (:func:`_efficiency_colour`), its tooltip the efficiency, n, failures
-    and p95; each row's worst item (:func:`_worst_of`)."""
+    and p95, or "all failed" (:func:`_pivot_cell`); each row's worst item (:func:`_worst_of`)."""
     summaries = {(s.detector, s.estimator, s.subset): s for s in summarise(rows)}
     present = {subset for _, _, subset in summaries}
     subsets = [s for s in SUBSETS if s in present] + sorted(present - set(SUBSETS))
     pairs = sorted({(detector, estimator) for detector, estimator, _ in summaries})
     groups = _groups(rows, "detector", "estimator")
-    body = []
-    for detector, estimator in pairs:
-        cells = []
-        for subset in subsets:
-            s = summaries.get((detector, estimator, subset))
-            if s is None:
-                cells.append({"text": "", "sort": "", "style": "", "title": f"{subset}: not run"})
-                continue
-            background, ink = _efficiency_colour(s.efficiency)
-            efficiency = "no bound" if s.efficiency is None else f"{s.efficiency:.2f}× the CRLB"
-            cells.append(
-                {
-                    "text": _fmt(s.mean_rot_err_deg),
-                    "sort": _sort_key(s.mean_rot_err_deg),
-                    "style": _style(background, ink),
-                    "title": f"{subset}: efficiency {efficiency}; n {s.n}; failures {s.failures}; "
-                    f"p95 {_fmt(s.p95_rot_err_deg)}°",
-                }
-            )
-        body.append(
-            {
-                "detector": detector,
-                "estimator": estimator,
-                "cells": cells,
-                "worst": _worst_of(groups[(detector, estimator)]),
-            }
-        )
+    body = [
+        {
+            "detector": detector,
+            "estimator": estimator,
+            "cells": [_pivot_cell(subset, summaries.get((detector, estimator, subset))) for subset in subsets],
+            "worst": _worst_of(groups[(detector, estimator)]),
+        }
+        for detector, estimator in pairs
+    ]
     legend = [
-        {"label": f"{e:g}×" + ("+" if e == PIVOT_TOP_EFFICIENCY else ""), "style": _style(*_efficiency_colour(e))}
+        {
+            "label": "≤ 1×" if e == 1.0 else f"{e:g}×" + ("+" if e == PIVOT_TOP_EFFICIENCY else ""),
+            "style": _style(*_efficiency_colour(e)),
+            "css": "",
+        }
         for e in PIVOT_LEGEND
     ]
-    legend.append({"label": "no bound", "style": _style(*_efficiency_colour(None))})
+    legend.append({"label": "no bound", "style": _style(*_efficiency_colour(None)), "css": ""})
+    legend.append({"label": "all failed", "style": "", "css": ALL_FAILED_CLASS})
     return {"subsets": subsets, "rows": body, "legend": legend}
 
 
@@ -580,15 +598,17 @@ def _bias(corners: dict[str, np.ndarray], width: float, height: float) -> tuple[
 
 
 def _ambiguity(rows: list[dict]) -> dict:
-    """The far-branch rates per detector × estimator × subset (``table``) and one sentence saying what they
-    show (``sentence``); an all-zero table is replaced by the sentence alone (``table`` empty)."""
+    """The far-branch rates per detector × estimator × subset (``table``, each row's ``worst`` the item of its
+    largest far-branch δθ) and one sentence saying what they show (``sentence``); an all-zero table is replaced
+    by the sentence alone (``table`` empty)."""
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for row in rows:
         if row["estimator"] and row["ok"] and row["rot_err_deg"] is not None and row["crlb_rot_deg"]:
             groups[(row["detector"], row["estimator"], row["subset"])].append(row)
     table = []
     for (detector, estimator, subset), group in sorted(groups.items()):
-        flips = sum(1 for r in group if r["rot_err_deg"] > max(1.0, 20 * r["crlb_rot_deg"]))
+        far = [r for r in group if r["rot_err_deg"] > max(1.0, 20 * r["crlb_rot_deg"])]
+        flips = len(far)
         table.append(
             {
                 "detector": detector,
@@ -598,6 +618,7 @@ def _ambiguity(rows: list[dict]) -> dict:
                 "flips": flips,
                 "rate": f"{flips / len(group):.1%}",
                 "share": flips / len(group),
+                "worst": max(far, key=lambda r: (r["rot_err_deg"], r["item"]))["item"] if far else "",
             }
         )
     estimates, flips = sum(a["n"] for a in table), sum(a["flips"] for a in table)
@@ -615,54 +636,41 @@ def _ambiguity(rows: list[dict]) -> dict:
     return {"table": shown, "sentence": sentence, "others": len(table) - len(shown)}
 
 
-def _thumbnails(
-    rows: list[dict], corners: dict[str, np.ndarray] | None, dataset: Path | None
-) -> tuple[list[dict], list[str], str]:
-    """Thumbnails of the worst items, a note for each worst item left out (why), and a hint when none can be."""
-    if dataset is None:
-        return [], [], "No dataset folder was given: thumbnails of the worst items need the generated folder."
+def _gallery_rows(rows: list[dict]) -> list[dict]:
+    """The gallery's rows, one per item, worst first: up to :data:`WORST_FAILED` failed items (a failed
+    detection before a failed estimate, then by item), then the successful perspective estimates on all
+    corners by largest δθ, :data:`WORST` items in all (either kind fills what the other leaves)."""
+    failed: dict[str, dict] = {}
+    for row in sorted((r for r in rows if not r["ok"]), key=lambda r: (bool(r["estimator"]), r["item"])):
+        failed.setdefault(row["item"], row)
     scored = [
         r
         for r in rows
         if r["estimator"] == "perspective" and r["subset"] == "all" and r["ok"] and r["rot_err_deg"] is not None
     ]
-    worst = sorted(scored, key=lambda r: -r["rot_err_deg"])[:WORST]
-    if not worst:
-        return [], [], "No successful perspective estimates with ground truth to show."
-    from checkerpose.eval.items import read_image
-    from checkerpose.eval.report_items import corner_overlay_png
+    largest: dict[str, dict] = {}
+    for row in sorted(scored, key=lambda r: (-r["rot_err_deg"], r["item"])):
+        if row["item"] not in failed:
+            largest.setdefault(row["item"], row)
+    failed_rows, largest_rows = list(failed.values()), list(largest.values())
+    n_failed = min(len(failed_rows), max(WORST_FAILED, WORST - len(largest_rows)))
+    return (failed_rows[:n_failed] + largest_rows)[:WORST]
 
-    thumbs, notes = [], []
-    for row in worst:
-        image_path, why = _inside(dataset, row["image"])
-        truth_path, truth_why = _inside(dataset, f"{row['item']}.json")
-        if image_path is None or truth_path is None:
-            notes.append(f"item {row['item']}: {why or 'ground truth ' + truth_why}")
-            continue
-        try:
-            grey = _grey8(read_image(image_path))
-        except ValueError as error:
-            notes.append(f"item {row['item']}: {error}")
-            continue
-        detected = None
-        if corners is not None:
-            mine = (corners["item"] == row["item"]) & (corners["detector"] == row["detector"])
-            detected = np.column_stack(
-                [corners["u_true"][mine] + corners["du"][mine], corners["v_true"][mine] + corners["dv"][mine]]
-            )
-        truth = _truth_corners(truth_path)  # a broken truth file is the report's error, not a note
-        try:
-            png = corner_overlay_png(grey, truth, detected)
-        except ValueError as error:  # a truth outside its image: not this image's
-            notes.append(f"item {row['item']}: {error}")
-            continue
-        thumbs.append(
-            {
-                "item": row["item"],
-                "png": png,
-                "caption": f"{row['item']} — {row['detector']}: δθ {row['rot_err_deg']:.4f}°",
-            }
-        )
+
+def _thumbnails(
+    rows: list[dict], corners: dict[str, np.ndarray] | None, dataset: Path | None
+) -> tuple[list[dict], list[str], str]:
+    """Thumbnails of the worst items (:func:`_gallery_rows`, drawn by
+    :func:`checkerpose.eval.report_items.item_thumbnails`), a note for each worst item left out (why), and a
+    hint when none can be."""
+    if dataset is None:
+        return [], [], "No dataset folder was given: thumbnails of the worst items need the generated folder."
+    chosen = _gallery_rows(rows)
+    if not chosen:
+        return [], [], "No failed item and no successful perspective estimate with ground truth to show."
+    from checkerpose.eval.report_items import item_thumbnails
+
+    thumbs, notes = item_thumbnails(chosen, corners, dataset, limit=len(chosen))  # a broken truth: the report's error
     return thumbs, notes, ""
 
 
@@ -731,15 +739,66 @@ def _sweeps(paths: Iterable[Path | str]) -> list[dict]:
     return sections
 
 
+def _largest_residuals(corners: dict[str, np.ndarray] | None) -> dict[str, str]:
+    """Per detector, the item of its largest corner residual ‖(du, dv)‖ (the bias table links to it)."""
+    if corners is None:
+        return {}
+    size = np.hypot(corners["du"], corners["dv"])
+    largest = {}
+    for detector in sorted(set(corners["detector"])):
+        mine = np.flatnonzero(corners["detector"] == detector)
+        largest[detector] = str(corners["item"][mine[np.argmax(size[mine])]])
+    return largest
+
+
+def _detector_worst(rows: list[dict], detector: str) -> str:
+    """The worst item of ``detector`` as a detection: one whose detection failed (a row without an estimator
+    not ok) first, else its largest corner RMS against the truth; "" when it has neither."""
+    mine = [r for r in rows if r["detector"] == detector]
+    failed = [r["item"] for r in mine if not r["estimator"] and not r["ok"]]
+    if failed:
+        return min(failed)
+    measured = [r for r in mine if r["corner_rms_px"] is not None]
+    return max(measured, key=lambda r: (r["corner_rms_px"], r["item"]))["item"] if measured else ""
+
+
+def _comparison_items(comparison: dict | None, rows: list[dict]) -> tuple[dict[tuple, str], list[str]]:
+    """The candidate's worst item of each compared (detector, estimator, subset) — a combination's
+    :func:`_worst_of`, a detector's corner RMS its :func:`_detector_worst` — and those of the significant
+    changes (worse, then better) in order; a combination without candidate rows has none."""
+    if comparison is None:
+        return {}, []
+    groups = _groups(rows, "detector", "estimator", "subset")
+    order = {"worse": 0, "better": 1, "same": 2}
+    worst: dict[tuple, str] = {}
+    significant: list[str] = []
+    for change in sorted(comparison["comparison"].changes, key=lambda c: order[c.direction]):
+        key = (change.detector, change.estimator, change.subset)
+        if key not in worst:
+            group = groups.get(key)
+            worst[key] = _worst_of(group) if group else _detector_worst(rows, change.detector) if not key[1] else ""
+        if worst[key] and change.direction != "same":
+            significant.append(worst[key])
+    return {key: item for key, item in worst.items() if item}, significant
+
+
 def _section_items(
-    rows: list[dict], thumbnails: list[dict], pivot: dict, summary: list[dict]
+    rows: list[dict],
+    thumbnails: list[dict],
+    pivot: dict,
+    summary: list[dict],
+    tables: dict[str, list[str]],
+    comparison: tuple[dict[tuple, str], list[str]],
 ) -> tuple[list[str], list[str]]:
     """The items given a section of their own, in order — the worst-items gallery's, each pivot row's worst,
-    the failed ones, each summary row's worst — at most :data:`MAX_ITEM_SECTIONS`; and the rest of them
-    (listed without a section)."""
+    each bias row's (``tables["bias"]``) and far-branch row's (``tables["ambiguity"]``), the significant
+    comparisons', the failed ones, each summary row's worst, the other comparisons' — at most
+    :data:`MAX_ITEM_SECTIONS`; and the rest of them (listed without a section)."""
     failed = sorted({r["item"] for r in rows if not r["ok"]})
-    wanted = [t["item"] for t in thumbnails] + [r["worst"] for r in pivot["rows"]] + failed
-    wanted += [r["worst"] for r in summary]
+    compared, significant = comparison
+    wanted = [t["item"] for t in thumbnails] + [r["worst"] for r in pivot["rows"]]
+    wanted += tables["bias"] + tables["ambiguity"] + significant + failed + [r["worst"] for r in summary]
+    wanted += list(compared.values())
     wanted = list(dict.fromkeys(wanted))
     return wanted[:MAX_ITEM_SECTIONS], wanted[MAX_ITEM_SECTIONS:]
 
@@ -858,8 +917,15 @@ def build_report(
     thumbnails, thumbnails_notes, thumbnails_hint = _thumbnails(rows, corners, dataset)
     summary_header, summary = _summary(rows)
     pivot = _pivot(rows)
-    chosen, unsectioned = _section_items(rows, thumbnails, pivot, summary)
+    ambiguity = _ambiguity(rows)
+    largest_residuals = _largest_residuals(corners)
+    compared = _comparison_items(comparison, rows)
+    tables = {"bias": list(largest_residuals.values()), "ambiguity": [a["worst"] for a in ambiguity["table"]]}
+    chosen, unsectioned = _section_items(rows, thumbnails, pivot, summary, tables, compared)
     sections, anchors = _item_sections(rows, corners, dataset, chosen)  # the last input read
+    comparison_links = {
+        key: {"item": item, "anchor": anchors[item]} for key, item in compared[0].items() if item in anchors
+    }
     _warn(([corners_note] if corners_note else []) + [f"thumbnail of {note}" for note in thumbnails_notes])
     with svg_context():
         verdict = _verdict(rows, corners)
@@ -868,6 +934,8 @@ def build_report(
         bias: list[dict] = []
         if corners is not None:
             figures["bias"], bias = _bias(corners, width, height)
+            for b in bias:
+                b["worst"] = largest_residuals[b["detector"]]
     made_with = [("results", results_path.name), *provenance().items()]
     if manifest is not None:
         made_with += [
@@ -892,6 +960,7 @@ def build_report(
         estimators=sorted({r["estimator"] for r in rows if r["estimator"]}),
         verdict=verdict,
         comparison=comparison,
+        comparison_links=comparison_links,
         pivot=pivot,
         pivot_top=PIVOT_TOP_EFFICIENCY,
         summary_header=summary_header,
@@ -908,11 +977,11 @@ def build_report(
         subsample_seed=SUBSAMPLE_SEED,
         corners_name=corner_file.name,
         corners_note=corners_note,
-        ambiguity=_ambiguity(rows),
+        ambiguity=ambiguity,
         thumbnails=thumbnails,
         thumbnails_notes=thumbnails_notes,
         thumbnails_hint=thumbnails_hint,
-        worst_by="perspective, all corners, largest δθ",
+        worst_by=f"up to {WORST_FAILED} failed items first, then perspective on all corners by largest δθ",
         paper=_paper_table(montecarlo),
         sweeps=sweep_sections,
         provenance=made_with,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 import shutil
 
 import pytest
@@ -164,3 +165,34 @@ def test_thumbnails_are_read_only_from_inside_the_dataset(inputs, tmp_path, wher
     assert "Not shown (only files inside the dataset folder are read):" in html  # a page: no command-line option
     notes = html[html.index('id="thumbnails-notes"') :]
     assert f"item {victim}" in notes[: notes.index("</ul>")]
+
+
+def test_the_gallery_shows_a_failed_item_first_then_the_largest_perspective_errors(inputs, tmp_path):
+    """One estimate of an item that is not the worst made a failure: the gallery's first thumbnail is that
+    item, its caption the reason; the other items follow by their perspective δθ on all corners (the CSV's)."""
+    root, dataset = inputs
+    with open(root / "results.csv", newline="") as stream:
+        rows = list(csv.DictReader(stream))
+    scored = {
+        r["item"]: float(r["rot_err_deg"])
+        for r in rows
+        if (r["detector"], r["estimator"], r["subset"]) == ("classic", "perspective", "all") and r["ok"] == "true"
+    }
+    failed = min(scored, key=scored.get)  # the smallest error: last in the gallery, were it not failed
+    for row in rows:
+        if (row["item"], row["detector"], row["estimator"], row["subset"]) == (failed, "sb", "church", "three"):
+            row.update(ok="false", rot_err_deg="", trans_err_mm="", reason="constructed failure")
+    with open(tmp_path / "results.csv", "w", newline="") as stream:
+        writer = csv.DictWriter(stream, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    html = write_report(tmp_path / "results.csv", tmp_path / "r.html", dataset=dataset).read_text()
+    gallery = html[html.index('id="worst"') : html.index('id="items"')]
+    shown = re.findall(r'<img alt="item ([^"]*)"', gallery)
+    captions = re.findall(r"<figcaption>([^<]*)</figcaption>", gallery)
+    largest = {}
+    for r in rows:
+        if r["estimator"] == "perspective" and r["subset"] == "all" and r["ok"] == "true" and r["item"] != failed:
+            largest[r["item"]] = max(largest.get(r["item"], 0.0), float(r["rot_err_deg"]))
+    assert shown == [failed, *sorted(largest, key=lambda item: -largest[item])]
+    assert captions[0] == f"{failed} — sb: failed: constructed failure"

@@ -1,16 +1,17 @@
 """The report in a real browser (Playwright driving the system's Chromium, every request but the page refused):
-the verdict on a constructed dataset, the pivot's sorting and filtering, no console message or page error,
-and every in-page link leading to an element.
+the verdict on a constructed dataset (its numbers and its judgement sentence), the pivot's sorting and
+filtering, no console message or page error, and every in-page link leading to an element.
 
 The results are synthetic (seeded, :func:`_helpers.synthetic_results`) with the projective method's errors on
 the four outer corners made :data:`PROJECTIVE_FACTOR` times larger and one perspective estimate failed, so the
-verdict's ratio and its interval are computed here with numpy from the rows written, independently of the
-report's code.
+verdict's ratio and its interval (the expanded percentile bootstrap) are computed here with numpy and scipy
+from the rows written, independently of the report's code.
 """
 
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -90,11 +91,16 @@ def _paired(rows: list[dict], detector: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _bootstrap_interval(perspective: np.ndarray, projective: np.ndarray) -> tuple[float, float]:
-    """The 95 % percentile interval of mean(projective)/mean(perspective), items resampled in pairs."""
+    """The 95 % expanded percentile interval (Hesterberg 2015, §5.1: the bootstrap distribution read at the
+    normal tail of √(n/(n−1)) · t_{n−1, 0.975}) of mean(projective)/mean(perspective), items resampled in pairs."""
+    from scipy import stats
+
+    n = len(perspective)
+    tail = 100 * stats.norm.sf(math.sqrt(n / (n - 1)) * stats.t.ppf(0.975, n - 1))
     rng = np.random.default_rng(2024)
-    picks = rng.integers(0, len(perspective), size=(20_000, len(perspective)))
+    picks = rng.integers(0, n, size=(20_000, n))
     ratios = projective[picks].mean(axis=1) / perspective[picks].mean(axis=1)
-    low, high = np.percentile(ratios, [2.5, 97.5])
+    low, high = np.percentile(ratios, [tail, 100 - tail])
     return float(low), float(high)
 
 
@@ -119,10 +125,42 @@ def test_the_verdict_states_the_constructed_ratio_and_its_interval(opened, const
         assert float(claim["low"]) == pytest.approx(low, abs=0.1 * width)  # bootstrap noise: ~2 % of the width
         assert float(claim["high"]) == pytest.approx(high, abs=0.1 * width)
         assert float(claim["low"]) < ratio < float(claim["high"])
-    failures = page.eval_on_selector("#verdict-failures", "p => [p.dataset.failed, p.dataset.estimates]")
-    assert [int(n) for n in failures] == [sum(not _ok(r) for r in rows), len(rows)]
-    text = page.inner_text("#verdict-text")
-    assert text.strip() and "None" not in text and "nan" not in text.lower()
+    failures = page.eval_on_selector("#verdict-failures", "p => [p.dataset.failed, p.dataset.results]")
+    assert [int(n) for n in failures] == [1, len(rows)]  # every row is an estimate here: results = estimates
+    assert page.text_content("#verdict-failures").startswith(f"1 of {len(rows):,} results failed")  # in <details>
+    _clean(opened)
+
+
+def _reads_as(text: str, value: float, digits: int = 2) -> bool:
+    """Whether ``text`` is ``value`` rounded to ``digits`` significant digits (half a unit of the last)."""
+    return abs(float(text) - value) <= 0.5 * 10 ** (math.floor(math.log10(abs(value))) - digits + 1) + 1e-12
+
+
+def test_the_verdicts_sentence_says_what_the_constructed_data_shows(opened, constructed):
+    """The paragraph itself: the projective error as the range of the detectors' ratios (numpy, 2 significant
+    digits), an interval above 1 and the words for it ("as the paper says", never "cannot tell" or "contrary"),
+    the item counts, and the one constructed failure with its item and reason."""
+    _, rows = constructed
+    text = " ".join(opened.page.inner_text("#verdict-text").split())
+    ratios = []
+    for detector in DETECTORS:
+        perspective, projective = _paired(rows, detector)
+        ratios.append(projective.mean() / perspective.mean())
+    claim = re.search(
+        r"On the 4 corners the projective error is ([\d.]+)(?:–([\d.]+))?× the perspective "
+        r"\(95 % CIs? (?:within )?([\d.]+)–([\d.]+); all 2 detectors, (\d+)–(\d+) items\), ([^;.]+)[;.]",
+        text,
+    )
+    assert claim, text
+    low, high, ci_low, ci_high, fewest, most, judgement = claim.groups()
+    assert _reads_as(low, min(ratios)) and _reads_as(high or low, max(ratios)), (claim.group(0), ratios)
+    assert 1 < float(ci_low) < min(ratios) and float(ci_high) > max(ratios)  # the interval lies above 1
+    assert judgement == "as the paper says"
+    assert "cannot tell" not in text and "contrary" not in text
+    assert (int(fewest), int(most)) == (ITEMS - 1, ITEMS)  # the failed perspective estimate's item is unpaired
+    item, _, _, _ = FAILED
+    assert f"1 of {len(rows):,} results failed" in text and f"item {item}: constructed failure" in text
+    assert "None" not in text and "nan" not in text.lower()
     _clean(opened)
 
 
@@ -244,7 +282,7 @@ def test_the_filter_hides_the_rows_that_do_not_match(opened, constructed):
 @pytest.mark.parametrize("which", ["plain", "with a baseline"])
 def test_no_console_message_no_page_error_no_request_and_every_link_resolves(browser, constructed, compared, which):
     """Opened, its collapsed tables opened and sorted: nothing logged, nothing thrown, nothing fetched; every
-    in-page link (href="#…") names an element's id, and every pivot row links to its worst item."""
+    in-page link (href="#…") names an element's id, and every pivot, summary and bias row links to an item."""
     opened = open_offline(browser, constructed[0] if which == "plain" else compared)
     page = opened.page
     page.locator("#summary > summary").click()
@@ -263,6 +301,8 @@ def test_no_console_message_no_page_error_no_request_and_every_link_resolves(bro
         "#summary-table tbody tr", "rows => rows.map(r => !!r.querySelector('a'))"
     )
     assert summary_links and all(summary_links)  # this run's few items all have a section
+    bias_links = page.eval_on_selector_all("#bias-table tbody tr", "rows => rows.map(r => !!r.querySelector('a'))")
+    assert len(bias_links) == len(DETECTORS) and all(bias_links)
     _clean(opened)
     page.close()
 

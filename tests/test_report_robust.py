@@ -507,6 +507,8 @@ class _Cells(HTMLParser):
         elif self.inside and self.body and tag == "td":
             self.rows[-1].append([dict(attrs), ""])
             self.cell = True
+        elif self.inside and self.cell and tag == "a":
+            self.rows[-1][-1][0]["href"] = dict(attrs).get("href")
 
     def handle_endtag(self, tag):
         if tag == "table":
@@ -558,16 +560,30 @@ def test_a_pivot_cell_is_the_groups_mean_coloured_by_its_efficiency(tmp_path):
     assert worst[("classic", "perspective")] == "000000"  # the failed item is the row's worst
 
 
+def _rows_of(html: str, table_id: str) -> list[list[list]]:
+    parser = _Cells(table_id)
+    parser.feed(html)
+    return parser.rows
+
+
+def _section_item(html: str, href: str | None) -> str | None:
+    """The item named by the per-item section that ``href`` ("#id") leads to; None if no section has that id."""
+    if not href or not href.startswith("#"):
+        return None
+    found = re.search(rf'<section class="item" id="{re.escape(href[1:])}">\s*<h3>Item <code>([^<]*)</code>', html)
+    return found.group(1) if found else None
+
+
 def test_an_all_zero_ambiguity_table_is_one_sentence_and_a_far_branch_is_tabled(tmp_path):
-    """The far branch: δθ above max(1°, 20 × CRLB), counted here from the rows written."""
+    """The far branch: δθ above max(1°, 20 × CRLB), counted here from the rows written; each group's row links
+    to the section of its largest far-branch item."""
     results, rows, _ = synthetic_results(tmp_path, items=4, seed=9, run_id="0123456789abcdef")
     html = build_report(results)
     estimates = sum(1 for r in rows if r["ok"] == "true")
     assert f"None of the {estimates} successful estimates lies on the far branch." in html
     assert 'id="ambiguity-table"' not in html
     flipped = [r for r in rows if r["estimator"] == "church" and r["detector"] == "sb"][:2]
-    for row in flipped:
-        row["rot_err_deg"] = 170.0
+    flipped[0]["rot_err_deg"], flipped[1]["rot_err_deg"] = 170.0, 120.0
     write_table(results, RESULT_FIELDS, rows)
     html = build_report(results)
     far = [r for r in rows if r["rot_err_deg"] > max(1.0, 20 * r["crlb_rot_deg"])]
@@ -575,8 +591,87 @@ def test_an_all_zero_ambiguity_table_is_one_sentence_and_a_far_branch_is_tabled(
     group = len([r for r in rows if (r["detector"], r["estimator"]) == ("sb", "church")])
     assert f"2 of {estimates} successful estimates lie on the far branch" in html
     assert f"the highest rate is {2 / group:.1%} (sb + church, three)" in html
-    parser = _Cells("ambiguity-table")
-    parser.feed(html)
-    assert [[text for _, text in cells] for cells in parser.rows] == [
-        ["sb", "church", "three", str(group), "2", f"{2 / group:.1%}"]
+    table = _rows_of(html, "ambiguity-table")
+    worst = flipped[0]["item"]
+    assert [[text for _, text in cells] for cells in table] == [
+        ["sb", "church", "three", str(group), "2", f"{2 / group:.1%}", worst]
     ]
+    assert _section_item(html, table[0][-1][0].get("href")) == worst
+
+
+def test_a_pivot_cell_whose_estimates_all_failed_says_so_and_one_under_the_bound_has_the_1x_colour(tmp_path):
+    """A group with every row failed: "all failed" in the cell, hatched (its class), its tooltip saying so and
+    no efficiency; a group at half its bound: the 1× colour (viridis_r at 0), its tooltip saying it is below the
+    bound; the legend names both ("≤ 1×", "all failed")."""
+    from matplotlib import colormaps
+    from matplotlib.colors import to_hex
+
+    results, rows, _ = synthetic_results(tmp_path, items=4, seed=10, run_id="0123456789abcdef")
+    for row in rows:
+        if (row["detector"], row["estimator"], row["subset"]) == ("classic", "church4", "outer4"):
+            row.update(ok="false", rot_err_deg="", trans_err_mm="", reason="made up")
+        if (row["detector"], row["estimator"], row["subset"]) == ("sb", "perspective", "all"):
+            row["rot_err_deg"] = 0.5 * row["crlb_rot_deg"]
+    write_table(results, RESULT_FIELDS, rows)
+    html = build_report(results)
+    subsets = [s for s, _, _ in SUBSET_PLAN]
+    cells = {
+        (row[0][1], row[1][1], subset): attributes_text
+        for row in _rows_of(html, "pivot-table")
+        for attributes_text, subset in zip(row[2 : 2 + len(subsets)], subsets, strict=True)
+    }
+    attributes, text = cells[("classic", "church4", "outer4")]
+    assert text == "all failed" and attributes.get("class") == "all-failed" and "style" not in attributes
+    assert "all 4 failed" in attributes["title"] and "efficiency" not in attributes["title"]
+    assert "no bound" not in attributes["title"]
+    attributes, text = cells[("sb", "perspective", "all")]
+    lightest = to_hex(colormaps["viridis_r"](0.0))
+    assert attributes["style"].startswith(f"background:{lightest}")
+    assert "efficiency 0.50× the CRLB (below the bound: coloured as 1×)" in attributes["title"]
+    legend = html[html.index('id="pivot-legend"') :]
+    legend = legend[: legend.index("</p>")]
+    swatches = re.findall(r"<span([^>]*)>([^<]*)</span>", legend)
+    assert swatches[0][1] == "≤ 1×" and f"background:{lightest}" in swatches[0][0]
+    assert ('class="all-failed"', "all failed") in [(a.strip(), t) for a, t in swatches]
+    assert "efficiency no bound" not in html
+
+
+def _worst_items(rows: list[dict]) -> set[str]:
+    """Every detector × estimator × subset's worst item: a failed row's, else the largest δθ / CRLB."""
+    groups: dict[tuple, list[dict]] = {}
+    for row in rows:
+        groups.setdefault((row["detector"], row["estimator"], row["subset"]), []).append(row)
+    return {
+        max(group, key=lambda r: (r["ok"] != "true", r["rot_err_deg"] / r["crlb_rot_deg"] if r["ok"] == "true" else 0))[
+            "item"
+        ]
+        for group in groups.values()
+    }
+
+
+def test_each_bias_row_links_to_the_section_of_its_detectors_largest_residual(tmp_path):
+    """One corner of each detector moved 2–3 px on an item that is no table row's worst: the bias table's row
+    of that detector names the item and links to its section, though the failed items alone would fill the
+    sections' cap."""
+    results, rows, corner_rows = synthetic_results(tmp_path, items=40, seed=11, run_id="0123456789abcdef")
+    quiet = sorted({r["item"] for r in rows} - _worst_items(rows))
+    planted = {"classic": quiet[0], "sb": quiet[1]}
+    failed = [item for item in sorted({r["item"] for r in rows}) if item not in planted.values()][
+        : MAX_ITEM_SECTIONS + 2
+    ]
+    for row in rows:
+        if row["item"] in failed and (row["detector"], row["estimator"]) == ("classic", "church"):
+            row.update(ok="false", rot_err_deg="", trans_err_mm="", reason="made up")
+    assert not set(planted.values()) & _worst_items(rows)
+    for detector, item in planted.items():
+        corner = next(c for c in corner_rows if (c["item"], c["detector"]) == (item, detector))
+        corner["du"], corner["dv"] = 2.0 + (detector == "sb"), -1.0
+    write_table(results, RESULT_FIELDS, rows)
+    write_table(results_module.corners_path(results), CORNER_FIELDS, corner_rows)
+    html = build_report(results)
+    table = _rows_of(html, "bias-table")
+    assert [cells[0][1] for cells in table] == sorted(planted)
+    for cells in table:
+        attributes, text = cells[-1]
+        assert text == planted[cells[0][1]]
+        assert _section_item(html, attributes.get("href")) == text
