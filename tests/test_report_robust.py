@@ -675,3 +675,40 @@ def test_each_bias_row_links_to_the_section_of_its_detectors_largest_residual(tm
         attributes, text = cells[-1]
         assert text == planted[cells[0][1]]
         assert _section_item(html, attributes.get("href")) == text
+
+
+def test_the_comparison_partial_is_given_each_combinations_worst_item_and_its_section(tmp_path):
+    """``comparison_links`` (the template's context): each compared detector × estimator × subset → the
+    candidate's worst item there (a failed row's, else the largest δθ / CRLB), a detector's corner RMS → its
+    item of the largest corner RMS; each names the id of that item's section."""
+    from unittest import mock
+
+    import jinja2
+
+    results, rows, _ = synthetic_results(tmp_path, items=6, seed=15, run_id="0123456789abcdef")
+    rows[7].update(ok="false", rot_err_deg="", trans_err_mm="", reason="made up")
+    write_table(results, RESULT_FIELDS, rows)
+    baseline, _, _ = synthetic_results(tmp_path, items=6, seed=16, run_id="fedcba9876543210", name="base.csv")
+    context: dict = {}
+    render = jinja2.Template.render
+
+    def capture(template, *args, **kwargs):
+        context.update(kwargs)
+        return render(template, *args, **kwargs)
+
+    with mock.patch.object(jinja2.Template, "render", capture):
+        html = build_report(results, baseline=baseline)
+    links = context["comparison_links"]
+    groups: dict[tuple, list[dict]] = {}
+    for row in rows:
+        groups.setdefault((row["detector"], row["estimator"], row["subset"]), []).append(row)
+    assert set(links) == set(groups) | {(d, "", "") for d in DETECTORS}
+    for (detector, estimator, subset), link in links.items():
+        if estimator:
+            group = groups[(detector, estimator, subset)]
+            failed = [r["item"] for r in group if r["ok"] != "true"]
+            expected = failed[0] if failed else max(group, key=lambda r: r["rot_err_deg"] / r["crlb_rot_deg"])["item"]
+        else:
+            expected = max((r for r in rows if r["detector"] == detector), key=lambda r: r["corner_rms_px"])["item"]
+        assert link["item"] == expected, (detector, estimator, subset)
+        assert _section_item(html, f"#{link['anchor']}") == expected
