@@ -137,13 +137,13 @@ METRICS = ("mean_rot_err_deg", "p95_rot_err_deg", "mean_trans_err_mm", "failure_
 SUITE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
 #: Seconds one detector or estimator call may take unless a suite's ``call_timeout_s`` says otherwise.
 DEFAULT_CALL_TIMEOUT_S = 60.0
-#: The seeds a baseline's run-to-run spread is measured at unless a suite's ``spread_seeds`` says otherwise,
+#: The seeds a baseline's seed-to-seed spread is measured at unless a suite's ``spread_seeds`` says otherwise,
 #: and the bounds of ``spread_seeds``.
 DEFAULT_SPREAD_SEEDS = 3
 MIN_SPREAD_SEEDS = 3
 MAX_SPREAD_SEEDS = 20
 #: A metric's tolerance where its entry names none of ``rtol``, ``atol``, ``spread`` (``metric = {}``): this
-#: many of the baseline's run-to-run spreads.
+#: many of the baseline's seed-to-seed spreads.
 DEFAULT_SPREAD_MULTIPLE = 3.0
 
 #: Each kind's preset folder (inside the ``checkerpose.eval`` package) and what its configs are called.
@@ -995,7 +995,7 @@ class Tolerance:
         baseline : float
             The baseline's value of the metric.
         sigma : float or None
-            The baseline's run-to-run spread of the metric; None: unknown, allowed only where ``spread`` is 0.
+            The baseline's seed-to-seed spread of the metric; None: unknown, allowed only where ``spread`` is 0.
 
         Raises
         ------
@@ -1003,7 +1003,7 @@ class Tolerance:
             ``spread`` > 0 and ``sigma`` unknown: the margin cannot be known.
         """
         if sigma is None and self.spread:
-            raise ValueError(f"a tolerance of {self.spread:g} × spread needs the baseline's run-to-run spread")
+            raise ValueError(f"a tolerance of {self.spread:g} × spread needs the baseline's seed-to-seed spread")
         return baseline * self.rtol + self.atol + (self.spread * sigma if self.spread else 0.0)
 
 
@@ -1036,7 +1036,7 @@ class SuiteConfig:
         A scenario's ``tolerances`` table: the :class:`Tolerance` of some of the :attr:`tolerances` metrics, each
         in place of the suite's entry whole. Use :meth:`tolerances_of`.
     spread_seeds : int
-        The seeds a new baseline is measured at to know its run-to-run spread (the suite's own, then
+        The seeds a new baseline is measured at to know its seed-to-seed spread (the suite's own, then
         :func:`seeds_for_spread`), in [:data:`MIN_SPREAD_SEEDS`, :data:`MAX_SPREAD_SEEDS`].
     """
 
@@ -1274,7 +1274,7 @@ def parse_suite(raw: dict, source: str = "", path: Path | None = None, default_n
 
 
 def seeds_for_spread(seed: int, count: int) -> list[int]:
-    """The ``count`` seeds a dataset of seed ``seed`` is measured at for a baseline's run-to-run spread:
+    """The ``count`` seeds a dataset of seed ``seed`` is measured at for a baseline's seed-to-seed spread:
     ``seed`` itself, then ``SeedSequence([seed, k]).generate_state(1)[0]`` for k = 1, 2, … (32-bit,
     deterministic: the same suite seed gives the same seeds everywhere)."""
     derived = (int(np.random.SeedSequence([seed, k]).generate_state(1, dtype=np.uint32)[0]) for k in range(1, count))

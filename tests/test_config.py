@@ -483,7 +483,7 @@ def test_a_scenarios_tolerance_replaces_the_suites_entry_whole_and_spread_seeds_
 def test_tolerance_margin_is_rtol_atol_and_k_spreads_and_needs_a_known_spread():
     assert Tolerance(0.1, 0.002, 3.0).margin(0.5, 0.01) == pytest.approx(0.05 + 0.002 + 0.03, abs=1e-15)
     assert Tolerance(0.1, 0.002).margin(0.5, None) == pytest.approx(0.052, abs=1e-15)  # no spread term: unknown is fine
-    with pytest.raises(ValueError, match="a tolerance of 3 × spread needs the baseline's run-to-run spread"):
+    with pytest.raises(ValueError, match="a tolerance of 3 × spread needs the baseline's seed-to-seed spread"):
         Tolerance(spread=3.0).margin(0.5, None)
 
 
