@@ -1192,6 +1192,11 @@ def _scenarios(entries: list, where: _Where, dataset: DatasetConfig, tolerances:
                 f"({', '.join(SUBSETS)}), found {entry!r:.300}"
             )
         name = entry["name"]
+        if not SUITE_NAME.fullmatch(name):  # it is printed in tables, JUnit names and the reports
+            raise where.error(
+                f"expected scenarios[{k}] name to be 1–64 letters, digits, '.', '-' or '_' (starting with a letter "
+                f"or digit), found {name!r:.200}"
+            )
         label = f"[[scenarios]] {name}"
         unknown = set(entry) - set(SCENARIO_KEYS)
         if unknown:

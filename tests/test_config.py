@@ -74,7 +74,7 @@ call_timeout_s = 5.0
 [tolerances]
 failure_rate = { rtol = 0.0, atol = 0.0 }
 [[scenarios]]
-name = "four corners"
+name = "four-corners"
 subset = "outer4"
 [dataset]
 count = 2
@@ -470,7 +470,7 @@ def test_a_scenarios_tolerance_replaces_the_suites_entry_whole_and_spread_seeds_
     text = _edit(text, "call_timeout_s = 5.0", "call_timeout_s = 5.0\nspread_seeds = 20")
     text += '[[scenarios]]\nname = "own"\nsubset = "all"\ntolerances = { corner_rms_px = { rtol = 0.5 } }\n'
     suite = config.load("suite", _write(tmp_path, text))
-    assert suite.tolerances_of("four corners") == {"corner_rms_px": Tolerance(0.0, 0.0, 3.0)}  # {}: the default
+    assert suite.tolerances_of("four-corners") == {"corner_rms_px": Tolerance(0.0, 0.0, 3.0)}  # {}: the default
     assert suite.tolerances_of("own") == {"corner_rms_px": Tolerance(0.5, 0.0, 0.0)}  # no atol, no spread kept
     assert suite.tolerances == {"corner_rms_px": Tolerance(0.0, 0.002, 2.0)} and suite.spread_seeds == 20
     bad = text.replace("{ rtol = 0.5 }", "{ rtol = 0.5, spread = -1 }")
@@ -508,3 +508,22 @@ def test_an_absurd_exposure_is_refused_naming_it():
 
     with pytest.raises(ValueError, match=r"expected exposure in \(0, 1e\+06\]"):
         SensorModel(exposure=1e300, full_well_e=20000.0)
+
+
+@pytest.mark.parametrize(
+    "name",
+    ["two\nlines", "<img src=x onerror=alert(1)>", "`code`", "a" * 65, "-leading", "with space"],
+)
+def test_a_scenario_name_is_1_to_64_letters_digits_dots_dashes_or_underscores(name):
+    import tomllib
+
+    raw = tomllib.loads(SUITE)
+    raw["scenarios"] = [{"name": "fine_1.a-b", "subset": "all"}, {"name": name, "subset": "outer4"}]
+    with pytest.raises(ConfigError) as refused:
+        config.parse_suite(raw, "s.toml")
+    assert str(refused.value) == (
+        "s.toml: expected scenarios[1] name to be 1–64 letters, digits, '.', '-' or '_' (starting with a letter "
+        f"or digit), found {name!r}"
+    )
+    raw["scenarios"] = raw["scenarios"][:1] + [{"name": "a" * 64, "subset": "outer4"}]
+    assert [n for n, _ in config.parse_suite(raw, "s.toml").scenarios] == ["fine_1.a-b", "a" * 64]
