@@ -84,15 +84,18 @@ class GateCheck(Protocol):
     baseline: float
     limit: float
     status: str
+    exact_by_zero_spread: bool
 
 
 def format_checks(checks: Iterable[GateCheck]) -> str:
     """The gate's table: a header, then one line per check in the given order — scenario, metric, the
     measured value, the baseline's, the limit it must not exceed (6 significant digits at most) and the
-    status (pass, improved or regressed)."""
+    status (pass, improved or regressed), ``(exact: spread 0)`` after it where a tolerance of spreads only meets
+    a recorded spread of 0 (the limit is the baseline itself)."""
     lines = [f"{'scenario':<16} {'metric':<18} {'value':>10} {'baseline':>10} {'limit':>10}  status"]
     lines += [
         f"{c.scenario:<16} {c.metric:<18} {c.value:10.5g} {c.baseline:10.5g} {c.limit:10.5g}  {c.status}"
+        + (" (exact: spread 0)" if c.exact_by_zero_spread else "")
         for c in checks
     ]
     return "\n".join(lines)

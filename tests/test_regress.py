@@ -119,6 +119,19 @@ def test_the_check_table_has_a_header_and_one_line_per_check_in_order():
     assert format_checks([]) == "scenario         metric                  value   baseline      limit  status"
 
 
+def test_the_check_table_marks_an_exact_check_of_a_spread_of_0():
+    from checkerpose.eval.config import Tolerance
+    from checkerpose.eval.regress import Check
+    from checkerpose.eval.tables import format_checks
+
+    exact = Check("all", "failure_rate", 0.0, 0.0, 0.0, "pass", Tolerance(spread=3.0), spread=0.0, seeds=3)
+    margin = Check("all", "failure_rate", 0.0, 0.0, 0.01, "pass", Tolerance(atol=0.01, spread=3.0), 0.0, 3)
+    assert format_checks([exact, margin]).split("\n")[1:] == [
+        "all              failure_rate                0          0          0  pass (exact: spread 0)",
+        "all              failure_rate                0          0       0.01  pass",
+    ]
+
+
 def test_the_baseline_changes_say_old_to_new_or_new():
     from checkerpose.eval.tables import format_baseline_changes
 
