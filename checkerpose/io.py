@@ -42,6 +42,7 @@ __all__ = [
     "refuse_existing",
     "relative_path",
     "write_json",
+    "write_problem",
 ]
 
 
@@ -160,6 +161,30 @@ def atomic_path(path: Path | str, force: bool = False) -> Iterator[Path]:
         os.replace(temporary, path)
     finally:
         Path(temporary).unlink(missing_ok=True)
+
+
+def write_problem(path: Path | str, append: bool = False) -> str:
+    """Why ``path`` cannot be written as :func:`atomic_path` writes it (a new file in its folder, renamed onto
+    it) or, with ``append``, appended to where it exists; "" where it can (:func:`os.access`, before any work).
+
+    Returns
+    -------
+    str
+        e.g. ``"the folder out is not writable (permission denied)"``; no argument is named.
+    """
+    path = Path(path)
+    folder = path.parent
+    if not folder.is_dir():
+        return f"the folder {folder} does not exist"
+    if path.is_dir():
+        return "it is a folder"
+    if append and path.exists():
+        if not os.access(path, os.W_OK):
+            return "the file is read-only (permission denied), and it is appended to"
+        return ""
+    if not os.access(folder, os.W_OK | os.X_OK):
+        return f"the folder {folder} is not writable (permission denied)"
+    return ""
 
 
 def write_json(path: Path | str, document: dict, force: bool = False) -> None:

@@ -10,6 +10,7 @@ through the functions that write them) and its messages name its arguments, neve
 from __future__ import annotations
 
 import math
+import os
 import re
 import sys
 from pathlib import Path
@@ -164,7 +165,7 @@ def _call_timeout_option(help: str):
     return click.option(
         "--call-timeout",
         "call_timeout",
-        type=click.FloatRange(min=0, min_open=False),
+        type=_FiniteFloat(min=0, min_open=False),
         default=300.0,
         show_default=True,
         help=help,
@@ -977,30 +978,46 @@ def report(results, montecarlo_path, dataset, sweeps, baseline, out_path, force)
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", ReportWarning)
+            # a name with a character the font lacks is drawn with a box: nothing the reader must act on
+            warnings.filterwarnings("ignore", message=MISSING_GLYPH, category=UserWarning)
             write_report(results, out_path, montecarlo_path, dataset, force=force, sweeps=sweeps, baseline=baseline)
     except (ValueError, FileExistsError, OSError) as error:
         raise _failure(error) from error
-    for warning in caught:
-        if issubclass(warning.category, ReportWarning):
-            click.echo(f"warning: {warning.message}", err=True)
-        else:
-            warnings.showwarning(warning.message, warning.category, warning.filename, warning.lineno)
+    for warning in caught:  # one line each: the message, never Python's source line
+        text = str(warning.message)
+        click.echo(
+            f"warning: {text if issubclass(warning.category, ReportWarning) else ' '.join(text.split())}", err=True
+        )
     click.echo(f"wrote {out_path.resolve()}")
+
+
+#: matplotlib's warning for a character its fonts lack ("Glyph 127919 (...) missing from font(s) DejaVu Sans."),
+#: silenced by ``report``.
+MISSING_GLYPH = r"Glyph \d+.* missing from "
 
 
 def _shared_paths(outputs: dict[str, Path | None], inputs: dict[str, Path | None]) -> dict[str, str]:
     """Each of regress's outputs that is one file with another output or an input, and why (a summary appended
     to the baseline, or an HTML report over the JUnit file, would destroy it); the others are safe to write."""
-    named: dict[Path, list[str]] = {}
-    for name, path in [*inputs.items(), *outputs.items()]:
-        if path is not None:
-            named.setdefault(Path(path).resolve(), []).append(name)
+    given = [(name, Path(path)) for name, path in [*inputs.items(), *outputs.items()] if path is not None]
     shared = {}
     for name, path in outputs.items():
-        others = [other for other in named.get(Path(path).resolve(), []) if other != name] if path else []
+        others = [other for other, at in given if other != name and path is not None and _same_file(path, at)]
         if others:
             shared[name] = f"{name} {path} is {' and '.join(others)} too: expected a file of its own"
     return shared
+
+
+def _same_file(one: Path | str, other: Path | str) -> bool:
+    """Whether two paths are one file: the same device and inode where both exist (a hard link too,
+    :func:`os.path.samefile`), else the same path once links are resolved."""
+    one, other = Path(one), Path(other)
+    if one.exists() and other.exists():
+        try:
+            return os.path.samefile(one, other)
+        except OSError:
+            pass
+    return one.resolve() == other.resolve()
 
 
 def _error_checks(cases: list[tuple[str, str]], baseline: dict | None, suite=None) -> list:
@@ -1041,6 +1058,14 @@ def _error_checks(cases: list[tuple[str, str]], baseline: dict | None, suite=Non
     return checks
 
 
+def _write_failure(error: Exception) -> str:
+    """Why a write failed, in words: an OSError's reason (not the temporary file's name it carries), else the
+    error's kind and message."""
+    if isinstance(error, OSError) and error.strerror:
+        return error.strerror
+    return f"{type(error).__name__}: {error}"
+
+
 class UsageFailure(click.ClickException):
     """A usage error of ``regress``: exit status 2."""
 
@@ -1078,7 +1103,7 @@ class UsageFailure(click.ClickException):
 @click.option(
     "--call-timeout",
     "call_timeout",
-    type=click.FloatRange(min=0, min_open=True),
+    type=_FiniteFloat(min=0, min_open=True),
     default=None,
     help="Seconds one detector or estimator call may take before the gate stops with a plugin error "
     "(exit 2); default: the suite's call_timeout_s, else 60.",
@@ -1117,7 +1142,11 @@ def regress(
     --html and --summary are each written on every exit where their path is safe, an error saying what
     failed (a refused one does not stop the other); a file at --html that checkerpose did not write is never
     replaced (exit 2), an earlier report there reads "in progress" while the gate measures, and --summary
-    appends.
+    appends. Every output (and, with --update-baseline, the baseline) is checked before anything is measured:
+    a folder that is missing or not writable, or a --summary or baseline file that is read-only, is exit 2
+    naming it; an output that still cannot be written at the end is exit 2 naming it (never 1), the others
+    written and saying so. With --update-baseline, --junit, --html and --summary show each metric's old →
+    new baseline value, the verdict "baseline rewritten" (JUnit: passing testcases reading "rewritten").
     """
     import warnings
 
@@ -1128,10 +1157,12 @@ def regress(
     from checkerpose.eval.regress import (
         PluginFault,
         RegressError,
+        check_baseline_path,
         check_junit_path,
         compare,
         load_baseline,
         read_baseline_document,
+        rewritten_checks,
         write_baseline,
         write_junit,
         write_junit_error,
@@ -1146,56 +1177,64 @@ def regress(
     methods = {"detector": str(detector), "estimator": str(estimator), "pipeline": pipeline or ""}
     outputs = {"--junit": junit_path, "--html": html_path, "--summary": summary_path}
 
-    def write_html(outcome) -> None:
-        """--html; where it cannot be written, the gate's page there (an earlier run's verdict, or this run's
-        "in progress") is removed or, failing that, said not to be this run's."""
+    def write_html(outcome) -> str:
+        """--html ("" when written, else why not); where it cannot be written, the gate's page there (an
+        earlier run's verdict, or this run's "in progress") is removed or, failing that, said not to be this
+        run's."""
         if html_path is None:
-            return
+            return ""
+        lost = ""
         if html_ok:
             try:
                 gate_report.write_html(html_path, outcome)
-                return
+                return ""
             except Exception as report_error:  # the verdict stands; the lost report is said
-                click.echo(f"cannot write {html_path}: {type(report_error).__name__}: {report_error}", err=True)
+                lost = f"cannot write --html {html_path}: {_write_failure(report_error)}"
+                click.echo(lost, err=True)
                 if gate_report.is_gate_html(html_path):
                     try:
                         Path(html_path).unlink()
                         click.echo(f"removed {html_path}: it did not hold this run's verdict", err=True)
-                        return
+                        return lost
                     except OSError:
                         pass
         if gate_report.is_gate_html(html_path):
             click.echo(f"warning: {html_path} holds an earlier run's report, not this run's", err=True)
+        return lost
 
-    def write_reports(outcome) -> None:
-        """--html and --summary, each where it is safe; one that cannot be written is said, never changes the
-        exit status."""
+    def write_reports(outcome) -> list[str]:
+        """--html and --summary, each where it is safe; one that cannot be written is said (on stderr, and in
+        the summary for a lost HTML report) and returned."""
         outcome.methods, outcome.baseline_file = methods, str(baseline_file or "")
         if baseline:
             outcome.baseline_methods = {
                 k: str(baseline[k]) for k in ("detector", "estimator", "pipeline") if k in baseline
             }
-        write_html(outcome)
+        lost = [message for message in [write_html(outcome)] if message]
+        outcome.notes = [*outcome.notes, *lost]
         if summary_path is not None and summary_ok:
             try:
                 gate_report.write_summary(summary_path, outcome)
             except Exception as report_error:  # the verdict stands; the lost report is said
-                click.echo(f"cannot write {summary_path}: {type(report_error).__name__}: {report_error}", err=True)
+                lost.append(f"cannot write --summary {summary_path}: {_write_failure(report_error)}")
+                click.echo(lost[-1], err=True)
+        return lost
 
     def fail(error: Exception | str, cases=None, kind: str = "usage error", details=None, exit_code: int = 2):
         message = _message(error)
         if junit_path is not None and junit_ok:
             try:
                 write_junit_error(junit_path, loaded.name if loaded else "checkerpose", message, details, cases, kind)
-            except OSError as junit_error:
-                click.echo(f"cannot write {junit_path}: {junit_error}", err=True)
+            except Exception as junit_error:  # the error stands; the lost report is said
+                click.echo(f"cannot write --junit {junit_path}: {_write_failure(junit_error)}", err=True)
         write_reports(
             gate_report.GateOutcome(
                 loaded.name if loaded else "checkerpose",
                 "error",
                 _error_checks(cases or [], baseline, loaded),
-                message=message if message.startswith(kind) else f"{kind}: {message}",
+                message=message if message.startswith(kind) or kind == "error" else f"{kind}: {message}",
                 details=list(details or [message]),
+                measured=has_measured,
             )
         )
         failure = UsageFailure(message)
@@ -1225,6 +1264,24 @@ def regress(
         if refused and refuse:
             raise ValueError("; ".join(refused.values()))
 
+    def write_outputs(outcome, checks) -> None:
+        """The last writes, once the gate has its verdict: --junit, then --html and --summary (each told of
+        an earlier one lost). One that cannot be written is exit 2 naming it, never 1 or a traceback; the
+        others are still written."""
+        lost = []
+        if junit_path is not None:
+            try:
+                write_junit(checks, junit_path, loaded)
+            except Exception as junit_error:
+                lost.append(f"cannot write --junit {junit_path}: {_write_failure(junit_error)}")
+                click.echo(lost[-1], err=True)
+        outcome.notes = list(lost)
+        lost += write_reports(outcome)
+        if lost:
+            found = f"found {outcome.headline}" if outcome.verdict == "regressed" else outcome.headline
+            raise UsageFailure(f"{'; '.join(lost)} (the gate {found}, but an output is missing)")
+
+    has_measured = False  # whether the gate measured before it failed (a file it then could not write)
     try:
         refuse_outputs({}, refuse=False)  # the safe ones known, should the suite not load
         loaded = load("suite", suite)
@@ -1237,6 +1294,8 @@ def regress(
         methods["pipeline"] = chosen_pipeline or ""
         baseline_file = baseline_path or loaded.default_baseline
         refuse_outputs({"the baseline": baseline_file, "the suite file": loaded.path})
+        if update_baseline:
+            check_baseline_path(baseline_file)  # a new baseline can be written there: before measuring
         # an earlier run's report must not outlive this one: "in progress" until this run's verdict replaces it
         write_html(gate_report.GateOutcome(loaded.name, "running", methods=methods, baseline_file=str(baseline_file)))
         unusable_baseline = ""  # why the old baseline cannot be compared with (said once it is replaced)
@@ -1257,6 +1316,7 @@ def regress(
             if html_path is not None:  # the thumbnails' renders and rows
                 options["evidence"] = evidence
             measured = gate.measure(loaded, detector, estimator, **options)
+            has_measured = True
             if update_baseline:
                 gate.check_baseline_values(baseline_file, measured)  # before the other seeds are measured
                 options.pop("evidence", None)
@@ -1266,17 +1326,24 @@ def regress(
         for warning in caught:
             click.echo(f"warning: {warning.message}", err=True)
         if update_baseline:
-            write_baseline(baseline_file, loaded, measured, detector, estimator, chosen_pipeline, spread, seeds)
+            try:
+                write_baseline(baseline_file, loaded, measured, detector, estimator, chosen_pipeline, spread, seeds)
+            except OSError as error:  # its temporary file's name is not the user's
+                raise RegressError(
+                    f"cannot write the baseline {baseline_file}: {_write_failure(error)}; it is unchanged"
+                ) from None
+            written = read_baseline_document(baseline_file)
     except PluginFault as error:
         fail(error, every_case(), "plugin error", error.messages)
     except ConfigNotFound as error:
         fail(error)
     except ConfigError as error:
         fail(f"malformed suite: {error}")
-    except (RegressError, ValueError, FileExistsError, OSError) as error:
-        fail(error)
+    except (RegressError, ValueError, OSError) as error:  # after measuring: a baseline that cannot be written
+        fail(error, every_case() if has_measured else None, "error" if has_measured else "usage error")
     except KeyboardInterrupt:  # exit 130 (128 + SIGINT), the shell's code: neither a pass nor a regression
-        fail("interrupted (Ctrl-C): nothing was measured", every_case(), "interrupted", exit_code=130)
+        what = "the baseline was not rewritten" if has_measured else "nothing was measured"
+        fail(f"interrupted (Ctrl-C): {what}", every_case(), "interrupted", exit_code=130)
     except Exception as error:  # a checkerpose bug: an error (exit 2), never a pass or a regression
         fail(f"internal error: {type(error).__name__}: {error}", every_case(), "internal error")
     described = gate_report.describe_methods(methods)
@@ -1289,26 +1356,25 @@ def regress(
         click.echo(f"seed-to-seed spread (sample standard deviation over {loaded.spread_seeds} seeds):")
         for scenario, values in spread.items():
             click.echo(f"  {scenario:<16} " + ", ".join(f"{m} {v:.3g}" for m, v in values.items()))
-        baseline = read_baseline_document(baseline_file)
-        exact = gate.exact_by_zero_spread_warning(gate.exact_by_zero_spread(baseline, loaded))
+        exact = gate.exact_by_zero_spread_warning(gate.exact_by_zero_spread(written, loaded))
         if exact:
             click.echo(f"warning: {exact}", err=True)
-        rewritten = compare(measured, baseline, loaded)
-        write_reports(gate_report.GateOutcome(loaded.name, "rewritten", rewritten, evidence=evidence))
+        rewritten = rewritten_checks(measured, baseline, written, loaded)  # old → new, never new against new
+        baseline = written  # the provenance: what the file holds now
+        write_outputs(gate_report.GateOutcome(loaded.name, "rewritten", rewritten, evidence=evidence), rewritten)
         return
     checks = compare(measured, baseline, loaded)
     click.echo(f"suite {loaded.name}: {described} against {baseline_file}")
     click.echo(format_checks(checks))
-    if junit_path is not None:
-        write_junit(checks, junit_path, loaded)
     regressed = [c for c in checks if c.status == "regressed"]
-    verdict = "regressed" if regressed else "passed"
-    write_reports(gate_report.GateOutcome(loaded.name, verdict, checks, evidence=evidence))
     improved = [c for c in checks if c.status == "improved"]
     if improved:
         click.echo("improved: " + "; ".join(c.text for c in improved))
     if regressed:
         click.echo("REGRESSION: " + "; ".join(c.text for c in regressed), err=True)
+    verdict = "regressed" if regressed else "passed"
+    write_outputs(gate_report.GateOutcome(loaded.name, verdict, checks, evidence=evidence), checks)
+    if regressed:
         sys.exit(1)
     click.echo(f"no regression ({len(checks)} checks)")
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from checkerpose.eval.regress import Check, Evidence, RegressError
-from checkerpose.io import Argument, atomic_path
+from checkerpose.io import Argument, atomic_path, write_problem
 
 __all__ = [
     "HTML_GENERATOR",
@@ -40,7 +40,7 @@ WORST_ITEMS = 3
 #: A thumbnail's longest side, pixels.
 THUMBNAIL_SIDE = 240
 #: Verdicts in the order the summary lists them: what needs attention first.
-_ORDER = {"error": 0, "regressed": 1, "improved": 2, "pass": 3}
+_ORDER = {"error": 0, "regressed": 1, "improved": 2, "pass": 3, "rewritten": 4}
 
 #: What the spread is and what a multiple of it means, in both reports.
 SPREAD_SENTENCE = (
@@ -64,7 +64,8 @@ class GateOutcome:
     suite : str
         The suite's name.
     verdict : {"passed", "regressed", "error", "rewritten", "running"}
-        ``rewritten``: ``--update-baseline`` wrote a new baseline (the checks are the new baseline's figures);
+        ``rewritten``: a new baseline was written (the checks, of status ``rewritten``, say old → new:
+        :func:`~checkerpose.eval.regress.rewritten_checks`);
         ``running``: the page written before measuring, replaced by the verdict's when the run ends.
     checks : list of Check
         Every scenario × metric; on an error, the cases it could not measure (status ``error``).
@@ -77,6 +78,10 @@ class GateOutcome:
         The error (verdict ``error``), or a note.
     details : list of str
         Every message of the error (e.g. each plugin error).
+    measured : bool
+        Verdict ``error``: whether the gate had measured before it failed (a file it could not write).
+    notes : list of str
+        What went wrong beside the verdict (another report that could not be written), shown after it.
     evidence : dict of str to Evidence
         Each scenario's renders and rows, for the thumbnails; empty without.
     """
@@ -90,6 +95,8 @@ class GateOutcome:
     message: str = ""
     details: list[str] = field(default_factory=list)
     evidence: dict[str, Evidence] = field(default_factory=dict)
+    measured: bool = False
+    notes: list[str] = field(default_factory=list)
 
     @property
     def regressions(self) -> list[Check]:
@@ -107,7 +114,9 @@ class GateOutcome:
     def sentence(self) -> str:
         """One line after the headline: what was compared, how many checks, or the error."""
         if self.verdict == "error":
-            return f"the gate could not measure: {self.message}; this is neither a pass nor a regression"
+            what = "the gate measured, then failed" if self.measured else "the gate could not measure"
+            said = "not a regression" in self.message  # a plugin's fault says so itself
+            return f"{what}: {self.message}" + ("" if said else "; this is neither a pass nor a regression")
         if self.verdict == "running":
             return (
                 "the gate is measuring; if this page remains, the run stopped before it could write its verdict "
@@ -132,11 +141,11 @@ def describe_methods(methods: dict[str, str]) -> str:
 # --- paths, checked before anything is measured ----------------------------------------------------------
 
 
-def _check_folder(path: Path, argument: Argument) -> None:
-    if not path.parent.is_dir():
-        raise RegressError("cannot write ", argument, f" {path}: the folder {path.parent} does not exist")
-    if path.is_dir():
-        raise RegressError("cannot write ", argument, f" {path}: it is a folder")
+def _check_folder(path: Path, argument: Argument, append: bool = False) -> None:
+    """Refuse a path that cannot be written (:func:`~checkerpose.io.write_problem`), before anything is measured."""
+    problem = write_problem(path, append)
+    if problem:
+        raise RegressError("cannot write ", argument, f" {path}: {problem}")
 
 
 def is_gate_html(path: Path | str) -> bool:
@@ -154,7 +163,8 @@ def is_gate_html(path: Path | str) -> bool:
 
 
 def check_html_path(path: Path | str) -> None:
-    """Refuse (:class:`RegressError`) an HTML path whose folder is missing, that is a folder, or where a file
+    """Refuse (:class:`RegressError`) an HTML path whose folder is missing or not writable, that is a folder, or
+    where a file
     stands that the gate did not write (no ``<meta name="generator" content="checkerpose regress">`` near its
     start): the user's files are never replaced."""
     path = Path(path)
@@ -170,9 +180,10 @@ def check_html_path(path: Path | str) -> None:
 
 
 def check_summary_path(path: Path | str) -> None:
-    """Refuse (:class:`RegressError`) a summary path whose folder is missing or that is a folder (an existing
-    file is appended to, never replaced)."""
-    _check_folder(Path(path), _SUMMARY)
+    """Refuse (:class:`RegressError`) a summary path whose folder is missing, that is a folder, an existing file
+    that cannot be appended to (it is appended to, never replaced), or a new one whose folder is not
+    writable."""
+    _check_folder(Path(path), _SUMMARY, append=True)
 
 
 # --- numbers as both reports write them ----------------------------------------------------------------------
@@ -189,6 +200,14 @@ def limit_cell(check: Check) -> str:
     """The limit as both reports write it, ``(exact: spread 0)`` after it where a spread-only tolerance meets a
     recorded spread of 0."""
     return number(check.limit) + (" (exact: spread 0)" if check.exact_by_zero_spread else "")
+
+
+def column_names(outcome: GateOutcome) -> tuple[str, str, str, str]:
+    """The names of the baseline, candidate, limit and spread columns: a rewritten baseline's are ``old
+    baseline``, ``new baseline``, ``new limit``, ``new spread``."""
+    if outcome.verdict == "rewritten":
+        return ("old baseline", "new baseline", "new limit", "new spread")
+    return ("baseline", "candidate", "limit", "spread")
 
 
 def _ordered(checks: list[Check]) -> list[Check]:
@@ -227,11 +246,10 @@ def markdown_summary(outcome: GateOutcome) -> str:
     ]
     if outcome.details and outcome.verdict == "error":
         lines += [f"- {_md(detail)}" for detail in outcome.details[:20]] + [""]
+    lines += [f"- ⚠️ {_md(note)}" for note in outcome.notes] + [""] * bool(outcome.notes)
     if outcome.checks:
-        lines += [
-            "| scenario | metric | baseline | candidate | limit | spread | verdict |",
-            "|---|---|---:|---:|---:|---:|---|",
-        ]
+        header = " | ".join(column_names(outcome))
+        lines += [f"| scenario | metric | {header} | verdict |", "|---|---|---:|---:|---:|---:|---|"]
         for c in _ordered(outcome.checks):
             spread = "unknown" if c.spread is None else number(c.spread)
             verdict = f"**{c.status}**" if c.status in ("regressed", "error") else c.status
@@ -350,6 +368,7 @@ def render_html(outcome: GateOutcome, provenance: dict[str, str] | None = None) 
         baseline_methods=outcome.baseline_methods,
         scenarios=scenarios,
         regressed_by_scenario=_regressed_by_scenario(outcome.checks),
+        columns=column_names(outcome),
         provenance=versions() if provenance is None else provenance,
         spread_sentence=SPREAD_SENTENCE,
         has_thumbs=bool(outcome.evidence),

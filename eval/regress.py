@@ -69,6 +69,7 @@ from checkerpose.io import (
     json_kind,
     read_json,
     write_json,
+    write_problem,
 )
 
 __all__ = [
@@ -81,6 +82,7 @@ __all__ = [
     "PluginFault",
     "RegressError",
     "baseline_spread",
+    "check_baseline_path",
     "check_baseline_values",
     "check_junit_path",
     "compare",
@@ -90,6 +92,7 @@ __all__ = [
     "measure",
     "measure_spread",
     "read_baseline_document",
+    "rewritten_checks",
     "write_baseline",
     "write_junit",
     "write_junit_error",
@@ -257,24 +260,46 @@ def _refuse_unknown_spread(baseline: dict, suite: SuiteConfig, named: str) -> No
         )
 
 
+def _scenario_table(path: Path, document: dict, key: str, holding: str) -> dict:
+    """A baseline's ``key``, an object of scenario names to ``holding`` (words); refused where it is not one."""
+    table = document.get(key)
+    if not isinstance(table, dict):
+        raise RegressError(
+            f"malformed baseline {path}: expected {key} to be an object of scenario names to {holding}, found "
+            f"{table!r:.200} ({json_kind(table)})"
+        )
+    return table
+
+
 def _check_spread(path: Path, document: dict, scenario: str, suite: SuiteConfig) -> None:
     """Refuse a baseline of :data:`BASELINE_SCHEMA` without a finite spread ≥ 0 of each of ``scenario``'s
     metrics, or without the seeds (2 or more integers) it was measured at."""
-    spread = document.get("spread")
-    values = spread.get(scenario) if isinstance(spread, dict) else None
-    if not isinstance(values, dict) or not all(
-        is_finite_number(values.get(m)) and values[m] >= 0 for m in suite.tolerances
-    ):
+    spread = _scenario_table(path, document, "spread", "each metric's seed-to-seed spread")
+    values = spread.get(scenario)
+    if not isinstance(values, dict):
         raise RegressError(
             f"malformed baseline {path}: scenario {scenario!r} lacks a spread (finite numbers ≥ 0) of "
             f"{sorted(suite.tolerances)} (found {values!r:.200})"
         )
-    seeds = document.get("spread_seeds")
-    seeds = seeds.get(scenario) if isinstance(seeds, dict) else None
+    bad = [
+        f"{metric} = {values[metric]!r:.40}" if metric in values else f"{metric} missing"
+        for metric in suite.tolerances
+        if not (is_finite_number(values.get(metric)) and values[metric] >= 0)
+    ]
+    if bad:
+        raise RegressError(
+            f"malformed baseline {path}: scenario {scenario!r}: expected the spread of each metric to be a finite "
+            f"number ≥ 0, found {', '.join(bad)}"
+        )
+    recorded = _scenario_table(
+        path, document, "spread_seeds", "the 2 or more integer seeds each spread was measured at"
+    )
+    seeds = recorded.get(scenario)
     if not (isinstance(seeds, list) and len(seeds) >= 2 and all(type(s) is int for s in seeds)):
+        found = f"{len(seeds)} seed(s), {seeds!r:.200}" if isinstance(seeds, list) else f"{seeds!r:.200}"
         raise RegressError(
             f"malformed baseline {path}: scenario {scenario!r}: expected spread_seeds to list the 2 or more "
-            f"integer seeds its spread was measured at, found {seeds!r:.200}"
+            f"integer seeds its spread was measured at, found {found}"
         )
 
 
@@ -620,12 +645,15 @@ class Check:
     ----------
     scenario, metric : str
     value : float
-        The candidate's value (NaN where it was not measured: an error).
+        The candidate's value (NaN where it was not measured: an error); status ``rewritten``: the new
+        baseline's value.
     baseline : float
-        The baseline's value.
+        The baseline's value; status ``rewritten``: the old baseline's (NaN where it had none).
     limit : float
-        The value the candidate must not exceed: ``baseline · (1 + rtol) + atol + k · spread``.
-    status : {"pass", "improved", "regressed", "error"}
+        The value the candidate must not exceed: ``baseline · (1 + rtol) + atol + k · spread``; status
+        ``rewritten``: the new baseline's limit, for the next candidates.
+    status : {"pass", "improved", "regressed", "error", "rewritten"}
+        ``rewritten``: ``--update-baseline`` replaced the baseline (:func:`rewritten_checks`), nothing compared.
     tolerance : Tolerance
         The tolerance the limit is made of.
     spread : float or None
@@ -670,6 +698,12 @@ class Check:
 
     @property
     def text(self) -> str:
+        if self.status == "rewritten":
+            old = "none" if math.isnan(self.baseline) else f"{self.baseline:.6g}"
+            return (
+                f"{self.scenario} {self.metric}: baseline rewritten, {old} → {self.value:.6g} (new limit "
+                f"{self.limit:.6g}: {self.tolerance_text}; {self.spread_text})"
+            )
         return (
             f"{self.scenario} {self.metric}: {self.value:.6g} against baseline {self.baseline:.6g} "
             f"(limit {self.limit:.6g}: {self.tolerance_text}; {self.spread_text})"
@@ -705,6 +739,36 @@ def compare(measured: dict, baseline: dict, suite: SuiteConfig) -> list[Check]:
     return checks
 
 
+def rewritten_checks(
+    measured: dict[str, dict[str, float]], old: dict | None, new: dict, suite: SuiteConfig
+) -> list[Check]:
+    """What a rewritten baseline changed, as checks of status ``rewritten`` (never a comparison of the new
+    baseline with itself): each scenario × metric with the old baseline's value (NaN where ``old`` has none),
+    the new one, the new baseline's limit and seed-to-seed spread.
+
+    Parameters
+    ----------
+    measured : dict of scenario to dict of metric to float
+        The new baseline's figures.
+    old : dict or None
+        The old baseline's document (:func:`read_baseline_document`), None without one.
+    new : dict
+        The new baseline's document, as written.
+    suite : SuiteConfig
+    """
+    checks = []
+    for scenario, _ in suite.scenarios:
+        for metric, tolerance in suite.tolerances_of(scenario).items():
+            before = ((old or {}).get("metrics") or {}).get(scenario, {})
+            before = before.get(metric) if isinstance(before, dict) else None
+            value = measured[scenario][metric]
+            spread, seeds = baseline_spread(new, scenario, metric)
+            limit = value + tolerance.margin(value, spread)
+            reference = float(before) if is_finite_number(before) else math.nan
+            checks.append(Check(scenario, metric, value, reference, limit, "rewritten", tolerance, spread, seeds))
+    return checks
+
+
 def xml_safe(text: object) -> str:
     """``text`` with every character XML 1.0 cannot hold written as ``\\xNN``/``\\uNNNN`` (escaping of
     ``&<>"`` is ElementTree's)."""
@@ -722,15 +786,29 @@ def _testsuite(suite_name: str, tests: int, failures: int, errors: int) -> Eleme
     )
 
 
+def check_baseline_path(path: Path | str) -> None:
+    """Refuse (:class:`RegressError`, naming the file) a baseline path that a new baseline cannot be written to
+    (:func:`~checkerpose.io.write_problem`: its folder, or the first of its folders that exists, not
+    writable), or where a read-only file stands: before anything is measured."""
+    path = Path(path)
+    existing = next((folder for folder in path.parents if folder.exists()), path.parent)
+    # the baseline's missing folders are made (as write_json does): the first that exists must be writable
+    problem = write_problem(path if existing == path.parent else existing / "_")
+    if not problem and path.is_file() and not os.access(path, os.W_OK):
+        problem = "the file is read-only (permission denied)"
+    if problem:
+        raise RegressError(f"cannot write the baseline {path}: {problem}; nothing was measured")
+
+
 def check_junit_path(path: Path | str) -> None:
-    """Refuse (:class:`RegressError`) a ``--junit`` path whose folder is missing, or where a file stands
+    """Refuse (:class:`RegressError`) a ``--junit`` path whose folder is missing or not writable
+    (:func:`~checkerpose.io.write_problem`), or where a file stands
     that is not a JUnit report checkerpose wrote (its ``<testsuite name>`` starts with
     :data:`JUNIT_SUITE_PREFIX`): the user's files are never replaced."""
     path = Path(path)
-    if not path.parent.is_dir():
-        raise RegressError("cannot write ", _JUNIT, f" {path}: the folder {path.parent} does not exist")
-    if path.is_dir():
-        raise RegressError("cannot write ", _JUNIT, f" {path}: it is a folder")
+    problem = write_problem(path)
+    if problem:
+        raise RegressError("cannot write ", _JUNIT, f" {path}: {problem}")
     if not (path.exists() or path.is_symlink()):
         return
     try:
@@ -762,7 +840,7 @@ def write_junit(checks: list[Check], path: Path | str, suite: SuiteConfig, force
         case = ElementTree.SubElement(
             testsuite, "testcase", classname=xml_safe(f"{suite.name}.{check.scenario}"), name=xml_safe(check.metric)
         )
-        if check.status == "regressed":
+        if check.status == "regressed":  # a "rewritten" check (update_baseline) is a passing testcase
             failure = ElementTree.SubElement(
                 case, "failure", message=xml_safe(f"regressed: {check.text}"), type="regression"
             )

@@ -256,3 +256,41 @@ def test_report_baseline_shows_the_comparison_and_refuses_it_as_the_output(tmp_p
 def test_regress_help_names_the_report_options(option):
     result = CliRunner().invoke(main, ["regress", "--help"])
     assert result.exit_code == 0 and option in result.output
+
+
+def test_report_shows_other_warnings_as_one_line_each_and_silences_missing_glyphs(tmp_path, monkeypatch):
+    """Python's warnings from the report's libraries are ``warning: MESSAGE`` lines (no source line), its own
+    ReportWarnings as they are, and matplotlib's missing-glyph warning not at all."""
+    import warnings
+
+    from _helpers import synthetic_results
+
+    from checkerpose.eval import report as report_module
+    from checkerpose.eval.report import ReportWarning
+
+    def write_report(*args, **kwargs):
+        warnings.warn("Glyph 127919 (\N{DIRECT HIT}) missing from font(s) DejaVu Sans.", UserWarning, stacklevel=1)
+        warnings.warn("overflow encountered in square", RuntimeWarning, stacklevel=1)
+        warnings.warn("a multi-line\n   library warning", DeprecationWarning, stacklevel=1)
+        warnings.warn("the montecarlo table is left out: reason", ReportWarning, stacklevel=1)
+
+    monkeypatch.setattr(report_module, "write_report", write_report)
+    results, _, _ = synthetic_results(tmp_path, seed=1, name="candidate.csv")
+    result = CliRunner().invoke(main, ["report", str(results), "--out", str(tmp_path / "r.html")])
+    assert result.exit_code == 0, result.output
+    assert result.stderr.splitlines() == [
+        "warning: overflow encountered in square",
+        "warning: a multi-line library warning",
+        "warning: the montecarlo table is left out: reason",
+    ]
+
+
+@pytest.mark.parametrize(
+    "command",
+    [["run", "{p}", "--out", "{p}/r.csv"], ["generate", "--preset", "small", "--out", "{p}/o"], ["regress"]],
+)
+def test_a_call_timeout_that_is_not_a_finite_number_is_refused_naming_the_option(tmp_path, command):
+    arguments = [word.format(p=tmp_path) for word in command]
+    result = CliRunner().invoke(main, [*arguments, "--call-timeout", "nan"])
+    assert result.exit_code == 2 and "--call-timeout" in result.output and "'nan'" in result.output, result.output
+    assert list(tmp_path.iterdir()) == []

@@ -568,3 +568,240 @@ def test_an_output_at_another_outputs_or_an_inputs_path_is_refused_and_nothing_i
     result = _regress("--suite", str(made.suite), *[o.format(f=made.folder) for o in outputs])
     assert result.exit_code == 2 and message.format(f=made.folder) in result.output, result.output
     assert {p: p.read_bytes() for p in made.folder.iterdir() if p.is_file()} == before
+
+
+# --- outputs that cannot be written: refused before measuring, or exit 2 naming the option when late ---------
+
+
+def _deny_writing(monkeypatch, *denied: Path) -> None:
+    """``os.access`` says no to writing in (or to) each of ``denied``: a read-only folder or file, as the gate
+    checks it, for any user (root included, whom chmod does not stop)."""
+    import os
+
+    access = os.access
+    refused = {str(Path(p).resolve()) for p in denied}
+
+    def fake(path, mode, *args, **kwargs):
+        if mode & os.W_OK and str(Path(path).resolve()) in refused:
+            return False
+        return access(path, mode, *args, **kwargs)
+
+    monkeypatch.setattr(os, "access", fake)
+
+
+def _never_measured(monkeypatch) -> None:
+    def measure(*args, **kwargs):
+        raise AssertionError("measured")
+
+    monkeypatch.setattr(gate, "measure", measure)
+
+
+@pytest.mark.parametrize("option", ["--junit", "--html", "--summary"])
+def test_an_output_in_a_read_only_folder_is_refused_naming_it_before_measuring(made, tmp_path, monkeypatch, option):
+    locked = tmp_path / "ro"
+    locked.mkdir()
+    target = locked / "out.file"
+    others = {"--junit": tmp_path / "j.xml", "--html": tmp_path / "g.html", "--summary": tmp_path / "s.md"}
+    others[option] = target
+    _deny_writing(monkeypatch, locked)
+    _never_measured(monkeypatch)
+    result = _regress("--suite", str(made.suite), *[w for o, p in others.items() for w in (o, str(p))])
+    assert result.exit_code == 2 and "measured" not in result.output, result.output
+    assert f"cannot write {option} {target}: the folder {locked} is not writable (permission denied)" in result.output
+    assert "Traceback" not in result.output and ".tmp" not in result.output and not target.exists()
+    for other, path in others.items():  # the others are written, saying why the gate stopped
+        if other != option:
+            assert "not writable" in path.read_text(encoding="utf-8")
+
+
+def _junit_root(path: Path):
+    from xml.etree import ElementTree
+
+    return ElementTree.parse(path).getroot()
+
+
+def test_a_read_only_summary_file_is_refused_as_it_would_be_appended_to(made, tmp_path, monkeypatch):
+    summary = tmp_path / "s.md"
+    summary.write_text(EARLIER_STEP, encoding="utf-8")
+    _deny_writing(monkeypatch, summary)
+    _never_measured(monkeypatch)
+    result = _regress("--suite", str(made.suite), "--summary", str(summary))
+    assert result.exit_code == 2, result.output
+    assert f"cannot write --summary {summary}: the file is read-only (permission denied)" in result.output
+    assert summary.read_text(encoding="utf-8") == EARLIER_STEP
+
+
+def test_a_junit_folder_read_only_for_the_process_is_refused_in_a_real_run(made, tmp_path):
+    """The same refusal without a monkeypatch: a folder of mode 555, and, for root, the capabilities that
+    ignore it dropped (setpriv), as the CLI fuzzer ran it."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    locked = tmp_path / "ro"
+    locked.mkdir()
+    locked.chmod(0o555)
+    command = [sys.executable, "-c", "from checkerpose.eval.cli import main; main()", "regress"]
+    command += ["--suite", str(made.suite), "--junit", str(locked / "j.xml"), "--summary", str(tmp_path / "s.md")]
+    if os.geteuid() == 0:
+        if shutil.which("setpriv") is None:  # root without setpriv: the monkeypatched tests above stand
+            return
+        drop = "-dac_override,-fowner"
+        command = ["setpriv", f"--bounding-set={drop}", f"--inh-caps={drop}", *command]
+    try:
+        done = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    finally:
+        locked.chmod(0o755)
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert f"cannot write --junit {locked / 'j.xml'}: the folder {locked} is not writable" in done.stderr
+    assert "Traceback" not in done.stderr and list(locked.iterdir()) == []
+    assert "not writable" in (tmp_path / "s.md").read_text(encoding="utf-8")
+
+
+def test_a_junit_file_that_fails_late_is_exit_2_naming_it_and_the_other_reports_are_written(
+    made, tmp_path, monkeypatch
+):
+    def fails(checks, path, suite, force=True):
+        raise PermissionError(13, "Permission denied", str(Path(path).with_name(".j.82i0mkl4.tmp.xml")))
+
+    monkeypatch.setattr(gate, "write_junit", fails)
+    junit, html, summary = tmp_path / "j.xml", tmp_path / "g.html", tmp_path / "s.md"
+    result = _regress(
+        "--suite", str(made.suite), *("--junit", str(junit), "--html", str(html), "--summary", str(summary))
+    )
+    assert result.exit_code == 2, result.output  # never 1 (a regression) nor a traceback
+    assert f"cannot write --junit {junit}: Permission denied" in result.output
+    assert "Traceback" not in result.output and ".tmp" not in result.output and not junit.exists()
+    assert "no regression" not in result.output
+    text, page = summary.read_text(encoding="utf-8"), html.read_text(encoding="utf-8")
+    assert text.startswith("### ✅ checkerpose regress spread: passed")  # the verdict measured, and the lost file
+    assert f"- ⚠️ cannot write --junit {gate_report._md(junit)}: Permission denied" in text  # its _ escaped
+    assert '<ul id="notes">' in page and "cannot write --junit" in page
+
+
+# --- --update-baseline: the reports say old → new, never the new baseline against itself --------------------
+
+
+def test_update_baseline_reports_say_old_to_new_and_the_junit_says_rewritten(made, tmp_path):
+    baseline = tmp_path / "b.json"
+    baseline.write_text(json.dumps(made.baseline), encoding="utf-8")
+    junit, html, summary = tmp_path / "j.xml", tmp_path / "g.html", tmp_path / "s.md"
+    result = _regress(
+        *("--suite", str(made.suite), "--baseline", str(baseline), "--detector", "plugins_for_tests:biased"),
+        *("--update-baseline", "--junit", str(junit), "--html", str(html), "--summary", str(summary)),
+    )
+    assert result.exit_code == 0, result.output
+    new = json.loads(baseline.read_text())
+    text = summary.read_text(encoding="utf-8")
+    assert text.startswith("### 📝 checkerpose regress spread: baseline rewritten")
+    assert "| scenario | metric | old baseline | new baseline | new limit | new spread | verdict |" in text
+    rows = _summary_table(text)
+    assert len(rows) == 10 and {row[-1] for row in rows} == {"rewritten"}
+    for scenario_cell, metric_cell, old, value, limit, spread, _ in rows:
+        scenario, metric = scenario_cell.strip("`"), metric_cell.strip("`")
+        assert float(old) == pytest.approx(made.baseline["metrics"][scenario][metric], rel=5e-4, abs=1e-12)
+        assert float(value) == pytest.approx(new["metrics"][scenario][metric], rel=5e-4, abs=1e-12)
+        assert float(limit) == pytest.approx(_expected_limit(new, scenario, metric), rel=5e-4, abs=1e-12)
+        assert float(spread) == pytest.approx(new["spread"][scenario][metric], rel=5e-4, abs=1e-12)
+    moved = [r for r in rows if r[1] == "`corner_rms_px`"]
+    assert all(float(r[3]) > float(r[2]) + 0.1 for r in moved)  # 0.3 px of bias: the old value is not the new
+    page = html.read_text(encoding="utf-8")
+    assert '<p id="verdict" class="verdict rewritten"><strong>baseline rewritten</strong>' in page
+    assert "<th>old baseline</th><th>new baseline</th>" in page and 'class="status">pass<' not in page
+    root = _junit_root(junit)
+    cases = list(root.iter("testcase"))
+    assert root.get("name") == "checkerpose regress spread" and len(cases) == 10 and root.get("failures") == "0"
+    for case in cases:
+        out = case.find("system-out").text
+        scenario, metric = case.get("classname").split(".", 1)[1], case.get("name")
+        old, value = made.baseline["metrics"][scenario][metric], new["metrics"][scenario][metric]
+        assert out.startswith(f"rewritten: {scenario} {metric}: baseline rewritten, {old:.6g} → {value:.6g}")
+
+
+# --- worded messages ------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (
+            lambda b: b["spread"]["all"].update(corner_rms_px=-0.1),
+            "scenario 'all': expected the spread of each metric to be a finite number ≥ 0, found corner_rms_px = -0.1",
+        ),
+        (
+            lambda b: b.update(spread_seeds=1),
+            "expected spread_seeds to be an object of scenario names to the 2 or more integer seeds each spread "
+            "was measured at, found 1 (a number)",
+        ),
+        (lambda b: b["spread_seeds"].update(all=[11]), "found 1 seed(s), [11]"),
+    ],
+)
+def test_a_malformed_spread_names_the_scenario_the_metric_and_the_value(made, tmp_path, edit, message):
+    document = json.loads(json.dumps(made.baseline))
+    edit(document)
+    (tmp_path / "b.json").write_text(json.dumps(document), encoding="utf-8")
+    result = _regress("--suite", str(made.suite), "--baseline", str(tmp_path / "b.json"))
+    assert result.exit_code == 2 and message in result.output, result.output
+
+
+def test_a_nan_call_timeout_is_refused_naming_the_option(made):
+    result = _regress("--suite", str(made.suite), "--call-timeout", "nan")
+    assert result.exit_code == 2 and "--call-timeout" in result.output and "'nan'" in result.output, result.output
+    assert "call_timeout_s" not in result.output
+
+
+def test_update_baseline_onto_a_read_only_baseline_is_refused_before_measuring(made, tmp_path, monkeypatch):
+    baseline = tmp_path / "b.json"
+    baseline.write_text(json.dumps(made.baseline), encoding="utf-8")
+    _deny_writing(monkeypatch, baseline)
+    _never_measured(monkeypatch)
+    result = _regress("--suite", str(made.suite), "--baseline", str(baseline), "--update-baseline")
+    assert result.exit_code == 2, result.output
+    assert f"cannot write the baseline {baseline}: the file is read-only (permission denied)" in result.output
+    _deny_writing(monkeypatch, tmp_path)
+    result = _regress("--suite", str(made.suite), "--baseline", str(tmp_path / "new.json"), "--update-baseline")
+    assert result.exit_code == 2 and f"the folder {tmp_path} is not writable" in result.output, result.output
+
+
+def test_a_baseline_that_fails_late_says_the_gate_measured_then_failed(made, tmp_path, monkeypatch):
+    def fails(path, *args, **kwargs):
+        raise PermissionError(13, "Permission denied", str(Path(path).with_name(".b.x1y2.tmp.json")))
+
+    monkeypatch.setattr(gate, "write_baseline", fails)
+    baseline, summary = tmp_path / "b.json", tmp_path / "s.md"
+    result = _regress(
+        "--suite", str(made.suite), "--baseline", str(baseline), "--update-baseline", "--summary", str(summary)
+    )
+    assert result.exit_code == 2, result.output
+    assert f"cannot write the baseline {baseline}: Permission denied; it is unchanged" in result.output
+    assert ".tmp" not in result.output and not baseline.exists()
+    text = summary.read_text(encoding="utf-8")
+    assert "the gate measured, then failed: cannot write the baseline" in text
+    assert "could not measure" not in text and "usage error" not in text
+
+
+def test_a_plugins_error_is_not_said_twice_in_the_reports(made, tmp_path):
+    summary, html = tmp_path / "s.md", tmp_path / "g.html"
+    result = _regress(
+        *("--suite", str(made.suite), "--detector", "plugins_for_tests:raises"),
+        *("--summary", str(summary), "--html", str(html)),
+    )
+    assert result.exit_code == 2, result.output
+    for text in (summary.read_text(encoding="utf-8"), html.read_text(encoding="utf-8")):
+        assert "plugin error: plugin error" not in text and "neither a pass nor a regression" not in text
+        assert "not a regression" in text
+
+
+def test_a_summary_hard_linked_to_the_baseline_is_refused(made, tmp_path):
+    import os
+
+    baseline = tmp_path / "b.json"
+    baseline.write_text(json.dumps(made.baseline), encoding="utf-8")
+    link = tmp_path / "other" / "hard_base.md"
+    link.parent.mkdir()
+    os.link(baseline, link)
+    before = baseline.read_bytes()
+    result = _regress("--suite", str(made.suite), "--baseline", str(baseline), "--summary", str(link))
+    assert result.exit_code == 2 and f"--summary {link} is the baseline too" in result.output, result.output
+    assert baseline.read_bytes() == before
