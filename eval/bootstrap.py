@@ -11,12 +11,51 @@ t-interval's (5–7 % flagged, ~95 % covered at 8 items), and at hundreds of ite
 :func:`expanded_confidence` gives the confidence level to pass to a percentile bootstrap (for example
 ``scipy.stats.bootstrap(..., method="percentile", confidence_level=expanded_confidence(n, 0.95))``);
 :func:`expanded_percentiles` the two percentiles to read from a bootstrap distribution (``numpy.percentile``).
+
+Below :func:`fewest_items` (6 at 95 %) neither rule decides at the stated level: the percentiles never reach
+beyond the most extreme resample (at 3 items the percentile interval excludes a value whenever the three
+items agree on its side), and no test that assumes nothing of the errors' distribution can: n items all on
+one side have the sign test's two-sided p = 2 · 0.5ⁿ, 0.0625 at 5 items. The comparison
+(:mod:`checkerpose.eval.compare`) uses the rule's t form there; the verdict (:mod:`checkerpose.eval.verdict`)
+gives no interval and says so.
 """
 
 from __future__ import annotations
 
 import math
 import operator
+
+#: The fewest items at the reports' 95 % level (:func:`fewest_items` of 0.95): 6.
+FEWEST_ITEMS = 6
+
+
+def fewest_items(confidence: float) -> int:
+    """The fewest items from which an interval or test at ``confidence`` can decide without assuming how the
+    values are distributed: the fewest n whose sign test of n items all of one sign has the two-sided
+    p = 2 · 0.5ⁿ ≤ 1 − ``confidence`` (6 at 0.95: p = 0.031; 5 items give 0.0625).
+
+    Parameters
+    ----------
+    confidence : float
+        The confidence level, in (0, 1).
+
+    Returns
+    -------
+    int
+        ⌈log₂(2 / (1 − ``confidence``))⌉, at least 2.
+
+    Raises
+    ------
+    ValueError
+        Where ``confidence`` is not in (0, 1).
+    """
+    if isinstance(confidence, bool) or not isinstance(confidence, (int, float)) or not 0 < confidence < 1:
+        raise ValueError(f"confidence: expected a level strictly between 0 and 1 (0.95 for 95 %), found {confidence!r}")
+    alpha = 1.0 - float(confidence)
+    n = max(2, math.ceil(math.log2(2.0 / alpha)))
+    while n > 2 and 2.0 * 0.5 ** (n - 1) <= alpha * (1 + 1e-12):  # rounding of log2 at an exact power of 2
+        n -= 1
+    return n
 
 
 def expanded_confidence(n: int, confidence: float) -> float:

@@ -25,7 +25,8 @@ item these are the resamples of :func:`scipy.stats.bootstrap` with ``paired=True
 interval as wide as the t-interval's √(n/(n−1)) · t_{n−1}, so that a suite of few items is not flagged more
 often than the confidence says (the plain percentile interval flags 10–15 % of no-change comparisons of 5 to
 10 items at 95 %, the expanded one 5–7 %, as the t-interval does); at hundreds of items the two are the same.
-Below the items a sign test needs (6 at 95 %) an error's interval is the same rule's t form,
+Below the items a sign test needs (6 at 95 %, :func:`checkerpose.eval.bootstrap.fewest_items`, the verdict's
+threshold too) an error's interval is the same rule's t form,
 Δ ± √(n/(n−1)) · t_{n−1} · SE (SE: the bootstrap's), since percentiles never reach beyond the most extreme
 item (at 3 items the percentile interval excludes 0 whenever all three differences have one sign: a quarter
 of the comparisons without any change).
@@ -55,8 +56,10 @@ difference is no change; a non-zero one is tested exactly: paired, n items all o
 test's p = 2 · 0.5ⁿ, significant at 95 % from 6 items (0.031; 5 items: 0.0625); unpaired (every value the
 same within each run), p = 2 / C(n_b + n_c, n_b), the chance of so complete a separation.
 
-:func:`comparison_section` reads the baseline file and returns what the report's partial
-``_comparison.html.j2`` renders: the headline sentences, a figure and the table's rows.
+:func:`comparison_section` reads the baseline file (one with no result row is a
+:class:`~checkerpose.eval.report_files.ReportError`, as the candidate's would be) and returns what the report's
+partial ``_comparison.html.j2`` renders: the headline sentences, a figure and the table's rows. Names in the
+sentences are direction-isolated where they hold right-to-left text (:func:`checkerpose.eval.verdict.isolate`).
 """
 
 from __future__ import annotations
@@ -68,10 +71,11 @@ from pathlib import Path
 
 import numpy as np
 
-from checkerpose.eval.bootstrap import expanded_percentiles
+from checkerpose.eval.bootstrap import expanded_percentiles, fewest_items
 from checkerpose.eval.figures import PALETTE, literal, new_figure, svg, svg_context
-from checkerpose.eval.report_files import read_table
+from checkerpose.eval.report_files import ReportError, read_table
 from checkerpose.eval.results import POSE_COLUMNS, read_results
+from checkerpose.eval.verdict import isolate
 
 __all__ = [
     "CORRECTIONS",
@@ -504,8 +508,9 @@ def _no_spread_p(s: _Samples) -> float:
 
 
 def _fewest_of_one_sign(alpha: float) -> int:
-    """The fewest items all of one sign that a sign test finds significant at ``alpha`` (6 at 0.05)."""
-    return max(1, math.ceil(math.log2(2.0 / alpha)))
+    """The fewest items all of one sign that a sign test finds significant at ``alpha`` (6 at 0.05):
+    :func:`checkerpose.eval.bootstrap.fewest_items`, the threshold the verdict uses too."""
+    return fewest_items(1.0 - alpha)
 
 
 def _holm(p_values: list[float], alpha: float) -> list[bool]:
@@ -742,7 +747,7 @@ def _direction(change: Change) -> str:
 
 
 def _names(keys, limit: int = 3) -> str:
-    shown = ", ".join(" × ".join(part for part in key if part) for key in list(keys)[:limit])
+    shown = ", ".join(" × ".join(isolate(part) for part in key if part) for key in list(keys)[:limit])
     return shown + (f" and {len(keys) - limit} more" if len(keys) > limit else "")
 
 
@@ -750,8 +755,8 @@ def _item_notes(base: _Run, cand: _Run, common: list[str], differ: list[str]) ->
     notes = []
     if differ:
         notes.append(
-            f"{len(differ)} item name(s) in both runs have different true poses (e.g. {differ[0]!r}): other "
-            f"datasets' items, not paired."
+            f"{len(differ)} item name(s) in both runs have different true poses (e.g. "
+            f"{isolate(repr(differ[0]))}): other datasets' items, not paired."
         )
     if not common and base.items and cand.items:
         notes.append(
@@ -770,7 +775,7 @@ def _item_notes(base: _Run, cand: _Run, common: list[str], differ: list[str]) ->
             once = sum(1 for item in common if (item in seen_b) != (item in seen_c))
             if once:
                 notes.append(
-                    f"{once} item(s) in both runs have rows of the detector {detector} in one run only: not "
+                    f"{once} item(s) in both runs have rows of the detector {isolate(detector)} in one run only: not "
                     f"compared for it."
                 )
     if not base.items:
@@ -816,7 +821,7 @@ def _unit(metric: str) -> str:
 
 
 def _describe(change: Change, confidence: float) -> str:
-    name = " × ".join(part for part in change.key if part)
+    name = " × ".join(isolate(part) for part in change.key if part)
     unit = "" if change.metric == "failure_rate" else _unit(change.metric)
     text = (
         f"{name}: {METRICS[change.metric].label} {_number(change.baseline, change.metric)}{unit} → "
@@ -850,17 +855,17 @@ def _sentences(comparison: Comparison) -> list[str]:
         sentences.append("Nothing to compare: the runs share no detector × estimator × subset.")
     else:
         tested = comparison.tested
-        if comparison.correction == "holm":
+        if not tested:  # nothing could be flagged: nothing to say about chance
+            chance = ""
+        elif comparison.correction == "holm":
             chance = (
                 f"; Holm's correction keeps the chance of any false flag among them below {_percent(1 - confidence)}"
             )
-        elif tested:
+        else:
             chance = (
                 f"; with no real change about {_percent(1 - confidence)} of the {tested} with a test "
                 f"(≈ {(1 - confidence) * tested:.1f}) would be flagged by chance"
             )
-        else:
-            chance = ""
         scope = f"{len(changes)} comparisons of {combos} detector × estimator × subset combinations"
         if significant:
             sentences.append(
@@ -1007,6 +1012,8 @@ def _meaning(comparison: Comparison) -> str:
         f"unpaired: Fisher's), whatever its interval; and a difference without spread (the same on every item, "
         f"no interval) when a sign test does: {_fewest_of_one_sign(alpha)} or more items of one sign. "
     )
+    if not tested:
+        return text + rule + "No comparison here has an interval or a test, so none can be flagged."
     if comparison.correction == "holm":
         return (
             text
@@ -1061,10 +1068,12 @@ def comparison_section(
     Raises
     ------
     checkerpose.eval.report_files.ReportError
-        The baseline file is missing or not a results file (the message names it).
+        The baseline file is missing, not a results file, or has no result rows (the message names it).
     """
     baseline_path = Path(baseline_path)
     baseline_rows = read_table(read_results, baseline_path)
+    if not baseline_rows:
+        raise ReportError(f"{baseline_path}: expected result rows, found only the header")
     comparison = compare_results(
         baseline_rows, candidate_rows, seed=seed, resamples=resamples, confidence=confidence, correction=correction
     )

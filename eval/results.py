@@ -389,6 +389,16 @@ def _read_parquet(path: Path, expected: dict[str, Column], what: str) -> tuple[l
     return found, {name: table.column(name).to_pylist() for name in expected if name in found}, table.num_rows
 
 
+def _looks_like_json(path: Path) -> bool:
+    """Whether the file's first non-blank character (after a byte-order mark) opens a JSON object or array."""
+    with open(path, encoding="utf-8-sig", errors="replace") as stream:
+        while chunk := stream.read(4096):
+            text = chunk.lstrip()
+            if text:
+                return text[0] in "{["
+    return False
+
+
 def _read_csv_cells(path: Path, expected: dict[str, Column], what: str) -> tuple[list[str], dict[str, list], list[int]]:
     try:
         with open(path, newline="", encoding="utf-8-sig") as stream:  # a byte-order mark (Excel) is not a name
@@ -397,6 +407,8 @@ def _read_csv_cells(path: Path, expected: dict[str, Column], what: str) -> tuple
             if header is None:
                 raise ResultsError(f"{path}: expected a CSV of {what} with a header line, found an empty file")
             found = [name.strip() for name in header]
+            if _looks_like_json(path) and not all(n in found for n, c in expected.items() if not c.optional):
+                raise ResultsError(f"{path}: expected a CSV of {what} with a header line, found JSON")
             records, lines = [], []
             for record in reader:
                 if not record:

@@ -7,7 +7,8 @@ and, optionally, the per-corner residuals (:func:`checkerpose.eval.results.read_
   method's mean attitude error δθ against the perspective method's, over the items where both succeeded
   (paired), their ratio with a 95 % paired bootstrap interval (the expanded percentile interval of
   :mod:`checkerpose.eval.bootstrap`, which does not undercover at few items), each beside the Cramér–Rao
-  bound (CRLB);
+  bound (CRLB); below :data:`~checkerpose.eval.bootstrap.FEWEST_ITEMS` (6) paired items no interval and the
+  judgement "too few items to tell" (:func:`find_verdict` says why);
 * **the best and the worst detector × estimator** (:func:`find_verdict` states the rule);
 * **the failure rate** and the first few failed items with their reasons;
 * **anything abnormal**: an estimator above :data:`EFFICIENCY_LIMIT` × the CRLB (the projective methods
@@ -22,7 +23,8 @@ problem: anything abnormal is said, and counted, in the paragraph.
 
 A part that cannot be said (no projective rows on the 4 corners, no CRLB, no corner file) is said to be
 missing (:attr:`Verdict.missing`, in the paragraph too), never replaced by a default number. Sentences are
-plain text: the report's template escapes them. :func:`verdict_figure` draws the claim as one inline SVG.
+plain text: the report's template escapes them; a name holding a right-to-left character or a bidi control
+is direction-isolated in them (:func:`isolate`). :func:`verdict_figure` draws the claim as one inline SVG.
 
 The computation is vectorised (numpy): 100 000 result rows take a fraction of a second. This module reads
 no file and imports no stage.
@@ -33,13 +35,14 @@ from __future__ import annotations
 import inspect
 import math
 import operator
+import unicodedata
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
-from checkerpose.eval.bootstrap import expanded_confidence
+from checkerpose.eval.bootstrap import FEWEST_ITEMS, expanded_confidence
 
 __all__ = [
     "BIAS_LIMIT_PX",
@@ -58,6 +61,7 @@ __all__ = [
     "Ranked",
     "Verdict",
     "find_verdict",
+    "isolate",
     "verdict_figure",
 ]
 
@@ -92,7 +96,8 @@ class PaperClaim:
 
     Every mean is over the ``n_items`` items where both estimators succeeded with ground truth (paired); a
     CRLB or efficiency is None when a paired row has no CRLB (or the bound is 0), an interval bound None when
-    there is no interval (fewer than 2 pairs, every pair alike, a resample with a zero perspective mean:
+    there is no interval (fewer than 2 pairs, every pair alike, fewer than
+    :data:`~checkerpose.eval.bootstrap.FEWEST_ITEMS` pairs, a resample with a zero perspective mean:
     ``interval_note`` says which).
 
     Attributes
@@ -390,6 +395,50 @@ def _plural(n: int, word: str, plural: str | None = None) -> str:
     return f"{n:,} {word if n == 1 else plural or word + 's'}"
 
 
+#: Bidirectional classes that can reorder the text around a name: right-to-left letters and digits, and the
+#: explicit embeddings, overrides and isolates (Unicode's UAX #9).
+_BIDI_CLASSES = frozenset({"R", "AL", "AN", "LRE", "RLE", "LRO", "RLO", "PDF", "LRI", "RLI", "FSI", "PDI"})
+_FIRST_STRONG_ISOLATE, _POP_DIRECTIONAL_ISOLATE = "\u2068", "\u2069"
+_ISOLATE_INITIATORS = frozenset("\u2066\u2067\u2068")
+
+
+def isolate(name: str) -> str:
+    """``name`` as it should be embedded in a sentence: unchanged where it holds no right-to-left character
+    and no bidi control, else wrapped in FIRST STRONG ISOLATE … POP DIRECTIONAL ISOLATE (U+2068 … U+2069) so
+    that it cannot reorder the rest of the sentence (a detector named "a\u202eb", a right-to-left override,
+    would otherwise reverse everything after it).
+
+    The wrapping holds against the name's own isolates: a stray POP DIRECTIONAL ISOLATE inside the name,
+    which would close the wrapping early, is matched by one more FIRST STRONG ISOLATE before it, and every
+    isolate the name leaves open is closed after it (a closing PDI also ends the name's embeddings and
+    overrides).
+
+    Parameters
+    ----------
+    name : str
+        A detector, estimator, subset or item name, or a failure's reason.
+
+    Returns
+    -------
+    str
+        ``name``, or ``"\u2068" * k + name + "\u2069" * m`` (k = 1 + the name's stray PDIs, m the isolates
+        open at its end).
+    """
+    text = str(name)
+    if not any(unicodedata.bidirectional(ch) in _BIDI_CLASSES for ch in text):
+        return text
+    depth = stray = 0
+    for ch in text:
+        if ch in _ISOLATE_INITIATORS:
+            depth += 1
+        elif ch == _POP_DIRECTIONAL_ISOLATE:
+            if depth:
+                depth -= 1
+            else:
+                stray += 1
+    return _FIRST_STRONG_ISOLATE * (1 + stray) + text + _POP_DIRECTIONAL_ISOLATE * (1 + depth)
+
+
 def _names(names: list[str], more: str = "") -> str:
     """ "a, b and c", or "a, b, c and 3 more …" with ``more`` ("3 more …")."""
     if more:
@@ -524,7 +573,7 @@ def _claim(table: _Table, d: int, universe: NDArray[np.bool_], seed: int, resamp
     absent = [method for method in METHODS if not rows[method].any()]
     if absent:
         return (
-            f"The paper's claim cannot be said for the detector {name}: it has no {' or '.join(absent)} "
+            f"The paper's claim cannot be said for the detector {isolate(name)}: it has no {' or '.join(absent)} "
             f"results on the 4 corners ({CLAIM_SUBSET})."
         )
     scores = {method: _scores(table, rows[method]) for method in METHODS}
@@ -533,7 +582,7 @@ def _claim(table: _Table, d: int, universe: NDArray[np.bool_], seed: int, resamp
     failed = {method: int((universe[d] & ~scores[method].ok).sum()) for method in METHODS}
     if not paired.any():
         return (
-            f"The paper's claim cannot be said for the detector {name}: no item has both a perspective and a "
+            f"The paper's claim cannot be said for the detector {isolate(name)}: no item has both a perspective and a "
             f"projective error on the 4 corners ({failed[PERSPECTIVE]:,} perspective and "
             f"{failed[PROJECTIVE]:,} projective items failed)."
         )
@@ -550,6 +599,8 @@ def _claim(table: _Table, d: int, universe: NDArray[np.bool_], seed: int, resamp
         note = "only 1 paired item"
     elif np.ptp(pe) == 0 and np.ptp(qe) == 0:
         note = f"all {n} paired items have the same two errors, so every resample is alike"
+    elif n < FEWEST_ITEMS:
+        note = _too_few_note(n)
     else:
         samples, ratios = [pe, qe], [(0, 1), (None, 0), (None, 1)]
         if p_crlb and q_crlb:  # the two CRLBs of one detection are one (resampled once)
@@ -586,6 +637,20 @@ def _claim(table: _Table, d: int, universe: NDArray[np.bool_], seed: int, resamp
     )
 
 
+def _too_few_note(n: int) -> str:
+    """Why ``n`` paired items (2 ≤ n < :data:`~checkerpose.eval.bootstrap.FEWEST_ITEMS`) get no interval."""
+    return (
+        f"only {n} paired items: below {FEWEST_ITEMS} no 95 % interval holds without assuming how the errors are "
+        f"distributed ({FEWEST_ITEMS - 1} items all on one side give a sign test only p = "
+        f"{2 * 0.5 ** (FEWEST_ITEMS - 1):.2g})"
+    )
+
+
+def _too_few(claim: PaperClaim) -> bool:
+    """Whether ``claim`` has no interval because it has too few paired items (:func:`_too_few_note`)."""
+    return claim.ratio is not None and claim.interval_note == _too_few_note(claim.n_items)
+
+
 def _claim_sentence(claim: PaperClaim) -> str:
     def beside(method: str, mean: float, crlb: float | None, efficiency: float | None) -> str:
         if crlb is None:
@@ -602,8 +667,10 @@ def _claim_sentence(claim: PaperClaim) -> str:
         f" ({' and '.join(failed)} failed)" if failed else ""
     )
     if claim.ratio is None:
-        return f"On the 4 corners with {claim.detector}, {over}: {p}, {q}; no ratio: {claim.interval_note}."
-    head = f"On the 4 corners with {claim.detector}, the projective error is {_times(claim.ratio)}"
+        return f"On the 4 corners with {isolate(claim.detector)}, {over}: {p}, {q}; no ratio: {claim.interval_note}."
+    head = f"On the 4 corners with {isolate(claim.detector)}, the projective error is {_times(claim.ratio)}"
+    if _too_few(claim):
+        return f"{head} the perspective error {over}: {q}, {p}; {_JUDGEMENTS['few']}: {claim.interval_note}."
     if claim.ratio_low is None or claim.ratio_high is None:
         return f"{head} the perspective error {over} (no interval: {claim.interval_note}): {q}, {p}."
     interval = f"(95 % CI {claim.ratio_low:.3g}–{claim.ratio_high:.3g})"
@@ -621,13 +688,18 @@ _JUDGEMENTS = {
     "says": "as the paper says",
     "contrary": "contrary to the paper: the projective method is the better",
     "undecided": "but the interval includes 1: this data cannot tell the two methods apart",
+    "few": "too few items to tell",
 }
 
 
 def _judgement(claim: PaperClaim) -> str:
-    """The kind of a claim's verdict: ``says``, ``contrary``, ``undecided``, ``no ratio`` or ``no interval: …``."""
+    """The kind of a claim's verdict: ``says``, ``contrary``, ``undecided``, ``few`` (too few paired items for
+    an interval: fewer than :data:`~checkerpose.eval.bootstrap.FEWEST_ITEMS`), ``no ratio`` or
+    ``no interval: …``."""
     if claim.ratio is None:
         return "no ratio"
+    if _too_few(claim):
+        return "few"
     if claim.ratio_low is None or claim.ratio_high is None:
         return f"no interval: {claim.interval_note}"
     if claim.ratio_low > 1:
@@ -644,7 +716,7 @@ def _short_claims(claims: list[PaperClaim]) -> list[str]:
     sentences: list[str] = []
     said_ratio = False  # a later sentence of a ratio says "With c, it is …"
     for kind, members in sorted(groups.items(), key=lambda group: -len(group[1])):
-        names = _names([c.detector for c in members])
+        names = _names([isolate(c.detector) for c in members])
         who = f"with {names}" if len(groups) > 1 else f"all {len(members)} detectors" if len(members) > 1 else names
         low, high = min(c.n_items for c in members), max(c.n_items for c in members)
         items = f"{low}–{high} items" if low != high else _plural(low, "item")
@@ -656,7 +728,13 @@ def _short_claims(claims: list[PaperClaim]) -> list[str]:
             )
             continue
         ratio = _span([c.ratio for c in members])
-        if kind.startswith("no interval"):
+        if kind == "few":
+            interval = "no interval"
+            judgement = (
+                f", {_JUDGEMENTS['few']}: below {FEWEST_ITEMS} paired items no 95 % interval holds without assuming "
+                f"how the errors are distributed"
+            )
+        elif kind.startswith("no interval"):
             interval, judgement = kind, ""
         else:
             lows, highs = [c.ratio_low for c in members], [c.ratio_high for c in members]
@@ -664,7 +742,7 @@ def _short_claims(claims: list[PaperClaim]) -> list[str]:
             interval = f"95 % CI{'' if alike else 's within'} {_short(min(lows))}–{_short(max(highs))}"
             judgement = f", {_JUDGEMENTS[kind]}"
         bounded = [c for c in members if c.perspective_efficiency and c.projective_efficiency]
-        unbounded = [c.detector for c in members if not (c.perspective_efficiency and c.projective_efficiency)]
+        unbounded = [isolate(c.detector) for c in members if not (c.perspective_efficiency and c.projective_efficiency)]
         crlb = ""
         if bounded:
             crlb = (
@@ -722,7 +800,7 @@ def _rank(table: _Table, universe: NDArray[np.bool_]) -> tuple[Ranked | None, Ra
     failure = (expected & ~ok).sum(axis=1) / expected.sum(axis=1)
     name = table.subsets[subset] or "(no subset)"
     if len(combos) < 2:
-        return _no_ranking(f"only one ran on the subset {name}")
+        return _no_ranking(f"only one ran on the subset {isolate(name)}")
 
     def label(c: int) -> tuple[str, str]:
         return table.detectors[combos[c] // len(table.estimators)], table.estimators[combos[c] % len(table.estimators)]
@@ -752,23 +830,28 @@ def _rank(table: _Table, universe: NDArray[np.bool_]) -> tuple[Ranked | None, Ra
     most = every[failure == failure.max()]
     best, worst = pick(least, largest=False), pick(most, largest=True)
     if best is None:
-        return _no_ranking(f"no item on the subset {name} was scored by every one of those that failed least")
+        return _no_ranking(f"no item on the subset {isolate(name)} was scored by every one of those that failed least")
     return best, worst, name, ""
+
+
+def _pair(ranked: Ranked) -> str:
+    """ "detector × estimator", each name isolated (:func:`isolate`)."""
+    return f"{isolate(ranked.detector)} × {isolate(ranked.estimator)}"
 
 
 def _ranked(ranked: Ranked) -> str:
     if ranked.mean_rot_err_deg is None:
-        return f"{ranked.detector} × {ranked.estimator} ({_percent(ranked.failure_rate)} failed, no item scored)"
+        return f"{_pair(ranked)} ({_percent(ranked.failure_rate)} failed, no item scored)"
     efficiency = "" if ranked.efficiency is None else f", {_times(ranked.efficiency)} the CRLB"
     return (
-        f"{ranked.detector} × {ranked.estimator} ({_deg(ranked.mean_rot_err_deg)} mean δθ over "
+        f"{_pair(ranked)} ({_deg(ranked.mean_rot_err_deg)} mean δθ over "
         f"{_plural(ranked.n, 'item')}{efficiency}; {_percent(ranked.failure_rate)} failed)"
     )
 
 
 def _rank_sentence(best: Ranked, worst: Ranked, subset: str) -> str:
     return (
-        f"On the subset {subset}, ranked by failure rate and then by mean δθ over the items every compared "
+        f"On the subset {isolate(subset)}, ranked by failure rate and then by mean δθ over the items every compared "
         f"pair scored, the best detector × estimator is {_ranked(best)} and the worst {_ranked(worst)}."
     )
 
@@ -779,15 +862,15 @@ def _short_rank(best: Ranked, worst: Ranked, subset: str) -> str:
     def short(ranked: Ranked, first: bool) -> str:
         failed = f"{_percent(ranked.failure_rate)} failed"
         if ranked.mean_rot_err_deg is None:
-            return f"{ranked.detector} × {ranked.estimator} ({failed}, no item scored)"
+            return f"{_pair(ranked)} ({failed}, no item scored)"
         parts = [f"{'mean δθ ' if first else ''}{_short(ranked.mean_rot_err_deg)}°"]
         if ranked.efficiency is not None:
             parts.append(f"{_short(ranked.efficiency)}×{' the CRLB' if first else ''}")
         if ranked.failure_rate:
             parts.append(failed)
-        return f"{ranked.detector} × {ranked.estimator} ({', '.join(parts)})"
+        return f"{_pair(ranked)} ({', '.join(parts)})"
 
-    return f"Best on {subset}: {short(best, True)}; worst: {short(worst, False)}."
+    return f"Best on {isolate(subset)}: {short(best, True)}; worst: {short(worst, False)}."
 
 
 def _above_bound(table: _Table, seed: int, resamples: int) -> tuple[list[Finding], list[str], list[str], str]:
@@ -810,7 +893,7 @@ def _above_bound(table: _Table, seed: int, resamples: int) -> tuple[list[Finding
     for g in flagged[np.argsort(-efficiency[flagged], kind="stable")]:  # the largest first
         detector, estimator = table.detectors[g // (n_e * n_s)], table.estimators[(g // n_s) % n_e]
         subset = table.subsets[g % n_s]
-        where = f"{estimator} with {detector} on {subset}"
+        where = f"{isolate(estimator)} with {isolate(detector)} on {isolate(subset)}"
         value = float(efficiency[g])
         if estimator in EXPECTED_ABOVE_BOUND:
             text = (
@@ -819,12 +902,12 @@ def _above_bound(table: _Table, seed: int, resamples: int) -> tuple[list[Finding
             )
             findings.append(Finding("above_bound", text, expected=True))
             if value > expected_worst.get(estimator, (0.0, ""))[0]:
-                expected_worst[estimator] = (value, f"{detector}, {subset}")
+                expected_worst[estimator] = (value, f"{isolate(detector)}, {isolate(subset)}")
             continue
         rows = bounded & (group == g)
         interval = ""
         varied = np.ptp(table.rot[rows]) > 0 or np.ptp(table.crlb[rows]) > 0
-        if len(unexpected) < FAILED_SHOWN and int(with_bound[g]) >= 2 and varied:  # the largest few
+        if len(unexpected) < FAILED_SHOWN and int(with_bound[g]) >= FEWEST_ITEMS and varied:  # the largest few
             bounds = _bootstrap([table.crlb[rows], table.rot[rows]], [(0, 1)], seed, resamples)[0]
             if bounds is not None:
                 caveat = f", which includes {EFFICIENCY_LIMIT:g}" if bounds[0] <= EFFICIENCY_LIMIT else ""
@@ -840,7 +923,7 @@ def _above_bound(table: _Table, seed: int, resamples: int) -> tuple[list[Finding
     rated = int(np.isfinite(efficiency).sum())
     details, short = list(unexpected), ""
     if expected_worst:
-        parts = [f"{e} up to {_times(v)} ({where})" for e, (v, where) in sorted(expected_worst.items())]
+        parts = [f"{isolate(e)} up to {_times(v)} ({where})" for e, (v, where) in sorted(expected_worst.items())]
         details.append(f"As the paper expects, the projective methods are far above the CRLB: {_names(parts)}.")
         details += expected
     if unexpected:
@@ -850,7 +933,7 @@ def _above_bound(table: _Table, seed: int, resamples: int) -> tuple[list[Finding
             if estimator not in EXPECTED_ABOVE_BOUND:
                 worst.setdefault(estimator, []).append(float(efficiency[g]))
         named = [
-            f"{estimator} {_short(values[0], EFFICIENCY_LIMIT)}×"
+            f"{isolate(estimator)} {_short(values[0], EFFICIENCY_LIMIT)}×"
             for estimator, values in list(worst.items())[:SHORT_SHOWN]
         ]
         more = f"{len(worst) - SHORT_SHOWN:,} more" if len(worst) > SHORT_SHOWN else ""
@@ -878,7 +961,8 @@ def _above_bound(table: _Table, seed: int, resamples: int) -> tuple[list[Finding
         groups = np.unique(group[no_bound])
         more = f"{len(groups) - FAILED_SHOWN} more" if len(groups) > FAILED_SHOWN else ""
         named = [
-            f"{table.estimators[(g // n_s) % n_e]} with {table.detectors[g // (n_e * n_s)]} on {table.subsets[g % n_s]}"
+            f"{isolate(table.estimators[(g // n_s) % n_e])} with {isolate(table.detectors[g // (n_e * n_s)])} on "
+            f"{isolate(table.subsets[g % n_s])}"
             for g in groups[:FAILED_SHOWN]
         ]
         missing.append(
@@ -928,7 +1012,7 @@ def _bias(
     for i in np.argsort(-size, kind="stable"):
         if size[i] > BIAS_LIMIT_PX:
             text = (
-                f"The detector {found[i]} is biased: its mean corner residual is ({mean_u[i]:+.3f}, "
+                f"The detector {isolate(found[i])} is biased: its mean corner residual is ({mean_u[i]:+.3f}, "
                 f"{mean_v[i]:+.3f}) px, {size[i]:.3f} px long, above {BIAS_LIMIT_PX:g} px, over "
                 f"{_plural(int(count[i]), 'corner')}."
             )
@@ -937,27 +1021,31 @@ def _bias(
     if not findings and len(found):
         i = int(np.argmax(size))
         sentences.append(
-            f"No detector's mean corner residual is above {BIAS_LIMIT_PX:g} px (the largest: {found[i]}, "
+            f"No detector's mean corner residual is above {BIAS_LIMIT_PX:g} px (the largest: {isolate(found[i])}, "
             f"{size[i]:.3f} px)."
         )
     without = [d for d in detectors if d not in set(found)]
     pronoun = "it" if len(without) == 1 else "them"
-    missing = [f"The bias of {_names(without)} cannot be said: no corner residual is of {pronoun}."] if without else []
+    missing = (
+        [f"The bias of {_names([isolate(d) for d in without])} cannot be said: no corner residual is of {pronoun}."]
+        if without
+        else []
+    )
     order = np.argsort(-size, kind="stable")
     biased = [int(i) for i in order if size[i] > BIAS_LIMIT_PX]
     if len(biased) == 1:
         (i,) = biased
         short = (
-            f"The detector {found[i]} is biased: its mean corner residual is {size[i]:.3f} px (above "
+            f"The detector {isolate(found[i])} is biased: its mean corner residual is {size[i]:.3f} px (above "
             f"{BIAS_LIMIT_PX:g} px)."
         )
     elif biased:
-        named = [f"{found[i]} ({size[i]:.3f} px)" for i in biased[:SHORT_SHOWN]]
+        named = [f"{isolate(found[i])} ({size[i]:.3f} px)" for i in biased[:SHORT_SHOWN]]
         more = f"{len(biased) - SHORT_SHOWN} more" if len(biased) > SHORT_SHOWN else ""
         short = f"{len(biased)} detectors are biased above {BIAS_LIMIT_PX:g} px: {_names(named, more)}."
     elif len(found):
         i = int(order[0])
-        short = f"No detector's bias is above {BIAS_LIMIT_PX:g} px (largest: {found[i]}, {size[i]:.3f} px)."
+        short = f"No detector's bias is above {BIAS_LIMIT_PX:g} px (largest: {isolate(found[i])}, {size[i]:.3f} px)."
     else:
         short = ""
     return findings, sentences, missing, short
@@ -982,14 +1070,17 @@ def _failures(table: _Table) -> tuple[int, tuple[tuple[str, str], ...], int, lis
     detections = int((failed & (table.estimator == _code(table.estimators, ""))).sum())
     rest = int(failed[: i + 1].sum()) if len(first) > FAILED_SHOWN else n  # rows up to the first not shown
     more = f"{_plural(n - rest + 1, 'more failed result')}" if len(first) > FAILED_SHOWN else ""
-    listed = _names([f"{item} ({reason})" for item, reason in shown], more)
+    listed = _names([f"{isolate(item)} ({isolate(reason)})" for item, reason in shown], more)
     head = f"{n:,} of {total:,} results failed ({_percent(n / total)}), on {_plural(n_items, 'item')}: "
     text = head + listed + (f"; {_detections(detections)}" if detections else "") + "."
     (item, reason), *_ = shown
     if n_items == 1:
-        short = f"{n:,} of {total:,} results failed ({_percent(n / total)}), all of item {item}: {reason}."
+        short = (
+            f"{n:,} of {total:,} results failed ({_percent(n / total)}), all of item {isolate(item)}: "
+            f"{isolate(reason)}."
+        )
     else:
-        short = head + f"{item} ({reason}) and {n_items - 1:,} more."
+        short = head + f"{isolate(item)} ({isolate(reason)}) and {n_items - 1:,} more."
     return n, shown, n_items, [Finding("failed", text)], [text], short
 
 
@@ -1027,8 +1118,19 @@ def find_verdict(
     resampling the paired items (``scipy.stats.bootstrap``, ``paired=True``, seeded with ``seed``; the
     expanded percentile interval of :mod:`checkerpose.eval.bootstrap`, as the comparison's); the intervals
     of both means and both efficiencies (mean δθ / mean CRLB) come from the same resamples. Fewer than 2
-    pairs, or pairs all alike, give no interval, and the sentence says so. Above :data:`BOOTSTRAP_UNITS`
-    pairs, random blocks of pairs are resampled (the same interval for independent items, at a bounded cost).
+    pairs, or pairs all alike, give no interval, and the sentence says so.
+
+    **Below 6 paired items** (:data:`checkerpose.eval.bootstrap.FEWEST_ITEMS`) there is no interval and the
+    judgement is "too few items to tell", with the reason: no 95 % interval holds there without assuming how
+    the errors are distributed. The percentile intervals cannot reach beyond the most extreme resample (at 3
+    items they exclude 1 whenever the three items agree); a test free of assumptions cannot reach 95 % (5
+    items all on one side: the sign test's p = 0.0625); and the t forms that assume normality judge a true
+    ratio of 1 "as the paper says" far too often on skewed errors (the paired t-interval ~17 %, the delta
+    method's on the log ratio ~8–10 %, at 3 and 5 items). The unexpected groups above the bound get no
+    interval below 6 items either.
+
+    Above :data:`BOOTSTRAP_UNITS` pairs, random blocks of pairs are resampled (the same interval for
+    independent items, at a bounded cost).
 
     **Best and worst** (one rule): on the subset with the most points (mean ``n_points``, normally ``all``),
     pairs are ranked by failure rate first (the fraction of their detector's items with no successful row),
@@ -1135,6 +1237,7 @@ def _title(claims: tuple[PaperClaim, ...]) -> str:
     if len(ratios) == 1:
         c = ratios[0]
         interval = f" (no interval: {c.interval_note})" if c.ratio_low is None else ""
+        interval = f" (too few items for an interval: {c.n_items})" if _too_few(c) else interval
         interval = interval or f" (95 % CI {c.ratio_low:.3g}–{c.ratio_high:.3g})"
         return f"projective is {_times(c.ratio)}{interval} the perspective error on 4 corners"
     return (

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from checkerpose.eval.bootstrap import expanded_confidence, expanded_percentiles
+from checkerpose.eval.bootstrap import FEWEST_ITEMS, expanded_confidence, expanded_percentiles, fewest_items
 
 
 def _normal_tail(z: float) -> float:
@@ -84,3 +84,20 @@ def test_numpy_integer_item_count_is_accepted():
 def test_bad_confidence_is_named(confidence):
     with pytest.raises(ValueError, match=r"^confidence: expected a level strictly between 0 and 1.*found"):
         expanded_confidence(8, confidence)
+
+
+@pytest.mark.parametrize("confidence", [0.5, 0.75, 0.875, 0.9, 0.95, 0.99])
+def test_fewest_items_is_the_smallest_sign_test_that_reaches_the_level(confidence):
+    """The fewest n whose n items all of one sign give scipy's exact two-sided binomial p ≤ 1 − confidence
+    (0.875 is an exact power of 2: 4 items give p = 0.125 exactly)."""
+    alpha = 1 - confidence
+    reference = next(n for n in range(1, 30) if stats.binomtest(n, n, 0.5).pvalue <= alpha * (1 + 1e-12))
+    assert fewest_items(confidence) == max(2, reference)
+
+
+def test_the_shared_threshold_is_six_items_at_95_percent():
+    assert FEWEST_ITEMS == fewest_items(0.95) == 6
+    assert stats.binomtest(5, 5, 0.5).pvalue == pytest.approx(0.0625) and stats.binomtest(6, 6).pvalue < 0.05
+    for bad in (0, 1, 1.5, True, "0.95"):
+        with pytest.raises(ValueError, match="confidence"):
+            fewest_items(bad)

@@ -619,3 +619,40 @@ def test_the_same_seed_gives_the_same_intervals_whatever_else_is_compared():
 def test_options_out_of_range_are_refused_by_name(options, named):
     with pytest.raises(ValueError, match=named):
         compare_results([], [], **options)
+
+
+def test_a_baseline_with_only_the_header_is_a_report_error_naming_the_file(tmp_path):
+    """As the same file as the candidate would be: nothing to compare is not a comparison that found nothing."""
+    header_only = tmp_path / "header_only.csv"
+    write_results([], header_only)
+    assert header_only.read_text().count("\n") == 1  # the header line only
+    with pytest.raises(ReportError) as raised:
+        comparison_section(header_only, make_rows(np.array([0.1, 0.2, 0.3])), "candidate.csv")
+    assert str(raised.value) == f"{header_only}: expected result rows, found only the header"
+
+
+def test_with_nothing_tested_the_meaning_says_nothing_about_chance(tmp_path):
+    """Identical runs have no test: no "about 5 % of them (≈ 0.0) would be flagged by chance"."""
+    rows = make_rows(np.random.default_rng(3).gamma(2.0, 0.05, 10))
+    path = tmp_path / "results.csv"
+    write_results(rows, path, corner_rows=[])
+    for correction in ("none", "holm"):
+        section = comparison_section(path, read_results(path), "results.csv", correction=correction)
+        assert section["comparison"].tested == 0
+        text = " ".join([section["meaning"], *section["sentences"]])
+        assert "by chance" not in text and "≈ 0.0" not in text and "Holm's step-down over" not in text
+        assert "none can be flagged" in section["meaning"]
+    tested = comparison_section(path, make_rows(np.array(cand_rot(rows)) + np.linspace(0, 0.01, 10)), "c.csv")
+    assert tested["comparison"].tested > 0 and "flagged by chance" in tested["meaning"]
+
+
+def test_a_right_to_left_override_in_a_name_is_isolated_in_the_sentences():
+    """A detector "a\u202eb" would reverse the rest of the sentence; it is wrapped in U+2068 … U+2069, and an
+    ordinary name is not touched."""
+    rng = np.random.default_rng(4)
+    rot = rng.gamma(2.0, 0.05, 40)
+    for detector, shown in (("a\u202eb", "\u2068a\u202eb\u2069"), ("classic", "classic")):
+        comparison = compare_results(make_rows(rot, detector=detector), make_rows(rot + 0.1, detector=detector))
+        (worse,) = [s for s in comparison.sentences if s.startswith("Largest worse: ")]
+        assert worse.startswith(f"Largest worse: {shown} × perspective × all: ")
+        assert "\u2068" not in worse.replace(shown, "") and "\u202e" not in worse.replace(shown, "")

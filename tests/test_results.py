@@ -391,3 +391,27 @@ def test_a_csv_saved_with_a_byte_order_mark_reads_like_one_without(tmp_path):
     marked.write_bytes(b"\xef\xbb\xbf" + plain.read_bytes())
     assert read_results(marked) == read_results(plain)
     assert read_csv(marked) == read_csv(plain)
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        '{"item": "a", "detector": "d", "ok": true}\n',
+        '\n  [\n  {"item": "a", "detector": "d"},\n  {"item": "b", "detector": "d"}\n]\n',
+        "\ufeff" + json.dumps([{"item": "a"}], indent=2),
+    ],
+)
+def test_a_json_file_given_as_results_says_it_is_json_not_a_cell_count(tmp_path, text):
+    path = tmp_path / "base.csv"
+    path.write_text(text, encoding="utf-8")
+    with pytest.raises(ResultsError) as raised:
+        read_results(path)
+    message = str(raised.value)
+    assert message == f"{path}: expected a CSV of `checkerpose run` results with a header line, found JSON"
+    assert "cells" not in message and "missing column" not in message
+
+
+def test_a_csv_whose_first_column_name_opens_with_a_bracket_still_reads(tmp_path):
+    """Only a file that is not a results CSV is said to be JSON: an extra first column "[note]" is ignored."""
+    path = _csv(tmp_path / "r.csv", ["[note]", *NEEDED], "x," + _line(rot_err_deg="0.5"))
+    assert read_results(path)[0]["rot_err_deg"] == 0.5

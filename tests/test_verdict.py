@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from checkerpose.eval.verdict import find_verdict, verdict_figure
+from checkerpose.eval.verdict import find_verdict, isolate, verdict_figure
 
 HOSTILE = "$x^2$ <b>&amp;"
 
@@ -635,3 +635,104 @@ def test_duplicate_rows_and_bad_arguments_are_refused():
         find_verdict([], resamples=10)
     with pytest.raises(ValueError, match="'du'"):
         find_verdict([], {"detector": np.array(["sb"], dtype=object)})
+
+
+def null_pairs(rng, n, kind):
+    """Paired perspective and projective errors whose true ratio of means is 1. ``spread``: both errors of an
+    item scaled alike (lognormal item factor) with χ₃ noise, as δθ of one detection; ``skewed``: a skewed
+    perspective error (lognormal σ = 1, mean 1) beside a tight projective one of the same mean."""
+    if kind == "spread":
+        scale = np.exp(rng.normal(0.0, 1.0, n))
+        return scale * np.sqrt(rng.chisquare(3, n)), scale * np.sqrt(rng.chisquare(3, n))
+    return rng.lognormal(-0.5, 1.0, n), rng.lognormal(-0.02, 0.2, n)
+
+
+@pytest.mark.parametrize("n", [3, 5])
+@pytest.mark.parametrize("kind", ["spread", "skewed"])
+def test_below_six_paired_items_a_true_ratio_of_1_is_never_judged_as_the_paper_says(n, kind):
+    """Below 6 pairs no interval reaches 95 % without assuming the errors' distribution (5 items all on one
+    side: scipy's sign test p = 0.0625): the claim has no interval and says "too few items to tell". The
+    t-interval of the paired differences, the assumption-bound alternative, would say "as the paper says" of
+    this skewed true ratio of 1 far more often than 2.5 % (~13–18 % measured), so the rule matters."""
+    rng = np.random.default_rng(41 + n)
+    replications, says, t_says = 200, 0, 0
+    t = stats.t.ppf(0.975, n - 1)
+    for _ in range(replications):
+        perspective, projective = null_pairs(rng, n, kind)
+        verdict = find_verdict(claim_rows(perspective, projective, np.full(n, 0.5)), seed=1)
+        (claim,) = verdict.claims
+        assert claim.ratio == pytest.approx(projective.mean() / perspective.mean(), rel=1e-12)
+        assert claim.ratio_low is claim.ratio_high is None and claim.perspective_low is None
+        assert claim.projective_efficiency_low is None and f"only {n} paired items" in claim.interval_note
+        says += "as the paper says" in verdict.paragraph or "contrary to the paper" in verdict.paragraph
+        assert "too few items to tell: below 6 paired items" in verdict.sentences[0], verdict.sentences[0]
+        difference = projective - perspective
+        t_says += difference.mean() - t * difference.std(ddof=1) / math.sqrt(n) > 0
+    assert says / replications <= 0.05
+    if kind == "skewed":
+        assert t_says / replications > 0.08
+
+
+def test_six_paired_items_get_an_interval_and_five_do_not_however_clear_the_ratio():
+    """The threshold is the comparison's (eval/bootstrap.FEWEST_ITEMS): ten times the error on every item is
+    "as the paper says" from 6 items; at 5 it is too few to tell, and the sentence says why."""
+    rng = np.random.default_rng(43)
+    for n, judged in ((5, "too few items to tell"), (6, "as the paper says")):
+        perspective = rng.gamma(4.0, 0.01, n)
+        projective = 10 * perspective * rng.lognormal(0.0, 0.1, n)
+        verdict = find_verdict(claim_rows(perspective, projective, np.full(n, 0.02)), seed=2)
+        (claim,) = verdict.claims
+        assert judged in verdict.sentences[0], verdict.sentences[0]
+        (detail,) = [s for s in verdict.details if s.startswith("On the 4 corners with sb,")]
+        if n == 5:
+            assert claim.ratio_low is None and "95 % CI" not in verdict.sentences[0]
+            assert detail.endswith("; too few items to tell: " + claim.interval_note + ".")
+            assert "sign test only p = 0.062" in detail  # 2 · 0.5⁵
+            assert "too few items for an interval" in verdict_figure(verdict)
+        else:
+            assert 1 < claim.ratio_low < claim.ratio < claim.ratio_high and "95 % CI" in verdict.sentences[0]
+
+
+def test_an_estimator_above_the_bound_on_fewer_than_six_items_gets_no_interval():
+    rows = [row(f"i{k}", "sb", "cv_epnp", "all", 0.1 * (1 + 0.1 * k), 0.02) for k in range(5)]
+    rows += [row(f"i{k}", "sb", "cv_epnp", "all", 0.1 * (1 + 0.1 * k), 0.02) for k in range(5, 6)]
+    few = find_verdict(rows[:5])
+    (text,) = [f.text for f in few.abnormal if f.kind == "above_bound"]
+    assert "× the CRLB, above the limit" in text and "95 % CI" not in text
+    six = find_verdict(rows)
+    (text,) = [f.text for f in six.abnormal if f.kind == "above_bound"]
+    assert "95 % CI" in text
+
+
+def test_isolate_leaves_ordinary_names_alone_and_balances_a_hostile_one():
+    assert isolate("classic") == "classic" and isolate(HOSTILE) == HOSTILE and isolate("δθ × é") == "δθ × é"
+    assert isolate("a\u202eb") == "\u2068a\u202eb\u2069"
+    assert isolate("שלום") == "\u2068שלום\u2069"  # right-to-left letters
+    for hostile in ("x\u2069\u202ey", "\u2067open", "\u2069\u2069z\u2066", "a\u202bb\u202c"):
+        wrapped = isolate(hostile)
+        assert wrapped.replace("\u2068", "").replace("\u2069", "") == hostile.replace("\u2068", "").replace(
+            "\u2069", ""
+        )
+        depth = 0  # every isolate the text opens is closed by the end, and the wrapping is never closed early
+        for k, ch in enumerate(wrapped):
+            depth += ch in "\u2066\u2067\u2068"
+            depth -= ch == "\u2069"
+            assert depth >= 1 or k == len(wrapped) - 1, (hostile, wrapped)
+        assert depth == 0
+
+
+def test_a_right_to_left_override_in_a_name_does_not_reach_the_rest_of_the_verdict():
+    """A detector "a\u202eb" (and an item and reason) are each wrapped in U+2068 … U+2069; every other
+    character of the paragraph is outside the isolates."""
+    rng = np.random.default_rng(44)
+    perspective, projective = paired_sample(rng, 12)
+    rows = claim_rows(perspective, projective, np.full(12, 0.02), detector="a\u202eb")
+    rows[0].update(ok=False, reason="r\u202eeason", rot_err_deg=None, item="\u05d0item")
+    verdict = find_verdict(rows, seed=3)
+    paragraph = " ".join(verdict.sentences + verdict.details)
+    assert "\u2068a\u202eb\u2069" in verdict.sentences[0] and "\u2068r\u202eeason\u2069" in paragraph
+    assert "\u2068\u05d0item\u2069" in paragraph
+    outside = re.sub("\u2068[^\u2069]*\u2069", "", paragraph)
+    assert "\u202e" not in outside and "\u05d0" not in outside and "\u2068" not in outside
+    plain = find_verdict(claim_rows(perspective, projective, np.full(12, 0.02), detector="ab"), seed=3)
+    assert "\u2068" not in plain.paragraph
