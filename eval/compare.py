@@ -959,6 +959,7 @@ def _cells(change: Change) -> dict:
     )
     n = f"{change.paired} paired" if change.paired else f"{change.n_baseline} / {change.n_candidate} unpaired"
     return {
+        "key": (change.detector, change.estimator, change.subset),  # the raw names: the report's link to an item
         "detector": change.detector,
         "estimator": change.estimator or "—",
         "subset": change.subset or "—",

@@ -303,6 +303,11 @@ def test_no_console_message_no_page_error_no_request_and_every_link_resolves(bro
     assert summary_links and all(summary_links)  # this run's few items all have a section
     bias_links = page.eval_on_selector_all("#bias-table tbody tr", "rows => rows.map(r => !!r.querySelector('a'))")
     assert len(bias_links) == len(DETECTORS) and all(bias_links)
+    if which != "plain":  # the comparison's rows link to the candidate's worst item of their combination
+        compared_links = page.eval_on_selector_all(
+            "#comparison-table tbody tr", "rows => rows.map(r => !!r.querySelector('a'))"
+        )
+        assert compared_links and any(compared_links)
     _clean(opened)
     page.close()
 
