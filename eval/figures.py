@@ -16,6 +16,7 @@ import re
 from collections.abc import Iterator
 
 __all__ = [
+    "LONGEST_WORD",
     "PALETTE",
     "RASTER_ABOVE",
     "RASTER_DPI",
@@ -90,9 +91,18 @@ def unique_ids(text: str) -> str:
     return reference.sub(lambda m: m.group(1) + prefix + m.group(2), text)
 
 
+#: A run of more characters than this without a space (a long name) is shortened in figures (ending "…");
+#: tables show names whole.
+LONGEST_WORD = 60
+_LONG_WORD = re.compile(rf"\S{{{LONGEST_WORD + 1},}}")
+
+
 def literal(text: object) -> str:
-    """``text`` as matplotlib draws it literally: every ``$`` escaped, so no name is read as mathtext."""
-    return str(text).replace("$", r"\$")
+    """``text`` as matplotlib draws it literally: every ``$`` escaped, so no name is read as mathtext; each run
+    of more than :data:`LONGEST_WORD` characters without a space shortened to that many (the last one "…"), so
+    that a long name cannot squeeze a figure's axes to nothing."""
+    text = _LONG_WORD.sub(lambda match: match.group(0)[: LONGEST_WORD - 1] + "…", str(text))
+    return text.replace("$", r"\$")
 
 
 def log_label(value: float, low: float, high: float) -> str:

@@ -302,6 +302,7 @@ def sweep_figure(points: Sequence[SweepPoint], subset: str, title: str = "") -> 
     from matplotlib.figure import Figure
 
     from checkerpose.eval.figures import PALETTE, log_scale
+    from checkerpose.eval.figures import literal as _literal
 
     chosen = [p for p in points if p.subset == subset]
     if not chosen:
@@ -368,11 +369,6 @@ def _sweep_finding(points: Sequence[SweepPoint], values: list[str], subset: str)
         return f"pose error against {key} ({subset} corners)"
     _, factor, method = max(changes)
     return f"{key} ({subset}): {method} δθ ×{factor:.2g} from {values[0]} to {values[-1]}"
-
-
-def _literal(text: str) -> str:
-    """``text`` drawn literally by matplotlib (every ``$`` escaped: a name is never read as mathtext)."""
-    return text.replace("$", r"\$")
 
 
 def _or_nan(point: SweepPoint | None, name: str) -> float:

@@ -34,3 +34,13 @@ def test_two_figures_share_no_id_and_each_reference_resolves_in_its_own_svg():
 def test_the_same_figure_gives_the_same_markup():
     with svg_context():
         assert svg(_figure([1, 2, 3])) == svg(_figure([1, 2, 3]))
+
+
+def test_a_long_name_is_shortened_and_a_title_of_words_is_not():
+    from checkerpose.eval.figures import LONGEST_WORD, literal
+
+    name = "d" * 500
+    assert literal(name) == "d" * (LONGEST_WORD - 1) + "…"
+    title = "projective is 3.3× the perspective error on 4 corners (3 detectors, 95 % CIs below)"
+    assert literal(title) == title
+    assert literal("cost $x^2$") == r"cost \$x^2\$"

@@ -31,7 +31,7 @@ from click.testing import CliRunner
 
 from checkerpose.eval import results as results_module
 from checkerpose.eval.cli import main
-from checkerpose.eval.report import MAX_ITEM_SECTIONS, ReportError, build_report, write_report
+from checkerpose.eval.report import MAX_ITEM_SECTIONS, ReportError, ReportWarning, build_report, write_report
 from checkerpose.eval.results import read_results
 
 
@@ -712,3 +712,23 @@ def test_the_comparison_partial_is_given_each_combinations_worst_item_and_its_se
             expected = max((r for r in rows if r["detector"] == detector), key=lambda r: r["corner_rms_px"])["item"]
         assert link["item"] == expected, (detector, estimator, subset)
         assert _section_item(html, f"#{link['anchor']}") == expected
+
+
+def test_a_right_to_left_or_very_long_name_cannot_reorder_or_squeeze_the_page(tmp_path):
+    """A detector named with a right-to-left override is isolated where names are listed (<bdi>) and in
+    tables (td.name: unicode-bidi isolate); a 1 500-character name is shortened in the figures (tables keep it)."""
+    results, rows, _ = synthetic_results(tmp_path)
+    hostile = "x" * 1500 + "\u202eevil"
+    for row in rows:
+        if row["detector"] == DETECTORS[0]:
+            row["detector"] = hostile
+    write_table(results, RESULT_FIELDS, rows)
+    with pytest.warns(ReportWarning, match="not shown"):  # the corner file names the old detector
+        html = build_report(results)
+    scope = html[html.index('id="scope"') :]
+    scope = scope[: scope.index("</p>")]
+    assert f"<bdi>{hostile}</bdi>" in scope  # the override ends with its <bdi>: the rest of the line keeps its order
+    assert re.search(r"td\.name \{[^}]*unicode-bidi: isolate", html)
+    figures = re.findall(r"<svg.*?</svg>", html, flags=re.DOTALL)
+    assert figures and not any("x" * 61 in svg for svg in figures)  # shortened in every figure
+    assert any("x" * 59 + "…" in svg for svg in figures)
