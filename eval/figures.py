@@ -16,6 +16,7 @@ import re
 from collections.abc import Iterator
 
 __all__ = [
+    "KEPT_TAIL",
     "LONGEST_WORD",
     "PALETTE",
     "RASTER_ABOVE",
@@ -97,11 +98,17 @@ LONGEST_WORD = 60
 _LONG_WORD = re.compile(rf"\S{{{LONGEST_WORD + 1},}}")
 
 
+#: Characters a shortened word keeps from its end (names that differ only at the end, such as
+#: ``pkg.module:detect_v1`` and ``…_v2``, stay apart).
+KEPT_TAIL = 20
+
+
 def literal(text: object) -> str:
     """``text`` as matplotlib draws it literally: every ``$`` escaped, so no name is read as mathtext; each run
-    of more than :data:`LONGEST_WORD` characters without a space shortened to that many (the last one "…"), so
-    that a long name cannot squeeze a figure's axes to nothing."""
-    text = _LONG_WORD.sub(lambda match: match.group(0)[: LONGEST_WORD - 1] + "…", str(text))
+    of more than :data:`LONGEST_WORD` characters without a space shortened to that many — its head, "…" and its
+    last :data:`KEPT_TAIL` characters — so that a long name cannot squeeze a figure's axes to nothing."""
+    head = LONGEST_WORD - 1 - KEPT_TAIL
+    text = _LONG_WORD.sub(lambda match: match.group(0)[:head] + "…" + match.group(0)[-KEPT_TAIL:], str(text))
     return text.replace("$", r"\$")
 
 

@@ -326,7 +326,8 @@ def _pivot_cell(subset: str, s) -> dict:
     counts = f"n {s.n}; failures {s.failures}"
     if s.ok == 0:
         title = f"{subset}: all {s.n} failed, no error to average; {counts}"
-        return {"text": "all failed", "sort": "", "style": "", "css": ALL_FAILED_CLASS, "title": title}
+        # sorted as the worst error there is: last going up, first going down (a group not run stays last)
+        return {"text": "all failed", "sort": "Infinity", "style": "", "css": ALL_FAILED_CLASS, "title": title}
     if s.mean_rot_err_deg is None:
         efficiency = "none: no error against the truth (no ground truth?)"
     elif s.efficiency is None:
@@ -821,7 +822,7 @@ def _number_text(value: float | None, digits: int = 3) -> str:
 def _verdict(rows: list[dict], corners: dict[str, np.ndarray] | None) -> dict:
     """What the report found (:func:`checkerpose.eval.verdict.find_verdict`), its figure, and each detector's
     claim as the template writes it (the numbers also as ``repr`` for the page's data attributes)."""
-    from checkerpose.eval.verdict import find_verdict, verdict_figure
+    from checkerpose.eval.verdict import find_verdict, percent, verdict_figure
 
     verdict = find_verdict(rows, corners, seed=VERDICT_SEED)
     claims = [
@@ -840,7 +841,12 @@ def _verdict(rows: list[dict], corners: dict[str, np.ndarray] | None) -> dict:
         }
         for claim in verdict.claims
     ]
-    return {"verdict": verdict, "claims": claims, "figure": verdict_figure(verdict)}
+    return {
+        "verdict": verdict,
+        "claims": claims,
+        "figure": verdict_figure(verdict),
+        "failure_percent": percent(verdict.failure_rate),  # never rounded to 0 % or 100 % unless exactly
+    }
 
 
 def _comparison(baseline: Path | str | None, rows: list[dict], name: str) -> dict | None:

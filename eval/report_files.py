@@ -7,6 +7,7 @@ Shared by the error report, its per-item sections, the comparison and the gate's
 
 from __future__ import annotations
 
+import unicodedata
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +15,7 @@ import numpy as np
 from checkerpose.eval.results import ResultsError
 from checkerpose.io import JSONFileError, WordedError, path_inside, read_json
 
-__all__ = ["ReportError", "grey8", "inside", "read_json_file", "read_table", "truth_corners"]
+__all__ = ["ReportError", "grey8", "inside", "isolate", "read_json_file", "read_table", "truth_corners"]
 
 
 class ReportError(WordedError, ValueError):
@@ -82,3 +83,47 @@ def grey8(image: np.ndarray) -> np.ndarray:
         return (image >> 8).astype(np.uint8)
     low, high = float(image.min()), float(image.max())
     return np.clip((image - low) * (255.0 / max(high - low, 1e-12)), 0, 255).astype(np.uint8)
+
+
+#: Bidirectional classes that can reorder the text around a name: right-to-left letters and digits, and the
+#: explicit embeddings, overrides and isolates (Unicode's UAX #9).
+_BIDI_CLASSES = frozenset({"R", "AL", "AN", "LRE", "RLE", "LRO", "RLO", "PDF", "LRI", "RLI", "FSI", "PDI"})
+_FIRST_STRONG_ISOLATE, _POP_DIRECTIONAL_ISOLATE = "\u2068", "\u2069"
+_ISOLATE_INITIATORS = frozenset("\u2066\u2067\u2068")
+
+
+def isolate(name: str) -> str:
+    """``name`` as it should be embedded in a sentence: unchanged where it holds no right-to-left character
+    and no bidi control, else wrapped in FIRST STRONG ISOLATE … POP DIRECTIONAL ISOLATE (U+2068 … U+2069) so
+    that it cannot reorder the rest of the sentence (a detector named "a\u202eb", a right-to-left override,
+    would otherwise reverse everything after it).
+
+    The wrapping holds against the name's own isolates: a stray POP DIRECTIONAL ISOLATE inside the name,
+    which would close the wrapping early, is matched by one more FIRST STRONG ISOLATE before it, and every
+    isolate the name leaves open is closed after it (a closing PDI also ends the name's embeddings and
+    overrides).
+
+    Parameters
+    ----------
+    name : str
+        A detector, estimator, subset or item name, or a failure's reason.
+
+    Returns
+    -------
+    str
+        ``name``, or ``"\u2068" * k + name + "\u2069" * m`` (k = 1 + the name's stray PDIs, m the isolates
+        open at its end).
+    """
+    text = str(name)
+    if not any(unicodedata.bidirectional(ch) in _BIDI_CLASSES for ch in text):
+        return text
+    depth = stray = 0
+    for ch in text:
+        if ch in _ISOLATE_INITIATORS:
+            depth += 1
+        elif ch == _POP_DIRECTIONAL_ISOLATE:
+            if depth:
+                depth -= 1
+            else:
+                stray += 1
+    return _FIRST_STRONG_ISOLATE * (1 + stray) + text + _POP_DIRECTIONAL_ISOLATE * (1 + depth)

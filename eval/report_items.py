@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from checkerpose.eval.figures import PALETTE, literal, new_figure, svg, svg_context
-from checkerpose.eval.report_files import ReportError, grey8, inside, truth_corners
+from checkerpose.eval.report_files import ReportError, grey8, inside, isolate, truth_corners
 from checkerpose.subsets import SUBSETS
 
 __all__ = [
@@ -579,12 +579,12 @@ def item_sections(
 
 def _thumbnail_caption(row: dict) -> str:
     """``item — detector: δθ 0.1234°``, or ``item — detector: failed: reason`` for a failed row."""
-    head = f"{row['item']} — {row['detector']}"
+    head = f"{isolate(row['item'])} — {isolate(row['detector'])}"  # a right-to-left name reorders nothing
     if row.get("ok") and row.get("rot_err_deg") is not None:
         return f"{head}: δθ {row['rot_err_deg']:.4f}°"
     if row.get("ok"):
         return f"{head}: no pose error"
-    return f"{head}: failed: {row.get('reason') or 'no reason recorded'}"
+    return f"{head}: failed: {isolate(row.get('reason') or 'no reason recorded')}"
 
 
 def _corner_columns(corners: dict[str, np.ndarray] | list[dict] | None) -> dict[str, np.ndarray] | None:

@@ -35,7 +35,6 @@ from __future__ import annotations
 import inspect
 import math
 import operator
-import unicodedata
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -43,6 +42,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from checkerpose.eval.bootstrap import FEWEST_ITEMS, expanded_confidence
+from checkerpose.eval.report_files import isolate
 
 __all__ = [
     "BIAS_LIMIT_PX",
@@ -62,6 +62,7 @@ __all__ = [
     "Verdict",
     "find_verdict",
     "isolate",
+    "percent",
     "verdict_figure",
 ]
 
@@ -377,7 +378,7 @@ def _times(value: float) -> str:
     return f"{value:.3g}×"
 
 
-def _percent(rate: float) -> str:
+def percent(rate: float) -> str:
     """A fraction in [0, 1] as a percentage to 2 significant digits, in fixed notation ("100 %", "33 %",
     "0.4 %", "0.0012 %"), never rounded to 0 % or 100 % unless it is exactly so (99.96 % is "99.96 %")."""
     value = 100 * rate
@@ -393,50 +394,6 @@ def _percent(rate: float) -> str:
 
 def _plural(n: int, word: str, plural: str | None = None) -> str:
     return f"{n:,} {word if n == 1 else plural or word + 's'}"
-
-
-#: Bidirectional classes that can reorder the text around a name: right-to-left letters and digits, and the
-#: explicit embeddings, overrides and isolates (Unicode's UAX #9).
-_BIDI_CLASSES = frozenset({"R", "AL", "AN", "LRE", "RLE", "LRO", "RLO", "PDF", "LRI", "RLI", "FSI", "PDI"})
-_FIRST_STRONG_ISOLATE, _POP_DIRECTIONAL_ISOLATE = "\u2068", "\u2069"
-_ISOLATE_INITIATORS = frozenset("\u2066\u2067\u2068")
-
-
-def isolate(name: str) -> str:
-    """``name`` as it should be embedded in a sentence: unchanged where it holds no right-to-left character
-    and no bidi control, else wrapped in FIRST STRONG ISOLATE … POP DIRECTIONAL ISOLATE (U+2068 … U+2069) so
-    that it cannot reorder the rest of the sentence (a detector named "a\u202eb", a right-to-left override,
-    would otherwise reverse everything after it).
-
-    The wrapping holds against the name's own isolates: a stray POP DIRECTIONAL ISOLATE inside the name,
-    which would close the wrapping early, is matched by one more FIRST STRONG ISOLATE before it, and every
-    isolate the name leaves open is closed after it (a closing PDI also ends the name's embeddings and
-    overrides).
-
-    Parameters
-    ----------
-    name : str
-        A detector, estimator, subset or item name, or a failure's reason.
-
-    Returns
-    -------
-    str
-        ``name``, or ``"\u2068" * k + name + "\u2069" * m`` (k = 1 + the name's stray PDIs, m the isolates
-        open at its end).
-    """
-    text = str(name)
-    if not any(unicodedata.bidirectional(ch) in _BIDI_CLASSES for ch in text):
-        return text
-    depth = stray = 0
-    for ch in text:
-        if ch in _ISOLATE_INITIATORS:
-            depth += 1
-        elif ch == _POP_DIRECTIONAL_ISOLATE:
-            if depth:
-                depth -= 1
-            else:
-                stray += 1
-    return _FIRST_STRONG_ISOLATE * (1 + stray) + text + _POP_DIRECTIONAL_ISOLATE * (1 + depth)
 
 
 def _names(names: list[str], more: str = "") -> str:
@@ -841,11 +798,11 @@ def _pair(ranked: Ranked) -> str:
 
 def _ranked(ranked: Ranked) -> str:
     if ranked.mean_rot_err_deg is None:
-        return f"{_pair(ranked)} ({_percent(ranked.failure_rate)} failed, no item scored)"
+        return f"{_pair(ranked)} ({percent(ranked.failure_rate)} failed, no item scored)"
     efficiency = "" if ranked.efficiency is None else f", {_times(ranked.efficiency)} the CRLB"
     return (
         f"{_pair(ranked)} ({_deg(ranked.mean_rot_err_deg)} mean δθ over "
-        f"{_plural(ranked.n, 'item')}{efficiency}; {_percent(ranked.failure_rate)} failed)"
+        f"{_plural(ranked.n, 'item')}{efficiency}; {percent(ranked.failure_rate)} failed)"
     )
 
 
@@ -860,7 +817,7 @@ def _short_rank(best: Ranked, worst: Ranked, subset: str) -> str:
     """The best and worst in a few words (the rule is in the details)."""
 
     def short(ranked: Ranked, first: bool) -> str:
-        failed = f"{_percent(ranked.failure_rate)} failed"
+        failed = f"{percent(ranked.failure_rate)} failed"
         if ranked.mean_rot_err_deg is None:
             return f"{_pair(ranked)} ({failed}, no item scored)"
         parts = [f"{'mean δθ ' if first else ''}{_short(ranked.mean_rot_err_deg)}°"]
@@ -1071,13 +1028,12 @@ def _failures(table: _Table) -> tuple[int, tuple[tuple[str, str], ...], int, lis
     rest = int(failed[: i + 1].sum()) if len(first) > FAILED_SHOWN else n  # rows up to the first not shown
     more = f"{_plural(n - rest + 1, 'more failed result')}" if len(first) > FAILED_SHOWN else ""
     listed = _names([f"{isolate(item)} ({isolate(reason)})" for item, reason in shown], more)
-    head = f"{n:,} of {total:,} results failed ({_percent(n / total)}), on {_plural(n_items, 'item')}: "
+    head = f"{n:,} of {total:,} results failed ({percent(n / total)}), on {_plural(n_items, 'item')}: "
     text = head + listed + (f"; {_detections(detections)}" if detections else "") + "."
     (item, reason), *_ = shown
     if n_items == 1:
         short = (
-            f"{n:,} of {total:,} results failed ({_percent(n / total)}), all of item {isolate(item)}: "
-            f"{isolate(reason)}."
+            f"{n:,} of {total:,} results failed ({percent(n / total)}), all of item {isolate(item)}: {isolate(reason)}."
         )
     else:
         short = head + f"{isolate(item)} ({isolate(reason)}) and {n_items - 1:,} more."

@@ -39,8 +39,10 @@ def test_the_same_figure_gives_the_same_markup():
 def test_a_long_name_is_shortened_and_a_title_of_words_is_not():
     from checkerpose.eval.figures import LONGEST_WORD, literal
 
-    name = "d" * 500
-    assert literal(name) == "d" * (LONGEST_WORD - 1) + "…"
+    first, second = "p" * 80 + ".module:detect_v1", "p" * 80 + ".module:detect_v2"
+    assert len(literal(first)) == LONGEST_WORD and literal(first).startswith("ppp") and "…" in literal(first)
+    assert literal(first) != literal(second)  # names differing at the end stay apart
+    assert literal(first).endswith("module:detect_v1")
     title = "projective is 3.3× the perspective error on 4 corners (3 detectors, 95 % CIs below)"
     assert literal(title) == title
     assert literal("cost $x^2$") == r"cost \$x^2\$"

@@ -388,3 +388,15 @@ def test_item_thumbnails_note_an_image_outside_the_folder_and_a_broken_truth(tmp
     assert notes[1].startswith("item b: ") and "'corners'" in notes[1]
     with pytest.raises(ReportError, match="'corners'"):
         item_thumbnails(rows, None, tmp_path / "data", limit=3)
+
+
+def test_a_thumbnails_caption_isolates_right_to_left_names_and_reasons():
+    """A right-to-left override in a detector name or a reason is closed inside its isolate (U+2068 … U+2069):
+    the rest of the caption keeps its order."""
+    from checkerpose.eval.report_items import _thumbnail_caption
+
+    caption = _thumbnail_caption({"item": "000001", "detector": "a\u202eb", "ok": False, "reason": "x\u202ey"})
+    assert caption == "000001 — \u2068a\u202eb\u2069: failed: \u2068x\u202ey\u2069"
+    assert _thumbnail_caption({"item": "i", "detector": "classic", "ok": True, "rot_err_deg": 0.5}) == (
+        "i — classic: δθ 0.5000°"
+    )

@@ -624,6 +624,7 @@ def test_a_pivot_cell_whose_estimates_all_failed_says_so_and_one_under_the_bound
     assert text == "all failed" and attributes.get("class") == "all-failed" and "style" not in attributes
     assert "all 4 failed" in attributes["title"] and "efficiency" not in attributes["title"]
     assert "no bound" not in attributes["title"]
+    assert attributes.get("data-sort") == "Infinity"  # JS parseFloat: sorted as the worst error, not as none
     attributes, text = cells[("sb", "perspective", "all")]
     lightest = to_hex(colormaps["viridis_r"](0.0))
     assert attributes["style"].startswith(f"background:{lightest}")
@@ -731,4 +732,4 @@ def test_a_right_to_left_or_very_long_name_cannot_reorder_or_squeeze_the_page(tm
     assert re.search(r"td\.name \{[^}]*unicode-bidi: isolate", html)
     figures = re.findall(r"<svg.*?</svg>", html, flags=re.DOTALL)
     assert figures and not any("x" * 61 in svg for svg in figures)  # shortened in every figure
-    assert any("x" * 59 + "…" in svg for svg in figures)
+    assert any("x" * 39 + "…" in svg for svg in figures)
