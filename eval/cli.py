@@ -1008,6 +1008,13 @@ def _shared_paths(outputs: dict[str, Path | None], inputs: dict[str, Path | None
     return shared
 
 
+def _inputs_before_loading(suite: str, baseline: Path | str | None) -> dict[str, Path | None]:
+    """regress's input files known before its suite is loaded: ``--baseline`` where given, and ``--suite`` where
+    it names an existing file rather than a preset (:func:`checkerpose.eval.config.read_toml`'s order)."""
+    suite_file = None if str(suite) in presets("suite") or not Path(suite).exists() else Path(suite)
+    return {"the baseline": Path(baseline) if baseline is not None else None, "the suite file": suite_file}
+
+
 def _same_file(one: Path | str, other: Path | str) -> bool:
     """Whether two paths are one file: the same device and inode where both exist (a hard link too,
     :func:`os.path.samefile`), else the same path once links are resolved."""
@@ -1132,8 +1139,9 @@ def regress(
 
     A metric fails only when it is worse than baseline · (1 + rtol) + atol + k · spread (the baseline's
     seed-to-seed spread: how much another draw of the suite's items moves the metric, measured over the
-    suite's seeds; an entry naming none of them: 3 spreads); an improvement is reported. A spread-only
-    tolerance against a spread of 0 is an exact check (warned).
+    suite's seeds; an entry naming none of them: 3 spreads); an improvement is reported. A tolerance with a
+    multiple of the spread whose margin is still 0 (a spread of 0, no atol, and no rtol or a baseline of 0) is
+    an exact check (warned).
     Exit 0: no regression; 1: a regression; 2: an error — a usage error (unknown suite, malformed or
     foreign baseline, malformed suite, a plugin that cannot be imported) or a broken plugin (it raised,
     returned the wrong type or overran the per-call timeout, or ended its worker process), never counted as a
@@ -1202,22 +1210,27 @@ def regress(
             click.echo(f"warning: {html_path} holds an earlier run's report, not this run's", err=True)
         return lost
 
-    def write_reports(outcome) -> list[str]:
+    def write_reports(outcome, lost_before: list[str] | None = None) -> list[str]:
         """--html and --summary, each where it is safe; one that cannot be written is said (on stderr, and in
-        the summary for a lost HTML report) and returned."""
+        the other report) and returned. An output lost (``lost_before``: --junit's) makes a passing verdict
+        an error in the reports (:func:`~checkerpose.eval.gate_report.with_outputs_lost`): the HTML report,
+        written before the summary, is written again where the summary is lost."""
         outcome.methods, outcome.baseline_file = methods, str(baseline_file or "")
         if baseline:
             outcome.baseline_methods = {
                 k: str(baseline[k]) for k in ("detector", "estimator", "pipeline") if k in baseline
             }
-        lost = [message for message in [write_html(outcome)] if message]
-        outcome.notes = [*outcome.notes, *lost]
+        lost_before = list(lost_before or [])
+        html_lost = write_html(gate_report.with_outputs_lost(outcome, lost_before))
+        lost = [html_lost] if html_lost else []
         if summary_path is not None and summary_ok:
             try:
-                gate_report.write_summary(summary_path, outcome)
+                gate_report.write_summary(summary_path, gate_report.with_outputs_lost(outcome, lost_before + lost))
             except Exception as report_error:  # the verdict stands; the lost report is said
                 lost.append(f"cannot write --summary {summary_path}: {_write_failure(report_error)}")
                 click.echo(lost[-1], err=True)
+                if html_ok and not html_lost:  # the HTML report written must not read as a pass either
+                    lost += [m for m in [write_html(gate_report.with_outputs_lost(outcome, lost_before + lost))] if m]
         return lost
 
     def fail(error: Exception | str, cases=None, kind: str = "usage error", details=None, exit_code: int = 2):
@@ -1246,7 +1259,8 @@ def regress(
 
     def refuse_outputs(inputs: dict[str, Path | None], refuse: bool = True) -> None:
         """Check each output on its own (and that none shares a file with another or an input); mark the safe
-        ones, and (``refuse``) raise ValueError — the gate's error, written to those — where one is not."""
+        ones, and raise ValueError — the gate's error, written to those — where one is not (``refuse``) or
+        where one shares a file with another or an input (always: writing it would destroy that file)."""
         nonlocal junit_ok, html_ok, summary_ok
         refused = {}
         for name, check in (
@@ -1259,15 +1273,16 @@ def regress(
                     check(outputs[name])
                 except RegressError as error:
                     refused[name] = _message(error)
-        refused = _shared_paths(outputs, inputs) | refused
+        shared = _shared_paths(outputs, inputs)
+        refused = shared | refused
         junit_ok, html_ok, summary_ok = (outputs[n] is not None and n not in refused for n in outputs)
-        if refused and refuse:
+        if refused and (refuse or shared):
             raise ValueError("; ".join(refused.values()))
 
     def write_outputs(outcome, checks) -> None:
         """The last writes, once the gate has its verdict: --junit, then --html and --summary (each told of
-        an earlier one lost). One that cannot be written is exit 2 naming it, never 1 or a traceback; the
-        others are still written."""
+        an earlier one lost, a passing verdict then an error: never a pass with exit 2). One that cannot be
+        written is exit 2 naming it, never 1 or a traceback; the others are still written."""
         lost = []
         if junit_path is not None:
             try:
@@ -1275,15 +1290,16 @@ def regress(
             except Exception as junit_error:
                 lost.append(f"cannot write --junit {junit_path}: {_write_failure(junit_error)}")
                 click.echo(lost[-1], err=True)
-        outcome.notes = list(lost)
-        lost += write_reports(outcome)
+        lost += write_reports(outcome, lost)
         if lost:
             found = f"found {outcome.headline}" if outcome.verdict == "regressed" else outcome.headline
             raise UsageFailure(f"{'; '.join(lost)} (the gate {found}, but an output is missing)")
 
     has_measured = False  # whether the gate measured before it failed (a file it then could not write)
     try:
-        refuse_outputs({}, refuse=False)  # the safe ones known, should the suite not load
+        # the safe ones known, should the suite not load: against the inputs known before loading it (a
+        # summary appended to the baseline or the suite file is refused even where the suite is malformed)
+        refuse_outputs(_inputs_before_loading(suite, baseline_path), refuse=False)
         loaded = load("suite", suite)
         if pipeline is not None:
             try:

@@ -974,18 +974,29 @@ class Tolerance:
     spread : float
         The multiple ``k`` of the baseline's seed-to-seed spread σ (the metric's sample standard deviation over
         the seeds the baseline was measured at: how much another draw of the suite's items moves it). A spread
-        of 0 makes a spread-only tolerance (:attr:`spread_only`) an exact check.
+        of 0 can make the margin 0 (:meth:`exact_at`): an exact check.
     """
 
     rtol: float = 0.0
     atol: float = 0.0
     spread: float = 0.0
 
-    @property
-    def spread_only(self) -> bool:
-        """A multiple of the spread and no rtol or atol: against a recorded spread of 0 its margin is 0 — an
-        exact check, where any increase regresses."""
-        return bool(self.spread) and not self.rtol and not self.atol
+    def exact_at(self, baseline: float, sigma: float | None) -> bool:
+        """Whether a multiple of the spread was asked for (``spread`` > 0) and the margin (:meth:`margin`) still
+        comes out 0 for this baseline value and spread: an exact check, where any increase regresses — e.g.
+        ``{ spread = 3 }``, or ``{ rtol = 0.5, spread = 3 }`` against a baseline of 0, where σ is 0. A margin
+        of 0 asked for explicitly (``{ rtol = 0, atol = 0 }``) is deliberate, never flagged.
+
+        Parameters
+        ----------
+        baseline : float
+            The baseline's value of the metric.
+        sigma : float or None
+            The baseline's seed-to-seed spread of the metric; None (unknown): False.
+        """
+        if not self.spread or sigma is None:
+            return False
+        return self.margin(baseline, sigma) == 0
 
     def margin(self, baseline: float, sigma: float | None) -> float:
         """``baseline · rtol + atol + spread · σ``, in the metric's unit.

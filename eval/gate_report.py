@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from checkerpose.eval.regress import Check, Evidence, RegressError
@@ -20,13 +20,16 @@ from checkerpose.io import Argument, atomic_path, write_problem
 
 __all__ = [
     "HTML_GENERATOR",
-    "SPREAD_SENTENCE",
+    "SPREAD_CONFIDENCE",
     "GateOutcome",
     "check_html_path",
     "check_summary_path",
     "is_gate_html",
     "markdown_summary",
     "render_html",
+    "spread_range",
+    "spread_sentence",
+    "with_outputs_lost",
     "write_html",
     "write_summary",
 ]
@@ -42,14 +45,64 @@ THUMBNAIL_SIDE = 240
 #: Verdicts in the order the summary lists them: what needs attention first.
 _ORDER = {"error": 0, "regressed": 1, "improved": 2, "pass": 3, "rewritten": 4}
 
-#: What the spread is and what a multiple of it means, in both reports.
-SPREAD_SENTENCE = (
-    "Spread: the seed-to-seed spread σ, the sample standard deviation of the metric over the suite rendered at "
-    "the baseline's seeds — how much another draw of the suite's items moves it (the candidate is scored on the "
-    "same renders: σ is not run-to-run noise). k · σ is a chosen effect size: a change larger than k times what "
-    "another draw of the suite's items would give; with 3 seeds σ itself is uncertain by about a factor of 2. "
-    "“exact (spread 0)”: a tolerance of spreads only, against a spread of 0 — any increase regresses."
-)
+#: The confidence of the range :func:`spread_range` gives the true spread in.
+SPREAD_CONFIDENCE = 0.95
+
+
+def spread_range(seeds: int, confidence: float = SPREAD_CONFIDENCE) -> tuple[float, float]:
+    """The range the true seed-to-seed spread σ lies in, as multiples of the spread s measured at ``seeds`` seeds.
+
+    With ν = seeds − 1 degrees of freedom, ν s² / σ² follows χ²_ν (normal metrics), so σ / s lies between
+    √(ν / χ²_ν(1 − α/2)) and √(ν / χ²_ν(α/2)) with probability 1 − α = ``confidence``.
+
+    Parameters
+    ----------
+    seeds : int
+        Seeds the spread was measured at, ≥ 2.
+    confidence : float
+        In (0, 1).
+
+    Returns
+    -------
+    low, high : float
+        σ / s at the interval's ends (3 seeds, 95 %: 0.52 and 6.3).
+    """
+    from scipy.stats import chi2
+
+    if seeds < 2:
+        raise ValueError(f"a spread's range needs at least 2 seeds, found {seeds}")
+    dof, tail = seeds - 1, (1 - confidence) / 2
+    return math.sqrt(dof / chi2.ppf(1 - tail, dof)), math.sqrt(dof / chi2.ppf(tail, dof))
+
+
+def spread_sentence(seeds: int) -> str:
+    """What the spread is and what a multiple of it means, in both reports: how uncertain a spread measured at
+    ``seeds`` seeds is (:func:`spread_range`; left out where ``seeds`` is unknown, < 2)."""
+    text = (
+        "Spread: the seed-to-seed spread σ, the sample standard deviation of the metric over the suite rendered "
+        "at the baseline's seeds — how much another draw of the suite's items moves it (the candidate is scored "
+        "on the same renders: σ is not run-to-run noise). k · σ is a chosen effect size: a change larger than k "
+        "times what another draw of the suite's items would give"
+    )
+    if seeds >= 2:
+        low, high = spread_range(seeds)
+        dof = seeds - 1
+        text += (
+            f"; with {seeds} seeds the true spread may be up to {high:.2g} times the measured one or {low:.2g} "
+            f"times it ({SPREAD_CONFIDENCE * 100:g} % interval, χ² with {dof} degree{'s' * (dof != 1)} of freedom), so "
+            f"a limit of k measured spreads may be only k / {high:.2g} true ones: raise spread_seeds for firmer "
+            "limits"
+        )
+    return text + (
+        ". “exact (spread 0)”: a tolerance with a multiple of the spread whose margin, baseline · rtol + atol + k · "
+        "spread, still comes out 0 (a spread of 0, no atol, and no rtol or a baseline of 0) — any increase regresses."
+    )
+
+
+def _seeds_of(outcome: GateOutcome) -> int:
+    """The seeds the baseline's spread was measured at (0: unknown)."""
+    return max((c.seeds for c in outcome.checks), default=0)
+
 
 _HTML = Argument("html", words="the HTML report")
 _SUMMARY = Argument("summary", words="the Markdown summary")
@@ -116,7 +169,8 @@ class GateOutcome:
         if self.verdict == "error":
             what = "the gate measured, then failed" if self.measured else "the gate could not measure"
             said = "not a regression" in self.message  # a plugin's fault says so itself
-            return f"{what}: {self.message}" + ("" if said else "; this is neither a pass nor a regression")
+            told = self.message if self.message.startswith("the gate ") else f"{what}: {self.message}"
+            return told + ("" if said else "; this is neither a pass nor a regression")
         if self.verdict == "running":
             return (
                 "the gate is measuring; if this page remains, the run stopped before it could write its verdict "
@@ -130,6 +184,33 @@ class GateOutcome:
             f"{methods} against {self.baseline_file}: {len(self.checks)} checks, {len(self.regressions)} "
             f"regressed, {improved} improved"
         )
+
+
+def with_outputs_lost(outcome: GateOutcome, lost: list[str]) -> GateOutcome:
+    """The outcome the remaining reports say once another output could not be written at the end (the gate's
+    exit is then 2, an error): a verdict of ``passed`` or ``rewritten`` becomes ``error`` — its measured checks
+    kept, the message ``the gate passed its checks but could not write …`` — so that no report reads as a pass;
+    any other verdict is kept (a regression or an error already says so), each lost output a note.
+
+    Parameters
+    ----------
+    outcome : GateOutcome
+        The verdict as measured (not changed).
+    lost : list of str
+        Each output lost, as ``cannot write OUTPUT PATH: why``.
+
+    Returns
+    -------
+    GateOutcome
+        ``outcome`` itself where nothing was lost.
+    """
+    if not lost:
+        return outcome
+    if outcome.verdict not in ("passed", "rewritten"):
+        return replace(outcome, notes=[*outcome.notes, *lost])
+    done = "passed its checks" if outcome.verdict == "passed" else f"rewrote the baseline {outcome.baseline_file}"
+    said = [re.sub(r"^cannot ", "could not ", message) for message in lost]
+    return replace(outcome, verdict="error", measured=True, message=f"the gate {done} but {'; '.join(said)}")
 
 
 def describe_methods(methods: dict[str, str]) -> str:
@@ -204,8 +285,8 @@ def limit_cell(check: Check) -> str:
 
 def column_names(outcome: GateOutcome) -> tuple[str, str, str, str]:
     """The names of the baseline, candidate, limit and spread columns: a rewritten baseline's are ``old
-    baseline``, ``new baseline``, ``new limit``, ``new spread``."""
-    if outcome.verdict == "rewritten":
+    baseline``, ``new baseline``, ``new limit``, ``new spread`` (also where an output lost made it an error)."""
+    if outcome.verdict == "rewritten" or any(c.status == "rewritten" for c in outcome.checks):  # or, lost
         return ("old baseline", "new baseline", "new limit", "new spread")
     return ("baseline", "candidate", "limit", "spread")
 
@@ -263,7 +344,7 @@ def markdown_summary(outcome: GateOutcome) -> str:
             )
             lines.append(f"| {' | '.join(cells)} | {verdict} |")
         lines.append("")
-        lines.append(f"limit = baseline · (1 + rtol) + atol + k · spread. {SPREAD_SENTENCE}")
+        lines.append(f"limit = baseline · (1 + rtol) + atol + k · spread. {spread_sentence(_seeds_of(outcome))}")
         lines.append("")
     return "\n".join(lines) + "\n"
 
@@ -370,7 +451,7 @@ def render_html(outcome: GateOutcome, provenance: dict[str, str] | None = None) 
         regressed_by_scenario=_regressed_by_scenario(outcome.checks),
         columns=column_names(outcome),
         provenance=versions() if provenance is None else provenance,
-        spread_sentence=SPREAD_SENTENCE,
+        spread_sentence=spread_sentence(_seeds_of(outcome)),
         has_thumbs=bool(outcome.evidence),
     )
 

@@ -25,11 +25,16 @@ The spread is seed-to-seed, not run-to-run noise: the candidate is scored on the
 baseline's own renders, so an unchanged pipeline compares equal; σ says how much
 the metric moves with another draw of the suite's few items. A tolerance of
 ``k · σ`` is a chosen effect size — a change larger than ``k`` times what
-another draw of the items would give — and from 3 seeds (2 degrees of freedom)
-σ itself is uncertain by about a factor of 2 (95 %: 0.16 σ to 1.9 σ). A
-spread-only tolerance against a recorded spread of 0 (naturally, a failure rate
-of 0 at every seed) is an exact check: loaded, said in the check's text and
-warned of (:func:`exact_by_zero_spread`).
+another draw of the items would give. From 3 seeds (2 degrees of freedom) the
+measured σ is a rough estimate: the true one may be up to 6.3 times it or 0.52
+times it (95 %, χ² with 2 degrees of freedom), so a limit of k measured spreads
+may be only k / 6.3 true ones — more seeds give firmer limits
+(:func:`checkerpose.eval.gate_report.spread_range` for any number of seeds). A
+tolerance with a multiple of the spread whose margin still comes out 0 with the
+baseline's values (a spread of 0, naturally a failure rate of 0 at every seed,
+and no atol) is an exact check: loaded, said in the check's text and warned of
+(:func:`exact_by_zero_spread`); an explicit margin of 0 is deliberate, not
+warned of.
 
 A broken plugin is an error, never a regression: a detector, estimator or image
 pipeline (the user's ISP, :mod:`checkerpose.eval.pipeline`) that raises, returns
@@ -312,14 +317,16 @@ def baseline_spread(baseline: dict, scenario: str, metric: str) -> tuple[float |
 
 
 def exact_by_zero_spread(baseline: dict, suite: SuiteConfig) -> list[str]:
-    """``"scenario metric"`` for each check whose tolerance is a multiple of the spread only while the baseline
-    records a spread of 0 for it: its limit is the baseline itself (any increase regresses). Such a baseline is
-    loaded — an exact check never passes a change — and the caller warns."""
+    """``"scenario metric"`` for each check whose tolerance asks for a multiple of the spread while its margin
+    comes out 0 with the baseline's value and spread (:meth:`~checkerpose.eval.config.Tolerance.exact_at`: a
+    spread of 0, and rtol against a baseline of 0 or none, and no atol): its limit is the baseline itself (any
+    increase regresses). Such a baseline is loaded — an exact check never passes a change — and the caller
+    warns. An explicit margin of 0 (no multiple of the spread) is not listed."""
     found = []
     for scenario, _ in suite.scenarios:
         for metric, tolerance in suite.tolerances_of(scenario).items():
             spread, _ = baseline_spread(baseline, scenario, metric)
-            if tolerance.spread_only and spread == 0:
+            if tolerance.exact_at(float(baseline["metrics"][scenario][metric]), spread):
                 found.append(f"{scenario} {metric}")
     return found
 
@@ -330,8 +337,9 @@ def exact_by_zero_spread_warning(cases: list[str]) -> str:
         return ""
     shown = ", ".join(cases[:6]) + " …" * (len(cases) > 6)
     return (
-        f"the baseline's seed-to-seed spread is 0 for {shown}, whose tolerance is a multiple of the spread only: "
-        "each is an exact check (any increase regresses); give it an atol (or rtol) for a margin"
+        f"the baseline's seed-to-seed spread is 0 for {shown}, whose tolerance is a multiple of the spread and "
+        "whose margin (baseline · rtol + atol + k · spread) is then 0: each is an exact check (any increase "
+        "regresses); give it an atol for a margin"
     )
 
 
@@ -675,14 +683,17 @@ class Check:
 
     @property
     def exact_by_zero_spread(self) -> bool:
-        """A spread-only tolerance (:attr:`~checkerpose.eval.config.Tolerance.spread_only`) against a recorded
-        spread of 0: an exact check."""
-        return self.tolerance.spread_only and self.spread == 0
+        """A tolerance with a multiple of the spread whose margin is 0 with the baseline's value and a recorded
+        spread of 0 (:meth:`~checkerpose.eval.config.Tolerance.exact_at`; status ``rewritten``: the new
+        baseline's): an exact check."""
+        reference = self.value if self.status == "rewritten" else self.baseline
+        return self.tolerance.exact_at(reference, self.spread)
 
     @property
     def tolerance_text(self) -> str:
         """The limit's terms, e.g. ``rtol 0.1, atol 0.002, 3 × spread`` (``exact`` where all are 0; ``3 × spread
-        = exact (spread 0)`` where a spread-only tolerance meets a recorded spread of 0)."""
+        = exact (spread 0)`` where a multiple of the spread still leaves a margin of 0:
+        :attr:`exact_by_zero_spread`)."""
         t = self.tolerance
         terms = [f"rtol {t.rtol:g}"] * bool(t.rtol) + [f"atol {t.atol:g}"] * bool(t.atol)
         terms += [f"{t.spread:g} × spread"] * bool(t.spread)

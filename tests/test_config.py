@@ -464,6 +464,23 @@ def test_each_tolerance_shape_is_parsed_with_the_spread_default_only_where_none_
     assert config.DEFAULT_SPREAD_MULTIPLE == 3.0 and suite.spread_seeds == 3  # the defaults
 
 
+@pytest.mark.parametrize(
+    "tolerance, baseline, sigma, exact",
+    [
+        (Tolerance(spread=3.0), 0.2, 0.0, True),  # spreads only, a spread of 0: margin 0
+        (Tolerance(rtol=0.5, spread=3.0), 0.0, 0.0, True),  # rtol against a baseline of 0: margin 0 too
+        (Tolerance(rtol=0.5, spread=3.0), 0.2, 0.0, False),  # margin 0.1
+        (Tolerance(atol=1e-6, spread=3.0), 0.0, 0.0, False),  # margin 1e-6
+        (Tolerance(spread=3.0), 0.0, 1e-9, False),  # margin 3e-9
+        (Tolerance(0.0, 0.0, 0.0), 0.0, 0.0, False),  # an explicit margin of 0 (ci's failure_rate): deliberate
+        (Tolerance(0.0, 0.0, 0.0), 0.0, None, False),
+        (Tolerance(spread=3.0), 0.0, None, False),  # the spread unknown: no margin known
+    ],
+)
+def test_a_tolerance_is_exact_where_a_spread_was_asked_for_and_the_margin_is_still_0(tolerance, baseline, sigma, exact):
+    assert tolerance.exact_at(baseline, sigma) is exact
+
+
 def test_a_scenarios_tolerance_replaces_the_suites_entry_whole_and_spread_seeds_is_read(tmp_path):
     text = _edit(SUITE, "failure_rate = { rtol = 0.0, atol = 0.0 }", "corner_rms_px = { atol = 0.002, spread = 2.0 }")
     text = _edit(text, 'subset = "outer4"', 'subset = "outer4"\ntolerances = { corner_rms_px = {} }')

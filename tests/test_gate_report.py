@@ -138,6 +138,28 @@ def test_each_check_states_its_limit_of_rtol_atol_and_a_multiple_of_the_spread(m
     assert "atol 0.002, 2 × spread" in texts[("spread.all", "corner_rms_px")]
 
 
+def test_the_true_spreads_range_is_the_chi_square_interval_of_the_seeds_degrees_of_freedom():
+    # 3 seeds: 2 degrees of freedom, χ²₂ is exponential of mean 2, its quantile q is −2 ln(1 − q)
+    low, high = gate_report.spread_range(3)
+    assert low == pytest.approx(np.sqrt(2 / (-2 * np.log(0.025))), rel=1e-9)  # 0.5207
+    assert high == pytest.approx(np.sqrt(2 / (-2 * np.log(0.975))), rel=1e-9)  # 6.285
+    # any number of seeds: the interval covers the true σ of normal draws 95 % of the time (a simulation)
+    draws = np.random.default_rng(7).normal(0.0, 1.0, size=(200_000, 5))
+    s = draws.std(axis=1, ddof=1)
+    low, high = gate_report.spread_range(5)
+    assert np.mean((s * low <= 1.0) & (1.0 <= s * high)) == pytest.approx(0.95, abs=0.003)
+    assert np.mean(1.0 > s * high) == pytest.approx(0.025, abs=0.002)  # each tail holds 2.5 %
+    three = gate_report.spread_sentence(3)
+    assert "with 3 seeds the true spread may be up to 6.3 times the measured one or 0.52 times it" in three
+    assert "χ² with 2 degrees of freedom" in three and "k / 6.3 true ones" in three
+    assert "with 10 seeds the true spread may be up to 1.8 times the measured one or 0.69 times it" in (
+        gate_report.spread_sentence(10)
+    )
+    assert "seeds the true spread" not in gate_report.spread_sentence(0)  # unknown (a version-1 baseline)
+    with pytest.raises(ValueError, match="at least 2 seeds, found 1"):
+        gate_report.spread_range(1)
+
+
 def test_the_limit_and_the_verdict_follow_the_tolerance_on_either_side_of_it(tmp_path):
     suite = load("suite", write_tiny_suite(tmp_path))
     values = dict.fromkeys(TINY_TOLERANCES, 1.0)
@@ -298,8 +320,14 @@ def test_the_html_report_has_the_verdict_first_and_every_checks_numbers_in_cells
     verdicts = {(r[0], r[1]): r[-1] for r in table.rows}
     assert verdicts[("all", "corner_rms_px")] == verdicts[("four", "corner_rms_px")] == "regressed"  # 0.3 px
     note = re.sub(r"\s+", " ", made.html[made.html.index('id="spread-note"') :].split("</p>")[0])
-    for words in ("seed-to-seed spread", "not run-to-run noise", "k · σ is a chosen effect size", "factor of 2"):
-        assert words in note and words in made.summary, words
+    for words in (
+        "seed-to-seed spread",
+        "not run-to-run noise",
+        "k · σ is a chosen effect size",
+        "with 3 seeds the true spread may be up to 6.3 times the measured one or 0.52 times it",  # the baseline's 3
+    ):
+        assert words in note and " ".join(words.split()) in " ".join(made.summary.split()), words
+    assert "factor of 2" not in made.html + made.summary and "conservative" not in made.html + made.summary
     assert "content=\"default-src 'none'; img-src data:; style-src 'unsafe-inline'\"" in made.html
     assert "<script" not in made.html and "http://" not in made.html and "https://" not in made.html
     (provenance,) = [t for t in html_tables(made.html) if t.section == "provenance"]
@@ -570,6 +598,26 @@ def test_an_output_at_another_outputs_or_an_inputs_path_is_refused_and_nothing_i
     assert {p: p.read_bytes() for p in made.folder.iterdir() if p.is_file()} == before
 
 
+@pytest.mark.parametrize("suite_text", [None, "name = [\n"], ids=["unknown suite", "malformed suite"])
+def test_a_summary_at_an_input_is_refused_even_where_the_suite_does_not_load(made, tmp_path, suite_text):
+    """Before the suite loads, the inputs already known: --baseline, and --suite where it is a file."""
+    baseline = tmp_path / "victim.json"
+    baseline.write_text(json.dumps(made.baseline), encoding="utf-8")
+    if suite_text is None:  # no such suite: the summary is checked against the baseline given
+        suite, victim, what = tmp_path / "nosuch.toml", baseline, "the baseline"
+    else:  # a malformed suite file: against the suite file itself
+        suite, victim, what = tmp_path / "bad.toml", tmp_path / "bad.toml", "the suite file"
+        suite.write_text(suite_text, encoding="utf-8")
+    before = victim.read_bytes()
+    html = tmp_path / "g.html"
+    result = _regress(
+        *("--suite", str(suite), "--baseline", str(baseline), "--summary", str(victim), "--html", str(html))
+    )
+    assert result.exit_code == 2 and f"--summary {victim} is {what} too" in result.output, result.output
+    assert victim.read_bytes() == before and "Traceback" not in result.output
+    assert f"--summary {victim} is {what} too" in html.read_text(encoding="utf-8")  # the safe output says why
+
+
 # --- outputs that cannot be written: refused before measuring, or exit 2 naming the option when late ---------
 
 
@@ -675,9 +723,43 @@ def test_a_junit_file_that_fails_late_is_exit_2_naming_it_and_the_other_reports_
     assert "Traceback" not in result.output and ".tmp" not in result.output and not junit.exists()
     assert "no regression" not in result.output
     text, page = summary.read_text(encoding="utf-8"), html.read_text(encoding="utf-8")
-    assert text.startswith("### ✅ checkerpose regress spread: passed")  # the verdict measured, and the lost file
-    assert f"- ⚠️ cannot write --junit {gate_report._md(junit)}: Permission denied" in text  # its _ escaped
-    assert '<ul id="notes">' in page and "cannot write --junit" in page
+    # exit 2 is an error: no report reads as a pass, each says the checks passed and which output was lost
+    assert text.startswith("### ❌ checkerpose regress spread: error\n") and "✅" not in text
+    lost = f"the gate passed its checks but could not write --junit {junit}: Permission denied"
+    assert gate_report._md(lost) in text  # its _ escaped
+    assert "<title>checkerpose regress spread — error</title>" in page and "passed</title>" not in page
+    assert f'<p id="verdict" class="verdict error"><strong>error</strong> — {lost}; this is neither' in page
+    rows = _summary_table(text)  # the measured checks kept, not turned into errors
+    assert len(rows) == len(TINY_SCENARIOS) * len(TINY_TOLERANCES) and {row[-1] for row in rows} == {"pass"}
+
+
+def test_a_summary_that_fails_late_turns_the_html_report_written_before_it_into_an_error(made, tmp_path, monkeypatch):
+    def fails(path, outcome):
+        raise PermissionError(13, "Permission denied", str(path))
+
+    monkeypatch.setattr(gate_report, "write_summary", fails)
+    html, summary = tmp_path / "g.html", tmp_path / "s.md"
+    result = _regress("--suite", str(made.suite), "--html", str(html), "--summary", str(summary))
+    assert result.exit_code == 2 and f"cannot write --summary {summary}: Permission denied" in result.output
+    page = html.read_text(encoding="utf-8")
+    assert "<title>checkerpose regress spread — error</title>" in page
+    assert f"the gate passed its checks but could not write --summary {summary}: Permission denied" in page
+
+
+def test_an_output_lost_after_a_regression_or_an_error_keeps_that_verdict():
+    check = gate.Check("all", "failure_rate", 0.5, 0.0, 0.0, "regressed", Tolerance())
+    regressed = gate_report.GateOutcome("s", "regressed", [check])
+    kept = gate_report.with_outputs_lost(regressed, ["cannot write --junit j.xml: full"])
+    assert (kept.verdict, kept.headline, kept.notes) == (
+        "regressed",
+        "1 regression",
+        ["cannot write --junit j.xml: full"],
+    )
+    assert gate_report.with_outputs_lost(regressed, []) is regressed
+    rewritten = gate_report.GateOutcome("s", "rewritten", [], baseline_file="b.json")
+    error = gate_report.with_outputs_lost(rewritten, ["cannot write --html g.html: full"])
+    assert error.verdict == "error" and error.measured
+    assert error.sentence.startswith("the gate rewrote the baseline b.json but could not write --html g.html: full")
 
 
 # --- --update-baseline: the reports say old → new, never the new baseline against itself --------------------

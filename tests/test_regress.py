@@ -132,6 +132,38 @@ def test_the_check_table_marks_an_exact_check_of_a_spread_of_0():
     ]
 
 
+def test_every_check_whose_margin_is_0_though_a_spread_was_asked_for_is_flagged_exact(tmp_path):
+    """Not only spread-only tolerances: ``{ rtol = 0.5, spread = 3 }`` against a baseline of 0 and a spread of 0
+    is exact too; an explicit ``{ rtol = 0, atol = 0 }`` (ci's failure_rate) is never warned of."""
+    from _gate_suite import TINY_SUITE
+
+    from checkerpose.eval import regress as gate
+    from checkerpose.eval.config import load
+
+    text = TINY_SUITE.replace("mean_rot_err_deg = { spread = 3.0 }", "mean_rot_err_deg = { rtol = 0.5, spread = 3 }")
+    text = text.replace("corner_rms_px = { atol = 0.002, spread = 2.0 }", "corner_rms_px = { spread = 2.0 }")
+    (tmp_path / "exact.toml").write_text(text, encoding="utf-8")
+    suite = load("suite", tmp_path / "exact.toml")
+    metrics = {"mean_rot_err_deg": 0.0, "p95_rot_err_deg": 0.0, "mean_trans_err_mm": 0.0, "failure_rate": 0.0}
+    baseline = {
+        "metrics": {
+            "all": {**metrics, "corner_rms_px": 0.05},
+            "four": {**metrics, "mean_rot_err_deg": 0.2, "corner_rms_px": 0.0},
+        },
+        "spread": {s: dict.fromkeys([*metrics, "corner_rms_px"], 0.0) for s in ("all", "four")},
+        "spread_seeds": {s: [1, 2, 3] for s in ("all", "four")},
+    }
+    # by hand: margin = baseline · rtol + atol + k · σ with σ = 0 everywhere
+    # all mean_rot_err_deg 0 · 0.5 = 0 (exact); four mean_rot_err_deg 0.2 · 0.5 = 0.1 (not);
+    # corner_rms_px { spread = 2 }: 0 at both (exact); mean_trans_err_mm has atol 0.02; failure_rate asks no spread
+    expected = ["all mean_rot_err_deg", "all corner_rms_px", "four corner_rms_px"]
+    assert gate.exact_by_zero_spread(baseline, suite) == expected
+    checks = gate.compare({s: baseline["metrics"][s] for s in ("all", "four")}, baseline, suite)
+    assert [f"{c.scenario} {c.metric}" for c in checks if c.exact_by_zero_spread] == expected
+    assert "all mean_rot_err_deg, all corner_rms_px, four corner_rms_px" in gate.exact_by_zero_spread_warning(expected)
+    assert gate.exact_by_zero_spread_warning([]) == ""
+
+
 def test_the_baseline_changes_say_old_to_new_or_new():
     from checkerpose.eval.tables import format_baseline_changes
 
