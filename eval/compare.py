@@ -39,7 +39,7 @@ A change is *significant* (``correction="none"``, the default) when
 
 - an error's interval excludes 0; its p-value follows the same rule (the smallest 1 − confidence whose
   expanded interval excludes 0, read from the bootstrap distribution: :func:`_bootstrap_p`, or the t form's
-  :func:`_t_p`);
+  :func:`_t_p`), so the interval excludes 0 exactly where p ≤ 1 − ``confidence``;
 - a failure rate's exact test gives p ≤ 1 − ``confidence`` (paired: McNemar's exact test, the binomial test
   of the items failing in one run only; unpaired: Fisher's exact test); a rate of few items is too coarse
   for its bootstrap interval to decide (2 items failing in the candidate only: the interval has no spread,
@@ -51,10 +51,12 @@ correction, of m comparisons with no real change about (1 − ``confidence``) ·
 headline says how many that is.
 
 Degenerate comparisons give no interval and a note, never NaN and never an exception: no item with a value
-in both runs, a single item, or no spread. Without spread (the same difference on every item) a zero
-difference is no change; a non-zero one is tested exactly: paired, n items all of one sign have the sign
-test's p = 2 · 0.5ⁿ, significant at 95 % from 6 items (0.031; 5 items: 0.0625); unpaired (every value the
-same within each run), p = 2 / C(n_b + n_c, n_b), the chance of so complete a separation.
+in both runs, a single item, or no spread. Without spread (the same difference on every item, up to 1e-12 of
+the values' largest magnitude) a difference within that rounding tolerance on every item is no change
+("identical up to rounding"); a larger one is tested exactly: paired, the sign test of the items whose
+difference exceeds rounding (the others are ties), so k items all of one sign have p = 2 · 0.5ᵏ, significant
+at 95 % from 6 items (0.031; 5 items: 0.0625); unpaired (every value the same within each run),
+p = 2 / C(n_b + n_c, n_b), the chance of so complete a separation.
 
 :func:`comparison_section` reads the baseline file (one with no result row is a
 :class:`~checkerpose.eval.report_files.ReportError`, as the candidate's would be) and returns what the report's
@@ -456,31 +458,46 @@ def _p_of_z(z: float, n: int) -> float:
     return min(1.0, 2.0 * float(stats.t.sf(z / math.sqrt(n / (n - 1)), n - 1)))
 
 
-#: Resamples beyond 0 below which a bootstrap distribution's tail at 0 is read from its normal approximation.
-_RESOLVED_TAIL = 10
+def _zero_level(sorted_values: np.ndarray) -> float:
+    """The percentile (in percent, 0–50) at which ``numpy.percentile``'s linear interpolation of the sorted
+    bootstrap distribution reaches 0 from the side of 0 that holds fewer resamples: the tail an interval must
+    exceed to exclude 0. Lower side: the largest q with percentile(q) ≤ 0 (0 where every resample is above
+    0); upper side: 100 minus the smallest q with percentile(q) ≥ 0."""
+    count = len(sorted_values)
+
+    def level(before: int) -> float:  # the percentile where the interpolation passes 0 after ``before`` values
+        if before in (0, count):
+            return 100.0 * before / count
+        x0, x1 = float(sorted_values[before - 1]), float(sorted_values[before])  # x0 ≤ 0 ≤ x1, x0 < x1
+        return 100.0 * (before - 1 + (0.0 - x0) / (x1 - x0)) / (count - 1)
+
+    low, high = level(int(np.sum(sorted_values <= 0))), level(int(np.sum(sorted_values < 0)))
+    return min(low, 100.0 - high)
 
 
-def _bootstrap_p(distribution: np.ndarray, n: int) -> float:
+def _bootstrap_p(distribution: np.ndarray, n: int, alpha: float) -> float:
     """Two-sided p-value of a change by the interval rule: the smallest 1 − confidence whose expanded
-    percentile interval (``n`` items) excludes 0.
+    percentile interval (``n`` items, :func:`checkerpose.eval.bootstrap.expanded_percentiles`) excludes 0.
 
-    That interval excludes 0 when its tail, Φ(−√(n/(n−1)) · t_{n−1, 1−α/2}), exceeds q, the fraction of the
-    resamples at or beyond 0 (on the side of 0 nearer to it); so p = 2 · T_{n−1}(−Φ⁻¹(1 − q) / √(n/(n−1))).
-    Where fewer than :data:`_RESOLVED_TAIL` resamples lie at or beyond 0, q is below what the resamples
-    resolve: Φ⁻¹(1 − q) is then read from the distribution's normal approximation (its mean over its standard
-    deviation), never nearer 0 than :data:`_RESOLVED_TAIL` resamples would put it.
+    The interval of level 1 − α' reads the distribution at the tail Φ(−√(n/(n−1)) · t_{n−1, 1−α'/2}); it
+    excludes 0 exactly where that tail exceeds the percentile q at which the distribution's interpolation
+    reaches 0 (:func:`_zero_level`). Inverting the mapping, p = 2 · T_{n−1}(−Φ⁻¹(1 − q) / √(n/(n−1))): the
+    interval at ``alpha`` excludes 0 if and only if p < ``alpha`` (equality only at a tie of measure zero).
+
+    Where no resample lies beyond 0 (q = 0) the interval excludes 0 at every level and the resamples resolve
+    no p: it is then read from the distribution's normal approximation (its mean over its standard
+    deviation), never above the p of a tail of one resample's spacing nor above ``alpha``.
     """
     from scipy import stats
 
-    finite = distribution[np.isfinite(distribution)]
-    beyond = int(min(np.sum(finite <= 0), np.sum(finite >= 0)))
-    if beyond >= _RESOLVED_TAIL:
-        z = float(stats.norm.isf(beyond / len(finite)))
-    else:
-        spread = float(np.std(finite, ddof=1))
-        normal = abs(float(np.mean(finite))) / spread if spread > 0 else math.inf
-        z = max(normal, float(stats.norm.isf(_RESOLVED_TAIL / len(finite))))
-    return _p_of_z(z, n)
+    finite = np.sort(distribution[np.isfinite(distribution)])
+    level = _zero_level(finite)
+    if level > 0:
+        return _p_of_z(float(stats.norm.isf(level / 100.0)), n)
+    spread = float(np.std(finite, ddof=1))
+    normal = _p_of_z(abs(float(np.mean(finite))) / spread, n) if spread > 0 else 0.0
+    one_spacing = _p_of_z(float(stats.norm.isf(1.0 / (len(finite) - 1))), n)
+    return min(normal, one_spacing, alpha)
 
 
 def _failure_p(s: _Samples) -> float:
@@ -497,14 +514,38 @@ def _failure_p(s: _Samples) -> float:
     return float(stats.fisher_exact(table).pvalue)
 
 
+def _signs(s: _Samples) -> tuple[int, int, int]:
+    """Paired: the items whose difference candidate − baseline is above rounding (:func:`_rounding`), higher
+    and lower, and those identical up to rounding: (higher, lower, tied)."""
+    b, c = s.compared("baseline"), s.compared("candidate")
+    difference, tolerance = c - b, _rounding(b, c)
+    higher, lower = int(np.sum(difference > tolerance)), int(np.sum(difference < -tolerance))
+    return higher, lower, len(difference) - higher - lower
+
+
 def _no_spread_p(s: _Samples) -> float:
-    """Two-sided exact p-value of a non-zero difference without spread. Paired, n items all of one sign: the
-    sign test's 2 · 0.5ⁿ. Unpaired, every candidate value beyond every baseline value: the chance of so
-    complete a separation when the runs do not differ (the exact Mann–Whitney test), 2 / C(n_b + n_c, n_b)."""
-    n_b, n_c = len(s.compared("baseline")), len(s.compared("candidate"))
+    """Two-sided exact p-value of a non-zero difference without spread. Paired: the sign test of the items
+    whose difference is above rounding (:func:`_signs`), the binomial test at 1/2 of the higher among them
+    (2 · 0.5ᵏ where all k share a sign; 1 where none is above rounding). Unpaired, every candidate value
+    beyond every baseline value: the chance of so complete a separation when the runs do not differ (the
+    exact Mann–Whitney test), 2 / C(n_b + n_c, n_b)."""
+    from scipy import stats
+
     if s.paired:
-        return min(1.0, 2.0 * 0.5**n_b)
+        higher, lower, _ = _signs(s)
+        return float(stats.binomtest(higher, higher + lower, 0.5).pvalue) if higher + lower else 1.0
+    n_b, n_c = len(s.compared("baseline")), len(s.compared("candidate"))
     return min(1.0, 2.0 / math.comb(n_b + n_c, n_b))
+
+
+def _within_rounding(s: _Samples) -> bool:
+    """Whether a comparison without spread differs only by rounding (:func:`_rounding`): paired, every item's
+    difference; unpaired, the difference of the two runs' (constant) values."""
+    b, c = s.compared("baseline"), s.compared("candidate")
+    if s.paired:
+        higher, lower, _ = _signs(s)
+        return higher + lower == 0
+    return abs(float(np.mean(c)) - float(np.mean(b))) <= _rounding(b, c)
 
 
 def _fewest_of_one_sign(alpha: float) -> int:
@@ -529,17 +570,31 @@ def _holm_flags(changes: list[Change], alpha: float) -> list[bool]:
     """Each change's significance by Holm's step-down over every change with a p-value. Only a change
     significant without the correction can be rejected: the others enter with p = 1 (raising p-values only
     takes rejections away, so the family-wise level holds), which keeps Holm's flags a subset of the
-    uncorrected ones even where the interval's percentiles and its p-value disagree by interpolation."""
+    uncorrected ones. Since an uncorrected change is significant exactly where its p ≤ 1 − confidence
+    (:func:`_bootstrap_p`), Holm over a single comparison flags what the uncorrected rule flags."""
     tested = [i for i, change in enumerate(changes) if change.p_value is not None]
     p_values = [changes[i].p_value if changes[i].significant else 1.0 for i in tested]
     flags = dict(zip(tested, _holm(p_values, alpha)))
     return [flags.get(i, False) for i in range(len(changes))]
 
 
+#: The note of a comparison whose differences are all rounding (:func:`_within_rounding`).
+_ROUNDED = "identical up to rounding"
+
+#: A difference at most this fraction of the compared values' largest magnitude is rounding, not a change.
+_ROUNDING = 1e-12
+
+
+def _rounding(*values: np.ndarray) -> float:
+    """The rounding tolerance of differences of ``values``: :data:`_ROUNDING` times their largest magnitude
+    (at least the smallest normal float, so that values all 0 tolerate no difference but rounding)."""
+    scale = max((float(np.max(np.abs(x))) for x in values if len(x)), default=0.0)
+    return _ROUNDING * max(scale, float(np.finfo(float).tiny))
+
+
 def _constant(values: np.ndarray, *scales: np.ndarray) -> bool:
-    """Whether ``values`` are all the same up to rounding (1e-12 of the largest magnitude in ``scales``)."""
-    scale = max(float(np.max(np.abs(x))) for x in scales)
-    return float(np.ptp(values)) <= 1e-12 * scale
+    """Whether ``values`` are all the same up to rounding (:func:`_rounding` of ``scales``)."""
+    return float(np.ptp(values)) <= _rounding(*scales)
 
 
 def _degenerate(s: _Samples) -> tuple[str, bool] | None:
@@ -632,7 +687,7 @@ def compare_results(
                 continue
             intervals[index] = _interval(distribution, confidence, n)
             if intervals[index] is not None and s.metric != "failure_rate":
-                p_values[index] = _bootstrap_p(distribution, n)
+                p_values[index] = _bootstrap_p(distribution, n, 1 - confidence)
     alpha = 1 - confidence
     changes = [_change(s, problems[i], intervals.get(i), p_values.get(i), alpha) for i, s in enumerate(samples)]
     if correction == "holm":
@@ -673,6 +728,8 @@ def _change(
         note, no_spread = problem
         if no_spread and delta == 0:
             note = "identical in both runs"
+        elif no_spread and not failure and delta is not None and _within_rounding(s):
+            note = f"{_ROUNDED} (every difference within {_ROUNDING:.0e} of the values' largest magnitude)"
         elif no_spread and delta:
             p_value = _failure_p(s) if failure else _no_spread_p(s)
             note = f"{note}; {_exact_words(s, p_value, alpha)}"
@@ -725,7 +782,17 @@ def _exact_words(s: _Samples, p_value: float, alpha: float) -> str:
         test = "McNemar's exact test" if s.paired else "Fisher's exact test"
         return f"{test}: p = {p_value:.2g}" + ("" if p_value <= alpha else ", not significant")
     if s.paired:
-        text = f"a sign test of {n_b} items of one sign: p = 2 · 0.5^{n_b} = {p_value:.2g}"
+        higher, lower, tied = _signs(s)
+        signed = higher + lower
+        if not lower or not higher:
+            text = f"a sign test of {signed} items of one sign"
+            formula = f"2 · 0.5^{signed} = "
+        else:
+            text = f"a sign test of {higher} items higher and {lower} lower"
+            formula = ""
+        if tied:
+            text += f" ({tied} other(s) identical up to rounding)"
+        text += f": p = {formula}{p_value:.2g}"
         fewest = _fewest_of_one_sign(alpha)
         if p_value > alpha:
             text += f", not significant (at {_percent(1 - alpha)} it takes {fewest} or more items of one sign)"
@@ -879,6 +946,8 @@ def _sentences(comparison: Comparison) -> list[str]:
             )
         elif all(c.delta == 0 for c in changes):
             sentences.append(f"No change in {scope}: the two runs' values are identical.")
+        elif all(c.delta == 0 or c.note.startswith(_ROUNDED) for c in changes):
+            sentences.append(f"No change in {scope}: the two runs' values are identical up to rounding.")
         else:
             sentences.append(f"No significant change in {scope}; none has an interval or a test (see the notes).")
     if worse:

@@ -656,3 +656,155 @@ def test_a_right_to_left_override_in_a_name_is_isolated_in_the_sentences():
         (worse,) = [s for s in comparison.sentences if s.startswith("Largest worse: ")]
         assert worse.startswith(f"Largest worse: {shown} × perspective × all: ")
         assert "\u2068" not in worse.replace(shown, "") and "\u202e" not in worse.replace(shown, "")
+
+
+# ----------------------------------------------------------------------------------------------- rounding
+
+
+def test_one_item_changed_by_rounding_is_identical_up_to_rounding_not_a_regression():
+    """8 paired items, one changed by +4e-15° (≈ 36 ulps of 0.52°), the rest bit-identical: no change, no
+    test, and the note says the runs are identical up to rounding (the sign test of 8 items of one sign
+    would have claimed p = 0.0078)."""
+    base = np.array([0.11, 0.27, 0.35, 0.52, 0.18, 0.09, 0.44, 0.31])
+    cand = base.copy()
+    cand[3] += 4e-15
+    for correction in ("none", "holm"):
+        comparison = compare_results(make_rows(base), make_rows(cand), correction=correction)
+        rot = change(comparison, "mean_rot_err_deg")
+        assert 0 < rot.delta < 1e-15 and not rot.significant and rot.direction == "same"
+        assert rot.p_value is None and rot.test == "" and rot.note.startswith("identical up to rounding")
+        assert "sign test" not in rot.note
+        assert comparison.sentences[0].startswith("No change in") and "up to rounding" in comparison.sentences[0]
+
+
+def test_differences_of_mixed_sign_below_rounding_are_no_change():
+    """The reviewer's ±1e-13° on items of 0.5–2° (6 higher, 2 lower): all within 1e-12 of the values'
+    magnitude, so identical up to rounding, not '8 items of one sign' (neither without nor with Holm)."""
+    base = np.random.default_rng(1).uniform(0.5, 2, 8)
+    cand = base + np.array([1, 1, 1, -1, 1, 1, -1, 1.0]) * 1e-13 * np.arange(1, 9)
+    for correction in ("none", "holm"):
+        rot = change(compare_results(make_rows(base), make_rows(cand), correction=correction), "mean_rot_err_deg")
+        assert not rot.significant and rot.p_value is None and rot.note.startswith("identical up to rounding")
+
+
+def test_unpaired_constant_runs_apart_by_rounding_are_no_change():
+    """Every baseline value 0.1°, every candidate value 0.1° + 1e-15° (about 7 ulps), disjoint items: no
+    separation test (it would claim 2 / C(8, 4) = 0.029), identical up to rounding."""
+    base = make_rows(np.full(4, 0.1), items=[f"a{k}" for k in range(4)])
+    cand = make_rows(np.full(4, 0.1 + 1e-15), items=[f"b{k}" for k in range(4)])
+    rot = change(compare_results(base, cand), "mean_rot_err_deg")
+    assert rot.delta != 0 and rot.p_value is None and not rot.significant
+    assert rot.note.startswith("identical up to rounding")
+
+
+class _Stand:
+    """A paired comparison's values as :func:`checkerpose.eval.compare._no_spread_p` reads them."""
+
+    paired = True
+    metric = "mean_rot_err_deg"
+
+    def __init__(self, baseline: np.ndarray, candidate: np.ndarray):
+        self.values = {"baseline": baseline, "candidate": candidate}
+
+    def compared(self, side: str) -> np.ndarray:
+        return self.values[side]
+
+
+def test_the_sign_test_counts_mixed_signs_as_scipys_binomial_test():
+    """6 differences above rounding higher and 2 lower: p is scipy's binomtest(6, 8) = 2 · 37/256 = 0.289
+    (hand-derived: 2 · (C(8,0) + C(8,1) + C(8,2)) / 2⁸), not significant; the note counts both signs. Ties
+    (differences within rounding) are left out: 6 higher, 2 lower, 3 tied is the same test."""
+    from checkerpose.eval.compare import _exact_words, _no_spread_p
+
+    base = np.linspace(0.5, 1.0, 11)
+    difference = np.array([0.1, 0.2, 0.1, -0.1, 0.3, 0.1, -0.2, 0.1, 0.0, 1e-14, -1e-14])
+    stand = _Stand(base[:8], base[:8] + difference[:8])
+    reference = stats.binomtest(6, 8, 0.5).pvalue
+    assert reference == pytest.approx(2 * 37 / 256, abs=1e-15)
+    assert _no_spread_p(stand) == pytest.approx(reference, abs=1e-15)
+    words = _exact_words(stand, _no_spread_p(stand), 0.05)
+    assert "6 items higher and 2 lower" in words and "not significant" in words and "0.29" in words
+    tied = _Stand(base, base + difference)
+    assert _no_spread_p(tied) == pytest.approx(reference, abs=1e-15)
+    assert "3 other(s) identical up to rounding" in _exact_words(tied, _no_spread_p(tied), 0.05)
+
+
+def test_six_items_of_one_sign_above_rounding_beside_two_ties_are_significant():
+    """8 paired items on values up to 1°: 6 shifted by +1.8e-12° (above the 1e-12 rounding tolerance), 2 by
+    +0.9e-12° (ties): still no spread (spread ≤ 1e-12), so the sign test of the 6 of one sign decides,
+    p = 2 · 0.5⁶ = 0.03125 (hand-derived), significant worse; the note counts the 2 ties."""
+    base = np.linspace(0.5, 1.0, 8)
+    cand = base + np.array([1.8, 1.8, 0.9, 1.8, 1.8, 0.9, 1.8, 1.8]) * 1e-12
+    rot = change(compare_results(make_rows(base), make_rows(cand)), "mean_rot_err_deg")
+    assert rot.p_value == pytest.approx(2 * 0.5**6, abs=1e-15) and rot.test == "sign"
+    assert rot.significant and rot.direction == "worse"
+    assert "sign test of 6 items of one sign (2 other(s) identical up to rounding)" in rot.note
+
+
+# ----------------------------------------------------------------------------------------------- p ⇔ interval
+
+
+def lognormal_case(rng: np.random.Generator, n: int, shift: float) -> tuple[list[dict], list[dict]]:
+    """Paired lognormal δθ of ``n`` items, the candidate's scaled by exp(N(``shift``, 0.4)); ‖Δt‖ the same in
+    both runs, all ok: δθ is the only comparison with a test (m = 1)."""
+    base = rng.lognormal(0, 0.5, n)
+    cand = base * np.exp(rng.normal(shift, 0.4, n))
+    base_rows, cand_rows = make_rows(base), make_rows(cand)
+    for b, c in zip(base_rows, cand_rows):
+        c["trans_err_mm"] = b["trans_err_mm"]
+    return base_rows, cand_rows
+
+
+def test_an_errors_interval_excludes_zero_exactly_where_its_p_is_at_most_alpha_and_holm_of_one_agrees():
+    """100 seeded paired comparisons of 6–12 lognormal items (the reviewer's construction, changes near the
+    threshold): significant ⇔ p ≤ 0.05, and Holm over the single comparison flags exactly what the
+    uncorrected rule flags. The p is checked against the interval rule itself: the same resamples' expanded
+    interval (checkerpose.eval.bootstrap) at confidence 1 − 1.01·p excludes 0 and at 1 − 0.99·p does not
+    (where some resample lies beyond 0; where none does, the interval excludes 0 at every level and p, read
+    from the normal approximation, is capped at 1 − confidence: significant ⇔ p ≤ α holds at both levels)."""
+    from checkerpose.eval.bootstrap import fewest_items
+
+    rng = np.random.default_rng(5)
+    flagged = agreed = 0
+    for trial in range(100):
+        n = int(rng.integers(6, 13))
+        base, cand = lognormal_case(rng, n, 0.35)
+        plain = compare_results(base, cand, seed=trial)
+        rot = change(plain, "mean_rot_err_deg")
+        assert plain.tested == 1 and rot.test == "interval"
+        assert rot.significant == (rot.p_value <= 0.05) == (not rot.low <= 0 <= rot.high), (trial, rot)
+        holm = change(compare_results(base, cand, seed=trial, correction="holm"), "mean_rot_err_deg")
+        assert holm.significant == rot.significant, (trial, rot)
+        flagged += rot.significant
+        for factor, excludes in ((1.01, True), (0.99, False)):
+            confidence = 1 - factor * rot.p_value
+            if 0.5 < confidence < 1 and n >= fewest_items(confidence) and rot.p_value > 1e-3:
+                other = change(compare_results(base, cand, seed=trial, confidence=confidence), "mean_rot_err_deg")
+                assert (not other.low <= 0 <= other.high) == (other.p_value <= 1 - confidence), (trial, factor)
+                if other.p_value == rot.p_value:  # resolved by the resamples (an unresolved tail's p is capped)
+                    assert (not other.low <= 0 <= other.high) == excludes, (trial, factor, rot)
+                    agreed += 1
+    assert 20 < flagged < 95 and agreed > 60  # both sides of the threshold are exercised: the check can fail
+
+
+def test_the_zero_level_is_where_numpys_percentile_passes_zero():
+    """The tail an interval must exceed to exclude 0, checked against numpy.percentile itself on either side
+    of it: mostly positive distributions (low side), mostly negative ones (high side), resamples exactly 0
+    (a plateau) and none beyond 0 (level 0)."""
+    from checkerpose.eval.compare import _zero_level
+
+    rng = np.random.default_rng(31)
+    for trial in range(40):
+        values = rng.normal(rng.uniform(0.5, 3.0), 1.0, 500)
+        if trial % 4 == 1:
+            values[:7] = 0.0
+        sign = 1 if trial % 2 == 0 else -1
+        values = np.sort(sign * values)
+        q = _zero_level(values)
+        assert 0 < q < 50
+        near = np.percentile(values, 100 - q if sign < 0 else q)
+        assert abs(near) < 1e-9 * np.ptp(values)  # 0 at the level, by numpy's own interpolation
+        inside = np.percentile(values, [q * (1 - 1e-6), 100 - q * (1 - 1e-6)])
+        outside = np.percentile(values, [q * (1 + 1e-6), 100 - q * (1 + 1e-6)])
+        assert (outside[0] > 0 or outside[1] < 0) and inside[0] <= 0 <= inside[1]
+    assert _zero_level(np.sort(rng.uniform(1, 2, 100))) == 0.0
