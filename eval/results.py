@@ -79,6 +79,8 @@ class Column:
         An empty cell is an error.
     minimum : float or None
         Smallest value allowed (numbers).
+    maximum : float or None
+        Largest value allowed (numbers): 180 for an angle between two rotations.
     optional : bool
         A file may lack the column (then every cell reads as empty): the columns nothing downstream
         needs and those added after files were first written (``run_id``, the estimated pose).
@@ -88,9 +90,12 @@ class Column:
     required: bool = False
     minimum: float | None = None
     optional: bool = False
+    maximum: float | None = None
 
 
 _TEXT, _ERROR, _COORDINATE = Column("text"), Column("number", minimum=0.0), Column("number", optional=True)
+#: The angle of R_a·R_bᵀ: in [0°, 180°] (a larger one is not an attitude error).
+_ANGLE = Column("number", minimum=0.0, maximum=180.0)
 
 #: The columns of RESULTS.csv|parquet, in order (README, "Scoring"), with their types. ``run_id`` is last:
 #: it is the digest of the others (:func:`run_id`).
@@ -102,11 +107,11 @@ RESULT_COLUMNS: dict[str, Column] = {
     "n_points": Column("count", required=True),
     "ok": Column("flag", required=True),
     "reason": Column("text", optional=True),
-    "rot_err_deg": _ERROR,  # δθ against the truth
+    "rot_err_deg": _ANGLE,  # δθ against the truth
     "trans_err_mm": _ERROR,
     "trans_err_percent": Column("number", minimum=0.0, optional=True),
     "reproj_rms_px": Column("number", minimum=0.0, optional=True),  # recomputed by run (eqs. 1–2)
-    "agreement_deg": Column("number", minimum=0.0, optional=True),  # δθ from the perspective estimate
+    "agreement_deg": Column("number", minimum=0.0, maximum=180.0, optional=True),  # δθ from the perspective estimate
     "corner_rms_px": Column("number", minimum=0.0, optional=True),
     "corner_sigma_px": _ERROR,  # per coordinate: corner RMS / √2
     "crlb_rot_deg": _ERROR,  # the CRLB's mean δθ at corner_sigma_px
@@ -351,6 +356,8 @@ def _parse_cell(value, column: Column):
         raise ValueError(f"expected a finite number (an empty cell for a missing value), found {value!r}")
     if column.minimum is not None and number < column.minimum:
         raise ValueError(f"expected a number ≥ {column.minimum:g}, found {value!r}")
+    if column.maximum is not None and number > column.maximum:
+        raise ValueError(f"expected a number ≤ {column.maximum:g}, found {value!r}")
     if column.kind == "count":
         if not number.is_integer() or number < 0:
             raise ValueError(f"expected an integer ≥ 0, found {value!r}")
@@ -369,6 +376,8 @@ def _fast_numbers(values: list, column: Column) -> np.ndarray | None:
     if array.ndim != 1 or not np.isfinite(array).all():
         return None
     if column.minimum is not None and (array < column.minimum).any():
+        return None
+    if column.maximum is not None and (array > column.maximum).any():
         return None
     if column.kind == "count" and ((array < 0).any() or (array != np.round(array)).any()):
         return None

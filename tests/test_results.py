@@ -171,6 +171,8 @@ def test_a_hand_made_file_with_only_the_needed_columns_reads_with_the_others_emp
     [
         ("rot_err_deg", "abc", ["expected a number", "'abc'"]),
         ("trans_err_mm", "-1", ["≥ 0", "'-1'"]),
+        ("rot_err_deg", "180.5", ["≤ 180", "'180.5'"]),  # no attitude error exceeds 180°
+        ("rot_err_deg", "1e6", ["≤ 180", "'1e6'"]),
         ("n_points", "4.5", ["integer", "'4.5'"]),
         ("ok", "yes", ["true/false", "'yes'"]),
         ("crlb_rot_deg", "inf", ["finite"]),
@@ -415,3 +417,9 @@ def test_a_csv_whose_first_column_name_opens_with_a_bracket_still_reads(tmp_path
     """Only a file that is not a results CSV is said to be JSON: an extra first column "[note]" is ignored."""
     path = _csv(tmp_path / "r.csv", ["[note]", *NEEDED], "x," + _line(rot_err_deg="0.5"))
     assert read_results(path)[0]["rot_err_deg"] == 0.5
+
+
+def test_an_attitude_error_of_180_degrees_is_the_largest_there_is_and_reads(tmp_path):
+    """δθ of a rotation by π about any axis: allowed; only more than 180° is refused (the test above)."""
+    path = _csv(tmp_path / "r.csv", NEEDED, _line(rot_err_deg="180"))
+    assert read_results(path)[0]["rot_err_deg"] == 180.0
