@@ -202,6 +202,10 @@ class Comparison:
         Of every interval.
     correction : str
         How significance was decided (:data:`CORRECTIONS`).
+    failures : ((int, int), (int, int))
+        The baseline's and the candidate's (failed, total) estimation rows, over all their items.
+    items : (int, int, int)
+        Items in both runs (paired), only in the baseline, only in the candidate.
     """
 
     changes: tuple[Change, ...]
@@ -211,6 +215,8 @@ class Comparison:
     sentences: tuple[str, ...]
     confidence: float = 0.95
     correction: str = "none"
+    failures: tuple[tuple[int, int], tuple[int, int]] = ((0, 0), (0, 0))
+    items: tuple[int, int, int] = (0, 0, 0)
 
     @property
     def significant(self) -> tuple[Change, ...]:
@@ -701,8 +707,18 @@ def compare_results(
     notes = _item_notes(base, cand, common, differ) + _degenerate_notes(changes)
     if base.run_ids == cand.run_ids and base.run_ids != {""} and baseline_rows:
         notes.append(f"Both files are the same run (run_id {', '.join(sorted(base.run_ids))}).")
-    comparison = Comparison(tuple(changes), only_baseline, only_candidate, tuple(notes), (), confidence, correction)
+    failures = (_failure_counts(baseline_rows), _failure_counts(candidate_rows))
+    items = (len(common), len(base.items) - len(common), len(cand.items) - len(common))
+    comparison = Comparison(
+        tuple(changes), only_baseline, only_candidate, tuple(notes), (), confidence, correction, failures, items
+    )
     return _replace(comparison, sentences=tuple(_sentences(comparison)))
+
+
+def _failure_counts(rows: list[dict]) -> tuple[int, int]:
+    """(failed, total) of a run's estimation rows (those with an estimator)."""
+    estimated = [row for row in rows if row["estimator"]]
+    return sum(1 for row in estimated if not row["ok"]), len(estimated)
 
 
 def _change(
@@ -934,10 +950,25 @@ def _sentences(comparison: Comparison) -> list[str]:
                 f"(≈ {(1 - confidence) * tested:.1f}) would be flagged by chance"
             )
         scope = f"{len(changes)} comparisons of {combos} detector × estimator × subset combinations"
+        common, only_b, only_c = comparison.items
+        partial = bool(only_b or only_c) and common > 0
+        if partial:
+            scope += (
+                f" over the {common} items both runs scored ({only_c} only in the candidate, {only_b} only in the "
+                f"baseline)"
+            )
+        (failed_b, total_b), (failed_c, total_c) = comparison.failures
+        failures_differ = (failed_b, total_b) != (failed_c, total_c) and failed_b + failed_c > 0
         if significant:
             sentences.append(
                 f"{len(significant)} significant change(s) in {scope}: {len(worse)} worse, {len(better)} "
                 f"better{chance}."
+            )
+        elif failures_differ:
+            sentences.append(
+                f"No single comparison's change is significant in {scope}, with {common} paired item(s) "
+                f"(no error's {_percent(confidence)} interval of candidate − baseline excludes 0, no exact test "
+                f"gives p ≤ {1 - confidence:.2g}){chance}."
             )
         elif tested:
             sentences.append(
@@ -945,11 +976,18 @@ def _sentences(comparison: Comparison) -> list[str]:
                 f"baseline excludes 0, no exact test gives p ≤ {1 - confidence:.2g}){chance}."
             )
         elif all(c.delta == 0 for c in changes):
-            sentences.append(f"No change in {scope}: the two runs' values are identical.")
+            same = "identical" if not partial else "identical on the items both scored"
+            sentences.append(f"No change in {scope}: the two runs' values are {same}.")
         elif all(c.delta == 0 or c.note.startswith(_ROUNDED) for c in changes):
-            sentences.append(f"No change in {scope}: the two runs' values are identical up to rounding.")
+            same = "identical" if not partial else "identical on the items both scored"
+            sentences.append(f"No change in {scope}: the two runs' values are {same} up to rounding.")
         else:
             sentences.append(f"No significant change in {scope}; none has an interval or a test (see the notes).")
+        if failures_differ:
+            sentences.insert(
+                0,
+                f"The candidate failed {failed_c} of {total_c} results, the baseline {failed_b} of {total_b}.",
+            )
     if worse:
         sentences.append("Largest worse: " + _describe(max(worse, key=_size), confidence) + ".")
     if better:
@@ -1132,7 +1170,8 @@ def comparison_section(
     dict
         ``baseline_name``, ``candidate_name``, ``sentences``, ``meaning`` (what significant means), ``figure``
         (inline SVG, "" if none), ``figure_caption``, ``rows`` (the table's: ``cells``… see :func:`_cells`;
-        worse first, then better, then the rest), ``notes``, ``n_significant``, ``comparison`` (the
+        worse first, then better, then the rest), ``table_note`` (what those columns average where not every
+        item is shared, else ""), ``notes``, ``n_significant``, ``comparison`` (the
         :class:`Comparison`).
 
     Raises
@@ -1158,7 +1197,15 @@ def comparison_section(
             f"No failure in either run for {len(never_failed)} combination(s): their failure rates (0 % and 0 %) "
             f"are not listed."
         )
+    common, only_b, only_c = comparison.items
+    table_note = (
+        f"The baseline and candidate columns are the means over the {common} paired items both runs scored, not "
+        f"each run's mean over all its items ({only_b} only in the baseline, {only_c} only in the candidate)."
+        if common and (only_b or only_c)
+        else ""
+    )
     return {
+        "table_note": table_note,
         "baseline_name": baseline_path.name,
         "candidate_name": str(candidate_name),
         "sentences": list(comparison.sentences),

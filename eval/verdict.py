@@ -537,6 +537,19 @@ def _claim(table: _Table, d: int, universe: NDArray[np.bool_], seed: int, resamp
     p, q = scores[PERSPECTIVE], scores[PROJECTIVE]
     paired = ~np.isnan(p.err) & ~np.isnan(q.err)
     failed = {method: int((universe[d] & ~scores[method].ok).sum()) for method in METHODS}
+    unscored = {method: int((scores[method].ok & np.isnan(scores[method].err)).sum()) for method in METHODS}
+    if not paired.any() and any(unscored.values()):
+        why = "no ground truth (no true pose, so no error)"
+        return (
+            f"The paper's claim cannot be said for the detector {isolate(name)}: no item has both a perspective and a "
+            f"projective error on the 4 corners; {unscored[PERSPECTIVE]:,} perspective and "
+            f"{unscored[PROJECTIVE]:,} projective results succeeded but have {why}; "
+            + (
+                f"{failed[PERSPECTIVE]:,} and {failed[PROJECTIVE]:,} failed."
+                if any(failed.values())
+                else "none failed."
+            )
+        )
     if not paired.any():
         return (
             f"The paper's claim cannot be said for the detector {isolate(name)}: no item has both a perspective and a "
@@ -707,7 +720,7 @@ def _short_claims(claims: list[PaperClaim]) -> list[str]:
                 f"{_span([c.perspective_efficiency for c in bounded])}×"
             )
         if unbounded:
-            crlb += f"{'; ' if crlb else ''}{'no' if not bounded else 'and no'} CRLB with {_names(unbounded)}"
+            crlb += f"; {'no' if not bounded else 'and no'} CRLB with {_names(unbounded)}"
         if said_ratio:
             head = f"{who[0].upper()}{who[1:]}, it is {ratio}× ({interval}, {items})"
         else:
@@ -731,12 +744,13 @@ def _ranking_subset(table: _Table, estimates: NDArray[np.bool_]) -> int | None:
     return int(order[0])
 
 
-def _no_ranking(why: str) -> tuple[None, None, str, str]:
-    return None, None, "", f"The best and worst detector × estimator cannot be said: {why}."
+def _no_ranking(why: str) -> tuple[None, None, str, str, int]:
+    return None, None, "", f"The best and worst detector × estimator cannot be said: {why}.", 0
 
 
-def _rank(table: _Table, universe: NDArray[np.bool_]) -> tuple[Ranked | None, Ranked | None, str, str]:
-    """Best, worst, the subset ranked on, and why there is no ranking ("" when there is one)."""
+def _rank(table: _Table, universe: NDArray[np.bool_]) -> tuple[Ranked | None, Ranked | None, str, str, int]:
+    """Best, worst, the subset ranked on, why there is no ranking ("" when there is one) and how many pairs
+    were ranked."""
     estimates = table.estimator != _code(table.estimators, "")
     subset = _ranking_subset(table, estimates)
     if subset is None:
@@ -788,7 +802,7 @@ def _rank(table: _Table, universe: NDArray[np.bool_]) -> tuple[Ranked | None, Ra
     best, worst = pick(least, largest=False), pick(most, largest=True)
     if best is None:
         return _no_ranking(f"no item on the subset {isolate(name)} was scored by every one of those that failed least")
-    return best, worst, name, ""
+    return best, worst, name, "", len(combos)
 
 
 def _pair(ranked: Ranked) -> str:
@@ -803,6 +817,25 @@ def _ranked(ranked: Ranked) -> str:
     return (
         f"{_pair(ranked)} ({_deg(ranked.mean_rot_err_deg)} mean δθ over "
         f"{_plural(ranked.n, 'item')}{efficiency}; {percent(ranked.failure_rate)} failed)"
+    )
+
+
+def _tie(best: Ranked, worst: Ranked) -> bool:
+    """Whether the best and the worst tie: the same failure rate and mean δθ (then every pair between them
+    does, as both are over the items every pair scored)."""
+    return best.failure_rate == worst.failure_rate and best.mean_rot_err_deg == worst.mean_rot_err_deg
+
+
+def _tie_sentence(tied: Ranked, subset: str, n_pairs: int, short: bool) -> str:
+    """Every ranked pair ties at ``tied``'s failure rate and mean δθ."""
+    at = f"{_short(tied.mean_rot_err_deg)}° mean δθ over {_plural(tied.n, 'item')}, {percent(tied.failure_rate)} failed"
+    if short:
+        return (
+            f"On the subset {isolate(subset)}, all {n_pairs} detector × estimator pairs tie at {at}: no best or worst."
+        )
+    return (
+        f"On the subset {isolate(subset)}, ranked by failure rate and then by mean δθ over the items every compared "
+        f"pair scored, all {n_pairs} detector × estimator pairs tie at {at}: none is best or worst."
     )
 
 
@@ -1148,9 +1181,12 @@ def find_verdict(
                 claims.append(claim)
                 details.append(_claim_sentence(claim))
     sentences = _short_claims(claims)
-    best, worst, subset, why = _rank(table, universe)
+    best, worst, subset, why, n_pairs = _rank(table, universe)
     if why:
         missing.append(why)
+    elif _tie(best, worst):
+        details.append(_tie_sentence(best, subset, n_pairs, short=False))
+        sentences.append(_tie_sentence(best, subset, n_pairs, short=True))
     else:
         details.append(_rank_sentence(best, worst, subset))
         sentences.append(_short_rank(best, worst, subset))

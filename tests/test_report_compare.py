@@ -808,3 +808,43 @@ def test_the_zero_level_is_where_numpys_percentile_passes_zero():
         outside = np.percentile(values, [q * (1 + 1e-6), 100 - q * (1 + 1e-6)])
         assert (outside[0] > 0 or outside[1] < 0) and inside[0] <= 0 <= inside[1]
     assert _zero_level(np.sort(rng.uniform(1, 2, 100))) == 0.0
+
+
+# ----------------------------------------------------------------------------------------------- the headline
+
+
+def test_every_candidate_result_failing_is_stated_even_when_no_single_change_is_significant():
+    rot = np.array([0.01, 0.02, 0.03])
+    estimators = ("perspective", "projective", "cv_epnp")
+    base = [r for e in estimators for r in make_rows(rot, estimator=e)]
+    cand = [r for e in estimators for r in make_rows(rot, estimator=e, ok=np.zeros(3, dtype=bool))]
+    comparison = compare_results(base, cand)
+    # each combination alone: 3 of 3 items failing in one run only, exact McNemar p = 0.25 > 0.05
+    assert stats.binomtest(3, 3).pvalue == pytest.approx(0.25)
+    assert not comparison.significant
+    assert comparison.sentences[0] == "The candidate failed 9 of 9 results, the baseline 0 of 9."
+    assert not any(s.startswith(("No change", "No significant change")) for s in comparison.sentences)
+    assert "No single comparison's change is significant" in comparison.sentences[1]
+
+
+def test_items_in_one_run_only_are_named_in_the_headline_and_the_table_says_its_means_are_paired(tmp_path):
+    rot = np.random.default_rng(7).gamma(2.0, 0.05, 6)
+    base = make_rows(rot[:3])
+    cand = make_rows(rot)  # the 3 shared items identical, 3 more only in the candidate
+    path = tmp_path / "baseline.csv"
+    write_results(base, path, corner_rows=[])
+    section = comparison_section(path, cand, "candidate.csv")
+    headline = section["sentences"][0]
+    assert "over the 3 items both runs scored (3 only in the candidate, 0 only in the baseline)" in headline
+    assert "values are identical." not in headline and "identical on the items both scored" in headline
+    rot_change = change(section["comparison"], "mean_rot_err_deg")
+    assert rot_change.candidate == pytest.approx(np.mean(rot[:3]), abs=1e-15)
+    assert abs(rot_change.candidate - np.mean(rot)) > 1e-6  # not the candidate's own mean over its 6 items
+    assert "means over the 3 paired items" in section["table_note"]
+
+
+def test_all_items_shared_gives_no_table_note_and_plain_identical():
+    rows = make_rows(np.random.default_rng(8).gamma(2.0, 0.05, 5))
+    comparison = compare_results(rows, [dict(r) for r in rows])
+    assert comparison.sentences[0].endswith("the two runs' values are identical.")
+    assert "both runs scored" not in comparison.sentences[0]

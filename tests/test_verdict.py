@@ -736,3 +736,33 @@ def test_a_right_to_left_override_in_a_name_does_not_reach_the_rest_of_the_verdi
     assert "\u202e" not in outside and "\u05d0" not in outside and "\u2068" not in outside
     plain = find_verdict(claim_rows(perspective, projective, np.full(12, 0.02), detector="ab"), seed=3)
     assert "\u2068" not in plain.paragraph
+
+
+def test_no_crlb_with_too_few_items_is_its_own_clause_not_glued_to_the_judgement():
+    rows = claim_rows([0.01, 0.02, 0.03], [0.1, 0.2, 0.3], [None, None, None])
+    verdict = find_verdict(rows)
+    (claim_sentence,) = [s for s in verdict.sentences if s.startswith("On the 4 corners the projective")]
+    assert "distributed; no CRLB with sb." in claim_sentence
+    assert "distributedno" not in verdict.paragraph
+
+
+def test_pairs_that_all_tie_are_said_to_tie_not_best_and_worst():
+    rows = [row(f"i{k}", d, e, "all", 1.0, None) for k in range(4) for d, e in (("sb", "cv_epnp"), ("sb", "cv_ippe"))]
+    rows += [row(f"i{k}", "classic", "cv_epnp", "all", 1.0, None) for k in range(4)]
+    verdict = find_verdict(rows)
+    assert (
+        "On the subset all, all 3 detector × estimator pairs tie at 1.0° mean δθ over 4 items, 0 % failed"
+        in verdict.paragraph
+    )
+    assert "Best on" not in verdict.paragraph and "worst:" not in verdict.paragraph
+    assert any("all 3 detector × estimator pairs tie" in d for d in verdict.details)
+
+
+def test_a_claim_without_ground_truth_says_so_not_that_nothing_failed():
+    rows = claim_rows([None] * 3, [None] * 3, [0.05] * 3)
+    for r in rows:  # succeeded, but no truth to score them against
+        r.update(ok=True, reason="", rot_err_deg=None)
+    verdict = find_verdict(rows)
+    (missing,) = [m for m in verdict.missing if "paper's claim" in m]
+    assert "3 perspective and 3 projective results succeeded but have no ground truth" in missing
+    assert "none failed" in missing and "items failed" not in missing
