@@ -614,7 +614,9 @@ def test_regress_passes_the_option_or_the_suites_pipeline_to_the_gate(
         raise gate.RegressError("measured nothing: a stand-in for the gate")
 
     monkeypatch.setattr(gate, "measure", measure)
-    monkeypatch.setattr(gate, "load_baseline", lambda *args: {})
+    committed = Path(__file__).parents[1] / "eval" / "presets" / "suites" / "ci_baseline.json"
+    baseline = json.loads(committed.read_text(encoding="utf-8"))  # a real baseline: its spreads are read
+    monkeypatch.setattr(gate, "load_baseline", lambda *args: baseline)
     args = ["regress", "--suite", str(path)] + (["--pipeline", option] if option else [])
     result = CliRunner().invoke(main, args)
     assert result.exit_code == 2 and "a stand-in for the gate" in result.output, result.output
