@@ -75,6 +75,7 @@ from checkerpose.subsets import SUBSETS
 
 __all__ = [
     "MAX_ARROWS",
+    "MAX_FIGURE_DETECTORS",
     "MAX_ITEM_SECTIONS",
     "PIVOT_TOP_EFFICIENCY",
     "RASTER_ABOVE",
@@ -96,6 +97,11 @@ WORST = 4
 WORST_FAILED = 2
 #: Bias arrows drawn per detector at most; more corners are subsampled (the table still uses all).
 MAX_ARROWS = 2000
+#: Detectors drawn in each report figure (the error distributions, the bias arrows); every detector stays in the
+#: tables. Chosen by :func:`_drawn_detectors` so that the page's size does not grow with the detector count.
+MAX_FIGURE_DETECTORS = 12
+#: Panels per row of the bias figure (a row of 12 equal-aspect panels would be squeezed flat).
+BIAS_COLUMNS = 4
 #: Seed of that subsample (numpy's default_rng): the same corners are drawn every time.
 SUBSAMPLE_SEED = 0
 MONTECARLO_SCHEMA = "checkerpose.montecarlo/1"
@@ -380,9 +386,44 @@ def _style(background: str, ink: str) -> str:
     return f"background:{background};color:{ink}"
 
 
-def _distributions(rows: list[dict]) -> str:
-    estimated = [r for r in rows if r["estimator"]]
-    detectors = sorted({r["detector"] for r in estimated})
+def _drawn_detectors(first: Iterable[str], score: dict[str, float], what: str) -> tuple[list[str], str]:
+    """At most :data:`MAX_FIGURE_DETECTORS` of the detectors in ``score`` (sorted by name) and the caption's
+    sentence: those of ``first`` (the verdict's best and worst pair) that are in ``score``, then the largest
+    ``score`` (ties by name); ``what`` names the score in the sentence. All of them (sentence "") when few."""
+    names = sorted(score)
+    if len(names) <= MAX_FIGURE_DETECTORS:
+        return names, ""
+    chosen = list(dict.fromkeys(d for d in first if d in score))[:MAX_FIGURE_DETECTORS]
+    rest = sorted((d for d in names if d not in chosen), key=lambda d: (-score[d], d))
+    chosen += rest[: MAX_FIGURE_DETECTORS - len(chosen)]
+    sentence = (
+        f"{len(chosen)} of {len(names)} detectors drawn (the verdict's best and worst pair's detectors first, then "
+        f"those with the largest {what}); every detector is in the tables."
+    )
+    return sorted(chosen), sentence
+
+
+def _verdict_detectors(verdict: dict) -> list[str]:
+    """The detectors of the verdict's best and worst detector × estimator (none when there is no ranking)."""
+    found = verdict["verdict"]
+    return [p.detector for p in (found.best, found.worst) if p is not None]
+
+
+def _error_detectors(rows: list[dict], first: Iterable[str] = ()) -> tuple[list[str], str]:
+    """The detectors the error figures draw (:func:`_drawn_detectors` by mean δθ of their successful estimates,
+    a detector with none first) and the captions' sentence ("" when all)."""
+    errors: dict[str, list[float]] = defaultdict(list)
+    for r in rows:
+        if r["estimator"] and r["ok"] and r["rot_err_deg"] is not None:
+            errors[r["detector"]].append(r["rot_err_deg"])
+    names = {r["detector"] for r in rows if r["estimator"]}
+    score = {d: (float(np.mean(errors[d])) if errors[d] else math.inf) for d in names}
+    return _drawn_detectors(first, score, "mean δθ (a detector with no successful estimate first)")
+
+
+def _distributions(rows: list[dict], detectors: list[str]) -> str:
+    """Box plots of δθ of ``detectors`` (columns) × subset (rows), one box per estimator."""
+    estimated = [r for r in rows if r["estimator"] and r["detector"] in set(detectors)]
     estimators = sorted({r["estimator"] for r in estimated})
     subsets = SUBSETS
     figure = _new_figure(figsize=(4.2 * max(1, len(detectors)), 9))
@@ -416,7 +457,7 @@ def _distributions(rows: list[dict]) -> str:
     many = _dense(sum(len(f.get_xdata()) for f in fliers))
     for artist in fliers:
         artist.set_rasterized(many)
-    figure.tight_layout()
+    _tight_layout(figure, "error distributions")
     return _svg(figure)
 
 
@@ -463,13 +504,20 @@ def _points_finding(points: list[float], errors: list[float]) -> str:
     return f"perspective: {gain:.2g}× less error with {points[most]:.0f} points than {points[fewest]:.0f}"
 
 
-def _conditions(rows: list[dict]) -> str:
+def _conditions(rows: list[dict], detectors: list[str]) -> str:
+    """Error against noise, tilt and distance (``detectors``' perspective rows on all corners) and against the
+    number of points (every row)."""
     from matplotlib.ticker import MaxNLocator
 
+    drawn = set(detectors)
     chosen = [
         r
         for r in rows
-        if r["estimator"] == "perspective" and r["subset"] == "all" and r["ok"] and r["rot_err_deg"] is not None
+        if r["estimator"] == "perspective"
+        and r["subset"] == "all"
+        and r["ok"]
+        and r["rot_err_deg"] is not None
+        and r["detector"] in drawn
     ]
     figure = _new_figure(figsize=(16, 3.6))
     axes = figure.subplots(1, 4)
@@ -538,7 +586,7 @@ def _conditions(rows: list[dict]) -> str:
     for ax, size in ((axes[3], 7), (axes[0], 6)):
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=size)
-    figure.tight_layout()
+    _tight_layout(figure, "error against conditions")
     return _svg(figure)
 
 
@@ -549,14 +597,32 @@ def _arrow_subset(n: int) -> np.ndarray:
     return np.sort(np.random.default_rng(SUBSAMPLE_SEED).choice(n, MAX_ARROWS, replace=False))
 
 
-def _bias(corners: dict[str, np.ndarray], width: float, height: float) -> tuple[str, list[dict]]:
+def _bias(
+    corners: dict[str, np.ndarray], width: float, height: float, first: Iterable[str] = ()
+) -> tuple[str, list[dict], str]:
+    """The bias arrows' SVG (at most :data:`MAX_FIGURE_DETECTORS` detectors), every detector's table row, and
+    the caption's sentence on which detectors are drawn ("" when all)."""
     detectors = sorted(set(corners["detector"]))
-    figure = _new_figure(figsize=(5 * len(detectors), 4))
-    axes = figure.subplots(1, len(detectors), squeeze=False)
+    score = {}
+    for detector in detectors:
+        mine = corners["detector"] == detector
+        score[detector] = math.hypot(float(np.mean(corners["du"][mine])), float(np.mean(corners["dv"][mine])))
+    drawn_names, drawn_sentence = _drawn_detectors(first, score, "mean bias")
+    columns = min(len(drawn_names), BIAS_COLUMNS)
+    grid_rows = math.ceil(len(drawn_names) / columns)
+    figure = _new_figure(figsize=(5 * columns, 4 * grid_rows + 0.6))
+    grid = figure.subplots(grid_rows, columns, squeeze=False).ravel()
+    for unused in grid[len(drawn_names) :]:
+        unused.set_axis_off()
+    axes = iter(grid)
     table = []
-    for ax, detector in zip(axes[0], detectors):
+    for detector in detectors:
         mine = corners["detector"] == detector
         u, v, du, dv = (corners[k][mine] for k in ("u_true", "v_true", "du", "dv"))
+        if detector not in drawn_names:
+            table.append(_bias_row(detector, len(u), 0, du, dv))
+            continue
+        ax = next(axes)
         shown = _arrow_subset(len(u))
         ax.quiver(
             u[shown],
@@ -577,16 +643,7 @@ def _bias(corners: dict[str, np.ndarray], width: float, height: float) -> tuple[
         ax.set_aspect("equal")
         drawn = "" if len(shown) == len(u) else f"; {len(shown)} of {len(u)} corners drawn"
         ax.set_title(_literal(f"{detector} (×{BIAS_SCALE}{drawn})"), fontsize=9)
-        table.append(
-            {
-                "detector": detector,
-                "n": len(u),
-                "drawn": len(shown),
-                "du": f"{np.mean(du):+.4f}",
-                "dv": f"{np.mean(dv):+.4f}",
-                "rms": f"{np.sqrt(np.mean(du**2 + dv**2)):.4f}",
-            }
-        )
+        table.append(_bias_row(detector, len(u), len(shown), du, dv))
     largest = max(table, key=lambda b: math.hypot(float(b["du"]), float(b["dv"])))
     size = math.hypot(float(largest["du"]), float(largest["dv"]))
     verdict = "above" if size > BIAS_LIMIT_PX else "below"
@@ -594,8 +651,20 @@ def _bias(corners: dict[str, np.ndarray], width: float, height: float) -> tuple[
         _literal(f"largest mean bias: {largest['detector']}, {size:.3f} px ({verdict} {BIAS_LIMIT_PX:g} px)"),
         fontsize=10,
     )
-    figure.tight_layout()
-    return _svg(figure), table
+    _tight_layout(figure, "detector bias")
+    return _svg(figure), table, drawn_sentence
+
+
+def _bias_row(detector: str, n: int, shown: int, du: np.ndarray, dv: np.ndarray) -> dict:
+    """One row of the bias table: ``n`` corners, ``shown`` of them drawn, residuals ``du``, ``dv`` (n,) px."""
+    return {
+        "detector": detector,
+        "n": n,
+        "drawn": shown,
+        "du": f"{np.mean(du):+.4f}",
+        "dv": f"{np.mean(dv):+.4f}",
+        "rms": f"{np.sqrt(np.mean(du**2 + dv**2)):.4f}",
+    }
 
 
 def _ambiguity(rows: list[dict]) -> dict:
@@ -711,6 +780,18 @@ def _paper_table(montecarlo: dict | None) -> dict | None:
         f"σ = {scenario.get('sigma_px')} px, seed {montecarlo.get('seed')}."
     )
     return {"header": header, "rows": rows, "caption": caption}
+
+
+def _tight_layout(figure, name: str) -> None:
+    """``figure.tight_layout()``; where matplotlib cannot apply it (decorations larger than the figure), a
+    :class:`ReportWarning` naming the figure instead of matplotlib's own."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        figure.tight_layout()
+    for other in (w for w in caught if "Tight layout not applied" not in str(w.message)):
+        warnings.warn(other.message, other.category, 2)  # anything else passes through as it was
+    if any("Tight layout not applied" in str(w.message) for w in caught):
+        warnings.warn(f"the {name} figure is drawn without tight layout: its labels may overlap", ReportWarning, 2)
 
 
 def _warn(notes: Iterable[str]) -> None:
@@ -935,11 +1016,18 @@ def build_report(
     _warn(([corners_note] if corners_note else []) + [f"thumbnail of {note}" for note in thumbnails_notes])
     with svg_context():
         verdict = _verdict(rows, corners)
-        figures = {"distributions": _distributions(rows), "conditions": _conditions(rows), "bias": ""}
+        first = _verdict_detectors(verdict)
+        error_detectors, distributions_drawn = _error_detectors(rows, first)
+        figures = {
+            "distributions": _distributions(rows, error_detectors),
+            "conditions": _conditions(rows, error_detectors),
+            "bias": "",
+        }
         sweep_sections = _sweeps(sweeps)
         bias: list[dict] = []
+        bias_drawn = ""
         if corners is not None:
-            figures["bias"], bias = _bias(corners, width, height)
+            figures["bias"], bias, bias_drawn = _bias(corners, width, height, first)
             for b in bias:
                 b["worst"] = largest_residuals[b["detector"]]
     made_with = [("results", results_path.name), *provenance().items()]
@@ -978,7 +1066,9 @@ def build_report(
         figures=figures,
         bias=bias,
         bias_scale=BIAS_SCALE,
-        bias_subsampled=any(b["drawn"] < b["n"] for b in bias),
+        bias_subsampled=any(0 < b["drawn"] < b["n"] for b in bias),
+        bias_drawn=bias_drawn,
+        distributions_drawn=distributions_drawn,
         max_arrows=MAX_ARROWS,
         subsample_seed=SUBSAMPLE_SEED,
         corners_name=corner_file.name,

@@ -448,6 +448,27 @@ def _detection(rows: list[dict], detected: dict[str, tuple[np.ndarray, np.ndarra
     return table
 
 
+#: Detectors drawn (and tabled, with every failed row) in one item's section: a section's size does not grow
+#: with the number of detectors.
+MAX_ITEM_DETECTORS = 6
+
+
+def _shown_detectors(rows: list[dict], detected: dict[str, tuple[np.ndarray, np.ndarray]]) -> set[str]:
+    """At most :data:`MAX_ITEM_DETECTORS` detectors of an item: the largest RMS corner residual on it (from the
+    corner file, else the rows' ``corner_rms_px``; a detector with neither last), ties by name."""
+    names = sorted({r["detector"] for r in rows} | set(detected))
+    if len(names) <= MAX_ITEM_DETECTORS:
+        return set(names)
+
+    def residual(detector: str) -> float:
+        if detector in detected and len(detected[detector][1]):
+            return float(np.sqrt(np.mean(np.sum(detected[detector][1] ** 2, axis=1))))
+        given = [r["corner_rms_px"] for r in rows if r["detector"] == detector and r.get("corner_rms_px") is not None]
+        return max(given) if given else -math.inf
+
+    return set(sorted(names, key=lambda d: (-residual(d), d))[:MAX_ITEM_DETECTORS])
+
+
 def _detected_corners(corners: dict[str, np.ndarray] | None, item: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """The corner file's rows of ``item`` per detector: (true positions (K, 2), residuals (K, 2)), pixels."""
     if corners is None:
@@ -525,7 +546,9 @@ def item_sections(
         Keys: ``anchor`` (:func:`item_anchor`), ``item``, ``image`` (its name), ``figure`` (inline SVG or ""),
         ``caption``, ``figure_note`` (why there is no figure, or ""), ``magnification`` (float or None),
         ``pose`` (list of (label, value)), ``detection`` (list of dict: detector, status, reason, corners,
-        rms), ``header`` (:data:`ESTIMATE_HEADER`) and ``estimates`` (list of dict: cells, ok).
+        rms), ``header`` (:data:`ESTIMATE_HEADER`), ``estimates`` (list of dict: cells, ok), ``left_out``
+        (rows of the detectors not shown, at most :data:`MAX_ITEM_DETECTORS` shown: the largest corner residuals
+        on the item; a failed row is always shown) and ``shown_note`` (the sentence saying so, "" when all).
     notes : list of str
         ``"item <name>: <why>"`` for each figure or row set missing.
     """
@@ -537,8 +560,13 @@ def item_sections(
         by_item.setdefault(row["item"], []).append(row)
     sections, notes = [], []
     for item in dict.fromkeys(items):  # an item named twice is one section (one id)
-        mine = by_item.get(item, [])
+        every = by_item.get(item, [])
         detected = _detected_corners(corners, item)
+        shown = _shown_detectors(every, detected)
+        detected = {d: found for d, found in detected.items() if d in shown}
+        mine = [r for r in every if r["detector"] in shown or not r["ok"]]
+        left_out = len(every) - len(mine)
+        n_detectors = len({r["detector"] for r in every} | set(_detected_corners(corners, item)))
         image = next((r["image"] for r in mine if r.get("image")), "")
         if not mine:
             figure, kind, why, used = "", "", "no result rows for this item", None
@@ -556,6 +584,10 @@ def item_sections(
             )
         if kind == "jpeg":
             caption += " The image is JPEG-compressed to keep the page small."
+        shown_note = ""
+        if len(shown) < n_detectors:
+            shown_note = f"{len(shown)} of {n_detectors} detectors shown (the largest corner residuals on this item)"
+            caption += f" {shown_note}; the tables keep their rows and every failed row."
         sections.append(
             {
                 "anchor": item_anchor(item),
@@ -569,6 +601,8 @@ def item_sections(
                 "detection": _detection(mine, detected),
                 "header": ESTIMATE_HEADER,
                 "estimates": _estimate_table(mine),
+                "left_out": left_out,
+                "shown_note": shown_note,
             }
         )
     return sections, notes

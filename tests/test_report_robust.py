@@ -733,3 +733,59 @@ def test_a_right_to_left_or_very_long_name_cannot_reorder_or_squeeze_the_page(tm
     figures = re.findall(r"<svg.*?</svg>", html, flags=re.DOTALL)
     assert figures and not any("x" * 61 in svg for svg in figures)  # shortened in every figure
     assert any("x" * 39 + "…" in svg for svg in figures)
+
+
+# ------------------------------------------------------------------------------------- many detectors
+
+
+def test_200_detectors_draw_12_in_each_figure_and_keep_every_detector_in_the_tables(tmp_path, monkeypatch):
+    """3 items × 200 detectors: each figure draws MAX_FIGURE_DETECTORS of them (and says so), the detector of
+    the largest mean bias (computed here from the written corners) is among the bias figure's, every detector
+    keeps its summary and bias rows, each item section draws at most a few detectors, and the file stays small."""
+    import _helpers
+
+    from checkerpose.eval.report import MAX_FIGURE_DETECTORS
+    from checkerpose.eval.report_items import MAX_ITEM_DETECTORS
+
+    detectors = tuple(f"det{k:03d}" for k in range(200))
+    monkeypatch.setattr(_helpers, "DETECTORS", detectors)
+    results, _, corner_rows = synthetic_results(tmp_path, items=3, corners=8, seed=12, run_id="0123456789abcdef")
+    html = build_report(results)
+    size = len(html.encode("utf-8"))
+    assert size < 5_000_000, size
+    sentence = f"{MAX_FIGURE_DETECTORS} of 200 detectors drawn"
+    assert html.count(sentence) == 3  # the captions of the distributions, the conditions and the bias
+    assert "every detector is in the tables" in html
+    texts = _svg_texts(html)
+    bias_titles = {t.split(" (×")[0] for t in texts if " (×200" in t}
+    assert len(bias_titles) == MAX_FIGURE_DETECTORS
+    mean_bias = {
+        d: np.hypot(
+            np.mean([c["du"] for c in corner_rows if c["detector"] == d]),
+            np.mean([c["dv"] for c in corner_rows if c["detector"] == d]),
+        )
+        for d in detectors
+    }
+    assert max(mean_bias, key=mean_bias.get) in bias_titles
+    box_titles = {t.split(",")[0] for t in texts if re.match(r"det\d{3}, (all|outer4)", t)}
+    assert len(box_titles) == MAX_FIGURE_DETECTORS
+    assert {key[0] for key in summary_table(html)} == set(detectors)
+    bias_parser = _Tables("bias-table")
+    bias_parser.feed(html)
+    assert {cells[0] for cells in bias_parser.rows[1:]} == set(detectors)
+    sections = re.findall(r'<section class="item".*?</section>', html, flags=re.S)
+    assert sections
+    for section in sections:
+        detection = re.search(r'<table class="item-detection">.*?</table>', section, flags=re.S).group(0)
+        assert detection.count("<tr") - 1 <= MAX_ITEM_DETECTORS  # every row ok here: no failed row kept
+        assert "more rows (other detectors) in the summary" in section
+        assert f"{MAX_ITEM_DETECTORS} of 200 detectors shown (the largest corner residuals on this item)" in section
+        item = re.search(r"<code>([^<]*)</code>", section).group(1)
+        rms = {
+            d: np.sqrt(
+                np.mean([c["du"] ** 2 + c["dv"] ** 2 for c in corner_rows if c["item"] == item and c["detector"] == d])
+            )
+            for d in detectors
+        }
+        largest = sorted(detectors, key=lambda d: -rms[d])[:MAX_ITEM_DETECTORS]
+        assert set(re.findall(r'<td class="name">(det\d{3})</td>', detection)) == set(largest)
