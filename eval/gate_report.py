@@ -15,8 +15,8 @@ import re
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from checkerpose.eval.regress import Check, Evidence, RegressError
-from checkerpose.io import Argument, atomic_path, write_problem
+from checkerpose.eval.regress import Check, Evidence, RegressError, refuse_unwritable
+from checkerpose.io import Argument, atomic_path
 
 __all__ = [
     "HTML_GENERATOR",
@@ -222,13 +222,6 @@ def describe_methods(methods: dict[str, str]) -> str:
 # --- paths, checked before anything is measured ----------------------------------------------------------
 
 
-def _check_folder(path: Path, argument: Argument, append: bool = False) -> None:
-    """Refuse a path that cannot be written (:func:`~checkerpose.io.write_problem`), before anything is measured."""
-    problem = write_problem(path, append)
-    if problem:
-        raise RegressError("cannot write ", argument, f" {path}: {problem}")
-
-
 def is_gate_html(path: Path | str) -> bool:
     """Whether ``path`` is a file the gate wrote (its ``<meta name="generator">`` is :data:`HTML_GENERATOR`,
     within its first bytes)."""
@@ -249,7 +242,7 @@ def check_html_path(path: Path | str) -> None:
     stands that the gate did not write (no ``<meta name="generator" content="checkerpose regress">`` near its
     start): the user's files are never replaced."""
     path = Path(path)
-    _check_folder(path, _HTML)
+    refuse_unwritable(path, _HTML)
     if not (path.exists() or path.is_symlink()):
         return
     if not is_gate_html(path):
@@ -264,7 +257,7 @@ def check_summary_path(path: Path | str) -> None:
     """Refuse (:class:`RegressError`) a summary path whose folder is missing, that is a folder, an existing file
     that cannot be appended to (it is appended to, never replaced), or a new one whose folder is not
     writable."""
-    _check_folder(Path(path), _SUMMARY, append=True)
+    refuse_unwritable(Path(path), _SUMMARY, append=True)
 
 
 # --- numbers as both reports write them ----------------------------------------------------------------------

@@ -811,15 +811,22 @@ def check_baseline_path(path: Path | str) -> None:
         raise RegressError(f"cannot write the baseline {path}: {problem}; nothing was measured")
 
 
+def refuse_unwritable(path: Path, argument: Argument, append: bool = False) -> None:
+    """Refuse (:class:`RegressError`, naming ``argument``) an output path that cannot be written — its folder
+    missing or not writable, a folder, a read-only file to append to (:func:`~checkerpose.io.write_problem`) —
+    before anything is measured; each of the gate's outputs is checked by it."""
+    problem = write_problem(path, append)
+    if problem:
+        raise RegressError("cannot write ", argument, f" {path}: {problem}")
+
+
 def check_junit_path(path: Path | str) -> None:
     """Refuse (:class:`RegressError`) a ``--junit`` path whose folder is missing or not writable
     (:func:`~checkerpose.io.write_problem`), or where a file stands
     that is not a JUnit report checkerpose wrote (its ``<testsuite name>`` starts with
     :data:`JUNIT_SUITE_PREFIX`): the user's files are never replaced."""
     path = Path(path)
-    problem = write_problem(path)
-    if problem:
-        raise RegressError("cannot write ", _JUNIT, f" {path}: {problem}")
+    refuse_unwritable(path, _JUNIT)
     if not (path.exists() or path.is_symlink()):
         return
     try:
