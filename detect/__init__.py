@@ -35,10 +35,13 @@ from checkerpose.detect._grid import oriented_detection
 from checkerpose.detect._refine import refine_xcorners
 from checkerpose.detect.classic import classic
 from checkerpose.detect.harris import saddle_grid
+from checkerpose.detect.peers import peer_detectors
 from checkerpose.detect.sb import sb
 from checkerpose.plugins import resolve
 
 DETECTORS: dict[str, Callable[..., Detection]] = {"classic": classic, "sb": sb, "skimage": saddle_grid}
+# The peers' detectors (checkerpose[peers]), after the built-ins, where their libraries are installed.
+DETECTORS.update(peer_detectors())
 
 
 def get_detector(name: str | Callable[..., Detection]) -> Callable[..., Detection]:

@@ -80,6 +80,9 @@ class Estimate:
     covariance : ndarray, shape (6, 6), or None
         Covariance of ``(ω, t)`` where the method provides it: ω a small
         rotation vector applied on the left (rad), t in mm.
+    inliers : ndarray of bool, shape (N,), or None
+        Which of the N given points a robust estimator kept as inliers (True) for
+        its best pose; None for a method that uses every point.
     """
 
     ok: bool
@@ -90,6 +93,7 @@ class Estimate:
     iterations: int = 0
     method: str = ""
     covariance: NDArray[np.float64] | None = field(default=None, repr=False)
+    inliers: NDArray[np.bool_] | None = field(default=None, repr=False)
 
     def __bool__(self) -> bool:
         return self.ok
@@ -116,6 +120,7 @@ class Estimate:
             iterations=iterations,
             method=method,
             covariance=covariance,
+            inliers=None,
         )
         return estimate
 
@@ -147,7 +152,7 @@ def _why_not_a_pose(pose: object) -> str:
     return ""
 
 
-def why_not_an_estimate(value: object) -> str:
+def why_not_an_estimate(value: object, n_points: int | None = None) -> str:
     """Why an estimator's return value is not a usable :class:`Estimate`, or "" when it is.
 
     The one check of what an estimator (a built-in or a user's plugin) returned, before its result
@@ -157,15 +162,17 @@ def why_not_an_estimate(value: object) -> str:
     ----------
     value : object
         What the estimator returned.
+    n_points : int, optional
+        How many points it was given (checks the shape of ``inliers``).
 
     Returns
     -------
     str
         "" for an :class:`Estimate` whose ``ok`` is a bool and ``reason`` a str, and which, when
         ``ok``, has at least one pose, every pose a :class:`~checkerpose.Pose` with finite R and t,
-        R orthonormal (``max|RᵀR − I|`` ≤ 1e-6) with det R > 0, and ``rms`` None or a finite
-        non-negative number (pixels). Otherwise the first problem found, in that order, starting
-        with "returned".
+        R orthonormal (``max|RᵀR − I|`` ≤ 1e-6) with det R > 0, ``rms`` None or a finite
+        non-negative number (pixels), and ``inliers`` None or booleans of shape (``n_points``,) (when
+        ``n_points`` is given). Otherwise the first problem found, in that order, starting with "returned".
     """
     if not isinstance(value, Estimate):
         return f"returned {type(value).__name__}, expected a checkerpose.estimate.Estimate"
@@ -185,6 +192,12 @@ def why_not_an_estimate(value: object) -> str:
     number = isinstance(rms, (int, float, np.integer, np.floating)) and not isinstance(rms, (bool, np.bool_))
     if rms is not None and not (number and math.isfinite(rms) and rms >= 0):
         return f"returned rms={rms!r}, expected a finite non-negative number of pixels or None"
+    inliers = value.inliers
+    if inliers is not None:
+        mask = np.asarray(inliers)
+        if mask.dtype != np.bool_ or mask.ndim != 1 or (n_points is not None and len(mask) != n_points):
+            expected = f"({n_points},)" if n_points is not None else "(N,)"
+            return f"returned inliers of shape {mask.shape} ({mask.dtype}), expected {expected} booleans or None"
     return ""
 
 

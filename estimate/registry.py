@@ -17,6 +17,7 @@ from checkerpose.estimate._spec import EstimatorSpec, spec_from_function
 from checkerpose.estimate.batch import perspective_batch, projective_batch
 from checkerpose.estimate.church import church, church4
 from checkerpose.estimate.opencv import cv_ap3p, cv_epnp, cv_ippe, cv_iterative, cv_sqpnp
+from checkerpose.estimate.peers import peer_estimators
 from checkerpose.estimate.perspective import perspective
 from checkerpose.estimate.projective import projective
 from checkerpose.estimate.projective_svd import projective_svd
@@ -42,6 +43,8 @@ ESTIMATOR_SPECS: dict[str, EstimatorSpec] = {
         cv_ap3p,
     )
 }
+# The peers' estimators (checkerpose[peers]), after the built-ins, where their libraries are installed.
+ESTIMATOR_SPECS.update({name: spec_from_function(name, function) for name, function in peer_estimators().items()})
 
 #: Name → estimator function (derived from :data:`ESTIMATOR_SPECS`).
 ESTIMATORS: MappingProxyType[str, Callable[..., Estimate]] = MappingProxyType(

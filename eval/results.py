@@ -129,6 +129,12 @@ RESULT_COLUMNS: dict[str, Column] = {
     "est_ty_mm": _COORDINATE,
     "est_tz_mm": _COORDINATE,
     "n_solutions": Column("count", optional=True),  # poses the estimator returned
+    "n_outliers": Column("count", optional=True),  # of the n_points given, how many were moved by outlier injection
+    "n_inliers": Column("count", optional=True),  # of the n_points given, how many a robust estimator kept
+    "inlier_precision": Column("number", minimum=0.0, maximum=1.0, optional=True),  # kept ∩ true inliers / kept
+    "inlier_recall": Column("number", minimum=0.0, maximum=1.0, optional=True),  # kept ∩ true inliers / true inliers
+    "fraction_seen": Column("number", minimum=0.0, maximum=1.0, optional=True),  # corners found / target's corners
+    "symmetric": Column("flag", optional=True),  # a symmetric board: pose and labels up to its symmetry
     "tilt_deg": _ERROR,
     "distance_mm": _ERROR,
     "image": _TEXT,

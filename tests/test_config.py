@@ -186,7 +186,6 @@ BAD = [
     ("dataset", "pixel_um = 7.5\n", "", "missing key [camera].pixel_um"),
     ("dataset", "square_mm = 20.0", "square_mm = [20.0]", "expected [target].square_mm to be a finite number"),
     ("dataset", "squares_x = 9", "squares_x = 1001", "expected [target].squares_x in [2, 1000] squares, found 1001"),
-    ("dataset", "squares_x = 9", "squares_x = 8", "in [target]: expected one square count odd"),
     ("dataset", "crop = true", 'crop = "yes"', "expected [render].crop to be true or false, found 'yes' (a string)"),
     ("dataset", "spp = 4", "spp = 70000", "expected [render].spp in [1, 65536] samples per pixel, found 70000"),
     ("dataset", "spp = 4", 'spp = 4\nsampler = "sobol"', "in [render]: expected sampler in"),

@@ -134,7 +134,11 @@ def test_target_order_matches_opencv_object_points_convention():
 @pytest.mark.parametrize(
     "args, message",
     [
-        ((4, 4, 10.0), "one square count odd"),
+        ((4, 4, 10.0, 0.0, "chess"), "kind in"),
+        ((5, 4, 10.0, 0.0, "charuco", 7.0, "DICT_9X9_50"), "charuco dictionary in"),
+        ((5, 4, 10.0, 0.0, "charuco", 10.0, "DICT_4X4_50"), "marker_mm < square_mm"),
+        ((15, 10, 10.0, 0.0, "charuco", 7.0, "DICT_4X4_50"), "at least 75 markers"),
+        ((5, 4, 10.0, 0.0, "checker", 7.0), "no marker_mm on a checker"),
         ((1, 4, 10.0), "squares_x"),
         ((5, 4, -1.0), "square_mm"),
         ((5, 4, 1.0, -2.0), "margin_mm"),
@@ -143,6 +147,40 @@ def test_target_order_matches_opencv_object_points_convention():
 def test_target_refuses_bad_specs(args, message):
     with pytest.raises(ValueError, match=message):
         Target(*args)
+
+
+@pytest.mark.parametrize(
+    "squares, turns",
+    [((5, 4), 1), ((9, 7), 2), ((8, 6), 2), ((7, 7), 4), ((6, 6), 2)],
+)
+def test_symmetric_boards_are_accepted_with_every_labelling_a_rotation_of_the_grid(squares, turns):
+    """Both counts odd or both even: a half turn (and on an odd square board a quarter turn) maps the board's
+    squares, colours included, onto themselves; each labelling is that rotation of the corner grid."""
+    target = Target(*squares, 10.0)
+    assert target.symmetric == (turns > 1)
+    labellings = target.labellings()
+    assert labellings.shape == (turns, len(target.corners()))
+    np.testing.assert_array_equal(labellings[0], np.arange(len(target.corners())))
+    corners = target.corners()[:, :2]
+    for labelling in labellings:
+        assert sorted(labelling) == list(range(len(corners)))  # a permutation
+        moved = corners[labelling]
+        # a rotation about the centre by a multiple of 90° (hand-derived matrices) takes each corner to its label's
+        rotations = [np.array([[c, -s], [s, c]]) for c, s in ((1, 0), (-1, 0), (0, 1), (0, -1))]
+        found = [R for R in rotations if np.allclose(corners @ R.T, moved)]
+        assert len(found) == 1
+        # ... and keeps every square's colour: square (i, j) is black when i + j is even (the top-left one black)
+        sx, sy = squares
+        i, j = np.meshgrid(np.arange(sx), np.arange(sy))
+        centres = np.stack([(i - (sx - 1) / 2).ravel(), (j - (sy - 1) / 2).ravel()], axis=-1)
+        turned = centres @ found[0].T + [(sx - 1) / 2, (sy - 1) / 2]
+        assert np.all((np.round(turned).sum(axis=1) % 2) == (i + j).ravel() % 2)
+
+
+def test_a_charuco_target_round_trips_through_its_dict():
+    target = Target(5, 4, 10.0, 2.0, "charuco", 7.0, "DICT_4X4_50")
+    assert Target(**target.to_dict()) == target and not target.symmetric
+    assert "kind" not in Target(5, 4, 10.0).to_dict()  # a checker's dict as before
 
 
 def test_pose_jacobian_matches_finite_differences():

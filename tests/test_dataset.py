@@ -146,7 +146,6 @@ def test_manifest_records_the_config_and_the_versions(small, one_worker):
         (lambda c: c["poses"].update(tilt_deg=[10.0, 95.0]), r"\[poses\].tilt_deg within \[0, 85\]"),
         (lambda c: c["render"].update(spp=0), r"\[render\].spp in \[1, 65536\] samples per pixel, found 0"),
         (lambda c: c["sensor"].update(noise="loud"), r"\[sensor\].noise in"),
-        (lambda c: c["target"].update(squares_x=8), "one square count odd"),
         (lambda c: c.update(count=0), r"expected count in \[1, 10000000\], found 0"),
     ],
 )
