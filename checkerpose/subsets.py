@@ -3,7 +3,11 @@
 One vocabulary for Monte Carlo, end-to-end scoring, the report and the gate:
 
 ``all``
-    every point;
+    every point — on a detection, every corner of the board (a detection that missed some gives no ``all``
+    row but a failed one, and scores what it saw as ``visible``);
+``visible``
+    the points seen (``found``): on a partial view (a board partly outside the frame or occluded, a ChArUco
+    detection that names the corners it found) the corners found, fewer than all; without a mask, every point;
 ``outer4``
     the four extreme points — the paper's four-point case (for ``church4``);
 ``three``
@@ -24,7 +28,7 @@ from numpy.typing import ArrayLike, NDArray
 __all__ = ["SUBSETS", "subset_indices"]
 
 #: Every subset name, in display order.
-SUBSETS: tuple[str, ...] = ("all", "outer4", "three")
+SUBSETS: tuple[str, ...] = ("all", "visible", "outer4", "three")
 
 
 def _extreme_points(points: NDArray[np.float64], name: str) -> NDArray[np.intp]:
@@ -39,21 +43,23 @@ def _extreme_points(points: NDArray[np.float64], name: str) -> NDArray[np.intp]:
     return np.array(extreme, dtype=np.intp)
 
 
-def subset_indices(object_points: ArrayLike, name: str) -> NDArray[np.intp]:
+def subset_indices(object_points: ArrayLike, name: str, found: ArrayLike | None = None) -> NDArray[np.intp]:
     """Indices of the named subset of a planar point set.
 
     Parameters
     ----------
     object_points : array_like, shape (N, 2) or (N, 3)
         Target points, mm (z, if given, is ignored: the points lie in the plane z = 0).
-    name : {"all", "outer4", "three"}
+    name : {"all", "visible", "outer4", "three"}
         See :data:`SUBSETS`.
+    found : array_like of bool, shape (N,), optional
+        Which points were seen (``visible`` only; default: every point).
 
     Returns
     -------
     ndarray of intp
-        ``all``: 0 … N − 1; ``outer4``: the four extreme points (top-left, top-right,
-        bottom-right, bottom-left); ``three``: the first three of those.
+        ``all``: 0 … N − 1; ``visible``: the indices where ``found``; ``outer4``: the four extreme points
+        (top-left, top-right, bottom-right, bottom-left); ``three``: the first three of those.
 
     Raises
     ------
@@ -70,6 +76,13 @@ def subset_indices(object_points: ArrayLike, name: str) -> NDArray[np.intp]:
         raise ValueError("expected finite object points, found NaN or inf")
     if name == "all":
         return np.arange(len(points), dtype=np.intp)
+    if name == "visible":
+        if found is None:
+            return np.arange(len(points), dtype=np.intp)
+        seen = np.asarray(found)
+        if seen.dtype != np.bool_ or seen.shape != (len(points),):
+            raise ValueError(f"expected found as ({len(points)},) booleans, found {seen.dtype} of shape {seen.shape}")
+        return np.flatnonzero(seen).astype(np.intp)
     if len(points) == 0:
         raise ValueError(f"expected four distinct extreme points for the subset {name!r}, found no points")
     extreme = _extreme_points(points, name)

@@ -191,6 +191,7 @@ class DetectionResult:
             "detect_status": self.status,
             "corner_rms_px": self.corner_rms_px,
             "corner_sigma_px": self.corner_sigma_px,
+            "fraction_seen": None if self.found is None or not len(self.found) else float(self.found.mean()),
         }
 
 
@@ -497,17 +498,26 @@ def _subset_rows(
 ) -> list[dict]:
     """The rows of every estimator that accepts the subset's point count, on one detection; the agreement is
     with the reference estimator's function (:data:`REFERENCE_ESTIMATOR`), however it was named."""
+    complete = bool(detection.found.all())  # every corner of the board found (the lens may still lose some)
+    if subset == "visible" and complete:
+        return []  # a whole board's corners are the ``all`` rows
     try:
-        index = subset_indices(item.target.corners(), subset)
+        index = subset_indices(item.target.corners(), subset, detection.found)
     except ValueError as error:  # e.g. a board of one row has no four outer corners
         return [_failed_row({**_item_columns(item), **detection.columns}, f"subset {subset}: {error}", subset=subset)]
     usable = index[detection.estimated_from[index]]
-    if subset != "all" and len(usable) < len(index):
+    if (subset == "all" and not complete) or (subset not in ("all", "visible") and len(usable) < len(index)):
         lens_lost = detection.found[index].sum() > len(usable)
         return [
             _failed_row(
                 {**_item_columns(item), **detection.columns},
-                f"subset {subset} incomplete: corners not found" + (f" ({detection.note})" if lens_lost else ""),
+                f"subset {subset} incomplete: corners not found"
+                + (f" ({detection.note})" if lens_lost else "")
+                + (
+                    f" ({int(detection.found.sum())} of {len(index)} found: scored as subset visible)"
+                    if subset == "all"
+                    else ""
+                ),
                 subset=subset,
                 n_points=len(usable),
             )

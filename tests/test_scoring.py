@@ -302,8 +302,8 @@ def test_each_rows_bound_is_the_crlb_of_its_points_at_the_measured_sigma(tmp_pat
         rows = score_item(item, ["classic"], ["perspective"], call).rows
         bounds[offset] = {row["subset"]: row["crlb_rot_deg"] for row in rows}
         assert [row["corner_sigma_px"] for row in rows] == pytest.approx([offset] * len(rows))
-    assert sorted(bounds[0.05]) == sorted(SUBSETS)
-    for subset in SUBSETS:
+    assert sorted(bounds[0.05]) == sorted(set(SUBSETS) - {"visible"})  # a whole board gives no visible rows
+    for subset in sorted(set(SUBSETS) - {"visible"}):
         points = TARGET.corners()[subset_indices(TARGET.corners(), subset)]
         direct = cramer_rao_bound(points, TRUTH, CAMERA, 0.05, samples=CRLB_SAMPLES).mean_attitude_error_deg
         assert bounds[0.05][subset] == pytest.approx(direct, rel=1e-12), subset
@@ -339,7 +339,10 @@ def test_an_incomplete_subset_and_an_unreadable_image_are_failed_rows(tmp_path):
     assert [(r["estimator"], r["ok"], r["n_points"], r["reason"]) for r in outer4] == [
         ("", False, 3, "subset outer4 incomplete: corners not found")
     ]
-    assert {r["subset"] for r in rows if r["ok"]} == {"all", "three"}
+    assert {r["subset"] for r in rows if r["ok"]} == {"visible", "three"}  # the 11 corners seen, not all 12
+    (whole,) = [r for r in rows if r["subset"] == "all"]
+    assert not whole["ok"] and "11 of 12 found: scored as subset visible" in whole["reason"]
+    assert all(r["fraction_seen"] == pytest.approx(11 / 12) for r in rows)
     missing = _item(tmp_path, image_path=str(tmp_path / "gone.png"))
     rows = score_item(missing, ["classic", "sb"], ["perspective"], call).rows
     assert [(r["detector"], r["ok"], r["reason"]) for r in rows] == [

@@ -63,13 +63,22 @@ def test_extreme_points_of_a_scattered_set():
 
 
 def test_the_names_are_the_vocabulary():
-    assert SUBSETS == ("all", "outer4", "three")
+    assert SUBSETS == ("all", "visible", "outer4", "three")
+
+
+def test_visible_is_the_points_found():
+    points = np.column_stack([np.arange(5.0), np.zeros(5)])
+    found = np.array([True, False, True, True, False])
+    assert subset_indices(points, "visible", found).tolist() == [0, 2, 3]
+    assert subset_indices(points, "visible").tolist() == [0, 1, 2, 3, 4]  # no mask: every point seen
+    with pytest.raises(ValueError, match=r"expected found as \(5,\) booleans, found int64 of shape \(5,\)"):
+        subset_indices(points, "visible", np.ones(5, int))
 
 
 @pytest.mark.parametrize(
     "points, name, message",
     [
-        (np.zeros((4, 2)), "four", r"expected a subset in \('all', 'outer4', 'three'\), found 'four'"),
+        (np.zeros((4, 2)), "four", r"expected a subset in \('all', 'visible', 'outer4', 'three'\), found 'four'"),
         (np.zeros((4,)), "all", r"expected object points of shape \(N, 2\) or \(N, 3\), found shape \(4,\)"),
         ([[0.0, np.nan], [1.0, 0.0]], "outer4", "expected finite object points, found NaN or inf"),
         (
