@@ -65,8 +65,9 @@ $(STAMP): pyproject.toml | $(BIN)/python system-deps
 
 install: $(STAMP)
 
-# The benchmarks' peers (PoseLib, pycolmap, libcbdetect, chess-corners): the optional extra `peers`,
-# for `make bench` only (`make test` does not need them).
+# The peers (PoseLib, pycolmap, libcbdetect, chess-corners): the optional extra `peers`. With it installed
+# they are detectors and estimators by name (cbdetect, chess, poselib, poselib_ransac, pycolmap); `make bench`
+# times them and `make test` tests them (their tests skip where the extra is missing).
 $(PEERS): pyproject.toml $(STAMP)
 	$(BIN)/python -m pip install --quiet -e '.[test,peers]'
 	@touch $(PEERS)
@@ -85,7 +86,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 
-test: $(STAMP) browser lint
+test: $(STAMP) $(PEERS) browser lint
 	$(BIN)/python -m pytest -q
 
 bench: $(PEERS)

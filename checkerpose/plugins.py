@@ -79,7 +79,9 @@ def refuse_repeated(named: Iterable[tuple[str, Callable]], kind: str, where: str
         first[id(function)] = (name, function)
 
 
-def resolve(name: str | Callable, registry: Mapping[str, Callable], kind: str) -> Callable:
+def resolve(
+    name: str | Callable, registry: Mapping[str, Callable], kind: str, missing: Mapping[str, str] | None = None
+) -> Callable:
     """A registered name, a ``module:function`` spec, or a callable → the callable.
 
     Parameters
@@ -88,6 +90,9 @@ def resolve(name: str | Callable, registry: Mapping[str, Callable], kind: str) -
     registry : mapping of str to callable
     kind : str
         What is looked up, for the error message ("estimator", "detector").
+    missing : mapping of str to str, optional
+        Names that are not registered here because something is not installed → what to install (e.g. a
+        peer's name → "checkerpose[peers] (PoseLib)"): the error then says so.
     """
     if callable(name):
         return name
@@ -95,4 +100,6 @@ def resolve(name: str | Callable, registry: Mapping[str, Callable], kind: str) -
         return registry[name]
     if ":" in name:
         return load_callable(name, kind)
+    if missing and name in missing:
+        raise ValueError(f"{kind} {name!r} is not installed here: install {missing[name]} to use it")
     raise ValueError(f"unknown {kind} {name!r}: expected one of {sorted(registry)} or 'module:function'")
