@@ -23,6 +23,8 @@ name                      method                                                
 ``cv_sqpnp``              cv2.SOLVEPNP_SQPNP                                      ≥ 3
 ``cv_epnp``               cv2.SOLVEPNP_EPNP                                       ≥ 4
 ``cv_ap3p``               cv2.solveP3P, AP3P                                      ≥ 3
+``ransac``                LO-RANSAC, MSAC score, P3P, perspective on inliers     ≥ 4
+``cv_ransac``             cv2.solvePnPRansac, USAC_MAGSAC                        ≥ 4
 ========================  =====================================================  ========
 
 On three points ``perspective``, ``church``, ``cv_sqpnp`` and ``cv_ap3p``
@@ -37,6 +39,10 @@ in distorted pixels; ``perspective`` (and ``perspective_batch``) then minimise t
 distorted pixels themselves, with the covariance from the distorted Jacobian. A point the model cannot
 undistort (past a fold) makes the estimate a failure naming the point.
 
+The robust estimators ``ransac`` and ``cv_ransac`` return the points they kept in
+:attr:`Estimate.inliers` (a bool (N,) mask), their RMS over those; keyword-only ``threshold_px``,
+``confidence``, ``max_iterations`` and ``seed`` (deterministic for a seed).
+
 Every estimator refuses — a falsy :class:`Estimate` with the reason — a target
 too close to degenerate for any pose to be trusted: three points near one
 line, or all but one of N ≥ 4 points near one line (conditioning below
@@ -50,10 +56,11 @@ from checkerpose.estimate._inputs import MIN_CONDITIONING
 from checkerpose.estimate._spec import EstimatorSpec, estimator_metadata
 from checkerpose.estimate.batch import BatchEstimate, perspective_batch, projective_batch
 from checkerpose.estimate.church import church, church4
-from checkerpose.estimate.opencv import cv_ap3p, cv_epnp, cv_ippe, cv_iterative, cv_sqpnp
+from checkerpose.estimate.opencv import cv_ap3p, cv_epnp, cv_ippe, cv_iterative, cv_ransac, cv_sqpnp
 from checkerpose.estimate.perspective import perspective
 from checkerpose.estimate.projective import projective
 from checkerpose.estimate.projective_svd import projective_svd
+from checkerpose.estimate.ransac import ransac
 from checkerpose.estimate.registry import ESTIMATOR_SPECS, ESTIMATORS, MIN_POINTS, estimator_spec, get_estimator
 
 __all__ = [
@@ -71,6 +78,7 @@ __all__ = [
     "cv_epnp",
     "cv_ippe",
     "cv_iterative",
+    "cv_ransac",
     "cv_sqpnp",
     "estimator_metadata",
     "estimator_spec",
@@ -80,5 +88,6 @@ __all__ = [
     "projective",
     "projective_batch",
     "projective_svd",
+    "ransac",
     "why_not_an_estimate",
 ]

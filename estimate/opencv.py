@@ -29,7 +29,7 @@ from checkerpose import Camera
 from checkerpose.estimate import _kernels
 from checkerpose.estimate._distortion import lens_aware
 from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, _rms, failure, finish
-from checkerpose.estimate._inputs import correspondences, degeneracy_reason, require_pinhole
+from checkerpose.estimate._inputs import check_camera, correspondences, degeneracy_reason, require_pinhole
 from checkerpose.estimate._spec import estimator_metadata
 from checkerpose.rotations import attitude_error, matrix_from_rotation_vector
 
@@ -44,6 +44,7 @@ __all__ = [
     "cv_epnp",
     "cv_ippe",
     "cv_iterative",
+    "cv_ransac",
     "cv_sqpnp",
     "not_a_solution_reason",
 ]
@@ -367,3 +368,108 @@ def cv_ap3p(
         empty_reason="OpenCV returned no usable pose",
     )
     return _verified("cv_ap3p", estimate, obj, img, camera)
+
+
+#: ``cv_ransac``'s default ``flags``: OpenCV's USAC framework with MAGSAC++ (threshold, confidence and
+#: iterations default to :func:`~checkerpose.estimate.ransac`'s, for a like comparison).
+CV_RANSAC_METHOD = "USAC_MAGSAC"
+
+
+@estimator_metadata(min_points=4, method="cv2.solvePnPRansac, USAC_MAGSAC")
+def cv_ransac(
+    object_points: ArrayLike,
+    image_points: ArrayLike,
+    camera: Camera,
+    *,
+    threshold_px: float = 2.0,
+    confidence: float = 0.9999,
+    max_iterations: int = 10_000,
+    seed: int = 0,
+    method: str = CV_RANSAC_METHOD,
+    max_rms_px: float = MAX_RMS_PX,
+) -> Estimate:
+    """``cv2.solvePnPRansac`` with OpenCV's USAC framework; the inliers it keeps in ``.inliers``.
+
+    Parameters
+    ----------
+    threshold_px : float
+        ``reprojectionError``: the inlier threshold, px (default 2, as :func:`~checkerpose.estimate.ransac`).
+    confidence : float
+        In (0, 1) (default 0.9999).
+    max_iterations : int
+        ``iterationsCount`` (default 10 000).
+    seed : int
+        ``cv2.setRNGSeed`` before the call: the same inputs and seed give the same result.
+    method : str
+        The ``flags`` constant by name: ``"USAC_MAGSAC"`` (default), ``"USAC_DEFAULT"``,
+        ``"USAC_ACCURATE"``…, or a classic RANSAC with a ``"SOLVEPNP_*"`` solver; a name this OpenCV
+        lacks is refused.
+
+    Returns
+    -------
+    Estimate
+        OpenCV's pose; ``inliers`` (N,) bool; ``rms`` over the inliers, px. With lens distortion the
+        points are undistorted exactly by the camera's model first (one it cannot undistort is an
+        outlier), OpenCV runs on the pinhole, and the RMS is in distorted pixels.
+    """
+    cv2 = _cv2()
+    for name, value, low in (("threshold_px", threshold_px, 0.0), ("confidence", confidence, 0.0)):
+        if not (isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)) or not (
+            np.isfinite(value) and value > low and (name != "confidence" or value < 1)
+        ):
+            expected = "a probability in (0, 1)" if name == "confidence" else "a finite number of pixels > 0"
+            raise ValueError(f"expected {name} to be {expected}, found {value!r}")
+    for name, value, low in (("max_iterations", max_iterations, 1), ("seed", seed, 0)):
+        if not (isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= low):
+            raise ValueError(f"expected {name} to be an integer ≥ {low}, found {value!r}")
+    if not (isinstance(method, str) and method.startswith(("USAC_", "SOLVEPNP_")) and hasattr(cv2, method)):
+        raise ValueError(
+            f"expected method to name a USAC_* or SOLVEPNP_* constant of this OpenCV ({cv2.__version__}), "
+            f"found {method!r}"
+        )
+    camera = check_camera(camera)
+    obj, img, _ = correspondences(object_points, image_points, camera.pinhole, min_points=cv_ransac.min_points)
+    if reason := degeneracy_reason(obj):
+        return failure("cv_ransac", reason)
+    usable = np.ones(len(obj), dtype=bool)
+    ideal = img
+    if camera.is_distorted:
+        ideal, usable = camera.undistort_pixels(img)
+    obj3 = np.column_stack([obj, np.zeros(len(obj))])
+    cv2.setRNGSeed(int(seed))
+    try:
+        found, rvec, tvec, kept = cv2.solvePnPRansac(
+            np.ascontiguousarray(obj3[usable]),
+            np.ascontiguousarray(ideal[usable]),
+            camera.K,
+            None,
+            iterationsCount=int(max_iterations),
+            reprojectionError=float(threshold_px),
+            confidence=float(confidence),
+            flags=getattr(cv2, method),
+        )
+    except cv2.error as error:
+        return failure("cv_ransac", f"OpenCV raised: {str(error).strip().splitlines()[-1]}")
+    if not found or kept is None or len(kept) < 3:
+        return failure("cv_ransac", "OpenCV found no pose three points agree with")
+    inliers = np.zeros(len(obj), dtype=bool)
+    inliers[np.flatnonzero(usable)[np.asarray(kept, dtype=np.intp).ravel()]] = True
+    estimate = finish(
+        "cv_ransac",
+        _pose_pairs([rvec], [tvec]),
+        obj[inliers],
+        img[inliers],
+        camera,
+        max_rms_px=max_rms_px,
+        empty_reason="OpenCV returned no usable pose",
+    )
+    if not estimate:
+        return estimate
+    return Estimate(
+        ok=True,
+        poses=estimate.poses,
+        rms=estimate.rms,
+        rms_all=estimate.rms_all,
+        method="cv_ransac",
+        inliers=inliers,
+    )

@@ -16,11 +16,12 @@ from checkerpose.estimate._estimate import Estimate
 from checkerpose.estimate._spec import EstimatorSpec, spec_from_function
 from checkerpose.estimate.batch import perspective_batch, projective_batch
 from checkerpose.estimate.church import church, church4
-from checkerpose.estimate.opencv import cv_ap3p, cv_epnp, cv_ippe, cv_iterative, cv_sqpnp
+from checkerpose.estimate.opencv import cv_ap3p, cv_epnp, cv_ippe, cv_iterative, cv_ransac, cv_sqpnp
 from checkerpose.estimate.peers import peer_estimators
 from checkerpose.estimate.perspective import perspective
 from checkerpose.estimate.projective import projective
 from checkerpose.estimate.projective_svd import projective_svd
+from checkerpose.estimate.ransac import ransac
 from checkerpose.plugins import resolve
 
 __all__ = ["ESTIMATORS", "ESTIMATOR_SPECS", "MIN_POINTS", "EstimatorSpec", "estimator_spec", "get_estimator"]
@@ -41,6 +42,8 @@ ESTIMATOR_SPECS: dict[str, EstimatorSpec] = {
         cv_sqpnp,
         cv_epnp,
         cv_ap3p,
+        ransac,
+        cv_ransac,
     )
 }
 # The peers' estimators (checkerpose[peers]), after the built-ins, where their libraries are installed.

@@ -1,0 +1,252 @@
+"""A robust estimator: LO-RANSAC with an MSAC score over Church's method, the perspective method on the inliers.
+
+Real detectors mislabel corners. A least-squares method (``perspective``) gives every point the same
+weight, so one corner 20 px off moves the pose by degrees. RANSAC (Fischler & Bolles 1981) instead
+draws minimal sets — three correspondences, solved by Church's tripod method (Appendix B, every
+solution of eqs. 21) — and keeps the pose most points agree with; here in the form of LO-RANSAC
+(Chum, Matas & Kittler 2003) with the MSAC score (Torr & Zisserman 2000):
+
+* score Σ min(r_i², τ²) (a truncated quadratic: an inlier counts by how well it fits, an outlier
+  by τ² whatever its error), lower is better; ties (exact fits whose other points all lie outside τ)
+  go to the lower squared error over all points;
+* every new best hypothesis is locally optimised — the paper's perspective method (eq. 16,
+  Gauss–Newton/LM) on its inliers, inliers re-selected, repeated — so the score compares minima, not
+  raw minimal fits, and few draws suffice;
+* the draws stop once an all-inlier triple has been drawn with probability ``confidence``:
+  k = log(1 − p) / log(1 − w³) for the best inlier fraction w;
+* the final pose is the perspective method on the inliers of the best, refined until the inlier set
+  is stable: the maximum-likelihood pose of the inliers.
+
+Few points (N ≤ :data:`EXHAUSTIVE_MAX_POINTS`) are not drawn: every triple is solved, every
+solution (and the projective method's pose on all points, the homography start) refined on its
+consistent points, and the lowest score wins, then the lowest full-set error. On four points that
+is what a drawn RANSAC misses: with a 1 px threshold a wrong solution of one triple can keep the
+fourth point inside τ and, refined, be kept; PoseLib and pycolmap return such poses ~120° off in
+1.4–2.6 % of horn1999-like trials (tests/test_ransac.py measures PoseLib's rate beside ours).
+
+The kernels are compiled (:mod:`checkerpose.estimate._ransac_kernels`); the draws come from
+numba's generator seeded with ``seed``, so a call is deterministic.
+
+With lens distortion the points are undistorted exactly by the camera's model (a point that cannot
+be undistorted is an outlier), the robust estimate runs on the pinhole, and its pose is then refined
+on the reprojection error in the distorted pixels (:func:`~checkerpose.estimate._distortion.refine_in_distorted_pixels`)
+with the inliers re-selected there: τ, the RMS and the plausibility limit are in distorted pixels.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from checkerpose import Camera, Pose
+from checkerpose.estimate import _input_kernels, _kernels, _ransac_kernels
+from checkerpose.estimate._distortion import refine_in_distorted_pixels
+from checkerpose.estimate._estimate import MAX_ITERATIONS, MAX_RMS_PX, Estimate, failure
+from checkerpose.estimate._inputs import check_camera, correspondences, degeneracy_reason, remembered_planar_target
+from checkerpose.estimate._spec import estimator_metadata
+from checkerpose.rotations import _ORTHONORMAL_TOL
+
+__all__ = [
+    "DEFAULT_CONFIDENCE",
+    "DEFAULT_MAX_ITERATIONS",
+    "DEFAULT_THRESHOLD_PX",
+    "EXHAUSTIVE_MAX_POINTS",
+    "ransac",
+]
+
+#: Default inlier threshold τ, px: a point whose reprojection error exceeds it is an outlier. 10σ at the
+#: suite's σ = 0.2 px (a true corner is rejected with probability e^(−τ²/2σ²), nil), 4σ at 0.5 px
+#: (3e-4), and under half the smallest displacement the issue's outliers have (5 px).
+DEFAULT_THRESHOLD_PX = 2.0
+#: Default probability that an all-inlier triple is drawn before the draws stop.
+DEFAULT_CONFIDENCE = 0.9999
+#: Default most triples drawn (w = 0.3 needs ~340 at the default confidence, w = 0.1 ~9 200).
+DEFAULT_MAX_ITERATIONS = 10_000
+#: Up to this many points every triple is solved (C(6, 3) = 20) instead of drawn.
+EXHAUSTIVE_MAX_POINTS = 6
+#: Seeds numba's generator takes.
+_MAX_SEED = 2**32 - 1
+#: Rounds of the distorted-pixel refinement and inlier re-selection.
+_DISTORTED_ROUNDS = 4
+
+
+def _checked_options(threshold_px: object, confidence: object, max_iterations: object, seed: object) -> None:
+    """Refuse a tuning value of the wrong kind or range, naming the parameter."""
+    real = isinstance(threshold_px, (int, float, np.integer, np.floating)) and not isinstance(threshold_px, bool)
+    if not (real and math.isfinite(threshold_px) and threshold_px > 0):
+        raise ValueError(f"expected threshold_px to be a finite number of pixels > 0, found {threshold_px!r}")
+    real = isinstance(confidence, (int, float, np.integer, np.floating)) and not isinstance(confidence, bool)
+    if not (real and 0 < confidence < 1):
+        raise ValueError(f"expected confidence to be a probability in (0, 1), found {confidence!r}")
+    integer = isinstance(max_iterations, (int, np.integer)) and not isinstance(max_iterations, bool)
+    if not (integer and max_iterations >= 1):
+        raise ValueError(f"expected max_iterations to be a positive integer, found {max_iterations!r}")
+    integer = isinstance(seed, (int, np.integer)) and not isinstance(seed, bool)
+    if not (integer and 0 <= seed <= _MAX_SEED):
+        raise ValueError(f"expected seed to be an integer in [0, {_MAX_SEED}], found {seed!r}")
+
+
+def _validated(object_points: ArrayLike, image_points: ArrayLike, camera: object):
+    """(obj (N, 2) mm, img (N, 2) px, camera, degeneracy reason): the checks every estimator makes, the
+    compiled ones first; anything they do not pass goes to ``correspondences``, which raises in its words."""
+    target = remembered_planar_target(object_points)
+    if type(camera) is Camera and target is not None and len(target[0]) >= ransac.min_points:
+        obj, reason = target
+        img = np.asarray(image_points, dtype=np.float64) if not isinstance(image_points, np.ndarray) else image_points
+        if img.dtype == np.float64 and img.shape == obj.shape:
+            img = np.ascontiguousarray(img)
+            if _input_kernels.image_points_code(img) == _input_kernels.POINTS_OK:
+                return obj, img, camera, reason
+    obj, img, camera = correspondences(object_points, image_points, check_camera(camera), ransac.min_points)
+    return obj, img, camera, degeneracy_reason(obj)
+
+
+def _pinhole_ransac(obj: NDArray, img: NDArray, camera: Camera, threshold_px, confidence, max_iterations, seed):
+    """The compiled estimate on a pinhole camera: (R, t, squared residuals (N,) px², draws) or None."""
+    R = np.empty((3, 3))
+    t = np.empty(3)
+    r2 = np.empty(len(obj))
+    status, draws = _ransac_kernels.ransac_kernel(
+        obj,
+        img,
+        camera.fx,
+        camera.fy,
+        camera.cx,
+        camera.cy,
+        float(threshold_px),
+        float(confidence),
+        int(max_iterations),
+        int(seed),
+        len(obj) <= EXHAUSTIVE_MAX_POINTS,
+        R,
+        t,
+        r2,
+    )
+    return None if status != _ransac_kernels.OK else (R, t, r2, int(draws))
+
+
+def _distorted_squared_residuals(obj: NDArray, img: NDArray, camera: Camera, R: NDArray, t: NDArray) -> NDArray:
+    """Squared reprojection errors (N,) px² through the lens model; inf behind the camera."""
+    points = np.column_stack([obj, np.zeros(len(obj))])
+    camera_points = points @ R.T + t
+    front = camera_points[:, 2] > 0
+    r2 = np.full(len(obj), np.inf)
+    if front.any():
+        predicted = camera.project(camera_points[front])
+        r2[front] = np.sum((predicted - img[front]) ** 2, axis=1)
+    return r2
+
+
+def _refined_in_distorted_pixels(obj, img, camera, R, t, inliers, threshold_px):
+    """The pinhole estimate refined on the distorted image error of its inliers, the inliers re-selected there."""
+    th2 = threshold_px**2
+    for _ in range(_DISTORTED_ROUNDS):
+        if inliers.sum() < 4:
+            break
+        R_new, t_new, _, _, converged = refine_in_distorted_pixels(
+            obj[inliers], img[None, inliers], camera, R[None], t[None], MAX_ITERATIONS
+        )
+        if not converged[0]:
+            break
+        R, t = R_new[0], t_new[0]
+        r2 = _distorted_squared_residuals(obj, img, camera, R, t)
+        now = r2 <= th2
+        if np.array_equal(now, inliers):
+            break
+        inliers = now
+    return R, t, _distorted_squared_residuals(obj, img, camera, R, t)
+
+
+@estimator_metadata(min_points=4, method="LO-RANSAC, MSAC score, P3P, perspective on inliers")
+def ransac(
+    object_points: ArrayLike,
+    image_points: ArrayLike,
+    camera: Camera,
+    *,
+    threshold_px: float = DEFAULT_THRESHOLD_PX,
+    confidence: float = DEFAULT_CONFIDENCE,
+    max_iterations: int = DEFAULT_MAX_ITERATIONS,
+    seed: int = 0,
+    max_rms_px: float = MAX_RMS_PX,
+) -> Estimate:
+    """The pose most points agree with, refined on them; the outliers named (module docstring).
+
+    Parameters
+    ----------
+    threshold_px : float
+        Inlier threshold τ on the reprojection error, px (default :data:`DEFAULT_THRESHOLD_PX`).
+    confidence : float
+        Probability in (0, 1) that an all-inlier triple was drawn when the draws stop (default
+        :data:`DEFAULT_CONFIDENCE`); not used for N ≤ :data:`EXHAUSTIVE_MAX_POINTS` (every triple).
+    max_iterations : int
+        Most triples drawn (default :data:`DEFAULT_MAX_ITERATIONS`).
+    seed : int
+        Seed of the draws, in [0, 2³² − 1]: the same inputs and seed give the same result.
+
+    Returns
+    -------
+    Estimate
+        One pose; ``inliers`` (N,) bool marks the points within τ of it (at least three);
+        ``rms`` is over the inliers (px, distorted pixels with lens distortion); ``iterations`` the
+        triples tried; no covariance. A failure when no triple gives a pose three points agree with.
+    """
+    _checked_options(threshold_px, confidence, max_iterations, seed)
+    obj, img, camera, reason = _validated(object_points, image_points, camera)
+    if reason:
+        return failure("ransac", reason)
+    distorted = camera.is_distorted
+    usable = np.ones(len(obj), dtype=bool)
+    ideal = img
+    if distorted:  # the points through the lens model: one it cannot undistort is an outlier
+        ideal, usable = camera.undistort_pixels(img)
+        if usable.sum() < ransac.min_points:
+            bad = ", ".join(str(int(i)) for i in np.flatnonzero(~usable)[:5])
+            return failure(
+                "ransac",
+                f"only {int(usable.sum())} image points can be undistorted by the camera's {camera.model} lens "
+                f"model (expected at least {ransac.min_points}; not: {bad}, …)",
+            )
+    found = _pinhole_ransac(
+        np.ascontiguousarray(obj[usable]),
+        np.ascontiguousarray(ideal[usable]),
+        camera.pinhole,
+        threshold_px,
+        confidence,
+        max_iterations,
+        seed,
+    )
+    if found is None:
+        return failure("ransac", "no triple of points gives a pose three points agree with")
+    R, t, r2_used, draws = found
+    r2 = np.full(len(obj), np.inf)
+    r2[usable] = r2_used
+    if distorted:
+        R, t, r2 = _refined_in_distorted_pixels(obj, img, camera, R, t, r2 <= threshold_px**2, threshold_px)
+    inliers = r2 <= threshold_px**2
+    count = int(inliers.sum())
+    rms = np.empty(1)
+    codes = np.empty(1, dtype=np.int64)
+    points = np.zeros((count, 3))
+    points[:, :2] = obj[inliers]
+    _kernels.check_candidates_kernel(
+        R[None], t[None], points, img[inliers][None], 1.0, 1.0, 0.0, 0.0, _ORTHONORMAL_TOL, rms, codes
+    )  # finite, a rotation, in front (its pinhole RMS with unit intrinsics is not used)
+    if codes[0] != _kernels.CANDIDATE_OK or count < 3:
+        return failure("ransac", "the robust estimate is not a proper pose in front of the camera")
+    inlier_rms = float(np.sqrt(np.mean(r2[inliers])))
+    if not inlier_rms <= max_rms_px:
+        return failure(
+            "ransac",
+            f"reprojection RMS {inlier_rms:.4g} px of the inliers exceeds the plausibility limit {max_rms_px:g} px",
+        )
+    return Estimate(
+        ok=True,
+        poses=(Pose._of_checked(R, t),),
+        rms=inlier_rms,
+        rms_all=(inlier_rms,),
+        iterations=draws,
+        method="ransac",
+        inliers=inliers,
+    )

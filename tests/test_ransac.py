@@ -1,0 +1,253 @@
+"""The robust estimators ``ransac`` (ours: LO-RANSAC, MSAC score) and ``cv_ransac`` (cv2.solvePnPRansac, USAC).
+
+References, all independent of the code under test: the true pose and the injected outlier mask
+(outliers made here with numpy, seeded), the Cramér–Rao bound of the true inliers, OpenCV's
+USAC inliers and pose, and PoseLib's ``estimate_absolute_pose`` where installed (the 4-point rate).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from checkerpose import Camera, Pose
+from checkerpose.estimate import ESTIMATOR_SPECS, cv_ransac, ransac, why_not_an_estimate
+from checkerpose.eval.crlb import cramer_rao_bound
+from checkerpose.rotations import attitude_error, matrix_from_rotation_vector
+
+#: horn1999's camera: f = 18 mm, 8.4 µm pixels, 1280 × 1024.
+CAMERA = Camera.from_physical(18.0, 8.4, 1280, 1024)
+#: A lens like horn1999's realism preset (OpenCV model, barrel).
+DISTORTED = Camera(CAMERA.fx, CAMERA.fy, CAMERA.cx, CAMERA.cy, 1280, 1024, distortion=(-0.25, 0.08, 0.0, 0.0))
+#: horn1999's square: four corners of 168 mm.
+SQUARE = np.array([[-84.0, -84.0], [84.0, -84.0], [84.0, 84.0], [-84.0, 84.0]])
+
+
+def _grid(nx: int = 8, ny: int = 6, pitch_mm: float = 24.0) -> np.ndarray:
+    """The 48 inner corners of a 9 × 7-square board of 24 mm, centred (168 mm × 120 mm)."""
+    xs = (np.arange(nx) - (nx - 1) / 2) * pitch_mm
+    ys = (np.arange(ny) - (ny - 1) / 2) * pitch_mm
+    x, y = np.meshgrid(xs, ys)
+    return np.column_stack([x.ravel(), y.ravel()])
+
+
+GRID = _grid()
+
+
+def _pose(tilt_deg: float = 60.0, distance_mm: float = 1600.0, roll_deg: float = 0.0) -> Pose:
+    """horn1999's pose: roll about the target normal, then tilt about the target x axis, on the optical axis."""
+    tilt = matrix_from_rotation_vector([np.radians(tilt_deg), 0.0, 0.0])
+    roll = matrix_from_rotation_vector([0.0, 0.0, np.radians(roll_deg)])
+    return Pose(tilt @ roll, [0.0, 0.0, distance_mm])
+
+
+def _images(obj: np.ndarray, pose: Pose, camera: Camera = CAMERA) -> np.ndarray:
+    points = np.column_stack([obj, np.zeros(len(obj))]) @ pose.R.T + pose.t
+    return camera.project(points)
+
+
+def _with_outliers(img: np.ndarray, count: int, px_range: tuple[float, float], rng: np.random.Generator):
+    """``count`` points moved by a uniform direction and a distance uniform in ``px_range``; the mask moved."""
+    moved = rng.choice(len(img), count, replace=False)
+    angle = rng.uniform(0.0, 2.0 * np.pi, count)
+    distance = rng.uniform(*px_range, count)
+    out = img.copy()
+    out[moved] += distance[:, None] * np.column_stack([np.cos(angle), np.sin(angle)])
+    mask = np.zeros(len(img), dtype=bool)
+    mask[moved] = True
+    return out, mask
+
+
+def _degrees(R: np.ndarray, truth: Pose) -> float:
+    return float(np.degrees(attitude_error(R, truth.R)))
+
+
+# --------------------------------------------------------------------------------------- exact recovery
+
+
+@pytest.mark.parametrize("estimator", [ransac, cv_ransac])
+def test_registered_with_the_common_signature(estimator):
+    spec = ESTIMATOR_SPECS[estimator.__name__]
+    assert spec.function is estimator and spec.min_points == 4 and spec.planar_only
+    truth = _pose()
+    estimate = estimator(GRID, _images(GRID, truth), CAMERA)
+    assert why_not_an_estimate(estimate, n_points=len(GRID)) == ""
+    assert estimate.inliers.dtype == np.bool_ and estimate.inliers.all()
+
+
+@pytest.mark.parametrize("outliers", [0, 10, 20])
+@pytest.mark.parametrize("camera", [CAMERA, DISTORTED], ids=["pinhole", "distorted"])
+def test_noise_free_recovery_is_exact_with_and_without_outliers(outliers, camera):
+    rng = np.random.default_rng(7 + outliers)
+    truth = _pose(55.0, 1500.0, 20.0)
+    img, moved = _with_outliers(_images(GRID, truth, camera), outliers, (5.0, 50.0), rng)
+    estimate = ransac(GRID, img, camera, seed=3)
+    assert estimate, estimate.reason
+    assert attitude_error(estimate.pose.R, truth.R) < 1e-9  # rad
+    assert np.linalg.norm(estimate.pose.t - truth.t) < 1e-9 * np.linalg.norm(truth.t)
+    np.testing.assert_array_equal(estimate.inliers, ~moved)
+    assert estimate.rms < 1e-9
+
+
+def test_four_noise_free_points_give_the_truth():
+    truth = _pose()
+    estimate = ransac(SQUARE, _images(SQUARE, truth), CAMERA)
+    assert estimate and attitude_error(estimate.pose.R, truth.R) < 1e-9 and estimate.inliers.all()
+
+
+def test_the_same_seed_gives_the_same_estimate():
+    rng = np.random.default_rng(11)
+    img, _ = _with_outliers(_images(GRID, _pose()) + rng.normal(0.0, 0.3, (48, 2)), 15, (5.0, 50.0), rng)
+    first, second = ransac(GRID, img, CAMERA, seed=5), ransac(GRID, img, CAMERA, seed=5)
+    np.testing.assert_array_equal(first.pose.R, second.pose.R)
+    np.testing.assert_array_equal(first.inliers, second.inliers)
+    assert first.iterations == second.iterations
+
+
+@pytest.mark.parametrize(
+    ("option", "value"),
+    [
+        ("threshold_px", 0.0),
+        ("threshold_px", float("nan")),
+        ("confidence", 1.0),
+        ("confidence", 0.0),
+        ("max_iterations", 0),
+        ("max_iterations", 2.5),
+        ("seed", -1),
+    ],
+)
+@pytest.mark.parametrize("estimator", [ransac, cv_ransac])
+def test_bad_tuning_is_refused_naming_the_parameter(estimator, option, value):
+    with pytest.raises(ValueError, match=option):
+        estimator(GRID, _images(GRID, _pose()), CAMERA, **{option: value})
+
+
+def test_too_few_points_are_refused():
+    with pytest.raises(ValueError, match="at least 4 points"):
+        ransac(SQUARE[:3], _images(SQUARE[:3], _pose()), CAMERA)
+
+
+def test_cv_ransac_refuses_an_unknown_method():
+    with pytest.raises(ValueError, match="method"):
+        cv_ransac(GRID, _images(GRID, _pose()), CAMERA, method="USAC_NOTHING")
+
+
+def test_more_outliers_than_inliers_fail_or_are_right():
+    """A third inliers: recovered (a threshold MSAC needs no majority)."""
+    rng = np.random.default_rng(4)
+    truth = _pose()
+    img, moved = _with_outliers(_images(GRID, truth), 32, (5.0, 200.0), rng)
+    estimate = ransac(GRID, img, CAMERA, seed=0)
+    assert estimate and attitude_error(estimate.pose.R, truth.R) < 1e-9
+    np.testing.assert_array_equal(estimate.inliers, ~moved)
+
+
+# --------------------------------------------------------------------------------------- the issue's 48-point case
+
+#: Trials of the 48-point case (the issue measured 1000; 150 keep the test short).
+TRIALS_48 = 150
+SIGMA_PX = 0.2
+
+
+def test_48_points_with_10_outliers_keep_the_inliers_at_the_bound():
+    """10 of 48 corners moved 5–50 px, σ = 0.2 px: recall ≥ 0.999, precision 1, mean δθ at the inliers' bound.
+
+    An estimator that finds the 38 true inliers cannot beat their Cramér–Rao bound, and the
+    perspective method on them attains it (efficient at σ = 0.2 px): the mean δθ over the trials is
+    compared with the mean of each trial's inlier bound, within 1.15× (the mean of 150 δθ has a
+    relative standard error of ~3.5 %: 1.15 is a 4σ margin over an efficient 1.0). OpenCV's USAC
+    estimate on the same trials must find the same inliers, and ours must be no less accurate.
+    """
+    rng = np.random.default_rng(2026)
+    truth = _pose()
+    clean = _images(GRID, truth)
+    ours, theirs, bounds = [], [], []
+    true_positive = kept = truth_inliers = 0
+    agree = 0
+    for trial in range(TRIALS_48):
+        img, moved = _with_outliers(clean + rng.normal(0.0, SIGMA_PX, clean.shape), 10, (5.0, 50.0), rng)
+        estimate = ransac(GRID, img, CAMERA, seed=trial)
+        assert estimate, estimate.reason
+        reference = cv_ransac(GRID, img, CAMERA, seed=trial)
+        assert reference, reference.reason
+        true_positive += int(np.sum(estimate.inliers & ~moved))
+        kept += int(estimate.inliers.sum())
+        truth_inliers += int(np.sum(~moved))
+        agree += bool(np.array_equal(estimate.inliers, reference.inliers))
+        ours.append(_degrees(estimate.pose.R, truth))
+        theirs.append(_degrees(reference.pose.R, truth))
+        bounds.append(cramer_rao_bound(GRID[~moved], truth, CAMERA, SIGMA_PX, samples=20_000).mean_attitude_error_deg)
+    assert true_positive / truth_inliers >= 0.999  # recall
+    assert true_positive == kept  # precision 1.0
+    assert agree >= 0.99 * TRIALS_48  # OpenCV's USAC keeps the same inliers
+    assert np.mean(ours) <= 1.15 * np.mean(bounds)
+    assert np.mean(ours) <= 1.02 * np.mean(theirs)
+
+
+# --------------------------------------------------------------------------------------- four points
+
+
+#: The 4-point trials: tilts (60° is horn1999's), σ (px), trials per pair.
+TILTS_DEG = (30.0, 45.0, 60.0)
+SIGMAS_PX = (0.2, 0.5, 1.0)
+TRIALS_4 = 150
+THRESHOLD_4_PX = 1.0
+#: A pose farther than this many standard deviations of the worst triple's bound is far off.
+FAR_SIGMAS = 6.0
+
+
+def _far_limit_deg(truth: Pose, sigma_px: float) -> float:
+    """FAR_SIGMAS × the largest rotation standard deviation (°) of the Cramér–Rao bound of any three corners.
+
+    The estimate rests on at least three of the four points (the threshold may drop one), so its
+    error is bounded by the worst triple's: with ω ~ N(0, C), P(‖ω‖ > 6 σ_max) ≤ P(χ²₃ > 36) < 1e-7.
+    The failures the issue names are ~120° off, 30–300× this limit.
+    """
+    worst = 0.0
+    for left_out in range(4):
+        triple = np.delete(SQUARE, left_out, axis=0)
+        covariance = cramer_rao_bound(triple, truth, CAMERA, sigma_px, samples=1_000).covariance[:3, :3]
+        worst = max(worst, float(np.sqrt(np.linalg.eigvalsh(covariance)[-1])))
+    return FAR_SIGMAS * float(np.degrees(worst))
+
+
+def _four_point_trials():
+    """(tilt, σ, truth, limit °, image points (TRIALS_4, 4, 2)) for every tilt × σ, seeded."""
+    rng = np.random.default_rng(1999)
+    for tilt in TILTS_DEG:
+        truth = _pose(tilt)
+        clean = _images(SQUARE, truth)
+        for sigma in SIGMAS_PX:
+            yield tilt, sigma, truth, _far_limit_deg(truth, sigma), clean + rng.normal(0.0, sigma, (TRIALS_4, 4, 2))
+
+
+def test_four_points_are_never_far_off():
+    """Every triple and its every solution, refined on its consistent points: no pose far off (1 px threshold)."""
+    for tilt, sigma, truth, limit, images in _four_point_trials():
+        errors = []
+        for trial, img in enumerate(images):
+            estimate = ransac(SQUARE, img, CAMERA, threshold_px=THRESHOLD_4_PX, seed=trial)
+            assert estimate, (tilt, sigma, estimate.reason)
+            errors.append(_degrees(estimate.pose.R, truth))
+        assert max(errors) < limit, (tilt, sigma, max(errors), limit)
+
+
+def test_poselib_on_the_same_four_point_trials(record_property):
+    """PoseLib's ``estimate_absolute_pose`` (1 px threshold) on the same trials: its far-off poses per σ,
+    recorded (and printed) beside ours, which must be none. The issue measured 1.4–2.6 % at σ 0.2 px."""
+    poselib = pytest.importorskip("poselib")
+    camera = {"model": "PINHOLE", "width": 1280, "height": 1024, "params": [CAMERA.fx, CAMERA.fy, CAMERA.cx, CAMERA.cy]}
+    square3 = np.column_stack([SQUARE, np.zeros(4)])
+    far_theirs = dict.fromkeys(SIGMAS_PX, 0)
+    far_ours = 0
+    for _tilt, sigma, truth, limit, images in _four_point_trials():
+        for trial, img in enumerate(images):
+            pose, _ = poselib.estimate_absolute_pose(img, square3, camera, {"max_reproj_error": THRESHOLD_4_PX}, {})
+            far_theirs[sigma] += _degrees(np.asarray(pose.R), truth) >= limit
+            estimate = ransac(SQUARE, img, CAMERA, threshold_px=THRESHOLD_4_PX, seed=trial)
+            far_ours += _degrees(estimate.pose.R, truth) >= limit
+    per_sigma = len(TILTS_DEG) * TRIALS_4
+    rates = ", ".join(f"σ {s:g} px: {n} of {per_sigma} ({100 * n / per_sigma:.1f} %)" for s, n in far_theirs.items())
+    record_property("poselib_far_off", rates)
+    print(f"far off — poselib {rates}; ransac {far_ours} of {per_sigma * len(SIGMAS_PX)}")
+    assert far_ours == 0
