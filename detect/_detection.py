@@ -65,6 +65,11 @@ class Detection:
         Why the status is not ``ok`` ("" otherwise).
     found : ndarray of bool, shape (N,)
     detector : str
+    up_to_symmetry : bool
+        True when the corners' labels are known only up to the board's symmetry: on a symmetric target
+        (:attr:`~checkerpose.Target.symmetric`) they are one of ``target.labellings()`` applied to the
+        truth's — the built-ins return the board as nearly upright as it can be
+        (:func:`~checkerpose.detect._grid.canonical_order`). False (the default) on an asymmetric board.
     """
 
     corners: NDArray[np.float64]
@@ -72,6 +77,7 @@ class Detection:
     reason: str = ""
     found: NDArray[np.bool_] = field(default=None)  # type: ignore[assignment]
     detector: str = ""
+    up_to_symmetry: bool = False
 
     def __post_init__(self) -> None:
         if self.status not in STATUSES:
@@ -104,7 +110,8 @@ def why_not_a_detection(value: object, target: Target) -> str:
     -------
     str
         "" for a :class:`Detection` whose ``corners`` are real numbers of shape (N, 2), finite where
-        ``found``; ``found`` booleans of shape (N,); and, with status ``ok``, every corner found.
+        ``found``; ``found`` booleans of shape (N,); with status ``ok``, every corner found; and
+        ``up_to_symmetry`` a bool.
         Otherwise the first problem, in that order, starting with "returned".
     """
     n = target.pattern[0] * target.pattern[1]  # the inner corners, without building them
@@ -124,6 +131,8 @@ def why_not_a_detection(value: object, target: Target) -> str:
         return "returned NaN or inf for corners marked found"
     if value.status == "ok" and not found.all():
         return f"returned status ok with {int(n - found.sum())} corners not found"
+    if not isinstance(value.up_to_symmetry, (bool, np.bool_)):
+        return f"returned up_to_symmetry {value.up_to_symmetry!r}, expected True or False"
     return ""
 
 
