@@ -13,7 +13,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from checkerpose import Camera, Pose, Target
-from checkerpose.detect import DETECTORS, oriented_detection
+from checkerpose.detect import DETECTORS, Detection, oriented_detection, why_not_a_detection
 from checkerpose.detect._detection import as_grey_float
 from checkerpose.eval.metrics import attitude_error_deg
 from checkerpose.eval.symmetry import (
@@ -265,3 +265,13 @@ def test_a_pose_from_a_half_turned_detection_is_right_up_to_symmetry(images):
     assert k == detection_k == 1
     assert error < 0.5
     assert attitude_error_deg(R_true, estimated.R) > 170.0
+
+
+def test_a_plugins_detection_says_up_to_symmetry_as_a_bool():
+    target = TARGETS["9x7"]
+    corners = project(target.corners(), view_pose(0.2), CAMERA)
+    assert Detection(corners, "ok").up_to_symmetry is False  # a plugin's Detection as before: the default
+    assert why_not_a_detection(Detection(corners, "ok", up_to_symmetry=True), target) == ""
+    assert why_not_a_detection(Detection(corners, "ok", up_to_symmetry="yes"), target) == (
+        "returned up_to_symmetry 'yes', expected True or False"
+    )
