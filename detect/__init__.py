@@ -13,7 +13,15 @@ user's ``module:function``.
                same X-junction fit
 ``skimage``    scikit-image Hessian saddles seed a grid grown by X-junction probes
                (:func:`~checkerpose.detect.harris.saddle_grid`), then the same fit
+``charuco``    a ChArUco board only: cv2.aruco.CharucoDetector (markers decoded, corners
+               by id, cornerSubPix), then the X-junction fit clear of the markers
+               (:mod:`~checkerpose.detect.charuco`); ``partial`` names the corners seen
 =============  ===============================================================
+
+Each detector takes the target kinds of its ``target_kinds`` attribute (a tuple of
+:data:`~checkerpose.target.TARGET_KINDS`; a function without one takes a checker):
+:func:`detectors_for` lists the registered names that take a kind. ``charuco`` refuses a
+checker target (ValueError, naming the kind).
 
 The board's orientation is resolved from its unique layout (one square count
 odd, one even) and verified on the image; a detection whose order cannot be
@@ -33,13 +41,19 @@ from collections.abc import Callable
 from checkerpose.detect._detection import Detection, why_not_a_detection
 from checkerpose.detect._grid import oriented_detection
 from checkerpose.detect._refine import refine_xcorners
+from checkerpose.detect.charuco import charuco
 from checkerpose.detect.classic import classic
 from checkerpose.detect.harris import saddle_grid
 from checkerpose.detect.peers import peer_detectors
 from checkerpose.detect.sb import sb
 from checkerpose.plugins import resolve
 
-DETECTORS: dict[str, Callable[..., Detection]] = {"classic": classic, "sb": sb, "skimage": saddle_grid}
+DETECTORS: dict[str, Callable[..., Detection]] = {
+    "classic": classic,
+    "sb": sb,
+    "skimage": saddle_grid,
+    "charuco": charuco,
+}
 # The peers' detectors (checkerpose[peers]), after the built-ins, where their libraries are installed.
 DETECTORS.update(peer_detectors())
 
@@ -49,14 +63,27 @@ def get_detector(name: str | Callable[..., Detection]) -> Callable[..., Detectio
     return resolve(name, DETECTORS, "detector")
 
 
+def target_kinds(detector: Callable[..., Detection]) -> tuple[str, ...]:
+    """The target kinds a detector takes: its ``target_kinds`` attribute, ``("checker",)`` without one."""
+    return tuple(getattr(detector, "target_kinds", ("checker",)))
+
+
+def detectors_for(kind: str) -> list[str]:
+    """The registered detectors (names, in :data:`DETECTORS` order) that take a target of ``kind``."""
+    return [name for name, detector in DETECTORS.items() if kind in target_kinds(detector)]
+
+
 __all__ = [
     "DETECTORS",
     "Detection",
+    "charuco",
     "classic",
+    "detectors_for",
     "get_detector",
     "oriented_detection",
     "refine_xcorners",
     "saddle_grid",
     "sb",
+    "target_kinds",
     "why_not_a_detection",
 ]

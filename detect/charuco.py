@@ -1,0 +1,234 @@
+"""``charuco``: cv2.aruco.CharucoDetector, then the X-junction model fit inside each corner's marker-free zone.
+
+A ChArUco board names its corners: every inner corner is labelled by the ArUco markers around it, so
+the board may be partly outside the image or hidden and the corners seen still carry their ids.
+OpenCV's detector finds and decodes the markers on the 8-bit image, interpolates the chessboard
+corners between them and refines them by cornerSubPix (its ids are the indices of
+``Target.corners()``: :mod:`checkerpose.render.texture` draws OpenCV's layout). Its cornerSubPix
+stops at :data:`SUBPIX_ACCURACY_PX` here (OpenCV's default stops at 0.1 px).
+
+Then each corner is placed by the blurred X-junction fit (:func:`~checkerpose.detect._xcorner.fit_xcorners`,
+the model of ``classic``'s refinement) on the full bit depth, in a disc about the corner that stays clear
+of the markers: around an inner corner only the two squares' edges cross until the nearest marker of its
+two white squares, ``(square_mm − marker_mm) / 2`` from each of their sides. The disc's radius is the
+image distance to the nearest such marker (the projected marker squares of a homography of the found
+corners) less ``1.5 σ + 1 px`` of blur and pixel footprint, at most :data:`MAX_WINDOW_PX`. Where that
+leaves less than :data:`~checkerpose.detect._refine.MIN_RADIUS_PX`, where the fit does not converge, or
+OpenCV's corner is kept as it is (:func:`charuco_refinement` says which were fitted); where the fit
+moves the corner more than :data:`~checkerpose.detect._verify.AGREEMENT_PX` from OpenCV's, the two
+disagree and which one is wrong cannot be told: the corner is not found.
+
+A detection of fewer than :data:`MIN_CORNERS` corners is not found: fewer do not fix a planar pose.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from checkerpose import Target
+from checkerpose.detect._detection import Detection, as_grey8, as_grey_float, detector_docstring
+from checkerpose.detect._refine import BLUR_MARGIN, MIN_RADIUS_PX, PIXEL_MARGIN_PX, REFINE_ITERATIONS
+from checkerpose.detect._verify import AGREEMENT_PX, grid_frame, grid_indices
+from checkerpose.detect._xcorner import fit_xcorners
+
+__all__ = ["MIN_CORNERS", "CharucoRefinement", "charuco", "charuco_board", "charuco_refinement"]
+
+NAME = "charuco"
+#: The fewest corners a detection reports: a planar pose needs four.
+MIN_CORNERS = 4
+#: cornerSubPix (inside OpenCV's detector) stops once a step moves a corner by less than this, px.
+SUBPIX_ACCURACY_PX = 1e-3
+#: … or after this many iterations.
+SUBPIX_ITERATIONS = 100
+#: The largest X-junction window radius, px.
+MAX_WINDOW_PX = 16.0
+#: The first fit's window as a fraction of the final one's clear radius.
+FIRST_WINDOW_FRACTION = 0.5
+
+
+@lru_cache(maxsize=16)
+def charuco_board(target: Target) -> cv2.aruco.CharucoBoard:
+    """OpenCV's board of a charuco ``target``: its squares, square and marker sides (mm) and dictionary.
+
+    Raises
+    ------
+    ValueError
+        If ``target`` is not a charuco target.
+    """
+    _check_charuco(target)
+    dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, target.dictionary))
+    return cv2.aruco.CharucoBoard((target.squares_x, target.squares_y), target.square_mm, target.marker_mm, dictionary)
+
+
+def _check_charuco(target: Target) -> None:
+    if getattr(target, "kind", None) != "charuco":
+        raise ValueError(
+            f"expected a charuco target (kind 'charuco', with marker_mm and dictionary) for the charuco detector, "
+            f"found kind {getattr(target, 'kind', None)!r}"
+        )
+
+
+def _detector(target: Target) -> cv2.aruco.CharucoDetector:
+    detector_parameters = cv2.aruco.DetectorParameters()
+    detector_parameters.cornerRefinementMinAccuracy = SUBPIX_ACCURACY_PX
+    detector_parameters.cornerRefinementMaxIterations = SUBPIX_ITERATIONS
+    return cv2.aruco.CharucoDetector(charuco_board(target), cv2.aruco.CharucoParameters(), detector_parameters)
+
+
+def opencv_corners(grey: NDArray[np.uint8], target: Target) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """OpenCV's detection: corners (N, 2) px in ``Target.corners()`` order, NaN where not found, and ``found`` (N,)."""
+    n = target.pattern[0] * target.pattern[1]
+    corners, found = np.full((n, 2), np.nan), np.zeros(n, bool)
+    charuco_corners, charuco_ids, _, _ = _detector(target).detectBoard(grey)
+    if charuco_ids is None or len(charuco_ids) == 0:
+        return corners, found
+    ids = np.asarray(charuco_ids).ravel()
+    points = np.asarray(charuco_corners, dtype=np.float64).reshape(-1, 2)
+    valid = (ids >= 0) & (ids < n) & np.all(np.isfinite(points), axis=1)
+    unique, counts = np.unique(ids[valid], return_counts=True)
+    once = np.isin(ids, unique[counts == 1]) & valid  # an id given twice names neither corner
+    corners[ids[once]], found[ids[once]] = points[once], True
+    return corners, found
+
+
+def _segment_distances(points: NDArray, a: NDArray, b: NDArray) -> NDArray[np.float64]:
+    """Distance (M,) from each point (M, 2) to its segment from a (M, 2) to b (M, 2)."""
+    ab, ap = b - a, points - a
+    t = np.clip(np.sum(ap * ab, axis=1) / np.maximum(np.sum(ab * ab, axis=1), 1e-300), 0.0, 1.0)
+    return np.linalg.norm(ap - t[:, None] * ab, axis=1)
+
+
+def marker_clearance(H: NDArray, indices: NDArray, points: NDArray, target: Target) -> NDArray[np.float64]:
+    """Image distance from each corner to the nearest marker of the two white squares around it.
+
+    Parameters
+    ----------
+    H : (3, 3) homography, corner grid indices (i, j) → px
+    indices : (M, 2) grid indices of the corners (``Target.corners()`` row-major: i along x)
+    points : (M, 2) the corners, px
+    target : Target (charuco)
+
+    Returns
+    -------
+    (M,) px: the distance to the nearest side of the projected marker squares (0 inside one).
+    """
+    offset = (target.square_mm - target.marker_mm) / 2 / target.square_mm
+    nearest = np.full(len(points), np.inf)
+    for d_col, d_row in ((0, 0), (1, 0), (0, 1), (1, 1)):
+        # square (col, row) of the board, in square units; corner (i, j) is the grid point (i + 1, j + 1)
+        col, row = indices[:, 0] + d_col, indices[:, 1] + d_row
+        white = (col + row) % 2 == 1
+        # that square spans [col − 1, col] × [row − 1, row] in corner-grid units; its marker lies inside by offset
+        x0, x1, y0, y1 = col - 1 + offset, col - offset, row - 1 + offset, row - offset
+        quad = np.stack([np.column_stack(xy) for xy in ((x0, y0), (x1, y0), (x1, y1), (x0, y1))], axis=1)  # (M, 4, 2)
+        image_quad = cv2.perspectiveTransform(quad.reshape(1, -1, 2).astype(np.float64), H)[0].reshape(-1, 4, 2)
+        distance = np.min(
+            [_segment_distances(points, image_quad[:, e], image_quad[:, (e + 1) % 4]) for e in range(4)], axis=0
+        )
+        nearest = np.where(white, np.minimum(nearest, distance), nearest)
+    return nearest
+
+
+@dataclass(frozen=True)
+class CharucoRefinement:
+    """OpenCV's corners and the X-junction fit's, in ``Target.corners()`` order (N corners).
+
+    Attributes
+    ----------
+    opencv : (N, 2) OpenCV's corners (cornerSubPix), px, NaN where not found
+    corners : (N, 2) the reported corners: the fit's where ``fitted``, else OpenCV's
+    fitted : (N,) bool, the corners the fit placed
+    disagreed : (N,) bool, the corners whose converged fit lies more than
+        :data:`~checkerpose.detect._verify.AGREEMENT_PX` from OpenCV's: which one is wrong cannot be
+        told, so :func:`charuco` reports them as not found (``corners`` holds OpenCV's there)
+    radius : (N,) the fit's window radius, px (NaN where not tried)
+    """
+
+    opencv: NDArray[np.float64]
+    corners: NDArray[np.float64]
+    fitted: NDArray[np.bool_]
+    disagreed: NDArray[np.bool_]
+    radius: NDArray[np.float64]
+
+
+def charuco_refinement(image: object, target: Target, refine: bool = True) -> CharucoRefinement:
+    """OpenCV's detection of a charuco ``target`` and, with ``refine``, the X-junction fit in the markers' clearance.
+
+    Parameters
+    ----------
+    image : as :func:`charuco`
+    target : Target (charuco)
+    refine : bool
+        False: OpenCV's corners only (a reference for measuring the fit).
+    """
+    _check_charuco(target)
+    opencv, found = opencv_corners(as_grey8(image), target)
+    n = len(found)
+    corners, fitted, disagreed, radius = opencv.copy(), np.zeros(n, bool), np.zeros(n, bool), np.full(n, np.nan)
+    indices = grid_indices(target.pattern)
+    if not refine or found.sum() < MIN_CORNERS:
+        return CharucoRefinement(opencv, corners, fitted, disagreed, radius)
+    H = cv2.findHomography(indices[found], opencv[found], cv2.LMEDS)[0]
+    if H is None:
+        return CharucoRefinement(opencv, corners, fitted, disagreed, radius)
+    grey = as_grey_float(image)
+    rows = np.flatnonzero(found)
+    start = opencv[rows]
+    directions, _ = grid_frame(H, indices[rows])
+    clearance = marker_clearance(H, indices[rows], start, target)
+    first = fit_xcorners(grey, start, directions, FIRST_WINDOW_FRACTION * clearance, REFINE_ITERATIONS)
+    moved_on = np.where(np.all(np.isfinite(first.corners), axis=1)[:, None], first.corners, start)
+    blur = np.where(np.isfinite(first.sigma), first.sigma, 0.0)
+    window = np.minimum(
+        marker_clearance(H, indices[rows], moved_on, target) - (BLUR_MARGIN * blur + PIXEL_MARGIN_PX), MAX_WINDOW_PX
+    )
+    final = fit_xcorners(grey, moved_on, directions, window, REFINE_ITERATIONS, MAX_WINDOW_PX, start=first.parameters)
+    height, width = grey.shape
+    with np.errstate(invalid="ignore"):
+        inside = np.all(final.corners >= -0.5, axis=1) & np.all(final.corners <= [width - 0.5, height - 0.5], axis=1)
+        trusted = (window >= MIN_RADIUS_PX) & final.converged & inside
+        agrees = np.linalg.norm(final.corners - start, axis=1) <= AGREEMENT_PX
+    good = trusted & agrees
+    corners[rows[good]] = final.corners[good]
+    fitted[rows[good]] = True
+    disagreed[rows[trusted & ~agrees]] = True
+    radius[rows] = window
+    return CharucoRefinement(opencv, corners, fitted, disagreed, radius)
+
+
+@detector_docstring
+def charuco(image: object, target: Target) -> Detection:
+    """Detect a ChArUco board's corners by their markers with cv2.aruco.CharucoDetector (cornerSubPix on 8 bits),
+    then place each by the blurred X-junction fit clear of the markers (on the full bit depth). A corner
+    whose markers are outside the image, hidden or not decoded is not found: ``partial`` names the corners seen.
+    A target that is not a charuco board is refused (ValueError)."""
+    refinement = charuco_refinement(image, target)
+    corners = refinement.corners
+    found = np.all(np.isfinite(corners), axis=1) & ~refinement.disagreed
+    n, seen = len(found), int(found.sum())
+    disagreed = int(refinement.disagreed.sum())
+    refused = (
+        f"; {disagreed} refused: the X-junction fit and OpenCV's corner more than {AGREEMENT_PX:g} px apart"
+        if disagreed
+        else ""
+    )
+    if seen < MIN_CORNERS:
+        return Detection.not_found(
+            n,
+            f"cv2.aruco.CharucoDetector found {seen} of {n} corners, fewer than the {MIN_CORNERS} a pose needs"
+            + refused,
+            NAME,
+        )
+    if seen == n:
+        return Detection(corners, "ok", "", found, NAME)
+    reason = f"{seen} of {n} corners found (the others' markers outside the image, hidden or not decoded){refused}"
+    return Detection(np.where(found[:, None], corners, np.nan), "partial", reason, found, NAME)
+
+
+#: The target kinds ``charuco`` takes (:func:`checkerpose.detect.target_kinds`).
+charuco.target_kinds = ("charuco",)  # type: ignore[attr-defined]

@@ -1,0 +1,232 @@
+"""The ChArUco target: its texture against OpenCV's own board image, and the ``charuco`` detector on renders.
+
+The texture's reference is ``cv2.aruco.CharucoBoard.generateImage`` drawn at the same texel size (one
+pixel a texel), and the corner ids' reference is OpenCV's ``getChessboardCorners``. The detector's
+reference is the exact projection of the target's corners (``checkerpose.projection.project``, the
+truth the renderer writes), and for a board partly out of frame the exact image of each corner's two
+markers.
+
+Tolerances. The renders are 320 × 240 px at 16 samples per pixel with the "low" sensor noise (full well
+20 000 e⁻, 5 e⁻ read noise: σ ≈ 0.7 % of white). Through the X-junction fit that noise moves a corner by
+about σ / (contrast · √(pixels on the edges)) ≈ 0.007 / (0.8 · √25) ≈ 0.002 px; the 16-sample render's
+own error in corner position is about 0.01 px × √(121 / 16) ≈ 0.03 px (RenderSettings: 0.01 px RMS at
+121 spp), and OpenCV's cornerSubPix, kept where the fit cannot run, is within about 0.2 px. Hence every
+found corner within 0.25 px of its truth and their RMS within 0.1 px. A corner labelled with a
+neighbour's id would be a corner spacing (≥ 20 px here) away: 0.5 px separates the two by far.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import cv2
+import numpy as np
+import pytest
+from _detect_helpers import found_corner_errors
+
+from checkerpose import Camera, Pose, Target
+from checkerpose.detect import DETECTORS, detectors_for, get_detector
+from checkerpose.detect.charuco import MIN_CORNERS, charuco, charuco_refinement
+from checkerpose.projection import project
+from checkerpose.render import CheckerScene, RenderSettings
+from checkerpose.render.sensor import SensorModel
+from checkerpose.render.texture import target_texture, texels_per_square, texture_shape
+
+CAMERA = Camera(400.0, 400.0, 159.5, 119.5, 320, 240)
+#: 7 × 5 squares (both odd: a symmetric checker, but the markers tell a ChArUco board's turns apart), markers
+#: of 0.6 of a square: 6 mm of white between a marker and its square's side.
+TARGET = Target(7, 5, 30.0, 7.5, kind="charuco", marker_mm=18.0, dictionary="DICT_4X4_50")
+SENSOR = SensorModel.from_names("low")
+#: Every found corner within this of its truth, px; their RMS within RMS_TOLERANCE_PX (module docstring).
+MAX_ERROR_PX = 0.25
+RMS_TOLERANCE_PX = 0.1
+#: A corner labelled with another's id would be a corner spacing away (≥ 20 px here).
+ID_TOLERANCE_PX = 0.5
+
+BOARDS = [
+    # squares_x, squares_y, square_mm, marker_mm, margin_mm, dictionary, the smallest k (derived by hand)
+    (5, 4, 30.0, 22.5, 7.5, "DICT_4X4_50", 8),  # margin 1/4, offset 1/8, cell 22.5/6 = 1/8 of a square
+    (7, 7, 20.0, 14.0, 0.0, "DICT_5X5_100", 20),  # offset 3/20, cell 2/20
+    (6, 8, 40.0, 28.0, 10.0, "DICT_6X6_250", 80),  # margin 1/4, offset 3/20, cell 3.5/40 = 7/80
+    (9, 6, 28.0, 20.0, 4.0, "DICT_ARUCO_ORIGINAL", 49),  # margin 1/7, offset 1/7, cell 20/7/28 = 5/49
+    (4, 4, 22.0, 18.0, 0.0, "DICT_7X7_50", 11),  # offset 2/22, cell 2/22
+]
+
+
+def _opencv_board(target: Target) -> cv2.aruco.CharucoBoard:
+    dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, target.dictionary))
+    return cv2.aruco.CharucoBoard((target.squares_x, target.squares_y), target.square_mm, target.marker_mm, dictionary)
+
+
+@pytest.mark.parametrize(("sx", "sy", "square", "marker", "margin", "dictionary", "k"), BOARDS)
+def test_the_texture_is_opencvs_board_image_texel_for_texel(sx, sy, square, marker, margin, dictionary, k):
+    target = Target(sx, sy, square, margin, kind="charuco", marker_mm=marker, dictionary=dictionary)
+    assert texels_per_square(target) == k
+    texture, texel_mm = target_texture(target)
+    assert texel_mm == pytest.approx(square / k)
+    margin_px = round(margin / square * k)
+    rows, cols = sy * k + 2 * margin_px, sx * k + 2 * margin_px
+    assert texture.shape == texture_shape(target) == (rows, cols)
+    reference = _opencv_board(target).generateImage((cols, rows), marginSize=margin_px, borderBits=1)
+    assert np.array_equal(texture, reference / 255.0), int(np.sum(texture != reference / 255.0))
+    # a multiple of k draws the same board, each texel a block
+    double, _ = target_texture(target, 2 * k)
+    assert np.array_equal(double, np.kron(texture, np.ones((2, 2), np.float32)))
+
+
+@pytest.mark.parametrize(("sx", "sy", "square", "marker", "margin", "dictionary", "k"), BOARDS)
+def test_opencvs_corner_ids_are_the_indices_of_target_corners(sx, sy, square, marker, margin, dictionary, k):
+    target = Target(sx, sy, square, margin, kind="charuco", marker_mm=marker, dictionary=dictionary)
+    board = _opencv_board(target)
+    assert not board.getLegacyPattern()
+    # OpenCV's board frame: origin at the top-left of the squares, x right, y down (Target's axes)
+    opencv = np.asarray(board.getChessboardCorners(), np.float64) - [sx * square / 2, sy * square / 2, 0.0]
+    assert np.allclose(opencv, target.corners(), atol=1e-4)
+
+
+def test_a_board_whose_lengths_are_no_whole_texels_is_refused_naming_them():
+    odd = Target(5, 4, 30.0, 0.0, kind="charuco", marker_mm=21.1, dictionary="DICT_4X4_50")
+    with pytest.raises(ValueError, match=r"marker's offset .* a marker cell .*marker_mm = 3/4 · square_mm"):
+        texels_per_square(odd)
+    board = Target(5, 4, 30.0, 7.5, kind="charuco", marker_mm=22.5, dictionary="DICT_4X4_50")  # k = 8
+    with pytest.raises(ValueError, match="whole number of texels, found k = 12"):
+        target_texture(board, 12)
+    with pytest.raises(ValueError, match="whole number of texels, found k = 12"):
+        texture_shape(board, 12)
+
+
+def test_a_checker_texture_has_no_markers():
+    checker = Target(5, 4, 30.0, 7.5)
+    texture, _ = target_texture(checker)
+    assert texels_per_square(checker) == 4 and set(np.unique(texture[1:-1, 1:-1])) == {0.0, 1.0}
+    square = texture[1:5, 5:9]  # the second square of the first row: white, and nothing in it
+    assert np.all(square == 1.0)
+
+
+# ----------------------------------------------------------------------------------------------- detection
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return CheckerScene(CAMERA, TARGET, RenderSettings(spp=16))
+
+
+def _image(scene, pose: Pose, seed: int) -> np.ndarray:
+    return SENSOR.apply(scene.render(pose, seed=seed), seed)
+
+
+FULL_VIEW = Pose.from_rvec([0.25, -0.2, 2.6], [5.0, -4.0, 450.0])  # turned past a half turn, tilted
+#: 160 mm to the right at 420 mm: the board's right part (x > ~8 mm in its frame) is outside the image.
+PART_VIEW = Pose.from_rvec([0.1, -0.15, 0.2], [160.0, 10.0, 420.0])
+
+
+def test_a_board_in_full_view_is_found_with_every_id_at_its_truth(scene):
+    image = _image(scene, FULL_VIEW, 1)
+    truth = project(TARGET.corners(), FULL_VIEW, CAMERA)
+    detection = charuco(image, TARGET)
+    assert detection.status == "ok", detection.reason
+    assert detection.detector == "charuco" and detection.found.all()
+    errors = found_corner_errors(detection, truth)
+    assert np.max(errors) < MAX_ERROR_PX, np.max(errors)
+    assert np.sqrt(np.mean(errors**2)) < RMS_TOLERANCE_PX
+    # the X-junction fit placed the corners, and closer than OpenCV's cornerSubPix
+    refinement = charuco_refinement(image, TARGET)
+    opencv = np.linalg.norm(refinement.opencv - truth, axis=1)
+    assert refinement.fitted.sum() >= 0.9 * len(truth)
+    assert np.sqrt(np.mean(errors**2)) < np.sqrt(np.mean(opencv**2))
+
+
+def _in_image(points: np.ndarray, inset_px: float) -> np.ndarray:
+    """Whether each point (…, 2) lies at least ``inset_px`` inside the image (pixel centres at integers)."""
+    low = -0.5 + inset_px
+    return np.all((points >= low) & (points <= np.array([CAMERA.width, CAMERA.height]) - 0.5 - inset_px), axis=-1)
+
+
+def _markers_in_image(pose: Pose, inset_px: float) -> np.ndarray:
+    """(N,) whether both markers beside each inner corner lie wholly ``inset_px`` inside the image (exact)."""
+    cols, rows = TARGET.pattern
+    offset = (TARGET.square_mm - TARGET.marker_mm) / 2
+    left, top = -TARGET.squares_x * TARGET.square_mm / 2, -TARGET.squares_y * TARGET.square_mm / 2
+    inside = np.ones(cols * rows, bool)
+    for index in range(cols * rows):
+        c, r = index % cols, index // cols
+        for col, row in ((c, r), (c + 1, r), (c, r + 1), (c + 1, r + 1)):  # the squares about corner (c, r)
+            if (col + row) % 2 == 0:  # dark: no marker
+                continue
+            x0, y0 = left + col * TARGET.square_mm + offset, top + row * TARGET.square_mm + offset
+            x1, y1 = x0 + TARGET.marker_mm, y0 + TARGET.marker_mm
+            quad = np.array([[x0, y0, 0.0], [x1, y0, 0.0], [x1, y1, 0.0], [x0, y1, 0.0]])
+            inside[index] &= bool(np.all(_in_image(project(quad, pose, CAMERA), inset_px)))
+    return inside
+
+
+def test_a_board_partly_out_of_frame_names_the_corners_it_sees(scene):
+    image = _image(scene, PART_VIEW, 2)
+    truth = project(TARGET.corners(), PART_VIEW, CAMERA)
+    in_frame = _in_image(truth, 0.0)
+    assert 0 < in_frame.sum() < len(truth) - 4  # the pose really puts part of the board outside
+    detection = charuco(image, TARGET)
+    assert detection.status == "partial", detection.reason
+    assert f"{detection.found.sum()} of {len(truth)} corners found" in detection.reason
+    errors = found_corner_errors(detection, truth)
+    assert np.max(errors) < MAX_ERROR_PX and np.sqrt(np.mean(errors**2)) < RMS_TOLERANCE_PX
+    # what was found is in the frame, and every corner whose two markers are wholly in view is found
+    assert not np.any(detection.found & ~in_frame)
+    expected = _markers_in_image(PART_VIEW, 2.0)
+    assert expected.sum() >= MIN_CORNERS
+    assert np.all(detection.found[expected]), np.flatnonzero(expected & ~detection.found)
+
+
+def test_ids_stay_right_under_any_roll(scene):
+    """Every found corner at its own truth: a corner given a neighbour's id would be ≥ 20 px off."""
+    for roll, seed in ((0.0, 3), (np.pi / 2, 4), (-2.2, 5)):
+        pose = Pose.from_rvec([0.2, 0.15, roll], [0.0, 0.0, 470.0])
+        detection = charuco(_image(scene, pose, seed), TARGET)
+        assert detection.found.sum() >= 0.9 * len(detection.found), (roll, detection.reason)
+        errors = found_corner_errors(detection, project(TARGET.corners(), pose, CAMERA))
+        assert np.max(errors) < ID_TOLERANCE_PX, (roll, np.max(errors))
+
+
+def test_nothing_to_find_and_a_checker_target_are_reasons():
+    blank = np.full((120, 160), 128, dtype=np.uint8)
+    detection = charuco(blank, TARGET)
+    assert detection.status == "not_found" and "0 of 24 corners" in detection.reason
+    assert not detection.found.any() and np.all(np.isnan(detection.corners))
+    with pytest.raises(ValueError, match=r"expected a charuco target .* found kind 'checker'"):
+        charuco(blank, Target(7, 6, 30.0))
+    with pytest.raises(ValueError, match="expected a grey image"):
+        charuco(np.zeros(10), TARGET)
+
+
+def test_a_few_corners_are_not_a_detection(scene):
+    """A board of which fewer than four corners are seen is not found, with the count."""
+    pose = Pose.from_rvec([0.0, 0.0, 0.0], [225.0, 0.0, 420.0])  # only the board's left column of markers in view
+    detection = charuco(_image(scene, pose, 6), TARGET)
+    assert detection.status == "not_found"
+    assert f"fewer than the {MIN_CORNERS} a pose needs" in detection.reason
+
+
+def test_charuco_is_registered_for_charuco_targets_only():
+    assert get_detector("charuco") is DETECTORS["charuco"] is charuco
+    assert detectors_for("charuco") == ["charuco"]
+    assert "charuco" not in detectors_for("checker") and "classic" in detectors_for("checker")
+
+
+def test_an_item_partly_in_view_is_scored_on_the_corners_seen(scene, tmp_path):
+    """End to end through score_item: the 'all' row fails as incomplete, 'visible' scores the corners found."""
+    from checkerpose.eval.items import Item
+    from checkerpose.eval.run import call_plugin
+    from checkerpose.eval.scoring import score_item
+
+    image = _image(scene, PART_VIEW, 2)
+    path = tmp_path / "000000.png"
+    assert cv2.imwrite(str(path), image)
+    truth = project(TARGET.corners(), PART_VIEW, CAMERA)
+    item = Item("000000", str(path), CAMERA, TARGET, PART_VIEW, truth, source="000000.json")
+    rows = score_item(item, ["charuco"], ["perspective"], functools.partial(call_plugin, timeout_s=60.0)).rows
+    by_subset = {row["subset"]: row for row in rows}
+    assert not by_subset["all"]["ok"] and "incomplete" in by_subset["all"]["reason"]
+    visible = by_subset["visible"]
+    assert visible["ok"], visible["reason"]
+    assert 0 < visible["fraction_seen"] < 1
+    assert visible["rot_err_deg"] < 0.5 and visible["reproj_rms_px"] < RMS_TOLERANCE_PX
