@@ -4,6 +4,8 @@
 manifest the versions its renders depend on (checkerpose, Mitsuba, Dr.Jit), a truth file those and the
 Mitsuba variant (which only the renderer knows). Versions are those of the installed distributions,
 read with :mod:`importlib.metadata`, so recording them imports neither OpenCV, numba nor the renderer.
+The peers whose detectors and estimators ``checkerpose[peers]`` registers (:data:`PEER_DISTRIBUTIONS`)
+are recorded only where installed: a result made without them names none.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from collections.abc import Iterable
 
 from checkerpose import __version__
 
-__all__ = ["NOT_INSTALLED", "PROVENANCE_DISTRIBUTIONS", "provenance"]
+__all__ = ["NOT_INSTALLED", "PEER_DISTRIBUTIONS", "PROVENANCE_DISTRIBUTIONS", "provenance"]
 
 #: The distributions whose versions :func:`provenance` records, by key (the first one installed is taken).
 PROVENANCE_DISTRIBUTIONS: dict[str, tuple[str, ...]] = {
@@ -27,6 +29,13 @@ PROVENANCE_DISTRIBUTIONS: dict[str, tuple[str, ...]] = {
     "mitsuba": ("mitsuba",),
     "drjit": ("drjit",),
     "openexr": ("OpenEXR",),
+}
+#: The peers' distributions (``checkerpose[peers]``), by key: recorded after the others, each only if installed.
+PEER_DISTRIBUTIONS: dict[str, tuple[str, ...]] = {
+    "poselib": ("poselib",),
+    "pycolmap": ("pycolmap",),
+    "libcbdetect": ("libCBDetect",),
+    "chess_corners": ("chess_corners",),
 }
 #: The version recorded for a distribution that is not installed.
 NOT_INSTALLED = "not installed"
@@ -47,6 +56,11 @@ def _provenance() -> tuple[tuple[str, str], ...]:
         ("checkerpose", __version__),
         ("python", platform.python_version()),
         *((key, _installed_version(names)) for key, names in PROVENANCE_DISTRIBUTIONS.items()),
+        *(
+            (key, version)
+            for key, names in PEER_DISTRIBUTIONS.items()
+            if (version := _installed_version(names)) != NOT_INSTALLED
+        ),
         ("machine", f"{platform.machine()} {platform.system()}, {os.cpu_count()} cores"),
     )
 
@@ -64,7 +78,9 @@ def provenance(keys: Iterable[str] | None = None) -> dict[str, str]:
     dict of str to str
         ``checkerpose`` (its ``__version__``), ``python``, the versions of the installed distributions
         :data:`PROVENANCE_DISTRIBUTIONS` names (numpy, scipy, numba, opencv, mitsuba, drjit, openexr;
-        :data:`NOT_INSTALLED` for one that is not) and ``machine`` (architecture, system, cores).
+        :data:`NOT_INSTALLED` for one that is not), the versions of the peers :data:`PEER_DISTRIBUTIONS` names
+        that are installed (poselib, pycolmap, libcbdetect, chess_corners; absent otherwise) and ``machine``
+        (architecture, system, cores).
 
     Raises
     ------
