@@ -18,8 +18,9 @@ image points in pixels) and leaves only the checks of the result and the Estimat
 3. **Local optimisation** (LO-RANSAC, Chum, Matas & Kittler 2003; Lebeda et al. 2012): a hypothesis
    that beats the best so far (every hypothesis, when ``exhaustive``) is refined by the perspective
    method — Gauss–Newton/Levenberg–Marquardt on the image error, eq. (16), ``_kernels._refine`` — on
-   its inliers (r_i ≤ τ), the inliers re-selected at the refined pose, repeated while the score falls
-   and the inlier set changes (at most :data:`LO_ROUNDS` rounds). Fewer than four inliers are not
+   its inliers (r_i ≤ τ; the first round within :data:`LO_WIDEN` τ, or on every point when
+   ``exhaustive``), the inliers re-selected at the refined pose, repeated while the score falls and
+   the inlier set changes (at most :data:`LO_ROUNDS` rounds). Fewer than four inliers are not
    refined: three are fitted exactly by the hypothesis itself.
 4. **Choice**: the lower score wins; scores within rounding of each other (exact fits of different
    triples whose other points all lie outside τ score the same) are decided by the sum of squared
@@ -38,7 +39,7 @@ from numba import njit
 from checkerpose.estimate import _kernels, _p3p_kernels
 from checkerpose.estimate._church_kernels import planar_orientation
 
-__all__ = ["FINAL_ROUNDS", "LO_ROUNDS", "NO_HYPOTHESIS", "OK", "ransac_kernel"]
+__all__ = ["FINAL_ROUNDS", "LO_ROUNDS", "LO_WIDEN", "NO_HYPOTHESIS", "OK", "ransac_kernel"]
 
 OK = 0
 #: No hypothesis had three inliers (every triple degenerate, no P3P solution, or every pose behind the camera).
@@ -47,6 +48,9 @@ NO_HYPOTHESIS = 1
 #: A target triangle with |(b − a) × (c − a)| below this fraction of its longest side squared is near a line:
 #: drawn but not solved (an equilateral triangle has 0.87, three neighbours of a grid in an L 0.5).
 MIN_TRIANGLE_SHAPE = 1e-2
+#: The first local-optimisation round refines on the points within this many τ (Lebeda, Matas & Chum 2012,
+#: LO+: a wider threshold first, then τ); with every triple solved (few points), on every point.
+LO_WIDEN = 3.0
 #: Rounds of refinement and inlier re-selection in one local optimisation.
 LO_ROUNDS = 4
 #: Levenberg–Marquardt iterations per local-optimisation round (from a hypothesis near the minimum: 3–6 needed).
@@ -112,18 +116,24 @@ def _bounded_score(obj, img, fx, fy, cx, cy, R, t, th2, bound):
 
 
 @njit(cache=True)
-def _refine_on_inliers(obj, img, fx, fy, cx, cy, R, t, th2, r2, rounds, iterations):
+def _refine_on_inliers(obj, img, fx, fy, cx, cy, R, t, th2, r2, rounds, iterations, first_th2):
     """Steps 3 and 6 of the module docstring from (R, t), in place; r2 (N,) holds its residuals on entry.
 
-    Each round: the inliers (r² ≤ τ²), at least four of them, refined by ``_kernels._refine``; the new
-    pose kept when its MSAC score is not higher; stop when the inlier set no longer changes. On return
-    (R, t) is the best pose met and r2 its residuals. Returns (score, inlier count, untruncated cost).
+    Each round: the inliers (r² ≤ τ²; in the first round r² ≤ ``first_th2``, a wider set: a minimal fit's
+    error grows away from its three points, so a true inlier may lie just outside τ until the pose is
+    refined on more points), at least four of them, refined by ``_kernels._refine``; the new pose kept
+    when its MSAC score is not higher; stop when the inlier set no longer changes. On return (R, t) is
+    the best pose met and r2 its residuals. Returns (score, inlier count, untruncated cost).
     """
     n = obj.shape[0]
     score, count, full = _msac(r2, th2)
     mask = np.empty(n, dtype=np.bool_)
+    selected = 0
     for i in range(n):
-        mask[i] = r2[i] <= th2
+        mask[i] = r2[i] <= first_th2
+        selected += mask[i]
+    if selected >= 4:
+        count = selected  # the first round's set (the score stays the one at τ)
     R_try = np.empty((3, 3))
     t_try = np.empty(3)
     r2_try = np.empty(n)
@@ -240,6 +250,8 @@ def ransac_kernel(obj, img, fx, fy, cx, cy, threshold, confidence, max_iteration
     n = obj.shape[0]
     th2 = threshold * threshold
     tie = _SCORE_TIE * th2 * n
+    # the first local-optimisation round's set: every point when every triple is solved (few points), else 3τ
+    first_th2 = np.inf if exhaustive else (LO_WIDEN * threshold) ** 2
     rays = np.empty((n, 3))
     xn = np.empty((n, 2))
     for i in range(n):
@@ -300,7 +312,7 @@ def ransac_kernel(obj, img, fx, fy, cx, cy, threshold, confidence, max_iteration
             _kernels._copy_vector(t0, t)
             _residuals(obj, img, fx, fy, cx, cy, R, t, r2_try)
             score, inliers, full = _refine_on_inliers(
-                obj, img, fx, fy, cx, cy, R, t, th2, r2_try, LO_ROUNDS, LO_ITERATIONS
+                obj, img, fx, fy, cx, cy, R, t, th2, r2_try, LO_ROUNDS, LO_ITERATIONS, first_th2
             )
             if inliers < 3 or not np.isfinite(score):
                 continue
@@ -316,5 +328,5 @@ def ransac_kernel(obj, img, fx, fy, cx, cy, threshold, confidence, max_iteration
     if not have:
         return NO_HYPOTHESIS, max(draws, 0)
     _residuals(obj, img, fx, fy, cx, cy, R_out, t_out, r2)
-    _refine_on_inliers(obj, img, fx, fy, cx, cy, R_out, t_out, th2, r2, FINAL_ROUNDS, FINAL_ITERATIONS)
+    _refine_on_inliers(obj, img, fx, fy, cx, cy, R_out, t_out, th2, r2, FINAL_ROUNDS, FINAL_ITERATIONS, th2)
     return OK, draws

@@ -29,7 +29,8 @@ from checkerpose import Camera
 from checkerpose.estimate import _kernels
 from checkerpose.estimate._distortion import lens_aware
 from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, _rms, failure, finish
-from checkerpose.estimate._inputs import check_camera, correspondences, degeneracy_reason, require_pinhole
+from checkerpose.estimate._inputs import correspondences, degeneracy_reason, require_pinhole
+from checkerpose.estimate._robust_lens import robust_lens_aware
 from checkerpose.estimate._spec import estimator_metadata
 from checkerpose.rotations import attitude_error, matrix_from_rotation_vector
 
@@ -373,8 +374,12 @@ def cv_ap3p(
 #: ``cv_ransac``'s default ``flags``: OpenCV's USAC framework with MAGSAC++ (threshold, confidence and
 #: iterations default to :func:`~checkerpose.estimate.ransac`'s, for a like comparison).
 CV_RANSAC_METHOD = "USAC_MAGSAC"
+#: ``cv2.solvePnPRefineLM``'s stopping rule for ``cv_ransac``: (type, most iterations, smallest step); its
+#: default (20, FLT_EPSILON) stops ~1e-6 px short of an exact fit.
+_REFINE_CRITERIA = (3, 100, 1e-15)  # cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, without importing cv2
 
 
+@robust_lens_aware(refine=False)
 @estimator_metadata(min_points=4, method="cv2.solvePnPRansac, USAC_MAGSAC")
 def cv_ransac(
     object_points: ArrayLike,
@@ -408,9 +413,11 @@ def cv_ransac(
     Returns
     -------
     Estimate
-        OpenCV's pose; ``inliers`` (N,) bool; ``rms`` over the inliers, px. With lens distortion the
-        points are undistorted exactly by the camera's model first (one it cannot undistort is an
-        outlier), OpenCV runs on the pinhole, and the RMS is in distorted pixels.
+        OpenCV's pose, refined on its inliers by ``cv2.solvePnPRefineLM`` (USAC's own stops ~1e-3 px
+        short of the minimum); ``inliers`` (N,) bool; ``rms`` over the inliers, px. With lens distortion the
+        points are undistorted exactly by the camera's model first (one it cannot undistort makes the
+        estimate a failure naming it), OpenCV runs on the pinhole, and the RMS is in distorted pixels
+        (:mod:`checkerpose.estimate._robust_lens`).
     """
     cv2 = _cv2()
     for name, value, low in (("threshold_px", threshold_px, 0.0), ("confidence", confidence, 0.0)):
@@ -427,20 +434,15 @@ def cv_ransac(
             f"expected method to name a USAC_* or SOLVEPNP_* constant of this OpenCV ({cv2.__version__}), "
             f"found {method!r}"
         )
-    camera = check_camera(camera)
-    obj, img, _ = correspondences(object_points, image_points, camera.pinhole, min_points=cv_ransac.min_points)
+    obj, img, camera = correspondences(object_points, image_points, camera, min_points=cv_ransac.min_points)
     if reason := degeneracy_reason(obj):
         return failure("cv_ransac", reason)
-    usable = np.ones(len(obj), dtype=bool)
-    ideal = img
-    if camera.is_distorted:
-        ideal, usable = camera.undistort_pixels(img)
     obj3 = np.column_stack([obj, np.zeros(len(obj))])
     cv2.setRNGSeed(int(seed))
     try:
         found, rvec, tvec, kept = cv2.solvePnPRansac(
-            np.ascontiguousarray(obj3[usable]),
-            np.ascontiguousarray(ideal[usable]),
+            obj3,
+            img,
             camera.K,
             None,
             iterationsCount=int(max_iterations),
@@ -450,10 +452,24 @@ def cv_ransac(
         )
     except cv2.error as error:
         return failure("cv_ransac", f"OpenCV raised: {str(error).strip().splitlines()[-1]}")
-    if not found or kept is None or len(kept) < 3:
-        return failure("cv_ransac", "OpenCV found no pose three points agree with")
+    if not found or kept is None:
+        return failure("cv_ransac", "OpenCV found no pose")
     inliers = np.zeros(len(obj), dtype=bool)
-    inliers[np.flatnonzero(usable)[np.asarray(kept, dtype=np.intp).ravel()]] = True
+    inliers[np.asarray(kept, dtype=np.intp).ravel()] = True
+    if inliers.sum() < cv_ransac.min_points:  # a pose fits any three points exactly: three are no evidence
+        return failure("cv_ransac", f"only {int(inliers.sum())} points agree with OpenCV's pose (expected at least 4)")
+    try:  # USAC stops short of the minimum (~1e-3 px on noise-free points): OpenCV's own LM on its inliers
+        rvec, tvec = cv2.solvePnPRefineLM(
+            np.ascontiguousarray(obj3[inliers]),
+            np.ascontiguousarray(img[inliers]),
+            camera.K,
+            None,
+            rvec,
+            tvec,
+            criteria=_REFINE_CRITERIA,
+        )
+    except cv2.error as error:
+        return failure("cv_ransac", f"OpenCV raised: {str(error).strip().splitlines()[-1]}")
     estimate = finish(
         "cv_ransac",
         _pose_pairs([rvec], [tvec]),

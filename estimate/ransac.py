@@ -27,10 +27,11 @@ fourth point inside τ and, refined, be kept; PoseLib and pycolmap return such p
 The kernels are compiled (:mod:`checkerpose.estimate._ransac_kernels`); the draws come from
 numba's generator seeded with ``seed``, so a call is deterministic.
 
-With lens distortion the points are undistorted exactly by the camera's model (a point that cannot
-be undistorted is an outlier), the robust estimate runs on the pinhole, and its pose is then refined
-on the reprojection error in the distorted pixels (:func:`~checkerpose.estimate._distortion.refine_in_distorted_pixels`)
-with the inliers re-selected there: τ, the RMS and the plausibility limit are in distorted pixels.
+With lens distortion (:mod:`checkerpose.estimate._robust_lens`) the points are undistorted exactly by
+the camera's model (a point that cannot be is a failure naming it, as for every built-in), the robust
+estimate runs on the pinhole, and its pose is then refined on the reprojection error of its inliers
+in the distorted pixels, the inliers re-selected there: τ, the RMS and the plausibility limit are in
+distorted pixels.
 """
 
 from __future__ import annotations
@@ -42,9 +43,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from checkerpose import Camera, Pose
 from checkerpose.estimate import _input_kernels, _kernels, _ransac_kernels
-from checkerpose.estimate._distortion import refine_in_distorted_pixels
-from checkerpose.estimate._estimate import MAX_ITERATIONS, MAX_RMS_PX, Estimate, failure
+from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, failure, implausible_rms_reason
 from checkerpose.estimate._inputs import check_camera, correspondences, degeneracy_reason, remembered_planar_target
+from checkerpose.estimate._robust_lens import robust_lens_aware
 from checkerpose.estimate._spec import estimator_metadata
 from checkerpose.rotations import _ORTHONORMAL_TOL
 
@@ -53,6 +54,7 @@ __all__ = [
     "DEFAULT_MAX_ITERATIONS",
     "DEFAULT_THRESHOLD_PX",
     "EXHAUSTIVE_MAX_POINTS",
+    "MIN_INLIERS",
     "ransac",
 ]
 
@@ -68,8 +70,8 @@ DEFAULT_MAX_ITERATIONS = 10_000
 EXHAUSTIVE_MAX_POINTS = 6
 #: Seeds numba's generator takes.
 _MAX_SEED = 2**32 - 1
-#: Rounds of the distorted-pixel refinement and inlier re-selection.
-_DISTORTED_ROUNDS = 4
+#: Fewest inliers of a success: the minimal set and at least one point that confirms it.
+MIN_INLIERS = 4
 
 
 def _checked_options(threshold_px: object, confidence: object, max_iterations: object, seed: object) -> None:
@@ -92,7 +94,7 @@ def _validated(object_points: ArrayLike, image_points: ArrayLike, camera: object
     """(obj (N, 2) mm, img (N, 2) px, camera, degeneracy reason): the checks every estimator makes, the
     compiled ones first; anything they do not pass goes to ``correspondences``, which raises in its words."""
     target = remembered_planar_target(object_points)
-    if type(camera) is Camera and target is not None and len(target[0]) >= ransac.min_points:
+    if type(camera) is Camera and not camera.distortion and target is not None and len(target[0]) >= ransac.min_points:
         obj, reason = target
         img = np.asarray(image_points, dtype=np.float64) if not isinstance(image_points, np.ndarray) else image_points
         if img.dtype == np.float64 and img.shape == obj.shape:
@@ -127,38 +129,7 @@ def _pinhole_ransac(obj: NDArray, img: NDArray, camera: Camera, threshold_px, co
     return None if status != _ransac_kernels.OK else (R, t, r2, int(draws))
 
 
-def _distorted_squared_residuals(obj: NDArray, img: NDArray, camera: Camera, R: NDArray, t: NDArray) -> NDArray:
-    """Squared reprojection errors (N,) px² through the lens model; inf behind the camera."""
-    points = np.column_stack([obj, np.zeros(len(obj))])
-    camera_points = points @ R.T + t
-    front = camera_points[:, 2] > 0
-    r2 = np.full(len(obj), np.inf)
-    if front.any():
-        predicted = camera.project(camera_points[front])
-        r2[front] = np.sum((predicted - img[front]) ** 2, axis=1)
-    return r2
-
-
-def _refined_in_distorted_pixels(obj, img, camera, R, t, inliers, threshold_px):
-    """The pinhole estimate refined on the distorted image error of its inliers, the inliers re-selected there."""
-    th2 = threshold_px**2
-    for _ in range(_DISTORTED_ROUNDS):
-        if inliers.sum() < 4:
-            break
-        R_new, t_new, _, _, converged = refine_in_distorted_pixels(
-            obj[inliers], img[None, inliers], camera, R[None], t[None], MAX_ITERATIONS
-        )
-        if not converged[0]:
-            break
-        R, t = R_new[0], t_new[0]
-        r2 = _distorted_squared_residuals(obj, img, camera, R, t)
-        now = r2 <= th2
-        if np.array_equal(now, inliers):
-            break
-        inliers = now
-    return R, t, _distorted_squared_residuals(obj, img, camera, R, t)
-
-
+@robust_lens_aware(refine=True)
 @estimator_metadata(min_points=4, method="LO-RANSAC, MSAC score, P3P, perspective on inliers")
 def ransac(
     object_points: ArrayLike,
@@ -188,59 +159,49 @@ def ransac(
     Returns
     -------
     Estimate
-        One pose; ``inliers`` (N,) bool marks the points within τ of it (at least three);
+        One pose; ``inliers`` (N,) bool marks the points within τ of it (at least :data:`MIN_INLIERS`);
         ``rms`` is over the inliers (px, distorted pixels with lens distortion); ``iterations`` the
-        triples tried; no covariance. A failure when no triple gives a pose three points agree with.
+        triples tried; no covariance. A failure when fewer than :data:`MIN_INLIERS` points agree with the best pose.
     """
     _checked_options(threshold_px, confidence, max_iterations, seed)
     obj, img, camera, reason = _validated(object_points, image_points, camera)
     if reason:
         return failure("ransac", reason)
-    distorted = camera.is_distorted
-    usable = np.ones(len(obj), dtype=bool)
-    ideal = img
-    if distorted:  # the points through the lens model: one it cannot undistort is an outlier
-        ideal, usable = camera.undistort_pixels(img)
-        if usable.sum() < ransac.min_points:
-            bad = ", ".join(str(int(i)) for i in np.flatnonzero(~usable)[:5])
-            return failure(
-                "ransac",
-                f"only {int(usable.sum())} image points can be undistorted by the camera's {camera.model} lens "
-                f"model (expected at least {ransac.min_points}; not: {bad}, …)",
-            )
-    found = _pinhole_ransac(
-        np.ascontiguousarray(obj[usable]),
-        np.ascontiguousarray(ideal[usable]),
-        camera.pinhole,
-        threshold_px,
-        confidence,
-        max_iterations,
-        seed,
-    )
+    found = _pinhole_ransac(obj, img, camera, threshold_px, confidence, max_iterations, seed)
     if found is None:
-        return failure("ransac", "no triple of points gives a pose three points agree with")
-    R, t, r2_used, draws = found
-    r2 = np.full(len(obj), np.inf)
-    r2[usable] = r2_used
-    if distorted:
-        R, t, r2 = _refined_in_distorted_pixels(obj, img, camera, R, t, r2 <= threshold_px**2, threshold_px)
+        return failure("ransac", "no triple of points gives a pose that three points agree with")
+    R, t, r2, draws = found
     inliers = r2 <= threshold_px**2
     count = int(inliers.sum())
+    if count < MIN_INLIERS:
+        return failure(
+            "ransac",
+            f"only {count} points agree with the best pose within {threshold_px:g} px (expected at least "
+            f"{MIN_INLIERS}: a pose fits any three points exactly, so three are no evidence)",
+            draws,
+        )
     rms = np.empty(1)
     codes = np.empty(1, dtype=np.int64)
     points = np.zeros((count, 3))
     points[:, :2] = obj[inliers]
     _kernels.check_candidates_kernel(
-        R[None], t[None], points, img[inliers][None], 1.0, 1.0, 0.0, 0.0, _ORTHONORMAL_TOL, rms, codes
-    )  # finite, a rotation, in front (its pinhole RMS with unit intrinsics is not used)
-    if codes[0] != _kernels.CANDIDATE_OK or count < 3:
-        return failure("ransac", "the robust estimate is not a proper pose in front of the camera")
-    inlier_rms = float(np.sqrt(np.mean(r2[inliers])))
-    if not inlier_rms <= max_rms_px:
-        return failure(
-            "ransac",
-            f"reprojection RMS {inlier_rms:.4g} px of the inliers exceeds the plausibility limit {max_rms_px:g} px",
-        )
+        R[None],
+        t[None],
+        points,
+        img[inliers][None],
+        camera.fx,
+        camera.fy,
+        camera.cx,
+        camera.cy,
+        _ORTHONORMAL_TOL,
+        rms,
+        codes,
+    )  # finite, a rotation, every inlier in front; the RMS over the inliers
+    if codes[0] != _kernels.CANDIDATE_OK:
+        return failure("ransac", "the robust estimate is not a proper pose with its inliers in front of the camera")
+    inlier_rms = float(rms[0])
+    if reason := implausible_rms_reason(inlier_rms, max_rms_px):
+        return failure("ransac", reason, draws)
     return Estimate(
         ok=True,
         poses=(Pose._of_checked(R, t),),

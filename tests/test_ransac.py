@@ -221,15 +221,27 @@ def _four_point_trials():
             yield tilt, sigma, truth, _far_limit_deg(truth, sigma), clean + rng.normal(0.0, sigma, (TRIALS_4, 4, 2))
 
 
-def test_four_points_are_never_far_off():
-    """Every triple and its every solution, refined on its consistent points: no pose far off (1 px threshold)."""
+def test_four_points_are_never_far_off(record_property):
+    """Every triple and its every solution, refined on its consistent points: no pose far off (1 px threshold).
+
+    Where fewer than four points agree within τ even at the best pose (σ ≥ 0.5 px against τ = 1 px:
+    the least-squares residual of four points exceeds 1 px at times), the estimate is a failure saying
+    so — never a guess; at σ = 0.2 px (τ = 5σ) every trial succeeds.
+    """
+    failures = dict.fromkeys(SIGMAS_PX, 0)
     for tilt, sigma, truth, limit, images in _four_point_trials():
         errors = []
         for trial, img in enumerate(images):
             estimate = ransac(SQUARE, img, CAMERA, threshold_px=THRESHOLD_4_PX, seed=trial)
-            assert estimate, (tilt, sigma, estimate.reason)
+            if not estimate:
+                assert "only 3 points agree" in estimate.reason, estimate.reason
+                failures[sigma] += 1
+                continue
             errors.append(_degrees(estimate.pose.R, truth))
         assert max(errors) < limit, (tilt, sigma, max(errors), limit)
+    assert failures[0.2] == 0
+    record_property("ransac_4_point_failures", failures)
+    print(f"ransac on 4 points, failures (fewer than 4 within τ) per σ: {failures} of {len(TILTS_DEG) * TRIALS_4}")
 
 
 def test_poselib_on_the_same_four_point_trials(record_property):
@@ -245,7 +257,7 @@ def test_poselib_on_the_same_four_point_trials(record_property):
             pose, _ = poselib.estimate_absolute_pose(img, square3, camera, {"max_reproj_error": THRESHOLD_4_PX}, {})
             far_theirs[sigma] += _degrees(np.asarray(pose.R), truth) >= limit
             estimate = ransac(SQUARE, img, CAMERA, threshold_px=THRESHOLD_4_PX, seed=trial)
-            far_ours += _degrees(estimate.pose.R, truth) >= limit
+            far_ours += bool(estimate) and _degrees(estimate.pose.R, truth) >= limit
     per_sigma = len(TILTS_DEG) * TRIALS_4
     rates = ", ".join(f"σ {s:g} px: {n} of {per_sigma} ({100 * n / per_sigma:.1f} %)" for s, n in far_theirs.items())
     record_property("poselib_far_off", rates)
