@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import functools
 import inspect
+import math
 from collections.abc import Callable
 from typing import Any, TypeVar
 
@@ -32,10 +33,12 @@ from checkerpose.estimate._distortion import not_undistorted_reason, refine_in_d
 from checkerpose.estimate._estimate import MAX_ITERATIONS, MAX_RMS_PX, Estimate, failure, implausible_rms_reason
 from checkerpose.estimate._inputs import correspondences
 
-__all__ = ["distorted_squared_residuals", "robust_lens_aware"]
+__all__ = ["check_robust_options", "distorted_squared_residuals", "robust_lens_aware"]
 
 F = TypeVar("F", bound=Callable[..., Any])
 
+#: Largest seed a robust estimator takes.
+_MAX_SEED = 2**32 - 1
 #: Rounds of the distorted-pixel refinement and inlier re-selection.
 _ROUNDS = 4
 
@@ -68,6 +71,23 @@ def _refined(obj: NDArray, img: NDArray, camera: Camera, R: NDArray, t: NDArray,
             break
         inliers = now
     return R, t, inliers
+
+
+def check_robust_options(threshold_px: object, confidence: object, max_iterations: object, seed: object) -> None:
+    """Refuse a robust estimator's tuning value of the wrong kind or range, naming the parameter (the seed in
+    [0, 2³² − 1]: numba's and OpenCV's generators take 32 bits)."""
+    real = isinstance(threshold_px, (int, float, np.integer, np.floating)) and not isinstance(threshold_px, bool)
+    if not (real and math.isfinite(threshold_px) and threshold_px > 0):
+        raise ValueError(f"expected threshold_px to be a finite number of pixels > 0, found {threshold_px!r}")
+    real = isinstance(confidence, (int, float, np.integer, np.floating)) and not isinstance(confidence, bool)
+    if not (real and 0 < confidence < 1):
+        raise ValueError(f"expected confidence to be a probability in (0, 1), found {confidence!r}")
+    integer = isinstance(max_iterations, (int, np.integer)) and not isinstance(max_iterations, bool)
+    if not (integer and max_iterations >= 1):
+        raise ValueError(f"expected max_iterations to be a positive integer, found {max_iterations!r}")
+    integer = isinstance(seed, (int, np.integer)) and not isinstance(seed, bool)
+    if not (integer and 0 <= seed <= _MAX_SEED):
+        raise ValueError(f"expected seed to be an integer in [0, {_MAX_SEED}], found {seed!r}")
 
 
 def robust_lens_aware(refine: bool) -> Callable[[F], F]:

@@ -30,7 +30,7 @@ from checkerpose.estimate import _kernels
 from checkerpose.estimate._distortion import lens_aware
 from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, _rms, failure, finish
 from checkerpose.estimate._inputs import correspondences, degeneracy_reason, require_pinhole
-from checkerpose.estimate._robust_lens import robust_lens_aware
+from checkerpose.estimate._robust_lens import check_robust_options, robust_lens_aware
 from checkerpose.estimate._spec import estimator_metadata
 from checkerpose.rotations import attitude_error, matrix_from_rotation_vector
 
@@ -420,15 +420,7 @@ def cv_ransac(
         (:mod:`checkerpose.estimate._robust_lens`).
     """
     cv2 = _cv2()
-    for name, value, low in (("threshold_px", threshold_px, 0.0), ("confidence", confidence, 0.0)):
-        if not (isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)) or not (
-            np.isfinite(value) and value > low and (name != "confidence" or value < 1)
-        ):
-            expected = "a probability in (0, 1)" if name == "confidence" else "a finite number of pixels > 0"
-            raise ValueError(f"expected {name} to be {expected}, found {value!r}")
-    for name, value, low in (("max_iterations", max_iterations, 1), ("seed", seed, 0)):
-        if not (isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= low):
-            raise ValueError(f"expected {name} to be an integer ≥ {low}, found {value!r}")
+    check_robust_options(threshold_px, confidence, max_iterations, seed)
     if not (isinstance(method, str) and method.startswith(("USAC_", "SOLVEPNP_")) and hasattr(cv2, method)):
         raise ValueError(
             f"expected method to name a USAC_* or SOLVEPNP_* constant of this OpenCV ({cv2.__version__}), "

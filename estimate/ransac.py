@@ -36,8 +36,6 @@ distorted pixels.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -45,7 +43,7 @@ from checkerpose import Camera, Pose
 from checkerpose.estimate import _input_kernels, _kernels, _ransac_kernels
 from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, failure, implausible_rms_reason
 from checkerpose.estimate._inputs import check_camera, correspondences, degeneracy_reason, remembered_planar_target
-from checkerpose.estimate._robust_lens import robust_lens_aware
+from checkerpose.estimate._robust_lens import check_robust_options, robust_lens_aware
 from checkerpose.estimate._spec import estimator_metadata
 from checkerpose.rotations import _ORTHONORMAL_TOL
 
@@ -68,26 +66,8 @@ DEFAULT_CONFIDENCE = 0.9999
 DEFAULT_MAX_ITERATIONS = 10_000
 #: Up to this many points every triple is solved (C(6, 3) = 20) instead of drawn.
 EXHAUSTIVE_MAX_POINTS = 6
-#: Seeds numba's generator takes.
-_MAX_SEED = 2**32 - 1
 #: Fewest inliers of a success: the minimal set and at least one point that confirms it.
 MIN_INLIERS = 4
-
-
-def _checked_options(threshold_px: object, confidence: object, max_iterations: object, seed: object) -> None:
-    """Refuse a tuning value of the wrong kind or range, naming the parameter."""
-    real = isinstance(threshold_px, (int, float, np.integer, np.floating)) and not isinstance(threshold_px, bool)
-    if not (real and math.isfinite(threshold_px) and threshold_px > 0):
-        raise ValueError(f"expected threshold_px to be a finite number of pixels > 0, found {threshold_px!r}")
-    real = isinstance(confidence, (int, float, np.integer, np.floating)) and not isinstance(confidence, bool)
-    if not (real and 0 < confidence < 1):
-        raise ValueError(f"expected confidence to be a probability in (0, 1), found {confidence!r}")
-    integer = isinstance(max_iterations, (int, np.integer)) and not isinstance(max_iterations, bool)
-    if not (integer and max_iterations >= 1):
-        raise ValueError(f"expected max_iterations to be a positive integer, found {max_iterations!r}")
-    integer = isinstance(seed, (int, np.integer)) and not isinstance(seed, bool)
-    if not (integer and 0 <= seed <= _MAX_SEED):
-        raise ValueError(f"expected seed to be an integer in [0, {_MAX_SEED}], found {seed!r}")
 
 
 def _validated(object_points: ArrayLike, image_points: ArrayLike, camera: object):
@@ -163,7 +143,7 @@ def ransac(
         ``rms`` is over the inliers (px, distorted pixels with lens distortion); ``iterations`` the
         triples tried; no covariance. A failure when fewer than :data:`MIN_INLIERS` points agree with the best pose.
     """
-    _checked_options(threshold_px, confidence, max_iterations, seed)
+    check_robust_options(threshold_px, confidence, max_iterations, seed)
     obj, img, camera, reason = _validated(object_points, image_points, camera)
     if reason:
         return failure("ransac", reason)
