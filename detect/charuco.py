@@ -13,7 +13,8 @@ of the markers: around an inner corner only the two squares' edges cross until t
 two white squares, ``(square_mm − marker_mm) / 2`` from each of their sides. The disc's radius is the
 image distance to the nearest such marker (the projected marker squares of a homography of the found
 corners) less ``1.5 σ + 1 px`` of blur and pixel footprint, at most :data:`MAX_WINDOW_PX`. Where that
-leaves less than :data:`~checkerpose.detect._refine.MIN_RADIUS_PX`, where the fit does not converge, or
+leaves less than :data:`~checkerpose.detect._refine.MIN_RADIUS_PX`, where the fit does not converge or
+its blurred junction (:data:`~checkerpose.detect._refine.CORE_SIGMA` σ + 1 px about it) is not inside the image,
 OpenCV's corner is kept as it is (:func:`charuco_refinement` says which were fitted); where the fit
 moves the corner more than :data:`~checkerpose.detect._verify.AGREEMENT_PX` from OpenCV's, the two
 disagree and which one is wrong cannot be told: the corner is not found.
@@ -32,7 +33,7 @@ from numpy.typing import NDArray
 
 from checkerpose import Target
 from checkerpose.detect._detection import Detection, as_grey8, as_grey_float, detector_docstring
-from checkerpose.detect._refine import BLUR_MARGIN, MIN_RADIUS_PX, PIXEL_MARGIN_PX, REFINE_ITERATIONS
+from checkerpose.detect._refine import BLUR_MARGIN, CORE_SIGMA, MIN_RADIUS_PX, PIXEL_MARGIN_PX, REFINE_ITERATIONS
 from checkerpose.detect._verify import AGREEMENT_PX, grid_frame, grid_indices
 from checkerpose.detect._xcorner import fit_xcorners
 
@@ -173,7 +174,8 @@ def charuco_refinement(image: object, target: Target, refine: bool = True) -> Ch
     indices = grid_indices(target.pattern)
     if not refine or found.sum() < MIN_CORNERS:
         return CharucoRefinement(opencv, corners, fitted, disagreed, radius)
-    H = cv2.findHomography(indices[found], opencv[found], cv2.LMEDS)[0]
+    # least squares: the ids name every corner (no outliers), and LMEDS fails on two rows or columns
+    H = cv2.findHomography(indices[found], opencv[found], 0)[0]
     if H is None:
         return CharucoRefinement(opencv, corners, fitted, disagreed, radius)
     grey = as_grey_float(image)
@@ -189,8 +191,11 @@ def charuco_refinement(image: object, target: Target, refine: bool = True) -> Ch
     )
     final = fit_xcorners(grey, moved_on, directions, window, REFINE_ITERATIONS, MAX_WINDOW_PX, start=first.parameters)
     height, width = grey.shape
+    core = CORE_SIGMA * final.sigma + PIXEL_MARGIN_PX  # the blurred junction must lie in the image
     with np.errstate(invalid="ignore"):
-        inside = np.all(final.corners >= -0.5, axis=1) & np.all(final.corners <= [width - 0.5, height - 0.5], axis=1)
+        inside = np.all(final.corners - core[:, None] >= -0.5, axis=1) & np.all(
+            final.corners + core[:, None] <= np.array([width, height]) - 0.5, axis=1
+        )
         trusted = (window >= MIN_RADIUS_PX) & final.converged & inside
         agrees = np.linalg.norm(final.corners - start, axis=1) <= AGREEMENT_PX
     good = trusted & agrees

@@ -175,6 +175,7 @@ def test_a_board_partly_out_of_frame_names_the_corners_it_sees(scene):
     expected = _markers_in_image(PART_VIEW, 2.0)
     assert expected.sum() >= MIN_CORNERS
     assert np.all(detection.found[expected]), np.flatnonzero(expected & ~detection.found)
+    assert charuco_refinement(image, TARGET).fitted[detection.found].all()  # the fit runs on a partial set too
 
 
 def test_ids_stay_right_under_any_roll(scene):
@@ -200,10 +201,13 @@ def test_nothing_to_find_and_a_checker_target_are_reasons():
 
 def test_a_few_corners_are_not_a_detection(scene):
     """A board of which fewer than four corners are seen is not found, with the count."""
-    pose = Pose.from_rvec([0.0, 0.0, 0.0], [225.0, 0.0, 420.0])  # only the board's left column of markers in view
-    detection = charuco(_image(scene, pose, 6), TARGET)
-    assert detection.status == "not_found"
-    assert f"fewer than the {MIN_CORNERS} a pose needs" in detection.reason
+    pose = Pose.from_rvec([0.0, 0.0, 0.0], [190.0, 80.0, 420.0])  # only the board's top-left corner in view
+    image = _image(scene, pose, 6)
+    seen = int(np.isfinite(charuco_refinement(image, TARGET, refine=False).opencv[:, 0]).sum())
+    assert 0 < seen < MIN_CORNERS  # OpenCV found some
+    detection = charuco(image, TARGET)
+    assert detection.status == "not_found" and not detection.found.any()
+    assert f"found {seen} of 24 corners, fewer than the {MIN_CORNERS} a pose needs" in detection.reason
 
 
 def test_charuco_is_registered_for_charuco_targets_only():
