@@ -119,30 +119,27 @@ def _bounded_score(obj, img, fx, fy, cx, cy, R, t, th2, bound):
 def _refine_on_inliers(obj, img, fx, fy, cx, cy, R, t, th2, r2, rounds, iterations, first_th2):
     """Steps 3 and 6 of the module docstring from (R, t), in place; r2 (N,) holds its residuals on entry.
 
-    Each round: the inliers (r² ≤ τ²; in the first round r² ≤ ``first_th2``, a wider set: a minimal fit's
-    error grows away from its three points, so a true inlier may lie just outside τ until the pose is
-    refined on more points), at least four of them, refined by ``_kernels._refine``; the new pose kept
-    when its MSAC score is not higher; stop when the inlier set no longer changes. On return (R, t) is
-    the best pose met and r2 its residuals. Returns (score, inlier count, untruncated cost).
+    Each round: the inliers (r² ≤ τ²), at least four of them, refined by ``_kernels._refine``; the new
+    pose kept when its MSAC score is not higher; stop when the inlier set no longer changes. The first
+    round takes the wider set r² ≤ ``first_th2`` (a minimal fit's error grows away from its three points,
+    so a true inlier may lie just outside τ until the pose is refined on more points); where that does
+    not lower the score, the rounds go on from the set within τ. On return (R, t) is the best pose met
+    and r2 its residuals. Returns (score, inlier count, untruncated cost).
     """
     n = obj.shape[0]
     score, count, full = _msac(r2, th2)
     mask = np.empty(n, dtype=np.bool_)
-    selected = 0
-    for i in range(n):
-        mask[i] = r2[i] <= first_th2
-        selected += mask[i]
-    if selected >= 4:
-        count = selected  # the first round's set (the score stays the one at τ)
+    widened = first_th2 > th2 and _select(r2, first_th2, mask) >= 4
+    selected = _select(r2, first_th2, mask) if widened else _select(r2, th2, mask)
     R_try = np.empty((3, 3))
     t_try = np.empty(3)
     r2_try = np.empty(n)
     unused = np.empty((6, 6))
     for _ in range(rounds):
-        if count < 4:
+        if selected < 4:
             break
-        sub_obj = np.empty((count, 2))
-        sub_img = np.empty((count, 2))
+        sub_obj = np.empty((selected, 2))
+        sub_img = np.empty((selected, 2))
         m = 0
         for i in range(n):
             if mask[i]:
@@ -152,15 +149,21 @@ def _refine_on_inliers(obj, img, fx, fy, cx, cy, R, t, th2, r2, rounds, iteratio
         _kernels._copy_matrix(R, R_try)
         _kernels._copy_vector(t, t_try)
         status, cost, _ = _kernels._refine(
-            sub_obj, sub_img, fx, fy, cx, cy, R_try, t_try, iterations, unused, False, _kernels._refine_work(count)
+            sub_obj, sub_img, fx, fy, cx, cy, R_try, t_try, iterations, unused, False, _kernels._refine_work(selected)
         )
-        if not ((status == _kernels.OK or status == _kernels.NOT_CONVERGED) and np.isfinite(cost)):
+        improved = False
+        if (status == _kernels.OK or status == _kernels.NOT_CONVERGED) and np.isfinite(cost):
+            _residuals(obj, img, fx, fy, cx, cy, R_try, t_try, r2_try)
+            new_score, new_count, new_full = _msac(r2_try, th2)
+            improved = new_score <= score
+        if not improved:
+            if widened:  # the wider set did not help: on from the inliers within τ
+                widened = False
+                selected = _select(r2, th2, mask)
+                continue
             break
-        _residuals(obj, img, fx, fy, cx, cy, R_try, t_try, r2_try)
-        new_score, new_count, new_full = _msac(r2_try, th2)
-        if not new_score <= score:
-            break
-        changed = False
+        changed = widened
+        widened = False
         for i in range(n):
             inside = r2_try[i] <= th2
             changed = changed or inside != mask[i]
@@ -169,9 +172,20 @@ def _refine_on_inliers(obj, img, fx, fy, cx, cy, R, t, th2, r2, rounds, iteratio
         _kernels._copy_matrix(R_try, R)
         _kernels._copy_vector(t_try, t)
         score, count, full = new_score, new_count, new_full
+        selected = count
         if not changed:
             break
     return score, count, full
+
+
+@njit(cache=True)
+def _select(r2, limit, mask):
+    """mask[i] = r2[i] ≤ limit; returns how many."""
+    count = 0
+    for i in range(r2.shape[0]):
+        mask[i] = r2[i] <= limit
+        count += mask[i]
+    return count
 
 
 @njit(cache=True)

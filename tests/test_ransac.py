@@ -89,6 +89,23 @@ def test_noise_free_recovery_is_exact_with_and_without_outliers(outliers, camera
     assert estimate.rms < 1e-9
 
 
+@pytest.mark.parametrize(("corners", "moved"), [((3, 2), 1), ((3, 2), 2), ((5, 1), 0)], ids=["6-1", "6-2", "5-0"])
+def test_few_points_with_an_outlier_are_solved_over_every_triple(corners, moved):
+    """N ≤ 6: every triple solved; noise-free points with one or two moved: the truth, the mask exact."""
+    nx, ny = corners
+    obj = (
+        _grid(nx, ny, 40.0)
+        if ny > 1
+        else np.array([[-80.0, -60.0], [80.0, -60.0], [80.0, 60.0], [-80.0, 60.0], [0, 0]])
+    )
+    truth = _pose(40.0, 1200.0, 15.0)
+    img, mask = _with_outliers(_images(obj, truth), moved, (8.0, 30.0), np.random.default_rng(len(obj) + moved))
+    estimate = ransac(obj, img, CAMERA)
+    assert estimate, estimate.reason
+    assert attitude_error(estimate.pose.R, truth.R) < 1e-9
+    np.testing.assert_array_equal(estimate.inliers, ~mask)
+
+
 def test_four_noise_free_points_give_the_truth():
     truth = _pose()
     estimate = ransac(SQUARE, _images(SQUARE, truth), CAMERA)
