@@ -10,7 +10,13 @@ camera, the ``target`` (:data:`TARGET_KEYS`), the exact projections
 through the lens (``cv2.projectPoints`` / ``cv2.fisheye.projectPoints``). ``sensor`` (an object, the
 sensor settings the image was made with) is optional and passed on as written; so are ``raw_image`` (the
 Bayer mosaic's file name, or null) and ``pipeline`` (the record of the image pipeline ``generate`` applied
-to the sensor image: an object with its ``function``, or null).
+to the sensor image: an object with its ``function``, or null). A partial view adds ``occluder`` (null,
+or the card in front of the board: ``{"kind": "rectangle", "pinhole_px": [u0, v0, u1, v1], "radiance"}``,
+:class:`checkerpose.visibility.Occluder`), ``visible`` (one boolean per corner: in the frame by
+``visible_margin_px`` and clear of the occluder, :func:`checkerpose.visibility.visible_corners`) and
+``visible_margin_px``; a truth without them (written before partial views) reads as unoccluded, its
+``visible`` computed from its corners. A charuco board's ``target`` also names its ``kind``, ``marker_mm``
+and ``dictionary``.
 :func:`parse_truth` turns one into typed values and refuses, with a :class:`TruthError` naming the
 file and what was expected and found, anything that cannot be trusted: a missing key, an unknown
 schema, a K that is not a pinhole, a ``dist`` or ``camera_model`` the lens models do not take (or a
@@ -34,8 +40,10 @@ from checkerpose.io import is_finite_number, is_integer, json_kind
 from checkerpose.pose import Pose
 from checkerpose.projection import project
 from checkerpose.target import Target
+from checkerpose.visibility import OCCLUDER_KIND, VISIBLE_MARGIN_PX, Occluder, visible_corners
 
 __all__ = [
+    "CHARUCO_KEYS",
     "MAX_CORNERS",
     "TARGET_KEYS",
     "TRUTH_CONSISTENCY_PX",
@@ -52,6 +60,7 @@ __all__ = [
     "lens_fold_reason",
     "number_array",
     "parse_lens",
+    "parse_occluder",
     "parse_target",
     "parse_truth",
     "positive_int",
@@ -67,6 +76,9 @@ TRUTH_SCHEMAS = (TRUTH_SCHEMA,)
 TRUTH_KEYS = ("K", "width", "height", "R", "t", "target", "corners", "image")
 #: Keys of the ``target`` object (``margin_mm`` optional), as :meth:`Target.to_dict` writes them.
 TARGET_KEYS = ("squares_x", "squares_y", "square_mm", "margin_mm")
+#: The keys a charuco board's ``target`` object adds (:meth:`Target.to_dict`): ``kind`` and ``dictionary``
+#: are strings, ``marker_mm`` a number.
+CHARUCO_KEYS = ("kind", "marker_mm", "dictionary")
 #: The most inner corners a board may have (a 1001 × 1001 board): checked before any array is built.
 MAX_CORNERS = 1_000_000
 #: The truth corners must be the projections of the target at (R, t) through K to within this, pixels.
@@ -103,6 +115,13 @@ class Truth:
         The record of the image pipeline the sensor image already went through when it was generated (its
         ``function``, ``module:function``, and what else ``generate`` wrote: ``file``, ``sha256``, ``dtype``);
         None when it went through none.
+    visible : ndarray of bool, shape (N,)
+        Which corners the image shows (:func:`checkerpose.visibility.visible_corners`): as written, checked
+        against the geometry; computed (in the frame by :data:`VISIBLE_MARGIN_PX`) for a truth without it.
+    occluder : Occluder or None
+        The card in front of the board; None when there is none.
+    visible_margin_px : float
+        The margin ``visible`` was decided with, pixels.
     """
 
     camera: Camera
@@ -113,6 +132,9 @@ class Truth:
     sensor: dict = field(default_factory=dict)
     raw_image: str | None = None
     pipeline: dict | None = None
+    visible: NDArray[np.bool_] | None = None
+    occluder: Occluder | None = None
+    visible_margin_px: float = VISIBLE_MARGIN_PX
 
 
 def is_truth_schema(schema: object) -> bool:
@@ -283,27 +305,84 @@ def check_board_size(target: Target, where: str) -> None:
 
 
 def parse_target(value: object, where: str) -> Target:
-    """The :class:`Target` of a ``target`` object (:data:`TARGET_KEYS`, numbers); :class:`TruthError`
-    naming ``where`` for unknown or missing keys, non-numbers, a board Target refuses or one too large."""
+    """The :class:`Target` of a ``target`` object (:data:`TARGET_KEYS`, numbers; a charuco board's also
+    :data:`CHARUCO_KEYS`); :class:`TruthError` naming ``where`` for unknown or missing keys, values of the wrong
+    kind, a board Target refuses or one too large."""
     if not isinstance(value, dict):
         raise TruthError(f"{where}: expected target to be an object with {list(TARGET_KEYS)}, found {json_kind(value)}")
-    unknown = sorted(set(value) - set(TARGET_KEYS))
+    unknown = sorted(set(value) - set(TARGET_KEYS) - set(CHARUCO_KEYS))
     missing = [k for k in TARGET_KEYS[:3] if k not in value]
     if unknown or missing:
         raise TruthError(
-            f"{where}: expected target keys {list(TARGET_KEYS)} (margin_mm optional), found "
+            f"{where}: expected target keys {list(TARGET_KEYS)} (margin_mm optional; a charuco board's also "
+            f"{list(CHARUCO_KEYS)}), found "
             + (f"unknown {unknown}" if unknown else "")
             + (" and " if unknown and missing else "")
             + (f"missing {missing}" if missing else "")
         )
-    if not all(is_finite_number(v) for v in value.values()):
+    numbers = {k: v for k, v in value.items() if k in TARGET_KEYS or (k == "marker_mm" and v is not None)}
+    if not all(is_finite_number(v) for v in numbers.values()):
         raise TruthError(f"{where}: expected finite numbers in target, found {value!r}")
+    for key in ("kind", "dictionary"):
+        if key in value and value[key] is not None and not isinstance(value[key], str):
+            raise TruthError(f"{where}: expected target {key} to be a string, found {value[key]!r:.80}")
     try:
         target = Target(**value)
     except ValueError as error:
         raise TruthError(f"{where}: target: {error}") from None
     check_board_size(target, where)
     return target
+
+
+def parse_occluder(value: object, where: str) -> Occluder | None:
+    """The truth's ``occluder``: None when absent or null, else ``{"kind": "rectangle", "pinhole_px": [u0, v0,
+    u1, v1], "radiance": r}`` (:class:`~checkerpose.visibility.Occluder`); :class:`TruthError` naming ``where``
+    otherwise."""
+    if value is None:
+        return None
+    expected = f'an object {{"kind": "{OCCLUDER_KIND}", "pinhole_px": [u0, v0, u1, v1], "radiance": r}} (or null)'
+    good = (
+        isinstance(value, dict)
+        and set(value) == {"kind", "pinhole_px", "radiance"}
+        and value["kind"] == OCCLUDER_KIND
+        and isinstance(value["pinhole_px"], list)
+        and len(value["pinhole_px"]) == 4
+    )
+    if not good:
+        raise TruthError(f"{where}: expected occluder to be {expected}, found {value!r:.120}")
+    try:
+        return Occluder(*value["pinhole_px"], radiance=value["radiance"])
+    except ValueError as error:
+        raise TruthError(f"{where}: occluder: {error}") from None
+
+
+def _visibility(
+    document: dict, camera: Camera, target: Target, pose: Pose, corners: NDArray[np.float64], where: str
+) -> tuple[NDArray[np.bool_], Occluder | None, float]:
+    """The truth's ``visible``, ``occluder`` and ``visible_margin_px``: as written and consistent with the
+    geometry (:func:`~checkerpose.visibility.visible_corners` of its corners), or computed where absent."""
+    occluder = parse_occluder(document.get("occluder"), where)
+    margin = document.get("visible_margin_px", VISIBLE_MARGIN_PX)
+    if not is_finite_number(margin) or margin < 0:
+        raise TruthError(f"{where}: expected visible_margin_px to be a finite number ≥ 0 (pixels), found {margin!r}")
+    exact = visible_corners(camera, target, pose, occluder, float(margin), corners=corners)
+    if "visible" not in document:
+        return exact, occluder, float(margin)
+    written = document["visible"]
+    if not isinstance(written, list) or len(written) != len(corners) or not all(isinstance(v, bool) for v in written):
+        raise TruthError(
+            f"{where}: expected visible to be a list of {len(corners)} booleans (one per corner), found {written!r:.80}"
+        )
+    visible = np.array(written, dtype=bool)
+    wrong = np.flatnonzero(visible != exact)
+    if len(wrong):
+        first = int(wrong[0])
+        raise TruthError(
+            f"{where}: expected visible to say which corners lie {float(margin):g} px inside the image and clear "
+            f"of the occluder, found {len(wrong)} of {len(corners)} that do not (e.g. corner {first} at "
+            f"({corners[first, 0]:.6g}, {corners[first, 1]:.6g}) px marked {bool(visible[first])})"
+        )
+    return visible, occluder, float(margin)
 
 
 def parse_truth(document: object, where: str) -> Truth:
@@ -318,7 +397,8 @@ def parse_truth(document: object, where: str) -> Truth:
         a corner count other than the board's inner corners; corners farther than
         :data:`TRUTH_CONSISTENCY_PX` from the target's projections at (R, t) through K (eqs. 1–2); an
         image (or a raw_image other than null) that is not a file name; a pipeline record other than null
-        without its function.
+        without its function; an occluder that is not a rectangle record, or a ``visible`` that is not one
+        boolean per corner or disagrees with the geometry (:func:`_visibility`).
     """
     if not isinstance(document, dict):
         raise TruthError(f"{where}: expected a JSON object (the ground truth), found {json_kind(document)}")
@@ -383,7 +463,20 @@ def parse_truth(document: object, where: str) -> Truth:
     raw_image = document.get("raw_image")
     if raw_image is not None and (not isinstance(raw_image, str) or not raw_image):
         raise TruthError(f"{where}: expected raw_image to be a file name or null, found {raw_image!r:.80}")
-    return Truth(camera, target, pose, corners, image, dict(sensor or {}), raw_image, _pipeline_record(document, where))
+    visible, occluder, margin = _visibility(document, camera, target, pose, corners, where)
+    return Truth(
+        camera,
+        target,
+        pose,
+        corners,
+        image,
+        dict(sensor or {}),
+        raw_image,
+        _pipeline_record(document, where),
+        visible,
+        occluder,
+        margin,
+    )
 
 
 def _pipeline_record(document: dict, where: str) -> dict | None:

@@ -7,7 +7,7 @@ folder under ``eval/presets``, found by :func:`presets`):
     ``[camera] [target] [pose] [noise]``, optional ``[paper]`` and ``[render]``
     (the board ``checkerpose render`` photographs).
 ``dataset`` → :class:`DatasetConfig`
-    ``[camera] [target]``, optional ``[poses] [render] [sensor]`` and the top-level
+    ``[camera] [target]``, optional ``[poses] [occluder] [render] [sensor]`` and the top-level
     ``name``, ``description``, ``count`` and ``seed``.
 ``suite`` → :class:`SuiteConfig`
     a ``[dataset]`` (a dataset config), ``[[scenarios]]`` (each optionally with a
@@ -63,6 +63,7 @@ from checkerpose.render.sensor import (
 from checkerpose.render.texture import texels_per_square, texture_shape
 from checkerpose.rotations import matrix_from_rotation_vector
 from checkerpose.subsets import SUBSETS, subset_indices
+from checkerpose.target import ARUCO_DICTIONARIES, TARGET_KINDS
 from checkerpose.truth import lens_fold_reason
 
 __all__ = [
@@ -74,6 +75,7 @@ __all__ = [
     "MAX_COUNT",
     "MAX_IMAGE_PIXELS",
     "MAX_IMAGE_SIDE_PX",
+    "MAX_OFFSET_FRACTION",
     "MAX_ROW_SAMPLES",
     "MAX_SAMPLES",
     "MAX_SPP",
@@ -88,6 +90,7 @@ __all__ = [
     "ConfigNotFound",
     "DatasetConfig",
     "Key",
+    "OccluderRanges",
     "PoseRanges",
     "Scenario",
     "SuiteConfig",
@@ -345,13 +348,19 @@ CAMERA_KEYS: dict[str, Key] = {
     "distortion": DISTORTION,
     "model": choice(lens.MODELS),
 }
-#: A board: the dataset's ``[target]``, a Monte Carlo config's ``[render]``.
+#: A board: the dataset's ``[target]``, a Monte Carlo config's ``[render]``. ``kind`` is ``checker`` unless
+#: given; a ``charuco`` board needs ``marker_mm`` and ``dictionary`` (a checker takes neither).
 BOARD_KEYS: dict[str, Key] = {
     "squares_x": INTEGER.within(2, MAX_SQUARES, "squares"),
     "squares_y": INTEGER.within(2, MAX_SQUARES, "squares"),
     "square_mm": NUMBER,
     "margin_mm": NUMBER,
+    "kind": choice(TARGET_KINDS),
+    "marker_mm": NUMBER,
+    "dictionary": choice(tuple(ARUCO_DICTIONARIES)),
 }
+#: The keys only a charuco board takes.
+CHARUCO_BOARD_KEYS = ("marker_mm", "dictionary")
 
 
 def parse_camera(table: object, section: str = "camera", where: _Where = _Where()) -> Camera:
@@ -439,29 +448,73 @@ def lens_camera(
     return distorted
 
 
-def board(squares_x: int, squares_y: int, square_mm: float, margin_mm: float | None = None) -> Target:
-    """A config's board: ``margin_mm`` defaults to :data:`DEFAULT_MARGIN_SQUARES` × ``square_mm``.
+def board(
+    squares_x: int,
+    squares_y: int,
+    square_mm: float,
+    margin_mm: float | None = None,
+    kind: str = "checker",
+    marker_mm: float | None = None,
+    dictionary: str | None = None,
+) -> Target:
+    """A config's board: ``margin_mm`` defaults to :data:`DEFAULT_MARGIN_SQUARES` × ``square_mm``; ``kind``,
+    ``marker_mm`` and ``dictionary`` as :class:`checkerpose.Target` takes them. A symmetric board (both square
+    counts odd, or both even) is taken.
 
     Raises
     ------
     ValueError
-        From :class:`checkerpose.Target` (two even square counts, a size that is not positive, …).
+        From :class:`checkerpose.Target` (a size that is not positive, a marker not smaller than a square, …).
     """
     margin = DEFAULT_MARGIN_SQUARES * square_mm if margin_mm is None else margin_mm
-    return Target(squares_x, squares_y, square_mm, margin)
+    return Target(squares_x, squares_y, square_mm, margin, kind, marker_mm, dictionary)
+
+
+def _check_board_kind(tgt: dict, section: str, where: _Where) -> None:
+    """A charuco board names its ``marker_mm`` and ``dictionary``; a checker names neither."""
+    kind = tgt.get("kind", "checker")
+    if kind == "charuco":
+        for key in CHARUCO_BOARD_KEYS:
+            if key not in tgt:
+                what = "the side of its ArUco markers, mm" if key == "marker_mm" else "its ArUco dictionary"
+                raise where.error(
+                    f"missing key {where.key(section, key)} ({what}): expected it with "
+                    f"{where.key(section, 'kind')} = 'charuco'"
+                )
+        return
+    given = [key for key in CHARUCO_BOARD_KEYS if key in tgt]
+    if given:
+        raise where.error(
+            f"expected {where.key(section, 'kind')} = 'charuco' with "
+            + " and ".join(where.key(section, key) for key in given)
+            + f" (only a charuco board has markers), found kind {kind!r}"
+        )
 
 
 def parse_board(table: object, section: str = "target", where: _Where = _Where()) -> Target:
-    """A board section: ``squares_x``, ``squares_y``, ``square_mm`` and optional ``margin_mm`` (:func:`board`).
+    """A board section: ``squares_x``, ``squares_y``, ``square_mm``, optional ``margin_mm`` (:func:`board`) and
+    ``kind`` (``checker``, the default, or ``charuco`` with ``marker_mm`` and ``dictionary``).
 
     Raises
     ------
     ConfigError
-        An unknown or missing key, a value of the wrong kind or out of bounds (:data:`BOARD_KEYS`), a board
+        An unknown or missing key, a value of the wrong kind or out of bounds (:data:`BOARD_KEYS`), a charuco
+        board without its marker size or dictionary (or a checker with one), a board
         :class:`~checkerpose.Target` refuses, or one whose texture would exceed :data:`MAX_TEXELS`.
     """
     tgt = _check(table, section, BOARD_KEYS, where, required=("squares_x", "squares_y", "square_mm"))
-    target = where.build(section, board, tgt["squares_x"], tgt["squares_y"], tgt["square_mm"], tgt.get("margin_mm"))
+    _check_board_kind(tgt, section, where)
+    target = where.build(
+        section,
+        board,
+        tgt["squares_x"],
+        tgt["squares_y"],
+        tgt["square_mm"],
+        tgt.get("margin_mm"),
+        tgt.get("kind", "checker"),
+        tgt.get("marker_mm"),
+        tgt.get("dictionary"),
+    )
     where.build(section, _check_texture, target)
     return target
 
@@ -647,7 +700,11 @@ class PoseRanges:
     azimuth_deg : (float, float)
         Direction of the tilt axis in the target plane.
     offset_fraction : (float, float)
-        How far the target centre is from the principal point, as a fraction of the half image.
+        How far the target centre is from the principal point, as a fraction of the half image (along the
+        drawn direction, of the half width in u and the half height in v): 1 puts it on the image's inscribed
+        ellipse, beyond 1 (up to :data:`MAX_OFFSET_FRACTION`) outside the frame, so that part of the board is
+        out of view (:func:`checkerpose.eval.sampling.item_pose` then redraws a pose that shows fewer than
+        :data:`~checkerpose.eval.sampling.MIN_VISIBLE_CORNERS` corners).
     """
 
     distance_mm: tuple[float, float] = (1600.0, 1600.0)
@@ -657,14 +714,44 @@ class PoseRanges:
     offset_fraction: tuple[float, float] = (0.0, 0.0)
 
 
+#: The largest ``[poses] offset_fraction``: the board's centre at twice the half image from the principal
+#: point (half an image past the edge along an axis).
+MAX_OFFSET_FRACTION = 2.0
+
 #: Each pose range's (lowest, highest) allowed value.
 POSE_RANGE_BOUNDS: dict[str, tuple[float, float]] = {
     "distance_mm": (1e-3, 1e9),
     "tilt_deg": (0.0, 85.0),
     "roll_deg": (-360.0, 360.0),
     "azimuth_deg": (-360.0, 360.0),
-    "offset_fraction": (0.0, 1.0),
+    "offset_fraction": (0.0, MAX_OFFSET_FRACTION),
 }
+
+
+@dataclass(frozen=True)
+class OccluderRanges:
+    """A dataset's occluder (``[occluder]``): a card in front of the board, drawn anew for every item.
+
+    Each item's card (:func:`checkerpose.eval.sampling.item_occluder`) is a rectangle of the pinhole image
+    (:class:`checkerpose.visibility.Occluder`): its width and its height are each drawn uniformly from
+    ``size_fraction`` times the width and the height of the bounding box of the board's corners in the frame,
+    and its centre uniformly in that box — so it hides a random part of what the image shows of the board.
+
+    Attributes
+    ----------
+    size_fraction : (float, float)
+        In (0, :data:`MAX_OCCLUDER_FRACTION`], min ≤ max.
+    radiance : float
+        What the film sees of the card (≥ 0): its radiance with emissive lighting, its reflectance with
+        environment lighting.
+    """
+
+    size_fraction: tuple[float, float] = (0.3, 0.5)
+    radiance: float = 0.5
+
+
+#: The largest side of an occluder, as a fraction of the bounding box of the board's visible corners.
+MAX_OCCLUDER_FRACTION = 1.0
 
 DATASET_SCHEMA: dict[str, dict[str, Key]] = {
     "": {
@@ -672,9 +759,10 @@ DATASET_SCHEMA: dict[str, dict[str, Key]] = {
         "description": STRING,
         "count": INTEGER.within(1, MAX_COUNT),
         "seed": INTEGER.within(0),
-        **{s: TABLE for s in ("camera", "target", "poses", "render", "sensor", "motion", "pipeline")},
+        **{s: TABLE for s in ("camera", "target", "poses", "occluder", "render", "sensor", "motion", "pipeline")},
     },
     "poses": {**dict.fromkeys(POSE_RANGE_BOUNDS, RANGE), "list": POSE_LIST},
+    "occluder": {"size_fraction": RANGE, "radiance": NUMBER.within(0.0)},
     "render": {
         "spp": INTEGER.within(1, MAX_SPP, "samples per pixel"),
         "lighting": STRING,
@@ -746,6 +834,8 @@ class DatasetConfig:
     pipeline : str or None
         ``"module:function"`` (``[pipeline].function``): the image pipeline each item's sensor image goes
         through before it is written; None: none.
+    occluder : OccluderRanges or None
+        The card in front of the board (``[occluder]``); None: no occluder.
     """
 
     raw: dict
@@ -760,6 +850,7 @@ class DatasetConfig:
     poses: PoseRanges | tuple[Pose, ...] = PoseRanges()
     motion: MotionBlur | None = None
     pipeline: str | None = None
+    occluder: OccluderRanges | None = None
 
     @property
     def digest(self) -> str:
@@ -803,6 +894,19 @@ def _poses(table: dict, where: _Where) -> PoseRanges | tuple[Pose, ...]:
             )
         return _pose_list(table["list"], where)
     return PoseRanges(**{key: _pose_range(table, key, where) for key in POSE_RANGE_BOUNDS})
+
+
+def _occluder(table: object, where: _Where) -> OccluderRanges:
+    """``[occluder]``: ``size_fraction`` (required; a number or [min, max] in (0, 1]) and ``radiance``."""
+    table = _check(table, "occluder", DATASET_SCHEMA["occluder"], where, required=("size_fraction",))
+    value = table["size_fraction"]
+    lo, hi = (float(value), float(value)) if is_finite_number(value) else (float(value[0]), float(value[1]))
+    if not (0 < lo <= hi <= MAX_OCCLUDER_FRACTION):
+        raise where.error(
+            f"expected {where.key('occluder', 'size_fraction')} within (0, {MAX_OCCLUDER_FRACTION:g}] with "
+            f"min ≤ max (each side of the card, a fraction of the visible board's bounding box), found {value!r}"
+        )
+    return OccluderRanges((lo, hi), float(table.get("radiance", OccluderRanges.radiance)))
 
 
 #: ``[sensor]`` keys that act on the Bayer mosaic only: given without a ``bayer`` pattern they would do nothing.
@@ -887,6 +991,7 @@ def parse_dataset(raw: dict, source: str = "", prefix: str = "") -> DatasetConfi
     )
     motion = _motion(raw["motion"], camera, spp, where) if "motion" in raw else None
     pipeline = parse_pipeline(raw["pipeline"], where) if "pipeline" in raw else None
+    occluder = _occluder(raw["occluder"], where) if "occluder" in raw else None
     if pipeline is not None and sensor.jpeg_quality > 0:
         raise where.error(
             f"expected {where.key('sensor', 'jpeg_quality')} = 0 with {where.key('pipeline', 'function')} (the "
@@ -907,6 +1012,7 @@ def parse_dataset(raw: dict, source: str = "", prefix: str = "") -> DatasetConfi
         poses,
         motion,
         pipeline,
+        occluder,
     )
 
 

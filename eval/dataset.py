@@ -29,8 +29,10 @@ import re
 from concurrent.futures import Executor
 from pathlib import Path, PurePosixPath
 
+import numpy as np
 from tqdm import tqdm
 
+from checkerpose import Pose
 from checkerpose.eval import bop
 from checkerpose.eval.config import ConfigError, DatasetConfig, parse_dataset
 from checkerpose.eval.manifest import (
@@ -43,7 +45,7 @@ from checkerpose.eval.manifest import (
 )
 from checkerpose.eval.parallel import configure_threads, discard_idle, parallel_map, supervised_map
 from checkerpose.eval.pipeline import apply_pipeline, load_pipeline, pipeline_metadata, pipeline_provenance
-from checkerpose.eval.sampling import item_pose, item_seed
+from checkerpose.eval.sampling import item_occluder, item_pose, item_seed
 from checkerpose.io import (
     FORCE,
     Argument,
@@ -59,6 +61,7 @@ from checkerpose.provenance import provenance
 from checkerpose.render import CheckerScene
 from checkerpose.render.output import item_paths, photograph, write_exr
 from checkerpose.render.sensor import SensorModel
+from checkerpose.visibility import VISIBLE_MARGIN_PX, Occluder, visible_corners
 
 __all__ = [
     "RENDER_VERSIONS",
@@ -82,7 +85,8 @@ _SCENES: dict[str, CheckerScene] = {}
 def _scene_for(config: DatasetConfig) -> CheckerScene:
     scene = _SCENES.get(config.digest)
     if scene is None:
-        scene = CheckerScene(config.camera, config.target, config.render)
+        radiance = None if config.occluder is None else config.occluder.radiance
+        scene = CheckerScene(config.camera, config.target, config.render, occluder_radiance=radiance)
         _SCENES.clear()
         _SCENES[config.digest] = scene
     return scene
@@ -93,16 +97,20 @@ def make_item(
 ) -> tuple[int, str]:
     """Render item ``index`` into ``out_dir`` (a worker task); returns (index, "" or the reason it failed).
 
-    With a config's ``pipeline``, the sensor image is then replaced by the pipeline's output
-    (:func:`_apply_pipeline`); a pipeline that raises, returns no image of the item's size or does not return
-    within ``timeout_s`` seconds (None: no limit) fails the item.
+    With a config's ``[occluder]`` the item's card (:func:`checkerpose.eval.sampling.item_occluder`) is
+    rendered in front of the board. Every item's truth records ``occluder`` (its record, or null),
+    ``visible`` and ``visible_margin_px`` (:func:`_add_visibility`). With a config's ``pipeline``, the sensor
+    image is then replaced by the pipeline's output (:func:`_apply_pipeline`); a pipeline that raises, returns
+    no image of the item's size or does not return within ``timeout_s`` seconds (None: no limit) fails the item.
     """
     configure_threads(threads)
     item_id = f"{index:06d}"
     try:
+        pose = item_pose(config, index)
+        occluder = item_occluder(config, index, pose)
         truth = photograph(
-            _scene_for(config),
-            item_pose(config, index),
+            _scene_for(config).with_occluder(occluder),
+            pose,
             config.sensor,
             int(item_seed(config, index).generate_state(1)[0]),
             out_dir,
@@ -111,6 +119,7 @@ def make_item(
             force=True,
             motion=config.motion,
         )
+        _add_visibility(config, Path(out_dir), item_id, truth, pose, occluder)
         if config.pipeline is not None:
             _apply_pipeline(config, Path(out_dir), item_id, truth, timeout_s)
     except ValueError as error:  # e.g. a listed pose with the target outside the view, a pipeline's fault
@@ -118,6 +127,23 @@ def make_item(
     except Exception as error:  # a renderer or library failure on this item: recorded, the rest is made
         return index, f"{type(error).__name__} while rendering item {item_id}: {error}"
     return index, ""
+
+
+def _add_visibility(
+    config: DatasetConfig, out_dir: Path, item_id: str, truth: dict, pose: Pose, occluder: Occluder | None
+) -> None:
+    """Record in item ``item_id``'s truth (and in ``truth``) its ``occluder`` (null without one), ``visible`` (per
+    corner: :func:`checkerpose.visibility.visible_corners` of its corners) and ``visible_margin_px``, and rewrite
+    the truth JSON: with an occluder the item is complete only then (:func:`_complete`)."""
+    corners = np.asarray(truth["corners"], dtype=np.float64)
+    visible = visible_corners(config.camera, config.target, pose, occluder, VISIBLE_MARGIN_PX, corners=corners)
+    truth.update(
+        occluder=None if occluder is None else occluder.to_dict(),
+        visible=[bool(v) for v in visible],
+        visible_margin_px=VISIBLE_MARGIN_PX,
+    )
+    paths = item_paths(out_dir, item_id, config.sensor_format, config.sensor)
+    write_json(paths["truth"], truth, force=True)
 
 
 def _make_item_task(
@@ -188,17 +214,24 @@ def _apply_pipeline(
 
 
 def _complete(out_dir: Path, index: int, config: DatasetConfig) -> bool:
-    """Whether item ``index`` has every file; with a pipeline, whether its truth says the pipeline ran."""
+    """Whether item ``index`` has every file; with a pipeline, whether its truth says the pipeline ran; with an
+    occluder, whether its truth records it."""
     paths = item_paths(out_dir, f"{index:06d}", config.sensor_format, config.sensor)
     if not all(p.exists() for p in paths.values()):
         return False
-    if config.pipeline is None:
+    if config.pipeline is None and config.occluder is None:
         return True
     try:
         truth = read_json(paths["truth"], "the item's truth")
     except (OSError, JSONFileError):
         return False
-    record = truth.get("pipeline") if isinstance(truth, dict) else None
+    if not isinstance(truth, dict):
+        return False
+    if config.occluder is not None and not isinstance(truth.get("occluder"), dict):
+        return False
+    if config.pipeline is None:
+        return True
+    record = truth.get("pipeline")
     return isinstance(record, dict) and record.get("function") == config.pipeline
 
 
@@ -402,6 +435,7 @@ def _prepare_folder(config: DatasetConfig, out_dir: Path, force: bool, export_bo
     ids = [f"{i:06d}" for i in range(config.count)]
     planned = {MANIFEST_FILE, FAILURES_FILE, *_item_files(ids, config.sensor_format, config.sensor)}
     if export_bop:
+        _check_bop_occluder(config)
         bop.check_exportable(config)  # before anything is written or rendered
         planned.update(bop.layout_files(ids, config.sensor_format, config.sensor))
     foreign = [n for n in _existing(out_dir, planned) if n not in owned or not _inside(out_dir, n)]
@@ -430,6 +464,17 @@ def _prepare_folder(config: DatasetConfig, out_dir: Path, force: bool, export_bo
     )
     write_json(out_dir / MANIFEST_FILE, manifest_document(config, kept), force=True)
     return {MANIFEST_FILE, *_item_files(ids, config.sensor_format, config.sensor), *kept}
+
+
+def _check_bop_occluder(config: DatasetConfig) -> None:
+    """Refuse the BOP layout for a dataset with an occluder: its depth image, ``mask_visib`` and
+    ``visib_fract`` are of the target alone (:mod:`checkerpose.eval.bop`), and would say the card's part is
+    seen."""
+    if config.occluder is not None:
+        raise ValueError(
+            "expected no [occluder] for the BOP layout (its depth, mask_visib and visib_fract show the target "
+            f"alone, nothing in front of it), found [occluder] size_fraction = {list(config.occluder.size_fraction)}"
+        )
 
 
 def _record(out_dir: Path, names: list[str], removed: list[str] = ()) -> None:

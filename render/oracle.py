@@ -11,6 +11,11 @@ against the four sides of the pixel) — no sampling anywhere.
 The regions are the texels of :func:`checkerpose.render.texture.target_texture`
 merged into runs of one value per row, so the oracle and the renderer draw the
 very same board.
+
+An occluder (:class:`checkerpose.visibility.Occluder`, in front of the whole board) covers an axis-aligned
+rectangle O of the pinhole image: a pixel's value is then ``L_occluder · area(O ∩ pixel)`` plus each region's
+``L · (area(polygon ∩ pixel) − area(polygon ∩ (O ∩ pixel)))`` — O ∩ pixel is a box again, so the same
+clipping gives it exactly — plus the background for what neither covers.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from numpy.typing import NDArray
 from checkerpose import Camera, Pose, Target
 from checkerpose.render.distorted_sensor import check_board_in_lens, subdivided_lines
 from checkerpose.render.texture import target_texture
+from checkerpose.visibility import Occluder
 
 __all__ = ["CHORD_TOLERANCE_PX", "oracle_image", "target_polygons"]
 
@@ -78,12 +84,18 @@ def _clip_area(poly_x, poly_y, n, x0, x1, y0, y1, ax, ay, bx, by):
     return abs(area) * 0.5
 
 
-@njit(cache=True)
-def _add_polygon(xs, ys, n, value, image, covered, x_offset, y_offset, ax, ay, bx, by):
-    """Add ``value`` × (area of the polygon in each pixel) to ``image`` and the area to ``covered``.
+#: The ``box`` of the kernels below when nothing is in front of the board: it meets no pixel.
+_NO_BOX = np.array([np.inf, np.inf, -np.inf, -np.inf])
 
-    The polygon (n vertices, pixels) is clipped against every pixel square of its bounding box;
-    ``image`` and ``covered`` hold the window starting at pixel (x_offset, y_offset).
+
+@njit(cache=True)
+def _add_polygon(xs, ys, n, value, image, covered, x_offset, y_offset, ax, ay, bx, by, box):
+    """Add ``value`` × (area of the polygon in each pixel, less its part in ``box``) to ``image`` and that area
+    to ``covered``.
+
+    The polygon (n vertices, pixels) is clipped against every pixel square of its bounding box, and against
+    the box ``(u0, v0, u1, v1)`` (pixels; :data:`_NO_BOX`: none) where it meets the pixel (an occluder hides
+    that part); ``image`` and ``covered`` hold the window starting at pixel (x_offset, y_offset).
     """
     height, width = image.shape
     i0 = max(int(np.floor(xs[:n].min() + 0.5)) - x_offset, 0)
@@ -96,13 +108,32 @@ def _add_polygon(xs, ys, n, value, image, covered, x_offset, y_offset, ax, ay, b
             cx = i + x_offset
             a = _clip_area(xs, ys, n, cx - 0.5, cx + 0.5, cy - 0.5, cy + 0.5, ax, ay, bx, by)
             if a > 0.0:
+                hx0, hx1 = max(cx - 0.5, box[0]), min(cx + 0.5, box[2])
+                hy0, hy1 = max(cy - 0.5, box[1]), min(cy + 0.5, box[3])
+                if hx0 < hx1 and hy0 < hy1:  # the occluder's part of this pixel hides the polygon there
+                    a -= _clip_area(xs, ys, n, hx0, hx1, hy0, hy1, ax, ay, bx, by)
                 image[j, i] += value * a
                 covered[j, i] += a
 
 
 @njit(cache=True)
-def _rasterise(polygons, values, background, width, height, x_offset, y_offset):
-    """Coverage-weighted image of convex quadrilaterals (P, 4, 2) in pixel coordinates."""
+def _fill(image, covered, background, x_offset, y_offset, box, box_value):
+    """Add the occluder (``box_value`` × its area in each pixel) and the background (the rest) to ``image``."""
+    height, width = image.shape
+    for j in range(height):
+        cy = j + y_offset
+        for i in range(width):
+            cx = i + x_offset
+            hidden = max(0.0, min(cx + 0.5, box[2]) - max(cx - 0.5, box[0])) * max(
+                0.0, min(cy + 0.5, box[3]) - max(cy - 0.5, box[1])
+            )
+            image[j, i] += box_value * hidden + background * max(0.0, 1.0 - covered[j, i] - hidden)
+
+
+@njit(cache=True)
+def _rasterise(polygons, values, background, width, height, x_offset, y_offset, box, box_value):
+    """Coverage-weighted image of convex quadrilaterals (P, 4, 2) in pixel coordinates, behind an occluder
+    covering ``box`` with radiance ``box_value`` (:data:`_NO_BOX`: none)."""
     image = np.zeros((height, width))
     covered = np.zeros((height, width))
     xs = np.empty(4)
@@ -112,10 +143,8 @@ def _rasterise(polygons, values, background, width, height, x_offset, y_offset):
         for k in range(4):
             xs[k] = polygons[p, k, 0]
             ys[k] = polygons[p, k, 1]
-        _add_polygon(xs, ys, 4, values[p], image, covered, x_offset, y_offset, ax, ay, bx, by)
-    for j in range(height):
-        for i in range(width):
-            image[j, i] += background * max(0.0, 1.0 - covered[j, i])
+        _add_polygon(xs, ys, 4, values[p], image, covered, x_offset, y_offset, ax, ay, bx, by, box)
+    _fill(image, covered, background, x_offset, y_offset, box, box_value)
     return image
 
 
@@ -153,10 +182,8 @@ def _rasterise_lattice(
             for j in range(m_columns):  # left side, bottom to top
                 xs[k], ys[k] = columns_x[c, (r + 1) * m_columns - j], columns_y[c, (r + 1) * m_columns - j]
                 k += 1
-            _add_polygon(xs, ys, n, texel_values[r, c], image, covered, x_offset, y_offset, ax, ay, bx, by)
-    for j in range(height):
-        for i in range(width):
-            image[j, i] += background * max(0.0, 1.0 - covered[j, i])
+            _add_polygon(xs, ys, n, texel_values[r, c], image, covered, x_offset, y_offset, ax, ay, bx, by, _NO_BOX)
+    _fill(image, covered, background, x_offset, y_offset, _NO_BOX, 0.0)
     return image
 
 
@@ -236,6 +263,7 @@ def oracle_image(
     texels_per_square: int,
     window: tuple[int, int, int, int] | None = None,
     chord_tolerance_px: float = CHORD_TOLERANCE_PX,
+    occluder: Occluder | None = None,
 ) -> NDArray[np.float64]:
     """The exact box-filtered image of the target at ``pose``.
 
@@ -259,12 +287,17 @@ def oracle_image(
         Only this part of the image (pixels); default the whole image.
     chord_tolerance_px : float
         With distortion: the largest distance of a chord from the projected edge, pixels.
+    occluder : Occluder, optional
+        A card in front of the board, of radiance ``occluder.radiance`` (pinhole cameras only: through a lens
+        its outline is curved).
 
     Returns
     -------
     image : ndarray, shape (height, width), float64
     """
     if camera.is_distorted:
+        if occluder is not None:
+            raise ValueError("expected a pinhole camera for the oracle of an occluded board, found lens distortion")
         if not chord_tolerance_px > 0:
             raise ValueError(f"expected chord_tolerance_px > 0, found {chord_tolerance_px!r}")
         check_board_in_lens(camera, pose.apply(target_polygons(target, texels_per_square)[0].reshape(-1, 2)))
@@ -283,4 +316,8 @@ def oracle_image(
     pixels = camera.project(camera_points)
     values = np.where(texel_values > 0.5, white, black)
     x, y, w, h = window if window is not None else (0, 0, camera.width, camera.height)
-    return _rasterise(np.ascontiguousarray(pixels), values, float(background), int(w), int(h), int(x), int(y))
+    box = _NO_BOX if occluder is None else np.array(occluder.rectangle, dtype=np.float64)
+    radiance = 0.0 if occluder is None else float(occluder.radiance)
+    return _rasterise(
+        np.ascontiguousarray(pixels), values, float(background), int(w), int(h), int(x), int(y), box, radiance
+    )

@@ -20,6 +20,10 @@ Mitsuba ↔ OpenCV (docs/design.md, verified by the oracle tests):
   emitter, and a two-sided BSDF.
 * The built-in ``checkerboard`` texture has opposite parity in two code paths:
   a ``bitmap`` with ``filter_type: nearest`` is used instead.
+* An occluder (:class:`checkerpose.visibility.Occluder`, a rectangle of the pinhole image) is a second
+  ``rectangle``, fronto-parallel at half the depth of the board's nearest point, spanning exactly the rays
+  through that rectangle: it hides the corners whose pinhole projections it covers, whatever the lens. It is
+  in the scene only when the scene is made with ``occluder_radiance``; each render places it anew.
 * A camera with lens distortion uses :mod:`~checkerpose.render.distorted_sensor`'s sensor instead of
   ``perspective``: it shoots its rays from the world origin in the OpenCV camera frame (the world frame
   above) and handles fx, fy, cx, cy itself, so ``to_world`` and the principal-point offset are not used.
@@ -40,13 +44,16 @@ from checkerpose.provenance import provenance
 from checkerpose.render import distorted_sensor
 from checkerpose.render.distorted_sensor import distorted_outline
 from checkerpose.render.texture import target_texture, texels_per_square
+from checkerpose.visibility import Occluder
 
 __all__ = [
     "VARIANTS",
     "CheckerScene",
+    "OccludedView",
     "RenderSettings",
     "choose_variant",
     "deterministic_film",
+    "occluder_window",
     "target_window",
     "use_variant",
 ]
@@ -246,6 +253,31 @@ def target_window(camera: Camera, target: Target, pose: Pose, margin_px: int) ->
     return x0, y0, x1 - x0 + 1, y1 - y0 + 1
 
 
+def occluder_window(camera: Camera, occluder: Occluder, margin_px: int) -> tuple[int, int, int, int] | None:
+    """Pixel window (x, y, width, height) holding ``occluder``'s image plus a margin, clipped to the image;
+    None when it lies outside the image. Through a lens its outline is curved: the whole image."""
+    if camera.is_distorted:
+        return 0, 0, camera.width, camera.height
+    x0 = int(np.floor(occluder.u0 + 0.5)) - margin_px
+    x1 = int(np.floor(occluder.u1 + 0.5)) + margin_px
+    y0 = int(np.floor(occluder.v0 + 0.5)) - margin_px
+    y1 = int(np.floor(occluder.v1 + 0.5)) + margin_px
+    if x1 < 0 or y1 < 0 or x0 >= camera.width or y0 >= camera.height:
+        return None
+    x0, y0 = max(x0, 0), max(y0, 0)
+    x1, y1 = min(x1, camera.width - 1), min(y1, camera.height - 1)
+    return x0, y0, x1 - x0 + 1, y1 - y0 + 1
+
+
+def _union(a: tuple[int, int, int, int], b: tuple[int, int, int, int] | None) -> tuple[int, int, int, int]:
+    """The smallest window (x, y, width, height) holding both."""
+    if b is None:
+        return a
+    x0, y0 = min(a[0], b[0]), min(a[1], b[1])
+    x1, y1 = max(a[0] + a[2], b[0] + b[2]), max(a[1] + a[3], b[1] + b[3])
+    return x0, y0, x1 - x0, y1 - y0
+
+
 #: Most samples traced in one wavefront: 2²⁵ samples keep its per-sample buffer at 128 MiB. A larger
 #: window is traced in bands of whole rows; how it is cut depends only on its size and spp.
 MAX_WAVEFRONT = 1 << 25
@@ -429,6 +461,10 @@ class CheckerScene:
         Dr.Jit's LLVM backend is missing) or ``cuda_ad_mono``.
     threads : int, optional
         Dr.Jit's thread count.
+    occluder_radiance : float, optional
+        Put an occluder card in the scene, of this radiance (emissive lighting) or reflectance (environment
+        lighting); each :meth:`render` then takes the :class:`~checkerpose.visibility.Occluder` it shows
+        (:meth:`with_occluder`). None (the default): the scene has no card.
     """
 
     camera: Camera
@@ -436,6 +472,7 @@ class CheckerScene:
     settings: RenderSettings = field(default_factory=RenderSettings)
     variant: str | None = None
     threads: int | None = None
+    occluder_radiance: float | None = None
 
     def __post_init__(self) -> None:
         camera = self.camera
@@ -471,6 +508,12 @@ class CheckerScene:
             )
         if self.threads is not None and (int(self.threads) != self.threads or self.threads < 1):
             raise ValueError(f"expected threads to be a positive integer, found {self.threads!r}")
+        if self.occluder_radiance is not None and not (
+            np.isfinite(self.occluder_radiance) and self.occluder_radiance >= 0
+        ):
+            raise ValueError(
+                f"expected occluder_radiance to be a non-negative finite number, found {self.occluder_radiance!r}"
+            )
         import drjit as dr
 
         mi = use_variant(self.variant)
@@ -549,13 +592,48 @@ class CheckerScene:
             target["bsdf"] = {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": reflectance}}
             integrator = {"type": "path", "max_depth": 2}
             environment = {"type": "constant", "radiance": float(settings.environment)}
-        return {
+        scene = {
             "type": "scene",
             "integrator": integrator,
             "sensor": sensor,
             "target": target,
             "environment": environment,
         }
+        if self.occluder_radiance is not None:
+            scene["occluder"] = self._occluder_dict(settings.lighting == "emissive")
+        return scene
+
+    def _occluder_dict(self, emissive: bool) -> dict:
+        """The occluder card: a rectangle parked behind the camera until a render places it."""
+        mi = self._mi
+        card = {"type": "rectangle", "to_world": mi.ScalarTransform4f(self._parked().tolist())}
+        radiance = float(self.occluder_radiance)
+        if emissive:  # like the target: it emits towards the camera, reflects nothing
+            card["flip_normals"] = True
+            card["emitter"] = {"type": "area", "radiance": radiance}
+            card["bsdf"] = {"type": "diffuse", "reflectance": 0.0}
+        else:
+            card["bsdf"] = {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": radiance}}
+        return card
+
+    @staticmethod
+    def _parked() -> NDArray[np.float64]:
+        """4×4 placement of a card no camera ray meets (a micrometre square 1 mm behind the camera)."""
+        return np.diag([1e-3, 1e-3, 1.0, 1.0]) + np.array([[0, 0, 0, 0], [0, 0, 0, 0], [0, 0, 0, -1.0], [0, 0, 0, 0]])
+
+    def _occluder_placement(self, pose: Pose, occluder: Occluder) -> NDArray[np.float64]:
+        """4×4 world_from_rectangle of the card: fronto-parallel at half the depth of the board's nearest
+        outline corner, spanning the rays through ``occluder``'s pinhole rectangle (its corners at
+        ``z · K⁻¹ (u, v, 1)``)."""
+        w, h = self.target.size_mm
+        outline = np.array([[-w / 2, -h / 2], [w / 2, -h / 2], [w / 2, h / 2], [-w / 2, h / 2]])
+        depth = 0.5 * float(pose.apply(outline)[:, 2].min())
+        camera = self.camera
+        x0, x1 = ((occluder.u0 - camera.cx) / camera.fx * depth, (occluder.u1 - camera.cx) / camera.fx * depth)
+        y0, y1 = ((occluder.v0 - camera.cy) / camera.fy * depth, (occluder.v1 - camera.cy) / camera.fy * depth)
+        placement = np.diag([(x1 - x0) / 2, (y1 - y0) / 2, 1.0, 1.0])
+        placement[:3, 3] = [(x0 + x1) / 2, (y0 + y1) / 2, depth]
+        return placement
 
     # --- rendering ----------------------------------------------------------------------------
     def _placement(self, pose: Pose) -> NDArray[np.float64]:
@@ -567,14 +645,36 @@ class CheckerScene:
         world_from_target[:3, 3] = pose.t
         return world_from_target @ local
 
-    def window(self, pose: Pose) -> tuple[int, int, int, int]:
-        """The pixel window rendered for ``pose`` (the whole image when crop is off)."""
-        window = target_window(self.camera, self.target, pose, int(self.settings.crop_margin_px))
+    def window(self, pose: Pose, occluder: Occluder | None = None) -> tuple[int, int, int, int]:
+        """The pixel window rendered for ``pose`` (the whole image when crop is off): the target's, clipped to
+        the image (:func:`target_window`; a board partly out of the frame is rendered where it is in it),
+        and with ``occluder`` the card's too (:func:`occluder_window`)."""
+        margin = int(self.settings.crop_margin_px)
+        window = target_window(self.camera, self.target, pose, margin)
         if not self.settings.crop:
             return 0, 0, self.camera.width, self.camera.height
+        if occluder is not None:
+            window = _union(window, occluder_window(self.camera, occluder, margin))
         return window
 
-    def render(self, pose: Pose, seed: int = 0) -> NDArray[np.float32]:
+    def with_occluder(self, occluder: Occluder | None) -> CheckerScene | OccludedView:
+        """This scene as one whose every :meth:`render` and :meth:`window` shows ``occluder`` (itself when
+        None): what :func:`checkerpose.render.output.photograph` takes to photograph an occluded item."""
+        if occluder is None:
+            return self
+        self._check_occluder(occluder)
+        return OccludedView(self, occluder)
+
+    def _check_occluder(self, occluder: Occluder | None) -> None:
+        if occluder is not None and self.occluder_radiance is None:
+            raise ValueError("expected a scene made with occluder_radiance to render an occluder, found none")
+        if occluder is not None and occluder.radiance != self.occluder_radiance:
+            raise ValueError(
+                f"expected the occluder's radiance to be the scene's occluder_radiance = {self.occluder_radiance:g}, "
+                f"found {occluder.radiance:g}"
+            )
+
+    def render(self, pose: Pose, seed: int = 0, occluder: Occluder | None = None) -> NDArray[np.float32]:
         """The noise-free linear radiance image at ``pose``, the same bytes on every run.
 
         Parameters
@@ -582,6 +682,9 @@ class CheckerScene:
         pose : Pose
         seed : int
             Seed of Mitsuba's sampler, 0 ≤ seed < 2³².
+        occluder : Occluder, optional
+            The card in front of the board (the scene must be made with its ``occluder_radiance``); none by
+            default (a scene with a card parks it out of sight).
 
         Returns
         -------
@@ -591,7 +694,8 @@ class CheckerScene:
         Raises
         ------
         ValueError
-            If the target is behind the camera or outside the view.
+            If the target is behind the camera or outside the view, or an occluder is given to a scene
+            without a card (or of another radiance).
 
         Notes
         -----
@@ -604,9 +708,10 @@ class CheckerScene:
         float64 in sample order (:func:`deterministic_film`). The scalar variant renders each pixel in
         one thread already, so there ``mi.render`` is used as it is.
         """
+        self._check_occluder(occluder)
         with self._lock:  # one pose at a time: the scene's parameters are shared by every caller's thread
             use_variant(self.variant)  # a scene of another variant may have been made since
-            window = self._pose_scene(pose)
+            window = self._pose_scene(pose, occluder)
             if self.variant.startswith("scalar"):
                 crop = self._mitsuba_film(seed)
             else:
@@ -617,11 +722,15 @@ class CheckerScene:
         image[y : y + h, x : x + w] = crop
         return image
 
-    def _pose_scene(self, pose: Pose) -> tuple[int, int, int, int]:
-        """Move the target to ``pose`` (and the film's crop window, and the focus); returns the window."""
+    def _pose_scene(self, pose: Pose, occluder: Occluder | None = None) -> tuple[int, int, int, int]:
+        """Move the target to ``pose`` and the card to ``occluder`` (and the film's crop window, and the focus);
+        returns the window."""
         mi = self._mi
-        window = self.window(pose)
+        window = self.window(pose, occluder)
         self._params["target.to_world"] = mi.ScalarTransform4f(self._placement(pose).tolist())
+        if self.occluder_radiance is not None:
+            card = self._parked() if occluder is None else self._occluder_placement(pose, occluder)
+            self._params["occluder.to_world"] = mi.ScalarTransform4f(card.tolist())
         if window != self._window:
             x, y, w, h = window
             self._params["sensor.film.crop_offset"] = mi.ScalarPoint2u(x, y)
@@ -642,3 +751,30 @@ class CheckerScene:
         """The renderer's versions (:func:`checkerpose.provenance.provenance`'s ``mitsuba`` and ``drjit``) and
         what only this scene knows: the Mitsuba ``variant`` it renders with."""
         return {**provenance(("mitsuba", "drjit")), "variant": self.variant}
+
+
+class OccludedView:
+    """A :class:`CheckerScene` that shows one occluder: ``render(pose, seed)`` and ``window(pose)`` are the
+    scene's with the card; every other attribute is the scene's (:meth:`CheckerScene.with_occluder`).
+
+    Parameters
+    ----------
+    scene : CheckerScene
+        Made with ``occluder_radiance``.
+    occluder : Occluder
+    """
+
+    def __init__(self, scene: CheckerScene, occluder: Occluder) -> None:
+        self.scene = scene
+        self.occluder = occluder
+
+    def render(self, pose: Pose, seed: int = 0) -> NDArray[np.float32]:
+        """:meth:`CheckerScene.render` with the card."""
+        return self.scene.render(pose, seed, self.occluder)
+
+    def window(self, pose: Pose) -> tuple[int, int, int, int]:
+        """:meth:`CheckerScene.window` with the card."""
+        return self.scene.window(pose, self.occluder)
+
+    def __getattr__(self, name: str):
+        return getattr(self.scene, name)
