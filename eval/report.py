@@ -7,7 +7,9 @@ the groups above 1.5× the bound, counted with the worst few named; the detector
 and every finding in full under "All findings"), ``comparison`` (with a baseline:
 :mod:`checkerpose.eval.compare`), ``pivot`` (mean δθ per detector × estimator × subset, coloured by
 efficiency, "all failed" where every estimate of a group failed, sortable and filterable; the full
-``summary`` table collapsed beneath it), ``distributions``, ``conditions``, ``bias`` (each detector's row
+``summary`` table collapsed beneath it), ``distributions``, ``conditions``, ``inliers`` (with outlier
+injection) and ``visibility`` (with a target partly out of view), both from
+:mod:`checkerpose.eval.report_views` and absent where the results lack their columns, ``bias`` (each detector's row
 linking to the item of its largest corner residual), ``ambiguity`` (one sentence when no estimate is on the
 far branch; else each group linking to its worst far-branch item), ``worst`` (the gallery: a few failed
 items first, then the largest perspective errors), ``items`` (:mod:`checkerpose.eval.report_items`: the
@@ -55,6 +57,7 @@ from checkerpose.eval.manifest import MANIFEST_FILE, Manifest, ManifestError, re
 from checkerpose.eval.report_files import ReportError
 from checkerpose.eval.report_files import read_json_file as _read_json
 from checkerpose.eval.report_files import read_table as _read_table
+from checkerpose.eval.report_views import symmetric_sentence, worst_of
 from checkerpose.eval.results import (
     RESULT_COLUMNS,
     corners_path,
@@ -226,19 +229,6 @@ def _sort_key(value) -> str:
     return "" if value is None or not np.isfinite(value) else repr(float(value))
 
 
-def _worst_of(group: list[dict]) -> str:
-    """The worst item of ``group`` (rows of one detector × estimator, any subsets): a failed one first, else
-    the largest δθ relative to its bound (δθ itself where a row has no bound)."""
-
-    def badness(row: dict) -> tuple:
-        if not row["ok"] or row["rot_err_deg"] is None:
-            return (1, 0.0, row["item"])
-        bound = row["crlb_rot_deg"]
-        return (0, row["rot_err_deg"] / bound if bound else row["rot_err_deg"], row["item"])
-
-    return max(group, key=badness)["item"]
-
-
 def _groups(rows: list[dict], *fields: str) -> dict[tuple, list[dict]]:
     grouped: dict[tuple, list[dict]] = defaultdict(list)
     for row in rows:
@@ -250,7 +240,7 @@ def _groups(rows: list[dict], *fields: str) -> dict[tuple, list[dict]]:
 def _summary(rows: list[dict]) -> tuple[list[str], list[dict]]:
     """The full summary table: one row per detector × estimator × subset
     (:func:`~checkerpose.eval.results.summarise`); ``worse`` marks an efficiency above 2 (twice the bound),
-    ``worst`` is the group's worst item (:func:`_worst_of`), ``sort`` each cell's sort key."""
+    ``worst`` is the group's worst item (:func:`worst_of`), ``sort`` each cell's sort key."""
     header = [
         "detector",
         "estimator",
@@ -293,7 +283,7 @@ def _summary(rows: list[dict]) -> tuple[list[str], list[dict]]:
                 ],
                 "sort": ["", "", "", repr(s.n), repr(s.failure_rate), *map(_sort_key, numbers)],
                 "worse": s.efficiency is not None and s.efficiency > 2.0,
-                "worst": _worst_of(groups[(s.detector, s.estimator, s.subset)]),
+                "worst": worst_of(groups[(s.detector, s.estimator, s.subset)]),
             }
         )
     return header, table
@@ -354,7 +344,7 @@ def _pivot_cell(subset: str, s) -> dict:
 def _pivot(rows: list[dict]) -> dict:
     """The pivot: one row per detector × estimator, one column per subset; each cell the mean δθ of that
     group coloured by its efficiency (:func:`_efficiency_colour`), its tooltip the efficiency, n, failures
-    and p95, or "all failed" (:func:`_pivot_cell`); each row's worst item (:func:`_worst_of`)."""
+    and p95, or "all failed" (:func:`_pivot_cell`); each row's worst item (:func:`worst_of`)."""
     summaries = {(s.detector, s.estimator, s.subset): s for s in summarise(rows)}
     present = {subset for _, _, subset in summaries}
     subsets = [s for s in SUBSETS if s in present] + sorted(present - set(SUBSETS))
@@ -365,7 +355,7 @@ def _pivot(rows: list[dict]) -> dict:
             "detector": detector,
             "estimator": estimator,
             "cells": [_pivot_cell(subset, summaries.get((detector, estimator, subset))) for subset in subsets],
-            "worst": _worst_of(groups[(detector, estimator)]),
+            "worst": worst_of(groups[(detector, estimator)]),
         }
         for detector, estimator in pairs
     ]
@@ -846,7 +836,7 @@ def _detector_worst(rows: list[dict], detector: str) -> str:
 
 def _comparison_items(comparison: dict | None, rows: list[dict]) -> tuple[dict[tuple, str], list[str]]:
     """The candidate's worst item of each compared (detector, estimator, subset) — a combination's
-    :func:`_worst_of`, a detector's corner RMS its :func:`_detector_worst` — and those of the significant
+    :func:`worst_of`, a detector's corner RMS its :func:`_detector_worst` — and those of the significant
     changes (worse, then better) in order; a combination without candidate rows has none."""
     if comparison is None:
         return {}, []
@@ -858,7 +848,7 @@ def _comparison_items(comparison: dict | None, rows: list[dict]) -> tuple[dict[t
         key = (change.detector, change.estimator, change.subset)
         if key not in worst:
             group = groups.get(key)
-            worst[key] = _worst_of(group) if group else _detector_worst(rows, change.detector) if not key[1] else ""
+            worst[key] = worst_of(group) if group else _detector_worst(rows, change.detector) if not key[1] else ""
         if worst[key] and change.direction != "same":
             significant.append(worst[key])
     return {key: item for key, item in worst.items() if item}, significant
@@ -874,12 +864,14 @@ def _section_items(
 ) -> tuple[list[str], list[str]]:
     """The items given a section of their own, in order — the worst-items gallery's, each pivot row's worst,
     each bias row's (``tables["bias"]``) and far-branch row's (``tables["ambiguity"]``), the significant
-    comparisons', the failed ones, each summary row's worst, the other comparisons' — at most
+    comparisons', the failed ones, each inlier or visibility row's (``tables["views"]``), each summary row's
+    worst, the other comparisons' — at most
     :data:`MAX_ITEM_SECTIONS`; and the rest of them (listed without a section)."""
     failed = sorted({r["item"] for r in rows if not r["ok"]})
     compared, significant = comparison
     wanted = [t["item"] for t in thumbnails] + [r["worst"] for r in pivot["rows"]]
-    wanted += tables["bias"] + tables["ambiguity"] + significant + failed + [r["worst"] for r in summary]
+    wanted += tables["bias"] + tables["ambiguity"] + significant + failed + tables.get("views", [])
+    wanted += [r["worst"] for r in summary]
     wanted += list(compared.values())
     wanted = list(dict.fromkeys(wanted))
     return wanted[:MAX_ITEM_SECTIONS], wanted[MAX_ITEM_SECTIONS:]
@@ -894,6 +886,118 @@ def _item_sections(
 
     sections, _notes = item_sections(rows, corners, dataset, items)
     return sections, {section["item"]: section["anchor"] for section in sections}
+
+
+def _count_cell(part: int, whole: int) -> dict:
+    """A table cell "part of whole" (e.g. "37,990 / 38,000"), sorted by the fraction ("" for none)."""
+    if not whole:
+        return {"text": "–", "sort": ""}
+    return {"text": f"{part:,} / {whole:,}", "sort": repr(part / whole)}
+
+
+def _rate_cells(n: int, rate: float) -> list[dict]:
+    """The cells of a group's size and failure rate."""
+    return [{"text": f"{n:,}", "sort": repr(n)}, {"text": f"{rate:.1%}", "sort": repr(rate)}]
+
+
+def _error_cells(group) -> list[dict]:
+    """The cells of a group's mean δθ, mean CRLB (degrees) and efficiency (their ratio)."""
+    return [
+        _number_cell(group.mean_rot_err_deg),
+        _number_cell(group.mean_crlb_rot_deg),
+        _number_cell(group.efficiency, 2),
+    ]
+
+
+def _number_cell(value: float | None, digits: int = 4) -> dict:
+    return {"text": _fmt(value, digits), "sort": _sort_key(value)}
+
+
+def _inlier_view(rows: list[dict]) -> dict | None:
+    """The inlier view (:mod:`checkerpose.eval.report_views`): its table rows, finding and caption; None
+    without outlier injection (no ``n_outliers``). Its figure is drawn by :func:`_view_figures`."""
+    from checkerpose.eval.report_views import has_inlier_view, inlier_finding, inlier_groups
+
+    if not has_inlier_view(rows):
+        return None
+    groups = inlier_groups(rows)
+    if not groups:  # injection recorded only on rows without an estimate
+        return None
+    table = []
+    for g in groups:
+        every, empty = {"text": "uses every point", "sort": ""}, {"text": "–", "sort": ""}
+        table.append(
+            {
+                "detector": g.detector,
+                "estimator": g.estimator,
+                "subset": g.subset,
+                "robust": g.robust,
+                "cells": [
+                    *_rate_cells(g.n, g.failure_rate),
+                    _number_cell(g.mean_precision) if g.robust else every,
+                    _number_cell(g.mean_recall) if g.robust else empty,
+                    _count_cell(g.true_inliers_kept, g.true_inliers) if g.robust else empty,
+                    _count_cell(g.outliers_rejected, g.outliers) if g.robust else empty,
+                    *_error_cells(g),
+                ],
+                "worst": g.worst,
+            }
+        )
+    return {"groups": groups, "table": table, "finding": inlier_finding(groups)}
+
+
+def _visibility_view(rows: list[dict]) -> dict | None:
+    """The visibility view (:mod:`checkerpose.eval.report_views`): its table rows, finding and notes; None
+    when every row saw the whole target (no ``fraction_seen`` below 1, no subset ``visible``)."""
+    from checkerpose.eval.report_views import has_visibility_view, visibility_bins, visibility_finding
+
+    if not has_visibility_view(rows):
+        return None
+    found = visibility_bins(rows)
+    table = [
+        {
+            "detector": b.detector,
+            "estimator": b.estimator,
+            "bin": b.label,
+            "index": b.index,
+            "cells": [
+                {"text": f"{b.n:,}", "sort": repr(b.n)},
+                {"text": f"{100 * b.mean_fraction_seen:.1f} %", "sort": repr(b.mean_fraction_seen)},
+                {"text": f"{b.failures:,}", "sort": repr(b.failures)},
+                {"text": f"{b.failure_rate:.1%}", "sort": repr(b.failure_rate)},
+                *_error_cells(b),
+            ],
+            "worst": b.worst,
+        }
+        for b in found.bins
+    ]
+    notes = []
+    if found.unbinned:
+        one = found.unbinned == 1
+        notes.append(
+            f"{found.unbinned:,} detection{'' if one else 's'} without a fraction seen (no corners reported) "
+            f"{'is' if one else 'are'} not binned."
+        )
+    if found.not_run:
+        one = found.not_run == 1
+        notes.append(
+            f"{found.not_run:,} detection × estimator pair{'' if one else 's'} {'is' if one else 'are'} left out: "
+            f"the estimator gave no row on that many corners where others did."
+        )
+    finding = visibility_finding(found.bins) if found.bins else "No detection with a fraction seen."
+    return {"bins": found.bins, "table": table, "finding": finding, "notes": notes}
+
+
+def _view_figures(inliers: dict | None, visibility: dict | None) -> dict[str, str]:
+    """The views' figures and captions (inside :func:`svg_context`): "" where a view is absent."""
+    from checkerpose.eval.report_views import inlier_figure, visibility_figure
+
+    figures = {"inliers": "", "inliers_caption": "", "visibility": "", "visibility_caption": ""}
+    if inliers is not None:
+        figures["inliers"], figures["inliers_caption"] = inlier_figure(inliers["groups"])
+    if visibility is not None and visibility["bins"]:
+        figures["visibility"], figures["visibility_caption"] = visibility_figure(visibility["bins"])
+    return figures
 
 
 def _number_text(value: float | None, digits: int = 3) -> str:
@@ -1007,7 +1111,9 @@ def build_report(
     ambiguity = _ambiguity(rows)
     largest_residuals = _largest_residuals(corners)
     compared = _comparison_items(comparison, rows)
+    inliers, visibility = _inlier_view(rows), _visibility_view(rows)
     tables = {"bias": list(largest_residuals.values()), "ambiguity": [a["worst"] for a in ambiguity["table"]]}
+    tables["views"] = [r["worst"] for view in (inliers, visibility) if view is not None for r in view["table"]]
     chosen, unsectioned = _section_items(rows, thumbnails, pivot, summary, tables, compared)
     sections, anchors = _item_sections(rows, corners, dataset, chosen)  # the last input read
     comparison_links = {
@@ -1023,6 +1129,7 @@ def build_report(
             "conditions": _conditions(rows, error_detectors),
             "bias": "",
         }
+        figures.update(_view_figures(inliers, visibility))
         sweep_sections = _sweeps(sweeps)
         bias: list[dict] = []
         bias_drawn = ""
@@ -1074,6 +1181,9 @@ def build_report(
         corners_name=corner_file.name,
         corners_note=corners_note,
         ambiguity=ambiguity,
+        inliers=inliers,
+        visibility=visibility,
+        symmetric=symmetric_sentence(rows),
         thumbnails=thumbnails,
         thumbnails_notes=thumbnails_notes,
         thumbnails_hint=thumbnails_hint,

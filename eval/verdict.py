@@ -13,7 +13,9 @@ and, optionally, the per-corner residuals (:func:`checkerpose.eval.results.read_
 * **the failure rate** and the first few failed items with their reasons;
 * **anything abnormal**: an estimator above :data:`EFFICIENCY_LIMIT` × the CRLB (the projective methods
   are expected there, and said so), a detector whose mean corner residual is above :data:`BIAS_LIMIT_PX`,
-  failed items, scored rows without ground truth or without a CRLB.
+  failed items, scored rows without ground truth or without a CRLB, and — with injected outliers — a robust
+  estimator that kept fewer than :data:`~checkerpose.eval.report_views.RECALL_LIMIT` of the true inliers or
+  any outlier (:func:`checkerpose.eval.report_views.short_of_perfect`).
 
 The paragraph (:attr:`Verdict.sentences`) is short: one sentence for the claim of every detector that agrees
 (the detectors are named apart only where their verdicts differ), one for the best and worst, one for the
@@ -185,7 +187,8 @@ class Finding:
     kind : str
         ``above_bound`` (an estimator above :data:`EFFICIENCY_LIMIT` × the CRLB), ``bias`` (a detector above
         :data:`BIAS_LIMIT_PX`), ``failed`` (results that failed), ``no_truth`` (successful rows without an
-        error against the truth), ``no_crlb`` (scored rows without a CRLB).
+        error against the truth), ``no_crlb`` (scored rows without a CRLB), ``inliers`` (a robust estimator
+        short of recall 0.999 or precision 1 on injected outliers).
     text : str
         One plain sentence.
     expected : bool
@@ -223,13 +226,14 @@ class Verdict:
     abnormal : tuple of Finding
     sentences : tuple of str
         The short paragraph, plain text: the claim, the best and worst, the failures, what is above the bound
-        (counted, the worst few named), the bias, then every :attr:`missing` sentence.
+        (counted, the worst few named), the bias, the robust estimators short of recall or precision on
+        injected outliers (counted, the lowest named), then every :attr:`missing` sentence.
     missing : tuple of str
         Why a part could not be said.
     details : tuple of str
         Every finding in full, plain text: each detector's claim with its numbers, the ranking and its rule,
-        the failed items, each detector × estimator × subset above the bound, each detector's bias, then the
-        missing sentences.
+        the failed items, each detector × estimator × subset above the bound, each detector's bias, the
+        robust estimators' inliers on injected outliers (one sentence), then the missing sentences.
     """
 
     claims: tuple[PaperClaim, ...]
@@ -1073,6 +1077,54 @@ def _failures(table: _Table) -> tuple[int, tuple[tuple[str, str], ...], int, lis
     return n, shown, n_items, [Finding("failed", text)], [text], short
 
 
+def _inliers(rows: Sequence[dict]) -> tuple[list[Finding], list[str], str]:
+    """With injected outliers, the robust estimators' classification: findings, the details' one sentence,
+    and the paragraph's ("" when every robust group kept ≥ 99.9 % of its true inliers and no outlier, or
+    without outlier injection)."""
+    from checkerpose.eval.report_views import (
+        PRECISION_LIMIT,
+        RECALL_LIMIT,
+        fraction_text,
+        inlier_groups,
+        short_of_perfect,
+    )
+
+    groups = [g for g in inlier_groups(rows) if g.robust]
+    if not groups:
+        return [], [], ""
+    short = short_of_perfect(groups)
+    if not short:
+        text = (
+            f"On the injected outliers every robust estimator kept at least {percent(RECALL_LIMIT)} of the true "
+            f"inliers and no outlier ({_plural(len(groups), 'detector × estimator × subset group')})."
+        )
+        return [], [text], ""
+
+    def counted(g) -> str:
+        precision = "none kept" if g.precision is None else f"precision {fraction_text(g.precision, PRECISION_LIMIT)}"
+        recall = "no true inlier" if g.recall is None else f"recall {fraction_text(g.recall, RECALL_LIMIT)}"
+        return (
+            f"{isolate(g.estimator)} with {isolate(g.detector)} on {isolate(g.subset)} kept "
+            f"{g.true_inliers_kept:,} of {g.true_inliers:,} true inliers ({recall}) and rejected "
+            f"{g.outliers_rejected:,} of {g.outliers:,} outliers ({precision})"
+        )
+
+    more = f"{len(short) - FAILED_SHOWN:,} more" if len(short) > FAILED_SHOWN else ""
+    text = (
+        f"On the injected outliers {_plural(len(short), 'robust detector × estimator × subset group')} of "
+        f"{len(groups):,} {'falls' if len(short) == 1 else 'fall'} short of recall {RECALL_LIMIT:g} or precision "
+        f"{PRECISION_LIMIT:g}: "
+        f"{_names([counted(g) for g in short[:FAILED_SHOWN]], more)}."
+    )
+    worst = short[0]
+    brief = (
+        f"Short of recall {RECALL_LIMIT:g} or precision {PRECISION_LIMIT:g} on the injected outliers: "
+        f"{len(short):,} of {len(groups):,} robust groups (lowest {isolate(worst.estimator)} with "
+        f"{isolate(worst.detector)} on {isolate(worst.subset)})."
+    )
+    return [Finding("inliers", text)], [text], brief
+
+
 def _detections(n: int) -> str:
     if n == 1:
         return "1 of them is a detection that gave nothing to estimate from"
@@ -1201,6 +1253,9 @@ def find_verdict(
     details += bias_details
     sentences += [bias_short] if bias_short else []
     missing += no_bias
+    inliers, inlier_details, inlier_short = _inliers(rows)
+    details += inlier_details
+    sentences += [inlier_short] if inlier_short else []
     no_truth = [finding.text for finding in _no_truth(table)]
     total = len(table.ok)
     return Verdict(
@@ -1211,7 +1266,7 @@ def find_verdict(
         n_failed=n_failed,
         failure_rate=n_failed / total if total else 0.0,
         failed_items=failed_items,
-        abnormal=tuple(above + biased + failed + _no_truth(table)),
+        abnormal=tuple(above + biased + failed + inliers + _no_truth(table)),
         sentences=tuple(sentences + no_truth + missing),
         missing=tuple(missing),
         n_failed_items=n_failed_items,

@@ -1,0 +1,366 @@
+"""The report's views of outlier injection (inliers kept and rejected), partial views (error against the
+fraction of corners seen) and symmetric boards — every number against one computed by hand here."""
+
+from __future__ import annotations
+
+import re
+from collections import Counter
+from html.parser import HTMLParser
+from typing import ClassVar
+
+import pytest
+from _helpers import html_tables, write_table
+
+from checkerpose.eval import results as results_module
+from checkerpose.eval.report import build_report
+from checkerpose.eval.report_files import ReportError
+from checkerpose.eval.report_views import (
+    inlier_counts,
+    inlier_groups,
+    short_of_perfect,
+    symmetric_sentence,
+    visibility_bins,
+)
+from checkerpose.eval.results import read_results, write_results
+from checkerpose.eval.verdict import find_verdict
+
+#: The columns issue 13 added; a results file written before them lacks them all.
+NEW_COLUMNS = ("n_outliers", "n_inliers", "inlier_precision", "inlier_recall", "fraction_seen", "symmetric")
+
+
+def row(item, estimator, subset="all", detector="sb", ok=True, rot=0.07, crlb=0.065, n_points=48, **columns):
+    """A result row as `run` writes it (unset columns empty)."""
+    return {
+        "item": item,
+        "detector": detector,
+        "estimator": estimator,
+        "subset": subset,
+        "n_points": n_points,
+        "ok": ok,
+        "reason": "" if ok else "constructed failure",
+        "rot_err_deg": rot if ok else None,
+        "trans_err_mm": 0.1 if ok else None,
+        "crlb_rot_deg": crlb,
+        "corner_sigma_px": 0.2,
+        "corner_rms_px": 0.28,
+        "tilt_deg": 30.0,
+        "distance_mm": 700.0,
+        "image": f"{item}.png",
+        **columns,
+    }
+
+
+def robust(item, kept_true, kept_outliers, n_points=48, n_outliers=10, **columns):
+    """A robust estimator's row: of ``n_points`` (``n_outliers`` moved) it kept ``kept_true`` true inliers and
+    ``kept_outliers`` outliers."""
+    kept = kept_true + kept_outliers
+    return row(
+        item,
+        "ransac",
+        n_points=n_points,
+        n_outliers=n_outliers,
+        n_inliers=kept,
+        inlier_precision=kept_true / kept if kept else None,
+        inlier_recall=kept_true / (n_points - n_outliers),
+        **columns,
+    )
+
+
+def outlier_rows():
+    """Three items × (ransac, perspective) on all 48 corners with 10 moved: ransac keeps everything right on
+    item 0, one true inlier lost and one outlier kept on item 1, fails on item 2 (no inliers reported);
+    perspective uses every point."""
+    return [
+        robust("000", 38, 0, rot=0.07),
+        robust("001", 37, 1, rot=0.09),
+        row("002", "ransac", ok=False, n_outliers=10),
+        row("000", "perspective", rot=1.6, n_outliers=10),
+        row("001", "perspective", rot=1.8, n_outliers=10),
+        row("002", "perspective", rot=2.0, n_outliers=10),
+    ]
+
+
+# ----------------------------------------------------------------------------------------------- the numbers
+
+
+def test_inlier_counts_are_derived_from_the_columns():
+    assert inlier_counts(robust("a", 37, 1)) == (38, 37, 10, 9)
+    assert inlier_counts(robust("a", 0, 0)) == (38, 0, 10, 10)  # nothing kept: no precision, recall 0
+    assert inlier_counts(row("a", "perspective", n_outliers=10)) is None  # uses every point
+    assert inlier_counts(row("a", "ransac")) is None  # no injection
+
+
+@pytest.mark.parametrize(
+    "columns, words",
+    [
+        ({"inlier_recall": 0.5, "inlier_precision": 1.0, "n_inliers": 10}, "precision × n_inliers"),
+        ({"inlier_recall": 0.123}, "not a whole number"),
+        ({"n_inliers": None}, "expected n_inliers"),
+        ({"n_outliers": 60}, "n_outliers ≤ n_points"),
+        ({"inlier_recall": 1.0, "inlier_precision": None, "n_inliers": 30}, "30 kept of which 38"),
+    ],
+)
+def test_an_inlier_row_whose_columns_disagree_is_an_error_naming_it(columns, words):
+    bad = {**robust("007", 38, 0), **columns}
+    with pytest.raises(ReportError, match="item '007', detector 'sb', estimator 'ransac', subset 'all'") as caught:
+        inlier_counts(bad)
+    assert words in str(caught.value)
+
+
+def test_the_inlier_groups_hold_the_hand_computed_means_counts_and_failures():
+    groups = {g.estimator: g for g in inlier_groups(outlier_rows())}
+    ransac, perspective = groups["ransac"], groups["perspective"]
+    assert (ransac.n, ransac.failures, ransac.rated, ransac.robust) == (3, 1, 2, True)
+    assert ransac.mean_precision == pytest.approx((1 + 37 / 38) / 2, abs=1e-12)
+    assert ransac.mean_recall == pytest.approx((1 + 37 / 38) / 2, abs=1e-12)
+    assert (ransac.true_inliers_kept, ransac.true_inliers) == (75, 76)
+    assert (ransac.outliers_rejected, ransac.outliers) == (19, 20)
+    assert ransac.recall == pytest.approx(75 / 76) and ransac.precision == pytest.approx(75 / 76)
+    assert ransac.mean_rot_err_deg == pytest.approx(0.08) and ransac.efficiency == pytest.approx(0.08 / 0.065)
+    assert ransac.worst == "002"  # the failed item
+    assert not perspective.robust and perspective.mean_precision is None and perspective.failures == 0
+    assert perspective.mean_rot_err_deg == pytest.approx(1.8) and perspective.efficiency == pytest.approx(1.8 / 0.065)
+    assert perspective.worst == "002"  # the largest δθ / CRLB
+    assert [g.estimator for g in short_of_perfect(groups.values())] == ["ransac"]
+
+
+def test_the_worst_robust_item_is_the_one_with_most_points_misclassified_when_none_failed():
+    rows = [robust("000", 38, 0, rot=0.5), robust("001", 36, 1, rot=0.06), robust("002", 37, 0, rot=0.07)]
+    (group,) = inlier_groups(rows)
+    assert group.worst == "001"  # 3 misclassified, though its δθ is the smallest
+
+
+def fraction_rows():
+    """Detections as `run` scores them (perspective and ransac; church only on three points):
+
+    - 000 whole board (1.0): both estimators on all, church on three;
+    - 001 saw 0.8: a failed ``all`` row (estimator empty) and both on visible, ransac failed;
+    - 002 saw 0.6, 003 saw 0.55: both on visible;
+    - 004 saw 0.1: too few corners, one failed visible row without an estimator;
+    - 005 detection failed, no fraction seen;
+    - 006 saw 0.3: only perspective scored it (ransac takes no so few points).
+    """
+    incomplete = "subset all incomplete: corners not found"
+    return [
+        row("000", "perspective", rot=0.10, crlb=0.05, fraction_seen=1.0),
+        row("000", "ransac", rot=0.20, crlb=0.05, fraction_seen=1.0),
+        row("000", "church", "three", rot=0.9, crlb=0.3, n_points=3, fraction_seen=1.0),
+        {**row("001", "", ok=False, n_points=38, fraction_seen=0.8), "reason": incomplete},
+        row("001", "perspective", "visible", rot=0.3, crlb=0.1, n_points=38, fraction_seen=0.8),
+        row("001", "ransac", "visible", ok=False, n_points=38, fraction_seen=0.8),
+        {**row("002", "", ok=False, n_points=29, fraction_seen=0.6), "reason": incomplete},
+        row("002", "perspective", "visible", rot=0.4, crlb=0.2, n_points=29, fraction_seen=0.6),
+        row("002", "ransac", "visible", rot=0.5, crlb=0.2, n_points=29, fraction_seen=0.6),
+        {**row("003", "", ok=False, n_points=26, fraction_seen=0.55), "reason": incomplete},
+        row("003", "perspective", "visible", rot=0.6, crlb=0.2, n_points=26, fraction_seen=0.55),
+        row("003", "ransac", "visible", rot=0.7, crlb=0.3, n_points=26, fraction_seen=0.55),
+        {**row("004", "", ok=False, n_points=5, fraction_seen=0.1), "reason": incomplete},
+        {**row("004", "", "visible", ok=False, n_points=5, fraction_seen=0.1), "reason": "too few corners"},
+        {**row("005", "", "", ok=False, n_points=0), "reason": "no board found"},
+        {**row("006", "", ok=False, n_points=14, fraction_seen=0.3), "reason": incomplete},
+        row("006", "perspective", "visible", rot=1.0, crlb=0.4, n_points=14, fraction_seen=0.3),
+    ]
+
+
+def test_visibility_bins_count_each_detection_once_per_estimator_with_too_few_corners_a_failure():
+    found = visibility_bins(fraction_rows())
+    bins = {(b.estimator, b.label): b for b in found.bins}
+    assert sorted(bins) == [
+        ("perspective", "0–25 %"),
+        ("perspective", "100 %"),
+        ("perspective", "25–50 %"),
+        ("perspective", "50–75 %"),
+        ("perspective", "75–<100 %"),
+        ("ransac", "0–25 %"),
+        ("ransac", "100 %"),
+        ("ransac", "50–75 %"),
+        ("ransac", "75–<100 %"),
+    ]  # church (three points only) is not in the view; ransac did not run on 006's 14 corners
+    assert (found.unbinned, found.not_run) == (1, 1)
+    half = bins[("perspective", "50–75 %")]
+    assert (half.n, half.failures) == (2, 0)
+    assert half.mean_fraction_seen == pytest.approx((0.6 + 0.55) / 2)
+    assert half.mean_rot_err_deg == pytest.approx(0.5) and half.efficiency == pytest.approx(0.5 / 0.2)
+    ransac_half = bins[("ransac", "50–75 %")]
+    assert ransac_half.efficiency == pytest.approx((0.5 + 0.7) / 2 / ((0.2 + 0.3) / 2))
+    assert ransac_half.worst == "002"  # δθ / CRLB 0.5 / 0.2 = 2.5 above 003's 0.7 / 0.3
+    few = bins[("perspective", "0–25 %")]
+    assert (few.n, few.failures, few.failure_rate, few.mean_rot_err_deg) == (1, 1, 1.0, None)
+    assert few.worst == "004"
+    ransac_high = bins[("ransac", "75–<100 %")]
+    assert (ransac_high.n, ransac_high.failures, ransac_high.worst) == (1, 1, "001")
+    whole = bins[("perspective", "100 %")]
+    assert (whole.n, whole.failures, whole.mean_rot_err_deg, whole.mean_fraction_seen) == (1, 0, 0.10, 1.0)
+
+
+# ----------------------------------------------------------------------------------------------- the verdict
+
+
+def test_the_verdict_names_a_robust_estimator_short_of_recall_or_precision():
+    verdict = find_verdict(outlier_rows())
+    (finding,) = [f for f in verdict.abnormal if f.kind == "inliers"]
+    assert "ransac with sb on all kept 75 of 76 true inliers (recall 0.9868)" in finding.text
+    assert "rejected 19 of 20 outliers (precision 0.9868)" in finding.text
+    assert finding.text in verdict.details
+    assert any(s.startswith("Short of recall 0.999 or precision 1") for s in verdict.sentences)
+
+
+@pytest.mark.parametrize(
+    "kept_true, kept_outliers, flagged",
+    [(999, 0, False), (998, 0, True), (1000, 0, False), (1000, 1, True)],
+)
+def test_the_verdicts_limits_are_recall_0_999_and_precision_1(kept_true, kept_outliers, flagged):
+    rows = [robust("000", kept_true, kept_outliers, n_points=1100, n_outliers=100)]
+    verdict = find_verdict(rows)
+    assert any(f.kind == "inliers" for f in verdict.abnormal) == flagged
+    if not flagged:
+        assert "every robust estimator kept at least 99.9 % of the true inliers and no outlier" in " ".join(
+            verdict.details
+        )
+        assert not any("recall" in s for s in verdict.sentences)
+
+
+def test_a_run_without_injection_says_nothing_of_inliers():
+    rows = [row("000", "ransac", n_inliers=48), row("000", "perspective")]
+    verdict = find_verdict(rows)
+    assert not any(f.kind == "inliers" for f in verdict.abnormal)
+    assert not any("inlier" in s for s in (*verdict.details, *verdict.sentences))
+
+
+# ----------------------------------------------------------------------------------------------- the page
+
+
+class _Balanced(HTMLParser):
+    """Every element closed in order (void elements excepted); ids collected."""
+
+    VOID: ClassVar[set[str]] = {"meta", "br", "img", "input", "hr", "link", "col", "source", "wbr"}
+
+    def __init__(self):
+        super().__init__()
+        self.stack, self.ids, self.problems = [], [], []
+
+    def handle_starttag(self, tag, attrs):
+        self.ids += [value for name, value in attrs if name == "id"]
+        if tag not in self.VOID:
+            self.stack.append(tag)
+
+    def handle_startendtag(self, tag, attrs):
+        self.ids += [value for name, value in attrs if name == "id"]
+
+    def handle_endtag(self, tag):
+        if tag in self.VOID:
+            return
+        if not self.stack or self.stack[-1] != tag:
+            self.problems.append(f"</{tag}> closes {self.stack[-1:] or 'nothing'}")
+        else:
+            self.stack.pop()
+
+
+def assert_valid_page(html: str) -> None:
+    parser = _Balanced()
+    parser.feed(html)
+    parser.close()
+    assert parser.problems == [] and parser.stack == []
+    repeated = [name for name, count in Counter(parser.ids).items() if count > 1]
+    assert repeated == []
+    for target in re.findall(r'href="#([^"]+)"', html):
+        assert target in parser.ids, target
+    assert "default-src 'none'" in html and "https://" not in html
+    assert "http://" not in html.replace("http://www.w3.org", "")
+
+
+def the_run(tmp_path):
+    """One results CSV (as write_results writes it) of a run with injected outliers and partial views, a
+    symmetric board's rows among them."""
+    rows = outlier_rows()
+    for r in rows:
+        r.update(fraction_seen=1.0, symmetric=r["item"] == "000")
+    rows += [{**r, "item": f"v{r['item']}"} for r in fraction_rows()]
+    path = tmp_path / "RESULTS.csv"
+    write_results(rows, path)
+    return path
+
+
+def test_the_report_of_a_run_with_outliers_and_partial_views_renders_both_views(tmp_path):
+    path = the_run(tmp_path)
+    html = build_report(path)
+    assert_valid_page(html)
+    for section in ("inliers", "inliers-table", "inliers-figure", "visibility", "visibility-table", "symmetric"):
+        assert f'id="{section}"' in html
+    tables = {t.section: t for t in html_tables(html)}
+    inliers = tables["inliers-finding"]
+    assert inliers.header[:9] == [
+        "detector",
+        "estimator",
+        "subset",
+        "rows",
+        "failed",
+        "mean precision",
+        "mean recall",
+        "true inliers kept",
+        "outliers rejected",
+    ]
+    ransac = dict(zip(inliers.header, next(r for r in inliers.rows if r[1] == "ransac")))
+    assert float(ransac["mean precision"]) == pytest.approx((1 + 37 / 38) / 2, abs=5e-5)
+    assert float(ransac["mean recall"]) == pytest.approx((1 + 37 / 38) / 2, abs=5e-5)
+    assert ransac["true inliers kept"] == "75 / 76" and ransac["outliers rejected"] == "19 / 20"
+    assert ransac["failed"] == "33.3%" and ransac["rows"] == "3"
+    perspective = dict(zip(inliers.header, next(r for r in inliers.rows if r[1] == "perspective")))
+    assert perspective["mean precision"] == "uses every point" and perspective["true inliers kept"] == "–"
+    assert float(perspective["δθ / CRLB"]) == pytest.approx(1.8 / 0.065, abs=0.005)
+    visibility = tables["visibility-finding"]
+    cells = [dict(zip(visibility.header, r)) for r in visibility.rows]
+    few = next(c for c in cells if c["estimator"] == "perspective" and c["corners seen"] == "0–25 %")
+    assert (few["detections"], few["failed"], few["failure rate"]) == ("1", "1", "100.0%")
+    half = next(c for c in cells if c["estimator"] == "perspective" and c["corners seen"] == "50–75 %")
+    assert (half["detections"], half["mean seen"], float(half["δθ / CRLB"])) == ("2", "57.5 %", 2.5)
+    whole = next(c for c in cells if c["estimator"] == "perspective" and c["corners seen"] == "100 %")
+    assert whole["detections"] == "4"  # the three items with outliers and v000, each seen whole
+    sentence = html[html.index('id="symmetric"') :].split("</p>")[0]
+    assert "2 of 23 result rows (1 item) are of a symmetric board" in sentence  # item 000's two rows
+    assert "Short of recall 0.999 or precision 1" in html
+
+
+def test_results_without_the_new_columns_give_no_view_and_no_error(tmp_path):
+    """A results file written before issue 13: none of its columns, so no section and no sentence."""
+    rows = [{**r, "n_outliers": None} for r in outlier_rows()]
+    fields = tuple(c for c in results_module.COLUMNS if c not in NEW_COLUMNS)
+    path = write_table(tmp_path / "old.csv", fields, rows)
+    assert all(r["n_outliers"] is None and r["fraction_seen"] is None for r in read_results(path))
+    html = build_report(path)
+    assert_valid_page(html)
+    for section in ("inliers", "visibility", "symmetric"):
+        assert f'id="{section}"' not in html
+    assert "inlier" not in html.lower()
+
+
+def test_whole_boards_without_outliers_give_no_view():
+    rows = [row("000", "perspective", fraction_seen=1.0, symmetric=False)]
+    assert visibility_bins(rows).bins and not any(r.get("n_outliers") for r in rows)
+    from checkerpose.eval.report_views import has_inlier_view, has_visibility_view
+
+    assert not has_inlier_view(rows) and not has_visibility_view(rows) and symmetric_sentence(rows) == ""
+
+
+def test_names_from_data_are_escaped_in_the_views_tables_and_figures(tmp_path):
+    hostile = '<script>alert("x")</script>$x^$'
+    rows = [{**r, "detector": hostile} for r in outlier_rows()]
+    rows += [{**r, "item": f"v{r['item']}", "detector": hostile} for r in fraction_rows()]
+    write_results(rows, tmp_path / "RESULTS.csv")
+    html = build_report(tmp_path / "RESULTS.csv")
+    assert_valid_page(html)
+    assert 'id="inliers-table"' in html and 'id="visibility-table"' in html
+    assert "<script>alert" not in html and "&lt;script&gt;alert(" in html
+
+
+def test_a_recall_or_precision_just_below_its_limit_never_reads_as_the_limit():
+    from checkerpose.eval.report_views import fraction_text
+
+    assert (fraction_text(0.99895, 0.999), fraction_text(0.99999, 1.0), fraction_text(0.5, 0.999)) == (
+        "0.99895",
+        "0.99999",
+        "0.5",
+    )
+    rows = [robust("000", 19979, 0, n_points=20100, n_outliers=100)]  # recall 19 979 / 20 000 = 0.99895
+    (finding,) = [f for f in find_verdict(rows).abnormal if f.kind == "inliers"]
+    assert "kept 19,979 of 20,000 true inliers (recall 0.99895)" in finding.text
