@@ -2,10 +2,11 @@
 
 A ChArUco board names its corners: every inner corner is labelled by the ArUco markers around it, so
 the board may be partly outside the image or hidden and the corners seen still carry their ids.
-OpenCV's detector finds and decodes the markers on the 8-bit image, interpolates the chessboard
-corners between them and refines them by cornerSubPix (its ids are the indices of
-``Target.corners()``: :mod:`checkerpose.render.texture` draws OpenCV's layout). Its cornerSubPix
-stops at :data:`SUBPIX_ACCURACY_PX` here (OpenCV's default stops at 0.1 px).
+OpenCV's detector finds and decodes the markers on the 8-bit image (and looks again, with
+``tryRefineMarkers``, for those the board's layout predicts but the first pass missed: at steep views
+it recovers several a board), interpolates the chessboard corners between them and refines them by
+cornerSubPix (its ids are the indices of ``Target.corners()``: :mod:`checkerpose.render.texture` draws
+OpenCV's layout). Its cornerSubPix stops at :data:`SUBPIX_ACCURACY_PX` here (OpenCV's default stops at 0.1 px).
 
 Then each corner is placed by the blurred X-junction fit (:func:`~checkerpose.detect._xcorner.fit_xcorners`,
 the model of ``classic``'s refinement) on the full bit depth, in a disc about the corner that stays clear
@@ -78,7 +79,9 @@ def _detector(target: Target) -> cv2.aruco.CharucoDetector:
     detector_parameters = cv2.aruco.DetectorParameters()
     detector_parameters.cornerRefinementMinAccuracy = SUBPIX_ACCURACY_PX
     detector_parameters.cornerRefinementMaxIterations = SUBPIX_ITERATIONS
-    return cv2.aruco.CharucoDetector(charuco_board(target), cv2.aruco.CharucoParameters(), detector_parameters)
+    charuco_parameters = cv2.aruco.CharucoParameters()
+    charuco_parameters.tryRefineMarkers = True  # look again for the board's missed markers where its layout puts them
+    return cv2.aruco.CharucoDetector(charuco_board(target), charuco_parameters, detector_parameters)
 
 
 def opencv_corners(grey: NDArray[np.uint8], target: Target) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
