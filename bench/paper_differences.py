@@ -207,8 +207,9 @@ def markdown_table(rows: list[Row], paper: dict[str, float]) -> str:
         q, *_ = H.mean_interval(row.perspective[both])
         r, r_low, r_high = H.ratio_interval(row.projective[both], row.perspective[both])
         dropped = f" ({np.count_nonzero(~both)} trials failed)" if not both.all() else ""
+        label = row.label.replace("|", "\\|")  # a Markdown cell's own bars escaped
         lines.append(
-            f"| {row.group} | {row.label}{dropped} | {p:.3f}° ({p_low:.3f}–{p_high:.3f}) | {q:.4f}° "
+            f"| {row.group} | {label}{dropped} | {p:.3f}° ({p_low:.3f}–{p_high:.3f}) | {q:.4f}° "
             f"| {r:.2f} ({r_low:.2f}–{r_high:.2f}) | {row.bound_deg:.4f}° | {p / row.bound_deg:.1f} "
             f"| {_reproduces(p_low, p_high, *figure)} | {_reproduces(r_low, r_high, *ratio_range)} |"
         )

@@ -239,13 +239,14 @@ def test_the_intervals():
 
 def _row(projective_mean: float, spread: float = 0.01) -> paper_differences.Row:
     noise = np.random.default_rng(0).normal(size=4000)
-    return paper_differences.Row("g", "synthetic", projective_mean + spread * noise, 0.18 + 0.0 * noise, 0.179)
+    return paper_differences.Row("d", "|ω_x| synthetic", projective_mean + spread * noise, 0.18 + 0.0 * noise, 0.179)
 
 
 def test_the_table_says_which_rows_reproduce_the_papers_figure_and_ratio():
     table = paper_differences.markdown_table([_row(4.3), _row(1.17)], HORN.paper)
     lines = table.splitlines()
     assert len(lines) == 4 and lines[1].startswith("|---")
-    assert all(line.count("|") == 10 for line in lines)
+    assert all(line.count("|") - line.count("\\|") == 10 for line in lines)  # a label's | escaped
+    assert "\\|ω_x\\| synthetic" in lines[2]
     assert lines[2].endswith("| **yes** | **yes** |")  # 4.3° and 23.9×
     assert lines[3].endswith("| no | no |")
