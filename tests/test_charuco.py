@@ -31,6 +31,7 @@ from checkerpose.projection import project
 from checkerpose.render import CheckerScene, RenderSettings
 from checkerpose.render.sensor import SensorModel
 from checkerpose.render.texture import target_texture, texels_per_square, texture_shape
+from checkerpose.visibility import Occluder, visible_corners
 
 CAMERA = Camera(400.0, 400.0, 159.5, 119.5, 320, 240)
 #: 7 × 5 squares (both odd: a symmetric checker, but the markers tell a ChArUco board's turns apart), markers
@@ -142,8 +143,9 @@ def _in_image(points: np.ndarray, inset_px: float) -> np.ndarray:
     return np.all((points >= low) & (points <= np.array([CAMERA.width, CAMERA.height]) - 0.5 - inset_px), axis=-1)
 
 
-def _markers_in_image(pose: Pose, inset_px: float) -> np.ndarray:
-    """(N,) whether both markers beside each inner corner lie wholly ``inset_px`` inside the image (exact)."""
+def _markers_in_image(pose: Pose, inset_px: float, card: Occluder | None = None) -> np.ndarray:
+    """(N,) whether both markers beside each inner corner lie wholly ``inset_px`` inside the image (exact), and
+    (with a ``card``) wholly ``inset_px`` clear of its rectangle."""
     cols, rows = TARGET.pattern
     offset = (TARGET.square_mm - TARGET.marker_mm) / 2
     left, top = -TARGET.squares_x * TARGET.square_mm / 2, -TARGET.squares_y * TARGET.square_mm / 2
@@ -156,7 +158,16 @@ def _markers_in_image(pose: Pose, inset_px: float) -> np.ndarray:
             x0, y0 = left + col * TARGET.square_mm + offset, top + row * TARGET.square_mm + offset
             x1, y1 = x0 + TARGET.marker_mm, y0 + TARGET.marker_mm
             quad = np.array([[x0, y0, 0.0], [x1, y0, 0.0], [x1, y1, 0.0], [x0, y1, 0.0]])
-            inside[index] &= bool(np.all(_in_image(project(quad, pose, CAMERA), inset_px)))
+            image = project(quad, pose, CAMERA)
+            inside[index] &= bool(np.all(_in_image(image, inset_px)))
+            if card is not None:  # the marker's image, a convex quad, wholly to one side of the card's rectangle
+                u0, v0, u1, v1 = card.rectangle
+                inside[index] &= bool(
+                    np.all(image[:, 0] < u0 - inset_px)
+                    or np.all(image[:, 0] > u1 + inset_px)
+                    or np.all(image[:, 1] < v0 - inset_px)
+                    or np.all(image[:, 1] > v1 + inset_px)
+                )
     return inside
 
 
@@ -176,6 +187,24 @@ def test_a_board_partly_out_of_frame_names_the_corners_it_sees(scene):
     assert expected.sum() >= MIN_CORNERS
     assert np.all(detection.found[expected]), np.flatnonzero(expected & ~detection.found)
     assert charuco_refinement(image, TARGET).fitted[detection.found].all()  # the fit runs on a partial set too
+
+
+def test_a_board_partly_hidden_by_a_card_names_the_corners_it_sees():
+    """A card across the middle of the board: nothing found behind it, every corner whose markers are clear found."""
+    card = Occluder(145.0, -50.0, 185.0, 300.0, radiance=0.5)  # a vertical strip 40 px wide, the board's middle
+    scene = CheckerScene(CAMERA, TARGET, RenderSettings(spp=16), occluder_radiance=card.radiance)
+    image = SENSOR.apply(scene.render(FULL_VIEW, seed=7, occluder=card), 7)
+    truth = project(TARGET.corners(), FULL_VIEW, CAMERA)
+    visible = visible_corners(CAMERA, TARGET, FULL_VIEW, card, margin_px=0.0)
+    assert 4 < visible.sum() < len(truth) - 4  # the card really hides some corners
+    detection = charuco(image, TARGET)
+    assert detection.status == "partial", detection.reason
+    errors = found_corner_errors(detection, truth)
+    assert np.max(errors) < MAX_ERROR_PX and np.sqrt(np.mean(errors**2)) < RMS_TOLERANCE_PX
+    assert not np.any(detection.found & ~visible)
+    expected = _markers_in_image(FULL_VIEW, 2.0, card)
+    assert expected.sum() >= MIN_CORNERS
+    assert np.all(detection.found[expected]), np.flatnonzero(expected & ~detection.found)
 
 
 def test_ids_stay_right_under_any_roll(scene):
