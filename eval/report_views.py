@@ -363,11 +363,15 @@ def inlier_finding(groups: list[InlierGroup]) -> str:
             )
     else:
         parts.append("no estimator reports inliers: every method uses every point")
-    for label, chosen in (("robust", robust), ("non-robust", [g for g in groups if not g.robust])):
+    subset = _drawn_subset(groups)
+    for label, robustness in (("robust", True), ("non-robust", False)):
+        chosen = [g for g in groups if g.robust == robustness and g.subset == subset]
         rated = [g for g in chosen if g.efficiency is not None]
         if rated:
             best = min(rated, key=lambda g: (g.efficiency, g.name))
-            parts.append(f"the best {label} is {best.name} at {best.efficiency:.3g}× the CRLB")
+            parts.append(f"the best {label} on {subset} is {best.pair} at {best.efficiency:.3g}× the CRLB")
+        elif chosen and all(g.failures == g.n for g in chosen):
+            parts.append(f"every {label} estimate on {subset} failed ({', '.join(g.pair for g in chosen[:3])})")
     text = "; ".join(parts)
     return text[0].upper() + text[1:] + "."
 
@@ -379,6 +383,8 @@ def inlier_figure(groups: list[InlierGroup]) -> tuple[str, str]:
     efficiency); ("", "") without groups."""
     if not groups:
         return "", ""
+    from matplotlib.ticker import MaxNLocator
+
     subset = _drawn_subset(groups)
     chosen = [g for g in groups if g.subset == subset]
     robust = sorted((g for g in chosen if g.robust and g.recall is not None), key=lambda g: (g.recall, g.name))
@@ -393,7 +399,10 @@ def inlier_figure(groups: list[InlierGroup]) -> tuple[str, str]:
             precision = 1.0 if g.precision is None else g.precision
             left.plot([g.recall], [precision], marker, color=colour, label=_literal(f"{g.estimator} ({g.detector})"))
             lowest = min(lowest, g.recall, precision)
-        margin = max(1e-4, (1.0 - lowest) * 0.25)
+        margin = max(1e-3, (1.0 - lowest) * 0.25)
+        left.ticklabel_format(useOffset=False)  # 0.999 … 1.001, never "+1" and offsets
+        left.xaxis.set_major_locator(MaxNLocator(4))
+        left.yaxis.set_major_locator(MaxNLocator(5))
         left.set_xlim(lowest - margin, 1.0 + margin)
         left.set_ylim(lowest - margin, 1.0 + margin)
         left.axvline(RECALL_LIMIT, color="#888", linestyle=":", linewidth=1)
@@ -414,11 +423,13 @@ def inlier_figure(groups: list[InlierGroup]) -> tuple[str, str]:
     if rated:
         names = [_literal(f"{g.estimator} ({g.detector})") for g in rated]
         colours = [PALETTE[4] if g.robust else PALETTE[5] for g in rated]
-        right.barh(range(len(rated)), [g.efficiency for g in rated], color=colours)
+        bars = right.barh(range(len(rated)), [g.efficiency for g in rated], color=colours)
+        right.bar_label(bars, labels=[f"{g.efficiency:.3g}×" for g in rated], fontsize=7, padding=2)
         right.set_yticks(range(len(rated)), names, fontsize=7)
         right.invert_yaxis()
         right.axvline(1.0, color="k", linestyle="--", linewidth=1)
         _log_scale(right, "x")
+        right.set_xlim(left=min(min(g.efficiency for g in rated), 1.0) / 2)  # bars long enough to compare
         best = min(rated, key=lambda g: g.efficiency)
         worst = max(rated, key=lambda g: g.efficiency)
         title = f"closest to the bound: {best.pair} {best.efficiency:.3g}×"
@@ -673,10 +684,10 @@ def visibility_figure(bins: list[VisibilityBin]) -> tuple[str, str]:
     failure_ax.legend(fontsize=7)
     worst = max(bins, key=lambda b: (b.failure_rate, -b.index))
     error_ax.set_title("δθ against the fraction of corners seen", fontsize=9)
-    ratio_ax.set_title(_literal(_visibility_parts(bins)[0]), fontsize=9)
+    ratio_ax.set_title(_literal(_visibility_parts(bins)[0].replace(" seen, ", " seen,\n", 1)), fontsize=9)
     failure_ax.set_title(
         _literal(
-            f"most failures: {100 * worst.failure_rate:.0f} % at {worst.label} seen ({worst.estimator}, "
+            f"most failures: {100 * worst.failure_rate:.0f} % at {worst.label} seen\n({worst.estimator}, "
             f"{worst.detector})"
         )
         if worst.failures
