@@ -8,7 +8,8 @@ each function declares (:func:`~checkerpose.estimate._spec.estimator_metadata`);
 :data:`ESTIMATORS` and :data:`MIN_POINTS` are views of it, and
 :func:`get_estimator` / :func:`estimator_spec` also accept a user's
 ``module:function``. The table below is checked against the specs
-(tests/test_registry.py).
+(tests/test_registry.py). The last three are the peers' (:mod:`checkerpose.estimate.peers`), registered
+where ``checkerpose[peers]`` is installed.
 
 ========================  =====================================================  ========
 name                      method                                                 points
@@ -25,6 +26,9 @@ name                      method                                                
 ``cv_ap3p``               cv2.solveP3P, AP3P                                      ≥ 3
 ``ransac``                LO-RANSAC, MSAC score, P3P, perspective on inliers     ≥ 4
 ``cv_ransac``             cv2.solvePnPRansac, USAC_MAGSAC                        ≥ 4
+``poselib``               PoseLib least squares from checkerpose's linear start  ≥ 4
+``poselib_ransac``        PoseLib LO-RANSAC (P3P), refined on the inliers        ≥ 4
+``pycolmap``              COLMAP LO-RANSAC (P3P, EPnP), refined on the inliers   ≥ 4
 ========================  =====================================================  ========
 
 On three points ``perspective``, ``church``, ``cv_sqpnp`` and ``cv_ap3p``

@@ -38,6 +38,7 @@ from checkerpose.estimate.batch import perspective_batch, projective_batch
 from checkerpose.estimate.church import church, church4, leg_lengths_batch
 from checkerpose.estimate.perspective import perspective
 from checkerpose.estimate.projective import projective
+from checkerpose.estimate.ransac import ransac
 from checkerpose.projection import project
 from checkerpose.rotations import matrix_from_rotation_vector
 
@@ -61,6 +62,8 @@ def warm_up() -> None:
         perspective(grid[subset], image[subset], camera)
         projective(grid[subset], image[subset], camera)
     church(grid[corners[:3]], image[corners[:3]], camera)
+    ransac(grid, image, camera)  # random draws (N > 6) …
+    ransac(grid[corners], image[corners], camera)  # … and every triple (N ≤ 6)
     church4(grid[corners], image[corners], camera)
     trials = np.stack([image, image])
     perspective_batch(grid, trials, camera)

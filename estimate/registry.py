@@ -17,7 +17,7 @@ from checkerpose.estimate._spec import EstimatorSpec, spec_from_function
 from checkerpose.estimate.batch import perspective_batch, projective_batch
 from checkerpose.estimate.church import church, church4
 from checkerpose.estimate.opencv import cv_ap3p, cv_epnp, cv_ippe, cv_iterative, cv_ransac, cv_sqpnp
-from checkerpose.estimate.peers import peer_estimators
+from checkerpose.estimate.peers import missing_peer_estimators, peer_estimators
 from checkerpose.estimate.perspective import perspective
 from checkerpose.estimate.projective import projective
 from checkerpose.estimate.projective_svd import projective_svd
@@ -63,7 +63,7 @@ MIN_POINTS: MappingProxyType[str, int] = MappingProxyType(
 
 def get_estimator(name: str | Callable[..., Estimate]) -> Callable[..., Estimate]:
     """A registered name, ``"module:function"``, or a callable → the estimator."""
-    return resolve(name, ESTIMATORS, "estimator")
+    return resolve(name, ESTIMATORS, "estimator", missing_peer_estimators())
 
 
 def estimator_spec(name: str | Callable[..., Estimate]) -> EstimatorSpec:

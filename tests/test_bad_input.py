@@ -151,7 +151,16 @@ def test_too_few_points_are_refused_naming_the_estimators_minimum(name):
 def test_the_specs_planar_and_exact_counts_are_the_papers_and_opencvs():
     """Hand-listed from the methods: the homography methods, the perspective method, Church's and IPPE are
     planar; OpenCV's general PnP solvers are not; only Church's two take one count."""
-    assert PLANAR_ONLY == ["church", "church4", "cv_ippe", "perspective", "projective", "projective_svd"]
+    assert PLANAR_ONLY == [
+        "church",
+        "church4",
+        "cv_ippe",
+        "cv_ransac",
+        "perspective",
+        "projective",
+        "projective_svd",
+        "ransac",
+    ]
     assert {name: ESTIMATOR_SPECS[name].exact_points for name in EXACT_COUNT} == {"church": 3, "church4": 4}
 
 

@@ -108,7 +108,7 @@ def _edit(text: str, old: str, new: str) -> str:
     "kind, expected",
     [
         ("montecarlo", ("horn1999",)),
-        ("dataset", ("horn1999", "realism", "small")),
+        ("dataset", ("charuco_partial", "horn1999", "realism", "small")),
         ("suite", ("ci",)),
     ],
 )
@@ -235,7 +235,7 @@ BAD = [
         "suite",
         'subset = "outer4"',
         'subset = "four"',
-        "expected scenarios[0] to have a name (a non-empty string) and a subset (all, outer4, three), found",
+        "expected scenarios[0] to have a name (a non-empty string) and a subset (all, visible, outer4, three), found",
     ),
     (
         "suite",
@@ -320,7 +320,7 @@ def test_a_config_that_is_not_a_preset_nor_a_file_says_what_exists(tmp_path):
         ConfigNotFound,
         match=re.escape(
             "unknown dataset config 'nope.toml': expected a TOML config file or a preset in "
-            "['horn1999', 'realism', 'small']"
+            "['charuco_partial', 'horn1999', 'realism', 'small']"
         ),
     ):
         config.load("dataset", "nope.toml")

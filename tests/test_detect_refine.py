@@ -31,6 +31,9 @@ from checkerpose.render.oracle import oracle_image
 from checkerpose.render.sensor import SensorModel
 from checkerpose.render.texture import target_texture, texels_per_square
 
+#: The built-in detectors, whose corners are our X-junction fit (a peer's keep the peer's own positions).
+BUILT_IN = ["classic", "sb", "skimage"]
+
 #: The shipped presets, three poses each (their own seeds: ``item_pose``).
 PRESETS = ("small", "horn1999")
 ITEMS = (0, 1, 2)
@@ -77,7 +80,7 @@ def renders():
     return out
 
 
-@pytest.mark.parametrize("name", sorted(DETECTORS))
+@pytest.mark.parametrize("name", BUILT_IN)
 @pytest.mark.parametrize("preset", PRESETS)
 @pytest.mark.parametrize("sensor_name", ["clean", "preset"])
 def test_refined_corners_reach_the_renders_accuracy(renders, name, preset, sensor_name):
@@ -140,7 +143,7 @@ def _residuals(params: np.ndarray, x: np.ndarray, y: np.ndarray, observed: np.nd
     return _model(params, x, y) - observed
 
 
-@pytest.mark.parametrize("name", sorted(DETECTORS))
+@pytest.mark.parametrize("name", BUILT_IN)
 def test_the_corners_are_the_least_squares_fit_of_the_model_on_their_window(renders, name):
     """The fit written out here with scipy (least_squares, Levenberg–Marquardt, from 0.3 px and 5° off) on the
     pixels of the window the refinement reports (a disc of its radius about the corner's pixel) lands on the

@@ -24,6 +24,7 @@ from checkerpose.estimate import (
     projective_batch,
 )
 from checkerpose.estimate.opencv import FIT_FLOOR_PX
+from checkerpose.estimate.peers import missing_peer_estimators
 from checkerpose.projection import project
 from checkerpose.rotations import attitude_error, matrix_from_rotation_vector
 
@@ -43,11 +44,15 @@ def _documented_table() -> dict[str, tuple[str, str]]:
 
 
 def test_the_documented_table_is_the_registry():
+    """Every registered estimator is documented as it is registered; a documented one that is not registered
+    is a peer's whose library is not installed here (checkerpose[peers])."""
     expected = {
         name: (spec.method, str(spec.exact_points) if spec.exact_points else f"≥ {spec.min_points}")
         for name, spec in ESTIMATOR_SPECS.items()
     }
-    assert _documented_table() == expected
+    documented = _documented_table()
+    assert {name: documented.get(name) for name in expected} == expected
+    assert set(documented) - set(expected) == set(missing_peer_estimators())
 
 
 def _parameters_section(function) -> list[tuple[str, list[str]]]:

@@ -357,6 +357,7 @@ def test_provenance_has_the_installed_versions_without_importing_the_renderer():
         "mitsuba",
         "drjit",
         "openexr",
+        *[peer for peer in ("poselib", "pycolmap", "libcbdetect", "chess_corners") if peer in found],
         "machine",
     ]
     distributions = {
