@@ -6,7 +6,8 @@ OpenCV's detector finds and decodes the markers on the 8-bit image (and looks ag
 ``tryRefineMarkers``, for those the board's layout predicts but the first pass missed: at steep views
 it recovers several a board), interpolates the chessboard corners between them and refines them by
 cornerSubPix (its ids are the indices of ``Target.corners()``: :mod:`checkerpose.render.texture` draws
-OpenCV's layout). Its cornerSubPix stops at :data:`SUBPIX_ACCURACY_PX` here (OpenCV's default stops at 0.1 px).
+OpenCV's layout), with OpenCV's default parameters otherwise (a cornerSubPix stopping at 10⁻³ px rather
+than its 0.1 px changed the corners' RMS error by under 0.003 px on 8 renders).
 
 Then each corner is placed by the blurred X-junction fit (:func:`~checkerpose.detect._xcorner.fit_xcorners`,
 the model of ``classic``'s refinement) on the full bit depth, in a disc about the corner that stays clear
@@ -43,10 +44,6 @@ __all__ = ["MIN_CORNERS", "CharucoRefinement", "charuco", "charuco_board", "char
 NAME = "charuco"
 #: The fewest corners a detection reports: a planar pose needs four.
 MIN_CORNERS = 4
-#: cornerSubPix (inside OpenCV's detector) stops once a step moves a corner by less than this, px.
-SUBPIX_ACCURACY_PX = 1e-3
-#: … or after this many iterations.
-SUBPIX_ITERATIONS = 100
 #: The largest X-junction window radius, px.
 MAX_WINDOW_PX = 16.0
 #: The first fit's window as a fraction of the final one's clear radius.
@@ -76,12 +73,9 @@ def _check_charuco(target: Target) -> None:
 
 
 def _detector(target: Target) -> cv2.aruco.CharucoDetector:
-    detector_parameters = cv2.aruco.DetectorParameters()
-    detector_parameters.cornerRefinementMinAccuracy = SUBPIX_ACCURACY_PX
-    detector_parameters.cornerRefinementMaxIterations = SUBPIX_ITERATIONS
     charuco_parameters = cv2.aruco.CharucoParameters()
     charuco_parameters.tryRefineMarkers = True  # look again for the board's missed markers where its layout puts them
-    return cv2.aruco.CharucoDetector(charuco_board(target), charuco_parameters, detector_parameters)
+    return cv2.aruco.CharucoDetector(charuco_board(target), charuco_parameters, cv2.aruco.DetectorParameters())
 
 
 def opencv_corners(grey: NDArray[np.uint8], target: Target) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
