@@ -146,6 +146,17 @@ _MC_NUMBERS = (
 )
 
 
+#: A Monte Carlo result's inlier counts with outlier injection (``montecarlo --outliers``).
+_MC_INLIER_COUNTS = (
+    "outliers_injected",
+    "inlier_trials",
+    "true_inliers_kept",
+    "true_inliers_total",
+    "outliers_rejected",
+    "outliers_total",
+)
+
+
 def load_montecarlo(path: Path | str) -> dict:
     """A ``checkerpose montecarlo --json`` file, checked: schema, ``results`` (a list of objects with estimator,
     n_points, failures and the figures as numbers or null) and the scenario's name, σ, trials and seed.
@@ -191,6 +202,12 @@ def load_montecarlo(path: Path | str) -> dict:
         for key in _MC_NUMBERS:
             _json_number(result[key], f"{where}.{key}")
         _json_number(result.get("paper_mean_attitude_error_deg"), f"{where}.paper_mean_attitude_error_deg")
+        for key in _MC_INLIER_COUNTS:  # with outlier injection (absent or null without)
+            _json_number(result.get(key), f"{where}.{key}", integer=True)
+        for key in ("mean_inlier_precision", "mean_inlier_recall"):
+            value = _json_number(result.get(key), f"{where}.{key}")
+            if value is not None and value > 1:
+                raise ReportError(f"{where}.{key}: expected a fraction in [0, 1] or null, found {value!r}")
     scenario = document.get("scenario", {})
     if not isinstance(scenario, dict):
         raise ReportError(f"{path}: key 'scenario': expected an object, found {scenario!r}")
@@ -769,6 +786,24 @@ def _paper_table(montecarlo: dict | None) -> dict | None:
         f"Monte Carlo, {scenario.get('name', '?')}: {montecarlo.get('trials')} trials, "
         f"σ = {scenario.get('sigma_px')} px, seed {montecarlo.get('seed')}."
     )
+    if any(r.get("outliers_injected") is not None for r in montecarlo["results"]):
+        header += ["mean precision", "mean recall", "true inliers kept", "outliers rejected"]
+        for cells, r in zip(rows, montecarlo["results"], strict=True):
+            if r.get("mean_inlier_recall") is None and r.get("true_inliers_total") is None:
+                cells += ["uses every point", "–", "–", "–"]
+                continue
+            cells += [
+                _fmt(r.get("mean_inlier_precision")),
+                _fmt(r.get("mean_inlier_recall")),
+                _count_cell(r.get("true_inliers_kept") or 0, r.get("true_inliers_total") or 0)["text"],
+                _count_cell(r.get("outliers_rejected") or 0, r.get("outliers_total") or 0)["text"],
+            ]
+        settings = montecarlo.get("outliers")
+        if isinstance(settings, dict):
+            caption += (
+                f" Outliers: {settings.get('fraction')} of the points moved {settings.get('px_min')}–"
+                f"{settings.get('px_max')} px (seed {settings.get('seed')})."
+            )
     return {"header": header, "rows": rows, "caption": caption}
 
 

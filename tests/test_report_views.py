@@ -3,6 +3,7 @@ fraction of corners seen) and symmetric boards — every number against one comp
 
 from __future__ import annotations
 
+import json
 import re
 from collections import Counter
 from html.parser import HTMLParser
@@ -281,10 +282,68 @@ def the_run(tmp_path):
     return path
 
 
+def montecarlo_document(**ransac) -> dict:
+    """A `montecarlo --outliers` JSON: perspective (uses every point) and ransac with its inlier counts."""
+    common = {
+        "subset": "all",
+        "n_points": 48,
+        "trials": 1000,
+        "mean_attitude_error_deg": 1.7,
+        "median_attitude_error_deg": 1.6,
+        "p95_attitude_error_deg": 3.0,
+        "mean_translation_error_mm": 1.0,
+        "crlb_mean_attitude_error_deg": 0.065,
+        "efficiency": 26.2,
+        "paper_mean_attitude_error_deg": None,
+        "outliers_injected": 10_000,
+    }
+    robust_result = {
+        **common,
+        "estimator": "ransac",
+        "failures": 0,
+        "mean_attitude_error_deg": 0.074,
+        "efficiency": 1.14,
+        "inlier_trials": 1000,
+        "mean_inlier_precision": 1.0,
+        "mean_inlier_recall": 0.99995,
+        "true_inliers_kept": 37_998,
+        "true_inliers_total": 38_000,
+        "outliers_rejected": 10_000,
+        "outliers_total": 10_000,
+        **ransac,
+    }
+    return {
+        "schema": "checkerpose.montecarlo/1",
+        "scenario": {"name": "outliers48", "sigma_px": 0.37},
+        "trials": 1000,
+        "seed": 1,
+        "outliers": {"fraction": 0.2, "px_min": 5.0, "px_max": 50.0, "seed": 3},
+        "results": [{**common, "estimator": "perspective", "failures": 961}, robust_result],
+    }
+
+
+def test_a_montecarlo_file_with_an_inlier_recall_above_1_names_the_key(tmp_path):
+    from checkerpose.eval.report import load_montecarlo
+
+    (tmp_path / "mc.json").write_text(json.dumps(montecarlo_document(mean_inlier_recall=1.5)))
+    with pytest.raises(ReportError, match=r"results\[1\]\.mean_inlier_recall: expected a fraction in \[0, 1\]"):
+        load_montecarlo(tmp_path / "mc.json")
+    (tmp_path / "mc.json").write_text(json.dumps(montecarlo_document(true_inliers_kept=2.5)))
+    with pytest.raises(ReportError, match=r"results\[1\]\.true_inliers_kept: expected an integer"):
+        load_montecarlo(tmp_path / "mc.json")
+
+
 def test_the_report_of_a_run_with_outliers_and_partial_views_renders_both_views(tmp_path):
     path = the_run(tmp_path)
-    html = build_report(path)
+    (tmp_path / "mc.json").write_text(json.dumps(montecarlo_document()))
+    html = build_report(path, tmp_path / "mc.json")
     assert_valid_page(html)
+    paper = next(t for t in html_tables(html) if t.section == "paper")
+    assert paper.row("ransac")["true inliers kept"] == "37,998 / 38,000"
+    assert paper.row("ransac")["outliers rejected"] == "10,000 / 10,000"
+    assert float(paper.row("ransac")["mean recall"]) == pytest.approx(0.99995, abs=5e-5)
+    assert paper.row("perspective")["mean precision"] == "uses every point"
+    assert "Outliers: 0.2 of the points moved 5.0–50.0 px (seed 3)." in html
     for section in ("inliers", "inliers-table", "inliers-figure", "visibility", "visibility-table", "symmetric"):
         assert f'id="{section}"' in html
     tables = {t.section: t for t in html_tables(html)}
