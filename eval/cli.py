@@ -176,6 +176,69 @@ def _pipeline_option(help: str):
     return click.option("--pipeline", default=None, metavar="MODULE:FUNCTION", callback=_check_pipeline, help=help)
 
 
+def _check_outlier_fraction(context, parameter, fraction: float | None) -> float | None:
+    """``--outliers``: a share of the points in [0, 1) (:func:`checkerpose.eval.outliers.check_fraction`)."""
+    if fraction is None:
+        return None
+    from checkerpose.eval.outliers import check_fraction
+
+    try:
+        return check_fraction(fraction)
+    except ValueError as error:
+        raise click.BadParameter(str(error).replace("fraction (the share of points moved)", "a share")) from None
+
+
+def _check_outlier_px(context, parameter, px_range: tuple[float, float] | None) -> tuple[float, float] | None:
+    """``--outlier-px MIN MAX``: 0 ≤ MIN ≤ MAX pixels, finite (:func:`checkerpose.eval.outliers.check_px_range`)."""
+    if px_range is None:
+        return None
+    from checkerpose.eval.outliers import check_px_range
+
+    try:
+        return check_px_range(px_range)
+    except ValueError as error:
+        raise click.BadParameter(str(error).replace("px_range's ", "").replace("px_range ", "")) from None
+
+
+def _outlier_options(command):
+    """``--outliers FRACTION`` and ``--outlier-px MIN MAX`` (outlier injection, off by default)."""
+    from checkerpose.eval.outliers import DEFAULT_PX_RANGE
+
+    low, high = DEFAULT_PX_RANGE
+    command = click.option(
+        "--outlier-px",
+        "outlier_px",
+        type=float,
+        nargs=2,
+        default=None,
+        metavar="MIN MAX",
+        callback=_check_outlier_px,
+        help=f"Distance of a moved point, pixels, 0 ≤ MIN ≤ MAX (default: {low:g} {high:g}); needs --outliers.",
+    )(command)
+    return click.option(
+        "--outliers",
+        "outlier_fraction",
+        type=float,
+        default=None,
+        metavar="FRACTION",
+        callback=_check_outlier_fraction,
+        help="Move round(FRACTION·N) of the N points, in [0, 1), each in a random direction by a distance drawn "
+        "from --outlier-px (seeded by --seed); default: no outliers.",
+    )(command)
+
+
+def _outlier_settings(fraction: float | None, px_range: tuple[float, float] | None, seed: int):
+    """The :class:`~checkerpose.eval.outliers.OutlierSettings` of the options, or None without ``--outliers``;
+    ``--outlier-px`` alone is a usage error (exit 2)."""
+    from checkerpose.eval.outliers import DEFAULT_PX_RANGE, OutlierSettings
+
+    if fraction is None:
+        if px_range is not None:
+            raise click.UsageError("--outlier-px needs --outliers FRACTION (the share of the points to move)")
+        return None
+    return OutlierSettings(fraction, px_range or DEFAULT_PX_RANGE, seed)
+
+
 _workers_option = click.option(
     "--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Local worker processes."
 )
@@ -230,9 +293,27 @@ def main() -> None:
 )
 @_file_option("--json", "json_path", "Write the figures (or the sweep curves) as JSON (schema in README).")
 @click.option("--force", is_flag=True, help="Overwrite an existing --json file.")
+@_outlier_options
 @_progress_option
-def montecarlo(preset, config_path, trials, sigma, seed, estimators, sweep, json_path, force, progress) -> None:
-    """Monte Carlo over image noise: every estimator beside the Cramér–Rao bound and the paper's figures."""
+def montecarlo(
+    preset,
+    config_path,
+    trials,
+    sigma,
+    seed,
+    estimators,
+    sweep,
+    json_path,
+    force,
+    outlier_fraction,
+    outlier_px,
+    progress,
+) -> None:
+    """Monte Carlo over image noise: every estimator beside the Cramér–Rao bound and the paper's figures.
+
+    With --outliers, every trial's image also has round(FRACTION·N) points moved (the same for every method);
+    a robust estimator's kept points are scored (precision, recall, true inliers kept, outliers rejected).
+    """
     from checkerpose.eval.config import load
     from checkerpose.eval.montecarlo import (
         DEFAULT_METHODS,
@@ -246,6 +327,7 @@ def montecarlo(preset, config_path, trials, sigma, seed, estimators, sweep, json
 
     if sigma is not None and not math.isfinite(sigma):  # FloatRange lets NaN through
         raise click.BadParameter(f"{sigma} is not in the range 1e-09<=x<=1000.0.", param_hint="'--sigma'")
+    outliers = _outlier_settings(outlier_fraction, outlier_px, seed)
     try:
         if json_path is not None:
             refuse_existing([json_path], force)  # before the first trial
@@ -253,15 +335,12 @@ def montecarlo(preset, config_path, trials, sigma, seed, estimators, sweep, json
         if sigma is not None:
             scenario = scenario.replace(sigma_px=sigma)
         methods = [parse_method(text) for text in estimators] if estimators else DEFAULT_METHODS
+        settings = dict(trials=trials, seed=seed, methods=methods, progress=_show_progress(progress), outliers=outliers)
         if sweep is not None:
-            document = run_sweep(
-                scenario, sweep, trials=trials, seed=seed, methods=methods, progress=_show_progress(progress)
-            )
+            document = run_sweep(scenario, sweep, **settings)
             click.echo(format_sweep(document))
         else:
-            result = run_monte_carlo(
-                scenario, trials=trials, seed=seed, methods=methods, progress=_show_progress(progress)
-            )
+            result = run_monte_carlo(scenario, **settings)
             click.echo(f"{scenario.name}: {trials} trials, σ = {scenario.sigma_px:g} px, seed {seed}")
             click.echo(format_monte_carlo(result))
             document = result.to_dict()
@@ -869,7 +948,13 @@ def sweep(
     "An image pipeline fn(image, metadata) -> image (your ISP, denoiser, compressor) run on each sensor image "
     "before detection; its failure on an item fails that item's rows."
 )
-@click.option("--force", is_flag=True, help="Overwrite RESULTS and RESULTS_corners.csv (nothing else).")
+@click.option(
+    "--force", is_flag=True, help="Overwrite RESULTS and RESULTS_corners.csv (and RESULTS_outliers.json; nothing else)."
+)
+@_outlier_options
+@click.option(
+    "--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Root seed of --outliers' injection."
+)
 @_progress_option
 def run_command(
     folder,
@@ -883,6 +968,9 @@ def run_command(
     call_timeout,
     pipeline,
     force,
+    outlier_fraction,
+    outlier_px,
+    seed,
     progress,
 ) -> None:
     """Score every item × detector × estimator × point subset (all, outer4, three) against the truth.
@@ -891,18 +979,28 @@ def run_command(
     and a detector or estimator that raises, returns the wrong type or overruns --call-timeout are
     failed rows with their reason; the run goes on. Exit 0 when RESULTS is written (failures counted in
     the summary), 1 on a usage error (nothing written), 2 on a malformed command line, 130 on Ctrl-C.
+
+    With --outliers, each item × detector's found corners have round(FRACTION·found) moved after detection
+    (seeded by --seed, the item and the detector: the same at any --workers); RESULTS_corners.csv flags them
+    (outlier), the rows carry n_outliers and a robust estimator's n_inliers, inlier_precision and
+    inlier_recall, and RESULTS_outliers.json records the settings.
     """
     import warnings
 
     from checkerpose.eval.config import board
     from checkerpose.eval.items import find_items
     from checkerpose.eval.parallel import executor_for
-    from checkerpose.eval.results import check_out_path, corners_path, summarise, write_results
+    from checkerpose.eval.results import check_out_path, corners_path, outliers_path, summarise, write_results
     from checkerpose.eval.run import methods, run
-    from checkerpose.eval.tables import format_failures, format_outcome, format_summary
+    from checkerpose.eval.tables import format_failures, format_inliers, format_outcome, format_summary
+    from checkerpose.io import refuse_existing, write_json
+    from checkerpose.provenance import provenance
 
+    outliers = _outlier_settings(outlier_fraction, outlier_px, seed)
     try:
         check_out_path(out_path, force)
+        if outliers is not None:
+            refuse_existing([outliers_path(out_path)], force)
         detectors, estimators = methods(detectors or None, estimators or None)  # before any file is read
         target = board(*target_spec) if target_spec else None
         with warnings.catch_warnings(record=True) as caught:
@@ -923,19 +1021,26 @@ def run_command(
                 corners=corners,
                 call_timeout_s=call_timeout or None,
                 pipeline=pipeline,
+                outliers=outliers,
             )
         finally:
             close()
-        write_results(rows, out_path, force=force, corner_rows=corners)
+        identity = write_results(rows, out_path, force=force, corner_rows=corners)
+        if outliers is not None:
+            document = {"schema": "checkerpose.run.outliers/1", "run_id": identity, "results": out_path.name}
+            write_json(outliers_path(out_path), document | outliers.to_dict() | {"versions": provenance()}, True)
     except (ValueError, FileExistsError, OSError) as error:
         raise _failure(error) from error
     except KeyboardInterrupt:
         click.echo("interrupted (Ctrl-C): nothing written", err=True)
         sys.exit(130)
     click.echo(format_summary(summarise(rows)))
+    for line in format_inliers(rows):
+        click.echo(line)
     for line in format_failures(rows):
         click.echo(line)
-    click.echo(f"wrote {out_path} and {corners_path(out_path).name}: {format_outcome(rows)}, from {len(items)} items")
+    written = corners_path(out_path).name + ("" if outliers is None else f" and {outliers_path(out_path).name}")
+    click.echo(f"wrote {out_path} and {written}: {format_outcome(rows)}, from {len(items)} items")
 
 
 @main.command()

@@ -32,6 +32,19 @@ or returns what :func:`checkerpose.estimate.why_not_an_estimate` refuses
 pose that is not finite or not a rotation). Failures are counted per method
 with their most common reasons; a method that fails every trial has no
 figures (None, null in JSON), never a NaN mean.
+
+Outliers
+--------
+With ``outliers`` (:class:`checkerpose.eval.outliers.OutlierSettings`) each trial's noisy image of every
+point has ``round(fraction · N)`` points moved (:func:`checkerpose.eval.outliers.inject_outliers`), drawn
+from the settings' own stream (``outliers.rng("montecarlo")``, seeded by ``outliers.seed``; the noise is
+the same as without outliers): every method sees the same moved points (common random numbers), a
+method on a subset the subset of them. An estimator that returns its kept points
+(:attr:`checkerpose.estimate.Estimate.inliers`) is scored on them over its successful trials: mean
+precision and recall, true inliers kept and outliers rejected (:class:`MethodResult`). A batched form
+(:mod:`checkerpose.estimate.batch`) returns no kept points: a robust estimator runs trial by trial. A
+method that does not reject outliers is scored as any other: its large errors, or the failures its
+implausible reprojection RMS gives, are its figures.
 """
 
 from __future__ import annotations
@@ -56,6 +69,7 @@ from checkerpose.eval.metrics import (
     translation_error_mm,
     translation_error_percent,
 )
+from checkerpose.eval.outliers import OutlierSettings, inject_outliers, inlier_scores
 from checkerpose.eval.sampling import noisy_images
 from checkerpose.eval.scoring import is_builtin_estimator
 from checkerpose.plugins import refuse_repeated
@@ -115,6 +129,12 @@ class MethodResult:
     The error figures are over the successful trials only, and None when
     every trial failed. ``failure_reasons`` maps the most common reasons
     (up to :data:`MAX_REASONS`, then "other reasons") to their counts.
+
+    With outlier injection, ``outliers_injected`` is the number of moved points the method was given over
+    all trials; the inlier figures are over ``inlier_trials``, its successful trials that returned kept
+    points (None for a method that returns none, or without injection): the mean precision (kept true
+    inliers / kept) and recall (kept true inliers / true inliers) per trial, and the sums of true inliers
+    kept of ``true_inliers_total`` and of outliers rejected of ``outliers_total``.
     """
 
     estimator: str
@@ -133,6 +153,14 @@ class MethodResult:
     paper_mean_attitude_error_deg: float | None
     first_failure_reason: str = ""
     failure_reasons: dict[str, int] = field(default_factory=dict)
+    outliers_injected: int | None = None
+    inlier_trials: int | None = None
+    mean_inlier_precision: float | None = None
+    mean_inlier_recall: float | None = None
+    true_inliers_kept: int | None = None
+    true_inliers_total: int | None = None
+    outliers_rejected: int | None = None
+    outliers_total: int | None = None
 
     @property
     def all_failed(self) -> bool:
@@ -149,6 +177,7 @@ class MonteCarloResult:
     seed: int
     crlb: dict[int, CramerRaoBound]
     results: list[MethodResult]
+    outliers: OutlierSettings | None = None
 
     def to_dict(self) -> dict:
         return {
@@ -156,6 +185,7 @@ class MonteCarloResult:
             "scenario": self.scenario.to_dict(),
             "trials": self.trials,
             "seed": self.seed,
+            "outliers": None if self.outliers is None else self.outliers.to_dict(),
             "crlb": {str(n): bound.to_dict() for n, bound in self.crlb.items()},
             "results": [r.to_dict() for r in self.results],
         }
@@ -163,23 +193,26 @@ class MonteCarloResult:
 
 def _trial_pose(
     name: str, spec: EstimatorSpec, obj: NDArray, image: NDArray, camera: Camera, truth: Pose
-) -> tuple[Pose | None, str]:
-    """The pose one trial scores (:func:`~checkerpose.eval.metrics.scored_pose`), or None and why it failed.
+) -> tuple[Pose | None, str, NDArray | None]:
+    """The pose one trial scores (:func:`~checkerpose.eval.metrics.scored_pose`), or None and why it failed,
+    and the estimator's kept points (None when it returns none or the trial failed).
 
-    An estimator that raises, returns what :func:`~checkerpose.estimate.why_not_an_estimate` refuses,
-    fails, or whose pose :func:`~checkerpose.eval.metrics.scored_pose` refuses (behind the camera) fails
-    that trial, with the reason; the run goes on.
+    An estimator that raises, returns what :func:`~checkerpose.estimate.why_not_an_estimate` refuses
+    (kept points of another shape than the points' included), fails, or whose pose
+    :func:`~checkerpose.eval.metrics.scored_pose` refuses (behind the camera) fails that trial, with the
+    reason; the run goes on.
     """
     try:
         estimate = spec.function(obj, image, camera)
     except Exception as error:  # a plugin's bug fails its trial, never the run
-        return None, f"the estimator raised {type(error).__name__}: {error}"
-    problem = why_not_an_estimate(estimate)
+        return None, f"the estimator raised {type(error).__name__}: {error}", None
+    problem = why_not_an_estimate(estimate, len(obj))
     if problem:
-        return None, f"the estimator {problem}"
+        return None, f"the estimator {problem}", None
     if not estimate.ok:
-        return None, estimate.reason or "the estimator failed without a reason"
-    return scored_pose(spec, estimate.poses, obj, truth.R, name=name)
+        return None, estimate.reason or "the estimator failed without a reason", None
+    pose, reason = scored_pose(spec, estimate.poses, obj, truth.R, name=name)
+    return pose, reason, None if pose is None or estimate.inliers is None else np.asarray(estimate.inliers)
 
 
 def _loop(
@@ -191,8 +224,9 @@ def _loop(
     truth: Pose,
     progress: tqdm | None,
     refused: dict[int, str] | None = None,
-) -> tuple[NDArray, NDArray, NDArray, list[str]]:
-    """Run a per-trial estimator; return R (B,3,3), t (B,3), ok (B,), and the reason of each failed trial.
+) -> tuple[NDArray, NDArray, NDArray, list[str], dict[int, NDArray]]:
+    """Run a per-trial estimator; return R (B,3,3), t (B,3), ok (B,), the reason of each failed trial and
+    the kept points (N,) of each successful trial whose estimate had them (trial → mask).
 
     ``refused`` maps trials the estimator is not called on to their reason (failures)."""
     B = len(images)
@@ -200,19 +234,22 @@ def _loop(
     t = np.full((B, 3), np.nan)
     ok = np.zeros(B, dtype=bool)
     reasons: list[str] = []
+    kept: dict[int, NDArray] = {}
     refused = refused or {}
     for b in range(B):
         if b in refused:
-            pose, reason = None, refused[b]
+            pose, reason, inliers = None, refused[b], None
         else:
-            pose, reason = _trial_pose(name, spec, obj, images[b], camera, truth)
+            pose, reason, inliers = _trial_pose(name, spec, obj, images[b], camera, truth)
         if pose is not None:
             R[b], t[b], ok[b] = pose.R, pose.t, True
+            if inliers is not None:
+                kept[b] = inliers
         else:
             reasons.append(reason)
         if progress is not None:
             progress.update(1)
-    return R, t, ok, reasons
+    return R, t, ok, reasons, kept
 
 
 def _reason_counts(reasons: list[str]) -> dict[str, int]:
@@ -243,12 +280,46 @@ def _batched(spec: EstimatorSpec, subset: str, n_points: int) -> bool:
     return spec.batched is not None and subset == "all" and n_points > MINIMAL_POINTS
 
 
+def _outlier_masks(images: NDArray, outliers: OutlierSettings | None) -> tuple[NDArray, NDArray | None]:
+    """The images with each trial's outliers moved (a copy) and the masks (B, N), from one stream
+    (``outliers.rng("montecarlo")``, trial by trial); the images as they are and None without outliers."""
+    if outliers is None:
+        return images, None
+    rng = outliers.rng("montecarlo")
+    moved, masks = np.empty_like(images), np.zeros(images.shape[:2], dtype=bool)
+    for b, image in enumerate(images):
+        moved[b], masks[b] = inject_outliers(image, outliers.fraction, outliers.px_range, rng)
+    return moved, masks
+
+
+def _inlier_figures(kept: dict[int, NDArray], masks: NDArray | None) -> dict:
+    """:class:`MethodResult`'s inlier fields from the kept points per trial against the trials' outlier masks
+    (B, N); all None without injection (``masks`` None)."""
+    if masks is None:
+        return {}
+    figures: dict = {"outliers_injected": int(masks.sum()), "inlier_trials": len(kept)}
+    if not kept:
+        return figures
+    scores = [inlier_scores(inliers, masks[b]) for b, inliers in sorted(kept.items())]
+    precision = [s.precision for s in scores if s.precision is not None]
+    recall = [s.recall for s in scores if s.recall is not None]
+    return figures | {
+        "mean_inlier_precision": float(np.mean(precision)) if precision else None,
+        "mean_inlier_recall": float(np.mean(recall)) if recall else None,
+        "true_inliers_kept": sum(s.true_inliers_kept for s in scores),
+        "true_inliers_total": sum(s.true_inliers for s in scores),
+        "outliers_rejected": sum(s.outliers_rejected for s in scores),
+        "outliers_total": sum(s.outliers for s in scores),
+    }
+
+
 def run_monte_carlo(
     scenario: Scenario,
     trials: int = 10_000,
     seed: int = 0,
     methods: Iterable[tuple[str, str]] = DEFAULT_METHODS,
     progress: bool = False,
+    outliers: OutlierSettings | None = None,
 ) -> MonteCarloResult:
     """Run every (estimator, subset) on the same noisy images.
 
@@ -260,6 +331,8 @@ def run_monte_carlo(
     methods : iterable of (estimator name or ``module:function``, subset)
     progress : bool
         Show a progress bar over the per-trial estimators.
+    outliers : OutlierSettings, optional
+        Move some points of every trial's image (see the module's "Outliers"); its own ``seed`` seeds them.
 
     Returns
     -------
@@ -271,6 +344,7 @@ def run_monte_carlo(
     truth = scenario.pose
     camera = scenario.camera
     _, images = noisy_images(scenario, int(trials), seed)
+    images, masks = _outlier_masks(images, outliers)
     bounds: dict[int, CramerRaoBound] = {}
     plan = []
     for name, subset in methods:
@@ -292,13 +366,14 @@ def run_monte_carlo(
         for name, spec, subset, index in plan:
             obj = scenario.object_points[index]
             imgs = np.ascontiguousarray(images[:, index])
+            kept: dict[int, NDArray] = {}
             if _batched(spec, subset, len(index)):
                 batch = spec.batched(obj, imgs, camera)
                 R, t, ok = batch.R, batch.t, batch.ok
                 reasons = [batch.reason(i) for i in np.flatnonzero(~ok)]
             else:
                 given, given_camera, refused = _plugin_view(spec, imgs, camera)
-                R, t, ok, reasons = _loop(name, spec, obj, given, given_camera, truth, bar, refused)
+                R, t, ok, reasons, kept = _loop(name, spec, obj, given, given_camera, truth, bar, refused)
             bound = bounds[len(index)]
             figures: dict[str, float | None] = dict.fromkeys(
                 (
@@ -333,11 +408,12 @@ def run_monte_carlo(
                     first_failure_reason=reasons[0] if reasons else "",
                     failure_reasons=_reason_counts(reasons),
                     **figures,
+                    **_inlier_figures(kept, None if masks is None else masks[:, index]),
                 )
             )
     finally:
         bar.close()
-    return MonteCarloResult(scenario, int(trials), seed, bounds, results)
+    return MonteCarloResult(scenario, int(trials), seed, bounds, results, outliers)
 
 
 def _grid_points(extent_points: NDArray, per_side: int) -> NDArray:
@@ -357,6 +433,7 @@ def run_sweep(
     seed: int = 0,
     methods: Iterable[tuple[str, str]] = DEFAULT_METHODS,
     progress: bool = False,
+    outliers: OutlierSettings | None = None,
 ) -> dict:
     """Mean errors and the bound as a function of one parameter.
 
@@ -366,6 +443,8 @@ def run_sweep(
         ``points`` replaces the target by an n × n grid over the same square.
     values : sequence, optional
         Defaults to :data:`SWEEPS` [parameter].
+    outliers : OutlierSettings, optional
+        As for :func:`run_monte_carlo`, at every value.
 
     Returns
     -------
@@ -386,7 +465,7 @@ def run_sweep(
             varied = scenario.replace(distance_mm=float(value))
         else:
             varied = scenario.replace(object_points=_grid_points(scenario.object_points, int(value)))
-        result = run_monte_carlo(varied, trials=trials, seed=seed, methods=methods)
+        result = run_monte_carlo(varied, trials=trials, seed=seed, methods=methods, outliers=outliers)
         curve.append(
             {
                 "value": value,
@@ -402,5 +481,6 @@ def run_sweep(
         "scenario": scenario.to_dict(),
         "trials": trials,
         "seed": seed,
+        "outliers": None if outliers is None else outliers.to_dict(),
         "curve": curve,
     }

@@ -50,12 +50,14 @@ __all__ = [
     "ResultsError",
     "Summary",
     "check_out_path",
+    "corner_columns",
     "corner_rms_by_detector",
     "corners_path",
     "corners_problem",
     "failure_reasons",
     "is_plugin_error",
     "matching_corners",
+    "outliers_path",
     "read_corners",
     "read_csv",
     "read_results",
@@ -141,7 +143,8 @@ RESULT_COLUMNS: dict[str, Column] = {
     "run_id": Column("text", optional=True),
 }
 
-#: The columns of ``RESULTS_corners.csv`` (every cell required but ``run_id``'s).
+#: The columns of ``RESULTS_corners.csv`` (every cell required but ``outlier``'s and ``run_id``'s). ``outlier``
+#: is written only by a run with outlier injection (then on every row); files without it still read.
 CORNER_COLUMN_TYPES: dict[str, Column] = {
     "item": Column("text", required=True),
     "detector": Column("text", required=True),
@@ -150,11 +153,13 @@ CORNER_COLUMN_TYPES: dict[str, Column] = {
     "v_true": Column("number", required=True),
     "du": Column("number", required=True),  # detected − true, pixels
     "dv": Column("number", required=True),
+    "outlier": Column("flag", optional=True),  # moved by outlier injection (du, dv: the detector's own error)
     "run_id": Column("text", optional=True),
 }
 
 COLUMNS = tuple(RESULT_COLUMNS)
-CORNER_COLUMNS = tuple(CORNER_COLUMN_TYPES)
+#: The columns every corner file has, in order (``outlier`` only with injection: :func:`corner_columns`).
+CORNER_COLUMNS = tuple(name for name in CORNER_COLUMN_TYPES if name != "outlier")
 TEXT_COLUMNS = tuple(name for name, column in RESULT_COLUMNS.items() if column.kind == "text")
 #: The columns that name a result row: at most one row per key in a results file.
 RESULT_KEY = ("item", "detector", "estimator", "subset")
@@ -208,6 +213,13 @@ def corners_path(results_path: Path | str) -> Path:
     """Where the per-corner residuals of ``RESULTS.csv|parquet`` go: ``RESULTS_corners.csv``."""
     results_path = Path(results_path)
     return results_path.with_name(f"{results_path.stem}_corners.csv")
+
+
+def outliers_path(results_path: Path | str) -> Path:
+    """Where a run with outlier injection records its settings beside ``RESULTS.csv|parquet``:
+    ``RESULTS_outliers.json`` (with the run's ``run_id``, so one left from another run is told apart)."""
+    results_path = Path(results_path)
+    return results_path.with_name(f"{results_path.stem}_outliers.json")
 
 
 def check_out_path(path: Path | str, force: bool = False) -> Path:
@@ -277,11 +289,19 @@ def _write_parquet(path: Path, rows: list[dict]) -> None:
     pq.write_table(table, str(path))
 
 
+def corner_columns(corner_rows: list[dict]) -> tuple[str, ...]:
+    """The columns a corner file of ``corner_rows`` is written with: :data:`CORNER_COLUMNS`, and ``outlier``
+    before ``run_id`` when a row carries it (a run with outlier injection)."""
+    if not any("outlier" in row for row in corner_rows):
+        return CORNER_COLUMNS
+    return tuple(CORNER_COLUMN_TYPES)
+
+
 def run_id(rows: list[dict], corner_rows: list[dict]) -> str:
     """16 hex digits of the SHA-256 of a run's rows and corner rows (their CSV text without the id): the
     results and corner files of one run carry the same id, files of different outputs different ones."""
     digest = hashlib.sha256()
-    for columns, table in ((COLUMNS[:-1], rows), (CORNER_COLUMNS[:-1], corner_rows)):
+    for columns, table in ((COLUMNS[:-1], rows), (corner_columns(corner_rows)[:-1], corner_rows)):
         buffer = io.StringIO()
         csv.writer(buffer).writerows(_table_lines(columns, table))
         digest.update(buffer.getvalue().encode())
@@ -329,7 +349,7 @@ def write_results(
         else:
             with atomic_path(corners_path(path), force=True) as corner_temporary:
                 write(temporary, rows=rows)
-                _write_csv(corner_temporary, CORNER_COLUMNS, corner_rows)
+                _write_csv(corner_temporary, corner_columns(corner_rows), corner_rows)
             # the corner file is in place; the results follow as the context closes
     return identity
 
@@ -527,9 +547,11 @@ def read_results(path: Path | str) -> list[dict]:
 
 def read_corners(path: Path | str) -> dict[str, np.ndarray]:
     """The per-corner residuals ``RESULTS_corners.csv`` as arrays of length N: item, detector, run_id (str; ""
-    when absent), corner (int), u_true, v_true, du, dv (px, float64). Raises :class:`ResultsError` as
-    :func:`read_results` does."""
+    when absent), corner (int), u_true, v_true, du, dv (px, float64) and, in the file of a run with outlier
+    injection, outlier (bool). Raises :class:`ResultsError` as :func:`read_results` does."""
     columns, _ = _typed_columns(Path(path), CORNER_COLUMN_TYPES, "per-corner residuals (`checkerpose run`)")
+    if all(flag is None for flag in columns["outlier"]):  # a run without injection: no such column
+        del columns["outlier"]
     return {
         name: np.asarray(values, dtype=object if CORNER_COLUMN_TYPES[name].kind == "text" else None)
         for name, values in columns.items()

@@ -24,6 +24,10 @@ A run may name the user's image pipeline (:mod:`checkerpose.eval.pipeline`: ``fn
 image``, their ISP): it runs once per item on the sensor image, before every detector, as a user's
 plugin (a supervised worker, the per-call time limit); one that raises, overruns or returns no image of
 the input's size fails that item's rows with the reason (``plugin error: pipeline NAME …``).
+
+A run may inject outliers (:class:`checkerpose.eval.outliers.OutlierSettings`): after detection, some of
+each item × detector's found corners are moved, from a stream of the seed, the item's name and the
+detector's (:mod:`checkerpose.eval.scoring`, "Outliers"), so the rows are the same at any worker count.
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ from tqdm import tqdm
 from checkerpose.detect import DETECTORS, get_detector
 from checkerpose.estimate import ESTIMATORS, estimator_spec
 from checkerpose.eval.items import Item
+from checkerpose.eval.outliers import OutlierSettings
 from checkerpose.eval.parallel import configure_threads, in_supervised_worker, parallel_map, plugin_call, supervised_map
 from checkerpose.eval.pipeline import load_pipeline, pipeline_name
 from checkerpose.eval.results import PLUGIN_ERROR_PREFIX
@@ -135,6 +140,14 @@ def call_plugin(name: str, function: Callable, args: tuple, timeout_s: float | N
         raise PluginError(f"{PLUGIN_ERROR_PREFIX}{name} raised {type(error).__name__}: {error}") from None
 
 
+def _check_outliers(outliers: object) -> None:
+    if outliers is not None and not isinstance(outliers, OutlierSettings):
+        raise ValueError(
+            "expected outliers to be a checkerpose.eval.outliers.OutlierSettings or None, "
+            f"found {type(outliers).__name__}"
+        )
+
+
 def _check_timeout(call_timeout_s: float | None) -> None:
     if call_timeout_s is not None and (not is_finite_number(call_timeout_s) or call_timeout_s <= 0):
         raise ValueError(
@@ -171,13 +184,14 @@ def score_item(
     *,
     call_timeout_s: float | None = None,
     pipeline: str | Callable | None = None,
+    outliers: OutlierSettings | None = None,
 ) -> list[dict]:
     """Every detector × subset × estimator row of one item, in this process (sorted as :func:`run`'s).
 
     Never raises for a bad item or a broken plugin: those are failed rows with their reason. A detector,
     estimator or ``pipeline`` call that does not return within ``call_timeout_s`` seconds is a plugin error
     (and that plugin is not called again for this item). The corner residuals too:
-    :func:`checkerpose.eval.scoring.score_item`. ``pipeline`` as for :func:`run`.
+    :func:`checkerpose.eval.scoring.score_item`. ``pipeline`` and ``outliers`` as for :func:`run`.
 
     Raises
     ------
@@ -186,9 +200,9 @@ def score_item(
     """
     _check_timeout(call_timeout_s)
     pipeline = _pipeline(pipeline)
-    rows, _ = _score_task(
-        item, [_name(d) for d in detectors], [_name(e) for e in estimators], call_timeout_s, {}, pipeline, threads
-    )
+    _check_outliers(outliers)
+    detectors, estimators = [_name(d) for d in detectors], [_name(e) for e in estimators]
+    rows, _ = _score_task(item, detectors, estimators, call_timeout_s, {}, pipeline, outliers, threads)
     return sorted(rows, key=_sort_key)
 
 
@@ -208,16 +222,16 @@ def _score_task(
     call_timeout_s: float | None,
     broken: dict[str, str],
     pipeline: str | None,
+    outliers: OutlierSettings | None,
     threads: int,
 ) -> tuple[list[dict], list[dict]]:
     """A worker's task: the rows and corner rows of one item. ``broken``: plugins not to call on this item
     (they ended or hung their worker process), with the reason of their rows; ``pipeline``: the image
-    pipeline's ``module:function`` or None."""
+    pipeline's ``module:function`` or None; ``outliers``: the injection or None."""
     try:
         configure_threads(threads)
-        scored = score_item_fully(
-            item, detectors, estimators, functools.partial(call_plugin, timeout_s=call_timeout_s), broken, pipeline
-        )
+        call = functools.partial(call_plugin, timeout_s=call_timeout_s)
+        scored = score_item_fully(item, detectors, estimators, call, broken, pipeline, outliers)
     except Exception as error:  # e.g. a thread setting failing in a worker: the item fails, the run goes on
         return _internal_failure(item, detectors, f"{type(error).__name__}: {error}")
     return scored.rows, scored.corners
@@ -230,13 +244,13 @@ def _internal_failure(item: Item, detectors: list[str], why: str) -> tuple[list[
 def _on_worker_death(task: tuple, plugin: str | None, why: str) -> tuple:
     """A supervised worker died or hung on ``task``: score the item again without that plugin (its rows
     carry the reason), or — if it died outside any plugin call — fail the item."""
-    item, detectors, estimators, call_timeout_s, broken, pipeline = task
+    item, detectors, estimators, call_timeout_s, broken, pipeline, outliers = task
     if plugin is None or plugin in broken:
         return "result", _internal_failure(
             item, detectors, f"its worker process failed outside any detector, estimator or pipeline call: it {why}"
         )
     reason = f"{PLUGIN_ERROR_PREFIX}{plugin} {why} while scoring {item.name}"
-    return "task", (item, detectors, estimators, call_timeout_s, {**broken, plugin: reason}, pipeline)
+    return "task", (item, detectors, estimators, call_timeout_s, {**broken, plugin: reason}, pipeline, outliers)
 
 
 def _sort_key(row: dict) -> tuple:
@@ -284,6 +298,7 @@ def run(
     corners: list[dict] | None = None,
     call_timeout_s: float | None = None,
     pipeline: str | Callable | None = None,
+    outliers: OutlierSettings | None = None,
 ) -> list[dict]:
     """Score every item; rows sorted by item, detector, subset, estimator.
 
@@ -297,6 +312,9 @@ def run(
     image of the input's height and width, a dtype other than uint8/uint16/float32/float64, or NaN) fails
     that item's rows with the reason, which starts ``"plugin error: pipeline NAME"``.
 
+    ``outliers`` injects outliers into each item × detector's found corners after detection (the module's
+    docstring); the rows carry ``n_outliers`` and the inlier columns, the corner rows ``outlier``.
+
     When a user's plugin (not a built-in) or a pipeline is named and no executor is given, every item is
     scored in a supervised child process (``workers`` of them; the first costs a few seconds to start): a plugin
     that ends its process (``os._exit``, a segfault) or does not return within ``call_timeout_s`` plus
@@ -307,14 +325,15 @@ def run(
     Raises
     ------
     ValueError
-        An unknown detector or estimator name, a pipeline that cannot be loaded, or a bad ``call_timeout_s``
-        (usage errors).
+        An unknown detector or estimator name, a pipeline that cannot be loaded, a bad ``call_timeout_s``
+        or ``outliers`` (usage errors).
     """
     _check_timeout(call_timeout_s)
+    _check_outliers(outliers)
     detectors, estimators = methods(detectors, estimators)
     pipeline = _pipeline(pipeline)
     rows: list[dict] = []
-    tasks = [(item, detectors, estimators, call_timeout_s, {}, pipeline) for item in items]
+    tasks = [(item, detectors, estimators, call_timeout_s, {}, pipeline, outliers) for item in items]
     supervised = executor is None and (
         pipeline is not None or not all(is_builtin(name) for name in detectors + estimators)
     )

@@ -30,10 +30,22 @@ corners undistorted (:meth:`Camera.undistort_pixels`) and the pinhole camera (:a
 that a plugin written for eq. 2 needs to know nothing of the lens. A detected corner where the lens model
 cannot be inverted (past a fold of the model) is used by no estimator; the rows say how many. The
 reprojection RMS is measured in the image's distorted pixels whichever the estimator, through the lens.
+
+Outliers
+--------
+With outlier injection (:class:`checkerpose.eval.outliers.OutlierSettings`) the found corners of each
+detection have ``round(fraction · found)`` of them moved after detection (:func:`with_outliers`), from the
+stream of that item × detector (``settings.rng(item name, detector)``: the same whatever the worker or
+order). The estimators get the moved corners (through a lens, undistorted again); the corner residuals
+(``du``, ``dv``, ``corner_rms_px``) stay the detector's own error, each corner row flagged ``outlier``. A
+row carries ``n_outliers`` (moved corners among those given), and for an estimator that returns its kept
+points (:attr:`checkerpose.estimate.Estimate.inliers`) ``n_inliers`` and, with injection,
+``inlier_precision`` and ``inlier_recall`` (:func:`checkerpose.eval.outliers.inlier_scores`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -50,6 +62,7 @@ from checkerpose.estimate._estimate import why_not_an_estimate
 from checkerpose.eval.crlb import cramer_rao_bound
 from checkerpose.eval.items import Item, read_image
 from checkerpose.eval.metrics import attitude_error_deg, scored_pose, translation_error_mm, translation_error_percent
+from checkerpose.eval.outliers import OutlierSettings, inlier_scores
 from checkerpose.eval.pipeline import (
     already_applied_reason,
     load_pipeline,
@@ -78,6 +91,7 @@ __all__ = [
     "is_builtin_estimator",
     "score",
     "score_item",
+    "with_outliers",
 ]
 
 #: The estimator every other one is compared with (``agreement_deg``: what photographs without truth report).
@@ -164,6 +178,9 @@ class DetectionResult:
         user's estimator gets. None without distortion.
     note : str
         Said on every row of this detection (e.g. corners left out where the lens cannot be undistorted).
+    outliers : ndarray of bool, shape (N,), or None
+        The corners outlier injection moved (:func:`with_outliers`; ``corners`` holds them moved); None
+        without injection.
     """
 
     detector: str
@@ -177,6 +194,7 @@ class DetectionResult:
     usable: NDArray[np.bool_] | None = None
     undistorted: NDArray[np.float64] | None = None
     note: str = ""
+    outliers: NDArray[np.bool_] | None = None
 
     @property
     def estimated_from(self) -> NDArray[np.bool_] | None:
@@ -214,6 +232,9 @@ class EstimateResult:
         How many poses the estimator returned (None when it returned no usable Estimate).
     reproj_rms_px : float or None
         The scored pose's reprojection RMS on the given corners, recomputed here (eqs. 1–2), pixels.
+    inliers : ndarray of bool, shape (N,), or None
+        The given points the estimator kept (:attr:`checkerpose.estimate.Estimate.inliers`), when a pose is
+        scored and the estimator returns them.
     """
 
     estimator: str
@@ -222,6 +243,7 @@ class EstimateResult:
     pose: Pose | None = None
     n_solutions: int | None = None
     reproj_rms_px: float | None = None
+    inliers: NDArray[np.bool_] | None = None
 
 
 @dataclass(frozen=True)
@@ -404,7 +426,7 @@ def estimate(
         return EstimateResult(name, False, str(error))
     except ValueError as error:  # a built-in estimator refusing its input, e.g. degenerate corners
         return EstimateResult(name, False, str(error))
-    problem = why_not_an_estimate(value)
+    problem = why_not_an_estimate(value, len(object_points))
     if problem:
         return EstimateResult(name, False, f"{PLUGIN_ERROR_PREFIX}{name} {problem}")
     solutions = len(value.poses) if isinstance(value.poses, (tuple, list)) else 0  # a failure may carry none
@@ -421,6 +443,7 @@ def estimate(
         pose,
         solutions,
         _reprojection_rms(object_points, measured_points, pose, measured_camera),
+        None if value.inliers is None else np.asarray(value.inliers, dtype=bool),
     )
 
 
@@ -441,9 +464,11 @@ def score(
     result: EstimateResult,
     crlb_rot_deg: float | None,
     reference: Pose | None,
+    outliers: NDArray[np.bool_] | None = None,
 ) -> dict:
-    """Step 3: the result row of ``result`` — its errors against the item's truth (when it has one) and its
-    agreement with the ``reference`` (perspective) pose of the same corners."""
+    """Step 3: the result row of ``result`` — its errors against the item's truth (when it has one), its
+    agreement with the ``reference`` (perspective) pose of the same corners and, with ``outliers`` (the
+    moved ones of the ``n_points`` corners given) or kept points, its inlier columns."""
     pose = result.pose
     row = {
         **_item_columns(item),
@@ -464,7 +489,21 @@ def score(
         row["trans_err_percent"] = float(translation_error_percent(item.pose.t, pose.t))
     if pose is not None and reference is not None:
         row["agreement_deg"] = float(attitude_error_deg(reference.R, pose.R))
-    return row
+    return row | _inlier_columns(result.inliers, outliers)
+
+
+def _inlier_columns(inliers: NDArray[np.bool_] | None, outliers: NDArray[np.bool_] | None) -> dict:
+    """``n_outliers`` (with injection), ``n_inliers`` (with kept points) and, with both, ``inlier_precision``
+    and ``inlier_recall`` (None where undefined: nothing kept, or every point moved)."""
+    columns: dict = {}
+    if outliers is not None:
+        columns["n_outliers"] = int(np.sum(outliers))
+    if inliers is not None:
+        columns["n_inliers"] = int(np.sum(inliers))
+        if outliers is not None:
+            scores = inlier_scores(inliers, outliers)
+            columns |= {"inlier_precision": scores.precision, "inlier_recall": scores.recall}
+    return columns
 
 
 # ----------------------------------------------------------------------------------------------- one item
@@ -548,17 +587,52 @@ def _subset_rows(
         (result.pose for (_, spec), result in zip(accepting, results) if spec.function is reference_function), None
     )
     crlb = bounds.at(usable, detection.corner_sigma_px)
-    rows = [score(item, detection, subset, len(usable), result, crlb, reference) for result in results]
+    moved = None if detection.outliers is None else detection.outliers[usable]
+    rows = [score(item, detection, subset, len(usable), result, crlb, reference, moved) for result in results]
     if detection.note:
         for row in rows:
             row["reason"] = "; ".join(part for part in (row["reason"], detection.note) if part)
     return rows
 
 
+def with_outliers(item: Item, detection: DetectionResult, settings: OutlierSettings) -> DetectionResult:
+    """``detection`` with outliers injected into its found corners (:meth:`OutlierSettings.inject`, stream
+    ``(item.name, detector)``): the corners moved, :attr:`DetectionResult.outliers` set, each residual row
+    flagged ``outlier`` (its ``du``, ``dv`` still the detector's own error) and, through a lens, the moved
+    corners undistorted again (a moved corner where the lens model cannot be inverted is not used)."""
+    found = detection.found
+    corners = detection.corners.copy()
+    moved_found, mask_found = settings.inject(corners[found], item.name, detection.detector)
+    corners[found] = moved_found
+    outliers = np.zeros(len(corners), dtype=bool)
+    outliers[np.flatnonzero(found)[mask_found]] = True
+    residuals = [row | {"outlier": bool(outliers[row["corner"]])} for row in detection.residuals]
+    usable, undistorted, note = detection.usable, detection.undistorted, detection.note
+    if item.camera.is_distorted:
+        usable, undistorted, note = _through_the_lens(corners, found, item.camera)
+    return dataclasses.replace(
+        detection,
+        corners=corners,
+        residuals=residuals,
+        usable=usable,
+        undistorted=undistorted,
+        note=note,
+        outliers=outliers,
+    )
+
+
 def _detector_score(
-    item: Item, image: np.ndarray, detector: str, specs: list[NamedSpec], calls: PluginCalls, bounds: _Bounds
+    item: Item,
+    image: np.ndarray,
+    detector: str,
+    specs: list[NamedSpec],
+    calls: PluginCalls,
+    bounds: _Bounds,
+    outliers: OutlierSettings | None = None,
 ) -> ItemScore:
     detection = detect(item, image, detector, calls)
+    if outliers is not None and not detection.reason:
+        detection = with_outliers(item, detection, outliers)
     if detection.reason:
         return ItemScore(
             [_failed_row({**_item_columns(item), **detection.columns}, detection.reason)], detection.residuals
@@ -604,6 +678,7 @@ def score_item(
     call: PluginCall,
     not_again: dict[str, str] | None = None,
     pipeline: str | None = None,
+    outliers: OutlierSettings | None = None,
 ) -> ItemScore:
     """Every detector × subset × estimator row of one item, and its corner residuals.
 
@@ -623,6 +698,8 @@ def score_item(
         sensor image before the detectors. Its failure fails every row of the item, with its reason; so does
         the very pipeline ``generate`` already applied to the item's image (``item.pipeline``,
         :func:`~checkerpose.eval.pipeline.already_applied_reason`), which is not called a second time.
+    outliers : OutlierSettings, optional
+        Inject outliers into each detection's found corners (see the module's "Outliers").
 
     Never raises for a bad item or a broken plugin: those are failed rows with their reason; an
     internal error while scoring one detector fails that detector's rows only.
@@ -647,7 +724,7 @@ def score_item(
     rows, corners = [], []
     for detector in detectors:
         try:
-            scored = _detector_score(item, image, detector, specs, calls, bounds)
+            scored = _detector_score(item, image, detector, specs, calls, bounds, outliers)
         except Exception as error:  # a checkerpose bug must not stop the run: a recorded failure
             scored = ItemScore(
                 [

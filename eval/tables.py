@@ -30,6 +30,7 @@ __all__ = [
     "format_checks",
     "format_failed_items",
     "format_failures",
+    "format_inliers",
     "format_monte_carlo",
     "format_outcome",
     "format_summary",
@@ -64,6 +65,30 @@ def format_summary(summaries: Iterable[Summary]) -> str:
 def format_failures(rows: Iterable[dict], shown: int = SHOWN_REASONS) -> list[str]:
     """``failed ×COUNT: REASON`` for the ``shown`` most common reasons rows failed, the most common first."""
     return [f"failed ×{count}: {reason}" for reason, count in failure_reasons(rows)[:shown]]
+
+
+def format_inliers(rows: Iterable[dict]) -> list[str]:
+    """With outlier injection (rows carrying ``n_outliers``): a header, then one line per detector × subset ×
+    estimator — the rows, the moved corners given (sum of ``n_outliers``) and, over the rows scored ok that
+    have them, the mean ``inlier_precision`` and ``inlier_recall`` ("–" for a method that returns no kept
+    points). Nothing without injection."""
+    groups: dict[tuple[str, str, str], list[dict]] = {}
+    for row in rows:
+        if row.get("estimator") and row.get("n_outliers") is not None:
+            groups.setdefault((row["detector"], row["subset"], row["estimator"]), []).append(row)
+    if not groups:
+        return []
+    lines = [f"{'detector':<9} {'subset':<7} {'estimator':<15} {'rows':>5} {'moved':>6} {'precision':>9} {'recall':>8}"]
+    for (detector, subset, estimator), group in sorted(groups.items()):
+        good = [r for r in group if r["ok"]]
+        precision = [r["inlier_precision"] for r in good if r.get("inlier_precision") is not None]
+        recall = [r["inlier_recall"] for r in good if r.get("inlier_recall") is not None]
+        lines.append(
+            f"{detector:<9} {subset:<7} {estimator:<15} {len(group):>5} {sum(r['n_outliers'] for r in group):>6} "
+            f"{_figure(float(np.mean(precision)) if precision else None, 9, 4)} "
+            f"{_figure(float(np.mean(recall)) if recall else None, 8, 4)}"
+        )
+    return lines
 
 
 def format_outcome(rows: list[dict]) -> str:
@@ -157,11 +182,40 @@ def format_monte_carlo(result: MonteCarloResult) -> str:
             f"σ(ω) = {np.array2string(bound.rotation_std_deg, precision=4)}°, "
             f"σ(t) = {np.array2string(bound.translation_std_mm, precision=3)} mm"
         )
+    lines += _inlier_lines(result)
     for r in result.results:
         if r.failures:
             lines.append(f"{r.estimator} ({r.subset}): {r.failures} of {r.trials} trials failed:")
             lines.extend(f"    {count:>6} × {reason}" for reason, count in r.failure_reasons.items())
     return "\n".join(lines)
+
+
+def _inlier_lines(result: MonteCarloResult) -> list[str]:
+    """With outlier injection: its settings, then per method the outliers it was given and, for a method that
+    returns its kept points, the mean inlier precision and recall and the true inliers kept and outliers
+    rejected (over its successful trials); nothing without injection."""
+    if result.outliers is None:
+        return []
+    low, high = result.outliers.px_range
+    width = max([15] + [len(r.estimator) for r in result.results])
+    lines = [
+        f"outliers: {result.outliers.fraction:g} of the points of every trial moved {low:g}–{high:g} px "
+        f"(seed {result.outliers.seed})",
+        f"{'estimator':<{width}} {'subset':<7} {'moved':>8} {'precision':>9} {'recall':>8} "
+        f"{'true inliers kept':>22} {'outliers rejected':>20}",
+    ]
+    for r in result.results:
+        start = f"{r.estimator:<{width}} {r.subset:<7} {r.outliers_injected:>8} "
+        if not r.inlier_trials:
+            lines.append(start + "no kept points returned (the method uses every point)")
+            continue
+        lines.append(
+            start + f"{_figure(r.mean_inlier_precision, 9, 5)} {_figure(r.mean_inlier_recall, 8, 5)} "
+            f"{f'{r.true_inliers_kept} of {r.true_inliers_total}':>22} "
+            f"{f'{r.outliers_rejected} of {r.outliers_total}':>20}"
+            + (f"  (over {r.inlier_trials} of {r.trials} trials)" if r.inlier_trials < r.trials else "")
+        )
+    return lines
 
 
 def format_sweep(document: Mapping) -> str:

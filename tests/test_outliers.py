@@ -1,0 +1,368 @@
+"""Outlier injection (checkerpose.eval.outliers) and the inlier columns of the Monte Carlo and `run`.
+
+References: the injection's statistics against hand-derived values (counts, the uniform law of the distance
+and direction, E[Δu²] = (a² + ab + b²)/6 for a distance uniform in [a, b]); the inlier scores against
+estimators that return a known mask (tests/_outlier_plugins.py: an oracle that knows the exact image from
+cv2.projectPoints, one that keeps every point) and OpenCV's cv2.solvePnPRansac.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+from _outlier_plugins import cv_ransac_ippe, keeps_every_point, oracle
+from click.testing import CliRunner
+from scipy import stats
+
+from checkerpose.estimate import ESTIMATORS
+from checkerpose.eval.cli import main
+from checkerpose.eval.config import load
+from checkerpose.eval.dataset import generate
+from checkerpose.eval.items import find_items
+from checkerpose.eval.montecarlo import run_monte_carlo
+from checkerpose.eval.outliers import OutlierSettings, inject_outliers, inlier_scores, outlier_count
+from checkerpose.eval.results import corners_path, outliers_path, read_corners, read_results
+from checkerpose.eval.run import run, score_item
+
+# --- the injection ------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "fraction, n, expected",
+    [(10 / 48, 48, 10), (0.2, 56, 11), (0.25, 10, 3), (0.05, 10, 1), (0.04, 10, 0), (0.0, 48, 0), (0.99, 4, 4)],
+)
+def test_exactly_round_half_up_of_fraction_times_n_points_are_moved(fraction, n, expected):
+    points = np.random.default_rng(1).uniform(0, 1000, (n, 2))
+    moved, mask = inject_outliers(points, fraction, (5.0, 50.0), np.random.default_rng(2))
+    assert outlier_count(fraction, n) == expected and mask.sum() == expected and mask.dtype == bool
+    assert np.array_equal(moved[~mask], points[~mask])  # the others bit for bit
+    assert np.all(np.linalg.norm(moved[mask] - points[mask], axis=1) > 0)
+
+
+def test_a_move_of_min_equal_max_is_exactly_that_distance_and_the_input_is_not_changed():
+    points = np.zeros((48, 2))
+    moved, mask = inject_outliers(points, 0.5, (7.5, 7.5), np.random.default_rng(3))
+    assert np.allclose(np.linalg.norm(moved[mask], axis=1), 7.5, atol=1e-12, rtol=0) and not points.any()
+
+
+def test_distances_are_uniform_in_the_range_and_directions_uniform_on_the_circle():
+    """Pooled over 4000 draws of 10 of 48 points: the distance's and the direction's laws (Kolmogorov–Smirnov),
+    and E[Δu²] = E[Δv²] = E[d²]/2 = (a² + ab + b²)/6, E[Δu] = E[Δv] = E[Δu Δv] = 0 within 5 standard errors."""
+    a, b = 5.0, 50.0
+    rng = np.random.default_rng(4)
+    points = rng.uniform(0, 1000, (48, 2))
+    steps = []
+    for _ in range(4000):
+        moved, mask = inject_outliers(points, 10 / 48, (a, b), rng)
+        steps.append(moved[mask] - points[mask])
+    step = np.concatenate(steps)
+    distance, direction = np.linalg.norm(step, axis=1), np.arctan2(step[:, 1], step[:, 0])
+    assert distance.min() >= a - 1e-9 and distance.max() <= b + 1e-9
+    assert stats.kstest(distance, stats.uniform(a, b - a).cdf).pvalue > 1e-3
+    assert stats.kstest(direction, stats.uniform(-math.pi, 2 * math.pi).cdf).pvalue > 1e-3
+    expected_square = (a * a + a * b + b * b) / 6  # 462.5 px²
+    for values, mean in [
+        (step[:, 0] ** 2, expected_square),
+        (step[:, 1] ** 2, expected_square),
+        (step[:, 0], 0.0),
+        (step[:, 1], 0.0),
+        (step[:, 0] * step[:, 1], 0.0),
+    ]:
+        assert abs(values.mean() - mean) < 5 * values.std() / math.sqrt(len(values))
+
+
+def test_every_point_is_equally_likely_to_be_moved():
+    rng = np.random.default_rng(5)
+    points = np.zeros((12, 2))
+    counts = sum(inject_outliers(points, 0.25, (5.0, 50.0), rng)[1].astype(int) for _ in range(6000))
+    assert counts.sum() == 6000 * 3
+    assert stats.chisquare(counts).pvalue > 1e-3  # each point 1500 times expected
+
+
+def test_the_stream_is_named_by_the_seed_and_the_keys():
+    points = np.random.default_rng(6).uniform(0, 1000, (56, 2))
+    settings = OutlierSettings(0.2, (5.0, 50.0), seed=7)
+    one, mask = settings.inject(points, "000001", "classic")
+    again, same = OutlierSettings(0.2, (5, 50), seed=7).inject(points, "000001", "classic")
+    assert np.array_equal(one, again) and np.array_equal(mask, same)
+    for other in (settings.inject(points, "000002", "classic"), OutlierSettings(0.2, seed=8).inject(points, "000001")):
+        assert not np.array_equal(one, other[0])
+
+
+@pytest.mark.parametrize(
+    "fraction, px_range, image_points, rng, message",
+    [
+        (1.0, (5, 50), None, None, r"expected fraction .* in \[0, 1\), found 1.0"),
+        (-0.1, (5, 50), None, None, r"expected fraction .* found -0.1"),
+        (math.nan, (5, 50), None, None, r"expected fraction .* found nan"),
+        (True, (5, 50), None, None, r"expected fraction .* found True"),
+        ("0.2", (5, 50), None, None, r"expected fraction .* found '0.2'"),
+        (0.2, (50, 5), None, None, r"expected px_range \(min, max\) with 0 ≤ min ≤ max pixels, found \(50.0, 5.0\)"),
+        (0.2, (-1, 5), None, None, r"0 ≤ min ≤ max pixels, found \(-1.0, 5.0\)"),
+        (0.2, (5, math.inf), None, None, r"expected px_range's max to be a finite number of pixels, found inf"),
+        (0.2, (5,), None, None, r"expected px_range to be two numbers \(min, max\) in pixels, found \(5,\)"),
+        (0.2, (5, 50), np.zeros((4, 3)), None, r"expected image_points of shape \(N, 2\) pixels, found shape \(4, 3\)"),
+        (0.2, (5, 50), np.full((4, 2), np.nan), None, "expected image_points to be finite"),
+        (0.2, (5, 50), None, 42, "expected rng to be a numpy.random.Generator, found int"),
+    ],
+)
+def test_bad_settings_are_refused_naming_the_parameter(fraction, px_range, image_points, rng, message):
+    points = np.zeros((4, 2)) if image_points is None else image_points
+    with pytest.raises(ValueError, match=message):
+        inject_outliers(points, fraction, px_range, np.random.default_rng(0) if rng is None else rng)
+
+
+def test_inlier_scores_count_kept_true_inliers_and_rejected_outliers():
+    moved = np.array([True, True, False, False, False])
+    scores = inlier_scores(np.array([True, False, True, True, False]), moved)
+    assert (scores.n_inliers, scores.true_inliers_kept, scores.true_inliers) == (3, 2, 3)
+    assert (scores.outliers_rejected, scores.outliers) == (1, 2)
+    assert scores.precision == pytest.approx(2 / 3, abs=1e-15) and scores.recall == pytest.approx(2 / 3, abs=1e-15)
+    assert inlier_scores(np.zeros(5, bool), moved).precision is None  # nothing kept: no precision, not NaN
+
+
+# --- the Monte Carlo --------------------------------------------------------------------------------------------
+
+TRIALS = 100
+
+
+@pytest.fixture(scope="module")
+def grid48():
+    """The horn1999 setting with an 8 × 6 grid of 48 points over its 168 mm square (the issue's 48-point case)."""
+    scenario = load("montecarlo", "horn1999")
+    xx, yy = np.meshgrid(np.linspace(-84, 84, 8), np.linspace(-84, 84, 6))
+    return scenario.replace(object_points=np.column_stack([xx.ravel(), yy.ravel()]))
+
+
+def _exact_image(scenario) -> np.ndarray:
+    """The scenario's exact image by OpenCV (an independent projection)."""
+    obj = np.column_stack([scenario.object_points, np.zeros(len(scenario.object_points))])
+    rvec, _ = cv2.Rodrigues(scenario.pose.R)
+    image, _ = cv2.projectPoints(obj, rvec, scenario.pose.t, scenario.camera.K, None)
+    return image.reshape(-1, 2)
+
+
+def _by_name(result):
+    return {r.estimator: r for r in result.results}
+
+
+def test_known_inlier_masks_give_their_hand_derived_precision_and_recall(grid48):
+    exact = _exact_image(grid48)
+    methods = [
+        (oracle(exact, "oracle"), "all"),
+        (oracle(exact, "oracle_drops_one", drop_first_inlier=True), "all"),
+        (keeps_every_point, "all"),
+    ]
+    result = run_monte_carlo(grid48, TRIALS, seed=3, methods=methods, outliers=OutlierSettings(10 / 48, (5, 50), 3))
+    by_name = _by_name(result)
+    true_inliers, outliers = 38 * TRIALS, 10 * TRIALS
+    perfect, drops, keeps = by_name["oracle"], by_name["oracle_drops_one"], by_name["keeps_every_point"]
+    for r in (perfect, drops, keeps):
+        assert r.failures == 0 and r.inlier_trials == TRIALS and r.outliers_injected == outliers
+        assert (r.true_inliers_total, r.outliers_total) == (true_inliers, outliers)
+    # the oracle finds the injected points trial by trial: the masks are the trials' own
+    assert (perfect.mean_inlier_precision, perfect.mean_inlier_recall) == (1.0, 1.0)
+    assert (perfect.true_inliers_kept, perfect.outliers_rejected) == (true_inliers, outliers)
+    assert drops.mean_inlier_precision == 1.0 and drops.mean_inlier_recall == pytest.approx(37 / 38, abs=1e-12)
+    assert drops.true_inliers_kept == 37 * TRIALS
+    assert keeps.mean_inlier_precision == pytest.approx(38 / 48, abs=1e-12) and keeps.mean_inlier_recall == 1.0
+    assert keeps.outliers_rejected == 0
+    # the oracle fits on the 38 clean points: within 1.5× the 48-point bound (√(48/38) ≈ 1.12 expected)
+    assert perfect.efficiency < 1.5
+
+
+def test_no_injection_and_a_fraction_of_zero_score_the_same_noise(grid48):
+    methods = [("perspective", "all"), ("church4", "outer4")]
+    plain = _by_name(run_monte_carlo(grid48, 50, seed=4, methods=methods))
+    zero = _by_name(run_monte_carlo(grid48, 50, 4, methods, outliers=OutlierSettings(0.0)))
+    for name in plain:
+        assert plain[name].mean_attitude_error_deg == zero[name].mean_attitude_error_deg
+        assert plain[name].outliers_injected is None and zero[name].outliers_injected == 0
+        assert zero[name].inlier_trials == 0 and zero[name].mean_inlier_precision is None
+
+
+def test_a_non_robust_estimator_on_outliers_is_scored_honestly_never_hidden(grid48):
+    result = run_monte_carlo(
+        grid48, TRIALS, seed=5, methods=[("perspective", "all")], outliers=OutlierSettings(10 / 48, (5, 50), 5)
+    )
+    r = result.results[0]
+    assert r.outliers_injected == 10 * TRIALS and r.inlier_trials == 0 and r.mean_inlier_recall is None
+    assert r.failures > 0 and all(
+        "exceeds the plausibility limit" in reason for reason in r.failure_reasons if reason != "other reasons"
+    )
+    if not r.all_failed:  # the trials it passed are far off, beside the bound
+        assert r.mean_attitude_error_deg > 5 * r.crlb_mean_attitude_error_deg
+
+
+def test_opencv_ransac_rejects_every_outlier_and_lands_near_the_bound(grid48):
+    """Moves of at least 5 px against a 2 px threshold and σ = 0.2 px: a right pose keeps no outlier."""
+    outliers = OutlierSettings(10 / 48, (5, 50), 6)
+    r = run_monte_carlo(grid48, TRIALS, seed=6, methods=[(cv_ransac_ippe, "all")], outliers=outliers).results[0]
+    assert r.failures == 0 and r.mean_inlier_precision == 1.0 and r.outliers_rejected == r.outliers_total
+    assert r.mean_inlier_recall > 0.9 and r.efficiency < 1.5
+
+
+@pytest.mark.parametrize("name", ["ransac", "cv_ransac"])
+def test_the_registered_robust_estimators_report_their_inliers(grid48, name):
+    if name not in ESTIMATORS:
+        pytest.skip(f"{name} is not registered yet")
+    outliers = OutlierSettings(10 / 48, (5, 50), 7)
+    r = run_monte_carlo(grid48, TRIALS, seed=7, methods=[(name, "all")], outliers=outliers).results[0]
+    assert r.inlier_trials == TRIALS - r.failures > 0
+    assert r.true_inliers_total == 38 * r.inlier_trials and r.outliers_total == 10 * r.inlier_trials
+    assert 0 <= r.outliers_rejected <= r.outliers_total and 0 <= r.true_inliers_kept <= r.true_inliers_total
+    assert r.efficiency < 2.0
+
+
+# --- the command line ---------------------------------------------------------------------------------------
+
+
+def _cli(*args):
+    return CliRunner().invoke(main, [*map(str, args)])
+
+
+def test_montecarlo_json_records_the_settings_and_the_inlier_figures(tmp_path):
+    out = tmp_path / "mc.json"
+    result = _cli(
+        "montecarlo", "--trials", 20, "--seed", 2, "--outliers", 0.25, "--outlier-px", 6, 9,
+        "--estimator", "perspective", "--estimator", "_outlier_plugins:keeps_every_point",
+        "--json", out, "--no-progress",
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert "outliers: 0.25 of the points of every trial moved 6–9 px (seed 2)" in result.output
+    document = json.loads(out.read_text())
+    assert document["outliers"] == {"fraction": 0.25, "px_min": 6.0, "px_max": 9.0, "seed": 2}
+    rows = {r["estimator"]: r for r in document["results"]}
+    assert rows["perspective"]["outliers_injected"] == 20 and rows["perspective"]["inlier_trials"] == 0
+    kept = rows["_outlier_plugins:keeps_every_point"]
+    assert kept["mean_inlier_precision"] == 0.75 and kept["outliers_rejected"] == 0  # 3 of 4 kept points true
+
+
+@pytest.mark.parametrize("command", ["montecarlo", "run"])
+@pytest.mark.parametrize(
+    "options, message",
+    [
+        (["--outliers", "1"], "expected a share to be a number in [0, 1), found 1.0"),
+        (["--outliers", "-0.1"], "found -0.1"),
+        (["--outliers", "nan"], "found nan"),
+        (["--outliers", "many"], "'many' is not a valid float"),
+        (["--outliers", "0.2", "--outlier-px", "50", "5"], "0 ≤ min ≤ max pixels, found (50.0, 5.0)"),
+        (["--outliers", "0.2", "--outlier-px", "-1", "5"], "found (-1.0, 5.0)"),
+        (["--outliers", "0.2", "--outlier-px", "5", "inf"], "expected max to be a finite number of pixels, found inf"),
+        (["--outlier-px", "5", "50"], "--outlier-px needs --outliers FRACTION"),
+    ],
+)
+def test_bad_outlier_options_exit_2_with_a_clear_message_and_no_traceback(tmp_path, command, options, message):
+    where = (
+        ["montecarlo", "--trials", "2"] if command == "montecarlo" else ["run", tmp_path, "--out", tmp_path / "r.csv"]
+    )
+    result = _cli(*where, *options)
+    assert result.exit_code == 2 and message in result.output and "Traceback" not in result.output, result.output
+    if "--outlier-px needs" not in message and "--outliers" in options and "float" not in message:
+        assert ("'--outliers'" if len(options) == 2 else "'--outlier-px'") in result.output
+    assert not (tmp_path / "r.csv").exists()
+
+
+# --- run -----------------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    """Two items of the shipped `small` preset (640 × 480, 9 × 8 board: 56 inner corners)."""
+    out = tmp_path_factory.mktemp("small")
+    assert generate(load("dataset", "small").replace_count(2), out) == {}
+    return out
+
+
+SETTINGS = OutlierSettings(0.2, (5.0, 50.0), seed=11)  # round(0.2 · 56) = 11 of each detection's corners
+
+
+def test_run_is_the_same_at_one_and_two_workers_and_keeps_the_detectors_own_residuals(small):
+    items = find_items(small)
+    corners_1, corners_2, plain_corners = [], [], []
+    one = run(items, ["classic"], ["perspective"], outliers=SETTINGS, corners=corners_1)
+    two = run(items, ["classic"], ["perspective"], outliers=SETTINGS, corners=corners_2, workers=2)
+    plain = run(items, ["classic"], ["perspective"], corners=plain_corners)
+    assert one == two and corners_1 == corners_2
+    flags = {(c["item"], c["detector"]): [] for c in corners_1}
+    for c in corners_1:
+        flags[(c["item"], c["detector"])].append(c["outlier"])
+    assert len(flags) == 2 and all(sum(f) == 11 for f in flags.values())
+    assert len({tuple(f) for f in flags.values()}) == 2  # each item × detector its own draw
+    assert [
+        {k: v for k, v in c.items() if k != "outlier"} for c in corners_1
+    ] == plain_corners  # du, dv: the detector's
+    rows = {(r["item"], r["detector"], r["subset"]): r for r in one}
+    for (item, detector, subset), row in rows.items():
+        if subset == "all":  # the perspective method on 11 moved corners: honestly failed or far off
+            assert row["n_outliers"] == 11 and row["n_inliers"] is None and row["inlier_precision"] is None
+            assert (not row["ok"] and "exceeds the plausibility limit" in row["reason"]) or row["rot_err_deg"] > 1.0
+        if subset == "outer4":
+            moved = [flags[(item, detector)][k] for k in (0, 7, 55, 48)]  # the 8 × 7 grid's four extreme corners
+            assert row["n_outliers"] == sum(moved)
+    assert all(r["n_outliers"] is None for r in plain)
+
+
+def test_run_scores_the_kept_points_of_a_robust_estimator_against_the_injected_ones(small):
+    item = find_items(small)[0]
+    estimators = [
+        "_outlier_plugins:cv_ransac_ippe",
+        "_outlier_plugins:keeps_every_point",
+        "_outlier_plugins:wrong_inlier_shape",
+    ]
+    rows = {
+        r["estimator"]: r for r in score_item(item, ["classic"], estimators, outliers=SETTINGS) if r["subset"] == "all"
+    }
+    ransac, keeps, wrong = (rows[name] for name in estimators)
+    assert ransac["ok"] and (ransac["n_inliers"], ransac["inlier_precision"], ransac["inlier_recall"]) == (45, 1.0, 1.0)
+    assert ransac["rot_err_deg"] < 0.1  # on the 45 clean corners
+    assert keeps["ok"] and keeps["n_inliers"] == 56 and keeps["inlier_precision"] == pytest.approx(45 / 56, abs=1e-12)
+    assert keeps["inlier_recall"] == 1.0 and keeps["rot_err_deg"] > ransac["rot_err_deg"]
+    assert (
+        not wrong["ok"] and "returned inliers of shape (55,) (bool), expected (56,) booleans or None" in wrong["reason"]
+    )
+
+
+def test_the_command_records_the_outlier_flags_and_settings_and_photographs_work_too(small, tmp_path):
+    out = tmp_path / "r.csv"
+    args = ["--detector", "classic", "--estimator", "perspective", "--estimator", "_outlier_plugins:cv_ransac_ippe"]
+    result = _cli("run", small, "--out", out, *args, "--outliers", 0.2, "--seed", 11, "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert "wrote" in result.output and outliers_path(out).name in result.output
+    rows, corners = read_results(out), read_corners(corners_path(out))
+    assert corners["outlier"].dtype == bool and corners["outlier"].sum() == 22
+    document = json.loads(outliers_path(out).read_text())
+    assert (document["fraction"], document["px_min"], document["px_max"], document["seed"]) == (0.2, 5.0, 50.0, 11)
+    assert document["run_id"] == rows[0]["run_id"] == corners["run_id"][0]
+    ransac = [r for r in rows if r["estimator"].endswith("cv_ransac_ippe") and r["subset"] == "all"]
+    assert [(r["n_outliers"], r["inlier_precision"], r["inlier_recall"]) for r in ransac] == [(11, 1.0, 1.0)] * 2
+    builtin = ["--detector", "classic", "--estimator", "perspective"]
+    again = _cli("run", small, "--out", tmp_path / "other.csv", *builtin, "--outliers", 0.2, "--no-progress")
+    assert again.exit_code == 0 and (tmp_path / "other_outliers.json").is_file()
+    (tmp_path / "other.csv").unlink()
+    corners_path(tmp_path / "other.csv").unlink()
+    refused = _cli("run", small, "--out", tmp_path / "other.csv", *builtin, "--outliers", 0.2, "--no-progress")
+    assert refused.exit_code == 1 and "other_outliers.json exist(s); pass --force" in refused.output
+    # a run without injection writes no outlier column, and its corner file reads (outlier: none)
+    plain = tmp_path / "plain.csv"
+    assert _cli("run", small, "--out", plain, *builtin, "--no-progress").exit_code == 0
+    assert "outlier" not in corners_path(plain).read_text().splitlines()[0]
+    assert "outlier" not in read_corners(corners_path(plain))
+    assert not outliers_path(plain).exists()
+    # photographs without truth: the inlier columns need only the injected mask
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    shutil.copy(small / "000000.png", photos / "photo.png")
+    truth = json.loads((small / "000000.json").read_text())
+    camera = tmp_path / "camera.json"
+    camera.write_text(json.dumps({"K": truth["K"], "width": 640, "height": 480, "target": truth["target"]}))
+    photo = find_items(photos, camera)[0]
+    photo_rows = score_item(photo, ["classic"], ["_outlier_plugins:cv_ransac_ippe"], outliers=SETTINGS)
+    row = next(r for r in photo_rows if r["subset"] == "all")
+    assert row["ok"] and row["rot_err_deg"] is None
+    assert (row["n_outliers"], row["inlier_precision"], row["inlier_recall"]) == (11, 1.0, 1.0)
