@@ -423,3 +423,22 @@ def test_a_recall_or_precision_just_below_its_limit_never_reads_as_the_limit():
     rows = [robust("000", 19979, 0, n_points=20100, n_outliers=100)]  # recall 19 979 / 20 000 = 0.99895
     (finding,) = [f for f in find_verdict(rows).abnormal if f.kind == "inliers"]
     assert "kept 19,979 of 20,000 true inliers (recall 0.99895)" in finding.text
+
+
+def test_the_figures_draw_at_most_max_drawn_pairs_and_say_so():
+    from checkerpose.eval.figures import svg_context
+    from checkerpose.eval.report_views import MAX_DRAWN, inlier_figure, visibility_figure
+
+    detectors = [f"d{k}" for k in range(MAX_DRAWN + 2)]
+    rows = [
+        {**robust("000", 38, 0, rot=0.07 * (1 + k)), "detector": d, "fraction_seen": 0.6, "subset": "visible"}
+        for k, d in enumerate(detectors)
+    ]
+    with svg_context():
+        svg, caption = visibility_figure(visibility_bins(rows).bins)
+        assert caption.startswith(f"{MAX_DRAWN} of {MAX_DRAWN + 2} detector × estimator pairs drawn") and "<svg" in svg
+        texts = re.findall(r"<text[^>]*>([^<]*)</text>", svg) + re.findall(r"<!-- (.*?) -->", svg)
+        assert any("ransac (d8)" in t for t in texts)  # the furthest from the bound is drawn
+        assert not any("(d0)" in t or "(d1)" in t for t in texts)  # the two closest to it are left out
+        svg, caption = inlier_figure(inlier_groups(rows))
+    assert f"each panel draws at most {MAX_DRAWN} groups" in caption
