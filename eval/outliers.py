@@ -164,7 +164,7 @@ class OutlierSettings:
         ``SeedSequence([seed, 1, *words])`` with ``words`` the SHA-256 of the keys (the 1 keeps it apart from
         the noise's ``SeedSequence(seed)``)."""
         digest = hashlib.sha256("\0".join(keys).encode()).digest()
-        words = np.frombuffer(digest, dtype=np.uint32).tolist()
+        words = np.frombuffer(digest, dtype="<u4").tolist()  # little-endian: the same words on every machine
         return np.random.default_rng(np.random.SeedSequence([self.seed, 1, *words]))
 
     def inject(self, image_points: NDArray[np.float64], *keys: str) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:

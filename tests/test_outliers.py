@@ -19,11 +19,13 @@ from _outlier_plugins import cv_ransac_ippe, keeps_every_point, oracle
 from click.testing import CliRunner
 from scipy import stats
 
+from checkerpose import Camera, Pose, Target
+from checkerpose.detect import Detection
 from checkerpose.estimate import ESTIMATORS
 from checkerpose.eval.cli import main
 from checkerpose.eval.config import load
 from checkerpose.eval.dataset import generate
-from checkerpose.eval.items import find_items
+from checkerpose.eval.items import Item, find_items
 from checkerpose.eval.montecarlo import run_monte_carlo
 from checkerpose.eval.outliers import OutlierSettings, inject_outliers, inlier_scores, outlier_count
 from checkerpose.eval.results import corners_path, outliers_path, read_corners, read_results
@@ -366,3 +368,41 @@ def test_the_command_records_the_outlier_flags_and_settings_and_photographs_work
     row = next(r for r in photo_rows if r["subset"] == "all")
     assert row["ok"] and row["rot_err_deg"] is None
     assert (row["n_outliers"], row["inlier_precision"], row["inlier_recall"]) == (11, 1.0, 1.0)
+
+
+def test_through_a_lens_the_moved_corners_are_undistorted_again_for_a_users_estimator(tmp_path, monkeypatch):
+    """A stub detector returns the exact distorted corners (cv2.projectPoints); a built-in gets them moved in
+    distorted pixels, a user's estimator the same rays as pinhole pixels (checked by projecting them back
+    through the lens with OpenCV)."""
+    import checkerpose.eval.scoring as scoring
+
+    camera = Camera(800.0, 800.0, 319.5, 239.5, 640, 480, (-0.1, 0.01, 0.0, 0.0))
+    target = Target(9, 8, 20.0, 20.0)
+    pose = Pose(np.eye(3), np.array([0.0, 0.0, 400.0]) - target.corners().mean(axis=0))
+    exact = cv2.projectPoints(target.corners(), pose.rvec, pose.t, camera.K, camera.dist)[0].reshape(-1, 2)
+    image = tmp_path / "a.png"
+    cv2.imwrite(str(image), np.zeros((480, 640), np.uint8))
+    item = Item("a", str(image), camera, target, pose, exact, source="a.json")
+    monkeypatch.setattr(scoring, "get_detector", lambda name: None)
+    given: dict[str, tuple] = {}
+
+    def call(name, function, args):
+        if name == "stub":
+            return Detection(exact.copy(), "ok", "", np.ones(56, bool), "stub")
+        given.setdefault(name, args)
+        return function(*args)
+
+    estimators = ["perspective", "_outlier_plugins:keeps_every_point"]
+    scored = scoring.score_item(item, ["stub"], estimators, call, outliers=SETTINGS)
+    moved = np.array([c["outlier"] for c in scored.corners])
+    assert moved.sum() == 11 and all(c["du"] == 0 and c["dv"] == 0 for c in scored.corners)
+    distorted = given["perspective"][1]
+    step = np.linalg.norm(distorted - exact, axis=1)
+    assert np.all(step[~moved] == 0) and np.all((step[moved] >= 5 - 1e-9) & (step[moved] <= 50 + 1e-9))
+    pinhole, plugin_camera = given["_outlier_plugins:keeps_every_point"][1:]
+    assert plugin_camera == camera.pinhole
+    rays = np.column_stack([(pinhole - camera.K[:2, 2]) / [camera.fx, camera.fy], np.ones(56)])
+    back = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), camera.K, camera.dist)[0].reshape(-1, 2)
+    assert np.max(np.abs(back - distorted)) < 1e-6
+    row = next(r for r in scored.rows if r["estimator"].endswith("keeps_every_point") and r["subset"] == "all")
+    assert row["n_outliers"] == 11 and row["inlier_precision"] == pytest.approx(45 / 56, abs=1e-12)
