@@ -51,7 +51,7 @@ import numpy as np
 from _timing import MIN_ROUNDS, Contender, round_robin
 
 from checkerpose import Target
-from checkerpose.detect import DETECTORS
+from checkerpose.detect import DETECTORS, detectors_for
 from checkerpose.detect._detection import as_grey8, as_grey_float
 from checkerpose.detect._verify import verify_corners
 from checkerpose.detect.classic import classic_cornersubpix
@@ -240,7 +240,9 @@ def main() -> None:
     parser.add_argument("--cache", type=Path, default=CACHE, help="keep the renders here (.npy) between runs")
     parser.add_argument("--no-cache", action="store_true", help="render afresh and keep nothing")
     args = parser.parse_args()
-    methods = [_ours(name, detector) for name, detector in sorted(DETECTORS.items())]
+    methods = [
+        _ours(name, detector) for name, detector in sorted((name, DETECTORS[name]) for name in detectors_for("checker"))
+    ]
     methods.append(_ours("classic_cornersubpix", classic_cornersubpix))
     libcbdetect = _machine.optional_peer("libCBDetect", "libcbdetect")
     chess_corners = _machine.optional_peer("chess_corners", "chess-corners")

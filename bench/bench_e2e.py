@@ -27,7 +27,7 @@ import cv2
 from _machine import load_average, machine, version
 from _timing import MIN_ROUNDS, Contender, Timing, round_robin
 
-from checkerpose.detect import DETECTORS
+from checkerpose.detect import DETECTORS, detectors_for
 from checkerpose.estimate import ESTIMATOR_SPECS, ESTIMATORS
 from checkerpose.eval.config import load
 from checkerpose.eval.dataset import generate
@@ -47,7 +47,7 @@ def end_to_end(folder: Path, items: int, executor=None) -> tuple[float, float, f
     start = time.perf_counter()
     generate(config, folder, executor=executor)
     rendered = time.perf_counter()
-    run(find_items(folder), tuple(DETECTORS), tuple(ESTIMATORS), executor=executor)
+    run(find_items(folder), tuple(detectors_for("checker")), tuple(ESTIMATORS), executor=executor)
     scored = time.perf_counter()
     return rendered - start, scored - rendered, scored - start
 
@@ -107,7 +107,7 @@ def stage_timings(root: Path, items: int, rounds: int) -> tuple[list[Timing], li
                 solve_all=lambda detector=detector: detect_all(detector),
                 warm_up=lambda detector=detector: detector(images[0], dataset[0].target),
             )
-            for name, detector in DETECTORS.items()
+            for name, detector in ((name, DETECTORS[name]) for name in detectors_for("checker"))
         ],
         rounds,
     )

@@ -23,15 +23,21 @@ Each detector takes the target kinds of its ``target_kinds`` attribute (a tuple 
 :func:`detectors_for` lists the registered names that take a kind. ``charuco`` refuses a
 checker target (ValueError, naming the kind).
 
-The board's orientation is resolved from its unique layout (one square count
-odd, one even) and verified on the image; a detection whose order cannot be
-verified is reported as not found, never silently flipped or shifted. Every
+The board's orientation is resolved from its layout and verified on the image: one square
+count odd and one even make it unique; a symmetric board (both odd, or both even) is
+returned as its canonical labelling — the board as nearly upright as its symmetry allows —
+with ``Detection.up_to_symmetry`` set (:meth:`Target.labellings`). A detection whose order
+cannot be verified is reported as not found, never silently flipped or shifted. Every
 corner is then verified against the image and its neighbours, and the grid
 against the board's outline (:mod:`checkerpose.detect._verify`); a corner that
 fails is not found. A plugin detector gets the same orientation and checks by
 returning :func:`oriented_detection` of its corners in row-major grid order, and the
 built-ins' refinement too with ``oriented_detection(image, corners, target, name,
 refine_xcorners)`` (``run`` scores a plugin's Detection as it is returned).
+
+With ``checkerpose[peers]`` installed, the peers' detectors ``cbdetect`` (libcbdetect) and ``chess``
+(chess-corners, assembled by checkerpose's grid growth) are registered after these
+(:mod:`checkerpose.detect.peers`); asking for one that is not installed says what to install.
 """
 
 from __future__ import annotations
@@ -44,7 +50,7 @@ from checkerpose.detect._refine import refine_xcorners
 from checkerpose.detect.charuco import charuco
 from checkerpose.detect.classic import classic
 from checkerpose.detect.harris import saddle_grid
-from checkerpose.detect.peers import peer_detectors
+from checkerpose.detect.peers import missing_peer_detectors, peer_detectors
 from checkerpose.detect.sb import sb
 from checkerpose.plugins import resolve
 
@@ -60,7 +66,7 @@ DETECTORS.update(peer_detectors())
 
 def get_detector(name: str | Callable[..., Detection]) -> Callable[..., Detection]:
     """A registered name, ``"module:function"``, or a callable → the detector."""
-    return resolve(name, DETECTORS, "detector")
+    return resolve(name, DETECTORS, "detector", missing_peer_detectors())
 
 
 def target_kinds(detector: Callable[..., Detection]) -> tuple[str, ...]:

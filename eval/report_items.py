@@ -63,23 +63,27 @@ def overlay_crop(shape: tuple[int, int], true_uv: np.ndarray, crop_margin_px: fl
     """The part of an image of ``shape`` (H, W) an overlay shows and its scale: ``(x0, y0, x1, y1), scale``
     (pixels, half-open; drawn pixel = (image pixel − (x0, y0)) × scale).
 
+    The crop frames the true corners inside the image: a board partly out of the frame (a partial view) is
+    framed by the corners in view, and those outside are clipped when drawn.
+
     Raises
     ------
     ValueError
-        A true corner outside the image [0, W] × [0, H] (the truth is not this image's), or ``max_side`` < 1.
+        No true corner inside the image [0, W] × [0, H] (the truth is not this image's), or ``max_side`` < 1.
     """
     height, width = shape
     if max_side < 1:
         raise ValueError(f"max_side: expected a positive number of pixels, found {max_side!r}")
     outside = (true_uv[:, 0] < 0) | (true_uv[:, 0] > width) | (true_uv[:, 1] < 0) | (true_uv[:, 1] > height)
-    if outside.any():
-        first = true_uv[np.argmax(outside)]
+    if outside.all():
+        first = true_uv[0] if len(true_uv) else np.array([np.nan, np.nan])
         raise ValueError(
-            f"true_uv: expected corners inside the {width}×{height} image, found {int(outside.sum())} of "
-            f"{len(true_uv)} outside it (e.g. ({first[0]:.1f}, {first[1]:.1f})): is the truth this image's?"
+            f"true_uv: expected corners inside the {width}×{height} image, found all {len(true_uv)} outside it "
+            f"(e.g. ({first[0]:.1f}, {first[1]:.1f})): is the truth this image's?"
         )
-    low = np.floor(true_uv.min(axis=0) - crop_margin_px).astype(int)
-    high = np.ceil(true_uv.max(axis=0) + crop_margin_px).astype(int)
+    in_view = true_uv[~outside]
+    low = np.floor(in_view.min(axis=0) - crop_margin_px).astype(int)
+    high = np.ceil(in_view.max(axis=0) + crop_margin_px).astype(int)
     x0, y0 = max(int(low[0]), 0), max(int(low[1]), 0)
     x1, y1 = min(int(high[0]), width), min(int(high[1]), height)
     x1, y1 = max(x1, x0 + 1), max(y1, y0 + 1)
@@ -143,7 +147,7 @@ def corner_overlay_png(
     Raises
     ------
     ValueError
-        ``grey`` not an 8-bit (H, W) image, corners not finite (N, 2) arrays, or a true corner outside the
+        ``grey`` not an 8-bit (H, W) image, corners not finite (N, 2) arrays, or no true corner inside the
         image.
     """
     import cv2  # drawing only: reading results needs no OpenCV
@@ -279,7 +283,7 @@ def item_figure(
     Raises
     ------
     ValueError
-        As :func:`corner_overlay_png` (a true corner outside the image), or a magnification not positive.
+        As :func:`corner_overlay_png` (no true corner inside the image), or a magnification not positive.
     """
     grey = _grey_image(grey)
     true_uv = _corner_array(true_uv, "true_uv")

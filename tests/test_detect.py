@@ -7,10 +7,14 @@ import pytest
 from _detect_helpers import found_corner_errors
 
 from checkerpose import Camera, Pose, Target
-from checkerpose.detect import DETECTORS, Detection, get_detector, why_not_a_detection
+from checkerpose.detect import DETECTORS, Detection, detectors_for, get_detector, why_not_a_detection
 from checkerpose.projection import project
 from checkerpose.render import CheckerScene, RenderSettings
 from checkerpose.render.sensor import SensorModel
+
+#: Every registered detector that takes a checker target (the charuco detector takes ChArUco boards only).
+CHECKER_DETECTORS = detectors_for("checker")
+CHECKER_DETECTOR_FUNCTIONS = {name: DETECTORS[name] for name in CHECKER_DETECTORS}
 
 CAMERA = Camera(800.0, 800.0, 319.5, 239.5, 640, 480)
 TARGET = Target(9, 8, 20.0, 20.0)
@@ -21,7 +25,7 @@ def scene():
     return CheckerScene(CAMERA, TARGET, RenderSettings(spp=16))
 
 
-@pytest.mark.parametrize("name", sorted(DETECTORS))
+@pytest.mark.parametrize("name", CHECKER_DETECTORS)
 @pytest.mark.parametrize("roll", [0.0, 0.4, np.pi / 2 + 0.1, np.pi, -2.0])
 def test_corners_come_in_target_order_whatever_the_roll(scene, name, roll):
     """A half-turn of the board must not reverse the order; a wrong order would put corners ~a board away."""
@@ -35,7 +39,7 @@ def test_corners_come_in_target_order_whatever_the_roll(scene, name, roll):
     assert np.max(error) < 0.5, (name, roll, np.max(error))
 
 
-@pytest.mark.parametrize("name", sorted(DETECTORS))
+@pytest.mark.parametrize("name", CHECKER_DETECTORS)
 def test_board_half_out_of_view_is_a_reason_not_a_wrong_answer(scene, name):
     pose = Pose.from_rvec([0.1, 0.1, 0.0], [250.0, 0.0, 700.0])  # the right half of the board outside the frame
     image = SensorModel().apply(scene.render(pose, seed=1), 0)
@@ -49,7 +53,7 @@ def test_board_half_out_of_view_is_a_reason_not_a_wrong_answer(scene, name):
     assert not detection
 
 
-@pytest.mark.parametrize("name", sorted(DETECTORS))
+@pytest.mark.parametrize("name", CHECKER_DETECTORS)
 def test_no_board_and_bad_images(name):
     blank = np.full((120, 160), 128, dtype=np.uint8)
     detection = DETECTORS[name](blank, TARGET)
@@ -61,7 +65,7 @@ def test_no_board_and_bad_images(name):
         DETECTORS[name](np.full((20, 20), np.nan), TARGET)
 
 
-@pytest.mark.parametrize("name", sorted(DETECTORS))
+@pytest.mark.parametrize("name", CHECKER_DETECTORS)
 def test_a_colour_image_is_detected_as_its_grey(scene, name):
     """Three or four equal channels (BGR, BGRA) of uint8 or uint16: the grey image's corners, bit for bit."""
     pose = Pose.from_rvec([0.25, -0.15, 0.3], [3.0, -2.0, 700.0])
@@ -123,7 +127,7 @@ def test_a_blurred_board_is_never_ok_with_far_corners(scene):
         for seed in range(2):
             image = SensorModel.from_names("low", 6.0).apply(radiance, seed)
             refused_for_blur = 0
-            for name, detector in DETECTORS.items():
+            for name, detector in CHECKER_DETECTOR_FUNCTIONS.items():
                 detection = detector(image, TARGET)
                 errors = found_corner_errors(detection, truth)
                 assert np.all(errors < 1.0), (name, index, seed, detection.status, errors.max(initial=0.0))
@@ -275,7 +279,7 @@ def test_a_valid_detection_has_no_problem(value):
     assert why_not_a_detection(value, SMALL) == ""
 
 
-@pytest.mark.parametrize("name", sorted(DETECTORS))
+@pytest.mark.parametrize("name", CHECKER_DETECTORS)
 def test_every_detectors_own_result_is_valid(scene, name):
     pose = Pose.from_rvec([0.25, -0.15, 0.3], [3.0, -2.0, 700.0])
     image = SensorModel.from_names("low", 1.0).apply(scene.render(pose, seed=1), 0)

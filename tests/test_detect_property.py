@@ -16,12 +16,16 @@ import dataclasses
 import pytest
 from _detect_helpers import found_corner_errors
 
-from checkerpose.detect import DETECTORS
+from checkerpose.detect import DETECTORS, detectors_for
 from checkerpose.eval.config import load
 from checkerpose.eval.sampling import item_pose
 from checkerpose.projection import project
 from checkerpose.render import CheckerScene, RenderSettings
 from checkerpose.render.sensor import SensorModel
+
+#: Every registered detector that takes a checker target (the charuco detector takes ChArUco boards only).
+CHECKER_DETECTORS = detectors_for("checker")
+CHECKER_DETECTOR_FUNCTIONS = {name: DETECTORS[name] for name in CHECKER_DETECTORS}
 
 #: (preset, seed, items): reduced counts of the shipped presets.
 POSES = [("small", 7, (0, 1, 2, 3)), ("horn1999", 11, (0, 1, 3, 4)), ("horn1999", 1999, (6,))]
@@ -53,12 +57,12 @@ def detections(rendered):
         for noise, blur in SENSORS:
             sensor = SensorModel.from_names(noise, blur or "none", bits=12)
             image = sensor.apply(radiance, index) << (16 - sensor.bits)  # as the dataset's 16-bit PNG stores it
-            for name, detector in DETECTORS.items():
+            for name, detector in CHECKER_DETECTOR_FUNCTIONS.items():
                 results[(name, preset, index, noise, blur)] = (detector(image, target), truth)
     return results
 
 
-@pytest.mark.parametrize("name", sorted(DETECTORS))
+@pytest.mark.parametrize("name", CHECKER_DETECTORS)
 def test_every_reported_corner_is_within_a_pixel_of_the_truth(detections, name):
     worst = {}
     for (detector, preset, index, noise, blur), (detection, truth) in detections.items():
@@ -81,9 +85,11 @@ def test_every_detector_finds_the_clean_boards(detections):
     horn1999 boards (steep views: its grid grew from too few Harris saddles).
     """
     clean = [key for key in detections if (key[3], key[4]) in (("none", 0.0), ("low", 1.0))]
-    complete = {name: sum(detections[key][0].status == "ok" for key in clean if key[0] == name) for name in DETECTORS}
-    total = len(clean) // len(DETECTORS)
-    assert complete == {name: total for name in DETECTORS}, complete
+    complete = {
+        name: sum(detections[key][0].status == "ok" for key in clean if key[0] == name) for name in CHECKER_DETECTORS
+    }
+    total = len(clean) // len(CHECKER_DETECTORS)
+    assert complete == {name: total for name in CHECKER_DETECTORS}, complete
     missed = [
         key[1:]
         for key in detections

@@ -25,6 +25,7 @@ from checkerpose.eval.report_items import (
     item_figure,
     item_sections,
     magnification_for,
+    overlay_crop,
 )
 from checkerpose.eval.results import read_corners, read_results, write_results
 from checkerpose.eval.run import run
@@ -83,9 +84,13 @@ def test_overlay_scales_to_max_side_and_draws_at_the_scaled_positions():
         assert _is((60, 60, 60), image[row, col], 2)
 
 
-def test_overlay_refuses_true_corners_outside_the_image():
-    with pytest.raises(ValueError, match=r"true_uv: .*inside the 160×120 image.*1 of 2 outside"):
-        corner_overlay_png(_flat_grey(), np.array([[10.0, 10.0], [170.0, 50.0]]))
+def test_overlay_refuses_a_truth_wholly_outside_the_image_and_frames_a_partial_view_by_the_corners_in_it():
+    with pytest.raises(ValueError, match=r"true_uv: .*inside the 160×120 image.*all 2 outside"):
+        corner_overlay_png(_flat_grey(), np.array([[-10.0, 10.0], [170.0, 50.0]]))
+    # a board partly out of the frame: the crop is the in-view corners' box (+ margin), clipped to the image
+    box, scale = overlay_crop((120, 160), np.array([[40.0, 30.0], [60.0, 50.0], [170.0, 50.0]]), 10.0, 400)
+    assert box == (30, 20, 70, 60) and scale == 1.0
+    assert corner_overlay_png(_flat_grey(), np.array([[40.0, 30.0], [170.0, 50.0]]))  # drawn, the outside ring clipped
     with pytest.raises(ValueError, match="grey: expected an 8-bit grey image"):
         corner_overlay_png(np.zeros((4, 4, 3), np.uint8), np.array([[1.0, 1.0]]))
 
