@@ -112,7 +112,7 @@ RESULT_COLUMNS: dict[str, Column] = {
     "rot_err_deg": _ANGLE,  # δθ against the truth
     "trans_err_mm": _ERROR,
     "trans_err_percent": Column("number", minimum=0.0, optional=True),
-    "reproj_rms_px": Column("number", minimum=0.0, optional=True),  # recomputed by run (eqs. 1–2)
+    "reproj_rms_px": Column("number", minimum=0.0, optional=True),  # by run (eqs. 1–2); robust: on its inliers
     "agreement_deg": Column("number", minimum=0.0, maximum=180.0, optional=True),  # δθ from the perspective estimate
     "corner_rms_px": Column("number", minimum=0.0, optional=True),
     "corner_sigma_px": _ERROR,  # per coordinate: corner RMS / √2

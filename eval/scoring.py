@@ -40,7 +40,8 @@ order). The estimators get the moved corners (through a lens, undistorted again)
 (``du``, ``dv``, ``corner_rms_px``) stay the detector's own error, each corner row flagged ``outlier``. A
 row carries ``n_outliers`` (moved corners among those given), and for an estimator that returns its kept
 points (:attr:`checkerpose.estimate.Estimate.inliers`) ``n_inliers`` and, with injection,
-``inlier_precision`` and ``inlier_recall`` (:func:`checkerpose.eval.outliers.inlier_scores`).
+``inlier_precision`` and ``inlier_recall`` (:func:`checkerpose.eval.outliers.inlier_scores`). Such an
+estimator's ``reproj_rms_px`` is measured on the points it kept (with or without injection).
 """
 
 from __future__ import annotations
@@ -231,7 +232,8 @@ class EstimateResult:
     n_solutions : int or None
         How many poses the estimator returned (None when it returned no usable Estimate).
     reproj_rms_px : float or None
-        The scored pose's reprojection RMS on the given corners, recomputed here (eqs. 1–2), pixels.
+        The scored pose's reprojection RMS on the given corners, recomputed here (eqs. 1–2), pixels; for an
+        estimator that returns its kept points (``inliers``, at least one), on those.
     inliers : ndarray of bool, shape (N,), or None
         The given points the estimator kept (:attr:`checkerpose.estimate.Estimate.inliers`), when a pose is
         scored and the estimator returns them.
@@ -436,14 +438,16 @@ def estimate(
     if pose is None:
         return EstimateResult(name, False, why_not, n_solutions=solutions)
     measured_points, measured_camera = (image_points, camera) if measured is None else measured
+    inliers = None if value.inliers is None else np.asarray(value.inliers, dtype=bool)
+    fitted = slice(None) if inliers is None or not inliers.any() else inliers  # a robust estimator: what it kept
     return EstimateResult(
         name,
         True,
         value.reason,
         pose,
         solutions,
-        _reprojection_rms(object_points, measured_points, pose, measured_camera),
-        None if value.inliers is None else np.asarray(value.inliers, dtype=bool),
+        _reprojection_rms(object_points[fitted], measured_points[fitted], pose, measured_camera),
+        inliers,
     )
 
 

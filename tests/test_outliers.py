@@ -323,6 +323,7 @@ def test_run_scores_the_kept_points_of_a_robust_estimator_against_the_injected_o
     ransac, keeps, wrong = (rows[name] for name in estimators)
     assert ransac["ok"] and (ransac["n_inliers"], ransac["inlier_precision"], ransac["inlier_recall"]) == (45, 1.0, 1.0)
     assert ransac["rot_err_deg"] < 0.1  # on the 45 clean corners
+    assert ransac["reproj_rms_px"] < 0.5 < keeps["reproj_rms_px"]  # on the kept corners: 45 clean ones, all 56
     assert keeps["ok"] and keeps["n_inliers"] == 56 and keeps["inlier_precision"] == pytest.approx(45 / 56, abs=1e-12)
     assert keeps["inlier_recall"] == 1.0 and keeps["rot_err_deg"] > ransac["rot_err_deg"]
     assert (
