@@ -337,6 +337,9 @@ def test_the_command_records_the_outlier_flags_and_settings_and_photographs_work
     result = _cli("run", small, "--out", out, *args, "--outliers", 0.2, "--seed", 11, "--no-progress")
     assert result.exit_code == 0, result.output
     assert "wrote" in result.output and outliers_path(out).name in result.output
+    table = [line.split() for line in result.output.splitlines() if line.startswith("classic   all")]
+    assert ["classic", "all", "_outlier_plugins:cv_ransac_ippe", "2", "22", "1.0000", "1.0000"] in table
+    assert ["classic", "all", "perspective", "2", "22", "–", "–"] in table  # uses every point: no inlier figures
     rows, corners = read_results(out), read_corners(corners_path(out))
     assert corners["outlier"].dtype == bool and corners["outlier"].sum() == 22
     document = json.loads(outliers_path(out).read_text())
