@@ -1001,7 +1001,8 @@ def run_command(
         check_out_path(out_path, force)
         if outliers is not None:
             refuse_existing([outliers_path(out_path)], force)
-        detectors, estimators = methods(detectors or None, estimators or None)  # before any file is read
+        methods(detectors or None, estimators or None)  # every name checked before any file is read
+        detectors, estimators = detectors or None, estimators or None  # None: run's defaults for the items' target
         target = board(*target_spec) if target_spec else None
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")

@@ -49,6 +49,7 @@ implausible reprojection RMS gives, are its figures.
 
 from __future__ import annotations
 
+import re
 from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
@@ -252,9 +253,15 @@ def _loop(
     return R, t, ok, reasons, kept
 
 
+#: A measured figure in a reason (a number with decimals): reasons that differ only in these are one reason.
+_MEASURED = re.compile(r"\d+\.\d+(?:e[+-]?\d+)?")
+
+
 def _reason_counts(reasons: list[str]) -> dict[str, int]:
-    """The most common reasons with their counts (:data:`MAX_REASONS`), the rest as "other reasons"."""
-    counts = Counter(reasons).most_common()
+    """The most common reasons with their counts (:data:`MAX_REASONS`), the rest as "other reasons"; reasons
+    that differ only in a measured figure ("reprojection RMS 13.47 px exceeds …" and "… 15.19 px …") are counted
+    as one, the figure shown as "…"."""
+    counts = Counter(_MEASURED.sub("…", reason) for reason in reasons).most_common()
     kept = dict(counts[:MAX_REASONS])
     rest = sum(count for _, count in counts[MAX_REASONS:])
     if rest:

@@ -42,8 +42,10 @@ from concurrent.futures.process import BrokenProcessPool
 
 from tqdm import tqdm
 
-from checkerpose.detect import DETECTORS, get_detector
+from checkerpose.detect import DETECTORS, get_detector, target_kinds
+from checkerpose.detect.peers import peer_detectors
 from checkerpose.estimate import ESTIMATORS, estimator_spec
+from checkerpose.estimate.peers import peer_estimators
 from checkerpose.eval.items import Item
 from checkerpose.eval.outliers import OutlierSettings
 from checkerpose.eval.parallel import configure_threads, in_supervised_worker, parallel_map, plugin_call, supervised_map
@@ -165,6 +167,8 @@ def is_builtin(name: str) -> bool:
     function itself, which :func:`methods` names so) is a built-in too: it is our code, so its ValueError is its
     documented refusal of an input (not a plugin error) and it needs no supervised worker process.
     """
+    if name in PEERS:
+        return False
     if name in DETECTORS or name in ESTIMATORS:
         return True
     if ":" not in name:
@@ -173,7 +177,12 @@ def is_builtin(name: str) -> bool:
         function = load_callable(name)
     except ValueError:
         return False
-    return any(function is builtin for builtin in (*DETECTORS.values(), *ESTIMATORS.values()))
+    return any(
+        function is builtin
+        for registry in (DETECTORS, ESTIMATORS)
+        for name, builtin in registry.items()
+        if name not in PEERS
+    )
 
 
 def score_item(
@@ -257,15 +266,32 @@ def _sort_key(row: dict) -> tuple:
     return (row["item"], row["detector"], row["subset"] or "", row["estimator"] or "")
 
 
+#: The peers' detectors and estimators registered here (checkerpose[peers]): run by name only, and like a user's
+#: plugin in a supervised worker (a peer's native code may end its process).
+PEERS = frozenset(peer_detectors()) | frozenset(peer_estimators())
+
+
+def default_detectors(kinds: Iterable[str] = ("checker",)) -> list[str]:
+    """The built-in detectors (not the peers') that take a target of any of ``kinds``, in registry order."""
+    wanted = set(kinds)
+    return [name for name, function in DETECTORS.items() if name not in PEERS and wanted & set(target_kinds(function))]
+
+
 def methods(
-    detectors: Iterable[str | Callable] | None = None, estimators: Iterable[str | Callable] | None = None
+    detectors: Iterable[str | Callable] | None = None,
+    estimators: Iterable[str | Callable] | None = None,
+    kinds: Iterable[str] | None = None,
 ) -> tuple[list[str], list[str]]:
     """The detectors and estimators a run calls, by name, each checked to resolve.
 
     Parameters
     ----------
     detectors, estimators : iterable of (name, ``module:function`` or callable), optional
-        None: every built-in one (:data:`~checkerpose.detect.DETECTORS`, :data:`~checkerpose.estimate.ESTIMATORS`).
+        None: every built-in one (:data:`~checkerpose.detect.DETECTORS`, :data:`~checkerpose.estimate.ESTIMATORS`,
+        without the peers', which run only when named); the detectors those that take a target of ``kinds``.
+    kinds : iterable of str, optional
+        The items' target kinds (:data:`~checkerpose.target.TARGET_KINDS`) the default detectors must take
+        (default: every kind).
 
     Returns
     -------
@@ -280,8 +306,12 @@ def methods(
         function named twice (a name given twice, or a built-in by its name and by its ``module:function``:
         their rows would share one key).
     """
-    detectors = [_name(d) for d in (DETECTORS if detectors is None else detectors)]
-    estimators = [_name(e) for e in (ESTIMATORS if estimators is None else estimators)]
+    if detectors is None:
+        detectors = default_detectors(("checker", "charuco") if kinds is None else kinds)
+    if estimators is None:
+        estimators = [name for name in ESTIMATORS if name not in PEERS]
+    detectors = [_name(d) for d in detectors]
+    estimators = [_name(e) for e in estimators]
     refuse_repeated([(name, get_detector(name)) for name in detectors], "detector")
     refuse_repeated([(name, estimator_spec(name).function) for name in estimators], "estimator")
     return detectors, estimators
@@ -302,7 +332,8 @@ def run(
 ) -> list[dict]:
     """Score every item; rows sorted by item, detector, subset, estimator.
 
-    ``detectors`` and ``estimators`` as in :func:`methods` (None: every built-in one). If ``corners`` is a
+    ``detectors`` and ``estimators`` as in :func:`methods` (None: every built-in one; the detectors those that
+    take the items' targets, e.g. ``charuco`` only on ChArUco boards). If ``corners`` is a
     list, it is extended with the per-corner detection residuals. Bad items and broken plugins are failed
     rows (see :func:`score_item`); ``call_timeout_s`` bounds each detector, estimator and pipeline call.
 
@@ -330,7 +361,8 @@ def run(
     """
     _check_timeout(call_timeout_s)
     _check_outliers(outliers)
-    detectors, estimators = methods(detectors, estimators)
+    kinds = {item.target.kind for item in items if item.target is not None} or {"checker"}
+    detectors, estimators = methods(detectors, estimators, kinds)
     pipeline = _pipeline(pipeline)
     rows: list[dict] = []
     tasks = [(item, detectors, estimators, call_timeout_s, {}, pipeline, outliers) for item in items]

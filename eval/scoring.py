@@ -73,6 +73,7 @@ from checkerpose.eval.pipeline import (
     why_not_an_image,
 )
 from checkerpose.eval.results import COLUMNS, PLUGIN_ERROR_PREFIX, POSE_COLUMNS
+from checkerpose.eval.symmetry import attitude_error_up_to_symmetry, nearest_labelling
 from checkerpose.projection import project
 from checkerpose.subsets import SUBSETS, subset_indices
 
@@ -277,6 +278,7 @@ def _item_columns(item: Item) -> dict:
         **_pose_columns("true", item.pose),
         "tilt_deg": tilt,
         "distance_mm": distance,
+        "symmetric": None if item.target is None else item.target.symmetric,
     }
 
 
@@ -345,6 +347,9 @@ def detect(item: Item, image: np.ndarray, name: str, calls: PluginCalls) -> Dete
         return DetectionResult(name, f"{PLUGIN_ERROR_PREFIX}{name} {problem}")
     found = np.asarray(value.found)
     corners = np.asarray(value.corners, dtype=np.float64)
+    if item.target.symmetric and item.corners is not None:
+        # a symmetric board's labels are known only up to its symmetry: score the labelling nearest the truth
+        corners, found, _ = nearest_labelling(corners, found, item.corners, item.target)
     usable, undistorted, note = found, None, ""
     if item.camera.is_distorted:
         usable, undistorted, note = _through_the_lens(corners, found, item.camera)
@@ -488,7 +493,10 @@ def score(
         **_pose_columns("est", pose),
     }
     if pose is not None and item.pose is not None:
-        row["rot_err_deg"] = float(attitude_error_deg(item.pose.R, pose.R))
+        if item.target.symmetric and item.corners is None:  # no true corners to relabel against: up to symmetry
+            row["rot_err_deg"] = float(attitude_error_up_to_symmetry(item.pose.R, pose.R, item.target)[0])
+        else:
+            row["rot_err_deg"] = float(attitude_error_deg(item.pose.R, pose.R))
         row["trans_err_mm"] = float(translation_error_mm(item.pose.t, pose.t))
         row["trans_err_percent"] = float(translation_error_percent(item.pose.t, pose.t))
     if pose is not None and reference is not None:

@@ -107,7 +107,7 @@ def _edit(text: str, old: str, new: str) -> str:
 @pytest.mark.parametrize(
     "kind, expected",
     [
-        ("montecarlo", ("horn1999",)),
+        ("montecarlo", ("grid48", "horn1999")),
         ("dataset", ("charuco_partial", "horn1999", "realism", "small")),
         ("suite", ("ci",)),
     ],

@@ -96,7 +96,7 @@ def test_monte_carlo_speaks_the_one_subset_vocabulary(horn):
     """``outer4`` as in run, report and the gate; the old Monte Carlo name ``four`` is refused, naming the names."""
     result = run_monte_carlo(horn, trials=20, seed=1, methods=[("church4", "outer4")])
     assert result.to_dict()["results"][0]["subset"] == "outer4" and result.results[0].n_points == 4
-    with pytest.raises(ValueError, match=r"expected a subset in \('all', 'outer4', 'three'\), found 'four'"):
+    with pytest.raises(ValueError, match=r"expected a subset in \('all', 'visible', 'outer4', 'three'\), found 'four'"):
         run_monte_carlo(horn, trials=20, seed=1, methods=[("church4", "four")])
 
 
@@ -528,3 +528,15 @@ def test_the_failed_items_line_names_the_most_common_reasons_then_counts_the_res
     assert format_failed_items(failures, shown=1) == "3× behind; 4 more with other reasons"
     assert format_failed_items({7: "behind"}) == "1× behind"
     assert format_failed_items({}) == ""
+
+
+def test_reasons_that_differ_only_in_a_measured_figure_are_counted_as_one():
+    from checkerpose.eval.montecarlo import _reason_counts
+
+    reasons = [f"reprojection RMS {rms} px exceeds the plausibility limit 10 px" for rms in (13.47, 15.19, 13.47)]
+    reasons += ["points behind the camera", "no fit: 1.5e-07 residual"]
+    assert _reason_counts(reasons) == {
+        "reprojection RMS … px exceeds the plausibility limit 10 px": 3,
+        "points behind the camera": 1,
+        "no fit: … residual": 1,
+    }

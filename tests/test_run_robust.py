@@ -746,3 +746,20 @@ def test_out_in_a_folder_where_no_file_can_be_created_is_refused_before_any_work
         and "cannot write /proc/r.csv: a file cannot be created in the folder /proc" in result.output
     ), result.output
     assert not calls.exists()
+
+
+def test_the_default_detectors_are_the_built_ins_that_take_the_items_target_and_peers_run_only_when_named():
+    """Hand-listed: classic, sb and skimage take a checker, charuco only a ChArUco board; a peer's detector or
+    estimator (checkerpose[peers]) is never a default, and is called like a user's plugin (supervised)."""
+    from checkerpose.eval.run import PEERS, default_detectors
+
+    assert default_detectors(["checker"]) == ["classic", "sb", "skimage"]
+    assert default_detectors(["charuco"]) == ["charuco"]
+    detectors, estimators = methods(None, None, ["checker"])
+    assert detectors == ["classic", "sb", "skimage"]
+    builtin_estimators = ["projective", "projective_svd", "perspective", "church", "church4"]
+    builtin_estimators += ["cv_iterative", "cv_ippe", "cv_sqpnp", "cv_epnp", "cv_ap3p", "ransac", "cv_ransac"]
+    assert estimators == builtin_estimators
+    assert PEERS <= {"cbdetect", "chess", "poselib", "poselib_ransac", "pycolmap"}
+    for peer in PEERS:
+        assert not is_builtin(peer)  # a peer's native code may end its process: supervised like a plugin

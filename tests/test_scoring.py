@@ -358,3 +358,48 @@ def test_a_photograph_without_truth_reports_its_pose_and_no_errors(tmp_path):
     assert len(rows) == 1 and rows[0]["ok"] and rows[0]["rot_err_deg"] is None and rows[0]["crlb_rot_deg"] is None
     assert [rows[0][f"est_t{a}_mm"] for a in "xyz"] == pytest.approx(TVEC)
     assert rows[0]["reproj_rms_px"] == pytest.approx(0.0, abs=1e-9) and rows[0]["agreement_deg"] == 0.0
+
+
+# ----------------------------------------------------------------------------------------------- symmetric boards
+SYMMETRIC = Target(5, 5, 30.0)  # both counts odd, a square board: 4 × 4 inner corners, four labellings
+
+
+@pytest.mark.parametrize("turn", [0, 1, 2, 3])
+def test_a_symmetric_boards_detection_is_scored_in_the_labelling_nearest_the_truth(tmp_path, turn):
+    """A detector may return any labelling of a symmetric board (here each of its four turns, built by hand from
+    the corner grid with np.rot90); the residuals, corner RMS and the pose are measured as if it had returned
+    the truth's own labelling, and every row says the board is symmetric."""
+    truth = _projected(SYMMETRIC.corners(), RVEC, TVEC)
+    grid = np.arange(16).reshape(4, 4)
+    relabel = [grid, np.rot90(grid, 2), np.rot90(grid, 1), np.rot90(grid, -1)][turn].ravel()
+    seen = truth[relabel] + 0.01  # detected corner i is the truth's corner relabel[i], 0.01 px off
+    item = _item(tmp_path, target=SYMMETRIC, corners=truth)
+    detection = detect(item, np.zeros((480, 640)), "classic", PluginCalls(_answers(classic=_detection(seen))))
+    np.testing.assert_allclose(detection.corners, truth + 0.01, atol=1e-12)
+    assert detection.corner_rms_px == pytest.approx(0.01 * math.sqrt(2), rel=1e-9)
+    rows = score_item(
+        item, ["classic"], ["perspective"], _answers(classic=_detection(seen), perspective=_estimate(TRUTH))
+    )
+    assert rows.rows and all(row["symmetric"] is True for row in rows.rows)
+    assert [r["corner"] for r in rows.corners] == list(range(16))  # residuals in the truth's labelling
+
+
+def test_an_asymmetric_boards_rows_say_it_is_not_symmetric(tmp_path):
+    rows = score_item(
+        _item(tmp_path),
+        ["classic"],
+        ["perspective"],
+        _answers(classic=_detection(TRUE_CORNERS), perspective=_estimate(TRUTH)),
+    ).rows
+    assert rows and all(row["symmetric"] is False for row in rows)
+
+
+def test_a_symmetric_board_with_a_true_pose_but_no_true_corners_is_scored_up_to_its_symmetry(tmp_path):
+    """Without true corners to relabel against, the attitude error is the nearest of the board's equivalent
+    poses: an estimate half a turn about the board's normal (R·diag(−1, −1, 1), hand-derived) is 0° off."""
+    turned = Pose(TRUTH.R @ np.diag([-1.0, -1.0, 1.0]), TRUTH.t)
+    truth = _projected(SYMMETRIC.corners(), RVEC, TVEC)
+    item = _item(tmp_path, target=SYMMETRIC, corners=None)
+    call = _answers(classic=_detection(truth), perspective=_estimate(turned))
+    (row,) = [r for r in score_item(item, ["classic"], ["perspective"], call).rows if r["subset"] == "all"]
+    assert row["ok"] and row["rot_err_deg"] == pytest.approx(0.0, abs=1e-9) and row["symmetric"] is True
