@@ -3,8 +3,8 @@
 One vocabulary for Monte Carlo, end-to-end scoring, the report and the gate:
 
 ``all``
-    every point — on a detection, every corner of the board (a detection that missed some gives no ``all``
-    row but a failed one, and scores what it saw as ``visible``);
+    every point — on a detection, every corner of the board (a detection that found only some is scored as
+    ``visible`` instead, never as both);
 ``visible``
     the points seen (``found``): on a partial view (a board partly outside the frame or occluded, a ChArUco
     detection that names the corners it found) the corners found, fewer than all; without a mask, every point;

@@ -99,6 +99,9 @@ class Item:
         The raw image (the Bayer mosaic ``render`` writes beside a colour-filtered item): the truth's
         ``raw_image`` inside the item's folder (refused, like ``image``, when it leads out of it); None when the
         truth names none, and for a photograph.
+    visible : ndarray of bool, shape (N,), or None
+        Which corners the image shows, from the truth's exact geometry (in the frame by its margin and clear of
+        an occluder: :func:`checkerpose.visibility.visible_corners`); None for a photograph.
     pipeline : dict or None
         The truth's ``pipeline`` record: the image pipeline ``generate`` already applied to the sensor image
         (``function``, ``file``, ``sha256``, ``dtype``); None when it applied none, and for a photograph.
@@ -115,6 +118,7 @@ class Item:
     sensor: dict = field(default_factory=dict)
     raw_image_path: str | None = None
     pipeline: dict | None = None
+    visible: np.ndarray | None = None
 
 
 def _read_json(path: Path, what: str) -> tuple[object, str]:
@@ -195,6 +199,7 @@ def _truth_item(folder: Path, truth_path: Path, document: object, problem: str) 
         sensor=truth.sensor,
         raw_image_path=None if raw_path is None else str(raw_path.resolve()),
         pipeline=truth.pipeline,
+        visible=truth.visible,
     )
 
 

@@ -136,6 +136,7 @@ RESULT_COLUMNS: dict[str, Column] = {
     "inlier_precision": Column("number", minimum=0.0, maximum=1.0, optional=True),  # kept ∩ true inliers / kept
     "inlier_recall": Column("number", minimum=0.0, maximum=1.0, optional=True),  # kept ∩ true inliers / true inliers
     "fraction_seen": Column("number", minimum=0.0, maximum=1.0, optional=True),  # corners found / target's corners
+    "fraction_visible": Column("number", minimum=0.0, maximum=1.0, optional=True),  # truth: corners in view / all
     "symmetric": Column("flag", optional=True),  # a symmetric board: pose and labels up to its symmetry
     "tilt_deg": _ERROR,
     "distance_mm": _ERROR,

@@ -279,6 +279,7 @@ def _item_columns(item: Item) -> dict:
         "tilt_deg": tilt,
         "distance_mm": distance,
         "symmetric": None if item.target is None else item.target.symmetric,
+        "fraction_visible": None if item.visible is None or not len(item.visible) else float(item.visible.mean()),
     }
 
 
@@ -550,25 +551,22 @@ def _subset_rows(
     """The rows of every estimator that accepts the subset's point count, on one detection; the agreement is
     with the reference estimator's function (:data:`REFERENCE_ESTIMATOR`), however it was named."""
     complete = bool(detection.found.all())  # every corner of the board found (the lens may still lose some)
-    if subset == "visible" and complete:
-        return []  # a whole board's corners are the ``all`` rows
+    if subset in ("all", "visible") and (subset == "visible") == complete:
+        return []  # a whole board is scored as ``all``, a partial view as ``visible``: one of the two, never both
     try:
         index = subset_indices(item.target.corners(), subset, detection.found)
     except ValueError as error:  # e.g. a board of one row has no four outer corners
         return [_failed_row({**_item_columns(item), **detection.columns}, f"subset {subset}: {error}", subset=subset)]
     usable = index[detection.estimated_from[index]]
-    if (subset == "all" and not complete) or (subset not in ("all", "visible") and len(usable) < len(index)):
+    if subset not in ("all", "visible") and len(usable) < len(index):
+        missing = index[~detection.found[index]]
+        if item.visible is not None and not item.visible[missing].all():
+            return []  # a corner of the subset is out of view (the truth says so): nothing to ask of the detector
         lens_lost = detection.found[index].sum() > len(usable)
         return [
             _failed_row(
                 {**_item_columns(item), **detection.columns},
-                f"subset {subset} incomplete: corners not found"
-                + (f" ({detection.note})" if lens_lost else "")
-                + (
-                    f" ({int(detection.found.sum())} of {len(index)} found: scored as subset visible)"
-                    if subset == "all"
-                    else ""
-                ),
+                f"subset {subset} incomplete: corners not found" + (f" ({detection.note})" if lens_lost else ""),
                 subset=subset,
                 n_points=len(usable),
             )

@@ -246,7 +246,7 @@ def test_charuco_is_registered_for_charuco_targets_only():
 
 
 def test_an_item_partly_in_view_is_scored_on_the_corners_seen(scene, tmp_path):
-    """End to end through score_item: the 'all' row fails as incomplete, 'visible' scores the corners found."""
+    """End to end through score_item: a partial view gives no 'all' row; 'visible' scores the corners found."""
     from checkerpose.eval.items import Item
     from checkerpose.eval.run import call_plugin
     from checkerpose.eval.scoring import score_item
@@ -258,7 +258,7 @@ def test_an_item_partly_in_view_is_scored_on_the_corners_seen(scene, tmp_path):
     item = Item("000000", str(path), CAMERA, TARGET, PART_VIEW, truth, source="000000.json")
     rows = score_item(item, ["charuco"], ["perspective"], functools.partial(call_plugin, timeout_s=60.0)).rows
     by_subset = {row["subset"]: row for row in rows}
-    assert not by_subset["all"]["ok"] and "incomplete" in by_subset["all"]["reason"]
+    assert "all" not in by_subset
     visible = by_subset["visible"]
     assert visible["ok"], visible["reason"]
     assert 0 < visible["fraction_seen"] < 1

@@ -340,8 +340,7 @@ def test_an_incomplete_subset_and_an_unreadable_image_are_failed_rows(tmp_path):
         ("", False, 3, "subset outer4 incomplete: corners not found")
     ]
     assert {r["subset"] for r in rows if r["ok"]} == {"visible", "three"}  # the 11 corners seen, not all 12
-    (whole,) = [r for r in rows if r["subset"] == "all"]
-    assert not whole["ok"] and "11 of 12 found: scored as subset visible" in whole["reason"]
+    assert not [r for r in rows if r["subset"] == "all"]  # a partial view is scored as visible, not (also) as all
     assert all(r["fraction_seen"] == pytest.approx(11 / 12) for r in rows)
     missing = _item(tmp_path, image_path=str(tmp_path / "gone.png"))
     rows = score_item(missing, ["classic", "sb"], ["perspective"], call).rows
@@ -403,3 +402,18 @@ def test_a_symmetric_board_with_a_true_pose_but_no_true_corners_is_scored_up_to_
     call = _answers(classic=_detection(truth), perspective=_estimate(turned))
     (row,) = [r for r in score_item(item, ["classic"], ["perspective"], call).rows if r["subset"] == "all"]
     assert row["ok"] and row["rot_err_deg"] == pytest.approx(0.0, abs=1e-9) and row["symmetric"] is True
+
+
+def test_a_subset_corner_out_of_view_asks_nothing_of_the_detector_and_one_in_view_but_missed_is_its_failure(tmp_path):
+    """The truth's ``visible`` decides: the bottom-left corner missed while out of view gives no outer4 row;
+    missed while in view, a failed one."""
+    found = np.ones(12, bool)
+    found[TARGET.outer_corner_indices()[3]] = False
+    corners = np.where(found[:, None], TRUE_CORNERS, np.nan)
+    call = _answers(classic=_detection(corners, found, "partial"), perspective=_estimate(TRUTH))
+    out_of_view = score_item(_item(tmp_path, visible=found.copy()), ["classic"], ["perspective"], call).rows
+    assert not [r for r in out_of_view if r["subset"] == "outer4"]
+    assert all(r["fraction_visible"] == pytest.approx(11 / 12) for r in out_of_view)
+    in_view = score_item(_item(tmp_path, visible=np.ones(12, bool)), ["classic"], ["perspective"], call).rows
+    (outer4,) = [r for r in in_view if r["subset"] == "outer4"]
+    assert not outer4["ok"] and outer4["reason"] == "subset outer4 incomplete: corners not found"
