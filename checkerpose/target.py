@@ -30,7 +30,14 @@ TARGET_KINDS = ("checker", "charuco")
 #: OpenCV's predefined ArUco dictionaries (``cv2.aruco.getPredefinedDictionary``) → their number of markers.
 ARUCO_DICTIONARIES: dict[str, int] = {
     f"DICT_{bits}X{bits}_{size}": size for bits in (4, 5, 6, 7) for size in (50, 100, 250, 1000)
-} | {"DICT_ARUCO_ORIGINAL": 1024}
+} | {
+    "DICT_ARUCO_ORIGINAL": 1024,
+    "DICT_APRILTAG_16h5": 30,
+    "DICT_APRILTAG_25h9": 35,
+    "DICT_APRILTAG_36h10": 2320,
+    "DICT_APRILTAG_36h11": 587,
+    "DICT_ARUCO_MIP_36h12": 250,
+}
 
 
 @dataclass(frozen=True)

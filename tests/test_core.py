@@ -212,3 +212,12 @@ def test_plugins_load_module_function_and_explain_failures():
         load_callable("numpy:no_such_function")
     with pytest.raises(ValueError, match="unknown estimator 'nope'"):
         resolve("nope", {"a": len}, "estimator")
+
+
+def test_the_aruco_dictionaries_are_opencvs_with_their_sizes():
+    """Every dictionary a charuco target accepts is one of OpenCV's predefined ones, of the size stated."""
+    cv2 = pytest.importorskip("cv2")
+    from checkerpose.target import ARUCO_DICTIONARIES
+
+    for name, size in ARUCO_DICTIONARIES.items():
+        assert cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name)).bytesList.shape[0] == size, name
