@@ -10,8 +10,11 @@ The contenders:
 * checkerpose ``ransac`` (LO-RANSAC, MSAC score, Church's P3P, perspective refinement on the
   inliers), called once per image at its defaults (confidence 0.9999);
 * PoseLib ``estimate_absolute_pose``, a bare call on its own input format (2-D points, 3-D points and
-  the camera dict made before timing): at its defaults (which draw at least 1000 samples), and with
-  ``min_iterations = 0`` and ``success_prob`` = our confidence (its adaptive stop alone, as ours);
+  the camera dict made before timing), in three settings: at its defaults (at least 1000 samples,
+  ``min_iterations = 1000``); with ``min_iterations = 0`` (its adaptive stop alone — which still draws
+  ``dyn_num_trials_mult`` = 3 times the samples its stopping rule asks for); and with
+  ``min_iterations = 0`` and ``dyn_num_trials_mult = 1``: the like-for-like setting, the same stopping
+  rule k = log(1 − p) / log(1 − w³) as ours at the same ``success_prob`` = our confidence;
 * ``cv_ransac`` (``cv2.solvePnPRansac`` with USAC_MAGSAC, then ``cv2.solvePnPRefineLM`` on its inliers).
 
 Fairness: inputs converted before timing and results after it; every contender warmed up; medians of
@@ -20,7 +23,9 @@ Fairness: inputs converted before timing and results after it; every contender w
 Columns: µs per call, the speed relative to PoseLib at its defaults (above 1 is faster), inlier
 recall and precision against the injected mask (over all trials), mean attitude error δθ and its
 ratio to the Cramér–Rao bound of the 48 points and to the mean bound of each trial's 38 true inliers
-(``checkerpose.eval.crlb``), failures. Run: ``cd bench && ../.venv/bin/python bench_robust.py``.
+(``checkerpose.eval.crlb``), failures, the spread of the rounds ((max − min) / median), the mean
+samples drawn per call (triples for ours, NaN for OpenCV); then ours against each PoseLib setting.
+Run: ``cd bench && ../.venv/bin/python bench_robust.py``.
 """
 
 from __future__ import annotations
@@ -118,7 +123,17 @@ def poselib_methods(poselib, p: Problems, threshold_px: float) -> list[Method]:
     images = [np.ascontiguousarray(img) for img in p.images]  # its input format, before timing
     options = {
         "poselib defaults": {"max_reproj_error": threshold_px},
-        "poselib adaptive": {"max_reproj_error": threshold_px, "min_iterations": 0, "success_prob": DEFAULT_CONFIDENCE},
+        "poselib min_it 0 (mult 3)": {
+            "max_reproj_error": threshold_px,
+            "min_iterations": 0,
+            "success_prob": DEFAULT_CONFIDENCE,
+        },
+        "poselib min_it 0, mult 1": {
+            "max_reproj_error": threshold_px,
+            "min_iterations": 0,
+            "dyn_num_trials_mult": 1.0,
+            "success_prob": DEFAULT_CONFIDENCE,
+        },
     }
 
     def convert(raw):
@@ -139,6 +154,15 @@ def poselib_methods(poselib, p: Problems, threshold_px: float) -> list[Method]:
     return methods
 
 
+def _mean_iterations(raw) -> float:
+    """Mean samples drawn per call: PoseLib's ``info["iterations"]``, an Estimate's ``iterations`` (NaN: none)."""
+    counts = [
+        item[1]["iterations"] if isinstance(item, tuple) else (item.iterations if item.iterations else np.nan)
+        for item in raw
+    ]
+    return float(np.mean(counts))
+
+
 def table(p: Problems, methods: list[Method], timings, reference: str) -> list[str]:
     trials = len(p.images)
     bound = cramer_rao_bound(p.obj, TRUTH, CAMERA, SIGMA_PX).mean_attitude_error_deg
@@ -153,7 +177,7 @@ def table(p: Problems, methods: list[Method], timings, reference: str) -> list[s
         f"48 points, {OUTLIERS} outliers {OUTLIER_PX[0]:g}–{OUTLIER_PX[1]:g} px, σ {SIGMA_PX:g} px, {trials} trials; "
         f"CRLB mean δθ {bound:.4f}° (48 points), {inlier_bounds:.4f}° (the 38 true inliers, mean over trials)",
         f"{'method':<26} {'µs/call':>9} {'vs ' + reference:>22} {'recall':>8} {'precision':>9} "
-        f"{'mean δθ °':>10} {'/CRLB48':>8} {'/CRLB38':>8} {'failed':>6} {'spread':>7}",
+        f"{'mean δθ °':>10} {'/CRLB48':>8} {'/CRLB38':>8} {'failed':>6} {'spread':>7} {'samples':>8}",
     ]
     for method, timing in zip(methods, timings):
         R, inliers, ok = method.results(timing.output)
@@ -167,15 +191,21 @@ def table(p: Problems, methods: list[Method], timings, reference: str) -> list[s
         lines.append(
             f"{timing.label:<26} {1e6 * timing.median / trials:>9.1f} {medians[reference] / timing.median:>21.2f}× "
             f"{recall:>8.5f} {precision:>9.5f} {mean:>10.4f} {mean / bound:>8.3f} {mean / inlier_bounds:>8.3f} "
-            f"{int(np.sum(~ok)):>6} {spread:>7.2f}"
+            f"{int(np.sum(~ok)):>6} {spread:>7.2f} {_mean_iterations(timing.output):>8.1f}"
         )
+    ours = medians["checkerpose ransac"]
+    for label, median in medians.items():
+        if label.startswith("poselib"):
+            lines.append(f"checkerpose ransac vs {label}: {median / ours:.2f}× as fast")
     return lines
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=200, help="problems (default 200)")
-    parser.add_argument("--rounds", type=int, default=5, help="round-robin rounds (at least 3); the median is reported")
+    parser.add_argument(
+        "--rounds", type=int, default=9, help="round-robin rounds (at least 3, default 9); the median is reported"
+    )
     parser.add_argument(
         "--threshold", type=float, default=2.0, help="inlier threshold for every method, px (default 2)"
     )

@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Callable, Iterable, Mapping
+from typing import TypeVar
 
-__all__ = ["load_callable", "refuse_repeated", "resolve"]
+__all__ = ["installed_plugins", "load_callable", "missing_plugins", "refuse_repeated", "resolve"]
 
 
 def load_callable(spec: str, kind: str = "") -> Callable:
@@ -103,3 +104,33 @@ def resolve(
     if missing and name in missing:
         raise ValueError(f"{kind} {name!r} is not installed here: install {missing[name]} to use it")
     raise ValueError(f"unknown {kind} {name!r}: expected one of {sorted(registry)} or 'module:function'")
+
+
+C = TypeVar("C", bound=Callable)
+
+
+def installed_plugins(by_library: Mapping[str, Mapping[str, C]]) -> dict[str, C]:
+    """Name → function of every optional plugin whose library imports here.
+
+    Parameters
+    ----------
+    by_library : mapping of str to (mapping of str to callable)
+        Each library's importable name → the plugins it provides, by the name each is registered under.
+    """
+    found: dict[str, C] = {}
+    for library, plugins in by_library.items():
+        try:
+            importlib.import_module(library)
+        except ImportError:
+            continue
+        found.update(plugins)
+    return found
+
+
+def missing_plugins(by_library: Mapping[str, Mapping[str, Callable]], install: Mapping[str, str]) -> dict[str, str]:
+    """Name → what to install (``install[library]``), for every plugin of ``by_library`` whose library does not
+    import here: the ``missing`` of :func:`resolve`, so that asking for one says what to install."""
+    registered = installed_plugins(by_library)
+    return {
+        name: install[library] for library, plugins in by_library.items() for name in plugins if name not in registered
+    }

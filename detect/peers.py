@@ -31,6 +31,7 @@ from scipy.spatial import cKDTree
 from checkerpose import Target
 from checkerpose.detect._detection import Detection, as_grey8, as_grey_float, detector_docstring
 from checkerpose.detect._grid import oriented_detection
+from checkerpose.plugins import installed_plugins, missing_plugins
 
 __all__ = ["MIN_CBDETECT_CORNERS", "SNAP_FRACTION", "cbdetect", "chess", "missing_peer_detectors", "peer_detectors"]
 
@@ -147,23 +148,10 @@ _INSTALL = {"libCBDetect": "checkerpose[peers] (libCBDetect)", "chess_corners": 
 
 def peer_detectors() -> dict[str, Callable[..., Detection]]:
     """Name → detector function of every peer whose library imports here (none without ``checkerpose[peers]``)."""
-    found: dict[str, Callable[..., Detection]] = {}
-    for library, detectors in _BY_LIBRARY.items():
-        try:
-            importlib.import_module(library)
-        except ImportError:
-            continue
-        found.update(detectors)
-    return found
+    return installed_plugins(_BY_LIBRARY)
 
 
 def missing_peer_detectors() -> dict[str, str]:
     """Name → what to install, for every peer detector :func:`peer_detectors` did not register here (the
     ``missing`` of :func:`checkerpose.plugins.resolve`, so that asking for one says what to install)."""
-    registered = peer_detectors()
-    return {
-        name: _INSTALL[library]
-        for library, detectors in _BY_LIBRARY.items()
-        for name in detectors
-        if name not in registered
-    }
+    return missing_plugins(_BY_LIBRARY, _INSTALL)

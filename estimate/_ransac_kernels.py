@@ -22,7 +22,11 @@ image points in pixels) and leaves only the checks of the result and the Estimat
    ``exhaustive``), the inliers re-selected at the refined pose, repeated while the score falls and
    the inlier set changes (at most :data:`LO_ROUNDS` rounds). Fewer than four inliers are not
    refined: three are fitted exactly by the hypothesis itself.
-4. **Choice**: the lower score wins; scores within rounding of each other (exact fits of different
+4. **Choice**: among the hypotheses with at least :data:`~checkerpose.estimate._support.MIN_INLIERS` (4)
+   inliers after local optimisation, the lower score wins (a pose with three inliers fits them exactly,
+   so its score — three exact fits and τ² per other point — can undercut a true pose's and it must not
+   compete: on four points it would refuse problems a least-squares pose answers within τ);
+   scores within rounding of each other (exact fits of different
    triples whose other points all lie outside τ score the same) are decided by the sum of squared
    errors over all N points.
 5. **Adaptive stop**: after each new best with inlier fraction w, the draws needed for
@@ -38,11 +42,13 @@ from numba import njit
 
 from checkerpose.estimate import _kernels, _p3p_kernels
 from checkerpose.estimate._church_kernels import planar_orientation
+from checkerpose.estimate._support import MIN_INLIERS
 
 __all__ = ["FINAL_ROUNDS", "LO_ROUNDS", "LO_WIDEN", "NO_HYPOTHESIS", "OK", "ransac_kernel"]
 
 OK = 0
-#: No hypothesis had three inliers (every triple degenerate, no P3P solution, or every pose behind the camera).
+#: No hypothesis had :data:`MIN_INLIERS` inliers (every triple degenerate, no P3P solution, every pose behind the
+#: camera, or no pose that a fourth point agrees with).
 NO_HYPOTHESIS = 1
 
 #: A target triangle with |(b − a) × (c − a)| below this fraction of its longest side squared is near a line:
@@ -129,8 +135,10 @@ def _refine_on_inliers(obj, img, fx, fy, cx, cy, R, t, th2, r2, rounds, iteratio
     n = obj.shape[0]
     score, count, full = _msac(r2, th2)
     mask = np.empty(n, dtype=np.bool_)
-    widened = first_th2 > th2 and _select(r2, first_th2, mask) >= 4
-    selected = _select(r2, first_th2, mask) if widened else _select(r2, th2, mask)
+    selected = _select(r2, first_th2, mask) if first_th2 > th2 else 0
+    widened = selected >= MIN_INLIERS
+    if not widened:
+        selected = _select(r2, th2, mask)
     R_try = np.empty((3, 3))
     t_try = np.empty(3)
     r2_try = np.empty(n)
@@ -328,8 +336,8 @@ def ransac_kernel(obj, img, fx, fy, cx, cy, threshold, confidence, max_iteration
             score, inliers, full = _refine_on_inliers(
                 obj, img, fx, fy, cx, cy, R, t, th2, r2_try, LO_ROUNDS, LO_ITERATIONS, first_th2
             )
-            if inliers < 3 or not np.isfinite(score):
-                continue
+            if inliers < MIN_INLIERS or not np.isfinite(score):
+                continue  # a pose fits three points exactly: three inliers are no evidence, however low the score
             better = score < best_score - tie or (score <= best_score + tie and full < best_full)
             if not better:
                 continue

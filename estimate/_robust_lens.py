@@ -10,9 +10,12 @@ outliers back into the RMS and drop the inlier mask. Here, for a camera with dis
 3. with ``refine`` (:func:`~checkerpose.estimate.ransac`) its pose is refined by Levenberg–Marquardt on
    the reprojection error of its inliers in the *distorted* pixels
    (:func:`~checkerpose.estimate._distortion.refine_in_distorted_pixels`), the inliers re-selected
-   there with the same threshold, until the set is stable — τ is then in distorted pixels; without
-   (``cv_ransac``) OpenCV's pose and inliers are kept;
-4. the RMS over the inliers, and its plausibility limit, are in distorted pixels.
+   there with the same threshold, until the set is stable; without (``cv_ransac``) OpenCV's pose is
+   kept (OpenCV chose it with τ on the undistorted pixels);
+4. either way the inliers returned are re-selected at the returned pose in the *distorted* pixels,
+   r ≤ τ (one definition of an inlier for every robust estimator), and judged by
+   :func:`~checkerpose.estimate._support.support_reason`; the RMS over them, and its plausibility
+   limit, are in distorted pixels.
 
 A pinhole camera goes straight to the method (``function.__wrapped__`` is the method itself).
 """
@@ -32,6 +35,7 @@ from checkerpose import Camera, Pose
 from checkerpose.estimate._distortion import not_undistorted_reason, refine_in_distorted_pixels
 from checkerpose.estimate._estimate import MAX_ITERATIONS, MAX_RMS_PX, Estimate, failure, implausible_rms_reason
 from checkerpose.estimate._inputs import correspondences
+from checkerpose.estimate._support import MIN_INLIERS, support_reason
 
 __all__ = ["check_robust_options", "distorted_squared_residuals", "robust_lens_aware"]
 
@@ -44,9 +48,10 @@ _ROUNDS = 4
 
 
 def distorted_squared_residuals(obj: NDArray, img: NDArray, camera: Camera, R: NDArray, t: NDArray) -> NDArray:
-    """Squared reprojection errors (N,) px² of planar points (N, 2) mm at (R, t) through the lens model;
-    inf for a point behind the camera."""
-    camera_points = np.column_stack([obj, np.zeros(len(obj))]) @ R.T + t
+    """Squared reprojection errors (N,) px² of target points (N, 2) (planar, z = 0) or (N, 3) mm at (R, t)
+    through the lens model; inf for a point behind the camera (NaN pose: inf for every point)."""
+    points = np.column_stack([obj, np.zeros(len(obj))]) if obj.shape[1] == 2 else obj
+    camera_points = points @ np.asarray(R).T + t
     front = camera_points[:, 2] > 0
     r2 = np.full(len(obj), np.inf)
     if front.any():
@@ -58,7 +63,7 @@ def _refined(obj: NDArray, img: NDArray, camera: Camera, R: NDArray, t: NDArray,
     """Step 3: (R, t, inliers) after refining on the distorted error of the inliers and re-selecting them."""
     th2 = float(threshold_px) ** 2
     for _ in range(_ROUNDS):
-        if inliers.sum() < 4:
+        if inliers.sum() < MIN_INLIERS:
             break
         R_new, t_new, _, _, converged = refine_in_distorted_pixels(
             obj[inliers], img[None, inliers], camera, R[None], t[None], MAX_ITERATIONS
@@ -110,13 +115,13 @@ def robust_lens_aware(refine: bool) -> Callable[[F], F]:
             if not pinhole:
                 return pinhole
             R, t, inliers = np.array(pinhole.pose.R), np.array(pinhole.pose.t), pinhole.inliers
+            threshold_px = options.get("threshold_px", default_threshold)
             if refine:
-                R, t, inliers = _refined(
-                    obj, img, camera, R, t, inliers, options.get("threshold_px", default_threshold)
-                )
-            if inliers.sum() < function.min_points:
-                return failure(name, f"only {int(inliers.sum())} points agree with the pose in distorted pixels")
+                R, t, inliers = _refined(obj, img, camera, R, t, inliers, threshold_px)
             r2 = distorted_squared_residuals(obj, img, camera, R, t)
+            inliers = r2 <= float(threshold_px) ** 2  # one definition: r ≤ τ at the returned pose, distorted pixels
+            if reason := support_reason(obj, inliers, threshold_px, camera):
+                return failure(name, f"in distorted pixels: {reason}", pinhole.iterations)
             rms = float(np.sqrt(np.mean(r2[inliers])))
             if reason := implausible_rms_reason(rms, max_rms_px):
                 return failure(name, reason, pinhole.iterations)

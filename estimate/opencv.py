@@ -30,8 +30,10 @@ from checkerpose.estimate import _kernels
 from checkerpose.estimate._distortion import lens_aware
 from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, _rms, failure, finish
 from checkerpose.estimate._inputs import correspondences, degeneracy_reason, require_pinhole
-from checkerpose.estimate._robust_lens import check_robust_options, robust_lens_aware
+from checkerpose.estimate._robust_lens import check_robust_options, distorted_squared_residuals, robust_lens_aware
 from checkerpose.estimate._spec import estimator_metadata
+from checkerpose.estimate._support import MIN_INLIERS, support_reason
+from checkerpose.estimate.ransac import DEFAULT_CONFIDENCE, DEFAULT_MAX_ITERATIONS, DEFAULT_THRESHOLD_PX
 from checkerpose.rotations import attitude_error, matrix_from_rotation_vector
 
 __all__ = [
@@ -377,6 +379,8 @@ CV_RANSAC_METHOD = "USAC_MAGSAC"
 #: ``cv2.solvePnPRefineLM``'s stopping rule for ``cv_ransac``: (type, most iterations, smallest step); its
 #: default (20, FLT_EPSILON) stops ~1e-6 px short of an exact fit.
 _REFINE_CRITERIA = (3, 100, 1e-15)  # cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, without importing cv2
+#: Most rounds of ``cv_ransac``'s refinement on its inliers and their re-selection at the refined pose.
+_REFINE_ROUNDS = 8
 
 
 @robust_lens_aware(refine=False)
@@ -386,9 +390,9 @@ def cv_ransac(
     image_points: ArrayLike,
     camera: Camera,
     *,
-    threshold_px: float = 2.0,
-    confidence: float = 0.9999,
-    max_iterations: int = 10_000,
+    threshold_px: float = DEFAULT_THRESHOLD_PX,
+    confidence: float = DEFAULT_CONFIDENCE,
+    max_iterations: int = DEFAULT_MAX_ITERATIONS,
     seed: int = 0,
     method: str = CV_RANSAC_METHOD,
     max_rms_px: float = MAX_RMS_PX,
@@ -398,11 +402,12 @@ def cv_ransac(
     Parameters
     ----------
     threshold_px : float
-        ``reprojectionError``: the inlier threshold, px (default 2, as :func:`~checkerpose.estimate.ransac`).
+        ``reprojectionError``: the inlier threshold, px (default
+        :data:`~checkerpose.estimate.ransac.DEFAULT_THRESHOLD_PX`, as :func:`~checkerpose.estimate.ransac`).
     confidence : float
-        In (0, 1) (default 0.9999).
+        In (0, 1) (default :data:`~checkerpose.estimate.ransac.DEFAULT_CONFIDENCE`).
     max_iterations : int
-        ``iterationsCount`` (default 10 000).
+        ``iterationsCount`` (default :data:`~checkerpose.estimate.ransac.DEFAULT_MAX_ITERATIONS`).
     seed : int
         ``cv2.setRNGSeed`` before the call: the same inputs and seed give the same result.
     method : str
@@ -414,7 +419,11 @@ def cv_ransac(
     -------
     Estimate
         OpenCV's pose, refined on its inliers by ``cv2.solvePnPRefineLM`` (USAC's own stops ~1e-3 px
-        short of the minimum); ``inliers`` (N,) bool; ``rms`` over the inliers, px. With lens distortion the
+        short of the minimum), the inliers re-selected at the refined pose (r ≤ τ) and the refinement
+        repeated until they no longer change; ``inliers`` (N,) bool, the points within τ of the returned
+        pose; ``rms`` over the inliers, px. A failure, with the reason, when the inliers are no evidence of
+        the pose (:func:`~checkerpose.estimate._support.support_reason`, the rule of every robust
+        estimator). With lens distortion the
         points are undistorted exactly by the camera's model first (one it cannot undistort makes the
         estimate a failure naming it), OpenCV runs on the pinhole, and the RMS is in distorted pixels
         (:mod:`checkerpose.estimate._robust_lens`).
@@ -448,20 +457,29 @@ def cv_ransac(
         return failure("cv_ransac", "OpenCV found no pose")
     inliers = np.zeros(len(obj), dtype=bool)
     inliers[np.asarray(kept, dtype=np.intp).ravel()] = True
-    if inliers.sum() < cv_ransac.min_points:  # a pose fits any three points exactly: three are no evidence
-        return failure("cv_ransac", f"only {int(inliers.sum())} points agree with OpenCV's pose (expected at least 4)")
-    try:  # USAC stops short of the minimum (~1e-3 px on noise-free points): OpenCV's own LM on its inliers
-        rvec, tvec = cv2.solvePnPRefineLM(
-            np.ascontiguousarray(obj3[inliers]),
-            np.ascontiguousarray(img[inliers]),
-            camera.K,
-            None,
-            rvec,
-            tvec,
-            criteria=_REFINE_CRITERIA,
-        )
-    except cv2.error as error:
-        return failure("cv_ransac", f"OpenCV raised: {str(error).strip().splitlines()[-1]}")
+    th2 = float(threshold_px) ** 2
+    for _ in range(_REFINE_ROUNDS):  # OpenCV's LM on the inliers, re-selected at its pose, until stable
+        if inliers.sum() < MIN_INLIERS:
+            break
+        try:  # USAC stops short of the minimum (~1e-3 px on noise-free points)
+            rvec, tvec = cv2.solvePnPRefineLM(
+                np.ascontiguousarray(obj3[inliers]),
+                np.ascontiguousarray(img[inliers]),
+                camera.K,
+                None,
+                rvec,
+                tvec,
+                criteria=_REFINE_CRITERIA,
+            )
+        except cv2.error as error:
+            return failure("cv_ransac", f"OpenCV raised: {str(error).strip().splitlines()[-1]}")
+        ((R, t),) = _pose_pairs([rvec], [tvec])
+        now = distorted_squared_residuals(obj, img, camera, R, np.asarray(t)) <= th2
+        if np.array_equal(now, inliers):
+            break
+        inliers = now
+    if reason := support_reason(obj, inliers, threshold_px, camera):
+        return failure("cv_ransac", f"at OpenCV's pose: {reason}")
     estimate = finish(
         "cv_ransac",
         _pose_pairs([rvec], [tvec]),

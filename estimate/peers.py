@@ -9,9 +9,9 @@ missing library registers nothing and says nothing.
                    the projective method (Horn's DLT with t33 = 1, vanishing points) on a planar
                    target, a DLT of the 3 × 4 camera matrix on a non-planar one
 ``poselib_ransac`` ``poselib.estimate_absolute_pose``: PoseLib's LO-RANSAC over its P3P solver, then its
-                   refinement on the inliers (PoseLib's own Cauchy loss); ``Estimate.inliers`` its mask
+                   refinement on the inliers (PoseLib's own Cauchy loss); ``Estimate.inliers`` re-selected
 ``pycolmap``       ``pycolmap.estimate_and_refine_absolute_pose``: COLMAP's LO-RANSAC (P3P, EPnP)
-                   and its Ceres refinement on the inliers; ``Estimate.inliers`` its mask
+                   and its Ceres refinement on the inliers; ``Estimate.inliers`` re-selected
 =================  ==================================================================================
 
 The pose conventions agree: PoseLib's ``CameraPose`` and COLMAP's ``cam_from_world`` map a target
@@ -26,9 +26,13 @@ failure saying so. As for every built-in, a pixel the lens model cannot undistor
 naming it, and each pose is judged by :func:`~checkerpose.estimate._estimate.finish` in distorted
 pixels (for a robust peer, its RMS over the inliers it kept).
 
-The robust peers take the same keyword-only tuning as checkerpose's own: ``threshold_px`` (the
-inlier threshold on the reprojection error, px), ``confidence``, ``max_iterations`` and ``seed``
-(fixed by default, so a run is reproducible).
+The robust peers take the same keyword-only tuning as checkerpose's own, with its defaults and its checks
+(:func:`~checkerpose.estimate._robust_lens.check_robust_options`): ``threshold_px`` (the inlier threshold on
+the reprojection error, px), ``confidence``, ``max_iterations`` and ``seed`` (fixed by default, so a run is
+reproducible). Their inliers follow checkerpose's definition, not the peer's mask: the points within τ of
+the pose the peer returns (its mask is its RANSAC stage's, from before its refinement moved the pose, and
+disagrees with r ≤ τ on a point now and then), judged by the rule of every robust estimator
+(:mod:`checkerpose.estimate._support`: at least 4, more than chance gives, not near one line).
 """
 
 from __future__ import annotations
@@ -47,8 +51,12 @@ from checkerpose import Camera
 from checkerpose.estimate._distortion import not_undistorted_reason
 from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, failure, finish, kept_candidates
 from checkerpose.estimate._inputs import correspondences, degeneracy_reason
+from checkerpose.estimate._robust_lens import check_robust_options, distorted_squared_residuals
 from checkerpose.estimate._spec import estimator_metadata
+from checkerpose.estimate._support import MIN_INLIERS, support_reason
 from checkerpose.estimate.projective import projective_candidates
+from checkerpose.estimate.ransac import DEFAULT_CONFIDENCE, DEFAULT_MAX_ITERATIONS, DEFAULT_THRESHOLD_PX
+from checkerpose.plugins import installed_plugins, missing_plugins
 
 __all__ = [
     "DEFAULT_THRESHOLD_PX",
@@ -62,17 +70,6 @@ __all__ = [
     "pycolmap_ransac",
 ]
 
-#: Default inlier threshold of the robust peers, px: far above a corner detector's noise (at σ = 0.4 px
-#: per coordinate a true corner lies beyond 2 px with probability e^(−12.5) ≈ 4e-6) and below the
-#: smallest displacement the outlier injection makes in the shipped studies (5 px).
-DEFAULT_THRESHOLD_PX = 2.0
-#: Default confidence of the robust peers' stopping rule (PoseLib's ``success_prob``, COLMAP's ``confidence``).
-DEFAULT_CONFIDENCE = 0.9999
-#: Default most RANSAC iterations of the robust peers.
-DEFAULT_MAX_ITERATIONS = 10_000
-#: Fewest inliers a robust peer's pose needs: P3P fits any three points exactly, so a pose needs at least
-#: one more point that agrees with it to be evidence of anything.
-MIN_INLIERS = 4
 #: PoseLib's refinement options for ``poselib``: plain least squares (the objective of ``perspective``) run
 #: to machine precision. PoseLib's defaults (gradient_tol 1e-10, step_tol 1e-8) stop it about 1e-10 rad from
 #: the minimum on noise-free views; at 1e-16 it converges in about 6 steps to 1e-16 rad.
@@ -174,13 +171,23 @@ def _linear_start(obj: NDArray, ideal: NDArray, camera: Camera) -> tuple[list[tu
 
 
 def _robust_estimate(
-    name: str, R: NDArray, t: NDArray, inliers: NDArray, obj: NDArray, img: NDArray, camera: Camera, max_rms_px: float
+    name: str,
+    R: NDArray,
+    t: NDArray,
+    obj: NDArray,
+    img: NDArray,
+    camera: Camera,
+    threshold_px: float,
+    max_rms_px: float,
 ) -> Estimate:
-    """The robust peer's pose with its inlier mask: every point in front of the camera, ≥ :data:`MIN_INLIERS`
-    inliers, judged by ``finish`` on the inliers (their RMS)."""
-    inliers = np.asarray(inliers, dtype=bool).reshape(-1)
-    if inliers.sum() < MIN_INLIERS:
-        return failure(name, f"{int(inliers.sum())} inliers, fewer than the {MIN_INLIERS} a pose needs")
+    """The robust peer's pose with its inliers re-selected at that pose: r ≤ τ in the (distorted) pixels, the
+    definition of every robust estimator here (the peer's own mask is its RANSAC stage's, before its refinement
+    moved the pose); every point in front of the camera, the inliers judged by
+    :func:`~checkerpose.estimate._support.support_reason` and by ``finish`` (their RMS)."""
+    R, t = np.asarray(R, dtype=np.float64), np.asarray(t, dtype=np.float64)
+    inliers = distorted_squared_residuals(obj, img, camera, R, t) <= float(threshold_px) ** 2
+    if reason := support_reason(obj, inliers, threshold_px, camera):
+        return failure(name, f"at the peer's pose: {reason}")
     _, reason = kept_candidates([(R, t)], obj, img, camera, max_rms_px=np.inf)
     if reason:
         return failure(name, reason)
@@ -235,7 +242,8 @@ def poselib_ransac(
     max_rms_px: float = MAX_RMS_PX,
 ) -> Estimate:
     """``poselib.estimate_absolute_pose``: LO-RANSAC over P3P, then PoseLib's refinement (its default
-    Cauchy loss, :data:`POSELIB_RANSAC_REFINEMENT`) on the inliers; ``inliers`` its mask, the RMS over them.
+    Cauchy loss, :data:`POSELIB_RANSAC_REFINEMENT`) on the inliers; ``inliers`` the points within τ of
+    PoseLib's pose (re-selected after its refinement), the RMS over them.
 
     Parameters
     ----------
@@ -249,6 +257,7 @@ def poselib_ransac(
         PoseLib's ``seed``.
     """
     poselib = _peer("poselib")
+    check_robust_options(threshold_px, confidence, max_iterations, seed)
     obj, img, _, reason = _validated(poselib_ransac, object_points, image_points, camera)
     if reason:
         return failure("poselib_ransac", reason)
@@ -262,7 +271,7 @@ def poselib_ransac(
     pose, info = poselib.estimate_absolute_pose(
         img, obj, _poselib_camera(camera), ransac, dict(POSELIB_RANSAC_REFINEMENT)
     )
-    estimate = _robust_estimate("poselib_ransac", pose.R, pose.t, info["inliers"], obj, img, camera, max_rms_px)
+    estimate = _robust_estimate("poselib_ransac", pose.R, pose.t, obj, img, camera, threshold_px, max_rms_px)
     return dataclasses.replace(estimate, iterations=int(info["iterations"]))
 
 
@@ -280,7 +289,8 @@ def pycolmap_ransac(
     max_rms_px: float = MAX_RMS_PX,
 ) -> Estimate:
     """``pycolmap.estimate_and_refine_absolute_pose``: COLMAP's LO-RANSAC, then its refinement on the
-    inliers; ``inliers`` its mask, the RMS over them.
+    inliers; ``inliers`` the points within τ of COLMAP's pose (re-selected after its refinement), the RMS
+    over them.
 
     Parameters
     ----------
@@ -294,6 +304,7 @@ def pycolmap_ransac(
         COLMAP's ``ransac.random_seed`` (its default, −1, seeds from the clock).
     """
     pycolmap = _peer("pycolmap")
+    check_robust_options(threshold_px, confidence, max_iterations, seed)
     obj, img, _, reason = _validated(pycolmap_ransac, object_points, image_points, camera)
     if reason:
         return failure("pycolmap", reason)
@@ -311,9 +322,7 @@ def pycolmap_ransac(
     if answer is None:
         return failure("pycolmap", "COLMAP found no pose")
     matrix = answer["cam_from_world"].matrix()
-    return _robust_estimate(
-        "pycolmap", matrix[:, :3], matrix[:, 3], answer["inlier_mask"], obj, img, camera, max_rms_px
-    )
+    return _robust_estimate("pycolmap", matrix[:, :3], matrix[:, 3], obj, img, camera, threshold_px, max_rms_px)
 
 
 #: COLMAP's refinement stops when Ceres' gradient norm falls below this (its default, 1, stops ~1e-9 rad short
@@ -330,14 +339,7 @@ _BY_LIBRARY: dict[str, dict[str, Callable[..., Estimate]]] = {
 
 def peer_estimators() -> dict[str, Callable[..., Estimate]]:
     """Name → estimator function of every peer whose library imports here (none without ``checkerpose[peers]``)."""
-    found: dict[str, Callable[..., Estimate]] = {}
-    for library, estimators in _BY_LIBRARY.items():
-        try:
-            importlib.import_module(library)
-        except ImportError:
-            continue
-        found.update(estimators)
-    return found
+    return installed_plugins(_BY_LIBRARY)
 
 
 #: What to install for each peer library's estimators.
@@ -347,10 +349,4 @@ _INSTALL = {"poselib": "checkerpose[peers] (PoseLib)", "pycolmap": "checkerpose[
 def missing_peer_estimators() -> dict[str, str]:
     """Name → what to install, for every peer estimator :func:`peer_estimators` did not register here (the
     ``missing`` of :func:`checkerpose.plugins.resolve`, so that asking for one says what to install)."""
-    registered = peer_estimators()
-    return {
-        name: _INSTALL[library]
-        for library, estimators in _BY_LIBRARY.items()
-        for name in estimators
-        if name not in registered
-    }
+    return missing_plugins(_BY_LIBRARY, _INSTALL)

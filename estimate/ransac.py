@@ -19,10 +19,18 @@ solution of eqs. 21) — and keeps the pose most points agree with; here in the 
 
 Few points (N ≤ :data:`EXHAUSTIVE_MAX_POINTS`) are not drawn: every triple is solved, every
 solution (and the projective method's pose on all points, the homography start) refined on its
-consistent points, and the lowest score wins, then the lowest full-set error. On four points that
-is what a drawn RANSAC misses: with a 1 px threshold a wrong solution of one triple can keep the
-fourth point inside τ and, refined, be kept; PoseLib and pycolmap return such poses ~120° off in
-1.4–2.6 % of horn1999-like trials (tests/test_ransac.py measures PoseLib's rate beside ours).
+consistent points, and the lowest score wins, then the lowest full-set error. Throughout (drawn or
+not) a hypothesis needs :data:`MIN_INLIERS` inliers to compete: a wrong solution of one triple fits
+those three exactly, and with the fourth point outside τ its MSAC score can undercut the true pose's;
+PoseLib and pycolmap return such poses on four points, with exactly three inliers — far off, by an
+angle that grows with the tilt (a median ~56° at 30° tilt, ~86° at 45°, ~117° at 60° in
+horn1999-like trials; tests/test_ransac.py measures PoseLib's rate beside ours).
+
+The result is judged by one rule shared with every robust estimator
+(:mod:`checkerpose.estimate._support`): the inliers, r ≤ τ at the returned pose, must be at least
+:data:`MIN_INLIERS`, more than uniformly random image points would give (number of false alarms
+NFA = 4 · C(N, 3) · C(N − 3, k − 3) · (πτ²/(W·H))^(k − 3) < 1) and not near one line; else a failure
+saying which.
 
 The kernels are compiled (:mod:`checkerpose.estimate._ransac_kernels`); the draws come from
 numba's generator seeded with ``seed``, so a call is deterministic.
@@ -45,6 +53,7 @@ from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, failure, implau
 from checkerpose.estimate._inputs import check_camera, correspondences, degeneracy_reason, remembered_planar_target
 from checkerpose.estimate._robust_lens import check_robust_options, robust_lens_aware
 from checkerpose.estimate._spec import estimator_metadata
+from checkerpose.estimate._support import MIN_INLIERS, support_reason
 from checkerpose.rotations import _ORTHONORMAL_TOL
 
 __all__ = [
@@ -64,10 +73,9 @@ DEFAULT_THRESHOLD_PX = 2.0
 DEFAULT_CONFIDENCE = 0.9999
 #: Default most triples drawn (w = 0.3 needs ~340 at the default confidence, w = 0.1 ~9 200).
 DEFAULT_MAX_ITERATIONS = 10_000
-#: Up to this many points every triple is solved (C(6, 3) = 20) instead of drawn.
+#: Up to this many points every triple is solved (C(6, 3) = 20) instead of drawn: ``confidence`` and
+#: ``max_iterations`` are then not used.
 EXHAUSTIVE_MAX_POINTS = 6
-#: Fewest inliers of a success: the minimal set and at least one point that confirms it.
-MIN_INLIERS = 4
 
 
 def _validated(object_points: ArrayLike, image_points: ArrayLike, camera: object):
@@ -132,16 +140,19 @@ def ransac(
         Probability in (0, 1) that an all-inlier triple was drawn when the draws stop (default
         :data:`DEFAULT_CONFIDENCE`); not used for N ≤ :data:`EXHAUSTIVE_MAX_POINTS` (every triple).
     max_iterations : int
-        Most triples drawn (default :data:`DEFAULT_MAX_ITERATIONS`).
+        Most triples drawn (default :data:`DEFAULT_MAX_ITERATIONS`); not used for N ≤
+        :data:`EXHAUSTIVE_MAX_POINTS` (every triple is solved).
     seed : int
         Seed of the draws, in [0, 2³² − 1]: the same inputs and seed give the same result.
 
     Returns
     -------
     Estimate
-        One pose; ``inliers`` (N,) bool marks the points within τ of it (at least :data:`MIN_INLIERS`);
+        One pose; ``inliers`` (N,) bool marks the points within τ of it (r ≤ τ at the returned pose);
         ``rms`` is over the inliers (px, distorted pixels with lens distortion); ``iterations`` the
-        triples tried; no covariance. A failure when fewer than :data:`MIN_INLIERS` points agree with the best pose.
+        triples tried; no covariance. A failure, with the reason, when the inliers are no evidence of the
+        pose (:func:`~checkerpose.estimate._support.support_reason`: fewer than :data:`MIN_INLIERS`, as
+        many as uniformly random points would give, or near one line).
     """
     check_robust_options(threshold_px, confidence, max_iterations, seed)
     obj, img, camera, reason = _validated(object_points, image_points, camera)
@@ -149,17 +160,16 @@ def ransac(
         return failure("ransac", reason)
     found = _pinhole_ransac(obj, img, camera, threshold_px, confidence, max_iterations, seed)
     if found is None:
-        return failure("ransac", "no triple of points gives a pose that three points agree with")
+        return failure(
+            "ransac",
+            f"no pose of any triple of points has {MIN_INLIERS} points within {threshold_px:g} px (a pose fits "
+            "any three points exactly, so three are no evidence)",
+        )
     R, t, r2, draws = found
     inliers = r2 <= threshold_px**2
     count = int(inliers.sum())
-    if count < MIN_INLIERS:
-        return failure(
-            "ransac",
-            f"only {count} points agree with the best pose within {threshold_px:g} px (expected at least "
-            f"{MIN_INLIERS}: a pose fits any three points exactly, so three are no evidence)",
-            draws,
-        )
+    if reason := support_reason(obj, inliers, threshold_px, camera):
+        return failure("ransac", reason, draws)
     rms = np.empty(1)
     codes = np.empty(1, dtype=np.int64)
     points = np.zeros((count, 3))

@@ -158,6 +158,32 @@ def test_a_robust_peer_is_reproducible_and_takes_its_tuning(name):
     assert estimator(obj, image, camera, threshold_px=20.0, seed=3).inliers.all()
 
 
+@pytest.mark.parametrize(
+    ("option", "value"),
+    [
+        ("threshold_px", -1.0),
+        ("threshold_px", 0.0),
+        ("threshold_px", float("nan")),
+        ("threshold_px", float("inf")),
+        ("confidence", 1.5),
+        ("confidence", 1.0),
+        ("max_iterations", 0),
+        ("max_iterations", 2.5),
+        ("seed", -1),
+        ("seed", 2**33),
+    ],
+)
+@pytest.mark.parametrize("name", ROBUST)
+def test_a_robust_peers_bad_tuning_is_refused_naming_the_parameter(name, option, value):
+    """The robust peers check their tuning as checkerpose's own ``ransac`` does: a ValueError naming the
+    parameter, never a pose (PoseLib took a threshold of −1 px and kept every point) nor the peer's own error
+    (COLMAP's C++ check on a threshold of 0, pybind's TypeError on a 33-bit seed)."""
+    estimator = _estimator(name)
+    obj, image, camera, _ = _grid_view(2)
+    with pytest.raises(ValueError, match=option):
+        estimator(obj, image, camera, **{option: value})
+
+
 @pytest.mark.parametrize("name", PEER_ESTIMATORS)
 def test_a_peer_takes_a_distorted_camera_through_its_own_lens_model(name):
     """OpenCV's model (k1 k2 p1 p2 k3, the peers' FULL_OPENCV) and the fisheye (OPENCV_FISHEYE), the image points

@@ -7,11 +7,14 @@ USAC inliers and pose, and PoseLib's ``estimate_absolute_pose`` where installed 
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
 from checkerpose import Camera, Pose
 from checkerpose.estimate import ESTIMATOR_SPECS, cv_ransac, ransac, why_not_an_estimate
+from checkerpose.estimate._support import log10_false_alarms
 from checkerpose.eval.crlb import cramer_rao_bound
 from checkerpose.rotations import attitude_error, matrix_from_rotation_vector
 
@@ -216,9 +219,9 @@ FAR_SIGMAS = 6.0
 def _far_limit_deg(truth: Pose, sigma_px: float) -> float:
     """FAR_SIGMAS × the largest rotation standard deviation (°) of the Cramér–Rao bound of any three corners.
 
-    The estimate rests on at least three of the four points (the threshold may drop one), so its
-    error is bounded by the worst triple's: with ω ~ N(0, C), P(‖ω‖ > 6 σ_max) ≤ P(χ²₃ > 36) < 1e-7.
-    The failures the issue names are ~120° off, 30–300× this limit.
+    The estimate rests on at least three of the four points, so its error is bounded by the worst
+    triple's: with ω ~ N(0, C), P(‖ω‖ > 6 σ_max) ≤ P(χ²₃ > 36) < 1e-7. The failures the issue names
+    (a wrong P3P branch) are tens of degrees off, the angle growing with the tilt, far beyond this limit.
     """
     worst = 0.0
     for left_out in range(4):
@@ -238,45 +241,170 @@ def _four_point_trials():
             yield tilt, sigma, truth, _far_limit_deg(truth, sigma), clean + rng.normal(0.0, sigma, (TRIALS_4, 4, 2))
 
 
-def test_four_points_are_never_far_off(record_property):
+def _least_squares_residuals_px(img: np.ndarray, truth: Pose) -> np.ndarray:
+    """Reprojection errors (4,) px of the four points at OpenCV's least-squares pose (``cv2.solvePnP``,
+    ITERATIVE, Levenberg–Marquardt started at the truth): the independent witness of whether a pose with all
+    four points within τ exists near the truth."""
+    cv2 = pytest.importorskip("cv2")
+    square3 = np.column_stack([SQUARE, np.zeros(4)])
+    rvec0, _ = cv2.Rodrigues(np.asarray(truth.R))
+    ok, rvec, tvec = cv2.solvePnP(
+        square3,
+        img,
+        CAMERA.K,
+        None,
+        rvec0.copy(),
+        np.asarray(truth.t, dtype=np.float64).reshape(3, 1).copy(),
+        useExtrinsicGuess=True,
+        flags=cv2.SOLVEPNP_ITERATIVE,
+    )
+    assert ok
+    projected, _ = cv2.projectPoints(square3, rvec, tvec, CAMERA.K, None)
+    return np.linalg.norm(projected.reshape(4, 2) - img, axis=1)
+
+
+def test_four_points_are_never_far_off_and_refused_only_without_a_pose_within_tau(record_property):
     """Every triple and its every solution, refined on its consistent points: no pose far off (1 px threshold).
 
-    Where fewer than four points agree within τ even at the best pose (σ ≥ 0.5 px against τ = 1 px:
-    the least-squares residual of four points exceeds 1 px at times), the estimate is a failure saying
-    so — never a guess; at σ = 0.2 px (τ = 5σ) every trial succeeds.
+    A refusal is allowed only where OpenCV's least-squares pose of the four points (started at the
+    truth) leaves a point beyond τ — where no pose near the truth has all four within τ; where that
+    pose keeps all four within τ, ours must answer. At σ = 0.2 px (τ = 5σ) every trial succeeds.
     """
-    failures = dict.fromkeys(SIGMAS_PX, 0)
+    refusals = dict.fromkeys(SIGMAS_PX, 0)
     for tilt, sigma, truth, limit, images in _four_point_trials():
         errors = []
         for trial, img in enumerate(images):
             estimate = ransac(SQUARE, img, CAMERA, threshold_px=THRESHOLD_4_PX, seed=trial)
             if not estimate:
-                assert "only 3 points agree" in estimate.reason, estimate.reason
-                failures[sigma] += 1
+                residuals = _least_squares_residuals_px(img, truth)
+                assert residuals.max() > THRESHOLD_4_PX, (tilt, sigma, trial, residuals, estimate.reason)
+                assert "4 points within 1 px" in estimate.reason, estimate.reason
+                refusals[sigma] += 1
                 continue
+            assert estimate.inliers.all()
             errors.append(_degrees(estimate.pose.R, truth))
         assert max(errors) < limit, (tilt, sigma, max(errors), limit)
-    assert failures[0.2] == 0
-    record_property("ransac_4_point_failures", failures)
-    print(f"ransac on 4 points, failures (fewer than 4 within τ) per σ: {failures} of {len(TILTS_DEG) * TRIALS_4}")
+    assert refusals[0.2] == 0
+    record_property("ransac_4_point_refusals", refusals)
+    print(f"ransac on 4 points, refusals (no pose with 4 within τ) per σ: {refusals} of {len(TILTS_DEG) * TRIALS_4}")
 
 
 def test_poselib_on_the_same_four_point_trials(record_property):
     """PoseLib's ``estimate_absolute_pose`` (1 px threshold) on the same trials: its far-off poses per σ,
-    recorded (and printed) beside ours, which must be none. The issue measured 1.4–2.6 % at σ 0.2 px."""
+    recorded (and printed) beside ours, which must be none. PoseLib is far off on some trials already at
+    σ = 0.2 px (so the trials are known to be hard), and each of its far-off poses has exactly three inliers:
+    a wrong solution of one triple that fits it exactly — what ``MIN_INLIERS`` keeps from winning in ours."""
     poselib = pytest.importorskip("poselib")
     camera = {"model": "PINHOLE", "width": 1280, "height": 1024, "params": [CAMERA.fx, CAMERA.fy, CAMERA.cx, CAMERA.cy]}
     square3 = np.column_stack([SQUARE, np.zeros(4)])
     far_theirs = dict.fromkeys(SIGMAS_PX, 0)
+    far_inlier_counts = set()
     far_ours = 0
     for _tilt, sigma, truth, limit, images in _four_point_trials():
         for trial, img in enumerate(images):
-            pose, _ = poselib.estimate_absolute_pose(img, square3, camera, {"max_reproj_error": THRESHOLD_4_PX}, {})
-            far_theirs[sigma] += _degrees(np.asarray(pose.R), truth) >= limit
+            pose, info = poselib.estimate_absolute_pose(img, square3, camera, {"max_reproj_error": THRESHOLD_4_PX}, {})
+            if _degrees(np.asarray(pose.R), truth) >= limit:
+                far_theirs[sigma] += 1
+                far_inlier_counts.add(int(info["num_inliers"]))
             estimate = ransac(SQUARE, img, CAMERA, threshold_px=THRESHOLD_4_PX, seed=trial)
             far_ours += bool(estimate) and _degrees(estimate.pose.R, truth) >= limit
     per_sigma = len(TILTS_DEG) * TRIALS_4
     rates = ", ".join(f"σ {s:g} px: {n} of {per_sigma} ({100 * n / per_sigma:.1f} %)" for s, n in far_theirs.items())
     record_property("poselib_far_off", rates)
-    print(f"far off — poselib {rates}; ransac {far_ours} of {per_sigma * len(SIGMAS_PX)}")
+    print(f"far off — poselib {rates} (inlier counts {sorted(far_inlier_counts)}); ransac {far_ours}")
+    assert far_theirs[0.2] > 0  # the trials are hard: PoseLib goes wrong on some
+    assert far_inlier_counts == {3}
     assert far_ours == 0
+
+
+# ------------------------------------------------------------------------------ one rule for every robust estimator
+
+#: Every robust estimator: ours, OpenCV's, and the peers' where installed.
+ROBUST = ("ransac", "cv_ransac", "poselib_ransac", "pycolmap")
+
+
+def _robust(name: str):
+    from checkerpose.estimate import ESTIMATORS
+
+    if name not in ESTIMATORS:
+        pytest.skip(f"{name} is not installed here")
+    return ESTIMATORS[name]
+
+
+def test_the_number_of_false_alarms_is_the_hand_derived_one():
+    """NFA = 4 · C(N, 3) · C(N − 3, k − 3) · p^(k − 3), p = πτ²/(W·H), by hand on horn1999's image (τ = 2 px)."""
+    p = np.pi * 2.0**2 / (1280 * 1024)
+    assert log10_false_alarms(48, 4, 2.0, 1280 * 1024) == pytest.approx(np.log10(4 * 17296 * 45 * p), abs=1e-12)
+    assert log10_false_alarms(48, 5, 2.0, 1280 * 1024) == pytest.approx(np.log10(4 * 17296 * 990 * p**2), abs=1e-12)
+    assert log10_false_alarms(4, 4, 2.0, 1280 * 1024) == pytest.approx(np.log10(4 * 4 * 1 * p), abs=1e-12)
+    assert log10_false_alarms(4, 4, 1e4, 1280 * 1024) == pytest.approx(np.log10(16.0), abs=1e-12)  # p capped at 1
+
+
+@pytest.mark.parametrize("name", ROBUST)
+def test_uniformly_random_image_points_are_a_failure(name):
+    """48 image points uniform over the image, no relation to the target: no pose is evidenced, ≥ 99 of 100
+    trials a failure saying why (a wrong pose keeps 3–4 points within τ by chance, which the count alone took)."""
+    estimator = _robust(name)
+    rng = np.random.default_rng(1)
+    successes = 0
+    for trial in range(100):
+        estimate = estimator(GRID, rng.uniform(0.0, [1280.0, 1024.0], (48, 2)), CAMERA, seed=trial)
+        if estimate:
+            successes += 1
+        else:
+            assert re.search(r"by chance|only \d points agree|no pose of any triple", estimate.reason), estimate.reason
+    assert successes <= 1
+
+
+@pytest.mark.parametrize("name", ROBUST)
+def test_inliers_near_one_line_are_a_failure(name):
+    """The 8 corners of one row right (σ = 0.2 px), the other 40 uniformly random: the inliers kept lie near
+    one line (and a chance point or two), which determines no pose — a failure naming it, never a pose."""
+    estimator = _robust(name)
+    rng = np.random.default_rng(3)
+    truth = _pose(50.0, 1500.0, 10.0)
+    clean = _images(GRID, truth)
+    for trial in range(20):
+        img = clean + rng.normal(0.0, 0.2, clean.shape)
+        img[8:] = rng.uniform(0.0, [1280.0, 1024.0], (40, 2))
+        estimate = estimator(GRID, img, CAMERA, seed=trial)
+        assert not estimate, (trial, _degrees(estimate.pose.R, truth), int(estimate.inliers.sum()))
+        assert re.search(r"near one line|by chance|only \d points agree|no pose of any triple", estimate.reason), (
+            estimate.reason
+        )
+
+
+@pytest.mark.parametrize("name", ROBUST)
+def test_four_inliers_of_four_points_are_evidence(name):
+    """N = 4, every point right (noise-free, and σ = 0.2 px): a success with all four inliers (NFA = 16 p ≪ 1)."""
+    estimator = _robust(name)
+    truth = _pose()
+    clean = _images(SQUARE, truth)
+    for img in (clean, clean + np.random.default_rng(8).normal(0.0, 0.2, clean.shape)):
+        estimate = estimator(SQUARE, img, CAMERA)
+        assert estimate, estimate.reason
+        assert estimate.inliers.all() and _degrees(estimate.pose.R, truth) < 1.0
+
+
+@pytest.mark.parametrize("camera", [CAMERA, DISTORTED], ids=["pinhole", "distorted"])
+@pytest.mark.parametrize("name", ROBUST)
+def test_the_inliers_are_the_points_within_tau_of_the_returned_pose(name, camera):
+    """One definition of an inlier: r ≤ τ at the returned pose, r by OpenCV's ``projectPoints`` (the lens
+    included). Points near τ (σ = 0.7 px, 10 moved only 1.5–6 px, τ = 2 px) make a stale mask show."""
+    cv2 = pytest.importorskip("cv2")
+    estimator = _robust(name)
+    rng = np.random.default_rng(5)
+    clean = _images(GRID, _pose(), camera)
+    grid3 = np.column_stack([GRID, np.zeros(len(GRID))])
+    checked = 0
+    for trial in range(30):
+        img, _ = _with_outliers(clean + rng.normal(0.0, 0.7, clean.shape), 10, (1.5, 6.0), rng)
+        estimate = estimator(GRID, img, camera, seed=trial)
+        if not estimate:
+            continue
+        rvec, _ = cv2.Rodrigues(np.asarray(estimate.pose.R))
+        projected, _ = cv2.projectPoints(grid3, rvec, np.asarray(estimate.pose.t), camera.K, camera.dist)
+        residual = np.linalg.norm(projected.reshape(-1, 2) - img, axis=1)
+        np.testing.assert_array_equal(estimate.inliers, residual <= 2.0)
+        checked += 1
+    assert checked >= 25
