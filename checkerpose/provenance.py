@@ -85,12 +85,18 @@ def provenance(keys: Iterable[str] | None = None) -> dict[str, str]:
     Raises
     ------
     ValueError
-        A key that is not one of those.
+        A key that is not one of those; a peer's key where that peer is not installed says so.
     """
     record = dict(_provenance())
     if keys is None:
         return record
     keys = tuple(keys)
+    absent = [key for key in keys if key in PEER_DISTRIBUTIONS and key not in record]
+    if absent:
+        raise ValueError(
+            f"provenance keys {absent} name peers that are not installed here (install checkerpose[peers]); "
+            f"expected keys among {list(record)}"
+        )
     unknown = [key for key in keys if key not in record]
     if unknown:
         raise ValueError(f"expected provenance keys among {list(record)}, found {unknown}")

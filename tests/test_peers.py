@@ -371,3 +371,24 @@ def test_run_takes_the_peers_by_name_and_provenance_names_their_versions(tmp_pat
     ):
         assert versions[key] == importlib.metadata.version(distribution)
     assert list(versions)[-1] == "machine"
+
+
+def test_provenance_of_a_peer_not_installed_says_so(monkeypatch):
+    """Asking provenance for a peer's version where the peer is not installed names the peer as not installed
+    (importlib.metadata made to find no PoseLib), not a bare "expected keys among"."""
+    from checkerpose import provenance as module
+
+    real = module._installed_version
+    monkeypatch.setattr(
+        module, "_installed_version", lambda names: module.NOT_INSTALLED if names == ("poselib",) else real(names)
+    )
+    module._provenance.cache_clear()
+    try:
+        assert "poselib" not in module.provenance()
+        with pytest.raises(ValueError, match=r"\['poselib'\] name peers that are not installed"):
+            module.provenance(keys=["numpy", "poselib"])
+        with pytest.raises(ValueError, match="expected provenance keys among"):
+            module.provenance(keys=["nothing"])
+    finally:
+        monkeypatch.undo()
+        module._provenance.cache_clear()
