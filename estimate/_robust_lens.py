@@ -37,7 +37,7 @@ from checkerpose.estimate._estimate import MAX_ITERATIONS, MAX_RMS_PX, Estimate,
 from checkerpose.estimate._inputs import correspondences
 from checkerpose.estimate._support import MIN_INLIERS, support_reason
 
-__all__ = ["check_robust_options", "distorted_squared_residuals", "robust_lens_aware"]
+__all__ = ["check_robust_options", "distorted_squared_residuals", "robust_lens_aware", "undistorted_or_reason"]
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -78,6 +78,15 @@ def _refined(obj: NDArray, img: NDArray, camera: Camera, R: NDArray, t: NDArray,
     return R, t, inliers
 
 
+def undistorted_or_reason(img: NDArray, camera: Camera) -> tuple[NDArray, str]:
+    """The image points (N, 2) px undistorted exactly by ``camera``'s lens model, and "" — or, where a point
+    cannot be (past a fold of the model), why, naming the points (the reason of every built-in)."""
+    ideal, undistorted = camera.undistort_pixels(img)
+    if not undistorted.all():
+        return ideal, not_undistorted_reason(np.flatnonzero(~undistorted), camera)
+    return ideal, ""
+
+
 def check_robust_options(threshold_px: object, confidence: object, max_iterations: object, seed: object) -> None:
     """Refuse a robust estimator's tuning value of the wrong kind or range, naming the parameter (the seed in
     [0, 2³² − 1]: numba's and OpenCV's generators take 32 bits)."""
@@ -108,9 +117,9 @@ def robust_lens_aware(refine: bool) -> Callable[[F], F]:
             name = function.__name__
             max_rms_px = options.pop("max_rms_px", MAX_RMS_PX)
             obj, img, _ = correspondences(object_points, image_points, camera.pinhole, function.min_points)
-            ideal, undistorted = camera.undistort_pixels(img)
-            if not undistorted.all():
-                return failure(name, not_undistorted_reason(np.flatnonzero(~undistorted), camera))
+            ideal, reason = undistorted_or_reason(img, camera)
+            if reason:
+                return failure(name, reason)
             pinhole = function(obj, ideal, camera.pinhole, max_rms_px=np.inf, **options)
             if not pinhole:
                 return pinhole

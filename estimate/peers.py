@@ -48,10 +48,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from checkerpose import Camera
-from checkerpose.estimate._distortion import not_undistorted_reason
 from checkerpose.estimate._estimate import MAX_RMS_PX, Estimate, failure, finish, kept_candidates
 from checkerpose.estimate._inputs import correspondences, degeneracy_reason
-from checkerpose.estimate._robust_lens import check_robust_options, distorted_squared_residuals
+from checkerpose.estimate._robust_lens import check_robust_options, distorted_squared_residuals, undistorted_or_reason
 from checkerpose.estimate._spec import estimator_metadata
 from checkerpose.estimate._support import MIN_INLIERS, support_reason
 from checkerpose.estimate.projective import projective_candidates
@@ -118,9 +117,9 @@ def _lens_checked(name: str, function: Callable[..., Estimate]) -> Callable[...,
         if not getattr(camera, "distortion", ()):  # a pinhole camera, or not a Camera (refused in its words)
             return function(object_points, image_points, camera, **options)
         obj, img, _ = correspondences(object_points, image_points, camera.pinhole, function.min_points, False)
-        _, undistorted = camera.undistort_pixels(img)
-        if not undistorted.all():
-            return failure(name, not_undistorted_reason(np.flatnonzero(~undistorted), camera))
+        _, reason = undistorted_or_reason(img, camera)
+        if reason:
+            return failure(name, reason)
         if isinstance(model := peer_lens_model(camera), str):
             return failure(name, model)
         return function(obj, img, camera, **options)
