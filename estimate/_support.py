@@ -33,11 +33,19 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike
 
 from checkerpose.estimate._inputs import MIN_CONDITIONING, target_conditioning
 
-__all__ = ["MIN_INLIERS", "NFA_EPSILON", "P3P_SOLUTIONS", "log10_false_alarms", "support_reason"]
+__all__ = [
+    "MIN_INLIERS",
+    "NFA_EPSILON",
+    "P3P_SOLUTIONS",
+    "log10_false_alarms",
+    "planar_inlier_conditioning",
+    "support_reason",
+]
 
 #: Fewest inliers of a success: the minimal set and at least one point that confirms it.
 MIN_INLIERS = 4
@@ -62,6 +70,54 @@ def log10_false_alarms(n_points: int, n_inliers: int, threshold_px: float, image
         + _log10_binomial(n_points - 3, extra)
         + extra * math.log10(p)
     )
+
+
+@njit(cache=True)
+def _scatter_conditioning(a, b, c):
+    """σ₂/σ₁ of a point set from its 2 × 2 scatter [[a, b], [b, c]] (as ``_inputs._conditioning_of_scatter``)."""
+    mean = 0.5 * (a + c)
+    radius = np.hypot(0.5 * (a - c), b)
+    largest = mean + radius
+    second = max(mean - radius, 0.0)
+    return np.sqrt(second / largest) if largest > 0.0 else 0.0
+
+
+@njit(cache=True)
+def planar_inlier_conditioning(obj, mask):
+    """:func:`~checkerpose.estimate._inputs.target_conditioning` of the planar points ``obj[mask]`` (obj (N, 2)
+    mm, mask (N,) bool, at least 4 set), compiled: (the smallest σ₂/σ₁ of the set and of the set without any one
+    point, the index into ``obj`` of the point whose removal gives it or −1 for the whole set)."""
+    n = 0
+    mx = 0.0
+    my = 0.0
+    for i in range(obj.shape[0]):
+        if mask[i]:
+            n += 1
+            mx += obj[i, 0]
+            my += obj[i, 1]
+    mx /= n
+    my /= n
+    a = 0.0
+    b = 0.0
+    c = 0.0
+    for i in range(obj.shape[0]):
+        if mask[i]:
+            dx, dy = obj[i, 0] - mx, obj[i, 1] - my
+            a += dx * dx
+            b += dx * dy
+            c += dy * dy
+    best = _scatter_conditioning(a, b, c)
+    left_out = -1
+    if n < 4:
+        return best, left_out
+    w = n / (n - 1.0)
+    for i in range(obj.shape[0]):
+        if mask[i]:
+            dx, dy = obj[i, 0] - mx, obj[i, 1] - my
+            ratio = _scatter_conditioning(a - w * dx * dx, b - w * dx * dy, c - w * dy * dy)
+            if ratio < best:
+                best, left_out = ratio, i
+    return best, left_out
 
 
 def support_reason(object_points: ArrayLike, inliers: ArrayLike, threshold_px: float, camera) -> str:
@@ -91,17 +147,19 @@ def support_reason(object_points: ArrayLike, inliers: ArrayLike, threshold_px: f
             f"{k} of {n} points agree with the best pose within {threshold_px:g} px, which uniformly random image "
             f"points do by chance: number of false alarms NFA = 10^{log_nfa:.2f} (expected < {NFA_EPSILON:g})"
         )
-    points = np.asarray(object_points, dtype=np.float64)[inliers]
-    conditioning, left_out = target_conditioning(points)
+    points = np.asarray(object_points, dtype=np.float64)
+    if points.shape[1] == 2 or not points[:, 2].any():
+        conditioning, index = planar_inlier_conditioning(np.ascontiguousarray(points[:, :2]), inliers)
+        left_out = None if index < 0 else int(index)
+    else:
+        conditioning, left_out = target_conditioning(points[inliers])
+        left_out = None if left_out is None else int(np.flatnonzero(inliers)[left_out])
     if conditioning >= MIN_CONDITIONING:
         return ""
     which = (
         "lie near one line"
         if left_out is None
-        else (
-            f"lie near one line but for point {int(np.flatnonzero(inliers)[left_out])} "
-            "(the pose rests on that one point)"
-        )
+        else f"lie near one line but for point {left_out} (the pose rests on that one point)"
     )
     return (
         f"the {k} points that agree with the best pose within {threshold_px:g} px {which}: conditioning σ2/σ1 = "

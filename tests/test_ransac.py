@@ -14,7 +14,7 @@ import pytest
 
 from checkerpose import Camera, Pose
 from checkerpose.estimate import ESTIMATOR_SPECS, cv_ransac, ransac, why_not_an_estimate
-from checkerpose.estimate._support import log10_false_alarms
+from checkerpose.estimate._support import log10_false_alarms, planar_inlier_conditioning
 from checkerpose.eval.crlb import cramer_rao_bound
 from checkerpose.rotations import attitude_error, matrix_from_rotation_vector
 
@@ -338,6 +338,30 @@ def test_the_number_of_false_alarms_is_the_hand_derived_one():
     assert log10_false_alarms(48, 5, 2.0, 1280 * 1024) == pytest.approx(np.log10(4 * 17296 * 990 * p**2), abs=1e-12)
     assert log10_false_alarms(4, 4, 2.0, 1280 * 1024) == pytest.approx(np.log10(4 * 4 * 1 * p), abs=1e-12)
     assert log10_false_alarms(4, 4, 1e4, 1280 * 1024) == pytest.approx(np.log10(16.0), abs=1e-12)  # p capped at 1
+
+
+def test_the_inliers_conditioning_is_the_singular_value_ratio():
+    """The compiled conditioning of the kept points: min over the set and the set less any one point of
+    σ₂/σ₁ of the centred points, by numpy's SVD point by point (brute force); a row plus one point is found."""
+    rng = np.random.default_rng(12)
+    for _ in range(20):
+        mask = rng.random(len(GRID)) < rng.uniform(0.1, 0.9)
+        mask[rng.choice(len(GRID), 4, replace=False)] = True
+        kept = np.flatnonzero(mask)
+
+        def ratio(points):
+            singular = np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
+            return singular[1] / singular[0]
+
+        candidates = [(ratio(GRID[kept]), -1)] + [(ratio(GRID[np.delete(kept, j)]), int(i)) for j, i in enumerate(kept)]
+        expected, where = min(candidates, key=lambda pair: pair[0])
+        found, index = planar_inlier_conditioning(GRID, mask)
+        assert found == pytest.approx(expected, abs=1e-12)
+        if expected < candidates[0][0] - 1e-12:
+            assert index == where
+    row_and_one = np.zeros(len(GRID), dtype=bool)
+    row_and_one[:8] = row_and_one[30] = True
+    assert planar_inlier_conditioning(GRID, row_and_one)[1] == 30
 
 
 @pytest.mark.parametrize("name", ROBUST)
