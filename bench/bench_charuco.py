@@ -16,7 +16,7 @@ import argparse
 import numpy as np
 
 from checkerpose import Camera, Pose, Target
-from checkerpose.detect.charuco import charuco, charuco_refinement
+from checkerpose.detect.charuco import charuco_refinement, refinement_detection
 from checkerpose.projection import project
 from checkerpose.render import CheckerScene, RenderSettings
 from checkerpose.render.sensor import SensorModel
@@ -52,7 +52,7 @@ def main() -> None:
                 image = sensor.apply(scene.render(pose, seed=seed), seed)
                 truth = project(target.corners(), pose, CAMERA)
                 refinement = charuco_refinement(image, target)
-                detection = charuco(image, target)
+                detection = refinement_detection(refinement)  # OpenCV's detection once an image
                 seen = np.all(np.isfinite(refinement.opencv), axis=1)
                 opencv += list(np.linalg.norm(refinement.opencv[seen] - truth[seen], axis=1))
                 reported += list(np.linalg.norm(detection.corners[detection.found] - truth[detection.found], axis=1))

@@ -46,7 +46,9 @@ class Occluder:
         integers), ``u0 < u1``, ``v0 < v1``. It may reach past the image.
     radiance : float
         What the film sees of it (≥ 0): its emitted radiance with emissive lighting, its diffuse reflectance
-        (times the environment) with environment lighting.
+        (times the environment) with environment lighting. Which corners it hides is exact either way, but
+        only with emissive lighting is the rest of the board rendered as without it: under an environment
+        the card shades the board around it.
     """
 
     u0: float

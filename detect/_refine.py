@@ -27,6 +27,12 @@ on a 16-bit render at f = 400 px, k₁ = −0.4, k₂ = 0.08, the board 160 mm a
    equally from opposite sides: a checker under an affine view is point-symmetric about each inner
    corner (the verification refuses a blur beyond 0.2 of the spacing).
 
+Steps 2 and 3 are :func:`two_stage_fit`, shared with the ``charuco`` detector (whose clearance is the
+distance to the nearest marker instead of the block's sides). The model samples the blurred crossing at
+pixel centres without integrating over a pixel's area: with a blur σ ≳ 0.5 px that only widens the fitted
+σ, but at no blur with the board's edges aligned to the pixel grid it biases the corner even noise-free
+(up to 0.14 px at roll 0 on a 16-sample render; 0.013 px RMS at σ = 0.5 px).
+
 A corner is refined only where the fit can be trusted; otherwise it is reported as not found, with
 the reason (:data:`REFUSALS`): the block is too small for a disc of :data:`MIN_RADIUS_PX`, the final
 fit did not converge (its iteration budget ran out, or it stalled: no step lowered the cost, see
@@ -38,6 +44,7 @@ fit moved it more than :data:`~checkerpose.detect._verify.AGREEMENT_PX` from the
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -46,9 +53,9 @@ from numpy.typing import NDArray
 
 from checkerpose import Target
 from checkerpose.detect._verify import AGREEMENT_PX, grid_frame, grid_indices
-from checkerpose.detect._xcorner import fit_xcorners
+from checkerpose.detect._xcorner import XCornerFit, fit_xcorners
 
-__all__ = ["REFUSALS", "Refinement", "block_distances", "refine_xcorners"]
+__all__ = ["REFUSALS", "Refinement", "TwoStageFit", "block_distances", "refine_xcorners", "two_stage_fit"]
 
 #: The first fit's window radius as a fraction of the distance to the block's nearest side.
 FIRST_WINDOW_FRACTION = 0.5
@@ -136,6 +143,79 @@ def block_distances(H: NDArray, indices: NDArray, points: NDArray) -> NDArray[np
     return np.min(distances, axis=0)
 
 
+@dataclass(frozen=True)
+class TwoStageFit:
+    """The two-stage X-junction fit of M corners (:func:`two_stage_fit`).
+
+    Attributes
+    ----------
+    final : XCornerFit
+        The final fit (M corners).
+    window : (M,) its window radius, px
+    failures : tuple of (M,) bool, one per reason of :data:`REFUSALS` in its order (a corner may fail several)
+    """
+
+    final: XCornerFit
+    window: NDArray[np.float64]
+    failures: tuple[NDArray[np.bool_], ...]
+
+
+def two_stage_fit(
+    image: NDArray, start: NDArray, directions: NDArray, clearance: Callable[[NDArray], NDArray]
+) -> TwoStageFit:
+    """The X-junction fit in two stages (module docstring, steps 2 and 3), each window sized by ``clearance``.
+
+    Parameters
+    ----------
+    image : (H, W) float grey image
+    start : (M, 2) the search's corners, px
+    directions : (M, 2, 2) the grid directions at each (:func:`~checkerpose.detect._verify.grid_frame`)
+    clearance : callable, (M, 2) px → (M,) px
+        The distance from a point near each corner to the nearest thing the model does not describe (the
+        2×2 block's outer sides for a checker, :func:`block_distances`; the nearest marker for a ChArUco
+        board): the first window is :data:`FIRST_WINDOW_FRACTION` of it at ``start``, the final one that
+        clearance at the first fit's corner less ``BLUR_MARGIN σ + PIXEL_MARGIN_PX``, within
+        [:data:`FIRST_WINDOW_FRACTION` of it, :data:`MAX_REFINE_RADIUS_PX`].
+
+    Returns
+    -------
+    TwoStageFit
+        The final fit, its windows, and which corners fail each check of :data:`REFUSALS`.
+    """
+    first = fit_xcorners(image, start, directions, FIRST_WINDOW_FRACTION * clearance(start), REFINE_ITERATIONS)
+    moved_on = np.where(np.all(np.isfinite(first.corners), axis=1)[:, None], first.corners, start)
+    blur = np.where(np.isfinite(first.sigma), first.sigma, 0.0)
+    # the final disc is centred on the first fit's corner, so it is sized from the clearance there
+    # (the search's corner may lie closer to the block's middle than the junction does)
+    final_clearance = clearance(moved_on)
+    window = np.minimum(final_clearance - (BLUR_MARGIN * blur + PIXEL_MARGIN_PX), MAX_REFINE_RADIUS_PX)
+    window = np.maximum(window, FIRST_WINDOW_FRACTION * final_clearance)
+    # from the first fit's parameters (a corner without them is left unconverged, hence refused)
+    final = fit_xcorners(
+        image,
+        moved_on,
+        directions,
+        window,
+        REFINE_ITERATIONS,
+        MAX_REFINE_RADIUS_PX,
+        REFINE_TOLERANCE_PX,
+        start=first.parameters,
+    )
+    height, width = image.shape
+    core = CORE_SIGMA * final.sigma + PIXEL_MARGIN_PX
+    with np.errstate(invalid="ignore"):
+        inside = np.all(final.corners - core[:, None] >= -0.5, axis=1) & np.all(
+            final.corners + core[:, None] <= np.array([width, height]) - 0.5, axis=1
+        )
+        failures = (
+            ~(window >= MIN_RADIUS_PX),
+            ~final.converged,
+            ~inside,
+            ~(np.linalg.norm(final.corners - start, axis=1) <= AGREEMENT_PX),
+        )
+    return TwoStageFit(final, window, failures)
+
+
 def refine_xcorners(image: NDArray, corners: NDArray, target: Target) -> Refinement:
     """Refine each corner by the blurred X-junction fit inside its 2×2 block of squares.
 
@@ -165,38 +245,8 @@ def refine_xcorners(image: NDArray, corners: NDArray, target: Target) -> Refinem
     rows = np.flatnonzero(given)
     start = corners[rows]
     directions, _ = grid_frame(H, indices[rows])
-    distance = block_distances(H, indices[rows], start)
-    first = fit_xcorners(image, start, directions, FIRST_WINDOW_FRACTION * distance, REFINE_ITERATIONS)
-    moved_on = np.where(np.all(np.isfinite(first.corners), axis=1)[:, None], first.corners, start)
-    blur = np.where(np.isfinite(first.sigma), first.sigma, 0.0)
-    # the final disc is centred on the first fit's corner, so it is sized from the block's sides there
-    # (the search's corner may lie closer to the block's middle than the junction does)
-    final_distance = block_distances(H, indices[rows], moved_on)
-    window = np.minimum(final_distance - (BLUR_MARGIN * blur + PIXEL_MARGIN_PX), MAX_REFINE_RADIUS_PX)
-    window = np.maximum(window, FIRST_WINDOW_FRACTION * final_distance)
-    # from the first fit's parameters (a corner without them is left unconverged, hence refused)
-    final = fit_xcorners(
-        image,
-        moved_on,
-        directions,
-        window,
-        REFINE_ITERATIONS,
-        MAX_REFINE_RADIUS_PX,
-        REFINE_TOLERANCE_PX,
-        start=first.parameters,
-    )
-    height, width = image.shape
-    core = CORE_SIGMA * final.sigma + PIXEL_MARGIN_PX
-    with np.errstate(invalid="ignore"):
-        inside = np.all(final.corners - core[:, None] >= -0.5, axis=1) & np.all(
-            final.corners + core[:, None] <= np.array([width, height]) - 0.5, axis=1
-        )
-        failures = (
-            ~(window >= MIN_RADIUS_PX),
-            ~final.converged,
-            ~inside,
-            ~(np.linalg.norm(final.corners - start, axis=1) <= AGREEMENT_PX),
-        )
+    fit = two_stage_fit(image, start, directions, lambda points: block_distances(H, indices[rows], points))
+    final, window, failures = fit.final, fit.window, fit.failures
     left = np.ones(len(rows), bool)
     for reason, failed in zip(REFUSALS, failures):
         refused[reason][rows[left & failed]] = True

@@ -9,17 +9,34 @@ cornerSubPix (its ids are the indices of ``Target.corners()``: :mod:`checkerpose
 OpenCV's layout), with OpenCV's default parameters otherwise (a cornerSubPix stopping at 10⁻³ px rather
 than its 0.1 px changed the corners' RMS error by under 0.003 px on 8 renders).
 
-Then each corner is placed by the blurred X-junction fit (:func:`~checkerpose.detect._xcorner.fit_xcorners`,
-the model of ``classic``'s refinement) on the full bit depth, in a disc about the corner that stays clear
-of the markers: around an inner corner only the two squares' edges cross until the nearest marker of its
-two white squares, ``(square_mm − marker_mm) / 2`` from each of their sides. The disc's radius is the
-image distance to the nearest such marker (the projected marker squares of a homography of the found
-corners) less ``1.5 σ + 1 px`` of blur and pixel footprint, at most :data:`MAX_WINDOW_PX`. Where that
+Then each corner is placed by the blurred X-junction fit on the full bit depth, the two-stage fit of
+``classic``'s refinement (:func:`~checkerpose.detect._refine.two_stage_fit`: the same windows, tolerance
+and checks), in a disc about the corner that stays clear of the markers: around an inner corner only the
+two squares' edges cross until the nearest marker of its two white squares, ``(square_mm − marker_mm) / 2``
+from each of their sides. The clearance is the image distance to the nearest such marker (the projected
+marker squares of a homography of the found corners, :func:`marker_clearance`) in place of the checker's
+distance to the 2×2 block's sides; the final disc is that less ``1.5 σ + 1 px`` of blur and pixel
+footprint, within [half of it, :data:`~checkerpose.detect._refine.MAX_REFINE_RADIUS_PX`]. Where that
 leaves less than :data:`~checkerpose.detect._refine.MIN_RADIUS_PX`, where the fit does not converge or
-its blurred junction (:data:`~checkerpose.detect._refine.CORE_SIGMA` σ + 1 px about it) is not inside the image,
-OpenCV's corner is kept as it is (:func:`charuco_refinement` says which were fitted); where the fit
-moves the corner more than :data:`~checkerpose.detect._verify.AGREEMENT_PX` from OpenCV's, the two
-disagree and which one is wrong cannot be told: the corner is not found.
+its blurred junction (:data:`~checkerpose.detect._refine.CORE_SIGMA` σ + 1 px about it) is not inside the
+image, OpenCV's corner is kept as it is (:func:`charuco_refinement` says which were fitted). Two outcomes
+make a corner not found, with the reason: the fit moves it more than
+:data:`~checkerpose.detect._verify.AGREEMENT_PX` from OpenCV's (the two disagree, and which one is wrong
+cannot be told), or its residual RMS exceeds :data:`RESIDUAL_FACTOR` times the median of the image's
+fits (something the model does not describe lies in its window: a card over part of the junction, a
+marker's edge). That median is the image's own measure of what its noise leaves, so the check needs no
+sensor model; it is a heuristic with limits: an 8 px card 1–2 px from a junction is refused at blur
+0–1 px, one 3 px away is accepted (its residual within the factor) with errors up to 0.09 px.
+
+The model's bias. The X-junction model is a Gaussian-blurred crossing sampled at pixel centres: it does
+not integrate over a pixel's area. With a blur σ ≳ 0.5 px that area only widens the fitted σ; at no blur
+with the board's edges aligned to the pixel grid the fit is biased even noise-free (a board at roll 0:
+errors up to 0.19–0.20 px; ``classic``'s refinement, the same model, 0.14 px on the same pose; at blur
+0.5 px 0.021 px RMS, and 0.009 px at roll 0.3 rad without blur). The model is left as it is.
+
+Boards of OpenCV's legacy pattern (``CharucoBoard.setLegacyPattern(True)``, the layout of OpenCV < 4.6 for
+an even number of rows, whose top-left square is white) are not supported: :mod:`checkerpose.render.texture`
+draws, and this detector looks for, the current layout only.
 
 A detection of fewer than :data:`MIN_CORNERS` corners is not found: fewer do not fix a planar pose.
 """
@@ -35,19 +52,28 @@ from numpy.typing import NDArray
 
 from checkerpose import Target
 from checkerpose.detect._detection import Detection, as_grey8, as_grey_float, detector_docstring
-from checkerpose.detect._refine import BLUR_MARGIN, CORE_SIGMA, MIN_RADIUS_PX, PIXEL_MARGIN_PX, REFINE_ITERATIONS
+from checkerpose.detect._refine import two_stage_fit
 from checkerpose.detect._verify import AGREEMENT_PX, grid_frame, grid_indices
-from checkerpose.detect._xcorner import fit_xcorners
 
-__all__ = ["MIN_CORNERS", "CharucoRefinement", "charuco", "charuco_board", "charuco_refinement"]
+__all__ = [
+    "MIN_CORNERS",
+    "RESIDUAL_FACTOR",
+    "CharucoRefinement",
+    "charuco",
+    "charuco_board",
+    "charuco_refinement",
+    "refinement_detection",
+]
 
 NAME = "charuco"
 #: The fewest corners a detection reports: a planar pose needs four.
 MIN_CORNERS = 4
-#: The largest X-junction window radius, px.
-MAX_WINDOW_PX = 16.0
-#: The first fit's window as a fraction of the final one's clear radius.
-FIRST_WINDOW_FRACTION = 0.5
+#: A fitted corner whose residual RMS exceeds this many times the median of the image's fits is refused
+#: (:attr:`CharucoRefinement.rough`). The median measures what the image's noise and the model's own error
+#: leave (a fit's residual RMS over its ~100–800 pixels varies by only ~1/√(2 n) ≈ 5 % from noise alone).
+#: On 11 views under noise none, low and high and blur 0–1 px (1 658 corners) the corners clear of any card
+#: reached at most 1.70 times it; a junction partly covered by an 8 px card 1–2 px away 2.5–9 times.
+RESIDUAL_FACTOR = 2.0
 
 
 @lru_cache(maxsize=16)
@@ -144,14 +170,21 @@ class CharucoRefinement:
     disagreed : (N,) bool, the corners whose converged fit lies more than
         :data:`~checkerpose.detect._verify.AGREEMENT_PX` from OpenCV's: which one is wrong cannot be
         told, so :func:`charuco` reports them as not found (``corners`` holds OpenCV's there)
+    rough : (N,) bool, the corners whose converged fit leaves a residual RMS above :data:`RESIDUAL_FACTOR`
+        times the median of the image's converged fits: something the model does not describe lies in the
+        window (a card over part of the junction, a marker's edge); :func:`charuco` reports them as not
+        found (``corners`` holds OpenCV's there)
     radius : (N,) the fit's window radius, px (NaN where not tried)
+    residual_rms : (N,) the final fit's residual RMS, image units (NaN where not tried)
     """
 
     opencv: NDArray[np.float64]
     corners: NDArray[np.float64]
     fitted: NDArray[np.bool_]
     disagreed: NDArray[np.bool_]
+    rough: NDArray[np.bool_]
     radius: NDArray[np.float64]
+    residual_rms: NDArray[np.float64]
 
 
 def charuco_refinement(image: object, target: Target, refine: bool = True) -> CharucoRefinement:
@@ -167,56 +200,60 @@ def charuco_refinement(image: object, target: Target, refine: bool = True) -> Ch
     _check_charuco(target)
     opencv, found = opencv_corners(as_grey8(image), target)
     n = len(found)
-    corners, fitted, disagreed, radius = opencv.copy(), np.zeros(n, bool), np.zeros(n, bool), np.full(n, np.nan)
+    corners, fitted, disagreed, rough = opencv.copy(), np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool)
+    radius, residual_rms = np.full(n, np.nan), np.full(n, np.nan)
     indices = grid_indices(target.pattern)
     if not refine or found.sum() < MIN_CORNERS:
-        return CharucoRefinement(opencv, corners, fitted, disagreed, radius)
+        return CharucoRefinement(opencv, corners, fitted, disagreed, rough, radius, residual_rms)
     # least squares: the ids name every corner (no outliers), and LMEDS fails on two rows or columns
     H = cv2.findHomography(indices[found], opencv[found], 0)[0]
     if H is None:
-        return CharucoRefinement(opencv, corners, fitted, disagreed, radius)
+        return CharucoRefinement(opencv, corners, fitted, disagreed, rough, radius, residual_rms)
     grey = as_grey_float(image)
     rows = np.flatnonzero(found)
     start = opencv[rows]
     directions, _ = grid_frame(H, indices[rows])
-    clearance = marker_clearance(H, indices[rows], start, target)
-    first = fit_xcorners(grey, start, directions, FIRST_WINDOW_FRACTION * clearance, REFINE_ITERATIONS)
-    moved_on = np.where(np.all(np.isfinite(first.corners), axis=1)[:, None], first.corners, start)
-    blur = np.where(np.isfinite(first.sigma), first.sigma, 0.0)
-    window = np.minimum(
-        marker_clearance(H, indices[rows], moved_on, target) - (BLUR_MARGIN * blur + PIXEL_MARGIN_PX), MAX_WINDOW_PX
-    )
-    final = fit_xcorners(grey, moved_on, directions, window, REFINE_ITERATIONS, MAX_WINDOW_PX, start=first.parameters)
-    height, width = grey.shape
-    core = CORE_SIGMA * final.sigma + PIXEL_MARGIN_PX  # the blurred junction must lie in the image
-    with np.errstate(invalid="ignore"):
-        inside = np.all(final.corners - core[:, None] >= -0.5, axis=1) & np.all(
-            final.corners + core[:, None] <= np.array([width, height]) - 0.5, axis=1
-        )
-        trusted = (window >= MIN_RADIUS_PX) & final.converged & inside
-        agrees = np.linalg.norm(final.corners - start, axis=1) <= AGREEMENT_PX
-    good = trusted & agrees
-    corners[rows[good]] = final.corners[good]
+    fit = two_stage_fit(grey, start, directions, lambda points: marker_clearance(H, indices[rows], points, target))
+    too_small, unconverged, outside, moved = fit.failures
+    trusted = ~(too_small | unconverged | outside)
+    residual = fit.final.residual_rms
+    poor = np.zeros(len(rows), bool)
+    if trusted.sum() >= MIN_CORNERS:  # the image's own measure of what its noise and the model leave
+        with np.errstate(invalid="ignore"):
+            poor = trusted & ~(residual <= RESIDUAL_FACTOR * np.median(residual[trusted]))
+    good = trusted & ~moved & ~poor
+    corners[rows[good]] = fit.final.corners[good]
     fitted[rows[good]] = True
-    disagreed[rows[trusted & ~agrees]] = True
-    radius[rows] = window
-    return CharucoRefinement(opencv, corners, fitted, disagreed, radius)
+    disagreed[rows[trusted & moved & ~poor]] = True
+    rough[rows[poor]] = True
+    radius[rows], residual_rms[rows] = fit.window, residual
+    return CharucoRefinement(opencv, corners, fitted, disagreed, rough, radius, residual_rms)
 
 
 @detector_docstring
 def charuco(image: object, target: Target) -> Detection:
     """Detect a ChArUco board's corners by their markers with cv2.aruco.CharucoDetector (cornerSubPix on 8 bits),
     then place each by the blurred X-junction fit clear of the markers (on the full bit depth). A corner
-    whose markers are outside the image, hidden or not decoded is not found: ``partial`` names the corners seen.
+    whose markers are outside the image, hidden or not decoded, or whose fit disagrees with OpenCV's corner or
+    leaves a residual the image's noise does not explain, is not found: ``partial`` names the corners seen.
     A target that is not a charuco board is refused (ValueError)."""
-    refinement = charuco_refinement(image, target)
+    return refinement_detection(charuco_refinement(image, target))
+
+
+def refinement_detection(refinement: CharucoRefinement) -> Detection:
+    """The :class:`Detection` :func:`charuco` reports from a :func:`charuco_refinement` (refine=True)."""
     corners = refinement.corners
-    found = np.all(np.isfinite(corners), axis=1) & ~refinement.disagreed
+    found = np.all(np.isfinite(corners), axis=1) & ~refinement.disagreed & ~refinement.rough
     n, seen = len(found), int(found.sum())
-    disagreed = int(refinement.disagreed.sum())
+    disagreed, rough = int(refinement.disagreed.sum()), int(refinement.rough.sum())
     refused = (
         f"; {disagreed} refused: the X-junction fit and OpenCV's corner more than {AGREEMENT_PX:g} px apart"
         if disagreed
+        else ""
+    ) + (
+        f"; {rough} refused: the X-junction fit's residual RMS above {RESIDUAL_FACTOR:g} times the image's "
+        "median (something besides the junction in its window: a card over part of it?)"
+        if rough
         else ""
     )
     if seen < MIN_CORNERS:

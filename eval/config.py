@@ -742,8 +742,9 @@ class OccluderRanges:
     size_fraction : (float, float)
         In (0, :data:`MAX_OCCLUDER_FRACTION`], min ≤ max.
     radiance : float
-        What the film sees of the card (≥ 0): its radiance with emissive lighting, its reflectance with
-        environment lighting.
+        The card's emitted radiance (≥ 0). A dataset with an occluder is rendered with emissive lighting
+        only (the configuration refuses ``[render] lighting = "environment"`` with it): under the
+        environment the card shades the board around it, so the truth would not be exact.
     """
 
     size_fraction: tuple[float, float] = (0.3, 0.5)
@@ -992,6 +993,14 @@ def parse_dataset(raw: dict, source: str = "", prefix: str = "") -> DatasetConfi
     motion = _motion(raw["motion"], camera, spp, where) if "motion" in raw else None
     pipeline = parse_pipeline(raw["pipeline"], where) if "pipeline" in raw else None
     occluder = _occluder(raw["occluder"], where) if "occluder" in raw else None
+    if occluder is not None and render.lighting != "emissive":
+        table = f"[{where.prefix}occluder]"
+        raise where.error(
+            f"expected {where.key('render', 'lighting')} = 'emissive' with an {table} table (under "
+            f"{render.lighting!r} lighting the card shades the board around it, so the rendered board would not "
+            f"be the one the truth describes), found {render.lighting!r}: render the occluded dataset with "
+            f"emissive lighting, or drop its {table} table"
+        )
     if pipeline is not None and sensor.jpeg_quality > 0:
         raise where.error(
             f"expected {where.key('sensor', 'jpeg_quality')} = 0 with {where.key('pipeline', 'function')} (the "

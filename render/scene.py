@@ -23,7 +23,11 @@ Mitsuba ↔ OpenCV (docs/design.md, verified by the oracle tests):
 * An occluder (:class:`checkerpose.visibility.Occluder`, a rectangle of the pinhole image) is a second
   ``rectangle``, fronto-parallel at half the depth of the board's nearest point, spanning exactly the rays
   through that rectangle: it hides the corners whose pinhole projections it covers, whatever the lens. It is
-  in the scene only when the scene is made with ``occluder_radiance``; each render places it anew.
+  in the scene only when the scene is made with ``occluder_radiance``; each render places it anew. Only
+  with emissive lighting is the rest of the board rendered exactly as without the card: under
+  ``environment`` lighting the card also shades the board around it (at 16 spp, pixels 3–60 px from the
+  card about 0.002 darker on average, single pixels up to 0.06), so a dataset's configuration refuses an
+  occluder there.
 * A camera with lens distortion uses :mod:`~checkerpose.render.distorted_sensor`'s sensor instead of
   ``perspective``: it shoots its rays from the world origin in the OpenCV camera frame (the world frame
   above) and handles fx, fy, cx, cy itself, so ``to_world`` and the principal-point offset are not used.
@@ -464,7 +468,8 @@ class CheckerScene:
     occluder_radiance : float, optional
         Put an occluder card in the scene, of this radiance (emissive lighting) or reflectance (environment
         lighting); each :meth:`render` then takes the :class:`~checkerpose.visibility.Occluder` it shows
-        (:meth:`with_occluder`). None (the default): the scene has no card.
+        (:meth:`with_occluder`). None (the default): the scene has no card. Under environment lighting the
+        card also shades the board around it (not exact: see the module docstring).
     """
 
     camera: Camera

@@ -48,16 +48,22 @@ def _marker_cells(target: Target) -> int:
     return int(dictionary.markerSize) + 2 * MARKER_BORDER_BITS
 
 
+#: The names of :func:`_texel_fractions`' lengths (they name them in messages too).
+_MARGIN = "margin_mm"
+_OFFSET = "the marker's offset (square_mm − marker_mm) / 2"
+
+
+def _cell_name(target: Target) -> str:
+    """The name of a marker cell's length in :func:`_texel_fractions`."""
+    return f"a marker cell marker_mm / {_marker_cells(target)}"
+
+
 def _texel_fractions(target: Target) -> dict[str, float]:
     """The lengths that must be whole texels, as fractions of square_mm (a texel is square_mm / k)."""
-    fractions = {"margin_mm": target.margin_mm / target.square_mm}
+    fractions = {_MARGIN: target.margin_mm / target.square_mm}
     if target.kind == "charuco":
-        fractions["the marker's offset (square_mm − marker_mm) / 2"] = (
-            (target.square_mm - target.marker_mm) / 2 / target.square_mm
-        )
-        fractions[f"a marker cell marker_mm / {_marker_cells(target)}"] = (
-            target.marker_mm / _marker_cells(target) / target.square_mm
-        )
+        fractions[_OFFSET] = (target.square_mm - target.marker_mm) / 2 / target.square_mm
+        fractions[_cell_name(target)] = target.marker_mm / _marker_cells(target) / target.square_mm
     return fractions
 
 
@@ -131,7 +137,7 @@ def texture_shape(target: Target, k: int | None = None) -> tuple[int, int]:
         that leaves a length of the board a fraction of a texel.
     """
     k = texels_per_square(target) if k is None else int(k)
-    margin = _whole_texels(target, k)["margin_mm"]
+    margin = _whole_texels(target, k)[_MARGIN]
     return target.squares_y * k + 2 * margin, target.squares_x * k + 2 * margin
 
 
@@ -151,8 +157,8 @@ def charuco_marker_bits(target: Target, marker_id: int) -> NDArray[np.float32]:
 
 def _draw_markers(squares: NDArray[np.float32], target: Target, k: int) -> None:
     """Draw a charuco board's markers into its squares' texels (``squares``: squares_y·k by squares_x·k)."""
-    texels = list(_whole_texels(target, k).values())
-    offset, cell = texels[1], texels[2]
+    texels = _whole_texels(target, k)
+    offset, cell = texels[_OFFSET], texels[_cell_name(target)]
     marker_id = 0
     for row in range(target.squares_y):
         for col in range(target.squares_x):
@@ -186,7 +192,7 @@ def target_texture(target: Target, k: int | None = None) -> tuple[NDArray[np.flo
         As :func:`texture_shape`.
     """
     k = texels_per_square(target) if k is None else int(k)
-    margin = _whole_texels(target, k)["margin_mm"]
+    margin = _whole_texels(target, k)[_MARGIN]
     texture = np.ones(texture_shape(target, k), dtype=np.float32)
     square_row = np.arange(target.squares_y * k) // k
     square_col = np.arange(target.squares_x * k) // k

@@ -6,13 +6,26 @@ reference is the exact projection of the target's corners (``checkerpose.project
 truth the renderer writes), and for a board partly out of frame the exact image of each corner's two
 markers.
 
-Tolerances. The renders are 320 × 240 px at 16 samples per pixel with the "low" sensor noise (full well
-20 000 e⁻, 5 e⁻ read noise: σ ≈ 0.7 % of white). Through the X-junction fit that noise moves a corner by
-about σ / (contrast · √(pixels on the edges)) ≈ 0.007 / (0.8 · √25) ≈ 0.002 px; the 16-sample render's
-own error in corner position is about 0.01 px × √(121 / 16) ≈ 0.03 px (RenderSettings: 0.01 px RMS at
-121 spp), and OpenCV's cornerSubPix, kept where the fit cannot run, is within about 0.2 px. Hence every
-found corner within 0.25 px of its truth and their RMS within 0.1 px. A corner labelled with a
-neighbour's id would be a corner spacing (≥ 20 px here) away: 0.5 px separates the two by far.
+Tolerances. The renders are 320 × 240 px at SPP = 16 samples per pixel with the realism preset's sensor
+(noise "low": full well 20 000 e⁻, 5 e⁻ read noise; blur σ_b = 0.7 px). The budget of a fitted corner's error
+(:func:`_error_budget_px`) adds in quadrature
+
+* the render's own error in corner position, 0.01 px RMS at 121 spp (RenderSettings) and as 1/√spp below:
+  0.01 · √(121 / 16) ≈ 0.028 px;
+* the noise: a blurred edge of contrast Δ (white − black) under white noise σ_n fixes its position to
+  σ_n · √(2 √π σ_b) / (Δ √L) over a length L (the Fisher information of an erf edge); with σ_n = 1/√20 000
+  at white (the shot noise dominates the read noise), Δ = 0.8 and L = 12 px (the two lines across the
+  smallest window's 3 px radius), ≈ 0.003 px;
+* the model's bias: the blurred X-junction model is exact for a Gaussian PSF but does not integrate over the
+  pixel's area; at σ_b ≥ 0.5 px the area's width (1/√12 px) only widens the fitted σ (measured at 64 spp,
+  no noise: 0.021 px RMS, within the render's 0.014 px there). At σ_b = 0 with axis-aligned edges the bias
+  reaches 0.2 px even noise-free (the detector's docstring): the tests stay clear of it.
+
+With σ the total, a corner's error is Rayleigh with σ / √2 per axis: every one of N = 24 within
+σ / √2 · √(2 ln(N / p)) at a chance p = 10⁻³ of any beyond (MAX_ERROR_PX ≈ 0.09 px), and their RMS within
+2 σ (RMS_TOLERANCE_PX ≈ 0.06 px; an RMS of 24 such errors exceeds that with a negligible chance). A corner the
+fit could not place keeps OpenCV's cornerSubPix, within about 0.2 px; a corner labelled with a neighbour's id
+would be a corner spacing (≥ 20 px here) away: ID_TOLERANCE_PX = 0.5 px bounds those and separates the two.
 """
 
 from __future__ import annotations
@@ -37,10 +50,24 @@ CAMERA = Camera(400.0, 400.0, 159.5, 119.5, 320, 240)
 #: 7 × 5 squares (both odd: a symmetric checker, but the markers tell a ChArUco board's turns apart), markers
 #: of 0.6 of a square: 6 mm of white between a marker and its square's side.
 TARGET = Target(7, 5, 30.0, 7.5, kind="charuco", marker_mm=18.0, dictionary="DICT_4X4_50")
-SENSOR = SensorModel.from_names("low")
-#: Every found corner within this of its truth, px; their RMS within RMS_TOLERANCE_PX (module docstring).
-MAX_ERROR_PX = 0.25
-RMS_TOLERANCE_PX = 0.1
+#: The realism preset's sensor: noise "low", blur σ 0.7 px (the presets use 0.7 and 1.0 px).
+SENSOR = SensorModel.from_names("low", 0.7)
+SPP = 16
+
+
+def _error_budget_px(spp: int, sensor: SensorModel, contrast: float, edge_length_px: float) -> float:
+    """σ of a fitted corner's error, px (module docstring): the render's, the noise's, in quadrature."""
+    render = 0.01 * np.sqrt(121.0 / spp)
+    noise = (1.0 / np.sqrt(sensor.full_well_e)) * np.sqrt(2.0 * np.sqrt(np.pi) * sensor.blur_sigma_px)
+    return float(np.hypot(render, noise / (contrast * np.sqrt(edge_length_px))))
+
+
+#: σ of a fitted corner's error (module docstring: contrast 0.85 − 0.05, two lines across a 3 px radius).
+ERROR_SIGMA_PX = _error_budget_px(SPP, SENSOR, 0.8, 12.0)
+#: Every fitted corner within this of its truth, px (Rayleigh, N = 24, a chance of 10⁻³ of any beyond) …
+MAX_ERROR_PX = ERROR_SIGMA_PX / np.sqrt(2.0) * np.sqrt(2.0 * np.log(24 / 1e-3))
+#: … and their RMS within this, px.
+RMS_TOLERANCE_PX = 2.0 * ERROR_SIGMA_PX
 #: A corner labelled with another's id would be a corner spacing away (≥ 20 px here).
 ID_TOLERANCE_PX = 0.5
 
@@ -109,7 +136,7 @@ def test_a_checker_texture_has_no_markers():
 
 @pytest.fixture(scope="module")
 def scene():
-    return CheckerScene(CAMERA, TARGET, RenderSettings(spp=16))
+    return CheckerScene(CAMERA, TARGET, RenderSettings(spp=SPP))
 
 
 def _image(scene, pose: Pose, seed: int) -> np.ndarray:
@@ -127,14 +154,23 @@ def test_a_board_in_full_view_is_found_with_every_id_at_its_truth(scene):
     detection = charuco(image, TARGET)
     assert detection.status == "ok", detection.reason
     assert detection.detector == "charuco" and detection.found.all()
-    errors = found_corner_errors(detection, truth)
-    assert np.max(errors) < MAX_ERROR_PX, np.max(errors)
-    assert np.sqrt(np.mean(errors**2)) < RMS_TOLERANCE_PX
+    _check_errors(image, detection, truth)
     # the X-junction fit placed the corners, and closer than OpenCV's cornerSubPix
     refinement = charuco_refinement(image, TARGET)
+    errors = found_corner_errors(detection, truth)
     opencv = np.linalg.norm(refinement.opencv - truth, axis=1)
-    assert refinement.fitted.sum() >= 0.9 * len(truth)
     assert np.sqrt(np.mean(errors**2)) < np.sqrt(np.mean(opencv**2))
+
+
+def _check_errors(image: np.ndarray, detection, truth: np.ndarray) -> None:
+    """The found corners at their truth: the fitted within the budget, OpenCV's kept ones within ID_TOLERANCE_PX."""
+    errors = np.full(len(truth), np.nan)
+    errors[detection.found] = found_corner_errors(detection, truth)
+    fitted = charuco_refinement(image, TARGET).fitted & detection.found
+    assert fitted.sum() >= 0.9 * detection.found.sum(), (fitted.sum(), detection.found.sum())
+    assert np.max(errors[fitted]) < MAX_ERROR_PX, (np.max(errors[fitted]), MAX_ERROR_PX)
+    assert np.sqrt(np.mean(errors[fitted] ** 2)) < RMS_TOLERANCE_PX
+    assert np.all(errors[detection.found] < ID_TOLERANCE_PX)
 
 
 def _in_image(points: np.ndarray, inset_px: float) -> np.ndarray:
@@ -179,8 +215,7 @@ def test_a_board_partly_out_of_frame_names_the_corners_it_sees(scene):
     detection = charuco(image, TARGET)
     assert detection.status == "partial", detection.reason
     assert f"{detection.found.sum()} of {len(truth)} corners found" in detection.reason
-    errors = found_corner_errors(detection, truth)
-    assert np.max(errors) < MAX_ERROR_PX and np.sqrt(np.mean(errors**2)) < RMS_TOLERANCE_PX
+    _check_errors(image, detection, truth)
     # what was found is in the frame, and every corner whose two markers are wholly in view is found
     assert not np.any(detection.found & ~in_frame)
     expected = _markers_in_image(PART_VIEW, 2.0)
@@ -192,19 +227,39 @@ def test_a_board_partly_out_of_frame_names_the_corners_it_sees(scene):
 def test_a_board_partly_hidden_by_a_card_names_the_corners_it_sees():
     """A card across the middle of the board: nothing found behind it, every corner whose markers are clear found."""
     card = Occluder(145.0, -50.0, 185.0, 300.0, radiance=0.5)  # a vertical strip 40 px wide, the board's middle
-    scene = CheckerScene(CAMERA, TARGET, RenderSettings(spp=16), occluder_radiance=card.radiance)
+    scene = CheckerScene(CAMERA, TARGET, RenderSettings(spp=SPP), occluder_radiance=card.radiance)
     image = SENSOR.apply(scene.render(FULL_VIEW, seed=7, occluder=card), 7)
     truth = project(TARGET.corners(), FULL_VIEW, CAMERA)
     visible = visible_corners(CAMERA, TARGET, FULL_VIEW, card, margin_px=0.0)
     assert 4 < visible.sum() < len(truth) - 4  # the card really hides some corners
     detection = charuco(image, TARGET)
     assert detection.status == "partial", detection.reason
-    errors = found_corner_errors(detection, truth)
-    assert np.max(errors) < MAX_ERROR_PX and np.sqrt(np.mean(errors**2)) < RMS_TOLERANCE_PX
+    _check_errors(image, detection, truth)
     assert not np.any(detection.found & ~visible)
     expected = _markers_in_image(FULL_VIEW, 2.0, card)
     assert expected.sum() >= MIN_CORNERS
     assert np.all(detection.found[expected]), np.flatnonzero(expected & ~detection.found)
+
+
+@pytest.mark.parametrize(("gap_px", "quadrant"), [(1.0, (1, 1)), (1.0, (-1, -1)), (2.0, (-1, 1)), (2.0, (1, -1))])
+def test_a_junction_partly_under_a_small_card_is_not_found(gap_px, quadrant):
+    """An 8 px card whose nearest corner lies ``gap_px`` from a board corner in u and v (inside its 4 px margin:
+    the geometry says not visible) covers part of the junction's window: the fit's residual tells, and the
+    corner is not found; the others still are, at their truth."""
+    pose = Pose.from_rvec([0.0, 0.0, 0.0], [0.0, 0.0, 450.0])
+    truth = project(TARGET.corners(), pose, CAMERA)
+    index = 1 * TARGET.pattern[0] + 2  # row 1, column 2: an inner corner of the board's middle
+    near = truth[index] + np.asarray(quadrant) * gap_px
+    far = near + np.asarray(quadrant) * 8.0
+    card = Occluder(*np.minimum(near, far), *np.maximum(near, far), radiance=0.5)
+    assert not visible_corners(CAMERA, TARGET, pose, card)[index]
+    scene = CheckerScene(CAMERA, TARGET, RenderSettings(spp=SPP), occluder_radiance=card.radiance)
+    image = SENSOR.apply(scene.render(pose, seed=8, occluder=card), 8)
+    detection = charuco(image, TARGET)
+    assert not detection.found[index]
+    assert "residual RMS above" in detection.reason, detection.reason
+    assert detection.found.sum() >= 0.9 * (len(truth) - 1)
+    _check_errors(image, detection, truth)
 
 
 def test_ids_stay_right_under_any_roll(scene):

@@ -136,6 +136,12 @@ def test_the_occluder_section_is_read_and_checked():
         (_without("occluder", "size_fraction"), "missing key [occluder].size_fraction"),
         (_with("occluder", radiance=-0.1), "expected [occluder].radiance ≥ 0, found -0.1"),
         (_with("occluder", colour="red"), "unknown key(s) ['colour'] in [occluder]"),
+        # under an environment the card shades the board about it: the truth would not be exact
+        (
+            _with("render", lighting="environment"),
+            "expected [render].lighting = 'emissive' with an [occluder] table (under 'environment' lighting the "
+            "card shades the board around it",
+        ),
     ],
 )
 def test_a_bad_occluder_names_the_key_what_was_expected_and_found(raw, message):
