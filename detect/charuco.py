@@ -72,7 +72,8 @@ MIN_CORNERS = 4
 #: (:attr:`CharucoRefinement.rough`). The median measures what the image's noise and the model's own error
 #: leave (a fit's residual RMS over its ~100–800 pixels varies by only ~1/√(2 n) ≈ 5 % from noise alone).
 #: On 11 views under noise none, low and high and blur 0–1 px (1 658 corners) the corners clear of any card
-#: reached at most 1.70 times it; a junction partly covered by an 8 px card 1–2 px away 2.5–9 times.
+#: reached at most 1.70 times it; a junction partly covered by an 8 px card 1–2 px away 2.5–9 times. The
+#: check runs where at least :data:`MIN_CORNERS` fits converged (fewer give no median to trust).
 RESIDUAL_FACTOR = 2.0
 
 
