@@ -293,13 +293,15 @@ def test_poselib_on_the_same_four_point_trials(record_property):
     """PoseLib's ``estimate_absolute_pose`` (1 px threshold) on the same trials: its far-off poses per σ,
     recorded (and printed) beside ours, which must be none. PoseLib is far off on some trials already at
     σ = 0.2 px (so the trials are known to be hard), and each of its far-off poses has exactly three inliers:
-    a wrong solution of one triple that fits it exactly — what ``MIN_INLIERS`` keeps from winning in ours."""
+    a wrong solution of one triple that fits it exactly — what ``MIN_INLIERS`` keeps from winning in ours, and
+    what the shared rule turns into a failure in the ``poselib_ransac`` estimator."""
     poselib = pytest.importorskip("poselib")
     camera = {"model": "PINHOLE", "width": 1280, "height": 1024, "params": [CAMERA.fx, CAMERA.fy, CAMERA.cx, CAMERA.cy]}
     square3 = np.column_stack([SQUARE, np.zeros(4)])
     far_theirs = dict.fromkeys(SIGMAS_PX, 0)
     far_inlier_counts = set()
-    far_ours = 0
+    far_ours = far_wrapped = 0
+    wrapper = _robust("poselib_ransac")  # PoseLib behind the shared rule: its 3-inlier poses are failures
     for _tilt, sigma, truth, limit, images in _four_point_trials():
         for trial, img in enumerate(images):
             pose, info = poselib.estimate_absolute_pose(img, square3, camera, {"max_reproj_error": THRESHOLD_4_PX}, {})
@@ -308,6 +310,8 @@ def test_poselib_on_the_same_four_point_trials(record_property):
                 far_inlier_counts.add(int(info["num_inliers"]))
             estimate = ransac(SQUARE, img, CAMERA, threshold_px=THRESHOLD_4_PX, seed=trial)
             far_ours += bool(estimate) and _degrees(estimate.pose.R, truth) >= limit
+            wrapped = wrapper(SQUARE, img, CAMERA, threshold_px=THRESHOLD_4_PX, seed=trial)
+            far_wrapped += bool(wrapped) and _degrees(wrapped.pose.R, truth) >= limit
     per_sigma = len(TILTS_DEG) * TRIALS_4
     rates = ", ".join(f"σ {s:g} px: {n} of {per_sigma} ({100 * n / per_sigma:.1f} %)" for s, n in far_theirs.items())
     record_property("poselib_far_off", rates)
@@ -315,6 +319,7 @@ def test_poselib_on_the_same_four_point_trials(record_property):
     assert far_theirs[0.2] > 0  # the trials are hard: PoseLib goes wrong on some
     assert far_inlier_counts == {3}
     assert far_ours == 0
+    assert far_wrapped == 0
 
 
 # ------------------------------------------------------------------------------ one rule for every robust estimator
