@@ -96,6 +96,9 @@ bench: $(PEERS)
 	$(BIN)/python bench/bench_e2e.py
 	$(BIN)/python bench/bench_detect.py
 	$(BIN)/python bench/bench_first_call.py
+	$(BIN)/python bench/bench_robust.py
+	$(BIN)/python bench/bench_peers.py
+	$(BIN)/python bench/bench_charuco.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

@@ -51,11 +51,12 @@ import numpy as np
 from _timing import MIN_ROUNDS, Contender, round_robin
 
 from checkerpose import Target
-from checkerpose.detect import DETECTORS, detectors_for
+from checkerpose.detect import DETECTORS
 from checkerpose.detect._detection import as_grey8, as_grey_float
 from checkerpose.detect._verify import verify_corners
 from checkerpose.detect.classic import classic_cornersubpix
 from checkerpose.eval.config import load
+from checkerpose.eval.run import default_detectors
 from checkerpose.eval.sampling import item_pose
 from checkerpose.projection import project
 from checkerpose.render.sensor import SensorModel
@@ -241,7 +242,8 @@ def main() -> None:
     parser.add_argument("--no-cache", action="store_true", help="render afresh and keep nothing")
     args = parser.parse_args()
     methods = [
-        _ours(name, detector) for name, detector in sorted((name, DETECTORS[name]) for name in detectors_for("checker"))
+        _ours(name, detector)
+        for name, detector in sorted((name, DETECTORS[name]) for name in default_detectors(["checker"]))
     ]
     methods.append(_ours("classic_cornersubpix", classic_cornersubpix))
     libcbdetect = _machine.optional_peer("libCBDetect", "libcbdetect")

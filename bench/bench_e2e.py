@@ -27,17 +27,19 @@ import cv2
 from _machine import load_average, machine, version
 from _timing import MIN_ROUNDS, Contender, Timing, round_robin
 
-from checkerpose.detect import DETECTORS, detectors_for
+from checkerpose.detect import DETECTORS
 from checkerpose.estimate import ESTIMATOR_SPECS, ESTIMATORS
 from checkerpose.eval.config import load
 from checkerpose.eval.dataset import generate
 from checkerpose.eval.items import Item, find_items
 from checkerpose.eval.parallel import local_pool
-from checkerpose.eval.run import run
+from checkerpose.eval.run import methods, run
 from checkerpose.subsets import SUBSETS, subset_indices
 
 ITEMS = 24
 ROUNDS = MIN_ROUNDS
+#: checkerpose's own detectors for a checker and its own estimators (`run`'s defaults: the peers' are not ours).
+OUR_DETECTORS, OUR_ESTIMATORS = (tuple(names) for names in methods(None, None, ["checker"]))
 PRESET = "small"
 
 
@@ -47,7 +49,7 @@ def end_to_end(folder: Path, items: int, executor=None) -> tuple[float, float, f
     start = time.perf_counter()
     generate(config, folder, executor=executor)
     rendered = time.perf_counter()
-    run(find_items(folder), tuple(detectors_for("checker")), tuple(ESTIMATORS), executor=executor)
+    run(find_items(folder), OUR_DETECTORS, OUR_ESTIMATORS, executor=executor)
     scored = time.perf_counter()
     return rendered - start, scored - rendered, scored - start
 
@@ -55,7 +57,8 @@ def end_to_end(folder: Path, items: int, executor=None) -> tuple[float, float, f
 def accepted_subsets(items: list[Item], name: str) -> list[str]:
     """The point subsets (:data:`~checkerpose.subsets.SUBSETS`) of the first item's board that ``name`` accepts."""
     corners = items[0].target.corners()
-    return [subset for subset in SUBSETS if ESTIMATOR_SPECS[name].accepts(len(subset_indices(corners, subset)))]
+    whole = [subset for subset in SUBSETS if subset != "visible"]  # the benchmark's boards are wholly in view
+    return [subset for subset in whole if ESTIMATOR_SPECS[name].accepts(len(subset_indices(corners, subset)))]
 
 
 def estimate_problems(items: list[Item], name: str) -> list[tuple]:
@@ -107,11 +110,11 @@ def stage_timings(root: Path, items: int, rounds: int) -> tuple[list[Timing], li
                 solve_all=lambda detector=detector: detect_all(detector),
                 warm_up=lambda detector=detector: detector(images[0], dataset[0].target),
             )
-            for name, detector in ((name, DETECTORS[name]) for name in detectors_for("checker"))
+            for name, detector in ((name, DETECTORS[name]) for name in OUR_DETECTORS)
         ],
         rounds,
     )
-    problems = {name: estimate_problems(dataset, name) for name in ESTIMATORS}
+    problems = {name: estimate_problems(dataset, name) for name in OUR_ESTIMATORS}
     estimate = round_robin(
         [
             Contender(
@@ -119,7 +122,7 @@ def stage_timings(root: Path, items: int, rounds: int) -> tuple[list[Timing], li
                 solve_all=lambda function=function, name=name: call_all(function, problems[name]),
                 warm_up=lambda function=function, name=name: call_all(function, problems[name][:3]),
             )
-            for name, function in ESTIMATORS.items()
+            for name, function in ((name, ESTIMATORS[name]) for name in OUR_ESTIMATORS)
         ],
         rounds,
     )

@@ -146,8 +146,10 @@ def test_the_end_to_end_benchmark_reports_every_stage_per_method():
         ("estimate", "cv_sqpnp on all, outer4, three"),
         ("estimate", "cv_epnp on all, outer4"),
         ("estimate", "cv_ap3p on all, outer4, three"),
+        ("estimate", "ransac on all, outer4"),
+        ("estimate", "cv_ransac on all, outer4"),
         ("detect", "all 3 detectors"),
-        ("estimate", "all 10 estimators × subsets"),
+        ("estimate", "all 12 estimators × subsets"),
         ("whole", "render + detect + estimate (sum of the stages)"),
     ]
     for row in rows:
