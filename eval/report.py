@@ -8,7 +8,7 @@ and every finding in full under "All findings"), ``comparison`` (with a baseline
 :mod:`checkerpose.eval.compare`), ``pivot`` (mean δθ per detector × estimator × subset, coloured by
 efficiency, "all failed" where every estimate of a group failed, sortable and filterable; the full
 ``summary`` table collapsed beneath it), ``distributions``, ``conditions``, ``inliers`` (with outlier
-injection) and ``visibility`` (with a target partly out of view), both from
+injection) and ``visibility`` (with a board partly out of view), both from
 :mod:`checkerpose.eval.report_views` and absent where the results lack their columns, ``bias`` (each detector's row
 linking to the item of its largest corner residual), ``ambiguity`` (one sentence when no estimate is on the
 far branch; else each group linking to its worst far-branch item), ``worst`` (the gallery: a few failed
@@ -961,6 +961,8 @@ def _inlier_view(rows: list[dict]) -> dict | None:
     table = []
     for g in groups:
         every, empty = {"text": "uses every point", "sort": ""}, {"text": "–", "sort": ""}
+        if g.robust and not g.rated:  # a robust estimator that failed every row of the group
+            every = {"text": "no row scored", "sort": ""}
         table.append(
             {
                 "detector": g.detector,
@@ -969,7 +971,7 @@ def _inlier_view(rows: list[dict]) -> dict | None:
                 "robust": g.robust,
                 "cells": [
                     *_rate_cells(g.n, g.failure_rate),
-                    _number_cell(g.mean_precision) if g.robust else every,
+                    _number_cell(g.mean_precision) if g.robust and g.rated else every,
                     _number_cell(g.mean_recall) if g.robust else empty,
                     _count_cell(g.true_inliers_kept, g.true_inliers) if g.robust else empty,
                     _count_cell(g.outliers_rejected, g.outliers) if g.robust else empty,
@@ -983,21 +985,29 @@ def _inlier_view(rows: list[dict]) -> dict | None:
 
 def _visibility_view(rows: list[dict]) -> dict | None:
     """The visibility view (:mod:`checkerpose.eval.report_views`): its table rows, finding and notes; None
-    when every row saw the whole target (no ``fraction_seen`` below 1, no subset ``visible``)."""
+    when no board was partly out of view (no ``fraction_visible`` below 1 and, without truth, no subset
+    ``visible``)."""
     from checkerpose.eval.report_views import has_visibility_view, visibility_bins, visibility_finding
 
     if not has_visibility_view(rows):
         return None
     found = visibility_bins(rows)
+
+    def percent_cell(value: float | None) -> dict:
+        return {"text": "–" if value is None else f"{100 * value:.1f} %", "sort": _sort_key(value)}
+
     table = [
         {
             "detector": b.detector,
             "estimator": b.estimator,
+            "basis": b.basis,
             "bin": b.label,
             "index": b.index,
             "cells": [
                 {"text": f"{b.n:,}", "sort": repr(b.n)},
-                {"text": f"{100 * b.mean_fraction_seen:.1f} %", "sort": repr(b.mean_fraction_seen)},
+                percent_cell(b.mean_fraction_visible),
+                percent_cell(b.mean_fraction_seen),
+                percent_cell(b.mean_found_of_visible),
                 {"text": f"{b.failures:,}", "sort": repr(b.failures)},
                 {"text": f"{b.failure_rate:.1%}", "sort": repr(b.failure_rate)},
                 *_error_cells(b),
@@ -1010,8 +1020,8 @@ def _visibility_view(rows: list[dict]) -> dict | None:
     if found.unbinned:
         one = found.unbinned == 1
         notes.append(
-            f"{found.unbinned:,} detection{'' if one else 's'} without a fraction seen (no corners reported) "
-            f"{'is' if one else 'are'} not binned."
+            f"{found.unbinned:,} detection{'' if one else 's'} without truth that found no corner (no board "
+            f"found) {'is' if one else 'are'} not binned: nothing says how much of the board was in view."
         )
     if found.not_run:
         one = found.not_run == 1
@@ -1019,7 +1029,7 @@ def _visibility_view(rows: list[dict]) -> dict | None:
             f"{found.not_run:,} detection × estimator pair{'' if one else 's'} {'is' if one else 'are'} left out: "
             f"the estimator gave no row on that many corners where others did."
         )
-    finding = visibility_finding(found.bins) if found.bins else "No detection with a fraction seen."
+    finding = visibility_finding(found.bins) if found.bins else "No detection to bin."
     return {"bins": found.bins, "table": table, "finding": finding, "notes": notes}
 
 

@@ -6,14 +6,17 @@ Three parts of :mod:`checkerpose.eval.report`, each present only where the resul
 * **the inlier view** (:func:`inlier_groups`, :func:`inlier_figure`), where any row has ``n_outliers`` (a run
   with outlier injection): per detector × estimator × subset the rows, the failure rate, the mean inlier
   precision and recall, the counts behind them (true inliers kept of all true inliers, outliers rejected of
-  all outliers, summed over the rows that report inliers), the mean δθ and its efficiency against the CRLB. A
-  *robust* estimator is one whose rows report inliers (``inlier_precision`` or ``inlier_recall``); the others
-  use every point. :func:`short_of_perfect` names the robust groups below :data:`RECALL_LIMIT` or
-  :data:`PRECISION_LIMIT` (the verdict's finding);
+  all outliers, summed over the rows that report inliers), the mean δθ and its efficiency against the CRLB.
+  Robustness is decided per estimator across the run (:func:`robust_estimators`): one that reported kept
+  points (``n_inliers``) on any row, or, with no scored row to tell from, one of :data:`ROBUST_ESTIMATORS`
+  by name; the others use every point. :func:`short_of_perfect` names the robust groups that failed a row or
+  fall below :data:`RECALL_LIMIT` or :data:`PRECISION_LIMIT` (the verdict's finding);
 * **the visibility view** (:func:`visibility_bins`, :func:`visibility_figure`), where any row has
-  ``fraction_seen`` below 1 or subset ``visible`` (a target partly out of view): per detector × estimator, the
-  detections binned by the fraction of the target's corners they found (:data:`VISIBILITY_EDGES`; a whole
-  board is a bin of its own), each bin's detections, failures, mean δθ and efficiency;
+  ``fraction_visible`` below 1 (the truth: part of the board out of the frame or occluded) or, without
+  truth, subset ``visible``: per detector × estimator, the detections binned by the fraction of the board's
+  corners in view (:data:`VISIBILITY_EDGES`; a whole board is a bin of its own) — where there is no truth
+  (a photograph), by the fraction the detector found, a detection that found none left unbinned — each
+  bin's detections, failures, the share of the corners in view the detector found, mean δθ and efficiency;
 * **symmetric boards** (:func:`symmetric_sentence`): the rows scored up to the board's symmetry, counted in
   one sentence.
 
@@ -28,6 +31,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import re
 from collections import defaultdict
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -44,11 +48,15 @@ from checkerpose.eval.results import summarise_group
 from checkerpose.subsets import SUBSETS
 
 __all__ = [
+    "FOUND",
+    "IN_VIEW",
     "MAX_DRAWN",
     "PRECISION_LIMIT",
     "RECALL_LIMIT",
+    "ROBUST_ESTIMATORS",
     "VISIBILITY_EDGES",
     "InlierGroup",
+    "Visibility",
     "VisibilityBin",
     "fraction_text",
     "has_inlier_view",
@@ -56,7 +64,9 @@ __all__ = [
     "inlier_counts",
     "inlier_figure",
     "inlier_groups",
+    "robust_estimators",
     "short_of_perfect",
+    "shortfall",
     "symmetric_sentence",
     "visibility_bins",
     "visibility_figure",
@@ -67,7 +77,10 @@ __all__ = [
 RECALL_LIMIT = 0.999
 #: A robust estimator whose kept points are less than this fraction true inliers is abnormal (any outlier kept).
 PRECISION_LIMIT = 1.0
-#: The inner edges of the visibility bins (fractions of the target's corners found): [0, 0.25), [0.25, 0.5),
+#: Estimators robust by name (:mod:`checkerpose.estimate` and the peers): they report the points they kept on
+#: every pose they return. Consulted only for an estimator none of whose rows was scored (every one failed).
+ROBUST_ESTIMATORS = frozenset({"ransac", "cv_ransac", "poselib_ransac", "pycolmap"})
+#: The inner edges of the visibility bins (fractions of the board's corners in view, or found): [0, 0.25), [0.25, 0.5),
 #: [0.5, 0.75), [0.75, 1) and the whole board (1) as a bin of its own.
 VISIBILITY_EDGES = (0.25, 0.5, 0.75)
 #: Groups (inlier view) or detector × estimator lines (visibility view) drawn in a figure at most; every one
@@ -119,6 +132,23 @@ def has_inlier_view(rows: Iterable[dict]) -> bool:
 
 def _is_robust(row: dict) -> bool:
     return row.get("inlier_precision") is not None or row.get("inlier_recall") is not None
+
+
+def robust_estimators(rows: Iterable[dict]) -> set[str]:
+    """The robust estimators of a run: those that reported the points they kept (``n_inliers``) on any row;
+    and, of those none of whose rows was scored ok (nothing in the data to tell from), the ones named in
+    :data:`ROBUST_ESTIMATORS`. An estimator scored ok without ever reporting kept points uses every point."""
+    reported, scored, named = set(), set(), set()
+    for row in rows:
+        estimator = row.get("estimator")
+        if not estimator:
+            continue
+        named.add(estimator)
+        if row.get("n_inliers") is not None:
+            reported.add(estimator)
+        elif row.get("ok"):
+            scored.add(estimator)
+    return reported | {e for e in named - reported - scored if e in ROBUST_ESTIMATORS}
 
 
 def inlier_counts(row: dict) -> tuple[int, int, int, int] | None:
@@ -192,11 +222,12 @@ class InlierGroup(_Failing):
     n : int
         Rows of the group (with ``n_outliers``).
     failures : int
-        Of these, the rows not scored ok.
+        Of these, the rows not scored ok (for a robust estimator, a failure on the injected outliers).
     robust : bool
-        Its rows report inliers (else the method uses every point and the inlier figures are None).
+        The estimator is robust (:func:`robust_estimators`); else it uses every point and the inlier figures
+        are None.
     rated : int
-        Rows that report inliers.
+        Rows that report inliers (a robust estimator's rows scored ok).
     mean_precision, mean_recall : float or None
         Means over the rows that have them.
     true_inliers, true_inliers_kept, outliers, outliers_rejected : int
@@ -268,13 +299,17 @@ def _inlier_worst(group: list[dict], counts: dict[int, tuple]) -> str:
 
 def inlier_groups(rows: Iterable[dict]) -> list[InlierGroup]:
     """The inlier view: one :class:`InlierGroup` per detector × estimator × subset of the rows with
-    ``n_outliers``, sorted by (detector, estimator, subset); [] without outlier injection.
+    ``n_outliers``, sorted by (detector, estimator, subset); [] without outlier injection. Whether an
+    estimator is robust is decided from every row of the run (:func:`robust_estimators`), so a robust one
+    that failed every row of a group is still robust there, with no inlier figures.
 
     Raises
     ------
     ReportError
         A row whose inlier columns disagree (:func:`inlier_counts`).
     """
+    rows = list(rows)
+    robust = robust_estimators(rows)
     grouped: dict[tuple[str, str, str], list[dict]] = defaultdict(list)
     for row in rows:
         if row.get("estimator") and row.get("n_outliers") is not None:
@@ -291,7 +326,7 @@ def inlier_groups(rows: Iterable[dict]) -> list[InlierGroup]:
                 subset=subset,
                 n=summary.n,
                 failures=summary.failures,
-                robust=bool(counts),
+                robust=estimator in robust,
                 rated=len(counts),
                 mean_precision=_mean([r["inlier_precision"] for r in group if r.get("inlier_precision") is not None]),
                 mean_recall=_mean([r["inlier_recall"] for r in group if r.get("inlier_recall") is not None]),
@@ -309,18 +344,48 @@ def inlier_groups(rows: Iterable[dict]) -> list[InlierGroup]:
 
 
 def short_of_perfect(groups: Iterable[InlierGroup]) -> list[InlierGroup]:
-    """The robust groups whose summed recall is below :data:`RECALL_LIMIT` or summed precision below
-    :data:`PRECISION_LIMIT`, the lowest recall first."""
+    """The robust groups that failed any row, or whose summed recall is below :data:`RECALL_LIMIT` or summed
+    precision below :data:`PRECISION_LIMIT`; the lowest recall first (a group with no row scored lowest of
+    all), then the highest failure rate."""
     short = [
         g
         for g in groups
         if g.robust
         and (
-            (g.recall is not None and g.recall < RECALL_LIMIT)
+            g.failures
+            or (g.recall is not None and g.recall < RECALL_LIMIT)
             or (g.precision is not None and g.precision < PRECISION_LIMIT)
         )
     ]
-    return sorted(short, key=lambda g: (g.recall if g.recall is not None else 1.0, g.precision or 1.0, g.name))
+    return sorted(
+        short,
+        key=lambda g: (
+            -1.0 if g.recall is None else g.recall,
+            -g.failure_rate,
+            1.0 if g.precision is None else g.precision,
+            g.name,
+        ),
+    )
+
+
+def shortfall(group: InlierGroup, name: str | None = None) -> str:
+    """What a robust group did on the injected outliers, in words, after its ``name`` (default
+    :attr:`InlierGroup.name`): the rows it failed, then the true inliers it kept and the outliers it rejected
+    on the rows it scored, e.g. "ransac with sb on all failed 2 of 4 rows and on the 2 it scored kept 76 of
+    76 true inliers (recall 1) and rejected 20 of 20 outliers (precision 1)"."""
+    words = [group.name if name is None else name]
+    if group.failures:
+        words.append(f"failed {group.failures:,} of {group.n:,} rows")
+        if group.rated:
+            words.append(f"and on the {group.rated:,} it scored")
+    if group.rated or not group.failures:
+        precision = "none kept" if group.precision is None else f"precision {_precision(group)}"
+        recall = "no true inlier" if group.recall is None else f"recall {fraction_text(group.recall, RECALL_LIMIT)}"
+        words.append(
+            f"kept {group.true_inliers_kept:,} of {group.true_inliers:,} true inliers ({recall}) and rejected "
+            f"{group.outliers_rejected:,} of {group.outliers:,} outliers ({precision})"
+        )
+    return " ".join(words)
 
 
 def _precision(group: InlierGroup) -> str:
@@ -348,13 +413,10 @@ def inlier_finding(groups: list[InlierGroup]) -> str:
     if robust:
         short = short_of_perfect(robust)
         if short:
-            worst = short[0]
             verb = ("group" if len(robust) == 1 else "groups") + (" falls" if len(short) == 1 else " fall")
             parts.append(
-                f"{len(short)} of {len(robust)} robust {verb} short of recall {RECALL_LIMIT:g} or precision "
-                f"{PRECISION_LIMIT:g}, the lowest {worst.name} (kept {worst.true_inliers_kept:,} of "
-                f"{worst.true_inliers:,} true inliers, rejected {worst.outliers_rejected:,} of {worst.outliers:,} "
-                f"outliers)"
+                f"{len(short)} of {len(robust)} robust {verb} short (a failed row, recall below {RECALL_LIMIT:g} "
+                f"or precision below {PRECISION_LIMIT:g}), the lowest {shortfall(short[0])}"
             )
         else:
             parts.append(
@@ -387,6 +449,7 @@ def inlier_figure(groups: list[InlierGroup]) -> tuple[str, str]:
 
     subset = _drawn_subset(groups)
     chosen = [g for g in groups if g.subset == subset]
+    short = short_of_perfect(chosen)
     robust = sorted((g for g in chosen if g.robust and g.recall is not None), key=lambda g: (g.recall, g.name))
     rated = sorted((g for g in chosen if g.efficiency is not None), key=lambda g: (-g.efficiency, g.name))
     left_out = max(0, len(robust) - MAX_DRAWN) + max(0, len(rated) - MAX_DRAWN)
@@ -407,16 +470,17 @@ def inlier_figure(groups: list[InlierGroup]) -> tuple[str, str]:
         left.set_ylim(lowest - margin, 1.0 + margin)
         left.axvline(RECALL_LIMIT, color="#888", linestyle=":", linewidth=1)
         left.legend(fontsize=7, loc="best")
-        short = short_of_perfect(robust)
-        precision = "none kept" if short and short[0].precision is None else short and _precision(short[0])
-        title = (
-            f"lowest: {short[0].name}, recall {fraction_text(short[0].recall, RECALL_LIMIT)}, precision {precision}"
-            if short
-            else f"every robust estimator kept ≥ {100 * RECALL_LIMIT:g} % of inliers and no outlier"
+    if short:
+        title = "lowest: " + shortfall(short[0]).replace(" and on ", "\nand on ").replace(
+            " and rejected ", "\nand rejected "
         )
+    elif robust:
+        title = f"every robust estimator kept ≥ {100 * RECALL_LIMIT:g} % of inliers and no outlier"
     else:
-        left.text(0.5, 0.5, "no estimator reports inliers", ha="center", va="center", transform=left.transAxes)
         title = "no robust estimator"
+    if not robust:
+        scored = "no robust estimator scored a row" if short else "no estimator reports inliers"
+        left.text(0.5, 0.5, scored, ha="center", va="center", transform=left.transAxes)
     left.set_xlabel("recall: true inliers kept / true inliers")
     left.set_ylabel("precision: true inliers / kept")
     left.set_title(_literal(title), fontsize=9)
@@ -449,17 +513,25 @@ def inlier_figure(groups: list[InlierGroup]) -> tuple[str, str]:
 
 # ----------------------------------------------------------------------------------------------- visibility
 
+#: What a detection is binned by: the share of the board's corners in view (the truth), or, without truth,
+#: the share the detector found.
+IN_VIEW, FOUND = "in view", "found"
+
 
 def has_visibility_view(rows: Iterable[dict]) -> bool:
-    """Whether any row has ``fraction_seen`` below 1 or subset ``visible`` (a target partly out of view)."""
-    return any(
-        (row.get("fraction_seen") is not None and row["fraction_seen"] < 1.0) or row.get("subset") == "visible"
-        for row in rows
-    )
+    """Whether any row has ``fraction_visible`` below 1 (the truth: part of the board out of the frame or
+    occluded) or, where there is no truth (``fraction_visible`` empty), subset ``visible`` (the detector found
+    only some corners). A detector that missed a board wholly in view, or found no board on a photograph, is
+    no partial view."""
+    for row in rows:
+        visible = row.get("fraction_visible")
+        if (visible is not None and visible < 1.0) or (visible is None and row.get("subset") == "visible"):
+            return True
+    return False
 
 
 def _bin_of(fraction: float) -> int:
-    """The bin of a fraction seen: 0 … len(VISIBILITY_EDGES) by the edges, the whole board the last."""
+    """The bin of a fraction of corners: 0 … len(VISIBILITY_EDGES) by the edges, the whole board the last."""
     if fraction >= 1.0:
         return len(VISIBILITY_EDGES) + 1  # the whole board: a bin of its own
     return int(np.searchsorted(VISIBILITY_EDGES, fraction, side="right"))
@@ -473,21 +545,32 @@ def _bin_labels() -> list[str]:
 
 @dataclass(frozen=True)
 class VisibilityBin(_Failing):
-    """The detections of one detector × estimator that found a fraction of the corners in one bin.
+    """The detections of one detector × estimator in one bin of the fraction of the board's corners in view
+    (or, without truth, found).
 
     Attributes
     ----------
     detector, estimator : str
+    basis : str
+        What the detections are binned by: :data:`IN_VIEW` (the truth's ``fraction_visible``) or
+        :data:`FOUND` (``fraction_seen``, for detections without truth).
     label : str
         The bin ("0–25 %" for [0, 0.25), … "75–<100 %" for [0.75, 1), "100 %" for the whole board).
     index : int
-        Its position (0 the fewest corners seen).
+        Its position (0 the fewest corners).
     n : int
         Detections in the bin (each counted once for this estimator).
     failures : int
         Of these, those without a successful estimate: the estimate failed, or the detection gave nothing to
-        estimate from (a detection of too few corners).
-    mean_fraction_seen : float
+        estimate from (the board not found, or too few corners).
+    mean_fraction_visible : float or None
+        Mean share of the board's corners in view (None for basis :data:`FOUND`).
+    mean_fraction_seen : float or None
+        Mean share of the board's corners the detector found (0 for a board not found), over the detections
+        that report one.
+    mean_found_of_visible : float or None
+        Mean share of the corners in view that the detector found (``fraction_seen / fraction_visible``, at
+        most 1), over the detections with both; None for basis :data:`FOUND`.
     mean_rot_err_deg, mean_crlb_rot_deg, efficiency : float or None
         Over the successful estimates with an error against the truth; degrees.
     worst : str
@@ -496,15 +579,24 @@ class VisibilityBin(_Failing):
 
     detector: str
     estimator: str
+    basis: str
     label: str
     index: int
     n: int
     failures: int
-    mean_fraction_seen: float
+    mean_fraction_visible: float | None
+    mean_fraction_seen: float | None
+    mean_found_of_visible: float | None
     mean_rot_err_deg: float | None
     mean_crlb_rot_deg: float | None
     efficiency: float | None
     worst: str
+
+    @property
+    def mean_fraction(self) -> float:
+        """The bin's mean of what it is binned by (:attr:`basis`)."""
+        value = self.mean_fraction_visible if self.basis == IN_VIEW else self.mean_fraction_seen
+        return float("nan") if value is None else value
 
 
 @dataclass(frozen=True)
@@ -514,9 +606,10 @@ class Visibility:
     Attributes
     ----------
     bins : list of VisibilityBin
-        Sorted by detector, estimator, bin.
+        Sorted by detector, estimator, basis (:data:`IN_VIEW` first), bin.
     unbinned : int
-        Detections without a ``fraction_seen`` (a detector that gave no corners), left out.
+        Detections without truth that found no corner (the board not found, or no detection at all): nothing
+        says how much of the board was in view, so they are left out rather than binned as 0 % seen.
     not_run : int
         Detection × estimator pairs where other estimators scored the detection but this one gave no row (it
         does not take that many points), left out.
@@ -527,79 +620,122 @@ class Visibility:
     not_run: int
 
 
+@dataclass
+class _Detection:
+    """One item × detector, gathered from its rows."""
+
+    rows: list[dict]
+    visible: float | None = None
+    seen: float | None = None
+    not_found: bool = False
+
+    def binned_by(self) -> tuple[str, float] | None:
+        """(basis, fraction) of the bin it goes in; None when it cannot be binned (no truth, nothing found)."""
+        if self.visible is not None:
+            return IN_VIEW, self.visible
+        if self.seen and not self.not_found:
+            return FOUND, self.seen
+        return None
+
+    def found_of_visible(self) -> float | None:
+        if self.visible is None or self.seen is None or self.visible <= 0.0:
+            return None
+        return min(1.0, self.seen / self.visible)
+
+
+def _detections(rows: list[dict]) -> dict[tuple[str, str], _Detection]:
+    detections: dict[tuple[str, str], _Detection] = {}
+    for row in rows:
+        detection = detections.setdefault((row["item"], row["detector"]), _Detection([]))
+        detection.rows.append(row)
+        if detection.visible is None:
+            detection.visible = row.get("fraction_visible")
+        if detection.seen is None:
+            detection.seen = row.get("fraction_seen")
+        detection.not_found |= row.get("detect_status") == "not_found"
+    return detections
+
+
+def _mean_of(values: Iterable[float | None]) -> float | None:
+    present = [v for v in values if v is not None]
+    return float(np.mean(present)) if present else None
+
+
 def visibility_bins(rows: Iterable[dict]) -> Visibility:
     """The visibility view of ``rows``.
 
-    Each detection (item × detector) with a ``fraction_seen`` counts once per estimator of its detector that
-    was scored on ``all`` or ``visible``: with the estimator's row on ``all`` when it found every corner, else
-    on ``visible``; a detection with no estimate on that subset (it found too few corners, or failed) counts
-    as a failure of every estimator. Binned by the fraction seen (:data:`VISIBILITY_EDGES`, the whole board a
-    bin of its own).
+    Each detection (item × detector) counts once per estimator of its detector that was scored on ``all`` or
+    ``visible`` (every such estimator of the run, for a detector that never gave one anything): with the
+    estimator's row on ``all`` when it found every corner, else on ``visible``; a detection with no estimate
+    on that subset (the board not found, too few corners, or a failed detection) counts as a failure of every
+    estimator. Binned (:data:`VISIBILITY_EDGES`, the whole board a bin of its own) by the truth's fraction of
+    the board's corners in view (``fraction_visible``) — so a board in view that the detector missed is a
+    failure in the bin of what the image shows; without truth, by the fraction the detector found, and a
+    detection that found nothing is unbinned (:attr:`Visibility.unbinned`).
     """
     rows = list(rows)
-    fraction: dict[tuple[str, str], float | None] = {}
-    detection_rows: dict[tuple[str, str], list[dict]] = defaultdict(list)
     scored: dict[tuple[str, str, str, str], dict] = {}
     estimators: dict[str, set[str]] = defaultdict(set)
     for row in rows:
-        key = (row["item"], row["detector"])
-        detection_rows[key].append(row)
-        if fraction.get(key) is None:
-            fraction[key] = row.get("fraction_seen")
         if row["estimator"] and row["subset"] in ("all", "visible"):
-            scored[(*key, row["estimator"], row["subset"])] = row
+            scored[(row["item"], row["detector"], row["estimator"], row["subset"])] = row
             estimators[row["detector"]].add(row["estimator"])
-    members: dict[tuple[str, str, int], list[dict]] = defaultdict(list)
-    seen: dict[tuple[str, str, int], list[float]] = defaultdict(list)
+    everyone = set().union(*estimators.values())
+    members: dict[tuple[str, str, int, int], list[tuple[dict, _Detection]]] = defaultdict(list)
     unbinned = not_run = 0
-    for (item, detector), seen_fraction in sorted(fraction.items()):
-        if seen_fraction is None:
+    for (item, detector), detection in sorted(_detections(rows).items()):
+        binned = detection.binned_by()
+        if binned is None:
             unbinned += 1
             continue
-        subset = "all" if seen_fraction >= 1.0 else "visible"
-        estimated = any((item, detector, e, subset) in scored for e in estimators[detector])
-        b = _bin_of(seen_fraction)
-        for estimator in sorted(estimators[detector]):
+        basis, fraction = binned
+        subset = "all" if detection.seen is not None and detection.seen >= 1.0 else "visible"
+        mine = estimators[detector] or everyone  # a detector that never gave corners fails for every estimator
+        estimated = any((item, detector, e, subset) in scored for e in mine)
+        for estimator in sorted(mine):
             row = scored.get((item, detector, estimator, subset))
             if row is None and estimated:
                 not_run += 1
                 continue
             if row is None:  # nothing to estimate from: the detection's own failed row
-                failed = next((r for r in detection_rows[(item, detector)] if not r["ok"]), None)
+                failed = next((r for r in detection.rows if not r["ok"]), None)
                 row = {"item": item, "ok": False, "reason": failed["reason"] if failed else ""}
-            members[(detector, estimator, b)].append(row)
-            seen[(detector, estimator, b)].append(seen_fraction)
+            members[(detector, estimator, (IN_VIEW, FOUND).index(basis), _bin_of(fraction))].append((row, detection))
     labels = _bin_labels()
     bins = []
-    for (detector, estimator, b), group in sorted(members.items()):
-        summary = summarise_group(detector, estimator, "", group)
+    for (detector, estimator, basis, b), group in sorted(members.items()):
+        summary = summarise_group(detector, estimator, "", [row for row, _ in group])
         bins.append(
             VisibilityBin(
                 detector=detector,
                 estimator=estimator,
+                basis=(IN_VIEW, FOUND)[basis],
                 label=labels[b],
                 index=b,
                 n=summary.n,
                 failures=summary.failures,
-                mean_fraction_seen=float(np.mean(seen[(detector, estimator, b)])),
+                mean_fraction_visible=_mean_of(d.visible for _, d in group),
+                mean_fraction_seen=_mean_of(d.seen for _, d in group),
+                mean_found_of_visible=_mean_of(d.found_of_visible() for _, d in group),
                 mean_rot_err_deg=summary.mean_rot_err_deg,
                 mean_crlb_rot_deg=summary.mean_crlb_rot_deg,
                 efficiency=summary.efficiency,
-                worst=worst_of(group),
+                worst=worst_of([row for row, _ in group]),
             )
         )
     return Visibility(bins, unbinned, not_run)
 
 
-def _pairs(bins: list[VisibilityBin]) -> dict[tuple[str, str], list[VisibilityBin]]:
-    pairs: dict[tuple[str, str], list[VisibilityBin]] = defaultdict(list)
+def _pairs(bins: list[VisibilityBin]) -> dict[tuple[str, str, str], list[VisibilityBin]]:
+    """The bins of each detector × estimator × basis, fewest corners first."""
+    pairs: dict[tuple[str, str, str], list[VisibilityBin]] = defaultdict(list)
     for b in bins:
-        pairs[(b.detector, b.estimator)].append(b)
-    return dict(sorted(pairs.items()))
+        pairs[(b.detector, b.estimator, b.basis)].append(b)
+    return dict(sorted(pairs.items(), key=lambda kv: (kv[0][0], kv[0][1], (IN_VIEW, FOUND).index(kv[0][2]))))
 
 
 def visibility_finding(bins: list[VisibilityBin]) -> str:
-    """One sentence: the pair whose efficiency grows most from the most to the fewest corners seen (among
+    """One sentence: the pair whose efficiency grows most from the most to the fewest corners in view (among
     bins with one), and the highest failure rate of a bin."""
     text = "; ".join(_visibility_parts(bins))
     return text[0].upper() + text[1:] + "."
@@ -609,16 +745,16 @@ def _visibility_parts(bins: list[VisibilityBin]) -> list[str]:
     """The parts of :func:`visibility_finding`: the efficiency's drift, then the failures."""
     parts = []
     drifts = []
-    for (detector, estimator), mine in _pairs(bins).items():
+    for (detector, estimator, basis), mine in _pairs(bins).items():
         rated = [b for b in mine if b.efficiency is not None]
         if len(rated) >= 2:
             most, fewest = rated[-1], rated[0]
-            drifts.append((fewest.efficiency / most.efficiency, f"{estimator} with {detector}", most, fewest))
+            drifts.append((fewest.efficiency / most.efficiency, f"{estimator} with {detector}", basis, most, fewest))
     if drifts:
-        _, name, most, fewest = max(drifts, key=lambda d: (d[0], d[1]))
+        _, name, basis, most, fewest = max(drifts, key=lambda d: (d[0], d[1], d[2]))
         parts.append(
-            f"from {most.label} to {fewest.label} of the corners seen, {name} goes from {most.efficiency:.3g}× to "
-            f"{fewest.efficiency:.3g}× the CRLB"
+            f"from {most.label} to {fewest.label} of the corners {basis}, {name} goes from {most.efficiency:.3g}× "
+            f"to {fewest.efficiency:.3g}× the CRLB"
         )
     else:
         rated = [b for b in bins if b.efficiency is not None]
@@ -626,43 +762,56 @@ def _visibility_parts(bins: list[VisibilityBin]) -> list[str]:
             worst = max(rated, key=lambda b: (b.efficiency, b.detector, b.estimator))
             parts.append(
                 f"the largest δθ / CRLB is {worst.efficiency:.3g}× ({worst.estimator} with {worst.detector}, "
-                f"{worst.label} seen)"
+                f"{worst.label} {worst.basis})"
             )
         else:
             parts.append("no bin has a δθ with a bound")
     failing = max(bins, key=lambda b: (b.failure_rate, -b.index)) if bins else None
     if failing is not None and failing.failures:
         parts.append(
-            f"the most failures: {failing.failures} of {failing.n} at {failing.label} seen ({failing.estimator} "
-            f"with {failing.detector})"
+            f"the most failures: {failing.failures} of {failing.n} at {failing.label} {failing.basis} "
+            f"({failing.estimator} with {failing.detector})"
         )
     elif bins:
         parts.append("no estimate failed")
     return parts
 
 
+def _fraction_axis_label(bins: list[VisibilityBin]) -> str:
+    bases = {b.basis for b in bins}
+    if bases == {IN_VIEW}:
+        return "corners in view (%, the bin's mean)"
+    if bases == {FOUND}:
+        return "corners found, no truth (%, the bin's mean)"
+    return "corners in view, or found where no truth (%, the bin's mean)"
+
+
 def visibility_figure(bins: list[VisibilityBin]) -> tuple[str, str]:
     """The visibility figure (inline SVG) and its caption's sentence: per detector × estimator (at most
-    :data:`MAX_DRAWN`: those with the largest efficiency in any bin), mean δθ (log), δθ / CRLB (log) and the
-    failure rate against the mean fraction of corners seen in each bin; ("", "") without bins."""
+    :data:`MAX_DRAWN`: those with the largest efficiency in any bin), mean δθ (log), δθ / CRLB (log), the
+    failure rate and, with truth, the share of the corners in view that the detector found, against each
+    bin's mean fraction of corners in view (found, without truth); ("", "") without bins."""
     if not bins:
         return "", ""
     pairs = _pairs(bins)
+    mixed = len({b.basis for b in bins}) > 1
 
     def score(key):
         rated = [b.efficiency for b in pairs[key] if b.efficiency is not None]
         return -(max(rated) if rated else math.inf)
 
-    chosen = sorted(sorted(pairs), key=score)[:MAX_DRAWN]
-    figure = _new_figure(figsize=(15, 3.8))
-    error_ax, ratio_ax, failure_ax = figure.subplots(1, 3)
+    chosen = sorted(pairs, key=score)[:MAX_DRAWN]
+    found_panel = any(b.mean_found_of_visible is not None for b in bins)
+    figure = _new_figure(figsize=(19 if found_panel else 15, 3.8))
+    axes = figure.subplots(1, 4 if found_panel else 3)
+    error_ax, ratio_ax, failure_ax = axes[:3]
     drew_error = drew_ratio = False
     for colour, key in zip(itertools.cycle(_LINES), sorted(chosen)):
         mine = pairs[key]
-        label = _literal(f"{key[1]} ({key[0]})")
-        x = [100 * b.mean_fraction_seen for b in mine]
-        errors = [(100 * b.mean_fraction_seen, b.mean_rot_err_deg) for b in mine if b.mean_rot_err_deg]
-        ratios = [(100 * b.mean_fraction_seen, b.efficiency) for b in mine if b.efficiency]
+        label = _literal(f"{key[1]} ({key[0]}{', ' + key[2] if mixed else ''})")
+        x = [100 * b.mean_fraction for b in mine]
+        errors = [(100 * b.mean_fraction, b.mean_rot_err_deg) for b in mine if b.mean_rot_err_deg]
+        ratios = [(100 * b.mean_fraction, b.efficiency) for b in mine if b.efficiency]
         if errors:
             error_ax.plot(*zip(*errors), "o-", color=colour, label=label)
             drew_error = True
@@ -670,6 +819,11 @@ def visibility_figure(bins: list[VisibilityBin]) -> tuple[str, str]:
             ratio_ax.plot(*zip(*ratios), "o-", color=colour, label=label)
             drew_ratio = True
         failure_ax.plot(x, [100 * b.failure_rate for b in mine], "o-", color=colour, label=label)
+        shares = [
+            (100 * b.mean_fraction, 100 * b.mean_found_of_visible) for b in mine if b.mean_found_of_visible is not None
+        ]
+        if found_panel and shares:
+            axes[3].plot(*zip(*shares), "o-", color=colour, label=label)
     for ax, drew in ((error_ax, drew_error), (ratio_ax, drew_ratio)):
         if drew:
             _log_scale(ax, "y")
@@ -678,16 +832,24 @@ def visibility_figure(bins: list[VisibilityBin]) -> tuple[str, str]:
     ratio_ax.set_ylabel("mean δθ / mean CRLB")
     failure_ax.set_ylabel("failed (%)")
     failure_ax.set_ylim(-3, 103)
-    for ax in (error_ax, ratio_ax, failure_ax):
-        ax.set_xlabel("corners seen (%, the bin's mean)")
+    if found_panel:
+        axes[3].set_ylabel("found of the corners in view (%)")
+        axes[3].set_ylim(-3, 103)
+        axes[3].set_title("corners the detector found, of those in view", fontsize=9)
+    for ax in axes:
+        ax.set_xlabel(_fraction_axis_label(bins))
         ax.set_xlim(-3, 103)
     failure_ax.legend(fontsize=7)
     worst = max(bins, key=lambda b: (b.failure_rate, -b.index))
-    error_ax.set_title("δθ against the fraction of corners seen", fontsize=9)
-    ratio_ax.set_title(_literal(_visibility_parts(bins)[0].replace(" seen, ", " seen,\n", 1)), fontsize=9)
+    error_ax.set_title(
+        f"δθ against the fraction of corners {'in view' if worst.basis == IN_VIEW else 'found'}", fontsize=9
+    )
+    ratio_ax.set_title(
+        _literal(re.sub(r" (in view|found), ", r" \1,\n", _visibility_parts(bins)[0], count=1)), fontsize=9
+    )
     failure_ax.set_title(
         _literal(
-            f"most failures: {100 * worst.failure_rate:.0f} % at {worst.label} seen\n({worst.estimator}, "
+            f"most failures: {100 * worst.failure_rate:.0f} % at {worst.label} {worst.basis}\n({worst.estimator}, "
             f"{worst.detector})"
         )
         if worst.failures
@@ -708,12 +870,14 @@ def visibility_figure(bins: list[VisibilityBin]) -> tuple[str, str]:
 
 
 def symmetric_sentence(rows: list[dict]) -> str:
-    """One sentence counting the rows scored up to the board's symmetry (``symmetric`` true); "" for none."""
-    marked = [row for row in rows if row.get("symmetric")]
+    """One sentence counting the rows scored up to the board's symmetry (``symmetric`` true and scored ok:
+    a failed row scored nothing, up to symmetry or otherwise), of all rows scored ok; "" for none."""
+    scored = [row for row in rows if row.get("ok")]
+    marked = [row for row in scored if row.get("symmetric")]
     if not marked:
         return ""
     items = len({row["item"] for row in marked})
     return (
-        f"{len(marked):,} of {len(rows):,} result rows ({items:,} item{'s' if items != 1 else ''}) are of a "
-        f"symmetric board and scored up to the board's symmetry."
+        f"{len(marked):,} of {len(scored):,} scored result rows ({items:,} item{'s' if items != 1 else ''}) are of "
+        f"a symmetric board and scored up to the board's symmetry."
     )

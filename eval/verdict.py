@@ -14,8 +14,9 @@ and, optionally, the per-corner residuals (:func:`checkerpose.eval.results.read_
 * **anything abnormal**: an estimator above :data:`EFFICIENCY_LIMIT` × the CRLB (the projective methods
   are expected there, and said so), a detector whose mean corner residual is above :data:`BIAS_LIMIT_PX`,
   failed items, scored rows without ground truth or without a CRLB, and — with injected outliers — a robust
-  estimator that kept fewer than :data:`~checkerpose.eval.report_views.RECALL_LIMIT` of the true inliers or
-  any outlier (:func:`checkerpose.eval.report_views.short_of_perfect`).
+  estimator (decided per estimator across the run, :func:`checkerpose.eval.report_views.robust_estimators`)
+  that failed a row, kept fewer than :data:`~checkerpose.eval.report_views.RECALL_LIMIT` of the true inliers
+  or kept any outlier (:func:`checkerpose.eval.report_views.short_of_perfect`).
 
 The paragraph (:attr:`Verdict.sentences`) is short: one sentence for the claim of every detector that agrees
 (the detectors are named apart only where their verdicts differ), one for the best and worst, one for the
@@ -188,7 +189,7 @@ class Finding:
         ``above_bound`` (an estimator above :data:`EFFICIENCY_LIMIT` × the CRLB), ``bias`` (a detector above
         :data:`BIAS_LIMIT_PX`), ``failed`` (results that failed), ``no_truth`` (successful rows without an
         error against the truth), ``no_crlb`` (scored rows without a CRLB), ``inliers`` (a robust estimator
-        short of recall 0.999 or precision 1 on injected outliers).
+        that failed a row, or fell short of recall 0.999 or precision 1, on injected outliers).
     text : str
         One plain sentence.
     expected : bool
@@ -226,8 +227,8 @@ class Verdict:
     abnormal : tuple of Finding
     sentences : tuple of str
         The short paragraph, plain text: the claim, the best and worst, the failures, what is above the bound
-        (counted, the worst few named), the bias, the robust estimators short of recall or precision on
-        injected outliers (counted, the lowest named), then every :attr:`missing` sentence.
+        (counted, the worst few named), the bias, the robust estimators that failed rows or fell short of
+        recall or precision on injected outliers (counted, the lowest named), then every :attr:`missing` sentence.
     missing : tuple of str
         Why a part could not be said.
     details : tuple of str
@@ -1079,14 +1080,15 @@ def _failures(table: _Table) -> tuple[int, tuple[tuple[str, str], ...], int, lis
 
 def _inliers(rows: Sequence[dict]) -> tuple[list[Finding], list[str], str]:
     """With injected outliers, the robust estimators' classification: findings, the details' one sentence,
-    and the paragraph's ("" when every robust group kept ≥ 99.9 % of its true inliers and no outlier, or
-    without outlier injection)."""
+    and the paragraph's ("" when every robust group scored every row, kept ≥ 99.9 % of its true inliers and
+    no outlier, or without outlier injection). A robust estimator's failed row is a shortfall too: it kept
+    nothing (:func:`~checkerpose.eval.report_views.short_of_perfect`)."""
     from checkerpose.eval.report_views import (
         PRECISION_LIMIT,
         RECALL_LIMIT,
-        fraction_text,
         inlier_groups,
         short_of_perfect,
+        shortfall,
     )
 
     groups = [g for g in inlier_groups(rows) if g.robust]
@@ -1095,32 +1097,27 @@ def _inliers(rows: Sequence[dict]) -> tuple[list[Finding], list[str], str]:
     short = short_of_perfect(groups)
     if not short:
         text = (
-            f"On the injected outliers every robust estimator kept at least {percent(RECALL_LIMIT)} of the true "
-            f"inliers and no outlier ({_plural(len(groups), 'detector × estimator × subset group')})."
+            f"On the injected outliers every robust estimator scored every row and kept at least "
+            f"{percent(RECALL_LIMIT)} of the true inliers and no outlier "
+            f"({_plural(len(groups), 'detector × estimator × subset group')})."
         )
         return [], [text], ""
 
-    def counted(g) -> str:
-        precision = "none kept" if g.precision is None else f"precision {fraction_text(g.precision, PRECISION_LIMIT)}"
-        recall = "no true inlier" if g.recall is None else f"recall {fraction_text(g.recall, RECALL_LIMIT)}"
-        return (
-            f"{isolate(g.estimator)} with {isolate(g.detector)} on {isolate(g.subset)} kept "
-            f"{g.true_inliers_kept:,} of {g.true_inliers:,} true inliers ({recall}) and rejected "
-            f"{g.outliers_rejected:,} of {g.outliers:,} outliers ({precision})"
-        )
+    def named(g) -> str:
+        return shortfall(g, f"{isolate(g.estimator)} with {isolate(g.detector)} on {isolate(g.subset)}")
 
     more = f"{len(short) - FAILED_SHOWN:,} more" if len(short) > FAILED_SHOWN else ""
+    listed = _names([named(g) for g in short[:FAILED_SHOWN]], more)
     text = (
         f"On the injected outliers {_plural(len(short), 'robust detector × estimator × subset group')} of "
-        f"{len(groups):,} {'falls' if len(short) == 1 else 'fall'} short of recall {RECALL_LIMIT:g} or precision "
-        f"{PRECISION_LIMIT:g}: "
-        f"{_names([counted(g) for g in short[:FAILED_SHOWN]], more)}."
+        f"{len(groups):,} {'falls' if len(short) == 1 else 'fall'} short (a failed row, recall below "
+        f"{RECALL_LIMIT:g} or precision below {PRECISION_LIMIT:g}): {listed}."
     )
     worst = short[0]
     brief = (
-        f"Short of recall {RECALL_LIMIT:g} or precision {PRECISION_LIMIT:g} on the injected outliers: "
-        f"{len(short):,} of {len(groups):,} robust groups (lowest {isolate(worst.estimator)} with "
-        f"{isolate(worst.detector)} on {isolate(worst.subset)})."
+        f"Short on the injected outliers (a failed row, recall below {RECALL_LIMIT:g} or precision below "
+        f"{PRECISION_LIMIT:g}): {len(short):,} of {len(groups):,} robust groups (lowest {isolate(worst.estimator)} "
+        f"with {isolate(worst.detector)} on {isolate(worst.subset)})."
     )
     return [Finding("inliers", text)], [text], brief
 

@@ -26,7 +26,15 @@ from checkerpose.eval.results import read_results, write_results
 from checkerpose.eval.verdict import find_verdict
 
 #: The columns issue 13 added; a results file written before them lacks them all.
-NEW_COLUMNS = ("n_outliers", "n_inliers", "inlier_precision", "inlier_recall", "fraction_seen", "symmetric")
+NEW_COLUMNS = (
+    "n_outliers",
+    "n_inliers",
+    "inlier_precision",
+    "inlier_recall",
+    "fraction_seen",
+    "fraction_visible",
+    "symmetric",
+)
 
 
 def row(item, estimator, subset="all", detector="sb", ok=True, rot=0.07, crlb=0.065, n_points=48, **columns):
@@ -132,66 +140,166 @@ def test_the_worst_robust_item_is_the_one_with_most_points_misclassified_when_no
 
 
 def fraction_rows():
-    """Detections as `run` scores them (perspective and ransac; church only on three points):
+    """Detections as `run` scores them (perspective and ransac; church only on three points). With truth
+    (``fraction_visible``: share of the corners in view) — a partial view gives only ``visible`` rows, a
+    detection failure one row without estimator or subset and ``fraction_seen`` 0.0:
 
-    - 000 whole board (1.0): both estimators on all, church on three;
-    - 001 saw 0.8: a failed ``all`` row (estimator empty) and both on visible, ransac failed;
-    - 002 saw 0.6, 003 saw 0.55: both on visible;
-    - 004 saw 0.1: too few corners, one failed visible row without an estimator;
-    - 005 detection failed, no fraction seen;
-    - 006 saw 0.3: only perspective scored it (ransac takes no so few points).
+    - 000 whole board in view and found (1.0, 1.0): both estimators on all, church on three;
+    - 001 0.85 in view, 0.8 found: both on visible, ransac failed;
+    - 002 0.625 in view, 0.6 found; 003 0.55 in view and found: both on visible;
+    - 004 0.2 in view, 0.1 found: too few corners for any estimator, only a failed outer4 row;
+    - 005 0.9 in view, board not found (0.0 found);
+    - 006 0.3 in view and found: only perspective scored it (ransac takes not so few points).
+
+    Without truth (photographs, ``fraction_visible`` empty): p00 whole board found, p01 0.7 found (both
+    estimators), p02 board not found (0.0: unbinned, never "0 % seen").
     """
-    incomplete = "subset all incomplete: corners not found"
+    outer4 = "subset outer4 incomplete: corners not found"
+    not_found = "cv2.findChessboardCorners found no complete board"
     return [
-        row("000", "perspective", rot=0.10, crlb=0.05, fraction_seen=1.0),
-        row("000", "ransac", rot=0.20, crlb=0.05, fraction_seen=1.0),
-        row("000", "church", "three", rot=0.9, crlb=0.3, n_points=3, fraction_seen=1.0),
-        {**row("001", "", ok=False, n_points=38, fraction_seen=0.8), "reason": incomplete},
-        row("001", "perspective", "visible", rot=0.3, crlb=0.1, n_points=38, fraction_seen=0.8),
-        row("001", "ransac", "visible", ok=False, n_points=38, fraction_seen=0.8),
-        {**row("002", "", ok=False, n_points=29, fraction_seen=0.6), "reason": incomplete},
-        row("002", "perspective", "visible", rot=0.4, crlb=0.2, n_points=29, fraction_seen=0.6),
-        row("002", "ransac", "visible", rot=0.5, crlb=0.2, n_points=29, fraction_seen=0.6),
-        {**row("003", "", ok=False, n_points=26, fraction_seen=0.55), "reason": incomplete},
-        row("003", "perspective", "visible", rot=0.6, crlb=0.2, n_points=26, fraction_seen=0.55),
-        row("003", "ransac", "visible", rot=0.7, crlb=0.3, n_points=26, fraction_seen=0.55),
-        {**row("004", "", ok=False, n_points=5, fraction_seen=0.1), "reason": incomplete},
-        {**row("004", "", "visible", ok=False, n_points=5, fraction_seen=0.1), "reason": "too few corners"},
-        {**row("005", "", "", ok=False, n_points=0), "reason": "no board found"},
-        {**row("006", "", ok=False, n_points=14, fraction_seen=0.3), "reason": incomplete},
-        row("006", "perspective", "visible", rot=1.0, crlb=0.4, n_points=14, fraction_seen=0.3),
+        row("000", "perspective", rot=0.10, crlb=0.05, fraction_seen=1.0, fraction_visible=1.0),
+        row("000", "ransac", rot=0.20, crlb=0.05, fraction_seen=1.0, fraction_visible=1.0),
+        row("000", "church", "three", rot=0.9, crlb=0.3, n_points=3, fraction_seen=1.0, fraction_visible=1.0),
+        row("001", "perspective", "visible", rot=0.3, crlb=0.1, n_points=38, fraction_seen=0.8, fraction_visible=0.85),
+        row("001", "ransac", "visible", ok=False, n_points=38, fraction_seen=0.8, fraction_visible=0.85),
+        row("002", "perspective", "visible", rot=0.4, crlb=0.2, n_points=29, fraction_seen=0.6, fraction_visible=0.625),
+        row("002", "ransac", "visible", rot=0.5, crlb=0.2, n_points=29, fraction_seen=0.6, fraction_visible=0.625),
+        row("003", "perspective", "visible", rot=0.6, crlb=0.2, n_points=26, fraction_seen=0.55, fraction_visible=0.55),
+        row("003", "ransac", "visible", rot=0.7, crlb=0.3, n_points=26, fraction_seen=0.55, fraction_visible=0.55),
+        {**row("004", "", "outer4", ok=False, n_points=3, fraction_seen=0.1, fraction_visible=0.2), "reason": outer4},
+        {
+            **row("005", "", "", ok=False, n_points=0, fraction_seen=0.0, fraction_visible=0.9),
+            "reason": not_found,
+            "detect_status": "not_found",
+        },
+        row("006", "perspective", "visible", rot=1.0, crlb=0.4, n_points=14, fraction_seen=0.3, fraction_visible=0.3),
+        row("p00", "perspective", rot=0.1, crlb=0.05, fraction_seen=1.0),
+        row("p00", "ransac", rot=0.1, crlb=0.05, fraction_seen=1.0),
+        row("p01", "perspective", "visible", rot=0.2, crlb=0.1, n_points=34, fraction_seen=0.7),
+        row("p01", "ransac", "visible", rot=0.3, crlb=0.1, n_points=34, fraction_seen=0.7),
+        {
+            **row("p02", "", "", ok=False, n_points=0, fraction_seen=0.0),
+            "reason": not_found,
+            "detect_status": "not_found",
+        },
     ]
 
 
-def test_visibility_bins_count_each_detection_once_per_estimator_with_too_few_corners_a_failure():
+def test_visibility_bins_count_each_detection_once_per_estimator_in_the_bin_of_what_is_in_view():
     found = visibility_bins(fraction_rows())
-    bins = {(b.estimator, b.label): b for b in found.bins}
-    assert sorted(bins) == [
-        ("perspective", "0–25 %"),
-        ("perspective", "100 %"),
-        ("perspective", "25–50 %"),
-        ("perspective", "50–75 %"),
-        ("perspective", "75–<100 %"),
-        ("ransac", "0–25 %"),
-        ("ransac", "100 %"),
-        ("ransac", "50–75 %"),
-        ("ransac", "75–<100 %"),
-    ]  # church (three points only) is not in the view; ransac did not run on 006's 14 corners
-    assert (found.unbinned, found.not_run) == (1, 1)
-    half = bins[("perspective", "50–75 %")]
+    bins = {(b.estimator, b.basis, b.label): b for b in found.bins}
+    every = {"0–25 %", "25–50 %", "50–75 %", "75–<100 %", "100 %"}
+    # church (three points only) is not in the view; ransac did not run on 006's 14 corners (25–50 %)
+    assert set(bins) == (
+        {("perspective", "in view", label) for label in every}
+        | {("ransac", "in view", label) for label in every - {"25–50 %"}}
+        | {(estimator, "found", label) for estimator in ("perspective", "ransac") for label in ("50–75 %", "100 %")}
+    )
+    assert (found.unbinned, found.not_run) == (1, 1)  # p02: no truth and no corner found; ransac on 006
+    half = bins[("perspective", "in view", "50–75 %")]
     assert (half.n, half.failures) == (2, 0)
+    assert half.mean_fraction_visible == pytest.approx((0.625 + 0.55) / 2)
     assert half.mean_fraction_seen == pytest.approx((0.6 + 0.55) / 2)
+    assert half.mean_found_of_visible == pytest.approx((0.6 / 0.625 + 1.0) / 2)  # 0.98
     assert half.mean_rot_err_deg == pytest.approx(0.5) and half.efficiency == pytest.approx(0.5 / 0.2)
-    ransac_half = bins[("ransac", "50–75 %")]
+    ransac_half = bins[("ransac", "in view", "50–75 %")]
     assert ransac_half.efficiency == pytest.approx((0.5 + 0.7) / 2 / ((0.2 + 0.3) / 2))
     assert ransac_half.worst == "002"  # δθ / CRLB 0.5 / 0.2 = 2.5 above 003's 0.7 / 0.3
-    few = bins[("perspective", "0–25 %")]
-    assert (few.n, few.failures, few.failure_rate, few.mean_rot_err_deg) == (1, 1, 1.0, None)
-    assert few.worst == "004"
-    ransac_high = bins[("ransac", "75–<100 %")]
-    assert (ransac_high.n, ransac_high.failures, ransac_high.worst) == (1, 1, "001")
-    whole = bins[("perspective", "100 %")]
-    assert (whole.n, whole.failures, whole.mean_rot_err_deg, whole.mean_fraction_seen) == (1, 0, 0.10, 1.0)
+    # the board 90 % in view that the detector did not find: a failure at 75–<100 %, not in "0–25 %"
+    high = bins[("perspective", "in view", "75–<100 %")]
+    assert (high.n, high.failures, high.worst) == (2, 1, "005")
+    assert high.mean_fraction_visible == pytest.approx((0.85 + 0.9) / 2)
+    assert high.mean_fraction_seen == pytest.approx((0.8 + 0.0) / 2)
+    assert high.mean_found_of_visible == pytest.approx((0.8 / 0.85 + 0.0) / 2)
+    assert high.mean_rot_err_deg == pytest.approx(0.3)
+    ransac_high = bins[("ransac", "in view", "75–<100 %")]
+    assert (ransac_high.n, ransac_high.failures, ransac_high.worst) == (2, 2, "005")
+    few = bins[("perspective", "in view", "0–25 %")]
+    assert (few.n, few.failures, few.failure_rate, few.mean_rot_err_deg, few.worst) == (1, 1, 1.0, None, "004")
+    assert few.mean_fraction_visible == pytest.approx(0.2) and few.mean_found_of_visible == pytest.approx(0.5)
+    whole = bins[("perspective", "in view", "100 %")]
+    assert (whole.n, whole.failures, whole.mean_rot_err_deg, whole.mean_fraction_visible) == (1, 0, 0.10, 1.0)
+    photo = bins[("perspective", "found", "50–75 %")]
+    assert (photo.n, photo.mean_fraction_seen, photo.mean_fraction_visible, photo.mean_found_of_visible) == (
+        1,
+        0.7,
+        None,
+        None,
+    )
+    assert photo.mean_fraction == 0.7 and high.mean_fraction == pytest.approx(0.875)
+
+
+def test_a_board_not_found_is_never_binned_as_zero_percent_seen():
+    """Review B: a not_found detection (fraction_seen 0.0) lands in the bin of what the truth shows, or,
+    without truth, in no bin."""
+    not_found = {"reason": "not found", "detect_status": "not_found"}
+    board = row("b", "perspective", detector="classic", fraction_seen=1.0)
+    missed = {**row("a", "", "", detector="classic", ok=False, n_points=0, fraction_seen=0.0), **not_found}
+    found = visibility_bins([missed, board])  # no truth: unbinned
+    assert found.unbinned == 1 and [(b.label, b.n, b.failures) for b in found.bins] == [("100 %", 1, 0)]
+    truth = [{**missed, "fraction_visible": 1.0}, {**board, "fraction_visible": 1.0}]
+    (whole,) = visibility_bins(truth).bins  # the truth says the board was in view: a failure there
+    assert (whole.label, whole.basis, whole.n, whole.failures, whole.mean_fraction_seen) == (
+        "100 %",
+        "in view",
+        2,
+        1,
+        0.5,
+    )
+    assert visibility_bins(truth).unbinned == 0
+    # a detector that found no board on any item fails, in the bin of what was in view, for the run's estimators
+    partial = [
+        {**missed, "fraction_visible": 0.6},
+        row("a", "perspective", "visible", detector="charuco", fraction_seen=0.5, fraction_visible=0.6),
+    ]
+    bins = {(b.detector, b.estimator, b.label): (b.n, b.failures) for b in visibility_bins(partial).bins}
+    assert bins == {("classic", "perspective", "50–75 %"): (1, 1), ("charuco", "perspective", "50–75 %"): (1, 0)}
+
+
+def test_the_visibility_view_appears_only_for_a_board_partly_out_of_view():
+    from checkerpose.eval.report_views import has_visibility_view
+
+    missed = {**row("a", "", "", ok=False, n_points=0, fraction_seen=0.0), "detect_status": "not_found"}
+    whole = row("b", "perspective", fraction_seen=1.0)
+    assert not has_visibility_view([missed, whole])  # a checker run with a blank image: no partial view
+    assert not has_visibility_view([{**r, "fraction_visible": 1.0} for r in (missed, whole)])
+    # the detector found only some corners of a board wholly in view: no partial view either
+    assert not has_visibility_view([row("c", "perspective", "visible", fraction_seen=0.9, fraction_visible=1.0)])
+    assert has_visibility_view([{**missed, "fraction_visible": 0.95}])  # the truth: part of it out of view
+    assert has_visibility_view([row("c", "perspective", "visible", fraction_seen=0.9)])  # no truth: found some
+
+
+def test_an_ordinary_checker_run_with_a_blank_image_gives_no_visibility_section(tmp_path):
+    """Review B, end to end through scoring: the rows `run` writes for a blank image (board not found) and a
+    board found whole, with truth (all in view) and without (a photograph)."""
+    import functools
+
+    import cv2
+    import numpy as np
+
+    from checkerpose import Camera, Pose, Target
+    from checkerpose.eval.items import Item
+    from checkerpose.eval.run import call_plugin
+    from checkerpose.eval.scoring import score_item
+    from checkerpose.projection import project
+
+    camera, target = Camera(400.0, 400.0, 159.5, 119.5, 320, 240), Target(7, 6, 30.0)
+    pose = Pose.from_rvec([0.1, 0.1, 0.0], [0.0, 0.0, 450.0])
+    cv2.imwrite(str(tmp_path / "blank.png"), np.full((240, 320), 128, np.uint8))
+    corners = project(target.corners(), pose, camera)
+    call = functools.partial(call_plugin, timeout_s=60.0)
+    for visible, fraction_visible in ((None, None), (np.ones(len(corners), bool), 1.0)):
+        item = Item(
+            "000000", str(tmp_path / "blank.png"), camera, target, pose, corners, source="x.json", visible=visible
+        )
+        (blank,) = score_item(item, ["classic"], ["perspective"], call).rows
+        assert (blank["ok"], blank["estimator"], blank["subset"]) == (False, "", "")
+        assert (blank["fraction_seen"], blank["fraction_visible"]) == (0.0, fraction_visible)  # what scoring writes
+        whole = row("000001", "perspective", detector="classic", fraction_seen=1.0, fraction_visible=fraction_visible)
+        path = tmp_path / f"RESULTS_{fraction_visible}.csv"
+        write_results([blank, whole], path)
+        html = build_report(path)
+        assert 'id="visibility"' not in html and "corners in view" not in html
 
 
 # ----------------------------------------------------------------------------------------------- the verdict
@@ -200,10 +308,14 @@ def test_visibility_bins_count_each_detection_once_per_estimator_with_too_few_co
 def test_the_verdict_names_a_robust_estimator_short_of_recall_or_precision():
     verdict = find_verdict(outlier_rows())
     (finding,) = [f for f in verdict.abnormal if f.kind == "inliers"]
-    assert "ransac with sb on all kept 75 of 76 true inliers (recall 0.9868)" in finding.text
-    assert "rejected 19 of 20 outliers (precision 0.9868)" in finding.text
+    assert (
+        "ransac with sb on all failed 1 of 3 rows and on the 2 it scored kept 75 of 76 true inliers (recall 0.9868) "
+        "and rejected 19 of 20 outliers (precision 0.9868)" in finding.text
+    )
     assert finding.text in verdict.details
-    assert any(s.startswith("Short of recall 0.999 or precision 1") for s in verdict.sentences)
+    assert any(
+        s.startswith("Short on the injected outliers (a failed row, recall below 0.999") for s in verdict.sentences
+    )
 
 
 @pytest.mark.parametrize(
@@ -215,7 +327,7 @@ def test_the_verdicts_limits_are_recall_0_999_and_precision_1(kept_true, kept_ou
     verdict = find_verdict(rows)
     assert any(f.kind == "inliers" for f in verdict.abnormal) == flagged
     if not flagged:
-        assert "every robust estimator kept at least 99.9 % of the true inliers and no outlier" in " ".join(
+        assert "every robust estimator scored every row and kept at least 99.9 % of the true inliers" in " ".join(
             verdict.details
         )
         assert not any("recall" in s for s in verdict.sentences)
@@ -226,6 +338,91 @@ def test_a_run_without_injection_says_nothing_of_inliers():
     verdict = find_verdict(rows)
     assert not any(f.kind == "inliers" for f in verdict.abnormal)
     assert not any("inlier" in s for s in (*verdict.details, *verdict.sentences))
+
+
+def four_rows(ransac_ok):
+    """Four items × (ransac, perspective) on 48 corners with 10 moved; ransac kept every true inlier and no
+    outlier on the items where ``ransac_ok`` says so and failed (no inliers reported) on the others."""
+    rows = []
+    for k, ok in enumerate(ransac_ok):
+        item = f"{k:03d}"
+        rows.append(robust(item, 38, 0) if ok else row(item, "ransac", ok=False, n_outliers=10))
+        rows.append(row(item, "perspective", rot=1.7, n_outliers=10))
+    return rows
+
+
+def test_a_robust_estimator_failing_every_row_is_still_robust_and_short():
+    """Review B: ransac fails all 4 rows (it reports no inliers on any): robust by its name, no inlier figures,
+    4 failures, named short of perfect; the method using every point is not."""
+    from checkerpose.eval.report import _inlier_view
+
+    rows = four_rows([False] * 4)
+    groups = {g.estimator: g for g in inlier_groups(rows)}
+    ransac = groups["ransac"]
+    assert (ransac.robust, ransac.n, ransac.failures, ransac.rated) == (True, 4, 4, 0)
+    assert (ransac.recall, ransac.precision, ransac.true_inliers) == (None, None, 0)
+    assert not groups["perspective"].robust
+    assert short_of_perfect(groups.values()) == [ransac]
+    (finding,) = [f for f in find_verdict(rows).abnormal if f.kind == "inliers"]
+    assert "ransac with sb on all failed 4 of 4 rows." in finding.text
+    table = {r["estimator"]: [c["text"] for c in r["cells"]] for r in _inlier_view(rows)["table"]}
+    assert table["ransac"][:6] == ["4", "100.0%", "no row scored", "–", "–", "–"]
+    assert table["perspective"][2] == "uses every point"
+
+
+def test_a_robust_estimator_failing_half_its_rows_and_perfect_on_the_rest_is_short():
+    """Review B: ransac fails 2 of 4 rows, keeps 38 of 38 true inliers and rejects 10 of 10 outliers on each
+    of the other 2: recall 76 / 76 = 1 and precision 1, yet short of perfect by its failures."""
+    rows = four_rows([True, False, True, False])
+    ransac = next(g for g in inlier_groups(rows) if g.estimator == "ransac")
+    assert (ransac.robust, ransac.n, ransac.failures, ransac.rated, ransac.failure_rate) == (True, 4, 2, 2, 0.5)
+    assert (ransac.true_inliers_kept, ransac.true_inliers, ransac.outliers_rejected, ransac.outliers) == (
+        76,
+        76,
+        20,
+        20,
+    )
+    assert (ransac.recall, ransac.precision) == (1.0, 1.0)
+    assert short_of_perfect([ransac]) == [ransac]
+    verdict = find_verdict(rows)
+    (finding,) = [f for f in verdict.abnormal if f.kind == "inliers"]
+    assert (
+        "ransac with sb on all failed 2 of 4 rows and on the 2 it scored kept 76 of 76 true inliers (recall 1) and "
+        "rejected 20 of 20 outliers (precision 1)" in finding.text
+    )
+    assert any("1 of 1 robust groups (lowest ransac with sb on all)" in s for s in verdict.sentences)
+    # every row scored and perfect: nothing short
+    (perfect,) = [g for g in inlier_groups(four_rows([True] * 4)) if g.estimator == "ransac"]
+    assert short_of_perfect([perfect]) == []
+
+
+def test_robustness_is_decided_per_estimator_from_the_data_before_the_name():
+    rows = [
+        row("000", "mine", ok=False, n_outliers=10),  # unknown, never scored: uses every point
+        row("000", "ransac", n_outliers=10),  # a known name, but scored ok without kept points
+        row("000", "cv_ransac", ok=False, n_outliers=10),  # a known name, never scored: robust
+        robust("000", 38, 0) | {"estimator": "custom"},  # reported kept points: robust
+        row("001", "custom", ok=False, n_outliers=10),
+    ]
+    from checkerpose.eval.report_views import robust_estimators
+
+    assert robust_estimators(rows) == {"cv_ransac", "custom"}
+    short = short_of_perfect(inlier_groups(rows))
+    assert [(g.estimator, g.failures, g.rated) for g in short] == [("cv_ransac", 1, 0), ("custom", 1, 1)]
+
+
+def test_the_symmetric_sentence_counts_only_rows_scored():
+    rows = [
+        row("000", "perspective", symmetric=True),
+        row("000", "ransac", ok=False, symmetric=True),  # failed: nothing scored up to symmetry
+        row("001", "perspective", symmetric=True),
+        row("002", "perspective", symmetric=False),
+        row("003", "perspective", ok=False, symmetric=False),
+    ]
+    assert symmetric_sentence(rows) == (
+        "2 of 3 scored result rows (2 items) are of a symmetric board and scored up to the board's symmetry."
+    )
+    assert symmetric_sentence([row("000", "perspective", ok=False, symmetric=True)]) == ""
 
 
 # ----------------------------------------------------------------------------------------------- the page
@@ -275,7 +472,7 @@ def the_run(tmp_path):
     symmetric board's rows among them."""
     rows = outlier_rows()
     for r in rows:
-        r.update(fraction_seen=1.0, symmetric=r["item"] == "000")
+        r.update(fraction_seen=1.0, fraction_visible=1.0, symmetric=r["item"] == "000")
     rows += [{**r, "item": f"v{r['item']}"} for r in fraction_rows()]
     path = tmp_path / "RESULTS.csv"
     write_results(rows, path)
@@ -369,15 +566,33 @@ def test_the_report_of_a_run_with_outliers_and_partial_views_renders_both_views(
     assert float(perspective["δθ / CRLB"]) == pytest.approx(1.8 / 0.065, abs=0.005)
     visibility = tables["visibility-finding"]
     cells = [dict(zip(visibility.header, r)) for r in visibility.rows]
-    few = next(c for c in cells if c["estimator"] == "perspective" and c["corners seen"] == "0–25 %")
+
+    def cell(estimator, basis, label):
+        return next(
+            c for c in cells if c["estimator"] == estimator and c["binned by"] == basis and c["corners"] == label
+        )
+
+    few = cell("perspective", "in view", "0–25 %")
     assert (few["detections"], few["failed"], few["failure rate"]) == ("1", "1", "100.0%")
-    half = next(c for c in cells if c["estimator"] == "perspective" and c["corners seen"] == "50–75 %")
-    assert (half["detections"], half["mean seen"], float(half["δθ / CRLB"])) == ("2", "57.5 %", 2.5)
-    whole = next(c for c in cells if c["estimator"] == "perspective" and c["corners seen"] == "100 %")
-    assert whole["detections"] == "4"  # the three items with outliers and v000, each seen whole
+    half = cell("perspective", "in view", "50–75 %")
+    assert (half["detections"], half["mean found"], half["found of in view"]) == ("2", "57.5 %", "98.0 %")
+    assert float(half["δθ / CRLB"]) == 2.5
+    high = cell("perspective", "in view", "75–<100 %")  # v001 and v005, the board 90 % in view not found
+    assert (high["detections"], high["failed"], high["mean in view"], high["mean found"]) == (
+        "2",
+        "1",
+        "87.5 %",
+        "40.0 %",
+    )
+    whole = cell("perspective", "in view", "100 %")
+    assert whole["detections"] == "4"  # the three items with outliers and v000, each wholly in view
+    photo = cell("perspective", "found", "50–75 %")
+    assert (photo["detections"], photo["mean in view"], photo["mean found"]) == ("1", "–", "70.0 %")
+    assert "1 detection without truth that found no corner (no board found) is not binned" in html
     sentence = html[html.index('id="symmetric"') :].split("</p>")[0]
-    assert "2 of 23 result rows (1 item) are of a symmetric board" in sentence  # item 000's two rows
-    assert "Short of recall 0.999 or precision 1" in html
+    # item 000's two rows, of the 18 scored ok (5 of the outlier rows, 13 of the partial views')
+    assert "2 of 18 scored result rows (1 item) are of a symmetric board" in sentence
+    assert "Short on the injected outliers" in html
 
 
 def test_results_without_the_new_columns_give_no_view_and_no_error(tmp_path):
