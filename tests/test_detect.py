@@ -8,12 +8,14 @@ from _detect_helpers import found_corner_errors
 
 from checkerpose import Camera, Pose, Target
 from checkerpose.detect import DETECTORS, Detection, detectors_for, get_detector, why_not_a_detection
+from checkerpose.detect.peers import peer_detectors
 from checkerpose.projection import project
 from checkerpose.render import CheckerScene, RenderSettings
 from checkerpose.render.sensor import SensorModel
 
-#: Every registered detector that takes a checker target (the charuco detector takes ChArUco boards only).
-CHECKER_DETECTORS = detectors_for("checker")
+#: checkerpose's own detectors that take a checker target (the charuco detector takes ChArUco boards only;
+#: the peers' detectors, where installed, have their own tests: tests/test_peers.py).
+CHECKER_DETECTORS = [name for name in detectors_for("checker") if name not in peer_detectors()]
 CHECKER_DETECTOR_FUNCTIONS = {name: DETECTORS[name] for name in CHECKER_DETECTORS}
 
 CAMERA = Camera(800.0, 800.0, 319.5, 239.5, 640, 480)
