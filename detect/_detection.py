@@ -12,7 +12,15 @@ from numpy.typing import NDArray
 
 from checkerpose import Target
 
-__all__ = ["DETECTOR_DOC", "Detection", "as_grey8", "as_grey_float", "detector_docstring", "why_not_a_detection"]
+__all__ = [
+    "DETECTOR_DOC",
+    "Detection",
+    "as_grey8",
+    "as_grey_float",
+    "detector_docstring",
+    "require_checker",
+    "why_not_a_detection",
+]
 
 STATUSES = ("ok", "not_found", "partial")
 #: The smallest image side a detector takes, px.
@@ -155,6 +163,29 @@ def _checked_grey(image: object) -> tuple[NDArray, float]:
     if not np.all(np.isfinite(array)):
         raise ValueError("expected a finite image, found NaN or inf")
     return array, full_scale
+
+
+def require_checker(target: Target, detector: str, min_corners_per_side: int = 1) -> None:
+    """Refuse a target a checker detector cannot read: not a checker (a ChArUco board's markers break the
+    squares), or fewer inner corners per side than its search takes.
+
+    Raises
+    ------
+    ValueError
+        Naming the detector, what it expects and what it was given.
+    """
+    if target.kind != "checker":
+        raise ValueError(
+            f"expected a checker target for the {detector} detector, found kind {target.kind!r} "
+            f"(the charuco detector reads ChArUco boards)"
+        )
+    cols, rows = target.pattern
+    if min(cols, rows) < min_corners_per_side:
+        raise ValueError(
+            f"expected at least {min_corners_per_side} × {min_corners_per_side} inner corners for the {detector} "
+            f"detector (OpenCV's chessboard search), found {cols} × {rows} ({target.squares_x} × "
+            f"{target.squares_y} squares)"
+        )
 
 
 def as_grey8(image: object) -> NDArray[np.uint8]:

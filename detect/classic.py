@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from checkerpose import Target
-from checkerpose.detect._detection import Detection, as_grey8, as_grey_float, detector_docstring
+from checkerpose.detect._detection import Detection, as_grey8, as_grey_float, detector_docstring, require_checker
 from checkerpose.detect._grid import oriented_detection
 from checkerpose.detect._refine import refine_xcorners
 from checkerpose.detect._subpix import corner_spacing, refine_corners
@@ -30,6 +30,8 @@ __all__ = ["classic", "classic_cornersubpix", "quad_search"]
 
 #: σ (px) of the Gaussians the quad search sees, in turn until one finds the board.
 SEARCH_SMOOTHING_PX = (1.5, 0.75)
+#: cv2.findChessboardCorners and findChessboardCornersSB take a pattern of at least this many inner corners a side.
+OPENCV_MIN_CORNERS_PER_SIDE = 3
 #: The reason when no pass found the board.
 NOT_FOUND = "cv2.findChessboardCorners found no complete board"
 
@@ -59,6 +61,7 @@ def quad_search(grey: NDArray[np.uint8], target: Target) -> NDArray[np.float32] 
 
 def _searched_and_refined(image: object, target: Target, name: str, refine: Callable | None) -> Detection:
     """The quad search, cornerSubPix on 8 bits, then ``refine`` (if any) and the verification."""
+    require_checker(target, name, OPENCV_MIN_CORNERS_PER_SIDE)
     grey = as_grey8(image)
     corners = quad_search(grey, target)
     if corners is None:
@@ -72,6 +75,10 @@ def classic(image: object, target: Target) -> Detection:
     """Detect the inner corners with OpenCV's classic detector, start them with cornerSubPix (on 8 bits) and
     place them by the blurred X-junction fit (on the full bit depth)."""
     return _searched_and_refined(image, target, "classic", refine_xcorners)
+
+
+#: The target kinds ``classic`` takes (:func:`checkerpose.detect.target_kinds`).
+classic.target_kinds = ("checker",)  # type: ignore[attr-defined]
 
 
 @detector_docstring

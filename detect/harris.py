@@ -36,7 +36,7 @@ from skimage.feature import hessian_matrix, peak_local_max
 from skimage.transform import downscale_local_mean
 
 from checkerpose import Target
-from checkerpose.detect._detection import Detection, as_grey_float, detector_docstring
+from checkerpose.detect._detection import Detection, as_grey_float, detector_docstring, require_checker
 from checkerpose.detect._grid import oriented_detection
 from checkerpose.detect._refine import refine_xcorners
 from checkerpose.detect._verify import (
@@ -270,6 +270,7 @@ def saddle_grid(image: object, target: Target) -> Detection:
 
     ``partial`` also where slots of the board's grid hold no X-junction.
     """
+    require_checker(target, "skimage")
     grey = as_grey_float(image)
     n = len(target.corners())
     points = _candidates(grey)
@@ -279,3 +280,7 @@ def saddle_grid(image: object, target: Target) -> Detection:
     if grid is None:
         return Detection.not_found(n, reason, "skimage")
     return oriented_detection(grey, grid.reshape(-1, 2), target, "skimage", refine_xcorners)
+
+
+#: The target kinds ``skimage`` takes (:func:`checkerpose.detect.target_kinds`).
+saddle_grid.target_kinds = ("checker",)  # type: ignore[attr-defined]

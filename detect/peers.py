@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from checkerpose import Target
-from checkerpose.detect._detection import Detection, as_grey8, as_grey_float, detector_docstring
+from checkerpose.detect._detection import Detection, as_grey8, as_grey_float, detector_docstring, require_checker
 from checkerpose.detect._grid import oriented_detection
 from checkerpose.plugins import installed_plugins, missing_plugins
 
@@ -81,6 +81,7 @@ def _as_pattern(grid: NDArray, target: Target) -> NDArray | None:
 def cbdetect(image: object, target: Target) -> Detection:
     """Detect the inner corners with libcbdetect (its corners and board growth, on the full bit depth); the
     orientation resolved and every corner verified by checkerpose."""
+    require_checker(target, "cbdetect")
     grey = as_grey_float(image)
     n = len(target.corners())
     grid, reason = _cbdetect_grid(grey)
@@ -126,6 +127,7 @@ def chess(image: object, target: Target) -> Detection:
     grid by checkerpose's grid growth; the orientation resolved and every corner verified by checkerpose."""
     from checkerpose.detect.harris import _assemble
 
+    require_checker(target, "chess")
     grey = as_grey_float(image)
     n = len(target.corners())
     corners = _chess_corners(as_grey8(image))
@@ -155,3 +157,7 @@ def missing_peer_detectors() -> dict[str, str]:
     """Name → what to install, for every peer detector :func:`peer_detectors` did not register here (the
     ``missing`` of :func:`checkerpose.plugins.resolve`, so that asking for one says what to install)."""
     return missing_plugins(_BY_LIBRARY, _INSTALL)
+
+
+#: The target kinds the peers' detectors take (:func:`checkerpose.detect.target_kinds`).
+cbdetect.target_kinds = chess.target_kinds = ("checker",)  # type: ignore[attr-defined]

@@ -21,10 +21,11 @@ import cv2
 import numpy as np
 
 from checkerpose import Target
-from checkerpose.detect._detection import Detection, as_grey8, as_grey_float, detector_docstring
+from checkerpose.detect._detection import Detection, as_grey8, as_grey_float, detector_docstring, require_checker
 from checkerpose.detect._grid import oriented_detection
 from checkerpose.detect._refine import refine_xcorners
 from checkerpose.detect._subpix import corner_spacing, refine_corners
+from checkerpose.detect.classic import OPENCV_MIN_CORNERS_PER_SIDE
 
 __all__ = ["sb"]
 
@@ -36,6 +37,7 @@ MAX_REFINEMENT_FRACTION = 0.1
 def sb(image: object, target: Target) -> Detection:
     """Detect the inner corners with ``cv2.findChessboardCornersSB`` (on 8 bits), start them with cornerSubPix
     and place them by the blurred X-junction fit (both on the image's full bit depth)."""
+    require_checker(target, "sb", OPENCV_MIN_CORNERS_PER_SIDE)
     grey = as_grey8(image)
     n = len(target.corners())
     found, corners = cv2.findChessboardCornersSB(grey, target.pattern, flags=0)
@@ -49,3 +51,7 @@ def sb(image: object, target: Target) -> Detection:
     moved = np.linalg.norm(refined - corners, axis=1) > MAX_REFINEMENT_FRACTION * spacing
     refined[moved] = corners[moved]
     return oriented_detection(fine, refined.astype(np.float64), target, "sb", refine_xcorners)
+
+
+#: The target kinds ``sb`` takes (:func:`checkerpose.detect.target_kinds`).
+sb.target_kinds = ("checker",)  # type: ignore[attr-defined]

@@ -336,9 +336,17 @@ def detect(item: Item, image: np.ndarray, name: str, calls: PluginCalls) -> Dete
     the lens model cannot be inverted is not used, with a ``note``) and, with ground truth, their residuals
     against it (distorted pixels: the detected and true corners as the image shows them).
     """
+    function = get_detector(name)
+    kinds = getattr(function, "target_kinds", None)  # declared: refused before the call, whoever wrote it
+    if kinds is not None and item.target.kind not in kinds:
+        return DetectionResult(
+            name,
+            f"{name}: expected a target of kind {' or '.join(map(repr, kinds))} for the {name} detector, found "
+            f"kind {item.target.kind!r}",
+        )
     try:
         # each detector its own copy: one that writes into the image cannot change what the next one sees
-        value = calls(name, get_detector(name), (image.copy(), item.target))
+        value = calls(name, function, (image.copy(), item.target))
     except PluginError as error:
         return DetectionResult(name, str(error))
     except ValueError as error:  # a built-in detector refusing the image
@@ -551,22 +559,26 @@ def _subset_rows(
     """The rows of every estimator that accepts the subset's point count, on one detection; the agreement is
     with the reference estimator's function (:data:`REFERENCE_ESTIMATOR`), however it was named."""
     complete = bool(detection.found.all())  # every corner of the board found (the lens may still lose some)
-    if subset in ("all", "visible") and (subset == "visible") == complete:
+    if subset == "all" and not complete:  # a partial view: did the detector miss corners the image shows?
+        return _missed_in_view(item, detection)
+    if subset == "visible" and complete:
         return []  # a whole board is scored as ``all``, a partial view as ``visible``: one of the two, never both
     try:
         index = subset_indices(item.target.corners(), subset, detection.found)
     except ValueError as error:  # e.g. a board of one row has no four outer corners
         return [_failed_row({**_item_columns(item), **detection.columns}, f"subset {subset}: {error}", subset=subset)]
     usable = index[detection.estimated_from[index]]
-    if subset not in ("all", "visible") and len(usable) < len(index):
+    if subset != "visible" and len(usable) < len(index):
         missing = index[~detection.found[index]]
         if item.visible is not None and not item.visible[missing].all():
             return []  # a corner of the subset is out of view (the truth says so): nothing to ask of the detector
         lens_lost = detection.found[index].sum() > len(usable)
+        found = int(detection.found[index].sum())
         return [
             _failed_row(
                 {**_item_columns(item), **detection.columns},
-                f"subset {subset} incomplete: corners not found" + (f" ({detection.note})" if lens_lost else ""),
+                f"subset {subset} incomplete: {found} of {len(index)} corners found"
+                + (f" ({detection.note})" if lens_lost else ""),
                 subset=subset,
                 n_points=len(usable),
             )
@@ -629,6 +641,27 @@ def with_outliers(item: Item, detection: DetectionResult, settings: OutlierSetti
         note=note,
         outliers=outliers,
     )
+
+
+def _missed_in_view(item: Item, detection: DetectionResult) -> list[dict]:
+    """The ``all`` row of a partial detection: a failure when the detector missed corners the truth says the
+    image shows (its corners found are scored as ``visible`` all the same), none when every corner it missed
+    is out of view or hidden, or when there is no truth of what is in view (a photograph)."""
+    if item.visible is None:
+        return []
+    missed = int((item.visible & ~detection.found).sum())
+    if not missed:
+        return []
+    in_view = int(item.visible.sum())
+    return [
+        _failed_row(
+            {**_item_columns(item), **detection.columns},
+            f"subset all incomplete: {missed} of the {in_view} corners in view not found (the "
+            f"{int(detection.found.sum())} found are scored as subset visible)",
+            subset="all",
+            n_points=int(detection.found.sum()),
+        )
+    ]
 
 
 def _detector_score(

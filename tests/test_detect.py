@@ -287,3 +287,16 @@ def test_every_detectors_own_result_is_valid(scene, name):
     image = SensorModel.from_names("low", 1.0).apply(scene.render(pose, seed=1), 0)
     detection = DETECTORS[name](image, TARGET)
     assert detection.status == "ok" and why_not_a_detection(detection, TARGET) == ""
+
+
+@pytest.mark.parametrize("name", ["classic", "sb", "skimage"])
+def test_a_checker_detector_refuses_a_charuco_board_and_opencvs_a_board_too_small_for_its_search(name):
+    """Hand-stated limits: the checker detectors read checkers only; OpenCV's chessboard searches (classic, sb)
+    take at least 3 × 3 inner corners — a 3 × 4-square board has 2 × 3."""
+    image = np.full((120, 160), 128, np.uint8)
+    charuco = Target(5, 4, 20.0, 0.0, "charuco", 12.0, "DICT_4X4_50")
+    with pytest.raises(ValueError, match=rf"expected a checker target for the {name} detector, found kind 'charuco'"):
+        DETECTORS[name](image, charuco)
+    if name != "skimage":
+        with pytest.raises(ValueError, match=r"at least 3 × 3 inner corners .* found 2 × 3 \(3 × 4 squares\)"):
+            DETECTORS[name](image, Target(3, 4, 20.0))

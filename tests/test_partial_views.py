@@ -429,9 +429,17 @@ def test_the_shipped_preset_generates_charuco_items_in_partial_view(tmp_path):
     visible_rows = [r for r in rows if r["subset"] == "visible"]
     all_rows = [r for r in rows if r["subset"] == "all"]
     assert len(visible_rows) >= 1 and all(0 < float(r["fraction_seen"]) < 1 for r in visible_rows)
-    assert {r["item"] for r in all_rows}.isdisjoint(r["item"] for r in visible_rows)  # one or the other per item
-    # a partial view is no failure: every row is ok, or fails for a corner the truth says is in view
-    assert all(r["ok"] == "true" or "incomplete" not in r["reason"] or r["subset"] in ("outer4", "three") for r in rows)
+    # a whole board is scored as all, a partial view as visible: never both
+    assert {r["item"] for r in all_rows if r["ok"] == "true"}.isdisjoint(r["item"] for r in visible_rows)
+    # a partial view is no failure of its own: an `all` row fails only for corners the truth says are in view
+    found = {}
+    for corner in csv.DictReader((tmp_path / "RESULTS_corners.csv").open()):
+        found.setdefault(corner["item"], set()).add(int(corner["corner"]))
+    for r in all_rows:
+        if r["ok"] == "false":
+            truth = json.loads((tmp_path / f"{r['item']}.json").read_text())
+            missed = [k for k, shown in enumerate(truth["visible"]) if shown and k not in found.get(r["item"], ())]
+            assert f"{len(missed)} of the {sum(truth['visible'])} corners in view not found" in r["reason"], r
     # what the detector says it found lies among the corners the truth says are visible
     for row in csv.DictReader((tmp_path / "RESULTS_corners.csv").open()):
         truth = json.loads((tmp_path / f"{row['item']}.json").read_text())

@@ -154,7 +154,7 @@ def fraction_rows():
     Without truth (photographs, ``fraction_visible`` empty): p00 whole board found, p01 0.7 found (both
     estimators), p02 board not found (0.0: unbinned, never "0 % seen").
     """
-    outer4 = "subset outer4 incomplete: corners not found"
+    outer4 = "subset outer4 incomplete: 3 of 4 corners found"
     not_found = "cv2.findChessboardCorners found no complete board"
     return [
         row("000", "perspective", rot=0.10, crlb=0.05, fraction_seen=1.0, fraction_visible=1.0),

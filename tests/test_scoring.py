@@ -337,7 +337,7 @@ def test_an_incomplete_subset_and_an_unreadable_image_are_failed_rows(tmp_path):
     rows = score_item(_item(tmp_path), ["classic"], ["perspective"], call).rows
     outer4 = [r for r in rows if r["subset"] == "outer4"]
     assert [(r["estimator"], r["ok"], r["n_points"], r["reason"]) for r in outer4] == [
-        ("", False, 3, "subset outer4 incomplete: corners not found")
+        ("", False, 3, "subset outer4 incomplete: 3 of 4 corners found")
     ]
     assert {r["subset"] for r in rows if r["ok"]} == {"visible", "three"}  # the 11 corners seen, not all 12
     assert not [r for r in rows if r["subset"] == "all"]  # a partial view is scored as visible, not (also) as all
@@ -416,4 +416,38 @@ def test_a_subset_corner_out_of_view_asks_nothing_of_the_detector_and_one_in_vie
     assert all(r["fraction_visible"] == pytest.approx(11 / 12) for r in out_of_view)
     in_view = score_item(_item(tmp_path, visible=np.ones(12, bool)), ["classic"], ["perspective"], call).rows
     (outer4,) = [r for r in in_view if r["subset"] == "outer4"]
-    assert not outer4["ok"] and outer4["reason"] == "subset outer4 incomplete: corners not found"
+    assert not outer4["ok"] and outer4["reason"] == "subset outer4 incomplete: 3 of 4 corners found"
+
+
+def test_a_partial_detection_that_missed_corners_in_view_is_an_all_failure_and_its_corners_are_scored(tmp_path):
+    """The truth says every corner is in view, the detector found 11 of 12: a failed ``all`` row naming the
+    corner missed, and the 11 scored as ``visible``; the same detection of a board whose 12th corner is out of
+    view gives no ``all`` row at all."""
+    found = np.ones(12, bool)
+    found[5] = False  # an inner corner, not one of outer4
+    corners = np.where(found[:, None], TRUE_CORNERS, np.nan)
+    call = _answers(classic=_detection(corners, found, "partial"), perspective=_estimate(TRUTH))
+    rows = score_item(_item(tmp_path, visible=np.ones(12, bool)), ["classic"], ["perspective"], call).rows
+    (whole,) = [r for r in rows if r["subset"] == "all"]
+    assert not whole["ok"] and "1 of the 12 corners in view not found" in whole["reason"]
+    (seen,) = [r for r in rows if r["subset"] == "visible"]
+    assert seen["ok"] and seen["n_points"] == 11
+    rows = score_item(_item(tmp_path, visible=found.copy()), ["classic"], ["perspective"], call).rows
+    assert not [r for r in rows if r["subset"] == "all"] and [r for r in rows if r["subset"] == "visible"]
+
+
+def test_a_detector_that_declares_its_target_kinds_is_not_called_on_another_kind(tmp_path, monkeypatch):
+    """A detector with ``target_kinds`` (every built-in has one) on a board of another kind: a failed row saying
+    what it takes, and the detector is never called."""
+
+    def charuco_only(image, target):
+        raise AssertionError("called on a checker board")
+
+    charuco_only.target_kinds = ("charuco",)
+    from checkerpose.detect import DETECTORS
+
+    monkeypatch.setitem(DETECTORS, "charuco_only", charuco_only)
+    item = _item(tmp_path)
+    result = detect(item, np.zeros((480, 640)), "charuco_only", PluginCalls(_answers(charuco_only=charuco_only)))
+    assert result.reason.startswith("charuco_only: expected a target of kind 'charuco'")
+    assert "found kind 'checker'" in result.reason
