@@ -26,6 +26,7 @@ from checkerpose.io import WordedError
 from checkerpose.render import VARIANTS, RenderSettings
 from checkerpose.render.motion import MAX_EXPOSURE_MS, MAX_SUBFRAMES
 from checkerpose.render.sensor import BAYER_PATTERNS, DEMOSAIC_METHODS, NOISE_LEVELS, TONE_CURVES, VIGNETTING_MODELS
+from checkerpose.subsets import SUBSETS
 
 __all__ = ["OPTIONS", "main"]
 
@@ -189,7 +190,7 @@ def _check_outlier_fraction(context, parameter, fraction: float | None) -> float
 
 
 def _check_outlier_px(context, parameter, px_range: tuple[float, float] | None) -> tuple[float, float] | None:
-    """``--outlier-px MIN MAX``: 0 ≤ MIN ≤ MAX pixels, finite (:func:`checkerpose.eval.outliers.check_px_range`)."""
+    """``--outlier-px MIN MAX``: 0 < MIN ≤ MAX pixels, finite (:func:`checkerpose.eval.outliers.check_px_range`)."""
     if px_range is None:
         return None
     from checkerpose.eval.outliers import check_px_range
@@ -213,7 +214,7 @@ def _outlier_options(command):
         default=None,
         metavar="MIN MAX",
         callback=_check_outlier_px,
-        help=f"Distance of a moved point, pixels, 0 ≤ MIN ≤ MAX (default: {low:g} {high:g}); needs --outliers.",
+        help=f"Distance of a moved point, pixels, 0 < MIN ≤ MAX (default: {low:g} {high:g}); needs --outliers.",
     )(command)
     return click.option(
         "--outliers",
@@ -282,8 +283,8 @@ def main() -> None:
     "--estimator",
     "estimators",
     multiple=True,
-    help="Estimator to run, NAME or NAME@SUBSET (subset all|outer4|three), or module:function; repeatable. "
-    "Default: the paper's methods and the OpenCV baselines.",
+    help=f"Estimator to run, NAME or NAME@SUBSET (subset {'|'.join(SUBSETS)}), or module:function; "
+    "repeatable. Default: the paper's methods and the OpenCV baselines.",
 )
 @click.option(
     "--sweep",
@@ -317,6 +318,8 @@ def montecarlo(
     from checkerpose.eval.config import load
     from checkerpose.eval.montecarlo import (
         DEFAULT_METHODS,
+        check_methods,
+        check_outliers_leave_inliers,
         parse_method,
         run_monte_carlo,
         run_sweep,
@@ -334,7 +337,15 @@ def montecarlo(
         scenario = load("montecarlo", config_path if config_path is not None else preset)
         if sigma is not None:
             scenario = scenario.replace(sigma_px=sigma)
-        methods = [parse_method(text) for text in estimators] if estimators else DEFAULT_METHODS
+        try:  # usage errors (exit 2), before the first trial
+            methods = [parse_method(text) for text in estimators] if estimators else DEFAULT_METHODS
+            check_methods(scenario, methods)
+        except ValueError as error:
+            raise click.BadParameter(_message(error), param_hint="'--estimator'") from None
+        try:
+            check_outliers_leave_inliers(scenario, outliers, sweep)
+        except ValueError as error:
+            raise click.BadParameter(_message(error), param_hint="'--outliers'") from None
         settings = dict(trials=trials, seed=seed, methods=methods, progress=_show_progress(progress), outliers=outliers)
         if sweep is not None:
             document = run_sweep(scenario, sweep, **settings)
@@ -949,11 +960,18 @@ def sweep(
     "before detection; its failure on an item fails that item's rows."
 )
 @click.option(
-    "--force", is_flag=True, help="Overwrite RESULTS and RESULTS_corners.csv (and RESULTS_outliers.json; nothing else)."
+    "--force",
+    is_flag=True,
+    help="Overwrite RESULTS, RESULTS_corners.csv and RESULTS_outliers.json (removed by a run without --outliers); "
+    "nothing else.",
 )
 @_outlier_options
 @click.option(
-    "--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Root seed of --outliers' injection."
+    "--seed",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="Root seed of --outliers' injection; needs --outliers.",
 )
 @_progress_option
 def run_command(
@@ -980,15 +998,19 @@ def run_command(
     failed rows with their reason; the run goes on. Exit 0 when RESULTS is written (failures counted in
     the summary), 1 on a usage error (nothing written), 2 on a malformed command line, 130 on Ctrl-C.
 
-    With --outliers, each item × detector's found corners have round(FRACTION·found) moved after detection
-    (seeded by --seed, the item and the detector: the same at any --workers); RESULTS_corners.csv flags them
+    With --outliers (FRACTION below 0.875, so that a detection of 4 corners keeps one unmoved), each item ×
+    detector's found corners have round(FRACTION·found) moved after detection (seeded by --seed, the item and
+    the detector: the same at any --workers); RESULTS_corners.csv flags them
     (outlier), the rows carry n_outliers and a robust estimator's n_inliers, inlier_precision and
     inlier_recall, and RESULTS_outliers.json records the settings.
     """
     import warnings
 
+    from click.core import ParameterSource
+
     from checkerpose.eval.config import board
     from checkerpose.eval.items import find_items
+    from checkerpose.eval.outliers import check_run_fraction
     from checkerpose.eval.parallel import executor_for
     from checkerpose.eval.results import check_out_path, corners_path, outliers_path, summarise, write_results
     from checkerpose.eval.run import methods, run
@@ -996,11 +1018,24 @@ def run_command(
     from checkerpose.io import refuse_existing, write_json
     from checkerpose.provenance import provenance
 
+    if outlier_fraction is None and click.get_current_context().get_parameter_source("seed") not in (
+        ParameterSource.DEFAULT,
+        None,
+    ):
+        raise click.UsageError("--seed needs --outliers FRACTION (it seeds only the outlier injection)")
+    if outlier_fraction is not None:
+        try:
+            check_run_fraction(outlier_fraction)
+        except ValueError as error:
+            raise click.BadParameter(
+                str(error).replace("fraction (the share of points moved)", "a share"), param_hint="'--outliers'"
+            ) from None
     outliers = _outlier_settings(outlier_fraction, outlier_px, seed)
     try:
-        check_out_path(out_path, force)
-        if outliers is not None:
-            refuse_existing([outliers_path(out_path)], force)
+        check_out_path(out_path, force=True)  # its other checks; the files it replaces, with the settings' below
+        replaced = [out_path, corners_path(out_path), outliers_path(out_path)]  # no stale settings left behind
+        names = f"{', '.join(p.name for p in replaced[:-1])} and {replaced[-1].name}"
+        refuse_existing(replaced, force, f"overwrite (it replaces {names}, nothing else)")
         methods(detectors or None, estimators or None)  # every name checked before any file is read
         detectors, estimators = detectors or None, estimators or None  # None: run's defaults for the items' target
         target = board(*target_spec) if target_spec else None
@@ -1030,6 +1065,8 @@ def run_command(
         if outliers is not None:
             document = {"schema": "checkerpose.run.outliers/1", "run_id": identity, "results": out_path.name}
             write_json(outliers_path(out_path), document | outliers.to_dict() | {"versions": provenance()}, True)
+        else:  # --force over a run with outliers: its settings are not this run's
+            outliers_path(out_path).unlink(missing_ok=True)
     except (ValueError, FileExistsError, OSError) as error:
         raise _failure(error) from error
     except KeyboardInterrupt:

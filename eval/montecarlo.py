@@ -70,10 +70,11 @@ from checkerpose.eval.metrics import (
     translation_error_mm,
     translation_error_percent,
 )
-from checkerpose.eval.outliers import OutlierSettings, inject_outliers, inlier_scores
+from checkerpose.eval.outliers import OutlierSettings, check_leaves_inliers, inject_outliers, inlier_scores
 from checkerpose.eval.sampling import noisy_images
 from checkerpose.eval.scoring import is_builtin_estimator
 from checkerpose.plugins import refuse_repeated
+from checkerpose.subsets import SUBSETS
 
 __all__ = [
     "DEFAULT_METHODS",
@@ -111,11 +112,14 @@ SWEEPS: dict[str, tuple[float, ...]] = {
 def parse_method(text: str) -> tuple[str, str]:
     """``NAME`` or ``NAME@SUBSET`` → an (estimator, subset) pair of :func:`run_monte_carlo`'s ``methods``.
 
-    Without a subset, the estimator's in :data:`DEFAULT_METHODS`, else ``all``. Neither is checked here:
+    Without a subset, the estimator's in :data:`DEFAULT_METHODS`, else ``all``; ``NAME@`` (an empty subset)
+    is a ValueError. Neither name is checked here:
     :func:`run_monte_carlo` refuses an unknown estimator (:func:`checkerpose.estimate.estimator_spec`) or
     subset, and one that cannot run on the subset, before the first trial.
     """
-    name, _, subset = text.partition("@")
+    name, at, subset = text.partition("@")
+    if at and not subset:
+        raise ValueError(f"expected a subset after '@' in {text!r} (one of {', '.join(SUBSETS)}), found none")
     return name, subset or dict(DEFAULT_METHODS).get(name, "all")
 
 
@@ -348,24 +352,17 @@ def run_monte_carlo(
     if int(trials) != trials or trials < 1:
         raise ValueError(f"expected trials to be a positive integer, found {trials!r}")
     methods = [(name, subset) for name, subset in methods]
+    check_outliers_leave_inliers(scenario, outliers)
     truth = scenario.pose
     camera = scenario.camera
     _, images = noisy_images(scenario, int(trials), seed)
     images, masks = _outlier_masks(images, outliers)
+    plan = check_methods(scenario, methods)
+    paper = {} if masks is not None and masks.any() else scenario.paper  # the paper's figures had no outliers
     bounds: dict[int, CramerRaoBound] = {}
-    plan = []
-    for name, subset in methods:
-        spec = estimator_spec(name)
-        index = scenario.subset(subset)
-        if not spec.accepts(len(index)):
-            raise ValueError(f"estimator {name!r} cannot run on subset {subset!r} of {len(index)} points")
-        label = name if isinstance(name, str) else getattr(name, "__name__", str(name))  # as the caller named it
-        plan.append((label, spec, subset, index))
+    for _, _, _, index in plan:
         if len(index) not in bounds:
             bounds[len(index)] = cramer_rao_bound(scenario.object_points[index], truth, camera, scenario.sigma_px)
-    for subset in dict.fromkeys(subset for _, _, subset, _ in plan):  # one function twice on a subset: a row twice
-        on_subset = [(label, spec.function) for label, spec, used, _ in plan if used == subset]
-        refuse_repeated(on_subset, "estimator", f" on subset {subset!r}")
     loop_trials = sum(trials for _, spec, subset, index in plan if not _batched(spec, subset, len(index)))
     bar = tqdm(total=loop_trials, desc="monte carlo", unit="solve", disable=not progress, leave=False)
     results = []
@@ -411,7 +408,7 @@ def run_monte_carlo(
                     failures=int(np.sum(~ok)),
                     crlb_mean_attitude_error_deg=bound.mean_attitude_error_deg,
                     crlb_mean_translation_error_mm=bound.mean_translation_error_mm,
-                    paper_mean_attitude_error_deg=scenario.paper.get(spec.name),  # a built-in however named
+                    paper_mean_attitude_error_deg=paper.get(spec.name),  # a built-in however named
                     first_failure_reason=reasons[0] if reasons else "",
                     failure_reasons=_reason_counts(reasons),
                     **figures,
@@ -421,6 +418,43 @@ def run_monte_carlo(
     finally:
         bar.close()
     return MonteCarloResult(scenario, int(trials), seed, bounds, results, outliers)
+
+
+def check_methods(
+    scenario: Scenario, methods: Iterable[tuple[str, str]]
+) -> list[tuple[str, EstimatorSpec, str, NDArray]]:
+    """The plan of :func:`run_monte_carlo`: per method its label (as the caller named it), spec, subset and
+    point indices; ValueError for an unknown estimator or subset, one that cannot run on its subset, or one
+    function twice on a subset (a row twice)."""
+    plan = []
+    for name, subset in methods:
+        spec = estimator_spec(name)
+        index = scenario.subset(subset)
+        if not spec.accepts(len(index)):
+            raise ValueError(f"estimator {name!r} cannot run on subset {subset!r} of {len(index)} points")
+        label = name if isinstance(name, str) else getattr(name, "__name__", str(name))
+        plan.append((label, spec, subset, index))
+    for subset in dict.fromkeys(subset for _, _, subset, _ in plan):
+        on_subset = [(label, spec.function) for label, spec, used, _ in plan if used == subset]
+        refuse_repeated(on_subset, "estimator", f" on subset {subset!r}")
+    return plan
+
+
+def check_outliers_leave_inliers(
+    scenario: Scenario,
+    outliers: OutlierSettings | None,
+    parameter: str | None = None,
+    values: Sequence[float] | None = None,
+) -> None:
+    """ValueError (:func:`checkerpose.eval.outliers.check_leaves_inliers`) when ``outliers`` would move every
+    point of the scenario, or, for a ``points`` sweep over ``values``, of any of its n × n grids."""
+    if outliers is None:
+        return
+    counts = [len(scenario.object_points)]
+    if parameter == "points":
+        counts = [int(value) ** 2 for value in (SWEEPS["points"] if values is None else values)]
+    for n in counts:
+        check_leaves_inliers(outliers.fraction, n)
 
 
 def _grid_points(extent_points: NDArray, per_side: int) -> NDArray:
@@ -462,6 +496,7 @@ def run_sweep(
         raise ValueError(f"unknown sweep {parameter!r}: expected one of {sorted(SWEEPS)}")
     values = SWEEPS[parameter] if values is None else tuple(values)
     methods = list(methods)
+    check_outliers_leave_inliers(scenario, outliers, parameter, values)  # every value before the first trial
     curve = []
     for value in tqdm(values, desc=f"sweep {parameter}", disable=not progress, leave=False):
         if parameter == "sigma":

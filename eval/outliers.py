@@ -25,10 +25,14 @@ from numpy.typing import NDArray
 
 __all__ = [
     "DEFAULT_PX_RANGE",
+    "RUN_MAX_FRACTION",
     "InlierScores",
     "OutlierSettings",
     "check_fraction",
+    "check_leaves_inliers",
     "check_px_range",
+    "check_run_fraction",
+    "count_caption",
     "inject_outliers",
     "inlier_scores",
     "outlier_count",
@@ -55,7 +59,8 @@ def check_fraction(fraction: object) -> float:
 
 
 def check_px_range(px_range: object) -> tuple[float, float]:
-    """``px_range`` as ``(min, max)`` floats with ``0 ≤ min ≤ max``, both finite; ValueError naming it otherwise."""
+    """``px_range`` as ``(min, max)`` floats with ``0 < min ≤ max``, both finite (a move of 0 px is no
+    outlier); ValueError naming it otherwise."""
     try:
         low, high = px_range  # type: ignore[misc]
     except (TypeError, ValueError):
@@ -64,14 +69,52 @@ def check_px_range(px_range: object) -> tuple[float, float]:
         if _finite(value) is None:
             raise ValueError(f"expected px_range's {name} to be a finite number of pixels, found {value!r}")
     low, high = float(low), float(high)
-    if not 0.0 <= low <= high:
-        raise ValueError(f"expected px_range (min, max) with 0 ≤ min ≤ max pixels, found ({low!r}, {high!r})")
+    if not 0.0 < low <= high:
+        raise ValueError(f"expected px_range (min, max) with 0 < min ≤ max pixels, found ({low!r}, {high!r})")
     return low, high
 
 
 def outlier_count(fraction: float, n_points: int) -> int:
     """How many of ``n_points`` :func:`inject_outliers` moves: ``round(fraction · n_points)``, half up."""
     return min(int(n_points), math.floor(check_fraction(fraction) * int(n_points) + 0.5))
+
+
+def check_leaves_inliers(fraction: float, n_points: int) -> int:
+    """:func:`outlier_count` of ``n_points``, refused (ValueError naming fraction) when it is every point: with
+    nothing left unmoved there is no inlier to find."""
+    count = outlier_count(fraction, n_points)
+    if n_points and count >= n_points:
+        raise ValueError(
+            f"expected fraction (the share of points moved) to leave at least one of the {n_points} points "
+            f"unmoved, found {fraction:g}, which moves round({fraction:g}·{n_points}) = {count} of {n_points}"
+        )
+    return count
+
+
+#: The largest fraction a run (whose detections find a varying number of corners) takes: below it,
+#: ``round(fraction · N) < N`` for every N ≥ 4, the fewest corners a pose is estimated from.
+RUN_MAX_FRACTION = 0.875
+
+
+def check_run_fraction(fraction: float) -> float:
+    """``fraction`` for a run: in [0, :data:`RUN_MAX_FRACTION`), so that every detection of 4 or more corners
+    keeps at least one unmoved (``round(0.875 · 4) = 4``); ValueError naming it otherwise."""
+    value = check_fraction(fraction)
+    if value >= RUN_MAX_FRACTION:
+        raise ValueError(
+            f"expected fraction (the share of points moved) below {RUN_MAX_FRACTION:g}, so that a detection of "
+            f"4 corners (the fewest a pose takes) keeps one unmoved, found {value:g}"
+        )
+    return value
+
+
+def count_caption(fraction: float, n_points: int) -> str:
+    """``"1 of 4 points (fraction 0.25)"``: what :func:`inject_outliers` moves of ``n_points``, said plainly;
+    ``"0 of 4 points (fraction 0.1: round(0.1·4) = 0, no outliers)"`` when it moves none."""
+    count = outlier_count(fraction, n_points)
+    if count == 0 and fraction > 0:
+        return f"0 of {n_points} points (fraction {fraction:g}: round({fraction:g}·{n_points}) = 0, no outliers)"
+    return f"{count} of {n_points} points (fraction {fraction:g})"
 
 
 def inject_outliers(
@@ -89,7 +132,7 @@ def inject_outliers(
     fraction : float
         Share of the points to move, in [0, 1). The count is ``round(fraction · N)``, rounded half up.
     px_range : (float, float)
-        ``(min, max)`` distance of a move, pixels, ``0 ≤ min ≤ max``.
+        ``(min, max)`` distance of a move, pixels, ``0 < min ≤ max``.
     rng : numpy.random.Generator
         The random stream. It draws, in this order: which points (``rng.choice(N, k, replace=False)``), the
         direction of each move (``rng.uniform(0, 2π, k)``, radians from the +u axis towards +v) and its
@@ -142,7 +185,7 @@ class OutlierSettings:
     fraction : float
         Share of the points moved, in [0, 1).
     px_range : (float, float)
-        Distance of a move, pixels, ``0 ≤ min ≤ max``.
+        Distance of a move, pixels, ``0 < min ≤ max``.
     seed : int
         Root seed (≥ 0) of every stream :meth:`rng` derives.
     """

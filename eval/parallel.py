@@ -6,6 +6,7 @@ its libraries' thread counts from it, so that workers × threads ≤ cores.
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import multiprocessing
 import multiprocessing.connection
@@ -174,7 +175,17 @@ def _serve(connection, function: Callable, name_buffer, started, limit) -> None:
             outcome = ("ok", function(*task, threads))
         except BaseException as error:
             outcome = ("raised", f"{type(error).__name__}: {error}")
+        _restore_sigterm()
         connection.send(outcome)
+
+
+def _restore_sigterm() -> None:
+    """SIGTERM's default action again, should a plugin have installed a handler (pycolmap's glog prints a
+    stack trace on it): a worker told to end must end quietly."""
+    try:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    except (ValueError, OSError):  # not the main thread of the process
+        pass
 
 
 def _exit_text(code: int | None) -> str:
@@ -252,6 +263,30 @@ def _take(function: Callable, count: int) -> list[_Worker]:
     for surplus in idle[count:]:
         surplus.kill()
     return workers
+
+
+#: Seconds an idle worker has, at exit, to return after it is asked to before it is killed.
+SHUTDOWN_GRACE_S = 5.0
+
+
+def _shut_down_idle() -> None:
+    """At exit, before multiprocessing terminates its daemonic children (SIGTERM, which a plugin's signal
+    handler may report as a crash): ask every idle worker to return (``None``), wait for it, then kill
+    any still running."""
+    workers = [worker for kept in _IDLE.values() for worker in kept]
+    _IDLE.clear()
+    for worker in workers:
+        try:
+            worker.connection.send(None)
+        except (OSError, ValueError):
+            pass
+    deadline = time.monotonic() + SHUTDOWN_GRACE_S
+    for worker in workers:
+        worker.process.join(max(0.0, deadline - time.monotonic()))
+        worker.kill()
+
+
+atexit.register(_shut_down_idle)  # after multiprocessing's own exit handler was registered: it runs first
 
 
 def discard_idle(function: Callable) -> None:

@@ -216,7 +216,29 @@ def load_montecarlo(path: Path | str) -> dict:
     _json_number(document.get("seed"), f"{path}: seed", integer=True)
     if not isinstance(document.get("versions", {}), dict):
         raise ReportError(f"{path}: key 'versions': expected an object, found {document['versions']!r}")
+    _check_outlier_settings(document.get("outliers"), f"{path}: outliers")
     return document
+
+
+def _check_outlier_settings(settings: object, where: str) -> None:
+    """A Monte Carlo file's ``outliers`` block: null (no injection) or an object with ``fraction`` in [0, 1),
+    ``0 < px_min ≤ px_max`` pixels, finite, and an integer ``seed`` ≥ 0; :class:`ReportError` naming the key
+    otherwise (:func:`checkerpose.eval.outliers.check_fraction`'s and ``check_px_range``'s ranges)."""
+    if settings is None:
+        return
+    if not isinstance(settings, dict):
+        raise ReportError(f"{where}: expected an object (fraction, px_min, px_max, seed) or null, found {settings!r}")
+    missing = [key for key in ("fraction", "px_min", "px_max", "seed") if key not in settings]
+    if missing:
+        raise ReportError(f"{where}: missing key(s) {missing}")
+    fraction = _json_number(settings["fraction"], f"{where}.fraction", allow_null=False)
+    if fraction >= 1:
+        raise ReportError(f"{where}.fraction: expected a share of the points in [0, 1), found {fraction!r}")
+    low = _json_number(settings["px_min"], f"{where}.px_min", allow_null=False)
+    high = _json_number(settings["px_max"], f"{where}.px_max", allow_null=False)
+    if not 0 < low <= high:
+        raise ReportError(f"{where}: expected 0 < px_min ≤ px_max pixels, found px_min {low!r}, px_max {high!r}")
+    _json_number(settings["seed"], f"{where}.seed", integer=True, allow_null=False)
 
 
 def load_manifest(dataset: Path | str) -> Manifest:

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
+from checkerpose.eval.outliers import count_caption, outlier_count
 from checkerpose.eval.results import Summary, failure_reasons, is_plugin_error
 
 if TYPE_CHECKING:  # montecarlo imports the estimators: for the annotations only
@@ -199,15 +200,23 @@ def _inlier_lines(result: MonteCarloResult) -> list[str]:
     low, high = result.outliers.px_range
     width = max([15] + [len(r.estimator) for r in result.results])
     lines = [
-        f"outliers: {result.outliers.fraction:g} of the points of every trial moved {low:g}–{high:g} px "
-        f"(seed {result.outliers.seed})",
+        f"outliers: {count_caption(result.outliers.fraction, len(result.scenario.object_points))} of every "
+        f"trial moved {low:g}–{high:g} px (seed {result.outliers.seed})"
+        + ("; paper° left empty: the paper's figures had no outliers" if _moved_any(result) else ""),
         f"{'estimator':<{width}} {'subset':<7} {'moved':>8} {'precision':>9} {'recall':>8} "
         f"{'true inliers kept':>22} {'outliers rejected':>20}",
     ]
     for r in result.results:
         start = f"{r.estimator:<{width}} {r.subset:<7} {r.outliers_injected:>8} "
         if not r.inlier_trials:
-            lines.append(start + "no kept points returned (the method uses every point)")
+            lines.append(
+                start
+                + (
+                    "every trial failed: no inlier figures"
+                    if r.all_failed
+                    else "no kept points returned (the method uses every point)"
+                )
+            )
             continue
         lines.append(
             start + f"{_figure(r.mean_inlier_precision, 9, 5)} {_figure(r.mean_inlier_recall, 8, 5)} "
@@ -218,10 +227,16 @@ def _inlier_lines(result: MonteCarloResult) -> list[str]:
     return lines
 
 
+def _moved_any(result: MonteCarloResult) -> bool:
+    """Whether outlier injection moved any point of the result's trials."""
+    return any(r.outliers_injected for r in result.results)
+
+
 def format_sweep(document: Mapping) -> str:
     """A sweep (:func:`checkerpose.eval.montecarlo.run_sweep`'s document) as plain text: a title, a header,
-    then per value the CRLB's mean δθ (°) and every method's (°, "–" where every trial failed), then one
-    line per value and method with failures."""
+    then per value the CRLB's mean δθ (°) and every method's (°, "–" where every trial failed), with outlier
+    injection the points moved per value and every method's mean inlier precision / recall ("–" for a method
+    that returns no kept points), then one line per value and method with failures."""
     names = [f"{r['estimator']}/{r['n_points']}" for r in document["curve"][0]["results"]]
     header = f"{document['parameter']:>9} {'CRLB°':>8} " + " ".join(f"{n:>16}" for n in names)
     lines = [f"mean attitude error (deg) against {document['parameter']}, {document['trials']} trials each", header]
@@ -236,7 +251,33 @@ def format_sweep(document: Mapping) -> str:
             for r in point["results"]
             if r["failures"]
         ]
-    return "\n".join(lines + failures)
+    return "\n".join(lines + _sweep_inlier_lines(document, names) + failures)
+
+
+def _sweep_inlier_lines(document: Mapping, names: list[str]) -> list[str]:
+    """With outlier injection: its settings, then per value the points moved and every method's mean inlier
+    precision / recall; nothing without injection."""
+    settings = document.get("outliers")
+    if not settings:
+        return []
+    lines = [
+        f"outliers: fraction {settings['fraction']:g} of the points moved {settings['px_min']:g}–"
+        f"{settings['px_max']:g} px (seed {settings['seed']}); mean inlier precision / recall "
+        "(– : the method uses every point)",
+        f"{document['parameter']:>9} {'moved':>8} " + " ".join(f"{n:>16}" for n in names),
+    ]
+    for point in document["curve"]:
+        n = point["n_points"]
+        moved = f"{outlier_count(settings['fraction'], n)} of {n}"
+        cells = " ".join(
+            f"{'–':>16}"
+            if r.get("mean_inlier_precision") is None and r.get("mean_inlier_recall") is None
+            else f"{_figure(r.get('mean_inlier_precision'), 7, 4).strip()} / "
+            f"{_figure(r.get('mean_inlier_recall'), 6, 4).strip()}".rjust(16)
+            for r in point["results"]
+        )
+        lines.append(f"{point['value']:>9g} {moved:>8} {cells}")
+    return lines
 
 
 # --- a dataset's failed items -----------------------------------------------------------------------------

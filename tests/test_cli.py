@@ -107,18 +107,30 @@ def test_sweep_writes_curves(tmp_path):
     assert document["parameter"] == "distance" and len(document["curve"]) == 5
 
 
+def test_montecarlo_help_lists_every_subset():
+    from checkerpose.subsets import SUBSETS
+
+    result = CliRunner().invoke(main, ["montecarlo", "--help"])
+    assert "|".join(SUBSETS) in " ".join(result.output.split()).replace("| ", "|")
+
+
 @pytest.mark.parametrize(
     "args, message",
     [
         (["--estimator", "nope"], "unknown estimator 'nope'"),
         (["--estimator", "church@all"], "cannot run on subset 'all'"),
+        (
+            ["--estimator", "perspective@bogus"],
+            "expected a subset in ('all', 'visible', 'outer4', 'three'), found 'bogus'",
+        ),
+        (["--estimator", "ransac@"], "expected a subset after '@' in 'ransac@'"),
         (["--sigma", "-1"], "Invalid value for '--sigma'"),
         (["--trials", "0"], "Invalid value for '--trials'"),
     ],
 )
 def test_user_mistakes_are_clear_errors_not_tracebacks(args, message):
-    result = CliRunner().invoke(main, ["montecarlo", *args])
-    assert result.exit_code == 2 if "Invalid" in message else result.exit_code == 1
+    result = CliRunner().invoke(main, ["montecarlo", "--trials", "2", *args])
+    assert result.exit_code == 2  # usage errors, before the first trial
     assert message in result.output
     assert "Traceback" not in result.output
 

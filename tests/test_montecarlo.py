@@ -287,7 +287,7 @@ def test_one_function_named_twice_on_a_subset_is_refused_before_the_first_trial(
     assert str(error.value) == message
     options = [word for m in methods for word in ("--estimator", m)]
     result = CliRunner().invoke(main, ["montecarlo", "--trials", "1", *options, "--json", str(tmp_path / "mc.json")])
-    assert result.exit_code == 1 and message in result.output and "Traceback" not in result.output, result.output
+    assert result.exit_code == 2 and message in result.output and "Traceback" not in result.output, result.output
     assert not (tmp_path / "mc.json").exists()
 
 

@@ -26,7 +26,7 @@ from checkerpose.eval.cli import main
 from checkerpose.eval.config import load
 from checkerpose.eval.dataset import generate
 from checkerpose.eval.items import Item, find_items
-from checkerpose.eval.montecarlo import run_monte_carlo
+from checkerpose.eval.montecarlo import SWEEPS, run_monte_carlo
 from checkerpose.eval.outliers import OutlierSettings, inject_outliers, inlier_scores, outlier_count
 from checkerpose.eval.results import corners_path, outliers_path, read_corners, read_results
 from checkerpose.eval.run import run, score_item
@@ -104,8 +104,9 @@ def test_the_stream_is_named_by_the_seed_and_the_keys():
         (math.nan, (5, 50), None, None, r"expected fraction .* found nan"),
         (True, (5, 50), None, None, r"expected fraction .* found True"),
         ("0.2", (5, 50), None, None, r"expected fraction .* found '0.2'"),
-        (0.2, (50, 5), None, None, r"expected px_range \(min, max\) with 0 ≤ min ≤ max pixels, found \(50.0, 5.0\)"),
-        (0.2, (-1, 5), None, None, r"0 ≤ min ≤ max pixels, found \(-1.0, 5.0\)"),
+        (0.2, (50, 5), None, None, r"expected px_range \(min, max\) with 0 < min ≤ max pixels, found \(50.0, 5.0\)"),
+        (0.2, (-1, 5), None, None, r"0 < min ≤ max pixels, found \(-1.0, 5.0\)"),
+        (0.2, (0, 0), None, None, r"0 < min ≤ max pixels, found \(0.0, 0.0\)"),
         (0.2, (5, math.inf), None, None, r"expected px_range's max to be a finite number of pixels, found inf"),
         (0.2, (5,), None, None, r"expected px_range to be two numbers \(min, max\) in pixels, found \(5,\)"),
         (0.2, (5, 50), np.zeros((4, 3)), None, r"expected image_points of shape \(N, 2\) pixels, found shape \(4, 3\)"),
@@ -236,7 +237,7 @@ def test_montecarlo_json_records_the_settings_and_the_inlier_figures(tmp_path):
         "--json", out, "--no-progress",
     )  # fmt: skip
     assert result.exit_code == 0, result.output
-    assert "outliers: 0.25 of the points of every trial moved 6–9 px (seed 2)" in result.output
+    assert "outliers: 1 of 4 points (fraction 0.25) of every trial moved 6–9 px (seed 2)" in result.output
     document = json.loads(out.read_text())
     assert document["outliers"] == {"fraction": 0.25, "px_min": 6.0, "px_max": 9.0, "seed": 2}
     rows = {r["estimator"]: r for r in document["results"]}
@@ -253,7 +254,8 @@ def test_montecarlo_json_records_the_settings_and_the_inlier_figures(tmp_path):
         (["--outliers", "-0.1"], "found -0.1"),
         (["--outliers", "nan"], "found nan"),
         (["--outliers", "many"], "'many' is not a valid float"),
-        (["--outliers", "0.2", "--outlier-px", "50", "5"], "0 ≤ min ≤ max pixels, found (50.0, 5.0)"),
+        (["--outliers", "0.2", "--outlier-px", "50", "5"], "0 < min ≤ max pixels, found (50.0, 5.0)"),
+        (["--outliers", "0.2", "--outlier-px", "0", "0"], "0 < min ≤ max pixels, found (0.0, 0.0)"),
         (["--outliers", "0.2", "--outlier-px", "-1", "5"], "found (-1.0, 5.0)"),
         (["--outliers", "0.2", "--outlier-px", "5", "inf"], "expected max to be a finite number of pixels, found inf"),
         (["--outlier-px", "5", "50"], "--outlier-px needs --outliers FRACTION"),
@@ -410,3 +412,134 @@ def test_through_a_lens_the_moved_corners_are_undistorted_again_for_a_users_esti
     assert np.max(np.abs(back - distorted)) < 1e-6
     row = next(r for r in scored.rows if r["estimator"].endswith("keeps_every_point") and r["subset"] == "all")
     assert row["n_outliers"] == 11 and row["inlier_precision"] == pytest.approx(45 / 56, abs=1e-12)
+
+
+# --- the counts: every point moved, none moved, the fraction a run takes --------------------------------------
+
+
+def test_a_fraction_that_moves_every_point_is_refused_and_one_that_moves_none_says_so():
+    from checkerpose.eval.outliers import RUN_MAX_FRACTION, check_leaves_inliers, check_run_fraction, count_caption
+
+    # round-half-up by hand: 0.9·4 = 3.6 → 4 (every point); 0.6·4 = 2.4 → 2; 0.1·4 = 0.4 → 0
+    with pytest.raises(ValueError, match=r"leave at least one of the 4 points unmoved, found 0.9, .* = 4 of 4"):
+        check_leaves_inliers(0.9, 4)
+    assert check_leaves_inliers(0.6, 4) == 2 and check_leaves_inliers(0.99, 100) == 99
+    assert count_caption(0.25, 4) == "1 of 4 points (fraction 0.25)"
+    assert count_caption(0.1, 4) == "0 of 4 points (fraction 0.1: round(0.1·4) = 0, no outliers)"
+    # a run's detections vary: below 0.875 every N ≥ 4 keeps a point (0.875·4 = 3.5 → 4; 0.874·4 = 3.496 → 3)
+    assert RUN_MAX_FRACTION == 0.875 and check_run_fraction(0.874) == 0.874
+    for n in range(4, 200):
+        assert check_leaves_inliers(0.874, n) < n
+    with pytest.raises(ValueError, match=r"below 0\.875"):
+        check_run_fraction(0.875)
+
+
+@pytest.mark.parametrize(
+    "options, message",
+    [
+        (["--outliers", "0.9"], "leave at least one of the 4 points unmoved"),  # horn1999: 4 points
+        # grid48: 43 of 48 moved, but its sweep's first grid, 2 × 2, would have 4 of 4
+        (["--preset", "grid48", "--outliers", "0.9", "--sweep", "points"], "leave at least one of the 4 points"),
+    ],
+)
+def test_montecarlo_refuses_every_point_moved_before_the_first_trial(tmp_path, options, message):
+    result = _cli("montecarlo", "--trials", 2, "--json", tmp_path / "mc.json", "--estimator", "perspective", *options)
+    assert result.exit_code == 2 and message in result.output and "'--outliers'" in result.output, result.output
+    assert "Traceback" not in result.output and not (tmp_path / "mc.json").exists()
+
+
+def test_montecarlo_caption_gives_the_count_and_says_when_nothing_moved():
+    result = _cli("montecarlo", "--trials", 2, "--outliers", 0.1, "--estimator", "perspective", "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert "outliers: 0 of 4 points (fraction 0.1: round(0.1·4) = 0, no outliers)" in result.output
+
+
+@pytest.mark.parametrize(
+    "options, message",
+    [
+        (["--outliers", "0.875"], "Invalid value for '--outliers': expected a share below 0.875"),
+        (["--seed", "5"], "--seed needs --outliers FRACTION (it seeds only the outlier injection)"),
+        (["--outliers", "0.2", "--outlier-px", "0", "0"], "0 < min ≤ max pixels, found (0.0, 0.0)"),
+    ],
+)
+def test_run_usage_errors_on_the_outlier_options_exit_2(tmp_path, options, message):
+    result = _cli("run", tmp_path, "--out", tmp_path / "r.csv", *options)
+    assert result.exit_code == 2 and message in result.output and "Traceback" not in result.output, result.output
+
+
+def test_a_run_without_outliers_leaves_no_stale_settings_file(small, tmp_path):
+    out, builtin = tmp_path / "r.csv", ["--detector", "classic", "--estimator", "perspective", "--no-progress"]
+    assert _cli("run", small, "--out", out, *builtin, "--outliers", 0.2).exit_code == 0 and outliers_path(out).exists()
+    out.unlink()
+    corners_path(out).unlink()
+    refused = _cli("run", small, "--out", out, *builtin)  # only the old r_outliers.json is left
+    assert refused.exit_code == 1, refused.output
+    assert f"{outliers_path(out)} exist(s); pass --force to overwrite" in refused.output
+    assert "(it replaces r.csv, r_corners.csv and r_outliers.json, nothing else)" in refused.output
+    assert not out.exists()
+    forced = _cli("run", small, "--out", out, *builtin, "--force")
+    assert forced.exit_code == 0 and out.exists() and not outliers_path(out).exists(), forced.output
+
+
+@pytest.fixture(scope="module")
+def montecarlo_json(tmp_path_factory):
+    """A real `montecarlo --outliers --json` file (2 trials of horn1999)."""
+    out = tmp_path_factory.mktemp("mc") / "mc.json"
+    result = _cli("montecarlo", "--trials", 2, "--outliers", 0.25, "--estimator", "perspective", "--json", out)
+    assert result.exit_code == 0, result.output
+    return json.loads(out.read_text())
+
+
+@pytest.mark.parametrize(
+    "outliers, message",
+    [
+        ({"fraction": 1.5}, r"outliers.fraction: expected a share of the points in \[0, 1\), found 1.5"),
+        ({"fraction": -0.1}, r"outliers.fraction: expected a finite number ≥ 0, found -0.1"),
+        ({"fraction": "x"}, r"outliers.fraction: expected a finite number ≥ 0, found 'x'"),
+        ({"px_min": 0.0, "px_max": 0.0}, r"outliers: expected 0 < px_min ≤ px_max pixels, found px_min 0.0, px_max"),
+        ({"px_min": 60.0}, r"outliers: expected 0 < px_min ≤ px_max pixels, found px_min 60.0, px_max 50.0"),
+        ({"px_max": None}, r"outliers.px_max: expected a finite number ≥ 0, found None"),
+        ({"seed": 1.5}, r"outliers.seed: expected an integer ≥ 0, found 1.5"),
+        ("many", r"outliers: expected an object \(fraction, px_min, px_max, seed\) or null, found 'many'"),
+    ],
+)
+def test_the_report_refuses_bad_outlier_settings_in_a_montecarlo_file(montecarlo_json, tmp_path, outliers, message):
+    from checkerpose.eval.report import ReportError, load_montecarlo
+
+    assert load_montecarlo_ok(montecarlo_json, tmp_path)["outliers"]["fraction"] == 0.25
+    document = dict(montecarlo_json)
+    document["outliers"] = outliers if isinstance(outliers, str) else {**montecarlo_json["outliers"], **outliers}
+    (tmp_path / "bad.json").write_text(json.dumps(document))
+    with pytest.raises(ReportError, match=message):
+        load_montecarlo(tmp_path / "bad.json")
+
+
+def load_montecarlo_ok(document: dict, tmp_path) -> dict:
+    from checkerpose.eval.report import load_montecarlo
+
+    (tmp_path / "good.json").write_text(json.dumps(document))
+    return load_montecarlo(tmp_path / "good.json")
+
+
+def test_with_outliers_the_papers_figure_is_left_empty_and_the_sweep_prints_the_inlier_figures(tmp_path):
+    # horn1999's [paper] perspective = 0.18 (the preset file): kept when nothing moved, empty when points moved
+    base = ["montecarlo", "--trials", 2, "--estimator", "perspective", "--no-progress"]
+    none_moved = _cli(*base, "--outliers", 0.1, "--json", tmp_path / "none.json")
+    moved = _cli(*base, "--outliers", 0.25, "--json", tmp_path / "moved.json")
+    assert none_moved.exit_code == 0 and moved.exit_code == 0, moved.output
+    assert json.loads((tmp_path / "none.json").read_text())["results"][0]["paper_mean_attitude_error_deg"] == 0.18
+    assert json.loads((tmp_path / "moved.json").read_text())["results"][0]["paper_mean_attitude_error_deg"] is None
+    perspective_line = next(line for line in moved.output.splitlines() if line.startswith("perspective    "))
+    assert "0.18" not in perspective_line and "paper° left empty: the paper's figures had no outliers" in moved.output
+    # the sweep: per value the points moved and the mean precision / recall of a method that keeps points
+    sweep = _cli(
+        "montecarlo", "--preset", "grid48", "--trials", 2, "--sweep", "tilt", "--outliers", 0.25, "--outlier-px", 6, 9,
+        "--estimator", "_outlier_plugins:keeps_every_point", "--estimator", "perspective", "--no-progress",
+    )  # fmt: skip
+    assert sweep.exit_code == 0, sweep.output
+    lines = sweep.output.splitlines()
+    start = next(k for k, line in enumerate(lines) if line.startswith("outliers: fraction 0.25"))
+    rows = [line.split() for line in lines[start + 2 : start + 2 + len(SWEEPS["tilt"])]]
+    # keeps every point: 36 of 48 kept are true → precision 0.75, recall 1 (by hand); perspective keeps none
+    assert all(row[1:4] == ["12", "of", "48"] and row[4:7] == ["0.7500", "/", "1.0000"] for row in rows), rows
+    assert all(row[7] == "–" for row in rows)

@@ -763,3 +763,22 @@ def test_the_default_detectors_are_the_built_ins_that_take_the_items_target_and_
     assert PEERS <= {"cbdetect", "chess", "poselib", "poselib_ransac", "pycolmap"}
     for peer in PEERS:
         assert not is_builtin(peer)  # a peer's native code may end its process: supervised like a plugin
+
+
+def test_a_peer_estimator_in_run_ends_its_workers_quietly(small, tmp_path):
+    """pycolmap installs glog's signal handler, which printed "*** SIGTERM received …" and a stack trace
+    when multiprocessing terminated the idle supervised workers at exit: they are asked to return first."""
+    import subprocess
+    import sys
+
+    pytest.importorskip("pycolmap")
+    out = tmp_path / "r.csv"
+    command = [sys.executable, "-m", "checkerpose.eval.cli", "run", str(small), "--out", str(out)]
+    done = subprocess.run(
+        [*command, "--detector", "classic", "--estimator", "pycolmap", "--no-progress"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0 and out.is_file(), done.stderr
+    assert "SIGTERM" not in done.stderr and "stack trace" not in done.stderr, done.stderr
