@@ -1463,6 +1463,8 @@ def regress(
             exact = gate.exact_by_zero_spread_warning(gate.exact_by_zero_spread(baseline, loaded))
             if exact:
                 click.echo(f"warning: {exact}", err=True)
+            for line in gate.method_mismatch_warnings(baseline, detector, estimator):
+                click.echo(f"warning: {line}", err=True)
         elif Path(baseline_file).exists():
             read_baseline_document(baseline_file)  # never overwrite a file that is not a baseline
             try:
@@ -1474,10 +1476,11 @@ def regress(
             warnings.simplefilter("always")
             if html_path is not None:  # the thumbnails' renders and rows
                 options["evidence"] = evidence
-            measured = gate.measure(loaded, detector, estimator, **options)
+            notes: dict[str, str] = {}
+            measured = gate.measure(loaded, detector, estimator, notes=notes, **options)
             has_measured = True
             if update_baseline:
-                gate.check_baseline_values(baseline_file, measured)  # before the other seeds are measured
+                gate.check_baseline_values(baseline_file, measured, notes=notes)  # before the other seeds
                 options.pop("evidence", None)
                 spread, seeds = gate.measure_spread(
                     loaded, detector, estimator, measured, loaded.spread_seeds, **options

@@ -51,11 +51,12 @@ import os
 import re
 import shutil
 import warnings
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from xml.etree import ElementTree
 
-from checkerpose.detect import get_detector
+from checkerpose.detect import detectors_for, get_detector, target_kinds
 from checkerpose.estimate import get_estimator
 from checkerpose.eval.config import SUITE_NAME, DatasetConfig, SuiteConfig, Tolerance, reseeded, seeds_for_spread
 from checkerpose.eval.dataset import generate
@@ -467,13 +468,16 @@ def measure(
     call_timeout_s: float | None = None,
     pipeline: str | None = None,
     evidence: dict | None = None,
+    notes: dict | None = None,
 ) -> dict[str, dict[str, float]]:
     """Render (or reuse) the suite's datasets, run ``pipeline`` → ``detector`` × ``estimator`` on each, and
     compute every metric per scenario on its dataset (``corner_rms_px``: over the items of the scenario's
     dataset).
 
     ``evidence``: a dict to fill with each scenario's :class:`Evidence` (its renders' folder, its scored rows
-    and the detector's corner residuals), for the HTML report's thumbnails; None: nothing kept.
+    and the detector's corner residuals), for the HTML report's thumbnails; None: nothing kept. ``notes``: a
+    dict to fill, per scenario where no item was scored ok, with the most common reasons its rows failed
+    (:func:`check_baseline_values` says them); None: nothing kept.
 
     Each detector, estimator and pipeline call may take ``call_timeout_s`` seconds (default: the suite's).
     ``pipeline`` is the user's image pipeline, ``"module:function"`` (:mod:`checkerpose.eval.pipeline`), run
@@ -483,7 +487,9 @@ def measure(
     Raises
     ------
     RegressError
-        A plugin or pipeline that cannot be imported, or renders that failed (a dataset's ``[pipeline]`` that
+        A detector that takes none of the suite's target kinds (:func:`refuse_unfit_detector`), a scenario
+        whose subset has no row at all (:func:`refuse_empty_subset`), a plugin or pipeline that cannot be
+        imported, or renders that failed (a dataset's ``[pipeline]`` that
         raised, returned no image, overran ``call_timeout_s`` or ended its worker process).
     PluginFault
         A plugin or pipeline that raised, returned the wrong type (a pipeline: no image of the input's
@@ -496,6 +502,7 @@ def measure(
             getter(name)
         except ValueError as error:
             raise RegressError(f"cannot use {kind} {name!r}: {error}") from error
+    refuse_unfit_detector(suite, detector)
     pipeline = suite.pipeline if pipeline is None else pipeline
     if pipeline is not None:
         try:
@@ -518,12 +525,89 @@ def measure(
         rows += run(rest, [detector], [estimator], workers=workers, **options)
         _raise_plugin_faults(rows)
         for scenario in scenarios:
+            refuse_empty_subset(rows, scenario, dataset.name, detector, estimator, subsets[scenario])
             metrics[scenario] = _metrics(rows, [item.name for item in items], detector, estimator, subsets[scenario])
+            if notes is not None:
+                notes[scenario] = _none_ok_note(rows, estimator, subsets[scenario])
             if evidence is not None:
                 evidence[scenario] = Evidence(
                     folder, _evidence_rows(rows, detector, estimator, subsets[scenario]), corners
                 )
     return {scenario: metrics[scenario] for scenario, _ in suite.scenarios}
+
+
+def method_mismatch_warnings(baseline: dict, detector: str, estimator: str) -> list[str]:
+    """A line per method (detector, estimator) that differs from the one ``baseline`` recorded (its
+    ``detector`` and ``estimator`` keys; none where it recorded none): the gate then compares another method
+    with the baseline's figures."""
+    lines = []
+    for kind, used in (("detector", detector), ("estimator", estimator)):
+        recorded = baseline.get(kind)
+        if isinstance(recorded, str) and recorded and recorded != str(used):
+            lines.append(
+                f"the baseline was measured with {kind} {recorded!r}, this run uses {str(used)!r}: it compares "
+                f"another {kind} with the baseline's figures"
+            )
+    return lines
+
+
+def refuse_unfit_detector(suite: SuiteConfig, detector: str) -> None:
+    """:class:`RegressError` when ``detector`` takes none of the target kinds of a suite's dataset
+    (:func:`checkerpose.detect.target_kinds`: a detector's ``target_kinds`` attribute, ``("checker",)``
+    without one): it would refuse every item, which is an unfit choice, never a regression."""
+    taken = target_kinds(get_detector(detector))
+    for dataset, scenarios in suite.datasets:
+        kind = dataset.target.kind
+        if kind not in taken:
+            fit = ", ".join(detectors_for(kind)) or "none registered"
+            raise RegressError(
+                f"detector {detector!r} takes {' and '.join(taken)} targets, but the suite's dataset "
+                f"{dataset.name!r} (scenarios {', '.join(scenarios)}) has a {kind} target: it would refuse every "
+                f"item; the detectors for a {kind} target: {fit}"
+            )
+
+
+def refuse_empty_subset(
+    rows: list[dict], scenario: str, dataset: str, detector: str, estimator: str, subset: str
+) -> None:
+    """:class:`RegressError` when the scenario's ``subset`` has no row of ``detector`` × ``estimator`` on its
+    dataset while it has rows of another subset: ``visible`` rows exist only where a detection found some of
+    the corners but not all (one that found every corner is scored as ``all``), so a suite of boards wholly in
+    view has none, and a partial view is scored as ``visible``, not ``all``. Without any row of the estimator
+    (no detection gave it corners), nothing is refused: the metrics are inf, a regression."""
+    if any(r["subset"] == subset and r["estimator"] == estimator and r["detector"] == detector for r in rows):
+        return
+    scored = [r for r in rows if r["estimator"] == estimator and r["detector"] == detector]
+    if not scored:  # no detection gave the estimator anything (a detector that finds nothing): inf, as before
+        return
+    ok = {s: sum(1 for r in scored if r["subset"] == s and r["ok"]) for s in dict.fromkeys(r["subset"] for r in scored)}
+    found = "; ".join(f"{s}: {n} of {sum(1 for r in scored if r['subset'] == s)} ok" for s, n in ok.items())
+    why = (
+        "visible rows exist only where a detection found some of the corners, not all (a detection that found "
+        'every corner is scored as subset all): give the scenario subset = "all", or a dataset with partial '
+        "views"
+        if subset == "visible"
+        else "partial views are scored as subset visible (a detection that found only some of the corners, "
+        'with the rest out of view or hidden): give the scenario subset = "visible"'
+        if "visible" in ok
+        else "the estimator cannot run on it"
+    )
+    raise RegressError(
+        f"scenario {scenario!r} scores subset {subset!r}, but {detector} × {estimator} on dataset {dataset!r} "
+        f"has no row of that subset ({found or 'no rows'}): {why}"
+    )
+
+
+def _none_ok_note(rows: list[dict], estimator: str, subset: str) -> str:
+    """Why no row of ``subset`` was scored ok: its most common failure reasons (up to 2) with their counts, and
+    where a reason is a partial view's, that partial views are scored as subset visible; "" when one was ok."""
+    failed = [r["reason"] for r in rows if r["subset"] == subset and r["estimator"] == estimator]
+    if not failed or any(r["ok"] for r in rows if r["subset"] == subset and r["estimator"] == estimator):
+        return ""
+    text = "; ".join(f"{n}× {reason}" for reason, n in Counter(failed).most_common(2))
+    if subset != "visible" and any("scored as subset visible" in reason for reason in failed):
+        text += ' — partial views are scored as subset visible: give the scenario subset = "visible"'
+    return text
 
 
 def _evidence_rows(rows: list[dict], detector: str, estimator: str, subset: str) -> list[dict]:
@@ -904,10 +988,14 @@ def write_junit_error(
 
 
 def check_baseline_values(
-    path: Path | str, measured: dict[str, dict[str, float]], spread: dict[str, dict[str, float]] | None = None
+    path: Path | str,
+    measured: dict[str, dict[str, float]],
+    spread: dict[str, dict[str, float]] | None = None,
+    notes: dict[str, str] | None = None,
 ) -> None:
     """Refuse (:class:`RegressError`, with the reason) metrics or spreads a baseline cannot hold: any that is
-    not finite (inf: no item was scored ok, or no corner was found)."""
+    not finite (inf: no item was scored ok, or no corner was found); ``notes`` (:func:`measure`'s) says, per
+    scenario, why its rows failed."""
     tables = [("", measured)] + ([("the spread of ", spread)] if spread is not None else [])
     bad = [
         f"{what}{scenario} {metric} = {value}"
@@ -917,9 +1005,11 @@ def check_baseline_values(
         if not math.isfinite(value)
     ]
     if bad:
+        why = "; ".join(f"scenario {scenario}: {note}" for scenario, note in (notes or {}).items() if note)
         raise RegressError(
             f"cannot write the baseline {path}: {'; '.join(bad)} — a baseline holds finite numbers "
             "only (inf: no item was scored ok, or no corner was found); fix the pipeline or the suite"
+            + (f". Why no item was scored ok: {why}" if why else "")
         )
 
 

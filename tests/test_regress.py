@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import time
 from pathlib import Path
 from xml.etree import ElementTree
@@ -637,3 +638,65 @@ def test_an_image_pipeline_that_moves_the_corners_regresses_and_one_that_keeps_t
     assert written["pipeline"] == "pipelines_for_tests:to_colour"
     assert written["pipeline_sha256"] == hashlib.sha256(plugin_file.read_bytes()).hexdigest()
     assert gate.load_baseline(tmp_path / "b.json", suite)["metrics"] == colour
+
+
+# --- an unfit detector, a subset with no rows ---------------------------------------------------------
+
+
+def test_a_detector_that_takes_none_of_the_suites_target_kinds_is_exit_2_never_a_regression(tmp_path):
+    from checkerpose.detect import get_detector, target_kinds
+
+    assert "checker" not in target_kinds(get_detector("charuco"))  # the ci suite's boards are checkers
+    result = _regress("--detector", "charuco", "--junit", str(tmp_path / "j.xml"))
+    assert result.exit_code == 2 and "REGRESSION" not in result.output and "Traceback" not in result.output
+    assert "detector 'charuco' takes charuco targets, but the suite's dataset 'ci'" in result.output, result.output
+    assert "has a checker target: it would refuse every item; the detectors for a checker target: classic" in (
+        result.output
+    )
+    # the baseline recorded another detector: said before anything is measured
+    assert "warning: the baseline was measured with detector 'classic', this run uses 'charuco'" in result.output
+
+
+def test_a_method_other_than_the_baselines_is_a_warning():
+    from checkerpose.eval.regress import method_mismatch_warnings
+
+    baseline = {"detector": "classic", "estimator": "perspective"}
+    assert method_mismatch_warnings(baseline, "classic", "perspective") == []
+    assert method_mismatch_warnings({}, "sb", "church") == []  # nothing recorded: nothing to compare
+    lines = method_mismatch_warnings(baseline, "sb", "ransac")
+    assert len(lines) == 2 and "detector 'classic', this run uses 'sb'" in lines[0]
+    assert "estimator 'perspective', this run uses 'ransac'" in lines[1]
+
+
+def test_a_visible_scenario_on_boards_wholly_in_view_says_why_it_has_no_rows(tmp_path, tiny_suite):
+    suite = tmp_path / "visible.toml"  # the tiny suite's dataset (rendered once for the module), scored visible
+    suite.write_text(tiny_suite.read_text().replace('subset = "outer4"', 'subset = "visible"'))
+    result = _regress("--suite", str(suite), "--baseline", str(tmp_path / "b.json"), "--update-baseline")
+    assert result.exit_code == 2 and "Traceback" not in result.output and not (tmp_path / "b.json").exists()
+    assert "scenario 'four' scores subset 'visible', but classic × perspective on dataset 'spread'" in result.output
+    assert "visible rows exist only where a detection found some of the corners" in result.output, result.output
+    assert "no item was scored ok" not in result.output
+
+
+def test_a_scenario_on_partial_views_says_they_are_scored_as_visible():
+    from checkerpose.eval.regress import RegressError, _none_ok_note, check_baseline_values, refuse_empty_subset
+
+    def row(subset, ok, reason=""):
+        return {"detector": "charuco", "estimator": "perspective", "subset": subset, "ok": ok, "reason": reason}
+
+    with pytest.raises(RegressError, match=r"has no row of that subset \(visible: 2 of 2 ok\): partial views are"):
+        refuse_empty_subset([row("visible", True)] * 2, "partial-all", "vis", "charuco", "perspective", "all")
+    refuse_empty_subset([row("all", False, "x")], "s", "d", "charuco", "perspective", "all")  # rows: no refusal
+    incomplete = "subset all incomplete: corner 3 in view not found (40 of 48 found: scored as subset visible)"
+    note = _none_ok_note([row("all", False, incomplete)] * 2 + [row("visible", True)] * 2, "perspective", "all")
+    assert note.startswith(f"2× {incomplete}") and "partial views are scored as subset visible" in note
+    assert _none_ok_note([row("all", True)], "perspective", "all") == ""
+    with pytest.raises(RegressError, match=r"Why no item was scored ok: scenario partial-all: 2× subset all"):
+        check_baseline_values("b.json", {"partial-all": {"mean_rot_err_deg": math.inf}}, notes={"partial-all": note})
+
+
+def test_a_detector_that_finds_nothing_is_not_an_empty_subset_refusal():
+    from checkerpose.eval.regress import refuse_empty_subset
+
+    detector_only = [{"detector": "nothing", "estimator": "", "subset": "", "ok": False, "reason": "no board"}]
+    refuse_empty_subset(detector_only, "s", "d", "nothing", "perspective", "visible")  # inf metrics, as before
