@@ -991,7 +991,8 @@ def run_command(
     seed,
     progress,
 ) -> None:
-    """Score every item × detector × estimator × point subset (all, outer4, three) against the truth.
+    """Score every item × detector × estimator × point subset (all, outer4, three; visible: the
+    corners a partial detection found) against the truth.
 
     A bad item (unreadable or inconsistent truth, unreadable image, image size differing from its truth)
     and a detector or estimator that raises, returns the wrong type or overruns --call-timeout are
