@@ -172,7 +172,8 @@ def why_not_an_estimate(value: object, n_points: int | None = None) -> str:
         ``ok``, has at least one pose, every pose a :class:`~checkerpose.Pose` with finite R and t,
         R orthonormal (``max|RᵀR − I|`` ≤ 1e-6) with det R > 0, ``rms`` None or a finite
         non-negative number (pixels), and ``inliers`` None or booleans of shape (``n_points``,) (when
-        ``n_points`` is given). Otherwise the first problem found, in that order, starting with "returned".
+        ``n_points`` is given), at least one of them True. Otherwise the first problem found, in that order,
+        starting with "returned".
     """
     if not isinstance(value, Estimate):
         return f"returned {type(value).__name__}, expected a checkerpose.estimate.Estimate"
@@ -198,6 +199,8 @@ def why_not_an_estimate(value: object, n_points: int | None = None) -> str:
         if mask.dtype != np.bool_ or mask.ndim != 1 or (n_points is not None and len(mask) != n_points):
             expected = f"({n_points},)" if n_points is not None else "(N,)"
             return f"returned inliers of shape {mask.shape} ({mask.dtype}), expected {expected} booleans or None"
+        if not mask.any():
+            return "returned ok=True with no point kept as an inlier (a pose rests on at least one point)"
     return ""
 
 

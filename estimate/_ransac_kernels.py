@@ -24,11 +24,17 @@ image points in pixels) and leaves only the checks of the result and the Estimat
    refined: three are fitted exactly by the hypothesis itself.
 4. **Choice**: among the hypotheses with at least :data:`~checkerpose.estimate._support.MIN_INLIERS` (4)
    inliers after local optimisation, the lower score wins (a pose with three inliers fits them exactly,
-   so its score — three exact fits and τ² per other point — can undercut a true pose's and it must not
-   compete: on four points it would refuse problems a least-squares pose answers within τ);
-   scores within rounding of each other (exact fits of different
+   so its score — three exact fits and τ² per other point — can undercut a true pose's: it is not
+   chosen, but it is a rival, step 4b); scores within rounding of each other (exact fits of different
    triples whose other points all lie outside τ score the same) are decided by the sum of squared
    errors over all N points.
+4b. **Ambiguity**: the hypotheses with fewer than MIN_INLIERS inliers still compete for the best score
+   overall (MSAC, every hypothesis). If the best of them scores lower than the chosen pose (after its
+   final refinement) and any of those tied at that best score has a rotation more than
+   :data:`AMBIGUITY_DEG` from the chosen one, the data support materially different poses — e.g. on four
+   points with one outlier, the true pose fitting three points exactly and a wrong P3P branch keeping all
+   four within τ — and the result is :data:`AMBIGUOUS`, never either pose. Where they agree (the
+   three-point fits are the chosen pose's branch), the chosen pose stands.
 5. **Adaptive stop**: after each new best with inlier fraction w, the draws needed for
    ``confidence`` p are k = log(1 − p) / log(1 − w³) (capped at ``max_iterations``).
 6. **Final refinement**: the best pose refined on its inliers to convergence, inliers re-selected,
@@ -44,12 +50,31 @@ from checkerpose.estimate import _kernels, _p3p_kernels
 from checkerpose.estimate._church_kernels import planar_orientation
 from checkerpose.estimate._support import MIN_INLIERS
 
-__all__ = ["FINAL_ROUNDS", "LO_ROUNDS", "LO_WIDEN", "NO_HYPOTHESIS", "OK", "ransac_kernel"]
+__all__ = [
+    "AMBIGUITY_DEG",
+    "AMBIGUOUS",
+    "FINAL_ROUNDS",
+    "LO_ROUNDS",
+    "LO_WIDEN",
+    "NO_HYPOTHESIS",
+    "OK",
+    "ransac_kernel",
+]
 
 OK = 0
 #: No hypothesis had :data:`MIN_INLIERS` inliers (every triple degenerate, no P3P solution, every pose behind the
 #: camera, or no pose that a fourth point agrees with).
 NO_HYPOTHESIS = 1
+#: A hypothesis with fewer than MIN_INLIERS inliers scores lower than the chosen pose and lies more than
+#: :data:`AMBIGUITY_DEG` from it (module docstring, step 4b).
+AMBIGUOUS = 2
+#: Two poses whose rotations differ by more than this, degrees, are materially different (step 4b): above the
+#: noise of three-point fits of the suite's targets at σ ≤ 1 px (a few degrees at most), below the P3P branches'
+#: separation on a tilted target (tens of degrees).
+AMBIGUITY_DEG = 10.0
+#: Most tied best hypotheses with fewer than MIN_INLIERS inliers kept for step 4b; more makes the result
+#: ambiguous (they cannot all be checked).
+AMBIGUITY_BUFFER = 64
 
 #: A target triangle with |(b − a) × (c − a)| below this fraction of its longest side squared is near a line:
 #: drawn but not solved (an equilateral triangle has 0.87, three neighbours of a grid in an L 0.5).
@@ -246,7 +271,19 @@ def _triple_pose_candidates(obj, rays, i, j, k, R_out, t_out):
 
 
 @njit(cache=True)
-def ransac_kernel(obj, img, fx, fy, cx, cy, threshold, confidence, max_iterations, seed, exhaustive, R_out, t_out, r2):
+def _rotation_angle_deg(A, B):
+    """Angle of AᵀB, degrees."""
+    trace = 0.0
+    for a in range(3):
+        for b in range(3):
+            trace += A[b, a] * B[b, a]
+    return np.degrees(np.arccos(min(1.0, max(-1.0, 0.5 * (trace - 1.0)))))
+
+
+@njit(cache=True)
+def ransac_kernel(
+    obj, img, fx, fy, cx, cy, threshold, confidence, max_iterations, seed, exhaustive, R_out, t_out, r2, rival
+):
     """LO-RANSAC with an MSAC score on a pinhole camera (module docstring, steps 1–6).
 
     Parameters
@@ -261,11 +298,13 @@ def ransac_kernel(obj, img, fx, fy, cx, cy, threshold, confidence, max_iteration
     exhaustive : bool — every triple, in order, instead of drawn ones (the count is then C(N, 3))
     R_out : (3, 3), t_out : (3,) mm — written with the pose
     r2 : (N,) — written with its squared residuals, px² (inf behind the camera)
+    rival : (3,) — written, when :data:`AMBIGUOUS`, with the largest angle (degrees) between the chosen pose and
+        a rival, the rival's inlier count and its MSAC score (px²); else NaN
 
     Returns
     -------
     status : int
-        :data:`OK` or :data:`NO_HYPOTHESIS`.
+        :data:`OK`, :data:`NO_HYPOTHESIS` or :data:`AMBIGUOUS`.
     draws : int
         Triples tried.
     """
@@ -290,6 +329,12 @@ def ransac_kernel(obj, img, fx, fy, cx, cy, threshold, confidence, max_iteration
     best_score = np.inf
     best_full = np.inf
     have = False
+    few_score = np.inf  # step 4b: the best score of the hypotheses with fewer than MIN_INLIERS inliers
+    few_inliers = 0
+    few_R = np.empty((AMBIGUITY_BUFFER, 3, 3))
+    few_count = 0
+    few_overflow = False
+    rival[0], rival[1], rival[2] = np.nan, np.nan, np.nan
     needed = max_iterations
     np.random.seed(seed)  # noqa: NPY002 — numba's own generator (nopython code has no Generator to build)
 
@@ -336,8 +381,18 @@ def ransac_kernel(obj, img, fx, fy, cx, cy, threshold, confidence, max_iteration
             score, inliers, full = _refine_on_inliers(
                 obj, img, fx, fy, cx, cy, R, t, th2, r2_try, LO_ROUNDS, LO_ITERATIONS, first_th2
             )
-            if inliers < MIN_INLIERS or not np.isfinite(score):
-                continue  # a pose fits three points exactly: three inliers are no evidence, however low the score
+            if not np.isfinite(score):
+                continue
+            if inliers < MIN_INLIERS:  # three exact fits are no evidence, but they may show an ambiguity (step 4b)
+                if score < few_score - tie:
+                    few_score, few_inliers, few_count, few_overflow = score, inliers, 0, False
+                if score <= few_score + tie:
+                    if few_count < AMBIGUITY_BUFFER:
+                        _kernels._copy_matrix(R, few_R[few_count])
+                        few_count += 1
+                    else:
+                        few_overflow = True
+                continue
             better = score < best_score - tie or (score <= best_score + tie and full < best_full)
             if not better:
                 continue
@@ -351,4 +406,12 @@ def ransac_kernel(obj, img, fx, fy, cx, cy, threshold, confidence, max_iteration
         return NO_HYPOTHESIS, max(draws, 0)
     _residuals(obj, img, fx, fy, cx, cy, R_out, t_out, r2)
     _refine_on_inliers(obj, img, fx, fy, cx, cy, R_out, t_out, th2, r2, FINAL_ROUNDS, FINAL_ITERATIONS, th2)
+    final_score = _msac(r2, th2)[0]
+    if few_count > 0 and few_score < final_score - tie:
+        angle = np.inf if few_overflow else 0.0
+        for c in range(few_count):
+            angle = max(angle, _rotation_angle_deg(few_R[c], R_out))
+        if angle > AMBIGUITY_DEG:
+            rival[0], rival[1], rival[2] = angle, few_inliers, few_score
+            return AMBIGUOUS, draws
     return OK, draws

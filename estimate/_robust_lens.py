@@ -129,7 +129,7 @@ def robust_lens_aware(refine: bool) -> Callable[[F], F]:
                 R, t, inliers = _refined(obj, img, camera, R, t, inliers, threshold_px)
             r2 = distorted_squared_residuals(obj, img, camera, R, t)
             inliers = r2 <= float(threshold_px) ** 2  # one definition: r ≤ τ at the returned pose, distorted pixels
-            if reason := support_reason(obj, inliers, threshold_px, camera):
+            if reason := support_reason(obj, img, inliers, threshold_px, r2):
                 return failure(name, f"in distorted pixels: {reason}", pinhole.iterations)
             rms = float(np.sqrt(np.mean(r2[inliers])))
             if reason := implausible_rms_reason(rms, max_rms_px):

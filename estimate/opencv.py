@@ -33,7 +33,12 @@ from checkerpose.estimate._inputs import correspondences, degeneracy_reason, req
 from checkerpose.estimate._robust_lens import check_robust_options, distorted_squared_residuals, robust_lens_aware
 from checkerpose.estimate._spec import estimator_metadata
 from checkerpose.estimate._support import MIN_INLIERS, support_reason
-from checkerpose.estimate.ransac import DEFAULT_CONFIDENCE, DEFAULT_MAX_ITERATIONS, DEFAULT_THRESHOLD_PX
+from checkerpose.estimate.ransac import (
+    DEFAULT_CONFIDENCE,
+    DEFAULT_MAX_ITERATIONS,
+    DEFAULT_THRESHOLD_PX,
+    few_point_ambiguity_reason,
+)
 from checkerpose.rotations import attitude_error, matrix_from_rotation_vector
 
 __all__ = [
@@ -423,7 +428,8 @@ def cv_ransac(
         repeated until they no longer change; ``inliers`` (N,) bool, the points within τ of the returned
         pose; ``rms`` over the inliers, px. A failure, with the reason, when the inliers are no evidence of
         the pose (:func:`~checkerpose.estimate._support.support_reason`, the rule of every robust
-        estimator). With lens distortion the
+        estimator) or, on N ≤ 6 points, ambiguous (``ransac``'s check re-run on OpenCV's pose,
+        :func:`~checkerpose.estimate.ransac.few_point_ambiguity_reason`). With lens distortion the
         points are undistorted exactly by the camera's model first (one it cannot undistort makes the
         estimate a failure naming it), OpenCV runs on the pinhole, and the RMS is in distorted pixels
         (:mod:`checkerpose.estimate._robust_lens`).
@@ -478,7 +484,11 @@ def cv_ransac(
         if np.array_equal(now, inliers):
             break
         inliers = now
-    if reason := support_reason(obj, inliers, threshold_px, camera):
+    ((R, t),) = _pose_pairs([rvec], [tvec])
+    r2 = distorted_squared_residuals(obj, img, camera, R, np.asarray(t))
+    if reason := support_reason(obj, img, inliers, threshold_px, r2) or few_point_ambiguity_reason(
+        obj, img, camera, R, threshold_px
+    ):
         return failure("cv_ransac", f"at OpenCV's pose: {reason}")
     estimate = finish(
         "cv_ransac",

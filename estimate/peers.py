@@ -32,7 +32,11 @@ the reprojection error, px), ``confidence``, ``max_iterations`` and ``seed`` (fi
 reproducible). Their inliers follow checkerpose's definition, not the peer's mask: the points within τ of
 the pose the peer returns (its mask is its RANSAC stage's, from before its refinement moved the pose, and
 disagrees with r ≤ τ on a point now and then), judged by the rule of every robust estimator
-(:mod:`checkerpose.estimate._support`: at least 4, more than chance gives, not near one line).
+(:mod:`checkerpose.estimate._support`: at least 4, more than chance gives over the points' own region, not
+near one line) and, on N ≤ 6 points, by ``ransac``'s ambiguity check re-run on the peer's pose
+(:func:`~checkerpose.estimate.ransac.few_point_ambiguity_reason`: every triple solved; "ambiguous: …" where a
+three-point fit more than 10° away scores better, or where the best supported pose lies more than 10° from the
+peer's).
 """
 
 from __future__ import annotations
@@ -54,7 +58,12 @@ from checkerpose.estimate._robust_lens import check_robust_options, distorted_sq
 from checkerpose.estimate._spec import estimator_metadata
 from checkerpose.estimate._support import MIN_INLIERS, support_reason
 from checkerpose.estimate.projective import projective_candidates
-from checkerpose.estimate.ransac import DEFAULT_CONFIDENCE, DEFAULT_MAX_ITERATIONS, DEFAULT_THRESHOLD_PX
+from checkerpose.estimate.ransac import (
+    DEFAULT_CONFIDENCE,
+    DEFAULT_MAX_ITERATIONS,
+    DEFAULT_THRESHOLD_PX,
+    few_point_ambiguity_reason,
+)
 from checkerpose.plugins import installed_plugins, missing_plugins
 
 __all__ = [
@@ -184,8 +193,11 @@ def _robust_estimate(
     moved the pose); every point in front of the camera, the inliers judged by
     :func:`~checkerpose.estimate._support.support_reason` and by ``finish`` (their RMS)."""
     R, t = np.asarray(R, dtype=np.float64), np.asarray(t, dtype=np.float64)
-    inliers = distorted_squared_residuals(obj, img, camera, R, t) <= float(threshold_px) ** 2
-    if reason := support_reason(obj, inliers, threshold_px, camera):
+    r2 = distorted_squared_residuals(obj, img, camera, R, t)
+    inliers = r2 <= float(threshold_px) ** 2
+    if reason := support_reason(obj, img, inliers, threshold_px, r2) or few_point_ambiguity_reason(
+        obj, img, camera, R, threshold_px
+    ):
         return failure(name, f"at the peer's pose: {reason}")
     _, reason = kept_candidates([(R, t)], obj, img, camera, max_rms_px=np.inf)
     if reason:

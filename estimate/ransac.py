@@ -20,17 +20,24 @@ solution of eqs. 21) — and keeps the pose most points agree with; here in the 
 Few points (N ≤ :data:`EXHAUSTIVE_MAX_POINTS`) are not drawn: every triple is solved, every
 solution (and the projective method's pose on all points, the homography start) refined on its
 consistent points, and the lowest score wins, then the lowest full-set error. Throughout (drawn or
-not) a hypothesis needs :data:`MIN_INLIERS` inliers to compete: a wrong solution of one triple fits
+not) a hypothesis needs :data:`MIN_INLIERS` inliers to be chosen: a wrong solution of one triple fits
 those three exactly, and with the fourth point outside τ its MSAC score can undercut the true pose's;
 PoseLib and pycolmap return such poses on four points, with exactly three inliers — far off, by an
 angle that grows with the tilt (a median ~56° at 30° tilt, ~86° at 45°, ~117° at 60° in
-horn1999-like trials; tests/test_ransac.py measures PoseLib's rate beside ours).
+horn1999-like trials; tests/test_ransac.py measures PoseLib's rate beside ours). But the hypotheses
+with fewer inliers still compete for the best score overall: where the best of them beats the chosen
+pose and lies more than ``AMBIGUITY_DEG`` (10°) from it, the data support materially different poses —
+on four points with one outlier, the true pose fitting three exactly and a wrong P3P branch keeping all
+four within τ — and the estimate is a failure, "ambiguous: …", never either pose
+(:mod:`checkerpose.estimate._ransac_kernels`, step 4b). :func:`few_point_ambiguity_reason` re-runs that
+check on another estimator's result (``cv_ransac`` and the peers, N ≤ :data:`EXHAUSTIVE_MAX_POINTS`).
 
 The result is judged by one rule shared with every robust estimator
 (:mod:`checkerpose.estimate._support`): the inliers, r ≤ τ at the returned pose, must be at least
-:data:`MIN_INLIERS`, more than uniformly random image points would give (number of false alarms
-NFA = 4 · C(N, 3) · C(N − 3, k − 3) · (πτ²/(W·H))^(k − 3) < 1) and not near one line; else a failure
-saying which.
+:data:`MIN_INLIERS`, more than points spread at random over the points' own region (their convex hull,
+or the outliers' spread about the pose) would give within the inliers' largest residual ε (number of
+false alarms NFA = (N − 3) · 4 · C(N, 3) · C(N − 3, k − 3) · (πε²/A)^(k − 3) < 1e-2) and not near one
+line; else a failure saying which.
 
 The kernels are compiled (:mod:`checkerpose.estimate._ransac_kernels`); the draws come from
 numba's generator seeded with ``seed``, so a call is deterministic.
@@ -54,7 +61,7 @@ from checkerpose.estimate._inputs import check_camera, correspondences, degenera
 from checkerpose.estimate._robust_lens import check_robust_options, robust_lens_aware
 from checkerpose.estimate._spec import estimator_metadata
 from checkerpose.estimate._support import MIN_INLIERS, support_reason
-from checkerpose.rotations import _ORTHONORMAL_TOL
+from checkerpose.rotations import _ORTHONORMAL_TOL, attitude_error
 
 __all__ = [
     "DEFAULT_CONFIDENCE",
@@ -62,6 +69,7 @@ __all__ = [
     "DEFAULT_THRESHOLD_PX",
     "EXHAUSTIVE_MAX_POINTS",
     "MIN_INLIERS",
+    "few_point_ambiguity_reason",
     "ransac",
 ]
 
@@ -94,10 +102,12 @@ def _validated(object_points: ArrayLike, image_points: ArrayLike, camera: object
 
 
 def _pinhole_ransac(obj: NDArray, img: NDArray, camera: Camera, threshold_px, confidence, max_iterations, seed):
-    """The compiled estimate on a pinhole camera: (R, t, squared residuals (N,) px², draws) or None."""
+    """The compiled estimate on a pinhole camera: (status, R, t, squared residuals (N,) px², draws, rival (3,):
+    the angle °, inlier count and score of the rival that makes it ambiguous)."""
     R = np.empty((3, 3))
     t = np.empty(3)
     r2 = np.empty(len(obj))
+    rival = np.empty(3)
     status, draws = _ransac_kernels.ransac_kernel(
         obj,
         img,
@@ -113,8 +123,54 @@ def _pinhole_ransac(obj: NDArray, img: NDArray, camera: Camera, threshold_px, co
         R,
         t,
         r2,
+        rival,
     )
-    return None if status != _ransac_kernels.OK else (R, t, r2, int(draws))
+    return status, R, t, r2, int(draws), rival
+
+
+def _ambiguity_text(count: int, threshold_px: float, rival: NDArray) -> str:
+    return (
+        f"ambiguous: a pose with {count} points within {threshold_px:g} px and a pose {rival[0]:.1f}° from it "
+        f"fitting {int(rival[1])} points with a lower score (MSAC {rival[2]:.3g} px²) are both supported by the "
+        f"data (poses more than {_ransac_kernels.AMBIGUITY_DEG:g}° apart are materially different)"
+    )
+
+
+def few_point_ambiguity_reason(object_points: NDArray, image_points: NDArray, camera: Camera, R: NDArray, threshold_px):
+    """Why another robust estimator's rotation ``R`` on few points is not the answer, or "" (the check of
+    ``ransac``'s step 4b, re-run on its result).
+
+    For N ≤ :data:`EXHAUSTIVE_MAX_POINTS` points of a planar target (N, 2) or (N, 3) with z = 0 mm, image points
+    (N, 2) px: every triple is solved and refined as in :func:`ransac`; "ambiguous: …" when the data support
+    materially different poses (a three-point fit beats the best pose with :data:`MIN_INLIERS` inliers and lies
+    more than ``AMBIGUITY_DEG`` from it), or when that best pose lies more than ``AMBIGUITY_DEG`` from ``R``. More
+    points, a non-planar target, or no pose with MIN_INLIERS inliers: "" (the support rule judges those). With
+    lens distortion the search runs on the exactly undistorted pixels (τ there).
+    """
+    obj = np.asarray(object_points, dtype=np.float64)
+    if len(obj) > EXHAUSTIVE_MAX_POINTS or (obj.shape[1] == 3 and obj[:, 2].any()):
+        return ""
+    obj = np.ascontiguousarray(obj[:, :2])
+    img = np.ascontiguousarray(image_points, dtype=np.float64)
+    if camera.is_distorted:
+        img, undistorted = camera.undistort_pixels(img)
+        if not undistorted.all():
+            return ""
+        img, camera = np.ascontiguousarray(img), camera.pinhole
+    status, R_ours, _, r2, _, rival = _pinhole_ransac(
+        obj, img, camera, threshold_px, DEFAULT_CONFIDENCE, DEFAULT_MAX_ITERATIONS, 0
+    )
+    if status == _ransac_kernels.AMBIGUOUS:
+        return _ambiguity_text(int(np.sum(r2 <= threshold_px**2)), threshold_px, rival)
+    if status == _ransac_kernels.OK:
+        angle = float(np.degrees(attitude_error(R_ours, np.asarray(R))))
+        if angle > _ransac_kernels.AMBIGUITY_DEG:
+            return (
+                f"ambiguous: every triple of the {len(obj)} points solved, the best pose with {MIN_INLIERS} or more "
+                f"points within {threshold_px:g} px lies {angle:.1f}° from this one (poses more than "
+                f"{_ransac_kernels.AMBIGUITY_DEG:g}° apart are materially different)"
+            )
+    return ""
 
 
 @robust_lens_aware(refine=True)
@@ -152,23 +208,25 @@ def ransac(
         ``rms`` is over the inliers (px, distorted pixels with lens distortion); ``iterations`` the
         triples tried; no covariance. A failure, with the reason, when the inliers are no evidence of the
         pose (:func:`~checkerpose.estimate._support.support_reason`: fewer than :data:`MIN_INLIERS`, as
-        many as uniformly random points would give, or near one line).
+        many as points at random over the points' own region would give, or near one line), and
+        "ambiguous: …" when a three-point fit more than 10° away scores better (module docstring).
     """
     check_robust_options(threshold_px, confidence, max_iterations, seed)
     obj, img, camera, reason = _validated(object_points, image_points, camera)
     if reason:
         return failure("ransac", reason)
-    found = _pinhole_ransac(obj, img, camera, threshold_px, confidence, max_iterations, seed)
-    if found is None:
+    status, R, t, r2, draws, rival = _pinhole_ransac(obj, img, camera, threshold_px, confidence, max_iterations, seed)
+    if status == _ransac_kernels.NO_HYPOTHESIS:
         return failure(
             "ransac",
             f"no pose of any triple of points has {MIN_INLIERS} points within {threshold_px:g} px (a pose fits "
             "any three points exactly, so three are no evidence)",
         )
-    R, t, r2, draws = found
+    if status == _ransac_kernels.AMBIGUOUS:
+        return failure("ransac", _ambiguity_text(int(np.sum(r2 <= threshold_px**2)), threshold_px, rival), draws)
     inliers = r2 <= threshold_px**2
     count = int(inliers.sum())
-    if reason := support_reason(obj, inliers, threshold_px, camera):
+    if reason := support_reason(obj, img, inliers, threshold_px, r2):
         return failure("ransac", reason, draws)
     rms = np.empty(1)
     codes = np.empty(1, dtype=np.int64)

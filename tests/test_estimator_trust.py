@@ -10,12 +10,15 @@ import numpy as np
 import pytest
 from _helpers import random_configuration
 
+from checkerpose import Pose
 from checkerpose.estimate import (
     ESTIMATOR_SPECS,
     ESTIMATORS,
     MIN_CONDITIONING,
+    Estimate,
     perspective,
     projective_svd,
+    why_not_an_estimate,
 )
 from checkerpose.estimate._inputs import target_conditioning
 from checkerpose.rotations import attitude_error
@@ -304,3 +307,16 @@ def test_a_wrong_pose_under_noise_is_refused_and_keeps_its_reason():
             gross += 1
             assert estimate.reason.startswith(GUARD_REASON)
     assert gross >= 5
+
+
+def test_a_success_with_no_inlier_is_not_an_estimate():
+    """ok=True with an inlier mask of N booleans, none True: a pose resting on no point is refused by the contract
+    (an all-True or mixed mask of the same shape passes, so the check is the mask's content, not its shape)."""
+    pose = Pose(np.eye(3), [0.0, 0.0, 1000.0])
+    none_kept = Estimate(ok=True, poses=(pose,), rms=0.1, method="fake", inliers=np.zeros(4, dtype=bool))
+    assert why_not_an_estimate(none_kept, n_points=4) == (
+        "returned ok=True with no point kept as an inlier (a pose rests on at least one point)"
+    )
+    some_kept = Estimate(ok=True, poses=(pose,), rms=0.1, method="fake", inliers=np.array([True, False, True, True]))
+    assert why_not_an_estimate(some_kept, n_points=4) == ""
+    assert why_not_an_estimate(Estimate(ok=False, reason="no pose", inliers=np.zeros(4, dtype=bool)), 4) == ""

@@ -14,7 +14,7 @@ import pytest
 
 from checkerpose import Camera, Pose
 from checkerpose.estimate import ESTIMATOR_SPECS, cv_ransac, ransac, why_not_an_estimate
-from checkerpose.estimate._support import log10_false_alarms, planar_inlier_conditioning
+from checkerpose.estimate._support import NFA_EPSILON, background_area, log10_false_alarms, planar_inlier_conditioning
 from checkerpose.eval.crlb import cramer_rao_bound
 from checkerpose.rotations import attitude_error, matrix_from_rotation_vector
 
@@ -216,7 +216,7 @@ THRESHOLD_4_PX = 1.0
 FAR_SIGMAS = 6.0
 
 
-def _far_limit_deg(truth: Pose, sigma_px: float) -> float:
+def _far_limit_deg(truth: Pose, sigma_px: float, obj: np.ndarray = SQUARE) -> float:
     """FAR_SIGMAS × the largest rotation standard deviation (°) of the Cramér–Rao bound of any three corners.
 
     The estimate rests on at least three of the four points, so its error is bounded by the worst
@@ -224,8 +224,8 @@ def _far_limit_deg(truth: Pose, sigma_px: float) -> float:
     (a wrong P3P branch) are tens of degrees off, the angle growing with the tilt, far beyond this limit.
     """
     worst = 0.0
-    for left_out in range(4):
-        triple = np.delete(SQUARE, left_out, axis=0)
+    for left_out in range(len(obj)):
+        triple = np.delete(obj, left_out, axis=0)
         covariance = cramer_rao_bound(triple, truth, CAMERA, sigma_px, samples=1_000).covariance[:3, :3]
         worst = max(worst, float(np.sqrt(np.linalg.eigvalsh(covariance)[-1])))
     return FAR_SIGMAS * float(np.degrees(worst))
@@ -241,10 +241,10 @@ def _four_point_trials():
             yield tilt, sigma, truth, _far_limit_deg(truth, sigma), clean + rng.normal(0.0, sigma, (TRIALS_4, 4, 2))
 
 
-def _least_squares_residuals_px(img: np.ndarray, truth: Pose) -> np.ndarray:
-    """Reprojection errors (4,) px of the four points at OpenCV's least-squares pose (``cv2.solvePnP``,
-    ITERATIVE, Levenberg–Marquardt started at the truth): the independent witness of whether a pose with all
-    four points within τ exists near the truth."""
+def _least_squares_fit(img: np.ndarray, truth: Pose):
+    """(reprojection errors (4,) px, rvec, tvec) of the four points at OpenCV's least-squares pose
+    (``cv2.solvePnP``, ITERATIVE, Levenberg–Marquardt started at the truth): the independent witness of
+    whether a pose with all four points within τ exists near the truth."""
     cv2 = pytest.importorskip("cv2")
     square3 = np.column_stack([SQUARE, np.zeros(4)])
     rvec0, _ = cv2.Rodrigues(np.asarray(truth.R))
@@ -260,33 +260,81 @@ def _least_squares_residuals_px(img: np.ndarray, truth: Pose) -> np.ndarray:
     )
     assert ok
     projected, _ = cv2.projectPoints(square3, rvec, tvec, CAMERA.K, None)
-    return np.linalg.norm(projected.reshape(4, 2) - img, axis=1)
+    return np.linalg.norm(projected.reshape(4, 2) - img, axis=1), rvec, tvec
+
+
+def _msac_px2(R: np.ndarray, t: np.ndarray, obj: np.ndarray, img: np.ndarray, camera: Camera, tau: float) -> float:
+    """Σ min(r², τ²) of the points at (R, t), r by OpenCV's ``projectPoints`` (τ² for a point behind)."""
+    cv2 = pytest.importorskip("cv2")
+    obj3 = np.column_stack([obj, np.zeros(len(obj))])
+    depth = (obj3 @ np.asarray(R).T + np.asarray(t).ravel())[:, 2]
+    projected, _ = cv2.projectPoints(obj3, cv2.Rodrigues(np.asarray(R))[0], np.asarray(t, float), camera.K, None)
+    r2 = np.sum((projected.reshape(-1, 2) - img) ** 2, axis=1)
+    return float(np.sum(np.where(depth > 0, np.minimum(r2, tau**2), tau**2)))
+
+
+def _rival_three_point_pose(obj, img, camera, reference_R, reference_score, tau) -> bool:
+    """Whether OpenCV's P3P (``cv2.solveP3P``, AP3P, every solution of every triple) has a pose more than
+    ``AMBIGUITY_DEG`` from ``reference_R`` with fewer than four points within τ and a lower MSAC score than the
+    reference: the independent witness that the data support materially different poses."""
+    cv2 = pytest.importorskip("cv2")
+    from itertools import combinations
+
+    from checkerpose.estimate._ransac_kernels import AMBIGUITY_DEG
+
+    obj3 = np.column_stack([obj, np.zeros(len(obj))])
+    for triple in combinations(range(len(obj)), 3):
+        index = list(triple)
+        count, rvecs, tvecs = cv2.solveP3P(obj3[index], img[index], camera.K, None, flags=cv2.SOLVEPNP_AP3P)
+        for rvec, tvec in zip(rvecs[:count], tvecs[:count], strict=True):
+            R = cv2.Rodrigues(rvec)[0]
+            if _degrees(R, Pose(reference_R, [0, 0, 1])) <= AMBIGUITY_DEG:
+                continue
+            score = _msac_px2(R, tvec, obj, img, camera, tau)
+            if score < reference_score - 1e-6 and score > (len(obj) - 4) * tau**2 + 1e-9:
+                return True  # fewer than four within τ (a score above (N − 4) τ² needs more than N − 4 outside)
+    return False
 
 
 def test_four_points_are_never_far_off_and_refused_only_without_a_pose_within_tau(record_property):
     """Every triple and its every solution, refined on its consistent points: no pose far off (1 px threshold).
 
-    A refusal is allowed only where OpenCV's least-squares pose of the four points (started at the
-    truth) leaves a point beyond τ — where no pose near the truth has all four within τ; where that
-    pose keeps all four within τ, ours must answer. At σ = 0.2 px (τ = 5σ) every trial succeeds.
+    A refusal is allowed only where OpenCV's least-squares pose of the four points (started at the truth)
+    leaves a point beyond τ — no pose near the truth has all four within τ — or, for a refusal as
+    ambiguous, where OpenCV's P3P has a three-point pose materially different from that least-squares pose
+    (more than ``AMBIGUITY_DEG``) with a lower MSAC score: the data support two poses. Where neither holds,
+    ours must answer. At σ = 0.2 px (τ = 5σ) every trial succeeds.
     """
+    cv2 = pytest.importorskip("cv2")
     refusals = dict.fromkeys(SIGMAS_PX, 0)
+    ambiguous = dict.fromkeys(SIGMAS_PX, 0)
     for tilt, sigma, truth, limit, images in _four_point_trials():
         errors = []
         for trial, img in enumerate(images):
             estimate = ransac(SQUARE, img, CAMERA, threshold_px=THRESHOLD_4_PX, seed=trial)
             if not estimate:
-                residuals = _least_squares_residuals_px(img, truth)
+                residuals, rvec, tvec = _least_squares_fit(img, truth)
+                refusals[sigma] += 1
+                if estimate.reason.startswith("ambiguous"):
+                    ambiguous[sigma] += 1
+                    R = cv2.Rodrigues(rvec)[0]
+                    score = _msac_px2(R, tvec, SQUARE, img, CAMERA, THRESHOLD_4_PX)
+                    assert residuals.max() > THRESHOLD_4_PX or _rival_three_point_pose(
+                        SQUARE, img, CAMERA, R, score, THRESHOLD_4_PX
+                    ), (tilt, sigma, trial, residuals, estimate.reason)
+                    continue
                 assert residuals.max() > THRESHOLD_4_PX, (tilt, sigma, trial, residuals, estimate.reason)
                 assert "4 points within 1 px" in estimate.reason, estimate.reason
-                refusals[sigma] += 1
                 continue
             assert estimate.inliers.all()
             errors.append(_degrees(estimate.pose.R, truth))
         assert max(errors) < limit, (tilt, sigma, max(errors), limit)
     assert refusals[0.2] == 0
     record_property("ransac_4_point_refusals", refusals)
-    print(f"ransac on 4 points, refusals (no pose with 4 within τ) per σ: {refusals} of {len(TILTS_DEG) * TRIALS_4}")
+    print(
+        f"ransac on 4 points, refusals per σ: {refusals} (of them ambiguous: {ambiguous}) of "
+        f"{len(TILTS_DEG) * TRIALS_4}"
+    )
 
 
 def test_poselib_on_the_same_four_point_trials(record_property):
@@ -322,6 +370,53 @@ def test_poselib_on_the_same_four_point_trials(record_property):
     assert far_wrapped == 0
 
 
+#: The fuzzer's 4-point targets: horn1999's 168 mm square and a 168 × 120 mm rectangle.
+RECTANGLE = np.array([[-84.0, -60.0], [84.0, -60.0], [-84.0, 60.0], [84.0, 60.0]])
+#: Trials of four points with one moved 5–50 px (σ = 0.2 px, horn1999's pose).
+TRIALS_4_OUTLIER = 300
+
+
+@pytest.mark.parametrize("target", [SQUARE, RECTANGLE], ids=["square", "rectangle"])
+def test_four_points_with_one_outlier_are_refused_as_ambiguous_or_consistent(target):
+    """Four points, one moved 5–50 px, σ = 0.2 px, τ = 2 px (the fuzzer's horn1999 and rect4 cases): the true pose
+    fits three points exactly and a wrong P3P branch can keep all four within τ — ambiguous data, refused as
+    such (before the ambiguity rule 3 of 400 were 118–123° off, all four points kept, as successes).
+
+    A success beyond 6σ of the worst three-point Cramér–Rao bound (the truth and the CRLB the references) is
+    allowed only where the moved point happens to land where a wrong pose puts it — the four image points are
+    then a view of that pose within τ (OpenCV's least-squares pose from the estimate leaves all four within τ),
+    indistinguishable from a clean view of it, which must succeed. That happens by chance at the rate the
+    a-contrario model gives, NFA(4 of 4) = 16 πτ²/A per trial (A the clean image's hull): the count is held to
+    the Poisson 99.9 % quantile of 300 · NFA.
+    """
+    cv2 = pytest.importorskip("cv2")
+    stats = pytest.importorskip("scipy.stats")
+    rng = np.random.default_rng(13)
+    truth = _pose()
+    clean = _images(target, truth)
+    limit = _far_limit_deg(truth, SIGMA_PX, target)
+    target3 = np.column_stack([target, np.zeros(4)])
+    hull = cv2.contourArea(cv2.convexHull(clean.astype(np.float32)))
+    chance = 16.0 * np.pi * 2.0**2 / hull
+    consistent = ambiguous = 0
+    for trial in range(TRIALS_4_OUTLIER):
+        img, _ = _with_outliers(clean + rng.normal(0.0, SIGMA_PX, clean.shape), 1, (5.0, 50.0), rng)
+        estimate = ransac(target, img, CAMERA, seed=trial)
+        if not estimate:
+            ambiguous += estimate.reason.startswith("ambiguous")
+        elif _degrees(estimate.pose.R, truth) >= limit:
+            rvec = cv2.Rodrigues(np.asarray(estimate.pose.R))[0]
+            ok, rvec, tvec = cv2.solvePnP(
+                target3, img, CAMERA.K, None, rvec, np.asarray(estimate.pose.t).reshape(3, 1).copy(), True
+            )
+            projected, _ = cv2.projectPoints(target3, rvec, tvec, CAMERA.K, None)
+            assert ok and np.linalg.norm(projected.reshape(4, 2) - img, axis=1).max() <= 2.0, trial
+            consistent += 1
+    assert ambiguous > 0  # the ambiguous trials occur, and are refused as such
+    assert consistent <= stats.poisson.ppf(0.999, TRIALS_4_OUTLIER * chance), (consistent, chance)
+    print(f"4 points, 1 moved ({len(target)}): {ambiguous} ambiguous, {consistent} consistent views of a wrong pose")
+
+
 # ------------------------------------------------------------------------------ one rule for every robust estimator
 
 #: Every robust estimator: ours, OpenCV's, and the peers' where installed.
@@ -337,12 +432,49 @@ def _robust(name: str):
 
 
 def test_the_number_of_false_alarms_is_the_hand_derived_one():
-    """NFA = 4 · C(N, 3) · C(N − 3, k − 3) · p^(k − 3), p = πτ²/(W·H), by hand on horn1999's image (τ = 2 px)."""
-    p = np.pi * 2.0**2 / (1280 * 1024)
-    assert log10_false_alarms(48, 4, 2.0, 1280 * 1024) == pytest.approx(np.log10(4 * 17296 * 45 * p), abs=1e-12)
-    assert log10_false_alarms(48, 5, 2.0, 1280 * 1024) == pytest.approx(np.log10(4 * 17296 * 990 * p**2), abs=1e-12)
-    assert log10_false_alarms(4, 4, 2.0, 1280 * 1024) == pytest.approx(np.log10(4 * 4 * 1 * p), abs=1e-12)
-    assert log10_false_alarms(4, 4, 1e4, 1280 * 1024) == pytest.approx(np.log10(16.0), abs=1e-12)  # p capped at 1
+    """NFA = (N − 3) · 4 · C(N, 3) · C(N − 3, k − 3) · p^(k − 3), p = πε²/A, by hand (ε the agreement, A the
+    background region's area, p capped at 1)."""
+    area = 3.0e4
+    p = np.pi * 2.0**2 / area
+    assert log10_false_alarms(48, 4, 2.0, area) == pytest.approx(np.log10(45 * 4 * 17296 * 45 * p), abs=1e-12)
+    assert log10_false_alarms(48, 5, 2.0, area) == pytest.approx(np.log10(45 * 4 * 17296 * 990 * p**2), abs=1e-12)
+    assert log10_false_alarms(4, 4, 2.0, area) == pytest.approx(np.log10(1 * 4 * 4 * 1 * p), abs=1e-12)
+    assert log10_false_alarms(4, 4, 1e4, area) == pytest.approx(np.log10(16.0), abs=1e-12)  # p capped at 1
+    assert log10_false_alarms(4, 4, 1.0, 0.0) == pytest.approx(np.log10(16.0), abs=1e-12)  # no region: p = 1
+
+
+def test_the_background_region_is_the_points_own():
+    """A stated configuration, by hand: image points on a 100 × 50 px rectangle (corners and interior points) have
+    a convex hull of 5000 px²; with at least 3 points not kept, the region is the smaller of that and the disk
+    2π · median(r²) of those points; fewer than 3, or no residuals, the hull alone."""
+    corners = np.array([[0.0, 0.0], [100.0, 0.0], [100.0, 50.0], [0.0, 50.0]])
+    img = np.vstack([corners, [[50.0, 25.0], [10.0, 40.0], [90.0, 5.0], [30.0, 30.0]]])
+    kept = np.array([True, True, True, True, True, False, False, False])
+    r2 = np.array([0.1, 0.2, 0.3, 0.1, 0.2, 9.0, 16.0, 25.0])  # not kept: r = 3, 4, 5 px, median r² = 16
+    assert background_area(img, kept, None) == pytest.approx(5000.0, abs=1e-9)
+    assert background_area(img, kept, r2) == pytest.approx(2 * np.pi * 16.0, abs=1e-9)
+    kept[5] = True  # only two left out: no estimate of their spread
+    assert background_area(img, kept, r2) == pytest.approx(5000.0, abs=1e-9)
+    far = np.where(kept, r2, 1e6)  # spread wider than the hull: the hull
+    kept[5] = False
+    assert background_area(img, kept, far) == pytest.approx(5000.0, abs=1e-9)
+
+
+def test_the_issue_s_crowded_outliers_by_hand():
+    """grid48 with 43 of 48 corners moved, by hand: k = 6 inliers within ε = 1 px over a region of 5000 px² (the
+    outliers' spread) give NFA = 45 · 4 · C(48, 3) · C(45, 3) · (π/5000)⁶⁻³ = 10^1.04 — above the 1e-2 of
+    NFA_EPSILON: no significant consensus. Over the whole 1280 × 1024 image the same k gives 10^-6.2, a success.
+    38 of 48 within 1 px over the same region: 10^-96."""
+    from math import comb
+
+    p = np.pi / 5000.0
+    by_hand = np.log10(45 * 4 * comb(48, 3) * comb(45, 3) * p**3)
+    assert log10_false_alarms(48, 6, 1.0, 5000.0) == pytest.approx(by_hand, abs=1e-12)
+    assert by_hand == pytest.approx(1.04, abs=0.01) and by_hand > np.log10(NFA_EPSILON)
+    assert log10_false_alarms(48, 6, 1.0, 1280 * 1024) == pytest.approx(-6.2, abs=0.05)
+    assert log10_false_alarms(48, 38, 1.0, 5000.0) == pytest.approx(
+        np.log10(45 * 4 * comb(48, 3) * comb(45, 35) * p**35), abs=1e-9
+    )
 
 
 def test_the_inliers_conditioning_is_the_singular_value_ratio():
@@ -381,8 +513,37 @@ def test_uniformly_random_image_points_are_a_failure(name):
         if estimate:
             successes += 1
         else:
-            assert re.search(r"by chance|only \d points agree|no pose of any triple", estimate.reason), estimate.reason
+            assert re.search(r"by chance|only \d points agree|no pose of any triple|ambiguous", estimate.reason), (
+                estimate.reason
+            )
     assert successes <= 1
+
+
+@pytest.mark.parametrize("count", [43, 46], ids=["0.9", "0.95"])
+@pytest.mark.parametrize("name", ROBUST)
+def test_most_points_moved_near_the_target_give_no_wrong_success(name, count):
+    """grid48 (σ = 0.2 px) with 43 or 46 of 48 corners moved 5–50 px (the fuzzer's --outliers 0.9 and 0.95): the
+    outliers crowd the target, so chance consensus is judged over the points' own region. 50 seeded trials: no
+    success beyond 6σ of the Cramér–Rao bound of the true inliers (2 true inliers determine no pose: any success
+    is wrong); the failures say "no significant consensus" (or too few points, or near one line)."""
+    estimator = _robust(name)
+    rng = np.random.default_rng(48 + count)
+    truth = _pose()
+    clean = _images(GRID, truth)
+    for trial in range(50):
+        img, moved = _with_outliers(clean + rng.normal(0.0, SIGMA_PX, clean.shape), count, (5.0, 50.0), rng)
+        estimate = estimator(GRID, img, CAMERA, seed=trial)
+        if not estimate:
+            assert re.search(
+                r"no significant consensus|only \d points agree|no pose of any triple|near one line", estimate.reason
+            ), estimate.reason
+            continue
+        try:
+            covariance = cramer_rao_bound(GRID[~moved], truth, CAMERA, SIGMA_PX, samples=1_000).covariance[:3, :3]
+            limit = FAR_SIGMAS * float(np.degrees(np.sqrt(np.linalg.eigvalsh(covariance)[-1])))
+        except ValueError:  # the true inliers determine no pose
+            limit = 0.0
+        assert _degrees(estimate.pose.R, truth) < limit, (trial, _degrees(estimate.pose.R, truth), limit)
 
 
 @pytest.mark.parametrize("name", ROBUST)
