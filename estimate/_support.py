@@ -156,14 +156,35 @@ def background_area(image_points: ArrayLike, inliers: ArrayLike, squared_residua
     squared_residuals : array_like, shape (N,), or None
         r², px², at the pose (inf behind the camera); None: the hull alone.
     """
-    area = image_region_area(np.ascontiguousarray(image_points, dtype=np.float64))
-    if squared_residuals is not None:
-        outside = np.asarray(squared_residuals, dtype=np.float64)[~np.asarray(inliers, dtype=bool)]
-        if len(outside) >= MIN_SPREAD_POINTS:
-            spread = 2.0 * math.pi * float(np.median(outside))
-            if spread < area:  # NaN-safe: a NaN median keeps the hull
-                area = spread
-    return area
+    img = np.ascontiguousarray(image_points, dtype=np.float64)
+    mask = np.ascontiguousarray(inliers, dtype=np.bool_)
+    if squared_residuals is None:
+        return image_region_area(img)
+    return _region_and_largest(img, mask, np.ascontiguousarray(squared_residuals, dtype=np.float64))[0]
+
+
+@njit(cache=True)
+def _region_and_largest(img, mask, r2):
+    """(:func:`background_area` with residuals, the largest r² of the points in ``mask``), compiled."""
+    area = image_region_area(img)
+    n_out = 0
+    largest = 0.0
+    for i in range(r2.shape[0]):
+        if mask[i]:
+            largest = max(largest, r2[i])
+        else:
+            n_out += 1
+    if n_out >= MIN_SPREAD_POINTS:
+        outside = np.empty(n_out)
+        m = 0
+        for i in range(r2.shape[0]):
+            if not mask[i]:
+                outside[m] = r2[i]
+                m += 1
+        spread = 2.0 * np.pi * np.median(outside)
+        if spread < area:  # NaN-safe: a NaN median keeps the hull
+            area = spread
+    return area, largest
 
 
 @njit(cache=True)
@@ -244,10 +265,13 @@ def support_reason(
             f"only {k} points agree with the best pose within {threshold_px:g} px (expected at least {MIN_INLIERS}: "
             "a pose fits any three points exactly, so three are no evidence)"
         )
-    area = background_area(image_points, inliers, squared_residuals)
     agreement = float(threshold_px)
-    if squared_residuals is not None:
-        largest = float(np.max(np.asarray(squared_residuals, dtype=np.float64)[inliers]))
+    img = np.ascontiguousarray(image_points, dtype=np.float64)
+    if squared_residuals is None:
+        area = image_region_area(img)
+    else:
+        r2 = np.ascontiguousarray(squared_residuals, dtype=np.float64)
+        area, largest = _region_and_largest(img, np.ascontiguousarray(inliers), r2)
         agreement = (
             max(math.sqrt(largest), MIN_AGREEMENT_FRACTION * agreement) if largest <= agreement**2 else agreement
         )
