@@ -568,7 +568,7 @@ def _subset_rows(
     except ValueError as error:  # e.g. a board of one row has no four outer corners
         return [_failed_row({**_item_columns(item), **detection.columns}, f"subset {subset}: {error}", subset=subset)]
     usable = index[detection.estimated_from[index]]
-    if subset != "visible" and len(usable) < len(index):
+    if subset not in ("all", "visible") and len(usable) < len(index):  # all: lens-lost corners noted, not failed
         missing = index[~detection.found[index]]
         if item.visible is not None and not item.visible[missing].all():
             return []  # a corner of the subset is out of view (the truth says so): nothing to ask of the detector
