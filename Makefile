@@ -8,6 +8,11 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.checkerpose-installed
 PEERS  := $(VENV)/.checkerpose-peers
 
+# The tests run in TEST_WORKERS pytest-xdist processes, each test file in one (its module fixtures, e.g.
+# renders, made once): most tests use one core, so two halve the wall time on 2 cores (`make test
+# TEST_WORKERS=1` runs them in one process).
+TEST_WORKERS ?= 2
+
 .PHONY: demo test lint bench install peers clean check-python system-deps browser
 
 # Dr.Jit's LLVM backend (Mitsuba's llvm_ad_* variants) needs libLLVM >= 16: drjit 1.5 aborts on
@@ -87,7 +92,7 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 
 test: $(STAMP) $(PEERS) browser lint
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 bench: $(PEERS)
 	$(BIN)/python bench/bench_estimators.py
