@@ -598,3 +598,22 @@ def test_the_inliers_are_the_points_within_tau_of_the_returned_pose(name, camera
         np.testing.assert_array_equal(estimate.inliers, residual <= 2.0)
         checked += 1
     assert checked >= 25
+
+
+def test_the_significance_tests_region_is_the_convex_hull_scipy_computes():
+    """The compiled hull area (Andrew's monotone chain) against scipy's Qhull on seeded point sets, with ties,
+    collinear points and duplicates; fewer than three points or all on one line: 0."""
+    from scipy.spatial import ConvexHull
+
+    from checkerpose.estimate._support import image_region_area
+
+    rng = np.random.default_rng(7)
+    for n in (3, 4, 10, 48, 200):
+        for _ in range(20):
+            points = rng.uniform(0.0, 640.0, size=(n, 2))
+            points[: n // 3, 0] = np.round(points[: n // 3, 0] / 80.0) * 80.0  # ties in x
+            if n > 4:
+                points[-1] = points[0]  # a duplicate
+            assert image_region_area(points) == pytest.approx(ConvexHull(points).volume, rel=1e-12)
+    assert image_region_area(np.array([[0.0, 0.0], [1.0, 1.0]])) == 0.0
+    assert image_region_area(np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0], [3.0, 3.0]])) == 0.0
