@@ -214,18 +214,17 @@ def _apply_pipeline(
 
 
 def _complete(out_dir: Path, index: int, config: DatasetConfig) -> bool:
-    """Whether item ``index`` has every file; with a pipeline, whether its truth says the pipeline ran; with an
-    occluder, whether its truth records it."""
+    """Whether item ``index`` has every file and its truth records what generate writes last — its visibility
+    (:func:`_add_visibility`, after the render: an item killed between the two is not complete); with a
+    pipeline, whether its truth says the pipeline ran; with an occluder, whether its truth records it."""
     paths = item_paths(out_dir, f"{index:06d}", config.sensor_format, config.sensor)
     if not all(p.exists() for p in paths.values()):
         return False
-    if config.pipeline is None and config.occluder is None:
-        return True
     try:
         truth = read_json(paths["truth"], "the item's truth")
     except (OSError, JSONFileError):
         return False
-    if not isinstance(truth, dict):
+    if not isinstance(truth, dict) or "visible" not in truth:
         return False
     if config.occluder is not None and not isinstance(truth.get("occluder"), dict):
         return False

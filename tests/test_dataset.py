@@ -249,3 +249,18 @@ def test_photographs_with_lens_distortion_are_undistorted_before_estimation(one_
     assert np.max(np.linalg.norm(detected - exact, axis=1)) > 1.5  # the distortion is really there …
     np.testing.assert_allclose(undistorted, exact, atol=0.3)  # … and undistortion removes it
     assert np.degrees(attitude_error(good.pose.R, pose.R)) < 0.2
+
+
+def test_an_item_whose_truth_lacks_its_visibility_is_rendered_again_on_resume(tmp_path):
+    """generate writes an item's visibility into its truth after the render: an item stopped between the two
+    (here: its truth without ``visible``, as a kill there leaves it) is not complete, and resuming gives the
+    bytes of an uninterrupted run."""
+    config = load("dataset", "small").replace_count(2)
+    assert generate(config, tmp_path) == {}
+    truth_path = tmp_path / "000001.json"
+    whole = truth_path.read_bytes()
+    cut = json.loads(whole)
+    del cut["visible"]
+    truth_path.write_text(json.dumps(cut))
+    assert generate(config, tmp_path) == {}  # resumes: the other item is kept, this one is made again
+    assert truth_path.read_bytes() == whole
