@@ -212,8 +212,7 @@ def test_opencv_ransac_rejects_every_outlier_and_lands_near_the_bound(grid48):
 
 @pytest.mark.parametrize("name", ["ransac", "cv_ransac"])
 def test_the_registered_robust_estimators_report_their_inliers(grid48, name):
-    if name not in ESTIMATORS:
-        pytest.skip(f"{name} is not registered yet")
+    assert name in ESTIMATORS  # built-ins: a missing one is a failure, never a skip
     outliers = OutlierSettings(10 / 48, (5, 50), 7)
     r = run_monte_carlo(grid48, TRIALS, seed=7, methods=[(name, "all")], outliers=outliers).results[0]
     assert r.inlier_trials == TRIALS - r.failures > 0

@@ -415,11 +415,9 @@ def test_the_shipped_preset_generates_charuco_items_in_partial_view(tmp_path):
         truth = parse_truth(json.loads((tmp_path / f"{index:06d}.json").read_text()), "item")
         assert truth.target.kind == "charuco" and truth.occluder is not None
         assert 0 < truth.visible.sum() < len(truth.visible)
-    pytest.importorskip("cv2.aruco")
     from checkerpose.detect import DETECTORS
 
-    if "charuco" not in DETECTORS:
-        pytest.skip("no charuco detector registered")
+    assert "charuco" in DETECTORS  # a built-in: a missing one is a failure, never a skip
     results = tmp_path / "RESULTS.csv"
     result = CliRunner().invoke(
         main, ["run", str(tmp_path), "--out", str(results), "--detector", "charuco", "--estimator", "perspective"]
