@@ -24,7 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 from checkerpose import Camera, Pose
 from checkerpose.projection import pose_jacobian
 
-__all__ = ["CramerRaoBound", "cramer_rao_bound"]
+__all__ = ["CramerRaoBound", "cramer_rao_bound", "expected_norm"]
 
 #: The σ (pixels) a bound is computed for: the range Monte Carlo configs and ``--sigma`` accept.
 MIN_SIGMA_PX, MAX_SIGMA_PX = 1e-9, 1e3
@@ -80,7 +80,7 @@ class CramerRaoBound:
         }
 
 
-def _mean_norm(covariance: NDArray[np.float64], seed: int, samples: int = SAMPLES) -> float:
+def expected_norm(covariance: NDArray[np.float64], seed: int, samples: int = SAMPLES) -> float:
     """E‖x‖ for x ~ N(0, covariance), by sampling with a fixed seed."""
     eigenvalues, eigenvectors = np.linalg.eigh(covariance)
     standard = np.random.default_rng(seed).standard_normal((samples, len(covariance)))
@@ -131,7 +131,7 @@ def cramer_rao_bound(
         covariance=sigma**2 * unit,
         rotation_std_deg=sigma * np.degrees(np.sqrt(np.diag(unit)[:3])),
         translation_std_mm=sigma * np.sqrt(np.diag(unit)[3:]),
-        mean_attitude_error_deg=sigma * float(np.degrees(_mean_norm(unit[:3, :3], seed, samples))),
-        mean_translation_error_mm=sigma * _mean_norm(unit[3:, 3:], seed + 1, samples),
+        mean_attitude_error_deg=sigma * float(np.degrees(expected_norm(unit[:3, :3], seed, samples))),
+        mean_translation_error_mm=sigma * expected_norm(unit[3:, 3:], seed + 1, samples),
         sigma_px=sigma,
     )

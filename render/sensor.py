@@ -431,6 +431,70 @@ class SensorModel:
         decoded, jpeg = self._jpeg(image)
         return SensorImages(raw, colour, decoded, self.bits, self.image_bits, jpeg)
 
+    # --- the chain's expected value and noise: what the photometric bound needs ---------------------------
+    def _on_window(self, camera: Camera | None, window: tuple[int, int, int, int] | None, shape) -> tuple:
+        """(vignetting gain, DN per unit of PSF-blurred radiance) of each pixel of ``window`` (the whole image of
+        ``shape`` by default): the gains before and after the PSF."""
+        height, width = shape
+        x, y = (0, 0) if window is None else (int(window[0]), int(window[1]))
+        full = (camera.height, camera.width) if camera is not None else (y + height, x + width)
+        rows, columns = slice(y, y + height), slice(x, x + width)
+        before = np.ones((height, width))
+        if self.needs_camera:
+            self.check_camera(camera)
+            before = vignetting_gain(camera, self.vignetting == "cos4", float(self.vignetting_falloff))[rows, columns]
+        after = np.full((height, width), self.exposure * self.max_dn)
+        if self.bayer != "none":
+            after = after * self.channel_gains(full)[rows, columns]
+        return before, after
+
+    def expected_raw(
+        self, radiance: NDArray, camera: Camera | None = None, window: tuple[int, int, int, int] | None = None
+    ) -> NDArray[np.float64]:
+        """The expected raw image, DN, before rounding and clipping: ``max_dn · exposure · filter gain ·
+        (PSF ∗ (vignetting · radiance))`` — the mean of the noise (shot noise is Poisson about it).
+
+        Parameters
+        ----------
+        radiance : ndarray, shape (h, w)
+            Linear radiance on ``window`` (the whole image by default).
+        camera : Camera, optional
+            Needed for vignetting, and to place ``window`` in the image.
+        window : (x, y, w, h), optional
+            Where ``radiance`` sits in the image; its border must be far enough from anything that changes
+            (≥ 4 σ of the PSF) for the PSF on the window to equal the PSF on the image.
+        """
+        return self.linear_response(np.asarray(radiance, dtype=np.float64)[..., None], camera, window)[..., 0]
+
+    def linear_response(
+        self, images: NDArray, camera: Camera | None = None, window: tuple[int, int, int, int] | None = None
+    ) -> NDArray[np.float64]:
+        """The chain's linear part (vignetting, PSF, exposure, colour filter, full scale) applied to each of
+        ``images`` (h, w, P): what a derivative of the radiance becomes in the raw image, DN per unit."""
+        images = np.asarray(images, dtype=np.float64)
+        if images.ndim != 3:
+            raise ValueError(f"expected images of shape (h, w, P), found shape {images.shape}")
+        before, after = self._on_window(camera, window, images.shape[:2])
+        out = images * before[..., None]
+        if self.blur_sigma_px > 0:
+            out = gaussian_filter(out, (self.blur_sigma_px, self.blur_sigma_px, 0.0), mode="nearest")
+        return out * after[..., None]
+
+    def raw_variance(self, mean_dn: NDArray) -> NDArray[np.float64]:
+        """The variance of each raw pixel about its mean ``mean_dn``, DN²: shot noise ``mean · max_dn / full_well``
+        (Poisson electrons), read noise ``(read_noise_e · max_dn / full_well)²`` and quantisation 1/12.
+
+        Raises
+        ------
+        ValueError
+            Without a noise model (``full_well_e`` None): the image is then deterministic.
+        """
+        if self.full_well_e is None:
+            raise ValueError("expected a sensor with noise (full_well_e), found none: its image is deterministic")
+        scale = self.max_dn / self.full_well_e
+        mean = np.clip(np.asarray(mean_dn, dtype=np.float64), 0.0, None)
+        return mean * scale + (self.read_noise_e * scale) ** 2 + 1.0 / 12.0
+
     def channel_gains(self, shape: tuple[int, int]) -> NDArray[np.float64]:
         """Each pixel's colour-filter sensitivity for ``bayer``, shape ``shape`` (all 1 without a filter)."""
         gains = np.ones(shape)

@@ -77,10 +77,10 @@ def test_crlb_of_the_preset_is_derived_independently(horn):
 
 def test_crlb_mean_matches_an_independent_maxwell_oracle():
     """For an isotropic covariance s²I the mean of ‖ω‖ is the Maxwell mean 2s·sqrt(2/π)."""
-    from checkerpose.eval.crlb import _mean_norm
+    from checkerpose.eval.crlb import expected_norm
 
     s = 0.01
-    assert _mean_norm(np.eye(3) * s * s, seed=0) == pytest.approx(2 * s * np.sqrt(2 / np.pi), rel=3e-3)
+    assert expected_norm(np.eye(3) * s * s, seed=0) == pytest.approx(2 * s * np.sqrt(2 / np.pi), rel=3e-3)
 
 
 def test_horn1999_headline_at_10000_trials(horn):

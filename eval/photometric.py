@@ -1,0 +1,389 @@
+"""The photometric Cramér–Rao bound: the least pose covariance any detector + estimator can reach on an image.
+
+The corner-based bound (:mod:`checkerpose.eval.crlb`) starts from corner positions with an assumed σ: it bounds
+the estimator. The pixels set the real limit. Every raw pixel p is a noisy reading of its expected value μ_p(θ),
+a function of the pose θ = (ω, t) (and, optionally, of the intrinsics): the exact box-filtered image of the board
+(:mod:`checkerpose.render.image_jacobian`) through the sensor chain's linear part — vignetting, the PSF,
+exposure, the colour filter, full scale (:meth:`~checkerpose.render.sensor.SensorModel.linear_response`). Its noise
+is shot noise (Poisson electrons), read noise and quantisation, independent from pixel to pixel, of variance
+σ_p² (:meth:`~checkerpose.render.sensor.SensorModel.raw_variance`). With J = ∂μ/∂θ, the Fisher information of
+the image is
+
+``I = Jᵀ Σ⁻¹ J = Σ_p  J_pᵀ J_p / σ_p²``
+
+(the Gaussian approximation of the Poisson–Gaussian noise: its term in ∂σ_p²/∂θ is smaller by the ratio of a
+pixel's variance to its squared mean, < 1e-3 here), and no unbiased estimator of θ from that image has a
+covariance below ``C = I⁻¹``. Its rotation block gives the expected mean attitude error E‖δω‖ of an efficient
+pipeline, the photometric ``photometric_crlb_rot_deg``.
+
+The bound is that of the **raw** image (the mosaic under a colour filter): demosaicing, the tone curve and JPEG
+are functions of it, and processing cannot add information (the data-processing inequality), so it is a lower
+bound for the sensor image of every chain.
+
+Where the model does not hold, the bound is refused with its reason (:class:`UnmodelledImage`): a sensor without
+noise (its image is deterministic), motion blur or defocus (not in the oracle), lens distortion (not yet), pixels
+near saturation (clipping breaks the Gaussian model).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from checkerpose import Camera, Pose, Target
+from checkerpose.eval.crlb import SAMPLES, cramer_rao_bound, expected_norm
+from checkerpose.render.image_jacobian import (
+    INTRINSIC_PARAMETERS,
+    POSE_PARAMETERS,
+    ImageJacobian,
+    ImageModel,
+    check_parameters,
+    oracle_jacobian,
+)
+from checkerpose.render.scene import CheckerScene, RenderSettings
+from checkerpose.render.sensor import SensorModel
+from checkerpose.visibility import Occluder, visible_corners
+
+__all__ = [
+    "DERIVATIVES",
+    "SATURATION_SIGMAS",
+    "PhotometricBound",
+    "UnmodelledImage",
+    "bound_from_jacobian",
+    "photometric_bound",
+    "photometric_bound_from_records",
+]
+
+#: The two ways to the derivatives: the exact oracle (the product path) and Mitsuba's differentiable rendering.
+DERIVATIVES = ("oracle", "mitsuba")
+#: A pixel whose mean is within this many standard deviations of 0 or of full scale is clipped too often for the
+#: Gaussian model: the bound is refused.
+SATURATION_SIGMAS = 4.0
+#: The largest condition number accepted of the information scaled to a unit diagonal (the correlation form, free
+#: of the parameters' units): beyond it the image does not determine θ.
+MAX_CONDITION = 1e8
+
+
+class UnmodelledImage(ValueError):
+    """The bound cannot be trusted for this image; the message says why (a recorded reason, not a number)."""
+
+
+@dataclass(frozen=True, eq=False)
+class PhotometricBound:
+    """The photometric Cramér–Rao bound of one image.
+
+    Attributes
+    ----------
+    parameters : tuple of str
+        The P parameters: the pose's six (ω rad, t mm), then any intrinsics (px).
+    information : ndarray, shape (P, P)
+        ``Jᵀ Σ⁻¹ J`` of the raw image.
+    covariance : ndarray, shape (P, P)
+        Its inverse: the bound.
+    rotation_std_deg : ndarray, shape (3,)
+        Standard deviations of the rotation about the camera x, y, z axes, degrees.
+    translation_std_mm : ndarray, shape (3,)
+    mean_attitude_error_deg : float
+        E‖δω‖ of an efficient pipeline, degrees (the column ``photometric_crlb_rot_deg``).
+    mean_translation_error_mm : float
+        E‖δt‖ of an efficient pipeline, mm.
+    information_map : ndarray, shape (H, W), float32
+        Each pixel's share of the information, ``trace(C · I_p) / P`` with ``I_p = J_pᵀ J_p / σ_p²``: it sums
+        to 1 over the image and does not depend on the parameters' units (zero outside ``window``).
+    corner_equivalent_sigma_px : float
+        The corner noise σ (px per coordinate) at which the corner-based CRLB of the corners in view equals this
+        bound's mean attitude error: what a perfect corner detector's σ would be on this image.
+    window : (x, y, w, h)
+        The pixels the parameters change (with the PSF's reach), pixels.
+    method : {"oracle", "mitsuba"}
+        How the derivatives were found.
+    """
+
+    parameters: tuple[str, ...]
+    information: NDArray[np.float64]
+    covariance: NDArray[np.float64]
+    rotation_std_deg: NDArray[np.float64]
+    translation_std_mm: NDArray[np.float64]
+    mean_attitude_error_deg: float
+    mean_translation_error_mm: float
+    information_map: NDArray[np.float32]
+    corner_equivalent_sigma_px: float
+    window: tuple[int, int, int, int]
+    method: str
+
+    def efficiency(self, mean_attitude_error_deg: float) -> float:
+        """A pipeline's mean attitude error over this bound (1 is the most the pixels allow)."""
+        return float(mean_attitude_error_deg / self.mean_attitude_error_deg)
+
+    def to_dict(self) -> dict:
+        """The scalars and the standard deviations, JSON-ready (not the map)."""
+        return {
+            "parameters": list(self.parameters),
+            "method": self.method,
+            "mean_attitude_error_deg": self.mean_attitude_error_deg,
+            "mean_translation_error_mm": self.mean_translation_error_mm,
+            "rotation_std_deg": self.rotation_std_deg.tolist(),
+            "translation_std_mm": self.translation_std_mm.tolist(),
+            "corner_equivalent_sigma_px": self.corner_equivalent_sigma_px,
+            "window": list(self.window),
+        }
+
+
+def _margin_px(sensor: SensorModel) -> int:
+    """The window's margin: the renderer's crop margin and the PSF's reach (scipy truncates it at 4 σ)."""
+    return 8 + int(np.ceil(4.0 * sensor.blur_sigma_px)) + 1
+
+
+def bound_from_jacobian(
+    derivatives: ImageJacobian,
+    sensor: SensorModel,
+    camera: Camera,
+    target: Target,
+    pose: Pose,
+    occluder: Occluder | None = None,
+    seed: int = 0,
+    samples: int = SAMPLES,
+) -> PhotometricBound:
+    """The bound from the radiance image's derivatives, through the sensor's chain.
+
+    Parameters
+    ----------
+    derivatives : ImageJacobian
+        The expected radiance and its derivatives on a window whose border the PSF does not reach past.
+    sensor : SensorModel
+    camera, target, pose
+        For the map's size, and the corner-equivalent σ (the corners in view).
+    occluder : Occluder, optional
+        Hides corners (for the corner-equivalent σ).
+    seed, samples
+        The sampling of the expected mean errors (:func:`checkerpose.eval.crlb.expected_norm`).
+
+    Raises
+    ------
+    UnmodelledImage
+        A sensor without noise, pixels near saturation, or an image that does not determine the parameters.
+    """
+    if sensor.full_well_e is None:
+        raise UnmodelledImage(
+            "the sensor has no noise (no full well): its image is deterministic, and a Gaussian bound says nothing"
+        )
+    window = derivatives.window
+    mean_dn = sensor.expected_raw(derivatives.mean, camera, window)
+    jacobian_dn = sensor.linear_response(derivatives.jacobian, camera, window)
+    variance = sensor.raw_variance(mean_dn)
+    sigma = np.sqrt(variance)
+    clipped = (mean_dn < SATURATION_SIGMAS * sigma) | (mean_dn > sensor.max_dn - SATURATION_SIGMAS * sigma)
+    changing = np.any(jacobian_dn != 0.0, axis=-1)
+    if np.any(clipped & changing):
+        raise UnmodelledImage(
+            f"{int(np.sum(clipped & changing))} pixels the pose changes are within {SATURATION_SIGMAS:g} σ of black or "
+            "of full scale: clipping breaks the Gaussian noise model (lower the exposure)"
+        )
+    flat = jacobian_dn.reshape(-1, jacobian_dn.shape[-1]) / sigma.reshape(-1, 1)
+    information = flat.T @ flat
+    scale = 1.0 / np.sqrt(np.clip(np.diag(information), 1e-300, None))
+    condition = np.linalg.cond(information * np.outer(scale, scale))
+    if not condition < MAX_CONDITION:
+        raise UnmodelledImage(
+            f"the image does not determine the {len(derivatives.parameters)} parameters "
+            f"{list(derivatives.parameters)} (Fisher information of scaled condition {condition:.3g}; one view of a "
+            "plane determines the pose and at most two intrinsics)"
+        )
+    covariance = np.linalg.inv(information)
+    covariance = 0.5 * (covariance + covariance.T)
+    rotation_unit = covariance[:3, :3]
+    share = np.einsum("ij,jk,ik->i", flat, covariance, flat) / len(derivatives.parameters)
+    information_map = np.zeros((camera.height, camera.width), dtype=np.float32)
+    x, y, w, h = window
+    information_map[y : y + h, x : x + w] = share.reshape(h, w)
+    mean_rotation = float(np.degrees(expected_norm(rotation_unit, seed, samples)))
+    in_view = visible_corners(camera, target, pose, occluder=occluder)
+    corner_unit = cramer_rao_bound(target.corners()[in_view], pose, camera, 1.0, seed, samples).mean_attitude_error_deg
+    return PhotometricBound(
+        parameters=tuple(derivatives.parameters),
+        information=information,
+        covariance=covariance,
+        rotation_std_deg=np.degrees(np.sqrt(np.diag(covariance)[:3])),
+        translation_std_mm=np.sqrt(np.diag(covariance)[3:6]),
+        mean_attitude_error_deg=mean_rotation,
+        mean_translation_error_mm=expected_norm(covariance[3:6, 3:6], seed + 1, samples),
+        information_map=information_map,
+        corner_equivalent_sigma_px=mean_rotation / corner_unit,
+        window=window,
+        method=derivatives.method,
+    )
+
+
+def _image_derivatives(
+    model: ImageModel, sensor: SensorModel, parameters: tuple[str, ...], derivatives: str, spp: int, seed: int
+) -> ImageJacobian:
+    """The radiance derivatives by ``derivatives`` on the model's window with the PSF's margin."""
+    if derivatives not in DERIVATIVES:
+        raise ValueError(f"expected derivatives in {list(DERIVATIVES)}, found {derivatives!r}")
+    window = model.window(_margin_px(sensor))
+    if derivatives == "oracle":
+        return oracle_jacobian(model, parameters, window=window)
+    from checkerpose.render.ad_jacobian import mitsuba_jacobian
+
+    return mitsuba_jacobian(model, parameters, window=window, spp=spp, seed=seed)
+
+
+def _check_settings(settings: RenderSettings, motion: Any = None) -> None:
+    """Refuse what the image model does not hold: defocus and motion blur."""
+    if settings.aperture_radius_mm > 0:
+        raise UnmodelledImage(
+            f"the image is defocused (a thin lens of aperture radius {settings.aperture_radius_mm:g} mm): the "
+            "image model is a pinhole's"
+        )
+    if motion:
+        raise UnmodelledImage("the image has motion blur: the image model is of a still board")
+    if settings.rfilter != "box":
+        raise UnmodelledImage(
+            f"the image was rendered with the {settings.rfilter!r} reconstruction filter: the image model is the "
+            "box filter's (pixel-area integration)"
+        )
+
+
+def photometric_bound(
+    source: CheckerScene | ImageModel | dict,
+    pose: Pose | None = None,
+    camera: Camera | None = None,
+    sensor: SensorModel | None = None,
+    *,
+    derivatives: str = "oracle",
+    intrinsics: tuple[str, ...] = (),
+    occluder: Occluder | None = None,
+    spp: int = 256,
+    seed: int = 0,
+    samples: int = SAMPLES,
+) -> PhotometricBound:
+    """The photometric Cramér–Rao bound of the image of a board at ``pose``.
+
+    Parameters
+    ----------
+    source : CheckerScene, ImageModel or dict
+        A scene (its camera, target and render settings; then ``pose`` and ``sensor`` are needed), an image model
+        (its own pose; ``sensor`` needed), or a ground-truth document as ``render`` and ``generate`` write it
+        (every argument read from it).
+    pose : Pose, optional
+        The true pose (with a scene).
+    camera : Camera, optional
+        Default: the scene's (or the model's). Must be of the scene's size.
+    sensor : SensorModel, optional
+        The sensor chain (a truth document's by default).
+    derivatives : {"oracle", "mitsuba"}
+        The exact oracle's central differences (the product path) or Mitsuba's forward-mode differentiable
+        rendering (:mod:`checkerpose.render.ad_jacobian`, at ``spp`` samples per pixel, seeded by ``seed``).
+    intrinsics : tuple of str
+        Intrinsics estimated from the image too (of :data:`~checkerpose.render.image_jacobian.INTRINSIC_PARAMETERS`:
+        ``f``, or ``fx``/``fy``, ``cx``, ``cy``): the pose block of the larger bound (a camera calibrated on the
+        same image). One view of a plane determines at most two of them (its homography has 8 degrees of
+        freedom, the pose 6): more are refused as an undetermined image.
+    occluder : Occluder, optional
+        A card in front of the board (with a scene or a model; a truth document names its own).
+    spp, seed
+        Mitsuba's samples per pixel and seed (``derivatives="mitsuba"``); ``seed`` also seeds the sampling of
+        the expected mean errors.
+    samples : int
+        Draws for the expected mean errors.
+
+    Returns
+    -------
+    PhotometricBound
+
+    Raises
+    ------
+    UnmodelledImage
+        Where the bound cannot be trusted (the module docstring); the message is the reason.
+    ValueError
+        Missing or inconsistent arguments.
+    """
+    if isinstance(source, dict):
+        from checkerpose.truth import parse_truth
+
+        truth = parse_truth(source, "the truth document")
+        return photometric_bound_from_records(
+            truth.camera,
+            truth.target,
+            truth.pose,
+            source.get("sensor") or {},
+            source.get("render") or {},
+            source.get("motion"),
+            truth.occluder,
+            derivatives=derivatives,
+            intrinsics=intrinsics,
+            spp=spp,
+            seed=seed,
+            samples=samples,
+        )
+    if sensor is None:
+        raise ValueError("expected the sensor model (a SensorModel), found None")
+    if isinstance(source, ImageModel):
+        model = source
+    elif isinstance(source, CheckerScene):
+        if pose is None:
+            raise ValueError("expected the pose of the board with a scene, found None")
+        if camera is not None and (camera.width, camera.height) != (source.camera.width, source.camera.height):
+            raise ValueError(
+                f"expected a camera of the scene's size {source.camera.width}×{source.camera.height}, found "
+                f"{camera.width}×{camera.height}"
+            )
+        _check_settings(source.settings)
+        model = ImageModel.from_settings(camera or source.camera, source.target, pose, source.settings, occluder)
+    else:
+        raise ValueError(
+            f"expected a CheckerScene, an ImageModel or a truth document (dict), found {type(source).__name__}"
+        )
+    parameters = check_parameters(POSE_PARAMETERS + tuple(intrinsics))
+    if not set(parameters[6:]) <= set(INTRINSIC_PARAMETERS):
+        raise ValueError(f"expected intrinsics from {list(INTRINSIC_PARAMETERS)}, found {list(intrinsics)}")
+    image = _image_derivatives(model, sensor, parameters, derivatives, spp, seed)
+    return bound_from_jacobian(image, sensor, model.camera, model.target, model.pose, model.occluder, seed, samples)
+
+
+def _fields_of(model: type, record: dict) -> dict:
+    """The entries of ``record`` that are fields of the dataclass ``model``."""
+    names = {field.name for field in fields(model)}
+    return {key: value for key, value in record.items() if key in names}
+
+
+def photometric_bound_from_records(
+    camera: Camera,
+    target: Target,
+    pose: Pose,
+    sensor_record: dict,
+    render_record: dict,
+    motion_record: dict | None = None,
+    occluder: Occluder | None = None,
+    **options: Any,
+) -> PhotometricBound:
+    """The bound of a generated item from its truth's records: ``sensor`` (:meth:`SensorModel.to_dict`),
+    ``render`` (:meth:`RenderSettings.to_dict`) and ``motion`` as written.
+
+    ``options`` are :func:`photometric_bound`'s keywords (``derivatives``, ``intrinsics``, ``spp``, ``seed``,
+    ``samples``).
+
+    Raises
+    ------
+    UnmodelledImage
+        Records missing or not understood, or what :func:`photometric_bound` refuses.
+    """
+    if camera.is_distorted:
+        raise UnmodelledImage(
+            f"the camera has {camera.model} lens distortion: the image model is a pinhole's (not modelled yet)"
+        )
+    if not sensor_record:
+        raise UnmodelledImage("the truth records no sensor model: the image's noise is unknown")
+    if not render_record:
+        raise UnmodelledImage("the truth records no render settings: the board's radiances are unknown")
+    try:  # the records also hold how the files were written (format, window, …): only the models' fields matter
+        sensor = SensorModel(**_fields_of(SensorModel, sensor_record))
+        settings = RenderSettings(**_fields_of(RenderSettings, render_record))
+    except (TypeError, ValueError) as error:
+        raise UnmodelledImage(f"the truth's sensor or render record is not understood: {error}") from None
+    _check_settings(settings, motion_record)
+    model = ImageModel.from_settings(camera, target, pose, settings, occluder)
+    return photometric_bound(model, sensor=sensor, **options)
