@@ -21,8 +21,8 @@ are functions of it, and processing cannot add information (the data-processing 
 bound for the sensor image of every chain.
 
 Where the model does not hold, the bound is refused with its reason (:class:`UnmodelledImage`): a sensor without
-noise (its image is deterministic), motion blur or defocus (not in the oracle), lens distortion (not yet), pixels
-near saturation (clipping breaks the Gaussian model).
+noise (its image is deterministic), motion blur or defocus (not in the oracle), pixels near saturation (clipping
+breaks the Gaussian model).
 """
 
 from __future__ import annotations
@@ -371,10 +371,6 @@ def photometric_bound_from_records(
     UnmodelledImage
         Records missing or not understood, or what :func:`photometric_bound` refuses.
     """
-    if camera.is_distorted:
-        raise UnmodelledImage(
-            f"the camera has {camera.model} lens distortion: the image model is a pinhole's (not modelled yet)"
-        )
     if not sensor_record:
         raise UnmodelledImage("the truth records no sensor model: the image's noise is unknown")
     if not render_record:

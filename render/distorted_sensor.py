@@ -315,6 +315,7 @@ def subdivided_lines(
     ends_mm: NDArray[np.float64],
     units: int,
     tolerance_px: float,
+    m: int | None = None,
 ) -> tuple[NDArray[np.float64], int]:
     """Straight lines of the target, projected through the lens as polylines whose chords follow the curves.
 
@@ -333,6 +334,10 @@ def subdivided_lines(
         Pieces every line is first cut into (≥ 1).
     tolerance_px : float
         Largest distance of a chord from the curve, pixels.
+    m : int, optional
+        Use this subdivision as it is (no search, ``tolerance_px`` unused): the polylines of nearby poses then
+        have the same vertices on the target, so the image is a smooth function of the pose (for its
+        derivatives by central differences).
 
     Returns
     -------
@@ -352,6 +357,8 @@ def subdivided_lines(
         board = starts[:, None, :] + s[None, :, None] * (ends - starts)[:, None, :]
         return camera.project(pose.apply(board.reshape(-1, 2))).reshape(len(starts), count + 1, 2)
 
+    if m is not None:
+        return project(units * int(m)), int(m)
     m = 1
     for _ in range(MAX_DOUBLINGS + 1):
         fine = project(2 * units * m)

@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 
 from checkerpose import Camera, Pose, Target
 from checkerpose.projection import pose_jacobian
-from checkerpose.render.oracle import oracle_image
+from checkerpose.render.oracle import oracle_image, oracle_subdivisions
 from checkerpose.render.scene import RenderSettings, target_window
 from checkerpose.render.texture import texels_per_square
 from checkerpose.rotations import matrix_from_rotation_vector
@@ -60,7 +60,9 @@ class ImageModel:
     Attributes
     ----------
     camera : Camera
-        A pinhole camera (the oracle's straight edges; lens distortion is not modelled here).
+        With or without lens distortion (through a lens the oracle's edges are polylines within
+        :data:`~checkerpose.render.oracle.CHORD_TOLERANCE_PX` of the curves, their subdivision held fixed in
+        ``subdivisions``).
     target : Target
     pose : Pose
         Target to camera, mm.
@@ -68,7 +70,10 @@ class ImageModel:
         The radiances the film sees: of the dark squares (and markers), of the white paper, behind the board
         (:attr:`~checkerpose.render.scene.RenderSettings.radiances`).
     occluder : Occluder, optional
-        A card in front of the board: a fixed rectangle of the image, of its own radiance.
+        A card in front of the board: a fixed rectangle of the image, of its own radiance (pinhole only).
+    subdivisions : (int, int), optional
+        Through a lens: the oracle's chords per texel (rows' lines, columns' lines); default those it chooses at
+        ``pose``, kept by :meth:`perturbed` so that nearby poses' images differ smoothly.
     """
 
     camera: Camera
@@ -78,13 +83,17 @@ class ImageModel:
     white: float
     background: float
     occluder: Occluder | None = None
+    subdivisions: tuple[int, int] | None = None
 
     def __post_init__(self) -> None:
-        if self.camera.is_distorted:
+        if self.camera.is_distorted and self.occluder is not None:
             raise ValueError(
-                "expected a pinhole camera for the image model (straight projected edges), found the "
+                "expected a pinhole camera with an occluder (through a lens its outline is curved), found the "
                 f"{self.camera.model} lens distortion {list(self.camera.distortion)}"
             )
+        if self.camera.is_distorted and self.subdivisions is None:
+            subdivisions = oracle_subdivisions(self.camera, self.target, self.pose, texels_per_square(self.target))
+            object.__setattr__(self, "subdivisions", subdivisions)
         for name in ("dark", "white", "background"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
@@ -140,6 +149,7 @@ class ImageModel:
             texels_per_square(self.target),
             window=window,
             occluder=self.occluder,
+            subdivisions=self.subdivisions,
         )
 
 

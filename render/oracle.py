@@ -29,7 +29,7 @@ from checkerpose.render.distorted_sensor import check_board_in_lens, subdivided_
 from checkerpose.render.texture import target_texture
 from checkerpose.visibility import Occluder
 
-__all__ = ["CHORD_TOLERANCE_PX", "oracle_image", "target_polygons"]
+__all__ = ["CHORD_TOLERANCE_PX", "oracle_image", "oracle_subdivisions", "target_polygons"]
 
 #: With distortion: the largest distance (pixels) of a polygon's chord from the projected edge it follows.
 CHORD_TOLERANCE_PX = 1e-3
@@ -187,12 +187,13 @@ def _rasterise_lattice(
     return image
 
 
-def _distorted_oracle(camera, target, pose, values, background, texels_per_square, window, chord_tolerance_px):
-    """:func:`oracle_image` through the lens: the texel grid's lines as polylines of subdivided chords."""
+def _texel_lines(camera, target, pose, texels_per_square, chord_tolerance_px, subdivisions=None):
+    """The texel grid's lines through the lens as polylines: (row lines, m_rows, column lines, m_columns)."""
     texture, texel_mm = target_texture(target, texels_per_square)
     rows, columns = texture.shape
     left, top = -target.size_mm[0] / 2, -target.size_mm[1] / 2
     xs, ys = left + np.arange(columns + 1) * texel_mm, top + np.arange(rows + 1) * texel_mm
+    m_rows, m_columns = subdivisions if subdivisions is not None else (None, None)
     row_lines, m_rows = subdivided_lines(
         camera,
         pose,
@@ -200,6 +201,7 @@ def _distorted_oracle(camera, target, pose, values, background, texels_per_squar
         np.column_stack([np.full(rows + 1, xs[-1]), ys]),
         columns,
         chord_tolerance_px,
+        m_rows,
     )
     column_lines, m_columns = subdivided_lines(
         camera,
@@ -208,6 +210,27 @@ def _distorted_oracle(camera, target, pose, values, background, texels_per_squar
         np.column_stack([xs, np.full(columns + 1, ys[-1])]),
         rows,
         chord_tolerance_px,
+        m_columns,
+    )
+    return row_lines, m_rows, column_lines, m_columns
+
+
+def oracle_subdivisions(
+    camera: Camera, target: Target, pose: Pose, texels_per_square: int, chord_tolerance_px: float = CHORD_TOLERANCE_PX
+) -> tuple[int, int]:
+    """Through a lens: the subdivisions (of the texel rows' lines, of the columns') :func:`oracle_image` chooses at
+    ``pose`` for ``chord_tolerance_px`` — to hold them fixed (its ``subdivisions``) at nearby poses."""
+    _, m_rows, _, m_columns = _texel_lines(camera, target, pose, texels_per_square, chord_tolerance_px)
+    return m_rows, m_columns
+
+
+def _distorted_oracle(
+    camera, target, pose, values, background, texels_per_square, window, chord_tolerance_px, subdivisions=None
+):
+    """:func:`oracle_image` through the lens: the texel grid's lines as polylines of subdivided chords."""
+    texture, _ = target_texture(target, texels_per_square)
+    row_lines, m_rows, column_lines, m_columns = _texel_lines(
+        camera, target, pose, texels_per_square, chord_tolerance_px, subdivisions
     )
     x, y, w, h = window
     texel_values = np.where(texture > 0.5, values[1], values[0]).astype(np.float64)
@@ -264,6 +287,7 @@ def oracle_image(
     window: tuple[int, int, int, int] | None = None,
     chord_tolerance_px: float = CHORD_TOLERANCE_PX,
     occluder: Occluder | None = None,
+    subdivisions: tuple[int, int] | None = None,
 ) -> NDArray[np.float64]:
     """The exact box-filtered image of the target at ``pose``.
 
@@ -290,6 +314,9 @@ def oracle_image(
     occluder : Occluder, optional
         A card in front of the board, of radiance ``occluder.radiance`` (pinhole cameras only: through a lens
         its outline is curved).
+    subdivisions : (int, int), optional
+        With distortion: the chords per texel of the rows' and the columns' lines, held fixed
+        (:func:`oracle_subdivisions`) instead of chosen for ``chord_tolerance_px`` at this pose.
 
     Returns
     -------
@@ -310,6 +337,7 @@ def oracle_image(
             texels_per_square,
             window if window is not None else (0, 0, camera.width, camera.height),
             chord_tolerance_px,
+            subdivisions,
         )
     quads, texel_values = target_polygons(target, texels_per_square)
     camera_points = pose.apply(quads.reshape(-1, 2)).reshape(len(quads), 4, 3)

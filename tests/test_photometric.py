@@ -205,12 +205,42 @@ def test_unmodelled_images_are_refused_with_their_reason(change, reason):
         )
 
 
-def test_lens_distortion_and_undetermined_intrinsics_are_refused():
+def test_through_a_lens_the_bound_is_continuous_and_its_derivatives_smooth():
+    """Through a lens the oracle's edges are polylines whose subdivision is held fixed across the central
+    differences: a lens of k1 = 1e-6 gives the pinhole's bound (to 1e-5), and under a strong lens (k1 = −0.2) a 4×
+    larger step leaves the information unchanged to 1e-3 (a subdivision that changed between the two sides of a
+    difference would move edges by ~1e-3 px against a 1e-3 px step: an error of order 1)."""
+    import checkerpose.render.image_jacobian as image_jacobian
+
     config = load("dataset", "small")
     pose = item_pose(config, 0)
-    distorted = Camera(800.0, 800.0, 319.5, 239.5, 640, 480, distortion=(-0.1, 0.01, 0.0, 0.0))
-    with pytest.raises(UnmodelledImage, match="lens distortion"):
-        photometric_bound_from_records(distorted, config.target, pose, config.sensor.to_dict(), {"spp": 16})
+    pinhole = config.camera
+    bounds = {}
+    for k1 in (None, 1e-6, -0.2):
+        camera = Camera(pinhole.fx, pinhole.fy, pinhole.cx, pinhole.cy, 640, 480, distortion=(k1 or 0.0, 0, 0, 0))
+        assert camera.is_distorted == (k1 is not None)
+        model = ImageModel.from_settings(camera, config.target, pose, config.render)
+        bounds[k1] = photometric_bound(model, sensor=config.sensor, samples=40_000)
+    assert bounds[1e-6].mean_attitude_error_deg == pytest.approx(bounds[None].mean_attitude_error_deg, rel=1e-5)
+    step = image_jacobian.STEP_MOTION_PX
+    try:
+        image_jacobian.STEP_MOTION_PX = 4 * step
+        model = ImageModel.from_settings(
+            Camera(pinhole.fx, pinhole.fy, pinhole.cx, pinhole.cy, 640, 480, distortion=(-0.2, 0, 0, 0)),
+            config.target,
+            pose,
+            config.render,
+        )
+        coarse = photometric_bound(model, sensor=config.sensor, samples=40_000)
+    finally:
+        image_jacobian.STEP_MOTION_PX = step
+    fine = bounds[-0.2].information
+    assert np.abs(coarse.information - fine).max() / np.abs(fine).max() < 1e-3
+
+
+def test_undetermined_intrinsics_are_refused():
+    config = load("dataset", "small")
+    pose = item_pose(config, 0)
     model = ImageModel.from_settings(config.camera, config.target, pose, config.render)
     with pytest.raises(UnmodelledImage, match="at most two intrinsics"):
         photometric_bound(model, sensor=config.sensor, intrinsics=("f", "cx", "cy"), samples=1000)
