@@ -159,6 +159,17 @@ def test_the_bound_and_its_map_on_the_shipped_presets():
         assert np.all(np.diag(with_focal.covariance)[:6] >= np.diag(bound.covariance) * (1 - 1e-9))
 
 
+def test_the_bound_is_checkerpose_eval_photometric_bound_and_loads_no_stage_before_use():
+    import subprocess
+    import sys
+
+    import checkerpose.eval
+
+    assert checkerpose.eval.photometric_bound is photometric_bound
+    code = "import sys, checkerpose.eval.results; print('checkerpose.render.scene' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).stdout.strip() == "False"
+
+
 def test_a_truth_document_gives_the_bound_of_its_records():
     """From a truth's ``sensor`` and ``render`` records (with the entries that only say how files were written),
     the bound is that of the models they name."""
