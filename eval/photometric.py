@@ -28,6 +28,7 @@ breaks the Gaussian model).
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -35,6 +36,7 @@ from numpy.typing import NDArray
 
 from checkerpose import Camera, Pose, Target
 from checkerpose.eval.crlb import SAMPLES, cramer_rao_bound, expected_norm
+from checkerpose.io import read_json
 from checkerpose.render.image_jacobian import (
     INTRINSIC_PARAMETERS,
     POSE_PARAMETERS,
@@ -248,7 +250,7 @@ def _check_settings(settings: RenderSettings, motion: Any = None) -> None:
 
 
 def photometric_bound(
-    source: CheckerScene | ImageModel | dict,
+    source: CheckerScene | ImageModel | dict | str | Path,
     pose: Pose | None = None,
     camera: Camera | None = None,
     sensor: SensorModel | None = None,
@@ -264,10 +266,10 @@ def photometric_bound(
 
     Parameters
     ----------
-    source : CheckerScene, ImageModel or dict
+    source : CheckerScene, ImageModel, dict, str or Path
         A scene (its camera, target and render settings; then ``pose`` and ``sensor`` are needed), an image model
-        (its own pose; ``sensor`` needed), or a ground-truth document as ``render`` and ``generate`` write it
-        (every argument read from it).
+        (its own pose; ``sensor`` needed), or a ground-truth document as ``render`` and ``generate`` write it, or
+        the path of its JSON file (every argument read from it).
     pose : Pose, optional
         The true pose (with a scene).
     camera : Camera, optional
@@ -301,10 +303,14 @@ def photometric_bound(
     ValueError
         Missing or inconsistent arguments.
     """
+    if isinstance(source, (str, Path)):
+        source, where = read_json(source, "a truth JSON"), str(source)
+    else:
+        where = "the truth document"
     if isinstance(source, dict):
         from checkerpose.truth import parse_truth
 
-        truth = parse_truth(source, "the truth document")
+        truth = parse_truth(source, where)
         return photometric_bound_from_records(
             truth.camera,
             truth.target,
