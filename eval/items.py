@@ -44,6 +44,7 @@ from checkerpose.truth import (
     parse_truth,
     positive_int,
 )
+from checkerpose.visibility import Occluder
 
 __all__ = [
     "IMAGE_SUFFIXES",
@@ -105,6 +106,17 @@ class Item:
     pipeline : dict or None
         The truth's ``pipeline`` record: the image pipeline ``generate`` already applied to the sensor image
         (``function``, ``file``, ``sha256``, ``dtype``); None when it applied none, and for a photograph.
+    render : dict or None
+        The truth's ``render`` record as written (the renderer's settings: radiances, spp, aperture, …, JSON
+        values): what the photometric bound models the image with (:mod:`checkerpose.eval.photometric`); None
+        when the truth has none, and for a photograph. Kept as written even when it is not an object: only the
+        bound reads it, and it says why it cannot use it.
+    motion : dict or None
+        The truth's ``motion`` record as written (the target's motion during the exposure, kept as written like
+        ``render``); None for a still target (``null`` or absent), and for a photograph.
+    occluder : Occluder or None
+        The card in front of the board (:class:`checkerpose.visibility.Occluder`), from the truth; None when
+        there is none, and for a photograph.
     """
 
     name: str
@@ -119,6 +131,9 @@ class Item:
     raw_image_path: str | None = None
     pipeline: dict | None = None
     visible: np.ndarray | None = None
+    render: dict | object | None = None
+    motion: dict | object | None = None
+    occluder: Occluder | None = None
 
 
 def _read_json(path: Path, what: str) -> tuple[object, str]:
@@ -200,7 +215,17 @@ def _truth_item(folder: Path, truth_path: Path, document: object, problem: str) 
         raw_image_path=None if raw_path is None else str(raw_path.resolve()),
         pipeline=truth.pipeline,
         visible=truth.visible,
+        render=_record(document, "render"),
+        motion=_record(document, "motion"),
+        occluder=truth.occluder,
     )
+
+
+def _record(document: dict, key: str) -> dict | object | None:
+    """The truth's ``key`` record as written (an object copied), None when absent or null. Read only by the
+    photometric bound, which refuses one that is not an object with the reason (never reads it as absent)."""
+    value = document.get(key)
+    return dict(value) if isinstance(value, dict) else value
 
 
 def _inside(folder: Path, key: str, name: str, where: str) -> Path:

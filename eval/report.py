@@ -1,20 +1,21 @@
 """The HTML error report: one self-contained file that opens offline, what it found first.
 
-Its sections, top to bottom (their HTML ids): ``verdict`` (:mod:`checkerpose.eval.verdict`: one short
-paragraph — the paper's 4-corner claim, projective over perspective δθ with its 95 % interval and each beside
-the CRLB, in one sentence for the detectors that agree; the best and worst detector × estimator; the failures;
-the groups above 1.5× the bound, counted with the worst few named; the detector bias — its figure beside it,
-and every finding in full under "All findings"), ``comparison`` (with a baseline:
-:mod:`checkerpose.eval.compare`), ``pivot`` (mean δθ per detector × estimator × subset, coloured by
-efficiency, "all failed" where every estimate of a group failed, sortable and filterable; the full
-``summary`` table collapsed beneath it), ``distributions``, ``conditions``, ``inliers`` (with outlier
-injection) and ``visibility`` (with a board partly out of view), both from
-:mod:`checkerpose.eval.report_views` and absent where the results lack their columns, ``bias`` (each detector's row
-linking to the item of its largest corner residual), ``ambiguity`` (one sentence when no estimate is on the
-far branch; else each group linking to its worst far-branch item), ``worst`` (the gallery: a few failed
-items first, then the largest perspective errors), ``items`` (:mod:`checkerpose.eval.report_items`: the
-worst item of every table row, the gallery's and the failed ones, at most :data:`MAX_ITEM_SECTIONS`; the
-tables and the gallery link to them), ``impairments`` (sweeps), ``paper`` and ``provenance``.
+Its sections, top to bottom (their HTML ids): ``verdict`` (:mod:`checkerpose.eval.verdict`: one short paragraph —
+the paper's 4-corner claim, projective over perspective δθ with its 95 % interval and each beside the CRLB, in one
+sentence for the detectors that agree; the best and worst detector × estimator; the failures; the groups above 1.5×
+the bound, counted with the worst few named; the detector bias — its figure beside it, and every finding in full
+under "All findings"), ``comparison`` (with a baseline: :mod:`checkerpose.eval.compare`), ``pivot`` (mean δθ per
+detector × estimator × subset, coloured by efficiency, "all failed" where every estimate of a group failed,
+sortable and filterable; the full ``summary`` table collapsed beneath it, with the photometric bound and the
+pipeline efficiency beside the corner-based one, and ``photometric``: which items have the bound, the others
+counted per reason), ``distributions``, ``conditions``, ``inliers`` (with outlier injection) and ``visibility``
+(with a board partly out of view), both from :mod:`checkerpose.eval.report_views` and absent where the results lack
+their columns, ``bias`` (each detector's row linking to the item of its largest corner residual), ``ambiguity``
+(one sentence when no estimate is on the far branch; else each group linking to its worst far-branch item),
+``worst`` (the gallery: a few failed items first, then the largest perspective errors), ``items``
+(:mod:`checkerpose.eval.report_items`: the worst item of every table row, the gallery's and the failed ones, at
+most :data:`MAX_ITEM_SECTIONS`; the tables and the gallery link to them), ``impairments`` (sweeps), ``paper`` and
+``provenance``.
 
 Figures are inline SVG (matplotlib, :mod:`checkerpose.eval.figures`: Okabe–Ito colours, titles that state
 the finding), thumbnails base64 PNG, tables plain HTML; a Content-Security-Policy forbids every external
@@ -294,6 +295,8 @@ def _summary(rows: list[dict]) -> tuple[list[str], list[dict]]:
         "p95 Δt mm",
         "CRLB°",
         "efficiency",
+        "photometric bound°",
+        "pipeline efficiency",
         "worst item",
     ]
     groups = _groups(rows, "detector", "estimator", "subset")
@@ -308,8 +311,10 @@ def _summary(rows: list[dict]) -> tuple[list[str], list[dict]]:
             s.p95_trans_err_mm,
             s.mean_crlb_rot_deg,
             s.efficiency,
+            s.mean_photometric_crlb_rot_deg,
+            s.pipeline_efficiency,
         )
-        digits = (4, 4, 4, 3, 3, 3, 4, 2)
+        digits = (4, 4, 4, 3, 3, 3, 4, 2, 6, 2)
         table.append(
             {
                 "cells": [
@@ -371,6 +376,8 @@ def _pivot_cell(subset: str, s) -> dict:
         efficiency = f"{s.efficiency:.2f}× the CRLB (below the bound: coloured as 1×)"
     else:
         efficiency = f"{s.efficiency:.2f}× the CRLB"
+    if s.pipeline_efficiency is not None:
+        efficiency += f", {s.pipeline_efficiency:.2f}× the photometric bound"
     return {
         "text": _fmt(s.mean_rot_err_deg),
         "sort": _sort_key(s.mean_rot_err_deg),
@@ -1067,6 +1074,36 @@ def _view_figures(inliers: dict | None, visibility: dict | None) -> dict[str, st
     return figures
 
 
+def _photometric_note(rows: list[dict]) -> dict:
+    """What the report says of the photometric bound's coverage
+    (:func:`~checkerpose.eval.results.photometric_coverage`): ``text`` (one sentence), ``reasons`` (each reason with
+    its item count, the most common first) and the counts."""
+    from checkerpose.eval.results import photometric_coverage
+
+    coverage = photometric_coverage(rows)
+    if not coverage.recorded:
+        text = (
+            "These results carry no photometric bound (no photometric_crlb_rot_deg: written before it existed), so "
+            "no pipeline efficiency."
+        )
+    elif coverage.with_bound == coverage.items:
+        text = f"Every one of the {coverage.items:,} items has a photometric bound."
+    elif not coverage.with_bound:
+        text = f"None of the {coverage.items:,} items has a photometric bound, so no pipeline efficiency; why:"
+    else:
+        text = (
+            f"{coverage.with_bound:,} of the {coverage.items:,} items have a photometric bound (the pipeline "
+            f"efficiencies are over their rows); the {coverage.without_bound:,} others have none, why:"
+        )
+    return {
+        "text": text,
+        "reasons": [{"reason": reason, "n_items": count} for reason, count in coverage.reasons],
+        "n_items": coverage.items,
+        "with_bound": coverage.with_bound,
+        "recorded": coverage.recorded,
+    }
+
+
 def _number_text(value: float | None, digits: int = 3) -> str:
     return "–" if value is None else f"{value:.{digits}g}"
 
@@ -1251,6 +1288,7 @@ def build_report(
         inliers=inliers,
         visibility=visibility,
         symmetric=symmetric_sentence(rows),
+        photometric=_photometric_note(rows),
         thumbnails=thumbnails,
         thumbnails_notes=thumbnails_notes,
         thumbnails_hint=thumbnails_hint,

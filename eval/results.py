@@ -11,7 +11,8 @@ file, the line (row) and the column.
 
 :func:`summarise` is the one aggregation of result rows (per detector ×
 estimator × subset) behind the CLI's table, the report's summary and the
-regression gate, :func:`failure_reasons` the one count of why rows failed. A
+regression gate, :func:`failure_reasons` the one count of why rows failed, :func:`photometric_coverage` the one
+count of which items have a photometric bound and why the others have none. A
 row's ``reason`` starts with :data:`PLUGIN_ERROR_PREFIX` when a detector or
 estimator was at fault (:func:`is_plugin_error`).
 
@@ -47,6 +48,7 @@ __all__ = [
     "RESULT_KEY",
     "TEXT_COLUMNS",
     "Column",
+    "PhotometricCoverage",
     "ResultsError",
     "Summary",
     "check_out_path",
@@ -58,6 +60,7 @@ __all__ = [
     "is_plugin_error",
     "matching_corners",
     "outliers_path",
+    "photometric_coverage",
     "read_corners",
     "read_csv",
     "read_results",
@@ -117,6 +120,9 @@ RESULT_COLUMNS: dict[str, Column] = {
     "corner_rms_px": Column("number", minimum=0.0, optional=True),
     "corner_sigma_px": _ERROR,  # per coordinate: corner RMS / √2
     "crlb_rot_deg": _ERROR,  # the CRLB's mean δθ at corner_sigma_px
+    # the photometric bound's mean δθ: the least any pipeline can reach on the item's pixels (one per item)
+    "photometric_crlb_rot_deg": Column("number", minimum=0.0, optional=True),
+    "photometric_reason": Column("text", optional=True),  # why the item has no photometric bound ("" with one)
     "detect_status": Column("text", optional=True),
     "true_rvec_x": _COORDINATE,
     "true_rvec_y": _COORDINATE,
@@ -647,6 +653,15 @@ class Summary:
         Mean of the rows' CRLB mean δθ, degrees.
     mean_reproj_rms_px : float or None
         Mean reprojection RMS, pixels.
+    mean_photometric_crlb_rot_deg : float or None
+        Mean of the rows' photometric bound (``photometric_crlb_rot_deg``: the least mean δθ any detector +
+        estimator can reach on the item's pixels), degrees, over the rows scored ok that have one.
+    pipeline_efficiency : float or None
+        Mean δθ over the mean photometric bound, both over the rows scored ok that have both (1 is the bound:
+        the whole pipeline uses all the information in the pixels); None without such a row or with a zero
+        bound.
+    n_photometric : int
+        The rows scored ok that have both (what :attr:`pipeline_efficiency` is over).
     """
 
     detector: str
@@ -662,6 +677,9 @@ class Summary:
     p95_trans_err_mm: float | None = None
     mean_crlb_rot_deg: float | None = None
     mean_reproj_rms_px: float | None = None
+    mean_photometric_crlb_rot_deg: float | None = None
+    pipeline_efficiency: float | None = None
+    n_photometric: int = 0
 
     @property
     def failures(self) -> int:
@@ -707,6 +725,8 @@ def summarise_group(
         rows = list({r["item"]: r for r in rows if r["item"] in expected}.values())
     good = [r for r in rows if r["ok"]]
     rot, trans = _values(good, "rot_err_deg"), _values(good, "trans_err_mm")
+    paired = [r for r in good if r.get("rot_err_deg") is not None and r.get("photometric_crlb_rot_deg") is not None]
+    paired_bound = _statistic(_values(paired, "photometric_crlb_rot_deg"), np.mean)
     return Summary(
         detector,
         estimator,
@@ -721,6 +741,11 @@ def summarise_group(
         p95_trans_err_mm=_statistic(trans, _p95),
         mean_crlb_rot_deg=_statistic(_values(good, "crlb_rot_deg"), np.mean),
         mean_reproj_rms_px=_statistic(_values(good, "reproj_rms_px"), np.mean),
+        mean_photometric_crlb_rot_deg=_statistic(_values(good, "photometric_crlb_rot_deg"), np.mean),
+        pipeline_efficiency=(
+            _statistic(_values(paired, "rot_err_deg"), np.mean) / paired_bound if paired_bound else None
+        ),
+        n_photometric=len(paired),
     )
 
 
@@ -742,6 +767,61 @@ def corner_rms_by_detector(rows: Iterable[dict]) -> dict[str, float]:
         if row.get("corner_rms_px") is not None:
             per_item[row["detector"]].setdefault(row["item"], row["corner_rms_px"])
     return {detector: float(np.mean(list(values.values()))) for detector, values in sorted(per_item.items())}
+
+
+@dataclass(frozen=True)
+class PhotometricCoverage:
+    """Which items of a run have a photometric bound (``photometric_crlb_rot_deg``), and why the others have none.
+
+    Attributes
+    ----------
+    items : int
+        Distinct items of the rows.
+    with_bound : int
+        Of these, the items with a bound.
+    reasons : tuple of (str, int)
+        Each distinct ``photometric_reason`` of the items without a bound, with the number of items it is given
+        for, the most common first (ties by reason); an item whose rows carry neither a bound nor a reason counts
+        as ``"(no reason)"``.
+    recorded : bool
+        Whether any row carries a bound or a reason: False for results written before the columns existed (they
+        read as empty), which then say nothing of the bound.
+    """
+
+    items: int
+    with_bound: int
+    reasons: tuple[tuple[str, int], ...]
+    recorded: bool
+
+    @property
+    def without_bound(self) -> int:
+        """Items without a bound."""
+        return self.items - self.with_bound
+
+
+def photometric_coverage(rows: Iterable[dict]) -> PhotometricCoverage:
+    """The :class:`PhotometricCoverage` of result rows (as :func:`read_results` returns them, or as ``run``
+    gives them): an item has a bound when any of its rows carries one."""
+    bound: dict[str, bool] = {}
+    why: dict[str, set[str]] = defaultdict(set)
+    recorded = False
+    for row in rows:
+        value, reason = row.get("photometric_crlb_rot_deg"), row.get("photometric_reason") or ""
+        recorded = recorded or value is not None or bool(reason)
+        bound[row["item"]] = bound.get(row["item"], False) or value is not None
+        if value is None:
+            why[row["item"]].add(reason)
+    counts: dict[str, int] = defaultdict(int)
+    for item, has in bound.items():
+        if not has:
+            for reason in why[item] - {""} or {"(no reason)"}:
+                counts[reason] += 1
+    return PhotometricCoverage(
+        items=len(bound),
+        with_bound=sum(bound.values()),
+        reasons=tuple(sorted(counts.items(), key=lambda kv: (-kv[1], kv[0]))),
+        recorded=recorded,
+    )
 
 
 def failure_reasons(rows: Iterable[dict]) -> list[tuple[str, int]]:

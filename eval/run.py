@@ -194,13 +194,14 @@ def score_item(
     call_timeout_s: float | None = None,
     pipeline: str | Callable | None = None,
     outliers: OutlierSettings | None = None,
+    photometric: bool = False,
 ) -> list[dict]:
     """Every detector × subset × estimator row of one item, in this process (sorted as :func:`run`'s).
 
     Never raises for a bad item or a broken plugin: those are failed rows with their reason. A detector,
     estimator or ``pipeline`` call that does not return within ``call_timeout_s`` seconds is a plugin error
     (and that plugin is not called again for this item). The corner residuals too:
-    :func:`checkerpose.eval.scoring.score_item`. ``pipeline`` and ``outliers`` as for :func:`run`.
+    :func:`checkerpose.eval.scoring.score_item`. ``pipeline``, ``outliers`` and ``photometric`` as for :func:`run`.
 
     Raises
     ------
@@ -211,7 +212,7 @@ def score_item(
     pipeline = _pipeline(pipeline)
     _check_outliers(outliers)
     detectors, estimators = [_name(d) for d in detectors], [_name(e) for e in estimators]
-    rows, _ = _score_task(item, detectors, estimators, call_timeout_s, {}, pipeline, outliers, threads)
+    rows, _ = _score_task(item, detectors, estimators, call_timeout_s, {}, pipeline, outliers, photometric, threads)
     return sorted(rows, key=_sort_key)
 
 
@@ -232,15 +233,17 @@ def _score_task(
     broken: dict[str, str],
     pipeline: str | None,
     outliers: OutlierSettings | None,
+    photometric: bool,
     threads: int,
 ) -> tuple[list[dict], list[dict]]:
     """A worker's task: the rows and corner rows of one item. ``broken``: plugins not to call on this item
     (they ended or hung their worker process), with the reason of their rows; ``pipeline``: the image
-    pipeline's ``module:function`` or None; ``outliers``: the injection or None."""
+    pipeline's ``module:function`` or None; ``outliers``: the injection or None; ``photometric``: whether
+    to compute the item's photometric bound."""
     try:
         configure_threads(threads)
         call = functools.partial(call_plugin, timeout_s=call_timeout_s)
-        scored = score_item_fully(item, detectors, estimators, call, broken, pipeline, outliers)
+        scored = score_item_fully(item, detectors, estimators, call, broken, pipeline, outliers, photometric)
     except Exception as error:  # e.g. a thread setting failing in a worker: the item fails, the run goes on
         return _internal_failure(item, detectors, f"{type(error).__name__}: {error}")
     return scored.rows, scored.corners
@@ -253,13 +256,22 @@ def _internal_failure(item: Item, detectors: list[str], why: str) -> tuple[list[
 def _on_worker_death(task: tuple, plugin: str | None, why: str) -> tuple:
     """A supervised worker died or hung on ``task``: score the item again without that plugin (its rows
     carry the reason), or — if it died outside any plugin call — fail the item."""
-    item, detectors, estimators, call_timeout_s, broken, pipeline, outliers = task
+    item, detectors, estimators, call_timeout_s, broken, pipeline, outliers, photometric = task
     if plugin is None or plugin in broken:
         return "result", _internal_failure(
             item, detectors, f"its worker process failed outside any detector, estimator or pipeline call: it {why}"
         )
     reason = f"{PLUGIN_ERROR_PREFIX}{plugin} {why} while scoring {item.name}"
-    return "task", (item, detectors, estimators, call_timeout_s, {**broken, plugin: reason}, pipeline, outliers)
+    return "task", (
+        item,
+        detectors,
+        estimators,
+        call_timeout_s,
+        {**broken, plugin: reason},
+        pipeline,
+        outliers,
+        photometric,
+    )
 
 
 def _sort_key(row: dict) -> tuple:
@@ -329,6 +341,7 @@ def run(
     call_timeout_s: float | None = None,
     pipeline: str | Callable | None = None,
     outliers: OutlierSettings | None = None,
+    photometric: bool = False,
 ) -> list[dict]:
     """Score every item; rows sorted by item, detector, subset, estimator.
 
@@ -345,6 +358,12 @@ def run(
 
     ``outliers`` injects outliers into each item × detector's found corners after detection (the module's
     docstring); the rows carry ``n_outliers`` and the inlier columns, the corner rows ``outlier``.
+
+    ``photometric`` computes each item's photometric bound (:func:`checkerpose.eval.scoring.photometric_columns`):
+    ``photometric_crlb_rot_deg`` on every row of the item, or ``photometric_reason`` saying why there is none.
+    It is computed once per item from its truth alone (the same at any worker count), in the item's worker,
+    at ~0.1–0.5 s an item of 640×480 (the exact oracle's central differences). Off by default here: the gate
+    and the sweeps call this once per detector × estimator and need no bound; ``checkerpose run`` turns it on.
 
     When a user's plugin (not a built-in) or a pipeline is named and no executor is given, every item is
     scored in a supervised child process (``workers`` of them; the first costs a few seconds to start): a plugin
@@ -365,7 +384,7 @@ def run(
     detectors, estimators = methods(detectors, estimators, kinds)
     pipeline = _pipeline(pipeline)
     rows: list[dict] = []
-    tasks = [(item, detectors, estimators, call_timeout_s, {}, pipeline, outliers) for item in items]
+    tasks = [(item, detectors, estimators, call_timeout_s, {}, pipeline, outliers, bool(photometric)) for item in items]
     supervised = executor is None and (
         pipeline is not None or not all(is_builtin(name) for name in detectors + estimators)
     )

@@ -15,6 +15,11 @@
    at the measured corner noise, and against the perspective estimate of the same corners → one
    result row (:data:`checkerpose.eval.results.COLUMNS`).
 
+With ``photometric``, :func:`score_item` also computes the item's photometric bound once
+(:func:`photometric_columns`: the least mean δθ any detector + estimator can reach on the item's raw pixels, from
+its truth alone) and puts it on every row of the item (``photometric_crlb_rot_deg``), or why there is none
+(``photometric_reason``).
+
 :func:`score_item` runs the three for every detector × subset × estimator of an item. Nothing
 untrusted is scored and nothing raises for a bad item or a broken plugin (detector, estimator or
 pipeline): each becomes a failed row (``ok`` false) with its reason. How a plugin is called (in this
@@ -79,6 +84,8 @@ from checkerpose.subsets import SUBSETS, subset_indices
 
 __all__ = [
     "CRLB_SAMPLES",
+    "PHOTOMETRIC_NOT_SCORED",
+    "PHOTOMETRIC_OFF",
     "REFERENCE_ESTIMATOR",
     "DetectionResult",
     "EstimateResult",
@@ -91,6 +98,7 @@ __all__ = [
     "estimate",
     "failed_rows",
     "is_builtin_estimator",
+    "photometric_columns",
     "score",
     "score_item",
     "with_outliers",
@@ -283,25 +291,76 @@ def _item_columns(item: Item) -> dict:
     }
 
 
-def _finish(rows: list[dict]) -> list[dict]:
-    """Rows with every column (in order) and reasons on one line."""
+def _finish(rows: list[dict], photometric: dict | None = None) -> list[dict]:
+    """Rows with every column (in order), the item's ``photometric`` columns (:func:`photometric_columns`;
+    None: :data:`PHOTOMETRIC_NOT_SCORED`) and reasons on one line."""
+    photometric = photometric or {"photometric_crlb_rot_deg": None, "photometric_reason": PHOTOMETRIC_NOT_SCORED}
+    one_line = ("reason", "photometric_reason")
     return [
         {
-            column: (" ".join(row["reason"].split()) if column == "reason" and row.get("reason") else row.get(column))
+            column: (" ".join(row[column].split()) if column in one_line and row.get(column) else row.get(column))
             for column in COLUMNS
         }
-        for row in rows
+        for row in (row | photometric for row in rows)
     ]
+
+
+# ----------------------------------------------------------------------------------------------- the pixels' bound
+
+#: The ``photometric_reason`` of an item the run did not score (its rows say why): no bound was computed.
+PHOTOMETRIC_NOT_SCORED = "not computed: the item was not scored"
+#: The ``photometric_reason`` of every item of a run told not to compute the bound.
+PHOTOMETRIC_OFF = "not computed: the photometric bound was turned off for this run"
+
+
+def _no_bound(reason: str) -> dict:
+    return {"photometric_crlb_rot_deg": None, "photometric_reason": reason}
+
+
+def photometric_columns(item: Item) -> dict:
+    """The item's ``photometric_crlb_rot_deg`` (degrees) and ``photometric_reason`` (its row columns): the mean
+    attitude error δθ of an efficient estimator on the item's raw pixels
+    (:func:`checkerpose.eval.photometric.photometric_bound_from_records` on the truth's ``sensor``, ``render`` and
+    ``motion`` records, with its occluder) and "", or None and why there is none.
+
+    The bound depends on the truth alone (neither the image file nor a detector), so it is computed once per
+    item and is the same at any worker count. The bound's own refusal
+    (:class:`~checkerpose.eval.photometric.UnmodelledImage`: no sensor noise, motion blur, defocus, …) is the
+    reason as it words it; any other exception is a checkerpose bug, recorded as ``internal error …`` and never
+    as a number; so is a bound that is not a finite number ≥ 0.
+    """
+    if item.pose is None or item.camera is None or item.target is None:
+        return _no_bound("no ground truth (a photograph?): the image model needs the true pose")
+    if item.render is None:
+        return _no_bound("the truth records no render settings (an image checkerpose did not render?)")
+    for key, record in (("render", item.render), ("motion", item.motion)):
+        if record is not None and not isinstance(record, dict):
+            return _no_bound(f"the truth's {key} record is not an object (found {type(record).__name__})")
+    from checkerpose.eval.photometric import UnmodelledImage, photometric_bound_from_records
+
+    try:
+        bound = photometric_bound_from_records(
+            item.camera, item.target, item.pose, item.sensor, item.render, item.motion, item.occluder
+        )
+        value = float(bound.mean_attitude_error_deg)
+    except UnmodelledImage as error:
+        return _no_bound(str(error) or type(error).__name__)
+    except Exception as error:  # a checkerpose bug: said as the reason, never a number
+        return _no_bound(f"internal error computing the photometric bound: {type(error).__name__}: {error}")
+    if not math.isfinite(value) or value < 0:
+        return _no_bound(f"internal error computing the photometric bound: it is {value!r}, not a finite number ≥ 0")
+    return {"photometric_crlb_rot_deg": value, "photometric_reason": ""}
 
 
 def _failed_row(base: dict, reason: str, **columns) -> dict:
     return {**base, "estimator": "", "subset": "", "n_points": 0, **columns, "ok": False, "reason": reason}
 
 
-def failed_rows(item: Item, detectors: Iterable[str], reason: str) -> list[dict]:
-    """One failed row per detector of ``item``, all with ``reason`` (an item that cannot be scored)."""
+def failed_rows(item: Item, detectors: Iterable[str], reason: str, photometric: dict | None = None) -> list[dict]:
+    """One failed row per detector of ``item``, all with ``reason`` (an item that cannot be scored); the
+    ``photometric`` columns (:func:`photometric_columns`) default to :data:`PHOTOMETRIC_NOT_SCORED`."""
     base = _item_columns(item)
-    return _finish([_failed_row(base, reason, detector=d) for d in detectors])
+    return _finish([_failed_row(base, reason, detector=d) for d in detectors], photometric)
 
 
 # ----------------------------------------------------------------------------------------------- step 1
@@ -722,6 +781,7 @@ def score_item(
     not_again: dict[str, str] | None = None,
     pipeline: str | None = None,
     outliers: OutlierSettings | None = None,
+    photometric: bool = False,
 ) -> ItemScore:
     """Every detector × subset × estimator row of one item, and its corner residuals.
 
@@ -743,6 +803,9 @@ def score_item(
         :func:`~checkerpose.eval.pipeline.already_applied_reason`), which is not called a second time.
     outliers : OutlierSettings, optional
         Inject outliers into each detection's found corners (see the module's "Outliers").
+    photometric : bool
+        Compute the item's photometric bound (:func:`photometric_columns`, once, for every row of the item);
+        False: its rows say :data:`PHOTOMETRIC_OFF`. An item not scored says :data:`PHOTOMETRIC_NOT_SCORED`.
 
     Never raises for a bad item or a broken plugin: those are failed rows with their reason; an
     internal error while scoring one detector fails that detector's rows only.
@@ -762,6 +825,7 @@ def score_item(
             image = _through_pipeline(item, image, pipeline, calls)
         except PluginError as error:
             return ItemScore(failed_rows(item, detectors, str(error)))
+    pixels_bound = photometric_columns(item) if photometric else _no_bound(PHOTOMETRIC_OFF)
     image = to_grey(image)  # the one conversion of a colour image for the detectors
     specs = [(name, estimator_spec(name)) for name in estimators]  # rows carry the name as given
     rows, corners = [], []
@@ -780,4 +844,4 @@ def score_item(
             )
         rows += scored.rows
         corners += scored.corners
-    return ItemScore(_finish(rows), corners)
+    return ItemScore(_finish(rows, pixels_bound), corners)

@@ -9,7 +9,11 @@ and, optionally, the per-corner residuals (:func:`checkerpose.eval.results.read_
   :mod:`checkerpose.eval.bootstrap`, which does not undercover at few items), each beside the Cramér–Rao
   bound (CRLB); below :data:`~checkerpose.eval.bootstrap.FEWEST_ITEMS` (6) paired items no interval and the
   judgement "too few items to tell" (:func:`find_verdict` says why);
-* **the best and the worst detector × estimator** (:func:`find_verdict` states the rule);
+* **the best and the worst detector × estimator** (:func:`find_verdict` states the rule), and the best one's
+  **pipeline efficiency**: its mean δθ over the mean photometric bound of the same items
+  (``photometric_crlb_rot_deg``, :mod:`checkerpose.eval.photometric`: the least any pipeline can reach on the
+  raw pixels), beside its corner-based efficiency; where no item has the bound, that it is absent and why (the
+  items counted per reason);
 * **the failure rate** and the first few failed items with their reasons;
 * **anything abnormal**: an estimator above :data:`EFFICIENCY_LIMIT` × the CRLB (the projective methods
   are expected there, and said so), a detector whose mean corner residual is above :data:`BIAS_LIMIT_PX`,
@@ -46,6 +50,7 @@ from numpy.typing import NDArray
 
 from checkerpose.eval.bootstrap import FEWEST_ITEMS, expanded_confidence
 from checkerpose.eval.report_files import isolate
+from checkerpose.eval.results import PhotometricCoverage, photometric_coverage
 
 __all__ = [
     "BIAS_LIMIT_PX",
@@ -57,6 +62,7 @@ __all__ = [
     "FAILED_SHOWN",
     "METHODS",
     "PERSPECTIVE",
+    "PHOTOMETRIC_REASONS_SHOWN",
     "PROJECTIVE",
     "SHORT_SHOWN",
     "Finding",
@@ -66,6 +72,7 @@ __all__ = [
     "find_verdict",
     "isolate",
     "percent",
+    "photometric_reasons_text",
     "verdict_figure",
 ]
 
@@ -168,6 +175,11 @@ class Ranked:
         That mean / the mean CRLB of the same rows (None without a CRLB on each).
     failure_rate : float
         Of the detector's items, the fraction with no successful row of this pair on the subset.
+    pipeline_efficiency : float or None
+        The mean δθ / the mean photometric bound (``photometric_crlb_rot_deg``: the least any pipeline can reach
+        on the pixels), both over those of the ``n`` items that have a bound; None where none has one.
+    n_photometric : int
+        Of the ``n`` items, those with a photometric bound.
     """
 
     detector: str
@@ -177,6 +189,8 @@ class Ranked:
     mean_rot_err_deg: float | None
     efficiency: float | None
     failure_rate: float
+    pipeline_efficiency: float | None = None
+    n_photometric: int = 0
 
 
 @dataclass(frozen=True)
@@ -281,6 +295,7 @@ class _Table:
     crlb: NDArray[np.float64]
     n_points: NDArray[np.float64]
     reasons: list[str]
+    photometric: NDArray[np.float64]  # the item's photometric bound, NaN where none
 
 
 def _column(rows: Sequence[dict], key: str, default: object = ...) -> list:
@@ -359,6 +374,7 @@ def _table(rows: Sequence[dict]) -> _Table:
         crlb=_numbers(_column(rows, "crlb_rot_deg", None), "crlb_rot_deg"),
         n_points=_numbers(_column(rows, "n_points", None), "n_points"),
         reasons=[r or "" for r in _column(rows, "reason", "")],
+        photometric=_numbers(_column(rows, "photometric_crlb_rot_deg", None), "photometric_crlb_rot_deg"),
     )
     key = ((table.item * len(detectors) + detector) * len(estimators) + estimator) * len(subsets) + subset
     unique, first, counts = np.unique(key, return_index=True, return_counts=True)
@@ -765,11 +781,13 @@ def _rank(table: _Table, universe: NDArray[np.bool_]) -> tuple[Ranked | None, Ra
     combos, index = np.unique(combo, return_inverse=True)
     shape = (len(combos), len(table.items))
     ok, err, crlb = np.zeros(shape, dtype=bool), np.full(shape, np.nan), np.full(shape, np.nan)
+    photometric = np.full(shape, np.nan)
     good = table.ok[on]
     items = table.item[on]
     ok[index[good], items[good]] = True
     err[index[good], items[good]] = table.rot[on][good]
     crlb[index[good], items[good]] = table.crlb[on][good]
+    photometric[index[good], items[good]] = table.photometric[on][good]
     scored = ~np.isnan(err)
     detectors = combos // len(table.estimators)
     expected = universe[detectors]
@@ -784,6 +802,8 @@ def _rank(table: _Table, universe: NDArray[np.bool_]) -> tuple[Ranked | None, Ra
     def ranked(c: int, over: NDArray[np.bool_]) -> Ranked:
         over = over & scored[c]
         mean = float(np.mean(err[c, over])) if over.any() else None
+        bounded = over & ~np.isnan(photometric[c])
+        pixels = float(np.mean(photometric[c, bounded])) if bounded.any() else None
         return Ranked(
             *label(c),
             subset=table.subsets[subset],
@@ -791,6 +811,8 @@ def _rank(table: _Table, universe: NDArray[np.bool_]) -> tuple[Ranked | None, Ra
             mean_rot_err_deg=mean,
             efficiency=None if mean is None else _efficiency(mean, _mean_crlb(crlb[c, over])),
             failure_rate=float(failure[c]),
+            pipeline_efficiency=None if pixels is None else _efficiency(float(np.mean(err[c, bounded])), pixels),
+            n_photometric=int(bounded.sum()),
         )
 
     def pick(members: NDArray[np.intp], largest: bool) -> Ranked | None:
@@ -1122,6 +1144,55 @@ def _inliers(rows: Sequence[dict]) -> tuple[list[Finding], list[str], str]:
     return [Finding("inliers", text)], [text], brief
 
 
+#: How many reasons for items without a photometric bound a sentence names before "and N more".
+PHOTOMETRIC_REASONS_SHOWN = 3
+
+
+def photometric_reasons_text(coverage: PhotometricCoverage) -> str:
+    """The items without a photometric bound counted per reason (the most common first, at most
+    :data:`PHOTOMETRIC_REASONS_SHOWN`): "6 items: the sensor has no noise …; 1 item: …"; "" when every item has
+    one."""
+    shown = [f"{_plural(count, 'item')}: {isolate(reason)}" for reason, count in coverage.reasons]
+    more = len(shown) - PHOTOMETRIC_REASONS_SHOWN
+    text = "; ".join(shown[:PHOTOMETRIC_REASONS_SHOWN])
+    return text + (f"; and {_plural(more, 'other reason')}" if more > 0 else "")
+
+
+def _photometric(rows: Sequence[dict], best: Ranked | None) -> tuple[list[str], list[str], list[str]]:
+    """The sentence (short paragraph), the detail and what cannot be said of the best pipeline's efficiency
+    against the photometric bound. Results without the bound's columns (written before they existed) say so in
+    the details only: there is nothing wrong with them."""
+    coverage = photometric_coverage(rows)
+    if not coverage.recorded:
+        return [], ["These results carry no photometric bound (no photometric_crlb_rot_deg column, or all empty)."], []
+    why = photometric_reasons_text(coverage)
+    if not coverage.with_bound:
+        return [], [], [f"The photometric bound is absent: no item has one ({why})."]
+    if best is None or best.pipeline_efficiency is None:
+        which = "there is no best pipeline" if best is None else f"none of the items {_pair(best)} is ranked on has one"
+        return (
+            [],
+            [],
+            [f"The best pipeline's efficiency against the photometric bound cannot be said: {which} ({why})."],
+        )
+    corner = (
+        ""
+        if best.efficiency is None
+        else f" (corner-based efficiency {_short(best.efficiency, digits=3, zeros=False)})"
+    )
+    over = "" if best.n_photometric == best.n else f" over the {best.n_photometric} of its {best.n} items with a bound"
+    sentence = (
+        f"Best pipeline: {_pair(best)} at {_short(best.pipeline_efficiency, digits=3, zeros=False)}× the photometric "
+        f"bound{corner}{over}."
+    )
+    detail = (
+        f"{sentence[:-1]}: its mean δθ over the mean photometric bound of the same items (the least mean δθ any "
+        "detector and estimator can reach on the raw pixels; 1 is all the information in the image)."
+        + (f" Items without a bound: {why}." if why else "")
+    )
+    return [sentence], [detail], []
+
+
 def _detections(n: int) -> str:
     if n == 1:
         return "1 of them is a detection that gave nothing to estimate from"
@@ -1239,6 +1310,10 @@ def find_verdict(
     else:
         details.append(_rank_sentence(best, worst, subset))
         sentences.append(_short_rank(best, worst, subset))
+    photometric_sentences, photometric_details, no_photometric = _photometric(rows, best)
+    sentences += photometric_sentences
+    details += photometric_details
+    missing += no_photometric
     n_failed, failed_items, n_failed_items, failed, failed_details, failed_short = _failures(table)
     details += failed_details
     sentences.append(failed_short)
