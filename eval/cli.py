@@ -973,6 +973,13 @@ def sweep(
     show_default=True,
     help="Root seed of --outliers' injection; needs --outliers.",
 )
+@click.option(
+    "--photometric/--no-photometric",
+    default=True,
+    show_default=True,
+    help="The photometric bound of each generated item (photometric_crlb_rot_deg: the least mean δθ any "
+    "pipeline can reach on its pixels; ~0.1–0.5 s an item of 640×480). --no-photometric skips it.",
+)
 @_progress_option
 def run_command(
     folder,
@@ -989,6 +996,7 @@ def run_command(
     outlier_fraction,
     outlier_px,
     seed,
+    photometric,
     progress,
 ) -> None:
     """Score every item × detector × estimator × point subset (all, outer4, three; visible: the
@@ -1004,6 +1012,10 @@ def run_command(
     the detector: the same at any --workers); RESULTS_corners.csv flags them
     (outlier), the rows carry n_outliers and a robust estimator's n_inliers, inlier_precision and
     inlier_recall, and RESULTS_outliers.json records the settings.
+
+    Every row carries its item's photometric bound (photometric_crlb_rot_deg: the mean δθ of an efficient
+    pipeline on the item's raw pixels, from the truth alone) or, in photometric_reason, why it has none (a
+    photograph, a sensor without noise, motion blur, defocus, lens distortion, --no-photometric).
     """
     import warnings
 
@@ -1059,6 +1071,7 @@ def run_command(
                 call_timeout_s=call_timeout or None,
                 pipeline=pipeline,
                 outliers=outliers,
+                photometric=photometric,
             )
         finally:
             close()
@@ -1078,8 +1091,23 @@ def run_command(
         click.echo(line)
     for line in format_failures(rows):
         click.echo(line)
+    if photometric:
+        click.echo(_photometric_line(rows))
     written = corners_path(out_path).name + ("" if outliers is None else f" and {outliers_path(out_path).name}")
     click.echo(f"wrote {out_path} and {written}: {format_outcome(rows)}, from {len(items)} items")
+
+
+def _photometric_line(rows: list[dict]) -> str:
+    """``photometric bound: K of N items`` and, for the others, the most common reason with its count."""
+    from checkerpose.eval.results import photometric_coverage
+
+    coverage = photometric_coverage(rows)
+    line = f"photometric bound: {coverage.with_bound} of {coverage.items} items"
+    if coverage.reasons:
+        reason, count = coverage.reasons[0]
+        more = len(coverage.reasons) - 1
+        line += f"; without ×{count}: {reason}" + (f" (and {more} other reasons)" if more else "")
+    return line
 
 
 @main.command()
