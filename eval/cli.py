@@ -978,7 +978,8 @@ def sweep(
     default=True,
     show_default=True,
     help="The photometric bound of each generated item (photometric_crlb_rot_deg: the least mean δθ any "
-    "pipeline can reach on its pixels; ~0.1–0.5 s an item of 640×480). --no-photometric skips it.",
+    "pipeline can reach on its pixels; ~0.4 s of one core an item of 640×480, ~3 s through a lens). "
+    "--no-photometric skips it.",
 )
 @_progress_option
 def run_command(
@@ -1015,7 +1016,7 @@ def run_command(
 
     Every row carries its item's photometric bound (photometric_crlb_rot_deg: the mean δθ of an efficient
     pipeline on the item's raw pixels, from the truth alone) or, in photometric_reason, why it has none (a
-    photograph, a sensor without noise, motion blur, defocus, lens distortion, --no-photometric).
+    photograph, a sensor without noise, motion blur, defocus, --no-photometric).
     """
     import warnings
 
