@@ -362,8 +362,9 @@ def run(
     ``photometric`` computes each item's photometric bound (:func:`checkerpose.eval.scoring.photometric_columns`):
     ``photometric_crlb_rot_deg`` on every row of the item, or ``photometric_reason`` saying why there is none.
     It is computed once per item from its truth alone (the same at any worker count), in the item's worker,
-    at ~0.1–0.5 s an item of 640×480 (the exact oracle's central differences). Off by default here: the gate
-    and the sweeps call this once per detector × estimator and need no bound; ``checkerpose run`` turns it on.
+    at ~0.4 s of one core an item of 640×480 (the exact oracle's central differences; ~3 s through a lens),
+    as much as scoring it with every built-in detector and estimator. Off by default here: the gate and the
+    sweeps call this once per detector × estimator and need no bound; ``checkerpose run`` turns it on.
 
     When a user's plugin (not a built-in) or a pipeline is named and no executor is given, every item is
     scored in a supervised child process (``workers`` of them; the first costs a few seconds to start): a plugin
