@@ -1180,10 +1180,10 @@ def _photometric(rows: Sequence[dict], best: Ranked | None) -> tuple[list[str], 
         if best.efficiency is None
         else f" (corner-based efficiency {_short(best.efficiency, digits=3, zeros=False)})"
     )
-    over = "" if best.n_photometric == best.n else f" over the {best.n_photometric} of its {best.n} items with a bound"
+    over = "" if best.n_photometric == best.n else f" over the {best.n_photometric} of its {best.n} items with one"
     sentence = (
         f"Best pipeline: {_pair(best)} at {_short(best.pipeline_efficiency, digits=3, zeros=False)}× the photometric "
-        f"bound{corner}{over}."
+        f"bound{over}{corner}."
     )
     detail = (
         f"{sentence[:-1]}: its mean δθ over the mean photometric bound of the same items (the least mean δθ any "

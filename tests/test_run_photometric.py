@@ -250,3 +250,45 @@ def test_the_bound_does_not_depend_on_the_worker_count(folders, results, tmp_pat
     path, _ = results["small"]
     _run(folders["small"], tmp_path / "w2.csv", "--workers", "2")
     assert (tmp_path / "w2.csv").read_bytes() == path.read_bytes()
+
+
+def test_with_the_bound_on_some_items_only_the_efficiency_is_over_those_and_the_others_are_counted_by_reason():
+    blur = "the image has motion blur: the image model is of a still board"
+
+    def row(item: str, estimator: str, error: float, bound: float | None) -> dict:
+        return {
+            "item": item,
+            "detector": "sb",
+            "estimator": estimator,
+            "subset": "all",
+            "n_points": 56,
+            "ok": True,
+            "reason": "",
+            "rot_err_deg": error,
+            "crlb_rot_deg": 0.01,
+            "photometric_crlb_rot_deg": bound,
+            "photometric_reason": "" if bound is not None else blur,
+        }
+
+    rows = [
+        row("a", "perspective", 0.012, 0.002),
+        row("b", "perspective", 0.030, None),
+        row("c", "perspective", 0.008, 0.004),
+        row("a", "projective", 0.040, 0.002),
+        row("b", "projective", 0.050, None),
+        row("c", "projective", 0.020, 0.004),
+    ]
+    coverage = photometric_coverage(rows)
+    assert (coverage.items, coverage.with_bound, coverage.reasons, coverage.recorded) == (3, 2, ((blur, 1),), True)
+    (perspective, projective) = summarise(rows)
+    assert perspective.mean_photometric_crlb_rot_deg == pytest.approx(0.003, rel=1e-12)
+    assert perspective.pipeline_efficiency == pytest.approx((0.020 / 2) / 0.003, rel=1e-12)  # items a and c
+    assert projective.pipeline_efficiency == pytest.approx((0.060 / 2) / 0.003, rel=1e-12)
+    assert perspective.n_photometric == 2 and perspective.efficiency == pytest.approx(0.05 / 3 / 0.01, rel=1e-12)
+    verdict = find_verdict(rows)
+    assert (verdict.best.estimator, verdict.best.n, verdict.best.n_photometric) == ("perspective", 3, 2)
+    assert (
+        "Best pipeline: sb × perspective at 3.33× the photometric bound over the 2 of its 3 items with one "
+        "(corner-based efficiency 1.67)." in verdict.sentences
+    )
+    assert any(f"Items without a bound: 1 item: {blur}." in detail for detail in verdict.details)
