@@ -64,6 +64,7 @@ DERIVATIVES = ("oracle", "mitsuba")
 #: A pixel whose mean is within this many standard deviations of 0 or of full scale is clipped too often for the
 #: Gaussian model: the bound is refused.
 SATURATION_SIGMAS = 4.0
+NO_NOISE = "the sensor has no noise (no full well): its image is deterministic, and a Gaussian bound says nothing"
 #: The largest condition number accepted of the information scaled to a unit diagonal (the correlation form, free
 #: of the parameters' units): beyond it the image does not determine θ.
 MAX_CONDITION = 1e8
@@ -169,9 +170,7 @@ def bound_from_jacobian(
         A sensor without noise, pixels near saturation, or an image that does not determine the parameters.
     """
     if sensor.full_well_e is None:
-        raise UnmodelledImage(
-            "the sensor has no noise (no full well): its image is deterministic, and a Gaussian bound says nothing"
-        )
+        raise UnmodelledImage(NO_NOISE)
     window = derivatives.window
     mean_dn = sensor.expected_raw(derivatives.mean, camera, window)
     jacobian_dn = sensor.linear_response(derivatives.jacobian, camera, window)
@@ -185,7 +184,9 @@ def bound_from_jacobian(
             "of full scale: clipping breaks the Gaussian noise model (lower the exposure)"
         )
     flat = jacobian_dn.reshape(-1, jacobian_dn.shape[-1]) / sigma.reshape(-1, 1)
-    information = flat.T @ flat
+    # numpy's own loops, not BLAS: the same sum in the same order at any thread count (run's rows are the same
+    # bytes at any number of workers)
+    information = np.einsum("pi,pj->ij", flat, flat, optimize=False)
     scale = 1.0 / np.sqrt(np.clip(np.diag(information), 1e-300, None))
     condition = np.linalg.cond(information * np.outer(scale, scale))
     if not condition < MAX_CONDITION:
@@ -343,6 +344,8 @@ def photometric_bound(
         raise ValueError(
             f"expected a CheckerScene, an ImageModel or a truth document (dict), found {type(source).__name__}"
         )
+    if sensor.full_well_e is None:  # before any derivative is computed
+        raise UnmodelledImage(NO_NOISE)
     parameters = check_parameters(POSE_PARAMETERS + tuple(intrinsics))
     if not set(parameters[6:]) <= set(INTRINSIC_PARAMETERS):
         raise ValueError(f"expected intrinsics from {list(INTRINSIC_PARAMETERS)}, found {list(intrinsics)}")
