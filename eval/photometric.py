@@ -251,7 +251,7 @@ def _check_settings(settings: RenderSettings, motion: Any = None) -> None:
 
 
 def photometric_bound(
-    source: CheckerScene | ImageModel | dict | str | Path,
+    source: Any,
     pose: Pose | None = None,
     camera: Camera | None = None,
     sensor: SensorModel | None = None,
@@ -267,8 +267,9 @@ def photometric_bound(
 
     Parameters
     ----------
-    source : CheckerScene, ImageModel, dict, str or Path
-        A scene (its camera, target and render settings; then ``pose`` and ``sensor`` are needed), an image model
+    source : Item, CheckerScene, ImageModel, dict, str or Path
+        An item of a dataset (:class:`checkerpose.eval.items.Item`, its truth's records), a scene (its camera,
+        target and render settings; then ``pose`` and ``sensor`` are needed), an image model
         (its own pose; ``sensor`` needed), or a ground-truth document as ``render`` and ``generate`` write it, or
         the path of its JSON file (every argument read from it).
     pose : Pose, optional
@@ -304,6 +305,25 @@ def photometric_bound(
     ValueError
         Missing or inconsistent arguments.
     """
+    from checkerpose.eval.items import Item
+
+    if isinstance(source, Item):
+        if source.pose is None or source.camera is None or source.target is None:
+            raise UnmodelledImage("the item has no ground truth (a photograph?): the image model needs the true pose")
+        return photometric_bound_from_records(
+            source.camera,
+            source.target,
+            source.pose,
+            source.sensor,
+            source.render if isinstance(source.render, dict) else {},
+            source.motion,
+            source.occluder,
+            derivatives=derivatives,
+            intrinsics=intrinsics,
+            spp=spp,
+            seed=seed,
+            samples=samples,
+        )
     if isinstance(source, (str, Path)):
         source, where = read_json(source, "a truth JSON"), str(source)
     else:

@@ -170,6 +170,31 @@ def test_the_bound_is_checkerpose_eval_photometric_bound_and_loads_no_stage_befo
     assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).stdout.strip() == "False"
 
 
+def test_an_item_of_a_dataset_gives_its_truths_bound(tmp_path):
+    """An item as run reads it (eval.items.Item, from the truth JSON) gives the bound of the same JSON."""
+    import json
+
+    from checkerpose.eval.items import find_items
+
+    config = load("dataset", "small")
+    pose = item_pose(config, 2)
+    from checkerpose.render.output import ground_truth
+
+    truth = ground_truth(config.camera, config.target, pose) | {
+        "image": "000000.png",
+        "sensor": config.sensor.to_dict(),
+        "render": config.render.to_dict(),
+        "motion": None,
+    }
+    (tmp_path / "000000.json").write_text(json.dumps(truth))
+    (tmp_path / "000000.png").write_bytes(b"")
+    (item,) = find_items(tmp_path)
+    assert item.render is not None and not item.problem, item.problem
+    from_item = photometric_bound(item, samples=20_000)
+    from_file = photometric_bound(tmp_path / "000000.json", samples=20_000)
+    np.testing.assert_array_equal(from_item.information, from_file.information)
+
+
 def test_a_truth_document_gives_the_bound_of_its_records():
     """From a truth's ``sensor`` and ``render`` records (with the entries that only say how files were written),
     the bound is that of the models they name."""
