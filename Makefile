@@ -104,6 +104,7 @@ bench: $(PEERS)
 	$(BIN)/python bench/bench_robust.py
 	$(BIN)/python bench/bench_peers.py
 	$(BIN)/python bench/bench_charuco.py
+	$(BIN)/python bench/bench_photometric.py --horn
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache
