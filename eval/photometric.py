@@ -45,8 +45,9 @@ from checkerpose.render.image_jacobian import (
     check_parameters,
     oracle_jacobian,
 )
-from checkerpose.render.scene import CheckerScene, RenderSettings
+from checkerpose.render.scene import CheckerScene, RenderSettings, target_window
 from checkerpose.render.sensor import SensorModel
+from checkerpose.render.texture import texels_per_square
 from checkerpose.visibility import Occluder, visible_corners
 
 __all__ = [
@@ -65,6 +66,12 @@ DERIVATIVES = ("oracle", "mitsuba")
 #: Gaussian model: the bound is refused.
 SATURATION_SIGMAS = 4.0
 NO_NOISE = "the sensor has no noise (no full well): its image is deterministic, and a Gaussian bound says nothing"
+#: Below this noise before rounding (DN) rounding is not noise-like: Widrow's condition — the Gaussian's
+#: characteristic function at the rounding's frequency, exp(−2π²σ²), is 0.7 % at σ = 0.5 DN, so the additive
+#: 1/12 DN² model holds to ~1 % above it.
+QUANTISATION_SIGMA_DN = 0.5
+#: The largest share of the information allowed in such pixels.
+QUANTISATION_SHARE = 0.05
 #: The largest condition number accepted of the information scaled to a unit diagonal (the correlation form, free
 #: of the parameters' units): beyond it the image does not determine θ.
 MAX_CONDITION = 1e8
@@ -96,9 +103,11 @@ class PhotometricBound:
     information_map : ndarray, shape (H, W), float32
         Each pixel's share of the information, ``trace(C · I_p) / P`` with ``I_p = J_pᵀ J_p / σ_p²``: it sums
         to 1 over the image and does not depend on the parameters' units (zero outside ``window``).
-    corner_equivalent_sigma_px : float
+    corner_equivalent_sigma_px : float or None
         The corner noise σ (px per coordinate) at which the corner-based CRLB of the corners in view equals this
-        bound's mean attitude error: what a perfect corner detector's σ would be on this image.
+        bound's mean attitude error: what a perfect corner detector's σ would be on this image. None when the
+        corners in view do not determine the pose (the pixels may: edges, the outline), and when intrinsics are
+        estimated too (the two bounds would not have the same unknowns).
     window : (x, y, w, h)
         The pixels the parameters change (with the PSF's reach), pixels.
     method : {"oracle", "mitsuba"}
@@ -113,7 +122,7 @@ class PhotometricBound:
     mean_attitude_error_deg: float
     mean_translation_error_mm: float
     information_map: NDArray[np.float32]
-    corner_equivalent_sigma_px: float
+    corner_equivalent_sigma_px: float | None
     window: tuple[int, int, int, int]
     method: str
 
@@ -136,8 +145,45 @@ class PhotometricBound:
 
 
 def _margin_px(sensor: SensorModel) -> int:
-    """The window's margin: the renderer's crop margin and the PSF's reach (scipy truncates it at 4 σ)."""
-    return 8 + int(np.ceil(4.0 * sensor.blur_sigma_px)) + 1
+    """The window's margin: the renderer's crop margin and twice the PSF's reach (scipy truncates it at 4 σ): a
+    changing pixel's derivative reaches 4 σ out, and its mean sees 4 σ further."""
+    return 9 + 2 * int(np.ceil(4.0 * sensor.blur_sigma_px))
+
+
+def _check_clipping(sensor: SensorModel, mean_dn: NDArray, sigma: NDArray, changing: NDArray[np.bool_]) -> None:
+    """Refuse pixels the parameters change whose noise reaches a clip: full scale, or 0 where read noise (a
+    Gaussian) can take the count below it (Poisson electrons alone never go below 0)."""
+    bright = changing & (mean_dn > sensor.max_dn - SATURATION_SIGMAS * sigma)
+    if np.any(bright):
+        raise UnmodelledImage(
+            f"{int(bright.sum())} pixels the pose changes are within {SATURATION_SIGMAS:g} σ of full scale: "
+            "clipping breaks the Gaussian noise model (lower the exposure)"
+        )
+    dark = changing & (mean_dn < SATURATION_SIGMAS * sigma) if sensor.read_noise_e > 0 else np.zeros(1, bool)
+    if np.any(dark):
+        raise UnmodelledImage(
+            f"{int(dark.sum())} pixels the pose changes are within {SATURATION_SIGMAS:g} σ of black with read noise: "
+            "clipping at 0 breaks the Gaussian noise model (raise the exposure or the dark squares' radiance)"
+        )
+
+
+def _corner_equivalent_sigma(
+    mean_rotation_deg: float,
+    camera: Camera,
+    target: Target,
+    pose: Pose,
+    occluder: Occluder | None,
+    seed: int,
+    samples: int,
+) -> float | None:
+    """The corner σ at which the corner-based CRLB of the corners in view equals ``mean_rotation_deg``; None
+    when the corners in view do not determine the pose (fewer than four, or on one line)."""
+    in_view = visible_corners(camera, target, pose, occluder=occluder)
+    try:
+        unit = cramer_rao_bound(target.corners()[in_view], pose, camera, 1.0, seed, samples).mean_attitude_error_deg
+    except ValueError:  # the corners in view do not determine the pose: the pixels still may
+        return None
+    return mean_rotation_deg / unit
 
 
 def bound_from_jacobian(
@@ -176,13 +222,8 @@ def bound_from_jacobian(
     jacobian_dn = sensor.linear_response(derivatives.jacobian, camera, window)
     variance = sensor.raw_variance(mean_dn)
     sigma = np.sqrt(variance)
-    clipped = (mean_dn < SATURATION_SIGMAS * sigma) | (mean_dn > sensor.max_dn - SATURATION_SIGMAS * sigma)
     changing = np.any(jacobian_dn != 0.0, axis=-1)
-    if np.any(clipped & changing):
-        raise UnmodelledImage(
-            f"{int(np.sum(clipped & changing))} pixels the pose changes are within {SATURATION_SIGMAS:g} σ of black or "
-            "of full scale: clipping breaks the Gaussian noise model (lower the exposure)"
-        )
+    _check_clipping(sensor, mean_dn, sigma, changing)
     flat = jacobian_dn.reshape(-1, jacobian_dn.shape[-1]) / sigma.reshape(-1, 1)
     # numpy's own loops, not BLAS: the same sum in the same order at any thread count (run's rows are the same
     # bytes at any number of workers)
@@ -199,12 +240,22 @@ def bound_from_jacobian(
     covariance = 0.5 * (covariance + covariance.T)
     rotation_unit = covariance[:3, :3]
     share = np.einsum("ij,jk,ik->i", flat, covariance, flat) / len(derivatives.parameters)
+    # rounding is noise-like (of variance 1/12 DN²) only where the noise before it spans a digital number or more:
+    # below ~0.5 DN the image is nearly deterministic and the variance model, hence the bound, does not hold
+    below = (variance - 1.0 / 12.0 < QUANTISATION_SIGMA_DN**2).reshape(-1)
+    if share[below].sum() > QUANTISATION_SHARE:
+        raise UnmodelledImage(
+            f"{share[below].sum():.0%} of the information is in pixels whose noise before rounding is under "
+            f"{QUANTISATION_SIGMA_DN:g} DN: there rounding is not noise-like and the bound's noise model does not "
+            "hold (more bits, or a noisier sensor)"
+        )
     information_map = np.zeros((camera.height, camera.width), dtype=np.float32)
     x, y, w, h = window
     information_map[y : y + h, x : x + w] = share.reshape(h, w)
     mean_rotation = float(np.degrees(expected_norm(rotation_unit, seed, samples)))
-    in_view = visible_corners(camera, target, pose, occluder=occluder)
-    corner_unit = cramer_rao_bound(target.corners()[in_view], pose, camera, 1.0, seed, samples).mean_attitude_error_deg
+    corner_equivalent = None
+    if len(derivatives.parameters) == len(POSE_PARAMETERS):  # with intrinsics the two bounds' unknowns differ
+        corner_equivalent = _corner_equivalent_sigma(mean_rotation, camera, target, pose, occluder, seed, samples)
     return PhotometricBound(
         parameters=tuple(derivatives.parameters),
         information=information,
@@ -214,7 +265,7 @@ def bound_from_jacobian(
         mean_attitude_error_deg=mean_rotation,
         mean_translation_error_mm=expected_norm(covariance[3:6, 3:6], seed + 1, samples),
         information_map=information_map,
-        corner_equivalent_sigma_px=mean_rotation / corner_unit,
+        corner_equivalent_sigma_px=corner_equivalent,
         window=window,
         method=derivatives.method,
     )
@@ -234,20 +285,69 @@ def _image_derivatives(
     return mitsuba_jacobian(model, parameters, window=window, spp=spp, seed=seed)
 
 
-def _check_settings(settings: RenderSettings, motion: Any = None) -> None:
-    """Refuse what the image model does not hold: defocus and motion blur."""
+def _check_settings(settings: RenderSettings, motion: Any = None, occluder: Occluder | None = None) -> None:
+    """Refuse what the image model does not hold: defocus, motion blur, a filter other than the box, a card under
+    environment lighting (it shades the board around it)."""
     if settings.aperture_radius_mm > 0:
         raise UnmodelledImage(
             f"the image is defocused (a thin lens of aperture radius {settings.aperture_radius_mm:g} mm): the "
             "image model is a pinhole's"
         )
-    if motion:
+    if motion is not None and not isinstance(motion, dict):
+        raise UnmodelledImage(f"the truth's motion record is not an object (found {type(motion).__name__})")
+    if motion is not None and not _is_still(motion):
         raise UnmodelledImage("the image has motion blur: the image model is of a still board")
     if settings.rfilter != "box":
         raise UnmodelledImage(
             f"the image was rendered with the {settings.rfilter!r} reconstruction filter: the image model is the "
             "box filter's (pixel-area integration)"
         )
+    if occluder is not None and settings.lighting != "emissive":
+        raise UnmodelledImage(
+            f"an occluder under {settings.lighting} lighting shades the board around it: the image model holds for "
+            "an emissive board only"
+        )
+
+
+def _is_still(motion: Any) -> bool:
+    """Whether a truth's ``motion`` record (an object) is of a board at rest (no velocity, no turn)."""
+    values = [*motion.get("velocity_mm_s", [None]), *motion.get("angular_deg_s", [None])]
+    return all(isinstance(v, (int, float)) and not isinstance(v, bool) and v == 0 for v in values)
+
+
+def _model(source: Any, pose: Pose | None, camera: Camera | None, occluder: Occluder | None) -> ImageModel:
+    """The image model of a scene (at ``pose``) or a model itself."""
+    if isinstance(source, ImageModel):
+        if pose is not None or camera is not None or occluder is not None:
+            raise ValueError("expected no pose, camera or occluder with an ImageModel (it holds its own)")
+        return source
+    if isinstance(source, CheckerScene):
+        if pose is None:
+            raise ValueError("expected the pose of the board with a scene, found None")
+        if camera is not None and (camera.width, camera.height) != (source.camera.width, source.camera.height):
+            raise ValueError(
+                f"expected a camera of the scene's size {source.camera.width}×{source.camera.height}, found "
+                f"{camera.width}×{camera.height}"
+            )
+        _check_settings(source.settings, None, occluder)
+        return _image_model(camera or source.camera, source.target, pose, source.settings, occluder)
+    raise ValueError(
+        "expected an Item, a CheckerScene, an ImageModel, a truth document (dict) or its path, found "
+        f"{type(source).__name__}"
+    )
+
+
+def _image_model(
+    camera: Camera, target: Target, pose: Pose, settings: RenderSettings, occluder: Occluder | None
+) -> ImageModel:
+    """:meth:`ImageModel.from_settings`, its refusals of the image as reasons."""
+    if camera.is_distorted and occluder is not None:
+        raise UnmodelledImage("the card's outline through a lens is curved: the image model has it for a pinhole only")
+    try:
+        target_window(camera, target, pose, 0)
+    except ValueError as error:  # behind the camera, out of view, past a fold of the lens
+        raise UnmodelledImage(f"the board is not in a modelled view: {error}") from None
+    return ImageModel.from_settings(camera, target, pose, settings, occluder)
 
 
 def photometric_bound(
@@ -307,22 +407,21 @@ def photometric_bound(
     """
     from checkerpose.eval.items import Item
 
+    options = dict(derivatives=derivatives, intrinsics=intrinsics, spp=spp, seed=seed, samples=samples)
+    if isinstance(source, (Item, dict, str, Path)):
+        given = [
+            name
+            for name, value in (("pose", pose), ("camera", camera), ("sensor", sensor), ("occluder", occluder))
+            if value is not None
+        ]
+        if given:
+            raise ValueError(f"expected no {', '.join(given)} with an item or a truth document (it holds its own)")
     if isinstance(source, Item):
         if source.pose is None or source.camera is None or source.target is None:
             raise UnmodelledImage("the item has no ground truth (a photograph?): the image model needs the true pose")
+        records = source.sensor, source.render, source.motion
         return photometric_bound_from_records(
-            source.camera,
-            source.target,
-            source.pose,
-            source.sensor,
-            source.render if isinstance(source.render, dict) else {},
-            source.motion,
-            source.occluder,
-            derivatives=derivatives,
-            intrinsics=intrinsics,
-            spp=spp,
-            seed=seed,
-            samples=samples,
+            source.camera, source.target, source.pose, *records, source.occluder, **options
         )
     if isinstance(source, (str, Path)):
         source, where = read_json(source, "a truth JSON"), str(source)
@@ -332,38 +431,13 @@ def photometric_bound(
         from checkerpose.truth import parse_truth
 
         truth = parse_truth(source, where)
+        records = source.get("sensor"), source.get("render"), source.get("motion")
         return photometric_bound_from_records(
-            truth.camera,
-            truth.target,
-            truth.pose,
-            source.get("sensor") or {},
-            source.get("render") or {},
-            source.get("motion"),
-            truth.occluder,
-            derivatives=derivatives,
-            intrinsics=intrinsics,
-            spp=spp,
-            seed=seed,
-            samples=samples,
+            truth.camera, truth.target, truth.pose, *records, truth.occluder, **options
         )
     if sensor is None:
         raise ValueError("expected the sensor model (a SensorModel), found None")
-    if isinstance(source, ImageModel):
-        model = source
-    elif isinstance(source, CheckerScene):
-        if pose is None:
-            raise ValueError("expected the pose of the board with a scene, found None")
-        if camera is not None and (camera.width, camera.height) != (source.camera.width, source.camera.height):
-            raise ValueError(
-                f"expected a camera of the scene's size {source.camera.width}×{source.camera.height}, found "
-                f"{camera.width}×{camera.height}"
-            )
-        _check_settings(source.settings)
-        model = ImageModel.from_settings(camera or source.camera, source.target, pose, source.settings, occluder)
-    else:
-        raise ValueError(
-            f"expected a CheckerScene, an ImageModel or a truth document (dict), found {type(source).__name__}"
-        )
+    model = _model(source, pose, camera, occluder)
     if sensor.full_well_e is None:  # before any derivative is computed
         raise UnmodelledImage(NO_NOISE)
     parameters = check_parameters(POSE_PARAMETERS + tuple(intrinsics))
@@ -373,9 +447,44 @@ def photometric_bound(
     return bound_from_jacobian(image, sensor, model.camera, model.target, model.pose, model.occluder, seed, samples)
 
 
-def _fields_of(model: type, record: dict) -> dict:
-    """The entries of ``record`` that are fields of the dataclass ``model``."""
+#: The entries of a truth's ``sensor`` and ``render`` records that say how its files were written (and the window
+#: rendered), not what the pixels are: ignored by the bound. Any other key that is not a field of the models is
+#: refused — it could be a term of the image the bound does not know.
+FILE_KEYS = {
+    "sensor": {"format", "png_shift", "image_bits", "raw_png_shift"},
+    "render": {"texels_per_square", "window", "spp", "sampler", "crop", "crop_margin_px"},
+}
+#: The keys every record must have: those that set the radiances and the noise (the others default to the chain's
+#: values from before they existed — a truth written then had them).
+REQUIRED_KEYS = {
+    "sensor": ("blur_sigma_px", "exposure", "full_well_e", "read_noise_e", "bits"),
+    "render": ("lighting", "black", "white", "background", "rfilter", "aperture_radius_mm"),
+}
+
+
+def _record_fields(kind: str, model: type, record: Any) -> dict:
+    """The model's fields of a truth's ``kind`` record, refused where keys are missing or unknown."""
+    if record is not None and not isinstance(record, dict):
+        raise UnmodelledImage(f"the truth's {kind} record is not an object (found {type(record).__name__})")
+    if not record:
+        what = (
+            "sensor model: the image's noise is" if kind == "sensor" else "render settings: the board's radiances are"
+        )
+        raise UnmodelledImage(f"the truth records no {what} unknown")
     names = {field.name for field in fields(model)}
+    missing = [key for key in REQUIRED_KEYS[kind] if key not in record]
+    if kind == "render" and record.get("lighting") == "environment" and "environment" not in record:
+        missing.append("environment")
+    unknown = sorted(set(record) - names - FILE_KEYS[kind])
+    if missing or unknown:
+        raise UnmodelledImage(
+            f"the truth's {kind} record is not understood: "
+            + "; ".join(
+                part
+                for part in (f"missing {missing}" if missing else "", f"unknown keys {unknown}" if unknown else "")
+                if part
+            )
+        )
     return {key: value for key, value in record.items() if key in names}
 
 
@@ -398,17 +507,22 @@ def photometric_bound_from_records(
     Raises
     ------
     UnmodelledImage
-        Records missing or not understood, or what :func:`photometric_bound` refuses.
+        Records missing or not understood (a key missing that sets the radiances or the noise, an unknown key, a
+        texel count other than the board's), or what :func:`photometric_bound` refuses.
     """
-    if not sensor_record:
-        raise UnmodelledImage("the truth records no sensor model: the image's noise is unknown")
-    if not render_record:
-        raise UnmodelledImage("the truth records no render settings: the board's radiances are unknown")
-    try:  # the records also hold how the files were written (format, window, …): only the models' fields matter
-        sensor = SensorModel(**_fields_of(SensorModel, sensor_record))
-        settings = RenderSettings(**_fields_of(RenderSettings, render_record))
+    sensor_fields = _record_fields("sensor", SensorModel, sensor_record)
+    render_fields = _record_fields("render", RenderSettings, render_record)
+    try:
+        sensor = SensorModel(**sensor_fields)
+        settings = RenderSettings(**render_fields)
     except (TypeError, ValueError) as error:
         raise UnmodelledImage(f"the truth's sensor or render record is not understood: {error}") from None
-    _check_settings(settings, motion_record)
-    model = ImageModel.from_settings(camera, target, pose, settings, occluder)
+    recorded_texels = render_record.get("texels_per_square")
+    if recorded_texels is not None and recorded_texels != texels_per_square(target):
+        raise UnmodelledImage(
+            f"the truth's render record has {recorded_texels!r} texels per square, the board's texture "
+            f"{texels_per_square(target)}: the image is not of the board the model draws"
+        )
+    _check_settings(settings, motion_record, occluder)
+    model = _image_model(camera, target, pose, settings, occluder)
     return photometric_bound(model, sensor=sensor, **options)

@@ -4,6 +4,8 @@ information against the hand-written formula, the refusals."""
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -298,3 +300,162 @@ def test_image_model_refuses_bad_radiances():
     settings = RenderSettings(lighting="environment", environment=2.0)
     model = ImageModel.from_settings(CAMERA, TARGET, FRONTAL, settings)
     assert (model.dark, model.white, model.background) == pytest.approx((0.1, 1.7, 2.0))
+
+
+def test_a_tilted_view_s_edge_derivatives_integrate_to_the_edge_velocity_of_the_pose_jacobian():
+    """At a tilted, rolled pose (where a right-multiplied rotation or a target-frame translation would differ):
+    over the pixel rows j1…j2, the derivatives of the pixels around the board's left outer edge add up to
+    (white − background) × ∫ n·∂x/∂θ ds (n the outward normal) along the part of the edge in those rows — the
+    edge's normal speed from checkerpose.projection.pose_jacobian, integrated over 20 000 points of it (independent
+    of the oracle)."""
+    from checkerpose.projection import pose_jacobian
+
+    pose = Pose.from_rvec([0.35, -0.25, 0.15], [4.0, -3.0, DEPTH_MM])
+    image = oracle_jacobian(ImageModel(CAMERA, TARGET, pose, DARK, WHITE, BACKGROUND))
+    x, y, w, _ = image.window
+    top, bottom = CAMERA.project(pose.apply(np.array([[-40.0, -35.0, 0.0], [-40.0, 35.0, 0.0]])))
+    j1, j2 = int(np.ceil(min(top[1], bottom[1]))) + 2, int(np.floor(max(top[1], bottom[1]))) - 2
+    along = np.linspace(-35.0, 35.0, 20_001)
+    points = np.column_stack([np.full_like(along, -40.0), along])
+    pixels = CAMERA.project(pose.apply(np.column_stack([points, np.zeros(len(points))])))
+    keep = (pixels[:, 1] >= j1 - 0.5) & (pixels[:, 1] <= j2 + 0.5)
+    velocity = pose_jacobian(points, pose, CAMERA).reshape(len(points), 2, 6)[keep]
+    tangent = np.gradient(pixels[keep], axis=0)
+    step = np.linalg.norm(tangent, axis=1)
+    normal = np.column_stack([tangent[:, 1], -tangent[:, 0]]) / step[:, None]
+    centre = CAMERA.project(pose.apply(np.zeros((1, 3))))[0]
+    normal *= np.sign(np.sum(normal * (pixels[keep] - centre), axis=1))[:, None]  # out of the board
+    # an edge moving outwards turns background pixels into paper
+    expected = (WHITE - BACKGROUND) * np.einsum("ni,nik,n->k", normal, velocity, step)
+    # the pixels of rows j1…j2 within 3 px of the edge (no other edge is that near there)
+    rows = np.arange(j1, j2 + 1)
+    columns = np.arange(x, x + w)
+    edge_u = np.interp(rows, pixels[keep][:, 1], pixels[keep][:, 0])
+    near = np.abs(columns[None, :] - edge_u[:, None]) <= 3
+    measured = np.einsum("rc,rck->k", near, image.jacobian[rows - y][:, columns - x])
+    np.testing.assert_allclose(measured, expected, rtol=2e-4, atol=1e-6 * np.abs(expected).max())
+
+
+def test_the_bound_is_the_covariance_of_a_maximum_likelihood_fit_to_noisy_raw_images():
+    """The bound against an independent efficient estimator: scipy's least squares fits the pose to 120 noisy raw
+    images of the real chain (SensorModel.develop on the whole image), its model the oracle through its own
+    PSF and gains (not the bound's code). An efficient estimator's errors x have E[xᵀ C⁻¹ x] = 6 (χ² of 6 degrees
+    of freedom, variance 12): the mean over n trials is within 4 of its standard errors √(12/n) of 6."""
+    from scipy.ndimage import gaussian_filter
+    from scipy.optimize import least_squares
+
+    from checkerpose.render.oracle import oracle_image
+    from checkerpose.render.texture import texels_per_square
+    from checkerpose.rotations import matrix_from_rotation_vector
+
+    camera = Camera(fx=150.0, fy=150.0, cx=39.3, cy=29.8, width=80, height=60)
+    target = Target(squares_x=4, squares_y=3, square_mm=10.0, margin_mm=5.0)
+    pose = Pose.from_rvec([0.3, -0.25, 0.1], [2.0, -1.0, 200.0])
+    sensor = SensorModel(blur_sigma_px=0.8, exposure=0.8, full_well_e=3000.0, read_noise_e=8.0, bits=12)
+    texels = texels_per_square(target)
+
+    def mean_dn(p: Pose) -> np.ndarray:
+        radiance = oracle_image(camera, target, p, DARK, WHITE, BACKGROUND, texels)
+        return gaussian_filter(radiance, sensor.blur_sigma_px, mode="nearest") * sensor.exposure * sensor.max_dn
+
+    def pose_of(x: np.ndarray) -> Pose:
+        return Pose(matrix_from_rotation_vector(x[:3]) @ pose.R, pose.t + x[3:])
+
+    scale = sensor.max_dn / sensor.full_well_e
+    weights = 1.0 / np.sqrt(mean_dn(pose) * scale + (sensor.read_noise_e * scale) ** 2 + 1 / 12)
+    bound = photometric_bound(ImageModel(camera, target, pose, DARK, WHITE, BACKGROUND), sensor=sensor, samples=20_000)
+    radiance = oracle_image(camera, target, pose, DARK, WHITE, BACKGROUND, texels)
+    trials = 120
+    estimates = []
+    for seed in range(trials):
+        raw = sensor.develop(radiance, seed=1000 + seed, camera=camera).raw.astype(np.float64)
+        fit = least_squares(
+            lambda x, raw=raw: ((mean_dn(pose_of(x)) - raw) * weights).ravel(),
+            np.zeros(6),
+            x_scale=np.sqrt(np.diag(bound.covariance)),
+            method="lm",
+            xtol=1e-12,
+            ftol=1e-12,
+        )
+        estimates.append(fit.x)
+    estimates = np.array(estimates)
+    mahalanobis = np.einsum("ni,ij,nj->n", estimates, np.linalg.inv(bound.covariance), estimates)
+    assert abs(mahalanobis.mean() - 6.0) < 4 * np.sqrt(12.0 / trials)
+
+
+def test_four_times_the_full_well_halves_the_bound():
+    """Shot noise only (no read noise), 16 bits (quantisation 1/12 DN² against thousands of DN² of shot noise):
+    the variance in DN² scales as 1/full well, so the bound's standard deviations halve when it quadruples."""
+    config = load("dataset", "small")
+    model = ImageModel.from_settings(config.camera, config.target, item_pose(config, 0), config.render)
+    bounds = [
+        photometric_bound(model, sensor=SensorModel(full_well_e=well, bits=16, blur_sigma_px=1.0), samples=20_000)
+        for well in (5_000.0, 20_000.0)
+    ]
+    np.testing.assert_allclose(bounds[1].rotation_std_deg / bounds[0].rotation_std_deg, 0.5, rtol=1e-4)
+    np.testing.assert_allclose(bounds[1].translation_std_mm / bounds[0].translation_std_mm, 0.5, rtol=1e-4)
+
+
+def test_a_board_partly_in_view_has_a_bound_without_a_corner_equivalent_when_its_corners_do_not_fix_the_pose():
+    """One column of corners in view (on one line) cannot fix the pose, the edges and the outline in view can: the
+    bound is a number, its corner-equivalent σ None (and None too when the focal length is estimated: the unknowns
+    would differ)."""
+    pose = Pose(np.eye(3), np.array([-95.0, 0.0, DEPTH_MM]))  # the board runs off the image's left side
+    model = ImageModel(CAMERA, TARGET, pose, DARK, WHITE, BACKGROUND)
+    from checkerpose.visibility import visible_corners
+
+    in_view = visible_corners(CAMERA, TARGET, pose)
+    assert 0 < in_view.sum() <= 4 and np.ptp(TARGET.corners()[in_view][:, 0]) == 0
+    sensor = SensorModel(full_well_e=20_000.0, read_noise_e=5.0, bits=12, blur_sigma_px=1.0)
+    bound = photometric_bound(model, sensor=sensor, samples=20_000)
+    assert np.isfinite(bound.mean_attitude_error_deg) and bound.corner_equivalent_sigma_px is None
+    tilted = Pose.from_rvec([0.35, -0.25, 0.15], [4.0, -3.0, DEPTH_MM])  # fronto-parallel, f and t_z are one
+    with_focal = photometric_bound(
+        ImageModel(CAMERA, TARGET, tilted, DARK, WHITE, BACKGROUND), sensor=sensor, intrinsics=("f",), samples=1000
+    )
+    assert with_focal.corner_equivalent_sigma_px is None and bound.to_dict()["corner_equivalent_sigma_px"] is None
+
+
+def test_records_that_do_not_say_what_the_pixels_are_and_unmodelled_views_are_refused():
+    from checkerpose.visibility import Occluder
+
+    config = load("dataset", "small")
+    pose = item_pose(config, 0)
+    sensor, render = config.sensor.to_dict(), config.render.to_dict()
+    cases = {
+        "unknown keys ['dark_current_e']": (sensor | {"dark_current_e": 3.0}, render),
+        "missing ['full_well_e']": ({k: v for k, v in sensor.items() if k != "full_well_e"}, render),
+        "missing ['white']": (sensor, {k: v for k, v in render.items() if k != "white"}),
+        "texels per square": (sensor, render | {"texels_per_square": 3}),
+        "record is not an object": ("low noise", render),
+    }
+    for words, (sensor_record, render_record) in cases.items():
+        with pytest.raises(UnmodelledImage, match=re.escape(words)):
+            photometric_bound_from_records(config.camera, config.target, pose, sensor_record, render_record)
+    card = Occluder(100.0, 100.0, 200.0, 200.0, 0.5)
+    lens = Camera(800.0, 800.0, 319.5, 239.5, 640, 480, distortion=(-0.1, 0.0, 0.0, 0.0))
+    with pytest.raises(UnmodelledImage, match="through a lens"):
+        photometric_bound_from_records(lens, config.target, pose, sensor, render, None, card)
+    with pytest.raises(UnmodelledImage, match="environment lighting"):
+        photometric_bound_from_records(
+            config.camera, config.target, pose, sensor, render | {"lighting": "environment"}, None, card
+        )
+    behind = Pose(np.eye(3), np.array([0.0, 0.0, -500.0]))
+    with pytest.raises(UnmodelledImage, match="not in a modelled view"):
+        photometric_bound_from_records(config.camera, config.target, behind, sensor, render)
+    with pytest.raises(ValueError, match="expected no pose"):
+        photometric_bound({"K": []}, pose=pose)
+
+
+def test_noise_that_does_not_span_a_digital_number_and_clipping_at_black_are_refused():
+    """At 8 bits and a million-electron well the noise before rounding is ~0.25 DN: rounding is nearly
+    deterministic, not the 1/12 DN² noise the bound assumes. A black of 0 with read noise clips at 0."""
+    config = load("dataset", "small")
+    model = ImageModel.from_settings(config.camera, config.target, item_pose(config, 0), config.render)
+    with pytest.raises(UnmodelledImage, match="noise before rounding"):
+        photometric_bound(model, sensor=SensorModel(full_well_e=1e6, bits=8), samples=1000)
+    black = ImageModel(model.camera, model.target, model.pose, 0.0, 0.85, 0.2)
+    with pytest.raises(UnmodelledImage, match="of black with read noise"):
+        photometric_bound(black, sensor=SensorModel(full_well_e=20_000.0, read_noise_e=5.0, bits=12), samples=1000)
+    # Poisson electrons alone never fall below 0: the same board without read noise has a bound
+    assert photometric_bound(black, sensor=SensorModel(full_well_e=20_000.0, bits=12), samples=1000)
