@@ -11,18 +11,21 @@ the image is
 
 ``I = Jᵀ Σ⁻¹ J = Σ_p  J_pᵀ J_p / σ_p²``
 
-(the Gaussian approximation of the Poisson–Gaussian noise: its term in ∂σ_p²/∂θ is smaller by the ratio of a
-pixel's variance to its squared mean, < 1e-3 here), and no unbiased estimator of θ from that image has a
-covariance below ``C = I⁻¹``. Its rotation block gives the expected mean attitude error E‖δω‖ of an efficient
-pipeline, the photometric ``photometric_crlb_rot_deg``.
+(for Poisson counts this mean-only information is exact; a Gaussian of the same mean and variance would add a
+term in ∂σ_p²/∂θ, smaller by 1/(2·electrons), that the Poisson reading does not have), and no unbiased
+estimator of θ from that image has a covariance below ``C = I⁻¹`` — on average over the noise. Its rotation
+block gives the expected mean attitude error E‖δω‖ of an efficient pipeline, the photometric
+``photometric_crlb_rot_deg``.
 
 The bound is that of the **raw** image (the mosaic under a colour filter): demosaicing, the tone curve and JPEG
 are functions of it, and processing cannot add information (the data-processing inequality), so it is a lower
 bound for the sensor image of every chain.
 
 Where the model does not hold, the bound is refused with its reason (:class:`UnmodelledImage`): a sensor without
-noise (its image is deterministic), motion blur or defocus (not in the oracle), pixels near saturation (clipping
-breaks the Gaussian model).
+noise (its image is deterministic) or with noise under half a DN before rounding (rounding is then not noise), motion
+blur or defocus (not in the oracle), a filter other than the box, pixels the pose changes near full scale (or near
+black with read noise: clipping breaks the noise model), a card under environment lighting or through a lens, a
+board out of view, records that do not say what the pixels are.
 """
 
 from __future__ import annotations

@@ -432,9 +432,11 @@ class SensorModel:
         return SensorImages(raw, colour, decoded, self.bits, self.image_bits, jpeg)
 
     # --- the chain's expected value and noise: what the photometric bound needs ---------------------------
-    def _on_window(self, camera: Camera | None, window: tuple[int, int, int, int] | None, shape) -> tuple:
-        """(vignetting gain, DN per unit of PSF-blurred radiance) of each pixel of ``window`` (the whole image of
-        ``shape`` by default): the gains before and after the PSF."""
+    def _on_window(
+        self, camera: Camera | None, window: tuple[int, int, int, int] | None, shape: tuple[int, int]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The gains before and after the PSF of each pixel of ``window`` (the whole image of ``shape``, (h, w), by
+        default): (vignetting gain, DN per unit of PSF-blurred radiance), each of shape ``shape``."""
         height, width = shape
         x, y = (0, 0) if window is None else (int(window[0]), int(window[1]))
         full = (camera.height, camera.width) if camera is not None else (y + height, x + width)
@@ -469,8 +471,22 @@ class SensorModel:
     def linear_response(
         self, images: NDArray, camera: Camera | None = None, window: tuple[int, int, int, int] | None = None
     ) -> NDArray[np.float64]:
-        """The chain's linear part (vignetting, PSF, exposure, colour filter, full scale) applied to each of
-        ``images`` (h, w, P): what a derivative of the radiance becomes in the raw image, DN per unit."""
+        """The chain's linear part (vignetting, PSF, exposure, colour filter, full scale) applied to each image.
+
+        Parameters
+        ----------
+        images : ndarray, shape (h, w, P)
+            P images on ``window`` (e.g. derivatives of the radiance: radiance per unit of a parameter).
+        camera : Camera, optional
+            Needed for vignetting, and to place ``window`` in the image (the filter's mosaic parity).
+        window : (x, y, w, h), optional
+            Where the images sit (the whole image by default); as in :meth:`expected_raw`.
+
+        Returns
+        -------
+        ndarray, shape (h, w, P)
+            The images in the raw image's digital numbers (DN per unit of whatever ``images`` were in).
+        """
         images = np.asarray(images, dtype=np.float64)
         if images.ndim != 3:
             raise ValueError(f"expected images of shape (h, w, P), found shape {images.shape}")
@@ -481,8 +497,19 @@ class SensorModel:
         return out * after[..., None]
 
     def raw_variance(self, mean_dn: NDArray) -> NDArray[np.float64]:
-        """The variance of each raw pixel about its mean ``mean_dn``, DN²: shot noise ``mean · max_dn / full_well``
-        (Poisson electrons), read noise ``(read_noise_e · max_dn / full_well)²`` and quantisation 1/12.
+        """The variance of each raw pixel about its mean, DN²: shot noise ``mean · max_dn / full_well`` (Poisson
+        electrons), read noise ``(read_noise_e · max_dn / full_well)²`` and quantisation 1/12 (noise-like where
+        the noise before rounding spans a DN or so).
+
+        Parameters
+        ----------
+        mean_dn : ndarray
+            The expected raw values (:meth:`expected_raw`), DN; negative values count as 0.
+
+        Returns
+        -------
+        ndarray, the shape of ``mean_dn``
+            DN².
 
         Raises
         ------
