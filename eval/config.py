@@ -4,8 +4,9 @@ Three kinds, each a TOML file or a shipped preset (the ``.toml`` files of its
 folder under ``eval/presets``, found by :func:`presets`):
 
 ``montecarlo`` → :class:`Scenario`
-    ``[camera] [target] [pose] [noise]``, optional ``[paper]`` and ``[render]``
-    (the board ``checkerpose render`` photographs).
+    ``[camera] [target] [pose] [noise]``, optional ``[paper]``, ``[render]``
+    (the board ``checkerpose render`` photographs) and ``[images]`` (the sensor and the samples per pixel
+    of the Monte Carlo on pixels, :class:`ImagesSettings`; needs ``[render]``).
 ``dataset`` → :class:`DatasetConfig`
     ``[camera] [target]``, optional ``[poses] [occluder] [render] [sensor]`` and the top-level
     ``name``, ``description``, ``count`` and ``seed``.
@@ -89,6 +90,7 @@ __all__ = [
     "ConfigError",
     "ConfigNotFound",
     "DatasetConfig",
+    "ImagesSettings",
     "Key",
     "OccluderRanges",
     "PoseRanges",
@@ -599,6 +601,9 @@ class Scenario:
         The paper's mean attitude errors (deg), by estimator.
     board : Target or None
         The board ``checkerpose render`` photographs (the config's ``[render]``), None without one.
+    images : ImagesSettings or None
+        The sensor and samples per pixel of the Monte Carlo on pixels (the config's ``[images]``), None without
+        one (:attr:`images_settings` then gives the defaults).
     """
 
     name: str
@@ -610,6 +615,12 @@ class Scenario:
     sigma_px: float
     paper: dict[str, float] = field(default_factory=dict)
     board: Target | None = None
+    images: ImagesSettings | None = None
+
+    @property
+    def images_settings(self) -> ImagesSettings:
+        """The config's ``[images]``, or :class:`ImagesSettings`' defaults without one."""
+        return ImagesSettings() if self.images is None else self.images
 
     @property
     def pose(self) -> Pose:
@@ -638,11 +649,57 @@ class Scenario:
         }
 
 
+#: The sensor noise levels a Monte Carlo on pixels takes: every named one but ``none`` (no noise, no trials).
+IMAGE_NOISE_LEVELS = tuple(level for level in NOISE_LEVELS if NOISE_LEVELS[level][0] is not None)
+
+
+@dataclass(frozen=True)
+class ImagesSettings:
+    """The Monte Carlo on pixels' sensor and render (a config's ``[images]``; the defaults are the horn1999
+    dataset's sensor and samples per pixel).
+
+    Attributes
+    ----------
+    noise : {"low", "high"}
+        :data:`checkerpose.render.sensor.NOISE_LEVELS`' full well and read noise (``none`` is refused: without
+        noise every trial is the same image).
+    blur_sigma_px : float
+        σ of the Gaussian PSF, pixels (0: none).
+    bits : {8, 12, 16}
+        The raw image's bit depth.
+    spp : int
+        Samples per pixel of the one render, in [1, :data:`MAX_SPP`].
+    """
+
+    noise: str = "low"
+    blur_sigma_px: float = 1.0
+    bits: int = 12
+    spp: int = RenderSettings.spp
+
+    def __post_init__(self) -> None:
+        if self.noise not in IMAGE_NOISE_LEVELS:
+            raise ValueError(
+                f"expected noise in {list(IMAGE_NOISE_LEVELS)} (a Monte Carlo over the sensor's noise needs noise), "
+                f"found {self.noise!r}"
+            )
+        if isinstance(self.spp, bool) or not is_integer(self.spp) or not 1 <= self.spp <= MAX_SPP:
+            raise ValueError(f"expected spp to be an integer in [1, {MAX_SPP}], found {self.spp!r}")
+        self.sensor()  # the sensor model's own checks (blur σ ≥ 0 and finite, bits 8, 12 or 16)
+
+    def sensor(self) -> SensorModel:
+        """The sensor model: :meth:`~checkerpose.render.sensor.SensorModel.from_names` of these fields."""
+        blur = self.blur_sigma_px if self.blur_sigma_px else "none"
+        return SensorModel.from_names(self.noise, blur, bits=self.bits)
+
+    def to_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
 SCENARIO_SCHEMA: dict[str, dict[str, Key]] = {
     "": {
         "name": STRING,
         "description": STRING,
-        **{s: TABLE for s in ("camera", "target", "pose", "noise", "paper", "render")},
+        **{s: TABLE for s in ("camera", "target", "pose", "noise", "paper", "render", "images")},
     },
     "target": {"points": POINTS},
     "pose": {
@@ -651,14 +708,39 @@ SCENARIO_SCHEMA: dict[str, dict[str, Key]] = {
         "roll_deg": NUMBER.within(-360.0, 360.0),
     },
     "noise": {"sigma_px": NUMBER.within(MIN_SIGMA_PX, MAX_SIGMA_PX)},
+    "images": {
+        "noise": choice(IMAGE_NOISE_LEVELS),
+        "blur_sigma_px": NUMBER.within(0.0, unit="px"),
+        "bits": Key("one of [8, 12, 16]", lambda v: is_integer(v) and not isinstance(v, bool) and v in (8, 12, 16)),
+        "spp": INTEGER.within(1, MAX_SPP, "samples per pixel"),
+    },
 }
+
+
+def _images(raw: dict, camera: Camera, where: _Where) -> ImagesSettings | None:
+    """``[images]`` (:class:`ImagesSettings`), None without one; it needs a ``[render]`` board to photograph, and
+    a PSF and a render the camera's image can take."""
+    if "images" not in raw:
+        return None
+    table = _check(raw["images"], "images", SCENARIO_SCHEMA["images"], where)
+    if "render" not in raw:
+        raise where.error(
+            f"expected a {where.section('render')} section (the board to photograph) with {where.section('images')}, "
+            "found none"
+        )
+    settings = where.build("images", ImagesSettings, **table)
+    where.build("images", settings.sensor().check_image_size, camera.width, camera.height)
+    names = (where.key("camera", "width"), where.key("camera", "height"), where.key("images", "spp"))
+    where.build("", check_render_size, camera.width, camera.height, settings.spp, names)
+    return settings
 
 
 def parse_scenario(raw: dict, source: str = "") -> Scenario:
     """A Monte Carlo :class:`Scenario` from a parsed TOML config; errors name ``source`` and the key.
 
     ``[paper]`` maps estimator names to the paper's mean attitude errors (finite numbers, degrees);
-    ``[render]``, when present, is the board to photograph (:func:`parse_board`).
+    ``[render]``, when present, is the board to photograph (:func:`parse_board`); ``[images]``, when present,
+    the Monte Carlo on pixels' sensor and samples per pixel (:class:`ImagesSettings`; it needs ``[render]``).
     """
     where = _Where(source)
     _check(raw, "", SCENARIO_SCHEMA[""], where)
@@ -679,6 +761,7 @@ def parse_scenario(raw: dict, source: str = "") -> Scenario:
         sigma_px=float(noise["sigma_px"]),
         paper={str(k): float(v) for k, v in paper.items()},
         board=parse_board(raw["render"], "render", where) if "render" in raw else None,
+        images=_images(raw, camera, where),
     )
 
 
