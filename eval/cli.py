@@ -268,9 +268,9 @@ def main() -> None:
 @click.option(
     "--trials",
     type=click.IntRange(min=1),
-    default=10_000,
-    show_default=True,
-    help="Noisy images per configuration (per sweep value with --sweep).",
+    default=None,
+    help="Noisy images per configuration (per sweep value with --sweep) [default: 10000; 200 with --images, "
+    "each ~1 s on one core].",
 )
 @click.option(
     "--sigma",
@@ -295,6 +295,62 @@ def main() -> None:
 @_file_option("--json", "json_path", "Write the figures (or the sweep curves) as JSON (schema in README).")
 @click.option("--force", is_flag=True, help="Overwrite an existing --json file.")
 @_outlier_options
+@click.option(
+    "--images",
+    is_flag=True,
+    help="The Monte Carlo on pixels: the config's [render] board rendered once, then many noisy sensor images of "
+    "it, every detector × estimator scored against the photometric bound (and the idealised maximum-likelihood "
+    "fit to the pixels, photometric_ml).",
+)
+@click.option(
+    "--noise",
+    "image_noise",
+    type=click.Choice([level for level in NOISE_LEVELS if level != "none"]),
+    default=None,
+    help="With --images: the sensor noise (default: the config's [images], else low).",
+)
+@click.option(
+    "--blur",
+    "image_blur",
+    type=_FiniteFloat(min=0.0),
+    default=None,
+    help="With --images: σ of the Gaussian PSF, pixels, 0 for none (default: the config's [images], else 1).",
+)
+@click.option(
+    "--bits",
+    "image_bits",
+    type=click.Choice(["8", "12", "16"]),
+    default=None,
+    help="With --images: the raw image's bits (default: the config's [images], else 12).",
+)
+@click.option(
+    "--spp",
+    "image_spp",
+    type=int,
+    default=None,
+    help="With --images: samples per pixel of the one render (default: the config's [images], else 121).",
+)
+@click.option(
+    "--radiance",
+    "radiance_source",
+    type=click.Choice(["mitsuba", "oracle"]),
+    default="mitsuba",
+    show_default=True,
+    help="With --images: the noise-free image developed in every trial: Mitsuba's render at --spp, or the exact "
+    "box-filtered oracle (the image model of the bound itself: no render error).",
+)
+@click.option(
+    "--detector",
+    "image_detectors",
+    multiple=True,
+    help="With --images: a detector to score, repeatable (default: every built-in one that takes the board).",
+)
+@click.option(
+    "--workers",
+    type=click.IntRange(min=1),
+    default=None,
+    help="With --images: local worker processes (the figures are the same at any count) [default: 1].",
+)
 @_progress_option
 def montecarlo(
     preset,
@@ -308,13 +364,50 @@ def montecarlo(
     force,
     outlier_fraction,
     outlier_px,
+    images,
+    image_noise,
+    image_blur,
+    image_bits,
+    image_spp,
+    radiance_source,
+    image_detectors,
+    workers,
     progress,
 ) -> None:
     """Monte Carlo over image noise: every estimator beside the Cramér–Rao bound and the paper's figures.
 
     With --outliers, every trial's image also has round(FRACTION·N) points moved (the same for every method);
     a robust estimator's kept points are scored (precision, recall, true inliers kept, outliers rejected).
+
+    With --images, the noise is the sensor's, on pixels: the config's [render] board at its pose is rendered
+    once, and every trial photographs it anew (shot, read and quantisation noise through --noise, --blur,
+    --bits); every detector × estimator is scored against the photometric bound, the least mean δθ any
+    pipeline can reach on those pixels. Per row: the pipeline efficiency (mean δθ / bound) with its 95 %
+    interval, split into the detector efficiency (the corner-based CRLB at the detector's corner σ / bound)
+    and the estimator efficiency (mean δθ / that CRLB). The row photometric_ml is the idealised
+    maximum-likelihood fit of the expected image to the raw pixels: its efficiency near 1 shows the bound
+    is reached.
     """
+    context = click.get_current_context()
+    if images:
+        _refuse_with_images(context)
+        _montecarlo_images(
+            preset,
+            config_path,
+            trials,
+            seed,
+            estimators,
+            json_path,
+            force,
+            dict(noise=image_noise, blur=image_blur, bits=image_bits, spp=image_spp),
+            radiance_source,
+            image_detectors,
+            workers or 1,
+            progress,
+        )
+        return
+    _refuse_without_images(context)
+    trials = 10_000 if trials is None else trials
     from checkerpose.eval.config import load
     from checkerpose.eval.montecarlo import (
         DEFAULT_METHODS,
@@ -361,6 +454,158 @@ def montecarlo(
         raise _failure(error) from error
     if json_path is not None:
         click.echo(f"wrote {json_path}")
+
+
+#: ``montecarlo``'s options that make no sense with ``--images`` (the noise is the sensor's, on pixels), and those
+#: that make sense only with it.
+_NOT_WITH_IMAGES = {
+    "sigma": "--sigma",
+    "sweep": "--sweep",
+    "outlier_fraction": "--outliers",
+    "outlier_px": "--outlier-px",
+}
+_ONLY_WITH_IMAGES = {
+    "image_noise": "--noise",
+    "image_blur": "--blur",
+    "image_bits": "--bits",
+    "image_spp": "--spp",
+    "radiance_source": "--radiance",
+    "image_detectors": "--detector",
+    "workers": "--workers",
+}
+
+
+def _given(context: click.Context, options: dict[str, str]) -> list[str]:
+    """The options of ``options`` (parameter → option) given on the command line."""
+    from click.core import ParameterSource
+
+    return [
+        option
+        for name, option in options.items()
+        if context.get_parameter_source(name) not in (ParameterSource.DEFAULT, None)
+    ]
+
+
+def _refuse_with_images(context: click.Context) -> None:
+    given = _given(context, _NOT_WITH_IMAGES)
+    if given:
+        raise click.UsageError(
+            f"expected none of {', '.join(_NOT_WITH_IMAGES.values())} with --images (its noise is the sensor's, on "
+            f"the pixels of one rendered scene: no corner σ, sweep or corner outliers), found {' and '.join(given)}"
+        )
+
+
+def _refuse_without_images(context: click.Context) -> None:
+    given = _given(context, _ONLY_WITH_IMAGES)
+    if given:
+        raise click.UsageError(
+            f"expected --images with {' and '.join(given)} (options of the Monte Carlo on pixels), found none"
+        )
+
+
+def _montecarlo_images(
+    preset,
+    config_path,
+    trials,
+    seed,
+    estimators,
+    json_path,
+    force,
+    sensor_options,
+    radiance_source,
+    detectors,
+    workers,
+    progress,
+) -> None:
+    """``montecarlo --images``: :func:`checkerpose.eval.montecarlo_images.run_image_monte_carlo` of the options."""
+    import dataclasses
+    import time
+
+    from checkerpose.eval.config import check_render_size, load
+    from checkerpose.eval.montecarlo import DEFAULT_METHODS, parse_method
+    from checkerpose.eval.montecarlo_images import (
+        DEFAULT_IMAGE_TRIALS,
+        check_image_detectors,
+        check_image_methods,
+        run_image_monte_carlo,
+    )
+    from checkerpose.eval.tables import format_image_monte_carlo
+    from checkerpose.io import refuse_existing, write_json
+    from checkerpose.provenance import provenance
+
+    trials = DEFAULT_IMAGE_TRIALS if trials is None else trials
+    try:
+        if json_path is not None:
+            refuse_existing([json_path], force)  # before the render
+        scenario = load("montecarlo", config_path if config_path is not None else preset)
+        if scenario.board is None:
+            source = config_path if config_path is not None else f"preset {preset}"
+            raise ValueError(f"{source} has no [render] section: it names no board to photograph")
+    except (ValueError, FileExistsError) as error:
+        raise _failure(error) from error
+    given = {key: value for key, value in sensor_options.items() if value is not None}
+    fields = {"noise": "noise", "blur": "blur_sigma_px", "bits": "bits", "spp": "spp"}
+    try:
+        settings = dataclasses.replace(
+            scenario.images_settings,
+            **{fields[key]: int(value) if key == "bits" else value for key, value in given.items()},
+        )
+        settings.sensor().check_image_size(scenario.camera.width, scenario.camera.height)
+        check_render_size(scenario.camera.width, scenario.camera.height, settings.spp, ("width", "height", "--spp"))
+    except ValueError as error:
+        message = _named(error, {"blur_sigma_px": "--blur", "blur": "--blur", "spp": "--spp"})
+        raise click.UsageError(message) from None
+    scenario = scenario.replace(images=settings)
+    try:  # usage errors (exit 2), before the render
+        methods = check_image_methods(
+            scenario, [parse_method(text) for text in estimators] if estimators else DEFAULT_METHODS
+        )
+    except ValueError as error:
+        raise click.BadParameter(_message(error), param_hint="'--estimator'") from None
+    try:
+        detectors = check_image_detectors(scenario, list(detectors) or None)
+    except ValueError as error:
+        raise click.BadParameter(_message(error), param_hint="'--detector'") from None
+    started = time.perf_counter()
+    try:
+        result = run_image_monte_carlo(
+            scenario,
+            trials,
+            seed,
+            methods=methods,
+            detectors=detectors,
+            workers=workers,
+            progress=_show_progress(progress),
+            radiance=_oracle_radiance(scenario) if radiance_source == "oracle" else None,
+        )
+    except ValueError as error:
+        raise _failure(error) from error
+    wall = time.perf_counter() - started
+    document = result.to_dict()
+    sensor = result.sensor
+    click.echo(
+        f"{scenario.name}: {trials} trials on pixels, seed {seed}, {workers} worker(s), {wall:.0f} s; sensor noise "
+        f"{settings.noise}, PSF σ {sensor.blur_sigma_px:g} px, {sensor.bits} bits; image: "
+        + (f"Mitsuba at {settings.spp} spp" if radiance_source == "mitsuba" else "the exact oracle")
+    )
+    click.echo(format_image_monte_carlo(document))
+    if json_path is not None:
+        try:
+            write_json(json_path, document | {"versions": provenance()}, force)
+        except (ValueError, FileExistsError) as error:
+            raise _failure(error) from error
+        click.echo(f"wrote {json_path}")
+
+
+def _oracle_radiance(scenario):
+    """The exact box-filtered image of the scenario's board at its pose, the whole frame
+    (:meth:`checkerpose.render.image_jacobian.ImageModel.image`)."""
+    from checkerpose.render import RenderSettings
+    from checkerpose.render.image_jacobian import ImageModel
+
+    camera = scenario.camera
+    model = ImageModel.from_settings(camera, scenario.board, scenario.pose, RenderSettings())
+    return model.image((0, 0, camera.width, camera.height))
 
 
 def _check_spp(context, parameter, spp: int) -> int:

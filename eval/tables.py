@@ -4,8 +4,9 @@
 Formatting only: the figures are :func:`checkerpose.eval.results.summarise`'s and the failure counts
 :func:`checkerpose.eval.results.failure_reasons`'s, the same the report and the gate use; the gate's checks
 are :func:`checkerpose.eval.regress.compare`'s and its metrics :func:`checkerpose.eval.regress.measure`'s;
-the Monte Carlo figures :func:`checkerpose.eval.montecarlo.run_monte_carlo`'s and
-:func:`~checkerpose.eval.montecarlo.run_sweep`'s; a dataset's failed items
+the Monte Carlo figures :func:`checkerpose.eval.montecarlo.run_monte_carlo`'s,
+:func:`~checkerpose.eval.montecarlo.run_sweep`'s and (on pixels)
+:func:`checkerpose.eval.montecarlo_images.run_image_monte_carlo`'s; a dataset's failed items
 :func:`checkerpose.eval.dataset.generate`'s. This module imports none of them (nor any stage) at run time.
 """
 
@@ -31,6 +32,7 @@ __all__ = [
     "format_checks",
     "format_failed_items",
     "format_failures",
+    "format_image_monte_carlo",
     "format_inliers",
     "format_monte_carlo",
     "format_outcome",
@@ -278,6 +280,94 @@ def _sweep_inlier_lines(document: Mapping, names: list[str]) -> list[str]:
         )
         lines.append(f"{point['value']:>9g} {moved:>8} {cells}")
     return lines
+
+
+# --- the Monte Carlo on pixels ---------------------------------------------------------------------------
+
+
+def _g(value: float | None, width: int, digits: int = 3) -> str:
+    """``value`` in ``digits`` significant digits, right-aligned in ``width``; "–" for None."""
+    return f"{value:{width}.{digits}g}" if value is not None else f"{'–':>{width}}"
+
+
+def _with_interval(value: float | None, interval: list | tuple | None, digits: int = 3) -> str:
+    """``value [low, high]`` in ``digits`` significant digits; "–" for no value."""
+    if value is None:
+        return "–"
+    text = f"{value:.{digits}g}"
+    return text + (f" [{interval[0]:.{digits}g}, {interval[1]:.{digits}g}]" if interval else "")
+
+
+def format_image_monte_carlo(document: Mapping) -> str:
+    """The Monte Carlo on pixels as plain text, from its document (``checkerpose.montecarlo.images/1``).
+
+    A head (the bound, the render's own error), one line per detector (the RMS σ of its corner errors, their
+    fixed part and random σ, the corner-based CRLB at that σ and the detector efficiency CRLB(σ) / bound), one
+    line per
+    detector × estimator (trials ok, mean δθ with its 95 % interval, the pipeline efficiency mean δθ / bound and
+    the estimator efficiency mean δθ / CRLB(σ), both with intervals), the idealised maximum-likelihood row, then
+    every row's failures with their reasons. δθ in degrees, three significant digits.
+    """
+    bound = document["photometric_bound"]
+    bound_deg = bound["mean_attitude_error_deg"]
+    lines = [
+        f"photometric bound: mean δθ {bound_deg:.4g}°, mean ‖δt‖ {bound['mean_translation_error_mm']:.4g} mm "
+        f"(a perfect corner detector's σ: {bound['corner_equivalent_sigma_px']:.3g} px)"
+    ]
+    bias = document.get("render_bias") or {}
+    if "attitude_error_deg" in bias:
+        lines.append(
+            f"the render's own error (its noise-free image fitted): δθ {bias['attitude_error_deg']:.3g}° = "
+            f"{bias['attitude_error_deg'] / bound_deg:.2f} × the bound, ‖δt‖ {bias['translation_error_mm']:.3g} mm"
+        )
+    elif bias:
+        lines.append(f"the render's own error: not measured ({bias.get('reason', 'no reason')})")
+    header = (
+        f"{'detector':<9} {'found':>9} {'RMS σ px':>9} {'fixed px':>9} {'random σ px':>11} {'CRLB(σ)°':>9}  "
+        "detector eff. [95 %]"
+    )
+    lines += ["", header, "-" * len(header)]
+    for d in document["detectors"]:
+        lines.append(
+            f"{d['detector']:<9} {d['detected']:>4}/{d['trials']:<4} {_g(d['corner_rms_sigma_px'], 9)} "
+            f"{_g(d['corner_bias_rms_px'], 9)} {_g(d['corner_sigma_px'], 11)} "
+            f"{_g(d['crlb_mean_attitude_error_deg'], 9)}  "
+            f"{_with_interval(d['detector_efficiency'], d['detector_efficiency_interval'])}"
+        )
+    lines.append(
+        "σ: per coordinate; fixed: the RMS of each corner's mean error over the trials; CRLB(σ): of every corner at "
+        "the random σ; detector eff. = CRLB(σ) / bound"
+    )
+    rows = document["results"]
+    width = max([15] + [len(r["estimator"]) for r in rows])
+    header = (
+        f"{'detector':<9} {'estimator':<{width}} {'subset':<7} {'ok':>9} {'mean δθ° [95 %]':<30} "
+        f"{'pipeline eff. [95 %]':<24} estimator eff. [95 %]"
+    )
+    lines += ["", header, "-" * len(header)]
+    for r in rows:
+        detector = r["detector"] if r["detector"] is not None else "(pixels)"
+        start = f"{detector:<9} {r['estimator']:<{width}} {r['subset']:<7} {r['ok']:>4}/{r['trials']:<4} "
+        if r["mean_attitude_error_deg"] is None:
+            lines.append(f"{start}all {r['trials']} trials failed: no figures (reasons below)")
+            continue
+        lines.append(
+            start + f"{_with_interval(r['mean_attitude_error_deg'], r['mean_attitude_error_interval']):<30} "
+            f"{_with_interval(r['pipeline_efficiency'], r['pipeline_efficiency_interval']):<24} "
+            + (_with_interval(r["estimator_efficiency"], r["estimator_efficiency_interval"]) if r["detector"] else "")
+        )
+    for r in rows:
+        if r["detector"] is None and r.get("starts"):
+            starts = ", ".join(f"{count} from the {where}" for where, count in r["starts"].items())
+            lines.append(
+                f"{r['estimator']}: idealised (knows the board, the sensor and its noise); fits started {starts}"
+            )
+    for r in rows:
+        if r["failures"]:
+            name = f"{r['detector']} × {r['estimator']}" if r["detector"] else r["estimator"]
+            lines.append(f"{name} ({r['subset']}): {r['failures']} of {r['trials']} trials failed:")
+            lines.extend(f"    {count:>6} × {reason}" for reason, count in r["failure_reasons"].items())
+    return "\n".join(lines)
 
 
 # --- a dataset's failed items -----------------------------------------------------------------------------
