@@ -1187,10 +1187,21 @@ def _photometric(rows: Sequence[dict], best: Ranked | None) -> tuple[list[str], 
     )
     detail = (
         f"{sentence[:-1]}: its mean δθ over the mean photometric bound of the same items (the least mean δθ any "
-        "detector and estimator can reach on the raw pixels; 1 is all the information in the image)."
-        + (f" Items without a bound: {why}." if why else "")
+        "unbiased detector and estimator can reach on the raw pixels, on average over the noise; 1 is all the "
+        "information in the image)." + (f" Items without a bound: {why}." if why else "")
     )
-    return [sentence], [detail], []
+    sentences = [sentence]
+    # below the bound beyond sampling error (the mean of n errors of an efficient estimator has a relative standard
+    # error of about 0.42/√n, E‖x‖ of a 3-D Gaussian): the image model does not describe these images
+    reach = 1.0 + 3.0 * 0.42 / np.sqrt(max(best.n_photometric, 1))
+    if best.pipeline_efficiency * reach < 1.0:
+        efficiency = _short(best.pipeline_efficiency, digits=3, zeros=False)
+        sentences.append(
+            f"That is below the photometric bound beyond sampling error ({efficiency}× over {best.n_photometric} "
+            "items): the bound's image model does not describe these images, or the "
+            "pipeline is biased towards the truth — a finding to look into, not a result."
+        )
+    return sentences, [detail], []
 
 
 def _detections(n: int) -> str:

@@ -292,3 +292,33 @@ def test_with_the_bound_on_some_items_only_the_efficiency_is_over_those_and_the_
         "(corner-based efficiency 1.67)." in verdict.sentences
     )
     assert any(f"Items without a bound: 1 item: {blur}." in detail for detail in verdict.details)
+
+
+def test_a_pipeline_below_the_bound_beyond_sampling_error_is_a_finding_not_a_result():
+    """No unbiased pipeline beats the bound on average: a best pipeline at 0.4× over 20 items (the mean of 20
+    efficient errors has a relative standard error of ~0.42/√20 = 0.094) is said to be below it, as something to
+    look into; at 0.9× over 3 items (within sampling error) nothing is said."""
+
+    def rows(n: int, error: float) -> list[dict]:
+        return [
+            {
+                "item": f"{i:06d}",
+                "detector": "sb",
+                "estimator": estimator,
+                "subset": "all",
+                "n_points": 56,
+                "ok": True,
+                "reason": "",
+                "rot_err_deg": error * factor,
+                "crlb_rot_deg": 0.01,
+                "photometric_crlb_rot_deg": 0.001,
+                "photometric_reason": "",
+            }
+            for i in range(n)
+            for estimator, factor in (("perspective", 1.0), ("projective", 10.0))  # a best needs a second pair
+        ]
+
+    below = find_verdict(rows(20, 0.0004))
+    assert any("below the photometric bound beyond sampling error (0.4× over 20 items)" in s for s in below.sentences)
+    within = find_verdict(rows(3, 0.0009))
+    assert not any("below the photometric bound" in s for s in within.sentences)
