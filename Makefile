@@ -105,6 +105,7 @@ bench: $(PEERS)
 	$(BIN)/python bench/bench_peers.py
 	$(BIN)/python bench/bench_charuco.py
 	$(BIN)/python bench/bench_photometric.py --horn
+	$(BIN)/python bench/information_map.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache
