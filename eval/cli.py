@@ -577,6 +577,7 @@ def _montecarlo_images(
             workers=workers,
             progress=_show_progress(progress),
             radiance=_oracle_radiance(scenario) if radiance_source == "oracle" else None,
+            radiance_source="the exact box-filtered oracle image (checkerpose.render.oracle)",
         )
     except ValueError as error:
         raise _failure(error) from error

@@ -577,7 +577,10 @@ def _render(scenario: Scenario, spp: int, seed: int, variant: str | None) -> tup
     scene = CheckerScene(scenario.camera, scenario.board, settings, variant=variant)
     render_seed = int(np.random.SeedSequence(seed, spawn_key=(RENDER_STREAM,)).generate_state(1)[0])
     radiance = scene.render(scenario.pose, seed=render_seed)
-    record = settings.to_dict() | {"seed": render_seed, "window": list(scene.window(scenario.pose))} | scene.versions
+    record = (
+        {"source": "mitsuba"} | settings.to_dict() | {"seed": render_seed, "window": list(scene.window(scenario.pose))}
+    )
+    record |= scene.versions
     return radiance, record, scene
 
 
@@ -626,6 +629,7 @@ def run_image_monte_carlo(
     workers: int = 1,
     progress: bool = False,
     radiance: NDArray | None = None,
+    radiance_source: str = "given radiance image (not rendered)",
     variant: str | None = None,
 ) -> ImageMonteCarloResult:
     """The Monte Carlo on pixels of ``scenario`` (the module docstring).
@@ -652,8 +656,9 @@ def run_image_monte_carlo(
         Local worker processes (the trials are split among them; the figures do not depend on it).
     progress : bool
     radiance : ndarray, shape (H, W), optional
-        The noise-free radiance to develop instead of rendering it (e.g. the exact oracle image; ``render`` in
-        the result then says so).
+        The noise-free radiance to develop instead of rendering it (e.g. the exact oracle image).
+    radiance_source : str
+        What ``radiance`` is, for the result's ``render`` record (``source``).
     variant : str, optional
         The Mitsuba variant.
 
@@ -695,7 +700,7 @@ def run_image_monte_carlo(
                 f"expected a radiance image of the camera's size {scenario.camera.height}×{scenario.camera.width}, "
                 f"found shape {radiance.shape}"
             )
-        render = {"source": "given radiance image (not rendered)"}
+        render = {"source": str(radiance_source)}
         bound = photometric_bound(model, sensor=sensor)
     bias = fit_pose_to_pixels(sensor.expected_raw(radiance, scenario.camera), model, sensor, scenario.pose)
     render_bias = (

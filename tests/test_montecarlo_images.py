@@ -184,7 +184,7 @@ def test_the_command_renders_once_and_writes_the_document(tmp_path):
     assert "photometric bound: mean δθ" in result.output and "the render's own error" in result.output
     document = json.loads(out.read_text())
     assert document["schema"] == "checkerpose.montecarlo.images/1"
-    assert document["render"]["spp"] == 4 and document["trials"] == 2
+    assert document["render"]["source"] == "mitsuba" and document["render"]["spp"] == 4 and document["trials"] == 2
     assert [(r["detector"], r["estimator"]) for r in document["results"]] == [
         ("classic", "perspective"),
         (None, ML_ESTIMATOR),
