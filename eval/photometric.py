@@ -61,6 +61,7 @@ __all__ = [
     "bound_from_jacobian",
     "photometric_bound",
     "photometric_bound_from_records",
+    "window_margin_px",
 ]
 
 #: The two ways to the derivatives: the exact oracle (the product path) and Mitsuba's differentiable rendering.
@@ -68,6 +69,8 @@ DERIVATIVES = ("oracle", "mitsuba")
 #: A pixel whose mean is within this many standard deviations of 0 or of full scale is clipped too often for the
 #: Gaussian model: the bound is refused.
 SATURATION_SIGMAS = 4.0
+#: The draws for the expected mean errors a caller may ask for (relative precision ≈ 0.5/√samples).
+MIN_SAMPLES, MAX_SAMPLES = 100, 10_000_000
 NO_NOISE = "the sensor has no noise (no full well): its image is deterministic, and a Gaussian bound says nothing"
 #: Below this noise before rounding (DN) rounding is not noise-like: Widrow's condition — the Gaussian's
 #: characteristic function at the rounding's frequency, exp(−2π²σ²), is 0.7 % at σ = 0.5 DN, so the additive
@@ -147,7 +150,7 @@ class PhotometricBound:
         }
 
 
-def _margin_px(sensor: SensorModel) -> int:
+def window_margin_px(sensor: SensorModel) -> int:
     """The window's margin: the renderer's crop margin and twice the PSF's reach (scipy truncates it at 4 σ): a
     changing pixel's derivative reaches 4 σ out, and its mean sees 4 σ further."""
     return 9 + 2 * int(np.ceil(4.0 * sensor.blur_sigma_px))
@@ -280,7 +283,7 @@ def _image_derivatives(
     """The radiance derivatives by ``derivatives`` on the model's window with the PSF's margin."""
     if derivatives not in DERIVATIVES:
         raise ValueError(f"expected derivatives in {list(DERIVATIVES)}, found {derivatives!r}")
-    window = model.window(_margin_px(sensor))
+    window = model.window(window_margin_px(sensor))
     if derivatives == "oracle":
         return oracle_jacobian(model, parameters, window=window)
     from checkerpose.render.ad_jacobian import mitsuba_jacobian
@@ -298,6 +301,11 @@ def _check_settings(settings: RenderSettings, motion: Any = None, occluder: Occl
         )
     if motion is not None and not isinstance(motion, dict):
         raise UnmodelledImage(f"the truth's motion record is not an object (found {type(motion).__name__})")
+    if isinstance(motion, dict) and not {"velocity_mm_s", "angular_deg_s"} <= set(motion):
+        raise UnmodelledImage(
+            f"the truth's motion record is not understood: expected velocity_mm_s and angular_deg_s, found keys "
+            f"{sorted(motion)}"
+        )
     if motion is not None and not _is_still(motion):
         raise UnmodelledImage("the image has motion blur: the image model is of a still board")
     if settings.rfilter != "box":
@@ -334,10 +342,32 @@ def _model(source: Any, pose: Pose | None, camera: Camera | None, occluder: Occl
             )
         _check_settings(source.settings, None, occluder)
         return _image_model(camera or source.camera, source.target, pose, source.settings, occluder)
-    raise ValueError(
-        "expected an Item, a CheckerScene, an ImageModel, a truth document (dict) or its path, found "
-        f"{type(source).__name__}"
-    )
+    raise TypeError(f"expected a CheckerScene or an ImageModel, found {type(source).__name__}")
+
+
+def _check_options(intrinsics: Any, seed: Any, samples: Any) -> None:
+    """Refuse keyword values of the wrong kind before any work."""
+    if isinstance(intrinsics, str) or not isinstance(intrinsics, (tuple, list)):
+        raise TypeError(f"expected intrinsics to be a tuple of names (e.g. ('f',)), found {intrinsics!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"expected seed to be a non-negative integer, found {seed!r}")
+    if (
+        isinstance(samples, bool)
+        or not isinstance(samples, (int, np.integer))
+        or not MIN_SAMPLES <= samples <= MAX_SAMPLES
+    ):
+        raise ValueError(
+            f"expected samples (draws for the expected mean errors) to be an integer in [{MIN_SAMPLES:,}, "
+            f"{MAX_SAMPLES:,}], found {samples!r}"
+        )
+
+
+def _check_in_view(model: ImageModel) -> None:
+    """Refuse a board the image model cannot draw: behind the camera, out of view, past a fold of the lens."""
+    try:
+        target_window(model.camera, model.target, model.pose, 0)
+    except ValueError as error:
+        raise UnmodelledImage(f"the board is not in a modelled view: {error}") from None
 
 
 def _image_model(
@@ -346,11 +376,9 @@ def _image_model(
     """:meth:`ImageModel.from_settings`, its refusals of the image as reasons."""
     if camera.is_distorted and occluder is not None:
         raise UnmodelledImage("the card's outline through a lens is curved: the image model has it for a pinhole only")
-    try:
-        target_window(camera, target, pose, 0)
-    except ValueError as error:  # behind the camera, out of view, past a fold of the lens
-        raise UnmodelledImage(f"the board is not in a modelled view: {error}") from None
-    return ImageModel.from_settings(camera, target, pose, settings, occluder)
+    model = ImageModel.from_settings(camera, target, pose, settings, occluder)
+    _check_in_view(model)
+    return model
 
 
 def photometric_bound(
@@ -410,6 +438,7 @@ def photometric_bound(
     """
     from checkerpose.eval.items import Item
 
+    _check_options(intrinsics, seed, samples)
     options = dict(derivatives=derivatives, intrinsics=intrinsics, spp=spp, seed=seed, samples=samples)
     if isinstance(source, (Item, dict, str, Path)):
         given = [
@@ -438,9 +467,17 @@ def photometric_bound(
         return photometric_bound_from_records(
             truth.camera, truth.target, truth.pose, *records, truth.occluder, **options
         )
-    if sensor is None:
-        raise ValueError("expected the sensor model (a SensorModel), found None")
+    if not isinstance(source, (ImageModel, CheckerScene)):
+        raise TypeError(
+            "expected an Item, a CheckerScene, an ImageModel, a truth document (dict) or its path, found "
+            f"{type(source).__name__}"
+        )
+    if not isinstance(sensor, SensorModel):
+        raise TypeError(f"expected the sensor model (a SensorModel), found {type(sensor).__name__}")
+    if pose is not None and not isinstance(pose, Pose):
+        raise TypeError(f"expected the pose to be a Pose, found {type(pose).__name__}")
     model = _model(source, pose, camera, occluder)
+    _check_in_view(model)
     if sensor.full_well_e is None:  # before any derivative is computed
         raise UnmodelledImage(NO_NOISE)
     parameters = check_parameters(POSE_PARAMETERS + tuple(intrinsics))
@@ -465,6 +502,17 @@ REQUIRED_KEYS = {
 }
 
 
+#: The keys whose values must be numbers (the models check their ranges).
+NUMBER_KEYS = {
+    "sensor": ("blur_sigma_px", "exposure", "full_well_e", "read_noise_e"),
+    "render": ("black", "white", "background", "environment", "aperture_radius_mm"),
+}
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
 def _record_fields(kind: str, model: type, record: Any) -> dict:
     """The model's fields of a truth's ``kind`` record, refused where keys are missing or unknown."""
     if record is not None and not isinstance(record, dict):
@@ -479,6 +527,13 @@ def _record_fields(kind: str, model: type, record: Any) -> dict:
     if kind == "render" and record.get("lighting") == "environment" and "environment" not in record:
         missing.append("environment")
     unknown = sorted(set(record) - names - FILE_KEYS[kind])
+    for key in NUMBER_KEYS[kind]:
+        value = record.get(key)
+        if key in record and not (value is None and key == "full_well_e") and not _is_number(value):
+            raise UnmodelledImage(
+                f"the truth's {kind} record is not understood: expected {key} to be a number, found {value!r} "
+                f"({type(value).__name__})"
+            )
     if missing or unknown:
         raise UnmodelledImage(
             f"the truth's {kind} record is not understood: "

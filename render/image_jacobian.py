@@ -192,7 +192,12 @@ def _steps(model: ImageModel, parameters: tuple[str, ...]) -> NDArray[np.float64
         "cx": 1.0,
         "cy": 1.0,
     }
-    return np.array([STEP_MOTION_PX / max(speeds[name], 1e-12) for name in parameters])
+    # never a step the image cannot take: at most 1e-4 rad, 1e-4 of the board's nearest depth, 1e-4 of the focal
+    # length (a board so far that these bind changes its image by less than STEP_MOTION_PX: it is then undetermined)
+    depth = float(model.pose.apply(outline)[:, 2].min())
+    largest = dict.fromkeys(POSE_PARAMETERS[:3], 1e-4) | dict.fromkeys(POSE_PARAMETERS[3:], 1e-4 * depth)
+    largest |= dict.fromkeys(INTRINSIC_PARAMETERS, 1e-4 * min(model.camera.fx, model.camera.fy))
+    return np.array([min(STEP_MOTION_PX / max(speeds[name], 1e-300), largest[name]) for name in parameters])
 
 
 def check_parameters(parameters: tuple[str, ...] | list[str]) -> tuple[str, ...]:

@@ -221,7 +221,7 @@ def test_a_truth_document_gives_the_bound_of_its_records():
         ({"sensor": {"full_well_e": None, "read_noise_e": 0.0}}, "no noise"),
         ({"render": {"aperture_radius_mm": 2.0}}, "defocused"),
         ({"render": {"rfilter": "gaussian"}}, "reconstruction filter"),
-        ({"motion": {"velocity_mm_s": [1, 0, 0]}}, "motion blur"),
+        ({"motion": {"velocity_mm_s": [1, 0, 0], "angular_deg_s": [0, 0, 0]}}, "motion blur"),
         ({"sensor": {"exposure": 1.3}}, "full scale"),
         ({"sensor": {"bits": "twelve"}}, "not understood"),
         ({"render": None}, "no render settings"),
@@ -286,7 +286,7 @@ def test_undetermined_intrinsics_are_refused():
         photometric_bound(model, sensor=config.sensor, intrinsics=("f", "fx"), samples=1000)
     with pytest.raises(ValueError, match="unknown"):
         photometric_bound(model, sensor=config.sensor, intrinsics=("k1",), samples=1000)
-    with pytest.raises(ValueError, match="the sensor model"):
+    with pytest.raises(TypeError, match="the sensor model"):
         photometric_bound(model)
     with pytest.raises(ValueError, match="derivatives in"):
         photometric_bound(model, sensor=config.sensor, derivatives="finite")
@@ -459,3 +459,25 @@ def test_noise_that_does_not_span_a_digital_number_and_clipping_at_black_are_ref
         photometric_bound(black, sensor=SensorModel(full_well_e=20_000.0, read_noise_e=5.0, bits=12), samples=1000)
     # Poisson electrons alone never fall below 0: the same board without read noise has a bound
     assert photometric_bound(black, sensor=SensorModel(full_well_e=20_000.0, bits=12), samples=1000)
+
+
+def test_arguments_of_the_wrong_kind_are_refused_before_any_work():
+    config = load("dataset", "small")
+    model = ImageModel.from_settings(config.camera, config.target, item_pose(config, 0), config.render)
+    for bad, words in (
+        ({"samples": 0}, "samples"),
+        ({"samples": 2.5}, "samples"),
+        ({"seed": -1}, "seed"),
+        ({"intrinsics": "cx"}, "tuple of names"),
+        ({"intrinsics": None}, "tuple of names"),
+    ):
+        with pytest.raises((TypeError, ValueError), match=words):
+            photometric_bound(model, sensor=config.sensor, **bad)
+    with pytest.raises(TypeError, match="found list"):
+        photometric_bound([1, 2], sensor=config.sensor)
+    with pytest.raises(TypeError, match="SensorModel"):
+        photometric_bound(model, sensor={"full_well_e": 1.0})
+    # a board so far that it is a speck: the steps stay in front of the camera, and the image is undetermined
+    far = ImageModel(config.camera, config.target, Pose(np.eye(3), np.array([0.0, 0.0, 1e9])), 0.05, 0.85, 0.2)
+    with pytest.raises(UnmodelledImage, match="does not determine"):
+        photometric_bound(far, sensor=config.sensor, samples=1000)

@@ -219,7 +219,7 @@ def test_items_the_bound_cannot_model_say_why_and_results_without_the_columns_st
         "no render settings": dataclasses.replace(item, render=None),
         "render record is not an object (found str)": dataclasses.replace(item, render="spp 16"),
         "motion record is not an object (found list)": dataclasses.replace(item, motion=[1, 2]),
-        "motion blur": dataclasses.replace(item, motion={"velocity_mm_s": [1.0, 0.0, 0.0]}),
+        "motion blur": dataclasses.replace(item, motion={"velocity_mm_s": [1.0, 0.0, 0.0], "angular_deg_s": [0, 0, 0]}),
     }
     for words, changed in cases.items():
         columns = scoring.photometric_columns(changed)
