@@ -793,8 +793,6 @@ def _rank(table: _Table, universe: NDArray[np.bool_]) -> tuple[Ranked | None, Ra
     expected = universe[detectors]
     failure = (expected & ~ok).sum(axis=1) / expected.sum(axis=1)
     name = table.subsets[subset] or "(no subset)"
-    if len(combos) < 2:
-        return _no_ranking(f"only one ran on the subset {isolate(name)}")
 
     def label(c: int) -> tuple[str, str]:
         return table.detectors[combos[c] // len(table.estimators)], table.estimators[combos[c] % len(table.estimators)]
@@ -823,6 +821,9 @@ def _rank(table: _Table, universe: NDArray[np.bool_]) -> tuple[Ranked | None, Ra
         keys = [(-m if largest else m, *label(c)) for m, c in zip(means, members)]
         return ranked(members[min(range(len(members)), key=keys.__getitem__)], common)
 
+    if len(combos) < 2:  # nothing to rank, but the one pipeline's figures (its photometric efficiency) still hold
+        _, _, _, why, n = _no_ranking(f"only one ran on the subset {isolate(name)}")
+        return ranked(0, scored[0]), None, name, why, n
     every = np.arange(len(combos))
     least = every[failure == failure.min()]
     most = every[failure == failure.max()]
@@ -1158,7 +1159,9 @@ def photometric_reasons_text(coverage: PhotometricCoverage) -> str:
     return text + (f"; and {_plural(more, 'other reason')}" if more > 0 else "")
 
 
-def _photometric(rows: Sequence[dict], best: Ranked | None) -> tuple[list[str], list[str], list[str]]:
+def _photometric(
+    rows: Sequence[dict], best: Ranked | None, alone: bool = False
+) -> tuple[list[str], list[str], list[str]]:
     """The sentence (short paragraph), the detail and what cannot be said of the best pipeline's efficiency
     against the photometric bound. Results without the bound's columns (written before they existed) say so in
     the details only: there is nothing wrong with them."""
@@ -1182,8 +1185,8 @@ def _photometric(rows: Sequence[dict], best: Ranked | None) -> tuple[list[str], 
     )
     over = "" if best.n_photometric == best.n else f" over the {best.n_photometric} of its {best.n} items with one"
     sentence = (
-        f"Best pipeline: {_pair(best)} at {_short(best.pipeline_efficiency, digits=3, zeros=False)}× the photometric "
-        f"bound{over}{corner}."
+        f"{'The one pipeline' if alone else 'Best pipeline'}: {_pair(best)} at "
+        f"{_short(best.pipeline_efficiency, digits=3, zeros=False)}× the photometric bound{over}{corner}."
     )
     detail = (
         f"{sentence[:-1]}: its mean δθ over the mean photometric bound of the same items (the least mean δθ any "
@@ -1313,6 +1316,9 @@ def find_verdict(
                 details.append(_claim_sentence(claim))
     sentences = _short_claims(claims)
     best, worst, subset, why, n_pairs = _rank(table, universe)
+    only = best if worst is None else None  # the one pipeline that ran: not a "best", but its efficiency is said
+    if worst is None:
+        best = None
     if why:
         missing.append(why)
     elif _tie(best, worst):
@@ -1321,7 +1327,7 @@ def find_verdict(
     else:
         details.append(_rank_sentence(best, worst, subset))
         sentences.append(_short_rank(best, worst, subset))
-    photometric_sentences, photometric_details, no_photometric = _photometric(rows, best)
+    photometric_sentences, photometric_details, no_photometric = _photometric(rows, best or only, only is not None)
     sentences += photometric_sentences
     details += photometric_details
     missing += no_photometric

@@ -322,3 +322,29 @@ def test_a_pipeline_below_the_bound_beyond_sampling_error_is_a_finding_not_a_res
     assert any("below the photometric bound beyond sampling error (0.4× over 20 items)" in s for s in below.sentences)
     within = find_verdict(rows(3, 0.0009))
     assert not any("below the photometric bound" in s for s in within.sentences)
+
+
+def test_a_run_of_one_pipeline_says_its_efficiency_against_the_bound():
+    """One detector × estimator: nothing to rank, but its pipeline efficiency is said (not "no best pipeline")."""
+    rows = [
+        {
+            "item": f"{i:06d}",
+            "detector": "sb",
+            "estimator": "perspective",
+            "subset": "all",
+            "n_points": 56,
+            "ok": True,
+            "reason": "",
+            "rot_err_deg": 0.003,
+            "crlb_rot_deg": 0.002,
+            "photometric_crlb_rot_deg": 0.001,
+            "photometric_reason": "",
+        }
+        for i in range(5)
+    ]
+    verdict = find_verdict(rows)
+    assert verdict.best is None
+    assert "The one pipeline: sb × perspective at 3× the photometric bound (corner-based efficiency 1.5)." in (
+        verdict.sentences
+    )
+    assert not any("no best pipeline" in text for text in verdict.missing)
