@@ -19,7 +19,7 @@ import click
 
 from checkerpose import __version__
 from checkerpose.distortion import MODELS as LENS_MODELS
-from checkerpose.eval.config import MAX_SPP, presets
+from checkerpose.eval.config import IMAGE_NOISE_LEVELS, MAX_SPP, presets
 from checkerpose.eval.crlb import MAX_SIGMA_PX, MIN_SIGMA_PX
 from checkerpose.eval.montecarlo import SWEEPS
 from checkerpose.io import WordedError
@@ -305,7 +305,7 @@ def main() -> None:
 @click.option(
     "--noise",
     "image_noise",
-    type=click.Choice([level for level in NOISE_LEVELS if level != "none"]),
+    type=click.Choice(list(IMAGE_NOISE_LEVELS)),
     default=None,
     help="With --images: the sensor noise (default: the config's [images], else low).",
 )
@@ -328,16 +328,17 @@ def main() -> None:
     "image_spp",
     type=int,
     default=None,
-    help="With --images: samples per pixel of the one render (default: the config's [images], else 121).",
+    help="With --images --radiance mitsuba: samples per pixel of the one render (default: the config's [images], "
+    "else 121).",
 )
 @click.option(
     "--radiance",
     "radiance_source",
-    type=click.Choice(["mitsuba", "oracle"]),
-    default="mitsuba",
-    show_default=True,
-    help="With --images: the noise-free image developed in every trial: Mitsuba's render at --spp, or the exact "
-    "box-filtered oracle (the image model of the bound itself: no render error).",
+    type=click.Choice(["oracle", "mitsuba"]),
+    default=None,
+    help="With --images: the noise-free image developed in every trial: the exact box-filtered oracle, the "
+    "expected image the bound describes [default], or Mitsuba's render at --spp (its fixed sampling error is in "
+    "every trial: at 121 spp it moves the pose by ~1.2 × the bound on horn1999).",
 )
 @click.option(
     "--detector",
@@ -382,11 +383,14 @@ def montecarlo(
     With --images, the noise is the sensor's, on pixels: the config's [render] board at its pose is rendered
     once, and every trial photographs it anew (shot, read and quantisation noise through --noise, --blur,
     --bits); every detector × estimator is scored against the photometric bound, the least mean δθ any
-    pipeline can reach on those pixels. Per row: the pipeline efficiency (mean δθ / bound) with its 95 %
-    interval, split into the detector efficiency (the corner-based CRLB at the detector's corner σ / bound)
-    and the estimator efficiency (mean δθ / that CRLB). The row photometric_ml is the idealised
-    maximum-likelihood fit of the expected image to the raw pixels: its efficiency near 1 shows the bound
-    is reached.
+    unbiased pipeline can reach on average over the noise on those pixels. The image is the exact expected
+    one (--radiance oracle, the default) or Mitsuba's render at --spp (--radiance mitsuba). Per row: the
+    pipeline efficiency (mean δθ / bound) with its 95 % interval (none under 20 trials), split into the
+    detector efficiency (the corner-based CRLB at the detector's random corner σ / bound; one below 1 is
+    marked, not an efficiency) and the estimator efficiency (mean δθ / that CRLB, which includes the effect
+    of the detector's fixed corner error, shown on its own as "fixed δθ/bound": the perspective pose from
+    the mean corners). The row photometric_ml is the idealised maximum-likelihood fit of the expected image
+    to the raw pixels: its efficiency near 1 shows the bound is reached.
     """
     context = click.get_current_context()
     if images:
@@ -534,9 +538,16 @@ def _montecarlo_images(
     from checkerpose.provenance import provenance
 
     trials = DEFAULT_IMAGE_TRIALS if trials is None else trials
+    radiance_source = radiance_source or "oracle"
+    if radiance_source == "oracle" and sensor_options.get("spp") is not None:
+        raise click.UsageError(
+            "expected --spp only with --radiance mitsuba (the exact oracle image has no samples per pixel), "
+            "found --spp with --radiance oracle"
+        )
     try:
         if json_path is not None:
             refuse_existing([json_path], force)  # before the render
+            _refuse_unwritable_parent(json_path)
         scenario = load("montecarlo", config_path if config_path is not None else preset)
         if scenario.board is None:
             source = config_path if config_path is not None else f"preset {preset}"
@@ -577,12 +588,17 @@ def _montecarlo_images(
             workers=workers,
             progress=_show_progress(progress),
             radiance=_oracle_radiance(scenario) if radiance_source == "oracle" else None,
-            radiance_source="the exact box-filtered oracle image (checkerpose.render.oracle)",
+            radiance_source="oracle",
         )
     except ValueError as error:
         raise _failure(error) from error
     wall = time.perf_counter() - started
     document = result.to_dict()
+    if json_path is not None:  # before the table: a table that cannot be printed loses no results
+        try:
+            write_json(json_path, document | {"versions": provenance()}, force)
+        except (ValueError, OSError) as error:
+            raise _failure(error) from error
     sensor = result.sensor
     click.echo(
         f"{scenario.name}: {trials} trials on pixels, seed {seed}, {workers} worker(s), {wall:.0f} s; sensor noise "
@@ -590,12 +606,29 @@ def _montecarlo_images(
         + (f"Mitsuba at {settings.spp} spp" if radiance_source == "mitsuba" else "the exact oracle")
     )
     click.echo(format_image_monte_carlo(document))
+    bias = document["render_bias"].get("attitude_error_deg")
+    bound_deg = document["photometric_bound"]["mean_attitude_error_deg"]
+    if radiance_source == "mitsuba" and bias is not None and bias > RENDER_ERROR_WARNING * bound_deg:
+        click.echo(
+            f"warning: the render's own error is {bias / bound_deg:.2f} × the bound (over "
+            f"{RENDER_ERROR_WARNING:g}): every row carries it; raise --spp or use --radiance oracle"
+        )
     if json_path is not None:
-        try:
-            write_json(json_path, document | {"versions": provenance()}, force)
-        except (ValueError, FileExistsError) as error:
-            raise _failure(error) from error
         click.echo(f"wrote {json_path}")
+
+
+#: The render's own error (δθ, in units of the bound) over which ``montecarlo --images --radiance mitsuba`` warns.
+RENDER_ERROR_WARNING = 0.1
+
+
+def _refuse_unwritable_parent(path: Path) -> None:
+    """FileExistsError when an existing ancestor of ``path`` (the nearest) is not a folder: the file could not be
+    written after the run."""
+    for parent in Path(path).absolute().parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise FileExistsError(f"{parent} is not a folder: cannot write {path} in it")
+            return
 
 
 def _oracle_radiance(scenario):

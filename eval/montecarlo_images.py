@@ -29,13 +29,19 @@ an estimator's failure — is counted with its reason, never averaged in):
   corner-based CRLB at that σ of every corner of the board (:func:`checkerpose.eval.crlb.cramer_rao_bound`);
 * the decomposition of the pipeline efficiency into the detector efficiency CRLB(σ) / photometric bound (what
   the detector's corners keep of the pixels' information) and the estimator efficiency mean δθ / CRLB(σ) (what
-  the estimator, on its subset, keeps of the corners'); their product is the pipeline efficiency.
+  the estimator, on its subset, keeps of the corners' — it includes the effect of the detector's fixed corner
+  error, which the random σ leaves out); their product is the pipeline efficiency. A detector efficiency below
+  1 (corners that do not vary with the noise, e.g. a constant output) is no efficiency: both are None, with a
+  note (:data:`BELOW_ONE_NOTE`);
+* the fixed error's own effect: δθ of the perspective pose from the detector's mean corners over the trials, in
+  units of the bound.
 
 The intervals are a joint percentile bootstrap over the trials (:data:`BOOTSTRAP_RESAMPLES` resamples of a fixed
-seed, the same resamples for every row), read at :func:`checkerpose.eval.bootstrap.expanded_percentiles`: each
-resample recomputes the row's mean δθ over its successful trials and the detector's σ over its trials, so the
-efficiencies' intervals carry both. The photometric bound and the CRLB at σ = 1 px are exact up to their
-sampling of E‖δω‖ (~0.1 %) and are taken as fixed.
+seed, the same resamples for every row), read at :func:`checkerpose.eval.bootstrap.expanded_percentiles` (none
+under :data:`MIN_INTERVAL_TRIALS` trials, nor where more than :data:`MAX_UNDEFINED_RESAMPLES` of the resamples
+have no value): each resample recomputes the row's mean δθ over its successful trials and the detector's σ over
+its trials, so the efficiencies' intervals carry both. The photometric bound and the CRLB at σ = 1 px are exact up to
+their sampling of E‖δω‖ (~0.1 %) and are taken as fixed.
 
 The render's own error — the Mitsuba image at finite spp is not the exact box-filtered oracle the bound and the
 maximum-likelihood fit model — is the same in every trial: the fit of the noise-free expected raw image of the
@@ -91,6 +97,12 @@ ML_ESTIMATOR = "photometric_ml"
 BOOTSTRAP_RESAMPLES = 2000
 BOOTSTRAP_SEED = 20260
 CONFIDENCE = 0.95
+#: Fewest trials (successful ones, or trials a detector found corners in) with an interval, and the largest share
+#: of bootstrap resamples without a value an interval is read from.
+MIN_INTERVAL_TRIALS = 20
+MAX_UNDEFINED_RESAMPLES = 0.01
+#: Why a detector efficiency below 1 is no efficiency (the table and JSON say it instead of the figure).
+BELOW_ONE_NOTE = "below 1: its corners do not vary with the noise — not an efficiency"
 #: ``spawn_key`` heads of the root seed's streams: the render's sampler, and each trial's sensor noise.
 RENDER_STREAM, NOISE_STREAM = 0, 1
 #: The estimator whose pose starts the maximum-likelihood fit.
@@ -131,7 +143,17 @@ class DetectorFigures:
     corner_rms_sigma_px : float or None
         The RMS corner error over every found corner of every trial, / √2 (fixed and random parts together).
     corner_bias_rms_px : float or None
-        The fixed part: the RMS over the corners of each corner's mean error over the trials, px.
+        The fixed part, per coordinate: the RMS over the corners seen in some trial of each corner's mean error
+        over the trials, / √2, px.
+    fixed_error_attitude_deg : float or None
+        The fixed error's own effect: δθ of the perspective pose from the trials' mean corners (every corner
+        found in some trial), deg; None when a corner was never found or the estimate failed.
+    fixed_error_efficiency : float or None
+        ``fixed_error_attitude_deg`` / the photometric bound. The estimator efficiency (mean δθ / CRLB(random σ))
+        includes this effect.
+    detector_efficiency_note : str
+        "" or why ``detector_efficiency`` is not an efficiency (below 1: the corners do not vary with the noise
+        as an efficient detector's would — e.g. a constant output); the table prints the note, not the figure.
     """
 
     detector: str
@@ -145,6 +167,9 @@ class DetectorFigures:
     detector_efficiency_interval: tuple[float, float] | None
     corner_rms_sigma_px: float | None = None
     corner_bias_rms_px: float | None = None
+    fixed_error_attitude_deg: float | None = None
+    fixed_error_efficiency: float | None = None
+    detector_efficiency_note: str = ""
 
     def to_dict(self) -> dict:
         return {key: (list(value) if isinstance(value, tuple) else value) for key, value in self.__dict__.items()}
@@ -184,6 +209,8 @@ class PipelineFigures:
     detector_efficiency_interval, estimator_efficiency_interval : (float, float) or None
     starts : dict of str to int
         The maximum-likelihood row: where its fits started (``perspective of DETECTOR``, ``truth``) and how often.
+    efficiency_note : str
+        "" or why the detector and estimator efficiencies are None (:attr:`DetectorFigures.detector_efficiency_note`).
     """
 
     detector: str | None
@@ -208,6 +235,7 @@ class PipelineFigures:
     estimator_efficiency: float | None = None
     estimator_efficiency_interval: tuple[float, float] | None = None
     starts: dict[str, int] = field(default_factory=dict)
+    efficiency_note: str = ""
 
     @property
     def ok(self) -> int:
@@ -235,9 +263,23 @@ class ImageMonteCarloResult:
     results: list[PipelineFigures]
 
     def to_dict(self) -> dict:
+        """The document: the scenario without its corner σ and object points (this mode photographs the board:
+        ``board``; its noise is the sensor's: ``images``, ``sensor``), what was photographed and the figures."""
+        scenario = {
+            key: value for key, value in self.scenario.to_dict().items() if key not in ("sigma_px", "object_points")
+        }
+        images = self.scenario.images_settings
         return {
             "schema": "checkerpose.montecarlo.images/1",
-            "scenario": self.scenario.to_dict(),
+            "scenario": scenario,
+            "board": self.scenario.board.to_dict(),
+            "images": {
+                "noise": images.noise,
+                "blur_sigma_px": float(images.blur_sigma_px),
+                "bits": int(images.bits),
+                "spp": int(self.render["spp"]) if "spp" in self.render else None,
+                "radiance": self.render.get("source"),
+            },
             "trials": self.trials,
             "seed": self.seed,
             "sensor": self.sensor.to_dict(),
@@ -382,10 +424,14 @@ def _trials_task(plan: _Plan, indices: Sequence[int], threads: int) -> list[_Tri
 
 
 def _interval(values: NDArray[np.float64], n: int) -> tuple[float, float] | None:
-    """The expanded percentile interval of bootstrap ``values`` (NaN dropped) of a statistic of ``n`` items."""
-    values = values[np.isfinite(values)]
-    if n < 2 or not len(values):
+    """The expanded percentile interval of bootstrap ``values`` of a statistic of ``n`` items; None under
+    :data:`MIN_INTERVAL_TRIALS` items (a bootstrap of so few says little) or where more than
+    :data:`MAX_UNDEFINED_RESAMPLES` of the resamples have no value (e.g. a random σ of 0: the interval of the
+    others would be conditional on the data, not a confidence interval)."""
+    finite = np.isfinite(values)
+    if n < MIN_INTERVAL_TRIALS or not len(values) or np.mean(~finite) > MAX_UNDEFINED_RESAMPLES:
         return None
+    values = values[finite]
     low, high = np.percentile(values, expanded_percentiles(n, CONFIDENCE))
     return float(low), float(high)
 
@@ -432,8 +478,10 @@ def _corner_statistics(errors: NDArray[np.float64], weights: NDArray[np.float64]
         return _CornerStatistics(None, None, None, np.full(len(weights), np.nan))
     rms_sigma = math.sqrt(float(np.sum(values**2)) / float(np.sum(counts)))  # per coordinate: RMS / √2
     deviations, degrees, mean = spread(np.ones(len(errors)))
-    fixed = math.sqrt(float(np.nanmean(np.nansum(mean.reshape(-1, 2) ** 2, axis=1))))
-    random = math.sqrt(float(deviations) / float(degrees)) if degrees > 0 else None
+    # per coordinate, over the corners seen at all (a corner never seen has no mean error, not a zero one)
+    fixed = math.sqrt(float(np.nanmean(np.sum(mean.reshape(-1, 2) ** 2, axis=1))) / 2.0)
+    # a constant corner's deviations sum to a rounding error of either sign: σ 0, not a math domain error
+    random = math.sqrt(max(float(deviations), 0.0) / float(degrees)) if degrees > 0 else None
     deviations_b, degrees_b, _ = spread(weights)
     with np.errstate(invalid="ignore", divide="ignore"):
         random_b = np.where(degrees_b > 0, np.sqrt(np.maximum(deviations_b, 0.0) / np.maximum(degrees_b, 1)), np.nan)
@@ -499,6 +547,9 @@ def _figures(
         sigma, sigma_b = corners.random, corners.random_resampled
         seen = int(np.count_nonzero(np.isfinite(corner_errors[:, d, :, 0]).any(axis=1)))
         crlb = None if sigma is None else all_unit * sigma
+        efficiency = _ratio(crlb, bound_deg)
+        note = BELOW_ONE_NOTE if efficiency is not None and efficiency < 1.0 else ""
+        fixed_deg = _fixed_error_attitude_deg(plan, corner_errors[:, d])
         figures = DetectorFigures(
             detector=detector,
             trials=trials,
@@ -507,10 +558,15 @@ def _figures(
             corner_sigma_px=sigma,
             corner_sigma_interval=None if sigma is None else _interval(sigma_b, seen),
             crlb_mean_attitude_error_deg=crlb,
-            detector_efficiency=_ratio(crlb, bound_deg),
-            detector_efficiency_interval=None if sigma is None else _interval(all_unit * sigma_b / bound_deg, seen),
+            detector_efficiency=None if note else efficiency,
+            detector_efficiency_interval=None
+            if sigma is None or note
+            else _interval(all_unit * sigma_b / bound_deg, seen),
             corner_rms_sigma_px=corners.rms_sigma,
             corner_bias_rms_px=corners.fixed,
+            fixed_error_attitude_deg=fixed_deg,
+            fixed_error_efficiency=_ratio(fixed_deg, bound_deg),
+            detector_efficiency_note=note,
         )
         detectors.append(figures)
         for m, (name, subset) in enumerate(plan.methods):
@@ -533,16 +589,32 @@ def _figures(
                     subset_crlb_mean_attitude_error_deg=None if sigma is None else crlb_unit[subset] * sigma,
                     detector_efficiency=figures.detector_efficiency,
                     detector_efficiency_interval=figures.detector_efficiency_interval,
-                    estimator_efficiency=_ratio(mean, crlb),
+                    estimator_efficiency=None if note else _ratio(mean, crlb),
                     estimator_efficiency_interval=None
-                    if crlb is None or mean is None
+                    if crlb is None or mean is None or note
                     else _interval(_quotient(mean_b, all_unit * sigma_b), n_ok),
+                    efficiency_note=note,
                     **measured,
                 )
             )
     if plan.ml:
         rows.append(_ml_figures(records, weights, bound_deg))
     return detectors, rows
+
+
+def _fixed_error_attitude_deg(plan: _Plan, errors: NDArray[np.float64]) -> float | None:
+    """δθ, deg, of the perspective pose from one detector's mean corners over the trials (``errors`` (T, N, 2), px,
+    NaN where not found, about the exact projections): the pose error its fixed corner error alone causes. None
+    when a corner was never found or the estimate fails."""
+    seen = np.isfinite(errors[..., 0])
+    if not seen.any(axis=0).all():
+        return None
+    object_points = plan.target.corners()
+    with np.errstate(invalid="ignore"):
+        mean_error = np.nanmean(errors, axis=0)
+    corners = project(object_points, plan.pose, plan.camera) + mean_error
+    result = estimate(estimator_spec(START_ESTIMATOR), object_points, corners, plan.camera, PluginCalls(call_plugin))
+    return float(attitude_error_deg(plan.pose.R, result.pose.R)) if result.ok else None
 
 
 def _ml_figures(records: list[_Trial], weights: NDArray[np.float64], bound_deg: float) -> PipelineFigures:
@@ -606,13 +678,20 @@ def check_image_detectors(scenario: Scenario, detectors: Iterable[str] | None) -
     """The detectors to score: the given names, each checked to resolve (:func:`checkerpose.detect.get_detector`)
     and none twice, or (None) every built-in one that takes the board's kind
     (:func:`checkerpose.eval.run.default_detectors`)."""
-    from checkerpose.detect import get_detector
+    from checkerpose.detect import get_detector, target_kinds
     from checkerpose.eval.run import default_detectors
     from checkerpose.plugins import refuse_repeated
 
     kind = scenario.board.kind if scenario.board is not None else "checker"
     detectors = tuple(default_detectors((kind,)) if detectors is None else detectors)
-    refuse_repeated([(name, get_detector(name)) for name in detectors], "detector")
+    functions = [(name, get_detector(name)) for name in detectors]
+    refuse_repeated(functions, "detector")
+    for name, function in functions:
+        if kind not in target_kinds(function):
+            raise ValueError(
+                f"expected a detector that takes a {kind} board, found {name!r} (it takes "
+                f"{', '.join(target_kinds(function))})"
+            )
     return detectors
 
 

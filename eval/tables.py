@@ -301,61 +301,82 @@ def _with_interval(value: float | None, interval: list | tuple | None, digits: i
 def format_image_monte_carlo(document: Mapping) -> str:
     """The Monte Carlo on pixels as plain text, from its document (``checkerpose.montecarlo.images/1``).
 
-    A head (the bound, the render's own error), one line per detector (the RMS σ of its corner errors, their
-    fixed part and random σ, the corner-based CRLB at that σ and the detector efficiency CRLB(σ) / bound), one
-    line per
-    detector × estimator (trials ok, mean δθ with its 95 % interval, the pipeline efficiency mean δθ / bound and
-    the estimator efficiency mean δθ / CRLB(σ), both with intervals), the idealised maximum-likelihood row, then
-    every row's failures with their reasons. δθ in degrees, three significant digits.
+    A head (the bound, the render's own error as the maximum-likelihood fit of its noise-free image measures
+    it), one line per detector (the RMS σ of its corner errors, their fixed part and random σ, the corner-based
+    CRLB at that σ, the detector efficiency CRLB(σ) / bound — or why a figure below 1 is none — and the fixed
+    error's own effect: δθ of the perspective pose from the mean corners / bound), one line per detector ×
+    estimator (trials ok, mean δθ with its 95 % interval, the pipeline efficiency mean δθ / bound and the
+    estimator efficiency mean δθ / CRLB(σ), both with intervals), the idealised maximum-likelihood row, then
+    every row's failures with their reasons. δθ in degrees, three significant digits; "–" for no figure.
     """
     bound = document["photometric_bound"]
     bound_deg = bound["mean_attitude_error_deg"]
+    equivalent = bound.get("corner_equivalent_sigma_px")
     lines = [
         f"photometric bound: mean δθ {bound_deg:.4g}°, mean ‖δt‖ {bound['mean_translation_error_mm']:.4g} mm "
-        f"(a perfect corner detector's σ: {bound['corner_equivalent_sigma_px']:.3g} px)"
+        "(a perfect corner detector's σ: "
+        + (f"{equivalent:.3g} px)" if equivalent is not None else "– : the corners in view do not fix the pose)")
     ]
     bias = document.get("render_bias") or {}
+    source = (document.get("render") or {}).get("source", "")
     if "attitude_error_deg" in bias:
         lines.append(
-            f"the render's own error (its noise-free image fitted): δθ {bias['attitude_error_deg']:.3g}° = "
-            f"{bias['attitude_error_deg'] / bound_deg:.2f} × the bound, ‖δt‖ {bias['translation_error_mm']:.3g} mm"
+            f"the image's own error ({source or 'its source'}; measured through the maximum-likelihood fit of its "
+            f"noise-free image): δθ {bias['attitude_error_deg']:.3g}° = {bias['attitude_error_deg'] / bound_deg:.2f}"
+            f" × the bound, ‖δt‖ {bias['translation_error_mm']:.3g} mm"
         )
     elif bias:
-        lines.append(f"the render's own error: not measured ({bias.get('reason', 'no reason')})")
+        lines.append(f"the image's own error: not measured ({bias.get('reason', 'no reason')})")
+    detectors = document["detectors"]
+    name_width = max(
+        [9] + [len(d["detector"]) for d in detectors] + [len(r["detector"] or "") for r in document["results"]]
+    )
     header = (
-        f"{'detector':<9} {'found':>9} {'RMS σ px':>9} {'fixed px':>9} {'random σ px':>11} {'CRLB(σ)°':>9}  "
-        "detector eff. [95 %]"
+        f"{'detector':<{name_width}} {'found':>9} {'RMS σ px':>9} {'fixed px':>9} {'random σ px':>11} "
+        f"{'CRLB(σ)°':>9} {'fixed δθ/bound':>14}  detector eff. [95 %]"
     )
     lines += ["", header, "-" * len(header)]
-    for d in document["detectors"]:
+    for d in detectors:
+        efficiency = d.get("detector_efficiency_note") or _with_interval(
+            d["detector_efficiency"], d["detector_efficiency_interval"]
+        )
         lines.append(
-            f"{d['detector']:<9} {d['detected']:>4}/{d['trials']:<4} {_g(d['corner_rms_sigma_px'], 9)} "
+            f"{d['detector']:<{name_width}} {d['detected']:>4}/{d['trials']:<4} {_g(d['corner_rms_sigma_px'], 9)} "
             f"{_g(d['corner_bias_rms_px'], 9)} {_g(d['corner_sigma_px'], 11)} "
-            f"{_g(d['crlb_mean_attitude_error_deg'], 9)}  "
-            f"{_with_interval(d['detector_efficiency'], d['detector_efficiency_interval'])}"
+            f"{_g(d['crlb_mean_attitude_error_deg'], 9)} {_g(d.get('fixed_error_efficiency'), 14)}  {efficiency}"
         )
     lines.append(
         "σ: per coordinate; fixed: the RMS of each corner's mean error over the trials; CRLB(σ): of every corner at "
-        "the random σ; detector eff. = CRLB(σ) / bound"
+        "the random σ; detector eff. = CRLB(σ) / bound; fixed δθ/bound: δθ of the perspective pose from the mean "
+        "corners (the fixed error's own effect), / bound"
     )
     rows = document["results"]
     width = max([15] + [len(r["estimator"]) for r in rows])
     header = (
-        f"{'detector':<9} {'estimator':<{width}} {'subset':<7} {'ok':>9} {'mean δθ° [95 %]':<30} "
+        f"{'detector':<{name_width}} {'estimator':<{width}} {'subset':<7} {'ok':>9} {'mean δθ° [95 %]':<30} "
         f"{'pipeline eff. [95 %]':<24} estimator eff. [95 %]"
     )
     lines += ["", header, "-" * len(header)]
     for r in rows:
         detector = r["detector"] if r["detector"] is not None else "(pixels)"
-        start = f"{detector:<9} {r['estimator']:<{width}} {r['subset']:<7} {r['ok']:>4}/{r['trials']:<4} "
+        start = f"{detector:<{name_width}} {r['estimator']:<{width}} {r['subset']:<7} {r['ok']:>4}/{r['trials']:<4} "
         if r["mean_attitude_error_deg"] is None:
             lines.append(f"{start}all {r['trials']} trials failed: no figures (reasons below)")
             continue
+        estimator = (
+            "–"
+            if r["detector"] is None
+            else r.get("efficiency_note")
+            or _with_interval(r["estimator_efficiency"], r["estimator_efficiency_interval"])
+        )
         lines.append(
             start + f"{_with_interval(r['mean_attitude_error_deg'], r['mean_attitude_error_interval']):<30} "
-            f"{_with_interval(r['pipeline_efficiency'], r['pipeline_efficiency_interval']):<24} "
-            + (_with_interval(r["estimator_efficiency"], r["estimator_efficiency_interval"]) if r["detector"] else "")
+            f"{_with_interval(r['pipeline_efficiency'], r['pipeline_efficiency_interval']):<24} {estimator}"
         )
+    lines.append(
+        "pipeline eff. = mean δθ / bound; estimator eff. = mean δθ / CRLB(random σ): it includes the effect of the "
+        "detector's fixed corner error; [95 %]: bootstrap over the trials, none under 20"
+    )
     for r in rows:
         if r["detector"] is None and r.get("starts"):
             starts = ", ".join(f"{count} from the {where}" for where, count in r["starts"].items())

@@ -94,8 +94,28 @@ def test_the_efficiencies_multiply_out_and_match_an_independent_crlb(horn, small
     assert detector.corner_sigma_px == pytest.approx(sigma, rel=1e-12)
     assert detector.corner_rms_sigma_px == pytest.approx(np.sqrt(np.mean(np.sum(errors**2, axis=2)) / 2), rel=1e-12)
     assert detector.corner_bias_rms_px == pytest.approx(
-        np.sqrt(np.mean(np.sum(errors.mean(axis=0) ** 2, axis=1))), rel=1e-12
+        np.sqrt(np.mean(np.sum(errors.mean(axis=0) ** 2, axis=1)) / 2), rel=1e-12
+    )  # per coordinate, like its neighbours
+    # the fixed error's own effect: OpenCV's iterative PnP (Levenberg–Marquardt of the reprojection error, the
+    # perspective method's criterion) on the mean corners
+    import cv2
+
+    from checkerpose.eval.metrics import attitude_error_deg
+
+    K = np.array([[scenario.camera.fx, 0, scenario.camera.cx], [0, scenario.camera.fy, scenario.camera.cy], [0, 0, 1]])
+    _, rvec, _ = cv2.solvePnP(
+        scenario.board.corners().astype(np.float64),
+        (truth + errors.mean(axis=0)).astype(np.float64),
+        K,
+        None,
+        cv2.Rodrigues(scenario.pose.R)[0],
+        scenario.pose.t.reshape(3, 1).astype(np.float64),
+        useExtrinsicGuess=True,
+        flags=cv2.SOLVEPNP_ITERATIVE,
     )
+    fixed = attitude_error_deg(scenario.pose.R, cv2.Rodrigues(rvec)[0])
+    assert detector.fixed_error_attitude_deg == pytest.approx(fixed, rel=1e-3, abs=1e-7)
+    assert detector.fixed_error_efficiency == pytest.approx(fixed / result.bound.mean_attitude_error_deg, rel=1e-3)
     crlb = cramer_rao_bound(scenario.board.corners(), scenario.pose, scenario.camera, sigma)
     assert detector.crlb_mean_attitude_error_deg == pytest.approx(crlb.mean_attitude_error_deg, rel=0.01)
     bound = result.bound.mean_attitude_error_deg
@@ -150,7 +170,7 @@ def _run(*arguments):
         (["--images", "--outliers", "0.1"], "--outliers"),
         (["--noise", "high"], "--noise"),
         (["--workers", "2", "--trials", "5"], "--workers"),
-        (["--images", "--spp", "0"], "--spp"),
+        (["--images", "--radiance", "mitsuba", "--spp", "0"], "--spp"),
         (["--images", "--blur", "nan"], "--blur"),
         (["--images", "--estimator", "no_such_estimator"], "--estimator"),
         (["--images", "--detector", "no_such_detector"], "--detector"),
@@ -174,17 +194,23 @@ def test_the_command_refuses_a_config_without_a_board_and_an_existing_json(tmp_p
 
 
 def test_the_command_renders_once_and_writes_the_document(tmp_path):
-    """A Mitsuba render at few samples per pixel, two trials: the table, the render's own error, the JSON."""
+    """A Mitsuba render at few samples per pixel, two trials: the table, the render's own error (measured through
+    the maximum-likelihood fit, and at 4 spp far over a tenth of the bound: a warning naming the remedies), the
+    JSON."""
     out = tmp_path / "images.json"
     result = _run(
-        "--images", "--trials", "2", "--spp", "4", "--detector", "classic", "--estimator", "perspective",
-        "--json", str(out), "--no-progress",
+        "--images", "--radiance", "mitsuba", "--trials", "2", "--spp", "4", "--detector", "classic",
+        "--estimator", "perspective", "--json", str(out), "--no-progress",
     )  # fmt: skip
     assert result.exit_code == 0, result.output
-    assert "photometric bound: mean δθ" in result.output and "the render's own error" in result.output
+    assert "photometric bound: mean δθ" in result.output
+    assert "measured through the maximum-likelihood fit" in result.output
+    (warning,) = [line for line in result.output.splitlines() if line.startswith("warning:")]
+    assert "--spp" in warning and "--radiance oracle" in warning
     document = json.loads(out.read_text())
     assert document["schema"] == "checkerpose.montecarlo.images/1"
     assert document["render"]["source"] == "mitsuba" and document["render"]["spp"] == 4 and document["trials"] == 2
+    assert document["images"]["radiance"] == "mitsuba" and document["images"]["spp"] == 4
     assert [(r["detector"], r["estimator"]) for r in document["results"]] == [
         ("classic", "perspective"),
         (None, ML_ESTIMATOR),
@@ -218,3 +244,86 @@ def test_an_images_section_needs_a_board():
     raw = {key: value for key, value in raw.items() if key != "render"}
     with pytest.raises(ConfigError, match=r"expected a \[render\] section .* with \[images\]"):
         parse_scenario(raw, "x.toml")
+
+
+def constant(image, target):
+    """A detector whose output does not depend on the image: the exact projections, moved by a fixed 0.01 px."""
+    from checkerpose.eval.config import load as load_config
+
+    scenario = load_config("montecarlo", "horn1999")
+    corners = project(target.corners(), scenario.pose, scenario.camera) + 0.01
+    return Detection(corners, "ok", found=np.ones(len(corners), dtype=bool), detector="constant")
+
+
+def test_a_detector_that_does_not_vary_with_the_noise_has_no_efficiency(horn):
+    """Its random σ is 0, so CRLB(σ) / bound is 0 < 1: not an efficiency (None and a note, table and JSON); its
+    fixed error's own effect is the perspective pose of the shifted corners; no interval under 20 trials."""
+    from checkerpose.eval.montecarlo_images import BELOW_ONE_NOTE
+    from checkerpose.eval.tables import format_image_monte_carlo
+
+    scenario, radiance = horn
+    name = "test_montecarlo_images:constant"
+    result = run_image_monte_carlo(
+        scenario, 3, seed=1, methods=(("perspective", "all"),), detectors=(name,), radiance=radiance, ml=False
+    )
+    (detector,) = result.detectors
+    assert detector.corner_sigma_px == 0.0 and detector.corner_bias_rms_px == pytest.approx(0.01, rel=1e-9)
+    assert detector.detector_efficiency is None and detector.detector_efficiency_note == BELOW_ONE_NOTE
+    (row,) = result.results
+    assert row.estimator_efficiency is None and row.efficiency_note == BELOW_ONE_NOTE
+    assert row.mean_attitude_error_deg == pytest.approx(detector.fixed_error_attitude_deg, rel=1e-9)
+    assert row.mean_attitude_error_interval is None and row.pipeline_efficiency_interval is None  # 3 trials
+    document = json.loads(json.dumps(result.to_dict()))
+    assert document["detectors"][0]["detector_efficiency_note"] == BELOW_ONE_NOTE
+    assert document["detectors"][0]["detector_efficiency"] is None
+    text = format_image_monte_carlo(document)
+    assert BELOW_ONE_NOTE in text and "[" not in text.split("pipeline eff.")[1].split("\n")[2]
+    # a long detector name keeps the columns aligned: the two tables' rows start their figures at one column
+    header, _, line = text.split("\n\n")[1].split("\n")[:3]
+    assert line.startswith(name + " ") and line[: header.index("found") + len("found")].split() == [name, "3/3"]
+    assert line.index("0.01") + len("0.01") == header.index("RMS σ px") + len("RMS σ px")
+
+
+def test_the_document_records_what_was_photographed(horn, small):
+    document = small[0].to_dict()
+    scenario, _ = horn
+    assert document["board"] == scenario.board.to_dict()
+    assert document["images"] == {
+        "noise": "low",
+        "blur_sigma_px": 1.0,
+        "bits": 12,
+        "spp": None,
+        "radiance": "given radiance image (not rendered)",
+    }
+    assert "sigma_px" not in document["scenario"] and "object_points" not in document["scenario"]
+
+
+def test_the_table_of_a_bound_without_a_corner_equivalent_sigma(small):
+    from checkerpose.eval.tables import format_image_monte_carlo
+
+    document = json.loads(json.dumps(small[0].to_dict()))
+    document["photometric_bound"]["corner_equivalent_sigma_px"] = None
+    text = format_image_monte_carlo(document)
+    assert "perfect corner detector's σ: –" in text
+
+
+@pytest.mark.parametrize(
+    ("arguments", "named"),
+    [
+        (["--images", "--spp", "16"], "--spp"),
+        (["--images", "--radiance", "oracle", "--spp", "16"], "--radiance oracle"),
+        (["--images", "--detector", "charuco"], "--detector"),
+    ],
+)
+def test_the_command_refuses_options_of_another_image(arguments, named):
+    result = _run(*arguments)
+    assert result.exit_code == 2, result.output
+    assert named in result.output
+
+
+def test_the_command_refuses_a_json_in_a_file_before_running(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    result = _run("--images", "--trials", "1", "--json", str(blocker / "out.json"), "--no-progress")
+    assert result.exit_code == 1 and "is not a folder" in result.output
+    assert "photometric bound" not in result.output  # refused before the run
