@@ -549,7 +549,30 @@ def read_results(path: Path | str) -> list[dict]:
                 f"writes (two results files concatenated?)"
             )
         first_seen[key] = i
+    _check_photometric(path, rows, where)
     return rows
+
+
+def _check_photometric(path: Path, rows: list[dict], where: Callable[[int], str]) -> None:
+    """Refuse photometric cells no run writes: a bound that is not > 0, a bound beside a reason for having none,
+    or two bounds for one item (the bound depends on the item alone)."""
+    by_item: dict[str, tuple[float, int]] = {}
+    for i, row in enumerate(rows):
+        value, reason = row.get("photometric_crlb_rot_deg"), row.get("photometric_reason") or ""
+        if value is None:
+            continue
+        if value <= 0 or reason:
+            found = f"{value!r}" + (f" with the reason {reason!r}" if reason else "")
+            raise ResultsError(
+                f"{path}, {where(i)}, column 'photometric_crlb_rot_deg': expected a bound > 0 and no "
+                f"photometric_reason beside it, found {found}"
+            )
+        first = by_item.setdefault(row["item"], (value, i))
+        if first[0] != value:
+            raise ResultsError(
+                f"{path}, {where(i)}, column 'photometric_crlb_rot_deg': expected one bound per item (it depends on "
+                f"the item alone), found {value!r} for item {row['item']!r} and {first[0]!r} at {where(first[1])}"
+            )
 
 
 def read_corners(path: Path | str) -> dict[str, np.ndarray]:

@@ -348,3 +348,34 @@ def test_a_run_of_one_pipeline_says_its_efficiency_against_the_bound():
         verdict.sentences
     )
     assert not any("no best pipeline" in text for text in verdict.missing)
+
+
+@pytest.mark.parametrize(
+    ("cells", "words"),
+    [
+        ([(0.0, ""), (0.0, "")], "expected a bound > 0"),
+        ([(0.001, "no noise"), (0.001, "")], "with the reason 'no noise'"),
+        ([(0.001, ""), (0.5, "")], "expected one bound per item"),
+    ],
+)
+def test_results_with_photometric_cells_no_run_writes_are_refused(tmp_path, cells, words):
+    from checkerpose.eval.results import ResultsError
+
+    rows = [
+        {
+            "item": "000000",
+            "detector": "sb",
+            "estimator": estimator,
+            "subset": "all",
+            "n_points": 56,
+            "ok": True,
+            "rot_err_deg": 0.003,
+            "photometric_crlb_rot_deg": value,
+            "photometric_reason": reason,
+        }
+        for estimator, (value, reason) in zip(("perspective", "projective"), cells, strict=True)
+    ]
+    path = tmp_path / "results.csv"
+    write_results(rows, path)
+    with pytest.raises(ResultsError, match=re.escape(words)):
+        read_results(path)
