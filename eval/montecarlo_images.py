@@ -51,6 +51,7 @@ render (``render_bias``) measures the pose error it alone causes.
 from __future__ import annotations
 
 import math
+import pickle
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
@@ -66,11 +67,11 @@ from checkerpose.eval.crlb import cramer_rao_bound
 from checkerpose.eval.items import Item
 from checkerpose.eval.metrics import attitude_error_deg, translation_error_mm
 from checkerpose.eval.montecarlo import DEFAULT_METHODS, _reason_counts
-from checkerpose.eval.photometric_ml import fit_pose_to_pixels
+from checkerpose.eval.photometric_ml import fit_margin_px, fit_pose_to_pixels
 from checkerpose.eval.run import call_plugin
 from checkerpose.eval.scoring import DetectionResult, PluginCalls, detect, estimate
 from checkerpose.projection import project
-from checkerpose.render.image_jacobian import ImageModel
+from checkerpose.render.image_jacobian import POSE_PARAMETERS, ImageJacobian, ImageModel, oracle_jacobian
 from checkerpose.render.scene import RenderSettings
 from checkerpose.render.sensor import SensorImages, SensorModel
 from checkerpose.subsets import subset_indices
@@ -381,13 +382,28 @@ def _trial(plan: _Plan, index: int) -> _Trial:
     if plan.ml:
         if start is None:
             start, record.ml_start = truth, "truth"
-        fit = fit_pose_to_pixels(developed.raw, plan.model, plan.sensor, start)
+        shared = _truth_jacobian(plan) if start is truth else None
+        fit = fit_pose_to_pixels(developed.raw, plan.model, plan.sensor, start, start_jacobian=shared)
         if fit:
             record.ml_attitude = float(attitude_error_deg(truth.R, fit.pose.R))
             record.ml_translation = float(translation_error_mm(truth.t, fit.pose.t))
         else:
             record.ml_reason = fit.reason
     return record
+
+
+#: This process's oracle Jacobian at the truth (one entry: the plan it was computed for, pickled, and it).
+_TRUTH_JACOBIAN: list = [None, None]
+
+
+def _truth_jacobian(plan: _Plan) -> ImageJacobian:
+    """The oracle Jacobian of the plan's model at the true pose on the fit's window, computed once per process:
+    every fit that starts at the truth would compute these same numbers first."""
+    key = pickle.dumps((plan.model, plan.sensor))
+    if _TRUTH_JACOBIAN[0] != key:
+        window = plan.model.window(fit_margin_px(plan.sensor))
+        _TRUTH_JACOBIAN[:] = [key, oracle_jacobian(plan.model, POSE_PARAMETERS, window=window)]
+    return _TRUTH_JACOBIAN[1]
 
 
 def _method_pose(

@@ -43,7 +43,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from checkerpose import Pose
-from checkerpose.render.image_jacobian import POSE_PARAMETERS, ImageModel, oracle_jacobian
+from checkerpose.render.image_jacobian import POSE_PARAMETERS, ImageJacobian, ImageModel, oracle_jacobian
 from checkerpose.render.sensor import SensorModel
 from checkerpose.rotations import matrix_from_rotation_vector
 
@@ -69,8 +69,6 @@ JACOBIAN_MODES = ("every", "once")
 MAX_ROTATION_STEP_RAD = 0.2
 #: The largest condition number of the column-scaled weighted Jacobian that is solved.
 MAX_CONDITION = 1e10
-#: The margin around the board's image, pixels, beyond the PSF's 4 σ.
-BASE_MARGIN_PX = 8
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,13 +87,16 @@ class PhotometricFit:
     jacobians : int
         Jacobians computed (each 2·6 oracle images).
     chi2 : float or None
-        ``Σ (y − μ)² / var`` over the fitted pixels at the fitted pose.
+        ``Σ (y − μ)² / var`` over the fitted pixels at the last iterate before the final step (the fit stops
+        when that step is under ``tolerance`` standard deviations, so the fitted pose is that close to it;
+        evaluating at the fitted pose itself would cost one more Jacobian).
     pixels : int
         The pixels fitted (the window's, less the clipped ones).
     window : (x, y, w, h)
         The fitted window, pixels.
     covariance : ndarray, shape (6, 6), or None
-        ``(Jᵀ Σ⁻¹ J)⁻¹`` at the fitted pose, over (ω rad, t mm): the bound of the image the fit saw.
+        ``(Jᵀ Σ⁻¹ J)⁻¹`` with the Jacobian of the last iterate before the final step (as ``chi2``), over (ω rad,
+        t mm): the bound of the image the fit saw.
     """
 
     ok: bool
@@ -113,9 +114,16 @@ class PhotometricFit:
 
 
 def fit_margin_px(sensor: SensorModel) -> int:
-    """The margin around the board's image the fit takes, pixels: :data:`BASE_MARGIN_PX` beyond 4 σ of the PSF
-    (where the blurred image still changes with the pose)."""
-    return BASE_MARGIN_PX + math.ceil(4.0 * float(sensor.blur_sigma_px))
+    """The margin around the board's image the fit takes, pixels: the photometric bound's own
+    (:func:`checkerpose.eval.photometric.window_margin_px`), so that the fit sees the pixels the bound counts."""
+    from checkerpose.eval.photometric import window_margin_px
+
+    return int(window_margin_px(sensor))
+
+
+def _psf_reach_px(sensor: SensorModel) -> int:
+    """How far the PSF spreads a change, pixels (scipy truncates the Gaussian at 4 σ)."""
+    return math.ceil(4.0 * float(sensor.blur_sigma_px))
 
 
 def _moved(pose: Pose, step: NDArray[np.float64]) -> Pose:
@@ -143,6 +151,7 @@ def fit_pose_to_pixels(
     tolerance: float = TOLERANCE_STD,
     jacobian: str = "every",
     margin_px: int | None = None,
+    start_jacobian: ImageJacobian | None = None,
 ) -> PhotometricFit:
     """The maximum-likelihood pose of the board in the raw image ``raw_dn`` (the module docstring).
 
@@ -168,6 +177,11 @@ def fit_pose_to_pixels(
         maximum likelihood: the module docstring).
     margin_px : int, optional
         Pixels around the board's image at ``start`` (default :func:`fit_margin_px`).
+    start_jacobian : ImageJacobian, optional
+        :func:`~checkerpose.render.image_jacobian.oracle_jacobian` of ``model`` at ``start`` over the pose
+        parameters on the fit's window (``model.window(margin)`` at ``start``), when already computed — e.g. one
+        for many fits from the same start: the same numbers the first step would compute, so the fit is the
+        same. A window or parameters other than the fit's is a ValueError.
 
     Returns
     -------
@@ -214,6 +228,13 @@ def fit_pose_to_pixels(
     if pixels < len(POSE_PARAMETERS):
         return _failed(f"only {pixels} unclipped pixels in the window {window}", 0, 0, window)
     data = data[used]
+    if start_jacobian is not None and (
+        tuple(start_jacobian.window) != tuple(window) or tuple(start_jacobian.parameters) != POSE_PARAMETERS
+    ):
+        raise ValueError(
+            f"expected start_jacobian on the fit's window {window} over {list(POSE_PARAMETERS)}, found window "
+            f"{tuple(start_jacobian.window)} over {list(start_jacobian.parameters)}"
+        )
     response = None  # ∂μ/∂θ on the used pixels, DN per rad | mm
     jacobians = 0
     information = None  # Jᵀ Σ⁻¹ J at the last Jacobian
@@ -221,7 +242,8 @@ def fit_pose_to_pixels(
         try:
             fresh = response is None or jacobian == "every"
             if fresh:
-                derivatives = oracle_jacobian(at, POSE_PARAMETERS, window=window)
+                given = start_jacobian is not None and step_count == 1
+                derivatives = start_jacobian if given else oracle_jacobian(at, POSE_PARAMETERS, window=window)
                 radiance = derivatives.mean
                 response = sensor.linear_response(derivatives.jacobian, camera, window)[used]
                 jacobians += 1
@@ -267,7 +289,7 @@ def fit_pose_to_pixels(
             information = weighted.T @ weighted
         try:
             moved = _moved(pose, step)
-            moved_window = replace(model, pose=moved).window(max(0, int(margin) - BASE_MARGIN_PX))
+            moved_window = replace(model, pose=moved).window(min(_psf_reach_px(sensor), int(margin)))
         except ValueError as error:
             return _failed(f"diverged at step {step_count}: {error}", step_count, jacobians, window)
         if not _inside(moved_window, window):

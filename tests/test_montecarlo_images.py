@@ -50,7 +50,7 @@ def test_the_maximum_likelihood_fit_reaches_the_photometric_bound(horn):
     """The issue's done-when: the idealised estimator (the fit of the expected raw image to the noisy pixels)
     has a mean δθ within 10 % of the photometric bound on the horn1999 scene."""
     scenario, radiance = horn
-    result = run_image_monte_carlo(scenario, ML_TRIALS, seed=11, methods=(), detectors=(), radiance=radiance, workers=2)
+    result = run_image_monte_carlo(scenario, ML_TRIALS, seed=11, methods=(), detectors=(), radiance=radiance)
     (row,) = result.results
     print(f"maximum-likelihood efficiency {row.pipeline_efficiency:.4f} {row.pipeline_efficiency_interval}")
     assert row.estimator == ML_ESTIMATOR and row.failures == 0

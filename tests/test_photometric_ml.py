@@ -47,20 +47,67 @@ def test_noise_free_fit_recovers_the_pose_it_was_drawn_at(horn):
     assert np.all(np.linalg.eigvalsh(fit.covariance) > 0)
 
 
-def test_a_jacobian_computed_once_at_a_distant_start_stops_elsewhere(horn):
-    """With noise, the chord method (the Jacobian of the start only) solves other normal equations: from a start
-    0.2° off its fit is not the maximum likelihood one that recomputes the Jacobian (more than 0.01 standard
-    deviations apart), while both fit the noise-free image exactly."""
+def _mahalanobis(a: Pose, b: Pose, covariance) -> float:
+    """The distance of pose a from pose b in standard deviations of ``covariance`` (ω rad left of R, t mm)."""
+    difference = np.concatenate([rotation_vector_from_matrix(a.R @ b.R.T), a.t - b.t])
+    return float(np.sqrt(difference @ np.linalg.solve(covariance, difference)))
+
+
+@pytest.fixture(scope="module")
+def noisy(horn):
+    """One noisy raw image of the horn1999 board, its maximum-likelihood fit from the truth (to 1e-4 standard
+    deviations) and a start 0.2° and 4 mm off."""
     scenario, model, sensor, _ = horn
-    start = _perturbed(scenario.pose, [0.003, -0.002, 0.001], [0.5, -0.3, 4.0])
     camera = scenario.camera
-    noisy = sensor.develop(model.image((0, 0, camera.width, camera.height)), 3, camera).raw
-    every = fit_pose_to_pixels(noisy, model, sensor, start, jacobian="every")
-    once = fit_pose_to_pixels(noisy, model, sensor, start, jacobian="once", iterations=60)
-    assert every and once, (every.reason, once.reason)
+    raw = sensor.develop(model.image((0, 0, camera.width, camera.height)), 3, camera).raw
+    from_truth = fit_pose_to_pixels(raw, model, sensor, scenario.pose, tolerance=1e-4)
+    assert from_truth, from_truth.reason
+    return raw, from_truth, _perturbed(scenario.pose, [0.003, -0.002, 0.001], [0.5, -0.3, 4.0])
+
+
+def test_a_jacobian_computed_once_at_a_distant_start_stops_elsewhere(horn, noisy):
+    """With noise, the chord method (the Jacobian of the start only) solves other normal equations: from a start
+    0.2° off, both fits converged to 1e-4 standard deviations, its fit is more than 0.01 standard deviations from
+    the maximum likelihood one (100 × the convergence tolerance)."""
+    _, model, sensor, _ = horn
+    raw, every, start = noisy
+    once = fit_pose_to_pixels(raw, model, sensor, start, jacobian="once", iterations=200, tolerance=1e-4)
+    assert once, once.reason
     assert once.jacobians == 1
-    difference = np.concatenate([rotation_vector_from_matrix(once.pose.R @ every.pose.R.T), once.pose.t - every.pose.t])
-    assert np.sqrt(difference @ np.linalg.solve(every.covariance, difference)) > 0.01
+    assert _mahalanobis(once.pose, every.pose, every.covariance) > 0.01
+
+
+def test_the_fit_from_a_perturbed_start_is_the_maximum_likelihood(horn, noisy):
+    """The path the Monte Carlo takes (a start off the truth, e.g. a detector's perspective pose): the fit from
+    0.2° and 4 mm off lands where the fit from the truth does (the likelihood's one maximum near the truth:
+    within 1e-3 standard deviations, both converged to 1e-4), and that lies within the noise of the truth (χ²
+    of 6 degrees of freedom below 22.5, p = 0.001)."""
+    scenario, model, sensor, _ = horn
+    raw, from_truth, start = noisy
+    assert _mahalanobis(start, scenario.pose, from_truth.covariance) > 100  # far outside the noise
+    fit = fit_pose_to_pixels(raw, model, sensor, start, tolerance=1e-4)
+    assert fit, fit.reason
+    assert fit.iterations > 2 and fit.jacobians == fit.iterations
+    assert _mahalanobis(fit.pose, from_truth.pose, from_truth.covariance) < 1e-3
+    assert _mahalanobis(fit.pose, scenario.pose, fit.covariance) ** 2 < 22.5
+
+
+def test_a_given_start_jacobian_gives_the_same_fit(horn, noisy):
+    """The oracle Jacobian at the start, computed once for many fits from that start, is what the first step
+    computes: the same fit to the bit; on another window it is refused."""
+    from checkerpose.eval.photometric_ml import fit_margin_px
+    from checkerpose.render.image_jacobian import POSE_PARAMETERS, oracle_jacobian
+
+    scenario, model, sensor, _ = horn
+    raw, _, _ = noisy
+    window = model.window(fit_margin_px(sensor))
+    shared = oracle_jacobian(model, POSE_PARAMETERS, window=window)
+    alone = fit_pose_to_pixels(raw, model, sensor, scenario.pose)
+    given = fit_pose_to_pixels(raw, model, sensor, scenario.pose, start_jacobian=shared)
+    assert np.array_equal(alone.pose.R, given.pose.R) and np.array_equal(alone.pose.t, given.pose.t)
+    other = oracle_jacobian(model, POSE_PARAMETERS, window=model.window(2))
+    with pytest.raises(ValueError, match="start_jacobian on the fit's window"):
+        fit_pose_to_pixels(raw, model, sensor, scenario.pose, start_jacobian=other)
 
 
 def test_failed_fits_are_falsy_with_their_reason(horn):
