@@ -252,23 +252,28 @@ def test_the_bound_does_not_depend_on_the_worker_count(folders, results, tmp_pat
     assert (tmp_path / "w2.csv").read_bytes() == path.read_bytes()
 
 
+def _row(item: str, estimator: str, error: float, bound: float | None, reason: str = "", crlb: float = 0.01) -> dict:
+    """A made-up result row of detector sb on all 56 corners, scored ok."""
+    return {
+        "item": item,
+        "detector": "sb",
+        "estimator": estimator,
+        "subset": "all",
+        "n_points": 56,
+        "ok": True,
+        "reason": "",
+        "rot_err_deg": error,
+        "crlb_rot_deg": crlb,
+        "photometric_crlb_rot_deg": bound,
+        "photometric_reason": reason,
+    }
+
+
 def test_with_the_bound_on_some_items_only_the_efficiency_is_over_those_and_the_others_are_counted_by_reason():
     blur = "the image has motion blur: the image model is of a still board"
 
     def row(item: str, estimator: str, error: float, bound: float | None) -> dict:
-        return {
-            "item": item,
-            "detector": "sb",
-            "estimator": estimator,
-            "subset": "all",
-            "n_points": 56,
-            "ok": True,
-            "reason": "",
-            "rot_err_deg": error,
-            "crlb_rot_deg": 0.01,
-            "photometric_crlb_rot_deg": bound,
-            "photometric_reason": "" if bound is not None else blur,
-        }
+        return _row(item, estimator, error, bound, "" if bound is not None else blur)
 
     rows = [
         row("a", "perspective", 0.012, 0.002),
@@ -301,19 +306,7 @@ def test_a_pipeline_below_the_bound_beyond_sampling_error_is_a_finding_not_a_res
 
     def rows(n: int, error: float) -> list[dict]:
         return [
-            {
-                "item": f"{i:06d}",
-                "detector": "sb",
-                "estimator": estimator,
-                "subset": "all",
-                "n_points": 56,
-                "ok": True,
-                "reason": "",
-                "rot_err_deg": error * factor,
-                "crlb_rot_deg": 0.01,
-                "photometric_crlb_rot_deg": 0.001,
-                "photometric_reason": "",
-            }
+            _row(f"{i:06d}", estimator, error * factor, 0.001)
             for i in range(n)
             for estimator, factor in (("perspective", 1.0), ("projective", 10.0))  # a best needs a second pair
         ]
@@ -326,22 +319,7 @@ def test_a_pipeline_below_the_bound_beyond_sampling_error_is_a_finding_not_a_res
 
 def test_a_run_of_one_pipeline_says_its_efficiency_against_the_bound():
     """One detector × estimator: nothing to rank, but its pipeline efficiency is said (not "no best pipeline")."""
-    rows = [
-        {
-            "item": f"{i:06d}",
-            "detector": "sb",
-            "estimator": "perspective",
-            "subset": "all",
-            "n_points": 56,
-            "ok": True,
-            "reason": "",
-            "rot_err_deg": 0.003,
-            "crlb_rot_deg": 0.002,
-            "photometric_crlb_rot_deg": 0.001,
-            "photometric_reason": "",
-        }
-        for i in range(5)
-    ]
+    rows = [_row(f"{i:06d}", "perspective", 0.003, 0.001, crlb=0.002) for i in range(5)]
     verdict = find_verdict(rows)
     assert verdict.best is None
     assert "The one pipeline: sb × perspective at 3× the photometric bound (corner-based efficiency 1.5)." in (
