@@ -16,9 +16,9 @@
    result row (:data:`checkerpose.eval.results.COLUMNS`).
 
 With ``photometric``, :func:`score_item` also computes the item's photometric bound once
-(:func:`photometric_columns`: the least mean δθ any detector + estimator can reach on the item's raw pixels, from
-its truth alone) and puts it on every row of the item (``photometric_crlb_rot_deg``), or why there is none
-(``photometric_reason``).
+(:func:`photometric_columns`: the least mean δθ any unbiased detector + estimator can reach on the item's raw
+pixels on average over the noise, from its truth alone) and puts it on every row of the item
+(``photometric_crlb_rot_deg``), or why there is none (``photometric_reason``).
 
 :func:`score_item` runs the three for every detector × subset × estimator of an item. Nothing
 untrusted is scored and nothing raises for a bad item or a broken plugin (detector, estimator or
@@ -327,7 +327,7 @@ def photometric_columns(item: Item) -> dict:
     item and is the same at any worker count. The bound's own refusal
     (:class:`~checkerpose.eval.photometric.UnmodelledImage`: no sensor noise, motion blur, defocus, …) is the
     reason as it words it; any other exception is a checkerpose bug, recorded as ``internal error …`` and never
-    as a number; so is a bound that is not a finite number ≥ 0.
+    as a number; so is a bound that is not a finite number > 0.
     """
     if item.pose is None or item.camera is None or item.target is None:
         return _no_bound("no ground truth (a photograph?): the image model needs the true pose")
@@ -347,8 +347,8 @@ def photometric_columns(item: Item) -> dict:
         return _no_bound(str(error) or type(error).__name__)
     except Exception as error:  # a checkerpose bug: said as the reason, never a number
         return _no_bound(f"internal error computing the photometric bound: {type(error).__name__}: {error}")
-    if not math.isfinite(value) or value < 0:
-        return _no_bound(f"internal error computing the photometric bound: it is {value!r}, not a finite number ≥ 0")
+    if not math.isfinite(value) or value <= 0:
+        return _no_bound(f"internal error computing the photometric bound: it is {value!r}, not a finite number > 0")
     return {"photometric_crlb_rot_deg": value, "photometric_reason": ""}
 
 
