@@ -166,6 +166,7 @@ def _tangents(model: ImageModel, points_target: NDArray[np.float64], parameters:
         else:  # u = fx X/Z + cx is the render camera's (fx, fx, cx, cy) pixel of ((fx + δfx)/fx X + δcx Z/fx, …)
             x, y, z = camera_points.T
             velocity = {
+                "f": (x / camera.fx, y / camera.fx, zeros),  # fx and fy together
                 "fx": (x / camera.fx, zeros, zeros),
                 "fy": (zeros, y / camera.fx, zeros),
                 "cx": (z / camera.fx, zeros, zeros),
@@ -339,7 +340,7 @@ def mitsuba_jacobian(
         A pinhole camera, the board, the pose and the radiances (and optionally a card in front).
     parameters : tuple of str
         Of :data:`~checkerpose.render.image_jacobian.POSE_PARAMETERS` (ω rad about the camera axes, left-multiplied;
-        t mm) and :data:`~checkerpose.render.image_jacobian.INTRINSIC_PARAMETERS` (fx, fy, cx, cy px; not with an
+        t mm) and :data:`~checkerpose.render.image_jacobian.INTRINSIC_PARAMETERS` (f, fx, fy, cx, cy px; not with an
         occluder).
     window : (x, y, w, h), optional
         OpenCV pixels; default :meth:`ImageModel.window` with ``margin_px``.

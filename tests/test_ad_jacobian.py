@@ -140,18 +140,18 @@ def test_photometric_bound_is_invariant_to_spp_once_converged(pose_jacobians):
 
 
 def test_intrinsics_of_a_camera_with_two_focal_lengths_agree_with_the_oracle():
-    """fx ≠ fy (the render's y scaled by fy/fx), and the derivatives in fy and cx: the geometry equivalent to each
-    intrinsic's change (fx and cy are the same code on the other axis)."""
+    """fx ≠ fy (the render's y scaled by fy/fx), and the derivatives in f (fx and fy together), fy and cx: the
+    geometry equivalent to each intrinsic's change (fx and cy are the same code on the other axis)."""
     camera = Camera(120.0, 126.0, 46.0, 37.0, 96, 72)
     model = _model(camera=camera)
-    parameters = ("fy", "cx")
-    oracle = oracle_jacobian(model, parameters)
-    first, second = (mitsuba_jacobian(model, parameters, spp=SPP, seed=seed) for seed in (0, 1))
-    error, noise = _error_and_noise(first.jacobian, second.jacobian, oracle.jacobian)
-    assert np.all(noise < 0.08 * np.linalg.norm(oracle.jacobian, axis=(0, 1)))
-    assert np.all(error < NOISE_RATIO * noise), (error / noise).round(3)
-    mean_error, mean_noise = _error_and_noise(first.mean, second.mean, oracle.mean)
-    assert mean_error < NOISE_RATIO * mean_noise
+    for parameters in (("fy", "cx"), ("f",)):  # f and fy cannot be estimated together
+        oracle = oracle_jacobian(model, parameters)
+        first, second = (mitsuba_jacobian(model, parameters, spp=SPP, seed=seed) for seed in (0, 1))
+        error, noise = _error_and_noise(first.jacobian, second.jacobian, oracle.jacobian)
+        assert np.all(noise < 0.08 * np.linalg.norm(oracle.jacobian, axis=(0, 1)))
+        assert np.all(error < NOISE_RATIO * noise), (parameters, (error / noise).round(3))
+        mean_error, mean_noise = _error_and_noise(first.mean, second.mean, oracle.mean)
+        assert mean_error < NOISE_RATIO * mean_noise
 
 
 def test_an_occluder_hides_the_edges_behind_it():
