@@ -67,7 +67,8 @@ from checkerpose.eval.crlb import cramer_rao_bound
 from checkerpose.eval.items import Item
 from checkerpose.eval.metrics import attitude_error_deg, translation_error_mm
 from checkerpose.eval.montecarlo import DEFAULT_METHODS, _reason_counts
-from checkerpose.eval.photometric_ml import fit_margin_px, fit_pose_to_pixels
+from checkerpose.eval.photometric import window_margin_px
+from checkerpose.eval.photometric_ml import fit_pose_to_pixels
 from checkerpose.eval.run import call_plugin
 from checkerpose.eval.scoring import DetectionResult, PluginCalls, detect, estimate
 from checkerpose.projection import project
@@ -401,7 +402,7 @@ def _truth_jacobian(plan: _Plan) -> ImageJacobian:
     every fit that starts at the truth would compute these same numbers first."""
     key = pickle.dumps((plan.model, plan.sensor))
     if _TRUTH_JACOBIAN[0] != key:
-        window = plan.model.window(fit_margin_px(plan.sensor))
+        window = plan.model.window(window_margin_px(plan.sensor))
         _TRUTH_JACOBIAN[:] = [key, oracle_jacobian(plan.model, POSE_PARAMETERS, window=window)]
     return _TRUTH_JACOBIAN[1]
 

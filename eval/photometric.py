@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 
 from checkerpose import Camera, Pose, Target
 from checkerpose.eval.crlb import SAMPLES, cramer_rao_bound, expected_norm
-from checkerpose.io import read_json
+from checkerpose.io import is_finite_number, read_json
 from checkerpose.render.image_jacobian import (
     INTRINSIC_PARAMETERS,
     POSE_PARAMETERS,
@@ -509,10 +509,6 @@ NUMBER_KEYS = {
 }
 
 
-def _is_number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
-
-
 def _record_fields(kind: str, model: type, record: Any) -> dict:
     """The model's fields of a truth's ``kind`` record, refused where keys are missing or unknown."""
     if record is not None and not isinstance(record, dict):
@@ -529,7 +525,7 @@ def _record_fields(kind: str, model: type, record: Any) -> dict:
     unknown = sorted(set(record) - names - FILE_KEYS[kind])
     for key in NUMBER_KEYS[kind]:
         value = record.get(key)
-        if key in record and not (value is None and key == "full_well_e") and not _is_number(value):
+        if key in record and not (value is None and key == "full_well_e") and not is_finite_number(value):
             raise UnmodelledImage(
                 f"the truth's {kind} record is not understood: expected {key} to be a number, found {value!r} "
                 f"({type(value).__name__})"

@@ -43,6 +43,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from checkerpose import Pose
+from checkerpose.eval.photometric import window_margin_px
 from checkerpose.render.image_jacobian import POSE_PARAMETERS, ImageJacobian, ImageModel, oracle_jacobian
 from checkerpose.render.sensor import SensorModel
 from checkerpose.rotations import matrix_from_rotation_vector
@@ -52,7 +53,6 @@ __all__ = [
     "MAX_ITERATIONS",
     "TOLERANCE_STD",
     "PhotometricFit",
-    "fit_margin_px",
     "fit_pose_to_pixels",
 ]
 
@@ -113,14 +113,6 @@ class PhotometricFit:
         return self.ok
 
 
-def fit_margin_px(sensor: SensorModel) -> int:
-    """The margin around the board's image the fit takes, pixels: the photometric bound's own
-    (:func:`checkerpose.eval.photometric.window_margin_px`), so that the fit sees the pixels the bound counts."""
-    from checkerpose.eval.photometric import window_margin_px
-
-    return int(window_margin_px(sensor))
-
-
 def _psf_reach_px(sensor: SensorModel) -> int:
     """How far the PSF spreads a change, pixels (scipy truncates the Gaussian at 4 σ)."""
     return math.ceil(4.0 * float(sensor.blur_sigma_px))
@@ -176,7 +168,8 @@ def fit_pose_to_pixels(
         Compute the Jacobian at every step (the maximum likelihood) or once at the start (faster, not the
         maximum likelihood: the module docstring).
     margin_px : int, optional
-        Pixels around the board's image at ``start`` (default :func:`fit_margin_px`).
+        Pixels around the board's image at ``start`` (default
+        :func:`checkerpose.eval.photometric.window_margin_px`: the pixels the bound counts).
     start_jacobian : ImageJacobian, optional
         :func:`~checkerpose.render.image_jacobian.oracle_jacobian` of ``model`` at ``start`` over the pose
         parameters on the fit's window (``model.window(margin)`` at ``start``), when already computed — e.g. one
@@ -211,7 +204,7 @@ def fit_pose_to_pixels(
         raise ValueError(f"expected tolerance to be a positive number of standard deviations, found {tolerance!r}")
     if jacobian not in JACOBIAN_MODES:
         raise ValueError(f"expected jacobian in {list(JACOBIAN_MODES)}, found {jacobian!r}")
-    margin = fit_margin_px(sensor) if margin_px is None else margin_px
+    margin = window_margin_px(sensor) if margin_px is None else margin_px
     if isinstance(margin, bool) or int(margin) != margin or margin < 0:
         raise ValueError(f"expected margin_px to be a non-negative integer, found {margin_px!r}")
 

@@ -320,7 +320,7 @@ def _no_bound(reason: str) -> dict:
 def photometric_columns(item: Item) -> dict:
     """The item's ``photometric_crlb_rot_deg`` (degrees) and ``photometric_reason`` (its row columns): the mean
     attitude error δθ of an efficient estimator on the item's raw pixels
-    (:func:`checkerpose.eval.photometric.photometric_bound_from_records` on the truth's ``sensor``, ``render`` and
+    (:func:`checkerpose.eval.photometric.photometric_bound` of the item: its truth's ``sensor``, ``render`` and
     ``motion`` records, with its occluder) and "", or None and why there is none.
 
     The bound depends on the truth alone (neither the image file nor a detector), so it is computed once per
@@ -329,20 +329,10 @@ def photometric_columns(item: Item) -> dict:
     reason as it words it; any other exception is a checkerpose bug, recorded as ``internal error …`` and never
     as a number; so is a bound that is not a finite number > 0.
     """
-    if item.pose is None or item.camera is None or item.target is None:
-        return _no_bound("no ground truth (a photograph?): the image model needs the true pose")
-    if item.render is None:
-        return _no_bound("the truth records no render settings (an image checkerpose did not render?)")
-    for key, record in (("render", item.render), ("motion", item.motion)):
-        if record is not None and not isinstance(record, dict):
-            return _no_bound(f"the truth's {key} record is not an object (found {type(record).__name__})")
-    from checkerpose.eval.photometric import UnmodelledImage, photometric_bound_from_records
+    from checkerpose.eval.photometric import UnmodelledImage, photometric_bound
 
-    try:
-        bound = photometric_bound_from_records(
-            item.camera, item.target, item.pose, item.sensor, item.render, item.motion, item.occluder
-        )
-        value = float(bound.mean_attitude_error_deg)
+    try:  # the bound reads the item's truth records itself, and words why it cannot use them
+        value = float(photometric_bound(item).mean_attitude_error_deg)
     except UnmodelledImage as error:
         return _no_bound(str(error) or type(error).__name__)
     except Exception as error:  # a checkerpose bug: said as the reason, never a number

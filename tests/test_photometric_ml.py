@@ -95,12 +95,12 @@ def test_the_fit_from_a_perturbed_start_is_the_maximum_likelihood(horn, noisy):
 def test_a_given_start_jacobian_gives_the_same_fit(horn, noisy):
     """The oracle Jacobian at the start, computed once for many fits from that start, is what the first step
     computes: the same fit to the bit; on another window it is refused."""
-    from checkerpose.eval.photometric_ml import fit_margin_px
+    from checkerpose.eval.photometric import window_margin_px
     from checkerpose.render.image_jacobian import POSE_PARAMETERS, oracle_jacobian
 
     scenario, model, sensor, _ = horn
     raw, _, _ = noisy
-    window = model.window(fit_margin_px(sensor))
+    window = model.window(window_margin_px(sensor))
     shared = oracle_jacobian(model, POSE_PARAMETERS, window=window)
     alone = fit_pose_to_pixels(raw, model, sensor, scenario.pose)
     given = fit_pose_to_pixels(raw, model, sensor, scenario.pose, start_jacobian=shared)
